@@ -1,0 +1,5 @@
+import sys
+
+from gal_ppl.cli import main
+
+sys.exit(main())

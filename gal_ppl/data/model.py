@@ -1,0 +1,175 @@
+"""The data model: objects, scenes, examples and datasets.
+
+A *scene* is one RGB-D frame of objects on a table; an *example* is one sentence ``x`` said
+about a scene with the set ``G`` of objects it describes (the paper's training triple
+``(x, O, G)``), optionally with the logical form ``z`` and classifier labels ``w`` of the
+supervised start. Objects carry features by *channel* (``"color"``, ``"shape"``); a scene may
+also carry the organized point cloud and per-pixel object labels it came from, or only
+precomputed feature vectors ("bring your own features").
+
+Everything here is plain numpy and dataclasses; loading and saving live in
+:mod:`gal_ppl.data.io`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: The two feature channels of the paper: colour from RGB, shape from depth.
+CHANNELS = ("color", "shape")
+
+
+@dataclass
+class Camera:
+    """A pinhole camera: intrinsics in pixels and the camera-to-world pose (4x4, row-major)."""
+
+    width: int = 640
+    height: int = 480
+    fx: float = 525.0
+    fy: float = 525.0
+    cx: float = 319.5
+    cy: float = 239.5
+    depth_scale: float = 1000.0  # depth PNG units per metre (millimetres, as TUM and UW RGB-D)
+    pose: list[list[float]] = field(default_factory=lambda: np.eye(4).tolist())
+
+    def to_json(self) -> dict[str, Any]:
+        return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
+                "cx": self.cx, "cy": self.cy, "depth_scale": self.depth_scale,
+                "pose": [list(map(float, r)) for r in self.pose]}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> "Camera":
+        return cls(width=int(d["width"]), height=int(d["height"]), fx=float(d["fx"]),
+                   fy=float(d["fy"]), cx=float(d["cx"]), cy=float(d["cy"]),
+                   depth_scale=float(d.get("depth_scale", 1000.0)),
+                   pose=d.get("pose", np.eye(4).tolist()))
+
+
+@dataclass
+class SceneObject:
+    """One object of a scene.
+
+    ``features`` maps a channel name to a 1-D float vector. ``attributes`` is the ground
+    truth where known, by attribute type (``{"color": "red", "shape": "cube"}``). ``label``
+    is the object's value in the scene's label image; ``mask`` its pixels in an organized
+    frame; ``point_indices`` its points in an unorganized cloud.
+    """
+
+    id: str
+    features: dict[str, np.ndarray] = field(default_factory=dict)
+    attributes: dict[str, str] = field(default_factory=dict)
+    label: int | None = None
+    mask: np.ndarray | None = None
+    point_indices: np.ndarray | None = None
+    info: dict[str, Any] = field(default_factory=dict)  # generator's extras (size, pose, ...)
+
+    def has(self, attribute: str) -> bool:
+        """True when ``attribute`` (e.g. ``"red"``) is one of this object's ground-truth values."""
+        return attribute in self.attributes.values()
+
+
+@dataclass
+class Scene:
+    """A tabletop scene: its objects and, optionally, the RGB-D frame they came from.
+
+    ``color_path``/``depth_path`` point at ``<id>.color.png`` and ``<id>.depth.png``
+    (16-bit millimetres); ``labels_path`` at a 16-bit label image where 0 is background and
+    ``k`` is the object whose ``label`` is ``k``; ``cloud_path`` at a PCD or PLY cloud for
+    scenes that come as point clouds. Pixels are read lazily by :mod:`gal_ppl.data.rgbd`.
+    """
+
+    id: str
+    objects: list[SceneObject] = field(default_factory=list)
+    camera: Camera | None = None
+    color_path: Path | None = None
+    depth_path: Path | None = None
+    labels_path: Path | None = None
+    cloud_path: Path | None = None
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def object(self, object_id: str) -> SceneObject:
+        for o in self.objects:
+            if o.id == object_id:
+                return o
+        raise KeyError(f"scene {self.id!r} has no object {object_id!r}")
+
+    @property
+    def object_ids(self) -> list[str]:
+        return [o.id for o in self.objects]
+
+    @property
+    def has_frame(self) -> bool:
+        return self.color_path is not None and self.depth_path is not None
+
+
+@dataclass
+class Example:
+    """One training or test triple: sentence ``x`` about ``scene``, target set ``G``.
+
+    ``logical_form`` is the gold ``z`` in the paper's notation where known; ``labels`` the
+    gold classifier outputs ``w`` as ``{object_id: {classifier: bool}}``; ``words`` which
+    surface words named which attribute (``{"half-pipe": "arch"}``).
+    """
+
+    id: str
+    scene: str
+    sentence: str
+    target: tuple[str, ...]
+    logical_form: str | None = None
+    labels: dict[str, dict[str, bool]] | None = None
+    words: dict[str, str] | None = None
+    attributes: tuple[str, ...] = ()  # the attributes the sentence is about, e.g. ("red", "arch")
+
+    def to_json(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"id": self.id, "scene": self.scene, "sentence": self.sentence,
+                             "target": list(self.target)}
+        if self.logical_form is not None:
+            d["logical_form"] = self.logical_form
+        if self.attributes:
+            d["attributes"] = list(self.attributes)
+        if self.words is not None:
+            d["words"] = self.words
+        if self.labels is not None:
+            d["labels"] = self.labels
+        return d
+
+
+@dataclass
+class Dataset:
+    """Scenes, examples, the attribute inventory, and how the data was made.
+
+    ``attributes`` maps each attribute to its type, which is also its feature channel:
+    ``{"red": "color", ..., "cube": "shape"}``.
+    """
+
+    scenes: dict[str, Scene]
+    examples: list[Example]
+    attributes: dict[str, str]
+    seed: int | None = None
+    config: dict[str, Any] = field(default_factory=dict)
+    root: Path | None = None
+    name: str = "dataset"
+
+    def scene(self, scene_id: str) -> Scene:
+        try:
+            return self.scenes[scene_id]
+        except KeyError:
+            raise KeyError(f"dataset has no scene {scene_id!r}") from None
+
+    def attributes_of(self, kind: str) -> list[str]:
+        """The attributes of one type, e.g. ``attributes_of("color")``."""
+        return [a for a, k in self.attributes.items() if k == kind]
+
+    def subset(self, examples: list[Example] | None = None,
+               scene_ids: list[str] | set[str] | None = None) -> "Dataset":
+        """A view with fewer examples and/or scenes (examples of dropped scenes go too)."""
+        exs = self.examples if examples is None else examples
+        keep = set(self.scenes) if scene_ids is None else set(scene_ids)
+        scenes = {k: v for k, v in self.scenes.items() if k in keep}
+        return Dataset(scenes=scenes, examples=[e for e in exs if e.scene in scenes],
+                       attributes=dict(self.attributes), seed=self.seed,
+                       config=dict(self.config), root=self.root, name=self.name)

@@ -1,0 +1,63 @@
+"""One object-selection problem: a sentence's beam of logical forms over a scene's objects.
+
+This is what every model in :mod:`gal_ppl.models` and every strategy in
+:mod:`gal_ppl.inference` takes. It holds the three ingredients of the paper's eq. (1),
+
+    P(G | x, O) = sum_z sum_w P(z | x) P(w | O) P(G | z, w),
+
+as tensors: ``log_prior[i] = log P(z_i | x)`` over the parser's beam, and
+``logits[o, k]`` with ``P(w[o, k] = 1 | o) = sigmoid(logits[o, k])`` for the classifiers that
+some logical form of the beam mentions (the others sum out to one). Both may carry autograd
+graphs back to the parser and classifier weights.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import torch
+
+
+@dataclass
+class GroundingProblem:
+    logical_forms: list[Any]                 # gal_ppl.logic expressions, the beam (N)
+    log_prior: torch.Tensor                  # (N,) log P(z|x)
+    classifiers: list[str]                   # (K,) classifier names used by some z
+    logits: torch.Tensor                     # (|O|, K)
+    object_ids: list[str]                    # (|O|,)
+    target: torch.Tensor | None = None       # (|O|,) bool: G, when known
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        n, k, m = len(self.logical_forms), len(self.classifiers), len(self.object_ids)
+        if n == 0:
+            raise ValueError("a grounding problem needs at least one logical form")
+        if self.log_prior.shape != (n,):
+            raise ValueError(f"log_prior has shape {tuple(self.log_prior.shape)}, expected ({n},)")
+        if self.logits.shape != (m, k):
+            raise ValueError(f"logits has shape {tuple(self.logits.shape)}, expected ({m}, {k})")
+        if self.target is not None and self.target.shape != (m,):
+            raise ValueError(f"target has shape {tuple(self.target.shape)}, expected ({m},)")
+
+    @property
+    def num_objects(self) -> int:
+        return len(self.object_ids)
+
+    def with_target(self, target: Sequence[str] | torch.Tensor | None) -> "GroundingProblem":
+        """The same problem with ``G`` set (object ids or a boolean mask)."""
+        if target is not None and not isinstance(target, torch.Tensor):
+            ids = set(target)
+            unknown = ids - set(self.object_ids)
+            if unknown:
+                raise ValueError(f"target ids not in the scene: {sorted(unknown)}")
+            target = torch.tensor([o in ids for o in self.object_ids], dtype=torch.bool)
+        return GroundingProblem(self.logical_forms, self.log_prior, self.classifiers, self.logits,
+                                self.object_ids, target, dict(self.info))
+
+    def classifier_index(self) -> dict[str, int]:
+        return {c: i for i, c in enumerate(self.classifiers)}
+
+    def detach(self) -> "GroundingProblem":
+        return GroundingProblem(self.logical_forms, self.log_prior.detach(), self.classifiers,
+                                self.logits.detach(), self.object_ids, self.target, dict(self.info))

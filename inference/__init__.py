@@ -1,1 +1,100 @@
-"""placeholder"""
+"""Inference strategies for the joint model, behind one interface, and a registry by name.
+
+Every strategy meets :class:`~gal_ppl.inference.base.InferenceStrategy`:
+``log_likelihood(problem)``, ``posterior(problem)``, ``predict(problem)``,
+``objective(problem)``. Pick one by name or pass your own object::
+
+    from gal_ppl.inference import get_strategy
+    strategy = get_strategy("exact")          # or "enum", "mcsat", "auto", or an object
+    strategy.log_likelihood(problem)          # log P(G | x, O)
+
+Names resolve lazily, so importing this package does not import Pyro, and a strategy module
+that is missing only fails when asked for. Add your own with :func:`register_strategy`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any, Callable
+
+from gal_ppl.errors import GalError
+from gal_ppl.inference.base import (
+    InferenceError,
+    InferenceStrategy,
+    Posterior,
+    Prediction,
+    UnsupportedProblem,
+    ZeroProbability,
+    expected_complete_log_likelihood,
+)
+
+__all__ = [
+    "InferenceStrategy", "Posterior", "Prediction",
+    "InferenceError", "UnsupportedProblem", "ZeroProbability", "UnknownStrategy",
+    "expected_complete_log_likelihood",
+    "get_strategy", "register_strategy", "available_strategies",
+]
+
+_METHODS = ("log_likelihood", "posterior", "predict", "objective")
+
+
+class UnknownStrategy(GalError, ValueError):
+    """A strategy name that is not registered, or an object that lacks the interface."""
+
+
+# name -> "module:Class" (imported on first use) or a factory callable
+_REGISTRY: dict[str, str | Callable[..., Any]] = {
+    "enum": "gal_ppl.inference.enum:EnumStrategy",
+    "exact": "gal_ppl.inference.exact:ExactStrategy",
+    "mcsat": "gal_ppl.inference.mcsat:MCSATStrategy",
+    "auto": "gal_ppl.inference.auto:AutoStrategy",
+}
+
+
+def register_strategy(name: str, factory: str | Callable[..., Any]) -> None:
+    """Make ``get_strategy(name, **kw)`` call ``factory(**kw)``.
+
+    ``factory`` is a class or callable, or a ``"module:attribute"`` string imported lazily.
+    """
+    _REGISTRY[name] = factory
+
+
+def available_strategies() -> list[str]:
+    """The registered names (a module that fails to import still appears here)."""
+    return sorted(_REGISTRY)
+
+
+def _resolve(name: str) -> Callable[..., Any]:
+    factory = _REGISTRY[name]
+    if isinstance(factory, str):
+        module, _, attr = factory.partition(":")
+        try:
+            return getattr(importlib.import_module(module), attr)
+        except (ImportError, AttributeError) as exc:
+            raise UnknownStrategy(f"inference strategy {name!r} is registered as {factory!r} "
+                                  f"but could not be loaded: {exc}") from exc
+    return factory
+
+
+def get_strategy(strategy: str | Any = "auto", **kwargs: Any) -> Any:
+    """A strategy object from a registered name (``kwargs`` go to its constructor) or an object.
+
+    An object is returned as it is if it has ``log_likelihood``, ``posterior``, ``predict``
+    and ``objective`` (subclass :class:`InferenceStrategy` to get the last two for free);
+    otherwise :class:`UnknownStrategy` says what is missing.
+    """
+    if isinstance(strategy, str):
+        key = strategy.strip().lower()
+        if key not in _REGISTRY:
+            raise UnknownStrategy(f"unknown inference strategy {strategy!r}; "
+                                  f"known: {', '.join(available_strategies())}")
+        return _resolve(key)(**kwargs)
+    if isinstance(strategy, type):
+        strategy = strategy(**kwargs)
+    elif kwargs:
+        raise UnknownStrategy("keyword arguments are only accepted with a strategy name or class")
+    missing = [m for m in _METHODS if not callable(getattr(strategy, m, None))]
+    if missing:
+        raise UnknownStrategy(f"{type(strategy).__name__} is not an inference strategy: "
+                              f"it lacks {', '.join(missing)}")
+    return strategy

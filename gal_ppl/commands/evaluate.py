@@ -1,0 +1,43 @@
+"""gal evaluate: precision, recall and F1 of object selection on a dataset."""
+
+from __future__ import annotations
+
+from gal_ppl.commands._common import add_data_selection, add_inference, load_data, set_threads
+
+HELP = "precision, recall and F1 of a model's object selections on a dataset"
+
+
+def add_arguments(p):
+    p.add_argument("model", metavar="MODEL")
+    p.add_argument("data", metavar="DATA")
+    add_inference(p)
+    p.add_argument("--json", action="store_true", help="print scores and per-example predictions as JSON")
+    p.add_argument("-o", "--out", metavar="FILE.json", help="also write the JSON here (atomically)")
+    add_data_selection(p)
+
+
+def run(args) -> int:
+    set_threads()
+    import json
+
+    from gal_ppl.data.io import atomic_write_json
+    from gal_ppl.evaluation import evaluate_model
+    from gal_ppl.joint import JointModel
+
+    model = JointModel.load(args.model)
+    ds = load_data(args, extractor=args.extractor or model.extractor, progress=not args.json)
+    scores, rows = evaluate_model(model, ds, strategy=args.inference, progress=not args.json)
+    out = {"model": str(args.model), "data": str(args.data), "inference": args.inference,
+           "averaging": "precision/recall/f1: micro over objects; example_*: per example "
+                        "(precision over non-empty selections)",
+           "scores": scores.to_json(), "predictions": rows}
+    if args.out:
+        atomic_write_json(args.out, out)
+    if args.json:
+        print(json.dumps(out, indent=1))
+    else:
+        s = scores
+        print(f"{s.examples} examples: precision {s.precision:.3f}  recall {s.recall:.3f}  F1 {s.f1:.3f} "
+              f"(micro over objects); per example P {s.example_precision:.3f} R {s.example_recall:.3f} "
+              f"F1 {s.example_f1:.3f}; {s.exact_matches} exact, {s.empty_selections} empty selections")
+    return 0

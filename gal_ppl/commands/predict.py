@@ -1,0 +1,96 @@
+"""gal predict: which objects does a sentence describe? (argmax_G P(G | x, O))"""
+
+from __future__ import annotations
+
+from gal_ppl.commands._common import add_inference, set_threads
+
+HELP = "select the objects of a scene that a sentence describes"
+DESCRIPTION = ("Object selection: argmax over sets G of P(G | x, O). SCENE is a scene JSON of a "
+               "dataset (DATA/scenes/<id>.json) or a PCD/PLY point cloud, which is segmented first.")
+
+
+def add_arguments(p):
+    p.add_argument("model", metavar="MODEL")
+    p.add_argument("scene", metavar="SCENE", help="DATA/scenes/<id>.json, or a .pcd/.ply point cloud")
+    p.add_argument("sentence")
+    add_inference(p)
+    p.add_argument("--beam", type=int, default=None)
+    p.add_argument("--top", type=int, default=5, help="logical forms to show (default 5)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("-o", "--out", metavar="PICTURE.png", help="draw the selection on the scene")
+
+
+def _load_scene(path: str, extractor: str):
+    from pathlib import Path
+
+    from gal_ppl.errors import DataError
+    from gal_ppl.perception import featurize_scene, scene_from_cloud
+
+    p = Path(path)
+    if not p.exists():
+        raise DataError("scene file not found", path=p)
+    if p.suffix.lower() in (".pcd", ".ply"):
+        scene = scene_from_cloud(p)
+    else:
+        import json
+
+        from gal_ppl.data.io import _read_json, parse_scene
+
+        scene = parse_scene(_read_json(p), p)
+    return featurize_scene(scene, extractor)
+
+
+def run(args) -> int:
+    set_threads()
+    import json
+
+    import torch
+
+    from gal_ppl.inference import get_strategy
+    from gal_ppl.joint import JointModel
+
+    model = JointModel.load(args.model)
+    scene = _load_scene(args.scene, model.extractor)
+    prob = model.problem(args.sentence, scene, beam=args.beam)
+    out = {"sentence": args.sentence, "scene": scene.id, "inference": args.inference}
+    if prob is None:
+        out.update(selected=[], probability=None, logical_forms=[],
+                   note="no logical form: nothing in the sentence could be parsed")
+    else:
+        with torch.no_grad():
+            pred = get_strategy(args.inference).predict(prob.detach())
+        prior = prob.log_prior.detach().exp()
+        order = torch.argsort(prior, descending=True)[: args.top]
+        out.update(selected=list(pred.selected), probability=pred.prob, method=pred.method,
+                   logical_forms=[{"logical_form": str(prob.logical_forms[i]),
+                                   "p_z_given_x": float(prior[i]),
+                                   "p_z_given_x_O_G": float(pred.z[i])} for i in order.tolist()],
+                   marginals=None if pred.marginals is None else
+                   {o: float(m) for o, m in zip(prob.object_ids, pred.marginals.tolist())},
+                   skipped=prob.info.get("skipped", []))
+    if args.out:
+        _draw(scene, out["selected"], args.sentence, args.out)
+        out["picture"] = args.out
+    if args.json:
+        print(json.dumps(out, indent=1))
+    else:
+        sel = ", ".join(out["selected"]) or "(nothing)"
+        print(f"selected: {sel}" + (f"   P(G|x,O) = {out['probability']:.3f}" if out.get("probability") else ""))
+        for lf in out["logical_forms"]:
+            print(f"  {lf['p_z_given_x']:.3f}  {lf['logical_form']}   (given the selection: {lf['p_z_given_x_O_G']:.3f})")
+        if out.get("note"):
+            print(out["note"])
+        if args.out:
+            print(f"picture: {args.out}")
+    return 0
+
+
+def _draw(scene, selected, title, path):
+    from gal_ppl.errors import GalError
+    from gal_ppl.viz import draw_objects, save_png
+
+    rgb = scene.info.get("_rgb")
+    if rgb is None or not all(o.mask is not None for o in scene.objects):
+        raise GalError("this scene has no RGB image and pixel masks to draw on")
+    save_png(path, draw_objects(rgb, {o.id: o.mask for o in scene.objects}, highlight=set(selected),
+                                title=title))

@@ -1,0 +1,120 @@
+"""Precision, recall and F1 of object selection (the paper's Figure 4 measures).
+
+Two averages are computed, and both are written down in every report:
+
+* **micro over objects** (the headline): over all test examples, ``P = TP / (TP + FP)``,
+  ``R = TP / (TP + FN)``, ``F1 = 2PR / (P + R)``, where an object counts as a true positive
+  when it is selected and in ``G``. A system that often selects nothing keeps a high
+  precision and a low recall, as the paper's vision-only and language-only baselines do.
+* **per example (macro)**: ``P_e = |A ∩ G| / |A|`` over the examples where the selection
+  ``A`` is non-empty, ``R_e = |A ∩ G| / |G|`` over all examples, and ``F1_e`` per example
+  (0 when ``A`` is empty), each averaged over examples.
+
+Across runs, each figure is computed per run and then averaged (mean and standard
+deviation over runs).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Iterable, Sequence
+
+
+@dataclass
+class SelectionScores:
+    precision: float
+    recall: float
+    f1: float
+    example_precision: float
+    example_recall: float
+    example_f1: float
+    examples: int
+    empty_selections: int
+    exact_matches: int
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+def _f1(p: float, r: float) -> float:
+    return 0.0 if p + r == 0 else 2 * p * r / (p + r)
+
+
+def score_selections(pairs: Iterable[tuple[Iterable[str], Iterable[str]]]) -> SelectionScores:
+    """Score ``(selected, target)`` pairs of object-id collections."""
+    tp = fp = fn = 0
+    ps, rs, fs = [], [], []
+    n = empty = exact = 0
+    for selected, target in pairs:
+        a, g = set(selected), set(target)
+        n += 1
+        hit = len(a & g)
+        tp += hit
+        fp += len(a - g)
+        fn += len(g - a)
+        exact += a == g
+        if a:
+            ps.append(hit / len(a))
+        else:
+            empty += 1
+        r = hit / len(g) if g else float(not a)
+        rs.append(r)
+        fs.append(_f1(hit / len(a), r) if a else 0.0)
+    p = tp / (tp + fp) if tp + fp else 0.0
+    r = tp / (tp + fn) if tp + fn else 0.0
+    mean = lambda xs: sum(xs) / len(xs) if xs else 0.0  # noqa: E731
+    return SelectionScores(precision=p, recall=r, f1=_f1(p, r), example_precision=mean(ps),
+                           example_recall=mean(rs), example_f1=mean(fs), examples=n,
+                           empty_selections=empty, exact_matches=exact)
+
+
+def average_runs(runs: Sequence[SelectionScores]) -> dict[str, dict[str, float]]:
+    """Mean and standard deviation of every figure over runs."""
+    if not runs:
+        raise ValueError("no runs to average")
+    out: dict[str, dict[str, float]] = {}
+    for key in asdict(runs[0]):
+        xs = [float(getattr(r, key)) for r in runs]
+        m = sum(xs) / len(xs)
+        sd = math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1)) if len(xs) > 1 else 0.0
+        out[key] = {"mean": m, "std": sd}
+    return out
+
+
+def evaluate_model(model, data, examples=None, strategy="auto", progress: bool = False):
+    """Object selection on every example of ``data`` (featurised): scores and per-example rows.
+
+    An empty beam selects nothing. Returns ``(SelectionScores, rows)`` where each row is
+    ``{"id", "scene", "sentence", "target", "selected", "log_prob", "logical_form"}``.
+    """
+    import torch
+
+    from gal_ppl.inference import get_strategy
+    from gal_ppl.joint import scene_features
+
+    strat = get_strategy(strategy)
+    exs = list(data.examples if examples is None else examples)
+    channels = sorted(set(model.bank.channels))
+    cache: dict = {}
+    rows = []
+    it = exs
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(exs, desc="evaluate", unit="ex", leave=False)
+    with torch.no_grad():
+        for ex in it:
+            scene = data.scene(ex.scene)
+            if ex.scene not in cache:
+                cache[ex.scene] = scene_features(scene, channels)
+            prob = model.problem(ex.sentence, scene, features=cache[ex.scene])
+            if prob is None:
+                selected, lp, top = [], None, None
+            else:
+                pred = strat.predict(prob.detach())
+                selected, lp = list(pred.selected), float(pred.log_prob)
+                top = str(prob.logical_forms[int(torch.argmax(prob.log_prior))])
+            rows.append({"id": ex.id, "scene": ex.scene, "sentence": ex.sentence,
+                         "target": list(ex.target), "selected": selected, "log_prob": lp,
+                         "logical_form": top})
+    return score_selections((r["selected"], r["target"]) for r in rows), rows

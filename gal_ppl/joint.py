@@ -1,0 +1,135 @@
+"""The learned parameters of the joint model: a CCG parser and a classifier bank.
+
+:class:`JointModel` turns a sentence and a scene into a :class:`GroundingProblem` (the
+beam with ``log P(z|x)`` and the classifier logits of every object), which the Pyro stories
+and inference strategies then take. It is also what ``gal bootstrap`` and ``gal train`` write
+to a model folder::
+
+    MODEL/
+      model.json          format, attributes, extractor, beam, seeds and config of how it was made
+      parser/             gal_ppl.ccg.Parser.save
+      classifiers.json    gal_ppl.perception.ClassifierBank.save (+ its tensor file)
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from gal_ppl.data.io import atomic_write_json
+from gal_ppl.data.model import Scene
+from gal_ppl.errors import DataError, GalError
+from gal_ppl.grounding import GroundingProblem
+
+MODEL_FORMAT = "gal-ppl-model"
+
+
+class UnknownClassifierError(GalError):
+    """A logical form names a constant that no classifier of the bank implements."""
+
+
+def scene_features(scene: Scene, channels: Sequence[str]) -> dict[str, torch.Tensor]:
+    """Stack the objects' feature vectors of each channel into ``(|O|, D)`` float tensors."""
+    if not scene.objects:
+        raise DataError(f"scene {scene.id!r} has no objects")
+    out = {}
+    for ch in channels:
+        rows = []
+        for o in scene.objects:
+            if ch not in o.features:
+                raise DataError(f"object {o.id!r} of scene {scene.id!r} has no {ch!r} features "
+                                "(featurise the dataset first)")
+            rows.append(np.asarray(o.features[ch], dtype=np.float32))
+        out[ch] = torch.from_numpy(np.stack(rows))
+    return out
+
+
+@dataclass
+class JointModel:
+    """Parser + classifier bank + how they were made (attributes, feature extractor, beam)."""
+
+    parser: Any                      # gal_ppl.ccg.Parser
+    bank: Any                        # gal_ppl.perception.ClassifierBank
+    attributes: dict[str, str]       # attribute/constant -> channel
+    extractor: str = "fast"
+    beam: int = 10
+    config: dict[str, Any] = field(default_factory=dict)
+
+    # ------------------------------------------------------------------ problems
+    def problem(self, sentence: str, scene: Scene, target: Sequence[str] | None = None,
+                beam: int | None = None, features: dict[str, torch.Tensor] | None = None,
+                parse: Any = None) -> GroundingProblem | None:
+        """The object-selection problem of ``sentence`` about ``scene``.
+
+        Returns ``None`` when the parser's beam is empty (nothing in the sentence could be
+        parsed into a logical form): such a sentence selects nothing.
+        """
+        from gal_ppl.logic import classifiers_of
+
+        result = parse if parse is not None else self.parser.parse(sentence, beam=beam or self.beam)
+        forms = list(result.logical_forms)
+        if not forms:
+            return None
+        used = sorted(set().union(*(classifiers_of(z) for z in forms)))
+        missing = [c for c in used if c not in self.bank.names]
+        if missing:
+            raise UnknownClassifierError(f"no classifier for constant(s) {missing} in the bank")
+        if features is None:
+            features = scene_features(scene, sorted({self.bank.channel_of[c] for c in used} or
+                                                    set(self.bank.channels)))
+        if used:
+            logits = self.bank.logits(features, used)
+        else:
+            logits = torch.zeros((len(scene.objects), 0))
+        log_prior = result.log_probs()
+        prob = GroundingProblem(logical_forms=forms, log_prior=log_prior, classifiers=used,
+                                logits=logits.to(log_prior.dtype), object_ids=scene.object_ids,
+                                info={"sentence": sentence, "scene": scene.id,
+                                      "skipped": list(getattr(result, "skipped", []))})
+        return prob.with_target(target) if target is not None else prob
+
+    def select(self, sentence: str, scene: Scene, strategy: Any = "exact"):
+        """``argmax_G P(G | x, O)``: a :class:`gal_ppl.inference.Prediction`, or ``None`` for an
+        empty beam."""
+        from gal_ppl.inference import get_strategy
+
+        prob = self.problem(sentence, scene)
+        if prob is None:
+            return None
+        with torch.no_grad():
+            return get_strategy(strategy).predict(prob.detach())
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, root: str | Path) -> Path:
+        root = Path(root)
+        root.mkdir(parents=True, exist_ok=True)
+        self.parser.save(root / "parser")
+        self.bank.save(root / "classifiers.json")
+        atomic_write_json(root / "model.json", {
+            "format": MODEL_FORMAT, "version": 1, "attributes": self.attributes,
+            "extractor": self.extractor, "beam": self.beam, "config": self.config})
+        return root
+
+    @classmethod
+    def load(cls, root: str | Path) -> "JointModel":
+        from gal_ppl.ccg import Parser
+        from gal_ppl.perception import ClassifierBank
+
+        root = Path(root)
+        meta_path = root / "model.json"
+        if not meta_path.exists():
+            raise DataError("not a gal-ppl model folder (no model.json)", path=root)
+        try:
+            meta = json.loads(meta_path.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise DataError(f"corrupt model file: {e}", path=meta_path) from None
+        if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
+            raise DataError(f"field 'format' should be {MODEL_FORMAT!r}", path=meta_path, field="format")
+        return cls(parser=Parser.load(root / "parser"), bank=ClassifierBank.load(root / "classifiers.json"),
+                   attributes=dict(meta.get("attributes", {})), extractor=meta.get("extractor", "fast"),
+                   beam=int(meta.get("beam", 10)), config=meta.get("config", {}) or {})

@@ -1,0 +1,281 @@
+"""Tabletop segmentation: the support plane, what stands on it, and its connected parts.
+
+The paper segments each Kinect frame into objects on a table before computing features
+(Matuszek et al. 2012, section 6; the usual PCL tabletop pipeline). The steps here:
+
+1. **Support plane** by RANSAC (``open3d`` ``segment_plane``, seeded through
+   ``open3d.utility.random.seed`` and a seeded subsample, so results repeat), its normal
+   turned towards the camera; inliers are points within ``plane_distance`` of it.
+2. **Candidates**: points whose height above the plane lies in the band
+   ``(min_height, max_height)`` *and* whose projection onto the plane falls inside the
+   plane's extent, the convex hull of the inliers in plane coordinates (the "polygonal
+   prism" of PCL). Far-away surfaces, floor beyond the table, and things hanging over the
+   table from above are dropped.
+3. **Connected components** of the candidates: on an organized cloud two pixels within
+   ``pixel_radius`` of each other in the image are linked when their 3-D distance is under
+   ``cluster_distance`` (an image-space radius graph, fast, and bridging small NaN holes);
+   on an unorganized cloud, DBSCAN with ``min_points=1`` (connected components of the
+   ``cluster_distance`` graph).
+4. Components with fewer than ``min_points`` points are dropped.
+
+Every parameter has a default that works on the synthetic ``toys`` benchmark and on both real
+frames of ``../shared/data/real`` (see ``docs/perception.md`` for the measurements).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from gal_ppl.errors import GalError
+from gal_ppl.perception.cloud_io import Cloud
+
+
+@dataclass(frozen=True)
+class SegmentParams:
+    """Parameters of :func:`segment_cloud` (lengths in metres)."""
+
+    plane_distance: float = 0.015    # RANSAC inlier threshold
+    ransac_iterations: int = 400
+    ransac_sample: int = 20000       # RANSAC runs on at most this many (seeded) points
+    min_height: float = 0.012        # above the plane by more than this ...
+    max_height: float = 0.5          # ... and less than this
+    hull_margin: float = 0.0         # grow (+) or shrink (-) the plane's extent
+    cluster_distance: float = 0.03   # 3-D link distance (Kinect depth steps are ~1 cm at 1.5 m)
+    pixel_radius: int = 3            # image-space neighbourhood on organized clouds
+    min_points: int = 300            # smallest segment kept
+    seed: int = 0
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Segment:
+    """One segmented object: flat indices into the cloud's points and, if organized, its mask."""
+
+    id: str
+    indices: np.ndarray
+    mask: np.ndarray | None = None
+
+    @property
+    def n_points(self) -> int:
+        return int(len(self.indices))
+
+    def bbox_px(self) -> tuple[int, int, int, int] | None:
+        """``(row_min, col_min, row_max, col_max)``, inclusive, for an organized cloud."""
+        if self.mask is None:
+            return None
+        rows = np.flatnonzero(self.mask.any(axis=1))
+        cols = np.flatnonzero(self.mask.any(axis=0))
+        return int(rows[0]), int(cols[0]), int(rows[-1]), int(cols[-1])
+
+
+@dataclass
+class Segmentation:
+    """The result of :func:`segment_cloud`: the oriented plane ``n . p + d = 0`` (``n`` unit,
+    towards the camera), its inliers, the height of every point above it, and the segments."""
+
+    plane: np.ndarray
+    segments: list[Segment]
+    n_inliers: int
+    n_candidates: int
+    params: SegmentParams
+    height: np.ndarray = field(repr=False, default=None)
+
+    @property
+    def up(self) -> np.ndarray:
+        return self.plane[:3]
+
+
+# --------------------------------------------------------------------------- geometry helpers
+
+def _plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(n, a)
+    u /= np.linalg.norm(u)
+    return u, np.cross(n, u)
+
+
+def convex_hull_2d(pts: np.ndarray) -> np.ndarray:
+    """Vertices of the convex hull of 2-D points, counter-clockwise (Andrew's monotone chain)."""
+    p = np.unique(np.asarray(pts, dtype=np.float64), axis=0)
+    if len(p) < 3:
+        return p
+    order = np.lexsort((p[:, 1], p[:, 0]))
+    p = p[order]
+
+    def chain(seq):
+        out: list[np.ndarray] = []
+        for q in seq:
+            while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (q[1] - out[-2][1])
+                                     - (out[-1][1] - out[-2][1]) * (q[0] - out[-2][0])) <= 0:
+                out.pop()
+            out.append(q)
+        return out
+
+    lower, upper = chain(p), chain(p[::-1])
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def inside_convex(hull: np.ndarray, pts: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """True for 2-D points inside the counter-clockwise convex polygon ``hull``, grown by ``margin``."""
+    if len(hull) < 3:
+        return np.zeros(len(pts), dtype=bool)
+    a = hull
+    b = np.roll(hull, -1, axis=0)
+    edge = b - a
+    length = np.linalg.norm(edge, axis=1)
+    # signed distance of each point to the left of each edge
+    cross = (edge[None, :, 0] * (pts[:, None, 1] - a[None, :, 1])
+             - edge[None, :, 1] * (pts[:, None, 0] - a[None, :, 0])) / length[None, :]
+    return (cross >= -margin).all(axis=1)
+
+
+def connected_components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Component label (the smallest member index) of each of ``n`` nodes given edges ``a-b``.
+
+    Vectorized union-find: hook every edge's larger root to the smaller one, then compress
+    paths completely; repeat until no edge joins two roots.
+    """
+    parent = np.arange(n)
+    a = np.asarray(a, dtype=np.int64)
+    b = np.asarray(b, dtype=np.int64)
+    while True:
+        pa, pb = parent[a], parent[b]
+        diff = pa != pb
+        if not diff.any():
+            return parent
+        lo, hi = np.minimum(pa[diff], pb[diff]), np.maximum(pa[diff], pb[diff])
+        np.minimum.at(parent, hi, lo)
+        while True:
+            nxt = parent[parent]
+            if np.array_equal(nxt, parent):
+                break
+            parent = nxt
+        a, b = a[diff], b[diff]
+
+
+def _half_disk(radius: int) -> list[tuple[int, int]]:
+    out = [(0, dx) for dx in range(1, radius + 1)]
+    for dy in range(1, radius + 1):
+        for dx in range(-radius, radius + 1):
+            if dy * dy + dx * dx <= radius * radius:
+                out.append((dy, dx))
+    return out
+
+
+# --------------------------------------------------------------------------- the pipeline
+
+def fit_support_plane(points: np.ndarray, params: SegmentParams) -> np.ndarray:
+    """RANSAC plane ``(a, b, c, d)`` of finite ``points`` (M, 3), normal towards the origin."""
+    import open3d as o3d
+
+    if len(points) < 3:
+        raise GalError(f"too few valid points ({len(points)}) to fit a support plane")
+    rng = np.random.default_rng(params.seed)
+    sample = points
+    if len(points) > params.ransac_sample:
+        sample = points[np.sort(rng.choice(len(points), params.ransac_sample, replace=False))]
+    o3d.utility.random.seed(int(params.seed))
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(sample, np.float64)))
+    model, inl = pcd.segment_plane(distance_threshold=params.plane_distance, ransac_n=3,
+                                   num_iterations=params.ransac_iterations)
+    plane = np.asarray(model, dtype=np.float64)
+    # least-squares refit on the inliers of the whole cloud: stabler than a 3-point model
+    h = points @ plane[:3] / np.linalg.norm(plane[:3]) + plane[3] / np.linalg.norm(plane[:3])
+    near = points[np.abs(h) < params.plane_distance]
+    if len(near) >= 3:
+        c = near.mean(axis=0)
+        _, _, vt = np.linalg.svd(near - c, full_matrices=False)
+        n = vt[-1]
+        plane = np.array([*n, -n @ c])
+    plane /= np.linalg.norm(plane[:3])
+    if plane[3] < 0:  # the camera (origin) lies on the positive side: objects have h > 0
+        plane = -plane
+    return plane
+
+
+def segment_cloud(cloud: Cloud, params: SegmentParams | None = None) -> Segmentation:
+    """Segment the objects standing on the dominant plane of ``cloud`` (see module docstring)."""
+    params = params or SegmentParams()
+    flat = cloud.flat_points()
+    valid = np.isfinite(flat).all(axis=1)
+    vidx = np.flatnonzero(valid)
+    if len(vidx) == 0:
+        raise GalError("the cloud has no finite points")
+    vpts = flat[vidx]
+    plane = fit_support_plane(vpts, params)
+    n, d = plane[:3], plane[3]
+    h = vpts @ n + d
+    height = np.full(len(flat), np.nan)
+    height[vidx] = h
+
+    inl = np.abs(h) < params.plane_distance
+    u, v = _plane_basis(n)
+    uv = np.stack([vpts @ u, vpts @ v], axis=1)
+    hull = convex_hull_2d(uv[inl][:: max(1, int(inl.sum()) // 20000)])
+    band = (h > params.min_height) & (h < params.max_height)
+    cand = np.zeros(len(vpts), dtype=bool)
+    cand[band] = inside_convex(hull, uv[band], params.hull_margin)
+    cidx = vidx[cand]  # flat indices of candidate points
+
+    if cloud.organized and params.pixel_radius > 0:
+        labels = _components_organized(cloud, cidx, params)
+    else:
+        labels = _components_dbscan(flat[cidx], params)
+
+    segments: list[Segment] = []
+    if len(cidx):
+        uniq, inv, counts = np.unique(labels, return_inverse=True, return_counts=True)
+        keep = np.flatnonzero(counts >= params.min_points)
+        groups = [cidx[inv == k] for k in keep]
+        if cloud.organized:
+            w = cloud.shape[1]
+            groups.sort(key=lambda g: (float(np.mean(g % w)), int(g[0])))
+        else:
+            groups.sort(key=lambda g: (float(flat[g, 0].mean()), int(g[0])))
+        for i, g in enumerate(groups):
+            mask = None
+            if cloud.organized:
+                mask = np.zeros(len(flat), dtype=bool)
+                mask[g] = True
+                mask = mask.reshape(cloud.shape)
+            segments.append(Segment(id=f"s{i}", indices=np.sort(g), mask=mask))
+    return Segmentation(plane=plane, segments=segments, n_inliers=int(inl.sum()),
+                        n_candidates=int(len(cidx)), params=params, height=height)
+
+
+def _components_organized(cloud: Cloud, cidx: np.ndarray, params: SegmentParams) -> np.ndarray:
+    hgt, wid = cloud.shape
+    flat = cloud.flat_points()
+    slot = np.full(hgt * wid, -1, dtype=np.int64)
+    slot[cidx] = np.arange(len(cidx))
+    rows, cols = cidx // wid, cidx % wid
+    ea, eb = [], []
+    r2 = params.cluster_distance ** 2
+    for dy, dx in _half_disk(params.pixel_radius):
+        r, c = rows + dy, cols + dx
+        ok = (r < hgt) & (c >= 0) & (c < wid)
+        src = np.flatnonzero(ok)
+        dst = slot[r[ok] * wid + c[ok]]
+        has = dst >= 0
+        src, dst = src[has], dst[has]
+        diff = flat[cidx[src]] - flat[cidx[dst]]
+        near = np.einsum("ij,ij->i", diff, diff) < r2
+        ea.append(src[near])
+        eb.append(dst[near])
+    if not ea:
+        return np.arange(len(cidx))
+    return connected_components(len(cidx), np.concatenate(ea), np.concatenate(eb))
+
+
+def _components_dbscan(pts: np.ndarray, params: SegmentParams) -> np.ndarray:
+    import open3d as o3d
+
+    if len(pts) == 0:
+        return np.zeros(0, dtype=np.int64)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(pts, np.float64)))
+    return np.asarray(pcd.cluster_dbscan(eps=params.cluster_distance, min_points=1,
+                                         print_progress=False), dtype=np.int64)

@@ -1,0 +1,324 @@
+"""Weighted CNF and the MC-SAT sampler with a SampleSAT kernel, in numpy.
+
+MC-SAT (Poon & Domingos, "Sound and efficient inference with probabilistic and deterministic
+dependencies", AAAI 2006) samples the possible worlds ``x`` of a weighted CNF,
+
+    P(x) ∝ [x satisfies every hard clause] · exp( Σ_{soft j} w_j [x satisfies clause j] ),
+
+as a slice sampler: from the current state, every soft clause that the state satisfies joins
+the constraint set ``M`` with probability ``1 - exp(-w_j)``; the next state is drawn
+(near-)uniformly from the states that satisfy ``M`` and the hard clauses. The near-uniform
+draw is SampleSAT (Wei, Erenrich & Selman, "Towards efficient sampling: exploiting random walk
+strategies", AAAI 2004): WalkSAT moves mixed with fixed-temperature simulated-annealing moves
+on the number of unsatisfied clauses.
+
+How this SampleSAT runs (the choices matter for uniformity):
+
+- it starts from the current MC-SAT state, which satisfies ``M`` and the hard clauses by
+  construction, and makes at least ``steps`` moves; it then stops at the first state that
+  satisfies every active clause (a failure after ``max_flips`` moves keeps the old state and is
+  counted in the diagnostics);
+- each move is, with probability ``p_sa`` (or always when nothing is unsatisfied), an
+  annealing move: a uniformly chosen variable is flipped with probability
+  ``min(1, exp(-Δ/T))``, ``Δ`` the change in unsatisfied active clauses. At a satisfying
+  state this is a random walk on the satisfying set (uniform is its stationary law there), with
+  rare excursions (``exp(-1/T)``) that let the walk cross between regions;
+- otherwise a WalkSAT move: a uniformly chosen unsatisfied clause, in which a variable whose
+  flip breaks nothing is flipped if there is one; else with probability ``noise`` a random
+  variable of the clause, else the one that breaks fewest satisfied clauses.
+
+Stopping at the *first* solution after a random start is what makes a weak MC-SAT give
+``P(a) ≈ 0.62`` instead of ``2/3`` for the hard clause ``a ∨ b`` (a random start at
+``¬a ¬b`` is repaired to ``a ¬b`` or ``¬a b``, never ``a b``); walking on from the current
+state at low temperature removes that bias up to ``O(exp(-1/T))``.
+
+``chains`` independent chains run side by side: every array carries a leading chain axis, so
+one numpy operation moves all chains (this is where the vectorisation pays: a move is a handful
+of gathers over a variable's occurrence list). The effective sample size is estimated per
+variable by batch means over all chains.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["WeightedCNF", "MCSATParams", "SampleSet", "mcsat", "batch_means_ess"]
+
+
+@dataclass(frozen=True)
+class WeightedCNF:
+    """Clauses over variables ``1..num_vars`` (DIMACS-style signed literals) with weights.
+
+    ``weights[j] = inf`` marks a hard clause; a soft clause needs ``0 < weight < inf``. Build one
+    with :meth:`build`, which drops tautologies, merges repeated literals, turns a negative-weight
+    unit clause ``(l, -w)`` into ``(¬l, w)`` and rejects an empty hard clause.
+    """
+
+    num_vars: int
+    clauses: tuple[tuple[int, ...], ...]
+    weights: np.ndarray
+
+    @staticmethod
+    def build(num_vars: int, hard: Sequence[Sequence[int]] = (),
+              soft: Sequence[tuple[Sequence[int], float]] = ()) -> "WeightedCNF":
+        out: list[tuple[int, ...]] = []
+        wts: list[float] = []
+        for clause, w in [(c, math.inf) for c in hard] + [(c, float(w)) for c, w in soft]:
+            lits = tuple(sorted(set(int(l) for l in clause), key=lambda l: (abs(l), l)))
+            for l in lits:
+                if l == 0 or abs(l) > num_vars:
+                    raise ValueError(f"literal {l} is outside variables 1..{num_vars}")
+            if any(-l in lits for l in lits):
+                continue  # tautology: always satisfied, a constant factor
+            if math.isnan(w):
+                raise ValueError(f"clause {lits} has a NaN weight")
+            if w < 0:
+                if len(lits) != 1:
+                    raise ValueError(f"negative weight {w} on a non-unit clause {lits}")
+                lits, w = (-lits[0],), -w
+            if w == 0:
+                continue  # exp(0 * [sat]) = 1: no factor
+            if not lits:
+                if math.isinf(w):
+                    raise ValueError("an empty hard clause: the CNF is unsatisfiable")
+                continue  # an empty soft clause is never satisfied: a constant factor
+            out.append(lits)
+            wts.append(w)
+        return WeightedCNF(num_vars, tuple(out), np.asarray(wts, dtype=np.float64))
+
+    @property
+    def hard(self) -> np.ndarray:
+        return np.isinf(self.weights)
+
+    def log_weight(self, states: np.ndarray) -> np.ndarray:
+        """``log`` of the unnormalised weight of each state (S, num_vars) bool; ``-inf`` if a
+        hard clause is violated. Exponential-free: used by exact enumeration and by tests."""
+        states = np.asarray(states, dtype=bool)
+        total = np.zeros(states.shape[0])
+        for clause, w in zip(self.clauses, self.weights):
+            idx = np.abs(np.asarray(clause)) - 1
+            sat = (states[:, idx] == (np.asarray(clause) > 0)).any(axis=1)
+            total = np.where(sat, total + (0.0 if math.isinf(w) else w),
+                             -math.inf if math.isinf(w) else total)
+        return total
+
+
+@dataclass(frozen=True)
+class MCSATParams:
+    """Sampler settings. ``num_samples`` is the total over all chains (rounded up per chain)."""
+
+    num_samples: int = 1000
+    burn_in: int = 100
+    chains: int = 16
+    steps: int = 10            # minimum SampleSAT moves per MC-SAT step
+    max_flips: int = 2000      # SampleSAT gives up after this many moves (keeps the old state)
+    p_sa: float = 0.5          # probability of an annealing move (else WalkSAT)
+    temperature: float = 0.3   # annealing temperature on the count of unsatisfied clauses
+    noise: float = 0.5         # WalkSAT random-walk probability
+    init_flips: int = 100_000  # budget of the first SampleSAT on the hard clauses alone
+
+    def __post_init__(self):
+        for name in ("num_samples", "chains", "max_flips", "init_flips"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"MCSATParams.{name} must be >= 1, got {getattr(self, name)}")
+        if self.burn_in < 0 or self.steps < 0:
+            raise ValueError("MCSATParams.burn_in and steps must be >= 0")
+        for name in ("p_sa", "noise"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"MCSATParams.{name} must be in [0, 1]")
+        if not self.temperature > 0:
+            raise ValueError("MCSATParams.temperature must be > 0")
+
+
+@dataclass
+class SampleSet:
+    """Samples (chains, per_chain, num_vars) bool of a weighted CNF, and diagnostics."""
+
+    samples: np.ndarray
+    diagnostics: dict = field(default_factory=dict)
+
+    @property
+    def flat(self) -> np.ndarray:
+        return self.samples.reshape(-1, self.samples.shape[-1])
+
+    def marginals(self) -> np.ndarray:
+        return self.flat.mean(axis=0)
+
+
+def batch_means_ess(samples: np.ndarray) -> np.ndarray:
+    """Effective sample size per variable by batch means (Flegal & Jones 2010).
+
+    ``samples`` (chains, n, V). Each chain is cut into ``floor(sqrt(n))`` batches; with ``L``
+    the batch length, ``ESS = n_total · var(x) / (L · var(batch means))``, capped at
+    ``n_total``. Between-chain disagreement shows up as spread of the batch means, so an
+    unmixed set of chains gets a small ESS. Constant variables get ``nan``.
+    """
+    x = np.asarray(samples, dtype=np.float64)
+    c, n, v = x.shape
+    nb = max(int(math.isqrt(n)), 1)
+    length = n // nb
+    if length < 1 or c * nb < 2:
+        return np.full(v, np.nan)
+    bm = x[:, : nb * length].reshape(c, nb, length, v).mean(axis=2).reshape(c * nb, v)
+    var_x = x.reshape(c * n, v).var(axis=0, ddof=1)
+    var_bm = bm.var(axis=0, ddof=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ess = np.where(var_bm > 0, c * n * var_x / (length * var_bm), float(c * n))
+    ess = np.minimum(ess, c * n)
+    return np.where(var_x > 0, ess, np.nan)
+
+
+class _Kernel:
+    """Compiled clause arrays and the vectorised SampleSAT moves over ``chains`` states."""
+
+    def __init__(self, cnf: WeightedCNF, chains: int, rng: np.random.Generator):
+        v, m = cnf.num_vars, len(cnf.clauses)
+        self.V, self.M, self.C, self.rng = v, m, chains, rng
+        lmax = max((len(c) for c in cnf.clauses), default=1)
+        # Padding points at a dummy variable V (always False) and a dummy clause M (inactive).
+        self.lit_var = np.full((m + 1, lmax), v, dtype=np.int64)
+        self.lit_pos = np.zeros((m + 1, lmax), dtype=bool)
+        self.length = np.zeros(m + 1, dtype=np.int64)
+        occ: list[list[tuple[int, bool]]] = [[] for _ in range(v + 1)]
+        for j, clause in enumerate(cnf.clauses):
+            self.length[j] = len(clause)
+            for k, lit in enumerate(clause):
+                self.lit_var[j, k] = abs(lit) - 1
+                self.lit_pos[j, k] = lit > 0
+                occ[abs(lit) - 1].append((j, lit > 0))
+        omax = max((len(o) for o in occ), default=1) or 1
+        self.occ_clause = np.full((v + 1, omax), m, dtype=np.int64)
+        self.occ_pos = np.zeros((v + 1, omax), dtype=bool)
+        for i, o in enumerate(occ):
+            if o:
+                self.occ_clause[i, : len(o)] = [j for j, _ in o]
+                self.occ_pos[i, : len(o)] = [p for _, p in o]
+        self.hard = np.append(cnf.hard, False)
+        self.soft_p = np.append(np.where(cnf.hard, 0.0, -np.expm1(-np.where(cnf.hard, 0.0, cnf.weights))), 0.0)
+        self.rows = np.arange(chains)
+
+    def counts(self, x: np.ndarray) -> np.ndarray:
+        """True-literal count per clause (C, M+1) of states x (C, V+1)."""
+        lt = x[:, self.lit_var] == self.lit_pos
+        lt &= np.arange(self.lit_var.shape[1]) < self.length[:, None]
+        return lt.sum(axis=2).astype(np.int64)
+
+    def _break_make(self, x, tc, active, cand):
+        """Break and make counts (C, J) of flipping the variables cand (C, J)."""
+        oc = self.occ_clause[cand]
+        lit_true = x[self.rows[:, None], cand][:, :, None] == self.occ_pos[cand]
+        act = active[self.rows[:, None, None], oc]
+        t = tc[self.rows[:, None, None], oc]
+        brk = (act & lit_true & (t == 1)).sum(axis=2)
+        mk = (act & (t == 0)).sum(axis=2)
+        return brk, mk
+
+    def flip(self, x, tc, var, mask):
+        """Flip x[c, var[c]] for chains where mask, updating true-literal counts."""
+        r = self.rows
+        new = ~x[r, var]
+        x[r, var] = np.where(mask, new, x[r, var])
+        oc = self.occ_clause[var]
+        delta = np.where(new[:, None] == self.occ_pos[var], 1, -1) * mask[:, None]
+        tc[r[:, None], oc] += delta
+
+    def samplesat(self, x, tc, active, steps, max_flips, p):
+        """Move every chain to a state satisfying ``active`` (C, M+1); returns failures (C,)."""
+        rng, C = self.rng, self.C
+        x0, tc0 = x.copy(), tc.copy()
+        done = np.zeros(C, dtype=bool)
+        for t in range(max_flips):
+            unsat = active & (tc == 0)
+            n_unsat = unsat.sum(axis=1)
+            if t >= steps:
+                done |= n_unsat == 0
+                if done.all():
+                    break
+            live = ~done
+            u = rng.random((C, 4))
+            do_sa = (u[:, 0] < p.p_sa) | (n_unsat == 0)
+            # annealing move on a uniformly chosen variable
+            sa_var = np.minimum((u[:, 1] * self.V).astype(np.int64), self.V - 1)
+            brk, mk = self._break_make(x, tc, active, sa_var[:, None])
+            d = (brk - mk)[:, 0]
+            sa_ok = (d <= 0) | (u[:, 2] < np.exp(-np.maximum(d, 0) / p.temperature))
+            var = sa_var
+            ok = sa_ok
+            ws = ~do_sa & live
+            if ws.any():
+                # WalkSAT move in a uniformly chosen unsatisfied clause
+                r = np.minimum((u[:, 3] * n_unsat).astype(np.int64), np.maximum(n_unsat - 1, 0))
+                clause = np.argmax(np.cumsum(unsat, axis=1) > r[:, None], axis=1)
+                cand = self.lit_var[clause]
+                cb, _ = self._break_make(x, tc, active, cand)
+                valid = cand < self.V
+                score = np.where(valid, cb + rng.random(cand.shape) * 0.5, np.inf)
+                greedy = cand[self.rows, np.argmin(score, axis=1)]
+                pick = np.minimum((rng.random(C) * self.length[clause]).astype(np.int64),
+                                  self.length[clause] - 1)
+                randv = cand[self.rows, pick]
+                free = (np.where(valid, cb, 1) == 0).any(axis=1)
+                noisy = (rng.random(C) < p.noise) & ~free
+                wvar = np.where(noisy, randv, greedy)
+                var = np.where(ws, wvar, var)
+                ok = np.where(ws, True, ok)
+            self.flip(x, tc, var, ok & live)
+        else:
+            unsat = active & (tc == 0)
+            done |= ~unsat.any(axis=1)
+        failed = ~done
+        if failed.any():
+            x[failed] = x0[failed]
+            tc[failed] = tc0[failed]
+        return failed
+
+
+def mcsat(cnf: WeightedCNF, params: MCSATParams = MCSATParams(),
+          rng: np.random.Generator | int | None = 0) -> SampleSet:
+    """Sample ``cnf`` by MC-SAT (see the module docstring): ``params.chains`` chains, each
+    with ``burn_in`` discarded steps then ``ceil(num_samples / chains)`` kept states.
+
+    Raises ``ValueError`` when SampleSAT finds no state satisfying the hard clauses within
+    ``params.init_flips`` moves (they are probably unsatisfiable).
+    """
+    rng = np.random.default_rng(rng)
+    t0 = time.perf_counter()
+    C = params.chains
+    per_chain = -(-params.num_samples // C)
+    k = _Kernel(cnf, C, rng)
+    if cnf.num_vars == 0:
+        return SampleSet(np.zeros((C, per_chain, 0), dtype=bool),
+                         {"chains": C, "burn_in": params.burn_in, "samples": C * per_chain,
+                          "samplesat_failures": 0, "wall_time_s": 0.0})
+    x = np.zeros((C, cnf.num_vars + 1), dtype=bool)
+    x[:, : cnf.num_vars] = rng.random((C, cnf.num_vars)) < 0.5
+    tc = k.counts(x)
+    failed = k.samplesat(x, tc, k.hard[None, :].repeat(C, 0), 0, params.init_flips, params)
+    if failed.any():
+        raise ValueError(f"SampleSAT found no state satisfying the {int(cnf.hard.sum())} hard "
+                         f"clauses in {params.init_flips} moves: are they unsatisfiable?")
+    out = np.zeros((C, per_chain, cnf.num_vars), dtype=bool)
+    failures = 0
+    m_size = 0.0
+    total = params.burn_in + per_chain
+    for it in range(total):
+        sat = tc > 0
+        active = k.hard | (sat & (rng.random(tc.shape) < k.soft_p))
+        m_size += active[:, :-1].sum() - C * k.hard.sum()
+        failures += int(k.samplesat(x, tc, active, params.steps, params.max_flips, params).sum())
+        if it >= params.burn_in:
+            out[:, it - params.burn_in] = x[:, : cnf.num_vars]
+    wall = time.perf_counter() - t0
+    return SampleSet(out, {
+        "chains": C, "burn_in": params.burn_in, "samples": C * per_chain,
+        "samplesat_steps": params.steps, "p_sa": params.p_sa,
+        "temperature": params.temperature, "noise": params.noise,
+        "samplesat_failures": failures, "samplesat_calls": C * total,
+        "mean_soft_in_M": m_size / (C * total), "wall_time_s": wall,
+        "time_per_sample_s": wall / (C * per_chain),
+    })

@@ -1,0 +1,128 @@
+"""The execution model ``z(w)`` of the paper (section 3): the objects a logical form selects.
+
+An atom's truth in a possible world ``w`` is read from ``truth``:
+
+- attribute atom ``color(x, red)`` (one entity argument and one constant of a non-entity type):
+  ``truth[("red", o)]``, i.e. ``w[o, red]``: the predicate names the channel and the constant
+  names the classifier;
+- one-place predicate ``red(x)``: ``truth[("red", o)]``;
+- relation ``left(x, y)`` (entity arguments only): ``truth[("left", o1, o2)]``.
+
+``exists`` ranges over the scene's objects. Entity arguments are variables bound to objects
+or constants of type ``e`` naming an object id.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+from gal_ppl.logic.expr import And, App, Const, Exists, Expr, Lam, Not, Or, Var
+from gal_ppl.logic.reduce import beta_normal
+from gal_ppl.logic.types import E, LogicError
+
+
+def atom_key(a: App) -> tuple[str, tuple[Expr, ...]]:
+    """``(name, entity_args)``: the truth-table name of an atom and its entity arguments.
+
+    ``color(x, red)`` -> ``("red", (x,))``; ``red(x)`` -> ``("red", (x,))``;
+    ``left(x, y)`` -> ``("left", (x, y))``. LogicError for anything else.
+    """
+    if not isinstance(a.fn, Const):
+        raise LogicError(f"cannot evaluate an application of {a.fn} (not a predicate constant)")
+    ents = tuple(x for x in a.args if x.type == E)
+    others = tuple(x for x in a.args if x.type != E)
+    if not others:
+        return a.fn.name, ents
+    if len(others) == 1 and isinstance(others[0], Const) and ents:
+        return others[0].name, ents
+    raise LogicError(f"atom {a} is neither an attribute atom, a predicate nor a relation")
+
+
+def is_attribute_atom(a: Expr) -> bool:
+    """True for atoms that read one classifier of one object: ``color(x,red)`` or ``red(x)``."""
+    if not isinstance(a, App) or not isinstance(a.fn, Const):
+        return False
+    try:
+        _, ents = atom_key(a)
+    except LogicError:
+        return False
+    return len(ents) == 1
+
+
+def classifiers_of(z: Expr) -> frozenset[str]:
+    """Classifier names a logical form uses: the constants of its attribute atoms.
+
+    ``classifiers_of(parse_lf("λx.color(x,red) ∧ shape(x,cube)")) == {"red", "cube"}``.
+    Relations (``left(x, y)``) are not classifiers and are not included.
+    """
+    z = beta_normal(z)
+    return frozenset(atom_key(n)[0] for n in z.walk() if is_attribute_atom(n))
+
+
+def relations_of(z: Expr) -> frozenset[tuple[str, int]]:
+    """``(name, arity)`` of the atoms over two or more entities (relations)."""
+    z = beta_normal(z)
+    out = set()
+    for n in z.walk():
+        if isinstance(n, App) and isinstance(n.fn, Const) and not is_attribute_atom(n):
+            name, ents = atom_key(n)
+            if len(ents) >= 2:
+                out.add((name, len(ents)))
+    return frozenset(out)
+
+
+def evaluate(z: Expr, objects: Sequence[str], truth: Mapping[tuple, bool]) -> frozenset[str]:
+    """``z(w)``: the objects ``o`` for which ``z(o)`` is true, with ``w`` given by ``truth``.
+
+    ``z`` must denote a set of entities (type ``<e,t>``, e.g. ``λx.φ(x)``). LogicError if it does
+    not, or if ``truth`` lacks a value the evaluation needs.
+    """
+    z = beta_normal(z)
+    if not isinstance(z, Lam) or z.var.vtype != E:
+        raise LogicError(f"z(w) needs a logical form of type <e,t> (λx.φ), got {z} of type {z.type}")
+    objects = list(objects)
+    return frozenset(o for o in objects if _holds(z.body, {z.var: o}, objects, truth))
+
+
+def holds(phi: Expr, env: Mapping[Var, str], objects: Sequence[str], truth: Mapping[tuple, bool]) -> bool:
+    """Truth of a formula (type ``t``) with its free entity variables bound by ``env``."""
+    return _holds(beta_normal(phi), dict(env), list(objects), truth)
+
+
+def _entity(x: Expr, env: dict) -> str:
+    if isinstance(x, Var):
+        if x not in env:
+            raise LogicError(f"free variable {x.name} has no value")
+        return env[x]
+    if isinstance(x, Const):
+        return x.name
+    raise LogicError(f"cannot evaluate entity term {x}")
+
+
+def _holds(phi: Expr, env: dict, objects: list, truth: Mapping) -> bool:
+    if isinstance(phi, And):
+        return all(_holds(a, env, objects, truth) for a in phi.args)
+    if isinstance(phi, Or):
+        return any(_holds(a, env, objects, truth) for a in phi.args)
+    if isinstance(phi, Not):
+        return not _holds(phi.arg, env, objects, truth)
+    if isinstance(phi, Exists):
+        if phi.var.vtype != E:
+            raise LogicError(f"∃ over type {phi.var.vtype} is not supported (only entities)")
+        for o in objects:
+            inner = dict(env)
+            inner[phi.var] = o
+            if _holds(phi.body, inner, objects, truth):
+                return True
+        return False
+    if isinstance(phi, App):
+        name, ents = atom_key(phi)
+        key = (name,) + tuple(_entity(x, env) for x in ents)
+    elif isinstance(phi, Const):
+        key = (phi.name,)
+    else:
+        raise LogicError(f"cannot evaluate {phi} as a formula")
+    try:
+        return bool(truth[key])
+    except KeyError:
+        raise LogicError(f"the world gives no truth value for {key}") from None

@@ -1,0 +1,446 @@
+"""Reading and writing logical forms in two notations.
+
+Paper notation (Matuszek et al. 2012, Figure 2)::
+
+    λx.color(x,red) ∧ shape(x,cube)        also: lambda x. color(x,red) & shape(x,cube)
+    λf.λx.f(x) ∧ color(x,#0)               ∃y.left(x,y)   ¬color(x,red) ∨ shape(x,arch)
+
+ASCII (Cornell SPF style)::
+
+    (lambda $x (and (color $x red) (shape $x cube)))
+
+Operators: ``λ``/``lambda``/``\\``; ``∧``/``&``/``and``; ``∨``/``|``/``or``; ``¬``/``!``/``~``/
+``not``; ``∃``/``exists``; ``true``, ``false``. Binders extend as far right as possible, ``¬``
+binds tightest, then ``∧``, then ``∨``. In paper notation a name bound by an enclosing binder
+is a variable and any other name a constant; ``$x`` marks a (possibly free) variable in both.
+
+Types are inferred: a variable applied to n arguments is ``<e,..,<e,t>>``, other variables
+``e``; a constant applied to arguments is a predicate from their types to ``t``, a constant in
+an operand of and/or/not is ``t``, any other constant ``c``. Write ``name:type`` (e.g.
+``λf:<e,t>.``, ``o1:e``) to override; printing writes the annotation only where it differs from
+the inferred type, so print-then-parse is the identity (for expressions without one-operand
+and/or, which the parser never builds).
+"""
+
+from __future__ import annotations
+
+from gal_ppl.logic.expr import And, App, Const, Exists, Expr, Lam, Not, Or, Var, type_of
+from gal_ppl.logic.types import C, E, T, LogicError, Type, parse_type, predicate_type
+
+KEYWORDS = {"lambda": "lam", "exists": "exists", "and": "and", "or": "or", "not": "not",
+            "true": "true", "false": "false"}
+SYMBOLS = {"λ": "lam", "\\": "lam", "∃": "exists", "∧": "and", "&": "and", "∨": "or", "|": "or",
+           "¬": "not", "!": "not", "~": "not", "(": "(", ")": ")", ".": ".", ",": ","}
+_NAME_EXTRA = set("_#-'")
+
+
+def _is_name_char(ch: str, first: bool) -> bool:
+    if ch in SYMBOLS or ch in "$:" or ch.isspace():
+        return False
+    return ch.isalnum() or ch in ("_#" if first else _NAME_EXTRA)
+
+
+def tokenize(text: str) -> list[tuple[str, str, int]]:
+    """Tokens ``(kind, value, column)``; the last is ``("end", "", len(text))``."""
+    out, i, n = [], 0, len(text)
+    while i < n:
+        ch = text[i]
+        if ch.isspace():
+            i += 1
+            continue
+        if ch == "&" and text.startswith("&&", i) or ch == "|" and text.startswith("||", i):
+            out.append((SYMBOLS[ch], ch * 2, i))
+            i += 2
+            continue
+        if ch in SYMBOLS:
+            out.append((SYMBOLS[ch], ch, i))
+            i += 1
+            continue
+        if ch == ":":
+            j = i + 1
+            while j < n and text[j].isspace():
+                j += 1
+            start, depth = j, 0
+            if j < n and text[j] == "<":
+                while j < n:
+                    depth += text[j] == "<"
+                    depth -= text[j] == ">"
+                    j += 1
+                    if depth == 0:
+                        break
+            else:
+                while j < n and (text[j].isalnum() or text[j] == "_"):
+                    j += 1
+            if start == j:
+                raise LogicError("expected a type after ':'", text, start)
+            try:
+                t = parse_type(text[start:j])
+            except LogicError as e:
+                raise LogicError(e.reason, text, start + (e.position or 0)) from None
+            out.append(("type", t, i))
+            i = j
+            continue
+        sigil = ch == "$"
+        j = i + 1 if sigil else i
+        if j >= n or not _is_name_char(text[j], True):
+            raise LogicError(f"unexpected character {text[j] if j < n else 'end'!r}", text, j)
+        k = j + 1
+        while k < n and _is_name_char(text[k], False):
+            k += 1
+        word = text[j:k]
+        if sigil:
+            out.append(("var", word, i))
+        elif word in KEYWORDS:
+            out.append((KEYWORDS[word], word, i))
+        else:
+            out.append(("name", word, i))
+        i = k
+    out.append(("end", "", n))
+    return out
+
+
+# --------------------------------------------------------------------------- raw trees
+# ("bind", kind, name, type|None, body, pos) ("op", kind, [args], pos) ("not", arg, pos)
+# ("ref", name, type|None, explicit_var, pos) ("app", fn, [args], pos) ("lit", bool, pos)
+
+class _Reader:
+    def __init__(self, text: str):
+        self.text = text
+        self.toks = tokenize(text)
+        self.i = 0
+
+    def peek(self, k: int = 0):
+        return self.toks[min(self.i + k, len(self.toks) - 1)]
+
+    def take(self, kind: str | None = None, what: str | None = None):
+        tok = self.peek()
+        if kind is not None and tok[0] != kind:
+            shown = "end of input" if tok[0] == "end" else repr(tok[1])
+            raise LogicError(f"expected {what or kind!r}, found {shown}", self.text, tok[2])
+        self.i += 1
+        return tok
+
+    def opt_type(self):
+        return self.take()[1] if self.peek()[0] == "type" else None
+
+    def fail_here(self, what: str):
+        tok = self.peek()
+        shown = "end of input" if tok[0] == "end" else repr(tok[1])
+        raise LogicError(f"expected {what}, found {shown}", self.text, tok[2])
+
+    # paper notation --------------------------------------------------------------
+    def p_expr(self):
+        if self.peek()[0] in ("lam", "exists"):
+            return self.p_binder()
+        return self.p_disj()
+
+    def p_binder(self):
+        kind, _, pos = self.take()
+        tok = self.peek()
+        if tok[0] not in ("name", "var"):
+            self.fail_here("a variable name")
+        self.i += 1
+        vtype = self.opt_type()
+        self.take(".", "'.'")
+        return ("bind", kind, tok[1], vtype, self.p_expr(), pos)
+
+    def p_disj(self):
+        pos = self.peek()[2]
+        args = [self.p_conj()]
+        while self.peek()[0] == "or":
+            self.i += 1
+            args.append(self.p_conj())
+        return args[0] if len(args) == 1 else ("op", "or", args, pos)
+
+    def p_conj(self):
+        pos = self.peek()[2]
+        args = [self.p_unary()]
+        while self.peek()[0] == "and":
+            self.i += 1
+            args.append(self.p_unary())
+        return args[0] if len(args) == 1 else ("op", "and", args, pos)
+
+    def p_unary(self):
+        kind, _, pos = self.peek()
+        if kind == "not":
+            self.i += 1
+            return ("not", self.p_unary(), pos)
+        if kind in ("lam", "exists"):
+            return self.p_binder()
+        return self.p_postfix()
+
+    def p_postfix(self):
+        node = self.p_primary()
+        while self.peek()[0] == "(":
+            pos = self.take()[2]
+            args = [self.p_expr()]
+            while self.peek()[0] == ",":
+                self.i += 1
+                args.append(self.p_expr())
+            self.take(")", "')' or ','")
+            node = ("app", node, args, pos)
+        return node
+
+    def p_primary(self):
+        kind, value, pos = self.peek()
+        if kind == "(":
+            self.i += 1
+            node = self.p_expr()
+            self.take(")", "')'")
+            return node
+        if kind in ("name", "var"):
+            self.i += 1
+            return ("ref", value, self.opt_type(), kind == "var", pos)
+        if kind in ("true", "false"):
+            self.i += 1
+            return ("lit", kind == "true", pos)
+        self.fail_here("a logical form")
+
+    # ASCII s-expressions -----------------------------------------------------------
+    def a_expr(self):
+        kind, value, pos = self.peek()
+        if kind in ("name", "var"):
+            self.i += 1
+            return ("ref", value, self.opt_type(), kind == "var", pos)
+        if kind in ("true", "false"):
+            self.i += 1
+            return ("lit", kind == "true", pos)
+        if kind != "(":
+            self.fail_here("'(' or a name")
+        self.i += 1
+        head, hv, hpos = self.peek()
+        if head in ("lam", "exists"):
+            self.i += 1
+            tok = self.take("var", "a $variable")
+            vtype = self.opt_type()
+            body = self.a_expr()
+            self.take(")", "')'")
+            return ("bind", head, tok[1], vtype, body, pos)
+        if head in ("and", "or", "not"):
+            self.i += 1
+            args = []
+            while self.peek()[0] not in (")", "end"):
+                args.append(self.a_expr())
+            self.take(")", "')'")
+            if head == "not":
+                if len(args) != 1:
+                    raise LogicError("not takes exactly one operand", self.text, hpos)
+                return ("not", args[0], pos)
+            if len(args) == 1:
+                return args[0]
+            return ("op", head, args, pos)
+        fn = self.a_expr()
+        args = []
+        while self.peek()[0] not in (")", "end"):
+            args.append(self.a_expr())
+        self.take(")", "')'")
+        if not args:
+            raise LogicError("application without arguments", self.text, pos)
+        return ("app", fn, args, pos)
+
+
+def _usage_type(name: str, raw, explicit_only: bool) -> Type:
+    """Type of variable ``name`` from how the raw tree applies it (free occurrences)."""
+    def find(node):
+        tag = node[0]
+        if tag == "bind":
+            return None if node[2] == name else find(node[4])
+        if tag == "op":
+            for a in node[2]:
+                r = find(a)
+                if r is not None:
+                    return r
+            return None
+        if tag == "not":
+            return find(node[1])
+        if tag == "app":
+            f = node[1]
+            if f[0] == "ref" and f[1] == name and (f[3] or not explicit_only) and f[2] is None:
+                return predicate_type((E,) * len(node[2]))
+            for a in [f] + list(node[2]):
+                r = find(a)
+                if r is not None:
+                    return r
+        return None
+
+    return find(raw) or E
+
+
+def default_const_type(context: str, arg_types: tuple[Type, ...] = ()) -> Type:
+    """Inferred type of a constant: in function position ('fn'), boolean operand ('bool'), else c."""
+    if context == "fn":
+        return predicate_type(arg_types)
+    return T if context == "bool" else C
+
+
+def _build(raw, scope: dict[str, Var], text: str, paper: bool, free: dict[str, Var],
+           context: str = "other", arg_types: tuple[Type, ...] = ()) -> Expr:
+    tag = raw[0]
+    if tag == "bind":
+        _, kind, name, vtype, body, pos = raw
+        var = Var(name, vtype or _usage_type(name, body, explicit_only=not paper))
+        inner = dict(scope)
+        inner[name] = var
+        b = _build(body, inner, text, paper, free, "bool" if kind == "exists" else "other")
+        if kind == "exists" and _checked_type(b, text, raw[5]) != T:
+            raise LogicError("the body of ∃ must be a formula (type t)", text, pos)
+        return Lam(var, b) if kind == "lam" else Exists(var, b)
+    if tag == "op":
+        args = tuple(_build(a, scope, text, paper, free, "bool") for a in raw[2])
+        out = And(args) if raw[1] == "and" else Or(args)
+        _checked_type(out, text, raw[3])
+        return out
+    if tag == "not":
+        out = Not(_build(raw[1], scope, text, paper, free, "bool"))
+        _checked_type(out, text, raw[2])
+        return out
+    if tag == "lit":
+        return And(()) if raw[1] else Or(())
+    if tag == "app":
+        args = tuple(_build(a, scope, text, paper, free) for a in raw[2])
+        types = tuple(_checked_type(a, text, raw[3]) for a in args)
+        fn = _build(raw[1], scope, text, paper, free, "fn", types)
+        out = App(fn, args)
+        _checked_type(out, text, raw[3])
+        return out
+    _, name, annot, explicit, pos = raw
+    if explicit or (paper and name in scope):
+        if name in scope and (annot is None or annot == scope[name].vtype):
+            return scope[name]
+        if name in scope:
+            raise LogicError(f"variable {name} annotated {annot} but bound as {scope[name].vtype}",
+                             text, pos)
+        if name not in free:
+            free[name] = Var(name, annot or (predicate_type(arg_types) if context == "fn" else E))
+        return free[name]
+    return Const(name, annot or default_const_type(context, arg_types))
+
+
+def _checked_type(e: Expr, text: str, pos: int) -> Type:
+    try:
+        return type_of(e)
+    except LogicError as err:
+        raise LogicError(f"ill-typed: {err.reason}", text, pos) from None
+
+
+def parse_lf(text: str, notation: str = "auto") -> Expr:
+    """Parse a logical form in paper notation or ASCII (``notation='auto'`` looks at the text).
+
+    Raises :class:`LogicError` naming the column (with a caret) of the first problem.
+    """
+    if not isinstance(text, str):
+        raise LogicError(f"a logical form must be a string, not {type(text).__name__}")
+    if notation == "auto":
+        stripped = text.lstrip()
+        # ASCII never uses the paper's binder dot, commas or operator symbols
+        notation = "ascii" if stripped.startswith("(") and not any(ch in text for ch in _PAPER_ONLY) \
+            else "paper"
+    reader = _Reader(text)
+    if reader.peek()[0] == "end":
+        raise LogicError("empty logical form", text, 0)
+    raw = reader.a_expr() if notation == "ascii" else reader.p_expr()
+    if reader.peek()[0] != "end":
+        tok = reader.peek()
+        raise LogicError(f"unexpected {tok[1]!r} after a complete logical form", text, tok[2])
+    return _build(raw, {}, text, notation != "ascii", {})
+
+
+_PAPER_ONLY = set("λ∃∧∨¬.,&|!~\\")
+
+
+# --------------------------------------------------------------------------- printing
+
+def _annot(t: Type, default: Type) -> str:
+    return "" if t == default else f":{t}"
+
+
+def _var_default(v: Var, body: Expr) -> Type:
+    """The type parsing would infer for binder ``v`` from its uses in ``body``."""
+    for n in body.walk():
+        if isinstance(n, App) and n.fn == v:
+            return predicate_type((E,) * len(n.args))
+    return E
+
+
+def _check_name(name: str):
+    if name in KEYWORDS or not name or not _is_name_char(name[0], True) or \
+            not all(_is_name_char(ch, False) for ch in name[1:]):
+        raise LogicError(f"{name!r} cannot be written as a name")
+
+
+def to_paper(e: Expr) -> str:
+    """The paper's notation, ``λx.color(x,red) ∧ shape(x,cube)``."""
+    return _paper(e, 0, frozenset(), "other", ())
+
+
+def _paper(e: Expr, prec: int, bound: frozenset, context: str, arg_types) -> str:
+    if isinstance(e, Var):
+        _check_name(e.name)
+        return e.name if e.name in bound else "$" + e.name
+    if isinstance(e, Const):
+        _check_name(e.name)
+        if e.name in bound:
+            raise LogicError(f"constant {e.name} is shadowed by a bound variable; use to_ascii() "
+                             "or canonical()")
+        return e.name + _annot(e.ctype, default_const_type(context, arg_types))
+    if isinstance(e, (Lam, Exists)):
+        _check_name(e.var.name)
+        sym = "λ" if isinstance(e, Lam) else "∃"
+        s = f"{sym}{e.var.name}{_annot(e.var.vtype, _var_default(e.var, e.body))}." + \
+            _paper(e.body, 0, bound | {e.var.name}, "bool" if isinstance(e, Exists) else "other", ())
+        return f"({s})" if prec > 0 else s
+    if isinstance(e, (And, Or)):
+        if not e.args:
+            return "true" if isinstance(e, And) else "false"
+        if len(e.args) == 1:
+            raise LogicError("a one-operand and/or has no written form; use canonical()")
+        p = 2 if isinstance(e, Or) else 3
+        sep = " ∨ " if isinstance(e, Or) else " ∧ "
+        s = sep.join(_paper(a, p, bound, "bool", ()) for a in e.args)
+        return f"({s})" if prec >= p else s
+    if isinstance(e, Not):
+        return "¬" + _paper(e.arg, 3, bound, "bool", ())
+    if isinstance(e, App):
+        types = tuple(type_of(a) for a in e.args)
+        f = e.fn
+        if isinstance(f, (Var, Const)):
+            head = _paper(f, 4, bound, "fn", types)
+            if isinstance(f, Var) and f.name in bound and f.vtype != predicate_type((E,) * len(e.args)):
+                pass  # the binder carries the annotation
+        else:
+            head = "(" + _paper(f, 0, bound, "fn", types) + ")"
+        return head + "(" + ",".join(_paper(a, 0, bound, "other", ()) for a in e.args) + ")"
+    raise TypeError(f"not a logical form: {e!r}")
+
+
+def to_ascii(e: Expr) -> str:
+    """The ASCII form, ``(lambda $x (and (color $x red) (shape $x cube)))``."""
+    return _ascii(e, "other", ())
+
+
+def _ascii(e: Expr, context: str, arg_types) -> str:
+    if isinstance(e, Var):
+        _check_name(e.name)
+        return "$" + e.name
+    if isinstance(e, Const):
+        _check_name(e.name)
+        return e.name + _annot(e.ctype, default_const_type(context, arg_types))
+    if isinstance(e, (Lam, Exists)):
+        _check_name(e.var.name)
+        head = "lambda" if isinstance(e, Lam) else "exists"
+        ctx = "bool" if isinstance(e, Exists) else "other"
+        return f"({head} ${e.var.name}{_annot(e.var.vtype, _var_default(e.var, e.body))} " \
+               f"{_ascii(e.body, ctx, ())})"
+    if isinstance(e, (And, Or)):
+        if not e.args:
+            return "true" if isinstance(e, And) else "false"
+        if len(e.args) == 1:
+            raise LogicError("a one-operand and/or has no written form; use canonical()")
+        head = "and" if isinstance(e, And) else "or"
+        return f"({head} " + " ".join(_ascii(a, "bool", ()) for a in e.args) + ")"
+    if isinstance(e, Not):
+        return f"(not {_ascii(e.arg, 'bool', ())})"
+    if isinstance(e, App):
+        types = tuple(type_of(a) for a in e.args)
+        return "(" + _ascii(e.fn, "fn", types) + " " + " ".join(_ascii(a, "other", ()) for a in e.args) + ")"
+    raise TypeError(f"not a logical form: {e!r}")

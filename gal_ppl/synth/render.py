@@ -192,7 +192,9 @@ def render(geom: SceneGeometry, rng: np.random.Generator, sensor: SensorConfig |
     sh_orig = pts[lit] + n[lit] * 1e-3
     sh = _cast(scene, sh_orig, np.broadcast_to(ldir, sh_orig.shape))
     shadowed = np.zeros(len(z), dtype=bool)
-    shadowed[np.flatnonzero(lit)[np.isfinite(sh["t_hit"])]] = True
+    # the lamp hangs about a metre up: only occluders nearer than that cast shadows (the room's
+    # wall must not shade the table as if the light were the sun behind it)
+    shadowed[np.flatnonzero(lit)[sh["t_hit"] < 0.8]] = True
     lam[shadowed] *= 0.08
     shade = light.ambient + (1.0 - light.ambient) * lam
     rgb = albedo * shade[:, None] * light.exposure * light.white_balance

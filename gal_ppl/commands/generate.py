@@ -1,0 +1,48 @@
+"""``gal generate``: render the synthetic ``toys`` benchmark (see :mod:`gal_ppl.synth.benchmark`)."""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "generate the synthetic RGB-D tabletop benchmark 'toys'"
+DESCRIPTION = ("Render toy objects on a table with a virtual Kinect and describe pointed-at sets "
+               "of them. Without --out the default benchmark (142 scenes, seed 0) goes to the user "
+               "data folder ($GAL_DATA_HOME, $XDG_DATA_HOME/gal-ppl or ~/.local/share/gal-ppl) and "
+               "is reused when already complete; other settings go to a folder named after them.")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", metavar="DIR", help="output folder (default: the user data folder)")
+    p.add_argument("--scenes", type=int, default=142, metavar="N", help="number of scenes (default 142)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
+    p.add_argument("--examples-per-scene", type=int, default=7, metavar="N",
+                   help="described target sets per scene (default 7)")
+    p.add_argument("--force", action="store_true", help="replace an existing output folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from gal_ppl.errors import GalError
+    from gal_ppl.synth import benchmark as bm
+
+    if args.scenes < 1 or args.examples_per_scene < 1:
+        raise GalError("--scenes and --examples-per-scene must be at least 1")
+    cfg = bm.generator_config(args.scenes, args.seed, args.examples_per_scene)
+    if args.out is None:
+        default = (args.scenes, args.seed, args.examples_per_scene) == (
+            bm.DEFAULT_SCENES, 0, bm.DEFAULT_EXAMPLES_PER_SCENE)
+        name = "toys" if default else f"toys-n{args.scenes}-seed{args.seed}-e{args.examples_per_scene}"
+        out = bm.data_home() / name
+        if bm.is_complete(out, cfg) and not args.force:
+            print(f"{out} (already complete)")
+            return 0
+        overwrite = True  # an incomplete cache folder is ours to replace
+    else:
+        out = Path(args.out)
+        overwrite = args.force
+    path = bm.generate_benchmark(out, scenes=args.scenes, seed=args.seed, progress=not args.quiet,
+                                 examples_per_scene=args.examples_per_scene, overwrite=overwrite)
+    print(path)
+    return 0

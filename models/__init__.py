@@ -1,1 +1,36 @@
-"""placeholder"""
+"""Generative stories of the joint model as Pyro programs (Matuszek et al. 2012, eq. 1).
+
+- :class:`JointStory`: ``z`` and every classifier output ``w[o, c]`` explicit and
+  enumerated; a chain of auxiliary bits keeps the cost linear in the number of classifiers.
+- :class:`CollapsedStory`: ``w`` summed out analytically, only ``z`` enumerated.
+- :class:`Story`: the base class for writing your own (e.g. noisy pointing, by overriding
+  :meth:`Story.agreement`); :func:`compile_beam` is the per-beam precomputation they share.
+
+Pyro is imported only when a story runs.
+"""
+
+from gal_ppl.errors import GalError
+from gal_ppl.models.base import (CompiledBeam, Story, UnsupportedForm, compile_beam,
+                                 deterministic_agreement)
+from gal_ppl.models.collapsed import CollapsedStory, log_truth, object_log_likelihood
+from gal_ppl.models.joint import JointStory
+
+__all__ = ["Story", "JointStory", "CollapsedStory", "CompiledBeam", "UnsupportedForm",
+           "compile_beam", "deterministic_agreement", "log_truth", "object_log_likelihood",
+           "get_story", "STORIES"]
+
+STORIES = {"joint": JointStory, "collapsed": CollapsedStory}
+
+
+def get_story(story: "str | Story" = "joint") -> Story:
+    """A story by name (``"joint"``, ``"collapsed"``) or the given :class:`Story` object/class."""
+    if isinstance(story, str):
+        try:
+            return STORIES[story]()
+        except KeyError:
+            raise GalError(f"unknown story {story!r}; known: {', '.join(STORIES)}") from None
+    if isinstance(story, type):
+        return story()
+    if not callable(getattr(story, "model", None)):
+        raise GalError(f"{story!r} is not a story: it has no model(problem)")
+    return story

@@ -1,0 +1,95 @@
+"""``enum``: exact inference by Pyro's ``TraceEnum_ELBO`` over a story, the reference.
+
+With every latent of the story enumerated and an empty guide,
+``-TraceEnum_ELBO(max_plate_nesting=1).differentiable_loss(model, guide, problem)`` is
+exactly ``-log P(G | x, O)`` (Obermeyer et al. 2019, tensor variable elimination; DESIGN.md
+§3), differentiable in ``log_prior`` and ``logits``, and ``compute_marginals`` gives the
+exact posterior marginals of every site. This works for any :class:`~gal_ppl.models.Story`,
+which is why it is the reference the faster strategies are checked against.
+
+For a story without ``w`` sites (the collapsed one) the ``w`` marginals come from Fisher's
+identity instead: ``P(w_oc = 1 | x, O, G) = sigmoid(l_oc) + ∂ log P(G|x,O) / ∂ l_oc``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from gal_ppl.grounding import GroundingProblem
+from gal_ppl.inference.base import (InferenceStrategy, Posterior, UnsupportedProblem,
+                                    require_target, zero_posterior)
+from gal_ppl.models import Story, UnsupportedForm, get_story
+
+__all__ = ["EnumStrategy"]
+
+
+class EnumStrategy(InferenceStrategy):
+    """Exact enumeration of ``story`` (``"joint"``, ``"collapsed"`` or a Story object).
+
+    Example::
+
+        strategy = EnumStrategy(story="collapsed")
+        strategy.log_likelihood(problem)     # log P(G | x, O), differentiable
+    """
+
+    name = "enum"
+    exact = True
+
+    def __init__(self, story: str | Story = "joint", validate: bool = False):
+        self.story = story
+        self.validate = validate
+        self._story = get_story(story)
+
+    def supports(self, problem: GroundingProblem) -> bool:
+        return self._story.supports(problem)
+
+    def _elbo(self):
+        from pyro.infer import TraceEnum_ELBO
+
+        return TraceEnum_ELBO(max_plate_nesting=self._story.max_plate_nesting)
+
+    def _run(self, fn, problem: GroundingProblem) -> Any:
+        import pyro
+
+        require_target(problem)
+        try:
+            with pyro.validation_enabled(self.validate):
+                return fn(self._story.model, self._story.guide, problem)
+        except UnsupportedForm as exc:
+            raise UnsupportedProblem(str(exc)) from exc
+
+    def log_likelihood(self, problem: GroundingProblem) -> torch.Tensor:
+        """``log P(G | x, O) = -differentiable_loss`` (``-inf`` when zero)."""
+        elbo = self._elbo()
+        if problem.log_prior.requires_grad or problem.logits.requires_grad:
+            return -self._run(elbo.differentiable_loss, problem)
+        # differentiable_loss refuses a loss without a graph; loss() is the same number
+        return torch.tensor(-self._run(elbo.loss, problem), dtype=problem.log_prior.dtype)
+
+    def posterior(self, problem: GroundingProblem) -> Posterior:
+        """Exact ``P(z | x, O, G)`` and ``P(w | x, O, G)`` marginals (``compute_marginals``)."""
+        logits = problem.logits.detach().clone().requires_grad_(not self._story.has_w_sites)
+        p = GroundingProblem(problem.logical_forms, problem.log_prior.detach(),
+                             problem.classifiers, logits, problem.object_ids, problem.target,
+                             dict(problem.info))
+        with torch.enable_grad():
+            ll = self.log_likelihood(p)
+        if not torch.isfinite(ll).item():
+            return zero_posterior(problem, strategy=self.name)
+        marginals = self._run(self._elbo().compute_marginals, p)
+        z = marginals["z"].probs.detach().reshape(-1)
+        if self._story.has_w_sites:
+            w = torch.stack([marginals[f"w_{c}"].probs.detach().reshape(-1)
+                             for c in problem.classifiers], dim=-1) if problem.classifiers \
+                else torch.zeros(problem.num_objects, 0, dtype=logits.dtype)
+        else:   # Fisher's identity: d log P(G) / d l_oc = E[w_oc | G] - p_oc
+            grad = torch.autograd.grad(ll, logits)[0] if logits.numel() else torch.zeros_like(logits)
+            w = (torch.sigmoid(logits) + grad).detach().clamp(0.0, 1.0)
+        return Posterior(z=z, w=w.reshape(problem.num_objects, len(problem.classifiers)),
+                         log_likelihood=ll.detach(),
+                         diagnostics={"strategy": self.name, "story": self._story.name})
+
+    def __repr__(self) -> str:
+        return f"EnumStrategy(story={self.story!r})"

@@ -42,7 +42,7 @@ class SegmentParams:
     min_height: float = 0.012        # above the plane by more than this ...
     max_height: float = 0.5          # ... and less than this
     hull_margin: float = 0.0         # grow (+) or shrink (-) the plane's extent
-    cluster_distance: float = 0.03   # 3-D link distance (Kinect depth steps are ~1 cm at 1.5 m)
+    cluster_distance: float = 0.025  # 3-D link distance of connected components
     pixel_radius: int = 3            # image-space neighbourhood on organized clouds
     min_points: int = 300            # smallest segment kept
     seed: int = 0
@@ -96,6 +96,25 @@ def _plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     u = np.cross(n, a)
     u /= np.linalg.norm(u)
     return u, np.cross(n, u)
+
+
+def extreme_points_2d(pts: np.ndarray, bins: int = 512) -> np.ndarray:
+    """A small subset of 2-D points whose convex hull is within one bin width of theirs: in each
+    of ``bins`` slabs along x and along y, the points with the smallest and largest other
+    coordinate."""
+    if len(pts) <= 4 * bins:
+        return pts
+    keep = []
+    for ax in (0, 1):
+        lo, hi = pts[:, ax].min(), pts[:, ax].max()
+        slab = np.minimum(((pts[:, ax] - lo) / max(hi - lo, 1e-12) * bins).astype(np.int64), bins - 1)
+        other = pts[:, 1 - ax]
+        order = np.lexsort((other, slab))
+        s = slab[order]
+        first = np.flatnonzero(np.r_[True, s[1:] != s[:-1]])
+        last = np.r_[first[1:] - 1, len(s) - 1]
+        keep += [order[first], order[last]]
+    return pts[np.unique(np.concatenate(keep))]
 
 
 def convex_hull_2d(pts: np.ndarray) -> np.ndarray:
@@ -188,8 +207,9 @@ def fit_support_plane(points: np.ndarray, params: SegmentParams) -> np.ndarray:
     near = points[np.abs(h) < params.plane_distance]
     if len(near) >= 3:
         c = near.mean(axis=0)
-        _, _, vt = np.linalg.svd(near - c, full_matrices=False)
-        n = vt[-1]
+        q = near - c
+        _, vecs = np.linalg.eigh(q.T @ q)
+        n = vecs[:, 0]
         plane = np.array([*n, -n @ c])
     plane /= np.linalg.norm(plane[:3])
     if plane[3] < 0:  # the camera (origin) lies on the positive side: objects have h > 0
@@ -215,7 +235,7 @@ def segment_cloud(cloud: Cloud, params: SegmentParams | None = None) -> Segmenta
     inl = np.abs(h) < params.plane_distance
     u, v = _plane_basis(n)
     uv = np.stack([vpts @ u, vpts @ v], axis=1)
-    hull = convex_hull_2d(uv[inl][:: max(1, int(inl.sum()) // 20000)])
+    hull = convex_hull_2d(extreme_points_2d(uv[inl][:: max(1, int(inl.sum()) // 50000)]))
     band = (h > params.min_height) & (h < params.max_height)
     cand = np.zeros(len(vpts), dtype=bool)
     cand[band] = inside_convex(hull, uv[band], params.hull_margin)

@@ -1,0 +1,280 @@
+"""The classifier bank: one logistic-regression attribute classifier per logical constant.
+
+The paper's perception model (Matuszek et al. 2012, section 4.2): every classifier ``c`` is
+bound to one feature channel (colour or shape) and gives
+``P(w[o, c] = 1 | o) = sigmoid(theta_c . phi_channel(o))``, independently across objects and
+classifiers. :meth:`ClassifierBank.logits` returns ``theta_c . phi(o)`` for all objects and
+the requested classifiers in one batched call (one matrix product per channel), and is
+differentiable with respect to the leaf tensors of :meth:`ClassifierBank.parameters`, which the
+online learner steps along the expected gradient (eq. 9).
+
+Features are standardised per channel, ``(x - mean) / std``, with statistics fitted at
+supervised training (:meth:`fit`) and shared by every classifier of that channel, including
+those added later (``NEW0, NEW1, ...``). Models are saved as JSON plus a tensor file read with
+``torch.load(weights_only=True)``; nothing is ever unpickled.
+
+Example::
+
+    bank = ClassifierBank()
+    bank.add("red", "color"); bank.add("cube", "shape")
+    bank.fit({"red": (X_color, y_red), "cube": (X_shape, y_cube)})
+    bank.logits({"color": Xc, "shape": Xs}, ["red", "cube"])    # (|O|, 2)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import torch
+
+from gal_ppl.errors import DataError, GalError
+
+FORMAT = "gal-ppl-classifier-bank"
+
+
+class ClassifierBank:
+    """K logistic-regression classifiers, each bound to a channel; see the module docstring."""
+
+    def __init__(self, dims: Mapping[str, int] | None = None, dtype: torch.dtype = torch.float64):
+        self.dtype = dtype
+        self.dims: dict[str, int] = dict(dims or {})
+        self.names: list[str] = []
+        self.channel_of: dict[str, str] = {}
+        self.weight: dict[str, torch.Tensor] = {}
+        self.bias: dict[str, torch.Tensor] = {}
+        self.mean: dict[str, torch.Tensor] = {}   # per-channel standardisation
+        self.std: dict[str, torch.Tensor] = {}
+        self._pending: dict[str, tuple[float, torch.Generator | None]] = {}
+
+    # ------------------------------------------------------------------ structure
+    @property
+    def channels(self) -> list[str]:
+        """The channel of each classifier, in ``names`` order."""
+        return [self.channel_of[n] for n in self.names]
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.channel_of
+
+    def add(self, name: str, channel: str, init_scale: float = 0.0,
+            generator: torch.Generator | None = None) -> None:
+        """Add classifier ``name`` on ``channel``, weights zero or ``N(0, init_scale^2)`` noise
+        from ``generator`` (created when the channel's dimension is known)."""
+        if name in self.channel_of:
+            raise GalError(f"classifier {name!r} is already in the bank")
+        self.names.append(name)
+        self.channel_of[name] = channel
+        self._pending[name] = (float(init_scale), generator)
+        if channel in self.dims:
+            self._materialise(name)
+
+    def _materialise(self, name: str) -> None:
+        scale, gen = self._pending.pop(name)
+        d = self.dims[self.channel_of[name]]
+        w = torch.zeros(d, dtype=self.dtype)
+        if scale > 0:
+            w = torch.randn(d, generator=gen, dtype=self.dtype) * scale
+        self.weight[name] = w.requires_grad_(True)
+        self.bias[name] = torch.zeros((), dtype=self.dtype).requires_grad_(True)
+
+    def _set_dim(self, channel: str, d: int) -> None:
+        if channel in self.dims and self.dims[channel] != d:
+            raise GalError(f"channel {channel!r} has {self.dims[channel]}-dimensional features in "
+                           f"this bank, got {d}")
+        self.dims[channel] = d
+        for n in [n for n in self._pending if self.channel_of[n] == channel]:
+            self._materialise(n)
+
+    def parameters(self) -> list[torch.Tensor]:
+        """The leaf tensors (weight, bias of each classifier, in ``names`` order)."""
+        out = []
+        for n in self.names:
+            if n in self.weight:
+                out += [self.weight[n], self.bias[n]]
+        return out
+
+    def named_parameters(self) -> dict[str, torch.Tensor]:
+        """``{"red.weight": ..., "red.bias": ...}``: the same leaves as :meth:`parameters`."""
+        out = {}
+        for n in self.names:
+            if n in self.weight:
+                out[f"{n}.weight"] = self.weight[n]
+                out[f"{n}.bias"] = self.bias[n]
+        return out
+
+    # ------------------------------------------------------------------ prediction
+    def _standardise(self, channel: str, x: Any) -> torch.Tensor:
+        x = torch.as_tensor(np.asarray(x) if not isinstance(x, torch.Tensor) else x).to(self.dtype)
+        if x.ndim != 2:
+            raise GalError(f"{channel!r} features should be (objects, dims), got shape {tuple(x.shape)}")
+        self._set_dim(channel, int(x.shape[1]))
+        if channel in self.mean:
+            x = (x - self.mean[channel]) / self.std[channel]
+        return x
+
+    def logits(self, features: Mapping[str, Any], names: Sequence[str]) -> torch.Tensor:
+        """``(|O|, K)`` logits ``theta_c . phi(o)`` of classifiers ``names`` on the objects whose
+        per-channel features (``(|O|, D_channel)`` arrays or tensors) are given."""
+        unknown = [n for n in names if n not in self.channel_of]
+        if unknown:
+            raise GalError(f"no classifier(s) {unknown} in the bank")
+        if not names:
+            any_x = next(iter(features.values()))
+            return torch.zeros((len(any_x), 0), dtype=self.dtype)
+        blocks, order = [], []
+        by_channel: dict[str, list[int]] = {}
+        for k, n in enumerate(names):
+            by_channel.setdefault(self.channel_of[n], []).append(k)
+        for ch, cols in by_channel.items():
+            if ch not in features:
+                raise GalError(f"classifier(s) {[names[k] for k in cols]} need {ch!r} features")
+            x = self._standardise(ch, features[ch])
+            w = torch.stack([self.weight[names[k]] for k in cols])       # (K_ch, D)
+            b = torch.stack([self.bias[names[k]] for k in cols])         # (K_ch,)
+            blocks.append(x @ w.T + b)
+            order += cols
+        out = torch.cat(blocks, dim=1)
+        inverse = torch.empty(len(order), dtype=torch.long)
+        inverse[torch.tensor(order)] = torch.arange(len(order))
+        return out[:, inverse]
+
+    def probs(self, features: Mapping[str, Any], names: Sequence[str]) -> torch.Tensor:
+        return torch.sigmoid(self.logits(features, names))
+
+    # ------------------------------------------------------------------ supervised training
+    def fit(self, labelled: Mapping[str, tuple[Any, Any]], channel_of: Mapping[str, str] | None = None,
+            l2: float = 1e-2, seed: int = 0, max_iter: int = 200) -> "ClassifierBank":
+        """Train classifiers from ``{name: (X (n, D), y (n,) in {0, 1})}`` by L2-regularised
+        logistic regression (full-batch L-BFGS, deterministic; ``seed`` is accepted for
+        interface symmetry, nothing here is random).
+
+        Minimises ``mean_i BCE(sigmoid(w . x_i + b), y_i) + l2/2 ||w||^2`` on standardised ``x``.
+        Names not yet in the bank are added on ``channel_of[name]``. A channel's
+        standardisation is (re)fitted from this call's features when it has none yet or when
+        this call trains every classifier of the channel; otherwise the existing one is kept.
+        """
+        del seed
+        channel_of = dict(channel_of or {})
+        for n in labelled:
+            if n not in self.channel_of:
+                if n not in channel_of:
+                    raise GalError(f"classifier {n!r} is not in the bank and has no channel given")
+                self.add(n, channel_of[n])
+        for ch in sorted({self.channel_of[n] for n in labelled}):
+            mine = [n for n in labelled if self.channel_of[n] == ch]
+            xs = [np.asarray(labelled[n][0], dtype=np.float64) for n in mine]
+            for n, x in zip(mine, xs):
+                if x.ndim != 2 or len(x) != len(np.asarray(labelled[n][1])) or len(x) == 0:
+                    raise GalError(f"training set of {n!r}: X should be (n, D) with n labels, got "
+                                   f"{x.shape} and {np.asarray(labelled[n][1]).shape}")
+            self._set_dim(ch, xs[0].shape[1])
+            if ch not in self.mean or set(mine) >= {n for n in self.names if self.channel_of[n] == ch}:
+                allx = np.unique(np.concatenate(xs), axis=0)
+                self.mean[ch] = torch.tensor(allx.mean(axis=0), dtype=self.dtype)
+                self.std[ch] = torch.tensor(np.maximum(allx.std(axis=0), 1e-6), dtype=self.dtype)
+            for n, x in zip(mine, xs):
+                y = torch.as_tensor(np.asarray(labelled[n][1], dtype=np.float64), dtype=self.dtype)
+                self._fit_one(n, self._standardise(ch, x), y, l2, max_iter)
+        return self
+
+    def _fit_one(self, name: str, x: torch.Tensor, y: torch.Tensor, l2: float, max_iter: int) -> None:
+        w = torch.zeros(x.shape[1], dtype=self.dtype, requires_grad=True)
+        b = torch.zeros((), dtype=self.dtype, requires_grad=True)
+        opt = torch.optim.LBFGS([w, b], lr=1.0, max_iter=max_iter, tolerance_grad=1e-9,
+                                tolerance_change=1e-12, history_size=20, line_search_fn="strong_wolfe")
+
+        def closure():
+            opt.zero_grad()
+            loss = torch.nn.functional.binary_cross_entropy_with_logits(x @ w + b, y) + 0.5 * l2 * (w @ w)
+            loss.backward()
+            return loss
+
+        opt.step(closure)
+        with torch.no_grad():
+            self.weight[name] = w.detach().clone().requires_grad_(True)
+            self.bias[name] = b.detach().clone().requires_grad_(True)
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: str | Path) -> Path:
+        """Write ``path`` (JSON) and ``path.with_suffix('.pt')`` (tensors), both atomically; the
+        JSON records the tensor file's SHA-256 so a mismatched or corrupt pair is caught."""
+        from gal_ppl.data.io import atomic_write_bytes, atomic_write_json
+
+        path = Path(path)
+        tpath = path.with_suffix(".pt")
+        tensors = {}
+        for n in self.names:
+            if n in self.weight:
+                tensors[f"weight.{n}"] = self.weight[n].detach().clone()
+                tensors[f"bias.{n}"] = self.bias[n].detach().clone()
+        for ch in self.mean:
+            tensors[f"mean.{ch}"] = self.mean[ch].clone()
+            tensors[f"std.{ch}"] = self.std[ch].clone()
+        buf = io.BytesIO()
+        torch.save(tensors, buf)
+        blob = buf.getvalue()
+        atomic_write_bytes(tpath, blob)
+        atomic_write_json(path, {"format": FORMAT, "version": 1, "dtype": str(self.dtype).split(".")[-1],
+                                 "names": self.names, "channel_of": self.channel_of, "dims": self.dims,
+                                 "standardised": sorted(self.mean), "tensors": tpath.name,
+                                 "sha256": hashlib.sha256(blob).hexdigest()})
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "ClassifierBank":
+        """Read a bank written by :meth:`save`; :class:`DataError` names the file on any damage."""
+        path = Path(path)
+        if not path.is_file():
+            raise DataError("classifier bank file not found", path=path)
+        try:
+            meta = json.loads(path.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise DataError(f"corrupt classifier bank: {e}", path=path) from None
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            raise DataError(f"not a classifier bank (field 'format' should be {FORMAT!r})", path=path,
+                            field="format")
+        for key in ("names", "channel_of", "dims", "tensors", "sha256"):
+            if key not in meta:
+                raise DataError(f"missing field {key!r}", path=path, field=key)
+        tpath = path.parent / str(meta["tensors"])
+        if not tpath.is_file():
+            raise DataError("tensor file of the classifier bank not found", path=tpath)
+        blob = tpath.read_bytes()
+        if hashlib.sha256(blob).hexdigest() != meta["sha256"]:
+            raise DataError("tensor file does not match its classifier bank (corrupt or replaced)",
+                            path=tpath, field="sha256")
+        try:
+            tensors = torch.load(io.BytesIO(blob), weights_only=True)
+        except Exception as e:  # torch raises several kinds on damaged files
+            raise DataError(f"cannot read tensors: {e}", path=tpath) from None
+        dtype = getattr(torch, str(meta.get("dtype", "float64")), torch.float64)
+        bank = cls(dims={k: int(v) for k, v in meta["dims"].items()}, dtype=dtype)
+        for n in meta["names"]:
+            if n not in meta["channel_of"]:
+                raise DataError(f"classifier {n!r} has no channel", path=path, field="channel_of")
+            bank.names.append(n)
+            bank.channel_of[n] = meta["channel_of"][n]
+            d = bank.dims.get(bank.channel_of[n])
+            w, b = tensors.get(f"weight.{n}"), tensors.get(f"bias.{n}")
+            if d is None:
+                bank._pending[n] = (0.0, None)
+                continue
+            if w is None or b is None or tuple(w.shape) != (d,) or b.numel() != 1:
+                raise DataError(f"weights of classifier {n!r} missing or of the wrong shape", path=tpath,
+                                field=n)
+            bank.weight[n] = w.to(dtype).clone().requires_grad_(True)
+            bank.bias[n] = b.to(dtype).reshape(()).clone().requires_grad_(True)
+        for ch in meta.get("standardised", []):
+            m, s = tensors.get(f"mean.{ch}"), tensors.get(f"std.{ch}")
+            if m is None or s is None or tuple(m.shape) != (bank.dims[ch],) or tuple(s.shape) != (bank.dims[ch],):
+                raise DataError(f"standardisation of channel {ch!r} missing or malformed", path=tpath,
+                                field=ch)
+            bank.mean[ch], bank.std[ch] = m.to(dtype), s.to(dtype)
+        return bank

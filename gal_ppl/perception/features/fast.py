@@ -1,0 +1,136 @@
+"""The fast descriptor set: colour histograms in CIELab, and geometric shape statistics.
+
+Colour channel (64 dims), from the segment's point colours converted to CIELab:
+  L histogram (6 bins), joint a*-b* histogram (6 x 6), hue histogram (12 bins, circular,
+  weighted by chroma, so grey pixels do not vote for a hue), chroma histogram (4 bins),
+  mean and standard deviation of L, a*, b* (scaled to about unit range).
+
+Shape channel (62 dims), from the 3-D points in the frame of the support plane:
+  extents (height above the table; major and minor horizontal extent from a 2-D PCA of the
+  footprint; robust 2nd-98th percentiles), their ratios, 3-D PCA eigenvalue ratios
+  (linearity, planarity, sphericity), convex fill ratios of the top-view footprint and of the
+  side view, a histogram of the normals' elevation ``|n . up|`` (8 bins) and of the local
+  surface variation ``lambda_min / sum(lambda)`` (8 bins), and the mean of open3d's FPFH
+  descriptor (33 bins) on a voxel-downsampled copy (Rusu et al. 2009).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gal_ppl.perception.features.base import (FeatureExtractor, SegmentData, pca, plane_frame,
+                                              register_extractor, rgb_to_lab, soft_histogram)
+from gal_ppl.perception.segment import convex_hull_2d
+
+COLOR_DIM = 6 + 36 + 12 + 4 + 6
+SHAPE_DIM = 3 + 3 + 3 + 2 + 8 + 8 + 33 + 2
+
+
+def _polygon_area(h: np.ndarray) -> float:
+    if len(h) < 3:
+        return 0.0
+    x, y = h[:, 0], h[:, 1]
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def color_histograms(colors: np.ndarray) -> np.ndarray:
+    lab = rgb_to_lab(colors)
+    L, a, b = lab[:, 0], lab[:, 1], lab[:, 2]
+    chroma = np.hypot(a, b)
+    ab_idx = (np.clip(((a + 90) / 180 * 6).astype(int), 0, 5) * 6
+              + np.clip(((b + 90) / 180 * 6).astype(int), 0, 5))
+    ab = np.bincount(ab_idx, minlength=36) / max(1, len(L))
+    hue = np.arctan2(b, a)
+    return np.concatenate([
+        soft_histogram(L, 0, 100, 6),
+        ab,
+        soft_histogram(hue, -np.pi, np.pi, 12, weights=chroma, circular=True),
+        soft_histogram(chroma, 0, 100, 4),
+        lab.mean(axis=0) / np.array([100.0, 100.0, 100.0]),
+        lab.std(axis=0) / np.array([50.0, 50.0, 50.0]),
+    ])
+
+
+def shape_statistics(points: np.ndarray, plane: np.ndarray, voxel: float, knn: int,
+                     fpfh_radius: float, rng: np.random.Generator, max_points: int) -> np.ndarray:
+    import open3d as o3d
+
+    frame = plane_frame(plane)
+    local = points @ frame.T
+    local[:, 2] += plane[3]                       # height above the table
+    height = np.percentile(local[:, 2], 98)
+    foot = local[:, :2] - local[:, :2].mean(axis=0)
+    vals2, vecs2 = np.linalg.eigh(np.cov(foot.T) + 1e-12 * np.eye(2))
+    major, minor = vecs2[:, 1], vecs2[:, 0]
+    pm, pn = foot @ major, foot @ minor
+    ext_major = np.percentile(pm, 98) - np.percentile(pm, 2)
+    ext_minor = np.percentile(pn, 98) - np.percentile(pn, 2)
+    eps = 1e-6
+    extents = np.array([height, ext_major, ext_minor])
+    ratios = np.array([ext_minor / (ext_major + eps), height / (ext_major + eps),
+                       height / (ext_minor + eps)])
+    lam, _ = pca(points)
+    l1 = lam[0] + eps
+    eig = np.array([(lam[0] - lam[1]) / l1, (lam[1] - lam[2]) / l1, lam[2] / l1])
+    top = convex_hull_2d(foot[:: max(1, len(foot) // 3000)])
+    side = convex_hull_2d(np.stack([pm, local[:, 2]], axis=1)[:: max(1, len(foot) // 3000)])
+    fill = np.array([_polygon_area(top) / (ext_major * ext_minor + eps),
+                     _polygon_area(side) / (ext_major * height + eps)]).clip(0, 2)
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pcd = pcd.voxel_down_sample(voxel)
+    if len(pcd.points) > max_points:
+        keep = np.sort(rng.choice(len(pcd.points), max_points, replace=False))
+        pcd = pcd.select_by_index(keep.tolist())
+    n = len(pcd.points)
+    if n >= 5:
+        pcd.estimate_covariances(o3d.geometry.KDTreeSearchParamKNN(min(knn, n)))
+        cov = np.asarray(pcd.covariances)
+        w, v = np.linalg.eigh(cov)
+        normals = v[:, :, 0]
+        p = np.asarray(pcd.points)
+        flip = np.einsum("ij,ij->i", normals, -p) < 0   # towards the camera at the origin
+        normals[flip] *= -1
+        curv = w[:, 0] / np.maximum(w.sum(axis=1), 1e-18)
+        pcd.normals = o3d.utility.Vector3dVector(normals)
+        fp = o3d.pipelines.registration.compute_fpfh_feature(
+            pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=fpfh_radius, max_nn=50))
+        fpfh = np.asarray(fp.data).mean(axis=1) / 100.0
+        elev = np.abs(normals @ frame[2])
+        hist_n = soft_histogram(elev, 0, 1, 8)
+        hist_c = soft_histogram(curv, 0, 1 / 3, 8)
+    else:
+        fpfh, hist_n, hist_c = np.zeros(33), np.zeros(8), np.zeros(8)
+    counts = np.array([np.log1p(len(points)) / 10.0, np.log1p(n) / 10.0])
+    return np.concatenate([extents * 10.0, ratios, eig, fill, hist_n, hist_c, fpfh, counts])
+
+
+class FastExtractor(FeatureExtractor):
+    """CIELab colour histograms and geometric shape statistics (see the module docstring)."""
+
+    name = "fast"
+
+    def __init__(self, voxel: float = 0.005, knn: int = 16, fpfh_radius: float = 0.025,
+                 max_points: int = 1500, seed: int = 0):
+        self.voxel = voxel
+        self.knn = knn
+        self.fpfh_radius = fpfh_radius
+        self.max_points = max_points
+        self.seed = seed
+
+    def config(self) -> dict:
+        return {"name": self.name, "version": 1, "voxel": self.voxel, "knn": self.knn,
+                "fpfh_radius": self.fpfh_radius, "max_points": self.max_points, "seed": self.seed}
+
+    def dims(self) -> dict[str, int]:
+        return {"color": COLOR_DIM, "shape": SHAPE_DIM}
+
+    def extract(self, seg: SegmentData) -> dict[str, np.ndarray]:
+        rng = np.random.default_rng(self.seed)
+        pts = np.asarray(seg.points, dtype=np.float64)
+        return {"color": color_histograms(seg.colors),
+                "shape": shape_statistics(pts, seg.plane, self.voxel, self.knn, self.fpfh_radius,
+                                          rng, self.max_points)}
+
+
+register_extractor("fast", FastExtractor)

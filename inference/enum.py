@@ -63,7 +63,8 @@ class EnumStrategy(InferenceStrategy):
     def log_likelihood(self, problem: GroundingProblem) -> torch.Tensor:
         """``log P(G | x, O) = -differentiable_loss`` (``-inf`` when zero)."""
         elbo = self._elbo()
-        if problem.log_prior.requires_grad or problem.logits.requires_grad:
+        if torch.is_grad_enabled() and (problem.log_prior.requires_grad
+                                        or problem.logits.requires_grad):
             return -self._run(elbo.differentiable_loss, problem)
         # differentiable_loss refuses a loss without a graph; loss() is the same number
         return torch.tensor(-self._run(elbo.loss, problem), dtype=problem.log_prior.dtype)

@@ -1,0 +1,239 @@
+"""Exact strategies (enum over both stories, exact) against brute force over every (z, w).
+
+The oracle enumerates all ``N · 2^(|O| K)`` possible worlds with ``gal_ppl.logic.evaluate``
+(the general ``z(w)``, not the propositional view the strategies use), in float64. Gradients
+are checked against the paper's eqs. (8) and (9), derived by hand here.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import pytest
+import torch
+
+from gal_ppl.grounding import GroundingProblem
+from gal_ppl.inference import (UnknownStrategy, ZeroProbability, available_strategies,
+                               expected_complete_log_likelihood, get_strategy)
+from gal_ppl.inference.base import InferenceStrategy, UnsupportedProblem
+from gal_ppl.inference.enum import EnumStrategy
+from gal_ppl.inference.exact import ExactStrategy
+from gal_ppl.logic import evaluate, parse_lf
+
+FORMS = [
+    "λx.color(x,red) ∧ shape(x,cube)",
+    "λx.color(x,red)",
+    "λx.shape(x,cube)",
+    "λx.color(x,blue) ∨ shape(x,cube)",
+    "λx.¬color(x,red) ∧ shape(x,cube)",
+    "λx.¬(color(x,blue) ∨ color(x,red))",
+    "λx.(color(x,red) ∧ ¬shape(x,cube)) ∨ color(x,blue)",
+    "λx.color(x,blue)",
+]
+CLASSIFIERS = ["red", "cube", "blue"]
+
+
+def random_problem(seed: int, n_forms: int = 4, m: int = 3, features: int = 2):
+    """A random problem whose parser and classifiers are log-linear in leaf weights.
+
+    Returns the problem (graph attached) and the leaves ``(theta, phi_x, beta, phi_o)``:
+    ``log_prior = log_softmax(phi_x @ theta)``, ``logits[o, c] = phi_o[o] @ beta[c]``.
+    """
+    g = torch.Generator().manual_seed(seed)
+    idx = torch.randperm(len(FORMS), generator=g)[:n_forms].tolist()
+    forms = [parse_lf(FORMS[i]) for i in idx]
+    theta = torch.randn(5, generator=g, dtype=torch.float64).requires_grad_()
+    phi_x = torch.randn(n_forms, 5, generator=g, dtype=torch.float64)
+    beta = torch.randn(len(CLASSIFIERS), features, generator=g, dtype=torch.float64).requires_grad_()
+    phi_o = 1.5 * torch.randn(m, features, generator=g, dtype=torch.float64)
+    target = torch.rand(m, generator=g) < 0.5
+    problem = GroundingProblem(forms, torch.log_softmax(phi_x @ theta, 0), CLASSIFIERS,
+                               phi_o @ beta.T, [f"o{i}" for i in range(m)], target)
+    return problem, (theta, phi_x, beta, phi_o)
+
+
+def brute_force(problem: GroundingProblem):
+    """Sum over every (z, w): log P(G|x,O), P(z|G), P(w=1|G) (|O|,K), P(o ∈ G) and P(G) for all G."""
+    lp = problem.log_prior.detach()
+    lg = problem.logits.detach()
+    m, k = lg.shape
+    ids = problem.object_ids
+    target = frozenset(o for o, t in zip(ids, problem.target.tolist()) if t)
+    joint_z = torch.full((len(lp),), -math.inf, dtype=torch.float64)
+    w_num = torch.zeros(m, k, dtype=torch.float64)
+    set_probs: dict[frozenset, float] = {}
+    for bits in itertools.product([0, 1], repeat=m * k):
+        w = torch.tensor(bits, dtype=torch.float64).reshape(m, k)
+        lw = float((w * torch.nn.functional.logsigmoid(lg)
+                    + (1 - w) * torch.nn.functional.logsigmoid(-lg)).sum())
+        truth = {(c, ids[o]): bool(w[o, j]) for o in range(m) for j, c in enumerate(problem.classifiers)}
+        for i, z in enumerate(problem.logical_forms):
+            sel = evaluate(z, ids, truth)
+            p = math.exp(lw + float(lp[i]))
+            set_probs[sel] = set_probs.get(sel, 0.0) + p
+            if sel == target:
+                joint_z[i] = torch.logaddexp(joint_z[i], torch.tensor(lw + float(lp[i]), dtype=torch.float64))
+                w_num += p * w
+    ll = joint_z.logsumexp(0)
+    post_z = torch.softmax(joint_z, 0)
+    post_w = w_num / math.exp(float(ll))
+    return float(ll), post_z, post_w, set_probs
+
+
+STRATEGIES = [EnumStrategy("joint"), EnumStrategy("collapsed"), ExactStrategy()]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_log_likelihood_and_posterior_match_brute_force(seed):
+    problem, _ = random_problem(seed, n_forms=3 + seed % 3, m=2 + seed % 2)
+    ll, post_z, post_w, _ = brute_force(problem)
+    if not math.isfinite(ll):
+        pytest.skip("inconsistent draw")
+    for strategy in STRATEGIES:
+        got = strategy.log_likelihood(problem)
+        assert abs(float(got.detach()) - ll) < 1e-6, strategy
+        post = strategy.posterior(problem)
+        assert post.consistent
+        torch.testing.assert_close(post.z, post_z, atol=1e-6, rtol=0)
+        torch.testing.assert_close(post.w, post_w, atol=1e-6, rtol=0)
+        assert abs(float(post.log_likelihood) - ll) < 1e-6
+
+
+def test_stories_agree_on_larger_problem():
+    """Explicit-w (chain) and collapsed stories and exact agree where brute force is too big."""
+    problem, _ = random_problem(11, n_forms=8, m=6)
+    values = [float(s.log_likelihood(problem).detach()) for s in STRATEGIES]
+    assert max(values) - min(values) < 1e-9, values
+
+
+def hand_gradients(problem, leaves):
+    """Eqs. (8) and (9): dθ = E_{z|x,O,G}[φ] − E_{z|x}[φ]; dβ_c = Σ_o (E[w_oc|G] − p_oc) φ(o)."""
+    theta, phi_x, beta, phi_o = leaves
+    _, post_z, post_w, _ = brute_force(problem)
+    prior_z = problem.log_prior.detach().exp()
+    d_theta = post_z @ phi_x - prior_z @ phi_x
+    p = torch.sigmoid(problem.logits.detach())
+    d_beta = (post_w - p).T @ phi_o
+    return d_theta, d_beta
+
+
+@pytest.mark.parametrize("seed", [0, 3, 5])
+def test_gradients_are_the_papers_expected_gradients(seed):
+    problem, leaves = random_problem(seed, n_forms=4, m=3)
+    d_theta, d_beta = hand_gradients(problem, leaves)
+    for strategy in STRATEGIES:
+        problem, (theta, _, beta, _) = random_problem(seed, n_forms=4, m=3)   # a fresh graph
+        ll = strategy.objective(problem)
+        g_theta, g_beta = torch.autograd.grad(ll, [theta, beta])
+        torch.testing.assert_close(g_theta, d_theta, atol=1e-6, rtol=0)
+        torch.testing.assert_close(g_beta, d_beta, atol=1e-6, rtol=0)
+    # the generic Monte-Carlo-EM objective, fed the exact posterior, has the same gradient
+    problem, (theta, _, beta, _) = random_problem(seed, n_forms=4, m=3)
+    q = ExactStrategy().posterior(problem)
+    g_theta, g_beta = torch.autograd.grad(expected_complete_log_likelihood(problem, q), [theta, beta])
+    torch.testing.assert_close(g_theta, d_theta, atol=1e-6, rtol=0)
+    torch.testing.assert_close(g_beta, d_beta, atol=1e-6, rtol=0)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 4])
+def test_prediction_is_the_brute_force_argmax(seed):
+    problem, _ = random_problem(seed, n_forms=4, m=3)
+    _, _, _, set_probs = brute_force(problem)
+    best = max(set_probs, key=set_probs.get)
+    marg = torch.tensor([sum(p for s, p in set_probs.items() if o in s) for o in problem.object_ids],
+                        dtype=torch.float64)
+    for strategy in STRATEGIES:
+        pred = strategy.predict(problem.with_target(None))
+        assert frozenset(pred.selected) == best, strategy
+        assert abs(pred.prob - set_probs[best]) < 1e-6
+        assert pred.method == "exhaustive"
+        torch.testing.assert_close(pred.marginals, marg, atol=1e-6, rtol=0)
+        assert abs(float(pred.z.sum()) - 1) < 1e-9
+
+
+def test_local_search_finds_the_exhaustive_answer():
+    problem, _ = random_problem(7, n_forms=5, m=9)
+    exact = ExactStrategy()
+    full = exact.predict(problem)
+    local = exact.predict(problem, max_exhaustive=4)
+    assert local.method == "local-search" and full.method == "exhaustive"
+    assert local.log_prob <= full.log_prob + 1e-12
+    assert local.selected == full.selected   # candidates include each parse's MAP set
+
+
+def test_zero_probability_is_minus_inf_without_nan():
+    forms = [parse_lf("λx.color(x,red) ∧ ¬color(x,red)"), parse_lf("λx.color(x,red) ∨ ¬color(x,red)")]
+    logits = torch.randn(2, 2, dtype=torch.float64, requires_grad=True)
+    lp = torch.log_softmax(torch.zeros(2, dtype=torch.float64, requires_grad=True), 0)
+    problem = GroundingProblem(forms, lp, ["red", "cube"], logits, ["a", "b"],
+                               torch.tensor([True, False]))
+    for strategy in STRATEGIES:
+        ll = strategy.log_likelihood(problem)
+        assert torch.isneginf(ll), strategy
+        post = strategy.posterior(problem)
+        assert not post.consistent and not torch.isnan(post.z).any() and not torch.isnan(post.w).any()
+        with pytest.raises(ZeroProbability):
+            strategy.objective(problem)
+
+
+def test_a_form_with_zero_likelihood_gives_finite_nan_free_gradient():
+    """One parse can never produce G (the empty conjunction selects all); the gradient is finite."""
+    forms = [parse_lf("λx.color(x,red)"), parse_lf("λx.color(x,red) ∧ ¬color(x,red)")]
+    logits = torch.randn(3, 1, dtype=torch.float64, requires_grad=True)
+    raw = torch.zeros(2, dtype=torch.float64, requires_grad=True)
+    problem = GroundingProblem(forms, torch.log_softmax(raw, 0), ["red"], logits,
+                               ["a", "b", "c"], torch.tensor([True, False, True]))
+    for strategy in STRATEGIES:
+        problem = GroundingProblem(forms, torch.log_softmax(raw, 0), ["red"], logits,
+                                   ["a", "b", "c"], torch.tensor([True, False, True]))
+        g = torch.autograd.grad(strategy.objective(problem), [raw, logits])
+        assert all(torch.isfinite(x).all() for x in g), strategy
+
+
+def test_exact_refuses_forms_that_couple_objects():
+    z = parse_lf("λx.color(x,red) ∧ ∃y.(shape(y,cube))")
+    problem = GroundingProblem([z], torch.zeros(1, dtype=torch.float64), ["red", "cube"],
+                               torch.zeros(2, 2, dtype=torch.float64), ["a", "b"],
+                               torch.tensor([True, False]))
+    assert not ExactStrategy().supports(problem)
+    with pytest.raises(UnsupportedProblem, match="cube"):
+        ExactStrategy().log_likelihood(problem)
+
+
+def test_registry_by_name_and_object():
+    assert {"enum", "exact", "mcsat", "auto"} <= set(available_strategies())
+    assert isinstance(get_strategy("exact"), ExactStrategy)
+    assert get_strategy("enum", story="collapsed").story == "collapsed"
+    mine = ExactStrategy()
+    assert get_strategy(mine) is mine
+    with pytest.raises(UnknownStrategy, match="known"):
+        get_strategy("gibbs")
+    with pytest.raises(UnknownStrategy, match="lacks"):
+        get_strategy(object())
+
+
+def test_auto_picks_exact_and_matches_it():
+    problem, _ = random_problem(2)
+    auto = get_strategy("auto")
+    assert auto.choose(problem).name == "exact"
+    assert float(auto.log_likelihood(problem)) == float(ExactStrategy().log_likelihood(problem))
+
+
+def test_a_user_strategy_gets_predict_and_objective_from_the_base_class():
+    class Wrapped(InferenceStrategy):
+        name = "wrapped"
+
+        def log_likelihood(self, problem):
+            return ExactStrategy().log_likelihood(problem)
+
+        def posterior(self, problem):
+            return ExactStrategy().posterior(problem)
+
+    problem, leaves = random_problem(3)
+    theta, _, beta, _ = leaves
+    d_theta, d_beta = hand_gradients(problem, leaves)
+    g = torch.autograd.grad(get_strategy(Wrapped).objective(problem), [theta, beta])
+    torch.testing.assert_close(g[0], d_theta, atol=1e-6, rtol=0)
+    torch.testing.assert_close(g[1], d_beta, atol=1e-6, rtol=0)
+    assert Wrapped().predict(problem).selected == ExactStrategy().predict(problem).selected

@@ -1,0 +1,28 @@
+"""Perception: RGB-D frames and point clouds to segmented objects, features and classifiers.
+
+- :mod:`.cloud_io` reads PCD/PLY clouds (organized layout kept), :mod:`.segment` segments the
+  objects on the support plane, :mod:`.features` turns each into colour and shape vectors,
+  :mod:`.classifiers` holds the bank of attribute classifiers ``P(w[o, c] = 1 | o)``,
+  :mod:`.matching` relates segments to ground truth, :mod:`.pipeline` featurises scenes and
+  datasets (with a cache).
+
+torch is imported by :mod:`.classifiers` and open3d only inside functions that need it.
+"""
+
+from gal_ppl.perception.classifiers import ClassifierBank
+from gal_ppl.perception.cloud_io import Cloud, cloud_from_frame, read_cloud, write_pcd
+from gal_ppl.perception.features import (FastExtractor, FeatureExtractor, KernelDescriptorExtractor,
+                                         SegmentData, extractor_names, get_extractor,
+                                         register_extractor)
+from gal_ppl.perception.matching import (SegmentationQuality, iou, majority_label, match_segments,
+                                         segmentation_quality)
+from gal_ppl.perception.pipeline import (DEFAULT_EXTRACTOR, describe_segment, featurize_dataset,
+                                         featurize_scene, scene_from_cloud, segment_data)
+from gal_ppl.perception.segment import Segment, Segmentation, SegmentParams, segment_cloud
+
+__all__ = ["ClassifierBank", "Cloud", "cloud_from_frame", "read_cloud", "write_pcd",
+           "FastExtractor", "FeatureExtractor", "KernelDescriptorExtractor", "SegmentData",
+           "extractor_names", "get_extractor", "register_extractor", "SegmentationQuality", "iou",
+           "majority_label", "match_segments", "segmentation_quality", "DEFAULT_EXTRACTOR",
+           "describe_segment", "featurize_dataset", "featurize_scene", "scene_from_cloud",
+           "segment_data", "Segment", "Segmentation", "SegmentParams", "segment_cloud"]

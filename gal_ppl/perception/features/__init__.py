@@ -1,0 +1,14 @@
+"""Feature extractors: one small interface (:class:`FeatureExtractor`), two implementations.
+
+``"fast"`` (:mod:`.fast`): CIELab colour histograms and geometric shape statistics with
+pooled FPFH; ``"kdes"`` (:mod:`.kdes`): kernel descriptors after Bo, Ren and Fox (2011),
+the paper's features. Register your own with :func:`register_extractor`.
+"""
+
+from gal_ppl.perception.features.base import (FeatureExtractor, SegmentData, extractor_names,
+                                              get_extractor, register_extractor)
+from gal_ppl.perception.features.fast import FastExtractor
+from gal_ppl.perception.features.kdes import KernelDescriptorExtractor
+
+__all__ = ["FeatureExtractor", "SegmentData", "FastExtractor", "KernelDescriptorExtractor",
+           "extractor_names", "get_extractor", "register_extractor"]

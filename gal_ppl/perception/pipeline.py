@@ -1,0 +1,265 @@
+"""From frames to featurised objects: segment, match to ground truth, extract, cache.
+
+:func:`featurize_scene` turns a scene with an RGB-D frame (or a point cloud) into a scene whose
+objects are the *segments* (ids ``s0, s1, ...`` left to right), each with features of every
+channel, its pixel mask, and ``info`` (``gt``: the ground-truth object it matches by majority
+overlap of the label image, or None; ``n_points``, ``centroid``, ``bbox_px``, ``mean_rgb``);
+attributes are copied from the matched ground-truth object. :func:`featurize_dataset` does so
+for every scene and rewrites each example's target ``G`` (and ``labels``) in terms of segments:
+a segment is in ``G`` when its ground-truth object is. An example whose target object no
+segment matches cannot be posed on the segments and is dropped (the count is in
+``config["perception"]``). Scenes that carry features and no frame ("bring your own
+features") pass through unchanged.
+
+Features are cached under ``<dataset root>/features/<extractor>.npz`` (+ ``.json``), written
+atomically, read with ``allow_pickle=False``; the cache is ignored when the extractor's
+configuration, the segmentation parameters or a scene's frame files change.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gal_ppl.data.model import Dataset, Example, Scene, SceneObject
+from gal_ppl.errors import DataError, GalError
+from gal_ppl.perception.cloud_io import Cloud, cloud_from_frame, read_cloud
+from gal_ppl.perception.features import FeatureExtractor, SegmentData, get_extractor
+from gal_ppl.perception.matching import majority_label
+from gal_ppl.perception.segment import Segment, SegmentParams, segment_cloud
+
+#: The default extractor (see docs/perception.md for the measurements behind the choice).
+DEFAULT_EXTRACTOR = "fast"
+CACHE_FORMAT = "gal-ppl-features"
+
+
+def segment_data(cloud: Cloud, segment: Segment, plane: np.ndarray, margin: int = 2) -> SegmentData:
+    """What an extractor sees of ``segment``: its points and colours, and for an organized
+    cloud the crop of its bounding box (grown by ``margin`` pixels)."""
+    pts = cloud.flat_points()[segment.indices]
+    cols = cloud.flat_colors()
+    cols = np.zeros((len(pts), 3), np.uint8) if cols is None else cols[segment.indices]
+    if segment.mask is None:
+        return SegmentData(points=pts, colors=cols, plane=plane)
+    r0, c0, r1, c1 = segment.bbox_px()
+    h, w = cloud.shape
+    r0, c0 = max(0, r0 - margin), max(0, c0 - margin)
+    r1, c1 = min(h, r1 + margin + 1), min(w, c1 + margin + 1)
+    rgb = cloud.colors[r0:r1, c0:c1] if cloud.colors is not None else np.zeros((r1 - r0, c1 - c0, 3), np.uint8)
+    return SegmentData(points=pts, colors=cols, plane=plane, mask=segment.mask[r0:r1, c0:c1],
+                       rgb=rgb, xyz=cloud.points[r0:r1, c0:c1])
+
+
+def describe_segment(cloud: Cloud, segment: Segment) -> dict[str, Any]:
+    """``n_points``, ``centroid`` [x, y, z], ``bbox_px`` (organized only) and ``mean_rgb``."""
+    pts = cloud.flat_points()[segment.indices]
+    d: dict[str, Any] = {"n_points": segment.n_points,
+                         "centroid": [round(float(x), 5) for x in pts.mean(axis=0)]}
+    bbox = segment.bbox_px()
+    if bbox is not None:
+        d["bbox_px"] = list(bbox)
+    cols = cloud.flat_colors()
+    if cols is not None:
+        d["mean_rgb"] = [round(float(x), 2) for x in cols[segment.indices].mean(axis=0)]
+    return d
+
+
+def scene_from_cloud(path: str | Path, scene_id: str | None = None) -> Scene:
+    """A scene made of a PCD/PLY point cloud alone; :func:`featurize_scene` segments it."""
+    path = Path(path)
+    read_cloud(path)  # validate now, with a clear error
+    return Scene(id=scene_id or path.stem, objects=[], cloud_path=path)
+
+
+def _load_cloud(scene: Scene) -> tuple[Cloud, np.ndarray | None]:
+    if scene.has_frame:
+        from gal_ppl.data.rgbd import load_frame
+
+        frame = load_frame(scene)
+        return cloud_from_frame(frame, source=str(scene.depth_path)), frame.get("labels")
+    if scene.cloud_path is not None:
+        return read_cloud(scene.cloud_path), None
+    raise GalError(f"scene {scene.id!r} has neither an RGB-D frame nor a point cloud to segment")
+
+
+def featurize_scene(scene: Scene, extractor: str | FeatureExtractor = DEFAULT_EXTRACTOR,
+                    params: SegmentParams | None = None, keep_rgb: bool = True) -> Scene:
+    """The scene with its objects replaced by featurised segments (see the module docstring).
+
+    A scene without frame or cloud whose objects carry features is returned unchanged. With
+    ``keep_rgb`` the RGB image is kept in ``info["_rgb"]`` for drawing (never saved).
+    """
+    if not scene.has_frame and scene.cloud_path is None:
+        if scene.objects and all(o.features for o in scene.objects):
+            return scene
+        raise GalError(f"scene {scene.id!r} has no frame, no cloud and no features")
+    ext = get_extractor(extractor)
+    cloud, labels = _load_cloud(scene)
+    seg = segment_cloud(cloud, params)
+    by_label = {o.label: o for o in scene.objects if o.label is not None}
+    objects = []
+    for s in seg.segments:
+        info = describe_segment(cloud, s)
+        gt = None
+        attrs: dict[str, str] = {}
+        if labels is not None and s.mask is not None:
+            lab, share = majority_label(s.mask, labels)
+            if lab > 0 and lab in by_label:
+                gt = by_label[lab].id
+                attrs = dict(by_label[lab].attributes)
+                info["gt_share"] = round(share, 4)
+        info["gt"] = gt
+        feats = ext.extract(segment_data(cloud, s, seg.plane))
+        objects.append(SceneObject(id=s.id, features={k: np.asarray(v, dtype=np.float64) for k, v in feats.items()},
+                                   attributes=attrs, mask=s.mask, point_indices=s.indices, info=info))
+    info = dict(scene.info)
+    info["plane"] = [float(x) for x in seg.plane]
+    if keep_rgb and cloud.organized and cloud.colors is not None:
+        info["_rgb"] = cloud.colors
+    return replace(scene, objects=objects, info=info)
+
+
+# --------------------------------------------------------------------------- datasets
+
+def _fingerprint(scene: Scene) -> list:
+    out = []
+    for p in (scene.color_path, scene.depth_path, scene.labels_path, scene.cloud_path):
+        if p is not None:
+            st = Path(p).stat()
+            out.append([Path(p).name, st.st_size, st.st_mtime_ns])
+    return out
+
+
+def _cache_paths(ds: Dataset, name: str) -> tuple[Path, Path] | None:
+    if ds.root is None:
+        return None
+    safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)
+    return Path(ds.root) / "features" / f"{safe}.npz", Path(ds.root) / "features" / f"{safe}.json"
+
+
+def _read_cache(paths, key: dict) -> dict[str, dict]:
+    npz_path, json_path = paths
+    if not (npz_path.is_file() and json_path.is_file()):
+        return {}
+    try:
+        meta = json.loads(json_path.read_text(encoding="utf-8"))
+        blob = npz_path.read_bytes()
+        if meta.get("format") != CACHE_FORMAT or meta.get("key") != key or \
+                meta.get("sha256") != hashlib.sha256(blob).hexdigest():
+            return {}
+        arrays = np.load(io.BytesIO(blob), allow_pickle=False)
+        out = {}
+        for sid, entry in meta["scenes"].items():
+            entry = dict(entry)
+            entry["features"] = {ch: arrays[f"{sid}.{ch}"] for ch in entry["channels"]}
+            out[sid] = entry
+        return out
+    except (OSError, ValueError, KeyError, json.JSONDecodeError):
+        return {}  # a damaged cache is recomputed, never trusted
+
+
+def _write_cache(paths, key: dict, entries: dict[str, dict]) -> None:
+    from gal_ppl.data.io import atomic_write_bytes, atomic_write_json
+
+    npz_path, json_path = paths
+    arrays, scenes = {}, {}
+    for sid, e in entries.items():
+        for ch, a in e["features"].items():
+            arrays[f"{sid}.{ch}"] = np.asarray(a, dtype=np.float64)
+        scenes[sid] = {k: v for k, v in e.items() if k != "features"}
+        scenes[sid]["channels"] = sorted(e["features"])
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    blob = buf.getvalue()
+    atomic_write_bytes(npz_path, blob)
+    atomic_write_json(json_path, {"format": CACHE_FORMAT, "version": 1, "key": key,
+                                  "sha256": hashlib.sha256(blob).hexdigest(), "scenes": scenes})
+
+
+def _entry(scene: Scene) -> dict:
+    return {"fingerprint": _fingerprint(scene), "plane": scene.info.get("plane"),
+            "objects": [{"id": o.id, "attributes": o.attributes, "info": o.info} for o in scene.objects],
+            "features": {ch: np.stack([o.features[ch] for o in scene.objects]) if scene.objects
+                         else np.zeros((0, 0)) for ch in (scene.objects[0].features if scene.objects else {})}}
+
+
+def _scene_from_entry(scene: Scene, entry: dict) -> Scene:
+    objects = []
+    for i, od in enumerate(entry["objects"]):
+        objects.append(SceneObject(id=od["id"], attributes=dict(od["attributes"]), info=dict(od["info"]),
+                                   features={ch: np.asarray(a[i]) for ch, a in entry["features"].items()}))
+    return replace(scene, objects=objects, info={**scene.info, "plane": entry.get("plane")})
+
+
+def _remap_example(ex: Example, scene: Scene) -> Example | None:
+    by_gt: dict[str, list[str]] = {}
+    for o in scene.objects:
+        if o.info.get("gt") is not None:
+            by_gt.setdefault(o.info["gt"], []).append(o.id)
+    if any(t not in by_gt for t in ex.target):
+        return None
+    target = tuple(s for t in ex.target for s in by_gt[t])
+    labels = None
+    if ex.labels is not None:
+        labels = {o.id: dict(ex.labels[o.info["gt"]]) for o in scene.objects
+                  if o.info.get("gt") in ex.labels}
+    return replace(ex, target=target, labels=labels)
+
+
+def featurize_dataset(ds: Dataset, extractor: str | FeatureExtractor = DEFAULT_EXTRACTOR,
+                      cache: bool = True, progress: bool = False,
+                      params: SegmentParams | None = None) -> Dataset:
+    """A new dataset whose scenes' objects are featurised segments and whose examples' targets
+    refer to them (see the module docstring). ``progress`` shows a tqdm bar."""
+    ext = get_extractor(extractor)
+    params = params or SegmentParams()
+    key = {"extractor": ext.config(), "segmentation": params.to_json()}
+    paths = _cache_paths(ds, ext.name) if cache else None
+    cached = _read_cache(paths, key) if paths else {}
+    scenes: dict[str, Scene] = {}
+    fresh = 0
+    items = list(ds.scenes.items())
+    if progress:
+        from tqdm import tqdm
+        items = tqdm(items, desc=f"featurise ({ext.name})", unit="scene", leave=False)
+    for sid, scene in items:
+        if not scene.has_frame and scene.cloud_path is None:
+            scenes[sid] = featurize_scene(scene, ext, params)  # bring your own features
+            continue
+        entry = cached.get(sid)
+        if entry is not None and entry.get("fingerprint") == _fingerprint(scene):
+            scenes[sid] = _scene_from_entry(scene, entry)
+            continue
+        try:
+            new = featurize_scene(scene, ext, params, keep_rgb=False)
+        except DataError:
+            raise
+        except GalError as e:
+            raise GalError(f"scene {sid!r}: {e}") from None
+        cached[sid] = _entry(new)
+        scenes[sid] = _scene_from_entry(scene, cached[sid])
+        fresh += 1
+    if paths and fresh:
+        _write_cache(paths, key, cached)
+    examples, dropped = [], 0
+    for ex in ds.examples:
+        scene = scenes[ex.scene]
+        if not scene.has_frame and scene.cloud_path is None:
+            examples.append(ex)
+            continue
+        new = _remap_example(ex, scene)
+        if new is None:
+            dropped += 1
+        else:
+            examples.append(new)
+    config = dict(ds.config)
+    config["perception"] = {"extractor": ext.config(), "segmentation": params.to_json(),
+                            "dropped_examples": dropped}
+    return Dataset(scenes=scenes, examples=examples, attributes=dict(ds.attributes), seed=ds.seed,
+                   config=config, root=ds.root, name=ds.name)

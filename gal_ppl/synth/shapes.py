@@ -70,15 +70,17 @@ def extrude(loop: np.ndarray, caps: np.ndarray, length: float, axis: str) -> tup
 
 
 def cylinder(radius: float, height: float, segments: int = 48) -> Mesh:
+    """A standing cylinder (a ``segments``-gon prism), caps fanned from their centres."""
     t = np.linspace(0, 2 * np.pi, segments, endpoint=False)
     loop = np.c_[radius * np.cos(t), radius * np.sin(t)]
-    loop = np.vstack([loop, [[0.0, 0.0]]])  # centre vertex for the caps (last)
-    c = segments
-    caps = np.array([(c, i, (i + 1) % segments) for i in range(segments)])
-    v, tris = extrude(loop, caps, height, "z")
-    # the centre vertex made two degenerate side quads; drop them (they touch index c or 2c+1)
-    keep = ~(np.isin(tris, [c, 2 * c + 1]).any(axis=1)) | (np.arange(len(tris)) < 2 * len(caps))
-    return Mesh(v, tris[keep], (2 * radius, 2 * radius, height))
+    v, sides = extrude(loop, np.zeros((0, 3), dtype=np.int32), height, "z")
+    i = np.arange(segments)
+    j = (i + 1) % segments
+    bottom, top = 2 * segments, 2 * segments + 1
+    caps = np.vstack([np.c_[np.full(segments, bottom), j, i], np.c_[np.full(segments, top), i + segments,
+                                                                     j + segments]])
+    v = np.vstack([v, [[0.0, 0.0, 0.0], [0.0, 0.0, height]]])
+    return Mesh(v, np.vstack([sides, caps]).astype(np.int32), (2 * radius, 2 * radius, height))
 
 
 def triangular_prism(base: float, height: float, length: float) -> Mesh:

@@ -1,0 +1,78 @@
+"""gal segment: tabletop segmentation of a point cloud or of a dataset scene's RGB-D frame."""
+
+from __future__ import annotations
+
+HELP = "segment the objects on the table in a PCD/PLY cloud or a scene's RGB-D frame"
+DESCRIPTION = ("Tabletop segmentation (RANSAC support plane, points above it and over its extent, "
+               "connected components). FILE is a .pcd/.ply point cloud or a scene JSON of a dataset "
+               "(DATA/scenes/<id>.json). Prints one line per segment, or JSON with --json; -o draws "
+               "each segment's outline and id on the RGB image.")
+
+
+def add_arguments(p):
+    p.add_argument("file", metavar="FILE", help=".pcd/.ply point cloud, or DATA/scenes/<id>.json")
+    p.add_argument("--json", action="store_true", help="print {\"objects\": [...]} as JSON")
+    p.add_argument("-o", "--out", metavar="PICTURE.png", help="draw the segments on the RGB image")
+    p.add_argument("--min-points", type=int, default=None, help="smallest segment kept")
+    p.add_argument("--seed", type=int, default=None, help="RANSAC seed (default 0)")
+
+
+def _load(path):
+    from pathlib import Path
+
+    from gal_ppl.errors import DataError
+    from gal_ppl.perception.cloud_io import cloud_from_frame, read_cloud
+
+    p = Path(path)
+    if not p.exists():
+        raise DataError("file not found", path=p)
+    if p.suffix.lower() in (".pcd", ".ply"):
+        return read_cloud(p)
+    if p.suffix.lower() == ".json":
+        from gal_ppl.data.io import _read_json, parse_scene
+        from gal_ppl.data.rgbd import load_frame
+
+        scene = parse_scene(_read_json(p), p)
+        if scene.has_frame:
+            return cloud_from_frame(load_frame(scene), source=str(p))
+        if scene.cloud_path is not None:
+            return read_cloud(scene.cloud_path)
+        raise DataError("scene has no RGB-D frame or point cloud to segment", path=p)
+    raise DataError("expected a .pcd/.ply point cloud or a scene .json", path=p)
+
+
+def run(args) -> int:
+    import json
+    from dataclasses import replace
+
+    from gal_ppl.errors import GalError
+    from gal_ppl.perception.pipeline import describe_segment
+    from gal_ppl.perception.segment import SegmentParams, segment_cloud
+
+    cloud = _load(args.file)
+    params = SegmentParams()
+    if args.min_points is not None:
+        params = replace(params, min_points=args.min_points)
+    if args.seed is not None:
+        params = replace(params, seed=args.seed)
+    seg = segment_cloud(cloud, params)
+    objects = [{"id": s.id, **describe_segment(cloud, s)} for s in seg.segments]
+    if args.out:
+        if not cloud.organized or cloud.colors is None:
+            raise GalError("a picture needs an organized cloud with colours")
+        from gal_ppl.viz import draw_objects, save_png
+
+        save_png(args.out, draw_objects(cloud.colors, {s.id: s.mask for s in seg.segments},
+                                        title=f"{len(objects)} segments"))
+    if args.json:
+        print(json.dumps({"objects": objects}))
+    else:
+        for o in objects:
+            bbox = f"  bbox_px {o['bbox_px']}" if "bbox_px" in o else ""
+            rgb = f"  mean_rgb {[round(x) for x in o['mean_rgb']]}" if "mean_rgb" in o else ""
+            print(f"{o['id']}: {o['n_points']} points  centroid {o['centroid']}{bbox}{rgb}")
+        if not objects:
+            print("no objects found")
+        if args.out:
+            print(f"picture: {args.out}")
+    return 0

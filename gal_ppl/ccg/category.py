@@ -1,0 +1,162 @@
+"""CCG categories and the combinators: forward/backward application and composition.
+
+A category is atomic (``S``, ``N``, ``NP``, optionally with a feature, ``S[dcl]``) or complex,
+``X/Y`` (wants a ``Y`` on its right) or ``X\\Y`` (on its left). The combinators act on
+(category, logical form) pairs (Steedman 2000; Kwiatkowski et al. 2011, section 3):
+
+    X/Y : f   Y : a      =>  X : f(a)           (>)
+    Y : a     X\\Y : f    =>  X : f(a)           (<)
+    X/Y : f   Y/Z : g    =>  X/Z : λv.f(g(v))   (>B)
+    Y\\Z : g   X\\Y : f    =>  X\\Z : λv.f(g(v))   (<B)
+
+Logical forms are returned in canonical form (:func:`gal_ppl.logic.canonical`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+from gal_ppl.logic import App, Expr, Lam, LogicError, Var, canonical, type_of
+
+
+@dataclass(frozen=True, slots=True)
+class Category:
+    """Atomic when ``slash`` is None (``name``, ``feature``); else ``result slash arg``."""
+
+    name: str | None = None
+    feature: str | None = None
+    slash: str | None = None
+    result: "Category | None" = None
+    arg: "Category | None" = None
+
+    @property
+    def is_atomic(self) -> bool:
+        return self.slash is None
+
+    def __str__(self) -> str:
+        if self.is_atomic:
+            return self.name + (f"[{self.feature}]" if self.feature else "")
+        r = str(self.result) if self.result.is_atomic else f"({self.result})"
+        a = str(self.arg) if self.arg.is_atomic else f"({self.arg})"
+        return f"{r}{self.slash}{a}"
+
+    def __repr__(self) -> str:
+        return f"Category({str(self)!r})"
+
+
+def atomic(name: str, feature: str | None = None) -> Category:
+    return Category(name=name, feature=feature)
+
+
+def parse_category(text: str) -> Category:
+    """Parse ``N``, ``S[dcl]``, ``N/N``, ``(S\\NP)/N``; slashes associate to the left."""
+    toks, i = [], 0
+    while i < len(text):
+        ch = text[i]
+        if ch.isspace():
+            i += 1
+        elif ch in "/\\()":
+            toks.append((ch, i))
+            i += 1
+        else:
+            j = i
+            while j < len(text) and (text[j].isalnum() or text[j] in "_[]"):
+                j += 1
+            if j == i:
+                raise LogicError(f"unexpected {ch!r} in category", text, i)
+            toks.append((text[i:j], i))
+            i = j
+    pos = 0
+
+    def prim():
+        nonlocal pos
+        if pos >= len(toks):
+            raise LogicError("category ends early", text, len(text))
+        tok, at = toks[pos]
+        pos += 1
+        if tok == "(":
+            c = expr()
+            if pos >= len(toks) or toks[pos][0] != ")":
+                raise LogicError("expected ')'", text, toks[pos][1] if pos < len(toks) else len(text))
+            pos += 1
+            return c
+        if tok in "/\\)":
+            raise LogicError(f"unexpected {tok!r}", text, at)
+        if "[" in tok:
+            name, feat = tok.split("[", 1)
+            return atomic(name, feat.rstrip("]"))
+        return atomic(tok)
+
+    def expr():
+        nonlocal pos
+        c = prim()
+        while pos < len(toks) and toks[pos][0] in "/\\":
+            s = toks[pos][0]
+            pos += 1
+            c = Category(slash=s, result=c, arg=prim())
+        return c
+
+    c = expr()
+    if pos != len(toks):
+        raise LogicError(f"unexpected {toks[pos][0]!r}", text, toks[pos][1])
+    return c
+
+
+def matches(want: Category, have: Category) -> bool:
+    """Whether ``have`` fills an argument slot ``want`` (an unset feature matches any)."""
+    if want.is_atomic or have.is_atomic:
+        if not (want.is_atomic and have.is_atomic and want.name == have.name):
+            return False
+        return want.feature is None or have.feature is None or want.feature == have.feature
+    return want.slash == have.slash and matches(want.arg, have.arg) and matches(want.result, have.result)
+
+
+@lru_cache(maxsize=200_000)
+def apply_lf(f: Expr, a: Expr) -> Expr | None:
+    """``canonical(f(a))``, or None if the types do not fit."""
+    try:
+        ft = type_of(f)
+        if not ft.is_function or ft.arg != type_of(a):
+            return None
+        return canonical(App(f, (a,)))
+    except LogicError:
+        return None
+
+
+@lru_cache(maxsize=200_000)
+def compose_lf(f: Expr, g: Expr) -> Expr | None:
+    """``canonical(λv.f(g(v)))``, or None if the types do not fit."""
+    try:
+        ft, gt = type_of(f), type_of(g)
+        if not (ft.is_function and gt.is_function and gt.ret == ft.arg):
+            return None
+        v = Var("v_", gt.arg)
+        return canonical(Lam(v, App(f, (App(g, (v,)),))))
+    except LogicError:
+        return None
+
+
+def combine(left: tuple[Category, Expr], right: tuple[Category, Expr]):
+    """Every ``(rule, category, logical form)`` the combinators give for two adjacent items."""
+    (lc, lf), (rc, rf) = left, right
+    out = []
+    if not lc.is_atomic and lc.slash == "/":
+        if matches(lc.arg, rc):
+            z = apply_lf(lf, rf)
+            if z is not None:
+                out.append((">", lc.result, z))
+        elif not rc.is_atomic and rc.slash == "/" and matches(lc.arg, rc.result):
+            z = compose_lf(lf, rf)
+            if z is not None:
+                out.append((">B", Category(slash="/", result=lc.result, arg=rc.arg), z))
+    if not rc.is_atomic and rc.slash == "\\":
+        if matches(rc.arg, lc):
+            z = apply_lf(rf, lf)
+            if z is not None:
+                out.append(("<", rc.result, z))
+        elif not lc.is_atomic and lc.slash == "\\" and matches(rc.arg, lc.result):
+            z = compose_lf(rf, lf)
+            if z is not None:
+                out.append(("<B", Category(slash="\\", result=rc.result, arg=lc.arg), z))
+    return out

@@ -1,0 +1,138 @@
+"""CKY chart parsing with a beam per span and word skipping (Zettlemoyer and Collins 2007).
+
+Items are derivations: a category, a canonical logical form, a score (the sum of its
+features' weights) and the multiset of its feature indices. A skipped word is an item with no
+category; skips attach in one normal form only, so each choice of skipped words and each CCG
+tree over the rest is one derivation:
+
+- a run of skipped words is built right-branching: ``skip(w_i) + SKIP(i+1..j)``;
+- a skipped word attaches to the item on its right: ``skip(w_i) + X(i+1..j) => X(i..j)``;
+- trailing skipped words attach only at the top: ``X(0..k) + SKIP(k..n) => X(0..n)``.
+
+Every span keeps its ``beam`` best derivations (ties broken by order of creation) plus its one
+all-skip item. The items of the whole sentence whose logical form has type ``<e,t>`` are the
+parses.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Callable, Protocol
+
+from gal_ppl.ccg.category import Category, combine
+from gal_ppl.logic import Expr, fn, is_attribute_atom
+from gal_ppl.logic.types import E, T
+
+SET_TYPE = fn(E, T)
+
+
+class Item:
+    __slots__ = ("cat", "lf", "score", "feats", "rule", "kids", "start", "end", "label", "consts")
+
+    def __init__(self, cat, lf, score, feats, rule, kids, start, end, label=None):
+        self.cat: Category | None = cat
+        self.lf: Expr | None = lf
+        self.score: float = score
+        self.feats: tuple[int, ...] = feats
+        self.rule: str = rule
+        self.kids: tuple["Item", ...] = kids
+        self.start, self.end = start, end
+        self.label = label      # leaves: ("lex", lexeme, template) or ("skip", word)
+        self.consts = attribute_constants(lf) if lf is not None else frozenset()
+
+    @property
+    def is_skip(self) -> bool:
+        return self.cat is None
+
+    def leaves(self):
+        if not self.kids:
+            yield self
+        for k in self.kids:
+            yield from k.leaves()
+
+
+@lru_cache(maxsize=100_000)
+def attribute_constants(z: Expr) -> frozenset[str]:
+    out = set()
+    for n in z.walk():
+        if is_attribute_atom(n):
+            out.update(a.name for a in n.args[1:] if hasattr(a, "ctype"))
+    return frozenset(out)
+
+
+class Scorer(Protocol):
+    """What the chart asks of the model (see :class:`gal_ppl.ccg.parser.Parser`)."""
+
+    def lexical_items(self, words: tuple[str, ...]) -> list[tuple[Category, Expr, float, tuple, object]]: ...
+    def skip_item(self, word: str) -> tuple[float, tuple[int, ...]]: ...
+    def dup_feature(self) -> tuple[float, tuple[int, ...]]: ...
+    def root_features(self, z: Expr) -> tuple[float, tuple[int, ...]]: ...
+
+
+def cky(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
+        allow_duplicates: bool = True) -> list[Item]:
+    """The sentence-spanning derivations whose logical form has type ``<e,t>``, best first.
+
+    ``allow_duplicates=False`` rejects combining two items that share an attribute constant
+    (used by lexical induction so a word cannot pile onto a meaning already present).
+    """
+    n = len(tokens)
+    if n == 0:
+        return []
+    cells: dict[tuple[int, int], list[Item]] = {}
+    skips: dict[tuple[int, int], Item] = {}
+    dup_score, dup_feats = scorer.dup_feature()
+    counter = 0
+    for i in range(n):
+        s, f = scorer.skip_item(tokens[i])
+        skips[(i, i + 1)] = Item(None, None, s, f, "skip", (), i, i + 1, ("skip", tokens[i]))
+    for length in range(1, n + 1):
+        for i in range(0, n - length + 1):
+            j = i + length
+            items: list[Item] = []
+            if length <= max_words:
+                for cat, lf, s, f, label in scorer.lexical_items(tuple(tokens[i:j])):
+                    items.append(Item(cat, lf, s, f, "lex", (), i, j, label))
+            if length > 1:
+                if (i + 1, j) in skips and (i, j) not in skips:
+                    a, b = skips[(i, i + 1)], skips[(i + 1, j)]
+                    skips[(i, j)] = Item(None, None, a.score + b.score, a.feats + b.feats, "skip",
+                                         (a, b), i, j)
+                a = skips[(i, i + 1)]
+                for b in cells.get((i + 1, j), ()):
+                    items.append(Item(b.cat, b.lf, a.score + b.score, a.feats + b.feats, "skip>",
+                                      (a, b), i, j))
+                for k in range(i + 1, j):
+                    left = cells.get((i, k))
+                    right = cells.get((k, j))
+                    if not left or not right:
+                        continue
+                    for a in left:
+                        for b in right:
+                            shared = bool(a.consts & b.consts)
+                            if shared and not allow_duplicates:
+                                continue
+                            for rule, cat, lf in combine((a.cat, a.lf), (b.cat, b.lf)):
+                                s, f = a.score + b.score, a.feats + b.feats
+                                if shared:
+                                    s, f = s + dup_score, f + dup_feats
+                                items.append(Item(cat, lf, s, f, rule, (a, b), i, j))
+                if i == 0 and j == n:
+                    for k in range(1, n):
+                        sk = skips.get((k, n))
+                        for a in cells.get((0, k), ()):
+                            items.append(Item(a.cat, a.lf, a.score + sk.score, a.feats + sk.feats,
+                                              "<skip", (a, sk), 0, n))
+            if items:
+                # stable sort: equal scores keep creation order, so parsing is deterministic
+                items.sort(key=lambda it: -it.score)
+                cells[(i, j)] = items[:beam] if (i, j) != (0, n) else items
+            counter += len(items)
+    roots = []
+    for it in cells.get((0, n), ()):
+        if it.lf is None or it.lf.type != SET_TYPE:
+            continue
+        s, f = scorer.root_features(it.lf)
+        roots.append(Item(it.cat, it.lf, it.score + s, it.feats + f, "root", (it,), 0, n))
+    roots.sort(key=lambda it: -it.score)
+    return roots[:beam]

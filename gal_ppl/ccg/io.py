@@ -1,0 +1,73 @@
+"""Saving and loading a parser: ``parser.json`` (hyperparameters, lexicon, feature names) and
+``weights.pt`` (the weight tensor, loaded with ``weights_only=True``), both written atomically."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import torch
+
+from gal_ppl.ccg.lexicon import make_template
+from gal_ppl.ccg.model import FeatureIndex
+from gal_ppl.data.io import atomic_write_bytes, atomic_write_json
+from gal_ppl.errors import DataError, GalError
+
+FORMAT = "gal-ppl-parser"
+VERSION = 1
+HYPER = ("beam", "max_ngram", "max_tokens", "max_slots", "init_scale", "lr", "decay", "induction_beam")
+
+
+def save_parser(parser, directory) -> None:
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    torch.save(parser.weights.detach().clone(), buf)
+    atomic_write_bytes(d / "weights.pt", buf.getvalue())
+    atomic_write_json(d / "parser.json", {
+        "format": FORMAT, "version": VERSION,
+        "hyperparameters": {k: getattr(parser, k) for k in HYPER},
+        "constant_types": parser.constant_types,
+        "templates": [[str(t.category), str(t.lf)] for t in parser.lexicon.templates],
+        "lexemes": [[list(l.words), list(l.constants)] for l in parser.lexicon.lexemes],
+        "features": parser.features.names,
+        "fit_stats": parser.fit_stats_,
+    })
+
+
+def load_parser(directory):
+    from gal_ppl.ccg.parser import Parser
+
+    d = Path(directory)
+    meta_path = d / "parser.json"
+    if not meta_path.exists():
+        raise DataError("no parser here (parser.json missing)", path=meta_path)
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise DataError(f"malformed JSON: {e.msg}", path=meta_path, line=e.lineno) from None
+    if meta.get("format") != FORMAT:
+        raise DataError(f"not a {FORMAT} file", path=meta_path, field="format")
+    try:
+        weights = torch.load(d / "weights.pt", weights_only=True)
+    except FileNotFoundError:
+        raise DataError("file not found", path=d / "weights.pt") from None
+    except Exception as e:  # a corrupt or foreign file
+        raise DataError(f"cannot read weights: {e}", path=d / "weights.pt") from None
+    try:
+        p = Parser(**meta["hyperparameters"])
+        # restore the index first so every feature keeps its saved position
+        p.features = FeatureIndex(list(meta["features"]), weights)
+        for name, kind in meta["constant_types"].items():
+            p.add_constant(name, kind)
+        for cat, lf in meta["templates"]:
+            p.add_template(make_template(cat, lf))
+        for words, consts in meta["lexemes"]:
+            p.add_lexeme(tuple(words), tuple(consts))
+    except (KeyError, TypeError, ValueError, AttributeError, GalError) as e:
+        raise DataError(f"inconsistent parser file: {e}", path=meta_path) from None
+    if p.features.names != meta["features"] or weights.shape != (len(p.features),):
+        raise DataError("feature index does not match the saved weights", path=meta_path, field="features")
+    p.fit_stats_ = meta.get("fit_stats", {})
+    return p

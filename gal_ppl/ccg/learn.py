@@ -1,0 +1,143 @@
+"""Supervised learning of the parser from (sentence, logical form) pairs.
+
+Lexical induction is *template-based lexical generation* (GENLEX, Zettlemoyer and Collins
+2005) on FUBL's factored lexicon, not FUBL's split-merge: our logical forms are conjunctions
+of attribute atoms, for which higher-order unification finds exactly the splits that
+:func:`gal_ppl.ccg.lexicon.induce_templates` lists, so templates are induced once from the
+gold forms and only lexemes remain to be found. For an example, every n-gram of the sentence
+is paired with every constant of the gold form as a scratch lexeme, scored by
+``init_scale · (P(c | g) − 1/2)`` with ``P(c | g) = n(g, c) / (n(g) + 1)`` counted over the
+training set (FUBL too starts lexeme weights from co-occurrence); the best-scoring
+derivation of the gold form, not letting two items share a constant, decides which scratch
+lexemes join the lexicon. Induction runs for an example whenever the gold form is not the
+model's top parse.
+
+Then one step of online gradient ascent on ``log P(z_gold | x)`` with latent derivations
+(the gold form's derivations against all the beam's, eq. 1 of Kwiatkowski et al. 2011),
+taken by autograd through :meth:`ParseResult.log_probs`; learning rate ``lr / (1 + decay·t)``;
+``passes`` passes over a seeded shuffle.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import torch
+
+from gal_ppl.ccg.chart import cky
+from gal_ppl.ccg.lexicon import Lexeme, induce_templates
+from gal_ppl.ccg.parser import Parser, tokenize
+from gal_ppl.errors import DataError
+from gal_ppl.logic import App, Expr, LogicError, canonical, classifiers_of, fn, is_attribute_atom, parse_lf
+from gal_ppl.logic.types import E, T
+
+
+def _ngrams(tokens: list[str], n: int) -> set[tuple[str, ...]]:
+    return {tuple(tokens[i:i + k]) for k in range(1, n + 1) for i in range(len(tokens) - k + 1)}
+
+
+def prepare(pairs) -> list[tuple[str, list[str], Expr]]:
+    """Validated ``(sentence, tokens, canonical gold)``; DataError naming the pair otherwise."""
+    out = []
+    for i, pair in enumerate(pairs):
+        try:
+            sentence, lf = pair
+        except (TypeError, ValueError):
+            raise DataError("expected a (sentence, logical form) pair", field=f"pairs[{i}]") from None
+        try:
+            z = canonical(parse_lf(lf) if isinstance(lf, str) else lf)
+        except LogicError as e:
+            raise DataError(f"bad logical form: {e}", field=f"pairs[{i}]") from None
+        if z.type != fn(E, T):
+            raise DataError(f"logical form {z} has type {z.type}, not <e,t>", field=f"pairs[{i}]")
+        tokens = tokenize(sentence)
+        if not tokens:
+            raise DataError("empty sentence", field=f"pairs[{i}]")
+        out.append((sentence, tokens, z))
+    return out
+
+
+def fit_supervised(parser: Parser, pairs, passes: int = 10, lr: float = 0.1, seed: int = 0) -> Parser:
+    data = prepare(pairs)
+    # constants and their channels, templates, vocabulary, root-feature vocabulary
+    for _, tokens, z in data:
+        for n in z.walk():
+            if isinstance(n, App) and is_attribute_atom(n):
+                for a in n.args[1:]:
+                    parser.add_constant(a.name, n.fn.name)
+        for t in induce_templates(z, parser.max_slots):
+            parser.add_template(t)
+        for w in tokens:
+            parser.features.add(f"skipw\t{w}")
+        _, f = parser.root_features(z)
+        body = z.body
+        parts = body.args if hasattr(body, "args") and not isinstance(body, App) else (body,)
+        chans = sorted(a.fn.name if is_attribute_atom(a) else "other" for a in parts)
+        parser.features.add(f"lf\tconjuncts={min(len(parts), 3)}")
+        parser.features.add(f"lf\tchannels={'+'.join(chans)}")
+    # co-occurrence of n-grams and constants
+    n_g: Counter = Counter()
+    n_gc: Counter = Counter()
+    for _, tokens, z in data:
+        cs = classifiers_of(z)
+        for g in _ngrams(tokens, parser.max_ngram):
+            n_g[g] += 1
+            for c in cs:
+                n_gc[(g, c)] += 1
+
+    def init(g, c):
+        return parser.init_scale * (n_gc[(g, c)] / (n_g[g] + 1.0) - 0.5)
+
+    rng = np.random.default_rng(seed)
+    t = 0
+    stats = Counter()
+    for _ in range(passes):
+        for idx in rng.permutation(len(data)):
+            _, tokens, gold = data[idx]
+            result = parser.parse(" ".join(tokens))
+            if not result.logical_forms or result.logical_forms[0] != gold:
+                stats["induction"] += _induce(parser, tokens, gold, init)
+                result = parser.parse(" ".join(tokens))
+            if gold not in result.logical_forms:
+                stats["gold_not_in_beam"] += 1
+                continue
+            lp = result.log_probs()[result.logical_forms.index(gold)]
+            w = parser.weights
+            grad, = torch.autograd.grad(lp, w)
+            with torch.no_grad():
+                w.add_(grad, alpha=lr / (1.0 + parser.decay * t))
+            t += 1
+            stats["updates"] += 1
+    parser.fit_stats_ = dict(stats, examples=len(data), passes=passes)
+    return parser
+
+
+def _induce(parser: Parser, tokens: list[str], gold: Expr, init) -> int:
+    """Add the scratch lexemes of the best gold derivation; returns how many were added."""
+    consts = classifiers_of(gold)
+    cands: dict[tuple[str, ...], list] = {}
+    for g in _ngrams(tokens, parser.max_ngram):
+        for c in sorted(consts):
+            lex = Lexeme(g, (c,))
+            if parser.lexicon.lexeme_id(lex) is None:
+                cands.setdefault(g, []).append((lex, init(g, c)))
+    parser._candidates = cands
+    parser._lex_filter = lambda lex: set(lex.constants) <= consts
+    try:
+        roots = cky(tokens, parser, parser.induction_beam, max_words=max(parser.max_ngram, parser.lexicon.max_words),
+                    allow_duplicates=False)
+    finally:
+        parser._candidates = {}
+        parser._lex_filter = None
+    best = next((r for r in roots if r.lf == gold), None)
+    if best is None:
+        return 0
+    added = 0
+    for leaf in best.leaves():
+        if leaf.label and leaf.label[0] == "lex":
+            lex = leaf.label[1]
+            if parser.lexicon.lexeme_id(lex) is None:
+                parser.add_lexeme(lex.words, lex.constants, weight=init(lex.words, lex.constants[0]))
+                added += 1
+    return added

@@ -211,7 +211,7 @@ class InferenceStrategy(abc.ABC):
         """
         if self.exact:
             ll = self.log_likelihood(problem)
-            if not torch.isfinite(ll).item():
+            if not math.isfinite(ll.detach().item()):
                 raise ZeroProbability("no logical form of the beam is consistent with G")
             return ll
         return expected_complete_log_likelihood(problem, self.posterior(problem))

@@ -69,7 +69,8 @@ class ExactStrategy(InferenceStrategy):
     def posterior(self, problem: GroundingProblem) -> Posterior:
         logits = problem.logits.detach().clone().requires_grad_(True)
         p = GroundingProblem(problem.logical_forms, problem.log_prior.detach(),
-                             problem.classifiers, logits, problem.object_ids, problem.target)
+                             problem.classifiers, logits, problem.object_ids, problem.target,
+                             problem.info)
         with torch.enable_grad():
             joint = p.log_prior + self.parse_log_likelihoods(p)
             ll = joint.logsumexp(0)

@@ -20,7 +20,7 @@ atoms selects object ``o`` iff ``φ(w[o, ·])`` (:func:`gal_ppl.logic.unary_form
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
 
@@ -33,6 +33,7 @@ __all__ = ["Story", "UnsupportedForm", "CompiledBeam", "compile_beam", "log1mexp
            "deterministic_agreement", "MAX_ATOMS"]
 
 MAX_ATOMS = 16  # a form's truth table has 2^k rows
+_LOG2 = math.log(2.0)
 
 
 class UnsupportedForm(GalError, ValueError):
@@ -44,10 +45,10 @@ def log1mexp(x: torch.Tensor) -> torch.Tensor:
 
     Each branch sees only its own inputs, so the unused one cannot put NaN in a gradient.
     """
-    small = x > -math.log(2.0)
-    a = torch.log(-torch.expm1(torch.where(small, x, torch.full_like(x, -1.0))))
-    b = torch.log1p(-torch.exp(torch.where(small, torch.full_like(x, -1.0), x)))
-    return torch.where(small, a, b)
+    # log(-expm1(x)) is finite with a finite gradient for every x < 0; the other branch is
+    # clamped so that it never sees x near 0 (where its gradient is infinite)
+    return torch.where(x > -_LOG2, torch.log(-torch.expm1(x)),
+                       torch.log1p(-torch.exp(x.clamp(max=-_LOG2))))
 
 
 def safe_logsumexp(x: torch.Tensor, dim: int) -> torch.Tensor:
@@ -83,10 +84,23 @@ class CompiledBeam:
     conjunctive: torch.Tensor
     signs: torch.Tensor
     general: tuple[int, ...]
+    _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def num_forms(self) -> int:
         return len(self.atoms)
+
+    def incidence(self, dtype: torch.dtype):
+        """``(pos, neg, empty)``: (N, K) float indicators of positive / negated literals (``neg``
+        None when the beam has none) and (N, 1) bool of literal-free forms (None if none)."""
+        key = ("incidence", dtype)
+        if key not in self._cache:
+            neg = (self.signs == -1)
+            empty = self.signs.ne(0).sum(1).eq(0).unsqueeze(1)
+            self._cache[key] = ((self.signs == 1).to(dtype),
+                                neg.to(dtype) if bool(neg.any()) else None,
+                                empty if bool(empty.any()) else None)
+        return self._cache[key]
 
     def general_classifiers(self) -> tuple[int, ...]:
         """Columns read by some non-conjunctive form."""
@@ -102,8 +116,19 @@ class CompiledBeam:
 
 
 def compile_beam(problem: GroundingProblem) -> CompiledBeam:
-    """:class:`CompiledBeam` of ``problem``; :class:`UnsupportedForm` for forms coupling objects."""
-    return _compile(tuple(problem.logical_forms), tuple(problem.classifiers))
+    """:class:`CompiledBeam` of ``problem``; :class:`UnsupportedForm` for forms coupling objects.
+
+    Cached twice: by value (the forms are hashable, so a beam seen before, in any problem,
+    is not compiled again) and on ``problem.info`` keyed by the identity of the forms, which
+    ``with_target`` copies along (hashing ten logical forms costs more than the maths).
+    """
+    key = (tuple(map(id, problem.logical_forms)), tuple(problem.classifiers))
+    hit = problem.info.get("_compiled_beam")
+    if hit is not None and hit[0] == key:
+        return hit[1]
+    beam = _compile(tuple(problem.logical_forms), tuple(problem.classifiers))
+    problem.info["_compiled_beam"] = (key, beam)
+    return beam
 
 
 @lru_cache(maxsize=4096)

@@ -33,16 +33,23 @@ def log_truth(beam: CompiledBeam, logits: torch.Tensor) -> tuple[torch.Tensor, t
     Constant forms (*true*, *false*, tautologies) give constant ``0`` / ``-inf`` entries with
     no gradient path, so no NaN can reach a gradient through them.
     """
-    n, m = beam.num_forms, logits.shape[0]
-    dtype = logits.dtype
-    ls_pos, ls_neg = F.logsigmoid(logits), F.logsigmoid(-logits)
-    pos = (beam.signs == 1).to(dtype)
-    neg = (beam.signs == -1).to(dtype)
-    log_t = (pos @ ls_pos.T) + (neg @ ls_neg.T)                      # (N, M), conjunctions
-    empty = beam.signs.ne(0).sum(1).eq(0).unsqueeze(1)                # forms with no literal
-    log_f = log1mexp(torch.where(empty, torch.full_like(log_t, -1.0), log_t))
-    log_f = torch.where(empty, torch.full_like(log_f, -math.inf), log_f)
+    m, dtype = logits.shape[0], logits.dtype
+    pos, neg, empty = beam.incidence(dtype)
+    ls_pos = F.logsigmoid(logits)
+    log_t = pos @ ls_pos.T                                            # (N, M), conjunctions
+    ls_neg = None
+    if neg is not None:
+        ls_neg = F.logsigmoid(-logits)
+        log_t = log_t + neg @ ls_neg.T
+    if empty is None:
+        log_f = log1mexp(log_t)
+    else:   # the empty conjunction (true) selects everything: constants, no gradient path
+        log_f = log1mexp(torch.where(empty, torch.full_like(log_t, -1.0), log_t))
+        log_f = torch.where(empty, torch.full_like(log_f, -math.inf), log_f)
+        log_t = torch.where(empty, torch.zeros_like(log_t), log_t)
     if beam.general:
+        if ls_neg is None:
+            ls_neg = F.logsigmoid(-logits)
         idx = torch.tensor(beam.general)
         gen_t, gen_f = [], []
         for i in beam.general:

@@ -1,0 +1,169 @@
+"""Cost of one online-EM update (objective + backward) per inference strategy.
+
+Paper-sized problems (Matuszek et al. 2012): a beam of N = 10 logical forms, conjunctions of
+one or two attribute atoms over K classifiers, |O| objects. The parser is log-linear
+(``log_prior = log_softmax(phi_x @ theta)``) and the classifiers logistic
+(``logits = phi_o @ beta.T``), so every timed update includes the same upstream graph and
+its backward to ``theta`` and ``beta``. Figures are printed as ratios to a bare closed-form
+torch computation of the same loss and gradient (DESIGN.md §3), measured in the same run:
+
+    log P(G | x, O) = logsumexp_i [log P(z_i|x) + Σ_o (G_o lt_io + (1 - G_o) log1mexp(lt_io))],
+    lt = S @ logsigmoid(logits).T       (S: the (N, K) incidence of classifiers per form)
+
+``exact (cold)`` clears the per-beam compilation cache before each update (a beam never seen
+before); ``exact`` reuses it (every later pass over the same sentences). Run::
+
+    .venv/bin/python benchmarks/inference_cost.py [--quick] [--mcsat-samples 200]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+
+import torch
+
+
+def make_problem(n: int, m: int, k: int, seed: int, orforms: bool = False):
+    from gal_ppl.grounding import GroundingProblem
+    from gal_ppl.logic import parse_lf
+
+    colors = ["red", "green", "blue", "yellow", "orange", "purple"]
+    shapes = ["cube", "cylinder", "triangle", "arch", "sphere", "brick"]
+    names = (colors + shapes)[:k] if k <= 12 else (colors + shapes + [f"NEW{i}" for i in range(k - 12)])
+    g = torch.Generator().manual_seed(seed)
+    pred = {c: ("color" if c in colors or c.startswith("NEW") else "shape") for c in names}
+    forms, seen = [], set()
+    while len(forms) < n:
+        a, b = (names[int(i)] for i in torch.randint(len(names), (2,), generator=g))
+        if orforms and len(forms) % 3 == 2:
+            text = f"λx.{pred[a]}(x,{a}) ∨ ¬{pred[b]}(x,{b})"
+        elif a == b or len(forms) % 4 == 0:
+            text = f"λx.{pred[a]}(x,{a})"
+        else:
+            text = f"λx.{pred[a]}(x,{a}) ∧ {pred[b]}(x,{b})"
+        if text not in seen and a != b or text.count("(x,") == 1 and text not in seen:
+            seen.add(text)
+            forms.append(parse_lf(text))
+    classifiers = sorted({c for z in forms for c in _atoms(z)})
+    d_parse, d_feat = 32, 16
+    leaves = dict(theta=torch.randn(d_parse, generator=g).requires_grad_(),
+                  phi_x=torch.randn(n, d_parse, generator=g),
+                  beta=(0.3 * torch.randn(len(classifiers), d_feat, generator=g)).requires_grad_(),
+                  phi_o=torch.randn(m, d_feat, generator=g))
+    target = torch.rand(m, generator=g) < 0.4
+
+    def build():
+        lp = torch.log_softmax(leaves["phi_x"] @ leaves["theta"], 0)
+        logits = leaves["phi_o"] @ leaves["beta"].T
+        return GroundingProblem(forms, lp, classifiers, logits, [f"o{i}" for i in range(m)], target)
+    return build, leaves
+
+
+def _atoms(z):
+    from gal_ppl.logic import unary_formula
+
+    return unary_formula(z).atoms
+
+
+def bare_closed_form(build, leaves):
+    """The reference: conjunction closed form by hand, incidence precomputed once."""
+    problem = build()
+    col = {c: j for j, c in enumerate(problem.classifiers)}
+    s = torch.zeros(len(problem.logical_forms), len(col))
+    for i, z in enumerate(problem.logical_forms):
+        for c in _atoms(z):
+            s[i, col[c]] = 1.0
+    target = problem.target
+
+    def step():
+        lp = torch.log_softmax(leaves["phi_x"] @ leaves["theta"], 0)
+        logits = leaves["phi_o"] @ leaves["beta"].T
+        lt = s @ torch.nn.functional.logsigmoid(logits).T
+        lf = torch.log(-torch.expm1(lt))
+        ll = (lp + torch.where(target, lt, lf).sum(1)).logsumexp(0)
+        return torch.autograd.grad(ll, [leaves["theta"], leaves["beta"]])
+    return step
+
+
+def strategy_step(strategy, build, leaves, cold=False):
+    from gal_ppl.models import base
+
+    def step():
+        if cold:
+            base._compile.cache_clear()
+        obj = strategy.objective(build())
+        return torch.autograd.grad(obj, [leaves["theta"], leaves["beta"]])
+    return step
+
+
+def timeit(fn, min_time: float) -> float:
+    """Median seconds per call over blocks of calls (after one warm-up call)."""
+    fn()
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < min_time / 5:
+        fn()
+        n += 1
+    n = max(1, n)
+    blocks = []
+    for _ in range(5):
+        t = time.perf_counter()
+        for _ in range(n):
+            fn()
+        blocks.append((time.perf_counter() - t) / n)
+    return statistics.median(blocks)
+
+
+def main(args):
+    import pyro
+
+    torch.set_num_threads(1)
+    pyro.enable_validation(False)
+    from gal_ppl.inference import get_strategy
+
+    sizes = [(10, 3, 6), (10, 5, 8), (10, 10, 12), (10, 20, 12)]
+    if args.quick:
+        sizes = [(10, 5, 8)]
+    strategies = {
+        "exact": get_strategy("exact"),
+        "auto": get_strategy("auto"),
+        "enum-collapsed": get_strategy("enum", story="collapsed"),
+        "enum-joint": get_strategy("enum", story="joint"),
+    }
+    try:
+        strategies["mcsat"] = get_strategy("mcsat", num_samples=args.mcsat_samples)
+    except Exception as exc:  # noqa: BLE001
+        print(f"(mcsat unavailable: {exc})")
+    print("one update = objective + backward to parser and classifier weights; "
+          "ratio to the bare closed form (ms of the bare form in brackets)")
+    for orforms in ([False, True] if not args.quick else [False]):
+        print("\nbeam:", "conjunctions and or/not forms" if orforms else "conjunctions (the paper's)")
+        header = f"{'N':>3} {'|O|':>4} {'K':>3} {'bare ms':>8}"
+        names = ["exact (cold)"] + list(strategies)
+        print(header + "".join(f"{n:>16}" for n in names))
+        for n, m, k in sizes:
+            build, leaves = make_problem(n, m, k, seed=m * 100 + k, orforms=orforms)
+            base_t = timeit(bare_closed_form(build, leaves), args.min_time) if not orforms else math.nan
+            row = f"{n:>3} {m:>4} {len(build().classifiers):>3} {base_t * 1e3:>8.3f}"
+            ref = base_t
+            cells = []
+            for name in names:
+                strat = strategies["exact"] if name == "exact (cold)" else strategies[name]
+                t = timeit(strategy_step(strat, build, leaves, cold=name == "exact (cold)"),
+                           args.min_time if not name.startswith(("enum-joint", "mcsat")) else args.min_time / 2)
+                if orforms and name == "exact (cold)":
+                    ref = t   # no bare form for or/not: ratios to exact (cold) instead
+                cells.append(f"{t / ref:>9.2f}x {t * 1e3:>5.1f}" if math.isfinite(ref) else f"{t * 1e3:>13.2f}ms")
+            print(row + "".join(f"{c:>16}" for c in cells))
+        if orforms:
+            print("(or/not beams: no bare closed form exists; ratios are to 'exact (cold)')")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="one size, conjunctions only")
+    ap.add_argument("--min-time", type=float, default=0.5, help="seconds of timing per cell")
+    ap.add_argument("--mcsat-samples", type=int, default=200)
+    main(ap.parse_args())

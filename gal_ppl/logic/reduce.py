@@ -7,7 +7,8 @@ terminates on well-typed input (a step limit guards against ill-typed input).
 :func:`canonical` is the form the parser hashes and compares (DESIGN.md section 5): beta
 normal; nested and/or flattened, duplicates removed, operands sorted, one-operand and/or
 replaced by the operand, ``true`` dropped from conjunctions and ``false`` from disjunctions;
-bound variables renamed by binder depth (``x`` for the outermost, then ``y``, ``z``, ...),
+bound variables renamed by binder depth (entities ``x``, ``y``, ``z``, ...; functions ``f``,
+``g``, ``h``, ... by the same depth),
 which does not depend on operand order, so two forms are canonically equal iff they are
 equal up to alpha-equivalence and these rewrites.
 """
@@ -21,7 +22,8 @@ from gal_ppl.logic.expr import And, App, Const, Exists, Expr, Lam, Not, Or, Var,
 from gal_ppl.logic.types import LogicError
 
 _MAX_STEPS = 10_000
-_NAMES = ("x", "y", "z", "u", "v", "w")
+_NAMES = ("x", "y", "z", "u", "v", "w")      # entity variables, by binder depth
+_FNAMES = ("f", "g", "h", "k")                # higher-order variables, by binder depth
 
 
 def substitute(e: Expr, var: Var, value: Expr) -> Expr:
@@ -102,12 +104,13 @@ def canonical(e: Expr) -> Expr:
     """The canonical representative of ``e``'s class (see the module docstring)."""
     e = beta_normal(e)
     avoid = {n.name for n in e.walk() if isinstance(n, Const)} | {v.name for v in free_vars(e)}
-    names = [n for n in _level_names(len(avoid) + 64) if n not in avoid]
-    return _tidy(_rename(e, {}, 0, names))
+    names = [n for n in _level_names(_NAMES, "x", len(avoid) + 64) if n not in avoid]
+    fnames = [n for n in _level_names(_FNAMES, "f", len(avoid) + 64) if n not in avoid]
+    return _tidy(_rename(e, {}, 0, (names, fnames)))
 
 
-def _level_names(n: int) -> list[str]:
-    return list(_NAMES) + [f"x{i}" for i in range(len(_NAMES), n + len(_NAMES))]
+def _level_names(base, stem: str, n: int) -> list[str]:
+    return list(base) + [f"{stem}{i}" for i in range(len(base), n + len(base))]
 
 
 def _rename(e: Expr, env: dict, depth: int, names: list[str]) -> Expr:
@@ -116,9 +119,10 @@ def _rename(e: Expr, env: dict, depth: int, names: list[str]) -> Expr:
     if isinstance(e, Const):
         return e
     if isinstance(e, (Lam, Exists)):
-        if depth >= len(names):
-            names.extend(f"x{len(names) + i + 100}" for i in range(depth - len(names) + 1))
-        nv = Var(names[depth], e.var.vtype)
+        pool = names[1] if e.var.vtype.is_function else names[0]
+        while depth >= len(pool):
+            pool.append(f"{pool[0]}{len(pool) + 1000}")
+        nv = Var(pool[depth], e.var.vtype)
         inner = dict(env)
         inner[e.var] = nv
         return type(e)(nv, _rename(e.body, inner, depth + 1, names))

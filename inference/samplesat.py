@@ -62,10 +62,15 @@ class WeightedCNF:
     num_vars: int
     clauses: tuple[tuple[int, ...], ...]
     weights: np.ndarray
+    groups: tuple[tuple[int, ...], ...] = ()
 
     @staticmethod
     def build(num_vars: int, hard: Sequence[Sequence[int]] = (),
-              soft: Sequence[tuple[Sequence[int], float]] = ()) -> "WeightedCNF":
+              soft: Sequence[tuple[Sequence[int], float]] = (),
+              groups: Sequence[Sequence[int]] = ()) -> "WeightedCNF":
+        """``groups``: sets of variables (1-based) that the hard clauses keep exactly-one; the
+        sampler may swap the true member with another (a symmetric move). Declaring a group
+        adds nothing to the clauses: the caller states exactly-one itself."""
         out: list[tuple[int, ...]] = []
         wts: list[float] = []
         for clause, w in [(c, math.inf) for c in hard] + [(c, float(w)) for c, w in soft]:
@@ -89,7 +94,11 @@ class WeightedCNF:
                 continue  # an empty soft clause is never satisfied: a constant factor
             out.append(lits)
             wts.append(w)
-        return WeightedCNF(num_vars, tuple(out), np.asarray(wts, dtype=np.float64))
+        groups = tuple(tuple(int(v) for v in g) for g in groups if len(g) >= 2)
+        for g in groups:
+            if min(g) < 1 or max(g) > num_vars or len(set(g)) != len(g):
+                raise ValueError(f"group {g} is not a set of variables in 1..{num_vars}")
+        return WeightedCNF(num_vars, tuple(out), np.asarray(wts, dtype=np.float64), groups)
 
     @property
     def hard(self) -> np.ndarray:
@@ -113,14 +122,16 @@ class MCSATParams:
     """Sampler settings. ``num_samples`` is the total over all chains (rounded up per chain)."""
 
     num_samples: int = 1000
-    burn_in: int = 100
-    chains: int = 16
-    steps: int = 10            # minimum SampleSAT moves per MC-SAT step
-    max_flips: int = 2000      # SampleSAT gives up after this many moves (keeps the old state)
-    p_sa: float = 0.5          # probability of an annealing move (else WalkSAT)
+    burn_in: int = 200
+    chains: int = 32
+    kernel: str = "metropolis"  # "metropolis" (exact, default) or "samplesat" (classic)
+    steps: int = 20            # annealing moves per step ("samplesat": the minimum)
+    max_flips: int = 2000      # "samplesat" gives up after this many moves (keeps the state)
+    p_sa: float = 0.5          # "samplesat": probability of an annealing move (else WalkSAT)
     temperature: float = 0.3   # annealing temperature on the count of unsatisfied clauses
+    p_swap: float = 0.0        # "metropolis": probability of an exactly-one group swap move
     noise: float = 0.5         # WalkSAT random-walk probability
-    init_flips: int = 100_000  # budget of the first SampleSAT on the hard clauses alone
+    init_flips: int = 100_000  # budget of the first search on the hard clauses alone
 
     def __post_init__(self):
         for name in ("num_samples", "chains", "max_flips", "init_flips"):
@@ -128,9 +139,12 @@ class MCSATParams:
                 raise ValueError(f"MCSATParams.{name} must be >= 1, got {getattr(self, name)}")
         if self.burn_in < 0 or self.steps < 0:
             raise ValueError("MCSATParams.burn_in and steps must be >= 0")
-        for name in ("p_sa", "noise"):
+        for name in ("p_sa", "noise", "p_swap"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"MCSATParams.{name} must be in [0, 1]")
+        if self.kernel not in ("metropolis", "samplesat"):
+            raise ValueError(f"MCSATParams.kernel must be 'metropolis' or 'samplesat', "
+                             f"got {self.kernel!r}")
         if not self.temperature > 0:
             raise ValueError("MCSATParams.temperature must be > 0")
 
@@ -201,6 +215,19 @@ class _Kernel:
         self.hard = np.append(cnf.hard, False)
         self.soft_p = np.append(np.where(cnf.hard, 0.0, -np.expm1(-np.where(cnf.hard, 0.0, cnf.weights))), 0.0)
         self.rows = np.arange(chains)
+        gmax = max((len(g) for g in cnf.groups), default=0)
+        self.groups = np.full((len(cnf.groups), gmax), v, dtype=np.int64)
+        self.group_len = np.array([len(g) for g in cnf.groups], dtype=np.int64)
+        for i, g in enumerate(cnf.groups):
+            self.groups[i, : len(g)] = np.asarray(g) - 1
+        # per group: the clauses touching it, and each literal's position in the group (-1: none)
+        self.group_clauses, self.group_pos = [], []
+        for g in cnf.groups:
+            where = {v - 1: i for i, v in enumerate(g)}
+            cl = np.unique(np.concatenate([self.occ_clause[v - 1, : len(occ[v - 1])] for v in g]))
+            self.group_clauses.append(cl)
+            self.group_pos.append(np.vectorize(lambda q: where.get(int(q), -1), otypes=[np.int64])(
+                self.lit_var[cl]) if len(cl) else np.zeros((0, lmax), dtype=np.int64))
 
     def counts(self, x: np.ndarray) -> np.ndarray:
         """True-literal count per clause (C, M+1) of states x (C, V+1)."""
@@ -227,9 +254,35 @@ class _Kernel:
         delta = np.where(new[:, None] == self.occ_pos[var], 1, -1) * mask[:, None]
         tc[r[:, None], oc] += delta
 
-    def samplesat(self, x, tc, active, steps, max_flips, p):
-        """Move every chain to a state satisfying ``active`` (C, M+1); returns failures (C,)."""
+    def _sa_move(self, x, tc, active, u_var, u_acc, temperature):
+        """Annealing proposal on a uniform variable: (var, accepted) per chain."""
+        var = np.minimum((u_var * self.V).astype(np.int64), self.V - 1)
+        brk, mk = self._break_make(x, tc, active, var[:, None])
+        d = (brk - mk)[:, 0]
+        return var, (d <= 0) | (u_acc < np.exp(-np.maximum(d, 0) / temperature))
+
+    def _walksat_move(self, x, tc, active, unsat, n_unsat, noise):
+        """WalkSAT in a uniformly chosen unsatisfied clause: var per chain (garbage if none)."""
         rng, C = self.rng, self.C
+        r = np.minimum((rng.random(C) * n_unsat).astype(np.int64), np.maximum(n_unsat - 1, 0))
+        clause = np.argmax(np.cumsum(unsat, axis=1) > r[:, None], axis=1)
+        cand = self.lit_var[clause]
+        cb, _ = self._break_make(x, tc, active, cand)
+        valid = cand < self.V
+        score = np.where(valid, cb + rng.random(cand.shape) * 0.5, np.inf)
+        greedy = cand[self.rows, np.argmin(score, axis=1)]
+        pick = np.minimum((rng.random(C) * self.length[clause]).astype(np.int64),
+                          np.maximum(self.length[clause] - 1, 0))
+        randv = cand[self.rows, pick]
+        free = (np.where(valid, cb, 1) == 0).any(axis=1)
+        noisy = (rng.random(C) < noise) & ~free
+        return np.where(noisy, randv, greedy)
+
+    def search(self, x, tc, active, steps, max_flips, p_sa, temperature, noise):
+        """Classic SampleSAT: mixed WalkSAT/annealing moves, at least ``steps`` of them, until
+        every active clause holds; chains that fail within ``max_flips`` keep their state.
+        Returns the failures (C,). Not uniform: see the module docstring."""
+        C = self.C
         x0, tc0 = x.copy(), tc.copy()
         done = np.zeros(C, dtype=bool)
         for t in range(max_flips):
@@ -240,42 +293,95 @@ class _Kernel:
                 if done.all():
                     break
             live = ~done
-            u = rng.random((C, 4))
-            do_sa = (u[:, 0] < p.p_sa) | (n_unsat == 0)
-            # annealing move on a uniformly chosen variable
-            sa_var = np.minimum((u[:, 1] * self.V).astype(np.int64), self.V - 1)
-            brk, mk = self._break_make(x, tc, active, sa_var[:, None])
-            d = (brk - mk)[:, 0]
-            sa_ok = (d <= 0) | (u[:, 2] < np.exp(-np.maximum(d, 0) / p.temperature))
-            var = sa_var
-            ok = sa_ok
+            u = self.rng.random((C, 3))
+            do_sa = (u[:, 0] < p_sa) | (n_unsat == 0)
+            var, ok = self._sa_move(x, tc, active, u[:, 1], u[:, 2], temperature)
             ws = ~do_sa & live
             if ws.any():
-                # WalkSAT move in a uniformly chosen unsatisfied clause
-                r = np.minimum((u[:, 3] * n_unsat).astype(np.int64), np.maximum(n_unsat - 1, 0))
-                clause = np.argmax(np.cumsum(unsat, axis=1) > r[:, None], axis=1)
-                cand = self.lit_var[clause]
-                cb, _ = self._break_make(x, tc, active, cand)
-                valid = cand < self.V
-                score = np.where(valid, cb + rng.random(cand.shape) * 0.5, np.inf)
-                greedy = cand[self.rows, np.argmin(score, axis=1)]
-                pick = np.minimum((rng.random(C) * self.length[clause]).astype(np.int64),
-                                  self.length[clause] - 1)
-                randv = cand[self.rows, pick]
-                free = (np.where(valid, cb, 1) == 0).any(axis=1)
-                noisy = (rng.random(C) < p.noise) & ~free
-                wvar = np.where(noisy, randv, greedy)
-                var = np.where(ws, wvar, var)
-                ok = np.where(ws, True, ok)
+                var = np.where(ws, self._walksat_move(x, tc, active, unsat, n_unsat, noise), var)
+                ok = ok | ws
             self.flip(x, tc, var, ok & live)
         else:
-            unsat = active & (tc == 0)
-            done |= ~unsat.any(axis=1)
+            done |= ~(active & (tc == 0)).any(axis=1)
         failed = ~done
         if failed.any():
-            x[failed] = x0[failed]
-            tc[failed] = tc0[failed]
+            x[failed], tc[failed] = x0[failed], tc0[failed]
         return failed
+
+    def _swap_move(self, x, tc, active, sw, u_pick, u_acc, temperature):
+        """In a uniformly chosen exactly-one group, move the true member's value to a uniformly
+        chosen other member (Metropolis on the pair flip; symmetric, since the reverse move is
+        picked with the same probability). Chains whose group is not exactly-one skip it."""
+        g = np.minimum((self.rng.random(self.C) * len(self.groups)).astype(np.int64),
+                       len(self.groups) - 1)
+        members = self.groups[g]                                  # (C, gmax), padded with V
+        vals = x[self.rows[:, None], members]
+        n_on = vals.sum(axis=1)
+        a = members[self.rows, np.argmax(vals, axis=1)]
+        pos_a = np.argmax(vals, axis=1)
+        k = np.minimum((u_pick * (self.group_len[g] - 1)).astype(np.int64),
+                       np.maximum(self.group_len[g] - 2, 0))
+        b = members[self.rows, k + (k >= pos_a)]                  # skip a's own slot
+        sw = sw & (n_on == 1)
+        if not sw.any():
+            return
+        brk, mk = self._break_make(x, tc, active, a[:, None])
+        d = (brk - mk)[:, 0]
+        self.flip(x, tc, a, sw)
+        brk, mk = self._break_make(x, tc, active, b[:, None])
+        d = d + (brk - mk)[:, 0]
+        self.flip(x, tc, b, sw)
+        undo = sw & ~((d <= 0) | (u_acc < np.exp(-np.maximum(d, 0) / temperature)))
+        self.flip(x, tc, b, undo)
+        self.flip(x, tc, a, undo)
+
+    def group_gibbs(self, x, tc, active):
+        """Heat-bath update of each exactly-one group given everything else: the true member is
+        drawn uniformly among the members whose choice satisfies every active clause that
+        touches the group (the current one always does). Exact for the uniform law on the
+        satisfying set; it moves ``z`` between logical forms in one step whenever ``w`` allows."""
+        r = self.rows
+        for g, (cl, gp) in enumerate(zip(self.group_clauses, self.group_pos)):
+            n = int(self.group_len[g])
+            if not len(cl):
+                continue
+            lv, lp = self.lit_var[cl], self.lit_pos[cl]
+            valid = np.arange(lv.shape[1]) < self.length[cl][:, None]
+            j = np.arange(n)[:, None, None]
+            val = np.where(gp[None] >= 0, gp[None] == j, False)[None]       # (1, n, T, L)
+            other = x[:, lv][:, None]                                       # (C, 1, T, L)
+            truth = (np.where(gp[None, None] >= 0, val, other) == lp) & valid
+            sat = truth.any(axis=3)                                         # (C, n, T)
+            ok = (sat | ~active[:, cl][:, None, :]).all(axis=2)             # (C, n)
+            members = self.groups[g, :n]
+            cur_ok = (x[:, members].sum(axis=1) == 1)
+            key = np.where(ok, self.rng.random(ok.shape), -1.0)
+            pick = np.argmax(key, axis=1)
+            upd = cur_ok & ok.any(axis=1)
+            newvals = (np.arange(n)[None, :] == pick[:, None])
+            x[:, members] = np.where(upd[:, None], newvals, x[:, members])
+            counts = truth[r, pick].sum(axis=2)
+            tc[:, cl] = np.where(upd[:, None], counts, tc[:, cl])
+
+    def metropolis(self, x, tc, active, steps, temperature, p_swap=0.0):
+        """Exactly ``steps`` annealing moves, kept only if the end state satisfies every active
+        clause (else every chain that misses stays put). Starting from a satisfying state this
+        leaves the uniform law on the satisfying set invariant. Returns the rejections (C,)."""
+        x0, tc0 = x.copy(), tc.copy()
+        swaps = len(self.groups) > 0 and p_swap > 0
+        for _ in range(steps):
+            u = self.rng.random((self.C, 5))
+            var, ok = self._sa_move(x, tc, active, u[:, 0], u[:, 1], temperature)
+            if not swaps:
+                self.flip(x, tc, var, ok)
+                continue
+            sw = u[:, 2] < p_swap
+            self.flip(x, tc, var, ok & ~sw)
+            self._swap_move(x, tc, active, sw, u[:, 3], u[:, 4], temperature)
+        rejected = (active & (tc == 0)).any(axis=1)
+        if rejected.any():
+            x[rejected], tc[rejected] = x0[rejected], tc0[rejected]
+        return rejected
 
 
 def mcsat(cnf: WeightedCNF, params: MCSATParams = MCSATParams(),
@@ -298,7 +404,8 @@ def mcsat(cnf: WeightedCNF, params: MCSATParams = MCSATParams(),
     x = np.zeros((C, cnf.num_vars + 1), dtype=bool)
     x[:, : cnf.num_vars] = rng.random((C, cnf.num_vars)) < 0.5
     tc = k.counts(x)
-    failed = k.samplesat(x, tc, k.hard[None, :].repeat(C, 0), 0, params.init_flips, params)
+    failed = k.search(x, tc, k.hard[None, :].repeat(C, 0), 0, params.init_flips,
+                      0.5, params.temperature, params.noise)
     if failed.any():
         raise ValueError(f"SampleSAT found no state satisfying the {int(cnf.hard.sum())} hard "
                          f"clauses in {params.init_flips} moves: are they unsatisfiable?")
@@ -310,15 +417,23 @@ def mcsat(cnf: WeightedCNF, params: MCSATParams = MCSATParams(),
         sat = tc > 0
         active = k.hard | (sat & (rng.random(tc.shape) < k.soft_p))
         m_size += active[:, :-1].sum() - C * k.hard.sum()
-        failures += int(k.samplesat(x, tc, active, params.steps, params.max_flips, params).sum())
+        if params.kernel == "metropolis":
+            miss = k.metropolis(x, tc, active, params.steps, params.temperature, params.p_swap)
+            if len(cnf.groups):
+                k.group_gibbs(x, tc, active)
+        else:
+            miss = k.search(x, tc, active, params.steps, params.max_flips, params.p_sa,
+                            params.temperature, params.noise)
+        failures += int(miss.sum())
         if it >= params.burn_in:
             out[:, it - params.burn_in] = x[:, : cnf.num_vars]
     wall = time.perf_counter() - t0
     return SampleSet(out, {
         "chains": C, "burn_in": params.burn_in, "samples": C * per_chain,
-        "samplesat_steps": params.steps, "p_sa": params.p_sa,
+        "kernel": params.kernel, "samplesat_steps": params.steps, "p_sa": params.p_sa,
         "temperature": params.temperature, "noise": params.noise,
         "samplesat_failures": failures, "samplesat_calls": C * total,
+        "acceptance": 1.0 - failures / (C * total),
         "mean_soft_in_M": m_size / (C * total), "wall_time_s": wall,
         "time_per_sample_s": wall / (C * per_chain),
     })

@@ -1,0 +1,369 @@
+"""MC-SAT inference for the joint model: the grounding problem as a weighted CNF, sampled.
+
+The joint model of Matuszek et al. (ICML 2012), eq. (1), ``P(z|x) P(w|O) P(G|z,w)``, is a
+Markov logic network over boolean variables (DESIGN.md section 4):
+
+- ``z_i`` for each of the beam's N logical forms, with the hard clauses *exactly one*
+  (``z_1 ∨ … ∨ z_N`` and ``¬z_i ∨ ¬z_j``) and a soft unit clause ``z_i`` of weight
+  ``log P(z_i|x) − min_j log P(z_j|x) ≥ 0``. Under exactly-one the state with ``z_i`` true
+  satisfies only that prior clause, so ``P(z_i) ∝ exp(log p_i − m) ∝ p_i``: the shift is a
+  constant. A form with ``P(z_i|x) = 0`` gets the hard clause ``¬z_i``.
+- ``w[o, c]`` for each object and each classifier of ``problem.classifiers``, with the soft unit
+  clause ``w[o,c]`` of weight ``logit`` when the logit is positive, else ``¬w[o,c]`` of weight
+  ``−logit``: ``P(w=1)/P(w=0) = e^{logit}``, the classifier's sigmoid.
+- when ``G`` is known, for each form ``i`` the CNF of ``z_i(w) = G`` from
+  :func:`gal_ppl.logic.selection_cnf`, every clause made conditional as ``¬z_i ∨ clause``, with
+  the form's own Tseitin auxiliaries. The auxiliaries' definitions (equivalences, the clauses
+  of two or more literals) are hard for every ``w``; only the per-object assertions "``o`` is
+  (not) selected" (unit clauses) become ``¬z_i ∨ assertion``. Each ``(z, w)`` thus has exactly
+  one auxiliary completion, the distribution over ``(z, w)`` is exactly ``P(z, w | x, O, G)``,
+  and switching ``z`` costs only the assertions the current ``w`` violates. (A CNF not shaped
+  this way gets every clause conditional and a clamp ``z_i ∨ ¬a`` per auxiliary: still exact,
+  slower to mix.) The ``z`` variables form an exactly-one group for the sampler's swap moves.
+
+:class:`MCSATStrategy` samples this CNF with MC-SAT and SampleSAT
+(:mod:`gal_ppl.inference.samplesat`), small connected components solved exactly
+(:mod:`gal_ppl.inference.components`; ``exact_components=False`` samples everything).
+
+- ``posterior``: the sample frequencies of ``z_i`` and ``w[o, c]`` (exact ones where a component
+  was enumerated), with burn-in, sample count, batch-means ESS per site (min/median, and
+  ``ess_z``/``ess_w``), SampleSAT failures and wall time in ``diagnostics``.
+- ``predict`` (``G`` unknown): MC-SAT on the CNF without the ``G`` clauses, where ``z`` and ``w``
+  are independent. For each sampled world ``w_s`` the selection ``z_i(w_s)`` of *every* form is
+  computed, and ``P(G|x,O) ≈ Σ_i q_i · (1/S) Σ_s [z_i(w_s) = G]`` with ``q`` the sampled (or exact)
+  marginal of ``z`` (Rao-Blackwellised over ``z``). The prediction is the set with the highest
+  estimate among the sets that occur (ties: the first in scene-order lexicographic order);
+  ``marginals`` are ``P(o ∈ G)`` from the same sum, ``z`` the estimated ``P(z | x, O, G*)``.
+- ``log_likelihood``: an estimate of ``log P(G|x,O)`` from ``likelihood_samples`` independent
+  prior draws ``w_s ~ P(w|O)``: ``Σ_i P(z_i|x) P̂(z_i(w) = G)`` with ``P̂`` the product over
+  objects of per-object hit rates for unary forms (unbiased, much lower variance than counting
+  whole-set hits) and the whole-set hit rate otherwise. ``posterior`` reports the larger of
+  this and the exact probability mass of the distinct consistent states it sampled (a lower
+  bound), so a consistent example never reads ``-inf``. Not differentiable: the learner uses
+  :meth:`objective`, the base class's Monte Carlo EM objective from :meth:`posterior`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict
+from typing import Any
+
+import numpy as np
+import torch
+
+from gal_ppl.grounding import GroundingProblem
+from gal_ppl.inference.base import (InferenceStrategy, Posterior, Prediction, UnsupportedProblem,
+                                    require_target, zero_posterior)
+from gal_ppl.inference.components import sample_by_components
+from gal_ppl.inference.samplesat import MCSATParams, WeightedCNF
+
+__all__ = ["MCSATStrategy", "problem_cnf", "form_selections"]
+
+
+def _log_sigmoid(x: np.ndarray) -> np.ndarray:
+    return -np.logaddexp(0.0, -x)
+
+
+def problem_cnf(problem: GroundingProblem, with_target: bool = True) -> tuple[WeightedCNF, dict]:
+    """The weighted CNF of ``problem`` (see the module docstring) and its variable layout:
+    ``layout["z"]`` (N,) and ``layout["w"]`` (|O|, K) 1-based variable numbers, and
+    ``layout["consistent"]`` (N,) bool, False for forms that cannot select ``G`` at all."""
+    from gal_ppl.logic import LogicError, selection_cnf
+
+    n, m, k = len(problem.logical_forms), problem.num_objects, len(problem.classifiers)
+    log_prior = problem.log_prior.detach().double().cpu().numpy()
+    logits = problem.logits.detach().double().cpu().numpy()
+    zvar = np.arange(1, n + 1)
+    wvar = n + 1 + np.arange(m * k).reshape(m, k)
+    hard: list[tuple[int, ...]] = [tuple(int(v) for v in zvar)]
+    hard += [(-int(zvar[i]), -int(zvar[j])) for i in range(n) for j in range(i + 1, n)]
+    finite = np.isfinite(log_prior)
+    if np.isnan(log_prior).any() or np.isposinf(log_prior).any():
+        raise ValueError("log_prior has NaN or +inf entries")
+    soft: list[tuple[tuple[int, ...], float]] = []
+    low = log_prior[finite].min() if finite.any() else 0.0
+    for i in range(n):
+        if finite[i]:
+            soft.append(((int(zvar[i]),), float(log_prior[i] - low)))
+        else:
+            hard.append((-int(zvar[i]),))
+    if np.isnan(logits).any():
+        raise ValueError("logits have NaN entries")
+    for o in range(m):
+        for c in range(k):
+            l, v = logits[o, c], int(wvar[o, c])
+            if math.isinf(l):
+                hard.append((v if l > 0 else -v,))
+            else:
+                soft.append(((v,), float(l)))
+    consistent = np.array(finite, copy=True)
+    num_vars = n + m * k
+    if with_target:
+        target = require_target(problem).cpu().numpy()
+        chosen = [oid for oid, t in zip(problem.object_ids, target) if t]
+        cidx = problem.classifier_index()
+        oidx = {o: i for i, o in enumerate(problem.object_ids)}
+        for i, z in enumerate(problem.logical_forms):
+            try:
+                cnf = selection_cnf(z, problem.object_ids, chosen)
+            except LogicError as exc:
+                raise UnsupportedProblem(f"mcsat cannot ground logical form {i} ({z}): {exc}") from exc
+            local: dict[int, int] = {}
+            aux: list[int] = []
+            for j, key in enumerate(cnf.variables, start=1):
+                if isinstance(key, tuple) and len(key) == 2 and key[0] == "aux":
+                    num_vars += 1
+                    local[j] = num_vars
+                    aux.append(num_vars)
+                elif (isinstance(key, tuple) and len(key) == 2 and key[0] in cidx
+                      and key[1] in oidx):
+                    local[j] = int(wvar[oidx[key[1]], cidx[key[0]]])
+                else:
+                    raise UnsupportedProblem(
+                        f"mcsat: logical form {i} ({z}) needs variable {key!r}, which has no "
+                        f"classifier logit in this problem (relations and unknown constants are "
+                        f"not supported)")
+            is_aux = set(j for j, key in enumerate(cnf.variables, start=1)
+                         if isinstance(key, tuple) and len(key) == 2 and key[0] == "aux")
+            # Tseitin definitions (clauses of 2+ literals, each with an auxiliary) hold for every
+            # w; only the per-object assertions (unit clauses) depend on z_i. If the CNF is
+            # shaped otherwise, every clause is made conditional and the auxiliaries clamped.
+            split = all(len(c) <= 1 or any(abs(l) in is_aux for l in c) for c in cnf.clauses)
+            for clause in cnf.clauses:
+                if not clause:
+                    consistent[i] = False
+                lits = tuple((1 if l > 0 else -1) * local[abs(l)] for l in clause)
+                hard.append(lits if split and len(lits) >= 2 else (-int(zvar[i]),) + lits)
+            if not split:
+                hard += [(int(zvar[i]), -a) for a in aux]   # aux off while z_i is off
+    return WeightedCNF.build(num_vars, hard, soft, [tuple(int(v) for v in zvar)]), {"z": zvar, "w": wvar, "consistent": consistent}
+
+
+def form_selections(form: Any, worlds: np.ndarray, problem: GroundingProblem) -> tuple[np.ndarray, bool]:
+    """``z(w_s)`` for each world ``worlds`` (S, |O|, K) bool -> ((S, |O|) bool, unary?).
+
+    Unary forms (and/or/not over attribute atoms) are evaluated for all worlds at once through
+    :func:`gal_ppl.logic.unary_formula`; others world by world with :func:`gal_ppl.logic.evaluate`
+    (each distinct world once)."""
+    from gal_ppl.logic import NotFactorizable, classifiers_of, evaluate, unary_formula
+
+    cidx = problem.classifier_index()
+    s, m = worlds.shape[0], worlds.shape[1]
+    try:
+        prop = unary_formula(form)
+    except NotFactorizable:
+        prop = None
+    if prop is not None:
+        missing = [a for a in prop.atoms if a not in cidx]
+        if missing:
+            raise UnsupportedProblem(f"mcsat: logical form {form} uses classifiers {missing} "
+                                     f"that are not in the problem")
+        out = prop.evaluate({a: worlds[:, :, cidx[a]] for a in prop.atoms})
+        return np.broadcast_to(np.asarray(out, dtype=bool), (s, m)).copy(), True
+    used = sorted(classifiers_of(form))
+    missing = [c for c in used if c not in cidx]
+    if missing:
+        raise UnsupportedProblem(f"mcsat: logical form {form} uses classifiers {missing} "
+                                 f"that are not in the problem")
+    cols = [cidx[c] for c in used]
+    sub = worlds[:, :, cols].reshape(s, -1)
+    uniq, inverse = np.unique(sub, axis=0, return_inverse=True)
+    rows = np.zeros((len(uniq), m), dtype=bool)
+    for r, row in enumerate(uniq):
+        vals = row.reshape(m, len(cols))
+        truth = {(c, oid): bool(vals[o, j]) for j, c in enumerate(used)
+                 for o, oid in enumerate(problem.object_ids)}
+        sel = evaluate(form, problem.object_ids, truth)
+        rows[r] = [oid in sel for oid in problem.object_ids]
+    return rows[inverse.reshape(-1)], False
+
+
+class MCSATStrategy(InferenceStrategy):
+    """MC-SAT (Poon & Domingos 2006) with SampleSAT (Wei et al. 2004) on the joint model.
+
+    Parameters are stored as given (see :class:`~gal_ppl.inference.samplesat.MCSATParams` for
+    the sampler's): ``num_samples`` kept states over all ``chains``, ``burn_in`` steps per chain,
+    ``steps`` (minimum SampleSAT moves per step), ``p_sa`` (annealing-move probability),
+    ``temperature``, ``noise`` (WalkSAT), ``max_flips``; ``exact_components`` and
+    ``exact_max`` (enumerate connected components of at most that many variables);
+    ``likelihood_samples`` prior draws for :meth:`log_likelihood`; ``seed``: every call starts a
+    fresh ``numpy.random.Generator`` from it, so a call repeats exactly.
+
+    Example::
+
+        strategy = MCSATStrategy(num_samples=2000, seed=1)
+        post = strategy.posterior(problem)          # problem.target set
+        post.z, post.w, post.diagnostics["ess_min"]
+    """
+
+    name = "mcsat"
+    exact = False
+
+    def __init__(self, num_samples: int = 1000, burn_in: int = 200, chains: int = 32,
+                 kernel: str = "metropolis", steps: int = 20, p_sa: float = 0.5,
+                 temperature: float = 0.3, p_swap: float = 0.0, noise: float = 0.5,
+                 max_flips: int = 2000, exact_components: bool = True,
+                 exact_max: int = 16, likelihood_samples: int = 2000, seed: int = 0):
+        self.num_samples, self.burn_in, self.chains, self.steps = num_samples, burn_in, chains, steps
+        self.kernel, self.p_sa, self.temperature, self.p_swap = kernel, p_sa, temperature, p_swap
+        self.noise, self.max_flips = noise, max_flips
+        self.exact_components, self.exact_max = exact_components, exact_max
+        self.likelihood_samples, self.seed = likelihood_samples, seed
+        self.params  # validate now, not at the first call
+
+    @property
+    def params(self) -> MCSATParams:
+        return MCSATParams(num_samples=self.num_samples, burn_in=self.burn_in, chains=self.chains,
+                           kernel=self.kernel, steps=self.steps, max_flips=self.max_flips,
+                           p_sa=self.p_sa, temperature=self.temperature, p_swap=self.p_swap,
+                           noise=self.noise)
+
+    def __repr__(self) -> str:
+        return (f"MCSATStrategy(num_samples={self.num_samples}, burn_in={self.burn_in}, "
+                f"chains={self.chains}, seed={self.seed})")
+
+    def supports(self, problem: GroundingProblem) -> bool:
+        try:
+            problem_cnf(problem.with_target(torch.zeros(problem.num_objects, dtype=torch.bool)))
+        except UnsupportedProblem:
+            return False
+        return True
+
+    def _sample(self, cnf: WeightedCNF, rng: np.random.Generator):
+        return sample_by_components(cnf, self.params, rng,
+                                    self.exact_max if self.exact_components else 0)
+
+    # -- log P(G | x, O) ---------------------------------------------------------------
+    def _prior_worlds(self, problem: GroundingProblem, rng: np.random.Generator) -> np.ndarray:
+        p = torch.sigmoid(problem.logits.detach().double()).cpu().numpy()
+        return rng.random((self.likelihood_samples,) + p.shape) < p
+
+    def _log_likelihood_estimates(self, problem, masks: np.ndarray, rng) -> np.ndarray:
+        """Estimates of ``log P(G_r | x, O)`` for target masks (R, |O|) from shared prior draws."""
+        worlds = self._prior_worlds(problem, rng)
+        log_prior = problem.log_prior.detach().double().cpu().numpy()
+        total = np.zeros(len(masks))
+        for i, form in enumerate(problem.logical_forms):
+            if not np.isfinite(log_prior[i]):
+                continue
+            sel, unary = form_selections(form, worlds, problem)
+            match = sel[None, :, :] == masks[:, None, :]          # (R, S, |O|)
+            if unary:   # objects independent given z_i: product of per-object hit rates
+                p_form = match.mean(axis=1).prod(axis=1)
+            else:
+                p_form = match.all(axis=2).mean(axis=1)
+            total += math.exp(log_prior[i]) * p_form
+        with np.errstate(divide="ignore"):
+            return np.log(total)
+
+    def log_likelihood(self, problem: GroundingProblem) -> torch.Tensor:
+        """A Monte Carlo estimate of ``log P(G|x,O)`` (module docstring); ``-inf`` when no prior
+        draw reproduces ``G``. Detached: MC-SAT gives no gradient."""
+        target = require_target(problem).cpu().numpy()
+        rng = np.random.default_rng(self.seed)
+        est = self._log_likelihood_estimates(problem, target[None, :], rng)[0]
+        return torch.tensor(est, dtype=problem.log_prior.dtype)
+
+    def selection_log_probs(self, problem: GroundingProblem, masks: torch.Tensor) -> torch.Tensor:
+        rng = np.random.default_rng(self.seed)
+        est = self._log_likelihood_estimates(problem, masks.cpu().numpy().astype(bool), rng)
+        return torch.as_tensor(est, dtype=problem.log_prior.dtype)
+
+    # -- posterior ---------------------------------------------------------------------
+    def posterior(self, problem: GroundingProblem) -> Posterior:
+        t0 = time.perf_counter()
+        cnf, layout = problem_cnf(problem, with_target=True)
+        if not layout["consistent"].any():
+            return zero_posterior(problem, method="mcsat", reason="no form can select G")
+        rng = np.random.default_rng(self.seed)
+        try:
+            res = self._sample(cnf, rng)
+        except ValueError as exc:
+            return zero_posterior(problem, method="mcsat", reason=str(exc))
+        zi, wi = layout["z"] - 1, layout["w"] - 1
+        dtype = problem.log_prior.dtype
+        z = torch.as_tensor(res.marginals[zi], dtype=dtype)
+        w = torch.as_tensor(res.marginals[wi], dtype=problem.logits.dtype)
+        ll_mc = self._log_likelihood_estimates(problem, require_target(problem).cpu().numpy()[None],
+                                               np.random.default_rng([self.seed, 1]))[0]
+        ll_lb = self._visited_mass(problem, res.flat[:, zi], res.flat[:, wi])
+        ll = max(ll_mc, ll_lb)
+        ess = np.concatenate([res.ess[zi], res.ess[wi].ravel()])
+        fin = ess[np.isfinite(ess)]
+        mc = res.diagnostics.get("mcsat", {})
+        diag = {
+            "method": "mcsat", **asdict(self.params),
+            "exact_components_enabled": self.exact_components,
+            "samples_total": int(res.flat.shape[0]),
+            "ess_min": float(fin.min()) if fin.size else float("nan"),
+            "ess_median": float(np.median(fin)) if fin.size else float("nan"),
+            "ess_z": res.ess[zi].copy(), "ess_w": res.ess[wi].copy(),
+            "samplesat_failures": int(mc.get("samplesat_failures", 0)),
+            "samplesat_calls": int(mc.get("samplesat_calls", 0)),
+            "log_likelihood_mc": float(ll_mc), "log_likelihood_lower_bound": float(ll_lb),
+            "num_variables": cnf.num_vars, "num_clauses": len(cnf.clauses),
+            **{k: v for k, v in res.diagnostics.items() if k != "mcsat"},
+            "wall_time_s": time.perf_counter() - t0,
+        }
+        return Posterior(z=z, w=w, log_likelihood=torch.tensor(ll, dtype=dtype), diagnostics=diag)
+
+    def _visited_mass(self, problem, zs: np.ndarray, ws: np.ndarray) -> float:
+        """``log`` of the exact joint probability of the distinct sampled ``(z, w)`` states:
+        each satisfies the G-constraints, so this is a lower bound on ``log P(G|x,O)``."""
+        states = np.unique(np.concatenate([zs, ws.reshape(len(ws), -1)], axis=1), axis=0)
+        n = zs.shape[1]
+        lp = problem.log_prior.detach().double().cpu().numpy()
+        l = problem.logits.detach().double().cpu().numpy().ravel()
+        zidx = states[:, :n].argmax(axis=1)
+        wv = states[:, n:]
+        lw = np.where(wv, _log_sigmoid(l), _log_sigmoid(-l)).sum(axis=1)
+        return float(np.logaddexp.reduce(lp[zidx] + lw)) if len(states) else -math.inf
+
+    # -- prediction --------------------------------------------------------------------
+    def _selection_estimate(self, problem: GroundingProblem):
+        """Sampled worlds without G; distinct selected sets with ``P̂(G|x,O)`` and per-form
+        contributions (see the module docstring)."""
+        cnf, layout = problem_cnf(problem, with_target=False)
+        rng = np.random.default_rng(self.seed)
+        res = self._sample(cnf, rng)
+        q = res.marginals[layout["z"] - 1]
+        worlds = res.flat[:, layout["w"] - 1]                      # (S, |O|, K)
+        sels, keep = [], []
+        for i, form in enumerate(problem.logical_forms):
+            if q[i] > 0:
+                sels.append(form_selections(form, worlds, problem)[0])
+                keep.append(i)
+        allsets = np.concatenate(sels, axis=0)
+        uniq, inverse = np.unique(allsets, axis=0, return_inverse=True)
+        inverse = inverse.reshape(len(keep), -1)
+        s = worlds.shape[0]
+        contrib = np.zeros((len(uniq), len(problem.logical_forms)))   # q_i P̂(z_i(w) = G)
+        for r, i in enumerate(keep):
+            contrib[:, i] = np.bincount(inverse[r], minlength=len(uniq)) * (q[i] / s)
+        return uniq, contrib, res
+
+    def selection_marginals(self, problem: GroundingProblem) -> torch.Tensor:
+        uniq, contrib, _ = self._selection_estimate(problem)
+        return torch.as_tensor(contrib.sum(axis=1) @ uniq, dtype=problem.log_prior.dtype)
+
+    def predict(self, problem: GroundingProblem, *, max_exhaustive: int = 16) -> Prediction:
+        """``argmax_G`` of the sampled estimate of ``P(G|x,O)`` (module docstring);
+        ``max_exhaustive`` is accepted for the interface and unused: no subsets are enumerated."""
+        t0 = time.perf_counter()
+        uniq, contrib, res = self._selection_estimate(problem)
+        prob = contrib.sum(axis=1)
+        best = int(np.flatnonzero(prob == prob.max())[0])   # ties: first of np.unique's order
+        mask = uniq[best]
+        dtype = problem.log_prior.dtype
+        zpost = contrib[best] / prob[best]
+        return Prediction(
+            selected=[o for o, m in zip(problem.object_ids, mask) if m],
+            mask=torch.as_tensor(mask, dtype=torch.bool), log_prob=float(math.log(prob[best])),
+            z=torch.as_tensor(zpost, dtype=dtype),
+            marginals=torch.as_tensor(prob @ uniq, dtype=dtype), method="samples",
+            diagnostics={"method": "mcsat", "distinct_sets": int(len(uniq)),
+                         "samples_total": int(res.flat.shape[0]),
+                         **{k: v for k, v in res.diagnostics.items() if k != "mcsat"},
+                         "wall_time_s": time.perf_counter() - t0})

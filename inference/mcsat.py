@@ -302,6 +302,7 @@ class MCSATStrategy(InferenceStrategy):
             "ess_z": res.ess[zi].copy(), "ess_w": res.ess[wi].copy(),
             "samplesat_failures": int(mc.get("samplesat_failures", 0)),
             "samplesat_calls": int(mc.get("samplesat_calls", 0)),
+            "acceptance": float(mc.get("acceptance", 1.0)), "kernel": self.kernel,
             "log_likelihood_mc": float(ll_mc), "log_likelihood_lower_bound": float(ll_lb),
             "num_variables": cnf.num_vars, "num_clauses": len(cnf.clauses),
             **{k: v for k, v in res.diagnostics.items() if k != "mcsat"},

@@ -35,16 +35,20 @@ def make_problem(n: int, m: int, k: int, seed: int, orforms: bool = False):
     names = (colors + shapes)[:k] if k <= 12 else (colors + shapes + [f"NEW{i}" for i in range(k - 12)])
     g = torch.Generator().manual_seed(seed)
     pred = {c: ("color" if c in colors or c.startswith("NEW") else "shape") for c in names}
-    forms, seen = [], set()
-    while len(forms) < n:
-        a, b = (names[int(i)] for i in torch.randint(len(names), (2,), generator=g))
-        if orforms and len(forms) % 3 == 2:
+    order = torch.randperm(len(names), generator=g).tolist()
+    forms, seen, i = [], set(), 0
+    while len(forms) < n:   # pairs walk through all K names, so every classifier is used
+        a, b = names[order[(2 * i) % k]], names[order[(2 * i + 1) % k]]
+        if i >= k // 2:     # past one sweep: random pairs
+            a, b = (names[int(j)] for j in torch.randint(k, (2,), generator=g))
+        i += 1
+        if orforms and len(forms) % 3 == 2 and a != b:
             text = f"λx.{pred[a]}(x,{a}) ∨ ¬{pred[b]}(x,{b})"
-        elif a == b or len(forms) % 4 == 0:
+        elif a == b or len(forms) % 4 == 3:
             text = f"λx.{pred[a]}(x,{a})"
         else:
             text = f"λx.{pred[a]}(x,{a}) ∧ {pred[b]}(x,{b})"
-        if text not in seen and a != b or text.count("(x,") == 1 and text not in seen:
+        if text not in seen:
             seen.add(text)
             forms.append(parse_lf(text))
     classifiers = sorted({c for z in forms for c in _atoms(z)})
@@ -123,7 +127,7 @@ def main(args):
     pyro.enable_validation(False)
     from gal_ppl.inference import get_strategy
 
-    sizes = [(10, 3, 6), (10, 5, 8), (10, 10, 12), (10, 20, 12)]
+    sizes = [(10, 3, 6), (10, 5, 8), (10, 10, 12), (10, 20, 12)]   # (N, |O|, K)
     if args.quick:
         sizes = [(10, 5, 8)]
     strategies = {
@@ -137,7 +141,7 @@ def main(args):
     except Exception as exc:  # noqa: BLE001
         print(f"(mcsat unavailable: {exc})")
     print("one update = objective + backward to parser and classifier weights; "
-          "ratio to the bare closed form (ms of the bare form in brackets)")
+          "each cell: ratio to the bare closed form, then milliseconds")
     for orforms in ([False, True] if not args.quick else [False]):
         print("\nbeam:", "conjunctions and or/not forms" if orforms else "conjunctions (the paper's)")
         header = f"{'N':>3} {'|O|':>4} {'K':>3} {'bare ms':>8}"

@@ -33,7 +33,6 @@ __all__ = ["Story", "UnsupportedForm", "CompiledBeam", "compile_beam", "log1mexp
            "deterministic_agreement", "MAX_ATOMS"]
 
 MAX_ATOMS = 16  # a form's truth table has 2^k rows
-_LOG2 = math.log(2.0)
 
 
 class UnsupportedForm(GalError, ValueError):
@@ -41,14 +40,14 @@ class UnsupportedForm(GalError, ValueError):
 
 
 def log1mexp(x: torch.Tensor) -> torch.Tensor:
-    """``log(1 - exp(x))`` for ``x <= 0``, stable at both ends (Mächler 2012).
+    """``log(1 - exp(x))`` for ``x < 0``, as ``log(-expm1(x))``.
 
-    Each branch sees only its own inputs, so the unused one cannot put NaN in a gradient.
+    ``expm1`` keeps it accurate near 0; for very negative ``x`` the result ``≈ -e^x`` is
+    accurate to about 1e-16 absolute (not relative, Mächler 2012), which is what matters in a
+    sum of log-probabilities, and the gradient ``e^x / expm1(x)`` stays finite. ``x = 0``
+    (probability one) gives ``-inf``: callers keep constant-true forms off this path.
     """
-    # log(-expm1(x)) is finite with a finite gradient for every x < 0; the other branch is
-    # clamped so that it never sees x near 0 (where its gradient is infinite)
-    return torch.where(x > -_LOG2, torch.log(-torch.expm1(x)),
-                       torch.log1p(-torch.exp(x.clamp(max=-_LOG2))))
+    return torch.log(-torch.expm1(x))
 
 
 def safe_logsumexp(x: torch.Tensor, dim: int) -> torch.Tensor:

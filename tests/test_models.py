@@ -154,3 +154,16 @@ def test_get_story():
 
 def test_prop_view_is_what_the_stories_read():
     assert isinstance(unary_formula(parse_lf("λx.color(x,red)")), Prop)
+
+
+def test_log1mexp_is_accurate_and_has_finite_gradients():
+    from gal_ppl.models.base import log1mexp
+
+    xs = torch.tensor([-1e-12, -1e-4, -0.5, -0.7, -3.0, -40.0, -700.0], dtype=torch.float64,
+                      requires_grad=True)
+    got = log1mexp(xs)
+    want = torch.tensor([math.log(-math.expm1(x)) if x > -1 else math.log1p(-math.exp(x))
+                         for x in xs.tolist()], dtype=torch.float64)
+    torch.testing.assert_close(got.detach(), want, atol=1e-15, rtol=1e-12)
+    (g,) = torch.autograd.grad(got.sum(), xs)
+    assert torch.isfinite(g).all()

@@ -12,25 +12,20 @@ draw is SampleSAT (Wei, Erenrich & Selman, "Towards efficient sampling: exploiti
 strategies", AAAI 2004): WalkSAT moves mixed with fixed-temperature simulated-annealing moves
 on the number of unsatisfied clauses.
 
-How this SampleSAT runs (the choices matter for uniformity):
+Two kernels for the slice draw (``MCSATParams.kernel``):
 
-- it starts from the current MC-SAT state, which satisfies ``M`` and the hard clauses by
-  construction, and makes at least ``steps`` moves; it then stops at the first state that
-  satisfies every active clause (a failure after ``max_flips`` moves keeps the old state and is
-  counted in the diagnostics);
-- each move is, with probability ``p_sa`` (or always when nothing is unsatisfied), an
-  annealing move: a uniformly chosen variable is flipped with probability
-  ``min(1, exp(-Δ/T))``, ``Δ`` the change in unsatisfied active clauses. At a satisfying
-  state this is a random walk on the satisfying set (uniform is its stationary law there), with
-  rare excursions (``exp(-1/T)``) that let the walk cross between regions;
-- otherwise a WalkSAT move: a uniformly chosen unsatisfied clause, in which a variable whose
-  flip breaks nothing is flipped if there is one; else with probability ``noise`` a random
-  variable of the clause, else the one that breaks fewest satisfied clauses.
-
-Stopping at the *first* solution after a random start is what makes a weak MC-SAT give
-``P(a) ≈ 0.62`` instead of ``2/3`` for the hard clause ``a ∨ b`` (a random start at
-``¬a ¬b`` is repaired to ``a ¬b`` or ``¬a b``, never ``a b``); walking on from the current
-state at low temperature removes that bias up to ``O(exp(-1/T))``.
+- ``"metropolis"`` (default): from the current state (which satisfies ``M`` and the hard
+  clauses by construction) exactly ``steps`` annealing moves, a uniformly chosen variable
+  flipped with probability ``min(1, exp(-Δ/T))`` (``Δ`` the change in unsatisfied active
+  clauses), kept only if the end state satisfies every active clause, else the chain stays.
+  The annealing chain is reversible for ``exp(-cost/T)``, constant on the satisfying set, so
+  this kernel leaves the *uniform* law on the slice invariant and MC-SAT is exact. After it, a
+  heat-bath update of each declared exactly-one group (:meth:`_Kernel.group_gibbs`).
+- ``"samplesat"``: classic SampleSAT, WalkSAT moves (probability ``1 - p_sa``: a random
+  unsatisfied clause, a freebie flip if any, else with probability ``noise`` a random variable
+  of it, else the one breaking fewest) mixed with annealing moves, until the first solution
+  after ``steps`` moves. Not uniform: stopping at the first solution after a random start is
+  what makes a weak MC-SAT give ``P(a) ≈ 0.62`` instead of ``2/3`` for ``a ∨ b``.
 
 ``chains`` independent chains run side by side: every array carries a leading chain axis, so
 one numpy operation moves all chains (this is where the vectorisation pays: a move is a handful

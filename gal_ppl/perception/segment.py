@@ -3,9 +3,9 @@
 The paper segments each Kinect frame into objects on a table before computing features
 (Matuszek et al. 2012, section 6; the usual PCL tabletop pipeline). The steps here:
 
-1. **Support plane** by RANSAC (``open3d`` ``segment_plane``, seeded through
-   ``open3d.utility.random.seed`` and a seeded subsample, so results repeat), its normal
-   turned towards the camera; inliers are points within ``plane_distance`` of it.
+1. **Support plane** by RANSAC (vectorised in numpy with a seeded generator, so results
+   repeat; see :func:`fit_support_plane` for why not open3d's), refitted by least squares,
+   its normal turned towards the camera; inliers are points within ``plane_distance`` of it.
 2. **Candidates**: points whose height above the plane lies in the band
    ``(min_height, max_height)`` *and* whose projection onto the plane falls inside the
    plane's extent, the convex hull of the inliers in plane coordinates (the "polygonal
@@ -38,7 +38,7 @@ class SegmentParams:
 
     plane_distance: float = 0.015    # RANSAC inlier threshold
     ransac_iterations: int = 400
-    ransac_sample: int = 20000       # RANSAC runs on at most this many (seeded) points
+    ransac_sample: int = 5000        # RANSAC scores planes on this many (seeded) points
     min_height: float = 0.012        # above the plane by more than this ...
     max_height: float = 0.5          # ... and less than this
     hull_margin: float = 0.0         # grow (+) or shrink (-) the plane's extent
@@ -188,24 +188,39 @@ def _half_disk(radius: int) -> list[tuple[int, int]]:
 # --------------------------------------------------------------------------- the pipeline
 
 def fit_support_plane(points: np.ndarray, params: SegmentParams) -> np.ndarray:
-    """RANSAC plane ``(a, b, c, d)`` of finite ``points`` (M, 3), normal towards the origin."""
-    import open3d as o3d
+    """RANSAC plane ``(a, b, c, d)`` of finite ``points`` (M, 3), unit normal towards the origin.
 
+    ``ransac_iterations`` random 3-point planes (from a generator seeded with ``params.seed``)
+    are scored by their inliers among a seeded subsample of ``ransac_sample`` points, all at
+    once in numpy; the best is refitted by least squares to its inliers in the whole cloud,
+    twice. (open3d's ``segment_plane`` runs its iterations in parallel threads and, even after
+    ``open3d.utility.random.seed``, returned different planes on repeated calls in one process
+    with open3d 0.20, so it is not used.)
+    """
     if len(points) < 3:
         raise GalError(f"too few valid points ({len(points)}) to fit a support plane")
     rng = np.random.default_rng(params.seed)
     sample = points
     if len(points) > params.ransac_sample:
-        sample = points[np.sort(rng.choice(len(points), params.ransac_sample, replace=False))]
-    o3d.utility.random.seed(int(params.seed))
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(sample, np.float64)))
-    model, inl = pcd.segment_plane(distance_threshold=params.plane_distance, ransac_n=3,
-                                   num_iterations=params.ransac_iterations)
-    plane = np.asarray(model, dtype=np.float64)
-    # least-squares refit on the inliers of the whole cloud: stabler than a 3-point model
-    h = points @ plane[:3] / np.linalg.norm(plane[:3]) + plane[3] / np.linalg.norm(plane[:3])
-    near = points[np.abs(h) < params.plane_distance]
-    if len(near) >= 3:
+        sample = points[rng.choice(len(points), params.ransac_sample, replace=False)]
+    tri = sample[rng.integers(0, len(sample), size=(params.ransac_iterations, 3))]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(normals, axis=1)
+    ok = norm > 1e-12
+    normals[ok] /= norm[ok, None]
+    offsets = -np.einsum("ij,ij->i", normals, tri[:, 0])
+    score = np.zeros(len(normals), dtype=np.int64)
+    for i in range(0, len(normals), 100):   # chunks keep the (points x planes) block small
+        dist = np.abs(sample @ normals[i:i + 100].T + offsets[i:i + 100])
+        score[i:i + 100] = (dist < params.plane_distance).sum(axis=0)
+    score[~ok] = -1
+    best = int(np.argmax(score))
+    plane = np.array([*normals[best], offsets[best]])
+    spread = points[:: max(1, len(points) // 60000)]
+    for _ in range(2):  # least-squares refits on the inliers among (a regular subset of) all points
+        near = spread[np.abs(spread @ plane[:3] + plane[3]) < params.plane_distance]
+        if len(near) < 3:
+            break
         c = near.mean(axis=0)
         q = near - c
         _, vecs = np.linalg.eigh(q.T @ q)
@@ -235,7 +250,7 @@ def segment_cloud(cloud: Cloud, params: SegmentParams | None = None) -> Segmenta
     inl = np.abs(h) < params.plane_distance
     u, v = _plane_basis(n)
     uv = np.stack([vpts @ u, vpts @ v], axis=1)
-    hull = convex_hull_2d(extreme_points_2d(uv[inl][:: max(1, int(inl.sum()) // 50000)]))
+    hull = convex_hull_2d(extreme_points_2d(uv[inl][:: max(1, int(inl.sum()) // 20000)]))
     band = (h > params.min_height) & (h < params.max_height)
     cand = np.zeros(len(vpts), dtype=bool)
     cand[band] = inside_convex(hull, uv[band], params.hull_margin)

@@ -138,6 +138,8 @@ class ClassifierBank:
             x = self._standardise(ch, features[ch])
             w = torch.stack([self.weight[names[k]] for k in cols])       # (K_ch, D)
             b = torch.stack([self.bias[names[k]] for k in cols])         # (K_ch,)
+            if blocks and len(x) != len(blocks[0]):
+                raise GalError(f"channels give different numbers of objects ({len(blocks[0])} and {len(x)})")
             blocks.append(x @ w.T + b)
             order += cols
         out = torch.cat(blocks, dim=1)

@@ -1,0 +1,147 @@
+"""The classifier bank: batched logits against per-classifier computation, gradients, training,
+persistence and damaged files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from gal_ppl.errors import DataError, GalError
+from gal_ppl.perception.classifiers import ClassifierBank
+
+
+def _bank(seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    bank = ClassifierBank(dims={"color": 4, "shape": 3})
+    for name, ch in (("red", "color"), ("cube", "shape"), ("blue", "color"), ("NEW0", "shape")):
+        bank.add(name, ch, init_scale=0.5, generator=gen)
+    bank.mean["color"] = torch.tensor([0.1, -0.2, 0.3, 0.0], dtype=torch.float64)
+    bank.std["color"] = torch.tensor([1.0, 2.0, 0.5, 1.5], dtype=torch.float64)
+    return bank
+
+
+def _features(n=5, seed=1):
+    rng = np.random.default_rng(seed)
+    return {"color": rng.normal(size=(n, 4)), "shape": torch.tensor(rng.normal(size=(n, 3)), dtype=torch.float32)}
+
+
+def test_batched_logits_equal_one_at_a_time():
+    bank, feats = _bank(), _features()
+    names = ["cube", "red", "NEW0", "blue"]
+    got = bank.logits(feats, names)
+    assert got.shape == (5, 4)
+    for k, n in enumerate(names):
+        ch = bank.channel_of[n]
+        x = torch.as_tensor(np.asarray(feats[ch]), dtype=torch.float64)
+        if ch in bank.mean:
+            x = (x - bank.mean[ch]) / bank.std[ch]
+        want = x @ bank.weight[n] + bank.bias[n]
+        assert torch.allclose(got[:, k], want, atol=1e-12)
+    assert torch.allclose(bank.probs(feats, ["red"])[:, 0], torch.sigmoid(got[:, 1]))
+
+
+def test_logits_are_differentiable_in_the_leaves():
+    bank, feats = _bank(), _features()
+    params = bank.parameters()
+    assert len(params) == 8 and all(p.is_leaf and p.requires_grad for p in params)
+    assert set(bank.named_parameters()) == {f"{n}.{k}" for n in bank.names for k in ("weight", "bias")}
+    out = bank.logits(feats, ["red", "cube"]).sum()
+    grads = torch.autograd.grad(out, [bank.weight["red"], bank.bias["cube"], bank.weight["blue"]],
+                                allow_unused=True)
+    x = (torch.as_tensor(feats["color"]) - bank.mean["color"]) / bank.std["color"]
+    assert torch.allclose(grads[0], x.sum(0))
+    assert float(grads[1]) == 5.0
+    assert grads[2] is None  # an unused classifier gets no gradient
+
+
+def test_add_before_dims_known_and_errors():
+    bank = ClassifierBank()
+    bank.add("red", "color")
+    assert bank.parameters() == []          # created once the channel's dimension is known
+    out = bank.logits({"color": np.ones((2, 3))}, ["red"])
+    assert torch.equal(out, torch.zeros(2, 1, dtype=torch.float64))
+    bank.add("NEW0", "color", init_scale=0.01, generator=torch.Generator().manual_seed(3))
+    assert bank.weight["NEW0"].shape == (3,) and bank.weight["NEW0"].abs().sum() > 0
+    with pytest.raises(GalError, match="already"):
+        bank.add("red", "color")
+    with pytest.raises(GalError, match="no classifier"):
+        bank.logits({"color": np.ones((2, 3))}, ["green"])
+    with pytest.raises(GalError, match="dimensional"):
+        bank.logits({"color": np.ones((2, 4))}, ["red"])
+    with pytest.raises(GalError, match="need 'shape'"):
+        b2 = ClassifierBank(dims={"shape": 2})
+        b2.add("cube", "shape")
+        b2.logits({"color": np.ones((2, 3))}, ["cube"])
+
+
+def test_fit_separates_a_separable_toy_set():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(200, 5)) * np.array([1, 10, 0.1, 1, 1]) + 3.0
+    score = x[:, 0] - 3.0 + 0.1 * (x[:, 1] - 3.0)
+    x = x[np.abs(score) > 0.3]                                     # separable with a margin
+    y = (score[np.abs(score) > 0.3] > 0).astype(float)
+    xs = rng.normal(size=(200, 2))
+    xs = xs[np.abs(xs[:, 1] - 0.3) > 0.2]
+    ys = (xs[:, 1] > 0.3).astype(float)
+    bank = ClassifierBank()
+    bank.fit({"red": (x, y), "cube": (xs, ys)}, channel_of={"red": "color", "cube": "shape"}, l2=1e-4)
+    pred = bank.logits({"color": x}, ["red"]).detach().numpy()[:, 0] > 0
+    assert (pred == y.astype(bool)).mean() == 1.0
+    pred = bank.logits({"shape": xs}, ["cube"]).detach().numpy()[:, 0] > 0
+    assert (pred == ys.astype(bool)).mean() == 1.0
+    with pytest.raises(GalError, match="objects"):
+        bank.logits({"color": x, "shape": xs}, ["red", "cube"])
+    assert np.allclose(bank.mean["color"].numpy(), x.mean(0))   # standardisation fitted
+    again = ClassifierBank().fit({"red": (x, y)}, channel_of={"red": "color"}, l2=1e-4)
+    assert torch.equal(again.weight["red"], bank.weight["red"])  # deterministic
+    # the optimum of the regularised loss: its gradient is zero there
+    w = bank.weight["red"].detach().clone().requires_grad_(True)
+    b = bank.bias["red"].detach().clone().requires_grad_(True)
+    xt = (torch.as_tensor(x) - bank.mean["color"]) / bank.std["color"]
+    loss = torch.nn.functional.binary_cross_entropy_with_logits(xt @ w + b, torch.as_tensor(y)) + 0.5e-4 * (w @ w)
+    gw, gb = torch.autograd.grad(loss, [w, b])
+    assert gw.abs().max() < 1e-5 and abs(float(gb)) < 1e-5
+    with pytest.raises(GalError, match="no channel"):
+        ClassifierBank().fit({"red": (x, y)})
+
+
+def test_save_load_round_trip(tmp_path):
+    bank, feats = _bank(), _features()
+    bank.add("later", "color")
+    path = bank.save(tmp_path / "classifiers.json")
+    assert (tmp_path / "classifiers.pt").is_file()
+    back = ClassifierBank.load(path)
+    assert back.names == bank.names and back.channel_of == bank.channel_of
+    names = list(bank.names)
+    assert torch.equal(back.logits(feats, names), bank.logits(feats, names))
+    assert all(p.is_leaf and p.requires_grad for p in back.parameters())
+
+
+def test_damaged_model_files(tmp_path):
+    path = _bank().save(tmp_path / "classifiers.json")
+    tensors = tmp_path / "classifiers.pt"
+    blob = tensors.read_bytes()
+    tensors.write_bytes(blob[: len(blob) // 2])
+    with pytest.raises(DataError, match="corrupt") as e:
+        ClassifierBank.load(path)
+    assert "classifiers.pt" in str(e.value)
+    tensors.write_bytes(blob)
+    meta = json.loads(path.read_text())
+    meta["sha256"] = "0" * 64
+    path.write_text(json.dumps(meta))
+    with pytest.raises(DataError, match="does not match"):
+        ClassifierBank.load(path)
+    path.write_text("{not json")
+    with pytest.raises(DataError, match="corrupt classifier bank"):
+        ClassifierBank.load(path)
+    path.write_text(json.dumps({"format": "something else"}))
+    with pytest.raises(DataError, match="format"):
+        ClassifierBank.load(path)
+    tensors.unlink()
+    meta["sha256"] = "x"
+    path.write_text(json.dumps(meta))
+    with pytest.raises(DataError, match="not found"):
+        ClassifierBank.load(path)

@@ -13,7 +13,6 @@ Example::
 from __future__ import annotations
 
 import io
-import textwrap
 from pathlib import Path
 from typing import Mapping
 
@@ -39,6 +38,21 @@ def _font(size: int):
             return ImageFont.load_default(size=size)
         except TypeError:
             return ImageFont.load_default()
+
+
+def _wrap(text: str, font, width_px: int) -> list[str]:
+    """Greedy word wrap to ``width_px`` pixels in ``font`` (a word longer than a line stays whole)."""
+    from PIL import Image, ImageDraw
+
+    draw = ImageDraw.Draw(Image.new("RGB", (1, 1)))
+    lines: list[str] = []
+    for word in text.split():
+        trial = f"{lines[-1]} {word}" if lines else word
+        if lines and draw.textlength(trial, font=font) <= width_px:
+            lines[-1] = trial
+        else:
+            lines.append(word)
+    return lines or [""]
 
 
 def _shift_or(m: np.ndarray, r: int) -> np.ndarray:
@@ -86,7 +100,7 @@ def draw_objects(rgb: np.ndarray, masks: Mapping[str, np.ndarray], highlight=fro
         for oid in highlight:
             if oid in masks:
                 keep |= np.asarray(masks[oid], dtype=bool)
-        img[~keep] *= 0.55
+        img[~keep] *= 0.7
     out = img.astype(np.uint8)
     for i, (oid, m) in enumerate(masks.items()):
         hl = oid in highlight
@@ -115,7 +129,7 @@ def draw_objects(rgb: np.ndarray, masks: Mapping[str, np.ndarray], highlight=fro
         draw.text((tx - box[0], ty - box[1]), text, fill=fg, font=font)
     if title:
         tfont = _font(16)
-        lines = textwrap.wrap(title, width=max(20, w // 9)) or [title]
+        lines = _wrap(title, tfont, w - 16)
         lh = 22
         bar = Image.new("RGB", (w, lh * len(lines) + 10), (24, 24, 24))
         bd = ImageDraw.Draw(bar)

@@ -21,6 +21,7 @@ Sensors 2012; Kinect v1 structured light):
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -110,9 +111,20 @@ def _room_meshes(table_size: tuple[float, float]):
 def _cast(scene, origins: np.ndarray, dirs: np.ndarray) -> dict:
     import open3d as o3d
 
-    rays = o3d.core.Tensor(np.hstack([origins, dirs]).astype(np.float32))
+    rays = np.empty((len(dirs), 6), dtype=np.float32)
+    rays[:, :3], rays[:, 3:] = origins, dirs
+    rays = o3d.core.Tensor(rays)
     ans = scene.cast_rays(rays)
     return {k: ans[k].numpy() for k in ("t_hit", "geometry_ids", "primitive_normals")}
+
+
+@functools.lru_cache(maxsize=4)
+def _pixel_rays(w: int, h: int, fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    """Camera-frame ray of every pixel, with unit z (so a hit's ``t`` is its depth)."""
+    v, u = np.mgrid[0:h, 0:w]
+    d = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones((h, w))], -1).reshape(-1, 3)
+    d.flags.writeable = False
+    return d
 
 
 def _box_blur3(img: np.ndarray) -> np.ndarray:
@@ -152,8 +164,7 @@ def render(geom: SceneGeometry, rng: np.random.Generator, sensor: SensorConfig |
     n_geom = max([gid_table, gid_floor, gid_wall] + gids) + 1
 
     # one ray per pixel; direction has unit camera-z, so t_hit is the camera-frame depth z
-    v, u = np.mgrid[0:h, 0:w]
-    d_cam = np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, np.ones((h, w))], -1).reshape(-1, 3)
+    d_cam = _pixel_rays(w, h, cam.fx, cam.fy, cam.cx, cam.cy)
     d_world = d_cam @ rot.T
     hit = _cast(scene, np.broadcast_to(eye, d_world.shape), d_world)
     z = hit["t_hit"].astype(np.float64)
@@ -200,7 +211,7 @@ def render(geom: SceneGeometry, rng: np.random.Generator, sensor: SensorConfig |
     rgb = albedo * shade[:, None] * light.exposure * light.white_balance
     rgb = rgb.reshape(h, w, 3)
     if sensor.blur:
-        rgb = _box_blur3(rgb)
+        rgb = _box_blur3(rgb.astype(np.float32))
     rgb = rgb * 255.0 + rng.normal(0.0, sensor.color_noise, rgb.shape)
     rgb = np.clip(np.round(rgb), 0, 255).astype(np.uint8)
 

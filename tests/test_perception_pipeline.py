@@ -1,0 +1,98 @@
+"""Featurising a dataset: segments replace objects, targets follow the matching, the cache is
+used and invalidated, extractors give fixed-size finite vectors, matching helpers are exact."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from gal_ppl.data import load_dataset
+from gal_ppl.perception import (FastExtractor, KernelDescriptorExtractor, featurize_dataset,
+                                featurize_scene, iou, match_segments, segmentation_quality)
+
+
+@pytest.fixture(scope="module")
+def toys2(tmp_path_factory):
+    from gal_ppl.synth.benchmark import generate_benchmark
+
+    root = tmp_path_factory.mktemp("toys2") / "toys"
+    generate_benchmark(root, scenes=2, seed=3, progress=False)
+    return root
+
+
+def test_matching_helpers_by_hand():
+    labels = np.array([[0, 1, 1], [2, 2, 1], [0, 0, 0]])
+    a = labels == 1
+    b = np.array([[0, 1, 1], [1, 0, 0], [0, 0, 0]], bool)
+    assert iou(a, b) == pytest.approx(2 / 4)
+    merged = (labels == 1) | (labels == 2)
+    assert match_segments([a, b, merged, labels == 0], labels) == [1, 1, 1, None]
+    q = segmentation_quality([a, labels == 2, labels == 0], labels, np.ones_like(a), min_points=1)
+    assert (q.objects, q.matched_once, q.segments, q.unmatched_segments) == (2, 2, 3, 1)
+    q = segmentation_quality([merged], labels, np.ones_like(a), min_points=1)
+    assert (q.objects, q.matched_once, q.merged) == (2, 1, 1)  # 1 matched (IoU 3/5), 2 lost
+
+
+def test_featurize_dataset_remaps_and_caches(toys2):
+    ds = load_dataset(toys2)
+    out = featurize_dataset(ds, "fast")
+    dims = FastExtractor().dims()
+    for sid, scene in out.scenes.items():
+        gt = {o.id: o for o in ds.scenes[sid].objects}
+        for i, o in enumerate(scene.objects):
+            assert o.id == f"s{i}"
+            assert {ch: v.shape for ch, v in o.features.items()} == {ch: (d,) for ch, d in dims.items()}
+            assert all(np.isfinite(v).all() for v in o.features.values())
+            if o.info["gt"] is not None:
+                assert o.attributes == gt[o.info["gt"]].attributes
+    n_kept = 0
+    for ex in out.examples:
+        orig = next(e for e in ds.examples if e.id == ex.id)
+        scene = out.scenes[ex.scene]
+        want = {o.id for o in scene.objects if o.info["gt"] in orig.target}
+        assert set(ex.target) == want and want
+        assert set(ex.labels) <= {o.id for o in scene.objects}
+        n_kept += 1
+    assert n_kept + out.config["perception"]["dropped_examples"] == len(ds.examples)
+    cache = toys2 / "features" / "fast.npz"
+    meta = json.loads((toys2 / "features" / "fast.json").read_text())
+    assert cache.is_file() and set(meta["scenes"]) == set(ds.scenes)
+    stamp = cache.stat().st_mtime_ns
+    again = featurize_dataset(ds, "fast")                 # from the cache, nothing rewritten
+    assert cache.stat().st_mtime_ns == stamp
+    for sid in ds.scenes:
+        for o1, o2 in zip(out.scenes[sid].objects, again.scenes[sid].objects):
+            assert np.array_equal(o1.features["shape"], o2.features["shape"])
+    featurize_dataset(ds, FastExtractor(voxel=0.008))     # another config: cache replaced
+    meta2 = json.loads((toys2 / "features" / "fast.json").read_text())
+    assert meta2["key"]["extractor"]["voxel"] == 0.008
+
+
+def test_kdes_on_a_scene_and_bring_your_own(toys2):
+    ds = load_dataset(toys2)
+    scene = next(iter(ds.scenes.values()))
+    ext = KernelDescriptorExtractor()
+    a = featurize_scene(scene, ext)
+    b = featurize_scene(scene, KernelDescriptorExtractor())
+    assert a.objects and all(o.mask is not None for o in a.objects) and "_rgb" in a.info
+    for o1, o2 in zip(a.objects, b.objects):             # fixed seeds: identical features
+        assert {k: v.shape for k, v in o1.features.items()} == {k: (d,) for k, d in ext.dims().items()}
+        assert np.array_equal(o1.features["color"], o2.features["color"])
+    # a scene with features and no frame passes through unchanged
+    from dataclasses import replace
+
+    byo = replace(a, color_path=None, depth_path=None, labels_path=None)
+    assert featurize_scene(byo, "fast") is byo
+
+
+def test_kernel_approximation_is_a_kernel():
+    from gal_ppl.perception.features.kdes import RandomFourierFeatures
+
+    rff = RandomFourierFeatures(3, 4000, seed=0)
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(5, 3)) * 0.5, rng.normal(size=(5, 3)) * 0.5
+    approx = rff(x) @ rff(y).T
+    exact = np.exp(-((x[:, None] - y[None]) ** 2).sum(-1))
+    assert np.abs(approx - exact).max() < 0.08   # Monte Carlo error ~ 1/sqrt(D)

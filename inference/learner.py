@@ -53,9 +53,12 @@ class PassStats:
 
 
 def tokenize(parser: Any, sentence: str) -> list[str]:
+    """The parser's own tokenisation (so "unknown word" means unknown to *this* parser)."""
     if hasattr(parser, "tokenize"):
         return list(parser.tokenize(sentence))
-    return sentence.lower().split()
+    from gal_ppl.ccg.parser import tokenize as ccg_tokenize
+
+    return ccg_tokenize(sentence)
 
 
 def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict[str, int],

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import statistics
 import time
 
 import torch
@@ -44,7 +43,7 @@ def make_problem(n: int, m: int, k: int, seed: int, orforms: bool = False):
         i += 1
         if orforms and len(forms) % 3 == 2 and a != b:
             text = f"λx.{pred[a]}(x,{a}) ∨ ¬{pred[b]}(x,{b})"
-        elif a == b or len(forms) % 4 == 3:
+        elif a == b or (i > k // 2 and len(forms) % 4 == 3):
             text = f"λx.{pred[a]}(x,{a})"
         else:
             text = f"λx.{pred[a]}(x,{a}) ∧ {pred[b]}(x,{b})"
@@ -104,7 +103,8 @@ def strategy_step(strategy, build, leaves, cold=False):
 
 
 def timeit(fn, min_time: float) -> float:
-    """Median seconds per call over blocks of calls (after one warm-up call)."""
+    """Seconds per call: the fastest of 7 blocks of calls, after a warm-up (the machine is
+    shared, so the minimum is the figure least disturbed by other work)."""
     fn()
     n, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < min_time / 5:
@@ -112,12 +112,12 @@ def timeit(fn, min_time: float) -> float:
         n += 1
     n = max(1, n)
     blocks = []
-    for _ in range(5):
+    for _ in range(7):
         t = time.perf_counter()
         for _ in range(n):
             fn()
         blocks.append((time.perf_counter() - t) / n)
-    return statistics.median(blocks)
+    return min(blocks)
 
 
 def main(args):
@@ -141,7 +141,7 @@ def main(args):
     except Exception as exc:  # noqa: BLE001
         print(f"(mcsat unavailable: {exc})")
     print("one update = objective + backward to parser and classifier weights; "
-          "each cell: ratio to the bare closed form, then milliseconds")
+          "each cell: ratio to the bare closed form, then milliseconds (fastest of 7 blocks)")
     for orforms in ([False, True] if not args.quick else [False]):
         print("\nbeam:", "conjunctions and or/not forms" if orforms else "conjunctions (the paper's)")
         header = f"{'N':>3} {'|O|':>4} {'K':>3} {'bare ms':>8}"

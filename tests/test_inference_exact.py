@@ -237,3 +237,13 @@ def test_a_user_strategy_gets_predict_and_objective_from_the_base_class():
     torch.testing.assert_close(g[0], d_theta, atol=1e-6, rtol=0)
     torch.testing.assert_close(g[1], d_beta, atol=1e-6, rtol=0)
     assert Wrapped().predict(problem).selected == ExactStrategy().predict(problem).selected
+
+
+def test_auto_sends_forms_that_couple_objects_to_mcsat():
+    z = parse_lf("λx.color(x,red) ∧ ∃y.(shape(y,cube))")
+    problem = GroundingProblem([z], torch.zeros(1, dtype=torch.float64), ["red", "cube"],
+                               torch.zeros(2, 2, dtype=torch.float64), ["a", "b"],
+                               torch.tensor([True, False]))
+    auto = get_strategy("auto")
+    assert auto.choose(problem).name == "mcsat"
+    assert auto.choose(problem.with_target(None)) is auto.choose(problem)

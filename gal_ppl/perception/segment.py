@@ -37,8 +37,8 @@ class SegmentParams:
     """Parameters of :func:`segment_cloud` (lengths in metres)."""
 
     plane_distance: float = 0.015    # RANSAC inlier threshold
-    ransac_iterations: int = 400
-    ransac_sample: int = 5000        # RANSAC scores planes on this many (seeded) points
+    ransac_iterations: int = 200
+    ransac_sample: int = 3000        # RANSAC scores planes on this many (seeded) points
     min_height: float = 0.012        # above the plane by more than this ...
     max_height: float = 0.5          # ... and less than this
     hull_margin: float = 0.0         # grow (+) or shrink (-) the plane's extent
@@ -123,10 +123,10 @@ def convex_hull_2d(pts: np.ndarray) -> np.ndarray:
     if len(p) < 3:
         return p
     order = np.lexsort((p[:, 1], p[:, 0]))
-    p = p[order]
+    pts = [tuple(q) for q in p[order].tolist()]  # plain floats: the loop runs in Python
 
     def chain(seq):
-        out: list[np.ndarray] = []
+        out: list[tuple[float, float]] = []
         for q in seq:
             while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (q[1] - out[-2][1])
                                      - (out[-1][1] - out[-2][1]) * (q[0] - out[-2][0])) <= 0:
@@ -134,7 +134,7 @@ def convex_hull_2d(pts: np.ndarray) -> np.ndarray:
             out.append(q)
         return out
 
-    lower, upper = chain(p), chain(p[::-1])
+    lower, upper = chain(pts), chain(pts[::-1])
     return np.array(lower[:-1] + upper[:-1])
 
 
@@ -249,11 +249,12 @@ def segment_cloud(cloud: Cloud, params: SegmentParams | None = None) -> Segmenta
 
     inl = np.abs(h) < params.plane_distance
     u, v = _plane_basis(n)
-    uv = np.stack([vpts @ u, vpts @ v], axis=1)
-    hull = convex_hull_2d(extreme_points_2d(uv[inl][:: max(1, int(inl.sum()) // 20000)]))
-    band = (h > params.min_height) & (h < params.max_height)
+    basis = np.stack([u, v], axis=1)
+    inl_idx = np.flatnonzero(inl)
+    hull = convex_hull_2d(extreme_points_2d(vpts[inl_idx[:: max(1, len(inl_idx) // 20000)]] @ basis))
+    band = np.flatnonzero((h > params.min_height) & (h < params.max_height))
     cand = np.zeros(len(vpts), dtype=bool)
-    cand[band] = inside_convex(hull, uv[band], params.hull_margin)
+    cand[band] = inside_convex(hull, vpts[band] @ basis, params.hull_margin)
     cidx = vidx[cand]  # flat indices of candidate points
 
     if cloud.organized and params.pixel_radius > 0:

@@ -20,7 +20,7 @@ import numpy as np
 
 from gal_ppl.perception.features.base import (FeatureExtractor, SegmentData, pca, plane_frame,
                                               register_extractor, rgb_to_lab, soft_histogram)
-from gal_ppl.perception.segment import convex_hull_2d
+from gal_ppl.perception.segment import convex_hull_2d, extreme_points_2d
 
 COLOR_DIM = 6 + 36 + 12 + 4 + 6
 SHAPE_DIM = 3 + 3 + 3 + 2 + 8 + 8 + 33 + 2
@@ -72,8 +72,8 @@ def shape_statistics(points: np.ndarray, plane: np.ndarray, voxel: float, knn: i
     lam, _ = pca(points)
     l1 = lam[0] + eps
     eig = np.array([(lam[0] - lam[1]) / l1, (lam[1] - lam[2]) / l1, lam[2] / l1])
-    top = convex_hull_2d(foot[:: max(1, len(foot) // 3000)])
-    side = convex_hull_2d(np.stack([pm, local[:, 2]], axis=1)[:: max(1, len(foot) // 3000)])
+    top = convex_hull_2d(extreme_points_2d(foot, bins=64))
+    side = convex_hull_2d(extreme_points_2d(np.stack([pm, local[:, 2]], axis=1), bins=64))
     fill = np.array([_polygon_area(top) / (ext_major * ext_minor + eps),
                      _polygon_area(side) / (ext_major * height + eps)]).clip(0, 2)
 
@@ -119,7 +119,7 @@ class FastExtractor(FeatureExtractor):
         self.seed = seed
 
     def config(self) -> dict:
-        return {"name": self.name, "version": 1, "voxel": self.voxel, "knn": self.knn,
+        return {"name": self.name, "version": 2, "voxel": self.voxel, "knn": self.knn,
                 "fpfh_radius": self.fpfh_radius, "max_points": self.max_points, "seed": self.seed}
 
     def dims(self) -> dict[str, int]:

@@ -36,8 +36,8 @@ class PaperSplit:
                 "seed": self.seed}
 
 
-def paper_split(data: Dataset, initial: Sequence[str] = INITIAL, test_fraction: float = 0.2,
-                seed: int = 0) -> PaperSplit:
+def paper_split(data: Dataset, seed: int = 0, initial: Sequence[str] = INITIAL,
+                test_fraction: float = 0.2) -> PaperSplit:
     """Split scenes 80/20 with ``seed``; see the module docstring."""
     scenes = sorted(data.scenes)
     rng = np.random.default_rng([int(seed), 20120626])

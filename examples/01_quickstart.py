@@ -30,7 +30,7 @@ This script walks the whole loop:
 
 Run::
 
-    .venv/bin/python examples/01_quickstart.py                 # 40 scenes, 3 passes, ~2 min
+    .venv/bin/python examples/01_quickstart.py                 # 40 scenes, 10 passes, ~2 min
     .venv/bin/python examples/01_quickstart.py --smoke-test    # a few seconds
 
 Outputs go to ``--out`` (default ``./gal-quickstart``): ``data/`` (the benchmark),
@@ -54,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", default=None,
                    help="use this existing dataset folder instead of generating one into OUT/data")
     p.add_argument("--scenes", type=int, default=40, help="scenes to generate (default 40)")
-    p.add_argument("--passes", type=int, default=3, help="online EM passes (default 3; the paper: 10)")
+    p.add_argument("--passes", type=int, default=10, help="online EM passes (default 10, as the paper)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--smoke-test", action="store_true", help="tiny sizes, runs in seconds")
     return p

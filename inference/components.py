@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import networkx as nx
 import numpy as np
 
-from gal_ppl.inference.samplesat import MCSATParams, WeightedCNF, batch_means_ess, mcsat
+from gal_ppl.inference.samplesat import MCSATParams, WeightedCNF, mcsat, split_rhat_ess
 
 __all__ = ["components", "restrict", "enumerate_cnf", "ComponentSamples", "sample_by_components"]
 
@@ -72,12 +72,14 @@ def enumerate_cnf(cnf: WeightedCNF) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass
 class ComponentSamples:
-    """Joint samples (chains, per_chain, V) bool; marginals exact where ``exact`` is set."""
+    """Joint samples (chains, per_chain, V) bool; marginals exact where ``exact`` is set;
+    ``ess`` and ``rhat`` per variable (multi-chain split-R-hat ESS for sampled variables)."""
 
     samples: np.ndarray
     marginals: np.ndarray
     ess: np.ndarray
     exact: np.ndarray
+    rhat: np.ndarray
     diagnostics: dict = field(default_factory=dict)
 
     @property
@@ -86,11 +88,15 @@ class ComponentSamples:
 
 
 def sample_by_components(cnf: WeightedCNF, params: MCSATParams, rng: np.random.Generator,
-                         exact_max: int = 16) -> ComponentSamples:
+                         exact_max: int = 16, move=None) -> ComponentSamples:
     """Samples of ``cnf`` with small components enumerated (see the module docstring).
 
-    Exact components contribute independent draws (their ESS is the sample count); sampled
-    ones get batch-means ESS. Diagnostics: component sizes, how many were exact, and the
+    Exact components contribute independent draws (their ESS is the sample count, R-hat 1);
+    sampled ones get the multi-chain split-R-hat ESS and R-hat
+    (:func:`gal_ppl.inference.mcmc_diagnostics.split_rhat_ess`). ``move``: an object with
+    ``bind(variables) -> kernel | None`` (e.g. :class:`gal_ppl.inference.blockmove.FormJump`),
+    bound to the sampled variables and run after every MC-SAT step; ``diagnostics["move"]``
+    says whether it ran. Diagnostics also hold component sizes, how many were exact, and the
     MC-SAT run's own report under ``"mcsat"``.
     """
     comps = components(cnf)
@@ -101,6 +107,7 @@ def sample_by_components(cnf: WeightedCNF, params: MCSATParams, rng: np.random.G
     samples = np.zeros((C, per_chain, V), dtype=bool)
     marg = np.zeros(V)
     ess = np.full(V, np.nan)
+    rhat = np.full(V, np.nan)
     exact = np.zeros(V, dtype=bool)
     small = [c for c in comps if len(c) <= exact_max]
     big = [c for c in comps if len(c) > exact_max]
@@ -110,15 +117,18 @@ def sample_by_components(cnf: WeightedCNF, params: MCSATParams, rng: np.random.G
         samples[:, :, comp] = draws.reshape(C, per_chain, len(comp))
         marg[comp] = p @ states
         ess[comp] = np.where((marg[comp] > 0) & (marg[comp] < 1), float(total), np.nan)
+        rhat[comp] = np.where(np.isfinite(ess[comp]), 1.0, np.nan)
         exact[comp] = True
     diag = {"components": len(comps), "component_sizes": sorted((len(c) for c in comps), reverse=True),
             "exact_components": len(small), "sampled_components": len(big),
-            "sampled_variables": int(sum(len(c) for c in big))}
+            "sampled_variables": int(sum(len(c) for c in big)), "move": False}
     if big:
         union = np.concatenate(big)
-        run = mcsat(restrict(cnf, union), params, rng)
+        bound = move.bind(union) if move is not None else None
+        diag["move"] = bound is not None
+        run = mcsat(restrict(cnf, union), params, rng, move=bound)
         samples[:, :, union] = run.samples
         marg[union] = run.samples.reshape(total, -1).mean(axis=0)
-        ess[union] = batch_means_ess(run.samples)
+        ess[union], rhat[union] = split_rhat_ess(run.samples)
         diag["mcsat"] = run.diagnostics
-    return ComponentSamples(samples, marg, ess, exact, diag)
+    return ComponentSamples(samples, marg, ess, exact, rhat, diag)

@@ -56,6 +56,7 @@ import torch
 from gal_ppl.grounding import GroundingProblem
 from gal_ppl.inference.base import (InferenceStrategy, Posterior, Prediction, UnsupportedProblem,
                                     require_target, zero_posterior)
+from gal_ppl.inference.blockmove import FormJump, parse_gates
 from gal_ppl.inference.components import sample_by_components
 from gal_ppl.inference.samplesat import MCSATParams, WeightedCNF
 
@@ -69,7 +70,9 @@ def _log_sigmoid(x: np.ndarray) -> np.ndarray:
 def problem_cnf(problem: GroundingProblem, with_target: bool = True) -> tuple[WeightedCNF, dict]:
     """The weighted CNF of ``problem`` (see the module docstring) and its variable layout:
     ``layout["z"]`` (N,) and ``layout["w"]`` (|O|, K) 1-based variable numbers, and
-    ``layout["consistent"]`` (N,) bool, False for forms that cannot select ``G`` at all."""
+    ``layout["consistent"]`` (N,) bool, False for forms that cannot select ``G`` at all, and
+    ``layout["gates"]``: the Tseitin auxiliaries as :class:`~gal_ppl.inference.blockmove.Gate`
+    definitions (global variables), or None when they are not plain and/or equivalences."""
     from gal_ppl.logic import LogicError, selection_cnf
 
     n, m, k = len(problem.logical_forms), problem.num_objects, len(problem.classifiers)
@@ -100,6 +103,7 @@ def problem_cnf(problem: GroundingProblem, with_target: bool = True) -> tuple[We
                 soft.append(((v,), float(l)))
     consistent = np.array(finite, copy=True)
     num_vars = n + m * k
+    gates: list | None = []
     if with_target:
         target = require_target(problem).cpu().numpy()
         chosen = [oid for oid, t in zip(problem.object_ids, target) if t]
@@ -131,6 +135,9 @@ def problem_cnf(problem: GroundingProblem, with_target: bool = True) -> tuple[We
             # w; only the per-object assertions (unit clauses) depend on z_i. If the CNF is
             # shaped otherwise, every clause is made conditional and the auxiliaries clamped.
             split = all(len(c) <= 1 or any(abs(l) in is_aux for l in c) for c in cnf.clauses)
+            parsed = parse_gates(cnf.clauses, {j: cnf.variables[j - 1][1] for j in is_aux},
+                                 local) if split else None
+            gates = None if gates is None or parsed is None else gates + parsed
             for clause in cnf.clauses:
                 if not clause:
                     consistent[i] = False
@@ -138,7 +145,8 @@ def problem_cnf(problem: GroundingProblem, with_target: bool = True) -> tuple[We
                 hard.append(lits if split and len(lits) >= 2 else (-int(zvar[i]),) + lits)
             if not split:
                 hard += [(int(zvar[i]), -a) for a in aux]   # aux off while z_i is off
-    return WeightedCNF.build(num_vars, hard, soft, [tuple(int(v) for v in zvar)]), {"z": zvar, "w": wvar, "consistent": consistent}
+    layout = {"z": zvar, "w": wvar, "consistent": consistent, "gates": gates if with_target else None}
+    return WeightedCNF.build(num_vars, hard, soft, [tuple(int(v) for v in zvar)]), layout
 
 
 def form_selections(form: Any, worlds: np.ndarray, problem: GroundingProblem) -> tuple[np.ndarray, bool]:
@@ -188,8 +196,14 @@ class MCSATStrategy(InferenceStrategy):
     ``steps`` (minimum SampleSAT moves per step), ``p_sa`` (annealing-move probability),
     ``temperature``, ``noise`` (WalkSAT), ``max_flips``; ``exact_components`` and
     ``exact_max`` (enumerate connected components of at most that many variables);
-    ``likelihood_samples`` prior draws for :meth:`log_likelihood`; ``seed``: every call starts a
-    fresh ``numpy.random.Generator`` from it, so a call repeats exactly.
+    ``likelihood_samples`` prior draws for :meth:`log_likelihood`; ``jump``: the form-jumping
+    block move run after every MC-SAT step of :meth:`posterior` (``"posterior"``: proposals from
+    the collapsed ``P(z|x,O,G)``, always accepted; ``"prior"``: proposals from ``P(z|x)`` with an
+    MH test; ``"off"``: none; ``jump_block``: which ``w`` it redraws, ``"all"`` or ``"forms"``,
+    the current and proposed forms' classifiers), used when every form factorises over objects (see
+    :mod:`gal_ppl.inference.blockmove`; otherwise plain MC-SAT, ``diagnostics["jump_reason"]``
+    says why); ``seed``: every call starts a fresh ``numpy.random.Generator`` from it, so a
+    call repeats exactly.
 
     Example::
 
@@ -205,7 +219,13 @@ class MCSATStrategy(InferenceStrategy):
                  kernel: str = "metropolis", steps: int = 20, p_sa: float = 0.5,
                  temperature: float = 0.3, p_swap: float = 0.0, noise: float = 0.5,
                  max_flips: int = 2000, exact_components: bool = True,
-                 exact_max: int = 16, likelihood_samples: int = 2000, seed: int = 0):
+                 exact_max: int = 16, likelihood_samples: int = 2000, jump: str = "posterior",
+                 jump_block: str = "all", seed: int = 0):
+        if jump not in ("posterior", "prior", "off"):
+            raise ValueError(f"MCSATStrategy jump must be 'posterior', 'prior' or 'off', got {jump!r}")
+        if jump_block not in ("all", "forms"):
+            raise ValueError(f"MCSATStrategy jump_block must be 'all' or 'forms', got {jump_block!r}")
+        self.jump, self.jump_block = jump, jump_block
         self.num_samples, self.burn_in, self.chains, self.steps = num_samples, burn_in, chains, steps
         self.kernel, self.p_sa, self.temperature, self.p_swap = kernel, p_sa, temperature, p_swap
         self.noise, self.max_flips = noise, max_flips
@@ -222,7 +242,7 @@ class MCSATStrategy(InferenceStrategy):
 
     def __repr__(self) -> str:
         return (f"MCSATStrategy(num_samples={self.num_samples}, burn_in={self.burn_in}, "
-                f"chains={self.chains}, seed={self.seed})")
+                f"chains={self.chains}, jump={self.jump!r}, seed={self.seed})")
 
     def supports(self, problem: GroundingProblem) -> bool:
         try:
@@ -231,9 +251,9 @@ class MCSATStrategy(InferenceStrategy):
             return False
         return True
 
-    def _sample(self, cnf: WeightedCNF, rng: np.random.Generator):
+    def _sample(self, cnf: WeightedCNF, rng: np.random.Generator, move=None):
         return sample_by_components(cnf, self.params, rng,
-                                    self.exact_max if self.exact_components else 0)
+                                    self.exact_max if self.exact_components else 0, move=move)
 
     # -- log P(G | x, O) ---------------------------------------------------------------
     def _prior_worlds(self, problem: GroundingProblem, rng: np.random.Generator) -> np.ndarray:
@@ -277,9 +297,10 @@ class MCSATStrategy(InferenceStrategy):
         cnf, layout = problem_cnf(problem, with_target=True)
         if not layout["consistent"].any():
             return zero_posterior(problem, method="mcsat", reason="no form can select G")
+        move = FormJump.build(problem, layout, self.jump, self.jump_block) if self.jump != "off" else "jump='off'"
         rng = np.random.default_rng(self.seed)
         try:
-            res = self._sample(cnf, rng)
+            res = self._sample(cnf, rng, None if isinstance(move, str) else move)
         except ValueError as exc:
             return zero_posterior(problem, method="mcsat", reason=str(exc))
         zi, wi = layout["z"] - 1, layout["w"] - 1
@@ -292,6 +313,15 @@ class MCSATStrategy(InferenceStrategy):
         ll = max(ll_mc, ll_lb)
         ess = np.concatenate([res.ess[zi], res.ess[wi].ravel()])
         fin = ess[np.isfinite(ess)]
+        rhat = np.concatenate([res.rhat[zi], res.rhat[wi].ravel()])
+        rhat = rhat[~np.isnan(rhat)]
+        if isinstance(move, str):
+            jump_reason = move
+        elif not res.diagnostics["move"]:
+            jump_reason = ("z is solved exactly (small component)" if res.exact[zi].all()
+                           else "the move's variables are not all sampled together")
+        else:
+            jump_reason = ""
         mc = res.diagnostics.get("mcsat", {})
         diag = {
             "method": "mcsat", **asdict(self.params),
@@ -300,6 +330,13 @@ class MCSATStrategy(InferenceStrategy):
             "ess_min": float(fin.min()) if fin.size else float("nan"),
             "ess_median": float(np.median(fin)) if fin.size else float("nan"),
             "ess_z": res.ess[zi].copy(), "ess_w": res.ess[wi].copy(),
+            "ess_method": "split-R-hat multi-chain (Vehtari et al. 2021)",
+            "rhat_z": res.rhat[zi].copy(), "rhat_w": res.rhat[wi].copy(),
+            "rhat_max": float(rhat.max()) if rhat.size else float("nan"),
+            "jump": self.jump, "jump_block": self.jump_block, "jump_active": bool(res.diagnostics["move"]),
+            "jump_reason": jump_reason,
+            "jump_acceptance": float(mc.get("move_acceptance", float("nan"))),
+            "jump_change_rate": float(mc.get("move_change_rate", float("nan"))),
             "samplesat_failures": int(mc.get("samplesat_failures", 0)),
             "samplesat_calls": int(mc.get("samplesat_calls", 0)),
             "acceptance": float(mc.get("acceptance", 1.0)), "kernel": self.kernel,

@@ -29,8 +29,13 @@ Two kernels for the slice draw (``MCSATParams.kernel``):
 
 ``chains`` independent chains run side by side: every array carries a leading chain axis, so
 one numpy operation moves all chains (this is where the vectorisation pays: a move is a handful
-of gathers over a variable's occurrence list). The effective sample size is estimated per
-variable by batch means over all chains.
+of gathers over a variable's occurrence list). The effective sample size and split-R-hat
+across the chains are in :mod:`gal_ppl.inference.mcmc_diagnostics`.
+
+``mcsat(..., move=f)`` composes every MC-SAT step with an extra kernel ``f(x, rng)`` that
+updates the states in place and must leave the same distribution invariant (for grounding
+problems, the form-jumping block move of :mod:`gal_ppl.inference.blockmove`); the states are
+checked against the hard clauses after it.
 """
 
 from __future__ import annotations
@@ -42,7 +47,9 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["WeightedCNF", "MCSATParams", "SampleSet", "mcsat", "batch_means_ess"]
+from gal_ppl.inference.mcmc_diagnostics import batch_means_ess, split_rhat_ess
+
+__all__ = ["WeightedCNF", "MCSATParams", "SampleSet", "mcsat", "batch_means_ess", "split_rhat_ess"]
 
 
 @dataclass(frozen=True)
@@ -157,29 +164,6 @@ class SampleSet:
 
     def marginals(self) -> np.ndarray:
         return self.flat.mean(axis=0)
-
-
-def batch_means_ess(samples: np.ndarray) -> np.ndarray:
-    """Effective sample size per variable by batch means (Flegal & Jones 2010).
-
-    ``samples`` (chains, n, V). Each chain is cut into ``floor(sqrt(n))`` batches; with ``L``
-    the batch length, ``ESS = n_total · var(x) / (L · var(batch means))``, capped at
-    ``n_total``. Between-chain disagreement shows up as spread of the batch means, so an
-    unmixed set of chains gets a small ESS. Constant variables get ``nan``.
-    """
-    x = np.asarray(samples, dtype=np.float64)
-    c, n, v = x.shape
-    nb = max(int(math.isqrt(n)), 1)
-    length = n // nb
-    if length < 1 or c * nb < 2:
-        return np.full(v, np.nan)
-    bm = x[:, : nb * length].reshape(c, nb, length, v).mean(axis=2).reshape(c * nb, v)
-    var_x = x.reshape(c * n, v).var(axis=0, ddof=1)
-    var_bm = bm.var(axis=0, ddof=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ess = np.where(var_bm > 0, c * n * var_x / (length * var_bm), float(c * n))
-    ess = np.minimum(ess, c * n)
-    return np.where(var_x > 0, ess, np.nan)
 
 
 class _Kernel:
@@ -380,9 +364,14 @@ class _Kernel:
 
 
 def mcsat(cnf: WeightedCNF, params: MCSATParams = MCSATParams(),
-          rng: np.random.Generator | int | None = 0) -> SampleSet:
+          rng: np.random.Generator | int | None = 0, move=None) -> SampleSet:
     """Sample ``cnf`` by MC-SAT (see the module docstring): ``params.chains`` chains, each
     with ``burn_in`` discarded steps then ``ceil(num_samples / chains)`` kept states.
+
+    ``move``: an extra kernel ``move(x, rng) -> (accepted, changed)`` applied after every step
+    to the states ``x`` (chains, num_vars + 1) bool in place (the last column is padding);
+    it must leave the distribution of ``cnf`` invariant. ``RuntimeError`` if it breaks a hard
+    clause.
 
     Raises ``ValueError`` when SampleSAT finds no state satisfying the hard clauses within
     ``params.init_flips`` moves (they are probably unsatisfiable).
@@ -407,6 +396,7 @@ def mcsat(cnf: WeightedCNF, params: MCSATParams = MCSATParams(),
     out = np.zeros((C, per_chain, cnf.num_vars), dtype=bool)
     failures = 0
     m_size = 0.0
+    moves_accepted = moves_changed = 0
     total = params.burn_in + per_chain
     for it in range(total):
         sat = tc > 0
@@ -420,6 +410,13 @@ def mcsat(cnf: WeightedCNF, params: MCSATParams = MCSATParams(),
             miss = k.search(x, tc, active, params.steps, params.max_flips, params.p_sa,
                             params.temperature, params.noise)
         failures += int(miss.sum())
+        if move is not None:
+            acc, chg = move(x, rng)
+            moves_accepted += acc
+            moves_changed += chg
+            tc = k.counts(x)
+            if (k.hard[None, :] & (tc == 0)).any():
+                raise RuntimeError("the extra MCMC move left a state that breaks a hard clause")
         if it >= params.burn_in:
             out[:, it - params.burn_in] = x[:, : cnf.num_vars]
     wall = time.perf_counter() - t0
@@ -430,5 +427,7 @@ def mcsat(cnf: WeightedCNF, params: MCSATParams = MCSATParams(),
         "samplesat_failures": failures, "samplesat_calls": C * total,
         "acceptance": 1.0 - failures / (C * total),
         "mean_soft_in_M": m_size / (C * total), "wall_time_s": wall,
+        **({"move_acceptance": moves_accepted / (C * total),
+            "move_change_rate": moves_changed / (C * total)} if move is not None else {}),
         "time_per_sample_s": wall / (C * per_chain),
     })

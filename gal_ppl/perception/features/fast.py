@@ -5,13 +5,15 @@ Colour channel (64 dims), from the segment's point colours converted to CIELab:
   weighted by chroma, so grey pixels do not vote for a hue), chroma histogram (4 bins),
   mean and standard deviation of L, a*, b* (scaled to about unit range).
 
-Shape channel (62 dims), from the 3-D points in the frame of the support plane:
+Shape channel (102 dims), from the 3-D points in the frame of the support plane:
   extents (height above the table; major and minor horizontal extent from a 2-D PCA of the
   footprint; robust 2nd-98th percentiles), their ratios, 3-D PCA eigenvalue ratios
   (linearity, planarity, sphericity), convex fill ratios of the top-view footprint and of the
   side view, a histogram of the normals' elevation ``|n . up|`` (8 bins) and of the local
   surface variation ``lambda_min / sum(lambda)`` (8 bins), and the mean of open3d's FPFH
-  descriptor (33 bins) on a voxel-downsampled copy (Rusu et al. 2009).
+  descriptor (33 bins) on a voxel-downsampled copy (Rusu et al. 2009), and a height profile
+  (8 bins of height / object height) with 4 x 4 occupancy grids of the two side views
+  (major or minor horizontal axis against relative height).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from gal_ppl.perception.features.base import (FeatureExtractor, SegmentData, pca
 from gal_ppl.perception.segment import convex_hull_2d, extreme_points_2d
 
 COLOR_DIM = 6 + 36 + 12 + 4 + 6
-SHAPE_DIM = 3 + 3 + 3 + 2 + 8 + 8 + 33 + 2
+SHAPE_DIM = 3 + 3 + 3 + 2 + 8 + 8 + 33 + 2 + 8 + 32
 
 
 def _polygon_area(h: np.ndarray) -> float:
@@ -102,7 +104,16 @@ def shape_statistics(points: np.ndarray, plane: np.ndarray, voxel: float, knn: i
     else:
         fpfh, hist_n, hist_c = np.zeros(33), np.zeros(8), np.zeros(8)
     counts = np.array([np.log1p(len(points)) / 10.0, np.log1p(n) / 10.0])
-    return np.concatenate([extents * 10.0, ratios, eig, fill, hist_n, hist_c, fpfh, counts])
+    # profile: where the points lie in height, and 4x4 occupancy of both side views (a
+    # half-round tunnel or a sloping face leaves cells empty that a block fills)
+    rel_h = local[:, 2] / (height + eps)
+    prof = soft_histogram(rel_h, 0, 1, 8)
+    views = []
+    for coord, ext in ((pm, ext_major), (pn, ext_minor)):
+        cu = np.clip(((coord - np.percentile(coord, 2)) / (ext + eps) * 4).astype(int), 0, 3)
+        cv = np.clip((rel_h * 4).astype(int), 0, 3)
+        views.append(np.bincount(cu * 4 + cv, minlength=16) / max(1, len(coord)))
+    return np.concatenate([extents * 10.0, ratios, eig, fill, hist_n, hist_c, fpfh, counts, prof, *views])
 
 
 class FastExtractor(FeatureExtractor):
@@ -119,7 +130,7 @@ class FastExtractor(FeatureExtractor):
         self.seed = seed
 
     def config(self) -> dict:
-        return {"name": self.name, "version": 2, "voxel": self.voxel, "knn": self.knn,
+        return {"name": self.name, "version": 3, "voxel": self.voxel, "knn": self.knn,
                 "fpfh_radius": self.fpfh_radius, "max_points": self.max_points, "seed": self.seed}
 
     def dims(self) -> dict[str, int]:

@@ -1,0 +1,108 @@
+"""gal experiment: the paper's experiments (Figures 4, 5, 6, the synonym experiment)."""
+
+from __future__ import annotations
+
+HELP = "reproduce the paper's experiments (Figure 4 ablations, Figures 5 and 6, synonyms)"
+DESCRIPTION = ("Run the paper's protocol on a dataset (default: the toys benchmark, generated if "
+               "missing) and write results.json, report.md and PNG figures. 'paper' runs every part "
+               "(use --skip); 'figure6' and 'synonyms' run one part.")
+
+PARTS = ("figure4", "figure6", "synonyms")
+
+
+def _common(p) -> None:
+    p.add_argument("--data", metavar="DIR", help="dataset folder (default: the toys benchmark)")
+    p.add_argument("--runs", type=int, default=10, help="joint runs over shuffled orders (default 10)")
+    p.add_argument("--passes", type=int, default=10, help="online EM passes a run (default 10)")
+    p.add_argument("--inference", default="exact", metavar="NAME", help="inference strategy (default exact)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes (default 1)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default ./gal-results/<experiment>)")
+    p.add_argument("--seed", type=int, default=0, help="split seed; run r uses learner seed SEED+r")
+    p.add_argument("--extractor", default="fast", help="feature extractor (default fast)")
+    p.add_argument("--figure6-sizes", default="25,50,100,150,200,all", metavar="LIST",
+                   help="initialisation sizes for Figure 6 (default 25,50,100,150,200,all)")
+    p.add_argument("--synonym-runs", type=int, default=2, metavar="N", help="runs of the synonym experiment (default 2)")
+    p.add_argument("--json", action="store_true", help="print results.json to stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def add_arguments(p) -> None:
+    sub = p.add_subparsers(dest="experiment", metavar="EXPERIMENT")
+    sp = sub.add_parser("paper", help="every part (Figure 4 with 5, learning curve and accuracies; 6; synonyms)")
+    _common(sp)
+    sp.add_argument("--skip", action="append", default=[], choices=PARTS, help="leave a part out (repeatable)")
+    for name, help_ in (("figure6", "F1 against the number of initialisation sentences"),
+                        ("synonyms", "initial attributes named by new words")):
+        _common(sub.add_parser(name, help=help_))
+
+
+def _sizes(spec: str) -> list:
+    from gal_ppl.errors import GalError
+
+    out = []
+    for tok in spec.split(","):
+        tok = tok.strip()
+        if tok == "all":
+            out.append(None)
+        elif tok.isdigit() and int(tok) > 0:
+            out.append(int(tok))
+        else:
+            raise GalError(f"--figure6-sizes: {tok!r} is not a positive number or 'all'")
+    return out
+
+
+def print_summary(res: dict, out) -> None:
+    from gal_ppl.experiments.report import figure4_table
+
+    tm = res["timing"]
+    if "figure4" in res:
+        print(figure4_table(res))
+        print("checks: " + ", ".join(f"{k}={'yes' if v else 'NO'}" for k, v in res["checks"].items()))
+    if "figure6" in res:
+        print("figure 6 (init sentences: joint F1): " + ", ".join(
+            f"{p['init_sentences']}: {p['joint']['f1']:.2f}" for p in res["figure6"]["points"]))
+    if "synonyms" in res:
+        s = res["synonyms"]
+        print(f"synonyms: synonym-test F1 {s['joint']['synonym_test']['mean']['f1']['mean']:.2f} after EM "
+              f"(initial model {s['language_only']['synonym_test']['mean']['f1']['mean']:.2f})")
+    fig4 = f", Figure 4 protocol done after {tm['figure4_seconds']:.1f} s" if tm.get("figure4_seconds") else ""
+    print(f"wall time: {tm['total_seconds']:.1f} s with --jobs {tm['jobs']}{fig4}")
+    print(f"report: {out / 'report.md'}")
+
+
+def run(args) -> int:
+    import json
+    from pathlib import Path
+
+    from gal_ppl.commands._common import set_threads
+    from gal_ppl.errors import GalError
+
+    if not getattr(args, "experiment", None):
+        raise GalError("choose an experiment: gal experiment paper | figure6 | synonyms (see --help)")
+    set_threads()
+    from gal_ppl.experiments.paper import PaperConfig, run_paper
+
+    if args.data:
+        data = str(Path(args.data).expanduser().absolute())
+    else:
+        from gal_ppl.synth.benchmark import ensure_default_benchmark
+
+        data = str(ensure_default_benchmark(progress=not args.quiet))
+    if args.experiment == "paper":
+        parts = [p for p in PARTS if p not in set(args.skip)]
+    else:
+        parts = [args.experiment]
+    if not parts:
+        raise GalError("--skip left no part to run")
+    if args.jobs < 1:
+        raise GalError("--jobs must be at least 1")
+    cfg = PaperConfig(data=data, extractor=args.extractor, runs=args.runs, passes=args.passes,
+                      inference=args.inference, seed=args.seed, figure6_sizes=_sizes(args.figure6_sizes),
+                      synonym_runs=args.synonym_runs, parts=parts)
+    out = Path(args.out or f"gal-results/{args.experiment}")
+    res = run_paper(cfg, out, jobs=args.jobs, progress=not args.quiet)
+    if args.json:
+        print(json.dumps(res, indent=1))
+    else:
+        print_summary(res, out)
+    return 0

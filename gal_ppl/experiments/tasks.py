@@ -1,0 +1,180 @@
+"""The units of work of the paper experiments, run in worker processes or in the parent.
+
+Each task is a plain dict (picklable, small: examples travel as ids) and :func:`run_task`
+returns a plain, JSON-ready dict. A task depends only on its dict and the files it names, and
+seeds everything it uses, so its result is the same in whichever process runs it: that is
+what makes ``--jobs`` change the wall time and nothing else.
+
+Kinds:
+
+* ``bootstrap``: the supervised start from the given initialisation examples; saves the
+  :class:`~gal_ppl.joint.JointModel` and scores it on the given evaluation sets (this *is*
+  the language-only ablation: the initial parser and classifiers, no new classifiers, unknown
+  words skipped by the parser).
+* ``train``: loads an initial model, runs :class:`~gal_ppl.inference.learner.OnlineEM`, and
+  scores the result (optionally after every pass: the learning curve), with the new
+  classifiers' meanings and accuracies and the Figure 5 lexeme table.
+* ``vision``: the thesaurus baseline (:mod:`~gal_ppl.experiments.vision_only`).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+_DATA: dict[tuple[str, str], Any] = {}
+_PROGRESS = None  # a multiprocessing queue in workers (see init_worker)
+
+
+def init_worker(queue=None) -> None:
+    """Pool initializer: one torch thread (3-4x faster here; see DESIGN.md) and the progress queue."""
+    global _PROGRESS
+    import torch
+
+    torch.set_num_threads(1)
+    _PROGRESS = queue
+
+
+def _tick(name: str) -> None:
+    if _PROGRESS is not None:
+        _PROGRESS.put(name)
+
+
+def dataset(path: str, extractor: str):
+    """The featurised dataset (read from the featurisation cache the parent filled)."""
+    key = (str(path), extractor)
+    if key not in _DATA:
+        from gal_ppl.data.io import load_dataset
+        from gal_ppl.perception import featurize_dataset
+
+        _DATA[key] = featurize_dataset(load_dataset(path), extractor=extractor, progress=False)
+    return _DATA[key]
+
+
+def _examples(ds, ids):
+    by_id = {e.id: e for e in ds.examples}
+    return [by_id[i] for i in ids]
+
+
+def _evaluate(model, ds, ids, inference: str):
+    from gal_ppl.evaluation import evaluate_model
+
+    exs = _examples(ds, ids)
+    scores, rows = evaluate_model(model, ds, exs, strategy=inference)
+    return scores.to_json(), rows
+
+
+def _per_attribute(ds, rows) -> dict[str, dict]:
+    """Micro scores of the examples naming each attribute (a diagnostic of what fails)."""
+    from gal_ppl.evaluation import score_selections
+
+    by_id = {e.id: e for e in ds.examples}
+    groups: dict[str, list] = {}
+    for r in rows:
+        for a in by_id[r["id"]].attributes:
+            groups.setdefault(a, []).append((r["selected"], r["target"]))
+    return {a: score_selections(p).to_json() for a, p in sorted(groups.items())}
+
+
+def run_bootstrap(task: dict) -> dict:
+    import torch
+
+    from gal_ppl.bootstrap import bootstrap
+
+    t0 = time.perf_counter()
+    torch.manual_seed(task["seed"])
+    ds = dataset(task["data"], task["extractor"])
+    model = bootstrap(ds, task["attributes"], extractor=task["extractor"],
+                      examples=_examples(ds, task["init_ids"]), parser_passes=task["parser_passes"],
+                      beam=task["beam"], seed=task["seed"])
+    model.save(task["model_dir"])
+    out: dict[str, Any] = {"name": task["name"], "kind": "bootstrap", "init_examples": len(task["init_ids"]),
+                           "eval": {}, "per_attribute": {}, "rows": {}}
+    for name, ids in task["eval"].items():
+        out["eval"][name], rows = _evaluate(model, ds, ids, task["inference"])
+        out["per_attribute"][name] = _per_attribute(ds, rows)
+        if task.get("keep_rows"):
+            out["rows"][name] = rows
+    out["seconds"] = time.perf_counter() - t0
+    _tick(task["name"])
+    return out
+
+
+def run_train(task: dict) -> dict:
+    import torch
+
+    from gal_ppl.experiments import analysis
+    from gal_ppl.inference.learner import OnlineEM
+    from gal_ppl.joint import JointModel
+
+    t0 = time.perf_counter()
+    torch.manual_seed(task["seed"])
+    ds = dataset(task["data"], task["extractor"])
+    model = JointModel.load(task["init_dir"])
+    train = _examples(ds, task["train_ids"])
+    curve: list[dict] = []
+
+    def callback(k, m, stats):
+        if task.get("curve"):
+            scores, _ = _evaluate(m, ds, task["eval"][task["curve"]], task["inference"])
+            curve.append({"pass": k + 1, **scores, "updates": stats.updates,
+                          "skipped_inconsistent": stats.skipped_inconsistent,
+                          "skipped_empty": stats.skipped_empty,
+                          "mean_log_likelihood": stats.mean_log_likelihood, "seconds": stats.seconds})
+        _tick(task["name"])
+
+    learner = OnlineEM(inference=task["inference"], passes=task["passes"], seed=task["seed"],
+                       new_classifiers=task["new_classifiers"], progress=False, callback=callback)
+    learner.fit(model, ds, train)
+    t_train = time.perf_counter() - t0
+    out: dict[str, Any] = {"name": task["name"], "kind": "train", "seed": task["seed"], "curve": curve,
+                           "history": [dict(s.__dict__) for s in learner.history_],
+                           "new_words": learner.new_words_, "eval": {}, "per_attribute": {}, "rows": {}}
+    for name, ids in task["eval"].items():
+        out["eval"][name], rows = _evaluate(model, ds, ids, task["inference"])
+        out["per_attribute"][name] = _per_attribute(ds, rows)
+        if task.get("keep_rows"):
+            out["rows"][name] = rows
+    if task.get("analyse"):
+        new = list(learner.new_words_.get("new_constants", []))
+        meanings = analysis.constant_meanings(model.parser, new, train)
+        out["classifiers"] = analysis.classifier_accuracy(model, ds, task["test_scenes"], meanings)
+        out["classifier_accuracy"] = analysis.accuracy_by_type(out["classifiers"])
+        out["figure5"] = analysis.figure5_table(model.parser, new,
+                                                learner.new_words_.get("unknown_words", []), train)
+    if task.get("save_dir"):
+        model.save(task["save_dir"])
+    out["train_seconds"] = t_train
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def run_vision(task: dict) -> dict:
+    from gal_ppl.experiments.vision_only import ThesaurusBaseline
+    from gal_ppl.joint import JointModel
+
+    t0 = time.perf_counter()
+    ds = dataset(task["data"], task["extractor"])
+    initial = JointModel.load(task["init_dir"])
+    init, train = _examples(ds, task["init_ids"]), _examples(ds, task["train_ids"])
+    out: dict[str, Any] = {"name": task["name"], "kind": "vision", "variants": {}}
+    for variant, flag in (("default", False), ("with_initial_sets", True)):
+        base = ThesaurusBaseline(initial_sets=flag).fit(ds, init, train, initial)
+        scores, rows = base.evaluate(ds, _examples(ds, task["test_ids"]))
+        out["variants"][variant] = {"eval": scores.to_json(), "summary": base.summary(),
+                                    "per_attribute": _per_attribute(ds, rows)}
+        if task.get("keep_rows") and variant == "default":
+            out["rows"] = rows
+    out["seconds"] = time.perf_counter() - t0
+    _tick(task["name"])
+    return out
+
+
+def run_task(task: dict) -> dict:
+    """Dispatch on ``task["kind"]``."""
+    return {"bootstrap": run_bootstrap, "train": run_train, "vision": run_vision}[task["kind"]](task)
+
+
+def ticks(task: dict) -> int:
+    """How many progress ticks a task sends (passes for training, one otherwise)."""
+    return int(task["passes"]) if task["kind"] == "train" else 1

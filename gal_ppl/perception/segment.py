@@ -155,8 +155,10 @@ def inside_convex(hull: np.ndarray, pts: np.ndarray, margin: float = 0.0) -> np.
 def connected_components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Component label (the smallest member index) of each of ``n`` nodes given edges ``a-b``.
 
-    Vectorized union-find: hook every edge's larger root to the smaller one, then compress
-    paths completely; repeat until no edge joins two roots.
+    Vectorized union-find: hook every edge's larger root to its smaller one (when several
+    edges hook the same root one of them wins; pointers only go to smaller indices, so no
+    cycle forms and a component's root ends as its smallest member), then compress paths
+    completely; repeat until no edge joins two roots.
     """
     parent = np.arange(n)
     a = np.asarray(a, dtype=np.int64)
@@ -167,7 +169,7 @@ def connected_components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         if not diff.any():
             return parent
         lo, hi = np.minimum(pa[diff], pb[diff]), np.maximum(pa[diff], pb[diff])
-        np.minimum.at(parent, hi, lo)
+        parent[hi] = lo  # any smaller root will do (pointers only go down: no cycles)
         while True:
             nxt = parent[parent]
             if np.array_equal(nxt, parent):

@@ -48,11 +48,12 @@ def figure4(res: dict, path: Path) -> str:
             ax.text(xi - 0.2, v + 0.02, f"{v:.2f}", ha="center", fontsize=8)
         for xi, v in zip(x, theirs):
             ax.text(xi + 0.2, v + 0.02, f"{v:.2f}", ha="center", fontsize=8, color="#555555")
-        ax.set_xticks(x, [n for _, n in SYSTEMS], fontsize=9)
+        ax.set_xticks(x, [n.replace(" ", "\n") for _, n in SYSTEMS], fontsize=9)
         ax.set_title(title)
         ax.set_ylim(0, 1.1)
     axes[0].set_ylabel("micro over objects")
-    axes[0].legend(loc="upper right", fontsize=8)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, bbox_to_anchor=(0.5, -0.08))
     runs = len(fig4["joint"]["runs"])
     fig.suptitle(f"Figure 4: object selection on the test set ({runs} joint run{'s' * (runs != 1)})")
     return _save(fig, path)
@@ -78,7 +79,7 @@ def figure5(res: dict, path: Path) -> str:
         for i in range(w.shape[0]):
             for j in range(w.shape[1]):
                 if np.isfinite(w[i, j]):
-                    ax.text(j, i, f"{w[i, j]:.1f}", ha="center", va="center", fontsize=6,
+                    ax.text(j, i, f"{w[i, j]:.2f}", ha="center", va="center", fontsize=6,
                             color="white" if abs(w[i, j]) > 0.6 * lim else "black")
     fig.colorbar(im, ax=ax, fraction=0.05, label="lexeme weight")
     ax.set_title(f"Figure 5: weights of new words' lexemes (run {t['run']}; words seen ≥ {t['min_count']} times)",

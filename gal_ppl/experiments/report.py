@@ -56,7 +56,7 @@ def _classifiers(res: dict) -> list[str]:
     out = ["| new classifiers meaning | accuracy (mean ± sd over runs) | paper |", "| --- | --- | --- |"]
     for t, name in (("color", "a colour"), ("shape", "a shape")):
         a = acc[t]
-        val = "–" if a["mean"] is None else f"{_pct(a['mean'])} ± {_pct(a['std'])} ({a['n']} runs)"
+        val = "–" if a["mean"] is None else f"{_pct(a['mean'])} ± {_pct(a['std'])} ({a['n']} run{'s' * (a['n'] != 1)})"
         out.append(f"| {name} | {val} | {_pct(paper[t])} |")
     out += ["", f"Unused new constants (no word's strongest lexeme points at them): "
                 f"{_f(c['unused_constants']['mean'], 1)} a run on average.", "",
@@ -97,8 +97,8 @@ def render(res: dict) -> str:
          f"Matuszek et al., *A Joint Model of Language and Perception for Grounded Attribute Learning* "
          f"(ICML 2012), reproduced on `{cfg['data']}` (features `{cfg['extractor']}`, inference "
          f"`{cfg['inference']}`, {cfg['runs']} runs × {cfg['passes']} passes, seed {cfg['seed']}). The paper used "
-         "real Kinect data; ours is the synthetic `toys` benchmark at the paper's sizes, so the numbers are "
-         "comparable in shape, not in value.", "",
+         "real Kinect data; the default here is the synthetic `toys` benchmark at the paper's sizes, so the "
+         "numbers are comparable in shape, not in value.", "",
          f"Split: {res['split']['init']} initialisation examples (six attributes, logical forms and labels), "
          f"{res['split']['train']} training examples (`G` only) in {res['split']['train_scenes']} scenes, "
          f"{res['split']['test']} test examples in {res['split']['test_scenes']} unseen scenes.", "",

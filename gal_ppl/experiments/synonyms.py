@@ -6,7 +6,8 @@ inventing one. Here, from the paper split (:func:`~gal_ppl.experiments.splits.pa
 
 * for each initial attribute one surface word is held out: the most frequent single-token
   surface word naming it in the initialisation examples, other than the attribute's own name
-  (ties broken alphabetically), with its plural forms (``+s``, ``+es``);
+  (plurals counted with their singular, ties broken alphabetically), with its plural forms
+  (``+s``, ``+es``);
 * the initialisation data loses every example that uses a held-out word;
 * the examples about initial attributes only that use a held-out word are the synonym data:
   those of training scenes join the training data (only ``G`` used), those of test scenes
@@ -55,6 +56,12 @@ def synonym_split(data: Dataset, split: PaperSplit, initial: Sequence[str] = INI
             toks = _tokens(surface)
             if attr in counts and len(toks) == 1:
                 counts[attr][toks[0]] += 1
+    for a, c in counts.items():  # count plurals with their singular (balls -> ball)
+        for w in sorted(c, key=len, reverse=True):
+            for suffix in ("es", "s"):
+                stem = w[: -len(suffix)]
+                if w.endswith(suffix) and stem in c and w in c:
+                    c[stem] += c.pop(w)
     held: dict[str, list[str]] = {}
     for a in initial:
         own = {a, a + "s", a + "es"}

@@ -1,0 +1,205 @@
+"""The paper experiments: the protocol end to end on a tiny benchmark, and its parts against
+hand-worked cases (the thesaurus baseline, constant meanings, the synonym split)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from gal_ppl.data.model import Dataset, Example, Scene, SceneObject
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.perception import featurize_dataset
+    from gal_ppl.synth.benchmark import generate_benchmark
+
+    root = generate_benchmark(tmp_path_factory.mktemp("bench") / "toys", scenes=12, seed=0, progress=False)
+    featurize_dataset(load_dataset(root), extractor="fast")  # fill the cache once
+    return root
+
+
+@pytest.fixture(scope="module")
+def protocol(tiny, tmp_path_factory):
+    import torch
+
+    from gal_ppl.experiments.paper import PaperConfig, run_paper
+
+    torch.set_num_threads(1)
+    out = tmp_path_factory.mktemp("out")
+    cfg = PaperConfig(data=str(tiny), runs=1, passes=1, figure6_sizes=[10, None], synonym_runs=1)
+    return out, run_paper(cfg, out, jobs=1, progress=False)
+
+
+def _is_score(d):
+    keys = {"precision", "recall", "f1", "example_precision", "example_recall", "example_f1", "examples"}
+    return keys <= set(d) and all(0.0 <= d[k] <= 1.0 for k in ("precision", "recall", "f1"))
+
+
+def test_protocol_writes_every_output_with_its_schema(protocol):
+    out, res = protocol
+    for name in ("results.json", "report.md", "figure4.png", "figure5.png", "figure6.png", "learning_curve.png"):
+        assert (out / name).is_file(), name
+    for png in out.glob("*.png"):
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    on_disk = json.loads((out / "results.json").read_text())
+    assert on_disk["format"] == "gal-ppl-experiment" and on_disk["version"] == 1
+    for key in ("config", "seeds", "versions", "timing", "split", "averaging", "paper", "figure4",
+                "learning_curve", "classifiers", "figure5", "figure6", "synonyms", "training", "checks"):
+        assert key in on_disk, key
+    assert "torch" in on_disk["versions"] and on_disk["timing"]["total_seconds"] > 0
+    for system in ("joint", "vision_only", "language_only"):
+        fig = on_disk["figure4"][system]
+        assert all(_is_score(r) for r in fig["runs"])
+        assert fig["mean"]["f1"]["mean"] == pytest.approx(np.mean([r["f1"] for r in fig["runs"]]))
+    assert len(on_disk["figure4"]["joint"]["runs"]) == 1
+    assert on_disk["learning_curve"]["passes"] == [1]
+    # the curve's last pass is the final evaluation of the same model
+    assert on_disk["learning_curve"]["f1"]["mean"][-1] == pytest.approx(on_disk["figure4"]["joint"]["mean"]["f1"]["mean"])
+    assert on_disk["figure5"]["columns"] == [f"NEW{i}" for i in range(6)] + ["null"]
+    assert all(len(r) == 7 for r in on_disk["figure5"]["weights"])
+    sizes = [p["init_sentences"] for p in on_disk["figure6"]["points"]]
+    assert sizes == [10, on_disk["split"]["init"]]
+    assert on_disk["figure6"]["points"][-1]["joint"] == on_disk["figure4"]["joint"]["runs"][0]
+    assert set(on_disk["classifiers"]["accuracy_by_type"]) == {"color", "shape"}
+    for row in on_disk["classifiers"]["runs"][0]:
+        assert row["accuracy"] is None or 0.0 <= row["accuracy"] <= 1.0
+    assert set(on_disk["checks"]) >= {"joint_beats_vision_only", "all"}
+    report = (out / "report.md").read_text()
+    for text in ("Figure 4", "0.76", "0.55", "0.14", "97%", "74%", "Figure 5", "Figure 6", "Synonym", "figure4.png"):
+        assert text in report, text
+    assert (out / "models" / "joint-run0" / "model.json").is_file()
+
+
+def test_language_only_equals_the_initial_model_evaluated_directly(tiny, protocol):
+    from gal_ppl.evaluation import evaluate_model
+    from gal_ppl.experiments.splits import paper_split
+    from gal_ppl.joint import JointModel
+    from gal_ppl.experiments.tasks import dataset
+
+    out, res = protocol
+    ds = dataset(str(tiny), "fast")
+    split = paper_split(ds, seed=0)
+    model = JointModel.load(out / "models" / "init-main")
+    scores, _ = evaluate_model(model, ds, split.test, strategy="exact")
+    assert res["figure4"]["language_only"]["runs"][0] == scores.to_json()
+
+
+def test_workers_give_the_same_numbers_as_one_process(tiny, tmp_path):
+    from gal_ppl.experiments import tasks as T
+    from gal_ppl.experiments.paper import PaperConfig, execute, plan
+
+    cfg = PaperConfig(data=str(tiny), runs=1, passes=1, parts=["figure4"], keep_rows=False)
+    ds = T.dataset(str(tiny), "fast")
+    stage1, stage2, _ = plan(cfg, ds, tmp_path / "a")
+    two = dict(stage1[0], name="init-copy", model_dir=str(tmp_path / "b"))
+    seq = execute([stage1[0], two], jobs=1, progress=False)
+    par = execute([stage1[0], two], jobs=2, progress=False)
+    for name in seq:
+        assert seq[name]["eval"] == par[name]["eval"]
+    assert seq["init-main"]["eval"] == seq["init-copy"]["eval"]
+
+
+# --------------------------------------------------------------------------- hand-made cases
+def _toy_dataset():
+    """Scenes of two objects with 1-D colour features: +1 means 'red' (a new attribute)."""
+    scenes, examples = {}, []
+    rng = np.random.default_rng(0)
+    for i in range(6):
+        red = SceneObject(id="a", features={"color": np.array([1.0 + 0.1 * rng.standard_normal()]),
+                                            "shape": np.array([0.0])}, attributes={"color": "red"})
+        other = SceneObject(id="b", features={"color": np.array([-1.0 + 0.1 * rng.standard_normal()]),
+                                              "shape": np.array([0.0])}, attributes={"color": "yellow"})
+        scenes[f"s{i}"] = Scene(id=f"s{i}", objects=[red, other])
+        word = "crimson" if i % 2 else "red"   # one synonym set, two words
+        examples.append(Example(id=f"t{i}", scene=f"s{i}", sentence=f"the {word} one", target=("a",),
+                                attributes=("red",), words={word: "red"}))
+    examples.append(Example(id="u0", scene="s0", sentence="the zorky one", target=("a",), attributes=("red",)))
+    init = [Example(id="i0", scene="s1", sentence="the yellow one", target=("b",), attributes=("yellow",),
+                    logical_form="λx.color(x,yellow)", words={"yellow": "yellow"})]
+    ds = Dataset(scenes=scenes, examples=examples + init, attributes={"red": "color", "yellow": "color"})
+    return ds, init, examples
+
+
+class _Initial:
+    """The part of a JointModel the baseline reads: the bank and the attributes."""
+
+    def __init__(self, ds, init):
+        from gal_ppl.perception import ClassifierBank
+
+        self.bank = ClassifierBank()
+        x = np.array([[1.0], [-1.0]] * 3)
+        self.bank.fit({"yellow": (x, np.array([0.0, 1.0] * 3))}, channel_of={"yellow": "color"})
+        self.attributes = {"yellow": "color"}
+
+
+def test_thesaurus_baseline_groups_synonyms_and_requires_every_set():
+    from gal_ppl.experiments.vision_only import ThesaurusBaseline
+
+    ds, init, train = _toy_dataset()
+    base = ThesaurusBaseline().fit(ds, init, train, _Initial(ds, init))
+    assert base.sets_of("the crimson one") == ["red"] == base.sets_of("THE REDS one")
+    assert base.sets_of("the zorky one") == ["word:zorky"]
+    assert base.sets_of("the one") == []          # known function words name no set
+    assert base.sets_of("the yellow one") == []    # a known word: no set by default
+    assert base.classifiers_["red"] == "trained"
+    assert base.dropped_ == {"word:zorky": 1}      # seen in one scene only: no classifier
+    scene = ds.scene("s3")
+    assert base.predict("the scarlet one", scene) == ["a"]
+    assert base.predict("the zorky one", scene) == []                 # no usable set: nothing
+    assert base.predict("the red zorky one", scene) == ["a"]          # sets without classifier ignored
+    with_init = ThesaurusBaseline(initial_sets=True).fit(ds, init, train, _Initial(ds, init))
+    assert with_init.sets_of("the yellow red one") == ["red", "yellow"]
+    assert with_init.predict("the yellow red one", scene) == []       # both must fire: none does
+    assert with_init.predict("the yellow one", scene) == ["b"]
+
+
+class _Parser:
+    def __init__(self, weights):
+        self._w = weights
+
+    def lexeme_weights(self):
+        return self._w
+
+
+def test_constant_meanings_follow_each_words_strongest_lexeme():
+    from gal_ppl.experiments.analysis import constant_meanings, figure5_table
+
+    w = {(("red",), ("NEW0",)): 2.0, (("red",), ()): 0.5, (("crimson",), ("NEW0",)): 0.1,
+         (("crimson",), ("NEW1",)): 0.3, (("cube",), ("NEW1",)): 1.0, (("cube",), ("NEW0",)): 0.2,
+         (("the",), ()): 1.0, (("the",), ("NEW2",)): 0.9}
+    exs = [Example(id="e", scene="s", sentence="the red cube", target=("o",), words={"red": "red", "cube": "cube"}),
+           Example(id="f", scene="s", sentence="the crimson cube", target=("o",),
+                   words={"crimson": "red", "cube": "cube"}),
+           Example(id="g", scene="s", sentence="the cube", target=("o",), words={"cube": "cube"})]
+    m = constant_meanings(_Parser(w), ["NEW0", "NEW1", "NEW2"], exs)
+    assert m["NEW0"]["meaning"] == "red" and m["NEW0"]["votes"] == {"red": 1}
+    assert m["NEW1"]["votes"] == {"red": 1, "cube": 3} and m["NEW1"]["meaning"] == "cube"
+    assert m["NEW2"]["meaning"] is None           # "the" names no attribute
+    t = figure5_table(_Parser(w), ["NEW0", "NEW1", "NEW2"], ["red", "crimson", "cube"], exs, min_count=1)
+    # by the column of the row maximum (NEW0, NEW1, NEW1), then by that maximum, largest first
+    assert t["words"] == ["red", "cube", "crimson"]
+    assert t["weights"][0] == [2.0, None, None, 0.5]
+
+
+def test_synonym_split_holds_out_words_from_initialisation(tiny):
+    from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.experiments.synonyms import synonym_split
+    from gal_ppl.experiments.tasks import dataset
+
+    ds = dataset(str(tiny), "fast")
+    split = paper_split(ds, seed=0)
+    syn = synonym_split(ds, split)
+    forms = {f for fs in syn.held_out.values() for f in fs}
+    assert forms and set(syn.held_out) <= set(INITIAL)
+    for a, fs in syn.held_out.items():
+        assert a not in fs
+    used = lambda e: any(t in forms for s in (e.words or {}) for t in s.split())  # noqa: E731
+    assert not any(used(e) for e in syn.init)
+    assert all(used(e) and set(e.attributes) <= set(INITIAL) for e in syn.train + syn.test)
+    assert {e.scene for e in syn.test} <= set(split.test_scenes)
+    assert {e.scene for e in syn.train} <= set(split.train_scenes)
+    assert len(syn.init) + sum(used(e) for e in split.init) == len(split.init)

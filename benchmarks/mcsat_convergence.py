@@ -1,14 +1,19 @@
-"""MC-SAT error against exact enumeration as the sample count grows, and time per sample.
+"""MC-SAT error against exact enumeration as the sample count grows, and time per posterior.
 
-Prints two tables:
+Prints three tables:
 
 1. max |marginal error| (mean over seeds) on the published check (hard ``a ∨ b``, exact
    ``P(a) = 2/3``) and on a random weighted CNF of 8 variables, for 100, 300, 1000, 3000 samples;
    the same for the classic SampleSAT kernel (``kernel="samplesat"``) to show its bias;
-2. seconds per kept sample of :class:`gal_ppl.inference.mcsat.MCSATStrategy` on a paper-sized
-   problem (N=10 forms, 20 objects, 12 classifiers, G known), components-exact disabled.
+2. on random grounding problems (the tests' 3 forms, 3 objects, with or/not; and paper-sized
+   ones, exact from :class:`gal_ppl.inference.exact.ExactStrategy`): total variation of the
+   ``z`` marginals and max ``|w|``-marginal error against exact, mean over seeds, for each
+   ``jump`` setting (the form-jumping block move off, posterior, prior proposals), with the
+   median over problems of max split-R-hat of ``z``;
+3. seconds per ``posterior`` call of :class:`gal_ppl.inference.mcsat.MCSATStrategy` at its
+   default settings on paper-sized problems (N=10 forms, 20 objects, 12 classifiers, G known).
 
-    .venv/bin/python benchmarks/mcsat_convergence.py [--seeds 3]
+    .venv/bin/python benchmarks/mcsat_convergence.py [--seeds 2]   # about 2 minutes
 """
 
 from __future__ import annotations
@@ -68,27 +73,69 @@ def paper_problem(seed: int = 0) -> GroundingProblem:
     return prob.with_target(sorted(evaluate(forms[0], objs, truth)))
 
 
-def timing() -> None:
-    prob = paper_problem()
-    for n in (320, 1000):
-        strat = MCSATStrategy(num_samples=n, exact_components=False)
-        t0 = time.perf_counter()
-        post = strat.posterior(prob)
-        wall = time.perf_counter() - t0
+def small_problem(seed: int) -> GroundingProblem:
+    """The tests' random problems: 3 of 5 forms with and/or/not, 3 objects, 3 classifiers."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_mcsat import random_problem
+
+    return random_problem(seed)
+
+
+SETTINGS = [("off", "all"), ("posterior", "all"), ("prior", "all"), ("posterior", "forms")]
+
+
+def grounding_table(seeds: int) -> None:
+    from gal_ppl.inference.exact import ExactStrategy
+
+    print("\nerror against exact on grounding problems: z TV / max |w error| (mean over seeds), "
+          "median max R-hat(z)")
+    for label, make in (("small 3x3x3", small_problem), ("paper 10x20x12", paper_problem)):
+        probs = [make(s) for s in range(seeds)]
+        exact = [ExactStrategy().posterior(p) for p in probs]
+        print(f"{label}: samples " + "  ".join(f"{j + '/' + b:>24}" for j, b in SETTINGS))
+        for n in (100, 300, 1000, 3000):
+            cells = []
+            for jump, block in SETTINGS:
+                tv, we, rh = [], [], []
+                for s, (p, ex) in enumerate(zip(probs, exact)):
+                    post = MCSATStrategy(num_samples=n, exact_components=False, jump=jump,
+                                         jump_block=block, seed=s).posterior(p)
+                    tv.append(0.5 * float((post.z - ex.z).abs().sum()))
+                    we.append(float((post.w - ex.w).abs().max()))
+                    rh.append(float(np.nanmax(post.diagnostics["rhat_z"])))
+                cells.append(f"{np.mean(tv):.3f}/{np.mean(we):.3f} R{np.median(rh):5.2f}")
+            print(f"{'':{len(label) + 1}} {n:7d} " + "  ".join(f"{c:>24}" for c in cells))
+
+
+def timing(seeds: int) -> None:
+    print("\nseconds per posterior, default settings (1000 samples, 32 chains, 200 burn-in, "
+          "exact components on), paper-sized problems")
+    for jump, block in SETTINGS:
+        walls, ess = [], []
+        for s in range(seeds):
+            prob = paper_problem(s)
+            t0 = time.perf_counter()
+            post = MCSATStrategy(jump=jump, jump_block=block, seed=s).posterior(prob)
+            walls.append(time.perf_counter() - t0)
+            ess.append(post.diagnostics["ess_min"])
         d = post.diagnostics
-        print(f"paper-sized (N=10, |O|=20, K=12; {d['num_variables']} vars, {d['num_clauses']} "
-              f"clauses) samples={d['samples_total']}: {wall:.2f} s, "
-              f"{1e3 * wall / d['samples_total']:.2f} ms/sample, ess_min={d['ess_min']:.0f}, "
-              f"acceptance={d['acceptance']:.2f}")
+        print(f"jump={jump:9s} block={block:5s}: {np.mean(walls):.2f} s/posterior "
+              f"(min {np.min(walls):.2f}), ess_min median {np.median(ess):.0f}, "
+              f"{d['num_variables']} vars, {d['num_clauses']} clauses, "
+              f"samples={d['samples_total']}")
 
 
 def main(args: argparse.Namespace) -> None:
     torch.set_num_threads(1)
     error_table(args.seeds)
-    timing()
+    grounding_table(args.seeds)
+    timing(args.seeds)
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--seeds", type=int, default=2)
     main(ap.parse_args())

@@ -26,8 +26,13 @@ Markov logic network over boolean variables (DESIGN.md section 4):
 (:mod:`gal_ppl.inference.components`; ``exact_components=False`` samples everything).
 
 - ``posterior``: the sample frequencies of ``z_i`` and ``w[o, c]`` (exact ones where a component
-  was enumerated), with burn-in, sample count, batch-means ESS per site (min/median, and
-  ``ess_z``/``ess_w``), SampleSAT failures and wall time in ``diagnostics``.
+  was enumerated). After every MC-SAT step the form-jumping block move of
+  :mod:`gal_ppl.inference.blockmove` (exact: it leaves the posterior invariant) lets chains
+  change ``z`` where forms select ``G`` under disjoint worlds, when every form factorises over
+  objects (``jump``; otherwise plain MC-SAT and ``diagnostics["jump_reason"]``).
+  ``diagnostics``: burn-in, sample count, multi-chain split-R-hat ESS and R-hat per site
+  (Vehtari et al. 2021; ``ess_z``/``ess_w``/``rhat_z``/``rhat_w``, min/median/max), the move's
+  acceptance, SampleSAT failures and wall time.
 - ``predict`` (``G`` unknown): MC-SAT on the CNF without the ``G`` clauses, where ``z`` and ``w``
   are independent. For each sampled world ``w_s`` the selection ``z_i(w_s)`` of *every* form is
   computed, and ``P(G|x,O) ≈ Σ_i q_i · (1/S) Σ_s [z_i(w_s) = G]`` with ``q`` the sampled (or exact)

@@ -14,23 +14,27 @@ from pathlib import Path
 import numpy as np
 
 
-def time_frame(cloud, extractor, runs: int) -> tuple[float, float, int]:
+def time_frame(cloud, extractor, runs: int) -> tuple[float, float, float, int]:
+    """Median wall-clock seconds of segmenting and of segmenting + featurising, the median
+    CPU seconds of the latter (less sensitive to other jobs on a shared machine), segments."""
     from gal_ppl.perception import get_extractor, segment_cloud, segment_data
 
     ext = get_extractor(extractor)
-    seg_t, tot_t = [], []
+    seg_t, tot_t, cpu_t = [], [], []
     n = 0
     for _ in range(runs + 1):  # the first run warms caches and imports
+        c0 = time.process_time()
         t0 = time.perf_counter()
         seg = segment_cloud(cloud)
         t1 = time.perf_counter()
         for s in seg.segments:
             ext.extract(segment_data(cloud, s, seg.plane))
         t2 = time.perf_counter()
+        cpu_t.append(time.process_time() - c0)
         seg_t.append(t1 - t0)
         tot_t.append(t2 - t0)
         n = len(seg.segments)
-    return float(np.median(seg_t[1:])), float(np.median(tot_t[1:])), n
+    return float(np.median(seg_t[1:])), float(np.median(tot_t[1:])), float(np.median(cpu_t[1:])), n
 
 
 def main(args) -> int:
@@ -49,12 +53,15 @@ def main(args) -> int:
     for name in ("milk_cartoon_all_small_clorox.pcd", "table_scene_mug_stereo_textured.pcd"):
         if (real / name).is_file():
             frames[name] = read_cloud(real / name)
-    print(f"default extractor: {DEFAULT_EXTRACTOR}; median of {args.runs} runs; target < 0.5 s")
+    import os
+
+    print(f"default extractor: {DEFAULT_EXTRACTOR}; median of {args.runs} runs; target < 0.5 s; "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     for ext in args.extractors.split(","):
         for name, cloud in frames.items():
-            seg, total, n = time_frame(cloud, ext, args.runs)
-            print(f"  {ext:5s} {name:40s} {n:2d} segments  segment {1000 * seg:6.0f} ms  "
-                  f"segment+featurise {1000 * total:6.0f} ms")
+            seg, total, cpu, n = time_frame(cloud, ext, args.runs)
+            print(f"  {ext:5s} {name:38s} {n:2d} segments  segment {1000 * seg:5.0f} ms  "
+                  f"segment+featurise {1000 * total:5.0f} ms (CPU {1000 * cpu:4.0f} ms)")
     return 0
 
 

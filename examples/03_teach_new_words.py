@@ -43,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="gal-teach", help="output folder (default ./gal-teach)")
     p.add_argument("--data", default=None, help="dataset folder (default: generate OUT/data)")
     p.add_argument("--scenes", type=int, default=40, help="scenes to generate without --data")
-    p.add_argument("--rounds", type=int, default=3, help="times the teacher goes through the scenes")
+    p.add_argument("--rounds", type=int, default=5, help="times the teacher goes through the scenes")
     p.add_argument("--show", type=int, default=12, help="lessons printed in full (default 12)")
     p.add_argument("--beam", type=int, default=40, help="parser beam (default 40)")
     p.add_argument("--seed", type=int, default=0)
@@ -158,7 +158,7 @@ def main(args) -> int:
         print(f"  {word:<10} " + "   ".join(f"{wt:+.3f} {'/'.join(c) or '(nothing)'}" for wt, c in rows[:4]))
 
     # the classifier each taught word maps to, checked on the unseen test scenes
-    print("\neach word's classifier on the objects of unseen scenes (accuracy against the truth):")
+    print("\neach word's classifier on the objects of unseen scenes (fires on / does not fire on):")
     test_objs = [(o, scene_features(data.scene(s), channels), k)
                  for s in split.test_scenes for k, o in enumerate(data.scene(s).objects)]
     for attr in TAUGHT:
@@ -169,8 +169,11 @@ def main(args) -> int:
             continue
         const = rows[0][1][0]
         with torch.no_grad():
-            hits = [bool(model.bank.probs(f, [const])[k, 0] > 0.5) == o.has(attr) for o, f, k in test_objs]
-        print(f"  {word:<10} -> {const:<8} {sum(hits) / len(hits):.0%} of {len(hits)} objects")
+            fires = [(bool(model.bank.probs(f, [const])[k, 0] > 0.5), o.has(attr)) for o, f, k in test_objs]
+        pos = [f for f, truth in fires if truth]
+        neg = [f for f, truth in fires if not truth]
+        print(f"  {word:<10} -> {const:<8} fires on {sum(pos)}/{len(pos)} {attr} objects, "
+              f"stays off on {len(neg) - sum(neg)}/{len(neg)} others")
     return 0
 
 

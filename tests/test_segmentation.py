@@ -192,3 +192,21 @@ def test_real_frames_repeat(real_data):
     a, b = segment_cloud(cloud), segment_cloud(cloud)
     assert np.allclose(a.plane, b.plane)
     assert [s.indices.tolist() for s in a.segments] == [s.indices.tolist() for s in b.segments]
+
+
+def test_gal_segment_command(real_data, tmp_path, capsys):
+    import json
+
+    from gal_ppl.cli import main
+
+    pcd = real_data / "table_scene_mug_stereo_textured.pcd"
+    assert main(["segment", str(pcd), "--json", "-o", str(tmp_path / "mug.png")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [o["id"] for o in out["objects"]] == [f"s{i}" for i in range(len(out["objects"]))]
+    mug = max(out["objects"], key=lambda o: o["n_points"])
+    r0, c0, r1, c1 = mug["bbox_px"]
+    assert MUG_BOUNDS[0] <= r0 <= r1 <= MUG_BOUNDS[1] and MUG_BOUNDS[2] <= c0 <= c1 <= MUG_BOUNDS[3]
+    assert len(mug["centroid"]) == 3 and len(mug["mean_rgb"]) == 3
+    assert (tmp_path / "mug.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["segment", str(tmp_path / "missing.pcd")]) == 1
+    assert "not found" in capsys.readouterr().err

@@ -99,7 +99,7 @@ def figure6(res: dict, path: Path) -> str:
     ax.set_xlabel("supervised sentences used for initialisation")
     ax.set_ylabel("F1 (micro over objects)")
     ax.set_ylim(0, 1)
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=8, loc="best")
     ax.set_title("Figure 6: F1 vs. initialisation data (one split, one run a point)", fontsize=10)
     return _save(fig, path)
 
@@ -122,7 +122,7 @@ def learning_curve(res: dict, path: Path) -> str:
     ax.set_ylabel("test F1 (micro over objects)")
     ax.set_xticks(x)
     ax.set_ylim(0, 1)
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=8, loc="best")
     ax.set_title("Learning curve of the joint model", fontsize=10)
     return _save(fig, path)
 

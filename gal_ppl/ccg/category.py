@@ -14,12 +14,14 @@ Logical forms are returned in canonical form (:func:`gal_ppl.logic.canonical`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 from gal_ppl.logic import App, Expr, Lam, LogicError, Var, canonical, type_of
+from gal_ppl.logic.types import cached_hash
 
 
+@cached_hash
 @dataclass(frozen=True, slots=True)
 class Category:
     """Atomic when ``slash`` is None (``name``, ``feature``); else ``result slash arg``."""
@@ -29,6 +31,7 @@ class Category:
     slash: str | None = None
     result: "Category | None" = None
     arg: "Category | None" = None
+    _h: int | None = field(default=None, compare=False, repr=False)
 
     @property
     def is_atomic(self) -> bool:
@@ -137,26 +140,40 @@ def compose_lf(f: Expr, g: Expr) -> Expr | None:
         return None
 
 
+@lru_cache(maxsize=20_000)
+def category_rules(lc: Category, rc: Category) -> tuple[tuple[str, Category, str, bool], ...]:
+    """The combinators that apply to categories ``lc`` ``rc`` (adjacent, in that order).
+
+    Each is ``(rule, result category, "apply" | "compose", left_is_functor)``; the logical
+    forms decide afterwards whether the types fit. Cached: the chart asks once per pair of
+    categories, not once per pair of items.
+    """
+    out = []
+    if not lc.is_atomic and lc.slash == "/":
+        if matches(lc.arg, rc):
+            out.append((">", lc.result, "apply", True))
+        elif not rc.is_atomic and rc.slash == "/" and matches(lc.arg, rc.result):
+            out.append((">B", Category(slash="/", result=lc.result, arg=rc.arg), "compose", True))
+    if not rc.is_atomic and rc.slash == "\\":
+        if matches(rc.arg, lc):
+            out.append(("<", rc.result, "apply", False))
+        elif not lc.is_atomic and lc.slash == "\\" and matches(rc.arg, lc.result):
+            out.append(("<B", Category(slash="\\", result=rc.result, arg=lc.arg), "compose", False))
+    return tuple(out)
+
+
+def combine_lfs(op: str, left_is_functor: bool, lf: Expr, rf: Expr) -> Expr | None:
+    """The logical form of one combinator step (see :func:`category_rules`)."""
+    f, a = (lf, rf) if left_is_functor else (rf, lf)
+    return apply_lf(f, a) if op == "apply" else compose_lf(f, a)
+
+
 def combine(left: tuple[Category, Expr], right: tuple[Category, Expr]):
     """Every ``(rule, category, logical form)`` the combinators give for two adjacent items."""
     (lc, lf), (rc, rf) = left, right
     out = []
-    if not lc.is_atomic and lc.slash == "/":
-        if matches(lc.arg, rc):
-            z = apply_lf(lf, rf)
-            if z is not None:
-                out.append((">", lc.result, z))
-        elif not rc.is_atomic and rc.slash == "/" and matches(lc.arg, rc.result):
-            z = compose_lf(lf, rf)
-            if z is not None:
-                out.append((">B", Category(slash="/", result=lc.result, arg=rc.arg), z))
-    if not rc.is_atomic and rc.slash == "\\":
-        if matches(rc.arg, lc):
-            z = apply_lf(rf, lf)
-            if z is not None:
-                out.append(("<", rc.result, z))
-        elif not lc.is_atomic and lc.slash == "\\" and matches(rc.arg, lc.result):
-            z = compose_lf(rf, lf)
-            if z is not None:
-                out.append(("<B", Category(slash="\\", result=rc.result, arg=lc.arg), z))
+    for rule, cat, op, left_fn in category_rules(lc, rc):
+        z = combine_lfs(op, left_fn, lf, rf)
+        if z is not None:
+            out.append((rule, cat, z))
     return out

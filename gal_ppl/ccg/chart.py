@@ -9,17 +9,18 @@ tree over the rest is one derivation:
 - a skipped word attaches to the item on its right: ``skip(w_i) + X(i+1..j) => X(i..j)``;
 - trailing skipped words attach only at the top: ``X(0..k) + SKIP(k..n) => X(0..n)``.
 
-Every span keeps its ``beam`` best derivations (ties broken by order of creation) plus its one
-all-skip item. The items of the whole sentence whose logical form has type ``<e,t>`` are the
+Every span keeps the ``beam`` best derivations of each category (ties broken by order of
+creation) plus its one all-skip item. The items of the whole sentence whose logical form has type ``<e,t>`` are the
 parses.
 """
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from typing import Callable, Protocol
 
-from gal_ppl.ccg.category import Category, combine
+from gal_ppl.ccg.category import Category, category_rules, combine_lfs
 from gal_ppl.logic import Expr, fn, is_attribute_atom
 from gal_ppl.logic.types import E, T
 
@@ -60,6 +61,24 @@ def attribute_constants(z: Expr) -> frozenset[str]:
     return frozenset(out)
 
 
+def _prune(items: list[Item], beam: int) -> list[Item]:
+    """The ``beam`` best items of each category, in score order.
+
+    A plain top-``beam`` cut lets one category crowd out the rest: a new word has a lexeme
+    per candidate meaning in each of the N, N/N and N\\N templates, and the modifiers
+    N/N outscore the heads N, so two new words in a row would leave nothing that combines
+    into a parse. Keeping each category's best keeps every way of combining alive.
+    """
+    kept: list[Item] = []
+    per: dict[Category, int] = {}
+    for it in items:
+        c = per.get(it.cat, 0)
+        if c < beam:
+            per[it.cat] = c + 1
+            kept.append(it)
+    return kept
+
+
 class Scorer(Protocol):
     """What the chart asks of the model (see :class:`gal_ppl.ccg.parser.Parser`)."""
 
@@ -70,8 +89,11 @@ class Scorer(Protocol):
 
 
 def cky(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
-        allow_duplicates: bool = True) -> list[Item]:
+        allow_duplicates: bool = True, forms: int | None = None) -> list[Item]:
     """The sentence-spanning derivations whose logical form has type ``<e,t>``, best first.
+
+    ``beam`` bounds each span's items per category; the result holds every derivation of
+    the ``forms`` (default ``beam``) best distinct logical forms.
 
     ``allow_duplicates=False`` rejects combining two items that share an attribute constant
     (used by lexical induction so a word cannot pile onto a meaning already present).
@@ -80,6 +102,7 @@ def cky(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
     if n == 0:
         return []
     cells: dict[tuple[int, int], list[Item]] = {}
+    by_cat: dict[tuple[int, int], dict[Category, list[Item]]] = {}  # the same items by category
     skips: dict[tuple[int, int], Item] = {}
     dup_score, dup_feats = scorer.dup_feature()
     counter = 0
@@ -103,20 +126,26 @@ def cky(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
                     items.append(Item(b.cat, b.lf, a.score + b.score, a.feats + b.feats, "skip>",
                                       (a, b), i, j))
                 for k in range(i + 1, j):
-                    left = cells.get((i, k))
-                    right = cells.get((k, j))
+                    left = by_cat.get((i, k))
+                    right = by_cat.get((k, j))
                     if not left or not right:
                         continue
-                    for a in left:
-                        for b in right:
-                            shared = bool(a.consts & b.consts)
-                            if shared and not allow_duplicates:
-                                continue
-                            for rule, cat, lf in combine((a.cat, a.lf), (b.cat, b.lf)):
-                                s, f = a.score + b.score, a.feats + b.feats
-                                if shared:
-                                    s, f = s + dup_score, f + dup_feats
-                                items.append(Item(cat, lf, s, f, rule, (a, b), i, j))
+                    # combinators are decided per pair of categories, then run per pair of items
+                    for lc, lefts in left.items():
+                        for rc, rights in right.items():
+                            for rule, cat, op, left_fn in category_rules(lc, rc):
+                                for a in lefts:
+                                    for b in rights:
+                                        shared = bool(a.consts & b.consts)
+                                        if shared and not allow_duplicates:
+                                            continue
+                                        lf = combine_lfs(op, left_fn, a.lf, b.lf)
+                                        if lf is None:
+                                            continue
+                                        s, f = a.score + b.score, a.feats + b.feats
+                                        if shared:
+                                            s, f = s + dup_score, f + dup_feats
+                                        items.append(Item(cat, lf, s, f, rule, (a, b), i, j))
                 if i == 0 and j == n:
                     for k in range(1, n):
                         sk = skips.get((k, n))
@@ -126,7 +155,11 @@ def cky(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
             if items:
                 # stable sort: equal scores keep creation order, so parsing is deterministic
                 items.sort(key=lambda it: -it.score)
-                cells[(i, j)] = items[:beam] if (i, j) != (0, n) else items
+                cells[(i, j)] = _prune(items, beam) if (i, j) != (0, n) else items
+                groups: dict[Category, list[Item]] = {}
+                for it in cells[(i, j)]:
+                    groups.setdefault(it.cat, []).append(it)
+                by_cat[(i, j)] = groups
             counter += len(items)
     roots = []
     for it in cells.get((0, n), ()):
@@ -135,4 +168,16 @@ def cky(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
         s, f = scorer.root_features(it.lf)
         roots.append(Item(it.cat, it.lf, it.score + s, it.feats + f, "root", (it,), 0, n))
     roots.sort(key=lambda it: -it.score)
-    return roots[:beam]
+    # the beam of the whole sentence is over distinct logical forms: keep the ``forms`` best
+    # (by the log-sum of their derivations' scores) with every derivation that reaches them
+    by_lf: dict[Expr, list[Item]] = {}
+    for r in roots:
+        by_lf.setdefault(r.lf, []).append(r)
+    best = sorted(by_lf, key=lambda z: -_logsumexp([r.score for r in by_lf[z]]))[: forms or beam]
+    keep = set(best)
+    return [r for r in roots if r.lf in keep]
+
+
+def _logsumexp(xs: list[float]) -> float:
+    m = max(xs)
+    return m + math.log(sum(math.exp(x - m) for x in xs))

@@ -16,7 +16,8 @@ from gal_ppl.errors import DataError, GalError
 
 FORMAT = "gal-ppl-parser"
 VERSION = 1
-HYPER = ("beam", "max_ngram", "max_tokens", "max_slots", "init_scale", "lr", "decay", "induction_beam")
+HYPER = ("beam", "max_ngram", "max_tokens", "max_slots", "init_scale", "lr", "decay", "induction_beam",
+         "span_beam")
 
 
 def save_parser(parser, directory) -> None:

@@ -162,8 +162,9 @@ class Parser:
 
     def __init__(self, beam: int = 10, max_ngram: int = 2, max_tokens: int = 25, max_slots: int = 1,
                  init_scale: float = 2.0, lr: float = 0.1, decay: float = 1e-5,
-                 induction_beam: int = 40):
+                 induction_beam: int = 40, span_beam: int | None = None):
         self.beam = beam
+        self.span_beam = span_beam  # items kept per category in each span (None: the beam)
         self.max_ngram = max_ngram
         self.max_tokens = max_tokens
         self.max_slots = max_slots
@@ -278,19 +279,26 @@ class Parser:
         return float(self.features.values()[self._dup]), (self._dup,)
 
     def root_features(self, z: Expr):
-        body = z.body if hasattr(z, "body") else z
-        parts = body.args if isinstance(body, And) else (body,)
-        chans = sorted(a.fn.name if is_attribute_atom(a) else "other" for a in parts)
-        feats = []
-        for name in (f"lf\tconjuncts={min(len(parts), 3)}", f"lf\tchannels={'+'.join(chans)}"):
-            j = self.features.get(name)
-            if j is not None:
-                feats.append(j)
+        feats = self._root_cache.get(z)
+        if feats is None or len(self.features) != self._root_cache_size:
+            if len(self.features) != self._root_cache_size:  # new features may now exist
+                self._root_cache, self._root_cache_size = {}, len(self.features)
+            body = z.body if hasattr(z, "body") else z
+            parts = body.args if isinstance(body, And) else (body,)
+            chans = sorted(a.fn.name if is_attribute_atom(a) else "other" for a in parts)
+            found = []
+            for name in (f"lf\tconjuncts={min(len(parts), 3)}", f"lf\tchannels={'+'.join(chans)}"):
+                j = self.features.get(name)
+                if j is not None:
+                    found.append(j)
+            feats = self._root_cache[z] = tuple(found)
         w = self.features.values()
-        return float(sum(w[j] for j in feats)), tuple(feats)
+        return float(sum(w[j] for j in feats)), feats
 
     _lex_filter = None
     _candidates: dict = {}
+    _root_cache: dict = {}      # logical form -> its root feature indices (per feature-set size)
+    _root_cache_size = -1
 
     # ------------------------------------------------------------------ parsing
     def parse(self, sentence: str, beam: int | None = None) -> ParseResult:
@@ -310,7 +318,8 @@ class Parser:
             return ParseResult(self, sentence, [], [], reason="empty sentence: no words to parse")
         rest = tokens[self.max_tokens:]
         tokens = tokens[:self.max_tokens]
-        roots = cky(tokens, self, beam, max_words=max(self.lexicon.max_words, 1))
+        roots = cky(tokens, self, self.span_beam or beam, max_words=max(self.lexicon.max_words, 1),
+                    forms=beam)
         reason = None
         if rest:
             reason = f"sentence has {len(tokens) + len(rest)} words; words after {self.max_tokens} skipped"

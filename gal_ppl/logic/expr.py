@@ -10,10 +10,11 @@ conjuncts. An atom is an :class:`App` of a predicate constant to its arguments, 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Iterator
 
-from gal_ppl.logic.types import C, E, T, LogicError, Type, predicate_type
+from gal_ppl.logic.types import C, E, T, LogicError, Type, cached_hash, predicate_type
 
 
 class Expr:
@@ -50,28 +51,35 @@ class Expr:
         return type_of(self)
 
 
+
+@cached_hash
 @dataclass(frozen=True, slots=True, repr=False)
 class Var(Expr):
     name: str
     vtype: Type = E
+    _h: int | None = field(default=None, compare=False, repr=False)
 
     def __repr__(self):
         return f"Var({self.name!r}, {self.vtype})"
 
 
+@cached_hash
 @dataclass(frozen=True, slots=True, repr=False)
 class Const(Expr):
     name: str
     ctype: Type = C
+    _h: int | None = field(default=None, compare=False, repr=False)
 
     def __repr__(self):
         return f"Const({self.name!r}, {self.ctype})"
 
 
+@cached_hash
 @dataclass(frozen=True, slots=True, repr=False)
 class Lam(Expr):
     var: Var
     body: Expr
+    _h: int | None = field(default=None, compare=False, repr=False)
 
     def children(self):
         return (self.var, self.body)
@@ -80,10 +88,12 @@ class Lam(Expr):
         return f"Lam({self.var!r}, {self.body!r})"
 
 
+@cached_hash
 @dataclass(frozen=True, slots=True, repr=False)
 class Exists(Expr):
     var: Var
     body: Expr
+    _h: int | None = field(default=None, compare=False, repr=False)
 
     def children(self):
         return (self.var, self.body)
@@ -92,10 +102,12 @@ class Exists(Expr):
         return f"Exists({self.var!r}, {self.body!r})"
 
 
+@cached_hash
 @dataclass(frozen=True, slots=True, repr=False)
 class App(Expr):
     fn: Expr
     args: tuple[Expr, ...]
+    _h: int | None = field(default=None, compare=False, repr=False)
 
     def children(self):
         return (self.fn,) + self.args
@@ -104,9 +116,11 @@ class App(Expr):
         return f"App({self.fn!r}, {self.args!r})"
 
 
+@cached_hash
 @dataclass(frozen=True, slots=True, repr=False)
 class And(Expr):
     args: tuple[Expr, ...]
+    _h: int | None = field(default=None, compare=False, repr=False)
 
     def children(self):
         return self.args
@@ -115,9 +129,11 @@ class And(Expr):
         return f"And({self.args!r})"
 
 
+@cached_hash
 @dataclass(frozen=True, slots=True, repr=False)
 class Or(Expr):
     args: tuple[Expr, ...]
+    _h: int | None = field(default=None, compare=False, repr=False)
 
     def children(self):
         return self.args
@@ -126,9 +142,11 @@ class Or(Expr):
         return f"Or({self.args!r})"
 
 
+@cached_hash
 @dataclass(frozen=True, slots=True, repr=False)
 class Not(Expr):
     arg: Expr
+    _h: int | None = field(default=None, compare=False, repr=False)
 
     def children(self):
         return (self.arg,)
@@ -159,8 +177,12 @@ def disj(*args: Expr) -> Expr:
 
 # --------------------------------------------------------------------------- typing
 
+@lru_cache(maxsize=500_000)
 def type_of(e: Expr) -> Type:
-    """The type of ``e``; LogicError if it is ill-typed (wrong argument types, non-t operands)."""
+    """The type of ``e``; LogicError if it is ill-typed (wrong argument types, non-t operands).
+
+    Memoised (nodes are immutable and hash in O(1)); errors are not cached.
+    """
     if isinstance(e, Var):
         return e.vtype
     if isinstance(e, Const):

@@ -9,7 +9,7 @@ and a relation ``left(x, y)`` has type ``<e,<e,t>>``, so relations fit without a
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 
 from gal_ppl.errors import GalError
 
@@ -38,6 +38,24 @@ class NotFactorizable(LogicError):
     """The logical form couples objects (exists, relations, ...) so it is no unary formula."""
 
 
+def cached_hash(cls):
+    """Give a frozen dataclass with a ``_h`` slot a hash computed once: logical forms, types
+    and categories are trees hashed very often by the parser's caches, and the generated
+    hash recomputes the whole tree each time."""
+    names = tuple(f.name for f in fields(cls) if f.name != "_h")
+
+    def __hash__(self):
+        h = self._h
+        if h is None:
+            h = hash((cls.__name__,) + tuple(getattr(self, n) for n in names))
+            object.__setattr__(self, "_h", h)
+        return h
+
+    cls.__hash__ = __hash__
+    return cls
+
+
+@cached_hash
 @dataclass(frozen=True, slots=True)
 class Type:
     """Base type (``name`` set) or function type ``<arg,ret>`` (``arg`` and ``ret`` set)."""
@@ -45,6 +63,7 @@ class Type:
     name: str | None = None
     arg: "Type | None" = None
     ret: "Type | None" = None
+    _h: int | None = field(default=None, compare=False, repr=False)
 
     @property
     def is_function(self) -> bool:

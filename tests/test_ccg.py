@@ -125,6 +125,7 @@ def test_categories_and_combinators():
 @pytest.mark.parametrize("seed", [0, 1])
 def test_probabilities_match_brute_force(sentence, seed):
     p = _hand_parser(seed)
+    p.span_beam = None  # spans keep the (huge) beam too: nothing is pruned
     exact = _brute(p, tokenize(sentence))
     r = p.parse(sentence, beam=10 ** 6)
     got = dict(zip(r.logical_forms, r.log_probs().tolist()))

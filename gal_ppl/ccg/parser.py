@@ -151,7 +151,11 @@ class Parser:
     """A FUBL-style probabilistic CCG parser with a factored lexicon (sklearn-like).
 
     Hyperparameters are stored as given; :meth:`fit` learns the lexicon and weights from
-    (sentence, logical form) pairs (see :mod:`gal_ppl.ccg.learn`).
+    (sentence, logical form) pairs (see :mod:`gal_ppl.ccg.learn`). ``beam`` is the number of
+    distinct logical forms a parse returns (the paper's top-N); ``span_beam`` the number of
+    derivations each span of the chart keeps *per category* (None: ``beam``). 5 per category
+    made online EM 4x faster than 10 on ``toys`` for the same test F1 (about 0.8 after five
+    passes, ``/tmp``-free reproduction: ``benchmarks/parser_speed.py`` and the experiments).
 
     Example::
 
@@ -162,7 +166,7 @@ class Parser:
 
     def __init__(self, beam: int = 10, max_ngram: int = 2, max_tokens: int = 25, max_slots: int = 1,
                  init_scale: float = 2.0, lr: float = 0.1, decay: float = 1e-5,
-                 induction_beam: int = 40, span_beam: int | None = None):
+                 induction_beam: int = 40, span_beam: int | None = 5):
         self.beam = beam
         self.span_beam = span_beam  # items kept per category in each span (None: the beam)
         self.max_ngram = max_ngram

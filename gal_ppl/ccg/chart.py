@@ -20,7 +20,7 @@ import math
 from functools import lru_cache
 from typing import Callable, Protocol
 
-from gal_ppl.ccg.category import Category, category_rules, combine_lfs
+from gal_ppl.ccg.category import Category, apply_lf, category_rules, compose_lf
 from gal_ppl.logic import Expr, fn, is_attribute_atom
 from gal_ppl.logic.types import E, T
 
@@ -30,7 +30,7 @@ SET_TYPE = fn(E, T)
 class Item:
     __slots__ = ("cat", "lf", "score", "feats", "rule", "kids", "start", "end", "label", "consts")
 
-    def __init__(self, cat, lf, score, feats, rule, kids, start, end, label=None):
+    def __init__(self, cat, lf, score, feats, rule, kids, start, end, label=None, consts=None):
         self.cat: Category | None = cat
         self.lf: Expr | None = lf
         self.score: float = score
@@ -39,7 +39,9 @@ class Item:
         self.kids: tuple["Item", ...] = kids
         self.start, self.end = start, end
         self.label = label      # leaves: ("lex", lexeme, template) or ("skip", word)
-        self.consts = attribute_constants(lf) if lf is not None else frozenset()
+        if consts is None:
+            consts = attribute_constants(lf) if lf is not None else frozenset()
+        self.consts = consts  # combinations pass their parts' union: no term drops an argument
 
     @property
     def is_skip(self) -> bool:
@@ -124,7 +126,7 @@ def cky(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
                 a = skips[(i, i + 1)]
                 for b in cells.get((i + 1, j), ()):
                     items.append(Item(b.cat, b.lf, a.score + b.score, a.feats + b.feats, "skip>",
-                                      (a, b), i, j))
+                                      (a, b), i, j, consts=b.consts))
                 for k in range(i + 1, j):
                     left = by_cat.get((i, k))
                     right = by_cat.get((k, j))
@@ -134,24 +136,26 @@ def cky(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
                     for lc, lefts in left.items():
                         for rc, rights in right.items():
                             for rule, cat, op, left_fn in category_rules(lc, rc):
+                                step = apply_lf if op == "apply" else compose_lf
                                 for a in lefts:
                                     for b in rights:
                                         shared = bool(a.consts & b.consts)
                                         if shared and not allow_duplicates:
                                             continue
-                                        lf = combine_lfs(op, left_fn, a.lf, b.lf)
+                                        lf = step(a.lf, b.lf) if left_fn else step(b.lf, a.lf)
                                         if lf is None:
                                             continue
                                         s, f = a.score + b.score, a.feats + b.feats
                                         if shared:
                                             s, f = s + dup_score, f + dup_feats
-                                        items.append(Item(cat, lf, s, f, rule, (a, b), i, j))
+                                        items.append(Item(cat, lf, s, f, rule, (a, b), i, j,
+                                                          consts=a.consts | b.consts))
                 if i == 0 and j == n:
                     for k in range(1, n):
                         sk = skips.get((k, n))
                         for a in cells.get((0, k), ()):
                             items.append(Item(a.cat, a.lf, a.score + sk.score, a.feats + sk.feats,
-                                              "<skip", (a, sk), 0, n))
+                                              "<skip", (a, sk), 0, n, consts=a.consts))
             if items:
                 # stable sort: equal scores keep creation order, so parsing is deterministic
                 items.sort(key=lambda it: -it.score)

@@ -134,7 +134,8 @@ def main(args) -> int:
         noisy = {"collapsed": NoisyPointingCollapsed, "joint": NoisyPointing}[args.story](args.eps)
         stories = {"paper (deterministic pointing)": deterministic,
                    f"edited (pointing noise eps={args.eps})": noisy}
-        missed = next((e for e, o in zip(train, split.train) if e.target != o.target), None)
+        original = {e.id: e for e in split.train}
+        missed = next((e for e in train if e.target != original[e.id].target), None)
         if missed is not None:
             prob = init.problem(missed.sentence, data.scene(missed.scene), target=missed.target)
             if prob is not None:

@@ -25,7 +25,7 @@ default), and evaluates both on clean test scenes with the paper's (exact) predi
 
 Run::
 
-    .venv/bin/python examples/05_edit_the_model.py              # ~2 min
+    .venv/bin/python examples/05_edit_the_model.py              # minutes: Pyro runs every update
     .venv/bin/python examples/05_edit_the_model.py --story joint --smoke-test
 """
 

@@ -218,3 +218,15 @@ def test_frame_roundtrip_and_labels(tiny):
     assert np.allclose(f["depth"], 0.9) and set(np.unique(f["labels"])) == {0, 1, 2}
     # back-projection: the principal point's ray is the optical axis
     assert np.allclose(f["points"][11, 15], [(15 - 15.5) / 30 * 0.9, (11 - 11.5) / 30 * 0.9, 0.9], atol=1e-6)
+
+
+def test_atomic_writes_leave_ordinary_permissions(tmp_path):
+    import os
+
+    from gal_ppl.data.io import atomic_write_json
+
+    atomic_write_json(tmp_path / "r.json", {"a": 1})
+    mask = os.umask(0)
+    os.umask(mask)
+    assert os.stat(tmp_path / "r.json").st_mode & 0o777 == 0o666 & ~mask
+    assert [p.name for p in tmp_path.iterdir()] == ["r.json"]  # no temporary left behind

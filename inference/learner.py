@@ -14,8 +14,9 @@ log-likelihood under its samples: Monte Carlo EM with the same M-step.
 
 New words: before training, ``k`` new classifiers per channel (``NEW0, NEW1, ...``) join the
 bank, each with a new logical constant; every word of the training sentences that the
-parser does not know gets lexemes pairing it with each new constant, with each existing
-lexeme's constants, and with nothing; their weights start at 0.
+parser does not know (that no supervised sentence contained: :meth:`Parser.vocabulary`)
+gets lexemes pairing it with each new constant, with each existing lexeme's constants, and
+with nothing; their weights start at 0.
 
 Schedule: the learning rate of update ``t`` (counted from 0 over all passes) is
 ``α_t = α_0 / (1 + c·t)`` with ``α_0 = 0.1`` and ``c = 1e-5``, the decay used by the UBL/SPF
@@ -83,7 +84,10 @@ def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict
             model.attributes[name] = channel
             new_constants.append(name)
             i += 1
-    known = set(parser.known_words())
+    # "unknown" = new since the supervised start (the paper's "words new since
+    # initialisation"): a word the labelled data showed and the parser learned to skip
+    # already has its meaning (nothing) and gets no new lexemes
+    known = set(parser.vocabulary() if hasattr(parser, "vocabulary") else parser.known_words())
     existing = sorted({consts for (_, consts) in parser.lexeme_weights() if consts})
     unknown = sorted({t for s in sentences for t in tokenize(parser, s)} - known)
     added = 0

@@ -245,7 +245,14 @@ class Parser:
         self._fits.setdefault(li, []).append(ti)
 
     def known_words(self) -> set[str]:
+        """Words some lexeme of the lexicon contains."""
         return {w for lex in self.lexicon.lexemes for w in lex.words}
+
+    def vocabulary(self) -> set[str]:
+        """Words of the supervised training sentences (lexeme or not: a word the supervised
+        data taught the parser to skip is known to mean nothing) plus :meth:`known_words`."""
+        seen = {name.split("\t", 1)[1] for name in self.features.names if name.startswith("skipw\t")}
+        return seen | self.known_words()
 
     def lexeme_weights(self) -> dict[tuple[tuple[str, ...], tuple[str, ...]], float]:
         w = self.features.values()

@@ -7,7 +7,10 @@ first part with each setting and several orders, and prints the validation F1 (m
 objects) after every pass. The test scenes are not touched.
 
     .venv/bin/python benchmarks/learner_validation.py --passes 5 --orders 2 \\
-        --settings "k=3,init=0.01" "k=3,init=0.3" "k=5,init=0.3"
+        --settings "k=3,init=0.01" "k=3,init=0.3" "k=5,init=0.3" "k=3,span=10"
+
+(``k`` new classifiers per channel, ``init`` the scale of their starting weights, ``span``
+the parser's derivations per category per chart span.)
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ def _run(job):
     val = [e for e in sp.train if e.scene in val_scenes]
     init = [e for e in sp.init if e.scene not in val_scenes]
     model = bootstrap(ds, list(INITIAL), examples=init, parser_passes=5)
+    model.parser.span_beam = setting["span_beam"]
     curve = []
     vds = ds.subset(examples=val)
 
@@ -69,7 +73,8 @@ def main(argv=None):
     settings = []
     for s in args.settings:
         kv = dict(x.split("=") for x in s.split(","))
-        settings.append({"name": s, "k": int(kv["k"]), "init": float(kv["init"])})
+        settings.append({"name": s, "k": int(kv.get("k", 3)), "init": float(kv.get("init", 0.01)),
+                         "span_beam": int(kv.get("span", 5))})
     jobs = [(s, o, args.passes, args.data) for s in settings for o in range(args.orders)]
     with mp.get_context("spawn").Pool(args.jobs) as pool:
         results = pool.map(_run, jobs)

@@ -153,9 +153,10 @@ class Parser:
     Hyperparameters are stored as given; :meth:`fit` learns the lexicon and weights from
     (sentence, logical form) pairs (see :mod:`gal_ppl.ccg.learn`). ``beam`` is the number of
     distinct logical forms a parse returns (the paper's top-N); ``span_beam`` the number of
-    derivations each span of the chart keeps *per category* (None: ``beam``). 5 per category
-    made online EM 4x faster than 10 on ``toys`` for the same test F1 (about 0.8 after five
-    passes, ``/tmp``-free reproduction: ``benchmarks/parser_speed.py`` and the experiments).
+    derivations each span of the chart keeps *per category* (None: ``beam``). 5 and 10 per
+    category gave the same validation F1 after online EM on ``toys`` (0.898 and 0.894 after
+    six passes, ``benchmarks/learner_validation.py --settings "k=3,span=5" "k=3,span=10"``);
+    5 is faster.
 
     Example::
 

@@ -14,11 +14,15 @@ fi
 
 PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
-PIP=".venv/bin/python -m pip"
+# pip's notes about this machine's local wheel folders are noise; its errors are not (pipefail)
+pip_install() {
+  .venv/bin/python -m pip install -q --disable-pip-version-check "$@" 2>&1 \
+    | { grep -v "^WARNING: Location" || true; }
+}
 if ! .venv/bin/python -c 'import torch, sys; sys.exit(0 if torch.__version__.startswith("2.13.0") else 1)' 2>/dev/null; then
-  $PIP install -q --disable-pip-version-check torch==2.13.0
+  pip_install torch==2.13.0
 fi
-$PIP install -q --disable-pip-version-check -e '.[dev]' 2>&1 | grep -v "^WARNING: Location" || true
+pip_install -e '.[dev]'
 .venv/bin/python -c 'import gal_ppl, torch, pyro, open3d' \
   || { echo "install.sh: the environment does not import; see the messages above" >&2; exit 1; }
 echo "gal-ppl installed in .venv (run .venv/bin/gal --help)"

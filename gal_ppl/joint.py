@@ -82,6 +82,13 @@ class JointModel:
         if features is None:
             features = scene_features(scene, sorted({self.bank.channel_of[c] for c in used} or
                                                     set(self.bank.channels)))
+        for ch, x in features.items():
+            want = self.bank.dims.get(ch)
+            if want is not None and x.shape[1] != want:
+                raise DataError(f"scene {scene.id!r} has {x.shape[1]}-dimensional {ch!r} features; this "
+                                f"model's classifiers take {want} (it was trained on features of the "
+                                f"{self.extractor!r} extractor of another version or configuration: "
+                                "featurise the data again or retrain)")
         if used:
             logits = self.bank.logits(features, used)
         else:

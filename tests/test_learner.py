@@ -150,3 +150,15 @@ def test_resume_equals_uninterrupted_run(tmp_path):
         assert torch.allclose(a.detach(), b.detach(), atol=1e-10)
     again = JointModel.load(tmp_path / "full")
     assert torch.equal(again.parser.weights.detach(), full.parser.weights.detach())
+
+
+def test_features_of_another_extractor_give_a_clear_error():
+    from gal_ppl.errors import DataError
+
+    ds = make_dataset(scenes=4)
+    model = bootstrap(ds, ["yellow", "sphere"], parser_passes=3, seed=0)
+    scene = ds.scene("s00")
+    for o in scene.objects:
+        o.features["color"] = np.concatenate([o.features["color"], [0.0]])
+    with pytest.raises(DataError, match="4-dimensional 'color' features; this model's classifiers take 3"):
+        model.problem("this is yellow", scene)

@@ -32,7 +32,7 @@ __all__ = [
     "InferenceStrategy", "Posterior", "Prediction",
     "InferenceError", "UnsupportedProblem", "ZeroProbability", "UnknownStrategy",
     "expected_complete_log_likelihood",
-    "get_strategy", "register_strategy", "available_strategies",
+    "get_strategy", "parse_strategy_spec", "register_strategy", "available_strategies",
 ]
 
 _METHODS = ("log_likelihood", "posterior", "predict", "objective")
@@ -76,19 +76,56 @@ def _resolve(name: str) -> Callable[..., Any]:
     return factory
 
 
+def _value(text: str) -> Any:
+    low = text.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    if low in ("none", "null"):
+        return None
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def parse_strategy_spec(spec: str) -> tuple[str, dict[str, Any]]:
+    """``"mcsat:num_samples=100,burn_in=20"`` -> ``("mcsat", {"num_samples": 100, "burn_in": 20})``.
+
+    Values are read as bool (``true``/``false``), ``none``, int, float, else a string.
+    """
+    name, _, rest = spec.strip().partition(":")
+    options: dict[str, Any] = {}
+    for item in filter(None, (x.strip() for x in rest.split(","))):
+        key, eq, value = item.partition("=")
+        if not eq or not key.strip():
+            raise UnknownStrategy(f"bad inference option {item!r} in {spec!r}: expected key=value")
+        options[key.strip()] = _value(value.strip())
+    return name.strip(), options
+
+
 def get_strategy(strategy: str | Any = "auto", **kwargs: Any) -> Any:
     """A strategy object from a registered name (``kwargs`` go to its constructor) or an object.
+
+    A name may carry constructor options, as the command line passes them:
+    ``"mcsat:num_samples=100,chains=4"`` is ``get_strategy("mcsat", num_samples=100, chains=4)``
+    (see :func:`parse_strategy_spec`).
 
     An object is returned as it is if it has ``log_likelihood``, ``posterior``, ``predict``
     and ``objective`` (subclass :class:`InferenceStrategy` to get the last two for free);
     otherwise :class:`UnknownStrategy` says what is missing.
     """
     if isinstance(strategy, str):
-        key = strategy.strip().lower()
+        name, options = parse_strategy_spec(strategy)
+        key = name.lower()
         if key not in _REGISTRY:
-            raise UnknownStrategy(f"unknown inference strategy {strategy!r}; "
+            raise UnknownStrategy(f"unknown inference strategy {name!r}; "
                                   f"known: {', '.join(available_strategies())}")
-        return _resolve(key)(**kwargs)
+        try:
+            return _resolve(key)(**{**options, **kwargs})
+        except TypeError as exc:  # an option the strategy's constructor does not take
+            raise UnknownStrategy(f"bad options for inference strategy {name!r}: {exc}") from exc
     if isinstance(strategy, type):
         strategy = strategy(**kwargs)
     elif kwargs:

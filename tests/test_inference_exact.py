@@ -247,3 +247,16 @@ def test_auto_sends_forms_that_couple_objects_to_mcsat():
     auto = get_strategy("auto")
     assert auto.choose(problem).name == "mcsat"
     assert auto.choose(problem.with_target(None)) is auto.choose(problem)
+
+
+def test_strategy_names_carry_constructor_options():
+    from gal_ppl.inference import UnknownStrategy, get_strategy, parse_strategy_spec
+
+    assert parse_strategy_spec("mcsat:num_samples=100, jump=off,exact_components=false") == (
+        "mcsat", {"num_samples": 100, "jump": "off", "exact_components": False})
+    s = get_strategy("mcsat:num_samples=50,chains=2")
+    assert s.num_samples == 50 and s.chains == 2
+    with pytest.raises(UnknownStrategy, match="bad options"):
+        get_strategy("exact:no_such_option=1")
+    with pytest.raises(UnknownStrategy, match="key=value"):
+        get_strategy("mcsat:oops")

@@ -16,7 +16,8 @@ def add_data_selection(p: argparse.ArgumentParser) -> None:
 
 def add_inference(p: argparse.ArgumentParser, default: str = "auto") -> None:
     p.add_argument("--inference", default=default, metavar="NAME",
-                   help=f"inference strategy: exact, enum, mcsat, auto (default {default})")
+                   help=f"inference strategy: exact, enum, mcsat, auto (default {default}); options "
+                        "after a colon, e.g. mcsat:num_samples=100,chains=4")
 
 
 def parse_scene_ids(spec: str | None) -> list[str] | None:

@@ -126,5 +126,12 @@ def figure5_table(parser: Any, new_constants: Sequence[str], words: Sequence[str
     rows.sort(key=lambda r: (int(np.nanargmax(r[1])) if not np.all(np.isnan(r[1])) else len(cols),
                              -np.nanmax(r[1]) if not np.all(np.isnan(r[1])) else 0, r[0]))
     clean = [[None if np.isnan(v) else float(v) for v in r[1]] for r in rows]  # JSON has no NaN
+    # a new word may also end up on an *existing* meaning (its lexemes with the initial
+    # constants): the strongest lexeme over all of them, to read the table right
+    strongest = {}
+    for w, _ in rows:
+        consts, wt = max(lex.get(w, []), key=lambda cw: cw[1], default=((), float("nan")))
+        strongest[w] = [" ".join(consts) or "null", None if np.isnan(wt) else float(wt)]
     return {"columns": cols, "words": [r[0] for r in rows], "weights": clean,
-            "counts": {r[0]: counts[r[0]] for r in rows}, "min_count": min_count}
+            "counts": {r[0]: counts[r[0]] for r in rows}, "min_count": min_count,
+            "strongest": strongest}

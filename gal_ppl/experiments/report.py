@@ -71,10 +71,16 @@ def _classifiers(res: dict) -> list[str]:
 
 def _figure5(res: dict) -> list[str]:
     t = res["figure5"]
-    out = ["| word | " + " | ".join(t["columns"]) + " |", "| --- |" + " --- |" * len(t["columns"])]
+    strongest = t.get("strongest", {})
+    extra = " strongest of all its lexemes |" if strongest else ""
+    out = ["| word | " + " | ".join(t["columns"]) + " |" + extra,
+           "| --- |" + " --- |" * (len(t["columns"]) + bool(strongest))]
     for w, row in zip(t["words"], t["weights"]):
         best = max((v for v in row if v is not None), default=None)
         cells = ["–" if v is None else (f"**{v:.2f}**" if v == best else f"{v:.2f}") for v in row]
+        if strongest:
+            name, wt = strongest.get(w, ["–", None])
+            cells.append(f"{name} {wt:.2f}" if wt is not None else "–")
         out.append(f"| {w} | " + " | ".join(cells) + " |")
     return out
 
@@ -126,7 +132,8 @@ def render(res: dict) -> str:
               "", "## Figure 5: lexeme weights (run 0)", "",
               "Weights of the lexemes pairing each new word (seen at least "
               f"{res['figure5']['min_count']} times in training) with a new constant or with nothing (`null`); "
-              "the largest of each row in bold.", ""] + _figure5(res) + ["", "![Figure 5](figure5.png)", ""]
+              "the largest of each row in bold. The last column is the word's strongest lexeme of all, "
+              "existing meanings included: a new word can end up on an initial attribute's constant.", ""] + _figure5(res) + ["", "![Figure 5](figure5.png)", ""]
     if "figure6" in res:
         L += ["## Figure 6: F1 against initialisation data", "",
               "| init sentences | joint P | joint R | joint F1 | language-only F1 |", "| --- | --- | --- | --- | --- |"]

@@ -32,11 +32,9 @@ def _load_scene(path: str, extractor: str):
     if p.suffix.lower() in (".pcd", ".ply"):
         scene = scene_from_cloud(p)
     else:
-        import json
+        from gal_ppl.data.io import read_scene
 
-        from gal_ppl.data.io import _read_json, parse_scene
-
-        scene = parse_scene(_read_json(p), p)
+        scene = read_scene(p)
     return featurize_scene(scene, extractor)
 
 

@@ -29,10 +29,10 @@ def _load(path):
     if p.suffix.lower() in (".pcd", ".ply"):
         return read_cloud(p)
     if p.suffix.lower() == ".json":
-        from gal_ppl.data.io import _read_json, parse_scene
+        from gal_ppl.data.io import read_scene
         from gal_ppl.data.rgbd import load_frame
 
-        scene = parse_scene(_read_json(p), p)
+        scene = read_scene(p)
         if scene.has_frame:
             return cloud_from_frame(load_frame(scene), source=str(p))
         if scene.cloud_path is not None:

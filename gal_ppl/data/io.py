@@ -238,6 +238,12 @@ def parse_scene(d: Any, path: Path, attributes: dict[str, str] | None = None) ->
     return scene
 
 
+def read_scene(path: str | Path, attributes: dict[str, str] | None = None) -> Scene:
+    """One ``scenes/<id>.json`` file on its own (frame files resolved next to it)."""
+    path = Path(path)
+    return parse_scene(_read_json(path), path, attributes)
+
+
 def scene_to_json(scene: Scene) -> dict[str, Any]:
     d: dict[str, Any] = {"id": scene.id}
     if scene.camera is not None:

@@ -39,7 +39,7 @@ VERSION = 1
 
 # --------------------------------------------------------------------------- atomic writes
 
-def _umask() -> int:
+def current_umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
@@ -51,7 +51,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600; a result file is as any other
+        os.fchmod(fd, 0o666 & ~current_umask())  # mkstemp makes 0600; a result file is as any other
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()

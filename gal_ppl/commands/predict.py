@@ -52,8 +52,8 @@ def run(args) -> int:
     prob = model.problem(args.sentence, scene, beam=args.beam)
     out = {"sentence": args.sentence, "scene": scene.id, "inference": args.inference}
     if prob is None:
-        out.update(selected=[], probability=None, logical_forms=[],
-                   note="no logical form: nothing in the sentence could be parsed")
+        why = model.parser.parse(args.sentence, beam=args.beam).reason or "nothing could be parsed"
+        out.update(selected=[], probability=None, logical_forms=[], note=f"no logical form: {why}")
     else:
         with torch.no_grad():
             pred = get_strategy(args.inference).predict(prob.detach())

@@ -62,16 +62,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def get_data(args) -> Path:
     """The benchmark folder: ``--data``, or generated into OUT/data (reused when complete)."""
-    from gal_ppl.synth.benchmark import generate_benchmark, generator_config, is_complete
+    from gal_ppl.synth.benchmark import ensure_benchmark
 
     if args.data:
         return Path(args.data)
-    path = Path(args.out) / "data"
-    if is_complete(path, generator_config(args.scenes, args.seed, 7)):
-        print(f"reusing the benchmark in {path}")
-        return path
-    print(f"rendering {args.scenes} scenes into {path} ...")
-    return generate_benchmark(path, scenes=args.scenes, seed=args.seed, progress=False, overwrite=True)
+    return ensure_benchmark(Path(args.out) / "data", args.scenes, args.seed, progress=False,
+                            announce=print)
 
 
 def selection_picture(model, raw_scene, sentences: list[tuple[str, list[str]]], path: Path) -> list:

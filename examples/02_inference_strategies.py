@@ -63,11 +63,11 @@ def make_problem(args):
     from gal_ppl.data.io import load_dataset
     from gal_ppl.joint import JointModel
     from gal_ppl.perception import featurize_dataset
-    from gal_ppl.synth.benchmark import generate_benchmark, generator_config, is_complete
+    from gal_ppl.synth.benchmark import ensure_benchmark
 
     path = Path(args.data) if args.data else Path(args.out) / "data"
-    if not args.data and not is_complete(path, generator_config(args.scenes, args.seed, 7)):
-        generate_benchmark(path, scenes=args.scenes, seed=args.seed, progress=False, overwrite=True)
+    if not args.data:
+        ensure_benchmark(path, args.scenes, args.seed, progress=False)
     data = featurize_dataset(load_dataset(path))
     if args.model:
         model = JointModel.load(args.model)

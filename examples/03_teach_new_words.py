@@ -87,15 +87,14 @@ def main(args) -> int:
     from gal_ppl.inference.learner import OnlineEM, add_new_words
     from gal_ppl.joint import scene_features
     from gal_ppl.perception import featurize_dataset
-    from gal_ppl.synth.benchmark import generate_benchmark, generator_config, is_complete
+    from gal_ppl.synth.benchmark import ensure_benchmark
 
     if args.smoke_test:
         args.scenes, args.rounds, args.show = min(args.scenes, 6), 1, 3
     out = Path(args.out)
     path = Path(args.data) if args.data else out / "data"
-    if not args.data and not is_complete(path, generator_config(args.scenes, args.seed, 7)):
-        print(f"rendering {args.scenes} scenes into {path} ...")
-        generate_benchmark(path, scenes=args.scenes, seed=args.seed, progress=False, overwrite=True)
+    if not args.data:
+        ensure_benchmark(path, args.scenes, args.seed, progress=False, announce=print)
     data = featurize_dataset(load_dataset(path))
     split = paper_split(data, seed=args.seed)
     model = bootstrap(data, INITIAL, examples=split.init, parser_passes=2 if args.smoke_test else 5,

@@ -72,14 +72,13 @@ def get_model(args):
     from gal_ppl.data.io import load_dataset
     from gal_ppl.joint import JointModel
     from gal_ppl.perception import featurize_dataset
-    from gal_ppl.synth.benchmark import generate_benchmark, generator_config, is_complete
+    from gal_ppl.synth.benchmark import ensure_benchmark
 
     if args.model:
         return JointModel.load(args.model)
     path = Path(args.data) if args.data else Path(args.out) / "data"
-    if not args.data and not is_complete(path, generator_config(args.scenes, args.seed, 7)):
-        print(f"rendering {args.scenes} synthetic scenes into {path} to bootstrap a model ...")
-        generate_benchmark(path, scenes=args.scenes, seed=args.seed, progress=False, overwrite=True)
+    if not args.data:
+        ensure_benchmark(path, args.scenes, args.seed, progress=False, announce=print)
     data = featurize_dataset(load_dataset(path))
     attrs = [a for a in ALL if a in data.attributes]
     print(f"bootstrapping a model with all {len(attrs)} attributes labelled ...")

@@ -227,16 +227,30 @@ def generate_benchmark(out: str | Path, scenes: int = DEFAULT_SCENES, seed: int 
     return out
 
 
-def ensure_default_benchmark(progress: bool = True) -> Path:
-    """The default ``toys`` benchmark (142 scenes, seed 0) in the user data folder,
-    generated first if it is missing, incomplete, or made by another generator version."""
-    path = default_benchmark_path()
-    cfg = generator_config(DEFAULT_SCENES, 0, DEFAULT_EXAMPLES_PER_SCENE)
+def ensure_benchmark(path: str | Path, scenes: int = DEFAULT_SCENES, seed: int = 0,
+                     examples_per_scene: int = DEFAULT_EXAMPLES_PER_SCENE, progress: bool = True,
+                     announce=None) -> Path:
+    """The benchmark of these settings in ``path``: reused when complete, else (re)generated
+    (missing, incomplete, other settings, or another generator version). ``announce`` (e.g.
+    ``print``) is told which of the two happens."""
+    path = Path(path)
+    cfg = generator_config(scenes, seed, examples_per_scene)
     if is_complete(path, cfg):
+        if announce:
+            announce(f"reusing the benchmark in {path}")
         return path
+    if announce:
+        announce(f"rendering {scenes} scenes into {path} ...")
     try:
-        return generate_benchmark(path, DEFAULT_SCENES, 0, progress=progress, overwrite=True)
+        return generate_benchmark(path, scenes, seed, progress=progress,
+                                  examples_per_scene=examples_per_scene, overwrite=True)
     except OSError:
         if is_complete(path, cfg):  # another process finished it first
             return path
         raise
+
+
+def ensure_default_benchmark(progress: bool = True) -> Path:
+    """The default ``toys`` benchmark (142 scenes, seed 0) in the user data folder,
+    generated first if it is missing, incomplete, or made by another generator version."""
+    return ensure_benchmark(default_benchmark_path(), DEFAULT_SCENES, 0, progress=progress)

@@ -92,5 +92,43 @@ class EnumStrategy(InferenceStrategy):
                          log_likelihood=ll.detach(),
                          diagnostics={"strategy": self.name, "story": self._story.name})
 
+    def _per_object_agreement(self):
+        """``(True, agreement or None)`` when the story is the joint or collapsed one with at
+        most :meth:`Story.agreement` edited: then ``P(G|x,O)`` of many candidate sets has the
+        collapsed closed form (the two stories agree exactly, see tests/test_models.py);
+        ``(False, None)`` for a story that rewrites its model."""
+        from gal_ppl.models import CollapsedStory, JointStory
+
+        story = self._story
+        if type(story).model not in (JointStory.model, CollapsedStory.model):
+            return False, None
+        return True, (None if type(story).agreement is Story.agreement else story.agreement)
+
+    def selection_log_probs(self, problem: GroundingProblem, masks: torch.Tensor) -> torch.Tensor:
+        """``log P(G_s | x, O)`` for candidate sets ``masks`` (S, |O|).
+
+        For the joint and collapsed stories (observation model edited or not) all sets are
+        scored at once from the collapsed tables; a story with its own ``model`` is run
+        through ``TraceEnum_ELBO`` once per set (the base class's loop).
+        """
+        ok, agreement = self._per_object_agreement()
+        if not ok:
+            return super().selection_log_probs(problem, masks)
+        from gal_ppl.models import compile_beam
+        from gal_ppl.models.collapsed import log_truth, object_log_likelihood
+
+        with torch.no_grad():
+            try:
+                log_f, log_t = log_truth(compile_beam(problem), problem.logits.detach())
+            except UnsupportedForm as exc:
+                raise UnsupportedProblem(str(exc)) from exc
+            lp = problem.log_prior.detach()
+            out = []
+            for start in range(0, masks.shape[0], 4096):
+                m = masks[start:start + 4096].to(torch.bool)[:, None, :]             # (S, 1, M)
+                llz = object_log_likelihood(log_f, log_t, m, agreement).sum(-1)     # (S, N)
+                out.append((lp + llz).logsumexp(-1))
+            return torch.cat(out) if out else torch.zeros(0, dtype=lp.dtype)
+
     def __repr__(self) -> str:
         return f"EnumStrategy(story={self.story!r})"

@@ -167,3 +167,23 @@ def test_log1mexp_is_accurate_and_has_finite_gradients():
     torch.testing.assert_close(got.detach(), want, atol=1e-15, rtol=1e-12)
     (g,) = torch.autograd.grad(got.sum(), xs)
     assert torch.isfinite(g).all()
+
+
+@pytest.mark.parametrize("story", ["joint", "collapsed", NoisyJoint(), NoisyCollapsed()])
+def test_enum_scores_many_sets_at_once_as_it_scores_each(story):
+    """The batched set scores of ``enum`` equal one TraceEnum_ELBO run per set."""
+    import itertools
+
+    from gal_ppl.inference.base import InferenceStrategy
+
+    forms = ["λx.color(x,red) ∧ shape(x,cube)", "λx.color(x,blue) ∨ shape(x,cube)", "λx.¬color(x,red)"]
+    problem = problem_of(forms, ["red", "cube", "blue"], 4, seed=7).detach()
+    masks = torch.tensor(list(itertools.product([False, True], repeat=4)))
+    strategy = EnumStrategy(story)
+    fast = strategy.selection_log_probs(problem, masks)
+    slow = InferenceStrategy.selection_log_probs(strategy, problem, masks)
+    assert torch.allclose(fast, slow, atol=1e-9)
+    if isinstance(story, str):  # the paper's observation model: the same argmax as exact
+        from gal_ppl.inference.exact import ExactStrategy
+
+        assert strategy.predict(problem).selected == ExactStrategy().predict(problem).selected

@@ -79,8 +79,16 @@ class EnumStrategy(InferenceStrategy):
             ll = self.log_likelihood(p)
         if not torch.isfinite(ll).item():
             return zero_posterior(problem, strategy=self.name)
+        single = len(p.logical_forms) == 1
+        if single:
+            # compute_marginals fails on a one-category enumerated site (Pyro's contraction
+            # asserts): pad the beam with a copy of the form that has no prior mass
+            p = GroundingProblem(p.logical_forms * 2, torch.cat([p.log_prior, p.log_prior.new_tensor(
+                [-float("inf")])]), p.classifiers, p.logits, p.object_ids, p.target)
         marginals = self._run(self._elbo().compute_marginals, p)
         z = marginals["z"].probs.detach().reshape(-1)
+        if single:
+            z = z[:1] / z[:1].sum()
         if self._story.has_w_sites:
             w = torch.stack([marginals[f"w_{c}"].probs.detach().reshape(-1)
                              for c in problem.classifiers], dim=-1) if problem.classifiers \

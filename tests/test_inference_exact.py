@@ -260,3 +260,15 @@ def test_strategy_names_carry_constructor_options():
         get_strategy("exact:no_such_option=1")
     with pytest.raises(UnknownStrategy, match="key=value"):
         get_strategy("mcsat:oops")
+
+
+@pytest.mark.parametrize("story", ["joint", "collapsed"])
+def test_enum_posterior_with_a_single_form_beam(story):
+    """A beam of one logical form (Pyro's compute_marginals cannot enumerate one category)."""
+    problem, _ = random_problem(3, n_forms=1)
+    problem = problem.detach()
+    exact = ExactStrategy().posterior(problem)
+    got = EnumStrategy(story).posterior(problem)
+    assert torch.allclose(got.z, torch.ones(1, dtype=got.z.dtype))
+    assert torch.allclose(got.w, exact.w, atol=1e-9)
+    assert float(got.log_likelihood) == pytest.approx(float(exact.log_likelihood), abs=1e-9)

@@ -14,6 +14,9 @@ to a model folder::
 from __future__ import annotations
 
 import json
+import os
+import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -21,7 +24,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from gal_ppl.data.io import atomic_write_json
+from gal_ppl.data.io import atomic_write_json, current_umask
 from gal_ppl.data.model import Scene
 from gal_ppl.errors import DataError, GalError
 from gal_ppl.grounding import GroundingProblem
@@ -112,14 +115,32 @@ class JointModel:
             return get_strategy(strategy).predict(prob.detach())
 
     # ------------------------------------------------------------------ persistence
-    def save(self, root: str | Path) -> Path:
+    def save(self, root: str | Path, extra: dict[str, Any] | None = None) -> Path:
+        """Write the model folder as a whole: into a fresh folder beside ``root`` that then
+        replaces it, so an interruption leaves the old folder or the new one, never a mix.
+        ``extra`` adds JSON files (name -> document), e.g. a learner's checkpoint state."""
         root = Path(root)
-        root.mkdir(parents=True, exist_ok=True)
-        self.parser.save(root / "parser")
-        self.bank.save(root / "classifiers.json")
-        atomic_write_json(root / "model.json", {
-            "format": MODEL_FORMAT, "version": 1, "attributes": self.attributes,
-            "extractor": self.extractor, "beam": self.beam, "config": self.config})
+        root.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{root.name}.", dir=root.parent))
+        os.chmod(tmp, 0o777 & ~current_umask())  # mkdtemp makes 0700
+        try:
+            self.parser.save(tmp / "parser")
+            self.bank.save(tmp / "classifiers.json")
+            atomic_write_json(tmp / "model.json", {
+                "format": MODEL_FORMAT, "version": 1, "attributes": self.attributes,
+                "extractor": self.extractor, "beam": self.beam, "config": self.config})
+            for name, doc in (extra or {}).items():
+                atomic_write_json(tmp / name, doc)
+            old = None
+            if root.exists():
+                old = root.with_name(f".{root.name}.old-{os.getpid()}")
+                os.replace(root, old)
+            os.replace(tmp, root)
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
         return root
 
     @classmethod

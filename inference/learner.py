@@ -28,9 +28,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,7 +36,6 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
-from gal_ppl.data.io import atomic_write_json, current_umask
 from gal_ppl.data.model import CHANNELS, Dataset, Example
 from gal_ppl.joint import JointModel, scene_features
 
@@ -222,29 +218,12 @@ class OnlineEM:
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, model: JointModel, root: str | Path, passes_done: int) -> None:
-        """Write the model and the learner's state after a pass, as a whole: into a fresh
-        folder beside ``root`` that then replaces it, so an interruption leaves either the
-        previous checkpoint or the new one, never a mix of the two."""
-        root = Path(root)
+        """Write the model and the learner's state (``learner.json``) after a pass, as one
+        folder that replaces the previous checkpoint whole (:meth:`JointModel.save`)."""
         model.config.setdefault("training", {}).update(self.config())
-        root.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{root.name}.", dir=root.parent))
-        os.chmod(tmp, 0o777 & ~current_umask())  # mkdtemp makes 0700
-        try:
-            model.save(tmp)
-            atomic_write_json(tmp / "learner.json", {
-                "passes_done": passes_done, "config": self.config(),
-                "history": [s.__dict__ for s in self.history_], "new_words": self.new_words_})
-            old = None
-            if root.exists():
-                old = root.with_name(f".{root.name}.old-{os.getpid()}")
-                os.replace(root, old)
-            os.replace(tmp, root)
-            if old is not None:
-                shutil.rmtree(old, ignore_errors=True)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
+        model.save(root, extra={"learner.json": {
+            "passes_done": passes_done, "config": self.config(),
+            "history": [s.__dict__ for s in self.history_], "new_words": self.new_words_}})
 
     @staticmethod
     def load_state(root: str | Path) -> dict[str, Any] | None:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from gal_ppl.ccg import Parser, combine, induce_templates, make_template, parse_category, tokenize
+from gal_ppl.ccg import Parser, combine, induce_templates, parse_category, tokenize
 from gal_ppl.ccg.chart import SET_TYPE
 from gal_ppl.errors import GalError
 from gal_ppl.logic import canonical, parse_lf

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import itertools
 
 import networkx as nx
 import numpy as np

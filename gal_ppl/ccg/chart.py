@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
-from typing import Callable, Protocol
+from typing import Protocol
 
 from gal_ppl.ccg.category import Category, apply_lf, category_rules, compose_lf
 from gal_ppl.logic import Expr, fn, is_attribute_atom

@@ -18,7 +18,7 @@ import itertools
 from dataclasses import dataclass, field
 
 from gal_ppl.ccg.category import Category, parse_category
-from gal_ppl.logic import (And, App, Const, Expr, Lam, LogicError, Var, atom, canonical, conj, fn,
+from gal_ppl.logic import (And, App, Const, Expr, Lam, LogicError, Var, canonical, conj, fn,
                            is_attribute_atom, parse_lf)
 from gal_ppl.logic.types import C, E, T
 

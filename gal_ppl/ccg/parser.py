@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 
 import torch
 
-from gal_ppl.ccg.category import Category
 from gal_ppl.ccg.chart import Item, cky
 from gal_ppl.ccg.lexicon import EMPTY_TEMPLATES, FactoredLexicon, Lexeme, Template, make_template
 from gal_ppl.ccg.model import FeatureIndex

@@ -27,7 +27,7 @@ from gal_ppl.data.io import save_dataset
 from gal_ppl.data.model import Dataset, Example, Scene, SceneObject
 from gal_ppl.errors import GalError
 from gal_ppl.synth import sentences
-from gal_ppl.synth.attributes import ATTRIBUTES, COLORS, SHAPES
+from gal_ppl.synth.attributes import ATTRIBUTES
 from gal_ppl.synth.layout import LayoutConfig, sample_layout
 from gal_ppl.synth.render import SceneGeometry, SensorConfig, render
 

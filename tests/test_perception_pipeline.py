@@ -96,3 +96,28 @@ def test_kernel_approximation_is_a_kernel():
     approx = rff(x) @ rff(y).T
     exact = np.exp(-((x[:, None] - y[None]) ** 2).sum(-1))
     assert np.abs(approx - exact).max() < 0.08   # Monte Carlo error ~ 1/sqrt(D)
+
+
+def test_a_cloud_scene_declares_objects_by_segment_id(toys2, tmp_path):
+    """Bring your own clouds: objects named by the ids `gal segment` prints, examples on them."""
+    from gal_ppl.data.rgbd import load_frame
+    from gal_ppl.perception import cloud_from_frame, segment_cloud, write_pcd
+
+    src = load_dataset(toys2).scene("s000")
+    cloud = cloud_from_frame(load_frame(src))
+    root = tmp_path / "mine"
+    (root / "scenes").mkdir(parents=True)
+    write_pcd(root / "scenes" / "f0.pcd", cloud)
+    ids = [s.id for s in segment_cloud(cloud).segments]
+    objects = [{"id": i, "attributes": {"color": "red" if k == 0 else "blue"}} for k, i in enumerate(ids)]
+    (root / "scenes" / "f0.json").write_text(json.dumps({"id": "f0", "cloud": "f0.pcd", "objects": objects}))
+    (root / "dataset.json").write_text(json.dumps({
+        "format": "gal-ppl-dataset", "version": 1, "attributes": {"red": "color", "blue": "color"},
+        "seed": 0, "config": {}, "scenes": ["f0"]}))
+    (root / "examples.jsonl").write_text(json.dumps(
+        {"id": "x0", "scene": "f0", "sentence": "the red one", "target": [ids[0]]}) + "\n")
+    ds = featurize_dataset(load_dataset(root), cache=False)
+    scene = ds.scene("f0")
+    assert [o.id for o in scene.objects] == ids
+    assert scene.object(ids[0]).attributes == {"color": "red"} and scene.object(ids[0]).features
+    assert [e.target for e in ds.examples] == [(ids[0],)]

@@ -103,6 +103,9 @@ def featurize_scene(scene: Scene, extractor: str | FeatureExtractor = DEFAULT_EX
     cloud, labels = _load_cloud(scene)
     seg = segment_cloud(cloud, params)
     by_label = {o.label: o for o in scene.objects if o.label is not None}
+    # without a label image (a cloud), objects a scene declares by segment id ("s0", as
+    # `gal segment` prints them; segmentation is seeded, so ids repeat) are those segments
+    by_id = {o.id: o for o in scene.objects} if labels is None else {}
     objects = []
     for s in seg.segments:
         info = describe_segment(cloud, s)
@@ -114,6 +117,8 @@ def featurize_scene(scene: Scene, extractor: str | FeatureExtractor = DEFAULT_EX
                 gt = by_label[lab].id
                 attrs = dict(by_label[lab].attributes)
                 info["gt_share"] = round(share, 4)
+        elif s.id in by_id:
+            gt, attrs = s.id, dict(by_id[s.id].attributes)
         info["gt"] = gt
         feats = ext.extract(segment_data(cloud, s, seg.plane))
         objects.append(SceneObject(id=s.id, features={k: np.asarray(v, dtype=np.float64) for k, v in feats.items()},

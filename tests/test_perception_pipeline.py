@@ -116,8 +116,9 @@ def test_a_cloud_scene_declares_objects_by_segment_id(toys2, tmp_path):
         "seed": 0, "config": {}, "scenes": ["f0"]}))
     (root / "examples.jsonl").write_text(json.dumps(
         {"id": "x0", "scene": "f0", "sentence": "the red one", "target": [ids[0]]}) + "\n")
-    ds = featurize_dataset(load_dataset(root), cache=False)
-    scene = ds.scene("f0")
-    assert [o.id for o in scene.objects] == ids
-    assert scene.object(ids[0]).attributes == {"color": "red"} and scene.object(ids[0]).features
-    assert [e.target for e in ds.examples] == [(ids[0],)]
+    for _ in range(2):  # computed, then read back from the feature cache
+        ds = featurize_dataset(load_dataset(root))
+        scene = ds.scene("f0")
+        assert [o.id for o in scene.objects] == ids
+        assert scene.object(ids[0]).attributes == {"color": "red"} and scene.object(ids[0]).features
+        assert [e.target for e in ds.examples] == [(ids[0],)]

@@ -20,7 +20,8 @@ from gal_ppl.logic.expr import (FALSE, TRUE, And, App, Const, Exists, Expr, Lam,
                                 conj, constants, disj, free_vars, type_of)
 from gal_ppl.logic.propositional import Prop, unary_formula
 from gal_ppl.logic.reduce import beta_normal, beta_step, canonical, is_normal, substitute
-from gal_ppl.logic.syntax import parse_lf, to_ascii, to_paper
+from gal_ppl.logic.printing import to_ascii, to_paper
+from gal_ppl.logic.syntax import parse_lf
 from gal_ppl.logic.types import C, E, T, LogicError, NotFactorizable, Type, fn, parse_type
 
 __all__ = [

@@ -23,12 +23,12 @@ class Expr:
     __slots__ = ()
 
     def to_paper(self) -> str:
-        from gal_ppl.logic.syntax import to_paper
+        from gal_ppl.logic.printing import to_paper
 
         return to_paper(self)
 
     def to_ascii(self) -> str:
-        from gal_ppl.logic.syntax import to_ascii
+        from gal_ppl.logic.printing import to_ascii
 
         return to_ascii(self)
 

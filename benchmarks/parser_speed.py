@@ -15,40 +15,28 @@ import time
 
 
 def main(args) -> None:
-    import numpy as np
     import torch
 
     from gal_ppl.ccg import Parser, tokenize
     from gal_ppl.logic import canonical, parse_lf
-    from gal_ppl.synth.sentences import describe, logical_form
+    from gal_ppl.synth.sentences import sample_descriptions
 
     torch.set_num_threads(1)
     six = (["yellow", "orange", "purple"], ["cylinder", "sphere", "brick"])
     other = (["red", "green", "blue"], ["cube", "triangle", "arch"])
 
-    def toys(n, colors, shapes, seed):
-        rng = np.random.default_rng(seed)
-        out = []
-        for _ in range(n):
-            k = int(rng.integers(0, 3))
-            c = colors[int(rng.integers(len(colors)))] if k != 1 else None
-            s = shapes[int(rng.integers(len(shapes)))] if k != 0 else None
-            sent, words = describe(rng, c, s, bool(rng.integers(2)))
-            out.append((sent, logical_form(c, s), words))
-        return out
-
-    train = toys(args.train, *six, seed=args.seed)
+    train = sample_descriptions(args.train, *six, seed=args.seed)
     t0 = time.perf_counter()
     parser = Parser(beam=args.beam).fit([(s, z) for s, z, _ in train], passes=args.passes, seed=args.seed)
     fit_s = time.perf_counter() - t0
-    test = toys(args.test, *six, seed=args.seed + 1)
+    test = sample_descriptions(args.test, *six, seed=args.seed + 1)
     t0 = time.perf_counter()
     hits = 0
     for s, z, _ in test:
         r = parser.parse(s, beam=args.beam)
         hits += r.logical_forms[:1] == [canonical(parse_lf(z))]
     dt = time.perf_counter() - t0
-    unseen = toys(args.test, *other, seed=args.seed + 2)
+    unseen = sample_descriptions(args.test, *other, seed=args.seed + 2)
     skipped = 0
     for s, _, words in unseen:
         r = parser.parse(s, beam=args.beam)

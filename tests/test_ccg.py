@@ -6,7 +6,6 @@ from __future__ import annotations
 import math
 import time
 
-import numpy as np
 import pytest
 import torch
 
@@ -20,16 +19,9 @@ OTHER = (["red", "green", "blue"], ["cube", "triangle", "arch"])
 
 
 def _toys(n, colors, shapes, seed):
-    from gal_ppl.synth.sentences import describe, logical_form
+    from gal_ppl.synth.sentences import sample_descriptions
 
-    rng = np.random.default_rng(seed)
-    out = []
-    for _ in range(n):
-        k = int(rng.integers(0, 3))
-        c = colors[int(rng.integers(len(colors)))] if k != 1 else None
-        s = shapes[int(rng.integers(len(shapes)))] if k != 0 else None
-        out.append((describe(rng, c, s, bool(rng.integers(2)))[0], logical_form(c, s)))
-    return out
+    return [(sentence, lf) for sentence, lf, _ in sample_descriptions(n, colors, shapes, seed)]
 
 
 @pytest.fixture(scope="module")

@@ -207,3 +207,21 @@ def logical_form(color: str | None, shape: str | None) -> str:
     if not parts:
         raise ValueError("a logical form needs a colour or a shape")
     return "λx." + " ∧ ".join(parts)
+
+
+def sample_descriptions(n: int, colors: list[str] | tuple[str, ...], shapes: list[str] | tuple[str, ...],
+                        seed: int = 0) -> list[tuple[str, str, dict[str, str]]]:
+    """``n`` random ``(sentence, logical form, words)`` triples about the given attributes,
+    a third each about a colour, a shape, or both, singular or plural at random (seeded).
+
+    What the parser's tests and benchmark train and test on without rendering any scene.
+    """
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        k = int(rng.integers(0, 3))
+        c = colors[int(rng.integers(len(colors)))] if k != 1 else None
+        s = shapes[int(rng.integers(len(shapes)))] if k != 0 else None
+        sentence, words = describe(rng, c, s, bool(rng.integers(2)))
+        out.append((sentence, logical_form(c, s), words))
+    return out

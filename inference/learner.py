@@ -36,7 +36,9 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
+from gal_ppl.ccg.parser import tokenize  # the parser's own words: "unknown" means unknown to it
 from gal_ppl.data.model import CHANNELS, Dataset, Example
+from gal_ppl.inference.base import ZeroProbability
 from gal_ppl.joint import JointModel, scene_features
 
 
@@ -50,15 +52,6 @@ class PassStats:
     skipped_empty: int = 0          # empty beam
     mean_log_likelihood: float = float("nan")
     seconds: float = 0.0
-
-
-def tokenize(parser: Any, sentence: str) -> list[str]:
-    """The parser's own tokenisation (so "unknown word" means unknown to *this* parser)."""
-    if hasattr(parser, "tokenize"):
-        return list(parser.tokenize(sentence))
-    from gal_ppl.ccg.parser import tokenize as ccg_tokenize
-
-    return ccg_tokenize(sentence)
 
 
 def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict[str, int],
@@ -86,9 +79,9 @@ def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict
     # "unknown" = new since the supervised start (the paper's "words new since
     # initialisation"): a word the labelled data showed and the parser learned to skip
     # already has its meaning (nothing) and gets no new lexemes
-    known = set(parser.vocabulary() if hasattr(parser, "vocabulary") else parser.known_words())
+    known = parser.vocabulary()
     existing = sorted({consts for (_, consts) in parser.lexeme_weights() if consts})
-    unknown = sorted({t for s in sentences for t in tokenize(parser, s)} - known)
+    unknown = sorted({t for s in sentences for t in tokenize(s)} - known)
     added = 0
     for word in unknown:
         for c in new_constants:
@@ -152,8 +145,6 @@ class OnlineEM:
                                 beam=self.beam or model.beam, features=features)
         if problem is None:
             return None
-        from gal_ppl.inference.base import ZeroProbability
-
         try:
             objective = strategy.objective(problem)
         except ZeroProbability:

@@ -13,7 +13,6 @@ to a model folder::
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import tempfile
@@ -24,7 +23,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from gal_ppl.data.io import atomic_write_json, current_umask
+from gal_ppl.data.io import atomic_write_json, current_umask, read_json
 from gal_ppl.data.model import Scene
 from gal_ppl.errors import DataError, GalError
 from gal_ppl.grounding import GroundingProblem
@@ -152,10 +151,7 @@ class JointModel:
         meta_path = root / "model.json"
         if not meta_path.exists():
             raise DataError("not a gal-ppl model folder (no model.json)", path=root)
-        try:
-            meta = json.loads(meta_path.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise DataError(f"corrupt model file: {e}", path=meta_path) from None
+        meta = read_json(meta_path)
         if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
             raise DataError(f"field 'format' should be {MODEL_FORMAT!r}", path=meta_path, field="format")
         return cls(parser=Parser.load(root / "parser"), bank=ClassifierBank.load(root / "classifiers.json"),

@@ -162,3 +162,13 @@ def test_features_of_another_extractor_give_a_clear_error():
         o.features["color"] = np.concatenate([o.features["color"], [0.0]])
     with pytest.raises(DataError, match="4-dimensional 'color' features; this model's classifiers take 3"):
         model.problem("this is yellow", scene)
+
+
+def test_a_corrupt_model_file_names_the_file_and_line(tmp_path):
+    from gal_ppl.errors import DataError
+
+    ds = make_dataset(scenes=4)
+    bootstrap(ds, ["yellow", "sphere"], parser_passes=2, seed=0).save(tmp_path / "m")
+    (tmp_path / "m" / "model.json").write_text('{"format": "gal-ppl-model",\n  oops}')
+    with pytest.raises(DataError, match=r"model\.json:2: malformed JSON"):
+        JointModel.load(tmp_path / "m")

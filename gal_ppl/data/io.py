@@ -75,7 +75,9 @@ def atomic_write_json(path: str | Path, obj: Any, indent: int | None = 1) -> Non
 
 # --------------------------------------------------------------------------- reading helpers
 
-def _read_json(path: Path) -> Any:
+def read_json(path: str | Path) -> Any:
+    """A JSON document; :class:`DataError` naming the file (and line) when missing or malformed."""
+    path = Path(path)
     if not path.exists():
         raise DataError("file not found", path=path)
     try:
@@ -241,7 +243,7 @@ def parse_scene(d: Any, path: Path, attributes: dict[str, str] | None = None) ->
 def read_scene(path: str | Path, attributes: dict[str, str] | None = None) -> Scene:
     """One ``scenes/<id>.json`` file on its own (frame files resolved next to it)."""
     path = Path(path)
-    return parse_scene(_read_json(path), path, attributes)
+    return parse_scene(read_json(path), path, attributes)
 
 
 def scene_to_json(scene: Scene) -> dict[str, Any]:
@@ -283,7 +285,7 @@ def load_dataset(root: str | Path, examples_file: str | Path | None = None,
     if not root.is_dir():
         raise DataError("dataset folder not found", path=root)
     meta_path = root / "dataset.json"
-    meta = _read_json(meta_path)
+    meta = read_json(meta_path)
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise DataError(f"not a gal-ppl dataset (field 'format' should be {FORMAT!r})", path=meta_path,
                         field="format")
@@ -302,7 +304,7 @@ def load_dataset(root: str | Path, examples_file: str | Path | None = None,
         spath = root / "scenes" / f"{sid}.json"
         if not spath.exists():
             raise DataError(f"scene file for {sid!r} not found", path=spath)
-        scene = parse_scene(_read_json(spath), spath, attributes)
+        scene = parse_scene(read_json(spath), spath, attributes)
         if scene.id != str(sid):
             raise DataError(f"scene id {scene.id!r} does not match its file name", path=spath, field="id")
         if check_frames and scene.has_frame:

@@ -29,8 +29,9 @@ def _run(job):
     from gal_ppl.bootstrap import bootstrap
     from gal_ppl.data.io import load_dataset
     from gal_ppl.evaluation import evaluate_model
+    from gal_ppl.inference import get_strategy
     from gal_ppl.experiments.splits import INITIAL, paper_split
-    from gal_ppl.inference.learner import OnlineEM
+    from gal_ppl.inference.learning import OnlineEM
     from gal_ppl.perception import featurize_dataset
 
     setting, order, passes, data = job
@@ -48,7 +49,7 @@ def _run(job):
     vds = ds.subset(examples=val)
 
     def cb(k, m, stats):
-        s, _ = evaluate_model(m, vds, val, strategy="exact")
+        s, _ = evaluate_model(m, vds, get_strategy("exact"), val)
         curve.append(round(s.f1, 3))
 
     t = time.perf_counter()

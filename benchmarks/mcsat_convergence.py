@@ -25,9 +25,9 @@ import numpy as np
 import torch
 
 from gal_ppl.grounding import GroundingProblem
-from gal_ppl.inference.components import enumerate_cnf
+from gal_ppl.inference.mcsat.components import enumerate_cnf
 from gal_ppl.inference.mcsat import MCSATStrategy
-from gal_ppl.inference.samplesat import MCSATParams, WeightedCNF, mcsat
+from gal_ppl.inference.mcsat.samplesat import MCSATParams, WeightedCNF, mcsat
 from gal_ppl.logic import evaluate, parse_lf
 
 

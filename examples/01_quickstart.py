@@ -74,6 +74,7 @@ def selection_picture(model, raw_scene, sentences: list[tuple[str, list[str]]], 
     """Select objects for each sentence on ``raw_scene`` and stack the pictures into one PNG."""
     import numpy as np
 
+    from gal_ppl.inference import get_strategy
     from gal_ppl.perception import featurize_scene
     from gal_ppl.viz import draw_objects, save_png
 
@@ -82,7 +83,7 @@ def selection_picture(model, raw_scene, sentences: list[tuple[str, list[str]]], 
     masks = {o.id: o.mask for o in scene.objects}
     panels, results = [], []
     for sentence, truth in sentences:
-        pred = model.select(sentence, scene, strategy="exact")
+        pred = model.select(sentence, scene, get_strategy("exact"))
         selected = [] if pred is None else list(pred.selected)
         results.append((sentence, selected, truth))
         title = (f"\u201c{sentence}\u201d  selected {{{', '.join(selected)}}}  "
@@ -101,8 +102,9 @@ def main(args) -> int:
     from gal_ppl.bootstrap import bootstrap
     from gal_ppl.data.io import load_dataset
     from gal_ppl.evaluation import evaluate_model
+    from gal_ppl.inference import get_strategy
     from gal_ppl.experiments.splits import paper_split
-    from gal_ppl.inference.learner import OnlineEM
+    from gal_ppl.inference.learning import OnlineEM
     from gal_ppl.perception import featurize_dataset
 
     if args.smoke_test:
@@ -119,7 +121,7 @@ def main(args) -> int:
     model = bootstrap(data, INITIAL, examples=split.init, parser_passes=2 if args.smoke_test else 5,
                       seed=args.seed)
     test = data.subset(examples=split.test)
-    before, _ = evaluate_model(model, test, split.test, strategy="exact")
+    before, _ = evaluate_model(model, test, get_strategy("exact"), split.test)
     print(f"bootstrapped (language + six classifiers): test F1 {before.f1:.2f} "
           f"(P {before.precision:.2f}, R {before.recall:.2f}); the new words are still unknown")
 
@@ -134,7 +136,7 @@ def main(args) -> int:
     learner.fit(model, data, split.train)
     print(f"new words: {', '.join(learner.new_words_['unknown_words'][:20])}"
           f"{' ...' if len(learner.new_words_['unknown_words']) > 20 else ''}")
-    after, _ = evaluate_model(model, test, split.test, strategy="exact")
+    after, _ = evaluate_model(model, test, get_strategy("exact"), split.test)
     print(f"trained (online EM from pointing only): test F1 {after.f1:.2f} "
           f"(P {after.precision:.2f}, R {after.recall:.2f})")
     model.save(out / "model")

@@ -92,6 +92,7 @@ def main(args) -> int:
     from gal_ppl.joint import scene_features
     from gal_ppl.perception import featurize_scene, scene_from_cloud
     from gal_ppl.viz import draw_objects, save_png
+    from gal_ppl.inference import get_strategy
 
     frames = find_frames(args)
     if not frames:
@@ -134,7 +135,7 @@ def main(args) -> int:
 
         panels = []
         for sentence in sentences:
-            pred = model.select(sentence, scene, strategy="exact")
+            pred = model.select(sentence, scene, get_strategy("exact"))
             chosen = [] if pred is None else list(pred.selected)
             print(f"  \u201c{sentence}\u201d -> {chosen or '(nothing)'}"
                   + (f"  P(G|x,O) = {pred.prob:.3f}" if pred is not None else "  (no parse)"))

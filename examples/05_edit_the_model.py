@@ -102,9 +102,10 @@ def main(args) -> int:
     from gal_ppl.bootstrap import bootstrap
     from gal_ppl.data.io import load_dataset
     from gal_ppl.evaluation import evaluate_model
+    from gal_ppl.inference import get_strategy
     from gal_ppl.experiments.splits import paper_split
     from gal_ppl.inference.enum import EnumStrategy
-    from gal_ppl.inference.learner import OnlineEM
+    from gal_ppl.inference.learning import OnlineEM
     from gal_ppl.joint import JointModel
     from gal_ppl.perception import featurize_dataset
     from gal_ppl.synth.benchmark import ensure_benchmark
@@ -152,7 +153,7 @@ def main(args) -> int:
                                progress=False)
             learner.fit(model, data, train)
             h = learner.history_[-1]
-            scores, _ = evaluate_model(model, test, split.test, strategy="exact")
+            scores, _ = evaluate_model(model, test, get_strategy("exact"), split.test)
             print(f"{label}: last pass {h.updates} updates, {h.skipped_inconsistent} impossible, "
                   f"{sum(s.seconds for s in learner.history_):.1f} s; clean test F1 {scores.f1:.2f} "
                   f"(P {scores.precision:.2f}, R {scores.recall:.2f})")

@@ -82,18 +82,22 @@ def average_runs(runs: Sequence[SelectionScores]) -> dict[str, dict[str, float]]
     return out
 
 
-def evaluate_model(model, data, examples=None, strategy="auto", progress: bool = False):
+def evaluate_model(model, data, strategy, examples=None, progress: bool = False):
     """Object selection on every example of ``data`` (featurised): scores and per-example rows.
+
+    ``strategy`` is an inference strategy object (``gal_ppl.inference.get_strategy(name)``).
 
     An empty beam selects nothing. Returns ``(SelectionScores, rows)`` where each row is
     ``{"id", "scene", "sentence", "target", "selected", "log_prob", "logical_form"}``.
     """
     import torch
 
-    from gal_ppl.inference import get_strategy
     from gal_ppl.joint import scene_features
 
-    strat = get_strategy(strategy)
+    if not callable(getattr(strategy, "predict", None)):
+        raise TypeError(f"evaluate_model() needs an inference strategy object, got {strategy!r}: "
+                        f"use gal_ppl.inference.get_strategy({strategy!r})")
+    strat = strategy
     exs = list(data.examples if examples is None else examples)
     channels = sorted(set(model.bank.channels))
     cache: dict = {}

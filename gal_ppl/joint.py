@@ -102,16 +102,22 @@ class JointModel:
                                       "skipped": list(getattr(result, "skipped", []))})
         return prob.with_target(target) if target is not None else prob
 
-    def select(self, sentence: str, scene: Scene, strategy: Any = "exact"):
-        """``argmax_G P(G | x, O)``: a :class:`gal_ppl.inference.Prediction`, or ``None`` for an
-        empty beam."""
-        from gal_ppl.inference import get_strategy
+    def select(self, sentence: str, scene: Scene, strategy: Any):
+        """``argmax_G P(G | x, O)`` under ``strategy``, an inference strategy object (anything
+        with ``predict(problem)``, e.g. ``gal_ppl.inference.get_strategy("exact")``): its
+        :class:`~gal_ppl.inference.Prediction`, or ``None`` for an empty beam.
 
+        The strategy is passed in, not named, so that this layer never imports the inference
+        layer above it.
+        """
+        if not callable(getattr(strategy, "predict", None)):
+            raise TypeError(f"select() needs an inference strategy object with predict(problem), "
+                            f"got {strategy!r}: use gal_ppl.inference.get_strategy({strategy!r})")
         prob = self.problem(sentence, scene)
         if prob is None:
             return None
         with torch.no_grad():
-            return get_strategy(strategy).predict(prob.detach())
+            return strategy.predict(prob.detach())
 
     # ------------------------------------------------------------------ persistence
     def save(self, root: str | Path, extra: dict[str, Any] | None = None) -> Path:

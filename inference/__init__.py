@@ -33,7 +33,19 @@ __all__ = [
     "InferenceError", "UnsupportedProblem", "ZeroProbability", "UnknownStrategy",
     "expected_complete_log_likelihood",
     "get_strategy", "parse_strategy_spec", "register_strategy", "available_strategies",
+    "OnlineEM", "EMGuide", "EMLoss",
 ]
+
+# the learning layer sits above the strategies: exported lazily, so that importing the
+# strategies never imports the learner (nor Pyro)
+_LAZY = {"OnlineEM": "gal_ppl.inference.learning", "EMGuide": "gal_ppl.inference.learning",
+         "EMLoss": "gal_ppl.inference.learning"}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 _METHODS = ("log_likelihood", "posterior", "predict", "objective")
 

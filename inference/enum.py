@@ -122,8 +122,8 @@ class EnumStrategy(InferenceStrategy):
         ok, agreement = self._per_object_agreement()
         if not ok:
             return super().selection_log_probs(problem, masks)
-        from gal_ppl.models import compile_beam
-        from gal_ppl.models.collapsed import log_truth, object_log_likelihood
+        from gal_ppl.grounding import compile_beam
+        from gal_ppl.grounding import log_truth, object_log_likelihood
 
         with torch.no_grad():
             try:

@@ -8,7 +8,7 @@ independent given ``z`` (Matuszek et al. 2012, eq. 1 with ``P(G|z,w)`` determini
 
 with ``P(φ_z(w_o)) = Π_{c ∈ S_z} p_oc`` for a conjunction (DESIGN.md §3) and a vectorised
 sum over the ``2^k`` assignments of the form's atoms otherwise
-(:func:`gal_ppl.models.collapsed.log_truth`). Everything is torch, differentiable, and
+(:func:`gal_ppl.grounding.log_truth`). Everything is torch, differentiable, and
 NaN-free at ``-inf``. Forms that couple objects (exists, relations) are refused with
 :class:`~gal_ppl.inference.base.UnsupportedProblem` naming the form.
 
@@ -24,8 +24,8 @@ import torch
 from gal_ppl.grounding import GroundingProblem
 from gal_ppl.inference.base import (InferenceStrategy, Posterior, UnsupportedProblem,
                                     require_target, zero_posterior)
-from gal_ppl.models.base import UnsupportedForm, compile_beam
-from gal_ppl.models.collapsed import log_truth
+from gal_ppl.grounding import UnsupportedForm, compile_beam
+from gal_ppl.grounding import log_truth
 
 __all__ = ["ExactStrategy"]
 

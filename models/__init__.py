@@ -4,15 +4,17 @@
   enumerated; a chain of auxiliary bits keeps the cost linear in the number of classifiers.
 - :class:`CollapsedStory`: ``w`` summed out analytically, only ``z`` enumerated.
 - :class:`Story`: the base class for writing your own (e.g. noisy pointing, by overriding
-  :meth:`Story.agreement`); :func:`compile_beam` is the per-beam precomputation they share.
+  :meth:`Story.agreement`); the per-beam precomputation they share lives in
+  :mod:`gal_ppl.grounding` (Pyro-free) and is re-exported here.
 
 Pyro is imported only when a story runs.
 """
 
 from gal_ppl.errors import GalError
-from gal_ppl.models.base import (CompiledBeam, Story, UnsupportedForm, compile_beam,
-                                 deterministic_agreement)
-from gal_ppl.models.collapsed import CollapsedStory, log_truth, object_log_likelihood
+from gal_ppl.grounding import (CompiledBeam, UnsupportedForm, compile_beam, deterministic_agreement,
+                               log_truth, object_log_likelihood)
+from gal_ppl.models.base import Story
+from gal_ppl.models.collapsed import CollapsedStory
 from gal_ppl.models.joint import JointStory
 
 __all__ = ["Story", "JointStory", "CollapsedStory", "CompiledBeam", "UnsupportedForm",

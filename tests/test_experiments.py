@@ -76,6 +76,7 @@ def test_protocol_writes_every_output_with_its_schema(protocol):
 
 def test_language_only_equals_the_initial_model_evaluated_directly(tiny, protocol):
     from gal_ppl.evaluation import evaluate_model
+    from gal_ppl.inference import get_strategy
     from gal_ppl.experiments.splits import paper_split
     from gal_ppl.joint import JointModel
     from gal_ppl.experiments.tasks import dataset
@@ -84,7 +85,7 @@ def test_language_only_equals_the_initial_model_evaluated_directly(tiny, protoco
     ds = dataset(str(tiny), "fast")
     split = paper_split(ds, seed=0)
     model = JointModel.load(out / "models" / "init-main")
-    scores, _ = evaluate_model(model, ds, split.test, strategy="exact")
+    scores, _ = evaluate_model(model, ds, get_strategy("exact"), split.test)
     assert res["figure4"]["language_only"]["runs"][0] == scores.to_json()
 
 

@@ -16,8 +16,9 @@ import torch
 
 from gal_ppl.bootstrap import bootstrap
 from gal_ppl.data.model import Dataset, Example, Scene, SceneObject
+from gal_ppl.inference import get_strategy
 from gal_ppl.inference.exact import ExactStrategy
-from gal_ppl.inference.learner import OnlineEM, add_new_words
+from gal_ppl.inference.learning import OnlineEM, add_new_words
 from gal_ppl.joint import JointModel
 
 COLOURS = {"yellow": [1.0, 1.0, 0.0], "red": [1.0, 0.0, 0.0], "blue": [0.0, 0.0, 1.0]}
@@ -91,7 +92,7 @@ def test_new_word_lands_on_a_new_classifier_that_separates_the_right_objects(tra
 def test_selection_after_training(trained):
     ds, model, _ = trained
     scene = ds.scene("s00")
-    pred = model.select("these are the red ones", scene, strategy="exact")
+    pred = model.select("these are the red ones", scene, get_strategy("exact"))
     truth = {o.id for o in scene.objects if o.attributes["color"] == "red"}
     assert set(pred.selected) == truth
 

@@ -15,10 +15,10 @@ import torch
 
 from gal_ppl.grounding import GroundingProblem
 from gal_ppl.inference.base import ZeroProbability
-from gal_ppl.inference.blockmove import FormJump
-from gal_ppl.inference.components import components, enumerate_cnf
+from gal_ppl.inference.mcsat.blockmove import FormJump
+from gal_ppl.inference.mcsat.components import components, enumerate_cnf
 from gal_ppl.inference.mcsat import MCSATStrategy, problem_cnf
-from gal_ppl.inference.samplesat import MCSATParams, WeightedCNF, batch_means_ess, mcsat, split_rhat_ess
+from gal_ppl.inference.mcsat.samplesat import MCSATParams, WeightedCNF, batch_means_ess, mcsat, split_rhat_ess
 from gal_ppl.logic import evaluate, parse_lf
 
 FORMS = ["λx.color(x,red) ∧ shape(x,cube)", "λx.color(x,red)",

@@ -157,7 +157,7 @@ def test_prop_view_is_what_the_stories_read():
 
 
 def test_log1mexp_is_accurate_and_has_finite_gradients():
-    from gal_ppl.models.base import log1mexp
+    from gal_ppl.grounding import log1mexp
 
     xs = torch.tensor([-1e-12, -1e-4, -0.5, -0.7, -3.0, -40.0, -700.0], dtype=torch.float64,
                       requires_grad=True)

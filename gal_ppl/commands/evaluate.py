@@ -22,11 +22,12 @@ def run(args) -> int:
 
     from gal_ppl.data.io import atomic_write_json
     from gal_ppl.evaluation import evaluate_model
+    from gal_ppl.inference import get_strategy
     from gal_ppl.joint import JointModel
 
     model = JointModel.load(args.model)
     ds = load_data(args, extractor=args.extractor or model.extractor, progress=not args.json)
-    scores, rows = evaluate_model(model, ds, strategy=args.inference, progress=not args.json)
+    scores, rows = evaluate_model(model, ds, get_strategy(args.inference), progress=not args.json)
     out = {"model": str(args.model), "data": str(args.data), "inference": args.inference,
            "averaging": "precision/recall/f1: micro over objects; example_*: per example "
                         "(precision over non-empty selections)",

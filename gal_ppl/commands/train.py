@@ -27,7 +27,7 @@ def run(args) -> int:
     set_threads()
     from pathlib import Path
 
-    from gal_ppl.inference.learner import OnlineEM
+    from gal_ppl.inference.learning import OnlineEM
     from gal_ppl.joint import JointModel
 
     init = JointModel.load(args.init)

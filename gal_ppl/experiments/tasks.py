@@ -11,7 +11,7 @@ Kinds:
   :class:`~gal_ppl.joint.JointModel` and scores it on the given evaluation sets (this *is*
   the language-only ablation: the initial parser and classifiers, no new classifiers, unknown
   words skipped by the parser).
-* ``train``: loads an initial model, runs :class:`~gal_ppl.inference.learner.OnlineEM`, and
+* ``train``: loads an initial model, runs :class:`~gal_ppl.inference.learning.OnlineEM`, and
   scores the result (optionally after every pass: the learning curve), with the new
   classifiers' meanings and accuracies and the Figure 5 lexeme table.
 * ``vision``: the thesaurus baseline (:mod:`~gal_ppl.experiments.vision_only`).
@@ -58,9 +58,10 @@ def _examples(ds, ids):
 
 def _evaluate(model, ds, ids, inference: str):
     from gal_ppl.evaluation import evaluate_model
+    from gal_ppl.inference import get_strategy
 
     exs = _examples(ds, ids)
-    scores, rows = evaluate_model(model, ds, exs, strategy=inference)
+    scores, rows = evaluate_model(model, ds, get_strategy(inference), exs)
     return scores.to_json(), rows
 
 
@@ -104,7 +105,7 @@ def run_train(task: dict) -> dict:
     import torch
 
     from gal_ppl.experiments import analysis
-    from gal_ppl.inference.learner import OnlineEM
+    from gal_ppl.inference.learning import OnlineEM
     from gal_ppl.joint import JointModel
 
     t0 = time.perf_counter()

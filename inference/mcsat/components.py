@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import networkx as nx
 import numpy as np
 
-from gal_ppl.inference.samplesat import MCSATParams, WeightedCNF, mcsat, split_rhat_ess
+from gal_ppl.inference.mcsat.samplesat import MCSATParams, WeightedCNF, mcsat, split_rhat_ess
 
 __all__ = ["components", "restrict", "enumerate_cnf", "ComponentSamples", "sample_by_components"]
 
@@ -93,8 +93,8 @@ def sample_by_components(cnf: WeightedCNF, params: MCSATParams, rng: np.random.G
 
     Exact components contribute independent draws (their ESS is the sample count, R-hat 1);
     sampled ones get the multi-chain split-R-hat ESS and R-hat
-    (:func:`gal_ppl.inference.mcmc_diagnostics.split_rhat_ess`). ``move``: an object with
-    ``bind(variables) -> kernel | None`` (e.g. :class:`gal_ppl.inference.blockmove.FormJump`),
+    (:func:`gal_ppl.inference.mcsat.mcmc_diagnostics.split_rhat_ess`). ``move``: an object with
+    ``bind(variables) -> kernel | None`` (e.g. :class:`gal_ppl.inference.mcsat.blockmove.FormJump`),
     bound to the sampled variables and run after every MC-SAT step; ``diagnostics["move"]``
     says whether it ran. Diagnostics also hold component sizes, how many were exact, and the
     MC-SAT run's own report under ``"mcsat"``.

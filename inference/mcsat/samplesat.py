@@ -30,11 +30,11 @@ Two kernels for the slice draw (``MCSATParams.kernel``):
 ``chains`` independent chains run side by side: every array carries a leading chain axis, so
 one numpy operation moves all chains (this is where the vectorisation pays: a move is a handful
 of gathers over a variable's occurrence list). The effective sample size and split-R-hat
-across the chains are in :mod:`gal_ppl.inference.mcmc_diagnostics`.
+across the chains are in :mod:`gal_ppl.inference.mcsat.mcmc_diagnostics`.
 
 ``mcsat(..., move=f)`` composes every MC-SAT step with an extra kernel ``f(x, rng)`` that
 updates the states in place and must leave the same distribution invariant (for grounding
-problems, the form-jumping block move of :mod:`gal_ppl.inference.blockmove`); the states are
+problems, the form-jumping block move of :mod:`gal_ppl.inference.mcsat.blockmove`); the states are
 checked against the hard clauses after it.
 """
 
@@ -47,7 +47,7 @@ from typing import Sequence
 
 import numpy as np
 
-from gal_ppl.inference.mcmc_diagnostics import batch_means_ess, split_rhat_ess
+from gal_ppl.inference.mcsat.mcmc_diagnostics import batch_means_ess, split_rhat_ess
 
 __all__ = ["WeightedCNF", "MCSATParams", "SampleSet", "mcsat", "batch_means_ess", "split_rhat_ess"]
 

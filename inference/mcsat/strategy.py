@@ -22,12 +22,12 @@ Markov logic network over boolean variables (DESIGN.md section 4):
   slower to mix.) The ``z`` variables form an exactly-one group for the sampler's swap moves.
 
 :class:`MCSATStrategy` samples this CNF with MC-SAT and SampleSAT
-(:mod:`gal_ppl.inference.samplesat`), small connected components solved exactly
-(:mod:`gal_ppl.inference.components`; ``exact_components=False`` samples everything).
+(:mod:`gal_ppl.inference.mcsat.samplesat`), small connected components solved exactly
+(:mod:`gal_ppl.inference.mcsat.components`; ``exact_components=False`` samples everything).
 
 - ``posterior``: the sample frequencies of ``z_i`` and ``w[o, c]`` (exact ones where a component
   was enumerated). After every MC-SAT step the form-jumping block move of
-  :mod:`gal_ppl.inference.blockmove` (exact: it leaves the posterior invariant) lets chains
+  :mod:`gal_ppl.inference.mcsat.blockmove` (exact: it leaves the posterior invariant) lets chains
   change ``z`` where forms select ``G`` under disjoint worlds, when every form factorises over
   objects (``jump``; otherwise plain MC-SAT and ``diagnostics["jump_reason"]``).
   ``diagnostics``: burn-in, sample count, multi-chain split-R-hat ESS and R-hat per site
@@ -61,9 +61,9 @@ import torch
 from gal_ppl.grounding import GroundingProblem
 from gal_ppl.inference.base import (InferenceStrategy, Posterior, Prediction, UnsupportedProblem,
                                     require_target, zero_posterior)
-from gal_ppl.inference.blockmove import FormJump, parse_gates
-from gal_ppl.inference.components import sample_by_components
-from gal_ppl.inference.samplesat import MCSATParams, WeightedCNF
+from gal_ppl.inference.mcsat.blockmove import FormJump, parse_gates
+from gal_ppl.inference.mcsat.components import sample_by_components
+from gal_ppl.inference.mcsat.samplesat import MCSATParams, WeightedCNF
 
 __all__ = ["MCSATStrategy", "problem_cnf", "form_selections"]
 
@@ -76,7 +76,7 @@ def problem_cnf(problem: GroundingProblem, with_target: bool = True) -> tuple[We
     """The weighted CNF of ``problem`` (see the module docstring) and its variable layout:
     ``layout["z"]`` (N,) and ``layout["w"]`` (|O|, K) 1-based variable numbers, and
     ``layout["consistent"]`` (N,) bool, False for forms that cannot select ``G`` at all, and
-    ``layout["gates"]``: the Tseitin auxiliaries as :class:`~gal_ppl.inference.blockmove.Gate`
+    ``layout["gates"]``: the Tseitin auxiliaries as :class:`~gal_ppl.inference.mcsat.blockmove.Gate`
     definitions (global variables), or None when they are not plain and/or equivalences."""
     from gal_ppl.logic import LogicError, selection_cnf
 
@@ -196,7 +196,7 @@ def form_selections(form: Any, worlds: np.ndarray, problem: GroundingProblem) ->
 class MCSATStrategy(InferenceStrategy):
     """MC-SAT (Poon & Domingos 2006) with SampleSAT (Wei et al. 2004) on the joint model.
 
-    Parameters are stored as given (see :class:`~gal_ppl.inference.samplesat.MCSATParams` for
+    Parameters are stored as given (see :class:`~gal_ppl.inference.mcsat.samplesat.MCSATParams` for
     the sampler's): ``num_samples`` kept states over all ``chains``, ``burn_in`` steps per chain,
     ``steps`` (minimum SampleSAT moves per step), ``p_sa`` (annealing-move probability),
     ``temperature``, ``noise`` (WalkSAT), ``max_flips``; ``exact_components`` and
@@ -206,7 +206,7 @@ class MCSATStrategy(InferenceStrategy):
     the collapsed ``P(z|x,O,G)``, always accepted; ``"prior"``: proposals from ``P(z|x)`` with an
     MH test; ``"off"``: none; ``jump_block``: which ``w`` it redraws, ``"all"`` or ``"forms"``,
     the current and proposed forms' classifiers), used when every form factorises over objects (see
-    :mod:`gal_ppl.inference.blockmove`; otherwise plain MC-SAT, ``diagnostics["jump_reason"]``
+    :mod:`gal_ppl.inference.mcsat.blockmove`; otherwise plain MC-SAT, ``diagnostics["jump_reason"]``
     says why); ``seed``: every call starts a fresh ``numpy.random.Generator`` from it, so a
     call repeats exactly.
 

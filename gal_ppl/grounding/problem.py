@@ -9,6 +9,12 @@ as tensors: ``log_prior[i] = log P(z_i | x)`` over the parser's beam, and
 ``logits[o, k]`` with ``P(w[o, k] = 1 | o) = sigmoid(logits[o, k])`` for the classifiers that
 some logical form of the beam mentions (the others sum out to one). Both may carry autograd
 graphs back to the parser and classifier weights.
+
+Relational forms (``λx.∃y.left_of(x,y) ∧ color(y,red)``) also read binary atoms
+``r(o1, o2)``: ``relation_logits[o1, o2, j]`` is the logit of ``P(r_j(o1, o2) = 1 | O)`` for
+the relation classifiers ``relations[j]`` that some form mentions, one per ordered pair
+(the diagonal is unused). The generative story gains ``P(r | O)`` beside ``P(w | O)``,
+independent across pairs and relations.
 """
 
 from __future__ import annotations
@@ -28,6 +34,8 @@ class GroundingProblem:
     object_ids: list[str]                    # (|O|,)
     target: torch.Tensor | None = None       # (|O|,) bool: G, when known
     info: dict[str, Any] = field(default_factory=dict)
+    relations: list[str] = field(default_factory=list)       # (R,) relation classifier names
+    relation_logits: torch.Tensor | None = None              # (|O|, |O|, R), or None when R = 0
 
     def __post_init__(self):
         n, k, m = len(self.logical_forms), len(self.classifiers), len(self.object_ids)
@@ -39,6 +47,12 @@ class GroundingProblem:
             raise ValueError(f"logits has shape {tuple(self.logits.shape)}, expected ({m}, {k})")
         if self.target is not None and self.target.shape != (m,):
             raise ValueError(f"target has shape {tuple(self.target.shape)}, expected ({m},)")
+        r = len(self.relations)
+        if r and (self.relation_logits is None or self.relation_logits.shape != (m, m, r)):
+            got = None if self.relation_logits is None else tuple(self.relation_logits.shape)
+            raise ValueError(f"relation_logits has shape {got}, expected ({m}, {m}, {r})")
+        if not r and self.relation_logits is not None and self.relation_logits.numel():
+            raise ValueError("relation_logits given but no relations named")
 
     @property
     def num_objects(self) -> int:
@@ -53,11 +67,21 @@ class GroundingProblem:
                 raise ValueError(f"target ids not in the scene: {sorted(unknown)}")
             target = torch.tensor([o in ids for o in self.object_ids], dtype=torch.bool)
         return GroundingProblem(self.logical_forms, self.log_prior, self.classifiers, self.logits,
-                                self.object_ids, target, dict(self.info))
+                                self.object_ids, target, dict(self.info), list(self.relations),
+                                self.relation_logits)
 
     def classifier_index(self) -> dict[str, int]:
         return {c: i for i, c in enumerate(self.classifiers)}
 
     def detach(self) -> "GroundingProblem":
+        rl = None if self.relation_logits is None else self.relation_logits.detach()
         return GroundingProblem(self.logical_forms, self.log_prior.detach(), self.classifiers,
-                                self.logits.detach(), self.object_ids, self.target, dict(self.info))
+                                self.logits.detach(), self.object_ids, self.target, dict(self.info),
+                                list(self.relations), rl)
+
+    @property
+    def has_relations(self) -> bool:
+        return bool(self.relations)
+
+    def relation_index(self) -> dict[str, int]:
+        return {r: j for j, r in enumerate(self.relations)}

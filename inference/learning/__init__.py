@@ -1,0 +1,11 @@
+"""Learning: the paper's online EM as a Pyro training loop (Section 4.2).
+
+- :mod:`~gal_ppl.inference.learning.guide`: :class:`EMGuide`, the custom guide whose E-step
+  is any inference strategy, and :class:`EMLoss`, the M-step objective.
+- :mod:`~gal_ppl.inference.learning.online_em`: :class:`OnlineEM`, the loop (one
+  ``SVI.step`` per example, ``pyro.optim`` with the paper's learning-rate schedule).
+"""
+
+from gal_ppl.inference.learning.online_em import OnlineEM, PassStats, add_new_words
+
+__all__ = ["OnlineEM", "PassStats", "add_new_words"]

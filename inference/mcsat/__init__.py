@@ -1,0 +1,14 @@
+"""MC-SAT (Poon and Domingos 2006) for the joint model, and its parts.
+
+- :mod:`~gal_ppl.inference.mcsat.strategy`: :class:`MCSATStrategy`, the inference strategy;
+  :func:`problem_cnf`, a grounding problem as a weighted CNF.
+- :mod:`~gal_ppl.inference.mcsat.samplesat`: the MC-SAT chain with SampleSAT.
+- :mod:`~gal_ppl.inference.mcsat.components`: the factor graph split into connected
+  components; small ones solved exactly.
+- :mod:`~gal_ppl.inference.mcsat.blockmove`: the exact form-jumping block move.
+- :mod:`~gal_ppl.inference.mcsat.mcmc_diagnostics`: split R-hat and effective sample sizes.
+"""
+
+from gal_ppl.inference.mcsat.strategy import MCSATStrategy, problem_cnf
+
+__all__ = ["MCSATStrategy", "problem_cnf"]

@@ -1,0 +1,206 @@
+"""Inference strategies side by side on one object-selection problem.
+
+For a :class:`~gal_ppl.grounding.GroundingProblem` with its pointed-at set ``G``, every
+strategy (named by a spec that :func:`gal_ppl.inference.get_strategy` reads, e.g. ``"exact"``,
+``"enum"``, ``"mcsat:num_samples=300"``) is asked for its posterior (the E-step of the paper's
+online EM, Section 4.2) and timed:
+
+- ``P(G | x, O)``, the likelihood of eq. (1), ``Σ_z Σ_w P(z|x) P(w|O) P(G|z,w)``;
+- the marginals ``P(z_i | x, O, G)`` over the beam and ``P(w[o,c] = 1 | x, O, G)``;
+- their errors against a reference strategy (``exact`` by default): the largest and the mean
+  absolute difference over the ``z`` and the ``w`` marginals;
+- the effective sample size and R-hat when the strategy's ``Posterior.diagnostics`` carries
+  them (MC-SAT: ``ess_min``, ``rhat_max``).
+
+:func:`error_vs_samples` reruns a sampler with increasing ``num_samples`` and records its error
+against the reference, the convergence curve that the ``gal serve`` page plots.
+
+Example::
+
+    from gal_ppl.experiments.compare import compare_strategies
+    problem = model.problem("the red ones", scene, target=["s0", "s2"])
+    for r in compare_strategies(problem, ["exact", "enum", "mcsat:num_samples=300"]):
+        print(r.spec, r.seconds, r.prob, r.error_max)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Sequence
+
+import torch
+
+from gal_ppl.errors import GalError
+
+__all__ = ["StrategyResult", "compare_strategies", "error_vs_samples", "posterior_errors"]
+
+
+@dataclass
+class StrategyResult:
+    """One strategy's answer on one problem (``error`` set, and the rest empty, when it failed).
+
+    ``z``: (N,) ``P(z_i | x, O, G)``; ``w``: (|O|, K) ``P(w[o,c] = 1 | x, O, G)`` as nested lists
+    (columns in ``classifiers`` order). ``*_error_max`` / ``*_error_mean``: largest / mean
+    absolute difference from the reference's marginals (``error_*`` over ``z`` and ``w``
+    together); None for the reference itself or when either side failed.
+    """
+
+    spec: str
+    name: str
+    seconds: float = float("nan")
+    log_likelihood: float = float("nan")
+    prob: float = float("nan")
+    z: list[float] = field(default_factory=list)
+    w: list[list[float]] = field(default_factory=list)
+    z_error_max: float | None = None
+    z_error_mean: float | None = None
+    w_error_max: float | None = None
+    w_error_mean: float | None = None
+    error_max: float | None = None
+    error_mean: float | None = None
+    ess: float | None = None
+    rhat: float | None = None
+    reference: bool = False
+    error: str | None = None
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-safe dict (non-finite floats become None)."""
+        return _json_safe(asdict(self))
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, torch.Tensor):
+        return _json_safe(x.detach().cpu().tolist())
+    if hasattr(x, "tolist") and not isinstance(x, (str, bytes)):  # numpy arrays and scalars
+        return _json_safe(x.tolist())
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, (bool, int, str)) or x is None:
+        return x
+    return str(x)
+
+
+def _scalar(d: dict[str, Any], *keys: str) -> float | None:
+    for k in keys:
+        v = d.get(k)
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            return float(v)
+    return None
+
+
+def posterior_errors(z: torch.Tensor, w: torch.Tensor, z_ref: torch.Tensor, w_ref: torch.Tensor
+                     ) -> dict[str, float]:
+    """Max and mean absolute differences of the ``z`` and ``w`` marginals from the reference's."""
+    dz = (z.detach().double() - z_ref.detach().double()).abs().reshape(-1)
+    dw = (w.detach().double() - w_ref.detach().double()).abs().reshape(-1)
+    both = torch.cat([dz, dw])
+
+    def mx(t):
+        return float(t.max()) if t.numel() else 0.0
+
+    def mean(t):
+        return float(t.mean()) if t.numel() else 0.0
+
+    return {"z_error_max": mx(dz), "z_error_mean": mean(dz), "w_error_max": mx(dw),
+            "w_error_mean": mean(dw), "error_max": mx(both), "error_mean": mean(both)}
+
+
+def _run(spec: str | Any, problem) -> tuple[StrategyResult, Any]:
+    from gal_ppl.inference import InferenceError, get_strategy
+
+    label = spec if isinstance(spec, str) else type(spec).__name__
+    try:
+        strategy = get_strategy(spec)
+    except GalError as exc:
+        return StrategyResult(spec=label, name=label, error=str(exc)), None
+    name = getattr(strategy, "name", type(strategy).__name__)
+    t0 = time.perf_counter()
+    try:
+        with torch.no_grad():
+            post = strategy.posterior(problem)
+    except (InferenceError, ValueError) as exc:
+        return StrategyResult(spec=label, name=name, error=f"{type(exc).__name__}: {exc}"), None
+    seconds = time.perf_counter() - t0
+    ll = float(torch.as_tensor(post.log_likelihood).detach())
+    diag = dict(post.diagnostics or {})
+    res = StrategyResult(spec=label, name=name, seconds=seconds, log_likelihood=ll,
+                         prob=math.exp(ll) if math.isfinite(ll) else 0.0,
+                         z=post.z.detach().double().tolist(), w=post.w.detach().double().tolist(),
+                         ess=_scalar(diag, "ess_min", "ess"), rhat=_scalar(diag, "rhat_max", "rhat"),
+                         diagnostics={k: v for k, v in diag.items()
+                                      if isinstance(v, (bool, int, float, str)) or v is None})
+    return res, post
+
+
+def compare_strategies(problem, specs: Sequence[str | Any], reference: str | Any | None = "exact"
+                       ) -> list[StrategyResult]:
+    """Run every strategy of ``specs`` on ``problem`` (which needs its target ``G``) and
+    compare its posterior with the ``reference`` strategy's (see the module docstring).
+
+    The reference runs once, also when it is one of ``specs`` (its row has ``reference=True``
+    and no errors). A strategy that fails (e.g. ``exact`` on a form that couples objects)
+    gives a row with ``error`` set; a failing reference leaves every error field None.
+    Results come in the order of ``specs``.
+    """
+    if getattr(problem, "target", None) is None:
+        raise GalError("comparing strategies needs the pointed-at set G (the problem has no target)")
+    if not specs:
+        raise GalError("no strategies to compare")
+    ref_post = None
+    ref_row = None
+    if reference is not None:
+        ref_row, ref_post = _run(reference, problem)
+        ref_row.reference = True
+    out = []
+    for spec in specs:
+        if ref_row is not None and isinstance(spec, str) and spec == ref_row.spec:
+            out.append(ref_row)
+            continue
+        row, post = _run(spec, problem)
+        if post is not None and ref_post is not None and row.error is None:
+            if math.isfinite(row.log_likelihood) and math.isfinite(ref_row.log_likelihood):
+                for k, v in posterior_errors(post.z, post.w, ref_post.z, ref_post.w).items():
+                    setattr(row, k, v)
+        out.append(row)
+    return out
+
+
+def error_vs_samples(problem, sample_counts: Sequence[int], base: str = "mcsat",
+                     reference: str | Any = "exact", **options: Any) -> list[dict[str, Any]]:
+    """A sampler's error against the reference as ``num_samples`` grows.
+
+    Runs ``get_strategy(base, num_samples=n, **options)`` for each ``n`` of ``sample_counts``
+    and returns one dict per ``n``: ``num_samples``, ``seconds``, ``error_max``, ``error_mean``
+    (and the ``z``/``w`` parts), ``ess``, ``rhat``; ``error`` holds a message instead when a run
+    failed. The reference runs once.
+    """
+    from gal_ppl.inference import get_strategy
+
+    counts = [int(n) for n in sample_counts]
+    if not counts or any(n < 1 for n in counts):
+        raise GalError(f"sample counts must be positive integers, got {list(sample_counts)}")
+    if getattr(problem, "target", None) is None:
+        raise GalError("comparing strategies needs the pointed-at set G (the problem has no target)")
+    ref_row, ref_post = _run(reference, problem)
+    if ref_post is None:
+        raise GalError(f"the reference strategy failed: {ref_row.error}")
+    rows = []
+    for n in counts:
+        try:
+            strategy = get_strategy(base, num_samples=n, **options)
+        except GalError as exc:
+            raise GalError(f"bad sampler {base!r}: {exc}") from exc
+        row, post = _run(strategy, problem)
+        d: dict[str, Any] = {"num_samples": n, "seconds": row.seconds, "ess": row.ess, "rhat": row.rhat,
+                             "error": row.error}
+        if post is not None:
+            d.update(posterior_errors(post.z, post.w, ref_post.z, ref_post.w))
+        rows.append(_json_safe(d))
+    return rows

@@ -17,20 +17,26 @@ A dataset is a folder::
 
 A scene with no frame ("bring your own features") gives each object ``features``. Every
 error names the file, the line (for JSONL) and the field. The format is documented for users
-in ``docs/data-format.md``.
+in ``docs/data-format.md``; what is checked on untrusted files in ``docs/security.md``:
+every file a scene names resolves inside the scene's folder (:mod:`gal_ppl.data.paths`),
+sizes stay under :mod:`gal_ppl.data.limits`, and writes never follow a symlink out of a
+registered folder.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
-import tempfile
+import uuid
 from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
 
 from gal_ppl.data.model import CHANNELS, Camera, Dataset, Example, Scene, SceneObject
+from gal_ppl.data.limits import get_limits
+from gal_ppl.data.paths import check_name, check_write_target, confine_writes, resolve_inside
 from gal_ppl.errors import DataError
 
 FORMAT = "gal-ppl-dataset"
@@ -46,12 +52,20 @@ def current_umask() -> int:
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename.
+
+    The temporary file is ``.<name>.tmp-<pid>-<random>`` (so leftovers of a killed process are
+    recognised and removed, see :mod:`gal_ppl.data.outputs`). A path inside a folder
+    registered with :func:`gal_ppl.data.paths.confine_writes` whose folders lead elsewhere
+    through a symlink is refused; an existing symlink at ``path`` is replaced, not followed.
+    """
     path = Path(path)
+    check_write_target(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = str(path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"))
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o600)
     try:
-        os.fchmod(fd, 0o666 & ~current_umask())  # mkstemp makes 0600; a result file is as any other
+        os.fchmod(fd, 0o666 & ~current_umask())  # a result file is as any other
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -69,8 +83,29 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
+def json_safe(obj: Any) -> Any:
+    """``obj`` with every NaN or infinite float replaced by ``None`` (JSON has no NaN), numpy
+    scalars and arrays made plain Python."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k) if not isinstance(k, str) else k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, np.generic):
+        return json_safe(obj.item())
+    return obj
+
+
+def dumps_json(obj: Any, indent: int | None = 1, **kwargs: Any) -> str:
+    """``json.dumps`` that never writes a bare ``NaN``/``Infinity`` (they become ``null``)."""
+    return json.dumps(json_safe(obj), indent=indent, allow_nan=False, **kwargs)
+
+
 def atomic_write_json(path: str | Path, obj: Any, indent: int | None = 1) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=indent, sort_keys=False) + "\n")
+    atomic_write_text(path, dumps_json(obj, indent=indent, sort_keys=False) + "\n")
 
 
 # --------------------------------------------------------------------------- reading helpers
@@ -80,12 +115,50 @@ def read_json(path: str | Path) -> Any:
     path = Path(path)
     if not path.exists():
         raise DataError("file not found", path=path)
+    if path.is_dir():
+        raise DataError("is a folder, expected a JSON file", path=path)
+    cap = get_limits().max_json_bytes
+    if path.stat().st_size > cap:
+        raise DataError(f"file is {path.stat().st_size} bytes, over the {cap}-byte ceiling for a JSON "
+                        "document (GAL_MAX_JSON_BYTES)", path=path)
+    return loads_json(path.read_bytes(), path)
+
+
+def loads_json(raw: bytes | str, path: str | Path | None = None, line: int | None = None) -> Any:
+    """Parse one JSON document; :class:`DataError` (naming ``path``/``line``) when it is
+    malformed, not UTF-8, nested deeper than the ceiling, or holds ``NaN``/``Infinity``."""
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as e:
-        raise DataError(f"malformed JSON: {e.msg} (column {e.colno})", path=path, line=e.lineno) from None
+        text = raw.decode("utf-8") if isinstance(raw, bytes) else raw
     except UnicodeDecodeError as e:
-        raise DataError(f"not UTF-8 text: {e}", path=path) from None
+        raise DataError(f"not UTF-8 text: {e}", path=path, line=line) from None
+    _check_nesting(text, path, line)
+
+    def no_constants(name: str) -> Any:
+        raise DataError(f"{name} is not valid JSON (write null or a number)", path=path, line=line)
+
+    try:
+        return json.loads(text, parse_constant=no_constants)
+    except json.JSONDecodeError as e:
+        raise DataError(f"malformed JSON: {e.msg} (column {e.colno})", path=path,
+                        line=e.lineno if line is None else line) from None
+    except RecursionError:
+        raise DataError("JSON nested too deeply", path=path, line=line) from None
+
+
+def _check_nesting(text: str, path, line) -> None:
+    """Refuse documents nested deeper than the ceiling before the recursive parser sees them."""
+    cap = get_limits().max_nesting
+    if text.count("[") + text.count("{") <= cap:
+        return
+    import re
+
+    bare = re.sub(r'"(?:[^"\\]|\\.)*"', '""', text).encode("utf-8", "replace")
+    b = np.frombuffer(bare, dtype=np.uint8)
+    step = np.zeros(len(b), np.int64)
+    step[(b == ord("[")) | (b == ord("{"))] = 1
+    step[(b == ord("]")) | (b == ord("}"))] = -1
+    if len(b) and int(np.cumsum(step).max()) > cap:
+        raise DataError(f"JSON nested deeper than {cap} levels (GAL_MAX_NESTING)", path=path, line=line)
 
 
 def _require(d: Any, key: str, kind: type | tuple[type, ...], path: Path, line: int | None = None,
@@ -137,26 +210,30 @@ def read_examples(path: str | Path) -> list[tuple[int, Example]]:
     path = Path(path)
     if not path.exists():
         raise DataError("examples file not found", path=path)
+    if path.is_dir():
+        raise DataError("is a folder, expected an examples .jsonl file", path=path)
+    cap = get_limits().max_jsonl_line_bytes
     out: list[tuple[int, Example]] = []
     seen: dict[str, int] = {}
-    with path.open(encoding="utf-8", errors="strict") as f:
-        try:
-            for lineno, raw in enumerate(f, start=1):
-                if not raw.strip():
-                    continue
-                try:
-                    d = json.loads(raw)
-                except json.JSONDecodeError as e:
-                    raise DataError(f"malformed JSON: {e.msg} (column {e.colno})", path=path,
-                                    line=lineno) from None
-                ex = parse_example(d, path, lineno)
-                if ex.id in seen:
-                    raise DataError(f"duplicate example id {ex.id!r} (first on line {seen[ex.id]})",
-                                    path=path, line=lineno, field="id")
-                seen[ex.id] = lineno
-                out.append((lineno, ex))
-        except UnicodeDecodeError as e:
-            raise DataError(f"not UTF-8 text: {e}", path=path) from None
+    with path.open("rb") as f:
+        lineno = 0
+        while True:
+            raw = f.readline(cap + 1)
+            if not raw:
+                break
+            lineno += 1
+            if len(raw) > cap and not raw.endswith(b"\n"):
+                raise DataError(f"line longer than {cap} bytes (GAL_MAX_JSONL_LINE_BYTES)", path=path,
+                                line=lineno)
+            if not raw.strip():
+                continue
+            d = loads_json(raw, path, lineno)
+            ex = parse_example(d, path, lineno)
+            if ex.id in seen:
+                raise DataError(f"duplicate example id {ex.id!r} (first on line {seen[ex.id]})",
+                                path=path, line=lineno, field="id")
+            seen[ex.id] = lineno
+            out.append((lineno, ex))
     return out
 
 
@@ -171,17 +248,16 @@ def parse_scene(d: Any, path: Path, attributes: dict[str, str] | None = None) ->
     """Parse one ``scenes/<id>.json`` document; file references are resolved next to it."""
     sid = str(_require(d, "id", (str, int), path))
     cam = None
+    if not isinstance(d, dict):
+        raise DataError("a scene should be a JSON object", path=path)
     if d.get("camera") is not None:
         c = _require(d, "camera", dict, path)
-        for k in ("width", "height", "fx", "fy", "cx", "cy"):
-            _require(c, k, (int, float), path, where="camera.")
-        cam = Camera.from_json(c)
-        pose = np.asarray(cam.pose, dtype=float)
-        if pose.shape != (4, 4) or not np.isfinite(pose).all():
-            raise DataError("camera pose should be a finite 4x4 matrix", path=path, field="camera.pose")
+        cam = Camera.from_json(c, path=path)
     objs_raw = _require(d, "objects", list, path)
     objects: list[SceneObject] = []
     seen: set[str] = set()
+    labels_seen: dict[int, str] = {}
+    fmax = get_limits().max_feature_abs
     for i, od in enumerate(objs_raw):
         where = f"objects[{i}]."
         oid = str(_require(od, "id", (str, int), path, where=where))
@@ -198,16 +274,29 @@ def parse_scene(d: Any, path: Path, attributes: dict[str, str] | None = None) ->
                                     f"{sorted(attributes)})", path=path, field=f"{where}attributes.{kind}")
         feats: dict[str, np.ndarray] = {}
         for ch, vec in (od.get("features") or {}).items():
-            arr = np.asarray(vec, dtype=np.float64) if isinstance(vec, list) else None
+            arr = None
+            if isinstance(vec, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                             for x in vec):
+                arr = np.asarray(vec, dtype=np.float64)
             if arr is None or arr.ndim != 1 or arr.size == 0:
                 raise DataError("features should be a non-empty list of numbers", path=path,
                                 field=f"{where}features.{ch}")
             if not np.isfinite(arr).all():
                 raise DataError("features contain NaN or infinity", path=path, field=f"{where}features.{ch}")
+            if np.abs(arr).max() > fmax:
+                raise DataError(f"feature values reach {np.abs(arr).max():.3g}; the ceiling is {fmax:g} "
+                                "(GAL_MAX_FEATURE_ABS): rescale them", path=path, field=f"{where}features.{ch}")
             feats[ch] = arr
         label = od.get("label")
-        if label is not None and (not isinstance(label, int) or isinstance(label, bool) or label <= 0):
-            raise DataError("label should be a positive integer", path=path, field=f"{where}label")
+        if label is not None and (not isinstance(label, int) or isinstance(label, bool) or
+                                  not 0 < label < 65536):
+            raise DataError("label should be an integer from 1 to 65535 (a 16-bit label image value)",
+                            path=path, field=f"{where}label")
+        if label is not None:
+            if label in labels_seen:
+                raise DataError(f"duplicate object label {label} (object {labels_seen[label]!r} has it too)",
+                                path=path, field=f"{where}label")
+            labels_seen[label] = oid
         objects.append(SceneObject(id=oid, features=feats, attributes={k: str(v) for k, v in attrs.items()},
                                    label=label, info=od.get("info", {}) or {}))
     if not objects:
@@ -217,12 +306,7 @@ def parse_scene(d: Any, path: Path, attributes: dict[str, str] | None = None) ->
         v = d.get(key)
         if v is None:
             return None
-        if not isinstance(v, str):
-            raise DataError(f"{key} should be a file name", path=path, field=key)
-        p = (path.parent / v)
-        if not p.exists():
-            raise DataError(f"{key} file {v!r} not found", path=path, field=key)
-        return p
+        return resolve_inside(path.parent, v, file=path, field=key)
 
     scene = Scene(id=sid, objects=objects, camera=cam, color_path=ref("color"),
                   depth_path=ref("depth"), labels_path=ref("labels"), cloud_path=ref("cloud"),
@@ -290,8 +374,8 @@ def load_dataset(root: str | Path, examples_file: str | Path | None = None,
         raise DataError(f"not a gal-ppl dataset (field 'format' should be {FORMAT!r})", path=meta_path,
                         field="format")
     version = _require(meta, "version", int, meta_path)
-    if version > VERSION:
-        raise DataError(f"format version {version} is newer than this gal-ppl reads ({VERSION})",
+    if not 1 <= version <= VERSION:
+        raise DataError(f"unknown format version {version} (this gal-ppl reads version {VERSION})",
                         path=meta_path, field="version")
     attributes = _require(meta, "attributes", dict, meta_path)
     for a, kind in attributes.items():
@@ -299,9 +383,14 @@ def load_dataset(root: str | Path, examples_file: str | Path | None = None,
             raise DataError(f"attribute {a!r} has type {kind!r}; known types: {list(CHANNELS)}",
                             path=meta_path, field=f"attributes.{a}")
     scene_ids = _require(meta, "scenes", list, meta_path)
+    confine_writes(root)  # the feature cache and anything else written under root stays there
     scenes: dict[str, Scene] = {}
-    for sid in scene_ids:
-        spath = root / "scenes" / f"{sid}.json"
+    for i, raw_sid in enumerate(scene_ids):
+        sid = check_name(raw_sid, file=meta_path, field=f"scenes[{i}]")
+        if sid in scenes:
+            raise DataError(f"duplicate scene id {sid!r}", path=meta_path, field=f"scenes[{i}]")
+        spath = resolve_inside(root, f"scenes/{sid}.json", file=meta_path, field=f"scenes[{i}]",
+                               must_exist=False)
         if not spath.exists():
             raise DataError(f"scene file for {sid!r} not found", path=spath)
         scene = parse_scene(read_json(spath), spath, attributes)
@@ -324,6 +413,7 @@ def validate_examples(numbered: list[tuple[int, Example]], scenes: dict[str, Sce
     """Check that every example refers to a known scene, objects and attributes."""
     out = []
     for lineno, ex in numbered:
+        check_logical_form(ex, attributes, path, lineno)
         if ex.scene not in scenes:
             raise DataError(f"scene {ex.scene!r} is not in the dataset", path=path, line=lineno,
                             field="scene")
@@ -339,6 +429,35 @@ def validate_examples(numbered: list[tuple[int, Example]], scenes: dict[str, Sce
             raise DataError("empty sentence", path=path, line=lineno, field="sentence")
         out.append(ex)
     return out
+
+
+def check_logical_form(ex: Example, attributes: dict[str, str], path: Path, line: int) -> None:
+    """An example's logical form must parse (bounded nesting) and name only known attributes."""
+    if ex.logical_form is None:
+        return
+    from gal_ppl.logic import LogicError, classifiers_of, parse_lf
+
+    text = ex.logical_form
+    if not text.strip():
+        raise DataError("empty logical form", path=path, line=line, field="logical_form")
+    cap = get_limits().max_nesting
+    depth = 0
+    for ch in text:
+        depth += (ch == "(") - (ch == ")")
+        if depth > cap:
+            raise DataError(f"logical form nested deeper than {cap} levels (GAL_MAX_NESTING)", path=path,
+                            line=line, field="logical_form")
+    try:
+        z = parse_lf(text)
+        used = classifiers_of(z)
+    except LogicError as e:
+        raise DataError(f"bad logical form: {e}", path=path, line=line, field="logical_form") from None
+    except RecursionError:
+        raise DataError("logical form nested too deeply", path=path, line=line, field="logical_form") from None
+    unknown = sorted(c for c in used if c not in attributes)
+    if unknown:
+        raise DataError(f"logical form names unknown constant(s) {unknown} (dataset.json lists "
+                        f"{sorted(attributes)})", path=path, line=line, field="logical_form")
 
 
 def save_dataset(ds: Dataset, root: str | Path) -> Path:

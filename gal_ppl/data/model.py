@@ -42,11 +42,53 @@ class Camera:
                 "pose": [list(map(float, r)) for r in self.pose]}
 
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> "Camera":
-        return cls(width=int(d["width"]), height=int(d["height"]), fx=float(d["fx"]),
-                   fy=float(d["fy"]), cx=float(d["cx"]), cy=float(d["cy"]),
-                   depth_scale=float(d.get("depth_scale", 1000.0)),
-                   pose=d.get("pose", np.eye(4).tolist()))
+    def from_json(cls, d: dict[str, Any], path: str | Path | None = None) -> "Camera":
+        """A camera from its JSON object; :class:`~gal_ppl.errors.DataError` naming the field
+        (``camera.fx`` ...) when one is missing, not a number, not finite or out of range."""
+        from gal_ppl.data.limits import get_limits
+        from gal_ppl.errors import DataError
+
+        if not isinstance(d, dict):
+            raise DataError("camera should be a JSON object", path=path, field="camera")
+
+        def num(key: str, default: Any = None, integer: bool = False, positive: bool = False) -> Any:
+            v = d.get(key, default)
+            if v is None:
+                raise DataError(f"missing field {key!r}", path=path, field=f"camera.{key}")
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise DataError(f"should be a number, got {type(v).__name__}", path=path, field=f"camera.{key}")
+            if not np.isfinite(v):
+                raise DataError("should be finite", path=path, field=f"camera.{key}")
+            if integer and v != int(v):
+                raise DataError(f"should be a whole number of pixels, got {v}", path=path, field=f"camera.{key}")
+            if positive and not v > 0:
+                raise DataError(f"should be positive, got {v}", path=path, field=f"camera.{key}")
+            return int(v) if integer else float(v)
+
+        width, height = num("width", integer=True, positive=True), num("height", integer=True, positive=True)
+        cap = get_limits().max_pixels
+        if width * height > cap:
+            raise DataError(f"{width}x{height} pixels is over the ceiling of {cap} (GAL_MAX_PIXELS)",
+                            path=path, field="camera.width")
+        pose = d.get("pose", np.eye(4).tolist())
+        try:
+            arr = np.asarray(pose, dtype=float)
+        except (TypeError, ValueError):
+            arr = None
+        if arr is None or arr.shape != (4, 4) or not np.isfinite(arr).all():
+            raise DataError("camera pose should be a finite 4x4 matrix", path=path, field="camera.pose")
+        return cls(width=width, height=height, fx=num("fx", positive=True), fy=num("fy", positive=True),
+                   cx=num("cx"), cy=num("cy"), depth_scale=num("depth_scale", 1000.0, positive=True),
+                   pose=arr.tolist())
+
+
+def truth_set(value: Any) -> frozenset[str]:
+    """The ground-truth values of one channel: a single value or a list/set of them."""
+    if value is None:
+        return frozenset()
+    if isinstance(value, str):
+        return frozenset([value])
+    return frozenset(str(v) for v in value)
 
 
 @dataclass
@@ -68,8 +110,11 @@ class SceneObject:
     info: dict[str, Any] = field(default_factory=dict)  # generator's extras (size, pose, ...)
 
     def has(self, attribute: str) -> bool:
-        """True when ``attribute`` (e.g. ``"red"``) is one of this object's ground-truth values."""
-        return attribute in self.attributes.values()
+        """True when ``attribute`` (e.g. ``"red"``) is one of this object's ground-truth values.
+
+        A channel's ground truth is one value or a set of them (a mug is also a cup:
+        ``{"category": ["mug", "cup"]}``); see :func:`truth_set`."""
+        return any(attribute in truth_set(v) for v in self.attributes.values())
 
 
 @dataclass
@@ -90,6 +135,22 @@ class Scene:
     labels_path: Path | None = None
     cloud_path: Path | None = None
     info: dict[str, Any] = field(default_factory=dict)
+    #: pair channel -> ``(|O|, |O|, D)`` features of every ordered pair, in ``objects`` order
+    #: (see :mod:`gal_ppl.perception.relations`); empty when the scene has none.
+    pair_features: dict[str, np.ndarray] = field(default_factory=dict)
+    #: relation -> the ordered pairs ``(a, b)`` where ``r(a, b)`` is true (ground truth); pairs
+    #: neither here nor in ``relations_unsure`` are false.
+    relations: dict[str, frozenset[tuple[str, str]]] = field(default_factory=dict)
+    #: relation -> pairs too close to call (left out of the truth, never described)
+    relations_unsure: dict[str, frozenset[tuple[str, str]]] = field(default_factory=dict)
+
+    def relation_truth(self, relation: str, a: str, b: str) -> bool | None:
+        """Ground truth of ``relation(a, b)``: True, False, or None (unknown or too close)."""
+        if relation not in self.relations:
+            return None
+        if (a, b) in self.relations_unsure.get(relation, frozenset()):
+            return None
+        return (a, b) in self.relations[relation]
 
     def object(self, object_id: str) -> SceneObject:
         for o in self.objects:

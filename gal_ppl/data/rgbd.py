@@ -4,6 +4,11 @@ Depth is stored as the RGB-D datasets of the field store it (TUM, UW RGB-D): a 1
 millimetres where 0 means "no depth". In memory depth is float metres with NaN for no depth,
 and an *organized* point cloud is an ``(H, W, 3)`` array in the camera frame (x right,
 y down, z forward, as open3d's pinhole model) with NaN rows where there is no depth.
+
+PNG files are untrusted: :func:`check_png` walks the chunk structure and checks the declared
+size against the pixel ceiling (:mod:`gal_ppl.data.limits`) and against what the file's
+compressed data can hold (deflate expands at most 1032:1) before a pixel is decoded; a file
+without its ``IEND`` chunk, or whose data stops early, is a truncated PNG and an error.
 """
 
 from __future__ import annotations
@@ -17,15 +22,75 @@ from gal_ppl.data.model import Camera, Scene
 from gal_ppl.errors import DataError
 
 
+_PNG_SIG = b"\x89PNG\r\n\x1a\n"
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}  # colour type -> samples per pixel
+_PNG_DEPTHS = {0: (1, 2, 4, 8, 16), 2: (8, 16), 3: (1, 2, 4, 8), 4: (8, 16), 6: (8, 16)}
+_DEFLATE_MAX_RATIO = 1032  # zlib's best case: 1032 bytes out per byte in
+
+
 def png_size(path: str | Path) -> tuple[int, int, int]:
     """(width, height, bit depth) from a PNG header, without decoding it."""
     path = Path(path)
-    with path.open("rb") as f:
-        head = f.read(29)
-    if len(head) < 29 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+    try:
+        with path.open("rb") as f:
+            head = f.read(33)
+    except FileNotFoundError:
+        raise DataError("image file not found", path=path) from None
+    except IsADirectoryError:
+        raise DataError("is a folder, expected a PNG file", path=path) from None
+    if len(head) < 33 or head[:8] != _PNG_SIG or head[12:16] != b"IHDR":
         raise DataError("not a PNG file (bad header)", path=path)
     w, h = struct.unpack(">II", head[16:24])
     return w, h, head[24]
+
+
+def check_png(path: str | Path) -> dict:
+    """Check a PNG before decoding: IHDR sane, ``width x height`` within the pixel ceiling and
+    within what the compressed data can expand to, every chunk inside the file, ``IEND``
+    present. Returns ``{"width", "height", "bit_depth", "color_type"}``."""
+    from gal_ppl.data.limits import get_limits
+
+    path = Path(path)
+    w, h, bits = png_size(path)
+    size = path.stat().st_size
+    with path.open("rb") as f:
+        f.seek(8)
+        ihdr_len = struct.unpack(">I", f.read(4))[0]
+        f.seek(24)
+        bits, ctype, comp, filt, interlace = f.read(5)
+        if ihdr_len != 13 or comp != 0 or filt != 0 or interlace > 1:
+            raise DataError("bad PNG header chunk (IHDR)", path=path, field="IHDR")
+        if w == 0 or h == 0 or w > 2**31 - 1 or h > 2**31 - 1:
+            raise DataError(f"PNG declares {w}x{h} pixels", path=path, field="IHDR")
+        if ctype not in _PNG_CHANNELS or bits not in _PNG_DEPTHS[ctype]:
+            raise DataError(f"PNG colour type {ctype} with bit depth {bits} is not valid", path=path,
+                            field="IHDR")
+        cap = get_limits().max_pixels
+        if w * h > cap:
+            raise DataError(f"PNG declares {w}x{h} = {w * h} pixels, over the ceiling of {cap} "
+                            "(GAL_MAX_PIXELS)", path=path, field="IHDR")
+        raw = h * ((w * _PNG_CHANNELS[ctype] * bits + 7) // 8)
+        pos, idat, end = 33, 0, False
+        while pos + 12 <= size:
+            f.seek(pos)
+            length, ctag = struct.unpack(">I4s", f.read(8))
+            if length > 2**31 - 1 or pos + 12 + length > size:
+                raise DataError(f"truncated PNG: chunk {ctag!r} at byte {pos} runs past the end of the "
+                                "file", path=path)
+            if ctag == b"IDAT":
+                idat += length
+            pos += 12 + length
+            if ctag == b"IEND":
+                end = True
+                break
+    if not end:
+        raise DataError("truncated PNG: no IEND chunk", path=path)
+    if idat == 0:
+        raise DataError("PNG has no image data (IDAT)", path=path)
+    if raw > idat * _DEFLATE_MAX_RATIO + 1024:
+        raise DataError(f"PNG declares {w}x{h} pixels but holds {idat} bytes of compressed data, "
+                        "more than deflate can expand (corrupt or hostile file)", path=path, field="IHDR")
+    return {"width": w, "height": h, "bit_depth": bits, "color_type": ctype}
 
 
 def check_frame_sizes(scene: Scene, where: str | Path) -> None:
@@ -46,15 +111,34 @@ def check_frame_sizes(scene: Scene, where: str | Path) -> None:
 
 
 def _read_png(path: Path) -> np.ndarray:
-    import open3d as o3d  # heavy: only when pixels are needed
+    """Decode a checked PNG (see :func:`check_png`) with PIL: ``(H, W)`` grey (uint8/uint16)
+    or ``(H, W, 3|4)`` uint8; :class:`DataError` on corrupt or truncated data."""
+    from PIL import Image
 
-    if not Path(path).exists():
+    path = Path(path)
+    if not path.exists():
         raise DataError("image file not found", path=path)
-    png_size(path)
-    img = o3d.io.read_image(str(path))
-    if img.is_empty():
-        raise DataError("could not decode image (corrupt or truncated PNG)", path=path)
-    return np.asarray(img).copy()
+    info = check_png(path)
+    try:
+        with Image.open(path) as im:
+            im.load()
+            if im.mode in ("I", "I;16", "I;16B", "I;16L"):
+                a = np.asarray(im)
+                a = a.astype(np.uint16) if info["bit_depth"] == 16 else a.astype(np.uint8)
+            elif im.mode in ("L", "RGB", "RGBA"):
+                a = np.asarray(im)
+            elif im.mode in ("1", "LA"):
+                a = np.asarray(im.convert("L"))
+            else:  # palette and the rest
+                a = np.asarray(im.convert("RGB"))
+    except DataError:
+        raise
+    except (OSError, ValueError, SyntaxError, struct.error, Image.DecompressionBombError) as e:
+        raise DataError(f"could not decode image (corrupt or truncated PNG): {e}", path=path) from None
+    if a.shape[:2] != (info["height"], info["width"]):
+        raise DataError(f"decoded {a.shape[:2]} pixels, the header says {info['height']}x{info['width']}",
+                        path=path)
+    return np.array(a, copy=True)
 
 
 def _write_png(path: Path, arr: np.ndarray) -> None:

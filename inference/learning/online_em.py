@@ -1,16 +1,20 @@
-"""The online EM learner of the paper (Section 4.2): learning new words from ``(x, O, G)``.
+"""The online EM learner of the paper (Section 4.2) as a Pyro training loop.
 
-Per training example the **E-step** is the inference strategy's posterior over ``(z, w)``
-given ``G``; the **M-step** one gradient step on the parser weights ``θ`` and the classifier
-weights. For an exact strategy the step direction is the autograd gradient of
-``log P(G | x, O)``, which by Fisher's identity equals the paper's expected gradients,
-eqs. (8) and (9)::
+Per training example ``(x, O, G)``, one ``pyro.infer.SVI.step``: the model is
+:class:`~gal_ppl.models.program.JointProgram` (reads ``θ`` and the classifier weights from
+Pyro's param store, builds the beam and logits), the guide :class:`~.guide.EMGuide` (the
+**E-step**: any inference strategy's posterior over ``(z, w)`` given ``G``), the loss
+:class:`~.guide.EMLoss` (the **M-step** objective ``-E_q[log P(z|x) + log P(w|O)]``) and the
+optimiser :class:`~.optim.OnlineSGD` (``pyro.optim`` SGD with the paper's schedule). For an
+exact E-step the step direction is the gradient of ``log P(G | x, O)``, which by Fisher's
+identity equals the paper's expected gradients, eqs. (8) and (9)::
 
     ∂/∂θ      = E_{P(z | x, O, G)}[φ(x, z)] − E_{P(z | x)}[φ(x, z)]
     ∂/∂θ_c    = Σ_o (E_{P(w | x, O, G)}[w_oc] − P(w_oc = 1 | o)) φ(o)
 
-For a sampling strategy (MC-SAT) the strategy's ``objective`` is the expected complete-data
-log-likelihood under its samples: Monte Carlo EM with the same M-step.
+For a sampling strategy (MC-SAT) ``q`` is the empirical distribution of its samples: Monte
+Carlo EM with the same M-step. Examples that no strategy can answer (``UnsupportedProblem``),
+with ``P(G|x,O) = 0`` or an empty beam are skipped and counted, never stepped on.
 
 New words: before training, ``k`` new classifiers per channel (``NEW0, NEW1, ...``) join the
 bank, each with a new logical constant; every word of the training sentences that the
@@ -38,8 +42,11 @@ import torch
 
 from gal_ppl.ccg.parser import tokenize  # the parser's own words: "unknown" means unknown to it
 from gal_ppl.data.model import CHANNELS, Dataset, Example
-from gal_ppl.inference.base import ZeroProbability
+from gal_ppl.inference.base import UnsupportedProblem, ZeroProbability
+from gal_ppl.inference.learning.guide import EMGuide, EMLoss, NoReading
+from gal_ppl.inference.learning.optim import OnlineSGD
 from gal_ppl.joint import JointModel, scene_features
+from gal_ppl.models.program import JointProgram, Lesson, register_parameters
 
 
 @dataclass
@@ -50,6 +57,7 @@ class PassStats:
     updates: int = 0
     skipped_inconsistent: int = 0   # no logical form of the beam can produce G: P(G|x,O) = 0
     skipped_empty: int = 0          # empty beam
+    skipped_unsupported: int = 0    # the E-step cannot answer this problem (UnsupportedProblem)
     mean_log_likelihood: float = float("nan")
     seconds: float = 0.0
 
@@ -96,9 +104,11 @@ def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict
 
 
 class OnlineEM:
-    """The paper's online EM learner over any inference strategy.
+    """The paper's online EM learner: one ``pyro.infer.SVI`` step per example.
 
-    Hyperparameters are stored as given (scikit-learn style); ``fit`` learns in place on the
+    ``inference`` is the E-step: a strategy name with options (``"exact"``, ``"enum"``,
+    ``"mcsat:num_samples=100"``), a strategy object or an :class:`EMGuide`. ``fisher``: see
+    :class:`EMLoss`. Hyperparameters are stored as given (scikit-learn style); ``fit`` learns in place on the
     :class:`JointModel` and records ``history_`` (one :class:`PassStats` a pass) and
     ``new_words_`` (what :func:`add_new_words` added).
 
@@ -112,7 +122,8 @@ class OnlineEM:
                  decay: float = 1e-5, beam: int | None = None, seed: int = 0,
                  new_classifiers: dict[str, int] | None = None, init_scale: float = 0.01,
                  add_words: bool = True, progress: bool = True, checkpoint: str | Path | None = None,
-                 callback: Callable[[int, JointModel, PassStats], None] | None = None):
+                 callback: Callable[[int, JointModel, PassStats], None] | None = None,
+                 fisher: bool = True):
         self.inference = inference
         self.passes = passes
         self.learning_rate = learning_rate
@@ -125,6 +136,7 @@ class OnlineEM:
         self.progress = progress
         self.checkpoint = checkpoint
         self.callback = callback
+        self.fisher = fisher
 
     def config(self) -> dict[str, Any]:
         return {"inference": self.inference if isinstance(self.inference, str) else type(self.inference).__name__,
@@ -132,40 +144,56 @@ class OnlineEM:
                 "beam": self.beam, "seed": self.seed, "new_classifiers": self.new_classifiers,
                 "init_scale": self.init_scale, "schedule": "lr_t = lr / (1 + decay * t)"}
 
-    # ------------------------------------------------------------------ one update
-    def _parameters(self, model: JointModel) -> list[torch.Tensor]:
-        params = [model.parser.weights] + list(model.bank.parameters())
-        for p in params:
-            p.requires_grad_(True)
-        return params
+    # ------------------------------------------------------------------ the Pyro pieces
+    def _check(self) -> None:
+        for name in ("learning_rate", "decay", "init_scale"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+                raise ValueError(f"OnlineEM {name} must be a finite number, got {v!r}")
+        if self.learning_rate <= 0 or self.decay < 0:
+            raise ValueError(f"OnlineEM needs learning_rate > 0 and decay >= 0, got "
+                             f"{self.learning_rate!r}, {self.decay!r}")
+        if not isinstance(self.passes, int) or self.passes < 1:
+            raise ValueError(f"OnlineEM passes must be a positive integer, got {self.passes!r}")
+        if self.beam is not None and (not isinstance(self.beam, int) or self.beam < 1):
+            raise ValueError(f"OnlineEM beam must be a positive integer, got {self.beam!r}")
 
-    def step(self, model: JointModel, strategy: Any, example: Example, scene, features, t: int) -> float | None:
-        """One online EM update; returns ``log P(G|x,O)`` or ``None`` when skipped."""
-        problem = model.problem(example.sentence, scene, target=example.target,
-                                beam=self.beam or model.beam, features=features)
-        if problem is None:
-            return None
+    def make_svi(self, model: JointModel, start: int = 0):
+        """``pyro.infer.SVI(JointProgram(model), EMGuide(inference), OnlineSGD(...), EMLoss())``."""
+        from pyro.infer import SVI
+
+        guide = self.inference if isinstance(self.inference, EMGuide) else EMGuide(self.inference)
+        loss = EMLoss(fisher=self.fisher)
+        optim = OnlineSGD(self.learning_rate, self.decay, start=start)
+
+        def loss_and_grads(model_fn, guide_fn, *args, **kwargs):
+            value = loss(model_fn, guide_fn, *args, **kwargs)
+            value.backward()
+            return value
+
+        return SVI(JointProgram(model), guide, optim, loss=loss, loss_and_grads=loss_and_grads)
+
+    def step(self, svi, lesson: Lesson) -> tuple[str, float | None]:
+        """One online EM update (one ``svi.step``): ``("update", log P(G|x,O))`` or why skipped
+        (``"empty"``, ``"inconsistent"``, ``"unsupported"``), nothing stepped then."""
         try:
-            objective = strategy.objective(problem)
+            svi.step(lesson)
+        except NoReading:
+            return "empty", None
         except ZeroProbability:
-            return float("-inf")  # no form of the beam can produce G: count it, never step
-        if not torch.isfinite(objective):
-            return float("-inf")
-        params = self._parameters(model)
-        grads = torch.autograd.grad(objective, params, allow_unused=True)
-        lr = self.learning_rate / (1.0 + self.decay * t)
-        with torch.no_grad():
-            for p, g in zip(params, grads):
-                if g is not None and torch.isfinite(g).all():
-                    p.add_(g, alpha=lr)  # ascent on the (expected) log-likelihood
-        return float(objective.detach())
+            return "inconsistent", None
+        except UnsupportedProblem:
+            return "unsupported", None
+        # (a skipped example raised before any backward pass: no gradient is left behind)
+        svi.optim.tick()
+        return "update", svi.loss.last_log_likelihood
 
     # ------------------------------------------------------------------ passes
     def fit(self, model: JointModel, data: Dataset, examples: Sequence[Example] | None = None,
             start_pass: int = 0) -> "OnlineEM":
-        from gal_ppl.inference import get_strategy
-
-        strategy = get_strategy(self.inference)
+        """``passes`` passes of online EM over ``examples`` (default: all of ``data``'s),
+        after adding new classifiers and lexemes for the words the parser does not know."""
+        self._check()
         exs = list(data.examples if examples is None else examples)
         if not exs:
             raise ValueError("no training examples")
@@ -174,38 +202,76 @@ class OnlineEM:
                                             seed=self.seed, init_scale=self.init_scale)
         else:
             self.new_words_ = getattr(self, "new_words_", {})
-        channels = sorted(set(model.bank.channels))
-        feats = {sid: scene_features(data.scene(sid), channels) for sid in {e.scene for e in exs}}
         self.history_: list[PassStats] = list(getattr(self, "history_", []))[:start_pass]
         t = sum(s.updates for s in self.history_)
-        for k in range(start_pass, self.passes):
-            order = np.random.default_rng([int(self.seed), k]).permutation(len(exs))
-            stats = PassStats(index=k)
-            lls = []
-            t0 = time.perf_counter()
-            it = order
-            if self.progress:
-                from tqdm import tqdm
-                it = tqdm(order, desc=f"pass {k + 1}/{self.passes}", unit="ex", leave=False)
-            for i in it:
-                ex = exs[int(i)]
-                ll = self.step(model, strategy, ex, data.scene(ex.scene), feats[ex.scene], t)
-                if ll is None:
-                    stats.skipped_empty += 1
-                elif math.isinf(ll):
-                    stats.skipped_inconsistent += 1
-                else:
-                    stats.updates += 1
-                    lls.append(ll)
-                    t += 1
-            stats.seconds = time.perf_counter() - t0
-            stats.mean_log_likelihood = float(np.mean(lls)) if lls else float("nan")
-            self.history_.append(stats)
-            if self.checkpoint is not None:
-                self.save_checkpoint(model, self.checkpoint, k + 1)
-            if self.callback is not None:
-                self.callback(k, model, stats)
+        self._run(model, data, exs, range(start_pass, self.passes), t)
         return self
+
+    def partial_fit(self, model: JointModel, data: Dataset, examples: Sequence[Example]) -> "OnlineEM":
+        """One pass of updates over ``examples``, in the given order, continuing the schedule.
+
+        Words the parser does not know get new lexemes (and, the first time, the
+        ``new_classifiers`` of each channel) as in :meth:`fit`; nothing learned is reset.
+        For teaching one lesson at a time (``gal serve``).
+        """
+        self._check()
+        exs = list(examples)
+        known = model.parser.vocabulary() | {w for (ws, _) in model.parser.lexeme_weights() for w in ws}
+        fresh = sorted({w for e in exs for w in tokenize(e.sentence)} - known)
+        if fresh:
+            have_new = any(n.startswith("NEW") for n in model.bank.names)
+            added = add_new_words(model, [e.sentence for e in exs],
+                                  {} if have_new else self.new_classifiers,
+                                  seed=self.seed, init_scale=self.init_scale)
+            prev = getattr(self, "new_words_", {}) or {}
+            self.new_words_ = {
+                "new_constants": list(prev.get("new_constants", [])) + added["new_constants"],
+                "unknown_words": sorted(set(prev.get("unknown_words", [])) | set(added["unknown_words"])),
+                "lexemes_added": int(prev.get("lexemes_added", 0)) + added["lexemes_added"]}
+        self.history_ = list(getattr(self, "history_", []))
+        t = sum(s.updates for s in self.history_)
+        self._run(model, data, exs, [len(self.history_)], t, shuffle=False)
+        return self
+
+    def _run(self, model: JointModel, data: Dataset, exs: list[Example], passes, t: int,
+             shuffle: bool = True) -> None:
+        import pyro
+
+        channels = sorted(set(model.bank.channels))
+        feats = {sid: scene_features(data.scene(sid), channels) for sid in {e.scene for e in exs}}
+        # a scope of its own: the store holds this model's tensors and nothing else, and
+        # whatever the caller had in it comes back afterwards
+        with pyro.get_param_store().scope():
+            register_parameters(model)
+            svi = self.make_svi(model, start=t)
+            for k in passes:
+                order = (np.random.default_rng([int(self.seed), k]).permutation(len(exs)) if shuffle
+                         else np.arange(len(exs)))
+                stats = PassStats(index=k)
+                lls = []
+                t0 = time.perf_counter()
+                it = order
+                if self.progress:
+                    from tqdm import tqdm
+                    it = tqdm(order, desc=f"pass {k + 1}/{self.passes}", unit="ex", leave=False)
+                for i in it:
+                    ex = exs[int(i)]
+                    lesson = Lesson(ex.sentence, data.scene(ex.scene), ex.target, feats[ex.scene],
+                                    self.beam)
+                    outcome, ll = self.step(svi, lesson)
+                    if outcome == "update":
+                        stats.updates += 1
+                        if ll is not None:
+                            lls.append(ll)
+                    else:
+                        setattr(stats, f"skipped_{outcome}", getattr(stats, f"skipped_{outcome}") + 1)
+                stats.seconds = time.perf_counter() - t0
+                stats.mean_log_likelihood = float(np.mean(lls)) if lls else float("nan")
+                self.history_.append(stats)
+                if self.checkpoint is not None:
+                    self.save_checkpoint(model, self.checkpoint, k + 1)
+                if self.callback is not None:
+                    self.callback(k, model, stats)
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, model: JointModel, root: str | Path, passes_done: int) -> None:

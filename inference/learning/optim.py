@@ -1,0 +1,78 @@
+"""``OnlineSGD``: ``pyro.optim`` SGD with the paper's online learning-rate schedule.
+
+Update ``t`` (counted from 0 over all passes) uses ``α_t = α_0 / (1 + c·t)``, with
+``α_0 = 0.1`` and ``c = 1e-5`` in the paper (the decay of the UBL/SPF learners it builds on).
+
+Pyro's :class:`pyro.optim.LambdaLR` keeps one scheduler per parameter, each counting its own
+steps from the moment the parameter is first seen, and steps every one of them on
+``scheduler.step()``. In online EM most parameters (the classifiers a sentence does not
+mention) are untouched by most updates, and a classifier first touched at update ``t``
+must get ``α_t``, not ``α_0``. So this :class:`pyro.optim.PyroOptim` wraps
+:class:`torch.optim.SGD` (one instance per parameter, as Pyro does) and sets the learning
+rate of the parameters it is about to step from one global counter, which :meth:`tick`
+advances once per example: the same schedule for every parameter, at a cost proportional
+to the parameters an example touches.
+
+A parameter whose gradient is not finite is not stepped (its gradient is dropped), and
+``skipped_nonfinite_`` counts them.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable
+
+import torch
+from pyro.optim import PyroOptim
+
+__all__ = ["OnlineSGD"]
+
+
+class OnlineSGD(PyroOptim):
+    """SGD with ``lr_t = learning_rate / (1 + decay · t)``; ``t`` advances by :meth:`tick`.
+
+    ``t`` starts at ``start`` (a resumed run continues the schedule where it stopped).
+    """
+
+    def __init__(self, learning_rate: float = 0.1, decay: float = 1e-5, start: int = 0):
+        for name, v in (("learning_rate", learning_rate), ("decay", decay)):
+            if not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"{name} must be a finite number, got {v!r}")
+        if learning_rate <= 0:
+            raise ValueError(f"learning_rate must be positive, got {learning_rate!r}")
+        if decay < 0:
+            raise ValueError(f"decay must be >= 0, got {decay!r}")
+        self.learning_rate = float(learning_rate)
+        self.decay = float(decay)
+        self.t = int(start)
+        self.skipped_nonfinite_ = 0
+        super().__init__(torch.optim.SGD, {"lr": self.learning_rate})
+
+    def lr(self, t: int | None = None) -> float:
+        """``α_t`` (the current one when ``t`` is None)."""
+        t = self.t if t is None else t
+        return self.learning_rate / (1.0 + self.decay * t)
+
+    def __call__(self, params: Iterable[torch.Tensor], *args, **kwargs) -> None:
+        lr = self.lr()
+        for p in params:
+            g = p.grad
+            if g is None:
+                continue
+            if not bool(torch.isfinite(g).all()):
+                p.grad = None
+                self.skipped_nonfinite_ += 1
+                continue
+            if p not in self.optim_objs:
+                self.optim_objs[p] = self.pt_optim_constructor([p], lr=lr)
+                self.grad_clip[p] = None
+            opt = self.optim_objs[p]
+            opt.param_groups[0]["lr"] = lr
+            opt.step()
+
+    def tick(self) -> None:
+        """One example done: advance the schedule."""
+        self.t += 1
+
+    def __repr__(self) -> str:
+        return f"OnlineSGD(learning_rate={self.learning_rate}, decay={self.decay}, t={self.t})"

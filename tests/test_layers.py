@@ -1,0 +1,118 @@
+"""The house's layering, enforced: no module imports a layer above its own.
+
+The order (docs/architecture.md), lowest first::
+
+    data, logic  →  perception, ccg, synth  →  grounding  →  models  →  inference
+                 →  learning  →  experiments  →  commands (the CLI, the web server)
+
+Every ``import`` and ``from ... import`` in every module is read from the source (including
+imports inside functions, where the heavy ones live), so a lazy import that goes back up is
+caught too. Modules outside the table fail the test until they are placed in it.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+# module prefix -> layer rank; the longest matching prefix wins
+LAYERS: dict[str, int] = {
+    "gal_ppl": 0, "gal_ppl.errors": 0, "gal_ppl.data": 0, "gal_ppl.logic": 0,
+    "gal_ppl.perception": 1, "gal_ppl.ccg": 1, "gal_ppl.synth": 1,
+    "gal_ppl.grounding": 2, "gal_ppl.joint": 2, "gal_ppl.bootstrap": 2,
+    "gal_ppl.evaluation": 2, "gal_ppl.viz": 2,
+    "gal_ppl.models": 3,
+    "gal_ppl.inference": 4,
+    "gal_ppl.inference.learning": 5,
+    "gal_ppl.experiments": 6,
+    "gal_ppl.commands": 7, "gal_ppl.cli": 7, "gal_ppl.__main__": 7, "gal_ppl.serve": 7,
+}
+NAMES = {0: "data/logic", 1: "perception/ccg/synth", 2: "grounding", 3: "models", 4: "inference",
+         5: "learning", 6: "experiments", 7: "commands"}
+ROOTS = {"gal_ppl": REPO / "gal_ppl", "gal_ppl.models": REPO / "models",
+         "gal_ppl.inference": REPO / "inference"}
+
+
+def layer_of(module: str) -> int | None:
+    parts = module.split(".")
+    for i in range(len(parts), 0, -1):
+        key = ".".join(parts[:i])
+        if key in LAYERS:
+            return LAYERS[key]
+    return None
+
+
+def modules():
+    for prefix, root in ROOTS.items():
+        for path in sorted(root.rglob("*.py")):
+            rel = path.relative_to(root).with_suffix("")
+            parts = [p for p in rel.parts if p != "__init__"]
+            name = ".".join([prefix, *parts])
+            if prefix == "gal_ppl" and parts and parts[0] in ("models", "inference"):
+                continue
+            yield name, path
+
+
+def imported(module: str, path: Path):
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                yield node.lineno, a.name
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[:len(base) - node.level + 1]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            yield node.lineno, target
+            for a in node.names:   # "from gal_ppl import inference" imports a submodule
+                yield node.lineno, f"{target}.{a.name}"
+
+
+ALL = list(modules())
+
+
+def test_every_module_has_a_layer():
+    missing = [m for m, _ in ALL if layer_of(m) is None]
+    assert not missing, f"modules without a layer in tests/test_layers.py: {missing}"
+
+
+@pytest.mark.parametrize("module,path", ALL, ids=[m for m, _ in ALL])
+def test_no_import_goes_back_up(module, path):
+    mine = layer_of(module)
+    bad = []
+    for line, target in imported(module, path):
+        if not target.startswith("gal_ppl"):
+            continue
+        theirs = layer_of(target)
+        if theirs is not None and theirs > mine and not target.startswith(module + "."):
+            bad.append(f"{path.relative_to(REPO)}:{line} imports {target} "
+                       f"({NAMES[theirs]}) from the {NAMES[mine]} layer")
+    assert not bad, "\n".join(bad)
+
+
+def test_the_default_strategy_does_not_need_pyro():
+    """``exact`` runs on the Pyro-free kernel: importing it loads no ``pyro`` module."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from gal_ppl.inference import get_strategy; get_strategy('exact'); "
+            "import gal_ppl.grounding; print(any(m == 'pyro' or m.startswith('pyro.') for m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_the_checker_catches_an_upward_import(tmp_path):
+    """The oracle itself: a grounding-layer file importing the learner is flagged."""
+    f = tmp_path / "probe.py"
+    f.write_text("def f():\n    from gal_ppl.inference.learning import OnlineEM\n")
+    found = [t for _, t in imported("gal_ppl.grounding.probe", f)]
+    assert "gal_ppl.inference.learning" in found
+    assert layer_of("gal_ppl.inference.learning.online_em") > layer_of("gal_ppl.grounding.probe")

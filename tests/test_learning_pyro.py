@@ -1,0 +1,167 @@
+"""Online EM as a Pyro program: SVI with the custom EM guide reproduces the hand-written update.
+
+Oracles: :func:`oracles.bare_online_em` (closed form, ``torch.autograd.grad``, ``p.add_``) for
+whole training runs; explicit posteriors (``fisher=False``) for the Fisher-identity shortcut.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+
+from gal_ppl.bootstrap import bootstrap
+from gal_ppl.inference.learning import EMGuide, EMLoss, OnlineEM, OnlineSGD
+from oracles import bare_online_em
+from test_learner import make_dataset
+
+pytest.importorskip("pyro")
+
+
+def _start():
+    torch.manual_seed(0)
+    ds = make_dataset(scenes=12)
+    model = bootstrap(ds, ["yellow", "sphere"], parser_passes=5, seed=0)
+    train = [e for e in ds.examples if "red" in e.attributes or "yellow" in e.attributes]
+    return ds, model, train
+
+
+def _weights(model):
+    out = {"parser": model.parser.weights.detach().clone()}
+    for name, t in model.bank.named_parameters().items():
+        out[name] = t.detach().clone()
+    return out
+
+
+def _assert_same(a, b, tol):
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k].shape == b[k].shape, k
+        assert torch.allclose(a[k], b[k], atol=tol, rtol=0), (k, (a[k] - b[k]).abs().max())
+
+
+@pytest.fixture(scope="module")
+def reference():
+    ds, model, train = _start()
+    updates = bare_online_em(model, ds, train, passes=2, seed=0, new_classifiers={"color": 2, "shape": 1})
+    assert updates > 0
+    return _weights(model)
+
+
+@pytest.mark.parametrize("inference,tol", [("exact", 1e-6), ("enum:story=collapsed", 1e-6),
+                                           ("enum:story=joint", 1e-6)])
+def test_svi_training_equals_the_bare_update(reference, inference, tol):
+    ds, model, train = _start()
+    OnlineEM(inference=inference, passes=2, seed=0, progress=False,
+             new_classifiers={"color": 2, "shape": 1}).fit(model, ds, train)
+    _assert_same(_weights(model), reference, tol)
+
+
+def test_explicit_posterior_gives_the_same_model(reference):
+    """``fisher=False``: q formed explicitly, M-step on -E_q[log P(z|x) + log P(w|O)]."""
+    ds, model, train = _start()
+    OnlineEM(inference="exact", passes=2, seed=0, progress=False, fisher=False,
+             new_classifiers={"color": 2, "shape": 1}).fit(model, ds, train)
+    _assert_same(_weights(model), reference, 1e-6)
+
+
+def test_fisher_shortcut_and_explicit_q_have_the_same_gradient():
+    import pyro
+
+    from gal_ppl.models.program import JointProgram, Lesson, register_parameters
+
+    ds, model, train = _start()
+    from gal_ppl.inference.learning import add_new_words
+    add_new_words(model, [e.sentence for e in train], {"color": 2, "shape": 1}, seed=0, init_scale=0.3)
+    ex = train[0]
+    lesson = Lesson(ex.sentence, ds.scene(ex.scene), ex.target)
+    grads = []
+    for fisher in (True, False):
+        with pyro.get_param_store().scope():
+            register_parameters(model)
+            params = [model.parser.weights] + model.bank.parameters()
+            loss = EMLoss(fisher=fisher)(JointProgram(model), EMGuide("exact"), lesson)
+            g = torch.autograd.grad(loss, params, allow_unused=True)
+            grads.append([torch.zeros_like(p) if x is None else x for p, x in zip(params, g)])
+    for a, b in zip(*grads):
+        assert torch.allclose(a, b, atol=1e-10), (a - b).abs().max()
+    assert any(bool(g.abs().sum() > 0) for g in grads[0])
+
+
+def test_parameters_live_in_the_param_store_during_training():
+    import pyro
+
+    ds, model, train = _start()
+    seen = {}
+
+    def callback(k, m, stats):
+        store = pyro.get_param_store()
+        seen["parser"] = store["parser.weights"] is m.parser.weights
+        seen["bank"] = all(store[f"bank.{c}.weight"] is m.bank.weight[c] for c in m.bank.names)
+
+    pyro.get_param_store()["outside"] = torch.zeros(1)   # the caller's store survives the fit
+    OnlineEM(inference="exact", passes=1, seed=0, progress=False, callback=callback,
+             new_classifiers={"color": 2, "shape": 1}).fit(model, ds, train)
+    assert seen == {"parser": True, "bank": True}
+    assert "outside" in pyro.get_param_store() and "parser.weights" not in pyro.get_param_store()
+    del pyro.get_param_store()["outside"]
+
+
+def test_monte_carlo_em_through_the_same_guide():
+    """MC-SAT as the E-step: the new word still lands on a new colour classifier."""
+    ds, model, train = _start()
+    learner = OnlineEM(inference="mcsat:num_samples=60,burn_in=10,chains=2,seed=0", passes=3, seed=0,
+                       progress=False, new_classifiers={"color": 2, "shape": 1})
+    learner.fit(model, ds, [e for e in train if "red" in e.attributes])
+    assert sum(s.updates for s in learner.history_) > 0
+    w = model.parser.lexeme_weights()
+    red = {c: v for (words, c), v in w.items() if words == ("red",)}
+    best = max(red, key=red.get)
+    assert len(best) == 1 and best[0].startswith("NEW"), red
+    for t in _weights(model).values():
+        assert torch.isfinite(t).all()
+
+
+def test_the_schedule_is_global_across_parameters():
+    opt = OnlineSGD(0.1, 0.5)
+    a = torch.zeros(1, requires_grad=True)
+    b = torch.zeros(1, requires_grad=True)
+    a.grad = torch.ones(1)
+    opt([a])
+    opt.tick()
+    opt.tick()
+    b.grad = torch.ones(1)           # first seen at t = 2: lr = 0.1 / (1 + 0.5 * 2)
+    opt([b])
+    assert float(a.detach()) == pytest.approx(-0.1) and float(b.detach()) == pytest.approx(-0.05)
+    b.grad = torch.tensor([float("nan")])
+    opt([b])
+    assert float(b.detach()) == pytest.approx(-0.05) and opt.skipped_nonfinite_ == 1
+
+
+@pytest.mark.parametrize("kw", [{"learning_rate": float("nan")}, {"learning_rate": 0},
+                                {"decay": -1.0}, {"passes": 0}, {"beam": 0}])
+def test_bad_hyperparameters_are_refused_before_any_step(kw):
+    ds, model, train = _start()
+    before = _weights(model)
+    with pytest.raises(ValueError):
+        OnlineEM(progress=False, **kw).fit(model, ds, train)
+    _assert_same(_weights(model), before, 0.0)
+
+
+def test_partial_fit_teaches_one_lesson_at_a_time():
+    ds, model, train = _start()
+    red = [e for e in train if "red" in e.attributes]
+    learner = OnlineEM(inference="exact", seed=0, progress=False, new_classifiers={"color": 2, "shape": 1})
+    snapshot = copy.deepcopy(_weights(model))
+    for _ in range(6):
+        for ex in red[:4]:
+            learner.partial_fit(model, ds, [ex])
+    assert sum(s.updates for s in learner.history_) == 24
+    assert any(not torch.equal(a, snapshot[k]) for k, a in _weights(model).items() if k in snapshot)
+    new = [c for c in model.bank.names if c.startswith("NEW")]
+    assert len(new) == 3                      # added once, on the first unknown word
+    from gal_ppl.inference import get_strategy
+    scene = ds.scene(red[0].scene)
+    pred = model.select(red[0].sentence, scene, get_strategy("exact"))
+    assert set(pred.selected) == set(red[0].target)

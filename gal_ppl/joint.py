@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -29,6 +28,7 @@ from gal_ppl.errors import DataError, GalError
 from gal_ppl.grounding import GroundingProblem
 
 MODEL_FORMAT = "gal-ppl-model"
+MODEL_VERSION = 1
 
 
 class UnknownClassifierError(GalError):
@@ -121,31 +121,36 @@ class JointModel:
 
     # ------------------------------------------------------------------ persistence
     def save(self, root: str | Path, extra: dict[str, Any] | None = None) -> Path:
-        """Write the model folder as a whole: into a fresh folder beside ``root`` that then
-        replaces it, so an interruption leaves the old folder or the new one, never a mix.
-        ``extra`` adds JSON files (name -> document), e.g. a learner's checkpoint state."""
+        """Write the model folder as a whole, with no moment at which neither the old nor the
+        new complete model exists: the new folder is written beside ``root`` (``.<name>.tmp-*``),
+        the old one renamed aside (``.<name>.old-*``), the new one renamed in, the old removed
+        (:func:`gal_ppl.data.outputs.swap_in`; :meth:`load` puts an ``.old-*`` back when a kill
+        fell between the renames). Holds the output lock of ``root`` while it writes, and
+        removes leftovers of interrupted saves. ``extra`` adds JSON files (name -> document),
+        e.g. a learner's checkpoint state."""
+        from gal_ppl.data.outputs import clean_litter, litter_name, output_lock, recover, swap_in, write_marker
+
         root = Path(root)
         root.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{root.name}.", dir=root.parent))
-        os.chmod(tmp, 0o777 & ~current_umask())  # mkdtemp makes 0700
-        try:
-            self.parser.save(tmp / "parser")
-            self.bank.save(tmp / "classifiers.json")
-            atomic_write_json(tmp / "model.json", {
-                "format": MODEL_FORMAT, "version": 1, "attributes": self.attributes,
-                "extractor": self.extractor, "beam": self.beam, "config": self.config})
-            for name, doc in (extra or {}).items():
-                atomic_write_json(tmp / name, doc)
-            old = None
-            if root.exists():
-                old = root.with_name(f".{root.name}.old-{os.getpid()}")
-                os.replace(root, old)
-            os.replace(tmp, root)
-            if old is not None:
-                shutil.rmtree(old, ignore_errors=True)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
+        with output_lock(root):
+            recover(root)
+            clean_litter(root, all_pids=True)  # we hold the lock: every leftover is stale
+            tmp = litter_name(root, "tmp")
+            tmp.mkdir()
+            os.chmod(tmp, 0o777 & ~current_umask())
+            try:
+                self.parser.save(tmp / "parser")
+                self.bank.save(tmp / "classifiers.json")
+                atomic_write_json(tmp / "model.json", {
+                    "format": MODEL_FORMAT, "version": MODEL_VERSION, "attributes": self.attributes,
+                    "extractor": self.extractor, "beam": self.beam, "config": self.config})
+                for name, doc in (extra or {}).items():
+                    atomic_write_json(tmp / name, doc)
+                write_marker(tmp, "model")
+                swap_in(tmp, root)
+            except BaseException:
+                shutil.rmtree(tmp, ignore_errors=True)
+                raise
         return root
 
     @classmethod
@@ -161,5 +166,30 @@ class JointModel:
         if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
             raise DataError(f"field 'format' should be {MODEL_FORMAT!r}", path=meta_path, field="format")
         return cls(parser=Parser.load(root / "parser"), bank=ClassifierBank.load(root / "classifiers.json"),
-                   attributes=dict(meta.get("attributes", {})), extractor=meta.get("extractor", "fast"),
-                   beam=int(meta.get("beam", 10)), config=meta.get("config", {}) or {})
+                   attributes=dict(attributes), extractor=extractor, beam=beam, config=config)
+        """Read a model folder written by :meth:`save`, checking its format version and fields.
+
+        When ``root`` is missing but a complete ``.<name>.old-*`` of it exists (a save killed
+        between its two renames), that copy is put back (or read, while another process holds
+        the lock)."""
+        from gal_ppl.data.outputs import OutputError, newest_old, output_lock, recover
+        if not os.path.lexists(root) and root.parent.is_dir():
+            try:
+                with output_lock(root):
+                    recover(root)
+            except OutputError:  # a save in progress (or a read-only folder): read the old copy
+                root = newest_old(root) or root
+        if meta.get("version", 1) != MODEL_VERSION:
+            raise DataError(f"unknown format version {meta.get('version')!r} (this gal-ppl reads "
+                            f"{MODEL_VERSION})", path=meta_path, field="version")
+        attributes, extractor = meta.get("attributes", {}), meta.get("extractor", "fast")
+        beam, config = meta.get("beam", 10), meta.get("config", {}) or {}
+        if not isinstance(attributes, dict) or not all(isinstance(k, str) and isinstance(v, str)
+                                                       for k, v in attributes.items()):
+            raise DataError("attributes should map names to channels", path=meta_path, field="attributes")
+        if not isinstance(extractor, str):
+            raise DataError("extractor should be a name", path=meta_path, field="extractor")
+        if isinstance(beam, bool) or not isinstance(beam, int) or not 1 <= beam <= 100000:
+            raise DataError(f"beam should be a positive integer, got {beam!r}", path=meta_path, field="beam")
+        if not isinstance(config, dict):
+            raise DataError("config should be an object", path=meta_path, field="config")

@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import io
-import json
+import math
 from pathlib import Path
 
 import torch
@@ -40,22 +40,43 @@ def save_parser(parser, directory) -> None:
 def load_parser(directory):
     from gal_ppl.ccg.parser import Parser
 
+    from gal_ppl.data.io import read_json
+    from gal_ppl.data.paths import resolve_inside
+
     d = Path(directory)
     meta_path = d / "parser.json"
     if not meta_path.exists():
         raise DataError("no parser here (parser.json missing)", path=meta_path)
-    try:
-        meta = json.loads(meta_path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as e:
-        raise DataError(f"malformed JSON: {e.msg}", path=meta_path, line=e.lineno) from None
-    if meta.get("format") != FORMAT:
+    meta = read_json(meta_path)
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise DataError(f"not a {FORMAT} file", path=meta_path, field="format")
+    if meta.get("version") != VERSION:
+        raise DataError(f"unknown format version {meta.get('version')!r} (this gal-ppl reads {VERSION})",
+                        path=meta_path, field="version")
+    hyper = meta.get("hyperparameters")
+    if not isinstance(hyper, dict):
+        raise DataError("field 'hyperparameters' should be an object", path=meta_path, field="hyperparameters")
+    for key in ("beam", "max_ngram", "max_tokens", "max_slots", "induction_beam", "span_beam"):
+        v = hyper.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 100000):
+            raise DataError(f"should be a positive integer, got {v!r}", path=meta_path,
+                            field=f"hyperparameters.{key}")
+    for key in ("init_scale", "lr", "decay"):
+        v = hyper.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)):
+            raise DataError(f"should be a finite number, got {v!r}", path=meta_path,
+                            field=f"hyperparameters.{key}")
+    wpath = resolve_inside(d, "weights.pt", file=meta_path, field="weights.pt", must_exist=False)
     try:
-        weights = torch.load(d / "weights.pt", weights_only=True)
+        weights = torch.load(wpath, weights_only=True)
     except FileNotFoundError:
-        raise DataError("file not found", path=d / "weights.pt") from None
+        raise DataError("file not found", path=wpath) from None
     except Exception as e:  # a corrupt or foreign file
-        raise DataError(f"cannot read weights: {e}", path=d / "weights.pt") from None
+        raise DataError(f"cannot read weights: {e}", path=wpath) from None
+    if not isinstance(weights, torch.Tensor) or not weights.is_floating_point() or weights.dim() != 1:
+        raise DataError("weights should be a 1-D float tensor", path=wpath)
+    if not torch.isfinite(weights).all():
+        raise DataError("weights hold NaN or infinity", path=wpath)
     try:
         p = Parser(**meta["hyperparameters"])
         # restore the index first so every feature keeps its saved position
@@ -68,6 +89,9 @@ def load_parser(directory):
             p.add_lexeme(tuple(words), tuple(consts))
     except (KeyError, TypeError, ValueError, AttributeError, GalError) as e:
         raise DataError(f"inconsistent parser file: {e}", path=meta_path) from None
+    except RecursionError:
+        raise DataError("inconsistent parser file: a template's logical form is nested too deeply",
+                        path=meta_path, field="templates") from None
     if p.features.names != meta["features"] or weights.shape != (len(p.features),):
         raise DataError("feature index does not match the saved weights", path=meta_path, field="features")
     p.fit_stats_ = meta.get("fit_stats", {})

@@ -3,7 +3,9 @@
 The paper's perception model (Matuszek et al. 2012, section 4.2): every classifier ``c`` is
 bound to one feature channel (colour or shape) and gives
 ``P(w[o, c] = 1 | o) = sigmoid(theta_c . phi_channel(o))``, independently across objects and
-classifiers. :meth:`ClassifierBank.logits` returns ``theta_c . phi(o)`` for all objects and
+classifiers. Relation classifiers (``left_of``, ``near``, ...) live on the pair channel
+``relation`` and read the features of an ordered pair of objects instead,
+``P(r(o1, o2) = 1 | O) = sigmoid(theta_r . psi(o1, o2))`` (:meth:`relation_logits`). :meth:`ClassifierBank.logits` returns ``theta_c . phi(o)`` for all objects and
 the requested classifiers in one batched call (one matrix product per channel), and is
 differentiable with respect to the leaf tensors of :meth:`ClassifierBank.parameters`, which the
 online learner steps along the expected gradient (eq. 9).
@@ -25,7 +27,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import json
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -150,6 +151,24 @@ class ClassifierBank:
     def probs(self, features: Mapping[str, Any], names: Sequence[str]) -> torch.Tensor:
         return torch.sigmoid(self.logits(features, names))
 
+    def relation_logits(self, pair_features: Any, names: Sequence[str],
+                        channel: str = "relation") -> torch.Tensor:
+        """``(|O|, |O|, R)`` logits ``theta_r . psi(o1, o2)`` of the relation classifiers
+        ``names`` (bound to the pair channel ``channel``) on every ordered pair, from pair
+        features ``(|O|, |O|, D)`` (:mod:`gal_ppl.perception.relations`). The same logistic
+        regression as :meth:`logits`, one row per ordered pair; the diagonal is computed and
+        unused."""
+        x = pair_features if isinstance(pair_features, torch.Tensor) else torch.as_tensor(np.asarray(pair_features))
+        if x.ndim != 3 or x.shape[0] != x.shape[1]:
+            raise GalError(f"pair features should be (objects, objects, dims), got shape {tuple(x.shape)}")
+        wrong = [n for n in names if n in self.channel_of and self.channel_of[n] != channel]
+        if wrong:
+            raise GalError(f"classifier(s) {wrong} are not on the pair channel {channel!r}")
+        m = x.shape[0]
+        if not names:
+            return torch.zeros((m, m, 0), dtype=self.dtype)
+        return self.logits({channel: x.reshape(m * m, x.shape[2])}, names).reshape(m, m, len(names))
+
     # ------------------------------------------------------------------ supervised training
     def fit(self, labelled: Mapping[str, tuple[Any, Any]], channel_of: Mapping[str, str] | None = None,
             l2: float = 1e-2, seed: int = 0, max_iter: int = 200) -> "ClassifierBank":
@@ -232,20 +251,35 @@ class ClassifierBank:
     @classmethod
     def load(cls, path: str | Path) -> "ClassifierBank":
         """Read a bank written by :meth:`save`; :class:`DataError` names the file on any damage."""
+        from gal_ppl.data.io import read_json
+        from gal_ppl.data.paths import resolve_inside
+
         path = Path(path)
         if not path.is_file():
             raise DataError("classifier bank file not found", path=path)
         try:
-            meta = json.loads(path.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise DataError(f"corrupt classifier bank: {e}", path=path) from None
+            meta = read_json(path)
+        except DataError as e:
+            raise DataError(f"corrupt classifier bank: {e.message}", path=path, line=e.line) from None
         if not isinstance(meta, dict) or meta.get("format") != FORMAT:
             raise DataError(f"not a classifier bank (field 'format' should be {FORMAT!r})", path=path,
                             field="format")
-        for key in ("names", "channel_of", "dims", "tensors", "sha256"):
+        if meta.get("version", 1) != 1:
+            raise DataError(f"unknown format version {meta.get('version')!r} (this gal-ppl reads 1)",
+                            path=path, field="version")
+        for key, kind in (("names", list), ("channel_of", dict), ("dims", dict), ("tensors", str),
+                          ("sha256", str)):
             if key not in meta:
                 raise DataError(f"missing field {key!r}", path=path, field=key)
-        tpath = path.parent / str(meta["tensors"])
+            if not isinstance(meta[key], kind):
+                raise DataError(f"field {key!r} should be a {kind.__name__}", path=path, field=key)
+        if len(set(map(str, meta["names"]))) != len(meta["names"]):
+            raise DataError("duplicate classifier names", path=path, field="names")
+        for ch, dim in meta["dims"].items():
+            if isinstance(dim, bool) or not isinstance(dim, int) or not 0 < dim <= 1 << 20:
+                raise DataError(f"dimension of channel {ch!r} should be a positive integer", path=path,
+                                field=f"dims.{ch}")
+        tpath = resolve_inside(path.parent, meta["tensors"], file=path, field="tensors")
         if not tpath.is_file():
             raise DataError("tensor file of the classifier bank not found", path=tpath)
         blob = tpath.read_bytes()
@@ -256,7 +290,20 @@ class ClassifierBank:
             tensors = torch.load(io.BytesIO(blob), weights_only=True)
         except Exception as e:  # torch raises several kinds on damaged files
             raise DataError(f"cannot read tensors: {e}", path=tpath) from None
-        dtype = getattr(torch, str(meta.get("dtype", "float64")), torch.float64)
+        if not isinstance(tensors, dict) or not all(isinstance(t, torch.Tensor) for t in tensors.values()):
+            raise DataError("tensor file should hold a dict of tensors", path=tpath)
+        for key, t in tensors.items():
+            if not t.is_floating_point() or not torch.isfinite(t).all():
+                raise DataError(f"tensor {key!r} holds NaN, infinity or non-float values", path=tpath, field=key)
+        for ch in meta.get("standardised", []):
+            s = tensors.get(f"std.{ch}")
+            if s is not None and not (s > 0).all():
+                raise DataError(f"standard deviations of channel {ch!r} should be positive", path=tpath,
+                                field=f"std.{ch}")
+        dtype = {"float64": torch.float64, "float32": torch.float32}.get(str(meta.get("dtype", "float64")))
+        if dtype is None:
+            raise DataError(f"dtype should be float64 or float32, got {meta.get('dtype')!r}", path=path,
+                            field="dtype")
         bank = cls(dims={k: int(v) for k, v in meta["dims"].items()}, dtype=dtype)
         for n in meta["names"]:
             if n not in meta["channel_of"]:

@@ -70,20 +70,27 @@ class JointModel:
 
         Returns ``None`` when the parser's beam is empty (nothing in the sentence could be
         parsed into a logical form): such a sentence selects nothing.
+
+        Relational forms (``λx.∃y.left_of(x,y) ∧ color(y,red)``) also get
+        ``relations`` (the binary atoms' names that some form of the beam uses) and
+        ``relation_logits[o1, o2, j]``, the logit of ``P(r_j(o1, o2) = 1 | O)`` from the bank's
+        relation classifiers on the scene's pair features (``scene.pair_features``).
         """
-        from gal_ppl.logic import classifiers_of
+        from gal_ppl.logic import classifiers_of, relations_of
 
         result = parse if parse is not None else self.parser.parse(sentence, beam=beam or self.beam)
         forms = list(result.logical_forms)
         if not forms:
             return None
         used = sorted(set().union(*(classifiers_of(z) for z in forms)))
-        missing = [c for c in used if c not in self.bank.names]
+        rels = sorted({name for z in forms for name, arity in relations_of(z) if arity == 2})
+        missing = [c for c in used + rels if c not in self.bank.names]
         if missing:
             raise UnknownClassifierError(f"no classifier for constant(s) {missing} in the bank")
+        pair_channels = {self.bank.channel_of[r] for r in rels} | set(scene.pair_features) | {"relation"}
         if features is None:
             features = scene_features(scene, sorted({self.bank.channel_of[c] for c in used} or
-                                                    set(self.bank.channels)))
+                                                    set(self.bank.channels) - pair_channels))
         for ch, x in features.items():
             want = self.bank.dims.get(ch)
             if want is not None and x.shape[1] != want:
@@ -96,11 +103,39 @@ class JointModel:
         else:
             logits = torch.zeros((len(scene.objects), 0))
         log_prior = result.log_probs()
+        rel_logits = self._relation_logits(scene, rels).to(log_prior.dtype) if rels else None
         prob = GroundingProblem(logical_forms=forms, log_prior=log_prior, classifiers=used,
                                 logits=logits.to(log_prior.dtype), object_ids=scene.object_ids,
                                 info={"sentence": sentence, "scene": scene.id,
-                                      "skipped": list(getattr(result, "skipped", []))})
+                                      "skipped": list(getattr(result, "skipped", []))},
+                                relations=rels, relation_logits=rel_logits)
         return prob.with_target(target) if target is not None else prob
+
+    def _relation_logits(self, scene: Scene, rels: Sequence[str]) -> torch.Tensor:
+        """``(|O|, |O|, R)`` relation logits from the scene's pair features, one channel at a time."""
+        m = len(scene.objects)
+        by_channel: dict[str, list[int]] = {}
+        for j, r in enumerate(rels):
+            by_channel.setdefault(self.bank.channel_of[r], []).append(j)
+        cols = []
+        for ch, js in by_channel.items():
+            if ch not in scene.pair_features:
+                raise DataError(f"scene {scene.id!r} has no {ch!r} pair features, which relation "
+                                f"classifier(s) {[rels[j] for j in js]} read (featurise the dataset "
+                                "again, or give pair features with the scene)")
+            x = torch.as_tensor(np.asarray(scene.pair_features[ch], dtype=np.float32))
+            if x.shape[:2] != (m, m):
+                raise DataError(f"scene {scene.id!r}: {ch!r} pair features have shape {tuple(x.shape)}, "
+                                f"expected ({m}, {m}, D) for its {m} objects")
+            want = self.bank.dims.get(ch)
+            if want is not None and x.shape[2] != want:
+                raise DataError(f"scene {scene.id!r} has {x.shape[2]}-dimensional {ch!r} pair features; "
+                                f"this model's relation classifiers take {want}")
+            cols.append((js, self.bank.relation_logits(x, [rels[j] for j in js], channel=ch)))
+        if len(cols) == 1 and cols[0][0] == list(range(len(rels))):
+            return cols[0][1]
+        return torch.cat([c for _, c in cols], dim=2)[:, :, torch.argsort(torch.tensor(
+            [j for js, _ in cols for j in js]))]
 
     def select(self, sentence: str, scene: Scene, strategy: Any):
         """``argmax_G P(G | x, O)`` under ``strategy``, an inference strategy object (anything
@@ -155,30 +190,28 @@ class JointModel:
 
     @classmethod
     def load(cls, root: str | Path) -> "JointModel":
-        from gal_ppl.ccg import Parser
-        from gal_ppl.perception import ClassifierBank
-
-        root = Path(root)
-        meta_path = root / "model.json"
-        if not meta_path.exists():
-            raise DataError("not a gal-ppl model folder (no model.json)", path=root)
-        meta = read_json(meta_path)
-        if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
-            raise DataError(f"field 'format' should be {MODEL_FORMAT!r}", path=meta_path, field="format")
-        return cls(parser=Parser.load(root / "parser"), bank=ClassifierBank.load(root / "classifiers.json"),
-                   attributes=dict(attributes), extractor=extractor, beam=beam, config=config)
         """Read a model folder written by :meth:`save`, checking its format version and fields.
 
         When ``root`` is missing but a complete ``.<name>.old-*`` of it exists (a save killed
         between its two renames), that copy is put back (or read, while another process holds
         the lock)."""
+        from gal_ppl.ccg import Parser
         from gal_ppl.data.outputs import OutputError, newest_old, output_lock, recover
+        from gal_ppl.perception import ClassifierBank
+
+        root = Path(root)
         if not os.path.lexists(root) and root.parent.is_dir():
             try:
                 with output_lock(root):
                     recover(root)
             except OutputError:  # a save in progress (or a read-only folder): read the old copy
                 root = newest_old(root) or root
+        meta_path = root / "model.json"
+        if not meta_path.exists():
+            raise DataError("not a gal-ppl model folder (no model.json)", path=root)
+        meta = read_json(meta_path)
+        if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
+            raise DataError(f"field 'format' should be {MODEL_FORMAT!r}", path=meta_path, field="format")
         if meta.get("version", 1) != MODEL_VERSION:
             raise DataError(f"unknown format version {meta.get('version')!r} (this gal-ppl reads "
                             f"{MODEL_VERSION})", path=meta_path, field="version")
@@ -193,3 +226,5 @@ class JointModel:
             raise DataError(f"beam should be a positive integer, got {beam!r}", path=meta_path, field="beam")
         if not isinstance(config, dict):
             raise DataError("config should be an object", path=meta_path, field="config")
+        return cls(parser=Parser.load(root / "parser"), bank=ClassifierBank.load(root / "classifiers.json"),
+                   attributes=dict(attributes), extractor=extractor, beam=beam, config=config)

@@ -34,7 +34,9 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from gal_ppl.data.model import CHANNELS, Camera, Dataset, Example, Scene, SceneObject
+from gal_ppl.data.model import Camera, Dataset, Example, Scene, SceneObject
+from gal_ppl.data.pairs import (DEFAULT_CHANNELS, parse_channels, parse_pair_features, parse_relations, pair_features_to_json,
+                                relations_to_json)
 from gal_ppl.data.limits import get_limits
 from gal_ppl.data.paths import check_name, check_write_target, confine_writes, resolve_inside
 from gal_ppl.errors import DataError
@@ -267,9 +269,13 @@ def parse_scene(d: Any, path: Path, attributes: dict[str, str] | None = None) ->
         attrs = od.get("attributes", {})
         if not isinstance(attrs, dict):
             raise DataError("attributes should be an object", path=path, field=f"{where}attributes")
-        if attributes is not None:
-            for kind, value in attrs.items():
-                if value not in attributes:
+        for kind, value in attrs.items():  # one value, or a set of them (a mug is also a cup)
+            values = value if isinstance(value, list) else [value]
+            if not values or not all(isinstance(v, str) for v in values):
+                raise DataError("an attribute value is a string or a non-empty list of strings", path=path,
+                                field=f"{where}attributes.{kind}")
+            for value in values:
+                if attributes is not None and value not in attributes:
                     raise DataError(f"unknown attribute {value!r} (dataset.json lists "
                                     f"{sorted(attributes)})", path=path, field=f"{where}attributes.{kind}")
         feats: dict[str, np.ndarray] = {}
@@ -297,7 +303,8 @@ def parse_scene(d: Any, path: Path, attributes: dict[str, str] | None = None) ->
                 raise DataError(f"duplicate object label {label} (object {labels_seen[label]!r} has it too)",
                                 path=path, field=f"{where}label")
             labels_seen[label] = oid
-        objects.append(SceneObject(id=oid, features=feats, attributes={k: str(v) for k, v in attrs.items()},
+        objects.append(SceneObject(id=oid, features=feats, attributes={k: v if isinstance(v, list) else str(v)
+                                                                       for k, v in attrs.items()},
                                    label=label, info=od.get("info", {}) or {}))
     if not objects:
         raise DataError("scene has no objects", path=path, field="objects")
@@ -311,6 +318,10 @@ def parse_scene(d: Any, path: Path, attributes: dict[str, str] | None = None) ->
     scene = Scene(id=sid, objects=objects, camera=cam, color_path=ref("color"),
                   depth_path=ref("depth"), labels_path=ref("labels"), cloud_path=ref("cloud"),
                   info=d.get("info", {}) or {})
+    ids = scene.object_ids  # pair features and ground-truth relations (gal_ppl.data.pairs)
+    scene.pair_features = parse_pair_features(d.get("pair_features"), ids, path)
+    scene.relations = parse_relations(d.get("relations"), ids, path, "relations")
+    scene.relations_unsure = parse_relations(d.get("relations_unsure"), ids, path, "relations_unsure")
     if (scene.color_path is None) != (scene.depth_path is None):
         raise DataError("a frame needs both color and depth", path=path,
                         field="depth" if scene.depth_path is None else "color")
@@ -350,6 +361,11 @@ def scene_to_json(scene: Scene) -> dict[str, Any]:
             od["info"] = o.info
         objs.append(od)
     d["objects"] = objs
+    if scene.pair_features:
+        d["pair_features"] = pair_features_to_json(scene.pair_features, scene.object_ids)
+    if scene.relations:
+        d["relations"] = relations_to_json(scene.relations)
+        d["relations_unsure"] = relations_to_json(scene.relations_unsure)
     if scene.info:
         d["info"] = scene.info
     return d
@@ -378,9 +394,11 @@ def load_dataset(root: str | Path, examples_file: str | Path | None = None,
         raise DataError(f"unknown format version {version} (this gal-ppl reads version {VERSION})",
                         path=meta_path, field="version")
     attributes = _require(meta, "attributes", dict, meta_path)
+    channels = parse_channels(meta, meta_path)
     for a, kind in attributes.items():
-        if kind not in CHANNELS:
-            raise DataError(f"attribute {a!r} has type {kind!r}; known types: {list(CHANNELS)}",
+        if kind not in channels:
+            raise DataError(f"attribute {a!r} has type {kind!r}; the dataset's channels are "
+                            f"{list(channels)} (declare others in the field 'channels')",
                             path=meta_path, field=f"attributes.{a}")
     scene_ids = _require(meta, "scenes", list, meta_path)
     confine_writes(root)  # the feature cache and anything else written under root stays there
@@ -405,7 +423,7 @@ def load_dataset(root: str | Path, examples_file: str | Path | None = None,
     examples = validate_examples(read_examples(ex_path), scenes, attributes, ex_path)
     return Dataset(scenes=scenes, examples=examples, attributes=dict(attributes),
                    seed=meta.get("seed"), config=meta.get("config", {}) or {}, root=root,
-                   name=str(meta.get("name", root.name)))
+                   name=str(meta.get("name", root.name)), channels=channels)
 
 
 def validate_examples(numbered: list[tuple[int, Example]], scenes: dict[str, Scene],
@@ -470,6 +488,8 @@ def save_dataset(ds: Dataset, root: str | Path) -> Path:
     write_examples(root / "examples.jsonl", ds.examples)
     meta = {"format": FORMAT, "version": VERSION, "name": ds.name, "attributes": ds.attributes,
             "seed": ds.seed, "config": ds.config, "scenes": list(ds.scenes)}
+    if ds.channels != DEFAULT_CHANNELS:
+        meta["channels"] = ds.channels
     atomic_write_json(root / "dataset.json", meta)  # last: a folder without it is not a dataset
     ds.root = root
     return root

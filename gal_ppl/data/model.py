@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from gal_ppl.data.pairs import DEFAULT_CHANNELS
+
 #: The two feature channels of the paper: colour from RGB, shape from depth.
 CHANNELS = ("color", "shape")
 
@@ -214,6 +216,12 @@ class Dataset:
     config: dict[str, Any] = field(default_factory=dict)
     root: Path | None = None
     name: str = "dataset"
+    #: channel -> ``"object"`` (a vector per object) or ``"pair"`` (per ordered pair), as
+    #: declared in ``dataset.json`` (see :mod:`gal_ppl.data.pairs`)
+    channels: dict[str, str] = field(default_factory=lambda: dict(DEFAULT_CHANNELS))
+
+    def pair_channels(self) -> list[str]:
+        return [c for c, k in self.channels.items() if k == "pair"]
 
     def scene(self, scene_id: str) -> Scene:
         try:
@@ -233,4 +241,5 @@ class Dataset:
         scenes = {k: v for k, v in self.scenes.items() if k in keep}
         return Dataset(scenes=scenes, examples=[e for e in exs if e.scene in scenes],
                        attributes=dict(self.attributes), seed=self.seed,
-                       config=dict(self.config), root=self.root, name=self.name)
+                       config=dict(self.config), root=self.root, name=self.name,
+                       channels=dict(self.channels))

@@ -14,6 +14,12 @@ features") pass through unchanged.
 Features are cached under ``<dataset root>/features/<extractor>.npz`` (+ ``.json``), written
 atomically, read with ``allow_pickle=False``; the cache is ignored when the extractor's
 configuration, the segmentation parameters or a scene's frame files change.
+
+Every featurised scene also carries the *pair features* of every ordered pair of its segments
+(``scene.pair_features["relation"]``, ``(|O|, |O|, D)``, see
+:mod:`gal_ppl.perception.relations`), cached with the object features, and its ground-truth
+relations (``scene.relations``) rewritten in terms of segments: ``r(s_a, s_b)`` is true
+(unsure) when it is for the ground-truth objects that ``s_a`` and ``s_b`` match.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ from gal_ppl.errors import DataError, GalError
 from gal_ppl.perception.cloud_io import Cloud, cloud_from_frame, read_cloud
 from gal_ppl.perception.features import FeatureExtractor, SegmentData, get_extractor
 from gal_ppl.perception.matching import majority_label
+from gal_ppl.perception.relations import PAIR_FEATURES, RELATION_CHANNEL, pair_features_from_points
 from gal_ppl.perception.segment import Segment, SegmentParams, segment_cloud
 
 #: The default extractor (see docs/perception.md for the measurements behind the choice).
@@ -127,7 +134,23 @@ def featurize_scene(scene: Scene, extractor: str | FeatureExtractor = DEFAULT_EX
     info["plane"] = [float(x) for x in seg.plane]
     if keep_rgb and cloud.organized and cloud.colors is not None:
         info["_rgb"] = cloud.colors
-    return replace(scene, objects=objects, info=info)
+    flat = cloud.flat_points()
+    pairs = {RELATION_CHANNEL: pair_features_from_points([flat[s.indices] for s in seg.segments], seg.plane)}
+    return _remap_relations(replace(scene, objects=objects, info=info, pair_features=pairs), scene)
+
+
+def _remap_relations(new: Scene, old: Scene) -> Scene:
+    """``new`` (segments with ``info["gt"]``) with ``old``'s ground-truth relations over segments."""
+    if not old.relations:
+        return replace(new, relations={}, relations_unsure={})
+    gt = {o.id: o.info.get("gt") for o in new.objects}
+    rel, unsure = {}, {}
+    for r, true in old.relations.items():
+        shaky = old.relations_unsure.get(r, frozenset())
+        rel[r] = frozenset((a, b) for a in gt for b in gt if a != b and (gt[a], gt[b]) in true)
+        unsure[r] = frozenset((a, b) for a in gt for b in gt if a != b and
+                              (gt[a] is None or gt[b] is None or gt[a] == gt[b] or (gt[a], gt[b]) in shaky))
+    return replace(new, relations=rel, relations_unsure=unsure)
 
 
 # --------------------------------------------------------------------------- datasets
@@ -188,18 +211,26 @@ def _write_cache(paths, key: dict, entries: dict[str, dict]) -> None:
 
 
 def _entry(scene: Scene) -> dict:
+    feats = {ch: np.stack([o.features[ch] for o in scene.objects]) if scene.objects
+             else np.zeros((0, 0)) for ch in (scene.objects[0].features if scene.objects else {})}
+    for ch, a in scene.pair_features.items():  # flattened (|O| * |O|, D), restored on reading
+        feats[f"pair:{ch}"] = np.asarray(a).reshape(len(scene.objects) ** 2, -1)
     return {"fingerprint": _fingerprint(scene), "plane": scene.info.get("plane"),
             "objects": [{"id": o.id, "attributes": o.attributes, "info": o.info} for o in scene.objects],
-            "features": {ch: np.stack([o.features[ch] for o in scene.objects]) if scene.objects
-                         else np.zeros((0, 0)) for ch in (scene.objects[0].features if scene.objects else {})}}
+            "features": feats}
 
 
 def _scene_from_entry(scene: Scene, entry: dict) -> Scene:
     objects = []
+    obj_feats = {ch: a for ch, a in entry["features"].items() if not ch.startswith("pair:")}
     for i, od in enumerate(entry["objects"]):
         objects.append(SceneObject(id=od["id"], attributes=dict(od["attributes"]), info=dict(od["info"]),
-                                   features={ch: np.asarray(a[i]) for ch, a in entry["features"].items()}))
-    return replace(scene, objects=objects, info={**scene.info, "plane": entry.get("plane")})
+                                   features={ch: np.asarray(a[i]) for ch, a in obj_feats.items()}))
+    m = len(objects)
+    pairs = {ch[5:]: np.asarray(a).reshape(m, m, -1) for ch, a in entry["features"].items()
+             if ch.startswith("pair:")}
+    new = replace(scene, objects=objects, info={**scene.info, "plane": entry.get("plane")}, pair_features=pairs)
+    return _remap_relations(new, scene)
 
 
 def _remap_example(ex: Example, scene: Scene) -> Example | None:
@@ -224,7 +255,8 @@ def featurize_dataset(ds: Dataset, extractor: str | FeatureExtractor = DEFAULT_E
     refer to them (see the module docstring). ``progress`` shows a tqdm bar."""
     ext = get_extractor(extractor)
     params = params or SegmentParams()
-    key = {"extractor": ext.config(), "segmentation": params.to_json()}
+    key = {"extractor": ext.config(), "segmentation": params.to_json(),
+           "pair_features": list(PAIR_FEATURES)}
     paths = _cache_paths(ds, ext.name) if cache else None
     cached = _read_cache(paths, key) if paths else {}
     scenes: dict[str, Scene] = {}
@@ -267,4 +299,4 @@ def featurize_dataset(ds: Dataset, extractor: str | FeatureExtractor = DEFAULT_E
     config["perception"] = {"extractor": ext.config(), "segmentation": params.to_json(),
                             "dropped_examples": dropped}
     return Dataset(scenes=scenes, examples=examples, attributes=dict(ds.attributes), seed=ds.seed,
-                   config=config, root=ds.root, name=ds.name)
+                   config=config, root=ds.root, name=ds.name, channels=dict(ds.channels))

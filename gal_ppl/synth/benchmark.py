@@ -53,8 +53,19 @@ def default_benchmark_path() -> Path:
     return data_home() / "toys"
 
 
-def generator_config(scenes: int, seed: int, examples_per_scene: int) -> dict:
+BENCHMARKS = ("toys", "toys-relations")
+
+
+def generator_config(scenes: int, seed: int, examples_per_scene: int, benchmark: str = "toys") -> dict:
     """What makes the benchmark: recorded in ``dataset.json`` and compared by the cache."""
+    if benchmark not in BENCHMARKS:
+        raise GalError(f"unknown benchmark {benchmark!r}; known: {list(BENCHMARKS)}")
+    if benchmark != "toys":
+        from gal_ppl.synth import relational
+        from gal_ppl.synth.relations import RelationConfig
+
+        return {**generator_config(scenes, seed, examples_per_scene), "relational": relational.config(),
+                "relations": RelationConfig().to_json()}
     return {"generator": "gal_ppl.synth.benchmark", "generator_version": GENERATOR_VERSION,
             "scenes": int(scenes), "seed": int(seed), "examples_per_scene": int(examples_per_scene),
             "min_valid_depth_pixels": MIN_VALID_DEPTH, "kind_probs": KIND_PROBS,
@@ -132,6 +143,11 @@ def make_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: i
 
 def build_scene(scene_id: str, ss: np.random.SeedSequence, folder: Path) -> Scene:
     """Render scene ``scene_id``, write its PNGs into ``folder``, return the scene (no JSON)."""
+    return build_scene_geometry(scene_id, ss, folder)[0]
+
+
+def build_scene_geometry(scene_id: str, ss: np.random.SeedSequence, folder: Path) -> tuple[Scene, list]:
+    """:func:`build_scene` and the placed objects (world meshes) of its kept objects, in order."""
     from gal_ppl.data.rgbd import write_color, write_depth, write_labels
 
     lay, objs, frame, counts, visible, info = render_scene(ss)
@@ -152,14 +168,33 @@ def build_scene(scene_id: str, ss: np.random.SeedSequence, folder: Path) -> Scen
                   "table": {"kind": t["kind"], "albedo": _round(t["albedo"]), "texture": round(t["texture"], 6)},
                   "missing_depth_fraction": round(float(np.isnan(frame["depth"]).mean()), 6), **info}
     return Scene(id=scene_id, objects=objects, camera=lay.camera, color_path=paths["color"],
-                 depth_path=paths["depth"], labels_path=paths["labels"], info=scene_info)
+                 depth_path=paths["depth"], labels_path=paths["labels"], info=scene_info), objs
+
+
+def relational_scene(scene_id: str, ss: np.random.SeedSequence, folder: Path) -> Scene:
+    """:func:`build_scene` with the ground-truth relations of its geometry
+    (:func:`gal_ppl.synth.relations.geometric_relations`)."""
+    from dataclasses import replace
+
+    from gal_ppl.perception.segment import convex_hull_2d
+    from gal_ppl.synth.relations import geometric_relations
+
+    scene, objs = build_scene_geometry(scene_id, ss, folder)
+    hulls = [convex_hull_2d(o.mesh.vertices[:, :2]) for o in objs]
+    centres = np.array([o.position[:2] for o in objs])
+    true, unsure = geometric_relations(scene.object_ids, centres, hulls, scene.camera.pose)
+    return replace(scene, relations=true, relations_unsure=unsure)
 
 
 def generate_dataset(folder: Path, scenes: int = DEFAULT_SCENES, seed: int = 0,
-                     examples_per_scene: int = DEFAULT_EXAMPLES_PER_SCENE, progress: bool = True) -> Dataset:
-    """Generate the benchmark into ``folder`` in place (see :func:`generate_benchmark`)."""
+                     examples_per_scene: int = DEFAULT_EXAMPLES_PER_SCENE, progress: bool = True,
+                     benchmark: str = "toys") -> Dataset:
+    """Generate the benchmark into ``folder`` in place (see :func:`generate_benchmark`).
+    ``benchmark="toys-relations"`` renders the same scenes and describes them with relations
+    and negation (:mod:`gal_ppl.synth.relational`)."""
     if scenes < 1 or examples_per_scene < 1:
         raise GalError("need at least one scene and one example per scene")
+    cfg = generator_config(scenes, seed, examples_per_scene, benchmark)  # checks the name
     from tqdm import tqdm
 
     root = np.random.SeedSequence(int(seed))
@@ -170,11 +205,23 @@ def generate_dataset(folder: Path, scenes: int = DEFAULT_SCENES, seed: int = 0,
     for i in tqdm(range(scenes), desc="generating toys", unit="scene", disable=not progress):
         sid = f"s{i:0{width}d}"
         ss_scene, ss_text = children[i].spawn(2)
-        scene = build_scene(sid, ss_scene, folder / "scenes")
+        if benchmark == "toys":
+            scene = build_scene(sid, ss_scene, folder / "scenes")
+            examples += make_examples(np.random.default_rng(ss_text), scene, examples_per_scene, len(examples))
+        else:
+            from gal_ppl.synth import relational
+
+            scene = relational_scene(sid, ss_scene, folder / "scenes")
+            examples += relational.make_examples(np.random.default_rng(ss_text), scene, examples_per_scene,
+                                                 len(examples))
         out_scenes[sid] = scene
-        examples += make_examples(np.random.default_rng(ss_text), scene, examples_per_scene, len(examples))
-    ds = Dataset(scenes=out_scenes, examples=examples, attributes=dict(ATTRIBUTES), seed=int(seed),
-                 config=generator_config(scenes, seed, examples_per_scene), name="toys")
+    attrs = dict(ATTRIBUTES)
+    if benchmark != "toys":
+        from gal_ppl.synth import relational
+
+        attrs = relational.attributes()
+    ds = Dataset(scenes=out_scenes, examples=examples, attributes=attrs, seed=int(seed), config=cfg,
+                 name=benchmark)
     save_dataset(ds, folder)
     return ds
 
@@ -199,7 +246,8 @@ def is_complete(path: str | Path, config: dict | None = None) -> bool:
 
 
 def generate_benchmark(out: str | Path, scenes: int = DEFAULT_SCENES, seed: int = 0, progress: bool = True,
-                       examples_per_scene: int = DEFAULT_EXAMPLES_PER_SCENE, overwrite: bool = False) -> Path:
+                       examples_per_scene: int = DEFAULT_EXAMPLES_PER_SCENE, overwrite: bool = False,
+                       benchmark: str = "toys") -> Path:
     """Generate the ``toys`` benchmark into the folder ``out`` and return it.
 
     The data is written to a temporary folder beside ``out`` and renamed into place at the
@@ -213,7 +261,7 @@ def generate_benchmark(out: str | Path, scenes: int = DEFAULT_SCENES, seed: int 
     tmp = out.parent / f".{out.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     try:
         generate_dataset(tmp, scenes=scenes, seed=seed, examples_per_scene=examples_per_scene,
-                         progress=progress)
+                         progress=progress, benchmark=benchmark)
         old = None
         if out.exists():
             old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
@@ -229,12 +277,12 @@ def generate_benchmark(out: str | Path, scenes: int = DEFAULT_SCENES, seed: int 
 
 def ensure_benchmark(path: str | Path, scenes: int = DEFAULT_SCENES, seed: int = 0,
                      examples_per_scene: int = DEFAULT_EXAMPLES_PER_SCENE, progress: bool = True,
-                     announce=None) -> Path:
+                     announce=None, benchmark: str = "toys") -> Path:
     """The benchmark of these settings in ``path``: reused when complete, else (re)generated
     (missing, incomplete, other settings, or another generator version). ``announce`` (e.g.
     ``print``) is told which of the two happens."""
     path = Path(path)
-    cfg = generator_config(scenes, seed, examples_per_scene)
+    cfg = generator_config(scenes, seed, examples_per_scene, benchmark)
     if is_complete(path, cfg):
         if announce:
             announce(f"reusing the benchmark in {path}")
@@ -243,7 +291,7 @@ def ensure_benchmark(path: str | Path, scenes: int = DEFAULT_SCENES, seed: int =
         announce(f"rendering {scenes} scenes into {path} ...")
     try:
         return generate_benchmark(path, scenes, seed, progress=progress,
-                                  examples_per_scene=examples_per_scene, overwrite=True)
+                                  examples_per_scene=examples_per_scene, overwrite=True, benchmark=benchmark)
     except OSError:
         if is_complete(path, cfg):  # another process finished it first
             return path

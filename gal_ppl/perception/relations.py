@@ -1,0 +1,162 @@
+"""Relation perception: features of every ordered pair of segments, in the table's frame.
+
+Spatial relations (``left_of(x, y)``, ``behind(x, y)``, ``near(x, y)``, ...) are read by
+classifiers on the ``relation`` channel of the classifier bank, one logistic regression per
+relation over *pair features*: ``P(r(o1, o2) = 1 | O) = sigmoid(theta_r . psi(o1, o2))``,
+independently across ordered pairs and relations (the relational counterpart of the paper's
+``P(w[o, c] = 1 | o)``, section 4.2).
+
+The table's frame comes from the support plane found by RANSAC (:mod:`.segment`), with unit
+normal ``n`` towards the camera and the camera at the origin looking along ``+z`` (the
+camera frame of an RGB-D back-projection or a Kinect PCD):
+
+- ``right``: the camera's ``+x`` axis (image right) projected onto the table, so "left" and
+  "right" are *as the camera sees them*;
+- ``depth``: the camera's viewing direction ``+z`` projected onto the table, pointing away
+  from the camera, so "behind" is further along ``depth``;
+- ``height``: the signed distance above the plane, ``n . p + d``.
+
+Each segment's points give its *footprint* (extent along ``right`` and ``depth``), centre
+(the footprint's centre), top height (95th percentile of point heights) and footprint area.
+The pair features of ``(a, b)`` are, in :data:`PAIR_FEATURES` order (lengths in metres):
+
+====================  ==========================================================
+``d_right``           ``right`` offset of ``a``'s centre from ``b``'s (< 0: ``a`` is left)
+``d_depth``           ``depth`` offset (> 0: ``a`` is further away, behind)
+``d_height``          top height of ``a`` minus that of ``b``
+``distance``          distance of the centres on the table
+``gap``               distance between the footprints (boxes; 0 when they overlap)
+``overlap_right``     overlap of the ``right`` extents over the narrower one, in [0, 1]
+``overlap_depth``     overlap of the ``depth`` extents over the shallower one, in [0, 1]
+``log_area_ratio``    ``log(area_a / area_b)`` of the footprints (relative size)
+``log_height_ratio``  ``log(height_a / height_b)``
+``dir_right``         ``d_right / distance``: the direction, so angles are linear
+``dir_depth``         ``d_depth / distance``
+====================  ==========================================================
+
+The diagonal ``(a, a)`` is all zeros and unused. Only the visible surface of an object is
+in the cloud, so centres are biased towards the camera by about half an object's depth; the
+bias is shared by objects of similar size, and the classifiers learn what remains.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from gal_ppl.errors import GalError
+
+#: The channel of relation classifiers in the classifier bank (pair features).
+RELATION_CHANNEL = "relation"
+#: The spatial relations the toys benchmark labels and bootstrap can train.
+RELATIONS: tuple[str, ...] = ("left_of", "right_of", "behind", "in_front_of", "near")
+#: Names of the pair features, in column order.
+PAIR_FEATURES: tuple[str, ...] = ("d_right", "d_depth", "d_height", "distance", "gap", "overlap_right",
+                                  "overlap_depth", "log_area_ratio", "log_height_ratio", "dir_right",
+                                  "dir_depth")
+
+__all__ = ["RELATION_CHANNEL", "RELATIONS", "PAIR_FEATURES", "TableFrame", "SegmentBox", "table_frame",
+           "segment_box", "pair_features", "pair_features_from_points"]
+
+
+@dataclass(frozen=True)
+class TableFrame:
+    """Orthonormal axes of the table as the camera sees it, and the plane's offset ``d``."""
+
+    right: np.ndarray
+    depth: np.ndarray
+    up: np.ndarray
+    d: float
+
+    def coords(self, points: np.ndarray) -> np.ndarray:
+        """``(n, 3)`` points -> ``(n, 3)`` table coordinates ``(right, depth, height)``."""
+        p = np.asarray(points, dtype=np.float64)
+        return np.stack([p @ self.right, p @ self.depth, p @ self.up + self.d], axis=1)
+
+
+@dataclass(frozen=True)
+class SegmentBox:
+    """A segment in table coordinates: footprint box, centre, top height."""
+
+    lo: np.ndarray      # (2,) min right, min depth
+    hi: np.ndarray      # (2,) max right, max depth
+    top: float
+
+    @property
+    def centre(self) -> np.ndarray:
+        return (self.lo + self.hi) / 2
+
+    @property
+    def area(self) -> float:
+        return float(np.prod(np.maximum(self.hi - self.lo, 1e-3)))
+
+
+def table_frame(plane: Sequence[float]) -> TableFrame:
+    """The :class:`TableFrame` of the plane ``n . p + d = 0`` (``n`` towards the camera at the
+    origin, as :func:`gal_ppl.perception.segment.segment_cloud` orients it)."""
+    plane = np.asarray(plane, dtype=np.float64)
+    if plane.shape != (4,) or not np.isfinite(plane).all():
+        raise GalError(f"a support plane is 4 finite numbers (n, d), got {plane.tolist()}")
+    n = plane[:3] / np.linalg.norm(plane[:3])
+    d = float(plane[3] / np.linalg.norm(plane[:3]))
+    depth = np.array([0.0, 0.0, 1.0]) - n[2] * n
+    if np.linalg.norm(depth) < 1e-6:  # looking straight down: image "up" is away from the camera
+        depth = np.array([0.0, -1.0, 0.0]) - n[1] * n
+    depth /= np.linalg.norm(depth)
+    right = np.cross(depth, n)  # right-handed: right x depth = up
+    right /= np.linalg.norm(right)
+    if right[0] < 0:  # keep image right (camera +x) on the positive side
+        right = -right
+    return TableFrame(right=right, depth=depth, up=n, d=d)
+
+
+def segment_box(points: np.ndarray, frame: TableFrame, trim: float = 2.0) -> SegmentBox:
+    """Footprint box (``trim``-th to ``100 - trim``-th percentiles, robust to stray points) and
+    top height (95th percentile) of a segment's points."""
+    p = np.asarray(points, dtype=np.float64)
+    p = p[np.isfinite(p).all(axis=1)]
+    if len(p) == 0:
+        raise GalError("a segment with no finite points has no geometry")
+    c = frame.coords(p)
+    lo = np.percentile(c[:, :2], trim, axis=0)
+    hi = np.percentile(c[:, :2], 100 - trim, axis=0)
+    return SegmentBox(lo=lo, hi=hi, top=float(max(np.percentile(c[:, 2], 95), 1e-3)))
+
+
+def _overlap(lo_a, hi_a, lo_b, hi_b) -> np.ndarray:
+    inter = np.maximum(0.0, np.minimum(hi_a, hi_b) - np.maximum(lo_a, lo_b))
+    return inter / np.maximum(np.minimum(hi_a - lo_a, hi_b - lo_b), 1e-3)
+
+
+def pair_features(boxes: Sequence[SegmentBox]) -> np.ndarray:
+    """``(|O|, |O|, len(PAIR_FEATURES))`` float64 array: row ``[a, b]`` the features of the
+    ordered pair ``(a, b)`` (see the module docstring); the diagonal is zero."""
+    m = len(boxes)
+    out = np.zeros((m, m, len(PAIR_FEATURES)))
+    if m == 0:
+        return out
+    lo = np.stack([b.lo for b in boxes])
+    hi = np.stack([b.hi for b in boxes])
+    top = np.array([b.top for b in boxes])
+    area = np.array([b.area for b in boxes])
+    c = (lo + hi) / 2
+    delta = c[:, None, :] - c[None, :, :]                        # (m, m, 2)
+    dist = np.hypot(delta[..., 0], delta[..., 1])
+    sep = np.maximum(0.0, np.maximum(lo[:, None, :] - hi[None, :, :], lo[None, :, :] - hi[:, None, :]))
+    gap = np.hypot(sep[..., 0], sep[..., 1])
+    ov = _overlap(lo[:, None, :], hi[:, None, :], lo[None, :, :], hi[None, :, :])
+    safe = np.maximum(dist, 1e-6)
+    cols = [delta[..., 0], delta[..., 1], top[:, None] - top[None, :], dist, gap, ov[..., 0], ov[..., 1],
+            np.log(area[:, None] / area[None, :]), np.log(top[:, None] / top[None, :]),
+            delta[..., 0] / safe, delta[..., 1] / safe]
+    out = np.stack(cols, axis=-1)
+    out[np.arange(m), np.arange(m)] = 0.0
+    return out
+
+
+def pair_features_from_points(segments_points: Sequence[np.ndarray], plane: Sequence[float]) -> np.ndarray:
+    """:func:`pair_features` of segments given by their points (camera frame) and the plane."""
+    frame = table_frame(plane)
+    return pair_features([segment_box(p, frame) for p in segments_points])

@@ -14,6 +14,13 @@ torch computation of the same loss and gradient (DESIGN.md §3), measured in the
 before); ``exact`` reuses it (every later pass over the same sentences). Run::
 
     .venv/bin/python benchmarks/inference_cost.py [--quick] [--mcsat-samples 200]
+
+The last table is the learner's own update, end to end on a bootstrapped model (parse the
+sentence with the current weights, logits, objective, backward, step): the Pyro training
+loop (``pyro.infer.SVI`` with :class:`~gal_ppl.inference.learning.EMGuide`,
+:class:`~gal_ppl.inference.learning.EMLoss`, :class:`~gal_ppl.inference.learning.OnlineSGD`)
+against the same update written by hand (closed form, ``torch.autograd.grad``, ``p.add_``),
+measured in the same run; the target is at most 1.5x.
 """
 
 from __future__ import annotations
@@ -92,7 +99,7 @@ def bare_closed_form(build, leaves):
 
 
 def strategy_step(strategy, build, leaves, cold=False):
-    from gal_ppl.models import base
+    from gal_ppl.grounding import kernel as base
 
     def step():
         if cold:
@@ -163,6 +170,73 @@ def main(args):
             print(row + "".join(f"{c:>16}" for c in cells))
         if orforms:
             print("(or/not beams: no bare closed form exists; ratios are to 'exact (cold)')")
+    learner_update_ratio(args.min_time)
+
+
+def learner_update_ratio(min_time: float) -> None:
+    """The learner's per-example update: SVI + EM guide against the bare hand-written step."""
+    import copy
+    import sys
+    from pathlib import Path
+
+    import pyro
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_learner import make_dataset
+
+    from gal_ppl.bootstrap import bootstrap
+    from gal_ppl.inference.exact import ExactStrategy
+    from gal_ppl.inference.learning import OnlineEM, add_new_words
+    from gal_ppl.joint import scene_features
+    from gal_ppl.models.program import Lesson, register_parameters
+
+    torch.manual_seed(0)
+    ds = make_dataset(scenes=12)
+    base = bootstrap(ds, ["yellow", "sphere"], parser_passes=5, seed=0)
+    exs = list(ds.examples)
+    add_new_words(base, [e.sentence for e in exs], {"color": 3, "shape": 3}, seed=0)
+    channels = sorted(set(base.bank.channels))
+    feats = {sid: scene_features(ds.scene(sid), channels) for sid in ds.scenes}
+
+    def bare(model):
+        strategy, state = ExactStrategy(), {"i": 0, "t": 0}
+
+        def step():
+            ex = exs[state["i"] % len(exs)]
+            state["i"] += 1
+            prob = model.problem(ex.sentence, ds.scene(ex.scene), target=ex.target, features=feats[ex.scene])
+            ll = strategy.log_likelihood(prob)
+            if not torch.isfinite(ll):
+                return
+            params = [model.parser.weights] + list(model.bank.parameters())
+            grads = torch.autograd.grad(ll, params, allow_unused=True)
+            lr = 0.1 / (1 + 1e-5 * state["t"])
+            with torch.no_grad():
+                for p, g in zip(params, grads):
+                    if g is not None and torch.isfinite(g).all():
+                        p.add_(g, alpha=lr)
+            state["t"] += 1
+        return step
+
+    def svi(model, learner):
+        state = {"i": 0}
+        engine = learner.make_svi(model)
+
+        def step():
+            ex = exs[state["i"] % len(exs)]
+            state["i"] += 1
+            learner.step(engine, Lesson(ex.sentence, ds.scene(ex.scene), ex.target, feats[ex.scene]))
+        return step
+
+    m1, m2 = copy.deepcopy(base), copy.deepcopy(base)
+    t_bare = timeit(bare(m1), min_time)
+    with pyro.get_param_store().scope():
+        register_parameters(m2)
+        t_svi = timeit(svi(m2, OnlineEM(inference="exact", progress=False)), min_time)
+    print("\nlearner update, end to end (parse + logits + objective + backward + step), "
+          f"{len(exs)} examples cycled:")
+    print(f"  bare hand-written step  {t_bare * 1e3:7.3f} ms")
+    print(f"  Pyro SVI + EM guide     {t_svi * 1e3:7.3f} ms   ratio {t_svi / t_bare:.2f}x (target <= 1.5x)")
 
 
 if __name__ == "__main__":

@@ -7,11 +7,12 @@ Pyro's :class:`pyro.optim.LambdaLR` keeps one scheduler per parameter, each coun
 steps from the moment the parameter is first seen, and steps every one of them on
 ``scheduler.step()``. In online EM most parameters (the classifiers a sentence does not
 mention) are untouched by most updates, and a classifier first touched at update ``t``
-must get ``α_t``, not ``α_0``. So this :class:`pyro.optim.PyroOptim` wraps
-:class:`torch.optim.SGD` (one instance per parameter, as Pyro does) and sets the learning
-rate of the parameters it is about to step from one global counter, which :meth:`tick`
-advances once per example: the same schedule for every parameter, at a cost proportional
-to the parameters an example touches.
+must get ``α_t``, not ``α_0``. So this :class:`pyro.optim.PyroOptim` reads the learning
+rate from one global counter, which :meth:`tick` advances once per example: the same
+schedule for every parameter, at a cost proportional to the parameters an example touches.
+The step itself is plain SGD, ``p ← p − α_t ∇p``, written as one in-place add: it is what
+:class:`torch.optim.SGD` without momentum computes, but that class's per-call bookkeeping
+cost 0.47 ms of a 1.6 ms update on the paper's problems (``benchmarks/inference_cost.py``).
 
 A parameter whose gradient is not finite is not stepped (its gradient is dropped), and
 ``skipped_nonfinite_`` counts them.
@@ -63,12 +64,8 @@ class OnlineSGD(PyroOptim):
                 p.grad = None
                 self.skipped_nonfinite_ += 1
                 continue
-            if p not in self.optim_objs:
-                self.optim_objs[p] = self.pt_optim_constructor([p], lr=lr)
-                self.grad_clip[p] = None
-            opt = self.optim_objs[p]
-            opt.param_groups[0]["lr"] = lr
-            opt.step()
+            with torch.no_grad():
+                p.add_(g, alpha=-lr)
 
     def tick(self) -> None:
         """One example done: advance the schedule."""

@@ -60,10 +60,15 @@ class EMGuide:
     """
 
     def __init__(self, estep: Any = "exact"):
-        from gal_ppl.inference import get_strategy
+        from gal_ppl.inference import UnknownStrategy, get_strategy
 
         self.estep = estep
-        self.strategy = get_strategy(estep)
+        if isinstance(estep, (str, type)):
+            self.strategy = get_strategy(estep)
+        elif callable(getattr(estep, "posterior", None)):
+            self.strategy = estep          # an E-step needs posterior() and nothing else
+        else:
+            raise UnknownStrategy(f"{estep!r} cannot be an E-step: it has no posterior(problem)")
 
     @property
     def exact(self) -> bool:

@@ -4,6 +4,13 @@ Each subcommand is a module in :mod:`gal_ppl.commands` with ``HELP`` (one line),
 ``add_arguments(parser)`` and ``run(args) -> int``. Command modules import only the standard
 library at module level, so ``gal --help`` answers without loading torch, pyro or open3d;
 heavy imports happen inside ``run``.
+
+Every failure a user can cause ends in one line on stderr,
+``gal COMMAND: error: FILE[:LINE] [FIELD]: what is wrong``, and exit status 1: a
+:class:`~gal_ppl.errors.GalError`, an operating-system error on a file (permission, a folder
+where a file should be), input nested too deeply, running out of memory, and usage errors (the
+subcommand's usage line first). A closed pipe (``gal info D | head -1``) ends quietly, and
+text that the terminal's encoding cannot show is written with backslash escapes.
 """
 
 from __future__ import annotations
@@ -14,7 +21,7 @@ import sys
 
 #: Subcommands in the order ``gal --help`` lists them (module names in gal_ppl.commands).
 COMMANDS = ["generate", "info", "show", "segment", "bootstrap", "parse", "train", "predict",
-            "evaluate", "experiment", "demo"]
+            "evaluate", "experiment", "sweep", "demo"]
 
 
 def _available() -> list[str]:
@@ -23,10 +30,22 @@ def _available() -> list[str]:
     return [c for c in COMMANDS if importlib.util.find_spec(f"gal_ppl.commands.{c}") is not None]
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors: this (sub)command's usage, one ``PROG: error:`` line, exit status 1."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.print_usage(sys.stderr)
+        self.exit(1, f"{self.prog}: error: {_one_line(message)}\n")
+
+
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split("\n")).strip()
+
+
 def build_parser() -> argparse.ArgumentParser:
     from gal_ppl import __version__
 
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="gal",
         description="Grounded attribute learning: learn what words mean from scenes and "
                     "pointing (Matuszek et al., ICML 2012), as a probabilistic program.")
@@ -40,22 +59,72 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _safe_streams() -> None:
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.reconfigure(errors="backslashreplace")
+        except (AttributeError, ValueError, OSError):
+            pass
+
+
+def _os_message(e: OSError) -> str:
+    where = f"{e.filename}: " if getattr(e, "filename", None) else ""
+    return f"{where}{e.strerror or e}"
+
+
 def main(argv: list[str] | None = None) -> int:
+    _safe_streams()
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args, extra = parser.parse_known_args(argv)
+        if extra:
+            sub = _subparser(parser, getattr(args, "command", None)) or parser
+            sub.error(f"unrecognized arguments: {' '.join(extra)}")
+    except SystemExit as e:  # --help, --version and usage errors
+        return e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
     from gal_ppl.errors import GalError
 
+    def fail(message: str) -> int:
+        try:
+            print(f"gal {args.command}: error: {_one_line(message)}", file=sys.stderr)
+        except (OSError, ValueError):
+            pass
+        return 1
+
     try:
         return int(args._run(args) or 0)
     except GalError as e:
-        print(f"gal {args.command}: error: {e}", file=sys.stderr)
+        return fail(str(e))
+    except BrokenPipeError:  # the reader went away (| head): stop quietly
+        try:
+            import os
+
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError, AttributeError):
+            pass
         return 1
+    except RecursionError:
+        return fail("input nested too deeply to process")
+    except MemoryError:
+        return fail("out of memory (see docs/security.md for the size ceilings)")
+    except UnicodeError as e:
+        return fail(f"text encoding: {e}")
+    except OSError as e:
+        return fail(_os_message(e))
     except KeyboardInterrupt:
         print(f"gal {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def _subparser(parser: argparse.ArgumentParser, name: str | None):
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction) and name in action.choices:
+            return action.choices[name]
+    return None
 
 
 if __name__ == "__main__":

@@ -15,7 +15,11 @@ def _common(p) -> None:
     p.add_argument("--runs", type=int, default=10, help="joint runs over shuffled orders (default 10)")
     p.add_argument("--passes", type=int, default=10, help="online EM passes a run (default 10)")
     p.add_argument("--inference", default="exact", metavar="NAME", help="inference strategy (default exact)")
-    p.add_argument("--jobs", type=int, default=1, metavar="N", help="worker processes (default 1)")
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="worker processes (default 1); with --executor ray, the local Ray's CPUs (default all)")
+    from gal_ppl.commands.sweep import add_executor_arguments
+
+    add_executor_arguments(p)
     p.add_argument("--out", metavar="DIR", help="output folder (default ./gal-results/<experiment>)")
     p.add_argument("--seed", type=int, default=0, help="split seed; run r uses learner seed SEED+r")
     p.add_argument("--extractor", default="fast", help="feature extractor (default fast)")
@@ -66,7 +70,8 @@ def print_summary(res: dict, out) -> None:
         print(f"synonyms: synonym-test F1 {s['joint']['synonym_test']['mean']['f1']['mean']:.2f} after EM "
               f"(initial model {s['language_only']['synonym_test']['mean']['f1']['mean']:.2f})")
     fig4 = f", Figure 4 protocol done after {tm['figure4_seconds']:.1f} s" if tm.get("figure4_seconds") else ""
-    print(f"wall time: {tm['total_seconds']:.1f} s with --jobs {tm['jobs']}{fig4}")
+    where = f"--jobs {tm['jobs']}" if tm.get("executor", "local") == "local" else f"the {tm['executor']} executor"
+    print(f"wall time: {tm['total_seconds']:.1f} s with {where}{fig4}")
     print(f"report: {out / 'report.md'}")
 
 
@@ -79,6 +84,10 @@ def run(args) -> int:
 
     if not getattr(args, "experiment", None):
         raise GalError("choose an experiment: gal experiment paper | figure6 | synonyms (see --help)")
+    if args.executor == "ray":
+        from gal_ppl.experiments.executors import require_ray
+
+        require_ray()   # before generating data, not after
     set_threads()
     from gal_ppl.experiments.paper import PaperConfig, run_paper
 
@@ -94,13 +103,16 @@ def run(args) -> int:
         parts = [args.experiment]
     if not parts:
         raise GalError("--skip left no part to run")
-    if args.jobs < 1:
+    if args.jobs is not None and args.jobs < 1:
         raise GalError("--jobs must be at least 1")
     cfg = PaperConfig(data=data, extractor=args.extractor, runs=args.runs, passes=args.passes,
                       inference=args.inference, seed=args.seed, figure6_sizes=_sizes(args.figure6_sizes),
                       synonym_runs=args.synonym_runs, parts=parts)
     out = Path(args.out or f"gal-results/{args.experiment}")
-    res = run_paper(cfg, out, jobs=args.jobs, progress=not args.quiet)
+    from gal_ppl.commands.sweep import make_executor
+
+    with make_executor(args) as ex:
+        res = run_paper(cfg, out, executor=ex, progress=not args.quiet)
     if args.json:
         print(json.dumps(res, indent=1))
     else:

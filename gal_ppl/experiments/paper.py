@@ -17,23 +17,24 @@ Protocol, on one data split (:func:`~gal_ppl.experiments.splits.paper_split` wit
 * **Synonyms**: :mod:`~gal_ppl.experiments.synonyms`.
 
 Work is a list of tasks (:mod:`~gal_ppl.experiments.tasks`) in two stages (the supervised
-starts, then training and the baseline), run by ``jobs`` worker processes ("spawn" context,
-one torch thread each) or in this process when ``jobs == 1``; results are assembled by task
-name, so they do not depend on ``jobs``. The dataset is featurised here first (the workers
-read the cache).
+starts, then training and the baseline), run on an executor
+(:mod:`~gal_ppl.experiments.executors`): by default ``jobs`` worker processes ("spawn"
+context, one torch thread each) or this process when ``jobs == 1``; or Ray tasks on a cluster.
+Results are assembled by task name, so they depend neither on ``jobs`` nor on the executor.
+The dataset is featurised here first (local workers read the cache; Ray workers get it from
+the object store).
 """
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import platform
-import queue as queue_mod
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
 from gal_ppl.experiments import tasks as T
+from gal_ppl.experiments.executors import Executor, LocalExecutor
 from gal_ppl.experiments.splits import INITIAL, limit_init, paper_split
 from gal_ppl.experiments.synonyms import synonym_split
 
@@ -135,46 +136,23 @@ def plan(cfg: PaperConfig, ds, models_dir: Path) -> tuple[list[dict], list[dict]
     return stage1, stage2, info
 
 
-def execute(task_list: list[dict], jobs: int, progress: bool = True, desc: str = "experiment",
-            on_done: Callable[[dict], None] | None = None) -> dict[str, dict]:
-    """Run tasks (``jobs`` spawned workers, or in-process for 1); results by task name."""
-    from tqdm import tqdm
-
-    total = sum(T.ticks(t) for t in task_list)
-    bar = tqdm(total=total, desc=desc, unit="step", disable=not progress, leave=False)
-    results: dict[str, dict] = {}
-    try:
-        if jobs <= 1 or len(task_list) <= 1:
-            T.init_worker(None)
-            for t in task_list:
-                results[t["name"]] = r = T.run_task(t)
-                bar.update(T.ticks(t))
-                if on_done:
-                    on_done(r)
-            return results
-        ctx = mp.get_context("spawn")
-        q = ctx.Queue()
-        with ctx.Pool(processes=min(jobs, len(task_list)), initializer=T.init_worker, initargs=(q,)) as pool:
-            pending = {t["name"]: pool.apply_async(T.run_task, (t,)) for t in task_list}
-            while pending:
-                try:
-                    while True:
-                        q.get(timeout=0.2)
-                        bar.update(1)
-                except queue_mod.Empty:
-                    pass
-                for name in [n for n, a in pending.items() if a.ready()]:
-                    results[name] = r = pending.pop(name).get()  # re-raises a worker's error
-                    if on_done:
-                        on_done(r)
-        return results
-    finally:
-        bar.close()
+def execute(task_list: list[dict], jobs: int = 1, progress: bool = True, desc: str = "experiment",
+            on_done: Callable[[dict], None] | None = None, executor: Executor | None = None,
+            data: dict | None = None) -> dict[str, dict]:
+    """Run tasks on ``executor`` (default: a :class:`LocalExecutor` of ``jobs`` processes);
+    results by task name. ``data`` as in :meth:`Executor.map`."""
+    ex = executor or LocalExecutor(jobs)
+    done = None if on_done is None else (lambda i, r: on_done(r))
+    out = ex.map(T.run_task, task_list, data=data, ticks=[T.ticks(t) for t in task_list],
+                 progress=progress, desc=desc, on_done=done)
+    return {t["name"]: r for t, r in zip(task_list, out)}
 
 
-def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool = True) -> dict:
+def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool = True,
+              executor: Executor | None = None) -> dict:
     """Run the experiments of ``cfg.parts`` and write ``results.json``, ``report.md`` and the
-    figures into ``out``; returns the results."""
+    figures into ``out``; returns the results. Tasks run on ``executor`` (default: a
+    :class:`LocalExecutor` of ``jobs`` processes); the results do not depend on it."""
     import torch
 
     from gal_ppl.data.io import atomic_write_json, load_dataset
@@ -199,11 +177,14 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     def mark(r):
         done_at[r["name"]] = time.perf_counter() - t0
 
-    res1 = execute(stage1, jobs, progress, desc="supervised starts", on_done=mark)
-    res2 = execute(stage2, jobs, progress, desc="training runs", on_done=mark)
+    ex = executor or LocalExecutor(jobs)
+    data = {(cfg.data, cfg.extractor): ds}   # shipped once per worker where that means anything
+    res1 = execute(stage1, progress=progress, desc="supervised starts", on_done=mark, executor=ex, data=data)
+    res2 = execute(stage2, progress=progress, desc="training runs", on_done=mark, executor=ex, data=data)
     wall = time.perf_counter() - t0
     fig4 = [n for n in done_at if n.startswith("joint-run") or n in ("vision-only", "init-main")]
-    timing = {"total_seconds": wall, "featurise_seconds": t_feat, "jobs": jobs,
+    timing = {"total_seconds": wall, "featurise_seconds": t_feat, "jobs": getattr(ex, "jobs", jobs),
+              "executor": ex.name,
               "figure4_seconds": max((done_at[n] for n in fig4), default=None),
               "tasks": {n: r["seconds"] for n, r in sorted({**res1, **res2}.items())}}
     results = R.assemble(cfg, info, res1, res2, timing, versions(), PAPER)

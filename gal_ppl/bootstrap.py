@@ -5,6 +5,16 @@ From the examples whose attributes all lie in a given set (the paper's six initi
 the CCG parser learns from ``(sentence, logical form)`` pairs and one classifier per
 attribute learns from the objects of those examples' scenes, labelled by whether the object
 has the attribute (the ``w`` labels of the supervised set).
+
+A relation (an attribute whose type is a *pair* channel of the dataset, e.g. ``left_of`` on
+``relation``) gets a relation classifier trained on the pair features of every ordered pair
+of distinct objects of those scenes, labelled by the scenes' ground-truth relations; pairs
+too close to call are left out.
+
+After training, every supervised sentence is parsed again: the number whose gold logical form
+is in no beam is reported (``config["bootstrap"]["unreached"]``), and bootstrap fails with a
+:class:`BootstrapError` when the parser reaches none of them (it learned nothing: e.g. a
+notation or a kind of form its templates cannot build).
 """
 
 from __future__ import annotations
@@ -17,6 +27,17 @@ import torch
 from gal_ppl.data.model import Dataset, Example
 from gal_ppl.errors import GalError
 from gal_ppl.joint import JointModel
+
+__all__ = ["BootstrapError", "bootstrap", "supervised_examples", "classifier_training_set",
+           "relation_training_set", "unreached_examples"]
+
+
+class BootstrapError(GalError):
+    """The supervised start learned nothing usable (e.g. no gold form reachable by the parser)."""
+
+
+def is_pair_channel(data: Dataset, channel: str) -> bool:
+    return data.channels.get(channel) == "pair"
 
 
 def supervised_examples(data: Dataset, attributes: Sequence[str],
@@ -43,6 +64,47 @@ def classifier_training_set(data: Dataset, examples: Sequence[Example], attribut
     return np.stack(xs), np.asarray(ys, dtype=np.float32)
 
 
+def relation_training_set(data: Dataset, examples: Sequence[Example], relation: str
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """Pair features (of the relation's channel) and 0/1 labels of every ordered pair of
+    distinct objects in the examples' scenes whose truth is known (not too close to call)."""
+    channel = data.attributes[relation]
+    xs, ys = [], []
+    for sid in sorted({e.scene for e in examples}):
+        scene = data.scene(sid)
+        pf = scene.pair_features.get(channel)
+        if pf is None or relation not in scene.relations:
+            continue
+        ids = scene.object_ids
+        for i, a in enumerate(ids):
+            for j, b in enumerate(ids):
+                t = None if i == j else scene.relation_truth(relation, a, b)
+                if t is not None:
+                    xs.append(np.asarray(pf[i, j], dtype=np.float32))
+                    ys.append(1.0 if t else 0.0)
+    if not xs:
+        raise GalError(f"no pairs with pair features and a known truth of {relation!r} to train its "
+                       "relation classifier (featurise the dataset; scenes need 'relations')")
+    y = np.asarray(ys, dtype=np.float32)
+    if y.min() == y.max():
+        raise GalError(f"relation {relation!r} is {'true' if y[0] else 'false'} for all {len(y)} labelled "
+                       "pairs: nothing to learn a classifier from")
+    return np.stack(xs), y
+
+
+def unreached_examples(parser, examples: Sequence[Example], beam: int) -> list[Example]:
+    """The examples whose gold logical form (canonical) is in no form of the parser's beam."""
+    from gal_ppl.logic import canonical, parse_lf
+
+    out = []
+    for e in examples:
+        gold = canonical(parse_lf(e.logical_form))
+        forms = {canonical(z) for z in parser.parse(e.sentence, beam=beam).logical_forms}
+        if gold not in forms:
+            out.append(e)
+    return out
+
+
 def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fast",
               examples: Sequence[Example] | None = None, parser_passes: int = 10,
               beam: int = 10, seed: int = 0, l2: float = 1e-2, progress: bool = False,
@@ -64,14 +126,26 @@ def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fas
         parser.add_constant(a, data.attributes[a])
     parser.fit([(e.sentence, parse_lf(e.logical_form)) for e in sup], passes=parser_passes, seed=seed)
 
+    unreached = unreached_examples(parser, sup, beam)
+    if len(unreached) == len(sup):
+        e = unreached[0]
+        raise BootstrapError(f"the parser learned nothing: the gold logical form is in no beam for all "
+                             f"{len(sup)} labelled sentences (first: example {e.id!r}, {e.sentence!r} -> "
+                             f"{e.logical_form}); its templates cannot build these forms or this notation")
+
     bank = ClassifierBank()
     labelled = {}
     for a in attributes:
-        labelled[a] = classifier_training_set(data, sup, a)
+        if is_pair_channel(data, data.attributes[a]):
+            labelled[a] = relation_training_set(data, sup, a)
+        else:
+            labelled[a] = classifier_training_set(data, sup, a)
         bank.add(a, data.attributes[a])
     bank.fit(labelled, channel_of={a: data.attributes[a] for a in attributes}, l2=l2, seed=seed)
     return JointModel(parser=parser, bank=bank, attributes={a: data.attributes[a] for a in attributes},
                       extractor=extractor, beam=beam,
                       config={"bootstrap": {"attributes": list(attributes), "examples": len(sup),
+                                            "unreached": len(unreached),
+                                            "unreached_ids": [e.id for e in unreached[:20]],
                                             "parser_passes": parser_passes, "seed": seed, "l2": l2,
                                             "extractor": extractor}})

@@ -15,8 +15,11 @@ In ``gal_ppl.models`` the observation model is one method, ``Story.agreement(sel
 target)`` (``log P(G_o | o ∈ z(w))``, broadcast over the enumerated sites), so the edit is
 three lines on the Pyro program ``JointStory`` (``z`` and every ``w[o, c]`` enumerated) or
 ``CollapsedStory`` (``w`` summed out, same ``P(G|x,O)``, faster). ``EnumStrategy(story=...)``
-runs any story with ``TraceEnum_ELBO``, and ``OnlineEM`` takes any strategy object, so
-training with the edited story needs no other change.
+runs any story with ``TraceEnum_ELBO``. Training is Pyro's SVI loop (``OnlineEM``): the model
+reads the parser and classifier weights from Pyro's param store, the guide
+(``EMGuide(E-step)``) is the posterior of the chosen strategy, the loss the expected
+complete-data log-likelihood; so training with the edited story is swapping the guide's
+E-step, one line.
 
 The script corrupts the training pointing (with probability ``--miss``, the teacher drops one
 object of a ``G`` with two or more), trains one model with the paper's story and one with the
@@ -105,7 +108,7 @@ def main(args) -> int:
     from gal_ppl.inference import get_strategy
     from gal_ppl.experiments.splits import paper_split
     from gal_ppl.inference.enum import EnumStrategy
-    from gal_ppl.inference.learning import OnlineEM
+    from gal_ppl.inference.learning import EMGuide, OnlineEM
     from gal_ppl.joint import JointModel
     from gal_ppl.perception import featurize_dataset
     from gal_ppl.synth.benchmark import ensure_benchmark
@@ -149,8 +152,10 @@ def main(args) -> int:
         print()
         for label, story in stories.items():
             model = JointModel.load(Path(tmp) / "init")
-            learner = OnlineEM(inference=EnumStrategy(story), passes=args.passes, seed=args.seed,
-                               progress=False)
+            # the learner is Pyro's SVI loop; the story enters through the guide's E-step:
+            # swapping it (or the inference strategy) is this one line
+            guide = EMGuide(EnumStrategy(story))
+            learner = OnlineEM(inference=guide, passes=args.passes, seed=args.seed, progress=False)
             learner.fit(model, data, train)
             h = learner.history_[-1]
             scores, _ = evaluate_model(model, test, get_strategy("exact"), split.test)

@@ -17,6 +17,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
     p.add_argument("--examples-per-scene", type=int, default=7, metavar="N",
                    help="described target sets per scene (default 7)")
+    p.add_argument("--benchmark", choices=["toys", "toys-relations"], default="toys",
+                   help="'toys' (the paper's attribute descriptions, default) or 'toys-relations' (the same "
+                        "scenes described with spatial relations and negation, ground-truth relations kept)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -29,11 +32,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.scenes < 1 or args.examples_per_scene < 1:
         raise GalError("--scenes and --examples-per-scene must be at least 1")
-    cfg = bm.generator_config(args.scenes, args.seed, args.examples_per_scene)
+    cfg = bm.generator_config(args.scenes, args.seed, args.examples_per_scene, args.benchmark)
     if args.out is None:
         default = (args.scenes, args.seed, args.examples_per_scene) == (
             bm.DEFAULT_SCENES, 0, bm.DEFAULT_EXAMPLES_PER_SCENE)
-        name = "toys" if default else f"toys-n{args.scenes}-seed{args.seed}-e{args.examples_per_scene}"
+        name = args.benchmark if default else \
+            f"{args.benchmark}-n{args.scenes}-seed{args.seed}-e{args.examples_per_scene}"
         out = bm.data_home() / name
         if bm.is_complete(out, cfg) and not args.force:
             print(f"{out} (already complete)")
@@ -43,6 +47,7 @@ def run(args: argparse.Namespace) -> int:
         out = Path(args.out)
         overwrite = args.force
     path = bm.generate_benchmark(out, scenes=args.scenes, seed=args.seed, progress=not args.quiet,
-                                 examples_per_scene=args.examples_per_scene, overwrite=overwrite)
+                                 examples_per_scene=args.examples_per_scene, overwrite=overwrite,
+                                 benchmark=args.benchmark)
     print(path)
     return 0

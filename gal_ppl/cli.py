@@ -75,13 +75,10 @@ def _os_message(e: OSError) -> str:
 def main(argv: list[str] | None = None) -> int:
     _safe_streams()
     parser = build_parser()
-    try:
-        args, extra = parser.parse_known_args(argv)
-        if extra:
-            sub = _subparser(parser, getattr(args, "command", None)) or parser
-            sub.error(f"unrecognized arguments: {' '.join(extra)}")
-    except SystemExit as e:  # --help, --version and usage errors
-        return e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    args, extra = parser.parse_known_args(argv)  # usage errors: SystemExit(1), --help: SystemExit(0)
+    if extra:
+        (_subparser(parser, getattr(args, "command", None)) or parser).error(
+            f"unrecognized arguments: {' '.join(extra)}")
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2

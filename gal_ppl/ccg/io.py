@@ -31,7 +31,7 @@ def save_parser(parser, directory) -> None:
         "hyperparameters": {k: getattr(parser, k) for k in HYPER},
         "constant_types": parser.constant_types,
         "templates": [[str(t.category), str(t.lf)] for t in parser.lexicon.templates],
-        "lexemes": [[list(l.words), list(l.constants)] for l in parser.lexicon.lexemes],
+        "lexemes": [[list(x.words), list(x.constants)] for x in parser.lexicon.lexemes],
         "features": parser.features.names,
         "fit_stats": parser.fit_stats_,
     })
@@ -39,7 +39,6 @@ def save_parser(parser, directory) -> None:
 
 def load_parser(directory):
     from gal_ppl.ccg.parser import Parser
-
     from gal_ppl.data.io import read_json
     from gal_ppl.data.paths import resolve_inside
 

@@ -1,9 +1,61 @@
-"""Argument helpers shared by the learning commands (standard library only at import)."""
+"""Argument helpers shared by the commands (standard library only at import).
+
+Option values are checked when the command line is parsed (:func:`positive_int`,
+:func:`positive_float`, ...), the inference strategy and its options before any data is read
+(:func:`strategy_from_args`), and output paths before any work (:func:`prepare_out`), so a bad
+value never costs a training pass.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
 
+# --------------------------------------------------------------------------- value types
+
+def _number(text: str, kind: type, what: str):
+    try:
+        v = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} expected, got {text!r}") from None
+    if isinstance(v, float) and not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"a finite number expected, got {text!r}")
+    return v
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    v = _number(text, int, "an integer")
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {v}")
+    return v
+
+
+def nonneg_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    v = _number(text, int, "an integer")
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must not be negative, got {v}")
+    return v
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    v = _number(text, float, "a number")
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    return v
+
+
+def nonneg_float(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    v = _number(text, float, "a number")
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must not be negative, got {text!r}")
+    return v
+
+
+# --------------------------------------------------------------------------- arguments
 
 def add_data_selection(p: argparse.ArgumentParser) -> None:
     p.add_argument("--examples", metavar="FILE.jsonl",
@@ -20,14 +72,94 @@ def add_inference(p: argparse.ArgumentParser, default: str = "auto") -> None:
                         "after a colon, e.g. mcsat:num_samples=100,chains=4")
 
 
+def add_force(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--force", action="store_true",
+                   help="replace the output even when it is not a gal-ppl output of this kind")
+
+
 def parse_scene_ids(spec: str | None) -> list[str] | None:
     if not spec:
         return None
     if spec.startswith("@"):
-        from pathlib import Path
+        from gal_ppl.data.io import read_text_lines
 
-        return [ln.strip() for ln in Path(spec[1:]).read_text().splitlines() if ln.strip()]
+        return [ln.strip() for ln in read_text_lines(spec[1:], field="--scenes") if ln.strip()]
     return [s.strip() for s in spec.split(",") if s.strip()]
+
+
+# --------------------------------------------------------------------------- checks before work
+
+_COUNT_OPTIONS = ("num_samples", "samples", "chains", "num_chains", "steps", "iterations", "restarts")
+
+
+def strategy_from_args(spec: str, option: str = "--inference"):
+    """The strategy object of ``spec`` (``name:key=value,...``), its options checked first: each
+    must be a constructor parameter, of the type of its default, finite and not negative
+    (counts such as ``num_samples`` and ``chains`` at least 1). :class:`GalError` otherwise."""
+    import inspect
+
+    from gal_ppl.errors import GalError
+    from gal_ppl.inference import get_strategy, parse_strategy_spec
+
+    try:
+        name, options = parse_strategy_spec(spec)
+        base = get_strategy(name)
+    except GalError as e:
+        raise GalError(f"{option} {spec!r}: {e}") from None
+    except (ValueError, TypeError, KeyError) as e:
+        raise GalError(f"{option} {spec!r}: {e}") from None
+    try:
+        params = inspect.signature(type(base)).parameters
+    except (TypeError, ValueError):
+        params = {}
+    for key, value in options.items():
+        where = f"{option} {spec!r}: option {key}"
+        p = params.get(key)
+        if params and p is None and not any(q.kind is q.VAR_KEYWORD for q in params.values()):
+            known = ", ".join(k for k in params if k != "self")
+            raise GalError(f"{where}: unknown option (known: {known or 'none'})")
+        default = None if p is None else p.default
+        if isinstance(default, (int, float)) and not isinstance(default, bool) and default is not p.empty:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise GalError(f"{where}: a number expected, got {value!r}")
+            if isinstance(default, int) and not isinstance(value, int):
+                raise GalError(f"{where}: an integer expected, got {value!r}")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise GalError(f"{where}: a finite number expected, got {value!r}")
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if value < 0:
+                raise GalError(f"{where}: must not be negative, got {value!r}")
+            if key in _COUNT_OPTIONS and value < 1:
+                raise GalError(f"{where}: must be at least 1, got {value!r}")
+    try:
+        return get_strategy(spec)
+    except GalError as e:
+        raise GalError(f"{option} {spec!r}: {e}") from None
+    except (ValueError, TypeError, KeyError) as e:
+        raise GalError(f"{option} {spec!r}: {e}") from None
+
+
+def prepare_out(path, kind: str, args: argparse.Namespace, inputs=(), folder: bool = True,
+                create: bool = False):
+    """:func:`gal_ppl.data.outputs.prepare_output` with the command's ``--force``: checks the
+    output before any work and holds its lock (use the result in a ``with`` block)."""
+    from gal_ppl.data.outputs import prepare_output
+
+    return prepare_output(path, kind, force=bool(getattr(args, "force", False)),
+                          inputs=[i for i in inputs if i], folder=folder, create=create)
+
+
+def check_data_folder(path) -> None:
+    """A dataset argument must be a folder (the loader says what is wrong inside it)."""
+    from pathlib import Path
+
+    from gal_ppl.errors import DataError
+
+    p = Path(path)
+    if not p.exists():
+        raise DataError("dataset folder not found", path=p)
+    if not p.is_dir():
+        raise DataError("is a file; expected a dataset folder", path=p)
 
 
 def load_data(args: argparse.Namespace, extractor: str | None = None, progress: bool = True):

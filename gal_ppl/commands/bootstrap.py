@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
-from gal_ppl.commands._common import add_data_selection, load_data, set_threads
+from gal_ppl.commands._common import (
+    add_data_selection,
+    add_force,
+    check_data_folder,
+    load_data,
+    positive_int,
+    prepare_out,
+    set_threads,
+)
 
 HELP = "train the initial model from labelled examples (logical forms and classifier labels)"
 
@@ -12,22 +20,60 @@ def add_arguments(p):
     p.add_argument("--attributes", required=True,
                    help="comma-separated attributes to learn, e.g. yellow,orange,purple,cylinder,sphere,brick")
     p.add_argument("-o", "--out", required=True, metavar="MODEL", help="model folder to write")
-    p.add_argument("--passes", type=int, default=10, help="parser training passes (default 10)")
-    p.add_argument("--beam", type=int, default=10)
+    p.add_argument("--passes", type=positive_int, default=10, help="parser training passes (default 10)")
+    p.add_argument("--beam", type=positive_int, default=10)
     p.add_argument("--seed", type=int, default=0)
+    add_force(p)
     add_data_selection(p)
 
 
-def run(args) -> int:
-    set_threads()
-    from gal_ppl.bootstrap import bootstrap, supervised_examples
+def sentence_cap() -> int:
+    """The parser's sentence-length cap (``Parser(max_tokens=...)``'s default)."""
+    import inspect
 
-    ds = load_data(args)
+    from gal_ppl.ccg import Parser
+
+    return int(inspect.signature(Parser).parameters["max_tokens"].default)
+
+
+def within_cap(examples, cap: int):
+    """``(kept, skipped)``: examples whose sentence has at most ``cap`` words, and the rest. The
+    parser reads only the first ``cap`` words of a sentence, and learning a logical form from a
+    longer one would search every split of it (minutes for one 300-word sentence)."""
+    try:
+        from gal_ppl.ccg.parser import tokenize
+    except ImportError:  # pragma: no cover - the tokenizer moved
+        def tokenize(s):
+            return s.split()
+    kept, skipped = [], []
+    for e in examples:
+        (kept if len(tokenize(e.sentence)) <= cap else skipped).append(e)
+    return kept, skipped
+
+
+def run(args) -> int:
+    from gal_ppl.errors import GalError
+
     attrs = [a.strip() for a in args.attributes.split(",") if a.strip()]
-    model = bootstrap(ds, attrs, extractor=ds.config.get("extractor", args.extractor or "fast"),
-                      parser_passes=args.passes, beam=args.beam, seed=args.seed)
-    model.config["data"] = str(args.data)
-    model.save(args.out)
-    n = len(supervised_examples(ds, attrs))
-    print(f"bootstrapped from {n} examples ({', '.join(attrs)}); model written to {args.out}")
+    if not attrs:
+        raise GalError("--attributes names no attribute")
+    check_data_folder(args.data)
+    with prepare_out(args.out, "model", args, inputs=[args.data, args.examples]):
+        set_threads()
+        from gal_ppl.bootstrap import bootstrap, supervised_examples
+
+        ds = load_data(args)
+        cap = sentence_cap()
+        sup, skipped = within_cap(supervised_examples(ds, attrs), cap)
+        if skipped:
+            print(f"skipped {len(skipped)} labelled example(s) longer than the parser's cap of {cap} words "
+                  f"(first: {skipped[0].id})")
+        if not sup:
+            raise GalError(f"no labelled example (with a logical form) of {', '.join(attrs)} within "
+                           f"{cap} words in {args.data}")
+        model = bootstrap(ds, attrs, extractor=ds.config.get("extractor", args.extractor or "fast"),
+                          examples=sup, parser_passes=args.passes, beam=args.beam, seed=args.seed)
+        model.config["data"] = str(args.data)
+        model.save(args.out)
+    print(f"bootstrapped from {len(sup)} examples ({', '.join(attrs)}); model written to {args.out}")
     return 0

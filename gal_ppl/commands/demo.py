@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from gal_ppl.commands._common import positive_int
+
 HELP = "build the toys benchmark if missing and run a short version of the paper's experiments"
 DESCRIPTION = ("Generate the default toys benchmark when it is missing (a minute or two), featurise it, "
                "and run a shortened paper experiment (gal experiment paper with --runs 2 --passes 3, "
@@ -11,14 +13,28 @@ DESCRIPTION = ("Generate the default toys benchmark when it is missing (a minute
 
 def add_arguments(p) -> None:
     p.add_argument("--out", default="gal-results/demo", metavar="DIR", help="output folder (default gal-results/demo)")
-    p.add_argument("--runs", type=int, default=2, help="joint runs (default 2)")
-    p.add_argument("--passes", type=int, default=3, help="online EM passes (default 3)")
-    p.add_argument("--jobs", type=int, default=2, metavar="N", help="worker processes (default 2)")
+    p.add_argument("--runs", type=positive_int, default=2, help="joint runs (default 2)")
+    p.add_argument("--passes", type=positive_int, default=3, help="online EM passes (default 3)")
+    p.add_argument("--jobs", type=positive_int, default=2, metavar="N", help="worker processes (default 2)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--force", action="store_true", help="write into --out even if it is not a gal-ppl "
+                   "results folder")
 
 
 def run(args) -> int:
+    from pathlib import Path
+
+    from gal_ppl.commands._common import prepare_out
+
+    out = Path(args.out)
+    if args.out == "gal-results/demo":  # the default: its parent folder is ours to make
+        out.parent.mkdir(parents=True, exist_ok=True)
+    with prepare_out(out, "experiment", args, create=True):
+        return _run(args)
+
+
+def _run(args) -> int:
     import time
     from pathlib import Path
 

@@ -2,7 +2,16 @@
 
 from __future__ import annotations
 
-from gal_ppl.commands._common import add_data_selection, add_inference, load_data, set_threads
+from gal_ppl.commands._common import (
+    add_data_selection,
+    add_force,
+    add_inference,
+    check_data_folder,
+    load_data,
+    prepare_out,
+    set_threads,
+    strategy_from_args,
+)
 
 HELP = "precision, recall and F1 of a model's object selections on a dataset"
 
@@ -13,29 +22,39 @@ def add_arguments(p):
     add_inference(p)
     p.add_argument("--json", action="store_true", help="print scores and per-example predictions as JSON")
     p.add_argument("-o", "--out", metavar="FILE.json", help="also write the JSON here (atomically)")
+    add_force(p)
     add_data_selection(p)
 
 
 def run(args) -> int:
-    set_threads()
-    import json
+    from contextlib import nullcontext
 
-    from gal_ppl.data.io import atomic_write_json
+    check_data_folder(args.data)
+    guard = (prepare_out(args.out, "evaluation", args, folder=False,
+                         inputs=[args.data, args.model, args.examples]) if args.out else nullcontext())
+    with guard:
+        return _run(args)
+
+
+def _run(args) -> int:
+    set_threads()
+    from gal_ppl.data.io import atomic_write_json, dumps_json
     from gal_ppl.evaluation import evaluate_model
-    from gal_ppl.inference import get_strategy
     from gal_ppl.joint import JointModel
 
+    strategy = strategy_from_args(args.inference)
     model = JointModel.load(args.model)
     ds = load_data(args, extractor=args.extractor or model.extractor, progress=not args.json)
-    scores, rows = evaluate_model(model, ds, get_strategy(args.inference), progress=not args.json)
-    out = {"model": str(args.model), "data": str(args.data), "inference": args.inference,
+    scores, rows = evaluate_model(model, ds, strategy, progress=not args.json)
+    out = {"format": "gal-ppl-evaluation", "model": str(args.model), "data": str(args.data),
+           "inference": args.inference,
            "averaging": "precision/recall/f1: micro over objects; example_*: per example "
                         "(precision over non-empty selections)",
            "scores": scores.to_json(), "predictions": rows}
     if args.out:
         atomic_write_json(args.out, out)
     if args.json:
-        print(json.dumps(out, indent=1))
+        print(dumps_json(out, indent=1))
     else:
         s = scores
         print(f"{s.examples} examples: precision {s.precision:.3f}  recall {s.recall:.3f}  F1 {s.f1:.3f} "

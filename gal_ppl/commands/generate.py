@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from gal_ppl.commands._common import nonneg_int, positive_int
+
 HELP = "generate the synthetic RGB-D tabletop benchmark 'toys'"
 DESCRIPTION = ("Render toy objects on a table with a virtual Kinect and describe pointed-at sets "
                "of them. Without --out the default benchmark (142 scenes, seed 0) goes to the user "
@@ -13,9 +15,10 @@ DESCRIPTION = ("Render toy objects on a table with a virtual Kinect and describe
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", help="output folder (default: the user data folder)")
-    p.add_argument("--scenes", type=int, default=142, metavar="N", help="number of scenes (default 142)")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
-    p.add_argument("--examples-per-scene", type=int, default=7, metavar="N",
+    p.add_argument("--scenes", type=positive_int, default=142, metavar="N",
+                   help="number of scenes (default 142)")
+    p.add_argument("--seed", type=nonneg_int, default=0, metavar="S", help="random seed (default 0)")
+    p.add_argument("--examples-per-scene", type=positive_int, default=7, metavar="N",
                    help="described target sets per scene (default 7)")
     p.add_argument("--benchmark", choices=["toys", "toys-relations"], default="toys",
                    help="'toys' (the paper's attribute descriptions, default) or 'toys-relations' (the same "
@@ -46,8 +49,14 @@ def run(args: argparse.Namespace) -> int:
     else:
         out = Path(args.out)
         overwrite = args.force
-    path = bm.generate_benchmark(out, scenes=args.scenes, seed=args.seed, progress=not args.quiet,
-                                 examples_per_scene=args.examples_per_scene, overwrite=overwrite,
-                                 benchmark=args.benchmark)
+    from gal_ppl.data.outputs import prepare_output, write_marker
+
+    if not out.parent.exists() and args.out is None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+    with prepare_output(out, "dataset", force=overwrite):
+        path = bm.generate_benchmark(out, scenes=args.scenes, seed=args.seed, progress=not args.quiet,
+                                     examples_per_scene=args.examples_per_scene, overwrite=overwrite,
+                                     benchmark=args.benchmark)
+        write_marker(path, "dataset")
     print(path)
     return 0

@@ -68,14 +68,14 @@ def _hist(h: dict, width: int = 40) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
+    from gal_ppl.commands._common import check_data_folder
+    from gal_ppl.data.io import dumps_json, load_dataset
 
-    from gal_ppl.data.io import load_dataset
-
+    check_data_folder(args.dataset)
     ds = load_dataset(args.dataset)
     info = summarize(ds, read_frames=not args.no_frames)
     if args.json:
-        print(json.dumps(info, indent=1, ensure_ascii=False))
+        print(dumps_json(info, indent=1, ensure_ascii=False))
         return 0
     print(f"dataset {info['name']} at {info['root']} (seed {info['seed']})")
     print(f"{info['scenes']} scenes, {info['objects']} objects, {info['examples']} examples")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from gal_ppl.commands._common import positive_int
+
 HELP = "parse a sentence into logical forms with a trained parser"
 DESCRIPTION = ("Print the top-N logical forms of a sentence with their probabilities P(z|x) and "
                "draw the best derivation (words, categories, logical forms) as in Figure 2 of "
@@ -12,17 +14,18 @@ DESCRIPTION = ("Print the top-N logical forms of a sentence with their probabili
 def add_arguments(p) -> None:
     p.add_argument("model", help="model directory (MODEL/parser/) or a saved parser directory")
     p.add_argument("sentence", help="the sentence to parse")
-    p.add_argument("--beam", type=int, default=10, help="beam size per span and forms shown (default 10)")
+    p.add_argument("--beam", type=positive_int, default=10,
+                   help="beam size per span and forms shown (default 10)")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
 
 
 def run(args) -> int:
-    import json
     from pathlib import Path
 
     import torch
 
     from gal_ppl.ccg import Parser
+    from gal_ppl.data.io import dumps_json
     from gal_ppl.errors import GalError
 
     torch.set_num_threads(1)
@@ -37,7 +40,7 @@ def run(args) -> int:
     if args.json:
         out = result.to_dict()
         out["derivation"] = result.derivation(0).to_dict() if len(result) else None
-        print(json.dumps(out, ensure_ascii=False, indent=1))
+        print(dumps_json(out, ensure_ascii=False, indent=1))
         return 0 if len(result) else 1
     if result.reason:
         print(f"note: {result.reason}")

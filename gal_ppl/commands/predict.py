@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
-from gal_ppl.commands._common import add_inference, set_threads
+from gal_ppl.commands._common import (
+    add_force,
+    add_inference,
+    positive_int,
+    prepare_out,
+    set_threads,
+    strategy_from_args,
+)
 
 HELP = "select the objects of a scene that a sentence describes"
 DESCRIPTION = ("Object selection: argmax over sets G of P(G | x, O). SCENE is a scene JSON of a "
@@ -14,10 +21,30 @@ def add_arguments(p):
     p.add_argument("scene", metavar="SCENE", help="DATA/scenes/<id>.json, or a .pcd/.ply point cloud")
     p.add_argument("sentence")
     add_inference(p)
-    p.add_argument("--beam", type=int, default=None)
-    p.add_argument("--top", type=int, default=5, help="logical forms to show (default 5)")
+    p.add_argument("--beam", type=positive_int, default=None)
+    p.add_argument("--top", type=positive_int, default=5, help="logical forms to show (default 5)")
     p.add_argument("--json", action="store_true")
     p.add_argument("-o", "--out", metavar="PICTURE.png", help="draw the selection on the scene")
+    add_force(p)
+
+
+def _inputs(path: str) -> list:
+    """The scene file and every file it names (an -o onto one of them is refused)."""
+    from pathlib import Path
+
+    from gal_ppl.errors import GalError
+
+    p = Path(path)
+    out = [p]
+    if p.suffix.lower() == ".json" and p.is_file():
+        try:
+            from gal_ppl.data.io import read_scene
+
+            s = read_scene(p)
+            out += [q for q in (s.color_path, s.depth_path, s.labels_path, s.cloud_path) if q is not None]
+        except GalError:
+            pass  # reported when the scene is loaded
+    return out
 
 
 def _load_scene(path: str, extractor: str):
@@ -39,14 +66,26 @@ def _load_scene(path: str, extractor: str):
 
 
 def run(args) -> int:
-    set_threads()
-    import json
+    from contextlib import nullcontext
 
+    from gal_ppl.errors import DataError
+
+    if not args.sentence.strip():
+        raise DataError("empty sentence", field="SENTENCE")
+    guard = (prepare_out(args.out, "picture", args, inputs=_inputs(args.scene) + [args.model], folder=False)
+             if args.out else nullcontext())
+    with guard:
+        return _run(args)
+
+
+def _run(args) -> int:
+    set_threads()
     import torch
 
-    from gal_ppl.inference import get_strategy
+    from gal_ppl.data.io import dumps_json
     from gal_ppl.joint import JointModel
 
+    strategy = strategy_from_args(args.inference)
     model = JointModel.load(args.model)
     scene = _load_scene(args.scene, model.extractor)
     prob = model.problem(args.sentence, scene, beam=args.beam)
@@ -56,7 +95,7 @@ def run(args) -> int:
         out.update(selected=[], probability=None, logical_forms=[], note=f"no logical form: {why}")
     else:
         with torch.no_grad():
-            pred = get_strategy(args.inference).predict(prob.detach())
+            pred = strategy.predict(prob.detach())
         prior = prob.log_prior.detach().exp()
         order = torch.argsort(prior, descending=True)[: args.top]
         out.update(selected=list(pred.selected), probability=pred.prob, method=pred.method,
@@ -70,12 +109,14 @@ def run(args) -> int:
         _draw(scene, out["selected"], args.sentence, args.out)
         out["picture"] = args.out
     if args.json:
-        print(json.dumps(out, indent=1))
+        print(dumps_json(out, indent=1))
     else:
         sel = ", ".join(out["selected"]) or "(nothing)"
-        print(f"selected: {sel}" + (f"   P(G|x,O) = {out['probability']:.3f}" if out.get("probability") else ""))
+        p = out.get("probability")
+        print(f"selected: {sel}" + (f"   P(G|x,O) = {p:.3f}" if p is not None and p == p else ""))
         for lf in out["logical_forms"]:
-            print(f"  {lf['p_z_given_x']:.3f}  {lf['logical_form']}   (given the selection: {lf['p_z_given_x_O_G']:.3f})")
+            print(f"  {lf['p_z_given_x']:.3f}  {lf['logical_form']}   "
+                  f"(given the selection: {lf['p_z_given_x_O_G']:.3f})")
         if out.get("note"):
             print(out["note"])
         if args.out:
@@ -84,8 +125,9 @@ def run(args) -> int:
 
 
 def _draw(scene, selected, title, path):
+    from gal_ppl.data.outputs import save_picture as save_png
     from gal_ppl.errors import GalError
-    from gal_ppl.viz import draw_objects, save_png
+    from gal_ppl.viz import draw_objects
 
     rgb = scene.info.get("_rgb")
     if rgb is None or not all(o.mask is not None for o in scene.objects):

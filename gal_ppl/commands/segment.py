@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from gal_ppl.commands._common import add_force, nonneg_int, positive_int, prepare_out
+
 HELP = "segment the objects on the table in a PCD/PLY cloud or a scene's RGB-D frame"
 DESCRIPTION = ("Tabletop segmentation (RANSAC support plane, points above it and over its extent, "
                "connected components). FILE is a .pcd/.ply point cloud or a scene JSON of a dataset "
@@ -13,8 +15,9 @@ def add_arguments(p):
     p.add_argument("file", metavar="FILE", help=".pcd/.ply point cloud, or DATA/scenes/<id>.json")
     p.add_argument("--json", action="store_true", help="print {\"objects\": [...]} as JSON")
     p.add_argument("-o", "--out", metavar="PICTURE.png", help="draw the segments on the RGB image")
-    p.add_argument("--min-points", type=int, default=None, help="smallest segment kept")
-    p.add_argument("--seed", type=int, default=None, help="RANSAC seed (default 0)")
+    p.add_argument("--min-points", type=positive_int, default=None, help="smallest segment kept")
+    p.add_argument("--seed", type=nonneg_int, default=None, help="RANSAC seed (default 0)")
+    add_force(p)
 
 
 def _load(path):
@@ -42,9 +45,20 @@ def _load(path):
 
 
 def run(args) -> int:
-    import json
+    from contextlib import nullcontext
+
+    from gal_ppl.commands.predict import _inputs
+
+    guard = (prepare_out(args.out, "picture", args, inputs=_inputs(args.file), folder=False)
+             if args.out else nullcontext())
+    with guard:
+        return _run(args)
+
+
+def _run(args) -> int:
     from dataclasses import replace
 
+    from gal_ppl.data.io import dumps_json
     from gal_ppl.errors import GalError
     from gal_ppl.perception.pipeline import describe_segment
     from gal_ppl.perception.segment import SegmentParams, segment_cloud
@@ -60,12 +74,13 @@ def run(args) -> int:
     if args.out:
         if not cloud.organized or cloud.colors is None:
             raise GalError("a picture needs an organized cloud with colours")
-        from gal_ppl.viz import draw_objects, save_png
+        from gal_ppl.data.outputs import save_picture as save_png
+        from gal_ppl.viz import draw_objects
 
         save_png(args.out, draw_objects(cloud.colors, {s.id: s.mask for s in seg.segments},
                                         title=f"{len(objects)} segments"))
     if args.json:
-        print(json.dumps({"objects": objects}))
+        print(dumps_json({"objects": objects}, indent=None))
     else:
         for o in objects:
             bbox = f"  bbox_px {o['bbox_px']}" if "bbox_px" in o else ""

@@ -14,15 +14,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--example", metavar="ID",
                    help="highlight this example's target set, its sentence as the title")
     p.add_argument("--depth", action="store_true", help="put the depth image beside the colour image")
+    p.add_argument("--force", action="store_true", help="overwrite PNG even if gal-ppl did not write it")
 
 
 def run(args: argparse.Namespace) -> int:
+    from gal_ppl.commands._common import check_data_folder, prepare_out
+
+    check_data_folder(args.dataset)
+    with prepare_out(args.output, "picture", args, inputs=[args.dataset], folder=False):
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from gal_ppl.data.io import load_dataset
+    from gal_ppl.data.outputs import save_picture as save_png
     from gal_ppl.data.rgbd import load_frame
     from gal_ppl.errors import GalError
-    from gal_ppl.viz import depth_to_rgb, draw_objects, masks_from_labels, save_png
+    from gal_ppl.viz import depth_to_rgb, draw_objects, masks_from_labels
 
     ds = load_dataset(args.dataset)
     if args.scene not in ds.scenes:

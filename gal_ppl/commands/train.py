@@ -2,7 +2,20 @@
 
 from __future__ import annotations
 
-from gal_ppl.commands._common import add_data_selection, add_inference, load_data, set_threads
+from gal_ppl.commands._common import (
+    add_data_selection,
+    add_force,
+    add_inference,
+    check_data_folder,
+    load_data,
+    nonneg_float,
+    nonneg_int,
+    positive_float,
+    positive_int,
+    prepare_out,
+    set_threads,
+    strategy_from_args,
+)
 
 HELP = "learn new words and classifiers from (sentence, scene, pointed-at objects) by online EM"
 
@@ -13,36 +26,61 @@ def add_arguments(p):
     p.add_argument("-o", "--out", required=True, metavar="MODEL2", help="model folder to write "
                    "(also the checkpoint after every pass)")
     add_inference(p, default="exact")
-    p.add_argument("--passes", type=int, default=10, help="passes over the data (default 10, as the paper)")
-    p.add_argument("--lr", type=float, default=0.1, help="learning rate (default 0.1)")
-    p.add_argument("--decay", type=float, default=1e-5, help="lr_t = lr / (1 + decay t) (default 1e-5)")
-    p.add_argument("--new", type=int, default=3, metavar="K", help="new classifiers per channel (default 3)")
+    p.add_argument("--passes", type=positive_int, default=10,
+                   help="passes over the data (default 10, as the paper)")
+    p.add_argument("--lr", type=positive_float, default=0.1, help="learning rate (default 0.1)")
+    p.add_argument("--decay", type=nonneg_float, default=1e-5,
+                   help="lr_t = lr / (1 + decay t) (default 1e-5)")
+    p.add_argument("--new", type=nonneg_int, default=3, metavar="K",
+                   help="new classifiers per channel (default 3)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in MODEL2")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_force(p)
     add_data_selection(p)
 
 
+def _online_em():
+    try:
+        from gal_ppl.inference import OnlineEM
+    except ImportError:  # before the learner was re-exported
+        try:
+            from gal_ppl.inference.learning import OnlineEM
+        except ImportError:
+            from gal_ppl.inference.learner import OnlineEM
+    return OnlineEM
+
+
 def run(args) -> int:
-    set_threads()
     from pathlib import Path
 
-    from gal_ppl.inference.learning import OnlineEM
-    from gal_ppl.joint import JointModel
+    check_data_folder(args.data)
+    with prepare_out(args.out, "model", args, inputs=[args.data, args.init, args.examples]):
+        set_threads()
+        from gal_ppl.data.io import read_json
+        from gal_ppl.joint import JointModel
 
-    init = JointModel.load(args.init)
-    ds = load_data(args, extractor=args.extractor or init.extractor)
-    learner = OnlineEM(inference=args.inference, passes=args.passes, learning_rate=args.lr,
-                       decay=args.decay, seed=args.seed,
-                       new_classifiers={"color": args.new, "shape": args.new},
-                       progress=not args.quiet, checkpoint=args.out)
-    if args.resume and OnlineEM.load_state(args.out) is not None:
-        model, learner = learner.resume(args.out, ds)
-    else:
-        if args.resume:
-            print(f"no checkpoint in {args.out}; starting from {args.init}")
-        model = init
-        learner.fit(model, ds)
+        strategy = strategy_from_args(args.inference)
+        OnlineEM = _online_em()
+        init = JointModel.load(args.init)
+        state_file = Path(args.out) / "learner.json"
+        if args.resume and state_file.exists():
+            read_json(state_file)  # a damaged checkpoint is an error naming it, not a traceback
+            JointModel.load(args.out)
+        ds = load_data(args, extractor=args.extractor or init.extractor)
+        learner = OnlineEM(inference=strategy, passes=args.passes, learning_rate=args.lr,
+                           decay=args.decay, seed=args.seed,
+                           new_classifiers={"color": args.new, "shape": args.new},
+                           progress=not args.quiet, checkpoint=args.out)
+        if args.resume and OnlineEM.load_state(args.out) is not None:
+            model, learner = learner.resume(args.out, ds)
+        else:
+            if args.resume:
+                print(f"no checkpoint in {args.out}; starting from {args.init}")
+            model = init
+            learner.fit(model, ds)
+        if not (Path(args.out) / "model.json").exists():  # e.g. every pass was already done
+            model.save(args.out)
     for s in learner.history_:
         print(f"pass {s.index + 1}: {s.updates} updates, {s.skipped_inconsistent} skipped (no consistent "
               f"parse), {s.skipped_empty} empty beams, mean log P(G|x,O) = {s.mean_log_likelihood:.3f}, "

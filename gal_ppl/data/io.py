@@ -34,10 +34,16 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from gal_ppl.data.model import Camera, Dataset, Example, Scene, SceneObject
-from gal_ppl.data.pairs import (DEFAULT_CHANNELS, parse_channels, parse_pair_features, parse_relations, pair_features_to_json,
-                                relations_to_json)
 from gal_ppl.data.limits import get_limits
+from gal_ppl.data.model import Camera, Dataset, Example, Scene, SceneObject
+from gal_ppl.data.pairs import (
+    DEFAULT_CHANNELS,
+    pair_features_to_json,
+    parse_channels,
+    parse_pair_features,
+    parse_relations,
+    relations_to_json,
+)
 from gal_ppl.data.paths import check_name, check_write_target, confine_writes, resolve_inside
 from gal_ppl.errors import DataError
 
@@ -161,6 +167,21 @@ def _check_nesting(text: str, path, line) -> None:
     step[(b == ord("]")) | (b == ord("}"))] = -1
     if len(b) and int(np.cumsum(step).max()) > cap:
         raise DataError(f"JSON nested deeper than {cap} levels (GAL_MAX_NESTING)", path=path, line=line)
+
+
+def read_text_lines(path: str | Path, field: str | None = None) -> list[str]:
+    """The lines of a small UTF-8 text file (an id list); :class:`DataError` naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError("file not found" if not path.exists() else "is a folder, expected a file",
+                        path=path, field=field)
+    cap = get_limits().max_json_bytes
+    if path.stat().st_size > cap:
+        raise DataError(f"file is over the {cap}-byte ceiling", path=path, field=field)
+    try:
+        return path.read_bytes().decode("utf-8").splitlines()
+    except UnicodeDecodeError as e:
+        raise DataError(f"not UTF-8 text: {e}", path=path, field=field) from None
 
 
 def _require(d: Any, key: str, kind: type | tuple[type, ...], path: Path, line: int | None = None,

@@ -33,7 +33,7 @@ from gal_ppl.errors import GalError
 
 __all__ = ["MARKER", "OutputError", "LockedError", "prepare_output", "Output", "output_lock",
            "write_marker", "output_kind", "is_ours", "swap_in", "recover", "clean_litter",
-           "litter_name", "pid_alive", "OUR_FORMATS"]
+           "litter_name", "pid_alive", "OUR_FORMATS", "save_picture", "newest_old"]
 
 MARKER = ".gal-ppl-output.json"
 MARKER_FORMAT = "gal-ppl-output"
@@ -369,3 +369,22 @@ def prepare_output(path: str | Path, kind: str, force: bool = False, inputs: Ite
         cm.__exit__(None, None, None)
         raise
     return Output(p, kind, cm)
+
+
+def save_picture(path: str | Path, rgb) -> Path:
+    """Write an ``(H, W, 3)`` uint8 picture as PNG, atomically, with the ``Software: gal-ppl``
+    text chunk that lets a later ``-o`` replace it without ``--force``."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+    from PIL.PngImagePlugin import PngInfo
+
+    from gal_ppl.data.io import atomic_write_bytes
+
+    meta = PngInfo()
+    meta.add_text("Software", PNG_SOFTWARE)
+    buf = io.BytesIO()
+    Image.fromarray(np.asarray(rgb, dtype=np.uint8)).save(buf, format="PNG", pnginfo=meta)
+    atomic_write_bytes(path, buf.getvalue())
+    return Path(path)

@@ -5,7 +5,7 @@ one or two attribute atoms over K classifiers, |O| objects. The parser is log-li
 (``log_prior = log_softmax(phi_x @ theta)``) and the classifiers logistic
 (``logits = phi_o @ beta.T``), so every timed update includes the same upstream graph and
 its backward to ``theta`` and ``beta``. Figures are printed as ratios to a bare closed-form
-torch computation of the same loss and gradient (DESIGN.md §3), measured in the same run:
+torch computation of the same loss and gradient (docs/model.md), measured in the same run:
 
     log P(G | x, O) = logsumexp_i [log P(z_i|x) + Σ_o (G_o lt_io + (1 - G_o) log1mexp(lt_io))],
     lt = S @ logsigmoid(logits).T       (S: the (N, K) incidence of classifiers per form)

@@ -6,7 +6,7 @@ so ``P(G | z, O) = Π_o P(G_o | z, o)`` with
     P(o selected | z) = Σ_{w_o : φ_z(w_o)} Π_{c ∈ atoms(z)} p_oc^{w_oc} (1 - p_oc)^{1 - w_oc}.
 
 For a conjunction of literals this is ``Π_c p_oc`` (or ``1 - p_oc`` for a negated one), the
-closed form of DESIGN.md §3; for any other and/or/not formula over ``k`` atoms the ``2^k``
+closed form of the joint model (docs/model.md); for any other and/or/not formula over ``k`` atoms the ``2^k``
 assignments are enumerated, vectorised. :func:`log_truth` computes both in log space
 (``logsigmoid``, ``log1mexp``, masked ``logsumexp``); it is pure torch and also the kernel
 of the ``exact`` strategy. :class:`CollapsedStory` puts it in a Pyro program with ``z``

@@ -16,7 +16,7 @@ the classifiers under ``pyro.markov``::
     a_0 = true,   a_k = a_{k-1} ∧ (w_k agrees with z's literal on classifier k, or z has none)
 
 so ``o ∈ z(w)`` iff ``a_K`` and each step's factor touches only ``(z, a_{k-1}, w_k, a_k)``:
-cost linear in K (DESIGN.md §3). A non-conjunctive form (or/not) gets its own factor over
+cost linear in K (docs/model.md). A non-conjunctive form (or/not) gets its own factor over
 ``z`` and the ``w`` of just its atoms, evaluated through its truth table; those ``w`` are
 sampled before the chain (global enumeration dims) and reused by it.
 """

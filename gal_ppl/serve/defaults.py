@@ -1,0 +1,65 @@
+"""What ``gal serve`` teaches when given nothing: the ``toys`` data and a bootstrapped model.
+
+With no MODEL, the model is the paper's supervised start (Section 5), as ``gal demo`` and the
+README's tour make it: the data split by :func:`gal_ppl.experiments.splits.paper_split`
+(seed 0), the parser and classifiers bootstrapped from the initialisation examples about the
+six ``INITIAL`` attributes. It is built on first use and cached as a model folder under the
+cache folder (``$GAL_CACHE_HOME``, else ``$XDG_CACHE_HOME/gal-ppl``, else
+``~/.cache/gal-ppl``), keyed by the dataset's configuration, so a second start loads it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any, Callable
+
+__all__ = ["cache_home", "load_data", "default_model"]
+
+
+def cache_home() -> Path:
+    if os.environ.get("GAL_CACHE_HOME"):
+        return Path(os.environ["GAL_CACHE_HOME"]).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg).expanduser() if xdg else Path.home() / ".cache") / "gal-ppl"
+
+
+def load_data(path: str | Path | None, extractor: str | None = None,
+              announce: Callable[[str], None] | None = None, progress: bool = True) -> Any:
+    """The featurised dataset of ``path``; with ``None``, the default ``toys`` benchmark (the
+    one ``gal demo`` uses), rendered first when missing. A folder without ``dataset.json`` gets
+    the default benchmark rendered into it."""
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.perception import DEFAULT_EXTRACTOR, featurize_dataset
+    from gal_ppl.synth.benchmark import DEFAULT_SCENES, default_benchmark_path, ensure_benchmark
+
+    root = Path(path) if path is not None else default_benchmark_path()
+    if not (root / "dataset.json").exists():
+        ensure_benchmark(root, DEFAULT_SCENES, 0, progress=progress, announce=announce)
+    if announce:
+        announce(f"loading and featurising {root} (cached after the first time)")
+    return featurize_dataset(load_dataset(root), extractor=extractor or DEFAULT_EXTRACTOR, progress=progress)
+
+
+def default_model(data: Any, cache: Path | None = None,
+                  announce: Callable[[str], None] | None = None) -> tuple[Any, Path]:
+    """The bootstrapped model of ``data`` (see the module docstring) and its cached folder."""
+    from gal_ppl.bootstrap import bootstrap
+    from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.joint import JointModel
+
+    key = json.dumps({"root": str(Path(data.root).resolve()) if data.root else data.name,
+                      "config": data.config, "scenes": len(data.scenes), "examples": len(data.examples),
+                      "initial": list(INITIAL)}, sort_keys=True, default=str)
+    digest = hashlib.sha256(key.encode()).hexdigest()[:12]
+    folder = (cache or cache_home()) / "serve" / f"bootstrap-{data.name}-{digest}"
+    if (folder / "model.json").exists():
+        return JointModel.load(folder), folder
+    if announce:
+        announce(f"bootstrapping a model on {', '.join(INITIAL)} (once; cached in {folder})")
+    split = paper_split(data, seed=0)
+    model = bootstrap(data, [a for a in INITIAL if a in data.attributes], examples=split.init)
+    model.save(folder)
+    return model, folder

@@ -1,0 +1,90 @@
+"""A lesson: online EM steps on one pointing example, through the project's learner.
+
+A lesson is ``(sentence x, scene O, pointed-at objects G)``, the paper's training triple
+(Section 4.2). Words of ``x`` that the parser has never seen first get new lexemes and fresh
+classifiers (:func:`add_new_words`, as ``gal train`` does); then the learner
+(:class:`~gal_ppl.inference.learning.OnlineEM`) takes its online EM updates on the example:
+E-step the strategy's posterior over ``(z, w)`` given ``G``, M-step a gradient step on the
+parser and classifier weights along eqs. (8)-(9).
+
+``known`` restricts the example to some objects of the scene: an answer to "is this one a
+glorp?" tells ``G`` for one object only, so the lesson is posed on that object alone (the
+others' membership is unknown and must not be taught as "no").
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import replace
+from typing import Any, Sequence
+
+from gal_ppl.data.model import Dataset, Example, Scene
+
+__all__ = ["learner_classes", "unknown_words", "teach", "snapshot"]
+
+
+def learner_classes() -> tuple[Any, Any]:
+    """``(OnlineEM, add_new_words)`` from the learner package, wherever it lives now."""
+    try:
+        from gal_ppl.inference.learning import OnlineEM, add_new_words
+    except ImportError:  # the learner before the package split
+        from gal_ppl.inference.learner import OnlineEM, add_new_words
+    return OnlineEM, add_new_words
+
+
+def unknown_words(model: Any, sentence: str) -> list[str]:
+    """Words of ``sentence`` the parser has no meaning for yet (new since its training)."""
+    from gal_ppl.ccg.parser import tokenize
+
+    return sorted(set(tokenize(sentence)) - set(model.parser.vocabulary()))
+
+
+def snapshot(model: Any) -> Any:
+    """An independent copy of the model (parser and classifier weights included), for undo."""
+    return copy.deepcopy(model)
+
+
+def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
+          known: Sequence[str] | None = None, passes: int = 10, learning_rate: float = 0.5,
+          new_classifiers: dict[str, int] | None = None, inference: Any = "exact",
+          seed: int = 0) -> dict[str, Any]:
+    """Teach ``model`` (in place) that ``sentence`` describes exactly ``target`` in ``scene``.
+
+    ``passes`` online EM updates on the example (``OnlineEM.partial_fit``, one pass each) with step size ``learning_rate`` (the learner's
+    schedule ``α_t = α_0 / (1 + c t)``). Returns what was added (``new_constants``,
+    ``unknown_words``) and the learner's mean ``log P(G|x,O)`` per pass (``log_likelihoods``);
+    ``skipped`` counts updates skipped because ``P(G|x,O) = 0`` (no reading of the sentence
+    can select ``G``).
+    """
+    from gal_ppl.inference import get_strategy
+
+    OnlineEM, add_new_words = learner_classes()
+    ids = set(scene.object_ids)
+    bad = sorted(set(target) - ids)
+    if bad:
+        raise KeyError(f"scene {scene.id!r} has no object(s) {bad}")
+    if known is not None:
+        keep = set(known)
+        bad = sorted(keep - ids)
+        if bad:
+            raise KeyError(f"scene {scene.id!r} has no object(s) {bad}")
+        scene = replace(scene, objects=[o for o in scene.objects if o.id in keep])
+    added: dict[str, Any] = {"new_constants": [], "unknown_words": [], "lexemes_added": 0}
+    if unknown_words(model, sentence):
+        per = {"color": 1, "shape": 1} if new_classifiers is None else new_classifiers
+        added = add_new_words(model, [sentence], per, seed=seed)
+    example = Example(id="lesson", scene=scene.id, sentence=sentence,
+                      target=tuple(o for o in scene.object_ids if o in set(target)))
+    data = Dataset(scenes={scene.id: scene}, examples=[example], attributes=dict(model.attributes))
+    learner = OnlineEM(inference=get_strategy(inference), passes=passes, learning_rate=learning_rate,
+                       add_words=False, progress=False, seed=seed)
+    if hasattr(learner, "partial_fit"):  # one pass over the lesson per call, nothing reset
+        for _ in range(int(passes)):
+            learner.partial_fit(model, data, [example])
+    else:
+        learner.fit(model, data, [example])
+    history = list(getattr(learner, "history_", []))
+    lls = [float(getattr(s, "mean_log_likelihood", float("nan"))) for s in history]
+    skipped = sum(int(getattr(s, "skipped_inconsistent", 0)) for s in history)
+    return {**added, "log_likelihoods": lls, "skipped": skipped, "updates":
+            sum(int(getattr(s, "updates", 0)) for s in history)}

@@ -1,0 +1,312 @@
+"""The state of one teaching session: a model, the scenes it can see, the lessons so far.
+
+Every operation that reads or changes the model takes the session's one lock, so lessons are
+serialised and a look never sees a half-stepped model. Undo restores the snapshot taken
+before the last lesson; reset the model the server started with.
+
+What each operation computes (all under the paper's eq. 1,
+``P(G|x,O) = Σ_z Σ_w P(z|x) P(w|O) P(G|z,w)``):
+
+- :meth:`TeachingSession.look`: the beam ``P(z|x)``, the best derivation, the selection
+  ``argmax_G P(G|x,O)`` with ``P(o ∈ G)`` per object, and every classifier's ``P(w[o,c]=1|o)``;
+- :meth:`TeachingSession.teach`: a lesson (:func:`gal_ppl.serve.lessons.teach`) and what it
+  changed: the sentence's lexeme weights (the paper's Figure 5) and the selection before/after;
+- :meth:`TeachingSession.ask`: the question of largest expected information gain
+  (:mod:`gal_ppl.serve.asking`); :meth:`answer` turns its answer into a one-object lesson;
+- :meth:`TeachingSession.compare`: strategies side by side
+  (:func:`gal_ppl.experiments.compare.compare_strategies`).
+"""
+
+from __future__ import annotations
+
+import re
+import threading
+from pathlib import Path
+from typing import Any, Sequence
+
+from gal_ppl.errors import GalError
+
+__all__ = ["TeachingSession", "RequestError", "NotFound", "MODEL_NAME"]
+
+#: names a saved model folder may have (no separators, no dots: never a path)
+MODEL_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
+MAX_SENTENCE = 300
+
+
+class RequestError(GalError):
+    """A request the session cannot answer (the message says why, for the page)."""
+
+
+class NotFound(RequestError):
+    """No such scene or object."""
+
+
+def _floats(t) -> list:
+    return [float(x) for x in t.detach().double().reshape(-1).tolist()]
+
+
+class TeachingSession:
+    """A model and the scenes it is taught on (scikit-learn style: settings as given).
+
+    ``model``: a :class:`gal_ppl.joint.JointModel`; ``scenes``: featurised scenes by id (with
+    ``info["_rgb"]`` and object masks for pictures); ``models_dir``: where :meth:`save`
+    writes; ``inference``: the strategy spec for looks and lessons; ``lesson_passes`` and
+    ``learning_rate``: the online EM updates a lesson takes.
+    """
+
+    def __init__(self, model: Any, scenes: dict[str, Any], models_dir: str | Path, *,
+                 inference: str = "exact", lesson_passes: int = 10, learning_rate: float = 0.5,
+                 seed: int = 0, source: str = ""):
+        from gal_ppl.serve.lessons import snapshot
+
+        self.model = model
+        self.scenes = dict(scenes)
+        self.models_dir = Path(models_dir)
+        self.inference = inference
+        self.lesson_passes = lesson_passes
+        self.learning_rate = learning_rate
+        self.seed = seed
+        self.source = source
+        self.lock = threading.RLock()
+        self._initial = snapshot(model)
+        self._history: list[tuple[Any, dict[str, Any]]] = []
+        self.taught_words: set[str] = set()
+
+    # ------------------------------------------------------------------ scenes
+    def scene(self, scene_id: str) -> Any:
+        if not isinstance(scene_id, str) or scene_id not in self.scenes:
+            raise NotFound(f"no scene {scene_id!r}")
+        return self.scenes[scene_id]
+
+    def add_scene(self, scene: Any) -> str:
+        with self.lock:
+            self.scenes[scene.id] = scene
+        return scene.id
+
+    def scene_list(self) -> list[dict[str, Any]]:
+        return [{"id": sid, "objects": len(s.objects), "uploaded": bool(s.info.get("uploaded"))}
+                for sid, s in self.scenes.items()]
+
+    def _objects(self, scene: Any, ids: Sequence[str] | None, what: str = "objects") -> list[str]:
+        if ids is None:
+            return []
+        if not isinstance(ids, (list, tuple)) or not all(isinstance(o, str) for o in ids):
+            raise RequestError(f"'{what}' should be a list of object ids")
+        known = set(scene.object_ids)
+        bad = [o for o in ids if o not in known]
+        if bad:
+            raise NotFound(f"scene {scene.id!r} has no object(s) {bad}")
+        return [o for o in scene.object_ids if o in set(ids)]
+
+    @staticmethod
+    def _sentence(sentence: Any) -> str:
+        if not isinstance(sentence, str) or not sentence.strip():
+            raise RequestError("type a sentence first")
+        if len(sentence) > MAX_SENTENCE:
+            raise RequestError(f"the sentence is longer than {MAX_SENTENCE} characters")
+        return sentence.strip()
+
+    # ------------------------------------------------------------------ looking
+    def _features(self, scene: Any):
+        from gal_ppl.joint import scene_features
+
+        return scene_features(scene, sorted(set(self.model.bank.channels)))
+
+    def classifier_probs(self, scene: Any) -> dict[str, dict[str, float]]:
+        """``{object: {classifier: P(w[o,c] = 1 | o)}}`` for every classifier of the bank."""
+        import torch
+
+        names = list(self.model.bank.names)
+        with torch.no_grad():
+            p = self.model.bank.probs(self._features(scene), names)
+        return {oid: {c: float(p[j, k]) for k, c in enumerate(names)} for j, oid in enumerate(scene.object_ids)}
+
+    def look(self, sentence: Any, scene_id: Any) -> dict[str, Any]:
+        """The beam, the best derivation, the selection and the classifier probabilities."""
+        import torch
+
+        from gal_ppl.ccg.display import draw_derivation
+        from gal_ppl.inference import get_strategy
+
+        sentence = self._sentence(sentence)
+        with self.lock:
+            scene = self.scene(scene_id)
+            parse = self.model.parser.parse(sentence, beam=self.model.beam)
+            out: dict[str, Any] = {"sentence": sentence, "scene": scene.id, "inference": self.inference,
+                                   "classifiers": self.classifier_probs(scene)}
+            forms = list(parse.logical_forms)
+            if not forms:
+                out.update(beam=[], selected=[], prob=None, derivation="", objects=[],
+                           note=f"no reading of the sentence: {parse.reason or 'nothing could be parsed'}")
+                return out
+            problem = self.model.problem(sentence, scene, parse=parse)
+            with torch.no_grad():
+                pred = get_strategy(self.inference).predict(problem.detach())
+            prior = problem.log_prior.detach().double().exp()
+            order = torch.argsort(prior, descending=True).tolist()
+            out["beam"] = [{"logical_form": str(problem.logical_forms[i]), "p_z_given_x": float(prior[i]),
+                            "p_z_given_selection": float(pred.z[i])} for i in order]
+            try:
+                out["derivation"] = draw_derivation(parse.derivation(0))
+            except Exception as exc:  # a display problem must not hide the answer
+                out["derivation"] = f"(no derivation to show: {exc})"
+            marg = None if pred.marginals is None else _floats(pred.marginals)
+            out["selected"] = list(pred.selected)
+            out["prob"] = float(pred.prob)
+            out["method"] = pred.method
+            out["objects"] = [{"id": oid, "selected": oid in set(pred.selected),
+                               "p_in_G": None if marg is None else marg[j]}
+                              for j, oid in enumerate(problem.object_ids)]
+            out["skipped"] = list(problem.info.get("skipped", []))
+            return out
+
+    def lexemes(self, sentence: str) -> dict[str, list[dict[str, Any]]]:
+        """The lexeme weights of the sentence's words (Figure 5): ``{word: [{constants, weight}]}``,
+        largest first; words without lexemes are left out."""
+        from gal_ppl.ccg.parser import tokenize
+
+        words = set(tokenize(sentence))
+        out: dict[str, list[dict[str, Any]]] = {}
+        for (ws, consts), w in self.model.parser.lexeme_weights().items():
+            if len(ws) == 1 and ws[0] in words:
+                out.setdefault(ws[0], []).append({"constants": list(consts), "weight": float(w)})
+        for v in out.values():
+            v.sort(key=lambda d: -d["weight"])
+        return out
+
+    # ------------------------------------------------------------------ teaching
+    def teach(self, sentence: Any, scene_id: Any, objects: Any, known: Any = None) -> dict[str, Any]:
+        """One lesson: ``sentence`` describes exactly ``objects`` of the scene (of ``known``
+        only, when given). Returns the selection and lexemes before and after."""
+        from gal_ppl.serve.lessons import snapshot, teach
+
+        sentence = self._sentence(sentence)
+        with self.lock:
+            scene = self.scene(scene_id)
+            target = self._objects(scene, objects)
+            known_ids = None if known is None else self._objects(scene, known, "known")
+            if known_ids is not None and not known_ids:
+                raise RequestError("a lesson needs at least one object whose answer is known")
+            before = self.look(sentence, scene.id)
+            lex_before = self.lexemes(sentence)
+            snap = snapshot(self.model)
+            try:
+                info = teach(self.model, scene, sentence, target, known=known_ids,
+                             passes=self.lesson_passes, learning_rate=self.learning_rate,
+                             inference=self.inference, seed=self.seed + len(self._history))
+            except BaseException:
+                self.model = snap  # never leave a half-taught model behind
+                raise
+            lesson = {"sentence": sentence, "scene": scene.id, "objects": target, "known": known_ids,
+                      "new_words": info.get("unknown_words", []), "new_classifiers": info.get("new_constants", []),
+                      "updates": info.get("updates"), "skipped": info.get("skipped")}
+            self._history.append((snap, lesson))
+            self.taught_words |= set(info.get("unknown_words", []))
+            after = self.look(sentence, scene.id)
+            return {"lesson": lesson, "lessons": len(self._history), "before": before, "after": after,
+                    "lexemes_before": lex_before, "lexemes_after": self.lexemes(sentence),
+                    "log_likelihoods": info.get("log_likelihoods", [])}
+
+    def lessons(self) -> list[dict[str, Any]]:
+        with self.lock:
+            return [lesson for _, lesson in self._history]
+
+    def undo(self) -> dict[str, Any]:
+        with self.lock:
+            if not self._history:
+                raise RequestError("nothing to undo: no lesson yet")
+            snap, lesson = self._history.pop()
+            self.model = snap
+            return {"undone": lesson, "lessons": len(self._history)}
+
+    def reset(self) -> dict[str, Any]:
+        from gal_ppl.serve.lessons import snapshot
+
+        with self.lock:
+            self.model = snapshot(self._initial)
+            self._history.clear()
+            self.taught_words.clear()
+            return {"lessons": 0}
+
+    def save(self, name: Any) -> dict[str, Any]:
+        """Write the taught model as a model folder ``models_dir/name`` (a bare name only)."""
+        if not isinstance(name, str) or not MODEL_NAME.match(name):
+            raise RequestError("a model name is 1-64 letters, digits, '-' or '_' (no paths)")
+        with self.lock:
+            root = (self.models_dir / name).resolve()
+            if root.parent != self.models_dir.resolve():  # belt and braces: the regex already forbids it
+                raise RequestError("a model name may not leave the models folder")
+            self.model.config.setdefault("serve", {})["lessons"] = self.lessons()
+            self.model.save(root)
+            return {"name": name, "path": str(root), "lessons": len(self._history)}
+
+    # ------------------------------------------------------------------ asking
+    def _problem(self, sentence: str, scene: Any, target=None):
+        problem = self.model.problem(sentence, scene, target=target)
+        if problem is None:
+            why = self.model.parser.parse(sentence, beam=self.model.beam).reason or "nothing could be parsed"
+            raise RequestError(f"no reading of the sentence: {why}")
+        return problem.detach()
+
+    def ask(self, sentence: Any, scene_id: Any) -> dict[str, Any]:
+        """The object whose answer is expected to tell most about what ``sentence`` means."""
+        from gal_ppl.serve.asking import best_question
+
+        sentence = self._sentence(sentence)
+        with self.lock:
+            scene = self.scene(scene_id)
+            q = best_question(self._problem(sentence, scene), "exact")
+            q.update(sentence=sentence, scene=scene.id,
+                     question=f"Is {q['object']} one of \u201c{sentence}\u201d?")
+            return q
+
+    def answer(self, sentence: Any, scene_id: Any, object_id: Any, yes: Any) -> dict[str, Any]:
+        """The answer to an "ask me" question, taught as a lesson about that one object."""
+        if not isinstance(yes, bool):
+            raise RequestError("'answer' should be true (yes) or false (no)")
+        if not isinstance(object_id, str):
+            raise RequestError("'object' should be an object id")
+        return self.teach(sentence, scene_id, [object_id] if yes else [], known=[object_id])
+
+    # ------------------------------------------------------------------ comparing
+    def compare(self, sentence: Any, scene_id: Any, objects: Any = None,
+                specs: Sequence[str] = ("exact", "enum", "mcsat:num_samples=300,exact_components=false"),
+                sample_counts: Sequence[int] = (25, 50, 100, 200, 400)) -> dict[str, Any]:
+        """Strategies side by side on the sentence and scene, ``G`` the clicked objects (or the
+        current selection when none are clicked), plus the sampler's error against samples."""
+        from gal_ppl.experiments.compare import compare_strategies, error_vs_samples
+        from gal_ppl.inference import parse_strategy_spec
+
+        sentence = self._sentence(sentence)
+        if not isinstance(specs, (list, tuple)) or not specs or len(specs) > 6 or \
+                not all(isinstance(s, str) and 0 < len(s) <= 200 for s in specs):
+            raise RequestError("'specs' should be 1 to 6 strategy specs such as \"mcsat:num_samples=300\"")
+        try:
+            counts = [int(n) for n in sample_counts]
+        except (TypeError, ValueError):
+            raise RequestError("'samples' should be a list of whole numbers") from None
+        if len(counts) > 8 or any(n < 1 or n > 20000 for n in counts):
+            raise RequestError("up to 8 sample counts, each between 1 and 20000")
+        for s in specs:
+            if parse_strategy_spec(s)[1].get("num_samples", 0) > 20000:
+                raise RequestError("at most 20000 samples per strategy")
+        with self.lock:
+            scene = self.scene(scene_id)
+            target = self._objects(scene, objects)
+            if not objects:
+                target = self.look(sentence, scene.id)["selected"]
+            problem = self._problem(sentence, scene, target=target)
+            rows = [r.to_json() for r in compare_strategies(problem, list(specs), reference="exact")]
+            curve, base = [], None
+            samplers = [s for s in specs if parse_strategy_spec(s)[0].lower() == "mcsat"]
+            if samplers and counts:
+                base, opts = parse_strategy_spec(samplers[0])
+                opts.pop("num_samples", None)
+                try:
+                    curve = error_vs_samples(problem, counts, base=base, reference="exact", **opts)
+                except GalError as exc:
+                    curve = [{"error": str(exc)}]
+            return {"sentence": sentence, "scene": scene.id, "target": target,
+                    "logical_forms": [str(z) for z in problem.logical_forms],
+                    "classifiers": list(problem.classifiers), "object_ids": list(problem.object_ids),
+                    "results": rows, "curve": curve, "curve_sampler": samplers[0] if samplers else None}

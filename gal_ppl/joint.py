@@ -36,11 +36,16 @@ class UnknownClassifierError(GalError):
 
 
 def scene_features(scene: Scene, channels: Sequence[str]) -> dict[str, torch.Tensor]:
-    """Stack the objects' feature vectors of each channel into ``(|O|, D)`` float tensors."""
+    """Stack the objects' feature vectors of each channel into ``(|O|, D)`` float tensors.
+
+    Pair channels (``"relation"``, or any the scene has ``pair_features`` of) are left out:
+    relation classifiers read ``scene.pair_features`` (:meth:`JointModel.problem`)."""
     if not scene.objects:
         raise DataError(f"scene {scene.id!r} has no objects")
     out = {}
     for ch in channels:
+        if ch == "relation" or ch in scene.pair_features:
+            continue
         rows = []
         for o in scene.objects:
             if ch not in o.features:

@@ -38,6 +38,9 @@ def add_arguments(p) -> None:
     for name, help_ in (("figure6", "F1 against the number of initialisation sentences"),
                         ("synonyms", "initial attributes named by new words")):
         _common(sub.add_parser(name, help=help_))
+    from gal_ppl.commands import experiment_relations
+
+    experiment_relations.add_arguments(sub.add_parser("relations", help=experiment_relations.HELP))
 
 
 def _sizes(spec: str) -> list:
@@ -83,7 +86,11 @@ def run(args) -> int:
     from gal_ppl.errors import GalError
 
     if not getattr(args, "experiment", None):
-        raise GalError("choose an experiment: gal experiment paper | figure6 | synonyms (see --help)")
+        raise GalError("choose an experiment: gal experiment paper | figure6 | synonyms | relations (see --help)")
+    if args.experiment == "relations":
+        from gal_ppl.commands import experiment_relations
+
+        return experiment_relations.run(args)
     if args.executor == "ray":
         from gal_ppl.experiments.executors import require_ray
 

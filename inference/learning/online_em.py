@@ -74,7 +74,7 @@ def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict
     gen = torch.Generator().manual_seed(int(seed))
     new_constants: list[str] = []
     i = 0
-    for channel in CHANNELS:
+    for channel in list(CHANNELS) + [c for c in per_channel if c not in CHANNELS]:  # e.g. "relation"
         for _ in range(int(per_channel.get(channel, 0))):
             while f"NEW{i}" in bank.names:
                 i += 1

@@ -1,0 +1,51 @@
+"""``gal experiment relations``: learn relation words from pointing (gal_ppl.experiments.relations)."""
+
+from __future__ import annotations
+
+from gal_ppl.commands._common import positive_int
+
+HELP = "learn relation words (behind, near) from pointing; Joint vs vision-only vs language-only"
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--data", metavar="DIR", help="dataset with relations (default: toys-relations, generated "
+                                                 "if missing)")
+    p.add_argument("--initial", metavar="A,B,...", default=None,
+                   help="attributes and relations taught with labels (default: the twelve attributes and "
+                        "left_of,right_of,in_front_of)")
+    p.add_argument("--passes", type=positive_int, default=5, help="online EM passes (default 5)")
+    p.add_argument("--inference", default="auto", metavar="NAME", help="inference strategy (default auto)")
+    p.add_argument("--new-relations", type=int, default=2, metavar="K",
+                   help="new relation classifiers per pair channel (default 2)")
+    p.add_argument("--leave-one-scene-out", action="store_true",
+                   help="each scene in turn is the test scene (for small real data sets)")
+    p.add_argument("--test-fraction", type=float, default=0.3, help="share of scenes held out (default 0.3)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--extractor", default="fast")
+    p.add_argument("--out", metavar="DIR", help="output folder (default ./gal-results/relations)")
+    p.add_argument("--json", action="store_true", help="print results.json to stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def run(args) -> int:
+    import json
+    from pathlib import Path
+
+    from gal_ppl.commands._common import set_threads
+    from gal_ppl.data.io import atomic_write_json, atomic_write_text
+    from gal_ppl.experiments.relations import DEFAULT_INITIAL, RelationsConfig, run_relations, summary_table
+
+    set_threads()
+    initial = tuple(a.strip() for a in args.initial.split(",") if a.strip()) if args.initial else DEFAULT_INITIAL
+    cfg = RelationsConfig(data=str(Path(args.data).expanduser().absolute()) if args.data else None,
+                          initial=initial, inference=args.inference, passes=args.passes, seed=args.seed,
+                          test_fraction=args.test_fraction, leave_one_scene_out=args.leave_one_scene_out,
+                          new_relations=args.new_relations, extractor=args.extractor)
+    res = run_relations(cfg, progress=not args.quiet)
+    out = Path(args.out or "gal-results/relations")
+    atomic_write_json(out / "results.json", res)
+    table = summary_table(res)
+    atomic_write_text(out / "report.md", "# Relations experiment\n\n" + table + "\n")
+    print(json.dumps(res, indent=1) if args.json else table)
+    print(f"report: {out / 'report.md'}")
+    return 0

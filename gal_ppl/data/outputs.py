@@ -322,6 +322,8 @@ def prepare_output(path: str | Path, kind: str, force: bool = False, inputs: Ite
                           if not parent.exists() else f"cannot write here: {parent} is not a folder", path=path)
     if not os.access(parent, os.W_OK | os.X_OK):
         raise OutputError(f"cannot write here: no permission to write in {parent}", path=path)
+    if not folder and p.is_dir() and not p.is_symlink():
+        raise OutputError("is a folder; expected a file name", path=path)
     real = os.path.realpath(p)
     for inp in inputs:
         if inp is None:
@@ -353,8 +355,6 @@ def prepare_output(path: str | Path, kind: str, force: bool = False, inputs: Ite
             if not is_ours(p):
                 raise OutputError("exists and was not written by gal-ppl; refusing to overwrite it" + hint,
                                   path=path)
-    elif os.path.lexists(p) and not folder and p.is_dir() and not p.is_symlink():
-        raise OutputError("is a folder; expected a file name", path=path)
     cm = output_lock(p)
     cm.__enter__()
     try:

@@ -171,3 +171,55 @@ def save_png(path: str | Path, rgb: np.ndarray) -> Path:
     Image.fromarray(np.asarray(rgb, dtype=np.uint8)).save(buf, format="PNG")
     atomic_write_bytes(path, buf.getvalue())
     return Path(path)
+
+
+def draw_relations(picture: np.ndarray, masks: Mapping[str, np.ndarray], pairs, top: int = 0) -> np.ndarray:
+    """Arrows ``a -> b`` labelled with the relation, for the pair relations a selection relied
+    on (``pairs``: ``(a, b, label)``), drawn between the objects' mask centres on a picture from
+    :func:`draw_objects` (``top``: the height of its title bar)."""
+    from PIL import Image, ImageDraw
+
+    pil = Image.fromarray(np.asarray(picture, dtype=np.uint8))
+    draw = ImageDraw.Draw(pil)
+    font = _font(12)
+    centre = {}
+    for oid, m in masks.items():
+        ys, xs = np.nonzero(np.asarray(m, dtype=bool))
+        if len(xs):
+            centre[oid] = (float(xs.mean()), float(ys.mean()) + top)
+    for a, b, label in pairs:
+        if a not in centre or b not in centre:
+            continue
+        (x0, y0), (x1, y1) = centre[a], centre[b]
+        draw.line([x0, y0, x1, y1], fill=(255, 220, 0), width=2)
+        ang = np.arctan2(y1 - y0, x1 - x0)
+        for s in (0.5, -0.5):
+            draw.line([x1, y1, x1 - 10 * np.cos(ang + s), y1 - 10 * np.sin(ang + s)], fill=(255, 220, 0), width=2)
+        mx, my = (x0 + x1) / 2, (y0 + y1) / 2
+        box = draw.textbbox((0, 0), label, font=font)
+        draw.rectangle([mx - 2, my - 1, mx + box[2] - box[0] + 2, my + box[3] - box[1] + 3], fill=(24, 24, 24))
+        draw.text((mx - box[0], my - box[1]), label, fill=(255, 220, 0), font=font)
+    return np.asarray(pil, dtype=np.uint8).copy()
+
+
+def relied_pairs(logical_form, scene_ids, selected, truth) -> list[tuple[str, str, str]]:
+    """The pairs ``(x, y, relation)`` with ``x`` selected whose relation atom, together with
+    ``y``'s unary atoms, makes ``x`` satisfy an ``∃y.r(x,y) ∧ ...`` form in world ``truth``
+    (keys as :func:`gal_ppl.logic.evaluate` reads them): what the selection relied on."""
+    from gal_ppl.logic import And, App, Const, Exists, Lam, atom_key, beta_normal, holds, is_attribute_atom
+
+    z = beta_normal(logical_form)
+    if not isinstance(z, Lam):
+        return []
+    out = []
+    body = z.body.args if isinstance(z.body, And) else (z.body,)
+    for part in body:
+        if not isinstance(part, Exists):
+            continue
+        rels = [atom_key(n)[0] for n in part.body.walk() if isinstance(n, App) and isinstance(n.fn, Const)
+                and not is_attribute_atom(n) and len(atom_key(n)[1]) == 2]
+        for x in selected:
+            for y in scene_ids:
+                if holds(part.body, {z.var: x, part.var: y}, scene_ids, truth):
+                    out += [(x, y, r) for r in rels]
+    return out

@@ -27,6 +27,7 @@ EXAMPLES = {
     "03_teach_new_words.py": (["--data", "{data}"], []),
     "04_real_kinect.py": (["--data", "{data}"], []),
     "05_edit_the_model.py": (["--data", "{data}"], []),
+    "06_relations.py": ([], ["relations.png"]),  # renders its own toys-relations scenes
 }
 
 

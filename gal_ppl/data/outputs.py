@@ -358,9 +358,10 @@ def prepare_output(path: str | Path, kind: str, force: bool = False, inputs: Ite
     cm = output_lock(p)
     cm.__enter__()
     try:
+        if folder:
+            recover(p)  # first: a model left aside by a kill is not litter
         clean_litter(p)
         if folder:
-            recover(p)
             confine_writes(p)
             if create and not p.exists():
                 p.mkdir()

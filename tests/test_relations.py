@@ -258,3 +258,32 @@ def test_undeclared_channel_and_missing_pair_fail_loudly(tmp_path):
     doc["relations"]["on"].append(["a", "zz"])
     with pytest.raises(DataError, match="unknown object"):
         parse_scene(doc, root / "scenes" / "s1.json")
+
+
+def test_bootstrap_never_returns_a_model_that_reached_no_gold_form(tmp_path):
+    """The one-place-predicate notation of real data sets either trains the parser (then the
+    unreached count is below the number of sentences) or bootstrap fails saying so."""
+    from gal_ppl.bootstrap import BootstrapError, bootstrap
+
+    root = _byo_dataset(tmp_path / "d")
+    (root / "examples.jsonl").write_text(json.dumps(
+        {"id": "e1", "scene": "s1", "sentence": "the cups", "target": ["a", "b"],
+         "logical_form": "(lambda $x (cup $x))", "attributes": ["cup"]}) + "\n")
+    ds = load_dataset(root)
+    try:
+        model = bootstrap(ds, ["cup"], parser_passes=2)
+    except BootstrapError as e:
+        assert "in no beam for all 1 labelled sentences" in str(e) and "'e1'" in str(e)
+    else:
+        info = model.config["bootstrap"]
+        assert info["unreached"] < info["examples"]
+
+
+def test_bootstrap_trains_relation_classifiers_from_pair_truth(tmp_path):
+    from gal_ppl.bootstrap import relation_training_set
+
+    ds = load_dataset(_byo_dataset(tmp_path / "d"))
+    x, y = relation_training_set(ds, ds.examples, "on")
+    # 6 ordered pairs, (b, c) too close to call: 5 labelled, only (a, c) true
+    assert x.shape == (5, 2) and y.tolist().count(1.0) == 1
+    assert x[y == 1].tolist() == [[0.0, 2.0]]

@@ -66,12 +66,15 @@ class Posterior:
     log_likelihood: scalar tensor ``log P(G | x, O)``, ``-inf`` when zero, never NaN
         (sampling strategies may report an estimate: see ``diagnostics``).
     diagnostics: whatever the strategy reports (samples, burn-in, ESS, method ...).
+    r: (|O|, |O|, R) ``P(r_j(o1, o2) = 1 | x, O, G)`` for the problem's relations, or None when
+        the problem has none (or the strategy does not give them); the diagonal is 0.
     """
 
     z: torch.Tensor
     w: torch.Tensor
     log_likelihood: torch.Tensor
     diagnostics: dict[str, Any] = field(default_factory=dict)
+    r: torch.Tensor | None = None
 
     @property
     def consistent(self) -> bool:

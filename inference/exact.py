@@ -1,91 +1,172 @@
-"""``exact``: closed-form inference for logical forms whose selection factorises over objects.
+"""``exact``: exact inference for every logical form the logic has, in closed form where it can.
 
-For ``z = λx.φ(x)`` with ``φ`` and/or/not over attribute atoms of ``x``, the objects are
-independent given ``z`` (Matuszek et al. 2012, eq. 1 with ``P(G|z,w)`` deterministic):
+Forms whose selection factorises over objects (``z = λx.φ(x)``, ``φ`` and/or/not over
+attribute atoms of ``x``) are independent across objects given ``z`` (Matuszek et al. 2012,
+eq. 1 with ``P(G|z,w)`` deterministic):
 
     log P(G | z, O) = Σ_{o ∈ G} log P(φ_z(w_o)) + Σ_{o ∉ G} log(1 - P(φ_z(w_o)))
     log P(G | x, O) = logsumexp_i [log P(z_i | x) + log P(G | z_i, O)]
 
-with ``P(φ_z(w_o)) = Π_{c ∈ S_z} p_oc`` for a conjunction (DESIGN.md §3) and a vectorised
-sum over the ``2^k`` assignments of the form's atoms otherwise
-(:func:`gal_ppl.grounding.log_truth`). Everything is torch, differentiable, and
-NaN-free at ``-inf``. Forms that couple objects (exists, relations) are refused with
-:class:`~gal_ppl.inference.base.UnsupportedProblem` naming the form.
+with ``P(φ_z(w_o)) = Π_{c ∈ S_z} p_oc`` for a conjunction and a vectorised sum over the
+``2^k`` assignments of the form's atoms otherwise (:func:`gal_ppl.grounding.log_truth`).
 
-The posterior over ``z`` is the softmax of the terms above; the ``w`` marginals come from
-Fisher's identity, ``P(w_oc = 1 | x, O, G) = p_oc + ∂ log P(G|x,O) / ∂ l_oc`` (the
-Bernoulli logit is the natural parameter), one backward pass on detached copies.
+Forms that couple objects (``∃``, binary relations ``r(a, b)`` with ``P(r_j(o1,o2)=1|O)``
+from ``problem.relation_logits``, nested) go through :mod:`gal_ppl.grounding.coupled`:
+condition on the atoms a quantifier shares between objects, then every object is a read-once
+formula. Its cost estimate (:meth:`ExactStrategy.cost`) says when that is feasible; beyond
+``max_cost`` the strategy refuses with :class:`~gal_ppl.inference.base.UnsupportedProblem`
+naming the form and the cost, and ``auto`` sends the problem to MC-SAT.
+
+The posterior over ``z`` is the softmax of the terms above; the ``w`` and relation marginals
+come from Fisher's identity, ``P(w_oc = 1 | x, O, G) = p_oc + ∂ log P(G|x,O) / ∂ l_oc`` (the
+Bernoulli logit is the natural parameter), one backward pass on detached copies. Everything is
+differentiable in ``log_prior``, ``logits`` and ``relation_logits`` (the learner's step).
 """
 
 from __future__ import annotations
 
+import math
+
 import torch
 
-from gal_ppl.grounding import GroundingProblem
-from gal_ppl.inference.base import (InferenceStrategy, Posterior, UnsupportedProblem,
+from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam, log_truth
+from gal_ppl.grounding.coupled import (MAX_COST, form_log_likelihood, form_rows, plan_beam,
+                                       selection_log_probs_form)
+from gal_ppl.inference.base import (InferenceStrategy, Posterior, Prediction, UnsupportedProblem,
                                     require_target, zero_posterior)
-from gal_ppl.grounding import UnsupportedForm, compile_beam
-from gal_ppl.grounding import log_truth
 
 __all__ = ["ExactStrategy"]
 
 
 class ExactStrategy(InferenceStrategy):
-    """Exact vectorised inference in the paper's model (deterministic ``P(G | z, w)``).
+    """Exact inference in the paper's model (deterministic ``P(G | z, w)``), every form.
 
-    ``chunk`` bounds how many candidate sets :meth:`selection_log_probs` scores at once.
+    chunk: how many candidate sets :meth:`selection_log_probs` scores at once.
+    max_cost: the largest :meth:`cost` (tensor elements per form) attempted for forms that
+        couple objects; beyond it :class:`UnsupportedProblem`.
     """
 
     name = "exact"
     exact = True
 
-    def __init__(self, chunk: int = 4096):
+    def __init__(self, chunk: int = 4096, max_cost: float = MAX_COST):
+        if not isinstance(chunk, int) or isinstance(chunk, bool) or chunk < 1:
+            raise ValueError(f"ExactStrategy chunk must be a positive integer, got {chunk!r}")
+        if not isinstance(max_cost, (int, float)) or isinstance(max_cost, bool) or max_cost <= 0:
+            raise ValueError(f"ExactStrategy max_cost must be a positive number, got {max_cost!r}")
         self.chunk = chunk
+        self.max_cost = max_cost
 
-    def supports(self, problem: GroundingProblem) -> bool:
+    # -- which path ---------------------------------------------------------------------
+    def _factorised(self, problem: GroundingProblem) -> bool:
         try:
             compile_beam(problem)
         except UnsupportedForm:
             return False
         return True
 
+    def _plans(self, problem: GroundingProblem):
+        try:
+            return plan_beam(problem)
+        except UnsupportedForm as exc:
+            raise UnsupportedProblem(f"the exact strategy cannot handle this beam: {exc}") from exc
+
+    def cost(self, problem: GroundingProblem) -> float:
+        """Estimated work (tensor elements) of the costliest form: ``|O|`` for a factorising
+        beam, :meth:`~gal_ppl.grounding.coupled.CoupledPlan.cost` for coupling forms; inf when
+        a form cannot be handled at all."""
+        if self._factorised(problem):
+            return float(max(problem.num_objects, 1))
+        try:
+            plans = plan_beam(problem)
+        except UnsupportedForm:
+            return math.inf
+        return max(p.cost(problem.num_objects) for p in plans)
+
+    def supports(self, problem: GroundingProblem) -> bool:
+        return self.cost(problem) <= self.max_cost
+
+    def _coupled_plans(self, problem: GroundingProblem):
+        plans = self._plans(problem)
+        for i, p in enumerate(plans):
+            if p.cost(problem.num_objects) > self.max_cost:
+                raise UnsupportedProblem(
+                    f"exact inference is infeasible for logical form {i} ({problem.logical_forms[i]}) "
+                    f"over {problem.num_objects} objects: {p.describe(problem.num_objects)} > "
+                    f"max_cost {self.max_cost:.3g}; use 'mcsat'")
+        return plans
+
     def tables(self, problem: GroundingProblem) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(log P(o ∉ z(w) | z_i), log P(o ∈ z(w) | z_i))``, each (N, |O|)."""
+        """``(log P(o ∉ z(w) | z_i), log P(o ∈ z(w) | z_i))``, each (N, |O|), for a beam whose
+        forms all factorise over objects (UnsupportedProblem otherwise)."""
         try:
             beam = compile_beam(problem)
         except UnsupportedForm as exc:
-            raise UnsupportedProblem(f"the exact strategy cannot handle this beam: {exc}") from exc
+            raise UnsupportedProblem(f"the beam does not factorise over objects: {exc}") from exc
         return log_truth(beam, problem.logits)
 
     def parse_log_likelihoods(self, problem: GroundingProblem) -> torch.Tensor:
         """``log P(G | z_i, O)`` (N,)."""
         target = require_target(problem)
-        log_f, log_t = self.tables(problem)
-        return torch.where(target, log_t, log_f).sum(-1)
+        if self._factorised(problem):
+            log_f, log_t = self.tables(problem)
+            return torch.where(target, log_t, log_f).sum(-1)
+        plans = self._coupled_plans(problem)
+        return torch.stack([
+            form_log_likelihood(p, problem.logits, problem.relation_logits, problem.object_ids,
+                                problem.classifiers, problem.relations, target, math.inf)
+            if math.isfinite(float(problem.log_prior[i])) else
+            torch.tensor(-math.inf, dtype=problem.log_prior.dtype)
+            for i, p in enumerate(plans)])
 
     def log_likelihood(self, problem: GroundingProblem) -> torch.Tensor:
         return (problem.log_prior + self.parse_log_likelihoods(problem)).logsumexp(0)
 
     def posterior(self, problem: GroundingProblem) -> Posterior:
         logits = problem.logits.detach().clone().requires_grad_(True)
+        rl = None
+        if problem.relation_logits is not None:
+            rl = problem.relation_logits.detach().clone().requires_grad_(True)
         p = GroundingProblem(problem.logical_forms, problem.log_prior.detach(),
                              problem.classifiers, logits, problem.object_ids, problem.target,
-                             problem.info)
+                             problem.info, list(problem.relations), rl)
         with torch.enable_grad():
             joint = p.log_prior + self.parse_log_likelihoods(p)
             ll = joint.logsumexp(0)
             if not torch.isfinite(ll).item():
                 return zero_posterior(problem, strategy=self.name)
-            grad = torch.autograd.grad(ll, logits)[0] if logits.numel() else torch.zeros_like(logits)
+            leaves = [t for t in (logits, rl) if t is not None and t.numel()]
+            grads = torch.autograd.grad(ll, leaves, allow_unused=True) if leaves else []
+        grads = {id(t): (g if g is not None else torch.zeros_like(t)) for t, g in zip(leaves, grads)}
         z = torch.softmax(joint.detach(), 0)
-        w = (torch.sigmoid(logits.detach()) + grad).clamp(0.0, 1.0)
-        return Posterior(z=z, w=w, log_likelihood=ll.detach(), diagnostics={"strategy": self.name})
+        gw = grads.get(id(logits), torch.zeros_like(logits))
+        w = (torch.sigmoid(logits.detach()) + gw).clamp(0.0, 1.0)
+        r = None
+        if rl is not None:
+            m = problem.num_objects
+            off = (1 - torch.eye(m, dtype=rl.dtype))[:, :, None]
+            r = ((torch.sigmoid(rl.detach()) + grads.get(id(rl), torch.zeros_like(rl))) * off).clamp(0.0, 1.0)
+        diag = {"strategy": self.name,
+                "method": "closed form" if self._factorised(problem) else "conditioning",
+                "cost": self.cost(problem)}
+        return Posterior(z=z, w=w, log_likelihood=ll.detach(), diagnostics=diag, r=r)
 
+    # -- prediction ---------------------------------------------------------------------
     def selection_log_probs(self, problem: GroundingProblem, masks: torch.Tensor) -> torch.Tensor:
         """``log P(G_s | x, O)`` for candidate sets ``masks`` (S, |O|), vectorised in chunks."""
+        lp = problem.log_prior.detach()
         with torch.no_grad():
+            if not self._factorised(problem):
+                plans = self._coupled_plans(problem)
+                per = torch.stack([
+                    selection_log_probs_form(pl, problem.logits.detach(), _det(problem.relation_logits),
+                                             problem.object_ids, problem.classifiers,
+                                             problem.relations, masks, math.inf)
+                    if math.isfinite(float(lp[i])) else
+                    torch.full((masks.shape[0],), -math.inf, dtype=lp.dtype)
+                    for i, pl in enumerate(plans)], dim=1)                              # (S, N)
+                return (lp + per).logsumexp(-1)
             log_f, log_t = self.tables(problem)
-            lp = problem.log_prior.detach()
             out = []
             for start in range(0, masks.shape[0], self.chunk):
                 m = masks[start:start + self.chunk].to(torch.bool)[:, None, :]   # (S, 1, M)
@@ -93,14 +174,40 @@ class ExactStrategy(InferenceStrategy):
                 out.append((lp + llz).logsumexp(-1))
             return torch.cat(out) if out else torch.zeros(0, dtype=lp.dtype)
 
-    def selection_marginals(self, problem: GroundingProblem) -> torch.Tensor:
-        """``P(o ∈ G | x, O) = Σ_i P(z_i | x) P(φ_{z_i}(w_o))`` (|O|,)."""
+    def _selected_probs(self, problem: GroundingProblem) -> torch.Tensor:
+        """``P(o ∈ z_i(w) | x, O)`` (N, |O|)."""
         with torch.no_grad():
-            _, log_t = self.tables(problem)
-            return (problem.log_prior.detach()[:, None] + log_t).logsumexp(0).exp()
+            if self._factorised(problem):
+                return self.tables(problem)[1].exp()
+            out = []
+            for pl in self._coupled_plans(problem):
+                acc = torch.zeros(problem.num_objects, dtype=problem.logits.dtype)
+                for logw, q in form_rows(pl, problem.logits.detach(), _det(problem.relation_logits),
+                                         problem.object_ids, problem.classifiers, problem.relations):
+                    acc = acc + (logw.exp()[:, None] * q).sum(0)
+                out.append(acc)
+            return torch.stack(out)
+
+    def selection_marginals(self, problem: GroundingProblem) -> torch.Tensor:
+        """``P(o ∈ G | x, O) = Σ_i P(z_i | x) P(o ∈ z_i(w))`` (|O|,)."""
+        prior = problem.log_prior.detach().exp()
+        return (prior[:, None] * self._selected_probs(problem)).sum(0)
 
     def selection_candidates(self, problem: GroundingProblem) -> list[torch.Tensor]:
-        """Each parse's own MAP set (objects with ``P(φ_z(w_o)) > 1/2``)."""
-        with torch.no_grad():
-            log_f, log_t = self.tables(problem)
-            return list((log_t > log_f).unbind(0))
+        """Each parse's own likely set (objects with ``P(o ∈ z(w)) > 1/2``)."""
+        return list((self._selected_probs(problem) > 0.5).unbind(0))
+
+    def predict(self, problem: GroundingProblem, *, max_exhaustive: int = 16) -> Prediction:
+        """``argmax_G``: exhaustive over subsets while ``2^|O|`` times the rows of the costliest
+        coupling form stays under ``max_cost``, else local search (see
+        :func:`gal_ppl.inference.predict.search_selection`)."""
+        if not self._factorised(problem):
+            self._coupled_plans(problem)        # refuse infeasible problems up front
+            m = problem.num_objects
+            if 2.0 ** m * self.cost(problem) > self.max_cost:
+                max_exhaustive = min(max_exhaustive, m - 1)
+        return super().predict(problem, max_exhaustive=max_exhaustive)
+
+
+def _det(t):
+    return None if t is None else t.detach()

@@ -1,0 +1,413 @@
+"""Exact ``P(G | z, O)`` for logical forms that couple objects (∃, relations), Pyro-free.
+
+For ``z = λx.φ(x)`` with ``∃``, binary relations ``r(a, b)`` and and/or/not, the pointing
+evidence ``G`` asks ``φ(o) = G_o`` of every object at once, and the objects are no longer
+independent: ``λx.∃y.left_of(x,y) ∧ color(y,red)`` reads every ``color(y,red)`` for every
+``x``. The method here (DESIGN of the project, "forms that couple objects") is *conditioning*:
+
+1. **Plan** (:func:`plan_form`, structural, cached). Every atom occurrence of ``φ`` is looked
+   at with the variables in scope (``x`` and the enclosing ``∃``). An atom family (one
+   classifier, or one relation) is
+
+   - ``free`` when it occurs once and its arguments are distinct variables covering its
+     scope: every grounding of ``φ`` then reads each of its ground atoms at most once, so
+     they are summed out in closed form (read-once evaluation, below);
+   - ``local`` when every occurrence is ``c(x)`` of the selected object: enumerated per
+     object (the ``2^k`` rows of :func:`gal_ppl.grounding.log_truth`);
+   - ``global`` otherwise (e.g. ``color(y, red)`` under ``∃y``, which every ``x`` reads):
+     every ground atom of the family is conditioned on, ``2^g`` rows.
+
+   Maximal closed sub-formulas (no free variable, e.g. ``∃y.shape(y,cube)`` in
+   ``λx.color(x,red) ∧ ∃y.shape(y,cube)``) are one boolean for the whole scene: their value
+   ``e`` is conditioned on too (``2`` rows each), and when their atoms are read nowhere else
+   this is exact in linear time (inclusion of the closed formula's own probability).
+
+2. **Evaluate**. Given a row ``b`` (values of the global atoms and closed formulas) the
+   objects are independent and each ``P(φ(o) | b)`` is a read-once formula: tensors carry one
+   axis per bound variable, ``∧`` multiplies, ``∨`` and ``∃`` give ``1 - Π(1 - p)``, ``¬``
+   gives ``1 - p``. Then
+
+       log P(G | z, O) = logsumexp_b [ log P(b) + Σ_o log P(φ(o) = G_o | b) ].
+
+The cost (:attr:`CoupledPlan.cost`) is ``2^(g + c) · 2^k · |O|^(1+d)`` tensor elements for
+``g`` conditioned atoms, ``c`` closed formulas, ``k`` local families and ``∃`` depth ``d``:
+exponential only in what the quantifier couples (``|O|`` atoms for a relational ∃ over a
+unary restriction), polynomial otherwise. Relation atoms ``r(o, o)`` (the diagonal) are false.
+
+Everything is torch and differentiable in the classifier and relation logits; the
+probabilities are combined in probability space (float64 keeps ``1 - Π(1 - p)`` accurate for
+the logits a classifier produces) and summed over rows in log space.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any, Iterator
+
+import torch
+
+from gal_ppl.grounding.kernel import UnsupportedForm
+
+__all__ = ["CoupledPlan", "plan_form", "plan_beam", "form_log_likelihood", "form_rows",
+           "selection_log_probs_form", "MAX_COST"]
+
+#: default feasibility limit on :attr:`CoupledPlan.cost` (tensor elements, chunked in memory)
+MAX_COST = 2 ** 29
+_CHUNK_ELEMENTS = 2 ** 21
+
+
+@dataclass(frozen=True)
+class CoupledPlan:
+    """How :func:`form_log_likelihood` evaluates one form (see the module docstring).
+
+    form: the canonical form ``λx.φ``; modes: ``("u", column) / ("r", column) -> "free" |
+    "local" | "global"``; global_objects: for each global unary family, the objects it reads
+    (None: all); closed: the closed sub-formulas conditioned on; depth: ``∃`` nesting depth.
+    """
+
+    form: Any
+    modes: tuple[tuple[tuple[str, int], str], ...]
+    global_objects: tuple[tuple[int, tuple[str, ...] | None], ...]
+    closed: tuple[Any, ...]
+    depth: int
+
+    def mode(self, kind: str, col: int) -> str:
+        return dict(self.modes).get((kind, col), "absent")
+
+    def families(self, kind: str, mode: str) -> list[int]:
+        return sorted(c for (k, c), m in self.modes if k == kind and m == mode)
+
+    def num_global_atoms(self, object_ids) -> int:
+        m = len(object_ids)
+        g = 0
+        objs = dict(self.global_objects)
+        for k in self.families("u", "global"):
+            g += m if objs.get(k) is None else len(objs[k])
+        g += len(self.families("r", "global")) * m * (m - 1)
+        return g
+
+    def cost(self, num_objects: int) -> float:
+        """Tensor elements the evaluation touches: ``2^(g+c) · 2^k · |O|^(1+d)``."""
+        g = self.num_global_atoms([None] * num_objects)
+        k = len(self.families("u", "local"))
+        return float(2.0 ** (g + len(self.closed) + k) * max(num_objects, 1) ** (1 + self.depth))
+
+    def describe(self, num_objects: int) -> str:
+        g = self.num_global_atoms([None] * num_objects)
+        return (f"conditions on {g} shared atoms and {len(self.closed)} closed formulas, "
+                f"{len(self.families('u', 'local'))} per-object families, ∃ depth {self.depth}: "
+                f"cost 2^{g + len(self.closed)} rows x {self.cost(num_objects) / 2.0 ** (g + len(self.closed)):.3g}")
+
+
+# --------------------------------------------------------------------------- planning
+
+def _is_closed(e, free_vars) -> bool:
+    from gal_ppl.logic import Exists
+
+    return not free_vars(e) and any(isinstance(n, Exists) for n in e.walk())
+
+
+def plan_beam(problem) -> list[CoupledPlan]:
+    """:func:`plan_form` of every form of ``problem``'s beam (cached on ``problem.info``)."""
+    key = (tuple(map(id, problem.logical_forms)), tuple(problem.classifiers), tuple(problem.relations))
+    hit = problem.info.get("_coupled_plans")
+    if hit is not None and hit[0] == key:
+        return hit[1]
+    plans = [plan_form(z, tuple(problem.classifiers), tuple(problem.relations))
+             for z in problem.logical_forms]
+    problem.info["_coupled_plans"] = (key, plans)
+    return plans
+
+
+@lru_cache(maxsize=4096)
+def plan_form(z, classifiers: tuple[str, ...], relations: tuple[str, ...] = ()) -> CoupledPlan:
+    """The :class:`CoupledPlan` of form ``z`` over these classifier and relation columns.
+
+    :class:`~gal_ppl.grounding.UnsupportedForm` for a form that is no ``λx.φ`` over entities,
+    that reads a classifier or relation the problem has no logits for, or an atom of another
+    shape (three or more entities, predicates without an entity).
+    """
+    from gal_ppl.logic import (And, App, Const, E, Exists, Lam, LogicError, Not, Or, Var,
+                               atom_key, canonical, free_vars)
+
+    form = canonical(z)
+    if not isinstance(form, Lam) or form.var.vtype != E:
+        raise UnsupportedForm(f"{z} is not of the form λx.φ(x) over entities")
+    ucol = {c: k for k, c in enumerate(classifiers)}
+    rcol = {r: j for j, r in enumerate(relations)}
+    occ: dict[tuple[str, int], list[tuple[tuple, tuple, bool]]] = {}
+    closed: list[Any] = []
+    depth = 0
+
+    def walk(e, scope: tuple, main: bool, d: int):
+        nonlocal depth
+        depth = max(depth, d)
+        if main and _is_closed(e, free_vars):
+            if e not in closed:
+                closed.append(e)
+            walk(e, (), False, d)
+            return
+        if isinstance(e, (And, Or)):
+            for a in e.args:
+                walk(a, scope, main, d)
+        elif isinstance(e, Not):
+            walk(e.arg, scope, main, d)
+        elif isinstance(e, Exists):
+            if e.var.vtype != E:
+                raise UnsupportedForm(f"{z}: ∃ over type {e.var.vtype} (only entities)")
+            walk(e.body, scope + (e.var,), main, d + 1)
+        elif isinstance(e, App):
+            try:
+                name, ents = atom_key(e)
+            except LogicError as exc:
+                raise UnsupportedForm(f"{z}: {exc}") from exc
+            if len(ents) == 1:
+                if name not in ucol:
+                    raise UnsupportedForm(f"logical form {z} reads classifier {name!r}, which the "
+                                          f"problem has no logits for (problem.classifiers)")
+                fam = ("u", ucol[name])
+            elif len(ents) == 2:
+                if name not in rcol:
+                    raise UnsupportedForm(f"logical form {z} reads relation {name!r}, which the "
+                                          f"problem has no relation logits for (problem.relations)")
+                fam = ("r", rcol[name])
+            else:
+                raise UnsupportedForm(f"{z}: atom {e} relates {len(ents)} entities (at most 2)")
+            for a in ents:
+                if not isinstance(a, (Var, Const)):
+                    raise UnsupportedForm(f"{z}: cannot ground entity term {a}")
+            occ.setdefault(fam, []).append((ents, scope, main))
+        elif isinstance(e, Const):
+            raise UnsupportedForm(f"{z}: a proposition {e} without entities has no probability")
+        else:
+            raise UnsupportedForm(f"{z}: cannot evaluate {e}")
+
+    walk(form.body, (form.var,), True, 0)
+    modes, gobj = [], []
+    for fam, uses in sorted(occ.items()):
+        kind, col = fam
+        ents, scope, main = uses[0]
+        vars_ = [a for a in ents if isinstance(a, Var)]
+        covers = (len(set(vars_)) == len(vars_) and set(scope) <= set(vars_))
+        if len(uses) == 1 and covers and (kind == "r" or len(vars_) == 1):
+            modes.append((fam, "free"))
+        elif kind == "u" and all(m and len(e) == 1 and e[0] == form.var for e, _, m in uses):
+            modes.append((fam, "local"))
+        else:
+            modes.append((fam, "global"))
+            if kind == "u":
+                consts = [e[0].name for e, _, _ in uses if isinstance(e[0], Const)]
+                gobj.append((col, tuple(sorted(set(consts)))
+                             if len(consts) == len(uses) else None))
+    return CoupledPlan(form, tuple(modes), tuple(gobj), tuple(closed), depth)
+
+
+# --------------------------------------------------------------------------- evaluation
+
+class _Ctx:
+    """Tensors for one chunk of rows: axis 0 rows b, 1 local rows l, 2 object x, 3.. ∃ vars."""
+
+    def __init__(self, plan, pu, pr, object_ids, gu, gr, local_bits, closed_vals):
+        self.plan, self.pu, self.pr = plan, pu, pr
+        self.oidx = {o: i for i, o in enumerate(object_ids)}
+        self.ndim = 3 + plan.depth
+        self.gu, self.gr, self.local_bits, self.closed_vals = gu, gr, local_bits, closed_vals
+        self.ucol = {}
+        self.rcol = {}
+
+    def place(self, t: torch.Tensor, dims: list[int]) -> torch.Tensor:
+        order = sorted(range(len(dims)), key=lambda i: dims[i])
+        if order != list(range(len(dims))):
+            t = t.permute(order)
+        shape = [1] * self.ndim
+        for j, i in enumerate(order):
+            shape[dims[i]] = t.shape[j]
+        return t.reshape(shape)
+
+
+def _ent(a, env, ctx):
+    """(dim, None) for a bound variable, (None, index) for an object constant."""
+    from gal_ppl.logic import Var
+
+    if isinstance(a, Var):
+        return env[a], None
+    if a.name not in ctx.oidx:
+        raise UnsupportedForm(f"entity constant {a.name!r} names no object of the scene")
+    return None, ctx.oidx[a.name]
+
+
+def _eval(e, env: dict, ctx: _Ctx) -> torch.Tensor:
+    """``P(e true | row)`` broadcastable to (B, L, X, |O|...)."""
+    from gal_ppl.logic import And, App, Exists, Not, Or, atom_key
+
+    if e in ctx.closed_vals:
+        return ctx.place(ctx.closed_vals[e], [0])
+    if isinstance(e, And):
+        out = torch.ones([1] * ctx.ndim, dtype=ctx.pu.dtype)
+        for a in e.args:
+            out = out * _eval(a, env, ctx)
+        return out
+    if isinstance(e, Or):
+        none = torch.ones([1] * ctx.ndim, dtype=ctx.pu.dtype)
+        for a in e.args:
+            none = none * (1 - _eval(a, env, ctx))
+        return 1 - none
+    if isinstance(e, Not):
+        return 1 - _eval(e.arg, env, ctx)
+    if isinstance(e, Exists):
+        d = 3 + len(env) - 1
+        body = _eval(e.body, {**env, e.var: d}, ctx)
+        shape = list(body.shape)
+        shape[d] = len(ctx.oidx)
+        return 1 - (1 - body.expand(shape)).prod(dim=d, keepdim=True)
+    if isinstance(e, App):
+        name, ents = atom_key(e)
+        if len(ents) == 1:
+            col = ctx.ucol[name]
+            mode = ctx.plan.mode("u", col)
+            dim, idx = _ent(ents[0], env, ctx)
+            if mode == "local":
+                return ctx.place(ctx.local_bits[col], [1])
+            src, lead = (ctx.gu[col], [0]) if mode == "global" else (ctx.pu[:, col], [])
+            if idx is not None:
+                return ctx.place(src[..., idx], lead) if lead else src[idx].reshape([1] * ctx.ndim)
+            return ctx.place(src, lead + [dim])
+        col = ctx.rcol[name]
+        src, lead = (ctx.gr[col], [0]) if ctx.plan.mode("r", col) == "global" else (ctx.pr[..., col], [])
+        (da, ia), (db, ib) = (_ent(a, env, ctx) for a in ents)
+        if da is not None and da == db:          # r(y, y): the diagonal, false
+            return torch.zeros([1] * ctx.ndim, dtype=ctx.pu.dtype)
+        if ia is not None and ib is not None:
+            t, dims = src[..., ia, ib], []
+        elif ia is not None:
+            t, dims = src[..., ia, :], [db]
+        elif ib is not None:
+            t, dims = src[..., :, ib], [da]
+        else:
+            t, dims = src, [da, db]
+        return ctx.place(t, lead + dims) if (lead + dims) else t.reshape([1] * ctx.ndim)
+    raise UnsupportedForm(f"cannot evaluate {e}")
+
+
+def _rows_bits(start: int, stop: int, n: int, dtype) -> torch.Tensor:
+    rows = torch.arange(start, stop, dtype=torch.long)
+    return ((rows[:, None] >> torch.arange(n)) & 1).to(dtype)
+
+
+def form_rows(plan: CoupledPlan, logits: torch.Tensor, relation_logits: torch.Tensor | None,
+              object_ids, classifiers, relations, chunk_elements: int = _CHUNK_ELEMENTS
+              ) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+    """Chunks ``(log P(b) (B,), P(φ(o) | b) (B, |O|))`` over the rows ``b`` of the plan.
+
+    The rows enumerate the global atoms and the closed formulas; the local families are
+    summed out inside ``P(φ(o) | b)``. Differentiable in ``logits`` and ``relation_logits``.
+    """
+    m, dtype = len(object_ids), logits.dtype
+    pu = torch.sigmoid(logits)
+    pr = None
+    if relation_logits is not None and relation_logits.numel():
+        off = (1 - torch.eye(m, dtype=dtype))[:, :, None]
+        pr = torch.sigmoid(relation_logits) * off
+    oidx = {o: i for i, o in enumerate(object_ids)}
+    gobj = dict(plan.global_objects)
+    gatoms: list[tuple] = []                     # ("u", col, o) / ("r", col, o1, o2)
+    for k in plan.families("u", "global"):
+        objs = range(m) if gobj.get(k) is None else [oidx[o] for o in gobj[k] if o in oidx]
+        gatoms += [("u", k, o) for o in objs]
+    for j in plan.families("r", "global"):
+        gatoms += [("r", j, a, b) for a in range(m) for b in range(m) if a != b]
+    g, c = len(gatoms), len(plan.closed)
+    if gatoms:
+        gl = torch.stack([logits[a[2], a[1]] if a[0] == "u" else relation_logits[a[2], a[3], a[1]]
+                          for a in gatoms])
+        gls_pos, gls_neg = torch.nn.functional.logsigmoid(gl), torch.nn.functional.logsigmoid(-gl)
+    local = plan.families("u", "local")
+    nl = len(local)
+    lbits = _rows_bits(0, 2 ** nl, nl, dtype)                                       # (L, k)
+    if nl:
+        lp = torch.nn.functional.logsigmoid(logits[:, local])                       # (X, k)
+        ln = torch.nn.functional.logsigmoid(-logits[:, local])
+        local_w = (lbits[:, None, :] * lp[None] + (1 - lbits[:, None, :]) * ln[None]).sum(-1).exp()
+    else:
+        local_w = torch.ones(1, m, dtype=dtype)                                     # (L, X)
+    per_row = (2 ** nl) * max(m, 1) ** (1 + plan.depth)
+    step = max(1, chunk_elements // per_row)
+    total = 2 ** (g + c)
+    ucol = {name: k for k, name in enumerate(classifiers)}
+    rcol = {name: j for j, name in enumerate(relations)}
+    for start in range(0, total, step):
+        bits = _rows_bits(start, min(total, start + step), g + c, dtype)            # (B, g+c)
+        bsz = bits.shape[0]
+        logw = torch.zeros(bsz, dtype=dtype)
+        if g:
+            logw = bits[:, :g] @ gls_pos + (1 - bits[:, :g]) @ gls_neg
+        gu = {k: torch.zeros(bsz, m, dtype=dtype) for k in plan.families("u", "global")}
+        gr = {j: torch.zeros(bsz, m, m, dtype=dtype) for j in plan.families("r", "global")}
+        for a, atom in enumerate(gatoms):
+            if atom[0] == "u":
+                gu[atom[1]][:, atom[2]] = bits[:, a]
+            else:
+                gr[atom[1]][:, atom[2], atom[3]] = bits[:, a]
+        ctx = _Ctx(plan, pu, pr, object_ids, gu, gr,
+                   {k: lbits[:, j] for j, k in enumerate(local)}, {})
+        ctx.ucol, ctx.rcol = ucol, rcol
+        for j, psi in enumerate(plan.closed):
+            p = _eval(psi, {}, ctx).reshape(-1)
+            p = p.expand(bsz) if p.numel() == 1 else p
+            e = bits[:, g + j]
+            logw = logw + torch.where(e > 0, _safe_log(p), _safe_log(1 - p))
+            ctx.closed_vals[psi] = e
+        q = _eval(plan.form.body, {plan.form.var: 2}, ctx)
+        q = q.reshape(q.shape[:3]).expand(bsz, local_w.shape[0], m)
+        yield logw, (local_w[None] * q).sum(1).clamp(0.0, 1.0)
+
+
+def _safe_log(p: torch.Tensor) -> torch.Tensor:
+    """``log p`` that is ``-inf`` with a zero gradient (not NaN) where ``p == 0``."""
+    pos = p > 0
+    return torch.where(pos, torch.where(pos, p, torch.ones_like(p)).log(),
+                       torch.full_like(p, -math.inf))
+
+
+def _check(plan: CoupledPlan, m: int, max_cost: float):
+    cost = plan.cost(m)
+    if cost > max_cost:
+        raise UnsupportedForm(f"exact inference for {plan.form} over {m} objects is infeasible: "
+                              f"{plan.describe(m)} = {cost:.3g} > max_cost {max_cost:.3g}")
+
+
+def form_log_likelihood(plan: CoupledPlan, logits, relation_logits, object_ids, classifiers,
+                        relations, target: torch.Tensor, max_cost: float = MAX_COST) -> torch.Tensor:
+    """``log P(G | z, O)`` (scalar, ``-inf`` when zero) for ``G = target`` (|O|,) bool."""
+    _check(plan, len(object_ids), max_cost)
+    t = target.to(torch.bool)
+    parts = []
+    for logw, q in form_rows(plan, logits, relation_logits, object_ids, classifiers, relations):
+        per = torch.where(t, _safe_log(q), _safe_log(1 - q)).sum(-1)
+        parts.append(_lse(logw + per))
+    return _lse(torch.stack(parts))
+
+
+def selection_log_probs_form(plan: CoupledPlan, logits, relation_logits, object_ids, classifiers,
+                             relations, masks: torch.Tensor, max_cost: float = MAX_COST,
+                             chunk: int = 256) -> torch.Tensor:
+    """``log P(G_s | z, O)`` for candidate sets ``masks`` (S, |O|) -> (S,), without autograd."""
+    _check(plan, len(object_ids), max_cost)
+    masks = masks.to(torch.bool)
+    with torch.no_grad():
+        acc = torch.full((masks.shape[0],), -math.inf, dtype=logits.dtype)
+        for logw, q in form_rows(plan, logits, relation_logits, object_ids, classifiers, relations):
+            lq, l1q = _safe_log(q), _safe_log(1 - q)                               # (B, X)
+            for s in range(0, masks.shape[0], chunk):
+                mk = masks[s:s + chunk, None, :]
+                per = torch.where(mk, lq[None], l1q[None]).sum(-1) + logw[None]      # (S, B)
+                acc[s:s + chunk] = torch.logaddexp(acc[s:s + chunk], _lse(per, dim=1))
+    return acc
+
+
+def _lse(x: torch.Tensor, dim: int = 0) -> torch.Tensor:
+    from gal_ppl.grounding.kernel import safe_logsumexp
+
+    return safe_logsumexp(x, dim=dim)

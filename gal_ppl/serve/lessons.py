@@ -20,7 +20,7 @@ from typing import Any, Sequence
 
 from gal_ppl.data.model import Dataset, Example, Scene
 
-__all__ = ["learner_classes", "unknown_words", "teach", "snapshot"]
+__all__ = ["learner_classes", "unknown_words", "introduce_words", "teach", "snapshot"]
 
 
 def learner_classes() -> tuple[Any, Any]:
@@ -44,8 +44,20 @@ def snapshot(model: Any) -> Any:
     return copy.deepcopy(model)
 
 
+def introduce_words(model: Any, sentence: str, *, new_classifiers: dict[str, int] | None = None,
+                    seed: int = 0) -> dict[str, Any]:
+    """Give the words of ``sentence`` the parser does not know lexemes (in place): with one
+    fresh classifier per channel (``new_classifiers``) for this sentence's new words, each
+    existing lexeme's constants, and nothing (:func:`add_new_words`). Returns what was added."""
+    _, add_new_words = learner_classes()
+    if not unknown_words(model, sentence):
+        return {"new_constants": [], "unknown_words": [], "lexemes_added": 0}
+    per = {"color": 1, "shape": 1} if new_classifiers is None else new_classifiers
+    return add_new_words(model, [sentence], per, seed=seed)
+
+
 def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
-          known: Sequence[str] | None = None, passes: int = 10, learning_rate: float = 0.5,
+          known: Sequence[str] | None = None, passes: int = 20, learning_rate: float = 0.1,
           new_classifiers: dict[str, int] | None = None, inference: Any = "exact",
           seed: int = 0) -> dict[str, Any]:
     """Teach ``model`` (in place) that ``sentence`` describes exactly ``target`` in ``scene``.
@@ -58,7 +70,7 @@ def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
     """
     from gal_ppl.inference import get_strategy
 
-    OnlineEM, add_new_words = learner_classes()
+    OnlineEM, _ = learner_classes()
     ids = set(scene.object_ids)
     bad = sorted(set(target) - ids)
     if bad:
@@ -69,10 +81,7 @@ def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
         if bad:
             raise KeyError(f"scene {scene.id!r} has no object(s) {bad}")
         scene = replace(scene, objects=[o for o in scene.objects if o.id in keep])
-    added: dict[str, Any] = {"new_constants": [], "unknown_words": [], "lexemes_added": 0}
-    if unknown_words(model, sentence):
-        per = {"color": 1, "shape": 1} if new_classifiers is None else new_classifiers
-        added = add_new_words(model, [sentence], per, seed=seed)
+    added = introduce_words(model, sentence, new_classifiers=new_classifiers, seed=seed)
     example = Example(id="lesson", scene=scene.id, sentence=sentence,
                       target=tuple(o for o in scene.object_ids if o in set(target)))
     data = Dataset(scenes={scene.id: scene}, examples=[example], attributes=dict(model.attributes))

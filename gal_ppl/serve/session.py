@@ -55,7 +55,7 @@ class TeachingSession:
     """
 
     def __init__(self, model: Any, scenes: dict[str, Any], models_dir: str | Path, *,
-                 inference: str = "exact", lesson_passes: int = 10, learning_rate: float = 0.5,
+                 inference: str = "exact", lesson_passes: int = 20, learning_rate: float = 0.1,
                  seed: int = 0, source: str = ""):
         from gal_ppl.serve.lessons import snapshot
 
@@ -241,21 +241,29 @@ class TeachingSession:
             return {"name": name, "path": str(root), "lessons": len(self._history)}
 
     # ------------------------------------------------------------------ asking
-    def _problem(self, sentence: str, scene: Any, target=None):
-        problem = self.model.problem(sentence, scene, target=target)
+    def _problem(self, sentence: str, scene: Any, target=None, model: Any = None):
+        model = self.model if model is None else model
+        problem = model.problem(sentence, scene, target=target)
         if problem is None:
-            why = self.model.parser.parse(sentence, beam=self.model.beam).reason or "nothing could be parsed"
+            why = model.parser.parse(sentence, beam=model.beam).reason or "nothing could be parsed"
             raise RequestError(f"no reading of the sentence: {why}")
         return problem.detach()
 
     def ask(self, sentence: Any, scene_id: Any) -> dict[str, Any]:
         """The object whose answer is expected to tell most about what ``sentence`` means."""
         from gal_ppl.serve.asking import best_question
+        from gal_ppl.serve.lessons import introduce_words, snapshot, unknown_words
 
         sentence = self._sentence(sentence)
         with self.lock:
             scene = self.scene(scene_id)
-            q = best_question(self._problem(sentence, scene), "exact")
+            model = self.model
+            if unknown_words(model, sentence):
+                # the hypotheses about a new word are the lexemes its first lesson would add:
+                # add them, with the same seed, to a copy
+                model = snapshot(model)
+                introduce_words(model, sentence, seed=self.seed + len(self._history))
+            q = best_question(self._problem(sentence, scene, model=model), "exact")
             q.update(sentence=sentence, scene=scene.id,
                      question=f"Is {q['object']} one of \u201c{sentence}\u201d?")
             return q

@@ -1,0 +1,138 @@
+"""Executors: the interface (order, progress hooks, errors), model folders as archives, and the
+paper protocol and a sweep on a local Ray (num_cpus=2) against the local executor: the same
+results for the same seeds, and each Ray worker receiving the data set once."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from gal_ppl.errors import GalError
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    from test_sweep import tiny_benchmark
+
+    return tiny_benchmark(tmp_path_factory)
+
+
+def test_local_pool_returns_results_in_task_order():
+    from gal_ppl.experiments.executors import LocalExecutor
+
+    tasks = [{"name": f"t{i}", **{str(k): k for k in range(i)}} for i in (3, 0, 5, 1)]   # len: i + 1
+    seen = []
+    with LocalExecutor(2) as ex:
+        out = ex.map(len, tasks, progress=False, on_done=lambda i, r: seen.append((i, r)))
+    assert out == [4, 1, 6, 2]
+    assert sorted(seen) == [(0, 4), (1, 1), (2, 6), (3, 2)]
+    assert LocalExecutor(1).map(len, tasks, progress=False) == out
+    with pytest.raises(GalError, match="at least 1"):
+        LocalExecutor(0)
+
+
+def test_a_tasks_error_reaches_the_caller_after_the_tasks_before_it():
+    from gal_ppl.experiments.executors import LocalExecutor
+
+    seen = []
+    with pytest.raises(TypeError):
+        LocalExecutor(1).map(len, [{"name": "a"}, 5, {}], progress=False, on_done=lambda i, r: seen.append(i))
+    assert seen == [0]
+
+
+def test_folders_travel_as_archives(tmp_path):
+    from gal_ppl.experiments.executors import pack_dir, unpack_dir
+
+    src = tmp_path / "m"
+    (src / "parser").mkdir(parents=True)
+    (src / "model.json").write_text('{"a": 1}')
+    (src / "parser" / "w.bin").write_bytes(bytes(range(256)))
+    dst = tmp_path / "out" / "m"
+    dst.mkdir(parents=True)
+    (dst / "stale.txt").write_text("old")     # replaced as a whole
+    unpack_dir(pack_dir(src), dst)
+    assert sorted(str(p.relative_to(dst)) for p in dst.rglob("*")) == ["model.json", "parser", "parser/w.bin"]
+    assert (dst / "parser" / "w.bin").read_bytes() == bytes(range(256))
+    assert [p.name for p in dst.parent.iterdir()] == ["m"]   # no temporary folders left
+
+
+def test_ray_missing_says_how_to_install(monkeypatch):
+    from gal_ppl.experiments.executors import RayNotInstalled, get_executor
+
+    monkeypatch.setitem(sys.modules, "ray", None)
+    with pytest.raises(RayNotInstalled, match=r"pip install 'gal-ppl\[ray\]'"):
+        get_executor("ray")
+    with pytest.raises(GalError, match="unknown executor"):
+        get_executor("slurm")
+
+
+# --------------------------------------------------------------------------- Ray against local
+def _strip(x):
+    """Results without wall-clock figures (they are the one thing an executor may change)."""
+    if isinstance(x, dict):
+        return {k: _strip(v) for k, v in x.items() if "seconds" not in k and k not in ("timing", "figures")}
+    if isinstance(x, list):
+        return [_strip(v) for v in x]
+    return x
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def ray_executor():
+    pytest.importorskip("ray", reason="Ray is not installed (pip install 'gal-ppl[ray]')")
+    import ray
+
+    from gal_ppl.experiments.executors import RayExecutor
+
+    if ray.is_initialized():
+        pytest.skip("another Ray session is running in this process")
+    ex = RayExecutor(jobs=2)   # a local Ray, num_cpus=2, no dashboard
+    yield ex
+    ex.close()
+    assert not ray.is_initialized()
+
+
+def test_paper_protocol_on_ray_equals_local(tiny, ray_executor, tmp_path):
+    from gal_ppl.experiments.paper import PaperConfig, run_paper
+
+    cfg = PaperConfig(data=str(tiny), runs=2, passes=1, parser_passes=3, parts=["figure4"])
+    local = run_paper(cfg, tmp_path / "local", jobs=1, progress=False)
+    start = len(ray_executor.stats_)
+    on_ray = run_paper(cfg, tmp_path / "ray", executor=ray_executor, progress=False)
+    assert on_ray["timing"]["executor"] == "ray"
+    assert _strip(on_ray) == _strip(local)
+    # model folders written by Ray tasks came back to the paths the tasks named, byte for byte
+    for name in ("init-main", "joint-run0"):
+        assert _files(tmp_path / "ray" / "models" / name) == _files(tmp_path / "local" / "models" / name)
+    # the data set went to each worker once, however many tasks that worker ran
+    stats = ray_executor.stats_[start:]
+    assert len(stats) == 4
+    pids = {s["pid"] for s in stats}
+    assert sum(s["datasets_received"] for s in stats) == len(pids) <= 2
+    assert ray_executor.put_seconds_ > 0
+
+
+def test_sweep_on_ray_equals_local(tiny, ray_executor, tmp_path):
+    import tomllib
+
+    from gal_ppl.experiments.executors import LocalExecutor
+    from gal_ppl.experiments.sweep import expand, run_sweep
+    from test_sweep import SWEEP
+
+    points, seeds, name = expand(tomllib.loads(SWEEP.format(data=tiny)))
+    local = run_sweep(points, seeds, tmp_path / "local", executor=LocalExecutor(1), progress=False)
+    on_ray = run_sweep(points, seeds, tmp_path / "ray", executor=ray_executor, progress=False)
+    assert _strip(on_ray) == _strip(local)
+    for p in points:
+        for s in seeds:
+            a, b = (json.loads((tmp_path / w / "tasks" / f"{p.id}-seed{s}.json").read_text()) for w in ("local", "ray"))
+            assert _strip(a) == _strip(b)
+    ours, theirs = ((tmp_path / w / "results.md").read_text().splitlines() for w in ("local", "ray"))
+    cut = lambda rows: [r.rsplit("|", 3)[0] for r in rows]   # noqa: E731  (without the seconds columns)
+    assert cut(ours) == cut(theirs)

@@ -84,7 +84,7 @@ def main(args) -> int:
     from gal_ppl.data.io import load_dataset
     from gal_ppl.experiments.splits import paper_split
     from gal_ppl.inference import get_strategy
-    from gal_ppl.inference.learning import OnlineEM, add_new_words
+    from gal_ppl.inference.learning import OnlineEM
     from gal_ppl.joint import scene_features
     from gal_ppl.perception import featurize_dataset
     from gal_ppl.synth.benchmark import ensure_benchmark
@@ -107,32 +107,36 @@ def main(args) -> int:
     # complete parse out of a short sentence, so the teacher's model keeps a wider beam.
     model.beam = args.beam
     exact = get_strategy("exact")
-    learner = OnlineEM(inference=exact, seed=args.seed, progress=False)   # its step() is one update
+    # partial_fit(model, data, [lesson]) is one online EM update (one Pyro SVI step); words it
+    # has not heard get lexemes, and the first of them brings the NEW0.. classifiers
+    learner = OnlineEM(inference=exact, seed=args.seed, progress=False,
+                       new_classifiers={"color": 3, "shape": 3})
     channels = sorted(set(model.bank.channels))
     plan = lessons(data, split.train_scenes, args.rounds, args.seed)
     if args.smoke_test:
         plan = plan[:6]
-    first = True
     taught_words: set[str] = set()
     skipped = 0
     for t, (sid, sentence, target) in enumerate(plan):
         scene = data.scene(sid)
         verbose = t < args.show or t == len(plan) - 1
         before = model.select(sentence, scene, exact)
-        # new words join the lexicon when first heard; NEW0.. classifiers on the first lesson
-        added = add_new_words(model, [sentence], {"color": 3, "shape": 3} if first else {},
-                              seed=args.seed)
-        first = False
-        taught_words |= set(added["unknown_words"])
+        heard = dict(getattr(learner, "new_words_", None) or {})
         feats = scene_features(scene, channels)
-        ll = learner.step(model, exact, _example(sid, sentence, target), scene, feats, t)
-        if ll is None or ll == float("-inf"):
+        with torch.no_grad():
+            prior = model.problem(sentence, scene, target=target, features=feats)
+            ll = float(exact.log_likelihood(prior)) if prior is not None else float("-inf")
+        learner.partial_fit(model, data, [_example(sid, sentence, target)])
+        new_words = sorted(set(learner.new_words_.get("unknown_words", [])) - set(heard.get("unknown_words", [])))
+        lexemes = learner.new_words_.get("lexemes_added", 0) - heard.get("lexemes_added", 0)
+        taught_words |= set(new_words)
+        if learner.history_[-1].updates == 0:
             skipped += 1
         if not verbose:
             continue
         print(f"\nlesson {t + 1}, scene {sid}: teacher says \u201c{sentence}\u201d and points at {target}")
-        if added["unknown_words"]:
-            print(f"  new words: {added['unknown_words']} ({added['lexemes_added']} lexemes added)")
+        if new_words:
+            print(f"  new words: {new_words} ({lexemes} lexemes added)")
         print(f"  before: the model would select {list(before.selected) if before else '(nothing)'}")
         with torch.no_grad():
             prob = model.problem(sentence, scene, target=target, features=feats)

@@ -216,6 +216,7 @@ class OnlineEM:
         """
         self._check()
         exs = list(examples)
+        self.new_words_ = getattr(self, "new_words_", None) or {}
         known = model.parser.vocabulary() | {w for (ws, _) in model.parser.lexeme_weights() for w in ws}
         fresh = sorted({w for e in exs for w in tokenize(e.sentence)} - known)
         if fresh:

@@ -25,9 +25,10 @@ def add_arguments(p) -> None:
                    help="cache folder (default $GAL_CACHE_HOME or ~/.cache/gal-ppl)")
     p.add_argument("--inference", default="exact", metavar="NAME",
                    help="strategy for looks and lessons (default exact; 'ask me' always uses exact)")
-    p.add_argument("--lesson-passes", type=int, default=10, metavar="K",
-                   help="online EM updates per lesson (default 10)")
-    p.add_argument("--learning-rate", type=float, default=0.5, help="step size of a lesson's updates (default 0.5)")
+    p.add_argument("--lesson-passes", type=int, default=20, metavar="K",
+                   help="online EM updates per lesson (default 20)")
+    p.add_argument("--learning-rate", type=float, default=0.1,
+                   help="step size of a lesson's updates (default 0.1, the paper's)")
     p.add_argument("--max-upload-mb", type=float, default=32.0, help="largest upload in MiB (default 32)")
     p.add_argument("--quiet", action="store_true", help="no progress bars or request log")
 
@@ -60,7 +61,7 @@ def run(args) -> int:
         model, folder = default_model(data, cache, announce=say)
         source = f"bootstrapped model ({folder.name}) on {data.name}"
     else:
-        source = f"model {Path(args.model).name} on {data.name}"
+        source = f"model folder {Path(args.model).name} on {data.name}"
     models_dir = Path(args.models).expanduser() if args.models else cache / "serve" / "models"
     models_dir.mkdir(parents=True, exist_ok=True)
     session = TeachingSession(model, data.scenes, models_dir, inference=args.inference,

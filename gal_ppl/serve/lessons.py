@@ -62,11 +62,12 @@ def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
           seed: int = 0) -> dict[str, Any]:
     """Teach ``model`` (in place) that ``sentence`` describes exactly ``target`` in ``scene``.
 
-    ``passes`` online EM updates on the example (``OnlineEM.partial_fit``, one pass each) with step size ``learning_rate`` (the learner's
-    schedule ``α_t = α_0 / (1 + c t)``). Returns what was added (``new_constants``,
-    ``unknown_words``) and the learner's mean ``log P(G|x,O)`` per pass (``log_likelihoods``);
-    ``skipped`` counts updates skipped because ``P(G|x,O) = 0`` (no reading of the sentence
-    can select ``G``).
+    ``passes`` online EM updates on the example (``OnlineEM.partial_fit``, one pass each) with
+    step size ``learning_rate`` (the learner's schedule ``α_t = α_0 / (1 + c t)``; the default
+    0.1 is the paper's). Returns what was added (``new_constants``, ``unknown_words``), the
+    learner's mean ``log P(G|x,O)`` per pass (``log_likelihoods``), the number of ``updates``,
+    and ``skipped``: updates skipped because ``P(G|x,O) = 0`` (no reading of the sentence can
+    select ``G``).
     """
     from gal_ppl.inference import get_strategy
 

@@ -35,6 +35,8 @@ function action(fn) {
   return async (ev) => {
     if (ev) ev.preventDefault();
     try { await fn(); } catch (e) { say(e.message, "error"); }
+    // a finished action (its pictures drawn too): tests and scripts wait on this counter
+    document.body.dataset.actions = String(Number(document.body.dataset.actions || 0) + 1);
   };
 }
 

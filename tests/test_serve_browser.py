@@ -1,0 +1,185 @@
+"""gal serve end to end in a real headless Chromium (Playwright driving Debian's chromium).
+
+The test starts ``gal serve MODEL --data DIR --port 0`` on 127.0.0.1, opens the page, and
+does what a person would: types a sentence with a word the model has never seen ("glorp"),
+clicks the purple objects of three scenes and presses Teach after each, then asks for the
+word in a scene it was never taught on and checks that the page selects the purple objects
+there. It answers one "Ask me" question truthfully, runs the inference comparison, and checks
+that a bad request shows its message on the page. A screenshot of each step is written under
+the test's tmp folder, and copied to docs/img/serve-*.png when GAL_UPDATE_SCREENSHOTS=1.
+
+Skipped, saying why, when playwright or chromium is missing (``bash scripts/install_browser.sh``
+installs chromium; ``pip install -e '.[dev]'`` installs playwright).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+from serve_data import LESSONS, SENTENCE, UNSEEN, purple, tiny_toys
+
+REPO = Path(__file__).resolve().parents[1]
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", "--no-first-run"]
+
+try:
+    from playwright.sync_api import sync_playwright
+except ImportError:  # pragma: no cover - depends on the machine
+    sync_playwright = None
+
+pytestmark = [
+    pytest.mark.skipif(sync_playwright is None, reason="playwright is not installed (pip install -e '.[dev]')"),
+    pytest.mark.skipif(CHROMIUM is None, reason="no chromium browser on PATH (bash scripts/install_browser.sh)"),
+]
+
+
+@pytest.fixture(scope="module")
+def server(request, tmp_path_factory):
+    """``gal serve`` in a subprocess on 127.0.0.1 and a free port: yields (url, data)."""
+    from gal_ppl.serve.defaults import load_data
+
+    tmp = tmp_path_factory.mktemp("browser")
+    data_dir, model_dir = tiny_toys(request.config.cache.mkdir("gal-serve"), tmp / "model")
+    data = load_data(data_dir, progress=False)
+    gal = Path(sys.executable).with_name("gal")
+    cmd = [str(gal) if gal.exists() else sys.executable, *([] if gal.exists() else ["-m", "gal_ppl.cli"]),
+           "serve", str(model_dir), "--data", str(data_dir), "--port", "0", "--cache", str(tmp / "cache"),
+           "--quiet"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp)
+    url, lines = None, []
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if "open http://" in line:
+            url = line.split("open ", 1)[1].split()[0]
+            break
+    if url is None:
+        proc.kill()
+        pytest.fail("gal serve did not print its address:\n" + "".join(lines))
+    try:
+        yield url, data
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def get_json(url: str):
+    with urllib.request.urlopen(url, timeout=30) as r:
+        return json.loads(r.read())
+
+
+def test_teach_a_new_word_in_the_browser(server, tmp_path):
+    url, data = server
+    assert url.startswith("http://127.0.0.1:"), url  # loopback by default
+    shots: list[Path] = []
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1500, "height": 1300})
+            errors: list[str] = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+
+            def actions() -> int:
+                return int(page.evaluate("document.body.dataset.actions"))
+
+            def do(fn):
+                """Run a page action and wait until the page says it has finished it."""
+                n = actions()
+                fn()
+                page.wait_for_function(f"Number(document.body.dataset.actions) > {n}", timeout=60_000)
+
+            def shot(name: str):
+                path = tmp_path / f"serve-{name}.png"
+                page.screenshot(path=str(path), full_page=True)
+                shots.append(path)
+
+            def show(sid: str):
+                if page.input_value("#scene-select") != sid:
+                    do(lambda: page.select_option("#scene-select", sid))
+
+            def click_objects(sid: str, ids: list[str]):
+                info = get_json(f"{url}api/scene/{sid}")
+                box = page.locator("#canvas").bounding_box()
+                width = page.evaluate("document.querySelector('#canvas').width")
+                scale = box["width"] / width
+                points = {o["id"]: o["point"] for o in info["objects"]}
+                for oid in ids:
+                    x, y = points[oid]
+                    page.locator("#canvas").click(position={"x": x * scale, "y": y * scale})
+                assert page.text_content("#clicked-ids") == (", ".join(ids) or "none")
+
+            page.goto(url)
+            page.wait_for_selector("body[data-ready='1']", timeout=60_000)
+            page.fill("#sentence", SENTENCE)
+
+            # 1. three lessons: click the purple objects, press Teach
+            for k, sid in enumerate(LESSONS, 1):
+                show(sid)
+                want = purple(data.scene(sid))
+                click_objects(sid, want)
+                do(lambda: page.click("#teach-btn"))
+                assert page.text_content("#lesson-count") == str(k), page.text_content("#message")
+                assert page.get_attribute("#selected-ids", "data-ids") == ",".join(want)
+                shot(f"teach-{k}")
+            assert "glorp → purple" in page.text_content("#lexemes")
+
+            # 2. the word in a scene it was never taught on
+            show(UNSEEN)
+            do(lambda: page.click("#look-btn"))
+            want = purple(data.scene(UNSEEN))
+            assert page.get_attribute("#selected-ids", "data-ids") == ",".join(want)
+            rows = page.locator("#objects tbody tr[data-selected='true']")
+            assert [rows.nth(i).get_attribute("data-object") for i in range(rows.count())] == want
+            shot("unseen")
+
+            # 3. "ask me": answer the model's question truthfully; the answer is a lesson
+            do(lambda: page.click("#ask-btn"))
+            assert page.is_visible("#question")
+            asked = page.get_attribute("#question", "data-object")
+            assert asked in data.scene(UNSEEN).object_ids
+            assert "expected gain" in page.text_content("#question-gain")
+            shot("ask")
+            do(lambda: page.click("#answer-yes" if asked in want else "#answer-no"))
+            assert page.text_content("#lesson-count") == "4"
+            assert not page.is_visible("#question")
+            assert page.get_attribute("#selected-ids", "data-ids") == ",".join(want)
+
+            # 4. inference side by side
+            page.fill("#compare .spec >> nth=2", "mcsat:num_samples=200,chains=4,exact_components=false")
+            page.fill("#samples", "25,100,400")
+            do(lambda: page.click("#compare-btn"))
+            specs = page.locator("#compare-table tbody tr")
+            assert specs.count() == 3, page.text_content("#message")
+            assert page.locator("#compare-plot svg circle").count() == 3
+            shot("compare")
+
+            # 5. a bad request shows its message on the page
+            page.fill("#sentence", "")
+            do(lambda: page.click("#look-btn"))
+            assert "type a sentence" in page.text_content("#message.error")
+            assert not errors, errors
+        finally:
+            browser.close()
+
+    assert all(s.stat().st_size > 10_000 for s in shots)
+    if os.environ.get("GAL_UPDATE_SCREENSHOTS") == "1":
+        out = REPO / "docs" / "img"
+        out.mkdir(parents=True, exist_ok=True)
+        for s in shots:
+            shutil.copyfile(s, out / s.name)

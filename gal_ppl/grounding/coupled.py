@@ -51,10 +51,10 @@ import torch
 from gal_ppl.grounding.kernel import UnsupportedForm
 
 __all__ = ["CoupledPlan", "plan_form", "plan_beam", "form_log_likelihood", "form_rows",
-           "selection_log_probs_form", "MAX_COST"]
+           "selection_log_probs_form", "global_atoms", "conditional_log_likelihoods", "MAX_COST"]
 
 #: default feasibility limit on :attr:`CoupledPlan.cost` (tensor elements, chunked in memory)
-MAX_COST = 2 ** 29
+MAX_COST = 2 ** 26
 _CHUNK_ELEMENTS = 2 ** 21
 
 
@@ -296,6 +296,84 @@ def _rows_bits(start: int, stop: int, n: int, dtype) -> torch.Tensor:
     return ((rows[:, None] >> torch.arange(n)) & 1).to(dtype)
 
 
+def global_atoms(plan: CoupledPlan, object_ids) -> list[tuple]:
+    """The ground atoms the plan conditions on: ``("u", column, o)`` / ``("r", column, o1, o2)``
+    (object indices), in the order of the row bits of :func:`form_rows`."""
+    m = len(object_ids)
+    oidx = {o: i for i, o in enumerate(object_ids)}
+    gobj = dict(plan.global_objects)
+    out: list[tuple] = []
+    for k in plan.families("u", "global"):
+        objs = range(m) if gobj.get(k) is None else [oidx[o] for o in gobj[k] if o in oidx]
+        out += [("u", k, o) for o in objs]
+    for j in plan.families("r", "global"):
+        out += [("r", j, a, b) for a in range(m) for b in range(m) if a != b]
+    return out
+
+
+class _Evaluator:
+    """The tensors of one (plan, problem) pair; :meth:`rows` evaluates given row bits."""
+
+    def __init__(self, plan, logits, relation_logits, object_ids, classifiers, relations):
+        m, dtype = len(object_ids), logits.dtype
+        self.plan, self.m, self.dtype, self.object_ids = plan, m, dtype, object_ids
+        self.pu = torch.sigmoid(logits)
+        self.pr = None
+        if relation_logits is not None and relation_logits.numel():
+            off = (1 - torch.eye(m, dtype=dtype))[:, :, None]
+            self.pr = torch.sigmoid(relation_logits) * off
+        self.atoms = global_atoms(plan, object_ids)
+        self.g, self.c = len(self.atoms), len(plan.closed)
+        if self.atoms:
+            gl = torch.stack([logits[a[2], a[1]] if a[0] == "u" else relation_logits[a[2], a[3], a[1]]
+                              for a in self.atoms])
+            self.gl = gl
+            self.gls_pos = torch.nn.functional.logsigmoid(gl)
+            self.gls_neg = torch.nn.functional.logsigmoid(-gl)
+        self.local = plan.families("u", "local")
+        nl = len(self.local)
+        self.lbits = _rows_bits(0, 2 ** nl, nl, dtype)                                   # (L, k)
+        if nl:
+            lp = torch.nn.functional.logsigmoid(logits[:, self.local])                   # (X, k)
+            ln = torch.nn.functional.logsigmoid(-logits[:, self.local])
+            self.local_w = (self.lbits[:, None, :] * lp[None]
+                            + (1 - self.lbits[:, None, :]) * ln[None]).sum(-1).exp()     # (L, X)
+        else:
+            self.local_w = torch.ones(1, m, dtype=dtype)
+        self.per_row = (2 ** nl) * max(m, 1) ** (1 + plan.depth)
+        self.ucol = {name: k for k, name in enumerate(classifiers)}
+        self.rcol = {name: j for j, name in enumerate(relations)}
+
+    def rows(self, bits: torch.Tensor, with_prior: bool = True):
+        """``(log P(b), P(φ(o) | b))`` for rows ``bits`` (B, g + c); ``log P(b)`` includes the
+        global atoms' prior only when ``with_prior`` (the closed formulas' ``P(ψ = e | s)``
+        always)."""
+        plan, m, dtype, g = self.plan, self.m, self.dtype, self.g
+        bsz = bits.shape[0]
+        logw = torch.zeros(bsz, dtype=dtype)
+        if g and with_prior:
+            logw = bits[:, :g] @ self.gls_pos + (1 - bits[:, :g]) @ self.gls_neg
+        gu = {k: torch.zeros(bsz, m, dtype=dtype) for k in plan.families("u", "global")}
+        gr = {j: torch.zeros(bsz, m, m, dtype=dtype) for j in plan.families("r", "global")}
+        for a, atom in enumerate(self.atoms):
+            if atom[0] == "u":
+                gu[atom[1]][:, atom[2]] = bits[:, a]
+            else:
+                gr[atom[1]][:, atom[2], atom[3]] = bits[:, a]
+        ctx = _Ctx(plan, self.pu, self.pr, self.object_ids, gu, gr,
+                   {k: self.lbits[:, j] for j, k in enumerate(self.local)}, {})
+        ctx.ucol, ctx.rcol = self.ucol, self.rcol
+        for j, psi in enumerate(plan.closed):
+            p = _eval(psi, {}, ctx).reshape(-1)
+            p = p.expand(bsz) if p.numel() == 1 else p
+            e = bits[:, g + j]
+            logw = logw + torch.where(e > 0, _safe_log(p), _safe_log(1 - p))
+            ctx.closed_vals[psi] = e
+        q = _eval(plan.form.body, {plan.form.var: 2}, ctx)
+        q = q.reshape(q.shape[:3]).expand(bsz, self.local_w.shape[0], m)
+        return logw, (self.local_w[None] * q).sum(1).clamp(0.0, 1.0)
+
+
 def form_rows(plan: CoupledPlan, logits: torch.Tensor, relation_logits: torch.Tensor | None,
               object_ids, classifiers, relations, chunk_elements: int = _CHUNK_ELEMENTS
               ) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
@@ -304,64 +382,37 @@ def form_rows(plan: CoupledPlan, logits: torch.Tensor, relation_logits: torch.Te
     The rows enumerate the global atoms and the closed formulas; the local families are
     summed out inside ``P(φ(o) | b)``. Differentiable in ``logits`` and ``relation_logits``.
     """
-    m, dtype = len(object_ids), logits.dtype
-    pu = torch.sigmoid(logits)
-    pr = None
-    if relation_logits is not None and relation_logits.numel():
-        off = (1 - torch.eye(m, dtype=dtype))[:, :, None]
-        pr = torch.sigmoid(relation_logits) * off
-    oidx = {o: i for i, o in enumerate(object_ids)}
-    gobj = dict(plan.global_objects)
-    gatoms: list[tuple] = []                     # ("u", col, o) / ("r", col, o1, o2)
-    for k in plan.families("u", "global"):
-        objs = range(m) if gobj.get(k) is None else [oidx[o] for o in gobj[k] if o in oidx]
-        gatoms += [("u", k, o) for o in objs]
-    for j in plan.families("r", "global"):
-        gatoms += [("r", j, a, b) for a in range(m) for b in range(m) if a != b]
-    g, c = len(gatoms), len(plan.closed)
-    if gatoms:
-        gl = torch.stack([logits[a[2], a[1]] if a[0] == "u" else relation_logits[a[2], a[3], a[1]]
-                          for a in gatoms])
-        gls_pos, gls_neg = torch.nn.functional.logsigmoid(gl), torch.nn.functional.logsigmoid(-gl)
-    local = plan.families("u", "local")
-    nl = len(local)
-    lbits = _rows_bits(0, 2 ** nl, nl, dtype)                                       # (L, k)
-    if nl:
-        lp = torch.nn.functional.logsigmoid(logits[:, local])                       # (X, k)
-        ln = torch.nn.functional.logsigmoid(-logits[:, local])
-        local_w = (lbits[:, None, :] * lp[None] + (1 - lbits[:, None, :]) * ln[None]).sum(-1).exp()
-    else:
-        local_w = torch.ones(1, m, dtype=dtype)                                     # (L, X)
-    per_row = (2 ** nl) * max(m, 1) ** (1 + plan.depth)
-    step = max(1, chunk_elements // per_row)
-    total = 2 ** (g + c)
-    ucol = {name: k for k, name in enumerate(classifiers)}
-    rcol = {name: j for j, name in enumerate(relations)}
+    ev = _Evaluator(plan, logits, relation_logits, object_ids, classifiers, relations)
+    step = max(1, chunk_elements // ev.per_row)
+    total = 2 ** (ev.g + ev.c)
     for start in range(0, total, step):
-        bits = _rows_bits(start, min(total, start + step), g + c, dtype)            # (B, g+c)
-        bsz = bits.shape[0]
-        logw = torch.zeros(bsz, dtype=dtype)
-        if g:
-            logw = bits[:, :g] @ gls_pos + (1 - bits[:, :g]) @ gls_neg
-        gu = {k: torch.zeros(bsz, m, dtype=dtype) for k in plan.families("u", "global")}
-        gr = {j: torch.zeros(bsz, m, m, dtype=dtype) for j in plan.families("r", "global")}
-        for a, atom in enumerate(gatoms):
-            if atom[0] == "u":
-                gu[atom[1]][:, atom[2]] = bits[:, a]
-            else:
-                gr[atom[1]][:, atom[2], atom[3]] = bits[:, a]
-        ctx = _Ctx(plan, pu, pr, object_ids, gu, gr,
-                   {k: lbits[:, j] for j, k in enumerate(local)}, {})
-        ctx.ucol, ctx.rcol = ucol, rcol
-        for j, psi in enumerate(plan.closed):
-            p = _eval(psi, {}, ctx).reshape(-1)
-            p = p.expand(bsz) if p.numel() == 1 else p
-            e = bits[:, g + j]
-            logw = logw + torch.where(e > 0, _safe_log(p), _safe_log(1 - p))
-            ctx.closed_vals[psi] = e
-        q = _eval(plan.form.body, {plan.form.var: 2}, ctx)
-        q = q.reshape(q.shape[:3]).expand(bsz, local_w.shape[0], m)
-        yield logw, (local_w[None] * q).sum(1).clamp(0.0, 1.0)
+        yield ev.rows(_rows_bits(start, min(total, start + step), ev.g + ev.c, ev.dtype))
+
+
+def conditional_log_likelihoods(plan: CoupledPlan, logits, relation_logits, object_ids,
+                                classifiers, relations, target: torch.Tensor,
+                                global_bits: torch.Tensor) -> torch.Tensor:
+    """``log P(G | z, O, s)`` (S,) for values ``global_bits`` (S, g) of the plan's global atoms
+    (:func:`global_atoms` order): the closed formulas summed out exactly, everything else in
+    closed form. What a Monte Carlo estimator of ``P(G | z)`` averages (conditional Monte
+    Carlo: only the coupled atoms are sampled)."""
+    ev = _Evaluator(plan, logits, relation_logits, object_ids, classifiers, relations)
+    t = target.to(torch.bool)
+    s = global_bits.shape[0]
+    with torch.no_grad():
+        if ev.c:
+            closed = _rows_bits(0, 2 ** ev.c, ev.c, ev.dtype)
+            bits = torch.cat([global_bits.to(ev.dtype).repeat_interleave(len(closed), 0),
+                              closed.repeat(s, 1)], dim=1)
+        else:
+            bits = global_bits.to(ev.dtype)
+        out = []
+        step = max(1, _CHUNK_ELEMENTS // ev.per_row)
+        for start in range(0, bits.shape[0], step):
+            logw, q = ev.rows(bits[start:start + step], with_prior=False)
+            out.append(logw + torch.where(t, _safe_log(q), _safe_log(1 - q)).sum(-1))
+        per = torch.cat(out).reshape(s, 2 ** ev.c)
+        return _lse(per, dim=1)
 
 
 def _safe_log(p: torch.Tensor) -> torch.Tensor:

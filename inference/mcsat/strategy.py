@@ -108,11 +108,29 @@ def problem_cnf(problem: GroundingProblem, with_target: bool = True) -> tuple[We
                 soft.append(((v,), float(l)))
     consistent = np.array(finite, copy=True)
     num_vars = n + m * k
+    nr = len(problem.relations)
+    rvar = num_vars + 1 + np.arange(m * m * nr).reshape(m, m, nr)
+    num_vars += m * m * nr
+    if nr:   # relation atoms: soft unit clauses from their logits; r(o, o) is false
+        rlog = problem.relation_logits.detach().double().cpu().numpy()
+        if np.isnan(rlog).any():
+            raise ValueError("relation_logits have NaN entries")
+        for a in range(m):
+            for b in range(m):
+                for j in range(nr):
+                    l, v = rlog[a, b, j], int(rvar[a, b, j])
+                    if a == b:
+                        hard.append((-v,))
+                    elif math.isinf(l):
+                        hard.append((v if l > 0 else -v,))
+                    else:
+                        soft.append(((v,), float(l)))
     gates: list | None = []
     if with_target:
         target = require_target(problem).cpu().numpy()
         chosen = [oid for oid, t in zip(problem.object_ids, target) if t]
         cidx = problem.classifier_index()
+        ridx = problem.relation_index()
         oidx = {o: i for i, o in enumerate(problem.object_ids)}
         for i, z in enumerate(problem.logical_forms):
             try:
@@ -129,11 +147,14 @@ def problem_cnf(problem: GroundingProblem, with_target: bool = True) -> tuple[We
                 elif (isinstance(key, tuple) and len(key) == 2 and key[0] in cidx
                       and key[1] in oidx):
                     local[j] = int(wvar[oidx[key[1]], cidx[key[0]]])
+                elif (isinstance(key, tuple) and len(key) == 3 and key[0] in ridx
+                      and key[1] in oidx and key[2] in oidx):
+                    local[j] = int(rvar[oidx[key[1]], oidx[key[2]], ridx[key[0]]])
                 else:
                     raise UnsupportedProblem(
                         f"mcsat: logical form {i} ({z}) needs variable {key!r}, which has no "
-                        f"classifier logit in this problem (relations and unknown constants are "
-                        f"not supported)")
+                        f"classifier or relation logit in this problem (problem.classifiers, "
+                        f"problem.relations)")
             is_aux = set(j for j, key in enumerate(cnf.variables, start=1)
                          if isinstance(key, tuple) and len(key) == 2 and key[0] == "aux")
             # Tseitin definitions (clauses of 2+ literals, each with an auxiliary) hold for every
@@ -150,12 +171,15 @@ def problem_cnf(problem: GroundingProblem, with_target: bool = True) -> tuple[We
                 hard.append(lits if split and len(lits) >= 2 else (-int(zvar[i]),) + lits)
             if not split:
                 hard += [(int(zvar[i]), -a) for a in aux]   # aux off while z_i is off
-    layout = {"z": zvar, "w": wvar, "consistent": consistent, "gates": gates if with_target else None}
+    layout = {"z": zvar, "w": wvar, "r": rvar, "consistent": consistent,
+              "gates": gates if with_target else None}
     return WeightedCNF.build(num_vars, hard, soft, [tuple(int(v) for v in zvar)]), layout
 
 
-def form_selections(form: Any, worlds: np.ndarray, problem: GroundingProblem) -> tuple[np.ndarray, bool]:
-    """``z(w_s)`` for each world ``worlds`` (S, |O|, K) bool -> ((S, |O|) bool, unary?).
+def form_selections(form: Any, worlds: np.ndarray, problem: GroundingProblem,
+                    rworlds: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
+    """``z(w_s)`` for each world ``worlds`` (S, |O|, K) bool -> ((S, |O|) bool, unary?);
+    ``rworlds`` (S, |O|, |O|, R): the relation atoms of the same worlds, when there are any.
 
     Unary forms (and/or/not over attribute atoms) are evaluated for all worlds at once through
     :func:`gal_ppl.logic.unary_formula`; others world by world with :func:`gal_ppl.logic.evaluate`
@@ -182,12 +206,23 @@ def form_selections(form: Any, worlds: np.ndarray, problem: GroundingProblem) ->
                                  f"that are not in the problem")
     cols = [cidx[c] for c in used]
     sub = worlds[:, :, cols].reshape(s, -1)
+    nr = len(problem.relations)
+    if nr:
+        if rworlds is None:
+            raise UnsupportedProblem(f"mcsat: logical form {form} needs relation worlds")
+        sub = np.concatenate([sub, rworlds.reshape(s, -1)], axis=1)
     uniq, inverse = np.unique(sub, axis=0, return_inverse=True)
     rows = np.zeros((len(uniq), m), dtype=bool)
+    ids = problem.object_ids
     for r, row in enumerate(uniq):
-        vals = row.reshape(m, len(cols))
+        vals = row[:m * len(cols)].reshape(m, len(cols))
         truth = {(c, oid): bool(vals[o, j]) for j, c in enumerate(used)
-                 for o, oid in enumerate(problem.object_ids)}
+                 for o, oid in enumerate(ids)}
+        if nr:
+            rv = row[m * len(cols):].reshape(m, m, nr)
+            truth.update({(name, ids[a], ids[b]): bool(rv[a, b, j]) and a != b
+                          for j, name in enumerate(problem.relations)
+                          for a in range(m) for b in range(m)})
         sel = evaluate(form, problem.object_ids, truth)
         rows[r] = [oid in sel for oid in problem.object_ids]
     return rows[inverse.reshape(-1)], False
@@ -225,11 +260,37 @@ class MCSATStrategy(InferenceStrategy):
                  temperature: float = 0.3, p_swap: float = 0.0, noise: float = 0.5,
                  max_flips: int = 2000, exact_components: bool = True,
                  exact_max: int = 16, likelihood_samples: int = 2000, jump: str = "posterior",
-                 jump_block: str = "all", seed: int = 0):
+                 jump_block: str = "all", rao_blackwell: str | bool = "auto",
+                 max_rhat: float = 1.1, seed: int = 0):
+        from gal_ppl.inference import UnknownStrategy
+
+        def bad(name, value, want):
+            raise UnknownStrategy(f"mcsat option {name}={value!r}: expected {want}")
+
+        for name, value, low in (("num_samples", num_samples, 1), ("chains", chains, 1),
+                                 ("burn_in", burn_in, 0), ("steps", steps, 0),
+                                 ("max_flips", max_flips, 1), ("exact_max", exact_max, 0),
+                                 ("likelihood_samples", likelihood_samples, 2), ("seed", seed, 0)):
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
+                bad(name, value, f"an integer >= {low}")
+        for name, value, lo, hi in (("p_sa", p_sa, 0.0, 1.0), ("p_swap", p_swap, 0.0, 1.0),
+                                    ("noise", noise, 0.0, 1.0)):
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not lo <= value <= hi:
+                bad(name, value, f"a number in [{lo}, {hi}]")
+        for name, value in (("temperature", temperature), ("max_rhat", max_rhat)):
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not value > 0:
+                bad(name, value, "a positive number")
+        if kernel not in ("metropolis", "samplesat"):
+            bad("kernel", kernel, "'metropolis' or 'samplesat'")
         if jump not in ("posterior", "prior", "off"):
-            raise ValueError(f"MCSATStrategy jump must be 'posterior', 'prior' or 'off', got {jump!r}")
+            bad("jump", jump, "'posterior', 'prior' or 'off'")
         if jump_block not in ("all", "forms"):
-            raise ValueError(f"MCSATStrategy jump_block must be 'all' or 'forms', got {jump_block!r}")
+            bad("jump_block", jump_block, "'all' or 'forms'")
+        if rao_blackwell not in ("auto", True, False):
+            bad("rao_blackwell", rao_blackwell, "'auto', true or false")
+        if not isinstance(exact_components, bool):
+            bad("exact_components", exact_components, "true or false")
+        self.rao_blackwell, self.max_rhat = rao_blackwell, max_rhat
         self.jump, self.jump_block = jump, jump_block
         self.num_samples, self.burn_in, self.chains, self.steps = num_samples, burn_in, chains, steps
         self.kernel, self.p_sa, self.temperature, self.p_swap = kernel, p_sa, temperature, p_swap
@@ -268,12 +329,16 @@ class MCSATStrategy(InferenceStrategy):
     def _log_likelihood_estimates(self, problem, masks: np.ndarray, rng) -> np.ndarray:
         """Estimates of ``log P(G_r | x, O)`` for target masks (R, |O|) from shared prior draws."""
         worlds = self._prior_worlds(problem, rng)
+        rworlds = None
+        if problem.relations:
+            pr = torch.sigmoid(problem.relation_logits.detach().double()).cpu().numpy()
+            rworlds = rng.random((self.likelihood_samples,) + pr.shape) < pr
         log_prior = problem.log_prior.detach().double().cpu().numpy()
         total = np.zeros(len(masks))
         for i, form in enumerate(problem.logical_forms):
             if not np.isfinite(log_prior[i]):
                 continue
-            sel, unary = form_selections(form, worlds, problem)
+            sel, unary = form_selections(form, worlds, problem, rworlds)
             match = sel[None, :, :] == masks[:, None, :]          # (R, S, |O|)
             if unary:   # objects independent given z_i: product of per-object hit rates
                 p_form = match.mean(axis=1).prod(axis=1)
@@ -283,13 +348,39 @@ class MCSATStrategy(InferenceStrategy):
         with np.errstate(divide="ignore"):
             return np.log(total)
 
+    def _evidence(self, problem: GroundingProblem) -> tuple[float, float]:
+        """``(log P̂(G|x,O), relative standard error)``: ``Σ_i P(z_i|x) P̂(G|z_i)`` with each
+        ``P̂(G|z_i)`` by conditional Monte Carlo from the prior (exact where a form shares
+        nothing between objects; :func:`gal_ppl.inference.mcsat.rao_blackwell.form_evidence`)."""
+        from gal_ppl.grounding import UnsupportedForm
+        from gal_ppl.grounding.coupled import plan_form
+        from gal_ppl.inference.mcsat.rao_blackwell import form_evidence, form_problem
+
+        lp = problem.log_prior.detach().double().cpu().numpy()
+        terms, var = [], []
+        for i, z in enumerate(problem.logical_forms):
+            if not np.isfinite(lp[i]):
+                continue
+            try:
+                plan = plan_form(z, tuple(problem.classifiers), tuple(problem.relations))
+            except UnsupportedForm as exc:
+                raise UnsupportedProblem(f"mcsat cannot handle logical form {i} ({z}): {exc}") from exc
+            ev, rse, _ = form_evidence(form_problem(problem, i), plan, self.likelihood_samples,
+                                       np.random.default_rng([self.seed, i, 2]))
+            terms.append(lp[i] + ev)
+            var.append(rse)
+        if not terms or not np.isfinite(terms).any():
+            return -math.inf, float("inf")
+        terms = np.array(terms)
+        ll = float(np.logaddexp.reduce(terms))
+        z = np.exp(terms - ll)
+        return ll, float(math.sqrt(float((z ** 2 * np.array(var) ** 2).sum())))
+
     def log_likelihood(self, problem: GroundingProblem) -> torch.Tensor:
-        """A Monte Carlo estimate of ``log P(G|x,O)`` (module docstring); ``-inf`` when no prior
-        draw reproduces ``G``. Detached: MC-SAT gives no gradient."""
-        target = require_target(problem).cpu().numpy()
-        rng = np.random.default_rng(self.seed)
-        est = self._log_likelihood_estimates(problem, target[None, :], rng)[0]
-        return torch.tensor(est, dtype=problem.log_prior.dtype)
+        """An estimate of ``log P(G|x,O)`` (:meth:`_evidence`); ``-inf`` when no draw
+        reproduces ``G``. Detached: MC-SAT gives no gradient."""
+        require_target(problem)
+        return torch.tensor(self._evidence(problem)[0], dtype=problem.log_prior.dtype)
 
     def selection_log_probs(self, problem: GroundingProblem, masks: torch.Tensor) -> torch.Tensor:
         rng = np.random.default_rng(self.seed)
@@ -297,7 +388,26 @@ class MCSATStrategy(InferenceStrategy):
         return torch.as_tensor(est, dtype=problem.log_prior.dtype)
 
     # -- posterior ---------------------------------------------------------------------
+    def _per_form(self, problem: GroundingProblem) -> bool:
+        if self.rao_blackwell != "auto":
+            return bool(self.rao_blackwell)
+        from gal_ppl.grounding import UnsupportedForm, compile_beam
+
+        try:
+            compile_beam(problem)
+        except UnsupportedForm:
+            return True
+        return False
+
     def posterior(self, problem: GroundingProblem) -> Posterior:
+        """Per-form chains with ``z`` Rao-Blackwellised for beams with forms that couple
+        objects (:mod:`gal_ppl.inference.mcsat.rao_blackwell`; ``rao_blackwell=True`` for every
+        beam), else one chain over ``(z, w)`` with the form-jumping move (module docstring)."""
+        require_target(problem)
+        if self._per_form(problem):
+            from gal_ppl.inference.mcsat.rao_blackwell import per_form_posterior
+
+            return per_form_posterior(self, problem)
         t0 = time.perf_counter()
         cnf, layout = problem_cnf(problem, with_target=True)
         if not layout["consistent"].any():
@@ -312,9 +422,8 @@ class MCSATStrategy(InferenceStrategy):
         dtype = problem.log_prior.dtype
         z = torch.as_tensor(res.marginals[zi], dtype=dtype)
         w = torch.as_tensor(res.marginals[wi], dtype=problem.logits.dtype)
-        ll_mc = self._log_likelihood_estimates(problem, require_target(problem).cpu().numpy()[None],
-                                               np.random.default_rng([self.seed, 1]))[0]
         ll_lb = self._visited_mass(problem, res.flat[:, zi], res.flat[:, wi])
+        ll_mc, ll_se = self._evidence(problem)      # exact per form here: nothing is shared
         ll = max(ll_mc, ll_lb)
         ess = np.concatenate([res.ess[zi], res.ess[wi].ravel()])
         fin = ess[np.isfinite(ess)]
@@ -346,6 +455,9 @@ class MCSATStrategy(InferenceStrategy):
             "samplesat_calls": int(mc.get("samplesat_calls", 0)),
             "acceptance": float(mc.get("acceptance", 1.0)), "kernel": self.kernel,
             "log_likelihood_mc": float(ll_mc), "log_likelihood_lower_bound": float(ll_lb),
+            "log_likelihood_se": ll_se, "rao_blackwell": False,
+            "converged": bool((not rhat.size or float(rhat.max()) < self.max_rhat)
+                              and int(mc.get("samplesat_failures", 0)) == 0),
             "num_variables": cnf.num_vars, "num_clauses": len(cnf.clauses),
             **{k: v for k, v in res.diagnostics.items() if k != "mcsat"},
             "wall_time_s": time.perf_counter() - t0,
@@ -373,10 +485,11 @@ class MCSATStrategy(InferenceStrategy):
         res = self._sample(cnf, rng)
         q = res.marginals[layout["z"] - 1]
         worlds = res.flat[:, layout["w"] - 1]                      # (S, |O|, K)
+        rworlds = res.flat[:, layout["r"] - 1] if problem.relations else None
         sels, keep = [], []
         for i, form in enumerate(problem.logical_forms):
             if q[i] > 0:
-                sels.append(form_selections(form, worlds, problem)[0])
+                sels.append(form_selections(form, worlds, problem, rworlds)[0])
                 keep.append(i)
         allsets = np.concatenate(sels, axis=0)
         uniq, inverse = np.unique(allsets, axis=0, return_inverse=True)

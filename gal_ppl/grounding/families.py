@@ -1,0 +1,92 @@
+"""Generated object-selection problems for tests, benchmarks and ``gal compare --family``.
+
+A family fixes the beam's logical forms; :func:`generate_problem` draws the rest from a seed:
+the prior ``P(z|x)`` (softmax of normal scores), classifier logits ``N(0, 1.5^2)`` per object,
+relation logits per ordered pair (``near`` sparse: mostly very negative), and the pointed-at
+set ``G`` *sampled from the model itself* (a form from ``P(z|x)``, a world from
+``P(w|O) P(r|O)``, ``G = z(w)``), so that ``P(G | x, O) > 0``.
+
+- ``unary``: and/or/not over attribute atoms (the paper's forms, factorising over objects);
+- ``exists``: unary forms and closed ``∃`` (``λx.color(x,red) ∧ ∃y.shape(y,cube)``);
+- ``relation``: relational ``∃`` (``λx.∃y.left_of(x,y) ∧ color(y,red)``), which couple every
+  object through the shared ``color(y, red)``;
+- ``mixed``: all three kinds in one beam.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+
+from gal_ppl.errors import GalError
+from gal_ppl.grounding.problem import GroundingProblem
+
+__all__ = ["FAMILIES", "family_forms", "generate_problem"]
+
+FAMILIES: dict[str, tuple[str, ...]] = {
+    "unary": ("λx.color(x,red) ∧ shape(x,cube)", "λx.color(x,red)", "λx.shape(x,cube)",
+              "λx.color(x,blue) ∨ shape(x,cube)"),
+    "exists": ("λx.color(x,red) ∧ ∃y.shape(y,cube)", "λx.color(x,red)",
+               "λx.shape(x,cube) ∧ ∃y.color(y,blue)", "λx.color(x,blue) ∧ ¬∃y.shape(y,cube)"),
+    "relation": ("λx.∃y.left_of(x,y) ∧ color(y,red)", "λx.color(x,blue) ∧ ∃y.near(x,y)",
+                 "λx.∃y.left_of(x,y) ∧ shape(y,cube)"),
+    "mixed": ("λx.∃y.left_of(x,y) ∧ color(y,red)", "λx.color(x,red) ∧ ∃y.shape(y,cube)",
+              "λx.color(x,red)", "λx.shape(x,cube) ∧ ¬color(x,blue)"),
+}
+_CLASSIFIERS = ["blue", "cube", "red"]
+_RELATIONS = ["left_of", "near"]
+
+
+def family_forms(family: str) -> tuple[str, ...]:
+    """The logical forms of a family (GalError naming the known ones otherwise)."""
+    try:
+        return FAMILIES[family]
+    except KeyError:
+        raise GalError(f"unknown problem family {family!r}; known: {', '.join(FAMILIES)}") from None
+
+
+def generate_problem(family: str, num_objects: int, seed: int = 0,
+                     forms: Sequence[str] | None = None) -> GroundingProblem:
+    """A random :class:`GroundingProblem` of ``family`` over ``num_objects`` objects, with its
+    target ``G`` drawn from the model (see the module docstring); float64 tensors.
+
+    ``forms`` overrides the family's forms (relations are then the two above, classifiers
+    ``blue cube red``).
+    """
+    from gal_ppl.logic import classifiers_of, evaluate, parse_lf, relations_of
+
+    if not isinstance(num_objects, int) or num_objects < 1:
+        raise GalError(f"num_objects must be a positive integer, got {num_objects!r}")
+    texts = list(forms) if forms is not None else list(family_forms(family))
+    lfs = [parse_lf(t) for t in texts]
+    used_c = sorted(set().union(*(classifiers_of(z) for z in lfs)))
+    used_r = sorted({r for z in lfs for r, a in relations_of(z) if a == 2})
+    unknown = [c for c in used_c if c not in _CLASSIFIERS] + [r for r in used_r if r not in _RELATIONS]
+    if unknown and forms is None:
+        raise GalError(f"family {family!r} uses unknown atoms {unknown}")
+    g = torch.Generator().manual_seed(int(seed))
+    m = num_objects
+    ids = [f"o{i}" for i in range(m)]
+    log_prior = torch.log_softmax(torch.randn(len(lfs), generator=g, dtype=torch.float64), 0)
+    logits = 1.5 * torch.randn(m, len(used_c), generator=g, dtype=torch.float64)
+    rel = None
+    if used_r:
+        rel = torch.randn(m, m, len(used_r), generator=g, dtype=torch.float64)
+        for j, name in enumerate(used_r):
+            if name == "near":   # sparse: a few close pairs
+                rel[:, :, j] = torch.where(torch.rand(m, m, generator=g) < 0.15,
+                                           rel[:, :, j] + 1.0, rel[:, :, j] - 4.0)
+    problem = GroundingProblem(lfs, log_prior, used_c, logits, ids, relations=used_r,
+                               relation_logits=rel)
+    i = int(torch.multinomial(log_prior.exp(), 1, generator=g))
+    w = torch.rand(m, len(used_c), generator=g, dtype=torch.float64) < torch.sigmoid(logits)
+    truth = {(c, ids[o]): bool(w[o, k]) for o in range(m) for k, c in enumerate(used_c)}
+    if rel is not None:
+        r = torch.rand(m, m, len(used_r), generator=g, dtype=torch.float64) < torch.sigmoid(rel)
+        for j, name in enumerate(used_r):
+            for a in range(m):
+                for b in range(m):
+                    truth[(name, ids[a], ids[b])] = bool(r[a, b, j]) and a != b
+    selected = evaluate(lfs[i], ids, truth)
+    return problem.with_target(sorted(selected))

@@ -17,7 +17,8 @@ import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from types import MappingProxyType
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -56,16 +57,43 @@ def scene_features(scene: Scene, channels: Sequence[str]) -> dict[str, torch.Ten
     return out
 
 
-@dataclass
+@dataclass(init=False)
 class JointModel:
-    """Parser + classifier bank + how they were made (attributes, feature extractor, beam)."""
+    """Parser + classifier bank + how they were made (feature extractor, beam, config).
+
+    A classifier's channel lives in one place, the bank (``bank.channel_of``);
+    :attr:`attributes` is a read-only view of it. ``attributes`` given to the constructor
+    (as :meth:`load` reads it from ``model.json``) must agree with the bank, and the parser's
+    type of every classifier constant must be its channel: a model that disagrees with
+    itself is refused (:class:`~gal_ppl.errors.GalError` naming the classifier).
+    """
 
     parser: Any                      # gal_ppl.ccg.Parser
     bank: Any                        # gal_ppl.perception.ClassifierBank
-    attributes: dict[str, str]       # attribute/constant -> channel
     extractor: str = "fast"
     beam: int = 10
     config: dict[str, Any] = field(default_factory=dict)
+
+    def __init__(self, parser: Any, bank: Any, attributes: Mapping[str, str] | None = None,
+                 extractor: str = "fast", beam: int = 10, config: dict[str, Any] | None = None):
+        self.parser, self.bank = parser, bank
+        self.extractor, self.beam = extractor, beam
+        self.config = {} if config is None else config
+        for name, channel in (attributes or {}).items():
+            have = bank.channel_of.get(name)
+            if have != channel:
+                raise GalError(f"attribute {name!r} is declared {channel!r} but the classifier bank "
+                               + (f"has it on channel {have!r}" if have else "has no such classifier"))
+        types = getattr(parser, "constant_types", None) or {}
+        for name, channel in bank.channel_of.items():
+            if name in types and types[name] != channel:
+                raise GalError(f"classifier {name!r} is on channel {channel!r} in the bank but the "
+                               f"parser types its constant {types[name]!r}")
+
+    @property
+    def attributes(self) -> Mapping[str, str]:
+        """Classifier name -> channel: a read-only view of ``bank.channel_of``."""
+        return MappingProxyType(self.bank.channel_of)
 
     # ------------------------------------------------------------------ problems
     def problem(self, sentence: str, scene: Scene, target: Sequence[str] | None = None,
@@ -182,7 +210,7 @@ class JointModel:
                 self.parser.save(tmp / "parser")
                 self.bank.save(tmp / "classifiers.json")
                 atomic_write_json(tmp / "model.json", {
-                    "format": MODEL_FORMAT, "version": MODEL_VERSION, "attributes": self.attributes,
+                    "format": MODEL_FORMAT, "version": MODEL_VERSION, "attributes": dict(self.attributes),
                     "extractor": self.extractor, "beam": self.beam, "config": self.config})
                 for name, doc in (extra or {}).items():
                     atomic_write_json(tmp / name, doc)
@@ -231,5 +259,11 @@ class JointModel:
             raise DataError(f"beam should be a positive integer, got {beam!r}", path=meta_path, field="beam")
         if not isinstance(config, dict):
             raise DataError("config should be an object", path=meta_path, field="config")
-        return cls(parser=Parser.load(root / "parser"), bank=ClassifierBank.load(root / "classifiers.json"),
-                   attributes=dict(attributes), extractor=extractor, beam=beam, config=config)
+        parser, bank = Parser.load(root / "parser"), ClassifierBank.load(root / "classifiers.json")
+        try:
+            return cls(parser=parser, bank=bank, attributes=dict(attributes), extractor=extractor,
+                       beam=beam, config=config)
+        except DataError:
+            raise
+        except GalError as exc:   # the parts of the folder disagree about a classifier's channel
+            raise DataError(str(exc), path=meta_path, field="attributes") from exc

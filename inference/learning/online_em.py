@@ -81,7 +81,6 @@ def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict
             name = f"NEW{i}"
             parser.add_constant(name, channel)
             bank.add(name, channel, init_scale=init_scale, generator=gen)
-            model.attributes[name] = channel
             new_constants.append(name)
             i += 1
     # "unknown" = new since the supervised start (the paper's "words new since

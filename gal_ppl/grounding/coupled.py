@@ -391,15 +391,15 @@ def form_rows(plan: CoupledPlan, logits: torch.Tensor, relation_logits: torch.Te
 
 def conditional_log_likelihoods(plan: CoupledPlan, logits, relation_logits, object_ids,
                                 classifiers, relations, target: torch.Tensor,
-                                global_bits: torch.Tensor) -> torch.Tensor:
+                                global_bits: torch.Tensor, grad: bool = False) -> torch.Tensor:
     """``log P(G | z, O, s)`` (S,) for values ``global_bits`` (S, g) of the plan's global atoms
     (:func:`global_atoms` order): the closed formulas summed out exactly, everything else in
     closed form. What a Monte Carlo estimator of ``P(G | z)`` averages (conditional Monte
-    Carlo: only the coupled atoms are sampled)."""
+    Carlo: only the coupled atoms are sampled). ``grad``: keep the autograd graph."""
     ev = _Evaluator(plan, logits, relation_logits, object_ids, classifiers, relations)
     t = target.to(torch.bool)
     s = global_bits.shape[0]
-    with torch.no_grad():
+    with torch.set_grad_enabled(grad and torch.is_grad_enabled()):
         if ev.c:
             closed = _rows_bits(0, 2 ** ev.c, ev.c, ev.dtype)
             bits = torch.cat([global_bits.to(ev.dtype).repeat_interleave(len(closed), 0),

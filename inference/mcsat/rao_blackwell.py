@@ -48,11 +48,14 @@ def form_problem(problem: GroundingProblem, i: int) -> GroundingProblem:
 
 
 def form_evidence(problem: GroundingProblem, plan, num_samples: int, rng: np.random.Generator,
-                  w_marg: np.ndarray | None = None, r_marg: np.ndarray | None = None
-                  ) -> tuple[float, float, float]:
+                  w_marg: np.ndarray | None = None, r_marg: np.ndarray | None = None,
+                  marginals: bool = False):
     """``(log P̂(G | z, O), relative standard error, importance ESS)`` for the one-form
     ``problem`` (see the module docstring); ``w_marg`` (|O|, K) / ``r_marg`` (|O|, |O|, R):
-    the chain's marginals for the proposal (None: the prior)."""
+    the chain's marginals for the proposal (None: the prior). With ``marginals`` also the
+    Rao-Blackwellised marginals ``(w, r)``: the self-normalised importance average of the exact
+    conditional marginals ``E[w | s, z, G]`` (Fisher's identity on ``log P(G | z, s)``, one
+    backward pass for all samples) and of ``s`` itself on the shared atoms."""
     from gal_ppl.grounding.coupled import (conditional_log_likelihoods, form_log_likelihood,
                                            global_atoms)
 
@@ -62,6 +65,12 @@ def form_evidence(problem: GroundingProblem, plan, num_samples: int, rng: np.ran
     atoms = global_atoms(plan, problem.object_ids)
     args = (logits, rl, problem.object_ids, problem.classifiers, problem.relations)
     if not atoms:
+        if marginals:
+            from gal_ppl.inference.exact import ExactStrategy
+
+            post = ExactStrategy().posterior(problem)
+            wr = (post.w.double().numpy(), None if post.r is None else post.r.double().numpy())
+            return float(post.log_likelihood), 0.0, float("inf"), wr
         with torch.no_grad():
             ll = float(form_log_likelihood(plan, *args, target, math.inf))
         return ll, 0.0, float("inf")
@@ -76,16 +85,44 @@ def form_evidence(problem: GroundingProblem, plan, num_samples: int, rng: np.ran
     s = rng.random((num_samples, len(atoms))) < q
     with np.errstate(divide="ignore"):
         log_ratio = (np.where(s, np.log(prior) - np.log(q), np.log1p(-prior) - np.log1p(-q))).sum(1)
-    cond = conditional_log_likelihoods(plan, *args, target, torch.as_tensor(s, dtype=torch.float64))
-    logw = log_ratio + cond.numpy()
+    sb = torch.as_tensor(s, dtype=torch.float64)
+    if marginals:
+        logits = logits.clone().requires_grad_(True)
+        rl = None if rl is None else rl.clone().requires_grad_(True)
+        args = (logits, rl, problem.object_ids, problem.classifiers, problem.relations)
+    with torch.enable_grad() if marginals else torch.no_grad():
+        cond = conditional_log_likelihoods(plan, *args, target, sb, grad=marginals)
+    logw = log_ratio + cond.detach().numpy()
     top = np.max(logw)
     if not np.isfinite(top):
-        return -math.inf, float("inf"), 0.0
+        return (-math.inf, float("inf"), 0.0) + (((None, None),) if marginals else ())
     wts = np.exp(logw - top)
     mean = wts.mean()
     se = wts.std(ddof=1) / math.sqrt(len(wts)) if len(wts) > 1 else float("inf")
     ess = wts.sum() ** 2 / (wts ** 2).sum()
-    return float(top + math.log(mean)), float(se / mean), float(ess)
+    out = (float(top + math.log(mean)), float(se / mean), float(ess))
+    if not marginals:
+        return out
+    nw = torch.as_tensor(wts / wts.sum(), dtype=torch.float64)
+    live = torch.isfinite(cond)
+    obj = (torch.where(live, cond, torch.zeros_like(cond)) * nw).sum()
+    leaves = [t for t in (logits, rl) if t is not None]
+    grads = torch.autograd.grad(obj, leaves, allow_unused=True)
+    gw = grads[0] if grads[0] is not None else torch.zeros_like(logits)
+    w = (torch.sigmoid(logits.detach()) + gw).clamp(0, 1).numpy().copy()
+    r = None
+    if rl is not None:
+        gr = grads[1] if grads[1] is not None else torch.zeros_like(rl)
+        m = rl.shape[0]
+        r = ((torch.sigmoid(rl.detach()) + gr) * (1 - torch.eye(m, dtype=rl.dtype))[:, :, None]
+             ).clamp(0, 1).numpy().copy()
+    sbar = (nw[:, None] * sb).sum(0).numpy()
+    for a, atom in enumerate(atoms):       # the shared atoms: their own weighted frequency
+        if atom[0] == "u":
+            w[atom[2], atom[1]] = sbar[a]
+        else:
+            r[atom[2], atom[3], atom[1]] = sbar[a]
+    return out + ((w, r),)
 
 
 def per_form_posterior(strategy, problem: GroundingProblem):
@@ -117,30 +154,38 @@ def per_form_posterior(strategy, problem: GroundingProblem):
         if not np.isfinite(lp[i]):
             continue
         sub = form_problem(problem, i)
-        cnf, layout = problem_cnf(sub, with_target=True)
-        if not layout["consistent"].any():
-            continue
-        rng = np.random.default_rng([strategy.seed, i])
-        try:
-            res = strategy._sample(cnf, rng)
-        except ValueError:       # no state satisfies the hard clauses: P(G | z_i) = 0
-            continue
-        wv, rv = layout["w"] - 1, layout["r"] - 1
-        w_i[i] = res.marginals[wv]
-        r_i[i] = res.marginals[rv] if nr else 0.0
-        sites = np.concatenate([wv.ravel(), rv.ravel()])
-        rh, es = res.rhat[sites], res.ess[sites]
-        rhat_i[i] = np.nanmax(rh) if np.isfinite(rh).any() else 1.0
-        ess_i[i] = np.nanmin(es) if np.isfinite(es).any() else float(res.flat.shape[0])
-        failures += int(res.diagnostics.get("mcsat", {}).get("samplesat_failures", 0))
+        if strategy.proposal == "mcsat":
+            cnf, layout = problem_cnf(sub, with_target=True)
+            if not layout["consistent"].any():
+                continue
+            rng = np.random.default_rng([strategy.seed, i])
+            try:
+                res = strategy._sample(cnf, rng)
+            except ValueError:       # no state satisfies the hard clauses: P(G | z_i) = 0
+                continue
+            wv, rv = layout["w"] - 1, layout["r"] - 1
+            w_i[i] = res.marginals[wv]
+            r_i[i] = res.marginals[rv] if nr else 0.0
+            sites = np.concatenate([wv.ravel(), rv.ravel()])
+            rh, es = res.rhat[sites], res.ess[sites]
+            rhat_i[i] = np.nanmax(rh) if np.isfinite(rh).any() else 1.0
+            ess_i[i] = np.nanmin(es) if np.isfinite(es).any() else float(res.flat.shape[0])
+            failures += int(res.diagnostics.get("mcsat", {}).get("samplesat_failures", 0))
+            prop_w, prop_r = w_i[i], (r_i[i] if nr else None)
+        else:
+            prop_w = prop_r = None
         try:
             plan = plan_form(problem.logical_forms[i], tuple(problem.classifiers),
                              tuple(problem.relations))
         except UnsupportedForm as exc:
             raise UnsupportedProblem(f"mcsat cannot estimate P(G|z) for form {i}: {exc}") from exc
-        log_ev[i], rel_se[i], is_ess[i] = form_evidence(
+        log_ev[i], rel_se[i], is_ess[i], (wrb, rrb) = form_evidence(
             sub, plan, strategy.likelihood_samples, np.random.default_rng([strategy.seed, i, 1]),
-            w_i[i], r_i[i] if nr else None)
+            prop_w, prop_r, marginals=True)
+        if wrb is not None:
+            w_i[i] = wrb
+            if nr and rrb is not None:
+                r_i[i] = rrb
     joint = lp + log_ev
     if not np.isfinite(joint).any():
         return zero_posterior(problem, method="mcsat", reason="no form can select G")
@@ -152,15 +197,18 @@ def per_form_posterior(strategy, problem: GroundingProblem):
     live = z > 1e-3
     rhat_max = float(np.nanmax(rhat_i[live])) if np.isfinite(rhat_i[live]).any() else float("nan")
     ess_min = float(np.nanmin(ess_i[live])) if np.isfinite(ess_i[live]).any() else float("nan")
-    converged = bool((not np.isfinite(rhat_max) or rhat_max < strategy.max_rhat)
-                     and ll_se < 0.5 and failures == 0)
+    ess_is = float(np.nanmin(is_ess[live])) if np.isfinite(is_ess[live]).any() else float("inf")
+    # the estimates are importance averages: their ESS and standard error decide, not the
+    # proposal chains' R-hat (reported too)
+    converged = bool(ll_se < 0.1 and ess_is >= 30)
     dtype = problem.log_prior.dtype
     diag = {"method": "mcsat", "rao_blackwell": True, "strategy": "mcsat",
-            "samples_per_form": strategy.num_samples, "chains": strategy.chains,
+            "samples_per_form": strategy.num_samples, "proposal": strategy.proposal, "chains": strategy.chains,
             "burn_in": strategy.burn_in, "likelihood_samples": strategy.likelihood_samples,
             "log_likelihood_se": ll_se, "evidence_log": log_ev.copy(), "evidence_se": rel_se.copy(),
             "evidence_ess": is_ess.copy(), "rhat_forms": rhat_i.copy(), "ess_forms": ess_i.copy(),
-            "rhat_max": rhat_max, "ess_min": ess_min, "samplesat_failures": failures,
+            "rhat_max": rhat_max, "ess_min": min(ess_min, ess_is) if np.isfinite(ess_min) else ess_is,
+            "chain_ess_min": ess_min, "importance_ess_min": ess_is, "samplesat_failures": failures,
             "converged": converged, "wall_time_s": time.perf_counter() - t0}
     return Posterior(z=torch.as_tensor(z, dtype=dtype),
                      w=torch.as_tensor(w, dtype=problem.logits.dtype),

@@ -261,7 +261,7 @@ class MCSATStrategy(InferenceStrategy):
                  max_flips: int = 2000, exact_components: bool = True,
                  exact_max: int = 16, likelihood_samples: int = 2000, jump: str = "posterior",
                  jump_block: str = "all", rao_blackwell: str | bool = "auto",
-                 max_rhat: float = 1.1, seed: int = 0):
+                 max_rhat: float = 1.1, proposal: str = "mcsat", seed: int = 0):
         from gal_ppl.inference import UnknownStrategy
 
         def bad(name, value, want):
@@ -288,9 +288,11 @@ class MCSATStrategy(InferenceStrategy):
             bad("jump_block", jump_block, "'all' or 'forms'")
         if rao_blackwell not in ("auto", True, False):
             bad("rao_blackwell", rao_blackwell, "'auto', true or false")
+        if proposal not in ("mcsat", "prior"):
+            bad("proposal", proposal, "'mcsat' or 'prior'")
         if not isinstance(exact_components, bool):
             bad("exact_components", exact_components, "true or false")
-        self.rao_blackwell, self.max_rhat = rao_blackwell, max_rhat
+        self.rao_blackwell, self.max_rhat, self.proposal = rao_blackwell, max_rhat, proposal
         self.jump, self.jump_block = jump, jump_block
         self.num_samples, self.burn_in, self.chains, self.steps = num_samples, burn_in, chains, steps
         self.kernel, self.p_sa, self.temperature, self.p_swap = kernel, p_sa, temperature, p_swap

@@ -6,7 +6,7 @@ See Kwiatkowski et al. (2011) and section 5 of DESIGN.md; ``docs/parser.md`` for
 from gal_ppl.ccg.category import Category, atomic, combine, parse_category
 from gal_ppl.ccg.lexicon import FactoredLexicon, Lexeme, Template, induce_templates, make_template
 from gal_ppl.ccg.model import FeatureIndex
-from gal_ppl.ccg.parser import Derivation, ParseResult, Parser, tokenize
+from gal_ppl.ccg.parser import Derivation, Parser, ParseResult, tokenize
 
 __all__ = ["Category", "atomic", "combine", "parse_category", "FactoredLexicon", "Lexeme", "Template",
            "induce_templates", "make_template", "FeatureIndex", "Derivation", "ParseResult", "Parser",

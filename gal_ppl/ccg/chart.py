@@ -64,7 +64,7 @@ def attribute_constants(z: Expr) -> frozenset[str]:
 
 
 def _prune(items: list[Item], beam: int) -> list[Item]:
-    """The ``beam`` best items of each category, in score order.
+    """The ``beam`` best items of each category, in score order (``items`` sorted best first).
 
     A plain top-``beam`` cut lets one category crowd out the rest: a new word has a lexeme
     per candidate meaning in each of the N, N/N and N\\N templates, and the modifiers
@@ -90,6 +90,10 @@ class Scorer(Protocol):
     def root_features(self, z: Expr) -> tuple[float, tuple[int, ...]]: ...
 
 
+class ChartTooLarge(Exception):
+    """Raised by :func:`build_chart` when the chart would hold more than ``limit`` items."""
+
+
 def cky(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
         allow_duplicates: bool = True, forms: int | None = None) -> list[Item]:
     """The sentence-spanning derivations whose logical form has type ``<e,t>``, best first.
@@ -100,84 +104,163 @@ def cky(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
     ``allow_duplicates=False`` rejects combining two items that share an attribute constant
     (used by lexical induction so a word cannot pile onto a meaning already present).
     """
-    n = len(tokens)
-    if n == 0:
+    return best_forms(chart_roots(tokens, scorer, beam, max_words, allow_duplicates), forms or beam)
+
+
+def chart_roots(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
+                allow_duplicates: bool = True) -> list[Item]:
+    """Every root derivation the chart keeps (before the cut to the best forms), best first."""
+    if not tokens:
         return []
-    cells: dict[tuple[int, int], list[Item]] = {}
-    by_cat: dict[tuple[int, int], dict[Category, list[Item]]] = {}  # the same items by category
-    skips: dict[tuple[int, int], Item] = {}
-    dup_score, dup_feats = scorer.dup_feature()
-    counter = 0
-    for i in range(n):
-        s, f = scorer.skip_item(tokens[i])
-        skips[(i, i + 1)] = Item(None, None, s, f, "skip", (), i, i + 1, ("skip", tokens[i]))
+    chart = build_chart(tokens, scorer, beam, max_words, allow_duplicates)
+    return score_roots(chart.cells.get((0, len(tokens)), ()), scorer)
+
+
+def build_chart(tokens: list[str], scorer: Scorer, beam: int | None, max_words: int = 2,
+                allow_duplicates: bool = True, limit: int | None = None,
+                created: dict[int, int] | None = None) -> "_Chart":
+    """The CKY chart of ``tokens``, span by span in order of length.
+
+    The steps for each span: the lexical fill (:func:`lexical_fill`), skipped words
+    (:func:`skip_extensions`), binary combination over every split point
+    (:func:`combine_span`), the trailing skips of the whole sentence (:func:`trailing_skips`),
+    then beam pruning (:func:`_prune`; ``beam=None`` keeps everything, the whole sentence's
+    span is never pruned). With ``limit``, :class:`ChartTooLarge` once more than ``limit``
+    items were made. ``created``, when a dict, maps ``id(item)`` to the item's position in
+    its span's creation order (what breaks ties between equal scores).
+    """
+    n = len(tokens)
+    chart = _Chart(tokens, scorer)
+    made = 0
     for length in range(1, n + 1):
         for i in range(0, n - length + 1):
             j = i + length
             items: list[Item] = []
             if length <= max_words:
-                for cat, lf, s, f, label in scorer.lexical_items(tuple(tokens[i:j])):
-                    items.append(Item(cat, lf, s, f, "lex", (), i, j, label))
+                items += lexical_fill(tokens, i, j, scorer)
             if length > 1:
-                if (i + 1, j) in skips and (i, j) not in skips:
-                    a, b = skips[(i, i + 1)], skips[(i + 1, j)]
-                    skips[(i, j)] = Item(None, None, a.score + b.score, a.feats + b.feats, "skip",
-                                         (a, b), i, j)
-                a = skips[(i, i + 1)]
-                for b in cells.get((i + 1, j), ()):
-                    items.append(Item(b.cat, b.lf, a.score + b.score, a.feats + b.feats, "skip>",
-                                      (a, b), i, j, consts=b.consts))
-                for k in range(i + 1, j):
-                    left = by_cat.get((i, k))
-                    right = by_cat.get((k, j))
-                    if not left or not right:
-                        continue
-                    # combinators are decided per pair of categories, then run per pair of items
-                    for lc, lefts in left.items():
-                        for rc, rights in right.items():
-                            for rule, cat, op, left_fn in category_rules(lc, rc):
-                                step = apply_lf if op == "apply" else compose_lf
-                                for a in lefts:
-                                    for b in rights:
-                                        shared = bool(a.consts & b.consts)
-                                        if shared and not allow_duplicates:
-                                            continue
-                                        lf = step(a.lf, b.lf) if left_fn else step(b.lf, a.lf)
-                                        if lf is None:
-                                            continue
-                                        s, f = a.score + b.score, a.feats + b.feats
-                                        if shared:
-                                            s, f = s + dup_score, f + dup_feats
-                                        items.append(Item(cat, lf, s, f, rule, (a, b), i, j,
-                                                          consts=a.consts | b.consts))
+                items += skip_extensions(chart, i, j)
+                items += combine_span(chart, i, j, allow_duplicates)
                 if i == 0 and j == n:
-                    for k in range(1, n):
-                        sk = skips.get((k, n))
-                        for a in cells.get((0, k), ()):
-                            items.append(Item(a.cat, a.lf, a.score + sk.score, a.feats + sk.feats,
-                                              "<skip", (a, sk), 0, n, consts=a.consts))
+                    items += trailing_skips(chart, n)
+            made += len(items)
+            if limit is not None and made > limit:
+                raise ChartTooLarge(f"more than {limit} items")
+            if created is not None:
+                created.update((id(it), p) for p, it in enumerate(items))
             if items:
                 # stable sort: equal scores keep creation order, so parsing is deterministic
                 items.sort(key=lambda it: -it.score)
-                cells[(i, j)] = _prune(items, beam) if (i, j) != (0, n) else items
-                groups: dict[Category, list[Item]] = {}
-                for it in cells[(i, j)]:
-                    groups.setdefault(it.cat, []).append(it)
-                by_cat[(i, j)] = groups
-            counter += len(items)
+                chart.set(i, j, _prune(items, beam) if beam is not None and (i, j) != (0, n) else items)
+    return chart
+
+
+class _Chart:
+    """The cells of one CKY run: kept items per span, the same by category, skip runs."""
+
+    def __init__(self, tokens: list[str], scorer: Scorer):
+        self.cells: dict[tuple[int, int], list[Item]] = {}
+        self.by_cat: dict[tuple[int, int], dict[Category, list[Item]]] = {}
+        self.skips: dict[tuple[int, int], Item] = {}
+        self.dup_score, self.dup_feats = scorer.dup_feature()
+        for i, w in enumerate(tokens):
+            s, f = scorer.skip_item(w)
+            self.skips[(i, i + 1)] = Item(None, None, s, f, "skip", (), i, i + 1, ("skip", w))
+
+    def set(self, i: int, j: int, items: list[Item]) -> None:
+        self.cells[(i, j)] = items
+        groups: dict[Category, list[Item]] = {}
+        for it in items:
+            groups.setdefault(it.cat, []).append(it)
+        self.by_cat[(i, j)] = groups
+
+
+def lexical_fill(tokens: list[str], i: int, j: int, scorer: Scorer) -> list[Item]:
+    """The lexical items of the words ``tokens[i:j]``."""
+    return [Item(cat, lf, s, f, "lex", (), i, j, label)
+            for cat, lf, s, f, label in scorer.lexical_items(tuple(tokens[i:j]))]
+
+
+def skip_extensions(chart: _Chart, i: int, j: int) -> list[Item]:
+    """Extend the skip run ``i+1..j`` by word ``i`` (right-branching, so one item per run) and
+    attach the skipped word ``i`` to every item of span ``i+1..j`` (``skip>``)."""
+    skips = chart.skips
+    a = skips[(i, i + 1)]
+    if (i + 1, j) in skips and (i, j) not in skips:
+        b = skips[(i + 1, j)]
+        skips[(i, j)] = Item(None, None, a.score + b.score, a.feats + b.feats, "skip", (a, b), i, j)
+    return [Item(b.cat, b.lf, a.score + b.score, a.feats + b.feats, "skip>", (a, b), i, j, consts=b.consts)
+            for b in chart.cells.get((i + 1, j), ())]
+
+
+def combine_span(chart: _Chart, i: int, j: int, allow_duplicates: bool = True) -> list[Item]:
+    """Every combinator step joining an item of ``i..k`` with one of ``k..j``, all ``k``.
+
+    The combinators are decided per pair of categories (cached), then run per pair of items;
+    two items that share an attribute constant add the ``dup_constant`` feature (or, with
+    ``allow_duplicates=False``, do not combine).
+    """
+    out: list[Item] = []
+    dup_score, dup_feats = chart.dup_score, chart.dup_feats
+    for k in range(i + 1, j):
+        left = chart.by_cat.get((i, k))
+        right = chart.by_cat.get((k, j))
+        if not left or not right:
+            continue
+        for lc, lefts in left.items():
+            for rc, rights in right.items():
+                for rule, cat, op, left_fn in category_rules(lc, rc):
+                    step = apply_lf if op == "apply" else compose_lf
+                    for a in lefts:
+                        for b in rights:
+                            shared = bool(a.consts & b.consts)
+                            if shared and not allow_duplicates:
+                                continue
+                            lf = step(a.lf, b.lf) if left_fn else step(b.lf, a.lf)
+                            if lf is None:
+                                continue
+                            s, f = a.score + b.score, a.feats + b.feats
+                            if shared:
+                                s, f = s + dup_score, f + dup_feats
+                            out.append(Item(cat, lf, s, f, rule, (a, b), i, j, consts=a.consts | b.consts))
+    return out
+
+
+def trailing_skips(chart: _Chart, n: int) -> list[Item]:
+    """Items of ``0..k`` with the skip run ``k..n`` attached: trailing skips, at the top only."""
+    out = []
+    for k in range(1, n):
+        sk = chart.skips[(k, n)]
+        for a in chart.cells.get((0, k), ()):
+            out.append(Item(a.cat, a.lf, a.score + sk.score, a.feats + sk.feats, "<skip", (a, sk), 0, n,
+                            consts=a.consts))
+    return out
+
+
+@lru_cache(maxsize=100_000)
+def _is_set(z: Expr) -> bool:
+    return z.type == SET_TYPE
+
+
+def score_roots(items, scorer: Scorer) -> list[Item]:
+    """The sentence-spanning items of type ``<e,t>`` with their root features, best first."""
     roots = []
-    for it in cells.get((0, n), ()):
-        if it.lf is None or it.lf.type != SET_TYPE:
+    for it in items:
+        if it.lf is None or not _is_set(it.lf):
             continue
         s, f = scorer.root_features(it.lf)
-        roots.append(Item(it.cat, it.lf, it.score + s, it.feats + f, "root", (it,), 0, n))
+        roots.append(Item(it.cat, it.lf, it.score + s, it.feats + f, "root", (it,), 0, it.end))
     roots.sort(key=lambda it: -it.score)
-    # the beam of the whole sentence is over distinct logical forms: keep the ``forms`` best
-    # (by the log-sum of their derivations' scores) with every derivation that reaches them
+    return roots
+
+
+def best_forms(roots: list[Item], forms: int) -> list[Item]:
+    """The beam of the whole sentence is over distinct logical forms: the ``forms`` best (by
+    the log-sum of their derivations' scores), with every derivation that reaches them."""
     by_lf: dict[Expr, list[Item]] = {}
     for r in roots:
         by_lf.setdefault(r.lf, []).append(r)
-    best = sorted(by_lf, key=lambda z: -_logsumexp([r.score for r in by_lf[z]]))[: forms or beam]
+    best = sorted(by_lf, key=lambda z: -_logsumexp([r.score for r in by_lf[z]]))[:forms]
     keep = set(best)
     return [r for r in roots if r.lf in keep]
 

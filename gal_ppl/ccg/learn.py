@@ -14,7 +14,8 @@ model's top parse.
 
 Then one step of online gradient ascent on ``log P(z_gold | x)`` with latent derivations
 (the gold form's derivations against all the beam's, eq. 1 of Kwiatkowski et al. 2011),
-taken by autograd through :meth:`ParseResult.log_probs`; learning rate ``lr / (1 + decay·t)``;
+taken by autograd through :meth:`ParseResult.log_probs` and ``torch.optim.SGD`` (ascent) with
+the schedule ``learning_rate / (1 + decay·t)`` (``LambdaLR``), ``t`` counting updates;
 ``passes`` passes over a seeded shuffle.
 """
 
@@ -25,8 +26,8 @@ from collections import Counter
 import numpy as np
 import torch
 
-from gal_ppl.ccg.chart import cky
 from gal_ppl.ccg.lexicon import Lexeme, induce_templates
+from gal_ppl.ccg.model import root_feature_names
 from gal_ppl.ccg.parser import Parser, tokenize
 from gal_ppl.errors import DataError
 from gal_ppl.logic import App, Expr, LogicError, canonical, classifiers_of, fn, is_attribute_atom, parse_lf
@@ -58,7 +59,12 @@ def prepare(pairs) -> list[tuple[str, list[str], Expr]]:
     return out
 
 
-def fit_supervised(parser: Parser, pairs, passes: int = 10, lr: float = 0.1, seed: int = 0) -> Parser:
+def fit_supervised(parser: Parser, pairs, passes: int = 10, learning_rate: float = 0.1, seed: int = 0,
+                   lr: float | None = None) -> Parser:
+    """Learn ``parser``'s lexicon and weights from ``pairs`` in place (see the module docstring);
+    ``lr`` is the old name of ``learning_rate``."""
+    if lr is not None:
+        learning_rate = lr
     data = prepare(pairs)
     # constants and their channels, templates, vocabulary, root-feature vocabulary
     for _, tokens, z in data:
@@ -70,12 +76,8 @@ def fit_supervised(parser: Parser, pairs, passes: int = 10, lr: float = 0.1, see
             parser.add_template(t)
         for w in tokens:
             parser.features.add(f"skipw\t{w}")
-        _, f = parser.root_features(z)
-        body = z.body
-        parts = body.args if hasattr(body, "args") and not isinstance(body, App) else (body,)
-        chans = sorted(a.fn.name if is_attribute_atom(a) else "other" for a in parts)
-        parser.features.add(f"lf\tconjuncts={min(len(parts), 3)}")
-        parser.features.add(f"lf\tchannels={'+'.join(chans)}")
+        for name in root_feature_names(z):  # the names the parser fires at the root
+            parser.features.add(name)
     # co-occurrence of n-grams and constants
     n_g: Counter = Counter()
     n_gc: Counter = Counter()
@@ -92,6 +94,7 @@ def fit_supervised(parser: Parser, pairs, passes: int = 10, lr: float = 0.1, see
     rng = np.random.default_rng(seed)
     t = 0
     stats = Counter()
+    opt = None
     for _ in range(passes):
         for idx in rng.permutation(len(data)):
             _, tokens, gold = data[idx]
@@ -102,15 +105,26 @@ def fit_supervised(parser: Parser, pairs, passes: int = 10, lr: float = 0.1, see
             if gold not in result.logical_forms:
                 stats["gold_not_in_beam"] += 1
                 continue
-            lp = result.log_probs()[result.logical_forms.index(gold)]
-            w = parser.weights
-            grad, = torch.autograd.grad(lp, w)
-            with torch.no_grad():
-                w.add_(grad, alpha=lr / (1.0 + parser.decay * t))
+            if opt is None or opt.param_groups[0]["params"][0] is not parser.weights:
+                # induction grew the weight vector (a new leaf tensor): SGD keeps no state, so a
+                # new optimiser on the new tensor, resuming the schedule at update t, is the same
+                opt, schedule = _sgd(parser.weights, learning_rate, parser.decay, t)
+            opt.zero_grad()
+            result.log_probs()[result.logical_forms.index(gold)].backward()
+            opt.step()
+            schedule.step()
             t += 1
             stats["updates"] += 1
     parser.fit_stats_ = dict(stats, examples=len(data), passes=passes)
     return parser
+
+
+def _sgd(weights: torch.Tensor, learning_rate: float, decay: float, t: int):
+    """Gradient *ascent* on ``weights`` with rate ``learning_rate / (1 + decay·(t + k))`` at
+    the optimiser's ``k``-th step (``torch.optim.SGD`` with a ``LambdaLR`` schedule)."""
+    opt = torch.optim.SGD([weights], lr=learning_rate, maximize=True)
+    schedule = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: 1.0 / (1.0 + decay * (t + k)))
+    return opt, schedule
 
 
 def _induce(parser: Parser, tokens: list[str], gold: Expr, init) -> int:
@@ -122,14 +136,9 @@ def _induce(parser: Parser, tokens: list[str], gold: Expr, init) -> int:
             lex = Lexeme(g, (c,))
             if parser.lexicon.lexeme_id(lex) is None:
                 cands.setdefault(g, []).append((lex, init(g, c)))
-    parser._candidates = cands
-    parser._lex_filter = lambda lex: set(lex.constants) <= consts
-    try:
-        roots = cky(tokens, parser, parser.induction_beam, max_words=max(parser.max_ngram, parser.lexicon.max_words),
-                    allow_duplicates=False)
-    finally:
-        parser._candidates = {}
-        parser._lex_filter = None
+    roots = parser.chart(tokens, parser.induction_beam, temporary=cands,
+                         keep=lambda lex: set(lex.constants) <= consts, allow_duplicates=False,
+                         max_words=max(parser.max_ngram, parser.lexicon.max_words))
     best = next((r for r in roots if r.lf == gold), None)
     if best is None:
         return 0

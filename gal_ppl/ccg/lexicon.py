@@ -18,8 +18,7 @@ import itertools
 from dataclasses import dataclass, field
 
 from gal_ppl.ccg.category import Category, parse_category
-from gal_ppl.logic import (And, App, Const, Expr, Lam, LogicError, Var, canonical, conj, fn,
-                           is_attribute_atom, parse_lf)
+from gal_ppl.logic import And, App, Const, Expr, Lam, LogicError, Var, canonical, conj, fn, is_attribute_atom, parse_lf
 from gal_ppl.logic.types import C, E, T
 
 SLOT = "#"
@@ -154,6 +153,7 @@ class FactoredLexicon:
         for i, l in enumerate(self.lexemes):
             self._by_words.setdefault(l.words, []).append(i)
         self._items: dict[tuple[int, int], Expr] = {}
+        self._max_words = max((len(l.words) for l in self.lexemes), default=1)
 
     def lexeme_id(self, lexeme: Lexeme) -> int | None:
         return self._lex_index.get(lexeme)
@@ -169,6 +169,7 @@ class FactoredLexicon:
         i = len(self.lexemes) - 1
         self._lex_index[lexeme] = i
         self._by_words.setdefault(lexeme.words, []).append(i)
+        self._max_words = max(self._max_words, len(lexeme.words))
         return i, True
 
     def add_template(self, t: Template) -> tuple[int, bool]:
@@ -196,4 +197,5 @@ class FactoredLexicon:
 
     @property
     def max_words(self) -> int:
-        return max((len(l.words) for l in self.lexemes), default=1)
+        """The most words of a lexeme (1 for an empty lexicon); kept up to date by add_lexeme."""
+        return self._max_words

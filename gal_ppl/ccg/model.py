@@ -12,6 +12,27 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from gal_ppl.logic import And, Expr, is_attribute_atom
+
+__all__ = ["FeatureIndex", "root_feature_names"]
+
+
+def root_feature_names(z: Expr) -> tuple[str, str]:
+    """The names of the two root features of logical form ``z``, fired once per parse.
+
+    ``lf\tconjuncts=k``: ``k`` the number of conjuncts of the body of ``λx.body`` (a body
+    that is no conjunction, a disjunction included, is one conjunct), capped at 3;
+    ``lf\tchannels=c1+c2+...``: the sorted channel predicates of those conjuncts, ``other``
+    for a conjunct that is not an attribute atom (``λx.color(x,red) ∨ color(x,blue)`` gives
+    ``conjuncts=1`` and ``channels=other``). The learner registers these names for every
+    gold form and the parser looks the same names up at the root of every derivation, so a
+    registered root feature is one that fires.
+    """
+    body = z.body if hasattr(z, "body") else z
+    parts = body.args if isinstance(body, And) else (body,)
+    chans = sorted(a.fn.name if is_attribute_atom(a) else "other" for a in parts)
+    return f"lf\tconjuncts={min(len(parts), 3)}", f"lf\tchannels={'+'.join(chans)}"
+
 
 class FeatureIndex:
     """Feature names <-> indices, with the weight vector as a torch leaf tensor."""

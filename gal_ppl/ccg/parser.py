@@ -3,23 +3,28 @@
 ``P(z | x) = Σ_{d ⇒ z} exp(θ·φ(x,d)) / Σ_{d'} exp(θ·φ(x,d'))`` where the sums run over the
 derivations the beam retains (Kwiatkowski et al. 2011, eq. 1; Matuszek et al. 2012, eq. 1's
 ``P(z|x)``). Derivations reaching the same canonical logical form are summed (logsumexp)
-before normalising. The scores come from :mod:`gal_ppl.ccg.chart`; :class:`ParseResult`
-recomputes them with torch from each derivation's feature indices, so autograd reaches
+before normalising. The scores come from :mod:`gal_ppl.ccg.chart` (or a cached chart
+rescored, :mod:`gal_ppl.ccg.cache`); :class:`~gal_ppl.ccg.result.ParseResult` recomputes
+them with torch from each derivation's feature indices, so autograd reaches
 ``parser.weights`` even after the weight vector grows.
 """
 
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from typing import Callable
 
 import torch
 
-from gal_ppl.ccg.chart import Item, cky
+from gal_ppl.ccg.cache import SEEN, TOO_LARGE, CachedChart, ChartCache
+from gal_ppl.ccg.chart import ChartTooLarge, Item, build_chart, cky, score_roots
 from gal_ppl.ccg.lexicon import EMPTY_TEMPLATES, FactoredLexicon, Lexeme, Template, make_template
-from gal_ppl.ccg.model import FeatureIndex
+from gal_ppl.ccg.model import FeatureIndex, root_feature_names
+from gal_ppl.ccg.result import Derivation, ParseResult
 from gal_ppl.errors import GalError
-from gal_ppl.logic import And, Expr, is_attribute_atom
+from gal_ppl.logic import Expr
+
+__all__ = ["Parser", "ParseResult", "Derivation", "tokenize"]
 
 _TOKEN = re.compile(r"[^\W_]+(?:['\-][^\W_]+)*", re.UNICODE)
 
@@ -27,123 +32,6 @@ _TOKEN = re.compile(r"[^\W_]+(?:['\-][^\W_]+)*", re.UNICODE)
 def tokenize(sentence: str) -> list[str]:
     """Lower-cased words; punctuation dropped, inner hyphens and apostrophes kept (half-pipe)."""
     return [t.lower() for t in _TOKEN.findall(sentence)]
-
-
-@dataclass
-class Derivation:
-    """A derivation tree for display: ``rule`` is ``lex``, ``skip``, ``>``, ``<``, ``>B``, ``<B``."""
-
-    words: tuple[str, ...]
-    category: str | None
-    logical_form: Expr | None
-    rule: str
-    children: list["Derivation"] = field(default_factory=list)
-    lexeme: Lexeme | None = None
-    template: str | None = None
-
-    def to_dict(self) -> dict:
-        return {"words": list(self.words), "category": self.category, "rule": self.rule,
-                "logical_form": None if self.logical_form is None else str(self.logical_form),
-                "lexeme": None if self.lexeme is None else [list(self.lexeme.words), list(self.lexeme.constants)],
-                "template": self.template, "children": [c.to_dict() for c in self.children]}
-
-    def draw(self) -> str:
-        from gal_ppl.ccg.display import draw_derivation
-
-        return draw_derivation(self)
-
-
-class ParseResult:
-    """The beam for one sentence: distinct canonical logical forms, best first."""
-
-    def __init__(self, parser: "Parser", sentence: str, tokens: list[str], roots: list[Item],
-                 reason: str | None = None, truncated: list[str] | None = None):
-        self.parser = parser
-        self.sentence = sentence
-        self.tokens = tokens
-        self.reason = reason
-        groups: dict[Expr, list[Item]] = {}
-        for r in roots:
-            groups.setdefault(r.lf, []).append(r)
-        order = sorted(groups, key=lambda z: -_lse([d.score for d in groups[z]]))
-        self.logical_forms: list[Expr] = order
-        self._best = [groups[z][0] for z in order]
-        rows, cols = [], []
-        self._groups: list[list[int]] = []
-        k = 0
-        for z in order:
-            ids = []
-            for d in groups[z]:
-                ids.append(k)
-                rows += [k] * len(d.feats)
-                cols += list(d.feats)
-                k += 1
-            self._groups.append(ids)
-        self._rows = torch.tensor(rows, dtype=torch.long)
-        self._cols = torch.tensor(cols, dtype=torch.long)
-        self._n = k
-        self._truncated = list(truncated or [])
-        if not order and reason is None:
-            self.reason = "no parse: every word was skipped (no known word)"
-
-    def __len__(self) -> int:
-        return len(self.logical_forms)
-
-    @property
-    def num_derivations(self) -> int:
-        return self._n
-
-    def log_probs(self, weights: torch.Tensor | None = None) -> torch.Tensor:
-        """``log P(z_i | x)`` (N,), normalised over the beam; differentiable in the weights."""
-        w = self.parser.weights if weights is None else weights
-        if not self.logical_forms:
-            return torch.zeros(0, dtype=w.dtype)
-        scores = torch.zeros(self._n, dtype=w.dtype).index_add(0, self._rows, w[self._cols])
-        lse = torch.stack([torch.logsumexp(scores[g], 0) for g in self._groups])
-        return lse - torch.logsumexp(lse, 0)
-
-    def probs(self) -> list[float]:
-        return self.log_probs().detach().exp().tolist()
-
-    @property
-    def skipped(self) -> list[str]:
-        """The words the best derivation of the top form skips (all words if there is none)."""
-        if not self._best:
-            return list(self.tokens) + self._truncated
-        return [l.label[1] for l in self._best[0].leaves() if l.is_skip] + self._truncated
-
-    def derivation(self, i: int = 0) -> Derivation:
-        """The best derivation of logical form ``i``."""
-        if not 0 <= i < len(self._best):
-            raise IndexError(f"no logical form {i}: the beam has {len(self._best)}")
-        return _to_derivation(self._best[i].kids[0], self.tokens, self.parser)
-
-    def to_dict(self) -> dict:
-        probs = self.probs()
-        return {"sentence": self.sentence, "tokens": self.tokens, "reason": self.reason,
-                "skipped": self.skipped,
-                "parses": [{"logical_form": str(z), "ascii": z.to_ascii(), "probability": p}
-                           for z, p in zip(self.logical_forms, probs)]}
-
-
-def _lse(xs: list[float]) -> float:
-    m = max(xs)
-    import math
-
-    return m + math.log(sum(math.exp(x - m) for x in xs))
-
-
-def _to_derivation(it: Item, tokens: list[str], parser: "Parser") -> Derivation:
-    words = tuple(tokens[it.start:it.end])
-    if it.is_skip:
-        return Derivation(words, None, None, "skip")
-    if it.rule == "lex":
-        _, lex, tmpl = it.label
-        return Derivation(words, str(it.cat), it.lf, "lex", lexeme=lex, template=tmpl.key)
-    kids = [_to_derivation(k, tokens, parser) for k in it.kids]
-    if it.rule in ("skip>", "<skip"):  # show skipped words as leaves beside the item
-        return Derivation(words, str(it.cat), it.lf, it.rule, kids)
-    return Derivation(words, str(it.cat), it.lf, it.rule, kids)
 
 
 class Parser:
@@ -155,7 +43,10 @@ class Parser:
     derivations each span of the chart keeps *per category* (None: ``beam``). 5 and 10 per
     category gave the same validation F1 after online EM on ``toys`` (0.898 and 0.894 after
     six passes, ``benchmarks/learner_validation.py --settings "k=3,span=5" "k=3,span=10"``);
-    5 is faster.
+    5 is faster. ``learning_rate`` and ``decay`` set the supervised schedule
+    ``learning_rate / (1 + decay·t)`` (``lr`` is the old name of ``learning_rate``, still
+    accepted). ``cache_size`` bounds the sentences whose chart is kept and rescored on the
+    next parse while that is exact (:mod:`gal_ppl.ccg.cache`; 0 turns the cache off).
 
     Example::
 
@@ -165,17 +56,23 @@ class Parser:
     """
 
     def __init__(self, beam: int = 10, max_ngram: int = 2, max_tokens: int = 25, max_slots: int = 1,
-                 init_scale: float = 2.0, lr: float = 0.1, decay: float = 1e-5,
-                 induction_beam: int = 40, span_beam: int | None = 5):
+                 init_scale: float = 2.0, learning_rate: float = 0.1, decay: float = 1e-5,
+                 induction_beam: int = 40, span_beam: int | None = 5, cache_size: int = 4096,
+                 lr: float | None = None):
         self.beam = beam
         self.span_beam = span_beam  # items kept per category in each span (None: the beam)
         self.max_ngram = max_ngram
         self.max_tokens = max_tokens
         self.max_slots = max_slots
         self.init_scale = init_scale
-        self.lr = lr
+        self.learning_rate = learning_rate if lr is None else lr
         self.decay = decay
         self.induction_beam = induction_beam
+        self.cache_size = cache_size
+        self._version = 0           # bumped by every change of lexicon, constants, templates
+        self._chart_cache = ChartCache(cache_size)
+        self._root_cache: dict[Expr, tuple[int, ...]] = {}  # form -> root feature indices
+        self._root_cache_size = -1  # ... valid while the feature set has this size
         self.lexicon = FactoredLexicon()
         self.features = FeatureIndex()
         self.constant_types: dict[str, str] = {}
@@ -189,7 +86,25 @@ class Parser:
             self.add_template(make_template(cat, lf))
         self.fit_stats_: dict = {}
 
+    @property
+    def lr(self) -> float:
+        """The old name of :attr:`learning_rate`."""
+        return self.learning_rate
+
+    @lr.setter
+    def lr(self, value: float) -> None:
+        self.learning_rate = value
+
     # ------------------------------------------------------------------ weights
+    @property
+    def features(self) -> FeatureIndex:
+        return self._features
+
+    @features.setter
+    def features(self, index: FeatureIndex) -> None:
+        self._features = index
+        self._version += 1
+
     @property
     def weights(self) -> torch.Tensor:
         return self.features.weights
@@ -207,6 +122,7 @@ class Parser:
         if old is not None and old != kind:
             raise GalError(f"constant {name!r} is already of type {old!r}, not {kind!r}")
         self.constant_types[name] = kind
+        self._version += 1
         for li, lex in enumerate(self.lexicon.lexemes):  # lexemes waiting for this constant
             if name in lex.constants:
                 self._connect_lexeme(li)
@@ -214,6 +130,7 @@ class Parser:
     def add_template(self, t: Template) -> int:
         ti, new = self.lexicon.add_template(t)
         if new:
+            self._version += 1
             self._tmpl_feat.append(self.features.add(f"tmpl\t{t.key}"))
             for li in range(len(self.lexicon.lexemes)):
                 self._connect(li, ti)
@@ -229,6 +146,7 @@ class Parser:
             raise GalError(f"unknown constants {unknown}: declare them with add_constant(name, kind)")
         li, new = self.lexicon.add_lexeme(Lexeme(words, tuple(constants)))
         if new:
+            self._version += 1
             self._lex_feat.append(self.features.add(f"lex\t{' '.join(words)}\t{' '.join(constants)}", weight))
             self._connect_lexeme(li)
         return self._lex_feat[li]
@@ -241,6 +159,7 @@ class Parser:
         lex, t = self.lexicon.lexemes[li], self.lexicon.templates[ti]
         if (li, ti) in self._item_feat or not self.lexicon.fits(lex, t, self.constant_types):
             return
+        self._version += 1
         self._item_feat[(li, ti)] = self.features.add(f"item\t{li}\t{ti}")
         self._fits.setdefault(li, []).append(ti)
 
@@ -259,11 +178,13 @@ class Parser:
         return {(l.words, l.constants): float(w[f]) for l, f in zip(self.lexicon.lexemes, self._lex_feat)}
 
     # ------------------------------------------------------------------ scoring (chart.Scorer)
-    def lexical_items(self, words: tuple[str, ...]):
+    def lexical_items(self, words: tuple[str, ...], keep: Callable[[Lexeme], bool] | None = None):
+        """The lexical items of ``words``: ``(category, lf, score, features, label)`` for every
+        lexeme of these words (that ``keep`` accepts) in every template it fits."""
         w = self.features.values()
         out = []
         for li in self.lexicon.lexemes_for(words):
-            if self._lex_filter is not None and not self._lex_filter(self.lexicon.lexemes[li]):
+            if keep is not None and not keep(self.lexicon.lexemes[li]):
                 continue
             lf_ = self._lex_feat[li]
             for ti in self._fits.get(li, ()):
@@ -271,12 +192,6 @@ class Parser:
                 f = (lf_, self._tmpl_feat[ti], self._item_feat[(li, ti)])
                 out.append((t.category, self.lexicon.item_lf(li, ti), w[f[0]] + w[f[1]] + w[f[2]], f,
                             ("lex", self.lexicon.lexemes[li], t)))
-        for cand in self._candidates.get(words, ()):  # lexical induction's scratch lexemes
-            lex, score = cand
-            for ti, t in enumerate(self.lexicon.templates):
-                if self.lexicon.fits(lex, t, self.constant_types):
-                    out.append((t.category, t.instantiate(lex.constants), score + w[self._tmpl_feat[ti]],
-                                (self._tmpl_feat[ti],), ("lex", lex, t)))
         return out
 
     def skip_item(self, word: str):
@@ -290,26 +205,15 @@ class Parser:
         return float(self.features.values()[self._dup]), (self._dup,)
 
     def root_features(self, z: Expr):
+        """The root features of form ``z`` that exist (:func:`~gal_ppl.ccg.model.root_feature_names`)."""
+        if len(self.features) != self._root_cache_size:  # new features may now exist
+            self._root_cache, self._root_cache_size = {}, len(self.features)
         feats = self._root_cache.get(z)
-        if feats is None or len(self.features) != self._root_cache_size:
-            if len(self.features) != self._root_cache_size:  # new features may now exist
-                self._root_cache, self._root_cache_size = {}, len(self.features)
-            body = z.body if hasattr(z, "body") else z
-            parts = body.args if isinstance(body, And) else (body,)
-            chans = sorted(a.fn.name if is_attribute_atom(a) else "other" for a in parts)
-            found = []
-            for name in (f"lf\tconjuncts={min(len(parts), 3)}", f"lf\tchannels={'+'.join(chans)}"):
-                j = self.features.get(name)
-                if j is not None:
-                    found.append(j)
-            feats = self._root_cache[z] = tuple(found)
+        if feats is None:
+            found = (self.features.get(name) for name in root_feature_names(z))
+            feats = self._root_cache[z] = tuple(j for j in found if j is not None)
         w = self.features.values()
         return float(sum(w[j] for j in feats)), feats
-
-    _lex_filter = None
-    _candidates: dict = {}
-    _root_cache: dict = {}      # logical form -> its root feature indices (per feature-set size)
-    _root_cache_size = -1
 
     # ------------------------------------------------------------------ parsing
     def parse(self, sentence: str, beam: int | None = None) -> ParseResult:
@@ -317,7 +221,9 @@ class Parser:
 
         An empty sentence (no words) or one whose every word is skipped gives a result with no
         logical forms and ``reason`` saying why. Past ``max_tokens`` words the rest are skipped
-        unparsed (listed in ``skipped``), which bounds the time per sentence.
+        unparsed (listed in ``skipped``), which bounds the time per sentence. A sentence parsed
+        before with the same lexicon is rescored from its cached chart when that gives exactly
+        the fresh parse (:mod:`gal_ppl.ccg.cache`).
         """
         if not isinstance(sentence, str):
             raise GalError(f"a sentence must be a string, not {type(sentence).__name__}")
@@ -329,19 +235,79 @@ class Parser:
             return ParseResult(self, sentence, [], [], reason="empty sentence: no words to parse")
         rest = tokens[self.max_tokens:]
         tokens = tokens[:self.max_tokens]
-        roots = cky(tokens, self, self.span_beam or beam, max_words=max(self.lexicon.max_words, 1),
-                    forms=beam)
         reason = None
         if rest:
             reason = f"sentence has {len(tokens) + len(rest)} words; words after {self.max_tokens} skipped"
-        return ParseResult(self, sentence, tokens, roots, reason=reason, truncated=rest)
+        roots, scores = self._roots(tokens, beam)
+        return ParseResult(self, sentence, tokens, roots, reason=reason, truncated=rest, scores=scores)
+
+    def _roots(self, tokens: list[str], beam: int) -> tuple[list[Item], list[float] | None]:
+        """The root derivations of the ``beam`` best forms (and their scores when rescored):
+        from the sentence's cached unpruned chart when that is exact, else a fresh chart."""
+        span_beam = self.span_beam or beam
+        max_words = max(self.lexicon.max_words, 1)
+        cache = self._chart_cache
+        if cache.max_entries != self.cache_size:  # cache_size was changed after construction
+            cache.max_entries = self.cache_size
+            cache.clear()
+        key = (tuple(tokens), max_words, self._version, id(self.features), len(self.features))
+        entry = cache.get(key) if self.cache_size > 0 else None
+        if entry is SEEN:  # the second parse with this lexicon: record the unpruned chart
+            created: dict[int, int] = {}
+            try:
+                chart = build_chart(tokens, self, None, max_words=max_words, limit=cache.max_items,
+                                    created=created)
+            except ChartTooLarge:
+                entry = TOO_LARGE
+                cache.stats["too_large"] += 1
+            else:
+                roots = score_roots(chart.cells.get((0, len(tokens)), ()), self)
+                entry = CachedChart(chart, roots, len(tokens), created)
+                cache.stats["recorded"] += 1
+            cache.put(key, entry)
+        if isinstance(entry, CachedChart):
+            got = entry.rescore(self.features.values(), span_beam, beam)
+            if got is not None:
+                cache.stats["hits"] += 1
+                return got
+            cache.stats["ties"] += 1
+        elif entry is None and self.cache_size > 0:
+            cache.put(key, SEEN)  # a sentence parsed once (evaluation, induction) is not recorded
+        cache.stats["fresh"] += 1
+        return cky(tokens, self, span_beam, max_words=max_words, forms=beam), None
+
+    def chart(self, tokens: list[str], beam: int, *, temporary: dict[tuple[str, ...], list] | None = None,
+              keep: Callable[[Lexeme], bool] | None = None, allow_duplicates: bool = True,
+              max_words: int | None = None) -> list[Item]:
+        """A fresh CKY run over ``tokens`` with ``beam`` items per span category, returning the
+        root derivations of the ``beam`` best forms, best first (never cached).
+
+        ``temporary`` is a scratch lexicon for this parse only, as Cornell SPF passes a
+        temporary lexicon to ``parse``: ``{words: [(lexeme, score), ...]}``, each lexeme
+        usable in every template it fits, scored ``score`` plus the template's weight.
+        ``keep`` filters the parser's own lexemes; ``allow_duplicates=False`` forbids
+        combining two items that share a constant (both used by lexical induction).
+        """
+        scorer = self if temporary is None and keep is None else _ScratchScorer(self, temporary or {}, keep)
+        max_words = max(self.lexicon.max_words, 1) if max_words is None else max_words
+        return cky(tokens, scorer, beam, max_words=max_words, allow_duplicates=allow_duplicates)
+
+    @property
+    def cache_stats(self) -> dict[str, int]:
+        """Parses answered by rescoring a cached chart (``hits``) or parsed afresh (``fresh``),
+        charts recorded, too large to record, rescorings declined for a tie, and the entries
+        held now (see :class:`~gal_ppl.ccg.cache.ChartCache`)."""
+        return dict(self._chart_cache.stats, entries=len(self._chart_cache))
 
     # ------------------------------------------------------------------ learning and i/o
-    def fit(self, pairs, passes: int = 10, lr: float | None = None, seed: int = 0) -> "Parser":
-        """Supervised learning from (sentence, logical form) pairs; see :mod:`gal_ppl.ccg.learn`."""
+    def fit(self, pairs, passes: int = 10, learning_rate: float | None = None, seed: int = 0,
+            lr: float | None = None) -> "Parser":
+        """Supervised learning from (sentence, logical form) pairs; see :mod:`gal_ppl.ccg.learn`.
+        ``learning_rate`` (or its old name ``lr``) overrides the constructor's for this fit."""
         from gal_ppl.ccg.learn import fit_supervised
 
-        fit_supervised(self, pairs, passes=passes, lr=self.lr if lr is None else lr, seed=seed)
+        rate = learning_rate if learning_rate is not None else lr if lr is not None else self.learning_rate
+        fit_supervised(self, pairs, passes=passes, learning_rate=rate, seed=seed)
         return self
 
     def save(self, directory) -> None:
@@ -354,3 +320,31 @@ class Parser:
         from gal_ppl.ccg.io import load_parser
 
         return load_parser(directory)
+
+
+class _ScratchScorer:
+    """The parser's scorer with a temporary lexicon added and its own lexemes filtered, for
+    one chart (lexical induction); the parser itself is not changed."""
+
+    def __init__(self, parser: Parser, temporary: dict[tuple[str, ...], list], keep=None):
+        self.parser, self.temporary, self.keep = parser, temporary, keep
+
+    def lexical_items(self, words: tuple[str, ...]):
+        p = self.parser
+        out = p.lexical_items(words, self.keep)
+        w = p.features.values()
+        for lex, score in self.temporary.get(words, ()):
+            for ti, t in enumerate(p.lexicon.templates):
+                if p.lexicon.fits(lex, t, p.constant_types):
+                    out.append((t.category, t.instantiate(lex.constants), score + w[p._tmpl_feat[ti]],
+                                (p._tmpl_feat[ti],), ("lex", lex, t)))
+        return out
+
+    def skip_item(self, word: str):
+        return self.parser.skip_item(word)
+
+    def dup_feature(self):
+        return self.parser.dup_feature()
+
+    def root_features(self, z: Expr):
+        return self.parser.root_features(z)

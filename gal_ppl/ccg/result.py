@@ -1,0 +1,145 @@
+"""What a parse returns: :class:`ParseResult`, the beam of distinct logical forms with
+``log P(z | x)`` differentiable in the parser's weights, and :class:`Derivation` trees for
+display.
+
+``P(z | x) = Σ_{d ⇒ z} exp(θ·φ(x,d)) / Σ_{d'} exp(θ·φ(x,d'))`` over the retained
+derivations (Kwiatkowski et al. 2011, eq. 1): :meth:`ParseResult.log_probs` recomputes the
+scores with torch from each derivation's feature indices, so autograd reaches
+``parser.weights`` even after the weight vector grows.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import torch
+
+from gal_ppl.ccg.chart import Item
+from gal_ppl.ccg.lexicon import Lexeme
+from gal_ppl.logic import Expr
+
+if TYPE_CHECKING:
+    from gal_ppl.ccg.parser import Parser
+
+__all__ = ["Derivation", "ParseResult"]
+
+
+@dataclass
+class Derivation:
+    """A derivation tree for display: ``rule`` is ``lex``, ``skip``, ``>``, ``<``, ``>B``, ``<B``."""
+
+    words: tuple[str, ...]
+    category: str | None
+    logical_form: Expr | None
+    rule: str
+    children: list["Derivation"] = field(default_factory=list)
+    lexeme: Lexeme | None = None
+    template: str | None = None
+
+    def to_dict(self) -> dict:
+        return {"words": list(self.words), "category": self.category, "rule": self.rule,
+                "logical_form": None if self.logical_form is None else str(self.logical_form),
+                "lexeme": None if self.lexeme is None else [list(self.lexeme.words), list(self.lexeme.constants)],
+                "template": self.template, "children": [c.to_dict() for c in self.children]}
+
+    def draw(self) -> str:
+        from gal_ppl.ccg.display import draw_derivation
+
+        return draw_derivation(self)
+
+
+class ParseResult:
+    """The beam for one sentence: distinct canonical logical forms, best first."""
+
+    def __init__(self, parser: "Parser", sentence: str, tokens: list[str], roots: list[Item],
+                 reason: str | None = None, truncated: list[str] | None = None,
+                 scores: list[float] | None = None):
+        self.parser = parser
+        self.sentence = sentence
+        self.tokens = tokens
+        self.reason = reason
+        if scores is None:  # the roots' own scores (a fresh chart); a cached chart rescored passes its own
+            scores = [r.score for r in roots]
+        groups: dict[Expr, list[int]] = {}
+        for k, r in enumerate(roots):
+            groups.setdefault(r.lf, []).append(k)
+        order = sorted(groups, key=lambda z: -_lse([scores[k] for k in groups[z]]))
+        self.logical_forms: list[Expr] = order
+        self._best = [roots[groups[z][0]] for z in order]
+        rows, cols = [], []
+        self._groups: list[list[int]] = []
+        k = 0
+        for z in order:
+            ids = []
+            for r in groups[z]:
+                d = roots[r]
+                ids.append(k)
+                rows += [k] * len(d.feats)
+                cols += list(d.feats)
+                k += 1
+            self._groups.append(ids)
+        self._rows = torch.tensor(rows, dtype=torch.long)
+        self._cols = torch.tensor(cols, dtype=torch.long)
+        self._n = k
+        self._truncated = list(truncated or [])
+        if not order and reason is None:
+            self.reason = "no parse: every word was skipped (no known word)"
+
+    def __len__(self) -> int:
+        return len(self.logical_forms)
+
+    @property
+    def num_derivations(self) -> int:
+        return self._n
+
+    def log_probs(self, weights: torch.Tensor | None = None) -> torch.Tensor:
+        """``log P(z_i | x)`` (N,), normalised over the beam; differentiable in the weights."""
+        w = self.parser.weights if weights is None else weights
+        if not self.logical_forms:
+            return torch.zeros(0, dtype=w.dtype)
+        scores = torch.zeros(self._n, dtype=w.dtype).index_add(0, self._rows, w[self._cols])
+        lse = torch.stack([torch.logsumexp(scores[g], 0) for g in self._groups])
+        return lse - torch.logsumexp(lse, 0)
+
+    def probs(self) -> list[float]:
+        return self.log_probs().detach().exp().tolist()
+
+    @property
+    def skipped(self) -> list[str]:
+        """The words the best derivation of the top form skips (all words if there is none)."""
+        if not self._best:
+            return list(self.tokens) + self._truncated
+        return [l.label[1] for l in self._best[0].leaves() if l.is_skip] + self._truncated
+
+    def derivation(self, i: int = 0) -> Derivation:
+        """The best derivation of logical form ``i``."""
+        if not 0 <= i < len(self._best):
+            raise IndexError(f"no logical form {i}: the beam has {len(self._best)}")
+        return _to_derivation(self._best[i].kids[0], self.tokens, self.parser)
+
+    def to_dict(self) -> dict:
+        probs = self.probs()
+        return {"sentence": self.sentence, "tokens": self.tokens, "reason": self.reason,
+                "skipped": self.skipped,
+                "parses": [{"logical_form": str(z), "ascii": z.to_ascii(), "probability": p}
+                           for z, p in zip(self.logical_forms, probs)]}
+
+
+def _lse(xs: list[float]) -> float:
+    m = max(xs)
+    return m + math.log(sum(math.exp(x - m) for x in xs))
+
+
+def _to_derivation(it: Item, tokens: list[str], parser: "Parser") -> Derivation:
+    words = tuple(tokens[it.start:it.end])
+    if it.is_skip:
+        return Derivation(words, None, None, "skip")
+    if it.rule == "lex":
+        _, lex, tmpl = it.label
+        return Derivation(words, str(it.cat), it.lf, "lex", lexeme=lex, template=tmpl.key)
+    kids = [_to_derivation(k, tokens, parser) for k in it.kids]
+    if it.rule in ("skip>", "<skip"):  # show skipped words as leaves beside the item
+        return Derivation(words, str(it.cat), it.lf, it.rule, kids)
+    return Derivation(words, str(it.cat), it.lf, it.rule, kids)

@@ -1,8 +1,11 @@
 """``auto``: the fastest strategy that is right for the problem at hand.
 
-Per problem: ``exact`` when every logical form of the beam factorises over objects and the
-story is the paper's (deterministic ``P(G | z, w)``); else ``enum`` over the story when the
-story can run it and the problem is small (``|O| <= max_enum_objects``); else ``mcsat``.
+Per problem, for the paper's story (``story=None``, deterministic ``P(G | z, w)``): ``exact``
+when its cost estimate (:meth:`~gal_ppl.inference.exact.ExactStrategy.cost`) is within its
+``max_cost`` (every factorising beam, and coupling forms whose shared atoms are few), else
+``mcsat`` when it can ground every form, else :class:`UnsupportedProblem`. With another story
+(e.g. noisy pointing) only ``enum`` on that story answers that model: it is used when it fits
+(``|O| <= max_enum_objects`` and the story runs the forms), else the problem is refused.
 Every call delegates whole, so ``objective`` is ``log P(G|x,O)`` under an exact choice and
 the Monte Carlo EM objective under ``mcsat``. ``choose(problem)`` says which it would use.
 """
@@ -49,16 +52,29 @@ class AutoStrategy(InferenceStrategy):
         return self._cache[name]
 
     def choose(self, problem: GroundingProblem):
-        """The strategy object this problem goes to."""
-        if self.story is None and self._get("exact").supports(problem):
-            return self._get("exact")
-        if problem.num_objects <= self.max_enum_objects and self._get("enum").supports(problem):
-            return self._get("enum")
+        """The strategy object this problem goes to; :class:`UnsupportedProblem` when none can
+        answer it (never a strategy that would then fail on the forms)."""
+        if self.story is not None:
+            enum = self._get("enum")
+            if problem.num_objects <= self.max_enum_objects and enum.supports(problem):
+                return enum
+            raise UnsupportedProblem(
+                f"auto: the story {self.story!r} can only be answered by 'enum', which does not "
+                f"fit this problem ({problem.num_objects} objects, at most {self.max_enum_objects}, "
+                f"or a form the story cannot run)")
+        exact = self._get("exact")
+        if exact.supports(problem):
+            return exact
         try:
-            return self._get("mcsat")
+            mcsat = self._get("mcsat")
         except Exception as exc:  # noqa: BLE001 (report why nothing fits)
-            raise UnsupportedProblem(f"no strategy fits: exact and enum do not apply and mcsat "
-                                     f"is unavailable ({exc})") from exc
+            raise UnsupportedProblem(f"no strategy fits: exact does not apply (cost "
+                                     f"{exact.cost(problem):.3g}) and mcsat is unavailable ({exc})") from exc
+        if mcsat.supports(problem):
+            return mcsat
+        raise UnsupportedProblem(f"no strategy fits this problem: exact's cost is "
+                                 f"{exact.cost(problem):.3g} (max {exact.max_cost:.3g}) and mcsat "
+                                 f"cannot ground its forms")
 
     @property
     def exact(self) -> bool:  # type: ignore[override]

@@ -115,7 +115,7 @@ class ExactStrategy(InferenceStrategy):
         return torch.stack([
             form_log_likelihood(p, problem.logits, problem.relation_logits, problem.object_ids,
                                 problem.classifiers, problem.relations, target, math.inf)
-            if math.isfinite(float(problem.log_prior[i])) else
+            if math.isfinite(float(problem.log_prior[i].detach())) else
             torch.tensor(-math.inf, dtype=problem.log_prior.dtype)
             for i, p in enumerate(plans)])
 

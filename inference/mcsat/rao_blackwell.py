@@ -107,7 +107,8 @@ def form_evidence(problem: GroundingProblem, plan, num_samples: int, rng: np.ran
     live = torch.isfinite(cond)
     obj = (torch.where(live, cond, torch.zeros_like(cond)) * nw).sum()
     leaves = [t for t in (logits, rl) if t is not None]
-    grads = torch.autograd.grad(obj, leaves, allow_unused=True)
+    grads = (torch.autograd.grad(obj, leaves, allow_unused=True) if obj.requires_grad
+             else [None] * len(leaves))
     gw = grads[0] if grads[0] is not None else torch.zeros_like(logits)
     w = (torch.sigmoid(logits.detach()) + gw).clamp(0, 1).numpy().copy()
     r = None

@@ -1,0 +1,237 @@
+"""Forms that couple objects (∃, relations): exact, MC-SAT and auto against brute force.
+
+The oracle sums every possible world: all ``2^(|O|K + |O|(|O|-1)R)`` assignments of the
+classifier and relation atoms (``r(o, o)`` false), each form evaluated on every world with
+boolean arrays, anchored to :func:`gal_ppl.logic.evaluate` on sampled worlds.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from gal_ppl.grounding import GroundingProblem
+from gal_ppl.grounding.families import generate_problem
+from gal_ppl.inference import UnknownStrategy, ZeroProbability, get_strategy
+from gal_ppl.inference.base import UnsupportedProblem
+from gal_ppl.logic import And, App, Const, Exists, Not, Or, atom_key, canonical, evaluate, parse_lf
+
+torch.set_num_threads(1)
+
+EXISTS = ["λx.color(x,red) ∧ ∃y.shape(y,cube)", "λx.color(x,red)",
+          "λx.shape(x,cube) ∧ ∃y.(shape(y,cube) ∧ color(y,red))", "λx.color(x,red) ∧ ¬∃y.shape(y,cube)"]
+RELATION = ["λx.∃y.left_of(x,y) ∧ color(y,red)", "λx.color(x,red) ∧ ¬∃y.left_of(y,x)",
+            "λx.∃y.left_of(y,x) ∧ ∃z.(left_of(x,z) ∧ ¬color(z,red))"]
+MIXED = ["λx.∃y.left_of(x,y) ∧ color(y,red)", "λx.color(x,red) ∧ ∃y.shape(y,cube)",
+         "λx.color(x,red) ∨ shape(x,cube)", "λx.shape(x,cube) ∧ ∃y.left_of(x,y)"]
+
+
+def _worlds(problem):
+    m, k, nr = problem.num_objects, len(problem.classifiers), len(problem.relations)
+    pairs = [(a, b) for a in range(m) for b in range(m) if a != b]
+    n = m * k + len(pairs) * nr
+    rows = np.arange(2 ** n)
+    bits = ((rows[:, None] >> np.arange(n)) & 1).astype(bool)
+    w = bits[:, :m * k].reshape(-1, m, k)
+    r = np.zeros((len(rows), m, m, max(nr, 1)), dtype=bool)
+    for q, (a, b) in enumerate(pairs):
+        for j in range(nr):
+            r[:, a, b, j] = bits[:, m * k + q * nr + j]
+    lw = np.log(torch.sigmoid(problem.logits).numpy())
+    lnw = np.log(torch.sigmoid(-problem.logits).numpy())
+    logp = np.where(w, lw, lnw).reshape(len(rows), -1).sum(1)
+    if nr:
+        lr = np.log(torch.sigmoid(problem.relation_logits).numpy())
+        lnr = np.log(torch.sigmoid(-problem.relation_logits).numpy())
+        off = ~np.eye(m, dtype=bool)[:, :, None]
+        logp += np.where(off, np.where(r[..., :nr], lr, lnr), 0.0).reshape(len(rows), -1).sum(1)
+    return w, r, logp
+
+
+def _eval(e, env, w, r, problem):
+    cidx, ridx = problem.classifier_index(), problem.relation_index()
+    if isinstance(e, And):
+        out = np.ones(len(w), dtype=bool)
+        for a in e.args:
+            out &= _eval(a, env, w, r, problem)
+        return out
+    if isinstance(e, Or):
+        out = np.zeros(len(w), dtype=bool)
+        for a in e.args:
+            out |= _eval(a, env, w, r, problem)
+        return out
+    if isinstance(e, Not):
+        return ~_eval(e.arg, env, w, r, problem)
+    if isinstance(e, Exists):
+        out = np.zeros(len(w), dtype=bool)
+        for o in range(problem.num_objects):
+            out |= _eval(e.body, {**env, e.var: o}, w, r, problem)
+        return out
+    name, ents = atom_key(e)
+    if len(ents) == 1:
+        return w[:, env[ents[0]], cidx[name]]
+    return r[:, env[ents[0]], env[ents[1]], ridx[name]]
+
+
+def brute_force(problem):
+    """``(log P(G), P(z|G), P(w=1|G), P(r=1|G) or None, {selection mask tuple: P})``."""
+    w, r, logp = _worlds(problem)
+    lp = problem.log_prior.numpy()
+    tgt = problem.target.numpy()
+    joint = np.zeros(len(lp))
+    wn, rn = np.zeros(w.shape[1:]), np.zeros(r.shape[1:])
+    sets: dict = {}
+    for i, z in enumerate(problem.logical_forms):
+        zc = canonical(z)
+        sel = np.stack([_eval(zc.body, {zc.var: o}, w, r, problem)
+                        for o in range(problem.num_objects)], 1)
+        p = np.exp(logp + lp[i])
+        for key in np.unique(sel, axis=0):
+            sets[tuple(key)] = sets.get(tuple(key), 0.0) + p[(sel == key).all(1)].sum()
+        hit = (sel == tgt).all(1)
+        joint[i] = p[hit].sum()
+        wn += (p[hit][:, None, None] * w[hit]).sum(0)
+        rn += (p[hit][:, None, None, None] * r[hit]).sum(0)
+    tot = joint.sum()
+    rpost = rn / tot if problem.relations else None
+    return math.log(tot), joint / tot, wn / tot, rpost, sets
+
+
+def _problem(forms, m, seed):
+    return generate_problem("custom", m, seed=seed, forms=forms)
+
+
+def test_oracle_agrees_with_the_logic_evaluator():
+    p = _problem(RELATION, 3, 0)
+    w, r, _ = _worlds(p)
+    rng = np.random.default_rng(0)
+    ids = p.object_ids
+    for s in rng.choice(len(w), 40, replace=False):
+        truth = {(c, ids[o]): bool(w[s, o, k]) for o in range(3) for k, c in enumerate(p.classifiers)}
+        truth.update({(n, ids[a], ids[b]): bool(r[s, a, b, j]) and a != b
+                      for j, n in enumerate(p.relations) for a in range(3) for b in range(3)})
+        for z in p.logical_forms:
+            zc = canonical(z)
+            mine = {ids[o] for o in range(3) if _eval(zc.body, {zc.var: o}, w[s:s + 1], r[s:s + 1], p)[0]}
+            assert mine == set(evaluate(z, ids, truth))
+
+
+CASES = [(EXISTS, 5, 0), (EXISTS, 6, 1), (RELATION, 3, 0), (RELATION, 3, 1), (MIXED, 3, 2),
+         (["λx.∃y.left_of(x,y) ∧ color(y,red)"], 4, 3)]
+
+
+@pytest.mark.parametrize("forms,m,seed", CASES)
+def test_exact_matches_brute_force(forms, m, seed):
+    p = _problem(forms, m, seed)
+    ll, pz, pw, pr, _ = brute_force(p)
+    post = get_strategy("exact").posterior(p)
+    assert abs(float(post.log_likelihood) - ll) < 1e-10
+    assert np.abs(post.z.numpy() - pz).max() < 1e-10
+    assert np.abs(post.w.numpy() - pw).max() < 1e-10
+    if pr is not None:
+        assert np.abs(post.r.numpy() - pr).max() < 1e-10
+    assert post.diagnostics["method"] == "conditioning"
+
+
+def test_gradient_is_fishers_identity():
+    p = _problem(MIXED, 3, 4)
+    ll, pz, pw, pr, _ = brute_force(p)
+    lp = p.log_prior.clone().requires_grad_(True)
+    lg = p.logits.clone().requires_grad_(True)
+    rl = p.relation_logits.clone().requires_grad_(True)
+    q = GroundingProblem(p.logical_forms, lp, p.classifiers, lg, p.object_ids, p.target,
+                         relations=p.relations, relation_logits=rl)
+    out = get_strategy("exact").log_likelihood(q)
+    g_lp, g_lg, g_rl = torch.autograd.grad(out, [lp, lg, rl])
+    # d/d log P(z_i|x) = P(z_i | G) (unnormalised leaf); classifier / relation: E[.|G] - p
+    assert np.abs(g_lp.numpy() - pz).max() < 1e-10
+    assert np.abs(g_lg.numpy() - (pw - torch.sigmoid(p.logits).numpy())).max() < 1e-10
+    off = ~np.eye(3, dtype=bool)[:, :, None]
+    want = np.where(off, pr - torch.sigmoid(p.relation_logits).numpy(), 0.0)
+    assert np.abs(g_rl.numpy() - want).max() < 1e-10
+
+
+def test_predict_is_the_argmax_over_every_set():
+    p = _problem(RELATION, 3, 5)
+    *_, sets = brute_force(p)
+    pred = get_strategy("exact").predict(p)
+    best = max(sets, key=sets.get)
+    assert tuple(pred.mask.tolist()) == best
+    assert abs(pred.log_prob - math.log(sets[best])) < 1e-10
+    marg = sum(np.array(k, dtype=float) * v for k, v in sets.items())
+    assert np.abs(pred.marginals.numpy() - marg).max() < 1e-10
+
+
+@pytest.mark.parametrize("forms,m,seed", CASES[:5])
+@pytest.mark.parametrize("proposal", ["prior", "mcsat"])
+def test_mcsat_within_four_standard_errors(forms, m, seed, proposal):
+    p = _problem(forms, m, seed)
+    ll, pz, pw, pr, _ = brute_force(p)
+    n = 200 if proposal == "mcsat" else 1000
+    post = get_strategy(f"mcsat:proposal={proposal},num_samples={n},likelihood_samples=3000,seed={seed}").posterior(p)
+    d = post.diagnostics
+    assert d["rao_blackwell"] and d["converged"], d
+    ess = max(d["importance_ess_min"], 1.0)
+    for est, ref in ((post.z, pz), (post.w, pw)) + (((post.r, pr),) if pr is not None else ()):
+        est = est.numpy()
+        tol = 4 * np.sqrt(ref * (1 - ref) / ess) + 2e-3
+        assert (np.abs(est - ref) <= tol).all(), (np.abs(est - ref).max(), tol.min())
+    se = d["log_likelihood_se"]
+    assert abs(float(post.log_likelihood) - ll) <= 4 * se + 1e-9
+
+
+def test_infeasible_exact_refuses_with_its_cost_and_auto_samples():
+    p = generate_problem("relation", 50, seed=0)
+    exact = get_strategy("exact")
+    assert not exact.supports(p) and exact.cost(p) > exact.max_cost
+    with pytest.raises(UnsupportedProblem, match="infeasible.*shared atoms"):
+        exact.log_likelihood(p)
+    auto = get_strategy("auto")
+    assert auto.choose(p).name == "mcsat"
+    assert get_strategy("auto").choose(generate_problem("relation", 8, seed=0)).name == "exact"
+
+
+def test_auto_refuses_what_nothing_answers():
+    forms = [parse_lf("λx.∃y.left_of(x,y) ∧ color(y,red)")]
+    p = GroundingProblem(forms, torch.zeros(1, dtype=torch.float64), ["red"],
+                         torch.zeros(3, 1, dtype=torch.float64), ["a", "b", "c"],
+                         torch.tensor([True, False, False]))       # no relation logits
+    auto = get_strategy("auto")
+    assert not auto.supports(p)
+    for call in (auto.log_likelihood, auto.posterior, auto.objective):
+        with pytest.raises(UnsupportedProblem):
+            call(p)
+    # a non-default story is answered by enum on that story or refused, never by exact
+    q = _problem(RELATION, 3, 0)
+    with pytest.raises(UnsupportedProblem, match="story"):
+        get_strategy("auto", story="joint").choose(q)
+    unary = generate_problem("unary", 4, seed=0)
+    assert get_strategy("auto", story="joint").choose(unary).name == "enum"
+
+
+@pytest.mark.parametrize("spec,name", [("mcsat:num_samples=0", "num_samples"),
+                                       ("mcsat:chains=-1", "chains"),
+                                       ("mcsat:burn_in=-2", "burn_in"),
+                                       ("mcsat:num_samples=1.5", "num_samples"),
+                                       ("mcsat:chains=many", "chains"),
+                                       ("mcsat:proposal=magic", "proposal")])
+def test_mcsat_options_are_validated(spec, name):
+    with pytest.raises(UnknownStrategy, match=name):
+        get_strategy(spec)
+
+
+@pytest.mark.parametrize("forms", [RELATION[:1], ["λx.color(x,red)"]])
+def test_zero_probability_like_exact(forms):
+    p = _problem(forms + ["λx.color(x,red) ∧ ¬color(x,red)"], 3, 0)
+    p = p.with_target(["o0", "o1", "o2"])
+    p = GroundingProblem(p.logical_forms, torch.tensor([-math.inf, 0.0], dtype=torch.float64),
+                         p.classifiers, p.logits, p.object_ids, p.target, relations=p.relations,
+                         relation_logits=p.relation_logits)
+    for spec in ("exact", "mcsat:proposal=prior", "mcsat"):
+        s = get_strategy(spec)
+        assert not s.posterior(p).consistent
+        with pytest.raises(ZeroProbability):
+            s.objective(p)

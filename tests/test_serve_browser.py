@@ -14,6 +14,7 @@ installs chromium; ``pip install -e '.[dev]'`` installs playwright).
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import shutil
@@ -179,7 +180,12 @@ def test_teach_a_new_word_in_the_browser(server, tmp_path):
 
     assert all(s.stat().st_size > 10_000 for s in shots)
     if os.environ.get("GAL_UPDATE_SCREENSHOTS") == "1":
+        from PIL import Image
+
+        from gal_ppl.data.io import atomic_write_bytes
+
         out = REPO / "docs" / "img"
-        out.mkdir(parents=True, exist_ok=True)
-        for s in shots:
-            shutil.copyfile(s, out / s.name)
+        for s in shots:  # 128 colours: a third of the size, no visible loss on this page
+            buf = io.BytesIO()
+            Image.open(s).convert("RGB").quantize(colors=128).save(buf, format="PNG", optimize=True)
+            atomic_write_bytes(out / s.name, buf.getvalue())

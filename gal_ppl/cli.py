@@ -21,7 +21,7 @@ import sys
 
 #: Subcommands in the order ``gal --help`` lists them (module names in gal_ppl.commands).
 COMMANDS = ["generate", "info", "show", "segment", "bootstrap", "parse", "train", "predict",
-            "evaluate", "experiment", "sweep", "demo", "serve"]
+            "evaluate", "experiment", "sweep", "demo", "serve", "compare"]
 
 
 def _available() -> list[str]:

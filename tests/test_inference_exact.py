@@ -191,14 +191,19 @@ def test_a_form_with_zero_likelihood_gives_finite_nan_free_gradient():
         assert all(torch.isfinite(x).all() for x in g), strategy
 
 
-def test_exact_refuses_forms_that_couple_objects():
+def test_exact_answers_forms_that_couple_objects_and_refuses_beyond_its_cost():
+    # ∃ over a closed formula: exact by conditioning (tests/test_coupled.py checks the values)
     z = parse_lf("λx.color(x,red) ∧ ∃y.(shape(y,cube))")
     problem = GroundingProblem([z], torch.zeros(1, dtype=torch.float64), ["red", "cube"],
                                torch.zeros(2, 2, dtype=torch.float64), ["a", "b"],
                                torch.tensor([True, False]))
-    assert not ExactStrategy().supports(problem)
-    with pytest.raises(UnsupportedProblem, match="cube"):
-        ExactStrategy().log_likelihood(problem)
+    assert ExactStrategy().supports(problem)
+    # P(a red, b not red) P(some cube) = 1/4 * 3/4
+    assert abs(float(ExactStrategy().log_likelihood(problem)) - math.log(3 / 16)) < 1e-12
+    tiny = ExactStrategy(max_cost=1)
+    assert not tiny.supports(problem)
+    with pytest.raises(UnsupportedProblem, match="infeasible"):
+        tiny.log_likelihood(problem)
 
 
 def test_registry_by_name_and_object():
@@ -239,12 +244,14 @@ def test_a_user_strategy_gets_predict_and_objective_from_the_base_class():
     assert Wrapped().predict(problem).selected == ExactStrategy().predict(problem).selected
 
 
-def test_auto_sends_forms_that_couple_objects_to_mcsat():
-    z = parse_lf("λx.color(x,red) ∧ ∃y.(shape(y,cube))")
+def test_auto_sends_forms_that_couple_objects_to_exact_or_mcsat_by_cost():
+    z = parse_lf("λx.color(x,red) ∧ ∃y.(shape(y,cube) ∧ color(y,red))")
     problem = GroundingProblem([z], torch.zeros(1, dtype=torch.float64), ["red", "cube"],
                                torch.zeros(2, 2, dtype=torch.float64), ["a", "b"],
                                torch.tensor([True, False]))
+    assert get_strategy("auto").choose(problem).name == "exact"
     auto = get_strategy("auto")
+    auto._get("exact").max_cost = 1          # pretend exact is infeasible
     assert auto.choose(problem).name == "mcsat"
     assert auto.choose(problem.with_target(None)) is auto.choose(problem)
 

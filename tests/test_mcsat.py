@@ -249,7 +249,9 @@ def test_non_factorising_forms_run_without_the_move():
                             ["cube", "red"], torch.randn(3, 2, generator=g, dtype=torch.float64),
                             ["a", "b", "c"], torch.tensor([True, False, True]))
     _, pz, pw, _ = brute_force(prob)
-    post = MCSATStrategy(num_samples=3000, exact_components=False, seed=3).posterior(prob)
+    # rao_blackwell=False: the joint (z, w) chain of the first round, kept to show its failure
+    post = MCSATStrategy(num_samples=3000, exact_components=False, rao_blackwell=False,
+                         seed=3).posterior(prob)
     d = post.diagnostics
     assert not d["jump_active"] and "does not factorise" in d["jump_reason"]
     # no jumps: z mixes slowly (its ESS is low, so the 4-SE check is wide; TV is looser too)
@@ -257,8 +259,10 @@ def test_non_factorising_forms_run_without_the_move():
     # with a form whose worlds no other form shares, R-hat flags the unmixed chains
     bad = GroundingProblem(forms[:1] + [parse_lf("λx.color(x,red) ∧ ¬∃y.shape(y,cube)")],
                            prob.log_prior, prob.classifiers, prob.logits, prob.object_ids, prob.target)
-    d = MCSATStrategy(num_samples=2048, exact_components=False, seed=3).posterior(bad).diagnostics
+    d = MCSATStrategy(num_samples=2048, exact_components=False, rao_blackwell=False,
+                      seed=3).posterior(bad).diagnostics
     assert np.nanmax(d["rhat_z"]) > 1.2, d["rhat_z"]
+    assert not d["converged"]
 
 
 def test_paper_sized_problem_matches_exact():

@@ -217,6 +217,25 @@ def test_uploads_are_bounded_and_validated(client, data, tmp_path):
     assert client.get(f"/api/scene/{info['id']}/image.png").status_code == 200
     look = client.post("/api/look", json={"sentence": "these are the yellow objects", "scene": info["id"]}).json()
     assert len(look["selected"]) == 1
+    # an unorganized cloud has no image: its points are drawn, and the click points still hit
+    import numpy as np
+
+    from gal_ppl.perception.cloud_io import Cloud
+
+    flat = cloud_from_frame(load_frame(scene))
+    ok = np.isfinite(flat.flat_points()).all(axis=1)
+    loose = tmp_path / "loose.pcd"
+    write_pcd(loose, Cloud(points=flat.flat_points()[ok][::3].copy(), colors=flat.flat_colors()[ok][::3].copy()))
+    info = client.post("/api/upload", files={"cloud": ("loose.pcd", loose.read_bytes())}).json()
+    assert len(info["objects"]) >= 3, info
+    import io
+
+    from PIL import Image
+
+    lab = np.asarray(Image.open(io.BytesIO(client.get(f"/api/scene/{info['id']}/labels.png").content)))
+    for j, o in enumerate(info["objects"]):
+        assert o["point"] is not None and lab[o["point"][1], o["point"][0], 0] == j + 1
+    assert client.get(f"/api/scene/{info['id']}/image.png").status_code == 200
     # the RGB-D frame route
     r = client.post("/api/upload", files={"color": ("c.png", scene.color_path.read_bytes()),
                                           "depth": ("d.png", scene.depth_path.read_bytes())})

@@ -247,8 +247,8 @@ class RayExecutor(Executor):
                                   "configure_logging": False}
             if address:
                 kw["address"] = address
-            else:
-                kw["num_cpus"] = jobs or os.cpu_count() or 1
+            else:  # "local": a new Ray, even where `ray start` runs one on this machine
+                kw.update(address="local", num_cpus=jobs or os.cpu_count() or 1)
             try:
                 self.ray.init(**kw)
             except (ConnectionError, RuntimeError, ValueError) as exc:

@@ -165,7 +165,7 @@ def test_teach_a_new_word_in_the_browser(server, tmp_path):
             page.fill("#compare .spec >> nth=2", "mcsat:num_samples=200,chains=4,exact_components=false")
             page.fill("#samples", "25,100,400")
             do(lambda: page.click("#compare-btn"))
-            specs = page.locator("#compare-table tbody tr")
+            specs = page.locator("#compare-table > tbody > tr")
             assert specs.count() == 3, page.text_content("#message")
             assert page.locator("#compare-plot svg circle").count() == 3
             shot("compare")

@@ -210,6 +210,13 @@ function plot(curve) {
     `<path d="${path}" fill="none" stroke="#1e6fff" stroke-width="2"/>${dots}</svg>`;
 }
 
+function wTable(w, objects, classifiers) {
+  if (!w || !w.length) return "";
+  const head = `<tr><th></th>${classifiers.map((c) => `<th>${esc(c)}</th>`).join("")}</tr>`;
+  const rows = w.map((row, j) => `<tr><td>${esc(objects[j])}</td>${row.map((v) => `<td>${fmt(v, 2)}</td>`).join("")}</tr>`);
+  return `<details><summary>P(w=1|x,O,G)</summary><table>${head}${rows.join("")}</table></details>`;
+}
+
 async function compare() {
   const specs = [...document.querySelectorAll("#compare .spec")].map((i) => i.value.trim()).filter(Boolean);
   const samples = $("#samples").value.split(",").map((s) => s.trim()).filter(Boolean).map(Number);
@@ -219,7 +226,7 @@ async function compare() {
     `<tr data-spec="${esc(x.spec)}"><td>${esc(x.spec)}${x.reference ? " (reference)" : ""}</td><td>${fmt(x.seconds)}</td>` +
     `<td>${fmt(x.prob, 4)}</td><td>${fmt(x.z_error_max, 4)}</td><td>${fmt(x.w_error_max, 4)}</td><td>${fmt(x.error_mean, 4)}</td>` +
     `<td>${fmt(x.ess, 0)}</td><td>${fmt(x.rhat, 3)}</td><td>${(x.z || []).map((v) => fmt(v, 2)).join(" ")}</td>` +
-    `<td>${esc(x.error || "")}</td></tr>`).join("");
+    `<td>${wTable(x.w, r.object_ids, r.classifiers)}</td><td>${esc(x.error || "")}</td></tr>`).join("");
   plot(r.curve || []);
   say(`compared on G = {${r.target.join(", ")}}`, "ok");
 }

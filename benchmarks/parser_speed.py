@@ -5,7 +5,16 @@ then prints: exact-match accuracy of the top logical form on held-out sentences 
 those attributes (target >= 0.9), how often sentences about the other six attributes have
 those words skipped, and sentences per second at beam 10 on one core (target >= 200).
 
+Then the online learner's workload (``--learn N`` sentences, 0 to skip): the new-word lexicon
+of :func:`gal_ppl.inference.learning.add_new_words` (three new constants per channel; every
+unknown word paired with every constant and with none) and ``--learn-passes`` passes that
+parse every sentence and step the weights (ascent on log P of the top form, a stand-in for
+the EM step), once with the chart cache off and once on (:mod:`gal_ppl.ccg.cache`), after one
+untimed warm-up run that fills the logical-form caches; it prints ms per parse for each pass
+and the ratio, and checks that both runs end with the same weights (the cache is exact).
+
     .venv/bin/python benchmarks/parser_speed.py [--train 300] [--test 500] [--passes 5] [--beam 10]
+                                                [--learn 300] [--learn-passes 5]
 """
 
 from __future__ import annotations
@@ -48,6 +57,58 @@ def main(args) -> None:
     print(f"held-out exact match (six attributes): {hits / len(test):.3f} ({hits}/{len(test)})")
     print(f"other six attributes: their words skipped in {skipped / len(unseen):.3f} of sentences")
     print(f"speed at beam {args.beam}: {len(test) / dt:.0f} sentences/s ({1000 * dt / len(test):.2f} ms each)")
+    if args.learn:
+        learner_workload(parser, other, args)
+
+
+def learner_workload(trained, other, args) -> None:
+    import copy
+
+    import numpy as np
+
+    from gal_ppl.ccg import tokenize
+    from gal_ppl.synth.sentences import sample_descriptions
+
+    sentences = [s for s, _, _ in sample_descriptions(args.learn, *other, seed=args.seed + 3)]
+    base = copy.deepcopy(trained)
+    new = [f"NEW{i}" for i in range(6)]
+    for i, c in enumerate(new):
+        base.add_constant(c, "color" if i < 3 else "shape")
+    existing = sorted({cs for (_, cs) in base.lexeme_weights() if cs})
+    for word in sorted({t for s in sentences for t in tokenize(s)} - base.vocabulary()):
+        for consts in [(c,) for c in new] + existing + [()]:
+            base.add_lexeme((word,), consts)
+
+    def run(cache_size: int):
+        p = copy.deepcopy(base)
+        p.cache_size = cache_size
+        order = np.random.default_rng(args.seed).permutation(len(sentences))
+        times = []
+        for _ in range(args.learn_passes):
+            spent = 0.0
+            for i in order:
+                t0 = time.perf_counter()
+                r = p.parse(sentences[i], beam=args.beam)
+                spent += time.perf_counter() - t0
+                if len(r):
+                    import torch
+
+                    g, = torch.autograd.grad(r.log_probs()[0], p.weights)
+                    with torch.no_grad():
+                        p.weights.add_(g, alpha=0.1)
+            times.append(1000 * spent / len(sentences))
+        return p, times
+
+    run(0)  # warm-up: the logical-form caches of the combinators fill once per process
+    off, t_off = run(0)
+    on, t_on = run(args.cache_size)
+    same = float((off.weights - on.weights).detach().abs().max())
+    print(f"learner workload: {len(sentences)} sentences, {len(base.lexicon.lexemes)} lexemes, "
+          f"{args.learn_passes} passes; ms per parse by pass")
+    print("  cache off: " + " ".join(f"{t:.2f}" for t in t_off) + f"  (total {sum(t_off):.2f})")
+    print("  cache on:  " + " ".join(f"{t:.2f}" for t in t_on) + f"  (total {sum(t_on):.2f})")
+    print(f"  on / off: {sum(t_on) / sum(t_off):.2f}; max |w_on - w_off| after the run: {same:.1e}; "
+          f"cache {getattr(on, 'cache_stats', None)}")
 
 
 if __name__ == "__main__":
@@ -57,4 +118,7 @@ if __name__ == "__main__":
     ap.add_argument("--passes", type=int, default=5)
     ap.add_argument("--beam", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--learn", type=int, default=300, help="sentences of the learner workload (0: skip)")
+    ap.add_argument("--learn-passes", type=int, default=5)
+    ap.add_argument("--cache-size", type=int, default=4096, help="chart cache entries for the 'on' run")
     main(ap.parse_args())

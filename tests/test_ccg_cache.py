@@ -21,6 +21,7 @@ def learner_parser():
     three new constants per channel, every unseen word paired with every constant and none."""
     torch.manual_seed(0)
     p = Parser().fit([(s, z) for s, z, _ in sample_descriptions(120, *SIX, seed=0)], passes=2, seed=0)
+    p.cache_size = 4096  # off by default
     sentences = [s for s, _, _ in sample_descriptions(25, *OTHER, seed=3)]
     new = [f"NEW{i}" for i in range(6)]
     for i, c in enumerate(new):

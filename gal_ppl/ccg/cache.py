@@ -44,6 +44,8 @@ from gal_ppl.logic import Expr
 
 __all__ = ["CachedChart", "ChartCache", "MARGIN", "SEEN", "TOO_LARGE"]
 
+_SLOW = object()  # the fast pass cannot decide: take the full one
+
 #: the score gap under which a beam or form decision counts as a tie (parse afresh)
 MARGIN = 1e-9
 #: the cache's markers: a sentence parsed once (recorded on its next parse), one whose
@@ -128,6 +130,12 @@ class CachedChart:
         self._cell = np.asarray(cell, dtype=np.int64)
         self._group = np.asarray(group, dtype=np.int64)
         self._section, self._first, self._rule = section, first, rule
+        sizes = np.bincount(np.asarray([x for x in group if x >= 0], dtype=np.int64), minlength=len(groups))
+        gl = self._group
+        # the largest (span, category) of each span length: a beam at least that wide cuts nothing there
+        self._widest = [int(sizes[gl[lo:hi][gl[lo:hi] >= 0]].max(initial=0)) for lo, hi in zip(levels[:-1], levels[1:])]
+        # fast order within a span: lexical items first, in creation order; the rest after them
+        self._fast_key = np.where(section == 0, first, np.iinfo(np.int64).max)
         self._local_rows, self._local_cols = _csr(local)
         self.roots = roots
         self._root_base = np.asarray([index[id(r.kids[0])] for r in roots], dtype=np.int64)
@@ -140,7 +148,15 @@ class CachedChart:
         """The root derivations of the ``forms`` best logical forms under weights ``w`` (in
         the fresh parse's order) and their scores, with ``span_beam`` items per span category;
         ``None`` when two scores within ``MARGIN`` but not equal, or two forms' within
-        ``MARGIN``, would decide (parse afresh then)."""
+        ``MARGIN``, would decide (parse afresh then).
+
+        A fast pass first orders each span by score alone (lexical items by creation order);
+        only when an exact tie between two non-lexical items meets a cut, or ties the best
+        derivation of a form, does the full pass rebuild the creation order of every span."""
+        got = self._rescore(w, span_beam, forms, fast=True)
+        return self._rescore(w, span_beam, forms, fast=False) if got is _SLOW else got
+
+    def _rescore(self, w, span_beam, forms, fast):
         n_items = self.num_items
         score = np.zeros(n_items + 1)
         kept = np.ones(n_items + 1, dtype=bool)
@@ -149,14 +165,17 @@ class CachedChart:
         cat_first = np.zeros(n_items + 1, dtype=np.int64)  # its category's first position
         local = np.bincount(self._local_rows, weights=w[self._local_cols], minlength=n_items)
         left, right = self._kids
-        for lo, hi in zip(self._levels[:-1], self._levels[1:]):
+        for level, (lo, hi) in enumerate(zip(self._levels[:-1], self._levels[1:])):
             if lo == hi:
                 continue
             a, b = left[lo:hi], right[lo:hi]
             score[lo:hi] = (score[a] + score[b]) + local[lo:hi]  # the fresh parse's order of sums
             kept[lo:hi] = kept[a] & kept[b]
-            if not self._prune_level(lo, hi, score, kept, pos_cell, pos_cat, cat_first, span_beam):
-                return None
+            if fast:
+                if self._widest[level] > span_beam and not self._cut_fast(lo, hi, score, kept, span_beam):
+                    return _SLOW if self._cut_fast_reason == "tie" else None
+            elif not self._prune_level(lo, hi, score, kept, pos_cell, pos_cat, cat_first, span_beam):
+                return None  # (every span's order is needed: the whole sentence's depends on all)
         if not self.roots:
             return [], []
         base = self._root_base
@@ -165,10 +184,15 @@ class CachedChart:
         alive = np.flatnonzero(kept[base])
         if not len(alive):
             return [], []
-        alive = alive[np.lexsort((pos_cell[base[alive]], -root_score[alive]))]  # the roots' order
+        if fast:
+            alive = alive[np.argsort(-root_score[alive], kind="stable")]
+        else:
+            alive = alive[np.lexsort((pos_cell[base[alive]], -root_score[alive]))]  # the roots' order
         form, s = self._form_of_root[alive], root_score[alive]
         top = np.full(self.num_forms, -np.inf)
         np.maximum.at(top, form, s)
+        if fast and np.any(np.bincount(form, weights=(s == top[form]), minlength=self.num_forms) > 1):
+            return _SLOW  # a form's best derivation ties: which one is shown needs the creation order
         present = np.isfinite(top)
         sums = np.bincount(form, weights=np.exp(s - top[form]), minlength=self.num_forms)
         lse = np.full(self.num_forms, -np.inf)
@@ -183,6 +207,32 @@ class CachedChart:
         keep[rank[:forms]] = True
         chosen = alive[keep[form]]
         return [self.roots[k] for k in chosen], root_score[chosen].tolist()
+
+    def _cut_fast(self, lo, hi, score, kept, beam) -> bool:
+        """The beam cut of one span length, ordering by score and (lexical items only) creation;
+        False, with ``_cut_fast_reason`` ``"tie"`` (needs the full order) or ``"near"``
+        (parse afresh), when the order at a cut is not decided that way."""
+        idx = lo + np.flatnonzero(kept[lo:hi] & (self._group[lo:hi] >= 0))
+        if len(idx) <= beam:
+            return True
+        g = self._group[idx]
+        idx = idx[np.lexsort((self._fast_key[idx], -score[idx], g))]
+        g = self._group[idx]
+        starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]])
+        rank = np.arange(len(idx)) - np.repeat(starts, np.diff(np.r_[starts, len(idx)]))
+        at = np.flatnonzero(rank == beam)
+        if not len(at):
+            return True
+        gap = score[idx[at - 1]] - score[idx[at]]
+        if np.any((gap > 0) & (gap <= MARGIN)):
+            self._cut_fast_reason = "near"
+            return False
+        tied = gap == 0
+        if tied.any() and np.any((self._section[idx[at - 1]] != 0) & (self._section[idx[at]] != 0) & tied):
+            self._cut_fast_reason = "tie"
+            return False
+        kept[idx[rank >= beam]] = False
+        return True
 
     def _prune_level(self, lo, hi, score, kept, pos_cell, pos_cat, cat_first, beam) -> bool:
         """Sort the candidates of the spans of one length as the fresh parse does, keep each

@@ -48,6 +48,7 @@ class FeatureIndex:
         self.weights = weights.detach().clone().requires_grad_(True)
         self._cache_key = None
         self._cache = np.zeros(0)
+        self._cache_list: list[float] = []
 
     def __len__(self) -> int:
         return len(self.names)
@@ -73,5 +74,12 @@ class FeatureIndex:
         key = (id(w), w._version, w.numel())
         if key != self._cache_key:
             self._cache = w.detach().to(torch.float64).cpu().numpy().copy()
+            self._cache_list = self._cache.tolist()
             self._cache_key = key
         return self._cache
+
+    def value_list(self) -> list[float]:
+        """The current weights as a list of Python floats (the chart adds them one at a time,
+        faster than numpy scalars, with the same IEEE results)."""
+        self.values()
+        return self._cache_list

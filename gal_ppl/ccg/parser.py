@@ -45,8 +45,10 @@ class Parser:
     six passes, ``benchmarks/learner_validation.py --settings "k=3,span=5" "k=3,span=10"``);
     5 is faster. ``learning_rate`` and ``decay`` set the supervised schedule
     ``learning_rate / (1 + decay·t)`` (``lr`` is the old name of ``learning_rate``, still
-    accepted). ``cache_size`` bounds the sentences whose chart is kept and rescored on the
-    next parse while that is exact (:mod:`gal_ppl.ccg.cache`; 0 turns the cache off).
+    accepted). ``cache_size`` bounds the sentences whose unpruned chart is kept and re-pruned
+    with the current weights on the next parse, exactly (:mod:`gal_ppl.ccg.cache`); 0, the
+    default, turns the cache off: on the toys sentences it costs more than it saves
+    (``benchmarks/parser_speed.py``, docs/parser.md).
 
     Example::
 
@@ -57,7 +59,7 @@ class Parser:
 
     def __init__(self, beam: int = 10, max_ngram: int = 2, max_tokens: int = 25, max_slots: int = 1,
                  init_scale: float = 2.0, learning_rate: float = 0.1, decay: float = 1e-5,
-                 induction_beam: int = 40, span_beam: int | None = 5, cache_size: int = 4096,
+                 induction_beam: int = 40, span_beam: int | None = 5, cache_size: int = 0,
                  lr: float | None = None):
         self.beam = beam
         self.span_beam = span_beam  # items kept per category in each span (None: the beam)
@@ -73,6 +75,10 @@ class Parser:
         self._chart_cache = ChartCache(cache_size)
         self._root_cache: dict[Expr, tuple[int, ...]] = {}  # form -> root feature indices
         self._root_cache_size = -1  # ... valid while the feature set has this size
+        self._entries: dict[tuple[str, ...], list] = {}  # words -> lexical items without scores
+        self._entries_version = -1
+        self._skips: dict[str, tuple[int, ...]] = {}     # word -> skip features
+        self._skips_size = -1
         self.lexicon = FactoredLexicon()
         self.features = FeatureIndex()
         self.constant_types: dict[str, str] = {}
@@ -181,28 +187,44 @@ class Parser:
     def lexical_items(self, words: tuple[str, ...], keep: Callable[[Lexeme], bool] | None = None):
         """The lexical items of ``words``: ``(category, lf, score, features, label)`` for every
         lexeme of these words (that ``keep`` accepts) in every template it fits."""
-        w = self.features.values()
+        w = self.features.value_list()
         out = []
-        for li in self.lexicon.lexemes_for(words):
-            if keep is not None and not keep(self.lexicon.lexemes[li]):
+        for cat, lf, f, label in self._lexical_entries(words):
+            if keep is not None and not keep(label[1]):
                 continue
-            lf_ = self._lex_feat[li]
-            for ti in self._fits.get(li, ()):
-                t = self.lexicon.templates[ti]
-                f = (lf_, self._tmpl_feat[ti], self._item_feat[(li, ti)])
-                out.append((t.category, self.lexicon.item_lf(li, ti), w[f[0]] + w[f[1]] + w[f[2]], f,
-                            ("lex", self.lexicon.lexemes[li], t)))
+            out.append((cat, lf, w[f[0]] + w[f[1]] + w[f[2]], f, label))
+        return out
+
+    def _lexical_entries(self, words: tuple[str, ...]) -> list[tuple]:
+        """The weight-free part of :meth:`lexical_items`, kept per lexicon version."""
+        if self._entries_version != self._version:
+            self._entries, self._entries_version = {}, self._version
+        out = self._entries.get(words)
+        if out is None:
+            out = []
+            for li in self.lexicon.lexemes_for(words):
+                lex = self.lexicon.lexemes[li]
+                for ti in self._fits.get(li, ()):
+                    t = self.lexicon.templates[ti]
+                    f = (self._lex_feat[li], self._tmpl_feat[ti], self._item_feat[(li, ti)])
+                    out.append((t.category, self.lexicon.item_lf(li, ti), f, ("lex", lex, t)))
+            self._entries[words] = out
         return out
 
     def skip_item(self, word: str):
-        w = self.features.values()
-        j = self.features.get(f"skipw\t{word}")
-        if j is None:
-            return float(w[self._skip]), (self._skip,)
-        return float(w[self._skip] + w[j]), (self._skip, j)
+        w = self.features.value_list()
+        if self._skips_size != len(self.features):  # a skipw feature may have been added
+            self._skips, self._skips_size = {}, len(self.features)
+        f = self._skips.get(word)
+        if f is None:
+            j = self.features.get(f"skipw\t{word}")
+            f = self._skips[word] = (self._skip,) if j is None else (self._skip, j)
+        if len(f) == 1:
+            return w[f[0]], f
+        return w[f[0]] + w[f[1]], f
 
     def dup_feature(self):
-        return float(self.features.values()[self._dup]), (self._dup,)
+        return self.features.value_list()[self._dup], (self._dup,)
 
     def root_features(self, z: Expr):
         """The root features of form ``z`` that exist (:func:`~gal_ppl.ccg.model.root_feature_names`)."""
@@ -212,8 +234,8 @@ class Parser:
         if feats is None:
             found = (self.features.get(name) for name in root_feature_names(z))
             feats = self._root_cache[z] = tuple(j for j in found if j is not None)
-        w = self.features.values()
-        return float(sum(w[j] for j in feats)), feats
+        w = self.features.value_list()
+        return sum(w[j] for j in feats), feats
 
     # ------------------------------------------------------------------ parsing
     def parse(self, sentence: str, beam: int | None = None) -> ParseResult:

@@ -120,10 +120,10 @@ def test_paper_protocol_on_ray_equals_local(tiny, ray_executor, tmp_path):
 
 def test_sweep_on_ray_equals_local(tiny, ray_executor, tmp_path):
     import tomllib
+    from test_sweep import SWEEP
 
     from gal_ppl.experiments.executors import LocalExecutor
     from gal_ppl.experiments.sweep import expand, run_sweep
-    from test_sweep import SWEEP
 
     points, seeds, name = expand(tomllib.loads(SWEEP.format(data=tiny)))
     local = run_sweep(points, seeds, tmp_path / "local", executor=LocalExecutor(1), progress=False)

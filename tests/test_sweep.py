@@ -68,8 +68,8 @@ inference = "exact"          # the same as the second grid: dropped
     assert all(set(q) == set(SETTINGS) and q["passes"] == 2 for q in points)
     assert all(q["data"] == str((tmp_path / "d").absolute()) for q in points)   # relative to the file
     assert len({q.id for q in points}) == len(points)
-    as_json = _write(tmp_path, "s.json", json.dumps({"seeds": [3, 1], "name": "demo", "settings": {"passes": 2, "data": "d"},
-                                                     "points": [{"inference": "exact"}]}))
+    doc = {"seeds": [3, 1], "name": "demo", "settings": {"passes": 2, "data": "d"}, "points": [{"inference": "exact"}]}
+    as_json = _write(tmp_path, "s.json", json.dumps(doc))
     assert load_sweep(as_json)[0][0].id == points[4].id   # same settings, same id, either format
 
 

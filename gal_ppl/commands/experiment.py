@@ -25,7 +25,8 @@ def _common(p) -> None:
     p.add_argument("--extractor", default="fast", help="feature extractor (default fast)")
     p.add_argument("--figure6-sizes", default="25,50,100,150,200,all", metavar="LIST",
                    help="initialisation sizes for Figure 6 (default 25,50,100,150,200,all)")
-    p.add_argument("--synonym-runs", type=int, default=2, metavar="N", help="runs of the synonym experiment (default 2)")
+    p.add_argument("--synonym-runs", type=int, default=2, metavar="N",
+                   help="runs of the synonym experiment (default 2)")
     p.add_argument("--json", action="store_true", help="print results.json to stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 

@@ -61,6 +61,8 @@ class Executor:
     """Map ``fn`` over tasks; results in task order. Subclasses implement :meth:`_run`."""
 
     name = "?"
+    #: How many tasks can run at once (processes, or the Ray cluster's CPUs).
+    workers = 1
 
     def __enter__(self):
         return self
@@ -104,6 +106,7 @@ class LocalExecutor(Executor):
         if jobs < 1:
             raise GalError("--jobs must be at least 1")
         self.jobs = jobs
+        self.workers = jobs
 
     def _run(self, fn, tasks, data, ticks, bar, on_done) -> list:
         import multiprocessing as mp
@@ -254,6 +257,9 @@ class RayExecutor(Executor):
             except (ConnectionError, RuntimeError, ValueError) as exc:
                 raise GalError(f"could not start or reach Ray at {address or 'a local Ray'}: {exc}") from exc
             self._owns = True
+        self.workers = int(self.ray.cluster_resources().get("CPU", 1))
+        if address and jobs:
+            self.workers = min(self.workers, jobs)
         self._remote = self.ray.remote(num_cpus=1, max_retries=0)(_ray_call)
         self._data_refs: dict[tuple, Any] = {}
         self._dir_refs: dict[str, tuple[str, Any]] = {}

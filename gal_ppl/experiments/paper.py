@@ -183,7 +183,7 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     res2 = execute(stage2, progress=progress, desc="training runs", on_done=mark, executor=ex, data=data)
     wall = time.perf_counter() - t0
     fig4 = [n for n in done_at if n.startswith("joint-run") or n in ("vision-only", "init-main")]
-    timing = {"total_seconds": wall, "featurise_seconds": t_feat, "jobs": getattr(ex, "jobs", jobs),
+    timing = {"total_seconds": wall, "featurise_seconds": t_feat, "jobs": ex.workers,
               "executor": ex.name,
               "figure4_seconds": max((done_at[n] for n in fig4), default=None),
               "tasks": {n: r["seconds"] for n, r in sorted({**res1, **res2}.items())}}

@@ -45,6 +45,9 @@ def brute_force(problem):
         truth = {(c, ids[o]): bool(w[o, j]) for o in range(m) for j, c in enumerate(problem.classifiers)}
         r = torch.zeros(m, m, max(len(rels), 1), dtype=torch.float64)
         if rels:
+            for name in rels:          # r(o, o) is false: an object is not left of itself
+                for a in range(m):
+                    truth[(name, ids[a], ids[a])] = False
             rb = bits[n_w:]
             for q, (a, b) in enumerate(pairs):
                 for j, name in enumerate(rels):

@@ -8,8 +8,8 @@
   ``SVI.step`` per example, ``pyro.optim`` with the paper's learning-rate schedule).
 """
 
-from gal_ppl.inference.learning.guide import EMGuide, EMLoss, NoReading
+from gal_ppl.inference.learning.guide import EMGuide, EMLoss, NoReading, Unconverged
 from gal_ppl.inference.learning.online_em import OnlineEM, PassStats, add_new_words
 from gal_ppl.inference.learning.optim import OnlineSGD
 
-__all__ = ["OnlineEM", "PassStats", "add_new_words", "EMGuide", "EMLoss", "NoReading", "OnlineSGD"]
+__all__ = ["OnlineEM", "PassStats", "add_new_words", "EMGuide", "EMLoss", "NoReading", "Unconverged", "OnlineSGD"]

@@ -40,14 +40,19 @@ from typing import Any
 import torch
 
 from gal_ppl.grounding import GroundingProblem
-from gal_ppl.inference.base import (Posterior, UnsupportedProblem, ZeroProbability,
+from gal_ppl.inference.base import (InferenceError, Posterior, UnsupportedProblem, ZeroProbability,
                                     expected_complete_log_likelihood)
 
-__all__ = ["EMGuide", "EMLoss", "NoReading"]
+__all__ = ["EMGuide", "EMLoss", "NoReading", "Unconverged"]
 
 
 class NoReading(UnsupportedProblem):
     """The sentence has no logical form in the beam: nothing to learn from this example."""
+
+
+class Unconverged(InferenceError):
+    """A sampling E-step whose own diagnostics say it did not converge (``converged`` False,
+    e.g. split R-hat above its limit): its ``q`` is not trusted, and no step is taken."""
 
 
 class EMGuide:
@@ -56,13 +61,16 @@ class EMGuide:
     ``estep`` is a strategy name with options (``"exact"``, ``"enum:story=joint"``,
     ``"mcsat:num_samples=100"``) or a strategy object. Calling the guide on a problem returns
     the detached :class:`~gal_ppl.inference.Posterior` (``.z``, ``.w``, ``.r`` for relations);
-    ``posterior_`` keeps the last one, for inspection.
+    ``posterior_`` keeps the last one, for inspection. With ``require_converged`` (default)
+    a posterior whose ``diagnostics["converged"]`` is False raises :class:`Unconverged`,
+    so that Monte Carlo EM never steps on a chain that its own R-hat/ESS disown.
     """
 
-    def __init__(self, estep: Any = "exact"):
+    def __init__(self, estep: Any = "exact", require_converged: bool = True):
         from gal_ppl.inference import UnknownStrategy, get_strategy
 
         self.estep = estep
+        self.require_converged = require_converged
         if isinstance(estep, (str, type)):
             self.strategy = get_strategy(estep)
         elif callable(getattr(estep, "posterior", None)):
@@ -79,6 +87,9 @@ class EMGuide:
             q = self.strategy.posterior(problem.detach())
         if not q.consistent:
             raise ZeroProbability("no logical form of the beam is consistent with G")
+        if self.require_converged and q.diagnostics.get("converged") is False:
+            raise Unconverged(f"the E-step ({self.estep!r}) did not converge: "
+                              f"{ {k: v for k, v in q.diagnostics.items() if 'rhat' in k or 'ess' in k} }")
         bad = [name for name, t in (("z", q.z), ("w", q.w), ("r", getattr(q, "r", None)))
                if t is not None and not bool(torch.isfinite(t).all())]
         if bad:

@@ -43,7 +43,7 @@ import torch
 from gal_ppl.ccg.parser import tokenize  # the parser's own words: "unknown" means unknown to it
 from gal_ppl.data.model import CHANNELS, Dataset, Example
 from gal_ppl.inference.base import UnsupportedProblem, ZeroProbability
-from gal_ppl.inference.learning.guide import EMGuide, EMLoss, NoReading
+from gal_ppl.inference.learning.guide import EMGuide, EMLoss, NoReading, Unconverged
 from gal_ppl.inference.learning.optim import OnlineSGD
 from gal_ppl.joint import JointModel, scene_features
 from gal_ppl.models.program import JointProgram, Lesson, register_parameters
@@ -58,6 +58,7 @@ class PassStats:
     skipped_inconsistent: int = 0   # no logical form of the beam can produce G: P(G|x,O) = 0
     skipped_empty: int = 0          # empty beam
     skipped_unsupported: int = 0    # the E-step cannot answer this problem (UnsupportedProblem)
+    skipped_unconverged: int = 0    # a sampling E-step whose diagnostics failed (not converged)
     mean_log_likelihood: float = float("nan")
     seconds: float = 0.0
 
@@ -174,13 +175,16 @@ class OnlineEM:
 
     def step(self, svi, lesson: Lesson) -> tuple[str, float | None]:
         """One online EM update (one ``svi.step``): ``("update", log P(G|x,O))`` or why skipped
-        (``"empty"``, ``"inconsistent"``, ``"unsupported"``), nothing stepped then."""
+        (``"empty"``, ``"inconsistent"``, ``"unsupported"``, ``"unconverged"``), nothing
+        stepped then."""
         try:
             svi.step(lesson)
         except NoReading:
             return "empty", None
         except ZeroProbability:
             return "inconsistent", None
+        except Unconverged:
+            return "unconverged", None
         except UnsupportedProblem:
             return "unsupported", None
         # (a skipped example raised before any backward pass: no gradient is left behind)

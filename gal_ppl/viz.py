@@ -1,8 +1,11 @@
-"""Pictures of scenes: object outlines and ids on the RGB image, a highlighted target set, a title.
+"""Pictures of scenes: object outlines and ids on the RGB image, a highlighted target set, a title;
+arrows for the pair relations a selection relied on; and, for scenes that come as features
+only (no image), the objects as a table (ids, ground truth per channel, classifier
+probabilities) with the pair relations that hold listed under it.
 
 Plain numpy and PIL (PIL comes with matplotlib); the font is matplotlib's DejaVu Sans when
-it is there, PIL's built-in font otherwise. Used by ``gal show``, ``gal segment -o`` and
-``gal predict -o``.
+it is there, PIL's built-in font otherwise; tables are drawn with matplotlib (Agg). Used by
+``gal show``, ``gal segment -o`` and ``gal predict -o``.
 
 Example::
 
@@ -14,9 +17,13 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
+
+__all__ = ["draw_objects", "outline", "masks_from_labels", "depth_to_rgb", "save_png", "draw_relations",
+           "relied_pairs", "object_table", "format_table", "draw_table", "true_pairs", "pair_text",
+           "model_world"]
 
 #: outline colours: ordinary objects, highlighted (target) objects
 PLAIN = (255, 255, 255)
@@ -223,3 +230,132 @@ def relied_pairs(logical_form, scene_ids, selected, truth) -> list[tuple[str, st
                 if holds(part.body, {z.var: x, part.var: y}, scene_ids, truth):
                     out += [(x, y, r) for r in rels]
     return out
+
+
+# --------------------------------------------------------------------------- features-only scenes
+
+def object_table(scene, channels, probs: Mapping[str, Sequence[float]] | None = None,
+                 marks: Mapping[str, str] | None = None) -> tuple[list[str], list[list[str]]]:
+    """``(header, rows)`` of a scene's objects, one row an object: its id, its ground truth per
+    channel (the channel's truth set, comma-separated; ``-`` when unknown) and, for each
+    classifier of ``probs`` (``{classifier: [P(w[o, c] = 1 | o) per object]}``), the
+    probability. ``marks`` puts a column in front (e.g. ``{"o2": "*"}`` for a selection)."""
+    from gal_ppl.data.model import truth_set
+
+    header = (["sel"] if marks is not None else []) + ["id"] + list(channels) + [f"P({c})" for c in (probs or {})]
+    rows = []
+    for i, o in enumerate(scene.objects):
+        row = [marks.get(o.id, "")] if marks is not None else []
+        row.append(str(o.id))
+        row += [", ".join(sorted(truth_set(o.attributes.get(ch)))) or "-" for ch in channels]
+        row += [f"{float(p[i]):.2f}" for p in (probs or {}).values()]
+        rows.append(row)
+    return header, rows
+
+
+def format_table(header: Sequence[str], rows: Sequence[Sequence[str]], gap: int = 2) -> str:
+    """A plain-text table whose column widths come from the data (long names never run into
+    the next column); numbers are right-aligned, text left-aligned."""
+    cols = len(header)
+    widths = [max([len(str(header[j]))] + [len(str(r[j])) for r in rows]) for j in range(cols)]
+
+    def numeric(j: int) -> bool:
+        vals = [str(r[j]) for r in rows if str(r[j]) not in ("", "-")]
+        return bool(vals) and all(_is_number(v) for v in vals)
+
+    right = [numeric(j) for j in range(cols)]
+    sep = " " * gap
+
+    def line(cells) -> str:
+        return sep.join(str(c).rjust(w) if r else str(c).ljust(w) for c, w, r in zip(cells, widths, right)).rstrip()
+
+    return "\n".join([line(header), line(["-" * w for w in widths])] + [line(r) for r in rows])
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def true_pairs(scene) -> list[tuple[str, str, str]]:
+    """``(a, b, relation)`` for every ground-truth relation of the scene that holds."""
+    return [(a, b, r) for r in sorted(scene.relations) for a, b in sorted(scene.relations[r])
+            if scene.relation_truth(r, a, b)]
+
+
+def pair_text(pairs, limit: int | None = None) -> str:
+    """``left_of(a, b), near(a, c), ...`` (at most ``limit``, then how many more)."""
+    items = [f"{r}({a}, {b})" for a, b, r in pairs]
+    if limit is not None and len(items) > limit:
+        items = items[:limit] + [f"... and {len(items) - limit} more"]
+    return ", ".join(items) or "(none)"
+
+
+def draw_table(header: Sequence[str], rows: Sequence[Sequence[str]], highlight=frozenset(),
+               title: str | None = None, notes: Sequence[str] = (), key: int | None = None) -> np.ndarray:
+    """A picture of a table (matplotlib, Agg): the header row dark, rows whose cell ``key``
+    (default: the ``id`` column) is in ``highlight`` bright green, then ``notes`` (e.g. the
+    pair relations that hold) as wrapped lines under it, ``title`` above. Returns an (H, W, 3)
+    uint8 image for :func:`gal_ppl.data.outputs.save_picture`."""
+    import textwrap
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    key = list(header).index("id") if key is None and "id" in header else (key or 0)
+    widths = [max([len(str(header[j]))] + [len(str(r[j])) for r in rows]) + 2 for j in range(len(header))]
+    char_in, row_in = 0.085, 0.28
+    width_in = max(4.0, sum(widths) * char_in + 0.4)
+    per_line = max(40, int((width_in - 0.4) / char_in))
+    title_lines = textwrap.wrap(title, per_line) if title else []
+    note_lines = [ln for n in notes for ln in (textwrap.wrap(n, per_line) or [""])]
+    table_in = row_in * (len(rows) + 1)
+    height_in = table_in + row_in * (len(title_lines) + len(note_lines)) + 0.4
+    fig = Figure(figsize=(width_in, height_in), dpi=100)
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.add_axes([0, 0, 1, 1])
+    ax.set_axis_off()
+    ax.set_xlim(0, width_in)
+    ax.set_ylim(height_in, 0)
+    y = 0.2
+    for ln in title_lines:
+        ax.text(0.2, y + row_in / 2, ln, va="center", ha="left", fontsize=10, fontweight="bold", family="monospace")
+        y += row_in
+    hl = set(highlight)
+    for k, cells in enumerate([list(header)] + [list(r) for r in rows]):
+        on = k > 0 and str(cells[key]) in hl
+        face = "#222222" if k == 0 else ("#00ff40" if on else ("#f2f2f2" if k % 2 else "#ffffff"))
+        ax.add_patch(_rect(0.2, y, width_in - 0.4, row_in, face))
+        x = 0.2
+        for j, c in enumerate(cells):
+            ax.text(x + char_in, y + row_in / 2, str(c), va="center", ha="left", fontsize=9, family="monospace",
+                    color="white" if k == 0 else "black", fontweight="bold" if on or k == 0 else "normal")
+            x += widths[j] * char_in
+        y += row_in
+    for ln in note_lines:
+        ax.text(0.2, y + row_in / 2, ln, va="center", ha="left", fontsize=9, family="monospace")
+        y += row_in
+    canvas.draw()
+    img = np.asarray(canvas.buffer_rgba())[..., :3]
+    return np.ascontiguousarray(img, dtype=np.uint8)
+
+
+def _rect(x, y, w, h, face):
+    from matplotlib.patches import Rectangle
+
+    return Rectangle((x, y), w, h, facecolor=face, edgecolor="#bbbbbb", linewidth=0.5)
+
+
+def model_world(problem) -> dict:
+    """The model's own world of a grounding problem: each atom as its classifier decides it
+    (``logit > 0``), in the keys :func:`gal_ppl.logic.evaluate` reads; ``r(o, o)`` false."""
+    ids = problem.object_ids
+    truth = {(c, o): bool(problem.logits[i, k] > 0) for k, c in enumerate(problem.classifiers)
+             for i, o in enumerate(ids)}
+    for j, r in enumerate(problem.relations or []):
+        truth.update({(r, a, b): a != b and bool(problem.relation_logits[i1, i2, j] > 0)
+                      for i1, a in enumerate(ids) for i2, b in enumerate(ids)})
+    return truth

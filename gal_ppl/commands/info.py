@@ -21,7 +21,15 @@ def summarize(ds, read_frames: bool = True) -> dict:
     import numpy as np
 
     ex_per_attr = Counter(a for e in ds.examples for a in e.attributes)
-    obj_per_attr = Counter(a for s in ds.scenes.values() for o in s.objects for a in o.attributes.values())
+    from gal_ppl.data.model import truth_set
+
+    # an object counts once for each value of each channel's truth set (a mug is also a cup);
+    # a relation counts its true ordered pairs
+    obj_per_attr = Counter(a for s in ds.scenes.values() for o in s.objects for v in o.attributes.values()
+                           for a in truth_set(v))
+    for s in ds.scenes.values():
+        for r in s.relations:
+            obj_per_attr[r] += sum(1 for a, b in s.relations[r] if s.relation_truth(r, a, b))
     vocab = Counter(w for e in ds.examples for w in e.sentence.split())
     lengths = Counter(len(e.sentence.split()) for e in ds.examples)
     n_objects = Counter(len(s.objects) for s in ds.scenes.values())
@@ -67,6 +75,23 @@ def _hist(h: dict, width: int = 40) -> list[str]:
     return [f"  {k:>4} {v:6d} {'#' * max(1, round(width * v / top))}" for k, v in h.items()]
 
 
+def attribute_table(attributes: dict, indent: int = 2) -> str:
+    """The attribute table of ``gal info``: column widths from the longest name or number in
+    each column, so long attribute, channel and word names never run into the next column."""
+    header = ["attribute", "type", "examples", "objects", "surface words (count)"]
+    rows = [[a, d["type"], str(d["examples"]), str(d["objects"]),
+             ", ".join(f"{w} {n}" for w, n in list(d["words"].items())[:8])]
+            for a, d in attributes.items()]
+    widths = [max([len(header[j])] + [len(r[j]) for r in rows]) for j in range(4)]
+    right = [False, False, True, True]
+
+    def line(cells) -> str:
+        parts = [c.rjust(w) if r else c.ljust(w) for c, w, r in zip(cells[:4], widths, right)]
+        return (" " * indent + "  ".join(parts) + "  " + cells[4]).rstrip()
+
+    return "\n".join([line(header)] + [line(r) for r in rows])
+
+
 def run(args: argparse.Namespace) -> int:
     from gal_ppl.commands._common import check_data_folder
     from gal_ppl.data.io import dumps_json, load_dataset
@@ -79,10 +104,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(f"dataset {info['name']} at {info['root']} (seed {info['seed']})")
     print(f"{info['scenes']} scenes, {info['objects']} objects, {info['examples']} examples")
-    print("\nattribute   type   examples objects  surface words (count)")
-    for a, d in info["attributes"].items():
-        words = ", ".join(f"{w} {n}" for w, n in list(d["words"].items())[:8])
-        print(f"  {a:<10}{d['type']:<7}{d['examples']:>8}{d['objects']:>8}  {words}")
+    print()
+    print(attribute_table(info["attributes"]))
     if "min_valid_depth_pixels" in info:
         m = info["min_valid_depth_pixels"]
         print(f"\nfewest valid depth pixels of an object: {m['pixels']} ({m['scene']}/{m['object']})")

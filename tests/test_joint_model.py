@@ -6,11 +6,11 @@ from __future__ import annotations
 import json
 
 import pytest
+from test_learner import make_dataset
 
 from gal_ppl.bootstrap import bootstrap
 from gal_ppl.errors import DataError, GalError
 from gal_ppl.joint import JointModel
-from test_learner import make_dataset
 
 
 @pytest.fixture(scope="module")

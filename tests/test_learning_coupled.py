@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import pytest
 import torch
+from oracles import brute_force
 
 from gal_ppl.grounding.families import generate_problem
 from gal_ppl.inference.learning import EMGuide, EMLoss, OnlineEM, OnlineSGD
-from oracles import brute_force
 
 pyro = pytest.importorskip("pyro")
 

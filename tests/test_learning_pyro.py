@@ -10,11 +10,11 @@ import copy
 
 import pytest
 import torch
+from oracles import bare_online_em
+from test_learner import make_dataset
 
 from gal_ppl.bootstrap import bootstrap
 from gal_ppl.inference.learning import EMGuide, EMLoss, OnlineEM, OnlineSGD
-from oracles import bare_online_em
-from test_learner import make_dataset
 
 pytest.importorskip("pyro")
 
@@ -165,3 +165,26 @@ def test_partial_fit_teaches_one_lesson_at_a_time():
     scene = ds.scene(red[0].scene)
     pred = model.select(red[0].sentence, scene, get_strategy("exact"))
     assert set(pred.selected) == set(red[0].target)
+
+
+def test_auto_new_classifiers_give_every_new_word_room_on_every_channel():
+    from gal_ppl.inference.learning import add_new_words
+
+    ds, model, train = _start()
+    added = add_new_words(model, ["these are the red ones", "a blue box", "the green one"], "auto", seed=0)
+    n = len(added["unknown_words"])
+    assert n >= 3
+    by_channel = {}
+    for c in added["new_constants"]:
+        by_channel.setdefault(model.bank.channel_of[c], []).append(c)
+    assert set(by_channel) == set(model.bank.channels) and all(len(v) == n for v in by_channel.values())
+    with pytest.raises(ValueError):
+        add_new_words(model, ["a mauve thing"], "lots")
+
+
+def test_checkpoint_state_is_read_with_the_safe_reader(tmp_path):
+    from gal_ppl.errors import DataError
+
+    (tmp_path / "learner.json").write_text('{"passes_done": 1, "history": [' * 1 + "NaN]}")
+    with pytest.raises(DataError):
+        OnlineEM.load_state(tmp_path)

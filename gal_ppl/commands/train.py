@@ -20,6 +20,10 @@ from gal_ppl.commands._common import (
 HELP = "learn new words and classifiers from (sentence, scene, pointed-at objects) by online EM"
 
 
+def _new_count(text: str):
+    return "auto" if text.strip().lower() == "auto" else nonneg_int(text)
+
+
 def add_arguments(p):
     p.add_argument("data", metavar="DATA", help="dataset folder")
     p.add_argument("--init", required=True, metavar="MODEL", help="model from gal bootstrap")
@@ -31,8 +35,9 @@ def add_arguments(p):
     p.add_argument("--lr", type=positive_float, default=0.1, help="learning rate (default 0.1)")
     p.add_argument("--decay", type=nonneg_float, default=1e-5,
                    help="lr_t = lr / (1 + decay t) (default 1e-5)")
-    p.add_argument("--new", type=nonneg_int, default=3, metavar="K",
-                   help="new classifiers per channel (default 3)")
+    p.add_argument("--new", type=_new_count, default=3, metavar="K|auto",
+                   help="new classifiers per channel (default 3); 'auto': one per unknown word on "
+                        "every channel of the model, so distinct new words need not share one")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in MODEL2")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -41,13 +46,8 @@ def add_arguments(p):
 
 
 def _online_em():
-    try:
-        from gal_ppl.inference import OnlineEM
-    except ImportError:  # before the learner was re-exported
-        try:
-            from gal_ppl.inference.learning import OnlineEM
-        except ImportError:
-            from gal_ppl.inference.learner import OnlineEM
+    from gal_ppl.inference.learning import OnlineEM
+
     return OnlineEM
 
 
@@ -70,7 +70,8 @@ def run(args) -> int:
         ds = load_data(args, extractor=args.extractor or init.extractor)
         learner = OnlineEM(inference=strategy, passes=args.passes, learning_rate=args.lr,
                            decay=args.decay, seed=args.seed,
-                           new_classifiers={"color": args.new, "shape": args.new},
+                           new_classifiers=("auto" if args.new == "auto" else
+                                            {"color": args.new, "shape": args.new}),
                            progress=not args.quiet, checkpoint=args.out)
         if args.resume and OnlineEM.load_state(args.out) is not None:
             model, learner = learner.resume(args.out, ds)

@@ -24,11 +24,9 @@ __all__ = ["learner_classes", "unknown_words", "introduce_words", "teach", "snap
 
 
 def learner_classes() -> tuple[Any, Any]:
-    """``(OnlineEM, add_new_words)`` from the learner package, wherever it lives now."""
-    try:
-        from gal_ppl.inference.learning import OnlineEM, add_new_words
-    except ImportError:  # the learner before the package split
-        from gal_ppl.inference.learner import OnlineEM, add_new_words
+    """``(OnlineEM, add_new_words)`` from the learning layer (imported when first needed)."""
+    from gal_ppl.inference.learning import OnlineEM, add_new_words
+
     return OnlineEM, add_new_words
 
 

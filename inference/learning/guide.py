@@ -40,8 +40,13 @@ from typing import Any
 import torch
 
 from gal_ppl.grounding import GroundingProblem
-from gal_ppl.inference.base import (InferenceError, Posterior, UnsupportedProblem, ZeroProbability,
-                                    expected_complete_log_likelihood)
+from gal_ppl.inference.base import (
+    InferenceError,
+    Posterior,
+    UnsupportedProblem,
+    ZeroProbability,
+    expected_complete_log_likelihood,
+)
 
 __all__ = ["EMGuide", "EMLoss", "NoReading", "Unconverged"]
 

@@ -30,7 +30,6 @@ learners the paper builds on. The order of pass ``k`` is a permutation drawn fro
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass
@@ -63,15 +62,45 @@ class PassStats:
     seconds: float = 0.0
 
 
-def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict[str, int],
+def new_classifier_counts(model: JointModel, unknown: Sequence[str], spec: Any,
+                          cap: int = 12) -> dict[str, int]:
+    """How many ``NEW`` classifiers each channel gets.
+
+    ``spec`` is a mapping channel -> count, or ``"auto"``: every channel of the bank gets one
+    new classifier per unknown word (at most ``cap``), so that distinct new words never have
+    to share a classifier (a new word's channel is not known before learning, so each
+    channel must have room for all of them).
+    """
+    if isinstance(spec, str):
+        if spec != "auto":
+            raise ValueError(f"new_classifiers must be a mapping channel -> count or 'auto', got {spec!r}")
+        k = min(max(1, len(unknown)), int(cap)) if unknown else 0
+        return {ch: k for ch in sorted(set(model.bank.channels))}
+    counts = {}
+    for ch, n in dict(spec).items():
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise ValueError(f"new_classifiers[{ch!r}] must be a count >= 0, got {n!r}")
+        counts[ch] = n
+    return counts
+
+
+def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict[str, int] | str,
                   seed: int = 0, init_scale: float = 0.01) -> dict[str, Any]:
     """Add ``NEW0..`` classifiers and constants, and lexemes for every unknown word.
 
-    New classifiers get small seeded random weights: with all of them at exactly zero every
-    new classifier would receive the same gradient and they could never come apart.
-    Returns what was added.
+    ``per_channel``: channel -> number of new classifiers, or ``"auto"``
+    (:func:`new_classifier_counts`). New classifiers get small seeded random weights: with
+    all of them at exactly zero every new classifier would receive the same gradient and
+    they could never come apart. Returns what was added.
     """
     parser, bank = model.parser, model.bank
+    # "unknown" = new since the supervised start (the paper's "words new since
+    # initialisation"): a word the labelled data showed and the parser learned to skip
+    # already has its meaning (nothing) and gets no new lexemes
+    known = parser.vocabulary()
+    existing = sorted({consts for (_, consts) in parser.lexeme_weights() if consts})
+    unknown = sorted({t for s in sentences for t in tokenize(s)} - known)
+    per_channel = new_classifier_counts(model, unknown, per_channel)
     gen = torch.Generator().manual_seed(int(seed))
     new_constants: list[str] = []
     i = 0
@@ -84,12 +113,6 @@ def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict
             bank.add(name, channel, init_scale=init_scale, generator=gen)
             new_constants.append(name)
             i += 1
-    # "unknown" = new since the supervised start (the paper's "words new since
-    # initialisation"): a word the labelled data showed and the parser learned to skip
-    # already has its meaning (nothing) and gets no new lexemes
-    known = parser.vocabulary()
-    existing = sorted({consts for (_, consts) in parser.lexeme_weights() if consts})
-    unknown = sorted({t for s in sentences for t in tokenize(s)} - known)
     added = 0
     for word in unknown:
         for c in new_constants:
@@ -288,10 +311,12 @@ class OnlineEM:
 
     @staticmethod
     def load_state(root: str | Path) -> dict[str, Any] | None:
+        from gal_ppl.data.io import read_json
+
         path = Path(root) / "learner.json"
         if not path.exists():
             return None
-        return json.loads(path.read_text(encoding="utf-8"))
+        return read_json(path)   # size- and depth-checked, errors name the file and line
 
     def resume(self, root: str | Path, data: Dataset, examples: Sequence[Example] | None = None
                ) -> tuple[JointModel, "OnlineEM"]:

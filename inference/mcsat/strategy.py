@@ -59,8 +59,14 @@ import numpy as np
 import torch
 
 from gal_ppl.grounding import GroundingProblem
-from gal_ppl.inference.base import (InferenceStrategy, Posterior, Prediction, UnsupportedProblem,
-                                    require_target, zero_posterior)
+from gal_ppl.inference.base import (
+    InferenceStrategy,
+    Posterior,
+    Prediction,
+    UnsupportedProblem,
+    require_target,
+    zero_posterior,
+)
 from gal_ppl.inference.mcsat.blockmove import FormJump, parse_gates
 from gal_ppl.inference.mcsat.components import sample_by_components
 from gal_ppl.inference.mcsat.samplesat import MCSATParams, WeightedCNF
@@ -458,8 +464,10 @@ class MCSATStrategy(InferenceStrategy):
             "acceptance": float(mc.get("acceptance", 1.0)), "kernel": self.kernel,
             "log_likelihood_mc": float(ll_mc), "log_likelihood_lower_bound": float(ll_lb),
             "log_likelihood_se": ll_se, "rao_blackwell": False,
+            # judged by the chains' split R-hat; under the Metropolis kernel a SampleSAT failure
+            # is a rejected move (it costs mixing, which R-hat and ESS see), not a bias
             "converged": bool((not rhat.size or float(rhat.max()) < self.max_rhat)
-                              and int(mc.get("samplesat_failures", 0)) == 0),
+                              and (self.kernel == "metropolis" or int(mc.get("samplesat_failures", 0)) == 0)),
             "num_variables": cnf.num_vars, "num_clauses": len(cnf.clauses),
             **{k: v for k, v in res.diagnostics.items() if k != "mcsat"},
             "wall_time_s": time.perf_counter() - t0,

@@ -188,3 +188,17 @@ def test_checkpoint_state_is_read_with_the_safe_reader(tmp_path):
     (tmp_path / "learner.json").write_text('{"passes_done": 1, "history": [' * 1 + "NaN]}")
     with pytest.raises(DataError):
         OnlineEM.load_state(tmp_path)
+
+
+def test_a_multi_word_name_can_learn_one_meaning():
+    """phrases=2: "boxy" is new; the bigrams that contain it pair with the new constants as a
+    whole, and the parser reads the sentence through them."""
+    from gal_ppl.inference.learning import add_new_words
+
+    ds, model, train = _start()
+    added = add_new_words(model, ["these are the boxy ones"], {"shape": 2}, seed=0, phrases=2)
+    assert added["phrases"] == ["boxy ones", "the boxy"]
+    lex = model.parser.lexeme_weights()
+    assert {c for (ws, c) in lex if ws == ("boxy", "ones")} == {("NEW0",), ("NEW1",)}
+    result = model.parser.parse("these are the boxy ones", beam=20)
+    assert any("NEW" in str(z) for z in result.logical_forms)

@@ -85,11 +85,14 @@ def new_classifier_counts(model: JointModel, unknown: Sequence[str], spec: Any,
 
 
 def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict[str, int] | str,
-                  seed: int = 0, init_scale: float = 0.01) -> dict[str, Any]:
+                  seed: int = 0, init_scale: float = 0.01, phrases: int = 1) -> dict[str, Any]:
     """Add ``NEW0..`` classifiers and constants, and lexemes for every unknown word.
 
     ``per_channel``: channel -> number of new classifiers, or ``"auto"``
-    (:func:`new_classifier_counts`). New classifiers get small seeded random weights: with
+    (:func:`new_classifier_counts`). ``phrases`` > 1 also pairs every run of 2..``phrases``
+    consecutive tokens with an unknown word in it with each new constant (a multi-word name
+    such as "next to" learns one meaning, instead of its words sharing one). New classifiers
+    get small seeded random weights: with
     all of them at exactly zero every new classifier would receive the same gradient and
     they could never come apart. Returns what was added.
     """
@@ -123,7 +126,24 @@ def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict
             added += 1
         parser.add_lexeme((word,), ())
         added += 1
-    return {"new_constants": new_constants, "unknown_words": unknown, "lexemes_added": added}
+    # multi-word phrases ("next to", "in back of"): every run of 2..phrases consecutive tokens
+    # that contains an unknown word may name one new constant as a whole
+    phrases_added = set()
+    if phrases > 1 and new_constants:
+        unk = set(unknown)
+        for s in sentences:
+            toks = tokenize(s)
+            for n in range(2, int(phrases) + 1):
+                for i in range(len(toks) - n + 1):
+                    gram = tuple(toks[i:i + n])
+                    if gram in phrases_added or not unk.intersection(gram):
+                        continue
+                    phrases_added.add(gram)
+                    for c in new_constants:
+                        parser.add_lexeme(gram, (c,))
+                        added += 1
+    return {"new_constants": new_constants, "unknown_words": unknown, "lexemes_added": added,
+            "phrases": sorted(" ".join(g) for g in phrases_added)}
 
 
 class OnlineEM:
@@ -146,7 +166,7 @@ class OnlineEM:
                  new_classifiers: dict[str, int] | None = None, init_scale: float = 0.01,
                  add_words: bool = True, progress: bool = True, checkpoint: str | Path | None = None,
                  callback: Callable[[int, JointModel, PassStats], None] | None = None,
-                 fisher: bool = True):
+                 fisher: bool = True, phrases: int = 1):
         self.inference = inference
         self.passes = passes
         self.learning_rate = learning_rate
@@ -160,12 +180,14 @@ class OnlineEM:
         self.checkpoint = checkpoint
         self.callback = callback
         self.fisher = fisher
+        self.phrases = phrases
 
     def config(self) -> dict[str, Any]:
         return {"inference": self.inference if isinstance(self.inference, str) else type(self.inference).__name__,
                 "passes": self.passes, "learning_rate": self.learning_rate, "decay": self.decay,
                 "beam": self.beam, "seed": self.seed, "new_classifiers": self.new_classifiers,
-                "init_scale": self.init_scale, "schedule": "lr_t = lr / (1 + decay * t)"}
+                "init_scale": self.init_scale, "phrases": self.phrases,
+                "schedule": "lr_t = lr / (1 + decay * t)"}
 
     # ------------------------------------------------------------------ the Pyro pieces
     def _check(self) -> None:
@@ -176,6 +198,8 @@ class OnlineEM:
         if self.learning_rate <= 0 or self.decay < 0:
             raise ValueError(f"OnlineEM needs learning_rate > 0 and decay >= 0, got "
                              f"{self.learning_rate!r}, {self.decay!r}")
+        if isinstance(self.phrases, bool) or not isinstance(self.phrases, int) or not 1 <= self.phrases <= 4:
+            raise ValueError(f"OnlineEM phrases must be 1..4 (longest new multi-word name), got {self.phrases!r}")
         if not isinstance(self.passes, int) or self.passes < 1:
             raise ValueError(f"OnlineEM passes must be a positive integer, got {self.passes!r}")
         if self.beam is not None and (not isinstance(self.beam, int) or self.beam < 1):
@@ -225,7 +249,8 @@ class OnlineEM:
             raise ValueError("no training examples")
         if self.add_words and start_pass == 0:
             self.new_words_ = add_new_words(model, [e.sentence for e in exs], self.new_classifiers,
-                                            seed=self.seed, init_scale=self.init_scale)
+                                            seed=self.seed, init_scale=self.init_scale,
+                                            phrases=self.phrases)
         else:
             self.new_words_ = getattr(self, "new_words_", {})
         self.history_: list[PassStats] = list(getattr(self, "history_", []))[:start_pass]
@@ -249,7 +274,7 @@ class OnlineEM:
             have_new = any(n.startswith("NEW") for n in model.bank.names)
             added = add_new_words(model, [e.sentence for e in exs],
                                   {} if have_new else self.new_classifiers,
-                                  seed=self.seed, init_scale=self.init_scale)
+                                  seed=self.seed, init_scale=self.init_scale, phrases=self.phrases)
             prev = getattr(self, "new_words_", {}) or {}
             self.new_words_ = {
                 "new_constants": list(prev.get("new_constants", [])) + added["new_constants"],

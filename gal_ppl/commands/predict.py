@@ -90,6 +90,7 @@ def _run(args) -> int:
     scene = _load_scene(args.scene, model.extractor)
     prob = model.problem(args.sentence, scene, beam=args.beam)
     out = {"sentence": args.sentence, "scene": scene.id, "inference": args.inference}
+    pred = None
     if prob is None:
         why = model.parser.parse(args.sentence, beam=args.beam).reason or "nothing could be parsed"
         out.update(selected=[], probability=None, logical_forms=[], note=f"no logical form: {why}")
@@ -105,8 +106,11 @@ def _run(args) -> int:
                    marginals=None if pred.marginals is None else
                    {o: float(m) for o, m in zip(prob.object_ids, pred.marginals.tolist())},
                    skipped=prob.info.get("skipped", []))
+        pairs = _relied(prob, pred, out["selected"])
+        if pairs:
+            out["relied_pairs"] = [{"relation": r, "x": a, "y": b} for a, b, r in pairs]
     if args.out:
-        _draw(scene, out["selected"], args.sentence, args.out)
+        _draw(scene, out, args.sentence, args.out)
         out["picture"] = args.out
     if args.json:
         print(dumps_json(out, indent=1))
@@ -117,6 +121,10 @@ def _run(args) -> int:
         for lf in out["logical_forms"]:
             print(f"  {lf['p_z_given_x']:.3f}  {lf['logical_form']}   "
                   f"(given the selection: {lf['p_z_given_x_O_G']:.3f})")
+        if out.get("relied_pairs"):
+            from gal_ppl.viz import pair_text
+
+            print("relied on: " + pair_text([(d["x"], d["y"], d["relation"]) for d in out["relied_pairs"]]))
         if out.get("note"):
             print(out["note"])
         if args.out:
@@ -124,13 +132,49 @@ def _run(args) -> int:
     return 0
 
 
-def _draw(scene, selected, title, path):
+def _relied(prob, pred, selected) -> list[tuple[str, str, str]]:
+    """The pair relations ``(x, y, relation)`` a relational selection relied on: in the model's
+    own world (each atom as its classifier decides it), the pairs that make a selected ``x``
+    satisfy the ``∃y`` part of the most probable form given the selection."""
+    import torch
+
+    from gal_ppl.errors import GalError
+    from gal_ppl.viz import model_world, relied_pairs
+
+    if not prob.relations or not selected:
+        return []
+    score = pred.z if pred is not None and pred.z is not None else prob.log_prior
+    z = prob.logical_forms[int(torch.argmax(torch.as_tensor(score).detach()))]
+    try:
+        with torch.no_grad():
+            return relied_pairs(z, prob.object_ids, selected, model_world(prob.detach()))
+    except GalError:
+        return []
+
+
+def _draw(scene, out, title, path):
+    """The selection on the scene's RGB image (relied-on pairs as arrows), or, for a scene that
+    comes as features only, the objects as a table with the selection marked and the relied-on
+    pairs listed."""
     from gal_ppl.data.outputs import save_picture as save_png
     from gal_ppl.errors import GalError
-    from gal_ppl.viz import draw_objects
+    from gal_ppl.viz import draw_objects, draw_relations, draw_table, object_table, pair_text
 
+    selected = out["selected"]
+    pairs = [(d["x"], d["y"], d["relation"]) for d in out.get("relied_pairs", [])]
     rgb = scene.info.get("_rgb")
-    if rgb is None or not all(o.mask is not None for o in scene.objects):
+    if rgb is not None and all(o.mask is not None for o in scene.objects):
+        masks = {o.id: o.mask for o in scene.objects}
+        pic = draw_objects(rgb, masks, highlight=set(selected), title=title)
+        save_png(path, draw_relations(pic, masks, pairs, top=pic.shape[0] - rgb.shape[0]))
+        return
+    if scene.has_frame or scene.cloud_path is not None or not all(o.features for o in scene.objects):
         raise GalError("this scene has no RGB image and pixel masks to draw on")
-    save_png(path, draw_objects(rgb, {o.id: o.mask for o in scene.objects}, highlight=set(selected),
-                                title=title))
+    channels = list(dict.fromkeys(k for o in scene.objects for k in o.attributes))
+    marg = out.get("marginals")
+    probs = None if marg is None else {"o in G": [marg[o.id] for o in scene.objects]}
+    header, rows = object_table(scene, channels, probs, marks={o: "*" for o in selected})
+    p = out.get("probability")
+    head = f"{title}  ->  {{{', '.join(selected)}}}" + (f"  P(G|x,O) = {p:.3f}" if p is not None and p == p else "")
+    notes = [f"relied on: {pair_text(pairs, limit=200)}"] if pairs else []
+    save_png(path, draw_table(header, rows, highlight=set(selected), title=head, notes=notes))

@@ -9,6 +9,8 @@ which is why it is the reference the faster strategies are checked against.
 
 For a story without ``w`` sites (the collapsed one) the ``w`` marginals come from Fisher's
 identity instead: ``P(w_oc = 1 | x, O, G) = sigmoid(l_oc) + ∂ log P(G|x,O) / ∂ l_oc``.
+A story with its own site layout (``story="relational"``, for forms with ∃ and relations)
+maps its sites back to ``w`` and ``Posterior.r`` through ``unpack_marginals``.
 """
 
 from __future__ import annotations
@@ -18,8 +20,7 @@ from typing import Any
 import torch
 
 from gal_ppl.grounding import GroundingProblem
-from gal_ppl.inference.base import (InferenceStrategy, Posterior, UnsupportedProblem,
-                                    require_target, zero_posterior)
+from gal_ppl.inference.base import InferenceStrategy, Posterior, UnsupportedProblem, require_target, zero_posterior
 from gal_ppl.models import Story, UnsupportedForm, get_story
 
 __all__ = ["EnumStrategy"]
@@ -55,6 +56,9 @@ class EnumStrategy(InferenceStrategy):
 
         require_target(problem)
         try:
+            check = getattr(self._story, "layout", None)
+            if check is not None:      # refuse before Pyro runs (a clean message)
+                check(problem)
             with pyro.validation_enabled(self.validate):
                 return fn(self._story.model, self._story.guide, problem)
         except UnsupportedForm as exc:
@@ -63,8 +67,9 @@ class EnumStrategy(InferenceStrategy):
     def log_likelihood(self, problem: GroundingProblem) -> torch.Tensor:
         """``log P(G | x, O) = -differentiable_loss`` (``-inf`` when zero)."""
         elbo = self._elbo()
-        if torch.is_grad_enabled() and (problem.log_prior.requires_grad
-                                        or problem.logits.requires_grad):
+        rl = problem.relation_logits
+        if torch.is_grad_enabled() and (problem.log_prior.requires_grad or problem.logits.requires_grad
+                                        or (rl is not None and rl.requires_grad)):
             return -self._run(elbo.differentiable_loss, problem)
         # differentiable_loss refuses a loss without a graph; loss() is the same number
         return torch.tensor(-self._run(elbo.loss, problem), dtype=problem.log_prior.dtype)
@@ -72,9 +77,10 @@ class EnumStrategy(InferenceStrategy):
     def posterior(self, problem: GroundingProblem) -> Posterior:
         """Exact ``P(z | x, O, G)`` and ``P(w | x, O, G)`` marginals (``compute_marginals``)."""
         logits = problem.logits.detach().clone().requires_grad_(not self._story.has_w_sites)
+        rl = None if problem.relation_logits is None else problem.relation_logits.detach()
         p = GroundingProblem(problem.logical_forms, problem.log_prior.detach(),
                              problem.classifiers, logits, problem.object_ids, problem.target,
-                             dict(problem.info))
+                             dict(problem.info), list(problem.relations), rl)
         with torch.enable_grad():
             ll = self.log_likelihood(p)
         if not torch.isfinite(ll).item():
@@ -84,12 +90,17 @@ class EnumStrategy(InferenceStrategy):
             # compute_marginals fails on a one-category enumerated site (Pyro's contraction
             # asserts): pad the beam with a copy of the form that has no prior mass
             p = GroundingProblem(p.logical_forms * 2, torch.cat([p.log_prior, p.log_prior.new_tensor(
-                [-float("inf")])]), p.classifiers, p.logits, p.object_ids, p.target)
+                [-float("inf")])]), p.classifiers, p.logits, p.object_ids, p.target,
+                relations=list(p.relations), relation_logits=rl)
         marginals = self._run(self._elbo().compute_marginals, p)
         z = marginals["z"].probs.detach().reshape(-1)
         if single:
             z = z[:1] / z[:1].sum()
-        if self._story.has_w_sites:
+        r = None
+        unpack = getattr(self._story, "unpack_marginals", None)
+        if unpack is not None:      # stories with their own site layout (relational)
+            w, r = unpack(p, marginals)
+        elif self._story.has_w_sites:
             w = torch.stack([marginals[f"w_{c}"].probs.detach().reshape(-1)
                              for c in problem.classifiers], dim=-1) if problem.classifiers \
                 else torch.zeros(problem.num_objects, 0, dtype=logits.dtype)
@@ -97,7 +108,7 @@ class EnumStrategy(InferenceStrategy):
             grad = torch.autograd.grad(ll, logits)[0] if logits.numel() else torch.zeros_like(logits)
             w = (torch.sigmoid(logits) + grad).detach().clamp(0.0, 1.0)
         return Posterior(z=z, w=w.reshape(problem.num_objects, len(problem.classifiers)),
-                         log_likelihood=ll.detach(),
+                         log_likelihood=ll.detach(), r=r,
                          diagnostics={"strategy": self.name, "story": self._story.name})
 
     def _per_object_agreement(self):
@@ -122,8 +133,7 @@ class EnumStrategy(InferenceStrategy):
         ok, agreement = self._per_object_agreement()
         if not ok:
             return super().selection_log_probs(problem, masks)
-        from gal_ppl.grounding import compile_beam
-        from gal_ppl.grounding import log_truth, object_log_likelihood
+        from gal_ppl.grounding import compile_beam, log_truth, object_log_likelihood
 
         with torch.no_grad():
             try:

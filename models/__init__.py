@@ -3,6 +3,8 @@
 - :class:`JointStory`: ``z`` and every classifier output ``w[o, c]`` explicit and
   enumerated; a chain of auxiliary bits keeps the cost linear in the number of classifiers.
 - :class:`CollapsedStory`: ``w`` summed out analytically, only ``z`` enumerated.
+- :class:`RelationalStory`: forms that couple objects (∃, relations): every atom a site,
+  ∃ as OR-chains; exact, exponential in the atoms a quantifier shares between objects.
 - :class:`Story`: the base class for writing your own (e.g. noisy pointing, by overriding
   :meth:`Story.agreement`); the per-beam precomputation they share lives in
   :mod:`gal_ppl.grounding` (Pyro-free) and is re-exported here.
@@ -16,16 +18,17 @@ from gal_ppl.grounding import (CompiledBeam, UnsupportedForm, compile_beam, dete
 from gal_ppl.models.base import Story
 from gal_ppl.models.collapsed import CollapsedStory
 from gal_ppl.models.joint import JointStory
+from gal_ppl.models.relational import RelationalStory
 
-__all__ = ["Story", "JointStory", "CollapsedStory", "CompiledBeam", "UnsupportedForm",
+__all__ = ["Story", "JointStory", "CollapsedStory", "RelationalStory", "CompiledBeam", "UnsupportedForm",
            "compile_beam", "deterministic_agreement", "log_truth", "object_log_likelihood",
            "get_story", "STORIES"]
 
-STORIES = {"joint": JointStory, "collapsed": CollapsedStory}
+STORIES = {"joint": JointStory, "collapsed": CollapsedStory, "relational": RelationalStory}
 
 
 def get_story(story: "str | Story" = "joint") -> Story:
-    """A story by name (``"joint"``, ``"collapsed"``) or the given :class:`Story` object/class."""
+    """A story by name (``"joint"``, ``"collapsed"``, ``"relational"``) or the given :class:`Story` object/class."""
     if isinstance(story, str):
         try:
             return STORIES[story]()

@@ -76,4 +76,17 @@ def run(args) -> int:
         model.config["data"] = str(args.data)
         model.save(args.out)
     print(f"bootstrapped from {len(sup)} examples ({', '.join(attrs)}); model written to {args.out}")
+    print(unreached_line(model.config["bootstrap"]))
     return 0
+
+
+def unreached_line(info: dict) -> str:
+    """How many labelled gold logical forms the trained parser puts in no beam (bootstrap's
+    ``config["bootstrap"]``: ``unreached`` of ``examples``, the first ``unreached_ids``)."""
+    n, k = int(info.get("examples", 0)), int(info.get("unreached", 0))
+    if not k:
+        return f"the parser reaches the gold logical form of all {n} labelled sentences"
+    ids = list(info.get("unreached_ids", []))[:5]
+    more = ", ..." if k > len(ids) else ""
+    return (f"the parser could not reach the gold logical form of {k} of {n} labelled sentences "
+            f"(in no beam; first: {', '.join(ids)}{more})")

@@ -5,7 +5,9 @@ The protocol (docs/experiments.md, "Relations"):
 1. **Data**: a featurised dataset with relations (default: the ``toys-relations`` benchmark,
    generated if missing). Scenes are split by ``seed`` into training scenes and unseen test
    scenes (``test_fraction``), or, with ``leave_one_scene_out``, each scene in turn is the
-   test scene (for small real sets).
+   test scene (for small real sets: a scene with no example, or whose other scenes give no
+   labelled example, is skipped and named in ``skipped_folds``; the scores are pooled over
+   every test example of every fold, as on one split).
 2. **Supervised start**: :func:`gal_ppl.bootstrap.bootstrap` on the training examples whose
    attributes all lie in ``initial`` (default: the twelve attributes and ``left_of``,
    ``right_of``, ``in_front_of``): logical forms train the parser, labels the attribute and
@@ -41,7 +43,8 @@ DEFAULT_INITIAL = ("red", "green", "blue", "yellow", "orange", "purple", "cube",
                    "arch", "sphere", "brick", "left_of", "right_of", "in_front_of")
 DEFAULT_LEARN = ("behind", "near")
 
-__all__ = ["RelationsConfig", "RelationsBlocked", "check_support", "relation_split", "run_relations"]
+__all__ = ["RelationsConfig", "RelationsBlocked", "check_support", "relation_split", "scene_folds",
+           "run_relations"]
 
 
 class RelationsBlocked(GalError):
@@ -116,9 +119,46 @@ def _exact_share(rows) -> float:
     return float(np.mean([set(r["selected"]) == set(r["target"]) for r in rows])) if rows else float("nan")
 
 
-def _scores(scores, rows) -> dict[str, float]:
+def _scores(scores, rows) -> dict[str, Any]:
     return {"precision": scores.precision, "recall": scores.recall, "f1": scores.f1,
-            "exact_set": _exact_share(rows), "examples": len(rows)}
+            "exact_set": _exact_share(rows), "examples": len(rows),
+            "selections": [{"id": r["id"], "selected": list(r["selected"]), "target": list(r["target"])}
+                           for r in rows]}
+
+
+def _pooled(folds: Sequence[dict[str, Any]], system: str) -> dict[str, float]:
+    """Micro P/R/F1 and exact-set share over the test examples of all folds together."""
+    from gal_ppl.evaluation import score_selections
+
+    rows = [r for f in folds for r in f[system]["selections"]]
+    sc = score_selections((r["selected"], r["target"]) for r in rows)
+    return {"precision": sc.precision, "recall": sc.recall, "f1": sc.f1, "exact_set": _exact_share(rows),
+            "examples": len(rows)}
+
+
+def scene_folds(data: Dataset, cfg: RelationsConfig) -> tuple[list[set[str]], list[dict[str, str]]]:
+    """``(folds, skipped)``: the test-scene sets to run. One held-out share of the scenes
+    (``test_fraction``, shuffled by ``seed``), or with ``leave_one_scene_out`` each scene on
+    its own; there a scene without examples, or whose other scenes give no labelled
+    (supervised) example, is skipped, with the reason."""
+    scenes = sorted(data.scenes)
+    if not cfg.leave_one_scene_out:
+        rng = np.random.default_rng(cfg.seed)
+        order = [scenes[i] for i in rng.permutation(len(scenes))]
+        return [set(order[:max(1, int(round(cfg.test_fraction * len(scenes))))])], []
+    folds, skipped = [], []
+    for sid in scenes:
+        init, _, test = relation_split(data, cfg.initial, {sid})
+        if not test:
+            skipped.append({"scene": sid, "reason": "no example about this scene"})
+        elif not init:
+            skipped.append({"scene": sid, "reason": "the other scenes have no labelled example"})
+        else:
+            folds.append({sid})
+    if not folds:
+        raise GalError(f"leave-one-scene-out: no scene of {len(scenes)} can be held out ({skipped[0]['reason']} "
+                       f"for {skipped[0]['scene']!r})")
+    return folds, skipped
 
 
 def learned_relation_accuracy(model, data: Dataset, test: Sequence[Example], words: dict[str, str]
@@ -205,19 +245,15 @@ def run_relations(cfg: RelationsConfig, progress: bool = True) -> dict[str, Any]
                        f"({sorted(data.attributes)})")
     if not any(_is_relational(e, data) for e in data.examples):
         raise GalError(f"{path} has no relational examples (attributes of a pair channel)")
-    scenes = sorted(data.scenes)
-    if cfg.leave_one_scene_out:
-        folds = [{s} for s in scenes]
-    else:
-        rng = np.random.default_rng(cfg.seed)
-        order = [scenes[i] for i in rng.permutation(len(scenes))]
-        folds = [set(order[:max(1, int(round(cfg.test_fraction * len(scenes))))])]
-    results = [_one_fold(cfg, data, f, progress) for f in folds]
+    folds, skipped = scene_folds(data, cfg)
+    results = []
+    for f in folds:
+        results.append(_one_fold(cfg, data, f, progress))
+        results[-1]["test_scenes"] = sorted(f)
     out: dict[str, Any] = {"config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
-                           "data": str(path), "folds": results}
+                           "data": str(path), "folds": results, "skipped_folds": skipped}
     for system in ("joint", "language_only", "vision_only"):
-        out[system] = {k: float(np.mean([r[system][k] for r in results]))
-                       for k in ("precision", "recall", "f1", "exact_set")}
+        out[system] = _pooled(results, system)
     out["seconds"] = time.perf_counter() - t0
     return out
 
@@ -229,6 +265,9 @@ def summary_table(res: dict[str, Any]) -> str:
                       ("Language only", "language_only")):
         s = res[key]
         lines.append(f"| {name} | {s['precision']:.2f} | {s['recall']:.2f} | {s['f1']:.2f} | {s['exact_set']:.2f} |")
+    if len(res["folds"]) > 1:
+        lines.append(f"\n{len(res['folds'])} folds (one test scene each), scores pooled over their "
+                     f"{res['joint']['examples']} test examples; {len(res.get('skipped_folds', []))} scene(s) skipped")
     for fold in res["folds"][:1]:
         for rel, d in fold["learned_relations"].items():
             acc = "n/a" if d["accuracy"] is None else f"{d['accuracy']:.0%}"

@@ -13,8 +13,15 @@ the EM step), once with the chart cache off and once on (:mod:`gal_ppl.ccg.cache
 untimed warm-up run that fills the logical-form caches; it prints ms per parse for each pass
 and the ratio, and checks that both runs end with the same weights (the cache is exact).
 
+With ``--profile-training DIR`` (a featurised dataset folder, e.g. the default toys benchmark)
+it instead profiles the real learner (cProfile): the paper split (seed 0), the supervised start
+and ``--profile-passes`` passes of online EM with exact inference, and prints where the
+training time goes: parsing, building the grounding problem, the E-step and objective,
+autograd's backward pass, the rest.
+
     .venv/bin/python benchmarks/parser_speed.py [--train 300] [--test 500] [--passes 5] [--beam 10]
                                                 [--learn 300] [--learn-passes 5]
+    .venv/bin/python benchmarks/parser_speed.py --profile-training DIR [--profile-passes 2]
 """
 
 from __future__ import annotations
@@ -111,6 +118,68 @@ def learner_workload(trained, other, args) -> None:
           f"cache {getattr(on, 'cache_stats', None)}")
 
 
+def profile_training(args) -> None:
+    """cProfile the online learner on a dataset; print the cumulative time of its parts."""
+    import cProfile
+    import pstats
+
+    import torch
+
+    from gal_ppl.bootstrap import bootstrap
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.perception import featurize_dataset
+
+    try:
+        from gal_ppl.inference import OnlineEM
+    except ImportError:  # before the learner moved into inference/learning
+        from gal_ppl.inference.learner import OnlineEM
+
+    torch.set_num_threads(1)
+    data = featurize_dataset(load_dataset(args.profile_training), progress=False)
+    split = paper_split(data, seed=0)
+    model = bootstrap(data, INITIAL, examples=split.init)
+    learner = OnlineEM(inference="exact", passes=args.profile_passes, progress=False, seed=1)
+    prof = cProfile.Profile()
+    t0 = time.perf_counter()
+    prof.enable()
+    learner.fit(model, data, split.train)
+    prof.disable()
+    wall = time.perf_counter() - t0
+    stats = pstats.Stats(prof).stats
+
+    def cumulative(path_end: str, name: str) -> float:
+        return sum(v[3] for (f, _, fn), v in stats.items() if f.endswith(path_end) and fn == name)
+
+    total = sum(v[2] for v in stats.values())  # all profiled time
+    parse = cumulative("ccg/parser.py", "parse")
+    parts = {"parse (Parser.parse)": parse,
+             "grounding problem (JointModel.problem without parsing)":
+                 cumulative("gal_ppl/joint.py", "problem") - parse,
+             "autograd backward": sum(v[3] for (f, _, fn), v in stats.items() if "run_backward" in fn)}
+    inside = {"chart (CKY spans, pruning)": cumulative("ccg/chart.py", "build_chart")
+              - cumulative("ccg/category.py", "apply_lf") - cumulative("ccg/category.py", "compose_lf"),
+              "new logical forms (apply_lf/compose_lf cache misses)":
+                  cumulative("ccg/category.py", "apply_lf") + cumulative("ccg/category.py", "compose_lf"),
+              "root features and the cut to the best forms": cumulative("ccg/chart.py", "score_roots")
+              + cumulative("ccg/chart.py", "best_forms"),
+              "ParseResult (grouping, index tensors)": cumulative("ccg/result.py", "__init__")}
+    updates = sum(h.updates for h in learner.history_)
+    print(f"training: {args.profile_passes} passes, {updates} updates, {wall:.2f} s wall under cProfile "
+          f"({total:.2f} s profiled); per pass {[round(h.seconds, 2) for h in learner.history_]}")
+    for name, sec in parts.items():
+        print(f"  {name:58s} {sec:7.2f} s  {100 * sec / total:5.1f}%")
+        if name.startswith("parse"):
+            for sub, t in inside.items():
+                print(f"    {sub:56s} {t:7.2f} s  {100 * t / total:5.1f}%")
+    rest = total - sum(parts.values())
+    print(f"  {'the rest (E-step, M-step, Pyro, bookkeeping)':58s} {rest:7.2f} s  {100 * rest / total:5.1f}%")
+    print("  top functions by own time:")
+    top = sorted(stats.items(), key=lambda kv: -kv[1][2])[:12]
+    for (f, line, fn), v in top:
+        print(f"    {v[2]:6.2f} s  {fn} ({'/'.join(f.split('/')[-2:])}:{line})")
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--train", type=int, default=300)
@@ -121,4 +190,7 @@ if __name__ == "__main__":
     ap.add_argument("--learn", type=int, default=300, help="sentences of the learner workload (0: skip)")
     ap.add_argument("--learn-passes", type=int, default=5)
     ap.add_argument("--cache-size", type=int, default=4096, help="chart cache entries for the 'on' run")
-    main(ap.parse_args())
+    ap.add_argument("--profile-training", metavar="DIR", help="profile the online learner on this dataset")
+    ap.add_argument("--profile-passes", type=int, default=2)
+    a = ap.parse_args()
+    profile_training(a) if a.profile_training else main(a)

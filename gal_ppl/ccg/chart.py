@@ -245,11 +245,18 @@ def _is_set(z: Expr) -> bool:
 def score_roots(items, scorer: Scorer) -> list[Item]:
     """The sentence-spanning items of type ``<e,t>`` with their root features, best first."""
     roots = []
+    memo: dict[int, tuple | None] = {}  # id(form) -> its root features (forms are shared objects)
     for it in items:
-        if it.lf is None or not _is_set(it.lf):
+        z = it.lf
+        if z is None:
             continue
-        s, f = scorer.root_features(it.lf)
-        roots.append(Item(it.cat, it.lf, it.score + s, it.feats + f, "root", (it,), 0, it.end))
+        got = memo.get(id(z), False)
+        if got is False:
+            got = memo[id(z)] = scorer.root_features(z) if _is_set(z) else None
+        if got is None:
+            continue
+        s, f = got
+        roots.append(Item(it.cat, z, it.score + s, it.feats + f, "root", (it,), 0, it.end))
     roots.sort(key=lambda it: -it.score)
     return roots
 

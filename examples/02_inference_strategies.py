@@ -26,9 +26,26 @@ The script builds one problem from a bootstrapped model and a test example (or `
 prints the three answers and their times, then runs MC-SAT with more and more samples and
 plots the largest marginal error against the exact answer (``OUT/mcsat_error.png``).
 
+Part two leaves the paper's forms for **forms that couple objects** (the ``mixed`` family of
+:mod:`gal_ppl.grounding.families`: ``λx.∃y.left_of(x,y) ∧ color(y,red)``, a closed ``∃``, unary
+forms in one beam). There the selection of one object reads the atoms of every other, and:
+
+- ``exact`` conditions on the shared atoms (``2^g`` rows, docs/inference.md);
+- ``enum:story=relational`` is the Pyro story :class:`gal_ppl.models.RelationalStory` (every
+  atom a site, ``∃`` an OR-chain) under ``TraceEnum_ELBO``: exact too, and slower;
+- ``mcsat`` runs one chain per form with ``z`` Rao-Blackwellised and ``P(G|z)`` from an
+  importance sampler with a standard error (``proposal=mcsat``: the chains' marginals as the
+  proposal, ``proposal=prior``: no chains at all); ``rao_blackwell=false`` is the old single
+  chain over ``(z, w)``, shown to fail: its error stays near 0.5 and its R-hat says so.
+
+The comparison is :func:`gal_ppl.experiments.compare.compare_strategies`, the API behind
+``gal compare``; the script prints the equivalent command line and plots error against time
+per strategy (``OUT/coupled_compare.png``). See docs/mcsat.md for which number comes from which
+estimator.
+
 Run::
 
-    .venv/bin/python examples/02_inference_strategies.py                # ~1 min
+    .venv/bin/python examples/02_inference_strategies.py                # ~1-2 min
     .venv/bin/python examples/02_inference_strategies.py --smoke-test
 """
 
@@ -53,6 +70,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MC-SAT sample counts for the error curve (comma-separated)")
     p.add_argument("--seeds", type=int, default=3, help="MC-SAT seeds per sample count")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--family", default="mixed", choices=["exists", "relation", "mixed"],
+                   help="generated family of coupling forms for part two (default mixed)")
+    p.add_argument("--objects", type=int, default=6, help="objects per generated problem (part two)")
+    p.add_argument("--problems", type=int, default=4, help="generated problems (part two)")
     p.add_argument("--smoke-test", action="store_true", help="tiny sizes, runs in seconds")
     return p
 
@@ -181,7 +202,76 @@ def main(args) -> int:
     plt.close(fig)
     atomic_write_bytes(out / "mcsat_error.png", buf.getvalue())
     print(f"plot: {out / 'mcsat_error.png'}")
+    coupled_comparison(args, out)
     return 0
+
+
+def coupled_comparison(args, out: Path) -> None:
+    """Part two: exact, the relational Pyro story and MC-SAT side by side on coupling forms."""
+    import io
+    import math
+
+    import matplotlib
+
+    from gal_ppl.data.io import atomic_write_bytes
+    from gal_ppl.experiments.compare import compare_strategies
+    from gal_ppl.grounding.families import family_forms, generate_problem
+
+    n = 100 if args.smoke_test else 300
+    m, count = (min(args.objects, 5), min(args.problems, 2)) if args.smoke_test else (args.objects, args.problems)
+    specs = ["exact", "enum:story=relational", f"mcsat:num_samples={n}",
+             f"mcsat:num_samples={n},proposal=prior", f"mcsat:num_samples={n},rao_blackwell=false"]
+    print(f"\n== forms that couple objects: family {args.family!r}, {m} objects, {count} problems ==")
+    for f in family_forms(args.family):
+        print(f"  {f}")
+    print("the same from the command line:\n  .venv/bin/gal compare --family "
+          f"{args.family} --objects {m} --problems {count} --seed {args.seed} --inference "
+          + " ".join(f'"{s}"' for s in specs) + " --plot coupled.png")
+    rows = {s: [] for s in specs}
+    for k in range(count):
+        problem = generate_problem(args.family, m, seed=args.seed + k)
+        for r in compare_strategies(problem, specs, reference="exact"):
+            rows[r.spec].append(r)
+    print(f"\n{'strategy':<42} {'log P(G|x,O)':>13} {'time':>9} {'max err':>8} {'R-hat':>6} "
+          f"{'log-se':>7} converged")
+    for spec, rs in rows.items():
+        ok = [r for r in rs if r.error is None]
+        if not ok:
+            print(f"{spec:<42} failed: {rs[0].error}")
+            continue
+        err = max((r.error_max for r in ok if r.error_max is not None), default=0.0)
+        rh = [r.rhat for r in ok if r.rhat is not None and not math.isnan(r.rhat)]
+        se = [r.diagnostics.get("log_likelihood_se") for r in ok]
+        se = [x for x in se if isinstance(x, float)]
+        conv = [r.diagnostics.get("converged") for r in ok if "converged" in r.diagnostics]
+        print(f"{spec:<42} {sum(r.log_likelihood for r in ok) / len(ok):>13.6f} "
+              f"{sum(r.seconds for r in ok) / len(ok) * 1000:>7.1f}ms {err:>8.4f} "
+              f"{(f'{max(rh):.2f}' if rh else '-'):>6} {(f'{max(se):.4f}' if se else '-'):>7} "
+              f"{('-' if not conv else f'{sum(map(bool, conv))}/{len(conv)}')}")
+    print("(mean log P(G|x,O) and time per problem, max error of the z/w marginals against exact;\n"
+          " R-hat of the proposal chains, log-se the standard error of the log P(G) estimate)")
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for spec, rs in rows.items():
+        pts = [(r.seconds, max(r.error_max, 1e-16)) for r in rs
+               if r.error is None and r.error_max is not None]
+        if pts:
+            ax.scatter(*zip(*pts), label=spec, s=20)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("seconds per problem")
+    ax.set_ylabel("max |marginal error| vs exact")
+    ax.set_title(f"family {args.family}, {m} objects", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    atomic_write_bytes(out / "coupled_compare.png", buf.getvalue())
+    print(f"plot: {out / 'coupled_compare.png'}")
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ EXAMPLES_DIR = REPO / "examples"
 # file -> (extra arguments, files the run must write under --out)
 EXAMPLES = {
     "01_quickstart.py": ([], ["model/model.json", "selections.png"]),
-    "02_inference_strategies.py": (["--data", "{data}"], ["mcsat_error.png"]),
+    "02_inference_strategies.py": (["--data", "{data}"], ["mcsat_error.png", "coupled_compare.png"]),
     "03_teach_new_words.py": (["--data", "{data}"], []),
     "04_real_kinect.py": (["--data", "{data}"], []),
     "05_edit_the_model.py": (["--data", "{data}"], []),
@@ -59,10 +59,17 @@ def test_example_runs(name, tiny_data, tmp_path):
     for rel in outputs:
         assert (out / rel).is_file(), f"{name} did not write {rel}:\n{stdout}"
     if name == "02_inference_strategies.py":
-        # enum and exact are both exact: they must print the same log-likelihood
-        rows = {ln.split()[0]: ln.split()[1] for ln in stdout.splitlines()
-                if ln.split()[:1] and ln.split()[0] in ("enum", "exact", "mcsat") and len(ln.split()) > 2}
-        assert abs(float(rows["enum"]) - float(rows["exact"])) < 1e-6, stdout
+        # enum and exact are both exact: they must print the same log-likelihood, on the
+        # dataset's problem and (part two) on the coupling family with the relational story
+        head, _, tail = stdout.partition("== forms that couple objects")
+        assert tail, stdout
+        for part, names in ((head, ("enum", "exact")), (tail, ("enum:story=relational", "exact"))):
+            rows = {ln.split()[0]: ln.split()[1] for ln in part.splitlines()
+                    if ln.split()[:1] and ln.split()[0] in names and len(ln.split()) > 2}
+            assert abs(float(rows[names[0]]) - float(rows["exact"])) < 1e-6, stdout
+        # the single (z, w) chain fails on coupling forms and its diagnostics say so
+        single = next(ln for ln in tail.splitlines() if ln.startswith("mcsat:") and "rao_blackwell=false" in ln)
+        assert single.split()[-1].startswith("0/"), stdout
     if name == "04_real_kinect.py" and (REAL_DATA / "milk_cartoon_all_small_clorox.pcd").exists():
         assert (out / "milk_cartoon_all_small_clorox.segments.png").is_file(), stdout
         assert (out / "milk_cartoon_all_small_clorox.selection.png").is_file(), stdout

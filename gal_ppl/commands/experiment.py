@@ -21,6 +21,8 @@ def _common(p) -> None:
 
     add_executor_arguments(p)
     p.add_argument("--out", metavar="DIR", help="output folder (default ./gal-results/<experiment>)")
+    p.add_argument("--force", action="store_true",
+                   help="write into --out even when it is not a gal-ppl experiment folder")
     p.add_argument("--seed", type=int, default=0, help="split seed; run r uses learner seed SEED+r")
     p.add_argument("--extractor", default="fast", help="feature extractor (default fast)")
     p.add_argument("--figure6-sizes", default="25,50,100,150,200,all", metavar="LIST",
@@ -117,9 +119,14 @@ def run(args) -> int:
                       inference=args.inference, seed=args.seed, figure6_sizes=_sizes(args.figure6_sizes),
                       synonym_runs=args.synonym_runs, parts=parts)
     out = Path(args.out or f"gal-results/{args.experiment}")
+    if not args.out:   # the default: its parent folder is ours to make
+        out.parent.mkdir(parents=True, exist_ok=True)
+    from gal_ppl.commands._common import prepare_out
     from gal_ppl.commands.sweep import make_executor
 
-    with make_executor(args) as ex:
+    # refused before any work: the data folder itself, a plain file, a folder that is not a
+    # gal-ppl experiment (unless --force), an output another process is writing
+    with prepare_out(out, "experiment", args, inputs=[data], create=True), make_executor(args) as ex:
         res = run_paper(cfg, out, executor=ex, progress=not args.quiet)
     if args.json:
         print(json.dumps(res, indent=1))

@@ -26,6 +26,8 @@ def add_arguments(p) -> None:
                    help="worker processes (local, default 1) or CPUs of the local Ray (default all); "
                         "on a cluster, the most tasks in flight")
     p.add_argument("-o", "--out", metavar="DIR", help="results folder (default ./gal-results/sweep-<name>)")
+    p.add_argument("--force", action="store_true",
+                   help="write into the results folder even when it is not a gal-ppl sweep folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -51,8 +53,15 @@ def run(args) -> int:
         require_ray()
     set_threads()
     out = Path(args.out or f"gal-results/sweep-{name}")
+    if not args.out:   # the default: its parent folder is ours to make
+        out.parent.mkdir(parents=True, exist_ok=True)
+    from gal_ppl.commands._common import prepare_out
+
     print(f"sweep {name!r}: {len(points)} point(s) x {len(seeds)} seed(s) on the {args.executor} executor -> {out}")
-    with make_executor(args) as ex:
+    # a sweep folder is resumed; anything else (a dataset, a plain file, a foreign folder) is
+    # refused unless --force, before any task runs
+    inputs = [args.config] + sorted({str(p.get("data")) for p in points if p.get("data")})
+    with prepare_out(out, "sweep", args, inputs=inputs, create=True), make_executor(args) as ex:
         rows = run_sweep(points, seeds, out, executor=ex, name=name, progress=not args.quiet)
     print((out / "results.md").read_text())
     print(f"results: {out / 'results.csv'}, {out / 'results.md'}")

@@ -1,0 +1,46 @@
+"""``gal experiment`` and ``gal sweep`` never write over what they did not write (checked
+before any work): the data folder, a plain file, a foreign folder; ``--force`` overrides
+the foreign-folder case, a rerun into their own output is allowed."""
+
+from __future__ import annotations
+
+import json
+
+from gal_ppl.cli import main
+
+
+def _err(capsys):
+    return capsys.readouterr().err
+
+
+def test_experiment_refuses_to_write_into_its_data_or_a_foreign_folder(tmp_path, capsys):
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "dataset.json").write_text("{}")
+    assert main(["experiment", "paper", "--data", str(data), "--out", str(data)]) == 1
+    assert "refus" in _err(capsys)
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("my notes")
+    assert main(["experiment", "paper", "--data", str(data), "--out", str(foreign)]) == 1
+    assert "refusing" in _err(capsys) and (foreign / "notes.txt").read_text() == "my notes"
+    plain = tmp_path / "file.txt"
+    plain.write_text("keep")
+    assert main(["experiment", "figure6", "--data", str(data), "--out", str(plain)]) == 1
+    assert plain.read_text() == "keep"
+
+
+def test_sweep_refuses_a_plain_file_and_a_foreign_folder(tmp_path, capsys):
+    cfg = tmp_path / "sweep.json"
+    cfg.write_text(json.dumps({"seeds": [0], "settings": {"data": str(tmp_path / "d"), "passes": 1}}))
+    plain = tmp_path / "results.txt"
+    plain.write_text("keep")
+    assert main(["sweep", str(cfg), "-o", str(plain)]) == 1
+    assert plain.read_text() == "keep" and "error" in _err(capsys)
+    assert main(["sweep", str(cfg), "-o", str(cfg)]) == 1
+    assert json.loads(cfg.read_text())["seeds"] == [0]
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("my notes")
+    assert main(["sweep", str(cfg), "-o", str(foreign)]) == 1
+    assert (foreign / "notes.txt").read_text() == "my notes"

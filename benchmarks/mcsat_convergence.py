@@ -11,9 +11,14 @@ Prints three tables:
    ``jump`` setting (the form-jumping block move off, posterior, prior proposals), with the
    median over problems of max split-R-hat of ``z``;
 3. seconds per ``posterior`` call of :class:`gal_ppl.inference.mcsat.MCSATStrategy` at its
-   default settings on paper-sized problems (N=10 forms, 20 objects, 12 classifiers, G known).
+   default settings on paper-sized problems (N=10 forms, 20 objects, 12 classifiers, G known);
+4. on the coupling families of :mod:`gal_ppl.grounding.families` (``exists``, ``relation``,
+   ``mixed``, 6 objects): the per-form Rao-Blackwellised MC-SAT (``proposal=mcsat`` and
+   ``prior``) and the single ``(z, w)`` chain (``rao_blackwell=false``) against ``exact``: max
+   error of the z / w / r marginals, the estimate of ``log P(G)`` minus the exact one and its
+   standard error, the proposal chains' max R-hat, the importance ESS, ``converged``.
 
-    .venv/bin/python benchmarks/mcsat_convergence.py [--seeds 2]   # about 2 minutes
+    .venv/bin/python benchmarks/mcsat_convergence.py [--seeds 2] [--only coupled]   # ~3 minutes
 """
 
 from __future__ import annotations
@@ -25,8 +30,8 @@ import numpy as np
 import torch
 
 from gal_ppl.grounding import GroundingProblem
-from gal_ppl.inference.mcsat.components import enumerate_cnf
 from gal_ppl.inference.mcsat import MCSATStrategy
+from gal_ppl.inference.mcsat.components import enumerate_cnf
 from gal_ppl.inference.mcsat.samplesat import MCSATParams, WeightedCNF, mcsat
 from gal_ppl.logic import evaluate, parse_lf
 
@@ -128,14 +133,57 @@ def timing(seeds: int) -> None:
               f"samples={d['samples_total']}")
 
 
+def coupled_table(seeds: int, objects: int = 6) -> None:
+    from gal_ppl.grounding.families import generate_problem
+    from gal_ppl.inference.exact import ExactStrategy
+
+    print(f"\ncoupling forms, {objects} objects, mean over {seeds} seeds (max for R-hat): max error "
+          "z / w / r vs exact, log P(G) estimate - exact (its s.e.), proposal-chain R-hat, "
+          "importance ESS, converged")
+    variants = [("rb proposal=mcsat", {}), ("rb proposal=prior", {"proposal": "prior"}),
+                ("single (z,w) chain", {"rao_blackwell": False})]
+    for family in ("exists", "relation", "mixed"):
+        probs = [generate_problem(family, objects, seed=s) for s in range(seeds)]
+        exact = [ExactStrategy().posterior(p) for p in probs]
+        for n in (300, 1000):
+            for label, opts in variants:
+                ez, ew, er, dll, se, rh, ess, conv, secs = [], [], [], [], [], [], [], 0, []
+                for s, (p, ex) in enumerate(zip(probs, exact)):
+                    t0 = time.perf_counter()
+                    post = MCSATStrategy(num_samples=n, seed=s, **opts).posterior(p)
+                    secs.append(time.perf_counter() - t0)
+                    d = post.diagnostics
+                    ez.append(float((post.z - ex.z).abs().max()))
+                    ew.append(float((post.w - ex.w).abs().max()))
+                    if ex.r is not None and post.r is not None:
+                        er.append(float((post.r - ex.r).abs().max()))
+                    dll.append(float(post.log_likelihood) - float(ex.log_likelihood))
+                    se.append(float(d.get("log_likelihood_se", float("nan"))))
+                    rh.append(float(d.get("rhat_max", float("nan"))))
+                    ess.append(float(d.get("importance_ess_min", float("nan"))))
+                    conv += bool(d.get("converged"))
+                rcell = f"{np.mean(er):.3f}" if er else "  -  "
+                rmax = np.nanmax(rh) if np.isfinite(rh).any() or np.isinf(rh).any() else float("nan")
+                print(f"{family:8s} n={n:5d} {label:19s} err {np.mean(ez):.3f}/{np.mean(ew):.3f}/{rcell}  "
+                      f"dlogP {np.mean(dll):+.4f} (se {np.mean(se):.4f})  R-hat {rmax:6.2f}  "
+                      f"IS-ESS {np.nanmean(ess) if np.isfinite(ess).any() else float('nan'):7.0f}  "
+                      f"converged {conv}/{seeds}  {np.mean(secs):.2f} s")
+
+
 def main(args: argparse.Namespace) -> None:
     torch.set_num_threads(1)
-    error_table(args.seeds)
-    grounding_table(args.seeds)
-    timing(args.seeds)
+    if args.only in (None, "cnf"):
+        error_table(args.seeds)
+    if args.only in (None, "grounding"):
+        grounding_table(args.seeds)
+    if args.only in (None, "timing"):
+        timing(args.seeds)
+    if args.only in (None, "coupled"):
+        coupled_table(args.seeds)
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--only", choices=["cnf", "grounding", "timing", "coupled"], help="one table only")
     main(ap.parse_args())

@@ -44,3 +44,16 @@ def test_sweep_refuses_a_plain_file_and_a_foreign_folder(tmp_path, capsys):
     (foreign / "notes.txt").write_text("my notes")
     assert main(["sweep", str(cfg), "-o", str(foreign)]) == 1
     assert (foreign / "notes.txt").read_text() == "my notes"
+
+
+def test_compare_plot_never_overwrites_a_users_file_and_replaces_its_own(tmp_path, capsys):
+    mine = tmp_path / "holiday.png"
+    mine.write_bytes(b"\x89PNG not ours")
+    assert main(["compare", "--family", "exists", "--objects", "3", "--inference", "exact",
+                 "--plot", str(mine)]) == 1
+    assert mine.read_bytes() == b"\x89PNG not ours" and "refusing" in _err(capsys)
+    ours = tmp_path / "err.png"
+    for _ in range(2):   # the second run replaces the plot the first one wrote
+        assert main(["compare", "--family", "exists", "--objects", "3", "--inference", "exact",
+                     "--plot", str(ours)]) == 0
+    assert ours.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

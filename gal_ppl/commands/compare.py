@@ -30,6 +30,7 @@ def add_arguments(p):
     p.add_argument("--seed", type=nonneg_int, default=0, help="seed of the first generated problem")
     p.add_argument("--json", action="store_true", help="print every row as JSON")
     p.add_argument("--plot", metavar="FILE.png", help="plot error against time per strategy")
+    p.add_argument("--force", action="store_true", help="replace --plot even if gal-ppl did not write it")
     add_data_selection(p)
 
 
@@ -139,16 +140,30 @@ def _plot(rows, specs, path):
     import io
 
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    from gal_ppl.data.outputs import PNG_SOFTWARE
+
+    fig.savefig(buf, format="png", dpi=110, metadata={"Software": PNG_SOFTWARE})  # ours: -o may replace it
     plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
 
 
 def run(args) -> int:
     set_threads()
-    from gal_ppl.data.io import dumps_json
+    import contextlib
+
+    from gal_ppl.commands._common import prepare_out
 
     specs = list(args.inference)
+    inputs = [getattr(args, "model", None), getattr(args, "data", None)]
+    guard = (prepare_out(args.plot, "picture", args, inputs=inputs, folder=False) if args.plot
+             else contextlib.nullcontext())
+    with guard:   # the picture's path is checked (and locked) before the strategies run
+        return _run(args, specs)
+
+
+def _run(args, specs) -> int:
+    from gal_ppl.data.io import dumps_json
+
     rows = compare_all(_problems(args), specs, reference=args.reference)
     summary = summarise(rows, specs)
     if args.plot:

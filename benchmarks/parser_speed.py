@@ -162,7 +162,7 @@ def profile_training(args) -> None:
               "new logical forms (apply_lf/compose_lf cache misses)":
                   cumulative("ccg/category.py", "apply_lf") + cumulative("ccg/category.py", "compose_lf"),
               "root features and the cut to the best forms": cumulative("ccg/chart.py", "score_roots")
-              + cumulative("ccg/chart.py", "best_forms"),
+              + cumulative("ccg/chart.py", "best_forms") + cumulative("ccg/chart.py", "best_roots"),
               "ParseResult (grouping, index tensors)": cumulative("ccg/result.py", "__init__")}
     updates = sum(h.updates for h in learner.history_)
     print(f"training: {args.profile_passes} passes, {updates} updates, {wall:.2f} s wall under cProfile "
@@ -174,6 +174,8 @@ def profile_training(args) -> None:
                 print(f"    {sub:56s} {t:7.2f} s  {100 * t / total:5.1f}%")
     rest = total - sum(parts.values())
     print(f"  {'the rest (E-step, M-step, Pyro, bookkeeping)':58s} {rest:7.2f} s  {100 * rest / total:5.1f}%")
+    others = total - parse
+    print(f"  parsing / everything else: {parse / others:.3f} (a ratio that a shared machine's load moves less)")
     print("  top functions by own time:")
     top = sorted(stats.items(), key=lambda kv: -kv[1][2])[:12]
     for (f, line, fn), v in top:

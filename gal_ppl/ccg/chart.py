@@ -104,7 +104,10 @@ def cky(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
     ``allow_duplicates=False`` rejects combining two items that share an attribute constant
     (used by lexical induction so a word cannot pile onto a meaning already present).
     """
-    return best_forms(chart_roots(tokens, scorer, beam, max_words, allow_duplicates), forms or beam)
+    if not tokens:
+        return []
+    chart = build_chart(tokens, scorer, beam, max_words, allow_duplicates)
+    return best_roots(chart.cells.get((0, len(tokens)), ()), scorer, forms or beam)
 
 
 def chart_roots(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
@@ -259,6 +262,28 @@ def score_roots(items, scorer: Scorer) -> list[Item]:
         roots.append(Item(it.cat, z, it.score + s, it.feats + f, "root", (it,), 0, it.end))
     roots.sort(key=lambda it: -it.score)
     return roots
+
+
+def best_roots(items, scorer: Scorer, forms: int) -> list[Item]:
+    """``best_forms(score_roots(items, scorer), forms)``, making root items only for the kept
+    forms (the whole sentence's span is unpruned: most of its forms are cut here)."""
+    scored = []  # (score, item, root features) of the items of type <e,t>
+    memo: dict[int, tuple | None] = {}
+    for it in items:
+        z = it.lf
+        if z is None:
+            continue
+        got = memo.get(id(z), False)
+        if got is False:
+            got = memo[id(z)] = scorer.root_features(z) if _is_set(z) else None
+        if got is not None:
+            scored.append((it.score + got[0], it, got[1]))
+    scored.sort(key=lambda r: -r[0])  # stable, as score_roots sorts
+    by_lf: dict[Expr, list[float]] = {}
+    for s, it, _ in scored:
+        by_lf.setdefault(it.lf, []).append(s)
+    keep = set(sorted(by_lf, key=lambda z: -_logsumexp(by_lf[z]))[:forms])
+    return [Item(it.cat, it.lf, s, it.feats + f, "root", (it,), 0, it.end) for s, it, f in scored if it.lf in keep]
 
 
 def best_forms(roots: list[Item], forms: int) -> list[Item]:

@@ -1,6 +1,6 @@
 """The probabilistic CCG semantic parser (FUBL-style factored lexicon, beam CKY, log-linear).
 
-See Kwiatkowski et al. (2011) and section 5 of DESIGN.md; ``docs/parser.md`` for usage.
+See Kwiatkowski et al. (2011) and ``docs/parser.md`` (design and usage).
 """
 
 from gal_ppl.ccg.category import Category, atomic, combine, parse_category

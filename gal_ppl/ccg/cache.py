@@ -2,33 +2,38 @@
 
 A parse of the same sentence with the same lexicon can only ever build items of the same
 *unpruned* chart: which of them the span beam keeps depends on the weights, the items
-themselves (categories, logical forms, feature counts) do not. For a sentence whose unpruned
-chart is small (the toys sentences: a median of about 200 items with the learner's new-word
-lexicon), :class:`CachedChart` records it once as a DAG, each item with its two children and
-the features it adds, and :meth:`CachedChart.rescore` replays the beam under the current
-weights with numpy, one span length at a time:
+themselves (categories, logical forms, feature counts) do not. :class:`CachedChart` records a
+sentence's unpruned chart once as a DAG, each item with its two children and the features it
+adds, and :meth:`CachedChart.rescore` replays the beam under the current weights with numpy,
+one span length at a time:
 
-- scores bottom-up, ``score(d) = score(left) + score(right) + θ·φ_local(d)``, in the order the
-  chart adds them;
-- an item is a candidate when both children were kept; each span keeps its ``span_beam`` best
-  candidates per category (all in the whole sentence's span);
+- scores bottom-up, ``score(d) = (score(left) + score(right)) + θ·φ_local(d)``, the fresh
+  parse's sums in the fresh parse's order (so equal scores stay exactly equal);
+- an item is a candidate when both children were kept; each span sorts its candidates as the
+  fresh parse does, by score and then by creation order (rebuilt from the kept items'
+  positions, see :class:`CachedChart`), and keeps its ``span_beam`` best per category (all in
+  the whole sentence's span);
 - the roots add their root features; the ``beam`` best distinct logical forms (by the
   log-sum of their kept derivations) are the result.
 
-That is the fresh parse's computation step for step, with one difference: the fresh parse
-breaks ties by creation order, which itself depends on the weights. So whenever a decision
-meets a tie, within ``MARGIN`` (a beam cut between two equal scores, or two forms of equal
-score), :meth:`~CachedChart.rescore` declines and the parser parses afresh. Hence a rescored
-result has the same logical forms in the same order, with the same ``log P(z | x)``, as a fresh
-parse (to float summation order); ``tests/test_ccg_cache.py`` checks this against fresh
-parses for random weight vectors. Only the best derivation *shown* for a form may differ, among
-derivations of exactly equal score.
+Two decisions are not replayed: a cut between two scores within ``MARGIN`` that are not
+exactly equal, and two forms whose log-sums are within ``MARGIN`` (the fresh parse computes
+those in another order); then :meth:`~CachedChart.rescore` declines and the parser parses
+afresh. So a rescored result has the same logical forms in the same order, the same best
+derivation of each, and the same ``log P(z | x)`` and gradient as a fresh parse (to float
+summation order); ``tests/test_ccg_cache.py`` checks this against fresh parses for random and
+tie-heavy weight vectors.
 
 The parser keeps one entry per sentence in a :class:`ChartCache` (least recently used out
 first), keyed by the tokens and the parser's lexicon version, which every change of lexicon,
 constants, templates or feature set bumps. A sentence is recorded on its second parse (a
 sentence parsed once, as in evaluation, costs nothing extra), and only if its unpruned chart
 has at most ``max_items`` items; larger ones are always parsed afresh.
+
+Measured on the toys sentences with the learner's new-word lexicon (``benchmarks/parser_speed.py``):
+the unpruned chart is 10 to 100 times the pruned one (median about 300 items, a tenth over
+7000), recording costs 40 to 100 ms a sentence and replaying about what a fresh parse costs
+(1 to 3 ms), so the parser leaves the cache off by default (``Parser(cache_size=0)``).
 """
 
 from __future__ import annotations

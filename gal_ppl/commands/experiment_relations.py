@@ -23,6 +23,8 @@ def add_arguments(p) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--extractor", default="fast")
     p.add_argument("--out", metavar="DIR", help="output folder (default ./gal-results/relations)")
+    p.add_argument("--force", action="store_true",
+                   help="write into --out even when it is not a gal-ppl experiment folder")
     p.add_argument("--json", action="store_true", help="print results.json to stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
@@ -41,11 +43,18 @@ def run(args) -> int:
                           initial=initial, inference=args.inference, passes=args.passes, seed=args.seed,
                           test_fraction=args.test_fraction, leave_one_scene_out=args.leave_one_scene_out,
                           new_relations=args.new_relations, extractor=args.extractor)
-    res = run_relations(cfg, progress=not args.quiet)
     out = Path(args.out or "gal-results/relations")
-    atomic_write_json(out / "results.json", res)
-    table = summary_table(res)
-    atomic_write_text(out / "report.md", "# Relations experiment\n\n" + table + "\n")
+    if not args.out:   # the default: its parent folder is ours to make
+        out.parent.mkdir(parents=True, exist_ok=True)
+    from gal_ppl.commands._common import prepare_out
+
+    # checked (and locked) before the experiment runs: never the data folder, a plain file or
+    # a folder gal-ppl did not write, unless --force
+    with prepare_out(out, "experiment", args, inputs=[cfg.data], create=True):
+        res = run_relations(cfg, progress=not args.quiet)
+        atomic_write_json(out / "results.json", res)
+        table = summary_table(res)
+        atomic_write_text(out / "report.md", "# Relations experiment\n\n" + table + "\n")
     print(json.dumps(res, indent=1) if args.json else table)
     print(f"report: {out / 'report.md'}")
     return 0

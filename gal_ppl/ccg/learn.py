@@ -12,6 +12,14 @@ derivation of the gold form, not letting two items share a constant, decides whi
 lexemes join the lexicon. Induction runs for an example whenever the gold form is not the
 model's top parse.
 
+Relational and negated gold forms (``λx.a(x) ∧ ∃y.R(x,y) ∧ b(y)``, ``λx.a(x) ∧ ¬b(x)``):
+a relation constant (declared on channel ``relation``) is paired with every n-gram of up to
+:data:`MAX_RELATION_WORDS` words ("to the right of"), other constants with n-grams of up to
+``parser.max_ngram`` words, and a negation with n-grams of up to ``max_ngram`` words as a
+lexeme without constants, scored by the co-occurrence of the n-gram with negated gold forms.
+A gold form that names one constant twice ("the orange one left of the orange ball") lets two
+items share it during its induction.
+
 Then one step of online gradient ascent on ``log P(z_gold | x)`` with latent derivations
 (the gold form's derivations against all the beam's, eq. 1 of Kwiatkowski et al. 2011),
 taken by autograd through :meth:`ParseResult.log_probs` and ``torch.optim.SGD`` (ascent) with
@@ -26,12 +34,43 @@ from collections import Counter
 import numpy as np
 import torch
 
-from gal_ppl.ccg.lexicon import Lexeme, induce_templates
+from gal_ppl.ccg.lexicon import RELATION, Lexeme, induce_templates, is_relation_atom
 from gal_ppl.ccg.model import root_feature_names
 from gal_ppl.ccg.parser import Parser, tokenize
 from gal_ppl.errors import DataError
-from gal_ppl.logic import App, Expr, LogicError, canonical, classifiers_of, fn, is_attribute_atom, parse_lf
+from gal_ppl.logic import (App, Expr, LogicError, Not, atom_key, canonical, fn, is_attribute_atom,
+                           parse_lf)
 from gal_ppl.logic.types import E, T
+
+#: the most words of a relation's n-gram in lexical induction ("on the right of").
+MAX_RELATION_WORDS = 4
+#: the co-occurrence name of a negation (a lexeme without constants).
+NEGATION = "¬"
+
+
+def gold_constants(z: Expr) -> tuple[frozenset[str], frozenset[str], bool, bool]:
+    """``(attribute constants, relation constants, negated?, some attribute constant twice?)``."""
+    attrs: list[str] = []
+    rels, neg = set(), False
+    for n in z.walk():
+        if is_relation_atom(n):
+            rels.add(n.fn.name)
+        elif isinstance(n, App) and is_attribute_atom(n):
+            attrs.append(atom_key(n)[0])
+        elif isinstance(n, Not):
+            neg = True
+    return frozenset(attrs), frozenset(rels), neg, len(attrs) != len(set(attrs))
+
+
+def _cooccurring(tokens: list[str], z: Expr, max_ngram: int) -> set[tuple[tuple[str, ...], str]]:
+    """The (n-gram, constant) pairs GENLEX may propose for gold form ``z``."""
+    attrs, rels, neg, _ = gold_constants(z)
+    out = {(g, c) for g in _ngrams(tokens, max_ngram) for c in attrs}
+    if neg:
+        out |= {(g, NEGATION) for g in _ngrams(tokens, max_ngram)}
+    if rels:
+        out |= {(g, r) for g in _ngrams(tokens, max(max_ngram, MAX_RELATION_WORDS)) for r in rels}
+    return out
 
 
 def _ngrams(tokens: list[str], n: int) -> set[tuple[str, ...]]:
@@ -69,7 +108,9 @@ def fit_supervised(parser: Parser, pairs, passes: int = 10, learning_rate: float
     # constants and their channels, templates, vocabulary, root-feature vocabulary
     for _, tokens, z in data:
         for n in z.walk():
-            if isinstance(n, App) and is_attribute_atom(n):
+            if is_relation_atom(n):
+                parser.add_constant(n.fn.name, RELATION)
+            elif isinstance(n, App) and is_attribute_atom(n):
                 for a in n.args[1:]:
                     parser.add_constant(a.name, n.fn.name)
         for t in induce_templates(z, parser.max_slots):
@@ -81,12 +122,13 @@ def fit_supervised(parser: Parser, pairs, passes: int = 10, learning_rate: float
     # co-occurrence of n-grams and constants
     n_g: Counter = Counter()
     n_gc: Counter = Counter()
+    longest = max(parser.max_ngram, MAX_RELATION_WORDS) if any(gold_constants(z)[1] for _, _, z in data) \
+        else parser.max_ngram
     for _, tokens, z in data:
-        cs = classifiers_of(z)
-        for g in _ngrams(tokens, parser.max_ngram):
+        for g in _ngrams(tokens, longest):
             n_g[g] += 1
-            for c in cs:
-                n_gc[(g, c)] += 1
+        for g, c in _cooccurring(tokens, z, parser.max_ngram):
+            n_gc[(g, c)] += 1
 
     def init(g, c):
         return parser.init_scale * (n_gc[(g, c)] / (n_g[g] + 1.0) - 0.5)
@@ -129,16 +171,17 @@ def _sgd(weights: torch.Tensor, learning_rate: float, decay: float, t: int):
 
 def _induce(parser: Parser, tokens: list[str], gold: Expr, init) -> int:
     """Add the scratch lexemes of the best gold derivation; returns how many were added."""
-    consts = classifiers_of(gold)
+    attrs, rels, _, repeated = gold_constants(gold)
+    consts = attrs | rels
     cands: dict[tuple[str, ...], list] = {}
-    for g in _ngrams(tokens, parser.max_ngram):
-        for c in sorted(consts):
-            lex = Lexeme(g, (c,))
-            if parser.lexicon.lexeme_id(lex) is None:
-                cands.setdefault(g, []).append((lex, init(g, c)))
+    for g, c in sorted(_cooccurring(tokens, gold, parser.max_ngram)):
+        lex = Lexeme(g, () if c == NEGATION else (c,))
+        if parser.lexicon.lexeme_id(lex) is None:
+            cands.setdefault(g, []).append((lex, init(g, c)))
+    longest = max(parser.max_ngram, MAX_RELATION_WORDS) if rels else parser.max_ngram
     roots = parser.chart(tokens, parser.induction_beam, temporary=cands,
-                         keep=lambda lex: set(lex.constants) <= consts, allow_duplicates=False,
-                         max_words=max(parser.max_ngram, parser.lexicon.max_words))
+                         keep=lambda lex: set(lex.constants) <= consts, allow_duplicates=repeated,
+                         max_words=max(longest, parser.lexicon.max_words))
     best = next((r for r in roots if r.lf == gold), None)
     if best is None:
         return 0
@@ -147,6 +190,7 @@ def _induce(parser: Parser, tokens: list[str], gold: Expr, init) -> int:
         if leaf.label and leaf.label[0] == "lex":
             lex = leaf.label[1]
             if parser.lexicon.lexeme_id(lex) is None:
-                parser.add_lexeme(lex.words, lex.constants, weight=init(lex.words, lex.constants[0]))
+                c = lex.constants[0] if lex.constants else NEGATION
+                parser.add_lexeme(lex.words, lex.constants, weight=init(lex.words, c))
                 added += 1
     return added

@@ -10,18 +10,42 @@ placed in a template, made on demand and cached.
 :func:`induce_templates` derives templates from a gold logical form by the splits FUBL's
 higher-order unification finds in our language: ``λx.a ∧ b`` splits into ``N : λx.a`` with
 ``N/N`` or ``N\\N : λf.λx.f(x) ∧ b``, then constants are factored out into slots.
+
+Relational and negated forms (``λx.a(x) ∧ ∃y.R(x,y) ∧ b(y)``, ``λx.a(x) ∧ ¬b(x)``) split the
+same way into unary pieces and one of the fixed :data:`RELATION_TEMPLATES` or
+:data:`NEGATION_TEMPLATES`. A relation constant (``left_of``, of type ``<e,<e,t>>``) is the
+*predicate* of its atom, so its slot is the predicate: ``#0(x,y)``, of slot type
+:data:`RELATION`; a negation word is a lexeme with no constants.
 """
 
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass, field
 
 from gal_ppl.ccg.category import Category, parse_category
-from gal_ppl.logic import And, App, Const, Expr, Lam, LogicError, Var, canonical, conj, fn, is_attribute_atom, parse_lf
+from gal_ppl.logic import (And, App, Const, Exists, Expr, Lam, LogicError, Not, Var, canonical, conj, fn,
+                           is_attribute_atom, parse_lf)
 from gal_ppl.logic.types import C, E, T
 
 SLOT = "#"
+#: the slot type (channel) of a relation constant: ``#0`` in ``#0(x,y)``.
+RELATION = "relation"
+
+#: a relational phrase with a head noun on its left (``the cube | left of | the red ball``):
+#: ``(N\\N)/N : λg.λf.λx.f(x) ∧ ∃y.R(x,y) ∧ g(y)``, and without one (``in front of | the
+#: brick``): ``N/N : λg.λx.∃y.R(x,y) ∧ g(y)``. "the", "a", "some" are skipped (existential).
+RELATION_TEMPLATES = (("(N\\N)/N", "λg.λf.λx.f(x) ∧ ∃y.#0(x,y) ∧ g(y)"),
+                      ("N/N", "λg.λx.∃y.#0(x,y) ∧ g(y)"))
+#: negation with a head noun (``the orange ones that are | not | bricks``) and without one.
+NEGATION_TEMPLATES = (("(N\\N)/N", "λg.λf.λx.f(x) ∧ ¬g(x)"), ("N/N", "λg.λx.¬g(x)"))
+
+
+@functools.lru_cache(maxsize=None)
+def relation_templates() -> tuple["Template", ...]:
+    """:data:`RELATION_TEMPLATES` as templates (made once)."""
+    return tuple(make_template(cat, lf) for cat, lf in RELATION_TEMPLATES)
 
 
 @dataclass(frozen=True)
@@ -56,6 +80,8 @@ def make_template(category: str | Category, lf: str | Expr) -> Template:
     slots: dict[int, str] = {}
     for n in z.walk():
         if isinstance(n, App) and isinstance(n.fn, Const):
+            if n.fn.name.startswith(SLOT):  # a relation slot: the predicate itself
+                slots[int(n.fn.name[1:])] = RELATION
             for a in n.args:
                 if isinstance(a, Const) and a.name.startswith(SLOT):
                     slots[int(a.name[1:])] = n.fn.name
@@ -84,11 +110,21 @@ def _fill(e: Expr, values: dict[str, str]) -> Expr:
 EMPTY_TEMPLATES = (("N/N", "λf.λx.f(x)"), ("N\\N", "λf.λx.f(x)"))
 
 
+def is_relation_atom(e: Expr) -> bool:
+    """``R(x, y)``: a predicate constant applied to two or more entities and nothing else."""
+    return (isinstance(e, App) and isinstance(e.fn, Const) and len(e.args) >= 2
+            and all(a.type == E for a in e.args))
+
+
 def factor(z: Expr) -> tuple[Expr, tuple[str, ...]]:
-    """``(template lf, constants)``: the attribute constants of ``z`` replaced by slots in order."""
+    """``(template lf, constants)``: the attribute constants of ``z`` (and the predicates of
+    its relation atoms) replaced by slots in order."""
     consts: list[str] = []
 
     def walk(e):
+        if is_relation_atom(e):
+            consts.append(e.fn.name)
+            return App(Const(f"{SLOT}{len(consts) - 1}", e.fn.ctype), e.args)
         if isinstance(e, App) and is_attribute_atom(e):
             new = []
             for a in e.args:
@@ -112,12 +148,54 @@ def factor(z: Expr) -> tuple[Expr, tuple[str, ...]]:
     return walk(z), tuple(consts)
 
 
+def _unary_templates(v: Var, atoms, max_slots: int, out: dict[str, "Template"]) -> None:
+    """``N : λv.∧S`` and ``N/N``, ``N\\N : λf.λv.f(v) ∧ (∧S)`` for every set ``S`` of at most
+    ``max_slots`` of ``atoms`` (attribute atoms of ``v``), constants factored out."""
+    f = Var("f", fn(E, T))
+    for k in range(1, min(max_slots, len(atoms)) + 1):
+        for subset in itertools.combinations(atoms, k):
+            noun = Lam(v, conj(*subset))
+            mod = Lam(f, Lam(v, And((App(f, (v,)),) + subset)))
+            for cat, lf in (("N", noun), ("N/N", mod), ("N\\N", mod)):
+                t = make_template(cat, factor(canonical(lf))[0])
+                out[t.key] = t
+
+
+def _relational_parts(x: Var, conjuncts) -> tuple[list, list, list] | None:
+    """Split the conjuncts of ``λx.body`` into ``(attribute atoms of x, [(y, atoms of y)] of
+    each ``∃y.R(x,y) ∧ atoms(y)``, [atoms of x] of each ``¬atoms(x)``)``; None when some
+    conjunct has another shape."""
+    own, rels, negs = [], [], []
+    for c in conjuncts:
+        if is_attribute_atom(c) and c.args[0] == x:
+            own.append(c)
+        elif isinstance(c, Exists):
+            parts = list(c.body.args) if isinstance(c.body, And) else [c.body]
+            r = [p for p in parts if is_relation_atom(p)]
+            rest = [p for p in parts if not is_relation_atom(p)]
+            if (len(r) != 1 or r[0].args != (x, c.var)
+                    or not all(is_attribute_atom(p) and p.args[0] == c.var for p in rest)):
+                return None
+            rels.append((c.var, rest))
+        elif isinstance(c, Not):
+            parts = list(c.arg.args) if isinstance(c.arg, And) else [c.arg]
+            if not all(is_attribute_atom(p) and p.args[0] == x for p in parts):
+                return None
+            negs.append(parts)
+        else:
+            return None
+    return own, rels, negs
+
+
 def induce_templates(z: Expr, max_slots: int = 1) -> list[Template]:
     """Templates for the splits of gold form ``z`` (see the module docstring).
 
     A conjunction of attribute atoms of ``x`` gives, for every set ``S`` of at most
-    ``max_slots`` conjuncts, ``N : λx.∧S`` and ``N/N``, ``N\\N : λf.λx.f(x) ∧ (∧S)``. Any other
-    form gives the one template ``N : z`` with its attribute constants factored out.
+    ``max_slots`` conjuncts, ``N : λx.∧S`` and ``N/N``, ``N\\N : λf.λx.f(x) ∧ (∧S)``. A
+    conjunction of such atoms, ``∃y.R(x,y) ∧ atoms(y)`` and ``¬atoms(x)`` gives the same for
+    every group of atoms (over its own variable) plus :data:`RELATION_TEMPLATES` for a
+    relation and :data:`NEGATION_TEMPLATES` for a negation. Any other form gives the one
+    template ``N : z`` with its constants factored out.
     """
     z = canonical(z)
     out: dict[str, Template] = {}
@@ -125,15 +203,18 @@ def induce_templates(z: Expr, max_slots: int = 1) -> list[Template]:
         body = z.body
         atoms = list(body.args) if isinstance(body, And) else [body]
         if all(is_attribute_atom(a) for a in atoms):
-            x = z.var
-            f = Var("f", fn(E, T))
-            for k in range(1, min(max_slots, len(atoms)) + 1):
-                for subset in itertools.combinations(atoms, k):
-                    noun = Lam(x, conj(*subset))
-                    mod = Lam(f, Lam(x, And((App(f, (x,)),) + subset)))
-                    for cat, lf in (("N", noun), ("N/N", mod), ("N\\N", mod)):
-                        t = make_template(cat, factor(canonical(lf))[0])
-                        out[t.key] = t
+            _unary_templates(z.var, atoms, max_slots, out)
+            return list(out.values())
+        parts = _relational_parts(z.var, atoms)
+        if parts is not None:
+            own, rels, negs = parts
+            groups = [(z.var, own)] + rels + [(z.var, n) for n in negs]
+            for v, group in groups:
+                _unary_templates(v, group, max_slots, out)
+            fixed = (RELATION_TEMPLATES if rels else ()) + (NEGATION_TEMPLATES if negs else ())
+            for cat, lf in fixed:
+                t = make_template(cat, lf)
+                out[t.key] = t
             return list(out.values())
     t = make_template("N", factor(z)[0])
     return [t]

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from gal_ppl.logic import And, Expr, is_attribute_atom
+from gal_ppl.logic import And, Exists, Expr, Not, is_attribute_atom
 
 __all__ = ["FeatureIndex", "root_feature_names"]
 
@@ -24,13 +24,15 @@ def root_feature_names(z: Expr) -> tuple[str, str]:
     that is no conjunction, a disjunction included, is one conjunct), capped at 3;
     ``lf\tchannels=c1+c2+...``: the sorted channel predicates of those conjuncts, ``other``
     for a conjunct that is not an attribute atom (``λx.color(x,red) ∨ color(x,blue)`` gives
-    ``conjuncts=1`` and ``channels=other``). The learner registers these names for every
+    ``conjuncts=1`` and ``channels=other``), ``exists`` for a relational conjunct ``∃y.…`` and
+    ``not`` for a negated one (``λx.shape(x,cube) ∧ ¬color(x,red)``: ``channels=not+shape``). The learner registers these names for every
     gold form and the parser looks the same names up at the root of every derivation, so a
     registered root feature is one that fires.
     """
     body = z.body if hasattr(z, "body") else z
     parts = body.args if isinstance(body, And) else (body,)
-    chans = sorted(a.fn.name if is_attribute_atom(a) else "other" for a in parts)
+    chans = sorted(a.fn.name if is_attribute_atom(a) else "exists" if isinstance(a, Exists)
+                   else "not" if isinstance(a, Not) else "other" for a in parts)
     return f"lf\tconjuncts={min(len(parts), 3)}", f"lf\tchannels={'+'.join(chans)}"
 
 

@@ -18,7 +18,8 @@ import torch
 
 from gal_ppl.ccg.cache import SEEN, TOO_LARGE, CachedChart, ChartCache
 from gal_ppl.ccg.chart import ChartTooLarge, Item, build_chart, cky, score_roots
-from gal_ppl.ccg.lexicon import EMPTY_TEMPLATES, FactoredLexicon, Lexeme, Template, make_template
+from gal_ppl.ccg.lexicon import (EMPTY_TEMPLATES, RELATION, FactoredLexicon, Lexeme, Template, make_template,
+                              relation_templates)
 from gal_ppl.ccg.model import FeatureIndex, root_feature_names
 from gal_ppl.ccg.result import Derivation, ParseResult
 from gal_ppl.errors import GalError
@@ -150,6 +151,9 @@ class Parser:
         unknown = [c for c in constants if c not in self.constant_types]
         if unknown:
             raise GalError(f"unknown constants {unknown}: declare them with add_constant(name, kind)")
+        if any(self.constant_types[c] == RELATION for c in constants):
+            for t in relation_templates():  # a relation word (NEWk of online EM too) is a relation phrase
+                self.add_template(t)
         li, new = self.lexicon.add_lexeme(Lexeme(words, tuple(constants)))
         if new:
             self._version += 1

@@ -26,7 +26,8 @@ from gal_ppl.serve.asking import best_question, entropy_bits, information_gains 
 
 @pytest.fixture(scope="module")
 def toys(request, tmp_path_factory):
-    cache = request.config.cache.mkdir("gal-serve")
+    cache = (request.config.cache.mkdir("gal-serve") if getattr(request.config, "cache", None)
+             else tmp_path_factory.mktemp("gal-serve"))   # -p no:cacheprovider
     return tiny_toys(cache, tmp_path_factory.mktemp("serve") / "model")
 
 

@@ -49,7 +49,9 @@ def server(request, tmp_path_factory):
     from gal_ppl.serve.defaults import load_data
 
     tmp = tmp_path_factory.mktemp("browser")
-    data_dir, model_dir = tiny_toys(request.config.cache.mkdir("gal-serve"), tmp / "model")
+    cache = (request.config.cache.mkdir("gal-serve") if getattr(request.config, "cache", None)
+             else tmp_path_factory.mktemp("gal-serve"))   # -p no:cacheprovider
+    data_dir, model_dir = tiny_toys(cache, tmp / "model")
     data = load_data(data_dir, progress=False)
     gal = Path(sys.executable).with_name("gal")
     cmd = [str(gal) if gal.exists() else sys.executable, *([] if gal.exists() else ["-m", "gal_ppl.cli"]),

@@ -88,7 +88,9 @@ def main(args) -> int:
         took = time.perf_counter() - t0
         rows, ntr, nte, s_tr, s_te = evaluate(fds, attributes, args.seed, args.l2)
         ms = _ms_per_object(ds, name, args.timing_scenes)
-        print(f"\n== extractor {name!r}: dims {[(ch, fds.scenes[next(iter(fds.scenes))].objects[0].features[ch].shape[0]) for ch in ('color', 'shape')]}, "
+        first = fds.scenes[next(iter(fds.scenes))].objects[0]
+        dims = [(ch, first.features[ch].shape[0]) for ch in ("color", "shape")]
+        print(f"\n== extractor {name!r}: dims {dims}, "
               f"{ms:.1f} ms per object (extraction only), featurise_dataset {took:.1f} s (cache if present)")
         print(f"   train {ntr} objects from {s_tr} scenes, test {nte} objects from {s_te} scenes")
         print(f"   {'attribute':10s} {'channel':7s} {'acc':>6s} {'balanced':>9s} {'baseline':>9s} {'pos':>4s}")

@@ -29,8 +29,8 @@ def _run(job):
     from gal_ppl.bootstrap import bootstrap
     from gal_ppl.data.io import load_dataset
     from gal_ppl.evaluation import evaluate_model
-    from gal_ppl.inference import get_strategy
     from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.inference import get_strategy
     from gal_ppl.inference.learning import OnlineEM
     from gal_ppl.perception import featurize_dataset
 

@@ -18,8 +18,13 @@ import numpy as np
 def main(args) -> int:
     from gal_ppl.data import load_dataset
     from gal_ppl.data.rgbd import load_frame
-    from gal_ppl.perception import (SegmentationQuality, SegmentParams, cloud_from_frame,
-                                    segment_cloud, segmentation_quality)
+    from gal_ppl.perception import (
+        SegmentationQuality,
+        SegmentParams,
+        cloud_from_frame,
+        segment_cloud,
+        segmentation_quality,
+    )
 
     if args.data is None:
         from gal_ppl.synth.benchmark import ensure_default_benchmark

@@ -55,7 +55,8 @@ def lesson_sentence(attribute: str, n: int) -> str:
     """What the teacher says while pointing at ``n`` objects that have ``attribute``."""
     if TAUGHT[attribute] == "color":
         return f"these are the {attribute} ones" if n > 1 else f"this is the {attribute} one"
-    return f"these are {PLURAL[attribute]}" if n > 1 else f"this is {'an' if attribute[0] in 'aeiou' else 'a'} {attribute}"
+    article = "an" if attribute[0] in "aeiou" else "a"
+    return f"these are {PLURAL[attribute]}" if n > 1 else f"this is {article} {attribute}"
 
 
 def lessons(data, scene_ids, rounds: int, seed: int):

@@ -89,10 +89,10 @@ def main(args) -> int:
     import torch
 
     torch.set_num_threads(1)
+    from gal_ppl.inference import get_strategy
     from gal_ppl.joint import scene_features
     from gal_ppl.perception import featurize_scene, scene_from_cloud
     from gal_ppl.viz import draw_objects, save_png
-    from gal_ppl.inference import get_strategy
 
     frames = find_frames(args)
     if not frames:

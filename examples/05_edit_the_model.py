@@ -105,8 +105,8 @@ def main(args) -> int:
     from gal_ppl.bootstrap import bootstrap
     from gal_ppl.data.io import load_dataset
     from gal_ppl.evaluation import evaluate_model
-    from gal_ppl.inference import get_strategy
     from gal_ppl.experiments.splits import paper_split
+    from gal_ppl.inference import get_strategy
     from gal_ppl.inference.enum import EnumStrategy
     from gal_ppl.inference.learning import EMGuide, OnlineEM
     from gal_ppl.joint import JointModel

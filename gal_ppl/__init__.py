@@ -16,6 +16,6 @@ Importing this package is cheap: submodules are imported on first use.
 
 __version__ = "0.1.0"
 
-from gal_ppl.errors import GalError, DataError  # noqa: E402  (light, no heavy deps)
+from gal_ppl.errors import DataError, GalError  # noqa: E402  (light, no heavy deps)
 
 __all__ = ["__version__", "GalError", "DataError"]

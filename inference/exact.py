@@ -30,10 +30,15 @@ import math
 import torch
 
 from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam, log_truth
-from gal_ppl.grounding.coupled import (MAX_COST, form_log_likelihood, form_rows, plan_beam,
-                                       selection_log_probs_form)
-from gal_ppl.inference.base import (InferenceStrategy, Posterior, Prediction, UnsupportedProblem,
-                                    require_target, zero_posterior)
+from gal_ppl.grounding.coupled import MAX_COST, form_log_likelihood, form_rows, plan_beam, selection_log_probs_form
+from gal_ppl.inference.base import (
+    InferenceStrategy,
+    Posterior,
+    Prediction,
+    UnsupportedProblem,
+    require_target,
+    zero_posterior,
+)
 
 __all__ = ["ExactStrategy"]
 

@@ -13,8 +13,14 @@ Pyro is imported only when a story runs.
 """
 
 from gal_ppl.errors import GalError
-from gal_ppl.grounding import (CompiledBeam, UnsupportedForm, compile_beam, deterministic_agreement,
-                               log_truth, object_log_likelihood)
+from gal_ppl.grounding import (
+    CompiledBeam,
+    UnsupportedForm,
+    compile_beam,
+    deterministic_agreement,
+    log_truth,
+    object_log_likelihood,
+)
 from gal_ppl.models.base import Story
 from gal_ppl.models.collapsed import CollapsedStory
 from gal_ppl.models.joint import JointStory

@@ -20,8 +20,7 @@ from __future__ import annotations
 
 import torch
 
-from gal_ppl.grounding import (GroundingProblem, UnsupportedForm, compile_beam,
-                               deterministic_agreement)
+from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam, deterministic_agreement
 
 __all__ = ["Story"]
 

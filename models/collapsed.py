@@ -15,10 +15,7 @@ enumerated and one factor per object.
 
 from __future__ import annotations
 
-import math
-
 import torch
-import torch.nn.functional as F
 
 from gal_ppl.grounding import GroundingProblem, compile_beam, log_truth, object_log_likelihood
 from gal_ppl.models.base import Story

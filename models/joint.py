@@ -27,8 +27,7 @@ import math
 
 import torch
 
-from gal_ppl.grounding import GroundingProblem
-from gal_ppl.grounding import compile_beam
+from gal_ppl.grounding import GroundingProblem, compile_beam
 from gal_ppl.models.base import Story
 
 __all__ = ["JointStory", "MAX_GLOBAL_W"]

@@ -38,6 +38,7 @@ def brute_force(problem):
     w_num = torch.zeros(m, k, dtype=torch.float64)
     r_num = torch.zeros(m, m, max(len(rels), 1), dtype=torch.float64)
     sets: dict[frozenset, float] = {}
+    total = 0.0   # P(G) summed in the same order as the marginals' numerators: a sure atom is exactly 1
     ls_pos, ls_neg = torch.nn.functional.logsigmoid(lg), torch.nn.functional.logsigmoid(-lg)
     for bits in itertools.product([0, 1], repeat=n_w + n_r):
         w = torch.tensor(bits[:n_w], dtype=torch.float64).reshape(m, k)
@@ -64,13 +65,14 @@ def brute_force(problem):
                 joint_z[i] = float(np.logaddexp(float(joint_z[i]), lw + float(lp[i])))
                 w_num += p * w
                 r_num += p * r
+                total += p
     ll = float(joint_z.logsumexp(0))
     if math.isinf(ll):
         post_z, post_w, post_r = torch.zeros_like(joint_z), torch.zeros_like(w_num), torch.zeros_like(r_num)
     else:
         post_z = torch.softmax(joint_z, 0)
-        post_w = w_num / math.exp(ll)
-        post_r = r_num / math.exp(ll)
+        post_w = w_num / total
+        post_r = r_num / total
     if rels:
         return ll, post_z, post_w, sets, post_r
     return ll, post_z, post_w, sets

@@ -17,7 +17,7 @@ from gal_ppl.grounding import GroundingProblem
 from gal_ppl.grounding.families import generate_problem
 from gal_ppl.inference import UnknownStrategy, ZeroProbability, get_strategy
 from gal_ppl.inference.base import UnsupportedProblem
-from gal_ppl.logic import And, App, Const, Exists, Not, Or, atom_key, canonical, evaluate, parse_lf
+from gal_ppl.logic import And, Exists, Not, Or, atom_key, canonical, evaluate, parse_lf
 
 torch.set_num_threads(1)
 

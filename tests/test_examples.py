@@ -14,7 +14,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from conftest import REAL_DATA
 
 REPO = Path(__file__).resolve().parents[1]

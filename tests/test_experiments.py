@@ -58,7 +58,8 @@ def test_protocol_writes_every_output_with_its_schema(protocol):
     assert len(on_disk["figure4"]["joint"]["runs"]) == 1
     assert on_disk["learning_curve"]["passes"] == [1]
     # the curve's last pass is the final evaluation of the same model
-    assert on_disk["learning_curve"]["f1"]["mean"][-1] == pytest.approx(on_disk["figure4"]["joint"]["mean"]["f1"]["mean"])
+    joint_f1 = on_disk["figure4"]["joint"]["mean"]["f1"]["mean"]
+    assert on_disk["learning_curve"]["f1"]["mean"][-1] == pytest.approx(joint_f1)
     assert on_disk["figure5"]["columns"] == [f"NEW{i}" for i in range(6)] + ["null"]
     assert all(len(r) == 7 for r in on_disk["figure5"]["weights"])
     sizes = [p["init_sentences"] for p in on_disk["figure6"]["points"]]
@@ -76,10 +77,10 @@ def test_protocol_writes_every_output_with_its_schema(protocol):
 
 def test_language_only_equals_the_initial_model_evaluated_directly(tiny, protocol):
     from gal_ppl.evaluation import evaluate_model
-    from gal_ppl.inference import get_strategy
     from gal_ppl.experiments.splits import paper_split
-    from gal_ppl.joint import JointModel
     from gal_ppl.experiments.tasks import dataset
+    from gal_ppl.inference import get_strategy
+    from gal_ppl.joint import JointModel
 
     out, res = protocol
     ds = dataset(str(tiny), "fast")

@@ -7,19 +7,24 @@ are checked against the paper's eqs. (8) and (9), derived by hand here.
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import pytest
 import torch
+from oracles import brute_force  # every (z, w) summed: the shared oracle
 
 from gal_ppl.grounding import GroundingProblem
-from gal_ppl.inference import (UnknownStrategy, ZeroProbability, available_strategies,
-                               expected_complete_log_likelihood, get_strategy)
+from gal_ppl.inference import (
+    UnknownStrategy,
+    ZeroProbability,
+    available_strategies,
+    expected_complete_log_likelihood,
+    get_strategy,
+)
 from gal_ppl.inference.base import InferenceStrategy, UnsupportedProblem
 from gal_ppl.inference.enum import EnumStrategy
 from gal_ppl.inference.exact import ExactStrategy
-from gal_ppl.logic import evaluate, parse_lf
+from gal_ppl.logic import parse_lf
 
 FORMS = [
     "λx.color(x,red) ∧ shape(x,cube)",
@@ -51,34 +56,6 @@ def random_problem(seed: int, n_forms: int = 4, m: int = 3, features: int = 2):
     problem = GroundingProblem(forms, torch.log_softmax(phi_x @ theta, 0), CLASSIFIERS,
                                phi_o @ beta.T, [f"o{i}" for i in range(m)], target)
     return problem, (theta, phi_x, beta, phi_o)
-
-
-def brute_force(problem: GroundingProblem):
-    """Sum over every (z, w): log P(G|x,O), P(z|G), P(w=1|G) (|O|,K), P(o ∈ G) and P(G) for all G."""
-    lp = problem.log_prior.detach()
-    lg = problem.logits.detach()
-    m, k = lg.shape
-    ids = problem.object_ids
-    target = frozenset(o for o, t in zip(ids, problem.target.tolist()) if t)
-    joint_z = torch.full((len(lp),), -math.inf, dtype=torch.float64)
-    w_num = torch.zeros(m, k, dtype=torch.float64)
-    set_probs: dict[frozenset, float] = {}
-    for bits in itertools.product([0, 1], repeat=m * k):
-        w = torch.tensor(bits, dtype=torch.float64).reshape(m, k)
-        lw = float((w * torch.nn.functional.logsigmoid(lg)
-                    + (1 - w) * torch.nn.functional.logsigmoid(-lg)).sum())
-        truth = {(c, ids[o]): bool(w[o, j]) for o in range(m) for j, c in enumerate(problem.classifiers)}
-        for i, z in enumerate(problem.logical_forms):
-            sel = evaluate(z, ids, truth)
-            p = math.exp(lw + float(lp[i]))
-            set_probs[sel] = set_probs.get(sel, 0.0) + p
-            if sel == target:
-                joint_z[i] = torch.logaddexp(joint_z[i], torch.tensor(lw + float(lp[i]), dtype=torch.float64))
-                w_num += p * w
-    ll = joint_z.logsumexp(0)
-    post_z = torch.softmax(joint_z, 0)
-    post_w = w_num / math.exp(float(ll))
-    return float(ll), post_z, post_w, set_probs
 
 
 STRATEGIES = [EnumStrategy("joint"), EnumStrategy("collapsed"), ExactStrategy()]

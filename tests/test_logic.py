@@ -14,9 +14,33 @@ import torch
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from gal_ppl.logic import (CNF, E, And, App, Const, Exists, Lam, LogicError, Not, NotFactorizable,
-                           Or, Prop, Type, Var, atom, beta_normal, canonical, classifiers_of,
-                           evaluate, fn, free_vars, is_normal, parse_lf, selection_cnf, unary_formula)
+from gal_ppl.logic import (
+    CNF,
+    And,
+    App,
+    Const,
+    E,
+    Exists,
+    Lam,
+    LogicError,
+    Not,
+    NotFactorizable,
+    Or,
+    Prop,
+    Type,
+    Var,
+    atom,
+    beta_normal,
+    canonical,
+    classifiers_of,
+    evaluate,
+    fn,
+    free_vars,
+    is_normal,
+    parse_lf,
+    selection_cnf,
+    unary_formula,
+)
 
 VALUES = {"color": ["red", "blue"], "shape": ["cube", "arch"]}
 FAST = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -6,18 +6,18 @@ Oracles are brute force in float64 over every ``(z, w)`` with :func:`gal_ppl.log
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import numpy as np
 import pytest
 import torch
+from oracles import brute_force as shared_brute_force
 
 from gal_ppl.grounding import GroundingProblem
 from gal_ppl.inference.base import ZeroProbability
+from gal_ppl.inference.mcsat import MCSATStrategy, problem_cnf
 from gal_ppl.inference.mcsat.blockmove import FormJump
 from gal_ppl.inference.mcsat.components import components, enumerate_cnf
-from gal_ppl.inference.mcsat import MCSATStrategy, problem_cnf
 from gal_ppl.inference.mcsat.samplesat import MCSATParams, WeightedCNF, batch_means_ess, mcsat, split_rhat_ess
 from gal_ppl.logic import evaluate, parse_lf
 
@@ -28,28 +28,10 @@ CLASSIFIERS = ["blue", "cube", "red"]
 
 
 def brute_force(problem: GroundingProblem):
-    """Exact P(G|x,O), P(z|x,O,G), P(w|x,O,G) and P(G'|x,O) for every G' (dict)."""
-    lp = problem.log_prior.double().numpy()
-    p = torch.sigmoid(problem.logits.double()).numpy()
-    m, k = p.shape
-    objs = problem.object_ids
-    target = None if problem.target is None else frozenset(
-        o for o, t in zip(objs, problem.target.tolist()) if t)
-    pz, pw, tot, sets = np.zeros(len(lp)), np.zeros((m, k)), 0.0, {}
-    for bits in itertools.product([0, 1], repeat=m * k):
-        w = np.array(bits, dtype=bool).reshape(m, k)
-        pwr = float(np.prod(np.where(w, p, 1 - p)))
-        truth = {(c, o): bool(w[i, j]) for i, o in enumerate(objs)
-                 for j, c in enumerate(problem.classifiers)}
-        for i, z in enumerate(problem.logical_forms):
-            sel = evaluate(z, objs, truth)
-            pr = math.exp(lp[i]) * pwr
-            sets[sel] = sets.get(sel, 0.0) + pr
-            if sel == target:
-                tot += pr
-                pz[i] += pr
-                pw += pr * w
-    return tot, pz / max(tot, 1e-300), pw / max(tot, 1e-300), sets
+    """The shared oracle (tests/oracles.py) in this file's units: ``P(G)`` (not its log) and
+    numpy marginals ``P(z|G)``, ``P(w=1|G)``, plus ``P(G')`` for every selection."""
+    ll, pz, pw, sets = shared_brute_force(problem)[:4]
+    return math.exp(ll), pz.numpy(), pw.numpy(), sets
 
 
 def random_problem(seed: int, n_forms=3, n_objects=3):

@@ -9,8 +9,15 @@ import numpy as np
 import pytest
 
 from gal_ppl.data import load_dataset
-from gal_ppl.perception import (FastExtractor, KernelDescriptorExtractor, featurize_dataset,
-                                featurize_scene, iou, match_segments, segmentation_quality)
+from gal_ppl.perception import (
+    FastExtractor,
+    KernelDescriptorExtractor,
+    featurize_dataset,
+    featurize_scene,
+    iou,
+    match_segments,
+    segmentation_quality,
+)
 
 
 @pytest.fixture(scope="module")

@@ -13,12 +13,17 @@ import pytest
 import torch
 
 from gal_ppl.data.io import load_dataset, parse_scene, save_dataset
-from gal_ppl.data.model import Dataset, Example, Scene, SceneObject
+from gal_ppl.data.model import Scene, SceneObject
 from gal_ppl.errors import DataError
 from gal_ppl.logic import evaluate, parse_lf
 from gal_ppl.perception import ClassifierBank
-from gal_ppl.perception.relations import (PAIR_FEATURES, pair_features, pair_features_from_points,
-                                          segment_box, table_frame)
+from gal_ppl.perception.relations import (
+    PAIR_FEATURES,
+    pair_features,
+    pair_features_from_points,
+    segment_box,
+    table_frame,
+)
 from gal_ppl.synth.relations import camera_table_axes, footprint_gap
 from gal_ppl.synth.render import look_at
 

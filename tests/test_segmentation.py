@@ -3,15 +3,19 @@
 
 from __future__ import annotations
 
-
 import networkx as nx
 import numpy as np
 import pytest
 
 from gal_ppl.perception.cloud_io import Cloud, read_cloud
-from gal_ppl.perception.segment import (SegmentParams, connected_components, convex_hull_2d,
-                                        extreme_points_2d, inside_convex, segment_cloud)
-
+from gal_ppl.perception.segment import (
+    SegmentParams,
+    connected_components,
+    convex_hull_2d,
+    extreme_points_2d,
+    inside_convex,
+    segment_cloud,
+)
 
 # --------------------------------------------------------------------------- pieces
 

@@ -45,7 +45,8 @@ def _per_attribute(res: dict) -> list[str]:
            "| --- | --- | --- | --- | --- |"]
     for a in attrs:
         j = pa["joint_run0"].get(a, {})
-        out.append(f"| {a} | {j.get('examples', '–')} | {_f(j.get('f1'))} | {_f(pa['vision_only'].get(a, {}).get('f1'))} "
+        vision = _f(pa['vision_only'].get(a, {}).get('f1'))
+        out.append(f"| {a} | {j.get('examples', '–')} | {_f(j.get('f1'))} | {vision} "
                    f"| {_f(pa['language_only'].get(a, {}).get('f1'))} |")
     return out
 
@@ -65,7 +66,8 @@ def _classifiers(res: dict) -> list[str]:
             "| --- | --- | --- | --- | --- |"]
     for r in c["runs"][0]:
         words = ", ".join(r["words"][:8]) + (" …" if len(r["words"]) > 8 else "")
-        out.append(f"| {r['constant']} | {r['channel']} | {r['meaning'] or '(none)'} | {_pct(r['accuracy'])} | {words} |")
+        meaning = r["meaning"] or "(none)"
+        out.append(f"| {r['constant']} | {r['channel']} | {meaning} | {_pct(r['accuracy'])} | {words} |")
     return out
 
 
@@ -109,7 +111,8 @@ def render(res: dict) -> str:
          f"{res['split']['train']} training examples (`G` only) in {res['split']['train_scenes']} scenes, "
          f"{res['split']['test']} test examples in {res['split']['test_scenes']} unseen scenes.", "",
          f"Wall time: {tm['total_seconds']:.0f} s in all with {tm['jobs']} job(s)"
-         + (f"; the Figure 4 protocol was done after {tm['figure4_seconds']:.0f} s" if tm.get("figure4_seconds") else "")
+         + (f"; the Figure 4 protocol was done after {tm['figure4_seconds']:.0f} s"
+            if tm.get("figure4_seconds") else "")
          + ".", ""]
     if "figure4" in res:
         ch = res["checks"]
@@ -133,7 +136,8 @@ def render(res: dict) -> str:
               "Weights of the lexemes pairing each new word (seen at least "
               f"{res['figure5']['min_count']} times in training) with a new constant or with nothing (`null`); "
               "the largest of each row in bold. The last column is the word's strongest lexeme of all, "
-              "existing meanings included: a new word can end up on an initial attribute's constant.", ""] + _figure5(res) + ["", "![Figure 5](figure5.png)", ""]
+              "existing meanings included: a new word can end up on an initial attribute's constant.",
+              ""] + _figure5(res) + ["", "![Figure 5](figure5.png)", ""]
     if "figure6" in res:
         L += ["## Figure 6: F1 against initialisation data", "",
               "| init sentences | joint P | joint R | joint F1 | language-only F1 |", "| --- | --- | --- | --- | --- |"]
@@ -153,7 +157,8 @@ def render(res: dict) -> str:
               "| model | synonym test P | R | F1 | main test F1 |", "| --- | --- | --- | --- | --- |"]
         for key, name in (("language_only", "initial model (words unknown)"), ("joint", "joint, after online EM")):
             st, mt = s[key]["synonym_test"]["mean"], s[key]["test"]["mean"]
-            L.append(f"| {name} | {_ms(st['precision'])} | {_ms(st['recall'])} | **{_ms(st['f1'])}** | {_ms(mt['f1'])} |")
+            L.append(f"| {name} | {_ms(st['precision'])} | {_ms(st['recall'])} | **{_ms(st['f1'])}** "
+                     f"| {_ms(mt['f1'])} |")
         if "figure4" in res:
             L.append(f"| main joint model (Figure 4) | | | | {_ms(res['figure4']['joint']['mean']['f1'])} |")
         L.append("")

@@ -9,9 +9,17 @@
 Nothing here imports Pyro: the stories in :mod:`gal_ppl.models` build on it.
 """
 
-from gal_ppl.grounding.kernel import (MAX_ATOMS, CompiledBeam, UnsupportedForm, compile_beam,
-                                      deterministic_agreement, log1mexp, log_truth,
-                                      object_log_likelihood, safe_logsumexp)
+from gal_ppl.grounding.kernel import (
+                                      MAX_ATOMS,
+                                      CompiledBeam,
+                                      UnsupportedForm,
+                                      compile_beam,
+                                      deterministic_agreement,
+                                      log1mexp,
+                                      log_truth,
+                                      object_log_likelihood,
+                                      safe_logsumexp,
+)
 from gal_ppl.grounding.problem import GroundingProblem
 
 __all__ = ["GroundingProblem", "CompiledBeam", "UnsupportedForm", "compile_beam", "log_truth",

@@ -129,8 +129,7 @@ def plan_form(z, classifiers: tuple[str, ...], relations: tuple[str, ...] = ()) 
     that reads a classifier or relation the problem has no logits for, or an atom of another
     shape (three or more entities, predicates without an entity).
     """
-    from gal_ppl.logic import (And, App, Const, E, Exists, Lam, LogicError, Not, Or, Var,
-                               atom_key, canonical, free_vars)
+    from gal_ppl.logic import And, App, Const, E, Exists, Lam, LogicError, Not, Or, Var, atom_key, canonical, free_vars
 
     form = canonical(z)
     if not isinstance(form, Lam) or form.var.vtype != E:

@@ -16,13 +16,30 @@ Example::
 
 from gal_ppl.logic.cnf import CNF, selection_cnf
 from gal_ppl.logic.evaluate import atom_key, classifiers_of, evaluate, holds, is_attribute_atom, relations_of
-from gal_ppl.logic.expr import (FALSE, TRUE, And, App, Const, Exists, Expr, Lam, Not, Or, Var, atom,
-                                conj, constants, disj, free_vars, type_of)
+from gal_ppl.logic.expr import (
+                                FALSE,
+                                TRUE,
+                                And,
+                                App,
+                                Const,
+                                Exists,
+                                Expr,
+                                Lam,
+                                Not,
+                                Or,
+                                Var,
+                                atom,
+                                conj,
+                                constants,
+                                disj,
+                                free_vars,
+                                type_of,
+)
+from gal_ppl.logic.printing import to_ascii, to_paper
 from gal_ppl.logic.propositional import Prop, unary_formula
 from gal_ppl.logic.reduce import beta_normal, beta_step, canonical, is_normal, substitute
-from gal_ppl.logic.printing import to_ascii, to_paper
 from gal_ppl.logic.syntax import parse_lf
-from gal_ppl.logic.types import C, E, T, LogicError, NotFactorizable, Type, fn, parse_type
+from gal_ppl.logic.types import C, E, LogicError, NotFactorizable, T, Type, fn, parse_type
 
 __all__ = [
     "parse_lf", "to_paper", "to_ascii", "LogicError", "NotFactorizable",

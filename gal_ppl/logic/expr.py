@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Iterator
 
-from gal_ppl.logic.types import C, E, T, LogicError, Type, cached_hash, predicate_type
+from gal_ppl.logic.types import C, E, LogicError, T, Type, cached_hash, predicate_type
 
 
 class Expr:

@@ -25,7 +25,7 @@ and/or, which the parser never builds).
 from __future__ import annotations
 
 from gal_ppl.logic.expr import And, App, Const, Exists, Expr, Lam, Not, Or, Var, type_of
-from gal_ppl.logic.types import C, E, T, LogicError, Type, parse_type, predicate_type
+from gal_ppl.logic.types import C, E, LogicError, T, Type, parse_type, predicate_type
 
 KEYWORDS = {"lambda": "lam", "exists": "exists", "and": "and", "or": "or", "not": "not",
             "true": "true", "false": "false"}

@@ -11,13 +11,24 @@ torch is imported by :mod:`.classifiers` and open3d only inside functions that n
 
 from gal_ppl.perception.classifiers import ClassifierBank
 from gal_ppl.perception.cloud_io import Cloud, cloud_from_frame, read_cloud, write_pcd
-from gal_ppl.perception.features import (FastExtractor, FeatureExtractor, KernelDescriptorExtractor,
-                                         SegmentData, extractor_names, get_extractor,
-                                         register_extractor)
-from gal_ppl.perception.matching import (SegmentationQuality, iou, majority_label, match_segments,
-                                         segmentation_quality)
-from gal_ppl.perception.pipeline import (DEFAULT_EXTRACTOR, describe_segment, featurize_dataset,
-                                         featurize_scene, scene_from_cloud, segment_data)
+from gal_ppl.perception.features import (
+                                         FastExtractor,
+                                         FeatureExtractor,
+                                         KernelDescriptorExtractor,
+                                         SegmentData,
+                                         extractor_names,
+                                         get_extractor,
+                                         register_extractor,
+)
+from gal_ppl.perception.matching import SegmentationQuality, iou, majority_label, match_segments, segmentation_quality
+from gal_ppl.perception.pipeline import (
+                                         DEFAULT_EXTRACTOR,
+                                         describe_segment,
+                                         featurize_dataset,
+                                         featurize_scene,
+                                         scene_from_cloud,
+                                         segment_data,
+)
 from gal_ppl.perception.segment import Segment, Segmentation, SegmentParams, segment_cloud
 
 __all__ = ["ClassifierBank", "Cloud", "cloud_from_frame", "read_cloud", "write_pcd",

@@ -5,8 +5,9 @@ bound to one feature channel (colour or shape) and gives
 ``P(w[o, c] = 1 | o) = sigmoid(theta_c . phi_channel(o))``, independently across objects and
 classifiers. Relation classifiers (``left_of``, ``near``, ...) live on the pair channel
 ``relation`` and read the features of an ordered pair of objects instead,
-``P(r(o1, o2) = 1 | O) = sigmoid(theta_r . psi(o1, o2))`` (:meth:`relation_logits`). :meth:`ClassifierBank.logits` returns ``theta_c . phi(o)`` for all objects and
-the requested classifiers in one batched call (one matrix product per channel), and is
+``P(r(o1, o2) = 1 | O) = sigmoid(theta_r . psi(o1, o2))`` (:meth:`relation_logits`).
+:meth:`ClassifierBank.logits` returns ``theta_c . phi(o)`` for all objects and the requested
+classifiers in one batched call (one matrix product per channel), and is
 differentiable with respect to the leaf tensors of :meth:`ClassifierBank.parameters`, which the
 online learner steps along the expected gradient (eq. 9).
 

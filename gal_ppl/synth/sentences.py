@@ -18,7 +18,8 @@ import re
 
 import numpy as np
 
-from gal_ppl.synth.attributes import ATTRIBUTES, GENERIC_NOUNS, SURFACE_WORDS, plural as pluralize
+from gal_ppl.synth.attributes import ATTRIBUTES, GENERIC_NOUNS, SURFACE_WORDS
+from gal_ppl.synth.attributes import plural as pluralize
 
 #: frame type -> frames. "C": colour only, "S": shape only, "B": colour and shape.
 FRAMES: dict[str, list[str]] = {

@@ -56,8 +56,7 @@ def form_evidence(problem: GroundingProblem, plan, num_samples: int, rng: np.ran
     Rao-Blackwellised marginals ``(w, r)``: the self-normalised importance average of the exact
     conditional marginals ``E[w | s, z, G]`` (Fisher's identity on ``log P(G | z, s)``, one
     backward pass for all samples) and of ``s`` itself on the shared atoms."""
-    from gal_ppl.grounding.coupled import (conditional_log_likelihoods, form_log_likelihood,
-                                           global_atoms)
+    from gal_ppl.grounding.coupled import conditional_log_likelihoods, form_log_likelihood, global_atoms
 
     logits = problem.logits.detach().double()
     rl = None if problem.relation_logits is None else problem.relation_logits.detach().double()

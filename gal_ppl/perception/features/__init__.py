@@ -5,8 +5,13 @@ pooled FPFH; ``"kdes"`` (:mod:`.kdes`): kernel descriptors after Bo, Ren and Fox
 the paper's features. Register your own with :func:`register_extractor`.
 """
 
-from gal_ppl.perception.features.base import (FeatureExtractor, SegmentData, extractor_names,
-                                              get_extractor, register_extractor)
+from gal_ppl.perception.features.base import (
+                                              FeatureExtractor,
+                                              SegmentData,
+                                              extractor_names,
+                                              get_extractor,
+                                              register_extractor,
+)
 from gal_ppl.perception.features.fast import FastExtractor
 from gal_ppl.perception.features.kdes import KernelDescriptorExtractor
 

@@ -20,8 +20,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from gal_ppl.perception.features.base import (FeatureExtractor, SegmentData, pca, plane_frame,
-                                              register_extractor, rgb_to_lab, soft_histogram)
+from gal_ppl.perception.features.base import (
+    FeatureExtractor,
+    SegmentData,
+    pca,
+    plane_frame,
+    register_extractor,
+    rgb_to_lab,
+    soft_histogram,
+)
 from gal_ppl.perception.segment import convex_hull_2d, extreme_points_2d
 
 COLOR_DIM = 6 + 36 + 12 + 4 + 6

@@ -29,8 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from gal_ppl.errors import GalError
-from gal_ppl.perception.features.base import (FeatureExtractor, SegmentData, plane_frame,
-                                              register_extractor, rgb_to_lab)
+from gal_ppl.perception.features.base import FeatureExtractor, SegmentData, plane_frame, register_extractor, rgb_to_lab
 
 
 class RandomFourierFeatures:

@@ -57,3 +57,25 @@ def test_compare_plot_never_overwrites_a_users_file_and_replaces_its_own(tmp_pat
         assert main(["compare", "--family", "exists", "--objects", "3", "--inference", "exact",
                      "--plot", str(ours)]) == 0
     assert ours.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_feature_cache_is_never_read_from_outside_the_dataset(tmp_path):
+    import pytest
+
+    from gal_ppl.errors import DataError
+    from gal_ppl.perception.pipeline import _read_cache
+
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "fast.npz").write_bytes(b"PK")
+    (outside / "fast.json").write_text("{}")
+    root = tmp_path / "data"
+    root.mkdir()
+    (root / "features").symlink_to(outside, target_is_directory=True)
+    with pytest.raises(DataError, match="leaves the dataset folder"):
+        _read_cache((root / "features" / "fast.npz", root / "features" / "fast.json"), {})
+    (root / "features").unlink()
+    (root / "features").mkdir()
+    (root / "features" / "fast.npz").write_bytes(b"PK")
+    (root / "features" / "fast.json").write_text("{}")
+    assert _read_cache((root / "features" / "fast.npz", root / "features" / "fast.json"), {}) == {}

@@ -172,9 +172,22 @@ def _cache_paths(ds: Dataset, name: str) -> tuple[Path, Path] | None:
 
 
 def _read_cache(paths, key: dict) -> dict[str, dict]:
+    import os
+
+    from gal_ppl.data.limits import get_limits
+    from gal_ppl.data.paths import is_inside
+
     npz_path, json_path = paths
     if not (npz_path.is_file() and json_path.is_file()):
         return {}
+    root = os.path.realpath(npz_path.parent.parent)
+    for f in (npz_path, json_path):   # the cache is read from inside the dataset folder only
+        if not is_inside(os.path.realpath(f), root):
+            raise DataError(f"the feature cache leaves the dataset folder {npz_path.parent.parent} "
+                            f"(a symlink to {os.path.realpath(f)}); remove it", path=f)
+        if os.path.getsize(f) > get_limits().max_json_bytes:
+            raise DataError(f"the feature cache is larger than the {get_limits().max_json_bytes}-byte "
+                            "ceiling (GAL_MAX_JSON_BYTES); remove it to recompute", path=f)
     try:
         meta = json.loads(json_path.read_text(encoding="utf-8"))
         blob = npz_path.read_bytes()

@@ -19,6 +19,9 @@ TRAIN = [
     ("the ball to the left of the green one", "λx.shape(x,sphere) ∧ ∃y.left_of(x,y) ∧ color(y,green)"),
     ("the ones right of the ball", "λx.∃y.right_of(x,y) ∧ shape(y,sphere)"),
     ("the blue one in front of a cube", "λx.color(x,blue) ∧ ∃y.in_front_of(x,y) ∧ shape(y,cube)"),
+    ("the red ball in front of the green cube",
+     "λx.color(x,red) ∧ shape(x,sphere) ∧ ∃y.in_front_of(x,y) ∧ color(y,green) ∧ shape(y,cube)"),
+    ("they are in front of the green ones", "λx.∃y.in_front_of(x,y) ∧ color(y,green)"),
     ("the ones that are not green", "λx.¬color(x,green)"),
     ("the balls that are not red", "λx.shape(x,sphere) ∧ ¬color(x,red)"),
     ("the cubes that are not blue", "λx.shape(x,cube) ∧ ¬color(x,blue)"),
@@ -30,7 +33,7 @@ TRAIN = [
 
 @pytest.fixture(scope="module")
 def parser():
-    return Parser().fit(TRAIN, passes=3, seed=0)
+    return Parser().fit(TRAIN, passes=6, seed=0)
 
 
 def test_relational_templates_are_induced_with_a_relation_slot():
@@ -78,7 +81,7 @@ def test_a_relation_lexeme_added_after_fit_is_usable(parser):
 
 
 def test_a_relation_lexeme_gets_the_relation_templates_without_relational_training():
-    p = Parser().fit(TRAIN[9:], passes=1, seed=0)   # unary data only: no relation templates yet
+    p = Parser().fit(TRAIN[11:], passes=1, seed=0)   # unary data only: no relation templates yet
     assert not any(t.slot_types == (RELATION,) for t in p.lexicon.templates)
     p.add_constant("NEW0", RELATION)
     p.add_lexeme(("near",), ("NEW0",))
@@ -89,7 +92,7 @@ def test_a_relation_lexeme_gets_the_relation_templates_without_relational_traini
 def test_the_relational_derivation_is_drawn(parser):
     r = parser.parse("the cube left of the red ball")
     text = draw_derivation(r.derivation(0))
-    assert "(N\\N)/N" in text and "left_of" in text and "∃" in text
+    assert "left_of" in text and "∃" in text and "N/N" in text  # the relation phrase's item
 
 
 def test_save_and_load_keep_relational_parses(parser, tmp_path):

@@ -16,7 +16,8 @@ Relational and negated gold forms (``λx.a(x) ∧ ∃y.R(x,y) ∧ b(y)``, ``λx.
 a relation constant (declared on channel ``relation``) is paired with every n-gram of up to
 :data:`MAX_RELATION_WORDS` words ("to the right of"), other constants with n-grams of up to
 ``parser.max_ngram`` words, and a negation with n-grams of up to ``max_ngram`` words as a
-lexeme without constants, scored by the co-occurrence of the n-gram with negated gold forms.
+lexeme without constants, scored by the co-occurrence of the n-gram with negated gold forms
+(only the sentence's best-scoring n-grams are proposed: "not", not "that").
 A gold form that names one constant twice ("the orange one left of the orange ball") lets two
 items share it during its induction.
 
@@ -174,7 +175,13 @@ def _induce(parser: Parser, tokens: list[str], gold: Expr, init) -> int:
     attrs, rels, _, repeated = gold_constants(gold)
     consts = attrs | rels
     cands: dict[tuple[str, ...], list] = {}
-    for g, c in sorted(_cooccurring(tokens, gold, parser.max_ngram)):
+    pairs = sorted(_cooccurring(tokens, gold, parser.max_ngram))
+    # a negation is no constant the chart can keep apart, so only the n-grams that co-occur
+    # most with negated forms ("not", not "that") may carry it
+    best_neg = max((init(g, c) for g, c in pairs if c == NEGATION), default=None)
+    for g, c in pairs:
+        if c == NEGATION and init(g, c) < best_neg - 1e-12:
+            continue
         lex = Lexeme(g, () if c == NEGATION else (c,))
         if parser.lexicon.lexeme_id(lex) is None:
             cands.setdefault(g, []).append((lex, init(g, c)))

@@ -39,8 +39,7 @@ from gal_ppl.ccg.lexicon import RELATION, Lexeme, induce_templates, is_relation_
 from gal_ppl.ccg.model import root_feature_names
 from gal_ppl.ccg.parser import Parser, tokenize
 from gal_ppl.errors import DataError
-from gal_ppl.logic import (App, Expr, LogicError, Not, atom_key, canonical, fn, is_attribute_atom,
-                           parse_lf)
+from gal_ppl.logic import App, Expr, LogicError, Not, atom_key, canonical, fn, is_attribute_atom, parse_lf
 from gal_ppl.logic.types import E, T
 
 #: the most words of a relation's n-gram in lexical induction ("on the right of").

@@ -25,8 +25,22 @@ import itertools
 from dataclasses import dataclass, field
 
 from gal_ppl.ccg.category import Category, parse_category
-from gal_ppl.logic import (And, App, Const, Exists, Expr, Lam, LogicError, Not, Var, canonical, conj, fn,
-                           is_attribute_atom, parse_lf)
+from gal_ppl.logic import (
+    And,
+    App,
+    Const,
+    Exists,
+    Expr,
+    Lam,
+    LogicError,
+    Not,
+    Var,
+    canonical,
+    conj,
+    fn,
+    is_attribute_atom,
+    parse_lf,
+)
 from gal_ppl.logic.types import C, E, T
 
 SLOT = "#"

@@ -18,8 +18,15 @@ import torch
 
 from gal_ppl.ccg.cache import SEEN, TOO_LARGE, CachedChart, ChartCache
 from gal_ppl.ccg.chart import ChartTooLarge, Item, build_chart, cky, score_roots
-from gal_ppl.ccg.lexicon import (EMPTY_TEMPLATES, RELATION, FactoredLexicon, Lexeme, Template, make_template,
-                              relation_templates)
+from gal_ppl.ccg.lexicon import (
+    EMPTY_TEMPLATES,
+    RELATION,
+    FactoredLexicon,
+    Lexeme,
+    Template,
+    make_template,
+    relation_templates,
+)
 from gal_ppl.ccg.model import FeatureIndex, root_feature_names
 from gal_ppl.ccg.result import Derivation, ParseResult
 from gal_ppl.errors import GalError

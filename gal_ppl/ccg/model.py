@@ -26,8 +26,8 @@ def root_feature_names(z: Expr) -> tuple[str, str]:
     for a conjunct that is not an attribute atom (``λx.color(x,red) ∨ color(x,blue)`` gives
     ``conjuncts=1`` and ``channels=other``), ``exists`` for a relational conjunct ``∃y.…`` and
     ``not`` for a negated one (``λx.shape(x,cube) ∧ ¬color(x,red)``: ``channels=not+shape``).
-    The learner registers these names for every gold form and the parser looks the same names up at the root of every derivation, so a
-    registered root feature is one that fires.
+    The learner registers these names for every gold form and the parser looks the same
+    names up at the root of every derivation, so a registered root feature is one that fires.
     """
     body = z.body if hasattr(z, "body") else z
     parts = body.args if isinstance(body, And) else (body,)

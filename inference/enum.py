@@ -2,9 +2,9 @@
 
 With every latent of the story enumerated and an empty guide,
 ``-TraceEnum_ELBO(max_plate_nesting=1).differentiable_loss(model, guide, problem)`` is
-exactly ``-log P(G | x, O)`` (Obermeyer et al. 2019, tensor variable elimination; DESIGN.md
-§3), differentiable in ``log_prior`` and ``logits``, and ``compute_marginals`` gives the
-exact posterior marginals of every site. This works for any :class:`~gal_ppl.models.Story`,
+exactly ``-log P(G | x, O)`` (Obermeyer et al. 2019, tensor variable elimination;
+docs/inference.md), differentiable in ``log_prior`` and ``logits``, and ``compute_marginals``
+gives the exact posterior marginals of every site. This works for any :class:`~gal_ppl.models.Story`,
 which is why it is the reference the faster strategies are checked against.
 
 For a story without ``w`` sites (the collapsed one) the ``w`` marginals come from Fisher's

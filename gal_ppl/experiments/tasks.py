@@ -27,7 +27,7 @@ _PROGRESS = None  # a multiprocessing queue in workers (see init_worker)
 
 
 def init_worker(queue=None) -> None:
-    """Pool initializer: one torch thread (3-4x faster here; see DESIGN.md) and the progress queue."""
+    """Pool initializer: one torch thread (3-4x faster for small Pyro programs on 2 cores) and the progress queue."""
     global _PROGRESS
     import torch
 

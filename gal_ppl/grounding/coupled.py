@@ -3,7 +3,7 @@
 For ``z = λx.φ(x)`` with ``∃``, binary relations ``r(a, b)`` and and/or/not, the pointing
 evidence ``G`` asks ``φ(o) = G_o`` of every object at once, and the objects are no longer
 independent: ``λx.∃y.left_of(x,y) ∧ color(y,red)`` reads every ``color(y,red)`` for every
-``x``. The method here (DESIGN of the project, "forms that couple objects") is *conditioning*:
+``x``. The method here (docs/inference.md, "forms that couple objects") is *conditioning*:
 
 1. **Plan** (:func:`plan_form`, structural, cached). Every atom occurrence of ``φ`` is looked
    at with the variables in scope (``x`` and the enclosing ``∃``). An atom family (one

@@ -1,4 +1,4 @@
-"""Object selection as a CNF over possible worlds, for MC-SAT (DESIGN.md section 4).
+"""Object selection as a CNF over possible worlds, for MC-SAT (docs/mcsat.md).
 
 ``selection_cnf(z, objects, target)`` grounds ``z`` on every object (``exists`` becomes a
 disjunction over the objects) and asserts "``o`` is selected" for ``o ∈ target`` and "``o`` is

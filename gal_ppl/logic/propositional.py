@@ -3,8 +3,8 @@
 For ``λx.φ(x)`` where ``φ`` is built with and/or/not from attribute atoms of ``x`` alone
 (``color(x, red)``, ``red(x)``), whether object ``o`` is selected depends only on ``o``'s
 own classifier outputs: ``o ∈ z(w)`` iff ``P(w[o, ·])`` for a propositional formula ``P`` over
-classifier names. This is what lets the models factor ``P(G | z, w)`` over objects (DESIGN.md
-section 3, the closed form for conjunctions being the special case ``P = ∧ S_z``).
+classifier names. This is what lets the models factor ``P(G | z, w)`` over objects (docs/model.md;
+the closed form for conjunctions being the special case ``P = ∧ S_z``).
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@
 is left; every expression of the simply typed lambda calculus has a normal form, so this
 terminates on well-typed input (a step limit guards against ill-typed input).
 
-:func:`canonical` is the form the parser hashes and compares (DESIGN.md section 5): beta
+:func:`canonical` is the form the parser hashes and compares (docs/parser.md): beta
 normal; nested and/or flattened, duplicates removed, operands sorted, one-operand and/or
 replaced by the operand, ``true`` dropped from conjunctions and ``false`` from disjunctions;
 bound variables renamed by binder depth (entities ``x``, ``y``, ``z``, ...; functions ``f``,

@@ -16,7 +16,7 @@ says are errors.
 The organized layout (``HEIGHT > 1`` in a PCD, as the Kinect and PCL write it) is kept: the
 points come back as an ``(H, W, 3)`` array with NaN rows, which is what pixel masks need.
 open3d drops NaN points unless told not to, so this module reads with them kept and leaves
-masking to the caller (see ``../shared/data/real/README.md``).
+masking to the caller (docs/perception.md).
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ The paper segments each Kinect frame into objects on a table before computing fe
 4. Components with fewer than ``min_points`` points are dropped.
 
 Every parameter has a default that works on the synthetic ``toys`` benchmark and on both real
-frames of ``../shared/data/real`` (see ``docs/perception.md`` for the measurements).
+frames of PCL's test data (see ``docs/perception.md`` for the measurements).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """MC-SAT inference for the joint model: the grounding problem as a weighted CNF, sampled.
 
 The joint model of Matuszek et al. (ICML 2012), eq. (1), ``P(z|x) P(w|O) P(G|z,w)``, is a
-Markov logic network over boolean variables (DESIGN.md section 4):
+Markov logic network over boolean variables (docs/mcsat.md):
 
 - ``z_i`` for each of the beam's N logical forms, with the hard clauses *exactly one*
   (``z_1 ∨ … ∨ z_N`` and ``¬z_i ∨ ¬z_j``) and a soft unit clause ``z_i`` of weight

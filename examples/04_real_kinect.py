@@ -9,8 +9,9 @@ over its extent are grouped into connected components (segments), and each segme
 gets colour and shape features ``φ(o)``, so ``P(w_oc = 1 | o) = σ(θ_c · φ(o))``
 (``gal_ppl.perception``: ``read_cloud``, ``segment_cloud``, ``featurize_scene``).
 
-This script reads the organized PCD/PLY clouds of a folder (default ``../shared/data/real/``
-next to the repository, or ``$GAL_REAL_DATA``; skipped with a message when absent), prints
+This script reads the organized PCD/PLY clouds you name, or those of the folder
+``$GAL_REAL_DATA`` (PCL's two real test frames: docs/perception.md says which; skipped with a
+message when absent), prints
 each segment (points, centroid, bounding box, mean colour), draws the segments in
 ``OUT/<frame>.segments.png``, and selects objects for a few sentences with a trained model
 (``--model``, e.g. ``gal-quickstart/model`` from example 01; otherwise one is bootstrapped
@@ -44,7 +45,7 @@ def default_frames_folder() -> Path:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("frames", nargs="*", help="PCD/PLY files or folders (default ../shared/data/real)")
+    p.add_argument("frames", nargs="*", help="PCD/PLY files or folders (default: the folder $GAL_REAL_DATA)")
     p.add_argument("--out", default="gal-real", help="output folder (default ./gal-real)")
     p.add_argument("--model", default=None, help="trained model folder (default: bootstrap one)")
     p.add_argument("--data", default=None, help="synthetic dataset to bootstrap from (default: generate)")

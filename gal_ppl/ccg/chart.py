@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
-from typing import Protocol
+from typing import Any, Protocol
 
 from gal_ppl.ccg.category import Category, apply_lf, category_rules, compose_lf
 from gal_ppl.logic import Expr, fn, is_attribute_atom
@@ -245,30 +245,11 @@ def _is_set(z: Expr) -> bool:
     return z.type == SET_TYPE
 
 
-def score_roots(items, scorer: Scorer) -> list[Item]:
-    """The sentence-spanning items of type ``<e,t>`` with their root features, best first."""
-    roots = []
+def _root_scores(items, scorer: Scorer) -> list[tuple[float, Item, Any]]:
+    """``(score with root features, item, root features)`` of the sentence-spanning items of
+    type ``<e,t>``, best first (a stable sort: ties keep the chart's order)."""
+    scored = []
     memo: dict[int, tuple | None] = {}  # id(form) -> its root features (forms are shared objects)
-    for it in items:
-        z = it.lf
-        if z is None:
-            continue
-        got = memo.get(id(z), False)
-        if got is False:
-            got = memo[id(z)] = scorer.root_features(z) if _is_set(z) else None
-        if got is None:
-            continue
-        s, f = got
-        roots.append(Item(it.cat, z, it.score + s, it.feats + f, "root", (it,), 0, it.end))
-    roots.sort(key=lambda it: -it.score)
-    return roots
-
-
-def best_roots(items, scorer: Scorer, forms: int) -> list[Item]:
-    """``best_forms(score_roots(items, scorer), forms)``, making root items only for the kept
-    forms (the whole sentence's span is unpruned: most of its forms are cut here)."""
-    scored = []  # (score, item, root features) of the items of type <e,t>
-    memo: dict[int, tuple | None] = {}
     for it in items:
         z = it.lf
         if z is None:
@@ -278,12 +259,28 @@ def best_roots(items, scorer: Scorer, forms: int) -> list[Item]:
             got = memo[id(z)] = scorer.root_features(z) if _is_set(z) else None
         if got is not None:
             scored.append((it.score + got[0], it, got[1]))
-    scored.sort(key=lambda r: -r[0])  # stable, as score_roots sorts
+    scored.sort(key=lambda r: -r[0])
+    return scored
+
+
+def _root_item(score: float, it: Item, feats) -> Item:
+    return Item(it.cat, it.lf, score, it.feats + feats, "root", (it,), 0, it.end)
+
+
+def score_roots(items, scorer: Scorer) -> list[Item]:
+    """The sentence-spanning items of type ``<e,t>`` with their root features, best first."""
+    return [_root_item(s, it, f) for s, it, f in _root_scores(items, scorer)]
+
+
+def best_roots(items, scorer: Scorer, forms: int) -> list[Item]:
+    """``best_forms(score_roots(items, scorer), forms)``, making root items only for the kept
+    forms (the whole sentence's span is unpruned: most of its forms are cut here)."""
+    scored = _root_scores(items, scorer)
     by_lf: dict[Expr, list[float]] = {}
     for s, it, _ in scored:
         by_lf.setdefault(it.lf, []).append(s)
     keep = set(sorted(by_lf, key=lambda z: -_logsumexp(by_lf[z]))[:forms])
-    return [Item(it.cat, it.lf, s, it.feats + f, "root", (it,), 0, it.end) for s, it, f in scored if it.lf in keep]
+    return [_root_item(s, it, f) for s, it, f in scored if it.lf in keep]
 
 
 def best_forms(roots: list[Item], forms: int) -> list[Item]:

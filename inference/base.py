@@ -128,10 +128,14 @@ def zero_posterior(problem: GroundingProblem, **diagnostics: Any) -> Posterior:
 
 def expected_complete_log_likelihood(problem: GroundingProblem, posterior: Posterior
                                      ) -> torch.Tensor:
-    """``Q = E_q[log P(z | x) + log P(w | O)]`` with ``q`` the (detached) posterior.
+    """``Q = E_q[log P(z | x) + log P(w | O) + log P(r | O)]`` with ``q`` the (detached) posterior.
 
         Q = sum_i q(z_i) log P(z_i | x)
             + sum_{o,c} [q(w_oc) log sigmoid(l_oc) + (1 - q(w_oc)) log sigmoid(-l_oc)]
+            + sum_{o1 != o2, j} [q(r_j) log sigmoid(rho_j) + (1 - q(r_j)) log sigmoid(-rho_j)]
+
+    (the last line only for problems with relations, when ``posterior.r`` is given; the
+    diagonal ``r(o, o)`` is false by definition and has no term).
 
     Its gradient is the posterior-expected complete-data gradient, the paper's eqs. (8)
     (parser: ``E_{z|x,O,G}[phi(x,z)] - E_{z|x}[phi(x,z)]``, since ``log_prior`` is a
@@ -148,8 +152,15 @@ def expected_complete_log_likelihood(problem: GroundingProblem, posterior: Poste
     # 0 * (-inf) for parses with zero prior and zero posterior: keep them out, not NaN.
     lp = torch.where(qz > 0, problem.log_prior, torch.zeros_like(problem.log_prior))
     l = problem.logits
-    wterm = qw * torch.nn.functional.logsigmoid(l) + (1 - qw) * torch.nn.functional.logsigmoid(-l)
-    return (qz * lp).sum() + wterm.sum()
+    F = torch.nn.functional
+    out = (qz * lp).sum() + (qw * F.logsigmoid(l) + (1 - qw) * F.logsigmoid(-l)).sum()
+    if problem.relations and posterior.r is not None:
+        rho = problem.relation_logits
+        qr = posterior.r.detach().to(rho.dtype)
+        term = qr * F.logsigmoid(rho) + (1 - qr) * F.logsigmoid(-rho)
+        off = ~torch.eye(rho.shape[0], dtype=torch.bool)[..., None].expand_as(rho)
+        out = out + torch.where(off, term, torch.zeros_like(term)).sum()
+    return out
 
 
 class InferenceStrategy(abc.ABC):

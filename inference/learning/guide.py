@@ -107,20 +107,6 @@ class EMGuide:
         return f"EMGuide({self.estep!r})"
 
 
-def expected_complete_log_likelihood_r(problem: GroundingProblem, q: Posterior) -> torch.Tensor:
-    """``Q`` with the relation atoms' term ``E_q[log P(r | O)]`` when the problem has relations."""
-    out = expected_complete_log_likelihood(problem, q)
-    r = getattr(q, "r", None)
-    if problem.relations and r is not None:
-        F = torch.nn.functional
-        rl = problem.relation_logits
-        qr = r.detach().to(rl.dtype)
-        off = ~torch.eye(rl.shape[0], dtype=torch.bool)[..., None].expand_as(rl)
-        term = qr * F.logsigmoid(rl) + (1 - qr) * F.logsigmoid(-rl)
-        out = out + torch.where(off, term, torch.zeros_like(term)).sum()
-    return out
-
-
 class EMLoss:
     """The M-step loss ``-Q`` of one example, as ``pyro.infer.SVI`` calls a custom loss:
     ``loss(model, guide, *args)``.
@@ -152,7 +138,7 @@ class EMLoss:
             return -ll
         q = guide(problem)
         self.last_log_likelihood = float(q.log_likelihood) if q.log_likelihood is not None else None
-        return -expected_complete_log_likelihood_r(problem, q)
+        return -expected_complete_log_likelihood(problem, q)
 
     def __repr__(self) -> str:
         return f"EMLoss(fisher={self.fisher})"

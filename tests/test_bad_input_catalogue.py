@@ -151,6 +151,17 @@ SCENE = "{scene}"
 CASES = [
     # ---- option values, checked when the command line is parsed
     ("train-passes-0", ["train", D, "--init", M, "-o", "{tmp}/m2", "--passes", "0"], None, r"--passes: must be at least 1"),
+    ("experiment-synonym-runs-0", ["experiment", "synonyms", "--data", D, "--synonym-runs", "0", "--out", "{tmp}/x"],
+     None, r"--synonym-runs: must be at least 1"),
+    ("experiment-runs-neg", ["experiment", "paper", "--data", D, "--runs", "-1", "--out", "{tmp}/x"], None, r"--runs"),
+    ("experiment-jobs-0", ["experiment", "paper", "--data", D, "--jobs", "0", "--out", "{tmp}/x"], None, r"--jobs"),
+    ("relations-fraction", ["experiment", "relations", "--data", D, "--test-fraction", "1.5", "--out", "{tmp}/x"],
+     None, r"--test-fraction: must lie strictly between 0 and 1"),
+    ("relations-new-neg", ["experiment", "relations", "--data", D, "--new-relations", "-2", "--out", "{tmp}/x"],
+     None, r"--new-relations"),
+    ("serve-port", ["serve", "--port", "99999"], None, r"--port: a port is 0 to 65535"),
+    ("serve-lesson-passes", ["serve", "--lesson-passes", "-1"], None, r"--lesson-passes"),
+    ("sweep-jobs-0", ["sweep", "{tmp}/none.toml", "--jobs", "0"], None, r"--jobs"),
     ("train-passes-neg", ["train", D, "--init", M, "-o", "{tmp}/m2", "--passes", "-3"], None, r"--passes"),
     ("train-lr-nan", ["train", D, "--init", M, "-o", "{tmp}/m2", "--lr", "nan"], None, r"--lr: a finite number"),
     ("train-lr-inf", ["train", D, "--init", M, "-o", "{tmp}/m2", "--lr", "inf"], None, r"--lr: a finite number"),
@@ -263,7 +274,7 @@ def test_catalogue(case, base, tmp_path, capsys):
     assert rc == 1, f"{name}: exit status {rc}, stderr {err!r}"
     assert "Traceback" not in err
     last = err.strip().splitlines()[-1]
-    assert re.match(rf"gal {args[0]}: error: ", last), last
+    assert re.match(rf"gal {args[0]}( [a-z]+)?: error: ", last), last   # a nested subcommand names itself
     assert re.search(expected, last), f"{name}: {last!r} does not match {expected!r}"
 
 

@@ -47,6 +47,22 @@ def positive_float(text: str) -> float:
     return v
 
 
+def port(text: str) -> int:
+    """argparse type: a TCP port, 0 (pick a free one) to 65535."""
+    v = _number(text, int, "a port number")
+    if not 0 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 0 to 65535, got {v}")
+    return v
+
+
+def fraction(text: str) -> float:
+    """argparse type: a number strictly between 0 and 1."""
+    v = _number(text, float, "a number")
+    if not 0 < v < 1:
+        raise argparse.ArgumentTypeError(f"must lie strictly between 0 and 1, got {text!r}")
+    return v
+
+
 def nonneg_float(text: str) -> float:
     """argparse type: a finite number >= 0."""
     v = _number(text, float, "a number")

@@ -11,11 +11,13 @@ PARTS = ("figure4", "figure6", "synonyms")
 
 
 def _common(p) -> None:
+    from gal_ppl.commands._common import positive_int
+
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the toys benchmark)")
-    p.add_argument("--runs", type=int, default=10, help="joint runs over shuffled orders (default 10)")
-    p.add_argument("--passes", type=int, default=10, help="online EM passes a run (default 10)")
+    p.add_argument("--runs", type=positive_int, default=10, help="joint runs over shuffled orders (default 10)")
+    p.add_argument("--passes", type=positive_int, default=10, help="online EM passes a run (default 10)")
     p.add_argument("--inference", default="exact", metavar="NAME", help="inference strategy (default exact)")
-    p.add_argument("--jobs", type=int, default=None, metavar="N",
+    p.add_argument("--jobs", type=positive_int, default=None, metavar="N",
                    help="worker processes (default 1); with --executor ray, the local Ray's CPUs (default all)")
     from gal_ppl.commands.sweep import add_executor_arguments
 
@@ -27,7 +29,7 @@ def _common(p) -> None:
     p.add_argument("--extractor", default="fast", help="feature extractor (default fast)")
     p.add_argument("--figure6-sizes", default="25,50,100,150,200,all", metavar="LIST",
                    help="initialisation sizes for Figure 6 (default 25,50,100,150,200,all)")
-    p.add_argument("--synonym-runs", type=int, default=2, metavar="N",
+    p.add_argument("--synonym-runs", type=positive_int, default=2, metavar="N",
                    help="runs of the synonym experiment (default 2)")
     p.add_argument("--json", action="store_true", help="print results.json to stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

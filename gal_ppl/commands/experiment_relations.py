@@ -8,6 +8,8 @@ HELP = "learn relation words (behind, near) from pointing; Joint vs vision-only 
 
 
 def add_arguments(p) -> None:
+    from gal_ppl.commands._common import fraction
+
     p.add_argument("--data", metavar="DIR", help="dataset with relations (default: toys-relations, generated "
                                                  "if missing)")
     p.add_argument("--initial", metavar="A,B,...", default=None,
@@ -15,11 +17,11 @@ def add_arguments(p) -> None:
                         "left_of,right_of,in_front_of)")
     p.add_argument("--passes", type=positive_int, default=5, help="online EM passes (default 5)")
     p.add_argument("--inference", default="auto", metavar="NAME", help="inference strategy (default auto)")
-    p.add_argument("--new-relations", type=int, default=2, metavar="K",
+    p.add_argument("--new-relations", type=positive_int, default=2, metavar="K",
                    help="new relation classifiers per pair channel (default 2)")
     p.add_argument("--leave-one-scene-out", action="store_true",
                    help="each scene in turn is the test scene (for small real data sets)")
-    p.add_argument("--test-fraction", type=float, default=0.3, help="share of scenes held out (default 0.3)")
+    p.add_argument("--test-fraction", type=fraction, default=0.3, help="share of scenes held out (default 0.3)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--extractor", default="fast")
     p.add_argument("--out", metavar="DIR", help="output folder (default ./gal-results/relations)")

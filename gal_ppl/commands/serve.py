@@ -12,24 +12,26 @@ DESCRIPTION = ("Start a local web server (127.0.0.1 unless --host says otherwise
 
 
 def add_arguments(p) -> None:
+    from gal_ppl.commands._common import port, positive_float, positive_int
+
     p.add_argument("model", metavar="MODEL", nargs="?", default=None,
                    help="a model folder (default: bootstrap one on the data, cached)")
     p.add_argument("--data", metavar="DIR", default=None,
                    help="dataset folder whose scenes the page shows (default: the toys benchmark of "
                         "gal demo, rendered if missing)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, this machine only)")
-    p.add_argument("--port", type=int, default=8000, help="port (default 8000; 0 picks a free one)")
+    p.add_argument("--port", type=port, default=8000, help="port (default 8000; 0 picks a free one)")
     p.add_argument("--models", metavar="DIR", default=None,
                    help="where 'Save model' writes model folders (default: CACHE/serve/models)")
     p.add_argument("--cache", metavar="DIR", default=None,
                    help="cache folder (default $GAL_CACHE_HOME or ~/.cache/gal-ppl)")
     p.add_argument("--inference", default="exact", metavar="NAME",
                    help="strategy for looks and lessons (default exact; 'ask me' always uses exact)")
-    p.add_argument("--lesson-passes", type=int, default=20, metavar="K",
+    p.add_argument("--lesson-passes", type=positive_int, default=20, metavar="K",
                    help="online EM updates per lesson (default 20)")
-    p.add_argument("--learning-rate", type=float, default=0.1,
+    p.add_argument("--learning-rate", type=positive_float, default=0.1,
                    help="step size of a lesson's updates (default 0.1, the paper's)")
-    p.add_argument("--max-upload-mb", type=float, default=32.0, help="largest upload in MiB (default 32)")
+    p.add_argument("--max-upload-mb", type=positive_float, default=32.0, help="largest upload in MiB (default 32)")
     p.add_argument("--quiet", action="store_true", help="no progress bars or request log")
 
 

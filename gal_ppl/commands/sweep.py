@@ -20,9 +20,11 @@ def add_executor_arguments(p) -> None:
 
 
 def add_arguments(p) -> None:
+    from gal_ppl.commands._common import positive_int
+
     p.add_argument("config", metavar="CONFIG", help="sweep file (.toml or .json)")
     add_executor_arguments(p)
-    p.add_argument("--jobs", type=int, default=None, metavar="N",
+    p.add_argument("--jobs", type=positive_int, default=None, metavar="N",
                    help="worker processes (local, default 1) or CPUs of the local Ray (default all); "
                         "on a cluster, the most tasks in flight")
     p.add_argument("-o", "--out", metavar="DIR", help="results folder (default ./gal-results/sweep-<name>)")

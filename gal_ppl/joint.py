@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 import shutil
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping, Sequence
@@ -55,6 +56,15 @@ def scene_features(scene: Scene, channels: Sequence[str]) -> dict[str, torch.Ten
             rows.append(np.asarray(o.features[ch], dtype=np.float32))
         out[ch] = torch.from_numpy(np.stack(rows))
     return out
+
+
+@lru_cache(maxsize=65536)
+def _form_symbols(z: Any) -> tuple[frozenset[str], frozenset[str]]:
+    """The classifiers and the binary relations a logical form reads, once per form (the
+    forms are hashable values and recur from beam to beam; finding these walks the form)."""
+    from gal_ppl.logic import classifiers_of, relations_of
+
+    return classifiers_of(z), frozenset(name for name, arity in relations_of(z) if arity == 2)
 
 
 @dataclass(init=False)
@@ -109,14 +119,13 @@ class JointModel:
         ``relation_logits[o1, o2, j]``, the logit of ``P(r_j(o1, o2) = 1 | O)`` from the bank's
         relation classifiers on the scene's pair features (``scene.pair_features``).
         """
-        from gal_ppl.logic import classifiers_of, relations_of
-
         result = parse if parse is not None else self.parser.parse(sentence, beam=beam or self.beam)
         forms = list(result.logical_forms)
         if not forms:
             return None
-        used = sorted(set().union(*(classifiers_of(z) for z in forms)))
-        rels = sorted({name for z in forms for name, arity in relations_of(z) if arity == 2})
+        symbols = [_form_symbols(z) for z in forms]
+        used = sorted(frozenset().union(*(c for c, _ in symbols)))
+        rels = sorted(frozenset().union(*(r for _, r in symbols)))
         missing = [c for c in used + rels if c not in self.bank.names]
         if missing:
             raise UnknownClassifierError(f"no classifier for constant(s) {missing} in the bank")

@@ -92,11 +92,16 @@ class CompiledBeam:
         None when the beam has none) and (N, 1) bool of literal-free forms (None if none)."""
         key = ("incidence", dtype)
         if key not in self._cache:
-            neg = (self.signs == -1)
-            empty = self.signs.ne(0).sum(1).eq(0).unsqueeze(1)
-            self._cache[key] = ((self.signs == 1).to(dtype),
-                                neg.to(dtype) if bool(neg.any()) else None,
-                                empty if bool(empty.any()) else None)
+            rows = self._cache.get("signs")   # the signs as Python lists, when compile_beam made them
+            if rows is None:
+                rows = self.signs.tolist()
+            n, k = len(rows), self.signs.shape[1]
+            has_neg = any(-1 in row for row in rows)
+            empty = [not any(row) for row in rows]
+            pos = torch.tensor([[1.0 if v == 1 else 0.0 for v in row] for row in rows], dtype=dtype)
+            neg = torch.tensor([[1.0 if v == -1 else 0.0 for v in row] for row in rows], dtype=dtype)
+            self._cache[key] = (pos.reshape(n, k), neg.reshape(n, k) if has_neg else None,
+                                torch.tensor(empty, dtype=torch.bool).reshape(n, 1) if any(empty) else None)
         return self._cache[key]
 
     def general_classifiers(self) -> tuple[int, ...]:
@@ -130,18 +135,16 @@ def compile_beam(problem: GroundingProblem) -> CompiledBeam:
 
 @lru_cache(maxsize=4096)
 def _compile(forms: tuple[Any, ...], classifiers: tuple[str, ...]) -> CompiledBeam:
-    from gal_ppl.logic import NotFactorizable, unary_formula
-
+    """The beam from its forms' own truth tables (:func:`_compile_form`, cached per form: the
+    parser's beams change with its weights, their forms much less), columns by ``classifiers``."""
     col = {c: k for k, c in enumerate(classifiers)}
     atoms, tables, conj, general = [], [], [], []
-    signs = torch.zeros(len(forms), len(classifiers), dtype=torch.long)
+    signs = [[0] * len(classifiers) for _ in forms]
     for i, z in enumerate(forms):
-        try:
-            prop = unary_formula(z)
-        except NotFactorizable as exc:
+        names, table, row, cause = _compile_form(z)
+        if cause is not None:
             raise UnsupportedForm(f"logical form {i} of the beam, {z}, does not factorise over "
-                                  f"objects ({exc}); use the 'mcsat' strategy") from exc
-        names = prop.atoms
+                                  f"objects ({cause}); use the 'mcsat' strategy") from cause
         missing = [a for a in names if a not in col]
         if missing:
             raise UnsupportedForm(f"logical form {i}, {z}, reads classifiers {missing} that the "
@@ -149,24 +152,41 @@ def _compile(forms: tuple[Any, ...], classifiers: tuple[str, ...]) -> CompiledBe
         if len(names) > MAX_ATOMS:
             raise UnsupportedForm(f"logical form {i}, {z}, reads {len(names)} classifiers; "
                                   f"at most {MAX_ATOMS} are supported")
-        rows = torch.arange(2 ** len(names))
-        values = {a: ((rows >> j) & 1).bool() for j, a in enumerate(names)}
-        table = prop.evaluate(values)
-        table = torch.as_tensor(table, dtype=torch.bool).expand(rows.shape).clone()
         atoms.append(tuple(col[a] for a in names))
         tables.append(table)
-        true_rows = torch.nonzero(table).flatten()
-        if len(true_rows) == 1:
+        if row is not None:
             conj.append(True)
-            r = int(true_rows[0])
             for j, a in enumerate(names):
-                signs[i, col[a]] = 1 if (r >> j) & 1 else -1
+                signs[i][col[a]] = 1 if (row >> j) & 1 else -1
         else:
             conj.append(False)
             general.append(i)
-    return CompiledBeam(tuple(atoms), tuple(tables), torch.tensor(conj, dtype=torch.bool),
-                        signs, tuple(general))
+    beam = CompiledBeam(tuple(atoms), tuple(tables), torch.tensor(conj, dtype=torch.bool),
+                        torch.tensor(signs, dtype=torch.long).reshape(len(forms), len(classifiers)),
+                        tuple(general))
+    beam._cache["signs"] = signs
+    return beam
 
+
+@lru_cache(maxsize=65536)
+def _compile_form(z: Any) -> tuple[tuple[str, ...], torch.Tensor | None, int | None, Exception | None]:
+    """One form's ``(atom names, truth table, the true row of a conjunction or None, why it
+    does not factorise or None)``; the table is None past :data:`MAX_ATOMS` atoms."""
+    from gal_ppl.logic import NotFactorizable, unary_formula
+
+    try:
+        prop = unary_formula(z)
+    except NotFactorizable as exc:
+        return (), None, None, exc.with_traceback(None)
+    names = tuple(prop.atoms)
+    if len(names) > MAX_ATOMS:
+        return names, None, None, None
+    rows = torch.arange(2 ** len(names))
+    values = {a: ((rows >> j) & 1).bool() for j, a in enumerate(names)}
+    table = prop.evaluate(values)
+    table = torch.as_tensor(table, dtype=torch.bool).expand(rows.shape).clone()
+    true_rows = torch.nonzero(table).flatten()
+    return names, table, (int(true_rows[0]) if len(true_rows) == 1 else None), None
 
 
 def log_truth(beam: CompiledBeam, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

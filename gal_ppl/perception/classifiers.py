@@ -52,6 +52,7 @@ class ClassifierBank:
         self.mean: dict[str, torch.Tensor] = {}   # per-channel standardisation
         self.std: dict[str, torch.Tensor] = {}
         self._pending: dict[str, tuple[float, torch.Generator | None]] = {}
+        self._standardised: dict[tuple[str, int], tuple] = {}   # see _standardise
 
     # ------------------------------------------------------------------ structure
     @property
@@ -113,6 +114,25 @@ class ClassifierBank:
 
     # ------------------------------------------------------------------ prediction
     def _standardise(self, channel: str, x: Any) -> torch.Tensor:
+        """``(x - mean) / std`` of ``channel`` (as ``self.dtype``). Kept per feature tensor: the
+        learner passes each scene's tensors again and again, and the result depends only on
+        the tensor's values (its identity and ``_version``, which in-place changes bump) and
+        on the channel's statistics (their identity: :meth:`fit` replaces them)."""
+        if not isinstance(x, torch.Tensor) or x.requires_grad:
+            return self._standardise_now(channel, x)
+        key = (channel, id(x))
+        hit = self._standardised.get(key)
+        stats = (self.mean.get(channel), self.std.get(channel))
+        if (hit is not None and hit[0] is x and hit[1] == x._version and hit[2][0] is stats[0]
+                and hit[2][1] is stats[1] and self.dims.get(channel) == x.shape[-1]):
+            return hit[3]
+        out = self._standardise_now(channel, x)
+        if len(self._standardised) >= 4096:
+            self._standardised.clear()
+        self._standardised[key] = (x, x._version, (self.mean.get(channel), self.std.get(channel)), out)
+        return out
+
+    def _standardise_now(self, channel: str, x: Any) -> torch.Tensor:
         x = torch.as_tensor(np.asarray(x) if not isinstance(x, torch.Tensor) else x).to(self.dtype)
         if x.ndim != 2:
             raise GalError(f"{channel!r} features should be (objects, dims), got shape {tuple(x.shape)}")

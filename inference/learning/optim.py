@@ -14,8 +14,9 @@ The step itself is plain SGD, ``p ← p − α_t ∇p``, written as one in-place
 :class:`torch.optim.SGD` without momentum computes, but that class's per-call bookkeeping
 cost 0.47 ms of a 1.6 ms update on the paper's problems (``benchmarks/inference_cost.py``).
 
-A parameter whose gradient is not finite is not stepped (its gradient is dropped), and
-``skipped_nonfinite_`` counts them.
+A parameter whose gradient is not finite is not stepped, and ``skipped_nonfinite_`` counts
+them. Every gradient is dropped after the step (``p.grad = None``): the next backward pass
+then writes its gradient instead of adding it to the zeros that ``SVI.step`` would put there.
 """
 
 from __future__ import annotations
@@ -56,16 +57,26 @@ class OnlineSGD(PyroOptim):
 
     def __call__(self, params: Iterable[torch.Tensor], *args, **kwargs) -> None:
         lr = self.lr()
-        for p in params:
-            g = p.grad
-            if g is None:
-                continue
-            if not bool(torch.isfinite(g).all()):
-                p.grad = None
-                self.skipped_nonfinite_ += 1
-                continue
+        ps = [p for p in params if p.grad is not None]
+        if not ps:
+            return
+        grads = [p.grad for p in ps]
+        # one finiteness check for all the gradients (the usual case), one check each only
+        # when some is not finite
+        if bool(torch.isfinite(torch.cat([g.reshape(-1) for g in grads])).all()):
             with torch.no_grad():
-                p.add_(g, alpha=-lr)
+                torch._foreach_add_(ps, grads, alpha=-lr)
+        else:
+            for p, g in zip(ps, grads):
+                if not bool(torch.isfinite(g).all()):
+                    self.skipped_nonfinite_ += 1
+                    continue
+                with torch.no_grad():
+                    p.add_(g, alpha=-lr)
+        # the step consumes the gradients: the next backward pass writes fresh ones instead
+        # of adding to zeros (what pyro.infer.util.zero_grads would leave)
+        for p in ps:
+            p.grad = None
 
     def tick(self) -> None:
         """One example done: advance the schedule."""

@@ -1,0 +1,115 @@
+"""Cost of the online learner's update on a real dataset, split into parsing and the rest.
+
+The paper split (seed 0) of a featurised dataset (default: the toys benchmark), the supervised
+start on the paper's initial attributes (as ``gal experiment paper``'s bootstrap task makes it),
+then ``--passes`` passes of exact online EM through Pyro (``OnlineEM``: one ``SVI.step`` per
+example). ``Parser.parse`` is wrapped in a timer, so the time of a pass (the process's CPU
+time by default, which other jobs on a shared machine disturb less than wall time; the first
+pass includes adding the new words) is split into parsing and everything else (the grounding
+problem, the objective, autograd's backward, the SVI step, the optimiser): the part this
+benchmark is for. ``--save FILE`` writes the trained weights
+(parser and classifiers, float64) for ``--compare FILE``, which prints the largest difference
+to weights saved before (a change that must leave training unchanged)::
+
+    .venv/bin/python benchmarks/training_speed.py [DATA] [--passes 3] [--save w.pt] [--compare w.pt]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import torch
+
+
+def weights(model) -> dict[str, torch.Tensor]:
+    out = {"parser": model.parser.weights.detach().clone()}
+    for name, t in model.bank.named_parameters().items():
+        out[name] = t.detach().clone()
+    return out
+
+
+def main(args) -> None:
+    torch.set_num_threads(1)
+    import pyro
+
+    pyro.enable_validation(False)
+    from gal_ppl.bootstrap import bootstrap
+    from gal_ppl.ccg import Parser
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.inference.learning import OnlineEM
+    from gal_ppl.perception import featurize_dataset
+
+    data = featurize_dataset(load_dataset(args.data), progress=False)
+    split = paper_split(data, seed=0)
+    torch.manual_seed(0)
+    model = bootstrap(data, INITIAL, examples=split.init, seed=0)
+
+    clock = time.process_time if args.clock == "cpu" else time.perf_counter
+    parse_time = [0.0]
+    original = Parser.parse
+
+    def timed_parse(self, *a, **k):
+        t = clock()
+        try:
+            return original(self, *a, **k)
+        finally:
+            parse_time[0] += clock() - t
+
+    per_pass = []
+    started = [0.0]
+
+    def callback(k, m, stats):
+        now = clock()
+        per_pass.append((now - started[0], parse_time[0], stats.updates, len(split.train)))
+        parse_time[0] = 0.0
+        started[0] = clock()
+
+    Parser.parse = timed_parse
+    try:
+        learner = OnlineEM(inference="exact", passes=args.passes, progress=False, seed=0, callback=callback)
+        parse_time[0] = 0.0
+        started[0] = clock()
+        learner.fit(model, data, split.train)
+    finally:
+        Parser.parse = original
+    print(f"{args.data}: paper split, {len(split.init)} supervised, {len(split.train)} training examples, "
+          f"{args.passes} passes of exact online EM (Pyro SVI); {args.clock} time")
+    print(f"{'pass':>4} {'updates':>8} {'s':>7} {'ms/example':>11} {'parse ms':>9} {'rest ms':>8}")
+    for k, (sec, parse, updates, n) in enumerate(per_pass):
+        print(f"{k + 1:>4} {updates:>8} {sec:7.2f} {1e3 * sec / n:11.3f} {1e3 * parse / n:9.3f} "
+              f"{1e3 * (sec - parse) / n:8.3f}")
+    sec = sum(p[0] for p in per_pass)
+    parse = sum(p[1] for p in per_pass)
+    n = sum(p[3] for p in per_pass)
+    later = per_pass[1:] or per_pass
+    lsec, lparse, ln = (sum(p[i] for p in later) for i in (0, 1, 3))
+    print(f"all  {sum(p[2] for p in per_pass):>8} {sec:7.2f} {1e3 * sec / n:11.3f} {1e3 * parse / n:9.3f} "
+          f"{1e3 * (sec - parse) / n:8.3f}")
+    print(f"passes 2+: {1e3 * lsec / ln:.3f} ms/example, of which parsing {1e3 * lparse / ln:.3f}, "
+          f"the rest {1e3 * (lsec - lparse) / ln:.3f}")
+    w = weights(model)
+    if args.save:
+        torch.save(w, args.save)
+        print(f"weights written to {args.save}")
+    if args.compare:
+        ref = torch.load(args.compare, weights_only=True)
+        if ref.keys() != w.keys():
+            print(f"DIFFERENT parameter sets: {sorted(set(ref) ^ set(w))}")
+        else:
+            diff = max(float((ref[k] - w[k]).abs().max()) if ref[k].shape == w[k].shape else float("inf")
+                       for k in w)
+            print(f"max |w - w_ref| over {len(w)} tensors: {diff:.3e}")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("data", nargs="?", default=str(Path.home() / ".local/share/gal-ppl/toys"))
+    ap.add_argument("--passes", type=int, default=3)
+    ap.add_argument("--clock", choices=["cpu", "wall"], default="cpu",
+                    help="process CPU time (default: steadier on a shared machine) or wall time")
+    ap.add_argument("--save", metavar="FILE", help="write the trained weights here")
+    ap.add_argument("--compare", metavar="FILE", help="compare the trained weights with these")
+    main(ap.parse_args())

@@ -9,9 +9,11 @@ Then the online learner's workload (``--learn N`` sentences, 0 to skip): the new
 of :func:`gal_ppl.inference.learning.add_new_words` (three new constants per channel; every
 unknown word paired with every constant and with none) and ``--learn-passes`` passes that
 parse every sentence and step the weights (ascent on log P of the top form, a stand-in for
-the EM step), once with the chart cache off and once on (:mod:`gal_ppl.ccg.cache`), after one
-untimed warm-up run that fills the logical-form caches; it prints ms per parse for each pass
-and the ratio, and checks that both runs end with the same weights (the cache is exact).
+the EM step), with the straightforward chart (``cky_reference``, every item made, sorted and
+pruned), with the fast one (``cky``, what ``Parser.parse`` uses) and with the fast one and the
+chart cache on (:mod:`gal_ppl.ccg.cache`), after one untimed warm-up run that fills the
+logical-form caches; it prints ms per parse for each pass and the ratios, and checks that the
+runs end with the same weights (the fast chart and the cache are exact).
 
 With ``--profile-training DIR`` (a featurised dataset folder, e.g. the default toys benchmark)
 it instead profiles the real learner (cProfile): the paper split (seed 0), the supervised start
@@ -86,35 +88,47 @@ def learner_workload(trained, other, args) -> None:
         for consts in [(c,) for c in new] + existing + [()]:
             base.add_lexeme((word,), consts)
 
-    def run(cache_size: int):
+    def run(cache_size: int, reference: bool = False):
+        import gal_ppl.ccg.parser as parser_module
+        from gal_ppl.ccg.chart import cky, cky_reference
+
         p = copy.deepcopy(base)
         p.cache_size = cache_size
         order = np.random.default_rng(args.seed).permutation(len(sentences))
         times = []
-        for _ in range(args.learn_passes):
-            spent = 0.0
-            for i in order:
-                t0 = time.perf_counter()
-                r = p.parse(sentences[i], beam=args.beam)
-                spent += time.perf_counter() - t0
-                if len(r):
-                    import torch
+        parser_module.cky = cky_reference if reference else cky
+        try:
+            for _ in range(args.learn_passes):
+                spent = 0.0
+                for i in order:
+                    t0 = time.process_time()  # CPU time: the machine may be shared
+                    r = p.parse(sentences[i], beam=args.beam)
+                    spent += time.process_time() - t0
+                    if len(r):
+                        import torch
 
-                    g, = torch.autograd.grad(r.log_probs()[0], p.weights)
-                    with torch.no_grad():
-                        p.weights.add_(g, alpha=0.1)
-            times.append(1000 * spent / len(sentences))
+                        g, = torch.autograd.grad(r.log_probs()[0], p.weights)
+                        with torch.no_grad():
+                            p.weights.add_(g, alpha=0.1)
+                times.append(1000 * spent / len(sentences))
+        finally:
+            parser_module.cky = cky
         return p, times
 
-    run(0)  # warm-up: the logical-form caches of the combinators fill once per process
+    run(0, reference=True)  # warm-up: the logical-form caches of the combinators fill once per process
+    ref, t_ref = run(0, reference=True)
     off, t_off = run(0)
     on, t_on = run(args.cache_size)
     same = float((off.weights - on.weights).detach().abs().max())
+    same_ref = float((off.weights - ref.weights).detach().abs().max())
     print(f"learner workload: {len(sentences)} sentences, {len(base.lexicon.lexemes)} lexemes, "
           f"{args.learn_passes} passes; ms per parse by pass")
-    print("  cache off: " + " ".join(f"{t:.2f}" for t in t_off) + f"  (total {sum(t_off):.2f})")
-    print("  cache on:  " + " ".join(f"{t:.2f}" for t in t_on) + f"  (total {sum(t_on):.2f})")
-    print(f"  on / off: {sum(t_on) / sum(t_off):.2f}; max |w_on - w_off| after the run: {same:.1e}; "
+    print("  reference chart: " + " ".join(f"{t:.2f}" for t in t_ref) + f"  (total {sum(t_ref):.2f})")
+    print("  fast chart:      " + " ".join(f"{t:.2f}" for t in t_off) + f"  (total {sum(t_off):.2f})")
+    print("  cache on:        " + " ".join(f"{t:.2f}" for t in t_on) + f"  (total {sum(t_on):.2f})")
+    print(f"  reference / fast: {sum(t_ref) / sum(t_off):.2f}; max |w_fast - w_reference| after the run: "
+          f"{same_ref:.1e}")
+    print(f"  cache on / off: {sum(t_on) / sum(t_off):.2f}; max |w_on - w_off| after the run: {same:.1e}; "
           f"cache {getattr(on, 'cache_stats', None)}")
 
 

@@ -47,6 +47,42 @@ class Category:
     def __repr__(self) -> str:
         return f"Category({str(self)!r})"
 
+    def __reduce__(self):  # a copy or an unpickled category is the shared one (intern_category)
+        return _category, (self.name, self.feature, self.slash, self.result, self.arg)
+
+
+def _category(name, feature, slash, result, arg) -> Category:
+    return intern_category(Category(name=name, feature=feature, slash=slash, result=result, arg=arg))
+
+
+_CATEGORIES: dict[Category, Category] = {}
+_FORMS: dict[Expr, Expr] = {}
+
+
+def intern_category(c: Category) -> Category:
+    """The one shared object equal to ``c``: the chart's dictionaries keyed by category then
+    compare by identity, not by walking two equal trees."""
+    got = _CATEGORIES.get(c)
+    if got is None:
+        if len(_CATEGORIES) > 100_000:
+            _CATEGORIES.clear()
+        got = _CATEGORIES[c] = c
+    return got
+
+
+def intern_form(z: Expr | None) -> Expr | None:
+    """The one shared object equal to ``z`` (among the combinators' results): derivations
+    that reach the same form from different parts then share it, and the dictionaries keyed
+    by form (the cut to the best forms, root features, ``ParseResult``) compare by identity."""
+    if z is None:
+        return None
+    got = _FORMS.get(z)
+    if got is None:
+        if len(_FORMS) > 400_000:
+            _FORMS.clear()
+        got = _FORMS[z] = z
+    return got
+
 
 def atomic(name: str, feature: str | None = None) -> Category:
     return Category(name=name, feature=feature)
@@ -103,7 +139,7 @@ def parse_category(text: str) -> Category:
     c = expr()
     if pos != len(toks):
         raise LogicError(f"unexpected {toks[pos][0]!r}", text, toks[pos][1])
-    return c
+    return intern_category(c)
 
 
 def matches(want: Category, have: Category) -> bool:
@@ -122,7 +158,7 @@ def apply_lf(f: Expr, a: Expr) -> Expr | None:
         ft = type_of(f)
         if not ft.is_function or ft.arg != type_of(a):
             return None
-        return canonical(App(f, (a,)))
+        return intern_form(canonical(App(f, (a,))))
     except LogicError:
         return None
 
@@ -135,7 +171,7 @@ def compose_lf(f: Expr, g: Expr) -> Expr | None:
         if not (ft.is_function and gt.is_function and gt.ret == ft.arg):
             return None
         v = Var("v_", gt.arg)
-        return canonical(Lam(v, App(f, (App(g, (v,)),))))
+        return intern_form(canonical(Lam(v, App(f, (App(g, (v,)),)))))
     except LogicError:
         return None
 
@@ -151,14 +187,14 @@ def category_rules(lc: Category, rc: Category) -> tuple[tuple[str, Category, str
     out = []
     if not lc.is_atomic and lc.slash == "/":
         if matches(lc.arg, rc):
-            out.append((">", lc.result, "apply", True))
+            out.append((">", intern_category(lc.result), "apply", True))
         elif not rc.is_atomic and rc.slash == "/" and matches(lc.arg, rc.result):
-            out.append((">B", Category(slash="/", result=lc.result, arg=rc.arg), "compose", True))
+            out.append((">B", intern_category(Category(slash="/", result=lc.result, arg=rc.arg)), "compose", True))
     if not rc.is_atomic and rc.slash == "\\":
         if matches(rc.arg, lc):
-            out.append(("<", rc.result, "apply", False))
+            out.append(("<", intern_category(rc.result), "apply", False))
         elif not lc.is_atomic and lc.slash == "\\" and matches(rc.arg, lc.result):
-            out.append(("<B", Category(slash="\\", result=rc.result, arg=lc.arg), "compose", False))
+            out.append(("<B", intern_category(Category(slash="\\", result=rc.result, arg=lc.arg)), "compose", False))
     return tuple(out)
 
 

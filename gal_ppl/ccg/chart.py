@@ -17,10 +17,11 @@ parses.
 from __future__ import annotations
 
 import math
+from bisect import insort
 from functools import lru_cache
 from typing import Any, Protocol
 
-from gal_ppl.ccg.category import Category, apply_lf, category_rules, compose_lf
+from gal_ppl.ccg.category import Category, apply_lf, category_rules, compose_lf, intern_category
 from gal_ppl.logic import Expr, fn, is_attribute_atom
 from gal_ppl.logic.types import E, T
 
@@ -103,10 +104,24 @@ def cky(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
 
     ``allow_duplicates=False`` rejects combining two items that share an attribute constant
     (used by lexical induction so a word cannot pile onto a meaning already present).
+
+    The same derivations in the same order as :func:`cky_reference`, faster: the spans are
+    built without the items the beam drops, and the whole sentence's items are made only for
+    the kept forms (see "the fast path" below).
     """
     if not tokens:
         return []
-    chart = build_chart(tokens, scorer, beam, max_words, allow_duplicates)
+    chart = _fast_chart(tokens, scorer, beam, max_words, allow_duplicates)
+    return _fast_best_roots(chart, tokens, scorer, max_words, allow_duplicates, forms or beam)
+
+
+def cky_reference(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
+                  allow_duplicates: bool = True, forms: int | None = None) -> list[Item]:
+    """:func:`cky` the straightforward way: every item of every span made, sorted and pruned
+    (:func:`build_chart_reference`), then :func:`best_roots`. The oracle of the fast path."""
+    if not tokens:
+        return []
+    chart = build_chart_reference(tokens, scorer, beam, max_words, allow_duplicates)
     return best_roots(chart.cells.get((0, len(tokens)), ()), scorer, forms or beam)
 
 
@@ -122,6 +137,17 @@ def chart_roots(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2
 def build_chart(tokens: list[str], scorer: Scorer, beam: int | None, max_words: int = 2,
                 allow_duplicates: bool = True, limit: int | None = None,
                 created: dict[int, int] | None = None) -> "_Chart":
+    """The CKY chart of ``tokens``, span by span in order of length (see
+    :func:`build_chart_reference`, whose chart this is). With a ``beam`` and no ``limit`` or
+    ``created`` it is built the fast way (the pruned spans without making the items they drop)."""
+    if beam is None or limit is not None or created is not None:
+        return build_chart_reference(tokens, scorer, beam, max_words, allow_duplicates, limit, created)
+    return _fast_build_chart(tokens, scorer, beam, max_words, allow_duplicates)
+
+
+def build_chart_reference(tokens: list[str], scorer: Scorer, beam: int | None, max_words: int = 2,
+                          allow_duplicates: bool = True, limit: int | None = None,
+                          created: dict[int, int] | None = None) -> "_Chart":
     """The CKY chart of ``tokens``, span by span in order of length.
 
     The steps for each span: the lexical fill (:func:`lexical_fill`), skipped words
@@ -297,3 +323,357 @@ def best_forms(roots: list[Item], forms: int) -> list[Item]:
 def _logsumexp(xs: list[float]) -> float:
     m = max(xs)
     return m + math.log(sum(math.exp(x - m) for x in xs))
+
+
+
+# ---------------------------------------------------------------------------- the fast path
+#
+# The chart of ``build_chart_reference`` (kept as the oracle the tests compare against, and as
+# the unpruned chart of the cache), built without making what the beam throws away:
+#
+# - A span's candidates are first a plain float score and a creation position, its "slot". The
+#   slots follow the reference's creation order (lexical items, skipped first words, then per
+#   split point, pair of categories, rule, left item and right item; a rule reserves a slot for
+#   every pair of items, so the slots keep the reference's order among the items it makes).
+# - Each category keeps its ``beam`` best candidates by (score, slot): the reference's stable
+#   sort and cut per category. Candidates are offered in slot order, so one enters a full
+#   category only with a score strictly above the category's worst, and its logical form is
+#   computed only then (and the candidate dropped if it has none: the next one gets its place).
+# - Lefts and rights are sorted best first, so a row of a rule stops, and a rule skips its
+#   remaining rows, once their bound (the two scores, plus the ``dup_constant`` weight when it
+#   is positive) cannot beat the worst kept.
+# - The kept candidates become nodes, plain tuples (``_S`` .. ``_J`` below); an
+#   :class:`Item` is made only for a node under a kept root (:func:`_item`), and the whole
+#   sentence's candidates only for the derivations of the kept forms.
+#
+# Categories are compared by identity (``_interned``, ``_rules``), logical forms by identity
+# in the combinators' memo (``_step``): both stand for equality, as equal categories are one
+# interned object and the memo checks the objects it was asked about.
+
+_S, _CAT, _LF, _CONSTS, _RULE, _A, _B, _SHARED, _LABEL, _FEATS, _I, _J = range(12)
+
+_RULES: dict[tuple[int, int], tuple] = {}  # (id(lc), id(rc)) -> (lc, rc, category_rules(lc, rc))
+_INTERNED: dict[int, tuple] = {}           # id(category) -> (category, the interned equal one)
+_APPLY: dict[tuple[int, int], tuple] = {}  # (id(f), id(a)) -> (f, a, apply_lf(f, a))
+_COMPOSE: dict[tuple[int, int], tuple] = {}
+_MEMO_SIZE = 200_000
+
+
+def _interned(cat: Category) -> Category:
+    got = _INTERNED.get(id(cat))
+    if got is None or got[0] is not cat:
+        if len(_INTERNED) > _MEMO_SIZE:
+            _INTERNED.clear()
+        got = _INTERNED[id(cat)] = (cat, intern_category(cat))
+    return got[1]
+
+
+def _rules(lc: Category, rc: Category) -> tuple:
+    got = _RULES.get((id(lc), id(rc)))
+    if got is None or got[0] is not lc or got[1] is not rc:
+        if len(_RULES) > _MEMO_SIZE:
+            _RULES.clear()
+        got = _RULES[(id(lc), id(rc))] = (lc, rc, category_rules(lc, rc))
+    return got[2]
+
+
+def _step(op: str, f: Expr, a: Expr) -> Expr | None:
+    """``apply_lf(f, a)`` or ``compose_lf(f, a)``, memoised by the objects' identity."""
+    memo = _APPLY if op == "apply" else _COMPOSE
+    got = memo.get((id(f), id(a)))
+    if got is None or got[0] is not f or got[1] is not a:
+        if len(memo) > _MEMO_SIZE:
+            memo.clear()
+        got = memo[(id(f), id(a))] = (f, a, apply_lf(f, a) if op == "apply" else compose_lf(f, a))
+    return got[2]
+
+
+class _FastChart:
+    """The kept nodes of each span (``cells``, best first), the same by category in order of
+    first appearance (``by_cat``: ``[(category, nodes)]``) and the skip runs (``skips``)."""
+
+    def __init__(self, tokens, scorer: Scorer):
+        self.cells: dict[tuple[int, int], list[tuple]] = {}
+        self.by_cat: dict[tuple[int, int], list[tuple[Category, list[tuple]]]] = {}
+        self.skips: dict[tuple[int, int], tuple] = {}
+        self.dup_score, self.dup_feats = scorer.dup_feature()
+        for i, w in enumerate(tokens):
+            s, f = scorer.skip_item(w)
+            self.skips[(i, i + 1)] = (s, None, None, _NO_CONSTS, "skip", None, None, False, ("skip", w), f, i, i + 1)
+
+
+_NO_CONSTS: frozenset = frozenset()
+
+
+def _node(c: tuple, i: int, j: int) -> tuple:
+    """The node of a kept candidate ``(-score, slot, rule, category, lf, left, right, shared,
+    lexical features, label)`` over span ``i..j``."""
+    rule, a, b = c[2], c[5], c[6]
+    if rule == "lex":
+        consts = attribute_constants(c[4])
+    elif rule == "skip>":
+        consts = b[_CONSTS]
+    elif rule == "<skip":
+        consts = a[_CONSTS]
+    else:
+        consts = a[_CONSTS] | b[_CONSTS]
+    return (-c[0], c[3], c[4], consts, rule, a, b, c[7], c[9], c[8], i, j)
+
+
+def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, max_words: int,
+          allow_duplicates: bool) -> list[tuple]:
+    """The kept nodes of span ``i..j`` (not the whole sentence), best first."""
+    tops: dict[int, list] = {}
+    slot = 0
+    if j - i <= max_words:
+        for cat, lf, sc, f, label in scorer.lexical_items(tuple(tokens[i:j])):
+            cat = _interned(cat)
+            top = tops.get(id(cat))
+            if top is None:
+                top = tops[id(cat)] = []
+            c = (-sc, slot, "lex", cat, lf, None, None, False, f, label)
+            slot += 1
+            if len(top) < beam:
+                insort(top, c)
+            elif c[0] < top[-1][0]:
+                insort(top, c)
+                top.pop()
+    if j - i > 1:
+        skips = chart.skips
+        a = skips[(i, i + 1)]
+        if (i + 1, j) in skips and (i, j) not in skips:
+            b = skips[(i + 1, j)]
+            skips[(i, j)] = (a[_S] + b[_S], None, None, _NO_CONSTS, "skip", a, b, False, None, None, i, j)
+        sa = a[_S]
+        for b in chart.cells.get((i + 1, j), ()):
+            cat = b[_CAT]
+            top = tops.get(id(cat))
+            if top is None:
+                top = tops[id(cat)] = []
+            c = (-(sa + b[_S]), slot, "skip>", cat, b[_LF], a, b, False, None, None)
+            slot += 1
+            if len(top) < beam:
+                insort(top, c)
+            elif c[0] < top[-1][0]:
+                insort(top, c)
+                top.pop()
+        dup = chart.dup_score
+        dpos = dup if dup > 0.0 else 0.0
+        by_cat = chart.by_cat
+        for k in range(i + 1, j):
+            left = by_cat.get((i, k))
+            right = by_cat.get((k, j))
+            if not left or not right:
+                continue
+            for lc, lefts in left:
+                for rc, rights in right:
+                    rules = _rules(lc, rc)
+                    if not rules:
+                        continue
+                    nr = len(rights)
+                    r0 = rights[0][_S]
+                    for rule, cat, op, left_fn in rules:
+                        base = slot
+                        slot += len(lefts) * nr
+                        top = tops.get(id(cat))
+                        if top is None:
+                            top = tops[id(cat)] = []
+                        memo = _APPLY if op == "apply" else _COMPOSE
+                        for ia, a in enumerate(lefts):
+                            sa = a[_S]
+                            if len(top) >= beam and -(sa + r0 + dpos) >= top[-1][0]:
+                                break  # no later left beats the worst kept either
+                            ac, alf = a[_CONSTS], a[_LF]
+                            for ib, b in enumerate(rights):
+                                s = sa + b[_S]
+                                full = len(top) >= beam
+                                if full and -(s + dpos) >= top[-1][0]:
+                                    break  # nor does a later right
+                                shared = not ac.isdisjoint(b[_CONSTS])
+                                if shared:
+                                    if not allow_duplicates:
+                                        continue
+                                    s = s + dup
+                                    if full and -s >= top[-1][0]:
+                                        continue
+                                f, x = (alf, b[_LF]) if left_fn else (b[_LF], alf)
+                                got = memo.get((id(f), id(x)))
+                                if got is not None and got[0] is f and got[1] is x:
+                                    lf = got[2]
+                                else:
+                                    lf = _step(op, f, x)
+                                if lf is None:
+                                    continue
+                                insort(top, (-s, base + ia * nr + ib, rule, cat, lf, a, b, shared, None, None))
+                                if full:
+                                    top.pop()
+    if not tops:
+        return []
+    if len(tops) == 1:
+        kept, = tops.values()
+    else:
+        kept = [c for top in tops.values() for c in top]
+        kept.sort()
+    return [_node(c, i, j) for c in kept]
+
+
+def _set(chart: _FastChart, i: int, j: int, nodes: list[tuple]) -> None:
+    chart.cells[(i, j)] = nodes
+    groups: dict[int, tuple[Category, list]] = {}
+    for nd in nodes:
+        g = groups.get(id(nd[_CAT]))
+        if g is None:
+            groups[id(nd[_CAT])] = (nd[_CAT], [nd])
+        else:
+            g[1].append(nd)
+    chart.by_cat[(i, j)] = list(groups.values())
+
+
+def _root_candidates(chart: _FastChart, tokens, scorer: Scorer, n: int, max_words: int,
+                     allow_duplicates: bool) -> list[tuple]:
+    """Every candidate of the whole sentence's span (never pruned), in creation order."""
+    out: list[tuple] = []
+    slot = 0
+    if n <= max_words:
+        for cat, lf, sc, f, label in scorer.lexical_items(tuple(tokens)):
+            out.append((-sc, slot, "lex", _interned(cat), lf, None, None, False, f, label))
+            slot += 1
+    if n > 1:
+        skips = chart.skips
+        a = skips[(0, 1)]
+        if (1, n) in skips and (0, n) not in skips:
+            b = skips[(1, n)]
+            skips[(0, n)] = (a[_S] + b[_S], None, None, _NO_CONSTS, "skip", a, b, False, None, None, 0, n)
+        sa = a[_S]
+        for b in chart.cells.get((1, n), ()):
+            out.append((-(sa + b[_S]), slot, "skip>", b[_CAT], b[_LF], a, b, False, None, None))
+            slot += 1
+        dup = chart.dup_score
+        by_cat = chart.by_cat
+        for k in range(1, n):
+            left = by_cat.get((0, k))
+            right = by_cat.get((k, n))
+            if not left or not right:
+                continue
+            for lc, lefts in left:
+                for rc, rights in right:
+                    for rule, cat, op, left_fn in _rules(lc, rc):
+                        memo = _APPLY if op == "apply" else _COMPOSE
+                        for a in lefts:
+                            sa, ac, alf = a[_S], a[_CONSTS], a[_LF]
+                            for b in rights:
+                                shared = not ac.isdisjoint(b[_CONSTS])
+                                if shared and not allow_duplicates:
+                                    continue
+                                f, x = (alf, b[_LF]) if left_fn else (b[_LF], alf)
+                                got = memo.get((id(f), id(x)))
+                                if got is not None and got[0] is f and got[1] is x:
+                                    lf = got[2]
+                                else:
+                                    lf = _step(op, f, x)
+                                if lf is None:
+                                    continue
+                                s = sa + b[_S]
+                                if shared:
+                                    s = s + dup
+                                out.append((-s, slot, rule, cat, lf, a, b, shared, None, None))
+                                slot += 1
+        for k in range(1, n):
+            sk = skips[(k, n)]
+            ss = sk[_S]
+            for a in chart.cells.get((0, k), ()):
+                out.append((-(a[_S] + ss), slot, "<skip", a[_CAT], a[_LF], a, sk, False, None, None))
+                slot += 1
+    return out
+
+
+def _fast_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool) -> _FastChart:
+    """The nodes of every span but the whole sentence's."""
+    n = len(tokens)
+    chart = _FastChart(tokens, scorer)
+    for length in range(1, n):
+        for i in range(0, n - length + 1):
+            j = i + length
+            nodes = _span(chart, tokens, scorer, i, j, beam, max_words, allow_duplicates)
+            if nodes:
+                _set(chart, i, j, nodes)
+    return chart
+
+
+def _feats(nd: tuple, memo: dict[int, tuple]) -> tuple[int, ...]:
+    """A node's features (the reference's concatenation order: left's, right's, dup's)."""
+    f = nd[_FEATS]
+    if f is not None:
+        return f
+    got = memo.get(id(nd))
+    if got is None:
+        a, b = nd[_A], nd[_B]
+        got = _feats(a, memo) + _feats(b, memo)
+        if nd[_SHARED]:
+            got = got + memo[0]
+        memo[id(nd)] = got
+    return got
+
+
+def _item(nd: tuple, items: dict[int, Item], feats: dict[int, tuple]) -> Item:
+    """The :class:`Item` of node ``nd`` (one per node: shared parts stay shared; the memos are
+    keyed by ``id``, so every node asked about must outlive them)."""
+    it = items.get(id(nd))
+    if it is None:
+        a, b = nd[_A], nd[_B]
+        kids = () if a is None else (_item(a, items, feats), _item(b, items, feats))
+        it = items[id(nd)] = Item(nd[_CAT], nd[_LF], nd[_S], _feats(nd, feats), nd[_RULE], kids,
+                                  nd[_I], nd[_J], nd[_LABEL], nd[_CONSTS])
+    return it
+
+
+def _fast_build_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool) -> _Chart:
+    """:func:`build_chart_reference`'s chart with a beam, the fast way (items for every kept node)."""
+    n = len(tokens)
+    fast = _fast_chart(tokens, scorer, beam, max_words, allow_duplicates)
+    cands = _root_candidates(fast, tokens, scorer, n, max_words, allow_duplicates)
+    cands.sort()
+    if cands:
+        _set(fast, 0, n, [_node(c, 0, n) for c in cands])
+    chart = _Chart.__new__(_Chart)
+    chart.cells, chart.by_cat, chart.skips = {}, {}, {}
+    chart.dup_score, chart.dup_feats = fast.dup_score, fast.dup_feats
+    items: dict[int, Item] = {}
+    feats: dict[int, tuple] = {0: fast.dup_feats}
+    for key, nd in fast.skips.items():
+        chart.skips[key] = _item(nd, items, feats)
+    for (i, j), nodes in fast.cells.items():
+        chart.set(i, j, [_item(nd, items, feats) for nd in nodes])
+    return chart
+
+
+def _fast_best_roots(chart: _FastChart, tokens, scorer: Scorer, max_words: int, allow_duplicates: bool,
+                     forms: int) -> list[Item]:
+    """``best_roots`` of the whole sentence's span, making items for the kept forms only."""
+    n = len(tokens)
+    cands = _root_candidates(chart, tokens, scorer, n, max_words, allow_duplicates)
+    scored = []
+    memo: dict[int, tuple | None] = {}
+    for c in cands:
+        z = c[4]
+        got = memo.get(id(z), False)
+        if got is False:
+            got = memo[id(z)] = scorer.root_features(z) if _is_set(z) else None
+        if got is not None:
+            # the reference sorts the span by score (stable), then by score with root features
+            scored.append((-(-c[0] + got[0]), c[0], c[1], c, got[1]))
+    scored.sort()
+    by_lf: dict[Expr, list[float]] = {}
+    for r in scored:
+        by_lf.setdefault(r[3][4], []).append(-r[0])
+    if len(by_lf) > forms:
+        keep = set(sorted(by_lf, key=lambda z: -_logsumexp(by_lf[z]))[:forms])
+        scored = [r for r in scored if r[3][4] in keep]
+    items: dict[int, Item] = {}
+    feats: dict[int, tuple] = {0: chart.dup_feats}
+    nodes = [_node(r[3], 0, n) for r in scored]  # held: the memos are keyed by id(node)
+    out = []
+    for r, nd in zip(scored, nodes):
+        it = _item(nd, items, feats)
+        out.append(Item(it.cat, it.lf, -r[0], it.feats + r[4], "root", (it,), 0, n))
+    return out

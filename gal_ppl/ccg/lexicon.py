@@ -24,7 +24,7 @@ import functools
 import itertools
 from dataclasses import dataclass, field
 
-from gal_ppl.ccg.category import Category, parse_category
+from gal_ppl.ccg.category import Category, intern_category, intern_form, parse_category
 from gal_ppl.logic import (
     And,
     App,
@@ -89,7 +89,7 @@ class Template:
 
 def make_template(category: str | Category, lf: str | Expr) -> Template:
     """A template from its written form, e.g. ``make_template("N", "λx.color(x,#0)")``."""
-    cat = parse_category(category) if isinstance(category, str) else category
+    cat = intern_category(parse_category(category) if isinstance(category, str) else category)
     z = canonical(parse_lf(lf) if isinstance(lf, str) else lf)
     slots: dict[int, str] = {}
     for n in z.walk():
@@ -286,7 +286,7 @@ class FactoredLexicon:
         key = (lex_id, tmpl_id)
         z = self._items.get(key)
         if z is None:
-            z = self.templates[tmpl_id].instantiate(self.lexemes[lex_id].constants)
+            z = intern_form(self.templates[tmpl_id].instantiate(self.lexemes[lex_id].constants))
             self._items[key] = z
         return z
 

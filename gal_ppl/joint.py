@@ -28,6 +28,7 @@ from gal_ppl.data.io import atomic_write_json, current_umask, read_json
 from gal_ppl.data.model import Scene
 from gal_ppl.errors import DataError, GalError
 from gal_ppl.grounding import GroundingProblem
+from gal_ppl.grounding.problem import target_mask
 
 MODEL_FORMAT = "gal-ppl-model"
 MODEL_VERSION = 1
@@ -146,12 +147,13 @@ class JointModel:
             logits = torch.zeros((len(scene.objects), 0))
         log_prior = result.log_probs()
         rel_logits = self._relation_logits(scene, rels).to(log_prior.dtype) if rels else None
-        prob = GroundingProblem(logical_forms=forms, log_prior=log_prior, classifiers=used,
-                                logits=logits.to(log_prior.dtype), object_ids=scene.object_ids,
+        object_ids = scene.object_ids
+        return GroundingProblem(logical_forms=forms, log_prior=log_prior, classifiers=used,
+                                logits=logits.to(log_prior.dtype), object_ids=object_ids,
+                                target=target_mask(object_ids, target),
                                 info={"sentence": sentence, "scene": scene.id,
                                       "skipped": list(getattr(result, "skipped", []))},
                                 relations=rels, relation_logits=rel_logits)
-        return prob.with_target(target) if target is not None else prob
 
     def _relation_logits(self, scene: Scene, rels: Sequence[str]) -> torch.Tensor:
         """``(|O|, |O|, R)`` relation logits from the scene's pair features, one channel at a time."""

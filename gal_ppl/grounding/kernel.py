@@ -23,12 +23,14 @@ from typing import Any
 
 import torch
 import torch.nn.functional as F
+from torch.autograd.function import once_differentiable
 
 from gal_ppl.errors import GalError
 from gal_ppl.grounding.problem import GroundingProblem
 
 __all__ = ["UnsupportedForm", "CompiledBeam", "compile_beam", "log1mexp", "safe_logsumexp",
-           "deterministic_agreement", "log_truth", "object_log_likelihood", "MAX_ATOMS"]
+           "deterministic_agreement", "log_truth", "object_log_likelihood", "conjunctive_log_likelihood",
+           "MAX_ATOMS"]
 
 MAX_ATOMS = 16  # a form's truth table has 2^k rows
 
@@ -72,30 +74,45 @@ class CompiledBeam:
     conjunctive: (N,) bool, form ``i`` is a conjunction of literals (exactly one true row;
         the empty conjunction, *true*, included).
     signs: (N, K) int64: +1 / -1 for a positive / negated literal of a conjunctive form, 0
-        where the classifier is not in it (and everywhere for other forms).
+        where the classifier is not in it (and everywhere for other forms); ``sign_rows`` holds
+        the same as Python ints, and the tensors are made when first asked for.
     general: indices of the non-conjunctive forms.
+    num_classifiers: K.
     """
 
     atoms: tuple[tuple[int, ...], ...]
     tables: tuple[torch.Tensor, ...]
-    conjunctive: torch.Tensor
-    signs: torch.Tensor
+    sign_rows: tuple[tuple[int, ...], ...]
     general: tuple[int, ...]
+    num_classifiers: int
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
     def num_forms(self) -> int:
         return len(self.atoms)
 
+    @property
+    def conjunctive(self) -> torch.Tensor:
+        if "conjunctive" not in self._cache:
+            general = set(self.general)
+            self._cache["conjunctive"] = torch.tensor([i not in general for i in range(len(self.atoms))],
+                                                      dtype=torch.bool)
+        return self._cache["conjunctive"]
+
+    @property
+    def signs(self) -> torch.Tensor:
+        if "signs" not in self._cache:
+            self._cache["signs"] = torch.tensor(self.sign_rows, dtype=torch.long).reshape(
+                len(self.sign_rows), self.num_classifiers)
+        return self._cache["signs"]
+
     def incidence(self, dtype: torch.dtype):
         """``(pos, neg, empty)``: (N, K) float indicators of positive / negated literals (``neg``
         None when the beam has none) and (N, 1) bool of literal-free forms (None if none)."""
         key = ("incidence", dtype)
         if key not in self._cache:
-            rows = self._cache.get("signs")   # the signs as Python lists, when compile_beam made them
-            if rows is None:
-                rows = self.signs.tolist()
-            n, k = len(rows), self.signs.shape[1]
+            rows = self.sign_rows
+            n, k = len(rows), self.num_classifiers
             has_neg = any(-1 in row for row in rows)
             empty = [not any(row) for row in rows]
             pos = torch.tensor([[1.0 if v == 1 else 0.0 for v in row] for row in rows], dtype=dtype)
@@ -138,7 +155,7 @@ def _compile(forms: tuple[Any, ...], classifiers: tuple[str, ...]) -> CompiledBe
     """The beam from its forms' own truth tables (:func:`_compile_form`, cached per form: the
     parser's beams change with its weights, their forms much less), columns by ``classifiers``."""
     col = {c: k for k, c in enumerate(classifiers)}
-    atoms, tables, conj, general = [], [], [], []
+    atoms, tables, general = [], [], []
     signs = [[0] * len(classifiers) for _ in forms]
     for i, z in enumerate(forms):
         names, table, row, cause = _compile_form(z)
@@ -155,17 +172,11 @@ def _compile(forms: tuple[Any, ...], classifiers: tuple[str, ...]) -> CompiledBe
         atoms.append(tuple(col[a] for a in names))
         tables.append(table)
         if row is not None:
-            conj.append(True)
             for j, a in enumerate(names):
                 signs[i][col[a]] = 1 if (row >> j) & 1 else -1
         else:
-            conj.append(False)
             general.append(i)
-    beam = CompiledBeam(tuple(atoms), tuple(tables), torch.tensor(conj, dtype=torch.bool),
-                        torch.tensor(signs, dtype=torch.long).reshape(len(forms), len(classifiers)),
-                        tuple(general))
-    beam._cache["signs"] = signs
-    return beam
+    return CompiledBeam(tuple(atoms), tuple(tables), tuple(map(tuple, signs)), tuple(general), len(classifiers))
 
 
 @lru_cache(maxsize=65536)
@@ -238,6 +249,62 @@ def _enumerated(atoms, table, ls_pos, ls_neg, m, dtype):
     neg_inf = torch.tensor(-math.inf, dtype=dtype)
     return (torch.where(table, neg_inf, lp).logsumexp(-1),
             torch.where(table, lp, neg_inf).logsumexp(-1))
+
+
+def conjunctive_log_likelihood(beam: CompiledBeam, log_prior: torch.Tensor, logits: torch.Tensor,
+                               target: torch.Tensor) -> torch.Tensor | None:
+    """``log P(G | x, O) = logsumexp_i [log_prior_i + Σ_o log P(G_o | z_i, o)]`` as one autograd
+    node, for a beam of conjunctions of literals, none of them empty; ``None`` for any other
+    beam (use :func:`log_truth`).
+
+    The forward pass is :func:`log_truth`'s arithmetic and the deterministic agreement,
+    op for op; the backward pass is its closed-form gradient (the paper's eqs. 8-9 through
+    Fisher's identity: ``q_i = P(z_i | x, O, G)`` to ``log_prior``, and per logit the
+    chain through ``log σ`` and ``log(1 - Π σ)``) written as autograd's own backward formulas
+    for those ops (``logsumexp``, ``where``, ``log``, ``expm1``, ``mm``, ``log_sigmoid``),
+    so the gradient is autograd's, with a graph of one node instead of about fifteen
+    (``tests/test_inference_exact.py`` compares the two).
+    """
+    if beam.general or beam.incidence(logits.dtype)[2] is not None:
+        return None
+    return _ConjunctiveLogLikelihood.apply(beam, log_prior, logits, target.to(torch.bool))
+
+
+class _ConjunctiveLogLikelihood(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, beam: CompiledBeam, log_prior: torch.Tensor, logits: torch.Tensor,
+                target: torch.Tensor) -> torch.Tensor:
+        pos, neg, _ = beam.incidence(logits.dtype)
+        ls_pos, buf_pos = torch.ops.aten.log_sigmoid_forward(logits)     # F.logsigmoid's own op
+        log_t = pos @ ls_pos.T                                            # (N, M)
+        minus = buf_neg = None
+        if neg is not None:
+            minus = -logits
+            ls_neg, buf_neg = torch.ops.aten.log_sigmoid_forward(minus)
+            log_t = log_t + neg @ ls_neg.T
+        e = torch.expm1(log_t)
+        u = -e
+        log_f = torch.log(u)                                              # log1mexp(log_t)
+        joint = log_prior + torch.where(target, log_t, log_f).sum(-1)
+        ll = joint.logsumexp(0)
+        ctx.beam = beam
+        ctx.save_for_backward(logits, target, pos, neg, buf_pos, minus, buf_neg, e, u, joint, ll)
+        return ll
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad: torch.Tensor):
+        logits, target, pos, neg, buf_pos, minus, buf_neg, e, u, joint, ll = ctx.saved_tensors
+        q = grad * (joint - ll).exp()                                     # logsumexp's backward
+        g = q.unsqueeze(-1).expand(e.shape)                               # sum's backward
+        zero = torch.zeros((), dtype=g.dtype)
+        g_t = torch.where(target, g, zero)                                # where's backward
+        g_f = torch.where(target, zero, g)
+        g_t = g_t + (-(g_f / u)) * (e + 1)                                # log, neg, expm1
+        g_logits = torch.ops.aten.log_sigmoid_backward(g_t.t().mm(pos), logits, buf_pos)
+        if neg is not None:
+            g_logits = g_logits + -torch.ops.aten.log_sigmoid_backward(g_t.t().mm(neg), minus, buf_neg)
+        return None, q, g_logits, None
 
 
 def object_log_likelihood(log_f: torch.Tensor, log_t: torch.Tensor, target: torch.Tensor,

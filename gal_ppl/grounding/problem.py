@@ -25,6 +25,17 @@ from typing import Any, Sequence
 import torch
 
 
+def target_mask(object_ids: Sequence[str], target: Sequence[str] | torch.Tensor | None) -> torch.Tensor | None:
+    """``G`` as a (|O|,) bool mask over ``object_ids`` from object ids (a tensor is kept as it is);
+    ValueError for ids not in the scene."""
+    if target is None or isinstance(target, torch.Tensor):
+        return target
+    ids = set(target)
+    if not ids <= set(object_ids):
+        raise ValueError(f"target ids not in the scene: {sorted(ids - set(object_ids))}")
+    return torch.tensor([o in ids for o in object_ids], dtype=torch.bool)
+
+
 @dataclass
 class GroundingProblem:
     logical_forms: list[Any]                 # gal_ppl.logic expressions, the beam (N)
@@ -60,12 +71,7 @@ class GroundingProblem:
 
     def with_target(self, target: Sequence[str] | torch.Tensor | None) -> "GroundingProblem":
         """The same problem with ``G`` set (object ids or a boolean mask)."""
-        if target is not None and not isinstance(target, torch.Tensor):
-            ids = set(target)
-            unknown = ids - set(self.object_ids)
-            if unknown:
-                raise ValueError(f"target ids not in the scene: {sorted(unknown)}")
-            target = torch.tensor([o in ids for o in self.object_ids], dtype=torch.bool)
+        target = target_mask(self.object_ids, target)
         return GroundingProblem(self.logical_forms, self.log_prior, self.classifiers, self.logits,
                                 self.object_ids, target, dict(self.info), list(self.relations),
                                 self.relation_logits)

@@ -33,10 +33,68 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
+from torch.autograd.function import once_differentiable
 
 from gal_ppl.errors import DataError, GalError
 
 FORMAT = "gal-ppl-classifier-bank"
+
+
+class _Layout:
+    """How :meth:`ClassifierBank.logits` lays out a tuple of classifier names: the names grouped
+    by channel (in order of first appearance), each group's output columns, and the
+    permutation from the groups' concatenation to ``names`` order (None when it is the
+    identity)."""
+
+    __slots__ = ("groups", "inverse")
+
+    def __init__(self, names: tuple[str, ...], channel_of: Mapping[str, str]):
+        by_channel: dict[str, list[int]] = {}
+        for k, n in enumerate(names):
+            by_channel.setdefault(channel_of[n], []).append(k)
+        order = [k for cols in by_channel.values() for k in cols]
+        identity = order == list(range(len(names)))
+        self.groups = tuple((ch, tuple(names[k] for k in cols), tuple(cols),
+                             None if len(by_channel) == 1 else torch.tensor(cols))
+                            for ch, cols in by_channel.items())
+        self.inverse = None
+        if not identity:
+            inverse = [0] * len(order)
+            for p, k in enumerate(order):
+                inverse[k] = p
+            self.inverse = torch.tensor(inverse)
+
+
+class _BankLogits(torch.autograd.Function):
+    """``x_ch @ W_ch.T + b_ch`` per channel group of a :class:`_Layout`, columns in names order,
+    as one autograd node over the classifiers' own (weight, bias) leaves."""
+
+    @staticmethod
+    def forward(ctx, layout: _Layout, xs: list[torch.Tensor], *params: torch.Tensor) -> torch.Tensor:
+        blocks, i = [], 0
+        for (_, group, _, _), x in zip(layout.groups, xs):
+            k = 2 * len(group)
+            w = torch.stack(params[i:i + k:2])         # (K_ch, D)
+            b = torch.stack(params[i + 1:i + k:2])     # (K_ch,)
+            blocks.append(x @ w.T + b)
+            i += k
+        out = blocks[0] if len(blocks) == 1 else torch.cat(blocks, dim=1)
+        if layout.inverse is not None:
+            out = out[:, layout.inverse]
+        ctx.layout, ctx.xs = layout, xs
+        return out
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad: torch.Tensor):
+        out: list[torch.Tensor | None] = [None, None]
+        for (_, _, _, cols), x in zip(ctx.layout.groups, ctx.xs):
+            g = grad if cols is None else grad[:, cols]
+            gw = g.t().mm(x)          # what autograd gives W of x @ W.T (mm's column-major case)
+            gb = g.sum(0)
+            for w_row, b_row in zip(gw.unbind(0), gb.unbind(0)):
+                out += (w_row, b_row)
+        return tuple(out)
 
 
 class ClassifierBank:
@@ -53,6 +111,7 @@ class ClassifierBank:
         self.std: dict[str, torch.Tensor] = {}
         self._pending: dict[str, tuple[float, torch.Generator | None]] = {}
         self._standardised: dict[tuple[str, int], tuple] = {}   # see _standardise
+        self._layouts: dict[tuple[str, ...], _Layout] = {}       # see _logits
 
     # ------------------------------------------------------------------ structure
     @property
@@ -143,31 +202,39 @@ class ClassifierBank:
 
     def logits(self, features: Mapping[str, Any], names: Sequence[str]) -> torch.Tensor:
         """``(|O|, K)`` logits ``theta_c . phi(o)`` of classifiers ``names`` on the objects whose
-        per-channel features (``(|O|, D_channel)`` arrays or tensors) are given."""
-        unknown = [n for n in names if n not in self.channel_of]
-        if unknown:
-            raise GalError(f"no classifier(s) {unknown} in the bank")
+        per-channel features (``(|O|, D_channel)`` arrays or tensors) are given.
+
+        One autograd node for the whole bank (:class:`_BankLogits`): its backward gives each
+        classifier's own weight and bias tensor the gradient that the per-channel
+        ``x @ W.T + b`` of stacked weights would (``W.T``'s gradient as autograd forms it,
+        ``g.T @ x``, one row per classifier)."""
+        return self._logits(features, names, keep=True)
+
+    def _logits(self, features: Mapping[str, Any], names: Sequence[str], keep: bool) -> torch.Tensor:
+        names = tuple(names)
+        layout = self._layouts.get(names)
+        if layout is None:
+            unknown = [n for n in names if n not in self.channel_of]
+            if unknown:
+                raise GalError(f"no classifier(s) {unknown} in the bank")
+            layout = _Layout(names, self.channel_of)
+            if len(self._layouts) >= 4096:
+                self._layouts.clear()
+            self._layouts[names] = layout
         if not names:
             any_x = next(iter(features.values()))
             return torch.zeros((len(any_x), 0), dtype=self.dtype)
-        blocks, order = [], []
-        by_channel: dict[str, list[int]] = {}
-        for k, n in enumerate(names):
-            by_channel.setdefault(self.channel_of[n], []).append(k)
-        for ch, cols in by_channel.items():
+        xs, params = [], []
+        for ch, group, cols, _ in layout.groups:
             if ch not in features:
-                raise GalError(f"classifier(s) {[names[k] for k in cols]} need {ch!r} features")
-            x = self._standardise(ch, features[ch])
-            w = torch.stack([self.weight[names[k]] for k in cols])       # (K_ch, D)
-            b = torch.stack([self.bias[names[k]] for k in cols])         # (K_ch,)
-            if blocks and len(x) != len(blocks[0]):
-                raise GalError(f"channels give different numbers of objects ({len(blocks[0])} and {len(x)})")
-            blocks.append(x @ w.T + b)
-            order += cols
-        out = torch.cat(blocks, dim=1)
-        inverse = torch.empty(len(order), dtype=torch.long)
-        inverse[torch.tensor(order)] = torch.arange(len(order))
-        return out[:, inverse]
+                raise GalError(f"classifier(s) {list(group)} need {ch!r} features")
+            x = self._standardise(ch, features[ch]) if keep else self._standardise_now(ch, features[ch])
+            if xs and x.shape[0] != xs[0].shape[0]:
+                raise GalError(f"channels give different numbers of objects ({xs[0].shape[0]} and {x.shape[0]})")
+            xs.append(x)
+            for n in group:
+                params += (self.weight[n], self.bias[n])
+        return _BankLogits.apply(layout, xs, *params)
 
     def probs(self, features: Mapping[str, Any], names: Sequence[str]) -> torch.Tensor:
         return torch.sigmoid(self.logits(features, names))
@@ -188,7 +255,7 @@ class ClassifierBank:
         m = x.shape[0]
         if not names:
             return torch.zeros((m, m, 0), dtype=self.dtype)
-        return self.logits({channel: x.reshape(m * m, x.shape[2])}, names).reshape(m, m, len(names))
+        return self._logits({channel: x.reshape(m * m, x.shape[2])}, names, keep=False).reshape(m, m, len(names))
 
     # ------------------------------------------------------------------ supervised training
     def fit(self, labelled: Mapping[str, tuple[Any, Any]], channel_of: Mapping[str, str] | None = None,

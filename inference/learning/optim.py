@@ -61,9 +61,7 @@ class OnlineSGD(PyroOptim):
         if not ps:
             return
         grads = [p.grad for p in ps]
-        # one finiteness check for all the gradients (the usual case), one check each only
-        # when some is not finite
-        if bool(torch.isfinite(torch.cat([g.reshape(-1) for g in grads])).all()):
+        if _all_finite(grads):
             with torch.no_grad():
                 torch._foreach_add_(ps, grads, alpha=-lr)
         else:
@@ -84,3 +82,13 @@ class OnlineSGD(PyroOptim):
 
     def __repr__(self) -> str:
         return f"OnlineSGD(learning_rate={self.learning_rate}, decay={self.decay}, t={self.t})"
+
+
+def _all_finite(grads: list[torch.Tensor]) -> bool:
+    """Whether every entry of ``grads`` is finite, by one sum: a NaN or an infinity makes the
+    sum NaN or infinite, so a finite sum proves them all finite; a sum that overflowed from
+    finite entries (or a real NaN) is then decided tensor by tensor."""
+    total = float(torch.cat([g if g.dim() == 1 else g.reshape(-1) for g in grads]).sum())
+    if math.isfinite(total):
+        return True
+    return all(bool(torch.isfinite(g).all()) for g in grads)

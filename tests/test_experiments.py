@@ -205,3 +205,47 @@ def test_synonym_split_holds_out_words_from_initialisation(tiny):
     assert {e.scene for e in syn.test} <= set(split.test_scenes)
     assert {e.scene for e in syn.train} <= set(split.train_scenes)
     assert len(syn.init) + sum(used(e) for e in split.init) == len(split.init)
+
+
+def test_paper_protocol_runs_on_a_data_set_of_its_own_initial_attributes(tmp_path):
+    """``--initial`` and the data set's own channels: a features-only set (three channels, one
+    of them without features) runs the paper protocol, its config is recorded, and the new
+    classifiers go to the channels that have features."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from features_only import make_features_dataset
+
+    from gal_ppl.cli import main
+
+    make_features_dataset(tmp_path / "d", scenes=8, relational=False, long_names=True)
+    rc = main(["experiment", "paper", "--data", str(tmp_path / "d"), "--initial", "red,cube", "--runs", "1",
+               "--passes", "1", "--skip", "figure6", "--quiet", "--out", str(tmp_path / "out")])
+    assert rc == 0
+    res = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert res["config"]["initial"] == ["red", "cube"]
+    assert res["split"]["init"] > 0 and res["split"]["test"] > 0
+    new = res["classifiers"]["runs"][0]
+    assert {c["channel"] for c in new} == {"color", "shape"}   # not the feature-less channel
+    assert len(new) == 6
+    assert "synonyms" in res
+
+
+@pytest.mark.parametrize("initial, message", [("red,mauve", "['mauve']"),
+                                              ("red,green,blue,cube,sphere", "no training")])
+def test_paper_protocol_refuses_initial_attributes_that_cannot_run(tmp_path, capsys, initial, message):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from features_only import make_features_dataset
+
+    from gal_ppl.cli import main
+
+    make_features_dataset(tmp_path / "d", scenes=8, relational=False)
+    rc = main(["experiment", "paper", "--data", str(tmp_path / "d"), "--initial", initial, "--runs", "1",
+               "--passes", "1", "--quiet", "--out", str(tmp_path / "out")])
+    assert rc != 0
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out" / "results.json").exists()

@@ -31,8 +31,29 @@ def _common(p) -> None:
                    help="initialisation sizes for Figure 6 (default 25,50,100,150,200,all)")
     p.add_argument("--synonym-runs", type=positive_int, default=2, metavar="N",
                    help="runs of the synonym experiment (default 2)")
+    p.add_argument("--initial", metavar="A,B,...", default=None,
+                   help="attributes known at the start, labelled (default: the paper's six: "
+                        "yellow,orange,purple,cylinder,sphere,brick); any attributes of --data")
+    p.add_argument("--new-per-channel", type=new_count, default=3, metavar="K|auto",
+                   help="new classifiers per channel for online EM (default 3, the paper's); 'auto': one "
+                        "per unknown word")
     p.add_argument("--json", action="store_true", help="print results.json to stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def new_count(text: str):
+    """``auto`` or a count >= 0 (an argparse type)."""
+    import argparse
+
+    if text.strip() == "auto":
+        return "auto"
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a count >= 0 or 'auto', got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected a count >= 0 or 'auto', got {text!r}")
+    return n
 
 
 def add_arguments(p) -> None:
@@ -119,7 +140,11 @@ def run(args) -> int:
         raise GalError("--jobs must be at least 1")
     cfg = PaperConfig(data=data, extractor=args.extractor, runs=args.runs, passes=args.passes,
                       inference=args.inference, seed=args.seed, figure6_sizes=_sizes(args.figure6_sizes),
-                      synonym_runs=args.synonym_runs, parts=parts)
+                      synonym_runs=args.synonym_runs, parts=parts, new_per_channel=args.new_per_channel)
+    if args.initial is not None:
+        cfg.initial = [a.strip() for a in args.initial.split(",") if a.strip()]
+        if not cfg.initial:
+            raise GalError("--initial names no attribute")
     out = Path(args.out or f"gal-results/{args.experiment}")
     if not args.out:   # the default: its parent folder is ours to make
         out.parent.mkdir(parents=True, exist_ok=True)

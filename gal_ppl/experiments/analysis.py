@@ -96,10 +96,12 @@ def classifier_accuracy(model: Any, data: Dataset, scene_ids: Sequence[str],
     return out
 
 
-def accuracy_by_type(rows: Sequence[dict[str, Any]]) -> dict[str, float | None]:
-    """Mean accuracy of the new classifiers whose meaning is a colour / a shape."""
+def accuracy_by_type(rows: Sequence[dict[str, Any]], kinds: Sequence[str] = ("color", "shape")
+                     ) -> dict[str, float | None]:
+    """Mean accuracy of the new classifiers by the channel of their meaning: ``color`` and
+    ``shape`` always (the paper's), and any other channel a meaning belongs to."""
     out = {}
-    for kind in ("color", "shape"):
+    for kind in list(kinds) + sorted({r["meaning_type"] for r in rows if r["meaning_type"]} - set(kinds)):
         xs = [r["accuracy"] for r in rows if r["meaning_type"] == kind and r["accuracy"] is not None]
         out[kind] = float(np.mean(xs)) if xs else None
     return out

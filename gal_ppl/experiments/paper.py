@@ -60,7 +60,8 @@ class PaperConfig:
     seed: int = 0
     beam: int = 10
     parser_passes: int = 10
-    new_per_channel: int = 3
+    new_per_channel: int | str = 3
+    initial: list[str] = field(default_factory=lambda: list(INITIAL))
     figure6_sizes: list[int | None] = field(default_factory=lambda: [25, 50, 100, 150, 200, None])
     synonym_runs: int = 2
     parts: list[str] = field(default_factory=lambda: list(PARTS))
@@ -82,15 +83,51 @@ def versions() -> dict[str, str]:
     return out
 
 
+def new_classifiers(cfg: PaperConfig, ds) -> dict[str, int] | str:
+    """The learner's new classifiers: ``new_per_channel`` for every object channel of the
+    dataset that has features (``color`` and ``shape`` for the paper's data, the data set's
+    own otherwise), or ``"auto"`` (one per unknown word in every channel)."""
+    if cfg.new_per_channel == "auto":
+        return "auto"
+    with_features = {ch for sc in ds.scenes.values() for o in sc.objects for ch in o.features}
+    return {ch: int(cfg.new_per_channel) for ch in sorted(ds.channels)
+            if ds.channels[ch] != "pair" and ch in with_features}
+
+
+def check_config(cfg: PaperConfig, ds) -> None:
+    """Refuse, before any work, a configuration the dataset cannot run: initial attributes it
+    does not have, or a split with no supervised, training or test example."""
+    from gal_ppl.errors import GalError
+
+    if not cfg.initial:
+        raise GalError("--initial names no attribute: the supervised start needs at least one")
+    unknown = [a for a in cfg.initial if a not in ds.attributes]
+    if unknown:
+        raise GalError(f"--initial names attribute(s) {unknown} that {cfg.data} does not have "
+                       f"(it has {sorted(ds.attributes)})")
+    if cfg.new_per_channel != "auto" and (isinstance(cfg.new_per_channel, bool)
+                                          or not isinstance(cfg.new_per_channel, int) or cfg.new_per_channel < 0):
+        raise GalError(f"new classifiers per channel must be a count >= 0 or 'auto', got {cfg.new_per_channel!r}")
+    split = paper_split(ds, seed=cfg.seed, initial=cfg.initial)
+    empty = [name for name, part in (("supervised (examples naming initial attributes only, with a logical "
+                                      "form, in training scenes)", split.init),
+                                     ("training (examples naming another attribute, training scenes)", split.train),
+                                     ("test (examples naming another attribute, test scenes)", split.test))
+             if not part]
+    if empty:
+        raise GalError(f"the paper protocol on {cfg.data} with initial attributes {list(cfg.initial)} has no "
+                       f"{' and no '.join(empty)} examples (split {split.summary()})")
+
+
 def _ids(exs) -> list[str]:
     return [e.id for e in exs]
 
 
 def plan(cfg: PaperConfig, ds, models_dir: Path) -> tuple[list[dict], list[dict], dict]:
     """The two stages of tasks, and what the split was."""
-    split = paper_split(ds, seed=cfg.seed)
+    split = paper_split(ds, seed=cfg.seed, initial=cfg.initial)
     base = {"data": cfg.data, "extractor": cfg.extractor, "inference": cfg.inference, "beam": cfg.beam,
-            "parser_passes": cfg.parser_passes, "attributes": list(INITIAL), "seed": cfg.seed,
+            "parser_passes": cfg.parser_passes, "attributes": list(cfg.initial), "seed": cfg.seed,
             "keep_rows": cfg.keep_rows}
     test = _ids(split.test)
     info: dict[str, Any] = {"split": split.summary(), "test_scenes": split.test_scenes}
@@ -98,7 +135,7 @@ def plan(cfg: PaperConfig, ds, models_dir: Path) -> tuple[list[dict], list[dict]
                    model_dir=str(models_dir / "init-main"), eval={"test": test})]
     stage2: list[dict] = []
     train = dict(base, kind="train", passes=cfg.passes, test_scenes=split.test_scenes,
-                 new_classifiers={"color": cfg.new_per_channel, "shape": cfg.new_per_channel})
+                 new_classifiers=new_classifiers(cfg, ds))
     if "figure4" in cfg.parts or "figure6" in cfg.parts:
         runs = cfg.runs if "figure4" in cfg.parts else 1
         for r in range(runs):
@@ -124,7 +161,7 @@ def plan(cfg: PaperConfig, ds, models_dir: Path) -> tuple[list[dict], list[dict]
                                eval={"test": test}))
         info["figure6_sizes"] = sorted(set(sizes)) + [len(split.init)]
     if "synonyms" in cfg.parts:
-        syn = synonym_split(ds, split)
+        syn = synonym_split(ds, split, cfg.initial)
         info["synonyms"] = syn.summary()
         evals = {"test": test, "synonym_test": _ids(syn.test)}
         stage1.append(dict(base, kind="bootstrap", name="init-synonyms", init_ids=_ids(syn.init),
@@ -171,6 +208,7 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     t0 = time.perf_counter()
     ds = featurize_dataset(load_dataset(cfg.data), extractor=cfg.extractor, progress=progress)
     t_feat = time.perf_counter() - t0
+    check_config(cfg, ds)
     stage1, stage2, info = plan(cfg, ds, out / "models")
     done_at: dict[str, float] = {}
 

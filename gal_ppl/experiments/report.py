@@ -55,10 +55,10 @@ def _classifiers(res: dict) -> list[str]:
     c = res["classifiers"]
     acc, paper = c["accuracy_by_type"], res["paper"]["classifier_accuracy"]
     out = ["| new classifiers meaning | accuracy (mean ± sd over runs) | paper |", "| --- | --- | --- |"]
-    for t, name in (("color", "a colour"), ("shape", "a shape")):
-        a = acc[t]
+    names = {"color": "a colour", "shape": "a shape"}
+    for t, a in acc.items():
         val = "–" if a["mean"] is None else f"{_pct(a['mean'])} ± {_pct(a['std'])} ({a['n']} run{'s' * (a['n'] != 1)})"
-        out.append(f"| {name} | {val} | {_pct(paper[t])} |")
+        out.append(f"| {names.get(t, f'a {t} attribute')} | {val} | {_pct(paper[t]) if t in paper else '–'} |")
     out += ["", f"Unused new constants (no word's strongest lexeme points at them): "
                 f"{_f(c['unused_constants']['mean'], 1)} a run on average.", "",
             "Run 0, each new constant:", "",

@@ -37,6 +37,12 @@ def _mean_std(xs: list[float]) -> dict[str, float | None]:
     return {"mean": m, "std": sd, "n": len(xs)}
 
 
+def _kinds(joint: list[dict]) -> list[str]:
+    """The channels new classifiers' meanings fell in: colour and shape first (the paper's)."""
+    seen = {t for r in joint for t in r["classifier_accuracy"]}
+    return ["color", "shape"] + sorted(seen - {"color", "shape"})
+
+
 def _curve(runs: list[dict]) -> dict[str, Any]:
     curves = [r["curve"] for r in runs if r.get("curve")]
     if not curves:
@@ -75,8 +81,8 @@ def assemble(cfg, info: dict, res1: dict, res2: dict, timing: dict, versions: di
                        "vision_only": res2["vision-only"].get("rows", [])}
         out["learning_curve"] = _curve(joint)
         out["classifiers"] = {"runs": [r["classifiers"] for r in joint],
-                              "accuracy_by_type": {t: _mean_std([r["classifier_accuracy"][t] for r in joint])
-                                                   for t in ("color", "shape")},
+                              "accuracy_by_type": {t: _mean_std([r["classifier_accuracy"].get(t) for r in joint])
+                                                   for t in _kinds(joint)},
                               "unused_constants": _mean_std([sum(c["meaning"] is None for c in r["classifiers"])
                                                              for r in joint])}
         out["figure5"] = {"run": 0, **joint[0]["figure5"]}

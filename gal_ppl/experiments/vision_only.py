@@ -20,7 +20,8 @@ classifier of every synonym set of the sentence fires. What this implementation 
   of the scene negatives (``G`` is all the learner sees too). A set seen in fewer than
   ``min_scenes`` (2) distinct scenes gets no classifier. The channel of a thesaurus set is
   its thesaurus type (``color``/``shape``); a singleton set, whose type nobody knows, uses
-  the concatenated colour and shape features (channel ``"all"``).
+  the concatenated features of every channel (channel ``"all"``: colour and shape for the
+  paper's data, the data set's own channels otherwise).
 * **Selection.** Sets of the test sentence that have no classifier are ignored; an object is
   selected when ``P(w = 1 | o) > 0.5`` for every remaining set; a sentence with no remaining
   set selects nothing (so the baseline trades recall for precision, as in the paper).
@@ -46,9 +47,9 @@ def _tokens(sentence: str) -> list[str]:
 
 
 def _features(scene: Scene, channel: str) -> np.ndarray:
-    if channel == ALL:
-        return np.stack([np.concatenate([np.asarray(o.features["color"], dtype=np.float64),
-                                         np.asarray(o.features["shape"], dtype=np.float64)])
+    if channel == ALL:  # every channel of the objects, in name order (colour then shape for the paper's)
+        names = sorted(scene.objects[0].features) if scene.objects else []
+        return np.stack([np.concatenate([np.asarray(o.features[c], dtype=np.float64).ravel() for c in names])
                          for o in scene.objects])
     return np.stack([np.asarray(o.features[channel], dtype=np.float64) for o in scene.objects])
 

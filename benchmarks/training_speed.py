@@ -30,6 +30,44 @@ def weights(model) -> dict[str, torch.Tensor]:
     return out
 
 
+_PARTS = [("SVI.step", 0), ("JointModel.problem", 1), ("Parser.parse", 2), ("ParseResult.log_probs", 2),
+          ("ClassifierBank.logits", 2), ("JointProgram.parameters_for (pyro.param)", 1),
+          ("ExactStrategy.objective", 1), ("Tensor.backward", 1), ("OnlineSGD step", 1)]
+
+
+def _breakdown() -> dict:
+    """Wrap the update's parts in wall-clock accumulators (about 1 us each of overhead)."""
+    import collections
+
+    import pyro.infer
+
+    from gal_ppl.ccg import Parser
+    from gal_ppl.ccg.result import ParseResult
+    from gal_ppl.inference.exact import ExactStrategy
+    from gal_ppl.inference.learning.optim import OnlineSGD
+    from gal_ppl.joint import JointModel
+    from gal_ppl.models.program import JointProgram
+    from gal_ppl.perception import ClassifierBank
+
+    acc: collections.Counter = collections.Counter()
+    undo = []
+    targets = [(pyro.infer.SVI, "step"), (JointModel, "problem"), (Parser, "parse"), (ParseResult, "log_probs"),
+               (ClassifierBank, "logits"), (JointProgram, "parameters_for"), (ExactStrategy, "objective"),
+               (torch.Tensor, "backward"), (OnlineSGD, "__call__")]
+    for (owner, name), (label, _) in zip(targets, _PARTS):
+        f = getattr(owner, name)
+
+        def timed(*a, _f=f, _label=label, **k):
+            t = time.perf_counter_ns()
+            try:
+                return _f(*a, **k)
+            finally:
+                acc[_label] += time.perf_counter_ns() - t
+        setattr(owner, name, timed)
+        undo.append(lambda owner=owner, name=name, f=f: setattr(owner, name, f))
+    return {"acc": acc, "undo": undo}
+
+
 def main(args) -> None:
     torch.set_num_threads(1)
     import pyro
@@ -68,12 +106,15 @@ def main(args) -> None:
         started[0] = clock()
 
     Parser.parse = timed_parse
+    parts = _breakdown() if args.breakdown else None
     try:
         learner = OnlineEM(inference="exact", passes=args.passes, progress=False, seed=0, callback=callback)
         parse_time[0] = 0.0
         started[0] = clock()
         learner.fit(model, data, split.train)
     finally:
+        for undo in reversed((parts or {}).get("undo", [])):
+            undo()
         Parser.parse = original
     print(f"{args.data}: paper split, {len(split.init)} supervised, {len(split.train)} training examples, "
           f"{args.passes} passes of exact online EM (Pyro SVI); {args.clock} time")
@@ -90,6 +131,11 @@ def main(args) -> None:
           f"{1e3 * (sec - parse) / n:8.3f}")
     print(f"passes 2+: {1e3 * lsec / ln:.3f} ms/example, of which parsing {1e3 * lparse / ln:.3f}, "
           f"the rest {1e3 * (lsec - lparse) / ln:.3f}")
+    if parts:
+        n = sum(p[3] for p in per_pass)
+        print("where the time goes (all passes, per example, wall clock, nested parts indented):")
+        for label, depth in _PARTS:
+            print(f"  {'  ' * depth}{label:{40 - 2 * depth}s} {parts['acc'][label] / 1e3 / n:8.1f} us")
     w = weights(model)
     if args.save:
         torch.save(w, args.save)
@@ -110,6 +156,8 @@ if __name__ == "__main__":
     ap.add_argument("--passes", type=int, default=3)
     ap.add_argument("--clock", choices=["cpu", "wall"], default="cpu",
                     help="process CPU time (default: steadier on a shared machine) or wall time")
+    ap.add_argument("--breakdown", action="store_true",
+                    help="also time the parts of an update (wall clock, with a little overhead)")
     ap.add_argument("--save", metavar="FILE", help="write the trained weights here")
     ap.add_argument("--compare", metavar="FILE", help="compare the trained weights with these")
     main(ap.parse_args())

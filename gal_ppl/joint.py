@@ -127,11 +127,11 @@ class JointModel:
         symbols = [_form_symbols(z) for z in forms]
         used = sorted(frozenset().union(*(c for c, _ in symbols)))
         rels = sorted(frozenset().union(*(r for _, r in symbols)))
-        missing = [c for c in used + rels if c not in self.bank.names]
+        missing = [c for c in used + rels if c not in self.bank.channel_of]
         if missing:
             raise UnknownClassifierError(f"no classifier for constant(s) {missing} in the bank")
-        pair_channels = {self.bank.channel_of[r] for r in rels} | set(scene.pair_features) | {"relation"}
         if features is None:
+            pair_channels = {self.bank.channel_of[r] for r in rels} | set(scene.pair_features) | {"relation"}
             features = scene_features(scene, sorted({self.bank.channel_of[c] for c in used} or
                                                     set(self.bank.channels) - pair_channels))
         for ch, x in features.items():

@@ -29,7 +29,7 @@ import math
 
 import torch
 
-from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam, conjunctive_log_likelihood, log_truth
+from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam, log_truth
 from gal_ppl.grounding.coupled import MAX_COST, form_log_likelihood, form_rows, plan_beam, selection_log_probs_form
 from gal_ppl.inference.base import (
     InferenceStrategy,
@@ -125,11 +125,6 @@ class ExactStrategy(InferenceStrategy):
             for i, p in enumerate(plans)])
 
     def log_likelihood(self, problem: GroundingProblem) -> torch.Tensor:
-        if self._factorised(problem):   # conjunctions: one autograd node with the same gradient
-            ll = conjunctive_log_likelihood(compile_beam(problem), problem.log_prior, problem.logits,
-                                            require_target(problem))
-            if ll is not None:
-                return ll
         return (problem.log_prior + self.parse_log_likelihoods(problem)).logsumexp(0)
 
     def posterior(self, problem: GroundingProblem) -> Posterior:

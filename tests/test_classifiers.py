@@ -86,8 +86,8 @@ def test_fit_separates_a_separable_toy_set():
     xs = rng.normal(size=(200, 2))
     xs = xs[np.abs(xs[:, 1] - 0.3) > 0.2]
     ys = (xs[:, 1] > 0.3).astype(float)
-    bank = ClassifierBank()
-    bank.fit({"red": (x, y), "cube": (xs, ys)}, channel_of={"red": "color", "cube": "shape"}, l2=1e-4)
+    bank = ClassifierBank(l2=1e-4)
+    bank.fit({"red": (x, y), "cube": (xs, ys)}, channel_of={"red": "color", "cube": "shape"})
     pred = bank.logits({"color": x}, ["red"]).detach().numpy()[:, 0] > 0
     assert (pred == y.astype(bool)).mean() == 1.0
     pred = bank.logits({"shape": xs}, ["cube"]).detach().numpy()[:, 0] > 0
@@ -95,8 +95,8 @@ def test_fit_separates_a_separable_toy_set():
     with pytest.raises(GalError, match="objects"):
         bank.logits({"color": x, "shape": xs}, ["red", "cube"])
     assert np.allclose(bank.mean["color"].numpy(), x.mean(0))   # standardisation fitted
-    again = ClassifierBank().fit({"red": (x, y)}, channel_of={"red": "color"}, l2=1e-4)
-    assert torch.equal(again.weight["red"], bank.weight["red"])  # deterministic
+    again = ClassifierBank().fit({"red": (x, y)}, channel_of={"red": "color"}, l2=1e-4)  # the older keyword
+    assert torch.equal(again.weight["red"], bank.weight["red"])  # deterministic, and the same either way
     # the optimum of the regularised loss: its gradient is zero there
     w = bank.weight["red"].detach().clone().requires_grad_(True)
     b = bank.bias["red"].detach().clone().requires_grad_(True)
@@ -145,3 +145,76 @@ def test_damaged_model_files(tmp_path):
     path.write_text(json.dumps(meta))
     with pytest.raises(DataError, match="not found"):
         ClassifierBank.load(path)
+
+
+def test_fit_hyperparameters_live_in_the_constructor_and_the_old_keywords_still_work():
+    import warnings
+
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(60, 3))
+    y = (x[:, 0] > 0).astype(float)
+    bank = ClassifierBank(l2=0.5, max_iter=3)
+    assert (bank.l2, bank.max_iter) == (0.5, 3)
+    assert (ClassifierBank().l2, ClassifierBank().max_iter) == (1e-2, 200)
+    bank.fit({"red": (x, y)}, channel_of={"red": "color"})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                 # no DeprecationWarning, nor any other
+        old = ClassifierBank().fit({"red": (x, y)}, channel_of={"red": "color"}, l2=0.5, max_iter=3)
+    assert torch.equal(old.weight["red"], bank.weight["red"])
+    # a keyword given to fit overrides the constructor's value for that call only
+    over = ClassifierBank(l2=0.5, max_iter=3).fit({"red": (x, y)}, channel_of={"red": "color"}, l2=1e-2,
+                                                  max_iter=200)
+    default = ClassifierBank().fit({"red": (x, y)}, channel_of={"red": "color"})
+    assert torch.equal(over.weight["red"], default.weight["red"]) and over.l2 == 0.5
+
+
+def _plain_logits(bank, features, names):
+    """The bank's logits written as plain autograd ops (the computation before the one-node
+    function): per channel ``x @ stack(W).T + stack(b)``, columns back in ``names`` order."""
+    cols = {}
+    for k, n in enumerate(names):
+        cols.setdefault(bank.channel_of[n], []).append(k)
+    out = [None] * len(names)
+    for ch, ks in cols.items():
+        x = torch.as_tensor(features[ch]).to(bank.dtype)
+        x = (x - bank.mean[ch]) / bank.std[ch] if ch in bank.mean else x
+        w = torch.stack([bank.weight[names[k]] for k in ks])
+        b = torch.stack([bank.bias[names[k]] for k in ks])
+        block = x @ w.T + b
+        for j, k in enumerate(ks):
+            out[k] = block[:, j]
+    return torch.stack(out, 1)
+
+
+@pytest.mark.parametrize("names", [["red", "blue"], ["NEW0", "red", "cube", "blue"], ["cube", "red"]])
+def test_the_one_node_logits_equal_plain_autograd_in_value_and_gradient_bit_for_bit(names):
+    bank = _bank()
+    bank.mean["color"], bank.std["color"] = torch.full((4,), 0.3, dtype=torch.float64), torch.full((4,), 2.0,
+                                                                                                 dtype=torch.float64)
+    gen = torch.Generator().manual_seed(3)
+    feats = {"color": torch.randn(5, 4, generator=gen), "shape": torch.randn(5, 3, generator=gen)}
+    up = torch.randn(5, len(names), generator=gen, dtype=torch.float64)
+    params = bank.parameters()
+    got = bank.logits(feats, names)
+    want = _plain_logits(bank, feats, names)
+    assert torch.equal(got, want)
+    g1 = torch.autograd.grad((got * up).sum(), params, allow_unused=True)
+    g2 = torch.autograd.grad((want * up).sum(), params, allow_unused=True)
+    for a, b in zip(g1, g2):
+        assert (a is None and b is None) or torch.equal(a, b)
+    assert sum(g is not None for g in g1) == 2 * len(names)
+
+
+def test_standardised_features_are_kept_per_tensor_but_never_stale():
+    bank = _bank()
+    x = torch.randn(3, 4, dtype=torch.float64)
+    first = bank.logits({"color": x}, ["red"]).detach().clone()
+    assert torch.equal(bank.logits({"color": x}, ["red"]), first)         # kept
+    x.mul_(2.0)                                                             # in place: a new _version
+    assert torch.equal(bank.logits({"color": x}, ["red"]).detach(), _plain_logits(bank, {"color": x}, ["red"]))
+    bank.mean["color"] = torch.ones(4, dtype=torch.float64)               # new statistics (as fit sets them)
+    bank.std["color"] = torch.full((4,), 3.0, dtype=torch.float64)
+    assert torch.equal(bank.logits({"color": x}, ["red"]).detach(), _plain_logits(bank, {"color": x}, ["red"]))
+    with torch.no_grad():
+        bank.weight["red"].add_(1.0)                                        # weights are read every call
+    assert torch.equal(bank.logits({"color": x}, ["red"]).detach(), _plain_logits(bank, {"color": x}, ["red"]))

@@ -202,3 +202,21 @@ def test_a_multi_word_name_can_learn_one_meaning():
     assert {c for (ws, c) in lex if ws == ("boxy", "ones")} == {("NEW0",), ("NEW1",)}
     result = model.parser.parse("these are the boxy ones", beam=20)
     assert any("NEW" in str(z) for z in result.logical_forms)
+
+
+def test_the_step_checks_finiteness_once_and_falls_back_per_tensor():
+    opt = OnlineSGD(1.0, 0.0)
+    a, b, c = (torch.zeros(3, requires_grad=True), torch.zeros((), requires_grad=True),
+               torch.zeros(2, requires_grad=True))
+    a.grad, b.grad, c.grad = torch.ones(3), torch.tensor(2.0), torch.tensor([1.0, float("inf")])
+    opt([a, b, c])
+    assert a.tolist() == [-1.0] * 3 and float(b) == -2.0 and c.tolist() == [0.0, 0.0]
+    assert opt.skipped_nonfinite_ == 1
+    assert a.grad is None and b.grad is None and c.grad is None   # consumed by the step
+    # finite gradients whose sum overflows are all stepped (the per-tensor check decides)
+    big = torch.full((2,), 1e308, dtype=torch.float64)
+    p, q = torch.zeros(2, dtype=torch.float64, requires_grad=True), torch.zeros(2, dtype=torch.float64,
+                                                                                requires_grad=True)
+    p.grad, q.grad = big.clone(), big.clone()
+    opt([p, q])
+    assert p.tolist() == [-1e308] * 2 and q.tolist() == [-1e308] * 2 and opt.skipped_nonfinite_ == 1

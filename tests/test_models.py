@@ -187,3 +187,30 @@ def test_enum_scores_many_sets_at_once_as_it_scores_each(story):
         from gal_ppl.inference.exact import ExactStrategy
 
         assert strategy.predict(problem).selected == ExactStrategy().predict(problem).selected
+
+
+def test_a_beam_assembled_from_cached_forms_is_the_beam_compiled_afresh():
+    """compile_beam keeps each form's truth table (the parser's beams change, their forms recur):
+    the same form in another beam, at another position and over other columns, gets its own
+    columns, and errors still name the form's position in this beam."""
+    from gal_ppl.grounding import kernel
+
+    a = problem_of(["λx.color(x,red) ∧ shape(x,cube)", "λx.¬color(x,blue)"], ["blue", "cube", "red"], 2)
+    b = problem_of(["λx.color(x,green)", "λx.color(x,red) ∧ shape(x,cube)", "λx.color(x,blue) ∨ shape(x,cube)"],
+                   ["blue", "cube", "green", "red"], 2)
+    beams = [compile_beam(a), compile_beam(b)]
+    kernel._compile.cache_clear()
+    kernel._compile_form.cache_clear()
+    fresh = [compile_beam(problem_of([str(z) for z in p.logical_forms], p.classifiers, 2)) for p in (a, b)]
+    for got, want in zip(beams, fresh):
+        assert got.atoms == want.atoms and got.general == want.general
+        assert torch.equal(got.signs, want.signs) and torch.equal(got.conjunctive, want.conjunctive)
+        assert all(torch.equal(x, y) for x, y in zip(got.tables, want.tables))
+        for i, j in zip(got.incidence(torch.float64), want.incidence(torch.float64)):
+            assert (i is None and j is None) or torch.equal(i, j)
+    assert set(beams[1].atoms[1]) == {1, 3} and beams[1].signs[1].tolist() == [0, 1, 0, 1]
+    assert beams[1].general == (2,) and beams[0].signs[1].tolist() == [-1, 0, 0]
+    c = problem_of(["λx.color(x,red)", "λx.color(x,red) ∧ ∃y.shape(y,cube)"], ["red", "cube"], 2)
+    for _ in range(2):   # the second time from the per-form cache
+        with pytest.raises(UnsupportedForm, match="logical form 1 of the beam"):
+            compile_beam(c.with_target(None))

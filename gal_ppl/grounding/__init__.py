@@ -14,7 +14,6 @@ from gal_ppl.grounding.kernel import (
                                       CompiledBeam,
                                       UnsupportedForm,
                                       compile_beam,
-                                      conjunctive_log_likelihood,
                                       deterministic_agreement,
                                       log1mexp,
                                       log_truth,
@@ -24,5 +23,5 @@ from gal_ppl.grounding.kernel import (
 from gal_ppl.grounding.problem import GroundingProblem
 
 __all__ = ["GroundingProblem", "CompiledBeam", "UnsupportedForm", "compile_beam", "log_truth",
-           "object_log_likelihood", "conjunctive_log_likelihood", "log1mexp", "safe_logsumexp",
-           "deterministic_agreement", "MAX_ATOMS"]
+           "object_log_likelihood", "log1mexp", "safe_logsumexp", "deterministic_agreement",
+           "MAX_ATOMS"]

@@ -23,14 +23,12 @@ from typing import Any
 
 import torch
 import torch.nn.functional as F
-from torch.autograd.function import once_differentiable
 
 from gal_ppl.errors import GalError
 from gal_ppl.grounding.problem import GroundingProblem
 
 __all__ = ["UnsupportedForm", "CompiledBeam", "compile_beam", "log1mexp", "safe_logsumexp",
-           "deterministic_agreement", "log_truth", "object_log_likelihood", "conjunctive_log_likelihood",
-           "MAX_ATOMS"]
+           "deterministic_agreement", "log_truth", "object_log_likelihood", "MAX_ATOMS"]
 
 MAX_ATOMS = 16  # a form's truth table has 2^k rows
 
@@ -113,12 +111,14 @@ class CompiledBeam:
         if key not in self._cache:
             rows = self.sign_rows
             n, k = len(rows), self.num_classifiers
-            has_neg = any(-1 in row for row in rows)
-            empty = [not any(row) for row in rows]
-            pos = torch.tensor([[1.0 if v == 1 else 0.0 for v in row] for row in rows], dtype=dtype)
-            neg = torch.tensor([[1.0 if v == -1 else 0.0 for v in row] for row in rows], dtype=dtype)
-            self._cache[key] = (pos.reshape(n, k), neg.reshape(n, k) if has_neg else None,
-                                torch.tensor(empty, dtype=torch.bool).reshape(n, 1) if any(empty) else None)
+            pos = torch.tensor([[1.0 if v == 1 else 0.0 for v in row] for row in rows], dtype=dtype).reshape(n, k)
+            neg = empty = None
+            if any(-1 in row for row in rows):
+                neg = torch.tensor([[1.0 if v == -1 else 0.0 for v in row] for row in rows], dtype=dtype)
+                neg = neg.reshape(n, k)
+            if not all(map(any, rows)):
+                empty = torch.tensor([not any(row) for row in rows], dtype=torch.bool).reshape(n, 1)
+            self._cache[key] = (pos, neg, empty)
         return self._cache[key]
 
     def general_classifiers(self) -> tuple[int, ...]:
@@ -162,18 +162,20 @@ def _compile(forms: tuple[Any, ...], classifiers: tuple[str, ...]) -> CompiledBe
         if cause is not None:
             raise UnsupportedForm(f"logical form {i} of the beam, {z}, does not factorise over "
                                   f"objects ({cause}); use the 'mcsat' strategy") from cause
-        missing = [a for a in names if a not in col]
-        if missing:
-            raise UnsupportedForm(f"logical form {i}, {z}, reads classifiers {missing} that the "
-                                  f"problem has no logits for (problem.classifiers)")
-        if len(names) > MAX_ATOMS:
+        try:
+            cols = tuple([col[a] for a in names])
+        except KeyError:
+            raise UnsupportedForm(f"logical form {i}, {z}, reads classifiers {[a for a in names if a not in col]} "
+                                  f"that the problem has no logits for (problem.classifiers)") from None
+        if table is None:
             raise UnsupportedForm(f"logical form {i}, {z}, reads {len(names)} classifiers; "
                                   f"at most {MAX_ATOMS} are supported")
-        atoms.append(tuple(col[a] for a in names))
+        atoms.append(cols)
         tables.append(table)
         if row is not None:
-            for j, a in enumerate(names):
-                signs[i][col[a]] = 1 if (row >> j) & 1 else -1
+            signs_i = signs[i]
+            for j, k in enumerate(cols):
+                signs_i[k] = 1 if (row >> j) & 1 else -1
         else:
             general.append(i)
     return CompiledBeam(tuple(atoms), tuple(tables), tuple(map(tuple, signs)), tuple(general), len(classifiers))
@@ -249,62 +251,6 @@ def _enumerated(atoms, table, ls_pos, ls_neg, m, dtype):
     neg_inf = torch.tensor(-math.inf, dtype=dtype)
     return (torch.where(table, neg_inf, lp).logsumexp(-1),
             torch.where(table, lp, neg_inf).logsumexp(-1))
-
-
-def conjunctive_log_likelihood(beam: CompiledBeam, log_prior: torch.Tensor, logits: torch.Tensor,
-                               target: torch.Tensor) -> torch.Tensor | None:
-    """``log P(G | x, O) = logsumexp_i [log_prior_i + Σ_o log P(G_o | z_i, o)]`` as one autograd
-    node, for a beam of conjunctions of literals, none of them empty; ``None`` for any other
-    beam (use :func:`log_truth`).
-
-    The forward pass is :func:`log_truth`'s arithmetic and the deterministic agreement,
-    op for op; the backward pass is its closed-form gradient (the paper's eqs. 8-9 through
-    Fisher's identity: ``q_i = P(z_i | x, O, G)`` to ``log_prior``, and per logit the
-    chain through ``log σ`` and ``log(1 - Π σ)``) written as autograd's own backward formulas
-    for those ops (``logsumexp``, ``where``, ``log``, ``expm1``, ``mm``, ``log_sigmoid``),
-    so the gradient is autograd's, with a graph of one node instead of about fifteen
-    (``tests/test_inference_exact.py`` compares the two).
-    """
-    if beam.general or beam.incidence(logits.dtype)[2] is not None:
-        return None
-    return _ConjunctiveLogLikelihood.apply(beam, log_prior, logits, target.to(torch.bool))
-
-
-class _ConjunctiveLogLikelihood(torch.autograd.Function):
-    @staticmethod
-    def forward(ctx, beam: CompiledBeam, log_prior: torch.Tensor, logits: torch.Tensor,
-                target: torch.Tensor) -> torch.Tensor:
-        pos, neg, _ = beam.incidence(logits.dtype)
-        ls_pos, buf_pos = torch.ops.aten.log_sigmoid_forward(logits)     # F.logsigmoid's own op
-        log_t = pos @ ls_pos.T                                            # (N, M)
-        minus = buf_neg = None
-        if neg is not None:
-            minus = -logits
-            ls_neg, buf_neg = torch.ops.aten.log_sigmoid_forward(minus)
-            log_t = log_t + neg @ ls_neg.T
-        e = torch.expm1(log_t)
-        u = -e
-        log_f = torch.log(u)                                              # log1mexp(log_t)
-        joint = log_prior + torch.where(target, log_t, log_f).sum(-1)
-        ll = joint.logsumexp(0)
-        ctx.beam = beam
-        ctx.save_for_backward(logits, target, pos, neg, buf_pos, minus, buf_neg, e, u, joint, ll)
-        return ll
-
-    @staticmethod
-    @once_differentiable
-    def backward(ctx, grad: torch.Tensor):
-        logits, target, pos, neg, buf_pos, minus, buf_neg, e, u, joint, ll = ctx.saved_tensors
-        q = grad * (joint - ll).exp()                                     # logsumexp's backward
-        g = q.unsqueeze(-1).expand(e.shape)                               # sum's backward
-        zero = torch.zeros((), dtype=g.dtype)
-        g_t = torch.where(target, g, zero)                                # where's backward
-        g_f = torch.where(target, zero, g)
-        g_t = g_t + (-(g_f / u)) * (e + 1)                                # log, neg, expm1
-        g_logits = torch.ops.aten.log_sigmoid_backward(g_t.t().mm(pos), logits, buf_pos)
-        if neg is not None:
-            g_logits = g_logits + -torch.ops.aten.log_sigmoid_backward(g_t.t().mm(neg), minus, buf_neg)
-        return None, q, g_logits, None
 
 
 def object_log_likelihood(log_f: torch.Tensor, log_t: torch.Tensor, target: torch.Tensor,

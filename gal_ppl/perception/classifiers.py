@@ -18,7 +18,7 @@ those added later (``NEW0, NEW1, ...``). Models are saved as JSON plus a tensor 
 
 Example::
 
-    bank = ClassifierBank()
+    bank = ClassifierBank(l2=1e-2)
     bank.add("red", "color"); bank.add("cube", "shape")
     bank.fit({"red": (X_color, y_red), "cube": (X_shape, y_cube)})
     bank.logits({"color": Xc, "shape": Xs}, ["red", "cube"])    # (|O|, 2)
@@ -100,8 +100,11 @@ class _BankLogits(torch.autograd.Function):
 class ClassifierBank:
     """K logistic-regression classifiers, each bound to a channel; see the module docstring."""
 
-    def __init__(self, dims: Mapping[str, int] | None = None, dtype: torch.dtype = torch.float64):
+    def __init__(self, dims: Mapping[str, int] | None = None, dtype: torch.dtype = torch.float64,
+                 l2: float = 1e-2, max_iter: int = 200):
         self.dtype = dtype
+        self.l2 = l2              # fit's hyperparameters, stored as given (scikit-learn style)
+        self.max_iter = max_iter
         self.dims: dict[str, int] = dict(dims or {})
         self.names: list[str] = []
         self.channel_of: dict[str, str] = {}
@@ -259,10 +262,14 @@ class ClassifierBank:
 
     # ------------------------------------------------------------------ supervised training
     def fit(self, labelled: Mapping[str, tuple[Any, Any]], channel_of: Mapping[str, str] | None = None,
-            l2: float = 1e-2, seed: int = 0, max_iter: int = 200) -> "ClassifierBank":
+            l2: float | None = None, seed: int = 0, max_iter: int | None = None) -> "ClassifierBank":
         """Train classifiers from ``{name: (X (n, D), y (n,) in {0, 1})}`` by L2-regularised
         logistic regression (full-batch L-BFGS, deterministic; ``seed`` is accepted for
         interface symmetry, nothing here is random).
+
+        The hyperparameters are the constructor's (``ClassifierBank(l2=..., max_iter=...)``);
+        ``l2`` / ``max_iter`` given here still override them for this call (the older way of
+        passing them, kept working as it was).
 
         Minimises ``mean_i BCE(sigmoid(w . x_i + b), y_i) + l2/2 ||w||^2`` on standardised ``x``.
         Names not yet in the bank are added on ``channel_of[name]``. A channel's
@@ -270,6 +277,8 @@ class ClassifierBank:
         this call trains every classifier of the channel; otherwise the existing one is kept.
         """
         del seed
+        l2 = self.l2 if l2 is None else l2
+        max_iter = self.max_iter if max_iter is None else max_iter
         channel_of = dict(channel_of or {})
         for n in labelled:
             if n not in self.channel_of:

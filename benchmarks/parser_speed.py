@@ -171,12 +171,15 @@ def profile_training(args) -> None:
              "grounding problem (JointModel.problem without parsing)":
                  cumulative("gal_ppl/joint.py", "problem") - parse,
              "autograd backward": sum(v[3] for (f, _, fn), v in stats.items() if "run_backward" in fn)}
-    inside = {"chart (CKY spans, pruning)": cumulative("ccg/chart.py", "build_chart")
-              - cumulative("ccg/category.py", "apply_lf") - cumulative("ccg/category.py", "compose_lf"),
-              "new logical forms (apply_lf/compose_lf cache misses)":
-                  cumulative("ccg/category.py", "apply_lf") + cumulative("ccg/category.py", "compose_lf"),
-              "root features and the cut to the best forms": cumulative("ccg/chart.py", "score_roots")
-              + cumulative("ccg/chart.py", "best_forms") + cumulative("ccg/chart.py", "best_roots"),
+    lfs = cumulative("ccg/category.py", "apply_lf") + cumulative("ccg/category.py", "compose_lf")
+    roots = (cumulative("ccg/chart.py", "_fast_best_roots") - cumulative("ccg/chart.py", "_root_candidates")
+             + cumulative("ccg/chart.py", "score_roots") + cumulative("ccg/chart.py", "best_forms")
+             + cumulative("ccg/chart.py", "best_roots"))
+    inside = {"chart (CKY spans, pruning)": cumulative("ccg/chart.py", "_fast_chart")
+              + cumulative("ccg/chart.py", "_root_candidates") + cumulative("ccg/chart.py", "build_chart_reference")
+              - lfs,
+              "new logical forms (apply_lf/compose_lf cache misses)": lfs,
+              "root features and the cut to the best forms": roots,
               "ParseResult (grouping, index tensors)": cumulative("ccg/result.py", "__init__")}
     updates = sum(h.updates for h in learner.history_)
     print(f"training: {args.profile_passes} passes, {updates} updates, {wall:.2f} s wall under cProfile "

@@ -342,21 +342,27 @@ def _logsumexp(xs: list[float]) -> float:
 # - Lefts and rights are sorted best first, so a row of a rule stops, and a rule skips its
 #   remaining rows, once their bound (the two scores, plus the ``dup_constant`` weight when it
 #   is positive) cannot beat the worst kept.
-# - The kept candidates become nodes, plain tuples (``_S`` .. ``_J`` below); an
-#   :class:`Item` is made only for a node under a kept root (:func:`_item`), and the whole
-#   sentence's candidates only for the derivations of the kept forms.
+# - A candidate is a plain tuple that sorts in that order, ``(-score, slot, rule, category,
+#   lf, left, right, shared, features, label, score)``; a kept one becomes a node, the same
+#   tuple with ``(constants, start, end)`` added. An :class:`Item` is made only for a node
+#   under a kept root (:func:`_item`), and the whole sentence's candidates only for the
+#   derivations of the kept forms. (Scores are summed as the reference sums them, never as
+#   negated sums, which could differ in the sign of a zero.)
 #
 # Categories are compared by identity (``_interned``, ``_rules``), logical forms by identity
 # in the combinators' memo (``_step``): both stand for equality, as equal categories are one
 # interned object and the memo checks the objects it was asked about.
 
-_S, _CAT, _LF, _CONSTS, _RULE, _A, _B, _SHARED, _LABEL, _FEATS, _I, _J = range(12)
+# candidate fields, then the node's
+_NEG, _SLOT, _RULE, _CAT, _LF, _A, _B, _SHARED, _FEATS, _LABEL, _S, _CONSTS, _I, _J = range(14)
 
 _RULES: dict[tuple[int, int], tuple] = {}  # (id(lc), id(rc)) -> (lc, rc, category_rules(lc, rc))
 _INTERNED: dict[int, tuple] = {}           # id(category) -> (category, the interned equal one)
 _APPLY: dict[tuple[int, int], tuple] = {}  # (id(f), id(a)) -> (f, a, apply_lf(f, a))
 _COMPOSE: dict[tuple[int, int], tuple] = {}
+_SETS: dict[int, tuple] = {}               # id(form) -> (form, whether it has type <e,t>)
 _MEMO_SIZE = 200_000
+_NO_CONSTS: frozenset = frozenset()
 
 
 def _interned(cat: Category) -> Category:
@@ -399,31 +405,42 @@ class _FastChart:
         self.dup_score, self.dup_feats = scorer.dup_feature()
         for i, w in enumerate(tokens):
             s, f = scorer.skip_item(w)
-            self.skips[(i, i + 1)] = (s, None, None, _NO_CONSTS, "skip", None, None, False, ("skip", w), f, i, i + 1)
+            self.skips[(i, i + 1)] = (-s, 0, "skip", None, None, None, None, False, f, ("skip", w), s,
+                                      _NO_CONSTS, i, i + 1)
 
 
-_NO_CONSTS: frozenset = frozenset()
+def _skip_run(chart: _FastChart, i: int, j: int) -> tuple:
+    """The skip run ``i..j`` (made once, right-branching), and the skip of word ``i``."""
+    skips = chart.skips
+    a = skips[(i, i + 1)]
+    if (i + 1, j) in skips and (i, j) not in skips:
+        b = skips[(i + 1, j)]
+        s = a[_S] + b[_S]
+        skips[(i, j)] = (-s, 0, "skip", None, None, a, b, False, None, None, s, _NO_CONSTS, i, j)
+    return a
 
 
-def _node(c: tuple, i: int, j: int) -> tuple:
-    """The node of a kept candidate ``(-score, slot, rule, category, lf, left, right, shared,
-    lexical features, label)`` over span ``i..j``."""
-    rule, a, b = c[2], c[5], c[6]
-    if rule == "lex":
-        consts = attribute_constants(c[4])
-    elif rule == "skip>":
-        consts = b[_CONSTS]
-    elif rule == "<skip":
-        consts = a[_CONSTS]
-    else:
-        consts = a[_CONSTS] | b[_CONSTS]
-    return (-c[0], c[3], c[4], consts, rule, a, b, c[7], c[9], c[8], i, j)
+def _nodes(top: list[tuple], i: int, j: int) -> list[tuple]:
+    """The nodes of one category's kept candidates."""
+    out = []
+    for c in top:
+        rule = c[_RULE]
+        if rule == "lex":
+            consts = attribute_constants(c[_LF])
+        elif rule == "skip>":
+            consts = c[_B][_CONSTS]
+        elif rule == "<skip":
+            consts = c[_A][_CONSTS]
+        else:
+            consts = c[_A][_CONSTS] | c[_B][_CONSTS]
+        out.append(c + (consts, i, j))
+    return out
 
 
 def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, max_words: int,
-          allow_duplicates: bool) -> list[tuple]:
-    """The kept nodes of span ``i..j`` (not the whole sentence), best first."""
-    tops: dict[int, list] = {}
+          allow_duplicates: bool) -> None:
+    """Span ``i..j`` (not the whole sentence): its kept nodes, best first, and their groups."""
+    tops: dict[int, list] = {}  # id(category) -> its best candidates so far, best first
     slot = 0
     if j - i <= max_words:
         for cat, lf, sc, f, label in scorer.lexical_items(tuple(tokens[i:j])):
@@ -431,7 +448,7 @@ def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, 
             top = tops.get(id(cat))
             if top is None:
                 top = tops[id(cat)] = []
-            c = (-sc, slot, "lex", cat, lf, None, None, False, f, label)
+            c = (-sc, slot, "lex", cat, lf, None, None, False, f, label, sc)
             slot += 1
             if len(top) < beam:
                 insort(top, c)
@@ -439,24 +456,32 @@ def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, 
                 insort(top, c)
                 top.pop()
     if j - i > 1:
-        skips = chart.skips
-        a = skips[(i, i + 1)]
-        if (i + 1, j) in skips and (i, j) not in skips:
-            b = skips[(i + 1, j)]
-            skips[(i, j)] = (a[_S] + b[_S], None, None, _NO_CONSTS, "skip", a, b, False, None, None, i, j)
+        a = _skip_run(chart, i, j)
         sa = a[_S]
-        for b in chart.cells.get((i + 1, j), ()):
-            cat = b[_CAT]
-            top = tops.get(id(cat))
-            if top is None:
-                top = tops[id(cat)] = []
-            c = (-(sa + b[_S]), slot, "skip>", cat, b[_LF], a, b, False, None, None)
-            slot += 1
-            if len(top) < beam:
-                insort(top, c)
-            elif c[0] < top[-1][0]:
-                insort(top, c)
-                top.pop()
+        below = chart.cells.get((i + 1, j), ())
+        if not tops:  # each category of i+1..j has at most beam nodes, best first: all are kept
+            for b in below:
+                cat = b[_CAT]
+                top = tops.get(id(cat))
+                if top is None:
+                    top = tops[id(cat)] = []
+                s = sa + b[_S]
+                top.append((-s, slot, "skip>", cat, b[_LF], a, b, False, None, None, s))
+                slot += 1
+        else:
+            for b in below:
+                cat = b[_CAT]
+                top = tops.get(id(cat))
+                if top is None:
+                    top = tops[id(cat)] = []
+                s = sa + b[_S]
+                c = (-s, slot, "skip>", cat, b[_LF], a, b, False, None, None, s)
+                slot += 1
+                if len(top) < beam:
+                    insort(top, c)
+                elif c[0] < top[-1][0]:
+                    insort(top, c)
+                    top.pop()
         dup = chart.dup_score
         dpos = dup if dup > 0.0 else 0.0
         by_cat = chart.by_cat
@@ -504,29 +529,22 @@ def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, 
                                     lf = _step(op, f, x)
                                 if lf is None:
                                     continue
-                                insort(top, (-s, base + ia * nr + ib, rule, cat, lf, a, b, shared, None, None))
+                                insort(top, (-s, base + ia * nr + ib, rule, cat, lf, a, b, shared, None, None, s))
                                 if full:
                                     top.pop()
     if not tops:
-        return []
-    if len(tops) == 1:
-        kept, = tops.values()
+        return
+    # a category first appears in the span's sorted list with its best candidate
+    groups = [_nodes(top, i, j) for top in sorted(t for t in tops.values() if t)]
+    if not groups:
+        return
+    if len(groups) == 1:
+        cell = groups[0]
     else:
-        kept = [c for top in tops.values() for c in top]
-        kept.sort()
-    return [_node(c, i, j) for c in kept]
-
-
-def _set(chart: _FastChart, i: int, j: int, nodes: list[tuple]) -> None:
-    chart.cells[(i, j)] = nodes
-    groups: dict[int, tuple[Category, list]] = {}
-    for nd in nodes:
-        g = groups.get(id(nd[_CAT]))
-        if g is None:
-            groups[id(nd[_CAT])] = (nd[_CAT], [nd])
-        else:
-            g[1].append(nd)
-    chart.by_cat[(i, j)] = list(groups.values())
+        cell = [nd for g in groups for nd in g]
+        cell.sort()
+    chart.cells[(i, j)] = cell
+    chart.by_cat[(i, j)] = [(g[0][_CAT], g) for g in groups]
 
 
 def _root_candidates(chart: _FastChart, tokens, scorer: Scorer, n: int, max_words: int,
@@ -536,17 +554,14 @@ def _root_candidates(chart: _FastChart, tokens, scorer: Scorer, n: int, max_word
     slot = 0
     if n <= max_words:
         for cat, lf, sc, f, label in scorer.lexical_items(tuple(tokens)):
-            out.append((-sc, slot, "lex", _interned(cat), lf, None, None, False, f, label))
+            out.append((-sc, slot, "lex", _interned(cat), lf, None, None, False, f, label, sc))
             slot += 1
     if n > 1:
-        skips = chart.skips
-        a = skips[(0, 1)]
-        if (1, n) in skips and (0, n) not in skips:
-            b = skips[(1, n)]
-            skips[(0, n)] = (a[_S] + b[_S], None, None, _NO_CONSTS, "skip", a, b, False, None, None, 0, n)
+        a = _skip_run(chart, 0, n)
         sa = a[_S]
         for b in chart.cells.get((1, n), ()):
-            out.append((-(sa + b[_S]), slot, "skip>", b[_CAT], b[_LF], a, b, False, None, None))
+            s = sa + b[_S]
+            out.append((-s, slot, "skip>", b[_CAT], b[_LF], a, b, False, None, None, s))
             slot += 1
         dup = chart.dup_score
         by_cat = chart.by_cat
@@ -576,13 +591,15 @@ def _root_candidates(chart: _FastChart, tokens, scorer: Scorer, n: int, max_word
                                 s = sa + b[_S]
                                 if shared:
                                     s = s + dup
-                                out.append((-s, slot, rule, cat, lf, a, b, shared, None, None))
+                                out.append((-s, slot, rule, cat, lf, a, b, shared, None, None, s))
                                 slot += 1
+        skips = chart.skips
         for k in range(1, n):
             sk = skips[(k, n)]
             ss = sk[_S]
             for a in chart.cells.get((0, k), ()):
-                out.append((-(a[_S] + ss), slot, "<skip", a[_CAT], a[_LF], a, sk, False, None, None))
+                s = a[_S] + ss
+                out.append((-s, slot, "<skip", a[_CAT], a[_LF], a, sk, False, None, None, s))
                 slot += 1
     return out
 
@@ -593,10 +610,7 @@ def _fast_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_duplica
     chart = _FastChart(tokens, scorer)
     for length in range(1, n):
         for i in range(0, n - length + 1):
-            j = i + length
-            nodes = _span(chart, tokens, scorer, i, j, beam, max_words, allow_duplicates)
-            if nodes:
-                _set(chart, i, j, nodes)
+            _span(chart, tokens, scorer, i, i + length, beam, max_words, allow_duplicates)
     return chart
 
 
@@ -607,8 +621,7 @@ def _feats(nd: tuple, memo: dict[int, tuple]) -> tuple[int, ...]:
         return f
     got = memo.get(id(nd))
     if got is None:
-        a, b = nd[_A], nd[_B]
-        got = _feats(a, memo) + _feats(b, memo)
+        got = _feats(nd[_A], memo) + _feats(nd[_B], memo)
         if nd[_SHARED]:
             got = got + memo[0]
         memo[id(nd)] = got
@@ -620,8 +633,8 @@ def _item(nd: tuple, items: dict[int, Item], feats: dict[int, tuple]) -> Item:
     keyed by ``id``, so every node asked about must outlive them)."""
     it = items.get(id(nd))
     if it is None:
-        a, b = nd[_A], nd[_B]
-        kids = () if a is None else (_item(a, items, feats), _item(b, items, feats))
+        a = nd[_A]
+        kids = () if a is None else (_item(a, items, feats), _item(nd[_B], items, feats))
         it = items[id(nd)] = Item(nd[_CAT], nd[_LF], nd[_S], _feats(nd, feats), nd[_RULE], kids,
                                   nd[_I], nd[_J], nd[_LABEL], nd[_CONSTS])
     return it
@@ -633,8 +646,6 @@ def _fast_build_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_d
     fast = _fast_chart(tokens, scorer, beam, max_words, allow_duplicates)
     cands = _root_candidates(fast, tokens, scorer, n, max_words, allow_duplicates)
     cands.sort()
-    if cands:
-        _set(fast, 0, n, [_node(c, 0, n) for c in cands])
     chart = _Chart.__new__(_Chart)
     chart.cells, chart.by_cat, chart.skips = {}, {}, {}
     chart.dup_score, chart.dup_feats = fast.dup_score, fast.dup_feats
@@ -644,6 +655,9 @@ def _fast_build_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_d
         chart.skips[key] = _item(nd, items, feats)
     for (i, j), nodes in fast.cells.items():
         chart.set(i, j, [_item(nd, items, feats) for nd in nodes])
+    if cands:
+        roots = _nodes(cands, 0, n)
+        chart.set(0, n, [_item(nd, items, feats) for nd in roots])
     return chart
 
 
@@ -655,25 +669,55 @@ def _fast_best_roots(chart: _FastChart, tokens, scorer: Scorer, max_words: int, 
     scored = []
     memo: dict[int, tuple | None] = {}
     for c in cands:
-        z = c[4]
+        z = c[_LF]
         got = memo.get(id(z), False)
         if got is False:
-            got = memo[id(z)] = scorer.root_features(z) if _is_set(z) else None
+            t = _SETS.get(id(z))
+            if t is None or t[0] is not z:
+                if len(_SETS) > _MEMO_SIZE:
+                    _SETS.clear()
+                t = _SETS[id(z)] = (z, _is_set(z))
+            got = memo[id(z)] = scorer.root_features(z) if t[1] else None
         if got is not None:
             # the reference sorts the span by score (stable), then by score with root features
-            scored.append((-(-c[0] + got[0]), c[0], c[1], c, got[1]))
+            t = c[_S] + got[0]
+            scored.append((-t, c[0], c[1], c, got[1], t))
     scored.sort()
     by_lf: dict[Expr, list[float]] = {}
     for r in scored:
-        by_lf.setdefault(r[3][4], []).append(-r[0])
+        by_lf.setdefault(r[3][_LF], []).append(r[5])
     if len(by_lf) > forms:
         keep = set(sorted(by_lf, key=lambda z: -_logsumexp(by_lf[z]))[:forms])
-        scored = [r for r in scored if r[3][4] in keep]
-    items: dict[int, Item] = {}
-    feats: dict[int, tuple] = {0: chart.dup_feats}
-    nodes = [_node(r[3], 0, n) for r in scored]  # held: the memos are keyed by id(node)
-    out = []
-    for r, nd in zip(scored, nodes):
-        it = _item(nd, items, feats)
-        out.append(Item(it.cat, it.lf, -r[0], it.feats + r[4], "root", (it,), 0, n))
-    return out
+        scored = [r for r in scored if r[3][_LF] in keep]
+    nodes = _nodes([r[3] for r in scored], 0, n)
+    memos = ({}, {0: chart.dup_feats})  # id(node) -> item, features: shared by the roots of one parse
+    feats = memos[1]
+    return [_RootItem(nd[_CAT], nd[_LF], r[5], _feats(nd, feats) + r[4], "root", None, 0, n, None,
+                      attribute_constants(nd[_LF]), nd, memos) for r, nd in zip(scored, nodes)]
+
+
+_ITEM_KIDS = Item.kids  # the slot of Item.kids (_RootItem's property shadows it)
+
+
+class _RootItem(Item):
+    """A root of :func:`cky` whose derivation tree is made on first use of ``kids`` (the
+    learner only needs a root's features). ``node`` holds the tree's nodes alive, which the
+    memos (shared by the roots of one parse, so shared parts stay shared) are keyed by."""
+
+    __slots__ = ("_node", "_memos")
+
+    def __init__(self, cat, lf, score, feats, rule, kids, start, end, label, consts, node, memos):
+        super().__init__(cat, lf, score, feats, rule, kids, start, end, label, consts)
+        self._node, self._memos = node, memos
+
+    @property
+    def kids(self) -> tuple[Item, ...]:
+        got = _ITEM_KIDS.__get__(self)
+        if got is None:
+            got = (_item(self._node, *self._memos),)
+            _ITEM_KIDS.__set__(self, got)
+        return got
+
+    @kids.setter
+    def kids(self, value) -> None:
+        _ITEM_KIDS.__set__(self, value)

@@ -250,6 +250,10 @@ class FactoredLexicon:
         self._items: dict[tuple[int, int], Expr] = {}
         self._max_words = max((len(l.words) for l in self.lexemes), default=1)
 
+    def __setstate__(self, state):  # a copy's lexical forms are the shared ones (intern_form)
+        self.__dict__.update(state)
+        self._items = {k: intern_form(z) for k, z in self._items.items()}
+
     def lexeme_id(self, lexeme: Lexeme) -> int | None:
         return self._lex_index.get(lexeme)
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import re
 from typing import Callable
 
+import numpy as np
 import torch
 
 from gal_ppl.ccg.cache import SEEN, TOO_LARGE, CachedChart, ChartCache
@@ -81,12 +82,16 @@ class Parser:
         self.cache_size = cache_size
         self._version = 0           # bumped by every change of lexicon, constants, templates
         self._chart_cache = ChartCache(cache_size)
-        self._root_cache: dict[Expr, tuple[int, ...]] = {}  # form -> root feature indices
+        self._root_cache: dict[int, tuple[Expr, tuple[int, ...]]] = {}  # id(form) -> (form, root features)
         self._root_cache_size = -1  # ... valid while the feature set has this size
         self._entries: dict[tuple[str, ...], list] = {}  # words -> lexical items without scores
         self._entries_version = -1
         self._skips: dict[str, tuple[int, ...]] = {}     # word -> skip features
         self._skips_size = -1
+        self._w_of: torch.Tensor | None = None  # the weight tensor (and version) _w_list holds
+        self._w_version = -1
+        self._w_copy: np.ndarray | None = None   # ... its values as a numpy copy
+        self._w_list: list[float] = []            # ... and as Python floats
         self.lexicon = FactoredLexicon()
         self.features = FeatureIndex()
         self.constant_types: dict[str, str] = {}
@@ -99,6 +104,16 @@ class Parser:
         for cat, lf in EMPTY_TEMPLATES:
             self.add_template(make_template(cat, lf))
         self.fit_stats_: dict = {}
+
+    def __getstate__(self):  # copies and pickles rebuild the weight list (_weight_list)
+        state = dict(self.__dict__)
+        state.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[])
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[])
+        self.__dict__.update(state)
+        self._entries_version = -1  # rebuilt from the lexicon, whose forms are the shared ones
 
     @property
     def lr(self) -> float:
@@ -195,10 +210,33 @@ class Parser:
         return {(l.words, l.constants): float(w[f]) for l, f in zip(self.lexicon.lexemes, self._lex_feat)}
 
     # ------------------------------------------------------------------ scoring (chart.Scorer)
+    def _weight_list(self) -> list[float]:
+        """The weights as Python floats (``features.value_list()``'s values), kept up to date in
+        place: an online step changes a few dozen of thousands of weights, so after one only the
+        entries whose bits changed are rewritten, instead of converting the whole vector again."""
+        w = self.features.weights
+        if w is self._w_of and w._version == self._w_version:
+            return self._w_list
+        now = w.detach().to(torch.float64).cpu().numpy()
+        old = self._w_copy
+        if old is not None and old.shape == now.shape:
+            changed = np.flatnonzero(now.view(np.int64) != old.view(np.int64))  # bits: -0.0 and NaN too
+        if old is None or old.shape != now.shape or len(changed) > 512:
+            self._w_copy = now.copy()
+            self._w_list = self._w_copy.tolist()
+        elif len(changed):
+            vals = now[changed]
+            old[changed] = vals
+            lst = self._w_list
+            for k, v in zip(changed.tolist(), vals.tolist()):
+                lst[k] = v
+        self._w_of, self._w_version = w, w._version
+        return self._w_list
+
     def lexical_items(self, words: tuple[str, ...], keep: Callable[[Lexeme], bool] | None = None):
         """The lexical items of ``words``: ``(category, lf, score, features, label)`` for every
         lexeme of these words (that ``keep`` accepts) in every template it fits."""
-        w = self.features.value_list()
+        w = self._weight_list()
         out = []
         for cat, lf, f, label in self._lexical_entries(words):
             if keep is not None and not keep(label[1]):
@@ -223,7 +261,7 @@ class Parser:
         return out
 
     def skip_item(self, word: str):
-        w = self.features.value_list()
+        w = self._weight_list()
         if self._skips_size != len(self.features):  # a skipw feature may have been added
             self._skips, self._skips_size = {}, len(self.features)
         f = self._skips.get(word)
@@ -235,18 +273,22 @@ class Parser:
         return w[f[0]] + w[f[1]], f
 
     def dup_feature(self):
-        return self.features.value_list()[self._dup], (self._dup,)
+        return self._weight_list()[self._dup], (self._dup,)
 
     def root_features(self, z: Expr):
         """The root features of form ``z`` that exist (:func:`~gal_ppl.ccg.model.root_feature_names`)."""
         if len(self.features) != self._root_cache_size:  # new features may now exist
             self._root_cache, self._root_cache_size = {}, len(self.features)
-        feats = self._root_cache.get(z)
-        if feats is None:
+        got = self._root_cache.get(id(z))  # by identity (the object is held): the chart asks for shared forms
+        if got is None or got[0] is not z:
             found = (self.features.get(name) for name in root_feature_names(z))
-            feats = self._root_cache[z] = tuple(j for j in found if j is not None)
-        w = self.features.value_list()
-        return sum(w[j] for j in feats), feats
+            got = self._root_cache[id(z)] = (z, tuple(j for j in found if j is not None))
+        feats = got[1]
+        w = self._weight_list()
+        s = 0  # as sum() adds: 0 + w[a] + w[b] ...
+        for j in feats:
+            s += w[j]
+        return s, feats
 
     # ------------------------------------------------------------------ parsing
     def parse(self, sentence: str, beam: int | None = None) -> ParseResult:

@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import numpy as np
 import torch
 
 from gal_ppl.ccg.chart import Item
@@ -80,8 +81,8 @@ class ParseResult:
                 cols += list(d.feats)
                 k += 1
             self._groups.append(ids)
-        self._rows = torch.tensor(rows, dtype=torch.long)
-        self._cols = torch.tensor(cols, dtype=torch.long)
+        self._rows = torch.from_numpy(np.array(rows, dtype=np.int64))  # faster than torch.tensor(list)
+        self._cols = torch.from_numpy(np.array(cols, dtype=np.int64))
         self._n = k
         self._truncated = list(truncated or [])
         if not order and reason is None:

@@ -177,3 +177,37 @@ def test_scratch_charts_are_the_reference(learner_parser, monkeypatch):
                 m.setattr(parser_module, "cky", cky_reference)
                 ref = p.chart(tokens, 8, **kw)
             _same_roots(fast, ref)
+
+
+def _log_probs_reference(r, w: torch.Tensor) -> torch.Tensor:
+    """``ParseResult.log_probs`` the straightforward way: one logsumexp per form."""
+    scores = torch.zeros(r._n, dtype=w.dtype).index_add(0, r._rows, w[r._cols])
+    lse = torch.stack([torch.logsumexp(scores[g], 0) for g in r._groups])
+    return lse - torch.logsumexp(lse, 0)
+
+
+@pytest.mark.parametrize("kind", ["moved", "normal", "ties"])
+def test_log_probs_is_the_per_form_logsumexp(learner_parser, kind):
+    """The forms' log-sums are taken one size of form at a time; values and gradients (for
+    any upstream vector, through exp too) are those of one logsumexp per form."""
+    p, sentences = learner_parser
+    old = p.weights
+    g = torch.Generator().manual_seed(3)
+    try:
+        p.weights = _weights(p, kind, g).requires_grad_(True)
+        sizes = set()
+        for s in sentences:
+            r = p.parse(s)
+            if not len(r):
+                continue
+            sizes.add(tuple(sorted({len(ids) for ids in r._groups})))
+            a, b = r.log_probs(), _log_probs_reference(r, p.weights)
+            assert torch.allclose(a, b, rtol=0, atol=1e-12)
+            v = torch.randn(len(r), generator=g, dtype=torch.float64)
+            for f in (lambda x: x, torch.exp):
+                ga, = torch.autograd.grad((f(a) * v).sum(), p.weights, retain_graph=True)
+                gb, = torch.autograd.grad((f(b) * v).sum(), p.weights, retain_graph=True)
+                assert torch.allclose(ga, gb, rtol=0, atol=1e-12)
+        assert len(sizes) > 2  # forms with one and with several derivations, mixed
+    finally:
+        p.weights = old

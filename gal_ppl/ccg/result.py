@@ -75,15 +75,34 @@ class ParseResult:
         for z in order:
             ids = []
             for r in groups[z]:
-                d = roots[r]
+                f = roots[r].feats
                 ids.append(k)
-                rows += [k] * len(d.feats)
-                cols += list(d.feats)
+                rows += [k] * len(f)
+                cols += f
                 k += 1
             self._groups.append(ids)
         self._rows = torch.from_numpy(np.array(rows, dtype=np.int64))  # faster than torch.tensor(list)
         self._cols = torch.from_numpy(np.array(cols, dtype=np.int64))
         self._n = k
+        # the forms by number of derivations: one logsumexp per size over a (forms, size) index,
+        # not one per form (a row's sum is the form's own: padding to one width would change
+        # torch's summation order); a form with one derivation has its score as its log-sum
+        by_size: dict[int, list[int]] = {}
+        for g, ids in enumerate(self._groups):
+            by_size.setdefault(len(ids), []).append(g)
+        self._sizes = []
+        if len(by_size) > 1 or 1 not in by_size:
+            for size in sorted(by_size):
+                idx = [self._groups[g] for g in by_size[size]]
+                self._sizes.append((size, torch.from_numpy(np.array(idx if size > 1 else [i for i, in idx],
+                                                                   dtype=np.int64))))
+        order_of = [g for size in sorted(by_size) for g in by_size[size]]
+        self._unsort = None  # the groups' order from the sizes' concatenation, if not the same
+        if order_of != sorted(order_of):
+            inv = [0] * len(order_of)
+            for pos, g in enumerate(order_of):
+                inv[g] = pos
+            self._unsort = torch.from_numpy(np.array(inv, dtype=np.int64))
         self._truncated = list(truncated or [])
         if not order and reason is None:
             self.reason = "no parse: every word was skipped (no known word)"
@@ -101,7 +120,13 @@ class ParseResult:
         if not self.logical_forms:
             return torch.zeros(0, dtype=w.dtype)
         scores = torch.zeros(self._n, dtype=w.dtype).index_add(0, self._rows, w[self._cols])
-        lse = torch.stack([torch.logsumexp(scores[g], 0) for g in self._groups])
+        if not self._sizes:  # one derivation per form
+            lse = scores
+        else:
+            parts = [scores[idx] if size == 1 else torch.logsumexp(scores[idx], 1) for size, idx in self._sizes]
+            lse = parts[0] if len(parts) == 1 else torch.cat(parts)
+            if self._unsort is not None:
+                lse = lse[self._unsort]
         return lse - torch.logsumexp(lse, 0)
 
     def probs(self) -> list[float]:

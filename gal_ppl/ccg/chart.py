@@ -409,15 +409,14 @@ class _FastChart:
                                       _NO_CONSTS, i, i + 1)
 
 
-def _skip_run(chart: _FastChart, i: int, j: int) -> tuple:
-    """The skip run ``i..j`` (made once, right-branching), and the skip of word ``i``."""
+def _skip_runs(chart: _FastChart, n: int, j: int) -> None:
+    """The skip runs ``i..j`` (right-branching: word ``i``'s skip and the run ``i+1..j``), all ``i``."""
     skips = chart.skips
-    a = skips[(i, i + 1)]
-    if (i + 1, j) in skips and (i, j) not in skips:
-        b = skips[(i + 1, j)]
-        s = a[_S] + b[_S]
-        skips[(i, j)] = (-s, 0, "skip", None, None, a, b, False, None, None, s, _NO_CONSTS, i, j)
-    return a
+    for i in range(j - 2, -1, -1):
+        if (i, j) not in skips:
+            a, b = skips[(i, i + 1)], skips[(i + 1, j)]
+            s = a[_S] + b[_S]
+            skips[(i, j)] = (-s, 0, "skip", None, None, a, b, False, None, None, s, _NO_CONSTS, i, j)
 
 
 def _nodes(top: list[tuple], i: int, j: int) -> list[tuple]:
@@ -456,7 +455,7 @@ def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, 
                 insort(top, c)
                 top.pop()
     if j - i > 1:
-        a = _skip_run(chart, i, j)
+        a = chart.skips[(i, i + 1)]
         sa = a[_S]
         below = chart.cells.get((i + 1, j), ())
         if not tops:  # each category of i+1..j has at most beam nodes, best first: all are kept
@@ -557,7 +556,8 @@ def _root_candidates(chart: _FastChart, tokens, scorer: Scorer, n: int, max_word
             out.append((-sc, slot, "lex", _interned(cat), lf, None, None, False, f, label, sc))
             slot += 1
     if n > 1:
-        a = _skip_run(chart, 0, n)
+        _skip_runs(chart, n, n)
+        a = chart.skips[(0, 1)]
         sa = a[_S]
         for b in chart.cells.get((1, n), ()):
             s = sa + b[_S]
@@ -605,12 +605,22 @@ def _root_candidates(chart: _FastChart, tokens, scorer: Scorer, n: int, max_word
 
 
 def _fast_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool) -> _FastChart:
-    """The nodes of every span but the whole sentence's."""
+    """The nodes of every span but the whole sentence's. A span longer than ``max_words`` with
+    no items right of its first word and no split into two spans with items has none itself."""
     n = len(tokens)
     chart = _FastChart(tokens, scorer)
+    cells = chart.cells
+    starts: list[set[int]] = [set() for _ in range(n + 1)]  # i -> the j with items over i..j
+    ends: list[set[int]] = [set() for _ in range(n + 1)]    # j -> the i with items over i..j
     for length in range(1, n):
         for i in range(0, n - length + 1):
-            _span(chart, tokens, scorer, i, i + length, beam, max_words, allow_duplicates)
+            j = i + length
+            if length > max_words and (i + 1, j) not in cells and starts[i].isdisjoint(ends[j]):
+                continue
+            _span(chart, tokens, scorer, i, j, beam, max_words, allow_duplicates)
+            if (i, j) in cells:
+                starts[i].add(j)
+                ends[j].add(i)
     return chart
 
 
@@ -644,6 +654,8 @@ def _fast_build_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_d
     """:func:`build_chart_reference`'s chart with a beam, the fast way (items for every kept node)."""
     n = len(tokens)
     fast = _fast_chart(tokens, scorer, beam, max_words, allow_duplicates)
+    for j in range(2, n):
+        _skip_runs(fast, n, j)  # the reference makes every skip run
     cands = _root_candidates(fast, tokens, scorer, n, max_words, allow_duplicates)
     cands.sort()
     chart = _Chart.__new__(_Chart)

@@ -217,11 +217,15 @@ class Parser:
         w = self.features.weights
         if w is self._w_of and w._version == self._w_version:
             return self._w_list
-        now = w.detach().to(torch.float64).cpu().numpy()
+        t = w.detach()
+        if t.dtype is not torch.float64 or t.device.type != "cpu":
+            t = t.to(torch.float64).cpu()
+        now = t.numpy()
         old = self._w_copy
+        changed = None
         if old is not None and old.shape == now.shape:
-            changed = np.flatnonzero(now.view(np.int64) != old.view(np.int64))  # bits: -0.0 and NaN too
-        if old is None or old.shape != now.shape or len(changed) > 512:
+            changed = (now.view(np.int64) != old.view(np.int64)).nonzero()[0]  # bits: -0.0 and NaN too
+        if changed is None or len(changed) > 512:
             self._w_copy = now.copy()
             self._w_list = self._w_copy.tolist()
         elif len(changed):

@@ -68,6 +68,14 @@ def _form_symbols(z: Any) -> tuple[frozenset[str], frozenset[str]]:
     return classifiers_of(z), frozenset(name for name, arity in relations_of(z) if arity == 2)
 
 
+@lru_cache(maxsize=16384)
+def _beam_symbols(forms: tuple[Any, ...]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The sorted classifiers and binary relations a beam reads."""
+    symbols = [_form_symbols(z) for z in forms]
+    return (tuple(sorted(frozenset().union(*(c for c, _ in symbols)))),
+            tuple(sorted(frozenset().union(*(r for _, r in symbols)))))
+
+
 @dataclass(init=False)
 class JointModel:
     """Parser + classifier bank + how they were made (feature extractor, beam, config).
@@ -124,9 +132,7 @@ class JointModel:
         forms = list(result.logical_forms)
         if not forms:
             return None
-        symbols = [_form_symbols(z) for z in forms]
-        used = sorted(frozenset().union(*(c for c, _ in symbols)))
-        rels = sorted(frozenset().union(*(r for _, r in symbols)))
+        used, rels = (list(names) for names in _beam_symbols(tuple(forms)))
         missing = [c for c in used + rels if c not in self.bank.channel_of]
         if missing:
             raise UnknownClassifierError(f"no classifier for constant(s) {missing} in the bank")

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -111,11 +112,13 @@ class CompiledBeam:
         if key not in self._cache:
             rows = self.sign_rows
             n, k = len(rows), self.num_classifiers
-            pos = torch.tensor([[1.0 if v == 1 else 0.0 for v in row] for row in rows], dtype=dtype).reshape(n, k)
+            # (built through numpy: torch.tensor of a nested list costs twice as much)
+            pos = torch.from_numpy(np.array([[v == 1 for v in row] for row in rows], dtype=np.float64)
+                                   .reshape(n, k)).to(dtype)
             neg = empty = None
             if any(-1 in row for row in rows):
-                neg = torch.tensor([[1.0 if v == -1 else 0.0 for v in row] for row in rows], dtype=dtype)
-                neg = neg.reshape(n, k)
+                neg = torch.from_numpy(np.array([[v == -1 for v in row] for row in rows], dtype=np.float64)
+                                       .reshape(n, k)).to(dtype)
             if not all(map(any, rows)):
                 empty = torch.tensor([not any(row) for row in rows], dtype=torch.bool).reshape(n, 1)
             self._cache[key] = (pos, neg, empty)

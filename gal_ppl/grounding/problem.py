@@ -22,6 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
+import numpy as np
 import torch
 
 
@@ -31,9 +32,10 @@ def target_mask(object_ids: Sequence[str], target: Sequence[str] | torch.Tensor 
     if target is None or isinstance(target, torch.Tensor):
         return target
     ids = set(target)
-    if not ids <= set(object_ids):
+    if not ids.issubset(object_ids):
         raise ValueError(f"target ids not in the scene: {sorted(ids - set(object_ids))}")
-    return torch.tensor([o in ids for o in object_ids], dtype=torch.bool)
+    # through numpy: half the cost of torch.tensor of a list
+    return torch.from_numpy(np.array([o in ids for o in object_ids], dtype=bool))
 
 
 @dataclass

@@ -189,7 +189,7 @@ class ClassifierBank:
                 and hit[2][1] is stats[1] and self.dims.get(channel) == x.shape[-1]):
             return hit[3]
         out = self._standardise_now(channel, x)
-        if len(self._standardised) >= 4096:
+        if len(self._standardised) >= 1024:   # about 8 MB of paper-sized scenes at most
             self._standardised.clear()
         self._standardised[key] = (x, x._version, (self.mean.get(channel), self.std.get(channel)), out)
         return out

@@ -205,15 +205,18 @@ class InferenceStrategy(abc.ABC):
         """``P(o in G | x, O)`` (|O|,) when the strategy can give it without enumerating sets."""
         return None
 
-    def predict(self, problem: GroundingProblem, *, max_exhaustive: int = 16) -> Prediction:
+    def predict(self, problem: GroundingProblem, *, max_exhaustive: int = 16,
+                max_nodes: int = 200_000) -> Prediction:
         """``argmax_G P(G | x, O)``; ``problem.target`` is ignored.
 
-        Exhaustive over all subsets up to ``max_exhaustive`` objects, else candidates plus
-        local search: see :func:`gal_ppl.inference.predict.search_selection`.
+        Branch and bound (at most ``max_nodes`` partial sets) for a strategy with
+        ``selection_rows``; otherwise exhaustive over all subsets up to ``max_exhaustive``
+        objects, else candidates plus local search: see
+        :func:`gal_ppl.inference.predict.search_selection`.
         """
         from gal_ppl.inference.predict import search_selection
 
-        return search_selection(self, problem, max_exhaustive=max_exhaustive)
+        return search_selection(self, problem, max_exhaustive=max_exhaustive, max_nodes=max_nodes)
 
     def objective(self, problem: GroundingProblem) -> torch.Tensor:
         """What the learner's M-step ascends; its gradient is the paper's eqs. (8)-(9).

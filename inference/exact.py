@@ -30,7 +30,14 @@ import math
 import torch
 
 from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam, log_truth
-from gal_ppl.grounding.coupled import MAX_COST, form_log_likelihood, form_rows, plan_beam, selection_log_probs_form
+from gal_ppl.grounding.coupled import (
+    MAX_COST,
+    _safe_log,
+    form_log_likelihood,
+    form_rows,
+    plan_beam,
+    selection_log_probs_form,
+)
 from gal_ppl.inference.base import (
     InferenceStrategy,
     Posterior,
@@ -179,6 +186,38 @@ class ExactStrategy(InferenceStrategy):
                 out.append((lp + llz).logsumexp(-1))
             return torch.cat(out) if out else torch.zeros(0, dtype=lp.dtype)
 
+    def selection_rows(self, problem: GroundingProblem
+                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``P(G | x, O)`` as a mixture of products over objects: ``(log_w (R,), log_in (R, |O|),
+        log_out (R, |O|), form (R,))`` with ``P(G | x, O) = Σ_r exp(log_w[r] + Σ_o [o ∈ G]
+        log_in[r, o] + [o ∉ G] log_out[r, o])`` and ``form[r]`` the beam index of row ``r``. A
+        factorising beam has one row a form (``log_w = log P(z|x)``); a coupling form one row
+        per value of its shared atoms and closed formulas (given them, the objects are
+        independent), ``log_w = log P(z|x) + log P(value)``. Everything an exact ``argmax_G``
+        needs (:func:`gal_ppl.inference.predict.search_selection`), computed once."""
+        lp = problem.log_prior.detach()
+        m = problem.num_objects
+        with torch.no_grad():
+            if self._factorised(problem):
+                log_f, log_t = self.tables(problem)
+                keep = torch.isfinite(lp)
+                idx = torch.arange(len(lp))[keep]
+                return lp[keep], log_t.detach()[keep], log_f.detach()[keep], idx
+            ws, ins, outs, forms = [], [], [], []
+            for i, pl in enumerate(self._coupled_plans(problem)):
+                if not math.isfinite(float(lp[i])):
+                    continue
+                for logw, q in form_rows(pl, problem.logits.detach(), _det(problem.relation_logits),
+                                         problem.object_ids, problem.classifiers, problem.relations):
+                    ws.append(lp[i] + logw.to(lp.dtype))
+                    ins.append(_safe_log(q).to(lp.dtype))
+                    outs.append(_safe_log(1 - q).to(lp.dtype))
+                    forms.append(torch.full((len(logw),), i, dtype=torch.long))
+            if not ws:
+                empty = torch.zeros((0, m), dtype=lp.dtype)
+                return lp[:0], empty, empty.clone(), torch.zeros(0, dtype=torch.long)
+            return torch.cat(ws), torch.cat(ins), torch.cat(outs), torch.cat(forms)
+
     def _selected_probs(self, problem: GroundingProblem) -> torch.Tensor:
         """``P(o ∈ z_i(w) | x, O)`` (N, |O|)."""
         with torch.no_grad():
@@ -202,16 +241,15 @@ class ExactStrategy(InferenceStrategy):
         """Each parse's own likely set (objects with ``P(o ∈ z(w)) > 1/2``)."""
         return list((self._selected_probs(problem) > 0.5).unbind(0))
 
-    def predict(self, problem: GroundingProblem, *, max_exhaustive: int = 16) -> Prediction:
-        """``argmax_G``: exhaustive over subsets while ``2^|O|`` times the rows of the costliest
-        coupling form stays under ``max_cost``, else local search (see
-        :func:`gal_ppl.inference.predict.search_selection`)."""
+    def predict(self, problem: GroundingProblem, *, max_exhaustive: int = 16,
+                max_nodes: int = 200_000) -> Prediction:
+        """``argmax_G``, exactly, by branch and bound over the mixture of :meth:`selection_rows`
+        (:func:`gal_ppl.inference.predict.branch_and_bound`; ``max_nodes`` bounds the partial
+        sets scored, past which the best set found is improved by local search and the
+        ``method`` says so). Infeasible coupling forms are refused up front."""
         if not self._factorised(problem):
             self._coupled_plans(problem)        # refuse infeasible problems up front
-            m = problem.num_objects
-            if 2.0 ** m * self.cost(problem) > self.max_cost:
-                max_exhaustive = min(max_exhaustive, m - 1)
-        return super().predict(problem, max_exhaustive=max_exhaustive)
+        return super().predict(problem, max_exhaustive=max_exhaustive, max_nodes=max_nodes)
 
 
 def _det(t):

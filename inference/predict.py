@@ -7,6 +7,15 @@ search over subsets of ``O`` (the problem's own target is ignored). What the cod
   scored with the strategy's ``selection_log_probs`` in batches, and the best is exact. The
   per-object marginals ``P(o ∈ G | x, O)`` come from the strategy when it has them, else from
   the scored subsets themselves (they are all of them, so this is exact too);
+- a strategy that can write ``P(G | x, O)`` as a mixture of products over objects
+  (``selection_rows``: ``exact``, one row a factorising form, one row per value of a coupling
+  form's shared atoms) gets an exact branch and bound instead, at any size: objects are
+  decided one at a time (the least certain first) and a partial set is dropped once
+  ``logsumexp_r(log_w_r + Σ_decided + Σ_undecided max(log_in, log_out))``, an upper bound on
+  every completion, cannot beat the best set found. It returns the same maximum as the
+  exhaustive search (a tie between sets of equal probability may go to another of them) and
+  usually scores a few dozen partial sets instead of ``2^|O|``; past ``max_nodes`` it stops
+  and hill-climbs from the best set found (said in ``method``);
 - past that: hill climbing from a set of starting candidates: the strategy's own
   (``exact`` gives each parse's MAP set), the empty set, and the sets
   ``{o : P(o ∈ G) ≥ t}`` for every distinct marginal ``t`` when marginals are available.
@@ -35,10 +44,13 @@ def all_subsets(m: int, start: int = 0, stop: int | None = None) -> torch.Tensor
 
 
 def search_selection(strategy, problem: GroundingProblem, max_exhaustive: int = 16,
-                     batch: int = 4096) -> Prediction:
+                     batch: int = 4096, max_nodes: int = 200_000) -> Prediction:
     """:class:`Prediction` of ``argmax_G P(G | x, O)`` under ``strategy`` (see module doc)."""
     m = problem.num_objects
     dtype = problem.log_prior.dtype
+    rows = strategy.selection_rows(problem) if callable(getattr(strategy, "selection_rows", None)) else None
+    if rows is not None:
+        return _predict_from_rows(strategy, problem, rows, max_nodes)
     marginals = strategy.selection_marginals(problem)
     if m <= max_exhaustive:
         best_score, best_mask = -math.inf, torch.zeros(m, dtype=torch.bool)
@@ -66,13 +78,138 @@ def search_selection(strategy, problem: GroundingProblem, max_exhaustive: int = 
                       marginals=marginals, method=method, diagnostics={"sets_scored": scored})
 
 
-def _local_search(strategy, problem, marginals):
+def _predict_from_rows(strategy, problem: GroundingProblem, rows, max_nodes: int | None) -> Prediction:
+    """:func:`search_selection` for a strategy with ``selection_rows``: marginals, starting
+    sets, the argmax and the posterior over parses of the chosen set, all from the rows."""
+    log_w, log_in, log_out, form = rows
+    n, m = len(problem.log_prior), problem.num_objects
+    dtype = problem.log_prior.dtype
+    w = log_w.exp()
+    q = log_in.exp()
+    marginals = (w[:, None] * q).sum(0) if len(w) else torch.zeros(m, dtype=dtype)
+    per_form = torch.zeros((n, m), dtype=dtype).index_add_(0, form, w[:, None] * q)
+    prior = torch.zeros(n, dtype=dtype).index_add_(0, form, w)
+    starts = [row > 0.5 * p for row, p in zip(per_form, prior) if p > 0]   # each parse's likely set
+    starts.append(torch.zeros(m, dtype=torch.bool))
+    starts += [marginals >= t for t in sorted(set(marginals.tolist()))]
+    best_mask, best_score, scored, complete = branch_and_bound(log_w, log_in, log_out, marginals=marginals,
+                                                               start=starts, max_nodes=max_nodes)
+    method = "branch-and-bound"
+    if not complete:
+        mask, score, more = _local_search(strategy, problem, marginals, extra=[best_mask])
+        if score > best_score:
+            best_mask, best_score = mask, score
+        scored += more
+        method = "branch-and-bound (node budget spent) + local-search"
+    selected = [o for o, keep in zip(problem.object_ids, best_mask.tolist()) if keep]
+    z = torch.zeros(n, dtype=dtype)
+    if math.isfinite(best_score):
+        s = log_w + torch.where(best_mask[None, :], log_in, log_out).sum(-1)
+        per = torch.full((n,), -math.inf, dtype=dtype)
+        for i in range(n):
+            mine = form == i
+            if bool(mine.any()):
+                per[i] = s[mine].logsumexp(0)
+        z = torch.softmax(per, 0)
+    return Prediction(selected=selected, mask=best_mask, log_prob=best_score, z=z, marginals=marginals,
+                      method=method, diagnostics={"sets_scored": scored})
+
+
+def _scores(log_w, log_in, log_out, masks: torch.Tensor, chunk_elements: int = 1 << 22) -> torch.Tensor:
+    """``logsumexp_r(log_w + Σ_o ...)`` of each row of ``masks`` (S, |O|) -> (S,)."""
+    r, m = log_in.shape
+    step = max(1, chunk_elements // max(1, r * m))
+    out = []
+    for s in range(0, masks.shape[0], step):
+        mk = masks[s:s + step, None, :]
+        out.append((log_w[None] + torch.where(mk, log_in[None], log_out[None]).sum(-1)).logsumexp(-1))
+    return torch.cat(out) if out else torch.zeros(0, dtype=log_in.dtype)
+
+
+def _candidates(strategy, problem, marginals) -> list[torch.Tensor]:
+    """Starting sets: the strategy's own, the empty set, and ``{o : P(o ∈ G) ≥ t}`` for every
+    distinct marginal ``t``."""
     m = problem.num_objects
     starts = [torch.as_tensor(c, dtype=torch.bool) for c in strategy.selection_candidates(problem)]
     starts.append(torch.zeros(m, dtype=torch.bool))
     if marginals is not None:
         for t in sorted(set(marginals.tolist())):
             starts.append(marginals >= t)
+    return starts
+
+
+def branch_and_bound(log_w: torch.Tensor, log_in: torch.Tensor, log_out: torch.Tensor,
+                     marginals: torch.Tensor | None = None, start=(), max_nodes: int | None = None
+                     ) -> tuple[torch.Tensor, float, int, bool]:
+    """``argmax_G logsumexp_r(log_w[r] + Σ_o (log_in[r,o] if o ∈ G else log_out[r,o]))``, exactly.
+
+    Depth-first over objects (least certain by ``marginals`` first, each object's likelier
+    value first), pruning a partial set whose upper bound (undecided objects at their best
+    value in every row) does not beat the best complete set so far, which starts as the best
+    of ``start``. Returns ``(mask, log score, nodes scored, complete)``; ``complete`` is False
+    when ``max_nodes`` stopped the search (the mask is then the best found, not certified).
+    A problem with no set of positive probability gives the empty set and ``-inf``.
+    """
+    r, m = log_in.shape
+    dtype = log_in.dtype
+    if r == 0 or m == 0:
+        mask = torch.zeros(m, dtype=torch.bool)
+        score = float(log_w.logsumexp(0)) if r else -math.inf
+        return mask, score, 1, True
+    if marginals is not None:
+        order = sorted(range(m), key=lambda o: (abs(float(marginals[o]) - 0.5), o))
+    else:
+        order = list(range(m))
+    perm = torch.tensor(order, dtype=torch.long)
+    li, lo = log_in[:, perm], log_out[:, perm]
+    best_each = torch.maximum(li, lo)
+    suffix = torch.zeros((r, m + 1), dtype=dtype)
+    suffix[:, :m] = best_each.flip(1).cumsum(1).flip(1)
+
+    best_score, best_sel = -math.inf, None
+    if len(start):
+        cands = torch.stack([torch.as_tensor(c, dtype=torch.bool) for c in start])
+        scores = _scores(log_w, log_in, log_out, cands)
+        j = int(scores.argmax())
+        if float(scores[j]) > best_score:
+            best_score, best_sel = float(scores[j]), cands[j][perm].clone()
+    nodes = len(start)
+    # the stack holds (depth, partial row sums (R,), choices so far); children pushed worse first
+    stack = [(0, log_w.clone(), [], math.inf)]
+    complete = True
+    while stack:
+        k, partial, chosen, bound = stack.pop()
+        if not bound > best_score:   # a better set was found since this one was pushed
+            continue
+        if k == m:
+            sc = float(partial.logsumexp(0))
+            if sc > best_score:
+                best_score, best_sel = sc, torch.tensor(chosen, dtype=torch.bool)
+            continue
+        kids = []
+        for val, col in ((True, li[:, k]), (False, lo[:, k])):
+            p = partial + col
+            bound = float((p + suffix[:, k + 1]).logsumexp(0))
+            nodes += 1
+            if bound > best_score:
+                kids.append((bound, val, p))
+        kids.sort(key=lambda t: t[0])
+        for bound, val, p in kids:
+            stack.append((k + 1, p, chosen + [val], bound))
+        if max_nodes is not None and nodes > max_nodes:
+            complete = False
+            break
+    mask = torch.zeros(m, dtype=torch.bool)
+    if best_sel is not None and math.isfinite(best_score):
+        mask[perm] = best_sel
+    else:
+        best_score = -math.inf
+    return mask, best_score, nodes, complete
+
+
+def _local_search(strategy, problem, marginals, extra=()):
+    starts = _candidates(strategy, problem, marginals) + list(extra)
+    m = problem.num_objects
     unique = {tuple(s.tolist()): s for s in starts}
     best_mask, best_score, scored = None, -math.inf, 0
     flips = torch.eye(m, dtype=torch.bool)

@@ -124,19 +124,80 @@ def test_prediction_is_the_brute_force_argmax(seed):
         pred = strategy.predict(problem.with_target(None))
         assert frozenset(pred.selected) == best, strategy
         assert abs(pred.prob - set_probs[best]) < 1e-6
-        assert pred.method == "exhaustive"
+        assert pred.method == ("branch-and-bound" if isinstance(strategy, ExactStrategy) else "exhaustive")
         torch.testing.assert_close(pred.marginals, marg, atol=1e-6, rtol=0)
         assert abs(float(pred.z.sum()) - 1) < 1e-9
 
 
 def test_local_search_finds_the_exhaustive_answer():
     problem, _ = random_problem(7, n_forms=5, m=9)
-    exact = ExactStrategy()
-    full = exact.predict(problem)
-    local = exact.predict(problem, max_exhaustive=4)
+    enum = EnumStrategy("collapsed")   # no selection_rows: exhaustive or local search
+    full = enum.predict(problem)
+    local = enum.predict(problem, max_exhaustive=4)
     assert local.method == "local-search" and full.method == "exhaustive"
     assert local.log_prob <= full.log_prob + 1e-12
     assert local.selected == full.selected   # candidates include each parse's MAP set
+    bnb = ExactStrategy().predict(problem)
+    assert bnb.method == "branch-and-bound" and bnb.selected == full.selected
+    assert abs(bnb.log_prob - full.log_prob) < 1e-9
+    torch.testing.assert_close(bnb.z, full.z, atol=1e-9, rtol=0)
+    torch.testing.assert_close(bnb.marginals, full.marginals, atol=1e-9, rtol=0)
+    budget = ExactStrategy().predict(problem, max_nodes=3)   # stops early, then hill-climbs
+    assert "local-search" in budget.method and budget.log_prob <= full.log_prob + 1e-12
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_branch_and_bound_is_the_maximum_over_every_set(seed):
+    """The exact argmax against scoring all 2^m subsets, on mixtures with deterministic,
+    impossible and tied objects."""
+    from gal_ppl.inference.predict import all_subsets, branch_and_bound
+
+    g = torch.Generator().manual_seed(seed)
+    m, r = 1 + seed % 9, 1 + (7 * seed) % 30
+    q = torch.rand((r, m), generator=g, dtype=torch.float64)
+    if seed % 3 == 0:
+        q = (q > 0.5).double()              # certain objects: log 0 = -inf in some rows
+    if seed % 5 == 0:
+        q[:, -1] = 0.5                       # an object whose both values tie
+    log_w = torch.log_softmax(torch.randn(r, generator=g, dtype=torch.float64), 0)
+    with torch.no_grad():
+        li = torch.where(q > 0, q.log(), torch.full_like(q, -math.inf))
+        lo = torch.where(q < 1, (1 - q).log(), torch.full_like(q, -math.inf))
+    masks = all_subsets(m)
+    scores = (log_w[None] + torch.where(masks[:, None, :], li[None], lo[None]).sum(-1)).logsumexp(-1)
+    mask, score, nodes, complete = branch_and_bound(log_w, li, lo, marginals=q.mean(0))
+    assert complete and nodes <= 2 ** (m + 1) + 1
+    assert score == pytest.approx(float(scores.max()), abs=1e-12)
+    j = int((masks == mask).all(1).nonzero()[0])
+    assert float(scores[j]) == pytest.approx(score, abs=1e-12)
+
+
+def test_branch_and_bound_answers_coupling_forms_like_the_exhaustive_search():
+    """Relational and ∃ forms (one row per value of the shared atoms): the argmax, its
+    probability, the posterior over parses and the marginals equal the exhaustive search's."""
+    from gal_ppl.inference.predict import all_subsets
+
+    forms = [parse_lf("λx.color(x,red) ∧ ∃y.left_of(x,y) ∧ color(y,red)"),
+             parse_lf("λx.∃y.left_of(x,y) ∧ shape(y,cube)"), parse_lf("λx.color(x,red)")]
+    for seed in range(5):
+        g = torch.Generator().manual_seed(seed)
+        m = 5
+        logits = 2 * torch.randn(m, 2, generator=g, dtype=torch.float64)
+        rel = 2 * torch.randn(m, m, 1, generator=g, dtype=torch.float64)
+        lp = torch.log_softmax(torch.randn(3, generator=g, dtype=torch.float64), 0)
+        problem = GroundingProblem(forms, lp, ["red", "cube"], logits, [f"o{i}" for i in range(m)],
+                                   relations=["left_of"], relation_logits=rel)
+        exact = ExactStrategy()
+        pred = exact.predict(problem)
+        masks = all_subsets(m)
+        scores = exact.selection_log_probs(problem, masks)
+        j = int(scores.argmax())
+        assert pred.method == "branch-and-bound"
+        assert pred.log_prob == pytest.approx(float(scores[j]), abs=1e-10)
+        assert pred.mask.tolist() == masks[j].tolist()
+        post = exact.posterior(problem.with_target(masks[j]))
+        torch.testing.assert_close(pred.z, post.z, atol=1e-10, rtol=0)
+        torch.testing.assert_close(pred.marginals, exact.selection_marginals(problem), atol=1e-10, rtol=0)
 
 
 def test_zero_probability_is_minus_inf_without_nan():

@@ -12,6 +12,10 @@ tree over the rest is one derivation:
 Every span keeps the ``beam`` best derivations of each category (ties broken by order of
 creation) plus its one all-skip item. The items of the whole sentence whose logical form has type ``<e,t>`` are the
 parses.
+
+:func:`cky_reference` and :func:`build_chart_reference` make, sort and prune every item; :func:`cky`
+(what the parser runs) and :func:`build_chart` with a beam give exactly the same items without
+making those the beam drops (see "the fast path" below; ``tests/test_ccg_chart_fast.py``).
 """
 
 from __future__ import annotations

@@ -119,8 +119,14 @@ def test_oracle_agrees_with_the_logic_evaluator():
             assert mine == set(evaluate(z, ids, truth))
 
 
+#: forms whose classifiers are only read together (merged into one derived column by the plan)
+MERGED = ["λx.color(x,red) ∧ shape(x,cube) ∧ ∃y.left_of(x,y) ∧ color(y,red) ∧ shape(y,cube)",
+          "λx.∃y.left_of(x,y) ∧ color(y,red) ∧ shape(y,cube)",
+          "λx.color(x,red) ∧ shape(x,cube) ∧ ¬∃y.left_of(y,x)",
+          "λx.¬(color(x,red) ∧ shape(x,cube)) ∧ ∃y.left_of(y,x) ∧ color(y,red) ∧ shape(y,cube)"]
+
 CASES = [(EXISTS, 5, 0), (EXISTS, 6, 1), (RELATION, 3, 0), (RELATION, 3, 1), (MIXED, 3, 2),
-         (["λx.∃y.left_of(x,y) ∧ color(y,red)"], 4, 3)]
+         (["λx.∃y.left_of(x,y) ∧ color(y,red)"], 4, 3), (MERGED, 3, 6), (MERGED, 3, 7)]
 
 
 @pytest.mark.parametrize("forms,m,seed", CASES)
@@ -136,8 +142,35 @@ def test_exact_matches_brute_force(forms, m, seed):
     assert post.diagnostics["method"] == "conditioning"
 
 
-def test_gradient_is_fishers_identity():
-    p = _problem(MIXED, 3, 4)
+def test_classifiers_read_only_together_are_conditioned_on_as_one():
+    """The plan merges a conjunction read only as a whole (``red ∧ cube`` of ``y``) into one
+    derived column: |O| shared atoms instead of 2|O|, and the same probabilities."""
+    from gal_ppl.grounding.coupled import form_log_likelihood, plan_form
+
+    p = _problem(MERGED, 3, 8)
+    for i, z in enumerate(p.logical_forms):
+        merged = plan_form(z, tuple(p.classifiers), tuple(p.relations))
+        plain = plan_form(z, tuple(p.classifiers), tuple(p.relations), merge=False)
+        assert merged.merged and dict(merged.merged) == {"cube_and_red": ("cube", "red")}
+        assert merged.cost(10) <= plain.cost(10)
+        if i < 2:   # red ∧ cube of y under ∃: |O| shared atoms instead of 2|O|
+            assert merged.cost(10) * 2 ** 10 == plain.cost(10)
+        for bits in range(2 ** 3):
+            t = torch.tensor([(bits >> o) & 1 for o in range(3)], dtype=torch.bool)
+            a = form_log_likelihood(merged, p.logits, p.relation_logits, p.object_ids, p.classifiers,
+                                    p.relations, t)
+            b = form_log_likelihood(plain, p.logits, p.relation_logits, p.object_ids, p.classifiers,
+                                    p.relations, t)
+            assert abs(float(a) - float(b)) < 1e-12 or (math.isinf(float(a)) and math.isinf(float(b)))
+    # "the orange one left of the blue cube" over 10 objects: exact, where it was refused before
+    big = generate_problem("custom", 10, seed=0, forms=["λx.color(x,red) ∧ ∃y.left_of(x,y) ∧ color(y,blue) "
+                                                          "∧ shape(y,cube)"])
+    assert get_strategy("exact").supports(big)
+
+
+@pytest.mark.parametrize("forms", [MIXED, MERGED])
+def test_gradient_is_fishers_identity(forms):
+    p = _problem(forms, 3, 4)
     ll, pz, pw, pr, _ = brute_force(p)
     lp = p.log_prior.clone().requires_grad_(True)
     lg = p.logits.clone().requires_grad_(True)

@@ -50,8 +50,8 @@ import torch
 
 from gal_ppl.grounding.kernel import UnsupportedForm
 
-__all__ = ["CoupledPlan", "plan_form", "plan_beam", "form_log_likelihood", "form_rows",
-           "selection_log_probs_form", "global_atoms", "conditional_log_likelihoods", "MAX_COST"]
+__all__ = ["CoupledPlan", "plan_form", "plan_beam", "merge_conjunctions", "merged_logits", "form_log_likelihood",
+           "form_rows", "selection_log_probs_form", "global_atoms", "conditional_log_likelihoods", "MAX_COST"]
 
 #: default feasibility limit on :attr:`CoupledPlan.cost` (tensor elements, chunked in memory)
 MAX_COST = 2 ** 26
@@ -62,9 +62,11 @@ _CHUNK_ELEMENTS = 2 ** 21
 class CoupledPlan:
     """How :func:`form_log_likelihood` evaluates one form (see the module docstring).
 
-    form: the canonical form ``λx.φ``; modes: ``("u", column) / ("r", column) -> "free" |
-    "local" | "global"``; global_objects: for each global unary family, the objects it reads
-    (None: all); closed: the closed sub-formulas conditioned on; depth: ``∃`` nesting depth.
+    form: the canonical form ``λx.φ`` (with merged conjunctions, below); modes: ``("u", column)
+    / ("r", column) -> "free" | "local" | "global"``; global_objects: for each global unary
+    family, the objects it reads (None: all); closed: the closed sub-formulas conditioned on;
+    depth: ``∃`` nesting depth; merged: derived columns ``(name, classifiers)``, appended after
+    the problem's own columns (see :func:`merge_conjunctions`).
     """
 
     form: Any
@@ -72,6 +74,7 @@ class CoupledPlan:
     global_objects: tuple[tuple[int, tuple[str, ...] | None], ...]
     closed: tuple[Any, ...]
     depth: int
+    merged: tuple[tuple[str, tuple[str, ...]], ...] = ()
 
     def mode(self, kind: str, col: int) -> str:
         return dict(self.modes).get((kind, col), "absent")
@@ -122,8 +125,12 @@ def plan_beam(problem) -> list[CoupledPlan]:
 
 
 @lru_cache(maxsize=4096)
-def plan_form(z, classifiers: tuple[str, ...], relations: tuple[str, ...] = ()) -> CoupledPlan:
+def plan_form(z, classifiers: tuple[str, ...], relations: tuple[str, ...] = (), merge: bool = True) -> CoupledPlan:
     """The :class:`CoupledPlan` of form ``z`` over these classifier and relation columns.
+
+    ``merge``: replace classifiers that are only ever read together, as one conjunction about
+    one variable, by one derived column (:func:`merge_conjunctions`; exact, and it shrinks the
+    atoms to condition on). Monte Carlo users that sample the problem's own atoms pass False.
 
     :class:`~gal_ppl.grounding.UnsupportedForm` for a form that is no ``λx.φ`` over entities,
     that reads a classifier or relation the problem has no logits for, or an atom of another
@@ -134,6 +141,12 @@ def plan_form(z, classifiers: tuple[str, ...], relations: tuple[str, ...] = ()) 
     form = canonical(z)
     if not isinstance(form, Lam) or form.var.vtype != E:
         raise UnsupportedForm(f"{z} is not of the form λx.φ(x) over entities")
+    merged: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    if merge:
+        body, merged = merge_conjunctions(form.body, classifiers)
+        if merged:
+            form = Lam(form.var, body)
+            classifiers = tuple(classifiers) + tuple(name for name, _ in merged)
     ucol = {c: k for k, c in enumerate(classifiers)}
     rcol = {r: j for j, r in enumerate(relations)}
     occ: dict[tuple[str, int], list[tuple[tuple, tuple, bool]]] = {}
@@ -200,7 +213,112 @@ def plan_form(z, classifiers: tuple[str, ...], relations: tuple[str, ...] = ()) 
                 consts = [e[0].name for e, _, _ in uses if isinstance(e[0], Const)]
                 gobj.append((col, tuple(sorted(set(consts)))
                              if len(consts) == len(uses) else None))
-    return CoupledPlan(form, tuple(modes), tuple(gobj), tuple(closed), depth)
+    return CoupledPlan(form, tuple(modes), tuple(gobj), tuple(closed), depth, merged)
+
+
+def merge_conjunctions(body, classifiers) -> tuple[Any, tuple[tuple[str, tuple[str, ...]], ...]]:
+    """Classifiers read only together: ``(body', ((name, members), ...))``.
+
+    Every occurrence of a unary atom belongs to a *group*: the unary atoms about the same
+    variable (or object) among the direct conjuncts of its ``∧`` (a lone atom is a group of
+    one). Classifiers that occur in exactly the same groups are only ever read through their
+    conjunction, and the conjunction of independent atoms is one atom with probability
+    ``Π_c P(c)``: each such class of two or more is replaced by one derived atom (named
+    ``a_and_b``), whose logit :func:`merged_logits` computes. Exact, differentiable in the
+    members' logits, and for ``λx.color(x,orange) ∧ ∃y.left_of(x,y) ∧ color(y,blue) ∧
+    shape(y,cube)`` it conditions on ``|O|`` shared atoms instead of ``2|O|``.
+    """
+    from gal_ppl.logic import And, App, Const, E, Exists, Not, Or, T, atom_key, fn, is_attribute_atom
+
+    known = set(classifiers)
+    groups: dict[str, set[int]] = {}
+    count = 0
+
+    def unary(e):
+        if is_attribute_atom(e):
+            name, ents = atom_key(e)
+            if name in known:
+                return name, ents[0]
+        return None
+
+    def visit(e):
+        nonlocal count
+        if isinstance(e, And):
+            by_arg: dict[Any, list[str]] = {}
+            for a in e.args:
+                u = unary(a)
+                if u is None:
+                    visit(a)
+                else:
+                    by_arg.setdefault(u[1], []).append(u[0])
+            for names in by_arg.values():
+                for n in names:
+                    groups.setdefault(n, set()).add(count)
+                count += 1
+        elif isinstance(e, (Or, Not, Exists)):
+            for c in ((e.arg,) if isinstance(e, Not) else (e.body,) if isinstance(e, Exists) else e.args):
+                visit(c)
+        else:
+            u = unary(e)
+            if u is not None:
+                groups.setdefault(u[0], set()).add(count)
+                count += 1
+
+    visit(body)
+    by_sig: dict[frozenset, list[str]] = {}
+    for name, gs in groups.items():
+        by_sig.setdefault(frozenset(gs), []).append(name)
+    classes = [tuple(sorted(ns)) for ns in by_sig.values() if len(ns) > 1]
+    if not classes:
+        return body, ()
+    order = {c: k for k, c in enumerate(classifiers)}
+    classes.sort(key=lambda ns: [order[n] for n in ns])
+    cls_of = {n: ns for ns in classes for n in ns}
+    derived = {}
+    for ns in classes:   # a printable name no classifier of the problem has
+        name = "_and_".join(ns)
+        while name in known:
+            name += "_"
+        derived[ns] = name
+    pred = fn(E, T)
+
+    def rewrite(e):
+        if isinstance(e, And):
+            out, done = [], set()
+            for a in e.args:
+                u = unary(a)
+                if u is not None and u[0] in cls_of:
+                    key = (cls_of[u[0]], u[1])
+                    if key not in done:
+                        done.add(key)
+                        out.append(App(Const(derived[key[0]], pred), (u[1],)))
+                else:
+                    out.append(rewrite(a))
+            return out[0] if len(out) == 1 else And(tuple(out))
+        if isinstance(e, Or):
+            return Or(tuple(rewrite(a) for a in e.args))
+        if isinstance(e, Not):
+            return Not(rewrite(e.arg))
+        if isinstance(e, Exists):
+            return Exists(e.var, rewrite(e.body))
+        return e
+
+    return rewrite(body), tuple((derived[ns], ns) for ns in classes)
+
+
+def merged_logits(plan: CoupledPlan, logits: torch.Tensor, classifiers) -> tuple[torch.Tensor, tuple[str, ...]]:
+    """The problem's logits with the plan's derived columns appended: the logit of
+    ``Π_c σ(l_c)``, i.e. ``log p - log(1 - p)`` with ``log p = Σ_c log σ(l_c)``."""
+    if not plan.merged:
+        return logits, tuple(classifiers)
+    from gal_ppl.grounding.kernel import log1mexp
+
+    col = {c: k for k, c in enumerate(classifiers)}
+    extra = []
+    for _, members in plan.merged:
+        lp = torch.nn.functional.logsigmoid(logits[:, [col[c] for c in members]]).sum(-1)
+        extra.append(lp - log1mexp(lp))
+    return torch.cat([logits, torch.stack(extra, 1)], 1), tuple(classifiers) + tuple(n for n, _ in plan.merged)
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -314,6 +432,7 @@ class _Evaluator:
     """The tensors of one (plan, problem) pair; :meth:`rows` evaluates given row bits."""
 
     def __init__(self, plan, logits, relation_logits, object_ids, classifiers, relations):
+        logits, classifiers = merged_logits(plan, logits, classifiers)
         m, dtype = len(object_ids), logits.dtype
         self.plan, self.m, self.dtype, self.object_ids = plan, m, dtype, object_ids
         self.pu = torch.sigmoid(logits)

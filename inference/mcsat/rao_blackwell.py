@@ -176,7 +176,7 @@ def per_form_posterior(strategy, problem: GroundingProblem):
             prop_w = prop_r = None
         try:
             plan = plan_form(problem.logical_forms[i], tuple(problem.classifiers),
-                             tuple(problem.relations))
+                             tuple(problem.relations), merge=False)   # it samples the problem's own atoms
         except UnsupportedForm as exc:
             raise UnsupportedProblem(f"mcsat cannot estimate P(G|z) for form {i}: {exc}") from exc
         log_ev[i], rel_se[i], is_ess[i], (wrb, rrb) = form_evidence(

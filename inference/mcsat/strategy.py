@@ -370,7 +370,7 @@ class MCSATStrategy(InferenceStrategy):
             if not np.isfinite(lp[i]):
                 continue
             try:
-                plan = plan_form(z, tuple(problem.classifiers), tuple(problem.relations))
+                plan = plan_form(z, tuple(problem.classifiers), tuple(problem.relations), merge=False)
             except UnsupportedForm as exc:
                 raise UnsupportedProblem(f"mcsat cannot handle logical form {i} ({z}): {exc}") from exc
             ev, rse, _ = form_evidence(form_problem(problem, i), plan, self.likelihood_samples,

@@ -211,3 +211,41 @@ def test_log_probs_is_the_per_form_logsumexp(learner_parser, kind):
         assert len(sizes) > 2  # forms with one and with several derivations, mixed
     finally:
         p.weights = old
+
+
+def test_combinations_without_a_form_give_their_place(monkeypatch):
+    """A category that fits but a logical form whose type does not (an N/N template whose form
+    is a set): that combination makes nothing, and the next candidate takes its place in the
+    beam, in the fast chart as in the reference."""
+    from gal_ppl.ccg import induce_templates
+    from gal_ppl.ccg.category import apply_lf
+    from gal_ppl.ccg.lexicon import make_template
+    from gal_ppl.logic import parse_lf
+
+    p = Parser(span_beam=2)
+    for c, k in [("red", "color"), ("blue", "color"), ("cube", "shape"), ("ball", "shape")]:
+        p.add_constant(c, k)
+    for t in induce_templates(parse_lf("λx.color(x,red) ∧ shape(x,cube)")):
+        p.add_template(t)
+    bad = make_template("N/N", "λx.color(x,#0)")  # an N/N whose form takes no set
+    p.add_template(bad)
+    for w, c in [("red", "red"), ("blue", "blue"), ("cube", "cube"), ("ball", "ball"), ("crimson", "red"),
+                 ("box", "cube"), ("crimson", "blue")]:
+        p.add_lexeme((w,), (c,))
+    p.add_lexeme(("the",), ())
+    assert apply_lf(bad.instantiate(("red",)), parse_lf("λx.shape(x,cube)")) is None
+    g = torch.Generator().manual_seed(5)
+    for kind in ["normal", "ties", "zeros", "normal", "ties"]:
+        w = _weights(p, kind, g)
+        w[p.features.get("tmpl\t" + bad.key)] = 3.0  # the formless combinations score best
+        p.weights = w.requires_grad_(True)
+        for s in ["red cube", "the crimson box", "red blue cube", "blue crimson red ball the box", "crimson crimson"]:
+            tokens = tokenize(s)
+            for beam in (1, 2, 3):
+                _same_roots(cky(tokens, p, beam, max_words=1, forms=4),
+                            cky_reference(tokens, p, beam, max_words=1, forms=4))
+            fast = p.parse(s)
+            with monkeypatch.context() as m:
+                m.setattr(parser_module, "cky", cky_reference)
+                ref = p.parse(s)
+            _same_parse(fast, ref)

@@ -249,3 +249,14 @@ def test_combinations_without_a_form_give_their_place(monkeypatch):
                 m.setattr(parser_module, "cky", cky_reference)
                 ref = p.parse(s)
             _same_parse(fast, ref)
+
+
+def test_roots_copy_and_pickle_with_their_trees(learner_parser):
+    import copy
+    import pickle
+
+    p, sentences = learner_parser
+    tokens = tokenize(sentences[0])
+    for clone in (copy.deepcopy, lambda x: pickle.loads(pickle.dumps(x))):
+        roots = cky(tokens, p, 5, forms=10)
+        _same_roots(clone(roots), cky_reference(tokens, p, 5, forms=10))

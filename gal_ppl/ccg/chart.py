@@ -737,3 +737,7 @@ class _RootItem(Item):
     @kids.setter
     def kids(self, value) -> None:
         _ITEM_KIDS.__set__(self, value)
+
+    def __reduce__(self):  # a copy or a pickle is a plain Item with its tree (the memos are by id)
+        return Item, (self.cat, self.lf, self.score, self.feats, self.rule, self.kids, self.start, self.end,
+                      self.label, self.consts)

@@ -74,8 +74,8 @@ class _BankLogits(torch.autograd.Function):
         blocks, i = [], 0
         for (_, group, _, _), x in zip(layout.groups, xs):
             k = 2 * len(group)
-            w = torch.stack(params[i:i + k:2])         # (K_ch, D)
-            b = torch.stack(params[i + 1:i + k:2])     # (K_ch,)
+            w = torch.cat(params[i:i + k:2]).view(len(group), -1)   # (K_ch, D): torch.stack's values, fewer ops
+            b = torch.stack(params[i + 1:i + k:2])                   # (K_ch,)
             blocks.append(x @ w.T + b)
             i += k
         out = blocks[0] if len(blocks) == 1 else torch.cat(blocks, dim=1)

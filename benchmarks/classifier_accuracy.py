@@ -55,9 +55,9 @@ def evaluate(fds, attributes: dict[str, str], seed: int, l2: float):
 
     tr_objs, tr_x = table(train)
     te_objs, te_x = table(test)
-    bank = ClassifierBank()
+    bank = ClassifierBank(l2=l2)
     labelled = {a: (tr_x[ch], np.array([o.has(a) for o in tr_objs], float)) for a, ch in attributes.items()}
-    bank.fit(labelled, channel_of=attributes, l2=l2)
+    bank.fit(labelled, channel_of=attributes)
     names = list(attributes)
     p = bank.logits(te_x, names).detach().numpy() > 0
     rows = {}

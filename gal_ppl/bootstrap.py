@@ -111,6 +111,7 @@ def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fas
               parser_kwargs: dict[str, Any] | None = None) -> JointModel:
     """Train the initial :class:`JointModel` from labelled data (``data`` featurised)."""
     from gal_ppl.ccg import Parser
+    from gal_ppl.ccg.lexicon import RELATION
     from gal_ppl.logic import parse_lf
     from gal_ppl.perception import ClassifierBank
 
@@ -122,8 +123,9 @@ def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fas
         raise GalError(f"no examples with logical forms about only {list(attributes)}")
     torch.manual_seed(seed)
     parser = Parser(**(parser_kwargs or {}))
-    for a in attributes:
-        parser.add_constant(a, data.attributes[a])
+    for a in attributes:  # a relation is a binary predicate to the parser, whatever its pair channel is called
+        ch = data.attributes[a]
+        parser.add_constant(a, RELATION if is_pair_channel(data, ch) else ch)
     parser.fit([(e.sentence, parse_lf(e.logical_form)) for e in sup], passes=parser_passes, seed=seed)
 
     unreached = unreached_examples(parser, sup, beam)
@@ -133,7 +135,7 @@ def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fas
                              f"{len(sup)} labelled sentences (first: example {e.id!r}, {e.sentence!r} -> "
                              f"{e.logical_form}); its templates cannot build these forms or this notation")
 
-    bank = ClassifierBank()
+    bank = ClassifierBank(l2=l2)
     labelled = {}
     for a in attributes:
         if is_pair_channel(data, data.attributes[a]):
@@ -141,7 +143,7 @@ def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fas
         else:
             labelled[a] = classifier_training_set(data, sup, a)
         bank.add(a, data.attributes[a])
-    bank.fit(labelled, channel_of={a: data.attributes[a] for a in attributes}, l2=l2, seed=seed)
+    bank.fit(labelled, channel_of={a: data.attributes[a] for a in attributes}, seed=seed)
     return JointModel(parser=parser, bank=bank, attributes={a: data.attributes[a] for a in attributes},
                       extractor=extractor, beam=beam,
                       config={"bootstrap": {"attributes": list(attributes), "examples": len(sup),

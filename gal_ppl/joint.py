@@ -105,7 +105,9 @@ class JointModel:
                                + (f"has it on channel {have!r}" if have else "has no such classifier"))
         types = getattr(parser, "constant_types", None) or {}
         for name, channel in bank.channel_of.items():
-            if name in types and types[name] != channel:
+            # a relation's constant is typed "relation" (a binary predicate) whatever the data
+            # set calls the pair channel its classifier reads
+            if name in types and types[name] != channel and types[name] != "relation":
                 raise GalError(f"classifier {name!r} is on channel {channel!r} in the bank but the "
                                f"parser types its constant {types[name]!r}")
 

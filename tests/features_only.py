@@ -82,18 +82,21 @@ def _examples(scene: Scene, rng: np.random.Generator, relational: bool) -> list[
 
 
 def make_features_dataset(root: Path | None = None, scenes: int = 6, seed: int = 0, relational: bool = True,
-                          long_names: bool = False) -> Dataset:
+                          long_names: bool = False, pair_channel: str = "relation") -> Dataset:
     """A features-only dataset of ``scenes`` scenes with four objects each; saved to ``root``
     (a dataset folder) when given. ``long_names`` adds an attribute channel and values of 30+
-    characters (a channel of ground truth only: no features, no classifier)."""
+    characters (a channel of ground truth only: no features, no classifier); ``pair_channel``
+    names the pair channel (any name a data set may declare)."""
     rng = np.random.default_rng(seed)
     sc = {f"s{k}": _scene(f"s{k}", k, rng, long_names) for k in range(scenes)}
     exs = [e for s in sc.values() for e in _examples(s, rng, relational)]
     attrs = {**{c: "color" for c in COLOURS}, **{s: "shape" for s in SHAPES}}
     channels = {"color": "object", "shape": "object"}
     if relational:
-        attrs.update({r: "relation" for r in RELATIONS})
-        channels["relation"] = "pair"
+        attrs.update({r: pair_channel for r in RELATIONS})
+        channels[pair_channel] = "pair"
+        for s in sc.values():   # the data set's own name for its pair channel
+            s.pair_features = {pair_channel: s.pair_features["relation"]}
     if long_names:
         attrs.update({"a_very_long_attribute_name_indeed": "material_and_surface_finish",
                       "glossy": "material_and_surface_finish"})

@@ -114,3 +114,33 @@ def test_experiment_relations_leave_one_scene_out_on_a_tiny_set(rel, tmp_path, c
     res = json.loads((out / "results.json").read_text())
     assert [f["test_scenes"] for f in res["folds"]] == [[s] for s in sorted(ds.scenes)]
     assert res["joint"]["examples"] == len(ds.examples)
+
+
+def test_a_pair_channel_of_any_name_trains_reads_and_learns_relations(tmp_path):
+    """A data set that calls its pair channel ``spatial``: bootstrap types its relations as
+    binary predicates for the parser while their classifiers read ``spatial`` pair features;
+    the model saves and loads, relational sentences select their sets, and online EM gives a
+    new relation word a new ``spatial`` classifier the parser treats as a relation."""
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.evaluation import evaluate_model
+    from gal_ppl.inference import OnlineEM, get_strategy
+    from gal_ppl.joint import JointModel
+    from gal_ppl.perception import featurize_dataset
+
+    root = tmp_path / "data"
+    make_features_dataset(root, scenes=8, pair_channel="spatial")
+    out = tmp_path / "m"
+    assert main(["bootstrap", str(root), "--attributes", ",".join(INIT), "-o", str(out), "--passes", "2"]) == 0
+    model = JointModel.load(out)
+    assert model.bank.channel_of["left_of"] == "spatial"
+    assert model.parser.constant_types["left_of"] == "relation"
+    ds = featurize_dataset(load_dataset(root))
+    rel = [e for e in ds.examples if "left_of" in e.attributes]
+    scores, _ = evaluate_model(model, ds, get_strategy("exact"), rel)
+    assert scores.f1 > 0.9
+    train = [e for e in ds.examples if "right_of" in e.attributes]
+    learner = OnlineEM(passes=1, new_classifiers={"spatial": 1}, progress=False).fit(model, ds, train)
+    (new,) = learner.new_words_["new_constants"]
+    assert model.bank.channel_of[new] == "spatial" and model.parser.constant_types[new] == "relation"
+    model.save(tmp_path / "m2")
+    JointModel.load(tmp_path / "m2")   # the channel check accepts relations on any pair channel

@@ -123,9 +123,9 @@ class ThesaurusBaseline:
                 ys += [1.0 if o.id in g else 0.0 for o in scene.objects]
             labelled[s] = (np.concatenate(xs), np.asarray(ys))
             channel_of[s] = ch
-        self.bank_ = ClassifierBank()
+        self.bank_ = ClassifierBank(l2=self.l2)
         if labelled:
-            self.bank_.fit(labelled, channel_of=channel_of, l2=self.l2)
+            self.bank_.fit(labelled, channel_of=channel_of)
         self.classifiers_ = {s: "initial" for s in sorted(initial) if s in self.initial_.names}
         self.classifiers_.update({s: "trained" for s in labelled})
         self.training_examples_ = {s: len(by_set[s]) for s in labelled}

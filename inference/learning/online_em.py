@@ -85,7 +85,8 @@ def new_classifier_counts(model: JointModel, unknown: Sequence[str], spec: Any,
 
 
 def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict[str, int] | str,
-                  seed: int = 0, init_scale: float = 0.01, phrases: int = 1) -> dict[str, Any]:
+                  seed: int = 0, init_scale: float = 0.01, phrases: int = 1,
+                  pair_channels: Sequence[str] = ("relation",)) -> dict[str, Any]:
     """Add ``NEW0..`` classifiers and constants, and lexemes for every unknown word.
 
     ``per_channel``: channel -> number of new classifiers, or ``"auto"``
@@ -94,7 +95,8 @@ def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict
     such as "next to" learns one meaning, instead of its words sharing one). New classifiers
     get small seeded random weights: with
     all of them at exactly zero every new classifier would receive the same gradient and
-    they could never come apart. Returns what was added.
+    they could never come apart. ``pair_channels``: the data set's pair channels (their new
+    classifiers are relations). Returns what was added.
     """
     parser, bank = model.parser, model.bank
     # "unknown" = new since the supervised start (the paper's "words new since
@@ -112,7 +114,8 @@ def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict
             while f"NEW{i}" in bank.names:
                 i += 1
             name = f"NEW{i}"
-            parser.add_constant(name, channel)
+            # a new relation (on a pair channel) is a binary predicate to the parser
+            parser.add_constant(name, "relation" if channel in pair_channels else channel)
             bank.add(name, channel, init_scale=init_scale, generator=gen)
             new_constants.append(name)
             i += 1
@@ -144,6 +147,11 @@ def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict
                         added += 1
     return {"new_constants": new_constants, "unknown_words": unknown, "lexemes_added": added,
             "phrases": sorted(" ".join(g) for g in phrases_added)}
+
+
+def _pair_channels(data: Dataset) -> tuple[str, ...]:
+    pairs = getattr(data, "pair_channels", None)
+    return tuple(pairs()) + ("relation",) if callable(pairs) else ("relation",)
 
 
 class OnlineEM:
@@ -250,7 +258,7 @@ class OnlineEM:
         if self.add_words and start_pass == 0:
             self.new_words_ = add_new_words(model, [e.sentence for e in exs], self.new_classifiers,
                                             seed=self.seed, init_scale=self.init_scale,
-                                            phrases=self.phrases)
+                                            phrases=self.phrases, pair_channels=_pair_channels(data))
         else:
             self.new_words_ = getattr(self, "new_words_", {})
         self.history_: list[PassStats] = list(getattr(self, "history_", []))[:start_pass]
@@ -274,7 +282,8 @@ class OnlineEM:
             have_new = any(n.startswith("NEW") for n in model.bank.names)
             added = add_new_words(model, [e.sentence for e in exs],
                                   {} if have_new else self.new_classifiers,
-                                  seed=self.seed, init_scale=self.init_scale, phrases=self.phrases)
+                                  seed=self.seed, init_scale=self.init_scale, phrases=self.phrases,
+                                  pair_channels=_pair_channels(data))
             prev = getattr(self, "new_words_", {}) or {}
             self.new_words_ = {
                 "new_constants": list(prev.get("new_constants", [])) + added["new_constants"],

@@ -125,8 +125,15 @@ MERGED = ["λx.color(x,red) ∧ shape(x,cube) ∧ ∃y.left_of(x,y) ∧ color(y,
           "λx.color(x,red) ∧ shape(x,cube) ∧ ¬∃y.left_of(y,x)",
           "λx.¬(color(x,red) ∧ shape(x,cube)) ∧ ∃y.left_of(y,x) ∧ color(y,red) ∧ shape(y,cube)"]
 
+#: forms that share a classifier in part between x and the others (conditioned on the conjunction)
+PARTIAL = ["λx.shape(x,cube) ∧ ∃y.left_of(x,y) ∧ color(y,red) ∧ shape(y,cube)",
+           "λx.¬shape(x,cube) ∧ ∃y.left_of(y,x) ∧ color(y,red) ∧ shape(y,cube)",
+           "λx.color(x,red) ∧ ∃y.left_of(x,y) ∧ color(y,red) ∧ shape(y,cube)",
+           "λx.(color(x,red) ∨ shape(x,cube)) ∧ ∃y.left_of(x,y) ∧ color(y,red) ∧ shape(y,cube)"]
+
 CASES = [(EXISTS, 5, 0), (EXISTS, 6, 1), (RELATION, 3, 0), (RELATION, 3, 1), (MIXED, 3, 2),
-         (["λx.∃y.left_of(x,y) ∧ color(y,red)"], 4, 3), (MERGED, 3, 6), (MERGED, 3, 7)]
+         (["λx.∃y.left_of(x,y) ∧ color(y,red)"], 4, 3), (MERGED, 3, 6), (MERGED, 3, 7),
+         (PARTIAL, 3, 9), (PARTIAL, 3, 10)]
 
 
 @pytest.mark.parametrize("forms,m,seed", CASES)
@@ -168,7 +175,28 @@ def test_classifiers_read_only_together_are_conditioned_on_as_one():
     assert get_strategy("exact").supports(big)
 
 
-@pytest.mark.parametrize("forms", [MIXED, MERGED])
+def test_a_classifier_shared_in_part_is_read_given_the_conjunction():
+    """"the cube left of the red cube": cube of x alone, red ∧ cube of every y. The plan
+    conditions on red∧cube per object (|O| atoms, not 2|O|) and reads cube(x) given it; the
+    probabilities equal the unmerged plan's for every target set."""
+    from gal_ppl.grounding.coupled import form_log_likelihood, plan_form
+
+    p = _problem(PARTIAL, 3, 11)
+    for i, z in enumerate(p.logical_forms):
+        plan = plan_form(z, tuple(p.classifiers), tuple(p.relations))
+        plain = plan_form(z, tuple(p.classifiers), tuple(p.relations), merge=False)
+        if i < 3:
+            assert plan.conditional and plan.cost(10) * 2 ** 9 <= plain.cost(10)
+        for bits in range(2 ** 3):
+            t = torch.tensor([(bits >> o) & 1 for o in range(3)], dtype=torch.bool)
+            a, b = (float(form_log_likelihood(pl, p.logits, p.relation_logits, p.object_ids, p.classifiers,
+                                              p.relations, t)) for pl in (plan, plain))
+            assert abs(a - b) < 1e-12 or (math.isinf(a) and math.isinf(b))
+    big = generate_problem("custom", 10, seed=0, forms=[PARTIAL[0]])
+    assert get_strategy("exact").supports(big)
+
+
+@pytest.mark.parametrize("forms", [MIXED, MERGED, PARTIAL])
 def test_gradient_is_fishers_identity(forms):
     p = _problem(forms, 3, 4)
     ll, pz, pw, pr, _ = brute_force(p)

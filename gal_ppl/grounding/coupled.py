@@ -66,7 +66,10 @@ class CoupledPlan:
     / ("r", column) -> "free" | "local" | "global"``; global_objects: for each global unary
     family, the objects it reads (None: all); closed: the closed sub-formulas conditioned on;
     depth: ``∃`` nesting depth; merged: derived columns ``(name, classifiers)``, appended after
-    the problem's own columns (see :func:`merge_conjunctions`).
+    the problem's own columns (see :func:`merge_conjunctions`); conditional: derived local
+    columns ``(name, classifiers, parent)``, the conjunction of ``classifiers`` of the selected
+    object given the value of the merged global column ``parent`` that contains them
+    (:func:`condition_on_conjunctions`).
     """
 
     form: Any
@@ -75,6 +78,7 @@ class CoupledPlan:
     closed: tuple[Any, ...]
     depth: int
     merged: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    conditional: tuple[tuple[str, tuple[str, ...], str], ...] = ()
 
     def mode(self, kind: str, col: int) -> str:
         return dict(self.modes).get((kind, col), "absent")
@@ -136,17 +140,33 @@ def plan_form(z, classifiers: tuple[str, ...], relations: tuple[str, ...] = (), 
     that reads a classifier or relation the problem has no logits for, or an atom of another
     shape (three or more entities, predicates without an entity).
     """
-    from gal_ppl.logic import And, App, Const, E, Exists, Lam, LogicError, Not, Or, Var, atom_key, canonical, free_vars
+    from gal_ppl.logic import E, Lam, canonical
 
     form = canonical(z)
     if not isinstance(form, Lam) or form.var.vtype != E:
         raise UnsupportedForm(f"{z} is not of the form λx.φ(x) over entities")
-    merged: tuple[tuple[str, tuple[str, ...]], ...] = ()
-    if merge:
-        body, merged = merge_conjunctions(form.body, classifiers)
-        if merged:
-            form = Lam(form.var, body)
-            classifiers = tuple(classifiers) + tuple(name for name, _ in merged)
+    classifiers, relations = tuple(classifiers), tuple(relations)
+    if not merge:
+        return _plan(form, z, classifiers, relations, (), ())
+    body, merged = merge_conjunctions(form.body, classifiers)
+    plain = _plan(Lam(form.var, body) if merged else form, z, classifiers, relations, merged, ())
+    body2, more, conditional = condition_on_conjunctions(body, form.var, classifiers + tuple(n for n, _ in merged))
+    if not conditional:
+        return plain
+    try:
+        plan = _plan(Lam(form.var, body2), z, classifiers, relations, merged + more, conditional)
+    except UnsupportedForm:
+        return plain
+    names = classifiers + tuple(n for n, _ in plan.merged)
+    ok = all(plan.mode("u", names.index(parent)) == "global" for _, _, parent in conditional)
+    return plan if ok and plan.cost(8) < plain.cost(8) else plain
+
+
+def _plan(form, z, classifiers: tuple[str, ...], relations: tuple[str, ...], merged, conditional) -> CoupledPlan:
+    from gal_ppl.logic import And, App, Const, E, Exists, LogicError, Not, Or, Var, atom_key, free_vars
+
+    classifiers = classifiers + tuple(n for n, _ in merged) + tuple(n for n, _, _ in conditional)
+    cond_cols = {len(classifiers) - len(conditional) + j for j in range(len(conditional))}
     ucol = {c: k for k, c in enumerate(classifiers)}
     rcol = {r: j for j, r in enumerate(relations)}
     occ: dict[tuple[str, int], list[tuple[tuple, tuple, bool]]] = {}
@@ -203,17 +223,19 @@ def plan_form(z, classifiers: tuple[str, ...], relations: tuple[str, ...] = (), 
         ents, scope, main = uses[0]
         vars_ = [a for a in ents if isinstance(a, Var)]
         covers = (len(set(vars_)) == len(vars_) and set(scope) <= set(vars_))
-        if len(uses) == 1 and covers and (kind == "r" or len(vars_) == 1):
+        if len(uses) == 1 and covers and (kind == "r" or len(vars_) == 1) and not (kind == "u" and col in cond_cols):
             modes.append((fam, "free"))
         elif kind == "u" and all(m and len(e) == 1 and e[0] == form.var for e, _, m in uses):
             modes.append((fam, "local"))
+        elif kind == "u" and col in cond_cols:
+            raise UnsupportedForm(f"{z}: a conditional column read away from the selected object")
         else:
             modes.append((fam, "global"))
             if kind == "u":
                 consts = [e[0].name for e, _, _ in uses if isinstance(e[0], Const)]
                 gobj.append((col, tuple(sorted(set(consts)))
                              if len(consts) == len(uses) else None))
-    return CoupledPlan(form, tuple(modes), tuple(gobj), tuple(closed), depth, merged)
+    return CoupledPlan(form, tuple(modes), tuple(gobj), tuple(closed), depth, tuple(merged), tuple(conditional))
 
 
 def merge_conjunctions(body, classifiers) -> tuple[Any, tuple[tuple[str, tuple[str, ...]], ...]]:
@@ -306,19 +328,164 @@ def merge_conjunctions(body, classifiers) -> tuple[Any, tuple[tuple[str, tuple[s
     return rewrite(body), tuple((derived[ns], ns) for ns in classes)
 
 
+def condition_on_conjunctions(body, xvar, classifiers):
+    """Classifiers shared in part between the selected object and the others:
+    ``(body', merged, conditional)``.
+
+    After :func:`merge_conjunctions`, "the cube left of the orange cube"
+    (``λx.shape(x,cube) ∧ ∃y.left_of(x,y) ∧ color(y,orange) ∧ shape(y,cube)``) still reads
+    ``cube`` of ``x`` alone and ``orange ∧ cube`` of every ``y``: ``2|O|`` shared atoms. When a
+    set ``S`` of classifiers is read away from ``x`` only as the whole conjunction ``∧S``, and
+    every group about ``x`` that reads some of ``S`` reads the same part ``T ⊂ S``, the
+    conjunction ``D = ∧S`` becomes one derived atom per object (shared: ``|O|`` atoms) and
+    ``∧T`` of ``x`` a derived atom *given* ``D(x)``: true when ``D(x)`` is, else true with
+    probability ``P(∧T ∧ ¬∧S) / P(¬∧S)``, enumerated per object like a local family. Exact:
+    ``(D(o), ∧T(o))`` has exactly the joint law of the two conjunctions. Returns ``merged``
+    entries ``(name, S)`` and ``conditional`` entries ``(name, T, parent name)``; nothing when
+    no set qualifies.
+    """
+    from gal_ppl.logic import And, App, Const, E, Exists, Not, Or, T, atom_key, fn, is_attribute_atom
+
+    known = set(classifiers)
+    groups: list[tuple[bool, frozenset]] = []   # (about x, classifiers) of every group
+
+    def unary(e):
+        if is_attribute_atom(e):
+            name, ents = atom_key(e)
+            if name in known:
+                return name, ents[0]
+        return None
+
+    def visit(e):
+        if isinstance(e, And):
+            by_arg: dict[Any, list[str]] = {}
+            for a in e.args:
+                u = unary(a)
+                if u is None:
+                    visit(a)
+                else:
+                    by_arg.setdefault(u[1], []).append(u[0])
+            for arg, names in by_arg.items():
+                groups.append((arg == xvar, frozenset(names)))
+        elif isinstance(e, (Or, Not, Exists)):
+            for c in ((e.arg,) if isinstance(e, Not) else (e.body,) if isinstance(e, Exists) else e.args):
+                visit(c)
+        else:
+            u = unary(e)
+            if u is not None:
+                groups.append((u[1] == xvar, frozenset([u[0]])))
+
+    visit(body)
+    chosen: list[tuple[frozenset, frozenset]] = []   # (S, T)
+    used: set[str] = set()
+    for S in sorted({g for about_x, g in groups if not about_x and len(g) > 1}, key=sorted):
+        if S & used:
+            continue
+        if any(not about_x and (g & S) and g != S for about_x, g in groups):
+            continue   # S's classifiers are read away from x in other combinations
+        parts = {g & S for about_x, g in groups if about_x and g & S}
+        if len(parts) != 1:
+            continue
+        (Tp,) = parts
+        if Tp == S:
+            continue
+        chosen.append((S, Tp))
+        used |= S
+    if not chosen:
+        return body, (), ()
+    taken = set(known)
+
+    def fresh(name):
+        while name in taken:
+            name += "_"
+        taken.add(name)
+        return name
+
+    pred = fn(E, T)
+    d_name = {S: fresh("_and_".join(sorted(S))) for S, _ in chosen}
+    t_name = {S: fresh("_and_".join(sorted(Tp)) + "_given_" + d_name[S]) for S, Tp in chosen}
+    t_of = {S: Tp for S, Tp in chosen}
+
+    def rewrite(e):
+        if isinstance(e, And):
+            by_arg: dict[Any, list[str]] = {}
+            out = []
+            for a in e.args:
+                u = unary(a)
+                if u is None:
+                    out.append(rewrite(a))
+                else:
+                    by_arg.setdefault(u[1], []).append(u[0])
+            for arg, names in by_arg.items():
+                names = set(names)
+                for S in d_name:
+                    if arg != xvar and S <= names:
+                        names -= S
+                        out.append(App(Const(d_name[S], pred), (arg,)))
+                    elif arg == xvar and t_of[S] <= names:
+                        names -= t_of[S]
+                        out.append(App(Const(t_name[S], pred), (arg,)))
+                out += [a for a in e.args if (u := unary(a)) is not None and u[1] == arg and u[0] in names]
+            return out[0] if len(out) == 1 else And(tuple(out))
+        if isinstance(e, Or):
+            return Or(tuple(rewrite(a) for a in e.args))
+        if isinstance(e, Not):
+            return Not(rewrite(e.arg))
+        if isinstance(e, Exists):
+            return Exists(e.var, rewrite(e.body))
+        u = unary(e)
+        if u is not None:
+            for S in d_name:
+                if u[1] == xvar and t_of[S] == frozenset([u[0]]):
+                    return App(Const(t_name[S], pred), (u[1],))
+        return e
+
+    merged = tuple((d_name[S], tuple(sorted(S))) for S, _ in chosen)
+    conditional = tuple((t_name[S], tuple(sorted(Tp)), d_name[S]) for S, Tp in chosen)
+    return rewrite(body), merged, conditional
+
+
 def merged_logits(plan: CoupledPlan, logits: torch.Tensor, classifiers) -> tuple[torch.Tensor, tuple[str, ...]]:
     """The problem's logits with the plan's derived columns appended: the logit of
     ``Π_c σ(l_c)``, i.e. ``log p - log(1 - p)`` with ``log p = Σ_c log σ(l_c)``."""
-    if not plan.merged:
+    if not plan.merged and not plan.conditional:
         return logits, tuple(classifiers)
     from gal_ppl.grounding.kernel import log1mexp
 
+    names = list(classifiers)
+    cols = list(logits.unbind(1))
+    for name, members in plan.merged:    # a member may be a derived column made before it
+        lp = sum(torch.nn.functional.logsigmoid(cols[names.index(c)]) for c in members)
+        cols.append(lp - log1mexp(lp))
+        names.append(name)
+    for name, members, _ in plan.conditional:   # placeholders: read given the parent (the evaluator)
+        lp = sum(torch.nn.functional.logsigmoid(cols[names.index(c)]) for c in members)
+        cols.append(lp - log1mexp(lp))
+        names.append(name)
+    return torch.stack(cols, 1), tuple(names)
+
+
+def conditional_given_false(plan: CoupledPlan, logits: torch.Tensor, classifiers) -> dict[str, torch.Tensor]:
+    """For each conditional column ``∧T`` given ``D = ∧S``: ``P(∧T | ¬D)`` per object (|O|,),
+    ``P(∧T) (1 - P(∧(S∖T))) / (1 - P(∧S))`` in log space (0 where ``¬D`` is impossible)."""
+    from gal_ppl.grounding.kernel import log1mexp
+
     col = {c: k for k, c in enumerate(classifiers)}
-    extra = []
-    for _, members in plan.merged:
-        lp = torch.nn.functional.logsigmoid(logits[:, [col[c] for c in members]]).sum(-1)
-        extra.append(lp - log1mexp(lp))
-    return torch.cat([logits, torch.stack(extra, 1)], 1), tuple(classifiers) + tuple(n for n, _ in plan.merged)
+    merged = dict(plan.merged)
+    out = {}
+    for name, members, parent in plan.conditional:
+        whole = merged[parent]
+
+        def logp(cs):
+            return sum((torch.nn.functional.logsigmoid(logits[:, col[c]]) for c in cs),
+                       torch.zeros(logits.shape[0], dtype=logits.dtype))
+
+        rest = [c for c in whole if c not in members]
+        num = logp(members) + log1mexp(logp(rest))
+        den = log1mexp(logp(whole))
+        r = torch.where(torch.isfinite(den), (num - den).clamp(max=0.0), torch.full_like(num, -math.inf)).exp()
+        out[name] = r
+    return out
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -451,9 +618,18 @@ class _Evaluator:
         self.local = plan.families("u", "local")
         nl = len(self.local)
         self.lbits = _rows_bits(0, 2 ** nl, nl, dtype)                                   # (L, k)
+        # conditional local columns: P(∧T(o) | D(o)) from the row's D bits (see rows)
+        given_false = conditional_given_false(plan, logits, classifiers) if plan.conditional else {}
+        parent = {n: par for n, _, par in plan.conditional}
+        self.cond = [(j, classifiers.index(parent[classifiers[k]]), given_false[classifiers[k]])
+                     for j, k in enumerate(self.local) if classifiers[k] in given_false]
         if nl:
             lp = torch.nn.functional.logsigmoid(logits[:, self.local])                   # (X, k)
             ln = torch.nn.functional.logsigmoid(-logits[:, self.local])
+            for j, _, _ in self.cond:       # weight 1 here; the row's conditional below
+                lp, ln = lp.clone(), ln.clone()
+                lp[:, j] = 0.0
+                ln[:, j] = 0.0
             self.local_w = (self.lbits[:, None, :] * lp[None]
                             + (1 - self.lbits[:, None, :]) * ln[None]).sum(-1).exp()     # (L, X)
         else:
@@ -489,7 +665,12 @@ class _Evaluator:
             ctx.closed_vals[psi] = e
         q = _eval(plan.form.body, {plan.form.var: 2}, ctx)
         q = q.reshape(q.shape[:3]).expand(bsz, self.local_w.shape[0], m)
-        return logw, (self.local_w[None] * q).sum(1).clamp(0.0, 1.0)
+        lw = self.local_w[None]
+        for j, d, r0 in self.cond:
+            p1 = gu[d] + (1 - gu[d]) * r0[None]                                        # (B, X)
+            bit = self.lbits[:, j][None, :, None] > 0                                   # (1, L, 1)
+            lw = lw * torch.where(bit, p1[:, None, :], 1 - p1[:, None, :])             # (B, L, X)
+        return logw, (lw * q).sum(1).clamp(0.0, 1.0)
 
 
 def form_rows(plan: CoupledPlan, logits: torch.Tensor, relation_logits: torch.Tensor | None,

@@ -238,6 +238,90 @@ def _plan(form, z, classifiers: tuple[str, ...], relations: tuple[str, ...], mer
     return CoupledPlan(form, tuple(modes), tuple(gobj), tuple(closed), depth, tuple(merged), tuple(conditional))
 
 
+def _unary(e, known):
+    """``(classifier, entity)`` of a unary atom reading one of ``known``, else None."""
+    from gal_ppl.logic import atom_key, is_attribute_atom
+
+    if is_attribute_atom(e):
+        name, ents = atom_key(e)
+        if name in known:
+            return name, ents[0]
+    return None
+
+
+def _unary_groups(body, known) -> list[tuple[Any, frozenset]]:
+    """Every *group* of unary atom occurrences: ``(entity, classifiers)`` for the unary atoms
+    about one variable (or object) among the direct conjuncts of an ``∧``, and for each lone
+    atom elsewhere (under ``∨``, ``¬``, ``∃``, or the whole body)."""
+    from gal_ppl.logic import And, Exists, Not, Or
+
+    out: list[tuple[Any, frozenset]] = []
+
+    def visit(e):
+        if isinstance(e, And):
+            by_arg: dict[Any, list[str]] = {}
+            for a in e.args:
+                u = _unary(a, known)
+                if u is None:
+                    visit(a)
+                else:
+                    by_arg.setdefault(u[1], []).append(u[0])
+            out.extend((arg, frozenset(names)) for arg, names in by_arg.items())
+        elif isinstance(e, (Or, Not, Exists)):
+            for c in ((e.arg,) if isinstance(e, Not) else (e.body,) if isinstance(e, Exists) else e.args):
+                visit(c)
+        else:
+            u = _unary(e, known)
+            if u is not None:
+                out.append((u[1], frozenset([u[0]])))
+
+    visit(body)
+    return out
+
+
+def _rewrite_unary(body, known, conjuncts, lone):
+    """``body`` with each ``∧``'s unary atoms about one entity replaced by
+    ``conjuncts(entity, names) -> [expr, ...]`` and each lone unary atom by ``lone(atom, entity, name)``."""
+    from gal_ppl.logic import And, Exists, Not, Or
+
+    def rewrite(e):
+        if isinstance(e, And):
+            by_arg: dict[Any, list[str]] = {}
+            out = []
+            for a in e.args:
+                u = _unary(a, known)
+                if u is None:
+                    out.append(rewrite(a))
+                else:
+                    by_arg.setdefault(u[1], []).append(u[0])
+            for arg, names in by_arg.items():
+                out += conjuncts(arg, names, [a for a in e.args if (u := _unary(a, known)) is not None
+                                              and u[1] == arg])
+            return out[0] if len(out) == 1 else And(tuple(out))
+        if isinstance(e, Or):
+            return Or(tuple(rewrite(a) for a in e.args))
+        if isinstance(e, Not):
+            return Not(rewrite(e.arg))
+        if isinstance(e, Exists):
+            return Exists(e.var, rewrite(e.body))
+        u = _unary(e, known)
+        return e if u is None else lone(e, u[1], u[0])
+
+    return rewrite(body)
+
+
+def _fresh_namer(known):
+    taken = set(known)
+
+    def fresh(name):   # a printable name no classifier of the problem has
+        while name in taken:
+            name += "_"
+        taken.add(name)
+        return name
+
+    return fresh
+
+
 def merge_conjunctions(body, classifiers) -> tuple[Any, tuple[tuple[str, tuple[str, ...]], ...]]:
     """Classifiers read only together: ``(body', ((name, members), ...))``.
 
@@ -250,43 +334,13 @@ def merge_conjunctions(body, classifiers) -> tuple[Any, tuple[tuple[str, tuple[s
     members' logits, and for ``λx.color(x,orange) ∧ ∃y.left_of(x,y) ∧ color(y,blue) ∧
     shape(y,cube)`` it conditions on ``|O|`` shared atoms instead of ``2|O|``.
     """
-    from gal_ppl.logic import And, App, Const, E, Exists, Not, Or, T, atom_key, fn, is_attribute_atom
+    from gal_ppl.logic import App, Const, E, T, fn
 
     known = set(classifiers)
     groups: dict[str, set[int]] = {}
-    count = 0
-
-    def unary(e):
-        if is_attribute_atom(e):
-            name, ents = atom_key(e)
-            if name in known:
-                return name, ents[0]
-        return None
-
-    def visit(e):
-        nonlocal count
-        if isinstance(e, And):
-            by_arg: dict[Any, list[str]] = {}
-            for a in e.args:
-                u = unary(a)
-                if u is None:
-                    visit(a)
-                else:
-                    by_arg.setdefault(u[1], []).append(u[0])
-            for names in by_arg.values():
-                for n in names:
-                    groups.setdefault(n, set()).add(count)
-                count += 1
-        elif isinstance(e, (Or, Not, Exists)):
-            for c in ((e.arg,) if isinstance(e, Not) else (e.body,) if isinstance(e, Exists) else e.args):
-                visit(c)
-        else:
-            u = unary(e)
-            if u is not None:
-                groups.setdefault(u[0], set()).add(count)
-                count += 1
-
-    visit(body)
+    for g, (_, names) in enumerate(_unary_groups(body, known)):
+        for n in names:
+            groups.setdefault(n, set()).add(g)
     by_sig: dict[frozenset, list[str]] = {}
     for name, gs in groups.items():
         by_sig.setdefault(frozenset(gs), []).append(name)
@@ -296,36 +350,23 @@ def merge_conjunctions(body, classifiers) -> tuple[Any, tuple[tuple[str, tuple[s
     order = {c: k for k, c in enumerate(classifiers)}
     classes.sort(key=lambda ns: [order[n] for n in ns])
     cls_of = {n: ns for ns in classes for n in ns}
-    derived = {}
-    for ns in classes:   # a printable name no classifier of the problem has
-        name = "_and_".join(ns)
-        while name in known:
-            name += "_"
-        derived[ns] = name
+    fresh = _fresh_namer(known)
+    derived = {ns: fresh("_and_".join(ns)) for ns in classes}
     pred = fn(E, T)
 
-    def rewrite(e):
-        if isinstance(e, And):
-            out, done = [], set()
-            for a in e.args:
-                u = unary(a)
-                if u is not None and u[0] in cls_of:
-                    key = (cls_of[u[0]], u[1])
-                    if key not in done:
-                        done.add(key)
-                        out.append(App(Const(derived[key[0]], pred), (u[1],)))
-                else:
-                    out.append(rewrite(a))
-            return out[0] if len(out) == 1 else And(tuple(out))
-        if isinstance(e, Or):
-            return Or(tuple(rewrite(a) for a in e.args))
-        if isinstance(e, Not):
-            return Not(rewrite(e.arg))
-        if isinstance(e, Exists):
-            return Exists(e.var, rewrite(e.body))
-        return e
+    def conjuncts(arg, names, atoms):
+        out, done = [], set()
+        for a, n in zip(atoms, names):
+            if n in cls_of:
+                if cls_of[n] not in done:
+                    done.add(cls_of[n])
+                    out.append(App(Const(derived[cls_of[n]], pred), (arg,)))
+            else:
+                out.append(a)
+        return out
 
-    return rewrite(body), tuple((derived[ns], ns) for ns in classes)
+    return (_rewrite_unary(body, known, conjuncts, lambda e, arg, name: e),
+            tuple((derived[ns], ns) for ns in classes))
 
 
 def condition_on_conjunctions(body, xvar, classifiers):
@@ -344,38 +385,10 @@ def condition_on_conjunctions(body, xvar, classifiers):
     entries ``(name, S)`` and ``conditional`` entries ``(name, T, parent name)``; nothing when
     no set qualifies.
     """
-    from gal_ppl.logic import And, App, Const, E, Exists, Not, Or, T, atom_key, fn, is_attribute_atom
+    from gal_ppl.logic import App, Const, E, T, fn
 
     known = set(classifiers)
-    groups: list[tuple[bool, frozenset]] = []   # (about x, classifiers) of every group
-
-    def unary(e):
-        if is_attribute_atom(e):
-            name, ents = atom_key(e)
-            if name in known:
-                return name, ents[0]
-        return None
-
-    def visit(e):
-        if isinstance(e, And):
-            by_arg: dict[Any, list[str]] = {}
-            for a in e.args:
-                u = unary(a)
-                if u is None:
-                    visit(a)
-                else:
-                    by_arg.setdefault(u[1], []).append(u[0])
-            for arg, names in by_arg.items():
-                groups.append((arg == xvar, frozenset(names)))
-        elif isinstance(e, (Or, Not, Exists)):
-            for c in ((e.arg,) if isinstance(e, Not) else (e.body,) if isinstance(e, Exists) else e.args):
-                visit(c)
-        else:
-            u = unary(e)
-            if u is not None:
-                groups.append((u[1] == xvar, frozenset([u[0]])))
-
-    visit(body)
+    groups = [(arg == xvar, names) for arg, names in _unary_groups(body, known)]   # (about x, classifiers)
     chosen: list[tuple[frozenset, frozenset]] = []   # (S, T)
     used: set[str] = set()
     for S in sorted({g for about_x, g in groups if not about_x and len(g) > 1}, key=sorted):
@@ -393,56 +406,30 @@ def condition_on_conjunctions(body, xvar, classifiers):
         used |= S
     if not chosen:
         return body, (), ()
-    taken = set(known)
-
-    def fresh(name):
-        while name in taken:
-            name += "_"
-        taken.add(name)
-        return name
-
+    fresh = _fresh_namer(known)
     pred = fn(E, T)
     d_name = {S: fresh("_and_".join(sorted(S))) for S, _ in chosen}
     t_name = {S: fresh("_and_".join(sorted(Tp)) + "_given_" + d_name[S]) for S, Tp in chosen}
-    t_of = {S: Tp for S, Tp in chosen}
+    t_of = dict(chosen)
 
-    def rewrite(e):
-        if isinstance(e, And):
-            by_arg: dict[Any, list[str]] = {}
-            out = []
-            for a in e.args:
-                u = unary(a)
-                if u is None:
-                    out.append(rewrite(a))
-                else:
-                    by_arg.setdefault(u[1], []).append(u[0])
-            for arg, names in by_arg.items():
-                names = set(names)
-                for S in d_name:
-                    if arg != xvar and S <= names:
-                        names -= S
-                        out.append(App(Const(d_name[S], pred), (arg,)))
-                    elif arg == xvar and t_of[S] <= names:
-                        names -= t_of[S]
-                        out.append(App(Const(t_name[S], pred), (arg,)))
-                out += [a for a in e.args if (u := unary(a)) is not None and u[1] == arg and u[0] in names]
-            return out[0] if len(out) == 1 else And(tuple(out))
-        if isinstance(e, Or):
-            return Or(tuple(rewrite(a) for a in e.args))
-        if isinstance(e, Not):
-            return Not(rewrite(e.arg))
-        if isinstance(e, Exists):
-            return Exists(e.var, rewrite(e.body))
-        u = unary(e)
-        if u is not None:
-            for S in d_name:
-                if u[1] == xvar and t_of[S] == frozenset([u[0]]):
-                    return App(Const(t_name[S], pred), (u[1],))
+    def conjuncts(arg, names, atoms):
+        names, out = set(names), []
+        for S in d_name:
+            part = S if arg != xvar else t_of[S]
+            if part <= names:
+                names -= part
+                out.append(App(Const(d_name[S] if arg != xvar else t_name[S], pred), (arg,)))
+        return out + [a for a in atoms if _unary(a, known)[0] in names]
+
+    def lone(e, arg, name):
+        for S in d_name:
+            if arg == xvar and t_of[S] == frozenset([name]):
+                return App(Const(t_name[S], pred), (arg,))
         return e
 
     merged = tuple((d_name[S], tuple(sorted(S))) for S, _ in chosen)
     conditional = tuple((t_name[S], tuple(sorted(Tp)), d_name[S]) for S, Tp in chosen)
-    return rewrite(body), merged, conditional
+    return _rewrite_unary(body, known, conjuncts, lone), merged, conditional
 
 
 def merged_logits(plan: CoupledPlan, logits: torch.Tensor, classifiers) -> tuple[torch.Tensor, tuple[str, ...]]:

@@ -246,7 +246,8 @@ class ExactStrategy(InferenceStrategy):
         """``argmax_G``, exactly, by branch and bound over the mixture of :meth:`selection_rows`
         (:func:`gal_ppl.inference.predict.branch_and_bound`; ``max_nodes`` bounds the partial
         sets scored, past which the best set found is improved by local search and the
-        ``method`` says so). Infeasible coupling forms are refused up front."""
+        ``method`` says so). Infeasible coupling forms are refused up front. ``max_exhaustive``
+        is the common signature's; the branch and bound does not need it."""
         if not self._factorised(problem):
             self._coupled_plans(problem)        # refuse infeasible problems up front
         return super().predict(problem, max_exhaustive=max_exhaustive, max_nodes=max_nodes)

@@ -59,29 +59,28 @@ _CATEGORIES: dict[Category, Category] = {}
 _FORMS: dict[Expr, Expr] = {}
 
 
+def _intern(table: dict, x, cap: int):
+    """The object of ``table`` equal to ``x`` (``x`` itself the first time); the table is
+    emptied past ``cap`` entries, which only costs identity hits, never correctness."""
+    got = table.get(x)
+    if got is None:
+        if len(table) > cap:
+            table.clear()
+        got = table[x] = x
+    return got
+
+
 def intern_category(c: Category) -> Category:
     """The one shared object equal to ``c``: the chart's dictionaries keyed by category then
     compare by identity, not by walking two equal trees."""
-    got = _CATEGORIES.get(c)
-    if got is None:
-        if len(_CATEGORIES) > 100_000:
-            _CATEGORIES.clear()
-        got = _CATEGORIES[c] = c
-    return got
+    return _intern(_CATEGORIES, c, 100_000)
 
 
 def intern_form(z: Expr | None) -> Expr | None:
     """The one shared object equal to ``z`` (among the combinators' results): derivations
     that reach the same form from different parts then share it, and the dictionaries keyed
     by form (the cut to the best forms, root features, ``ParseResult``) compare by identity."""
-    if z is None:
-        return None
-    got = _FORMS.get(z)
-    if got is None:
-        if len(_FORMS) > 400_000:
-            _FORMS.clear()
-        got = _FORMS[z] = z
-    return got
+    return None if z is None else _intern(_FORMS, z, 400_000)
 
 
 def atomic(name: str, feature: str | None = None) -> Category:

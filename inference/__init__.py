@@ -60,6 +60,7 @@ _REGISTRY: dict[str, str | Callable[..., Any]] = {
     "exact": "gal_ppl.inference.exact:ExactStrategy",
     "mcsat": "gal_ppl.inference.mcsat:MCSATStrategy",
     "auto": "gal_ppl.inference.auto:AutoStrategy",
+    "exact-affordable": "gal_ppl.inference.affordable:AffordableExact",
 }
 
 

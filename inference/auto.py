@@ -3,7 +3,10 @@
 Per problem, for the paper's story (``story=None``, deterministic ``P(G | z, w)``): ``exact``
 when its cost estimate (:meth:`~gal_ppl.inference.exact.ExactStrategy.cost`) is within its
 ``max_cost`` (every factorising beam, and coupling forms whose shared atoms are few), else
-``mcsat`` when it can ground every form, else :class:`UnsupportedProblem`. With another story
+``exact-affordable`` (:class:`~gal_ppl.inference.affordable.AffordableExact`: exact on the
+affordable forms, a lower bound within ``max_dropped`` of ``P(G|x,O)``) when the forms exact
+cannot afford carry at most ``max_dropped`` of the beam's prior mass, else ``mcsat`` when it
+can ground every form, else :class:`UnsupportedProblem`. With another story
 (e.g. noisy pointing) only ``enum`` on that story answers that model: it is used when it fits
 (``|O| <= max_enum_objects`` and the story runs the forms), else the problem is refused.
 Every call delegates whole, so ``objective`` is ``log P(G|x,O)`` under an exact choice and
@@ -28,13 +31,19 @@ class AutoStrategy(InferenceStrategy):
     story: ``None`` for the paper's model; a :class:`~gal_ppl.models.Story` (or name) makes
         ``exact`` inapplicable and runs ``enum`` on that story where it fits.
     mcsat: keyword arguments for :class:`~gal_ppl.inference.mcsat.MCSATStrategy`.
+    max_dropped: the prior mass of unaffordable forms that ``exact-affordable`` may drop
+        before the problem goes to MC-SAT (0: never drop, the whole problem goes to MC-SAT).
     """
 
     name = "auto"
 
     def __init__(self, story: Any = None, max_enum_objects: int = 12,
-                 mcsat: dict[str, Any] | None = None):
+                 mcsat: dict[str, Any] | None = None, max_dropped: float = 0.1):
+        if (not isinstance(max_dropped, (int, float)) or isinstance(max_dropped, bool)
+                or not 0.0 <= max_dropped < 1.0):
+            raise ValueError(f"auto max_dropped must be in [0, 1), got {max_dropped!r}")
         self.story = story
+        self.max_dropped = float(max_dropped)
         self.max_enum_objects = max_enum_objects
         self.mcsat = dict(mcsat or {})
         self._cache: dict[str, Any] = {}
@@ -47,6 +56,10 @@ class AutoStrategy(InferenceStrategy):
                 self._cache[name] = get_strategy("enum", story=self.story or "collapsed")
             elif name == "mcsat":
                 self._cache[name] = get_strategy("mcsat", **self.mcsat)
+            elif name == "exact-affordable":
+                from gal_ppl.inference.affordable import AffordableExact
+
+                self._cache[name] = AffordableExact(max_dropped=self.max_dropped, exact=self._get("exact"))
             else:
                 self._cache[name] = get_strategy(name)
         return self._cache[name]
@@ -65,6 +78,10 @@ class AutoStrategy(InferenceStrategy):
         exact = self._get("exact")
         if exact.supports(problem):
             return exact
+        if self.max_dropped > 0:
+            affordable = self._get("exact-affordable")
+            if affordable.supports(problem):
+                return affordable
         try:
             mcsat = self._get("mcsat")
         except Exception as exc:  # noqa: BLE001 (report why nothing fits)
@@ -102,4 +119,5 @@ class AutoStrategy(InferenceStrategy):
         return self.choose(problem).objective(problem)
 
     def __repr__(self) -> str:
-        return f"AutoStrategy(story={self.story!r}, max_enum_objects={self.max_enum_objects})"
+        return (f"AutoStrategy(story={self.story!r}, max_enum_objects={self.max_enum_objects}, "
+                f"max_dropped={self.max_dropped})")

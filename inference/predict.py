@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from gal_ppl.grounding import GroundingProblem
@@ -80,23 +81,29 @@ def search_selection(strategy, problem: GroundingProblem, max_exhaustive: int = 
 
 def _predict_from_rows(strategy, problem: GroundingProblem, rows, max_nodes: int | None) -> Prediction:
     """:func:`search_selection` for a strategy with ``selection_rows``: marginals, starting
-    sets, the argmax and the posterior over parses of the chosen set, all from the rows."""
+    sets, the argmax and the posterior over parses of the chosen set, all from the rows (in
+    numpy: a few dozen small vectors a problem, where torch's per-call cost dominated)."""
     log_w, log_in, log_out, form = rows
     n, m = len(problem.log_prior), problem.num_objects
     dtype = problem.log_prior.dtype
-    w = log_w.exp()
-    q = log_in.exp()
-    marginals = (w[:, None] * q).sum(0) if len(w) else torch.zeros(m, dtype=dtype)
-    per_form = torch.zeros((n, m), dtype=dtype).index_add_(0, form, w[:, None] * q)
-    prior = torch.zeros(n, dtype=dtype).index_add_(0, form, w)
+    lw, li, lo = (np.asarray(t.detach().numpy(), dtype=np.float64) for t in (log_w, log_in, log_out))
+    fm = np.asarray(form.numpy(), dtype=np.int64)
+    w = np.exp(lw)
+    q = np.exp(li)
+    wq = w[:, None] * q
+    marginals = wq.sum(0) if len(w) else np.zeros(m)
+    per_form = np.zeros((n, m))
+    np.add.at(per_form, fm, wq)
+    prior = np.bincount(fm, weights=w, minlength=n) if len(fm) else np.zeros(n)
     starts = [row > 0.5 * p for row, p in zip(per_form, prior) if p > 0]   # each parse's likely set
-    starts.append(torch.zeros(m, dtype=torch.bool))
+    starts.append(np.zeros(m, dtype=bool))
     starts += [marginals >= t for t in sorted(set(marginals.tolist()))]
-    best_mask, best_score, scored, complete = branch_and_bound(log_w, log_in, log_out, marginals=marginals,
-                                                               start=starts, max_nodes=max_nodes)
+    best, best_score, scored, complete = _branch_and_bound(lw, li, lo, marginals, starts, max_nodes)
+    best_mask = torch.from_numpy(best)
+    marg = torch.from_numpy(marginals).to(dtype)
     method = "branch-and-bound"
     if not complete:
-        mask, score, more = _local_search(strategy, problem, marginals, extra=[best_mask])
+        mask, score, more = _local_search(strategy, problem, marg, extra=[best_mask])
         if score > best_score:
             best_mask, best_score = mask, score
         scored += more
@@ -104,26 +111,23 @@ def _predict_from_rows(strategy, problem: GroundingProblem, rows, max_nodes: int
     selected = [o for o, keep in zip(problem.object_ids, best_mask.tolist()) if keep]
     z = torch.zeros(n, dtype=dtype)
     if math.isfinite(best_score):
-        s = log_w + torch.where(best_mask[None, :], log_in, log_out).sum(-1)
-        per = torch.full((n,), -math.inf, dtype=dtype)
-        for i in range(n):
-            mine = form == i
-            if bool(mine.any()):
-                per[i] = s[mine].logsumexp(0)
-        z = torch.softmax(per, 0)
-    return Prediction(selected=selected, mask=best_mask, log_prob=best_score, z=z, marginals=marginals,
+        sc = lw + np.where(best_mask.numpy()[None, :], li, lo).sum(-1)
+        per = np.full(n, -math.inf)
+        for i in np.unique(fm):
+            per[i] = _lse(sc[fm == i])
+        z = torch.softmax(torch.from_numpy(per), 0).to(dtype)
+    return Prediction(selected=selected, mask=best_mask, log_prob=best_score, z=z, marginals=marg,
                       method=method, diagnostics={"sets_scored": scored})
 
 
-def _scores(log_w, log_in, log_out, masks: torch.Tensor, chunk_elements: int = 1 << 22) -> torch.Tensor:
-    """``logsumexp_r(log_w + Σ_o ...)`` of each row of ``masks`` (S, |O|) -> (S,)."""
-    r, m = log_in.shape
-    step = max(1, chunk_elements // max(1, r * m))
-    out = []
-    for s in range(0, masks.shape[0], step):
-        mk = masks[s:s + step, None, :]
-        out.append((log_w[None] + torch.where(mk, log_in[None], log_out[None]).sum(-1)).logsumexp(-1))
-    return torch.cat(out) if out else torch.zeros(0, dtype=log_in.dtype)
+def _lse(x: np.ndarray) -> float:
+    """``log Σ exp(x)`` of a vector (``-inf`` for an empty or all ``-inf`` one)."""
+    if not len(x):
+        return -math.inf
+    mx = float(x.max())
+    if mx == -math.inf:
+        return -math.inf
+    return mx + math.log(float(np.exp(x - mx).sum()))
 
 
 def _candidates(strategy, problem, marginals) -> list[torch.Tensor]:
@@ -150,46 +154,56 @@ def branch_and_bound(log_w: torch.Tensor, log_in: torch.Tensor, log_out: torch.T
     when ``max_nodes`` stopped the search (the mask is then the best found, not certified).
     A problem with no set of positive probability gives the empty set and ``-inf``.
     """
+    arr = lambda t: np.asarray(t.detach().numpy() if isinstance(t, torch.Tensor) else t,  # noqa: E731
+                               dtype=np.float64)
+    marg = None if marginals is None else arr(marginals)
+    starts = [np.asarray(c.numpy() if isinstance(c, torch.Tensor) else c, dtype=bool) for c in start]
+    mask, score, nodes, complete = _branch_and_bound(arr(log_w), arr(log_in), arr(log_out), marg, starts,
+                                                     max_nodes)
+    return torch.from_numpy(mask), score, nodes, complete
+
+
+def _branch_and_bound(lw: np.ndarray, log_in: np.ndarray, log_out: np.ndarray, marginals, start,
+                      max_nodes: int | None) -> tuple[np.ndarray, float, int, bool]:
+    """:func:`branch_and_bound` on float64 numpy arrays (the mask a bool array)."""
     r, m = log_in.shape
-    dtype = log_in.dtype
     if r == 0 or m == 0:
-        mask = torch.zeros(m, dtype=torch.bool)
-        score = float(log_w.logsumexp(0)) if r else -math.inf
-        return mask, score, 1, True
+        return np.zeros(m, dtype=bool), (_lse(lw) if r else -math.inf), 1, True
     if marginals is not None:
         order = sorted(range(m), key=lambda o: (abs(float(marginals[o]) - 0.5), o))
     else:
         order = list(range(m))
-    perm = torch.tensor(order, dtype=torch.long)
+    perm = np.array(order, dtype=np.int64)
     li, lo = log_in[:, perm], log_out[:, perm]
-    best_each = torch.maximum(li, lo)
-    suffix = torch.zeros((r, m + 1), dtype=dtype)
-    suffix[:, :m] = best_each.flip(1).cumsum(1).flip(1)
+    best_each = np.maximum(li, lo)
+    suffix = np.zeros((r, m + 1))
+    suffix[:, :m] = np.cumsum(best_each[:, ::-1], axis=1)[:, ::-1]
 
     best_score, best_sel = -math.inf, None
     if len(start):
-        cands = torch.stack([torch.as_tensor(c, dtype=torch.bool) for c in start])
-        scores = _scores(log_w, log_in, log_out, cands)
+        cands = np.stack(start)
+        scores = np.array([_lse(lw + np.where(c[None, :], log_in, log_out).sum(-1)) for c in cands])
         j = int(scores.argmax())
         if float(scores[j]) > best_score:
-            best_score, best_sel = float(scores[j]), cands[j][perm].clone()
+            best_score, best_sel = float(scores[j]), cands[j][perm].copy()
     nodes = len(start)
     # the stack holds (depth, partial row sums (R,), choices so far); children pushed worse first
-    stack = [(0, log_w.clone(), [], math.inf)]
+    stack = [(0, lw.copy(), [], math.inf)]
     complete = True
     while stack:
         k, partial, chosen, bound = stack.pop()
         if not bound > best_score:   # a better set was found since this one was pushed
             continue
         if k == m:
-            sc = float(partial.logsumexp(0))
+            sc = _lse(partial)
             if sc > best_score:
-                best_score, best_sel = sc, torch.tensor(chosen, dtype=torch.bool)
+                best_score, best_sel = sc, np.array(chosen, dtype=bool)
             continue
         kids = []
+        rest = suffix[:, k + 1]
         for val, col in ((True, li[:, k]), (False, lo[:, k])):
             p = partial + col
-            bound = float((p + suffix[:, k + 1]).logsumexp(0))
+            bound = _lse(p + rest)
             nodes += 1
             if bound > best_score:
                 kids.append((bound, val, p))
@@ -199,7 +213,7 @@ def branch_and_bound(log_w: torch.Tensor, log_in: torch.Tensor, log_out: torch.T
         if max_nodes is not None and nodes > max_nodes:
             complete = False
             break
-    mask = torch.zeros(m, dtype=torch.bool)
+    mask = np.zeros(m, dtype=bool)
     if best_sel is not None and math.isfinite(best_score):
         mask[perm] = best_sel
     else:

@@ -17,8 +17,9 @@ This script
 2. bootstraps the parser and the classifiers (attributes and ``left_of``, ``right_of``,
    ``in_front_of``) from labelled logical forms,
 3. prints how well each relation classifier matches the geometric truth of unseen scenes,
-4. runs online EM on the rest from pointing alone (``behind`` and ``near`` are new words that
-   get new relation classifiers), and
+4. runs online EM from pointing alone over the unlabelled examples and, as pointing too, the
+   labelled ones (semi-supervised EM: the labelled sentences keep the known words' classifiers
+   from drifting while ``behind`` and ``near``, new words, get new relation classifiers), and
 5. selects objects for a relational sentence of an unseen scene and draws which pair
    relations the selection relied on.
 
@@ -96,8 +97,9 @@ def main(args) -> int:
     except RelationsBlocked as e:
         print(f"stopping before online EM: {e}")
         return 0 if args.smoke_test else 1
+    # the labelled examples stay in the passes as pointing (sentence and G): semi-supervised EM
     OnlineEM(inference=strategy, passes=args.passes, seed=args.seed, progress=False,
-             new_classifiers={"relation": 2}).fit(model, data, train)
+             new_classifiers={"relation": 2}).fit(model, data, list(train) + list(init))
 
     from gal_ppl.viz import draw_objects, draw_relations, relied_pairs, save_png
 

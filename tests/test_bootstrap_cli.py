@@ -144,3 +144,21 @@ def test_a_pair_channel_of_any_name_trains_reads_and_learns_relations(tmp_path):
     assert model.bank.channel_of[new] == "spatial" and model.parser.constant_types[new] == "relation"
     model.save(tmp_path / "m2")
     JointModel.load(tmp_path / "m2")   # the channel check accepts relations on any pair channel
+
+
+@pytest.mark.parametrize("keep", [True, False])
+def test_relations_em_keeps_the_labelled_examples_in_its_passes_unless_told(rel, keep):
+    """Semi-supervised EM (the default): every pass visits the unlabelled and the labelled
+    training examples (as pointing); ``keep_labelled=False`` visits the unlabelled ones only.
+    The test examples are never visited."""
+    from gal_ppl.experiments.relations import RelationsConfig, run_relations
+
+    root, _ = rel
+    cfg = RelationsConfig(data=str(root), initial=tuple(INIT), inference="exact", passes=1, seed=3,
+                          test_fraction=0.34, keep_labelled=keep)
+    res = run_relations(cfg, progress=False)
+    fold = res["folds"][0]
+    (stats,) = fold["passes"]
+    visited = stats["updates"] + sum(v for k, v in stats.items() if k.startswith("skipped_"))
+    assert visited == fold["train"] + (fold["init"] if keep else 0)
+    assert res["config"]["keep_labelled"] is keep

@@ -19,6 +19,9 @@ def add_arguments(p) -> None:
     p.add_argument("--inference", default="auto", metavar="NAME", help="inference strategy (default auto)")
     p.add_argument("--new-relations", type=positive_int, default=2, metavar="K",
                    help="new relation classifiers per pair channel (default 2)")
+    p.add_argument("--unlabelled-only", action="store_true",
+                   help="online EM on the unlabelled examples only (default: the labelled ones stay in "
+                        "the passes as pointing examples, semi-supervised EM)")
     p.add_argument("--leave-one-scene-out", action="store_true",
                    help="each scene in turn is the test scene (for small real data sets)")
     p.add_argument("--test-fraction", type=fraction, default=0.3, help="share of scenes held out (default 0.3)")
@@ -44,7 +47,8 @@ def run(args) -> int:
     cfg = RelationsConfig(data=str(Path(args.data).expanduser().absolute()) if args.data else None,
                           initial=initial, inference=args.inference, passes=args.passes, seed=args.seed,
                           test_fraction=args.test_fraction, leave_one_scene_out=args.leave_one_scene_out,
-                          new_relations=args.new_relations, extractor=args.extractor)
+                          new_relations=args.new_relations, extractor=args.extractor,
+                          keep_labelled=not args.unlabelled_only)
     out = Path(args.out or "gal-results/relations")
     if not args.out:   # the default: its parent folder is ours to make
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -14,7 +14,13 @@ The protocol (docs/experiments.md, "Relations"):
    relation classifiers.
 3. **Online EM** on the other training examples from the pointing ``G`` alone; the relation
    words never labelled (``behind``, ``near``) get new relation classifiers
-   (``new_relations`` of them) and lexemes.
+   (``new_relations`` of them) and lexemes. With ``keep_labelled`` (default) the supervised
+   examples stay in the EM passes too, as pointing examples (their sentence and ``G``, not
+   their labels): semi-supervised EM in the manner of Nigam et al. (2000), which keeps the
+   labelled words' classifiers and lexemes anchored while the new words are learned. Without
+   it (``--unlabelled-only``), EM on the unlabelled examples alone moved the labelled words'
+   classifiers to explain wrong parses of sentences with new words (docs/model.md, "the
+   relations experiment", has the validation that chose the default).
 4. **Scores on the test scenes**: micro precision / recall / F1 of the selected sets, the
    share of examples whose selected set equals ``G`` exactly, for the Joint model, the
    language-only ablation (the supervised start, no EM) and the vision-only thesaurus baseline
@@ -61,6 +67,7 @@ class RelationsConfig:
     test_fraction: float = 0.3
     leave_one_scene_out: bool = False
     new_relations: int = 2
+    keep_labelled: bool = True
     extractor: str = "fast"
     beam: int = 10
     extra: dict = field(default_factory=dict)
@@ -213,7 +220,7 @@ def _one_fold(cfg: RelationsConfig, data: Dataset, test_scenes: set[str], progre
     channels.update({ch: cfg.new_relations for ch in data.pair_channels()})
     learner = OnlineEM(inference=strategy, passes=cfg.passes, seed=cfg.seed, new_classifiers=channels,
                        progress=progress)
-    learner.fit(model, data, train)
+    learner.fit(model, data, list(train) + (list(init) if cfg.keep_labelled else []))
     joint = _scores(*evaluate_model(model, data, strategy, test))
     words = {}
     for e in train:

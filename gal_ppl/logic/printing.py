@@ -5,6 +5,8 @@ annotation is written only where it differs from the type reading would infer.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 from gal_ppl.logic.expr import And, App, Const, Exists, Expr, Lam, Not, Or, Var, type_of
 from gal_ppl.logic.syntax import KEYWORDS, _is_name_char, default_const_type
 from gal_ppl.logic.types import E, LogicError, Type, predicate_type
@@ -29,8 +31,10 @@ def _check_name(name: str):
         raise LogicError(f"{name!r} cannot be written as a name")
 
 
+@lru_cache(maxsize=1 << 14)
 def to_paper(e: Expr) -> str:
-    """The paper's notation, ``λx.color(x,red) ∧ shape(x,cube)``."""
+    """The paper's notation, ``λx.color(x,red) ∧ shape(x,cube)`` (memoised: forms are immutable
+    and their writing depends on their structure only, which ``==`` compares)."""
     return _paper(e, 0, frozenset(), "other", ())
 
 

@@ -193,7 +193,8 @@ def per_form_posterior(strategy, problem: GroundingProblem):
     z = np.exp(np.where(np.isfinite(joint), joint - ll, -np.inf))
     w = np.einsum("i,iok->ok", z, w_i)
     r = np.einsum("i,iabj->abj", z, r_i) if nr else None
-    ll_se = float(math.sqrt(float((z ** 2 * rel_se ** 2).sum())))   # relative se of P̂(G)
+    on = z > 0   # a form with zero posterior weight adds nothing, whatever its own estimate's error
+    ll_se = float(math.sqrt(float((z[on] ** 2 * rel_se[on] ** 2).sum())))   # relative se of P̂(G)
     live = z > 1e-3
     rhat_max = float(np.nanmax(rhat_i[live])) if np.isfinite(rhat_i[live]).any() else float("nan")
     ess_min = float(np.nanmin(ess_i[live])) if np.isfinite(ess_i[live]).any() else float("nan")

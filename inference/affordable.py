@@ -14,14 +14,19 @@ exact for what remains:
     L(G) = Σ_{i ∉ D} P(z_i | x) P(G | z_i, O)  ≤  P(G | x, O)  ≤  L(G) + m,   m = Σ_{i ∈ D} P(z_i | x)
 
 a lower bound whose gap is at most the dropped prior mass ``m`` (each ``P(G | z_i, O) ≤ 1``).
-It answers only when ``m <= max_dropped`` (default 0.1: the bound is then within 0.1 of
-``P(G|x,O)``); otherwise :class:`~gal_ppl.inference.base.UnsupportedProblem`, and ``auto``
-goes on to MC-SAT. ``P(z|x)`` keeps its normaliser over the whole beam, so ``log L`` is a
-differentiable function of the parser and classifier weights whose gradient is the M-step
-of an E-step with ``q(z_i) = 0`` for the dropped forms (eqs. 8-9 with those forms counted as
-inconsistent with ``G``): the learner's update is exact for the bound. The prediction is
-``argmax_G L(G)`` (exact, branch and bound), the posterior ``z`` is zero on the dropped forms,
-and ``diagnostics`` name them and ``m``. With nothing to drop it is :class:`ExactStrategy`.
+``D`` holds the forms whose cost estimate is beyond ``max_cost``, and, for speed, the costly
+forms (beyond ``cheap_cost``, ``2^16`` tensor elements) whose own prior is below
+``negligible`` (``1e-4``): after training the relational beams still carry chains of prior
+``1e-5`` that cost a second each to condition on exactly, for a change in ``P(G|x,O)`` of at
+most their mass. It answers only when ``m <= max_dropped`` (default 0.1: the bound is then
+within 0.1 of ``P(G|x,O)``); otherwise :class:`~gal_ppl.inference.base.UnsupportedProblem`,
+and ``auto`` goes on to MC-SAT. ``P(z|x)`` keeps its normaliser over the whole beam, so
+``log L`` is a differentiable function of the parser and classifier weights whose gradient is
+the M-step of an E-step with ``q(z_i) = 0`` for the dropped forms (eqs. 8-9 with those forms
+counted as inconsistent with ``G``): the learner's update is exact for the bound. The
+prediction is ``argmax_G L(G)`` (exact, branch and bound), the posterior ``z`` is zero on the
+dropped forms, and ``diagnostics`` name them and ``m``. With nothing to drop it is
+:class:`ExactStrategy`.
 """
 
 from __future__ import annotations
@@ -36,7 +41,12 @@ from gal_ppl.grounding.coupled import MAX_COST, plan_beam
 from gal_ppl.inference.base import InferenceStrategy, Posterior, Prediction, UnsupportedProblem
 from gal_ppl.inference.exact import ExactStrategy
 
-__all__ = ["AffordableExact"]
+__all__ = ["AffordableExact", "CHEAP_COST", "NEGLIGIBLE"]
+
+#: forms costlier than this (tensor elements) may be dropped when their prior is negligible
+CHEAP_COST = 2.0 ** 16
+#: ... below this
+NEGLIGIBLE = 1e-4
 
 
 class AffordableExact(InferenceStrategy):
@@ -48,23 +58,31 @@ class AffordableExact(InferenceStrategy):
         estimate is within ``max_cost``).
     exact: the :class:`ExactStrategy` to use instead of a new one (``auto`` shares its own, so
         that both agree on what is affordable).
+    cheap_cost, negligible: a form costlier than ``cheap_cost`` whose prior is below
+        ``negligible`` is dropped too (``negligible=0``: only the unaffordable ones are).
     """
 
     name = "exact-affordable"
     exact = True   # exact for the bound L, which is what objective() and predict() answer
 
     def __init__(self, max_dropped: float = 0.1, max_cost: float = MAX_COST, chunk: int = 4096,
-                 exact: ExactStrategy | None = None):
-        if (not isinstance(max_dropped, (int, float)) or isinstance(max_dropped, bool)
-                or not 0.0 <= max_dropped < 1.0):
-            raise ValueError(f"AffordableExact max_dropped must be in [0, 1), got {max_dropped!r}")
+                 exact: ExactStrategy | None = None, cheap_cost: float = CHEAP_COST,
+                 negligible: float = NEGLIGIBLE):
+        for name, v in (("max_dropped", max_dropped), ("negligible", negligible)):
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v < 1.0:
+                raise ValueError(f"AffordableExact {name} must be in [0, 1), got {v!r}")
+        if not isinstance(cheap_cost, (int, float)) or isinstance(cheap_cost, bool) or not cheap_cost > 0:
+            raise ValueError(f"AffordableExact cheap_cost must be a positive number, got {cheap_cost!r}")
         self.max_dropped = float(max_dropped)
+        self.cheap_cost = float(cheap_cost)
+        self.negligible = float(negligible)
         self.inner = exact if exact is not None else ExactStrategy(chunk=chunk, max_cost=max_cost)
 
     # -- which forms --------------------------------------------------------------------
     def split(self, problem: GroundingProblem) -> tuple[list[int], list[int], float]:
-        """``(kept, dropped, m)``: beam indices of the affordable forms, of the others, and the
-        others' prior mass ``m``. A beam that factorises keeps everything; a form no plan can
+        """``(kept, dropped, m)``: beam indices of the forms kept, of the others, and the others'
+        prior mass ``m``. Dropped: a form beyond ``max_cost``, or beyond ``cheap_cost`` with a
+        prior under ``negligible``. A beam that factorises keeps everything; a form no plan can
         handle at all counts as unaffordable."""
         n = len(problem.logical_forms)
         try:
@@ -76,11 +94,12 @@ class AffordableExact(InferenceStrategy):
             costs = [p.cost(problem.num_objects) for p in plan_beam(problem)]
         except UnsupportedForm:
             costs = [_form_cost(problem, i) for i in range(n)]
-        kept = [i for i, c in enumerate(costs) if c <= self.inner.max_cost]
-        dropped = [i for i, c in enumerate(costs) if c > self.inner.max_cost]
-        lp = problem.log_prior.detach()
-        mass = float(lp[dropped].exp().sum()) if dropped else 0.0
-        return kept, dropped, mass
+        prior = problem.log_prior.detach().exp().tolist()
+        drop = [c > self.inner.max_cost or (c > self.cheap_cost and prior[i] < self.negligible)
+                for i, c in enumerate(costs)]
+        kept = [i for i in range(n) if not drop[i]]
+        dropped = [i for i in range(n) if drop[i]]
+        return kept, dropped, float(sum(prior[i] for i in dropped))
 
     def restrict(self, problem: GroundingProblem) -> tuple[GroundingProblem, list[int], list[int], float]:
         """The problem over the kept forms (their ``log P(z|x)`` unchanged: normalised over the
@@ -161,7 +180,8 @@ class AffordableExact(InferenceStrategy):
                 "dropped_mass": mass, "bound_gap_at_most": mass}
 
     def __repr__(self) -> str:
-        return f"AffordableExact(max_dropped={self.max_dropped}, max_cost={self.inner.max_cost:.3g})"
+        return (f"AffordableExact(max_dropped={self.max_dropped}, max_cost={self.inner.max_cost:.3g}, "
+                f"cheap_cost={self.cheap_cost:.3g}, negligible={self.negligible})")
 
 
 def _form_cost(problem: GroundingProblem, i: int) -> float:

@@ -2,11 +2,12 @@
 
 Per problem, for the paper's story (``story=None``, deterministic ``P(G | z, w)``): ``exact``
 when its cost estimate (:meth:`~gal_ppl.inference.exact.ExactStrategy.cost`) is within its
-``max_cost`` (every factorising beam, and coupling forms whose shared atoms are few), else
-``exact-affordable`` (:class:`~gal_ppl.inference.affordable.AffordableExact`: exact on the
-affordable forms, a lower bound within ``max_dropped`` of ``P(G|x,O)``) when the forms exact
-cannot afford carry at most ``max_dropped`` of the beam's prior mass, else ``mcsat`` when it
-can ground every form, else :class:`UnsupportedProblem`. With another story
+``max_cost`` (every factorising beam, and coupling forms whose shared atoms are few) and no
+costly form of negligible prior could be dropped, else ``exact-affordable``
+(:class:`~gal_ppl.inference.affordable.AffordableExact`: exact on the affordable forms, a lower
+bound within ``max_dropped`` of ``P(G|x,O)``) when the forms it drops (the unaffordable ones,
+and costly ones of prior under ``negligible``) carry at most ``max_dropped`` of the beam's
+prior mass, else ``mcsat`` when it can ground every form, else :class:`UnsupportedProblem`. With another story
 (e.g. noisy pointing) only ``enum`` on that story answers that model: it is used when it fits
 (``|O| <= max_enum_objects`` and the story runs the forms), else the problem is refused.
 Every call delegates whole, so ``objective`` is ``log P(G|x,O)`` under an exact choice and
@@ -33,17 +34,22 @@ class AutoStrategy(InferenceStrategy):
     mcsat: keyword arguments for :class:`~gal_ppl.inference.mcsat.MCSATStrategy`.
     max_dropped: the prior mass of unaffordable forms that ``exact-affordable`` may drop
         before the problem goes to MC-SAT (0: never drop, the whole problem goes to MC-SAT).
+    negligible: a costly form (beyond ``2^16`` tensor elements) of prior under this is dropped
+        for speed (0: never; see :class:`~gal_ppl.inference.affordable.AffordableExact`).
     """
 
     name = "auto"
 
     def __init__(self, story: Any = None, max_enum_objects: int = 12,
-                 mcsat: dict[str, Any] | None = None, max_dropped: float = 0.1):
+                 mcsat: dict[str, Any] | None = None, max_dropped: float = 0.1, negligible: float = 1e-4):
         if (not isinstance(max_dropped, (int, float)) or isinstance(max_dropped, bool)
                 or not 0.0 <= max_dropped < 1.0):
             raise ValueError(f"auto max_dropped must be in [0, 1), got {max_dropped!r}")
         self.story = story
+        if not isinstance(negligible, (int, float)) or isinstance(negligible, bool) or not 0.0 <= negligible < 1.0:
+            raise ValueError(f"auto negligible must be in [0, 1), got {negligible!r}")
         self.max_dropped = float(max_dropped)
+        self.negligible = float(negligible)
         self.max_enum_objects = max_enum_objects
         self.mcsat = dict(mcsat or {})
         self._cache: dict[str, Any] = {}
@@ -59,7 +65,8 @@ class AutoStrategy(InferenceStrategy):
             elif name == "exact-affordable":
                 from gal_ppl.inference.affordable import AffordableExact
 
-                self._cache[name] = AffordableExact(max_dropped=self.max_dropped, exact=self._get("exact"))
+                self._cache[name] = AffordableExact(max_dropped=self.max_dropped, exact=self._get("exact"),
+                                                    negligible=self.negligible if self.max_dropped > 0 else 0.0)
             else:
                 self._cache[name] = get_strategy(name)
         return self._cache[name]
@@ -76,12 +83,14 @@ class AutoStrategy(InferenceStrategy):
                 f"fit this problem ({problem.num_objects} objects, at most {self.max_enum_objects}, "
                 f"or a form the story cannot run)")
         exact = self._get("exact")
-        if exact.supports(problem):
-            return exact
-        if self.max_dropped > 0:
+        cost = exact.cost(problem)
+        if self.max_dropped > 0 and cost > min(exact.max_cost, self._get("exact-affordable").cheap_cost):
             affordable = self._get("exact-affordable")
-            if affordable.supports(problem):
+            kept, dropped, mass = affordable.split(problem)
+            if dropped and kept and mass <= affordable.max_dropped:
                 return affordable
+        if cost <= exact.max_cost:
+            return exact
         try:
             mcsat = self._get("mcsat")
         except Exception as exc:  # noqa: BLE001 (report why nothing fits)
@@ -108,8 +117,9 @@ class AutoStrategy(InferenceStrategy):
         return self.choose(problem).log_likelihood(problem)
 
     def posterior(self, problem: GroundingProblem) -> Posterior:
-        post = self.choose(problem).posterior(problem)
-        post.diagnostics.setdefault("strategy", getattr(self.choose(problem), "name", "?"))
+        chosen = self.choose(problem)
+        post = chosen.posterior(problem)
+        post.diagnostics.setdefault("strategy", getattr(chosen, "name", "?"))
         return post
 
     def predict(self, problem: GroundingProblem, **kwargs: Any) -> Prediction:
@@ -120,4 +130,4 @@ class AutoStrategy(InferenceStrategy):
 
     def __repr__(self) -> str:
         return (f"AutoStrategy(story={self.story!r}, max_enum_objects={self.max_enum_objects}, "
-                f"max_dropped={self.max_dropped})")
+                f"max_dropped={self.max_dropped}, negligible={self.negligible})")

@@ -119,3 +119,37 @@ def test_auto_answers_a_beam_with_one_unaffordable_chain_exactly():
     assert auto.choose(_problem(0, forms=FORMS[:2], m=8)).name == "exact"
     assert get_strategy("exact-affordable").log_likelihood(_problem(0, forms=FORMS[:2], m=8)) == \
         pytest.approx(float(get_strategy("exact").log_likelihood(_problem(0, forms=FORMS[:2], m=8))), abs=1e-12)
+
+
+def _with_prior(p, scores):
+    lp = torch.log_softmax(torch.tensor(scores, dtype=torch.float64), 0)
+    return GroundingProblem(p.logical_forms, lp, p.classifiers, p.logits, p.object_ids, p.target,
+                            relations=p.relations, relation_logits=p.relation_logits)
+
+
+def test_costly_forms_of_negligible_prior_are_dropped_for_speed():
+    """A form costlier than ``cheap_cost`` whose prior is under ``negligible`` is dropped like an
+    unaffordable one (the bound's gap is their mass together); ``negligible=0`` keeps it; auto
+    answers with exact whenever nothing would be dropped."""
+    p = _with_prior(_problem(1), [-12.0, 0.0, -14.0])      # costs 72, 3, 13824
+    s = AffordableExact(max_dropped=0.1, max_cost=SMALL, cheap_cost=50, negligible=1e-4)
+    kept, dropped, mass = s.split(p)
+    assert kept == [1] and dropped == [0, 2] and mass < 1e-5
+    ll_kept, full = brute_force(_kept(p, [1]))[0], brute_force(p)[0]
+    assert math.isfinite(ll_kept)
+    assert abs(float(s.log_likelihood(p)) - ll_kept) < 1e-10
+    assert ll_kept <= full + 1e-12 and math.exp(full) <= math.exp(ll_kept) + mass + 1e-12
+    assert AffordableExact(max_dropped=0.1, max_cost=SMALL, cheap_cost=50, negligible=0.0).split(p)[0] == [0, 1]
+
+    two = _problem(1, forms=FORMS[:2])
+    auto = get_strategy("auto")
+    auto._get("exact").max_cost = SMALL
+    auto._get("exact-affordable").cheap_cost = 50
+    assert auto.choose(_with_prior(two, [-12.0, 0.0])).name == "exact-affordable"
+    assert auto.choose(_with_prior(two, [0.0, 0.0])).name == "exact"      # nothing negligible
+    never = get_strategy("auto:negligible=0")
+    never._get("exact").max_cost = SMALL
+    never._get("exact-affordable").cheap_cost = 50
+    assert never.choose(_with_prior(two, [-12.0, 0.0])).name == "exact"
+    with pytest.raises(ValueError, match="negligible"):
+        AffordableExact(negligible=1.5)

@@ -131,9 +131,16 @@ PARTIAL = ["λx.shape(x,cube) ∧ ∃y.left_of(x,y) ∧ color(y,red) ∧ shape(y
            "λx.color(x,red) ∧ ∃y.left_of(x,y) ∧ color(y,red) ∧ shape(y,cube)",
            "λx.(color(x,red) ∨ shape(x,cube)) ∧ ∃y.left_of(x,y) ∧ color(y,red) ∧ shape(y,cube)"]
 
+#: conjunctions of literals about y ("a cube that is not red"), merged into one derived column,
+#: and one whose classifier is read with both signs (never merged)
+NEGATED = ["λx.∃y.left_of(x,y) ∧ shape(y,cube) ∧ ¬color(y,red)",
+           "λx.color(x,blue) ∧ ∃y.left_of(y,x) ∧ ¬color(y,red) ∧ ¬shape(y,cube)",
+           "λx.shape(x,cube) ∧ ∃y.left_of(x,y) ∧ shape(y,cube) ∧ ¬color(y,red)",
+           "λx.color(x,red) ∧ ∃y.left_of(x,y) ∧ shape(y,cube) ∧ ¬color(y,red)"]
+
 CASES = [(EXISTS, 5, 0), (EXISTS, 6, 1), (RELATION, 3, 0), (RELATION, 3, 1), (MIXED, 3, 2),
          (["λx.∃y.left_of(x,y) ∧ color(y,red)"], 4, 3), (MERGED, 3, 6), (MERGED, 3, 7),
-         (PARTIAL, 3, 9), (PARTIAL, 3, 10)]
+         (PARTIAL, 3, 9), (PARTIAL, 3, 10), (NEGATED, 3, 12), (NEGATED, 3, 13)]
 
 
 @pytest.mark.parametrize("forms,m,seed", CASES)
@@ -196,7 +203,35 @@ def test_a_classifier_shared_in_part_is_read_given_the_conjunction():
     assert get_strategy("exact").supports(big)
 
 
-@pytest.mark.parametrize("forms", [MIXED, MERGED, PARTIAL])
+def test_a_conjunction_of_literals_is_conditioned_on_as_one():
+    """``shape(y,cube) ∧ ¬color(y,red)`` is one derived atom with p = P(cube)(1 - P(red)): |O|
+    shared atoms instead of 2|O|, the unmerged plan's probabilities for every target; a
+    classifier read with both signs (``color(x,red)`` and ``¬color(y,red)``) is not merged, nor
+    (not yet) a conjunction with a negated literal that x reads in part (``cube(x)``, ``cube ∧
+    ¬red`` of every y): those keep the unmerged plan."""
+    from gal_ppl.grounding.coupled import form_log_likelihood, plan_form
+
+    p = _problem(NEGATED, 3, 14)
+    want = [{"cube_and_not_red": ("cube", "~red")},
+            {"not_cube_and_not_red": ("~cube", "~red")}, None, {}]
+    for i, z in enumerate(p.logical_forms):
+        plan = plan_form(z, tuple(p.classifiers), tuple(p.relations))
+        plain = plan_form(z, tuple(p.classifiers), tuple(p.relations), merge=False)
+        if i < 2:
+            assert dict(plan.merged) == want[i]
+            assert plan.cost(10) * 2 ** 10 == plain.cost(10)
+        else:
+            assert not plan.merged and not plan.conditional
+        for bits in range(2 ** 3):
+            t = torch.tensor([(bits >> o) & 1 for o in range(3)], dtype=torch.bool)
+            a, b = (float(form_log_likelihood(pl, p.logits, p.relation_logits, p.object_ids, p.classifiers,
+                                              p.relations, t)) for pl in (plan, plain))
+            assert abs(a - b) < 1e-12 or (math.isinf(a) and math.isinf(b))
+    big = generate_problem("custom", 10, seed=0, forms=NEGATED[:1])
+    assert get_strategy("exact").supports(big)
+
+
+@pytest.mark.parametrize("forms", [MIXED, MERGED, PARTIAL, NEGATED])
 def test_gradient_is_fishers_identity(forms):
     p = _problem(forms, 3, 4)
     ll, pz, pw, pr, _ = brute_force(p)

@@ -322,51 +322,123 @@ def _fresh_namer(known):
     return fresh
 
 
-def merge_conjunctions(body, classifiers) -> tuple[Any, tuple[tuple[str, tuple[str, ...]], ...]]:
-    """Classifiers read only together: ``(body', ((name, members), ...))``.
+def _literal(e, known):
+    """``(key, entity)`` of a unary literal over one of ``known``: ``c(e)`` has key ``c``,
+    ``¬c(e)`` key ``~c``; else None."""
+    from gal_ppl.logic import Not
 
-    Every occurrence of a unary atom belongs to a *group*: the unary atoms about the same
-    variable (or object) among the direct conjuncts of its ``∧`` (a lone atom is a group of
-    one). Classifiers that occur in exactly the same groups are only ever read through their
-    conjunction, and the conjunction of independent atoms is one atom with probability
-    ``Π_c P(c)``: each such class of two or more is replaced by one derived atom (named
-    ``a_and_b``), whose logit :func:`merged_logits` computes. Exact, differentiable in the
-    members' logits, and for ``λx.color(x,orange) ∧ ∃y.left_of(x,y) ∧ color(y,blue) ∧
-    shape(y,cube)`` it conditions on ``|O|`` shared atoms instead of ``2|O|``.
+    u = _unary(e, known)
+    if u is not None:
+        return u
+    if isinstance(e, Not):
+        u = _unary(e.arg, known)
+        if u is not None:
+            return "~" + u[0], u[1]
+    return None
+
+
+def _literal_groups(body, known) -> list[tuple[Any, frozenset]]:
+    """Every *group* of unary literal occurrences (``c(e)``, ``¬c(e)``; keys as :func:`_literal`):
+    ``(entity, keys)`` for the literals about one variable (or object) among the direct
+    conjuncts of an ``∧``, and for each lone literal elsewhere (under ``∨``, a ``¬`` of more
+    than an atom, ``∃``, or the whole body)."""
+    from gal_ppl.logic import And, Exists, Not, Or
+
+    out: list[tuple[Any, frozenset]] = []
+
+    def visit(e):
+        lit = _literal(e, known)
+        if lit is not None:
+            out.append((lit[1], frozenset([lit[0]])))
+        elif isinstance(e, And):
+            by_arg: dict[Any, list[str]] = {}
+            for a in e.args:
+                u = _literal(a, known)
+                if u is None:
+                    visit(a)
+                else:
+                    by_arg.setdefault(u[1], []).append(u[0])
+            out.extend((arg, frozenset(keys)) for arg, keys in by_arg.items())
+        elif isinstance(e, (Or, Not, Exists)):
+            for c in ((e.arg,) if isinstance(e, Not) else (e.body,) if isinstance(e, Exists) else e.args):
+                visit(c)
+
+    visit(body)
+    return out
+
+
+def merge_conjunctions(body, classifiers) -> tuple[Any, tuple[tuple[str, tuple[str, ...]], ...]]:
+    """Literals read only together: ``(body', ((name, members), ...))``.
+
+    Every occurrence of a unary literal (``c(e)`` or ``¬c(e)``) belongs to a *group*: the unary
+    literals about the same variable (or object) among the direct conjuncts of its ``∧`` (a
+    lone literal is a group of one). Literals that occur in exactly the same groups are only
+    ever read through their conjunction, and the conjunction of literals of independent atoms
+    is one atom with probability ``Π_c P(c) · Π_{¬c} (1 - P(c))``: each such class of two or more
+    is replaced by one derived atom (named ``a_and_b``, a member ``~c`` for ``¬c``), whose logit
+    :func:`merged_logits` computes. A classifier read with both signs is never merged (its
+    derived atom and its remaining atoms would not be independent). Exact, differentiable in
+    the members' logits; for ``λx.color(x,orange) ∧ ∃y.left_of(x,y) ∧ color(y,blue) ∧
+    shape(y,cube)`` it conditions on ``|O|`` shared atoms instead of ``2|O|``, and so for "the
+    ones left of a cube that is not orange" (``shape(y,cube) ∧ ¬color(y,orange)``).
     """
-    from gal_ppl.logic import App, Const, E, T, fn
+    from gal_ppl.logic import And, App, Const, E, Exists, Not, Or, T, fn
 
     known = set(classifiers)
     groups: dict[str, set[int]] = {}
-    for g, (_, names) in enumerate(_unary_groups(body, known)):
-        for n in names:
-            groups.setdefault(n, set()).add(g)
+    for g, (_, keys) in enumerate(_literal_groups(body, known)):
+        for k in keys:
+            groups.setdefault(k, set()).add(g)
+    signs: dict[str, set[str]] = {}
+    for k in groups:
+        signs.setdefault(k.lstrip("~"), set()).add(k)
     by_sig: dict[frozenset, list[str]] = {}
-    for name, gs in groups.items():
-        by_sig.setdefault(frozenset(gs), []).append(name)
-    classes = [tuple(sorted(ns)) for ns in by_sig.values() if len(ns) > 1]
+    for key, gs in groups.items():
+        if len(signs[key.lstrip("~")]) == 1:
+            by_sig.setdefault(frozenset(gs), []).append(key)
+    classes = [tuple(sorted(ks, key=lambda k: (k.lstrip("~"), k))) for ks in by_sig.values() if len(ks) > 1]
     if not classes:
         return body, ()
     order = {c: k for k, c in enumerate(classifiers)}
-    classes.sort(key=lambda ns: [order[n] for n in ns])
-    cls_of = {n: ns for ns in classes for n in ns}
+    classes.sort(key=lambda ks: [order[k.lstrip("~")] for k in ks])
+    cls_of = {k: ks for ks in classes for k in ks}
     fresh = _fresh_namer(known)
-    derived = {ns: fresh("_and_".join(ns)) for ns in classes}
+    derived = {ks: fresh("_and_".join(k.replace("~", "not_") for k in ks)) for ks in classes}
     pred = fn(E, T)
 
-    def conjuncts(arg, names, atoms):
-        out, done = [], set()
-        for a, n in zip(atoms, names):
-            if n in cls_of:
-                if cls_of[n] not in done:
-                    done.add(cls_of[n])
-                    out.append(App(Const(derived[cls_of[n]], pred), (arg,)))
-            else:
-                out.append(a)
-        return out
+    def rewrite(e):
+        if _literal(e, known) is not None:
+            return e          # a lone literal is in no class of two or more
+        if isinstance(e, And):
+            out, done = [], set()
+            for a in e.args:
+                lit = _literal(a, known)
+                if lit is None:
+                    out.append(rewrite(a))
+                elif lit[0] in cls_of:
+                    ks = cls_of[lit[0]]
+                    if (ks, lit[1]) not in done:
+                        done.add((ks, lit[1]))
+                        out.append(App(Const(derived[ks], pred), (lit[1],)))
+                else:
+                    out.append(a)
+            return out[0] if len(out) == 1 else And(tuple(out))
+        if isinstance(e, Or):
+            return Or(tuple(rewrite(a) for a in e.args))
+        if isinstance(e, Not):
+            return Not(rewrite(e.arg))
+        if isinstance(e, Exists):
+            return Exists(e.var, rewrite(e.body))
+        return e
 
-    return (_rewrite_unary(body, known, conjuncts, lambda e, arg, name: e),
-            tuple((derived[ns], ns) for ns in classes))
+    return rewrite(body), tuple((derived[ks], ks) for ks in classes)
+
+
+def _member_logsigmoid(cols, names, member: str) -> torch.Tensor:
+    """``log P(member)`` per object: ``log σ(l_c)`` for ``c``, ``log σ(-l_c)`` for ``~c``."""
+    if member.startswith("~"):
+        return torch.nn.functional.logsigmoid(-cols[names.index(member[1:])])
+    return torch.nn.functional.logsigmoid(cols[names.index(member)])
 
 
 def condition_on_conjunctions(body, xvar, classifiers):
@@ -442,11 +514,11 @@ def merged_logits(plan: CoupledPlan, logits: torch.Tensor, classifiers) -> tuple
     names = list(classifiers)
     cols = list(logits.unbind(1))
     for name, members in plan.merged:    # a member may be a derived column made before it
-        lp = sum(torch.nn.functional.logsigmoid(cols[names.index(c)]) for c in members)
+        lp = sum(_member_logsigmoid(cols, names, c) for c in members)
         cols.append(lp - log1mexp(lp))
         names.append(name)
     for name, members, _ in plan.conditional:   # placeholders: read given the parent (the evaluator)
-        lp = sum(torch.nn.functional.logsigmoid(cols[names.index(c)]) for c in members)
+        lp = sum(_member_logsigmoid(cols, names, c) for c in members)
         cols.append(lp - log1mexp(lp))
         names.append(name)
     return torch.stack(cols, 1), tuple(names)
@@ -457,14 +529,15 @@ def conditional_given_false(plan: CoupledPlan, logits: torch.Tensor, classifiers
     ``P(∧T) (1 - P(∧(S∖T))) / (1 - P(∧S))`` in log space (0 where ``¬D`` is impossible)."""
     from gal_ppl.grounding.kernel import log1mexp
 
-    col = {c: k for k, c in enumerate(classifiers)}
+    names = list(classifiers)
+    cols = list(logits.unbind(1))
     merged = dict(plan.merged)
     out = {}
     for name, members, parent in plan.conditional:
         whole = merged[parent]
 
         def logp(cs):
-            return sum((torch.nn.functional.logsigmoid(logits[:, col[c]]) for c in cs),
+            return sum((_member_logsigmoid(cols, names, c) for c in cs),
                        torch.zeros(logits.shape[0], dtype=logits.dtype))
 
         rest = [c for c in whole if c not in members]

@@ -101,6 +101,7 @@ def evaluate_model(model, data, strategy, examples=None, progress: bool = False)
     exs = list(data.examples if examples is None else examples)
     channels = sorted(set(model.bank.channels))
     cache: dict = {}
+    parses: dict = {}
     rows = []
     it = exs
     if progress:
@@ -111,7 +112,11 @@ def evaluate_model(model, data, strategy, examples=None, progress: bool = False)
             scene = data.scene(ex.scene)
             if ex.scene not in cache:
                 cache[ex.scene] = scene_features(scene, channels)
-            prob = model.problem(ex.sentence, scene, features=cache[ex.scene])
+            # the weights are fixed here: a sentence said of several scenes is parsed once
+            parse = parses.get(ex.sentence)
+            if parse is None:
+                parse = parses[ex.sentence] = model.parser.parse(ex.sentence, beam=model.beam)
+            prob = model.problem(ex.sentence, scene, features=cache[ex.scene], parse=parse)
             if prob is None:
                 selected, lp, top = [], None, None
             else:

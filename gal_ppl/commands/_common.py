@@ -84,8 +84,8 @@ def add_data_selection(p: argparse.ArgumentParser) -> None:
 
 def add_inference(p: argparse.ArgumentParser, default: str = "auto") -> None:
     p.add_argument("--inference", default=default, metavar="NAME",
-                   help=f"inference strategy: exact, enum, mcsat, auto (default {default}); options "
-                        "after a colon, e.g. mcsat:num_samples=100,chains=4")
+                   help=f"inference strategy: exact, exact-affordable, enum, mcsat, auto (default {default}); "
+                        "options after a colon, e.g. mcsat:num_samples=100,chains=4 or auto:max_dropped=0")
 
 
 def add_force(p: argparse.ArgumentParser) -> None:

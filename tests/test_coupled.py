@@ -205,29 +205,29 @@ def test_a_classifier_shared_in_part_is_read_given_the_conjunction():
 
 def test_a_conjunction_of_literals_is_conditioned_on_as_one():
     """``shape(y,cube) ∧ ¬color(y,red)`` is one derived atom with p = P(cube)(1 - P(red)): |O|
-    shared atoms instead of 2|O|, the unmerged plan's probabilities for every target; a
-    classifier read with both signs (``color(x,red)`` and ``¬color(y,red)``) is not merged, nor
-    (not yet) a conjunction with a negated literal that x reads in part (``cube(x)``, ``cube ∧
-    ¬red`` of every y): those keep the unmerged plan."""
+    shared atoms instead of 2|O|, the unmerged plan's probabilities for every target. A
+    classifier read with both signs (``color(x,red)`` and ``¬color(y,red)``) is not merged but
+    conditioned on: ``D = cube ∧ ¬red`` of every y, and ``red(x)`` read as ``¬(¬red(x) | D(x))``;
+    so is ``cube(x)`` alone beside ``cube ∧ ¬red`` of every y."""
     from gal_ppl.grounding.coupled import form_log_likelihood, plan_form
 
     p = _problem(NEGATED, 3, 14)
-    want = [{"cube_and_not_red": ("cube", "~red")},
-            {"not_cube_and_not_red": ("~cube", "~red")}, None, {}]
+    want = [{"cube_and_not_red": ("cube", "~red")}, {"not_cube_and_not_red": ("~cube", "~red")}]
     for i, z in enumerate(p.logical_forms):
         plan = plan_form(z, tuple(p.classifiers), tuple(p.relations))
         plain = plan_form(z, tuple(p.classifiers), tuple(p.relations), merge=False)
         if i < 2:
-            assert dict(plan.merged) == want[i]
+            assert dict(plan.merged) == want[i] and not plan.conditional
             assert plan.cost(10) * 2 ** 10 == plain.cost(10)
-        else:
-            assert not plan.merged and not plan.conditional
+        else:   # read given the conjunction: |O| shared atoms, x's literal enumerated per object
+            assert plan.conditional and plan.merged == (("cube_and_not_red", ("cube", "~red")),)
+            assert plan.cost(10) * 2 ** 9 <= plain.cost(10)
         for bits in range(2 ** 3):
             t = torch.tensor([(bits >> o) & 1 for o in range(3)], dtype=torch.bool)
             a, b = (float(form_log_likelihood(pl, p.logits, p.relation_logits, p.object_ids, p.classifiers,
                                               p.relations, t)) for pl in (plan, plain))
             assert abs(a - b) < 1e-12 or (math.isinf(a) and math.isinf(b))
-    big = generate_problem("custom", 10, seed=0, forms=NEGATED[:1])
+    big = generate_problem("custom", 10, seed=0, forms=NEGATED)
     assert get_strategy("exact").supports(big)
 
 

@@ -249,67 +249,6 @@ def _unary(e, known):
     return None
 
 
-def _unary_groups(body, known) -> list[tuple[Any, frozenset]]:
-    """Every *group* of unary atom occurrences: ``(entity, classifiers)`` for the unary atoms
-    about one variable (or object) among the direct conjuncts of an ``∧``, and for each lone
-    atom elsewhere (under ``∨``, ``¬``, ``∃``, or the whole body)."""
-    from gal_ppl.logic import And, Exists, Not, Or
-
-    out: list[tuple[Any, frozenset]] = []
-
-    def visit(e):
-        if isinstance(e, And):
-            by_arg: dict[Any, list[str]] = {}
-            for a in e.args:
-                u = _unary(a, known)
-                if u is None:
-                    visit(a)
-                else:
-                    by_arg.setdefault(u[1], []).append(u[0])
-            out.extend((arg, frozenset(names)) for arg, names in by_arg.items())
-        elif isinstance(e, (Or, Not, Exists)):
-            for c in ((e.arg,) if isinstance(e, Not) else (e.body,) if isinstance(e, Exists) else e.args):
-                visit(c)
-        else:
-            u = _unary(e, known)
-            if u is not None:
-                out.append((u[1], frozenset([u[0]])))
-
-    visit(body)
-    return out
-
-
-def _rewrite_unary(body, known, conjuncts, lone):
-    """``body`` with each ``∧``'s unary atoms about one entity replaced by
-    ``conjuncts(entity, names) -> [expr, ...]`` and each lone unary atom by ``lone(atom, entity, name)``."""
-    from gal_ppl.logic import And, Exists, Not, Or
-
-    def rewrite(e):
-        if isinstance(e, And):
-            by_arg: dict[Any, list[str]] = {}
-            out = []
-            for a in e.args:
-                u = _unary(a, known)
-                if u is None:
-                    out.append(rewrite(a))
-                else:
-                    by_arg.setdefault(u[1], []).append(u[0])
-            for arg, names in by_arg.items():
-                out += conjuncts(arg, names, [a for a in e.args if (u := _unary(a, known)) is not None
-                                              and u[1] == arg])
-            return out[0] if len(out) == 1 else And(tuple(out))
-        if isinstance(e, Or):
-            return Or(tuple(rewrite(a) for a in e.args))
-        if isinstance(e, Not):
-            return Not(rewrite(e.arg))
-        if isinstance(e, Exists):
-            return Exists(e.var, rewrite(e.body))
-        u = _unary(e, known)
-        return e if u is None else lone(e, u[1], u[0])
-
-    return rewrite(body)
-
-
 def _fresh_namer(known):
     taken = set(known)
 
@@ -448,60 +387,111 @@ def condition_on_conjunctions(body, xvar, classifiers):
     After :func:`merge_conjunctions`, "the cube left of the orange cube"
     (``λx.shape(x,cube) ∧ ∃y.left_of(x,y) ∧ color(y,orange) ∧ shape(y,cube)``) still reads
     ``cube`` of ``x`` alone and ``orange ∧ cube`` of every ``y``: ``2|O|`` shared atoms. When a
-    set ``S`` of classifiers is read away from ``x`` only as the whole conjunction ``∧S``, and
-    every group about ``x`` that reads some of ``S`` reads the same part ``T ⊂ S``, the
-    conjunction ``D = ∧S`` becomes one derived atom per object (shared: ``|O|`` atoms) and
-    ``∧T`` of ``x`` a derived atom *given* ``D(x)``: true when ``D(x)`` is, else true with
-    probability ``P(∧T ∧ ¬∧S) / P(¬∧S)``, enumerated per object like a local family. Exact:
-    ``(D(o), ∧T(o))`` has exactly the joint law of the two conjunctions. Returns ``merged``
-    entries ``(name, S)`` and ``conditional`` entries ``(name, T, parent name)``; nothing when
-    no set qualifies.
+    conjunction ``S`` of unary literals (keys as :func:`_literal`: ``c``, or ``~c`` for ``¬c``)
+    is the only way its classifiers are read away from ``x``, and every group about ``x`` that
+    reads some of them reads the same part ``T ⊂ S`` (or one literal of ``S`` with the other
+    sign, which is then ``¬`` of that literal), the conjunction ``D = ∧S`` becomes one derived
+    atom per object (shared: ``|O|`` atoms) and ``∧T`` of ``x`` a derived atom *given* ``D(x)``:
+    true when ``D(x)`` is, else true with probability ``P(∧T ∧ ¬∧S) / P(¬∧S)``, enumerated per
+    object like a local family. Exact: ``(D(o), ∧T(o))`` has exactly the joint law of the two
+    conjunctions. Returns ``merged`` entries ``(name, S)`` and ``conditional`` entries
+    ``(name, T, parent name)``; nothing when no set qualifies.
     """
-    from gal_ppl.logic import App, Const, E, T, fn
+    from gal_ppl.logic import App, Const, E, Not, T, fn
 
     known = set(classifiers)
-    groups = [(arg == xvar, names) for arg, names in _unary_groups(body, known)]   # (about x, classifiers)
-    chosen: list[tuple[frozenset, frozenset]] = []   # (S, T)
+    atom = lambda k: k.lstrip("~")                       # noqa: E731
+    flip = lambda k: k[1:] if k.startswith("~") else "~" + k  # noqa: E731
+    groups = [(arg == xvar, keys) for arg, keys in _literal_groups(body, known)]   # (about x, literal keys)
+    chosen: list[tuple[frozenset, frozenset, bool]] = []   # (S, T, whether x reads ¬T)
     used: set[str] = set()
     for S in sorted({g for about_x, g in groups if not about_x and len(g) > 1}, key=sorted):
-        if S & used:
+        atoms = {atom(k) for k in S}
+        if atoms & used:
             continue
-        if any(not about_x and (g & S) and g != S for about_x, g in groups):
+        if any(not about_x and {atom(k) for k in g} & atoms and g != S for about_x, g in groups):
             continue   # S's classifiers are read away from x in other combinations
-        parts = {g & S for about_x, g in groups if about_x and g & S}
+        parts = {frozenset(k for k in g if atom(k) in atoms) for about_x, g in groups if about_x}
+        parts.discard(frozenset())
         if len(parts) != 1:
             continue
-        (Tp,) = parts
+        (part,) = parts
+        if part <= S:
+            Tp, negated = part, False
+        elif len(part) == 1 and flip(next(iter(part))) in S:
+            Tp, negated = frozenset([flip(next(iter(part)))]), True   # x reads ¬(a literal of S)
+        else:
+            continue
         if Tp == S:
             continue
-        chosen.append((S, Tp))
-        used |= S
+        chosen.append((S, Tp, negated))
+        used |= atoms
     if not chosen:
         return body, (), ()
     fresh = _fresh_namer(known)
     pred = fn(E, T)
-    d_name = {S: fresh("_and_".join(sorted(S))) for S, _ in chosen}
-    t_name = {S: fresh("_and_".join(sorted(Tp)) + "_given_" + d_name[S]) for S, Tp in chosen}
-    t_of = dict(chosen)
+    label = lambda ks: "_and_".join(k.replace("~", "not_") for k in sorted(ks))  # noqa: E731
+    d_name = {S: fresh(label(S)) for S, _, _ in chosen}
+    t_name = {S: fresh(label(Tp) + "_given_" + d_name[S]) for S, Tp, _ in chosen}
+    x_part = {S: (frozenset(flip(k) for k in Tp) if neg else Tp) for S, Tp, neg in chosen}
+    x_neg = {S: neg for S, _, neg in chosen}
 
-    def conjuncts(arg, names, atoms):
-        names, out = set(names), []
-        for S in d_name:
-            part = S if arg != xvar else t_of[S]
-            if part <= names:
-                names -= part
-                out.append(App(Const(d_name[S] if arg != xvar else t_name[S], pred), (arg,)))
-        return out + [a for a in atoms if _unary(a, known)[0] in names]
+    def x_read(S, arg):
+        t = App(Const(t_name[S], pred), (arg,))
+        return Not(t) if x_neg[S] else t
 
-    def lone(e, arg, name):
+    def conjuncts(arg, keys, literals):
+        keys, out = set(keys), []
         for S in d_name:
-            if arg == xvar and t_of[S] == frozenset([name]):
-                return App(Const(t_name[S], pred), (arg,))
+            part = S if arg != xvar else x_part[S]
+            if part <= keys:
+                keys -= part
+                out.append(App(Const(d_name[S], pred), (arg,)) if arg != xvar else x_read(S, arg))
+        return out + [a for a in literals if _literal(a, known)[0] in keys]
+
+    def lone(e, arg, key):
+        for S in d_name:
+            if arg == xvar and x_part[S] == frozenset([key]):
+                return x_read(S, arg)
         return e
 
-    merged = tuple((d_name[S], tuple(sorted(S))) for S, _ in chosen)
-    conditional = tuple((t_name[S], tuple(sorted(Tp)), d_name[S]) for S, Tp in chosen)
-    return _rewrite_unary(body, known, conjuncts, lone), merged, conditional
+    merged = tuple((d_name[S], tuple(sorted(S))) for S, _, _ in chosen)
+    conditional = tuple((t_name[S], tuple(sorted(Tp)), d_name[S]) for S, Tp, _ in chosen)
+    return _rewrite_literals(body, known, conjuncts, lone), merged, conditional
+
+
+def _rewrite_literals(body, known, conjuncts, lone):
+    """``body`` with each ``∧``'s unary literals about one entity replaced by
+    ``conjuncts(entity, keys, literals) -> [expr, ...]`` and each lone literal by
+    ``lone(literal, entity, key)`` (keys as :func:`_literal`)."""
+    from gal_ppl.logic import And, Exists, Not, Or
+
+    def rewrite(e):
+        lit = _literal(e, known)
+        if lit is not None:
+            return lone(e, lit[1], lit[0])
+        if isinstance(e, And):
+            by_arg: dict[Any, list[str]] = {}
+            out = []
+            for a in e.args:
+                u = _literal(a, known)
+                if u is None:
+                    out.append(rewrite(a))
+                else:
+                    by_arg.setdefault(u[1], []).append(u[0])
+            for arg, keys in by_arg.items():
+                out += conjuncts(arg, keys, [a for a in e.args if (u := _literal(a, known)) is not None
+                                             and u[1] == arg])
+            return out[0] if len(out) == 1 else And(tuple(out))
+        if isinstance(e, Or):
+            return Or(tuple(rewrite(a) for a in e.args))
+        if isinstance(e, Not):
+            return Not(rewrite(e.arg))
+        if isinstance(e, Exists):
+            return Exists(e.var, rewrite(e.body))
+        return e
+
+    return rewrite(body)
 
 
 def merged_logits(plan: CoupledPlan, logits: torch.Tensor, classifiers) -> tuple[torch.Tensor, tuple[str, ...]]:

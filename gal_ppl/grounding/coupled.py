@@ -321,7 +321,7 @@ def merge_conjunctions(body, classifiers) -> tuple[Any, tuple[tuple[str, tuple[s
     shape(y,cube)`` it conditions on ``|O|`` shared atoms instead of ``2|O|``, and so for "the
     ones left of a cube that is not orange" (``shape(y,cube) ∧ ¬color(y,orange)``).
     """
-    from gal_ppl.logic import And, App, Const, E, Exists, Not, Or, T, fn
+    from gal_ppl.logic import App, Const, E, T, fn
 
     known = set(classifiers)
     groups: dict[str, set[int]] = {}
@@ -345,32 +345,20 @@ def merge_conjunctions(body, classifiers) -> tuple[Any, tuple[tuple[str, tuple[s
     derived = {ks: fresh("_and_".join(k.replace("~", "not_") for k in ks)) for ks in classes}
     pred = fn(E, T)
 
-    def rewrite(e):
-        if _literal(e, known) is not None:
-            return e          # a lone literal is in no class of two or more
-        if isinstance(e, And):
-            out, done = [], set()
-            for a in e.args:
-                lit = _literal(a, known)
-                if lit is None:
-                    out.append(rewrite(a))
-                elif lit[0] in cls_of:
-                    ks = cls_of[lit[0]]
-                    if (ks, lit[1]) not in done:
-                        done.add((ks, lit[1]))
-                        out.append(App(Const(derived[ks], pred), (lit[1],)))
-                else:
-                    out.append(a)
-            return out[0] if len(out) == 1 else And(tuple(out))
-        if isinstance(e, Or):
-            return Or(tuple(rewrite(a) for a in e.args))
-        if isinstance(e, Not):
-            return Not(rewrite(e.arg))
-        if isinstance(e, Exists):
-            return Exists(e.var, rewrite(e.body))
-        return e
+    def conjuncts(arg, keys, literals):
+        out, done = [], set()
+        for lit in literals:
+            key = _literal(lit, known)[0]
+            if key not in cls_of:
+                out.append(lit)
+            elif cls_of[key] not in done:
+                done.add(cls_of[key])
+                out.append(App(Const(derived[cls_of[key]], pred), (arg,)))
+        return out
 
-    return rewrite(body), tuple((derived[ks], ks) for ks in classes)
+    # a lone literal is in no class of two or more: it stays as it is
+    body = _rewrite_literals(body, known, conjuncts, lambda e, arg, key: e)
+    return body, tuple((derived[ks], ks) for ks in classes)
 
 
 def _member_logsigmoid(cols, names, member: str) -> torch.Tensor:

@@ -41,7 +41,7 @@ from gal_ppl.grounding.coupled import MAX_COST, plan_beam
 from gal_ppl.inference.base import InferenceStrategy, Posterior, Prediction, UnsupportedProblem
 from gal_ppl.inference.exact import ExactStrategy
 
-__all__ = ["AffordableExact", "CHEAP_COST", "NEGLIGIBLE"]
+__all__ = ["AffordableExact", "CHEAP_COST", "NEGLIGIBLE", "check_fraction"]
 
 #: forms costlier than this (tensor elements) may be dropped when their prior is negligible
 CHEAP_COST = 2.0 ** 16
@@ -49,11 +49,18 @@ CHEAP_COST = 2.0 ** 16
 NEGLIGIBLE = 1e-4
 
 
+def check_fraction(owner: str, name: str, v: Any) -> float:
+    """``v`` as a float in ``[0, 1)``, else ValueError naming ``owner`` and ``name``."""
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v < 1.0:
+        raise ValueError(f"{owner} {name} must be in [0, 1), got {v!r}")
+    return float(v)
+
+
 class AffordableExact(InferenceStrategy):
     """Exact on the affordable forms, a lower bound with gap ``<= max_dropped`` (module docstring).
 
     max_dropped: the largest prior mass ``Σ P(z_i | x)`` of unaffordable forms that may be
-        dropped (0 makes this :class:`ExactStrategy`).
+        dropped (0 makes this :class:`ExactStrategy`: nothing is dropped, ``negligible`` too).
     max_cost, chunk: as for :class:`ExactStrategy` (a form is affordable when its cost
         estimate is within ``max_cost``).
     exact: the :class:`ExactStrategy` to use instead of a new one (``auto`` shares its own, so
@@ -68,14 +75,12 @@ class AffordableExact(InferenceStrategy):
     def __init__(self, max_dropped: float = 0.1, max_cost: float = MAX_COST, chunk: int = 4096,
                  exact: ExactStrategy | None = None, cheap_cost: float = CHEAP_COST,
                  negligible: float = NEGLIGIBLE):
-        for name, v in (("max_dropped", max_dropped), ("negligible", negligible)):
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not 0.0 <= v < 1.0:
-                raise ValueError(f"AffordableExact {name} must be in [0, 1), got {v!r}")
+        self.max_dropped = check_fraction("AffordableExact", "max_dropped", max_dropped)
+        negligible = check_fraction("AffordableExact", "negligible", negligible)
         if not isinstance(cheap_cost, (int, float)) or isinstance(cheap_cost, bool) or not cheap_cost > 0:
             raise ValueError(f"AffordableExact cheap_cost must be a positive number, got {cheap_cost!r}")
-        self.max_dropped = float(max_dropped)
         self.cheap_cost = float(cheap_cost)
-        self.negligible = float(negligible)
+        self.negligible = negligible if self.max_dropped > 0 else 0.0   # nothing may be dropped
         self.inner = exact if exact is not None else ExactStrategy(chunk=chunk, max_cost=max_cost)
 
     # -- which forms --------------------------------------------------------------------
@@ -127,6 +132,12 @@ class AffordableExact(InferenceStrategy):
         except UnsupportedProblem:
             return False
         return True
+
+    def drops(self, problem: GroundingProblem) -> bool:
+        """Whether this strategy answers ``problem`` by dropping some form (``auto`` then uses it;
+        with nothing to drop, :class:`ExactStrategy` answers the same)."""
+        kept, dropped, mass = self.split(problem)
+        return bool(dropped) and bool(kept) and mass <= self.max_dropped
 
     def cost(self, problem: GroundingProblem) -> float:
         sub, _, _, _ = self.restrict(problem)

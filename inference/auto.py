@@ -21,6 +21,7 @@ from typing import Any
 import torch
 
 from gal_ppl.grounding import GroundingProblem
+from gal_ppl.inference.affordable import check_fraction
 from gal_ppl.inference.base import InferenceStrategy, Posterior, Prediction, UnsupportedProblem
 
 __all__ = ["AutoStrategy"]
@@ -42,14 +43,9 @@ class AutoStrategy(InferenceStrategy):
 
     def __init__(self, story: Any = None, max_enum_objects: int = 12,
                  mcsat: dict[str, Any] | None = None, max_dropped: float = 0.1, negligible: float = 1e-4):
-        if (not isinstance(max_dropped, (int, float)) or isinstance(max_dropped, bool)
-                or not 0.0 <= max_dropped < 1.0):
-            raise ValueError(f"auto max_dropped must be in [0, 1), got {max_dropped!r}")
         self.story = story
-        if not isinstance(negligible, (int, float)) or isinstance(negligible, bool) or not 0.0 <= negligible < 1.0:
-            raise ValueError(f"auto negligible must be in [0, 1), got {negligible!r}")
-        self.max_dropped = float(max_dropped)
-        self.negligible = float(negligible)
+        self.max_dropped = check_fraction("auto", "max_dropped", max_dropped)
+        self.negligible = check_fraction("auto", "negligible", negligible)
         self.max_enum_objects = max_enum_objects
         self.mcsat = dict(mcsat or {})
         self._cache: dict[str, Any] = {}
@@ -66,7 +62,7 @@ class AutoStrategy(InferenceStrategy):
                 from gal_ppl.inference.affordable import AffordableExact
 
                 self._cache[name] = AffordableExact(max_dropped=self.max_dropped, exact=self._get("exact"),
-                                                    negligible=self.negligible if self.max_dropped > 0 else 0.0)
+                                                    negligible=self.negligible)
             else:
                 self._cache[name] = get_strategy(name)
         return self._cache[name]
@@ -85,9 +81,8 @@ class AutoStrategy(InferenceStrategy):
         exact = self._get("exact")
         cost = exact.cost(problem)
         if self.max_dropped > 0 and cost > min(exact.max_cost, self._get("exact-affordable").cheap_cost):
-            affordable = self._get("exact-affordable")
-            kept, dropped, mass = affordable.split(problem)
-            if dropped and kept and mass <= affordable.max_dropped:
+            affordable = self._get("exact-affordable")     # (a cheaper beam has nothing to drop)
+            if affordable.drops(problem):
                 return affordable
         if cost <= exact.max_cost:
             return exact

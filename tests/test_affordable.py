@@ -153,3 +153,8 @@ def test_costly_forms_of_negligible_prior_are_dropped_for_speed():
     assert never.choose(_with_prior(two, [-12.0, 0.0])).name == "exact"
     with pytest.raises(ValueError, match="negligible"):
         AffordableExact(negligible=1.5)
+    # max_dropped=0 drops nothing at all (negligible forms neither): it answers as exact does
+    none = AffordableExact(max_dropped=0.0, max_cost=SMALL, cheap_cost=50)
+    q = _with_prior(two, [-12.0, 0.0])
+    assert none.split(q)[1] == [] and not none.drops(q)
+    assert float(none.log_likelihood(q)) == float(get_strategy("exact").log_likelihood(q))

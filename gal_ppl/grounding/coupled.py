@@ -249,6 +249,11 @@ def _unary(e, known):
     return None
 
 
+def _label(keys) -> str:
+    """The printable name of a conjunction of literal keys: ``cube_and_not_red``."""
+    return "_and_".join(k.replace("~", "not_") for k in sorted(keys, key=lambda k: (k.lstrip("~"), k)))
+
+
 def _fresh_namer(known):
     taken = set(known)
 
@@ -342,7 +347,7 @@ def merge_conjunctions(body, classifiers) -> tuple[Any, tuple[tuple[str, tuple[s
     classes.sort(key=lambda ks: [order[k.lstrip("~")] for k in ks])
     cls_of = {k: ks for ks in classes for k in ks}
     fresh = _fresh_namer(known)
-    derived = {ks: fresh("_and_".join(k.replace("~", "not_") for k in ks)) for ks in classes}
+    derived = {ks: fresh(_label(ks)) for ks in classes}
     pred = fn(E, T)
 
     def conjuncts(arg, keys, literals):
@@ -418,9 +423,8 @@ def condition_on_conjunctions(body, xvar, classifiers):
         return body, (), ()
     fresh = _fresh_namer(known)
     pred = fn(E, T)
-    label = lambda ks: "_and_".join(k.replace("~", "not_") for k in sorted(ks))  # noqa: E731
-    d_name = {S: fresh(label(S)) for S, _, _ in chosen}
-    t_name = {S: fresh(label(Tp) + "_given_" + d_name[S]) for S, Tp, _ in chosen}
+    d_name = {S: fresh(_label(S)) for S, _, _ in chosen}
+    t_name = {S: fresh(_label(Tp) + "_given_" + d_name[S]) for S, Tp, _ in chosen}
     x_part = {S: (frozenset(flip(k) for k in Tp) if neg else Tp) for S, Tp, neg in chosen}
     x_neg = {S: neg for S, _, neg in chosen}
 

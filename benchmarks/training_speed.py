@@ -9,7 +9,9 @@ pass includes adding the new words) is split into parsing and everything else (t
 problem, the objective, autograd's backward, the SVI step, the optimiser): the part this
 benchmark is for. ``--save FILE`` writes the trained weights
 (parser and classifiers, float64) for ``--compare FILE``, which prints the largest difference
-to weights saved before (a change that must leave training unchanged)::
+to weights saved before (a change that must leave training unchanged). The last line scales the
+per-update costs of passes 2+ to the updates of ``gal experiment paper`` (its plan's training
+tasks: passes times examples), against 60 s on 2 cores::
 
     .venv/bin/python benchmarks/training_speed.py [DATA] [--passes 3] [--save w.pt] [--compare w.pt]
 """
@@ -66,6 +68,31 @@ def _breakdown() -> dict:
         setattr(owner, name, timed)
         undo.append(lambda owner=owner, name=name, f=f: setattr(owner, name, f))
     return {"acc": acc, "undo": undo}
+
+
+def paper_updates(data_path: str, data) -> int:
+    """How many online EM updates ``gal experiment paper`` (default configuration) makes: every
+    training task's passes times its training examples, from the experiment's own plan."""
+    import tempfile
+
+    from gal_ppl.experiments.paper import PaperConfig, plan
+
+    with tempfile.TemporaryDirectory() as tmp:
+        _, stage2, _ = plan(PaperConfig(data=data_path), data, Path(tmp))
+    return sum(t["passes"] * len(t["train_ids"]) for t in stage2 if t["kind"] == "train")
+
+
+def budget(args, data, rest_ms: float, parse_ms: float, wall_s: float = 60.0, cores: int = 2) -> None:
+    """What the measured per-update costs mean for ``gal experiment paper``: its updates times
+    the cost of an update without its parse, and with it, against ``wall_s`` on ``cores`` cores
+    (a lower bound on the experiment's CPU time: evaluation and the supervised starts come on top)."""
+    n = paper_updates(args.data, data)
+    have = wall_s * cores
+    rest, total = n * rest_ms / 1e3, n * (rest_ms + parse_ms) / 1e3
+    print(f"gal experiment paper makes {n} updates (examples visited): at {rest_ms:.3f} ms an update "
+          f"without its parse that is {rest:.0f} core-s ({rest / have:.2f}x the {have:.0f} core-s of "
+          f"{wall_s:.0f} s on {cores} cores); with the parse {total:.0f} core-s ({total / have:.2f}x), "
+          "before evaluation and the supervised starts")
 
 
 def main(args) -> None:
@@ -131,6 +158,7 @@ def main(args) -> None:
           f"{1e3 * (sec - parse) / n:8.3f}")
     print(f"passes 2+: {1e3 * lsec / ln:.3f} ms/example, of which parsing {1e3 * lparse / ln:.3f}, "
           f"the rest {1e3 * (lsec - lparse) / ln:.3f}")
+    budget(args, data, 1e3 * (lsec - lparse) / ln, 1e3 * lparse / ln)
     if parts:
         n = sum(p[3] for p in per_pass)
         print("where the time goes (all passes, per example, wall clock, nested parts indented):")

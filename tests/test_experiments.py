@@ -90,6 +90,24 @@ def test_language_only_equals_the_initial_model_evaluated_directly(tiny, protoco
     assert res["figure4"]["language_only"]["runs"][0] == scores.to_json()
 
 
+def test_joint_run_scores_are_the_trained_model_evaluated_directly(tiny, protocol):
+    """The joint run's final scores and rows come from its last curve point (the same model,
+    not evaluated twice): they must equal a fresh evaluation of the saved model."""
+    from gal_ppl.evaluation import evaluate_model
+    from gal_ppl.experiments.splits import paper_split
+    from gal_ppl.experiments.tasks import dataset
+    from gal_ppl.inference import get_strategy
+    from gal_ppl.joint import JointModel
+
+    out, res = protocol
+    ds = dataset(str(tiny), "fast")
+    split = paper_split(ds, seed=0)
+    model = JointModel.load(out / "models" / "joint-run0")
+    scores, rows = evaluate_model(model, ds, get_strategy("exact"), split.test)
+    assert res["figure4"]["joint"]["runs"][0] == scores.to_json()
+    assert res["rows"]["joint_run0"] == rows
+
+
 def test_workers_give_the_same_numbers_as_one_process(tiny, tmp_path):
     from gal_ppl.experiments import tasks as T
     from gal_ppl.experiments.paper import PaperConfig, execute, plan

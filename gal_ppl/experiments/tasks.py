@@ -19,10 +19,12 @@ Kinds:
 
 from __future__ import annotations
 
+import gc
 import time
 from typing import Any
 
 _DATA: dict[tuple[str, str], Any] = {}
+_FROZEN: set[tuple[str, str]] = set()   # the datasets after whose arrival gc.freeze() ran
 _PROGRESS = None  # a multiprocessing queue in workers (see init_worker)
 
 
@@ -41,13 +43,23 @@ def _tick(name: str) -> None:
 
 
 def dataset(path: str, extractor: str):
-    """The featurised dataset (read from the featurisation cache the parent filled)."""
+    """The featurised dataset (read from the featurisation cache the parent filled).
+
+    Once it is in memory, the objects of the process so far (the dataset, the imported
+    modules) leave the cyclic garbage collector's care (``gc.freeze``, after one collection
+    so that no garbage is kept): they live as long as the worker, and every full collection
+    of a training run would otherwise walk them again (a toys joint run's full collections:
+    0.35 s, 0.15 s frozen)."""
     key = (str(path), extractor)
     if key not in _DATA:
         from gal_ppl.data.io import load_dataset
         from gal_ppl.perception import featurize_dataset
 
         _DATA[key] = featurize_dataset(load_dataset(path), extractor=extractor, progress=False)
+    if key not in _FROZEN:
+        gc.collect()
+        gc.freeze()
+        _FROZEN.add(key)
     return _DATA[key]
 
 
@@ -114,10 +126,12 @@ def run_train(task: dict) -> dict:
     model = JointModel.load(task["init_dir"])
     train = _examples(ds, task["train_ids"])
     curve: list[dict] = []
+    last: dict[str, Any] = {}   # the curve's evaluation after the last pass done
 
     def callback(k, m, stats):
         if task.get("curve"):
-            scores, _ = _evaluate(m, ds, task["eval"][task["curve"]], task["inference"])
+            scores, rows = _evaluate(m, ds, task["eval"][task["curve"]], task["inference"])
+            last.update(passes=k + 1, scores=scores, rows=rows)
             curve.append({"pass": k + 1, **scores, "updates": stats.updates,
                           "skipped_inconsistent": stats.skipped_inconsistent,
                           "skipped_empty": stats.skipped_empty,
@@ -132,7 +146,11 @@ def run_train(task: dict) -> dict:
                            "history": [dict(s.__dict__) for s in learner.history_],
                            "new_words": learner.new_words_, "eval": {}, "per_attribute": {}, "rows": {}}
     for name, ids in task["eval"].items():
-        out["eval"][name], rows = _evaluate(model, ds, ids, task["inference"])
+        if name == task.get("curve") and last.get("passes") == task["passes"]:
+            # the model has not changed since the last pass's curve point scored this set
+            out["eval"][name], rows = last["scores"], last["rows"]
+        else:
+            out["eval"][name], rows = _evaluate(model, ds, ids, task["inference"])
         out["per_attribute"][name] = _per_attribute(ds, rows)
         if task.get("keep_rows"):
             out["rows"][name] = rows

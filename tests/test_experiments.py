@@ -75,35 +75,30 @@ def test_protocol_writes_every_output_with_its_schema(protocol):
     assert (out / "models" / "joint-run0" / "model.json").is_file()
 
 
-def test_language_only_equals_the_initial_model_evaluated_directly(tiny, protocol):
+def _evaluate_saved(tiny, out, name):
+    """A model the protocol saved, evaluated afresh on the paper split's test examples."""
     from gal_ppl.evaluation import evaluate_model
     from gal_ppl.experiments.splits import paper_split
     from gal_ppl.experiments.tasks import dataset
     from gal_ppl.inference import get_strategy
     from gal_ppl.joint import JointModel
 
-    out, res = protocol
     ds = dataset(str(tiny), "fast")
-    split = paper_split(ds, seed=0)
-    model = JointModel.load(out / "models" / "init-main")
-    scores, _ = evaluate_model(model, ds, get_strategy("exact"), split.test)
+    return evaluate_model(JointModel.load(out / "models" / name), ds, get_strategy("exact"),
+                          paper_split(ds, seed=0).test)
+
+
+def test_language_only_equals_the_initial_model_evaluated_directly(tiny, protocol):
+    out, res = protocol
+    scores, _ = _evaluate_saved(tiny, out, "init-main")
     assert res["figure4"]["language_only"]["runs"][0] == scores.to_json()
 
 
 def test_joint_run_scores_are_the_trained_model_evaluated_directly(tiny, protocol):
     """The joint run's final scores and rows come from its last curve point (the same model,
     not evaluated twice): they must equal a fresh evaluation of the saved model."""
-    from gal_ppl.evaluation import evaluate_model
-    from gal_ppl.experiments.splits import paper_split
-    from gal_ppl.experiments.tasks import dataset
-    from gal_ppl.inference import get_strategy
-    from gal_ppl.joint import JointModel
-
     out, res = protocol
-    ds = dataset(str(tiny), "fast")
-    split = paper_split(ds, seed=0)
-    model = JointModel.load(out / "models" / "joint-run0")
-    scores, rows = evaluate_model(model, ds, get_strategy("exact"), split.test)
+    scores, rows = _evaluate_saved(tiny, out, "joint-run0")
     assert res["figure4"]["joint"]["runs"][0] == scores.to_json()
     assert res["rows"]["joint_run0"] == rows
 
@@ -121,6 +116,25 @@ def test_workers_give_the_same_numbers_as_one_process(tiny, tmp_path):
     for name in seq:
         assert seq[name]["eval"] == par[name]["eval"]
     assert seq["init-main"]["eval"] == seq["init-copy"]["eval"]
+
+
+def test_a_training_task_scores_its_final_model_once_as_its_last_curve_point(tiny, tmp_path):
+    """Over several passes, the final test scores are the last pass's curve point (the model
+    after the last pass), which is what a fresh evaluation of the saved model gives, and not
+    an earlier pass's."""
+    from gal_ppl.experiments import tasks as T
+    from gal_ppl.experiments.paper import PaperConfig, plan
+
+    cfg = PaperConfig(data=str(tiny), runs=1, passes=3, parts=["figure4"])
+    ds = T.dataset(str(tiny), "fast")
+    stage1, stage2, _ = plan(cfg, ds, tmp_path / "models")
+    T.run_task(stage1[0])
+    joint = next(t for t in stage2 if t["name"] == "joint-run0")
+    out = T.run_task(joint)
+    curve = [{k: p[k] for k in out["eval"]["test"]} for p in out["curve"]]
+    assert len(curve) == 3 and curve[-1] == out["eval"]["test"]
+    scores, rows = _evaluate_saved(tiny, tmp_path, "joint-run0")
+    assert out["eval"]["test"] == scores.to_json() and out["rows"]["test"] == rows
 
 
 # --------------------------------------------------------------------------- hand-made cases

@@ -4,9 +4,9 @@
   order, README first and then the pages by name, all in one scratch folder (so a page may
   use what the README's tour made: ``toys-train/``, ``model/``). ``.venv/bin/`` means this
   interpreter's environment. Sizes are shrunk by :data:`SMOKE` (the same commands, smaller
-  numbers). A command ending in ``# long`` is only run with ``--help``. The README's two
-  install commands are not run (they install the machine); their ``gal demo`` is checked
-  with ``--help``.
+  numbers). A command whose comment ends in ``long`` (``# long``, ``# before the change;
+  long``) is only run with ``--help``. The README's two install commands are not run (they
+  install the machine); their ``gal demo`` is checked with ``--help``.
 - Python blocks of the pages this project's tutorials own (:data:`RUN_PYTHON`) run as scripts
   in the same folder, with the same shrinking. The Python blocks of the other pages are
   interface sketches (``problem`` is whatever you have) and are not run.
@@ -32,7 +32,8 @@ RUN_PYTHON = {"README.md", "tutorials.md", "model.md", "bring-your-own.md"}
 SHELL_LANGS = {"bash", "sh", "shell", "console"}
 INSTALL = {"bash scripts/install.sh && .venv/bin/gal demo",
            "bash scripts/install.sh && .venv/bin/python -m pytest -q"}
-LONG = re.compile(r"#\s*long\s*$")
+# a trailing comment that ends in the word "long" ("# long", "# after it; long"): run with --help
+LONG = re.compile(r"#[^#\n]*\blong\s*$")
 # (pattern, replacement): the docs' sizes -> a smoke-sized walk (a minute, not an hour)
 SMOKE = [(re.compile(r"--scenes\s+\d+"), "--scenes 4"), (re.compile(r"--passes\s+\d+"), "--passes 1"),
          (re.compile(r"\bscenes=\d+"), "scenes=4"), (re.compile(r"\bpasses=\d+"), "passes=1"),

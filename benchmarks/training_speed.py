@@ -82,11 +82,11 @@ def paper_updates(data_path: str, data) -> int:
     return sum(t["passes"] * len(t["train_ids"]) for t in stage2 if t["kind"] == "train")
 
 
-def budget(args, data, rest_ms: float, parse_ms: float, wall_s: float = 60.0, cores: int = 2) -> None:
+def budget(data_path: str, data, rest_ms: float, parse_ms: float, wall_s: float = 60.0, cores: int = 2) -> None:
     """What the measured per-update costs mean for ``gal experiment paper``: its updates times
     the cost of an update without its parse, and with it, against ``wall_s`` on ``cores`` cores
     (a lower bound on the experiment's CPU time: evaluation and the supervised starts come on top)."""
-    n = paper_updates(args.data, data)
+    n = paper_updates(data_path, data)
     have = wall_s * cores
     rest, total = n * rest_ms / 1e3, n * (rest_ms + parse_ms) / 1e3
     print(f"gal experiment paper makes {n} updates (examples visited): at {rest_ms:.3f} ms an update "
@@ -158,7 +158,7 @@ def main(args) -> None:
           f"{1e3 * (sec - parse) / n:8.3f}")
     print(f"passes 2+: {1e3 * lsec / ln:.3f} ms/example, of which parsing {1e3 * lparse / ln:.3f}, "
           f"the rest {1e3 * (lsec - lparse) / ln:.3f}")
-    budget(args, data, 1e3 * (lsec - lparse) / ln, 1e3 * lparse / ln)
+    budget(args.data, data, 1e3 * (lsec - lparse) / ln, 1e3 * lparse / ln)
     if parts:
         n = sum(p[3] for p in per_pass)
         print("where the time goes (all passes, per example, wall clock, nested parts indented):")

@@ -281,3 +281,32 @@ def test_paper_protocol_refuses_initial_attributes_that_cannot_run(tmp_path, cap
     assert rc != 0
     assert message in capsys.readouterr().err
     assert not (tmp_path / "out" / "results.json").exists()
+
+
+def _freeze_count_in_worker(path):
+    import gc
+
+    from gal_ppl.experiments import tasks as T
+
+    T._DATA[(path, "fast")] = {"a dataset": [1, 2, 3]}
+    T.dataset(path, "fast")
+    return gc.get_freeze_count()
+
+
+def test_only_worker_processes_freeze_their_dataset_out_of_the_gc():
+    """A pool worker lives for its tasks and freezes what it holds once the dataset is there;
+    the main process (one job, a sweep, this test session) must not be frozen."""
+    import gc
+    import multiprocessing as mp
+
+    from gal_ppl.experiments import tasks as T
+
+    before = gc.get_freeze_count()
+    T._DATA[("not-a-folder", "fast")] = {"a dataset": [1, 2, 3]}
+    try:
+        T.dataset("not-a-folder", "fast")
+        assert gc.get_freeze_count() == before
+    finally:
+        del T._DATA[("not-a-folder", "fast")]
+    with mp.get_context("spawn").Pool(1) as pool:
+        assert pool.apply(_freeze_count_in_worker, ("not-a-folder",)) > 0

@@ -20,11 +20,12 @@ Kinds:
 from __future__ import annotations
 
 import gc
+import multiprocessing
 import time
 from typing import Any
 
 _DATA: dict[tuple[str, str], Any] = {}
-_FROZEN: set[tuple[str, str]] = set()   # the datasets after whose arrival gc.freeze() ran
+_FROZEN: set[tuple[str, str]] = set()   # the datasets after whose arrival a worker ran gc.freeze()
 _PROGRESS = None  # a multiprocessing queue in workers (see init_worker)
 
 
@@ -45,18 +46,20 @@ def _tick(name: str) -> None:
 def dataset(path: str, extractor: str):
     """The featurised dataset (read from the featurisation cache the parent filled).
 
-    Once it is in memory, the objects of the process so far (the dataset, the imported
-    modules) leave the cyclic garbage collector's care (``gc.freeze``, after one collection
-    so that no garbage is kept): they live as long as the worker, and every full collection
-    of a training run would otherwise walk them again (a toys joint run's full collections:
-    0.35 s, 0.15 s frozen)."""
+    In a worker process (:class:`~gal_ppl.experiments.executors.LocalExecutor`'s pool), once
+    the dataset is in memory the objects so far (the dataset, the imported modules) leave the
+    cyclic garbage collector's care (``gc.freeze``, after one collection so that no garbage is
+    kept): they live as long as the worker, and every full collection of a training run would
+    otherwise walk them again (a toys joint run's full collections: 0.35 s, 0.15 s frozen).
+    The main process (the command line with one job, a sweep, a test session) is left as it
+    is: it may outlive what it holds now."""
     key = (str(path), extractor)
     if key not in _DATA:
         from gal_ppl.data.io import load_dataset
         from gal_ppl.perception import featurize_dataset
 
         _DATA[key] = featurize_dataset(load_dataset(path), extractor=extractor, progress=False)
-    if key not in _FROZEN:
+    if key not in _FROZEN and multiprocessing.parent_process() is not None:
         gc.collect()
         gc.freeze()
         _FROZEN.add(key)

@@ -17,8 +17,8 @@ before); ``exact`` reuses it (every later pass over the same sentences). Run::
 
 The last table is the learner's own update, end to end on a bootstrapped model (parse the
 sentence with the current weights, logits, objective, backward, step): the Pyro training
-loop (``pyro.infer.SVI`` with :class:`~gal_ppl.inference.learning.EMGuide`,
-:class:`~gal_ppl.inference.learning.EMLoss`, :class:`~gal_ppl.inference.learning.OnlineSGD`)
+loop (``pyro.infer.SVI`` with :class:`~gal_ppl.learning.EMGuide`,
+:class:`~gal_ppl.learning.EMLoss`, :class:`~gal_ppl.learning.OnlineSGD`)
 against the same update written by hand (closed form, ``torch.autograd.grad``, ``p.add_``),
 measured in the same run; the target is at most 1.5x.
 """
@@ -187,8 +187,8 @@ def learner_update_ratio(min_time: float) -> None:
 
     from gal_ppl.bootstrap import bootstrap
     from gal_ppl.inference.exact import ExactStrategy
-    from gal_ppl.inference.learning import OnlineEM, add_new_words
     from gal_ppl.joint import scene_features
+    from gal_ppl.learning import OnlineEM, add_new_words
     from gal_ppl.models.program import Lesson, register_parameters
 
     torch.manual_seed(0)

@@ -31,7 +31,7 @@ def _run(job):
     from gal_ppl.evaluation import evaluate_model
     from gal_ppl.experiments.splits import INITIAL, paper_split
     from gal_ppl.inference import get_strategy
-    from gal_ppl.inference.learning import OnlineEM
+    from gal_ppl.learning import OnlineEM
     from gal_ppl.perception import featurize_dataset
 
     setting, order, passes, data = job

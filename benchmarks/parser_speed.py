@@ -6,7 +6,7 @@ those attributes (target >= 0.9), how often sentences about the other six attrib
 those words skipped, and sentences per second at beam 10 on one core (target >= 200).
 
 Then the online learner's workload (``--learn N`` sentences, 0 to skip): the new-word lexicon
-of :func:`gal_ppl.inference.learning.add_new_words` (three new constants per channel; every
+of :func:`gal_ppl.learning.add_new_words` (three new constants per channel; every
 unknown word paired with every constant and with none) and ``--learn-passes`` passes that
 parse every sentence and step the weights (ascent on log P of the top form, a stand-in for
 the EM step), with the straightforward chart (``cky_reference``, every item made, sorted and
@@ -145,8 +145,8 @@ def profile_training(args) -> None:
     from gal_ppl.perception import featurize_dataset
 
     try:
-        from gal_ppl.inference import OnlineEM
-    except ImportError:  # before the learner moved into inference/learning
+        from gal_ppl.learning import OnlineEM
+    except ImportError:  # before the learner moved into gal_ppl/learning
         from gal_ppl.inference.learner import OnlineEM
 
     torch.set_num_threads(1)

@@ -46,7 +46,8 @@ def main(argv=None) -> int:
     from gal_ppl.data.io import load_dataset
     from gal_ppl.evaluation import evaluate_model
     from gal_ppl.experiments.relations import RelationsConfig, relation_split, scene_folds
-    from gal_ppl.inference import OnlineEM, get_strategy
+    from gal_ppl.inference import get_strategy
+    from gal_ppl.learning import OnlineEM
     from gal_ppl.perception import featurize_dataset
 
     cfg = RelationsConfig(data=args.data, seed=args.seed, passes=args.passes, inference=args.inference)

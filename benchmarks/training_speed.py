@@ -46,8 +46,8 @@ def _breakdown() -> dict:
     from gal_ppl.ccg import Parser
     from gal_ppl.ccg.result import ParseResult
     from gal_ppl.inference.exact import ExactStrategy
-    from gal_ppl.inference.learning.optim import OnlineSGD
     from gal_ppl.joint import JointModel
+    from gal_ppl.learning.optim import OnlineSGD
     from gal_ppl.models.program import JointProgram
     from gal_ppl.perception import ClassifierBank
 
@@ -104,7 +104,7 @@ def main(args) -> None:
     from gal_ppl.ccg import Parser
     from gal_ppl.data.io import load_dataset
     from gal_ppl.experiments.splits import INITIAL, paper_split
-    from gal_ppl.inference.learning import OnlineEM
+    from gal_ppl.learning import OnlineEM
     from gal_ppl.perception import featurize_dataset
 
     data = featurize_dataset(load_dataset(args.data), progress=False)

@@ -104,7 +104,7 @@ def main(args) -> int:
     from gal_ppl.evaluation import evaluate_model
     from gal_ppl.experiments.splits import paper_split
     from gal_ppl.inference import get_strategy
-    from gal_ppl.inference.learning import OnlineEM
+    from gal_ppl.learning import OnlineEM
     from gal_ppl.perception import featurize_dataset
 
     if args.smoke_test:

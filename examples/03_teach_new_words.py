@@ -5,7 +5,7 @@ cylinder, sphere, brick). The teacher then uses words it has never seen ("these 
 ones", "this is a cube") while pointing at the set ``G``. Each lesson is one online EM update
 (Matuszek et al. 2012, Section 4.2) on ``(x, O, G)``:
 
-- new words get lexemes (``gal_ppl.inference.learning.add_new_words``): the word paired with
+- new words get lexemes (``gal_ppl.learning.add_new_words``): the word paired with
   each fresh classifier ``NEW0, NEW1, ...``, with every existing lexeme's constants, and with
   nothing, all at weight 0, so ``P(z | x)`` is spread over their readings;
 - **E-step**: ``P(z | x, O, G) ∝ P(z | x) P(G | z, O)`` and ``P(w | x, O, G)``: the reading
@@ -85,8 +85,8 @@ def main(args) -> int:
     from gal_ppl.data.io import load_dataset
     from gal_ppl.experiments.splits import paper_split
     from gal_ppl.inference import get_strategy
-    from gal_ppl.inference.learning import OnlineEM
     from gal_ppl.joint import scene_features
+    from gal_ppl.learning import OnlineEM
     from gal_ppl.perception import featurize_dataset
     from gal_ppl.synth.benchmark import ensure_benchmark
 

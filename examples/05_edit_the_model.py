@@ -108,8 +108,8 @@ def main(args) -> int:
     from gal_ppl.experiments.splits import paper_split
     from gal_ppl.inference import get_strategy
     from gal_ppl.inference.enum import EnumStrategy
-    from gal_ppl.inference.learning import EMGuide, OnlineEM
     from gal_ppl.joint import JointModel
+    from gal_ppl.learning import EMGuide, OnlineEM
     from gal_ppl.perception import featurize_dataset
     from gal_ppl.synth.benchmark import ensure_benchmark
 

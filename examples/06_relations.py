@@ -57,7 +57,8 @@ def main(args) -> int:
     from gal_ppl.data.io import load_dataset
     from gal_ppl.errors import GalError
     from gal_ppl.experiments.relations import DEFAULT_INITIAL, RelationsBlocked, check_support, relation_split
-    from gal_ppl.inference import OnlineEM, get_strategy
+    from gal_ppl.inference import get_strategy
+    from gal_ppl.learning import OnlineEM
     from gal_ppl.perception import featurize_dataset
     from gal_ppl.perception.relations import RELATIONS
     from gal_ppl.synth.benchmark import ensure_benchmark

@@ -33,19 +33,22 @@ __all__ = [
     "InferenceError", "UnsupportedProblem", "ZeroProbability", "UnknownStrategy",
     "expected_complete_log_likelihood",
     "get_strategy", "parse_strategy_spec", "register_strategy", "available_strategies",
-    "OnlineEM", "EMGuide", "EMLoss",
 ]
 
-# the learning layer sits above the strategies: exported lazily, so that importing the
-# strategies never imports the learner (nor Pyro)
-_LAZY = {"OnlineEM": "gal_ppl.inference.learning", "EMGuide": "gal_ppl.inference.learning",
-         "EMLoss": "gal_ppl.inference.learning"}
+# The learner moved to its own layer, ``gal_ppl.learning``, above the strategies (it uses
+# them; they do not know it). The old names still resolve, with a DeprecationWarning.
+_MOVED = {"OnlineEM", "EMGuide", "EMLoss"}
 
 
 def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
+    if name in _MOVED:
+        import warnings
+
+        warnings.warn(f"gal_ppl.inference.{name} moved: use 'from gal_ppl.learning import {name}'",
+                      DeprecationWarning, stacklevel=2)
+        return getattr(importlib.import_module("gal_ppl.learning"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 _METHODS = ("log_likelihood", "posterior", "predict", "objective")
 

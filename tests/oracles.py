@@ -84,8 +84,8 @@ def bare_online_em(model, data, examples, passes=2, learning_rate=0.1, decay=1e-
     with ``α_t = α_0 / (1 + c·t)``, exact closed-form objective, examples in the order of
     ``numpy.random.default_rng([seed, pass])``. Returns the number of updates."""
     from gal_ppl.inference.exact import ExactStrategy
-    from gal_ppl.inference.learning import add_new_words
     from gal_ppl.joint import scene_features
+    from gal_ppl.learning import add_new_words
 
     exs = list(examples)
     add_new_words(model, [e.sentence for e in exs],

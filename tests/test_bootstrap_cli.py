@@ -123,8 +123,9 @@ def test_a_pair_channel_of_any_name_trains_reads_and_learns_relations(tmp_path):
     new relation word a new ``spatial`` classifier the parser treats as a relation."""
     from gal_ppl.data.io import load_dataset
     from gal_ppl.evaluation import evaluate_model
-    from gal_ppl.inference import OnlineEM, get_strategy
+    from gal_ppl.inference import get_strategy
     from gal_ppl.joint import JointModel
+    from gal_ppl.learning import OnlineEM
     from gal_ppl.perception import featurize_dataset
 
     root = tmp_path / "data"

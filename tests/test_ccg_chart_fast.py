@@ -26,7 +26,7 @@ OTHER = (["red", "green", "blue"], ["cube", "triangle", "arch"])
 @pytest.fixture(scope="module")
 def learner_parser():
     """A parser trained on six attributes, then given the online learner's new-word lexicon
-    (as :func:`gal_ppl.inference.learning.add_new_words` makes it): three new constants per
+    (as :func:`gal_ppl.learning.add_new_words` makes it): three new constants per
     channel, every unseen word paired with every new constant, every known meaning and none,
     and the unseen bigrams paired with the new constants (multi-word lexemes)."""
     torch.manual_seed(0)

@@ -27,7 +27,7 @@ LAYERS: dict[str, int] = {
     "gal_ppl.evaluation": 2, "gal_ppl.viz": 2,
     "gal_ppl.models": 3,
     "gal_ppl.inference": 4,
-    "gal_ppl.inference.learning": 5,
+    "gal_ppl.learning": 5,
     "gal_ppl.experiments": 6,
     "gal_ppl.commands": 7, "gal_ppl.cli": 7, "gal_ppl.__main__": 7, "gal_ppl.serve": 7,
 }
@@ -112,7 +112,7 @@ def test_the_default_strategy_does_not_need_pyro():
 def test_the_checker_catches_an_upward_import(tmp_path):
     """The oracle itself: a grounding-layer file importing the learner is flagged."""
     f = tmp_path / "probe.py"
-    f.write_text("def f():\n    from gal_ppl.inference.learning import OnlineEM\n")
+    f.write_text("def f():\n    from gal_ppl.learning import OnlineEM\n")
     found = [t for _, t in imported("gal_ppl.grounding.probe", f)]
-    assert "gal_ppl.inference.learning" in found
-    assert layer_of("gal_ppl.inference.learning.online_em") > layer_of("gal_ppl.grounding.probe")
+    assert "gal_ppl.learning" in found
+    assert layer_of("gal_ppl.learning.online_em") > layer_of("gal_ppl.grounding.probe")

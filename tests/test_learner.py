@@ -18,8 +18,8 @@ from gal_ppl.bootstrap import bootstrap
 from gal_ppl.data.model import Dataset, Example, Scene, SceneObject
 from gal_ppl.inference import get_strategy
 from gal_ppl.inference.exact import ExactStrategy
-from gal_ppl.inference.learning import OnlineEM, add_new_words
 from gal_ppl.joint import JointModel
+from gal_ppl.learning import OnlineEM, add_new_words
 
 COLOURS = {"yellow": [1.0, 1.0, 0.0], "red": [1.0, 0.0, 0.0], "blue": [0.0, 0.0, 1.0]}
 SHAPES = {"ball": [1.0, 0.0], "box": [0.0, 1.0]}

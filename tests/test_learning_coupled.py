@@ -13,7 +13,7 @@ import torch
 from oracles import brute_force
 
 from gal_ppl.grounding.families import generate_problem
-from gal_ppl.inference.learning import EMGuide, EMLoss, OnlineEM, OnlineSGD
+from gal_ppl.learning import EMGuide, EMLoss, OnlineEM, OnlineSGD
 
 pyro = pytest.importorskip("pyro")
 

@@ -14,7 +14,7 @@ from oracles import bare_online_em
 from test_learner import make_dataset
 
 from gal_ppl.bootstrap import bootstrap
-from gal_ppl.inference.learning import EMGuide, EMLoss, OnlineEM, OnlineSGD
+from gal_ppl.learning import EMGuide, EMLoss, OnlineEM, OnlineSGD
 
 pytest.importorskip("pyro")
 
@@ -72,7 +72,7 @@ def test_fisher_shortcut_and_explicit_q_have_the_same_gradient():
     from gal_ppl.models.program import JointProgram, Lesson, register_parameters
 
     ds, model, train = _start()
-    from gal_ppl.inference.learning import add_new_words
+    from gal_ppl.learning import add_new_words
     add_new_words(model, [e.sentence for e in train], {"color": 2, "shape": 1}, seed=0, init_scale=0.3)
     ex = train[0]
     lesson = Lesson(ex.sentence, ds.scene(ex.scene), ex.target)
@@ -168,7 +168,7 @@ def test_partial_fit_teaches_one_lesson_at_a_time():
 
 
 def test_auto_new_classifiers_give_every_new_word_room_on_every_channel():
-    from gal_ppl.inference.learning import add_new_words
+    from gal_ppl.learning import add_new_words
 
     ds, model, train = _start()
     added = add_new_words(model, ["these are the red ones", "a blue box", "the green one"], "auto", seed=0)
@@ -193,7 +193,7 @@ def test_checkpoint_state_is_read_with_the_safe_reader(tmp_path):
 def test_a_multi_word_name_can_learn_one_meaning():
     """phrases=2: "boxy" is new; the bigrams that contain it pair with the new constants as a
     whole, and the parser reads the sentence through them."""
-    from gal_ppl.inference.learning import add_new_words
+    from gal_ppl.learning import add_new_words
 
     ds, model, train = _start()
     added = add_new_words(model, ["these are the boxy ones"], {"shape": 2}, seed=0, phrases=2)

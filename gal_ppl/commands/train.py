@@ -46,7 +46,7 @@ def add_arguments(p):
 
 
 def _online_em():
-    from gal_ppl.inference.learning import OnlineEM
+    from gal_ppl.learning import OnlineEM
 
     return OnlineEM
 

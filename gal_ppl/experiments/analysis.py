@@ -111,7 +111,7 @@ def figure5_table(parser: Any, new_constants: Sequence[str], words: Sequence[str
                   examples: Sequence[Example] | None = None, min_count: int = 3) -> dict[str, Any]:
     """Weights of the lexemes ``(word, NEWk)`` and ``(word, null)`` for the new words.
 
-    Rows are the given ``words`` (those :class:`~gal_ppl.inference.learning.OnlineEM` added
+    Rows are the given ``words`` (those :class:`~gal_ppl.learning.OnlineEM` added
     lexemes for) that occur at least ``min_count`` times in ``examples``' sentences, ordered
     by the column of their largest weight and then by that weight.
     """

@@ -204,7 +204,8 @@ def _one_fold(cfg: RelationsConfig, data: Dataset, test_scenes: set[str], progre
     from gal_ppl.bootstrap import bootstrap
     from gal_ppl.evaluation import evaluate_model
     from gal_ppl.experiments.vision_only import ThesaurusBaseline
-    from gal_ppl.inference import OnlineEM, get_strategy
+    from gal_ppl.inference import get_strategy
+    from gal_ppl.learning import OnlineEM
 
     init, train, test = relation_split(data, cfg.initial, test_scenes)
     if not init or not test:

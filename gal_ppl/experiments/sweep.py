@@ -205,9 +205,9 @@ def _initial_model(ds, s: dict, split):
 
 def _online_em():
     try:
-        from gal_ppl.inference import OnlineEM
+        from gal_ppl.learning import OnlineEM
     except ImportError:
-        from gal_ppl.inference.learning import OnlineEM
+        from gal_ppl.learning import OnlineEM
     return OnlineEM
 
 

@@ -11,7 +11,7 @@ Kinds:
   :class:`~gal_ppl.joint.JointModel` and scores it on the given evaluation sets (this *is*
   the language-only ablation: the initial parser and classifiers, no new classifiers, unknown
   words skipped by the parser).
-* ``train``: loads an initial model, runs :class:`~gal_ppl.inference.learning.OnlineEM`, and
+* ``train``: loads an initial model, runs :class:`~gal_ppl.learning.OnlineEM`, and
   scores the result (optionally after every pass: the learning curve), with the new
   classifiers' meanings and accuracies and the Figure 5 lexeme table.
 * ``vision``: the thesaurus baseline (:mod:`~gal_ppl.experiments.vision_only`).
@@ -120,8 +120,8 @@ def run_train(task: dict) -> dict:
     import torch
 
     from gal_ppl.experiments import analysis
-    from gal_ppl.inference.learning import OnlineEM
     from gal_ppl.joint import JointModel
+    from gal_ppl.learning import OnlineEM
 
     t0 = time.perf_counter()
     torch.manual_seed(task["seed"])

@@ -3,7 +3,7 @@
 A lesson is ``(sentence x, scene O, pointed-at objects G)``, the paper's training triple
 (Section 4.2). Words of ``x`` that the parser has never seen first get new lexemes and fresh
 classifiers (:func:`add_new_words`, as ``gal train`` does); then the learner
-(:class:`~gal_ppl.inference.learning.OnlineEM`) takes its online EM updates on the example:
+(:class:`~gal_ppl.learning.OnlineEM`) takes its online EM updates on the example:
 E-step the strategy's posterior over ``(z, w)`` given ``G``, M-step a gradient step on the
 parser and classifier weights along eqs. (8)-(9).
 
@@ -25,7 +25,7 @@ __all__ = ["learner_classes", "unknown_words", "introduce_words", "teach", "snap
 
 def learner_classes() -> tuple[Any, Any]:
     """``(OnlineEM, add_new_words)`` from the learning layer (imported when first needed)."""
-    from gal_ppl.inference.learning import OnlineEM, add_new_words
+    from gal_ppl.learning import OnlineEM, add_new_words
 
     return OnlineEM, add_new_words
 

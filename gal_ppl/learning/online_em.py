@@ -42,9 +42,9 @@ import torch
 from gal_ppl.ccg.parser import tokenize  # the parser's own words: "unknown" means unknown to it
 from gal_ppl.data.model import CHANNELS, Dataset, Example
 from gal_ppl.inference.base import UnsupportedProblem, ZeroProbability
-from gal_ppl.inference.learning.guide import EMGuide, EMLoss, NoReading, Unconverged
-from gal_ppl.inference.learning.optim import OnlineSGD
 from gal_ppl.joint import JointModel, scene_features
+from gal_ppl.learning.guide import EMGuide, EMLoss, NoReading, Unconverged
+from gal_ppl.learning.optim import OnlineSGD
 from gal_ppl.models.program import JointProgram, Lesson, register_parameters
 
 

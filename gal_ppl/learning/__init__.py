@@ -1,0 +1,15 @@
+"""Learning: the paper's online EM as a Pyro training loop (Section 4.2).
+
+- :mod:`~gal_ppl.learning.guide`: :class:`EMGuide`, the custom guide whose E-step
+  is any inference strategy, and :class:`EMLoss`, the M-step objective.
+- :mod:`~gal_ppl.learning.optim`: :class:`OnlineSGD`, ``pyro.optim`` SGD with the
+  paper's schedule ``α_t = α_0 / (1 + c·t)``.
+- :mod:`~gal_ppl.learning.online_em`: :class:`OnlineEM`, the loop (one
+  ``SVI.step`` per example, ``pyro.optim`` with the paper's learning-rate schedule).
+"""
+
+from gal_ppl.learning.guide import EMGuide, EMLoss, NoReading, Unconverged
+from gal_ppl.learning.online_em import OnlineEM, PassStats, add_new_words
+from gal_ppl.learning.optim import OnlineSGD
+
+__all__ = ["OnlineEM", "PassStats", "add_new_words", "EMGuide", "EMLoss", "NoReading", "Unconverged", "OnlineSGD"]

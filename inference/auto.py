@@ -30,13 +30,13 @@ __all__ = ["AutoStrategy"]
 class AutoStrategy(InferenceStrategy):
     """Dispatch to ``exact``, ``enum`` or ``mcsat`` per problem (see the module docstring).
 
-    story: ``None`` for the paper's model; a :class:`~gal_ppl.models.Story` (or name) makes
-        ``exact`` inapplicable and runs ``enum`` on that story where it fits.
-    mcsat: keyword arguments for :class:`~gal_ppl.inference.mcsat.MCSATStrategy`.
-    max_dropped: the prior mass of unaffordable forms that ``exact-affordable`` may drop
-        before the problem goes to MC-SAT (0: never drop, the whole problem goes to MC-SAT).
-    negligible: a costly form (beyond ``2^16`` tensor elements) of prior under this is dropped
-        for speed (0: never; see :class:`~gal_ppl.inference.affordable.AffordableExact`).
+    - story: ``None`` for the paper's model; a :class:`~gal_ppl.models.Story` (or name) makes
+      ``exact`` inapplicable and runs ``enum`` on that story where it fits.
+    - mcsat: keyword arguments for :class:`~gal_ppl.inference.mcsat.MCSATStrategy`.
+    - max_dropped: the prior mass of unaffordable forms that ``exact-affordable`` may drop
+      before the problem goes to MC-SAT (0: never drop, the whole problem goes to MC-SAT).
+    - negligible: a costly form (beyond ``2^16`` tensor elements) of prior under this is dropped
+      for speed (0: never; see :class:`~gal_ppl.inference.affordable.AffordableExact`).
     """
 
     name = "auto"

@@ -61,13 +61,13 @@ class ZeroProbability(InferenceError):
 class Posterior:
     """The posterior of the latents given ``(x, O, G)``: the E-step.
 
-    z: (N,) ``P(z_i | x, O, G)`` over the beam.
-    w: (|O|, K) ``P(w[o, c] = 1 | x, O, G)``, columns in ``problem.classifiers`` order.
-    log_likelihood: scalar tensor ``log P(G | x, O)``, ``-inf`` when zero, never NaN
-        (sampling strategies may report an estimate: see ``diagnostics``).
-    diagnostics: whatever the strategy reports (samples, burn-in, ESS, method ...).
-    r: (|O|, |O|, R) ``P(r_j(o1, o2) = 1 | x, O, G)`` for the problem's relations, or None when
-        the problem has none (or the strategy does not give them); the diagonal is 0.
+    - z: (N,) ``P(z_i | x, O, G)`` over the beam.
+    - w: (|O|, K) ``P(w[o, c] = 1 | x, O, G)``, columns in ``problem.classifiers`` order.
+    - log_likelihood: scalar tensor ``log P(G | x, O)``, ``-inf`` when zero, never NaN
+      (sampling strategies may report an estimate: see ``diagnostics``).
+    - diagnostics: whatever the strategy reports (samples, burn-in, ESS, method ...).
+    - r: (|O|, |O|, R) ``P(r_j(o1, o2) = 1 | x, O, G)`` for the problem's relations, or None when
+      the problem has none (or the strategy does not give them); the diagonal is 0.
     """
 
     z: torch.Tensor
@@ -86,15 +86,15 @@ class Posterior:
 class Prediction:
     """The object selection ``G* = argmax_G P(G | x, O)`` (the problem's target is ignored).
 
-    selected: object ids of ``G*``, in scene order.
-    mask: (|O|,) bool, the same set.
-    log_prob: ``log P(G* | x, O)`` (float).
-    z: (N,) ``P(z | x, O, G*)``: which logical forms explain the chosen set.
-    marginals: (|O|,) ``P(o in G | x, O)``, or None when the strategy cannot give them.
-    method: how the argmax was found: ``"exhaustive"`` (all ``2^|O|`` subsets) or
-        ``"local-search"`` (candidates plus single-object flips; see
-        :mod:`gal_ppl.inference.predict`).
-    diagnostics: e.g. the number of subsets scored.
+    - selected: object ids of ``G*``, in scene order.
+    - mask: (|O|,) bool, the same set.
+    - log_prob: ``log P(G* | x, O)`` (float).
+    - z: (N,) ``P(z | x, O, G*)``: which logical forms explain the chosen set.
+    - marginals: (|O|,) ``P(o in G | x, O)``, or None when the strategy cannot give them.
+    - method: how the argmax was found: ``"exhaustive"`` (all ``2^|O|`` subsets) or
+      ``"local-search"`` (candidates plus single-object flips; see
+      :mod:`gal_ppl.inference.predict`).
+    - diagnostics: e.g. the number of subsets scored.
     """
 
     selected: list[str]

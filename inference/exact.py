@@ -53,9 +53,9 @@ __all__ = ["ExactStrategy"]
 class ExactStrategy(InferenceStrategy):
     """Exact inference in the paper's model (deterministic ``P(G | z, w)``), every form.
 
-    chunk: how many candidate sets :meth:`selection_log_probs` scores at once.
-    max_cost: the largest :meth:`cost` (tensor elements per form) attempted for forms that
-        couple objects; beyond it :class:`UnsupportedProblem`.
+    - chunk: how many candidate sets :meth:`selection_log_probs` scores at once.
+    - max_cost: the largest :meth:`cost` (tensor elements per form) attempted for forms that
+      couple objects; beyond it :class:`UnsupportedProblem`.
     """
 
     name = "exact"
@@ -244,7 +244,7 @@ class ExactStrategy(InferenceStrategy):
     def predict(self, problem: GroundingProblem, *, max_exhaustive: int = 16,
                 max_nodes: int = 200_000) -> Prediction:
         """``argmax_G``, exactly, by branch and bound over the mixture of :meth:`selection_rows`
-        (:func:`gal_ppl.inference.predict.branch_and_bound`; ``max_nodes`` bounds the partial
+        (``gal_ppl.inference.predict.branch_and_bound``; ``max_nodes`` bounds the partial
         sets scored, past which the best set found is improved by local search and the
         ``method`` says so). Infeasible coupling forms are refused up front. ``max_exhaustive``
         is the common signature's; the branch and bound does not need it."""

@@ -68,15 +68,15 @@ def deterministic_agreement(selected: torch.Tensor, target: torch.Tensor,
 class CompiledBeam:
     """The beam's forms as truth tables over the problem's classifier columns.
 
-    atoms[i]: column indices (into ``problem.classifiers``) that form ``i`` reads.
-    tables[i]: (2^k,) bool; row ``r`` is the form's value when atom ``j`` is ``(r >> j) & 1``.
-    conjunctive: (N,) bool, form ``i`` is a conjunction of literals (exactly one true row;
-        the empty conjunction, *true*, included).
-    signs: (N, K) int64: +1 / -1 for a positive / negated literal of a conjunctive form, 0
-        where the classifier is not in it (and everywhere for other forms); ``sign_rows`` holds
-        the same as Python ints, and the tensors are made when first asked for.
-    general: indices of the non-conjunctive forms.
-    num_classifiers: K.
+    - atoms[i]: column indices (into ``problem.classifiers``) that form ``i`` reads.
+    - tables[i]: (2^k,) bool; row ``r`` is the form's value when atom ``j`` is ``(r >> j) & 1``.
+    - conjunctive: (N,) bool, form ``i`` is a conjunction of literals (exactly one true row;
+      the empty conjunction, *true*, included).
+    - signs: (N, K) int64: +1 / -1 for a positive / negated literal of a conjunctive form, 0
+      where the classifier is not in it (and everywhere for other forms); ``sign_rows`` holds
+      the same as Python ints, and the tensors are made when first asked for.
+    - general: indices of the non-conjunctive forms.
+    - num_classifiers: K.
     """
 
     atoms: tuple[tuple[int, ...], ...]

@@ -8,15 +8,15 @@ camera sees it*: ``right`` is the camera's image-right axis projected onto the t
 ``depth`` its viewing direction projected onto the table (away from the camera). With
 ``du = u_a - u_b`` and ``dv = v_a - v_b`` the offsets of the centres along them:
 
-==============  =======================  ===========================
-relation        true when                too close to call when
-==============  =======================  ===========================
-``left_of``     ``du < -margin``         ``|du| <= margin``
-``right_of``    ``du > margin``          ``|du| <= margin``
-``behind``      ``dv > margin``          ``|dv| <= margin``
-``in_front_of`` ``dv < -margin``         ``|dv| <= margin``
-``near``        ``gap < near``           ``near <= gap <= far``
-==============  =======================  ===========================
+===============  =======================  ===========================
+relation         true when                too close to call when
+===============  =======================  ===========================
+``left_of``      ``du < -margin``         ``|du| <= margin``
+``right_of``     ``du > margin``          ``|du| <= margin``
+``behind``       ``dv > margin``          ``|dv| <= margin``
+``in_front_of``  ``dv < -margin``         ``|dv| <= margin``
+``near``         ``gap < near``           ``near <= gap <= far``
+===============  =======================  ===========================
 
 where ``gap`` is the distance between the two footprints (convex hulls of the meshes'
 vertices on the table). Pairs too close to call are left out of the truth

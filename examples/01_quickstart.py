@@ -1,158 +1,212 @@
-"""Quickstart: from a rendered benchmark to a trained model that selects objects.
+# ---
+# jupyter:
+#   jupytext:
+#     formats: py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
 
-The joint model of Matuszek et al. (ICML 2012) explains a pointed-at set of objects ``G``
-given a sentence ``x`` and the segmented objects ``O`` of a scene (eq. 1)::
+# %% [markdown]
+# # Quickstart: from a rendered benchmark to a model that selects objects
+#
+# The joint model of Matuszek et al. (ICML 2012) explains a pointed-at set of objects $G$
+# given a sentence $x$ and the segmented objects $O$ of a scene (eq. 1):
+#
+# $$P(G \mid x, O) = \sum_z \sum_w P(z \mid x)\, P(w \mid O)\, P(G \mid z, w)$$
+#
+# - $P(z \mid x)$: a probabilistic CCG parser's beam of logical forms, e.g.
+#   `λx.color(x,red) ∧ shape(x,cube)`;
+# - $P(w \mid O) = \prod_{o,c} \sigma(\theta_c \cdot \phi(o))^{w_{oc}}
+#   (1 - \sigma(\theta_c \cdot \phi(o)))^{1 - w_{oc}}$: one logistic classifier per attribute
+#   over the object's features;
+# - $P(G \mid z, w)$: all mass on $G = z(w)$, the objects that $z$ selects when the
+#   classifiers output $w$.
+#
+# This tutorial walks the whole loop: render a small synthetic RGB-D benchmark, segment and
+# featurise it, split it as the paper does (six attributes known at the start, six to learn
+# from pointing), **bootstrap** (Section 5), **online EM** (Section 4.2, eqs. 8-9) and
+# **object selection** $\arg\max_G P(G \mid x, O)$ on an unseen scene.
+#
+# The parameters cell below is the size this page was executed at: small, so that it runs in
+# about a minute. The numbers it prints are those of this small size; the full
+# run (`--scenes 40 --passes 10`) and what it printed are in [the tutorials page](../tutorials.md).
 
-    P(G | x, O) = Σ_z Σ_w  P(z | x) · P(w | O) · P(G | z, w)
+# %% tags=["parameters"]
+out = "gal-quickstart"  # output folder
+data = None  # an existing dataset folder; None: render one into OUT/data
+scenes = 12  # scenes to render (the full run: 40)
+passes = 3  # online EM passes (the full run: 10, as the paper)
+seed = 0  # seed of the rendering, the split and the learner
 
-- ``P(z | x)``: a probabilistic CCG parser's beam of logical forms, e.g.
-  ``λx.color(x,red) ∧ shape(x,cube)``;
-- ``P(w | O) = Π_{o,c} σ(θ_c · φ(o))^{w_oc} (1 − σ(θ_c · φ(o)))^{1 − w_oc}``: one logistic
-  classifier per attribute over the object's features;
-- ``P(G | z, w)``: all mass on ``G = z(w)``, the objects that ``z`` selects when the
-  classifiers output ``w``.
+# %% tags=["remove-cell"]
+# Run as a script, the command line sets the parameters above (--help lists them).
+# ruff: noqa: E402 - a notebook imports in the cell that first needs a name
+import builtins
 
-This script walks the whole loop:
+if not hasattr(builtins, "__IPYTHON__"):
+    from _cli import command_line
 
-1. render a small synthetic RGB-D benchmark (``gal_ppl.synth.benchmark.generate_benchmark``);
-2. segment every frame and extract features (``gal_ppl.perception.featurize_dataset``);
-3. split it as the paper does (``paper_split``): six attributes are known at the start,
-   the other six (red, green, blue, cube, arch, triangle) must be learned from pointing;
-4. **bootstrap** (Section 5): the parser from (sentence, logical form) pairs and one
-   classifier per known attribute from labelled objects;
-5. **online EM** (Section 4.2): per training example ``(x, O, G)``, the E-step computes
-   ``P(z, w | x, O, G)`` and the M-step steps the parser weights along eq. (8),
-   ``E_{z|x,O,G}[φ(x,z)] − E_{z|x}[φ(x,z)]``, and each classifier along eq. (9),
-   ``Σ_o (E[w_oc | x,O,G] − P(w_oc = 1 | o)) φ(o)``. Unknown words get lexemes pairing them
-   with fresh classifiers ``NEW0, NEW1, ...``;
-6. **object selection**: ``argmax_G P(G | x, O)`` for a few sentences about an unseen scene,
-   drawn in ``OUT/selections.png`` (selected objects outlined in green).
+    command_line(globals(), smoke={"scenes": 6, "passes": 1})
 
-Run::
-
-    .venv/bin/python examples/01_quickstart.py                 # 40 scenes, 10 passes, ~2 min
-    .venv/bin/python examples/01_quickstart.py --smoke-test    # a few seconds
-
-Outputs go to ``--out`` (default ``./gal-quickstart``): ``data/`` (the benchmark),
-``model/`` (the trained model, usable with ``gal predict``), ``selections.png``.
-"""
-
-from __future__ import annotations
-
-import argparse
-import sys
+# %%
 import time
 from pathlib import Path
 
-INITIAL = ["yellow", "orange", "purple", "cylinder", "sphere", "brick"]
+import numpy as np
+import torch
+
+from gal_ppl.bootstrap import bootstrap
+from gal_ppl.data.io import load_dataset
+from gal_ppl.evaluation import evaluate_model
+from gal_ppl.experiments.splits import INITIAL, paper_split
+from gal_ppl.inference import get_strategy
+from gal_ppl.learning import OnlineEM
+from gal_ppl.perception import featurize_dataset, featurize_scene
+from gal_ppl.synth.benchmark import ensure_benchmark
+from gal_ppl.viz import draw_objects, save_png
+
+torch.set_num_threads(1)
+out = Path(out)
+out.mkdir(parents=True, exist_ok=True)
+t0 = time.perf_counter()
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", default="gal-quickstart", help="output folder (default ./gal-quickstart)")
-    p.add_argument("--data", default=None,
-                   help="use this existing dataset folder instead of generating one into OUT/data")
-    p.add_argument("--scenes", type=int, default=40, help="scenes to generate (default 40)")
-    p.add_argument("--passes", type=int, default=10, help="online EM passes (default 10, as the paper)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--smoke-test", action="store_true", help="tiny sizes, runs in seconds")
-    return p
+def show(path):
+    """The picture inline in a notebook; its path on the command line."""
+    try:
+        from IPython.display import Image, display
+
+        get_ipython()  # noqa: F821 - defined only inside IPython
+    except (ImportError, NameError):
+        print(f"picture: {path}")
+        return
+    display(Image(filename=str(path)))
 
 
-def get_data(args) -> Path:
-    """The benchmark folder: ``--data``, or generated into OUT/data (reused when complete)."""
-    from gal_ppl.synth.benchmark import ensure_benchmark
+# %% [markdown]
+# ## 1. Render and featurise
+#
+# `ensure_benchmark` renders the `toys` benchmark (RGB-D frames of objects on a table, each
+# with sentences and the set $G$ the teacher pointed at); `featurize_dataset` finds the table
+# plane, segments the objects above it and computes each segment's colour and shape features
+# $\phi(o)$ (cached in the dataset folder).
 
-    if args.data:
-        return Path(args.data)
-    return ensure_benchmark(Path(args.out) / "data", args.scenes, args.seed, progress=False,
-                            announce=print)
+# %%
+path = Path(data) if data else ensure_benchmark(out / "data", scenes, seed, progress=False, announce=print)
+raw = load_dataset(path)
+dataset = featurize_dataset(raw, extractor="fast")
+split = paper_split(dataset, seed=seed)
+print(f"{len(dataset.scenes)} scenes, {len(dataset.examples)} examples; split {split.summary()}")
+print("known from the start (labelled):", ", ".join(INITIAL))
+assert len(INITIAL) == 6   # the six known attributes; the other six are learned from pointing
 
+# %% [markdown]
+# One scene with one of its sentences; the objects the teacher pointed at are outlined in green.
 
-def selection_picture(model, raw_scene, sentences: list[tuple[str, list[str]]], path: Path) -> list:
-    """Select objects for each sentence on ``raw_scene`` and stack the pictures into one PNG."""
-    import numpy as np
+# %%
+example = dataset.examples[0]
+scene_pixels = featurize_scene(raw.scene(example.scene), "fast")
+masks = {o.id: o.mask for o in scene_pixels.objects}
+save_png(out / "scene.png", draw_objects(scene_pixels.info["_rgb"], masks, highlight=set(example.target),
+                                         title=f"\u201c{example.sentence}\u201d  G = {set(example.target)}"))
+show(out / "scene.png")
 
-    from gal_ppl.inference import get_strategy
-    from gal_ppl.perception import featurize_scene
-    from gal_ppl.viz import draw_objects, save_png
+# %% [markdown]
+# ## 2. Bootstrap
+#
+# The supervised start: the parser learns from (sentence, logical form) pairs of the initial
+# examples, and one logistic classifier per known attribute from labelled objects. The new
+# words (red, green, blue, cube, arch, triangle) are still unknown, so test F1 is low.
 
-    # the same segmentation as the featurised dataset, now with pixel masks and the RGB image
-    scene = featurize_scene(raw_scene, model.extractor)
-    masks = {o.id: o.mask for o in scene.objects}
-    panels, results = [], []
-    for sentence, truth in sentences:
-        pred = model.select(sentence, scene, get_strategy("exact"))
-        selected = [] if pred is None else list(pred.selected)
-        results.append((sentence, selected, truth))
-        title = (f"\u201c{sentence}\u201d  selected {{{', '.join(selected)}}}  "
-                 f"pointed at {{{', '.join(truth)}}}")
-        panels.append(draw_objects(scene.info["_rgb"], masks, highlight=set(selected), title=title))
-    width = max(p.shape[1] for p in panels)
-    panels = [np.pad(p, ((0, 4), (0, width - p.shape[1]), (0, 0))) for p in panels]
-    save_png(path, np.concatenate(panels, axis=0))
-    return results
+# %%
+model = bootstrap(dataset, INITIAL, examples=split.init, parser_passes=2, seed=seed)
+test = dataset.subset(examples=split.test)
+exact = get_strategy("exact")
+before, _ = evaluate_model(model, test, exact, split.test)
+print(f"bootstrapped: test F1 {before.f1:.2f} (P {before.precision:.2f}, R {before.recall:.2f})")
 
+# %% [markdown]
+# The parser's beam for a sentence of the labelled examples, and its best derivation (as in
+# Figure 2 of the paper):
 
-def main(args) -> int:
-    import torch
+# %%
+result = model.parser.parse(split.init[0].sentence)
+print(f"\u201c{split.init[0].sentence}\u201d (labelled {split.init[0].logical_form})")
+for z, p in list(zip(result.logical_forms, result.probs()))[:3]:
+    print(f"{p:.3f}  {z}")
+if len(result):
+    print()
+    print(result.derivation(0).draw())
 
-    torch.set_num_threads(1)
-    from gal_ppl.bootstrap import bootstrap
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.evaluation import evaluate_model
-    from gal_ppl.experiments.splits import paper_split
-    from gal_ppl.inference import get_strategy
-    from gal_ppl.learning import OnlineEM
-    from gal_ppl.perception import featurize_dataset
+# %% [markdown]
+# ## 3. Online EM from pointing
+#
+# Per training example $(x, O, G)$ the E-step computes $P(z, w \mid x, O, G)$ and the M-step
+# steps the parser weights along eq. (8),
+# $E_{z \mid x,O,G}[\phi(x,z)] - E_{z \mid x}[\phi(x,z)]$, and each classifier along eq. (9),
+# $\sum_o (E[w_{oc} \mid x,O,G] - P(w_{oc} = 1 \mid o))\, \phi(o)$. Unknown words get
+# lexemes pairing them with fresh classifiers `NEW0, NEW1, ...`.
 
-    if args.smoke_test:
-        args.scenes, args.passes = min(args.scenes, 6), 1
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-
-    raw = load_dataset(get_data(args))
-    data = featurize_dataset(raw, extractor="fast")       # segments + features, cached in DATA/features
-    split = paper_split(data, seed=args.seed)
-    print(f"{len(data.scenes)} scenes, {len(data.examples)} examples; split {split.summary()}")
-
-    model = bootstrap(data, INITIAL, examples=split.init, parser_passes=2 if args.smoke_test else 5,
-                      seed=args.seed)
-    test = data.subset(examples=split.test)
-    before, _ = evaluate_model(model, test, get_strategy("exact"), split.test)
-    print(f"bootstrapped (language + six classifiers): test F1 {before.f1:.2f} "
-          f"(P {before.precision:.2f}, R {before.recall:.2f}); the new words are still unknown")
-
-    def report(k, _model, stats):
-        print(f"  pass {k + 1}: {stats.updates} updates, mean log P(G|x,O) "
-              f"{stats.mean_log_likelihood:.3f}, {stats.skipped_inconsistent} impossible, "
-              f"{stats.skipped_empty} unparsed, "
-              f"{stats.seconds:.1f} s")
-
-    learner = OnlineEM(inference="exact", passes=args.passes, seed=args.seed, progress=False,
-                       callback=report)
-    learner.fit(model, data, split.train)
-    print(f"new words: {', '.join(learner.new_words_['unknown_words'][:20])}"
-          f"{' ...' if len(learner.new_words_['unknown_words']) > 20 else ''}")
-    after, _ = evaluate_model(model, test, get_strategy("exact"), split.test)
-    print(f"trained (online EM from pointing only): test F1 {after.f1:.2f} "
-          f"(P {after.precision:.2f}, R {after.recall:.2f})")
-    model.save(out / "model")
-    print(f"model written to {out / 'model'}")
-
-    # a few sentences about one unseen scene: the test examples' own sentences and G
-    sid = max(split.test_scenes, key=lambda s: sum(e.scene == s for e in split.test)) \
-        if split.test else split.test_scenes[0]
-    sentences = [(e.sentence, list(e.target)) for e in split.test if e.scene == sid][:3]
-    sentences = sentences or [("the red ones", [])]
-    for sentence, selected, truth in selection_picture(model, raw.scene(sid), sentences,
-                                                       out / "selections.png"):
-        print(f"  {sid}: \u201c{sentence}\u201d -> selected {selected or '(nothing)'}, pointed at {truth}")
-    print(f"picture: {out / 'selections.png'}   ({time.perf_counter() - t0:.0f} s in all)")
-    return 0
+# %%
+def report(k, _model, stats):
+    print(f"  pass {k + 1}: {stats.updates} updates, mean log P(G|x,O) {stats.mean_log_likelihood:.3f}, "
+          f"{stats.skipped_inconsistent} impossible, {stats.skipped_empty} unparsed, {stats.seconds:.1f} s")
 
 
-if __name__ == "__main__":
-    sys.exit(main(build_parser().parse_args()))
+learner = OnlineEM(inference="exact", passes=passes, seed=seed, progress=False, callback=report)
+learner.fit(model, dataset, split.train)
+words = learner.new_words_["unknown_words"]
+print(f"new words: {', '.join(words[:20])}{' ...' if len(words) > 20 else ''}")
+after, _ = evaluate_model(model, test, exact, split.test)
+print(f"trained (online EM from pointing only): test F1 {after.f1:.2f} "
+      f"(P {after.precision:.2f}, R {after.recall:.2f})")
+model.save(out / "model")
+print(f"model written to {out / 'model'} (usable with gal predict)")
+
+# %% [markdown]
+# ## 4. Object selection on an unseen scene
+#
+# $\arg\max_G P(G \mid x, O)$ for the test examples' own sentences; selected objects are
+# outlined in green, and the title says what the teacher pointed at.
+
+# %%
+sid = max(split.test_scenes, key=lambda s: sum(e.scene == s for e in split.test))
+sentences = [(e.sentence, list(e.target)) for e in split.test if e.scene == sid][:3] or [("the red ones", [])]
+scene = featurize_scene(raw.scene(sid), model.extractor)   # with pixel masks and the RGB image
+masks = {o.id: o.mask for o in scene.objects}
+panels = []
+for sentence, truth in sentences:
+    pred = model.select(sentence, scene, exact)
+    chosen = [] if pred is None else list(pred.selected)
+    print(f"  {sid}: \u201c{sentence}\u201d -> selected {chosen or '(nothing)'}, pointed at {truth}")
+    panels.append(draw_objects(scene.info["_rgb"], masks, highlight=set(chosen),
+                               title=f"\u201c{sentence}\u201d  selected {{{', '.join(chosen)}}}  "
+                                     f"pointed at {{{', '.join(truth)}}}"))
+width = max(p.shape[1] for p in panels)
+panels = [np.pad(p, ((0, 4), (0, width - p.shape[1]), (0, 0))) for p in panels]
+save_png(out / "selections.png", np.concatenate(panels, axis=0))
+show(out / "selections.png")
+print(f"({time.perf_counter() - t0:.0f} s in all)")
+
+# %% [markdown]
+# ## Exercises
+#
+# Each has an expected outcome, checked by `tests/test_exercises.py` (on a 6-scene benchmark,
+# the smallest of the tutorials' sizes).
+#
+# 1. **Change the beam.** Set `model.beam = 1` and pose a problem with a labelled sentence,
+#    `model.problem(split.init[0].sentence, scene)`: the beam holds one logical form, so
+#    $P(z \mid x) = 1$ for it (`problem.log_prior` is `[0.]`).
+# 2. **Swap the strategy.** Train from the same bootstrap with `OnlineEM(inference="enum")`
+#    instead of `"exact"`: `enum` runs the Pyro story under `TraceEnum_ELBO`, `exact` the closed
+#    form, and both are exact, so the two trained models' parser weights agree to 1e-6 and they
+#    select the same objects on every test example.
+# 3. **Add a synonym.** `model.parser.add_lexeme(("golden",), ("yellow",), weight=w)` with `w`
+#    the largest weight of a lexeme that means yellow (`max(v for (words, consts), v in
+#    model.parser.lexeme_weights().items() if consts == ("yellow",))`): the parser's best
+#    reading of "the golden one" then names yellow (`color(x,yellow)`), a word it never saw.

@@ -1,5 +1,10 @@
 """Every tutorial in examples/ runs with --smoke-test and writes what it promises.
 
+The tutorials are jupytext percent scripts (the site executes them as notebooks); run as a
+script, the parameters cell's names are flags (``examples/_cli.py``), which is what these
+tests use. :func:`test_tutorials_are_notebooks` checks that each converts to a notebook whose
+first code cell is tagged ``parameters``.
+
 Each example is run as its user would run it (a subprocess with this interpreter). Example 01
 renders its own tiny benchmark, as in the tutorial; the others share one tiny benchmark
 (``--data``) so that the suite renders and featurises it only once. A new examples/*.py file
@@ -27,6 +32,7 @@ EXAMPLES = {
     "04_real_kinect.py": (["--data", "{data}"], []),
     "05_edit_the_model.py": (["--data", "{data}"], []),
     "06_relations.py": ([], ["relations.png"]),  # renders its own toys-relations scenes
+    "07_generative_story.py": (["--data", "{data}"], []),  # its cells assert eqs. 1, 8, 9 by brute force
 }
 
 
@@ -81,3 +87,21 @@ def test_example_runs(name, tiny_data, tmp_path):
 def test_real_kinect_skips_without_frames(tmp_path):
     stdout = run_example("04_real_kinect.py", [str(tmp_path / "no-such-folder")], tmp_path / "out")
     assert "no PCD/PLY frames found" in stdout
+
+
+def test_tutorials_are_notebooks():
+    jupytext = pytest.importorskip("jupytext")   # the docs extra
+    for name in EXAMPLES:
+        nb = jupytext.read(EXAMPLES_DIR / name, fmt="py:percent")
+        code = [c for c in nb.cells if c.cell_type == "code"]
+        assert code and "parameters" in code[0].metadata.get("tags", []), f"{name}: no parameters cell first"
+        assert nb.cells[0].cell_type == "markdown" and nb.cells[0].source.startswith("# "), \
+            f"{name}: the notebook should open with its title"
+        assert "Exercises" in "".join(c.source for c in nb.cells if c.cell_type == "markdown"), \
+            f"{name}: no exercises"
+
+
+def test_docs_table_lists_every_tutorial():
+    table = (REPO / "docs" / "tutorials.md").read_text(encoding="utf-8")
+    for name in EXAMPLES:
+        assert f"tutorials/{name[:-3]}.ipynb" in table, f"docs/tutorials.md does not list {name}"

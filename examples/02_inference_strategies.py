@@ -243,6 +243,8 @@ for spec, rs in rows.items():
           f"{('-' if not conv else f'{sum(map(bool, conv))}/{len(conv)}')}")
 print("(mean log P(G|x,O) and time per problem, max error of the z/w marginals against exact;\n"
       " R-hat of the proposal chains, log-se the standard error of the log P(G) estimate)")
+single = [r for r in rows[specs[-1]] if r.error is None and "converged" in r.diagnostics]
+assert single and not any(r.diagnostics["converged"] for r in single)   # the single chain: converged 0 of them
 
 # %% [markdown]
 # The relational story under `enum` is exact as well: it agrees with `exact` to 1e-6 on every

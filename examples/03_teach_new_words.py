@@ -119,6 +119,7 @@ data = featurize_dataset(load_dataset(path))
 split = paper_split(data, seed=seed)
 model = bootstrap(data, INITIAL, examples=split.init, parser_passes=2, seed=seed)
 print(f"bootstrapped on {len(split.init)} labelled examples; known words: {len(model.parser.known_words())}")
+assert len(INITIAL) == 6   # the six known attributes
 # Every word the bootstrap parser skipped ("these", "ones", ...) is new to it too and gets
 # readings with NEW0.. as well; at the default beam of 10 those readings can crowd every
 # complete parse out of a short sentence, so the teacher's model keeps a wider beam.

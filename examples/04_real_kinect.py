@@ -23,13 +23,13 @@
 # colour and shape features $\phi(o)$, so $P(w_{oc} = 1 \mid o) = \sigma(\theta_c \cdot \phi(o))$
 # (`gal_ppl.perception`: `read_cloud`, `segment_cloud`, `featurize_scene`).
 #
-# **Where the frames come from.** This page reads organized PCD/PLY clouds: the two real
+# **Where the frames come from.** This page reads organized PCD/PLY clouds: the real
 # Kinect test frames of the Point Cloud Library (PCL) when they are present (the PCL sample
 # frames, if present beside the repository, or the folder named by `$GAL_REAL_DATA`;
 # [perception](../perception.md) says which files), or the files you name in `frames`. Without
 # any it says so and stops; bring your own with [bring-your-own](../bring-your-own.md).
 #
-# The model is bootstrapped on a small synthetic benchmark with all twelve attributes labelled
+# The model is bootstrapped on a small synthetic benchmark with every attribute labelled
 # (or load one with `model_dir`, e.g. `gal-quickstart/model` from the quickstart). It learned
 # from rendered toys, so on real objects it shows how far its classifiers carry, not what a
 # model trained on real frames would do.

@@ -183,7 +183,8 @@ show(out / "relations.png")
 # 1. **Swap the strategy.** Compute a relational sentence's $\log P(G \mid x, O)$ with
 #    `get_strategy("exact")` and with `get_strategy("enum:story=relational")` (the relational
 #    Pyro story, every atom a site): the two agree to 1e-6 where the story can enumerate the
-#    problem; beyond 16 shared atoms it refuses with an `UnsupportedProblem` that names the form.
+#    problem; beyond its limit of shared atoms (`max_shared`) it refuses with an
+#    `UnsupportedProblem` that names the form.
 # 2. **Read a relation classifier.** `model.bank.probs({"relation": x}, ["left_of"])` on the
 #    pair features `x, y = relation_training_set(data, test, "left_of")`: after the bootstrap
 #    it agrees with the geometric truth on more than half of the unseen pairs.

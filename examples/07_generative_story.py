@@ -92,6 +92,7 @@ for ex in dataset.examples:
     if best is None or key > best[0]:
         best = (key, ex, prob.detach())
 assert best is not None, "no small problem in this dataset: raise max_cells"
+assert len(INITIAL) == 6   # the six known attributes
 _, example, problem = best
 objects, classifiers = problem.object_ids, problem.classifiers
 G = frozenset(o for o, t in zip(objects, problem.target.tolist()) if t)

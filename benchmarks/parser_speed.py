@@ -66,6 +66,16 @@ def main(args) -> None:
     print(f"held-out exact match (six attributes): {hits / len(test):.3f} ({hits}/{len(test)})")
     print(f"other six attributes: their words skipped in {skipped / len(unseen):.3f} of sentences")
     print(f"speed at beam {args.beam}: {len(test) / dt:.0f} sentences/s ({1000 * dt / len(test):.2f} ms each)")
+    once = {}
+    for size in (0, 4096, 0, 4096):  # sentences parsed once (evaluation): what recording each one costs
+        parser.reuse_size = size
+        parser._reuse.clear()
+        t0 = time.process_time()
+        for s, _, _ in test:
+            parser.parse(s, beam=args.beam)
+        once.setdefault(size, []).append(time.process_time() - t0)
+    print(f"parsed once, beam reuse on / off (recording cost): {min(once[4096]) / min(once[0]):.2f} "
+          f"({1000 * min(once[4096]) / len(test):.2f} vs {1000 * min(once[0]) / len(test):.2f} ms each)")
     if args.learn:
         learner_workload(parser, other, args)
 
@@ -88,12 +98,13 @@ def learner_workload(trained, other, args) -> None:
         for consts in [(c,) for c in new] + existing + [()]:
             base.add_lexeme((word,), consts)
 
-    def run(cache_size: int, reference: bool = False):
+    def run(cache_size: int, reference: bool = False, reuse: int = 0):
         import gal_ppl.ccg.parser as parser_module
         from gal_ppl.ccg.chart import cky, cky_reference
 
         p = copy.deepcopy(base)
         p.cache_size = cache_size
+        p.reuse_size = reuse
         order = np.random.default_rng(args.seed).permutation(len(sentences))
         times = []
         parser_module.cky = cky_reference if reference else cky
@@ -119,8 +130,11 @@ def learner_workload(trained, other, args) -> None:
     ref, t_ref = run(0, reference=True)
     off, t_off = run(0)
     on, t_on = run(args.cache_size)
+    re_, t_re = run(0, reuse=args.reuse_size)
+    off2, t_off2 = run(0)  # the baseline again, after: the machine's load drifts
     same = float((off.weights - on.weights).detach().abs().max())
     same_ref = float((off.weights - ref.weights).detach().abs().max())
+    same_re = float((off.weights - re_.weights).detach().abs().max())
     print(f"learner workload: {len(sentences)} sentences, {len(base.lexicon.lexemes)} lexemes, "
           f"{args.learn_passes} passes; ms per parse by pass")
     print("  reference chart: " + " ".join(f"{t:.2f}" for t in t_ref) + f"  (total {sum(t_ref):.2f})")
@@ -130,6 +144,13 @@ def learner_workload(trained, other, args) -> None:
           f"{same_ref:.1e}")
     print(f"  cache on / off: {sum(t_on) / sum(t_off):.2f}; max |w_on - w_off| after the run: {same:.1e}; "
           f"cache {getattr(on, 'cache_stats', None)}")
+    print("  beam reuse:      " + " ".join(f"{t:.3f}" for t in t_re) + f"  (total {sum(t_re):.2f})")
+    print("  fast chart again:" + " ".join(f" {t:.2f}" for t in t_off2) + f"  (total {sum(t_off2):.2f})")
+    fresh = (sum(t_off) + sum(t_off2)) / 2
+    print(f"  beam reuse: {sum(t_re) / len(t_re):.3f} ms a parse amortised over the {len(t_re)} passes "
+          f"({sum(t_re[1:]) / max(len(t_re) - 1, 1):.3f} after the first), fresh {fresh / len(t_re):.3f}; "
+          f"reuse / fresh {sum(t_re) / fresh:.3f}; max |w_reuse - w_fresh| after the run: {same_re:.1e}")
+    print(f"  reuse counts {re_._reuse.stats}")
 
 
 def profile_training(args) -> None:
@@ -209,6 +230,7 @@ if __name__ == "__main__":
     ap.add_argument("--learn", type=int, default=300, help="sentences of the learner workload (0: skip)")
     ap.add_argument("--learn-passes", type=int, default=5)
     ap.add_argument("--cache-size", type=int, default=4096, help="chart cache entries for the 'on' run")
+    ap.add_argument("--reuse-size", type=int, default=4096, help="beam reuse entries for the 'reuse' run")
     ap.add_argument("--profile-training", metavar="DIR", help="profile the online learner on this dataset")
     ap.add_argument("--profile-passes", type=int, default=2)
     a = ap.parse_args()

@@ -117,3 +117,105 @@ def test_cache_off_and_too_large():
     p.parse("red red red")
     assert p.cache_stats["too_large"] == 1 and p.parse("red red red").logical_forms
     assert p.cache_stats["hits"] == 0
+
+
+# ---------------------------------------------------------------- beam reuse (gal_ppl.ccg.reuse)
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def reuse_parser(learner_parser):
+    """The learner's parser with the beam reuse on (and the chart cache off, which it replaces)."""
+    import copy
+
+    p, sentences = learner_parser
+    q = copy.deepcopy(p)
+    q.cache_size, q.reuse_size = 0, 4096
+    return q, sentences
+
+
+def _same_exactly(got: ParseResult, fresh: ParseResult, tol: float = 1e-9):
+    """The same forms in the same order, the same log P(z|x) and gradient, the same best derivation."""
+    assert got.logical_forms == fresh.logical_forms
+    a, b = got.log_probs(), fresh.log_probs()
+    assert torch.allclose(a, b, rtol=0, atol=tol)
+    assert got.num_derivations == fresh.num_derivations
+    if len(fresh):
+        ga, = torch.autograd.grad(a[0], got.parser.weights)
+        gb, = torch.autograd.grad(b[0], fresh.parser.weights)
+        assert torch.allclose(ga, gb, rtol=0, atol=tol)
+    assert got.skipped == fresh.skipped
+    if len(fresh):
+        assert got.derivation(0).to_dict() == fresh.derivation(0).to_dict()
+
+
+def _moved(w: torch.Tensor, seed: int, scale: float, share: float) -> torch.Tensor:
+    """``w`` with a ``share`` of its entries moved by normal noise of size ``scale``."""
+    g = torch.Generator().manual_seed(seed)
+    noise = torch.randn(len(w), generator=g, dtype=torch.float64) * scale
+    mask = torch.rand(len(w), generator=g, dtype=torch.float64) < share
+    return (w + noise * mask).requires_grad_(True)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(k=st.integers(0, 24), seed=st.integers(0, 10_000), scale=st.sampled_from([0.0, 1e-7, 1e-4, 1e-2, 0.3]),
+       share=st.sampled_from([0.01, 0.2, 1.0]), beam=st.sampled_from([10, 3]), start=st.sampled_from([0.0, 0.05]))
+def test_reused_parse_equals_fresh_parse(reuse_parser, k, seed, scale, share, beam, start):
+    """Any sentence, recorded under some weights (the trained ones, or moved: the new words' at 0
+    tie exactly), then parsed under moved weights: exactly the fresh parse, reused or not."""
+    p, sentences = reuse_parser
+    s = sentences[k]
+    trained = p._trained if hasattr(p, "_trained") else p.weights.detach().clone()
+    p._trained = trained
+    p.weights = _moved(trained, seed + 1, start, 1.0)
+    _same_exactly(p.parse(s, beam=beam), _fresh(p, s, beam))  # recorded (or reused)
+    for step in range(2):
+        p.weights = _moved(p.weights.detach(), seed + 2 + step, scale, share)
+        _same_exactly(p.parse(s, beam=beam), _fresh(p, s, beam))
+
+
+def test_reuse_answers_and_is_exact_when_it_does(reuse_parser):
+    """Small moves are proved and answered from the record (the path the property test checks is
+    taken), unchanged weights return the last parse, and large ones parse afresh; all exact."""
+    p, sentences = reuse_parser
+    g = torch.Generator().manual_seed(11)
+    w = p.weights.detach().clone()
+    p.weights = (w + 0.05 * torch.randn(len(w), generator=g, dtype=torch.float64)).requires_grad_(True)
+    before = dict(p._reuse.stats)
+    for s in sentences:
+        p.parse(s)
+    for scale in (0.0, 1e-6, 1e-3, 0.5):
+        p.weights = _moved(p.weights.detach(), 7, scale, 0.2)
+        for s in sentences:
+            _same_exactly(p.parse(s), _fresh(p, s, p.beam))
+    got = {k: p._reuse.stats[k] - before[k] for k in before}
+    assert got["same"] >= len(sentences)           # scale 0: the weights did not move
+    assert got["proved"] >= len(sentences) // 2    # small moves: the beam proved the same
+    assert got["beam"] + got["forms"] > 0          # large ones: parsed afresh
+
+
+def test_reuse_lexicon_change_starts_afresh(reuse_parser):
+    p, _ = reuse_parser
+    s = "the blorp thing"
+    p.parse(s)
+    p.parse(s)
+    assert not p.parse(s).logical_forms
+    new = p._reuse.stats["new"]
+    p.add_lexeme(("blorp",), ("yellow",), weight=3.0)
+    r = p.parse(s)
+    assert p._reuse.stats["new"] == new + 1
+    assert r.logical_forms and "yellow" in str(r.logical_forms[0])
+    _same_exactly(r, _fresh(p, s, p.beam))
+
+
+def test_reused_result_pickles_with_its_best_derivation(reuse_parser):
+    import pickle
+
+    p, sentences = reuse_parser
+    s = sentences[1]
+    p.parse(s)
+    r = p.parse(s)  # unchanged weights: reused
+    back = pickle.loads(pickle.dumps(r))
+    assert back.logical_forms == r.logical_forms and back.skipped == r.skipped

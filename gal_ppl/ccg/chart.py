@@ -402,10 +402,13 @@ class _FastChart:
     """The kept nodes of each span (``cells``, best first), the same by category in order of
     first appearance (``by_cat``: ``[(category, nodes)]``) and the skip runs (``skips``)."""
 
-    def __init__(self, tokens, scorer: Scorer):
+    def __init__(self, tokens, scorer: Scorer, record: bool = False):
         self.cells: dict[tuple[int, int], list[tuple]] = {}
         self.by_cat: dict[tuple[int, int], list[tuple[Category, list[tuple]]]] = {}
         self.skips: dict[tuple[int, int], tuple] = {}
+        # with ``record``: span -> {id(category): an upper bound on the scores of the candidates
+        # the beam dropped there} (what :mod:`gal_ppl.ccg.reuse` proves a later beam with)
+        self.drops: dict[tuple[int, int], dict[int, float]] | None = {} if record else None
         self.dup_score, self.dup_feats = scorer.dup_feature()
         for i, w in enumerate(tokens):
             s, f = scorer.skip_item(w)
@@ -444,6 +447,7 @@ def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, 
           allow_duplicates: bool) -> None:
     """Span ``i..j`` (not the whole sentence): its kept nodes, best first, and their groups."""
     tops: dict[int, list] = {}  # id(category) -> its best candidates so far, best first
+    drops = None if chart.drops is None else {}  # recording: id(category) -> bound on what it dropped
     slot = 0
     if j - i <= max_words:
         for cat, lf, sc, f, label in scorer.lexical_items(tuple(tokens[i:j])):
@@ -457,7 +461,11 @@ def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, 
                 insort(top, c)
             elif c[0] < top[-1][0]:
                 insort(top, c)
-                top.pop()
+                p = top.pop()
+                if drops is not None:
+                    _drop(drops, cat, p[_S])
+            elif drops is not None:
+                _drop(drops, cat, sc)
     if j - i > 1:
         a = chart.skips[(i, i + 1)]
         sa = a[_S]
@@ -484,7 +492,11 @@ def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, 
                     insort(top, c)
                 elif c[0] < top[-1][0]:
                     insort(top, c)
-                    top.pop()
+                    p = top.pop()
+                    if drops is not None:
+                        _drop(drops, cat, p[_S])
+                elif drops is not None:
+                    _drop(drops, cat, s)
         dup = chart.dup_score
         dpos = dup if dup > 0.0 else 0.0
         by_cat = chart.by_cat
@@ -510,12 +522,16 @@ def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, 
                         for ia, a in enumerate(lefts):
                             sa = a[_S]
                             if len(top) >= beam and -(sa + r0 + dpos) >= top[-1][0]:
+                                if drops is not None:
+                                    _drop(drops, cat, sa + r0 + dpos)
                                 break  # no later left beats the worst kept either
                             ac, alf = a[_CONSTS], a[_LF]
                             for ib, b in enumerate(rights):
                                 s = sa + b[_S]
                                 full = len(top) >= beam
                                 if full and -(s + dpos) >= top[-1][0]:
+                                    if drops is not None:
+                                        _drop(drops, cat, s + dpos)
                                     break  # nor does a later right
                                 shared = not ac.isdisjoint(b[_CONSTS])
                                 if shared:
@@ -523,6 +539,8 @@ def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, 
                                         continue
                                     s = s + dup
                                     if full and -s >= top[-1][0]:
+                                        if drops is not None:
+                                            _drop(drops, cat, s)
                                         continue
                                 f, x = (alf, b[_LF]) if left_fn else (b[_LF], alf)
                                 got = memo.get((id(f), id(x)))
@@ -534,7 +552,9 @@ def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, 
                                     continue
                                 insort(top, (-s, base + ia * nr + ib, rule, cat, lf, a, b, shared, None, None, s))
                                 if full:
-                                    top.pop()
+                                    p = top.pop()
+                                    if drops is not None:
+                                        _drop(drops, cat, p[_S])
     if not tops:
         return
     # a category first appears in the span's sorted list with its best candidate
@@ -548,6 +568,15 @@ def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, 
         cell.sort()
     chart.cells[(i, j)] = cell
     chart.by_cat[(i, j)] = [(g[0][_CAT], g) for g in groups]
+    if drops:
+        chart.drops[(i, j)] = drops
+
+
+def _drop(drops: dict[int, float], cat: Category, s: float) -> None:
+    """Raise category ``cat``'s bound on the scores it dropped to ``s``."""
+    k = id(cat)
+    if s > drops.get(k, -math.inf):
+        drops[k] = s
 
 
 def _root_candidates(chart: _FastChart, tokens, scorer: Scorer, n: int, max_words: int,
@@ -608,11 +637,13 @@ def _root_candidates(chart: _FastChart, tokens, scorer: Scorer, n: int, max_word
     return out
 
 
-def _fast_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool) -> _FastChart:
+def _fast_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool,
+                record: bool = False) -> _FastChart:
     """The nodes of every span but the whole sentence's. A span longer than ``max_words`` with
-    no items right of its first word and no split into two spans with items has none itself."""
+    no items right of its first word and no split into two spans with items has none itself.
+    ``record`` also keeps, per span and category, a bound on the scores the beam dropped."""
     n = len(tokens)
-    chart = _FastChart(tokens, scorer)
+    chart = _FastChart(tokens, scorer, record)
     cells = chart.cells
     starts: list[set[int]] = [set() for _ in range(n + 1)]  # i -> the j with items over i..j
     ends: list[set[int]] = [set() for _ in range(n + 1)]    # j -> the i with items over i..j
@@ -680,8 +711,20 @@ def _fast_build_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_d
 def _fast_best_roots(chart: _FastChart, tokens, scorer: Scorer, max_words: int, allow_duplicates: bool,
                      forms: int) -> list[Item]:
     """``best_roots`` of the whole sentence's span, making items for the kept forms only."""
-    n = len(tokens)
-    cands = _root_candidates(chart, tokens, scorer, n, max_words, allow_duplicates)
+    scored = _scored_roots(chart, tokens, scorer, max_words, allow_duplicates)
+    by_lf: dict[Expr, list[float]] = {}
+    for r in scored:
+        by_lf.setdefault(r[3][_LF], []).append(r[5])
+    if len(by_lf) > forms:
+        keep = set(sorted(by_lf, key=lambda z: -_logsumexp(by_lf[z]))[:forms])
+        scored = [r for r in scored if r[3][_LF] in keep]
+    return _root_items(chart, scored, len(tokens))
+
+
+def _scored_roots(chart: _FastChart, tokens, scorer: Scorer, max_words: int, allow_duplicates: bool) -> list[tuple]:
+    """The whole sentence's candidates of type ``<e,t>`` as ``(-total, -score, slot, candidate,
+    root features, total)``, sorted (``total``: the score with the root features)."""
+    cands = _root_candidates(chart, tokens, scorer, len(tokens), max_words, allow_duplicates)
     scored = []
     memo: dict[int, tuple | None] = {}
     for c in cands:
@@ -699,17 +742,18 @@ def _fast_best_roots(chart: _FastChart, tokens, scorer: Scorer, max_words: int, 
             t = c[_S] + got[0]
             scored.append((-t, c[0], c[1], c, got[1], t))
     scored.sort()
-    by_lf: dict[Expr, list[float]] = {}
-    for r in scored:
-        by_lf.setdefault(r[3][_LF], []).append(r[5])
-    if len(by_lf) > forms:
-        keep = set(sorted(by_lf, key=lambda z: -_logsumexp(by_lf[z]))[:forms])
-        scored = [r for r in scored if r[3][_LF] in keep]
+    return scored
+
+
+def _root_items(chart: _FastChart, scored: list[tuple], n: int, scores: list[float] | None = None) -> list[Item]:
+    """The root items of rows of :func:`_scored_roots` (their totals, or ``scores``)."""
     nodes = _nodes([r[3] for r in scored], 0, n)
     memos = ({}, {0: chart.dup_feats})  # id(node) -> item, features: shared by the roots of one parse
     feats = memos[1]
-    return [_RootItem(nd[_CAT], nd[_LF], r[5], _feats(nd, feats) + r[4], "root", None, 0, n, None,
-                      attribute_constants(nd[_LF]), nd, memos) for r, nd in zip(scored, nodes)]
+    if scores is None:
+        scores = [r[5] for r in scored]
+    return [_RootItem(nd[_CAT], nd[_LF], t, _feats(nd, feats) + r[4], "root", None, 0, n, None,
+                      attribute_constants(nd[_LF]), nd, memos) for r, nd, t in zip(scored, nodes, scores)]
 
 
 _ITEM_KIDS = Item.kids  # the slot of Item.kids (_RootItem's property shadows it)

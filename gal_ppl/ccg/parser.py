@@ -30,6 +30,7 @@ from gal_ppl.ccg.lexicon import (
 )
 from gal_ppl.ccg.model import FeatureIndex, root_feature_names
 from gal_ppl.ccg.result import Derivation, ParseResult
+from gal_ppl.ccg.reuse import BeamReuse
 from gal_ppl.errors import GalError
 from gal_ppl.logic import Expr
 
@@ -69,7 +70,7 @@ class Parser:
     def __init__(self, beam: int = 10, max_ngram: int = 2, max_tokens: int = 25, max_slots: int = 1,
                  init_scale: float = 2.0, learning_rate: float = 0.1, decay: float = 1e-5,
                  induction_beam: int = 40, span_beam: int | None = 5, cache_size: int = 0,
-                 lr: float | None = None):
+                 lr: float | None = None, reuse_size: int = 0):
         self.beam = beam
         self.span_beam = span_beam  # items kept per category in each span (None: the beam)
         self.max_ngram = max_ngram
@@ -80,6 +81,8 @@ class Parser:
         self.decay = decay
         self.induction_beam = induction_beam
         self.cache_size = cache_size
+        self.reuse_size = reuse_size
+        self._reuse = BeamReuse(reuse_size)
         self._version = 0           # bumped by every change of lexicon, constants, templates
         self._chart_cache = ChartCache(cache_size)
         self._root_cache: dict[int, tuple[Expr, tuple[int, ...]]] = {}  # id(form) -> (form, root features)
@@ -105,14 +108,16 @@ class Parser:
             self.add_template(make_template(cat, lf))
         self.fit_stats_: dict = {}
 
-    def __getstate__(self):  # copies and pickles rebuild the weight list (_weight_list)
+    def __getstate__(self):  # copies and pickles rebuild the weight list (_weight_list) and reuse store
         state = dict(self.__dict__)
-        state.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[])
+        state.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[], _reuse=None)
         return state
 
     def __setstate__(self, state):
         self.__dict__.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[])
         self.__dict__.update(state)
+        self.__dict__.setdefault("reuse_size", 0)  # a parser pickled before the reuse store
+        self._reuse = BeamReuse(self.reuse_size)
         self._entries_version = -1  # rebuilt from the lexicon, whose forms are the shared ones
 
     @property
@@ -317,6 +322,13 @@ class Parser:
         reason = None
         if rest:
             reason = f"sentence has {len(tokens) + len(rest)} words; words after {self.max_tokens} skipped"
+        if self.reuse_size > 0 and self.cache_size <= 0:
+            reuse = self._reuse
+            if reuse.max_entries != self.reuse_size:  # reuse_size was changed after construction
+                reuse.max_entries = self.reuse_size
+                reuse.clear()
+            return reuse.parse(self, sentence, tokens, beam, self.span_beam or beam, max(self.lexicon.max_words, 1),
+                               reason, rest)
         roots, scores = self._roots(tokens, beam)
         return ParseResult(self, sentence, tokens, roots, reason=reason, truncated=rest, scores=scores)
 

@@ -68,7 +68,8 @@ class ParseResult:
             groups.setdefault(r.lf, []).append(k)
         order = sorted(groups, key=lambda z: -_lse([scores[k] for k in groups[z]]))
         self.logical_forms: list[Expr] = order
-        self._best = [roots[groups[z][0]] for z in order]
+        self._best_roots: list[Item] | None = [roots[groups[z][0]] for z in order]
+        self._resolve_best = None  # a reused parse (gal_ppl.ccg.reuse) finds its best derivations on demand
         rows, cols = [], []
         self._groups: list[list[int]] = []
         k = 0
@@ -107,8 +108,30 @@ class ParseResult:
         if not order and reason is None:
             self.reason = "no parse: every word was skipped (no known word)"
 
+    def __getstate__(self):  # a copy or pickle holds its best derivations, not the way to find them
+        state = dict(self.__dict__)
+        state.update(_best_roots=self._best, _resolve_best=None)
+        return state
+
+    def _reused(self, resolve_best) -> "ParseResult":
+        """A copy (the same forms, derivations and index tensors) whose best derivations are
+        found by ``resolve_best()`` when first asked for."""
+        out = object.__new__(ParseResult)
+        out.__dict__.update(self.__dict__)
+        out._best_roots, out._resolve_best = None, resolve_best
+        return out
+
     def __len__(self) -> int:
         return len(self.logical_forms)
+
+    @property
+    def _best(self) -> list[Item]:
+        """The best derivation of each logical form (first in the fresh parse's order)."""
+        got = self._best_roots
+        if got is None:
+            got = self._best_roots = self._resolve_best()
+            self._resolve_best = None
+        return got
 
     @property
     def num_derivations(self) -> int:

@@ -24,6 +24,10 @@ autograd's backward pass, the rest.
     .venv/bin/python benchmarks/parser_speed.py [--train 300] [--test 500] [--passes 5] [--beam 10]
                                                 [--learn 300] [--learn-passes 5]
     .venv/bin/python benchmarks/parser_speed.py --profile-training DIR [--profile-passes 2]
+    .venv/bin/python benchmarks/parser_speed.py --learner-reuse DIR [--profile-passes 2]
+
+``--learner-reuse DIR`` runs the real learner (exact online EM on the paper split) three times,
+beam reuse (:mod:`gal_ppl.ccg.reuse`) off, on and off, and prints the parse cost per pass.
 """
 
 from __future__ import annotations
@@ -120,7 +124,7 @@ def learner_workload(trained, other, args) -> None:
 
                         g, = torch.autograd.grad(r.log_probs()[0], p.weights)
                         with torch.no_grad():
-                            p.weights.add_(g, alpha=0.1)
+                            p.weights.add_(g, alpha=args.learn_rate)
                 times.append(1000 * spent / len(sentences))
         finally:
             parser_module.cky = cky
@@ -151,6 +155,47 @@ def learner_workload(trained, other, args) -> None:
           f"({sum(t_re[1:]) / max(len(t_re) - 1, 1):.3f} after the first), fresh {fresh / len(t_re):.3f}; "
           f"reuse / fresh {sum(t_re) / fresh:.3f}; max |w_reuse - w_fresh| after the run: {same_re:.1e}")
     print(f"  reuse counts {re_._reuse.stats}")
+    reuse_costs(base, sentences, args)
+
+
+def reuse_costs(base, sentences, args) -> None:
+    """CPU ms of one parse by the beam reuse's paths, beside a fresh parse: unchanged weights,
+    a beam proved the same after a tiny move of every weight (1e-7), a fresh parse."""
+    import copy
+
+    import torch
+
+    p = copy.deepcopy(base)
+    p.reuse_size = 4096
+    g = torch.Generator().manual_seed(args.seed)
+    w = p.weights.detach().clone()
+    p.weights = (w + 0.05 * torch.randn(len(w), generator=g, dtype=torch.float64)).requires_grad_(True)
+    for s in sentences:
+        p.parse(s, beam=args.beam)  # recorded
+    t0 = time.process_time()
+    for s in sentences:
+        p.parse(s, beam=args.beam)
+    same = (time.process_time() - t0) / len(sentences)
+    proved, n = 0.0, 0
+    for _ in range(3):
+        p.weights = (p.weights.detach() + 1e-7 * torch.randn(len(w), generator=g, dtype=torch.float64)
+                     ).requires_grad_(True)
+        p.features.values()
+        for s in sentences:
+            before = p._reuse.stats["proved"]
+            t0 = time.process_time()
+            p.parse(s, beam=args.beam)
+            dt = time.process_time() - t0
+            if p._reuse.stats["proved"] > before:
+                proved, n = proved + dt, n + 1
+    p.reuse_size = 0
+    t0 = time.process_time()
+    for s in sentences:
+        p.parse(s, beam=args.beam)
+    fresh = (time.process_time() - t0) / len(sentences)
+    print(f"  beam reuse paths, ms a parse: same weights {1000 * same:.3f}, "
+          f"proved beam {1000 * proved / max(n, 1):.3f} ({n} of {3 * len(sentences)} parses after a 1e-7 move "
+          f"proved), fresh {1000 * fresh:.3f}")
 
 
 def profile_training(args) -> None:
@@ -220,6 +265,59 @@ def profile_training(args) -> None:
         print(f"    {v[2]:6.2f} s  {fn} ({'/'.join(f.split('/')[-2:])}:{line})")
 
 
+def learner_reuse(args) -> None:
+    """The real learner (exact online EM, the paper split, seed 0) with the beam reuse off, on
+    and off again: CPU ms per parse in each pass, the reuse's counts, and whether the runs end
+    with the same weights."""
+    import torch
+
+    from gal_ppl.bootstrap import bootstrap
+    from gal_ppl.ccg import Parser
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.learning import OnlineEM
+    from gal_ppl.perception import featurize_dataset
+
+    torch.set_num_threads(1)
+    data = featurize_dataset(load_dataset(args.learner_reuse), progress=False)
+    split = paper_split(data, seed=0)
+    original = Parser.parse
+    spent = [0.0, 0]
+
+    def timed(self, *a, **k):
+        t = time.process_time()
+        try:
+            return original(self, *a, **k)
+        finally:
+            spent[0] += time.process_time() - t
+            spent[1] += 1
+
+    finals = {}
+    for run, size in enumerate((0, 4096, 0)):
+        torch.manual_seed(0)
+        model = bootstrap(data, INITIAL, examples=split.init, seed=0)
+        model.parser.reuse_size = size
+        per_pass = []
+
+        def callback(k, m, stats):
+            per_pass.append(1000 * spent[0] / max(spent[1], 1))
+            spent[0], spent[1] = 0.0, 0
+
+        Parser.parse = timed
+        try:
+            spent[0], spent[1] = 0.0, 0
+            OnlineEM(inference="exact", passes=args.profile_passes, progress=False, seed=0,
+                     callback=callback).fit(model, data, split.train)
+        finally:
+            Parser.parse = original
+        finals[run] = model.parser.weights.detach().clone()
+        label = "reuse on " if size else "reuse off"
+        print(f"  {label}: ms per parse by pass " + " ".join(f"{t:.3f}" for t in per_pass)
+              + f"  (mean {sum(per_pass) / len(per_pass):.3f})"
+              + (f"; counts {model.parser.reuse_stats}" if size else ""))
+    print(f"  max |w_on - w_off| after the runs: {float((finals[1] - finals[0]).abs().max()):.1e}")
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--train", type=int, default=300)
@@ -229,9 +327,14 @@ if __name__ == "__main__":
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--learn", type=int, default=300, help="sentences of the learner workload (0: skip)")
     ap.add_argument("--learn-passes", type=int, default=5)
+    ap.add_argument("--learn-rate", type=float, default=0.1, help="the workload's ascent step")
     ap.add_argument("--cache-size", type=int, default=4096, help="chart cache entries for the 'on' run")
     ap.add_argument("--reuse-size", type=int, default=4096, help="beam reuse entries for the 'reuse' run")
     ap.add_argument("--profile-training", metavar="DIR", help="profile the online learner on this dataset")
     ap.add_argument("--profile-passes", type=int, default=2)
+    ap.add_argument("--learner-reuse", metavar="DIR", help="the real learner on this dataset, beam reuse off/on")
     a = ap.parse_args()
-    profile_training(a) if a.profile_training else main(a)
+    if a.learner_reuse:
+        learner_reuse(a)
+    else:
+        profile_training(a) if a.profile_training else main(a)

@@ -193,7 +193,7 @@ def test_reuse_answers_and_is_exact_when_it_does(reuse_parser):
     got = {k: p._reuse.stats[k] - before[k] for k in before}
     assert got["same"] >= len(sentences)           # scale 0: the weights did not move
     assert got["proved"] >= len(sentences) // 2    # small moves: the beam proved the same
-    assert got["beam"] + got["forms"] > 0          # large ones: parsed afresh
+    assert got["words"] + got["bound"] + got["forms"] > 0  # large ones: parsed afresh
 
 
 def test_reuse_lexicon_change_starts_afresh(reuse_parser):

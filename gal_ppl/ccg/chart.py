@@ -721,9 +721,11 @@ def _fast_best_roots(chart: _FastChart, tokens, scorer: Scorer, max_words: int, 
     return _root_items(chart, scored, len(tokens))
 
 
-def _scored_roots(chart: _FastChart, tokens, scorer: Scorer, max_words: int, allow_duplicates: bool) -> list[tuple]:
+def _scored_roots(chart: _FastChart, tokens, scorer: Scorer, max_words: int, allow_duplicates: bool,
+                  forms: dict | None = None) -> list[tuple]:
     """The whole sentence's candidates of type ``<e,t>`` as ``(-total, -score, slot, candidate,
-    root features, total)``, sorted (``total``: the score with the root features)."""
+    root features, total)``, sorted (``total``: the score with the root features). ``forms``,
+    when a dict, gets each of their logical forms with its root features."""
     cands = _root_candidates(chart, tokens, scorer, len(tokens), max_words, allow_duplicates)
     scored = []
     memo: dict[int, tuple | None] = {}
@@ -737,6 +739,8 @@ def _scored_roots(chart: _FastChart, tokens, scorer: Scorer, max_words: int, all
                     _SETS.clear()
                 t = _SETS[id(z)] = (z, _is_set(z))
             got = memo[id(z)] = scorer.root_features(z) if t[1] else None
+            if forms is not None and got is not None:
+                forms[z] = got[1]
         if got is not None:
             # the reference sorts the span by score (stable), then by score with root features
             t = c[_S] + got[0]

@@ -58,7 +58,9 @@ class Parser:
     accepted). ``cache_size`` bounds the sentences whose unpruned chart is kept and re-pruned
     with the current weights on the next parse, exactly (:mod:`gal_ppl.ccg.cache`); 0, the
     default, turns the cache off: on the toys sentences it costs more than it saves
-    (``benchmarks/parser_speed.py``, docs/parser.md).
+    (``benchmarks/parser_speed.py``, docs/parser.md). ``reuse_size`` bounds the sentences whose
+    last beam is kept and reused when provably the fresh one (:mod:`gal_ppl.ccg.reuse`; 0, the
+    default, is off; the chart cache, when also on, takes precedence).
 
     Example::
 
@@ -382,6 +384,13 @@ class Parser:
         scorer = self if temporary is None and keep is None else _ScratchScorer(self, temporary or {}, keep)
         max_words = max(self.lexicon.max_words, 1) if max_words is None else max_words
         return cky(tokens, scorer, beam, max_words=max_words, allow_duplicates=allow_duplicates)
+
+    @property
+    def reuse_stats(self) -> dict[str, int]:
+        """What the beam reuse did (:class:`~gal_ppl.ccg.reuse.BeamReuse`): parses answered
+        with unchanged weights (``same``) or a proved beam (``proved``), fresh parses recorded
+        and why (``new``, ``beam``, ``forms``), and the records held now."""
+        return dict(self._reuse.stats, entries=len(self._reuse))
 
     @property
     def cache_stats(self) -> dict[str, int]:

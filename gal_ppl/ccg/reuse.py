@@ -84,91 +84,121 @@ def _pad(rows: list[tuple[int, ...]], width: int) -> tuple[np.ndarray, np.ndarra
     return ids, mask
 
 
+class _Ngram:
+    """The lexical entries of one word sequence as arrays (per lexicon version): their features
+    (K, 3), and by interned category the positions of its entries."""
+
+    __slots__ = ("entries", "feats", "by_cat")
+
+    def __init__(self, entries: list):
+        self.entries = entries
+        self.feats = np.asarray([e[2] for e in entries], dtype=_I64).reshape(-1, 3)
+        by_cat: dict[int, list[int]] = {}
+        for k, e in enumerate(entries):
+            by_cat.setdefault(id(_interned(e[0])), []).append(k)
+        self.by_cat = {c: np.asarray(ks, dtype=_I64) for c, ks in by_cat.items()}
+
+
 class BeamRecord:
     """One sentence's last fresh parse: its kept items as a DAG, the dropped-score bounds, its
     whole-sentence candidates by form, and the weights it was made under (see the module
-    docstring). :meth:`reuse` answers a new parse or says why it cannot."""
+    docstring). :meth:`reuse` answers a new parse or says why it cannot. What only the proof
+    needs is built on its first use (:meth:`_prepare`), after the cheap checks."""
 
-    def __init__(self, parser: "Parser", tokens: list[str], chart, scored: list[tuple], max_words: int,
-                 forms: int, result: ParseResult, w: np.ndarray):
+    def __init__(self, ngrams: dict, tokens: list[str], chart, scored: list[tuple], form_feats: dict,
+                 max_words: int, forms: int, result: ParseResult, w: np.ndarray):
         n = len(tokens)
         self.n, self.forms, self.max_words = n, forms, max_words
-        self.chart, self.tokens = chart, tokens
-        # --- the leaves any derivation can use, by word covered (for the bound M_p)
-        opt_rows: list[tuple[int, ...]] = []
-        cover: list[list[int]] = [[] for _ in range(n)]
-        self.entries: dict[tuple[str, ...], list] = {}
-        for length in range(1, min(max_words, n) + 1):
-            for i in range(0, n - length + 1):
-                words = tuple(tokens[i:i + length])
-                got = self.entries[words] = parser._lexical_entries(words)
-                for e in got:
-                    for p in range(i, i + length):
-                        cover[p].append(len(opt_rows))
-                    opt_rows.append(e[2])
-        self.skips = []
-        for p in range(n):
-            f = chart.skips[(p, p + 1)][_FEATS]
-            self.skips.append(f)
-            cover[p].append(len(opt_rows))
-            opt_rows.append(f)
-        self._opt, self._opt_mask = _pad(opt_rows, 3)
-        order = [k for p in range(n) for k in cover[p]]
-        self._cover = np.asarray(order, dtype=_I64)
-        self._cover_start = np.cumsum([0] + [len(c) for c in cover[:-1]], dtype=_I64)
+        self.chart, self.tokens, self._scored = chart, tokens, scored
+        self._spans = [(i, i + length, ngrams[tuple(tokens[i:i + length])])
+                       for length in range(1, min(max_words, n) + 1) for i in range(0, n - length + 1)]
+        self.entries = {tuple(tokens[i:j]): g.entries for i, j, g in self._spans}
+        self.skips = [chart.skips[(p, p + 1)][_FEATS] for p in range(n)]
         self._dup = int(chart.dup_feats[0])
-        # --- the kept items (and skip runs) in order of span length: leaves, then one level per length
-        nodes = list(chart.skips.values())
-        for cell in chart.cells.values():
-            nodes.extend(cell)
-        root_leaves = [r[3] for r in scored if r[3][_A] is None]  # the whole sentence as one entry
-        nodes.extend(root_leaves)
-        nodes.sort(key=lambda nd: nd[_J] - nd[_I] if len(nd) > 12 else n)
-        leaves = [nd for nd in nodes if nd[_A] is None]
-        inner = [nd for nd in nodes if nd[_A] is not None]
-        nodes = leaves + inner
+        self.form_list = list(form_feats)  # the candidates' forms (order: first met in the chart)
+        self.root_feats = list(form_feats.values())
+        # --- the features the parse depends on, and the weights it was made under
+        used = [g.feats.ravel() for _, _, g in self._spans]
+        used.append(np.asarray([f for fs in self.skips for f in fs] + [self._dup]
+                               + [f for fs in self.root_feats for f in fs], dtype=_I64))
+        self._used = np.unique(np.concatenate(used))
+        self._w_used = w[self._used]
+        self._w_last = self._w_used  # the weights of the last parse answered (on the used features)
+        self.result = result
+        pos = {z: k for k, z in enumerate(self.form_list)}
+        self.kept_forms = tuple(pos[z] for z in result.logical_forms)
+        # --- one-word spans hold lexical entries only: their cuts are replayed exactly (ties
+        # broken by creation order as in the chart), for the categories that dropped entries
+        rows1, kept1, sizes1 = [], [], []
+        for i, j, g in self._spans:
+            drops = chart.drops.get((i, j))
+            if j - i != 1 or not drops:
+                continue
+            kept = np.zeros(len(g.entries), dtype=bool)
+            kept[[nd[1] for nd in chart.cells[(i, j)]]] = True  # a lexical node's slot: its entry's position
+            for c in drops:
+                ks = g.by_cat[c]
+                rows1.append(g.feats[ks])
+                kept1.append(kept[ks])
+                sizes1.append(len(ks))
+        self._lex1 = np.concatenate(rows1) if rows1 else np.zeros((0, 3), dtype=_I64)
+        self._lex1_kept = np.concatenate(kept1) if kept1 else np.zeros(0, dtype=bool)
+        self._lex1_group = np.repeat(np.arange(len(sizes1), dtype=_I64), sizes1)
+        self._lex1_pos = np.arange(len(self._lex1), dtype=_I64)  # creation order within a group
+        self._lex1_start = np.repeat(np.cumsum([0] + sizes1, dtype=_I64)[:-1], sizes1)
+        self._ready = False
+
+    def _base(self, ids: np.ndarray) -> np.ndarray:
+        """The recorded weights of features ``ids`` (all among the used ones)."""
+        return self._w_used[np.searchsorted(self._used, ids)]
+
+    def _prepare(self) -> None:
+        """The arrays of the proof: leaves, the kept items by span length, the dropping
+        (span, category) groups with their bounds, the whole sentence's candidates by form."""
+        chart, n, scored = self.chart, self.n, self._scored
+        # the leaves any derivation can use, by word covered (for the bound M_p)
+        opts = [g.feats for _, _, g in self._spans]
+        offsets = np.cumsum([0] + [len(o) for o in opts], dtype=_I64)
+        skip_base = int(offsets[-1])
+        cover = [[] for _ in range(n)]
+        for (i, j, _), lo, hi in zip(self._spans, offsets[:-1], offsets[1:]):
+            for p in range(i, j):
+                cover[p].append(np.arange(lo, hi, dtype=_I64))
+        for p in range(n):
+            cover[p].append(np.asarray([skip_base + p], dtype=_I64))
+        skip_ids, skip_mask = _pad(self.skips, 3)
+        self._opt = np.concatenate(opts + [skip_ids])
+        self._opt_mask = np.concatenate([np.ones((skip_base, 3)), skip_mask])
+        parts = [np.concatenate(c) for c in cover]
+        self._cover = np.concatenate(parts)
+        self._cover_start = np.cumsum([0] + [len(c) for c in parts[:-1]], dtype=_I64)
+        self._base_opt = (self._base(self._opt) * self._opt_mask).sum(1)
+        self._base_dup = float(self._base(np.asarray([self._dup]))[0])
+        # the kept items (and skip runs) in order of span length: leaves, then one level per length
+        lex = [nd for cell in chart.cells.values() for nd in cell if nd[_A] is None]
+        lex += [r[3] for r in scored if r[3][_A] is None]  # the whole sentence as one entry
+        skips = [nd for nd in chart.skips.values() if nd[_A] is None]
+        inner = [nd for cell in chart.cells.values() for nd in cell if nd[_A] is not None]
+        inner += [nd for nd in chart.skips.values() if nd[_A] is not None]
+        inner.sort(key=lambda nd: nd[_J] - nd[_I])
+        nodes = lex + skips + inner
         index = {id(nd): k for k, nd in enumerate(nodes)}
         self._zero = len(nodes)  # a node of score 0 (the missing child of a whole-sentence entry)
-        self._leaf, self._leaf_mask = _pad([nd[_FEATS] for nd in leaves], 3)
-        self._num_leaves = len(leaves)
+        self._lex = np.asarray([nd[_FEATS] for nd in lex], dtype=_I64).reshape(-1, 3)
+        self._skip, self._skip_mask = _pad([nd[_FEATS] for nd in skips], 2)
         kids_a = np.asarray([index[id(nd[_A])] for nd in inner], dtype=_I64)
         kids_b = np.asarray([index[id(nd[_B])] for nd in inner], dtype=_I64)
         shared = np.asarray([1.0 if nd[_SHARED] else 0.0 for nd in inner])
         lengths = [nd[_J] - nd[_I] for nd in inner]
         self._levels = []
-        lo = 0
+        base, lo = len(lex) + len(skips), 0
         while lo < len(inner):
             hi = lo
             while hi < len(inner) and lengths[hi] == lengths[lo]:
                 hi += 1
-            base = len(leaves)
             self._levels.append((base + lo, base + hi, kids_a[lo:hi], kids_b[lo:hi], shared[lo:hi]))
             lo = hi
-        # --- one-word spans hold lexical entries only: their cuts are replayed exactly (ties
-        # broken by creation order as in the chart), for the categories that dropped entries
-        rows1, group1, kept1, sizes1 = [], [], [], []
-        for (i, j), drops in chart.drops.items():
-            if j - i != 1:
-                continue
-            entries = self.entries[(tokens[i],)]
-            kept_slots = {nd[1] for nd in chart.cells[(i, j)]}  # a lexical node's slot: its entry's position
-            cats = [_interned(e[0]) for e in entries]
-            for cat, _ in chart.by_cat[(i, j)]:
-                if id(cat) not in drops:
-                    continue
-                ks = [k for k, c in enumerate(cats) if c is cat]
-                sizes1.append(len(ks))
-                for k in ks:
-                    rows1.append(entries[k][2])
-                    kept1.append(k in kept_slots)
-                group1.extend([len(sizes1) - 1] * len(ks))
-        self._lex1 = np.asarray(rows1, dtype=_I64).reshape(-1, 3)
-        self._lex1_group = np.asarray(group1, dtype=_I64)
-        self._lex1_pos = np.arange(len(rows1), dtype=_I64)  # creation order within a group
-        self._lex1_start = np.repeat(np.cumsum([0] + sizes1[:-1], dtype=_I64), sizes1) if sizes1 else \
-            np.zeros(0, dtype=_I64)
-        self._lex1_kept = np.asarray(kept1, dtype=bool)
-        # --- the other (span, category) beams that dropped candidates: their kept items and bounds
+        # the other (span, category) beams that dropped candidates: their kept items and bounds
         members, starts, bounds, gi, gj = [], [], [], [], []
         for (i, j), drops in chart.drops.items():
             if j - i == 1:
@@ -186,47 +216,28 @@ class BeamRecord:
         self._bound = np.asarray(bounds)
         self._gi, self._gj = np.asarray(gi, dtype=_I64), np.asarray(gj, dtype=_I64)
         self._glen1 = np.maximum(self._gj - self._gi - 1, 0).astype(float)
-        # --- the whole sentence's candidates, grouped by form (in order of first appearance)
-        by_form: dict[object, list[int]] = {}
-        for k, r in enumerate(scored):
-            by_form.setdefault(r[3][_LF], []).append(k)
-        self.form_list = list(by_form)
-        self.rows_by_form = [[scored[k] for k in ks] for ks in by_form.values()]
-        flat = [scored[k] for ks in by_form.values() for k in ks]
-        self._root_a = np.asarray([index[id(r[3])] if r[3][_A] is None else index[id(r[3][_A])] for r in flat],
-                                  dtype=_I64)
-        self._root_b = np.asarray([self._zero if r[3][_A] is None else index[id(r[3][_B])] for r in flat],
-                                  dtype=_I64)
-        self._root_shared = np.asarray([1.0 if r[3][_SHARED] else 0.0 for r in flat])
-        counts = [len(ks) for ks in by_form.values()]
+        # the whole sentence's candidates, grouped by form
+        pos = {z: k for k, z in enumerate(self.form_list)}
+        self.rows_by_form = [[] for _ in self.form_list]
+        for r in scored:
+            self.rows_by_form[pos[r[3][_LF]]].append(r)
+        flat = [r[3] for rows in self.rows_by_form for r in rows]
+        self._root_a = np.asarray([index[id(c)] if c[_A] is None else index[id(c[_A])] for c in flat], dtype=_I64)
+        self._root_b = np.asarray([self._zero if c[_A] is None else index[id(c[_B])] for c in flat], dtype=_I64)
+        self._root_shared = np.asarray([1.0 if c[_SHARED] else 0.0 for c in flat])
+        counts = [len(rows) for rows in self.rows_by_form]
         self._form_start = np.cumsum([0] + counts[:-1], dtype=_I64)
         self._form_count = np.asarray(counts, dtype=_I64)
-        self.root_feats = [rows[0][4] for rows in self.rows_by_form]
         self._rf, self._rf_mask = _pad(self.root_feats, 2)
-        # --- the features the parse depends on, and the weights it was made under
-        used = [self._opt.ravel(), self._rf.ravel(), np.asarray([self._dup], dtype=_I64)]
-        self._used = np.unique(np.concatenate(used))
-        self._w_used = w[self._used].copy()
-        self._base_opt = (w[self._opt] * self._opt_mask).sum(1)
-        self._base_dup = float(w[self._dup])
-        self._w_last = self._w_used  # the weights of the last parse answered (on the used features)
-        self.result = result
-        pos = {z: k for k, z in enumerate(self.form_list)}
-        self.kept_forms = tuple(pos[z] for z in result.logical_forms)
+        self._ready, self._scored = True, None
 
     def reuse(self, parser: "Parser", w: np.ndarray, sentence: str, tokens, reason, truncated, span_beam: int):
         """``(result, how)``: the parse under weights ``w`` and ``"same"`` or ``"proved"``, or
-        ``(None, why)`` with ``why`` ``"beam"`` or ``"forms"`` (parse afresh)."""
+        ``(None, why)`` with ``why`` ``"words"`` (a one-word span keeps other entries: the beam
+        changed), ``"bound"`` (not proved) or ``"forms"`` (parse afresh)."""
         w_used = w[self._used]
         if np.array_equal(w_used, self._w_last):
             return _copy(self.result), "same"
-        # scores of the kept items under w
-        s = np.empty(self._zero + 1)
-        s[self._zero] = 0.0
-        s[:self._num_leaves] = (w[self._leaf] * self._leaf_mask).sum(1)
-        wdup = float(w[self._dup])
-        for lo, hi, a, b, sh in self._levels:
-            s[lo:hi] = s[a] + s[b] + sh * wdup
         if len(self._lex1):
             f = self._lex1
             s1 = w[f[:, 0]] + w[f[:, 1]] + w[f[:, 2]]  # the chart's sum, in its order
@@ -234,7 +245,19 @@ class BeamRecord:
             kept = np.empty(len(f), dtype=bool)
             kept[order] = (self._lex1_pos - self._lex1_start) < span_beam
             if not np.array_equal(kept, self._lex1_kept):
-                return None, "beam"
+                return None, "words"
+        if not self._ready:
+            self._prepare()
+        # scores of the kept items under w
+        s = np.empty(self._zero + 1)
+        s[self._zero] = 0.0
+        nl, ns = len(self._lex), len(self._skip)
+        f = self._lex
+        s[:nl] = w[f[:, 0]] + w[f[:, 1]] + w[f[:, 2]]
+        s[nl:nl + ns] = (w[self._skip] * self._skip_mask).sum(1)
+        wdup = float(w[self._dup])
+        for lo, hi, a, b, sh in self._levels:
+            s[lo:hi] = s[a] + s[b] + sh * wdup
         if len(self._members):
             u = (w[self._opt] * self._opt_mask).sum(1) - self._base_opt
             m = np.maximum(np.maximum.reduceat(u[self._cover], self._cover_start), 0.0)
@@ -242,7 +265,7 @@ class BeamRecord:
             gain = c[self._gj] - c[self._gi] + self._glen1 * max(wdup - self._base_dup, 0.0)
             worst = np.minimum.reduceat(s[self._members], self._group_start)
             if not np.all(worst - (self._bound + gain) > MARGIN):
-                return None, "beam"
+                return None, "bound"
         if not len(self.form_list):  # the same candidates, none a set: the same empty parse
             self._w_last = w_used
             return _copy(self.result), "proved"
@@ -335,13 +358,16 @@ class BeamReuse:
     """The parser's per-sentence :class:`BeamRecord` store (least recently used out first) and
     its counts: ``same`` (weights unchanged on the sentence's features), ``proved`` (same
     beam, proved), ``recorded`` (fresh parses recorded) and fresh parses by reason: ``new``
-    (first parse of the sentence with this lexicon), ``beam`` (a bound too close to prove the
-    beam), ``forms`` (two forms within ``MARGIN``)."""
+    (first parse of the sentence with this lexicon), ``words`` (a one-word span's cut changed,
+    so the beam did), ``bound`` (a bound too close to prove the beam), ``forms`` (two forms
+    within ``MARGIN``)."""
 
     def __init__(self, max_entries: int = 4096):
         self.max_entries = max_entries
         self._entries: OrderedDict[Hashable, BeamRecord] = OrderedDict()
-        self.stats = {"same": 0, "proved": 0, "recorded": 0, "new": 0, "beam": 0, "forms": 0}
+        self._ngrams: dict[tuple[str, ...], _Ngram] = {}  # words -> their entries as arrays
+        self._ngram_version = -1                           # ... for this lexicon version
+        self.stats = {"same": 0, "proved": 0, "recorded": 0, "new": 0, "words": 0, "bound": 0, "forms": 0}
 
     def __len__(self) -> int:
         return len(self._entries)
@@ -365,7 +391,8 @@ class BeamReuse:
         else:
             self.stats["new"] += 1
         chart = _fast_chart(tokens, parser, span_beam, max_words, True, record=True)
-        scored = _scored_roots(chart, tokens, parser, max_words, True)
+        form_feats: dict = {}
+        scored = _scored_roots(chart, tokens, parser, max_words, True, form_feats)
         by_lf: dict[object, list[float]] = {}
         for r in scored:
             by_lf.setdefault(r[3][_LF], []).append(r[5])
@@ -375,7 +402,15 @@ class BeamReuse:
             kept = [r for r in scored if r[3][_LF] in keep]
         result = ParseResult(parser, sentence, tokens, _root_items(chart, kept, len(tokens)), reason=reason,
                              truncated=truncated)
-        rec = BeamRecord(parser, tokens, chart, scored, max_words, beam, result, w)
+        if self._ngram_version != parser._version:
+            self._ngrams, self._ngram_version = {}, parser._version
+        ngrams = self._ngrams
+        for length in range(1, min(max_words, len(tokens)) + 1):
+            for i in range(0, len(tokens) - length + 1):
+                words = tuple(tokens[i:i + length])
+                if words not in ngrams:
+                    ngrams[words] = _Ngram(parser._lexical_entries(words))
+        rec = BeamRecord(ngrams, tokens, chart, scored, form_feats, max_words, beam, result, w)
         self.stats["recorded"] += 1
         if self.max_entries > 0:
             self._entries[key] = rec

@@ -260,3 +260,40 @@ def test_roots_copy_and_pickle_with_their_trees(learner_parser):
     for clone in (copy.deepcopy, lambda x: pickle.loads(pickle.dumps(x))):
         roots = cky(tokens, p, 5, forms=10)
         _same_roots(clone(roots), cky_reference(tokens, p, 5, forms=10))
+
+
+@pytest.mark.parametrize("kind", ["trained", "normal", "ties"])
+def test_recorded_drop_bounds_hold(learner_parser, kind):
+    """The fast chart's recorded bound on what each (span, category) dropped (what the beam
+    reuse proves with) is at least the best dropped score of the reference chart, which makes
+    every candidate and cuts them (``_prune``), and exists wherever the reference dropped one."""
+    import math
+
+    import gal_ppl.ccg.chart as chart_module
+    from gal_ppl.ccg.chart import _fast_chart, _interned
+
+    p, sentences = learner_parser
+    g = torch.Generator().manual_seed({"trained": 1, "normal": 2, "ties": 3}[kind])
+    p.weights = _weights(p, kind, g).requires_grad_(True)
+    prune = chart_module._prune
+    for s in sentences[:20]:
+        tokens = tokenize(s)
+        worst: dict = {}  # the reference: (span, category) -> best dropped score
+
+        def spy(items, beam):
+            kept = prune(items, beam)
+            ids = {id(it) for it in kept}
+            for it in items:
+                if id(it) not in ids:
+                    key = (it.start, it.end, id(_interned(it.cat)))
+                    worst[key] = max(worst.get(key, -math.inf), it.score)
+            return kept
+
+        chart_module._prune = spy
+        try:
+            build_chart_reference(tokens, p, 3, max_words=2)
+        finally:
+            chart_module._prune = prune
+        fast = _fast_chart(tokens, p, 3, 2, True, record=True)
+        for (i, j, c), best in worst.items():
+            assert fast.drops[(i, j)][c] >= best, (s, i, j)

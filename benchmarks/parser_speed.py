@@ -26,8 +26,10 @@ autograd's backward pass, the rest.
     .venv/bin/python benchmarks/parser_speed.py --profile-training DIR [--profile-passes 2]
     .venv/bin/python benchmarks/parser_speed.py --learner-reuse DIR [--profile-passes 2]
 
-``--learner-reuse DIR`` runs the real learner (exact online EM on the paper split) three times,
-beam reuse (:mod:`gal_ppl.ccg.reuse`) off, on and off, and prints the parse cost per pass.
+``--compare-chart REV`` also times ``cky`` with ``chart.py`` of git revision ``REV`` against
+this checkout's on the learner workload. ``--learner-reuse DIR`` runs the real learner (exact
+online EM on the paper split) three times, beam reuse (:mod:`gal_ppl.ccg.reuse`) off, on and
+off, and prints the parse cost per pass and how many parses the reuse answered.
 """
 
 from __future__ import annotations
@@ -156,6 +158,8 @@ def learner_workload(trained, other, args) -> None:
           f"reuse / fresh {sum(t_re) / fresh:.3f}; max |w_reuse - w_fresh| after the run: {same_re:.1e}")
     print(f"  reuse counts {re_._reuse.stats}")
     reuse_costs(base, sentences, args)
+    if args.compare_chart:
+        compare_chart(base, sentences, args.compare_chart, args.beam)
 
 
 def reuse_costs(base, sentences, args) -> None:
@@ -265,6 +269,44 @@ def profile_training(args) -> None:
         print(f"    {v[2]:6.2f} s  {fn} ({'/'.join(f.split('/')[-2:])}:{line})")
 
 
+def compare_chart(base, sentences, rev: str, beam: int) -> None:
+    """CPU ms of ``cky`` on the learner workload's sentences with ``chart.py`` of git revision
+    ``rev`` against this checkout's, alternating, 7 rounds (the minimum of each)."""
+    import importlib.util
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    from gal_ppl.ccg import chart as now
+    from gal_ppl.ccg import tokenize
+
+    root = Path(__file__).resolve().parent.parent
+    src = subprocess.run(["git", "show", f"{rev}:gal_ppl/ccg/chart.py"], cwd=root, check=True,
+                         capture_output=True, text=True).stdout
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "chart_then.py"
+        path.write_text(src)
+        spec = importlib.util.spec_from_file_location("chart_then", path)
+        then = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(then)
+    toks = [tokenize(s) for s in sentences]
+    span = base.span_beam or beam
+    words = max(base.lexicon.max_words, 1)
+    for mod in (then, now):  # warm-up: each module's logical-form memos
+        for t in toks:
+            mod.cky(t, base, span, max_words=words, forms=beam)
+    times: dict[str, list[float]] = {"then": [], "now": []}
+    for _ in range(7):
+        for name, mod in (("then", then), ("now", now)):
+            t0 = time.process_time()
+            for t in toks:
+                mod.cky(t, base, span, max_words=words, forms=beam)
+            times[name].append(time.process_time() - t0)
+    a, b = min(times["then"]), min(times["now"])
+    print(f"  cky with chart.py of {rev}: {1000 * a / len(toks):.3f} ms a parse, this checkout's "
+          f"{1000 * b / len(toks):.3f}; now / then {b / a:.3f}")
+
+
 def learner_reuse(args) -> None:
     """The real learner (exact online EM, the paper split, seed 0) with the beam reuse off, on
     and off again: CPU ms per parse in each pass, the reuse's counts, and whether the runs end
@@ -297,10 +339,12 @@ def learner_reuse(args) -> None:
         torch.manual_seed(0)
         model = bootstrap(data, INITIAL, examples=split.init, seed=0)
         model.parser.reuse_size = size
-        per_pass = []
+        per_pass, answered = [], []
 
-        def callback(k, m, stats):
+        def callback(k, m, stats, parser=model.parser):
             per_pass.append(1000 * spent[0] / max(spent[1], 1))
+            st = parser.reuse_stats
+            answered.append((st["same"] + st["proved"] - sum(a for a, _ in answered), spent[1]))
             spent[0], spent[1] = 0.0, 0
 
         Parser.parse = timed
@@ -314,7 +358,8 @@ def learner_reuse(args) -> None:
         label = "reuse on " if size else "reuse off"
         print(f"  {label}: ms per parse by pass " + " ".join(f"{t:.3f}" for t in per_pass)
               + f"  (mean {sum(per_pass) / len(per_pass):.3f})"
-              + (f"; counts {model.parser.reuse_stats}" if size else ""))
+              + (f"; counts {model.parser.reuse_stats}; answered from the record by pass "
+                 + " ".join(f"{a}/{n}" for a, n in answered) if size else ""))
     print(f"  max |w_on - w_off| after the runs: {float((finals[1] - finals[0]).abs().max()):.1e}")
 
 
@@ -332,6 +377,7 @@ if __name__ == "__main__":
     ap.add_argument("--reuse-size", type=int, default=4096, help="beam reuse entries for the 'reuse' run")
     ap.add_argument("--profile-training", metavar="DIR", help="profile the online learner on this dataset")
     ap.add_argument("--profile-passes", type=int, default=2)
+    ap.add_argument("--compare-chart", metavar="REV", help="also time cky with chart.py of this git revision")
     ap.add_argument("--learner-reuse", metavar="DIR", help="the real learner on this dataset, beam reuse off/on")
     a = ap.parse_args()
     if a.learner_reuse:

@@ -1,6 +1,14 @@
-"""The parser's chart cache is exact: a rescored cached chart gives the fresh parse's logical
-forms, in the same order, with the same log P(z|x) (to 1e-12) and the same gradient, for
-random weight vectors, tie-heavy ones included; a lexicon change invalidates it."""
+"""The parser's chart cache and beam reuse are exact.
+
+The chart cache: a rescored cached chart gives the fresh parse's logical forms, in the same
+order, with the same log P(z|x) (to 1e-12) and the same gradient, for random weight vectors,
+tie-heavy ones included; a lexicon change invalidates it.
+
+The beam reuse (:mod:`gal_ppl.ccg.reuse`): for any sentence, recorded under tied or moved
+weights and parsed again under perturbations of every size on some or all features
+(hypothesis), the same forms in the same order, log P(z|x) and its gradient to 1e-9, the same
+``skipped`` and best derivation as a fresh parse; the proved path is taken; a lexicon change
+starts afresh."""
 
 from __future__ import annotations
 

@@ -227,3 +227,29 @@ def test_reused_result_pickles_with_its_best_derivation(reuse_parser):
     r = p.parse(s)  # unchanged weights: reused
     back = pickle.loads(pickle.dumps(r))
     assert back.logical_forms == r.logical_forms and back.skipped == r.skipped
+
+
+RELATIONAL = [
+    ("the cube left of the red ball", "λx.shape(x,cube) ∧ ∃y.left_of(x,y) ∧ color(y,red) ∧ shape(y,sphere)"),
+    ("the red one to the right of the cube", "λx.color(x,red) ∧ ∃y.right_of(x,y) ∧ shape(y,cube)"),
+    ("they are in front of the blue ball", "λx.∃y.in_front_of(x,y) ∧ color(y,blue) ∧ shape(y,sphere)"),
+    ("the ones that are not green", "λx.¬color(x,green)"),
+    ("the balls that are not red", "λx.shape(x,sphere) ∧ ¬color(x,red)"),
+    ("the green cube", "λx.color(x,green) ∧ shape(x,cube)"),
+]
+
+
+def test_reuse_on_relational_and_negated_language():
+    """Relation phrases (multi-word lexemes, ∃) and negation: the reused parse is the fresh one."""
+    p = Parser(reuse_size=64).fit(RELATIONAL, passes=4, seed=0)
+    sentences = [s for s, _ in RELATIONAL] + ["the red ball left of the green cube", "the cubes that are not red"]
+    w = p.weights.detach().clone()
+    answered = 0
+    for seed, scale in enumerate([0.0, 1e-6, 1e-3, 0.1, 1.0]):
+        p.weights = _moved(w, seed, scale, 0.5)
+        before = p._reuse.stats["same"] + p._reuse.stats["proved"]
+        for s in sentences:
+            _same_exactly(p.parse(s), _fresh(p, s, p.beam))
+            _same_exactly(p.parse(s), _fresh(p, s, p.beam))  # unchanged weights: answered
+        answered += p._reuse.stats["same"] + p._reuse.stats["proved"] - before
+    assert answered >= 5 * len(sentences)

@@ -350,8 +350,9 @@ def learner_reuse(args) -> None:
         Parser.parse = timed
         try:
             spent[0], spent[1] = 0.0, 0
+            extra = {} if args.learner_decay is None else {"decay": args.learner_decay}
             OnlineEM(inference="exact", passes=args.profile_passes, progress=False, seed=0,
-                     callback=callback).fit(model, data, split.train)
+                     callback=callback, **extra).fit(model, data, split.train)
         finally:
             Parser.parse = original
         finals[run] = model.parser.weights.detach().clone()
@@ -378,6 +379,7 @@ if __name__ == "__main__":
     ap.add_argument("--profile-training", metavar="DIR", help="profile the online learner on this dataset")
     ap.add_argument("--profile-passes", type=int, default=2)
     ap.add_argument("--compare-chart", metavar="REV", help="also time cky with chart.py of this git revision")
+    ap.add_argument("--learner-decay", type=float, help="--learner-reuse: OnlineEM's decay (default: its own)")
     ap.add_argument("--learner-reuse", metavar="DIR", help="the real learner on this dataset, beam reuse off/on")
     a = ap.parse_args()
     if a.learner_reuse:

@@ -30,6 +30,7 @@ from gal_ppl.ccg.lexicon import (
 )
 from gal_ppl.ccg.model import FeatureIndex, root_feature_names
 from gal_ppl.ccg.result import Derivation, ParseResult
+from gal_ppl.ccg.reuse import BeamReuse
 from gal_ppl.errors import GalError
 from gal_ppl.logic import Expr
 
@@ -57,7 +58,9 @@ class Parser:
     accepted). ``cache_size`` bounds the sentences whose unpruned chart is kept and re-pruned
     with the current weights on the next parse, exactly (:mod:`gal_ppl.ccg.cache`); 0, the
     default, turns the cache off: on the toys sentences it costs more than it saves
-    (``benchmarks/parser_speed.py``, docs/parser.md).
+    (``benchmarks/parser_speed.py``, docs/parser.md). ``reuse_size`` bounds the sentences whose
+    last beam is kept and reused when provably the fresh one (:mod:`gal_ppl.ccg.reuse`; 0, the
+    default, is off; the chart cache, when also on, takes precedence).
 
     Example::
 
@@ -69,7 +72,7 @@ class Parser:
     def __init__(self, beam: int = 10, max_ngram: int = 2, max_tokens: int = 25, max_slots: int = 1,
                  init_scale: float = 2.0, learning_rate: float = 0.1, decay: float = 1e-5,
                  induction_beam: int = 40, span_beam: int | None = 5, cache_size: int = 0,
-                 lr: float | None = None):
+                 lr: float | None = None, reuse_size: int = 0):
         self.beam = beam
         self.span_beam = span_beam  # items kept per category in each span (None: the beam)
         self.max_ngram = max_ngram
@@ -80,6 +83,8 @@ class Parser:
         self.decay = decay
         self.induction_beam = induction_beam
         self.cache_size = cache_size
+        self.reuse_size = reuse_size
+        self._reuse = BeamReuse(reuse_size)
         self._version = 0           # bumped by every change of lexicon, constants, templates
         self._chart_cache = ChartCache(cache_size)
         self._root_cache: dict[int, tuple[Expr, tuple[int, ...]]] = {}  # id(form) -> (form, root features)
@@ -105,14 +110,16 @@ class Parser:
             self.add_template(make_template(cat, lf))
         self.fit_stats_: dict = {}
 
-    def __getstate__(self):  # copies and pickles rebuild the weight list (_weight_list)
+    def __getstate__(self):  # copies and pickles rebuild the weight list (_weight_list) and reuse store
         state = dict(self.__dict__)
-        state.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[])
+        state.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[], _reuse=None)
         return state
 
     def __setstate__(self, state):
         self.__dict__.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[])
         self.__dict__.update(state)
+        self.__dict__.setdefault("reuse_size", 0)  # a parser pickled before the reuse store
+        self._reuse = BeamReuse(self.reuse_size)
         self._entries_version = -1  # rebuilt from the lexicon, whose forms are the shared ones
 
     @property
@@ -317,6 +324,13 @@ class Parser:
         reason = None
         if rest:
             reason = f"sentence has {len(tokens) + len(rest)} words; words after {self.max_tokens} skipped"
+        if self.reuse_size > 0 and self.cache_size <= 0:
+            reuse = self._reuse
+            if reuse.max_entries != self.reuse_size:  # reuse_size was changed after construction
+                reuse.max_entries = self.reuse_size
+                reuse.clear()
+            return reuse.parse(self, sentence, tokens, beam, self.span_beam or beam, max(self.lexicon.max_words, 1),
+                               reason, rest)
         roots, scores = self._roots(tokens, beam)
         return ParseResult(self, sentence, tokens, roots, reason=reason, truncated=rest, scores=scores)
 
@@ -370,6 +384,13 @@ class Parser:
         scorer = self if temporary is None and keep is None else _ScratchScorer(self, temporary or {}, keep)
         max_words = max(self.lexicon.max_words, 1) if max_words is None else max_words
         return cky(tokens, scorer, beam, max_words=max_words, allow_duplicates=allow_duplicates)
+
+    @property
+    def reuse_stats(self) -> dict[str, int]:
+        """What the beam reuse did (:class:`~gal_ppl.ccg.reuse.BeamReuse`): parses answered
+        with unchanged weights (``same``) or a proved beam (``proved``), fresh parses recorded
+        and why (``new``, ``beam``, ``forms``), and the records held now."""
+        return dict(self._reuse.stats, entries=len(self._reuse))
 
     @property
     def cache_stats(self) -> dict[str, int]:

@@ -50,7 +50,9 @@ def client(session, tmp_path):
     from starlette.testclient import TestClient
 
     app = create_app(session, max_upload_bytes=8 * 1024 * 1024, upload_dir=tmp_path / "uploads")
-    return TestClient(app, raise_server_exceptions=False)
+    c = TestClient(app, raise_server_exceptions=False, base_url="http://127.0.0.1:8000")
+    c.headers["X-Gal-Token"] = c.get("/api/state").json()["upload_token"]  # as the page does
+    return c
 
 
 def weights(model) -> list[torch.Tensor]:
@@ -115,11 +117,11 @@ def test_teach_three_lessons_then_the_unseen_scene_undo_and_save(client, session
     assert m.select(SENTENCE, data.scene(UNSEEN), get_strategy("exact")).selected == after["selected"]
     # undo three times: exactly the weights it started with
     for k in (2, 1, 0):
-        assert client.post("/api/undo").json()["lessons"] == k
+        assert client.post("/api/undo", json={}).json()["lessons"] == k
     assert "glorp" not in session.model.parser.known_words()
     for a, b in zip(weights(session.model), w0):
         assert torch.equal(a, b)
-    assert_clean_error(client.post("/api/undo"), 400, "nothing to undo")
+    assert_clean_error(client.post("/api/undo", json={}), 400, "nothing to undo")
 
 
 def test_reset_and_answer_teach_about_one_object_only(client, session, data):
@@ -131,7 +133,7 @@ def test_reset_and_answer_teach_about_one_object_only(client, session, data):
     r = client.post("/api/answer", json={"sentence": SENTENCE, "scene": sid, "object": q["object"],
                                          "answer": yes}).json()
     assert r["lesson"]["known"] == [q["object"]] and r["lesson"]["objects"] == ([q["object"]] if yes else [])
-    assert client.post("/api/reset").json() == {"lessons": 0}
+    assert client.post("/api/reset", json={}).json() == {"lessons": 0, "taught_words": []}
     for a, b in zip(weights(session.model), w0):
         assert torch.equal(a, b)
 

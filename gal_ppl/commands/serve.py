@@ -20,6 +20,10 @@ def add_arguments(p) -> None:
                    help="dataset folder whose scenes the page shows (default: the toys benchmark of "
                         "gal demo, rendered if missing)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, this machine only)")
+    p.add_argument("--allow-host", metavar="NAME", action="append", default=[],
+                   help="a host name (or NAME:PORT) the server answers to besides its loopback names and, "
+                        "when not bound to loopback, this machine's addresses; repeat for more (see "
+                        "docs/security.md)")
     p.add_argument("--port", type=port, default=8000, help="port (default 8000; 0 picks a free one)")
     p.add_argument("--models", metavar="DIR", default=None,
                    help="where 'Save model' writes model folders (default: CACHE/serve/models)")
@@ -33,6 +37,17 @@ def add_arguments(p) -> None:
                    help="step size of a lesson's updates (default 0.1, the paper's)")
     p.add_argument("--max-upload-mb", type=positive_float, default=32.0, help="largest upload in MiB (default 32)")
     p.add_argument("--quiet", action="store_true", help="no progress bars or request log")
+
+
+def link(host: str, port: int) -> str:
+    """The address to print: a wildcard bind (``0.0.0.0``, ``::``) is opened on this machine
+    through loopback (``http://0.0.0.0:PORT/`` does not work in every browser, and the host
+    check would not answer it)."""
+    if host in ("0.0.0.0", ""):
+        host = "127.0.0.1"
+    elif host == "::":
+        host = "::1"
+    return f"http://[{host}]:{port}/" if ":" in host else f"http://{host}:{port}/"
 
 
 def run(args) -> int:
@@ -51,9 +66,11 @@ def run(args) -> int:
     from gal_ppl.joint import JointModel
     from gal_ppl.serve.app import create_app
     from gal_ppl.serve.defaults import cache_home, default_model, load_data
+    from gal_ppl.serve.guard import allowed_hosts, is_loopback
     from gal_ppl.serve.session import TeachingSession
 
     get_strategy(args.inference)  # a bad name fails now, not on the first click
+    allowed_hosts("127.0.0.1", None, args.allow_host)  # and so does a bad --allow-host
     cache = Path(args.cache).expanduser() if args.cache else cache_home()
     say = (lambda m: None) if args.quiet else (lambda m: print(m, flush=True))
     model = JointModel.load(args.model) if args.model else None
@@ -69,8 +86,6 @@ def run(args) -> int:
     session = TeachingSession(model, data.scenes, models_dir, inference=args.inference,
                               lesson_passes=args.lesson_passes, learning_rate=args.learning_rate,
                               source=source)
-    app = create_app(session, max_upload_bytes=int(args.max_upload_mb * 1024 * 1024),
-                     upload_dir=cache / "serve" / "uploads")
     # bind first, so the printed address is the real one (also with --port 0)
     family = socket.AF_INET6 if ":" in args.host else socket.AF_INET
     sock = socket.socket(family, socket.SOCK_STREAM)
@@ -80,11 +95,15 @@ def run(args) -> int:
     except OSError as exc:
         raise GalError(f"cannot listen on {args.host}:{args.port}: {exc}") from None
     host, port = sock.getsockname()[:2]
-    shown = f"[{host}]" if ":" in host else host
+    hosts = allowed_hosts(host, port, args.allow_host)
+    app = create_app(session, max_upload_bytes=int(args.max_upload_mb * 1024 * 1024),
+                     upload_dir=cache / "serve" / "uploads", hosts=hosts)
     print(f"gal serve: {source}; {len(data.scenes)} scenes; saved models go to {models_dir}", flush=True)
-    print(f"gal serve: open http://{shown}:{port}/  (Ctrl-C stops)", flush=True)
-    if host not in ("127.0.0.1", "::1", "localhost"):
-        print("gal serve: warning: listening beyond this machine; anyone who can reach it can teach the model",
+    print(f"gal serve: open {link(host, port)}  (Ctrl-C stops)", flush=True)
+    if not is_loopback(host):
+        names = sorted({n for n, _ in hosts} - {"localhost", "127.0.0.1", "::1"})
+        print("gal serve: warning: listening beyond this machine; anyone who can reach it can teach the model. "
+              f"Host names answered besides loopback: {', '.join(names) or 'none'} (add with --allow-host)",
               flush=True)
     config = uvicorn.Config(app, log_level="warning" if args.quiet else "info", access_log=not args.quiet)
     uvicorn.Server(config).run(sockets=[sock])

@@ -132,14 +132,16 @@ def read_json(path: str | Path) -> Any:
     return loads_json(path.read_bytes(), path)
 
 
-def loads_json(raw: bytes | str, path: str | Path | None = None, line: int | None = None) -> Any:
+def loads_json(raw: bytes | str, path: str | Path | None = None, line: int | None = None,
+               max_nesting: int | None = None) -> Any:
     """Parse one JSON document; :class:`DataError` (naming ``path``/``line``) when it is
-    malformed, not UTF-8, nested deeper than the ceiling, or holds ``NaN``/``Infinity``."""
+    malformed, not UTF-8, nested deeper than the ceiling (``max_nesting``, default
+    ``GAL_MAX_NESTING``; the smaller one wins), or holds ``NaN``/``Infinity``."""
     try:
         text = raw.decode("utf-8") if isinstance(raw, bytes) else raw
     except UnicodeDecodeError as e:
         raise DataError(f"not UTF-8 text: {e}", path=path, line=line) from None
-    _check_nesting(text, path, line)
+    _check_nesting(text, path, line, max_nesting)
 
     def no_constants(name: str) -> Any:
         raise DataError(f"{name} is not valid JSON (write null or a number)", path=path, line=line)
@@ -153,9 +155,9 @@ def loads_json(raw: bytes | str, path: str | Path | None = None, line: int | Non
         raise DataError("JSON nested too deeply", path=path, line=line) from None
 
 
-def _check_nesting(text: str, path, line) -> None:
+def _check_nesting(text: str, path, line, max_nesting: int | None = None) -> None:
     """Refuse documents nested deeper than the ceiling before the recursive parser sees them."""
-    cap = get_limits().max_nesting
+    cap = get_limits().max_nesting if max_nesting is None else min(max_nesting, get_limits().max_nesting)
     if text.count("[") + text.count("{") <= cap:
         return
     import re

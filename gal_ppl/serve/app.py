@@ -16,9 +16,13 @@ status, never a traceback)::
     POST /api/compare   {sentence, scene, objects?, specs?, samples?}
     POST /api/upload    multipart: cloud=<.pcd/.ply> | color=<.png> + depth=<.png> [fx fy cx cy depth_scale]
 
-Scene ids are looked up in the session (never used as paths); a saved model's name must be a
-bare name; uploads are bounded by ``max_upload_bytes`` (``Content-Length`` required) and
-written under the server's upload folder with names the server chooses.
+Every request passes :class:`~gal_ppl.serve.guard.Guard` first (allowed host names, same-origin
+browser requests only, JSON content type, upload token, body limits counted as the body
+arrives); every JSON body is validated against its route's schema in
+:mod:`gal_ppl.serve.schemas` (strict types, no unknown fields). Scene ids are looked up in the
+session (never used as paths); a saved model's name must be a bare name; uploads are bounded
+by ``max_upload_bytes`` (``Content-Length`` required, and counted anyway) and written under
+the server's upload folder with names the server chooses.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from __future__ import annotations
 import json
 import logging
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 from starlette.applications import Starlette
 from starlette.exceptions import HTTPException
@@ -36,40 +40,55 @@ from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
 from gal_ppl.errors import GalError
+from gal_ppl.serve.guard import LOOPBACK_NAMES, BodyTooLarge, Guard, new_token
 from gal_ppl.serve.session import NotFound, RequestError, TeachingSession
 
 __all__ = ["create_app", "STATIC", "MAX_UPLOAD_BYTES", "MAX_JSON_BYTES"]
 
 STATIC = Path(__file__).parent / "static"
 MAX_UPLOAD_BYTES = 32 * 1024 * 1024
-MAX_JSON_BYTES = 64 * 1024
+MAX_JSON_BYTES = 64 * 1024   # the same as gal_ppl.serve.schemas.MAX_JSON_BYTES
 log = logging.getLogger("gal.serve")
 
 
-def _error(status: int, message: str) -> JSONResponse:
-    return JSONResponse({"error": message}, status_code=status)
+def _error(status: int, message: str) -> Response:
+    # ASCII-escaped, so a message quoting odd input (a lone surrogate) always encodes
+    return Response(json.dumps({"error": message}, ensure_ascii=True), status_code=status,
+                    media_type="application/json")
 
 
-async def _json_body(request: Request) -> dict[str, Any]:
-    body = await request.body()
-    if len(body) > MAX_JSON_BYTES:
-        raise RequestError(f"request body over {MAX_JSON_BYTES // 1024} KiB")
-    try:
-        data = json.loads(body or b"{}")
-    except ValueError as exc:
-        raise RequestError(f"the request body is not JSON: {exc}") from None
-    if not isinstance(data, dict):
-        raise RequestError("the request body should be a JSON object")
-    return data
+async def _json_body(request: Request, schema: Any) -> Any:
+    """The body as a ``schema`` instance: read chunk by chunk, cut off with 413 at
+    ``MAX_JSON_BYTES`` (never buffered whole first), then :func:`~gal_ppl.serve.schemas.parse_body`
+    and :func:`~gal_ppl.serve.schemas.validate`."""
+    from gal_ppl.serve.schemas import parse_body, validate
+
+    chunks, seen = [], 0
+    async for chunk in request.stream():
+        seen += len(chunk)
+        if seen > MAX_JSON_BYTES:
+            raise BodyTooLarge(MAX_JSON_BYTES)
+        chunks.append(chunk)
+    return validate(schema, parse_body(b"".join(chunks)))
 
 
 def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_BYTES,
-               upload_dir: str | Path | None = None) -> Starlette:
+               upload_dir: str | Path | None = None, hosts: Iterable[tuple[str, int | None]] | None = None,
+               token: str | None = None) -> Any:
     """The app serving ``session``; uploads go under ``upload_dir`` (default: a folder
-    ``uploads`` beside the session's models folder)."""
+    ``uploads`` beside the session's models folder).
+
+    ``hosts``: the ``(name, port)`` pairs served (:func:`gal_ppl.serve.guard.allowed_hosts`;
+    default: the loopback names on any port); ``token``: the upload token (default: a fresh
+    one, given to the page by ``/api/state``). The whole app sits behind
+    :class:`~gal_ppl.serve.guard.Guard`."""
     from starlette.concurrency import run_in_threadpool
 
+    from gal_ppl.serve import schemas as S
+
     uploads = Path(upload_dir) if upload_dir is not None else session.models_dir.parent / "uploads"
+    token = token or new_token()
+    hosts = list(hosts) if hosts is not None else [(n, None) for n in LOOPBACK_NAMES]
 
     async def call(fn, *args):
         return JSONResponse(await run_in_threadpool(fn, *args))
@@ -79,11 +98,13 @@ def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_B
 
     async def state(request: Request):
         def f():
-            m = session.model
-            return {"source": session.source, "scenes": session.scene_list(), "lessons": session.lessons(),
-                    "classifiers": list(m.bank.names), "inference": session.inference,
-                    "words": sorted(m.parser.known_words()), "taught_words": sorted(session.taught_words),
-                    "max_upload_bytes": max_upload_bytes, "models_dir": str(session.models_dir)}
+            with session.lock:
+                m = session.model
+                return {"source": session.source, "scenes": session.scene_list(), "lessons": session.lessons(),
+                        "classifiers": list(m.bank.names), "inference": session.inference,
+                        "words": sorted(m.parser.known_words()), "taught_words": sorted(session.taught_words),
+                        "max_upload_bytes": max_upload_bytes, "models_dir": str(session.models_dir),
+                        "upload_token": token}
         return await call(f)
 
     def _scene_info(sid: str) -> dict[str, Any]:
@@ -100,7 +121,7 @@ def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_B
     async def image(request: Request):
         from gal_ppl.serve.pictures import scene_png
 
-        hl = [h for h in request.query_params.get("highlight", "").split(",") if h]
+        hl = [h for h in request.query_params.get("highlight", "").split(",") if h][:256]
         png = await run_in_threadpool(lambda: scene_png(session.scene(request.path_params["sid"]), hl))
         return Response(png, media_type="image/png", headers={"Cache-Control": "no-store"})
 
@@ -111,39 +132,37 @@ def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_B
         return Response(png, media_type="image/png")
 
     async def look(request: Request):
-        d = await _json_body(request)
-        return await call(session.look, d.get("sentence"), d.get("scene"))
+        d = await _json_body(request, S.LookRequest)
+        return await call(session.look, d.sentence, d.scene)
 
     async def teach(request: Request):
-        d = await _json_body(request)
-        return await call(session.teach, d.get("sentence"), d.get("scene"), d.get("objects", []))
+        d = await _json_body(request, S.TeachRequest)
+        return await call(session.teach, d.sentence, d.scene, list(d.objects))
 
     async def ask(request: Request):
-        d = await _json_body(request)
-        return await call(session.ask, d.get("sentence"), d.get("scene"))
+        d = await _json_body(request, S.AskRequest)
+        return await call(session.ask, d.sentence, d.scene)
 
     async def answer(request: Request):
-        d = await _json_body(request)
-        return await call(session.answer, d.get("sentence"), d.get("scene"), d.get("object"), d.get("answer"))
+        d = await _json_body(request, S.AnswerRequest)
+        return await call(session.answer, d.sentence, d.scene, d.object, d.answer)
 
     async def undo(request: Request):
+        await _json_body(request, S.EmptyRequest)
         return await call(session.undo)
 
     async def reset(request: Request):
+        await _json_body(request, S.EmptyRequest)
         return await call(session.reset)
 
     async def save(request: Request):
-        d = await _json_body(request)
-        return await call(session.save, d.get("name"))
+        d = await _json_body(request, S.SaveRequest)
+        return await call(session.save, d.name)
 
     async def compare(request: Request):
-        d = await _json_body(request)
-        kw = {}
-        if "specs" in d:
-            kw["specs"] = d["specs"]
-        if "samples" in d:
-            kw["sample_counts"] = d["samples"]
-        return await call(lambda: session.compare(d.get("sentence"), d.get("scene"), d.get("objects") or None, **kw))
+        d = await _json_body(request, S.CompareRequest)
+        return await call(lambda: session.compare(d.sentence, d.scene, list(d.objects) if d.objects else None,
+                                                  specs=list(d.specs), sample_counts=list(d.samples)))
 
     async def upload(request: Request):
         from gal_ppl.serve.uploads import save_upload
@@ -158,23 +177,34 @@ def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_B
         if n > max_upload_bytes:
             return _error(413, f"upload of {n} bytes is over the limit of {max_upload_bytes} bytes")
         try:
-            form = await request.form(max_files=2, max_fields=8)
+            form = await request.form(max_files=3, max_fields=8, max_part_size=64 * 1024)
+        except BodyTooLarge:  # counted by the guard's receive: the declared length was a lie
+            raise
         except Exception as exc:  # malformed multipart
             raise RequestError(f"could not read the upload form: {exc}") from None
         try:
-            parts = {}
-            for key in ("cloud", "color", "depth"):
-                f = form.get(key)
-                if f is not None and hasattr(f, "read"):
-                    parts[key] = (getattr(f, "filename", key) or key, await f.read())
-            fields = {k: v for k, v in form.items() if isinstance(v, str)}
+            parts, fields = {}, {}
+            for key, value in form.multi_items():
+                if isinstance(value, str):
+                    if key in fields:
+                        raise RequestError(f"field {key!r} given twice")
+                    fields[key] = value
+                elif key in ("cloud", "color", "depth") and key not in parts:
+                    parts[key] = (getattr(value, "filename", key) or key, await value.read())
+                else:
+                    raise RequestError(f"unexpected file field {key[:40]!r}: upload a .pcd/.ply cloud, "
+                                       "or a colour PNG and a depth PNG")
         finally:
             await form.close()
+        S.validate(S.UploadFields, fields)
         if sum(len(b) for _, b in parts.values()) > max_upload_bytes:
             return _error(413, f"upload is over the limit of {max_upload_bytes} bytes")
         scene = await run_in_threadpool(save_upload, session, uploads, parts, fields)
         session.add_scene(scene)
         return await call(_scene_info, scene.id)
+
+    async def too_large(request: Request, exc: BodyTooLarge):
+        return _error(413, str(exc))
 
     async def not_found(request: Request, exc: Exception):
         if request.url.path.startswith("/api/") or request.url.path.startswith("/static/"):
@@ -209,5 +239,8 @@ def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_B
         Route("/api/upload", upload, methods=["POST"]),
         Mount("/static", app=StaticFiles(directory=STATIC), name="static"),
     ]
-    handlers = {404: not_found, HTTPException: http_error, GalError: bad_request, Exception: internal}
-    return Starlette(routes=routes, exception_handlers=handlers)
+    handlers = {404: not_found, HTTPException: http_error, GalError: bad_request, BodyTooLarge: too_large,
+                Exception: internal}
+    app = Starlette(routes=routes, exception_handlers=handlers)
+    return Guard(app, hosts=hosts, token=token, upload_routes={"/api/upload"},
+                 max_json_bytes=MAX_JSON_BYTES, max_upload_bytes=max_upload_bytes)

@@ -29,7 +29,7 @@ from gal_ppl.errors import GalError
 __all__ = ["TeachingSession", "RequestError", "NotFound", "MODEL_NAME"]
 
 #: names a saved model folder may have (no separators, no dots: never a path)
-MODEL_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
+MODEL_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")   # use with fullmatch
 MAX_SENTENCE = 300
 
 
@@ -70,7 +70,12 @@ class TeachingSession:
         self.lock = threading.RLock()
         self._initial = snapshot(model)
         self._history: list[tuple[Any, dict[str, Any]]] = []
-        self.taught_words: set[str] = set()
+
+    @property
+    def taught_words(self) -> set[str]:
+        """The words the lessons still in the history introduced (undo and reset take theirs away)."""
+        with self.lock:
+            return {w for _, lesson in self._history for w in lesson.get("new_words", [])}
 
     # ------------------------------------------------------------------ scenes
     def scene(self, scene_id: str) -> Any:
@@ -201,9 +206,9 @@ class TeachingSession:
                       "new_words": info.get("unknown_words", []), "new_classifiers": info.get("new_constants", []),
                       "updates": info.get("updates"), "skipped": info.get("skipped")}
             self._history.append((snap, lesson))
-            self.taught_words |= set(info.get("unknown_words", []))
             after = self.look(sentence, scene.id)
-            return {"lesson": lesson, "lessons": len(self._history), "before": before, "after": after,
+            return {"lesson": lesson, "lessons": len(self._history), "taught_words": sorted(self.taught_words),
+                    "before": before, "after": after,
                     "lexemes_before": lex_before, "lexemes_after": self.lexemes(sentence),
                     "log_likelihoods": info.get("log_likelihoods", [])}
 
@@ -217,7 +222,7 @@ class TeachingSession:
                 raise RequestError("nothing to undo: no lesson yet")
             snap, lesson = self._history.pop()
             self.model = snap
-            return {"undone": lesson, "lessons": len(self._history)}
+            return {"undone": lesson, "lessons": len(self._history), "taught_words": sorted(self.taught_words)}
 
     def reset(self) -> dict[str, Any]:
         from gal_ppl.serve.lessons import snapshot
@@ -225,12 +230,11 @@ class TeachingSession:
         with self.lock:
             self.model = snapshot(self._initial)
             self._history.clear()
-            self.taught_words.clear()
-            return {"lessons": 0}
+            return {"lessons": 0, "taught_words": []}
 
     def save(self, name: Any) -> dict[str, Any]:
         """Write the taught model as a model folder ``models_dir/name`` (a bare name only)."""
-        if not isinstance(name, str) or not MODEL_NAME.match(name):
+        if not isinstance(name, str) or not MODEL_NAME.fullmatch(name):
             raise RequestError("a model name is 1-64 letters, digits, '-' or '_' (no paths)")
         with self.lock:
             root = (self.models_dir / name).resolve()

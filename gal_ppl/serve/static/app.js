@@ -3,7 +3,7 @@
 
 const $ = (sel) => document.querySelector(sel);
 const state = { scene: null, objects: [], clicked: new Set(), selected: [], labels: null,
-                base: null, question: null };
+                base: null, question: null, token: null };
 
 function fmt(x, d = 3) { return (x === null || x === undefined) ? "-" : Number(x).toFixed(d); }
 function esc(s) { return String(s).replace(/[&<>"]/g, (c) => ({"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;"}[c])); }
@@ -17,7 +17,10 @@ function say(text, kind) {
 async function api(path, body, opts = {}) {
   document.body.dataset.busy = "1";
   try {
-    const init = body === undefined ? {} : (body instanceof FormData ? { method: "POST", body } :
+    // uploads carry the session's token (read from /api/state, which only this origin can read);
+    // every other POST is JSON, which a page of another origin cannot send without a preflight
+    const init = body === undefined ? {} : (body instanceof FormData ?
+      { method: "POST", headers: { "X-Gal-Token": state.token || "" }, body } :
       { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) });
     const r = await fetch(path, init);
     let data;
@@ -54,6 +57,7 @@ async function showScene(sid) {
   const info = await api(`/api/scene/${encodeURIComponent(sid)}`);
   state.scene = sid; state.objects = info.objects; state.clicked.clear(); state.selected = [];
   state.question = null; $("#question").hidden = true;
+  hideLesson();  // the panel describes a lesson on the scene shown before
   const lab = await loadImage(`/api/scene/${encodeURIComponent(sid)}/labels.png`);
   const c = document.createElement("canvas");
   c.width = lab.width; c.height = lab.height;
@@ -135,6 +139,11 @@ async function look() {
 }
 
 // ------------------------------------------------------------------ teaching
+function hideLesson() {
+  $("#lesson").hidden = true;
+  $("#lesson-selection").innerHTML = ""; $("#lexemes").innerHTML = "";
+}
+
 function lexemeTable(before, after) {
   const words = Object.keys(after);
   if (!words.length) return "<p>(no lexemes for these words)</p>";
@@ -159,6 +168,7 @@ function renderLesson(r) {
     (r.lesson.new_words.length ? `; new words: ${esc(r.lesson.new_words.join(", "))} with classifiers ${esc(r.lesson.new_classifiers.join(", "))}` : "");
   $("#lexemes").innerHTML = lexemeTable(r.lexemes_before, r.lexemes_after);
   $("#lesson-count").textContent = r.lessons;
+  $("#taught-words").textContent = (r.taught_words || []).length ? r.taught_words.join(", ") : "none";
   renderLook(r.after);
 }
 
@@ -234,7 +244,9 @@ async function compare() {
 // ------------------------------------------------------------------ the rest
 async function refreshState(selectScene) {
   const s = await api("/api/state");
+  state.token = s.upload_token;
   $("#model-info").textContent = s.source;
+  $("#taught-words").textContent = s.taught_words.length ? s.taught_words.join(", ") : "none";
   $("#lesson-count").textContent = s.lessons.length;
   const sel = $("#scene-select");
   const cur = selectScene || sel.value;
@@ -271,12 +283,15 @@ function wire() {
   $("#undo-btn").addEventListener("click", action(async () => {
     const r = await api("/api/undo", {});
     $("#lesson-count").textContent = r.lessons;
+    $("#taught-words").textContent = r.taught_words.length ? r.taught_words.join(", ") : "none";
+    hideLesson();  // the lesson it showed is gone
     say(`undid the lesson "${r.undone.sentence}" on ${r.undone.scene}`, "ok");
     if ($("#sentence").value.trim()) await look();
   }));
   $("#reset-btn").addEventListener("click", action(async () => {
     await api("/api/reset", {});
-    $("#lesson-count").textContent = "0"; $("#lesson").hidden = true;
+    $("#lesson-count").textContent = "0"; $("#taught-words").textContent = "none"; hideLesson();
+    if ($("#sentence").value.trim() && state.scene) await look();
     say("every lesson forgotten", "ok");
   }));
   $("#save-btn").addEventListener("click", action(async () => {

@@ -191,3 +191,94 @@ def test_teach_a_new_word_in_the_browser(server, tmp_path):
             buf = io.BytesIO()
             Image.open(s).convert("RGB").quantize(colors=128).save(buf, format="PNG", optimize=True)
             atomic_write_bytes(out / s.name, buf.getvalue())
+
+
+FOREIGN_PAGE = """<!doctype html><html><body data-done="0"><script>
+(async () => {
+  const T = TARGET, out = [];
+  const reqs = [["api/teach", {sentence: "these are the glorp objects", scene: SCENE, objects: OBJECTS}],
+                ["api/reset", {}], ["api/undo", {}], ["api/save", {name: "stolen"}],
+                ["api/look", {sentence: "these are the glorp objects", scene: SCENE}],
+                ["api/ask", {sentence: "these are the glorp objects", scene: SCENE}],
+                ["api/compare", {sentence: "these are the yellow objects", scene: SCENE}]];
+  for (const [path, body] of reqs) {
+    // a simple request (no preflight): what the issue's attack used
+    try { await fetch(T + path, {method: "POST", mode: "no-cors", headers: {"Content-Type": "text/plain"},
+                                 body: JSON.stringify(body)}); out.push("sent " + path); }
+    catch (e) { out.push("blocked " + path); }
+    // a JSON request: needs a preflight, which the server never answers
+    try { await fetch(T + path, {method: "POST", headers: {"Content-Type": "application/json"},
+                                 body: JSON.stringify(body)}); out.push("json sent " + path); }
+    catch (e) { out.push("json blocked " + path); }
+  }
+  const fd = new FormData();
+  fd.append("cloud", new Blob([CLOUD]), "a.pcd");
+  try { await fetch(T + "api/upload", {method: "POST", mode: "no-cors", body: fd}); out.push("upload sent"); }
+  catch (e) { out.push("upload blocked"); }
+  try { const r = await fetch(T + "api/state"); out.push("read " + (await r.text()).slice(0, 40)); }
+  catch (e) { out.push("read blocked"); }
+  window.results = out;
+  document.body.dataset.done = "1";
+})();
+</script></body></html>"""
+
+
+def test_a_page_of_another_origin_changes_nothing(server, tmp_path):
+    """A page served by a second local server (another port: same site, another origin; and
+    under another name: another site) tries the cross-site requests of issue 24, and a
+    rebinding name (Chromium's resolver maps it to 127.0.0.1) tries to load the page: the
+    server's state, its models folder and its scenes are the same afterwards."""
+    import http.server
+    import threading
+
+    url, data = server
+    port = int(url.rstrip("/").rsplit(":", 1)[1])
+    scene = data.scene(UNSEEN)
+    before = get_json(url + "api/state")
+    models = Path(before["models_dir"])
+    saved_before = sorted(p.name for p in models.iterdir()) if models.exists() else []
+    cloud = b"# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1\nHEIGHT 1\n" \
+            b"POINTS 1\nDATA ascii\n0 0 1\n"
+    page = (FOREIGN_PAGE.replace("TARGET", json.dumps(url)).replace("SCENE", json.dumps(scene.id))
+            .replace("OBJECTS", json.dumps(purple(scene))).replace("CLOUD", json.dumps(cloud.decode())))
+    (tmp_path / "evil.html").write_text(page)
+
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def __init__(self, *a, **k):
+            super().__init__(*a, directory=str(tmp_path), **k)
+
+        def log_message(self, *args):
+            pass
+
+    evil = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Quiet)
+    threading.Thread(target=evil.serve_forever, daemon=True).start()
+    other = evil.server_address[1]
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS + [
+                "--host-resolver-rules=MAP rebind.example 127.0.0.1, MAP other.example 127.0.0.1"])
+            try:
+                ctx = browser.new_context()
+                for origin in [f"http://127.0.0.1:{other}", f"http://other.example:{other}"]:
+                    tab = ctx.new_page()
+                    tab.goto(f"{origin}/evil.html")
+                    tab.wait_for_function("document.body.dataset.done === '1'", timeout=60_000)
+                    results = tab.evaluate("window.results")
+                    assert "read blocked" in results, results            # the state is not readable
+                    assert all(r.startswith("json blocked") for r in results if r.startswith("json")), results
+                    assert any(r.startswith("sent") for r in results), results  # the attack did go out
+                # DNS rebinding: the server's own page under a foreign name is refused
+                tab = ctx.new_page()
+                resp = tab.goto(f"http://rebind.example:{port}/")
+                assert resp.status == 421 and "host name" in tab.content()
+                resp = tab.goto(f"http://rebind.example:{port}/api/state")
+                assert resp.status == 421 and "models_dir" not in tab.content()
+            finally:
+                browser.close()
+    finally:
+        evil.shutdown()
+    after = get_json(url + "api/state")
+    for key in ["lessons", "taught_words", "scenes", "classifiers", "words"]:
+        assert after[key] == before[key], key
+    assert (sorted(p.name for p in models.iterdir()) if models.exists() else []) == saved_before
+    assert "stolen" not in saved_before

@@ -176,6 +176,25 @@ def test_teach_a_new_word_in_the_browser(server, tmp_path):
             page.fill("#sentence", "")
             do(lambda: page.click("#look-btn"))
             assert "type a sentence" in page.text_content("#message.error")
+
+            # 6. the lesson panel and the new words follow scene changes, undo and reset
+            assert page.text_content("#taught-words") == "glorp"
+            page.fill("#sentence", SENTENCE)
+            show(LESSONS[0])
+            click_objects(LESSONS[0], purple(data.scene(LESSONS[0])))
+            do(lambda: page.click("#teach-btn"))
+            assert page.is_visible("#lesson") and page.text_content("#lesson-count") == "5"
+            show(UNSEEN)
+            assert not page.is_visible("#lesson")          # it described a lesson on another scene
+            show(LESSONS[0])
+            do(lambda: page.click("#teach-btn"))
+            assert page.is_visible("#lesson")
+            do(lambda: page.click("#undo-btn"))
+            assert not page.is_visible("#lesson") and page.text_content("#lesson-count") == "5"
+            assert page.text_content("#taught-words") == "glorp"
+            do(lambda: page.click("#reset-btn"))
+            assert page.text_content("#lesson-count") == "0" and page.text_content("#taught-words") == "none"
+            assert get_json(url + "api/state")["taught_words"] == []
             assert not errors, errors
         finally:
             browser.close()

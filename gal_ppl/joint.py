@@ -261,6 +261,9 @@ class JointModel:
         meta_path = root / "model.json"
         if not meta_path.exists():
             raise DataError("not a gal-ppl model folder (no model.json)", path=root)
+        from gal_ppl.data.schema import check_model_files
+
+        check_model_files(root)  # every field's type of its JSON files, naming file and field
         meta = read_json(meta_path)
         if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
             raise DataError(f"field 'format' should be {MODEL_FORMAT!r}", path=meta_path, field="format")

@@ -45,6 +45,7 @@ from gal_ppl.data.pairs import (
     relations_to_json,
 )
 from gal_ppl.data.paths import check_name, check_write_target, confine_writes, resolve_inside
+from gal_ppl.data.schema import check_dataset_meta, check_example, check_scene
 from gal_ppl.errors import DataError
 
 FORMAT = "gal-ppl-dataset"
@@ -203,6 +204,7 @@ def _require(d: Any, key: str, kind: type | tuple[type, ...], path: Path, line: 
 # --------------------------------------------------------------------------- examples
 
 def parse_example(d: Any, path: Path, line: int) -> Example:
+    check_example(d, path, line)  # every field's type (gal_ppl.data.schema)
     ex_id = _require(d, "id", (str, int), path, line)
     scene = _require(d, "scene", (str, int), path, line)
     sentence = _require(d, "sentence", str, path, line)
@@ -271,6 +273,7 @@ def write_examples(path: str | Path, examples: Iterable[Example]) -> None:
 
 def parse_scene(d: Any, path: Path, attributes: dict[str, str] | None = None) -> Scene:
     """Parse one ``scenes/<id>.json`` document; file references are resolved next to it."""
+    check_scene(d, path)  # every field's type (gal_ppl.data.schema)
     sid = str(_require(d, "id", (str, int), path))
     cam = None
     if not isinstance(d, dict):
@@ -416,6 +419,7 @@ def load_dataset(root: str | Path, examples_file: str | Path | None = None,
     if not 1 <= version <= VERSION:
         raise DataError(f"unknown format version {version} (this gal-ppl reads version {VERSION})",
                         path=meta_path, field="version")
+    check_dataset_meta(meta, meta_path)  # every field's type (gal_ppl.data.schema)
     attributes = _require(meta, "attributes", dict, meta_path)
     channels = parse_channels(meta, meta_path)
     for a, kind in attributes.items():

@@ -364,6 +364,9 @@ class ClassifierBank:
         if meta.get("version", 1) != 1:
             raise DataError(f"unknown format version {meta.get('version')!r} (this gal-ppl reads 1)",
                             path=path, field="version")
+        from gal_ppl.data.schema import CLASSIFIERS, check, check_classifier_channels
+
+        check_classifier_channels(check(meta, CLASSIFIERS, path), path)  # every field's type
         for key, kind in (("names", list), ("channel_of", dict), ("dims", dict), ("tensors", str),
                           ("sha256", str)):
             if key not in meta:

@@ -45,6 +45,7 @@ from gal_ppl.data.pairs import (
     relations_to_json,
 )
 from gal_ppl.data.paths import check_name, check_write_target, confine_writes, resolve_inside
+from gal_ppl.data.schema import check_dataset_meta, check_example, check_scene
 from gal_ppl.errors import DataError
 
 FORMAT = "gal-ppl-dataset"
@@ -132,14 +133,16 @@ def read_json(path: str | Path) -> Any:
     return loads_json(path.read_bytes(), path)
 
 
-def loads_json(raw: bytes | str, path: str | Path | None = None, line: int | None = None) -> Any:
+def loads_json(raw: bytes | str, path: str | Path | None = None, line: int | None = None,
+               max_nesting: int | None = None) -> Any:
     """Parse one JSON document; :class:`DataError` (naming ``path``/``line``) when it is
-    malformed, not UTF-8, nested deeper than the ceiling, or holds ``NaN``/``Infinity``."""
+    malformed, not UTF-8, nested deeper than the ceiling (``max_nesting``, default
+    ``GAL_MAX_NESTING``; the smaller one wins), or holds ``NaN``/``Infinity``."""
     try:
         text = raw.decode("utf-8") if isinstance(raw, bytes) else raw
     except UnicodeDecodeError as e:
         raise DataError(f"not UTF-8 text: {e}", path=path, line=line) from None
-    _check_nesting(text, path, line)
+    _check_nesting(text, path, line, max_nesting)
 
     def no_constants(name: str) -> Any:
         raise DataError(f"{name} is not valid JSON (write null or a number)", path=path, line=line)
@@ -153,9 +156,9 @@ def loads_json(raw: bytes | str, path: str | Path | None = None, line: int | Non
         raise DataError("JSON nested too deeply", path=path, line=line) from None
 
 
-def _check_nesting(text: str, path, line) -> None:
+def _check_nesting(text: str, path, line, max_nesting: int | None = None) -> None:
     """Refuse documents nested deeper than the ceiling before the recursive parser sees them."""
-    cap = get_limits().max_nesting
+    cap = get_limits().max_nesting if max_nesting is None else min(max_nesting, get_limits().max_nesting)
     if text.count("[") + text.count("{") <= cap:
         return
     import re
@@ -201,6 +204,7 @@ def _require(d: Any, key: str, kind: type | tuple[type, ...], path: Path, line: 
 # --------------------------------------------------------------------------- examples
 
 def parse_example(d: Any, path: Path, line: int) -> Example:
+    check_example(d, path, line)  # every field's type (gal_ppl.data.schema)
     ex_id = _require(d, "id", (str, int), path, line)
     scene = _require(d, "scene", (str, int), path, line)
     sentence = _require(d, "sentence", str, path, line)
@@ -269,6 +273,7 @@ def write_examples(path: str | Path, examples: Iterable[Example]) -> None:
 
 def parse_scene(d: Any, path: Path, attributes: dict[str, str] | None = None) -> Scene:
     """Parse one ``scenes/<id>.json`` document; file references are resolved next to it."""
+    check_scene(d, path)  # every field's type (gal_ppl.data.schema)
     sid = str(_require(d, "id", (str, int), path))
     cam = None
     if not isinstance(d, dict):
@@ -414,6 +419,7 @@ def load_dataset(root: str | Path, examples_file: str | Path | None = None,
     if not 1 <= version <= VERSION:
         raise DataError(f"unknown format version {version} (this gal-ppl reads version {VERSION})",
                         path=meta_path, field="version")
+    check_dataset_meta(meta, meta_path)  # every field's type (gal_ppl.data.schema)
     attributes = _require(meta, "attributes", dict, meta_path)
     channels = parse_channels(meta, meta_path)
     for a, kind in attributes.items():

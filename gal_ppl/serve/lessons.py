@@ -57,7 +57,7 @@ def introduce_words(model: Any, sentence: str, *, new_classifiers: dict[str, int
 def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
           known: Sequence[str] | None = None, passes: int = 20, learning_rate: float = 0.1,
           new_classifiers: dict[str, int] | None = None, inference: Any = "exact",
-          seed: int = 0) -> dict[str, Any]:
+          seed: int = 0, mstep: bool = True, rounds: int = 2) -> dict[str, Any]:
     """Teach ``model`` (in place) that ``sentence`` describes exactly ``target`` in ``scene``.
 
     ``passes`` online EM updates on the example (``OnlineEM.partial_fit``, one pass each) with
@@ -66,6 +66,11 @@ def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
     learner's mean ``log P(G|x,O)`` per pass (``log_likelihoods``), the number of ``updates``,
     and ``skipped``: updates skipped because ``P(G|x,O) = 0`` (no reading of the sentence can
     select ``G``).
+
+    ``mstep`` (default): the classifiers are not stepped but refitted to the evidence of every
+    kept lesson (:func:`gal_ppl.learning.fewshot.fewshot_lesson`: ``rounds`` rounds of E-step,
+    classifier M-step and ``passes / rounds`` parser updates); ``mstep=False`` is the paper's
+    plain online EM (``passes`` gradient steps on parser and classifiers alike).
     """
     from gal_ppl.inference import get_strategy
 
@@ -86,7 +91,12 @@ def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
     data = Dataset(scenes={scene.id: scene}, examples=[example], attributes=dict(model.attributes))
     learner = OnlineEM(inference=get_strategy(inference), passes=passes, learning_rate=learning_rate,
                        add_words=False, progress=False, seed=seed)
-    if hasattr(learner, "partial_fit"):  # one pass over the lesson per call, nothing reset
+    if mstep:
+        from gal_ppl.learning.fewshot import fewshot_lesson
+
+        fewshot_lesson(model, learner, data, example, scene, passes=int(passes), strategy=inference,
+                       rounds=rounds, words=unknown_words(model, sentence) + list(added["unknown_words"]))
+    elif hasattr(learner, "partial_fit"):  # one pass over the lesson per call, nothing reset
         for _ in range(int(passes)):
             learner.partial_fit(model, data, [example])
     else:

@@ -51,12 +51,13 @@ class TeachingSession:
     ``model``: a :class:`gal_ppl.joint.JointModel`; ``scenes``: featurised scenes by id (with
     ``info["_rgb"]`` and object masks for pictures); ``models_dir``: where :meth:`save`
     writes; ``inference``: the strategy spec for looks and lessons; ``lesson_passes`` and
-    ``learning_rate``: the online EM updates a lesson takes.
+    ``learning_rate``: the online EM updates a lesson takes; ``mstep``: refit the classifiers
+    to the kept lessons' evidence (:mod:`gal_ppl.learning.fewshot`) instead of stepping them.
     """
 
     def __init__(self, model: Any, scenes: dict[str, Any], models_dir: str | Path, *,
                  inference: str = "exact", lesson_passes: int = 20, learning_rate: float = 0.1,
-                 seed: int = 0, source: str = ""):
+                 seed: int = 0, source: str = "", mstep: bool = True):
         from gal_ppl.serve.lessons import snapshot
 
         self.model = model
@@ -67,6 +68,7 @@ class TeachingSession:
         self.learning_rate = learning_rate
         self.seed = seed
         self.source = source
+        self.mstep = mstep
         self.lock = threading.RLock()
         self._initial = snapshot(model)
         self._history: list[tuple[Any, dict[str, Any]]] = []
@@ -193,7 +195,8 @@ class TeachingSession:
             try:
                 info = teach(self.model, scene, sentence, target, known=known_ids,
                              passes=self.lesson_passes, learning_rate=self.learning_rate,
-                             inference=self.inference, seed=self.seed + len(self._history))
+                             inference=self.inference, seed=self.seed + len(self._history),
+                             mstep=self.mstep)
             except BaseException:
                 self.model = snap  # never leave a half-taught model behind
                 raise

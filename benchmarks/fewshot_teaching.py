@@ -1,0 +1,236 @@
+"""Few-shot teaching of a new word through the ``gal serve`` page's code path (issue 23, item 4).
+
+For every toys attribute ``A`` held out in turn: a model bootstrapped without it (the paper's
+six initial attributes when ``A`` is not among them, else those six less ``A``), then a
+nonsense word ("these are the glorp objects") taught through
+:meth:`gal_ppl.serve.TeachingSession.teach` exactly as the page does, in lessons that each
+point at every ``A`` object of one training scene in which no known attribute has the same
+objects (no known attribute explains the pointing); a new colour gets 3 lessons, a new shape 5.
+Then ``glorp`` is asked in 20 unseen (test-split) scenes, those with ``A`` objects first (the
+toys test split has 15-22 of them), and the selection must be exactly ``A``'s objects (none,
+in a scene without them). Three draws of lesson scenes are averaged.
+
+Also: a **new name for a known attribute** (the default model, ``glorp`` taught to mean one of
+its six attributes in 2 lessons, in scenes where no other known attribute explains the
+pointing); beside each row a plain L2 logistic regression fitted on the same lessons' objects
+alone (pointed-at positive, the rest negative; the attribute's channel, standardised as the
+model's bank does) judged the same way; the largest change, over the known classifiers, of
+per-object accuracy (``P > 0.5`` against the truth, every object of the test scenes) that the
+lessons caused; and the seconds of one lesson (the whole ``teach`` call, with the page's look
+before and after, and the part spent in the learner).
+
+``--learner sgd`` runs the page's previous learner (plain online EM steps, no classifier
+M-step) for comparison. Data and models are cached under ``--out`` (default: a folder
+``gal-fewshot-teaching`` in the system's temporary folder).
+
+    .venv/bin/python benchmarks/fewshot_teaching.py            # all 12 attributes, ~10 min
+    .venv/bin/python benchmarks/fewshot_teaching.py --quick    # red, blue, cube, arch, known names
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+SENTENCE = "these are the glorp objects"
+COLOURS = ("red", "green", "blue", "yellow", "orange", "purple")
+SHAPES = ("cube", "cylinder", "triangle", "arch", "sphere", "brick")
+
+
+def extension(scene, attribute):
+    return frozenset(o.id for o in scene.objects if o.has(attribute))
+
+
+def eligible_scenes(data, scene_ids, attribute, known):
+    """Scenes with ``attribute`` objects whose set no known attribute (other than itself) has."""
+    out = []
+    for sid in scene_ids:
+        s = data.scene(sid)
+        ext = extension(s, attribute)
+        if ext and all(extension(s, k) != ext for k in known if k != attribute):
+            out.append(sid)
+    return out
+
+
+def plain_lr(model, data, lessons, attribute, channel):
+    """L2 logistic regression (C = 1, sklearn's default) on the lessons' objects, features
+    standardised by the model's channel statistics; returns a predictor of sets."""
+    import torch
+
+    bank = model.bank
+    xs, ys = [], []
+    for sid in lessons:
+        s = data.scene(sid)
+        for o in s.objects:
+            xs.append(np.asarray(o.features[channel], dtype=np.float64))
+            ys.append(1.0 if o.has(attribute) else 0.0)
+    mean, std = bank.mean[channel].double(), bank.std[channel].double()
+    x = (torch.tensor(np.stack(xs)) - mean) / std
+    y = torch.tensor(ys, dtype=torch.float64)
+    w = torch.zeros(x.shape[1], dtype=torch.float64, requires_grad=True)
+    b = torch.zeros((), dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.LBFGS([w, b], max_iter=500, line_search_fn="strong_wolfe", tolerance_grad=1e-10)
+
+    def closure():
+        opt.zero_grad()
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(x @ w + b, y, reduction="sum") + 0.5 * w @ w
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+
+    def predict(scene):
+        xq = (torch.tensor(np.stack([np.asarray(o.features[channel], dtype=np.float64) for o in scene.objects]))
+              - mean) / std
+        with torch.no_grad():
+            p = torch.sigmoid(xq @ w + b)
+        return frozenset(o.id for o, pi in zip(scene.objects, p) if pi > 0.5)
+
+    return predict
+
+
+def known_accuracy(model, data, scene_ids, names):
+    """Per-object accuracy (P > 0.5 against the truth) of each classifier in ``names``."""
+    import torch
+
+    from gal_ppl.joint import scene_features
+
+    right = {n: 0 for n in names}
+    total = 0
+    for sid in scene_ids:
+        s = data.scene(sid)
+        with torch.no_grad():
+            p = model.bank.probs(scene_features(s, sorted(set(model.bank.channels))), list(names))
+        for j, o in enumerate(s.objects):
+            for k, n in enumerate(names):
+                right[n] += int((float(p[j, k]) > 0.5) == o.has(n))
+        total += len(s.objects)
+    return {n: 100.0 * r / max(1, total) for n, r in right.items()}
+
+
+def model_for(root, data, split_seed, known):
+    from gal_ppl.bootstrap import bootstrap
+    from gal_ppl.experiments.splits import paper_split
+    from gal_ppl.joint import JointModel
+
+    folder = root / ("model-" + "-".join(known))
+    if not (folder / "model.json").exists():
+        split = paper_split(data, seed=split_seed, initial=known)
+        bootstrap(data, list(known), examples=split.init).save(folder)
+    return JointModel.load(folder)
+
+
+def run_case(args, root, data, split, attribute, known, n_lessons, draws):
+    from gal_ppl.serve import TeachingSession
+
+    channel = data.attributes[attribute]
+    pool = eligible_scenes(data, split.train_scenes, attribute, known)
+    # unseen scenes with the attribute first; then, to make up the number, ones without it
+    # (where the right answer is to select nothing)
+    tests = sorted(split.test_scenes, key=lambda sid: not extension(data.scene(sid), attribute))[:args.test]
+    rows = []
+    for d in range(draws):
+        rng = np.random.default_rng([d, zlib.crc32(attribute.encode())])
+        lessons = [pool[i] for i in sorted(rng.choice(len(pool), size=min(n_lessons, len(pool)), replace=False))]
+        model = model_for(root, data, 0, known)
+        names = [n for n in model.bank.names]
+        acc0 = known_accuracy(model, data, split.test_scenes, names)
+        session = TeachingSession(model, {sid: data.scene(sid) for sid in lessons + tests}, Path(tempfile.mkdtemp()),
+                                  lesson_passes=args.passes, learning_rate=args.lr, mstep=args.learner == "mstep")
+        t_teach = []
+        for sid in lessons:
+            t0 = time.perf_counter()
+            session.teach(SENTENCE, sid, sorted(extension(data.scene(sid), attribute)))
+            t_teach.append(time.perf_counter() - t0)
+        acc1 = known_accuracy(session.model, data, split.test_scenes, names)
+        damage = max((abs(acc1[n] - acc0[n]) for n in names if n != attribute), default=0.0)
+        right = sum(frozenset(session.look(SENTENCE, sid)["selected"]) == extension(data.scene(sid), attribute)
+                    for sid in tests)
+        lr = plain_lr(session.model, data, lessons, attribute, channel)
+        lr_right = sum(lr(data.scene(sid)) == extension(data.scene(sid), attribute) for sid in tests)
+        top = session.lexemes(SENTENCE).get("glorp", [{"constants": [], "weight": 0.0}])[0]
+        rows.append({"right": right, "lr_right": lr_right, "tests": len(tests), "damage": damage,
+                     "teach_s": float(np.mean(t_teach)), "top": " ".join(top["constants"]) or "-",
+                     "lessons": lessons})
+    return rows
+
+
+def main(args) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.perception import featurize_dataset
+    from gal_ppl.synth.benchmark import ensure_benchmark
+
+    root = Path(args.out or Path(tempfile.gettempdir()) / "gal-fewshot-teaching")
+    root.mkdir(parents=True, exist_ok=True)
+    data_dir = ensure_benchmark(root / f"toys{args.scenes}", scenes=args.scenes, seed=0, progress=False)
+    data = featurize_dataset(load_dataset(data_dir), progress=False)
+    split = paper_split(data, seed=0)
+    if args.quick:
+        held, names = ["red", "blue", "cube", "arch"], ["purple", "sphere"]
+    else:
+        held = [a for a in args.attributes.split(",") if a]
+        names = [a for a in args.known_names.split(",") if a]
+    print(f"{args.scenes} toys scenes (seed 0), learner {args.learner!r}, {args.draws} draws of lesson "
+          f"scenes, up to {args.test} unseen test scenes each; 'glorp' taught through TeachingSession.teach")
+    print(f"{'attribute':>9} {'case':>12} {'lessons':>7} {'exact sets':>11} {'plain LR':>9} "
+          f"{'max known Δacc':>14} {'teach s':>8} {'top lexeme':>12}")
+    summary: dict[str, list[float]] = {}
+
+    def report(attr, case, n, rows):
+        t = sum(r["tests"] for r in rows)
+        pct = 100.0 * sum(r["right"] for r in rows) / max(1, t)
+        lr = 100.0 * sum(r["lr_right"] for r in rows) / max(1, t)
+        dmg = max(r["damage"] for r in rows)
+        secs = float(np.mean([r["teach_s"] for r in rows]))
+        tops = ",".join(sorted({r["top"] for r in rows}))
+        summary.setdefault(case, []).append(pct)
+        summary.setdefault(case + " LR", []).append(lr)
+        summary.setdefault("teach_s", []).append(secs)
+        summary.setdefault("damage", []).append(dmg)
+        print(f"{attr:>9} {case:>12} {n:>7} {pct:10.1f}% {lr:8.1f}% {dmg:13.1f}pt {secs:8.3f} {tops:>12}",
+              flush=True)
+
+    for attr in held:
+        known = tuple(a for a in INITIAL if a != attr)
+        case = "new colour" if attr in COLOURS else "new shape"
+        n = args.colour_lessons if attr in COLOURS else args.shape_lessons
+        report(attr, case, n, run_case(args, root, data, paper_split(data, seed=0, initial=known), attr,
+                                       known, n, args.draws))
+    for attr in names:
+        report(attr, "new name", args.name_lessons,
+               run_case(args, root, data, split, attr, tuple(INITIAL), args.name_lessons, args.draws))
+    print()
+    for case in ("new colour", "new shape", "new name"):
+        if case in summary:
+            print(f"mean {case}: {np.mean(summary[case]):.1f}% exactly right (plain LR "
+                  f"{np.mean(summary[case + ' LR']):.1f}%) over {len(summary[case])} attribute(s)")
+    print(f"largest change of a known classifier's per-object accuracy: {max(summary['damage']):.1f} points")
+    print(f"mean seconds of one lesson (TeachingSession.teach): {np.mean(summary['teach_s']):.3f}")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenes", type=int, default=142, help="toys scenes to render (the default benchmark's)")
+    ap.add_argument("--draws", type=int, default=3)
+    ap.add_argument("--test", type=int, default=20, help="unseen scenes judged per draw")
+    ap.add_argument("--passes", type=int, default=20, help="parser updates per lesson (the page's default)")
+    ap.add_argument("--lr", type=float, default=0.1)
+    ap.add_argument("--learner", choices=("mstep", "sgd"), default="mstep")
+    ap.add_argument("--colour-lessons", type=int, default=3)
+    ap.add_argument("--shape-lessons", type=int, default=5)
+    ap.add_argument("--name-lessons", type=int, default=2)
+    ap.add_argument("--attributes", default=",".join(COLOURS + SHAPES), help="attributes held out in turn")
+    ap.add_argument("--known-names", default=",".join(["purple", "yellow", "sphere", "brick"]),
+                    help="known attributes taught under a new name")
+    ap.add_argument("--quick", action="store_true", help="red, blue, cube, arch; purple and sphere as names")
+    ap.add_argument("--out", default=None, help="cache folder for data and models")
+    main(ap.parse_args())

@@ -1,0 +1,315 @@
+"""A proper M-step for the classifiers: refit to the evidence of the lessons, not one small step.
+
+The paper's learner (Section 4.2, :class:`~gal_ppl.learning.OnlineEM`) takes one gradient step
+per example on ``-E_q[log P(z|x) + log P(w|O)]``. For a word taught in three lessons that is
+far too little for a fresh classifier on 64-dimensional features, and a larger step damages
+the trained ones. Here the classifier group gets an exact M-step (Cappé & Moulines 2009;
+Liang & Klein 2009: keep the evidence, re-solve the M-step):
+
+1. **Evidence.** The last ``max_lessons`` lessons ``(x_l, O_l, G_l)`` are kept (their objects'
+   features only, a few kB each). A lesson that falls out of the window is folded into each
+   classifier's prior (assumed-density filtering: the prior becomes the Laplace posterior of
+   prior × that lesson's soft labels), so the state is bounded however many lessons pass.
+2. **E-step.** Under the current parameters, the strategy's posterior given ``G_l`` on every
+   kept lesson: ``q_l(w[o, c] = 1) = P(w[o, c] = 1 | x_l, O_l, G_l)`` for every object of the
+   lessons and every classifier the lesson's beam reads (an unselected object can be
+   positive for one conjunct).
+3. **M-step.** For each such classifier ``c``: the MAP of
+   ``Σ_l Σ_o BCE(q_l(w[o,c]), σ(θ_c·x̃_o)) + ½ (θ_c − m_c)ᵀ P_c (θ_c − m_c)`` by Newton steps,
+   and its Laplace posterior ``N(θ̂_c, H_c⁻¹)`` (:mod:`~gal_ppl.learning.laplace`). The prior:
+
+   - a **new** classifier (one not yet trained: ``NEW0, NEW1, …``): the channel prior of the
+     classifiers the bank already has on its channel (:func:`~.laplace.channel_prior`);
+   - a **known** classifier: centred on its weights when the M-step first met it, precision
+     ``known_precision · I`` on standardised features (a trust region). When the lessons say
+     nothing about it (its ``q`` equals its own prediction, as for a classifier that no likely
+     reading uses), the optimum stays at its weights; it moves only as far as the evidence
+     outweighs that precision.
+
+The state (:class:`FewShotState`: lessons, priors, posteriors) is kept on the model object
+(``model.fewshot_state``), so that a copy of the model (``gal serve``'s undo snapshot,
+:func:`gal_ppl.serve.lessons.snapshot`) copies it and reset drops it. It is not written to a
+model folder: a saved model is its MAP weights.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import torch
+
+from gal_ppl.errors import GalError
+from gal_ppl.learning.laplace import (
+    GaussianPrior,
+    LaplacePosterior,
+    channel_prior,
+    fit_empirical_bayes,
+    fit_laplace,
+    isotropic_prior,
+)
+
+__all__ = ["LessonRecord", "FewShotState", "ClassifierMStep", "state_of", "record_lesson", "fewshot_lesson"]
+
+STATE_ATTR = "fewshot_state"
+
+
+@dataclass
+class LessonRecord:
+    """One kept lesson: the sentence, the ids of its (known) objects, their raw features per
+    channel (``(|O|, D)`` tensors) and the pointed-at set ``G``."""
+
+    sentence: str
+    scene: str
+    object_ids: tuple[str, ...]
+    features: dict[str, torch.Tensor]
+    target: tuple[str, ...]
+
+    def scene_stub(self) -> Any:
+        """A :class:`~gal_ppl.data.model.Scene` with just these objects' ids (what
+        :meth:`JointModel.problem` needs besides the features)."""
+        from gal_ppl.data.model import Scene, SceneObject
+
+        return Scene(id=self.scene, objects=[SceneObject(id=o) for o in self.object_ids])
+
+
+@dataclass
+class FewShotState:
+    """What the classifier M-step keeps between lessons (see the module docstring)."""
+
+    lessons: list[LessonRecord] = field(default_factory=list)
+    priors: dict[str, GaussianPrior] = field(default_factory=dict)
+    posteriors: dict[str, LaplacePosterior] = field(default_factory=dict)
+    new: set[str] = field(default_factory=set)        # classifiers whose prior is the channel prior
+    words: set[str] = field(default_factory=set)      # the words taught (their lexemes start at 0)
+    folded: int = 0                                    # lessons folded into the priors
+
+
+def state_of(model: Any) -> FewShotState:
+    """The model's :class:`FewShotState` (created empty on first use)."""
+    st = getattr(model, STATE_ATTR, None)
+    if st is None:
+        st = FewShotState()
+        setattr(model, STATE_ATTR, st)
+    return st
+
+
+def record_lesson(model: Any, scene: Any, sentence: str, target: Sequence[str],
+                  channels: Sequence[str] | None = None) -> LessonRecord:
+    """Keep the lesson ``(sentence, scene, target)`` (objects already restricted to the known
+    ones) in the model's state and return its record."""
+    from gal_ppl.joint import scene_features
+
+    chans = sorted(set(model.bank.channels) if channels is None else set(channels))
+    feats = {ch: x.clone() for ch, x in scene_features(scene, chans).items()}
+    keep = set(target)
+    rec = LessonRecord(sentence, scene.id, tuple(scene.object_ids), feats,
+                       tuple(o for o in scene.object_ids if o in keep))
+    state_of(model).lessons.append(rec)
+    return rec
+
+
+def _standardised(bank: Any, channel: str, x: torch.Tensor) -> torch.Tensor:
+    x = x.to(torch.float64)
+    if channel in bank.mean:
+        x = (x - bank.mean[channel].to(torch.float64)) / bank.std[channel].to(torch.float64)
+    return x
+
+
+class ClassifierMStep:
+    """The M-step of the classifier group (module docstring).
+
+    ``strategy``: the E-step (an inference strategy object or name, ``"exact"`` by default);
+    ``max_lessons``: the window of kept lessons; ``known_precision``: the trust region of a
+    known classifier; ``prior_scale``: multiplies the channel prior's variances of a new
+    classifier, and with ``empirical_bayes`` (default) a further factor is chosen per fit by
+    the Laplace evidence (:func:`~.laplace.fit_empirical_bayes`); ``new_prefix``: names of
+    classifiers that start untrained; ``readings``: soft labels from the readings' posterior
+    of :mod:`~gal_ppl.learning.meanings` (evidence and size principle) instead of the plain
+    E-step; ``size_weight``: the size principle's weight there.
+
+    ``refit(model)`` runs the E-step on every kept lesson and re-solves each touched
+    classifier, writing the MAP into the bank's own weight tensors (in place, so Pyro's param
+    store and any optimiser keep pointing at them). Returns ``{classifier: posterior}``.
+    """
+
+    def __init__(self, strategy: Any = "exact", max_lessons: int = 64, known_precision: float = 20.0,
+                 prior_scale: float = 1.0, new_prefix: str = "NEW", max_iter: int = 50,
+                 readings: bool = True, size_weight: float = 1.0, empirical_bayes: bool = True):
+        self.strategy = strategy
+        self.empirical_bayes = empirical_bayes
+        self.readings = readings
+        self.size_weight = size_weight
+        self.max_lessons = max_lessons
+        self.known_precision = known_precision
+        self.prior_scale = prior_scale
+        self.new_prefix = new_prefix
+        self.max_iter = max_iter
+
+    def _strategy(self):
+        from gal_ppl.inference import get_strategy
+
+        return get_strategy(self.strategy) if isinstance(self.strategy, str) else self.strategy
+
+    def prior(self, model: Any, name: str) -> GaussianPrior:
+        """The prior of classifier ``name`` (made, and kept, the first time it is asked for)."""
+        st = state_of(model)
+        if name in st.priors:
+            return st.priors[name]
+        bank = model.bank
+        ch = bank.channel_of[name]
+        if name.startswith(self.new_prefix):
+            others = [n for n in bank.names if n.startswith(self.new_prefix)]
+            prior = channel_prior(bank, ch, exclude=others, scale=self.prior_scale)
+            st.new.add(name)
+        else:
+            theta = torch.cat([bank.weight[name].detach().to(torch.float64).reshape(-1),
+                               bank.bias[name].detach().to(torch.float64).reshape(1)])
+            prior = isotropic_prior(theta.numel() - 1, 1.0 / float(self.known_precision), mean=theta)
+        st.priors[name] = prior
+        return prior
+
+    def estep(self, model: Any, records: Sequence[LessonRecord]) -> dict[str, list[tuple[torch.Tensor, torch.Tensor]]]:
+        """``{classifier: [(standardised features, q(w = 1)) per lesson]}`` under the current
+        parameters. Lessons no reading explains (``P(G|x,O) = 0``) or with an empty beam add
+        nothing; readings relating objects contribute their unary classifiers only."""
+        strategy = self._strategy()
+        out: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {}
+        if self.readings:
+            return self._estep_readings(model, records, strategy)
+        for rec in records:
+            problem = model.problem(rec.sentence, rec.scene_stub(), target=list(rec.target),
+                                    features=rec.features)
+            if problem is None or not problem.classifiers:
+                continue
+            with torch.no_grad():
+                q = strategy.posterior(problem.detach())
+            if not q.consistent or not bool(torch.isfinite(q.w).all()):
+                continue
+            for k, c in enumerate(problem.classifiers):
+                ch = model.bank.channel_of[c]
+                if ch not in rec.features:
+                    continue
+                x = _standardised(model.bank, ch, rec.features[ch])
+                out.setdefault(c, []).append((x, q.w[:, k].detach().to(torch.float64).clamp(0, 1)))
+        return out
+
+    def is_new(self, model: Any, name: str) -> bool:
+        """Whether ``name`` is still being learned (a ``NEW*`` classifier)."""
+        return name.startswith(self.new_prefix)
+
+    def reading_posteriors(self, model: Any, records: Sequence[LessonRecord] | None = None):
+        """:func:`gal_ppl.learning.meanings.reading_posteriors` on the kept lessons."""
+        from gal_ppl.learning.meanings import reading_posteriors
+
+        st = state_of(model)
+        return reading_posteriors(model, st.lessons if records is None else records, self._strategy(),
+                                  lambda c: self.prior(model, c), lambda c: self.is_new(model, c),
+                                  set(st.words), size_weight=self.size_weight)
+
+    def _estep_readings(self, model: Any, records: Sequence[LessonRecord], strategy: Any):
+        """Soft labels ``q_l(w_oc) = Σ_z q_l(z) E[w_oc | z, G_l]``, ``q_l(z)`` the readings'
+        posterior of :mod:`~gal_ppl.learning.meanings` (evidence and size principle)."""
+        lessons, _ = self.reading_posteriors(model, records)
+        out: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {}
+        for les in lessons:
+            ok = [i for i, w in enumerate(les.w_given_z) if w is not None and float(les.q[i]) > 0]
+            if not ok:
+                continue
+            w = sum(float(les.q[i]) * les.w_given_z[i] for i in ok) / sum(float(les.q[i]) for i in ok)
+            for k, c in enumerate(les.problem.classifiers):
+                ch = model.bank.channel_of[c]
+                if ch not in les.record.features:
+                    continue
+                x = _standardised(model.bank, ch, les.record.features[ch])
+                out.setdefault(c, []).append((x, w[:, k].clamp(0, 1)))
+        return out
+
+    def _fold(self, model: Any) -> None:
+        """Fold the lessons beyond the window into the priors (assumed-density filtering)."""
+        st = state_of(model)
+        while len(st.lessons) > self.max_lessons:
+            old = st.lessons.pop(0)
+            for c, parts in self.estep(model, [old]).items():
+                x, y = parts[0]
+                st.priors[c] = fit_laplace(x, y, self.prior(model, c), max_iter=self.max_iter).as_prior()
+            st.folded += 1
+
+    def refit(self, model: Any, names: Sequence[str] | None = None) -> dict[str, LaplacePosterior]:
+        """E-step on the kept lessons, then the MAP and Laplace posterior of every classifier
+        they touch (or of ``names`` only), written into the bank."""
+        st = state_of(model)
+        self._fold(model)
+        evidence = self.estep(model, st.lessons)
+        bank = model.bank
+        done = {}
+        for c, parts in evidence.items():
+            if names is not None and c not in names:
+                continue
+            if c not in bank.weight:
+                continue
+            prior = self.prior(model, c)
+            x = torch.cat([p[0] for p in parts])
+            y = torch.cat([p[1] for p in parts])
+            if c in st.new and self.empirical_bayes:
+                post, _, _, _ = fit_empirical_bayes(x, y, prior, max_iter=self.max_iter)
+            else:
+                init = st.posteriors[c].mean if c in st.posteriors else None
+                post = fit_laplace(x, y, prior, init=init, max_iter=self.max_iter)
+            if not bool(torch.isfinite(post.mean).all()):
+                raise GalError(f"the M-step of classifier {c!r} did not converge (non-finite weights)")
+            with torch.no_grad():
+                bank.weight[c].copy_(post.weight.to(bank.weight[c].dtype))
+                bank.bias[c].copy_(post.bias.to(bank.bias[c].dtype))
+            st.posteriors[c] = post
+            done[c] = post
+        return done
+
+
+def _classifier_values(bank: Any) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    return {c: (bank.weight[c].detach().clone(), bank.bias[c].detach().clone()) for c in bank.weight}
+
+
+def _restore(bank: Any, saved: dict[str, tuple[torch.Tensor, torch.Tensor]]) -> None:
+    with torch.no_grad():
+        for c, (w, b) in saved.items():
+            if c in bank.weight:
+                bank.weight[c].copy_(w)
+                bank.bias[c].copy_(b)
+
+
+def fewshot_lesson(model: Any, learner: Any, data: Any, example: Any, scene: Any, *, passes: int = 20,
+                   strategy: Any = "exact", rounds: int = 2, mstep: ClassifierMStep | None = None,
+                   words: Sequence[str] = (), parser_mstep: bool = True) -> dict[str, Any]:
+    """One lesson with M-steps: keep the lesson, then ``rounds`` times (E-step on the kept
+    lessons and classifier refit, :class:`ClassifierMStep`; then the parser's M-step), and a
+    last classifier refit.
+
+    The parser's M-step: with ``parser_mstep`` (default) the taught words' lexeme weights are
+    fitted to the readings' posterior (:func:`gal_ppl.learning.meanings.fit_parser_to_readings`);
+    otherwise ``passes // rounds`` online EM updates of ``learner``
+    (:class:`~gal_ppl.learning.OnlineEM`, ``partial_fit`` on this lesson), whose classifier
+    steps are undone (that group's M-step is the refit). ``scene`` has the lesson's (known)
+    objects only; ``words``: the sentence's words that were new to the parser (their lexemes'
+    weights are what the lessons teach). Returns ``posteriors`` (the classifiers' Laplace
+    posteriors) and ``readings`` (:class:`~gal_ppl.learning.meanings.Reading` by form)."""
+    from gal_ppl.learning.meanings import fit_parser_to_readings
+
+    mstep = ClassifierMStep(strategy) if mstep is None else mstep
+    record_lesson(model, scene, example.sentence, example.target)
+    st = state_of(model)
+    st.words |= set(words)
+    per = max(1, int(passes) // max(1, int(rounds)))
+    for _ in range(max(1, int(rounds))):
+        mstep.refit(model)
+        if parser_mstep:
+            lessons, _ = mstep.reading_posteriors(model)
+            fit_parser_to_readings(model, lessons, set(st.words))
+        else:
+            saved = _classifier_values(model.bank)
+            for _ in range(per):
+                learner.partial_fit(model, data, [example])
+            _restore(model.bank, saved)
+    posteriors = mstep.refit(model)
+    _, readings = mstep.reading_posteriors(model)
+    return {"posteriors": posteriors, "readings": readings}

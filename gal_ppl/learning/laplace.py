@@ -1,0 +1,260 @@
+"""Laplace-approximate Bayesian logistic regression on soft labels (Bishop, PRML §4.4-4.5).
+
+One attribute classifier ``P(w = 1 | o) = σ(θ·x̃)`` with ``x̃ = (x, 1)`` (the standardised
+features of its channel and a bias), a Gaussian prior ``θ ~ N(m, P⁻¹)`` and soft labels
+``y_i ∈ [0, 1]`` with weights ``s_i ≥ 0`` (the E-step's marginals ``q(w_i = 1)``: the expected
+complete-data log-likelihood of the M-step is the cross-entropy with soft labels)::
+
+    L(θ) = Σ_i s_i [y_i log σ(a_i) + (1 − y_i) log(1 − σ(a_i))] − ½ (θ − m)ᵀ P (θ − m),   a_i = θ·x̃_i
+
+is concave; :func:`fit_laplace` finds its maximum (the MAP) by Newton/IRLS steps with
+backtracking (``∇L = X̃ᵀ S (y − σ) − P(θ − m)``, ``−∇²L = H = X̃ᵀ S Λ X̃ + P``, Λ = diag σ(1−σ)),
+and the Laplace posterior is ``N(θ̂, H⁻¹)``. Its predictive probability for a new object is
+the probit approximation (PRML eq. 4.153)::
+
+    P(w = 1 | x̃) ≈ σ(μ_a / sqrt(1 + π σ_a² / 8)),   μ_a = θ̂·x̃,  σ_a² = x̃ᵀ H⁻¹ x̃
+
+and its evidence (PRML eq. 4.137), the marginal likelihood of the labels under the prior::
+
+    log Z ≈ L_lik(θ̂) − ½ (θ̂ − m)ᵀ P (θ̂ − m) − ½ log det(P⁻¹ H)
+
+(the last two terms are the Occam factor). :func:`channel_prior` makes the prior of a new
+classifier from the classifiers the bank already has on that channel: the weights' mean 0 and
+per-feature variance the known classifiers' mean squared weight (what a classifier of this
+channel typically puts on each feature), the bias their mean bias. Everything is float64.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import torch
+
+from gal_ppl.errors import GalError
+
+__all__ = ["GaussianPrior", "LaplacePosterior", "augment", "fit_laplace", "log_joint", "log_evidence",
+           "predictive", "channel_prior", "isotropic_prior", "scaled_prior", "fit_empirical_bayes", "SCALES"]
+
+DT = torch.float64
+
+
+@dataclass
+class GaussianPrior:
+    """``N(mean, precision⁻¹)`` over ``θ = (w, b)`` (``D + 1`` numbers, the bias last)."""
+
+    mean: torch.Tensor          # (D+1,)
+    precision: torch.Tensor     # (D+1, D+1), symmetric positive definite
+
+    def __post_init__(self):
+        self.mean = torch.as_tensor(self.mean, dtype=DT).reshape(-1)
+        self.precision = torch.as_tensor(self.precision, dtype=DT)
+        d = self.mean.numel()
+        if tuple(self.precision.shape) != (d, d):
+            raise GalError(f"a Gaussian prior over {d} numbers needs a {d}x{d} precision, "
+                           f"got {tuple(self.precision.shape)}")
+        if not (torch.isfinite(self.mean).all() and torch.isfinite(self.precision).all()):
+            raise GalError("a Gaussian prior's mean and precision must be finite")
+
+    @property
+    def dim(self) -> int:
+        return self.mean.numel()
+
+    def clone(self) -> "GaussianPrior":
+        return GaussianPrior(self.mean.clone(), self.precision.clone())
+
+
+@dataclass
+class LaplacePosterior:
+    """``N(mean, precision⁻¹)``: the MAP and the Hessian of ``−L`` there; ``iterations`` and
+    ``grad_norm`` (of ``∇L`` at the MAP) say how the Newton solve ended."""
+
+    mean: torch.Tensor
+    precision: torch.Tensor
+    iterations: int = 0
+    grad_norm: float = 0.0
+
+    @property
+    def covariance(self) -> torch.Tensor:
+        return torch.cholesky_inverse(torch.linalg.cholesky(self.precision))
+
+    @property
+    def weight(self) -> torch.Tensor:
+        return self.mean[:-1]
+
+    @property
+    def bias(self) -> torch.Tensor:
+        return self.mean[-1]
+
+    def as_prior(self) -> GaussianPrior:
+        """This posterior as the prior of later evidence (assumed-density filtering)."""
+        return GaussianPrior(self.mean.clone(), self.precision.clone())
+
+
+def augment(x: Any) -> torch.Tensor:
+    """``(n, D)`` features -> ``(n, D+1)`` with a column of ones (the bias)."""
+    x = torch.as_tensor(x, dtype=DT)
+    if x.ndim != 2:
+        raise GalError(f"features should be (objects, dims), got shape {tuple(x.shape)}")
+    return torch.cat([x, torch.ones(x.shape[0], 1, dtype=DT)], dim=1)
+
+
+def _labels(y: Any, n: int, name: str) -> torch.Tensor:
+    y = torch.as_tensor(y, dtype=DT).reshape(-1)
+    if y.numel() != n:
+        raise GalError(f"{name}: {y.numel()} values for {n} objects")
+    if not torch.isfinite(y).all():
+        raise GalError(f"{name} must be finite")
+    return y
+
+
+def log_joint(theta: torch.Tensor, xa: torch.Tensor, y: torch.Tensor, s: torch.Tensor,
+              prior: GaussianPrior) -> torch.Tensor:
+    """``L(θ)`` of the module docstring (soft-label log-likelihood plus log prior, without the
+    prior's normalising constant). Differentiable in ``theta``."""
+    a = xa @ theta
+    lik = (s * (y * torch.nn.functional.logsigmoid(a) + (1 - y) * torch.nn.functional.logsigmoid(-a))).sum()
+    d = theta - prior.mean
+    return lik - 0.5 * d @ (prior.precision @ d)
+
+
+def fit_laplace(x: Any, y: Any, prior: GaussianPrior, weights: Any = None, init: Any = None,
+                max_iter: int = 50, tol: float = 1e-10) -> LaplacePosterior:
+    """The MAP of ``L`` (module docstring) by damped Newton steps, and the Laplace posterior.
+
+    ``x``: ``(n, D)`` standardised features (``augment`` adds the bias); ``y``: soft labels in
+    [0, 1]; ``weights``: per-object weights ``s`` (default 1); ``init``: the starting ``θ``
+    (default the prior mean). Stops when the Newton decrement ``gᵀH⁻¹g / 2`` is below ``tol``.
+    With no objects the posterior is the prior.
+    """
+    xa = augment(x)
+    n, d = xa.shape
+    if d != prior.dim:
+        raise GalError(f"features have {d - 1} dimensions but the prior is over {prior.dim - 1} weights")
+    y = _labels(y, n, "soft labels")
+    if ((y < 0) | (y > 1)).any():
+        raise GalError("soft labels must lie in [0, 1]")
+    s = torch.ones(n, dtype=DT) if weights is None else _labels(weights, n, "object weights")
+    if (s < 0).any():
+        raise GalError("object weights must be >= 0")
+    theta = prior.mean.clone() if init is None else torch.as_tensor(init, dtype=DT).reshape(-1).clone()
+    f = float(log_joint(theta, xa, y, s, prior))
+    it = 0
+    for it in range(1, max_iter + 1):
+        p = torch.sigmoid(xa @ theta)
+        g = xa.T @ (s * (y - p)) - prior.precision @ (theta - prior.mean)
+        h = (xa.T * (s * p * (1 - p))) @ xa + prior.precision
+        step = torch.linalg.solve(h, g)
+        dec = float(g @ step) / 2
+        if dec < tol:
+            break
+        t = 1.0
+        while True:   # backtracking (Armijo) on the concave objective: Newton may overshoot
+            cand = theta + t * step
+            fc = float(log_joint(cand, xa, y, s, prior))
+            if fc >= f + 0.25 * t * 2 * dec or t < 1e-8:
+                break
+            t *= 0.5
+        theta, f = cand, fc
+    p = torch.sigmoid(xa @ theta)
+    g = xa.T @ (s * (y - p)) - prior.precision @ (theta - prior.mean)
+    h = (xa.T * (s * p * (1 - p))) @ xa + prior.precision
+    h = 0.5 * (h + h.T)
+    return LaplacePosterior(theta, h, it, float(g.norm()))
+
+
+def predictive(x: Any, post: LaplacePosterior, moderated: bool = True) -> torch.Tensor:
+    """``P(w = 1 | x)`` per object: the probit approximation ``σ(μ_a / sqrt(1 + π σ_a²/8))``
+    (``moderated=False``: the plug-in ``σ(μ_a)``)."""
+    xa = augment(x)
+    mu = xa @ post.mean
+    if not moderated:
+        return torch.sigmoid(mu)
+    var = (xa * torch.cholesky_solve(xa.T, torch.linalg.cholesky(post.precision)).T).sum(1)
+    return torch.sigmoid(mu / torch.sqrt(1 + math.pi * var.clamp_min(0) / 8))
+
+
+def log_evidence(x: Any, y: Any, prior: GaussianPrior, post: LaplacePosterior | None = None,
+                 weights: Any = None) -> float:
+    """``log Z ≈ log p(y | θ̂) − ½ (θ̂−m)ᵀP(θ̂−m) − ½ log det(P⁻¹H)`` (module docstring), the
+    Laplace approximation of ``∫ Π_i p(y_i | θ)^{s_i} N(θ; m, P⁻¹) dθ``; fits the posterior
+    when not given."""
+    if post is None:
+        post = fit_laplace(x, y, prior, weights=weights)
+    xa = augment(x)
+    y = _labels(y, xa.shape[0], "labels")
+    s = torch.ones(xa.shape[0], dtype=DT) if weights is None else _labels(weights, xa.shape[0], "object weights")
+    lj = float(log_joint(post.mean, xa, y, s, prior))
+    _, logdet_h = torch.linalg.slogdet(post.precision)
+    _, logdet_p = torch.linalg.slogdet(prior.precision)
+    return lj - 0.5 * float(logdet_h - logdet_p)
+
+
+def isotropic_prior(dim: int, variance: float, mean: Any = None, bias_variance: float | None = None
+                    ) -> GaussianPrior:
+    """``N(mean, variance·I)`` over ``dim`` weights and a bias (variance ``bias_variance``)."""
+    if not variance > 0:
+        raise GalError(f"a prior variance must be > 0, got {variance!r}")
+    var = torch.full((dim + 1,), float(variance), dtype=DT)
+    if bias_variance is not None:
+        var[-1] = float(bias_variance)
+    m = torch.zeros(dim + 1, dtype=DT) if mean is None else torch.as_tensor(mean, dtype=DT).reshape(-1)
+    return GaussianPrior(m, torch.diag(1.0 / var))
+
+
+def channel_prior(bank: Any, channel: str, exclude: Sequence[str] = (), floor: float = 1e-3,
+                  scale: float = 1.0, min_known: int = 1, fallback_variance: float = 1.0) -> GaussianPrior:
+    """The prior of a new classifier on ``channel`` from the bank's classifiers already there.
+
+    With ``K`` known classifiers ``θ_k = (w_k, b_k)`` (``exclude``, e.g. the ``NEW*`` ones,
+    left out): mean ``(0, …, 0, mean_k b_k)``; diagonal variance ``scale · mean_k w_kd²`` per
+    feature (at least ``floor`` times their mean over features), and ``var_k b_k + 1`` for
+    the bias. The zero mean of the weights says nothing about *which* attribute; their spread
+    says how strongly a classifier of this channel leans on each feature. With fewer than
+    ``min_known`` known classifiers: ``N(0, fallback_variance·I)``.
+    """
+    names = [n for n in bank.names if bank.channel_of.get(n) == channel and n not in set(exclude)
+             and n in bank.weight]
+    d = bank.dims.get(channel)
+    if d is None:
+        raise GalError(f"the bank has no features of channel {channel!r} yet")
+    if len(names) < min_known:
+        return isotropic_prior(d, fallback_variance)
+    w = torch.stack([bank.weight[n].detach().to(DT) for n in names])
+    b = torch.stack([bank.bias[n].detach().to(DT).reshape(()) for n in names])
+    var_w = (w ** 2).mean(0)
+    var_w = torch.maximum(var_w, floor * var_w.mean().clamp_min(1e-12)) * float(scale)
+    var_b = (b.var(unbiased=False) if len(names) > 1 else torch.zeros((), dtype=DT)) + 1.0
+    mean = torch.zeros(d + 1, dtype=DT)
+    mean[-1] = b.mean()
+    return GaussianPrior(mean, torch.diag(1.0 / torch.cat([var_w, var_b.reshape(1)])))
+
+
+#: prior scales tried by :func:`fit_empirical_bayes` (multiples of the channel prior's variances)
+SCALES = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0)
+
+
+def scaled_prior(prior: GaussianPrior, scale: float) -> GaussianPrior:
+    """``prior`` with its weights' variances (not the bias's) multiplied by ``scale``."""
+    p = prior.precision.clone()
+    d = p.shape[0] - 1
+    p[:d, :d] = p[:d, :d] / float(scale)
+    return GaussianPrior(prior.mean.clone(), p)
+
+
+def fit_empirical_bayes(x: Any, y: Any, prior: GaussianPrior, scales: Sequence[float] = SCALES,
+                        weights: Any = None, max_iter: int = 50
+                        ) -> tuple[LaplacePosterior, GaussianPrior, float, float]:
+    """Type-II maximum likelihood of the prior's scale: for each ``s`` in ``scales`` the
+    Laplace fit under :func:`scaled_prior` ``(prior, s)`` and its evidence; returns the fit,
+    the prior and the scale of the largest evidence, and that log evidence (MacKay 1992;
+    PRML §3.5 for the same idea in linear regression)."""
+    best = None
+    for s in scales:
+        pr = scaled_prior(prior, s)
+        post = fit_laplace(x, y, pr, weights=weights, max_iter=max_iter)
+        ev = log_evidence(x, y, pr, post, weights=weights)
+        if best is None or ev > best[3]:
+            best = (post, pr, float(s), ev)
+    return best

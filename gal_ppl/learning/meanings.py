@@ -1,0 +1,253 @@
+"""Which reading of a taught word the lessons support: the evidence and the size principle.
+
+The paper's pointing likelihood ``P(G | z, w)`` is deterministic (a lesson points at every
+object the description fits) and is kept as it is. What it leaves open is the choice among
+readings that explain the pointing equally well: after lessons whose pointed-at objects are
+all blue spheres, "glorp" may mean a new colour (a fresh classifier ``NEW0``) or "sphere". The
+Bayesian word learner (Xu & Tenenbaum 2007) prefers the reading with the larger *evidence*,
+integrating the classifiers' parameters out, and, among equally good ones, the *tighter* one
+(the size principle). Over the kept lessons ``L = {(x_l, O_l, G_l)}`` the score of a reading
+``z`` (a logical form of the lessons' beams) is::
+
+    log S(z) = Σ_l log P(G_l | z, θ̂_z)                                   (fit)
+             + Σ_{c ∈ new(z)} [ −½ (θ̂_zc − m_c)ᵀ P_c (θ̂_zc − m_c) − ½ log det(P_c⁻¹ H_zc) ]   (Occam)
+             − γ · n⁺ · log |h_z|                                          (size)
+
+- ``θ̂_z``: the classifiers' weights, with each *new* classifier ``c`` of ``z`` (one still
+  being learned) refitted to the labels ``z`` implies, ``E[w_oc | z, G_l]`` (``[o ∈ G_l]``
+  for ``λx.color(x, c)``), by the Laplace M-step of :mod:`~gal_ppl.learning.laplace` under
+  its prior ``N(m_c, P_c⁻¹)``; ``H_zc`` is that fit's Hessian. For a one-classifier reading
+  the first two lines are exactly the Laplace evidence ``log ∫ Π_l P(G_l | z, θ) p(θ) dθ``
+  (PRML eq. 4.137): a reading that needs a fresh classifier pays for what it learns, one
+  that a trained classifier already explains does not;
+- ``|h_z|``: the reading's extension size, the mean over the lessons' objects of
+  ``P(o ∈ z(w))`` (``Π_{c ∈ z} σ(θ_c·x̃_o)`` for a conjunction of attributes), and ``n⁺`` the
+  number of pointed-at objects: the size principle ``P(X | h) = |h|^{-n}`` as a prior
+  favouring tighter extensions, weighted by ``γ`` (``size_weight``); readings of other
+  shapes (negations, relations) get no size term.
+
+The posterior over the readings of lesson ``l`` is ``q_l(z) ∝ P₀(z | x_l) S(z)``, ``P₀`` the
+parser's distribution with the taught words' lexeme weights at their initial 0 (so the
+lessons are not counted twice through what the parser has learned from them).
+:func:`reading_posteriors` returns it; the classifier M-step
+(:class:`~gal_ppl.learning.fewshot.ClassifierMStep`) uses it for the soft labels
+``q_l(w_oc) = Σ_z q_l(z) E[w_oc | z, G_l]``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import torch
+
+from gal_ppl.learning.laplace import fit_empirical_bayes
+
+__all__ = ["Reading", "LessonReadings", "reading_posteriors", "prior_log_probs", "conjunctive_classifiers",
+           "taught_features", "fit_parser_to_readings"]
+
+
+@dataclass
+class Reading:
+    """The score of one reading (logical form) over the kept lessons (module docstring)."""
+
+    form: str
+    fit: float = 0.0            # Σ_l log P(G_l | z, θ̂_z)
+    occam: float = 0.0          # the new classifiers' Occam factors
+    size: float | None = None   # |h_z|, or None when not a conjunction of attributes
+    positives: int = 0
+    lessons: int = 0
+    score: float = 0.0          # log S(z)
+    refit: dict[str, torch.Tensor] = field(default_factory=dict)   # new classifier -> θ̂_zc
+
+
+@dataclass
+class LessonReadings:
+    """For one kept lesson: its problem, ``q(z)`` over its beam and ``E[w | z, G]`` per form."""
+
+    record: Any
+    problem: Any
+    forms: list[str]
+    q: torch.Tensor                      # (N,)
+    log_prior0: torch.Tensor             # (N,) log P₀(z | x)
+    w_given_z: list[torch.Tensor | None]  # per form (|O|, K), None when P(G | z) = 0
+
+
+def conjunctive_classifiers(z: Any) -> list[str] | None:
+    """The attribute classifiers of ``z`` when it is ``λx. c₁(x) ∧ … ∧ c_k(x)`` (positive unary
+    atoms only), else None."""
+    from gal_ppl.logic import And, is_attribute_atom
+
+    body = z.body if hasattr(z, "body") else z
+    parts = body.args if isinstance(body, And) else (body,)
+    out = []
+    for a in parts:
+        if not is_attribute_atom(a):
+            return None
+        consts = [arg.name for arg in a.args if hasattr(arg, "name") and not hasattr(arg, "body")
+                  and type(arg).__name__ == "Const"]
+        if len(consts) != 1:
+            return None
+        out.append(consts[0])
+    return out
+
+
+def prior_log_probs(model: Any, parse: Any, words: set[str]) -> torch.Tensor:
+    """``log P₀(z | x)`` over ``parse``'s beam: the parser's weights with every lexeme of a word
+    in ``words`` (and its lexeme-template items) at 0, the value a new lexeme starts from."""
+    w = model.parser.weights.detach().clone()
+    idx = taught_features(model, words) if words else []
+    if idx:
+        w[torch.tensor(idx)] = 0.0
+    with torch.no_grad():
+        return parse.log_probs(w).detach().to(torch.float64)
+
+
+def _single(problem: Any, i: int, logits: torch.Tensor | None = None) -> Any:
+    from gal_ppl.grounding import GroundingProblem
+
+    return GroundingProblem([problem.logical_forms[i]], torch.zeros(1, dtype=problem.log_prior.dtype),
+                            list(problem.classifiers), problem.logits.detach() if logits is None else logits,
+                            list(problem.object_ids), problem.target, dict(problem.info),
+                            list(problem.relations), problem.relation_logits)
+
+
+def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_of: Any,
+                       is_new: Any, words: set[str], size_weight: float = 1.0, max_iter: int = 30
+                       ) -> tuple[list[LessonReadings], dict[str, Reading]]:
+    """``q_l(z)`` for every kept lesson and the :class:`Reading` scores (module docstring).
+
+    ``records``: :class:`~gal_ppl.learning.fewshot.LessonRecord`; ``strategy``: the exact
+    E-step (``posterior(problem)``); ``prior_of(name)``: a new classifier's Gaussian prior;
+    ``is_new(name)``: whether a classifier is still being learned; ``words``: the taught words.
+    """
+    from gal_ppl.learning.fewshot import _standardised
+
+    bank = model.bank
+    lessons: list[LessonReadings] = []
+    readings: dict[str, Reading] = {}
+    per_form: dict[str, list[tuple[int, int]]] = {}
+    for rec in records:
+        parse = model.parser.parse(rec.sentence, beam=model.beam)
+        if not list(parse.logical_forms):
+            continue
+        problem = model.problem(rec.sentence, rec.scene_stub(), target=list(rec.target), features=rec.features,
+                                parse=parse)
+        problem = problem.detach()
+        forms = [str(z) for z in problem.logical_forms]
+        w_given: list[torch.Tensor | None] = []
+        for i, f in enumerate(forms):
+            with torch.no_grad():
+                post = strategy.posterior(_single(problem, i))
+            w_given.append(post.w.detach().to(torch.float64) if post.consistent else None)
+            per_form.setdefault(f, []).append((len(lessons), i))
+        lessons.append(LessonReadings(rec, problem, forms, torch.zeros(len(forms), dtype=torch.float64),
+                                      prior_log_probs(model, parse, words), w_given))
+    for f, where in per_form.items():
+        r = Reading(form=f, lessons=len(where))
+        l0, i0 = where[0]
+        z = lessons[l0].problem.logical_forms[i0]
+        cols = lessons[l0].problem.classifiers
+        new = [c for c in dict.fromkeys(_classifiers_of(z)) if c in cols and is_new(c) and c in bank.weight]
+        # refit each new classifier of z to the labels z implies (one EM step for conjunctions)
+        for c in new:
+            xs, ys = [], []
+            for li, i in where:
+                les = lessons[li]
+                wz = les.w_given_z[i]
+                if wz is None:
+                    continue
+                ch = bank.channel_of[c]
+                xs.append(_standardised(bank, ch, les.record.features[ch]))
+                ys.append(wz[:, les.problem.classifiers.index(c)].clamp(0, 1))
+            if not xs:
+                continue
+            x, y = torch.cat(xs), torch.cat(ys)
+            post, prior, _, _ = fit_empirical_bayes(x, y, prior_of(c), max_iter=max_iter)
+            r.refit[c] = post.mean
+            d = post.mean - prior.mean
+            _, ld_h = torch.linalg.slogdet(post.precision)
+            _, ld_p = torch.linalg.slogdet(prior.precision)
+            r.occam += float(-0.5 * d @ (prior.precision @ d) - 0.5 * (ld_h - ld_p))
+        conj = conjunctive_classifiers(z)
+        sizes, n_obj = 0.0, 0
+        for li, i in where:
+            les = lessons[li]
+            logits = les.problem.logits.detach().clone().to(torch.float64)
+            for c, theta in r.refit.items():
+                k = les.problem.classifiers.index(c)
+                ch = bank.channel_of[c]
+                x = _standardised(bank, ch, les.record.features[ch])
+                logits[:, k] = x @ theta[:-1] + theta[-1]
+            with torch.no_grad():
+                post = strategy.posterior(_single(les.problem, i, logits.to(les.problem.logits.dtype)))
+            ll = float(post.log_likelihood) if post.consistent else -math.inf
+            r.fit += ll
+            r.positives += int(les.problem.target.sum()) if les.problem.target is not None else 0
+            if conj is not None:
+                ks = [les.problem.classifiers.index(c) for c in conj if c in les.problem.classifiers]
+                if len(ks) == len(conj):
+                    sizes += float(torch.sigmoid(logits[:, ks]).prod(1).sum())
+                    n_obj += logits.shape[0]
+        if conj is not None and n_obj:
+            r.size = max(sizes / n_obj, 1e-12)
+        size_term = -float(size_weight) * r.positives * math.log(r.size) if r.size is not None else 0.0
+        r.score = r.fit + r.occam + size_term
+        readings[f] = r
+    for les in lessons:
+        s = torch.tensor([readings[f].score for f in les.forms], dtype=torch.float64)
+        logq = les.log_prior0 + s
+        if torch.isfinite(logq).any():
+            les.q = torch.softmax(torch.nan_to_num(logq, nan=-math.inf), 0)
+    return lessons, readings
+
+
+def _classifiers_of(z: Any) -> list[str]:
+    from gal_ppl.logic import classifiers_of
+
+    return sorted(classifiers_of(z))
+
+
+
+def taught_features(model: Any, words: set[str]) -> list[int]:
+    """The parser's feature indices of the taught words' lexemes and their lexeme-template items."""
+    parser = model.parser
+    lex = parser.lexicon.lexemes
+    taught = {li for li, lx in enumerate(lex) if set(lx.words) & words}
+    idx = {parser._lex_feat[li] for li in taught}
+    idx |= {f for (li, _), f in parser._item_feat.items() if li in taught}
+    return sorted(idx)
+
+
+def fit_parser_to_readings(model: Any, lessons: Sequence[LessonReadings], words: set[str],
+                           l2: float = 1e-2, max_iter: int = 60) -> float:
+    """The parser's M-step for the taught words: the weights of their lexemes (and items)
+    maximise ``Σ_l Σ_z q_l(z) log P(z | x_l; θ) − (l2/2) ‖θ_taught‖²`` (concave in θ; L-BFGS),
+    the rest of the parser held fixed, so that ``P(z | x)`` becomes the readings' posterior.
+    Written into the parser's weight tensor in place; returns the objective."""
+    idx = taught_features(model, words)
+    parser = model.parser
+    if not idx or not lessons:
+        return 0.0
+    base = parser.weights.detach().clone()
+    index = torch.tensor(idx)
+    sub = base[index].clone().requires_grad_(True)
+    parses = [(model.parser.parse(les.record.sentence, beam=model.beam), les) for les in lessons]
+    parses = [(p, les) for p, les in parses if [str(z) for z in p.logical_forms] == les.forms]
+    if not parses:
+        return 0.0
+    opt = torch.optim.LBFGS([sub], lr=1.0, max_iter=max_iter, line_search_fn="strong_wolfe",
+                            tolerance_grad=1e-7, tolerance_change=1e-10)
+
+    def closure():
+        opt.zero_grad()
+        w = base.index_put((index,), sub)
+        obj = sum((les.q.to(w.dtype) * p.log_probs(w)).sum() for p, les in parses) - 0.5 * l2 * (sub @ sub)
+        (-obj).backward()
+        return -obj
+
+    loss = opt.step(closure)
+    with torch.no_grad():
+        parser.weights.index_copy_(0, index, sub.detach().to(parser.weights.dtype))
+    return -float(loss)

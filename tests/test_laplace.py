@@ -1,0 +1,137 @@
+"""Laplace-approximate Bayesian logistic regression (gal_ppl.learning.laplace) against oracles:
+L-BFGS on the same objective, a zero gradient at the MAP, the Hessian by autograd, the
+evidence by numerical integration in one dimension, the probit predictive by quadrature."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from gal_ppl.errors import GalError
+from gal_ppl.learning.laplace import (
+    GaussianPrior,
+    augment,
+    channel_prior,
+    fit_laplace,
+    isotropic_prior,
+    log_evidence,
+    log_joint,
+    predictive,
+)
+
+DT = torch.float64
+
+
+def _data(n=12, d=5, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(n, d, generator=g, dtype=DT)
+    y = torch.rand(n, generator=g, dtype=DT)          # soft labels
+    prior = GaussianPrior(torch.randn(d + 1, generator=g, dtype=DT) * 0.3,
+                          torch.diag(torch.rand(d + 1, generator=g, dtype=DT) + 0.2))
+    return x, y, prior
+
+
+def test_map_matches_lbfgs_and_gradient_is_zero():
+    x, y, prior = _data()
+    post = fit_laplace(x, y, prior)
+    xa, s = augment(x), torch.ones(len(y), dtype=DT)
+    theta = prior.mean.clone().requires_grad_(True)
+    opt = torch.optim.LBFGS([theta], max_iter=500, tolerance_grad=1e-12, tolerance_change=1e-15,
+                            line_search_fn="strong_wolfe")
+
+    def closure():
+        opt.zero_grad()
+        loss = -log_joint(theta, xa, y, s, prior)
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    assert torch.allclose(post.mean, theta.detach(), atol=1e-7)
+    t = post.mean.clone().requires_grad_(True)
+    (g,) = torch.autograd.grad(log_joint(t, xa, y, s, prior), t)
+    assert float(g.norm()) < 1e-8 and post.grad_norm < 1e-8
+
+
+def test_hessian_matches_autograd():
+    x, y, prior = _data(seed=1)
+    post = fit_laplace(x, y, prior, weights=torch.linspace(0.5, 2.0, len(y), dtype=DT))
+    xa = augment(x)
+    s = torch.linspace(0.5, 2.0, len(y), dtype=DT)
+    h = torch.autograd.functional.hessian(lambda t: -log_joint(t, xa, y, s, prior), post.mean)
+    assert torch.allclose(post.precision, h, atol=1e-9)
+
+
+def test_evidence_matches_numerical_integral_in_one_dimension():
+    # one feature, the bias pinned by a very strong prior: the integral over w by quadrature
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(8, 1, generator=g, dtype=DT)
+    y = (x[:, 0] > 0).to(DT) * 0.9 + 0.05
+    prior = GaussianPrior(torch.tensor([0.0, 0.0], dtype=DT), torch.diag(torch.tensor([0.5, 1e8], dtype=DT)))
+    ws = torch.linspace(-30, 30, 200001, dtype=DT)
+    a = ws[:, None] * x[:, 0][None, :]
+    loglik = (y * torch.nn.functional.logsigmoid(a) + (1 - y) * torch.nn.functional.logsigmoid(-a)).sum(1)
+    logprior_w = -0.5 * 0.5 * ws ** 2 + 0.5 * math.log(0.5 / (2 * math.pi))
+    exact = float(torch.logsumexp(loglik + logprior_w, 0) + math.log(float(ws[1] - ws[0])))
+    approx = log_evidence(x, y, prior)
+    assert abs(approx - exact) < 0.05, (approx, exact)
+    # labels no direction of w explains (by |x|, not by the sign of x) have less evidence
+    mixed = (x[:, 0].abs() > x[:, 0].abs().median()).to(DT)
+    assert log_evidence(x, mixed, prior) < log_evidence(x, (x[:, 0] > 0).to(DT), prior) - 1.0
+
+
+def test_probit_predictive_matches_quadrature():
+    x, y, prior = _data(n=6, d=3, seed=2)
+    post = fit_laplace(x, y, prior)
+    xq = torch.randn(4, 3, generator=torch.Generator().manual_seed(9), dtype=DT)
+    xa = augment(xq)
+    mu = xa @ post.mean
+    var = torch.einsum("nd,de,ne->n", xa, post.covariance, xa)
+    z = torch.linspace(-8, 8, 20001, dtype=DT)
+    dens = torch.exp(-0.5 * z ** 2) / math.sqrt(2 * math.pi)
+    exact = (torch.sigmoid(mu[:, None] + var.sqrt()[:, None] * z[None]) * dens).sum(1) * float(z[1] - z[0])
+    # the probit approximation is good to about 0.02 (PRML Figure 4.9)
+    assert torch.allclose(predictive(xq, post), exact, atol=0.02)
+    assert torch.allclose(predictive(xq, post, moderated=False), torch.sigmoid(mu))
+    # moderation pulls towards 1/2, never across it
+    p = predictive(xq, post)
+    assert bool(((p - 0.5).abs() <= (torch.sigmoid(mu) - 0.5).abs() + 1e-12).all())
+    assert bool(((p > 0.5) == (mu > 0)).all())
+
+
+def test_no_objects_gives_the_prior_and_bad_input_is_refused():
+    _, _, prior = _data(d=4)
+    post = fit_laplace(torch.zeros(0, 4, dtype=DT), torch.zeros(0, dtype=DT), prior)
+    assert torch.allclose(post.mean, prior.mean) and torch.allclose(post.precision, prior.precision)
+    with pytest.raises(GalError, match="soft labels must lie"):
+        fit_laplace(torch.zeros(2, 4), torch.tensor([0.5, 1.5]), prior)
+    with pytest.raises(GalError, match="dimensions"):
+        fit_laplace(torch.zeros(2, 3), torch.tensor([0.5, 0.5]), prior)
+    with pytest.raises(GalError, match="variance"):
+        isotropic_prior(3, 0.0)
+
+
+def test_channel_prior_from_known_classifiers():
+    from gal_ppl.perception import ClassifierBank
+
+    bank = ClassifierBank()
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(60, 4))
+    bank.fit({"a": (x, (x[:, 0] > 0.5).astype(float)), "b": (x, (x[:, 1] > 0.5).astype(float)),
+              "s": (rng.normal(size=(60, 2)), rng.integers(0, 2, 60).astype(float))},
+             channel_of={"a": "color", "b": "color", "s": "shape"})
+    bank.add("NEW0", "color")
+    prior = channel_prior(bank, "color", exclude=["NEW0"])
+    wa, wb = bank.weight["a"].detach(), bank.weight["b"].detach()
+    var = 1 / torch.diagonal(prior.precision)
+    want = (wa ** 2 + wb ** 2) / 2
+    want = torch.maximum(want, 1e-3 * want.mean())
+    assert torch.allclose(var[:-1], want)
+    assert float(prior.mean[-1]) == pytest.approx(float((bank.bias["a"] + bank.bias["b"]).detach() / 2))
+    assert torch.all(prior.mean[:-1] == 0)
+    # no known classifier on a channel: the fallback
+    bank.add("NEW1", "shape")
+    p2 = channel_prior(bank, "shape", exclude=["NEW1", "s"], fallback_variance=2.0)
+    assert torch.allclose(1 / torch.diagonal(p2.precision), torch.full((3,), 2.0, dtype=DT))

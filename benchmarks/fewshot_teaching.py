@@ -142,11 +142,12 @@ def run_case(args, root, data, split, attribute, known, n_lessons, draws):
         acc0 = known_accuracy(model, data, split.test_scenes, names)
         session = TeachingSession(model, {sid: data.scene(sid) for sid in lessons + tests}, Path(tempfile.mkdtemp()),
                                   lesson_passes=args.passes, learning_rate=args.lr, mstep=args.learner == "mstep")
-        t_teach = []
+        t_teach, c_teach = [], []
         for sid in lessons:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             session.teach(SENTENCE, sid, sorted(extension(data.scene(sid), attribute)))
             t_teach.append(time.perf_counter() - t0)
+            c_teach.append(time.process_time() - c0)
         acc1 = known_accuracy(session.model, data, split.test_scenes, names)
         damage = max((abs(acc1[n] - acc0[n]) for n in names if n != attribute), default=0.0)
         right = sum(frozenset(session.look(SENTENCE, sid)["selected"]) == extension(data.scene(sid), attribute)
@@ -155,7 +156,8 @@ def run_case(args, root, data, split, attribute, known, n_lessons, draws):
         lr_right = sum(lr(data.scene(sid)) == extension(data.scene(sid), attribute) for sid in tests)
         top = session.lexemes(SENTENCE).get("glorp", [{"constants": [], "weight": 0.0}])[0]
         rows.append({"right": right, "lr_right": lr_right, "tests": len(tests), "damage": damage,
-                     "teach_s": float(np.mean(t_teach)), "top": " ".join(top["constants"]) or "-",
+                     "teach_s": float(np.mean(t_teach)), "teach_cpu_s": float(np.mean(c_teach)),
+                     "top": " ".join(top["constants"]) or "-",
                      "lessons": lessons})
     return rows
 
@@ -182,7 +184,7 @@ def main(args) -> None:
     print(f"{args.scenes} toys scenes (seed 0), learner {args.learner!r}, {args.draws} draws of lesson "
           f"scenes, up to {args.test} unseen test scenes each; 'glorp' taught through TeachingSession.teach")
     print(f"{'attribute':>9} {'case':>12} {'lessons':>7} {'exact sets':>11} {'plain LR':>9} "
-          f"{'max known Δacc':>14} {'teach s':>8} {'top lexeme':>12}")
+          f"{'max known Δacc':>14} {'teach s':>8} {'cpu s':>8} {'top lexeme':>12}")
     summary: dict[str, list[float]] = {}
 
     def report(attr, case, n, rows):
@@ -191,12 +193,14 @@ def main(args) -> None:
         lr = 100.0 * sum(r["lr_right"] for r in rows) / max(1, t)
         dmg = max(r["damage"] for r in rows)
         secs = float(np.mean([r["teach_s"] for r in rows]))
+        cpu = float(np.mean([r["teach_cpu_s"] for r in rows]))
         tops = ",".join(sorted({r["top"] for r in rows}))
         summary.setdefault(case, []).append(pct)
         summary.setdefault(case + " LR", []).append(lr)
         summary.setdefault("teach_s", []).append(secs)
+        summary.setdefault("teach_cpu_s", []).append(cpu)
         summary.setdefault("damage", []).append(dmg)
-        print(f"{attr:>9} {case:>12} {n:>7} {pct:10.1f}% {lr:8.1f}% {dmg:13.1f}pt {secs:8.3f} {tops:>12}",
+        print(f"{attr:>9} {case:>12} {n:>7} {pct:10.1f}% {lr:8.1f}% {dmg:13.1f}pt {secs:8.3f} {cpu:8.3f} {tops:>12}",
               flush=True)
 
     for attr in held:
@@ -214,7 +218,9 @@ def main(args) -> None:
             print(f"mean {case}: {np.mean(summary[case]):.1f}% exactly right (plain LR "
                   f"{np.mean(summary[case + ' LR']):.1f}%) over {len(summary[case])} attribute(s)")
     print(f"largest change of a known classifier's per-object accuracy: {max(summary['damage']):.1f} points")
-    print(f"mean seconds of one lesson (TeachingSession.teach): {np.mean(summary['teach_s']):.3f}")
+    print(f"mean seconds of one lesson (TeachingSession.teach, with the page's two looks): wall "
+          f"{np.mean(summary['teach_s']):.3f}, CPU {np.mean(summary['teach_cpu_s']):.3f} (one thread; the wall "
+          "time includes waiting for a shared CPU)")
 
 
 if __name__ == "__main__":

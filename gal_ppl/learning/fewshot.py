@@ -207,10 +207,12 @@ class ClassifierMStep:
                                   lambda c: self.prior(model, c), lambda c: self.is_new(model, c),
                                   set(st.words), size_weight=self.size_weight)
 
-    def _estep_readings(self, model: Any, records: Sequence[LessonRecord], strategy: Any):
+    def _estep_readings(self, model: Any, records: Sequence[LessonRecord], strategy: Any, lessons: Any = None):
         """Soft labels ``q_l(w_oc) = Σ_z q_l(z) E[w_oc | z, G_l]``, ``q_l(z)`` the readings'
-        posterior of :mod:`~gal_ppl.learning.meanings` (evidence and size principle)."""
-        lessons, _ = self.reading_posteriors(model, records)
+        posterior of :mod:`~gal_ppl.learning.meanings` (evidence and size principle), or of
+        the given ``lessons`` (:meth:`reading_posteriors`' first result)."""
+        if lessons is None:
+            lessons, _ = self.reading_posteriors(model, records)
         out: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {}
         for les in lessons:
             ok = [i for i, w in enumerate(les.w_given_z) if w is not None and float(les.q[i]) > 0]
@@ -235,12 +237,15 @@ class ClassifierMStep:
                 st.priors[c] = fit_laplace(x, y, self.prior(model, c), max_iter=self.max_iter).as_prior()
             st.folded += 1
 
-    def refit(self, model: Any, names: Sequence[str] | None = None) -> dict[str, LaplacePosterior]:
-        """E-step on the kept lessons, then the MAP and Laplace posterior of every classifier
-        they touch (or of ``names`` only), written into the bank."""
+    def refit(self, model: Any, names: Sequence[str] | None = None, evidence: Any = None
+              ) -> dict[str, LaplacePosterior]:
+        """E-step on the kept lessons (or the given ``evidence``, :meth:`estep`'s result),
+        then the MAP and Laplace posterior of every classifier they touch (or of ``names``
+        only), written into the bank."""
         st = state_of(model)
         self._fold(model)
-        evidence = self.estep(model, st.lessons)
+        if evidence is None:
+            evidence = self.estep(model, st.lessons)
         bank = model.bank
         done = {}
         for c, parts in evidence.items():
@@ -282,8 +287,7 @@ def fewshot_lesson(model: Any, learner: Any, data: Any, example: Any, scene: Any
                    strategy: Any = "exact", rounds: int = 2, mstep: ClassifierMStep | None = None,
                    words: Sequence[str] = (), parser_mstep: bool = True) -> dict[str, Any]:
     """One lesson with M-steps: keep the lesson, then ``rounds`` times (E-step on the kept
-    lessons and classifier refit, :class:`ClassifierMStep`; then the parser's M-step), and a
-    last classifier refit.
+    lessons and classifier refit, :class:`ClassifierMStep`; then the parser's M-step).
 
     The parser's M-step: with ``parser_mstep`` (default) the taught words' lexeme weights are
     fitted to the readings' posterior (:func:`gal_ppl.learning.meanings.fit_parser_to_readings`);
@@ -292,7 +296,7 @@ def fewshot_lesson(model: Any, learner: Any, data: Any, example: Any, scene: Any
     steps are undone (that group's M-step is the refit). ``scene`` has the lesson's (known)
     objects only; ``words``: the sentence's words that were new to the parser (their lexemes'
     weights are what the lessons teach). Returns ``posteriors`` (the classifiers' Laplace
-    posteriors) and ``readings`` (:class:`~gal_ppl.learning.meanings.Reading` by form)."""
+    posteriors after the last refit)."""
     from gal_ppl.learning.meanings import fit_parser_to_readings
 
     mstep = ClassifierMStep(strategy) if mstep is None else mstep
@@ -300,8 +304,17 @@ def fewshot_lesson(model: Any, learner: Any, data: Any, example: Any, scene: Any
     st = state_of(model)
     st.words |= set(words)
     per = max(1, int(passes) // max(1, int(rounds)))
+    posteriors: dict[str, LaplacePosterior] = {}
     for _ in range(max(1, int(rounds))):
-        mstep.refit(model)
+        if parser_mstep and mstep.readings:
+            # one reading posterior serves both M-steps of the round (it does not depend on
+            # the parser's learned weights: P₀ has the taught words' lexemes at 0)
+            mstep._fold(model)
+            lessons, _ = mstep.reading_posteriors(model)
+            posteriors = mstep.refit(model, evidence=mstep._estep_readings(model, st.lessons, None, lessons))
+            fit_parser_to_readings(model, lessons, set(st.words))
+            continue
+        posteriors = mstep.refit(model)
         if parser_mstep:
             lessons, _ = mstep.reading_posteriors(model)
             fit_parser_to_readings(model, lessons, set(st.words))
@@ -310,6 +323,6 @@ def fewshot_lesson(model: Any, learner: Any, data: Any, example: Any, scene: Any
             for _ in range(per):
                 learner.partial_fit(model, data, [example])
             _restore(model.bank, saved)
-    posteriors = mstep.refit(model)
-    _, readings = mstep.reading_posteriors(model)
-    return {"posteriors": posteriors, "readings": readings}
+    if not (parser_mstep and mstep.readings):
+        posteriors = mstep.refit(model)
+    return {"posteriors": posteriors}

@@ -232,7 +232,7 @@ def channel_prior(bank: Any, channel: str, exclude: Sequence[str] = (), floor: f
 
 
 #: prior scales tried by :func:`fit_empirical_bayes` (multiples of the channel prior's variances)
-SCALES = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0)
+SCALES = (1.0, 4.0, 16.0, 64.0)
 
 
 def scaled_prior(prior: GaussianPrior, scale: float) -> GaussianPrior:
@@ -250,10 +250,11 @@ def fit_empirical_bayes(x: Any, y: Any, prior: GaussianPrior, scales: Sequence[f
     Laplace fit under :func:`scaled_prior` ``(prior, s)`` and its evidence; returns the fit,
     the prior and the scale of the largest evidence, and that log evidence (MacKay 1992;
     PRML §3.5 for the same idea in linear regression)."""
-    best = None
+    best, init = None, None
     for s in scales:
         pr = scaled_prior(prior, s)
-        post = fit_laplace(x, y, pr, weights=weights, max_iter=max_iter)
+        post = fit_laplace(x, y, pr, weights=weights, init=init, max_iter=max_iter)
+        init = post.mean
         ev = log_evidence(x, y, pr, post, weights=weights)
         if best is None or ev > best[3]:
             best = (post, pr, float(s), ev)

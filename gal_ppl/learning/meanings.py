@@ -221,33 +221,65 @@ def taught_features(model: Any, words: set[str]) -> list[int]:
 
 
 def fit_parser_to_readings(model: Any, lessons: Sequence[LessonReadings], words: set[str],
-                           l2: float = 1e-2, max_iter: int = 60) -> float:
+                           l2: float = 1e-2, max_iter: int = 25, tol: float = 1e-8) -> float:
     """The parser's M-step for the taught words: the weights of their lexemes (and items)
-    maximise ``Σ_l Σ_z q_l(z) log P(z | x_l; θ) − (l2/2) ‖θ_taught‖²`` (concave in θ; L-BFGS),
+    maximise ``F(θ) = Σ_l Σ_z q_l(z) log P(z | x_l; θ) − (l2/2) ‖θ_taught‖²`` (concave in θ),
     the rest of the parser held fixed, so that ``P(z | x)`` becomes the readings' posterior.
-    Written into the parser's weight tensor in place; returns the objective."""
+
+    Lessons with the same sentence share one parse (their ``q`` summed). Newton steps with
+    backtracking: the gradient ``Σ Jᵀ q − l2 θ`` and the Hessian ``−Σ (Σq) Jᵀ diag(p) J − l2 I``
+    (``J = ∂ log P(z | x) / ∂θ``, ``p = P(z | x)``; exact when each form has one derivation,
+    the Fisher information otherwise). Written into the parser's weight tensor in place;
+    returns ``F`` at the optimum."""
     idx = taught_features(model, words)
     parser = model.parser
     if not idx or not lessons:
         return 0.0
     base = parser.weights.detach().clone()
     index = torch.tensor(idx)
-    sub = base[index].clone().requires_grad_(True)
-    parses = [(model.parser.parse(les.record.sentence, beam=model.beam), les) for les in lessons]
-    parses = [(p, les) for p, les in parses if [str(z) for z in p.logical_forms] == les.forms]
-    if not parses:
+    groups: dict[str, tuple[Any, torch.Tensor]] = {}
+    for les in lessons:
+        sent = les.record.sentence
+        if sent not in groups:
+            p = model.parser.parse(sent, beam=model.beam)
+            if [str(z) for z in p.logical_forms] != les.forms:
+                continue
+            groups[sent] = (p, torch.zeros(len(les.forms), dtype=torch.float64))
+        groups[sent][1].add_(les.q)
+    if not groups:
         return 0.0
-    opt = torch.optim.LBFGS([sub], lr=1.0, max_iter=max_iter, line_search_fn="strong_wolfe",
-                            tolerance_grad=1e-7, tolerance_change=1e-10)
+    parts = list(groups.values())
 
-    def closure():
-        opt.zero_grad()
+    def value(sub: torch.Tensor) -> float:
         w = base.index_put((index,), sub)
-        obj = sum((les.q.to(w.dtype) * p.log_probs(w)).sum() for p, les in parses) - 0.5 * l2 * (sub @ sub)
-        (-obj).backward()
-        return -obj
+        with torch.no_grad():
+            return float(sum((q * p.log_probs(w).double()).sum() for p, q in parts) - 0.5 * l2 * (sub @ sub))
 
-    loss = opt.step(closure)
+    sub = base[index].clone()
+    f = value(sub)
+    k = len(idx)
+    for _ in range(max_iter):
+        g = -l2 * sub.clone()
+        h = -l2 * torch.eye(k, dtype=torch.float64)
+        for p, q in parts:
+            x = sub.clone().requires_grad_(True)
+            lp = p.log_probs(base.index_put((index,), x)).double()
+            jac = torch.stack([torch.autograd.grad(lp[i], x, retain_graph=True)[0] for i in range(lp.numel())])
+            prob = lp.detach().exp()
+            g += jac.T @ q
+            h -= float(q.sum()) * (jac.T * prob) @ jac
+        step = torch.linalg.solve(-h, g)
+        dec = float(g @ step)
+        if dec / 2 < tol:
+            break
+        t = 1.0
+        while True:
+            cand = sub + t * step
+            fc = value(cand)
+            if fc >= f + 0.25 * t * dec or t < 1e-6:
+                break
+            t *= 0.5
+        sub, f = cand, fc
     with torch.no_grad():
         parser.weights.index_copy_(0, index, sub.detach().to(parser.weights.dtype))
-    return -float(loss)
+    return f

@@ -1,0 +1,186 @@
+"""The classifier and parser M-steps of few-shot teaching (gal_ppl.learning.fewshot, .meanings)
+against oracles: the Laplace MAP of the E-step's own soft labels, a zero gradient there, the
+Laplace evidence computed apart, the readings' posterior matched by the parser; bounded state
+that undo and reset restore; a new colour learned in three lessons on the tiny toys."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from serve_data import SENTENCE, tiny_toys  # noqa: E402
+
+from gal_ppl.learning.fewshot import ClassifierMStep, record_lesson, state_of  # noqa: E402
+from gal_ppl.learning.laplace import augment, fit_empirical_bayes, fit_laplace, log_joint  # noqa: E402
+from gal_ppl.learning.meanings import fit_parser_to_readings  # noqa: E402
+
+DT = torch.float64
+
+
+def blue(scene) -> list[str]:
+    return [o.id for o in scene.objects if o.attributes.get("color") == "blue"]
+
+
+@pytest.fixture(scope="module")
+def toys(request, tmp_path_factory):
+    cache = (request.config.cache.mkdir("gal-serve") if getattr(request.config, "cache", None)
+             else tmp_path_factory.mktemp("gal-serve"))
+    return tiny_toys(cache, tmp_path_factory.mktemp("fewshot") / "model")
+
+
+@pytest.fixture(scope="module")
+def data(toys):
+    from gal_ppl.serve.defaults import load_data
+
+    return load_data(toys[0], progress=False)
+
+
+@pytest.fixture
+def model(toys):
+    from gal_ppl.joint import JointModel
+    from gal_ppl.serve.lessons import introduce_words
+
+    m = JointModel.load(toys[1])
+    introduce_words(m, SENTENCE, seed=0)
+    return m
+
+
+def _std(bank, ch, x):
+    return (x.double() - bank.mean[ch].double()) / bank.std[ch].double()
+
+
+def test_refit_is_the_laplace_map_of_the_estep_soft_labels(model, data):
+    from gal_ppl.inference import get_strategy
+
+    for sid in ("s001", "s005"):
+        record_lesson(model, data.scene(sid), SENTENCE, blue(data.scene(sid)))
+    ms = ClassifierMStep(readings=False, empirical_bayes=False)
+    # the oracle: the strategy's own posterior given G on each lesson, gathered by hand
+    xs, ys = [], []
+    exact = get_strategy("exact")
+    for rec in state_of(model).lessons:
+        problem = model.problem(rec.sentence, data.scene(rec.scene), target=list(rec.target)).detach()
+        q = exact.posterior(problem)
+        k = problem.classifiers.index("NEW0")
+        xs.append(_std(model.bank, "color", rec.features["color"]))
+        ys.append(q.w[:, k].double())
+    x, y = torch.cat(xs), torch.cat(ys)
+    prior = ms.prior(model, "NEW0")
+    want = fit_laplace(x, y, prior)
+    got = ms.refit(model)["NEW0"]
+    assert torch.allclose(got.mean, want.mean, atol=1e-8)
+    theta = torch.cat([model.bank.weight["NEW0"].detach(), model.bank.bias["NEW0"].detach().reshape(1)])
+    assert torch.allclose(theta, want.mean, atol=1e-8)          # written into the bank
+    t = theta.clone().requires_grad_(True)
+    (g,) = torch.autograd.grad(log_joint(t, augment(x), y, torch.ones_like(y), prior), t)
+    assert float(g.norm()) < 1e-6
+
+
+def test_a_known_classifier_moves_only_as_far_as_the_evidence_says(model, data):
+    record_lesson(model, data.scene("s003"), SENTENCE, [])
+    ms = ClassifierMStep(readings=False)
+    bank = model.bank
+    x = _std(bank, "color", state_of(model).lessons[0].features["color"])
+    theta0 = torch.cat([bank.weight["purple"].detach(), bank.bias["purple"].detach().reshape(1)]).clone()
+    own = torch.sigmoid(augment(x) @ theta0)
+    # labels equal to its own predictions: the optimum is where it stands
+    ms.refit(model, evidence={"purple": [(x, own)]})
+    theta1 = torch.cat([bank.weight["purple"].detach(), bank.bias["purple"].detach().reshape(1)])
+    assert torch.allclose(theta1, theta0, atol=1e-9)
+    # contradicting labels: it moves, by at most |gradient at theta0| / precision
+    flipped = 1 - (own > 0.5).double()
+    ms.refit(model, evidence={"purple": [(x, flipped)]})
+    theta2 = torch.cat([bank.weight["purple"].detach(), bank.bias["purple"].detach().reshape(1)])
+    g0 = augment(x).T @ (flipped - own)
+    moved = float((theta2 - theta0).norm())
+    assert 0 < moved <= float(g0.norm()) / ms.known_precision + 1e-9
+
+
+def test_one_classifier_reading_scores_its_laplace_evidence(model, data):
+    for sid in ("s001", "s005", "s006"):
+        record_lesson(model, data.scene(sid), SENTENCE, blue(data.scene(sid)))
+    ms = ClassifierMStep(size_weight=0.0)
+    _, readings = ms.reading_posteriors(model)
+    r = readings["λx.color(x,NEW0)"] if "λx.color(x,NEW0)" in readings else \
+        next(v for k, v in readings.items() if "NEW0" in k and "∧" not in k)
+    # oracle: hard labels [o in G] of every lesson object, the Laplace evidence computed apart
+    x = torch.cat([_std(model.bank, "color", rec.features["color"]) for rec in state_of(model).lessons])
+    y = torch.cat([torch.tensor([float(o in rec.target) for o in rec.object_ids], dtype=DT)
+                   for rec in state_of(model).lessons])
+    _, _, _, ev = fit_empirical_bayes(x, y, ms.prior(model, "NEW0"))
+    assert r.fit + r.occam == pytest.approx(ev, abs=1e-6)
+    assert r.score == pytest.approx(ev, abs=1e-6)      # size_weight 0: the score is the evidence
+    # the size principle's term is -n+ log|h| on top of it
+    _, readings1 = ClassifierMStep(size_weight=1.0).reading_posteriors(model)
+    r1 = readings1[r.form]
+    assert r1.score == pytest.approx(ev - r1.positives * torch.log(torch.tensor(r1.size)).item(), abs=1e-6)
+    assert r1.positives == int(y.sum())
+
+
+def test_the_parser_mstep_makes_p_z_given_x_the_readings_posterior(model, data):
+    for sid in ("s001", "s005"):
+        record_lesson(model, data.scene(sid), SENTENCE, blue(data.scene(sid)))
+    ms = ClassifierMStep()
+    lessons, _ = ms.reading_posteriors(model)
+    fit_parser_to_readings(model, lessons, {"glorp"}, l2=1e-8, max_iter=60)
+    parse = model.parser.parse(SENTENCE, beam=model.beam)
+    p = dict(zip(map(str, parse.logical_forms), parse.log_probs().detach().exp().tolist()))
+    q = dict(zip(lessons[0].forms, lessons[0].q.tolist()))
+    # the beam is re-pruned under the new weights: readings of (almost) no posterior mass may
+    # leave it and others of as little enter; the shared ones carry the posterior
+    assert sum(v for f, v in p.items() if f not in q) < 1e-3
+    assert sum(v for f, v in q.items() if f not in p) < 1e-3
+    for f in set(p) & set(q):
+        assert p[f] == pytest.approx(q[f], abs=2e-3), (f, p, q)
+    assert max(q.values()) > 0.5
+
+
+def test_the_kept_lessons_are_bounded_and_undo_reset_restore_them(toys, data, tmp_path):
+    from gal_ppl.joint import JointModel
+    from gal_ppl.serve import TeachingSession
+
+    session = TeachingSession(JointModel.load(toys[1]), data.scenes, tmp_path)
+    for sid in ("s001", "s005", "s006"):
+        session.teach(SENTENCE, sid, blue(data.scene(sid)))
+    assert len(state_of(session.model).lessons) == 3
+    session.undo()
+    assert [r.scene for r in state_of(session.model).lessons] == ["s001", "s005"]
+    session.reset()
+    assert state_of(session.model).lessons == []
+    # a window of two: the oldest lesson is folded into the priors, the state stays bounded
+    from gal_ppl.serve.lessons import introduce_words
+
+    m = JointModel.load(toys[1])
+    introduce_words(m, SENTENCE, seed=0)
+    ms = ClassifierMStep(max_lessons=2)
+    for sid in ("s001", "s005", "s006"):
+        record_lesson(m, data.scene(sid), SENTENCE, blue(data.scene(sid)))
+        ms.refit(m)
+    st = state_of(m)
+    assert len(st.lessons) == 2 and st.folded == 1
+    base = ClassifierMStep().prior(JointModel.load(toys[1]), "purple")
+    # the folded prior of a known classifier is sharper than its trust region alone
+    assert torch.linalg.det(st.priors["purple"].precision) > torch.linalg.det(base.precision)
+
+
+def test_a_new_colour_from_three_lessons_on_the_tiny_toys(toys, data, tmp_path):
+    from gal_ppl.joint import JointModel
+    from gal_ppl.serve import TeachingSession
+
+    session = TeachingSession(JointModel.load(toys[1]), data.scenes, tmp_path)
+    acc0 = session.classifier_probs(data.scene("s007"))
+    for sid in ("s001", "s005", "s006"):
+        session.teach(SENTENCE, sid, blue(data.scene(sid)))
+    top = session.lexemes(SENTENCE)["glorp"][0]["constants"]
+    assert top == ["NEW0"], session.lexemes(SENTENCE)["glorp"][:3]
+    assert session.look(SENTENCE, "s007")["selected"] == blue(data.scene("s007"))
+    # the known classifiers' decisions on the unseen scene are as they were
+    acc1 = session.classifier_probs(data.scene("s007"))
+    for o, probs in acc0.items():
+        for c, p in probs.items():
+            assert (p > 0.5) == (acc1[o][c] > 0.5), (o, c)

@@ -8,6 +8,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -184,3 +185,96 @@ def test_a_new_colour_from_three_lessons_on_the_tiny_toys(toys, data, tmp_path):
     for o, probs in acc0.items():
         for c, p in probs.items():
             assert (p > 0.5) == (acc1[o][c] > 0.5), (o, c)
+
+
+# ---------------------------------------------------------------------------- ask me, with parameters
+
+def _blue_or_sphere(prior=(0.5, 0.5)):
+    """Two readings that explain lessons of blue spheres alike: a new colour (NEW0) or sphere.
+    Objects: a blue cube, a red sphere, a blue sphere, a red cube."""
+    from gal_ppl.grounding import GroundingProblem
+    from gal_ppl.logic import parse_lf
+
+    forms = [parse_lf("λx.color(x,NEW0)"), parse_lf("λx.shape(x,sphere)")]
+    logits = torch.tensor([[3.0, -4.0], [-3.0, 4.0], [3.0, 4.0], [-3.0, -4.0]], dtype=DT)
+    return GroundingProblem(forms, torch.log(torch.tensor(prior, dtype=DT)), ["NEW0", "sphere"], logits,
+                            ["blue_cube", "red_sphere", "blue_sphere", "red_cube"])
+
+
+def test_ask_me_without_parameter_uncertainty_is_the_exact_gain():
+    from gal_ppl.serve.asking import information_gains
+
+    prob = _blue_or_sphere((0.7, 0.3))
+    exact = information_gains(prob)
+    # zero variances: the (Z, θ) formula with no θ to learn equals I(Z; A) of the exact strategy
+    tiny = information_gains(prob, logit_var=torch.full((4, 2), 1e-30, dtype=DT))
+    for a, b in zip(exact, tiny):
+        assert b["gain_bits"] == pytest.approx(a["gain_bits"], abs=1e-9)
+        assert b["p_yes"] == pytest.approx(a["p_yes"], abs=1e-9)
+        assert b["z_if_yes"] == pytest.approx(a["z_if_yes"], abs=1e-9)
+
+
+def test_ask_me_gain_over_readings_and_parameters_matches_quadrature():
+    import math
+
+    from gal_ppl.serve.asking import information_gains
+
+    prob = _blue_or_sphere()
+    var = torch.zeros(4, 2, dtype=DT)
+    var[:, 0] = torch.tensor([4.0, 1.0, 4.0, 0.5], dtype=DT)     # NEW0 is uncertain, sphere is not
+    got = information_gains(prob, logit_var=var, samples=20000)
+    # oracle: Gauss-Hermite quadrature of E_a[σ(a)] and E_a[h(σ(a))] per reading
+    xs, ws = np.polynomial.hermite_e.hermegauss(80)
+    ws = ws / ws.sum()
+
+    def h(p):
+        p = min(max(p, 1e-300), 1 - 1e-16)
+        return -(p * math.log2(p) + (1 - p) * math.log2(1 - p))
+
+    for j, g in enumerate(got):
+        mu, sd = float(prob.logits[j, 0]), math.sqrt(float(var[j, 0]))
+        ps = [1 / (1 + math.exp(-(mu + sd * x))) for x in xs]
+        p_new = sum(w * p for w, p in zip(ws, ps))
+        eh_new = sum(w * h(p) for w, p in zip(ws, ps))
+        p_sph = 1 / (1 + math.exp(-float(prob.logits[j, 1])))
+        p_yes = 0.5 * p_new + 0.5 * p_sph
+        gain = h(p_yes) - 0.5 * eh_new - 0.5 * h(p_sph)
+        assert g["p_yes"] == pytest.approx(p_yes, abs=0.01)
+        assert g["gain_bits"] == pytest.approx(gain, abs=0.01)
+        assert g["gain_readings_bits"] + g["gain_parameters_bits"] == pytest.approx(g["gain_bits"], abs=1e-12)
+
+
+def test_one_answer_separates_blue_from_sphere():
+    from gal_ppl.serve.asking import best_question
+
+    prob = _blue_or_sphere()
+    var = torch.zeros(4, 2, dtype=DT)
+    var[:, 0] = 2.0
+    q = best_question(prob, logit_var=var)
+    # the blue sphere and the red cube say nothing (both readings agree); a blue cube or a red
+    # sphere tells them apart, whatever the answer
+    assert q["object"] in ("blue_cube", "red_sphere")
+    gains = {g["object"]: g for g in q["gains"]}
+    assert gains["blue_sphere"]["gain_readings_bits"] < 0.1 and gains["red_cube"]["gain_readings_bits"] < 0.1
+    assert q["gain_readings_bits"] > 0.5       # of the 1 bit H(Z)
+    yes, no = q["z_if_yes"], q["z_if_no"]
+    assert max(yes) > 0.9 and max(no) > 0.9 and yes.index(max(yes)) != no.index(max(no))
+
+
+def test_ask_on_a_session_counts_the_new_classifiers_uncertainty(toys, data, tmp_path):
+    from gal_ppl.joint import JointModel
+    from gal_ppl.serve import TeachingSession
+
+    session = TeachingSession(JointModel.load(toys[1]), data.scenes, tmp_path)
+    before = weights_of(session.model)
+    q = session.ask(SENTENCE, "s001")         # before any lesson: the new word's prior
+    assert q["object"] in data.scene("s001").object_ids and "gain_parameters_bits" in q
+    assert q["gain_parameters_bits"] > 0
+    assert all(torch.equal(a, b) for a, b in zip(weights_of(session.model), before))   # a look only
+    session.teach(SENTENCE, "s001", blue(data.scene("s001")))
+    q = session.ask(SENTENCE, "s005")
+    assert q["gain_bits"] >= q["gain_readings_bits"] >= 0
+
+
+def weights_of(model):
+    return [model.parser.weights.detach().clone()] + [p.detach().clone() for p in model.bank.parameters()]

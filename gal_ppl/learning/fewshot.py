@@ -49,7 +49,8 @@ from gal_ppl.learning.laplace import (
     isotropic_prior,
 )
 
-__all__ = ["LessonRecord", "FewShotState", "ClassifierMStep", "state_of", "record_lesson", "fewshot_lesson"]
+__all__ = ["LessonRecord", "FewShotState", "ClassifierMStep", "state_of", "record_lesson", "fewshot_lesson",
+           "start_new_classifiers", "logit_variances"]
 
 STATE_ATTR = "fewshot_state"
 
@@ -151,23 +152,28 @@ class ClassifierMStep:
 
         return get_strategy(self.strategy) if isinstance(self.strategy, str) else self.strategy
 
-    def prior(self, model: Any, name: str) -> GaussianPrior:
-        """The prior of classifier ``name`` (made, and kept, the first time it is asked for)."""
+    def prior(self, model: Any, name: str, keep: bool = True) -> GaussianPrior:
+        """The prior of classifier ``name`` (made, and with ``keep`` kept, the first time it is
+        asked for)."""
         st = state_of(model)
         if name in st.priors:
             return st.priors[name]
+        if not keep:
+            return self._make_prior(model, name)
+        st.priors[name] = self._make_prior(model, name)
+        if self.is_new(model, name):
+            st.new.add(name)
+        return st.priors[name]
+
+    def _make_prior(self, model: Any, name: str) -> GaussianPrior:
         bank = model.bank
         ch = bank.channel_of[name]
-        if name.startswith(self.new_prefix):
-            others = [n for n in bank.names if n.startswith(self.new_prefix)]
-            prior = channel_prior(bank, ch, exclude=others, scale=self.prior_scale)
-            st.new.add(name)
-        else:
-            theta = torch.cat([bank.weight[name].detach().to(torch.float64).reshape(-1),
-                               bank.bias[name].detach().to(torch.float64).reshape(1)])
-            prior = isotropic_prior(theta.numel() - 1, 1.0 / float(self.known_precision), mean=theta)
-        st.priors[name] = prior
-        return prior
+        if self.is_new(model, name):
+            others = [n for n in bank.names if self.is_new(model, n)]
+            return channel_prior(bank, ch, exclude=others, scale=self.prior_scale)
+        theta = torch.cat([bank.weight[name].detach().to(torch.float64).reshape(-1),
+                           bank.bias[name].detach().to(torch.float64).reshape(1)])
+        return isotropic_prior(theta.numel() - 1, 1.0 / float(self.known_precision), mean=theta)
 
     def estep(self, model: Any, records: Sequence[LessonRecord]) -> dict[str, list[tuple[torch.Tensor, torch.Tensor]]]:
         """``{classifier: [(standardised features, q(w = 1)) per lesson]}`` under the current
@@ -326,3 +332,49 @@ def fewshot_lesson(model: Any, learner: Any, data: Any, example: Any, scene: Any
     if not (parser_mstep and mstep.readings):
         posteriors = mstep.refit(model)
     return {"posteriors": posteriors}
+
+
+def start_new_classifiers(model: Any, mstep: ClassifierMStep | None = None) -> list[str]:
+    """Put every new classifier that no lesson has fitted yet at its prior mean (weights 0, the
+    channel's mean bias): what the M-step believes before any evidence. Returns their names."""
+    mstep = ClassifierMStep() if mstep is None else mstep
+    st = state_of(model)
+    bank = model.bank
+    out = []
+    for c in bank.names:
+        if c in bank.weight and mstep.is_new(model, c) and c not in st.posteriors:
+            prior = mstep.prior(model, c)
+            with torch.no_grad():
+                bank.weight[c].copy_(prior.mean[:-1].to(bank.weight[c].dtype))
+                bank.bias[c].copy_(prior.mean[-1].to(bank.bias[c].dtype))
+            out.append(c)
+    return out
+
+
+def logit_variances(model: Any, scene: Any, classifiers: Sequence[str], mstep: ClassifierMStep | None = None
+                    ) -> torch.Tensor:
+    """``(|O|, K)``: the variance ``x̃ᵀ Σ_c x̃`` of each object's logit under classifier ``c``'s
+    Laplace posterior (its prior before any lesson) for the classifiers still being learned,
+    0 for the others (point estimates). For "ask me" (:mod:`gal_ppl.serve.asking`)."""
+    from gal_ppl.joint import scene_features
+    from gal_ppl.learning.laplace import LaplacePosterior, augment
+
+    mstep = ClassifierMStep() if mstep is None else mstep
+    st = state_of(model)
+    bank = model.bank
+    out = torch.zeros(len(scene.objects), len(classifiers), dtype=torch.float64)
+    chans = sorted({bank.channel_of[c] for c in classifiers if mstep.is_new(model, c) and c in bank.weight})
+    if not chans:
+        return out
+    feats = scene_features(scene, chans)
+    for k, c in enumerate(classifiers):
+        if c not in bank.weight or not mstep.is_new(model, c):
+            continue
+        post = st.posteriors.get(c)
+        if post is None:
+            prior = mstep.prior(model, c, keep=False)
+            post = LaplacePosterior(prior.mean, prior.precision)
+        xa = augment(_standardised(bank, bank.channel_of[c], feats[bank.channel_of[c]]))
+        sol = torch.cholesky_solve(xa.T, torch.linalg.cholesky(post.precision))
+        out[:, k] = (xa * sol.T).sum(1).clamp_min(0)
+    return out

@@ -20,6 +20,21 @@ from the ``exact`` strategy on the one-object problem with target ``G = {o}`` (`
 ``exp(log_likelihood)`` is ``P(A_o = a)``. :func:`best_question` picks the object of largest
 EIG; the answer entropy ``H(A_o)`` breaks ties (and is what is left to learn once the meaning
 is settled and every EIG is zero).
+
+With the new classifiers' parameters uncertain too (their Laplace posteriors
+``θ_c ~ N(θ̂_c, H_c⁻¹)``, :mod:`gal_ppl.learning.fewshot`), the question is about the
+reading *and* those parameters; the logit of object ``o`` under ``c`` is then
+``a_oc ~ N(θ̂_c·x̃_o, x̃_oᵀ H_c⁻¹ x̃_o)`` (``logit_var``). For readings that are conjunctions of
+attributes, ``P(A_o = 1 | z, θ) = Π_{c ∈ z} σ(a_oc)`` and the gain is the mutual information
+of the answer with ``(Z, θ)`` (BALD, Houlsby et al. 2011, over the readings as well)::
+
+    EIG(o) = H(A_o) − Σ_i π_i E_θ[ h(P(A_o = 1 | z_i, θ)) ]
+           = I(Z; A_o)                                   (what it says about the reading)
+           + Σ_i π_i ( h(P(A_o = 1 | z_i)) − E_θ[h(P(A_o = 1 | z_i, θ))] )   (about θ, given z)
+
+``h`` the binary entropy, ``P(A_o = 1 | z_i) = E_θ[...]``; the expectations over ``θ`` are
+averages over ``samples`` seeded draws of the logits. With no ``logit_var`` (or readings of
+other shapes) it is ``I(Z; A_o)`` from the exact strategy, as above.
 """
 
 from __future__ import annotations
@@ -31,7 +46,7 @@ import torch
 
 from gal_ppl.errors import GalError
 
-__all__ = ["entropy_bits", "information_gains", "best_question"]
+__all__ = ["entropy_bits", "information_gains", "best_question", "best_question_among"]
 
 
 def entropy_bits(p: torch.Tensor) -> float:
@@ -49,18 +64,69 @@ def _one_object(problem: Any, j: int, answer: bool) -> Any:
                             torch.tensor([answer]), dict(problem.info))
 
 
-def information_gains(problem: Any, strategy: Any = "exact") -> list[dict[str, Any]]:
+def _h(p: torch.Tensor) -> torch.Tensor:
+    """Binary entropy in bits, elementwise."""
+    p = p.clamp(1e-300, 1.0)
+    q = (1 - p).clamp(1e-300, 1.0)
+    return -(p * torch.log2(p) + q * torch.log2(q))
+
+
+def _parameter_gains(problem: Any, logit_var: torch.Tensor, samples: int, seed: int) -> list[dict[str, Any]] | None:
+    """The (Z, θ) gains of the module docstring, or None when a reading is not a conjunction."""
+    from gal_ppl.learning.meanings import conjunctive_classifiers
+
+    cols = []
+    for z in problem.logical_forms:
+        cs = conjunctive_classifiers(z)
+        if cs is None or any(c not in problem.classifiers for c in cs):
+            return None
+        cols.append([problem.classifiers.index(c) for c in cs])
+    prior = problem.log_prior.detach().double().exp()
+    prior = prior / prior.sum()
+    mu = problem.logits.detach().double()
+    sd = logit_var.detach().double().clamp_min(0).sqrt()
+    eps = torch.randn(samples, *mu.shape, generator=torch.Generator().manual_seed(int(seed)), dtype=torch.float64)
+    p_obj = torch.sigmoid(mu.unsqueeze(0) + sd.unsqueeze(0) * eps)        # (S, |O|, K)
+    out = []
+    for j, oid in enumerate(problem.object_ids):
+        p_yes_z = torch.empty(len(cols), dtype=torch.float64)
+        eh = torch.empty(len(cols), dtype=torch.float64)
+        for i, ks in enumerate(cols):
+            ps = p_obj[:, j, ks].prod(-1) if ks else torch.ones(samples, dtype=torch.float64)
+            p_yes_z[i] = ps.mean()
+            eh[i] = _h(ps).mean()
+        p_yes = float((prior * p_yes_z).sum())
+        h_a = float(_h(torch.tensor(p_yes, dtype=torch.float64)))
+        readings_gain = max(0.0, h_a - float((prior * _h(p_yes_z)).sum()))
+        params_gain = max(0.0, float((prior * (_h(p_yes_z) - eh)).sum()))
+        z_yes = prior * p_yes_z / max(p_yes, 1e-300)
+        z_no = prior * (1 - p_yes_z) / max(1 - p_yes, 1e-300)
+        out.append({"object": oid, "gain_bits": readings_gain + params_gain, "gain_readings_bits": readings_gain,
+                    "gain_parameters_bits": params_gain, "p_yes": min(max(p_yes, 0.0), 1.0),
+                    "answer_entropy_bits": h_a, "z_if_yes": z_yes.tolist(), "z_if_no": z_no.tolist()})
+    return out
+
+
+def information_gains(problem: Any, strategy: Any = "exact", logit_var: torch.Tensor | None = None,
+                      samples: int = 256, seed: int = 0) -> list[dict[str, Any]]:
     """``EIG(o)`` for every object of ``problem`` (see the module docstring), in scene order.
 
-    Each entry: ``object``, ``gain_bits`` (``I(Z; A_o)``), ``p_yes`` (``P(A_o = 1)``),
-    ``answer_entropy_bits`` (``H(A_o)``), ``z_if_yes`` / ``z_if_no`` (``P(Z | A_o)`` as lists).
-    Readings that relate objects to each other have no one-object question and are refused.
+    Each entry: ``object``, ``gain_bits`` (``I(Z; A_o)``, or with ``logit_var`` (``(|O|, K)``,
+    the variance of each logit under the classifiers' posteriors) the gain about the reading
+    and the parameters, split into ``gain_readings_bits`` and ``gain_parameters_bits``),
+    ``p_yes`` (``P(A_o = 1)``), ``answer_entropy_bits`` (``H(A_o)``), ``z_if_yes`` /
+    ``z_if_no`` (``P(Z | A_o)`` as lists). Readings that relate objects to each other have no
+    one-object question and are refused.
     """
     from gal_ppl.inference import get_strategy
 
     if getattr(problem, "has_relations", False):
         raise GalError("'ask me' needs readings that describe each object on its own; this "
                        "sentence relates objects to each other")
+    if logit_var is not None and bool((logit_var > 0).any()):
+        gains = _parameter_gains(problem, logit_var, samples, seed)
+        if gains is not None:
+            return gains
     strategy = get_strategy(strategy)
     prior = problem.log_prior.detach().double().exp()
     prior = prior / prior.sum()
@@ -82,13 +148,35 @@ def information_gains(problem: Any, strategy: Any = "exact") -> list[dict[str, A
     return out
 
 
-def best_question(problem: Any, strategy: Any = "exact", exclude: set[str] | None = None
-                  ) -> dict[str, Any]:
+def best_question(problem: Any, strategy: Any = "exact", exclude: set[str] | None = None,
+                  logit_var: torch.Tensor | None = None) -> dict[str, Any]:
     """The object with the largest expected gain (ties: the larger answer entropy, then scene
     order), with every object's gains under ``"gains"`` and ``H(Z)`` under ``"prior_entropy_bits"``.
-    ``exclude`` leaves objects out (e.g. ones just asked about)."""
-    gains = information_gains(problem, strategy)
+    ``exclude`` leaves objects out (e.g. ones just asked about); ``logit_var``: see
+    :func:`information_gains`."""
+    gains = information_gains(problem, strategy, logit_var=logit_var)
     pool = [g for g in gains if not exclude or g["object"] not in exclude] or gains
     best = max(pool, key=lambda g: (round(g["gain_bits"], 12), round(g["answer_entropy_bits"], 12)))
     prior = problem.log_prior.detach().double().exp()
     return {**best, "gains": gains, "prior_entropy_bits": entropy_bits(prior / prior.sum())}
+
+
+def best_question_among(problems: dict[str, Any], strategy: Any = "exact",
+                        logit_vars: dict[str, torch.Tensor] | None = None,
+                        exclude: set[tuple[str, str]] | None = None) -> dict[str, Any]:
+    """The best question over several scenes (``{scene id: problem}``): the scene and object of
+    the largest gain (:func:`best_question` in each, ``exclude`` as ``(scene, object)`` pairs);
+    ``"scene"`` names the scene to show."""
+    best = None
+    for sid, problem in problems.items():
+        skip = {o for (s, o) in (exclude or set()) if s == sid}
+        if skip >= set(problem.object_ids):
+            continue
+        q = best_question(problem, strategy, exclude=skip,
+                          logit_var=None if logit_vars is None else logit_vars.get(sid))
+        key = (round(q["gain_bits"], 12), round(q["answer_entropy_bits"], 12))
+        if best is None or key > best[0]:
+            best = (key, {**q, "scene": sid})
+    if best is None:
+        raise GalError("no scene has an object left to ask about")
+    return best[1]

@@ -92,8 +92,9 @@ def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
     learner = OnlineEM(inference=get_strategy(inference), passes=passes, learning_rate=learning_rate,
                        add_words=False, progress=False, seed=seed)
     if mstep:
-        from gal_ppl.learning.fewshot import fewshot_lesson
+        from gal_ppl.learning.fewshot import fewshot_lesson, start_new_classifiers
 
+        start_new_classifiers(model)   # a new classifier starts at its prior mean, not at noise
         fewshot_lesson(model, learner, data, example, scene, passes=int(passes), strategy=inference,
                        rounds=rounds, words=unknown_words(model, sentence) + list(added["unknown_words"]))
     elif hasattr(learner, "partial_fit"):  # one pass over the lesson per call, nothing reset

@@ -266,7 +266,17 @@ class TeachingSession:
                 # add them, with the same seed, to a copy
                 model = snapshot(model)
                 introduce_words(model, sentence, seed=self.seed + len(self._history))
-            q = best_question(self._problem(sentence, scene, model=model), "exact")
+                if self.mstep:
+                    from gal_ppl.learning.fewshot import start_new_classifiers
+
+                    start_new_classifiers(model)
+            problem = self._problem(sentence, scene, model=model)
+            var = None
+            if self.mstep:   # the new classifiers' Laplace posteriors: ask about them too
+                from gal_ppl.learning.fewshot import logit_variances
+
+                var = logit_variances(model, scene, problem.classifiers)
+            q = best_question(problem, "exact", logit_var=var)
             q.update(sentence=sentence, scene=scene.id,
                      question=f"Is {q['object']} one of \u201c{sentence}\u201d?")
             return q

@@ -79,7 +79,8 @@ def test_refit_is_the_laplace_map_of_the_estep_soft_labels(model, data):
     assert torch.allclose(theta, want.mean, atol=1e-8)          # written into the bank
     t = theta.clone().requires_grad_(True)
     (g,) = torch.autograd.grad(log_joint(t, augment(x), y, torch.ones_like(y), prior), t)
-    assert float(g.norm()) < 1e-6
+    # stationary: the Newton decrement g^T H^-1 g (scale-free) is at the solver's tolerance
+    assert float(g @ torch.linalg.solve(got.precision, g)) < 1e-9 and float(g.norm()) < 1e-5
 
 
 def test_a_known_classifier_moves_only_as_far_as_the_evidence_says(model, data):

@@ -35,7 +35,8 @@ import torch
 from gal_ppl.errors import GalError
 
 __all__ = ["GaussianPrior", "LaplacePosterior", "augment", "fit_laplace", "log_joint", "log_evidence",
-           "predictive", "channel_prior", "isotropic_prior", "scaled_prior", "fit_empirical_bayes", "SCALES"]
+           "predictive", "channel_prior", "isotropic_prior", "scaled_prior", "fit_empirical_bayes", "SCALES",
+           "isotropic_like"]
 
 DT = torch.float64
 
@@ -204,14 +205,17 @@ def isotropic_prior(dim: int, variance: float, mean: Any = None, bias_variance: 
 
 
 def channel_prior(bank: Any, channel: str, exclude: Sequence[str] = (), floor: float = 1e-3,
-                  scale: float = 1.0, min_known: int = 1, fallback_variance: float = 1.0) -> GaussianPrior:
+                  scale: float = 1.0, min_known: int = 1, fallback_variance: float = 1.0,
+                  bias_spread: float = 10.0) -> GaussianPrior:
     """The prior of a new classifier on ``channel`` from the bank's classifiers already there.
 
     With ``K`` known classifiers ``θ_k = (w_k, b_k)`` (``exclude``, e.g. the ``NEW*`` ones,
     left out): mean ``(0, …, 0, mean_k b_k)``; diagonal variance ``scale · mean_k w_kd²`` per
-    feature (at least ``floor`` times their mean over features), and ``var_k b_k + 1`` for
-    the bias. The zero mean of the weights says nothing about *which* attribute; their spread
-    says how strongly a classifier of this channel leans on each feature. With fewer than
+    feature (at least ``floor`` times their mean over features), and ``var_k b_k +
+    bias_spread`` for the bias (a new attribute's base rate, which the bias carries, is not
+    known: the default 10 lets a few lessons move it). The zero mean of the weights says
+    nothing about *which* attribute; their spread says how strongly a classifier of this
+    channel leans on each feature. With fewer than
     ``min_known`` known classifiers: ``N(0, fallback_variance·I)``.
     """
     names = [n for n in bank.names if bank.channel_of.get(n) == channel and n not in set(exclude)
@@ -225,7 +229,7 @@ def channel_prior(bank: Any, channel: str, exclude: Sequence[str] = (), floor: f
     b = torch.stack([bank.bias[n].detach().to(DT).reshape(()) for n in names])
     var_w = (w ** 2).mean(0)
     var_w = torch.maximum(var_w, floor * var_w.mean().clamp_min(1e-12)) * float(scale)
-    var_b = (b.var(unbiased=False) if len(names) > 1 else torch.zeros((), dtype=DT)) + 1.0
+    var_b = (b.var(unbiased=False) if len(names) > 1 else torch.zeros((), dtype=DT)) + float(bias_spread)
     mean = torch.zeros(d + 1, dtype=DT)
     mean[-1] = b.mean()
     return GaussianPrior(mean, torch.diag(1.0 / torch.cat([var_w, var_b.reshape(1)])))
@@ -243,19 +247,37 @@ def scaled_prior(prior: GaussianPrior, scale: float) -> GaussianPrior:
     return GaussianPrior(prior.mean.clone(), p)
 
 
+def isotropic_like(prior: GaussianPrior) -> GaussianPrior:
+    """A diagonal ``prior`` with every weight's variance replaced by their mean (the bias's
+    kept): the same overall scale, no preference among the features."""
+    var = 1.0 / torch.diagonal(prior.precision)
+    var = torch.cat([torch.full((var.numel() - 1,), float(var[:-1].mean()), dtype=DT), var[-1:]])
+    return GaussianPrior(prior.mean.clone(), torch.diag(1.0 / var))
+
+
 def fit_empirical_bayes(x: Any, y: Any, prior: GaussianPrior, scales: Sequence[float] = SCALES,
-                        weights: Any = None, max_iter: int = 50
+                        weights: Any = None, max_iter: int = 50, shapes: Sequence[str] = ("channel",)
                         ) -> tuple[LaplacePosterior, GaussianPrior, float, float]:
-    """Type-II maximum likelihood of the prior's scale: for each ``s`` in ``scales`` the
-    Laplace fit under :func:`scaled_prior` ``(prior, s)`` and its evidence; returns the fit,
-    the prior and the scale of the largest evidence, and that log evidence (MacKay 1992;
-    PRML §3.5 for the same idea in linear regression)."""
-    best, init = None, None
-    for s in scales:
-        pr = scaled_prior(prior, s)
-        post = fit_laplace(x, y, pr, weights=weights, init=init, max_iter=max_iter)
-        init = post.mean
-        ev = log_evidence(x, y, pr, post, weights=weights)
-        if best is None or ev > best[3]:
-            best = (post, pr, float(s), ev)
+    """Type-II maximum likelihood of the prior: for each shape (``"channel"``: ``prior`` as
+    given, per-feature variances; ``"isotropic"``: :func:`isotropic_like`) and each ``s`` in
+    ``scales``, the Laplace fit under :func:`scaled_prior` ``(shape, s)`` and its evidence;
+    returns the fit, the prior and the scale of the largest evidence, and that log evidence
+    (MacKay 1992; PRML §3.5 for the same idea in linear regression). With both shapes the
+    evidence decides whether the known classifiers' preference among the features carries
+    over to a new one (measured on the toys' training scenes it did not pay: the channel shape
+    alone is the default)."""
+    best = None
+    bases = {"channel": prior, "isotropic": None}
+    for shape in shapes:
+        if shape not in bases:
+            raise GalError(f"unknown prior shape {shape!r} (channel or isotropic)")
+        base = bases[shape] if bases[shape] is not None else isotropic_like(prior)
+        init = None
+        for s in scales:
+            pr = scaled_prior(base, s)
+            post = fit_laplace(x, y, pr, weights=weights, init=init, max_iter=max_iter)
+            init = post.mean
+            ev = log_evidence(x, y, pr, post, weights=weights)
+            if best is None or ev > best[3]:
+                best = (post, pr, float(s), ev)
     return best

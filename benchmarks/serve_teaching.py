@@ -12,10 +12,13 @@ objects). Two kinds of word:
 - a new attribute (``blue``, ``red``): the lessons must also train a fresh classifier from a
   handful of objects.
 
+``--learner sgd`` gives the page's earlier learner (``--passes`` online EM steps of size
+``--lr``); the default is the M-steps of :mod:`gal_ppl.learning.fewshot`.
+
 Also the milliseconds of one look, one lesson, one "ask me", and one comparison (exact, enum,
 MC-SAT with 300 samples over every component) as the page makes them.
 
-    .venv/bin/python benchmarks/serve_teaching.py [--scenes 12] [--passes 20] [--lr 0.1]
+    .venv/bin/python benchmarks/serve_teaching.py [--scenes 12] [--learner mstep|sgd] [--passes 20] [--lr 0.1]
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ def run_word(args, data, model_dir, attribute: str) -> dict:
     with_attr = [sid for sid, s in sorted(data.scenes.items()) if truth(s)]
     lessons, rest = with_attr[:3], [sid for sid in sorted(data.scenes) if sid not in with_attr[:3]]
     session = TeachingSession(JointModel.load(model_dir), data.scenes, Path(tempfile.mkdtemp()),
-                              lesson_passes=args.passes, learning_rate=args.lr)
+                              lesson_passes=args.passes, learning_rate=args.lr, mstep=args.learner == "mstep")
     t_lesson = []
     for sid in lessons:
         t0 = time.perf_counter()
@@ -81,8 +84,10 @@ def main(args) -> None:
     data_dir = ensure_benchmark(root / f"toys{args.scenes}", scenes=args.scenes, seed=0, progress=False)
     data = featurize_dataset(load_dataset(data_dir), progress=False)
     bootstrap(data, INITIAL, examples=paper_split(data, seed=0).init).save(root / "model")
-    print(f"{args.scenes} toys scenes, bootstrap on {', '.join(INITIAL)}; 3 lessons of {args.passes} "
-          f"updates at step size {args.lr}; 'glorp' asked in every other scene")
+    how = ("the classifier and parser M-steps (gal_ppl.learning.fewshot)" if args.learner == "mstep" else
+           f"{args.passes} online EM updates at step size {args.lr}")
+    print(f"{args.scenes} toys scenes, bootstrap on {', '.join(INITIAL)}; 3 lessons, each {how}; "
+          "'glorp' asked in every other scene")
     print(f"{'word for':>9} {'kind':>14} {'exact sets':>11} {'F1':>5} {'top lexeme':>16} "
           f"{'lesson ms':>9} {'look ms':>8} {'ask ms':>7} {'compare ms':>10}")
     for attr in args.words.split(","):
@@ -98,6 +103,8 @@ if __name__ == "__main__":
     ap.add_argument("--scenes", type=int, default=12)
     ap.add_argument("--passes", type=int, default=20, help="online EM updates per lesson")
     ap.add_argument("--lr", type=float, default=0.1)
+    ap.add_argument("--learner", choices=("mstep", "sgd"), default="mstep",
+                    help="the page's learner (mstep, the default) or the paper's plain online EM steps (sgd)")
     ap.add_argument("--words", default="purple,blue,red", help="attributes to teach as 'glorp'")
     ap.add_argument("--out", default=None, help="folder for the benchmark and model (default: a temp folder)")
     main(ap.parse_args())

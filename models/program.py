@@ -69,10 +69,10 @@ def register_parameters(model: Any) -> None:
             tensors[w] = model.bank.weight[c]
             tensors[b] = model.bank.bias[c]
     for name, t in tensors.items():
-        if name not in store or store._params[name] is not t:
+        if name not in store or store.get_param(name) is not t:
             t.requires_grad_(True)
             store[name] = t
-            if store._params[name] is not t:   # identity transform: Pyro keeps the object
+            if store.get_param(name) is not t:   # identity transform: Pyro keeps the object
                 raise RuntimeError(f"the param store copied {name}; its steps would not reach the model")
 
 
@@ -114,7 +114,12 @@ class JointProgram:
             out += [pyro.param(w), pyro.param(b)]
         return out
 
-    def __call__(self, lesson: Lesson) -> GroundingProblem | None:
+    def __call__(self, lesson: "Lesson | Sequence[Lesson]") -> "GroundingProblem | None | list":
+        """One lesson's problem (None for an empty beam), or, for a minibatch (a list of
+        lessons), the list of their problems; every parameter they read is read with
+        ``pyro.param`` once."""
+        if not isinstance(lesson, Lesson):
+            return self._batch(list(lesson))
         problem = self.model.problem(lesson.sentence, lesson.scene, target=lesson.target,
                                      beam=lesson.beam or self.model.beam, features=lesson.features)
         if problem is None:
@@ -125,6 +130,31 @@ class JointProgram:
 
             get_story(self.story).model(problem)
         return problem
+
+    def _batch(self, lessons: list[Lesson]) -> list:
+        import pyro
+
+        problems = []
+        names: dict[str, None] = {}
+        for lesson in lessons:
+            problem = self.model.problem(lesson.sentence, lesson.scene, target=lesson.target,
+                                         beam=lesson.beam or self.model.beam, features=lesson.features)
+            problems.append(problem)
+            if problem is None:
+                continue
+            for c in list(problem.classifiers) + list(problem.relations):
+                names.update(dict.fromkeys(_bank_names(c)))
+        if self.run_story and len(lessons) > 1:
+            raise ValueError("run_story tells the story of one lesson at a time (its sites are not batched)")
+        if self.run_story and problems and problems[0] is not None:
+            from gal_ppl.models import get_story
+
+            get_story(self.story).model(problems[0])
+        if any(p is not None for p in problems):
+            pyro.param(PARSER_PARAM)
+            for n in names:
+                pyro.param(n)
+        return problems
 
     def __repr__(self) -> str:
         return f"JointProgram(story={self.story!r})"

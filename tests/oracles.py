@@ -116,3 +116,49 @@ def bare_online_em(model, data, examples, passes=2, learning_rate=0.1, decay=1e-
                         p.add_(g, alpha=lr)
             t += 1
     return t
+
+
+def bare_minibatch_em(model, data, examples, passes=2, learning_rate=0.1, decay=1e-5, seed=0,
+                      new_classifiers=None, init_scale=0.01, batch_size=1):
+    """Minibatch online EM by hand: per minibatch of ``batch_size`` consecutive examples of the
+    pass's order (a pass ends on a smaller batch), one ascent step
+    ``p += α_t Σ_b ∇ log P(G_b|x_b,O_b)`` at the batch's starting parameters, ``t`` = the
+    examples stepped on before it, inconsistent and empty examples left out. Per-example
+    closed form (``ExactStrategy.log_likelihood``), ``torch.autograd.grad``, ``p.add_``.
+    Returns the number of examples stepped on."""
+    from gal_ppl.inference.exact import ExactStrategy
+    from gal_ppl.joint import scene_features
+    from gal_ppl.learning import add_new_words
+
+    exs = list(examples)
+    add_new_words(model, [e.sentence for e in exs],
+                  {"color": 3, "shape": 3} if new_classifiers is None else new_classifiers,
+                  seed=seed, init_scale=init_scale)
+    strategy = ExactStrategy()
+    channels = sorted(set(model.bank.channels))
+    feats = {sid: scene_features(data.scene(sid), channels) for sid in {e.scene for e in exs}}
+    t = 0
+    for k in range(passes):
+        order = np.random.default_rng([int(seed), k]).permutation(len(exs))
+        for start in range(0, len(order), batch_size):
+            lls = []
+            for i in order[start:start + batch_size]:
+                ex = exs[int(i)]
+                problem = model.problem(ex.sentence, data.scene(ex.scene), target=ex.target,
+                                        beam=model.beam, features=feats[ex.scene])
+                if problem is None:
+                    continue
+                ll = strategy.log_likelihood(problem)
+                if math.isfinite(float(ll.detach())):
+                    lls.append(ll)
+            if not lls:
+                continue
+            params = [model.parser.weights] + list(model.bank.parameters())
+            grads = torch.autograd.grad(torch.stack(lls).sum(), params, allow_unused=True)
+            lr = learning_rate / (1.0 + decay * t)
+            with torch.no_grad():
+                for p, g in zip(params, grads):
+                    if g is not None and torch.isfinite(g).all():
+                        p.add_(g, alpha=lr)
+            t += len(lls)
+    return t

@@ -13,7 +13,7 @@ import torch
 from oracles import brute_force
 
 from gal_ppl.grounding.families import generate_problem
-from gal_ppl.learning import EMGuide, EMLoss, OnlineEM, OnlineSGD
+from gal_ppl.learning import EMGuide, EMLoss, OnlineEM
 
 pyro = pytest.importorskip("pyro")
 
@@ -42,7 +42,7 @@ def _grads(problem, guide, fisher):
         store = pyro.get_param_store()
         names = ["theta", "logits"] + (["rel"] if problem.relations else [])
         params = [store[n] for n in names]
-        loss = EMLoss(fisher=fisher)(prog, guide)
+        loss = EMLoss(fisher=fisher).differentiable_loss(prog, guide, None)
         return [-g for g in torch.autograd.grad(loss, params)]
 
 
@@ -85,17 +85,7 @@ def test_monte_carlo_em_step_is_close_to_the_exact_one(family):
 
 
 def _svi(problem, estep, **guide_kw):
-    from pyro.infer import SVI
-
-    loss = EMLoss()
-
-    def lag(model, guide, *args):
-        value = loss(model, guide, *args)
-        value.backward()
-        return value
-
-    return SVI(LeafProgram(problem), EMGuide(estep, **guide_kw), OnlineSGD(0.1, 1e-5),
-               loss=loss, loss_and_grads=lag)
+    return OnlineEM(inference=EMGuide(estep, **guide_kw), progress=False).make_svi(program=LeafProgram(problem))
 
 
 def test_problems_no_strategy_can_answer_are_skipped_and_counted():

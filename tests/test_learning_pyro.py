@@ -81,7 +81,7 @@ def test_fisher_shortcut_and_explicit_q_have_the_same_gradient():
         with pyro.get_param_store().scope():
             register_parameters(model)
             params = [model.parser.weights] + model.bank.parameters()
-            loss = EMLoss(fisher=fisher)(JointProgram(model), EMGuide("exact"), lesson)
+            loss = EMLoss(fisher=fisher).differentiable_loss(JointProgram(model), EMGuide("exact"), lesson)
             g = torch.autograd.grad(loss, params, allow_unused=True)
             grads.append([torch.zeros_like(p) if x is None else x for p, x in zip(params, g)])
     for a, b in zip(*grads):
@@ -204,7 +204,7 @@ def test_a_multi_word_name_can_learn_one_meaning():
     assert any("NEW" in str(z) for z in result.logical_forms)
 
 
-def test_the_step_checks_finiteness_once_and_falls_back_per_tensor():
+def test_the_step_skips_a_nonfinite_gradient_per_tensor():
     opt = OnlineSGD(1.0, 0.0)
     a, b, c = (torch.zeros(3, requires_grad=True), torch.zeros((), requires_grad=True),
                torch.zeros(2, requires_grad=True))
@@ -220,3 +220,122 @@ def test_the_step_checks_finiteness_once_and_falls_back_per_tensor():
     p.grad, q.grad = big.clone(), big.clone()
     opt([p, q])
     assert p.tolist() == [-1e308] * 2 and q.tolist() == [-1e308] * 2 and opt.skipped_nonfinite_ == 1
+
+
+# --------------------------------------------------------------------------- M-steps, minibatches
+def _reference(passes):
+    import json
+    from pathlib import Path
+
+    return json.loads((Path(__file__).parent / "data" / "learner_reference_b1.json").read_text())["runs"][str(passes)]
+
+
+def _max_diff(model, ref):
+    from make_learner_reference import weights_of
+
+    w = weights_of(model)
+    assert w["parser"].keys() == ref["parser"].keys() and w["bank"].keys() == ref["bank"].keys()
+    d = max(abs(w["parser"][k] - v) for k, v in ref["parser"].items())
+    return max([d] + [max(abs(a - b) for a, b in zip(w["bank"][k], v)) for k, v in ref["bank"].items()])
+
+
+@pytest.mark.parametrize("passes", [1, 2])
+def test_batch_size_one_equals_the_frozen_reference(passes):
+    """B = 1 gives the weights of the learner before minibatches (frozen in tests/data)."""
+    from make_learner_reference import reference_start
+
+    ds, model, train = reference_start()
+    learner = OnlineEM(inference="exact", passes=passes, seed=0, progress=False, batch_size=1,
+                       new_classifiers={"color": 2, "shape": 1})
+    learner.fit(model, ds, train)
+    ref = _reference(passes)
+    assert sum(s.updates for s in learner.history_) == ref["updates"]
+    assert _max_diff(model, ref) < 1e-6
+
+
+@pytest.mark.parametrize("batch_size", [3, 16])
+def test_a_minibatch_update_is_the_summed_gradient_at_the_batch_start(batch_size):
+    """The oracle: per minibatch, ``p += α_t Σ_b ∇ log P(G_b|x_b,O_b)`` at the parameters of
+    the batch's start, ``t`` the examples stepped on before it (tests/oracles.py)."""
+    from make_learner_reference import reference_start, weights_of
+    from oracles import bare_minibatch_em
+
+    ds, model, train = reference_start()
+    n = bare_minibatch_em(model, ds, train, passes=2, seed=0, batch_size=batch_size,
+                          new_classifiers={"color": 2, "shape": 1})
+    ref = {"updates": n, **weights_of(model)}
+    ds, model, train = reference_start()
+    learner = OnlineEM(inference="exact", passes=2, seed=0, progress=False, batch_size=batch_size,
+                       new_classifiers={"color": 2, "shape": 1})
+    learner.fit(model, ds, train)
+    assert sum(s.updates for s in learner.history_) == n
+    assert _max_diff(model, ref) < 1e-9
+
+
+def test_the_oracle_at_batch_size_one_is_the_frozen_reference():
+    from make_learner_reference import reference_start
+    from oracles import bare_minibatch_em
+
+    ds, model, train = reference_start()
+    assert bare_minibatch_em(model, ds, train, passes=1, seed=0, batch_size=1,
+                             new_classifiers={"color": 2, "shape": 1}) == _reference(1)["updates"]
+    assert _max_diff(model, _reference(1)) < 1e-6
+
+
+class _Recorder:
+    """A plugged M-step: owns the new classifiers, asks for posteriors, steps nothing."""
+
+    wants_posterior = True
+
+    def __init__(self):
+        self.calls = []
+        self.seen = 0
+
+    def owns(self, name):
+        return name.startswith("bank.NEW")
+
+    def bind(self, model):
+        self.model = model
+
+    def update(self, params, records, t, n):
+        self.calls.append((sorted(params), records, t, n))
+        self.seen += len(records)
+        for p in params.values():
+            p.grad = None
+
+    def state_dict(self):
+        return {"seen": self.seen}
+
+    def load_state_dict(self, state):
+        self.seen = state["seen"]
+
+
+def test_a_plugged_m_step_gets_its_parameters_and_the_posteriors(tmp_path):
+    from gal_ppl.inference import get_strategy
+
+    ds, model, train = _start()
+    rec = _Recorder()
+    learner = OnlineEM(inference="exact", passes=1, seed=0, progress=False, batch_size=4, msteps=[rec],
+                       new_classifiers={"color": 2, "shape": 1}, checkpoint=tmp_path / "m")
+    before = {k: v.clone() for k, v in _weights(model).items()}
+    learner.fit(model, ds, train)
+    after = _weights(model)
+    # the new classifiers belong to the recorder, which never steps them
+    for k in after:
+        if k.startswith("NEW"):
+            assert torch.equal(after[k], before.get(k, after[k]))
+    assert any(not torch.equal(after[k], before[k]) for k in before if not k.startswith("NEW"))
+    updates = sum(s.updates for s in learner.history_)
+    assert rec.seen == updates and sum(n for *_, n in rec.calls) == updates
+    ts = [t for _, _, t, _ in rec.calls]
+    assert ts == sorted(ts) and ts[0] == 0
+    exact = get_strategy("exact")
+    for names, records, t, n in rec.calls:
+        assert all(x.startswith("bank.NEW") for x in names) and len(records) == n
+        for r in records:   # the detached posterior is the exact strategy's
+            q = exact.posterior(r.problem)
+            assert torch.allclose(r.posterior.z, q.z) and r.posterior.w.shape == (r.problem.num_objects,
+                                                                                 len(r.problem.classifiers))
+            assert not r.posterior.w.requires_grad
+    state = OnlineEM.load_state(tmp_path / "m")
+    assert state["msteps"][0] == {"seen": updates}

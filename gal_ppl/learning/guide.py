@@ -24,8 +24,9 @@ Swapping the inference strategy is swapping the guide's E-step::
     guide = EMGuide("exact")                       # closed form
     guide = EMGuide("enum:story=joint")            # Pyro TraceEnum_ELBO on the joint story
     guide = EMGuide("mcsat:num_samples=200")       # MC-SAT samples: Monte Carlo EM
-    svi = pyro.infer.SVI(JointProgram(model), guide, OnlineSGD(0.1, 1e-5), EMLoss())
-    svi.step(lesson)                               # one online EM update
+    loss = EMLoss()
+    svi = pyro.infer.SVI(JointProgram(model), guide, MStepOptim([ScheduledSGD(0.1, 1e-5)], loss), loss)
+    svi.step([lesson1, lesson2, ...])              # one online EM update of a minibatch
 
 Any object with ``posterior(problem) -> Posterior`` works as an E-step (see
 :class:`~gal_ppl.inference.InferenceStrategy`); one that also has ``objective`` and
@@ -38,6 +39,7 @@ import math
 from typing import Any
 
 import torch
+from pyro.infer import ELBO
 
 from gal_ppl.grounding import GroundingProblem
 from gal_ppl.inference.base import (
@@ -107,38 +109,185 @@ class EMGuide:
         return f"EMGuide({self.estep!r})"
 
 
-class EMLoss:
-    """The M-step loss ``-Q`` of one example, as ``pyro.infer.SVI`` calls a custom loss:
-    ``loss(model, guide, *args)``.
+class EMLoss(ELBO):
+    """The M-step loss of online EM as a ``pyro.infer.ELBO``: ``-Σ_b Q_b`` over a minibatch.
 
-    ``model(*args)`` returns the example's :class:`GroundingProblem` (reading the parameters
-    with ``pyro.param``: :class:`~gal_ppl.models.program.JointProgram`), ``guide(problem)``
-    the detached posterior. ``fisher=True`` (default) uses ``-log P(G|x,O)`` for exact
-    E-steps (same gradient, see the module docstring). Raises
-    :class:`~gal_ppl.inference.ZeroProbability` when ``P(G|x,O) = 0`` and
-    :class:`NoReading` for an empty beam, so that no step is taken on such an example.
-    ``last_log_likelihood`` is ``log P(G|x,O)`` of the last exact step (None otherwise).
+    ``model(lessons)`` (a list of lessons, or one lesson) returns the lessons'
+    :class:`GroundingProblem` (None for an empty beam), reading the parameters with
+    ``pyro.param`` (:class:`~gal_ppl.models.program.JointProgram`); ``guide(problem)`` is the
+    E-step, the detached posterior ``q`` (:class:`EMGuide`). Per lesson ``b``
+
+        Q_b = E_q[log P(z | x_b) + log P(w | O_b) (+ log P(r | O_b))]
+
+    (:func:`~gal_ppl.inference.base.expected_complete_log_likelihood`) and the loss is
+    ``-Σ_b Q_b`` over the lessons that can be stepped on; swapping the inference strategy
+    swaps the guide and nothing else.
+
+    **The Fisher shortcut** (``fisher=True``, the default, for a guide whose strategy is
+    ``exact`` and has ``objective``): with an exact posterior, ``∇Q_b = ∇ log P(G_b | x_b, O_b)``
+    at the current parameters (Fisher's identity), so the loss is ``-Σ_b log P(G_b|x_b,O_b)``
+    and ``q`` is never formed: one backward pass instead of an E-step pass plus an M-step pass.
+    For the ``exact`` strategy (:class:`~gal_ppl.inference.exact.ExactStrategy`) the problems
+    whose forms factorise over objects are scored together, one padded
+    :class:`~gal_ppl.grounding.batch.ProblemBatch` in a ``pyro.plate("lessons")`` whose
+    ``pyro.factor`` sites carry ``log P(G_b|x_b,O_b)`` (the loss is the trace's
+    ``-log_prob_sum()``, an inconsistent lesson masked out with ``poutine.mask``); those that
+    couple objects (relations, ∃) go one at a time through ``strategy.objective``. Other exact
+    strategies (``enum``) use their own ``objective`` per lesson. ``fisher=False`` forms ``q``
+    explicitly; a test checks both give the same gradient on every story.
+
+    After each call: ``outcomes_`` (one ``(outcome, log P(G|x,O) or None)`` per lesson:
+    ``"update"``, ``"empty"``, ``"inconsistent"``, ``"unsupported"``, ``"unconverged"``),
+    ``count_`` (lessons stepped on), ``records_`` (their
+    :class:`~gal_ppl.learning.mstep.EStepRecord`, when ``want_records``: the posterior is then
+    formed even under the Fisher shortcut) and ``last_log_likelihood``.
     """
 
     def __init__(self, fisher: bool = True):
+        super().__init__(num_particles=1, max_plate_nesting=1)
         self.fisher = fisher
+        self.want_records = False
+        self.outcomes_: list[tuple[str, float | None]] = []
+        self.count_ = 0
+        self.records_: list[Any] | None = None
         self.last_log_likelihood: float | None = None
 
-    def __call__(self, model: Any, guide: Any, *args: Any, **kwargs: Any) -> torch.Tensor:
-        problem = model(*args, **kwargs)
-        if problem is None:
-            raise NoReading("the sentence has no reading in the beam")
+    # -- pyro.infer.ELBO ------------------------------------------------------------------
+    def _get_trace(self, model, guide, args, kwargs):
+        """``(model trace, guide trace)`` for ``ELBO``'s trace machinery: the guide samples
+        nothing (its ``q`` is a computed posterior), so its trace is empty."""
+        from pyro import poutine
+
+        model_trace = poutine.trace(model).get_trace(*args, **kwargs)
+        return model_trace, poutine.Trace()
+
+    def differentiable_loss(self, model: Any, guide: Any, *args: Any, **kwargs: Any) -> torch.Tensor:
+        """``-Σ_b Q_b`` (or ``-Σ_b log P(G_b|x_b,O_b)``) as a differentiable scalar; a single
+        lesson whose example cannot be stepped on raises (:class:`NoReading`,
+        :class:`~gal_ppl.inference.ZeroProbability`, :class:`Unconverged`,
+        :class:`~gal_ppl.inference.UnsupportedProblem`), a minibatch records it in ``outcomes_``."""
+        out = model(*args, **kwargs)
+        single = not isinstance(out, list)
+        problems = [out] if single else out
+        batch_in = bool(args) and isinstance(args[0], (list, tuple))
+        lessons = list(args[0]) if (batch_in and not single) else [args[0] if args else None]
+        return self._batch_loss(problems, lessons, guide, raise_single=not batch_in)
+
+    def loss(self, model: Any, guide: Any, *args: Any, **kwargs: Any) -> float:
+        with torch.no_grad():
+            return float(self.differentiable_loss(model, guide, *args, **kwargs))
+
+    def loss_and_grads(self, model: Any, guide: Any, *args: Any, **kwargs: Any) -> float:
+        value = self.differentiable_loss(model, guide, *args, **kwargs)
+        if value.requires_grad:
+            value.backward()
+        return float(value.detach())
+
+    # -- the terms ------------------------------------------------------------------------
+    def _batch_loss(self, problems, lessons, guide, raise_single: bool) -> torch.Tensor:
+        from gal_ppl.grounding.batch import batchable
+
+        b = len(problems)
+        outcomes: list[tuple[str, float | None] | None] = [None] * b
+        posts: list[Posterior | None] = [None] * b
         strategy = getattr(guide, "strategy", None)
-        if self.fisher and getattr(guide, "exact", False) and callable(getattr(strategy, "objective", None)):
-            ll = strategy.objective(problem)        # log P(G|x,O); raises ZeroProbability
-            value = float(ll.detach())
-            if not math.isfinite(value):
-                raise ZeroProbability("no logical form of the beam is consistent with G")
-            self.last_log_likelihood = value
-            return -ll
-        q = guide(problem)
-        self.last_log_likelihood = float(q.log_likelihood) if q.log_likelihood is not None else None
-        return -expected_complete_log_likelihood(problem, q)
+        fisher = self.fisher and getattr(guide, "exact", False) and callable(getattr(strategy, "objective", None))
+        closed = fisher and _is_closed_form(strategy)
+        terms: list[torch.Tensor] = []
+        batched: list[int] = []
+
+        def skip(i, exc):
+            if raise_single:
+                raise exc
+            outcomes[i] = (_outcome(exc), None)
+
+        for i, p in enumerate(problems):
+            if p is None:
+                skip(i, NoReading("the sentence has no reading in the beam"))
+                continue
+            if closed and batchable(p):
+                batched.append(i)
+                continue
+            try:
+                if fisher:
+                    ll = strategy.objective(p)          # log P(G|x,O); raises ZeroProbability
+                    value = float(ll.detach())
+                    if not math.isfinite(value):
+                        raise ZeroProbability("no logical form of the beam is consistent with G")
+                    terms.append(ll)
+                else:
+                    q = guide(p)
+                    posts[i] = q
+                    value = float(q.log_likelihood) if q.log_likelihood is not None else None
+                    terms.append(expected_complete_log_likelihood(p, q))
+            except (ZeroProbability, Unconverged, UnsupportedProblem) as exc:
+                skip(i, exc)
+                continue
+            outcomes[i] = ("update", value)
+        if batched:
+            total, ll, keep = _plate_log_likelihood([problems[i] for i in batched])
+            vals = ll.detach().tolist()
+            for j, i in enumerate(batched):
+                if keep[j]:
+                    outcomes[i] = ("update", vals[j])
+                else:
+                    skip(i, ZeroProbability("no logical form of the beam is consistent with G"))
+            if bool(keep.any()):
+                terms.append(total)
+        self.outcomes_ = [o for o in outcomes]   # type: ignore[misc]
+        stepped = [i for i, o in enumerate(outcomes) if o is not None and o[0] == "update"]
+        self.count_ = len(stepped)
+        self.last_log_likelihood = outcomes[stepped[-1]][1] if stepped else None   # type: ignore[index]
+        self.records_ = None
+        if self.want_records:
+            from gal_ppl.learning.mstep import EStepRecord
+
+            recs = []
+            for j, i in enumerate(stepped):
+                q = posts[i] if posts[i] is not None else guide(problems[i])
+                recs.append(EStepRecord(lessons[i], problems[i].detach(), q, j))
+            self.records_ = recs
+        if not terms:
+            return torch.zeros((), dtype=torch.float64)
+        total = terms[0] if len(terms) == 1 else torch.stack([t.reshape(()) for t in terms]).sum()
+        return -total
 
     def __repr__(self) -> str:
         return f"EMLoss(fisher={self.fisher})"
+
+
+def _is_closed_form(strategy: Any) -> bool:
+    from gal_ppl.inference.exact import ExactStrategy
+
+    return type(strategy) is ExactStrategy
+
+
+def _plate_log_likelihood(problems) -> tuple[torch.Tensor, torch.Tensor]:
+    """``Σ_b log P(G_b | x_b, O_b)`` over the consistent lessons of a padded batch, as the
+    log-density of a Pyro trace: one ``pyro.factor`` per lesson in ``pyro.plate("lessons")``,
+    the inconsistent ones (``-inf``) masked out. Returns ``(the trace's log_prob_sum, the
+    per-lesson log-likelihoods (B,), keep (B,) bool)``."""
+    import pyro
+    from pyro import poutine
+
+    from gal_ppl.grounding.batch import ProblemBatch
+
+    ll = ProblemBatch.from_problems(problems).log_likelihood()
+    keep = torch.isfinite(ll.detach())
+
+    def lessons_model():
+        with pyro.plate("lessons", len(problems)), poutine.mask(mask=keep):
+            pyro.factor("log_p_G", torch.where(keep, ll, torch.zeros_like(ll)))
+
+    tr = poutine.trace(lessons_model).get_trace()
+    return tr.log_prob_sum(), ll, keep
+
+
+def _outcome(exc: Exception) -> str:
+    if isinstance(exc, NoReading):
+        return "empty"
+    if isinstance(exc, ZeroProbability):
+        return "inconsistent"
+    if isinstance(exc, Unconverged):
+        return "unconverged"
+    return "unsupported"

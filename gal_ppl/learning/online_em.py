@@ -41,11 +41,12 @@ import torch
 
 from gal_ppl.ccg.parser import tokenize  # the parser's own words: "unknown" means unknown to it
 from gal_ppl.data.model import CHANNELS, Dataset, Example
-from gal_ppl.inference.base import UnsupportedProblem, ZeroProbability
 from gal_ppl.joint import JointModel, scene_features
-from gal_ppl.learning.guide import EMGuide, EMLoss, NoReading, Unconverged
-from gal_ppl.learning.optim import OnlineSGD
+from gal_ppl.learning.guide import EMGuide, EMLoss
+from gal_ppl.learning.mstep import EMSVI, MStep, MStepOptim, check_msteps
 from gal_ppl.models.program import JointProgram, Lesson, register_parameters
+
+DEFAULT_BATCH_SIZE = 1   # lessons per update; see docs/experiments.md for the measurement
 
 
 @dataclass
@@ -155,17 +156,21 @@ def _pair_channels(data: Dataset) -> tuple[str, ...]:
 
 
 class OnlineEM:
-    """The paper's online EM learner: one ``pyro.infer.SVI`` step per example.
+    """The paper's online EM learner: one ``pyro.infer.SVI`` step per minibatch of lessons.
 
     ``inference`` is the E-step: a strategy name with options (``"exact"``, ``"enum"``,
     ``"mcsat:num_samples=100"``), a strategy object or an :class:`EMGuide`. ``fisher``: see
-    :class:`EMLoss`. Hyperparameters are stored as given (scikit-learn style); ``fit`` learns in place on the
-    :class:`JointModel` and records ``history_`` (one :class:`PassStats` a pass) and
+    :class:`EMLoss`. ``batch_size`` (``B``): lessons per update (minibatch online EM, see the
+    module docstring); ``B = 1`` is the paper's per-example online EM. ``msteps``: M-steps
+    (:mod:`gal_ppl.learning.mstep`) that own some parameters, tried in order; a
+    :class:`~gal_ppl.learning.mstep.ScheduledSGD` with ``learning_rate`` and ``decay`` owns the
+    rest. Hyperparameters are stored as given (scikit-learn style); ``fit`` learns in place on
+    the :class:`JointModel` and records ``history_`` (one :class:`PassStats` a pass) and
     ``new_words_`` (what :func:`add_new_words` added).
 
     Example::
 
-        learner = OnlineEM(inference="exact", passes=10, seed=0)
+        learner = OnlineEM(inference="exact", passes=10, seed=0, batch_size=16)
         learner.fit(model, train_dataset)
     """
 
@@ -174,7 +179,8 @@ class OnlineEM:
                  new_classifiers: dict[str, int] | None = None, init_scale: float = 0.01,
                  add_words: bool = True, progress: bool = True, checkpoint: str | Path | None = None,
                  callback: Callable[[int, JointModel, PassStats], None] | None = None,
-                 fisher: bool = True, phrases: int = 1):
+                 fisher: bool = True, phrases: int = 1, batch_size: int = DEFAULT_BATCH_SIZE,
+                 msteps: Sequence[MStep] | None = None):
         self.inference = inference
         self.passes = passes
         self.learning_rate = learning_rate
@@ -189,13 +195,17 @@ class OnlineEM:
         self.callback = callback
         self.fisher = fisher
         self.phrases = phrases
+        self.batch_size = batch_size
+        self.msteps = msteps
 
     def config(self) -> dict[str, Any]:
         return {"inference": self.inference if isinstance(self.inference, str) else type(self.inference).__name__,
                 "passes": self.passes, "learning_rate": self.learning_rate, "decay": self.decay,
                 "beam": self.beam, "seed": self.seed, "new_classifiers": self.new_classifiers,
-                "init_scale": self.init_scale, "phrases": self.phrases,
-                "schedule": "lr_t = lr / (1 + decay * t)"}
+                "init_scale": self.init_scale, "phrases": self.phrases, "batch_size": self.batch_size,
+                "msteps": [repr(m) for m in (self.msteps or [])],
+                "schedule": "lr_t = lr / (1 + decay * t), t = examples stepped on; "
+                            "a minibatch steps on the sum of its examples' gradients"}
 
     # ------------------------------------------------------------------ the Pyro pieces
     def _check(self) -> None:
@@ -208,43 +218,40 @@ class OnlineEM:
                              f"{self.learning_rate!r}, {self.decay!r}")
         if isinstance(self.phrases, bool) or not isinstance(self.phrases, int) or not 1 <= self.phrases <= 4:
             raise ValueError(f"OnlineEM phrases must be 1..4 (longest new multi-word name), got {self.phrases!r}")
-        if not isinstance(self.passes, int) or self.passes < 1:
+        if not isinstance(self.passes, int) or isinstance(self.passes, bool) or self.passes < 1:
             raise ValueError(f"OnlineEM passes must be a positive integer, got {self.passes!r}")
         if self.beam is not None and (not isinstance(self.beam, int) or self.beam < 1):
             raise ValueError(f"OnlineEM beam must be a positive integer, got {self.beam!r}")
+        b = self.batch_size
+        if isinstance(b, bool) or not isinstance(b, int) or not 1 <= b <= 4096:
+            raise ValueError(f"OnlineEM batch_size must be an integer in 1..4096, got {b!r}")
 
-    def make_svi(self, model: JointModel, start: int = 0):
-        """``pyro.infer.SVI(JointProgram(model), EMGuide(inference), OnlineSGD(...), EMLoss())``."""
-        from pyro.infer import SVI
+    def _msteps(self) -> list[MStep]:
+        """The M-steps of this learner, made once (their state lives across runs)."""
+        if getattr(self, "msteps_", None) is None:
+            self.msteps_ = check_msteps(self.msteps, self.learning_rate, self.decay)
+        return self.msteps_
 
+    def make_svi(self, model: JointModel | None = None, start: int = 0, program: Any = None):
+        """``EMSVI(JointProgram(model), EMGuide(inference), MStepOptim(msteps), EMLoss())`` (a
+        ``pyro.infer.SVI``, :class:`~gal_ppl.learning.mstep.EMSVI`);
+        ``program`` replaces ``JointProgram(model)`` (any callable reading ``pyro.param``)."""
         guide = self.inference if isinstance(self.inference, EMGuide) else EMGuide(self.inference)
         loss = EMLoss(fisher=self.fisher)
-        optim = OnlineSGD(self.learning_rate, self.decay, start=start)
+        optim = MStepOptim(self._msteps(), loss, start=start)
+        loss.want_records = optim.wants_posterior
+        return EMSVI(JointProgram(model) if program is None else program, guide, optim, loss)
 
-        def loss_and_grads(model_fn, guide_fn, *args, **kwargs):
-            value = loss(model_fn, guide_fn, *args, **kwargs)
-            value.backward()
-            return value
+    def step(self, svi, lesson: Any) -> tuple[str, float | None]:
+        """One online EM update on one lesson (``svi.step``): ``("update", log P(G|x,O))`` or
+        why it was skipped (``"empty"``, ``"inconsistent"``, ``"unsupported"``,
+        ``"unconverged"``), nothing stepped then."""
+        return self.step_batch(svi, [lesson])[0]
 
-        return SVI(JointProgram(model), guide, optim, loss=loss, loss_and_grads=loss_and_grads)
-
-    def step(self, svi, lesson: Lesson) -> tuple[str, float | None]:
-        """One online EM update (one ``svi.step``): ``("update", log P(G|x,O))`` or why skipped
-        (``"empty"``, ``"inconsistent"``, ``"unsupported"``, ``"unconverged"``), nothing
-        stepped then."""
-        try:
-            svi.step(lesson)
-        except NoReading:
-            return "empty", None
-        except ZeroProbability:
-            return "inconsistent", None
-        except Unconverged:
-            return "unconverged", None
-        except UnsupportedProblem:
-            return "unsupported", None
-        # (a skipped example raised before any backward pass: no gradient is left behind)
-        svi.optim.tick()
-        return "update", svi.loss.last_log_likelihood
+    def step_batch(self, svi, lessons: Sequence[Any]) -> list[tuple[str, float | None]]:
+        """One online EM update on a minibatch (one ``svi.step``): one outcome per lesson."""
+        svi.step(list(lessons))
+        return list(svi.optim.loss.outcomes_)
 
     # ------------------------------------------------------------------ passes
     def fit(self, model: JointModel, data: Dataset, examples: Sequence[Example] | None = None,
@@ -263,11 +270,13 @@ class OnlineEM:
             self.new_words_ = getattr(self, "new_words_", {})
         self.history_: list[PassStats] = list(getattr(self, "history_", []))[:start_pass]
         t = sum(s.updates for s in self.history_)
-        self._run(model, data, exs, range(start_pass, self.passes), t)
+        self._run(model, data, exs, range(start_pass, self.passes), t, batch_size=self.batch_size)
         return self
 
     def partial_fit(self, model: JointModel, data: Dataset, examples: Sequence[Example]) -> "OnlineEM":
-        """One pass of updates over ``examples``, in the given order, continuing the schedule.
+        """One pass of updates over ``examples``, in the given order, continuing the schedule,
+        one example an update (``B = 1`` whatever ``batch_size`` says: a lesson of
+        ``gal serve`` is taught as the paper's per-example online EM).
 
         Words the parser does not know get new lexemes (and, the first time, the
         ``new_classifiers`` of each channel) as in :meth:`fit`; nothing learned is reset.
@@ -291,15 +300,18 @@ class OnlineEM:
                 "lexemes_added": int(prev.get("lexemes_added", 0)) + added["lexemes_added"]}
         self.history_ = list(getattr(self, "history_", []))
         t = sum(s.updates for s in self.history_)
-        self._run(model, data, exs, [len(self.history_)], t, shuffle=False)
+        self._run(model, data, exs, [len(self.history_)], t, shuffle=False, batch_size=1)
         return self
 
     def _run(self, model: JointModel, data: Dataset, exs: list[Example], passes, t: int,
-             shuffle: bool = True) -> None:
+             shuffle: bool = True, batch_size: int = 1) -> None:
         import pyro
 
         channels = sorted(set(model.bank.channels))
         feats = {sid: scene_features(data.scene(sid), channels) for sid in {e.scene for e in exs}}
+        for m in self._msteps():
+            if callable(getattr(m, "bind", None)):
+                m.bind(model)
         # a scope of its own: the store holds this model's tensors and nothing else, and
         # whatever the caller had in it comes back afterwards
         with pyro.get_param_store().scope():
@@ -311,21 +323,25 @@ class OnlineEM:
                 stats = PassStats(index=k)
                 lls = []
                 t0 = time.perf_counter()
-                it = order
+                # minibatches never cross a pass: a pass ends on a (possibly smaller) last batch
+                batches = [order[i:i + batch_size] for i in range(0, len(order), batch_size)]
+                it = batches
                 if self.progress:
                     from tqdm import tqdm
-                    it = tqdm(order, desc=f"pass {k + 1}/{self.passes}", unit="ex", leave=False)
-                for i in it:
-                    ex = exs[int(i)]
-                    lesson = Lesson(ex.sentence, data.scene(ex.scene), ex.target, feats[ex.scene],
-                                    self.beam)
-                    outcome, ll = self.step(svi, lesson)
-                    if outcome == "update":
-                        stats.updates += 1
-                        if ll is not None:
-                            lls.append(ll)
-                    else:
-                        setattr(stats, f"skipped_{outcome}", getattr(stats, f"skipped_{outcome}") + 1)
+                    it = tqdm(batches, desc=f"pass {k + 1}/{self.passes}", unit="batch", leave=False)
+                for idx in it:
+                    lessons = []
+                    for i in idx:
+                        ex = exs[int(i)]
+                        lessons.append(Lesson(ex.sentence, data.scene(ex.scene), ex.target, feats[ex.scene],
+                                              self.beam))
+                    for outcome, ll in self.step_batch(svi, lessons):
+                        if outcome == "update":
+                            stats.updates += 1
+                            if ll is not None:
+                                lls.append(ll)
+                        else:
+                            setattr(stats, f"skipped_{outcome}", getattr(stats, f"skipped_{outcome}") + 1)
                 stats.seconds = time.perf_counter() - t0
                 stats.mean_log_likelihood = float(np.mean(lls)) if lls else float("nan")
                 self.history_.append(stats)
@@ -341,7 +357,8 @@ class OnlineEM:
         model.config.setdefault("training", {}).update(self.config())
         model.save(root, extra={"learner.json": {
             "passes_done": passes_done, "config": self.config(),
-            "history": [s.__dict__ for s in self.history_], "new_words": self.new_words_}})
+            "history": [s.__dict__ for s in self.history_], "new_words": self.new_words_,
+            "msteps": [m.state_dict() for m in self._msteps()]}})
 
     @staticmethod
     def load_state(root: str | Path) -> dict[str, Any] | None:
@@ -361,4 +378,6 @@ class OnlineEM:
         model = JointModel.load(root)
         self.history_ = [PassStats(**s) for s in state["history"]]
         self.new_words_ = state.get("new_words", {})
+        for m, st in zip(self._msteps(), state.get("msteps", []) or []):
+            m.load_state_dict(st)
         return model, self.fit(model, data, examples, start_pass=int(state["passes_done"]))

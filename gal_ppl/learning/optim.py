@@ -1,28 +1,28 @@
-"""``OnlineSGD``: ``pyro.optim`` SGD with the paper's online learning-rate schedule.
+"""``OnlineSGD``: a ``pyro.optim`` wrapper of ``torch.optim.SGD`` with the paper's schedule.
 
-Update ``t`` (counted from 0 over all passes) uses ``α_t = α_0 / (1 + c·t)``, with
-``α_0 = 0.1`` and ``c = 1e-5`` in the paper (the decay of the UBL/SPF learners it builds on).
+Update ``t`` (``t`` = examples stepped on before it, over all passes) uses
+``α_t = α_0 / (1 + c·t)``, with ``α_0 = 0.1`` and ``c = 1e-5`` in the paper (the decay of the
+UBL/SPF learners it builds on).
 
-Pyro's :class:`pyro.optim.LambdaLR` keeps one scheduler per parameter, each counting its own
-steps from the moment the parameter is first seen, and steps every one of them on
-``scheduler.step()``. In online EM most parameters (the classifiers a sentence does not
-mention) are untouched by most updates, and a classifier first touched at update ``t``
-must get ``α_t``, not ``α_0``. So this :class:`pyro.optim.PyroOptim` reads the learning
-rate from one global counter, which :meth:`tick` advances once per example: the same
-schedule for every parameter, at a cost proportional to the parameters an example touches.
-The step itself is plain SGD, ``p ← p − α_t ∇p``, written as one in-place add: it is what
-:class:`torch.optim.SGD` without momentum computes, but that class's per-call bookkeeping
-cost 0.47 ms of a 1.6 ms update on the paper's problems (``benchmarks/inference_cost.py``).
+It is a :class:`pyro.optim.PyroOptim` over ``torch.optim.SGD`` (no momentum, no weight decay,
+``foreach=False``: the step is ``p.add_(grad, alpha=-α_t)``), one ``torch`` optimiser per
+parameter as Pyro keeps them. Why not :class:`pyro.optim.LambdaLR`: it keeps one scheduler per
+parameter, each counting its own steps from the moment the parameter is first seen, and steps
+all of them on ``scheduler.step()``; in online EM most parameters (the classifiers a lesson
+does not mention) are untouched by most updates, and a classifier first touched at update
+``t`` must get ``α_t``, not ``α_0``. So the schedule is one global clock ``t`` (set by the
+learner, or advanced by :meth:`OnlineSGD.tick`), and before each step the learning rate of
+the parameter's own ``torch.optim.SGD`` is set to ``α_t`` through its ``param_groups`` (the
+documented way to schedule a torch optimiser by hand).
 
 A parameter whose gradient is not finite is not stepped, and ``skipped_nonfinite_`` counts
-them. Every gradient is dropped after the step (``p.grad = None``): the next backward pass
-then writes its gradient instead of adding it to the zeros that ``SVI.step`` would put there.
+them. Gradients are dropped after the step (``p.grad = None``).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Iterable
+from typing import Iterable, Mapping
 
 import torch
 from pyro.optim import PyroOptim
@@ -31,14 +31,14 @@ __all__ = ["OnlineSGD"]
 
 
 class OnlineSGD(PyroOptim):
-    """SGD with ``lr_t = learning_rate / (1 + decay · t)``; ``t`` advances by :meth:`tick`.
+    """``torch.optim.SGD`` per parameter with ``lr_t = learning_rate / (1 + decay · t)``.
 
     ``t`` starts at ``start`` (a resumed run continues the schedule where it stopped).
     """
 
     def __init__(self, learning_rate: float = 0.1, decay: float = 1e-5, start: int = 0):
         for name, v in (("learning_rate", learning_rate), ("decay", decay)):
-            if not isinstance(v, (int, float)) or not math.isfinite(v):
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
                 raise ValueError(f"{name} must be a finite number, got {v!r}")
         if learning_rate <= 0:
             raise ValueError(f"learning_rate must be positive, got {learning_rate!r}")
@@ -48,7 +48,8 @@ class OnlineSGD(PyroOptim):
         self.decay = float(decay)
         self.t = int(start)
         self.skipped_nonfinite_ = 0
-        super().__init__(torch.optim.SGD, {"lr": self.learning_rate})
+        self._current: dict[str, torch.Tensor] = {}     # name -> the tensor last stepped
+        super().__init__(torch.optim.SGD, {"lr": self.learning_rate, "foreach": False})
 
     def lr(self, t: int | None = None) -> float:
         """``α_t`` (the current one when ``t`` is None)."""
@@ -56,39 +57,44 @@ class OnlineSGD(PyroOptim):
         return self.learning_rate / (1.0 + self.decay * t)
 
     def __call__(self, params: Iterable[torch.Tensor], *args, **kwargs) -> None:
+        """Step ``params`` (tensors of the param store) by ``α_t``; see the module docstring."""
+        import pyro
+
+        store = pyro.get_param_store()
+        self.step_named({store.param_name(p) or str(id(p)): p for p in params})
+
+    def step_named(self, params: Mapping[str, torch.Tensor]) -> None:
+        """Step ``{name: tensor}`` by ``α_t``; a name whose tensor was replaced (the parser's
+        weight vector grows by concatenation) drops the old tensor's optimiser."""
         lr = self.lr()
-        ps = [p for p in params if p.grad is not None]
-        if not ps:
-            return
-        grads = [p.grad for p in ps]
-        if _all_finite(grads):
-            with torch.no_grad():
-                torch._foreach_add_(ps, grads, alpha=-lr)
-        else:
-            for p, g in zip(ps, grads):
-                if not bool(torch.isfinite(g).all()):
-                    self.skipped_nonfinite_ += 1
-                    continue
-                with torch.no_grad():
-                    p.add_(g, alpha=-lr)
-        # the step consumes the gradients: the next backward pass writes fresh ones instead
-        # of adding to zeros (what pyro.infer.util.zero_grads would leave)
+        ps = []
+        for name, p in params.items():
+            g = p.grad
+            if g is None:
+                continue
+            if not bool(torch.isfinite(g).all()):
+                self.skipped_nonfinite_ += 1
+                p.grad = None
+                continue
+            old = self._current.get(name)
+            if old is not None and old is not p:
+                self.optim_objs.pop(old, None)
+                self.grad_clip.pop(old, None)
+            self._current[name] = p
+            opt = self.optim_objs.get(p)
+            if opt is not None:
+                opt.param_groups[0]["lr"] = lr
+            else:
+                self.pt_optim_args = {"lr": lr, "foreach": False}   # for the optimiser made now
+            ps.append(p)
+        if ps:
+            super().__call__(ps)
         for p in ps:
             p.grad = None
 
-    def tick(self) -> None:
-        """One example done: advance the schedule."""
-        self.t += 1
+    def tick(self, n: int = 1) -> None:
+        """``n`` examples done: advance the schedule."""
+        self.t += int(n)
 
     def __repr__(self) -> str:
         return f"OnlineSGD(learning_rate={self.learning_rate}, decay={self.decay}, t={self.t})"
-
-
-def _all_finite(grads: list[torch.Tensor]) -> bool:
-    """Whether every entry of ``grads`` is finite, by one sum: a NaN or an infinity makes the
-    sum NaN or infinite, so a finite sum proves them all finite; a sum that overflowed from
-    finite entries (or a real NaN) is then decided tensor by tensor."""
-    total = float(torch.cat([g if g.dim() == 1 else g.reshape(-1) for g in grads]).sum())
-    if math.isfinite(total):
-        return True
-    return all(bool(torch.isfinite(g).all()) for g in grads)

@@ -1,0 +1,193 @@
+"""A minibatch of grounding problems, padded and masked, and its closed-form likelihood.
+
+Minibatch online EM (:mod:`gal_ppl.learning`) scores ``B`` lessons with one forward and one
+backward pass. :class:`ProblemBatch` pads the problems whose logical forms all factorise over
+objects (:func:`~gal_ppl.grounding.compile_beam` succeeds: and/or/not over attribute atoms)
+to common sizes ``N`` (beam), ``M`` (objects) and ``K`` (classifier columns), each problem
+keeping its own columns (``problem.classifiers``): nothing is shared between the rows but the
+tensor shape, so the gradient that reaches one problem's parameters is its own::
+
+    log_prior  (B, N)     log P(z_i | x), -inf on padded forms
+    logits     (B, M, K)  the problems' classifier logits, 0 where padded
+    pos, neg   (B, N, K)  literal incidence of the conjunctive forms (0 where padded)
+    const      (B, N)     rows with no literal (the empty conjunction, non-conjunctive forms
+                          filled in afterwards, padding): no gradient path through log1mexp
+    target     (B, M)     G, False where padded;  objects (B, M) the real objects
+
+:meth:`ProblemBatch.log_likelihood` is then the closed form of
+:func:`~gal_ppl.grounding.log_truth` and the ``exact`` strategy, one row per problem::
+
+    log P(G_b | x_b, O_b) = logsumexp_i [ log P(z_i | x_b)
+                                          + Σ_{o real} log P(G_bo | z_i, o) ]
+
+with ``log P(o ∈ z_i) = pos_i · logσ(l_o) + neg_i · logσ(-l_o)`` for conjunctions, and a
+vectorised sum over the ``2^k`` assignments of the form's atoms for the other factorising
+forms (scattered into their rows). A problem whose forms couple objects (relations, ∃:
+:mod:`gal_ppl.grounding.coupled`) is not batched: :func:`batchable` says which are.
+
+NaN safety: padded forms and objects enter only through ``where`` masks whose other branch is
+a constant, and the last ``logsumexp`` is :func:`~gal_ppl.grounding.safe_logsumexp`, so an
+inconsistent problem (``P(G|x,O) = 0``, row ``-inf``) gives its parameters a zero gradient, not
+NaN, when the learner masks it out. Pyro-free: plain torch.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from gal_ppl.grounding.kernel import CompiledBeam, UnsupportedForm, compile_beam, log1mexp, safe_logsumexp
+from gal_ppl.grounding.problem import GroundingProblem
+
+__all__ = ["ProblemBatch", "batchable", "batch_log_likelihood"]
+
+
+def batchable(problem: GroundingProblem) -> bool:
+    """Whether ``problem`` can go into a :class:`ProblemBatch` (every form factorises over
+    objects, no relation atoms)."""
+    if problem.relations:
+        return False
+    try:
+        compile_beam(problem)
+    except UnsupportedForm:
+        return False
+    return True
+
+
+@dataclass
+class ProblemBatch:
+    """``B`` factorising grounding problems padded to common sizes (see the module docstring).
+
+    Build with :meth:`from_problems`; every tensor keeps the autograd graph of the problems'
+    ``log_prior`` and ``logits`` (the learner's parameters)."""
+
+    problems: list[GroundingProblem]
+    beams: list[CompiledBeam]
+    log_prior: torch.Tensor      # (B, N)
+    logits: torch.Tensor         # (B, M, K)
+    pos: torch.Tensor            # (B, N, K)
+    neg: torch.Tensor | None     # (B, N, K) or None when no form has a negated literal
+    const: torch.Tensor          # (B, N) bool
+    target: torch.Tensor         # (B, M) bool
+    objects: torch.Tensor        # (B, M) bool
+    general: list[tuple[int, int]]   # (b, i): non-conjunctive form i of problem b
+
+    @property
+    def size(self) -> int:
+        return len(self.problems)
+
+    @classmethod
+    def from_problems(cls, problems: Sequence[GroundingProblem]) -> "ProblemBatch":
+        """Pad ``problems`` (each with a target ``G``; :class:`UnsupportedForm` for one that
+        :func:`batchable` refuses)."""
+        problems = list(problems)
+        if not problems:
+            raise ValueError("an empty batch")
+        beams = []
+        for p in problems:
+            if p.target is None:
+                raise ValueError("every problem of a batch needs its target G")
+            if p.relations:
+                raise UnsupportedForm("a problem with relation atoms couples objects; it is not batched")
+            beams.append(compile_beam(p))
+        dtype = problems[0].log_prior.dtype
+        b = len(problems)
+        n = max(len(p.logical_forms) for p in problems)
+        m = max(p.num_objects for p in problems)
+        k = max(max(len(p.classifiers) for p in problems), 1)
+        pos = np.zeros((b, n, k))
+        neg = np.zeros((b, n, k))
+        const = np.ones((b, n), dtype=bool)
+        target = np.zeros((b, m), dtype=bool)
+        objects = np.zeros((b, m), dtype=bool)
+        general = []
+        for j, (p, beam) in enumerate(zip(problems, beams)):
+            rows = np.asarray(beam.sign_rows, dtype=np.int64).reshape(len(beam.sign_rows), beam.num_classifiers)
+            kk = rows.shape[1]
+            pos[j, :rows.shape[0], :kk] = rows == 1
+            neg[j, :rows.shape[0], :kk] = rows == -1
+            const[j, :rows.shape[0]] = ~(rows != 0).any(1)
+            for i in beam.general:
+                general.append((j, i))
+                const[j, i] = True      # its row is filled in by enumeration, not by log1mexp
+            target[j, :p.num_objects] = p.target.numpy()
+            objects[j, :p.num_objects] = True
+        lps = [p.log_prior for p in problems]
+        log_prior = torch.stack([lp if lp.shape[0] == n else F.pad(lp, (0, n - lp.shape[0]), value=-math.inf)
+                                 for lp in lps])
+        logits = torch.stack([
+            p.logits.to(dtype) if p.logits.shape == (m, k) else
+            F.pad(p.logits.to(dtype), (0, k - p.logits.shape[1], 0, m - p.logits.shape[0]))
+            for p in problems])
+        any_neg = bool(neg.any())
+        return cls(problems, beams, log_prior, logits, torch.from_numpy(pos).to(dtype),
+                   torch.from_numpy(neg).to(dtype) if any_neg else None, torch.from_numpy(const),
+                   torch.from_numpy(target), torch.from_numpy(objects), general)
+
+    def log_truth(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(log P(o ∉ z_i), log P(o ∈ z_i))``, each (B, N, M); constant rows (``const``) are
+        0 / -inf for the empty conjunction and padding, the enumerated values for
+        non-conjunctive forms."""
+        ls_pos = F.logsigmoid(self.logits)
+        log_t = self.pos @ ls_pos.transpose(1, 2)                   # (B, N, M)
+        ls_neg = None
+        if self.neg is not None:
+            ls_neg = F.logsigmoid(-self.logits)
+            log_t = log_t + self.neg @ ls_neg.transpose(1, 2)
+        c = self.const[:, :, None]
+        log_f = log1mexp(torch.where(c, torch.full_like(log_t, -1.0), log_t))
+        log_f = torch.where(c, torch.full_like(log_f, -math.inf), log_f)
+        log_t = torch.where(c, torch.zeros_like(log_t), log_t)
+        if self.general:
+            if ls_neg is None:
+                ls_neg = F.logsigmoid(-self.logits)
+            gt, gf = [], []
+            for j, i in self.general:
+                beam = self.beams[j]
+                f, t = _enumerated(beam.atoms[i], beam.tables[i], ls_pos[j], ls_neg[j])
+                gt.append(t)
+                gf.append(f)
+            bi = torch.tensor([j for j, _ in self.general])
+            ii = torch.tensor([i for _, i in self.general])
+            log_t = log_t.index_put((bi, ii), torch.stack(gt))
+            log_f = log_f.index_put((bi, ii), torch.stack(gf))
+        return log_f, log_t
+
+    def parse_log_likelihoods(self) -> torch.Tensor:
+        """``log P(G_b | z_i, O_b)`` (B, N); padded forms' entries are meaningless (their prior
+        is -inf)."""
+        log_f, log_t = self.log_truth()
+        per = torch.where(self.target[:, None, :], log_t, log_f)
+        per = torch.where(self.objects[:, None, :], per, torch.zeros_like(per))
+        return per.sum(-1)
+
+    def log_likelihood(self) -> torch.Tensor:
+        """``log P(G_b | x_b, O_b)`` (B,), ``-inf`` where zero, differentiable."""
+        return safe_logsumexp(self.log_prior + self.parse_log_likelihoods(), dim=-1)
+
+
+def batch_log_likelihood(problems: Sequence[GroundingProblem]) -> torch.Tensor:
+    """``log P(G | x, O)`` of each problem (B,), by one :class:`ProblemBatch`."""
+    return ProblemBatch.from_problems(problems).log_likelihood()
+
+
+def _enumerated(atoms, table, ls_pos, ls_neg):
+    """``log P(φ false), log P(φ true)`` per object (M,), summing the ``2^k`` rows of the form's
+    truth table (the same sum as :func:`gal_ppl.grounding.log_truth` does for such forms)."""
+    m, dtype = ls_pos.shape[0], ls_pos.dtype
+    if bool(table.all()) or not bool(table.any()):
+        const = torch.zeros(m, dtype=dtype)
+        dead = torch.full((m,), -math.inf, dtype=dtype)
+        return (dead, const) if bool(table.all()) else (const, dead)
+    rows = torch.arange(table.numel())
+    lp = torch.zeros(m, table.numel(), dtype=dtype)
+    for j, k in enumerate(atoms):
+        bit = ((rows >> j) & 1).bool()
+        lp = lp + torch.where(bit, ls_pos[:, k:k + 1], ls_neg[:, k:k + 1])
+    neg_inf = torch.tensor(-math.inf, dtype=dtype)
+    return (torch.where(table, neg_inf, lp).logsumexp(-1), torch.where(table, lp, neg_inf).logsumexp(-1))

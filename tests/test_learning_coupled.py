@@ -115,3 +115,24 @@ def test_unconverged_monte_carlo_steps_are_skipped_and_counted():
             assert outcome == "unconverged" and svi.optim.t == 0
         else:   # a chain can look converged by chance: then the step is taken
             assert outcome == "update"
+
+
+# every story the E-step can run on, and the problems each takes
+STORY_CASES = [("exact", "unary"), ("exact", "mixed"), ("exact", "relation"),
+               ("enum:story=collapsed", "unary"), ("enum:story=joint", "unary"),
+               ("enum:story=relational", "exists"), ("enum:story=relational", "relation")]
+
+
+@pytest.mark.parametrize("estep,family", STORY_CASES)
+def test_the_fisher_shortcut_is_the_explicit_e_and_m_step(estep, family):
+    """The loss's special case: ``-log P(G|x,O)`` (no posterior formed) has the gradient of the
+    explicit E/M form ``-E_q[log P(z|x) + log P(w|O) + log P(r|O)]`` with ``q`` the guide's
+    posterior, to 1e-9, for every story (for ``exact`` on factorising beams the shortcut goes
+    through the padded minibatch kernel, on coupling ones through ``objective``)."""
+    forms = None if family == "unary" else FORMS.get(family)
+    problem = generate_problem(family, 3, seed=4, forms=forms)
+    guide = EMGuide(estep)
+    a = _grads(problem, guide, True)
+    b = _grads(problem, guide, False)
+    for x, y in zip(a, b):
+        assert torch.allclose(x, y, atol=1e-9, rtol=0), (x - y).abs().max()

@@ -339,3 +339,31 @@ def test_a_plugged_m_step_gets_its_parameters_and_the_posteriors(tmp_path):
             assert not r.posterior.w.requires_grad
     state = OnlineEM.load_state(tmp_path / "m")
     assert state["msteps"][0] == {"seen": updates}
+
+
+def test_a_minibatch_fisher_gradient_is_the_explicit_e_and_m_gradient():
+    """Eight lessons in one padded batch: ``-Σ_b log P(G_b|x_b,O_b)`` and
+    ``-Σ_b E_q[log P(z|x_b) + log P(w|O_b)]`` give the same gradient (1e-9)."""
+    import pyro
+
+    from gal_ppl.learning import add_new_words
+    from gal_ppl.models.program import JointProgram, Lesson, register_parameters
+
+    ds, model, train = _start()
+    add_new_words(model, [e.sentence for e in train], {"color": 2, "shape": 1}, seed=0, init_scale=0.3)
+    lessons = [Lesson(e.sentence, ds.scene(e.scene), e.target) for e in train[:8]]
+    grads = []
+    for fisher in (True, False):
+        with pyro.get_param_store().scope():
+            register_parameters(model)
+            params = [model.parser.weights] + model.bank.parameters()
+            loss = EMLoss(fisher=fisher)
+            value = loss.differentiable_loss(JointProgram(model), EMGuide("exact"), lessons)
+            assert loss.count_ == 8
+            grads.append(torch.autograd.grad(value, params, allow_unused=True))
+    for a, b in zip(*grads):
+        if a is None or b is None:
+            assert a is None or not a.any()
+            assert b is None or not b.any()
+            continue
+        assert torch.allclose(a, b, atol=1e-9, rtol=0)

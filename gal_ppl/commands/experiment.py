@@ -16,6 +16,9 @@ def _common(p) -> None:
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the toys benchmark)")
     p.add_argument("--runs", type=positive_int, default=10, help="joint runs over shuffled orders (default 10)")
     p.add_argument("--passes", type=positive_int, default=10, help="online EM passes a run (default 10)")
+    p.add_argument("--batch-size", type=positive_int, default=None, metavar="B",
+                   help="lessons per online EM update (minibatch online EM; default: the learner's, "
+                        "see docs/experiments.md; 1 is the paper's per-example update)")
     p.add_argument("--inference", default="exact", metavar="NAME", help="inference strategy (default exact)")
     p.add_argument("--jobs", type=positive_int, default=None, metavar="N",
                    help="worker processes (default 1); with --executor ray, the local Ray's CPUs (default all)")
@@ -141,6 +144,8 @@ def run(args) -> int:
     cfg = PaperConfig(data=data, extractor=args.extractor, runs=args.runs, passes=args.passes,
                       inference=args.inference, seed=args.seed, figure6_sizes=_sizes(args.figure6_sizes),
                       synonym_runs=args.synonym_runs, parts=parts, new_per_channel=args.new_per_channel)
+    if getattr(args, "batch_size", None) is not None:
+        cfg.batch_size = args.batch_size
     if args.initial is not None:
         cfg.initial = [a.strip() for a in args.initial.split(",") if a.strip()]
         if not cfg.initial:

@@ -32,6 +32,9 @@ def add_arguments(p):
     add_inference(p, default="exact")
     p.add_argument("--passes", type=positive_int, default=10,
                    help="passes over the data (default 10, as the paper)")
+    p.add_argument("--batch-size", type=positive_int, default=None, metavar="B",
+                   help="lessons per online EM update (minibatch online EM; default: the learner's, "
+                        "see docs/experiments.md; 1 is the paper's per-example update)")
     p.add_argument("--lr", type=positive_float, default=0.1, help="learning rate (default 0.1)")
     p.add_argument("--decay", type=nonneg_float, default=1e-5,
                    help="lr_t = lr / (1 + decay t) (default 1e-5)")
@@ -72,7 +75,8 @@ def run(args) -> int:
                            decay=args.decay, seed=args.seed,
                            new_classifiers=("auto" if args.new == "auto" else
                                             {"color": args.new, "shape": args.new}),
-                           progress=not args.quiet, checkpoint=args.out)
+                           progress=not args.quiet, checkpoint=args.out,
+                           **({} if args.batch_size is None else {"batch_size": args.batch_size}))
         if args.resume and OnlineEM.load_state(args.out) is not None:
             model, learner = learner.resume(args.out, ds)
         else:

@@ -56,6 +56,7 @@ class PaperConfig:
     extractor: str = "fast"
     runs: int = 10
     passes: int = 10
+    batch_size: int | None = None   # lessons per online EM update; None: OnlineEM's default
     inference: str = "exact"
     seed: int = 0
     beam: int = 10
@@ -134,7 +135,7 @@ def plan(cfg: PaperConfig, ds, models_dir: Path) -> tuple[list[dict], list[dict]
     stage1 = [dict(base, kind="bootstrap", name="init-main", init_ids=_ids(split.init),
                    model_dir=str(models_dir / "init-main"), eval={"test": test})]
     stage2: list[dict] = []
-    train = dict(base, kind="train", passes=cfg.passes, test_scenes=split.test_scenes,
+    train = dict(base, kind="train", passes=cfg.passes, batch_size=cfg.batch_size, test_scenes=split.test_scenes,
                  new_classifiers=new_classifiers(cfg, ds))
     if "figure4" in cfg.parts or "figure6" in cfg.parts:
         runs = cfg.runs if "figure4" in cfg.parts else 1
@@ -202,6 +203,9 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
         raise GalError(f"unknown experiment part(s) {bad}; choose from {list(PARTS)}")
     if cfg.runs < 1 or cfg.passes < 1:
         raise GalError("--runs and --passes must be at least 1")
+    if cfg.batch_size is not None and (isinstance(cfg.batch_size, bool) or not isinstance(cfg.batch_size, int)
+                                       or not 1 <= cfg.batch_size <= 4096):
+        raise GalError(f"--batch-size must be an integer in 1..4096, got {cfg.batch_size!r}")
     torch.set_num_threads(1)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

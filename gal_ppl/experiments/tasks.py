@@ -142,10 +142,12 @@ def run_train(task: dict) -> dict:
         _tick(task["name"])
 
     learner = OnlineEM(inference=task["inference"], passes=task["passes"], seed=task["seed"],
-                       new_classifiers=task["new_classifiers"], progress=False, callback=callback)
+                       new_classifiers=task["new_classifiers"], progress=False, callback=callback,
+                       **({} if task.get("batch_size") is None else {"batch_size": int(task["batch_size"])}))
     learner.fit(model, ds, train)
     t_train = time.perf_counter() - t0
     out: dict[str, Any] = {"name": task["name"], "kind": "train", "seed": task["seed"], "curve": curve,
+                           "batch_size": learner.batch_size,
                            "history": [dict(s.__dict__) for s in learner.history_],
                            "new_words": learner.new_words_, "eval": {}, "per_attribute": {}, "rows": {}}
     for name, ids in task["eval"].items():

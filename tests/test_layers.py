@@ -22,11 +22,11 @@ REPO = Path(__file__).resolve().parents[1]
 # module prefix -> layer rank; the longest matching prefix wins
 LAYERS: dict[str, int] = {
     "gal_ppl": 0, "gal_ppl.errors": 0, "gal_ppl.data": 0, "gal_ppl.logic": 0,
-    "gal_ppl.perception": 1, "gal_ppl.ccg": 1, "gal_ppl.synth": 1,
+    "gal_ppl.perception": 1, "gal_ppl.perception.features": 1, "gal_ppl.ccg": 1, "gal_ppl.synth": 1,
     "gal_ppl.grounding": 2, "gal_ppl.joint": 2, "gal_ppl.bootstrap": 2,
     "gal_ppl.evaluation": 2, "gal_ppl.viz": 2,
     "gal_ppl.models": 3,
-    "gal_ppl.inference": 4,
+    "gal_ppl.inference": 4, "gal_ppl.inference.mcsat": 4,
     "gal_ppl.learning": 5,
     "gal_ppl.experiments": 6,
     "gal_ppl.commands": 7, "gal_ppl.cli": 7, "gal_ppl.__main__": 7, "gal_ppl.serve": 7,
@@ -84,18 +84,48 @@ def test_every_module_has_a_layer():
     assert not missing, f"modules without a layer in tests/test_layers.py: {missing}"
 
 
-@pytest.mark.parametrize("module,path", ALL, ids=[m for m, _ in ALL])
-def test_no_import_goes_back_up(module, path):
+def packages():
+    """Every package of the tree (a folder with ``__init__.py``), by its import name."""
+    for name, path in ALL:
+        if path.name == "__init__.py":
+            yield name
+
+
+def test_every_package_is_a_node_of_its_own():
+    """Each package and subpackage is named in LAYERS, not placed by a parent's prefix: a new
+    subpackage must be given its layer on purpose."""
+    missing = [p for p in packages() if p not in LAYERS]
+    assert not missing, f"packages without their own entry in tests/test_layers.py LAYERS: {missing}"
+
+
+def violations(module: str, path: Path) -> list[str]:
+    """The imports of ``module`` that go to a higher layer, a package's own subpackages
+    included (no exemption: a package may not import a subpackage placed above it)."""
     mine = layer_of(module)
     bad = []
     for line, target in imported(module, path):
         if not target.startswith("gal_ppl"):
             continue
         theirs = layer_of(target)
-        if theirs is not None and theirs > mine and not target.startswith(module + "."):
-            bad.append(f"{path.relative_to(REPO)}:{line} imports {target} "
-                       f"({NAMES[theirs]}) from the {NAMES[mine]} layer")
+        if theirs is not None and theirs > mine:
+            where = path.relative_to(REPO) if path.is_relative_to(REPO) else path
+            bad.append(f"{where}:{line} imports {target} ({NAMES[theirs]}) from the {NAMES[mine]} layer")
+    return bad
+
+
+@pytest.mark.parametrize("module,path", ALL, ids=[m for m, _ in ALL])
+def test_no_import_goes_back_up(module, path):
+    bad = violations(module, path)
     assert not bad, "\n".join(bad)
+
+
+def test_a_package_importing_its_own_higher_subpackage_is_caught(tmp_path, monkeypatch):
+    """The exemption that let ``gal_ppl.inference`` import ``gal_ppl.inference.learning`` (a
+    higher layer living inside it) is gone."""
+    monkeypatch.setitem(LAYERS, "gal_ppl.inference.probe", 5)
+    f = tmp_path / "__init__.py"
+    f.write_text("from gal_ppl.inference import probe\n")
+    assert violations("gal_ppl.inference", f)
 
 
 def test_the_default_strategy_does_not_need_pyro():

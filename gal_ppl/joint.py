@@ -163,6 +163,78 @@ class JointModel:
                                       "skipped": list(getattr(result, "skipped", []))},
                                 relations=rels, relation_logits=rel_logits)
 
+    def problems(self, lessons: Sequence[tuple]) -> list[GroundingProblem | None]:
+        """The problems of a minibatch of ``(sentence, scene, target, beam, features)``, as
+        :meth:`problem` makes them one at a time, with every classifier logit of the batch
+        from **one** :meth:`~gal_ppl.perception.ClassifierBank.logits` call: the objects of
+        all scenes stacked per channel, the union of the beams' classifiers as columns. Each
+        problem's ``logits`` is its block of that tensor, and ``info["shared_logits"]`` says
+        where it lies (``(tensor, first row, columns, the block itself)``), so that
+        :class:`~gal_ppl.grounding.batch.ProblemBatch` gathers the padded logits with one
+        index instead of one per problem. A lesson without ``features``, or whose beam reads
+        relations, goes through :meth:`problem` alone."""
+        parts: list[Any] = []
+        union: dict[str, int] = {}
+        for sentence, scene, target, beam, features in lessons:
+            result = self.parser.parse(sentence, beam=beam or self.beam)
+            forms = list(result.logical_forms)
+            if not forms:
+                parts.append(None)
+                continue
+            used, rels = _beam_symbols(tuple(forms))
+            if rels or features is None or not used:
+                parts.append(("alone", self.problem(sentence, scene, target=target, beam=beam,
+                                                    features=features, parse=result)))
+                continue
+            missing = [c for c in used if c not in self.bank.channel_of]
+            if missing:
+                raise UnknownClassifierError(f"no classifier for constant(s) {missing} in the bank")
+            for c in used:
+                union.setdefault(c, len(union))
+            parts.append(("shared", sentence, scene, target, features, result, used))
+        shared = [p for p in parts if p is not None and p[0] == "shared"]
+        big = None
+        if shared:
+            names = list(union)
+            channels = sorted({self.bank.channel_of[c] for c in names})
+            feats = {}
+            for ch in channels:
+                xs = [p[4].get(ch) for p in shared]
+                if any(x is None for x in xs):
+                    raise DataError(f"a scene of the minibatch has no {ch!r} features")
+                want = self.bank.dims.get(ch)
+                for p, x in zip(shared, xs):
+                    if want is not None and x.shape[1] != want:
+                        raise DataError(f"scene {p[2].id!r} has {x.shape[1]}-dimensional {ch!r} features; "
+                                        f"this model's classifiers take {want} (featurise the data again "
+                                        "or retrain)")
+                feats[ch] = torch.cat(xs) if len(xs) > 1 else xs[0]
+            big = self.bank.logits(feats, names)
+        out: list[GroundingProblem | None] = []
+        row = 0
+        for p in parts:
+            if p is None:
+                out.append(None)
+                continue
+            if p[0] == "alone":
+                out.append(p[1])
+                continue
+            _, sentence, scene, target, features, result, used = p
+            m = len(scene.objects)
+            cols = [union[c] for c in used]
+            block = big[row:row + m]
+            logits = block if cols == list(range(big.shape[1])) else block[:, torch.tensor(cols)]
+            log_prior = result.log_probs()
+            object_ids = scene.object_ids
+            logits = logits.to(log_prior.dtype)
+            out.append(GroundingProblem(
+                logical_forms=list(result.logical_forms), log_prior=log_prior, classifiers=list(used),
+                logits=logits, object_ids=object_ids, target=target_mask(object_ids, target),
+                info={"sentence": sentence, "scene": scene.id, "skipped": list(getattr(result, "skipped", [])),
+                      "shared_logits": (big, row, tuple(cols), logits)}))
+            row += m
+        return out
+
     def _relation_logits(self, scene: Scene, rels: Sequence[str]) -> torch.Tensor:
         """``(|O|, |O|, R)`` relation logits from the scene's pair features, one channel at a time."""
         m = len(scene.objects)

@@ -134,12 +134,10 @@ class JointProgram:
     def _batch(self, lessons: list[Lesson]) -> list:
         import pyro
 
-        problems = []
         names: dict[str, None] = {}
-        for lesson in lessons:
-            problem = self.model.problem(lesson.sentence, lesson.scene, target=lesson.target,
-                                         beam=lesson.beam or self.model.beam, features=lesson.features)
-            problems.append(problem)
+        problems = self.model.problems([(l.sentence, l.scene, l.target, l.beam or self.model.beam, l.features)
+                                        for l in lessons])
+        for problem in problems:
             if problem is None:
                 continue
             for c in list(problem.classifiers) + list(problem.relations):

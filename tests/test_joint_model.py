@@ -41,3 +41,41 @@ def test_a_folder_whose_parts_disagree_is_refused(model, tmp_path):
     with pytest.raises(DataError) as info:
         JointModel.load(root)
     assert "model.json" in str(info.value) and "sphere" in str(info.value)
+
+
+def test_a_minibatch_of_problems_equals_the_problems_one_at_a_time():
+    """``JointModel.problems``: one bank call for the batch, the same problems (forms, log
+    P(z|x), logits, target) as ``problem`` makes one by one, the same gradients; the padded
+    batch gathers its logits from the shared tensor and gives the same log-likelihoods."""
+    import torch
+    from make_learner_reference import reference_start
+
+    from gal_ppl.grounding.batch import ProblemBatch
+    from gal_ppl.inference.exact import ExactStrategy
+    from gal_ppl.joint import scene_features
+    from gal_ppl.learning import add_new_words
+
+    ds, model, train = reference_start()
+    add_new_words(model, [e.sentence for e in train], {"color": 2, "shape": 1}, seed=0, init_scale=0.3)
+    chans = sorted(set(model.bank.channels))
+    exs = train[:9]
+    items = [(e.sentence, ds.scene(e.scene), e.target, None, scene_features(ds.scene(e.scene), chans))
+             for e in exs]
+    batch = model.problems(items)
+    ones = [model.problem(s, sc, target=t, features=f) for s, sc, t, _, f in items]
+    params = [model.parser.weights] + model.bank.parameters()
+    exact = ExactStrategy()
+    for a, b in zip(batch, ones):
+        assert a.logical_forms == b.logical_forms and a.classifiers == b.classifiers
+        assert torch.equal(a.target, b.target)
+        assert torch.allclose(a.log_prior, b.log_prior, atol=1e-12) and torch.allclose(a.logits, b.logits, atol=1e-12)
+    assert all("shared_logits" in p.info for p in batch)
+    lb = ProblemBatch.from_problems(batch).log_likelihood()
+    lo = torch.stack([exact.log_likelihood(p) for p in ones])
+    assert torch.allclose(lb, lo, atol=1e-10)
+    ga = torch.autograd.grad(lb.sum(), params, allow_unused=True)
+    gb = torch.autograd.grad(lo.sum(), params, allow_unused=True)
+    for x, y in zip(ga, gb):
+        assert (x is None) == (y is None) or not (x if x is not None else y).any()
+        if x is not None and y is not None:
+            assert torch.allclose(x, y, atol=1e-10)

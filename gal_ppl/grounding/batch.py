@@ -120,10 +120,12 @@ class ProblemBatch:
         lps = [p.log_prior for p in problems]
         log_prior = torch.stack([lp if lp.shape[0] == n else F.pad(lp, (0, n - lp.shape[0]), value=-math.inf)
                                  for lp in lps])
-        logits = torch.stack([
-            p.logits.to(dtype) if p.logits.shape == (m, k) else
-            F.pad(p.logits.to(dtype), (0, k - p.logits.shape[1], 0, m - p.logits.shape[0]))
-            for p in problems])
+        logits = _shared_logits(problems, m, k, dtype)
+        if logits is None:
+            logits = torch.stack([
+                p.logits.to(dtype) if p.logits.shape == (m, k) else
+                F.pad(p.logits.to(dtype), (0, k - p.logits.shape[1], 0, m - p.logits.shape[0]))
+                for p in problems])
         any_neg = bool(neg.any())
         return cls(problems, beams, log_prior, logits, torch.from_numpy(pos).to(dtype),
                    torch.from_numpy(neg).to(dtype) if any_neg else None, torch.from_numpy(const),
@@ -169,6 +171,28 @@ class ProblemBatch:
     def log_likelihood(self) -> torch.Tensor:
         """``log P(G_b | x_b, O_b)`` (B,), ``-inf`` where zero, differentiable."""
         return safe_logsumexp(self.log_prior + self.parse_log_likelihoods(), dim=-1)
+
+
+def _shared_logits(problems, m: int, k: int, dtype) -> torch.Tensor | None:
+    """The padded ``(B, M, K)`` logits by one gather, when every problem's logits are a block
+    of one tensor (``info["shared_logits"] = (tensor, first row, columns, the block)``, as
+    :meth:`gal_ppl.joint.JointModel.problems` makes them, and ``problem.logits`` is still that
+    block: a detached or edited copy is not); None otherwise. Padding reads an appended zero
+    row and column."""
+    first = problems[0].info.get("shared_logits")
+    if first is None:
+        return None
+    big = first[0]
+    rows = np.full((len(problems), m), big.shape[0], dtype=np.int64)
+    cols = np.full((len(problems), k), big.shape[1], dtype=np.int64)
+    for j, p in enumerate(problems):
+        s = p.info.get("shared_logits")
+        if s is None or s[0] is not big or p.logits is not s[3]:
+            return None
+        rows[j, :p.num_objects] = np.arange(s[1], s[1] + p.num_objects)
+        cols[j, :len(s[2])] = s[2]
+    padded = F.pad(big.to(dtype), (0, 1, 0, 1))
+    return padded[torch.from_numpy(rows)[:, :, None], torch.from_numpy(cols)[:, None, :]]
 
 
 def batch_log_likelihood(problems: Sequence[GroundingProblem]) -> torch.Tensor:

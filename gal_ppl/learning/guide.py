@@ -245,7 +245,9 @@ class EMLoss(ELBO):
             recs = []
             for j, i in enumerate(stepped):
                 q = posts[i] if posts[i] is not None else guide(problems[i])
-                recs.append(EStepRecord(lessons[i], problems[i].detach(), q, j))
+                d = problems[i].detach()
+                d.info.pop("shared_logits", None)     # the batch's graph is not the record's
+                recs.append(EStepRecord(lessons[i], d, q, j))
             self.records_ = recs
         if not terms:
             return torch.zeros((), dtype=torch.float64)

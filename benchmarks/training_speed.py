@@ -3,17 +3,24 @@
 The paper split (seed 0) of a featurised dataset (default: the toys benchmark), the supervised
 start on the paper's initial attributes (as ``gal experiment paper``'s bootstrap task makes it),
 then ``--passes`` passes of exact online EM through Pyro (``OnlineEM``: one ``SVI.step`` per
-example). ``Parser.parse`` is wrapped in a timer, so the time of a pass (the process's CPU
-time by default, which other jobs on a shared machine disturb less than wall time; the first
-pass includes adding the new words) is split into parsing and everything else (the grounding
-problem, the objective, autograd's backward, the SVI step, the optimiser): the part this
-benchmark is for. ``--save FILE`` writes the trained weights
-(parser and classifiers, float64) for ``--compare FILE``, which prints the largest difference
-to weights saved before (a change that must leave training unchanged). The last line scales the
-per-update costs of passes 2+ to the updates of ``gal experiment paper`` (its plan's training
-tasks: passes times examples), against 60 s on 2 cores::
+minibatch of ``--batch-size`` lessons; several sizes give one run each, from the same start).
+``Parser.parse`` is wrapped in a timer, so the time of a pass (the process's CPU time by
+default, which other jobs on a shared machine disturb less than wall time; the first pass
+includes adding the new words) is split into parsing and everything else (the grounding
+problems, the objective, autograd's backward, the M-step): the part this benchmark is for.
 
-    .venv/bin/python benchmarks/training_speed.py [DATA] [--passes 3] [--save w.pt] [--compare w.pt]
+``--bare`` also times, in the same process, the **bare closed-form exact step** in numpy (no
+torch, no autograd) on the same training examples: per example ``log P(G|x,O)``, ``q(z)``,
+``q(w)`` of a conjunctive beam, the gradients ``J^T q(z)`` for θ (``J`` the Jacobian of
+``log P(z|x)``, computed beforehand and not timed) and ``Σ_o (q(w_oc) − p_oc) x_o`` for the
+classifiers, and the SGD step on them: the compute floor of an update, against which the
+learner's per-example cost (parse excluded) is reported as a ratio.
+
+``--save FILE`` writes the trained weights (parser and classifiers, float64) for ``--compare
+FILE``, which prints the largest difference to weights saved before. The last line of each run
+scales the per-update costs of passes 2+ to the updates of ``gal experiment paper``::
+
+    .venv/bin/python benchmarks/training_speed.py [DATA] [--passes 3] [--batch-size 1 16] [--bare]
 """
 
 from __future__ import annotations
@@ -32,32 +39,33 @@ def weights(model) -> dict[str, torch.Tensor]:
     return out
 
 
-_PARTS = [("SVI.step", 0), ("JointModel.problem", 1), ("Parser.parse", 2), ("ParseResult.log_probs", 2),
-          ("ClassifierBank.logits", 2), ("JointProgram.parameters_for (pyro.param)", 1),
-          ("ExactStrategy.objective", 1), ("Tensor.backward", 1), ("OnlineSGD step", 1)]
+_PARTS = [("EMSVI.step (one update)", 0), ("JointModel.problems", 1), ("Parser.parse", 2),
+          ("ParseResult.log_probs", 2), ("ClassifierBank.logits", 2), ("EMLoss._batch_loss (objective)", 1),
+          ("ProblemBatch.from_problems", 2), ("Tensor.backward", 1), ("MStepOptim.step_named (M-steps)", 1)]
 
 
 def _breakdown() -> dict:
     """Wrap the update's parts in wall-clock accumulators (about 1 us each of overhead)."""
     import collections
 
-    import pyro.infer
-
     from gal_ppl.ccg import Parser
     from gal_ppl.ccg.result import ParseResult
-    from gal_ppl.inference.exact import ExactStrategy
+    from gal_ppl.grounding.batch import ProblemBatch
     from gal_ppl.joint import JointModel
-    from gal_ppl.learning.optim import OnlineSGD
-    from gal_ppl.models.program import JointProgram
+    from gal_ppl.learning.guide import EMLoss
+    from gal_ppl.learning.mstep import EMSVI, MStepOptim
     from gal_ppl.perception import ClassifierBank
 
     acc: collections.Counter = collections.Counter()
     undo = []
-    targets = [(pyro.infer.SVI, "step"), (JointModel, "problem"), (Parser, "parse"), (ParseResult, "log_probs"),
-               (ClassifierBank, "logits"), (JointProgram, "parameters_for"), (ExactStrategy, "objective"),
-               (torch.Tensor, "backward"), (OnlineSGD, "__call__")]
+    targets = [(EMSVI, "step"), (JointModel, "problems"), (Parser, "parse"), (ParseResult, "log_probs"),
+               (ClassifierBank, "logits"), (EMLoss, "_batch_loss"), (ProblemBatch, "from_problems"),
+               (torch.Tensor, "backward"), (MStepOptim, "step_named")]
     for (owner, name), (label, _) in zip(targets, _PARTS):
+        raw = owner.__dict__[name]
         f = getattr(owner, name)
+        if isinstance(raw, classmethod):
+            f = raw.__func__
 
         def timed(*a, _f=f, _label=label, **k):
             t = time.perf_counter_ns()
@@ -65,9 +73,76 @@ def _breakdown() -> dict:
                 return _f(*a, **k)
             finally:
                 acc[_label] += time.perf_counter_ns() - t
-        setattr(owner, name, timed)
-        undo.append(lambda owner=owner, name=name, f=f: setattr(owner, name, f))
+        setattr(owner, name, classmethod(timed) if isinstance(raw, classmethod) else timed)
+        undo.append(lambda owner=owner, name=name, raw=raw: setattr(owner, name, raw))
     return {"acc": acc, "undo": undo}
+
+
+def bare_numpy_steps(model, data, examples, repeat: int = 3) -> tuple[float, int]:
+    """Seconds per example of the bare closed-form exact step in numpy (see the module
+    docstring), best of ``repeat`` sweeps over the examples whose beams are conjunctions of
+    positive literals; returns ``(seconds per example, examples timed)``."""
+    import numpy as np
+
+    from gal_ppl.grounding import compile_beam
+    from gal_ppl.joint import scene_features
+
+    chans = sorted(set(model.bank.channels))
+    prepared = []
+    for ex in examples:
+        scene = data.scene(ex.scene)
+        feats = scene_features(scene, chans)
+        problem = model.problem(ex.sentence, scene, target=ex.target, features=feats)
+        if problem is None or problem.relations:
+            continue
+        beam = compile_beam(problem)
+        if beam.general or any(-1 in row for row in beam.sign_rows):
+            continue
+        result = model.parser.parse(ex.sentence, beam=model.beam)
+        jac = torch.autograd.functional.jacobian(lambda w: result.log_probs(w), model.parser.weights.detach())
+        xs = []
+        for c in problem.classifiers:
+            ch = model.bank.channel_of[c]
+            x = feats[ch].to(torch.float64)
+            if ch in model.bank.mean:
+                x = (x - model.bank.mean[ch]) / model.bank.std[ch]
+            xs.append(x.numpy())
+        prepared.append((problem.log_prior.detach().numpy().copy(), problem.logits.detach().numpy().copy(),
+                         np.array(beam.sign_rows, dtype=np.float64).reshape(len(beam.sign_rows), -1),
+                         problem.target.numpy(), jac.numpy(), xs,
+                         [np.zeros(x.shape[1]) for x in xs], np.zeros(jac.shape[1])))
+    if not prepared:
+        return float("nan"), 0
+
+    def step(lp, logits, pos, g, jac, xs, betas, theta, lr=0.1):
+        ls_p = -np.logaddexp(0.0, -logits)                      # log sigmoid
+        log_t = pos @ ls_p.T                                    # (N, M)
+        with np.errstate(divide="ignore"):
+            log_f = np.log(-np.expm1(np.minimum(log_t, -1e-300)))
+        per = np.where(g[None, :], log_t, log_f).sum(1)
+        joint = lp + per
+        top = joint.max()
+        ll = top + np.log(np.exp(joint - top).sum())
+        qz = np.exp(joint - ll)
+        p = np.exp(ls_p)
+        # q(w_oc): in G, every form using c forces w; outside G, Bayes on "not all true"
+        pt = np.exp(log_t)
+        out_w = np.where(pos[:, None, :] > 0, p[None] * (1 - pt[:, :, None] / np.maximum(p[None], 1e-300))
+                         / np.maximum(1 - pt[:, :, None], 1e-300), p[None])      # (N, M, K)
+        qw_z = np.where(g[None, :, None], np.where(pos[:, None, :] > 0, 1.0, p[None]), out_w)
+        qw = np.einsum("n,nmk->mk", qz, qw_z)
+        theta += lr * (jac.T @ qz)
+        for k, x in enumerate(xs):
+            betas[k] += lr * ((qw[:, k] - p[:, k]) @ x)
+        return ll
+
+    best = float("inf")
+    for _ in range(repeat):
+        t = time.process_time()
+        for args in prepared:
+            step(*args)
+        best = min(best, (time.process_time() - t) / len(prepared))
+    return best, len(prepared)
 
 
 def paper_updates(data_path: str, data) -> int:
@@ -95,24 +170,13 @@ def budget(data_path: str, data, rest_ms: float, parse_ms: float, wall_s: float 
           "before evaluation and the supervised starts")
 
 
-def main(args) -> None:
-    torch.set_num_threads(1)
-    import pyro
-
-    pyro.enable_validation(False)
-    from gal_ppl.bootstrap import bootstrap
+def run_one(args, data, split, init_dir, batch_size: int, clock) -> dict:
+    """One training run from the saved supervised start; per-pass costs and the weights."""
     from gal_ppl.ccg import Parser
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.joint import JointModel
     from gal_ppl.learning import OnlineEM
-    from gal_ppl.perception import featurize_dataset
 
-    data = featurize_dataset(load_dataset(args.data), progress=False)
-    split = paper_split(data, seed=0)
-    torch.manual_seed(0)
-    model = bootstrap(data, INITIAL, examples=split.init, seed=0)
-
-    clock = time.process_time if args.clock == "cpu" else time.perf_counter
+    model = JointModel.load(init_dir)
     parse_time = [0.0]
     original = Parser.parse
 
@@ -135,7 +199,8 @@ def main(args) -> None:
     Parser.parse = timed_parse
     parts = _breakdown() if args.breakdown else None
     try:
-        learner = OnlineEM(inference="exact", passes=args.passes, progress=False, seed=0, callback=callback)
+        learner = OnlineEM(inference="exact", passes=args.passes, progress=False, seed=0, callback=callback,
+                           batch_size=batch_size)
         parse_time[0] = 0.0
         started[0] = clock()
         learner.fit(model, data, split.train)
@@ -143,19 +208,13 @@ def main(args) -> None:
         for undo in reversed((parts or {}).get("undo", [])):
             undo()
         Parser.parse = original
-    print(f"{args.data}: paper split, {len(split.init)} supervised, {len(split.train)} training examples, "
-          f"{args.passes} passes of exact online EM (Pyro SVI); {args.clock} time")
+    print(f"batch size {batch_size}: {args.passes} passes of exact online EM (EMSVI); {args.clock} time")
     print(f"{'pass':>4} {'updates':>8} {'s':>7} {'ms/example':>11} {'parse ms':>9} {'rest ms':>8}")
     for k, (sec, parse, updates, n) in enumerate(per_pass):
         print(f"{k + 1:>4} {updates:>8} {sec:7.2f} {1e3 * sec / n:11.3f} {1e3 * parse / n:9.3f} "
               f"{1e3 * (sec - parse) / n:8.3f}")
-    sec = sum(p[0] for p in per_pass)
-    parse = sum(p[1] for p in per_pass)
-    n = sum(p[3] for p in per_pass)
     later = per_pass[1:] or per_pass
     lsec, lparse, ln = (sum(p[i] for p in later) for i in (0, 1, 3))
-    print(f"all  {sum(p[2] for p in per_pass):>8} {sec:7.2f} {1e3 * sec / n:11.3f} {1e3 * parse / n:9.3f} "
-          f"{1e3 * (sec - parse) / n:8.3f}")
     print(f"passes 2+: {1e3 * lsec / ln:.3f} ms/example, of which parsing {1e3 * lparse / ln:.3f}, "
           f"the rest {1e3 * (lsec - lparse) / ln:.3f}")
     budget(args.data, data, 1e3 * (lsec - lparse) / ln, 1e3 * lparse / ln)
@@ -164,7 +223,39 @@ def main(args) -> None:
         print("where the time goes (all passes, per example, wall clock, nested parts indented):")
         for label, depth in _PARTS:
             print(f"  {'  ' * depth}{label:{40 - 2 * depth}s} {parts['acc'][label] / 1e3 / n:8.1f} us")
-    w = weights(model)
+    return {"batch_size": batch_size, "rest_ms": 1e3 * (lsec - lparse) / ln, "parse_ms": 1e3 * lparse / ln,
+            "weights": weights(model), "model": model}
+
+
+def main(args) -> None:
+    import tempfile
+
+    torch.set_num_threads(1)
+    import pyro
+
+    pyro.enable_validation(False)
+    from gal_ppl.bootstrap import bootstrap
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.perception import featurize_dataset
+
+    data = featurize_dataset(load_dataset(args.data), progress=False)
+    split = paper_split(data, seed=0)
+    torch.manual_seed(0)
+    clock = time.process_time if args.clock == "cpu" else time.perf_counter
+    print(f"{args.data}: paper split, {len(split.init)} supervised, {len(split.train)} training examples")
+    with tempfile.TemporaryDirectory() as tmp:
+        init_dir = Path(tmp) / "init"
+        bootstrap(data, INITIAL, examples=split.init, seed=0).save(init_dir)
+        runs = [run_one(args, data, split, init_dir, b, clock) for b in args.batch_size]
+    if args.bare:
+        sec, n = bare_numpy_steps(runs[-1]["model"], data, split.train)
+        print(f"bare closed-form exact step (numpy, no autograd; {n} conjunctive examples): "
+              f"{1e3 * sec:.3f} ms/example")
+        for r in runs:
+            print(f"batch size {r['batch_size']}: training cost per example (parse excluded) "
+                  f"{r['rest_ms']:.3f} ms = {r['rest_ms'] / (1e3 * sec):.2f}x the bare step")
+    w = runs[0]["weights"]
     if args.save:
         torch.save(w, args.save)
         print(f"weights written to {args.save}")
@@ -182,6 +273,10 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("data", nargs="?", default=str(Path.home() / ".local/share/gal-ppl/toys"))
     ap.add_argument("--passes", type=int, default=3)
+    ap.add_argument("--batch-size", type=int, nargs="+", default=[1], metavar="B",
+                    help="lessons per update; several sizes: one run each (default 1)")
+    ap.add_argument("--bare", action="store_true",
+                    help="also time the bare closed-form exact step in numpy (the compute floor)")
     ap.add_argument("--clock", choices=["cpu", "wall"], default="cpu",
                     help="process CPU time (default: steadier on a shared machine) or wall time")
     ap.add_argument("--breakdown", action="store_true",

@@ -127,8 +127,8 @@ STORY_CASES = [("exact", "unary"), ("exact", "mixed"), ("exact", "relation"),
 def test_the_fisher_shortcut_is_the_explicit_e_and_m_step(estep, family):
     """The loss's special case: ``-log P(G|x,O)`` (no posterior formed) has the gradient of the
     explicit E/M form ``-E_q[log P(z|x) + log P(w|O) + log P(r|O)]`` with ``q`` the guide's
-    posterior, to 1e-9, for every story (for ``exact`` on factorising beams the shortcut goes
-    through the padded minibatch kernel, on coupling ones through ``objective``)."""
+    posterior, to 1e-9, for every story (the minibatch kernel's own case is
+    test_learning_pyro.py's eight-lesson test)."""
     forms = None if family == "unary" else FORMS.get(family)
     problem = generate_problem(family, 3, seed=4, forms=forms)
     guide = EMGuide(estep)

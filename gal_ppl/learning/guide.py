@@ -128,7 +128,7 @@ class EMLoss(ELBO):
     at the current parameters (Fisher's identity), so the loss is ``-Σ_b log P(G_b|x_b,O_b)``
     and ``q`` is never formed: one backward pass instead of an E-step pass plus an M-step pass.
     For the ``exact`` strategy (:class:`~gal_ppl.inference.exact.ExactStrategy`) the problems
-    whose forms factorise over objects are scored together, one padded
+    of a minibatch of two or more lessons whose forms factorise over objects are scored together, one padded
     :class:`~gal_ppl.grounding.batch.ProblemBatch` in a ``pyro.plate("lessons")`` whose
     ``pyro.factor`` sites carry ``log P(G_b|x_b,O_b)`` (the loss is the trace's
     ``-log_prob_sum()``, an inconsistent lesson masked out with ``poutine.mask``); those that
@@ -205,7 +205,7 @@ class EMLoss(ELBO):
             if p is None:
                 skip(i, NoReading("the sentence has no reading in the beam"))
                 continue
-            if closed and batchable(p):
+            if closed and len(problems) > 1 and batchable(p):
                 batched.append(i)
                 continue
             try:

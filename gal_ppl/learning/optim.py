@@ -5,18 +5,22 @@ Update ``t`` (``t`` = examples stepped on before it, over all passes) uses
 UBL/SPF learners it builds on).
 
 It is a :class:`pyro.optim.PyroOptim` over ``torch.optim.SGD`` (no momentum, no weight decay,
-``foreach=False``: the step is ``p.add_(grad, alpha=-α_t)``), one ``torch`` optimiser per
-parameter as Pyro keeps them. Why not :class:`pyro.optim.LambdaLR`: it keeps one scheduler per
+``foreach=False``: the step is ``p.add_(grad, alpha=-α_t)``). Pyro keeps one ``torch``
+optimiser per parameter, for optimisers with per-parameter state (Adam's moments); plain SGD
+has none, and one ``SGD.step`` per parameter cost more than the update's backward pass at
+``B = 1``, so one ``torch.optim.SGD`` steps all the parameters of an update together (they
+are its param group for the step). Why not :class:`pyro.optim.LambdaLR`: it keeps one scheduler per
 parameter, each counting its own steps from the moment the parameter is first seen, and steps
 all of them on ``scheduler.step()``; in online EM most parameters (the classifiers a lesson
 does not mention) are untouched by most updates, and a classifier first touched at update
 ``t`` must get ``α_t``, not ``α_0``. So the schedule is one global clock ``t`` (set by the
 learner, or advanced by :meth:`OnlineSGD.tick`), and before each step the learning rate of
-the parameter's own ``torch.optim.SGD`` is set to ``α_t`` through its ``param_groups`` (the
-documented way to schedule a torch optimiser by hand).
+the ``torch.optim.SGD`` is set to ``α_t`` through its ``param_groups`` (the documented way to
+schedule a torch optimiser by hand).
 
 A parameter whose gradient is not finite is not stepped, and ``skipped_nonfinite_`` counts
-them. Gradients are dropped after the step (``p.grad = None``).
+them (one finiteness check over all the gradients, then per tensor only when it fails).
+Gradients are dropped after the step (``p.grad = None``).
 """
 
 from __future__ import annotations
@@ -48,7 +52,7 @@ class OnlineSGD(PyroOptim):
         self.decay = float(decay)
         self.t = int(start)
         self.skipped_nonfinite_ = 0
-        self._current: dict[str, torch.Tensor] = {}     # name -> the tensor last stepped
+        self._sgd: torch.optim.SGD | None = None
         super().__init__(torch.optim.SGD, {"lr": self.learning_rate, "foreach": False})
 
     def lr(self, t: int | None = None) -> float:
@@ -57,40 +61,47 @@ class OnlineSGD(PyroOptim):
         return self.learning_rate / (1.0 + self.decay * t)
 
     def __call__(self, params: Iterable[torch.Tensor], *args, **kwargs) -> None:
-        """Step ``params`` (tensors of the param store) by ``α_t``; see the module docstring."""
-        import pyro
-
-        store = pyro.get_param_store()
-        self.step_named({store.param_name(p) or str(id(p)): p for p in params})
+        """Step ``params`` by ``α_t`` (``pyro.optim``'s calling convention)."""
+        self.step_named({str(i): p for i, p in enumerate(params)})
 
     def step_named(self, params: Mapping[str, torch.Tensor]) -> None:
-        """Step ``{name: tensor}`` by ``α_t``; a name whose tensor was replaced (the parser's
-        weight vector grows by concatenation) drops the old tensor's optimiser."""
-        lr = self.lr()
+        """Step ``{name: tensor}`` by ``α_t`` (one ``torch.optim.SGD.step`` for all of them)."""
         ps = []
-        for name, p in params.items():
-            g = p.grad
-            if g is None:
-                continue
-            if not bool(torch.isfinite(g).all()):
-                self.skipped_nonfinite_ += 1
-                p.grad = None
-                continue
-            old = self._current.get(name)
-            if old is not None and old is not p:
-                self.optim_objs.pop(old, None)
-                self.grad_clip.pop(old, None)
-            self._current[name] = p
-            opt = self.optim_objs.get(p)
-            if opt is not None:
-                opt.param_groups[0]["lr"] = lr
-            else:
-                self.pt_optim_args = {"lr": lr, "foreach": False}   # for the optimiser made now
-            ps.append(p)
+        grads = []
+        for p in params.values():
+            if p.grad is not None:
+                ps.append(p)
+                grads.append(p.grad.reshape(-1))
+        if not ps:
+            return
+        if not bool(torch.isfinite(torch.cat(grads) if len(grads) > 1 else grads[0]).all()):
+            keep = []
+            for p in ps:
+                if bool(torch.isfinite(p.grad).all()):
+                    keep.append(p)
+                else:
+                    self.skipped_nonfinite_ += 1
+                    p.grad = None
+            ps = keep
         if ps:
-            super().__call__(ps)
+            opt = self.sgd
+            group = opt.param_groups[0]
+            group["params"] = ps
+            group["lr"] = self.lr()
+            opt.step()
+            group["params"] = []          # holds no tensor between updates
         for p in ps:
             p.grad = None
+
+    @property
+    def sgd(self) -> torch.optim.SGD:
+        """The one ``torch.optim.SGD`` (no momentum, no weight decay, ``foreach=False``) that
+        steps every parameter: plain SGD keeps no per-parameter state, so the update's
+        parameters are put in its one param group for the step and taken out after it."""
+        if self._sgd is None:
+            self._sgd = torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=self.learning_rate,
+                                        foreach=False)
+        return self._sgd
 
     def tick(self, n: int = 1) -> None:
         """``n`` examples done: advance the schedule."""

@@ -13,7 +13,7 @@ import torch
 from oracles import brute_force
 
 from gal_ppl.grounding.families import generate_problem
-from gal_ppl.learning import EMGuide, EMLoss, OnlineEM, OnlineSGD
+from gal_ppl.learning import EMGuide, EMLoss, OnlineEM
 
 pyro = pytest.importorskip("pyro")
 
@@ -42,7 +42,7 @@ def _grads(problem, guide, fisher):
         store = pyro.get_param_store()
         names = ["theta", "logits"] + (["rel"] if problem.relations else [])
         params = [store[n] for n in names]
-        loss = EMLoss(fisher=fisher)(prog, guide)
+        loss = EMLoss(fisher=fisher).differentiable_loss(prog, guide, None)
         return [-g for g in torch.autograd.grad(loss, params)]
 
 
@@ -85,17 +85,7 @@ def test_monte_carlo_em_step_is_close_to_the_exact_one(family):
 
 
 def _svi(problem, estep, **guide_kw):
-    from pyro.infer import SVI
-
-    loss = EMLoss()
-
-    def lag(model, guide, *args):
-        value = loss(model, guide, *args)
-        value.backward()
-        return value
-
-    return SVI(LeafProgram(problem), EMGuide(estep, **guide_kw), OnlineSGD(0.1, 1e-5),
-               loss=loss, loss_and_grads=lag)
+    return OnlineEM(inference=EMGuide(estep, **guide_kw), progress=False).make_svi(program=LeafProgram(problem))
 
 
 def test_problems_no_strategy_can_answer_are_skipped_and_counted():
@@ -125,3 +115,24 @@ def test_unconverged_monte_carlo_steps_are_skipped_and_counted():
             assert outcome == "unconverged" and svi.optim.t == 0
         else:   # a chain can look converged by chance: then the step is taken
             assert outcome == "update"
+
+
+# every story the E-step can run on, and the problems each takes
+STORY_CASES = [("exact", "unary"), ("exact", "mixed"), ("exact", "relation"),
+               ("enum:story=collapsed", "unary"), ("enum:story=joint", "unary"),
+               ("enum:story=relational", "exists"), ("enum:story=relational", "relation")]
+
+
+@pytest.mark.parametrize("estep,family", STORY_CASES)
+def test_the_fisher_shortcut_is_the_explicit_e_and_m_step(estep, family):
+    """The loss's special case: ``-log P(G|x,O)`` (no posterior formed) has the gradient of the
+    explicit E/M form ``-E_q[log P(z|x) + log P(w|O) + log P(r|O)]`` with ``q`` the guide's
+    posterior, to 1e-9, for every story (the minibatch kernel's own case is
+    test_learning_pyro.py's eight-lesson test)."""
+    forms = None if family == "unary" else FORMS.get(family)
+    problem = generate_problem(family, 3, seed=4, forms=forms)
+    guide = EMGuide(estep)
+    a = _grads(problem, guide, True)
+    b = _grads(problem, guide, False)
+    for x, y in zip(a, b):
+        assert torch.allclose(x, y, atol=1e-9, rtol=0), (x - y).abs().max()

@@ -279,3 +279,39 @@ def test_ask_on_a_session_counts_the_new_classifiers_uncertainty(toys, data, tmp
 
 def weights_of(model):
     return [model.parser.weights.detach().clone()] + [p.detach().clone() for p in model.bank.parameters()]
+
+
+# ---------------------------------------------------------------------------- behind the learner's M-step interface
+
+def test_laplace_mstep_plugs_into_online_em(toys, data):
+    from gal_ppl.experiments.splits import paper_split
+    from gal_ppl.joint import JointModel
+    from gal_ppl.learning import OnlineEM
+    from gal_ppl.learning.laplace_mstep import LaplaceMStep
+
+    model = JointModel.load(toys[1])
+    theta0 = model.parser.weights.detach().clone()
+    exs = paper_split(data, seed=0).train[:8]
+    plug = LaplaceMStep(max_lessons=5)
+    OnlineEM(passes=1, progress=False, msteps=[plug]).fit(model, data, exs)
+    st = state_of(model)
+    assert len(st.lessons) == 5 and st.folded == 3            # bounded: 8 lessons, a window of 5
+    fitted = [c for c in st.posteriors if c.startswith("NEW")]
+    assert fitted and set(fitted) == set(st.posteriors)       # it refits only what it owns
+    for c in fitted:                                            # the bank holds the refit MAP
+        theta = torch.cat([model.bank.weight[c].detach(), model.bank.bias[c].detach().reshape(1)])
+        assert torch.allclose(theta, st.posteriors[c].mean.to(theta.dtype))
+    assert not torch.equal(model.parser.weights.detach()[: theta0.numel()], theta0)   # the parser stepped (SGD)
+    # a checkpoint's state comes back whole
+    saved = plug.state_dict()
+    import json
+
+    json.dumps(saved)
+    other = LaplaceMStep(max_lessons=5)
+    twin = JointModel.load(toys[1])
+    other.bind(twin)
+    other.load_state_dict(saved)
+    st2 = state_of(twin)
+    assert [r.scene for r in st2.lessons] == [r.scene for r in st.lessons] and st2.folded == 3
+    for c in st.priors:
+        assert torch.allclose(st2.priors[c].precision, st.priors[c].precision)

@@ -25,6 +25,13 @@ M-step) for comparison. Data and models are cached under ``--out`` (default: a f
 
     .venv/bin/python benchmarks/fewshot_teaching.py            # all 12 attributes, ~10 min
     .venv/bin/python benchmarks/fewshot_teaching.py --quick    # red, blue, cube, arch, known names
+    .venv/bin/python benchmarks/fewshot_teaching.py --attributes "" --known-names "" --ask red,green,blue
+
+``--ask`` compares "ask me" with random questions (issue 23's fourth target): one lesson, then
+answers to questions about the objects of a pool of lesson scenes (``--ask-pool``) until 90% of
+the unseen scenes are exactly right; "ask me" picks the object of largest expected gain over
+the readings and the new classifier's weights across the pool's scenes, random questions draw
+from the same objects.
 """
 
 from __future__ import annotations
@@ -162,6 +169,54 @@ def run_case(args, root, data, split, attribute, known, n_lessons, draws):
     return rows
 
 
+def run_asking(args, root, data, attribute, known, how, draw):
+    """One lesson, then answers to questions until 90% of the unseen scenes are exactly right:
+    ``how`` = "ask" (the object of largest expected gain over the pool's scenes,
+    :func:`gal_ppl.serve.asking.best_question_among` with the new classifiers' logit
+    variances) or "random" (a uniformly drawn object of the same pool). Returns the number of
+    answers (``args.max_answers + 1`` when never reached) and the accuracy after each."""
+    from gal_ppl.experiments.splits import paper_split
+    from gal_ppl.learning.fewshot import reading_logits
+    from gal_ppl.serve import TeachingSession
+    from gal_ppl.serve.asking import best_question_among
+
+    split = paper_split(data, seed=0, initial=known)
+    pool = eligible_scenes(data, split.train_scenes, attribute, known)
+    rng = np.random.default_rng([draw, zlib.crc32(attribute.encode()), 7])
+    picks = [pool[i] for i in rng.choice(len(pool), size=min(1 + args.ask_pool, len(pool)), replace=False)]
+    first, qpool = picks[0], picks[1:]
+    tests = sorted(split.test_scenes, key=lambda sid: not extension(data.scene(sid), attribute))[:args.test]
+    session = TeachingSession(model_for(root, data, 0, known), {sid: data.scene(sid) for sid in picks + tests},
+                              Path(tempfile.mkdtemp()))
+    session.teach(SENTENCE, first, sorted(extension(data.scene(first), attribute)))
+
+    def accuracy():
+        return sum(frozenset(session.look(SENTENCE, sid)["selected"]) == extension(data.scene(sid), attribute)
+                   for sid in tests) / len(tests)
+
+    asked: set = set()
+    curve = [accuracy()]
+    while curve[-1] < args.target and len(asked) < args.max_answers:
+        left = [(sid, o) for sid in qpool for o in data.scene(sid).object_ids if (sid, o) not in asked]
+        if not left:
+            break
+        if how == "ask":
+            problems, forms = {}, {}
+            for sid in qpool:
+                problem = session._problem(SENTENCE, data.scene(sid))
+                problems[sid] = problem
+                forms[sid] = reading_logits(session.model, data.scene(sid), problem)
+            q = best_question_among(problems, form_logits=forms, exclude=asked)
+            sid, oid = q["scene"], q["object"]
+        else:
+            sid, oid = left[int(rng.integers(len(left)))]
+        asked.add((sid, oid))
+        session.answer(SENTENCE, sid, oid, oid in extension(data.scene(sid), attribute))
+        curve.append(accuracy())
+    reached = len(asked) if curve[-1] >= args.target else args.max_answers + 1
+    return reached, curve
+
+
 def main(args) -> None:
     import torch
 
@@ -212,11 +267,30 @@ def main(args) -> None:
     for attr in names:
         report(attr, "new name", args.name_lessons,
                run_case(args, root, data, split, attr, tuple(INITIAL), args.name_lessons, args.draws))
+    if args.ask:
+        print(f"\n'ask me' against random questions: 1 lesson, then answers until {100 * args.target:.0f}% of "
+              f"the unseen scenes are exactly right (at most {args.max_answers}; a pool of {args.ask_pool} "
+              f"lesson scenes to ask about; {args.draws} draws)")
+        need = {"ask": [], "random": []}
+        for attr in [a for a in args.ask.split(",") if a]:
+            known = tuple(a for a in INITIAL if a != attr)
+            row = {}
+            for how in ("ask", "random"):
+                got = [run_asking(args, root, data, attr, known, how, d) for d in range(args.draws)]
+                row[how] = [g[0] for g in got]
+                need[how] += row[how]
+            fmt = lambda xs: ",".join(str(x) if x <= args.max_answers else f">{args.max_answers}" for x in xs)  # noqa: E731
+            print(f"{attr:>9}: answers needed, ask me {fmt(row['ask'])}; random {fmt(row['random'])}", flush=True)
+        ratio = np.mean(need["ask"]) / max(1e-9, np.mean(need["random"]))
+        print(f"mean answers needed (a draw that never got there counts {args.max_answers + 1}): ask me "
+              f"{np.mean(need['ask']):.1f}, random {np.mean(need['random']):.1f}, ratio {ratio:.2f}")
     print()
     for case in ("new colour", "new shape", "new name"):
         if case in summary:
             print(f"mean {case}: {np.mean(summary[case]):.1f}% exactly right (plain LR "
                   f"{np.mean(summary[case + ' LR']):.1f}%) over {len(summary[case])} attribute(s)")
+    if not summary:
+        return
     print(f"largest change of a known classifier's per-object accuracy: {max(summary['damage']):.1f} points")
     print(f"mean seconds of one lesson (TeachingSession.teach, with the page's two looks): wall "
           f"{np.mean(summary['teach_s']):.3f}, CPU {np.mean(summary['teach_cpu_s']):.3f} (one thread; the wall "
@@ -238,5 +312,9 @@ if __name__ == "__main__":
     ap.add_argument("--known-names", default=",".join(["purple", "yellow", "sphere", "brick"]),
                     help="known attributes taught under a new name")
     ap.add_argument("--quick", action="store_true", help="red, blue, cube, arch; purple and sphere as names")
+    ap.add_argument("--ask", default="", help="colours for the 'ask me' against random questions comparison")
+    ap.add_argument("--ask-pool", type=int, default=4, help="lesson scenes the questions are about")
+    ap.add_argument("--max-answers", type=int, default=12)
+    ap.add_argument("--target", type=float, default=0.9)
     ap.add_argument("--out", default=None, help="cache folder for data and models")
     main(ap.parse_args())

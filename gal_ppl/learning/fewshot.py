@@ -50,7 +50,7 @@ from gal_ppl.learning.laplace import (
 )
 
 __all__ = ["LessonRecord", "FewShotState", "ClassifierMStep", "state_of", "record_lesson", "fewshot_lesson",
-           "start_new_classifiers", "logit_variances"]
+           "start_new_classifiers", "logit_variances", "reading_logits"]
 
 STATE_ATTR = "fewshot_state"
 
@@ -83,6 +83,9 @@ class FewShotState:
     posteriors: dict[str, LaplacePosterior] = field(default_factory=dict)
     new: set[str] = field(default_factory=set)        # classifiers whose prior is the channel prior
     words: set[str] = field(default_factory=set)      # the words taught (their lexemes start at 0)
+    # reading (form) -> {new classifier: its Laplace posterior given that reading}: the
+    # classifier each reading would have, for "ask me"
+    reading_fits: dict[str, dict[str, LaplacePosterior]] = field(default_factory=dict)
     folded: int = 0                                    # lessons folded into the priors
 
 
@@ -316,7 +319,8 @@ def fewshot_lesson(model: Any, learner: Any, data: Any, example: Any, scene: Any
             # one reading posterior serves both M-steps of the round (it does not depend on
             # the parser's learned weights: P₀ has the taught words' lexemes at 0)
             mstep._fold(model)
-            lessons, _ = mstep.reading_posteriors(model)
+            lessons, readings = mstep.reading_posteriors(model)
+            st.reading_fits = {f: dict(r.refit) for f, r in readings.items() if r.refit}
             posteriors = mstep.refit(model, evidence=mstep._estep_readings(model, st.lessons, None, lessons))
             fit_parser_to_readings(model, lessons, set(st.words))
             continue
@@ -377,4 +381,40 @@ def logit_variances(model: Any, scene: Any, classifiers: Sequence[str], mstep: C
         xa = augment(_standardised(bank, bank.channel_of[c], feats[bank.channel_of[c]]))
         sol = torch.cholesky_solve(xa.T, torch.linalg.cholesky(post.precision))
         out[:, k] = (xa * sol.T).sum(1).clamp_min(0)
+    return out
+
+
+def reading_logits(model: Any, scene: Any, problem: Any, mstep: ClassifierMStep | None = None
+                   ) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Per reading ``z_i`` of ``problem``: ``(mean, variance)`` of every object's logits
+    (``(|O|, K)`` each), a new classifier of ``z_i`` taken from its Laplace posterior *given
+    that reading* (fitted to the labels ``z_i`` implies, :mod:`~gal_ppl.learning.meanings`),
+    else from :func:`logit_variances` and the bank. What "ask me" needs: the reading "a new
+    colour" predicts with the classifier it would have, not with one fitted to a mixture."""
+    from gal_ppl.joint import scene_features
+    from gal_ppl.learning.laplace import augment
+
+    st = state_of(model)
+    bank = model.bank
+    base_mu = problem.logits.detach().to(torch.float64)
+    base_var = logit_variances(model, scene, problem.classifiers, mstep)
+    feats = None
+    out = []
+    for z in problem.logical_forms:
+        fits = st.reading_fits.get(str(z), {})
+        mu, var = base_mu, base_var
+        if fits:
+            mu, var = base_mu.clone(), base_var.clone()
+            if feats is None:
+                feats = scene_features(scene, sorted({bank.channel_of[c] for c in bank.names
+                                                      if bank.channel_of[c] != "relation"}))
+            for c, post in fits.items():
+                if c not in problem.classifiers:
+                    continue
+                k = problem.classifiers.index(c)
+                xa = augment(_standardised(bank, bank.channel_of[c], feats[bank.channel_of[c]]))
+                mu[:, k] = xa @ post.mean
+                sol = torch.cholesky_solve(xa.T, torch.linalg.cholesky(post.precision))
+                var[:, k] = (xa * sol.T).sum(1).clamp_min(0)
+        out.append((mu, var))
     return out

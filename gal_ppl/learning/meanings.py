@@ -37,6 +37,7 @@ lessons are not counted twice through what the parser has learned from them).
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -59,7 +60,7 @@ class Reading:
     positives: int = 0
     lessons: int = 0
     score: float = 0.0          # log S(z)
-    refit: dict[str, torch.Tensor] = field(default_factory=dict)   # new classifier -> θ̂_zc
+    refit: dict[str, Any] = field(default_factory=dict)   # new classifier -> its Laplace fit under z
 
 
 @dataclass
@@ -69,6 +70,7 @@ class LessonReadings:
     record: Any
     problem: Any
     forms: list[str]
+    parse: Any                           # the beam of the readings (parsed under P₀)
     q: torch.Tensor                      # (N,)
     log_prior0: torch.Tensor             # (N,) log P₀(z | x)
     w_given_z: list[torch.Tensor | None]  # per form (|O|, K), None when P(G | z) = 0
@@ -93,15 +95,32 @@ def conjunctive_classifiers(z: Any) -> list[str] | None:
     return out
 
 
-def prior_log_probs(model: Any, parse: Any, words: set[str]) -> torch.Tensor:
-    """``log P₀(z | x)`` over ``parse``'s beam: the parser's weights with every lexeme of a word
-    in ``words`` (and its lexeme-template items) at 0, the value a new lexeme starts from."""
+def _prior_weights(model: Any, words: set[str]) -> torch.Tensor:
+    """The parser's weights with every lexeme of a word in ``words`` (and its lexeme-template
+    items) at 0, the value a new lexeme starts from."""
     w = model.parser.weights.detach().clone()
     idx = taught_features(model, words) if words else []
     if idx:
         w[torch.tensor(idx)] = 0.0
+    return w
+
+
+@contextmanager
+def _parser_weights(parser: Any, w: torch.Tensor):
+    """Parse under the weights ``w``; the parser's own weight tensor (the same object, which
+    Pyro's param store holds) is back afterwards."""
+    own = parser.features.weights
+    parser.features.weights = w
+    try:
+        yield
+    finally:
+        parser.features.weights = own
+
+
+def prior_log_probs(model: Any, parse: Any, words: set[str]) -> torch.Tensor:
+    """``log P₀(z | x)`` over ``parse``'s beam (:func:`_prior_weights`)."""
     with torch.no_grad():
-        return parse.log_probs(w).detach().to(torch.float64)
+        return parse.log_probs(_prior_weights(model, words)).detach().to(torch.float64)
 
 
 def _single(problem: Any, i: int, logits: torch.Tensor | None = None) -> Any:
@@ -129,7 +148,10 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
     readings: dict[str, Reading] = {}
     per_form: dict[str, list[tuple[int, int]]] = {}
     for rec in records:
-        parse = model.parser.parse(rec.sentence, beam=model.beam)
+        # the readings are the beam under P₀: a reading the lessons so far made unlikely stays
+        # in it, so that later evidence can still bring it back
+        with _parser_weights(model.parser, _prior_weights(model, words)):
+            parse = model.parser.parse(rec.sentence, beam=model.beam)
         if not list(parse.logical_forms):
             continue
         problem = model.problem(rec.sentence, rec.scene_stub(), target=list(rec.target), features=rec.features,
@@ -142,7 +164,7 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
                 post = strategy.posterior(_single(problem, i))
             w_given.append(post.w.detach().to(torch.float64) if post.consistent else None)
             per_form.setdefault(f, []).append((len(lessons), i))
-        lessons.append(LessonReadings(rec, problem, forms, torch.zeros(len(forms), dtype=torch.float64),
+        lessons.append(LessonReadings(rec, problem, forms, parse, torch.zeros(len(forms), dtype=torch.float64),
                                       prior_log_probs(model, parse, words), w_given))
     for f, where in per_form.items():
         r = Reading(form=f, lessons=len(where))
@@ -165,7 +187,7 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
                 continue
             x, y = torch.cat(xs), torch.cat(ys)
             post, prior, _, _ = fit_empirical_bayes(x, y, prior_of(c), max_iter=max_iter)
-            r.refit[c] = post.mean
+            r.refit[c] = post
             d = post.mean - prior.mean
             _, ld_h = torch.linalg.slogdet(post.precision)
             _, ld_p = torch.linalg.slogdet(prior.precision)
@@ -175,7 +197,8 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
         for li, i in where:
             les = lessons[li]
             logits = les.problem.logits.detach().clone().to(torch.float64)
-            for c, theta in r.refit.items():
+            for c, fit in r.refit.items():
+                theta = fit.mean
                 k = les.problem.classifiers.index(c)
                 ch = bank.channel_of[c]
                 x = _standardised(bank, ch, les.record.features[ch])
@@ -241,11 +264,9 @@ def fit_parser_to_readings(model: Any, lessons: Sequence[LessonReadings], words:
     for les in lessons:
         sent = les.record.sentence
         if sent not in groups:
-            p = model.parser.parse(sent, beam=model.beam)
-            if [str(z) for z in p.logical_forms] != les.forms:
-                continue
-            groups[sent] = (p, torch.zeros(len(les.forms), dtype=torch.float64))
-        groups[sent][1].add_(les.q)
+            groups[sent] = (les.parse, torch.zeros(len(les.forms), dtype=torch.float64))
+        if [str(z) for z in groups[sent][0].logical_forms] == les.forms:
+            groups[sent][1].add_(les.q)
     if not groups:
         return 0.0
     parts = list(groups.values())

@@ -71,8 +71,11 @@ def _h(p: torch.Tensor) -> torch.Tensor:
     return -(p * torch.log2(p) + q * torch.log2(q))
 
 
-def _parameter_gains(problem: Any, logit_var: torch.Tensor, samples: int, seed: int) -> list[dict[str, Any]] | None:
-    """The (Z, θ) gains of the module docstring, or None when a reading is not a conjunction."""
+def _parameter_gains(problem: Any, logit_var: torch.Tensor | None, samples: int, seed: int,
+                     form_logits: Any = None) -> list[dict[str, Any]] | None:
+    """The (Z, θ) gains of the module docstring, or None when a reading is not a conjunction.
+    ``form_logits``: per reading ``(mean, variance)`` of the logits (else the problem's
+    logits and ``logit_var`` for every reading)."""
     from gal_ppl.learning.meanings import conjunctive_classifiers
 
     cols = []
@@ -84,15 +87,20 @@ def _parameter_gains(problem: Any, logit_var: torch.Tensor, samples: int, seed: 
     prior = problem.log_prior.detach().double().exp()
     prior = prior / prior.sum()
     mu = problem.logits.detach().double()
-    sd = logit_var.detach().double().clamp_min(0).sqrt()
     eps = torch.randn(samples, *mu.shape, generator=torch.Generator().manual_seed(int(seed)), dtype=torch.float64)
-    p_obj = torch.sigmoid(mu.unsqueeze(0) + sd.unsqueeze(0) * eps)        # (S, |O|, K)
+    if form_logits is None:
+        sd = logit_var.detach().double().clamp_min(0).sqrt()
+        p_all = torch.sigmoid(mu.unsqueeze(0) + sd.unsqueeze(0) * eps)     # (S, |O|, K)
+        p_forms = [p_all] * len(cols)
+    else:
+        p_forms = [torch.sigmoid(m.double().unsqueeze(0) + v.double().clamp_min(0).sqrt().unsqueeze(0) * eps)
+                   for m, v in form_logits]
     out = []
     for j, oid in enumerate(problem.object_ids):
         p_yes_z = torch.empty(len(cols), dtype=torch.float64)
         eh = torch.empty(len(cols), dtype=torch.float64)
         for i, ks in enumerate(cols):
-            ps = p_obj[:, j, ks].prod(-1) if ks else torch.ones(samples, dtype=torch.float64)
+            ps = p_forms[i][:, j, ks].prod(-1) if ks else torch.ones(samples, dtype=torch.float64)
             p_yes_z[i] = ps.mean()
             eh[i] = _h(ps).mean()
         p_yes = float((prior * p_yes_z).sum())
@@ -108,7 +116,7 @@ def _parameter_gains(problem: Any, logit_var: torch.Tensor, samples: int, seed: 
 
 
 def information_gains(problem: Any, strategy: Any = "exact", logit_var: torch.Tensor | None = None,
-                      samples: int = 256, seed: int = 0) -> list[dict[str, Any]]:
+                      samples: int = 256, seed: int = 0, form_logits: Any = None) -> list[dict[str, Any]]:
     """``EIG(o)`` for every object of ``problem`` (see the module docstring), in scene order.
 
     Each entry: ``object``, ``gain_bits`` (``I(Z; A_o)``, or with ``logit_var`` (``(|O|, K)``,
@@ -116,15 +124,19 @@ def information_gains(problem: Any, strategy: Any = "exact", logit_var: torch.Te
     and the parameters, split into ``gain_readings_bits`` and ``gain_parameters_bits``),
     ``p_yes`` (``P(A_o = 1)``), ``answer_entropy_bits`` (``H(A_o)``), ``z_if_yes`` /
     ``z_if_no`` (``P(Z | A_o)`` as lists). Readings that relate objects to each other have no
-    one-object question and are refused.
+    one-object question and are refused. ``form_logits``: per reading, the ``(mean, variance)``
+    of the logits under the classifiers that reading would have
+    (:func:`gal_ppl.learning.fewshot.reading_logits`), instead of one ``logit_var`` for all.
     """
     from gal_ppl.inference import get_strategy
 
     if getattr(problem, "has_relations", False):
         raise GalError("'ask me' needs readings that describe each object on its own; this "
                        "sentence relates objects to each other")
-    if logit_var is not None and bool((logit_var > 0).any()):
-        gains = _parameter_gains(problem, logit_var, samples, seed)
+    uncertain = (form_logits is not None and any(bool((v > 0).any()) for _, v in form_logits)) or \
+        (logit_var is not None and bool((logit_var > 0).any()))
+    if uncertain:
+        gains = _parameter_gains(problem, logit_var, samples, seed, form_logits)
         if gains is not None:
             return gains
     strategy = get_strategy(strategy)
@@ -141,7 +153,8 @@ def information_gains(problem: Any, strategy: Any = "exact", logit_var: torch.Te
             h_yes = entropy_bits(post_yes.z) if post_yes.consistent else 0.0
             h_no = entropy_bits(post_no.z) if post_no.consistent else 0.0
             gain = max(0.0, h_prior - p_yes * h_yes - (1.0 - p_yes) * h_no)
-            out.append({"object": oid, "gain_bits": gain, "p_yes": p_yes,
+            out.append({"object": oid, "gain_bits": gain, "gain_readings_bits": gain, "gain_parameters_bits": 0.0,
+                        "p_yes": p_yes,
                         "answer_entropy_bits": entropy_bits(torch.tensor([p_yes, 1.0 - p_yes])),
                         "z_if_yes": post_yes.z.detach().double().tolist(),
                         "z_if_no": post_no.z.detach().double().tolist()})
@@ -149,12 +162,12 @@ def information_gains(problem: Any, strategy: Any = "exact", logit_var: torch.Te
 
 
 def best_question(problem: Any, strategy: Any = "exact", exclude: set[str] | None = None,
-                  logit_var: torch.Tensor | None = None) -> dict[str, Any]:
+                  logit_var: torch.Tensor | None = None, form_logits: Any = None) -> dict[str, Any]:
     """The object with the largest expected gain (ties: the larger answer entropy, then scene
     order), with every object's gains under ``"gains"`` and ``H(Z)`` under ``"prior_entropy_bits"``.
     ``exclude`` leaves objects out (e.g. ones just asked about); ``logit_var``: see
     :func:`information_gains`."""
-    gains = information_gains(problem, strategy, logit_var=logit_var)
+    gains = information_gains(problem, strategy, logit_var=logit_var, form_logits=form_logits)
     pool = [g for g in gains if not exclude or g["object"] not in exclude] or gains
     best = max(pool, key=lambda g: (round(g["gain_bits"], 12), round(g["answer_entropy_bits"], 12)))
     prior = problem.log_prior.detach().double().exp()
@@ -163,7 +176,8 @@ def best_question(problem: Any, strategy: Any = "exact", exclude: set[str] | Non
 
 def best_question_among(problems: dict[str, Any], strategy: Any = "exact",
                         logit_vars: dict[str, torch.Tensor] | None = None,
-                        exclude: set[tuple[str, str]] | None = None) -> dict[str, Any]:
+                        exclude: set[tuple[str, str]] | None = None,
+                        form_logits: dict[str, Any] | None = None) -> dict[str, Any]:
     """The best question over several scenes (``{scene id: problem}``): the scene and object of
     the largest gain (:func:`best_question` in each, ``exclude`` as ``(scene, object)`` pairs);
     ``"scene"`` names the scene to show."""
@@ -173,7 +187,8 @@ def best_question_among(problems: dict[str, Any], strategy: Any = "exact",
         if skip >= set(problem.object_ids):
             continue
         q = best_question(problem, strategy, exclude=skip,
-                          logit_var=None if logit_vars is None else logit_vars.get(sid))
+                          logit_var=None if logit_vars is None else logit_vars.get(sid),
+                          form_logits=None if form_logits is None else form_logits.get(sid))
         key = (round(q["gain_bits"], 12), round(q["answer_entropy_bits"], 12))
         if best is None or key > best[0]:
             best = (key, {**q, "scene": sid})

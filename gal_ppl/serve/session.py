@@ -271,12 +271,12 @@ class TeachingSession:
 
                     start_new_classifiers(model)
             problem = self._problem(sentence, scene, model=model)
-            var = None
-            if self.mstep:   # the new classifiers' Laplace posteriors: ask about them too
-                from gal_ppl.learning.fewshot import logit_variances
+            forms = None
+            if self.mstep:   # the new classifiers' Laplace posteriors, per reading: ask about them too
+                from gal_ppl.learning.fewshot import reading_logits
 
-                var = logit_variances(model, scene, problem.classifiers)
-            q = best_question(problem, "exact", logit_var=var)
+                forms = reading_logits(model, scene, problem)
+            q = best_question(problem, "exact", form_logits=forms)
             q.update(sentence=sentence, scene=scene.id,
                      question=f"Is {q['object']} one of \u201c{sentence}\u201d?")
             return q

@@ -106,15 +106,19 @@ def _prior_weights(model: Any, words: set[str]) -> torch.Tensor:
 
 
 @contextmanager
-def _parser_weights(parser: Any, w: torch.Tensor):
-    """Parse under the weights ``w``; the parser's own weight tensor (the same object, which
-    Pyro's param store holds) is back afterwards."""
-    own = parser.features.weights
+def _parser_weights(parser: Any, w: torch.Tensor, span_beam: Any = "keep"):
+    """Parse under the weights ``w`` (and ``span_beam``, unless ``"keep"``); the parser's own
+    weight tensor (the same object, which Pyro's param store holds) is back afterwards."""
+    own, own_span = parser.features.weights, getattr(parser, "span_beam", None)
     parser.features.weights = w
+    if span_beam != "keep":
+        parser.span_beam = span_beam
     try:
         yield
     finally:
         parser.features.weights = own
+        if span_beam != "keep":
+            parser.span_beam = own_span
 
 
 def prior_log_probs(model: Any, parse: Any, words: set[str]) -> torch.Tensor:
@@ -148,10 +152,11 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
     readings: dict[str, Reading] = {}
     per_form: dict[str, list[tuple[int, int]]] = {}
     for rec in records:
-        # the readings are the beam under P₀: a reading the lessons so far made unlikely stays
-        # in it, so that later evidence can still bring it back
-        with _parser_weights(model.parser, _prior_weights(model, words)):
-            parse = model.parser.parse(rec.sentence, beam=model.beam)
+        # the readings are the beam under P₀ (every span keeping the whole beam: under P₀ the
+        # taught word's lexemes tie, and a narrower span beam would drop some at random): a
+        # reading the lessons so far made unlikely stays in it, so later evidence can bring it back
+        with _parser_weights(model.parser, _prior_weights(model, words), span_beam=None):
+            parse = model.parser.parse(rec.sentence, beam=max(int(model.beam), 2 * int(model.parser.span_beam or 0)))
         if not list(parse.logical_forms):
             continue
         problem = model.problem(rec.sentence, rec.scene_stub(), target=list(rec.target), features=rec.features,

@@ -1,0 +1,89 @@
+"""The paper protocol, side by side: a baseline installation against this checkout, alternating.
+
+Runs ``gal experiment paper`` (Figure 4 by default: ``--skip figure6 --skip synonyms``; the
+toys benchmark, features cached) with ``--jobs J`` for the baseline (another installation's
+Python, e.g. commit 6283193 installed non-editable into its own venv: ``--baseline-python``)
+and for this checkout at each ``--batch-size``, ``--repeat`` rounds, the order alternating
+within a round, and prints the wall time of each run, the Joint, Vision-only and
+Language-only F1 means over the runs, the ratios of the medians to the baseline's, and each
+batch size's F1 difference to ``B = 1``'s::
+
+    .venv/bin/python benchmarks/protocol_speed.py --baseline-python /work/wt/baseline-6283193/.venv/bin/python \\
+        [--runs 10] [--passes 10] [--jobs 2] [--repeat 3] [--batch-size 1 16]
+
+Each command runs in a fresh temporary output folder, from ``/`` (so that no source tree
+shadows the installed package). The machine it runs on is the machine measured: on a shared
+one, alternate and repeat, and compare ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+SYSTEMS = [("joint", "Joint"), ("vision_only", "Vision"), ("language_only", "Language")]
+
+
+def run(python: str, args, batch_size: int | None) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [python, "-m", "gal_ppl", "experiment", "paper", "--runs", str(args.runs), "--passes",
+               str(args.passes), "--jobs", str(args.jobs), "--out", str(Path(tmp) / "out"), "--quiet"]
+        for part in args.skip:
+            cmd += ["--skip", part]
+        if args.data:
+            cmd += ["--data", args.data]
+        if batch_size is not None:
+            cmd += ["--batch-size", str(batch_size)]
+        t = time.perf_counter()
+        subprocess.run(cmd, cwd="/", check=True, stdout=subprocess.DEVNULL)
+        wall = time.perf_counter() - t
+        res = json.loads((Path(tmp) / "out" / "results.json").read_text())
+    f1 = {k: res["figure4"][k]["mean"]["f1"]["mean"] for k, _ in SYSTEMS}
+    return {"wall": wall, "f1": f1}
+
+
+def main(args) -> None:
+    configs = [("baseline", args.baseline_python, None)] + [
+        (f"B={b}", sys.executable, b) for b in args.batch_size]
+    out: dict[str, list[dict]] = {name: [] for name, _, _ in configs}
+    for r in range(args.repeat):
+        order = configs if r % 2 == 0 else configs[::-1]
+        for name, python, b in order:
+            res = run(python, args, b)
+            out[name].append(res)
+            f1 = " ".join(f"{label} {res['f1'][k]:.3f}" for k, label in SYSTEMS)
+            print(f"round {r + 1} {name:>9}: {res['wall']:7.1f} s wall, F1 {f1}", flush=True)
+    base = statistics.median(x["wall"] for x in out["baseline"])
+    print(f"\n{args.runs} runs x {args.passes} passes, --jobs {args.jobs}, parts skipped: {args.skip}; "
+          f"{args.repeat} rounds, medians:")
+    for name, _, _ in configs:
+        w = statistics.median(x["wall"] for x in out[name])
+        f1 = {k: statistics.median(x["f1"][k] for x in out[name]) for k, _ in SYSTEMS}
+        line = " ".join(f"{label} {f1[k]:.3f}" for k, label in SYSTEMS)
+        print(f"{name:>9}: {w:7.1f} s wall ({base / w:.2f}x faster than the baseline), F1 {line}")
+    if "B=1" in out:
+        ref = out["B=1"][0]["f1"]
+        for name, _, b in configs[1:]:
+            d = " ".join(f"{label} {out[name][0]['f1'][k] - ref[k]:+.4f}" for k, label in SYSTEMS)
+            print(f"{name:>9}: F1 minus B=1's (same seeds): {d}")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--baseline-python", required=True, metavar="PYTHON",
+                    help="the Python of the baseline's own environment (non-editable install)")
+    ap.add_argument("--data", default=None, help="dataset folder (default: the toys benchmark)")
+    ap.add_argument("--runs", type=int, default=10)
+    ap.add_argument("--passes", type=int, default=10)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--batch-size", type=int, nargs="+", default=[1, 16])
+    ap.add_argument("--skip", nargs="*", default=["figure6", "synonyms"],
+                    help="parts left out (default: figure6 synonyms; give none for the whole paper)")
+    main(ap.parse_args())

@@ -278,6 +278,22 @@ class JointModel:
         with torch.no_grad():
             return strategy.predict(prob.detach())
 
+    # ------------------------------------------------------------------ parameters
+    def named_parameters(self) -> dict[str, torch.Tensor]:
+        """The learned tensors under their param-store names (the learner puts these very
+        objects into Pyro's param store, :func:`gal_ppl.models.program.register_parameters`)::
+
+            parser.weights              θ
+            bank.<classifier>.weight    β_c
+            bank.<classifier>.bias      b_c
+        """
+        out = {"parser.weights": self.parser.weights}
+        for c in self.bank.names:
+            if c in self.bank.weight:
+                out[f"bank.{c}.weight"] = self.bank.weight[c]
+                out[f"bank.{c}.bias"] = self.bank.bias[c]
+        return out
+
     # ------------------------------------------------------------------ persistence
     def save(self, root: str | Path, extra: dict[str, Any] | None = None) -> Path:
         """Write the model folder as a whole, with no moment at which neither the old nor the

@@ -46,11 +46,7 @@ def _bank_names(name: str) -> tuple[str, str]:
 
 def parameter_names(model: Any) -> list[str]:
     """The param-store names of ``model``'s learned tensors (see the module docstring)."""
-    names = [PARSER_PARAM]
-    for c in model.bank.names:
-        if c in model.bank.weight:
-            names += list(_bank_names(c))
-    return names
+    return list(model.named_parameters())
 
 
 def register_parameters(model: Any) -> None:
@@ -62,13 +58,7 @@ def register_parameters(model: Any) -> None:
     import pyro
 
     store = pyro.get_param_store()
-    tensors = {PARSER_PARAM: model.parser.weights}
-    for c in model.bank.names:
-        if c in model.bank.weight:
-            w, b = _bank_names(c)
-            tensors[w] = model.bank.weight[c]
-            tensors[b] = model.bank.bias[c]
-    for name, t in tensors.items():
+    for name, t in model.named_parameters().items():
         if name not in store or store.get_param(name) is not t:
             t.requires_grad_(True)
             store[name] = t

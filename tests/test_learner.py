@@ -131,19 +131,24 @@ def test_add_new_words_pairs_unknown_words_with_new_constants_existing_meanings_
     assert not torch.equal(w0, w1)
 
 
-def test_resume_equals_uninterrupted_run(tmp_path):
+@pytest.mark.parametrize("batch_size", [1, 3])
+def test_resume_equals_uninterrupted_run(tmp_path, batch_size):
+    """A checkpoint is taken at the end of a pass, where a minibatch always ends: resuming
+    repeats the uninterrupted run (with B = 3 the last minibatch of a pass is smaller)."""
     ds = make_dataset(scenes=8)
     train = [e for e in ds.examples if "red" in e.attributes]
 
     def fresh() -> JointModel:
         return bootstrap(ds, ["yellow", "sphere"], parser_passes=3, seed=0)
 
+    kw = dict(seed=3, progress=False, batch_size=batch_size)
     full = fresh()
-    OnlineEM(passes=2, seed=3, progress=False, checkpoint=tmp_path / "full").fit(full, ds, train)
+    OnlineEM(passes=2, checkpoint=tmp_path / "full", **kw).fit(full, ds, train)
 
     part = fresh()
-    OnlineEM(passes=1, seed=3, progress=False, checkpoint=tmp_path / "part").fit(part, ds, train)
-    resumed, learner = OnlineEM(passes=2, seed=3, progress=False, checkpoint=tmp_path / "part").resume(
+    OnlineEM(passes=1, checkpoint=tmp_path / "part", **kw).fit(part, ds, train)
+    assert OnlineEM.load_state(tmp_path / "part")["config"]["batch_size"] == batch_size
+    resumed, learner = OnlineEM(passes=2, checkpoint=tmp_path / "part", **kw).resume(
         tmp_path / "part", ds, train)
     assert len(learner.history_) == 2
     assert torch.allclose(resumed.parser.weights.detach(), full.parser.weights.detach(), atol=1e-10)

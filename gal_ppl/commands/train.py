@@ -33,8 +33,8 @@ def add_arguments(p):
     p.add_argument("--passes", type=positive_int, default=10,
                    help="passes over the data (default 10, as the paper)")
     p.add_argument("--batch-size", type=positive_int, default=None, metavar="B",
-                   help="lessons per online EM update (minibatch online EM; default: the learner's, "
-                        "see docs/experiments.md; 1 is the paper's per-example update)")
+                   help="lessons per online EM update (minibatch online EM; default 4, picked by "
+                        "measurement: docs/experiments.md; 1 is the paper's per-example update)")
     p.add_argument("--lr", type=positive_float, default=0.1, help="learning rate (default 0.1)")
     p.add_argument("--decay", type=nonneg_float, default=1e-5,
                    help="lr_t = lr / (1 + decay t) (default 1e-5)")
@@ -46,6 +46,12 @@ def add_arguments(p):
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_force(p)
     add_data_selection(p)
+
+
+def _protocol_batch_size() -> int:
+    from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE
+
+    return PROTOCOL_BATCH_SIZE
 
 
 def _online_em():
@@ -76,7 +82,7 @@ def run(args) -> int:
                            new_classifiers=("auto" if args.new == "auto" else
                                             {"color": args.new, "shape": args.new}),
                            progress=not args.quiet, checkpoint=args.out,
-                           **({} if args.batch_size is None else {"batch_size": args.batch_size}))
+                           batch_size=_protocol_batch_size() if args.batch_size is None else args.batch_size)
         if args.resume and OnlineEM.load_state(args.out) is not None:
             model, learner = learner.resume(args.out, ds)
         else:

@@ -122,6 +122,7 @@ def run_train(task: dict) -> dict:
     from gal_ppl.experiments import analysis
     from gal_ppl.joint import JointModel
     from gal_ppl.learning import OnlineEM
+    from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE
 
     t0 = time.perf_counter()
     torch.manual_seed(task["seed"])
@@ -143,7 +144,8 @@ def run_train(task: dict) -> dict:
 
     learner = OnlineEM(inference=task["inference"], passes=task["passes"], seed=task["seed"],
                        new_classifiers=task["new_classifiers"], progress=False, callback=callback,
-                       **({} if task.get("batch_size") is None else {"batch_size": int(task["batch_size"])}))
+                       batch_size=(PROTOCOL_BATCH_SIZE if task.get("batch_size") is None
+                                   else int(task["batch_size"])))
     learner.fit(model, ds, train)
     t_train = time.perf_counter() - t0
     out: dict[str, Any] = {"name": task["name"], "kind": "train", "seed": task["seed"], "curve": curve,

@@ -46,7 +46,10 @@ from gal_ppl.learning.guide import EMGuide, EMLoss
 from gal_ppl.learning.mstep import EMSVI, MStep, MStepOptim, check_msteps
 from gal_ppl.models.program import JointProgram, Lesson, register_parameters
 
-DEFAULT_BATCH_SIZE = 1   # lessons per update; see docs/experiments.md for the measurement
+DEFAULT_BATCH_SIZE = 1   # OnlineEM's: the paper's per-example online EM (and gal serve's lessons)
+# gal train's and gal experiment paper's, picked by measurement (docs/experiments.md, "Minibatch
+# online EM"): the largest B of {1, 4, 16, 64} whose Figure 4 F1 means stayed within 0.01 of B = 1's
+PROTOCOL_BATCH_SIZE = 4
 
 
 @dataclass

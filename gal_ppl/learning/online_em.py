@@ -1,11 +1,15 @@
 """The online EM learner of the paper (Section 4.2) as a Pyro training loop.
 
-Per training example ``(x, O, G)``, one ``pyro.infer.SVI.step``: the model is
+Per minibatch of ``B`` training examples ``(x, O, G)`` (``batch_size``; ``B = 1`` is the
+paper's per-example online EM), one ``SVI.step`` (:class:`~.mstep.EMSVI`): the model is
 :class:`~gal_ppl.models.program.JointProgram` (reads ``θ`` and the classifier weights from
-Pyro's param store, builds the beam and logits), the guide :class:`~.guide.EMGuide` (the
+Pyro's param store, builds the beams and logits), the guide :class:`~.guide.EMGuide` (the
 **E-step**: any inference strategy's posterior over ``(z, w)`` given ``G``), the loss
-:class:`~.guide.EMLoss` (the **M-step** objective ``-E_q[log P(z|x) + log P(w|O)]``) and the
-optimiser :class:`~.optim.OnlineSGD` (``pyro.optim`` SGD with the paper's schedule). For an
+:class:`~.guide.EMLoss` (a ``pyro.infer.ELBO``: the **M-step** objective
+``-Σ_b E_q[log P(z|x_b) + log P(w|O_b)]``) and the M-steps (:mod:`~.mstep`; by default
+:class:`~.mstep.ScheduledSGD`, ``pyro.optim`` over ``torch.optim.SGD`` with the paper's
+schedule). Minibatching is stepwise EM (Liang & Klein 2009): the gradient is the sum over the
+minibatch at the parameters of its start (docs/model.md, "Minibatches"). For an
 exact E-step the step direction is the gradient of ``log P(G | x, O)``, which by Fisher's
 identity equals the paper's expected gradients, eqs. (8) and (9)::
 
@@ -22,10 +26,12 @@ parser does not know (that no supervised sentence contained: :meth:`Parser.vocab
 gets lexemes pairing it with each new constant, with each existing lexeme's constants, and
 with nothing; their weights start at 0.
 
-Schedule: the learning rate of update ``t`` (counted from 0 over all passes) is
-``α_t = α_0 / (1 + c·t)`` with ``α_0 = 0.1`` and ``c = 1e-5``, the decay used by the UBL/SPF
-learners the paper builds on. The order of pass ``k`` is a permutation drawn from
-``numpy.random.default_rng([seed, k])``, so a resumed run repeats an uninterrupted one.
+Schedule: an update whose minibatch starts after ``t`` examples stepped on (counted from 0
+over all passes) has the learning rate ``α_t = α_0 / (1 + c·t)`` with ``α_0 = 0.1`` and
+``c = 1e-5``, the decay used by the UBL/SPF learners the paper builds on. The order of pass
+``k`` is a permutation drawn from ``numpy.random.default_rng([seed, k])``, cut into
+minibatches of ``B`` consecutive examples (the last of a pass smaller), so a resumed run
+(checkpoints are written at the end of a pass) repeats an uninterrupted one.
 """
 
 from __future__ import annotations

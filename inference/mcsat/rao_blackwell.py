@@ -1,4 +1,4 @@
-"""MC-SAT with ``z`` Rao-Blackwellised: one chain per logical form, ``P(G | z)`` estimated.
+"""MC-SAT with ``z`` Rao-Blackwellised: ``P(G | z_i)`` and ``P(w | z_i, G)`` per form, then ``z``.
 
 A chain over ``(z, w)`` under the hard clauses of ``G`` changes ``z`` only through many
 coordinated flips, so for forms that couple objects it stays in the form (and mode) it started
@@ -7,23 +7,25 @@ in, and its ``z`` frequencies mean nothing. Instead (Rao-Blackwellisation over `
     P(z_i | x, O, G) ∝ P(z_i | x) · P(G | z_i, O)
     P(w | x, O, G)   = Σ_i P(z_i | x, O, G) · P(w | z_i, x, O, G)
 
-- ``P(w, r | z_i, G)``: MC-SAT (with SampleSAT) on form ``i``'s CNF alone, ``chains`` chains,
-  split-R-hat and ESS per site;
-- ``P(G | z_i, O)``: conditional Monte Carlo. The form's plan
-  (:func:`gal_ppl.grounding.coupled.plan_form`) names the atoms the quantifier shares between
-  objects (``s``); given ``s`` every object is a read-once formula, so ``P(G | z_i, s)`` is a
-  closed form, and
+Per form, :func:`gal_ppl.inference.mcsat.evidence.estimate_form` gives ``P̂(G | z_i) ≤ 1`` and
+the conditional marginals by self-normalised importance sampling over the atoms the form's
+quantifier shares (exact where nothing is shared), each with a standard error. The proposal
+is the strategy's ``proposal``: ``"auto"`` (default) a mixture of the prior, a mean-field fit of
+the evidence and a pilot-adapted product, chosen per form from its diagnostics (a form that
+fails them is rerun with ``4 x`` the samples and, when ``chain_fallback``, the marginals of
+MC-SAT chains on its CNF added to the mixture); ``"mcsat"``: MC-SAT chains on the form's CNF,
+their marginals mixed with the prior; ``"prior"``: the prior alone.
 
-      P(G | z_i) = E_{s ~ q}[ P(s) P(G | z_i, s) / q(s) ],
+:func:`combine_forms` propagates the errors (delta method, forms independent): the relative
+standard error of ``P̂(G)`` (the s.e. of ``log P̂(G)``), of each ``z_i`` (softmax Jacobian) and of
+each ``w``/``r`` marginal. A form whose sampler never reproduced ``G`` (and that is not proven
+impossible) makes every one of them infinite: it is never dropped silently.
 
-  an importance-sampling average with a standard error, ``q`` a product of Bernoullis: the
-  chain's own marginals of ``s`` mixed with the prior (``0.8 / 0.2``, defensive). Forms with
-  nothing shared (``s`` empty: unary forms, closed ``∃`` over atoms read nowhere else) have
-  ``P(G | z_i)`` exactly.
-
-Reported: ``log_likelihood`` the estimate of ``log P(G | x, O)``, ``log_likelihood_se`` its
-standard error (delta method, on the log scale), per form ``evidence_se`` and the importance
-sampler's ESS, and the chains' R-hat/ESS over the forms that carry posterior mass.
+``converged`` (:data:`CONVERGENCE`) is True only when every form's importance sampler passed
+its checks (ESS, Pareto ``k̂``, at least one hit) and every reported standard error is small
+enough that 4 of them stay within the promised tolerance: ``|ẑ − z|, |ŵ − w| ≤ 0.05`` and within
+4 s.e., ``|log P̂(G) − log P(G)|`` within 4 s.e. (tests/test_mcsat_honest.py checks the promise
+against brute force, docs/mcsat.md says how to rerun it).
 """
 
 from __future__ import annotations
@@ -35,9 +37,11 @@ import torch
 
 from gal_ppl.grounding import GroundingProblem
 
-__all__ = ["form_problem", "form_evidence"]
+__all__ = ["form_problem", "per_form_posterior", "combine_forms", "CONVERGENCE"]
 
-_MIX = 0.8
+#: what ``converged=True`` requires (module docstring)
+_CHAIN_FALLBACK_OBJECTS = 12     # MC-SAT chains as a fallback proposal up to this many objects
+CONVERGENCE = {"max_marginal_se": 0.0125, "max_log_se": 0.1, "min_ess": 100.0, "max_khat": 0.7}
 
 
 def form_problem(problem: GroundingProblem, i: int) -> GroundingProblem:
@@ -47,171 +51,221 @@ def form_problem(problem: GroundingProblem, i: int) -> GroundingProblem:
                             {}, list(problem.relations), problem.relation_logits)
 
 
-def form_evidence(problem: GroundingProblem, plan, num_samples: int, rng: np.random.Generator,
-                  w_marg: np.ndarray | None = None, r_marg: np.ndarray | None = None,
-                  marginals: bool = False):
-    """``(log P̂(G | z, O), relative standard error, importance ESS)`` for the one-form
-    ``problem`` (see the module docstring); ``w_marg`` (|O|, K) / ``r_marg`` (|O|, |O|, R):
-    the chain's marginals for the proposal (None: the prior). With ``marginals`` also the
-    Rao-Blackwellised marginals ``(w, r)``: the self-normalised importance average of the exact
-    conditional marginals ``E[w | s, z, G]`` (Fisher's identity on ``log P(G | z, s)``, one
-    backward pass for all samples) and of ``s`` itself on the shared atoms."""
-    from gal_ppl.grounding.coupled import conditional_log_likelihoods, form_log_likelihood, global_atoms
 
-    logits = problem.logits.detach().double()
-    rl = None if problem.relation_logits is None else problem.relation_logits.detach().double()
-    target = problem.target
-    atoms = global_atoms(plan, problem.object_ids)
-    args = (logits, rl, problem.object_ids, problem.classifiers, problem.relations)
-    if not atoms:
-        if marginals:
-            from gal_ppl.inference.exact import ExactStrategy
 
-            post = ExactStrategy().posterior(problem)
-            wr = (post.w.double().numpy(), None if post.r is None else post.r.double().numpy())
-            return float(post.log_likelihood), 0.0, float("inf"), wr
-        with torch.no_grad():
-            ll = float(form_log_likelihood(plan, *args, target, math.inf))
-        return ll, 0.0, float("inf")
-    lg = np.array([float(logits[a[2], a[1]]) if a[0] == "u" else float(rl[a[2], a[3], a[1]])
-                   for a in atoms])
-    prior = 1.0 / (1.0 + np.exp(-lg))
-    if w_marg is not None:
-        mc = np.array([w_marg[a[2], a[1]] if a[0] == "u" else r_marg[a[2], a[3], a[1]] for a in atoms])
-        q = _MIX * np.clip(mc, 0.0, 1.0) + (1 - _MIX) * prior
-    else:
-        q = prior
-    s = rng.random((num_samples, len(atoms))) < q
-    with np.errstate(divide="ignore"):
-        log_ratio = (np.where(s, np.log(prior) - np.log(q), np.log1p(-prior) - np.log1p(-q))).sum(1)
-    sb = torch.as_tensor(s, dtype=torch.float64)
-    if marginals:
-        logits = logits.clone().requires_grad_(True)
-        rl = None if rl is None else rl.clone().requires_grad_(True)
-        args = (logits, rl, problem.object_ids, problem.classifiers, problem.relations)
-    with torch.enable_grad() if marginals else torch.no_grad():
-        cond = conditional_log_likelihoods(plan, *args, target, sb, grad=marginals)
-    logw = log_ratio + cond.detach().numpy()
-    top = np.max(logw)
-    if not np.isfinite(top):
-        return (-math.inf, float("inf"), 0.0) + (((None, None),) if marginals else ())
-    wts = np.exp(logw - top)
-    mean = wts.mean()
-    se = wts.std(ddof=1) / math.sqrt(len(wts)) if len(wts) > 1 else float("inf")
-    ess = wts.sum() ** 2 / (wts ** 2).sum()
-    out = (float(top + math.log(mean)), float(se / mean), float(ess))
-    if not marginals:
-        return out
-    nw = torch.as_tensor(wts / wts.sum(), dtype=torch.float64)
-    live = torch.isfinite(cond)
-    obj = (torch.where(live, cond, torch.zeros_like(cond)) * nw).sum()
-    leaves = [t for t in (logits, rl) if t is not None]
-    grads = (torch.autograd.grad(obj, leaves, allow_unused=True) if obj.requires_grad
-             else [None] * len(leaves))
-    gw = grads[0] if grads[0] is not None else torch.zeros_like(logits)
-    w = (torch.sigmoid(logits.detach()) + gw).clamp(0, 1).numpy().copy()
+def _form_ok(est) -> bool:
+    """The form's own importance-sampling checks (exact forms pass)."""
+    if est is None or est.impossible:
+        return True
+    if not math.isfinite(est.rel_se) or est.hits == 0:
+        return False
+    if est.samples == 0:
+        return True
+    worst = max([0.0] + [float(np.max(x)) for x in (est.w_se, est.r_se) if x is not None and x.size])
+    return (est.ess >= CONVERGENCE["min_ess"] and est.khat <= CONVERGENCE["max_khat"]
+            and est.rel_se <= CONVERGENCE["max_log_se"] and worst <= CONVERGENCE["max_marginal_se"])
+
+
+def combine_forms(log_prior: np.ndarray, ests: list, shape_w, shape_r):
+    """``(log P̂(G), its s.e., z, z_se, w, w_se, r, r_se)`` from per-form estimates (None:
+    a form of prior 0), errors by the delta method with the forms independent (module docstring)."""
+    n = len(log_prior)
+    log_ev = np.array([-math.inf if e is None else e.log_p for e in ests])
+    eps = np.array([0.0 if e is None or e.impossible else e.rel_se for e in ests])
+    joint = log_prior + log_ev
+    unknown = bool(np.isinf(eps).any())
+    if not np.isfinite(joint).any():
+        inf = math.inf if unknown else 0.0
+        return (-math.inf, inf, np.zeros(n), np.full(n, inf), None, None, None, None)
+    ll = float(np.logaddexp.reduce(joint[np.isfinite(joint)]))
+    z = np.exp(np.where(np.isfinite(joint), joint - ll, -np.inf))
+    w_i = np.stack([np.zeros(shape_w) if e is None or e.w is None else e.w for e in ests])
+    w = np.einsum("i,i...->...", z, w_i)
     r = None
-    if rl is not None:
-        gr = grads[1] if grads[1] is not None else torch.zeros_like(rl)
-        m = rl.shape[0]
-        r = ((torch.sigmoid(rl.detach()) + gr) * (1 - torch.eye(m, dtype=rl.dtype))[:, :, None]
-             ).clamp(0, 1).numpy().copy()
-    sbar = (nw[:, None] * sb).sum(0).numpy()
-    for a, atom in enumerate(atoms):       # the shared atoms: their own weighted frequency
-        if atom[0] == "u":
-            w[atom[2], atom[1]] = sbar[a]
-        else:
-            r[atom[2], atom[3], atom[1]] = sbar[a]
-    return out + ((w, r),)
+    if shape_r is not None:
+        r_i = np.stack([np.zeros(shape_r) if e is None or e.r is None else e.r for e in ests])
+        r = np.einsum("i,i...->...", z, r_i)
+    if unknown:
+        inf = np.inf
+        return (ll, inf, z, np.full(n, inf), w, np.full(shape_w, inf), r,
+                None if r is None else np.full(shape_r, inf))
+    live = z > 0
+    ll_se = float(math.sqrt(float((z[live] ** 2 * eps[live] ** 2).sum())))
+    # d z_i = z_i (e_i - Σ_j z_j e_j): cov = J diag(eps^2) J^T, J = diag(z) - z z^T
+    J = np.diag(z) - np.outer(z, z)
+    z_se = np.sqrt(np.maximum(np.einsum("ij,j,ij->i", J, eps ** 2, J), 0.0))
+
+    def site_se(x_i, x, se_attr):
+        own = np.stack([np.zeros(x.shape) if e is None or getattr(e, se_attr) is None
+                        else getattr(e, se_attr) for e in ests])
+        var = np.einsum("i,i...->...", z ** 2, own ** 2)
+        dev = (x_i - x[None]) * (z * eps).reshape((-1,) + (1,) * x.ndim)
+        return np.sqrt(var + (dev ** 2).sum(0))
+
+    w_se = site_se(w_i, w, "w_se")
+    r_se = None if r is None else site_se(r_i, r, "r_se")
+    return ll, ll_se, z, z_se, w, w_se, r, r_se
+
+
+def _chain_marginals(strategy, problem: GroundingProblem, i: int):
+    """MC-SAT chains on form ``i``'s CNF: ``((w, r) marginals, diagnostics)``, or ``(None, why)``
+    (``"impossible"`` when an exactly solved component has no satisfying state)."""
+    from gal_ppl.inference.mcsat.strategy import problem_cnf
+
+    sub = form_problem(problem, i)
+    cnf, layout = problem_cnf(sub, with_target=True)
+    if not layout["consistent"].any():
+        return None, "impossible"
+    try:
+        res = strategy._sample(cnf, np.random.default_rng([strategy.seed, i]))
+    except ValueError:       # no state satisfies the hard clauses (exact enumeration)
+        return None, "impossible"
+    nr = len(problem.relations)
+    wv, rv = layout["w"] - 1, layout["r"] - 1
+    sites = np.concatenate([wv.ravel(), rv.ravel()])
+    rh, es = res.rhat[sites], res.ess[sites]
+    info = {"rhat": float(np.nanmax(rh)) if np.isfinite(rh).any() else 1.0,
+            "ess": float(np.nanmin(es)) if np.isfinite(es).any() else float(res.flat.shape[0]),
+            "failures": int(res.diagnostics.get("mcsat", {}).get("samplesat_failures", 0))}
+    return (res.marginals[wv], res.marginals[rv] if nr else None), info
 
 
 def per_form_posterior(strategy, problem: GroundingProblem):
-    """:class:`~gal_ppl.inference.base.Posterior` by per-form chains (module docstring).
+    """:class:`~gal_ppl.inference.base.Posterior` by per-form estimates (module docstring).
 
     ``strategy``: the :class:`~gal_ppl.inference.mcsat.MCSATStrategy` whose settings are used
-    (``num_samples`` per form, ``likelihood_samples`` for the importance sampler, ``seed``).
-    """
+    (``proposal``, ``likelihood_samples`` for the importance sampler, ``num_samples`` and
+    ``chains`` for MC-SAT chains, ``seed``)."""
     import time
 
     from gal_ppl.grounding import UnsupportedForm
     from gal_ppl.grounding.coupled import plan_form
     from gal_ppl.inference.base import Posterior, UnsupportedProblem, zero_posterior
-    from gal_ppl.inference.mcsat.strategy import problem_cnf
+    from gal_ppl.inference.mcsat.evidence import estimate_form
 
     t0 = time.perf_counter()
     n, m, k = len(problem.logical_forms), problem.num_objects, len(problem.classifiers)
     nr = len(problem.relations)
     lp = problem.log_prior.detach().double().cpu().numpy()
-    log_ev = np.full(n, -math.inf)
-    rel_se = np.zeros(n)
-    is_ess = np.full(n, np.nan)
-    w_i = np.zeros((n, m, k))
-    r_i = np.zeros((n, m, m, nr))
+    ests: list = [None] * n
     rhat_i = np.full(n, np.nan)
     ess_i = np.full(n, np.nan)
+    rounds = np.zeros(n, dtype=int)
+    plans: list = [None] * n
+    chains: list = [None] * n
     failures = 0
     for i in range(n):
         if not np.isfinite(lp[i]):
             continue
         sub = form_problem(problem, i)
-        if strategy.proposal == "mcsat":
-            cnf, layout = problem_cnf(sub, with_target=True)
-            if not layout["consistent"].any():
-                continue
-            rng = np.random.default_rng([strategy.seed, i])
-            try:
-                res = strategy._sample(cnf, rng)
-            except ValueError:       # no state satisfies the hard clauses: P(G | z_i) = 0
-                continue
-            wv, rv = layout["w"] - 1, layout["r"] - 1
-            w_i[i] = res.marginals[wv]
-            r_i[i] = res.marginals[rv] if nr else 0.0
-            sites = np.concatenate([wv.ravel(), rv.ravel()])
-            rh, es = res.rhat[sites], res.ess[sites]
-            rhat_i[i] = np.nanmax(rh) if np.isfinite(rh).any() else 1.0
-            ess_i[i] = np.nanmin(es) if np.isfinite(es).any() else float(res.flat.shape[0])
-            failures += int(res.diagnostics.get("mcsat", {}).get("samplesat_failures", 0))
-            prop_w, prop_r = w_i[i], (r_i[i] if nr else None)
-        else:
-            prop_w = prop_r = None
         try:
             plan = plan_form(problem.logical_forms[i], tuple(problem.classifiers),
                              tuple(problem.relations), merge=False)   # it samples the problem's own atoms
         except UnsupportedForm as exc:
             raise UnsupportedProblem(f"mcsat cannot estimate P(G|z) for form {i}: {exc}") from exc
-        log_ev[i], rel_se[i], is_ess[i], (wrb, rrb) = form_evidence(
-            sub, plan, strategy.likelihood_samples, np.random.default_rng([strategy.seed, i, 1]),
-            prop_w, prop_r, marginals=True)
-        if wrb is not None:
-            w_i[i] = wrb
-            if nr and rrb is not None:
-                r_i[i] = rrb
-    joint = lp + log_ev
-    if not np.isfinite(joint).any():
+        chain = None
+        if strategy.proposal == "mcsat":
+            chain, info = _chain_marginals(strategy, problem, i)
+            if chain is None:
+                ests[i] = _impossible()
+                continue
+            rhat_i[i], ess_i[i] = info["rhat"], info["ess"]
+            failures += info["failures"]
+        est = estimate_form(sub, plan, strategy.likelihood_samples,
+                            np.random.default_rng([strategy.seed, i, 1]), strategy.proposal, chain)
+        rounds[i] = 1
+        ests[i] = est
+        plans[i], chains[i] = plan, chain
+    # rounds 2..max_rounds: the forms that fail their checks (or, while the whole estimate is
+    # not converged, every sampled form) again with 4x the samples; under "auto" a failing
+    # form also gets MC-SAT chains' marginals in its mixture (small scenes: chain_fallback)
+    for rnd in range(2, strategy.max_rounds + 1):
+        ok_all = _converged(*combine_forms(lp, ests, (m, k), (m, m, nr) if nr else None), ests)
+        if ok_all:
+            break
+        redo = [i for i, e in enumerate(ests) if e is not None and not e.impossible and e.samples > 0
+                and (not _form_ok(e) or not ok_all)]
+        if not redo:
+            break
+        for i in redo:
+            chain = chains[i]
+            if (strategy.proposal == "auto" and chain is None and not _form_ok(ests[i])
+                    and strategy.chain_fallback and m <= _CHAIN_FALLBACK_OBJECTS):
+                chain, info = _chain_marginals(strategy, problem, i)
+                if chain is None:
+                    ests[i] = _impossible()
+                    continue
+                rhat_i[i], ess_i[i] = info["rhat"], info["ess"]
+                failures += info["failures"]
+                chains[i] = chain
+            ests[i] = estimate_form(form_problem(problem, i), plans[i],
+                                    strategy.likelihood_samples * 4 ** (rnd - 1),
+                                    np.random.default_rng([strategy.seed, i, rnd]), strategy.proposal, chain)
+            rounds[i] = rnd
+    ll, ll_se, z, z_se, w, w_se, r, r_se = combine_forms(lp, ests, (m, k), (m, m, nr) if nr else None)
+    if not math.isfinite(ll) and math.isfinite(ll_se):
         return zero_posterior(problem, method="mcsat", reason="no form can select G")
-    ll = float(np.logaddexp.reduce(joint[np.isfinite(joint)]))
-    z = np.exp(np.where(np.isfinite(joint), joint - ll, -np.inf))
-    w = np.einsum("i,iok->ok", z, w_i)
-    r = np.einsum("i,iabj->abj", z, r_i) if nr else None
-    on = z > 0   # a form with zero posterior weight adds nothing, whatever its own estimate's error
-    ll_se = float(math.sqrt(float((z[on] ** 2 * rel_se[on] ** 2).sum())))   # relative se of P̂(G)
-    live = z > 1e-3
-    rhat_max = float(np.nanmax(rhat_i[live])) if np.isfinite(rhat_i[live]).any() else float("nan")
-    ess_min = float(np.nanmin(ess_i[live])) if np.isfinite(ess_i[live]).any() else float("nan")
-    ess_is = float(np.nanmin(is_ess[live])) if np.isfinite(is_ess[live]).any() else float("inf")
-    # the estimates are importance averages: their ESS and standard error decide, not the
-    # proposal chains' R-hat (reported too)
-    converged = bool(ll_se < 0.1 and ess_is >= 30)
+    if w is None:      # no form reproduced G, and some may: unknown, reported as such
+        w = torch.sigmoid(problem.logits.detach().double()).numpy()
+        w_se = np.full((m, k), np.inf)
+    forms_ok = [_form_ok(e) for e in ests]
+    worst = max([float(np.max(x)) for x in (z_se, w_se, r_se) if x is not None and x.size])
+    converged = _converged(ll, ll_se, z, z_se, w, w_se, r, r_se, ests)
+    live = [e for e in ests if e is not None and not e.impossible]
+    is_ess = np.array([np.nan if e is None else e.ess for e in ests])
     dtype = problem.log_prior.dtype
     diag = {"method": "mcsat", "rao_blackwell": True, "strategy": "mcsat",
             "samples_per_form": strategy.num_samples, "proposal": strategy.proposal, "chains": strategy.chains,
             "burn_in": strategy.burn_in, "likelihood_samples": strategy.likelihood_samples,
-            "log_likelihood_se": ll_se, "evidence_log": log_ev.copy(), "evidence_se": rel_se.copy(),
-            "evidence_ess": is_ess.copy(), "rhat_forms": rhat_i.copy(), "ess_forms": ess_i.copy(),
-            "rhat_max": rhat_max, "ess_min": min(ess_min, ess_is) if np.isfinite(ess_min) else ess_is,
-            "chain_ess_min": ess_min, "importance_ess_min": ess_is, "samplesat_failures": failures,
-            "converged": converged, "wall_time_s": time.perf_counter() - t0}
+            "log_likelihood_se": ll_se, "z_se": z_se, "w_se": w_se, "r_se": r_se,
+            "max_marginal_se": worst,
+            "evidence_log": np.array([-math.inf if e is None else e.log_p for e in ests]),
+            "evidence_se": np.array([0.0 if e is None else e.rel_se for e in ests]),
+            "evidence_ess": is_ess, "evidence_khat": np.array([np.nan if e is None else e.khat for e in ests]),
+            "evidence_hits": np.array([0 if e is None else e.hits for e in ests]),
+            "evidence_proposal": [None if e is None else e.proposal for e in ests],
+            "evidence_ok": forms_ok, "rounds": rounds,
+            "rhat_forms": rhat_i.copy(), "ess_forms": ess_i.copy(),
+            "rhat_max": float(np.nanmax(rhat_i)) if np.isfinite(rhat_i).any() else float("nan"),
+            "chain_ess_min": float(np.nanmin(ess_i)) if np.isfinite(ess_i).any() else float("nan"),
+            "importance_ess_min": float(min([e.ess for e in live], default=math.inf)),
+            "ess_min": float(min([e.ess for e in live], default=math.inf)),
+            "samplesat_failures": failures, "converged": converged,
+            "convergence_rule": dict(CONVERGENCE), "wall_time_s": time.perf_counter() - t0}
+    if not converged:
+        diag["not_converged_reason"] = _reason(ests, forms_ok, ll_se, worst)
     return Posterior(z=torch.as_tensor(z, dtype=dtype),
                      w=torch.as_tensor(w, dtype=problem.logits.dtype),
                      log_likelihood=torch.tensor(ll, dtype=dtype), diagnostics=diag,
                      r=None if r is None else torch.as_tensor(r, dtype=dtype))
+
+
+def _converged(ll, ll_se, z, z_se, w, w_se, r, r_se, ests) -> bool:
+    """The rule of :data:`CONVERGENCE` on a combined estimate (module docstring)."""
+    if not math.isfinite(ll) or w_se is None or not all(_form_ok(e) for e in ests):
+        return False
+    worst = max(float(np.max(x)) for x in (z_se, w_se, r_se) if x is not None and x.size)
+    return bool(ll_se <= CONVERGENCE["max_log_se"] and worst <= CONVERGENCE["max_marginal_se"])
+
+
+def _impossible():
+    from gal_ppl.inference.mcsat.evidence import FormEstimate
+
+    return FormEstimate(-math.inf, 0.0, 0.0, math.inf, 0, 0, True, "mcsat chains (no state)")
+
+
+def _reason(ests, ok, ll_se, worst) -> str:
+    bad = []
+    for i, (e, fine) in enumerate(zip(ests, ok)):
+        if fine:
+            continue
+        if e.hits == 0:
+            bad.append(f"form {i}: no sample reproduced G (its P(G|z) is unknown)")
+        else:
+            bad.append(f"form {i}: importance ESS {e.ess:.0f}, k-hat {e.khat:.2f}, relative s.e. "
+                       f"{e.rel_se:.3g}")
+    if ll_se > CONVERGENCE["max_log_se"]:
+        bad.append(f"s.e. of log P(G) {ll_se:.3g} > {CONVERGENCE['max_log_se']}")
+    if worst > CONVERGENCE["max_marginal_se"]:
+        bad.append(f"largest marginal s.e. {worst:.3g} > {CONVERGENCE['max_marginal_se']}")
+    return "; ".join(bad)

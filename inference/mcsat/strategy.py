@@ -267,7 +267,8 @@ class MCSATStrategy(InferenceStrategy):
                  max_flips: int = 2000, exact_components: bool = True,
                  exact_max: int = 16, likelihood_samples: int = 2000, jump: str = "posterior",
                  jump_block: str = "all", rao_blackwell: str | bool = "auto",
-                 max_rhat: float = 1.1, proposal: str = "mcsat", seed: int = 0):
+                 max_rhat: float = 1.1, proposal: str = "auto", chain_fallback: bool = True,
+                 max_rounds: int = 3, seed: int = 0):
         from gal_ppl.inference import UnknownStrategy
 
         def bad(name, value, want):
@@ -276,7 +277,8 @@ class MCSATStrategy(InferenceStrategy):
         for name, value, low in (("num_samples", num_samples, 1), ("chains", chains, 1),
                                  ("burn_in", burn_in, 0), ("steps", steps, 0),
                                  ("max_flips", max_flips, 1), ("exact_max", exact_max, 0),
-                                 ("likelihood_samples", likelihood_samples, 2), ("seed", seed, 0)):
+                                 ("likelihood_samples", likelihood_samples, 2), ("seed", seed, 0),
+                                 ("max_rounds", max_rounds, 1)):
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
                 bad(name, value, f"an integer >= {low}")
         for name, value, lo, hi in (("p_sa", p_sa, 0.0, 1.0), ("p_swap", p_swap, 0.0, 1.0),
@@ -294,8 +296,11 @@ class MCSATStrategy(InferenceStrategy):
             bad("jump_block", jump_block, "'all' or 'forms'")
         if rao_blackwell not in ("auto", True, False):
             bad("rao_blackwell", rao_blackwell, "'auto', true or false")
-        if proposal not in ("mcsat", "prior"):
-            bad("proposal", proposal, "'mcsat' or 'prior'")
+        if proposal not in ("auto", "mcsat", "prior"):
+            bad("proposal", proposal, "'auto', 'mcsat' or 'prior'")
+        if not isinstance(chain_fallback, bool):
+            bad("chain_fallback", chain_fallback, "true or false")
+        self.chain_fallback, self.max_rounds = chain_fallback, max_rounds
         if not isinstance(exact_components, bool):
             bad("exact_components", exact_components, "true or false")
         self.rao_blackwell, self.max_rhat, self.proposal = rao_blackwell, max_rhat, proposal
@@ -357,15 +362,18 @@ class MCSATStrategy(InferenceStrategy):
             return np.log(total)
 
     def _evidence(self, problem: GroundingProblem) -> tuple[float, float]:
-        """``(log P̂(G|x,O), relative standard error)``: ``Σ_i P(z_i|x) P̂(G|z_i)`` with each
-        ``P̂(G|z_i)`` by conditional Monte Carlo from the prior (exact where a form shares
-        nothing between objects; :func:`gal_ppl.inference.mcsat.rao_blackwell.form_evidence`)."""
+        """``(log P̂(G|x,O), its standard error)``: ``Σ_i P(z_i|x) P̂(G|z_i)`` with each
+        ``P̂(G|z_i) ≤ 1`` by self-normalised importance sampling over the atoms the form shares
+        (exact where it shares none; :func:`gal_ppl.inference.mcsat.evidence.estimate_form`,
+        the strategy's proposal without MC-SAT chains). The error is infinite when some form's
+        sampler never reproduced ``G`` and the form is not proven impossible."""
         from gal_ppl.grounding import UnsupportedForm
         from gal_ppl.grounding.coupled import plan_form
-        from gal_ppl.inference.mcsat.rao_blackwell import form_evidence, form_problem
+        from gal_ppl.inference.mcsat.evidence import estimate_form
+        from gal_ppl.inference.mcsat.rao_blackwell import combine_forms, form_problem
 
         lp = problem.log_prior.detach().double().cpu().numpy()
-        terms, var = [], []
+        ests: list = [None] * len(lp)
         for i, z in enumerate(problem.logical_forms):
             if not np.isfinite(lp[i]):
                 continue
@@ -373,22 +381,29 @@ class MCSATStrategy(InferenceStrategy):
                 plan = plan_form(z, tuple(problem.classifiers), tuple(problem.relations), merge=False)
             except UnsupportedForm as exc:
                 raise UnsupportedProblem(f"mcsat cannot handle logical form {i} ({z}): {exc}") from exc
-            ev, rse, _ = form_evidence(form_problem(problem, i), plan, self.likelihood_samples,
-                                       np.random.default_rng([self.seed, i, 2]))
-            terms.append(lp[i] + ev)
-            var.append(rse)
-        if not terms or not np.isfinite(terms).any():
-            return -math.inf, float("inf")
-        terms = np.array(terms)
-        ll = float(np.logaddexp.reduce(terms))
-        z = np.exp(terms - ll)
-        return ll, float(math.sqrt(float((z ** 2 * np.array(var) ** 2).sum())))
+            ests[i] = estimate_form(form_problem(problem, i), plan, self.likelihood_samples,
+                                    np.random.default_rng([self.seed, i, 2]),
+                                    "prior" if self.proposal == "prior" else "auto", marginals=False)
+        ll, se = combine_forms(lp, ests, (problem.num_objects, len(problem.classifiers)), None)[:2]
+        self._unknown = [i for i, e in enumerate(ests)
+                         if e is not None and not e.impossible and e.hits == 0]
+        return ll, se
 
     def log_likelihood(self, problem: GroundingProblem) -> torch.Tensor:
-        """An estimate of ``log P(G|x,O)`` (:meth:`_evidence`); ``-inf`` when no draw
-        reproduces ``G``. Detached: MC-SAT gives no gradient."""
+        """An estimate of ``log P(G|x,O)`` (:meth:`_evidence`), at most 0. Raises
+        :class:`~gal_ppl.inference.base.InferenceError` when a form's importance sampler never
+        reproduced ``G`` (its share is unknown: never silently dropped); ``-inf`` only when
+        every form is proven impossible. Detached: MC-SAT gives no gradient."""
+        from gal_ppl.inference.base import InferenceError
+
         require_target(problem)
-        return torch.tensor(self._evidence(problem)[0], dtype=problem.log_prior.dtype)
+        ll, se = self._evidence(problem)
+        if not math.isfinite(se):
+            raise InferenceError(
+                f"mcsat: the importance sampler never reproduced G for logical form(s) "
+                f"{self._unknown} in {self.likelihood_samples} draws, so log P(G|x,O) is unknown "
+                f"(not dropped); raise likelihood_samples or use an exact strategy")
+        return torch.tensor(ll, dtype=problem.log_prior.dtype)
 
     def selection_log_probs(self, problem: GroundingProblem, masks: torch.Tensor) -> torch.Tensor:
         rng = np.random.default_rng(self.seed)
@@ -445,6 +460,19 @@ class MCSATStrategy(InferenceStrategy):
         else:
             jump_reason = ""
         mc = res.diagnostics.get("mcsat", {})
+        n_kept = int(res.flat.shape[0])
+
+        def se_of(p, e):   # sqrt(p(1-p)/ESS); a constant site (ESS NaN) has none
+            e = np.where(np.isfinite(e), e, np.where(np.isnan(e), np.inf, 1.0))
+            return np.sqrt(np.clip(p * (1 - p), 0, None) / np.maximum(e, 1.0))
+
+        z_se = se_of(res.marginals[zi], res.ess[zi])
+        w_se = se_of(res.marginals[wi], res.ess[wi])
+        worst = float(max(z_se.max(initial=0.0), w_se.max(initial=0.0)))
+        from gal_ppl.inference.mcsat.rao_blackwell import CONVERGENCE
+
+        chains_ok = bool((not rhat.size or float(rhat.max()) < self.max_rhat)
+                         and (self.kernel == "metropolis" or int(mc.get("samplesat_failures", 0)) == 0))
         diag = {
             "method": "mcsat", **asdict(self.params),
             "exact_components_enabled": self.exact_components,
@@ -466,8 +494,12 @@ class MCSATStrategy(InferenceStrategy):
             "log_likelihood_se": ll_se, "rao_blackwell": False,
             # judged by the chains' split R-hat; under the Metropolis kernel a SampleSAT failure
             # is a rejected move (it costs mixing, which R-hat and ESS see), not a bias
-            "converged": bool((not rhat.size or float(rhat.max()) < self.max_rhat)
-                              and (self.kernel == "metropolis" or int(mc.get("samplesat_failures", 0)) == 0)),
+            # and every marginal's standard error small enough for the 0.05 promise (docs/mcsat.md)
+            "z_se": z_se, "w_se": w_se, "max_marginal_se": worst,
+            "converged": bool(chains_ok and worst <= CONVERGENCE["max_marginal_se"]
+                              and math.isfinite(ll) and math.isfinite(ll_se)
+                              and ll_se <= CONVERGENCE["max_log_se"]),
+            "samples_kept": n_kept,
             "num_variables": cnf.num_vars, "num_clauses": len(cnf.clauses),
             **{k: v for k, v in res.diagnostics.items() if k != "mcsat"},
             "wall_time_s": time.perf_counter() - t0,

@@ -1,0 +1,363 @@
+"""``P(G | z, O)`` and the marginals given one logical form, by self-normalised importance sampling.
+
+For a form whose quantifier shares atoms ``s`` between objects (the plan's global atoms,
+:func:`gal_ppl.grounding.coupled.global_atoms`), every object is a read-once formula given ``s``,
+so ``c(s) = P(G | z, s)`` is a closed form (:func:`~gal_ppl.grounding.coupled.conditional_log_likelihoods`)
+and
+
+    P(G | z) = E_{P(s)}[c(s)] = E_q[r(s) c(s)] / E_q[r(s)],   r = P(s) / q(s).
+
+The estimate is the **self-normalised** ratio ``Σ r_s c_s / Σ r_s``: a weighted average of values
+``c_s ∈ [0, 1]``, so ``P̂(G | z) ≤ 1`` by construction (an estimate above 1, ``log P > 0``, cannot
+occur), with its delta-method standard error ``se² = Σ r̄_s² (c_s − P̂)²`` (``r̄`` normalised).
+A form whose sampler never reproduces ``G`` (every ``c_s = 0``) gets ``P̂ = 0`` with an
+**infinite** relative error, unless ``G`` is provably impossible under it (some object's
+probability is 0 under every ``s``: the multilinear extension at ``s = ½`` is 0).
+
+The marginals ``P(w | z, G)`` are the posterior-weighted averages (weights ``W_s ∝ r_s c_s``) of the
+exact conditional marginals ``E[w | s, z, G]`` (Fisher's identity on ``log c``, one backward pass
+per batch) and of ``s`` on the shared atoms; their standard errors come from ``B`` batches of the
+samples treated as independent units (the ratio estimator's delta method; widened by the
+Student-t quantile of the batch count, so "within 4 s.e." keeps its normal meaning), on the
+shared atoms from the samples themselves.
+
+The proposal ``q`` (a mixture of products of Bernoullis, its density evaluated as the mixture:
+multiple importance sampling, balance heuristic) is built from
+
+- ``prior``: ``P(s)``; always in the mixture with weight ``alpha`` (defensive: ``r ≤ 1/alpha``);
+- ``evidence``: a mean-field fit of ``P(s) c(s)`` (per-atom log-odds ``logit + log c(q, s_a=1) −
+  log c(q, s_a=0)`` with ``c`` at fractional ``q``, damped fixed point); for the objects whose
+  factor is a product over ``s`` (the unselected objects of a positive ``∃``) this is exact, so
+  the proposal respects the evidence;
+- ``adapted``: the posterior-weighted means of ``s`` from a pilot batch (one cross-entropy step);
+- ``chain``: the marginals of MC-SAT chains on the form's CNF, when given.
+
+Reported per form (:class:`FormEstimate`): the estimate, its relative standard error, the
+posterior importance ESS ``1/Σ W̄²``, the Pareto ``k̂`` of the weights (Vehtari et al. 2024;
+``k̂ > 0.7``: the estimate's variance is not to be trusted), the number of samples with
+``c_s > 0`` and the proposal used.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+__all__ = ["FormEstimate", "estimate_form", "pareto_khat"]
+
+_MAX_FLIP_ELEMENTS = 4e7      # mean-field by exact flips while 2g rows cost at most this
+
+
+@dataclass
+class FormEstimate:
+    """One form's ``P(G | z, O)`` estimate and conditional marginals (module docstring)."""
+
+    log_p: float                 # log P̂(G | z), <= 0; -inf when no sample reproduces G
+    rel_se: float                # standard error of P̂ / P̂ (the log scale's); inf: unknown
+    ess: float                   # posterior importance ESS 1 / Σ W̄²
+    khat: float                  # Pareto k̂ of the posterior weights
+    hits: int                    # samples with c_s > 0
+    samples: int
+    impossible: bool             # G proven impossible under this form
+    proposal: str
+    w: np.ndarray | None = None
+    w_se: np.ndarray | None = None
+    r: np.ndarray | None = None
+    r_se: np.ndarray | None = None
+    notes: dict = field(default_factory=dict)
+
+
+def pareto_khat(log_w: np.ndarray) -> float:
+    """The generalized-Pareto shape ``k̂`` of the largest importance weights (Zhang & Stephens
+    2009 fit, as in PSIS: Vehtari, Simpson, Gelman, Yao & Gabry 2024); ``-inf`` when the tail
+    is flat (bounded weights), ``inf`` when fewer than 5 weights are positive."""
+    lw = np.asarray(log_w, float)
+    lw = lw[np.isfinite(lw)]
+    n = lw.size
+    if n < 5:
+        return float("inf")
+    m = int(min(0.2 * n, 3 * math.sqrt(n)))
+    if m < 5:
+        return float("inf")
+    lw = np.sort(lw - lw.max())
+    cutoff = lw[-m - 1]
+    x = np.exp(lw[-m:]) - math.exp(cutoff)
+    if x[-1] <= 1e-12 * max(1.0, math.exp(cutoff)):
+        return float("-inf")
+    x = np.sort(x)
+    k_len = 30 + int(math.sqrt(m))
+    b = 1 - np.sqrt(k_len / (np.arange(1, k_len + 1) - 0.5))
+    q1 = x[max(int(m / 4 + 0.5) - 1, 0)]
+    if q1 <= 0:
+        q1 = x[x > 0].min()
+    b = b / (3 * q1) + 1 / x[-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.log1p(-b[:, None] * x).mean(axis=1)
+        ls = m * (np.log(-(b / k)) - k - 1)
+    ok = np.isfinite(ls)
+    if not ok.any():
+        return float("inf")
+    b, ls = b[ok], ls[ok]
+    with np.errstate(over="ignore"):
+        wts = 1 / np.exp(ls - ls[:, None]).sum(axis=1)
+    keep = wts >= 10 * np.finfo(float).eps
+    b, wts = b[keep], wts[keep] / wts[keep].sum()
+    bp = float((b * wts).sum())
+    kp = float(np.log1p(-bp * x).mean())
+    return (m * kp + 10 * 0.5) / (m + 10)        # k > 0.7: too heavy a tail to trust
+
+
+def _bern_logpmf(s: np.ndarray, q: np.ndarray) -> np.ndarray:
+    q = np.clip(q, 1e-12, 1 - 1e-12)
+    return np.where(s, np.log(q), np.log1p(-q)).sum(axis=-1)
+
+
+class _Target:
+    """``log c(s)`` for one (form, problem), batched, at 0/1 or fractional ``s``."""
+
+    def __init__(self, problem, plan):
+        from gal_ppl.grounding.coupled import global_atoms
+
+        self.problem, self.plan = problem, plan
+        self.logits = problem.logits.detach().double()
+        self.rl = None if problem.relation_logits is None else problem.relation_logits.detach().double()
+        self.atoms = global_atoms(plan, problem.object_ids)
+        self.target = problem.target.to(torch.bool)
+        if self.atoms:
+            self.lg = np.array([float(self.logits[a[2], a[1]]) if a[0] == "u"
+                                else float(self.rl[a[2], a[3], a[1]]) for a in self.atoms])
+        else:
+            self.lg = np.zeros(0)
+
+    def log_c(self, bits: np.ndarray, logits=None, rl=None, grad: bool = False) -> torch.Tensor:
+        from gal_ppl.grounding.coupled import conditional_log_likelihoods
+
+        logits = self.logits if logits is None else logits
+        rl = self.rl if rl is None else rl
+        sb = torch.as_tensor(np.asarray(bits, float), dtype=torch.float64)
+        with torch.enable_grad() if grad else torch.no_grad():
+            return conditional_log_likelihoods(self.plan, logits, rl, self.problem.object_ids,
+                                               self.problem.classifiers, self.problem.relations,
+                                               self.target, sb, grad=grad)
+
+    def prior(self) -> np.ndarray:
+        return 1.0 / (1.0 + np.exp(-self.lg))
+
+    def log_prior(self, s: np.ndarray) -> np.ndarray:
+        lp = -np.logaddexp(0.0, -self.lg)
+        ln = -np.logaddexp(0.0, self.lg)
+        return np.where(s, lp, ln).sum(axis=-1)
+
+
+def _mean_field(t: _Target, iters: int = 12) -> np.ndarray | None:
+    """The damped mean-field fixed point of ``P(s) c(s)`` (module docstring); None when the
+    exact per-atom flips would cost too much."""
+    g = len(t.atoms)
+    m = len(t.problem.object_ids)
+    per_row = float(m) ** (1 + t.plan.depth) * (2 ** len(t.plan.closed))
+    if 2 * g * per_row > _MAX_FLIP_ELEMENTS:
+        return None
+    q = t.prior().copy()
+    eye = np.eye(g, dtype=bool)
+    for _ in range(iters):
+        hi = np.where(eye, 1.0, q[None, :])
+        lo = np.where(eye, 0.0, q[None, :])
+        lc = t.log_c(np.concatenate([hi, lo])).numpy()
+        with np.errstate(invalid="ignore"):
+            delta = lc[:g] - lc[g:]
+        delta = np.where(np.isnan(delta), 0.0, np.clip(delta, -50, 50))
+        new = 1.0 / (1.0 + np.exp(-(t.lg + delta)))
+        if np.abs(new - q).max() < 1e-4:
+            q = new
+            break
+        q = 0.5 * q + 0.5 * new
+    return np.clip(q, 1e-6, 1 - 1e-6)
+
+
+def _mixture(components: list[tuple[str, float, np.ndarray]], n: int, rng: np.random.Generator):
+    """``n`` draws from a mixture of product Bernoullis, and their mixture log-density."""
+    wts = np.array([c[1] for c in components], float)
+    wts = wts / wts.sum()
+    which = rng.choice(len(components), size=n, p=wts)
+    g = len(components[0][2])
+    u = rng.random((n, g))
+    qs = np.stack([np.clip(c[2], 1e-12, 1 - 1e-12) for c in components])
+    s = u < qs[which]
+    logq = np.logaddexp.reduce(np.stack([math.log(w) + _bern_logpmf(s, q) for w, q in zip(wts, qs)]),
+                               axis=0)
+    return s, logq
+
+
+def _weights(t: _Target, s: np.ndarray, logq: np.ndarray):
+    lc = t.log_c(s).numpy()
+    lr = t.log_prior(s) - logq
+    return lr, lc
+
+
+def estimate_form(problem, plan, num_samples: int, rng: np.random.Generator, proposal: str = "auto",
+                  chain: tuple[np.ndarray, np.ndarray | None] | None = None, alpha: float = 0.1,
+                  marginals: bool = True, batches: int = 64) -> FormEstimate:
+    """:class:`FormEstimate` for the one-form ``problem`` (module docstring).
+
+    proposal: ``"prior"`` (``P(s)`` alone), ``"mcsat"`` (``chain``'s marginals ``(w, r)`` mixed
+    with the prior), ``"auto"`` (prior + evidence + adapted, and the chain's marginals when
+    given). ``alpha``: the prior's share of a mixture."""
+    t = _Target(problem, plan)
+    g = len(t.atoms)
+    if not g:       # nothing shared: exact
+        return _exact(problem, plan, marginals)
+    prior = t.prior()
+    comps: list[tuple[str, float, np.ndarray]] = [("prior", 1.0, prior)]
+    chain_q = None
+    if chain is not None:
+        wm, rm = chain
+        chain_q = np.array([wm[a[2], a[1]] if a[0] == "u" else rm[a[2], a[3], a[1]] for a in t.atoms])
+        chain_q = np.clip(chain_q, 0.02, 0.98)
+    notes: dict = {}
+    if proposal == "mcsat" and chain_q is not None:
+        comps = [("prior", alpha, prior), ("chain", 1 - alpha, chain_q)]
+    elif proposal == "auto":
+        mf = _mean_field(t)
+        others = [("evidence", 1.0, mf)] if mf is not None else []
+        if chain_q is not None:
+            others.append(("chain", 1.0, chain_q))
+        pilot_comps = [("prior", 1.0, prior)] + others
+        n0 = max(200, num_samples // 4)
+        s0, lq0 = _mixture(pilot_comps, n0, rng)
+        lr0, lc0 = _weights(t, s0, lq0)
+        lw0 = lr0 + lc0
+        if np.isfinite(lw0).any():
+            w0 = np.exp(lw0 - lw0.max())
+            adapted = np.clip((w0[:, None] * s0).sum(0) / w0.sum(), 0.01, 0.99)
+            others.append(("adapted", 1.0, adapted))
+            notes["pilot_ess"] = float(w0.sum() ** 2 / (w0 ** 2).sum())
+        share = (1 - alpha) / max(len(others), 1)
+        comps = [("prior", alpha if others else 1.0, prior)] + [(nm, share, q) for nm, _, q in others]
+    name = "+".join(f"{c[0]}" for c in comps)
+    s, logq = _mixture(comps, num_samples, rng)
+    lr, lc = _weights(t, s, logq)
+    hits = int(np.isfinite(lc).sum())
+    if hits == 0:
+        impossible = bool(not np.isfinite(float(t.log_c(np.full((1, g), 0.5))[0])))
+        return FormEstimate(-math.inf, 0.0 if impossible else math.inf, 0.0, math.inf, 0, num_samples,
+                            impossible, name, notes=notes)
+    lw = lr + lc
+    log_norm = float(np.logaddexp.reduce(lr))
+    log_p = min(float(np.logaddexp.reduce(lw[np.isfinite(lw)])) - log_norm, 0.0)
+    rbar = np.exp(lr - log_norm)
+    u = np.where(np.isfinite(lc), np.exp(np.minimum(lc - log_p, 700)), 0.0)
+    rel_se = float(math.sqrt(float((rbar ** 2 * (u - 1) ** 2).sum())))
+    top = float(np.max(lw))
+    wt = np.exp(lw - top)
+    wt = np.where(np.isfinite(wt), wt, 0.0)
+    ess = float(wt.sum() ** 2 / (wt ** 2).sum())
+    khat = pareto_khat(lw)
+    est = FormEstimate(log_p, rel_se, ess, khat, hits, num_samples, False, name, notes=notes)
+    if marginals:
+        _marginals(t, s, lc, wt, est, batches)
+    return est
+
+
+def _exact(problem, plan, marginals: bool) -> FormEstimate:
+    from gal_ppl.grounding.coupled import form_log_likelihood
+
+    if marginals:
+        from gal_ppl.inference.exact import ExactStrategy
+
+        post = ExactStrategy().posterior(problem)
+        ll = float(post.log_likelihood)
+        w = post.w.double().numpy().copy()
+        r = None if post.r is None else post.r.double().numpy().copy()
+    else:
+        with torch.no_grad():
+            ll = float(form_log_likelihood(plan, problem.logits.detach().double(),
+                                           None if problem.relation_logits is None
+                                           else problem.relation_logits.detach().double(),
+                                           problem.object_ids, problem.classifiers, problem.relations,
+                                           problem.target, math.inf))
+        w = r = None
+    return FormEstimate(ll, 0.0, math.inf, -math.inf, 1, 0, not math.isfinite(ll), "exact (nothing shared)",
+                        w, None if w is None else np.zeros_like(w), r, None if r is None else np.zeros_like(r))
+
+
+def _marginals(t: _Target, s: np.ndarray, lc: np.ndarray, wt: np.ndarray, est: FormEstimate,
+               batches: int) -> None:
+    """Posterior-weighted conditional marginals and their batch-means standard errors."""
+    n = len(s)
+    nb = max(2, min(batches, n // 20))
+    idx = np.array_split(np.arange(n), nb)
+    m = t.logits.shape[0]
+    A_w, A_r, D = [], [], []
+    pw = torch.sigmoid(t.logits).numpy()
+    pr = None
+    if t.rl is not None:
+        pr = (torch.sigmoid(t.rl) * (1 - torch.eye(m, dtype=torch.float64))[:, :, None]).numpy()
+    for b in idx:
+        live = np.isfinite(lc[b]) & (wt[b] > 0)
+        d = float(wt[b][live].sum())
+        D.append(d)
+        if d == 0:
+            A_w.append(np.zeros_like(pw))
+            A_r.append(None if pr is None else np.zeros_like(pr))
+            continue
+        sb = s[b][live]
+        logits = t.logits.clone().requires_grad_(True)
+        rl = None if t.rl is None else t.rl.clone().requires_grad_(True)
+        cond = t.log_c(sb, logits, rl, grad=True)
+        wb = torch.as_tensor(wt[b][live], dtype=torch.float64)
+        obj = (cond * wb).sum()
+        leaves = [x for x in (logits, rl) if x is not None]
+        grads = (torch.autograd.grad(obj, leaves, allow_unused=True) if obj.requires_grad
+                 else [None] * len(leaves))
+        gw = np.zeros_like(pw) if grads[0] is None else grads[0].numpy()
+        aw = gw + d * pw
+        ar = None
+        if pr is not None:
+            gr = np.zeros_like(pr) if grads[1] is None else grads[1].numpy()
+            ar = (gr + d * pr) * (1 - np.eye(m))[:, :, None]
+        sbar = (wt[b][live][:, None] * sb).sum(0)
+        for a, atom in enumerate(t.atoms):     # shared atoms: their own weighted frequency
+            if atom[0] == "u":
+                aw[atom[2], atom[1]] = sbar[a]
+            else:
+                ar[atom[2], atom[3], atom[1]] = sbar[a]
+        A_w.append(aw)
+        A_r.append(ar)
+    D = np.array(D)
+    tot = D.sum()
+
+    widen = _t_widen(nb - 1)
+    live = np.isfinite(lc) & (wt > 0)
+    wbar = np.where(live, wt, 0.0) / tot
+
+    def ratio(A):
+        A = np.stack(A)
+        mean = A.sum(0) / tot
+        resid = A - mean[None] * D.reshape((-1,) + (1,) * (A.ndim - 1))
+        se = widen * np.sqrt(nb / (nb - 1) * (resid ** 2).sum(0)) / tot
+        return np.clip(mean, 0.0, 1.0), se
+
+    est.w, est.w_se = ratio(A_w)
+    if pr is not None:
+        est.r, est.r_se = ratio(A_r)
+    for a, atom in enumerate(t.atoms):   # shared atoms: per-sample delta method (n - 1 dof)
+        x = s[:, a].astype(float)
+        mu = float((wbar * x).sum())
+        se = math.sqrt(float((wbar ** 2 * (x - mu) ** 2).sum()))
+        if atom[0] == "u":
+            est.w[atom[2], atom[1]], est.w_se[atom[2], atom[1]] = mu, se
+        else:
+            est.r[atom[2], atom[3], atom[1]], est.r_se[atom[2], atom[3], atom[1]] = mu, se
+
+
+def _t_widen(dof: int, z: float = 4.0) -> float:
+    """``t_q(dof) / z`` for the two-sided ``z``-sigma quantile ``q`` (Cornish-Fisher expansion of
+    Student's t): a standard error from ``dof + 1`` batches, widened so that "within 4 standard
+    errors" keeps the normal tail probability despite the error of the estimated s.e."""
+    v = float(dof)
+    t = (z + (z ** 3 + z) / (4 * v) + (5 * z ** 5 + 16 * z ** 3 + 3 * z) / (96 * v ** 2)
+         + (3 * z ** 7 + 19 * z ** 5 + 17 * z ** 3 - 15 * z) / (384 * v ** 3))
+    return t / z

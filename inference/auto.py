@@ -11,7 +11,12 @@ prior mass, else ``mcsat`` when it can ground every form, else :class:`Unsupport
 (e.g. noisy pointing) only ``enum`` on that story answers that model: it is used when it fits
 (``|O| <= max_enum_objects`` and the story runs the forms), else the problem is refused.
 Every call delegates whole, so ``objective`` is ``log P(G|x,O)`` under an exact choice and
-the Monte Carlo EM objective under ``mcsat``. ``choose(problem)`` says which it would use.
+the Monte Carlo EM objective under ``mcsat``. ``choose(problem)`` says which it would use,
+``decide(problem)`` also why. ``posterior``/``predict`` put the rung and the reason in
+``diagnostics["auto_choice"]``/``["auto_reason"]`` and always set ``diagnostics["converged"]``:
+True for the exact rungs, the sampler's own verdict under ``mcsat`` (whose promise
+docs/mcsat.md states), with ``diagnostics["auto_warning"]`` when it is False: an unconverged
+answer is never returned as if it were one.
 """
 
 from __future__ import annotations
@@ -70,10 +75,16 @@ class AutoStrategy(InferenceStrategy):
     def choose(self, problem: GroundingProblem):
         """The strategy object this problem goes to; :class:`UnsupportedProblem` when none can
         answer it (never a strategy that would then fail on the forms)."""
+        return self.decide(problem)[0]
+
+    def decide(self, problem: GroundingProblem) -> tuple[Any, str]:
+        """``(strategy, reason)``: the ladder exact → bounded exact (``exact-affordable``) →
+        ``mcsat`` (module docstring), and why this rung was taken, in words."""
         if self.story is not None:
             enum = self._get("enum")
             if problem.num_objects <= self.max_enum_objects and enum.supports(problem):
-                return enum
+                return enum, (f"the story {self.story!r} is answered by enum ({problem.num_objects} "
+                              f"objects <= {self.max_enum_objects})")
             raise UnsupportedProblem(
                 f"auto: the story {self.story!r} can only be answered by 'enum', which does not "
                 f"fit this problem ({problem.num_objects} objects, at most {self.max_enum_objects}, "
@@ -83,19 +94,40 @@ class AutoStrategy(InferenceStrategy):
         if self.max_dropped > 0 and cost > min(exact.max_cost, self._get("exact-affordable").cheap_cost):
             affordable = self._get("exact-affordable")     # (a cheaper beam has nothing to drop)
             if affordable.drops(problem):
-                return affordable
+                return affordable, (f"exact's cost {cost:.3g} is beyond {exact.max_cost:.3g} (or costly "
+                                    f"forms of negligible prior): bounded exact, the dropped forms' prior "
+                                    f"mass is at most max_dropped={self.max_dropped}")
         if cost <= exact.max_cost:
-            return exact
+            return exact, f"exact's cost {cost:.3g} <= max_cost {exact.max_cost:.3g}"
         try:
             mcsat = self._get("mcsat")
         except Exception as exc:  # noqa: BLE001 (report why nothing fits)
             raise UnsupportedProblem(f"no strategy fits: exact does not apply (cost "
                                      f"{exact.cost(problem):.3g}) and mcsat is unavailable ({exc})") from exc
         if mcsat.supports(problem):
-            return mcsat
+            return mcsat, (f"exact's cost {cost:.3g} > max_cost {exact.max_cost:.3g} and bounded exact "
+                           f"would drop more than max_dropped={self.max_dropped} of the prior: sampled "
+                           f"(MC-SAT), an estimate with standard errors")
         raise UnsupportedProblem(f"no strategy fits this problem: exact's cost is "
                                  f"{exact.cost(problem):.3g} (max {exact.max_cost:.3g}) and mcsat "
                                  f"cannot ground its forms")
+
+    @staticmethod
+    def _label(chosen, reason: str, diag: dict) -> dict:
+        """``diag`` with ``auto_choice``/``auto_reason``, and ``converged``: True for the exact
+        rungs, the sampler's own verdict for ``mcsat`` (with a warning when it is False)."""
+        name = getattr(chosen, "name", "?")
+        diag.setdefault("strategy", name)
+        diag["auto_choice"], diag["auto_reason"] = name, reason
+        if getattr(chosen, "exact", False) or name in ("exact", "exact-affordable", "enum"):
+            diag.setdefault("converged", True)
+        else:
+            diag["converged"] = bool(diag.get("converged", False))
+        if not diag["converged"]:
+            diag["auto_warning"] = ("NOT CONVERGED: this is an unconverged Monte Carlo estimate ("
+                                    + str(diag.get("not_converged_reason", "no convergence check"))
+                                    + "); do not read it as the answer")
+        return diag
 
     @property
     def exact(self) -> bool:  # type: ignore[override]
@@ -112,13 +144,20 @@ class AutoStrategy(InferenceStrategy):
         return self.choose(problem).log_likelihood(problem)
 
     def posterior(self, problem: GroundingProblem) -> Posterior:
-        chosen = self.choose(problem)
+        chosen, reason = self.decide(problem)
         post = chosen.posterior(problem)
-        post.diagnostics.setdefault("strategy", getattr(chosen, "name", "?"))
+        self._label(chosen, reason, post.diagnostics)
         return post
 
     def predict(self, problem: GroundingProblem, **kwargs: Any) -> Prediction:
-        return self.choose(problem).predict(problem, **kwargs)
+        chosen, reason = self.decide(problem)
+        pred = chosen.predict(problem, **kwargs)
+        if getattr(chosen, "name", "") == "mcsat":
+            pred.diagnostics.setdefault("converged", False)
+            pred.diagnostics.setdefault("not_converged_reason",
+                                        "a sampled prediction (MC-SAT without G) carries no convergence check")
+        self._label(chosen, reason, pred.diagnostics)
+        return pred
 
     def objective(self, problem: GroundingProblem) -> torch.Tensor:
         return self.choose(problem).objective(problem)

@@ -110,6 +110,7 @@ def summarise(rows, specs):
                     "error_mean": agg(lambda v: sum(v) / len(v), "error_mean"),
                     "ess_min": agg(min, "ess"),
                     "rhat_max": agg(lambda v: max((x for x in v if math.isfinite(x)), default=None), "rhat"),
+                    "not_converged": sum(1 for r in ok if (r.get("diagnostics") or {}).get("converged") is False),
                     "failures": sorted({r["error"] for r in mine if r.get("error")})[:3]})
     return out
 
@@ -181,6 +182,9 @@ def _run(args, specs) -> int:
               f"{_fmt(s['log_likelihood'], '{:9.3f}'):>9s} {_fmt(s['error_max'], '{:8.4f}'):>8s} "
               f"{_fmt(s['error_mean'], '{:8.4f}'):>8s} {_fmt(s['ess_min'], '{:8.0f}'):>8s} "
               f"{_fmt(s['rhat_max'], '{:6.2f}'):>6s} {s['failed']}")
+        if s.get("not_converged"):
+            print(f"    NOT CONVERGED on {s['not_converged']} of {s['problems'] - s['failed']} problems "
+                  f"(estimates, not answers: see docs/mcsat.md)")
         for f in s["failures"]:
             print(f"    failed: {f[:150]}")
     if args.plot:

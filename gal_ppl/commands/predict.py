@@ -106,6 +106,8 @@ def _run(args) -> int:
                    marginals=None if pred.marginals is None else
                    {o: float(m) for o, m in zip(prob.object_ids, pred.marginals.tolist())},
                    skipped=prob.info.get("skipped", []))
+        if pred.diagnostics.get("auto_warning"):      # auto never passes an estimate off as converged
+            out["converged"], out["warning"] = False, pred.diagnostics["auto_warning"]
         pairs = _relied(prob, pred, out["selected"])
         if pairs:
             out["relied_pairs"] = [{"relation": r, "x": a, "y": b} for a, b, r in pairs]
@@ -127,6 +129,8 @@ def _run(args) -> int:
             print("relied on: " + pair_text([(d["x"], d["y"], d["relation"]) for d in out["relied_pairs"]]))
         if out.get("note"):
             print(out["note"])
+        if out.get("warning"):
+            print(out["warning"])
         if args.out:
             print(f"picture: {args.out}")
     return 0

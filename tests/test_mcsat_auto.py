@@ -1,0 +1,46 @@
+"""``auto``'s ladder (exact → bounded exact → MC-SAT) says which rung it took and why, and never
+passes an unconverged MC-SAT estimate off as converged (issue 22, items 4-5)."""
+
+from __future__ import annotations
+
+import torch
+
+from gal_ppl.grounding.families import generate_problem
+from gal_ppl.inference import get_strategy
+
+torch.set_num_threads(1)
+
+
+def test_exact_rung_is_named_and_converged():
+    p = generate_problem("relation", 8, seed=0)
+    d = get_strategy("auto").posterior(p).diagnostics
+    assert d["auto_choice"] == "exact" and "max_cost" in d["auto_reason"]
+    assert d["converged"] is True and "auto_warning" not in d
+
+
+def test_unconverged_mcsat_is_labelled_so():
+    p = generate_problem("relation", 20, seed=0)
+    auto = get_strategy("auto", mcsat={"proposal": "prior", "likelihood_samples": 20, "max_rounds": 1})
+    chosen, reason = auto.decide(p)
+    assert chosen.name == "mcsat" and "MC-SAT" in reason
+    post = auto.posterior(p)
+    d = post.diagnostics
+    assert d["auto_choice"] == "mcsat" and d["converged"] is False
+    assert d["auto_warning"].startswith("NOT CONVERGED") and d["not_converged_reason"] in d["auto_warning"]
+    assert float(post.log_likelihood) <= 0.0
+
+
+def test_sampled_prediction_is_not_called_converged():
+    p = generate_problem("relation", 20, seed=1).with_target(None)
+    pred = get_strategy("auto", mcsat={"num_samples": 50, "burn_in": 10, "chains": 4}).predict(p)
+    assert pred.diagnostics["auto_choice"] == "mcsat"
+    assert pred.diagnostics["converged"] is False and "auto_warning" in pred.diagnostics
+
+
+def test_compare_cli_says_not_converged(capsys):
+    from gal_ppl.cli import main
+
+    rc = main(["compare", "--family", "relation", "--objects", "8", "--problems", "1", "--inference",
+               "exact", "mcsat:proposal=prior,likelihood_samples=20,max_rounds=1"])
+    assert rc == 0
+    assert "NOT CONVERGED on 1 of 1" in capsys.readouterr().out

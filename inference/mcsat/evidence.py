@@ -11,7 +11,8 @@ The estimate is the **self-normalised** ratio ``Σ r_s c_s / Σ r_s``: a weighte
 ``c_s ∈ [0, 1]``, so ``P̂(G | z) ≤ 1`` by construction (an estimate above 1, ``log P > 0``, cannot
 occur), with its delta-method standard error ``se² = Σ r̄_s² (c_s − P̂)²`` (``r̄`` normalised).
 A form whose sampler never reproduces ``G`` (every ``c_s = 0``) gets ``P̂ = 0`` with an
-**infinite** relative error, unless ``G`` is provably impossible under it (some object's
+**infinite** relative error (so does an estimate carried by a few draws: posterior ESS
+below 10, where the delta method means nothing), unless ``G`` is provably impossible under it (some object's
 probability is 0 under every ``s``: the multilinear extension at ``s = ½`` is 0).
 
 The marginals ``P(w | z, G)`` are the posterior-weighted averages (weights ``W_s ∝ r_s c_s``) of the
@@ -49,6 +50,7 @@ import torch
 __all__ = ["FormEstimate", "estimate_form", "pareto_khat"]
 
 _MAX_FLIP_ELEMENTS = 4e7      # mean-field by exact flips while 2g rows cost at most this
+_MIN_ESS_FOR_SE = 10.0        # below this posterior ESS the relative s.e. is reported infinite
 
 
 @dataclass
@@ -68,6 +70,10 @@ class FormEstimate:
     r: np.ndarray | None = None
     r_se: np.ndarray | None = None
     notes: dict = field(default_factory=dict)
+    batch_w: np.ndarray | None = None     # (B, |O|, K) per-batch influences of the marginals
+    batch_r: np.ndarray | None = None
+    batch_d: np.ndarray | None = None     # (B,) per-batch influence of the evidence
+    widen: float = 1.0
 
 
 def pareto_khat(log_w: np.ndarray) -> float:
@@ -255,9 +261,11 @@ def estimate_form(problem, plan, num_samples: int, rng: np.random.Generator, pro
     wt = np.where(np.isfinite(wt), wt, 0.0)
     ess = float(wt.sum() ** 2 / (wt ** 2).sum())
     khat = pareto_khat(lw)
+    if ess < _MIN_ESS_FOR_SE:     # one or two draws carry the estimate: its s.e. means nothing
+        rel_se = math.inf
     est = FormEstimate(log_p, rel_se, ess, khat, hits, num_samples, False, name, notes=notes)
     if marginals:
-        _marginals(t, s, lc, wt, est, batches)
+        _marginals(t, s, lc, wt, np.exp(lr - lr.max()), est, batches)
     return est
 
 
@@ -283,8 +291,8 @@ def _exact(problem, plan, marginals: bool) -> FormEstimate:
                         w, None if w is None else np.zeros_like(w), r, None if r is None else np.zeros_like(r))
 
 
-def _marginals(t: _Target, s: np.ndarray, lc: np.ndarray, wt: np.ndarray, est: FormEstimate,
-               batches: int) -> None:
+def _marginals(t: _Target, s: np.ndarray, lc: np.ndarray, wt: np.ndarray, rt: np.ndarray,
+               est: FormEstimate, batches: int) -> None:
     """Posterior-weighted conditional marginals and their batch-means standard errors."""
     n = len(s)
     nb = max(2, min(batches, n // 20))
@@ -328,29 +336,23 @@ def _marginals(t: _Target, s: np.ndarray, lc: np.ndarray, wt: np.ndarray, est: F
         A_r.append(ar)
     D = np.array(D)
     tot = D.sum()
-
+    E = np.array([float(rt[b].sum()) for b in idx])     # Σ r_s per batch (its own scale)
     widen = _t_widen(nb - 1)
-    live = np.isfinite(lc) & (wt > 0)
-    wbar = np.where(live, wt, 0.0) / tot
+    # per-batch influences, relative (module docstring of rao_blackwell: they combine forms
+    # with the correlation between a form's marginals and its evidence kept)
+    est.batch_d = D / tot - E / E.sum()                 # (D_b - P̂ E_b) / (P̂ Σ E), scale-free
+    est.widen = widen
 
     def ratio(A):
         A = np.stack(A)
         mean = A.sum(0) / tot
-        resid = A - mean[None] * D.reshape((-1,) + (1,) * (A.ndim - 1))
-        se = widen * np.sqrt(nb / (nb - 1) * (resid ** 2).sum(0)) / tot
-        return np.clip(mean, 0.0, 1.0), se
+        infl = (A - mean[None] * D.reshape((-1,) + (1,) * (A.ndim - 1))) / tot   # (N_b - m̂ D_b) / Σ D
+        se = widen * np.sqrt(nb / (nb - 1) * (infl ** 2).sum(0))
+        return np.clip(mean, 0.0, 1.0), se, infl
 
-    est.w, est.w_se = ratio(A_w)
+    est.w, est.w_se, est.batch_w = ratio(A_w)
     if pr is not None:
-        est.r, est.r_se = ratio(A_r)
-    for a, atom in enumerate(t.atoms):   # shared atoms: per-sample delta method (n - 1 dof)
-        x = s[:, a].astype(float)
-        mu = float((wbar * x).sum())
-        se = math.sqrt(float((wbar ** 2 * (x - mu) ** 2).sum()))
-        if atom[0] == "u":
-            est.w[atom[2], atom[1]], est.w_se[atom[2], atom[1]] = mu, se
-        else:
-            est.r[atom[2], atom[3], atom[1]], est.r_se[atom[2], atom[3], atom[1]] = mu, se
+        est.r, est.r_se, est.batch_r = ratio(A_r)
 
 
 def _t_widen(dof: int, z: float = 4.0) -> float:

@@ -18,8 +18,11 @@ their marginals mixed with the prior; ``"prior"``: the prior alone.
 
 :func:`combine_forms` propagates the errors (delta method, forms independent): the relative
 standard error of ``P̂(G)`` (the s.e. of ``log P̂(G)``), of each ``z_i`` (softmax Jacobian) and of
-each ``w``/``r`` marginal. A form whose sampler never reproduced ``G`` (and that is not proven
-impossible) makes every one of them infinite: it is never dropped silently.
+each ``w``/``r`` marginal. The marginals' errors keep the correlation between a form's marginals and
+its evidence (both from the same samples: per-batch influences of the ratio estimator). Every
+reported s.e. is the delta-method one times :data:`SE_SAFETY`. A form whose sampler never
+reproduced ``G`` (and that is not proven impossible) makes every one of them infinite: it is
+never dropped silently.
 
 ``converged`` (:data:`CONVERGENCE`) is True only when every form's importance sampler passed
 its checks (ESS, Pareto ``k̂``, at least one hit) and every reported standard error is small
@@ -40,6 +43,10 @@ from gal_ppl.grounding import GroundingProblem
 __all__ = ["form_problem", "per_form_posterior", "combine_forms", "CONVERGENCE"]
 
 #: what ``converged=True`` requires (module docstring)
+#: the reported standard errors are the delta-method estimates times this: a margin for the
+#: error of an estimated s.e. (measured across seeds: the spread of the estimates 15-35% above
+#: the delta-method s.e. on some beams; docs/mcsat.md)
+SE_SAFETY = 1.25
 _CHAIN_FALLBACK_OBJECTS = 12     # MC-SAT chains as a fallback proposal up to this many objects
 CONVERGENCE = {"max_marginal_se": 0.0125, "max_log_se": 0.1, "min_ess": 100.0, "max_khat": 0.7}
 
@@ -96,15 +103,27 @@ def combine_forms(log_prior: np.ndarray, ests: list, shape_w, shape_r):
     z_se = np.sqrt(np.maximum(np.einsum("ij,j,ij->i", J, eps ** 2, J), 0.0))
 
     def site_se(x_i, x, se_attr):
-        own = np.stack([np.zeros(x.shape) if e is None or getattr(e, se_attr) is None
-                        else getattr(e, se_attr) for e in ests])
-        var = np.einsum("i,i...->...", z ** 2, own ** 2)
-        dev = (x_i - x[None]) * (z * eps).reshape((-1,) + (1,) * x.ndim)
-        return np.sqrt(var + (dev ** 2).sum(0))
+        # per form: batches b with influence z_i (bN_b + (m̂_i - x) bD_b) (delta method of the
+        # ratio Σ p_i N_i / Σ p_i D_i, a form's marginals and evidence from the same samples)
+        var = np.zeros(x.shape)
+        for i, e in enumerate(ests):
+            if e is None or z[i] == 0:
+                continue
+            bn = e.batch_w if se_attr == "w_se" else e.batch_r
+            if bn is None or e.batch_d is None:
+                own = getattr(e, se_attr)
+                if own is not None:
+                    var += z[i] ** 2 * (own ** 2 + (eps[i] * (x_i[i] - x)) ** 2)
+                continue
+            nb = len(e.batch_d)
+            infl = bn + (x_i[i] - x)[None] * e.batch_d.reshape((-1,) + (1,) * x.ndim)
+            var += z[i] ** 2 * e.widen ** 2 * nb / (nb - 1) * (infl ** 2).sum(0)
+        return np.sqrt(var)
 
     w_se = site_se(w_i, w, "w_se")
     r_se = None if r is None else site_se(r_i, r, "r_se")
-    return ll, ll_se, z, z_se, w, w_se, r, r_se
+    k = SE_SAFETY
+    return ll, k * ll_se, z, k * z_se, w, k * w_se, r, None if r_se is None else k * r_se
 
 
 def _chain_marginals(strategy, problem: GroundingProblem, i: int):

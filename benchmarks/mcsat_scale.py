@@ -1,0 +1,139 @@
+"""MC-SAT at 20, 50 and 100 objects against an independent exact answer (issue 22, item 5).
+
+The query is ``λx.∃y.left_of(x,y) ∧ color(y,red)`` on a scene from
+:func:`gal_ppl.grounding.families.generate_problem` (``"custom"``, seed ``--seed``) with a
+pointed-at set ``G`` of ``--pointed`` objects (``o0, o1, ...``). The reference is this file's
+own inclusion-exclusion over ``G`` (docs/mcsat.md), written here independently of the exact
+strategy and evaluated with mpmath at 40 digits:
+
+    P(G) = Σ_{S ⊆ G} (-1)^{|S|} Π_y F_y(S),   F_y(S) = (1 - r_y) + r_y Π_{x ∈ S ∪ (O∖G)} (1 - l_xy)
+    P(red_y, G) = Σ_{S ⊆ G} (-1)^{|S|} Π_y F_y(S) · r_y Π_{x ∈ S ∪ (O∖G)} (1 - l_xy) / F_y(S)
+
+(``r_y = P(red(y))``, ``l_xy = P(left_of(x, y))``, ``l_yy = 0``). For every MC-SAT variant and a
+ladder of sample sizes it prints the wall time, ``log P̂(G)`` against the exact one, the largest
+error of the ``red`` marginals, ``converged`` and the time at which the error first reaches
+``<= 0.02`` ("time to 0.02"). Also the case "every object in G" (no small expansion: only
+``log P̂ <= 0`` is checked, the exact value is not computed).
+
+    .venv/bin/python benchmarks/mcsat_scale.py                    # 20, 50, 100 objects
+    .venv/bin/python benchmarks/mcsat_scale.py --objects 50 --pointed 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import math
+import time
+
+import numpy as np
+import torch
+
+FORM = "λx.∃y.left_of(x,y) ∧ color(y,red)"
+
+
+def reference(problem, digits: int = 40):
+    """``(log P(G), P(red_y | G) (|O|,))`` by inclusion-exclusion over ``G`` (module docstring)."""
+    import mpmath
+
+    mpmath.mp.dps = digits
+    m = problem.num_objects
+    r = [mpmath.mpf(1) / (1 + mpmath.exp(-mpmath.mpf(float(v)))) for v in problem.logits[:, 0].tolist()]
+    rl = problem.relation_logits[:, :, 0].tolist()
+    one_minus_l = [[mpmath.mpf(1) if x == y else 1 - 1 / (1 + mpmath.exp(-mpmath.mpf(rl[x][y])))
+                    for y in range(m)] for x in range(m)]
+    g = [i for i, t in enumerate(problem.target.tolist()) if t]
+    rest = [i for i in range(m) if i not in g]
+    total = mpmath.mpf(0)
+    red = [mpmath.mpf(0)] * m
+    for k in range(len(g) + 1):
+        for S in itertools.combinations(g, k):
+            T = list(S) + rest
+            none = [mpmath.fprod(one_minus_l[x][y] for x in T) for y in range(m)]
+            F = [(1 - r[y]) + r[y] * none[y] for y in range(m)]
+            prod = mpmath.fprod(F)
+            sign = -1 if k % 2 else 1
+            total += sign * prod
+            for y in range(m):
+                red[y] += sign * prod * r[y] * none[y] / F[y]
+    return float(mpmath.log(total)), np.array([float(v / total) for v in red])
+
+
+def scene(m: int, pointed: int | None, seed: int):
+    from gal_ppl.grounding import GroundingProblem
+    from gal_ppl.grounding.families import generate_problem
+
+    p = generate_problem("custom", m, seed=seed, forms=[FORM])
+    target = torch.ones(m, dtype=torch.bool) if pointed is None else torch.arange(m) < pointed
+    return GroundingProblem(p.logical_forms, p.log_prior, p.classifiers, p.logits, p.object_ids, target,
+                            relations=p.relations, relation_logits=p.relation_logits)
+
+
+VARIANTS = [   # (label, spec template, ladder of likelihood_samples)
+    ("mcsat (default)", "mcsat:seed={seed}", [None]),
+    ("mcsat proposal=auto", "mcsat:likelihood_samples={n},max_rounds=1,seed={seed}", [250, 1000, 4000, 16000]),
+    ("mcsat proposal=prior", "mcsat:proposal=prior,likelihood_samples={n},max_rounds=1,seed={seed}",
+     [250, 1000, 4000, 16000]),
+    ("mcsat proposal=mcsat", "mcsat:proposal=mcsat,num_samples=200,likelihood_samples={n},max_rounds=1,"
+                             "seed={seed}", [1000]),
+]
+
+
+def run(m: int, pointed: int | None, seed: int, budget: float) -> None:
+    from gal_ppl.inference import get_strategy
+
+    p = scene(m, pointed, seed)
+    if pointed is not None:
+        t0 = time.perf_counter()
+        ll_ref, red_ref = reference(p)
+        print(f"\n{m} objects, |G| = {pointed}: exact log P(G) = {ll_ref:.6f} "
+              f"(inclusion-exclusion, mpmath 40 digits, {time.perf_counter() - t0:.2f} s)")
+    else:
+        ll_ref, red_ref = None, None
+        print(f"\n{m} objects, every object in G (no exact value; log P(G) <= 0 is checked)")
+    print(f"  {'variant':24s} {'n x rnd':>7s} {'seconds':>8s} {'log P̂(G)':>10s} {'s.e.':>7s} "
+          f"{'err log P':>9s} {'w err max':>9s} {'conv':>5s}")
+    for label, spec, ladder in VARIANTS:
+        reached = None
+        for n in ladder:
+            if label.endswith("mcsat") and m > 20:
+                print(f"  {label:24s} {'-':>7s}  skipped: MC-SAT chains over {m} objects take minutes "
+                      f"(issue 22 measured 525 s at 50)")
+                break
+            s = get_strategy(spec.format(n=n, seed=seed))
+            t0 = time.perf_counter()
+            post = s.posterior(p)
+            dt = time.perf_counter() - t0
+            d = post.diagnostics
+            ll = float(post.log_likelihood)
+            err_ll = "-" if ll_ref is None else f"{ll - ll_ref:9.4f}"
+            err_w = "-" if red_ref is None else float(np.abs(post.w[:, 0].numpy() - red_ref).max())
+            if isinstance(err_w, float) and err_w <= 0.02 and reached is None:
+                reached = dt
+            n_used = f"{n if n else d['likelihood_samples']}x{int(np.max(d['rounds']))}"
+            print(f"  {label:24s} {n_used:>7s} {dt:8.3f} {ll:10.4f} {d['log_likelihood_se']:7.3g} "
+                  f"{err_ll:>9s} {err_w if isinstance(err_w, str) else f'{err_w:9.4f}':>9s} "
+                  f"{str(d['converged']):>5s}" + ("" if ll <= 0 else "  LOG P > 0"))
+            if dt > budget:
+                break
+        if red_ref is not None and (not label.endswith("mcsat") or m <= 20):
+            print(f"  {'':24s} time to w error <= 0.02: "
+                  + ("not reached" if reached is None else f"{reached:.3f} s"))
+
+
+def main() -> None:
+    torch.set_num_threads(1)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--objects", type=int, nargs="+", default=[20, 50, 100])
+    ap.add_argument("--pointed", type=int, nargs="+", default=[2],
+                    help="|G| values (the first objects); 0 means every object")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--budget", type=float, default=60.0, help="stop a ladder after a run this long (s)")
+    args = ap.parse_args()
+    for m in args.objects:
+        for k in args.pointed:
+            run(m, None if k == 0 else k, args.seed, args.budget)
+
+
+if __name__ == "__main__":
+    main()

@@ -17,13 +17,13 @@ error of the ``red`` marginals, ``converged`` and the time at which the error fi
 
     .venv/bin/python benchmarks/mcsat_scale.py                    # 20, 50, 100 objects
     .venv/bin/python benchmarks/mcsat_scale.py --objects 50 --pointed 2
+    .venv/bin/python benchmarks/mcsat_scale.py --beams 0:90      # the honesty check's beams, counted
 """
 
 from __future__ import annotations
 
 import argparse
 import itertools
-import math
 import time
 
 import numpy as np
@@ -121,6 +121,40 @@ def run(m: int, pointed: int | None, seed: int, budget: float) -> None:
                   + ("not reached" if reached is None else f"{reached:.3f} s"))
 
 
+def beams(first: int, count: int, spec: str) -> None:
+    """The honesty check of tests/test_mcsat_honest.py, counted: how many beams converge, how
+    many claims are false, the largest error among the converged ones."""
+    import sys
+    from pathlib import Path
+
+    from gal_ppl.inference import get_strategy
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from honest_beams import beam, oracle
+    from test_mcsat_honest import promise_kept
+
+    conv = false = 0
+    worst, t_all = 0.0, 0.0
+    for seed in range(first, first + count):
+        p, sides = beam(seed)
+        ll, pz, pw, pr = oracle(p, sides)
+        t0 = time.perf_counter()
+        sep = "," if ":" in spec else ":"
+        post = get_strategy(f"{spec}{sep}seed={seed}").posterior(p)
+        t_all += time.perf_counter() - t0
+        if post.diagnostics["converged"]:
+            conv += 1
+            ok, why = promise_kept(post, ll, pz, pw, pr)
+            false += not ok
+            if not ok:
+                print(f"  beam {seed}: FALSE CLAIM: {why}")
+            errs = [np.abs(post.z.numpy() - pz).max(), np.abs(post.w.numpy() - pw).max(),
+                    np.abs(post.r.numpy() - pr).max() if pr is not None else 0.0]
+            worst = max(worst, float(max(errs)))
+    print(f"{spec} on beams {first}..{first + count - 1}: converged {conv}/{count}, false claims {false}, "
+          f"largest error among converged {worst:.4f}, mean {t_all / count:.2f} s per beam")
+
+
 def main() -> None:
     torch.set_num_threads(1)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -129,7 +163,13 @@ def main() -> None:
                     help="|G| values (the first objects); 0 means every object")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--budget", type=float, default=60.0, help="stop a ladder after a run this long (s)")
+    ap.add_argument("--beams", metavar="FIRST:COUNT", help="count the honesty check on these beams instead")
+    ap.add_argument("--spec", default="mcsat", help="the strategy for --beams")
     args = ap.parse_args()
+    if args.beams:
+        first, count = (int(v) for v in args.beams.split(":"))
+        beams(first, count, args.spec)
+        return
     for m in args.objects:
         for k in args.pointed:
             run(m, None if k == 0 else k, args.seed, args.budget)

@@ -110,10 +110,16 @@ def run(m: int, pointed: int | None, seed: int, budget: float) -> None:
             err_w = "-" if red_ref is None else float(np.abs(post.w[:, 0].numpy() - red_ref).max())
             if isinstance(err_w, float) and err_w <= 0.02 and reached is None:
                 reached = dt
+            conv = str(d["converged"])
+            if d["converged"] and red_ref is not None:    # the promise of docs/mcsat.md, on w and log P
+                e = np.abs(post.w[:, 0].numpy() - red_ref)
+                kept = (bool(((e <= 0.05) & (e <= 4 * d["w_se"][:, 0] + 1e-9)).all())
+                        and abs(ll - ll_ref) <= 4 * d["log_likelihood_se"] + 1e-9)
+                conv = "True (kept)" if kept else "True (FALSE CLAIM)"
             n_used = f"{n if n else d['likelihood_samples']}x{int(np.max(d['rounds']))}"
             print(f"  {label:24s} {n_used:>7s} {dt:8.3f} {ll:10.4f} {d['log_likelihood_se']:7.3g} "
                   f"{err_ll:>9s} {err_w if isinstance(err_w, str) else f'{err_w:9.4f}':>9s} "
-                  f"{str(d['converged']):>5s}" + ("" if ll <= 0 else "  LOG P > 0"))
+                  f"{conv:>5s}" + ("" if ll <= 0 else "  LOG P > 0"))
             if dt > budget:
                 break
         if red_ref is not None and (not label.endswith("mcsat") or m <= 20):

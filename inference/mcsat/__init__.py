@@ -3,6 +3,9 @@
 - :mod:`~gal_ppl.inference.mcsat.strategy`: :class:`MCSATStrategy`, the inference strategy;
   :func:`problem_cnf`, a grounding problem as a weighted CNF.
 - :mod:`~gal_ppl.inference.mcsat.samplesat`: the MC-SAT chain with SampleSAT.
+- :mod:`~gal_ppl.inference.mcsat.evidence`: ``P(G | z)`` and the marginals per form by
+  self-normalised importance sampling (the proposals, standard errors, Pareto ``k̂``);
+  :mod:`~gal_ppl.inference.mcsat.rao_blackwell` combines the forms and decides ``converged``.
 - :mod:`~gal_ppl.inference.mcsat.components`: the factor graph split into connected
   components; small ones solved exactly.
 - :mod:`~gal_ppl.inference.mcsat.blockmove`: the exact form-jumping block move.

@@ -39,12 +39,14 @@ Markov logic network over boolean variables (docs/mcsat.md):
   marginal of ``z`` (Rao-Blackwellised over ``z``). The prediction is the set with the highest
   estimate among the sets that occur (ties: the first in scene-order lexicographic order);
   ``marginals`` are ``P(o ∈ G)`` from the same sum, ``z`` the estimated ``P(z | x, O, G*)``.
-- ``log_likelihood``: an estimate of ``log P(G|x,O)`` from ``likelihood_samples`` independent
-  prior draws ``w_s ~ P(w|O)``: ``Σ_i P(z_i|x) P̂(z_i(w) = G)`` with ``P̂`` the product over
-  objects of per-object hit rates for unary forms (unbiased, much lower variance than counting
-  whole-set hits) and the whole-set hit rate otherwise. ``posterior`` reports the larger of
-  this and the exact probability mass of the distinct consistent states it sampled (a lower
-  bound), so a consistent example never reads ``-inf``. Not differentiable: the learner uses
+- ``log_likelihood``: ``Σ_i P(z_i|x) P̂(G|z_i)`` with each ``P̂(G|z_i) ≤ 1`` by self-normalised
+  importance sampling over the atoms the form shares (exact where it shares none;
+  :mod:`gal_ppl.inference.mcsat.evidence`), so the estimate is never above 0; it raises
+  :class:`~gal_ppl.inference.base.InferenceError` when a form's sampler never reproduced ``G``
+  (never a silent drop). ``posterior`` on the single-chain path reports the larger of this and
+  the exact probability mass of the distinct consistent states it sampled (a lower bound), and
+  ``z_se``/``w_se`` as ``sqrt(p(1-p)/ESS)``; ``converged`` also needs them ≤ 0.0125
+  (docs/mcsat.md, "What converged means"). Not differentiable: the learner uses
   :meth:`objective`, the base class's Monte Carlo EM objective from :meth:`posterior`.
 """
 
@@ -242,7 +244,9 @@ class MCSATStrategy(InferenceStrategy):
     ``steps`` (minimum SampleSAT moves per step), ``p_sa`` (annealing-move probability),
     ``temperature``, ``noise`` (WalkSAT), ``max_flips``; ``exact_components`` and
     ``exact_max`` (enumerate connected components of at most that many variables);
-    ``likelihood_samples`` prior draws for :meth:`log_likelihood`; ``jump``: the form-jumping
+    ``likelihood_samples`` importance draws per form; ``proposal`` (``"auto"``, ``"mcsat"``,
+    ``"prior"``), ``chain_fallback`` and ``max_rounds`` (see
+    :mod:`gal_ppl.inference.mcsat.rao_blackwell`); ``jump``: the form-jumping
     block move run after every MC-SAT step of :meth:`posterior` (``"posterior"``: proposals from
     the collapsed ``P(z|x,O,G)``, always accepted; ``"prior"``: proposals from ``P(z|x)`` with an
     MH test; ``"off"``: none; ``jump_block``: which ``w`` it redraws, ``"all"`` or ``"forms"``,

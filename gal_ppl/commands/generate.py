@@ -6,7 +6,7 @@ import argparse
 
 from gal_ppl.commands._common import nonneg_int, positive_int
 
-HELP = "generate the synthetic RGB-D tabletop benchmark 'toys'"
+HELP = "generate a synthetic RGB-D tabletop benchmark ('toys' by default)"
 DESCRIPTION = ("Render toy objects on a table with a virtual Kinect and describe pointed-at sets "
                "of them. Without --out the default benchmark (142 scenes, seed 0) goes to the user "
                "data folder ($GAL_DATA_HOME, $XDG_DATA_HOME/gal-ppl or ~/.local/share/gal-ppl) and "
@@ -20,9 +20,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=nonneg_int, default=0, metavar="S", help="random seed (default 0)")
     p.add_argument("--examples-per-scene", type=positive_int, default=7, metavar="N",
                    help="described target sets per scene (default 7)")
-    p.add_argument("--benchmark", choices=["toys", "toys-relations"], default="toys",
-                   help="'toys' (the paper's attribute descriptions, default) or 'toys-relations' (the same "
-                        "scenes described with spatial relations and negation, ground-truth relations kept)")
+    p.add_argument("--benchmark", choices=["toys", "toys-relations", "kinect-hard"], default="toys",
+                   help="'toys' (the paper's attribute descriptions, default), 'toys-relations' (the same "
+                        "scenes described with spatial relations and negation, ground-truth relations kept) "
+                        "or 'kinect-hard' (toys's descriptions; a worse Kinect: edge noise, dark/glossy/"
+                        "transparent objects, registration offset, JPEG colour, uneven light; clutter)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 

@@ -53,13 +53,17 @@ def default_benchmark_path() -> Path:
     return data_home() / "toys"
 
 
-BENCHMARKS = ("toys", "toys-relations")
+BENCHMARKS = ("toys", "toys-relations", "kinect-hard")
 
 
 def generator_config(scenes: int, seed: int, examples_per_scene: int, benchmark: str = "toys") -> dict:
     """What makes the benchmark: recorded in ``dataset.json`` and compared by the cache."""
     if benchmark not in BENCHMARKS:
         raise GalError(f"unknown benchmark {benchmark!r}; known: {list(BENCHMARKS)}")
+    if benchmark == "kinect-hard":
+        from gal_ppl.synth import kinect_hard
+
+        return {**generator_config(scenes, seed, examples_per_scene), "kinect_hard": kinect_hard.config()}
     if benchmark != "toys":
         from gal_ppl.synth import relational
         from gal_ppl.synth.relations import RelationConfig
@@ -141,23 +145,33 @@ def make_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: i
     return out
 
 
-def build_scene(scene_id: str, ss: np.random.SeedSequence, folder: Path) -> Scene:
-    """Render scene ``scene_id``, write its PNGs into ``folder``, return the scene (no JSON)."""
-    return build_scene_geometry(scene_id, ss, folder)[0]
+def build_scene(scene_id: str, ss: np.random.SeedSequence, folder: Path, benchmark: str = "toys") -> Scene:
+    """Render scene ``scene_id``, write its PNGs into ``folder``, return the scene (no JSON).
+    ``benchmark="kinect-hard"`` renders it with :mod:`gal_ppl.synth.kinect_hard`."""
+    return build_scene_geometry(scene_id, ss, folder, benchmark)[0]
 
 
-def build_scene_geometry(scene_id: str, ss: np.random.SeedSequence, folder: Path) -> tuple[Scene, list]:
+def build_scene_geometry(scene_id: str, ss: np.random.SeedSequence, folder: Path,
+                         benchmark: str = "toys") -> tuple[Scene, list]:
     """:func:`build_scene` and the placed objects (world meshes) of its kept objects, in order."""
     from gal_ppl.data.rgbd import write_color, write_depth, write_labels
 
-    lay, objs, frame, counts, visible, info = render_scene(ss)
+    materials = None
+    if benchmark == "kinect-hard":
+        from gal_ppl.synth import kinect_hard
+
+        lay, objs, frame, counts, visible, info, materials = kinect_hard.render_scene(ss)
+    else:
+        lay, objs, frame, counts, visible, info = render_scene(ss)
     objects = []
     for k, (o, n_valid, n_vis) in enumerate(zip(objs, counts, visible), start=1):
-        objects.append(SceneObject(
-            id=f"o{k}", label=k, attributes={"color": o.color, "shape": o.shape},
-            info={"size": _round(o.mesh.size), "position": list(o.position), "yaw_deg": o.yaw_deg,
-                  "hsv": list(o.hsv), "albedo": _round(o.albedo), "valid_depth_pixels": int(n_valid),
-                  "visible_pixels": int(n_vis)}))
+        oinfo = {"size": _round(o.mesh.size), "position": list(o.position), "yaw_deg": o.yaw_deg,
+                 "hsv": list(o.hsv), "albedo": _round(o.albedo), "valid_depth_pixels": int(n_valid),
+                 "visible_pixels": int(n_vis)}
+        if materials is not None:
+            oinfo["material"] = materials[k - 1]
+        objects.append(SceneObject(id=f"o{k}", label=k, attributes={"color": o.color, "shape": o.shape},
+                                   info=oinfo))
     folder.mkdir(parents=True, exist_ok=True)
     paths = {k: folder / f"{scene_id}.{k}.png" for k in ("color", "depth", "labels")}
     write_color(paths["color"], frame["rgb"])
@@ -202,11 +216,11 @@ def generate_dataset(folder: Path, scenes: int = DEFAULT_SCENES, seed: int = 0,
     out_scenes: dict[str, Scene] = {}
     examples: list[Example] = []
     width = max(3, len(str(scenes - 1)))
-    for i in tqdm(range(scenes), desc="generating toys", unit="scene", disable=not progress):
+    for i in tqdm(range(scenes), desc=f"generating {benchmark}", unit="scene", disable=not progress):
         sid = f"s{i:0{width}d}"
         ss_scene, ss_text = children[i].spawn(2)
-        if benchmark == "toys":
-            scene = build_scene(sid, ss_scene, folder / "scenes")
+        if benchmark in ("toys", "kinect-hard"):
+            scene = build_scene(sid, ss_scene, folder / "scenes", benchmark)
             examples += make_examples(np.random.default_rng(ss_text), scene, examples_per_scene, len(examples))
         else:
             from gal_ppl.synth import relational
@@ -216,7 +230,7 @@ def generate_dataset(folder: Path, scenes: int = DEFAULT_SCENES, seed: int = 0,
                                                  len(examples))
         out_scenes[sid] = scene
     attrs = dict(ATTRIBUTES)
-    if benchmark != "toys":
+    if benchmark == "toys-relations":
         from gal_ppl.synth import relational
 
         attrs = relational.attributes()

@@ -17,6 +17,11 @@ Sensors 2012; Kinect v1 structured light):
   (incidence near 90 degrees), outside 0.4 to 4.5 m, and in random dropout speckles;
 * colour: Lambertian shading from one directional light plus ambient, cast shadows, a
   per-scene white balance (per-channel gain) and exposure, a slight blur and pixel noise.
+
+The ``kinect-hard`` benchmark switches on more defects (:class:`SensorConfig`,
+:mod:`gal_ppl.synth.defects`): lateral noise at depth edges (Nguyen, Izadi and Lovell 2012),
+depth loss on dark, glossy and transparent objects, an RGB-depth registration offset, JPEG
+compression of the colour image, and uneven lighting (a near lamp, vignetting).
 """
 
 from __future__ import annotations
@@ -35,7 +40,32 @@ BASELINE = 0.075
 
 @dataclass
 class SensorConfig:
-    """Parameters of the virtual sensor (defaults: a Kinect v1)."""
+    """Parameters of the virtual sensor (defaults: ``toys``'s Kinect v1; every defect switchable).
+
+    Depth (Khoshelham and Oude Elberink, Sensors 2012): ``depth_noise_at_1m`` is the std of
+    depth at 1 m from a constant disparity noise, so it grows as ``z**2`` (their random error
+    grows quadratically to about 4 cm at 5 m: 1.5 mm x 25 = 3.75 cm); ``disparity_step`` the
+    1/8-pixel disparity quantisation (their depth resolution, 7 cm at 5 m:
+    ``25 / (8 * 580 * 0.075)`` = 7.2 cm). ``0`` switches either off. ``projector_shadow``,
+    ``edge_drop``, the grazing angles (``grazing_dropout``), ``speckle_*``, ``cast_shadows``,
+    ``color_noise`` and ``blur`` switch the first version's other parts.
+
+    Defects added for ``kinect-hard`` (all off by default, so ``toys`` is unchanged;
+    :meth:`kinect_hard` turns them on; implemented in :mod:`gal_ppl.synth.defects`):
+
+    * ``lateral_edge_noise``: pixels within ``lateral_edge_band`` px of a depth edge read
+      the depth of a neighbour displaced by Nguyen, Izadi and Lovell's (3DIMPVT 2012) lateral
+      noise, ``sigma_L = 0.8 + 0.035 theta / (pi/2 - theta)`` px;
+    * ``materials``: each object has a material drawn from
+      :data:`gal_ppl.synth.defects.MATERIALS` (matte 70%, dark 12%, glossy 12%, transparent
+      6%), losing 0%, 45%, 30%, 85% of its depth in patches (glossy: where it faces the
+      camera; a specular highlight in colour); stated choices, not measurements;
+    * ``registration_px``: the depth image shifted by a per-scene offset, each axis uniform in
+      ``[-registration_px, registration_px]`` whole pixels, against colour and labels;
+    * ``jpeg_quality``: ``(lo, hi)`` per-scene JPEG quality of the colour image (``None``: off);
+    * ``uneven_light``: a point lamp ``lamp_height`` m above the table (inverse-square fall-off)
+      and vignetting ``vignetting`` (gain ``1 - v r**2``, ``r`` = 1 at the corners).
+    """
 
     depth_noise_at_1m: float = 0.0015  # std of depth at z = 1 m, metres (grows as z**2)
     disparity_step: float = 1.0 / 8.0  # disparity quantisation, pixels
@@ -49,9 +79,40 @@ class SensorConfig:
     speckle_blobs: tuple[int, int] = (3, 12)  # number of small missing blobs per frame
     color_noise: float = 3.0  # std of pixel noise, in 8-bit units
     blur: bool = True
+    # --- switches of the first version's parts (recorded only when changed)
+    projector_shadow: bool = True
+    grazing_dropout: bool = True
+    cast_shadows: bool = True
+    # --- defects added for kinect-hard (off here; recorded only when changed)
+    lateral_edge_noise: bool = False
+    lateral_edge_band: int = 2
+    materials: bool = False
+    registration_px: int = 0
+    jpeg_quality: tuple[int, int] | None = None
+    uneven_light: bool = False
+    lamp_height: float = 0.9
+    vignetting: float = 0.3
+
+    @classmethod
+    def kinect_hard(cls) -> "SensorConfig":
+        """The ``kinect-hard`` benchmark's sensor: every defect on, parameters from the sources
+        above (fixed before any comparison with the real frames)."""
+        return cls(lateral_edge_noise=True, materials=True, registration_px=3, jpeg_quality=(60, 90),
+                   uneven_light=True)
 
     def to_json(self) -> dict:
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+        """The parameters as JSON: the first version's fields always, later fields only where
+        they differ from the default (so ``toys``'s recorded config is unchanged)."""
+        default = SensorConfig()
+        out = {}
+        for k, v in self.__dict__.items():
+            if k in _V1_FIELDS or v != getattr(default, k):
+                out[k] = list(v) if isinstance(v, tuple) else v
+        return out
+
+
+_V1_FIELDS = ("depth_noise_at_1m", "disparity_step", "min_range", "max_range", "edge_jump", "edge_drop",
+              "grazing_start_deg", "grazing_full_deg", "speckle_rate", "speckle_blobs", "color_noise", "blur")
 
 
 @dataclass
@@ -78,6 +139,7 @@ class SceneGeometry:
     wall_albedo: np.ndarray = field(default_factory=lambda: np.array([0.75, 0.72, 0.66]))
     floor_albedo: np.ndarray = field(default_factory=lambda: np.array([0.35, 0.32, 0.30]))
     lighting: Lighting | None = None
+    materials: list | None = None  # per object: a key of defects.MATERIALS (None: all matte)
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, roll: float = 0.0) -> np.ndarray:
@@ -200,27 +262,43 @@ def render(geom: SceneGeometry, rng: np.random.Generator, sensor: SensorConfig |
     ldir = light.direction / np.linalg.norm(light.direction)
     lam = np.clip(n @ ldir, 0.0, None)
     lit = valid & (lam > 0)
-    sh_orig = pts[lit] + n[lit] * 1e-3
-    sh = _cast(scene, sh_orig, np.broadcast_to(ldir, sh_orig.shape))
     shadowed = np.zeros(len(z), dtype=bool)
-    # the lamp hangs about a metre up: only occluders nearer than that cast shadows (the room's
-    # wall must not shade the table as if the light were the sun behind it)
-    shadowed[np.flatnonzero(lit)[sh["t_hit"] < 0.8]] = True
+    if sensor.cast_shadows:
+        sh_orig = pts[lit] + n[lit] * 1e-3
+        sh = _cast(scene, sh_orig, np.broadcast_to(ldir, sh_orig.shape))
+        # the lamp hangs about a metre up: only occluders nearer than that cast shadows (the
+        # room's wall must not shade the table as if the light were the sun behind it)
+        shadowed[np.flatnonzero(lit)[sh["t_hit"] < 0.8]] = True
     lam[shadowed] *= 0.08
     shade = light.ambient + (1.0 - light.ambient) * lam
     rgb = albedo * shade[:, None] * light.exposure * light.white_balance
+    materials = list(geom.materials or []) if sensor.materials else []
+    if "glossy" in materials:  # Phong highlight (exponent 40) on glossy objects, white light
+        refl = ray_unit - 2.0 * np.sum(n * ray_unit, axis=1, keepdims=True) * n
+        spec = 0.6 * np.clip(refl @ ldir, 0.0, None) ** 40 * light.exposure
+        glossy = np.isin(gid, [g for g, m in zip(gids, materials) if m == "glossy"]) & ~shadowed
+        rgb[glossy] += spec[glossy, None]
+    if sensor.uneven_light:
+        from gal_ppl.synth.defects import uneven_light_gain
+
+        lamp = ldir * sensor.lamp_height / max(ldir[2], 0.2)
+        rgb *= uneven_light_gain(pts, lamp, np.zeros(3), h, w, sensor.vignetting)[:, None]
     rgb = rgb.reshape(h, w, 3)
     if sensor.blur:
         rgb = _box_blur3(rgb.astype(np.float32))
     rgb = rgb * 255.0 + rng.normal(0.0, sensor.color_noise, rgb.shape)
     rgb = np.clip(np.round(rgb), 0, 255).astype(np.uint8)
+    if sensor.jpeg_quality is not None:
+        from gal_ppl.synth.defects import jpeg
+
+        rgb = jpeg(rgb, int(rng.integers(sensor.jpeg_quality[0], sensor.jpeg_quality[1] + 1)))
 
     # --- depth: visibility from the IR projector (offset by the baseline along camera x)
     proj = eye + rot[:, 0] * BASELINE
     vis_dir = pts[valid] - proj
     vis = _cast(scene, np.broadcast_to(proj, vis_dir.shape), vis_dir)
     seen = np.zeros(len(z), dtype=bool)
-    seen[np.flatnonzero(valid)] = ~(vis["t_hit"] < 0.995)
+    seen[np.flatnonzero(valid)] = ~(vis["t_hit"] < 0.995) if sensor.projector_shadow else True
     true_depth = np.where(valid, z, np.nan).reshape(h, w)
 
     # disparity noise (constant std in disparity = std_z * f b / z^2) and 1/8 px quantisation
@@ -228,7 +306,8 @@ def render(geom: SceneGeometry, rng: np.random.Generator, sensor: SensorConfig |
     sigma_disp = sensor.depth_noise_at_1m * fb  # noise at 1 m in metres -> pixels of disparity
     zz = np.where(valid, z, 1.0)
     disp = fb / zz + rng.normal(0.0, sigma_disp, zz.shape)
-    disp = np.round(disp / sensor.disparity_step) * sensor.disparity_step
+    if sensor.disparity_step > 0:
+        disp = np.round(disp / sensor.disparity_step) * sensor.disparity_step
     with np.errstate(divide="ignore"):
         meas = np.where(disp > 0, fb / disp, np.inf)
     ok = valid & seen & (meas > sensor.min_range) & (meas < sensor.max_range)
@@ -236,7 +315,8 @@ def render(geom: SceneGeometry, rng: np.random.Generator, sensor: SensorConfig |
     # grazing angles
     inc = np.degrees(np.arccos(np.clip(cos_inc, 0, 1)))
     p_graze = np.clip((inc - sensor.grazing_start_deg) / (sensor.grazing_full_deg - sensor.grazing_start_deg), 0, 1)
-    ok &= rng.random(len(z)) >= p_graze
+    if sensor.grazing_dropout:
+        ok &= rng.random(len(z)) >= p_graze
 
     # depth discontinuities (on the true depth, so edges are where the geometry jumps)
     zt = np.where(valid, z, 10.0).reshape(h, w)
@@ -261,5 +341,27 @@ def render(geom: SceneGeometry, rng: np.random.Generator, sensor: SensorConfig |
         y0, y1, x0, x1 = max(0, int(cy - r)), min(h, int(cy + r) + 1), max(0, int(cx - r)), min(w, int(cx + r) + 1)
         yy, xx = np.mgrid[y0:y1, x0:x1]
         okm[y0:y1, x0:x1] &= (yy - cy) ** 2 + (xx - cx) ** 2 > r * r
+    if materials:
+        from gal_ppl.synth.defects import material_loss
+
+        okm &= ~material_loss(rng, labels, materials, cos_inc)
     depth = np.where(okm, meas.reshape(h, w), np.nan)
+    if sensor.lateral_edge_noise:
+        from gal_ppl.synth.defects import lateral_edge_noise
+
+        near = jump.copy()
+        for _ in range(int(sensor.lateral_edge_band)):
+            grow = near.copy()
+            grow[1:] |= near[:-1]
+            grow[:-1] |= near[1:]
+            grow[:, 1:] |= near[:, :-1]
+            grow[:, :-1] |= near[:, 1:]
+            near = grow
+        depth = lateral_edge_noise(rng, depth, near, cos_inc)
+    if sensor.registration_px:
+        from gal_ppl.synth.defects import registration_shift
+
+        r = int(sensor.registration_px)
+        dy, dx = (int(x) for x in rng.integers(-r, r + 1, 2))
+        depth = registration_shift(depth, dy, dx)
     return {"rgb": rgb, "depth": depth, "true_depth": true_depth, "labels": labels}

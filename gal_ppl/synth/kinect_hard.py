@@ -1,0 +1,93 @@
+"""The ``kinect-hard`` benchmark: ``toys``'s objects and descriptions, seen by a worse Kinect in
+more clutter (issue 26).
+
+What differs from ``toys`` (:mod:`gal_ppl.synth.benchmark`):
+
+* the sensor is :meth:`SensorConfig.kinect_hard <gal_ppl.synth.render.SensorConfig.kinect_hard>`:
+  lateral noise at depth edges, depth loss on dark, glossy and transparent objects (a material
+  per object, :data:`gal_ppl.synth.defects.MATERIALS`), an RGB-depth registration offset, JPEG
+  colour and uneven lighting, on top of ``toys``'s defects;
+* clutter: the footprints may overlap by up to ``CLUTTER_OVERLAP`` (objects touch, and lean
+  into each other where the circles are tight), the objects stand in a smaller area, and each
+  object is shrunk with probability ``P_SMALL`` by a factor in ``SMALL_SCALE`` (small objects
+  near the segmentation's size threshold).
+
+The scene's random streams are ``toys``'s (layout, sensor), so a scene is byte-identical for a
+seed. Objects left with fewer than ``MIN_VALID_DEPTH`` valid depth pixels are dropped as in
+``toys`` and counted in the scene's ``dropped_objects``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gal_ppl.errors import GalError
+from gal_ppl.synth.defects import MATERIALS, draw_materials
+from gal_ppl.synth.layout import LayoutConfig, sample_layout
+from gal_ppl.synth.render import SceneGeometry, SensorConfig, render
+from gal_ppl.synth.shapes import Mesh
+
+__all__ = ["NAME", "CLUTTER_OVERLAP", "P_SMALL", "SMALL_SCALE", "layout_config", "config", "render_scene"]
+
+NAME = "kinect-hard"
+CLUTTER_OVERLAP = 0.012  # metres the footprint circles may overlap (a negative gap)
+P_SMALL = 0.2
+SMALL_SCALE = (0.5, 0.7)
+MIN_VALID_DEPTH = 200
+
+
+def layout_config() -> LayoutConfig:
+    return LayoutConfig(area=(0.48, 0.30), gap=-CLUTTER_OVERLAP)
+
+
+def config() -> dict:
+    """What makes ``kinect-hard`` beyond ``toys``: recorded in ``dataset.json``."""
+    return {"benchmark": NAME, "sensor": SensorConfig.kinect_hard().to_json(),
+            "layout": layout_config().to_json(), "materials": {k: list(v) for k, v in MATERIALS.items()},
+            "p_small": P_SMALL, "small_scale": list(SMALL_SCALE)}
+
+
+def _shrink(o, s: float):
+    """``o`` (a placed object) scaled by ``s`` about its footprint centre, standing on the table."""
+    from dataclasses import replace
+
+    v = o.mesh.vertices.copy()
+    cx, cy = o.position[0], o.position[1]
+    v[:, 0] = cx + (v[:, 0] - cx) * s
+    v[:, 1] = cy + (v[:, 1] - cy) * s
+    v[:, 2] = v[:, 2] * s
+    mesh = Mesh(v, o.mesh.triangles, tuple(float(x) * s for x in o.mesh.size))
+    pos = (o.position[0], o.position[1], round(float(o.position[2]) * s, 6))
+    return replace(o, mesh=mesh, position=pos)
+
+
+def render_scene(ss: np.random.SeedSequence, max_layouts: int = 50) -> tuple:
+    """As :func:`gal_ppl.synth.benchmark.render_scene`, with clutter, materials and the hard
+    sensor: ``(layout, kept objects, frame, counts, visible, info, materials)``."""
+    ss_layout, ss_sensor = ss.spawn(2)
+    rng_l, rng_s = np.random.default_rng(ss_layout), np.random.default_rng(ss_sensor)
+    sensor, cfg = SensorConfig.kinect_hard(), layout_config()
+    dropped = 0
+    for attempt in range(max_layouts):
+        lay = sample_layout(rng_l, cfg)
+        small = rng_l.random(len(lay.objects)) < P_SMALL
+        scale = rng_l.uniform(*SMALL_SCALE, len(lay.objects))
+        objs = [_shrink(o, s) if sm else o for o, sm, s in zip(lay.objects, small, scale)]
+        mats = draw_materials(rng_l, len(objs))
+        while len(objs) >= 3:
+            geom = SceneGeometry(camera=lay.camera, objects=[(o.mesh, o.albedo) for o in objs],
+                                 table=lay.table, lighting=lay.lighting, materials=mats)
+            frame = render(geom, rng_s, sensor)
+            valid = np.isfinite(frame["depth"])
+            lab = frame["labels"]
+            counts = np.bincount(lab[valid].ravel(), minlength=len(objs) + 1)[1:]
+            if (counts >= MIN_VALID_DEPTH).all():
+                visible = np.bincount(lab.ravel(), minlength=len(objs) + 1)[1:]
+                info = {"layout_attempts": attempt + 1, "dropped_objects": dropped}
+                return lay, objs, frame, counts, visible, info, mats
+            dropped += int((counts < MIN_VALID_DEPTH).sum())
+            keep = counts >= MIN_VALID_DEPTH
+            objs = [o for o, k in zip(objs, keep) if k]
+            mats = [m for m, k in zip(mats, keep) if k]
+    raise GalError(f"could not draw a {NAME} scene with 3 objects of {MIN_VALID_DEPTH} valid depth "
+                   f"pixels in {max_layouts} layouts")

@@ -1,0 +1,100 @@
+"""The kinect-hard sensor defects (gal_ppl.synth.defects) against hand-derived oracles, and the
+kinect-hard benchmark's generation."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+
+import numpy as np
+import pytest
+
+from gal_ppl.synth import defects
+
+
+def test_lateral_edge_noise_flips_pixels_as_the_rounded_gaussian_predicts():
+    # a vertical step at column 50: left 1 m, right 2 m; incidence 0, so sigma_L = 0.8 px
+    h, w, e = 400, 100, 50
+    depth = np.where(np.arange(w)[None, :] < e, 1.0, 2.0) * np.ones((h, 1))
+    near = np.zeros((h, w), dtype=bool)
+    near[:, e - 3:e + 3] = True
+    out = defects.lateral_edge_noise(np.random.default_rng(0), depth, near, np.ones(h * w))
+    assert (out[~near] == depth[~near]).all()
+    for k in range(3):  # column e-1-k reads the far side when round(N(0, .8)) >= k + 1
+        want = 0.5 * math.erfc((k + 0.5) / 0.8 / math.sqrt(2))
+        got = (out[:, e - 1 - k] == 2.0).mean()
+        assert abs(got - want) < 4 * math.sqrt(want * (1 - want) / h) + 1e-3, (k, got, want)
+    # sigma_L grows with the incidence angle (Nguyen et al. 2012, eq. 4): at 80 degrees 0.8 + 0.035 * 8
+    out80 = defects.lateral_edge_noise(np.random.default_rng(0), depth, near,
+                                       np.full(h * w, math.cos(math.radians(80))))
+    assert (out80[:, e - 1] == 2.0).mean() > (out[:, e - 1] == 2.0).mean()
+
+
+def test_registration_shift_moves_depth_and_leaves_no_depth_behind():
+    d = np.arange(20.0).reshape(4, 5)
+    s = defects.registration_shift(d, 1, -2)
+    assert np.isnan(s[0]).all() and np.isnan(s[:, 3:]).all()
+    assert (s[1:, :3] == d[:-1, 2:]).all()
+    assert (defects.registration_shift(d, 0, 0) == d).all()
+
+
+def test_materials_lose_their_stated_share_of_depth_and_are_drawn_at_their_rates():
+    h, w = 120, 160
+    labels = np.zeros((h, w), dtype=np.uint16)
+    names = list(defects.MATERIALS)
+    for k in range(len(names)):
+        labels[10:110, 10 + 35 * k:40 + 35 * k] = k + 1
+    lost = defects.material_loss(np.random.default_rng(1), labels, names, np.random.default_rng(2).random(h * w))
+    assert not lost[labels == 0].any()
+    for k, m in enumerate(names, start=1):
+        assert abs(lost[labels == k].mean() - defects.MATERIALS[m][1]) < 0.01, m
+    draws = defects.draw_materials(np.random.default_rng(0), 20000)
+    for m, (p, _) in defects.MATERIALS.items():
+        assert abs(draws.count(m) / 20000 - p) < 4 * math.sqrt(p * (1 - p) / 20000), m
+
+
+def test_jpeg_is_lossy_deterministic_and_close():
+    rgb = (np.random.default_rng(0).random((48, 64, 3)) * 60 + 100).astype(np.uint8)
+    a, b = defects.jpeg(rgb, 70), defects.jpeg(rgb, 70)
+    assert (a == b).all() and a.shape == rgb.shape and a.dtype == np.uint8
+    err = np.abs(a.astype(float) - rgb)
+    assert 0 < err.mean() < 20
+
+
+def test_uneven_light_gain_is_one_at_the_lamps_foot_and_vignettes_the_corners():
+    h, w = 3, 3
+    lamp = np.array([0.0, 0.0, 1.0])
+    pts = np.zeros((h * w, 3))  # every pixel sees the point under the lamp
+    g = defects.uneven_light_gain(pts, lamp, np.zeros(3), h, w, 0.3).reshape(h, w)
+    assert g[1, 1] == pytest.approx(1.0) and g[0, 0] == pytest.approx(0.7)
+    far = defects.uneven_light_gain(np.array([[1.0, 0.0, 0.0]] * 9), lamp, np.zeros(3), h, w, 0.0)
+    assert far[4] == pytest.approx(0.5)  # inverse square: r0^2 / r^2 = 1 / 2
+
+
+def test_sensor_config_records_new_fields_only_when_switched():
+    from gal_ppl.synth.render import _V1_FIELDS, SensorConfig
+
+    assert tuple(SensorConfig().to_json()) == _V1_FIELDS
+    hard = SensorConfig.kinect_hard().to_json()
+    assert hard["lateral_edge_noise"] and hard["materials"] and hard["registration_px"] == 3
+    assert hard["jpeg_quality"] == [60, 90] and hard["uneven_light"]
+
+
+def _digest(root):
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_kinect_hard_is_seeded_records_materials_and_misses_more_depth(tmp_path):
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.synth.benchmark import generate_benchmark
+
+    a = generate_benchmark(tmp_path / "a", scenes=2, seed=0, progress=False, benchmark="kinect-hard")
+    b = generate_benchmark(tmp_path / "b", scenes=2, seed=0, progress=False, benchmark="kinect-hard")
+    assert _digest(a) == _digest(b)
+    t = generate_benchmark(tmp_path / "t", scenes=2, seed=0, progress=False)
+    ha, ht = load_dataset(a), load_dataset(t)
+    assert ha.config["kinect_hard"]["sensor"]["materials"] is True and ha.name == "kinect-hard"
+    assert all(o.info["material"] in defects.MATERIALS for s in ha.scenes.values() for o in s.objects)
+    miss = lambda ds: np.mean([s.info["missing_depth_fraction"] for s in ds.scenes.values()])  # noqa: E731
+    assert miss(ha) > miss(ht)

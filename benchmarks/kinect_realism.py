@@ -1,0 +1,161 @@
+"""How Kinect-like are the rendered frames? Their depth statistics beside the real Kinect-style frame's.
+
+    GAL_REAL_DATA=DIR .venv/bin/python benchmarks/kinect_realism.py             # 20 scenes each
+    GAL_REAL_DATA=DIR .venv/bin/python benchmarks/kinect_realism.py --scenes 5  # a quick look
+
+``DIR`` holds the PCL sample frames (``milk_cartoon_all_small_clorox.pcd``, Kinect-style, and
+``table_scene_mug_stereo_textured.pcd``, textured stereo; default ``$GAL_REAL_DATA``, else
+``../shared/data/real`` beside the repository). Renders ``--scenes`` scenes of ``toys`` and of
+``kinect-hard`` (seed 0) and prints, for every frame the same way:
+
+* **missing share**: the share of the frame's pixels without depth;
+* **missing near edges**: the share without depth among pixels within ``EDGE_BAND`` px of a
+  depth edge, an edge being two valid pixels ``EDGE_STEP`` px apart (along a row or column)
+  whose depths differ by more than ``EDGE_REL`` of the nearer one (found on the measured
+  depth, since the real frame has no ground truth; a band of missing depth up to
+  ``EDGE_STEP`` px wide inside an edge still shows it);
+* **plane noise against distance**: the largest plane (RANSAC, open3d ``segment_plane``,
+  ``PLANE_DIST`` m), and the robust std (1.4826 x MAD) of its inliers' distances to it, in
+  bins of depth ``Z_BINS``; the real frame's plane is the floor, the rendered ones' the table.
+
+The target (issue 26): ``kinect-hard``'s frame-level statistics (the first two) within a factor 2
+of the real Kinect-style frame's; the ratios are printed. No mask statistic is compared (the
+real frame has no object masks). The parameters below are fixed before any run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+EDGE_STEP = 4  # px between the two pixels compared
+EDGE_REL = 0.04  # relative depth difference that makes an edge (4 cm at 1 m)
+EDGE_BAND = 4  # px around an edge counted as "near" it
+PLANE_DIST = 0.02  # m, RANSAC inlier distance
+Z_BINS = (0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 3.0)
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _dilate(mask: np.ndarray, r: int) -> np.ndarray:
+    out = mask.copy()
+    for _ in range(r):
+        g = out.copy()
+        g[1:] |= out[:-1]
+        g[:-1] |= out[1:]
+        g[:, 1:] |= out[:, :-1]
+        g[:, :-1] |= out[:, 1:]
+        out = g
+    return out
+
+
+def edge_band(z: np.ndarray) -> np.ndarray:
+    """Pixels within ``EDGE_BAND`` of a depth edge (see the module docstring)."""
+    edge = np.zeros(z.shape, dtype=bool)
+    s = EDGE_STEP
+    for axis in (0, 1):
+        zz = z if axis == 0 else z.T
+        ee = edge if axis == 0 else edge.T  # a view: writing it writes edge
+        a, b = zz[:-s], zz[s:]
+        ok = np.isfinite(a) & np.isfinite(b)
+        jump = np.zeros(a.shape, dtype=bool)
+        jump[ok] = np.abs(a[ok] - b[ok]) > EDGE_REL * np.minimum(a[ok], b[ok])
+        for k in range(s + 1):  # both pixels and those between them (a missing band inside)
+            ee[k:k + jump.shape[0]] |= jump
+    return _dilate(edge, EDGE_BAND)
+
+
+def plane_noise(points: np.ndarray) -> dict:
+    """Robust std (mm) of the largest plane's inlier distances per depth bin, and its pixels."""
+    import open3d as o3d
+
+    pts = points.reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
+    o3d.utility.random.seed(0)
+    model, idx = pcd.segment_plane(PLANE_DIST, 3, 1000)
+    n, d = np.asarray(model[:3]), float(model[3])
+    p = pts[np.asarray(idx)]
+    res = p @ n + d
+    out = {}
+    for lo, hi in zip(Z_BINS[:-1], Z_BINS[1:]):
+        sel = (p[:, 2] >= lo) & (p[:, 2] < hi)
+        if sel.sum() >= 500:
+            r = res[sel]
+            out[(lo, hi)] = 1000 * 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    return out
+
+
+def frame_stats(points: np.ndarray) -> dict:
+    z = points[..., 2].astype(np.float64)
+    z = np.where(np.isfinite(points).all(axis=-1), z, np.nan)
+    band = edge_band(z)
+    return {"missing": float(np.isnan(z).mean()), "missing_edges": float(np.isnan(z[band]).mean()),
+            "edge_band_share": float(band.mean()), "plane": plane_noise(points)}
+
+
+def rendered(benchmark: str, scenes: int, tmp: Path) -> list[dict]:
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.data.rgbd import load_frame
+    from gal_ppl.synth.benchmark import generate_benchmark
+
+    root = generate_benchmark(tmp / benchmark, scenes=scenes, seed=0, progress=False, benchmark=benchmark)
+    ds = load_dataset(root)
+    return [frame_stats(load_frame(s)["points"]) for s in ds.scenes.values()]
+
+
+def _row(name: str, st: list[dict]) -> str:
+    m = np.array([s["missing"] for s in st])
+    e = np.array([s["missing_edges"] for s in st])
+    return (f"{name:<28} missing {m.mean():6.1%} (range {m.min():.1%}-{m.max():.1%})   "
+            f"near edges {e.mean():6.1%} (range {e.min():.1%}-{e.max():.1%})")
+
+
+def _plane_rows(name: str, st: list[dict]) -> str:
+    bins = {}
+    for s in st:
+        for k, v in s["plane"].items():
+            bins.setdefault(k, []).append(v)
+    cells = "  ".join(f"{lo:.2f}-{hi:.2f} m: {np.median(v):5.2f}" for (lo, hi), v in sorted(bins.items()))
+    return f"{name:<28} plane noise (mm, robust std): {cells}"
+
+
+def main(args: argparse.Namespace) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    from gal_ppl.perception.cloud_io import read_cloud
+
+    real_dir = Path(args.real)
+    real = {}
+    for f, label in (("milk_cartoon_all_small_clorox.pcd", "real Kinect-style (milk)"),
+                     ("table_scene_mug_stereo_textured.pcd", "real stereo (mug)")):
+        if (real_dir / f).is_file():
+            real[label] = [frame_stats(read_cloud(real_dir / f).points)]
+    if not real:
+        print(f"no real frames in {real_dir}: printing the rendered frames only")
+    with tempfile.TemporaryDirectory() as t:
+        synth = {b: rendered(b, args.scenes, Path(t)) for b in ("toys", "kinect-hard")}
+    print(f"edge: {EDGE_STEP} px step, > {EDGE_REL:.0%} of depth, band {EDGE_BAND} px; "
+          f"plane: RANSAC {PLANE_DIST} m; {args.scenes} rendered scenes each, seed 0")
+    for name, st in {**real, **{f"{b} (rendered)": s for b, s in synth.items()}}.items():
+        print(_row(name, st))
+    for name, st in {**real, **{f"{b} (rendered)": s for b, s in synth.items()}}.items():
+        print(_plane_rows(name, st))
+    ref = real.get("real Kinect-style (milk)")
+    if ref:
+        for b, st in synth.items():
+            rm = np.mean([s["missing"] for s in st]) / ref[0]["missing"]
+            re = np.mean([s["missing_edges"] for s in st]) / ref[0]["missing_edges"]
+            verdict = "within" if all(0.5 <= r <= 2.0 for r in (rm, re)) else "NOT within"
+            print(f"{b}: rendered / real  missing {rm:.2f}x, near edges {re:.2f}x -> {verdict} a factor 2")
+
+
+if __name__ == "__main__":
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenes", type=int, default=20)
+    p.add_argument("--real", default=os.environ.get("GAL_REAL_DATA", str(REPO.parent / "shared" / "data" / "real")))
+    main(p.parse_args())

@@ -14,6 +14,10 @@
   whose depths differ by more than ``EDGE_REL`` of the nearer one (found on the measured
   depth, since the real frame has no ground truth; a band of missing depth up to
   ``EDGE_STEP`` px wide inside an edge still shows it);
+* **missing inside**: the missing share with a ``BORDER`` px frame border left out (the real
+  frame's border without depth is where registered depth does not cover the colour image;
+  ``kinect-hard`` copies its widths from that frame, so the frame-level share is not an
+  independent check, the inside share is);
 * **plane noise against distance**: the largest plane (RANSAC, open3d ``segment_plane``,
   ``PLANE_DIST`` m), and the robust std (1.4826 x MAD) of its inliers' distances to it, in
   bins of depth ``Z_BINS``; the real frame's plane is the floor, the rendered ones' the table.
@@ -36,6 +40,7 @@ EDGE_STEP = 4  # px between the two pixels compared
 EDGE_REL = 0.04  # relative depth difference that makes an edge (4 cm at 1 m)
 EDGE_BAND = 4  # px around an edge counted as "near" it
 PLANE_DIST = 0.02  # m, RANSAC inlier distance
+BORDER = 32  # px left out for "missing inside"
 Z_BINS = (0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 3.0)
 REPO = Path(__file__).resolve().parents[1]
 
@@ -93,7 +98,9 @@ def frame_stats(points: np.ndarray) -> dict:
     z = points[..., 2].astype(np.float64)
     z = np.where(np.isfinite(points).all(axis=-1), z, np.nan)
     band = edge_band(z)
-    return {"missing": float(np.isnan(z).mean()), "missing_edges": float(np.isnan(z[band]).mean()),
+    return {"missing": float(np.isnan(z).mean()),
+            "missing_inside": float(np.isnan(z[BORDER:-BORDER, BORDER:-BORDER]).mean()),
+            "missing_edges": float(np.isnan(z[band]).mean()),
             "edge_band_share": float(band.mean()), "plane": plane_noise(points)}
 
 
@@ -110,7 +117,9 @@ def rendered(benchmark: str, scenes: int, tmp: Path) -> list[dict]:
 def _row(name: str, st: list[dict]) -> str:
     m = np.array([s["missing"] for s in st])
     e = np.array([s["missing_edges"] for s in st])
+    i = np.array([s["missing_inside"] for s in st])
     return (f"{name:<28} missing {m.mean():6.1%} (range {m.min():.1%}-{m.max():.1%})   "
+            f"inside {i.mean():6.1%} (range {i.min():.1%}-{i.max():.1%})   "
             f"near edges {e.mean():6.1%} (range {e.min():.1%}-{e.max():.1%})")
 
 
@@ -150,8 +159,10 @@ def main(args: argparse.Namespace) -> None:
         for b, st in synth.items():
             rm = np.mean([s["missing"] for s in st]) / ref[0]["missing"]
             re = np.mean([s["missing_edges"] for s in st]) / ref[0]["missing_edges"]
-            verdict = "within" if all(0.5 <= r <= 2.0 for r in (rm, re)) else "NOT within"
-            print(f"{b}: rendered / real  missing {rm:.2f}x, near edges {re:.2f}x -> {verdict} a factor 2")
+            ri = np.mean([s["missing_inside"] for s in st]) / ref[0]["missing_inside"]
+            verdict = "within" if all(0.5 <= r <= 2.0 for r in (rm, re, ri)) else "NOT within"
+            print(f"{b}: rendered / real  missing {rm:.2f}x, inside {ri:.2f}x, near edges {re:.2f}x "
+                  f"-> {verdict} a factor 2")
 
 
 if __name__ == "__main__":

@@ -98,3 +98,25 @@ def test_kinect_hard_is_seeded_records_materials_and_misses_more_depth(tmp_path)
     assert all(o.info["material"] in defects.MATERIALS for s in ha.scenes.values() for o in s.objects)
     miss = lambda ds: np.mean([s.info["missing_depth_fraction"] for s in ds.scenes.values()])  # noqa: E731
     assert miss(ha) > miss(ht)
+
+
+def test_nguyen_axial_noise_matches_its_formula_and_the_border_has_no_depth():
+    from gal_ppl.synth.render import SensorConfig, render
+    from tests.test_synth import FB, _plate_scene
+
+    sensor = SensorConfig(axial_noise="nguyen", registration_border=(5, 6, 7, 8), speckle_rate=0.0,
+                          speckle_blobs=(0, 0))
+    for z0 in (1.0, 2.0):
+        out = render(_plate_scene([0, -1, 0], distance=z0), np.random.default_rng(1), sensor)
+        c = (slice(190, 290), slice(270, 370))
+        true, meas = out["true_depth"][c], out["depth"][c]
+        ok = np.isfinite(meas)
+        got = float(np.std(meas[ok] - true[ok]))
+        sigma_z = 0.0012 + 0.0019 * (z0 - 0.4) ** 2  # theta = 0 at the plate's centre
+        want = z0 ** 2 / FB * np.sqrt((sigma_z * FB / z0 ** 2) ** 2 + (1 / 8) ** 2 / 12)
+        assert abs(got - want) < 0.12 * want, (z0, got, want)
+        d = out["depth"]
+        assert np.isnan(d[:, :5]).all() and np.isnan(d[:, -6:]).all()
+        assert np.isnan(d[:7]).all() and np.isnan(d[-8:]).all() and np.isfinite(d[8:-9, 6:-7]).mean() > 0.5
+    with pytest.raises(ValueError, match="axial_noise"):
+        render(_plate_scene([0, -1, 0]), np.random.default_rng(1), SensorConfig(axial_noise="other"))

@@ -64,7 +64,15 @@ class SensorConfig:
       ``[-registration_px, registration_px]`` whole pixels, against colour and labels;
     * ``jpeg_quality``: ``(lo, hi)`` per-scene JPEG quality of the colour image (``None``: off);
     * ``uneven_light``: a point lamp ``lamp_height`` m above the table (inverse-square fall-off)
-      and vignetting ``vignetting`` (gain ``1 - v r**2``, ``r`` = 1 at the corners).
+      and vignetting ``vignetting`` (gain ``1 - v r**2``, ``r`` = 1 at the corners);
+    * ``axial_noise="nguyen"``: the depth std of Nguyen, Izadi and Lovell 2012 (eq. 3) instead of
+      ``depth_noise_at_1m``: ``sigma_z = 1.2 mm + 1.9 mm (z - 0.4)**2 + 0.1 mm / sqrt(z) *
+      theta**2 / (pi/2 - theta)**2`` (``z`` in m, ``theta`` the incidence angle), put into
+      disparity before the 1/8-px quantisation;
+    * ``registration_border``: ``(left, right, top, bottom)`` pixels without depth at the frame's
+      border: depth registered onto the colour camera does not cover the colour image's edges.
+      ``kinect_hard``'s ``(17, 21, 16, 16)`` are the widths of the all-missing columns and rows
+      measured on the PCL sample Kinect frame (a measurement, not a published figure).
     """
 
     depth_noise_at_1m: float = 0.0015  # std of depth at z = 1 m, metres (grows as z**2)
@@ -92,13 +100,15 @@ class SensorConfig:
     uneven_light: bool = False
     lamp_height: float = 0.9
     vignetting: float = 0.3
+    axial_noise: str = "khoshelham"
+    registration_border: tuple[int, int, int, int] | None = None
 
     @classmethod
     def kinect_hard(cls) -> "SensorConfig":
         """The ``kinect-hard`` benchmark's sensor: every defect on, parameters from the sources
         above (fixed before any comparison with the real frames)."""
         return cls(lateral_edge_noise=True, materials=True, registration_px=3, jpeg_quality=(60, 90),
-                   uneven_light=True)
+                   uneven_light=True, axial_noise="nguyen", registration_border=(17, 21, 16, 16))
 
     def to_json(self) -> dict:
         """The parameters as JSON: the first version's fields always, later fields only where
@@ -305,6 +315,12 @@ def render(geom: SceneGeometry, rng: np.random.Generator, sensor: SensorConfig |
     fb = IR_FOCAL * BASELINE
     sigma_disp = sensor.depth_noise_at_1m * fb  # noise at 1 m in metres -> pixels of disparity
     zz = np.where(valid, z, 1.0)
+    if sensor.axial_noise == "nguyen":  # Nguyen et al. 2012, eq. 3 (theta capped at 80 degrees)
+        theta = np.minimum(np.arccos(np.clip(cos_inc, 0, 1)), np.radians(80.0))
+        sigma_z = 0.0012 + 0.0019 * (zz - 0.4) ** 2 + 0.0001 / np.sqrt(zz) * theta ** 2 / (np.pi / 2 - theta) ** 2
+        sigma_disp = sigma_z * fb / zz ** 2
+    elif sensor.axial_noise != "khoshelham":
+        raise ValueError(f"axial_noise must be 'khoshelham' or 'nguyen', not {sensor.axial_noise!r}")
     disp = fb / zz + rng.normal(0.0, sigma_disp, zz.shape)
     if sensor.disparity_step > 0:
         disp = np.round(disp / sensor.disparity_step) * sensor.disparity_step
@@ -364,4 +380,10 @@ def render(geom: SceneGeometry, rng: np.random.Generator, sensor: SensorConfig |
         r = int(sensor.registration_px)
         dy, dx = (int(x) for x in rng.integers(-r, r + 1, 2))
         depth = registration_shift(depth, dy, dx)
+    if sensor.registration_border:
+        left, right, top, bottom = (int(x) for x in sensor.registration_border)
+        depth[:, :left] = np.nan
+        depth[:, w - right:] = np.nan
+        depth[:top] = np.nan
+        depth[h - bottom:] = np.nan
     return {"rgb": rgb, "depth": depth, "true_depth": true_depth, "labels": labels}

@@ -131,13 +131,16 @@ def choose_descriptions(rng: np.random.Generator, objects: list[SceneObject], k:
     return out
 
 
-def make_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: int) -> list[Example]:
-    """``k`` examples about ``scene``: target G = every object with the described attributes."""
+def make_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: int,
+                  describe=None) -> list[Example]:
+    """``k`` examples about ``scene``: target G = every object with the described attributes,
+    described by ``describe`` (default :func:`gal_ppl.synth.sentences.describe`)."""
+    describe = describe or sentences.describe
     out = []
     for j, (color, shape) in enumerate(choose_descriptions(rng, scene.objects, k)):
         named = [a for a in (color, shape) if a]
         target = tuple(o.id for o in scene.objects if all(o.has(a) for a in named))
-        sentence, words = sentences.describe(rng, color, shape, plural=len(target) > 1)
+        sentence, words = describe(rng, color, shape, plural=len(target) > 1)
         labels = {o.id: {a: o.has(a) for a in named} for o in scene.objects}
         out.append(Example(id=f"e{first_index + j:04d}", scene=scene.id, sentence=sentence, target=target,
                            logical_form=sentences.logical_form(color, shape), labels=labels,
@@ -221,7 +224,11 @@ def generate_dataset(folder: Path, scenes: int = DEFAULT_SCENES, seed: int = 0,
         ss_scene, ss_text = children[i].spawn(2)
         if benchmark in ("toys", "kinect-hard"):
             scene = build_scene(sid, ss_scene, folder / "scenes", benchmark)
-            examples += make_examples(np.random.default_rng(ss_text), scene, examples_per_scene, len(examples))
+            describe = None
+            if benchmark == "kinect-hard":
+                from gal_ppl.synth.kinect_language import describe
+            examples += make_examples(np.random.default_rng(ss_text), scene, examples_per_scene, len(examples),
+                                      describe)
         else:
             from gal_ppl.synth import relational
 

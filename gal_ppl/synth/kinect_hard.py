@@ -1,5 +1,5 @@
-"""The ``kinect-hard`` benchmark: ``toys``'s objects and descriptions, seen by a worse Kinect in
-more clutter (issue 26).
+"""The ``kinect-hard`` benchmark: ``toys``'s objects seen by a worse Kinect in more clutter, described
+in a separately written language (issue 26).
 
 What differs from ``toys`` (:mod:`gal_ppl.synth.benchmark`):
 
@@ -7,6 +7,8 @@ What differs from ``toys`` (:mod:`gal_ppl.synth.benchmark`):
   lateral noise at depth edges, depth loss on dark, glossy and transparent objects (a material
   per object, :data:`gal_ppl.synth.defects.MATERIALS`), an RGB-depth registration offset, JPEG
   colour and uneven lighting, on top of ``toys``'s defects;
+* the descriptions come from :mod:`gal_ppl.synth.kinect_language` (a larger long-tailed
+  vocabulary, 72 frames, hedges, fillers, misspellings), not :mod:`gal_ppl.synth.sentences`;
 * clutter: the footprints may overlap by up to ``CLUTTER_OVERLAP`` (objects touch, and lean
   into each other where the circles are tight), the objects stand in a smaller area, and each
   object is shrunk with probability ``P_SMALL`` by a factor in ``SMALL_SCALE`` (small objects
@@ -42,7 +44,9 @@ def layout_config() -> LayoutConfig:
 
 def config() -> dict:
     """What makes ``kinect-hard`` beyond ``toys``: recorded in ``dataset.json``."""
-    return {"benchmark": NAME, "sensor": SensorConfig.kinect_hard().to_json(),
+    from gal_ppl.synth import kinect_language
+
+    return {"benchmark": NAME, "language": kinect_language.config(), "sensor": SensorConfig.kinect_hard().to_json(),
             "layout": layout_config().to_json(), "materials": {k: list(v) for k, v in MATERIALS.items()},
             "p_small": P_SMALL, "small_scale": list(SMALL_SCALE)}
 

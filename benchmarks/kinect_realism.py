@@ -104,14 +104,19 @@ def frame_stats(points: np.ndarray) -> dict:
             "edge_band_share": float(band.mean()), "plane": plane_noise(points)}
 
 
-def rendered(benchmark: str, scenes: int, tmp: Path) -> list[dict]:
+def rendered(benchmark: str, scenes: int, tmp: Path) -> tuple[list[dict], float, Path]:
+    """Statistics of ``scenes`` generated scenes, the generation's wall time (s), the folder."""
+    import time
+
     from gal_ppl.data.io import load_dataset
     from gal_ppl.data.rgbd import load_frame
     from gal_ppl.synth.benchmark import generate_benchmark
 
+    t0 = time.perf_counter()
     root = generate_benchmark(tmp / benchmark, scenes=scenes, seed=0, progress=False, benchmark=benchmark)
+    dt = time.perf_counter() - t0
     ds = load_dataset(root)
-    return [frame_stats(load_frame(s)["points"]) for s in ds.scenes.values()]
+    return [frame_stats(load_frame(s)["points"]) for s in ds.scenes.values()], dt, root
 
 
 def _row(name: str, st: list[dict]) -> str:
@@ -147,7 +152,11 @@ def main(args: argparse.Namespace) -> None:
     if not real:
         print(f"no real frames in {real_dir}: printing the rendered frames only")
     with tempfile.TemporaryDirectory() as t:
-        synth = {b: rendered(b, args.scenes, Path(t)) for b in ("toys", "kinect-hard")}
+        runs = {b: rendered(b, args.scenes, Path(t)) for b in ("toys", "kinect-hard")}
+        synth = {b: r[0] for b, r in runs.items()}
+        ratio = runs["kinect-hard"][1] / runs["toys"][1]
+        print(f"generation of {args.scenes} scenes (wall, one after the other): toys {runs['toys'][1]:.1f} s, "
+              f"kinect-hard {runs['kinect-hard'][1]:.1f} s, ratio {ratio:.2f} (target <= 2)")
     print(f"edge: {EDGE_STEP} px step, > {EDGE_REL:.0%} of depth, band {EDGE_BAND} px; "
           f"plane: RANSAC {PLANE_DIST} m; {args.scenes} rendered scenes each, seed 0")
     for name, st in {**real, **{f"{b} (rendered)": s for b, s in synth.items()}}.items():

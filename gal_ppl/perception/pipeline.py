@@ -7,8 +7,9 @@ overlap of the label image, or None; ``n_points``, ``centroid``, ``bbox_px``, ``
 attributes are copied from the matched ground-truth object. :func:`featurize_dataset` does so
 for every scene and rewrites each example's target ``G`` (and ``labels``) in terms of segments:
 a segment is in ``G`` when its ground-truth object is. An example whose target object no
-segment matches cannot be posed on the segments and is dropped (the count is in
-``config["perception"]``). Scenes that carry features and no frame ("bring your own
+segment matches cannot be posed on the segments and is dropped (``config["perception"]``
+counts the dropped examples out of ``examples``, and the ground-truth objects that no segment
+matches, ``lost_objects`` out of ``gt_objects``, e.g. lost in a merge). Scenes that carry features and no frame ("bring your own
 features") pass through unchanged.
 
 Features are cached under ``<dataset root>/features/<extractor>.npz`` (+ ``.json``), written
@@ -308,8 +309,15 @@ def featurize_dataset(ds: Dataset, extractor: str | FeatureExtractor = DEFAULT_E
             dropped += 1
         else:
             examples.append(new)
+    gt_objects = lost = 0  # ground-truth objects of framed scenes, and those no segment matches
+    for sid, scene in scenes.items():
+        if scene.has_frame or scene.cloud_path is not None:
+            matched = {o.info.get("gt") for o in scene.objects}
+            gt_objects += len(ds.scenes[sid].objects)
+            lost += sum(o.id not in matched for o in ds.scenes[sid].objects)
     config = dict(ds.config)
     config["perception"] = {"extractor": ext.config(), "segmentation": params.to_json(),
-                            "dropped_examples": dropped}
+                            "dropped_examples": dropped, "examples": len(ds.examples),
+                            "gt_objects": gt_objects, "lost_objects": lost}
     return Dataset(scenes=scenes, examples=examples, attributes=dict(ds.attributes), seed=ds.seed,
                    config=config, root=ds.root, name=ds.name, channels=dict(ds.channels))

@@ -9,8 +9,8 @@ for every scene and rewrites each example's target ``G`` (and ``labels``) in ter
 a segment is in ``G`` when its ground-truth object is. An example whose target object no
 segment matches cannot be posed on the segments and is dropped (``config["perception"]``
 counts the dropped examples out of ``examples``, and the ground-truth objects that no segment
-matches, ``lost_objects`` out of ``gt_objects``, e.g. lost in a merge). Scenes that carry features and no frame ("bring your own
-features") pass through unchanged.
+matches, ``lost_objects`` out of ``gt_objects``, e.g. lost in a merge). Scenes that carry
+features and no frame ("bring your own features") pass through unchanged.
 
 Features are cached under ``<dataset root>/features/<extractor>.npz`` (+ ``.json``), written
 atomically, read with ``allow_pickle=False``; the cache is ignored when the extractor's

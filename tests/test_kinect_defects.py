@@ -120,3 +120,23 @@ def test_nguyen_axial_noise_matches_its_formula_and_the_border_has_no_depth():
         assert np.isnan(d[:7]).all() and np.isnan(d[-8:]).all() and np.isfinite(d[8:-9, 6:-7]).mean() > 0.5
     with pytest.raises(ValueError, match="axial_noise"):
         render(_plate_scene([0, -1, 0]), np.random.default_rng(1), SensorConfig(axial_noise="other"))
+
+
+def test_featurising_reports_lost_objects_and_dropped_examples(tmp_path):
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.perception.pipeline import featurize_dataset
+    from gal_ppl.synth.benchmark import generate_benchmark
+
+    root = generate_benchmark(tmp_path / "k", scenes=3, seed=0, progress=False, benchmark="kinect-hard")
+    ds = load_dataset(root)
+    out = featurize_dataset(ds, "fast", cache=False)
+    c = out.config["perception"]
+    assert c["examples"] == len(ds.examples) and c["dropped_examples"] == len(ds.examples) - len(out.examples)
+    assert c["gt_objects"] == sum(len(s.objects) for s in ds.scenes.values())
+    lost = {(sid, o.id) for sid, s in ds.scenes.items() for o in s.objects
+            if o.id not in {seg.info.get("gt") for seg in out.scenes[sid].objects}}
+    assert c["lost_objects"] == len(lost)
+    # an example is dropped exactly when one of its target objects is lost
+    kept = {e.id for e in out.examples}
+    for e in ds.examples:
+        assert (e.id in kept) == all((e.scene, t) not in lost for t in e.target)

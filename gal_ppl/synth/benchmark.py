@@ -11,6 +11,10 @@ a shape, or both, and describes it (:mod:`gal_ppl.synth.sentences`), so ``G`` is
 Randomness: scene ``i`` draws from its own streams, children of ``SeedSequence(seed)``
 (layout, sensor, language), so scene ``i`` is the same whatever the number of scenes and
 whatever scene ``i - 1`` drew. The output is byte-identical for a seed.
+
+``benchmark="kinect-hard"`` renders the scenes with :mod:`gal_ppl.synth.kinect_hard` (a worse
+sensor, clutter) and describes them with :mod:`gal_ppl.synth.kinect_language`; ``toys`` is
+unchanged by it (``tests/test_kinect_toys_frozen.py``).
 """
 
 from __future__ import annotations

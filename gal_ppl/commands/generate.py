@@ -1,4 +1,4 @@
-"""``gal generate``: render the synthetic ``toys`` benchmark (see :mod:`gal_ppl.synth.benchmark`)."""
+"""``gal generate``: render a synthetic benchmark, ``toys`` by default (see :mod:`gal_ppl.synth.benchmark`)."""
 
 from __future__ import annotations
 
@@ -23,8 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--benchmark", choices=["toys", "toys-relations", "kinect-hard"], default="toys",
                    help="'toys' (the paper's attribute descriptions, default), 'toys-relations' (the same "
                         "scenes described with spatial relations and negation, ground-truth relations kept) "
-                        "or 'kinect-hard' (toys's descriptions; a worse Kinect: edge noise, dark/glossy/"
-                        "transparent objects, registration offset, JPEG colour, uneven light; clutter)")
+                        "or 'kinect-hard' (a worse Kinect: edge noise, dark/glossy/transparent objects, "
+                        "registration offset, JPEG colour, uneven light; clutter; its own description "
+                        "grammar)")
     p.add_argument("--force", action="store_true", help="replace an existing output folder")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 

@@ -11,6 +11,10 @@ a shape, or both, and describes it (:mod:`gal_ppl.synth.sentences`), so ``G`` is
 Randomness: scene ``i`` draws from its own streams, children of ``SeedSequence(seed)``
 (layout, sensor, language), so scene ``i`` is the same whatever the number of scenes and
 whatever scene ``i - 1`` drew. The output is byte-identical for a seed.
+
+``benchmark="kinect-hard"`` renders the scenes with :mod:`gal_ppl.synth.kinect_hard` (a worse
+sensor, clutter) and describes them with :mod:`gal_ppl.synth.kinect_language`; ``toys`` is
+unchanged by it (``tests/test_kinect_toys_frozen.py``).
 """
 
 from __future__ import annotations
@@ -53,13 +57,17 @@ def default_benchmark_path() -> Path:
     return data_home() / "toys"
 
 
-BENCHMARKS = ("toys", "toys-relations")
+BENCHMARKS = ("toys", "toys-relations", "kinect-hard")
 
 
 def generator_config(scenes: int, seed: int, examples_per_scene: int, benchmark: str = "toys") -> dict:
     """What makes the benchmark: recorded in ``dataset.json`` and compared by the cache."""
     if benchmark not in BENCHMARKS:
         raise GalError(f"unknown benchmark {benchmark!r}; known: {list(BENCHMARKS)}")
+    if benchmark == "kinect-hard":
+        from gal_ppl.synth import kinect_hard
+
+        return {**generator_config(scenes, seed, examples_per_scene), "kinect_hard": kinect_hard.config()}
     if benchmark != "toys":
         from gal_ppl.synth import relational
         from gal_ppl.synth.relations import RelationConfig
@@ -127,13 +135,16 @@ def choose_descriptions(rng: np.random.Generator, objects: list[SceneObject], k:
     return out
 
 
-def make_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: int) -> list[Example]:
-    """``k`` examples about ``scene``: target G = every object with the described attributes."""
+def make_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: int,
+                  describe=None) -> list[Example]:
+    """``k`` examples about ``scene``: target G = every object with the described attributes,
+    described by ``describe`` (default :func:`gal_ppl.synth.sentences.describe`)."""
+    describe = describe or sentences.describe
     out = []
     for j, (color, shape) in enumerate(choose_descriptions(rng, scene.objects, k)):
         named = [a for a in (color, shape) if a]
         target = tuple(o.id for o in scene.objects if all(o.has(a) for a in named))
-        sentence, words = sentences.describe(rng, color, shape, plural=len(target) > 1)
+        sentence, words = describe(rng, color, shape, plural=len(target) > 1)
         labels = {o.id: {a: o.has(a) for a in named} for o in scene.objects}
         out.append(Example(id=f"e{first_index + j:04d}", scene=scene.id, sentence=sentence, target=target,
                            logical_form=sentences.logical_form(color, shape), labels=labels,
@@ -141,23 +152,33 @@ def make_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: i
     return out
 
 
-def build_scene(scene_id: str, ss: np.random.SeedSequence, folder: Path) -> Scene:
-    """Render scene ``scene_id``, write its PNGs into ``folder``, return the scene (no JSON)."""
-    return build_scene_geometry(scene_id, ss, folder)[0]
+def build_scene(scene_id: str, ss: np.random.SeedSequence, folder: Path, benchmark: str = "toys") -> Scene:
+    """Render scene ``scene_id``, write its PNGs into ``folder``, return the scene (no JSON).
+    ``benchmark="kinect-hard"`` renders it with :mod:`gal_ppl.synth.kinect_hard`."""
+    return build_scene_geometry(scene_id, ss, folder, benchmark)[0]
 
 
-def build_scene_geometry(scene_id: str, ss: np.random.SeedSequence, folder: Path) -> tuple[Scene, list]:
+def build_scene_geometry(scene_id: str, ss: np.random.SeedSequence, folder: Path,
+                         benchmark: str = "toys") -> tuple[Scene, list]:
     """:func:`build_scene` and the placed objects (world meshes) of its kept objects, in order."""
     from gal_ppl.data.rgbd import write_color, write_depth, write_labels
 
-    lay, objs, frame, counts, visible, info = render_scene(ss)
+    materials = None
+    if benchmark == "kinect-hard":
+        from gal_ppl.synth import kinect_hard
+
+        lay, objs, frame, counts, visible, info, materials = kinect_hard.render_scene(ss)
+    else:
+        lay, objs, frame, counts, visible, info = render_scene(ss)
     objects = []
     for k, (o, n_valid, n_vis) in enumerate(zip(objs, counts, visible), start=1):
-        objects.append(SceneObject(
-            id=f"o{k}", label=k, attributes={"color": o.color, "shape": o.shape},
-            info={"size": _round(o.mesh.size), "position": list(o.position), "yaw_deg": o.yaw_deg,
-                  "hsv": list(o.hsv), "albedo": _round(o.albedo), "valid_depth_pixels": int(n_valid),
-                  "visible_pixels": int(n_vis)}))
+        oinfo = {"size": _round(o.mesh.size), "position": list(o.position), "yaw_deg": o.yaw_deg,
+                 "hsv": list(o.hsv), "albedo": _round(o.albedo), "valid_depth_pixels": int(n_valid),
+                 "visible_pixels": int(n_vis)}
+        if materials is not None:
+            oinfo["material"] = materials[k - 1]
+        objects.append(SceneObject(id=f"o{k}", label=k, attributes={"color": o.color, "shape": o.shape},
+                                   info=oinfo))
     folder.mkdir(parents=True, exist_ok=True)
     paths = {k: folder / f"{scene_id}.{k}.png" for k in ("color", "depth", "labels")}
     write_color(paths["color"], frame["rgb"])
@@ -202,12 +223,16 @@ def generate_dataset(folder: Path, scenes: int = DEFAULT_SCENES, seed: int = 0,
     out_scenes: dict[str, Scene] = {}
     examples: list[Example] = []
     width = max(3, len(str(scenes - 1)))
-    for i in tqdm(range(scenes), desc="generating toys", unit="scene", disable=not progress):
+    for i in tqdm(range(scenes), desc=f"generating {benchmark}", unit="scene", disable=not progress):
         sid = f"s{i:0{width}d}"
         ss_scene, ss_text = children[i].spawn(2)
-        if benchmark == "toys":
-            scene = build_scene(sid, ss_scene, folder / "scenes")
-            examples += make_examples(np.random.default_rng(ss_text), scene, examples_per_scene, len(examples))
+        if benchmark in ("toys", "kinect-hard"):
+            scene = build_scene(sid, ss_scene, folder / "scenes", benchmark)
+            describe = None
+            if benchmark == "kinect-hard":
+                from gal_ppl.synth.kinect_language import describe
+            examples += make_examples(np.random.default_rng(ss_text), scene, examples_per_scene, len(examples),
+                                      describe)
         else:
             from gal_ppl.synth import relational
 
@@ -216,7 +241,7 @@ def generate_dataset(folder: Path, scenes: int = DEFAULT_SCENES, seed: int = 0,
                                                  len(examples))
         out_scenes[sid] = scene
     attrs = dict(ATTRIBUTES)
-    if benchmark != "toys":
+    if benchmark == "toys-relations":
         from gal_ppl.synth import relational
 
         attrs = relational.attributes()

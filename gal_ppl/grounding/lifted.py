@@ -1,0 +1,459 @@
+"""Exact ``P(G | z, O)`` for ∃-forms by inclusion-exclusion over objects (lifted inference).
+
+For ``z = λx.φ(x)`` whose body is a boolean combination of *local* atoms of ``x`` (unary
+atoms ``c(x)``) and top-level existentials ``E_j(x) = ∃y.ψ_j(x, y)``, where ``ψ_j`` reads only
+unary atoms of ``y`` and relation atoms between ``x`` and ``y`` (each relation in one ``ψ_j``
+only, no classifier both local and read on ``y``), write ``b`` for the unary atoms that the
+``ψ_j`` read (one row ``b_y`` per object) and
+
+    Π_j(x | b) = P(¬E_j(x) | b) = Π_y (1 - P(ψ_j(x, y) | b_y)).
+
+Given ``b`` the objects are independent and, with the pointing evidence ``G`` (Matuszek et al.
+2012, eq. 1 with deterministic ``P(G | z, w)``), each object's factor ``f_x(b) = P(φ(x) = G_x |
+b)`` is a multilinear polynomial in the ``Π_j(x | b)``:
+
+    f_x(b) = Σ_{T ⊆ {1..q}} c_x[T] Π_{j ∈ T} Π_j(x | b)
+
+with coefficients from the local atoms' probabilities (:func:`object_coefficients`). For
+``φ = ∃y.ψ`` a selected object has ``f = 1 - Π`` (``c[∅] = 1, c[{1}] = -1``), an unselected
+one ``f = Π``. Expanding the product of the ``f_x`` over each object's *options* ``T_x``
+(one term per choice) and exchanging sum and expectation, every term factorises over ``y``:
+
+    P(G | z, O) = Σ_{(T_x)} Π_x c_x[T_x] · Π_y E_{b_y}[ Π_x Π_{j ∈ T_x} (1 - P(ψ_j(x, y) | b_y)) ]
+
+which for the positive ∃ is the inclusion-exclusion over ``S ⊆ G`` of docs/inference.md,
+``Σ_S (-1)^{|S|} Π_y E_{b_y}[Π_{x ∈ S ∪ (O∖G)} (1 - P(ψ(x,y) | b_y))]``. An object with one
+option costs nothing; the number of terms is the product of the option counts of the others
+(``2^{|G|}`` for a positive ∃, ``2^{|O∖G|}`` for a negated one), each ``|O| · 2^{k_y}``.
+
+Alternating sums cancel: the terms are summed in float64 with a signed log-sum-exp, and the
+condition number ``κ = Σ|t| / |Σ t|`` is reported so that a caller can refuse an answer whose
+rounding error ``≈ κ · 1e-16`` is too large (:attr:`LiftedValue.rel_error`).
+
+**Bounds** (the unsafe case). An object whose options have coefficients of one sign can be
+*bounded* instead of expanded (:func:`lifted_log_likelihood` ``bounded``):
+
+- "constant" (``T* = ∅`` dominant, e.g. ``f = (1 - ℓ) + ℓ Π`` with ``ℓ ≈ 0``): since every
+  ``Π ∈ [0, 1]``, ``f ∈ [c[∅] - Σ_{c<0} |c|, c[∅] + Σ_{c>0, T ≠ ∅} c]``, constants;
+- "dominant" (all ``c ≥ 0``, ``T* ≠ ∅``, e.g. ``ℓ ≈ 1``): ``Π_D f_x = Π_D c*_x m*_x + rest``
+  with ``0 ≤ rest ≤ (Π_D s_x - Π_D c*_x)`` (``s_x = Σ_T c_x[T]``), so
+  ``A ≤ P ≤ A + (Π s - Π c*) B`` where ``A`` is the expansion with those objects fixed to
+  ``T*`` and ``B`` the expansion without them (two evaluations).
+
+The result is a certified pair ``lower ≤ P(G | z, O) ≤ upper`` (:class:`LiftedValue`), exact
+when nothing is bounded. Differentiable (autograd) in the classifier and relation logits.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+import torch
+
+from gal_ppl.grounding.kernel import UnsupportedForm, safe_logsumexp
+
+__all__ = ["LiftedForm", "analyse_form", "object_coefficients", "LiftedValue", "lifted_log_likelihood",
+           "option_table", "CHUNK_TERMS"]
+
+#: terms of the expansion evaluated at once
+CHUNK_TERMS = 2 ** 13
+
+
+@dataclass(frozen=True)
+class LiftedForm:
+    """The structure :func:`lifted_log_likelihood` needs (see the module docstring).
+
+    form: canonical ``λx.φ``; local: classifiers read as ``c(x)`` outside every ∃; exists: the
+    top-level ``∃y.ψ_j`` nodes (``q`` of them); yunary: classifiers read on the quantified
+    objects (the rows ``b_y``: ``2^len`` of them); pairs: per ∃, the relation atoms of ``ψ_j``
+    as ``(relation, x_first)``; table: ``{0: W0, 1: W1}``, ``W_t[a, T]`` the coefficient of
+    ``Π_{j∈T} Π_j`` in ``P(φ = t | local row a, b)`` (numpy, ``(2^len(local), 2^q)``).
+    """
+
+    form: Any
+    local: tuple[str, ...]
+    exists: tuple[Any, ...]
+    yunary: tuple[str, ...]
+    pairs: tuple[tuple[tuple[str, bool], ...], ...]
+    table: Any
+
+    @property
+    def q(self) -> int:
+        return len(self.exists)
+
+    def options(self, t: int) -> list[int]:
+        """The monomials ``T`` (bit masks) with a structurally nonzero coefficient for ``φ = t``."""
+        w = self.table[t]
+        return [T for T in range(w.shape[1]) if np.any(w[:, T] != 0)]
+
+
+def _bool(e, env, rows: int):
+    """Truth of ``e`` (boolean numpy array over rows) with atoms and ∃ nodes looked up in env."""
+    from gal_ppl.logic import And, Not, Or
+
+    if e in env:
+        return env[e]
+    if isinstance(e, And):
+        out = np.ones(rows, dtype=bool)
+        for a in e.args:
+            out = out & _bool(a, env, rows)
+        return out
+    if isinstance(e, Or):
+        out = np.zeros(rows, dtype=bool)
+        for a in e.args:
+            out = out | _bool(a, env, rows)
+        return out
+    if isinstance(e, Not):
+        return ~_bool(e.arg, env, rows)
+    raise UnsupportedForm(f"cannot evaluate {e} here")
+
+
+def _bits(n: int, width: int) -> np.ndarray:
+    return ((np.arange(n)[:, None] >> np.arange(width)) & 1).astype(bool)
+
+
+@lru_cache(maxsize=4096)
+def analyse_form(z) -> LiftedForm:
+    """The :class:`LiftedForm` of ``z``, or :class:`UnsupportedForm` saying which shape the
+    lifted method does not take (then the form is *unsafe* for it: the planner conditions)."""
+    from gal_ppl.logic import And, App, Const, E, Exists, Lam, LogicError, Not, Or, Var, atom_key, canonical
+
+    form = canonical(z)
+    if not isinstance(form, Lam) or form.var.vtype != E:
+        raise UnsupportedForm(f"{z} is not of the form λx.φ(x) over entities")
+    x = form.var
+    local: list[str] = []
+    exists: list[Any] = []
+    local_atoms: dict[Any, str] = {}
+
+    def top(e):
+        if isinstance(e, (And, Or)):
+            for a in e.args:
+                top(a)
+        elif isinstance(e, Not):
+            top(e.arg)
+        elif isinstance(e, Exists):
+            if e not in exists:
+                exists.append(e)
+        elif isinstance(e, App):
+            try:
+                name, ents = atom_key(e)
+            except LogicError as exc:
+                raise UnsupportedForm(f"{z}: {exc}") from exc
+            if len(ents) != 1 or ents[0] != x:
+                raise UnsupportedForm(f"{z}: atom {e} outside an ∃ is not about x alone")
+            local_atoms[e] = name
+            if name not in local:
+                local.append(name)
+        else:
+            raise UnsupportedForm(f"{z}: cannot plan {e}")
+
+    top(form.body)
+    if not exists:
+        raise UnsupportedForm(f"{z} has no ∃: it factorises over objects (closed form)")
+    yunary: list[str] = []
+    pairs: list[tuple[tuple[str, bool], ...]] = []
+    rel_owner: dict[str, int] = {}
+    for j, ex in enumerate(exists):
+        y = ex.var
+        if y.vtype != E:
+            raise UnsupportedForm(f"{z}: ∃ over type {y.vtype} (only entities)")
+        mine: list[tuple[str, bool]] = []
+        for n in ex.body.walk():
+            if isinstance(n, Exists):
+                raise UnsupportedForm(f"{z}: a nested ∃ (a chain) is not one ∃ level")
+            if isinstance(n, App):
+                try:
+                    name, ents = atom_key(n)
+                except LogicError as exc:
+                    raise UnsupportedForm(f"{z}: {exc}") from exc
+                if any(not isinstance(a, Var) for a in ents):
+                    raise UnsupportedForm(f"{z}: atom {n} names an object constant")
+                if len(ents) == 1:
+                    if ents[0] != y:
+                        raise UnsupportedForm(f"{z}: {n} reads x inside the ∃ (x's atom shared by every y)")
+                    if name in local:
+                        raise UnsupportedForm(f"{z}: classifier {name} is read on x and on y")
+                    if name not in yunary:
+                        yunary.append(name)
+                elif len(ents) == 2:
+                    if set(ents) != {x, y}:
+                        raise UnsupportedForm(f"{z}: relation atom {n} is not between x and y")
+                    if rel_owner.setdefault(name, j) != j:
+                        raise UnsupportedForm(f"{z}: relation {name} is read under two ∃")
+                    key = (name, ents[0] == x)
+                    if key not in mine:
+                        mine.append(key)
+                else:
+                    raise UnsupportedForm(f"{z}: atom {n} relates {len(ents)} entities")
+            elif isinstance(n, Const) and n is ex.body:
+                raise UnsupportedForm(f"{z}: a proposition without entities")
+        pairs.append(tuple(mine))
+    q, kl = len(exists), len(local)
+    if kl > 12 or q > 6 or len(yunary) > 10:
+        raise UnsupportedForm(f"{z}: too many atoms for the lifted plan")
+    # W_t[a, T] = Σ_e [φ(a, e) = t] Π_{j ∉ T} e_j Π_{j ∈ T} (e_j ? -1 : +1)
+    la, le = 2 ** kl, 2 ** q
+    abits, ebits = _bits(la, kl), _bits(le, q)
+    rows = la * le
+    env: dict[Any, Any] = {}
+    for atom, name in local_atoms.items():
+        env[atom] = np.repeat(abits[:, local.index(name)], le)
+    for j, ex in enumerate(exists):
+        env[ex] = np.tile(ebits[:, j], la)
+    truth = _bool(form.body, env, rows).reshape(la, le)
+    tbits = _bits(le, q)
+    M = np.zeros((le, le))
+    for e in range(le):
+        for T in range(le):
+            inT, ev = tbits[T], ebits[e]
+            if np.all(ev[~inT]):
+                M[e, T] = (-1.0) ** int(np.sum(ev[inT]))
+    table = {1: truth.astype(float) @ M, 0: (~truth).astype(float) @ M}
+    return LiftedForm(form, tuple(local), tuple(exists), tuple(yunary), tuple(pairs), table)
+
+
+def object_coefficients(lf: LiftedForm, logits: torch.Tensor, classifiers, target: torch.Tensor) -> torch.Tensor:
+    """``c_x[T]`` (|O|, 2^q): ``P(φ(x) = G_x | b) = Σ_T c_x[T] Π_{j ∈ T} Π_j(x | b)``."""
+    cidx = {c: k for k, c in enumerate(classifiers)}
+    m, dtype = logits.shape[0], logits.dtype
+    kl = len(lf.local)
+    if kl:
+        cols = torch.stack([logits[:, cidx[c]] for c in lf.local], 1)                 # (X, kl)
+        ab = torch.as_tensor(_bits(2 ** kl, kl), dtype=dtype)                          # (A, kl)
+        lpa = (ab[None] * torch.nn.functional.logsigmoid(cols)[:, None]
+               + (1 - ab[None]) * torch.nn.functional.logsigmoid(-cols)[:, None]).sum(-1).exp()   # (X, A)
+    else:
+        lpa = torch.ones(m, 1, dtype=dtype)
+    w1 = torch.as_tensor(lf.table[1], dtype=dtype)
+    w0 = torch.as_tensor(lf.table[0], dtype=dtype)
+    return torch.where(target.to(torch.bool)[:, None], lpa @ w1, lpa @ w0)
+
+
+def _psi_log_not(lf: LiftedForm, j: int, logits, relation_logits, classifiers, relations) -> torch.Tensor:
+    """``log(1 - P(ψ_j(x, y) | b_y))`` (|O|, |O|, 2^{k_y}), relation atoms false on the diagonal."""
+    from gal_ppl.logic import App, atom_key
+
+    ex = lf.exists[j]
+    x = lf.form.var
+    m, dtype = logits.shape[0], logits.dtype
+    ky, pj = len(lf.yunary), lf.pairs[j]
+    nb, npair = 2 ** ky, 2 ** len(pj)
+    bb, pb = _bits(nb, ky), _bits(npair, len(pj))
+    env = {}
+    for n in ex.body.walk():
+        if isinstance(n, App) and n not in env:
+            name, ents = atom_key(n)
+            if len(ents) == 1:
+                env[n] = np.repeat(bb[:, lf.yunary.index(name)], npair)
+            else:
+                env[n] = np.tile(pb[:, pj.index((name, ents[0] == x))], nb)
+    truth = _bool(ex.body, env, nb * npair).reshape(nb, npair)                      # (B, P)
+    logfalse = torch.where(torch.as_tensor(truth), torch.tensor(-math.inf, dtype=dtype),
+                           torch.zeros((), dtype=dtype))                            # log(1 - [ψ])
+    ridx = {r: k for k, r in enumerate(relations)}
+    if pj:
+        eye = torch.eye(m, dtype=torch.bool)
+        pbits = torch.as_tensor(pb, dtype=dtype)                                    # (P, np)
+        lp = torch.zeros(m, m, npair, dtype=dtype)
+        for k, (name, x_first) in enumerate(pj):
+            lr = relation_logits[:, :, ridx[name]]
+            lr = lr if x_first else lr.T
+            lpos = torch.nn.functional.logsigmoid(lr)
+            lneg = torch.nn.functional.logsigmoid(-lr)
+            # the diagonal: the relation is false (probability 1 of the 0 bit)
+            lpos = torch.where(eye, torch.tensor(-math.inf, dtype=dtype), lpos)
+            lneg = torch.where(eye, torch.zeros((), dtype=dtype), lneg)
+            bit = pbits[:, k]
+            lp = lp + torch.where(bit > 0, lpos[:, :, None], lneg[:, :, None])       # (X, Y, P)
+        # log(1 - P(ψ | b)) = log Σ_p P(p) [¬ψ(b, p)]
+        return safe_logsumexp(lp[:, :, None, :] + logfalse[None, None], dim=3)         # (X, Y, B)
+    return logfalse[:, 0][None, None, :].expand(m, m, nb).clone()
+
+
+def option_table(lf: LiftedForm, coeffs: torch.Tensor, target: torch.Tensor):
+    """Per object, the options ``[(T, c_x[T]), ...]`` with a nonzero coefficient (floats)."""
+    c = coeffs.detach()
+    t = target.to(torch.bool).tolist()
+    out = []
+    for x in range(c.shape[0]):
+        out.append([(T, float(c[x, T])) for T in lf.options(int(t[x])) if float(c[x, T]) != 0.0])
+    return out
+
+
+@dataclass
+class LiftedValue:
+    """``lower ≤ P(G | z, O) ≤ upper`` in logs; ``log_lower`` carries the autograd graph.
+
+    log_ratio: ``log(upper / lower)`` (0 when exact); terms: terms of the expansion summed;
+    expanded / bounded / forced: how many objects were enumerated, bounded, or had one option;
+    kappa: the condition number of the signed sum; rel_error: its rounding error estimate.
+    """
+
+    log_lower: torch.Tensor
+    log_ratio: float
+    terms: int
+    expanded: int
+    bounded: int
+    forced: int
+    kappa: float
+    rel_error: float
+
+
+def expansion_cost(options, expand: list[int], m: int, nb: int, q: int) -> float:
+    """Tensor elements of one expansion over the objects ``expand``: terms x |O| x 2^k_y x q."""
+    terms = 1.0
+    for x in expand:
+        terms *= len(options[x])
+    return terms * m * nb * max(q, 1)
+
+
+def _expand(lf: LiftedForm, coeffs, L, logpb, options, fixed: dict[int, int], expand: list[int],
+            drop: set[int]):
+    """Signed log-sum of the expansion: ``(log|Σ|, sign, log Σ|t|, terms)``.
+
+    fixed: objects with one option used (``x -> T``); expand: objects summed over their
+    options; drop: objects left out (factor 1)."""
+    m, nb = logpb.shape
+    dtype = logpb.dtype
+    q = lf.q
+    tb = _bits(2 ** q, q)
+
+    def vec(T):          # Σ_{j ∈ T} L_j[x] -> needs x
+        return [j for j in range(q) if tb[T, j]]
+
+    base = torch.zeros(m, nb, dtype=dtype)           # over (y, b)
+    logc = torch.zeros((), dtype=dtype)
+    sign = 1.0
+    for x, T in fixed.items():
+        if x in drop:
+            continue
+        for j in vec(T):
+            base = base + L[j][x]
+        c = coeffs[x, T]
+        sign *= 1.0 if float(c) > 0 else -1.0
+        logc = logc + torch.log(c.abs())
+    base = base + logpb
+    # one-hot design over the expanded objects' options
+    vecs, lcs, negs, sizes = [], [], [], []
+    for x in expand:
+        for T, cval in options[x]:
+            v = torch.zeros(m, nb, dtype=dtype)
+            for j in vec(T):
+                v = v + L[j][x]
+            vecs.append(v.reshape(-1))
+            lcs.append(torch.log(coeffs[x, T].abs()))
+            negs.append(1.0 if cval < 0 else 0.0)
+        sizes.append(len(options[x]))
+    if not expand:
+        s = torch.logsumexp(base, 1).sum() + logc
+        return s, sign, s.detach(), 1
+    V = torch.stack(vecs)                             # (n_opts, Y*B)
+    LC = torch.stack(lcs)
+    NG = torch.tensor(negs, dtype=dtype)
+    offsets = np.cumsum([0] + sizes[:-1])
+    total = int(np.prod([float(s) for s in sizes]))
+    radix = np.array(sizes, dtype=np.int64)
+    strides = np.concatenate([[1], np.cumprod(radix)[:-1]]).astype(np.int64)
+    pos_parts, neg_parts = [], []
+    for start in range(0, total, CHUNK_TERMS):
+        r = np.arange(start, min(total, start + CHUNK_TERMS), dtype=np.int64)
+        idx = (r[:, None] // strides[None]) % radix[None] + offsets[None]            # (C, e)
+        oh = torch.zeros(len(r), len(V), dtype=dtype)
+        oh.scatter_(1, torch.as_tensor(idx), 1.0)
+        comb = (oh @ V).reshape(len(r), m, nb) + base[None]
+        logt = torch.logsumexp(comb, 2).sum(1) + oh @ LC + logc                     # (C,)
+        neg = ((oh @ NG).round().long() % 2 == 1)
+        if sign < 0:
+            neg = ~neg
+        if bool((~neg).any()):
+            pos_parts.append(torch.logsumexp(logt[~neg], 0))
+        if bool(neg.any()):
+            neg_parts.append(torch.logsumexp(logt[neg], 0))
+    ninf = torch.tensor(-math.inf, dtype=dtype)
+    P = torch.logsumexp(torch.stack(pos_parts), 0) if pos_parts else ninf
+    N = torch.logsumexp(torch.stack(neg_parts), 0) if neg_parts else ninf
+    absum = torch.logaddexp(P, N).detach()
+    if float(P) >= float(N):
+        if float(N) == -math.inf:
+            return P, 1.0, absum, total
+        d = (N - P).clamp(max=0.0)
+        return P + torch.log(-torch.expm1(d)), 1.0, absum, total
+    d = (P - N).clamp(max=0.0)
+    return N + torch.log(-torch.expm1(d)), -1.0, absum, total
+
+
+def lifted_log_likelihood(lf: LiftedForm, logits, relation_logits, classifiers, relations,
+                          target: torch.Tensor, bounded: set[int] | None = None,
+                          dominant: dict[int, int] | None = None) -> LiftedValue:
+    """``log P(G | z, O)`` by the expansion of the module docstring, or a certified lower bound.
+
+    bounded: objects bounded by constants (their ``T* = ∅``); dominant: objects fixed to their
+    dominant option ``x -> T*`` (all coefficients ``>= 0``), bounded by a second evaluation.
+    Everything else with more than one option is expanded exactly.
+    """
+    bounded = set(bounded or ())
+    dominant = dict(dominant or {})
+    m, dtype = logits.shape[0], logits.dtype
+    cidx = {c: k for k, c in enumerate(classifiers)}
+    ky = len(lf.yunary)
+    nb = 2 ** ky
+    if ky:
+        cols = torch.stack([logits[:, cidx[c]] for c in lf.yunary], 1)             # (Y, ky)
+        bb = torch.as_tensor(_bits(nb, ky), dtype=dtype)
+        logpb = (bb[None] * torch.nn.functional.logsigmoid(cols)[:, None]
+                 + (1 - bb[None]) * torch.nn.functional.logsigmoid(-cols)[:, None]).sum(-1)    # (Y, B)
+    else:
+        logpb = torch.zeros(m, 1, dtype=dtype)
+    coeffs = object_coefficients(lf, logits, classifiers, target)
+    options = option_table(lf, coeffs, target)
+    if any(not o for o in options):
+        return LiftedValue(torch.tensor(-math.inf, dtype=dtype), 0.0, 0, 0, 0, m, 1.0, 0.0)
+    L = [_psi_log_not(lf, j, logits, relation_logits, classifiers, relations) for j in range(lf.q)]
+    fixed = {x: o[0][0] for x, o in enumerate(options) if len(o) == 1}
+    const_lo = torch.zeros((), dtype=dtype)
+    log_ratio = 0.0
+    for x in bounded:
+        c = [cv for T, cv in options[x] if T != 0]
+        c0 = dict(options[x]).get(0, 0.0)
+        lo = c0 - sum(-v for v in c if v < 0)
+        hi = c0 + sum(v for v in c if v > 0)
+        if not lo > 0:
+            raise ValueError(f"object {x} cannot be bounded by a constant")
+        # lower bound as a function of the logits: c[∅] + Σ_{c<0} c (the same expression)
+        lo_t = coeffs[x, 0] + sum((coeffs[x, T] for T, cv in options[x] if T != 0 and cv < 0),
+                                  torch.zeros((), dtype=dtype))
+        const_lo = const_lo + torch.log(lo_t)
+        log_ratio += math.log(hi / lo)
+    expand = [x for x, o in enumerate(options) if len(o) > 1 and x not in bounded and x not in dominant]
+    fixed_a = {**fixed, **dominant}
+    val, sgn, absum, terms = _expand(lf, coeffs, L, logpb, options, fixed_a, expand, bounded)
+    if sgn < 0 or not torch.isfinite(val):
+        val = torch.tensor(-math.inf, dtype=dtype) if sgn < 0 else val
+    kappa = math.exp(float(absum) - float(val)) if torch.isfinite(val) else math.inf
+    rel_error = kappa * 2.2e-16 * (8 + m + len(expand) + abs(float(val)))
+    if dominant:
+        bval, _, _, bterms = _expand(lf, coeffs, L, logpb, options, fixed, expand, bounded | set(dominant))
+        terms += bterms
+        s_all = sum(math.log(sum(cv for _, cv in options[x])) for x in dominant)
+        c_all = sum(math.log(dict(options[x])[T]) for x, T in dominant.items())
+        # (Π s - Π c*) = Π c* · (exp(Σ log s - Σ log c*) - 1)
+        gap = math.exp(c_all) * math.expm1(s_all - c_all)
+        if float(val) == -math.inf:
+            log_ratio = math.inf
+        else:
+            log_ratio += math.log1p(gap * math.exp(float(bval) - float(val)))
+    return LiftedValue(val + const_lo, log_ratio, terms, len(expand), len(bounded) + len(dominant),
+                       len(fixed), kappa, rel_error)
+
+
+def brute_combos(options) -> int:   # pragma: no cover - debugging helper
+    return int(np.prod([len(o) for o in options]))
+
+
+del itertools

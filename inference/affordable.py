@@ -37,7 +37,7 @@ from typing import Any
 import torch
 
 from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam
-from gal_ppl.grounding.coupled import MAX_COST, plan_beam
+from gal_ppl.grounding.coupled import MAX_COST
 from gal_ppl.inference.base import InferenceStrategy, Posterior, Prediction, UnsupportedProblem
 from gal_ppl.inference.exact import ExactStrategy
 
@@ -95,10 +95,10 @@ class AffordableExact(InferenceStrategy):
             return list(range(n)), [], 0.0
         except UnsupportedForm:
             pass
-        try:
-            costs = [p.cost(problem.num_objects) for p in plan_beam(problem)]
-        except UnsupportedForm:
-            costs = [_form_cost(problem, i) for i in range(n)]
+        try:    # the inner strategy's planner: conditioning or lifted, whichever it would use
+            costs = [p.cost for p in self.inner.form_plans(problem)]
+        except UnsupportedProblem:
+            costs = [_form_cost(self.inner, problem, i) for i in range(n)]
         prior = problem.log_prior.detach().exp().tolist()
         drop = [c > self.inner.max_cost or (c > self.cheap_cost and prior[i] < self.negligible)
                 for i, c in enumerate(costs)]
@@ -195,14 +195,14 @@ class AffordableExact(InferenceStrategy):
                 f"cheap_cost={self.cheap_cost:.3g}, negligible={self.negligible})")
 
 
-def _form_cost(problem: GroundingProblem, i: int) -> float:
-    """The cost of form ``i`` alone (inf when no plan handles it)."""
+def _form_cost(inner: ExactStrategy, problem: GroundingProblem, i: int) -> float:
+    """The cost of form ``i`` alone under ``inner``'s planner (inf when no plan handles it)."""
     one = GroundingProblem([problem.logical_forms[i]], problem.log_prior[i:i + 1].detach(), problem.classifiers,
-                           problem.logits.detach(), problem.object_ids, None, {}, list(problem.relations),
+                           problem.logits.detach(), problem.object_ids, problem.target, {}, list(problem.relations),
                            None if problem.relation_logits is None else problem.relation_logits.detach())
     try:
-        return max(p.cost(problem.num_objects) for p in plan_beam(one))
-    except UnsupportedForm:
+        return max(p.cost for p in inner.form_plans(one))
+    except UnsupportedProblem:
         return math.inf
 
 

@@ -17,6 +17,13 @@ formula. Its cost estimate (:meth:`ExactStrategy.cost`) says when that is feasib
 ``max_cost`` the strategy refuses with :class:`~gal_ppl.inference.base.UnsupportedProblem`
 naming the form and the cost, and ``auto`` sends the problem to MC-SAT.
 
+With the pointing evidence ``G`` known, a form ``λx.…∃y.ψ(x,y)…`` of one ∃ level can instead go
+through :mod:`gal_ppl.grounding.lifted` (inclusion-exclusion over the pointed-at set, cost
+``2^{|G|} · |O|^2`` instead of ``2^{|O|}``); :mod:`gal_ppl.grounding.plan` picks the method per
+form (``method="auto"``: the cheaper exact one, certified bounds within ``bound_tol`` where only
+they fit) or takes the forced one (``exact:method=condition|lifted``); each form's plan, cost and
+bound are in ``Posterior.diagnostics["forms"]``.
+
 The posterior over ``z`` is the softmax of the terms above; the ``w`` and relation marginals
 come from Fisher's identity, ``P(w_oc = 1 | x, O, G) = p_oc + ∂ log P(G|x,O) / ∂ l_oc`` (the
 Bernoulli logit is the natural parameter), one backward pass on detached copies. Everything is
@@ -38,6 +45,9 @@ from gal_ppl.grounding.coupled import (
     plan_beam,
     selection_log_probs_form,
 )
+from gal_ppl.grounding.kernel import UnsupportedForm as _Unsupported
+from gal_ppl.grounding.lifted import analyse_form, selected_probs
+from gal_ppl.grounding.plan import BOUND_TOL, EXACT_CHEAP_COST, METHODS, FormPlan, evaluate_lifted, plan_lifted
 from gal_ppl.inference.base import (
     InferenceStrategy,
     Posterior,
@@ -56,18 +66,30 @@ class ExactStrategy(InferenceStrategy):
     chunk: how many candidate sets :meth:`selection_log_probs` scores at once.
     max_cost: the largest :meth:`cost` (tensor elements per form) attempted for forms that
         couple objects; beyond it :class:`UnsupportedProblem`.
+    method: ``"auto"`` (per form the cheaper of conditioning and lifted inclusion-exclusion),
+        ``"condition"`` (always conditioning) or ``"lifted"`` (always lifted; a form the
+        planner's rules do not take is refused).
+    bound_tol: the largest ``log(upper/lower)`` of a bounded lifted answer (and the largest
+        estimated relative rounding error of the signed sum).
     """
 
     name = "exact"
     exact = True
 
-    def __init__(self, chunk: int = 4096, max_cost: float = MAX_COST):
+    def __init__(self, chunk: int = 4096, max_cost: float = MAX_COST, method: str = "auto",
+                 bound_tol: float = BOUND_TOL):
         if not isinstance(chunk, int) or isinstance(chunk, bool) or chunk < 1:
             raise ValueError(f"ExactStrategy chunk must be a positive integer, got {chunk!r}")
         if not isinstance(max_cost, (int, float)) or isinstance(max_cost, bool) or max_cost <= 0:
             raise ValueError(f"ExactStrategy max_cost must be a positive number, got {max_cost!r}")
+        if method not in METHODS:
+            raise ValueError(f"ExactStrategy method must be one of {', '.join(METHODS)}, got {method!r}")
+        if not isinstance(bound_tol, (int, float)) or isinstance(bound_tol, bool) or not bound_tol > 0:
+            raise ValueError(f"ExactStrategy bound_tol must be a positive number, got {bound_tol!r}")
         self.chunk = chunk
         self.max_cost = max_cost
+        self.method = method
+        self.bound_tol = float(bound_tol)
 
     # -- which path ---------------------------------------------------------------------
     def _factorised(self, problem: GroundingProblem) -> bool:
@@ -90,10 +112,64 @@ class ExactStrategy(InferenceStrategy):
         if self._factorised(problem):
             return float(max(problem.num_objects, 1))
         try:
-            plans = plan_beam(problem)
-        except UnsupportedForm:
+            return max(p.cost for p in self.form_plans(problem))
+        except UnsupportedProblem:
             return math.inf
-        return max(p.cost(problem.num_objects) for p in plans)
+
+    # -- the planner --------------------------------------------------------------------
+    def form_plans(self, problem: GroundingProblem) -> list[FormPlan]:
+        """Per form of the beam, the method the strategy will use (before evaluation: a lifted
+        plan may still condition on more or fall back, :meth:`parse_log_likelihoods` records
+        that). UnsupportedProblem when a form has no method at all."""
+        m = problem.num_objects
+        if self._factorised(problem):
+            return [FormPlan(str(z), "closed form", ("independent join and project per object",), float(max(m, 1)))
+                    for z in problem.logical_forms]
+        try:
+            cplans = plan_beam(problem)
+            why_c = ""
+        except UnsupportedForm as exc:
+            cplans, why_c = [None] * len(problem.logical_forms), str(exc)
+        target = None if problem.target is None else problem.target.to(torch.bool)
+        return [self._plan_one(problem, i, cp, why_c, target) for i, cp in enumerate(cplans)]
+
+    def _plan_one(self, problem, i, cplan, why_c, target) -> FormPlan:
+        z, m = problem.logical_forms[i], problem.num_objects
+        cond = None
+        if cplan is not None:
+            cond = FormPlan(str(z), "conditioning", ("conditioning on the shared atoms",), cplan.cost(m),
+                            note=cplan.describe(m))
+        if self.method == "condition":
+            if cond is None:
+                raise UnsupportedProblem(f"the exact strategy cannot handle this beam: {why_c}")
+            return cond
+        lifted, why = None, "the pointed-at set G is unknown"
+        if target is not None:
+            try:
+                lifted = plan_lifted(z, problem.logits, problem.classifiers, target, m, self.bound_tol,
+                                     self.max_cost, relations=problem.relations)
+            except UnsupportedForm as exc:
+                why = f"unsafe for the planner's rules: {exc}"
+        if self.method == "lifted":
+            if lifted is None:
+                raise UnsupportedProblem(f"exact:method=lifted does not take logical form {i} ({z}): {why}")
+            return lifted
+        if lifted is None:
+            if cond is None:
+                raise UnsupportedProblem(f"the exact strategy cannot handle this beam: {why_c}")
+            cond.note = f"{cond.note}; lifted: {why}"
+            return cond
+        if cond is None:
+            return lifted
+        exact = [p for p in (cond, lifted) if p.method != "lifted-bounded" and p.cost <= self.max_cost]
+        best = min(exact, key=lambda p: p.cost) if exact else None
+        if best is not None and (best.cost <= EXACT_CHEAP_COST or lifted.method != "lifted-bounded"):
+            return best
+        best = min((cond, lifted), key=lambda p: p.cost)
+        if best.cost > self.max_cost:
+            best.note = (f"conditioning {cond.note} = {cond.cost:.3g}; lifted ({'; '.join(lifted.rules)}) "
+                         f"= {lifted.cost:.3g}")
+        return best
 
     def supports(self, problem: GroundingProblem) -> bool:
         return self.cost(problem) <= self.max_cost
@@ -123,13 +199,43 @@ class ExactStrategy(InferenceStrategy):
         if self._factorised(problem):
             log_f, log_t = self.tables(problem)
             return torch.where(target, log_t, log_f).sum(-1)
-        plans = self._coupled_plans(problem)
-        return torch.stack([
-            form_log_likelihood(p, problem.logits, problem.relation_logits, problem.object_ids,
-                                problem.classifiers, problem.relations, target, math.inf)
-            if math.isfinite(float(problem.log_prior[i].detach())) else
-            torch.tensor(-math.inf, dtype=problem.log_prior.dtype)
-            for i, p in enumerate(plans)])
+        return self._coupled_terms(problem, target)[0]
+
+    def _coupled_terms(self, problem: GroundingProblem, target) -> tuple[torch.Tensor, list[FormPlan]]:
+        """``(log P(G | z_i, O) (N,), the plans as evaluated)`` for a coupling beam."""
+        plans = self.form_plans(problem)
+        m = problem.num_objects
+        out = []
+        cplans = None
+        for i, p in enumerate(plans):
+            if not math.isfinite(float(problem.log_prior[i].detach())):
+                out.append(torch.tensor(-math.inf, dtype=problem.log_prior.dtype))
+                continue
+            if p.cost > self.max_cost:
+                raise UnsupportedProblem(
+                    f"exact inference is infeasible for logical form {i} ({problem.logical_forms[i]}) "
+                    f"over {m} objects (|G| = {int(target.sum())}): {p.method} costs {p.cost:.3g} > "
+                    f"max_cost {self.max_cost:.3g} ({p.note or '; '.join(p.rules)}); use 'mcsat'")
+            #  (the lifted expansion costs 2^|G| for a positive ∃, 2^|O∖G| for a negated one)
+            if p.method.startswith("lifted"):
+                try:
+                    v, _ = evaluate_lifted(p, problem.logits, problem.relation_logits, problem.classifiers,
+                                           problem.relations, target, m, self.bound_tol, self.max_cost)
+                    out.append(v.to(problem.log_prior.dtype))
+                    continue
+                except _Unsupported as exc:
+                    cplans = cplans or self._plans(problem)
+                    ccost = cplans[i].cost(m)
+                    if self.method == "lifted" or ccost > self.max_cost:
+                        raise UnsupportedProblem(f"{exc}; conditioning costs {ccost:.3g} "
+                                                 f"(max_cost {self.max_cost:.3g})") from exc
+                    plans[i] = FormPlan(p.form, "conditioning", ("conditioning on the shared atoms",), ccost,
+                                        note=f"fallback from lifted: {exc}")
+            cplans = cplans or self._plans(problem)
+            out.append(form_log_likelihood(cplans[i], problem.logits, problem.relation_logits,
+                                           problem.object_ids, problem.classifiers, problem.relations,
+                                           target, math.inf))
+        return torch.stack(out), plans
 
     def log_likelihood(self, problem: GroundingProblem) -> torch.Tensor:
         return (problem.log_prior + self.parse_log_likelihoods(problem)).logsumexp(0)
@@ -142,8 +248,13 @@ class ExactStrategy(InferenceStrategy):
         p = GroundingProblem(problem.logical_forms, problem.log_prior.detach(),
                              problem.classifiers, logits, problem.object_ids, problem.target,
                              problem.info, list(problem.relations), rl)
+        plans = None
         with torch.enable_grad():
-            joint = p.log_prior + self.parse_log_likelihoods(p)
+            if self._factorised(p):
+                joint = p.log_prior + self.parse_log_likelihoods(p)
+            else:
+                terms, plans = self._coupled_terms(p, require_target(p))
+                joint = p.log_prior + terms
             ll = joint.logsumexp(0)
             if not torch.isfinite(ll).item():
                 return zero_posterior(problem, strategy=self.name)
@@ -158,16 +269,65 @@ class ExactStrategy(InferenceStrategy):
             m = problem.num_objects
             off = (1 - torch.eye(m, dtype=rl.dtype))[:, :, None]
             r = ((torch.sigmoid(rl.detach()) + grads.get(id(rl), torch.zeros_like(rl))) * off).clamp(0.0, 1.0)
-        diag = {"strategy": self.name,
-                "method": "closed form" if self._factorised(problem) else "conditioning",
-                "cost": self.cost(problem)}
+        if plans is None:
+            diag = {"strategy": self.name, "method": "closed form", "cost": self.cost(problem)}
+        else:
+            methods = sorted({q.method for q in plans})
+            diag = {"strategy": self.name, "method": "+".join(methods), "cost": max(q.cost for q in plans),
+                    "log_bound": float(sum(q.log_bound for q in plans if q.method == "lifted-bounded")),
+                    "forms": [q.as_dict() for q in plans]}
         return Posterior(z=z, w=w, log_likelihood=ll.detach(), diagnostics=diag, r=r)
 
     # -- prediction ---------------------------------------------------------------------
+    def lifted_prediction(self, problem: GroundingProblem) -> bool:
+        """Whether ``argmax_G`` goes through lifted scores (a local search): conditioning cannot
+        afford a coupling form (or ``method="lifted"``) and the planner takes every form."""
+        if self._factorised(problem) or self.method == "condition":
+            return False
+        if self.method == "auto":
+            try:
+                if all(p.cost(problem.num_objects) <= self.max_cost for p in plan_beam(problem)):
+                    return False
+            except UnsupportedForm:
+                pass
+        try:
+            for z in problem.logical_forms:
+                analyse_form(z)
+        except _Unsupported:
+            return False
+        return True
+
+    def _lifted_scores(self, problem: GroundingProblem, masks: torch.Tensor) -> torch.Tensor:
+        """``log P(G_s | z_i, O)`` (S, N) by lifted evaluation; a set whose plan costs more than
+        ``max_cost`` scores ``-inf`` and is counted in ``problem.info['_lifted_unscored']``."""
+        m = problem.num_objects
+        out = torch.full((masks.shape[0], len(problem.logical_forms)), -math.inf, dtype=problem.log_prior.dtype)
+        lp = problem.log_prior.detach()
+        with torch.no_grad():
+            for s in range(masks.shape[0]):
+                t = masks[s].to(torch.bool)
+                for i, z in enumerate(problem.logical_forms):
+                    if not math.isfinite(float(lp[i])):
+                        continue
+                    try:
+                        pl = plan_lifted(z, problem.logits, problem.classifiers, t, m, self.bound_tol, self.max_cost,
+                                         relations=problem.relations)
+                        if pl.cost > self.max_cost:
+                            raise _Unsupported(f"cost {pl.cost:.3g}")
+                        v, _ = evaluate_lifted(pl, problem.logits.detach(), _det(problem.relation_logits),
+                                               problem.classifiers, problem.relations, t, m, self.bound_tol,
+                                               self.max_cost)
+                        out[s, i] = v
+                    except _Unsupported:
+                        problem.info["_lifted_unscored"] = problem.info.get("_lifted_unscored", 0) + 1
+        return out
+
     def selection_log_probs(self, problem: GroundingProblem, masks: torch.Tensor) -> torch.Tensor:
         """``log P(G_s | x, O)`` for candidate sets ``masks`` (S, |O|), vectorised in chunks."""
         lp = problem.log_prior.detach()
         with torch.no_grad():
+            if self.lifted_prediction(problem):
+                return (lp + self._lifted_scores(problem, masks)).logsumexp(-1)
             if not self._factorised(problem):
                 plans = self._coupled_plans(problem)
                 per = torch.stack([
@@ -197,6 +357,8 @@ class ExactStrategy(InferenceStrategy):
         needs (:func:`gal_ppl.inference.predict.search_selection`), computed once."""
         lp = problem.log_prior.detach()
         m = problem.num_objects
+        if self.lifted_prediction(problem):
+            return None     # a signed sum is no mixture of products: local search instead
         with torch.no_grad():
             if self._factorised(problem):
                 log_f, log_t = self.tables(problem)
@@ -223,6 +385,10 @@ class ExactStrategy(InferenceStrategy):
         with torch.no_grad():
             if self._factorised(problem):
                 return self.tables(problem)[1].exp()
+            if self.lifted_prediction(problem):
+                return torch.stack([selected_probs(analyse_form(z), problem.logits.detach(),
+                                                   _det(problem.relation_logits), problem.classifiers,
+                                                   problem.relations) for z in problem.logical_forms])
             out = []
             for pl in self._coupled_plans(problem):
                 acc = torch.zeros(problem.num_objects, dtype=problem.logits.dtype)
@@ -244,10 +410,21 @@ class ExactStrategy(InferenceStrategy):
     def predict(self, problem: GroundingProblem, *, max_exhaustive: int = 16,
                 max_nodes: int = 200_000) -> Prediction:
         """``argmax_G``, exactly, by branch and bound over the mixture of :meth:`selection_rows`
+        where conditioning fits; otherwise (:meth:`lifted_prediction`) every set up to 10 objects,
+        else hill climbing over lifted scores, labelled a local optimum in ``method``
         (:func:`gal_ppl.inference.predict.branch_and_bound`; ``max_nodes`` bounds the partial
         sets scored, past which the best set found is improved by local search and the
         ``method`` says so). Infeasible coupling forms are refused up front. ``max_exhaustive``
         is the common signature's; the branch and bound does not need it."""
+        if self.lifted_prediction(problem):
+            from gal_ppl.inference.predict import search_selection
+
+            problem.info.pop("_lifted_unscored", None)
+            pred = search_selection(self, problem, max_exhaustive=min(max_exhaustive, 10), max_nodes=max_nodes)
+            if pred.method != "exhaustive":
+                pred.method = "local-search (a local optimum; its P(G) exact by lifted inference)"
+            pred.diagnostics["unscored_sets"] = problem.info.pop("_lifted_unscored", 0)
+            return pred
         if not self._factorised(problem):
             self._coupled_plans(problem)        # refuse infeasible problems up front
         return super().predict(problem, max_exhaustive=max_exhaustive, max_nodes=max_nodes)

@@ -15,6 +15,7 @@ from gal_ppl.grounding.families import generate_problem
 from gal_ppl.inference import get_strategy
 from gal_ppl.inference.affordable import AffordableExact
 from gal_ppl.inference.base import UnsupportedProblem
+from gal_ppl.inference.exact import ExactStrategy
 from tests.test_coupled import brute_force
 
 torch.set_num_threads(1)
@@ -22,6 +23,8 @@ torch.set_num_threads(1)
 CHAIN = "λx.∃y.left_of(x,y) ∧ (∃z.left_of(y,z) ∧ shape(z,cube))"   # cost 13824 over 3 objects
 FORMS = ["λx.∃y.left_of(x,y) ∧ color(y,red)", "λx.color(x,red) ∧ shape(x,cube)", CHAIN]
 SMALL = 1000.0   # affordable: the first two forms (cost 72 and 3 over 3 objects), not the chain
+#: conditioning forced: the costs above are its own (lifted inclusion-exclusion is cheaper still)
+_COND = ExactStrategy(max_cost=SMALL, method="condition")
 
 
 def _problem(seed, forms=FORMS, m=3):
@@ -132,22 +135,24 @@ def test_costly_forms_of_negligible_prior_are_dropped_for_speed():
     unaffordable one (the bound's gap is their mass together); ``negligible=0`` keeps it; auto
     answers with exact whenever nothing would be dropped."""
     p = _with_prior(_problem(1), [-12.0, 0.0, -14.0])      # costs 72, 3, 13824
-    s = AffordableExact(max_dropped=0.1, max_cost=SMALL, cheap_cost=50, negligible=1e-4)
+    s = AffordableExact(max_dropped=0.1, cheap_cost=50, negligible=1e-4, exact=_COND)
     kept, dropped, mass = s.split(p)
     assert kept == [1] and dropped == [0, 2] and mass < 1e-5
     ll_kept, full = brute_force(_kept(p, [1]))[0], brute_force(p)[0]
     assert math.isfinite(ll_kept)
     assert abs(float(s.log_likelihood(p)) - ll_kept) < 1e-10
     assert ll_kept <= full + 1e-12 and math.exp(full) <= math.exp(ll_kept) + mass + 1e-12
-    assert AffordableExact(max_dropped=0.1, max_cost=SMALL, cheap_cost=50, negligible=0.0).split(p)[0] == [0, 1]
+    assert AffordableExact(max_dropped=0.1, cheap_cost=50, negligible=0.0, exact=_COND).split(p)[0] == [0, 1]
 
     two = _problem(1, forms=FORMS[:2])
     auto = get_strategy("auto")
+    auto._get("exact").method = "condition"   # the costs above are conditioning's (lifted is cheaper)
     auto._get("exact").max_cost = SMALL
     auto._get("exact-affordable").cheap_cost = 50
     assert auto.choose(_with_prior(two, [-12.0, 0.0])).name == "exact-affordable"
     assert auto.choose(_with_prior(two, [0.0, 0.0])).name == "exact"      # nothing negligible
     never = get_strategy("auto:negligible=0")
+    never._get("exact").method = "condition"
     never._get("exact").max_cost = SMALL
     never._get("exact-affordable").cheap_cost = 50
     assert never.choose(_with_prior(two, [-12.0, 0.0])).name == "exact"

@@ -143,17 +143,22 @@ CASES = [(EXISTS, 5, 0), (EXISTS, 6, 1), (RELATION, 3, 0), (RELATION, 3, 1), (MI
          (PARTIAL, 3, 9), (PARTIAL, 3, 10), (NEGATED, 3, 12), (NEGATED, 3, 13)]
 
 
+@pytest.mark.parametrize("spec", ["exact:method=condition", "exact"])
 @pytest.mark.parametrize("forms,m,seed", CASES)
-def test_exact_matches_brute_force(forms, m, seed):
+def test_exact_matches_brute_force(forms, m, seed, spec):
+    """Forced conditioning, and ``auto`` (which takes lifted inclusion-exclusion where it is
+    cheaper, tests/test_lifted.py), both against every world."""
     p = _problem(forms, m, seed)
     ll, pz, pw, pr, _ = brute_force(p)
-    post = get_strategy("exact").posterior(p)
+    post = get_strategy(spec).posterior(p)
     assert abs(float(post.log_likelihood) - ll) < 1e-10
     assert np.abs(post.z.numpy() - pz).max() < 1e-10
     assert np.abs(post.w.numpy() - pw).max() < 1e-10
     if pr is not None:
         assert np.abs(post.r.numpy() - pr).max() < 1e-10
-    assert post.diagnostics["method"] == "conditioning"
+    if spec.endswith("condition"):
+        assert post.diagnostics["method"] == "conditioning"
+    assert {f["method"] for f in post.diagnostics["forms"]} <= {"conditioning", "lifted"}
 
 
 def test_classifiers_read_only_together_are_conditioned_on_as_one():

@@ -46,7 +46,6 @@ when nothing is bounded. Differentiable (autograd) in the classifier and relatio
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -58,7 +57,7 @@ import torch
 from gal_ppl.grounding.kernel import UnsupportedForm, safe_logsumexp
 
 __all__ = ["LiftedForm", "analyse_form", "object_coefficients", "LiftedValue", "lifted_log_likelihood",
-           "option_table", "CHUNK_TERMS"]
+           "option_table", "selected_probs", "expansion_cost", "CHUNK_TERMS"]
 
 #: terms of the expansion evaluated at once
 CHUNK_TERMS = 2 ** 13
@@ -336,7 +335,7 @@ def _expand(lf: LiftedForm, coeffs, L, logpb, options, fixed: dict[int, int], ex
         for j in vec(T):
             base = base + L[j][x]
         c = coeffs[x, T]
-        sign *= 1.0 if float(c) > 0 else -1.0
+        sign *= 1.0 if float(c.detach()) > 0 else -1.0
         logc = logc + torch.log(c.abs())
     base = base + logpb
     # one-hot design over the expanded objects' options
@@ -379,8 +378,8 @@ def _expand(lf: LiftedForm, coeffs, L, logpb, options, fixed: dict[int, int], ex
     P = torch.logsumexp(torch.stack(pos_parts), 0) if pos_parts else ninf
     N = torch.logsumexp(torch.stack(neg_parts), 0) if neg_parts else ninf
     absum = torch.logaddexp(P, N).detach()
-    if float(P) >= float(N):
-        if float(N) == -math.inf:
+    if float(P.detach()) >= float(N.detach()):
+        if float(N.detach()) == -math.inf:
             return P, 1.0, absum, total
         d = (N - P).clamp(max=0.0)
         return P + torch.log(-torch.expm1(d)), 1.0, absum, total
@@ -400,16 +399,7 @@ def lifted_log_likelihood(lf: LiftedForm, logits, relation_logits, classifiers, 
     bounded = set(bounded or ())
     dominant = dict(dominant or {})
     m, dtype = logits.shape[0], logits.dtype
-    cidx = {c: k for k, c in enumerate(classifiers)}
-    ky = len(lf.yunary)
-    nb = 2 ** ky
-    if ky:
-        cols = torch.stack([logits[:, cidx[c]] for c in lf.yunary], 1)             # (Y, ky)
-        bb = torch.as_tensor(_bits(nb, ky), dtype=dtype)
-        logpb = (bb[None] * torch.nn.functional.logsigmoid(cols)[:, None]
-                 + (1 - bb[None]) * torch.nn.functional.logsigmoid(-cols)[:, None]).sum(-1)    # (Y, B)
-    else:
-        logpb = torch.zeros(m, 1, dtype=dtype)
+    logpb = _log_pb(lf, logits, classifiers)
     coeffs = object_coefficients(lf, logits, classifiers, target)
     options = option_table(lf, coeffs, target)
     if any(not o for o in options):
@@ -433,10 +423,12 @@ def lifted_log_likelihood(lf: LiftedForm, logits, relation_logits, classifiers, 
     expand = [x for x, o in enumerate(options) if len(o) > 1 and x not in bounded and x not in dominant]
     fixed_a = {**fixed, **dominant}
     val, sgn, absum, terms = _expand(lf, coeffs, L, logpb, options, fixed_a, expand, bounded)
-    if sgn < 0 or not torch.isfinite(val):
+    val_f = float(val.detach())
+    if sgn < 0 or not math.isfinite(val_f):
         val = torch.tensor(-math.inf, dtype=dtype) if sgn < 0 else val
-    kappa = math.exp(float(absum) - float(val)) if torch.isfinite(val) else math.inf
-    rel_error = kappa * 2.2e-16 * (8 + m + len(expand) + abs(float(val)))
+    val_f = float(val.detach())
+    kappa = math.exp(float(absum) - val_f) if math.isfinite(val_f) else math.inf
+    rel_error = kappa * 2.2e-16 * (8 + m + len(expand) + abs(val_f)) if math.isfinite(val_f) else 0.0
     if dominant:
         bval, _, _, bterms = _expand(lf, coeffs, L, logpb, options, fixed, expand, bounded | set(dominant))
         terms += bterms
@@ -444,16 +436,40 @@ def lifted_log_likelihood(lf: LiftedForm, logits, relation_logits, classifiers, 
         c_all = sum(math.log(dict(options[x])[T]) for x, T in dominant.items())
         # (Π s - Π c*) = Π c* · (exp(Σ log s - Σ log c*) - 1)
         gap = math.exp(c_all) * math.expm1(s_all - c_all)
-        if float(val) == -math.inf:
+        if val_f == -math.inf:
             log_ratio = math.inf
         else:
-            log_ratio += math.log1p(gap * math.exp(float(bval) - float(val)))
+            log_ratio += math.log1p(gap * math.exp(float(bval.detach()) - val_f))
     return LiftedValue(val + const_lo, log_ratio, terms, len(expand), len(bounded) + len(dominant),
                        len(fixed), kappa, rel_error)
 
 
-def brute_combos(options) -> int:   # pragma: no cover - debugging helper
-    return int(np.prod([len(o) for o in options]))
+def selected_probs(lf: LiftedForm, logits, relation_logits, classifiers, relations) -> torch.Tensor:
+    """``P(φ(o) | O)`` for every object (|O|,): one object's factor with ``G_o = 1``, the others
+    left out, ``Σ_T c_o[T] Π_y E_{b_y}[Π_{j ∈ T} (1 - P(ψ_j(o, y) | b_y))]``."""
+    m, dtype = logits.shape[0], logits.dtype
+    coeffs = object_coefficients(lf, logits, classifiers, torch.ones(m, dtype=torch.bool))   # (X, 2^q)
+    logpb = _log_pb(lf, logits, classifiers)
+    L = [_psi_log_not(lf, j, logits, relation_logits, classifiers, relations) for j in range(lf.q)]
+    tb = _bits(2 ** lf.q, lf.q)
+    out = torch.zeros(m, dtype=dtype)
+    for T in range(2 ** lf.q):
+        acc = logpb[None].expand(m, *logpb.shape)
+        for j in range(lf.q):
+            if tb[T, j]:
+                acc = acc + L[j]
+        out = out + coeffs[:, T] * torch.logsumexp(acc, 2).sum(1).exp()
+    return out.clamp(0.0, 1.0)
 
 
-del itertools
+def _log_pb(lf: LiftedForm, logits, classifiers) -> torch.Tensor:
+    """``log P(b_y)`` (|O|, 2^{k_y}) over the rows of the quantified objects' unary atoms."""
+    m, dtype = logits.shape[0], logits.dtype
+    cidx = {c: k for k, c in enumerate(classifiers)}
+    ky = len(lf.yunary)
+    if not ky:
+        return torch.zeros(m, 1, dtype=dtype)
+    cols = torch.stack([logits[:, cidx[c]] for c in lf.yunary], 1)                 # (Y, ky)
+    bb = torch.as_tensor(_bits(2 ** ky, ky), dtype=dtype)
+    return (bb[None] * torch.nn.functional.logsigmoid(cols)[:, None]
+            + (1 - bb[None]) * torch.nn.functional.logsigmoid(-cols)[:, None]).sum(-1)

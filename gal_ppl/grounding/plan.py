@@ -1,0 +1,205 @@
+"""The exact strategy's planner: per logical form of a beam, which exact method and at what cost.
+
+Named rules (docs/inference.md, "lifted inference"), applied to one form ``λx.φ`` and the
+pointing evidence ``G``:
+
+- **independent join**: inside ``ψ_j(x, y)`` the atoms of a pair are distinct tuples, so given
+  the unary row ``b_y`` ``P(ψ_j(x, y) | b_y)`` is a sum over the pair's own atoms;
+- **independent project**: ``∃y`` over distinct, independent ``y``: ``P(¬∃y.ψ | b) =
+  Π_y (1 - P(ψ(x, y) | b_y))``, and after the expansion the expectation factorises over ``y``;
+- **inclusion-exclusion**: a selected object's ``1 - Π_y(…)`` (positive ∃) expands over
+  ``S ⊆ G`` (:mod:`gal_ppl.grounding.lifted`);
+- **complement**: ``¬∃`` swaps the roles: the unselected objects' factor is ``1 - Π_y(…)``, so
+  the expansion runs over ``O∖G``.
+
+A form the rules do not take (a chain ``∃y … ∃z``, a classifier read on ``x`` and on ``y``, a
+closed ∃, an object constant) is *unsafe* for the planner and goes to conditioning
+(:mod:`gal_ppl.grounding.coupled`). A form they take, but with objects whose factor is a
+positive mixture (``(1 - ℓ_x) + ℓ_x Π_y(…)``: "the **cube** left of a red ball" for an
+unselected ``x``, the #P-hard ``R(x), S(x,y), T(y)`` of Dalvi & Suciu 2012), is expanded over
+the *uncertain* such objects only; the others are bounded (``log(upper/lower) ≤ tol``),
+conditioning on more of them when the bound is not met.
+
+:func:`plan_lifted` decides which objects are expanded and which bounded;
+:func:`choose_method` compares with conditioning (``method="auto"``), or takes the forced one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+
+from gal_ppl.grounding.kernel import UnsupportedForm
+from gal_ppl.grounding.lifted import (
+    LiftedForm,
+    analyse_form,
+    expansion_cost,
+    lifted_log_likelihood,
+    object_coefficients,
+    option_table,
+)
+
+__all__ = ["FormPlan", "plan_lifted", "evaluate_lifted", "METHODS", "BOUND_TOL", "EXACT_CHEAP_COST"]
+
+METHODS = ("auto", "condition", "lifted")
+#: default largest log(upper / lower) of a bounded answer, and largest estimated rounding error
+BOUND_TOL = 1e-9
+#: an exact expansion this cheap (tensor elements) is preferred to any bound
+EXACT_CHEAP_COST = 2.0 ** 22
+
+
+@dataclass
+class FormPlan:
+    """How one form of the beam is evaluated (what ``Posterior.diagnostics['forms']`` lists).
+
+    method: ``"closed form"``, ``"conditioning"``, ``"lifted"`` (exact inclusion-exclusion) or
+    ``"lifted-bounded"`` (certified bounds); rules: the planner's rules applied, in order;
+    cost: the estimated tensor elements; log_bound: ``log(upper/lower)`` (0 when exact; known
+    after evaluation); note: why this method (a fallback says so).
+    """
+
+    form: str
+    method: str
+    rules: tuple[str, ...] = ()
+    cost: float = 0.0
+    log_bound: float = 0.0
+    note: str = ""
+    bounded: set = field(default_factory=set)
+    dominant: dict = field(default_factory=dict)
+    expanded: int = 0
+    lifted: LiftedForm | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"form": self.form, "method": self.method, "rules": list(self.rules), "cost": self.cost,
+                "log_bound": self.log_bound, "note": self.note, "expanded_objects": self.expanded,
+                "bounded_objects": len(self.bounded) + len(self.dominant)}
+
+
+def _rules(lf: LiftedForm, options, target, expand, bounded, dominant) -> tuple[str, ...]:
+    t = target.tolist()
+    rules = ["independent join (ψ's atoms per pair, given b_y)",
+             "independent project (∃y: Π_y over independent y)"]
+    sel = sum(1 for x in expand if t[x])
+    uns = len(expand) - sel
+    if sel:
+        rules.append(f"inclusion-exclusion over {sel} selected objects")
+    if uns:
+        neg = sum(1 for x in expand if not t[x] and any(c < 0 for _, c in options[x]))
+        if neg:
+            rules.append(f"complement (¬∃): inclusion-exclusion over {neg} unselected objects")
+        if uns - neg:
+            rules.append(f"unsafe R(x),S(x,y),T(y): conditioning on {uns - neg} uncertain objects")
+    if bounded or dominant:
+        rules.append(f"bounds: {len(bounded) + len(dominant)} near-certain objects bounded")
+    return tuple(rules)
+
+
+def plan_lifted(z, logits, classifiers, target: torch.Tensor, num_objects: int,
+                tol: float = BOUND_TOL, max_cost: float = math.inf, allow_bounds: bool = True,
+                relations=None) -> FormPlan:
+    """The lifted :class:`FormPlan` of form ``z`` for ``G = target`` (UnsupportedForm when the
+    rules do not take the form). Objects with one option cost nothing; the others are expanded
+    exactly when that costs at most :data:`EXACT_CHEAP_COST` (or ``max_cost`` without bounds),
+    else the near-certain ones are bounded: constant-dominant ones while their summed
+    ``log(hi/lo)`` stays within ``tol / 2``, dominant-option ones by a second evaluation
+    (:func:`evaluate_lifted` then checks the bound and conditions on more if it is not met)."""
+    lf = analyse_form(z)
+    missing = [c for c in lf.local + lf.yunary if c not in classifiers]
+    if missing:
+        raise UnsupportedForm(f"logical form {z} reads classifier {missing[0]!r}, which the problem "
+                              f"has no logits for (problem.classifiers)")
+    if relations is not None:
+        rmiss = [r for pj in lf.pairs for r, _ in pj if r not in relations]
+        if rmiss:
+            raise UnsupportedForm(f"logical form {z} reads relation {rmiss[0]!r}, which the problem has "
+                                  f"no relation logits for (problem.relations)")
+    with torch.no_grad():
+        coeffs = object_coefficients(lf, logits.detach(), classifiers, target)
+    options = option_table(lf, coeffs, target)
+    nb = 2 ** len(lf.yunary)
+    mixed = [x for x, o in enumerate(options) if len(o) > 1]
+    exact_cost = expansion_cost(options, mixed, num_objects, nb, lf.q)
+    plan = FormPlan(str(z), "lifted", cost=exact_cost, lifted=lf, expanded=len(mixed))
+    if exact_cost <= min(max_cost, EXACT_CHEAP_COST) or not allow_bounds or not mixed:
+        plan.rules = _rules(lf, options, target, mixed, set(), {})
+        return plan
+    # constant bounds: f_x in [c0 - Σ|c<0|, c0 + Σ c>0]
+    const = []
+    for x in mixed:
+        c0 = dict(options[x]).get(0, 0.0)
+        lo = c0 - sum(-c for T, c in options[x] if T and c < 0)
+        hi = c0 + sum(c for T, c in options[x] if T and c > 0)
+        if lo > 0:
+            const.append((math.log(hi / lo), x))
+    const.sort()
+    bounded, spent = set(), 0.0
+    for r, x in const:
+        if spent + r > tol / 2:
+            break
+        bounded.add(x)
+        spent += r
+    dominant = {}
+    for x in mixed:
+        if x in bounded or any(c < 0 for _, c in options[x]):
+            continue
+        T, cstar = max(options[x], key=lambda tc: tc[1])
+        s = sum(c for _, c in options[x])
+        if T and (s - cstar) / cstar <= tol:
+            dominant[x] = T
+    expand = [x for x in mixed if x not in bounded and x not in dominant]
+    cost = expansion_cost(options, expand, num_objects, nb, lf.q) * (2 if dominant else 1)
+    plan = FormPlan(str(z), "lifted-bounded" if (bounded or dominant) else "lifted", cost=cost,
+                    bounded=bounded, dominant=dominant, expanded=len(expand), lifted=lf)
+    plan.rules = _rules(lf, options, target, expand, bounded, dominant)
+    plan._mu = {x: (sum(c for _, c in options[x]) - dict(options[x])[T]) / dict(options[x])[T]
+                for x, T in dominant.items()}                                                 # type: ignore[attr-defined]
+    plan._options = options                                                                   # type: ignore[attr-defined]
+    return plan
+
+
+def evaluate_lifted(plan: FormPlan, logits, relation_logits, classifiers, relations, target,
+                    num_objects: int, tol: float = BOUND_TOL, max_cost: float = math.inf):
+    """``(log P(G|z,O) or its certified lower bound, plan)``: the plan evaluated; when the bound
+    ``log(upper/lower)`` exceeds ``tol`` the dominant-option objects with the largest relative
+    remainder are moved to the expansion (conditioned on) and it is evaluated again, until the
+    bound holds; UnsupportedForm when that would cost more than ``max_cost`` (the message names
+    the form, ``|G|``, ``|O|`` and the cost) or the signed sum cancels beyond ``tol``."""
+    lf = plan.lifted
+    g = int(target.sum())
+    while True:
+        val = lifted_log_likelihood(lf, logits, relation_logits, classifiers, relations, target,
+                                    plan.bounded, plan.dominant)
+        plan.log_bound = val.log_ratio
+        if val.rel_error > tol:
+            raise UnsupportedForm(
+                f"lifted inference for {plan.form} (|G| = {g}, |O| = {num_objects}) cancels: the signed sum's "
+                f"condition number is {val.kappa:.3g}, estimated relative error {val.rel_error:.2g} > {tol:.2g}")
+        if val.log_ratio <= tol or not plan.dominant:
+            break
+        mu = plan._mu                                                                  # type: ignore[attr-defined]
+        worst = sorted(plan.dominant, key=lambda x: -mu[x])
+        move = worst[:max(1, len(worst) // 2)] if val.log_ratio < math.inf else worst
+        for x in move:
+            del plan.dominant[x]
+        options = plan._options                                                        # type: ignore[attr-defined]
+        expand = [x for x, o in enumerate(options) if len(o) > 1 and x not in plan.bounded
+                  and x not in plan.dominant]
+        plan.expanded = len(expand)
+        plan.cost = expansion_cost(options, expand, num_objects, 2 ** len(lf.yunary), lf.q) * (
+            2 if plan.dominant else 1)
+        plan.rules = _rules(lf, options, target, expand, plan.bounded, plan.dominant)
+        if plan.cost > max_cost:
+            raise UnsupportedForm(
+                f"bounded lifted inference for {plan.form} (|G| = {g}, |O| = {num_objects}) cannot reach "
+                f"log(upper/lower) <= {tol:.2g} (at {val.log_ratio:.3g}): conditioning on {len(expand)} "
+                f"uncertain objects costs {plan.cost:.3g} > max_cost {max_cost:.3g}")
+    if plan.log_bound > tol:
+        raise UnsupportedForm(
+            f"bounded lifted inference for {plan.form} (|G| = {g}, |O| = {num_objects}): "
+            f"log(upper/lower) = {plan.log_bound:.3g} > {tol:.2g} with nothing left to condition on")
+    if not plan.bounded and not plan.dominant:
+        plan.method = "lifted"
+    return val.log_lower, plan

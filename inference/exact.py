@@ -57,7 +57,10 @@ from gal_ppl.inference.base import (
     zero_posterior,
 )
 
-__all__ = ["ExactStrategy"]
+__all__ = ["ExactStrategy", "PREDICT_SET_COST"]
+
+#: the largest lifted cost of one candidate set scored by the prediction's local search
+PREDICT_SET_COST = 2.0 ** 18
 
 
 class ExactStrategy(InferenceStrategy):
@@ -299,7 +302,8 @@ class ExactStrategy(InferenceStrategy):
 
     def _lifted_scores(self, problem: GroundingProblem, masks: torch.Tensor) -> torch.Tensor:
         """``log P(G_s | z_i, O)`` (S, N) by lifted evaluation; a set whose plan costs more than
-        ``max_cost`` scores ``-inf`` and is counted in ``problem.info['_lifted_unscored']``."""
+        ``max_cost`` or :data:`PREDICT_SET_COST` scores ``-inf`` and is counted in
+        ``problem.info['_lifted_unscored']``."""
         m = problem.num_objects
         out = torch.full((masks.shape[0], len(problem.logical_forms)), -math.inf, dtype=problem.log_prior.dtype)
         lp = problem.log_prior.detach()
@@ -312,7 +316,7 @@ class ExactStrategy(InferenceStrategy):
                     try:
                         pl = plan_lifted(z, problem.logits, problem.classifiers, t, m, self.bound_tol, self.max_cost,
                                          relations=problem.relations)
-                        if pl.cost > self.max_cost:
+                        if pl.cost > min(self.max_cost, PREDICT_SET_COST):
                             raise _Unsupported(f"cost {pl.cost:.3g}")
                         v, _ = evaluate_lifted(pl, problem.logits.detach(), _det(problem.relation_logits),
                                                problem.classifiers, problem.relations, t, m, self.bound_tol,

@@ -57,7 +57,7 @@ import torch
 from gal_ppl.grounding.kernel import UnsupportedForm, safe_logsumexp
 
 __all__ = ["LiftedForm", "analyse_form", "object_coefficients", "LiftedValue", "lifted_log_likelihood",
-           "option_table", "selected_probs", "expansion_cost", "CHUNK_TERMS"]
+           "option_table", "selected_probs", "partner_probs", "expansion_cost", "CHUNK_TERMS"]
 
 #: terms of the expansion evaluated at once
 CHUNK_TERMS = 2 ** 13
@@ -153,8 +153,6 @@ def analyse_form(z) -> LiftedForm:
             raise UnsupportedForm(f"{z}: cannot plan {e}")
 
     top(form.body)
-    if not exists:
-        raise UnsupportedForm(f"{z} has no ∃: it factorises over objects (closed form)")
     yunary: list[str] = []
     pairs: list[tuple[tuple[str, bool], ...]] = []
     rel_owner: dict[str, int] = {}
@@ -234,8 +232,10 @@ def object_coefficients(lf: LiftedForm, logits: torch.Tensor, classifiers, targe
     return torch.where(target.to(torch.bool)[:, None], lpa @ w1, lpa @ w0)
 
 
-def _psi_log_not(lf: LiftedForm, j: int, logits, relation_logits, classifiers, relations) -> torch.Tensor:
-    """``log(1 - P(ψ_j(x, y) | b_y))`` (|O|, |O|, 2^{k_y}), relation atoms false on the diagonal."""
+def _psi_log_not(lf: LiftedForm, j: int, logits, relation_logits, classifiers, relations,
+                 positive: bool = False) -> torch.Tensor:
+    """``log(1 - P(ψ_j(x, y) | b_y))`` (|O|, |O|, 2^{k_y}), relation atoms false on the diagonal
+    (``positive``: ``log P(ψ_j(x, y) | b_y)`` instead)."""
     from gal_ppl.logic import App, atom_key
 
     ex = lf.exists[j]
@@ -253,6 +253,8 @@ def _psi_log_not(lf: LiftedForm, j: int, logits, relation_logits, classifiers, r
             else:
                 env[n] = np.tile(pb[:, pj.index((name, ents[0] == x))], nb)
     truth = _bool(ex.body, env, nb * npair).reshape(nb, npair)                      # (B, P)
+    if positive:
+        truth = ~truth
     logfalse = torch.where(torch.as_tensor(truth), torch.tensor(-math.inf, dtype=dtype),
                            torch.zeros((), dtype=dtype))                            # log(1 - [ψ])
     ridx = {r: k for k, r in enumerate(relations)}
@@ -324,7 +326,15 @@ def _expand(lf: LiftedForm, coeffs, L, logpb, options, fixed: dict[int, int], ex
     tb = _bits(2 ** q, q)
 
     def vec(T):          # Σ_{j ∈ T} L_j[x] -> needs x
-        return [j for j in range(q) if tb[T, j]]
+        return [j for j in range(q) if T < 2 ** q and tb[T, j]]
+
+    def vector(x, T):
+        if isinstance(L, tuple) and T >= 2:          # a witness option (see _witness_options)
+            return L[1][x, T - 2]
+        v = torch.zeros(m, nb, dtype=dtype)
+        for j in vec(T):
+            v = v + L[j][x]
+        return v
 
     base = torch.zeros(m, nb, dtype=dtype)           # over (y, b)
     logc = torch.zeros((), dtype=dtype)
@@ -332,8 +342,7 @@ def _expand(lf: LiftedForm, coeffs, L, logpb, options, fixed: dict[int, int], ex
     for x, T in fixed.items():
         if x in drop:
             continue
-        for j in vec(T):
-            base = base + L[j][x]
+        base = base + vector(x, T)
         c = coeffs[x, T]
         sign *= 1.0 if float(c.detach()) > 0 else -1.0
         logc = logc + torch.log(c.abs())
@@ -342,17 +351,14 @@ def _expand(lf: LiftedForm, coeffs, L, logpb, options, fixed: dict[int, int], ex
     vecs, lcs, negs, sizes = [], [], [], []
     for x in expand:
         for T, cval in options[x]:
-            v = torch.zeros(m, nb, dtype=dtype)
-            for j in vec(T):
-                v = v + L[j][x]
-            vecs.append(v.reshape(-1))
+            vecs.append(vector(x, T).reshape(-1))
             lcs.append(torch.log(coeffs[x, T].abs()))
             negs.append(1.0 if cval < 0 else 0.0)
         sizes.append(len(options[x]))
     if not expand:
         s = torch.logsumexp(base, 1).sum() + logc
         return s, sign, s.detach(), 1
-    V = torch.stack(vecs)                             # (n_opts, Y*B)
+    V = torch.stack(vecs).clamp(min=-1e300)           # (n_opts, Y*B); finite: 0 x -inf is NaN
     LC = torch.stack(lcs)
     NG = torch.tensor(negs, dtype=dtype)
     offsets = np.cumsum([0] + sizes[:-1])
@@ -389,12 +395,15 @@ def _expand(lf: LiftedForm, coeffs, L, logpb, options, fixed: dict[int, int], ex
 
 def lifted_log_likelihood(lf: LiftedForm, logits, relation_logits, classifiers, relations,
                           target: torch.Tensor, bounded: set[int] | None = None,
-                          dominant: dict[int, int] | None = None) -> LiftedValue:
+                          dominant: dict[int, int] | None = None, witness: set[int] | None = None) -> LiftedValue:
     """``log P(G | z, O)`` by the expansion of the module docstring, or a certified lower bound.
 
     bounded: objects bounded by constants (their ``T* = ∅``); dominant: objects fixed to their
     dominant option ``x -> T*`` (all coefficients ``>= 0``), bounded by a second evaluation.
-    Everything else with more than one option is expanded exactly.
+    witness: objects (one ∃ only) whose ``1 - Π_y(1 - ψ_xy)`` is expanded over its first
+    witness instead, ``Σ_y ψ_xy Π_{y' < y} (1 - ψ_xy')``: ``|O|`` options of one sign, so no
+    cancellation (the cure where inclusion-exclusion cancels: a selected object unlikely to
+    have a partner). Everything else with more than one option is expanded exactly.
     """
     bounded = set(bounded or ())
     dominant = dict(dominant or {})
@@ -405,6 +414,9 @@ def lifted_log_likelihood(lf: LiftedForm, logits, relation_logits, classifiers, 
     if any(not o for o in options):
         return LiftedValue(torch.tensor(-math.inf, dtype=dtype), 0.0, 0, 0, 0, m, 1.0, 0.0)
     L = [_psi_log_not(lf, j, logits, relation_logits, classifiers, relations) for j in range(lf.q)]
+    if witness:
+        coeffs, options, L = _witness_options(lf, coeffs, options, L, set(witness), logits, relation_logits,
+                                              classifiers, relations)
     fixed = {x: o[0][0] for x, o in enumerate(options) if len(o) == 1}
     const_lo = torch.zeros((), dtype=dtype)
     log_ratio = 0.0
@@ -444,6 +456,36 @@ def lifted_log_likelihood(lf: LiftedForm, logits, relation_logits, classifiers, 
                        len(fixed), kappa, rel_error)
 
 
+def _witness_options(lf, coeffs, options, L, witness, logits, relation_logits, classifiers, relations):
+    """Options and vectors with ``c[∅] + c[1] Π`` (``c[1] < 0``) of the ``witness`` objects
+    rewritten as ``(c[∅] + c[1]) + (-c[1]) Σ_w ψ_xw Π_{y<w} (1 - ψ_xy)``: option ``∅`` and one
+    option per witness ``w`` (numbered ``2 + w``), vectors in ``L`` extended per object."""
+    if lf.q != 1:
+        raise ValueError("witness expansion needs exactly one ∃")
+    m = coeffs.shape[0]
+    Lp = _psi_log_not(lf, 0, logits, relation_logits, classifiers, relations, positive=True)   # log ψ
+    Ln = L[0]
+    # per object x and witness w: Σ_{y<w} log(1-ψ_xy) + log ψ_xw at y = w, 0 after
+    tri = torch.tril(torch.ones(m, m, dtype=Ln.dtype), -1)                      # [w, y]: y < w
+    W = torch.where(tri[None, :, :, None] > 0, Ln[:, None, :, :], torch.zeros((), dtype=Ln.dtype))
+    eye = torch.eye(m, dtype=torch.bool)[None, :, :, None]
+    W = torch.where(eye, Lp[:, None, :, :], W)                                   # (X, W, Y, B)
+    ncoef = torch.zeros(m, 2 + m, dtype=coeffs.dtype)
+    ncoef[:, :coeffs.shape[1]] = coeffs
+    new_opts = list(options)
+    for x in witness:
+        opts = dict(options[x])
+        c1 = opts.get(1, 0.0)
+        if not c1 < 0:
+            continue
+        c0 = opts.get(0, 0.0)
+        ncoef[x, 0] = coeffs[x, 0] + coeffs[x, 1]
+        alive = [w for w in range(m) if bool(torch.isfinite(Lp[x, w]).any())]
+        ncoef[x, 2:] = -coeffs[x, 1]
+        new_opts[x] = ([(0, c0 + c1)] if c0 + c1 > 0 else []) + [(2 + w, -c1) for w in alive]
+    return ncoef, new_opts, (Ln, W)
+
+
 def selected_probs(lf: LiftedForm, logits, relation_logits, classifiers, relations) -> torch.Tensor:
     """``P(φ(o) | O)`` for every object (|O|,): one object's factor with ``G_o = 1``, the others
     left out, ``Σ_T c_o[T] Π_y E_{b_y}[Π_{j ∈ T} (1 - P(ψ_j(o, y) | b_y))]``."""
@@ -460,6 +502,15 @@ def selected_probs(lf: LiftedForm, logits, relation_logits, classifiers, relatio
                 acc = acc + L[j]
         out = out + coeffs[:, T] * torch.logsumexp(acc, 2).sum(1).exp()
     return out.clamp(0.0, 1.0)
+
+
+def partner_probs(lf: LiftedForm, logits, relation_logits, classifiers, relations) -> torch.Tensor:
+    """``P(∃y.ψ_1(x, y))`` per object (|O|,), no autograd: which selected objects make the
+    inclusion-exclusion cancel (those unlikely to have a partner)."""
+    with torch.no_grad():
+        logpb = _log_pb(lf, logits, classifiers)
+        L = _psi_log_not(lf, 0, logits, relation_logits, classifiers, relations)
+        return -torch.expm1(torch.logsumexp(L + logpb[None], 2).sum(1))
 
 
 def _log_pb(lf: LiftedForm, logits, classifiers) -> torch.Tensor:

@@ -40,6 +40,7 @@ from gal_ppl.grounding.lifted import (
     lifted_log_likelihood,
     object_coefficients,
     option_table,
+    partner_probs,
 )
 
 __all__ = ["FormPlan", "plan_lifted", "evaluate_lifted", "METHODS", "BOUND_TOL", "EXACT_CHEAP_COST"]
@@ -80,6 +81,8 @@ class FormPlan:
 
 def _rules(lf: LiftedForm, options, target, expand, bounded, dominant) -> tuple[str, ...]:
     t = target.tolist()
+    if not lf.q:
+        return ("independent join and project per object (no ∃)",)
     rules = ["independent join (ψ's atoms per pair, given b_y)",
              "independent project (∃y: Π_y over independent y)"]
     sel = sum(1 for x in expand if t[x])
@@ -169,10 +172,17 @@ def evaluate_lifted(plan: FormPlan, logits, relation_logits, classifiers, relati
     the form, ``|G|``, ``|O|`` and the cost) or the signed sum cancels beyond ``tol``."""
     lf = plan.lifted
     g = int(target.sum())
+    witness: set[int] = set()
     while True:
         val = lifted_log_likelihood(lf, logits, relation_logits, classifiers, relations, target,
-                                    plan.bounded, plan.dominant)
+                                    plan.bounded, plan.dominant, witness)
         plan.log_bound = val.log_ratio
+        if val.rel_error > tol and lf.q == 1:
+            more = _witness_set(plan, lf, logits, relation_logits, classifiers, relations, target, witness,
+                                num_objects, max_cost)
+            if more is not None:
+                witness = more
+                continue
         if val.rel_error > tol:
             raise UnsupportedForm(
                 f"lifted inference for {plan.form} (|G| = {g}, |O| = {num_objects}) cancels: the signed sum's "
@@ -203,3 +213,35 @@ def evaluate_lifted(plan: FormPlan, logits, relation_logits, classifiers, relati
     if not plan.bounded and not plan.dominant:
         plan.method = "lifted"
     return val.log_lower, plan
+
+
+def _witness_set(plan, lf, logits, relation_logits, classifiers, relations, target, witness, m, max_cost):
+    """A larger set of objects to expand over their first witness (no cancellation) after the
+    inclusion-exclusion cancelled: first those unlikely to have a partner (``P < 1/2``), then
+    every object whose factor is ``1 - Π``; None when nothing is left or it costs too much.
+    Records the rule and the cost in ``plan``."""
+    options = plan._options if hasattr(plan, "_options") else None                  # type: ignore[attr-defined]
+    if options is None:
+        with torch.no_grad():
+            options = option_table(lf, object_coefficients(lf, logits.detach(), classifiers, target), target)
+        plan._options = options                                                     # type: ignore[attr-defined]
+    neg = [x for x, o in enumerate(options) if dict(o).get(1, 0.0) < 0 and len(o) > 1]
+    p = partner_probs(lf, logits.detach(), None if relation_logits is None else relation_logits.detach(),
+                      classifiers, relations)
+    order = sorted((x for x in neg if x not in witness), key=lambda x: float(p[x]))
+    if not order:
+        return None
+    first = [x for x in order if float(p[x]) < 0.5]
+    new = set(witness) | set(first if first and not witness else order)
+    expand = [x for x, o in enumerate(options) if len(o) > 1 and x not in plan.bounded and x not in plan.dominant]
+    terms = 1.0
+    for x in expand:
+        terms *= (m + 1) if x in new else len(options[x])
+    cost = terms * m * 2 ** len(lf.yunary) * (2 if plan.dominant else 1)
+    if cost > max_cost:
+        return None
+    plan.cost = cost
+    plan.rules = tuple(r for r in plan.rules if not r.startswith("first-witness")) + (
+        f"first-witness expansion of {len(new)} selected objects (inclusion-exclusion cancelled)",)
+    plan.note = "the signed sum cancelled; objects unlikely to have a partner expanded over their first witness"
+    return new

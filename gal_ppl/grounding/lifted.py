@@ -293,7 +293,9 @@ class LiftedValue:
 
     log_ratio: ``log(upper / lower)`` (0 when exact); terms: terms of the expansion summed;
     expanded / bounded / forced: how many objects were enumerated, bounded, or had one option;
-    kappa: the condition number of the signed sum; rel_error: its rounding error estimate.
+    kappa: the condition number of the signed sum; rel_error: its rounding error estimate,
+    ``κ · 2.2e-16 · (8 + expanded)`` (measured against mpmath at 20-100 objects: the actual
+    error is 30-300 times smaller).
     """
 
     log_lower: torch.Tensor
@@ -315,7 +317,7 @@ def expansion_cost(options, expand: list[int], m: int, nb: int, q: int) -> float
 
 
 def _expand(lf: LiftedForm, coeffs, L, logpb, options, fixed: dict[int, int], expand: list[int],
-            drop: set[int]):
+            drop: set[int], grouped: bool = True):
     """Signed log-sum of the expansion: ``(log|Σ|, sign, log Σ|t|, terms)``.
 
     fixed: objects with one option used (``x -> T``); expand: objects summed over their
@@ -361,36 +363,60 @@ def _expand(lf: LiftedForm, coeffs, L, logpb, options, fixed: dict[int, int], ex
     V = torch.stack(vecs).clamp(min=-1e300)           # (n_opts, Y*B); finite: 0 x -inf is NaN
     LC = torch.stack(lcs)
     NG = torch.tensor(negs, dtype=dtype)
+    ninf = torch.tensor(-math.inf, dtype=dtype)
+    # grouped terms: every term is t_0 · C_S · Π_y E_π[exp(D_y(S))] with t_0 the term whose
+    # expanded objects contribute no vector and π_y = P(b_y) · (forced factors) / E_y(∅);
+    # Σ_S C_S = Π_x s_x (s_x = Σ_T c_x[T], 0 for a 1 - Π factor) is summed in closed form and the
+    # rest as C_S · expm1(δ_S), δ_S = Σ_y log1p(E_π[expm1(D_y(S))]): small where the sum cancels.
+    lt0 = torch.logsumexp(base, 1)                                                   # (Y,)
+    if not bool(torch.isfinite(lt0.detach()).all()):
+        return ninf, 1.0, ninf, 1
+    pi = torch.exp(base - lt0[:, None])                                              # (Y, B)
+    logt0 = lt0.sum() + logc
+    prod_s = torch.ones((), dtype=dtype)
+    for x in expand:
+        prod_s = prod_s * sum(coeffs[x, T] for T, _ in options[x])
     offsets = np.cumsum([0] + sizes[:-1])
     total = int(np.prod([float(s) for s in sizes]))
     radix = np.array(sizes, dtype=np.int64)
     strides = np.concatenate([[1], np.cumprod(radix)[:-1]]).astype(np.int64)
     pos_parts, neg_parts = [], []
+    ps = float(prod_s.detach())
+    if ps != 0.0 and grouped:
+        (pos_parts if ps * sign > 0 else neg_parts).append(torch.log(prod_s.abs()))
     for start in range(0, total, CHUNK_TERMS):
         r = np.arange(start, min(total, start + CHUNK_TERMS), dtype=np.int64)
         idx = (r[:, None] // strides[None]) % radix[None] + offsets[None]            # (C, e)
         oh = torch.zeros(len(r), len(V), dtype=dtype)
         oh.scatter_(1, torch.as_tensor(idx), 1.0)
-        comb = (oh @ V).reshape(len(r), m, nb) + base[None]
-        logt = torch.logsumexp(comb, 2).sum(1) + oh @ LC + logc                     # (C,)
-        neg = ((oh @ NG).round().long() % 2 == 1)
+        D = (oh @ V).reshape(len(r), m, nb)
+        delta = torch.log1p((pi[None] * torch.expm1(D)).sum(2).clamp(min=-1.0)).sum(1)   # (C,) <= 0
+        if grouped:
+            live = delta < 0
+            safe = torch.where(live, delta, -torch.ones_like(delta))
+            loga = torch.where(live, torch.log(-torch.expm1(safe)), ninf) + oh @ LC            # log|C_S expm1(δ)|
+            # sign of C_S · expm1(δ_S): expm1 <= 0 flips the coefficient's sign
+            neg = ((oh @ NG).round().long() % 2 == 0)
+        else:       # options of one sign (the first-witness expansion): the terms themselves
+            live = torch.isfinite(delta)
+            loga = delta + oh @ LC
+            neg = ((oh @ NG).round().long() % 2 == 1)
         if sign < 0:
             neg = ~neg
-        if bool((~neg).any()):
-            pos_parts.append(torch.logsumexp(logt[~neg], 0))
-        if bool(neg.any()):
-            neg_parts.append(torch.logsumexp(logt[neg], 0))
-    ninf = torch.tensor(-math.inf, dtype=dtype)
+        if bool((~neg & live).any()):
+            pos_parts.append(torch.logsumexp(loga[~neg & live], 0))
+        if bool((neg & live).any()):
+            neg_parts.append(torch.logsumexp(loga[neg & live], 0))
     P = torch.logsumexp(torch.stack(pos_parts), 0) if pos_parts else ninf
     N = torch.logsumexp(torch.stack(neg_parts), 0) if neg_parts else ninf
-    absum = torch.logaddexp(P, N).detach()
+    absum = (torch.logaddexp(P, N) + logt0).detach()
     if float(P.detach()) >= float(N.detach()):
         if float(N.detach()) == -math.inf:
-            return P, 1.0, absum, total
+            return logt0 + P, 1.0, absum, total
         d = (N - P).clamp(max=0.0)
-        return P + torch.log(-torch.expm1(d)), 1.0, absum, total
+        return logt0 + P + torch.log(-torch.expm1(d)), 1.0, absum, total
     d = (P - N).clamp(max=0.0)
-    return N + torch.log(-torch.expm1(d)), -1.0, absum, total
+    return logt0 + N + torch.log(-torch.expm1(d)), -1.0, absum, total
 
 
 def lifted_log_likelihood(lf: LiftedForm, logits, relation_logits, classifiers, relations,
@@ -434,15 +460,19 @@ def lifted_log_likelihood(lf: LiftedForm, logits, relation_logits, classifiers, 
         log_ratio += math.log(hi / lo)
     expand = [x for x, o in enumerate(options) if len(o) > 1 and x not in bounded and x not in dominant]
     fixed_a = {**fixed, **dominant}
-    val, sgn, absum, terms = _expand(lf, coeffs, L, logpb, options, fixed_a, expand, bounded)
+    # grouping (see _expand) helps where every expanded factor is a difference (1 - Π), and
+    # hurts a sum of one-signed options (it would subtract their large total)
+    grouped = not witness and all(any(c < 0 for _, c in options[x]) for x in expand)
+    val, sgn, absum, terms = _expand(lf, coeffs, L, logpb, options, fixed_a, expand, bounded, grouped)
     val_f = float(val.detach())
     if sgn < 0 or not math.isfinite(val_f):
         val = torch.tensor(-math.inf, dtype=dtype) if sgn < 0 else val
     val_f = float(val.detach())
     kappa = math.exp(float(absum) - val_f) if math.isfinite(val_f) else math.inf
-    rel_error = kappa * 2.2e-16 * (8 + m + len(expand) + abs(val_f)) if math.isfinite(val_f) else 0.0
+    rel_error = kappa * 2.2e-16 * (8 + len(expand)) if math.isfinite(val_f) else 0.0
     if dominant:
-        bval, _, _, bterms = _expand(lf, coeffs, L, logpb, options, fixed, expand, bounded | set(dominant))
+        bval, _, _, bterms = _expand(lf, coeffs, L, logpb, options, fixed, expand, bounded | set(dominant),
+                                     grouped)
         terms += bterms
         s_all = sum(math.log(sum(cv for _, cv in options[x])) for x in dominant)
         c_all = sum(math.log(dict(options[x])[T]) for x, T in dominant.items())

@@ -50,6 +50,8 @@ METHODS = ("auto", "condition", "lifted")
 BOUND_TOL = 1e-9
 #: an exact expansion this cheap (tensor elements) is preferred to any bound
 EXACT_CHEAP_COST = 2.0 ** 22
+#: the largest cost of the first-witness expansion tried where inclusion-exclusion cancels
+WITNESS_BUDGET = 2.0 ** 24
 
 
 @dataclass
@@ -217,8 +219,8 @@ def evaluate_lifted(plan: FormPlan, logits, relation_logits, classifiers, relati
 
 def _witness_set(plan, lf, logits, relation_logits, classifiers, relations, target, witness, m, max_cost):
     """A larger set of objects to expand over their first witness (no cancellation) after the
-    inclusion-exclusion cancelled: first those unlikely to have a partner (``P < 1/2``), then
-    every object whose factor is ``1 - Π``; None when nothing is left or it costs too much.
+    inclusion-exclusion cancelled: the objects whose factor is ``1 - Π``, least likely to have a
+    partner first, as many as :data:`WITNESS_BUDGET` affords; None when none can be added.
     Records the rule and the cost in ``plan``."""
     options = plan._options if hasattr(plan, "_options") else None                  # type: ignore[attr-defined]
     if options is None:
@@ -229,17 +231,23 @@ def _witness_set(plan, lf, logits, relation_logits, classifiers, relations, targ
     p = partner_probs(lf, logits.detach(), None if relation_logits is None else relation_logits.detach(),
                       classifiers, relations)
     order = sorted((x for x in neg if x not in witness), key=lambda x: float(p[x]))
-    if not order:
-        return None
-    first = [x for x in order if float(p[x]) < 0.5]
-    new = set(witness) | set(first if first and not witness else order)
     expand = [x for x, o in enumerate(options) if len(o) > 1 and x not in plan.bounded and x not in plan.dominant]
-    terms = 1.0
-    for x in expand:
-        terms *= (m + 1) if x in new else len(options[x])
-    cost = terms * m * 2 ** len(lf.yunary) * (2 if plan.dominant else 1)
-    if cost > max_cost:
+    budget = min(max_cost, WITNESS_BUDGET)
+
+    def cost_of(ws):
+        terms = 1.0
+        for x in expand:
+            terms *= (m + 1) if x in ws else len(options[x])
+        return terms * m * 2 ** len(lf.yunary) * (2 if plan.dominant else 1)
+
+    new = set(witness)
+    for x in order:                     # the least likely to have a partner first
+        if cost_of(new | {x}) > budget:
+            break
+        new.add(x)
+    if new == set(witness):
         return None
+    cost = cost_of(new)
     plan.cost = cost
     plan.rules = tuple(r for r in plan.rules if not r.startswith("first-witness")) + (
         f"first-witness expansion of {len(new)} selected objects (inclusion-exclusion cancelled)",)

@@ -110,7 +110,9 @@ def summarise(rows, specs):
                     "error_mean": agg(lambda v: sum(v) / len(v), "error_mean"),
                     "ess_min": agg(min, "ess"),
                     "rhat_max": agg(lambda v: max((x for x in v if math.isfinite(x)), default=None), "rhat"),
-                    "failures": sorted({r["error"] for r in mine if r.get("error")})[:3]})
+                    "failures": sorted({r["error"] for r in mine if r.get("error")})[:3],
+                    "plans": sorted({r["diagnostics"]["plan"] for r in ok
+                                     if isinstance(r.get("diagnostics"), dict) and r["diagnostics"].get("plan")})[:3]})
     return out
 
 
@@ -181,6 +183,8 @@ def _run(args, specs) -> int:
               f"{_fmt(s['log_likelihood'], '{:9.3f}'):>9s} {_fmt(s['error_max'], '{:8.4f}'):>8s} "
               f"{_fmt(s['error_mean'], '{:8.4f}'):>8s} {_fmt(s['ess_min'], '{:8.0f}'):>8s} "
               f"{_fmt(s['rhat_max'], '{:6.2f}'):>6s} {s['failed']}")
+        for pl in s.get("plans", []):
+            print(f"    plan: {pl[:150]}")
         for f in s["failures"]:
             print(f"    failed: {f[:150]}")
     if args.plot:

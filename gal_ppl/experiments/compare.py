@@ -34,7 +34,7 @@ import torch
 
 from gal_ppl.errors import GalError
 
-__all__ = ["StrategyResult", "compare_strategies", "error_vs_samples", "posterior_errors"]
+__all__ = ["StrategyResult", "compare_strategies", "error_vs_samples", "posterior_errors", "plan_summary"]
 
 
 @dataclass
@@ -112,6 +112,22 @@ def posterior_errors(z: torch.Tensor, w: torch.Tensor, z_ref: torch.Tensor, w_re
             "w_error_mean": mean(dw), "error_max": mx(both), "error_mean": mean(both)}
 
 
+def plan_summary(forms: list[dict[str, Any]]) -> str:
+    """``"lifted x2 (cost 1.2e+03), conditioning (cost 4.1e+05, bound 0)"``: the methods of the
+    beam's forms (``Posterior.diagnostics['forms']`` of ``exact``) with their largest cost and
+    ``log(upper/lower)`` bound."""
+    by: dict[str, list[dict[str, Any]]] = {}
+    for f in forms:
+        by.setdefault(str(f.get("method")), []).append(f)
+    parts = []
+    for method, fs in sorted(by.items()):
+        cost = max(float(f.get("cost") or 0.0) for f in fs)
+        bound = max(float(f.get("log_bound") or 0.0) for f in fs)
+        n = f" x{len(fs)}" if len(fs) > 1 else ""
+        parts.append(f"{method}{n} (cost {cost:.2g}" + (f", log(upper/lower) {bound:.2g})" if bound else ")"))
+    return ", ".join(parts)
+
+
 def _run(spec: str | Any, problem) -> tuple[StrategyResult, Any]:
     from gal_ppl.inference import InferenceError, get_strategy
 
@@ -130,6 +146,8 @@ def _run(spec: str | Any, problem) -> tuple[StrategyResult, Any]:
     seconds = time.perf_counter() - t0
     ll = float(torch.as_tensor(post.log_likelihood).detach())
     diag = dict(post.diagnostics or {})
+    if isinstance(diag.get("forms"), list):      # the exact planner's per-form plans, in one line
+        diag["plan"] = plan_summary(diag["forms"])
     res = StrategyResult(spec=label, name=name, seconds=seconds, log_likelihood=ll,
                          prob=math.exp(ll) if math.isfinite(ll) else 0.0,
                          z=post.z.detach().double().tolist(), w=post.w.detach().double().tolist(),

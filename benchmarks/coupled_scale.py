@@ -14,7 +14,8 @@ z/w/r marginals included):
 2. ``unsafe``: "the cube left of a red ball" (``λx.shape(x,cube) ∧ ∃y.left_of(x,y) ∧
    color(y,red) ∧ shape(y,ball)``) at 50 objects with confident classifier outputs (toys-like:
    each object's true attributes get logits ``±(6..14)``, 3% of the atoms an uncertain logit
-   ``N(0, 1)``) and left_of from positions (logit ``20 (u_b - u_a)``): the plan, its bound
+   ``N(0, 1)``) and left_of from positions (logit ``20 (u_b - u_a)``), and the same logits
+   x2.5 (``±(15..35)``), each with ``bound_tol`` 1e-9 and 1e-3: the plan, its bound
    ``log(upper/lower)`` and the time;
 3. ``chain``: "the block left of the ball behind the red cube" at 20 objects, same outputs;
 4. ``model``: ``G`` drawn from the model as :mod:`gal_ppl.grounding.families` draws it (every
@@ -220,17 +221,29 @@ def _plan_line(post):
            f"{f['log_bound']:.2g}; rules: {'; '.join(f['rules'])}{'; ' + f['note'] if f['note'] else ''}"
 
 
+def _scaled(problem, scale):
+    from gal_ppl.grounding import GroundingProblem
+
+    return GroundingProblem(problem.logical_forms, problem.log_prior, problem.classifiers, problem.logits * scale,
+                            problem.object_ids, problem.target, relations=problem.relations,
+                            relation_logits=problem.relation_logits)
+
+
 def section_unsafe(args):
     from gal_ppl.inference import UnsupportedProblem, get_strategy
 
-    print(f"\n2. {UNSAFE}, 50 objects, confident classifier outputs")
+    print(f"\n2. {UNSAFE}, 50 objects, confident classifier outputs (x scale: logits multiplied)")
     for seed in range(args.seed, args.seed + 3):
-        prob = confident_scene(UNSAFE, 50, seed, ["ball", "cube", "red"], ["left_of"])
-        try:
-            post, t = timed(lambda: get_strategy("exact").posterior(prob), args.repeats)
-            print(f"   seed {seed}: |G| = {int(prob.target.sum())}: {t * 1000:.1f} ms; {_plan_line(post)}", flush=True)
-        except UnsupportedProblem as exc:
-            print(f"   seed {seed}: |G| = {int(prob.target.sum())}: refused: {exc}")
+        base = confident_scene(UNSAFE, 50, seed, ["ball", "cube", "red"], ["left_of"])
+        for scale, tol in ((1.0, 1e-9), (2.5, 1e-9), (1.0, 1e-3), (2.5, 1e-3)):
+            prob = _scaled(base, scale)
+            spec = f"exact:bound_tol={tol:g}"
+            try:
+                post, t = timed(lambda: get_strategy(spec).posterior(prob), args.repeats)
+                print(f"   seed {seed} x{scale} {spec}: |G| = {int(prob.target.sum())}: {t * 1000:.1f} ms; "
+                      f"{_plan_line(post)}", flush=True)
+            except UnsupportedProblem as exc:
+                print(f"   seed {seed} x{scale} {spec}: |G| = {int(prob.target.sum())}: refused: {str(exc)[:160]}")
 
 
 def section_chain(args):

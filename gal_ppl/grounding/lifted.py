@@ -279,12 +279,10 @@ def _psi_log_not(lf: LiftedForm, j: int, logits, relation_logits, classifiers, r
 
 def option_table(lf: LiftedForm, coeffs: torch.Tensor, target: torch.Tensor):
     """Per object, the options ``[(T, c_x[T]), ...]`` with a nonzero coefficient (floats)."""
-    c = coeffs.detach()
+    c = coeffs.detach().tolist()
     t = target.to(torch.bool).tolist()
-    out = []
-    for x in range(c.shape[0]):
-        out.append([(T, float(c[x, T])) for T in lf.options(int(t[x])) if float(c[x, T]) != 0.0])
-    return out
+    opts = {0: lf.options(0), 1: lf.options(1)}
+    return [[(T, c[x][T]) for T in opts[int(t[x])] if c[x][T] != 0.0] for x in range(len(c))]
 
 
 @dataclass

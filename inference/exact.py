@@ -110,8 +110,11 @@ class ExactStrategy(InferenceStrategy):
 
     def cost(self, problem: GroundingProblem) -> float:
         """Estimated work (tensor elements) of the costliest form: ``|O|`` for a factorising
-        beam, :meth:`~gal_ppl.grounding.coupled.CoupledPlan.cost` for coupling forms; inf when
-        a form cannot be handled at all."""
+        beam, else the planner's choice per form (:meth:`form_plans`: conditioning's
+        :meth:`~gal_ppl.grounding.coupled.CoupledPlan.cost`, or the lifted expansion's, which
+        needs ``G``); inf when a form cannot be handled at all. An estimate made before
+        evaluation: a lifted plan whose signed sum then cancels falls back to conditioning or
+        refuses (UnsupportedProblem) although its cost was within ``max_cost``."""
         if self._factorised(problem):
             return float(max(problem.num_objects, 1))
         try:

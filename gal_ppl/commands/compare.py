@@ -111,7 +111,9 @@ def summarise(rows, specs):
                     "ess_min": agg(min, "ess"),
                     "rhat_max": agg(lambda v: max((x for x in v if math.isfinite(x)), default=None), "rhat"),
                     "not_converged": sum(1 for r in ok if (r.get("diagnostics") or {}).get("converged") is False),
-                    "failures": sorted({r["error"] for r in mine if r.get("error")})[:3]})
+                    "failures": sorted({r["error"] for r in mine if r.get("error")})[:3],
+                    "plans": sorted({r["diagnostics"]["plan"] for r in ok
+                                     if isinstance(r.get("diagnostics"), dict) and r["diagnostics"].get("plan")})[:3]})
     return out
 
 
@@ -185,6 +187,8 @@ def _run(args, specs) -> int:
         if s.get("not_converged"):
             print(f"    NOT CONVERGED on {s['not_converged']} of {s['problems'] - s['failed']} problems "
                   f"(estimates, not answers: see docs/mcsat.md)")
+        for pl in s.get("plans", []):
+            print(f"    plan: {pl[:150]}")
         for f in s["failures"]:
             print(f"    failed: {f[:150]}")
     if args.plot:

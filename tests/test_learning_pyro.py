@@ -367,3 +367,33 @@ def test_a_minibatch_fisher_gradient_is_the_explicit_e_and_m_gradient():
             assert b is None or not b.any()
             continue
         assert torch.allclose(a, b, atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("diagnostics,steps", [
+    ({"mixed": True, "converged": False}, True),    # chains mixed, too few draws for the promise
+    ({"mixed": False, "converged": False}, False),  # a stuck chain: never stepped on
+    ({"converged": False}, False),                  # no mixing report: converged decides
+    ({"converged": True}, True),
+])
+def test_the_guide_steps_on_mixed_chains_and_refuses_stuck_ones(diagnostics, steps):
+    """Monte Carlo EM needs draws from the posterior, not the 0.05 precision promise: the guide
+    reads ``mixed`` where the strategy reports it, else ``converged``."""
+    from gal_ppl.inference import Posterior
+    from gal_ppl.inference.exact import ExactStrategy
+    from gal_ppl.learning import Unconverged
+
+    class Reporting(ExactStrategy):
+        exact = False
+
+        def posterior(self, problem):
+            q = super().posterior(problem)
+            return Posterior(z=q.z, w=q.w, log_likelihood=q.log_likelihood, diagnostics=dict(diagnostics))
+
+    ds, model, train = _start()
+    guide = EMGuide(Reporting())
+    problem = model.problem(train[0].sentence, ds.scene(train[0].scene), train[0].target)
+    if steps:
+        assert guide(problem).z.shape == problem.log_prior.shape
+    else:
+        with pytest.raises(Unconverged):
+            guide(problem)

@@ -69,8 +69,14 @@ class EMGuide:
     ``"mcsat:num_samples=100"``) or a strategy object. Calling the guide on a problem returns
     the detached :class:`~gal_ppl.inference.Posterior` (``.z``, ``.w``, ``.r`` for relations);
     ``posterior_`` keeps the last one, for inspection. With ``require_converged`` (default)
-    a posterior whose ``diagnostics["converged"]`` is False raises :class:`Unconverged`,
-    so that Monte Carlo EM never steps on a chain that its own R-hat/ESS disown.
+    a posterior whose chains did not mix raises :class:`Unconverged`, so that Monte Carlo EM
+    never steps on a chain that its own R-hat/ESS disown: the guide reads
+    ``diagnostics["mixed"]`` where the strategy reports it (MC-SAT's chains: split R-hat below
+    its limit), else ``diagnostics["converged"]``. Mixing, not precision, is what a Monte Carlo
+    E-step needs: the noise of few samples averages out over the updates (stochastic
+    approximation), a chain stuck in one mode does not; MC-SAT's ``converged`` also asks every
+    marginal's standard error to be small enough for its 0.05 promise, which a 60-sample
+    E-step never is.
     """
 
     def __init__(self, estep: Any = "exact", require_converged: bool = True):
@@ -94,7 +100,8 @@ class EMGuide:
             q = self.strategy.posterior(problem.detach())
         if not q.consistent:
             raise ZeroProbability("no logical form of the beam is consistent with G")
-        if self.require_converged and q.diagnostics.get("converged") is False:
+        mixed = q.diagnostics.get("mixed", q.diagnostics.get("converged"))
+        if self.require_converged and mixed is False:
             raise Unconverged(f"the E-step ({self.estep!r}) did not converge: "
                               f"{ {k: v for k, v in q.diagnostics.items() if 'rhat' in k or 'ess' in k} }")
         bad = [name for name, t in (("z", q.z), ("w", q.w), ("r", getattr(q, "r", None)))

@@ -500,6 +500,10 @@ class MCSATStrategy(InferenceStrategy):
             # is a rejected move (it costs mixing, which R-hat and ESS see), not a bias
             # and every marginal's standard error small enough for the 0.05 promise (docs/mcsat.md)
             "z_se": z_se, "w_se": w_se, "max_marginal_se": worst,
+            # the chains mix (split R-hat, no slice failure): draws from the posterior, maybe
+            # too few for the 0.05 promise; what Monte Carlo EM needs of its E-step, whose
+            # noise the updates average out (gal_ppl.learning.guide.EMGuide reads this)
+            "mixed": bool(chains_ok and math.isfinite(ll)),
             "converged": bool(chains_ok and worst <= CONVERGENCE["max_marginal_se"]
                               and math.isfinite(ll) and math.isfinite(ll_se)
                               and ll_se <= CONVERGENCE["max_log_se"]),

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 SCENES = 8
 SENTENCE = "these are the glorp objects"   # "glorp": a word the model has never seen
 LESSONS = ["s003", "s004", "s005"]           # taught by pointing at the purple objects
@@ -38,3 +40,30 @@ def tiny_toys(cache_dir: Path, model_dir: Path) -> tuple[Path, Path]:
     split = paper_split(data, seed=0)
     bootstrap(data, INITIAL, examples=split.init).save(model_dir)
     return Path(data_dir), Path(model_dir)
+
+
+# the fixtures the gal serve and few-shot tests share: a test module takes them with
+# ``from serve_data import toys, data, session``
+@pytest.fixture(scope="module")
+def toys(request, tmp_path_factory):
+    """``(data folder, model folder)`` of :func:`tiny_toys`, the benchmark kept in pytest's cache
+    (a scratch folder under ``-p no:cacheprovider``), the model bootstrapped per test module."""
+    cache = (request.config.cache.mkdir("gal-serve") if getattr(request.config, "cache", None)
+             else tmp_path_factory.mktemp("gal-serve"))
+    return tiny_toys(cache, tmp_path_factory.mktemp("serve") / "model")
+
+
+@pytest.fixture(scope="module")
+def data(toys):
+    from gal_ppl.serve.defaults import load_data
+
+    return load_data(toys[0], progress=False)
+
+
+@pytest.fixture
+def session(toys, data, tmp_path):
+    """A fresh :class:`~gal_ppl.serve.TeachingSession` on the tiny model, saving under ``tmp_path``."""
+    from gal_ppl.joint import JointModel
+    from gal_ppl.serve import TeachingSession
+
+    return TeachingSession(JointModel.load(toys[1]), data.scenes, tmp_path / "models")

@@ -14,7 +14,11 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from serve_data import SENTENCE, tiny_toys  # noqa: E402
+from serve_data import (  # noqa: E402, F401 (data, toys: shared fixtures)
+    SENTENCE,
+    data,
+    toys,
+)
 
 from gal_ppl.learning.fewshot import ClassifierMStep, record_lesson, state_of  # noqa: E402
 from gal_ppl.learning.laplace import augment, fit_empirical_bayes, fit_laplace, log_joint  # noqa: E402
@@ -25,20 +29,6 @@ DT = torch.float64
 
 def blue(scene) -> list[str]:
     return [o.id for o in scene.objects if o.attributes.get("color") == "blue"]
-
-
-@pytest.fixture(scope="module")
-def toys(request, tmp_path_factory):
-    cache = (request.config.cache.mkdir("gal-serve") if getattr(request.config, "cache", None)
-             else tmp_path_factory.mktemp("gal-serve"))
-    return tiny_toys(cache, tmp_path_factory.mktemp("fewshot") / "model")
-
-
-@pytest.fixture(scope="module")
-def data(toys):
-    from gal_ppl.serve.defaults import load_data
-
-    return load_data(toys[0], progress=False)
 
 
 @pytest.fixture

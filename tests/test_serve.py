@@ -18,31 +18,18 @@ import torch
 pytest.importorskip("starlette")
 pytest.importorskip("httpx2")
 
-from serve_data import LESSONS, SENTENCE, UNSEEN, purple, tiny_toys  # noqa: E402
+from serve_data import (  # noqa: E402, F401 (data, session, toys: shared fixtures)
+    LESSONS,
+    SENTENCE,
+    UNSEEN,
+    data,
+    purple,
+    session,
+    toys,
+)
 
-from gal_ppl.serve import TeachingSession, create_app  # noqa: E402
+from gal_ppl.serve import create_app  # noqa: E402
 from gal_ppl.serve.asking import best_question, entropy_bits, information_gains  # noqa: E402
-
-
-@pytest.fixture(scope="module")
-def toys(request, tmp_path_factory):
-    cache = (request.config.cache.mkdir("gal-serve") if getattr(request.config, "cache", None)
-             else tmp_path_factory.mktemp("gal-serve"))   # -p no:cacheprovider
-    return tiny_toys(cache, tmp_path_factory.mktemp("serve") / "model")
-
-
-@pytest.fixture(scope="module")
-def data(toys):
-    from gal_ppl.serve.defaults import load_data
-
-    return load_data(toys[0], progress=False)
-
-
-@pytest.fixture
-def session(toys, data, tmp_path):
-    from gal_ppl.joint import JointModel
-
-    return TeachingSession(JointModel.load(toys[1]), data.scenes, tmp_path / "models")
 
 
 @pytest.fixture

@@ -19,7 +19,12 @@ hypothesis = pytest.importorskip("hypothesis")
 
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
-from serve_data import tiny_toys  # noqa: E402
+from serve_data import (  # noqa: E402, F401 (data, session, toys: shared fixtures)
+    data,
+    session,
+    tiny_toys,
+    toys,
+)
 from test_serve_guard import fingerprint, make_client  # noqa: E402
 
 from gal_ppl.serve.schemas import SCHEMAS  # noqa: E402
@@ -35,28 +40,6 @@ shaped = st.dictionaries(st.sampled_from(FIELDS), values, max_size=5)
 bodies = (shaped.map(lambda d: json.dumps(d).encode()) | values.map(lambda v: json.dumps(v).encode())
           | st.binary(max_size=64) | st.integers(1, 400).map(lambda n: b"[" * n + b"]" * n))
 ROUTES = sorted(SCHEMAS)
-
-
-@pytest.fixture(scope="module")
-def toys(request, tmp_path_factory):
-    cache = (request.config.cache.mkdir("gal-serve") if getattr(request.config, "cache", None)
-             else tmp_path_factory.mktemp("gal-serve"))
-    return tiny_toys(cache, tmp_path_factory.mktemp("fuzz") / "model")
-
-
-@pytest.fixture(scope="module")
-def data(toys):
-    from gal_ppl.serve.defaults import load_data
-
-    return load_data(toys[0], progress=False)
-
-
-@pytest.fixture
-def session(toys, data, tmp_path):
-    from gal_ppl.joint import JointModel
-    from gal_ppl.serve import TeachingSession
-
-    return TeachingSession(JointModel.load(toys[1]), data.scenes, tmp_path / "models")
 
 
 @pytest.fixture

@@ -16,35 +16,21 @@ pytest.importorskip("starlette")
 pytest.importorskip("httpx2")
 pytest.importorskip("pydantic")
 
-from serve_data import LESSONS, SENTENCE, purple, tiny_toys  # noqa: E402
+from serve_data import (  # noqa: E402, F401 (data, session, toys: shared fixtures)
+    LESSONS,
+    SENTENCE,
+    data,
+    purple,
+    session,
+    toys,
+)
 
 from gal_ppl.errors import GalError  # noqa: E402
-from gal_ppl.serve import TeachingSession, create_app  # noqa: E402
+from gal_ppl.serve import create_app  # noqa: E402
 from gal_ppl.serve.guard import allowed_hosts, machine_addresses, parse_host  # noqa: E402
 
 PORT = 8000
 BASE = f"http://127.0.0.1:{PORT}"
-
-
-@pytest.fixture(scope="module")
-def toys(request, tmp_path_factory):
-    cache = (request.config.cache.mkdir("gal-serve") if getattr(request.config, "cache", None)
-             else tmp_path_factory.mktemp("gal-serve"))
-    return tiny_toys(cache, tmp_path_factory.mktemp("guard") / "model")
-
-
-@pytest.fixture(scope="module")
-def data(toys):
-    from gal_ppl.serve.defaults import load_data
-
-    return load_data(toys[0], progress=False)
-
-
-@pytest.fixture
-def session(toys, data, tmp_path):
-    from gal_ppl.joint import JointModel
-
-    return TeachingSession(JointModel.load(toys[1]), data.scenes, tmp_path / "models")
 
 
 def make_client(session, tmp_path, base=BASE, hosts=None):

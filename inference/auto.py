@@ -38,6 +38,8 @@ class AutoStrategy(InferenceStrategy):
     - story: ``None`` for the paper's model; a :class:`~gal_ppl.models.Story` (or name) makes
       ``exact`` inapplicable and runs ``enum`` on that story where it fits.
     - mcsat: keyword arguments for :class:`~gal_ppl.inference.mcsat.MCSATStrategy`.
+    - exact_options: keyword arguments for :class:`~gal_ppl.inference.exact.ExactStrategy`, e.g.
+      ``{"method": "condition"}`` to keep the exact rungs to conditioning.
     - max_dropped: the prior mass of unaffordable forms that ``exact-affordable`` may drop
       before the problem goes to MC-SAT (0: never drop, the whole problem goes to MC-SAT).
     - negligible: a costly form (beyond ``2^16`` tensor elements) of prior under this is dropped
@@ -47,8 +49,10 @@ class AutoStrategy(InferenceStrategy):
     name = "auto"
 
     def __init__(self, story: Any = None, max_enum_objects: int = 12,
-                 mcsat: dict[str, Any] | None = None, max_dropped: float = 0.1, negligible: float = 1e-4):
+                 mcsat: dict[str, Any] | None = None, max_dropped: float = 0.1, negligible: float = 1e-4,
+                 exact_options: dict[str, Any] | None = None):
         self.story = story
+        self.exact_options = dict(exact_options or {})
         self.max_dropped = check_fraction("auto", "max_dropped", max_dropped)
         self.negligible = check_fraction("auto", "negligible", negligible)
         self.max_enum_objects = max_enum_objects
@@ -63,6 +67,8 @@ class AutoStrategy(InferenceStrategy):
                 self._cache[name] = get_strategy("enum", story=self.story or "collapsed")
             elif name == "mcsat":
                 self._cache[name] = get_strategy("mcsat", **self.mcsat)
+            elif name == "exact":
+                self._cache[name] = get_strategy("exact", **self.exact_options)
             elif name == "exact-affordable":
                 from gal_ppl.inference.affordable import AffordableExact
 
@@ -140,18 +146,33 @@ class AutoStrategy(InferenceStrategy):
             return False
         return s.supports(problem) if hasattr(s, "supports") else True
 
+    def _answer(self, problem: GroundingProblem, call: Any) -> tuple[Any, str, Any]:
+        """``(strategy, reason, call(strategy))`` for the rung :meth:`decide` takes; when an exact
+        rung refuses only as it evaluates the forms (its cost is an estimate made before: a lifted
+        sum that cancels, say), the next rung, MC-SAT, answers, and the reason says why."""
+        chosen, reason = self.decide(problem)
+        try:
+            return chosen, reason, call(chosen)
+        except UnsupportedProblem as exc:
+            if getattr(chosen, "name", "") not in ("exact", "exact-affordable"):
+                raise
+            mcsat = self._get("mcsat")
+            if not mcsat.supports(problem):
+                raise
+            reason = (f"{reason}, but exact refused as it evaluated the forms ({exc}): sampled "
+                      f"(MC-SAT), an estimate with standard errors")
+            return mcsat, reason, call(mcsat)
+
     def log_likelihood(self, problem: GroundingProblem) -> torch.Tensor:
-        return self.choose(problem).log_likelihood(problem)
+        return self._answer(problem, lambda s: s.log_likelihood(problem))[2]
 
     def posterior(self, problem: GroundingProblem) -> Posterior:
-        chosen, reason = self.decide(problem)
-        post = chosen.posterior(problem)
+        chosen, reason, post = self._answer(problem, lambda s: s.posterior(problem))
         self._label(chosen, reason, post.diagnostics)
         return post
 
     def predict(self, problem: GroundingProblem, **kwargs: Any) -> Prediction:
-        chosen, reason = self.decide(problem)
-        pred = chosen.predict(problem, **kwargs)
+        chosen, reason, pred = self._answer(problem, lambda s: s.predict(problem, **kwargs))
         if getattr(chosen, "name", "") == "mcsat":
             pred.diagnostics.setdefault("converged", False)
             pred.diagnostics.setdefault("not_converged_reason",
@@ -160,8 +181,9 @@ class AutoStrategy(InferenceStrategy):
         return pred
 
     def objective(self, problem: GroundingProblem) -> torch.Tensor:
-        return self.choose(problem).objective(problem)
+        return self._answer(problem, lambda s: s.objective(problem))[2]
 
     def __repr__(self) -> str:
         return (f"AutoStrategy(story={self.story!r}, max_enum_objects={self.max_enum_objects}, "
-                f"max_dropped={self.max_dropped}, negligible={self.negligible})")
+                f"max_dropped={self.max_dropped}, negligible={self.negligible}, "
+                f"exact_options={self.exact_options!r})")

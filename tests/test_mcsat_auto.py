@@ -3,6 +3,7 @@ passes an unconverged MC-SAT estimate off as converged (issue 22, items 4-5)."""
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from gal_ppl.grounding.families import generate_problem
@@ -19,8 +20,10 @@ def test_exact_rung_is_named_and_converged():
 
 
 def test_unconverged_mcsat_is_labelled_so():
+    # 20 objects are beyond conditioning (lifted inference would answer this one exactly)
     p = generate_problem("relation", 20, seed=0)
-    auto = get_strategy("auto", mcsat={"proposal": "prior", "likelihood_samples": 20, "max_rounds": 1})
+    auto = get_strategy("auto", mcsat={"proposal": "prior", "likelihood_samples": 20, "max_rounds": 1},
+                        exact_options={"method": "condition"})
     chosen, reason = auto.decide(p)
     assert chosen.name == "mcsat" and "MC-SAT" in reason
     post = auto.posterior(p)
@@ -44,3 +47,19 @@ def test_compare_cli_says_not_converged(capsys):
                "exact", "mcsat:proposal=prior,likelihood_samples=20,max_rounds=1"])
     assert rc == 0
     assert "NOT CONVERGED on 1 of 1" in capsys.readouterr().out
+
+
+def test_an_exact_refusal_at_evaluation_goes_to_the_next_rung():
+    """Exact's cost is an estimate made before evaluation: with |G| = |O| = 20 the lifted sum
+    cancels and exact refuses only as it evaluates; auto then answers by MC-SAT and says why."""
+    from gal_ppl.inference import UnsupportedProblem
+
+    p = generate_problem("relation", 20, seed=1)
+    assert int(p.target.sum()) == 20
+    with pytest.raises(UnsupportedProblem, match="cancels"):
+        get_strategy("exact").posterior(p)
+    auto = get_strategy("auto", mcsat={"proposal": "prior", "likelihood_samples": 20, "max_rounds": 1})
+    assert auto.decide(p)[0].name == "exact"          # the estimate says exact fits
+    d = auto.posterior(p).diagnostics
+    assert d["auto_choice"] == "mcsat" and "refused as it evaluated" in d["auto_reason"]
+    assert "cancels" in d["auto_reason"] and "converged" in d

@@ -42,6 +42,7 @@ import torch
 import torch.nn.functional as F
 
 from gal_ppl.grounding.kernel import CompiledBeam, UnsupportedForm, compile_beam, log1mexp, safe_logsumexp
+from gal_ppl.grounding.kernel import _enumerated as _kernel_enumerated  # the same truth-table sum
 from gal_ppl.grounding.problem import GroundingProblem
 
 __all__ = ["ProblemBatch", "batchable", "batch_log_likelihood"]
@@ -201,17 +202,6 @@ def batch_log_likelihood(problems: Sequence[GroundingProblem]) -> torch.Tensor:
 
 
 def _enumerated(atoms, table, ls_pos, ls_neg):
-    """``log P(φ false), log P(φ true)`` per object (M,), summing the ``2^k`` rows of the form's
-    truth table (the same sum as :func:`gal_ppl.grounding.log_truth` does for such forms)."""
-    m, dtype = ls_pos.shape[0], ls_pos.dtype
-    if bool(table.all()) or not bool(table.any()):
-        const = torch.zeros(m, dtype=dtype)
-        dead = torch.full((m,), -math.inf, dtype=dtype)
-        return (dead, const) if bool(table.all()) else (const, dead)
-    rows = torch.arange(table.numel())
-    lp = torch.zeros(m, table.numel(), dtype=dtype)
-    for j, k in enumerate(atoms):
-        bit = ((rows >> j) & 1).bool()
-        lp = lp + torch.where(bit, ls_pos[:, k:k + 1], ls_neg[:, k:k + 1])
-    neg_inf = torch.tensor(-math.inf, dtype=dtype)
-    return (torch.where(table, neg_inf, lp).logsumexp(-1), torch.where(table, lp, neg_inf).logsumexp(-1))
+    """``log P(φ false), log P(φ true)`` per object (M,): the kernel's sum over the ``2^k`` rows
+    of the form's truth table, on this minibatch row's objects."""
+    return _kernel_enumerated(atoms, table, ls_pos, ls_neg, ls_pos.shape[0], ls_pos.dtype)

@@ -37,7 +37,7 @@ from typing import Any
 import torch
 
 from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam
-from gal_ppl.grounding.coupled import MAX_COST
+from gal_ppl.grounding.coupled_plan import MAX_COST
 from gal_ppl.inference.base import InferenceStrategy, Posterior, Prediction, UnsupportedProblem
 from gal_ppl.inference.exact import ExactStrategy
 

@@ -11,7 +11,7 @@ with ``P(φ_z(w_o)) = Π_{c ∈ S_z} p_oc`` for a conjunction and a vectorised s
 ``2^k`` assignments of the form's atoms otherwise (:func:`gal_ppl.grounding.log_truth`).
 
 Forms that couple objects (``∃``, binary relations ``r(a, b)`` with ``P(r_j(o1,o2)=1|O)``
-from ``problem.relation_logits``, nested) go through :mod:`gal_ppl.grounding.coupled`:
+from ``problem.relation_logits``, nested) go through :mod:`gal_ppl.grounding.coupled_plan`:
 condition on the atoms a quantifier shares between objects, then every object is a read-once
 formula. Its cost estimate (:meth:`ExactStrategy.cost`) says when that is feasible; beyond
 ``max_cost`` the strategy refuses with :class:`~gal_ppl.inference.base.UnsupportedProblem`
@@ -37,14 +37,8 @@ import math
 import torch
 
 from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam, log_truth
-from gal_ppl.grounding.coupled import (
-    MAX_COST,
-    _safe_log,
-    form_log_likelihood,
-    form_rows,
-    plan_beam,
-    selection_log_probs_form,
-)
+from gal_ppl.grounding.coupled_eval import _safe_log, form_log_likelihood, form_rows, selection_log_probs_form
+from gal_ppl.grounding.coupled_plan import MAX_COST, plan_beam
 from gal_ppl.grounding.kernel import UnsupportedForm as _Unsupported
 from gal_ppl.grounding.lifted import analyse_form, selected_probs
 from gal_ppl.grounding.plan import BOUND_TOL, EXACT_CHEAP_COST, METHODS, FormPlan, evaluate_lifted, plan_lifted
@@ -111,7 +105,7 @@ class ExactStrategy(InferenceStrategy):
     def cost(self, problem: GroundingProblem) -> float:
         """Estimated work (tensor elements) of the costliest form: ``|O|`` for a factorising
         beam, else the planner's choice per form (:meth:`form_plans`: conditioning's
-        :meth:`~gal_ppl.grounding.coupled.CoupledPlan.cost`, or the lifted expansion's, which
+        :meth:`~gal_ppl.grounding.coupled_plan.CoupledPlan.cost`, or the lifted expansion's, which
         needs ``G``); inf when a form cannot be handled at all. An estimate made before
         evaluation: a lifted plan whose signed sum then cancels falls back to conditioning or
         refuses (UnsupportedProblem) although its cost was within ``max_cost``."""

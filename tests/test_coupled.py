@@ -164,7 +164,8 @@ def test_exact_matches_brute_force(forms, m, seed, spec):
 def test_classifiers_read_only_together_are_conditioned_on_as_one():
     """The plan merges a conjunction read only as a whole (``red ∧ cube`` of ``y``) into one
     derived column: |O| shared atoms instead of 2|O|, and the same probabilities."""
-    from gal_ppl.grounding.coupled import form_log_likelihood, plan_form
+    from gal_ppl.grounding.coupled_eval import form_log_likelihood
+    from gal_ppl.grounding.coupled_plan import plan_form
 
     p = _problem(MERGED, 3, 8)
     for i, z in enumerate(p.logical_forms):
@@ -191,7 +192,8 @@ def test_a_classifier_shared_in_part_is_read_given_the_conjunction():
     """"the cube left of the red cube": cube of x alone, red ∧ cube of every y. The plan
     conditions on red∧cube per object (|O| atoms, not 2|O|) and reads cube(x) given it; the
     probabilities equal the unmerged plan's for every target set."""
-    from gal_ppl.grounding.coupled import form_log_likelihood, plan_form
+    from gal_ppl.grounding.coupled_eval import form_log_likelihood
+    from gal_ppl.grounding.coupled_plan import plan_form
 
     p = _problem(PARTIAL, 3, 11)
     for i, z in enumerate(p.logical_forms):
@@ -214,7 +216,8 @@ def test_a_conjunction_of_literals_is_conditioned_on_as_one():
     classifier read with both signs (``color(x,red)`` and ``¬color(y,red)``) is not merged but
     conditioned on: ``D = cube ∧ ¬red`` of every y, and ``red(x)`` read as ``¬(¬red(x) | D(x))``;
     so is ``cube(x)`` alone beside ``cube ∧ ¬red`` of every y."""
-    from gal_ppl.grounding.coupled import form_log_likelihood, plan_form
+    from gal_ppl.grounding.coupled_eval import form_log_likelihood
+    from gal_ppl.grounding.coupled_plan import plan_form
 
     p = _problem(NEGATED, 3, 14)
     want = [{"cube_and_not_red": ("cube", "~red")}, {"not_cube_and_not_red": ("~cube", "~red")}]

@@ -23,7 +23,7 @@ tensor shape, so the gradient that reaches one problem's parameters is its own::
 with ``log P(o ∈ z_i) = pos_i · logσ(l_o) + neg_i · logσ(-l_o)`` for conjunctions, and a
 vectorised sum over the ``2^k`` assignments of the form's atoms for the other factorising
 forms (scattered into their rows). A problem whose forms couple objects (relations, ∃:
-:mod:`gal_ppl.grounding.coupled`) is not batched: :func:`batchable` says which are.
+:mod:`gal_ppl.grounding.coupled_plan`) is not batched: :func:`batchable` says which are.
 
 NaN safety: padded forms and objects enter only through ``where`` masks whose other branch is
 a constant, and the last ``logsumexp`` is :func:`~gal_ppl.grounding.safe_logsumexp`, so an

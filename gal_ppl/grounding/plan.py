@@ -14,7 +14,7 @@ pointing evidence ``G``:
 
 A form the rules do not take (a chain ``∃y … ∃z``, a classifier read on ``x`` and on ``y``, a
 closed ∃, an object constant) is *unsafe* for the planner and goes to conditioning
-(:mod:`gal_ppl.grounding.coupled`). A form they take, but with objects whose factor is a
+(:mod:`gal_ppl.grounding.coupled_plan`). A form they take, but with objects whose factor is a
 positive mixture (``(1 - ℓ_x) + ℓ_x Π_y(…)``: "the **cube** left of a red ball" for an
 unselected ``x``, the #P-hard ``R(x), S(x,y), T(y)`` of Dalvi & Suciu 2012), is expanded over
 the *uncertain* such objects only; the others are bounded (``log(upper/lower) ≤ tol``),

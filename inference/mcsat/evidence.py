@@ -1,8 +1,8 @@
 """``P(G | z, O)`` and the marginals given one logical form, by self-normalised importance sampling.
 
 For a form whose quantifier shares atoms ``s`` between objects (the plan's global atoms,
-:func:`gal_ppl.grounding.coupled.global_atoms`), every object is a read-once formula given ``s``,
-so ``c(s) = P(G | z, s)`` is a closed form (:func:`~gal_ppl.grounding.coupled.conditional_log_likelihoods`)
+:func:`gal_ppl.grounding.coupled_eval.global_atoms`), every object is a read-once formula given ``s``,
+so ``c(s) = P(G | z, s)`` is a closed form (:func:`~gal_ppl.grounding.coupled_eval.conditional_log_likelihoods`)
 and
 
     P(G | z) = E_{P(s)}[c(s)] = E_q[r(s) c(s)] / E_q[r(s)],   r = P(s) / q(s).
@@ -125,7 +125,7 @@ class _Target:
     """``log c(s)`` for one (form, problem), batched, at 0/1 or fractional ``s``."""
 
     def __init__(self, problem, plan):
-        from gal_ppl.grounding.coupled import global_atoms
+        from gal_ppl.grounding.coupled_eval import global_atoms
 
         self.problem, self.plan = problem, plan
         self.logits = problem.logits.detach().double()
@@ -139,7 +139,7 @@ class _Target:
             self.lg = np.zeros(0)
 
     def log_c(self, bits: np.ndarray, logits=None, rl=None, grad: bool = False) -> torch.Tensor:
-        from gal_ppl.grounding.coupled import conditional_log_likelihoods
+        from gal_ppl.grounding.coupled_eval import conditional_log_likelihoods
 
         logits = self.logits if logits is None else logits
         rl = self.rl if rl is None else rl
@@ -270,7 +270,7 @@ def estimate_form(problem, plan, num_samples: int, rng: np.random.Generator, pro
 
 
 def _exact(problem, plan, marginals: bool) -> FormEstimate:
-    from gal_ppl.grounding.coupled import form_log_likelihood
+    from gal_ppl.grounding.coupled_eval import form_log_likelihood
 
     if marginals:
         from gal_ppl.inference.exact import ExactStrategy

@@ -158,7 +158,7 @@ def per_form_posterior(strategy, problem: GroundingProblem):
     import time
 
     from gal_ppl.grounding import UnsupportedForm
-    from gal_ppl.grounding.coupled import plan_form
+    from gal_ppl.grounding.coupled_plan import plan_form
     from gal_ppl.inference.base import Posterior, UnsupportedProblem, zero_posterior
     from gal_ppl.inference.mcsat.evidence import estimate_form
 

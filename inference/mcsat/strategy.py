@@ -372,7 +372,7 @@ class MCSATStrategy(InferenceStrategy):
         the strategy's proposal without MC-SAT chains). The error is infinite when some form's
         sampler never reproduced ``G`` and the form is not proven impossible."""
         from gal_ppl.grounding import UnsupportedForm
-        from gal_ppl.grounding.coupled import plan_form
+        from gal_ppl.grounding.coupled_plan import plan_form
         from gal_ppl.inference.mcsat.evidence import estimate_form
         from gal_ppl.inference.mcsat.rao_blackwell import combine_forms, form_problem
 

@@ -1,0 +1,356 @@
+"""The tensor evaluation of a :class:`~gal_ppl.grounding.coupled_plan.CoupledPlan`: exact
+``P(G | z, O)`` for forms that couple objects, by conditioning. Pyro-free.
+
+Given a row ``b`` (values of the plan's global atoms and closed formulas) the objects are
+independent and each ``P(φ(o) | b)`` is a read-once formula: tensors carry one axis per bound
+variable, ``∧`` multiplies, ``∨`` and ``∃`` give ``1 - Π(1 - p)``, ``¬`` gives ``1 - p``. Then
+
+    log P(G | z, O) = logsumexp_b [ log P(b) + Σ_o log P(φ(o) = G_o | b) ].
+
+Relation atoms ``r(o, o)`` (the diagonal) are false. Everything is torch and differentiable in
+the classifier and relation logits; the probabilities are combined in probability space
+(float64 keeps ``1 - Π(1 - p)`` accurate for the logits a classifier produces) and summed over
+rows in log space. The plan comes from :mod:`gal_ppl.grounding.coupled_plan`
+(docs/inference.md, "forms that couple objects").
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterator
+
+import torch
+
+from gal_ppl.grounding.coupled_plan import MAX_COST, CoupledPlan
+from gal_ppl.grounding.kernel import UnsupportedForm
+
+__all__ = ["merged_logits", "conditional_given_false", "form_log_likelihood", "form_rows",
+           "selection_log_probs_form", "global_atoms", "conditional_log_likelihoods"]
+
+_CHUNK_ELEMENTS = 2 ** 21
+
+
+def _member_logsigmoid(cols, names, member: str) -> torch.Tensor:
+    """``log P(member)`` per object: ``log σ(l_c)`` for ``c``, ``log σ(-l_c)`` for ``~c``."""
+    if member.startswith("~"):
+        return torch.nn.functional.logsigmoid(-cols[names.index(member[1:])])
+    return torch.nn.functional.logsigmoid(cols[names.index(member)])
+
+
+def merged_logits(plan: CoupledPlan, logits: torch.Tensor, classifiers) -> tuple[torch.Tensor, tuple[str, ...]]:
+    """The problem's logits with the plan's derived columns appended: the logit of
+    ``Π_c σ(l_c)``, i.e. ``log p - log(1 - p)`` with ``log p = Σ_c log σ(l_c)``."""
+    if not plan.merged and not plan.conditional:
+        return logits, tuple(classifiers)
+    from gal_ppl.grounding.kernel import log1mexp
+
+    names = list(classifiers)
+    cols = list(logits.unbind(1))
+    for name, members in plan.merged:    # a member may be a derived column made before it
+        lp = sum(_member_logsigmoid(cols, names, c) for c in members)
+        cols.append(lp - log1mexp(lp))
+        names.append(name)
+    for name, members, _ in plan.conditional:   # placeholders: read given the parent (the evaluator)
+        lp = sum(_member_logsigmoid(cols, names, c) for c in members)
+        cols.append(lp - log1mexp(lp))
+        names.append(name)
+    return torch.stack(cols, 1), tuple(names)
+
+
+def conditional_given_false(plan: CoupledPlan, logits: torch.Tensor, classifiers) -> dict[str, torch.Tensor]:
+    """For each conditional column ``∧T`` given ``D = ∧S``: ``P(∧T | ¬D)`` per object (|O|,),
+    ``P(∧T) (1 - P(∧(S∖T))) / (1 - P(∧S))`` in log space (0 where ``¬D`` is impossible)."""
+    from gal_ppl.grounding.kernel import log1mexp
+
+    names = list(classifiers)
+    cols = list(logits.unbind(1))
+    merged = dict(plan.merged)
+    out = {}
+    for name, members, parent in plan.conditional:
+        whole = merged[parent]
+
+        def logp(cs):
+            return sum((_member_logsigmoid(cols, names, c) for c in cs),
+                       torch.zeros(logits.shape[0], dtype=logits.dtype))
+
+        rest = [c for c in whole if c not in members]
+        num = logp(members) + log1mexp(logp(rest))
+        den = log1mexp(logp(whole))
+        r = torch.where(torch.isfinite(den), (num - den).clamp(max=0.0), torch.full_like(num, -math.inf)).exp()
+        out[name] = r
+    return out
+
+
+# --------------------------------------------------------------------------- evaluation
+
+class _Ctx:
+    """Tensors for one chunk of rows: axis 0 rows b, 1 local rows l, 2 object x, 3.. ∃ vars."""
+
+    def __init__(self, plan, pu, pr, object_ids, gu, gr, local_bits, closed_vals):
+        self.plan, self.pu, self.pr = plan, pu, pr
+        self.oidx = {o: i for i, o in enumerate(object_ids)}
+        self.ndim = 3 + plan.depth
+        self.gu, self.gr, self.local_bits, self.closed_vals = gu, gr, local_bits, closed_vals
+        self.ucol = {}
+        self.rcol = {}
+
+    def place(self, t: torch.Tensor, dims: list[int]) -> torch.Tensor:
+        order = sorted(range(len(dims)), key=lambda i: dims[i])
+        if order != list(range(len(dims))):
+            t = t.permute(order)
+        shape = [1] * self.ndim
+        for j, i in enumerate(order):
+            shape[dims[i]] = t.shape[j]
+        return t.reshape(shape)
+
+
+def _ent(a, env, ctx):
+    """(dim, None) for a bound variable, (None, index) for an object constant."""
+    from gal_ppl.logic import Var
+
+    if isinstance(a, Var):
+        return env[a], None
+    if a.name not in ctx.oidx:
+        raise UnsupportedForm(f"entity constant {a.name!r} names no object of the scene")
+    return None, ctx.oidx[a.name]
+
+
+def _eval(e, env: dict, ctx: _Ctx) -> torch.Tensor:
+    """``P(e true | row)`` broadcastable to (B, L, X, |O|...)."""
+    from gal_ppl.logic import And, App, Exists, Not, Or, atom_key
+
+    if e in ctx.closed_vals:
+        return ctx.place(ctx.closed_vals[e], [0])
+    if isinstance(e, And):
+        out = torch.ones([1] * ctx.ndim, dtype=ctx.pu.dtype)
+        for a in e.args:
+            out = out * _eval(a, env, ctx)
+        return out
+    if isinstance(e, Or):
+        none = torch.ones([1] * ctx.ndim, dtype=ctx.pu.dtype)
+        for a in e.args:
+            none = none * (1 - _eval(a, env, ctx))
+        return 1 - none
+    if isinstance(e, Not):
+        return 1 - _eval(e.arg, env, ctx)
+    if isinstance(e, Exists):
+        d = 3 + len(env) - 1
+        body = _eval(e.body, {**env, e.var: d}, ctx)
+        shape = list(body.shape)
+        shape[d] = len(ctx.oidx)
+        return 1 - (1 - body.expand(shape)).prod(dim=d, keepdim=True)
+    if isinstance(e, App):
+        name, ents = atom_key(e)
+        if len(ents) == 1:
+            col = ctx.ucol[name]
+            mode = ctx.plan.mode("u", col)
+            dim, idx = _ent(ents[0], env, ctx)
+            if mode == "local":
+                return ctx.place(ctx.local_bits[col], [1])
+            src, lead = (ctx.gu[col], [0]) if mode == "global" else (ctx.pu[:, col], [])
+            if idx is not None:
+                return ctx.place(src[..., idx], lead) if lead else src[idx].reshape([1] * ctx.ndim)
+            return ctx.place(src, lead + [dim])
+        col = ctx.rcol[name]
+        src, lead = (ctx.gr[col], [0]) if ctx.plan.mode("r", col) == "global" else (ctx.pr[..., col], [])
+        (da, ia), (db, ib) = (_ent(a, env, ctx) for a in ents)
+        if da is not None and da == db:          # r(y, y): the diagonal, false
+            return torch.zeros([1] * ctx.ndim, dtype=ctx.pu.dtype)
+        if ia is not None and ib is not None:
+            t, dims = src[..., ia, ib], []
+        elif ia is not None:
+            t, dims = src[..., ia, :], [db]
+        elif ib is not None:
+            t, dims = src[..., :, ib], [da]
+        else:
+            t, dims = src, [da, db]
+        return ctx.place(t, lead + dims) if (lead + dims) else t.reshape([1] * ctx.ndim)
+    raise UnsupportedForm(f"cannot evaluate {e}")
+
+
+def _rows_bits(start: int, stop: int, n: int, dtype) -> torch.Tensor:
+    rows = torch.arange(start, stop, dtype=torch.long)
+    return ((rows[:, None] >> torch.arange(n)) & 1).to(dtype)
+
+
+def global_atoms(plan: CoupledPlan, object_ids) -> list[tuple]:
+    """The ground atoms the plan conditions on: ``("u", column, o)`` / ``("r", column, o1, o2)``
+    (object indices), in the order of the row bits of :func:`form_rows`."""
+    m = len(object_ids)
+    oidx = {o: i for i, o in enumerate(object_ids)}
+    gobj = dict(plan.global_objects)
+    out: list[tuple] = []
+    for k in plan.families("u", "global"):
+        objs = range(m) if gobj.get(k) is None else [oidx[o] for o in gobj[k] if o in oidx]
+        out += [("u", k, o) for o in objs]
+    for j in plan.families("r", "global"):
+        out += [("r", j, a, b) for a in range(m) for b in range(m) if a != b]
+    return out
+
+
+class _Evaluator:
+    """The tensors of one (plan, problem) pair; :meth:`rows` evaluates given row bits."""
+
+    def __init__(self, plan, logits, relation_logits, object_ids, classifiers, relations):
+        logits, classifiers = merged_logits(plan, logits, classifiers)
+        m, dtype = len(object_ids), logits.dtype
+        self.plan, self.m, self.dtype, self.object_ids = plan, m, dtype, object_ids
+        self.pu = torch.sigmoid(logits)
+        self.pr = None
+        if relation_logits is not None and relation_logits.numel():
+            off = (1 - torch.eye(m, dtype=dtype))[:, :, None]
+            self.pr = torch.sigmoid(relation_logits) * off
+        self.atoms = global_atoms(plan, object_ids)
+        self.g, self.c = len(self.atoms), len(plan.closed)
+        if self.atoms:
+            gl = torch.stack([logits[a[2], a[1]] if a[0] == "u" else relation_logits[a[2], a[3], a[1]]
+                              for a in self.atoms])
+            self.gl = gl
+            self.gls_pos = torch.nn.functional.logsigmoid(gl)
+            self.gls_neg = torch.nn.functional.logsigmoid(-gl)
+        self.local = plan.families("u", "local")
+        nl = len(self.local)
+        self.lbits = _rows_bits(0, 2 ** nl, nl, dtype)                                   # (L, k)
+        # conditional local columns: P(∧T(o) | D(o)) from the row's D bits (see rows)
+        given_false = conditional_given_false(plan, logits, classifiers) if plan.conditional else {}
+        parent = {n: par for n, _, par in plan.conditional}
+        self.cond = [(j, classifiers.index(parent[classifiers[k]]), given_false[classifiers[k]])
+                     for j, k in enumerate(self.local) if classifiers[k] in given_false]
+        if nl:
+            lp = torch.nn.functional.logsigmoid(logits[:, self.local])                   # (X, k)
+            ln = torch.nn.functional.logsigmoid(-logits[:, self.local])
+            for j, _, _ in self.cond:       # weight 1 here; the row's conditional below
+                lp, ln = lp.clone(), ln.clone()
+                lp[:, j] = 0.0
+                ln[:, j] = 0.0
+            self.local_w = (self.lbits[:, None, :] * lp[None]
+                            + (1 - self.lbits[:, None, :]) * ln[None]).sum(-1).exp()     # (L, X)
+        else:
+            self.local_w = torch.ones(1, m, dtype=dtype)
+        self.per_row = (2 ** nl) * max(m, 1) ** (1 + plan.depth)
+        self.ucol = {name: k for k, name in enumerate(classifiers)}
+        self.rcol = {name: j for j, name in enumerate(relations)}
+
+    def rows(self, bits: torch.Tensor, with_prior: bool = True):
+        """``(log P(b), P(φ(o) | b))`` for rows ``bits`` (B, g + c); ``log P(b)`` includes the
+        global atoms' prior only when ``with_prior`` (the closed formulas' ``P(ψ = e | s)``
+        always)."""
+        plan, m, dtype, g = self.plan, self.m, self.dtype, self.g
+        bsz = bits.shape[0]
+        logw = torch.zeros(bsz, dtype=dtype)
+        if g and with_prior:
+            logw = bits[:, :g] @ self.gls_pos + (1 - bits[:, :g]) @ self.gls_neg
+        gu = {k: torch.zeros(bsz, m, dtype=dtype) for k in plan.families("u", "global")}
+        gr = {j: torch.zeros(bsz, m, m, dtype=dtype) for j in plan.families("r", "global")}
+        for a, atom in enumerate(self.atoms):
+            if atom[0] == "u":
+                gu[atom[1]][:, atom[2]] = bits[:, a]
+            else:
+                gr[atom[1]][:, atom[2], atom[3]] = bits[:, a]
+        ctx = _Ctx(plan, self.pu, self.pr, self.object_ids, gu, gr,
+                   {k: self.lbits[:, j] for j, k in enumerate(self.local)}, {})
+        ctx.ucol, ctx.rcol = self.ucol, self.rcol
+        for j, psi in enumerate(plan.closed):
+            p = _eval(psi, {}, ctx).reshape(-1)
+            p = p.expand(bsz) if p.numel() == 1 else p
+            e = bits[:, g + j]
+            logw = logw + torch.where(e > 0, _safe_log(p), _safe_log(1 - p))
+            ctx.closed_vals[psi] = e
+        q = _eval(plan.form.body, {plan.form.var: 2}, ctx)
+        q = q.reshape(q.shape[:3]).expand(bsz, self.local_w.shape[0], m)
+        lw = self.local_w[None]
+        for j, d, r0 in self.cond:
+            p1 = gu[d] + (1 - gu[d]) * r0[None]                                        # (B, X)
+            bit = self.lbits[:, j][None, :, None] > 0                                   # (1, L, 1)
+            lw = lw * torch.where(bit, p1[:, None, :], 1 - p1[:, None, :])             # (B, L, X)
+        return logw, (lw * q).sum(1).clamp(0.0, 1.0)
+
+
+def form_rows(plan: CoupledPlan, logits: torch.Tensor, relation_logits: torch.Tensor | None,
+              object_ids, classifiers, relations, chunk_elements: int = _CHUNK_ELEMENTS
+              ) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+    """Chunks ``(log P(b) (B,), P(φ(o) | b) (B, |O|))`` over the rows ``b`` of the plan.
+
+    The rows enumerate the global atoms and the closed formulas; the local families are
+    summed out inside ``P(φ(o) | b)``. Differentiable in ``logits`` and ``relation_logits``.
+    """
+    ev = _Evaluator(plan, logits, relation_logits, object_ids, classifiers, relations)
+    step = max(1, chunk_elements // ev.per_row)
+    total = 2 ** (ev.g + ev.c)
+    for start in range(0, total, step):
+        yield ev.rows(_rows_bits(start, min(total, start + step), ev.g + ev.c, ev.dtype))
+
+
+def conditional_log_likelihoods(plan: CoupledPlan, logits, relation_logits, object_ids,
+                                classifiers, relations, target: torch.Tensor,
+                                global_bits: torch.Tensor, grad: bool = False) -> torch.Tensor:
+    """``log P(G | z, O, s)`` (S,) for values ``global_bits`` (S, g) of the plan's global atoms
+    (:func:`global_atoms` order): the closed formulas summed out exactly, everything else in
+    closed form. What a Monte Carlo estimator of ``P(G | z)`` averages (conditional Monte
+    Carlo: only the coupled atoms are sampled). ``grad``: keep the autograd graph."""
+    ev = _Evaluator(plan, logits, relation_logits, object_ids, classifiers, relations)
+    t = target.to(torch.bool)
+    s = global_bits.shape[0]
+    with torch.set_grad_enabled(grad and torch.is_grad_enabled()):
+        if ev.c:
+            closed = _rows_bits(0, 2 ** ev.c, ev.c, ev.dtype)
+            bits = torch.cat([global_bits.to(ev.dtype).repeat_interleave(len(closed), 0),
+                              closed.repeat(s, 1)], dim=1)
+        else:
+            bits = global_bits.to(ev.dtype)
+        out = []
+        step = max(1, _CHUNK_ELEMENTS // ev.per_row)
+        for start in range(0, bits.shape[0], step):
+            logw, q = ev.rows(bits[start:start + step], with_prior=False)
+            out.append(logw + torch.where(t, _safe_log(q), _safe_log(1 - q)).sum(-1))
+        per = torch.cat(out).reshape(s, 2 ** ev.c)
+        return _lse(per, dim=1)
+
+
+def _safe_log(p: torch.Tensor) -> torch.Tensor:
+    """``log p`` that is ``-inf`` with a zero gradient (not NaN) where ``p == 0``."""
+    pos = p > 0
+    return torch.where(pos, torch.where(pos, p, torch.ones_like(p)).log(),
+                       torch.full_like(p, -math.inf))
+
+
+def _check(plan: CoupledPlan, m: int, max_cost: float):
+    cost = plan.cost(m)
+    if cost > max_cost:
+        raise UnsupportedForm(f"exact inference for {plan.form} over {m} objects is infeasible: "
+                              f"{plan.describe(m)} = {cost:.3g} > max_cost {max_cost:.3g}")
+
+
+def form_log_likelihood(plan: CoupledPlan, logits, relation_logits, object_ids, classifiers,
+                        relations, target: torch.Tensor, max_cost: float = MAX_COST) -> torch.Tensor:
+    """``log P(G | z, O)`` (scalar, ``-inf`` when zero) for ``G = target`` (|O|,) bool."""
+    _check(plan, len(object_ids), max_cost)
+    t = target.to(torch.bool)
+    parts = []
+    for logw, q in form_rows(plan, logits, relation_logits, object_ids, classifiers, relations):
+        per = torch.where(t, _safe_log(q), _safe_log(1 - q)).sum(-1)
+        parts.append(_lse(logw + per))
+    return _lse(torch.stack(parts))
+
+
+def selection_log_probs_form(plan: CoupledPlan, logits, relation_logits, object_ids, classifiers,
+                             relations, masks: torch.Tensor, max_cost: float = MAX_COST,
+                             chunk: int = 256) -> torch.Tensor:
+    """``log P(G_s | z, O)`` for candidate sets ``masks`` (S, |O|) -> (S,), without autograd."""
+    _check(plan, len(object_ids), max_cost)
+    masks = masks.to(torch.bool)
+    with torch.no_grad():
+        acc = torch.full((masks.shape[0],), -math.inf, dtype=logits.dtype)
+        for logw, q in form_rows(plan, logits, relation_logits, object_ids, classifiers, relations):
+            lq, l1q = _safe_log(q), _safe_log(1 - q)                               # (B, X)
+            for s in range(0, masks.shape[0], chunk):
+                mk = masks[s:s + chunk, None, :]
+                per = torch.where(mk, lq[None], l1q[None]).sum(-1) + logw[None]      # (S, B)
+                acc[s:s + chunk] = torch.logaddexp(acc[s:s + chunk], _lse(per, dim=1))
+    return acc
+
+
+def _lse(x: torch.Tensor, dim: int = 0) -> torch.Tensor:
+    from gal_ppl.grounding.kernel import safe_logsumexp
+
+    return safe_logsumexp(x, dim=dim)

@@ -280,7 +280,8 @@ def section_stability(args):
     import sys
 
     from gal_ppl.grounding import GroundingProblem
-    from gal_ppl.grounding.lifted import analyse_form, lifted_log_likelihood
+    from gal_ppl.grounding.lifted_eval import lifted_log_likelihood
+    from gal_ppl.grounding.lifted_form import analyse_form
     from gal_ppl.logic import parse_lf
 
     sys.path.insert(0, ".")

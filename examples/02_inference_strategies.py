@@ -73,7 +73,8 @@ import matplotlib
 import torch
 
 from gal_ppl.bootstrap import bootstrap
-from gal_ppl.data.io import atomic_write_bytes, load_dataset
+from gal_ppl.data.files import atomic_write_bytes
+from gal_ppl.data.io import load_dataset
 from gal_ppl.experiments.compare import compare_strategies
 from gal_ppl.experiments.splits import INITIAL
 from gal_ppl.grounding.families import family_forms, generate_problem

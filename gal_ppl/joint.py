@@ -24,7 +24,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import torch
 
-from gal_ppl.data.io import atomic_write_json, current_umask, read_json
+from gal_ppl.data.files import atomic_write_json, current_umask, read_json
 from gal_ppl.data.model import Scene
 from gal_ppl.errors import DataError, GalError
 from gal_ppl.grounding import GroundingProblem

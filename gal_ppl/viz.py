@@ -172,7 +172,7 @@ def save_png(path: str | Path, rgb: np.ndarray) -> Path:
     """Write an (H, W, 3) uint8 image as PNG, atomically (temporary file and rename)."""
     from PIL import Image
 
-    from gal_ppl.data.io import atomic_write_bytes
+    from gal_ppl.data.files import atomic_write_bytes
 
     buf = io.BytesIO()
     Image.fromarray(np.asarray(rgb, dtype=np.uint8)).save(buf, format="PNG")

@@ -18,7 +18,7 @@ formula. Its cost estimate (:meth:`ExactStrategy.cost`) says when that is feasib
 naming the form and the cost, and ``auto`` sends the problem to MC-SAT.
 
 With the pointing evidence ``G`` known, a form ``λx.…∃y.ψ(x,y)…`` of one ∃ level can instead go
-through :mod:`gal_ppl.grounding.lifted` (inclusion-exclusion over the pointed-at set, cost
+through :mod:`gal_ppl.grounding.lifted_eval` (inclusion-exclusion over the pointed-at set, cost
 ``2^{|G|} · |O|^2`` instead of ``2^{|O|}``); :mod:`gal_ppl.grounding.plan` picks the method per
 form (``method="auto"``: the cheaper exact one, certified bounds within ``bound_tol`` where only
 they fit) or takes the forced one (``exact:method=condition|lifted``); each form's plan, cost and
@@ -40,7 +40,8 @@ from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam, l
 from gal_ppl.grounding.coupled_eval import _safe_log, form_log_likelihood, form_rows, selection_log_probs_form
 from gal_ppl.grounding.coupled_plan import MAX_COST, plan_beam
 from gal_ppl.grounding.kernel import UnsupportedForm as _Unsupported
-from gal_ppl.grounding.lifted import analyse_form, selected_probs
+from gal_ppl.grounding.lifted_eval import selected_probs
+from gal_ppl.grounding.lifted_form import analyse_form
 from gal_ppl.grounding.plan import BOUND_TOL, EXACT_CHEAP_COST, METHODS, FormPlan, evaluate_lifted, plan_lifted
 from gal_ppl.inference.base import (
     InferenceStrategy,

@@ -223,7 +223,7 @@ def test_frame_roundtrip_and_labels(tiny):
 def test_atomic_writes_leave_ordinary_permissions(tmp_path):
     import os
 
-    from gal_ppl.data.io import atomic_write_json
+    from gal_ppl.data.files import atomic_write_json
 
     atomic_write_json(tmp_path / "r.json", {"a": 1})
     mask = os.umask(0)

@@ -1,4 +1,4 @@
-"""Lifted inclusion-exclusion (gal_ppl/grounding/lifted.py, plan.py) against independent oracles.
+"""Lifted inclusion-exclusion (gal_ppl/grounding/lifted_form.py, lifted_eval.py, plan.py) against independent oracles.
 
 - 3-4 objects: every world (tests/test_coupled.brute_force): log P(G), z, w and r marginals;
 - 5-7 objects: every world too, summed in a factorised order (every unary world enumerated;
@@ -18,7 +18,8 @@ import torch
 
 from gal_ppl.grounding import GroundingProblem
 from gal_ppl.grounding.families import generate_problem
-from gal_ppl.grounding.lifted import analyse_form, lifted_log_likelihood
+from gal_ppl.grounding.lifted_eval import lifted_log_likelihood
+from gal_ppl.grounding.lifted_form import analyse_form
 from gal_ppl.inference import get_strategy
 from gal_ppl.inference.base import UnsupportedProblem
 from gal_ppl.logic import canonical, parse_lf

@@ -14,7 +14,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from gal_ppl.data.io import atomic_write_text, dumps_json, load_dataset
+from gal_ppl.data.files import atomic_write_text, dumps_json
+from gal_ppl.data.io import load_dataset
 from gal_ppl.data.outputs import LockedError, output_lock, prepare_output
 from gal_ppl.errors import DataError
 

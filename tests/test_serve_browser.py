@@ -203,7 +203,7 @@ def test_teach_a_new_word_in_the_browser(server, tmp_path):
     if os.environ.get("GAL_UPDATE_SCREENSHOTS") == "1":
         from PIL import Image
 
-        from gal_ppl.data.io import atomic_write_bytes
+        from gal_ppl.data.files import atomic_write_bytes
 
         out = REPO / "docs" / "img"
         for s in shots:  # 128 colours: a third of the size, no visible loss on this page

@@ -11,7 +11,7 @@ import torch
 
 from gal_ppl.ccg.lexicon import make_template
 from gal_ppl.ccg.model import FeatureIndex
-from gal_ppl.data.io import atomic_write_bytes, atomic_write_json
+from gal_ppl.data.files import atomic_write_bytes, atomic_write_json
 from gal_ppl.errors import DataError, GalError
 
 FORMAT = "gal-ppl-parser"
@@ -39,7 +39,7 @@ def save_parser(parser, directory) -> None:
 
 def load_parser(directory):
     from gal_ppl.ccg.parser import Parser
-    from gal_ppl.data.io import read_json
+    from gal_ppl.data.files import read_json
     from gal_ppl.data.paths import resolve_inside
 
     d = Path(directory)

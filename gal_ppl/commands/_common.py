@@ -97,7 +97,7 @@ def parse_scene_ids(spec: str | None) -> list[str] | None:
     if not spec:
         return None
     if spec.startswith("@"):
-        from gal_ppl.data.io import read_text_lines
+        from gal_ppl.data.files import read_text_lines
 
         return [ln.strip() for ln in read_text_lines(spec[1:], field="--scenes") if ln.strip()]
     return [s.strip() for s in spec.split(",") if s.strip()]

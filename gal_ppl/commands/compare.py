@@ -127,7 +127,7 @@ def _plot(rows, specs, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from gal_ppl.data.io import atomic_write_bytes  # noqa: F401  (atomic write below)
+    from gal_ppl.data.files import atomic_write_bytes  # noqa: F401  (atomic write below)
 
     fig, ax = plt.subplots(figsize=(6, 4))
     for spec in specs:
@@ -165,7 +165,7 @@ def run(args) -> int:
 
 
 def _run(args, specs) -> int:
-    from gal_ppl.data.io import dumps_json
+    from gal_ppl.data.files import dumps_json
 
     rows = compare_all(_problems(args), specs, reference=args.reference)
     summary = summarise(rows, specs)

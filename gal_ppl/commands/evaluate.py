@@ -38,7 +38,7 @@ def run(args) -> int:
 
 def _run(args) -> int:
     set_threads()
-    from gal_ppl.data.io import atomic_write_json, dumps_json
+    from gal_ppl.data.files import atomic_write_json, dumps_json
     from gal_ppl.evaluation import evaluate_model
     from gal_ppl.joint import JointModel
 

@@ -39,7 +39,7 @@ def run(args) -> int:
     from pathlib import Path
 
     from gal_ppl.commands._common import set_threads
-    from gal_ppl.data.io import atomic_write_json, atomic_write_text
+    from gal_ppl.data.files import atomic_write_json, atomic_write_text
     from gal_ppl.experiments.relations import DEFAULT_INITIAL, RelationsConfig, run_relations, summary_table
 
     set_threads()

@@ -94,7 +94,8 @@ def attribute_table(attributes: dict, indent: int = 2) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from gal_ppl.commands._common import check_data_folder
-    from gal_ppl.data.io import dumps_json, load_dataset
+    from gal_ppl.data.files import dumps_json
+    from gal_ppl.data.io import load_dataset
 
     check_data_folder(args.dataset)
     ds = load_dataset(args.dataset)

@@ -25,7 +25,7 @@ def run(args) -> int:
     import torch
 
     from gal_ppl.ccg import Parser
-    from gal_ppl.data.io import dumps_json
+    from gal_ppl.data.files import dumps_json
     from gal_ppl.errors import GalError
 
     torch.set_num_threads(1)

@@ -82,7 +82,7 @@ def _run(args) -> int:
     set_threads()
     import torch
 
-    from gal_ppl.data.io import dumps_json
+    from gal_ppl.data.files import dumps_json
     from gal_ppl.joint import JointModel
 
     strategy = strategy_from_args(args.inference)

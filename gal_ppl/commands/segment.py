@@ -58,7 +58,7 @@ def run(args) -> int:
 def _run(args) -> int:
     from dataclasses import replace
 
-    from gal_ppl.data.io import dumps_json
+    from gal_ppl.data.files import dumps_json
     from gal_ppl.errors import GalError
     from gal_ppl.perception.pipeline import describe_segment
     from gal_ppl.perception.segment import SegmentParams, segment_cloud

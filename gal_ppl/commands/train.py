@@ -66,7 +66,7 @@ def run(args) -> int:
     check_data_folder(args.data)
     with prepare_out(args.out, "model", args, inputs=[args.data, args.init, args.examples]):
         set_threads()
-        from gal_ppl.data.io import read_json
+        from gal_ppl.data.files import read_json
         from gal_ppl.joint import JointModel
 
         strategy = strategy_from_args(args.inference)

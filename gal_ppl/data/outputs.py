@@ -59,7 +59,7 @@ class LockedError(OutputError):
 # --------------------------------------------------------------------------- markers
 
 def write_marker(folder: str | Path, kind: str) -> None:
-    from gal_ppl.data.io import atomic_write_json
+    from gal_ppl.data.files import atomic_write_json
 
     atomic_write_json(Path(folder) / MARKER, {"format": MARKER_FORMAT, "version": 1, "kind": kind})
 
@@ -381,7 +381,7 @@ def save_picture(path: str | Path, rgb) -> Path:
     from PIL import Image
     from PIL.PngImagePlugin import PngInfo
 
-    from gal_ppl.data.io import atomic_write_bytes
+    from gal_ppl.data.files import atomic_write_bytes
 
     meta = PngInfo()
     meta.add_text("Software", PNG_SOFTWARE)

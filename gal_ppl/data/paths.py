@@ -8,7 +8,7 @@ absolute paths, ``..`` segments and symlinks whose target leaves the folder, wit
 
 Writes are confined too: :func:`confine_writes` registers a folder (a dataset being read, an
 output folder being written), and :func:`check_write_target`, which
-:func:`gal_ppl.data.io.atomic_write_bytes` calls before every write, refuses a path that lies
+:func:`gal_ppl.data.files.atomic_write_bytes` calls before every write, refuses a path that lies
 inside a registered folder by name but outside it once symlinks are followed (a ``features``
 symlink in a dataset pointing elsewhere, say).
 """

@@ -147,7 +147,7 @@ def _write_png(path: Path, arr: np.ndarray) -> None:
 
     from PIL import Image
 
-    from gal_ppl.data.io import atomic_write_bytes
+    from gal_ppl.data.files import atomic_write_bytes
 
     a = np.ascontiguousarray(arr)
     if not ((a.dtype == np.uint8 and a.ndim in (2, 3)) or (a.dtype == np.uint16 and a.ndim == 2)):

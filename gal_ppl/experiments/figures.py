@@ -21,7 +21,7 @@ def _plt():
 
 
 def _save(fig, path: Path) -> str:
-    from gal_ppl.data.io import atomic_write_bytes
+    from gal_ppl.data.files import atomic_write_bytes
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")

@@ -193,7 +193,8 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     :class:`LocalExecutor` of ``jobs`` processes); the results do not depend on it."""
     import torch
 
-    from gal_ppl.data.io import atomic_write_json, load_dataset
+    from gal_ppl.data.files import atomic_write_json
+    from gal_ppl.data.io import load_dataset
     from gal_ppl.errors import GalError
     from gal_ppl.experiments import results as R
     from gal_ppl.perception import featurize_dataset

@@ -168,7 +168,7 @@ def render(res: dict) -> str:
 
 
 def write_report(res: dict, path: str | Path) -> Path:
-    from gal_ppl.data.io import atomic_write_text
+    from gal_ppl.data.files import atomic_write_text
 
     atomic_write_text(path, render(res))
     return Path(path)

@@ -275,7 +275,8 @@ def run_sweep(points: list[SweepPoint], seeds: list[int], out: str | Path, execu
     the results folder; returns the point summaries in point order."""
     import torch
 
-    from gal_ppl.data.io import atomic_write_json, load_dataset
+    from gal_ppl.data.files import atomic_write_json
+    from gal_ppl.data.io import load_dataset
     from gal_ppl.experiments.executors import LocalExecutor
     from gal_ppl.perception import featurize_dataset
 

@@ -33,7 +33,7 @@ def write_tables(rows: list[dict], out: Path) -> None:
     import csv
     import io
 
-    from gal_ppl.data.io import atomic_write_text
+    from gal_ppl.data.files import atomic_write_text
 
     opts = sorted({k for r in rows for k in r["settings"]["options"]})
     cols = ["point"] + [k for k in SETTINGS if k != "options"] + [f"options.{k}" for k in opts] + ["seeds"]

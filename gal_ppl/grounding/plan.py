@@ -8,7 +8,7 @@ pointing evidence ``G``:
 - **independent project**: ``∃y`` over distinct, independent ``y``: ``P(¬∃y.ψ | b) =
   Π_y (1 - P(ψ(x, y) | b_y))``, and after the expansion the expectation factorises over ``y``;
 - **inclusion-exclusion**: a selected object's ``1 - Π_y(…)`` (positive ∃) expands over
-  ``S ⊆ G`` (:mod:`gal_ppl.grounding.lifted`);
+  ``S ⊆ G`` (:mod:`gal_ppl.grounding.lifted_eval`);
 - **complement**: ``¬∃`` swaps the roles: the unselected objects' factor is ``1 - Π_y(…)``, so
   the expansion runs over ``O∖G``.
 
@@ -33,15 +33,14 @@ from typing import Any
 import torch
 
 from gal_ppl.grounding.kernel import UnsupportedForm
-from gal_ppl.grounding.lifted import (
-    LiftedForm,
-    analyse_form,
+from gal_ppl.grounding.lifted_eval import (
     expansion_cost,
     lifted_log_likelihood,
     object_coefficients,
     option_table,
     partner_probs,
 )
+from gal_ppl.grounding.lifted_form import LiftedForm, analyse_form
 
 __all__ = ["FormPlan", "plan_lifted", "evaluate_lifted", "METHODS", "BOUND_TOL", "EXACT_CHEAP_COST"]
 

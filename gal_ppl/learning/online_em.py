@@ -371,7 +371,7 @@ class OnlineEM:
 
     @staticmethod
     def load_state(root: str | Path) -> dict[str, Any] | None:
-        from gal_ppl.data.io import read_json
+        from gal_ppl.data.files import read_json
 
         path = Path(root) / "learner.json"
         if not path.exists():

@@ -323,7 +323,7 @@ class ClassifierBank:
     def save(self, path: str | Path) -> Path:
         """Write ``path`` (JSON) and ``path.with_suffix('.pt')`` (tensors), both atomically; the
         JSON records the tensor file's SHA-256 so a mismatched or corrupt pair is caught."""
-        from gal_ppl.data.io import atomic_write_bytes, atomic_write_json
+        from gal_ppl.data.files import atomic_write_bytes, atomic_write_json
 
         path = Path(path)
         tpath = path.with_suffix(".pt")
@@ -348,7 +348,7 @@ class ClassifierBank:
     @classmethod
     def load(cls, path: str | Path) -> "ClassifierBank":
         """Read a bank written by :meth:`save`; :class:`DataError` names the file on any damage."""
-        from gal_ppl.data.io import read_json
+        from gal_ppl.data.files import read_json
         from gal_ppl.data.paths import resolve_inside
 
         path = Path(path)

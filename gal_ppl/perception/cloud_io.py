@@ -320,7 +320,7 @@ def write_pcd(path: str | Path, cloud: Cloud, binary: bool = True) -> None:
 
     Written atomically. (open3d's writer flattens an organized cloud to ``HEIGHT 1``.)
     """
-    from gal_ppl.data.io import atomic_write_bytes
+    from gal_ppl.data.files import atomic_write_bytes
 
     shape = cloud.shape
     height, width = (shape if cloud.organized else (1, shape[0]))

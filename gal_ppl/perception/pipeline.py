@@ -207,7 +207,7 @@ def _read_cache(paths, key: dict) -> dict[str, dict]:
 
 
 def _write_cache(paths, key: dict, entries: dict[str, dict]) -> None:
-    from gal_ppl.data.io import atomic_write_bytes, atomic_write_json
+    from gal_ppl.data.files import atomic_write_bytes, atomic_write_json
 
     npz_path, json_path = paths
     arrays, scenes = {}, {}

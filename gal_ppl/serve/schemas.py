@@ -201,7 +201,7 @@ def validate(schema: type[_Request], data: Any) -> Any:
 def parse_body(raw: bytes) -> Any:
     """The JSON value of a request body (empty: ``{}``); :class:`RequestError` when it is not
     JSON, holds ``NaN``/``Infinity`` or nests deeper than :data:`MAX_NESTING`."""
-    from gal_ppl.data.io import loads_json
+    from gal_ppl.data.files import loads_json
     from gal_ppl.errors import DataError
 
     if not raw.strip():

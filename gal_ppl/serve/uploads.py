@@ -49,7 +49,7 @@ def save_upload(session: Any, uploads: Path, parts: dict[str, tuple[str, bytes]]
                 fields: dict[str, str]) -> Any:
     """A featurised :class:`~gal_ppl.data.model.Scene` from the upload's parts (see the module
     docstring); raises :class:`RequestError` with a message for the page."""
-    from gal_ppl.data.io import atomic_write_bytes
+    from gal_ppl.data.files import atomic_write_bytes
     from gal_ppl.data.model import Camera, Scene
     from gal_ppl.perception import featurize_scene
 

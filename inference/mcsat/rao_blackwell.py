@@ -129,7 +129,7 @@ def combine_forms(log_prior: np.ndarray, ests: list, shape_w, shape_r):
 def _chain_marginals(strategy, problem: GroundingProblem, i: int):
     """MC-SAT chains on form ``i``'s CNF: ``((w, r) marginals, diagnostics)``, or ``(None, why)``
     (``"impossible"`` when an exactly solved component has no satisfying state)."""
-    from gal_ppl.inference.mcsat.strategy import problem_cnf
+    from gal_ppl.inference.mcsat.encoding import problem_cnf
 
     sub = form_problem(problem, i)
     cnf, layout = problem_cnf(sub, with_target=True)

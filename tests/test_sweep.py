@@ -39,7 +39,8 @@ def _write(tmp_path, name, text):
 
 # --------------------------------------------------------------------------- the sweep file
 def test_grids_and_points_expand_in_file_order(tmp_path):
-    from gal_ppl.experiments.sweep import SETTINGS, load_sweep
+    from gal_ppl.experiments.sweep import load_sweep
+    from gal_ppl.experiments.sweep_settings import SETTINGS
 
     p = _write(tmp_path, "s.toml", """
 name = "demo"

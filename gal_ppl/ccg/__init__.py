@@ -6,7 +6,8 @@ See Kwiatkowski et al. (2011) and ``docs/parser.md`` (design and usage).
 from gal_ppl.ccg.category import Category, atomic, combine, parse_category
 from gal_ppl.ccg.lexicon import FactoredLexicon, Lexeme, Template, induce_templates, make_template
 from gal_ppl.ccg.model import FeatureIndex
-from gal_ppl.ccg.parser import Derivation, Parser, ParseResult, tokenize
+from gal_ppl.ccg.parser import Derivation, Parser, ParseResult
+from gal_ppl.ccg.tokens import tokenize
 
 __all__ = ["Category", "atomic", "combine", "parse_category", "FactoredLexicon", "Lexeme", "Template",
            "induce_templates", "make_template", "FeatureIndex", "Derivation", "ParseResult", "Parser",

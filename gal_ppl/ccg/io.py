@@ -37,8 +37,10 @@ def save_parser(parser, directory) -> None:
     })
 
 
-def load_parser(directory):
-    from gal_ppl.ccg.parser import Parser
+def load_parser(directory, parser_class):
+    """The parser saved in ``directory``, an instance of ``parser_class``
+    (:class:`~gal_ppl.ccg.parser.Parser`, whose :meth:`~gal_ppl.ccg.parser.Parser.load` passes
+    itself); :class:`~gal_ppl.errors.DataError` naming the file and field when it is not one."""
     from gal_ppl.data.files import read_json
     from gal_ppl.data.paths import resolve_inside
 
@@ -77,7 +79,7 @@ def load_parser(directory):
     if not torch.isfinite(weights).all():
         raise DataError("weights hold NaN or infinity", path=wpath)
     try:
-        p = Parser(**meta["hyperparameters"])
+        p = parser_class(**meta["hyperparameters"])
         # restore the index first so every feature keeps its saved position
         p.features = FeatureIndex(list(meta["features"]), weights)
         for name, kind in meta["constant_types"].items():

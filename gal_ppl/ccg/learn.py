@@ -31,16 +31,20 @@ the schedule ``learning_rate / (1 + decay·t)`` (``LambdaLR``), ``t`` counting u
 from __future__ import annotations
 
 from collections import Counter
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from gal_ppl.ccg.lexicon import RELATION, Lexeme, induce_templates, is_relation_atom
 from gal_ppl.ccg.model import root_feature_names
-from gal_ppl.ccg.parser import Parser, tokenize
+from gal_ppl.ccg.tokens import tokenize
 from gal_ppl.errors import DataError
 from gal_ppl.logic import App, Expr, LogicError, Not, atom_key, canonical, fn, is_attribute_atom, parse_lf
 from gal_ppl.logic.types import E, T
+
+if TYPE_CHECKING:   # annotations only: the parser calls this module (Parser.fit)
+    from gal_ppl.ccg.parser import Parser
 
 #: the most words of a relation's n-gram in lexical induction ("on the right of").
 MAX_RELATION_WORDS = 4

@@ -11,7 +11,6 @@ them with torch from each derivation's feature indices, so autograd reaches
 
 from __future__ import annotations
 
-import re
 from typing import Callable
 
 import numpy as np
@@ -19,6 +18,8 @@ import torch
 
 from gal_ppl.ccg.cache import SEEN, TOO_LARGE, CachedChart, ChartCache
 from gal_ppl.ccg.chart import ChartTooLarge, Item, build_chart, cky, score_roots
+from gal_ppl.ccg.io import load_parser, save_parser
+from gal_ppl.ccg.learn import fit_supervised
 from gal_ppl.ccg.lexicon import (
     EMPTY_TEMPLATES,
     RELATION,
@@ -31,18 +32,11 @@ from gal_ppl.ccg.lexicon import (
 from gal_ppl.ccg.model import FeatureIndex, root_feature_names
 from gal_ppl.ccg.result import Derivation, ParseResult
 from gal_ppl.ccg.reuse import BeamReuse
+from gal_ppl.ccg.tokens import tokenize
 from gal_ppl.errors import GalError
 from gal_ppl.logic import Expr
 
 __all__ = ["Parser", "ParseResult", "Derivation", "tokenize"]
-
-_TOKEN = re.compile(r"[^\W_]+(?:['\-][^\W_]+)*", re.UNICODE)
-
-
-def tokenize(sentence: str) -> list[str]:
-    """Lower-cased words; punctuation dropped, inner hyphens and apostrophes kept (half-pipe)."""
-    return [t.lower() for t in _TOKEN.findall(sentence)]
-
 
 class Parser:
     """A FUBL-style probabilistic CCG parser with a factored lexicon (sklearn-like).
@@ -404,22 +398,16 @@ class Parser:
             lr: float | None = None) -> "Parser":
         """Supervised learning from (sentence, logical form) pairs; see :mod:`gal_ppl.ccg.learn`.
         ``learning_rate`` (or its old name ``lr``) overrides the constructor's for this fit."""
-        from gal_ppl.ccg.learn import fit_supervised
-
         rate = learning_rate if learning_rate is not None else lr if lr is not None else self.learning_rate
         fit_supervised(self, pairs, passes=passes, learning_rate=rate, seed=seed)
         return self
 
     def save(self, directory) -> None:
-        from gal_ppl.ccg.io import save_parser
-
         save_parser(self, directory)
 
     @classmethod
     def load(cls, directory) -> "Parser":
-        from gal_ppl.ccg.io import load_parser
-
-        return load_parser(directory)
+        return load_parser(directory, cls)
 
 
 class _ScratchScorer:

@@ -16,9 +16,10 @@ A sweep file (TOML or JSON) names the points::
     inference = "enum"
     beam = 5
 
-Settings (:data:`SETTINGS`): ``data`` (a data set folder; default the toys benchmark),
-``extractor``, ``inference`` (a strategy name) with ``options`` (its constructor options, a
-table, or ``options.NAME`` keys), ``beam`` and ``parser_passes`` (the supervised start),
+Settings (:data:`~gal_ppl.experiments.sweep_settings.SETTINGS`): ``data`` (a data set folder;
+default the toys benchmark), ``extractor``, ``inference`` (a strategy name) with ``options``
+(its constructor options, a table, or ``options.NAME`` keys), ``beam`` and ``parser_passes``
+(the supervised start),
 ``passes``, ``learning_rate``, ``decay`` (:class:`OnlineEM`), ``new_per_channel``, and
 ``split_seed`` (:func:`~gal_ppl.experiments.splits.paper_split`, also the bootstrap's seed).
 
@@ -48,23 +49,21 @@ from typing import Any
 
 from gal_ppl.errors import DataError
 from gal_ppl.experiments import tasks as T
+from gal_ppl.experiments.sweep_report import write_plots, write_tables
+from gal_ppl.experiments.sweep_settings import MEASURES, SETTINGS
 
-__all__ = ["SETTINGS", "SweepPoint", "load_sweep", "expand", "plan_tasks", "run_sweep_task", "run_sweep",
+__all__ = ["SweepPoint", "load_sweep", "expand", "plan_tasks", "run_sweep_task", "run_sweep",
            "summarise_point"]
 
 FORMAT = "gal-ppl-sweep"
-#: Every setting a point may give, with its default.
-SETTINGS: dict[str, Any] = {"data": None, "extractor": "fast", "inference": "exact", "options": {},
-                            "beam": 10, "parser_passes": 10, "passes": 10, "learning_rate": 0.1,
-                            "decay": 1e-5, "new_per_channel": 3, "split_seed": 0}
 _TYPES = {"data": (str,), "extractor": (str,), "inference": (str,), "options": (dict,), "beam": (int,),
           "parser_passes": (int,), "passes": (int,), "learning_rate": (int, float), "decay": (int, float),
           "new_per_channel": (int,), "split_seed": (int,)}
-MEASURES = ("precision", "recall", "f1")
 
 
 class SweepPoint(dict):
-    """One point's settings (every key of :data:`SETTINGS`); ``id`` hashes them."""
+    """One point's settings (every key of :data:`~gal_ppl.experiments.sweep_settings.SETTINGS`);
+    ``id`` hashes them."""
 
     @property
     def id(self) -> str:
@@ -326,8 +325,6 @@ def run_sweep(points: list[SweepPoint], seeds: list[int], out: str | Path, execu
         ex = executor or LocalExecutor(1)
         ex.map(run_sweep_task, todo, data=data, progress=progress, desc=name, on_done=on_done)
     rows = [summaries[p.id] for p in points]
-    from gal_ppl.experiments.sweep_report import write_plots, write_tables
-
     write_tables(rows, out)
     write_plots(rows, out)
     return rows

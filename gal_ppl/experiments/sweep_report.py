@@ -1,13 +1,14 @@
 """The tables and plots of a sweep's results folder (see :mod:`gal_ppl.experiments.sweep`):
 ``results.csv``, ``results.md`` and ``sweep_SETTING.png``, written atomically from the point
-summaries of :func:`~gal_ppl.experiments.sweep.summarise_point`."""
+summaries of :func:`~gal_ppl.experiments.sweep.summarise_point` (settings and measures:
+:mod:`gal_ppl.experiments.sweep_settings`)."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from gal_ppl.experiments.sweep import MEASURES, SETTINGS
+from gal_ppl.experiments.sweep_settings import MEASURES, SETTINGS
 
 __all__ = ["write_tables", "write_plots"]
 

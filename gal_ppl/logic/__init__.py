@@ -33,9 +33,10 @@ from gal_ppl.logic.expr import (
                                 constants,
                                 disj,
                                 free_vars,
+                                to_ascii,
+                                to_paper,
                                 type_of,
 )
-from gal_ppl.logic.printing import to_ascii, to_paper
 from gal_ppl.logic.propositional import Prop, unary_formula
 from gal_ppl.logic.reduce import beta_normal, beta_step, canonical, is_normal, substitute
 from gal_ppl.logic.syntax import parse_lf

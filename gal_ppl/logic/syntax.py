@@ -1,4 +1,6 @@
-"""Reading logical forms in two notations (:mod:`gal_ppl.logic.printing` writes them).
+"""Reading logical forms in two notations (:func:`gal_ppl.logic.expr.to_paper` and
+:func:`~gal_ppl.logic.expr.to_ascii` write them; the lexical rules both share are
+:mod:`gal_ppl.logic.notation`).
 
 Paper notation (Matuszek et al. 2012, Figure 2)::
 
@@ -25,20 +27,8 @@ and/or, which the parser never builds).
 from __future__ import annotations
 
 from gal_ppl.logic.expr import And, App, Const, Exists, Expr, Lam, Not, Or, Var, type_of
-from gal_ppl.logic.types import C, E, LogicError, T, Type, parse_type, predicate_type
-
-KEYWORDS = {"lambda": "lam", "exists": "exists", "and": "and", "or": "or", "not": "not",
-            "true": "true", "false": "false"}
-SYMBOLS = {"λ": "lam", "\\": "lam", "∃": "exists", "∧": "and", "&": "and", "∨": "or", "|": "or",
-           "¬": "not", "!": "not", "~": "not", "(": "(", ")": ")", ".": ".", ",": ","}
-_NAME_EXTRA = set("_#-'")
-_PAPER_ONLY = set("λ∃∧∨¬.,&|!~\\")  # characters only the paper notation uses
-
-
-def _is_name_char(ch: str, first: bool) -> bool:
-    if ch in SYMBOLS or ch in "$:" or ch.isspace():
-        return False
-    return ch.isalnum() or ch in ("_#" if first else _NAME_EXTRA)
+from gal_ppl.logic.notation import _PAPER_ONLY, KEYWORDS, SYMBOLS, _is_name_char, default_const_type
+from gal_ppl.logic.types import E, LogicError, T, Type, parse_type, predicate_type
 
 
 def tokenize(text: str) -> list[tuple[str, str, int]]:
@@ -265,13 +255,6 @@ def _usage_type(name: str, raw, explicit_only: bool) -> Type:
         return None
 
     return find(raw) or E
-
-
-def default_const_type(context: str, arg_types: tuple[Type, ...] = ()) -> Type:
-    """Inferred type of a constant: in function position ('fn'), boolean operand ('bool'), else c."""
-    if context == "fn":
-        return predicate_type(arg_types)
-    return T if context == "bool" else C
 
 
 def _build(raw, scope: dict[str, Var], text: str, paper: bool, free: dict[str, Var],

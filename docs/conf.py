@@ -89,7 +89,8 @@ API = [
     ("learning", "gal_ppl.learning: online EM", ["gal_ppl.learning"]),
     ("experiments", "gal_ppl.experiments: protocols, comparisons, sweeps",
      ["gal_ppl.experiments.splits", "gal_ppl.experiments.compare", "gal_ppl.experiments.relations",
-      "gal_ppl.experiments.executors", "gal_ppl.experiments.sweep", "gal_ppl.experiments.sweep_report"]),
+      "gal_ppl.experiments.executors", "gal_ppl.experiments.sweep", "gal_ppl.experiments.sweep_settings",
+      "gal_ppl.experiments.sweep_report"]),
     ("serve", "gal_ppl.serve: the teaching web page", ["gal_ppl.serve"]),
 ]
 

@@ -709,9 +709,10 @@ def _fast_build_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_d
 
 
 def _fast_best_roots(chart: _FastChart, tokens, scorer: Scorer, max_words: int, allow_duplicates: bool,
-                     forms: int) -> list[Item]:
-    """``best_roots`` of the whole sentence's span, making items for the kept forms only."""
-    scored = _scored_roots(chart, tokens, scorer, max_words, allow_duplicates)
+                     forms: int, seen: dict | None = None) -> list[Item]:
+    """``best_roots`` of the whole sentence's span, making items for the kept forms only
+    (``seen``, when a dict, gets every form of type ``<e,t>`` with its root features)."""
+    scored = _scored_roots(chart, tokens, scorer, max_words, allow_duplicates, seen)
     by_lf: dict[Expr, list[float]] = {}
     for r in scored:
         by_lf.setdefault(r[3][_LF], []).append(r[5])

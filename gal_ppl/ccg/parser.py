@@ -244,6 +244,12 @@ class Parser:
         self._w_of, self._w_version = w, w._version
         return self._w_list
 
+    def _weight_array(self) -> np.ndarray:
+        """The weights as a float64 numpy array, kept up to date in place as :meth:`_weight_list`
+        (read it at once: the next change of weights overwrites it)."""
+        self._weight_list()
+        return self._w_copy
+
     def lexical_items(self, words: tuple[str, ...], keep: Callable[[Lexeme], bool] | None = None):
         """The lexical items of ``words``: ``(category, lf, score, features, label)`` for every
         lexeme of these words (that ``keep`` accepts) in every template it fits."""
@@ -407,7 +413,11 @@ class Parser:
         from gal_ppl.ccg.learn import fit_supervised
 
         rate = learning_rate if learning_rate is not None else lr if lr is not None else self.learning_rate
-        fit_supervised(self, pairs, passes=passes, learning_rate=rate, seed=seed)
+        reuse, self.reuse_size = self.reuse_size, 0  # the lexicon grows at every step: parse afresh
+        try:
+            fit_supervised(self, pairs, passes=passes, learning_rate=rate, seed=seed)
+        finally:
+            self.reuse_size = reuse
         return self
 
     def save(self, directory) -> None:

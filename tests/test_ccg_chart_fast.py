@@ -262,15 +262,36 @@ def test_roots_copy_and_pickle_with_their_trees(learner_parser):
         _same_roots(clone(roots), cky_reference(tokens, p, 5, forms=10))
 
 
+def _piece_value(p: Parser, piece: tuple) -> float:
+    """What a recorded piece (:mod:`gal_ppl.ccg.window`) bounds, under the parser's weights:
+    a candidate's own score, or a stopped row's or rule's upper bound."""
+    from gal_ppl.ccg.chart_fast import _A, _B, _FEATS, _S, _SHARED
+
+    w = p.features.values()
+    dup = float(w[p._dup])
+    dpos = max(dup, 0.0)
+    if piece[0] == "c":
+        c = piece[1]
+        if c[_A] is None:
+            return float(w[c[_FEATS][0]] + w[c[_FEATS][1]] + w[c[_FEATS][2]])
+        return c[_A][_S] + c[_B][_S] + (dup if c[_SHARED] else 0.0)
+    if piece[0] == "r":
+        return piece[1][_S] + max(b[_S] for b in piece[2][piece[3]:]) + dpos
+    return max(a[_S] for a in piece[1][piece[2]:]) + max(b[_S] for b in piece[3]) + dpos
+
+
 @pytest.mark.parametrize("kind", ["trained", "normal", "ties"])
-def test_recorded_drop_bounds_hold(learner_parser, kind):
-    """The fast chart's recorded bound on what each (span, category) dropped (what the beam
-    reuse proves with) is at least the best dropped score of the reference chart, which makes
-    every candidate and cuts them (``_prune``), and exists wherever the reference dropped one."""
+def test_recorded_pieces_bound_what_the_beam_dropped(learner_parser, kind):
+    """The recorded chart (what the beam reuse proves with) is the fast chart itself, and its
+    pieces bound what each (span, category) dropped: the best dropped score of the reference
+    chart, which makes every candidate and cuts them (``_prune``), is at most the best piece
+    there, and a piece exists wherever the reference dropped one."""
     import math
 
     import gal_ppl.ccg.chart as chart_module
-    from gal_ppl.ccg.chart import _fast_chart, _interned
+    from gal_ppl.ccg.chart import _interned
+    from gal_ppl.ccg.chart_fast import _fast_chart
+    from gal_ppl.ccg.window import record_chart
 
     p, sentences = learner_parser
     g = torch.Generator().manual_seed({"trained": 1, "normal": 2, "ties": 3}[kind])
@@ -294,6 +315,15 @@ def test_recorded_drop_bounds_hold(learner_parser, kind):
             build_chart_reference(tokens, p, 3, max_words=2)
         finally:
             chart_module._prune = prune
-        fast = _fast_chart(tokens, p, 3, 2, True, record=True)
-        for (i, j, c), best in worst.items():
-            assert fast.drops[(i, j)][c] >= best, (s, i, j)
+        rec = record_chart(tokens, p, 3, 2)
+        fast = _fast_chart(tokens, p, 3, 2, True)
+        assert rec.cells.keys() == fast.cells.keys()
+        for span, cell in fast.cells.items():
+            assert rec.cells[span] == cell, (s, span)
+        best: dict = {}
+        for (i, j), pieces in rec.pieces.items():
+            for c, piece in pieces:
+                best[(i, j, c)] = max(best.get((i, j, c), -math.inf), _piece_value(p, piece))
+        for key, dropped in worst.items():
+            if key[1] - key[0] < len(tokens):  # the whole sentence's span is never pruned
+                assert best[key] >= dropped, (s, key)

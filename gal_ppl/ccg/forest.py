@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gal_ppl.ccg.chart import (
+from gal_ppl.ccg.chart_fast import (
     _A,
     _B,
     _CAT,
@@ -44,12 +44,10 @@ from gal_ppl.ccg.chart import (
     _J,
     _LF,
     _SHARED,
-    Scorer,
-    _is_set,
-    _logsumexp,
     _root_candidates,
     _root_items,
 )
+from gal_ppl.ccg.chart_items import Scorer, _is_set, _logsumexp
 from gal_ppl.ccg.window import RecordedChart
 
 __all__ = ["Forest", "Replay"]

@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Hashable
 
 import numpy as np
 
-from gal_ppl.ccg.chart import _fast_best_roots
+from gal_ppl.ccg.chart_fast import _fast_best_roots
 from gal_ppl.ccg.forest import Forest
 from gal_ppl.ccg.result import ParseResult
 from gal_ppl.ccg.window import RecordedChart, record_chart

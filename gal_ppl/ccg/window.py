@@ -22,24 +22,25 @@ from __future__ import annotations
 
 from bisect import insort
 
-from gal_ppl.ccg.chart import (
+from gal_ppl.ccg.chart_fast import (
     _CAT,
     _CONSTS,
     _LF,
     _S,
-    Scorer,
+    _fast_chart,
     _FastChart,
     _interned,
     _nodes,
     _rules,
     _step,
 )
+from gal_ppl.ccg.chart_items import Scorer
 
 __all__ = ["record_chart", "RecordedChart"]
 
 
 class RecordedChart(_FastChart):
-    """A :class:`~gal_ppl.ccg.chart._FastChart` with ``pieces``: ``{(i, j): [(id(category),
+    """A :class:`~gal_ppl.ccg.chart_fast._FastChart` with ``pieces``: ``{(i, j): [(id(category),
     piece), ...]}`` (see the module docstring)."""
 
     def __init__(self, tokens, scorer: Scorer):
@@ -48,9 +49,9 @@ class RecordedChart(_FastChart):
 
 
 def _record_span(chart: RecordedChart, tokens, scorer: Scorer, i: int, j: int, beam: int,
-                 max_words: int) -> None:
-    """Span ``i..j`` (not the whole sentence) as :func:`gal_ppl.ccg.chart._span` makes it,
-    with the pieces it drops."""
+                 max_words: int, allow_duplicates: bool = True) -> None:
+    """Span ``i..j`` (not the whole sentence) as :func:`gal_ppl.ccg.chart_fast._span` makes it
+    (with ``allow_duplicates``, as a parse does), with the pieces it drops."""
     tops: dict[int, list] = {}
     pieces: list[tuple] = []
     slot = 0
@@ -140,19 +141,6 @@ def _record_span(chart: RecordedChart, tokens, scorer: Scorer, i: int, j: int, b
 
 def record_chart(tokens, scorer: Scorer, beam: int, max_words: int) -> RecordedChart:
     """The fresh chart of every span but the whole sentence's, with its dropped pieces; the
-    spans visited as :func:`gal_ppl.ccg.chart._fast_chart` visits them."""
-    n = len(tokens)
-    chart = RecordedChart(tokens, scorer)
-    cells = chart.cells
-    starts: list[set[int]] = [set() for _ in range(n + 1)]
-    ends: list[set[int]] = [set() for _ in range(n + 1)]
-    for length in range(1, n):
-        for i in range(0, n - length + 1):
-            j = i + length
-            if length > max_words and (i + 1, j) not in cells and starts[i].isdisjoint(ends[j]):
-                continue
-            _record_span(chart, tokens, scorer, i, j, beam, max_words)
-            if (i, j) in cells:
-                starts[i].add(j)
-                ends[j].add(i)
-    return chart
+    spans visited as :func:`gal_ppl.ccg.chart_fast._fast_chart` visits them."""
+    return _fast_chart(tokens, scorer, beam, max_words, True, chart=RecordedChart(tokens, scorer),
+                       span=_record_span)

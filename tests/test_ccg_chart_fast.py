@@ -263,7 +263,7 @@ def test_roots_copy_and_pickle_with_their_trees(learner_parser):
 
 
 def _piece_value(p: Parser, piece: tuple) -> float:
-    """What a recorded piece (:mod:`gal_ppl.ccg.window`) bounds, under the parser's weights:
+    """What a recorded piece (:mod:`gal_ppl.ccg.record`) bounds, under the parser's weights:
     a candidate's own score, or a stopped row's or rule's upper bound."""
     from gal_ppl.ccg.chart_fast import _A, _B, _FEATS, _S, _SHARED
 
@@ -291,7 +291,7 @@ def test_recorded_pieces_bound_what_the_beam_dropped(learner_parser, kind):
     import gal_ppl.ccg.chart as chart_module
     from gal_ppl.ccg.chart import _interned
     from gal_ppl.ccg.chart_fast import _fast_chart
-    from gal_ppl.ccg.window import record_chart
+    from gal_ppl.ccg.record import record_chart
 
     p, sentences = learner_parser
     g = torch.Generator().manual_seed({"trained": 1, "normal": 2, "ties": 3}[kind])

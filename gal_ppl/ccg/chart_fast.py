@@ -341,7 +341,7 @@ def _fast_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_duplica
     """The nodes of every span but the whole sentence's. A span longer than ``max_words`` with
     no items right of its first word and no split into two spans with items has none itself.
     ``chart`` and ``span`` (default: a new chart, :func:`_span`) let a caller fill another
-    kind of chart span by span in the same order (:func:`gal_ppl.ccg.window.record_chart`)."""
+    kind of chart span by span in the same order (:func:`gal_ppl.ccg.record.record_chart`)."""
     n = len(tokens)
     chart = _FastChart(tokens, scorer) if chart is None else chart
     span = _span if span is None else span

@@ -1,7 +1,7 @@
 """One sentence's recorded beam as arrays, re-scored under new weights with numpy, and the
 proof that the fresh parse would keep the same beam (else a refusal: parse afresh).
 
-:class:`Forest` holds what does not depend on the weights θ (:func:`gal_ppl.ccg.window.record_chart`):
+:class:`Forest` holds what does not depend on the weights θ (:func:`gal_ppl.ccg.record.record_chart`):
 the kept items as a DAG (each with its children, or its features for a leaf), grouped by
 (span, category); the pieces each group's beam dropped; the whole sentence's candidates with
 their forms and root features. :meth:`Forest.replay` under θ':
@@ -48,7 +48,7 @@ from gal_ppl.ccg.chart_fast import (
     _root_items,
 )
 from gal_ppl.ccg.chart_items import Scorer, _is_set, _logsumexp
-from gal_ppl.ccg.window import RecordedChart
+from gal_ppl.ccg.record import RecordedChart
 
 __all__ = ["Forest", "Replay"]
 

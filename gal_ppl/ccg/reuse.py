@@ -1,6 +1,6 @@
 """Parse once per sentence per lexicon: the parser's default path, exactly the fresh parse.
 
-A sentence's parse records what the beam dropped (:func:`gal_ppl.ccg.window.record_chart`,
+A sentence's parse records what the beam dropped (:func:`gal_ppl.ccg.record.record_chart`,
 the fresh chart itself, so the first parse is the fresh one). Its next parse builds the
 record's arrays (:class:`~gal_ppl.ccg.forest.Forest`), and every later one re-scores them
 under the current weights with numpy and checks that every cut still holds strictly
@@ -30,8 +30,8 @@ import numpy as np
 
 from gal_ppl.ccg.chart_fast import _fast_best_roots
 from gal_ppl.ccg.forest import Forest
+from gal_ppl.ccg.record import RecordedChart, record_chart
 from gal_ppl.ccg.result import ParseResult
-from gal_ppl.ccg.window import RecordedChart, record_chart
 
 if TYPE_CHECKING:
     from gal_ppl.ccg.parser import Parser

@@ -395,7 +395,7 @@ class Parser:
     def reuse_stats(self) -> dict[str, int]:
         """What the beam reuse did (:class:`~gal_ppl.ccg.reuse.BeamReuse`): parses answered
         with unchanged weights (``same``) or a proved beam (``proved``), fresh parses recorded
-        and why (``new``, ``beam``, ``forms``), and the records held now."""
+        and why (``new``; rebuilds: ``bound``, ``tie``, ``lexicon``), and the records held now."""
         return dict(self._reuse.stats, entries=len(self._reuse))
 
     @property

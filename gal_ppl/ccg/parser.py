@@ -238,6 +238,12 @@ class Parser:
         self._w_of, self._w_version = w, w._version
         return self._w_list
 
+    def _weight_array(self) -> np.ndarray:
+        """The weights as a float64 numpy array, kept up to date in place as :meth:`_weight_list`
+        (read it at once: the next change of weights overwrites it)."""
+        self._weight_list()
+        return self._w_copy
+
     def lexical_items(self, words: tuple[str, ...], keep: Callable[[Lexeme], bool] | None = None):
         """The lexical items of ``words``: ``(category, lf, score, features, label)`` for every
         lexeme of these words (that ``keep`` accepts) in every template it fits."""
@@ -383,7 +389,7 @@ class Parser:
     def reuse_stats(self) -> dict[str, int]:
         """What the beam reuse did (:class:`~gal_ppl.ccg.reuse.BeamReuse`): parses answered
         with unchanged weights (``same``) or a proved beam (``proved``), fresh parses recorded
-        and why (``new``, ``beam``, ``forms``), and the records held now."""
+        and why (``new``; rebuilds: ``bound``, ``tie``, ``lexicon``), and the records held now."""
         return dict(self._reuse.stats, entries=len(self._reuse))
 
     @property
@@ -399,7 +405,11 @@ class Parser:
         """Supervised learning from (sentence, logical form) pairs; see :mod:`gal_ppl.ccg.learn`.
         ``learning_rate`` (or its old name ``lr``) overrides the constructor's for this fit."""
         rate = learning_rate if learning_rate is not None else lr if lr is not None else self.learning_rate
-        fit_supervised(self, pairs, passes=passes, learning_rate=rate, seed=seed)
+        reuse, self.reuse_size = self.reuse_size, 0  # the lexicon grows at every step: parse afresh
+        try:
+            fit_supervised(self, pairs, passes=passes, learning_rate=rate, seed=seed)
+        finally:
+            self.reuse_size = reuse
         return self
 
     def save(self, directory) -> None:

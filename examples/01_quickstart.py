@@ -32,9 +32,10 @@
 # from pointing), **bootstrap** (Section 5), **online EM** (Section 4.2, eqs. 8-9) and
 # **object selection** $\arg\max_G P(G \mid x, O)$ on an unseen scene.
 #
-# The parameters cell below is the size this page was executed at: small, so that it runs in
-# about a minute. The numbers it prints are those of this small size; the full
-# run (`--scenes 40 --passes 10`) and what it printed are in [the tutorials page](../tutorials.md).
+# The parameters cell below is the size this page was executed at: small, so that the site
+# builds in minutes. The numbers it prints are those of this small size; the full
+# run (`--scenes 40 --passes 10`), its command and what it printed are on
+# [the experiments page](../experiments.md#the-tutorials-at-full-size).
 
 # %% tags=["parameters"]
 out = "gal-quickstart"  # output folder

@@ -34,8 +34,8 @@
 # Before each lesson the page prints what the model would select; after it, what it learned.
 # At the end: the learned lexeme weights of every taught word, and the accuracy of each word's
 # classifier on unseen scenes. At this page's small size the teacher gives only a few lessons,
-# so the shape words (and some colours) are still mixed; the full run is on
-# [the tutorials page](../tutorials.md).
+# so the shape words (and some colours) are still mixed; the full run, its command and what it
+# printed are on [the experiments page](../experiments.md#the-tutorials-at-full-size).
 
 # %% tags=["parameters"]
 out = "gal-teach"  # output folder

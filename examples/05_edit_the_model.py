@@ -38,8 +38,8 @@
 # The page corrupts the training pointing (with probability `miss` the teacher drops one object
 # of a $G$ with two or more), trains one model with the paper's story and one with the noisy
 # story from the same bootstrap, and evaluates both on clean test scenes with the paper's
-# (exact) predictor. At this small size the two test scores say little; the full run is on
-# [the tutorials page](../tutorials.md).
+# (exact) predictor. At this small size the two test scores say little; the full run, its
+# command and what it printed are on [the experiments page](../experiments.md#the-tutorials-at-full-size).
 
 # %% tags=["parameters"]
 out = "gal-noisy"  # output folder
@@ -143,22 +143,36 @@ init = bootstrap(dataset, INITIAL, examples=split.init, parser_passes=2, seed=se
 # %% [markdown]
 # ## One missed object under both stories
 #
-# The same problem: the missed object makes it much less likely under the paper's story.
+# The same problem: the missed object makes it less likely under the paper's story than under
+# the edited one (checked here).
 
 # %%
 deterministic = {"collapsed": CollapsedStory, "joint": JointStory}[story]()
 noisy = {"collapsed": NoisyPointingCollapsed, "joint": NoisyPointing}[story](eps)
 stories = {"paper (deterministic pointing)": deterministic, f"edited (pointing noise eps={eps})": noisy}
-original = {e.id: e for e in split.train}
-missed = next((e for e in train if e.target != original[e.id].target), None)
-if missed is not None:
-    prob = init.problem(missed.sentence, dataset.scene(missed.scene), target=missed.target)
+original = {e.id: e for e in split.train + split.init}
+# the first corrupted training example that the bootstrapped parser can pose; if it knows none
+# of their words yet (new words are learned in training), a labelled example with one object
+# dropped the same way
+labelled_missed, _ = miss_one(split.init, 1.0, seed)
+candidates = [e for e in train + labelled_missed if e.target != original[e.id].target]
+missed = prob = None
+for e in candidates:
+    prob = init.problem(e.sentence, dataset.scene(e.scene), target=e.target)
     if prob is not None:
-        print(f"a missed object: \u201c{missed.sentence}\u201d, pointed at {list(missed.target)}")
-        with torch.no_grad():
-            for label, st in stories.items():
-                ll = float(EnumStrategy(st).log_likelihood(prob.detach()))
-                print(f"  log P(G|x,O) under the {label} story: {ll:.3f}")
+        missed = e
+        break
+if missed is None:
+    print("no corrupted example that the bootstrapped parser can pose: raise miss or max_train")
+else:
+    print(f"a missed object: \u201c{missed.sentence}\u201d, pointed at {list(missed.target)} "
+          f"(the sentence's objects: {list(original[missed.id].target)})")
+    with torch.no_grad():
+        lls = {label: float(EnumStrategy(st).log_likelihood(prob.detach())) for label, st in stories.items()}
+    for label, ll in lls.items():
+        print(f"  log P(G|x,O) under the {label} story: {ll:.3f}")
+    paper_ll, edited_ll = lls.values()
+    assert paper_ll < edited_ll, "the text above says the paper's story finds the missed object less likely"
 
 # %% [markdown]
 # ## Training with each story

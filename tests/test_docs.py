@@ -157,3 +157,23 @@ def test_readme_command_table_matches_the_cli():
 @pytest.mark.parametrize("doc", [d for d in DOCS], ids=lambda d: d.name)
 def test_fenced_blocks_are_closed(doc):
     assert doc.read_text(encoding="utf-8").count("\n```") % 2 == 0, f"{doc.name}: an unclosed ``` block"
+
+
+def test_real_frames_page_renders_without_frames(tmp_path, monkeypatch):
+    """The site's real-frames page when the frames are not there: ``$GAL_REAL_DATA`` names a
+    missing folder (as on a machine without the PCL frames). Executed as the site executes it
+    (a notebook, top to bottom), it runs without an error, writes nothing, and its output says
+    where it looked and where frames come from."""
+    jupytext = pytest.importorskip("jupytext")   # the docs extra
+    nbclient = pytest.importorskip("nbclient")
+    missing = tmp_path / "no-frames-here"
+    monkeypatch.setenv("GAL_REAL_DATA", str(missing))
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    nb = jupytext.read(REPO / "examples" / "04_real_kinect.py", fmt="py:percent")
+    nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
+                            resources={"metadata": {"path": str(tmp_path)}}).execute()
+    printed = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
+    assert f"no PCD/PLY frames found in {missing}" in printed, printed
+    assert "docs/perception.md" in printed and "docs/bring-your-own.md" in printed, printed
+    written = sorted(p.name for p in tmp_path.iterdir())
+    assert written == [], f"the page wrote {written} without frames"

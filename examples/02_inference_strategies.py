@@ -44,13 +44,13 @@
 out = "gal-inference"  # output folder
 data = None  # an existing dataset folder; None: render one into OUT/data
 model_dir = None  # a trained model folder; None: bootstrap one
-scenes = 6  # scenes to render without --data
+scenes = 6  # scenes to render without --data (the full run: 12)
 samples = [30, 100, 300]  # MC-SAT sample counts for the error curve (the full run: 30,...,3000)
 seeds = 1  # MC-SAT seeds per sample count (the full run: 3)
 seed = 0  # seed of the rendering and the bootstrap
 family = "mixed"  # family of coupling forms for part two: exists, relation or mixed
-objects = 5  # objects per generated problem (part two)
-problems = 2  # generated problems (part two)
+objects = 5  # objects per generated problem (part two; the full run: 6)
+problems = 2  # generated problems (part two; the full run: 4)
 
 # %% tags=["remove-cell"]
 # Run as a script, the command line sets the parameters above (--help lists them).

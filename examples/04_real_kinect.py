@@ -37,7 +37,7 @@
 # %% tags=["parameters"]
 frames = []  # PCD/PLY files or folders; none: the folder $GAL_REAL_DATA
 out = "gal-real"  # output folder
-model_dir = None  # a trained model folder; None: bootstrap one
+model_dir = None  # a trained model folder; None: bootstrap one (the full run: the quickstart's)
 data = None  # a synthetic dataset to bootstrap from; None: render one into OUT/data
 scenes = 6  # scenes to render for the bootstrap
 sentences = ["the blue one", "the yellow thing", "this is the cylinder"]  # sentences to select with

@@ -8,12 +8,13 @@
 #   bash scripts/build_docs.sh            # needs: .venv/bin/python -m pip install -e '.[docs]'
 #   bash scripts/build_docs.sh -E         # extra sphinx-build options: -E rebuilds everything
 #   GAL_DOCS_EXECUTE=cache bash scripts/build_docs.sh   # re-execute only notebooks whose code changed
+#   GAL_DOCS_EXECUTE=off bash scripts/build_docs.sh     # no notebook executed: links and references only
 #
 # The real-frames tutorial reads the PCL sample frames from $GAL_REAL_DATA, or, when it is
 # unset, from the project's data folder beside the repository if that is there (CI has it).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-case "${1:-}" in -h|--help) sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;; esac
+case "${1:-}" in -h|--help) sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;; esac
 PY=.venv/bin/python
 "$PY" -c "import sphinx, myst_nb, jupytext, furo, ipykernel" 2>/dev/null || {
     echo "build_docs: the docs tools are missing; run: .venv/bin/python -m pip install -e '.[docs]'" >&2; exit 1; }

@@ -134,8 +134,12 @@ def test_the_drawing_is_the_enforced_order():
             got = layer_of(module_name(p))
             assert got == n, f"the drawing puts {p} on layer {n}; tests/test_layers.py says {got}"
             placed[p] = n
-    # every package folder and every module directly in gal_ppl/ is on the drawing
-    needed = {f.rsplit("/", 1)[0] + "/" for f in module_files() if f.endswith("/__init__.py")}
+    # on the drawing: every module directly in gal_ppl/, every package directly in a root
+    # (gal_ppl/data/, models/, ...) and every subpackage that is a node of test_layers' table
+    # (inference/mcsat/, ...); a subpackage inside a node (a module split into a folder) needs no line
+    packages = [f.rsplit("/", 1)[0] + "/" for f in module_files() if f.endswith("/__init__.py")]
+    needed = {d for d in packages if d.count("/") == 1 or (d.startswith("gal_ppl/") and d.count("/") == 2)
+              or module_name(d) in LAYERS}
     needed |= {f for f in module_files() if f.count("/") == 1 and f.startswith("gal_ppl/")}
     needed -= {"gal_ppl/"}
     unplaced = sorted(needed - set(placed))

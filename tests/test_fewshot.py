@@ -5,6 +5,7 @@ that undo and reset restore; a new colour learned in three lessons on the tiny t
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -107,10 +108,15 @@ def test_one_classifier_reading_scores_its_laplace_evidence(model, data):
     _, _, _, ev = fit_empirical_bayes(x, y, ms.prior(model, "NEW0"))
     assert r.fit + r.occam == pytest.approx(ev, abs=1e-6)
     assert r.score == pytest.approx(ev, abs=1e-6)      # size_weight 0: the score is the evidence
-    # the size principle's term is -n+ log|h| on top of it
+    # the size principle's term on top of it: Σ_{o ∈ G} log P(o ∈ h) − n⁺ log|h|, with P(o ∈ h)
+    # and |h| (the mean membership over the lessons' objects) from the reading's own refit
     _, readings1 = ClassifierMStep(size_weight=1.0).reading_posteriors(model)
     r1 = readings1[r.form]
-    assert r1.score == pytest.approx(ev - r1.positives * torch.log(torch.tensor(r1.size)).item(), abs=1e-6)
+    theta = r1.refit["NEW0"].mean
+    member = torch.sigmoid(x @ theta[:-1] + theta[-1])
+    assert r1.size == pytest.approx(float(member.mean()), rel=1e-9)
+    size_term = float(torch.log(member[y > 0.5]).sum()) - int(y.sum()) * math.log(float(member.mean()))
+    assert r1.score == pytest.approx(ev + size_term, abs=1e-6)
     assert r1.positives == int(y.sum())
 
 

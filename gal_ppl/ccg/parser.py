@@ -12,7 +12,7 @@ them with torch from each derivation's feature indices, so autograd reaches
 from __future__ import annotations
 
 import re
-from typing import Callable
+from typing import Callable, Iterable
 
 import numpy as np
 import torch
@@ -215,6 +215,15 @@ class Parser:
     def lexeme_weights(self) -> dict[tuple[tuple[str, ...], tuple[str, ...]], float]:
         w = self.features.values()
         return {(l.words, l.constants): float(w[f]) for l, f in zip(self.lexicon.lexemes, self._lex_feat)}
+
+    def lexeme_feature_indices(self, words: Iterable[str]) -> list[int]:
+        """The feature indices (into ``weights``) of every lexeme containing one of ``words``
+        and of its lexeme-template items: the weights that say what those words mean."""
+        words = set(words)
+        taught = {li for li, lx in enumerate(self.lexicon.lexemes) if set(lx.words) & words}
+        idx = {self._lex_feat[li] for li in taught}
+        idx |= {f for (li, _), f in self._item_feat.items() if li in taught}
+        return sorted(idx)
 
     # ------------------------------------------------------------------ scoring (chart.Scorer)
     def _weight_list(self) -> list[float]:

@@ -41,6 +41,16 @@ def add_arguments(p):
     p.add_argument("--new", type=_new_count, default=3, metavar="K|auto",
                    help="new classifiers per channel (default 3); 'auto': one per unknown word on "
                         "every channel of the model, so distinct new words need not share one")
+    p.add_argument("--mstep", choices=("sgd", "laplace"), default="sgd",
+                   help="M-step of the new classifiers: 'sgd' (default, the paper's: one gradient "
+                        "step an update) or 'laplace' (refit to the Laplace MAP of the evidence of the "
+                        "last --window lessons, gal_ppl.learning.laplace_mstep; known classifiers and "
+                        "the parser keep the SGD step)")
+    p.add_argument("--window", type=positive_int, default=64, metavar="N",
+                   help="with --mstep laplace: lessons kept as evidence (older ones are folded into "
+                        "the priors; default 64)")
+    p.add_argument("--refit-every", type=positive_int, default=1, metavar="K",
+                   help="with --mstep laplace: updates between refits (default 1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in MODEL2")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -58,6 +68,14 @@ def _online_em():
     from gal_ppl.learning import OnlineEM
 
     return OnlineEM
+
+
+def _msteps(args):
+    if getattr(args, "mstep", "sgd") != "laplace":
+        return None
+    from gal_ppl.learning.laplace_mstep import LaplaceMStep
+
+    return [LaplaceMStep(max_lessons=args.window, refit_every=args.refit_every)]
 
 
 def run(args) -> int:
@@ -81,7 +99,7 @@ def run(args) -> int:
                            decay=args.decay, seed=args.seed,
                            new_classifiers=("auto" if args.new == "auto" else
                                             {"color": args.new, "shape": args.new}),
-                           progress=not args.quiet, checkpoint=args.out,
+                           progress=not args.quiet, checkpoint=args.out, msteps=_msteps(args),
                            batch_size=_protocol_batch_size() if args.batch_size is None else args.batch_size)
         if args.resume and OnlineEM.load_state(args.out) is not None:
             model, learner = learner.resume(args.out, ds)

@@ -68,6 +68,7 @@ class LaplaceMStep(MStep):
                                      known_precision=known_precision)
         self.model = None
         self.updates_ = 0
+        self._pending: Mapping[str, Any] | None = None   # a checkpoint's state read before bind
 
     def owns(self, name: str) -> bool:
         c = _classifier_of(name)
@@ -77,6 +78,9 @@ class LaplaceMStep(MStep):
 
     def bind(self, model: Any) -> None:
         self.model = model
+        if self._pending is not None:   # resume: OnlineEM loads the checkpoint before the run binds
+            state, self._pending = self._pending, None
+            self.load_state_dict(state)
 
     def update(self, params: Mapping[str, torch.Tensor], records: Sequence[Any] | None, t: int, n: int) -> None:
         if self.model is None:
@@ -114,7 +118,10 @@ class LaplaceMStep(MStep):
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         self.updates_ = int(state.get("updates", 0))
-        if self.model is None or "lessons" not in state:
+        if "lessons" not in state:
+            return
+        if self.model is None:
+            self._pending = dict(state)
             return
         st = state_of(self.model)
         st.folded = int(state.get("folded", 0))

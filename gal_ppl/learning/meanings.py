@@ -11,7 +11,7 @@ integrating the classifiers' parameters out, and, among equally good ones, the *
 
     log S(z) = Σ_l log P(G_l | z, θ̂_z)                                   (fit)
              + Σ_{c ∈ new(z)} [ −½ (θ̂_zc − m_c)ᵀ P_c (θ̂_zc − m_c) − ½ log det(P_c⁻¹ H_zc) ]   (Occam)
-             − γ · n⁺ · log |h_z|                                          (size)
+             + γ · Σ_l Σ_{o ∈ G_l} log( P(o ∈ z(w)) / |h_z| )               (size)
 
 - ``θ̂_z``: the classifiers' weights, with each *new* classifier ``c`` of ``z`` (one still
   being learned) refitted to the labels ``z`` implies, ``E[w_oc | z, G_l]`` (``[o ∈ G_l]``
@@ -22,9 +22,14 @@ integrating the classifiers' parameters out, and, among equally good ones, the *
   that a trained classifier already explains does not;
 - ``|h_z|``: the reading's extension size, the mean over the lessons' objects of
   ``P(o ∈ z(w))`` (``Π_{c ∈ z} σ(θ_c·x̃_o)`` for a conjunction of attributes), and ``n⁺`` the
-  number of pointed-at objects: the size principle ``P(X | h) = |h|^{-n}`` as a prior
-  favouring tighter extensions, weighted by ``γ`` (``size_weight``); readings of other
-  shapes (negations, relations) get no size term.
+  number of pointed-at objects: the size principle ``P(X | h) = Π_i [x_i ∈ h] / |h|``
+  (Xu & Tenenbaum's ``|h|^{-n}`` for a hypothesis that contains the examples) with the
+  indicator softened to ``P(o ∈ z(w))``, favouring tighter extensions, weighted by ``γ``
+  (``size_weight``); readings of other shapes (negations, relations) get no size term. The
+  indicator matters: without it a reading whose extension is tiny because it leaves the
+  pointed-at objects *out* (``sphere`` for lessons pointing at bricks) would gain
+  ``−n⁺ log |h|`` for being tight, more than its poor fit costs (measured: brick taught in
+  5 lessons went to "sphere" in a validation draw).
 
 The posterior over the readings of lesson ``l`` is ``q_l(z) ∝ P₀(z | x_l) S(z)``, ``P₀`` the
 parser's distribution with the taught words' lexeme weights at their initial 0 (so the
@@ -198,7 +203,7 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
             _, ld_p = torch.linalg.slogdet(prior.precision)
             r.occam += float(-0.5 * d @ (prior.precision @ d) - 0.5 * (ld_h - ld_p))
         conj = conjunctive_classifiers(z)
-        sizes, n_obj = 0.0, 0
+        sizes, n_obj, in_h = 0.0, 0, 0.0
         for li, i in where:
             les = lessons[li]
             logits = les.problem.logits.detach().clone().to(torch.float64)
@@ -216,11 +221,17 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
             if conj is not None:
                 ks = [les.problem.classifiers.index(c) for c in conj if c in les.problem.classifiers]
                 if len(ks) == len(conj):
-                    sizes += float(torch.sigmoid(logits[:, ks]).prod(1).sum())
+                    member = torch.sigmoid(logits[:, ks]).prod(1)
+                    sizes += float(member.sum())
                     n_obj += logits.shape[0]
+                    if les.problem.target is not None:
+                        pos = member[les.problem.target.bool()]
+                        in_h += float(torch.log(pos.clamp_min(1e-12)).sum())
         if conj is not None and n_obj:
             r.size = max(sizes / n_obj, 1e-12)
-        size_term = -float(size_weight) * r.positives * math.log(r.size) if r.size is not None else 0.0
+        # Σ_{i ∈ G} log P(o_i ∈ h) − n⁺ log|h|: the size principle's [x ∈ h] / |h| per example,
+        # so a tight extension that leaves out the pointed-at objects gains nothing from it
+        size_term = float(size_weight) * (in_h - r.positives * math.log(r.size)) if r.size is not None else 0.0
         r.score = r.fit + r.occam + size_term
         readings[f] = r
     for les in lessons:
@@ -239,13 +250,9 @@ def _classifiers_of(z: Any) -> list[str]:
 
 
 def taught_features(model: Any, words: set[str]) -> list[int]:
-    """The parser's feature indices of the taught words' lexemes and their lexeme-template items."""
-    parser = model.parser
-    lex = parser.lexicon.lexemes
-    taught = {li for li, lx in enumerate(lex) if set(lx.words) & words}
-    idx = {parser._lex_feat[li] for li in taught}
-    idx |= {f for (li, _), f in parser._item_feat.items() if li in taught}
-    return sorted(idx)
+    """The parser's feature indices of the taught words' lexemes and their lexeme-template items
+    (:meth:`gal_ppl.ccg.parser.Parser.lexeme_feature_indices`)."""
+    return model.parser.lexeme_feature_indices(words)
 
 
 def fit_parser_to_readings(model: Any, lessons: Sequence[LessonReadings], words: set[str],

@@ -1,0 +1,90 @@
+"""Passes of ``gal train`` to the final Joint F1: the paper's SGD M-step against the Laplace one.
+
+Issue 23's protocol item: the paper protocol (``gal experiment paper``: toys, the seed-0 split,
+a model bootstrapped on the supervised examples of the six initial attributes, online EM over
+the training examples' pointing, minibatches of 4) should reach its final Joint F1 within 2
+passes with the Laplace M-step of the new classifiers
+(:class:`gal_ppl.learning.laplace_mstep.LaplaceMStep`, ``gal train --mstep laplace``), its
+final F1 not lower than the SGD learner's. Both learners run here from the same bootstrapped
+model, the same examples and seed, and the test examples' Joint F1 (micro, as ``gal experiment
+paper`` reports it) is measured after every pass; the script prints the curves, the first pass
+within ``--within`` (default 0.01) of each learner's final F1, and the seconds per pass.
+
+    .venv/bin/python benchmarks/laplace_train_passes.py --passes 10
+    .venv/bin/python benchmarks/laplace_train_passes.py --passes 3 --learners laplace
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+
+def main(args) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    from gal_ppl.bootstrap import bootstrap
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.evaluation import evaluate_model
+    from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.inference import get_strategy
+    from gal_ppl.joint import JointModel
+    from gal_ppl.learning import OnlineEM
+    from gal_ppl.learning.laplace_mstep import LaplaceMStep
+    from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE
+    from gal_ppl.perception import featurize_dataset
+    from gal_ppl.synth.benchmark import ensure_benchmark
+
+    root = Path(args.out or Path(tempfile.gettempdir()) / "gal-fewshot-teaching")
+    root.mkdir(parents=True, exist_ok=True)
+    data = featurize_dataset(load_dataset(ensure_benchmark(root / f"toys{args.scenes}", scenes=args.scenes,
+                                                           seed=0, progress=False)), progress=False)
+    split = paper_split(data, seed=args.seed, initial=INITIAL)
+    folder = root / ("model-" + "-".join(INITIAL) + ("" if args.seed == 0 else f"-split{args.seed}"))
+    if not (folder / "model.json").exists():
+        bootstrap(data, list(INITIAL), examples=split.init, seed=args.seed).save(folder)
+    strategy = get_strategy("exact")
+    print(f"{args.scenes} toys scenes, split seed {args.seed}: {len(split.train)} training examples "
+          f"(pointing only), {len(split.test)} test examples; minibatches of {PROTOCOL_BATCH_SIZE}")
+    finals = {}
+    for name in [n for n in args.learners.split(",") if n]:
+        model = JointModel.load(folder)
+        curve, secs = [], []
+        t_last = [time.perf_counter()]
+
+        def callback(k, m, stats, curve=curve, secs=secs, t_last=t_last):
+            secs.append(time.perf_counter() - t_last[0])
+            scores, _ = evaluate_model(m, data, strategy, split.test)
+            curve.append(float(scores.f1))
+            print(f"  {name:>8} pass {k + 1}: Joint F1 {scores.f1:.3f}  ({secs[-1]:.1f} s training, "
+                  f"{stats.updates} updates)", flush=True)
+            t_last[0] = time.perf_counter()
+
+        msteps = ([LaplaceMStep(max_lessons=args.window, refit_every=args.refit_every)]
+                  if name == "laplace" else None)
+        learner = OnlineEM(inference=strategy, passes=args.passes, seed=args.seed, progress=False,
+                           callback=callback, batch_size=PROTOCOL_BATCH_SIZE, msteps=msteps)
+        learner.fit(model, data, split.train)
+        final = curve[-1]
+        first = next(i + 1 for i, f in enumerate(curve) if f >= final - args.within)
+        finals[name] = final
+        print(f"{name:>8}: final Joint F1 {final:.3f} after {args.passes} passes; first within "
+              f"{args.within} of it: pass {first}; mean {sum(secs) / len(secs):.1f} s a pass", flush=True)
+    if "sgd" in finals and "laplace" in finals:
+        print(f"final Joint F1, laplace - sgd: {finals['laplace'] - finals['sgd']:+.3f}")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenes", type=int, default=142)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--passes", type=int, default=10)
+    ap.add_argument("--learners", default="sgd,laplace")
+    ap.add_argument("--window", type=int, default=64)
+    ap.add_argument("--refit-every", type=int, default=1)
+    ap.add_argument("--within", type=float, default=0.01)
+    ap.add_argument("--out", default=None, help="cache folder for data and models (shared with fewshot_teaching.py)")
+    main(ap.parse_args())

@@ -63,7 +63,8 @@ def main(args) -> None:
                   f"{stats.updates} updates)", flush=True)
             t_last[0] = time.perf_counter()
 
-        msteps = ([LaplaceMStep(max_lessons=args.window, refit_every=args.refit_every)]
+        msteps = ([LaplaceMStep(max_lessons=args.window, refit_every=args.refit_every, estep=args.estep,
+                                 labels=args.labels)]
                   if name == "laplace" else None)
         learner = OnlineEM(inference=strategy, passes=args.passes, seed=args.seed, progress=False,
                            callback=callback, batch_size=PROTOCOL_BATCH_SIZE, msteps=msteps)
@@ -83,8 +84,12 @@ if __name__ == "__main__":
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--passes", type=int, default=10)
     ap.add_argument("--learners", default="sgd,laplace")
-    ap.add_argument("--window", type=int, default=64)
-    ap.add_argument("--refit-every", type=int, default=1)
+    ap.add_argument("--window", type=int, default=4096, help="as gal train --window")
+    ap.add_argument("--refit-every", type=int, default=8, help="as gal train --refit-every")
+    ap.add_argument("--estep", choices=("stored", "rerun"), default="stored",
+                    help="the Laplace M-step's E-step (gal train's is 'stored')")
+    ap.add_argument("--labels", choices=("marginal", "responsibility", "hard"), default="hard",
+                    help="the stored labels (gal train's: 'hard', chosen on split seed 1)")
     ap.add_argument("--within", type=float, default=0.01)
     ap.add_argument("--out", default=None, help="cache folder for data and models (shared with fewshot_teaching.py)")
     main(ap.parse_args())

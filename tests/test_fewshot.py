@@ -311,3 +311,85 @@ def test_laplace_mstep_plugs_into_online_em(toys, data):
     assert [r.scene for r in st2.lessons] == [r.scene for r in st.lessons] and st2.folded == 3
     for c in st.priors:
         assert torch.allclose(st2.priors[c].precision, st.priors[c].precision)
+
+
+def test_incremental_em_keeps_each_lessons_latest_labels_and_refits_to_them(toys, data):
+    """``estep="stored"`` (gal train --mstep laplace): a lesson seen again replaces its labels
+    (two passes over 8 lessons keep 8, not 16); the bank holds the Laplace MAP of exactly the
+    stored labels (oracle: the gradient of L, computed apart, is 0 there); past the window
+    the oldest lessons are folded into the priors."""
+    from gal_ppl.experiments.splits import paper_split
+    from gal_ppl.joint import JointModel
+    from gal_ppl.learning import OnlineEM
+    from gal_ppl.learning.laplace_mstep import LaplaceMStep
+
+    exs = paper_split(data, seed=0).train[:8]
+    for labels in ("marginal", "hard"):
+        model = JointModel.load(toys[1])
+        plug = LaplaceMStep(max_lessons=100, refit_every=1, estep="stored", labels=labels)
+        OnlineEM(passes=2, progress=False, msteps=[plug], batch_size=2).fit(model, data, exs)
+        assert 0 < len(plug.evidence_) <= len(exs)
+        st = state_of(model)
+        assert st.folded == 0 and not st.lessons
+        for c in [c for c in model.bank.names if c.startswith("NEW")]:
+            parts = [(ch[model.bank.channel_of[c]], lab[c]) for ch, lab in plug.evidence_.values() if c in lab]
+            if not parts:
+                continue
+            x = _std(model.bank, model.bank.channel_of[c], torch.cat([p[0] for p in parts]))
+            y = torch.cat([p[1][0] for p in parts])
+            s = torch.cat([p[1][1] for p in parts])
+            assert ((y >= 0) & (y <= 1)).all() and ((s > 0) & (s <= 1)).all()
+            theta = torch.cat([model.bank.weight[c].detach(), model.bank.bias[c].detach().reshape(1)]).to(DT)
+            prior = plug.mstep.prior(model, c)
+            xa = augment(x)
+            grad = xa.T @ (s * (y - torch.sigmoid(xa @ theta))) - prior.precision @ (theta - prior.mean)
+            assert float(grad.norm()) < 1e-3 * (1 + float(theta.norm()))
+    # a window of 3: the rest folded, and a checkpoint brings the evidence back
+    model = JointModel.load(toys[1])
+    plug = LaplaceMStep(max_lessons=3, estep="stored", labels="hard")
+    OnlineEM(passes=1, progress=False, msteps=[plug], batch_size=1).fit(model, data, exs)
+    assert len(plug.evidence_) == 3 and state_of(model).folded >= 1
+    import json
+
+    saved = json.loads(json.dumps(plug.state_dict()))
+    other = LaplaceMStep(max_lessons=3, estep="stored", labels="hard")
+    other.load_state_dict(saved)                 # before bind, as OnlineEM.resume does
+    twin = JointModel.load(toys[1])
+    other.bind(twin)
+    assert list(other.evidence_) == list(plug.evidence_)
+    assert state_of(twin).folded == state_of(model).folded
+
+
+def test_responsibility_labels_are_the_readings_that_use_the_classifier(toys, data):
+    """The de-mixed label ``(q(w) − (1 − P_u) σ(a)) / P_u`` equals ``Σ_{z uses c} q(z) E[w | z, G]
+    / P_u``, each ``E[w | z, G]`` from the exact posterior of that reading alone."""
+    from types import SimpleNamespace
+
+    from gal_ppl.inference import get_strategy
+    from gal_ppl.joint import JointModel, scene_features
+    from gal_ppl.learning import add_new_words
+    from gal_ppl.learning.laplace_mstep import LaplaceMStep
+    from gal_ppl.learning.meanings import _single
+    from gal_ppl.logic import classifiers_of
+
+    model = JointModel.load(toys[1])
+    add_new_words(model, [SENTENCE], {"color": 1, "shape": 1}, seed=0, init_scale=0.5)
+    scene = data.scene("s001")
+    feats = scene_features(scene, sorted(set(model.bank.channels)))
+    target = blue(scene)
+    problem = model.problem(SENTENCE, scene, target=target, features=feats).detach()
+    exact = get_strategy("exact")
+    q = exact.posterior(problem)
+    plug = LaplaceMStep(estep="stored", labels="responsibility")
+    plug.bind(model)
+    lesson = SimpleNamespace(sentence=SENTENCE, scene=scene, target=target, features=feats)
+    plug._store([SimpleNamespace(lesson=lesson, problem=problem, posterior=q, index=0)])
+    (_, labels), = plug.evidence_.values()
+    assert labels
+    for c, (y, s) in labels.items():
+        k = problem.classifiers.index(c)
+        uses = [i for i, z in enumerate(problem.logical_forms) if c in classifiers_of(z)]
+        pu = float(q.z[uses].sum())
+        want = sum(float(q.z[i]) * exact.posterior(_single(problem, i)).w[:, k].double() for i in uses) / pu
+        assert torch.allclose(y, want.clamp(0, 1), atol=1e-6)
+        assert torch.allclose(s, torch.full_like(s, pu))

@@ -43,14 +43,15 @@ def add_arguments(p):
                         "every channel of the model, so distinct new words need not share one")
     p.add_argument("--mstep", choices=("sgd", "laplace"), default="sgd",
                    help="M-step of the new classifiers: 'sgd' (default, the paper's: one gradient "
-                        "step an update) or 'laplace' (refit to the Laplace MAP of the evidence of the "
-                        "last --window lessons, gal_ppl.learning.laplace_mstep; known classifiers and "
-                        "the parser keep the SGD step)")
-    p.add_argument("--window", type=positive_int, default=64, metavar="N",
-                   help="with --mstep laplace: lessons kept as evidence (older ones are folded into "
-                        "the priors; default 64)")
-    p.add_argument("--refit-every", type=positive_int, default=1, metavar="K",
-                   help="with --mstep laplace: updates between refits (default 1)")
+                        "step an update) or 'laplace' (incremental EM: refit to the Laplace MAP of every "
+                        "kept lesson's latest labels under its most probable reading, "
+                        "gal_ppl.learning.laplace_mstep; known classifiers and the parser keep the "
+                        "SGD step)")
+    p.add_argument("--window", type=positive_int, default=4096, metavar="N",
+                   help="with --mstep laplace: distinct lessons whose soft labels are kept (older "
+                        "ones are folded into the priors; default 4096)")
+    p.add_argument("--refit-every", type=positive_int, default=8, metavar="K",
+                   help="with --mstep laplace: updates between refits (default 8)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in MODEL2")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -75,7 +76,8 @@ def _msteps(args):
         return None
     from gal_ppl.learning.laplace_mstep import LaplaceMStep
 
-    return [LaplaceMStep(max_lessons=args.window, refit_every=args.refit_every)]
+    return [LaplaceMStep(max_lessons=args.window, refit_every=args.refit_every, estep="stored",
+                         labels="hard")]
 
 
 def run(args) -> int:

@@ -64,7 +64,7 @@ def main(args) -> None:
             t_last[0] = time.perf_counter()
 
         msteps = ([LaplaceMStep(max_lessons=args.window, refit_every=args.refit_every, estep=args.estep,
-                                 labels=args.labels)]
+                                 labels=args.labels, classifiers=args.classifiers)]
                   if name == "laplace" else None)
         learner = OnlineEM(inference=strategy, passes=args.passes, seed=args.seed, progress=False,
                            callback=callback, batch_size=PROTOCOL_BATCH_SIZE, msteps=msteps)
@@ -90,6 +90,8 @@ if __name__ == "__main__":
                     help="the Laplace M-step's E-step (gal train's is 'stored')")
     ap.add_argument("--labels", choices=("marginal", "responsibility", "hard"), default="hard",
                     help="the stored labels (gal train's: 'hard', chosen on split seed 1)")
+    ap.add_argument("--classifiers", choices=("new", "all"), default="all",
+                    help="what the Laplace M-step refits (gal train's: 'all', known ones in a trust region)")
     ap.add_argument("--within", type=float, default=0.01)
     ap.add_argument("--out", default=None, help="cache folder for data and models (shared with fewshot_teaching.py)")
     main(ap.parse_args())

@@ -393,3 +393,24 @@ def test_responsibility_labels_are_the_readings_that_use_the_classifier(toys, da
         want = sum(float(q.z[i]) * exact.posterior(_single(problem, i)).w[:, k].double() for i in uses) / pu
         assert torch.allclose(y, want.clamp(0, 1), atol=1e-6)
         assert torch.allclose(s, torch.full_like(s, pu))
+
+
+def test_gal_train_mstep_laplace_trains_checkpoints_and_resumes(toys, tmp_path):
+    import json
+
+    from gal_ppl.cli import main
+
+    data_dir, init = toys
+    out = tmp_path / "m"
+    args = ["train", str(data_dir), "--init", str(init), "-o", str(out), "--mstep", "laplace", "--quiet"]
+    assert main(args + ["--passes", "1"]) == 0
+    state = json.loads((out / "learner.json").read_text())
+    plug = state["msteps"][0]
+    assert "LaplaceMStep" in state["config"]["msteps"][0] and "'stored'" in state["config"]["msteps"][0]
+    assert plug["evidence"] and plug["updates"] > 0
+    assert main(args + ["--passes", "2", "--resume"]) == 0
+    state2 = json.loads((out / "learner.json").read_text())
+    assert state2["passes_done"] == 2
+    # the second pass revisited the same lessons: their labels were replaced, not added
+    assert len(state2["msteps"][0]["evidence"]) == len(plug["evidence"])
+    assert state2["msteps"][0]["updates"] == 2 * plug["updates"]

@@ -45,8 +45,8 @@ def add_arguments(p):
                    help="M-step of the new classifiers: 'sgd' (default, the paper's: one gradient "
                         "step an update) or 'laplace' (incremental EM: refit to the Laplace MAP of every "
                         "kept lesson's latest labels under its most probable reading, "
-                        "gal_ppl.learning.laplace_mstep; known classifiers and the parser keep the "
-                        "SGD step)")
+                        "gal_ppl.learning.laplace_mstep; known classifiers too, each held in a trust "
+                        "region around its weights; the parser keeps the SGD step)")
     p.add_argument("--window", type=positive_int, default=4096, metavar="N",
                    help="with --mstep laplace: distinct lessons whose soft labels are kept (older "
                         "ones are folded into the priors; default 4096)")
@@ -77,7 +77,7 @@ def _msteps(args):
     from gal_ppl.learning.laplace_mstep import LaplaceMStep
 
     return [LaplaceMStep(max_lessons=args.window, refit_every=args.refit_every, estep="stored",
-                         labels="hard")]
+                         labels="hard", classifiers="all")]
 
 
 def run(args) -> int:

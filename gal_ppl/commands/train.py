@@ -42,16 +42,12 @@ def add_arguments(p):
                    help="new classifiers per channel (default 3); 'auto': one per unknown word on "
                         "every channel of the model, so distinct new words need not share one")
     p.add_argument("--mstep", choices=("sgd", "laplace"), default="sgd",
-                   help="M-step of the new classifiers: 'sgd' (default, the paper's: one gradient "
-                        "step an update) or 'laplace' (incremental EM: refit to the Laplace MAP of every "
-                        "kept lesson's latest labels under its most probable reading, "
-                        "gal_ppl.learning.laplace_mstep; known classifiers too, each held in a trust "
-                        "region around its weights; the parser keeps the SGD step)")
+                   help="classifier M-step: sgd (default, the paper's) or laplace (incremental EM "
+                        "to the Laplace MAP; docs/model.md)")
     p.add_argument("--window", type=positive_int, default=4096, metavar="N",
-                   help="with --mstep laplace: distinct lessons whose soft labels are kept (older "
-                        "ones are folded into the priors; default 4096)")
+                   help="laplace: lessons kept (default 4096)")
     p.add_argument("--refit-every", type=positive_int, default=8, metavar="K",
-                   help="with --mstep laplace: updates between refits (default 8)")
+                   help="laplace: updates between refits (default 8)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in MODEL2")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

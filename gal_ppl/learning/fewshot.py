@@ -305,7 +305,8 @@ def fewshot_lesson(model: Any, learner: Any, data: Any, example: Any, scene: Any
     steps are undone (that group's M-step is the refit). ``scene`` has the lesson's (known)
     objects only; ``words``: the sentence's words that were new to the parser (their lexemes'
     weights are what the lessons teach). Returns ``posteriors`` (the classifiers' Laplace
-    posteriors after the last refit)."""
+    posteriors after the last refit) and ``readings`` (the competing readings of the
+    sentence with their posterior probabilities, :func:`_readings_of`)."""
     from gal_ppl.learning.meanings import fit_parser_to_readings
 
     mstep = ClassifierMStep(strategy) if mstep is None else mstep
@@ -314,12 +315,14 @@ def fewshot_lesson(model: Any, learner: Any, data: Any, example: Any, scene: Any
     st.words |= set(words)
     per = max(1, int(passes) // max(1, int(rounds)))
     posteriors: dict[str, LaplacePosterior] = {}
+    shown: list[dict[str, Any]] = []
     for _ in range(max(1, int(rounds))):
         if parser_mstep and mstep.readings:
             # one reading posterior serves both M-steps of the round (it does not depend on
             # the parser's learned weights: P₀ has the taught words' lexemes at 0)
             mstep._fold(model)
             lessons, readings = mstep.reading_posteriors(model)
+            shown = _readings_of(lessons, example.sentence)
             st.reading_fits = {f: dict(r.refit) for f, r in readings.items() if r.refit}
             posteriors = mstep.refit(model, evidence=mstep._estep_readings(model, st.lessons, None, lessons))
             fit_parser_to_readings(model, lessons, set(st.words))
@@ -335,7 +338,17 @@ def fewshot_lesson(model: Any, learner: Any, data: Any, example: Any, scene: Any
             _restore(model.bank, saved)
     if not (parser_mstep and mstep.readings):
         posteriors = mstep.refit(model)
-    return {"posteriors": posteriors}
+    return {"posteriors": posteriors, "readings": shown}
+
+
+def _readings_of(lessons: Sequence[Any], sentence: str, top: int = 8) -> list[dict[str, Any]]:
+    """The readings' posterior ``q(z)`` of the newest kept lesson of ``sentence``
+    (:mod:`~gal_ppl.learning.meanings`), largest first: ``[{"form", "p"}]``, at most ``top``."""
+    for les in reversed(list(lessons)):
+        if les.record.sentence == sentence:
+            pairs = sorted(zip(les.forms, les.q.tolist()), key=lambda fp: -fp[1])[:top]
+            return [{"form": f, "p": float(p)} for f, p in pairs]
+    return []
 
 
 def start_new_classifiers(model: Any, mstep: ClassifierMStep | None = None) -> list[str]:

@@ -64,8 +64,9 @@ def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
     step size ``learning_rate`` (the learner's schedule ``α_t = α_0 / (1 + c t)``; the default
     0.1 is the paper's). Returns what was added (``new_constants``, ``unknown_words``), the
     learner's mean ``log P(G|x,O)`` per pass (``log_likelihoods``), the number of ``updates``,
-    and ``skipped``: updates skipped because ``P(G|x,O) = 0`` (no reading of the sentence can
-    select ``G``).
+    ``skipped``: updates skipped because ``P(G|x,O) = 0`` (no reading of the sentence can
+    select ``G``), and with ``mstep`` ``readings``: the sentence's competing readings with their
+    posterior probabilities after the lesson (``[{"form", "p"}]``, largest first).
 
     ``mstep`` (default): the classifiers are not stepped but refitted to the evidence of every
     kept lesson (:func:`gal_ppl.learning.fewshot.fewshot_lesson`: ``rounds`` rounds of E-step,
@@ -75,6 +76,7 @@ def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
     from gal_ppl.inference import get_strategy
 
     OnlineEM, _ = learner_classes()
+    readings: list[dict[str, Any]] = []
     ids = set(scene.object_ids)
     bad = sorted(set(target) - ids)
     if bad:
@@ -95,8 +97,9 @@ def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
         from gal_ppl.learning.fewshot import fewshot_lesson, start_new_classifiers
 
         start_new_classifiers(model)   # a new classifier starts at its prior mean, not at noise
-        fewshot_lesson(model, learner, data, example, scene, passes=int(passes), strategy=inference,
-                       rounds=rounds, words=unknown_words(model, sentence) + list(added["unknown_words"]))
+        fs = fewshot_lesson(model, learner, data, example, scene, passes=int(passes), strategy=inference,
+                            rounds=rounds, words=unknown_words(model, sentence) + list(added["unknown_words"]))
+        readings = fs.get("readings", [])
     elif hasattr(learner, "partial_fit"):  # one pass over the lesson per call, nothing reset
         for _ in range(int(passes)):
             learner.partial_fit(model, data, [example])
@@ -106,4 +109,4 @@ def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
     lls = [float(getattr(s, "mean_log_likelihood", float("nan"))) for s in history]
     skipped = sum(int(getattr(s, "skipped_inconsistent", 0)) for s in history)
     return {**added, "log_likelihoods": lls, "skipped": skipped, "updates":
-            sum(int(getattr(s, "updates", 0)) for s in history)}
+            sum(int(getattr(s, "updates", 0)) for s in history), "readings": readings}

@@ -213,7 +213,7 @@ class TeachingSession:
             return {"lesson": lesson, "lessons": len(self._history), "taught_words": sorted(self.taught_words),
                     "before": before, "after": after,
                     "lexemes_before": lex_before, "lexemes_after": self.lexemes(sentence),
-                    "log_likelihoods": info.get("log_likelihoods", [])}
+                    "log_likelihoods": info.get("log_likelihoods", []), "readings": info.get("readings", [])}
 
     def lessons(self) -> list[dict[str, Any]]:
         with self.lock:

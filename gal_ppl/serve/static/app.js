@@ -3,7 +3,8 @@
 
 const $ = (sel) => document.querySelector(sel);
 const state = { scene: null, objects: [], clicked: new Set(), selected: [], labels: null,
-                base: null, question: null, token: null };
+                base: null, question: null, token: null,
+                readingHistory: [] };  // per lesson still in the history: {sentence, readings}
 
 function fmt(x, d = 3) { return (x === null || x === undefined) ? "-" : Number(x).toFixed(d); }
 function esc(s) { return String(s).replace(/[&<>"]/g, (c) => ({"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;"}[c])); }
@@ -141,7 +142,34 @@ async function look() {
 // ------------------------------------------------------------------ teaching
 function hideLesson() {
   $("#lesson").hidden = true;
-  $("#lesson-selection").innerHTML = ""; $("#lexemes").innerHTML = "";
+  $("#lesson-selection").innerHTML = ""; $("#lexemes").innerHTML = ""; $("#readings").innerHTML = "";
+}
+
+// the competing readings of the taught sentence, P(z) after this lesson, and how they moved
+// over the lessons of that sentence still in the history (a small chart: one line a reading)
+function readingsView(sentence) {
+  const hist = state.readingHistory.filter((h) => h.sentence === sentence && h.readings.length);
+  if (!hist.length) return "";
+  const now = hist[hist.length - 1].readings;
+  const rows = now.map((r) => `<tr data-form="${esc(r.form)}" data-p="${r.p}"><td>${esc(r.form)}</td>` +
+    `<td>${fmt(r.p)}</td><td><span class="bar" style="width:${Math.round(100 * r.p)}px"></span></td></tr>`).join("");
+  const forms = now.slice(0, 4).map((r) => r.form);
+  const W = 260, H = 90, n = hist.length, colours = ["#1e6fff", "#d9480f", "#2b8a3e", "#862e9c"];
+  const x = (i) => (n === 1 ? W / 2 : 10 + (i * (W - 20)) / (n - 1));
+  const lines = forms.map((f, k) => {
+    const pts = hist.map((h, i) => {
+      const r = h.readings.find((q) => q.form === f);
+      return `${x(i).toFixed(1)},${(H - 5 - (H - 10) * (r ? r.p : 0)).toFixed(1)}`;
+    }).join(" ");
+    return `<polyline data-form="${esc(f)}" data-points="${n}" points="${pts}" fill="none" ` +
+      `stroke="${colours[k]}" stroke-width="2"></polyline>`;
+  }).join("");
+  const legend = forms.map((f, k) => `<span style="color:${colours[k]}">&#9632; ${esc(f)}</span>`).join(" ");
+  return `<h3>Readings of "${esc(sentence)}"</h3><table id="readings-table"><thead><tr><th>reading</th>` +
+    `<th>P</th><th></th></tr></thead><tbody>${rows}</tbody></table>` +
+    `<svg id="readings-chart" width="${W}" height="${H}" viewBox="0 0 ${W} ${H}">` +
+    `<rect x="0" y="0" width="${W}" height="${H}" fill="#fff" stroke="#ccc"></rect>${lines}</svg>` +
+    `<p class="hint">P(reading) after each lesson of this sentence: ${legend}</p>`;
 }
 
 function lexemeTable(before, after) {
@@ -167,6 +195,8 @@ function renderLesson(r) {
     `(P = ${fmt(r.before.prob)}), after: <b id="after-ids">${esc(a.join(", ") || "nothing")}</b> (P = ${fmt(r.after.prob)})` +
     (r.lesson.new_words.length ? `; new words: ${esc(r.lesson.new_words.join(", "))} with classifiers ${esc(r.lesson.new_classifiers.join(", "))}` : "");
   $("#lexemes").innerHTML = lexemeTable(r.lexemes_before, r.lexemes_after);
+  state.readingHistory.push({ sentence: r.lesson.sentence, readings: r.readings || [] });
+  $("#readings").innerHTML = readingsView(r.lesson.sentence);
   $("#lesson-count").textContent = r.lessons;
   $("#taught-words").textContent = (r.taught_words || []).length ? r.taught_words.join(", ") : "none";
   renderLook(r.after);
@@ -282,6 +312,7 @@ function wire() {
   $("#upload-form").addEventListener("submit", action(upload));
   $("#undo-btn").addEventListener("click", action(async () => {
     const r = await api("/api/undo", {});
+    state.readingHistory.pop();
     $("#lesson-count").textContent = r.lessons;
     $("#taught-words").textContent = r.taught_words.length ? r.taught_words.join(", ") : "none";
     hideLesson();  // the lesson it showed is gone
@@ -290,6 +321,7 @@ function wire() {
   }));
   $("#reset-btn").addEventListener("click", action(async () => {
     await api("/api/reset", {});
+    state.readingHistory = [];
     $("#lesson-count").textContent = "0"; $("#taught-words").textContent = "none"; hideLesson();
     if ($("#sentence").value.trim() && state.scene) await look();
     say("every lesson forgotten", "ok");

@@ -1,0 +1,93 @@
+"""The teaching page shows what it believes (issue 23, item 5), in a real headless Chromium:
+a new colour (blue, which the default model does not know) taught in three lessons by
+clicking; after each lesson the page lists the competing readings of "glorp" with their
+probabilities and a chart of how they moved; after the third the new colour's reading leads,
+and the word selects exactly the blue objects of a scene it was never taught on.
+
+Skipped, as tests/test_serve_browser.py is, when playwright or chromium is missing; it uses
+that module's ``gal serve`` subprocess fixture.
+"""
+
+from __future__ import annotations
+
+import sys
+import urllib.request
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import json  # noqa: E402
+
+from serve_data import SENTENCE, UNSEEN  # noqa: E402
+from test_serve_browser import ARGS, CHROMIUM, pytestmark, server, sync_playwright  # noqa: E402, F401
+
+LESSONS = ("s001", "s005", "s006")     # the lessons of tests/test_fewshot.py's new colour
+
+
+def blue(scene) -> list[str]:
+    return [o.id for o in scene.objects if o.attributes.get("color") == "blue"]
+
+
+def get_json(url: str):
+    with urllib.request.urlopen(url, timeout=30) as r:
+        return json.loads(r.read())
+
+
+def test_the_page_shows_the_competing_readings_of_a_new_colour(server):  # noqa: F811 (the fixture)
+    url, data = server
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1500, "height": 1300})
+            errors: list[str] = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+
+            def do(fn):
+                n = int(page.evaluate("document.body.dataset.actions"))
+                fn()
+                page.wait_for_function(f"Number(document.body.dataset.actions) > {n}", timeout=120_000)
+
+            def show(sid: str):
+                if page.input_value("#scene-select") != sid:
+                    do(lambda: page.select_option("#scene-select", sid))
+
+            def click_objects(sid: str, ids: list[str]):
+                info = get_json(f"{url}api/scene/{sid}")
+                box = page.locator("#canvas").bounding_box()
+                scale = box["width"] / page.evaluate("document.querySelector('#canvas').width")
+                points = {o["id"]: o["point"] for o in info["objects"]}
+                for oid in ids:
+                    x, y = points[oid]
+                    page.locator("#canvas").click(position={"x": x * scale, "y": y * scale})
+                assert page.text_content("#clicked-ids") == (", ".join(ids) or "none")
+
+            page.goto(url)
+            page.wait_for_selector("body[data-ready='1']", timeout=60_000)
+            page.fill("#sentence", SENTENCE)
+            for k, sid in enumerate(LESSONS, 1):
+                show(sid)
+                click_objects(sid, blue(data.scene(sid)))
+                do(lambda: page.click("#teach-btn"))
+                assert page.text_content("#lesson-count") == str(k), page.text_content("#message")
+                rows = page.locator("#readings-table tbody tr")
+                assert rows.count() >= 2                     # competing readings, not one
+                ps = [float(rows.nth(i).get_attribute("data-p")) for i in range(rows.count())]
+                assert ps == sorted(ps, reverse=True) and abs(sum(ps) - 1.0) < 0.05 and sum(ps) <= 1.0 + 1e-9
+                lines = page.locator("#readings-chart polyline")
+                assert lines.count() >= 1
+                assert all(lines.nth(i).get_attribute("data-points") == str(k) for i in range(lines.count()))
+            top = page.locator("#readings-table tbody tr").first
+            assert top.get_attribute("data-form") == "λx.color(x,NEW0)", top.get_attribute("data-form")
+            assert float(top.get_attribute("data-p")) > 0.5
+
+            # the word in a scene it was never taught on
+            show(UNSEEN)
+            do(lambda: page.click("#look-btn"))
+            assert page.get_attribute("#selected-ids", "data-ids") == ",".join(blue(data.scene(UNSEEN)))
+
+            # undo takes the last lesson's point off the chart
+            do(lambda: page.click("#undo-btn"))
+            assert page.is_hidden("#lesson")
+            assert errors == [], errors
+        finally:
+            browser.close()

@@ -1,0 +1,98 @@
+"""Why a taught word fails, on a validation split (never the benchmark's test scenes).
+
+For each held-out attribute, as ``benchmarks/fewshot_teaching.py`` teaches it (the model
+bootstrapped without it, "glorp" taught through ``TeachingSession.teach`` in lessons where no
+known attribute explains the pointing) but with lesson draws of other seeds (100, 101, ...)
+and judged on *training* scenes that were not lessons (those with the attribute first), it
+prints: the share of scenes whose selection is exactly right; the share the new classifier
+alone gets right (``P > 0.5``; the same number means the reading was not what failed); its
+false positives and negatives, with the true attributes of the false positives of that
+channel; and the word's top lexeme per draw (the reading the parser settled on).
+
+    .venv/bin/python benchmarks/fewshot_diagnose.py --attributes red,orange,purple --draws 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import sys
+import tempfile
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from fewshot_teaching import COLOURS, SENTENCE, eligible_scenes, extension, model_for  # noqa: E402
+
+
+def main(args) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.joint import scene_features
+    from gal_ppl.perception import featurize_dataset
+    from gal_ppl.serve import TeachingSession
+    from gal_ppl.synth.benchmark import ensure_benchmark
+
+    root = Path(args.out or Path(tempfile.gettempdir()) / "gal-fewshot-teaching")
+    data = featurize_dataset(load_dataset(ensure_benchmark(root / f"toys{args.scenes}", scenes=args.scenes,
+                                                           seed=0, progress=False)), progress=False)
+    means = []
+    for attr in [a for a in args.attributes.split(",") if a]:
+        n = args.colour_lessons if attr in COLOURS else args.shape_lessons
+        known = tuple(k for k in INITIAL if k != attr)
+        split = paper_split(data, seed=0, initial=known)
+        pool = eligible_scenes(data, split.train_scenes, attr, known)
+        ch = data.attributes[attr]
+        right = alone = total = fp = fn = 0
+        fp_of: collections.Counter = collections.Counter()
+        tops: collections.Counter = collections.Counter()
+        for d in range(args.draws):
+            rng = np.random.default_rng([100 + d, zlib.crc32(attr.encode())])
+            lessons = [pool[i] for i in sorted(rng.choice(len(pool), size=n, replace=False))]
+            val = sorted([s for s in split.train_scenes if s not in lessons],
+                         key=lambda s: not extension(data.scene(s), attr))[:args.judge]
+            session = TeachingSession(model_for(root, data, 0, known), {s: data.scene(s) for s in lessons + val},
+                                      Path(tempfile.mkdtemp()))
+            for sid in lessons:
+                session.teach(SENTENCE, sid, sorted(extension(data.scene(sid), attr)))
+            bank = session.model.bank
+            new = [c for c in bank.names if c.startswith("NEW") and bank.channel_of[c] == ch][:1]
+            for sid in val:
+                scene, truth = data.scene(sid), extension(data.scene(sid), attr)
+                right += frozenset(session.look(SENTENCE, sid)["selected"]) == truth
+                with torch.no_grad():
+                    p = bank.probs(scene_features(scene, sorted(set(bank.channels))), new)[:, 0]
+                mine = frozenset(o.id for o, pi in zip(scene.objects, p) if pi > 0.5)
+                alone += mine == truth
+                fp += len(mine - truth)
+                fn += len(truth - mine)
+                for o in scene.objects:
+                    if o.id in mine - truth:
+                        fp_of.update([a for a in data.attributes if data.attributes[a] == ch and o.has(a)] or ["-"])
+                total += 1
+            top = session.lexemes(SENTENCE).get("glorp", [{"constants": []}])[0]["constants"]
+            tops.update([" ".join(top) or "-"])
+        means.append(100.0 * right / total)
+        print(f"{attr:>9}: selection right {100.0 * right / total:5.1f}%, new classifier alone "
+              f"{100.0 * alone / total:5.1f}%; false positives {fp} ({dict(fp_of)}), false negatives {fn}; "
+              f"top lexeme {dict(tops)}", flush=True)
+    if means:
+        print(f"mean selection right: {np.mean(means):.1f}%")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenes", type=int, default=142)
+    ap.add_argument("--attributes", default="red,orange,purple,blue,green,yellow")
+    ap.add_argument("--draws", type=int, default=2)
+    ap.add_argument("--judge", type=int, default=20, help="validation scenes judged per draw")
+    ap.add_argument("--colour-lessons", type=int, default=3)
+    ap.add_argument("--shape-lessons", type=int, default=5)
+    ap.add_argument("--out", default=None, help="cache folder (shared with fewshot_teaching.py)")
+    main(ap.parse_args())

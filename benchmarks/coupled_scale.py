@@ -10,9 +10,17 @@ z/w/r marginals included):
    planner, lifted inclusion-exclusion here), ``exact:method=condition`` (or its cost where it
    refuses), ProbLog 2.3 (``pip install 'gal-ppl[problog]'``; capped at ``--problog-limit``
    seconds, a capped run counts as the cap; missing, "not installed") with its largest
-   difference to the exact red marginals, and the ratio ProbLog / exact;
+   difference to the exact red marginals, and the ratio ProbLog / exact. ``exact`` is timed as
+   wall and process CPU seconds (the CPU figure is the steadier one on a loaded machine; the
+   load average is printed), and beside it last round's evaluation of the same expansion (the
+   signed inclusion-exclusion sum, autograd included, its first-witness fallback not counted),
+   with the ratio, in the same run;
 2. ``unsafe``: "the cube left of a red ball" (``λx.shape(x,cube) ∧ ∃y.left_of(x,y) ∧
-   color(y,red) ∧ shape(y,ball)``) at 50 objects with confident classifier outputs (toys-like:
+   color(y,red) ∧ shape(y,ball)``) at 50 objects, first with a trained toys classifier's outputs
+   (``--toys``: L2 logistic regression on the default toys benchmark's 80% training scenes,
+   ``cube``/``red``/``sphere`` logits of the held-out objects, cached in
+   ``--toys-cache``; 50 rows drawn from them per seed, ``ball`` read as ``sphere``), then with
+   synthetic confident classifier outputs (toys-like:
    each object's true attributes get logits ``±(6..14)``, 3% of the atoms an uncertain logit
    ``N(0, 1)``) and left_of from positions (logit ``20 (u_b - u_a)``), and the same logits
    x2.5 (``±(15..35)``), each with ``bound_tol`` 1e-9 and 1e-3: the plan, its bound
@@ -20,8 +28,9 @@ z/w/r marginals included):
 3. ``chain``: "the block left of the ball behind the red cube" at 20 objects, same outputs;
 4. ``model``: ``G`` drawn from the model as :mod:`gal_ppl.grounding.families` draws it (every
    object tends to be pointed at), and what the planner does there;
-5. ``--stability``: ``|G| = 20`` against the formula summed at 40 digits (mpmath; about a
-   minute).
+5. ``--stability``: ``|G| = 20`` against the inclusion-exclusion formula summed in 80-bit
+   extended precision (numpy longdouble, with its own rounding bound; the unit tests check that
+   oracle against mpmath at 40 digits), the signed float64 sum beside it.
 
 MC-SAT rows: ``--mcsat SPEC ...`` runs each strategy spec (``get_strategy``) on the section-1
 problems at 20, 50 and 100 objects and prints its largest z/w marginal error against exact and
@@ -157,12 +166,39 @@ def problog_run(problem, limit):
 # --------------------------------------------------------------------------- timing
 
 def timed(fn, repeats):
-    out, times = None, []
+    """``(result, median wall seconds)``; :func:`timed_cpu` also gives process CPU seconds."""
+    out, wall, _ = timed_cpu(fn, repeats)
+    return out, wall
+
+
+def timed_cpu(fn, repeats):
+    out, walls, cpus = None, [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
-        times.append(time.perf_counter() - t0)
-    return out, statistics.median(times)
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return out, statistics.median(walls), statistics.median(cpus)
+
+
+def load() -> str:
+    import os
+
+    return "load average %.1f %.1f %.1f" % os.getloadavg() + f" on {os.cpu_count()} cores"
+
+
+def signed_sum_gradient(prob):
+    """Last round's evaluation: the signed inclusion-exclusion sum and its autograd gradient
+    (log P, estimated relative error); the first-witness fallback it took past 1e-9 not run."""
+    from gal_ppl.grounding.lifted_eval import lifted_log_likelihood
+    from gal_ppl.grounding.lifted_form import analyse_form
+
+    lg = prob.logits.detach().clone().requires_grad_(True)
+    rl = prob.relation_logits.detach().clone().requires_grad_(True)
+    v = lifted_log_likelihood(analyse_form(prob.logical_forms[0]), lg, rl, prob.classifiers, prob.relations,
+                              prob.target, signed=True)
+    torch.autograd.grad(v.log_lower, [lg, rl])
+    return float(v.log_lower.detach()), v.rel_error
 
 
 def _err(a, b):
@@ -173,17 +209,19 @@ def section_relation(args):
     from gal_ppl.inference import UnsupportedProblem, get_strategy
 
     have_pl = problog_available()
-    print(f"\n1. {RELATION}, G from the model with 1 <= |G| <= 5")
-    print(f"{'|O|':>4s} {'|G|':>4s} {'exact ms':>9s} {'plan':>26s} {'condition':>12s} {'problog s':>11s} "
-          f"{'pl-exact':>9s} {'pl/exact':>9s}")
+    print(f"\n1. {RELATION}, G from the model with 1 <= |G| <= 5 ({load()})")
+    print(f"{'|O|':>4s} {'|G|':>4s} {'exact ms':>9s} {'cpu ms':>7s} {'plan':>20s} {'signed ms':>10s} "
+          f"{'ratio':>6s} {'signed err':>10s} {'condition':>12s} {'problog s':>11s} {'pl-exact':>9s} {'pl/exact':>9s}")
     exact_refs = {}
     for m in args.sizes:
         prob, _ = small_g_problem(m, args.seed)
         ex = get_strategy("exact")
-        ref, t_ex = timed(lambda: ex.posterior(prob), args.repeats)
+        ex.posterior(prob)                       # warm: the form's analysis is cached per process
+        ref, t_ex, c_ex = timed_cpu(lambda: ex.posterior(prob), args.repeats)
+        (_, err), t_sg = timed(lambda: signed_sum_gradient(prob), args.repeats)
         exact_refs[m] = (prob, ref)
         f = ref.diagnostics["forms"][0]
-        plan = f"{f['method']} ({f['expanded_objects']} expanded)"
+        plan = f"{f['method']} ({f['expanded_objects']} tracked)"
         cond = get_strategy("exact:method=condition")
         if cond.cost(prob) <= cond.max_cost and m <= 16:
             _, t_c = timed(lambda: cond.posterior(prob), 1)
@@ -199,8 +237,11 @@ def section_relation(args):
             ratio = f"{t / t_ex:.3g}x" if res is not None else f">={args.problog_limit / t_ex:.3g}x"
         elif have_pl:
             pl_t = "skipped"
-        print(f"{m:4d} {int(prob.target.sum()):4d} {t_ex * 1000:9.2f} {plan:>26s} {ctext:>12s} {pl_t:>11s} "
-              f"{agree:>9s} {ratio:>9s}", flush=True)
+        print(f"{m:4d} {int(prob.target.sum()):4d} {t_ex * 1000:9.2f} {c_ex * 1000:7.2f} {plan:>20s} "
+              f"{t_sg * 1000:10.2f} {t_sg / t_ex:6.2f} {err:10.1e} {ctext:>12s} {pl_t:>11s} {agree:>9s} "
+              f"{ratio:>9s}", flush=True)
+    print(f"   ({load()}; 'signed err' is the signed sum's own rounding estimate: past 1e-9 it fell back "
+          f"to the first-witness expansion, not timed here)")
     for spec in args.mcsat:
         print(f"\n   MC-SAT {spec} against exact")
         for m in (20, 50, 100):
@@ -229,10 +270,92 @@ def _scaled(problem, scale):
                             relation_logits=problem.relation_logits)
 
 
+TOYS_NAMES = ("cube", "red", "sphere")
+
+
+def toys_logits(cache):
+    """A trained toys classifier's logits on held-out objects, ``{"names", "logits", "truth"}``:
+    L2 logistic regression (``ClassifierBank``, l2 1e-2, the ``fast`` features) on the segments of
+    80% of the default toys benchmark's scenes (seed 0), applied to the other 20%; trained once and
+    cached as JSON at ``cache``."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from gal_ppl.data.files import atomic_write_json, read_json
+
+    cache = Path(cache).expanduser()
+    if cache.exists():
+        return read_json(cache)
+    from gal_ppl.data import load_dataset
+    from gal_ppl.perception import ClassifierBank, featurize_dataset
+    from gal_ppl.synth.benchmark import ensure_default_benchmark
+
+    ds = load_dataset(ensure_default_benchmark(progress=False))
+    fds = featurize_dataset(ds, "fast", progress=False)
+    attributes = dict(ds.attributes)
+    ids = sorted(fds.scenes)
+    order = np.random.default_rng(0).permutation(len(ids))
+    n_train = int(round(0.8 * len(ids)))
+
+    def table(scene_ids):
+        objs = [o for sid in scene_ids for o in fds.scenes[sid].objects if o.info.get("gt") is not None]
+        return objs, {ch: np.stack([o.features[ch] for o in objs]) for ch in ("color", "shape")}
+
+    tr_objs, tr_x = table([ids[i] for i in order[:n_train]])
+    te_objs, te_x = table([ids[i] for i in order[n_train:]])
+    bank = ClassifierBank(l2=1e-2)
+    bank.fit({a: (tr_x[ch], np.array([o.has(a) for o in tr_objs], float)) for a, ch in attributes.items()},
+             channel_of=attributes)
+    lg = bank.logits(te_x, list(TOYS_NAMES)).detach().numpy()
+    out = {"names": list(TOYS_NAMES), "logits": lg.tolist(),
+           "truth": [[bool(o.has(a)) for a in TOYS_NAMES] for o in te_objs]}
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(cache, out)
+    return out
+
+
+def toys_scene(form, m, seed, table):
+    """``m`` objects whose classifier logits are rows of the trained toys outputs (drawn with
+    replacement), left_of from random positions (logit ``20 (u_b - u_a)``), G from the model."""
+    from gal_ppl.grounding import GroundingProblem
+    from gal_ppl.logic import parse_lf
+
+    g = torch.Generator().manual_seed(seed)
+    rows = torch.as_tensor(table["logits"], dtype=torch.float64)
+    logits = rows[torch.randint(len(rows), (m,), generator=g)]
+    u = torch.rand(m, generator=g, dtype=torch.float64)
+    rel = (20.0 * (u[None, :] - u[:, None]))[:, :, None]
+    p = GroundingProblem([parse_lf(form)], torch.zeros(1, dtype=torch.float64), list(table["names"]), logits,
+                         [f"o{i}" for i in range(m)], relations=["left_of"], relation_logits=rel)
+    return _draw_target(p, seed)
+
+
 def section_unsafe(args):
     from gal_ppl.inference import UnsupportedProblem, get_strategy
 
-    print(f"\n2. {UNSAFE}, 50 objects, confident classifier outputs (x scale: logits multiplied)")
+    toys_form = UNSAFE.replace("ball", "sphere")
+    table = toys_logits(args.toys_cache)
+    cube = torch.sigmoid(torch.as_tensor(table["logits"], dtype=torch.float64)[:, 0])
+    truth = torch.as_tensor(table["truth"])[:, 0]
+    print(f"\n2. {toys_form}, 50 objects, a trained toys classifier's outputs ({len(cube)} held-out objects; "
+          f"P(cube) of the non-cubes: median {float(cube[~truth].median()):.2g}, max {float(cube[~truth].max()):.2g}; "
+          f"{load()})")
+    for seed in range(args.seed, args.seed + 3):
+        prob = toys_scene(toys_form, 50, seed, table)
+        unsel = ~prob.target
+        pc = torch.sigmoid(prob.logits[:, 0])
+        unsure = int(((pc > 1e-9) & (pc < 1 - 1e-9) & unsel).sum())
+        for tol in (1e-9, 1e-3):
+            spec = f"exact:bound_tol={tol:g}"
+            try:
+                post, t = timed(lambda: get_strategy(spec).posterior(prob), 1)
+                print(f"   seed {seed} {spec}: |G| = {int(prob.target.sum())}, {unsure} unselected objects with "
+                      f"P(cube) in (1e-9, 1 - 1e-9): {t * 1000:.1f} ms; {_plan_line(post)}", flush=True)
+            except UnsupportedProblem as exc:
+                print(f"   seed {seed} {spec}: |G| = {int(prob.target.sum())}, {unsure} uncertain unselected "
+                      f"objects: refused: {str(exc)[:220]}", flush=True)
+    print(f"\n   {UNSAFE}, 50 objects, synthetic confident classifier outputs (x scale: logits multiplied)")
     for seed in range(args.seed, args.seed + 3):
         base = confident_scene(UNSAFE, 50, seed, ["ball", "cube", "red"], ["left_of"])
         for scale, tol in ((1.0, 1e-9), (2.5, 1e-9), (1.0, 1e-3), (2.5, 1e-3)):
@@ -279,32 +402,33 @@ def section_model(args):
 def section_stability(args):
     import sys
 
-    from gal_ppl.grounding import GroundingProblem
     from gal_ppl.grounding.lifted_eval import lifted_log_likelihood
     from gal_ppl.grounding.lifted_form import analyse_form
-    from gal_ppl.logic import parse_lf
 
     sys.path.insert(0, ".")
-    from tests.test_lifted import _mp_reference
+    from tests.test_lifted_dp import _longdouble_reference, _scene
 
-    print("\n5. |G| = 20 of 21 objects against mpmath at 40 digits")
-    m = 21
-    g = torch.Generator().manual_seed(20)
-    logits = 1.5 * torch.randn(m, 1, generator=g, dtype=torch.float64) + 2.0
-    rel = torch.randn(m, m, 1, generator=g, dtype=torch.float64) + 1.0
-    target = torch.ones(m, dtype=torch.bool)
-    target[0] = False
-    p = GroundingProblem([parse_lf(RELATION)], torch.zeros(1, dtype=torch.float64), ["red"], logits,
-                         [f"o{i}" for i in range(m)], target, relations=["left_of"], relation_logits=rel)
+    print(f"\n5. |G| = 20 of 21 objects against inclusion-exclusion in 80-bit precision ({load()})")
+    p = _scene(21, 20, 20)
+    lf = analyse_form(p.logical_forms[0])
     t0 = time.perf_counter()
     with torch.no_grad():
-        v = lifted_log_likelihood(analyse_form(p.logical_forms[0]), logits, rel, ["red"], ["left_of"], target)
+        v = lifted_log_likelihood(lf, p.logits, p.relation_logits, p.classifiers, p.relations, p.target)
     t_l = time.perf_counter() - t0
     t0 = time.perf_counter()
-    ref = float(_mp_reference(p))
-    print(f"   float64 {float(v.log_lower):.15f} ({t_l:.2f} s), mpmath {ref:.15f} ({time.perf_counter() - t0:.0f} s): "
-          f"relative error {abs(math.expm1(float(v.log_lower) - ref)):.2e}, condition number {v.kappa:.3g}, "
-          f"estimate {v.rel_error:.2e}")
+    with torch.no_grad():
+        sg = lifted_log_likelihood(lf, p.logits, p.relation_logits, p.classifiers, p.relations, p.target,
+                                   signed=True)
+    t_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ref, bound = _longdouble_reference(p)
+    t_r = time.perf_counter() - t0
+    print(f"   recursion {float(v.log_lower):.15f} ({t_l:.2f} s, 2^20 states): relative error "
+          f"{abs(math.expm1(float(v.log_lower) - ref)):.2e} (its estimate {v.rel_error:.1e})")
+    print(f"   signed float64 sum {float(sg.log_lower):.15f} ({t_s:.2f} s): relative error "
+          f"{abs(math.expm1(float(sg.log_lower) - ref)):.2e}, condition number {sg.kappa:.3g}, estimate "
+          f"{sg.rel_error:.1e}")
+    print(f"   longdouble reference {ref:.15f} ({t_r:.2f} s, its own rounding bound {bound:.1e})")
 
 
 def main(args):
@@ -326,5 +450,7 @@ if __name__ == "__main__":
     ap.add_argument("--problog-limit", type=float, default=120.0, help="seconds per ProbLog run (the cap)")
     ap.add_argument("--problog-max", type=int, default=16, help="largest |O| given to ProbLog")
     ap.add_argument("--mcsat", nargs="*", default=[], help="MC-SAT strategy specs to compare (section 1)")
-    ap.add_argument("--stability", action="store_true", help="also |G| = 20 against mpmath (about a minute)")
+    ap.add_argument("--stability", action="store_true", help="also |G| = 20 against extended precision")
+    ap.add_argument("--toys-cache", default="~/.cache/gal-ppl/coupled_scale_toys_logits.json",
+                    help="where the trained toys classifier's outputs are cached (section 2)")
     main(ap.parse_args())

@@ -19,7 +19,8 @@ naming the form and the cost, and ``auto`` sends the problem to MC-SAT.
 
 With the pointing evidence ``G`` known, a form ``λx.…∃y.ψ(x,y)…`` of one ∃ level can instead go
 through :mod:`gal_ppl.grounding.lifted_eval` (inclusion-exclusion over the pointed-at set, cost
-``2^{|G|} · |O|^2`` instead of ``2^{|O|}``); :mod:`gal_ppl.grounding.plan` picks the method per
+``2^{|G|} · |O|^2`` instead of ``2^{|O|}``, summed as the positive recursion of
+:mod:`gal_ppl.grounding.lifted_dp`, so nothing cancels); :mod:`gal_ppl.grounding.plan` picks the method per
 form (``method="auto"``: the cheaper exact one, certified bounds within ``bound_tol`` where only
 they fit) or takes the forced one (``exact:method=condition|lifted``); each form's plan, cost and
 bound are in ``Posterior.diagnostics["forms"]``.

@@ -49,17 +49,31 @@ def test_compare_cli_says_not_converged(capsys):
     assert "NOT CONVERGED on 1 of 1" in capsys.readouterr().out
 
 
-def test_an_exact_refusal_at_evaluation_goes_to_the_next_rung():
-    """Exact's cost is an estimate made before evaluation: with |G| = |O| = 20 the lifted sum
-    cancels and exact refuses only as it evaluates; auto then answers by MC-SAT and says why."""
+def test_an_exact_refusal_at_evaluation_goes_to_the_next_rung(monkeypatch):
+    """Exact's cost is an estimate made before evaluation: a bounded lifted plan ("the cube left
+    of a red ball", confident cube classifiers) fits ``max_cost``, but its bound is not met until
+    it conditions on more objects, which costs more than ``max_cost``: exact refuses only as it
+    evaluates; auto then answers by MC-SAT and says why. (Last round's case, |G| = |O| = 20,
+    refused because the signed sum cancelled; the positive recursion now answers it exactly.)"""
+    import sys
+    from pathlib import Path
+
+    from gal_ppl.grounding import plan as planmod
     from gal_ppl.inference import UnsupportedProblem
 
-    p = generate_problem("relation", 20, seed=1)
-    assert int(p.target.sum()) == 20
-    with pytest.raises(UnsupportedProblem, match="cancels"):
-        get_strategy("exact").posterior(p)
-    auto = get_strategy("auto", mcsat={"proposal": "prior", "likelihood_samples": 20, "max_rounds": 1})
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from coupled_scale import UNSAFE, _scaled, confident_scene
+
+    monkeypatch.setattr(planmod, "EXACT_CHEAP_COST", 1.0)        # bounds even at this small size
+    p = _scaled(confident_scene(UNSAFE, 16, 3, ["ball", "cube", "red"], ["left_of"]), 2.5)
+    opts = {"max_cost": 10000.0}
+    exact = get_strategy("exact", **opts)
+    assert exact.cost(p) <= 10000.0
+    with pytest.raises(UnsupportedProblem, match="cannot reach"):
+        exact.posterior(p)
+    auto = get_strategy("auto", exact_options=opts,
+                        mcsat={"proposal": "prior", "likelihood_samples": 20, "max_rounds": 1})
     assert auto.decide(p)[0].name == "exact"          # the estimate says exact fits
     d = auto.posterior(p).diagnostics
     assert d["auto_choice"] == "mcsat" and "refused as it evaluated" in d["auto_reason"]
-    assert "cancels" in d["auto_reason"] and "converged" in d
+    assert "cannot reach" in d["auto_reason"] and "converged" in d

@@ -27,9 +27,12 @@ which for the positive ∃ is the inclusion-exclusion over ``S ⊆ G`` of docs/i
 option costs nothing; the number of terms is the product of the option counts of the others
 (``2^{|G|}`` for a positive ∃, ``2^{|O∖G|}`` for a negated one), each ``|O| · 2^{k_y}``.
 
-Alternating sums cancel: the terms are summed in float64 with a signed log-sum-exp, and the
-condition number ``κ = Σ|t| / |Σ t|`` is reported so that a caller can refuse an answer whose
-rounding error ``≈ κ · 1e-16`` is too large (:attr:`LiftedValue.rel_error`).
+Alternating sums cancel. By default the expansion is therefore not summed term by term: the
+same plan is evaluated as a positive coverage recursion over ``y``
+(:mod:`gal_ppl.grounding.lifted_dp`, every quantity a probability, ``κ = 1``). With
+``signed=True`` (the tests' second evaluation) the terms are summed in float64 with a signed
+log-sum-exp, and the condition number ``κ = Σ|t| / |Σ t|`` is reported so that a caller can
+refuse an answer whose rounding error ``≈ κ · 1e-16`` is too large (:attr:`LiftedValue.rel_error`).
 
 **Bounds** (the unsafe case). An object whose options have coefficients of one sign can be
 *bounded* instead of expanded (:func:`lifted_log_likelihood` ``bounded``):
@@ -56,25 +59,31 @@ import torch
 from gal_ppl.grounding.kernel import safe_logsumexp
 from gal_ppl.grounding.lifted_form import LiftedForm, _bits, _bool
 
-__all__ = ["object_coefficients", "LiftedValue", "lifted_log_likelihood", "option_table", "selected_probs",
-           "partner_probs", "expansion_cost", "CHUNK_TERMS"]
+__all__ = ["local_probs", "object_coefficients", "LiftedValue", "lifted_log_likelihood", "option_table",
+           "selected_probs", "partner_probs", "expansion_cost", "CHUNK_TERMS"]
 
 #: terms of the expansion evaluated at once
 CHUNK_TERMS = 2 ** 13
 
 
-def object_coefficients(lf: LiftedForm, logits: torch.Tensor, classifiers, target: torch.Tensor) -> torch.Tensor:
-    """``c_x[T]`` (|O|, 2^q): ``P(φ(x) = G_x | b) = Σ_T c_x[T] Π_{j ∈ T} Π_j(x | b)``."""
+def local_probs(lf: LiftedForm, logits: torch.Tensor, classifiers) -> torch.Tensor:
+    """``P_x(a)`` (|O|, 2^{k_local}): each object's probability of every row of its local atoms."""
     cidx = {c: k for k, c in enumerate(classifiers)}
     m, dtype = logits.shape[0], logits.dtype
     kl = len(lf.local)
-    if kl:
-        cols = torch.stack([logits[:, cidx[c]] for c in lf.local], 1)                 # (X, kl)
-        ab = torch.as_tensor(_bits(2 ** kl, kl), dtype=dtype)                          # (A, kl)
-        lpa = (ab[None] * torch.nn.functional.logsigmoid(cols)[:, None]
-               + (1 - ab[None]) * torch.nn.functional.logsigmoid(-cols)[:, None]).sum(-1).exp()   # (X, A)
-    else:
-        lpa = torch.ones(m, 1, dtype=dtype)
+    if not kl:
+        return torch.ones(m, 1, dtype=dtype)
+    cols = torch.stack([logits[:, cidx[c]] for c in lf.local], 1)                     # (X, kl)
+    ab = torch.as_tensor(_bits(2 ** kl, kl), dtype=dtype)                              # (A, kl)
+    return (ab[None] * torch.nn.functional.logsigmoid(cols)[:, None]
+            + (1 - ab[None]) * torch.nn.functional.logsigmoid(-cols)[:, None]).sum(-1).exp()   # (X, A)
+
+
+def object_coefficients(lf: LiftedForm, logits: torch.Tensor, classifiers, target: torch.Tensor,
+                        lpa: torch.Tensor | None = None) -> torch.Tensor:
+    """``c_x[T]`` (|O|, 2^q): ``P(φ(x) = G_x | b) = Σ_T c_x[T] Π_{j ∈ T} Π_j(x | b)``."""
+    dtype = logits.dtype
+    lpa = local_probs(lf, logits, classifiers) if lpa is None else lpa
     w1 = torch.as_tensor(lf.table[1], dtype=dtype)
     w0 = torch.as_tensor(lf.table[0], dtype=dtype)
     return torch.where(target.to(torch.bool)[:, None], lpa @ w1, lpa @ w0)
@@ -265,9 +274,34 @@ def _expand(lf: LiftedForm, coeffs, L, logpb, options, fixed: dict[int, int], ex
     return logt0 + N + torch.log(-torch.expm1(d)), -1.0, absum, total
 
 
+def _expand_positive(lf: LiftedForm, coeffs, L, logpb, options, fixed: dict[int, int], expand: list[int],
+                     drop: set[int], gx):
+    """The same sum as :func:`_expand` by the positive coverage recursion
+    (:func:`gal_ppl.grounding.lifted_dp.coverage_log_sum`): ``(log Σ, rounding estimate, states)``."""
+    from gal_ppl.grounding.lifted_dp import coverage_log_sum
+
+    m, nb = logpb.shape
+    dtype = logpb.dtype
+    tb = _bits(2 ** lf.q, lf.q)
+    base = logpb
+    logc = torch.zeros((), dtype=dtype)
+    for x, T in fixed.items():
+        if x in drop:
+            continue
+        for j in range(lf.q):
+            if tb[T, j]:
+                base = base + L[j][x]
+        c = coeffs[x, T]
+        if not float(c.detach()) > 0:
+            return torch.tensor(-math.inf, dtype=dtype), 0.0, 1
+        logc = logc + torch.log(c)
+    return coverage_log_sum(lf, L, logpb, gx, base, logc, [x for x in expand if x not in drop])
+
+
 def lifted_log_likelihood(lf: LiftedForm, logits, relation_logits, classifiers, relations,
                           target: torch.Tensor, bounded: set[int] | None = None,
-                          dominant: dict[int, int] | None = None, witness: set[int] | None = None) -> LiftedValue:
+                          dominant: dict[int, int] | None = None, witness: set[int] | None = None,
+                          signed: bool = False) -> LiftedValue:
     """``log P(G | z, O)`` by the expansion of the module docstring, or a certified lower bound.
 
     bounded: objects bounded by constants (their ``T* = ∅``); dominant: objects fixed to their
@@ -275,13 +309,16 @@ def lifted_log_likelihood(lf: LiftedForm, logits, relation_logits, classifiers, 
     witness: objects (one ∃ only) whose ``1 - Π_y(1 - ψ_xy)`` is expanded over its first
     witness instead, ``Σ_y ψ_xy Π_{y' < y} (1 - ψ_xy')``: ``|O|`` options of one sign, so no
     cancellation (the cure where inclusion-exclusion cancels: a selected object unlikely to
-    have a partner). Everything else with more than one option is expanded exactly.
+    have a partner). Everything else with more than one option is expanded exactly: by the
+    positive coverage recursion (:mod:`gal_ppl.grounding.lifted_dp`, no cancellation, ``kappa``
+    1) unless ``signed`` or ``witness`` asks for the signed inclusion-exclusion sum itself.
     """
     bounded = set(bounded or ())
     dominant = dict(dominant or {})
     m, dtype = logits.shape[0], logits.dtype
     logpb = _log_pb(lf, logits, classifiers)
-    coeffs = object_coefficients(lf, logits, classifiers, target)
+    lpa = local_probs(lf, logits, classifiers)
+    coeffs = object_coefficients(lf, logits, classifiers, target, lpa)
     options = option_table(lf, coeffs, target)
     if any(not o for o in options):
         return LiftedValue(torch.tensor(-math.inf, dtype=dtype), 0.0, 0, 0, 0, m, 1.0, 0.0)
@@ -306,19 +343,32 @@ def lifted_log_likelihood(lf: LiftedForm, logits, relation_logits, classifiers, 
         log_ratio += math.log(hi / lo)
     expand = [x for x, o in enumerate(options) if len(o) > 1 and x not in bounded and x not in dominant]
     fixed_a = {**fixed, **dominant}
-    # grouping (see _expand) helps where every expanded factor is a difference (1 - Π), and
-    # hurts a sum of one-signed options (it would subtract their large total)
-    grouped = not witness and all(any(c < 0 for _, c in options[x]) for x in expand)
-    val, sgn, absum, terms = _expand(lf, coeffs, L, logpb, options, fixed_a, expand, bounded, grouped)
-    val_f = float(val.detach())
-    if sgn < 0 or not math.isfinite(val_f):
-        val = torch.tensor(-math.inf, dtype=dtype) if sgn < 0 else val
-    val_f = float(val.detach())
-    kappa = math.exp(float(absum) - val_f) if math.isfinite(val_f) else math.inf
-    rel_error = kappa * 2.2e-16 * (8 + len(expand)) if math.isfinite(val_f) else 0.0
+    positive = not signed and not witness
+    if positive:
+        from gal_ppl.grounding.lifted_dp import object_state_weights
+
+        gx = object_state_weights(lf, lpa, target)
+        val, rel_error, terms = _expand_positive(lf, coeffs, L, logpb, options, fixed_a, expand, bounded, gx)
+        kappa = 1.0
+        val_f = float(val.detach())
+    else:
+        # grouping (see _expand) helps where every expanded factor is a difference (1 - Π), and
+        # hurts a sum of one-signed options (it would subtract their large total)
+        grouped = not witness and all(any(c < 0 for _, c in options[x]) for x in expand)
+        val, sgn, absum, terms = _expand(lf, coeffs, L, logpb, options, fixed_a, expand, bounded, grouped)
+        val_f = float(val.detach())
+        if sgn < 0 or not math.isfinite(val_f):
+            val = torch.tensor(-math.inf, dtype=dtype) if sgn < 0 else val
+        val_f = float(val.detach())
+        kappa = math.exp(float(absum) - val_f) if math.isfinite(val_f) else math.inf
+        rel_error = kappa * 2.2e-16 * (8 + len(expand)) if math.isfinite(val_f) else 0.0
     if dominant:
-        bval, _, _, bterms = _expand(lf, coeffs, L, logpb, options, fixed, expand, bounded | set(dominant),
-                                     grouped)
+        if positive:
+            bval, _, bterms = _expand_positive(lf, coeffs, L, logpb, options, fixed, expand,
+                                               bounded | set(dominant), gx)
+        else:
+            bval, _, _, bterms = _expand(lf, coeffs, L, logpb, options, fixed, expand, bounded | set(dominant),
+                                         grouped)
         terms += bterms
         s_all = sum(math.log(sum(cv for _, cv in options[x])) for x in dominant)
         c_all = sum(math.log(dict(options[x])[T]) for x, T in dominant.items())

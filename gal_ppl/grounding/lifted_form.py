@@ -43,6 +43,7 @@ class LiftedForm:
     yunary: tuple[str, ...]
     pairs: tuple[tuple[tuple[str, bool], ...], ...]
     table: Any
+    truth: Any = None
 
     @property
     def q(self) -> int:
@@ -175,4 +176,4 @@ def analyse_form(z) -> LiftedForm:
             if np.all(ev[~inT]):
                 M[e, T] = (-1.0) ** int(np.sum(ev[inT]))
     table = {1: truth.astype(float) @ M, 0: (~truth).astype(float) @ M}
-    return LiftedForm(form, tuple(local), tuple(exists), tuple(yunary), tuple(pairs), table)
+    return LiftedForm(form, tuple(local), tuple(exists), tuple(yunary), tuple(pairs), table, truth)

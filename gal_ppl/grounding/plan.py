@@ -98,6 +98,9 @@ def _rules(lf: LiftedForm, options, target, expand, bounded, dominant) -> tuple[
             rules.append(f"unsafe R(x),S(x,y),T(y): conditioning on {uns - neg} uncertain objects")
     if bounded or dominant:
         rules.append(f"bounds: {len(bounded) + len(dominant)} near-certain objects bounded")
+    if expand:
+        rules.append(f"summed as a positive coverage recursion over y ({len(expand)} objects tracked, "
+                     f"no cancellation)")
     return tuple(rules)
 
 

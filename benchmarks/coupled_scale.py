@@ -149,14 +149,21 @@ def problog_available() -> bool:
 
 def problog_run(problem, limit):
     """``(seconds, {query: probability} or None)``; a run past ``limit`` counts as ``limit``."""
+    import resource
+
     q = mp.Queue()
     proc = mp.Process(target=_problog_worker, args=(_problog_program(problem), q))
     t0 = time.perf_counter()
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     proc.start()
     proc.join(limit)
-    if proc.is_alive():
+    capped = proc.is_alive()
+    if capped:
         proc.terminate()
         proc.join()
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    problog_run.cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)     # the child's CPU seconds
+    if capped:
         return limit, None
     if q.empty():
         return time.perf_counter() - t0, None
@@ -210,15 +217,16 @@ def section_relation(args):
 
     have_pl = problog_available()
     print(f"\n1. {RELATION}, G from the model with 1 <= |G| <= 5 ({load()})")
-    print(f"{'|O|':>4s} {'|G|':>4s} {'exact ms':>9s} {'cpu ms':>7s} {'plan':>20s} {'signed ms':>10s} "
-          f"{'ratio':>6s} {'signed err':>10s} {'condition':>12s} {'problog s':>11s} {'pl-exact':>9s} {'pl/exact':>9s}")
+    print(f"{'|O|':>4s} {'|G|':>4s} {'exact ms':>9s} {'cpu ms':>7s} {'plan':>20s} {'signed cpu':>10s} "
+          f"{'ratio':>6s} {'signed err':>10s} {'condition':>12s} {'problog s':>11s} {'pl cpu s':>9s} {'pl-exact':>9s} "
+          f"{'pl/exact':>9s} {'cpu/cpu':>9s}")
     exact_refs = {}
     for m in args.sizes:
         prob, _ = small_g_problem(m, args.seed)
         ex = get_strategy("exact")
         ex.posterior(prob)                       # warm: the form's analysis is cached per process
         ref, t_ex, c_ex = timed_cpu(lambda: ex.posterior(prob), args.repeats)
-        (_, err), t_sg = timed(lambda: signed_sum_gradient(prob), args.repeats)
+        (_, err), _, t_sg = timed_cpu(lambda: signed_sum_gradient(prob), args.repeats)
         exact_refs[m] = (prob, ref)
         f = ref.diagnostics["forms"][0]
         plan = f"{f['method']} ({f['expanded_objects']} tracked)"
@@ -228,20 +236,23 @@ def section_relation(args):
             ctext = f"{t_c * 1000:.0f} ms"
         else:
             ctext = f"cost {cond.cost(prob):.1e}"
-        pl_t, agree, ratio = "not installed", "-", "-"
+        pl_t, pl_c, agree, ratio, cratio = "not installed", "-", "-", "-", "-"
         if have_pl and m <= args.problog_max:
             t, res = problog_run(prob, args.problog_limit)
             pl_t = f"{t:.2f}" if res is not None else f">{args.problog_limit:.0f} (cap)"
+            pl_c = f"{problog_run.cpu:.1f}" + ("" if res is not None else "+")
             if res is not None:
                 agree = f"{max(abs(res[f'red({o})'] - float(ref.w[i, 0])) for i, o in enumerate(prob.object_ids)):.1e}"
             ratio = f"{t / t_ex:.3g}x" if res is not None else f">={args.problog_limit / t_ex:.3g}x"
+            cratio = f"{problog_run.cpu / c_ex:.3g}x" if res is not None else f">={problog_run.cpu / c_ex:.3g}x"
         elif have_pl:
             pl_t = "skipped"
         print(f"{m:4d} {int(prob.target.sum()):4d} {t_ex * 1000:9.2f} {c_ex * 1000:7.2f} {plan:>20s} "
-              f"{t_sg * 1000:10.2f} {t_sg / t_ex:6.2f} {err:10.1e} {ctext:>12s} {pl_t:>11s} {agree:>9s} "
-              f"{ratio:>9s}", flush=True)
-    print(f"   ({load()}; 'signed err' is the signed sum's own rounding estimate: past 1e-9 it fell back "
-          f"to the first-witness expansion, not timed here)")
+              f"{t_sg * 1000:10.2f} {t_sg / c_ex:6.2f} {err:10.1e} {ctext:>12s} {pl_t:>11s} {pl_c:>9s} {agree:>9s} "
+              f"{ratio:>9s} {cratio:>9s}", flush=True)
+    print(f"   ({load()}; 'signed cpu': last round's signed sum with its gradient, CPU ms, 'ratio' to exact's "
+          f"CPU; 'signed err' its own rounding estimate: past 1e-9 it fell back to the first-witness expansion, "
+          f"not timed here; ProbLog's CPU is its process's, a capped run's CPU until the cap marked +)")
     for spec in args.mcsat:
         print(f"\n   MC-SAT {spec} against exact")
         for m in (20, 50, 100):

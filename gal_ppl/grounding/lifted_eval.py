@@ -164,11 +164,17 @@ class LiftedValue:
 
 
 def expansion_cost(options, expand: list[int], m: int, nb: int, q: int) -> float:
-    """Tensor elements of one expansion over the objects ``expand``: terms x |O| x 2^k_y x q."""
+    """Tensor elements of one expansion over the objects ``expand``: terms x |O| x 2^k_y x q, and
+    x the tracked objects where the recursion steps bit by bit (more than
+    :data:`~gal_ppl.grounding.lifted_dp.MATRIX_BITS` of them: each ``y`` touches every state once
+    per bit)."""
+    from gal_ppl.grounding.lifted_dp import MATRIX_BITS
+
     terms = 1.0
     for x in expand:
         terms *= len(options[x])
-    return terms * m * nb * max(q, 1)
+    per_bit = len(expand) if len(expand) > MATRIX_BITS else 1
+    return terms * m * nb * max(q, 1) * per_bit
 
 
 def _expand(lf: LiftedForm, coeffs, L, logpb, options, fixed: dict[int, int], expand: list[int],

@@ -18,6 +18,10 @@
   frame's border without depth is where registered depth does not cover the colour image;
   ``kinect-hard`` copies its widths from that frame, so the frame-level share is not an
   independent check, the inside share is);
+* **missing inside, by where it is connected**: the inside share split into the missing
+  pixels connected (4-neighbours, through missing pixels) to the frame border's missing
+  depth, such as a near object below the minimum range cut off by the frame's edge or a
+  border wider than ``BORDER``, and the rest (shadows, holes and dropout at the objects);
 * **plane noise against distance**: the largest plane (RANSAC, open3d ``segment_plane``,
   ``PLANE_DIST`` m), and the robust std (1.4826 x MAD) of its inliers' distances to it, in
   bins of depth ``Z_BINS``; the real frame's plane is the floor, the rendered ones' the table.
@@ -94,14 +98,62 @@ def plane_noise(points: np.ndarray) -> dict:
     return out
 
 
+def border_connected(missing: np.ndarray) -> np.ndarray:
+    """Missing pixels connected through missing pixels (4-neighbours) to the frame's edge."""
+    from gal_ppl.perception.segment import connected_components
+
+    h, w = missing.shape
+    idx = np.flatnonzero(missing.ravel())
+    slot = np.full(h * w, -1)
+    slot[idx] = np.arange(len(idx))
+    ea, eb = [], []
+    for step, ok in ((1, (idx % w) < w - 1), (w, idx < (h - 1) * w)):
+        nb = np.where(ok, slot[np.minimum(idx + step, h * w - 1)], -1)
+        keep = ok & (nb >= 0)
+        ea.append(np.flatnonzero(keep))
+        eb.append(nb[keep])
+    root = connected_components(len(idx), np.concatenate(ea), np.concatenate(eb))
+    r, c = idx // w, idx % w
+    edge_roots = np.unique(root[(r == 0) | (r == h - 1) | (c == 0) | (c == w - 1)])
+    out = np.zeros(h * w, dtype=bool)
+    out[idx[np.isin(root, edge_roots)]] = True
+    return out.reshape(h, w)
+
+
 def frame_stats(points: np.ndarray) -> dict:
     z = points[..., 2].astype(np.float64)
     z = np.where(np.isfinite(points).all(axis=-1), z, np.nan)
     band = edge_band(z)
+    inner = (slice(BORDER, -BORDER), slice(BORDER, -BORDER))
+    attached = border_connected(np.isnan(z))[inner]
     return {"missing": float(np.isnan(z).mean()),
+            "inside_border_connected": float(attached.mean()),
+            "inside_rest": float((np.isnan(z[inner]) & ~attached).mean()),
             "missing_inside": float(np.isnan(z[BORDER:-BORDER, BORDER:-BORDER]).mean()),
             "missing_edges": float(np.isnan(z[band]).mean()),
             "edge_band_share": float(band.mean()), "plane": plane_noise(points)}
+
+
+def measured_border(points: np.ndarray) -> tuple:
+    """The no-depth border as :func:`gal_ppl.synth.defects.border_mask` takes it: per edge, a
+    straight line fitted to the width of the all-missing run at the edge (20 px at each end
+    left out), refitted 5 times without the rows or columns 2 px or more above the line (where
+    an object, a shadow or a hole reaches the edge); its widths at both ends, rounded."""
+    ok = np.isfinite(points).all(axis=-1)
+
+    def run(a):
+        return np.array([np.argmax(r) if r.any() else len(r) for r in a], dtype=float)
+
+    out = []
+    for y in (run(ok), run(ok[:, ::-1]), run(ok.T), run(ok.T[:, ::-1])):
+        x = np.arange(len(y), dtype=float)
+        xs, ys = x[20:-20], y[20:-20]
+        for _ in range(5):
+            k, b = np.polyfit(xs, ys, 1)
+            keep = ys - (k * xs + b) < 2
+            xs, ys = xs[keep], ys[keep]
+        out += [int(round(b)), int(round(k * (len(y) - 1) + b))]
+    return tuple(out)
 
 
 def rendered(benchmark: str, scenes: int, tmp: Path) -> tuple[list[dict], float, Path]:
@@ -125,7 +177,9 @@ def _row(name: str, st: list[dict]) -> str:
     i = np.array([s["missing_inside"] for s in st])
     return (f"{name:<28} missing {m.mean():6.1%} (range {m.min():.1%}-{m.max():.1%})   "
             f"inside {i.mean():6.1%} (range {i.min():.1%}-{i.max():.1%})   "
-            f"near edges {e.mean():6.1%} (range {e.min():.1%}-{e.max():.1%})")
+            f"near edges {e.mean():6.1%} (range {e.min():.1%}-{e.max():.1%})\n{'':<28} inside, connected to "
+            f"the frame's edge {np.mean([s['inside_border_connected'] for s in st]):6.1%}, the rest "
+            f"{np.mean([s['inside_rest'] for s in st]):6.1%}")
 
 
 def _plane_rows(name: str, st: list[dict]) -> str:
@@ -144,11 +198,14 @@ def main(args: argparse.Namespace) -> None:
     from gal_ppl.perception.cloud_io import read_cloud
 
     real_dir = Path(args.real)
-    real = {}
+    real, ref_points = {}, None
     for f, label in (("milk_cartoon_all_small_clorox.pcd", "real Kinect-style (milk)"),
                      ("table_scene_mug_stereo_textured.pcd", "real stereo (mug)")):
         if (real_dir / f).is_file():
-            real[label] = [frame_stats(read_cloud(real_dir / f).points)]
+            pts = read_cloud(real_dir / f).points
+            real[label] = [frame_stats(pts)]
+            if f.startswith("milk"):
+                ref_points = pts
     if not real:
         print(f"no real frames in {real_dir}: printing the rendered frames only")
     with tempfile.TemporaryDirectory() as t:
@@ -169,9 +226,17 @@ def main(args: argparse.Namespace) -> None:
             rm = np.mean([s["missing"] for s in st]) / ref[0]["missing"]
             re = np.mean([s["missing_edges"] for s in st]) / ref[0]["missing_edges"]
             ri = np.mean([s["missing_inside"] for s in st]) / ref[0]["missing_inside"]
+            rb = np.mean([s["inside_border_connected"] for s in st]) / ref[0]["inside_border_connected"]
+            rr = np.mean([s["inside_rest"] for s in st]) / ref[0]["inside_rest"]
             verdict = "within" if all(0.5 <= r <= 2.0 for r in (rm, re, ri)) else "NOT within"
             print(f"{b}: rendered / real  missing {rm:.2f}x, inside {ri:.2f}x, near edges {re:.2f}x "
-                  f"-> {verdict} a factor 2")
+                  f"-> {verdict} a factor 2; inside: edge-connected {rb:.2f}x, the rest {rr:.2f}x")
+    if ref:
+        from gal_ppl.synth.defects import REAL_BORDER
+
+        print(f"border of the real Kinect-style frame, measured: {measured_border(ref_points)} "
+              f"(left top/bottom, right top/bottom, top left/right, bottom left/right; kinect-hard uses "
+              f"{REAL_BORDER})")
 
 
 if __name__ == "__main__":

@@ -140,3 +140,82 @@ def test_featurising_reports_lost_objects_and_dropped_examples(tmp_path):
     kept = {e.id for e in out.examples}
     for e in ds.examples:
         assert (e.id in kept) == all((e.scene, t) not in lost for t in e.target)
+
+
+def test_border_mask_is_the_quadrilateral_of_its_eight_widths():
+    h, w = 48, 64
+    m = defects.border_mask(h, w, (4, 2, 3, 7, 5, 1, 2, 6))
+    # brute force: each pixel against the four edges' linearly varying widths
+    for v in range(h):
+        for u in range(w):
+            fr, fc = v / (h - 1), u / (w - 1)
+            want = (u < round(4 + (2 - 4) * fr) or u >= w - round(3 + (7 - 3) * fr)
+                    or v < round(5 + (1 - 5) * fc) or v >= h - round(2 + (6 - 2) * fc))
+            assert m[v, u] == want, (v, u)
+    assert (defects.border_mask(h, w, (1, 2, 3, 4)) == defects.border_mask(h, w, (1, 1, 2, 2, 3, 3, 4, 4))).all()
+    with pytest.raises(ValueError, match="4 or 8"):
+        defects.border_mask(h, w, (1, 2, 3))
+
+
+def test_the_border_is_the_one_measured_on_the_real_kinect_frame(real_data):
+    from benchmarks.kinect_realism import measured_border
+    from gal_ppl.perception.cloud_io import read_cloud
+
+    pts = read_cloud(real_data / "milk_cartoon_all_small_clorox.pcd").points
+    assert measured_border(pts) == defects.REAL_BORDER
+
+
+def test_near_clutter_has_colour_no_depth_and_no_label():
+    from gal_ppl.synth import kinect_hard
+
+    seen = 0
+    for s in np.random.SeedSequence(3).spawn(6):
+        lay, objs, frame, counts, visible, info, mats = kinect_hard.render_scene(s)
+        assert frame["labels"].max() <= len(objs) and len(mats) == len(objs)
+        near = frame["true_depth"] < 0.4  # below the Kinect's minimum range: only near clutter is there
+        assert (frame["labels"][near] == 0).all()
+        core = near.copy()  # 6 px in from its outline (registration shift 3 px, lateral edge noise)
+        for dy in range(-6, 7):
+            for dx in range(-6, 7):
+                core &= np.roll(near, (dy, dx), axis=(0, 1))
+        assert np.isnan(frame["depth"][core]).all()
+        seen += near.sum() > 1000
+    assert 1 <= seen <= 5  # P_NEAR = 0.5 of 6 scenes: both kinds appear (probability 0.97 for a seed)
+
+
+def test_the_lost_object_rule_keeps_the_example_scores_the_lost_object_missed_and_trains_without_it(tmp_path):
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.evaluation import score_selections
+    from gal_ppl.experiments.splits import paper_split
+    from gal_ppl.perception.pipeline import LOST_PREFIX, featurize_dataset, has_lost_target
+    from gal_ppl.synth.benchmark import generate_benchmark
+
+    root = generate_benchmark(tmp_path / "k", scenes=6, seed=0, progress=False, benchmark="kinect-hard")
+    ds = load_dataset(root)
+    drop, keep = featurize_dataset(ds, "fast", cache=False), featurize_dataset(ds, "fast", cache=False, keep_lost=True)
+    c = keep.config["perception"]
+    assert len(keep.examples) == len(ds.examples) and c["dropped_examples"] == 0
+    assert c["lost_target_examples"] == len(ds.examples) - len(drop.examples) > 0
+    kept = {e.id: e for e in drop.examples}
+    for raw, e in zip(ds.examples, keep.examples):
+        segs = {o.id: o.info.get("gt") for o in keep.scenes[e.scene].objects}
+        lost = [t for t in raw.target if t not in segs.values()]
+        assert has_lost_target(e) == bool(lost) == (e.id not in kept)
+        assert sorted(t[len(LOST_PREFIX):] for t in e.target if t.startswith(LOST_PREFIX)) == sorted(lost)
+        assert {segs[t] for t in e.target if not t.startswith(LOST_PREFIX)} == set(raw.target) - set(lost)
+        if not lost:
+            assert e.target == kept[e.id].target
+    assert c["lost_targets"] == sum(has_lost_target(e) and sum(t.startswith(LOST_PREFIX) for t in e.target)
+                                    for e in keep.examples)
+    # selecting every segment of the scene still misses the lost objects: recall < 1 exactly by them
+    lost_ex = [e for e in keep.examples if has_lost_target(e)]
+    pairs = [([o.id for o in keep.scenes[e.scene].objects], e.target) for e in lost_ex]
+    sc = score_selections(pairs)
+    n_lost = sum(t.startswith(LOST_PREFIX) for e in lost_ex for t in e.target)
+    assert sc.recall == pytest.approx(1 - n_lost / sum(len(e.target) for e in lost_ex))
+    # the split: lost examples only in the test scenes' set, never in training or initialisation
+    sp, sd = paper_split(keep, seed=0), paper_split(drop, seed=0)
+    assert not any(has_lost_target(e) for e in sp.init + sp.train)
+    assert [e.id for e in sp.init] == [e.id for e in sd.init] and [e.id for e in sp.train] == [e.id for e in sd.train]
+    assert {e.id for e in sd.test} <= {e.id for e in sp.test}
+    assert all(e.scene in sp.test_scenes for e in sp.test if has_lost_target(e))

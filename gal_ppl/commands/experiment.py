@@ -101,6 +101,11 @@ def print_summary(res: dict, out) -> None:
         s = res["synonyms"]
         print(f"synonyms: synonym-test F1 {s['joint']['synonym_test']['mean']['f1']['mean']:.2f} after EM "
               f"(initial model {s['language_only']['synonym_test']['mean']['f1']['mean']:.2f})")
+    pc = res.get("perception") or {}
+    if pc.get("gt_objects"):
+        print(f"perception: {pc['lost_objects']} of {pc['gt_objects']} objects matched no segment; "
+              f"{pc['lost_target_examples']} of {pc['examples']} examples kept with a lost target object "
+              f"(scored as missed in test scenes, left out of training), {pc['dropped_examples']} dropped")
     fig4 = f", Figure 4 protocol done after {tm['figure4_seconds']:.1f} s" if tm.get("figure4_seconds") else ""
     where = f"--jobs {tm['jobs']}" if tm.get("executor", "local") == "local" else f"the {tm['executor']} executor"
     print(f"wall time: {tm['total_seconds']:.1f} s with {where}{fig4}")

@@ -210,10 +210,13 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    ds = featurize_dataset(load_dataset(cfg.data), extractor=cfg.extractor, progress=progress)
+    # examples whose target object perception lost stay, the lost object scored as missed
+    ds = featurize_dataset(load_dataset(cfg.data), extractor=cfg.extractor, progress=progress, keep_lost=True)
     t_feat = time.perf_counter() - t0
     check_config(cfg, ds)
     stage1, stage2, info = plan(cfg, ds, out / "models")
+    info["perception"] = {k: v for k, v in ds.config.get("perception", {}).items()
+                          if k not in ("extractor", "segmentation")}
     done_at: dict[str, float] = {}
 
     def mark(r):

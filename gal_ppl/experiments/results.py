@@ -60,6 +60,7 @@ def assemble(cfg, info: dict, res1: dict, res2: dict, timing: dict, versions: di
     out: dict[str, Any] = {"format": "gal-ppl-experiment", "version": 1, "config": cfg.to_json(),
                            "seeds": {"split": cfg.seed, "joint_runs": [r["seed"] for r in joint]},
                            "versions": versions, "timing": timing, "split": info["split"],
+                           "perception": info.get("perception", {}),
                            "averaging": AVERAGING, "paper": paper, "training": {}, "rows": {},
                            "per_attribute": {}}
     for n, r in sorted(res2.items()):

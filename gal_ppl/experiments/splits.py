@@ -5,7 +5,10 @@ logical forms and classifier labels, make the supervised initialisation. Example
 any of the other six (``NEW``) make the learning data: the scenes are split 80% / 20% (so
 test scenes are unseen) and training uses only the pointed-at set ``G``; at test time the new
 words are unknown to the initial model. Initialisation examples come from the training
-scenes only, so no test scene is seen by any stage.
+scenes only, so no test scene is seen by any stage. An example whose target object
+perception lost (``featurize_dataset(..., keep_lost=True)``) is a test example when it
+is in a test scene, scored with the lost object as missed, and no initialisation or training
+example (its target cannot be posed on the segments).
 """
 
 from __future__ import annotations
@@ -45,11 +48,13 @@ def paper_split(data: Dataset, seed: int = 0, initial: Sequence[str] = INITIAL,
     n_test = max(1, int(round(test_fraction * len(scenes)))) if len(scenes) > 1 else 0
     test_scenes, train_scenes = sorted(order[:n_test]), sorted(order[n_test:])
     tr, te = set(train_scenes), set(test_scenes)
+    from gal_ppl.perception.pipeline import has_lost_target
+
     init_set = set(initial)
     init, train, test = [], [], []
     for e in data.examples:
         attrs = set(e.attributes)
-        if not attrs:
+        if not attrs or (e.scene in tr and has_lost_target(e)):
             continue
         if attrs <= init_set:
             if e.scene in tr and e.logical_form:

@@ -321,7 +321,8 @@ def run_sweep(points: list[SweepPoint], seeds: list[int], out: str | Path, execu
             _finish(p)   # every task was done already; only the point file was missing
     if todo:
         data_keys = {(p["data"], p["extractor"]) for p in by_id.values() if left[p.id]}
-        data = {k: featurize_dataset(load_dataset(k[0]), extractor=k[1], progress=progress) for k in sorted(data_keys)}
+        data = {k: featurize_dataset(load_dataset(k[0]), extractor=k[1], progress=progress, keep_lost=True)
+                for k in sorted(data_keys)}  # as the tasks' own (experiments.tasks.dataset)
         ex = executor or LocalExecutor(1)
         ex.map(run_sweep_task, todo, data=data, progress=progress, desc=name, on_done=on_done)
     rows = [summaries[p.id] for p in points]

@@ -73,10 +73,14 @@ def synonym_split(data: Dataset, split: PaperSplit, initial: Sequence[str] = INI
     init = [e for e in split.init if not _uses(e, forms)]
     init_set = set(initial)
     train_scenes, test_scenes = set(split.train_scenes), set(split.test_scenes)
+    from gal_ppl.perception.pipeline import has_lost_target
+
     train, test = [], []
     for e in data.examples:
         if not e.attributes or not set(e.attributes) <= init_set or not _uses(e, forms):
             continue
+        if e.scene in train_scenes and has_lost_target(e):
+            continue  # its lost target object cannot be posed for training
         if e.scene in train_scenes:
             train.append(e)
         elif e.scene in test_scenes:

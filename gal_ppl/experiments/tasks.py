@@ -52,13 +52,17 @@ def dataset(path: str, extractor: str):
     kept): they live as long as the worker, and every full collection of a training run would
     otherwise walk them again (a toys joint run's full collections: 0.35 s, 0.15 s frozen).
     The main process (the command line with one job, a sweep, a test session) is left as it
-    is: it may outlive what it holds now."""
+    is: it may outlive what it holds now.
+
+    The experiments keep the examples whose target object perception lost
+    (``featurize_dataset(..., keep_lost=True)``): the splits keep them out of training, and
+    evaluation counts the lost object as missed."""
     key = (str(path), extractor)
     if key not in _DATA:
         from gal_ppl.data.io import load_dataset
         from gal_ppl.perception import featurize_dataset
 
-        _DATA[key] = featurize_dataset(load_dataset(path), extractor=extractor, progress=False)
+        _DATA[key] = featurize_dataset(load_dataset(path), extractor=extractor, progress=False, keep_lost=True)
     if key not in _FROZEN and multiprocessing.parent_process() is not None:
         gc.collect()
         gc.freeze()

@@ -26,6 +26,7 @@ from gal_ppl.perception.pipeline import (
                                          describe_segment,
                                          featurize_dataset,
                                          featurize_scene,
+                                         has_lost_target,
                                          scene_from_cloud,
                                          segment_data,
 )
@@ -35,5 +36,5 @@ __all__ = ["ClassifierBank", "Cloud", "cloud_from_frame", "read_cloud", "write_p
            "FastExtractor", "FeatureExtractor", "KernelDescriptorExtractor", "SegmentData",
            "extractor_names", "get_extractor", "register_extractor", "SegmentationQuality", "iou",
            "majority_label", "match_segments", "segmentation_quality", "DEFAULT_EXTRACTOR",
-           "describe_segment", "featurize_dataset", "featurize_scene", "scene_from_cloud",
+           "describe_segment", "featurize_dataset", "featurize_scene", "has_lost_target", "scene_from_cloud",
            "segment_data", "Segment", "Segmentation", "SegmentParams", "segment_cloud"]

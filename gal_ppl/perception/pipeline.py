@@ -7,10 +7,16 @@ overlap of the label image, or None; ``n_points``, ``centroid``, ``bbox_px``, ``
 attributes are copied from the matched ground-truth object. :func:`featurize_dataset` does so
 for every scene and rewrites each example's target ``G`` (and ``labels``) in terms of segments:
 a segment is in ``G`` when its ground-truth object is. An example whose target object no
-segment matches cannot be posed on the segments and is dropped (``config["perception"]``
-counts the dropped examples out of ``examples``, and the ground-truth objects that no segment
-matches, ``lost_objects`` out of ``gt_objects``, e.g. lost in a merge). Scenes that carry
-features and no frame ("bring your own features") pass through unchanged.
+segment matches (lost in a merge, or too small) cannot be posed on the segments: by default it
+is dropped; with ``keep_lost`` (the rule of ``gal experiment``, issue 26) it stays, its target
+being the segments of its target objects that were found plus one placeholder id
+``"lost:<object id>"`` per lost target object, which no segment has, so that scoring a
+selection against it counts the lost object as missed (:func:`has_lost_target` tells such
+examples; the experiment's splits keep them out of training). ``config["perception"]`` counts
+the dropped examples out of ``examples``, the examples kept with a lost target
+(``lost_target_examples``, ``lost_targets``), and the ground-truth objects that no segment
+matches, ``lost_objects`` out of ``gt_objects``. Scenes that carry features and no frame
+("bring your own features") pass through unchanged.
 
 Features are cached under ``<dataset root>/features/<extractor>.npz`` (+ ``.json``), written
 atomically, read with ``allow_pickle=False``; the cache is ignored when the extractor's
@@ -45,6 +51,14 @@ from gal_ppl.perception.segment import Segment, SegmentParams, segment_cloud
 #: The default extractor (see docs/perception.md for the measurements behind the choice).
 DEFAULT_EXTRACTOR = "fast"
 CACHE_FORMAT = "gal-ppl-features"
+#: the prefix of a lost target object's placeholder id (segment ids are ``s0, s1, ...``)
+LOST_PREFIX = "lost:"
+
+
+def has_lost_target(example: Example) -> bool:
+    """Whether ``example``'s target names a ground-truth object no segment matched (a
+    placeholder of ``featurize_dataset(..., keep_lost=True)``)."""
+    return any(t.startswith(LOST_PREFIX) for t in example.target)
 
 
 def segment_data(cloud: Cloud, segment: Segment, plane: np.ndarray, margin: int = 2) -> SegmentData:
@@ -247,14 +261,14 @@ def _scene_from_entry(scene: Scene, entry: dict) -> Scene:
     return _remap_relations(new, scene)
 
 
-def _remap_example(ex: Example, scene: Scene) -> Example | None:
+def _remap_example(ex: Example, scene: Scene, keep_lost: bool = False) -> Example | None:
     by_gt: dict[str, list[str]] = {}
     for o in scene.objects:
         if o.info.get("gt") is not None:
             by_gt.setdefault(o.info["gt"], []).append(o.id)
-    if any(t not in by_gt for t in ex.target):
+    if any(t not in by_gt for t in ex.target) and not keep_lost:
         return None
-    target = tuple(s for t in ex.target for s in by_gt[t])
+    target = tuple(s for t in ex.target for s in by_gt.get(t, [LOST_PREFIX + t]))
     labels = None
     if ex.labels is not None:
         labels = {o.id: dict(ex.labels[o.info["gt"]]) for o in scene.objects
@@ -264,9 +278,10 @@ def _remap_example(ex: Example, scene: Scene) -> Example | None:
 
 def featurize_dataset(ds: Dataset, extractor: str | FeatureExtractor = DEFAULT_EXTRACTOR,
                       cache: bool = True, progress: bool = False,
-                      params: SegmentParams | None = None) -> Dataset:
+                      params: SegmentParams | None = None, keep_lost: bool = False) -> Dataset:
     """A new dataset whose scenes' objects are featurised segments and whose examples' targets
-    refer to them (see the module docstring). ``progress`` shows a tqdm bar."""
+    refer to them (see the module docstring; ``keep_lost``: keep the examples whose target
+    object was lost, scoring it as missed). ``progress`` shows a tqdm bar."""
     ext = get_extractor(extractor)
     params = params or SegmentParams()
     key = {"extractor": ext.config(), "segmentation": params.to_json(),
@@ -298,17 +313,20 @@ def featurize_dataset(ds: Dataset, extractor: str | FeatureExtractor = DEFAULT_E
         fresh += 1
     if paths and fresh:
         _write_cache(paths, key, cached)
-    examples, dropped = [], 0
+    examples, dropped, lost_examples, lost_targets = [], 0, 0, 0
     for ex in ds.examples:
         scene = scenes[ex.scene]
         if not scene.has_frame and scene.cloud_path is None:
             examples.append(ex)
             continue
-        new = _remap_example(ex, scene)
+        new = _remap_example(ex, scene, keep_lost)
         if new is None:
             dropped += 1
         else:
             examples.append(new)
+            n = sum(t.startswith(LOST_PREFIX) for t in new.target)
+            lost_examples += n > 0
+            lost_targets += n
     gt_objects = lost = 0  # ground-truth objects of framed scenes, and those no segment matches
     for sid, scene in scenes.items():
         if scene.has_frame or scene.cloud_path is not None:
@@ -317,7 +335,8 @@ def featurize_dataset(ds: Dataset, extractor: str | FeatureExtractor = DEFAULT_E
             lost += sum(o.id not in matched for o in ds.scenes[sid].objects)
     config = dict(ds.config)
     config["perception"] = {"extractor": ext.config(), "segmentation": params.to_json(),
-                            "dropped_examples": dropped, "examples": len(ds.examples),
+                            "dropped_examples": dropped, "examples": len(ds.examples), "keep_lost": bool(keep_lost),
+                            "lost_target_examples": lost_examples, "lost_targets": lost_targets,
                             "gt_objects": gt_objects, "lost_objects": lost}
     return Dataset(scenes=scenes, examples=examples, attributes=dict(ds.attributes), seed=ds.seed,
                    config=config, root=ds.root, name=ds.name, channels=dict(ds.channels))

@@ -29,7 +29,16 @@ import io
 import numpy as np
 
 __all__ = ["MATERIALS", "draw_materials", "lateral_edge_noise", "material_loss", "registration_shift",
-           "jpeg", "uneven_light_gain", "smooth_field"]
+           "jpeg", "uneven_light_gain", "smooth_field", "border_mask", "REAL_BORDER"]
+
+#: The no-depth border of the PCL sample Kinect frame (``milk_cartoon_all_small_clorox.pcd``),
+#: measured: per edge, the width (px) of its all-missing run at the edge's two ends, from a
+#: straight-line fit to the run's width along the edge (rows or columns where an object or a
+#: hole reaches the edge left out): left 28 -> 14 px (top row -> bottom row), right 22 -> 43,
+#: top 20 -> 18 (left column -> right column), bottom 17 -> 16. The registered depth covers a
+#: slightly rotated and scaled quadrilateral of the colour image, not a rectangle: the right
+#: border reaches 43 px at the bottom. ``benchmarks/kinect_realism.py`` prints the fit.
+REAL_BORDER = (28, 14, 22, 43, 20, 18, 17, 16)
 
 #: material -> (probability of the material, share of its pixels without depth). Stated
 #: choices: most toys are matte plastic; dark and glossy ones lose part of their depth in
@@ -117,6 +126,25 @@ def registration_shift(depth: np.ndarray, dy: int, dx: int) -> np.ndarray:
     xs, xd = (slice(0, w - dx), slice(dx, w)) if dx >= 0 else (slice(-dx, w), slice(0, w + dx))
     out[yd, xd] = depth[ys, xs]
     return out
+
+
+def border_mask(h: int, w: int, border) -> np.ndarray:
+    """``(H, W)`` bool: the frame border without depth. ``border`` is ``(left, right, top,
+    bottom)`` constant widths in px, or ``(left_top, left_bottom, right_top, right_bottom,
+    top_left, top_right, bottom_left, bottom_right)``: each edge's width at its two ends,
+    varying linearly along the edge (a quadrilateral, as :data:`REAL_BORDER`)."""
+    b = [float(x) for x in border]
+    if len(b) == 4:
+        b = [b[0], b[0], b[1], b[1], b[2], b[2], b[3], b[3]]
+    if len(b) != 8 or min(b) < 0:
+        raise ValueError(f"registration_border needs 4 or 8 widths >= 0, got {tuple(border)!r}")
+    v, u = np.mgrid[0:h, 0:w]
+    fr, fc = v / max(h - 1, 1), u / max(w - 1, 1)
+    left = b[0] + (b[1] - b[0]) * fr
+    right = b[2] + (b[3] - b[2]) * fr
+    top = b[4] + (b[5] - b[4]) * fc
+    bottom = b[6] + (b[7] - b[6]) * fc
+    return (u < np.round(left)) | (u >= w - np.round(right)) | (v < np.round(top)) | (v >= h - np.round(bottom))
 
 
 def jpeg(rgb: np.ndarray, quality: int) -> np.ndarray:

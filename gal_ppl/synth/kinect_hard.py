@@ -14,9 +14,17 @@ What differs from ``toys`` (:mod:`gal_ppl.synth.benchmark`):
   object is shrunk with probability ``P_SMALL`` by a factor in ``SMALL_SCALE`` (small objects
   near the segmentation's size threshold).
 
-The scene's random streams are ``toys``'s (layout, sensor), so a scene is byte-identical for a
-seed. Objects left with fewer than ``MIN_VALID_DEPTH`` valid depth pixels are dropped as in
-``toys`` and counted in the scene's ``dropped_objects``.
+* near clutter: with probability ``P_NEAR`` a scene has a tall object (a cylinder, a bottle
+  standing at the table's near edge) between the camera and the table, closer than the
+  sensor's minimum range, entering the frame at its bottom edge: it has colour but no depth,
+  and casts a projector shadow (the PCL Kinect frame has one, a bottle cut off by the frame's
+  bottom edge, whose missing depth is most of the frame's missing depth inside its border;
+  its size and place are measured there, see :func:`near_object`). It is no object of the
+  scene (label 0): nothing can segment it.
+
+The scene's random streams are ``toys``'s (layout, sensor) and a third for the near clutter, so
+a scene is byte-identical for a seed. Objects left with fewer than ``MIN_VALID_DEPTH`` valid
+depth pixels are dropped as in ``toys`` and counted in the scene's ``dropped_objects``.
 """
 
 from __future__ import annotations
@@ -29,13 +37,21 @@ from gal_ppl.synth.layout import LayoutConfig, sample_layout
 from gal_ppl.synth.render import SceneGeometry, SensorConfig, render
 from gal_ppl.synth.shapes import Mesh
 
-__all__ = ["NAME", "CLUTTER_OVERLAP", "P_SMALL", "SMALL_SCALE", "layout_config", "config", "render_scene"]
+__all__ = ["NAME", "CLUTTER_OVERLAP", "P_SMALL", "SMALL_SCALE", "P_NEAR", "NEAR", "layout_config", "config",
+           "near_object", "render_scene"]
 
 NAME = "kinect-hard"
 CLUTTER_OVERLAP = 0.012  # metres the footprint circles may overlap (a negative gap)
 P_SMALL = 0.2
 SMALL_SCALE = (0.5, 0.7)
 MIN_VALID_DEPTH = 200
+#: probability of near clutter in a scene: a stated choice (one real Kinect frame has one; one
+#: frame gives no frequency)
+P_NEAR = 0.5
+#: near clutter's ranges, from the PCL Kinect frame's cut-off bottle: its top edge at 87% of the
+#: frame's height (row 420 of 480), about 130 px wide at the bottom edge (a 4 cm radius at
+#: about 0.3 m); its depth below the Kinect's minimum range. Each drawn uniformly.
+NEAR = {"top_row": (0.80, 0.92), "column": (0.05, 0.95), "depth": (0.25, 0.38), "radius": (0.03, 0.05)}
 
 
 def layout_config() -> LayoutConfig:
@@ -48,7 +64,36 @@ def config() -> dict:
 
     return {"benchmark": NAME, "language": kinect_language.config(), "sensor": SensorConfig.kinect_hard().to_json(),
             "layout": layout_config().to_json(), "materials": {k: list(v) for k, v in MATERIALS.items()},
-            "p_small": P_SMALL, "small_scale": list(SMALL_SCALE)}
+            "p_small": P_SMALL, "small_scale": list(SMALL_SCALE), "p_near": P_NEAR,
+            "near": {k: list(v) for k, v in NEAR.items()}}
+
+
+def near_object(rng: np.random.Generator, camera) -> tuple[Mesh, np.ndarray] | None:
+    """Near clutter for one scene (see the module docstring), or None (probability
+    ``1 - P_NEAR``): a vertical cylinder (1 m tall) whose top's farthest point (its outline's
+    top in the image) is the camera
+    ray through column ``column * width`` and row ``top_row * height`` at camera depth
+    ``depth``, with a random grey-to-colour albedo."""
+    from gal_ppl.synth.shapes import cylinder
+
+    if rng.random() >= P_NEAR:
+        return None
+    u = rng.uniform(*NEAR["column"]) * camera.width
+    v = rng.uniform(*NEAR["top_row"]) * camera.height
+    z = rng.uniform(*NEAR["depth"])
+    r = rng.uniform(*NEAR["radius"])
+    albedo = rng.uniform(0.2, 0.9, 3)
+    pose = np.asarray(camera.pose, dtype=np.float64)
+    ray = pose[:3, :3] @ np.array([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0])
+    top = pose[:3, 3] + z * ray                   # world point on the rim farthest from the camera
+    away = ray[:2] / max(np.linalg.norm(ray[:2]), 1e-9)
+    centre = top[:2] - r * away                   # the axis lies before that point
+    m = cylinder(r, 1.0)
+    v3 = m.vertices.copy()
+    v3[:, 0] += centre[0]
+    v3[:, 1] += centre[1]
+    v3[:, 2] += top[2] - v3[:, 2].max()
+    return Mesh(v3, m.triangles, m.size), albedo
 
 
 def _shrink(o, s: float):
@@ -69,7 +114,9 @@ def render_scene(ss: np.random.SeedSequence, max_layouts: int = 50) -> tuple:
     """As :func:`gal_ppl.synth.benchmark.render_scene`, with clutter, materials and the hard
     sensor: ``(layout, kept objects, frame, counts, visible, info, materials)``."""
     ss_layout, ss_sensor = ss.spawn(2)
+    ss_near = ss.spawn(1)[0]  # a third child: the layout and sensor streams stay as they were
     rng_l, rng_s = np.random.default_rng(ss_layout), np.random.default_rng(ss_sensor)
+    rng_n = np.random.default_rng(ss_near)
     sensor, cfg = SensorConfig.kinect_hard(), layout_config()
     dropped = 0
     for attempt in range(max_layouts):
@@ -78,12 +125,15 @@ def render_scene(ss: np.random.SeedSequence, max_layouts: int = 50) -> tuple:
         scale = rng_l.uniform(*SMALL_SCALE, len(lay.objects))
         objs = [_shrink(o, s) if sm else o for o, sm, s in zip(lay.objects, small, scale)]
         mats = draw_materials(rng_l, len(objs))
+        near = near_object(rng_n, lay.camera)
         while len(objs) >= 3:
-            geom = SceneGeometry(camera=lay.camera, objects=[(o.mesh, o.albedo) for o in objs],
-                                 table=lay.table, lighting=lay.lighting, materials=mats)
+            extra = [] if near is None else [near]
+            geom = SceneGeometry(camera=lay.camera, objects=[(o.mesh, o.albedo) for o in objs] + extra,
+                                 table=lay.table, lighting=lay.lighting, materials=mats + ["matte"] * len(extra))
             frame = render(geom, rng_s, sensor)
-            valid = np.isfinite(frame["depth"])
             lab = frame["labels"]
+            lab[lab > len(objs)] = 0  # near clutter is no object of the scene
+            valid = np.isfinite(frame["depth"])
             counts = np.bincount(lab[valid].ravel(), minlength=len(objs) + 1)[1:]
             if (counts >= MIN_VALID_DEPTH).all():
                 visible = np.bincount(lab.ravel(), minlength=len(objs) + 1)[1:]

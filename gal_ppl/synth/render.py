@@ -69,10 +69,12 @@ class SensorConfig:
       ``depth_noise_at_1m``: ``sigma_z = 1.2 mm + 1.9 mm (z - 0.4)**2 + 0.1 mm / sqrt(z) *
       theta**2 / (pi/2 - theta)**2`` (``z`` in m, ``theta`` the incidence angle), put into
       disparity before the 1/8-px quantisation;
-    * ``registration_border``: ``(left, right, top, bottom)`` pixels without depth at the frame's
-      border: depth registered onto the colour camera does not cover the colour image's edges.
-      ``kinect_hard``'s ``(17, 21, 16, 16)`` are the widths of the all-missing columns and rows
-      measured on the PCL sample Kinect frame (a measurement, not a published figure).
+    * ``registration_border``: pixels without depth at the frame's border, ``(left, right, top,
+      bottom)`` widths or 8 widths at the edges' ends (a quadrilateral,
+      :func:`gal_ppl.synth.defects.border_mask`): depth registered onto the colour camera does
+      not cover the colour image's edges. ``kinect_hard``'s are
+      :data:`gal_ppl.synth.defects.REAL_BORDER`, measured on the PCL sample Kinect frame (a
+      measurement, not a published figure).
     """
 
     depth_noise_at_1m: float = 0.0015  # std of depth at z = 1 m, metres (grows as z**2)
@@ -106,9 +108,12 @@ class SensorConfig:
     @classmethod
     def kinect_hard(cls) -> "SensorConfig":
         """The ``kinect-hard`` benchmark's sensor: every defect on, parameters from the sources
-        above (fixed before any comparison with the real frames)."""
+        above (fixed before any comparison with the real frames; the border measured on the
+        real Kinect frame)."""
+        from gal_ppl.synth.defects import REAL_BORDER
+
         return cls(lateral_edge_noise=True, materials=True, registration_px=3, jpeg_quality=(60, 90),
-                   uneven_light=True, axial_noise="nguyen", registration_border=(17, 21, 16, 16))
+                   uneven_light=True, axial_noise="nguyen", registration_border=REAL_BORDER)
 
     def to_json(self) -> dict:
         """The parameters as JSON: the first version's fields always, later fields only where
@@ -381,9 +386,7 @@ def render(geom: SceneGeometry, rng: np.random.Generator, sensor: SensorConfig |
         dy, dx = (int(x) for x in rng.integers(-r, r + 1, 2))
         depth = registration_shift(depth, dy, dx)
     if sensor.registration_border:
-        left, right, top, bottom = (int(x) for x in sensor.registration_border)
-        depth[:, :left] = np.nan
-        depth[:, w - right:] = np.nan
-        depth[:top] = np.nan
-        depth[h - bottom:] = np.nan
+        from gal_ppl.synth.defects import border_mask
+
+        depth[border_mask(h, w, sensor.registration_border)] = np.nan
     return {"rgb": rgb, "depth": depth, "true_depth": true_depth, "labels": labels}

@@ -213,3 +213,75 @@ def test_gal_segment_command(real_data, tmp_path, capsys):
     assert (tmp_path / "mug.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["segment", str(tmp_path / "missing.pcd")]) == 1
     assert "not found" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- the colour split
+
+def test_two_means_finds_two_clusters_and_the_hue_vectors_ignore_shading():
+    from gal_ppl.perception.segment import hue_vectors, two_means
+
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.normal([0.8, 0.3], 0.05, (300, 2)), rng.normal([-0.5, -0.6], 0.05, (100, 2))])
+    second, means = two_means(x)
+    assert second.sum() in (100, 300) and (second[:300] == second[0]).all() and (second[300:] != second[0]).all()
+    assert np.allclose(sorted(means.tolist()), sorted([[0.8, 0.3], [-0.5, -0.6]]), atol=0.02)
+    red = np.array([[200, 40, 30], [100, 20, 15], [50, 10, 8]], np.uint8)  # one albedo, lit and shaded
+    v = hue_vectors(red)
+    # CIELab hue drifts a little with lightness: well under the 0.6 that splits a segment
+    assert np.allclose(np.linalg.norm(v, axis=1), 1.0) and np.linalg.norm(v - v[0], axis=1).max() < 0.25
+    assert np.linalg.norm(hue_vectors(np.array([[120, 120, 120]], np.uint8))) < 0.05  # grey carries no hue
+
+
+def _coloured_boxes(boxes):
+    """A table seen from 0.6 m at a slant and ``boxes`` ``(size, centre, rgb)`` on it: the
+    organized cloud (colour by box, the table grey) and each pixel's geometry id."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    colour = {}
+
+    def add(size, centre, rgb):
+        m = o3d.geometry.TriangleMesh.create_box(*size)
+        m.translate(np.asarray(centre) - np.asarray(size) / 2)
+        colour[scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))] = rgb
+    add((1.2, 0.8, 0.02), (0, 0, -0.01), (128, 128, 128))
+    for b in boxes:
+        add(*b)
+    eye, target = np.array([0.0, -0.5, 0.45]), np.zeros(3)
+    rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
+        60.0, o3d.core.Tensor(target, o3d.core.float32), o3d.core.Tensor(eye, o3d.core.float32),
+        o3d.core.Tensor([0, 0, 1], o3d.core.float32), 640, 480)
+    hit = scene.cast_rays(rays)
+    t = hit["t_hit"].numpy()
+    r = rays.numpy()
+    pts = r[..., :3] + r[..., 3:] * np.where(np.isfinite(t), t, np.nan)[..., None]
+    gid = hit["geometry_ids"].numpy().astype(np.int64)
+    fwd = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(fwd, [0, 0, 1])
+    right /= np.linalg.norm(right)
+    pts = (pts - eye) @ np.stack([right, np.cross(fwd, right), fwd]).T
+    cols = np.zeros(pts.shape, np.uint8)
+    for g, rgb in colour.items():
+        cols[gid == g] = rgb
+    cols[gid > 1e6] = 0
+    return Cloud(points=pts, colors=cols), gid
+
+
+def test_touching_objects_of_two_colours_split_and_a_cap_on_an_object_does_not():
+    red, blue = (200, 40, 30), (30, 60, 190)
+    # two boxes side by side, touching: one 3-D component, two colours
+    cloud, gid = _coloured_boxes([((0.06, 0.06, 0.08), (-0.03, 0.0, 0.04), red),
+                                  ((0.06, 0.06, 0.06), (0.03, 0.0, 0.03), blue)])
+    assert len(segment_cloud(cloud, SegmentParams(colour_split=0.0)).segments) == 1
+    seg = segment_cloud(cloud)
+    assert len(seg.segments) == 2
+    owners = []
+    for s in seg.segments:   # each segment one box, nearly pure
+        ids, counts = np.unique(gid.reshape(-1)[s.indices], return_counts=True)
+        owners.append(int(ids[np.argmax(counts)]))
+        assert counts.max() / counts.sum() > 0.97
+    assert sorted(owners) == [1, 2]
+    # a blue cap standing on a red box: over its footprint, so one object
+    cloud, gid = _coloured_boxes([((0.06, 0.06, 0.08), (0.0, 0.0, 0.04), red),
+                                  ((0.03, 0.03, 0.03), (0.0, 0.0, 0.095), blue)])
+    assert len(segment_cloud(cloud).segments) == 1

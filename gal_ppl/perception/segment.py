@@ -17,6 +17,19 @@ The paper segments each Kinect frame into objects on a table before computing fe
    on an unorganized cloud, DBSCAN with ``min_points=1`` (connected components of the
    ``cluster_distance`` graph).
 4. Components with fewer than ``min_points`` points are dropped.
+5. **Colour split** (organized clouds with colour, ``colour_split > 0``): touching objects
+   make one component (their surfaces are closer than any 3-D link distance). Each segment's
+   pixels are split in two by 2-means on their hue vectors (CIELab ``(a*, b*)`` scaled to
+   unit length where the chroma reaches ``CHROMA_FULL``, shorter below: shading and cast
+   shadows change lightness and chroma but hardly the hue of a saturated surface, grey
+   pixels carry little weight); when the two means lie at least ``colour_split`` apart, each
+   holds ``colour_min_share`` of the pixels, and the two halves stand *beside* each other
+   on the plane (their footprints' centroids at least ``colour_beside`` times the sum of
+   their robust spreads along the line joining them apart, the spread being the difference
+   of the 25th and 75th percentiles: a cap on a bottle or a label on it lies over its
+   footprint, a touching neighbour does not), the segment is replaced by the connected
+   components of each half (linked as in step 3, only within a half) of ``min_points`` or
+   more; once more on each piece (three touching objects).
 
 Every parameter has a default that works on the synthetic ``toys`` benchmark and on both real
 frames of PCL's test data (see ``docs/perception.md`` for the measurements).
@@ -31,6 +44,9 @@ import numpy as np
 from gal_ppl.errors import GalError
 from gal_ppl.perception.cloud_io import Cloud
 
+#: CIELab chroma from which a pixel's hue vector has unit length (see step 5)
+CHROMA_FULL = 20.0
+
 
 @dataclass(frozen=True)
 class SegmentParams:
@@ -44,7 +60,10 @@ class SegmentParams:
     hull_margin: float = 0.0         # grow (+) or shrink (-) the plane's extent
     cluster_distance: float = 0.025  # 3-D link distance of connected components
     pixel_radius: int = 3            # image-space neighbourhood on organized clouds
-    min_points: int = 300            # smallest segment kept
+    min_points: int = 150            # smallest segment kept
+    colour_split: float = 0.6        # hue-vector distance of two means that splits a segment (0: off)
+    colour_min_share: float = 0.15   # ... each mean holding at least this share of its pixels
+    colour_beside: float = 1.0       # ... and the halves this far apart on the plane (see step 5)
     seed: int = 0
 
     def to_json(self) -> dict:
@@ -269,6 +288,8 @@ def segment_cloud(cloud: Cloud, params: SegmentParams | None = None) -> Segmenta
         uniq, inv, counts = np.unique(labels, return_inverse=True, return_counts=True)
         keep = np.flatnonzero(counts >= params.min_points)
         groups = [cidx[inv == k] for k in keep]
+        if cloud.organized and cloud.colors is not None and params.colour_split > 0 and params.pixel_radius > 0:
+            groups = [piece for g in groups for piece in _colour_split(cloud, g, params, basis, depth=2)]
         if cloud.organized:
             w = cloud.shape[1]
             groups.sort(key=lambda g: (float(np.mean(g % w)), int(g[0])))
@@ -307,6 +328,74 @@ def _components_organized(cloud: Cloud, cidx: np.ndarray, params: SegmentParams)
     if not ea:
         return np.arange(len(cidx))
     return connected_components(len(cidx), np.concatenate(ea), np.concatenate(eb))
+
+
+def hue_vectors(rgb: np.ndarray) -> np.ndarray:
+    """``(n, 2)``: CIELab ``(a*, b*)`` of uint8 colours ``(n, 3)`` scaled to length
+    ``min(chroma / CHROMA_FULL, 1)`` (a unit hue vector for saturated colours)."""
+    from gal_ppl.perception.features.base import rgb_to_lab
+
+    lab = rgb_to_lab(rgb)
+    ab = lab[:, 1:]
+    c = np.hypot(ab[:, 0], ab[:, 1])
+    return ab * (np.minimum(c / CHROMA_FULL, 1.0) / np.maximum(c, 1e-9))[:, None]
+
+
+def two_means(x: np.ndarray, iterations: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """2-means of points ``x`` (n, d), started at the 5th and 95th percentiles of their
+    projection on the first principal axis (deterministic, robust to a few outliers): the
+    boolean assignment (True: the second mean) and the two means (2, d)."""
+    c = x - x.mean(axis=0)
+    _, vecs = np.linalg.eigh(c.T @ c)
+    t = c @ vecs[:, -1]
+    lo, hi = np.percentile(t, [5, 95])
+    means = np.stack([x[np.argmin(np.abs(t - lo))], x[np.argmin(np.abs(t - hi))]]).astype(np.float64)
+    second = np.zeros(len(x), dtype=bool)
+    for _ in range(iterations):
+        d = ((x[:, None, :] - means[None]) ** 2).sum(axis=-1)
+        new = d[:, 1] < d[:, 0]
+        if new.all() or not new.any():
+            return new, means
+        means = np.stack([x[~new].mean(axis=0), x[new].mean(axis=0)])
+        if (new == second).all():
+            break
+        second = new
+    return second, means
+
+
+def beside(a: np.ndarray, b: np.ndarray) -> float:
+    """How far apart two sets of 2-D points stand: the distance of their centroids over the
+    sum of their interquartile ranges along the line joining the centroids."""
+    d = b.mean(axis=0) - a.mean(axis=0)
+    dist = float(np.linalg.norm(d))
+    if dist == 0:
+        return 0.0
+    u = d / dist
+    spread = sum(float(np.subtract(*np.percentile(p @ u, [75, 25]))) for p in (a, b))
+    return dist / max(spread, 1e-9)
+
+
+def _colour_split(cloud: Cloud, group: np.ndarray, params: SegmentParams, basis: np.ndarray,
+                  depth: int) -> list[np.ndarray]:
+    """Step 5 of the module docstring on one segment's flat indices ``group``: its pieces."""
+    x = hue_vectors(cloud.flat_colors()[group])
+    second, means = two_means(x)
+    share = second.mean()
+    if (np.linalg.norm(means[1] - means[0]) < params.colour_split
+            or min(share, 1 - share) < params.colour_min_share):
+        return [group]
+    foot = cloud.flat_points()[group] @ basis
+    a, b = foot[~second], foot[second]
+    if beside(a, b) < params.colour_beside:
+        return [group]  # one over the other's footprint: a part of one object (a cap, a label)
+    pieces = []
+    for half in (group[~second], group[second]):
+        lab = _components_organized(cloud, half, params)
+        uniq, inv, counts = np.unique(lab, return_inverse=True, return_counts=True)
+        for k in np.flatnonzero(counts >= params.min_points):
+            piece = half[inv == k]
+            pieces += _colour_split(cloud, piece, params, basis, depth - 1) if depth > 1 else [piece]
+    return pieces
 
 
 def _components_dbscan(pts: np.ndarray, params: SegmentParams) -> np.ndarray:

@@ -22,6 +22,12 @@
   pixels connected (4-neighbours, through missing pixels) to the frame border's missing
   depth, such as a near object below the minimum range cut off by the frame's edge or a
   border wider than ``BORDER``, and the rest (shadows, holes and dropout at the objects);
+* **projector shadow width**: along every row (``SHADOW_MARGIN`` px in from the frame's edges),
+  each run of missing pixels with depth ``z_far`` on its left and ``z_near < z_far / 1.05`` on
+  its right (medians of the 4 valid pixels either side) is a projector shadow, whose width
+  geometry predicts as ``f b (1 / z_near - 1 / z_far)`` (``f`` = 525 px, the registered colour
+  camera's focal length, fitted on the real frame too; ``b`` = 7.5 cm); the median of measured
+  over predicted width;
 * **plane noise against distance**: the largest plane (RANSAC, open3d ``segment_plane``,
   ``PLANE_DIST`` m), and the robust std (1.4826 x MAD) of its inliers' distances to it, in
   bins of depth ``Z_BINS``; the real frame's plane is the floor, the rendered ones' the table.
@@ -45,6 +51,8 @@ EDGE_REL = 0.04  # relative depth difference that makes an edge (4 cm at 1 m)
 EDGE_BAND = 4  # px around an edge counted as "near" it
 PLANE_DIST = 0.02  # m, RANSAC inlier distance
 BORDER = 32  # px left out for "missing inside"
+SHADOW_MARGIN = 40  # px left out for the shadow runs
+FOCAL, BASELINE = 525.0, 0.075
 Z_BINS = (0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 3.0)
 REPO = Path(__file__).resolve().parents[1]
 
@@ -120,13 +128,34 @@ def border_connected(missing: np.ndarray) -> np.ndarray:
     return out.reshape(h, w)
 
 
+def shadow_ratio(z: np.ndarray) -> tuple[float, int]:
+    """Median measured / predicted projector-shadow width, and the number of runs (see the
+    module docstring)."""
+    h, w = z.shape
+    m = SHADOW_MARGIN
+    ratios = []
+    for r in range(m, h - m):
+        row = z[r]
+        miss = np.isnan(row[m:w - m]).astype(np.int8)
+        starts = np.flatnonzero(np.diff(np.r_[0, miss]) == 1) + m
+        ends = np.flatnonzero(np.diff(np.r_[miss, 0]) == -1) + m + 1  # exclusive
+        for s, e in zip(starts, ends):
+            if s == m or e >= w - m:
+                continue
+            far, near = np.nanmedian(row[max(0, s - 4):s]), np.nanmedian(row[e:e + 4])
+            if np.isfinite(far) and np.isfinite(near) and far > 1.05 * near:
+                ratios.append((e - s) / (FOCAL * BASELINE * (1 / near - 1 / far)))
+    return (float(np.median(ratios)) if ratios else float("nan")), len(ratios)
+
+
 def frame_stats(points: np.ndarray) -> dict:
     z = points[..., 2].astype(np.float64)
     z = np.where(np.isfinite(points).all(axis=-1), z, np.nan)
     band = edge_band(z)
     inner = (slice(BORDER, -BORDER), slice(BORDER, -BORDER))
     attached = border_connected(np.isnan(z))[inner]
-    return {"missing": float(np.isnan(z).mean()),
+    ratio, runs = shadow_ratio(z)
+    return {"missing": float(np.isnan(z).mean()), "shadow_ratio": ratio, "shadow_runs": runs,
             "inside_border_connected": float(attached.mean()),
             "inside_rest": float((np.isnan(z[inner]) & ~attached).mean()),
             "missing_inside": float(np.isnan(z[BORDER:-BORDER, BORDER:-BORDER]).mean()),
@@ -156,19 +185,21 @@ def measured_border(points: np.ndarray) -> tuple:
     return tuple(out)
 
 
-def rendered(benchmark: str, scenes: int, tmp: Path) -> tuple[list[dict], float, Path]:
-    """Statistics of ``scenes`` generated scenes, the generation's wall time (s), the folder."""
+def rendered(benchmark: str, scenes: int, tmp: Path) -> tuple[list[dict], tuple[float, float], Path]:
+    """Statistics of ``scenes`` generated scenes, the generation's wall and CPU time (s; the
+    CPU time of this process, all its threads: less sensitive to other jobs on a shared
+    machine than the wall time), the folder."""
     import time
 
     from gal_ppl.data.io import load_dataset
     from gal_ppl.data.rgbd import load_frame
     from gal_ppl.synth.benchmark import generate_benchmark
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     root = generate_benchmark(tmp / benchmark, scenes=scenes, seed=0, progress=False, benchmark=benchmark)
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
     ds = load_dataset(root)
-    return [frame_stats(load_frame(s)["points"]) for s in ds.scenes.values()], dt, root
+    return [frame_stats(load_frame(s)["points"]) for s in ds.scenes.values()], (dt, dc), root
 
 
 def _row(name: str, st: list[dict]) -> str:
@@ -179,7 +210,9 @@ def _row(name: str, st: list[dict]) -> str:
             f"inside {i.mean():6.1%} (range {i.min():.1%}-{i.max():.1%})   "
             f"near edges {e.mean():6.1%} (range {e.min():.1%}-{e.max():.1%})\n{'':<28} inside, connected to "
             f"the frame's edge {np.mean([s['inside_border_connected'] for s in st]):6.1%}, the rest "
-            f"{np.mean([s['inside_rest'] for s in st]):6.1%}")
+            f"{np.mean([s['inside_rest'] for s in st]):6.1%}; projector shadows "
+            f"{np.nanmedian([s['shadow_ratio'] for s in st]):.2f}x their geometric width (median over frames; "
+            f"{sum(s['shadow_runs'] for s in st)} runs)")
 
 
 def _plane_rows(name: str, st: list[dict]) -> str:
@@ -211,9 +244,9 @@ def main(args: argparse.Namespace) -> None:
     with tempfile.TemporaryDirectory() as t:
         runs = {b: rendered(b, args.scenes, Path(t)) for b in ("toys", "kinect-hard")}
         synth = {b: r[0] for b, r in runs.items()}
-        ratio = runs["kinect-hard"][1] / runs["toys"][1]
-        print(f"generation of {args.scenes} scenes (wall, one after the other): toys {runs['toys'][1]:.1f} s, "
-              f"kinect-hard {runs['kinect-hard'][1]:.1f} s, ratio {ratio:.2f} (target <= 2)")
+        (tw, tc), (kw, kc) = runs["toys"][1], runs["kinect-hard"][1]
+        print(f"generation of {args.scenes} scenes, one after the other: CPU toys {tc:.1f} s, kinect-hard "
+              f"{kc:.1f} s, ratio {kc / tc:.2f} (target <= 2); wall {tw:.1f} s and {kw:.1f} s, ratio {kw / tw:.2f}")
     print(f"edge: {EDGE_STEP} px step, > {EDGE_REL:.0%} of depth, band {EDGE_BAND} px; "
           f"plane: RANSAC {PLANE_DIST} m; {args.scenes} rendered scenes each, seed 0")
     for name, st in {**real, **{f"{b} (rendered)": s for b, s in synth.items()}}.items():

@@ -1,5 +1,10 @@
 """Object-selection F1 over ground-truth objects, with the examples whose target segmentation lost.
 
+``gal experiment`` applies this rule itself since 2026-12-22 (``featurize_dataset(...,
+keep_lost=True)``: a lost target object is a placeholder scored as missed); this script stays as
+the after-the-fact check of it on saved models, scoring over ground-truth ids rather than
+segments (an object split into two segments counts once here).
+
     .venv/bin/python benchmarks/kinect_honest_eval.py --data DIR --results DIR [--inference exact]
 
 ``--results`` is the output folder of ``gal experiment paper --data DIR`` (its ``models/``:

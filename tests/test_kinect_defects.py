@@ -188,11 +188,15 @@ def test_the_lost_object_rule_keeps_the_example_scores_the_lost_object_missed_an
     from gal_ppl.evaluation import score_selections
     from gal_ppl.experiments.splits import paper_split
     from gal_ppl.perception.pipeline import LOST_PREFIX, featurize_dataset, has_lost_target
+    from gal_ppl.perception.segment import SegmentParams
     from gal_ppl.synth.benchmark import generate_benchmark
 
     root = generate_benchmark(tmp_path / "k", scenes=6, seed=0, progress=False, benchmark="kinect-hard")
     ds = load_dataset(root)
-    drop, keep = featurize_dataset(ds, "fast", cache=False), featurize_dataset(ds, "fast", cache=False, keep_lost=True)
+    # the segmentation before the colour split loses objects in these 6 scenes (today's loses none)
+    old = SegmentParams(min_points=300, colour_split=0.0)
+    drop = featurize_dataset(ds, "fast", cache=False, params=old)
+    keep = featurize_dataset(ds, "fast", cache=False, keep_lost=True, params=old)
     c = keep.config["perception"]
     assert len(keep.examples) == len(ds.examples) and c["dropped_examples"] == 0
     assert c["lost_target_examples"] == len(ds.examples) - len(drop.examples) > 0

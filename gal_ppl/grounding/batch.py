@@ -42,10 +42,38 @@ import torch
 import torch.nn.functional as F
 
 from gal_ppl.grounding.kernel import CompiledBeam, UnsupportedForm, compile_beam, log1mexp, safe_logsumexp
+from gal_ppl.grounding.kernel import _compile as _kernel_compile  # compile_beam's own (cached) compiler
 from gal_ppl.grounding.kernel import _enumerated as _kernel_enumerated  # the same truth-table sum
 from gal_ppl.grounding.problem import GroundingProblem
 
-__all__ = ["ProblemBatch", "batchable", "batch_log_likelihood"]
+__all__ = ["ProblemBatch", "batchable", "batch_log_likelihood", "compile_forms", "sign_arrays"]
+
+
+def compile_forms(forms: tuple, classifiers: tuple[str, ...]) -> CompiledBeam:
+    """:func:`~gal_ppl.grounding.compile_beam` of a beam given by its forms and classifier
+    columns (no :class:`GroundingProblem` needed; the same cache); :class:`UnsupportedForm`
+    for forms coupling objects."""
+    return _kernel_compile(tuple(forms), tuple(classifiers))
+
+
+_SIGNS: dict[int, tuple[CompiledBeam, np.ndarray, np.ndarray]] = {}
+
+
+def sign_arrays(beam: CompiledBeam) -> tuple[np.ndarray, np.ndarray]:
+    """``(signs (N, K) int8, const (N,) bool)`` of a compiled beam, made once per beam (the
+    beams are cached values that recur from update to update): ``const`` marks the rows that
+    :meth:`ProblemBatch.log_truth` fills without ``log1mexp`` (the empty conjunction and the
+    non-conjunctive forms)."""
+    hit = _SIGNS.get(id(beam))
+    if hit is not None and hit[0] is beam:
+        return hit[1], hit[2]
+    rows = np.asarray(beam.sign_rows, dtype=np.int8).reshape(len(beam.sign_rows), beam.num_classifiers)
+    const = ~(rows != 0).any(1)
+    const[list(beam.general)] = True
+    if len(_SIGNS) >= 8192:
+        _SIGNS.clear()
+    _SIGNS[id(beam)] = (beam, rows, const)
+    return rows, const
 
 
 def batchable(problem: GroundingProblem) -> bool:
@@ -67,7 +95,7 @@ class ProblemBatch:
     Build with :meth:`from_problems`; every tensor keeps the autograd graph of the problems'
     ``log_prior`` and ``logits`` (the learner's parameters)."""
 
-    problems: list[GroundingProblem]
+    problems: list[GroundingProblem]   # empty for a batch built by :func:`sign_arrays` callers
     beams: list[CompiledBeam]
     log_prior: torch.Tensor      # (B, N)
     logits: torch.Tensor         # (B, M, K)
@@ -80,7 +108,7 @@ class ProblemBatch:
 
     @property
     def size(self) -> int:
-        return len(self.problems)
+        return len(self.beams)
 
     @classmethod
     def from_problems(cls, problems: Sequence[GroundingProblem]) -> "ProblemBatch":

@@ -173,6 +173,23 @@ class EMLoss(ELBO):
         lesson whose example cannot be stepped on raises (:class:`NoReading`,
         :class:`~gal_ppl.inference.ZeroProbability`, :class:`Unconverged`,
         :class:`~gal_ppl.inference.UnsupportedProblem`), a minibatch records it in ``outcomes_``."""
+        from gal_ppl.learning.batched import BatchedLessons, BatchedProgram
+
+        if isinstance(model, BatchedProgram):
+            # the default learner's minibatch program: its trace's pyro.factor sites carry
+            # log P(G_b|x_b,O_b) of the lessons scored together (module gal_ppl.learning.batched)
+            from pyro import poutine
+
+            tr = poutine.trace(model).get_trace(*args, **kwargs)
+            out: BatchedLessons = tr.nodes["_RETURN"]["value"]
+            batch_in = bool(args) and isinstance(args[0], (list, tuple))
+            lessons = list(args[0]) if batch_in else [args[0] if args else None]
+            problems = [out.alone.get(i) for i in range(out.n)]
+            pre = None
+            if out.index:
+                total = tr.log_prob_sum() if bool(out.keep.any()) else None
+                pre = (out.index, out.ll, out.keep, total)
+            return self._batch_loss(problems, lessons, guide, raise_single=not batch_in, pre=pre)
         out = model(*args, **kwargs)
         single = not isinstance(out, list)
         problems = [out] if single else out
@@ -191,7 +208,10 @@ class EMLoss(ELBO):
         return float(value.detach())
 
     # -- the terms ------------------------------------------------------------------------
-    def _batch_loss(self, problems, lessons, guide, raise_single: bool) -> torch.Tensor:
+    def _batch_loss(self, problems, lessons, guide, raise_single: bool, pre=None) -> torch.Tensor:
+        """The minibatch's ``-Σ Q_b``; ``pre``: ``(positions, log P(G|x,O), keep, the trace's
+        log_prob_sum or None)`` of lessons already scored together (:class:`BatchedProgram`),
+        whose entries in ``problems`` are None and are not skipped as empty."""
         from gal_ppl.grounding.batch import batchable
 
         b = len(problems)
@@ -208,7 +228,10 @@ class EMLoss(ELBO):
                 raise exc
             outcomes[i] = (_outcome(exc), None)
 
+        done = set(pre[0]) if pre is not None else set()
         for i, p in enumerate(problems):
+            if i in done:
+                continue
             if p is None:
                 skip(i, NoReading("the sentence has no reading in the beam"))
                 continue
@@ -231,6 +254,15 @@ class EMLoss(ELBO):
                 skip(i, exc)
                 continue
             outcomes[i] = ("update", value)
+        if pre is not None:
+            vals = pre[1].detach().tolist()
+            for j, i in enumerate(pre[0]):
+                if bool(pre[2][j]):
+                    outcomes[i] = ("update", vals[j])
+                else:
+                    skip(i, ZeroProbability("no logical form of the beam is consistent with G"))
+            if pre[3] is not None:
+                terms.append(pre[3])
         if batched:
             total, ll, keep = _plate_log_likelihood([problems[i] for i in batched])
             vals = ll.detach().tolist()

@@ -245,11 +245,19 @@ class OnlineEM:
         """``EMSVI(JointProgram(model), EMGuide(inference), MStepOptim(msteps), EMLoss())`` (a
         ``pyro.infer.SVI``, :class:`~gal_ppl.learning.mstep.EMSVI`);
         ``program`` replaces ``JointProgram(model)`` (any callable reading ``pyro.param``)."""
+        from gal_ppl.learning.batched import BatchedProgram
+        from gal_ppl.learning.guide import _is_closed_form
+
         guide = self.inference if isinstance(self.inference, EMGuide) else EMGuide(self.inference)
         loss = EMLoss(fisher=self.fisher)
         optim = MStepOptim(self._msteps(), loss, start=start)
         loss.want_records = optim.wants_posterior
-        return EMSVI(JointProgram(model) if program is None else program, guide, optim, loss)
+        if program is None:
+            # the default learner (closed-form exact E-step, Fisher shortcut, no M-step asking
+            # for posteriors) scores a minibatch as one padded tensor program
+            fast = self.fisher and _is_closed_form(guide.strategy) and not optim.wants_posterior
+            program = BatchedProgram(model) if fast else JointProgram(model)
+        return EMSVI(program, guide, optim, loss)
 
     def step(self, svi, lesson: Any) -> tuple[str, float | None]:
         """One online EM update on one lesson (``svi.step``): ``("update", log P(G|x,O))`` or

@@ -39,9 +39,13 @@ def weights(model) -> dict[str, torch.Tensor]:
     return out
 
 
-_PARTS = [("EMSVI.step (one update)", 0), ("JointModel.problems", 1), ("Parser.parse", 2),
-          ("ParseResult.log_probs", 2), ("ClassifierBank.logits", 2), ("EMLoss._batch_loss (objective)", 1),
-          ("ProblemBatch.from_problems", 2), ("Tensor.backward", 1), ("MStepOptim.step_named (M-steps)", 1)]
+_PARTS = [("EMSVI.step (one update)", 0), ("EMLoss.differentiable_loss (forward)", 1),
+          ("BatchedProgram (the minibatch program)", 2), ("Parser.parse", 3),
+          ("BatchedProgram._log_prior", 3), ("BatchedProgram._logits", 3),
+          ("ProblemBatch.log_likelihood", 3),
+          ("JointModel.problems (other programs)", 2), ("ParseResult.log_probs", 3),
+          ("ClassifierBank.logits", 3), ("EMLoss._batch_loss (objective)", 2),
+          ("ProblemBatch.from_problems", 3), ("Tensor.backward", 1), ("MStepOptim.step_named (M-steps)", 1)]
 
 
 def _breakdown() -> dict:
@@ -52,13 +56,16 @@ def _breakdown() -> dict:
     from gal_ppl.ccg.result import ParseResult
     from gal_ppl.grounding.batch import ProblemBatch
     from gal_ppl.joint import JointModel
+    from gal_ppl.learning.batched import BatchedProgram
     from gal_ppl.learning.guide import EMLoss
     from gal_ppl.learning.mstep import EMSVI, MStepOptim
     from gal_ppl.perception import ClassifierBank
 
     acc: collections.Counter = collections.Counter()
     undo = []
-    targets = [(EMSVI, "step"), (JointModel, "problems"), (Parser, "parse"), (ParseResult, "log_probs"),
+    targets = [(EMSVI, "step"), (EMLoss, "differentiable_loss"), (BatchedProgram, "__call__"), (Parser, "parse"),
+               (BatchedProgram, "_log_prior"), (BatchedProgram, "_logits"), (ProblemBatch, "log_likelihood"),
+               (JointModel, "problems"), (ParseResult, "log_probs"),
                (ClassifierBank, "logits"), (EMLoss, "_batch_loss"), (ProblemBatch, "from_problems"),
                (torch.Tensor, "backward"), (MStepOptim, "step_named")]
     for (owner, name), (label, _) in zip(targets, _PARTS):

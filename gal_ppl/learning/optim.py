@@ -5,7 +5,8 @@ Update ``t`` (``t`` = examples stepped on before it, over all passes) uses
 UBL/SPF learners it builds on).
 
 It is a :class:`pyro.optim.PyroOptim` over ``torch.optim.SGD`` (no momentum, no weight decay,
-``foreach=False``: the step is ``p.add_(grad, alpha=-α_t)``). Pyro keeps one ``torch``
+``foreach=True``: torch's own multi-tensor form of the same ``p.add_(grad, alpha=-α_t)``,
+one kernel launch for all the update's tensors). Pyro keeps one ``torch``
 optimiser per parameter, for optimisers with per-parameter state (Adam's moments); plain SGD
 has none, and one ``SGD.step`` per parameter cost more than the update's backward pass at
 ``B = 1``, so one ``torch.optim.SGD`` steps all the parameters of an update together (they
@@ -53,7 +54,7 @@ class OnlineSGD(PyroOptim):
         self.t = int(start)
         self.skipped_nonfinite_ = 0
         self._sgd: torch.optim.SGD | None = None
-        super().__init__(torch.optim.SGD, {"lr": self.learning_rate, "foreach": False})
+        super().__init__(torch.optim.SGD, {"lr": self.learning_rate, "foreach": True})
 
     def lr(self, t: int | None = None) -> float:
         """``α_t`` (the current one when ``t`` is None)."""
@@ -95,12 +96,12 @@ class OnlineSGD(PyroOptim):
 
     @property
     def sgd(self) -> torch.optim.SGD:
-        """The one ``torch.optim.SGD`` (no momentum, no weight decay, ``foreach=False``) that
+        """The one ``torch.optim.SGD`` (no momentum, no weight decay, ``foreach=True``) that
         steps every parameter: plain SGD keeps no per-parameter state, so the update's
         parameters are put in its one param group for the step and taken out after it."""
         if self._sgd is None:
             self._sgd = torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=self.learning_rate,
-                                        foreach=False)
+                                        foreach=True)
         return self._sgd
 
     def tick(self, n: int = 1) -> None:

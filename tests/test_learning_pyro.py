@@ -397,3 +397,48 @@ def test_the_guide_steps_on_mixed_chains_and_refuses_stuck_ones(diagnostics, ste
     else:
         with pytest.raises(Unconverged):
             guide(problem)
+
+
+def test_the_batched_program_gives_the_one_lesson_at_a_time_loss_outcomes_and_gradient():
+    """The default learner's minibatch program (gal_ppl.learning.batched: one gather and
+    index_add for log P(z|x), stacked classifier weights, one padded batch) against the
+    per-lesson problems of JointProgram: loss, per-lesson outcomes and every gradient to 1e-9,
+    with a lesson without cached features (scored alone) and one with an empty beam."""
+    import pyro
+
+    from gal_ppl.joint import scene_features
+    from gal_ppl.learning import add_new_words
+    from gal_ppl.learning.batched import BatchedLessons, BatchedProgram
+    from gal_ppl.models.program import JointProgram, Lesson, register_parameters
+
+    ds, model, train = _start()
+    add_new_words(model, [e.sentence for e in train], {"color": 2, "shape": 1}, seed=0, init_scale=0.3)
+    chans = sorted(set(model.bank.channels))
+    lessons = [Lesson(e.sentence, ds.scene(e.scene), e.target, scene_features(ds.scene(e.scene), chans))
+               for e in train[:9]]
+    lessons[4] = Lesson(train[4].sentence, ds.scene(train[4].scene), train[4].target)   # no features
+    lessons.append(Lesson("qqq zzz", ds.scene(train[0].scene), train[0].target,
+                          scene_features(ds.scene(train[0].scene), chans)))          # empty beam
+    params = [model.parser.weights] + model.bank.parameters()
+    got = []
+    for program in (JointProgram(model), BatchedProgram(model)):
+        with pyro.get_param_store().scope():
+            register_parameters(model)
+            loss = EMLoss()
+            value = loss.differentiable_loss(program, EMGuide("exact"), lessons)
+            got.append((float(value), list(loss.outcomes_), torch.autograd.grad(value, params, allow_unused=True)))
+    with pyro.get_param_store().scope():
+        register_parameters(model)
+        out = BatchedProgram(model)(lessons)
+    assert isinstance(out, BatchedLessons) and len(out.index) == 8 and set(out.alone) == {4, 9}
+    (v0, o0, g0), (v1, o1, g1) = got
+    assert abs(v0 - v1) < 1e-9
+    assert [o for o, _ in o0] == [o for o, _ in o1] and o1[9][0] == "empty" and o1.count(o1[0]) >= 1
+    for (_, a), (_, b) in zip(o0, o1):
+        assert (a is None) == (b is None) and (a is None or abs(a - b) < 1e-9)
+    for a, b in zip(g0, g1):
+        if a is None or b is None:
+            assert (a is None or not a.any()) and (b is None or not b.any())
+            continue
+        assert torch.allclose(a, b, atol=1e-9, rtol=0)
+    assert any(a is not None and a.abs().max() > 1e-3 for a in g1)   # the gradient is not trivially 0

@@ -4,7 +4,8 @@ Runs ``gal experiment paper`` (Figure 4 by default: ``--skip figure6 --skip syno
 toys benchmark, features cached) with ``--jobs J`` for the baseline (another installation's
 Python, e.g. commit 6283193 installed non-editable into its own venv: ``--baseline-python``)
 and for this checkout at each ``--batch-size``, ``--repeat`` rounds, the order alternating
-within a round, and prints the wall time of each run, the Joint, Vision-only and
+within a round, and prints the wall time and the CPU time (user + system of the experiment
+and its worker processes) of each run, with the load average, the Joint, Vision-only and
 Language-only F1 means over the runs, the ratios of the medians to the baseline's, and each
 batch size's F1 difference to ``B = 1``'s::
 
@@ -20,6 +21,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -40,12 +43,19 @@ def run(python: str, args, batch_size: int | None) -> dict:
             cmd += ["--data", args.data]
         if batch_size is not None:
             cmd += ["--batch-size", str(batch_size)]
-        t = time.perf_counter()
+        t, c = time.perf_counter(), _child_cpu()
         subprocess.run(cmd, cwd="/", check=True, stdout=subprocess.DEVNULL)
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, _child_cpu() - c
         res = json.loads((Path(tmp) / "out" / "results.json").read_text())
     f1 = {k: res["figure4"][k]["mean"]["f1"]["mean"] for k, _ in SYSTEMS}
-    return {"wall": wall, "f1": f1}
+    return {"wall": wall, "cpu": cpu, "f1": f1}
+
+
+def _child_cpu() -> float:
+    """CPU seconds (user + system) of the finished child processes and their children (the
+    experiment's worker processes included): steadier than wall time on a shared machine."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
 
 
 def main(args) -> None:
@@ -58,15 +68,19 @@ def main(args) -> None:
             res = run(python, args, b)
             out[name].append(res)
             f1 = " ".join(f"{label} {res['f1'][k]:.3f}" for k, label in SYSTEMS)
-            print(f"round {r + 1} {name:>9}: {res['wall']:7.1f} s wall, F1 {f1}", flush=True)
+            print(f"round {r + 1} {name:>9}: {res['wall']:7.1f} s wall, {res['cpu']:7.1f} CPU s, F1 {f1} "
+                  f"(load {os.getloadavg()[0]:.1f})", flush=True)
     base = statistics.median(x["wall"] for x in out["baseline"])
+    base_cpu = statistics.median(x["cpu"] for x in out["baseline"])
     print(f"\n{args.runs} runs x {args.passes} passes, --jobs {args.jobs}, parts skipped: {args.skip}; "
           f"{args.repeat} rounds, medians:")
     for name, _, _ in configs:
         w = statistics.median(x["wall"] for x in out[name])
+        c = statistics.median(x["cpu"] for x in out[name])
         f1 = {k: statistics.median(x["f1"][k] for x in out[name]) for k, _ in SYSTEMS}
         line = " ".join(f"{label} {f1[k]:.3f}" for k, label in SYSTEMS)
-        print(f"{name:>9}: {w:7.1f} s wall ({base / w:.2f}x faster than the baseline), F1 {line}")
+        print(f"{name:>9}: {w:7.1f} s wall ({base / w:.2f}x faster than the baseline), {c:7.1f} CPU s "
+              f"({base_cpu / c:.2f}x), F1 {line}")
     if "B=1" in out:
         ref = out["B=1"][0]["f1"]
         for name, _, b in configs[1:]:

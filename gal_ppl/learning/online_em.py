@@ -241,10 +241,15 @@ class OnlineEM:
             self.msteps_ = check_msteps(self.msteps, self.learning_rate, self.decay)
         return self.msteps_
 
-    def make_svi(self, model: JointModel | None = None, start: int = 0, program: Any = None):
+    def make_svi(self, model: JointModel | None = None, start: int = 0, program: Any = None,
+                 batch_size: int | None = None):
         """``EMSVI(JointProgram(model), EMGuide(inference), MStepOptim(msteps), EMLoss())`` (a
         ``pyro.infer.SVI``, :class:`~gal_ppl.learning.mstep.EMSVI`);
-        ``program`` replaces ``JointProgram(model)`` (any callable reading ``pyro.param``)."""
+        ``program`` replaces ``JointProgram(model)`` (any callable reading ``pyro.param``).
+        Minibatches of two or more lessons (``batch_size``, default this learner's) under the
+        closed-form exact E-step with the Fisher shortcut go through
+        :class:`~gal_ppl.learning.batched.BatchedProgram`; one lesson an update keeps the
+        per-lesson program, whose fixed cost per update is lower."""
         from gal_ppl.learning.batched import BatchedProgram
         from gal_ppl.learning.guide import _is_closed_form
 
@@ -255,7 +260,9 @@ class OnlineEM:
         if program is None:
             # the default learner (closed-form exact E-step, Fisher shortcut, no M-step asking
             # for posteriors) scores a minibatch as one padded tensor program
-            fast = self.fisher and _is_closed_form(guide.strategy) and not optim.wants_posterior
+            b = self.batch_size if batch_size is None else batch_size
+            fast = (b > 1 and self.fisher and _is_closed_form(guide.strategy)
+                    and not optim.wants_posterior)
             program = BatchedProgram(model) if fast else JointProgram(model)
         return EMSVI(program, guide, optim, loss)
 
@@ -333,7 +340,7 @@ class OnlineEM:
         # whatever the caller had in it comes back afterwards
         with pyro.get_param_store().scope():
             register_parameters(model)
-            svi = self.make_svi(model, start=t)
+            svi = self.make_svi(model, start=t, batch_size=batch_size)
             for k in passes:
                 order = (np.random.default_rng([int(self.seed), k]).permutation(len(exs)) if shuffle
                          else np.arange(len(exs)))

@@ -10,12 +10,15 @@
   ``torch.optim.SGD`` with the paper's schedule ``α_t = α_0 / (1 + c·t)``.
 - :mod:`~gal_ppl.learning.online_em`: :class:`OnlineEM`, the loop (one ``SVI.step`` per
   minibatch of ``batch_size`` lessons).
+- :mod:`~gal_ppl.learning.batched`: :class:`BatchedProgram`, the default learner's model of a
+  minibatch of two or more lessons as one padded tensor program.
 """
 
+from gal_ppl.learning.batched import BatchedLessons, BatchedProgram
 from gal_ppl.learning.guide import EMGuide, EMLoss, NoReading, Unconverged
 from gal_ppl.learning.mstep import EMSVI, EStepRecord, MStep, MStepOptim, ScheduledSGD
 from gal_ppl.learning.online_em import OnlineEM, PassStats, add_new_words
 from gal_ppl.learning.optim import OnlineSGD
 
 __all__ = ["OnlineEM", "PassStats", "add_new_words", "EMGuide", "EMLoss", "NoReading", "Unconverged", "OnlineSGD",
-           "MStep", "ScheduledSGD", "EStepRecord", "MStepOptim", "EMSVI"]
+           "MStep", "ScheduledSGD", "EStepRecord", "MStepOptim", "EMSVI", "BatchedProgram", "BatchedLessons"]

@@ -3,7 +3,9 @@
 Per minibatch of ``B`` training examples ``(x, O, G)`` (``batch_size``; ``B = 1`` is the
 paper's per-example online EM), one ``SVI.step`` (:class:`~.mstep.EMSVI`): the model is
 :class:`~gal_ppl.models.program.JointProgram` (reads ``θ`` and the classifier weights from
-Pyro's param store, builds the beams and logits), the guide :class:`~.guide.EMGuide` (the
+Pyro's param store, builds the beams and logits), or, for ``B ≥ 2`` under the default
+closed-form E-step, :class:`~.batched.BatchedProgram` (the same, as one padded tensor program
+for the minibatch), the guide :class:`~.guide.EMGuide` (the
 **E-step**: any inference strategy's posterior over ``(z, w)`` given ``G``), the loss
 :class:`~.guide.EMLoss` (a ``pyro.infer.ELBO``: the **M-step** objective
 ``-Σ_b E_q[log P(z|x_b) + log P(w|O_b)]``) and the M-steps (:mod:`~.mstep`; by default
@@ -241,15 +243,30 @@ class OnlineEM:
             self.msteps_ = check_msteps(self.msteps, self.learning_rate, self.decay)
         return self.msteps_
 
-    def make_svi(self, model: JointModel | None = None, start: int = 0, program: Any = None):
+    def make_svi(self, model: JointModel | None = None, start: int = 0, program: Any = None,
+                 batch_size: int | None = None):
         """``EMSVI(JointProgram(model), EMGuide(inference), MStepOptim(msteps), EMLoss())`` (a
         ``pyro.infer.SVI``, :class:`~gal_ppl.learning.mstep.EMSVI`);
-        ``program`` replaces ``JointProgram(model)`` (any callable reading ``pyro.param``)."""
+        ``program`` replaces ``JointProgram(model)`` (any callable reading ``pyro.param``).
+        Minibatches of two or more lessons (``batch_size``, default this learner's) under the
+        closed-form exact E-step with the Fisher shortcut go through
+        :class:`~gal_ppl.learning.batched.BatchedProgram`; one lesson an update keeps the
+        per-lesson program, whose fixed cost per update is lower."""
+        from gal_ppl.learning.batched import BatchedProgram
+        from gal_ppl.learning.guide import _is_closed_form
+
         guide = self.inference if isinstance(self.inference, EMGuide) else EMGuide(self.inference)
         loss = EMLoss(fisher=self.fisher)
         optim = MStepOptim(self._msteps(), loss, start=start)
         loss.want_records = optim.wants_posterior
-        return EMSVI(JointProgram(model) if program is None else program, guide, optim, loss)
+        if program is None:
+            # the default learner (closed-form exact E-step, Fisher shortcut, no M-step asking
+            # for posteriors) scores a minibatch as one padded tensor program
+            b = self.batch_size if batch_size is None else batch_size
+            fast = (b > 1 and self.fisher and _is_closed_form(guide.strategy)
+                    and not optim.wants_posterior)
+            program = BatchedProgram(model) if fast else JointProgram(model)
+        return EMSVI(program, guide, optim, loss)
 
     def step(self, svi, lesson: Any) -> tuple[str, float | None]:
         """One online EM update on one lesson (``svi.step``): ``("update", log P(G|x,O))`` or
@@ -325,7 +342,7 @@ class OnlineEM:
         # whatever the caller had in it comes back afterwards
         with pyro.get_param_store().scope():
             register_parameters(model)
-            svi = self.make_svi(model, start=t)
+            svi = self.make_svi(model, start=t, batch_size=batch_size)
             for k in passes:
                 order = (np.random.default_rng([int(self.seed), k]).permutation(len(exs)) if shuffle
                          else np.arange(len(exs)))

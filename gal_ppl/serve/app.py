@@ -14,6 +14,7 @@ status, never a traceback)::
     POST /api/answer    {sentence, scene, object, answer: bool}
     POST /api/undo | /api/reset | /api/save {name}
     POST /api/compare   {sentence, scene, objects?, specs?, samples?}
+    POST /api/strategy_panel {num_objects?, pointed?, seed?, specs?}  exact (both methods) vs MC-SAT
     POST /api/upload    multipart: cloud=<.pcd/.ply> | color=<.png> + depth=<.png> [fx fy cx cy depth_scale]
 
 Every request passes :class:`~gal_ppl.serve.guard.Guard` first (allowed host names, same-origin
@@ -164,6 +165,16 @@ def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_B
         return await call(lambda: session.compare(d.sentence, d.scene, list(d.objects) if d.objects else None,
                                                   specs=list(d.specs), sample_counts=list(d.samples)))
 
+    # --- strategy panel (issue 22, item 6) ---
+    async def strategy_panel(request: Request):
+        from gal_ppl.serve.strategy_panel import strategy_panel as panel
+
+        d = await _json_body(request, S.StrategyPanelRequest)
+        if d.pointed > d.num_objects:
+            raise RequestError(f"pointed: {d.pointed} pointed-at objects in a scene of {d.num_objects}")
+        return await call(panel, d.num_objects, d.pointed, d.seed, list(d.specs))
+    # --- end strategy panel ---
+
     async def upload(request: Request):
         from gal_ppl.serve.uploads import save_upload
 
@@ -236,6 +247,7 @@ def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_B
         Route("/api/reset", reset, methods=["POST"]),
         Route("/api/save", save, methods=["POST"]),
         Route("/api/compare", compare, methods=["POST"]),
+        Route("/api/strategy_panel", strategy_panel, methods=["POST"]),   # strategy panel (issue 22)
         Route("/api/upload", upload, methods=["POST"]),
         Mount("/static", app=StaticFiles(directory=STATIC), name="static"),
     ]

@@ -22,7 +22,7 @@ from gal_ppl.serve.session import MAX_SENTENCE, MODEL_NAME, RequestError
 
 __all__ = ["SCHEMAS", "MAX_NESTING", "MAX_JSON_BYTES", "parse_body", "validate", "check_spec",
            "LookRequest", "TeachRequest", "AskRequest", "AnswerRequest", "EmptyRequest", "SaveRequest",
-           "CompareRequest", "UploadFields"]
+           "CompareRequest", "UploadFields", "StrategyPanelRequest"]
 
 #: deepest nesting of a request body (the schemas need 3: object > list > value)
 MAX_NESTING = 8
@@ -161,11 +161,24 @@ class UploadFields(_Request):
     depth_scale: Number = ""
 
 
+# --- strategy panel (issue 22, item 6): gal_ppl/serve/strategy_panel.py ---
+class StrategyPanelRequest(_Request):
+    """``POST /api/strategy_panel``: exact (both methods) and MC-SAT on a seeded relational scene."""
+    num_objects: Annotated[int, Field(ge=2, le=100, description="objects in the scene, 2 to 100")] = 20
+    pointed: Annotated[int, Field(ge=1, le=8, description="|G|, the first 1 to 8 objects")] = 2
+    seed: Annotated[int, Field(ge=0, le=MAX_OPTION, description="the scene's seed, 0 to 20000")] = 0
+    specs: Annotated[list[Spec], Field(min_length=1, max_length=4, description=(
+        "1 to 4 strategy specs such as \"exact:method=lifted\""))] = [
+        "exact:method=condition", "exact:method=lifted", "mcsat"]
+# --- end strategy panel ---
+
+
 #: the schema of each JSON route
 SCHEMAS: dict[str, type[_Request]] = {
     "/api/look": LookRequest, "/api/teach": TeachRequest, "/api/ask": AskRequest,
     "/api/answer": AnswerRequest, "/api/undo": EmptyRequest, "/api/reset": EmptyRequest,
     "/api/save": SaveRequest, "/api/compare": CompareRequest,
+    "/api/strategy_panel": StrategyPanelRequest,   # strategy panel (issue 22)
 }
 
 

@@ -241,6 +241,21 @@ async function compare() {
   say(`compared on G = {${r.target.join(", ")}}`, "ok");
 }
 
+// ------------------------------------------------------------------ strategy panel (issue 22)
+async function strategyPanel() {
+  const specs = [...document.querySelectorAll("#strategy-panel .panel-spec")].map((i) => i.value.trim()).filter(Boolean);
+  const r = await api("/api/strategy_panel", { num_objects: Number($("#panel-objects").value),
+    pointed: Number($("#panel-pointed").value), seed: Number($("#panel-seed").value), specs });
+  $("#panel-form").textContent = `${r.form} over ${r.num_objects} objects, G = {${r.pointed.join(", ")}}; errors against ${r.reference}.`;
+  $("#panel-table tbody").innerHTML = r.results.map((x) =>
+    `<tr data-spec="${esc(x.spec)}"><td>${esc(x.spec)}${x.reference ? " (reference)" : ""}</td><td>${fmt(x.seconds)}</td>` +
+    `<td>${esc(x.status)}</td><td>${esc(x.plan)}</td><td>${fmt(x.log_likelihood, 4)}</td>` +
+    `<td>${x.top_witnesses.map(([o, p]) => `${esc(o)} ${fmt(p, 3)}`).join(", ")}</td>` +
+    `<td>${fmt(x.error_max, 4)}</td><td>${esc(x.error || "")}</td></tr>`).join("");
+  say(`ran ${r.results.length} strategies on ${r.num_objects} objects`, "ok");
+}
+// ------------------------------------------------------------------ end strategy panel
+
 // ------------------------------------------------------------------ the rest
 async function refreshState(selectScene) {
   const s = await api("/api/state");
@@ -279,6 +294,7 @@ function wire() {
   $("#answer-yes").addEventListener("click", action(() => answer(true)));
   $("#answer-no").addEventListener("click", action(() => answer(false)));
   $("#compare-btn").addEventListener("click", action(compare));
+  $("#panel-btn").addEventListener("click", action(strategyPanel));   // strategy panel (issue 22)
   $("#upload-form").addEventListener("submit", action(upload));
   $("#undo-btn").addEventListener("click", action(async () => {
     const r = await api("/api/undo", {});

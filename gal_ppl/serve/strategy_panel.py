@@ -1,0 +1,95 @@
+"""The strategy panel of ``gal serve`` (issue 22, item 6): exact inference by both methods beside
+MC-SAT on a relational scene, so that a student sees where each method is exact and what it costs.
+
+The scene is synthetic and seeded: :func:`gal_ppl.grounding.families.generate_problem`
+(``"custom"``) with the one relational form ``λx.∃y.left_of(x,y) ∧ color(y,red)`` ("the object
+left of a red one") over ``num_objects`` objects, the pointed-at set ``G`` the first ``pointed``
+objects. Each strategy of ``specs`` (default ``exact:method=condition``, ``exact:method=lifted``,
+``mcsat``) answers ``P(w | x, O, G)`` (Matuszek et al. 2012, eq. 1, with ``G`` observed); its row
+says how long it took, whether its answer is exact, bounded (certified ``log(upper/lower)``) or
+a converged / unconverged estimate, the plan (``exact``'s per-form plan, or MC-SAT's proposal),
+the answer (``log P(G)``, the most probable ``red`` witnesses) and its largest error against the
+reference (``exact:method=lifted``, or the first exact strategy that answered). A refusal
+(conditioning on 2^20 rows at 20 objects) is a row with its reason and cost, not an error of the
+request.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Sequence
+
+__all__ = ["PANEL_FORM", "PANEL_SPECS", "panel_problem", "strategy_panel"]
+
+PANEL_FORM = "λx.∃y.left_of(x,y) ∧ color(y,red)"
+PANEL_SPECS = ("exact:method=condition", "exact:method=lifted", "mcsat")
+#: how many of the most probable witnesses a row lists
+TOP = 5
+
+
+def panel_problem(num_objects: int = 20, pointed: int = 2, seed: int = 0):
+    """The panel's scene as a :class:`~gal_ppl.grounding.GroundingProblem` with ``G`` = the
+    first ``pointed`` objects (module docstring)."""
+    import torch
+
+    from gal_ppl.grounding import GroundingProblem
+    from gal_ppl.grounding.families import generate_problem
+
+    p = generate_problem("custom", num_objects, seed=seed, forms=[PANEL_FORM])
+    target = torch.arange(num_objects) < pointed
+    return GroundingProblem(p.logical_forms, p.log_prior, p.classifiers, p.logits, p.object_ids, target,
+                            relations=p.relations, relation_logits=p.relation_logits)
+
+
+def _status(row: dict[str, Any]) -> str:
+    """``"exact"``, ``"bounded (log(upper/lower) ...)"``, ``"converged"``, ``"NOT converged: ..."``
+    or ``"refused"``."""
+    if row.get("error"):
+        return "refused"
+    d = row.get("diagnostics") or {}
+    if str(d.get("strategy", row.get("name", ""))).startswith("exact") or "log_bound" in d:
+        bound = float(d.get("log_bound") or 0.0)
+        return "exact" if bound == 0.0 else f"bounded (log(upper/lower) {bound:.2g})"
+    if d.get("converged"):
+        return "converged (estimate; every marginal promised within 0.05 and 4 s.e.)"
+    why = d.get("not_converged_reason") or d.get("auto_warning") or ""
+    return "NOT converged" + (f": {why}" if why else "")
+
+
+def _plan(row: dict[str, Any]) -> str:
+    d = row.get("diagnostics") or {}
+    if d.get("plan"):
+        return str(d["plan"])
+    if d.get("method") == "mcsat" or "proposal" in d:
+        return (f"MC-SAT, P(G|z) by importance sampling (proposal {d.get('proposal')}, "
+                f"{d.get('likelihood_samples')} samples per form)")
+    return str(d.get("method") or row.get("name") or "")
+
+
+def strategy_panel(num_objects: int = 20, pointed: int = 2, seed: int = 0,
+                   specs: Sequence[str] = PANEL_SPECS) -> dict[str, Any]:
+    """Every strategy of ``specs`` on :func:`panel_problem`, one JSON-safe row each (module
+    docstring): ``spec``, ``seconds``, ``status``, ``plan``, ``log_likelihood``,
+    ``top_witnesses`` (``[object, P(red)]``, most probable first), ``error_max`` against the
+    reference, ``error`` (the refusal) and the scalar diagnostics."""
+    from gal_ppl.experiments.compare import compare_strategies
+
+    problem = panel_problem(num_objects, pointed, seed)
+    exacts = [s for s in specs if s.split(":", 1)[0].strip().lower() == "exact"]
+    reference = "exact:method=lifted" if "exact:method=lifted" in specs or not exacts else exacts[0]
+    results = [r.to_json() for r in compare_strategies(problem, list(specs), reference=reference)]
+    col = list(problem.classifiers).index("red")
+    ids = list(problem.object_ids)
+    rows = []
+    for r in results:
+        top = []
+        if not r.get("error") and r.get("w"):
+            red = [(ids[i], float(w[col])) for i, w in enumerate(r["w"])]
+            top = [[o, p] for o, p in sorted(red, key=lambda t: -t[1])[:TOP]]
+        ll = r.get("log_likelihood")
+        rows.append({"spec": r["spec"], "seconds": r.get("seconds"), "status": _status(r), "plan": _plan(r),
+                     "log_likelihood": ll if isinstance(ll, float) and math.isfinite(ll) else None,
+                     "top_witnesses": top, "error_max": r.get("error_max"), "reference": r.get("reference"),
+                     "error": r.get("error"), "diagnostics": r.get("diagnostics") or {}})
+    return {"form": PANEL_FORM, "num_objects": num_objects, "pointed": ids[:pointed], "seed": seed,
+            "reference": reference, "results": rows}

@@ -70,12 +70,15 @@ def scene(m: int, pointed: int | None, seed: int):
 
 
 VARIANTS = [   # (label, spec template, ladder of likelihood_samples)
-    ("mcsat (default)", "mcsat:seed={seed}", [None]),
-    ("mcsat proposal=auto", "mcsat:likelihood_samples={n},max_rounds=1,seed={seed}", [250, 1000, 4000, 16000]),
-    ("mcsat proposal=prior", "mcsat:proposal=prior,likelihood_samples={n},max_rounds=1,seed={seed}",
+    ("exact:method=lifted", "exact:method=lifted", [None]),      # the baseline, same run
+    ("mcsat (default)", "mcsat:seed={seed}", [None]),            # lifted=true: safe forms exact
+    ("mcsat lifted=false", "mcsat:lifted=false,seed={seed}", [None]),   # the sampler alone
+    ("mcsat proposal=auto", "mcsat:lifted=false,likelihood_samples={n},max_rounds=1,seed={seed}",
      [250, 1000, 4000, 16000]),
-    ("mcsat proposal=mcsat", "mcsat:proposal=mcsat,num_samples=200,likelihood_samples={n},max_rounds=1,"
-                             "seed={seed}", [1000]),
+    ("mcsat proposal=prior", "mcsat:lifted=false,proposal=prior,likelihood_samples={n},max_rounds=1,seed={seed}",
+     [250, 1000, 4000, 16000]),
+    ("mcsat proposal=mcsat", "mcsat:lifted=false,proposal=mcsat,num_samples=200,likelihood_samples={n},"
+                             "max_rounds=1,seed={seed}", [1000]),
 ]
 
 
@@ -110,12 +113,16 @@ def run(m: int, pointed: int | None, seed: int, budget: float) -> None:
             err_w = "-" if red_ref is None else float(np.abs(post.w[:, 0].numpy() - red_ref).max())
             if isinstance(err_w, float) and err_w <= 0.02 and reached is None:
                 reached = dt
-            conv = str(d["converged"])
-            if d["converged"] and red_ref is not None:    # the promise of docs/mcsat.md, on w and log P
+            conv = str(d.get("converged", "exact"))
+            if d.get("converged") and red_ref is not None:    # the promise of docs/mcsat.md, on w and log P
                 e = np.abs(post.w[:, 0].numpy() - red_ref)
                 kept = (bool(((e <= 0.05) & (e <= 4 * d["w_se"][:, 0] + 1e-9)).all())
                         and abs(ll - ll_ref) <= 4 * d["log_likelihood_se"] + 1e-9)
                 conv = "True (kept)" if kept else "True (FALSE CLAIM)"
+            if "rounds" not in d:       # the exact baseline
+                print(f"  {label:24s} {'-':>7s} {dt:8.3f} {ll:10.4f} {'0':>7s} {err_ll:>9s} "
+                      f"{err_w if isinstance(err_w, str) else f'{err_w:9.4f}':>9s}  exact ({d.get('method')})")
+                continue
             n_used = f"{n if n else d['likelihood_samples']}x{int(np.max(d['rounds']))}"
             print(f"  {label:24s} {n_used:>7s} {dt:8.3f} {ll:10.4f} {d['log_likelihood_se']:7.3g} "
                   f"{err_ll:>9s} {err_w if isinstance(err_w, str) else f'{err_w:9.4f}':>9s} "

@@ -22,7 +22,9 @@ def test_exact_rung_is_named_and_converged():
 def test_unconverged_mcsat_is_labelled_so():
     # 20 objects are beyond conditioning (lifted inference would answer this one exactly)
     p = generate_problem("relation", 20, seed=0)
-    auto = get_strategy("auto", mcsat={"proposal": "prior", "likelihood_samples": 20, "max_rounds": 1},
+    # (lifted=False: the sampler alone; MC-SAT's default would sum this safe form out exactly)
+    auto = get_strategy("auto", mcsat={"proposal": "prior", "likelihood_samples": 20, "max_rounds": 1,
+                                       "lifted": False},
                         exact_options={"method": "condition"})
     chosen, reason = auto.decide(p)
     assert chosen.name == "mcsat" and "MC-SAT" in reason
@@ -44,7 +46,7 @@ def test_compare_cli_says_not_converged(capsys):
     from gal_ppl.cli import main
 
     rc = main(["compare", "--family", "relation", "--objects", "8", "--problems", "1", "--inference",
-               "exact", "mcsat:proposal=prior,likelihood_samples=20,max_rounds=1"])
+               "exact", "mcsat:proposal=prior,lifted=false,likelihood_samples=20,max_rounds=1"])
     assert rc == 0
     assert "NOT CONVERGED on 1 of 1" in capsys.readouterr().out
 

@@ -52,21 +52,26 @@ def promise_kept(post, ll, pz, pw, pr) -> tuple[bool, str]:
 
 @pytest.mark.parametrize("chunk", range(6))
 def test_default_mcsat_never_claims_falsely(chunk):
-    """90 beams (6 chunks of 15): every converged=True keeps the promise; most converge."""
-    claims = 0
+    """90 beams (6 chunks of 15): every converged=True keeps the promise; most converge. Twice
+    per beam (one oracle): the sampler alone (``lifted=false``, every form sampled) and the
+    default (``lifted=true``: the forms the exact planner answers within its cost are exact
+    inside MC-SAT, the rest sampled)."""
+    claims = {"lifted=false": 0, "default": 0}
     for seed in _CHUNKS[chunk]:
         p, sides = beam(seed)
         ll, pz, pw, pr = oracle(p, sides)
-        post = get_strategy(f"mcsat:seed={seed}").posterior(p)
-        d = post.diagnostics
-        assert post.log_likelihood.item() <= 0.0
-        if d["converged"]:
-            ok, why = promise_kept(post, ll, pz, pw, pr)
-            assert ok, f"beam {seed} ({p.num_objects} objects): false claim: {why}"
-            claims += 1
-        else:
-            assert d["not_converged_reason"]
-    assert claims >= len(_CHUNKS[chunk]) // 2, claims     # the check is not vacuous
+        for label, spec in (("lifted=false", f"mcsat:lifted=false,seed={seed}"), ("default", f"mcsat:seed={seed}")):
+            post = get_strategy(spec).posterior(p)
+            d = post.diagnostics
+            assert post.log_likelihood.item() <= 0.0
+            if d["converged"]:
+                ok, why = promise_kept(post, ll, pz, pw, pr)
+                assert ok, f"beam {seed} ({p.num_objects} objects), {label}: false claim: {why}"
+                claims[label] += 1
+            else:
+                assert d["not_converged_reason"]
+    for label, n in claims.items():           # the check is not vacuous
+        assert n >= len(_CHUNKS[chunk]) // 2, (label, n)
 
 
 @pytest.mark.parametrize("proposal", ["prior", "mcsat"])
@@ -74,7 +79,7 @@ def test_forced_proposals_never_claim_falsely(proposal):
     for seed in SEEDS[:12:2]:
         p, sides = beam(seed)
         ll, pz, pw, pr = oracle(p, sides)
-        post = get_strategy(f"mcsat:proposal={proposal},num_samples=200,seed={seed}").posterior(p)
+        post = get_strategy(f"mcsat:proposal={proposal},lifted=false,num_samples=200,seed={seed}").posterior(p)
         assert post.diagnostics["proposal"] == proposal
         if post.diagnostics["converged"]:
             ok, why = promise_kept(post, ll, pz, pw, pr)
@@ -111,7 +116,7 @@ def test_a_form_that_is_never_reproduced_is_never_dropped():
     p = rare_problem()
     ll, pz, _, _, _ = brute_force(p)
     assert pz[0] > 0.5                       # the rare form matters
-    s = get_strategy("mcsat:proposal=prior,likelihood_samples=50,max_rounds=1")
+    s = get_strategy("mcsat:proposal=prior,lifted=false,likelihood_samples=50,max_rounds=1")
     post = s.posterior(p)
     d = post.diagnostics
     assert d["evidence_hits"][0] == 0
@@ -119,11 +124,15 @@ def test_a_form_that_is_never_reproduced_is_never_dropped():
     assert not d["converged"] and "no sample reproduced G" in d["not_converged_reason"]
     with pytest.raises(InferenceError, match="never reproduced G"):
         s.log_likelihood(p)
-    # the default proposal (evidence-respecting mixture) finds it and keeps the promise
-    good = get_strategy("mcsat").posterior(p)
-    assert good.diagnostics["converged"]
-    assert abs(good.z[0].item() - pz[0]) < 0.05
-    assert abs(float(good.log_likelihood) - ll) <= 4 * good.diagnostics["log_likelihood_se"] + 1e-9
+    # the default proposal (evidence-respecting mixture) finds it and keeps the promise, and
+    # the default with the lifted exact sum answers it exactly
+    for spec in ("mcsat:lifted=false", "mcsat"):
+        good = get_strategy(spec).posterior(p)
+        assert good.diagnostics["converged"]
+        assert abs(good.z[0].item() - pz[0]) < 0.05
+        assert abs(float(good.log_likelihood) - ll) <= 4 * good.diagnostics["log_likelihood_se"] + 1e-9
+    assert good.diagnostics["evidence_proposal"][0] == "lifted (exact)"
+    assert abs(float(good.log_likelihood) - ll) < 1e-9 and abs(good.z[0].item() - pz[0]) < 1e-9
 
 
 def test_log_probability_estimates_never_exceed_zero():
@@ -135,7 +144,8 @@ def test_log_probability_estimates_never_exceed_zero():
                          p.object_ids, torch.ones(12, dtype=torch.bool), relations=p.relations,
                          relation_logits=torch.full_like(p.relation_logits, 2.0))
     for seed in range(5):
-        for spec in (f"mcsat:seed={seed}", f"mcsat:proposal=prior,seed={seed}"):
+        for spec in (f"mcsat:seed={seed}", f"mcsat:lifted=false,seed={seed}",
+                     f"mcsat:proposal=prior,lifted=false,seed={seed}"):
             s = get_strategy(spec)
             assert float(s.posterior(p).log_likelihood) <= 0.0
             assert float(s.log_likelihood(p)) <= 0.0

@@ -37,8 +37,9 @@ def test_the_panel_shows_both_exact_methods_beside_mcsat_at_20_objects(client):
     r = client.post("/api/strategy_panel", json={"num_objects": 20, "pointed": 2, "seed": 0})
     assert r.status_code == 200, r.text
     r = r.json()
-    cond, lifted, mc = r["results"]
-    assert [x["spec"] for x in r["results"]] == ["exact:method=condition", "exact:method=lifted", "mcsat"]
+    cond, lifted, mc, sampler = r["results"]
+    assert [x["spec"] for x in r["results"]] == ["exact:method=condition", "exact:method=lifted", "mcsat",
+                                                 "mcsat:lifted=false"]
     assert r["pointed"] == ["o0", "o1"] and r["reference"] == "exact:method=lifted"
     # conditioning on 2^20 rows is refused, and the row says what it would cost
     assert cond["status"] == "refused" and "costs" in cond["error"] and "20 objects" in cond["error"]
@@ -49,10 +50,15 @@ def test_the_panel_shows_both_exact_methods_beside_mcsat_at_20_objects(client):
     top = sorted(range(20), key=lambda i: -red_ref[i])[:5]
     assert [o for o, _ in lifted["top_witnesses"]] == [f"o{i}" for i in top]
     assert np.allclose([p for _, p in lifted["top_witnesses"]], red_ref[top], atol=1e-9)
-    # MC-SAT: an estimate, labelled converged or not, with its error against exact
-    assert mc["error"] is None and mc["error_max"] is not None
-    assert mc["status"].startswith("converged") or mc["status"].startswith("NOT converged")
-    assert "MC-SAT" in mc["plan"] and mc["log_likelihood"] <= 0
+    # MC-SAT: the default answers the safe form by the lifted sum inside it; the sampler alone
+    # gives an estimate, labelled converged or not, with its error against exact
+    assert mc["status"].startswith("converged") and "exact by the lifted sum" in mc["plan"]
+    assert mc["error_max"] < 1e-9
+    assert sampler["error"] is None and sampler["error_max"] is not None
+    assert sampler["status"].startswith("converged") or sampler["status"].startswith("NOT converged")
+    assert "importance sampling" in sampler["plan"] and sampler["log_likelihood"] <= 0
+    if sampler["status"].startswith("converged"):
+        assert sampler["error_max"] <= 0.05
 
 
 def test_where_conditioning_fits_both_exact_methods_agree(client):

@@ -169,7 +169,7 @@ class StrategyPanelRequest(_Request):
     seed: Annotated[int, Field(ge=0, le=MAX_OPTION, description="the scene's seed, 0 to 20000")] = 0
     specs: Annotated[list[Spec], Field(min_length=1, max_length=4, description=(
         "1 to 4 strategy specs such as \"exact:method=lifted\""))] = [
-        "exact:method=condition", "exact:method=lifted", "mcsat"]
+        "exact:method=condition", "exact:method=lifted", "mcsat", "mcsat:lifted=false"]
 # --- end strategy panel ---
 
 

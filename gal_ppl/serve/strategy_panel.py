@@ -22,7 +22,7 @@ from typing import Any, Sequence
 __all__ = ["PANEL_FORM", "PANEL_SPECS", "panel_problem", "strategy_panel"]
 
 PANEL_FORM = "λx.∃y.left_of(x,y) ∧ color(y,red)"
-PANEL_SPECS = ("exact:method=condition", "exact:method=lifted", "mcsat")
+PANEL_SPECS = ("exact:method=condition", "exact:method=lifted", "mcsat", "mcsat:lifted=false")
 #: how many of the most probable witnesses a row lists
 TOP = 5
 
@@ -61,8 +61,14 @@ def _plan(row: dict[str, Any]) -> str:
     if d.get("plan"):
         return str(d["plan"])
     if d.get("method") == "mcsat" or "proposal" in d:
-        return (f"MC-SAT, P(G|z) by importance sampling (proposal {d.get('proposal')}, "
-                f"{d.get('likelihood_samples')} samples per form)")
+        lifted, sampled = int(d.get("lifted_forms") or 0), int(d.get("sampled_forms") or 0)
+        parts = []
+        if lifted:
+            parts.append(f"{lifted} form(s) exact by the lifted sum inside MC-SAT")
+        if sampled or not lifted:
+            parts.append(f"{sampled} form(s) P(G|z) by importance sampling (proposal {d.get('proposal')}, "
+                         f"{d.get('likelihood_samples')} samples per form)")
+        return "MC-SAT: " + "; ".join(parts)
     return str(d.get("method") or row.get("name") or "")
 
 

@@ -7,7 +7,11 @@ in, and its ``z`` frequencies mean nothing. Instead (Rao-Blackwellisation over `
     P(z_i | x, O, G) ∝ P(z_i | x) · P(G | z_i, O)
     P(w | x, O, G)   = Σ_i P(z_i | x, O, G) · P(w | z_i, x, O, G)
 
-Per form, :func:`gal_ppl.inference.mcsat.evidence.estimate_form` gives ``P̂(G | z_i) ≤ 1`` and
+Per form, when the strategy's ``lifted`` is on and the exact planner answers the form within
+:data:`LIFTED_MAX_COST` (:func:`lifted_form`: inclusion-exclusion over the pointed-at set, the
+issue's lifted method), its ``P(G | z_i)`` and conditional marginals are that exact sum: the
+shared atoms are summed out, not sampled (standard error 0, or the certified bound). Otherwise,
+:func:`gal_ppl.inference.mcsat.evidence.estimate_form` gives ``P̂(G | z_i) ≤ 1`` and
 the conditional marginals by self-normalised importance sampling over the atoms the form's
 quantifier shares (exact where nothing is shared), each with a standard error. The proposal
 is the strategy's ``proposal``: ``"auto"`` (default) a mixture of the prior, a mean-field fit of
@@ -40,7 +44,8 @@ import torch
 
 from gal_ppl.grounding import GroundingProblem
 
-__all__ = ["form_problem", "per_form_posterior", "combine_forms", "CONVERGENCE"]
+__all__ = ["form_problem", "per_form_posterior", "combine_forms", "lifted_form", "CONVERGENCE",
+           "LIFTED_MAX_COST", "LIFTED_BOUND", "LIFTED_MAX_OBJECTS"]
 
 #: what ``converged=True`` requires (module docstring)
 #: the reported standard errors are the delta-method estimates times this: a margin for the
@@ -58,6 +63,54 @@ def form_problem(problem: GroundingProblem, i: int) -> GroundingProblem:
                             {}, list(problem.relations), problem.relation_logits)
 
 
+
+
+#: the largest cost (rows x objects) the exact planner may spend on one form inside MC-SAT
+LIFTED_MAX_COST = float(2 ** 22)
+#: the largest certified log(upper/lower) bound taken as exact
+LIFTED_BOUND = 1e-9
+#: the most objects on which the lifted sum is used inside MC-SAT. Measured (benchmarks/
+#: mcsat_scale.py's independent 40-digit inclusion-exclusion, λx.∃y.left_of(x,y) ∧ color(y,red),
+#: |G| = 2-4): exact:method=lifted agrees to 1e-13 at 20-60 objects (7 scenes) but is wrong at
+#: 65, 70, 80 and 100 objects (log P off by 5-30, w by 0.3-0.98) while reporting a bound of 0, and
+#: -inf at 90: a float64 cancellation the exact side does not catch. Until it does, MC-SAT
+#: samples above this size rather than inherit a false "exact".
+LIFTED_MAX_OBJECTS = 50
+
+
+def lifted_form(sub: GroundingProblem):
+    """Form ``sub``'s ``P(G | z)`` and conditional marginals from the exact planner
+    (:class:`~gal_ppl.inference.exact.ExactStrategy`, ``method="lifted"``: inclusion-exclusion
+    over the set the polarity gives, or conditioning on the uncertain atoms of an unsafe form),
+    as a :class:`~gal_ppl.inference.mcsat.evidence.FormEstimate` with standard error 0
+    (``rel_se`` = the certified ``log(upper/lower)``, at most :data:`LIFTED_BOUND`); None when
+    the planner refuses within :data:`LIFTED_MAX_COST`, its bound is looser, or the scene has
+    more than :data:`LIFTED_MAX_OBJECTS` objects (the form is then sampled). This is
+    Rao-Blackwellisation of the form's shared atoms by the exact sum."""
+    from gal_ppl.inference.base import InferenceError, ZeroProbability
+    from gal_ppl.inference.exact import ExactStrategy
+    from gal_ppl.inference.mcsat.evidence import FormEstimate
+
+    if sub.num_objects > LIFTED_MAX_OBJECTS:
+        return None
+    try:
+        with torch.no_grad():
+            post = ExactStrategy(method="lifted", max_cost=LIFTED_MAX_COST).posterior(sub)
+    except ZeroProbability:      # G impossible under this form, proven by the exact sum
+        return FormEstimate(-math.inf, 0.0, 0.0, -math.inf, 0, 0, True, "lifted (exact)")
+    except (InferenceError, ValueError, NotImplementedError):
+        return None
+    bound = float((post.diagnostics or {}).get("log_bound") or 0.0)
+    if not bound <= LIFTED_BOUND:
+        return None
+    ll = float(post.log_likelihood)
+    w = post.w.detach().double().cpu().numpy()
+    r = None if post.r is None else post.r.detach().double().cpu().numpy()
+    if not math.isfinite(ll):
+        return FormEstimate(-math.inf, 0.0, 0.0, -math.inf, 0, 0, True, "lifted (exact)")
+    return FormEstimate(min(ll, 0.0), bound, math.inf, -math.inf, 1, 0, False, "lifted (exact)",
+                        w=w, w_se=np.zeros_like(w), r=r, r_se=None if r is None else np.zeros_like(r),
+                        notes={"plan": (post.diagnostics or {}).get("method")})
 
 
 def _form_ok(est) -> bool:
@@ -182,6 +235,11 @@ def per_form_posterior(strategy, problem: GroundingProblem):
                              tuple(problem.relations), merge=False)   # it samples the problem's own atoms
         except UnsupportedForm as exc:
             raise UnsupportedProblem(f"mcsat cannot estimate P(G|z) for form {i}: {exc}") from exc
+        if getattr(strategy, "lifted", False):
+            est = lifted_form(sub)
+            if est is not None:       # P(G|z_i) and P(w, r | z_i, G) exact: nothing to sample
+                rounds[i], ests[i] = 1, est
+                continue
         chain = None
         if strategy.proposal == "mcsat":
             chain, info = _chain_marginals(strategy, problem, i)
@@ -244,6 +302,10 @@ def per_form_posterior(strategy, problem: GroundingProblem):
             "evidence_hits": np.array([0 if e is None else e.hits for e in ests]),
             "evidence_proposal": [None if e is None else e.proposal for e in ests],
             "evidence_ok": forms_ok, "rounds": rounds,
+            "lifted": bool(getattr(strategy, "lifted", False)),
+            "lifted_forms": sum(1 for e in ests if e is not None and e.proposal == "lifted (exact)"),
+            "sampled_forms": sum(1 for e in ests if e is not None and e.proposal != "lifted (exact)"
+                                 and not e.impossible and e.samples > 0),
             "rhat_forms": rhat_i.copy(), "ess_forms": ess_i.copy(),
             "rhat_max": float(np.nanmax(rhat_i)) if np.isfinite(rhat_i).any() else float("nan"),
             "chain_ess_min": float(np.nanmin(ess_i)) if np.isfinite(ess_i).any() else float("nan"),

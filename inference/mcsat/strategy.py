@@ -74,7 +74,10 @@ class MCSATStrategy(InferenceStrategy):
     ``exact_max`` (enumerate connected components of at most that many variables);
     ``likelihood_samples`` importance draws per form; ``proposal`` (``"auto"``, ``"mcsat"``,
     ``"prior"``), ``chain_fallback`` and ``max_rounds`` (see
-    :mod:`gal_ppl.inference.mcsat.rao_blackwell`); ``jump``: the form-jumping
+    :mod:`gal_ppl.inference.mcsat.rao_blackwell`); ``lifted`` (default true): on the per-form
+    path, a form the exact planner answers within ``LIFTED_MAX_COST`` and a certified bound of
+    1e-9 gets its ``P(G|z)`` and conditional marginals from that exact sum (Rao-Blackwellising
+    its shared atoms completely), the others are sampled; ``jump``: the form-jumping
     block move run after every MC-SAT step of :meth:`posterior` (``"posterior"``: proposals from
     the collapsed ``P(z|x,O,G)``, always accepted; ``"prior"``: proposals from ``P(z|x)`` with an
     MH test; ``"off"``: none; ``jump_block``: which ``w`` it redraws, ``"all"`` or ``"forms"``,
@@ -100,7 +103,7 @@ class MCSATStrategy(InferenceStrategy):
                  exact_max: int = 16, likelihood_samples: int = 2000, jump: str = "posterior",
                  jump_block: str = "all", rao_blackwell: str | bool = "auto",
                  max_rhat: float = 1.1, proposal: str = "auto", chain_fallback: bool = True,
-                 max_rounds: int = 3, seed: int = 0):
+                 max_rounds: int = 3, lifted: bool = True, seed: int = 0):
         from gal_ppl.inference import UnknownStrategy
 
         def bad(name, value, want):
@@ -133,6 +136,9 @@ class MCSATStrategy(InferenceStrategy):
         if not isinstance(chain_fallback, bool):
             bad("chain_fallback", chain_fallback, "true or false")
         self.chain_fallback, self.max_rounds = chain_fallback, max_rounds
+        if not isinstance(lifted, bool):
+            bad("lifted", lifted, "true or false")
+        self.lifted = lifted
         if not isinstance(exact_components, bool):
             bad("exact_components", exact_components, "true or false")
         self.rao_blackwell, self.max_rhat, self.proposal = rao_blackwell, max_rhat, proposal

@@ -113,6 +113,15 @@ def lifted_form(sub: GroundingProblem):
                         notes={"plan": (post.diagnostics or {}).get("method")})
 
 
+def _proposal_failed(est) -> bool:
+    """The form's importance sampler failed as a proposal (no draw reproduced G, ESS below
+    ``min_ess`` or Pareto ``k̂`` above ``max_khat``), not merely for want of draws."""
+    if est is None or est.impossible or est.samples == 0:
+        return False
+    return (est.hits == 0 or not math.isfinite(est.rel_se) or est.ess < CONVERGENCE["min_ess"]
+            or est.khat > CONVERGENCE["max_khat"])
+
+
 def _form_ok(est) -> bool:
     """The form's own importance-sampling checks (exact forms pass)."""
     if est is None or est.impossible:
@@ -266,7 +275,11 @@ def per_form_posterior(strategy, problem: GroundingProblem):
             break
         for i in redo:
             chain = chains[i]
+            # chains only where the proposal itself failed (no hit, low ESS, heavy k-hat), or
+            # from round 3: a form whose only fault is an s.e. too large for its draws gets 4x
+            # the draws first (the chains cost most of the time on small beams)
             if (strategy.proposal == "auto" and chain is None and not _form_ok(ests[i])
+                    and (rnd >= 3 or _proposal_failed(ests[i]))
                     and strategy.chain_fallback and m <= _CHAIN_FALLBACK_OBJECTS):
                 chain, info = _chain_marginals(strategy, problem, i)
                 if chain is None:

@@ -51,7 +51,7 @@ def main(args) -> None:
 
     train = sample_descriptions(args.train, *six, seed=args.seed)
     t0 = time.perf_counter()
-    parser = Parser(beam=args.beam).fit([(s, z) for s, z, _ in train], passes=args.passes, seed=args.seed)
+    parser = Parser(beam=args.beam, passes=args.passes, seed=args.seed).fit([(s, z) for s, z, _ in train])
     fit_s = time.perf_counter() - t0
     test = sample_descriptions(args.test, *six, seed=args.seed + 1)
     t0 = time.perf_counter()

@@ -72,7 +72,7 @@ def main(argv=None) -> int:
         return 2
 
     t0 = time.perf_counter()
-    parser = Parser(beam=args.beam).fit(train, passes=args.passes, seed=args.seed)
+    parser = Parser(beam=args.beam, passes=args.passes, seed=args.seed).fit(train)
     fit_s = time.perf_counter() - t0
     reached = sum(canonical(z) in parser.parse(s).logical_forms for s, z in train)
 

@@ -123,10 +123,11 @@ def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fas
         raise GalError(f"no examples with logical forms about only {list(attributes)}")
     torch.manual_seed(seed)
     parser = Parser(**(parser_kwargs or {}))
+    parser.set_params(passes=parser_passes, seed=seed)
     for a in attributes:  # a relation is a binary predicate to the parser, whatever its pair channel is called
         ch = data.attributes[a]
         parser.add_constant(a, RELATION if is_pair_channel(data, ch) else ch)
-    parser.fit([(e.sentence, parse_lf(e.logical_form)) for e in sup], passes=parser_passes, seed=seed)
+    parser.fit([(e.sentence, parse_lf(e.logical_form)) for e in sup])
 
     unreached = unreached_examples(parser, sup, beam)
     if len(unreached) == len(sup):
@@ -143,7 +144,7 @@ def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fas
         else:
             labelled[a] = classifier_training_set(data, sup, a)
         bank.add(a, data.attributes[a])
-    bank.fit(labelled, channel_of={a: data.attributes[a] for a in attributes}, seed=seed)
+    bank.fit(labelled, channel_of={a: data.attributes[a] for a in attributes})
     return JointModel(parser=parser, bank=bank, attributes={a: data.attributes[a] for a in attributes},
                       extractor=extractor, beam=beam,
                       config={"bootstrap": {"attributes": list(attributes), "examples": len(sup),

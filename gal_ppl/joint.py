@@ -143,7 +143,7 @@ class JointModel:
             features = scene_features(scene, sorted({self.bank.channel_of[c] for c in used} or
                                                     set(self.bank.channels) - pair_channels))
         for ch, x in features.items():
-            want = self.bank.dims.get(ch)
+            want = self.bank.dims_.get(ch)
             if want is not None and x.shape[1] != want:
                 raise DataError(f"scene {scene.id!r} has {x.shape[1]}-dimensional {ch!r} features; this "
                                 f"model's classifiers take {want} (it was trained on features of the "
@@ -202,7 +202,7 @@ class JointModel:
                 xs = [p[4].get(ch) for p in shared]
                 if any(x is None for x in xs):
                     raise DataError(f"a scene of the minibatch has no {ch!r} features")
-                want = self.bank.dims.get(ch)
+                want = self.bank.dims_.get(ch)
                 for p, x in zip(shared, xs):
                     if want is not None and x.shape[1] != want:
                         raise DataError(f"scene {p[2].id!r} has {x.shape[1]}-dimensional {ch!r} features; "
@@ -251,7 +251,7 @@ class JointModel:
             if x.shape[:2] != (m, m):
                 raise DataError(f"scene {scene.id!r}: {ch!r} pair features have shape {tuple(x.shape)}, "
                                 f"expected ({m}, {m}, D) for its {m} objects")
-            want = self.bank.dims.get(ch)
+            want = self.bank.dims_.get(ch)
             if want is not None and x.shape[2] != want:
                 raise DataError(f"scene {scene.id!r} has {x.shape[2]}-dimensional {ch!r} pair features; "
                                 f"this model's relation classifiers take {want}")

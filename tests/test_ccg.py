@@ -27,7 +27,7 @@ def _toys(n, colors, shapes, seed):
 @pytest.fixture(scope="module")
 def trained():
     torch.manual_seed(0)
-    return Parser().fit(_toys(200, *SIX, seed=0), passes=4, seed=0)
+    return Parser(passes=4, seed=0).fit(_toys(200, *SIX, seed=0))
 
 
 def _hand_parser(seed=0):

@@ -21,7 +21,7 @@ PAIRS = [("a red cube", "λx.color(x,red) ∧ shape(x,cube)"),
 
 
 def test_registered_root_features_are_the_fired_ones():
-    p = Parser().fit(PAIRS, passes=1, seed=0)
+    p = Parser(passes=1, seed=0).fit(PAIRS)
     registered = {n for n in p.features.names if n.startswith("lf\t")}
     fired = set()
     for _, lf in PAIRS:
@@ -98,11 +98,17 @@ def test_chart_invariants_under_pruning(seed):
 
 
 def test_learning_rate_name():
-    p = Parser(lr=0.3)
-    assert p.learning_rate == 0.3 and p.lr == 0.3
+    """One name, learning_rate; the old lr still works, with a DeprecationWarning, in the
+    constructor, as an attribute and in set_params; fit's schedule keywords warn and still apply."""
+    with pytest.warns(DeprecationWarning, match="learning_rate"):
+        p = Parser(lr=0.3)
+    assert p.learning_rate == 0.3 and p.lr == 0.3 and "lr" not in p.get_params()
     assert Parser(learning_rate=0.2).learning_rate == 0.2
-    a = Parser().fit(PAIRS[:2], passes=2, learning_rate=0.05, seed=0)
-    b = Parser().fit(PAIRS[:2], passes=2, lr=0.05, seed=0)
+    with pytest.warns(DeprecationWarning):
+        assert Parser().set_params(lr=0.4).learning_rate == 0.4
+    a = Parser(passes=2, learning_rate=0.05, seed=0).fit(PAIRS[:2])
+    with pytest.warns(DeprecationWarning, match="fit takes data"):
+        b = Parser().fit(PAIRS[:2], passes=2, lr=0.05, seed=0)
     assert torch.equal(a.weights, b.weights)
-    c = Parser().fit(PAIRS[:2], passes=2, learning_rate=0.5, seed=0)
+    c = Parser(passes=2, learning_rate=0.5, seed=0).fit(PAIRS[:2])
     assert not torch.equal(a.weights, c.weights)

@@ -33,7 +33,7 @@ TRAIN = [
 
 @pytest.fixture(scope="module")
 def parser():
-    return Parser().fit(TRAIN, passes=6, seed=0)
+    return Parser(passes=6, seed=0).fit(TRAIN)
 
 
 def test_relational_templates_are_induced_with_a_relation_slot():
@@ -81,7 +81,7 @@ def test_a_relation_lexeme_added_after_fit_is_usable(parser):
 
 
 def test_a_relation_lexeme_gets_the_relation_templates_without_relational_training():
-    p = Parser().fit(TRAIN[11:], passes=1, seed=0)   # unary data only: no relation templates yet
+    p = Parser(passes=1, seed=0).fit(TRAIN[11:])   # unary data only: no relation templates yet
     assert not any(t.slot_types == (RELATION,) for t in p.lexicon.templates)
     p.add_constant("NEW0", RELATION)
     p.add_lexeme(("near",), ("NEW0",))

@@ -95,7 +95,8 @@ def test_fit_separates_a_separable_toy_set():
     with pytest.raises(GalError, match="objects"):
         bank.logits({"color": x, "shape": xs}, ["red", "cube"])
     assert np.allclose(bank.mean["color"].numpy(), x.mean(0))   # standardisation fitted
-    again = ClassifierBank().fit({"red": (x, y)}, channel_of={"red": "color"}, l2=1e-4)  # the older keyword
+    with pytest.warns(DeprecationWarning, match="fit takes data"):   # the older keyword
+        again = ClassifierBank().fit({"red": (x, y)}, channel_of={"red": "color"}, l2=1e-4)
     assert torch.equal(again.weight["red"], bank.weight["red"])  # deterministic, and the same either way
     # the optimum of the regularised loss: its gradient is zero there
     w = bank.weight["red"].detach().clone().requires_grad_(True)
@@ -148,8 +149,6 @@ def test_damaged_model_files(tmp_path):
 
 
 def test_fit_hyperparameters_live_in_the_constructor_and_the_old_keywords_still_work():
-    import warnings
-
     rng = np.random.default_rng(1)
     x = rng.normal(size=(60, 3))
     y = (x[:, 0] > 0).astype(float)
@@ -157,13 +156,14 @@ def test_fit_hyperparameters_live_in_the_constructor_and_the_old_keywords_still_
     assert (bank.l2, bank.max_iter) == (0.5, 3)
     assert (ClassifierBank().l2, ClassifierBank().max_iter) == (1e-2, 200)
     bank.fit({"red": (x, y)}, channel_of={"red": "color"})
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")                 # no DeprecationWarning, nor any other
+    # issue 27: fit takes data; the old keywords still work, with a DeprecationWarning
+    with pytest.warns(DeprecationWarning, match="fit takes data"):
         old = ClassifierBank().fit({"red": (x, y)}, channel_of={"red": "color"}, l2=0.5, max_iter=3)
     assert torch.equal(old.weight["red"], bank.weight["red"])
     # a keyword given to fit overrides the constructor's value for that call only
-    over = ClassifierBank(l2=0.5, max_iter=3).fit({"red": (x, y)}, channel_of={"red": "color"}, l2=1e-2,
-                                                  max_iter=200)
+    with pytest.warns(DeprecationWarning):
+        over = ClassifierBank(l2=0.5, max_iter=3).fit({"red": (x, y)}, channel_of={"red": "color"}, l2=1e-2,
+                                                      max_iter=200)
     default = ClassifierBank().fit({"red": (x, y)}, channel_of={"red": "color"})
     assert torch.equal(over.weight["red"], default.weight["red"]) and over.l2 == 0.5
 

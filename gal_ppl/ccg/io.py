@@ -16,8 +16,8 @@ from gal_ppl.errors import DataError, GalError
 
 FORMAT = "gal-ppl-parser"
 VERSION = 1
-HYPER = ("beam", "max_ngram", "max_tokens", "max_slots", "init_scale", "lr", "decay", "induction_beam",
-         "span_beam")
+#: hyperparameters under their old names in parser.json files written before get_params
+RENAMED = {"lr": "learning_rate"}
 
 
 def save_parser(parser, directory) -> None:
@@ -28,7 +28,7 @@ def save_parser(parser, directory) -> None:
     atomic_write_bytes(d / "weights.pt", buf.getvalue())
     atomic_write_json(d / "parser.json", {
         "format": FORMAT, "version": VERSION,
-        "hyperparameters": {k: getattr(parser, k) for k in HYPER},
+        "hyperparameters": parser.get_params(deep=False),
         "constant_types": parser.constant_types,
         "templates": [[str(t.category), str(t.lf)] for t in parser.lexicon.templates],
         "lexemes": [[list(x.words), list(x.constants)] for x in parser.lexicon.lexemes],
@@ -55,12 +55,19 @@ def load_parser(directory):
     hyper = meta.get("hyperparameters")
     if not isinstance(hyper, dict):
         raise DataError("field 'hyperparameters' should be an object", path=meta_path, field="hyperparameters")
-    for key in ("beam", "max_ngram", "max_tokens", "max_slots", "induction_beam", "span_beam"):
+    for old, new in RENAMED.items():   # a folder saved with "lr" loads as before
+        if old in hyper:
+            if new in hyper:
+                raise DataError(f"both {old!r} and its new name {new!r} given", path=meta_path,
+                                field=f"hyperparameters.{old}")
+            hyper = {(new if k == old else k): v for k, v in hyper.items()}
+    for key, lo in (("beam", 1), ("max_ngram", 1), ("max_tokens", 1), ("max_slots", 1), ("induction_beam", 1),
+                    ("span_beam", 1), ("cache_size", 0), ("reuse_size", 0), ("passes", 0), ("seed", 0)):
         v = hyper.get(key)
-        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 100000):
-            raise DataError(f"should be a positive integer, got {v!r}", path=meta_path,
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= 100000):
+            raise DataError(f"should be a {'positive' if lo else 'non-negative'} integer, got {v!r}", path=meta_path,
                             field=f"hyperparameters.{key}")
-    for key in ("init_scale", "lr", "decay"):
+    for key in ("init_scale", "learning_rate", "decay"):
         v = hyper.get(key)
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)):
             raise DataError(f"should be a finite number, got {v!r}", path=meta_path,
@@ -77,7 +84,7 @@ def load_parser(directory):
     if not torch.isfinite(weights).all():
         raise DataError("weights hold NaN or infinity", path=wpath)
     try:
-        p = Parser(**meta["hyperparameters"])
+        p = Parser(**hyper)
         # restore the index first so every feature keeps its saved position
         p.features = FeatureIndex(list(meta["features"]), weights)
         for name, kind in meta["constant_types"].items():

@@ -12,6 +12,8 @@ them with torch from each derivation's feature indices, so autograd reaches
 from __future__ import annotations
 
 import re
+import warnings
+from types import MappingProxyType
 from typing import Callable
 
 import numpy as np
@@ -32,6 +34,7 @@ from gal_ppl.ccg.model import FeatureIndex, root_feature_names
 from gal_ppl.ccg.result import Derivation, ParseResult
 from gal_ppl.ccg.reuse import BeamReuse
 from gal_ppl.errors import GalError
+from gal_ppl.estimator import Estimator, learned_alias, renamed_argument
 from gal_ppl.logic import Expr
 
 __all__ = ["Parser", "ParseResult", "Derivation", "tokenize"]
@@ -44,18 +47,23 @@ def tokenize(sentence: str) -> list[str]:
     return [t.lower() for t in _TOKEN.findall(sentence)]
 
 
-class Parser:
-    """A FUBL-style probabilistic CCG parser with a factored lexicon (sklearn-like).
+class Parser(Estimator):
+    """A FUBL-style probabilistic CCG parser with a factored lexicon.
 
-    Hyperparameters are stored as given; :meth:`fit` learns the lexicon and weights from
-    (sentence, logical form) pairs (see :mod:`gal_ppl.ccg.learn`). ``beam`` is the number of
+    An estimator of scikit-learn's contract (:mod:`gal_ppl.estimator`): hyperparameters are
+    stored as given and read back by :meth:`get_params`; :meth:`fit` learns the lexicon and
+    weights from (sentence, logical form) pairs (see :mod:`gal_ppl.ccg.learn`), in ``passes``
+    shuffled passes seeded by ``seed``; the learned state ends in ``_`` (``lexicon_``,
+    ``features_``, ``constant_types_``, ``fit_stats_``; the older names without ``_`` stay
+    as aliases of the same objects). ``beam`` is the number of
     distinct logical forms a parse returns (the paper's top-N); ``span_beam`` the number of
     derivations each span of the chart keeps *per category* (None: ``beam``). 5 and 10 per
     category gave the same validation F1 after online EM on ``toys`` (0.898 and 0.894 after
     six passes, ``benchmarks/learner_validation.py --settings "k=3,span=5" "k=3,span=10"``);
     5 is faster. ``learning_rate`` and ``decay`` set the supervised schedule
     ``learning_rate / (1 + decay·t)`` (``lr`` is the old name of ``learning_rate``, still
-    accepted). ``cache_size`` bounds the sentences whose unpruned chart is kept and re-pruned
+    accepted with a :class:`DeprecationWarning`). ``cache_size`` bounds the sentences whose
+    unpruned chart is kept and re-pruned
     with the current weights on the next parse, exactly (:mod:`gal_ppl.ccg.cache`); 0, the
     default, turns the cache off: on the toys sentences it costs more than it saves
     (``benchmarks/parser_speed.py``, docs/parser.md). ``reuse_size`` bounds the sentences whose
@@ -64,7 +72,7 @@ class Parser:
 
     Example::
 
-        parser = Parser().fit([("this is a red cube", "λx.color(x,red) ∧ shape(x,cube)"), ...])
+        parser = Parser(passes=10).fit([("this is a red cube", "λx.color(x,red) ∧ shape(x,cube)"), ...])
         result = parser.parse("the red block", beam=10)
         result.logical_forms[0], result.log_probs().exp()
     """
@@ -72,18 +80,23 @@ class Parser:
     def __init__(self, beam: int = 10, max_ngram: int = 2, max_tokens: int = 25, max_slots: int = 1,
                  init_scale: float = 2.0, learning_rate: float = 0.1, decay: float = 1e-5,
                  induction_beam: int = 40, span_beam: int | None = 5, cache_size: int = 0,
-                 lr: float | None = None, reuse_size: int = 0):
+                 lr: float | None = None, reuse_size: int = 0, passes: int = 10, seed: int = 0):
+        if lr is not None:
+            renamed_argument("Parser", "lr", "learning_rate")
+            learning_rate = lr
         self.beam = beam
         self.span_beam = span_beam  # items kept per category in each span (None: the beam)
         self.max_ngram = max_ngram
         self.max_tokens = max_tokens
         self.max_slots = max_slots
         self.init_scale = init_scale
-        self.learning_rate = learning_rate if lr is None else lr
+        self.learning_rate = learning_rate
         self.decay = decay
         self.induction_beam = induction_beam
         self.cache_size = cache_size
         self.reuse_size = reuse_size
+        self.passes = passes
+        self.seed = seed
         self._reuse = BeamReuse(reuse_size)
         self._version = 0           # bumped by every change of lexicon, constants, templates
         self._chart_cache = ChartCache(cache_size)
@@ -97,15 +110,15 @@ class Parser:
         self._w_version = -1
         self._w_copy: np.ndarray | None = None   # ... its values as a numpy copy
         self._w_list: list[float] = []            # ... and as Python floats
-        self.lexicon = FactoredLexicon()
-        self.features = FeatureIndex()
-        self.constant_types: dict[str, str] = {}
+        self.lexicon_ = FactoredLexicon()
+        self.features_ = FeatureIndex()
+        self.constant_types_: dict[str, str] = {}
         self._lex_feat: list[int] = []
         self._tmpl_feat: list[int] = []
         self._item_feat: dict[tuple[int, int], int] = {}
         self._fits: dict[int, list[int]] = {}
-        self._skip = self.features.add("skip")
-        self._dup = self.features.add("dup_constant")
+        self._skip = self.features_.add("skip")
+        self._dup = self.features_.add("dup_constant")
         for cat, lf in EMPTY_TEMPLATES:
             self.add_template(make_template(cat, lf))
         self.fit_stats_: dict = {}
@@ -122,53 +135,53 @@ class Parser:
         self._reuse = BeamReuse(self.reuse_size)
         self._entries_version = -1  # rebuilt from the lexicon, whose forms are the shared ones
 
-    @property
-    def lr(self) -> float:
-        """The old name of :attr:`learning_rate`."""
-        return self.learning_rate
-
-    @lr.setter
-    def lr(self, value: float) -> None:
-        self.learning_rate = value
+    _renamed = MappingProxyType({"lr": "learning_rate"})
+    #: the old name of :attr:`learning_rate` (reads and writes it)
+    lr = learned_alias("learning_rate", "The old name of :attr:`learning_rate`.")
+    lexicon = learned_alias("lexicon_")
+    constant_types = learned_alias("constant_types_")
 
     # ------------------------------------------------------------------ weights
     @property
-    def features(self) -> FeatureIndex:
+    def features_(self) -> FeatureIndex:
+        """The feature index (names and the weight vector θ), learned by :meth:`fit`."""
         return self._features
 
-    @features.setter
-    def features(self, index: FeatureIndex) -> None:
+    @features_.setter
+    def features_(self, index: FeatureIndex) -> None:
         self._features = index
         self._version += 1
 
+    features = learned_alias("features_")
+
     @property
     def weights(self) -> torch.Tensor:
-        return self.features.weights
+        return self.features_.weights
 
     @weights.setter
     def weights(self, w: torch.Tensor):
-        if w.shape != (len(self.features),):
-            raise GalError(f"weights must have shape ({len(self.features)},), got {tuple(w.shape)}")
-        self.features.weights = w
+        if w.shape != (len(self.features_),):
+            raise GalError(f"weights must have shape ({len(self.features_)},), got {tuple(w.shape)}")
+        self.features_.weights = w
 
     # ------------------------------------------------------------------ lexicon
     def add_constant(self, name: str, kind: str) -> None:
         """Declare constant ``name`` (e.g. ``NEW0``) of channel ``kind`` (``color``/``shape``)."""
-        old = self.constant_types.get(name)
+        old = self.constant_types_.get(name)
         if old is not None and old != kind:
             raise GalError(f"constant {name!r} is already of type {old!r}, not {kind!r}")
-        self.constant_types[name] = kind
+        self.constant_types_[name] = kind
         self._version += 1
-        for li, lex in enumerate(self.lexicon.lexemes):  # lexemes waiting for this constant
+        for li, lex in enumerate(self.lexicon_.lexemes):  # lexemes waiting for this constant
             if name in lex.constants:
                 self._connect_lexeme(li)
 
     def add_template(self, t: Template) -> int:
-        ti, new = self.lexicon.add_template(t)
+        ti, new = self.lexicon_.add_template(t)
         if new:
             self._version += 1
-            self._tmpl_feat.append(self.features.add(f"tmpl\t{t.key}"))
-            for li in range(len(self.lexicon.lexemes)):
+            self._tmpl_feat.append(self.features_.add(f"tmpl\t{t.key}"))
+            for li in range(len(self.lexicon_.lexemes)):
                 self._connect(li, ti)
         return ti
 
@@ -177,51 +190,51 @@ class Parser:
         words = tuple(w.lower() for w in words)
         if not words or any(not w for w in words):
             raise GalError(f"a lexeme needs one or more non-empty words, got {words!r}")
-        unknown = [c for c in constants if c not in self.constant_types]
+        unknown = [c for c in constants if c not in self.constant_types_]
         if unknown:
             raise GalError(f"unknown constants {unknown}: declare them with add_constant(name, kind)")
-        if any(self.constant_types[c] == RELATION for c in constants):
+        if any(self.constant_types_[c] == RELATION for c in constants):
             for t in relation_templates():  # a relation word (NEWk of online EM too) is a relation phrase
                 self.add_template(t)
-        li, new = self.lexicon.add_lexeme(Lexeme(words, tuple(constants)))
+        li, new = self.lexicon_.add_lexeme(Lexeme(words, tuple(constants)))
         if new:
             self._version += 1
-            self._lex_feat.append(self.features.add(f"lex\t{' '.join(words)}\t{' '.join(constants)}", weight))
+            self._lex_feat.append(self.features_.add(f"lex\t{' '.join(words)}\t{' '.join(constants)}", weight))
             self._connect_lexeme(li)
         return self._lex_feat[li]
 
     def _connect_lexeme(self, li: int):
-        for ti in range(len(self.lexicon.templates)):
+        for ti in range(len(self.lexicon_.templates)):
             self._connect(li, ti)
 
     def _connect(self, li: int, ti: int):
-        lex, t = self.lexicon.lexemes[li], self.lexicon.templates[ti]
-        if (li, ti) in self._item_feat or not self.lexicon.fits(lex, t, self.constant_types):
+        lex, t = self.lexicon_.lexemes[li], self.lexicon_.templates[ti]
+        if (li, ti) in self._item_feat or not self.lexicon_.fits(lex, t, self.constant_types_):
             return
         self._version += 1
-        self._item_feat[(li, ti)] = self.features.add(f"item\t{li}\t{ti}")
+        self._item_feat[(li, ti)] = self.features_.add(f"item\t{li}\t{ti}")
         self._fits.setdefault(li, []).append(ti)
 
     def known_words(self) -> set[str]:
         """Words some lexeme of the lexicon contains."""
-        return {w for lex in self.lexicon.lexemes for w in lex.words}
+        return {w for lex in self.lexicon_.lexemes for w in lex.words}
 
     def vocabulary(self) -> set[str]:
         """Words of the supervised training sentences (lexeme or not: a word the supervised
         data taught the parser to skip is known to mean nothing) plus :meth:`known_words`."""
-        seen = {name.split("\t", 1)[1] for name in self.features.names if name.startswith("skipw\t")}
+        seen = {name.split("\t", 1)[1] for name in self.features_.names if name.startswith("skipw\t")}
         return seen | self.known_words()
 
     def lexeme_weights(self) -> dict[tuple[tuple[str, ...], tuple[str, ...]], float]:
-        w = self.features.values()
-        return {(l.words, l.constants): float(w[f]) for l, f in zip(self.lexicon.lexemes, self._lex_feat)}
+        w = self.features_.values()
+        return {(l.words, l.constants): float(w[f]) for l, f in zip(self.lexicon_.lexemes, self._lex_feat)}
 
     # ------------------------------------------------------------------ scoring (chart.Scorer)
     def _weight_list(self) -> list[float]:
         """The weights as Python floats (``features.value_list()``'s values), kept up to date in
         place: an online step changes a few dozen of thousands of weights, so after one only the
         entries whose bits changed are rewritten, instead of converting the whole vector again."""
-        w = self.features.weights
+        w = self.features_.weights
         if w is self._w_of and w._version == self._w_version:
             return self._w_list
         t = w.detach()
@@ -262,22 +275,22 @@ class Parser:
         out = self._entries.get(words)
         if out is None:
             out = []
-            for li in self.lexicon.lexemes_for(words):
-                lex = self.lexicon.lexemes[li]
+            for li in self.lexicon_.lexemes_for(words):
+                lex = self.lexicon_.lexemes[li]
                 for ti in self._fits.get(li, ()):
-                    t = self.lexicon.templates[ti]
+                    t = self.lexicon_.templates[ti]
                     f = (self._lex_feat[li], self._tmpl_feat[ti], self._item_feat[(li, ti)])
-                    out.append((t.category, self.lexicon.item_lf(li, ti), f, ("lex", lex, t)))
+                    out.append((t.category, self.lexicon_.item_lf(li, ti), f, ("lex", lex, t)))
             self._entries[words] = out
         return out
 
     def skip_item(self, word: str):
         w = self._weight_list()
-        if self._skips_size != len(self.features):  # a skipw feature may have been added
-            self._skips, self._skips_size = {}, len(self.features)
+        if self._skips_size != len(self.features_):  # a skipw feature may have been added
+            self._skips, self._skips_size = {}, len(self.features_)
         f = self._skips.get(word)
         if f is None:
-            j = self.features.get(f"skipw\t{word}")
+            j = self.features_.get(f"skipw\t{word}")
             f = self._skips[word] = (self._skip,) if j is None else (self._skip, j)
         if len(f) == 1:
             return w[f[0]], f
@@ -288,11 +301,11 @@ class Parser:
 
     def root_features(self, z: Expr):
         """The root features of form ``z`` that exist (:func:`~gal_ppl.ccg.model.root_feature_names`)."""
-        if len(self.features) != self._root_cache_size:  # new features may now exist
-            self._root_cache, self._root_cache_size = {}, len(self.features)
+        if len(self.features_) != self._root_cache_size:  # new features may now exist
+            self._root_cache, self._root_cache_size = {}, len(self.features_)
         got = self._root_cache.get(id(z))  # by identity (the object is held): the chart asks for shared forms
         if got is None or got[0] is not z:
-            found = (self.features.get(name) for name in root_feature_names(z))
+            found = (self.features_.get(name) for name in root_feature_names(z))
             got = self._root_cache[id(z)] = (z, tuple(j for j in found if j is not None))
         feats = got[1]
         w = self._weight_list()
@@ -329,7 +342,7 @@ class Parser:
             if reuse.max_entries != self.reuse_size:  # reuse_size was changed after construction
                 reuse.max_entries = self.reuse_size
                 reuse.clear()
-            return reuse.parse(self, sentence, tokens, beam, self.span_beam or beam, max(self.lexicon.max_words, 1),
+            return reuse.parse(self, sentence, tokens, beam, self.span_beam or beam, max(self.lexicon_.max_words, 1),
                                reason, rest)
         roots, scores = self._roots(tokens, beam)
         return ParseResult(self, sentence, tokens, roots, reason=reason, truncated=rest, scores=scores)
@@ -338,12 +351,12 @@ class Parser:
         """The root derivations of the ``beam`` best forms (and their scores when rescored):
         from the sentence's cached unpruned chart when that is exact, else a fresh chart."""
         span_beam = self.span_beam or beam
-        max_words = max(self.lexicon.max_words, 1)
+        max_words = max(self.lexicon_.max_words, 1)
         cache = self._chart_cache
         if cache.max_entries != self.cache_size:  # cache_size was changed after construction
             cache.max_entries = self.cache_size
             cache.clear()
-        key = (tuple(tokens), max_words, self._version, id(self.features), len(self.features))
+        key = (tuple(tokens), max_words, self._version, id(self.features_), len(self.features_))
         entry = cache.get(key) if self.cache_size > 0 else None
         if entry is SEEN:  # the second parse with this lexicon: record the unpruned chart
             created: dict[int, int] = {}
@@ -359,7 +372,7 @@ class Parser:
                 cache.stats["recorded"] += 1
             cache.put(key, entry)
         if isinstance(entry, CachedChart):
-            got = entry.rescore(self.features.values(), span_beam, beam)
+            got = entry.rescore(self.features_.values(), span_beam, beam)
             if got is not None:
                 cache.stats["hits"] += 1
                 return got
@@ -382,7 +395,7 @@ class Parser:
         combining two items that share a constant (both used by lexical induction).
         """
         scorer = self if temporary is None and keep is None else _ScratchScorer(self, temporary or {}, keep)
-        max_words = max(self.lexicon.max_words, 1) if max_words is None else max_words
+        max_words = max(self.lexicon_.max_words, 1) if max_words is None else max_words
         return cky(tokens, scorer, beam, max_words=max_words, allow_duplicates=allow_duplicates)
 
     @property
@@ -400,14 +413,25 @@ class Parser:
         return dict(self._chart_cache.stats, entries=len(self._chart_cache))
 
     # ------------------------------------------------------------------ learning and i/o
-    def fit(self, pairs, passes: int = 10, learning_rate: float | None = None, seed: int = 0,
-            lr: float | None = None) -> "Parser":
+    def fit(self, pairs, passes: int | None = None, learning_rate: float | None = None,
+            seed: int | None = None, lr: float | None = None) -> Parser:
         """Supervised learning from (sentence, logical form) pairs; see :mod:`gal_ppl.ccg.learn`.
-        ``learning_rate`` (or its old name ``lr``) overrides the constructor's for this fit."""
-        from gal_ppl.ccg.learn import fit_supervised
 
+        The schedule is the constructor's (``passes``, ``learning_rate``, ``decay``, ``seed``).
+        Passing ``passes``, ``learning_rate`` (``lr``) or ``seed`` here still overrides them for
+        this fit, with a :class:`DeprecationWarning`: set them with the constructor or
+        :meth:`set_params` instead."""
+        from gal_ppl.ccg.learn import fit_supervised  # noqa: PLC0415  (learn imports this module)
+
+        given = {k: v for k, v in (("passes", passes), ("learning_rate", learning_rate), ("seed", seed),
+                                   ("lr", lr)) if v is not None}
+        if given:
+            warnings.warn(f"Parser.fit({', '.join(f'{k}=' for k in given)}...) is deprecated: fit takes "
+                          "data; give the schedule to Parser(...) or set_params", DeprecationWarning,
+                          stacklevel=2)
         rate = learning_rate if learning_rate is not None else lr if lr is not None else self.learning_rate
-        fit_supervised(self, pairs, passes=passes, learning_rate=rate, seed=seed)
+        fit_supervised(self, pairs, passes=self.passes if passes is None else passes, learning_rate=rate,
+                       seed=self.seed if seed is None else seed)
         return self
 
     def save(self, directory) -> None:
@@ -432,10 +456,10 @@ class _ScratchScorer:
     def lexical_items(self, words: tuple[str, ...]):
         p = self.parser
         out = p.lexical_items(words, self.keep)
-        w = p.features.values()
+        w = p.features_.values()
         for lex, score in self.temporary.get(words, ()):
-            for ti, t in enumerate(p.lexicon.templates):
-                if p.lexicon.fits(lex, t, p.constant_types):
+            for ti, t in enumerate(p.lexicon_.templates):
+                if p.lexicon_.fits(lex, t, p.constant_types_):
                     out.append((t.category, t.instantiate(lex.constants), score + w[p._tmpl_feat[ti]],
                                 (p._tmpl_feat[ti],), ("lex", lex, t)))
         return out

@@ -292,7 +292,8 @@ CLASSIFIERS = Obj({"format": Str(), "version": Int(), "dtype": Str(choices=("flo
                   required=("format", "names", "channel_of", "dims", "tensors", "sha256"))
 
 HYPER = Obj({"beam": Int(1), "max_ngram": Int(1), "max_tokens": Int(1), "max_slots": Int(0),
-             "init_scale": Num(), "lr": Num(), "decay": Num(), "induction_beam": Int(1), "span_beam": Int(1)})
+             "init_scale": Num(), "lr": Num(), "learning_rate": Num(), "decay": Num(), "induction_beam": Int(1),
+             "span_beam": Int(1), "cache_size": Int(0), "reuse_size": Int(0), "passes": Int(0), "seed": Int(0)})
 
 PARSER = Obj({"format": Str(), "version": Int(), "hyperparameters": HYPER, "constant_types": NAMES,
               "templates": ListOf(ListOf(Str(nonempty=True), length=2)),

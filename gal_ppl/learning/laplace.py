@@ -220,7 +220,7 @@ def channel_prior(bank: Any, channel: str, exclude: Sequence[str] = (), floor: f
     """
     names = [n for n in bank.names if bank.channel_of.get(n) == channel and n not in set(exclude)
              and n in bank.weight]
-    d = bank.dims.get(channel)
+    d = bank.dims_.get(channel)
     if d is None:
         raise GalError(f"the bank has no features of channel {channel!r} yet")
     if len(names) < min_known:

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import warnings
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -36,6 +37,7 @@ import torch
 from torch.autograd.function import once_differentiable
 
 from gal_ppl.errors import DataError, GalError
+from gal_ppl.estimator import Estimator, learned_alias
 
 FORMAT = "gal-ppl-classifier-bank"
 
@@ -97,21 +99,37 @@ class _BankLogits(torch.autograd.Function):
         return tuple(out)
 
 
-class ClassifierBank:
-    """K logistic-regression classifiers, each bound to a channel; see the module docstring."""
+class ClassifierBank(Estimator):
+    """K logistic-regression classifiers, each bound to a channel; see the module docstring.
+
+    An estimator of scikit-learn's contract (:mod:`gal_ppl.estimator`): ``dims`` (channel
+    dimensions known in advance), ``dtype``, ``l2`` and ``max_iter`` are stored as given
+    (:meth:`get_params`); the learned state ends in ``_``: ``names_``, ``channel_of_``,
+    ``dims_`` (the dimensions known now), ``weight_``, ``bias_``, ``mean_``, ``std_``. The
+    older names without ``_`` (``bank.weight``, ``bank.channel_of``, ...) are aliases of the
+    same objects; ``bank.dims`` is the hyperparameter.
+    """
+
+    names = learned_alias("names_")
+    channel_of = learned_alias("channel_of_")
+    weight = learned_alias("weight_")
+    bias = learned_alias("bias_")
+    mean = learned_alias("mean_")
+    std = learned_alias("std_")
 
     def __init__(self, dims: Mapping[str, int] | None = None, dtype: torch.dtype = torch.float64,
                  l2: float = 1e-2, max_iter: int = 200):
+        self.dims = dims
         self.dtype = dtype
-        self.l2 = l2              # fit's hyperparameters, stored as given (scikit-learn style)
+        self.l2 = l2
         self.max_iter = max_iter
-        self.dims: dict[str, int] = dict(dims or {})
-        self.names: list[str] = []
-        self.channel_of: dict[str, str] = {}
-        self.weight: dict[str, torch.Tensor] = {}
-        self.bias: dict[str, torch.Tensor] = {}
-        self.mean: dict[str, torch.Tensor] = {}   # per-channel standardisation
-        self.std: dict[str, torch.Tensor] = {}
+        self.dims_: dict[str, int] = dict(dims or {})
+        self.names_: list[str] = []
+        self.channel_of_: dict[str, str] = {}
+        self.weight_: dict[str, torch.Tensor] = {}
+        self.bias_: dict[str, torch.Tensor] = {}
+        self.mean_: dict[str, torch.Tensor] = {}   # per-channel standardisation
+        self.std_: dict[str, torch.Tensor] = {}
         self._pending: dict[str, tuple[float, torch.Generator | None]] = {}
         self._standardised: dict[tuple[str, int], tuple] = {}   # see _standardise
         self._layouts: dict[tuple[str, ...], _Layout] = {}       # see _logits
@@ -120,58 +138,58 @@ class ClassifierBank:
     @property
     def channels(self) -> list[str]:
         """The channel of each classifier, in ``names`` order."""
-        return [self.channel_of[n] for n in self.names]
+        return [self.channel_of_[n] for n in self.names_]
 
     def __len__(self) -> int:
-        return len(self.names)
+        return len(self.names_)
 
     def __contains__(self, name: str) -> bool:
-        return name in self.channel_of
+        return name in self.channel_of_
 
     def add(self, name: str, channel: str, init_scale: float = 0.0,
             generator: torch.Generator | None = None) -> None:
         """Add classifier ``name`` on ``channel``, weights zero or ``N(0, init_scale^2)`` noise
         from ``generator`` (created when the channel's dimension is known)."""
-        if name in self.channel_of:
+        if name in self.channel_of_:
             raise GalError(f"classifier {name!r} is already in the bank")
-        self.names.append(name)
-        self.channel_of[name] = channel
+        self.names_.append(name)
+        self.channel_of_[name] = channel
         self._pending[name] = (float(init_scale), generator)
-        if channel in self.dims:
+        if channel in self.dims_:
             self._materialise(name)
 
     def _materialise(self, name: str) -> None:
         scale, gen = self._pending.pop(name)
-        d = self.dims[self.channel_of[name]]
+        d = self.dims_[self.channel_of_[name]]
         w = torch.zeros(d, dtype=self.dtype)
         if scale > 0:
             w = torch.randn(d, generator=gen, dtype=self.dtype) * scale
-        self.weight[name] = w.requires_grad_(True)
-        self.bias[name] = torch.zeros((), dtype=self.dtype).requires_grad_(True)
+        self.weight_[name] = w.requires_grad_(True)
+        self.bias_[name] = torch.zeros((), dtype=self.dtype).requires_grad_(True)
 
     def _set_dim(self, channel: str, d: int) -> None:
-        if channel in self.dims and self.dims[channel] != d:
-            raise GalError(f"channel {channel!r} has {self.dims[channel]}-dimensional features in "
+        if channel in self.dims_ and self.dims_[channel] != d:
+            raise GalError(f"channel {channel!r} has {self.dims_[channel]}-dimensional features in "
                            f"this bank, got {d}")
-        self.dims[channel] = d
-        for n in [n for n in self._pending if self.channel_of[n] == channel]:
+        self.dims_[channel] = d
+        for n in [n for n in self._pending if self.channel_of_[n] == channel]:
             self._materialise(n)
 
     def parameters(self) -> list[torch.Tensor]:
         """The leaf tensors (weight, bias of each classifier, in ``names`` order)."""
         out = []
-        for n in self.names:
-            if n in self.weight:
-                out += [self.weight[n], self.bias[n]]
+        for n in self.names_:
+            if n in self.weight_:
+                out += [self.weight_[n], self.bias_[n]]
         return out
 
     def named_parameters(self) -> dict[str, torch.Tensor]:
         """``{"red.weight": ..., "red.bias": ...}``: the same leaves as :meth:`parameters`."""
         out = {}
-        for n in self.names:
-            if n in self.weight:
-                out[f"{n}.weight"] = self.weight[n]
-                out[f"{n}.bias"] = self.bias[n]
+        for n in self.names_:
+            if n in self.weight_:
+                out[f"{n}.weight"] = self.weight_[n]
+                out[f"{n}.bias"] = self.bias_[n]
         return out
 
     # ------------------------------------------------------------------ prediction
@@ -184,14 +202,14 @@ class ClassifierBank:
             return self._standardise_now(channel, x)
         key = (channel, id(x))
         hit = self._standardised.get(key)
-        stats = (self.mean.get(channel), self.std.get(channel))
+        stats = (self.mean_.get(channel), self.std_.get(channel))
         if (hit is not None and hit[0] is x and hit[1] == x._version and hit[2][0] is stats[0]
-                and hit[2][1] is stats[1] and self.dims.get(channel) == x.shape[-1]):
+                and hit[2][1] is stats[1] and self.dims_.get(channel) == x.shape[-1]):
             return hit[3]
         out = self._standardise_now(channel, x)
         if len(self._standardised) >= 1024:   # about 8 MB of paper-sized scenes at most
             self._standardised.clear()
-        self._standardised[key] = (x, x._version, (self.mean.get(channel), self.std.get(channel)), out)
+        self._standardised[key] = (x, x._version, (self.mean_.get(channel), self.std_.get(channel)), out)
         return out
 
     def _standardise_now(self, channel: str, x: Any) -> torch.Tensor:
@@ -199,8 +217,8 @@ class ClassifierBank:
         if x.ndim != 2:
             raise GalError(f"{channel!r} features should be (objects, dims), got shape {tuple(x.shape)}")
         self._set_dim(channel, int(x.shape[1]))
-        if channel in self.mean:
-            x = (x - self.mean[channel]) / self.std[channel]
+        if channel in self.mean_:
+            x = (x - self.mean_[channel]) / self.std_[channel]
         return x
 
     def logits(self, features: Mapping[str, Any], names: Sequence[str]) -> torch.Tensor:
@@ -217,10 +235,10 @@ class ClassifierBank:
         names = tuple(names)
         layout = self._layouts.get(names)
         if layout is None:
-            unknown = [n for n in names if n not in self.channel_of]
+            unknown = [n for n in names if n not in self.channel_of_]
             if unknown:
                 raise GalError(f"no classifier(s) {unknown} in the bank")
-            layout = _Layout(names, self.channel_of)
+            layout = _Layout(names, self.channel_of_)
             if len(self._layouts) >= 4096:
                 self._layouts.clear()
             self._layouts[names] = layout
@@ -236,7 +254,7 @@ class ClassifierBank:
                 raise GalError(f"channels give different numbers of objects ({xs[0].shape[0]} and {x.shape[0]})")
             xs.append(x)
             for n in group:
-                params += (self.weight[n], self.bias[n])
+                params += (self.weight_[n], self.bias_[n])
         return _BankLogits.apply(layout, xs, *params)
 
     def probs(self, features: Mapping[str, Any], names: Sequence[str]) -> torch.Tensor:
@@ -252,7 +270,7 @@ class ClassifierBank:
         x = pair_features if isinstance(pair_features, torch.Tensor) else torch.as_tensor(np.asarray(pair_features))
         if x.ndim != 3 or x.shape[0] != x.shape[1]:
             raise GalError(f"pair features should be (objects, objects, dims), got shape {tuple(x.shape)}")
-        wrong = [n for n in names if n in self.channel_of and self.channel_of[n] != channel]
+        wrong = [n for n in names if n in self.channel_of_ and self.channel_of_[n] != channel]
         if wrong:
             raise GalError(f"classifier(s) {wrong} are not on the pair channel {channel!r}")
         m = x.shape[0]
@@ -262,41 +280,45 @@ class ClassifierBank:
 
     # ------------------------------------------------------------------ supervised training
     def fit(self, labelled: Mapping[str, tuple[Any, Any]], channel_of: Mapping[str, str] | None = None,
-            l2: float | None = None, seed: int = 0, max_iter: int | None = None) -> "ClassifierBank":
+            l2: float | None = None, seed: int | None = None, max_iter: int | None = None) -> ClassifierBank:
         """Train classifiers from ``{name: (X (n, D), y (n,) in {0, 1})}`` by L2-regularised
         logistic regression (full-batch L-BFGS, deterministic; ``seed`` is accepted for
         interface symmetry, nothing here is random).
 
-        The hyperparameters are the constructor's (``ClassifierBank(l2=..., max_iter=...)``);
-        ``l2`` / ``max_iter`` given here still override them for this call (the older way of
-        passing them, kept working as it was).
+        The hyperparameters are the constructor's (``ClassifierBank(l2=..., max_iter=...)``,
+        or :meth:`set_params`); ``l2`` / ``max_iter`` / ``seed`` given here still override them
+        for this call, with a :class:`DeprecationWarning` (fit takes data).
 
         Minimises ``mean_i BCE(sigmoid(w . x_i + b), y_i) + l2/2 ||w||^2`` on standardised ``x``.
         Names not yet in the bank are added on ``channel_of[name]``. A channel's
         standardisation is (re)fitted from this call's features when it has none yet or when
         this call trains every classifier of the channel; otherwise the existing one is kept.
         """
-        del seed
+        given = [k for k, v in (("l2", l2), ("seed", seed), ("max_iter", max_iter)) if v is not None]
+        if given:
+            warnings.warn(f"ClassifierBank.fit({', '.join(f'{k}=' for k in given)}...) is deprecated: fit "
+                          "takes data; give hyperparameters to ClassifierBank(...) or set_params",
+                          DeprecationWarning, stacklevel=2)
         l2 = self.l2 if l2 is None else l2
         max_iter = self.max_iter if max_iter is None else max_iter
         channel_of = dict(channel_of or {})
         for n in labelled:
-            if n not in self.channel_of:
+            if n not in self.channel_of_:
                 if n not in channel_of:
                     raise GalError(f"classifier {n!r} is not in the bank and has no channel given")
                 self.add(n, channel_of[n])
-        for ch in sorted({self.channel_of[n] for n in labelled}):
-            mine = [n for n in labelled if self.channel_of[n] == ch]
+        for ch in sorted({self.channel_of_[n] for n in labelled}):
+            mine = [n for n in labelled if self.channel_of_[n] == ch]
             xs = [np.asarray(labelled[n][0], dtype=np.float64) for n in mine]
             for n, x in zip(mine, xs):
                 if x.ndim != 2 or len(x) != len(np.asarray(labelled[n][1])) or len(x) == 0:
                     raise GalError(f"training set of {n!r}: X should be (n, D) with n labels, got "
                                    f"{x.shape} and {np.asarray(labelled[n][1]).shape}")
             self._set_dim(ch, xs[0].shape[1])
-            if ch not in self.mean or set(mine) >= {n for n in self.names if self.channel_of[n] == ch}:
+            if ch not in self.mean_ or set(mine) >= {n for n in self.names_ if self.channel_of_[n] == ch}:
                 allx = np.unique(np.concatenate(xs), axis=0)
-                self.mean[ch] = torch.tensor(allx.mean(axis=0), dtype=self.dtype)
-                self.std[ch] = torch.tensor(np.maximum(allx.std(axis=0), 1e-6), dtype=self.dtype)
+                self.mean_[ch] = torch.tensor(allx.mean(axis=0), dtype=self.dtype)
+                self.std_[ch] = torch.tensor(np.maximum(allx.std(axis=0), 1e-6), dtype=self.dtype)
             for n, x in zip(mine, xs):
                 y = torch.as_tensor(np.asarray(labelled[n][1], dtype=np.float64), dtype=self.dtype)
                 self._fit_one(n, self._standardise(ch, x), y, l2, max_iter)
@@ -316,8 +338,8 @@ class ClassifierBank:
 
         opt.step(closure)
         with torch.no_grad():
-            self.weight[name] = w.detach().clone().requires_grad_(True)
-            self.bias[name] = b.detach().clone().requires_grad_(True)
+            self.weight_[name] = w.detach().clone().requires_grad_(True)
+            self.bias_[name] = b.detach().clone().requires_grad_(True)
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | Path) -> Path:
@@ -328,21 +350,24 @@ class ClassifierBank:
         path = Path(path)
         tpath = path.with_suffix(".pt")
         tensors = {}
-        for n in self.names:
-            if n in self.weight:
-                tensors[f"weight.{n}"] = self.weight[n].detach().clone()
-                tensors[f"bias.{n}"] = self.bias[n].detach().clone()
-        for ch in self.mean:
-            tensors[f"mean.{ch}"] = self.mean[ch].clone()
-            tensors[f"std.{ch}"] = self.std[ch].clone()
+        for n in self.names_:
+            if n in self.weight_:
+                tensors[f"weight.{n}"] = self.weight_[n].detach().clone()
+                tensors[f"bias.{n}"] = self.bias_[n].detach().clone()
+        for ch in self.mean_:
+            tensors[f"mean.{ch}"] = self.mean_[ch].clone()
+            tensors[f"std.{ch}"] = self.std_[ch].clone()
         buf = io.BytesIO()
         torch.save(tensors, buf)
         blob = buf.getvalue()
         atomic_write_bytes(tpath, blob)
         atomic_write_json(path, {"format": FORMAT, "version": 1, "dtype": str(self.dtype).split(".")[-1],
-                                 "names": self.names, "channel_of": self.channel_of, "dims": self.dims,
-                                 "standardised": sorted(self.mean), "tensors": tpath.name,
-                                 "sha256": hashlib.sha256(blob).hexdigest()})
+                                 "names": self.names_, "channel_of": self.channel_of_, "dims": self.dims_,
+                                 "standardised": sorted(self.mean_), "tensors": tpath.name,
+                                 "sha256": hashlib.sha256(blob).hexdigest(),
+                                 # fit's hyperparameters (get_params; dims and dtype are fields above)
+                                 "params": {k: v for k, v in self.get_params(deep=False).items()
+                                            if k not in ("dims", "dtype")}})
         return path
 
     @classmethod
@@ -404,13 +429,22 @@ class ClassifierBank:
         if dtype is None:
             raise DataError(f"dtype should be float64 or float32, got {meta.get('dtype')!r}", path=path,
                             field="dtype")
-        bank = cls(dims={k: int(v) for k, v in meta["dims"].items()}, dtype=dtype)
+        params = meta.get("params", {})   # absent in banks saved before get_params
+        if not isinstance(params, dict):
+            raise DataError("field 'params' should be an object", path=path, field="params")
+        l2, max_iter = params.get("l2", 1e-2), params.get("max_iter", 200)
+        if isinstance(l2, bool) or not isinstance(l2, (int, float)) or not 0 <= l2 < float("inf"):
+            raise DataError(f"l2 should be a non-negative number, got {l2!r}", path=path, field="params.l2")
+        if isinstance(max_iter, bool) or not isinstance(max_iter, int) or not 1 <= max_iter <= 1 << 20:
+            raise DataError(f"max_iter should be a positive integer, got {max_iter!r}", path=path,
+                            field="params.max_iter")
+        bank = cls(dims={k: int(v) for k, v in meta["dims"].items()}, dtype=dtype, l2=l2, max_iter=max_iter)
         for n in meta["names"]:
             if n not in meta["channel_of"]:
                 raise DataError(f"classifier {n!r} has no channel", path=path, field="channel_of")
-            bank.names.append(n)
-            bank.channel_of[n] = meta["channel_of"][n]
-            d = bank.dims.get(bank.channel_of[n])
+            bank.names_.append(n)
+            bank.channel_of_[n] = meta["channel_of"][n]
+            d = bank.dims_.get(bank.channel_of_[n])
             w, b = tensors.get(f"weight.{n}"), tensors.get(f"bias.{n}")
             if d is None:
                 bank._pending[n] = (0.0, None)
@@ -418,12 +452,12 @@ class ClassifierBank:
             if w is None or b is None or tuple(w.shape) != (d,) or b.numel() != 1:
                 raise DataError(f"weights of classifier {n!r} missing or of the wrong shape", path=tpath,
                                 field=n)
-            bank.weight[n] = w.to(dtype).clone().requires_grad_(True)
-            bank.bias[n] = b.to(dtype).reshape(()).clone().requires_grad_(True)
+            bank.weight_[n] = w.to(dtype).clone().requires_grad_(True)
+            bank.bias_[n] = b.to(dtype).reshape(()).clone().requires_grad_(True)
         for ch in meta.get("standardised", []):
             m, s = tensors.get(f"mean.{ch}"), tensors.get(f"std.{ch}")
-            if m is None or s is None or tuple(m.shape) != (bank.dims[ch],) or tuple(s.shape) != (bank.dims[ch],):
+            if m is None or s is None or tuple(m.shape) != (bank.dims_[ch],) or tuple(s.shape) != (bank.dims_[ch],):
                 raise DataError(f"standardisation of channel {ch!r} missing or malformed", path=tpath,
                                 field=ch)
-            bank.mean[ch], bank.std[ch] = m.to(dtype), s.to(dtype)
+            bank.mean_[ch], bank.std_[ch] = m.to(dtype), s.to(dtype)
         return bank

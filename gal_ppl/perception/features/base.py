@@ -19,11 +19,12 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, ClassVar
 
 import numpy as np
 
 from gal_ppl.errors import GalError
+from gal_ppl.estimator import Estimator
 
 
 @dataclass
@@ -53,15 +54,24 @@ class SegmentData:
         return self.points @ self.plane[:3] + self.plane[3]
 
 
-class FeatureExtractor(ABC):
-    """Maps a :class:`SegmentData` to ``{channel: 1-D float vector}`` of fixed dimensions."""
+class FeatureExtractor(Estimator, ABC):
+    """Maps a :class:`SegmentData` to ``{channel: 1-D float vector}`` of fixed dimensions.
 
-    name: str = "base"
-    channels: tuple[str, ...] = ("color", "shape")
+    An estimator of scikit-learn's contract (:mod:`gal_ppl.estimator`): the constructor's
+    arguments are stored as given and read back by :meth:`get_params`; nothing is fitted."""
+
+    name: ClassVar[str] = "base"
+    channels: ClassVar[tuple[str, ...]] = ("color", "shape")
+    #: bumped when the same parameters give other features (a cached featurisation is then stale)
+    version: ClassVar[int | None] = None
 
     def config(self) -> dict[str, Any]:
-        """Everything that changes the output; a feature cache is invalid when it changes."""
-        return {"name": self.name}
+        """Everything that changes the output (name, version, :meth:`get_params`); a feature
+        cache is invalid when it changes."""
+        head: dict[str, Any] = {"name": self.name}
+        if self.version is not None:
+            head["version"] = self.version
+        return {**head, **self.get_params(deep=False)}
 
     @abstractmethod
     def dims(self) -> dict[str, int]:

@@ -127,6 +127,7 @@ class FastExtractor(FeatureExtractor):
     """CIELab colour histograms and geometric shape statistics (see the module docstring)."""
 
     name = "fast"
+    version = 3
 
     def __init__(self, voxel: float = 0.005, knn: int = 16, fpfh_radius: float = 0.025,
                  max_points: int = 1500, seed: int = 0):
@@ -135,10 +136,6 @@ class FastExtractor(FeatureExtractor):
         self.fpfh_radius = fpfh_radius
         self.max_points = max_points
         self.seed = seed
-
-    def config(self) -> dict:
-        return {"name": self.name, "version": 3, "voxel": self.voxel, "knn": self.knn,
-                "fpfh_radius": self.fpfh_radius, "max_points": self.max_points, "seed": self.seed}
 
     def dims(self) -> dict[str, int]:
         return {"color": COLOR_DIM, "shape": SHAPE_DIM}

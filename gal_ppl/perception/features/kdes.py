@@ -83,6 +83,7 @@ class KernelDescriptorExtractor(FeatureExtractor):
     """Gradient, colour, depth-gradient, normal and size kernel descriptors (module docstring)."""
 
     name = "kdes"
+    version = 1
 
     def __init__(self, patch: int = 8, dim: int = 128, size_dim: int = 32, gamma_o: float = 5.0,
                  gamma_c: float = 5.0, gamma_p: float = 3.0, gamma_n: float = 3.0,
@@ -94,17 +95,22 @@ class KernelDescriptorExtractor(FeatureExtractor):
         self.gamma_n, self.gamma_s = gamma_n, gamma_s
         self.max_pixels = max_pixels
         self.seed = seed
+        self._build()
+
+    def _build(self) -> None:
+        """The random Fourier features of the match kernels, from ``dim``, ``size_dim``, ``seed``."""
+        dim, seed = self.dim, self.seed
         self._grad = RandomFourierFeatures(4, dim, seed)
         self._color = RandomFourierFeatures(5, dim, seed + 1)
         self._dgrad = RandomFourierFeatures(4, dim, seed + 2)
         self._normal = RandomFourierFeatures(5, dim, seed + 3)
-        self._size = RandomFourierFeatures(1, size_dim, seed + 4)
+        self._size = RandomFourierFeatures(1, self.size_dim, seed + 4)
 
-    def config(self) -> dict:
-        return {"name": self.name, "version": 1, "patch": self.patch, "dim": self.dim,
-                "size_dim": self.size_dim, "gamma_o": self.gamma_o, "gamma_c": self.gamma_c,
-                "gamma_p": self.gamma_p, "gamma_n": self.gamma_n, "gamma_s": self.gamma_s,
-                "max_pixels": self.max_pixels, "seed": self.seed}
+    def set_params(self, **params):
+        """:meth:`~gal_ppl.estimator.Estimator.set_params`, then the kernels' features rebuilt."""
+        super().set_params(**params)
+        self._build()
+        return self
 
     def dims(self) -> dict[str, int]:
         return {"color": 2 * self.dim, "shape": 2 * self.dim + self.size_dim}

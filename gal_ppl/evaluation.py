@@ -97,7 +97,6 @@ def evaluate_model(model, data, strategy, examples=None, progress: bool = False)
     if not callable(getattr(strategy, "predict", None)):
         raise TypeError(f"evaluate_model() needs an inference strategy object, got {strategy!r}: "
                         f"use gal_ppl.inference.get_strategy({strategy!r})")
-    strat = strategy
     exs = list(data.examples if examples is None else examples)
     channels = sorted(set(model.bank.channels))
     cache: dict = {}
@@ -116,13 +115,11 @@ def evaluate_model(model, data, strategy, examples=None, progress: bool = False)
             parse = parses.get(ex.sentence)
             if parse is None:
                 parse = parses[ex.sentence] = model.parser.parse(ex.sentence, beam=model.beam)
-            prob = model.problem(ex.sentence, scene, features=cache[ex.scene], parse=parse)
-            if prob is None:
+            choice = model.select(ex.sentence, scene, strategy, features=cache[ex.scene], parse=parse)
+            if choice is None:
                 selected, lp, top = [], None, None
             else:
-                pred = strat.predict(prob.detach())
-                selected, lp = list(pred.selected), float(pred.log_prob)
-                top = str(prob.logical_forms[int(torch.argmax(prob.log_prior))])
+                selected, lp, top = list(choice.selected), float(choice.log_prob), str(choice.top_form())
             rows.append({"id": ex.id, "scene": ex.scene, "sentence": ex.sentence,
                          "target": list(ex.target), "selected": selected, "log_prob": lp,
                          "logical_form": top})

@@ -29,6 +29,9 @@ from gal_ppl.data.model import Scene
 from gal_ppl.errors import DataError, GalError
 from gal_ppl.grounding import GroundingProblem
 from gal_ppl.grounding.problem import target_mask
+from gal_ppl.protocols import ClassifierBankLike, ParseResultLike, ParserLike, PredictionLike, StrategyLike
+
+__all__ = ["MODEL_FORMAT", "MODEL_VERSION", "JointModel", "Selection", "UnknownClassifierError", "scene_features"]
 
 MODEL_FORMAT = "gal-ppl-model"
 MODEL_VERSION = 1
@@ -76,6 +79,66 @@ def _beam_symbols(forms: tuple[Any, ...]) -> tuple[tuple[str, ...], tuple[str, .
             tuple(sorted(frozenset().union(*(r for _, r in symbols)))))
 
 
+@dataclass(frozen=True)
+class Selection:
+    """What :meth:`JointModel.select` answers: the problem (detached), the strategy's
+    prediction ``G* = argmax_G P(G | x, O)`` and the parse the problem was made from.
+
+    The prediction's fields (``selected``, ``prob``, ``log_prob``, ``z``, ``marginals``,
+    ``method``, ``diagnostics``) read through, as ``select`` returned the prediction before."""
+
+    problem: GroundingProblem
+    prediction: PredictionLike
+    parse: ParseResultLike
+
+    @property
+    def selected(self) -> list[str]:
+        return self.prediction.selected
+
+    @property
+    def prob(self) -> float:
+        return self.prediction.prob
+
+    @property
+    def log_prob(self) -> float:
+        return self.prediction.log_prob
+
+    @property
+    def z(self) -> torch.Tensor:
+        return self.prediction.z
+
+    @property
+    def marginals(self) -> torch.Tensor | None:
+        return self.prediction.marginals
+
+    @property
+    def method(self) -> str:
+        return self.prediction.method
+
+    @property
+    def diagnostics(self) -> dict[str, Any]:
+        return self.prediction.diagnostics
+
+    def beam(self, top: int | None = None) -> list[dict[str, Any]]:
+        """The beam, most probable first (at most ``top`` forms): ``logical_form``,
+        ``p_z_given_x`` (``P(z | x)``) and ``p_z_given_selection`` (``P(z | x, O, G*)``)."""
+        prior = self.problem.log_prior.detach().double().exp()
+        order = torch.argsort(prior, descending=True)[:top].tolist()
+        return [{"logical_form": str(self.problem.logical_forms[i]), "p_z_given_x": float(prior[i]),
+                 "p_z_given_selection": float(self.prediction.z[i])} for i in order]
+
+    def object_marginals(self) -> dict[str, float] | None:
+        """``{object: P(o ∈ G | x, O)}``, or None when the strategy gives no marginals."""
+        m = self.prediction.marginals
+        if m is None:
+            return None
+        return {o: float(p) for o, p in zip(self.problem.object_ids, m.detach().double().tolist())}
+
+    def top_form(self) -> Any:
+        """The logical form of largest ``P(z | x)``."""
+        return self.problem.logical_forms[int(torch.argmax(self.problem.log_prior))]
+
+
 @dataclass(init=False)
 class JointModel:
     """Parser + classifier bank + how they were made (feature extractor, beam, config).
@@ -87,13 +150,13 @@ class JointModel:
     itself is refused (:class:`~gal_ppl.errors.GalError` naming the classifier).
     """
 
-    parser: Any                      # gal_ppl.ccg.Parser
-    bank: Any                        # gal_ppl.perception.ClassifierBank
+    parser: ParserLike               # gal_ppl.ccg.Parser
+    bank: ClassifierBankLike         # gal_ppl.perception.ClassifierBank
     extractor: str = "fast"
     beam: int = 10
     config: dict[str, Any] = field(default_factory=dict)
 
-    def __init__(self, parser: Any, bank: Any, attributes: Mapping[str, str] | None = None,
+    def __init__(self, parser: ParserLike, bank: ClassifierBankLike, attributes: Mapping[str, str] | None = None,
                  extractor: str = "fast", beam: int = 10, config: dict[str, Any] | None = None):
         self.parser, self.bank = parser, bank
         self.extractor, self.beam = extractor, beam
@@ -119,7 +182,7 @@ class JointModel:
     # ------------------------------------------------------------------ problems
     def problem(self, sentence: str, scene: Scene, target: Sequence[str] | None = None,
                 beam: int | None = None, features: dict[str, torch.Tensor] | None = None,
-                parse: Any = None) -> GroundingProblem | None:
+                parse: ParseResultLike | None = None) -> GroundingProblem | None:
         """The object-selection problem of ``sentence`` about ``scene``.
 
         Returns ``None`` when the parser's beam is empty (nothing in the sentence could be
@@ -220,6 +283,7 @@ class JointModel:
                 out.append(p[1])
                 continue
             _, sentence, scene, target, features, result, used = p
+            assert big is not None   # made above when any lesson is shared
             m = len(scene.objects)
             cols = [union[c] for c in used]
             block = big[row:row + m]
@@ -261,10 +325,17 @@ class JointModel:
         return torch.cat([c for _, c in cols], dim=2)[:, :, torch.argsort(torch.tensor(
             [j for js, _ in cols for j in js]))]
 
-    def select(self, sentence: str, scene: Scene, strategy: Any):
+    def select(self, sentence: str, scene: Scene, strategy: StrategyLike, *,
+               beam: int | None = None, features: dict[str, torch.Tensor] | None = None,
+               parse: ParseResultLike | None = None) -> Selection | None:
         """``argmax_G P(G | x, O)`` under ``strategy``, an inference strategy object (anything
-        with ``predict(problem)``, e.g. ``gal_ppl.inference.get_strategy("exact")``): its
-        :class:`~gal_ppl.inference.Prediction`, or ``None`` for an empty beam.
+        with ``predict(problem)``, e.g. ``gal_ppl.inference.get_strategy("exact")``): a
+        :class:`Selection`, the prediction with the problem it answers (the beam's forms,
+        ``log P(z|x)``, the logits) and the parse, or ``None`` for an empty beam.
+
+        The one prediction path: ``gal predict``, :func:`gal_ppl.evaluation.evaluate_model`
+        and ``gal serve`` all select through here. ``beam``, ``features`` and ``parse`` are
+        :meth:`problem`'s (a parse or the scene's features made once and reused).
 
         The strategy is passed in, not named, so that this layer never imports the inference
         layer above it.
@@ -272,11 +343,14 @@ class JointModel:
         if not callable(getattr(strategy, "predict", None)):
             raise TypeError(f"select() needs an inference strategy object with predict(problem), "
                             f"got {strategy!r}: use gal_ppl.inference.get_strategy({strategy!r})")
-        prob = self.problem(sentence, scene)
+        if parse is None:
+            parse = self.parser.parse(sentence, beam=beam or self.beam)
+        prob = self.problem(sentence, scene, beam=beam, features=features, parse=parse)
         if prob is None:
             return None
+        prob = prob.detach()
         with torch.no_grad():
-            return strategy.predict(prob.detach())
+            return Selection(problem=prob, prediction=strategy.predict(prob), parse=parse)
 
     # ------------------------------------------------------------------ parameters
     def named_parameters(self) -> dict[str, torch.Tensor]:

@@ -154,8 +154,8 @@ def expected_complete_log_likelihood(problem: GroundingProblem, posterior: Poste
     l = problem.logits
     F = torch.nn.functional
     out = (qz * lp).sum() + (qw * F.logsigmoid(l) + (1 - qw) * F.logsigmoid(-l)).sum()
-    if problem.relations and posterior.r is not None:
-        rho = problem.relation_logits
+    rho = problem.relation_logits
+    if problem.relations and posterior.r is not None and rho is not None:
         qr = posterior.r.detach().to(rho.dtype)
         term = qr * F.logsigmoid(rho) + (1 - qr) * F.logsigmoid(-rho)
         off = ~torch.eye(rho.shape[0], dtype=torch.bool)[..., None].expand_as(rho)

@@ -33,7 +33,7 @@ __all__ = ["Story", "JointStory", "CollapsedStory", "RelationalStory", "Compiled
 STORIES = {"joint": JointStory, "collapsed": CollapsedStory, "relational": RelationalStory}
 
 
-def get_story(story: "str | Story" = "joint") -> Story:
+def get_story(story: str | Story | type[Story] = "joint") -> Story:
     """A story by name (``"joint"``, ``"collapsed"``, ``"relational"``) or the given :class:`Story` object/class."""
     if isinstance(story, str):
         try:

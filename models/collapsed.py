@@ -40,6 +40,8 @@ class CollapsedStory(Story):
         import pyro.distributions as dist
         from pyro.ops.indexing import Vindex
 
+        if problem.target is None:
+            raise ValueError("the collapsed story needs problem.target (G) to condition on")
         beam = compile_beam(problem)
         log_f, log_t = log_truth(beam, problem.logits)
         agreement = None if type(self).agreement is Story.agreement else self.agreement

@@ -42,11 +42,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import torch
 
 from gal_ppl.grounding import GroundingProblem, UnsupportedForm
 from gal_ppl.models.base import Story
+
+if TYPE_CHECKING:
+    from pyro.poutine.runtime import InferDict
 
 __all__ = ["RelationalStory", "RelationalLayout", "relational_layout", "MAX_SHARED_ATOMS",
            "MAX_ENUM_DIMS"]
@@ -297,8 +301,10 @@ class RelationalStory(Story):
         dtype = problem.logits.dtype
         m = problem.num_objects
         names, rels = problem.classifiers, problem.relations
-        lg, rl = problem.logits, problem.relation_logits
-        enum = {"enumerate": "parallel"}
+        lg = problem.logits
+        rl = (problem.relation_logits if problem.relation_logits is not None
+              else torch.zeros((m, m, 0), dtype=dtype))
+        enum: InferDict = {"enumerate": "parallel"}
         zero = torch.zeros((), dtype=dtype)
 
         z = pyro.sample("z", dist.Categorical(logits=problem.log_prior), infer=enum)

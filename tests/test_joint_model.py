@@ -79,3 +79,31 @@ def test_a_minibatch_of_problems_equals_the_problems_one_at_a_time():
         assert (x is None) == (y is None) or not (x if x is not None else y).any()
         if x is not None and y is not None:
             assert torch.allclose(x, y, atol=1e-10)
+
+
+def test_select_returns_the_problem_with_the_prediction(model):
+    """The one prediction path (issue 27): ``select`` gives the problem it answered, the
+    prediction (the same as the strategy's on that problem) and the parse; the beam rows
+    are sorted by ``P(z|x)`` and the marginals keyed by object."""
+    import torch
+
+    from gal_ppl.inference import get_strategy
+
+    ds = make_dataset(scenes=6)
+    exact = get_strategy("exact")
+    ex = next(e for e in ds.examples if "yellow" in e.sentence)
+    scene = ds.scene(ex.scene)
+    choice = model.select(ex.sentence, scene, exact)
+    direct = exact.predict(model.problem(ex.sentence, scene).detach())
+    assert choice.selected == direct.selected and choice.prob == direct.prob
+    assert torch.equal(choice.problem.log_prior, model.problem(ex.sentence, scene).log_prior.detach())
+    assert choice.parse.logical_forms == choice.problem.logical_forms
+    rows = choice.beam()
+    assert [r["p_z_given_x"] for r in rows] == sorted((r["p_z_given_x"] for r in rows), reverse=True)
+    assert abs(sum(r["p_z_given_selection"] for r in rows) - 1) < 1e-6
+    assert choice.beam(top=1)[0]["logical_form"] == str(choice.top_form())
+    marg = choice.object_marginals()
+    assert set(marg) == set(scene.object_ids)
+    assert all(0 <= marg[o] <= 1 for o in scene.object_ids)
+    assert marg == {o: float(m) for o, m in zip(scene.object_ids, direct.marginals.tolist())}
+    assert model.select("zzz qqq", scene, exact) is None            # an empty beam selects nothing

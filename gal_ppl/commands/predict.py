@@ -80,35 +80,25 @@ def run(args) -> int:
 
 def _run(args) -> int:
     set_threads()
-    import torch
-
     from gal_ppl.data.io import dumps_json
     from gal_ppl.joint import JointModel
 
     strategy = strategy_from_args(args.inference)
     model = JointModel.load(args.model)
     scene = _load_scene(args.scene, model.extractor)
-    prob = model.problem(args.sentence, scene, beam=args.beam)
+    choice = model.select(args.sentence, scene, strategy, beam=args.beam)
     out = {"sentence": args.sentence, "scene": scene.id, "inference": args.inference}
-    pred = None
-    if prob is None:
+    if choice is None:
         why = model.parser.parse(args.sentence, beam=args.beam).reason or "nothing could be parsed"
         out.update(selected=[], probability=None, logical_forms=[], note=f"no logical form: {why}")
     else:
-        with torch.no_grad():
-            pred = strategy.predict(prob.detach())
-        prior = prob.log_prior.detach().exp()
-        order = torch.argsort(prior, descending=True)[: args.top]
-        out.update(selected=list(pred.selected), probability=pred.prob, method=pred.method,
-                   logical_forms=[{"logical_form": str(prob.logical_forms[i]),
-                                   "p_z_given_x": float(prior[i]),
-                                   "p_z_given_x_O_G": float(pred.z[i])} for i in order.tolist()],
-                   marginals=None if pred.marginals is None else
-                   {o: float(m) for o, m in zip(prob.object_ids, pred.marginals.tolist())},
-                   skipped=prob.info.get("skipped", []))
-        if pred.diagnostics.get("auto_warning"):      # auto never passes an estimate off as converged
-            out["converged"], out["warning"] = False, pred.diagnostics["auto_warning"]
-        pairs = _relied(prob, pred, out["selected"])
+        out.update(selected=list(choice.selected), probability=choice.prob, method=choice.method,
+                   logical_forms=[{"logical_form": row["logical_form"], "p_z_given_x": row["p_z_given_x"],
+                                   "p_z_given_x_O_G": row["p_z_given_selection"]} for row in choice.beam(args.top)],
+                   marginals=choice.object_marginals(), skipped=choice.problem.info.get("skipped", []))
+        if choice.diagnostics.get("auto_warning"):      # auto never passes an estimate off as converged
+            out["converged"], out["warning"] = False, choice.diagnostics["auto_warning"]
+        pairs = _relied(choice.problem, choice.prediction, out["selected"])
         if pairs:
             out["relied_pairs"] = [{"relation": r, "x": a, "y": b} for a, b, r in pairs]
     if args.out:

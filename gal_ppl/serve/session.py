@@ -41,10 +41,6 @@ class NotFound(RequestError):
     """No such scene or object."""
 
 
-def _floats(t) -> list:
-    return [float(x) for x in t.detach().double().reshape(-1).tolist()]
-
-
 class TeachingSession:
     """A model and the scenes it is taught on (scikit-learn style: settings as given).
 
@@ -130,8 +126,6 @@ class TeachingSession:
 
     def look(self, sentence: Any, scene_id: Any) -> dict[str, Any]:
         """The beam, the best derivation, the selection and the classifier probabilities."""
-        import torch
-
         from gal_ppl.ccg.display import draw_derivation
         from gal_ppl.inference import get_strategy
 
@@ -141,30 +135,24 @@ class TeachingSession:
             parse = self.model.parser.parse(sentence, beam=self.model.beam)
             out: dict[str, Any] = {"sentence": sentence, "scene": scene.id, "inference": self.inference,
                                    "classifiers": self.classifier_probs(scene)}
-            forms = list(parse.logical_forms)
-            if not forms:
+            choice = self.model.select(sentence, scene, get_strategy(self.inference), parse=parse)
+            if choice is None:
                 out.update(beam=[], selected=[], prob=None, derivation="", objects=[],
                            note=f"no reading of the sentence: {parse.reason or 'nothing could be parsed'}")
                 return out
-            problem = self.model.problem(sentence, scene, parse=parse)
-            with torch.no_grad():
-                pred = get_strategy(self.inference).predict(problem.detach())
-            prior = problem.log_prior.detach().double().exp()
-            order = torch.argsort(prior, descending=True).tolist()
-            out["beam"] = [{"logical_form": str(problem.logical_forms[i]), "p_z_given_x": float(prior[i]),
-                            "p_z_given_selection": float(pred.z[i])} for i in order]
+            out["beam"] = choice.beam()
             try:
                 out["derivation"] = draw_derivation(parse.derivation(0))
             except Exception as exc:  # a display problem must not hide the answer
                 out["derivation"] = f"(no derivation to show: {exc})"
-            marg = None if pred.marginals is None else _floats(pred.marginals)
-            out["selected"] = list(pred.selected)
-            out["prob"] = float(pred.prob)
-            out["method"] = pred.method
-            out["objects"] = [{"id": oid, "selected": oid in set(pred.selected),
-                               "p_in_G": None if marg is None else marg[j]}
-                              for j, oid in enumerate(problem.object_ids)]
-            out["skipped"] = list(problem.info.get("skipped", []))
+            marg = choice.object_marginals()
+            out["selected"] = list(choice.selected)
+            out["prob"] = float(choice.prob)
+            out["method"] = choice.method
+            out["objects"] = [{"id": oid, "selected": oid in set(choice.selected),
+                               "p_in_G": None if marg is None else marg[oid]}
+                              for oid in choice.problem.object_ids]
+            out["skipped"] = list(choice.problem.info.get("skipped", []))
             return out
 
     def lexemes(self, sentence: str) -> dict[str, list[dict[str, Any]]]:

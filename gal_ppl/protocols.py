@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import torch
 
@@ -175,3 +175,8 @@ class StrategyLike(Protocol):
     def predict(self, problem: GroundingProblem) -> PredictionLike: ...
 
     def objective(self, problem: GroundingProblem) -> torch.Tensor: ...
+
+
+if TYPE_CHECKING:   # mypy checks the concrete classes against their seams here (never run)
+    def _problem_seam(problem: GroundingProblem) -> GroundingProblemLike:
+        return problem

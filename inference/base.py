@@ -34,6 +34,7 @@ import torch
 
 from gal_ppl.errors import GalError
 from gal_ppl.grounding import GroundingProblem
+from gal_ppl.protocols import StrategyLike
 
 __all__ = [
     "InferenceError", "UnsupportedProblem", "ZeroProbability",
@@ -235,3 +236,9 @@ class InferenceStrategy(abc.ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
+
+
+def _strategy_seam(strategy: InferenceStrategy) -> StrategyLike:
+    """Never called: mypy checks here that every strategy (and so its :class:`Posterior` and
+    :class:`Prediction`) meets the seam :class:`~gal_ppl.joint.JointModel` relies on."""
+    return strategy

@@ -9,7 +9,9 @@ value never costs a training pass.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+from typing import Any, Callable
 
 # --------------------------------------------------------------------------- value types
 
@@ -23,52 +25,32 @@ def _number(text: str, kind: type, what: str):
     return v
 
 
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1."""
-    v = _number(text, int, "an integer")
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {v}")
-    return v
+def _checked(kind: type, what: str, ok: Callable[[Any], bool], why: str, doc: str, name: str):
+    """An argparse type: ``text`` read as ``kind`` (:func:`_number`), refused with ``why``
+    (formatted with ``v`` and ``text``) unless ``ok(v)``."""
+
+    def parse(text: str):
+        v = _number(text, kind, what)
+        if not ok(v):
+            raise argparse.ArgumentTypeError(why.format(v=v, text=text))
+        return v
+
+    parse.__doc__, parse.__name__, parse.__qualname__ = doc, name, name
+    return parse
 
 
-def nonneg_int(text: str) -> int:
-    """argparse type: an integer >= 0."""
-    v = _number(text, int, "an integer")
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must not be negative, got {v}")
-    return v
-
-
-def positive_float(text: str) -> float:
-    """argparse type: a finite number > 0."""
-    v = _number(text, float, "a number")
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
-    return v
-
-
-def port(text: str) -> int:
-    """argparse type: a TCP port, 0 (pick a free one) to 65535."""
-    v = _number(text, int, "a port number")
-    if not 0 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"a port is 0 to 65535, got {v}")
-    return v
-
-
-def fraction(text: str) -> float:
-    """argparse type: a number strictly between 0 and 1."""
-    v = _number(text, float, "a number")
-    if not 0 < v < 1:
-        raise argparse.ArgumentTypeError(f"must lie strictly between 0 and 1, got {text!r}")
-    return v
-
-
-def nonneg_float(text: str) -> float:
-    """argparse type: a finite number >= 0."""
-    v = _number(text, float, "a number")
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must not be negative, got {text!r}")
-    return v
+positive_int = _checked(int, "an integer", lambda v: v >= 1, "must be at least 1, got {v}",
+                        "argparse type: an integer >= 1.", "positive_int")
+nonneg_int = _checked(int, "an integer", lambda v: v >= 0, "must not be negative, got {v}",
+                      "argparse type: an integer >= 0.", "nonneg_int")
+positive_float = _checked(float, "a number", lambda v: v > 0, "must be positive, got {text!r}",
+                          "argparse type: a finite number > 0.", "positive_float")
+port = _checked(int, "a port number", lambda v: 0 <= v <= 65535, "a port is 0 to 65535, got {v}",
+                "argparse type: a TCP port, 0 (pick a free one) to 65535.", "port")
+fraction = _checked(float, "a number", lambda v: 0 < v < 1, "must lie strictly between 0 and 1, got {text!r}",
+                    "argparse type: a number strictly between 0 and 1.", "fraction")
+nonneg_float = _checked(float, "a number", lambda v: v >= 0, "must not be negative, got {text!r}",
+                        "argparse type: a finite number >= 0.", "nonneg_float")
 
 
 # --------------------------------------------------------------------------- arguments
@@ -163,6 +145,23 @@ def prepare_out(path, kind: str, args: argparse.Namespace, inputs=(), folder: bo
 
     return prepare_output(path, kind, force=bool(getattr(args, "force", False)),
                           inputs=[i for i in inputs if i], folder=folder, create=create)
+
+
+def optional_out(path, kind: str, args: argparse.Namespace, inputs=()):
+    """The guard of an optional output file (``-o PICTURE.png``): :func:`prepare_out` when
+    ``path`` is given, else a context that does nothing."""
+    if not path:
+        return contextlib.nullcontext()
+    return prepare_out(path, kind, args, inputs=inputs, folder=False)
+
+
+def strategy_and_model(args: argparse.Namespace):
+    """What ``gal predict`` and ``gal evaluate`` start with: one torch thread setting, the
+    strategy of ``--inference`` and the model folder ``MODEL`` loaded."""
+    set_threads()
+    from gal_ppl.joint import JointModel  # noqa: PLC0415  (torch: not on gal --help's path)
+
+    return strategy_from_args(args.inference), JointModel.load(args.model)
 
 
 def check_data_folder(path) -> None:

@@ -152,15 +152,12 @@ def _plot(rows, specs, path):
 
 def run(args) -> int:
     set_threads()
-    import contextlib
-
-    from gal_ppl.commands._common import prepare_out
+    from gal_ppl.commands._common import optional_out
 
     specs = list(args.inference)
     inputs = [getattr(args, "model", None), getattr(args, "data", None)]
-    guard = (prepare_out(args.plot, "picture", args, inputs=inputs, folder=False) if args.plot
-             else contextlib.nullcontext())
-    with guard:   # the picture's path is checked (and locked) before the strategies run
+    # the picture's path is checked (and locked) before the strategies run
+    with optional_out(args.plot, "picture", args, inputs=inputs):
         return _run(args, specs)
 
 

@@ -8,9 +8,8 @@ from gal_ppl.commands._common import (
     add_inference,
     check_data_folder,
     load_data,
-    prepare_out,
-    set_threads,
-    strategy_from_args,
+    optional_out,
+    strategy_and_model,
 )
 
 HELP = "precision, recall and F1 of a model's object selections on a dataset"
@@ -27,23 +26,16 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from contextlib import nullcontext
-
     check_data_folder(args.data)
-    guard = (prepare_out(args.out, "evaluation", args, folder=False,
-                         inputs=[args.data, args.model, args.examples]) if args.out else nullcontext())
-    with guard:
+    with optional_out(args.out, "evaluation", args, inputs=[args.data, args.model, args.examples]):
         return _run(args)
 
 
 def _run(args) -> int:
-    set_threads()
     from gal_ppl.data.io import atomic_write_json, dumps_json
     from gal_ppl.evaluation import evaluate_model
-    from gal_ppl.joint import JointModel
 
-    strategy = strategy_from_args(args.inference)
-    model = JointModel.load(args.model)
+    strategy, model = strategy_and_model(args)
     ds = load_data(args, extractor=args.extractor or model.extractor, progress=not args.json)
     scores, rows = evaluate_model(model, ds, strategy, progress=not args.json)
     out = {"format": "gal-ppl-evaluation", "model": str(args.model), "data": str(args.data),

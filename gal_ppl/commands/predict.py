@@ -5,10 +5,9 @@ from __future__ import annotations
 from gal_ppl.commands._common import (
     add_force,
     add_inference,
+    optional_out,
     positive_int,
-    prepare_out,
-    set_threads,
-    strategy_from_args,
+    strategy_and_model,
 )
 
 HELP = "select the objects of a scene that a sentence describes"
@@ -66,25 +65,18 @@ def _load_scene(path: str, extractor: str):
 
 
 def run(args) -> int:
-    from contextlib import nullcontext
-
     from gal_ppl.errors import DataError
 
     if not args.sentence.strip():
         raise DataError("empty sentence", field="SENTENCE")
-    guard = (prepare_out(args.out, "picture", args, inputs=_inputs(args.scene) + [args.model], folder=False)
-             if args.out else nullcontext())
-    with guard:
+    with optional_out(args.out, "picture", args, inputs=[*_inputs(args.scene), args.model]):
         return _run(args)
 
 
 def _run(args) -> int:
-    set_threads()
     from gal_ppl.data.io import dumps_json
-    from gal_ppl.joint import JointModel
 
-    strategy = strategy_from_args(args.inference)
-    model = JointModel.load(args.model)
+    strategy, model = strategy_and_model(args)
     scene = _load_scene(args.scene, model.extractor)
     choice = model.select(args.sentence, scene, strategy, beam=args.beam)
     out = {"sentence": args.sentence, "scene": scene.id, "inference": args.inference}

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from gal_ppl.commands._common import add_force, nonneg_int, positive_int, prepare_out
+from gal_ppl.commands._common import add_force, nonneg_int, optional_out, positive_int
 
 HELP = "segment the objects on the table in a PCD/PLY cloud or a scene's RGB-D frame"
 DESCRIPTION = ("Tabletop segmentation (RANSAC support plane, points above it and over its extent, "
@@ -45,13 +45,9 @@ def _load(path):
 
 
 def run(args) -> int:
-    from contextlib import nullcontext
-
     from gal_ppl.commands.predict import _inputs
 
-    guard = (prepare_out(args.out, "picture", args, inputs=_inputs(args.file), folder=False)
-             if args.out else nullcontext())
-    with guard:
+    with optional_out(args.out, "picture", args, inputs=_inputs(args.file)):
         return _run(args)
 
 

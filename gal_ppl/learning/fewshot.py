@@ -227,7 +227,8 @@ class ClassifierMStep:
             ok = [i for i, w in enumerate(les.w_given_z) if w is not None and float(les.q[i]) > 0]
             if not ok:
                 continue
-            w = sum(float(les.q[i]) * les.w_given_z[i] for i in ok) / sum(float(les.q[i]) for i in ok)
+            w = (sum((float(les.q[i]) * les.w_given_z[i] for i in ok), torch.zeros(()))
+                 / sum(float(les.q[i]) for i in ok))
             for k, c in enumerate(les.problem.classifiers):
                 ch = model.bank.channel_of[c]
                 if ch not in les.record.features:

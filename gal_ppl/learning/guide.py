@@ -217,9 +217,11 @@ class EMLoss(ELBO):
                 continue
             try:
                 if fisher:
+                    assert strategy is not None   # fisher checked that it has objective()
                     ll = strategy.objective(p)          # log P(G|x,O); raises ZeroProbability
-                    value = float(ll.detach())
-                    if not math.isfinite(value):
+                    exact = float(ll.detach())
+                    value: float | None = exact
+                    if not math.isfinite(exact):
                         raise ZeroProbability("no logical form of the beam is consistent with G")
                     terms.append(ll)
                 else:
@@ -271,7 +273,7 @@ def _is_closed_form(strategy: Any) -> bool:
     return type(strategy) is ExactStrategy
 
 
-def _plate_log_likelihood(problems) -> tuple[torch.Tensor, torch.Tensor]:
+def _plate_log_likelihood(problems) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``Σ_b log P(G_b | x_b, O_b)`` over the consistent lessons of a padded batch, as the
     log-density of a Pyro trace: one ``pyro.factor`` per lesson in ``pyro.plate("lessons")``,
     the inconsistent ones (``-inf``) masked out. Returns ``(the trace's log_prob_sum, the
@@ -289,7 +291,7 @@ def _plate_log_likelihood(problems) -> tuple[torch.Tensor, torch.Tensor]:
             pyro.factor("log_p_G", torch.where(keep, ll, torch.zeros_like(ll)))
 
     tr = poutine.trace(lessons_model).get_trace()
-    return tr.log_prob_sum(), ll, keep
+    return torch.as_tensor(tr.log_prob_sum()), ll, keep   # the same tensor (a float only for no sites)
 
 
 def _outcome(exc: Exception) -> str:

@@ -271,7 +271,8 @@ def fit_empirical_bayes(x: Any, y: Any, prior: GaussianPrior, scales: Sequence[f
     for shape in shapes:
         if shape not in bases:
             raise GalError(f"unknown prior shape {shape!r} (channel or isotropic)")
-        base = bases[shape] if bases[shape] is not None else isotropic_like(prior)
+        chosen = bases[shape]
+        base = chosen if chosen is not None else isotropic_like(prior)
         init = None
         for s in scales:
             pr = scaled_prior(base, s)
@@ -280,4 +281,6 @@ def fit_empirical_bayes(x: Any, y: Any, prior: GaussianPrior, scales: Sequence[f
             ev = log_evidence(x, y, pr, post, weights=weights)
             if best is None or ev > best[3]:
                 best = (post, pr, float(s), ev)
+    if best is None:
+        raise GalError("no prior shape and scale to choose from (shapes and scales must be non-empty)")
     return best

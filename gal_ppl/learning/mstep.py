@@ -257,7 +257,7 @@ class EMSVI(SVI):
         with poutine.trace(param_only=True) as capture:
             loss = self.loss_and_grads(self.model, self.guide, *args, **kwargs)
         self.optim.step_named({name: site["value"].unconstrained()
-                               for name, site in capture.trace.nodes.items()})
+                               for name, site in capture.trace.nodes.items() if site["value"] is not None})
         return float(loss)
 
 

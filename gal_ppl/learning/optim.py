@@ -77,7 +77,7 @@ class OnlineSGD(PyroOptim):
         if not bool(torch.isfinite(torch.cat(grads) if len(grads) > 1 else grads[0]).all()):
             keep = []
             for p in ps:
-                if bool(torch.isfinite(p.grad).all()):
+                if p.grad is not None and bool(torch.isfinite(p.grad).all()):
                     keep.append(p)
                 else:
                     self.skipped_nonfinite_ += 1

@@ -14,7 +14,7 @@ or constants of type ``e`` naming an object id.
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from typing import Mapping, Sequence, TypeGuard
 
 from gal_ppl.logic.expr import And, App, Const, Exists, Expr, Lam, Not, Or, Var
 from gal_ppl.logic.reduce import beta_normal
@@ -38,7 +38,7 @@ def atom_key(a: App) -> tuple[str, tuple[Expr, ...]]:
     raise LogicError(f"atom {a} is neither an attribute atom, a predicate nor a relation")
 
 
-def is_attribute_atom(a: Expr) -> bool:
+def is_attribute_atom(a: Expr) -> TypeGuard[App]:
     """True for atoms that read one classifier of one object: ``color(x,red)`` or ``red(x)``."""
     if not isinstance(a, App) or not isinstance(a.fn, Const):
         return False

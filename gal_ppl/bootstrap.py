@@ -24,9 +24,13 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from gal_ppl.ccg import Parser
+from gal_ppl.ccg.lexicon import RELATION
 from gal_ppl.data.model import Dataset, Example
 from gal_ppl.errors import GalError
 from gal_ppl.joint import JointModel
+from gal_ppl.logic import canonical, parse_lf
+from gal_ppl.perception import ClassifierBank
 
 __all__ = ["BootstrapError", "bootstrap", "supervised_examples", "classifier_training_set",
            "relation_training_set", "unreached_examples"]
@@ -94,7 +98,6 @@ def relation_training_set(data: Dataset, examples: Sequence[Example], relation: 
 
 def unreached_examples(parser, examples: Sequence[Example], beam: int) -> list[Example]:
     """The examples whose gold logical form (canonical) is in no form of the parser's beam."""
-    from gal_ppl.logic import canonical, parse_lf
 
     out = []
     for e in examples:
@@ -110,10 +113,6 @@ def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fas
               beam: int = 10, seed: int = 0, l2: float = 1e-2, progress: bool = False,
               parser_kwargs: dict[str, Any] | None = None) -> JointModel:
     """Train the initial :class:`JointModel` from labelled data (``data`` featurised)."""
-    from gal_ppl.ccg import Parser
-    from gal_ppl.ccg.lexicon import RELATION
-    from gal_ppl.logic import parse_lf
-    from gal_ppl.perception import ClassifierBank
 
     unknown = [a for a in attributes if a not in data.attributes]
     if unknown:

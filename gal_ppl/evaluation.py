@@ -20,6 +20,10 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Iterable, Sequence
 
+import torch
+
+from gal_ppl.joint import scene_features
+
 
 @dataclass
 class SelectionScores:
@@ -90,9 +94,6 @@ def evaluate_model(model, data, strategy, examples=None, progress: bool = False)
     An empty beam selects nothing. Returns ``(SelectionScores, rows)`` where each row is
     ``{"id", "scene", "sentence", "target", "selected", "log_prob", "logical_form"}``.
     """
-    import torch
-
-    from gal_ppl.joint import scene_features
 
     if not callable(getattr(strategy, "predict", None)):
         raise TypeError(f"evaluate_model() needs an inference strategy object, got {strategy!r}: "
@@ -104,7 +105,7 @@ def evaluate_model(model, data, strategy, examples=None, progress: bool = False)
     rows = []
     it = exs
     if progress:
-        from tqdm import tqdm
+        from tqdm import tqdm  # noqa: PLC0415  tqdm only for a progress bar
         it = tqdm(exs, desc="evaluate", unit="ex", leave=False)
     with torch.no_grad():
         for ex in it:

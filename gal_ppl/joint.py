@@ -24,11 +24,25 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import torch
 
+from gal_ppl.ccg import Parser
 from gal_ppl.data.io import atomic_write_json, current_umask, read_json
 from gal_ppl.data.model import Scene
+from gal_ppl.data.outputs import (
+    OutputError,
+    clean_litter,
+    litter_name,
+    newest_old,
+    output_lock,
+    recover,
+    swap_in,
+    write_marker,
+)
+from gal_ppl.data.schema import check_model_files
 from gal_ppl.errors import DataError, GalError
 from gal_ppl.grounding import GroundingProblem
 from gal_ppl.grounding.problem import target_mask
+from gal_ppl.logic import classifiers_of, relations_of
+from gal_ppl.perception import ClassifierBank
 from gal_ppl.protocols import ClassifierBankLike, ParseResultLike, ParserLike, PredictionLike, StrategyLike
 
 __all__ = ["MODEL_FORMAT", "MODEL_VERSION", "JointModel", "Selection", "UnknownClassifierError", "scene_features"]
@@ -66,7 +80,6 @@ def scene_features(scene: Scene, channels: Sequence[str]) -> dict[str, torch.Ten
 def _form_symbols(z: Any) -> tuple[frozenset[str], frozenset[str]]:
     """The classifiers and the binary relations a logical form reads, once per form (the
     forms are hashable values and recur from beam to beam; finding these walks the form)."""
-    from gal_ppl.logic import classifiers_of, relations_of
 
     return classifiers_of(z), frozenset(name for name, arity in relations_of(z) if arity == 2)
 
@@ -377,7 +390,6 @@ class JointModel:
         fell between the renames). Holds the output lock of ``root`` while it writes, and
         removes leftovers of interrupted saves. ``extra`` adds JSON files (name -> document),
         e.g. a learner's checkpoint state."""
-        from gal_ppl.data.outputs import clean_litter, litter_name, output_lock, recover, swap_in, write_marker
 
         root = Path(root)
         root.parent.mkdir(parents=True, exist_ok=True)
@@ -409,9 +421,6 @@ class JointModel:
         When ``root`` is missing but a complete ``.<name>.old-*`` of it exists (a save killed
         between its two renames), that copy is put back (or read, while another process holds
         the lock)."""
-        from gal_ppl.ccg import Parser
-        from gal_ppl.data.outputs import OutputError, newest_old, output_lock, recover
-        from gal_ppl.perception import ClassifierBank
 
         root = Path(root)
         if not os.path.lexists(root) and root.parent.is_dir():
@@ -423,7 +432,6 @@ class JointModel:
         meta_path = root / "model.json"
         if not meta_path.exists():
             raise DataError("not a gal-ppl model folder (no model.json)", path=root)
-        from gal_ppl.data.schema import check_model_files
 
         check_model_files(root)  # every field's type of its JSON files, naming file and field
         meta = read_json(meta_path)

@@ -215,7 +215,7 @@ class InferenceStrategy(abc.ABC):
         objects, else candidates plus local search: see
         :func:`gal_ppl.inference.predict.search_selection`.
         """
-        from gal_ppl.inference.predict import search_selection
+        from gal_ppl.inference.predict import search_selection  # noqa: PLC0415  cycle: inference.predict imports this module
 
         return search_selection(self, problem, max_exhaustive=max_exhaustive, max_nodes=max_nodes)
 

@@ -36,9 +36,9 @@ class CollapsedStory(Story):
     has_w_sites = False
 
     def model(self, problem: GroundingProblem) -> None:
-        import pyro
-        import pyro.distributions as dist
-        from pyro.ops.indexing import Vindex
+        import pyro  # noqa: PLC0415  pyro is imported only when a story runs
+        import pyro.distributions as dist  # noqa: PLC0415  pyro is imported only when a story runs
+        from pyro.ops.indexing import Vindex  # noqa: PLC0415  pyro is imported only when a story runs
 
         if problem.target is None:
             raise ValueError("the collapsed story needs problem.target (G) to condition on")

@@ -50,8 +50,8 @@ class JointStory(Story):
     has_w_sites = True
 
     def model(self, problem: GroundingProblem) -> None:
-        import pyro
-        import pyro.distributions as dist
+        import pyro  # noqa: PLC0415  pyro is imported only when a story runs
+        import pyro.distributions as dist  # noqa: PLC0415  pyro is imported only when a story runs
 
         beam = compile_beam(problem)
         target = problem.target

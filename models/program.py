@@ -55,7 +55,7 @@ def register_parameters(model: Any) -> None:
     Call it again after the model grows (new lexemes or classifiers): a tensor that was
     replaced (the parser's weight vector grows by concatenation) is registered anew.
     """
-    import pyro
+    import pyro  # noqa: PLC0415  pyro is imported only when a story runs
 
     store = pyro.get_param_store()
     for name, t in model.named_parameters().items():
@@ -93,7 +93,7 @@ class JointProgram:
 
     def parameters_for(self, problem: GroundingProblem) -> list[torch.Tensor]:
         """Read (``pyro.param``) ``θ`` and the classifiers of ``problem``: the sites SVI steps."""
-        import pyro
+        import pyro  # noqa: PLC0415  pyro is imported only when a story runs
 
         out = [pyro.param(PARSER_PARAM)]
         for c in problem.classifiers:
@@ -116,13 +116,13 @@ class JointProgram:
             return None
         self.parameters_for(problem)
         if self.run_story:
-            from gal_ppl.models import get_story
+            from gal_ppl.models import get_story  # noqa: PLC0415  pyro is imported only when a story runs
 
             get_story(self.story).model(problem)
         return problem
 
     def _batch(self, lessons: list[Lesson]) -> list:
-        import pyro
+        import pyro  # noqa: PLC0415  pyro is imported only when a story runs
 
         names: dict[str, None] = {}
         problems = self.model.problems([(l.sentence, l.scene, l.target, l.beam or self.model.beam, l.features)
@@ -135,7 +135,7 @@ class JointProgram:
         if self.run_story and len(lessons) > 1:
             raise ValueError("run_story tells the story of one lesson at a time (its sites are not batched)")
         if self.run_story and problems and problems[0] is not None:
-            from gal_ppl.models import get_story
+            from gal_ppl.models import get_story  # noqa: PLC0415  pyro is imported only when a story runs
 
             get_story(self.story).model(problems[0])
         if any(p is not None for p in problems):

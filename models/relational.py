@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING
 import torch
 
 from gal_ppl.grounding import GroundingProblem, UnsupportedForm
+from gal_ppl.logic import And, App, Const, E, Exists, Lam, LogicError, Not, Or, Var, atom_key, canonical, free_vars
 from gal_ppl.models.base import Story
 
 if TYPE_CHECKING:
@@ -89,7 +90,6 @@ class RelationalLayout:
 def relational_layout(problem: GroundingProblem) -> RelationalLayout:
     """The :class:`RelationalLayout` of ``problem``'s beam (structural; UnsupportedForm for a
     form that is no ``λx.φ`` over entities or reads atoms the problem has no logits for)."""
-    from gal_ppl.logic import E, Exists, Lam, canonical, free_vars
 
     ucol = problem.classifier_index()
     rcol = problem.relation_index()
@@ -117,7 +117,6 @@ def relational_layout(problem: GroundingProblem) -> RelationalLayout:
 
 def _scan(e, env: dict, z, ucol: dict, rcol: dict, lay: RelationalLayout, i: int) -> None:
     """Record which families must be shared (read away from the plate's own ``x``)."""
-    from gal_ppl.logic import And, App, Const, E, Exists, LogicError, Not, Or, Var, atom_key
 
     if isinstance(e, (And, Or)):
         for a in e.args:
@@ -188,8 +187,6 @@ class _Sites:
         return self._stack[key]
 
     def ent(self, a, env):
-        from gal_ppl.logic import Var
-
         if isinstance(a, Var):
             return env[a]
         if a.name not in self.oidx:
@@ -218,7 +215,6 @@ class _Sites:
 
     def eval(self, e, env: dict, chained: dict):
         """``φ`` as a bool tensor (plate dim last where it depends on ``x``)."""
-        from gal_ppl.logic import And, App, Exists, Not, Or, atom_key
 
         if e in chained:
             return chained[e]
@@ -291,8 +287,8 @@ class RelationalStory(Story):
         return True
 
     def model(self, problem: GroundingProblem) -> None:
-        import pyro
-        import pyro.distributions as dist
+        import pyro  # noqa: PLC0415  pyro is imported only when a story runs
+        import pyro.distributions as dist  # noqa: PLC0415  pyro is imported only when a story runs
 
         lay = self.layout(problem)
         if problem.target is None:
@@ -379,8 +375,8 @@ class RelationalStory(Story):
 def _deterministic(name: str, value: torch.Tensor, dtype) -> torch.Tensor:
     """A site equal to ``value`` (bool) with probability one: a Categorical over {0, 1} with
     logits 0 / -inf (exact; a 0/1 Bernoulli's logits would be clamped)."""
-    import pyro
-    import pyro.distributions as dist
+    import pyro  # noqa: PLC0415  pyro is imported only when a story runs
+    import pyro.distributions as dist  # noqa: PLC0415  pyro is imported only when a story runs
 
     zero = torch.zeros((), dtype=dtype)
     ninf = zero - math.inf

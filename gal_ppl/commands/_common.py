@@ -10,8 +10,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import inspect
 import math
+from pathlib import Path
 from typing import Any, Callable
+
+from gal_ppl.errors import DataError, GalError
 
 # --------------------------------------------------------------------------- value types
 
@@ -79,7 +83,7 @@ def parse_scene_ids(spec: str | None) -> list[str] | None:
     if not spec:
         return None
     if spec.startswith("@"):
-        from gal_ppl.data.io import read_text_lines
+        from gal_ppl.data.io import read_text_lines  # noqa: PLC0415  off gal --help's path
 
         return [ln.strip() for ln in read_text_lines(spec[1:], field="--scenes") if ln.strip()]
     return [s.strip() for s in spec.split(",") if s.strip()]
@@ -94,10 +98,8 @@ def strategy_from_args(spec: str, option: str = "--inference"):
     """The strategy object of ``spec`` (``name:key=value,...``), its options checked first: each
     must be a constructor parameter, of the type of its default, finite and not negative
     (counts such as ``num_samples`` and ``chains`` at least 1). :class:`GalError` otherwise."""
-    import inspect
 
-    from gal_ppl.errors import GalError
-    from gal_ppl.inference import get_strategy, parse_strategy_spec
+    from gal_ppl.inference import get_strategy, parse_strategy_spec  # noqa: PLC0415  off gal --help's path
 
     try:
         name, options = parse_strategy_spec(spec)
@@ -141,7 +143,7 @@ def prepare_out(path, kind: str, args: argparse.Namespace, inputs=(), folder: bo
                 create: bool = False):
     """:func:`gal_ppl.data.outputs.prepare_output` with the command's ``--force``: checks the
     output before any work and holds its lock (use the result in a ``with`` block)."""
-    from gal_ppl.data.outputs import prepare_output
+    from gal_ppl.data.outputs import prepare_output  # noqa: PLC0415  off gal --help's path
 
     return prepare_output(path, kind, force=bool(getattr(args, "force", False)),
                           inputs=[i for i in inputs if i], folder=folder, create=create)
@@ -166,9 +168,6 @@ def strategy_and_model(args: argparse.Namespace):
 
 def check_data_folder(path) -> None:
     """A dataset argument must be a folder (the loader says what is wrong inside it)."""
-    from pathlib import Path
-
-    from gal_ppl.errors import DataError
 
     p = Path(path)
     if not p.exists():
@@ -179,9 +178,8 @@ def check_data_folder(path) -> None:
 
 def load_data(args: argparse.Namespace, extractor: str | None = None, progress: bool = True):
     """Load DATA (with --examples/--scenes), featurise it, and return the featurised dataset."""
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.errors import GalError
-    from gal_ppl.perception import DEFAULT_EXTRACTOR, featurize_dataset
+    from gal_ppl.data.io import load_dataset  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.perception import DEFAULT_EXTRACTOR, featurize_dataset  # noqa: PLC0415  off gal --help's path
 
     ds = load_dataset(args.data, examples_file=getattr(args, "examples", None))
     ids = parse_scene_ids(getattr(args, "scenes", None))
@@ -195,6 +193,6 @@ def load_data(args: argparse.Namespace, extractor: str | None = None, progress: 
 
 
 def set_threads() -> None:
-    import torch
+    import torch  # noqa: PLC0415  off gal --help's path
 
     torch.set_num_threads(1)  # small Pyro/torch programs are 3-4x faster on one thread here

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import inspect
+
 from gal_ppl.commands._common import (
     add_data_selection,
     add_force,
@@ -11,6 +13,7 @@ from gal_ppl.commands._common import (
     prepare_out,
     set_threads,
 )
+from gal_ppl.errors import GalError
 
 HELP = "train the initial model from labelled examples (logical forms and classifier labels)"
 
@@ -29,9 +32,8 @@ def add_arguments(p):
 
 def sentence_cap() -> int:
     """The parser's sentence-length cap (``Parser(max_tokens=...)``'s default)."""
-    import inspect
 
-    from gal_ppl.ccg import Parser
+    from gal_ppl.ccg import Parser  # noqa: PLC0415  off gal --help's path
 
     return int(inspect.signature(Parser).parameters["max_tokens"].default)
 
@@ -41,7 +43,7 @@ def within_cap(examples, cap: int):
     parser reads only the first ``cap`` words of a sentence, and learning a logical form from a
     longer one would search every split of it (minutes for one 300-word sentence)."""
     try:
-        from gal_ppl.ccg.parser import tokenize
+        from gal_ppl.ccg.parser import tokenize  # noqa: PLC0415  off gal --help's path
     except ImportError:  # pragma: no cover - the tokenizer moved
         def tokenize(s):
             return s.split()
@@ -52,15 +54,13 @@ def within_cap(examples, cap: int):
 
 
 def run(args) -> int:
-    from gal_ppl.errors import GalError
-
     attrs = [a.strip() for a in args.attributes.split(",") if a.strip()]
     if not attrs:
         raise GalError("--attributes names no attribute")
     check_data_folder(args.data)
     with prepare_out(args.out, "model", args, inputs=[args.data, args.examples]):
         set_threads()
-        from gal_ppl.bootstrap import bootstrap, supervised_examples
+        from gal_ppl.bootstrap import bootstrap, supervised_examples  # noqa: PLC0415  off gal --help's path
 
         ds = load_data(args)
         cap = sentence_cap()

@@ -2,7 +2,19 @@
 
 from __future__ import annotations
 
-from gal_ppl.commands._common import add_data_selection, nonneg_int, positive_int, set_threads
+import io
+import math
+
+from gal_ppl.commands._common import (
+    add_data_selection,
+    check_data_folder,
+    load_data,
+    nonneg_int,
+    optional_out,
+    positive_int,
+    set_threads,
+)
+from gal_ppl.errors import GalError
 
 HELP = "inference strategies side by side: time, log P(G), marginal errors, ESS, R-hat"
 DESCRIPTION = (
@@ -35,18 +47,15 @@ def add_arguments(p):
 
 
 def _problems(args):
-    from gal_ppl.errors import GalError
-
     if args.family:
-        from gal_ppl.grounding.families import generate_problem
+        from gal_ppl.grounding.families import generate_problem  # noqa: PLC0415  off gal --help's path
 
         return [(f"{args.family}-{args.objects}-s{args.seed + k}",
                  generate_problem(args.family, args.objects, seed=args.seed + k))
                 for k in range(args.problems)]
     if not (args.model and args.data):
         raise GalError("give MODEL and DATA, or --family (with --objects)")
-    from gal_ppl.commands._common import check_data_folder, load_data
-    from gal_ppl.joint import JointModel
+    from gal_ppl.joint import JointModel  # noqa: PLC0415  off gal --help's path
 
     check_data_folder(args.data)
     model = JointModel.load(args.model)
@@ -67,7 +76,7 @@ def compare_all(problems, specs, reference="exact"):
     """Rows (dicts) of :func:`gal_ppl.experiments.compare.compare_strategies` for every problem,
     with ``problem`` and ``reference_used`` added; where ``reference`` fails, a long MC-SAT run
     is the reference (``reference_used`` says which)."""
-    from gal_ppl.experiments.compare import compare_strategies
+    from gal_ppl.experiments.compare import compare_strategies  # noqa: PLC0415  off gal --help's path
 
     rows = []
     for pid, problem in problems:
@@ -89,7 +98,6 @@ def compare_all(problems, specs, reference="exact"):
 
 def summarise(rows, specs):
     """Per strategy: mean seconds, mean log P(G), max / mean error, min ESS, max R-hat, failures."""
-    import math
 
     out = []
     for spec in specs:
@@ -122,10 +130,10 @@ def _fmt(v, f="{:.3g}"):
 
 
 def _plot(rows, specs, path):
-    import matplotlib
+    import matplotlib  # noqa: PLC0415  off gal --help's path
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415  off gal --help's path
 
     from gal_ppl.data.io import atomic_write_bytes  # noqa: F401  (atomic write below)
 
@@ -140,10 +148,9 @@ def _plot(rows, specs, path):
     ax.set_ylabel("max |marginal error| vs reference")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    import io
 
     buf = io.BytesIO()
-    from gal_ppl.data.outputs import PNG_SOFTWARE
+    from gal_ppl.data.outputs import PNG_SOFTWARE  # noqa: PLC0415  off gal --help's path
 
     fig.savefig(buf, format="png", dpi=110, metadata={"Software": PNG_SOFTWARE})  # ours: -o may replace it
     plt.close(fig)
@@ -152,7 +159,6 @@ def _plot(rows, specs, path):
 
 def run(args) -> int:
     set_threads()
-    from gal_ppl.commands._common import optional_out
 
     specs = list(args.inference)
     inputs = [getattr(args, "model", None), getattr(args, "data", None)]
@@ -162,7 +168,7 @@ def run(args) -> int:
 
 
 def _run(args, specs) -> int:
-    from gal_ppl.data.io import dumps_json
+    from gal_ppl.data.io import dumps_json  # noqa: PLC0415  off gal --help's path
 
     rows = compare_all(_problems(args), specs, reference=args.reference)
     summary = summarise(rows, specs)

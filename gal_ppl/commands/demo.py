@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-from gal_ppl.commands._common import positive_int
+import time
+from pathlib import Path
+
+from gal_ppl.commands._common import positive_int, prepare_out, set_threads
 
 HELP = "build the toys benchmark if missing and run a short version of the paper's experiments"
 DESCRIPTION = ("Generate the default toys benchmark when it is missing (a minute or two), featurise it, "
@@ -23,10 +26,6 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from pathlib import Path
-
-    from gal_ppl.commands._common import prepare_out
-
     out = Path(args.out)
     if args.out == "gal-results/demo":  # the default: its parent folder is ours to make
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -35,15 +34,11 @@ def run(args) -> int:
 
 
 def _run(args) -> int:
-    import time
-    from pathlib import Path
-
-    from gal_ppl.commands._common import set_threads
-    from gal_ppl.commands.experiment import print_summary
+    from gal_ppl.commands.experiment import print_summary  # noqa: PLC0415  off gal --help's path
 
     set_threads()
-    from gal_ppl.experiments.paper import PaperConfig, run_paper
-    from gal_ppl.synth.benchmark import default_benchmark_path, ensure_default_benchmark
+    from gal_ppl.experiments.paper import PaperConfig, run_paper  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.synth.benchmark import default_benchmark_path, ensure_default_benchmark  # noqa: PLC0415  off gal --help's path
 
     t0 = time.perf_counter()
     if not (default_benchmark_path() / "dataset.json").exists():

@@ -32,8 +32,8 @@ def run(args) -> int:
 
 
 def _run(args) -> int:
-    from gal_ppl.data.io import atomic_write_json, dumps_json
-    from gal_ppl.evaluation import evaluate_model
+    from gal_ppl.data.io import atomic_write_json, dumps_json  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.evaluation import evaluate_model  # noqa: PLC0415  off gal --help's path
 
     strategy, model = strategy_and_model(args)
     ds = load_data(args, extractor=args.extractor or model.extractor, progress=not args.json)

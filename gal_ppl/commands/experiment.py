@@ -2,6 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
+import json
+from pathlib import Path
+
+from gal_ppl.commands._common import positive_int, prepare_out, set_threads
+from gal_ppl.errors import GalError
+
 HELP = "reproduce the paper's experiments (Figure 4 ablations, Figures 5 and 6, synonyms)"
 DESCRIPTION = ("Run the paper's protocol on a dataset (default: the toys benchmark, generated if "
                "missing) and write results.json, report.md and PNG figures. 'paper' runs every part "
@@ -11,8 +18,6 @@ PARTS = ("figure4", "figure6", "synonyms")
 
 
 def _common(p) -> None:
-    from gal_ppl.commands._common import positive_int
-
     p.add_argument("--data", metavar="DIR", help="dataset folder (default: the toys benchmark)")
     p.add_argument("--runs", type=positive_int, default=10, help="joint runs over shuffled orders (default 10)")
     p.add_argument("--passes", type=positive_int, default=10, help="online EM passes a run (default 10)")
@@ -22,7 +27,7 @@ def _common(p) -> None:
     p.add_argument("--inference", default="exact", metavar="NAME", help="inference strategy (default exact)")
     p.add_argument("--jobs", type=positive_int, default=None, metavar="N",
                    help="worker processes (default 1); with --executor ray, the local Ray's CPUs (default all)")
-    from gal_ppl.commands.sweep import add_executor_arguments
+    from gal_ppl.commands.sweep import add_executor_arguments  # noqa: PLC0415  off gal --help's path
 
     add_executor_arguments(p)
     p.add_argument("--out", metavar="DIR", help="output folder (default ./gal-results/<experiment>)")
@@ -46,7 +51,6 @@ def _common(p) -> None:
 
 def new_count(text: str):
     """``auto`` or a count >= 0 (an argparse type)."""
-    import argparse
 
     if text.strip() == "auto":
         return "auto"
@@ -67,14 +71,12 @@ def add_arguments(p) -> None:
     for name, help_ in (("figure6", "F1 against the number of initialisation sentences"),
                         ("synonyms", "initial attributes named by new words")):
         _common(sub.add_parser(name, help=help_))
-    from gal_ppl.commands import experiment_relations
+    from gal_ppl.commands import experiment_relations  # noqa: PLC0415  off gal --help's path
 
     experiment_relations.add_arguments(sub.add_parser("relations", help=experiment_relations.HELP))
 
 
 def _sizes(spec: str) -> list:
-    from gal_ppl.errors import GalError
-
     out = []
     for tok in spec.split(","):
         tok = tok.strip()
@@ -88,7 +90,7 @@ def _sizes(spec: str) -> list:
 
 
 def print_summary(res: dict, out) -> None:
-    from gal_ppl.experiments.report import figure4_table
+    from gal_ppl.experiments.report import figure4_table  # noqa: PLC0415  off gal --help's path
 
     tm = res["timing"]
     if "figure4" in res:
@@ -108,29 +110,23 @@ def print_summary(res: dict, out) -> None:
 
 
 def run(args) -> int:
-    import json
-    from pathlib import Path
-
-    from gal_ppl.commands._common import set_threads
-    from gal_ppl.errors import GalError
-
     if not getattr(args, "experiment", None):
         raise GalError("choose an experiment: gal experiment paper | figure6 | synonyms | relations (see --help)")
     if args.experiment == "relations":
-        from gal_ppl.commands import experiment_relations
+        from gal_ppl.commands import experiment_relations  # noqa: PLC0415  off gal --help's path
 
         return experiment_relations.run(args)
     if args.executor == "ray":
-        from gal_ppl.experiments.executors import require_ray
+        from gal_ppl.experiments.executors import require_ray  # noqa: PLC0415  off gal --help's path
 
         require_ray()   # before generating data, not after
     set_threads()
-    from gal_ppl.experiments.paper import PaperConfig, run_paper
+    from gal_ppl.experiments.paper import PaperConfig, run_paper  # noqa: PLC0415  off gal --help's path
 
     if args.data:
         data = str(Path(args.data).expanduser().absolute())
     else:
-        from gal_ppl.synth.benchmark import ensure_default_benchmark
+        from gal_ppl.synth.benchmark import ensure_default_benchmark  # noqa: PLC0415  off gal --help's path
 
         data = str(ensure_default_benchmark(progress=not args.quiet))
     if args.experiment == "paper":
@@ -153,8 +149,7 @@ def run(args) -> int:
     out = Path(args.out or f"gal-results/{args.experiment}")
     if not args.out:   # the default: its parent folder is ours to make
         out.parent.mkdir(parents=True, exist_ok=True)
-    from gal_ppl.commands._common import prepare_out
-    from gal_ppl.commands.sweep import make_executor
+    from gal_ppl.commands.sweep import make_executor  # noqa: PLC0415  off gal --help's path
 
     # refused before any work: the data folder itself, a plain file, a folder that is not a
     # gal-ppl experiment (unless --force), an output another process is writing

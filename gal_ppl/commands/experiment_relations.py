@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-from gal_ppl.commands._common import positive_int
+import json
+from pathlib import Path
+
+from gal_ppl.commands._common import fraction, positive_int, prepare_out, set_threads
 
 HELP = "learn relation words (behind, near) from pointing; Joint vs vision-only vs language-only"
 
 
 def add_arguments(p) -> None:
-    from gal_ppl.commands._common import fraction
-
     p.add_argument("--data", metavar="DIR", help="dataset with relations (default: toys-relations, generated "
                                                  "if missing)")
     p.add_argument("--initial", metavar="A,B,...", default=None,
@@ -35,12 +36,8 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    import json
-    from pathlib import Path
-
-    from gal_ppl.commands._common import set_threads
-    from gal_ppl.data.io import atomic_write_json, atomic_write_text
-    from gal_ppl.experiments.relations import DEFAULT_INITIAL, RelationsConfig, run_relations, summary_table
+    from gal_ppl.data.io import atomic_write_json, atomic_write_text  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.experiments.relations import DEFAULT_INITIAL, RelationsConfig, run_relations, summary_table  # noqa: PLC0415  off gal --help's path
 
     set_threads()
     initial = tuple(a.strip() for a in args.initial.split(",") if a.strip()) if args.initial else DEFAULT_INITIAL
@@ -52,7 +49,6 @@ def run(args) -> int:
     out = Path(args.out or "gal-results/relations")
     if not args.out:   # the default: its parent folder is ours to make
         out.parent.mkdir(parents=True, exist_ok=True)
-    from gal_ppl.commands._common import prepare_out
 
     # checked (and locked) before the experiment runs: never the data folder, a plain file or
     # a folder gal-ppl did not write, unless --force

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from gal_ppl.commands._common import nonneg_int, positive_int
+from gal_ppl.errors import GalError
 
 HELP = "generate a synthetic RGB-D tabletop benchmark ('toys' by default)"
 DESCRIPTION = ("Render toy objects on a table with a virtual Kinect and describe pointed-at sets "
@@ -31,10 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from gal_ppl.errors import GalError
-    from gal_ppl.synth import benchmark as bm
+    from gal_ppl.synth import benchmark as bm  # noqa: PLC0415  off gal --help's path
 
     if args.scenes < 1 or args.examples_per_scene < 1:
         raise GalError("--scenes and --examples-per-scene must be at least 1")
@@ -52,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         out = Path(args.out)
         overwrite = args.force
-    from gal_ppl.data.outputs import prepare_output, write_marker
+    from gal_ppl.data.outputs import prepare_output, write_marker  # noqa: PLC0415  off gal --help's path
 
     if not out.parent.exists() and args.out is None:
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+from collections import Counter
+
+from gal_ppl.commands._common import check_data_folder
 
 HELP = "summarise a dataset: counts per attribute, vocabulary, sentence lengths"
 
@@ -16,12 +19,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def summarize(ds, read_frames: bool = True) -> dict:
     """The figures ``gal info`` prints, as a JSON-ready dict."""
-    from collections import Counter
 
-    import numpy as np
+    import numpy as np  # noqa: PLC0415  off gal --help's path
 
     ex_per_attr = Counter(a for e in ds.examples for a in e.attributes)
-    from gal_ppl.data.model import truth_set
+    from gal_ppl.data.model import truth_set  # noqa: PLC0415  off gal --help's path
 
     # an object counts once for each value of each channel's truth set (a mug is also a cup);
     # a relation counts its true ordered pairs
@@ -52,7 +54,7 @@ def summarize(ds, read_frames: bool = True) -> dict:
         "target_size_histogram": {str(k): target_sizes[k] for k in sorted(target_sizes)},
     }
     if read_frames:
-        from gal_ppl.data.rgbd import read_depth, read_labels
+        from gal_ppl.data.rgbd import read_depth, read_labels  # noqa: PLC0415  off gal --help's path
 
         worst = None
         for s in ds.scenes.values():
@@ -93,8 +95,7 @@ def attribute_table(attributes: dict, indent: int = 2) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gal_ppl.commands._common import check_data_folder
-    from gal_ppl.data.io import dumps_json, load_dataset
+    from gal_ppl.data.io import dumps_json, load_dataset  # noqa: PLC0415  off gal --help's path
 
     check_data_folder(args.dataset)
     ds = load_dataset(args.dataset)

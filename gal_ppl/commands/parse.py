@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from gal_ppl.commands._common import positive_int
+from gal_ppl.errors import GalError
 
 HELP = "parse a sentence into logical forms with a trained parser"
 DESCRIPTION = ("Print the top-N logical forms of a sentence with their probabilities P(z|x) and "
@@ -20,13 +23,10 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from pathlib import Path
+    import torch  # noqa: PLC0415  off gal --help's path
 
-    import torch
-
-    from gal_ppl.ccg import Parser
-    from gal_ppl.data.io import dumps_json
-    from gal_ppl.errors import GalError
+    from gal_ppl.ccg import Parser  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.data.io import dumps_json  # noqa: PLC0415  off gal --help's path
 
     torch.set_num_threads(1)
     root = Path(args.model)

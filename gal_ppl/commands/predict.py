@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from gal_ppl.commands._common import (
     add_force,
     add_inference,
@@ -9,6 +11,7 @@ from gal_ppl.commands._common import (
     positive_int,
     strategy_and_model,
 )
+from gal_ppl.errors import DataError, GalError
 
 HELP = "select the objects of a scene that a sentence describes"
 DESCRIPTION = ("Object selection: argmax over sets G of P(G | x, O). SCENE is a scene JSON of a "
@@ -29,15 +32,12 @@ def add_arguments(p):
 
 def _inputs(path: str) -> list:
     """The scene file and every file it names (an -o onto one of them is refused)."""
-    from pathlib import Path
-
-    from gal_ppl.errors import GalError
 
     p = Path(path)
     out = [p]
     if p.suffix.lower() == ".json" and p.is_file():
         try:
-            from gal_ppl.data.io import read_scene
+            from gal_ppl.data.io import read_scene  # noqa: PLC0415  off gal --help's path
 
             s = read_scene(p)
             out += [q for q in (s.color_path, s.depth_path, s.labels_path, s.cloud_path) if q is not None]
@@ -47,10 +47,7 @@ def _inputs(path: str) -> list:
 
 
 def _load_scene(path: str, extractor: str):
-    from pathlib import Path
-
-    from gal_ppl.errors import DataError
-    from gal_ppl.perception import featurize_scene, scene_from_cloud
+    from gal_ppl.perception import featurize_scene, scene_from_cloud  # noqa: PLC0415  off gal --help's path
 
     p = Path(path)
     if not p.exists():
@@ -58,15 +55,13 @@ def _load_scene(path: str, extractor: str):
     if p.suffix.lower() in (".pcd", ".ply"):
         scene = scene_from_cloud(p)
     else:
-        from gal_ppl.data.io import read_scene
+        from gal_ppl.data.io import read_scene  # noqa: PLC0415  off gal --help's path
 
         scene = read_scene(p)
     return featurize_scene(scene, extractor)
 
 
 def run(args) -> int:
-    from gal_ppl.errors import DataError
-
     if not args.sentence.strip():
         raise DataError("empty sentence", field="SENTENCE")
     with optional_out(args.out, "picture", args, inputs=[*_inputs(args.scene), args.model]):
@@ -74,7 +69,7 @@ def run(args) -> int:
 
 
 def _run(args) -> int:
-    from gal_ppl.data.io import dumps_json
+    from gal_ppl.data.io import dumps_json  # noqa: PLC0415  off gal --help's path
 
     strategy, model = strategy_and_model(args)
     scene = _load_scene(args.scene, model.extractor)
@@ -106,7 +101,7 @@ def _run(args) -> int:
             print(f"  {lf['p_z_given_x']:.3f}  {lf['logical_form']}   "
                   f"(given the selection: {lf['p_z_given_x_O_G']:.3f})")
         if out.get("relied_pairs"):
-            from gal_ppl.viz import pair_text
+            from gal_ppl.viz import pair_text  # noqa: PLC0415  off gal --help's path
 
             print("relied on: " + pair_text([(d["x"], d["y"], d["relation"]) for d in out["relied_pairs"]]))
         if out.get("note"):
@@ -122,10 +117,9 @@ def _relied(prob, pred, selected) -> list[tuple[str, str, str]]:
     """The pair relations ``(x, y, relation)`` a relational selection relied on: in the model's
     own world (each atom as its classifier decides it), the pairs that make a selected ``x``
     satisfy the ``∃y`` part of the most probable form given the selection."""
-    import torch
+    import torch  # noqa: PLC0415  off gal --help's path
 
-    from gal_ppl.errors import GalError
-    from gal_ppl.viz import model_world, relied_pairs
+    from gal_ppl.viz import model_world, relied_pairs  # noqa: PLC0415  off gal --help's path
 
     if not prob.relations or not selected:
         return []
@@ -142,9 +136,8 @@ def _draw(scene, out, title, path):
     """The selection on the scene's RGB image (relied-on pairs as arrows), or, for a scene that
     comes as features only, the objects as a table with the selection marked and the relied-on
     pairs listed."""
-    from gal_ppl.data.outputs import save_picture as save_png
-    from gal_ppl.errors import GalError
-    from gal_ppl.viz import draw_objects, draw_relations, draw_table, object_table, pair_text
+    from gal_ppl.data.outputs import save_picture as save_png  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.viz import draw_objects, draw_relations, draw_table, object_table, pair_text  # noqa: PLC0415  off gal --help's path
 
     selected = out["selected"]
     pairs = [(d["x"], d["y"], d["relation"]) for d in out.get("relied_pairs", [])]

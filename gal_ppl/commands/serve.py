@@ -2,6 +2,12 @@
 
 from __future__ import annotations
 
+import socket
+from pathlib import Path
+
+from gal_ppl.commands._common import port, positive_float, positive_int, set_threads
+from gal_ppl.errors import GalError
+
 HELP = "a local web page to teach the model new words by pointing, and to compare inference"
 DESCRIPTION = ("Start a local web server (127.0.0.1 unless --host says otherwise) with a page where you "
                "pick or upload a scene, type a sentence, see the beam, the selection and the classifiers, "
@@ -12,8 +18,6 @@ DESCRIPTION = ("Start a local web server (127.0.0.1 unless --host says otherwise
 
 
 def add_arguments(p) -> None:
-    from gal_ppl.commands._common import port, positive_float, positive_int
-
     p.add_argument("model", metavar="MODEL", nargs="?", default=None,
                    help="a model folder (default: bootstrap one on the data, cached)")
     p.add_argument("--data", metavar="DIR", default=None,
@@ -51,23 +55,17 @@ def link(host: str, port: int) -> str:
 
 
 def run(args) -> int:
-    import socket
-    from pathlib import Path
-
-    from gal_ppl.commands._common import set_threads
-    from gal_ppl.errors import GalError
-
     set_threads()
     if args.lesson_passes < 1 or not (args.learning_rate > 0) or not (args.max_upload_mb > 0):
         raise GalError("--lesson-passes, --learning-rate and --max-upload-mb must be positive")
-    import uvicorn
+    import uvicorn  # noqa: PLC0415  off gal --help's path
 
-    from gal_ppl.inference import get_strategy
-    from gal_ppl.joint import JointModel
-    from gal_ppl.serve.app import create_app
-    from gal_ppl.serve.defaults import cache_home, default_model, load_data
-    from gal_ppl.serve.guard import allowed_hosts, is_loopback
-    from gal_ppl.serve.session import TeachingSession
+    from gal_ppl.inference import get_strategy  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.joint import JointModel  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.serve.app import create_app  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.serve.defaults import cache_home, default_model, load_data  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.serve.guard import allowed_hosts, is_loopback  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.serve.session import TeachingSession  # noqa: PLC0415  off gal --help's path
 
     get_strategy(args.inference)  # a bad name fails now, not on the first click
     allowed_hosts("127.0.0.1", None, args.allow_host)  # and so does a bad --allow-host

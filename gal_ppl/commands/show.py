@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import argparse
 
+from gal_ppl.commands._common import check_data_folder, prepare_out
+from gal_ppl.errors import GalError
+
 HELP = "draw a scene with its objects outlined (and an example's target set); a features-only scene as a table"
 
 
@@ -26,21 +29,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gal_ppl.commands._common import check_data_folder, prepare_out
-
     check_data_folder(args.dataset)
     with prepare_out(args.output, "picture", args, inputs=[args.dataset, args.model], folder=False):
         return _run(args)
 
 
 def _run(args: argparse.Namespace) -> int:
-    import numpy as np
+    import numpy as np  # noqa: PLC0415  off gal --help's path
 
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.data.outputs import save_picture as save_png
-    from gal_ppl.data.rgbd import load_frame
-    from gal_ppl.errors import GalError
-    from gal_ppl.viz import depth_to_rgb, draw_objects, masks_from_labels
+    from gal_ppl.data.io import load_dataset  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.data.outputs import save_picture as save_png  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.data.rgbd import load_frame  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.viz import depth_to_rgb, draw_objects, masks_from_labels  # noqa: PLC0415  off gal --help's path
 
     ds = load_dataset(args.dataset)
     if args.scene not in ds.scenes:
@@ -73,8 +73,6 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _example(ds, args, scene_id):
-    from gal_ppl.errors import GalError
-
     if args.example is None:
         return None
     ex = next((e for e in ds.examples if e.id == args.example), None)
@@ -101,9 +99,9 @@ def model_probabilities(model, scene) -> tuple[dict, list]:
     """``({classifier: per-object probabilities}, [(a, b, relation) with P > 0.5])`` of a
     model's classifier bank on a features-only scene (object channels the scene's objects all
     have; relation classifiers on the scene's pair features)."""
-    import torch
+    import torch  # noqa: PLC0415  off gal --help's path
 
-    from gal_ppl.joint import scene_features
+    from gal_ppl.joint import scene_features  # noqa: PLC0415  off gal --help's path
 
     bank = model.bank
     pair = set(scene.pair_features) | {"relation"}
@@ -126,12 +124,12 @@ def model_probabilities(model, scene) -> tuple[dict, list]:
 
 
 def _table(ds, scene, example, args) -> int:
-    from gal_ppl.data.outputs import save_picture
-    from gal_ppl.viz import draw_table, format_table, object_table, pair_text, true_pairs
+    from gal_ppl.data.outputs import save_picture  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.viz import draw_table, format_table, object_table, pair_text, true_pairs  # noqa: PLC0415  off gal --help's path
 
     probs, predicted = None, None
     if args.model:
-        from gal_ppl.joint import JointModel
+        from gal_ppl.joint import JointModel  # noqa: PLC0415  off gal --help's path
 
         probs, predicted = model_probabilities(JointModel.load(args.model), scene)
     marks = None if example is None else {o: "G" for o in example.target}

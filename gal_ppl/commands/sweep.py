@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+from gal_ppl.commands._common import positive_int, prepare_out, set_threads
+from gal_ppl.errors import GalError
+
 HELP = "run a sweep of experiment settings x seeds (TOML/JSON) locally or on a Ray cluster"
 DESCRIPTION = ("Run every point of a sweep file (a grid or list over inference strategy and its options, "
                "beam, passes, learning rate, data set; each over several learner seeds) and write a "
@@ -20,8 +25,6 @@ def add_executor_arguments(p) -> None:
 
 
 def add_arguments(p) -> None:
-    from gal_ppl.commands._common import positive_int
-
     p.add_argument("config", metavar="CONFIG", help="sweep file (.toml or .json)")
     add_executor_arguments(p)
     p.add_argument("--jobs", type=positive_int, default=None, metavar="N",
@@ -34,30 +37,25 @@ def add_arguments(p) -> None:
 
 
 def make_executor(args):
-    from gal_ppl.experiments.executors import get_executor
+    from gal_ppl.experiments.executors import get_executor  # noqa: PLC0415  off gal --help's path
 
     return get_executor(args.executor, jobs=args.jobs, address=args.ray_address)
 
 
 def run(args) -> int:
-    from pathlib import Path
-
-    from gal_ppl.commands._common import set_threads
-    from gal_ppl.errors import GalError
-    from gal_ppl.experiments.sweep import load_sweep, run_sweep
+    from gal_ppl.experiments.sweep import load_sweep, run_sweep  # noqa: PLC0415  off gal --help's path
 
     if args.jobs is not None and args.jobs < 1:
         raise GalError("--jobs must be at least 1")
     points, seeds, name = load_sweep(args.config)
     if args.executor == "ray":
-        from gal_ppl.experiments.executors import require_ray
+        from gal_ppl.experiments.executors import require_ray  # noqa: PLC0415  off gal --help's path
 
         require_ray()
     set_threads()
     out = Path(args.out or f"gal-results/sweep-{name}")
     if not args.out:   # the default: its parent folder is ours to make
         out.parent.mkdir(parents=True, exist_ok=True)
-    from gal_ppl.commands._common import prepare_out
 
     print(f"sweep {name!r}: {len(points)} point(s) x {len(seeds)} seed(s) on the {args.executor} executor -> {out}")
     # a sweep folder is resumed; anything else (a dataset, a plain file, a foreign folder) is

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from gal_ppl.commands._common import (
     add_data_selection,
     add_force,
@@ -49,25 +51,23 @@ def add_arguments(p):
 
 
 def _protocol_batch_size() -> int:
-    from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE
+    from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE  # noqa: PLC0415  off gal --help's path
 
     return PROTOCOL_BATCH_SIZE
 
 
 def _online_em():
-    from gal_ppl.learning import OnlineEM
+    from gal_ppl.learning import OnlineEM  # noqa: PLC0415  off gal --help's path
 
     return OnlineEM
 
 
 def run(args) -> int:
-    from pathlib import Path
-
     check_data_folder(args.data)
     with prepare_out(args.out, "model", args, inputs=[args.data, args.init, args.examples]):
         set_threads()
-        from gal_ppl.data.io import read_json
-        from gal_ppl.joint import JointModel
+        from gal_ppl.data.io import read_json  # noqa: PLC0415  off gal --help's path
+        from gal_ppl.joint import JointModel  # noqa: PLC0415  off gal --help's path
 
         strategy = strategy_from_args(args.inference)
         OnlineEM = _online_em()

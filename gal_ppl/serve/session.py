@@ -24,7 +24,17 @@ import threading
 from pathlib import Path
 from typing import Any, Sequence
 
+import torch
+
+from gal_ppl.ccg.display import draw_derivation
+from gal_ppl.ccg.parser import tokenize
 from gal_ppl.errors import GalError
+from gal_ppl.experiments.compare import compare_strategies, error_vs_samples
+from gal_ppl.inference import get_strategy, parse_strategy_spec
+from gal_ppl.joint import scene_features
+from gal_ppl.learning.fewshot import reading_logits, start_new_classifiers
+from gal_ppl.serve.asking import best_question
+from gal_ppl.serve.lessons import introduce_words, snapshot, teach, unknown_words
 
 __all__ = ["TeachingSession", "RequestError", "NotFound", "MODEL_NAME"]
 
@@ -54,7 +64,6 @@ class TeachingSession:
     def __init__(self, model: Any, scenes: dict[str, Any], models_dir: str | Path, *,
                  inference: str = "exact", lesson_passes: int = 20, learning_rate: float = 0.1,
                  seed: int = 0, source: str = "", mstep: bool = True):
-        from gal_ppl.serve.lessons import snapshot
 
         self.model = model
         self.scenes = dict(scenes)
@@ -111,13 +120,10 @@ class TeachingSession:
 
     # ------------------------------------------------------------------ looking
     def _features(self, scene: Any):
-        from gal_ppl.joint import scene_features
-
         return scene_features(scene, sorted(set(self.model.bank.channels)))
 
     def classifier_probs(self, scene: Any) -> dict[str, dict[str, float]]:
         """``{object: {classifier: P(w[o,c] = 1 | o)}}`` for every classifier of the bank."""
-        import torch
 
         names = list(self.model.bank.names)
         with torch.no_grad():
@@ -126,8 +132,6 @@ class TeachingSession:
 
     def look(self, sentence: Any, scene_id: Any) -> dict[str, Any]:
         """The beam, the best derivation, the selection and the classifier probabilities."""
-        from gal_ppl.ccg.display import draw_derivation
-        from gal_ppl.inference import get_strategy
 
         sentence = self._sentence(sentence)
         with self.lock:
@@ -158,7 +162,6 @@ class TeachingSession:
     def lexemes(self, sentence: str) -> dict[str, list[dict[str, Any]]]:
         """The lexeme weights of the sentence's words (Figure 5): ``{word: [{constants, weight}]}``,
         largest first; words without lexemes are left out."""
-        from gal_ppl.ccg.parser import tokenize
 
         words = set(tokenize(sentence))
         out: dict[str, list[dict[str, Any]]] = {}
@@ -173,7 +176,6 @@ class TeachingSession:
     def teach(self, sentence: Any, scene_id: Any, objects: Any, known: Any = None) -> dict[str, Any]:
         """One lesson: ``sentence`` describes exactly ``objects`` of the scene (of ``known``
         only, when given). Returns the selection and lexemes before and after."""
-        from gal_ppl.serve.lessons import snapshot, teach
 
         sentence = self._sentence(sentence)
         with self.lock:
@@ -216,8 +218,6 @@ class TeachingSession:
             return {"undone": lesson, "lessons": len(self._history), "taught_words": sorted(self.taught_words)}
 
     def reset(self) -> dict[str, Any]:
-        from gal_ppl.serve.lessons import snapshot
-
         with self.lock:
             self.model = snapshot(self._initial)
             self._history.clear()
@@ -246,8 +246,6 @@ class TeachingSession:
 
     def ask(self, sentence: Any, scene_id: Any) -> dict[str, Any]:
         """The object whose answer is expected to tell most about what ``sentence`` means."""
-        from gal_ppl.serve.asking import best_question
-        from gal_ppl.serve.lessons import introduce_words, snapshot, unknown_words
 
         sentence = self._sentence(sentence)
         with self.lock:
@@ -259,14 +257,10 @@ class TeachingSession:
                 model = snapshot(model)
                 introduce_words(model, sentence, seed=self.seed + len(self._history))
                 if self.mstep:
-                    from gal_ppl.learning.fewshot import start_new_classifiers
-
                     start_new_classifiers(model)
             problem = self._problem(sentence, scene, model=model)
             forms = None
             if self.mstep:   # the new classifiers' Laplace posteriors, per reading: ask about them too
-                from gal_ppl.learning.fewshot import reading_logits
-
                 forms = reading_logits(model, scene, problem)
             q = best_question(problem, "exact", form_logits=forms)
             q.update(sentence=sentence, scene=scene.id,
@@ -287,8 +281,6 @@ class TeachingSession:
                 sample_counts: Sequence[int] = (25, 50, 100, 200, 400)) -> dict[str, Any]:
         """Strategies side by side on the sentence and scene, ``G`` the clicked objects (or the
         current selection when none are clicked), plus the sampler's error against samples."""
-        from gal_ppl.experiments.compare import compare_strategies, error_vs_samples
-        from gal_ppl.inference import parse_strategy_spec
 
         sentence = self._sentence(sentence)
         if not isinstance(specs, (list, tuple)) or not specs or len(specs) > 6 or \

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from gal_ppl.ccg import Parser
-from gal_ppl.data.io import atomic_write_json, current_umask, read_json
+from gal_ppl.data.files import atomic_write_json, current_umask, read_json
 from gal_ppl.data.model import Scene
 from gal_ppl.data.outputs import (
     OutputError,

@@ -36,7 +36,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from gal_ppl.data.io import atomic_write_json, atomic_write_text  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.data.files import atomic_write_json, atomic_write_text  # noqa: PLC0415  off gal --help's path
     from gal_ppl.experiments.relations import DEFAULT_INITIAL, RelationsConfig, run_relations, summary_table  # noqa: PLC0415  off gal --help's path
 
     set_threads()

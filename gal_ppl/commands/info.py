@@ -95,7 +95,8 @@ def attribute_table(attributes: dict, indent: int = 2) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gal_ppl.data.io import dumps_json, load_dataset  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.data.files import dumps_json  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.data.io import load_dataset  # noqa: PLC0415  off gal --help's path
 
     check_data_folder(args.dataset)
     ds = load_dataset(args.dataset)

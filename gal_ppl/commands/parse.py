@@ -26,7 +26,7 @@ def run(args) -> int:
     import torch  # noqa: PLC0415  off gal --help's path
 
     from gal_ppl.ccg import Parser  # noqa: PLC0415  off gal --help's path
-    from gal_ppl.data.io import dumps_json  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.data.files import dumps_json  # noqa: PLC0415  off gal --help's path
 
     torch.set_num_threads(1)
     root = Path(args.model)

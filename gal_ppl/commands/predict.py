@@ -69,7 +69,7 @@ def run(args) -> int:
 
 
 def _run(args) -> int:
-    from gal_ppl.data.io import dumps_json  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.data.files import dumps_json  # noqa: PLC0415  off gal --help's path
 
     strategy, model = strategy_and_model(args)
     scene = _load_scene(args.scene, model.extractor)

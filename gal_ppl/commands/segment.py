@@ -53,7 +53,7 @@ def run(args) -> int:
 
 
 def _run(args) -> int:
-    from gal_ppl.data.io import dumps_json  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.data.files import dumps_json  # noqa: PLC0415  off gal --help's path
     from gal_ppl.perception.pipeline import describe_segment  # noqa: PLC0415  off gal --help's path
     from gal_ppl.perception.segment import SegmentParams, segment_cloud  # noqa: PLC0415  off gal --help's path
 

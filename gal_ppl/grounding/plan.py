@@ -8,13 +8,13 @@ pointing evidence ``G``:
 - **independent project**: ``∃y`` over distinct, independent ``y``: ``P(¬∃y.ψ | b) =
   Π_y (1 - P(ψ(x, y) | b_y))``, and after the expansion the expectation factorises over ``y``;
 - **inclusion-exclusion**: a selected object's ``1 - Π_y(…)`` (positive ∃) expands over
-  ``S ⊆ G`` (:mod:`gal_ppl.grounding.lifted`);
+  ``S ⊆ G`` (:mod:`gal_ppl.grounding.lifted_eval`);
 - **complement**: ``¬∃`` swaps the roles: the unselected objects' factor is ``1 - Π_y(…)``, so
   the expansion runs over ``O∖G``.
 
 A form the rules do not take (a chain ``∃y … ∃z``, a classifier read on ``x`` and on ``y``, a
 closed ∃, an object constant) is *unsafe* for the planner and goes to conditioning
-(:mod:`gal_ppl.grounding.coupled`). A form they take, but with objects whose factor is a
+(:mod:`gal_ppl.grounding.coupled_plan`). A form they take, but with objects whose factor is a
 positive mixture (``(1 - ℓ_x) + ℓ_x Π_y(…)``: "the **cube** left of a red ball" for an
 unselected ``x``, the #P-hard ``R(x), S(x,y), T(y)`` of Dalvi & Suciu 2012), is expanded over
 the *uncertain* such objects only; the others are bounded (``log(upper/lower) ≤ tol``),
@@ -33,15 +33,14 @@ from typing import Any
 import torch
 
 from gal_ppl.grounding.kernel import UnsupportedForm
-from gal_ppl.grounding.lifted import (
-    LiftedForm,
-    analyse_form,
+from gal_ppl.grounding.lifted_eval import (
     expansion_cost,
     lifted_log_likelihood,
     object_coefficients,
     option_table,
     partner_probs,
 )
+from gal_ppl.grounding.lifted_form import LiftedForm, analyse_form
 
 __all__ = ["FormPlan", "plan_lifted", "evaluate_lifted", "METHODS", "BOUND_TOL", "EXACT_CHEAP_COST"]
 

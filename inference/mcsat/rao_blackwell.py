@@ -129,7 +129,7 @@ def combine_forms(log_prior: np.ndarray, ests: list, shape_w, shape_r):
 def _chain_marginals(strategy, problem: GroundingProblem, i: int):
     """MC-SAT chains on form ``i``'s CNF: ``((w, r) marginals, diagnostics)``, or ``(None, why)``
     (``"impossible"`` when an exactly solved component has no satisfying state)."""
-    from gal_ppl.inference.mcsat.strategy import problem_cnf
+    from gal_ppl.inference.mcsat.encoding import problem_cnf
 
     sub = form_problem(problem, i)
     cnf, layout = problem_cnf(sub, with_target=True)
@@ -158,7 +158,7 @@ def per_form_posterior(strategy, problem: GroundingProblem):
     import time
 
     from gal_ppl.grounding import UnsupportedForm
-    from gal_ppl.grounding.coupled import plan_form
+    from gal_ppl.grounding.coupled_plan import plan_form
     from gal_ppl.inference.base import Posterior, UnsupportedProblem, zero_posterior
     from gal_ppl.inference.mcsat.evidence import estimate_form
 

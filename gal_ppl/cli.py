@@ -16,8 +16,14 @@ text that the terminal's encoding cannot show is written with backslash escapes.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import importlib.util
+import os
 import sys
+
+from gal_ppl import __version__
+from gal_ppl.errors import GalError
 
 #: Subcommands in the order ``gal --help`` lists them (module names in gal_ppl.commands).
 COMMANDS = ["generate", "info", "show", "segment", "bootstrap", "parse", "train", "predict",
@@ -25,8 +31,6 @@ COMMANDS = ["generate", "info", "show", "segment", "bootstrap", "parse", "train"
 
 
 def _available() -> list[str]:
-    import importlib.util
-
     return [c for c in COMMANDS if importlib.util.find_spec(f"gal_ppl.commands.{c}") is not None]
 
 
@@ -43,8 +47,6 @@ def _one_line(text: object) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from gal_ppl import __version__
-
     p = _Parser(
         prog="gal",
         description="Grounded attribute learning: learn what words mean from scenes and "
@@ -61,10 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _safe_streams() -> None:
     for stream in (sys.stdout, sys.stderr):
-        try:
+        with contextlib.suppress(AttributeError, ValueError, OSError):
             stream.reconfigure(errors="backslashreplace")
-        except (AttributeError, ValueError, OSError):
-            pass
 
 
 def _os_message(e: OSError) -> str:
@@ -82,13 +82,10 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
-    from gal_ppl.errors import GalError
 
     def fail(message: str) -> int:
-        try:
+        with contextlib.suppress(OSError, ValueError):
             print(f"gal {args.command}: error: {_one_line(message)}", file=sys.stderr)
-        except (OSError, ValueError):
-            pass
         return 1
 
     try:
@@ -97,8 +94,6 @@ def main(argv: list[str] | None = None) -> int:
         return fail(str(e))
     except BrokenPipeError:  # the reader went away (| head): stop quietly
         try:
-            import os
-
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, sys.stdout.fileno())
         except (OSError, ValueError, AttributeError):

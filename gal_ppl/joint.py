@@ -145,7 +145,7 @@ class Selection:
         m = self.prediction.marginals
         if m is None:
             return None
-        return {o: float(p) for o, p in zip(self.problem.object_ids, m.detach().double().tolist())}
+        return {o: float(p) for o, p in zip(self.problem.object_ids, m.detach().double().tolist(), strict=True)}
 
     def top_form(self) -> Any:
         """The logical form of largest ``P(z | x)``."""
@@ -225,10 +225,7 @@ class JointModel:
                                 f"model's classifiers take {want} (it was trained on features of the "
                                 f"{self.extractor!r} extractor of another version or configuration: "
                                 "featurise the data again or retrain)")
-        if used:
-            logits = self.bank.logits(features, used)
-        else:
-            logits = torch.zeros((len(scene.objects), 0))
+        logits = self.bank.logits(features, used) if used else torch.zeros((len(scene.objects), 0))
         log_prior = result.log_probs()
         rel_logits = self._relation_logits(scene, rels).to(log_prior.dtype) if rels else None
         object_ids = scene.object_ids
@@ -279,7 +276,7 @@ class JointModel:
                 if any(x is None for x in xs):
                     raise DataError(f"a scene of the minibatch has no {ch!r} features")
                 want = self.bank.dims_.get(ch)
-                for p, x in zip(shared, xs):
+                for p, x in zip(shared, xs, strict=True):
                     if want is not None and x.shape[1] != want:
                         raise DataError(f"scene {p[2].id!r} has {x.shape[1]}-dimensional {ch!r} features; "
                                         f"this model's classifiers take {want} (featurise the data again "

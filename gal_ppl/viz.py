@@ -16,10 +16,15 @@ Example::
 from __future__ import annotations
 
 import io
+import textwrap
 from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
+
+from gal_ppl.data.files import atomic_write_bytes
+from gal_ppl.data.model import truth_set
+from gal_ppl.logic import And, App, Const, Exists, Lam, atom_key, beta_normal, holds, is_attribute_atom
 
 __all__ = ["draw_objects", "outline", "masks_from_labels", "depth_to_rgb", "save_png", "draw_relations",
            "relied_pairs", "object_table", "format_table", "draw_table", "true_pairs", "pair_text",
@@ -33,10 +38,10 @@ _PALETTE = [(255, 255, 255), (255, 220, 0), (0, 200, 255), (255, 110, 200), (180
 
 
 def _font(size: int):
-    from PIL import ImageFont
+    from PIL import ImageFont  # noqa: PLC0415  PIL and matplotlib load only to draw
 
     try:
-        import matplotlib
+        import matplotlib  # noqa: PLC0415  PIL and matplotlib load only to draw
 
         path = Path(matplotlib.get_data_path()) / "fonts" / "ttf" / "DejaVuSans-Bold.ttf"
         return ImageFont.truetype(str(path), size)
@@ -49,7 +54,7 @@ def _font(size: int):
 
 def _wrap(text: str, font, width_px: int) -> list[str]:
     """Greedy word wrap to ``width_px`` pixels in ``font`` (a word longer than a line stays whole)."""
-    from PIL import Image, ImageDraw
+    from PIL import Image, ImageDraw  # noqa: PLC0415  PIL and matplotlib load only to draw
 
     draw = ImageDraw.Draw(Image.new("RGB", (1, 1)))
     lines: list[str] = []
@@ -91,7 +96,7 @@ def draw_objects(rgb: np.ndarray, masks: Mapping[str, np.ndarray], highlight=fro
     ``rgb`` is (H, W, 3) uint8; ``masks`` maps object ids to (H, W) boolean masks. Returns a
     new (H', W, 3) uint8 image (H' = H plus the title bar).
     """
-    from PIL import Image, ImageDraw
+    from PIL import Image, ImageDraw  # noqa: PLC0415  PIL and matplotlib load only to draw
 
     img = np.asarray(rgb, dtype=np.uint8)
     if img.ndim != 3 or img.shape[2] < 3:
@@ -117,8 +122,8 @@ def draw_objects(rgb: np.ndarray, masks: Mapping[str, np.ndarray], highlight=fro
     pil = Image.fromarray(out)
     draw = ImageDraw.Draw(pil)
     font = _font(13)
-    for i, (oid, m) in enumerate(masks.items()):
-        m = np.asarray(m, dtype=bool)
+    for i, (oid, given) in enumerate(masks.items()):
+        m = np.asarray(given, dtype=bool)
         if not m.any():
             continue
         ys, xs = np.nonzero(m)
@@ -170,9 +175,7 @@ def depth_to_rgb(depth: np.ndarray, lo: float | None = None, hi: float | None = 
 
 def save_png(path: str | Path, rgb: np.ndarray) -> Path:
     """Write an (H, W, 3) uint8 image as PNG, atomically (temporary file and rename)."""
-    from PIL import Image
-
-    from gal_ppl.data.files import atomic_write_bytes
+    from PIL import Image  # noqa: PLC0415  PIL and matplotlib load only to draw
 
     buf = io.BytesIO()
     Image.fromarray(np.asarray(rgb, dtype=np.uint8)).save(buf, format="PNG")
@@ -184,7 +187,7 @@ def draw_relations(picture: np.ndarray, masks: Mapping[str, np.ndarray], pairs, 
     """Arrows ``a -> b`` labelled with the relation, for the pair relations a selection relied
     on (``pairs``: ``(a, b, label)``), drawn between the objects' mask centres on a picture from
     :func:`draw_objects` (``top``: the height of its title bar)."""
-    from PIL import Image, ImageDraw
+    from PIL import Image, ImageDraw  # noqa: PLC0415  PIL and matplotlib load only to draw
 
     pil = Image.fromarray(np.asarray(picture, dtype=np.uint8))
     draw = ImageDraw.Draw(pil)
@@ -213,7 +216,6 @@ def relied_pairs(logical_form, scene_ids, selected, truth) -> list[tuple[str, st
     """The pairs ``(x, y, relation)`` with ``x`` selected whose relation atom, together with
     ``y``'s unary atoms, makes ``x`` satisfy an ``∃y.r(x,y) ∧ ...`` form in world ``truth``
     (keys as :func:`gal_ppl.logic.evaluate` reads them): what the selection relied on."""
-    from gal_ppl.logic import And, App, Const, Exists, Lam, atom_key, beta_normal, holds, is_attribute_atom
 
     z = beta_normal(logical_form)
     if not isinstance(z, Lam):
@@ -240,7 +242,6 @@ def object_table(scene, channels, probs: Mapping[str, Sequence[float]] | None = 
     channel (the channel's truth set, comma-separated; ``-`` when unknown) and, for each
     classifier of ``probs`` (``{classifier: [P(w[o, c] = 1 | o) per object]}``), the
     probability. ``marks`` puts a column in front (e.g. ``{"o2": "*"}`` for a selection)."""
-    from gal_ppl.data.model import truth_set
 
     header = (["sel"] if marks is not None else []) + ["id"] + list(channels) + [f"P({c})" for c in (probs or {})]
     rows = []
@@ -267,7 +268,8 @@ def format_table(header: Sequence[str], rows: Sequence[Sequence[str]], gap: int 
     sep = " " * gap
 
     def line(cells) -> str:
-        return sep.join(str(c).rjust(w) if r else str(c).ljust(w) for c, w, r in zip(cells, widths, right)).rstrip()
+        padded = (str(c).rjust(w) if r else str(c).ljust(w) for c, w, r in zip(cells, widths, right, strict=False))
+        return sep.join(padded).rstrip()
 
     return "\n".join([line(header), line(["-" * w for w in widths])] + [line(r) for r in rows])
 
@@ -300,10 +302,9 @@ def draw_table(header: Sequence[str], rows: Sequence[Sequence[str]], highlight=f
     (default: the ``id`` column) is in ``highlight`` bright green, then ``notes`` (e.g. the
     pair relations that hold) as wrapped lines under it, ``title`` above. Returns an (H, W, 3)
     uint8 image for :func:`gal_ppl.data.outputs.save_picture`."""
-    import textwrap
 
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: PLC0415  PIL and matplotlib load only to draw
+    from matplotlib.figure import Figure  # noqa: PLC0415  PIL and matplotlib load only to draw
 
     key = list(header).index("id") if key is None and "id" in header else (key or 0)
     widths = [max([len(str(header[j]))] + [len(str(r[j])) for r in rows]) + 2 for j in range(len(header))]
@@ -344,7 +345,7 @@ def draw_table(header: Sequence[str], rows: Sequence[Sequence[str]], highlight=f
 
 
 def _rect(x, y, w, h, face):
-    from matplotlib.patches import Rectangle
+    from matplotlib.patches import Rectangle  # noqa: PLC0415  PIL and matplotlib load only to draw
 
     return Rectangle((x, y), w, h, facecolor=face, edgecolor="#bbbbbb", linewidth=0.5)
 

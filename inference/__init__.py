@@ -15,6 +15,7 @@ that is missing only fails when asked for. Add your own with :func:`register_str
 from __future__ import annotations
 
 import importlib
+import warnings
 from typing import Any, Callable
 
 from gal_ppl.errors import GalError
@@ -42,8 +43,6 @@ _MOVED = {"OnlineEM", "EMGuide", "EMLoss"}
 
 def __getattr__(name: str) -> Any:
     if name in _MOVED:
-        import warnings
-
         warnings.warn(f"gal_ppl.inference.{name} moved: use 'from gal_ppl.learning import {name}'",
                       DeprecationWarning, stacklevel=2)
         return getattr(importlib.import_module("gal_ppl.learning"), name)

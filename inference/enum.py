@@ -19,9 +19,9 @@ from typing import Any
 
 import torch
 
-from gal_ppl.grounding import GroundingProblem
+from gal_ppl.grounding import GroundingProblem, compile_beam, log_truth, object_log_likelihood
 from gal_ppl.inference.base import InferenceStrategy, Posterior, UnsupportedProblem, require_target, zero_posterior
-from gal_ppl.models import Story, UnsupportedForm, get_story
+from gal_ppl.models import CollapsedStory, JointStory, Story, UnsupportedForm, get_story
 
 __all__ = ["EnumStrategy"]
 
@@ -47,12 +47,12 @@ class EnumStrategy(InferenceStrategy):
         return self._story.supports(problem)
 
     def _elbo(self):
-        from pyro.infer import TraceEnum_ELBO
+        from pyro.infer import TraceEnum_ELBO  # noqa: PLC0415  pyro is imported only when a story runs
 
         return TraceEnum_ELBO(max_plate_nesting=self._story.max_plate_nesting)
 
     def _run(self, fn, problem: GroundingProblem) -> Any:
-        import pyro
+        import pyro  # noqa: PLC0415  pyro is imported only when a story runs
 
         require_target(problem)
         try:
@@ -116,7 +116,6 @@ class EnumStrategy(InferenceStrategy):
         most :meth:`Story.agreement` edited: then ``P(G|x,O)`` of many candidate sets has the
         collapsed closed form (the two stories agree exactly, see tests/test_models.py);
         ``(False, None)`` for a story that rewrites its model."""
-        from gal_ppl.models import CollapsedStory, JointStory
 
         story = self._story
         if type(story).model not in (JointStory.model, CollapsedStory.model):
@@ -133,7 +132,6 @@ class EnumStrategy(InferenceStrategy):
         ok, agreement = self._per_object_agreement()
         if not ok:
             return super().selection_log_probs(problem, masks)
-        from gal_ppl.grounding import compile_beam, log_truth, object_log_likelihood
 
         with torch.no_grad():
             try:

@@ -70,7 +70,7 @@ def search_selection(strategy, problem: GroundingProblem, max_exhaustive: int = 
     else:
         best_mask, best_score, scored = _local_search(strategy, problem, marginals)
         method = "local-search"
-    selected = [o for o, keep in zip(problem.object_ids, best_mask.tolist()) if keep]
+    selected = [o for o, keep in zip(problem.object_ids, best_mask.tolist(), strict=True) if keep]
     if math.isfinite(best_score):
         z = strategy.posterior(problem.with_target(best_mask)).z
     else:
@@ -95,7 +95,7 @@ def _predict_from_rows(strategy, problem: GroundingProblem, rows, max_nodes: int
     per_form = np.zeros((n, m))
     np.add.at(per_form, fm, wq)
     prior = np.bincount(fm, weights=w, minlength=n) if len(fm) else np.zeros(n)
-    starts = [row > 0.5 * p for row, p in zip(per_form, prior) if p > 0]   # each parse's likely set
+    starts = [row > 0.5 * p for row, p in zip(per_form, prior, strict=True) if p > 0]   # each parse's likely set
     starts.append(np.zeros(m, dtype=bool))
     starts += [marginals >= t for t in sorted(set(marginals.tolist()))]
     best, best_score, scored, complete = _branch_and_bound(lw, li, lo, marginals, starts, max_nodes)
@@ -108,7 +108,7 @@ def _predict_from_rows(strategy, problem: GroundingProblem, rows, max_nodes: int
             best_mask, best_score = mask, score
         scored += more
         method = "branch-and-bound (node budget spent) + local-search"
-    selected = [o for o, keep in zip(problem.object_ids, best_mask.tolist()) if keep]
+    selected = [o for o, keep in zip(problem.object_ids, best_mask.tolist(), strict=True) if keep]
     z = torch.zeros(n, dtype=dtype)
     if math.isfinite(best_score):
         sc = lw + np.where(best_mask.numpy()[None, :], li, lo).sum(-1)
@@ -227,7 +227,8 @@ def _local_search(strategy, problem, marginals, extra=()):
     unique = {tuple(s.tolist()): s for s in starts}
     best_mask, best_score, scored = None, -math.inf, 0
     flips = torch.eye(m, dtype=torch.bool)
-    for mask in unique.values():
+    for start in unique.values():
+        mask = start
         score = float(strategy.selection_log_probs(problem, mask[None])[0])
         scored += 1
         for _ in range(4 * m):

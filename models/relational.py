@@ -102,7 +102,7 @@ def relational_layout(problem: GroundingProblem) -> RelationalLayout:
         _scan(form.body, {form.var: "x"}, z, ucol, rcol, lay, i)
         nodes: list = []
 
-        def top(e):
+        def top(e, form=form, nodes=nodes):
             if isinstance(e, Exists):
                 if form.var in free_vars(e):
                     nodes.append(e)
@@ -128,40 +128,45 @@ def _scan(e, env: dict, z, ucol: dict, rcol: dict, lay: RelationalLayout, i: int
             raise UnsupportedForm(f"{z}: ∃ over type {e.var.vtype} (only entities)")
         _scan(e.body, {**env, e.var: "b"}, z, ucol, rcol, lay, i)
     elif isinstance(e, App):
-        try:
-            name, ents = atom_key(e)
-        except LogicError as exc:
-            raise UnsupportedForm(f"{z}: {exc}") from exc
-        kinds = []
-        for a in ents:
-            if isinstance(a, Var) and a in env:
-                kinds.append(env[a])
-            elif isinstance(a, Const):
-                kinds.append("b")
-            else:
-                raise UnsupportedForm(f"{z}: cannot ground entity term {a}")
-        if len(ents) == 1:
-            if name not in ucol:
-                raise UnsupportedForm(f"logical form {z} reads classifier {name!r}, which the "
-                                      f"problem has no logits for (problem.classifiers)")
-            if kinds[0] == "b":
-                lay.shared_u.add(ucol[name])
-                lay.why.setdefault(("u", ucol[name]), i)
-        elif len(ents) == 2:
-            if name not in rcol:
-                raise UnsupportedForm(f"logical form {z} reads relation {name!r}, which the "
-                                      f"problem has no relation logits for (problem.relations)")
-            if ents[0] == ents[1]:
-                return                                   # r(v, v): the diagonal, false
-            if kinds != ["x", "b"]:
-                lay.shared_r.add(rcol[name])
-                lay.why.setdefault(("r", rcol[name]), i)
-        else:
-            raise UnsupportedForm(f"{z}: atom {e} relates {len(ents)} entities (at most 2)")
+        _scan_atom(e, env, z, ucol, rcol, lay, i)
     elif isinstance(e, Const):
         raise UnsupportedForm(f"{z}: a proposition {e} without entities has no probability")
     else:
         raise UnsupportedForm(f"{z}: cannot evaluate {e}")
+
+
+def _scan_atom(e: App, env: dict, z, ucol: dict, rcol: dict, lay: RelationalLayout, i: int) -> None:
+    """:func:`_scan` of one atom: a classifier or relation read away from ``x`` is shared."""
+    try:
+        name, ents = atom_key(e)
+    except LogicError as exc:
+        raise UnsupportedForm(f"{z}: {exc}") from exc
+    kinds = []
+    for a in ents:
+        if isinstance(a, Var) and a in env:
+            kinds.append(env[a])
+        elif isinstance(a, Const):
+            kinds.append("b")
+        else:
+            raise UnsupportedForm(f"{z}: cannot ground entity term {a}")
+    if len(ents) == 1:
+        if name not in ucol:
+            raise UnsupportedForm(f"logical form {z} reads classifier {name!r}, which the "
+                                  f"problem has no logits for (problem.classifiers)")
+        if kinds[0] == "b":
+            lay.shared_u.add(ucol[name])
+            lay.why.setdefault(("u", ucol[name]), i)
+    elif len(ents) == 2:
+        if name not in rcol:
+            raise UnsupportedForm(f"logical form {z} reads relation {name!r}, which the "
+                                  f"problem has no relation logits for (problem.relations)")
+        if ents[0] == ents[1]:
+            return                                   # r(v, v): the diagonal, false
+        if kinds != ["x", "b"]:
+            lay.shared_r.add(rcol[name])
+            lay.why.setdefault(("r", rcol[name]), i)
+    else:
+        raise UnsupportedForm(f"{z}: atom {e} relates {len(ents)} entities (at most 2)")
 
 
 class _Sites:

@@ -104,7 +104,7 @@ def summarise(rows, specs):
         mine = [r for r in rows if r["spec"] == spec]
         ok = [r for r in mine if r.get("error") is None]
 
-        def vals(k):
+        def vals(k, ok=ok):
             return [r[k] for r in ok if isinstance(r.get(k), (int, float))]
 
         def agg(f, k):
@@ -135,14 +135,14 @@ def _plot(rows, specs, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415  off gal --help's path
 
-    from gal_ppl.data.files import atomic_write_bytes  # noqa: F401  (atomic write below)
+    from gal_ppl.data.files import atomic_write_bytes  # noqa: PLC0415  off gal --help's path
 
     fig, ax = plt.subplots(figsize=(6, 4))
     for spec in specs:
         pts = [(r["seconds"], r["error_max"]) for r in rows
                if r["spec"] == spec and r.get("error_max") is not None and r.get("seconds")]
         if pts:
-            ax.scatter(*zip(*pts), label=spec, s=18)
+            ax.scatter(*zip(*pts, strict=True), label=spec, s=18)
     ax.set_xscale("log")
     ax.set_xlabel("seconds per problem")
     ax.set_ylabel("max |marginal error| vs reference")

@@ -78,8 +78,8 @@ def add_arguments(p) -> None:
 
 def _sizes(spec: str) -> list:
     out = []
-    for tok in spec.split(","):
-        tok = tok.strip()
+    for raw in spec.split(","):
+        tok = raw.strip()
         if tok == "all":
             out.append(None)
         elif tok.isdigit() and int(tok) > 0:
@@ -129,10 +129,7 @@ def run(args) -> int:
         from gal_ppl.synth.benchmark import ensure_default_benchmark  # noqa: PLC0415  off gal --help's path
 
         data = str(ensure_default_benchmark(progress=not args.quiet))
-    if args.experiment == "paper":
-        parts = [p for p in PARTS if p not in set(args.skip)]
-    else:
-        parts = [args.experiment]
+    parts = [p for p in PARTS if p not in set(args.skip)] if args.experiment == "paper" else [args.experiment]
     if not parts:
         raise GalError("--skip left no part to run")
     if args.jobs is not None and args.jobs < 1:

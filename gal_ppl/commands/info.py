@@ -88,7 +88,7 @@ def attribute_table(attributes: dict, indent: int = 2) -> str:
     right = [False, False, True, True]
 
     def line(cells) -> str:
-        parts = [c.rjust(w) if r else c.ljust(w) for c, w, r in zip(cells[:4], widths, right)]
+        parts = [c.rjust(w) if r else c.ljust(w) for c, w, r in zip(cells[:4], widths, right, strict=True)]
         return (" " * indent + "  ".join(parts) + "  " + cells[4]).rstrip()
 
     return "\n".join([line(header)] + [line(r) for r in rows])

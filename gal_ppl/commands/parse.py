@@ -46,7 +46,7 @@ def run(args) -> int:
         print(f"note: {result.reason}")
     if not len(result):
         return 1
-    for z, p in zip(result.logical_forms, result.probs()):
+    for z, p in zip(result.logical_forms, result.probs(), strict=True):
         print(f"{p:8.4f}  {z}")
     print()
     print(result.derivation(0).draw())

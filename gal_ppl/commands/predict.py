@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from gal_ppl.commands._common import (
@@ -96,7 +97,7 @@ def _run(args) -> int:
     else:
         sel = ", ".join(out["selected"]) or "(nothing)"
         p = out.get("probability")
-        print(f"selected: {sel}" + (f"   P(G|x,O) = {p:.3f}" if p is not None and p == p else ""))
+        print(f"selected: {sel}" + (f"   P(G|x,O) = {p:.3f}" if p is not None and not math.isnan(p) else ""))
         for lf in out["logical_forms"]:
             print(f"  {lf['p_z_given_x']:.3f}  {lf['logical_form']}   "
                   f"(given the selection: {lf['p_z_given_x_O_G']:.3f})")
@@ -154,6 +155,7 @@ def _draw(scene, out, title, path):
     probs = None if marg is None else {"o in G": [marg[o.id] for o in scene.objects]}
     header, rows = object_table(scene, channels, probs, marks={o: "*" for o in selected})
     p = out.get("probability")
-    head = f"{title}  ->  {{{', '.join(selected)}}}" + (f"  P(G|x,O) = {p:.3f}" if p is not None and p == p else "")
+    known = p is not None and not math.isnan(p)
+    head = f"{title}  ->  {{{', '.join(selected)}}}" + (f"  P(G|x,O) = {p:.3f}" if known else "")
     notes = [f"relied on: {pair_text(pairs, limit=200)}"] if pairs else []
     save_png(path, draw_table(header, rows, highlight=set(selected), title=head, notes=notes))

@@ -13,6 +13,8 @@ import argparse
 from gal_ppl.commands._common import check_data_folder, prepare_out
 from gal_ppl.errors import GalError
 
+#: a relation classifier's P(r(a, b)) above this: the pair is drawn as related
+DECIDED = 0.5
 HELP = "draw a scene with its objects outlined (and an example's target set); a features-only scene as a table"
 
 
@@ -119,7 +121,7 @@ def model_probabilities(model, scene) -> tuple[dict, list]:
                 continue
             pr = torch.sigmoid(bank.relation_logits(x, rels, channel=ch))
             pairs += [(a, b, r) for k, r in enumerate(rels) for i, a in enumerate(ids) for j, b in enumerate(ids)
-                      if i != j and float(pr[i, j, k]) > 0.5]
+                      if i != j and float(pr[i, j, k]) > DECIDED]
     return probs, pairs
 
 

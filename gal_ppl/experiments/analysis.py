@@ -19,13 +19,14 @@ from collections import Counter, defaultdict
 from typing import Any, Sequence
 
 import numpy as np
+import torch
 
+from gal_ppl.ccg.parser import tokenize
 from gal_ppl.data.model import Dataset, Example
+from gal_ppl.joint import scene_features
 
 
 def _tokens(text: str) -> list[str]:
-    from gal_ppl.ccg.parser import tokenize
-
     return tokenize(text)
 
 
@@ -72,9 +73,6 @@ def constant_meanings(parser: Any, new_constants: Sequence[str], examples: Seque
 def classifier_accuracy(model: Any, data: Dataset, scene_ids: Sequence[str],
                         meanings: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     """Accuracy of each new classifier against its meaning on the objects of ``scene_ids``."""
-    import torch
-
-    from gal_ppl.joint import scene_features
 
     out = []
     for c, m in meanings.items():

@@ -33,6 +33,7 @@ from typing import Any, Sequence
 import torch
 
 from gal_ppl.errors import GalError
+from gal_ppl.inference import InferenceError, get_strategy
 
 __all__ = ["StrategyResult", "compare_strategies", "error_vs_samples", "posterior_errors", "plan_summary"]
 
@@ -129,8 +130,6 @@ def plan_summary(forms: list[dict[str, Any]]) -> str:
 
 
 def _run(spec: str | Any, problem) -> tuple[StrategyResult, Any]:
-    from gal_ppl.inference import InferenceError, get_strategy
-
     label = spec if isinstance(spec, str) else type(spec).__name__
     try:
         strategy = get_strategy(spec)
@@ -199,7 +198,6 @@ def error_vs_samples(problem, sample_counts: Sequence[int], base: str = "mcsat",
     (and the ``z``/``w`` parts), ``ess``, ``rhat``; ``error`` holds a message instead when a run
     failed. The reference runs once.
     """
-    from gal_ppl.inference import get_strategy
 
     counts = [int(n) for n in sample_counts]
     if not counts or any(n < 1 for n in counts):

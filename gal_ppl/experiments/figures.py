@@ -7,22 +7,24 @@ import io
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from gal_ppl.data.files import atomic_write_bytes
+
 SYSTEMS = [("joint", "Joint"), ("vision_only", "Vision only"), ("language_only", "Language only")]
 MEASURES = [("precision", "Precision"), ("recall", "Recall"), ("f1", "F1")]
 
 
 def _plt():
-    import matplotlib
+    import matplotlib  # noqa: PLC0415  matplotlib loads only to draw
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415  matplotlib loads only to draw
 
     return plt
 
 
 def _save(fig, path: Path) -> str:
-    from gal_ppl.data.files import atomic_write_bytes
-
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
     _plt().close(fig)
@@ -32,7 +34,6 @@ def _save(fig, path: Path) -> str:
 
 def figure4(res: dict, path: Path) -> str:
     """Grouped bars: P, R, F1 of each system (ours: mean ± sd over runs; the paper's beside)."""
-    import numpy as np
 
     plt = _plt()
     fig4, paper = res["figure4"], res["paper"]
@@ -61,7 +62,6 @@ def figure4(res: dict, path: Path) -> str:
 
 def figure5(res: dict, path: Path) -> str:
     """Heatmap of lexeme weights: new words × (NEW0..NEWk, null)."""
-    import numpy as np
 
     plt = _plt()
     t = res["figure5"]
@@ -106,7 +106,6 @@ def figure6(res: dict, path: Path) -> str:
 
 def learning_curve(res: dict, path: Path) -> str:
     """Test F1 after every pass: each run thin, the mean ± sd thick."""
-    import numpy as np
 
     plt = _plt()
     c = res["learning_curve"]

@@ -27,16 +27,25 @@ the object store).
 
 from __future__ import annotations
 
+import importlib.metadata as md
 import platform
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+import torch
+
+from gal_ppl.data.files import atomic_write_json
+from gal_ppl.data.io import load_dataset
+from gal_ppl.errors import GalError
+from gal_ppl.experiments import figures, report
+from gal_ppl.experiments import results as R
 from gal_ppl.experiments import tasks as T
 from gal_ppl.experiments.executors import Executor, LocalExecutor
 from gal_ppl.experiments.splits import INITIAL, limit_init, paper_split
 from gal_ppl.experiments.synonyms import synonym_split
+from gal_ppl.perception import featurize_dataset
 
 RESULTS_FORMAT = "gal-ppl-experiment"
 PARTS = ("figure4", "figure6", "synonyms")
@@ -73,8 +82,6 @@ class PaperConfig:
 
 
 def versions() -> dict[str, str]:
-    import importlib.metadata as md
-
     out = {"python": platform.python_version(), "platform": platform.platform()}
     for pkg in ("gal-ppl", "torch", "pyro-ppl", "numpy", "open3d-cpu", "open3d", "matplotlib"):
         try:
@@ -98,7 +105,6 @@ def new_classifiers(cfg: PaperConfig, ds) -> dict[str, int] | str:
 def check_config(cfg: PaperConfig, ds) -> None:
     """Refuse, before any work, a configuration the dataset cannot run: initial attributes it
     does not have, or a split with no supervised, training or test example."""
-    from gal_ppl.errors import GalError
 
     if not cfg.initial:
         raise GalError("--initial names no attribute: the supervised start needs at least one")
@@ -191,13 +197,6 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     """Run the experiments of ``cfg.parts`` and write ``results.json``, ``report.md`` and the
     figures into ``out``; returns the results. Tasks run on ``executor`` (default: a
     :class:`LocalExecutor` of ``jobs`` processes); the results do not depend on it."""
-    import torch
-
-    from gal_ppl.data.files import atomic_write_json
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.errors import GalError
-    from gal_ppl.experiments import results as R
-    from gal_ppl.perception import featurize_dataset
 
     bad = [p for p in cfg.parts if p not in PARTS]
     if bad:
@@ -232,7 +231,6 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
               "tasks": {n: r["seconds"] for n, r in sorted({**res1, **res2}.items())}}
     results = R.assemble(cfg, info, res1, res2, timing, versions(), PAPER)
     atomic_write_json(out / "results.json", results)
-    from gal_ppl.experiments import figures, report
 
     results["figures"] = figures.write_all(results, out)
     atomic_write_json(out / "results.json", results)

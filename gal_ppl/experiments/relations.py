@@ -41,9 +41,19 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
+import torch
 
+from gal_ppl.bootstrap import bootstrap, relation_training_set
+from gal_ppl.data.io import load_dataset
 from gal_ppl.data.model import Dataset, Example
 from gal_ppl.errors import GalError
+from gal_ppl.evaluation import evaluate_model, score_selections
+from gal_ppl.experiments.vision_only import ThesaurusBaseline
+from gal_ppl.inference import get_strategy
+from gal_ppl.learning import OnlineEM
+from gal_ppl.logic import canonical, parse_lf
+from gal_ppl.perception import featurize_dataset
+from gal_ppl.synth.benchmark import data_home, ensure_benchmark
 
 DEFAULT_INITIAL = ("red", "green", "blue", "yellow", "orange", "purple", "cube", "cylinder", "triangle",
                    "arch", "sphere", "brick", "left_of", "right_of", "in_front_of")
@@ -97,7 +107,6 @@ def _is_relational(e: Example, data: Dataset) -> bool:
 def check_support(model, data: Dataset, init: Sequence[Example], strategy) -> dict[str, Any]:
     """Raise :class:`RelationsBlocked` unless the parser reaches some relational gold form and
     ``strategy`` answers a relational problem; returns what was found."""
-    from gal_ppl.logic import canonical, parse_lf
 
     rel = [e for e in init if _is_relational(e, data)]
     if not rel:
@@ -135,7 +144,6 @@ def _scores(scores, rows) -> dict[str, Any]:
 
 def _pooled(folds: Sequence[dict[str, Any]], system: str) -> dict[str, float]:
     """Micro P/R/F1 and exact-set share over the test examples of all folds together."""
-    from gal_ppl.evaluation import score_selections
 
     rows = [r for f in folds for r in f[system]["selections"]]
     sc = score_selections((r["selected"], r["target"]) for r in rows)
@@ -173,9 +181,6 @@ def learned_relation_accuracy(model, data: Dataset, test: Sequence[Example], wor
     """For each relation of ``words`` (surface word -> relation) not in the supervised start:
     the constant of the word's strongest lexeme and its classifier's accuracy against the
     geometric truth of the test scenes' pairs."""
-    import torch
-
-    from gal_ppl.bootstrap import relation_training_set
 
     lw = model.parser.lexeme_weights()
     out = {}
@@ -201,12 +206,6 @@ def learned_relation_accuracy(model, data: Dataset, test: Sequence[Example], wor
 
 
 def _one_fold(cfg: RelationsConfig, data: Dataset, test_scenes: set[str], progress: bool) -> dict[str, Any]:
-    from gal_ppl.bootstrap import bootstrap
-    from gal_ppl.evaluation import evaluate_model
-    from gal_ppl.experiments.vision_only import ThesaurusBaseline
-    from gal_ppl.inference import get_strategy
-    from gal_ppl.learning import OnlineEM
-
     init, train, test = relation_split(data, cfg.initial, test_scenes)
     if not init or not test:
         raise GalError(f"split gives {len(init)} supervised and {len(test)} test examples")
@@ -236,13 +235,9 @@ def _one_fold(cfg: RelationsConfig, data: Dataset, test_scenes: set[str], progre
 
 def run_relations(cfg: RelationsConfig, progress: bool = True) -> dict[str, Any]:
     """Run the protocol (see the module docstring); returns a JSON-able result."""
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.perception import featurize_dataset
 
     t0 = time.perf_counter()
     if cfg.data is None:
-        from gal_ppl.synth.benchmark import data_home, ensure_benchmark
-
         path = ensure_benchmark(data_home() / "toys-relations", benchmark="toys-relations", progress=progress)
     else:
         path = cfg.data

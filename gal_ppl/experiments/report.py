@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from gal_ppl.data.files import atomic_write_text
 from gal_ppl.experiments.figures import SYSTEMS
 
 
@@ -168,7 +169,5 @@ def render(res: dict) -> str:
 
 
 def write_report(res: dict, path: str | Path) -> Path:
-    from gal_ppl.data.files import atomic_write_text
-
     atomic_write_text(path, render(res))
     return Path(path)

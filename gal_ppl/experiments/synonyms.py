@@ -22,13 +22,12 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Sequence
 
+from gal_ppl.ccg.parser import tokenize
 from gal_ppl.data.model import Dataset, Example
 from gal_ppl.experiments.splits import INITIAL, PaperSplit
 
 
 def _tokens(text: str) -> list[str]:
-    from gal_ppl.ccg.parser import tokenize
-
     return tokenize(text)
 
 

@@ -24,6 +24,19 @@ import multiprocessing
 import time
 from typing import Any
 
+import torch
+
+from gal_ppl.bootstrap import bootstrap
+from gal_ppl.data.io import load_dataset
+from gal_ppl.evaluation import evaluate_model, score_selections
+from gal_ppl.experiments import analysis
+from gal_ppl.experiments.vision_only import ThesaurusBaseline
+from gal_ppl.inference import get_strategy
+from gal_ppl.joint import JointModel
+from gal_ppl.learning import OnlineEM
+from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE
+from gal_ppl.perception import featurize_dataset
+
 _DATA: dict[tuple[str, str], Any] = {}
 _FROZEN: set[tuple[str, str]] = set()   # the datasets after whose arrival a worker ran gc.freeze()
 _PROGRESS = None  # a multiprocessing queue in workers (see init_worker)
@@ -32,7 +45,6 @@ _PROGRESS = None  # a multiprocessing queue in workers (see init_worker)
 def init_worker(queue=None) -> None:
     """Pool initializer: one torch thread (3-4x faster for small Pyro programs on 2 cores) and the progress queue."""
     global _PROGRESS
-    import torch
 
     torch.set_num_threads(1)
     _PROGRESS = queue
@@ -55,9 +67,6 @@ def dataset(path: str, extractor: str):
     is: it may outlive what it holds now."""
     key = (str(path), extractor)
     if key not in _DATA:
-        from gal_ppl.data.io import load_dataset
-        from gal_ppl.perception import featurize_dataset
-
         _DATA[key] = featurize_dataset(load_dataset(path), extractor=extractor, progress=False)
     if key not in _FROZEN and multiprocessing.parent_process() is not None:
         gc.collect()
@@ -72,9 +81,6 @@ def _examples(ds, ids):
 
 
 def _evaluate(model, ds, ids, inference: str):
-    from gal_ppl.evaluation import evaluate_model
-    from gal_ppl.inference import get_strategy
-
     exs = _examples(ds, ids)
     scores, rows = evaluate_model(model, ds, get_strategy(inference), exs)
     return scores.to_json(), rows
@@ -82,7 +88,6 @@ def _evaluate(model, ds, ids, inference: str):
 
 def _per_attribute(ds, rows) -> dict[str, dict]:
     """Micro scores of the examples naming each attribute (a diagnostic of what fails)."""
-    from gal_ppl.evaluation import score_selections
 
     by_id = {e.id: e for e in ds.examples}
     groups: dict[str, list] = {}
@@ -93,10 +98,6 @@ def _per_attribute(ds, rows) -> dict[str, dict]:
 
 
 def run_bootstrap(task: dict) -> dict:
-    import torch
-
-    from gal_ppl.bootstrap import bootstrap
-
     t0 = time.perf_counter()
     torch.manual_seed(task["seed"])
     ds = dataset(task["data"], task["extractor"])
@@ -117,13 +118,6 @@ def run_bootstrap(task: dict) -> dict:
 
 
 def run_train(task: dict) -> dict:
-    import torch
-
-    from gal_ppl.experiments import analysis
-    from gal_ppl.joint import JointModel
-    from gal_ppl.learning import OnlineEM
-    from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE
-
     t0 = time.perf_counter()
     torch.manual_seed(task["seed"])
     ds = dataset(task["data"], task["extractor"])
@@ -176,9 +170,6 @@ def run_train(task: dict) -> dict:
 
 
 def run_vision(task: dict) -> dict:
-    from gal_ppl.experiments.vision_only import ThesaurusBaseline
-    from gal_ppl.joint import JointModel
-
     t0 = time.perf_counter()
     ds = dataset(task["data"], task["extractor"])
     initial = JointModel.load(task["init_dir"])

@@ -33,16 +33,18 @@ from collections import defaultdict
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+import torch
 
+from gal_ppl.ccg.parser import tokenize
 from gal_ppl.data.model import Dataset, Example, Scene
+from gal_ppl.evaluation import score_selections
 from gal_ppl.experiments import thesaurus as th
+from gal_ppl.perception import ClassifierBank
 
 ALL = "all"
 
 
 def _tokens(sentence: str) -> list[str]:
-    from gal_ppl.ccg.parser import tokenize
-
     return tokenize(sentence)
 
 
@@ -92,7 +94,6 @@ class ThesaurusBaseline:
             initial_model: Any) -> "ThesaurusBaseline":
         """Learn the sets' classifiers (``data`` featurised); ``initial_model`` is the
         :class:`gal_ppl.joint.JointModel` of the supervised start."""
-        from gal_ppl.perception import ClassifierBank
 
         self.known_words_ = {t for e in init_examples for t in _tokens(e.sentence)}
         self.initial_ = initial_model.bank
@@ -135,7 +136,6 @@ class ThesaurusBaseline:
     # ------------------------------------------------------------------ prediction
     def fires(self, scene: Scene, set_name: str) -> np.ndarray:
         """Whether the set's classifier fires (``P > 0.5``) on each object of the scene."""
-        import torch
 
         bank = self.initial_ if self.classifiers_[set_name] == "initial" else self.bank_
         ch = bank.channel_of[set_name]
@@ -155,7 +155,6 @@ class ThesaurusBaseline:
 
     def evaluate(self, data: Dataset, examples: Sequence[Example]):
         """``(SelectionScores, rows)`` as :func:`gal_ppl.evaluation.evaluate_model` returns."""
-        from gal_ppl.evaluation import score_selections
 
         rows = []
         for e in examples:

@@ -116,6 +116,7 @@ class ProblemBatch:
             for i in beam.general:
                 general.append((j, i))
                 const[j, i] = True      # its row is filled in by enumeration, not by log1mexp
+            assert p.target is not None, "a minibatch problem has its G"
             target[j, :p.num_objects] = p.target.numpy()
             objects[j, :p.num_objects] = True
         lps = [p.log_prior for p in problems]

@@ -47,11 +47,11 @@ def merged_logits(plan: CoupledPlan, logits: torch.Tensor, classifiers) -> tuple
     names = list(classifiers)
     cols = list(logits.unbind(1))
     for name, members in plan.merged:    # a member may be a derived column made before it
-        lp = sum(_member_logsigmoid(cols, names, c) for c in members)
+        lp = sum((_member_logsigmoid(cols, names, c) for c in members), torch.zeros(()))
         cols.append(lp - log1mexp(lp))
         names.append(name)
     for name, members, _ in plan.conditional:   # placeholders: read given the parent (the evaluator)
-        lp = sum(_member_logsigmoid(cols, names, c) for c in members)
+        lp = sum((_member_logsigmoid(cols, names, c) for c in members), torch.zeros(()))
         cols.append(lp - log1mexp(lp))
         names.append(name)
     return torch.stack(cols, 1), tuple(names)
@@ -181,7 +181,8 @@ def global_atoms(plan: CoupledPlan, object_ids) -> list[tuple]:
     gobj = dict(plan.global_objects)
     out: list[tuple] = []
     for k in plan.families("u", "global"):
-        objs = range(m) if gobj.get(k) is None else [oidx[o] for o in gobj[k] if o in oidx]
+        some = gobj.get(k)
+        objs = range(m) if some is None else [oidx[o] for o in some if o in oidx]
         out += [("u", k, o) for o in objs]
     for j in plan.families("r", "global"):
         out += [("r", j, a, b) for a in range(m) for b in range(m) if a != b]

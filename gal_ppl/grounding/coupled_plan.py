@@ -82,7 +82,8 @@ class CoupledPlan:
         g = 0
         objs = dict(self.global_objects)
         for k in self.families("u", "global"):
-            g += m if objs.get(k) is None else len(objs[k])
+            some = objs.get(k)
+            g += m if some is None else len(some)
         g += len(self.families("r", "global")) * m * (m - 1)
         return g
 

@@ -81,7 +81,7 @@ def generate_problem(family: str, num_objects: int, seed: int = 0,
                                relation_logits=rel)
     i = int(torch.multinomial(log_prior.exp(), 1, generator=g))
     w = torch.rand(m, len(used_c), generator=g, dtype=torch.float64) < torch.sigmoid(logits)
-    truth = {(c, ids[o]): bool(w[o, k]) for o in range(m) for k, c in enumerate(used_c)}
+    truth: dict[tuple[str, ...], bool] = {(c, ids[o]): bool(w[o, k]) for o in range(m) for k, c in enumerate(used_c)}
     if rel is not None:
         r = torch.rand(m, m, len(used_r), generator=g, dtype=torch.float64) < torch.sigmoid(rel)
         for j, name in enumerate(used_r):

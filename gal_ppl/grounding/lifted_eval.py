@@ -226,7 +226,8 @@ def _expand(lf: LiftedForm, coeffs, L, logpb, options, fixed: dict[int, int], ex
     total = int(np.prod([float(s) for s in sizes]))
     radix = np.array(sizes, dtype=np.int64)
     strides = np.concatenate([[1], np.cumprod(radix)[:-1]]).astype(np.int64)
-    pos_parts, neg_parts = [], []
+    pos_parts: list[torch.Tensor] = []
+    neg_parts: list[torch.Tensor] = []
     ps = float(prod_s.detach())
     if ps != 0.0 and grouped:
         (pos_parts if ps * sign > 0 else neg_parts).append(torch.log(prod_s.abs()))

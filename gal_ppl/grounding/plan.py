@@ -73,6 +73,8 @@ class FormPlan:
     dominant: dict = field(default_factory=dict)
     expanded: int = 0
     lifted: LiftedForm | None = None
+    _mu: dict = field(default_factory=dict, repr=False, compare=False)        # dominant object -> remainder
+    _options: list | None = field(default=None, repr=False, compare=False)   # the option table, once made
 
     def as_dict(self) -> dict[str, Any]:
         return {"form": self.form, "method": self.method, "rules": list(self.rules), "cost": self.cost,
@@ -159,8 +161,8 @@ def plan_lifted(z, logits, classifiers, target: torch.Tensor, num_objects: int,
                     bounded=bounded, dominant=dominant, expanded=len(expand), lifted=lf)
     plan.rules = _rules(lf, options, target, expand, bounded, dominant)
     plan._mu = {x: (sum(c for _, c in options[x]) - dict(options[x])[T]) / dict(options[x])[T]
-                for x, T in dominant.items()}                                                 # type: ignore[attr-defined]
-    plan._options = options                                                                   # type: ignore[attr-defined]
+                for x, T in dominant.items()}
+    plan._options = options
     return plan
 
 
@@ -172,6 +174,7 @@ def evaluate_lifted(plan: FormPlan, logits, relation_logits, classifiers, relati
     bound holds; UnsupportedForm when that would cost more than ``max_cost`` (the message names
     the form, ``|G|``, ``|O|`` and the cost) or the signed sum cancels beyond ``tol``."""
     lf = plan.lifted
+    assert lf is not None, "a lifted plan carries its LiftedForm"
     g = int(target.sum())
     witness: set[int] = set()
     while True:
@@ -190,12 +193,13 @@ def evaluate_lifted(plan: FormPlan, logits, relation_logits, classifiers, relati
                 f"condition number is {val.kappa:.3g}, estimated relative error {val.rel_error:.2g} > {tol:.2g}")
         if val.log_ratio <= tol or not plan.dominant:
             break
-        mu = plan._mu                                                                  # type: ignore[attr-defined]
+        mu = plan._mu
         worst = sorted(plan.dominant, key=lambda x: -mu[x])
         move = worst[:max(1, len(worst) // 2)] if val.log_ratio < math.inf else worst
         for x in move:
             del plan.dominant[x]
-        options = plan._options                                                        # type: ignore[attr-defined]
+        options = plan._options
+        assert options is not None, "the planner recorded the option table"
         expand = [x for x, o in enumerate(options) if len(o) > 1 and x not in plan.bounded
                   and x not in plan.dominant]
         plan.expanded = len(expand)
@@ -221,11 +225,11 @@ def _witness_set(plan, lf, logits, relation_logits, classifiers, relations, targ
     inclusion-exclusion cancelled: the objects whose factor is ``1 - Π``, least likely to have a
     partner first, as many as :data:`WITNESS_BUDGET` affords; None when none can be added.
     Records the rule and the cost in ``plan``."""
-    options = plan._options if hasattr(plan, "_options") else None                  # type: ignore[attr-defined]
+    options = plan._options if hasattr(plan, "_options") else None
     if options is None:
         with torch.no_grad():
             options = option_table(lf, object_coefficients(lf, logits.detach(), classifiers, target), target)
-        plan._options = options                                                     # type: ignore[attr-defined]
+        plan._options = options
     neg = [x for x, o in enumerate(options) if dict(o).get(1, 0.0) < 0 and len(o) > 1]
     p = partner_probs(lf, logits.detach(), None if relation_logits is None else relation_logits.detach(),
                       classifiers, relations)

@@ -18,6 +18,6 @@ __all__ = ["TeachingSession", "RequestError", "NotFound", "create_app"]
 
 def create_app(*args, **kwargs):
     """:func:`gal_ppl.serve.app.create_app` (imported on use: Starlette loads only then)."""
-    from gal_ppl.serve.app import create_app as _create
+    from gal_ppl.serve.app import create_app as _create  # noqa: PLC0415  starlette loads only when the app is made
 
     return _create(*args, **kwargs)

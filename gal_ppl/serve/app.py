@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from starlette.applications import Starlette
+from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException
 from starlette.requests import Request
 from starlette.responses import FileResponse, JSONResponse, Response
@@ -40,8 +41,12 @@ from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
 from gal_ppl.errors import GalError
+from gal_ppl.serve import schemas as S
 from gal_ppl.serve.guard import LOOPBACK_NAMES, BodyTooLarge, Guard, new_token
+from gal_ppl.serve.pictures import click_points, label_png, scene_png
+from gal_ppl.serve.schemas import parse_body, validate
 from gal_ppl.serve.session import NotFound, RequestError, TeachingSession
+from gal_ppl.serve.uploads import save_upload
 
 __all__ = ["create_app", "STATIC", "MAX_UPLOAD_BYTES", "MAX_JSON_BYTES"]
 
@@ -61,7 +66,6 @@ async def _json_body(request: Request, schema: Any) -> Any:
     """The body as a ``schema`` instance: read chunk by chunk, cut off with 413 at
     ``MAX_JSON_BYTES`` (never buffered whole first), then :func:`~gal_ppl.serve.schemas.parse_body`
     and :func:`~gal_ppl.serve.schemas.validate`."""
-    from gal_ppl.serve.schemas import parse_body, validate
 
     chunks, seen = [], 0
     async for chunk in request.stream():
@@ -72,7 +76,7 @@ async def _json_body(request: Request, schema: Any) -> Any:
     return validate(schema, parse_body(b"".join(chunks)))
 
 
-def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_BYTES,
+def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_BYTES,  # noqa: C901  one nested handler per route over the session
                upload_dir: str | Path | None = None, hosts: Iterable[tuple[str, int | None]] | None = None,
                token: str | None = None) -> Any:
     """The app serving ``session``; uploads go under ``upload_dir`` (default: a folder
@@ -82,9 +86,6 @@ def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_B
     default: the loopback names on any port); ``token``: the upload token (default: a fresh
     one, given to the page by ``/api/state``). The whole app sits behind
     :class:`~gal_ppl.serve.guard.Guard`."""
-    from starlette.concurrency import run_in_threadpool
-
-    from gal_ppl.serve import schemas as S
 
     uploads = Path(upload_dir) if upload_dir is not None else session.models_dir.parent / "uploads"
     token = token or new_token()
@@ -108,8 +109,6 @@ def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_B
         return await call(f)
 
     def _scene_info(sid: str) -> dict[str, Any]:
-        from gal_ppl.serve.pictures import click_points
-
         scene = session.scene(sid)
         pts = click_points(scene)
         return {"id": scene.id, "objects": [{"id": o.id, "point": pts.get(o.id),
@@ -119,15 +118,11 @@ def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_B
         return await call(_scene_info, request.path_params["sid"])
 
     async def image(request: Request):
-        from gal_ppl.serve.pictures import scene_png
-
         hl = [h for h in request.query_params.get("highlight", "").split(",") if h][:256]
         png = await run_in_threadpool(lambda: scene_png(session.scene(request.path_params["sid"]), hl))
         return Response(png, media_type="image/png", headers={"Cache-Control": "no-store"})
 
     async def labels(request: Request):
-        from gal_ppl.serve.pictures import label_png
-
         png = await run_in_threadpool(lambda: label_png(session.scene(request.path_params["sid"])))
         return Response(png, media_type="image/png")
 
@@ -165,8 +160,6 @@ def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_B
                                                   specs=list(d.specs), sample_counts=list(d.samples)))
 
     async def upload(request: Request):
-        from gal_ppl.serve.uploads import save_upload
-
         length = request.headers.get("content-length")
         if length is None:
             return _error(411, "uploads need a Content-Length header")

@@ -45,6 +45,9 @@ from typing import Any
 import torch
 
 from gal_ppl.errors import GalError
+from gal_ppl.grounding import GroundingProblem
+from gal_ppl.inference import get_strategy
+from gal_ppl.learning.meanings import conjunctive_classifiers
 
 __all__ = ["entropy_bits", "information_gains", "best_question", "best_question_among"]
 
@@ -57,8 +60,6 @@ def entropy_bits(p: torch.Tensor) -> float:
 
 
 def _one_object(problem: Any, j: int, answer: bool) -> Any:
-    from gal_ppl.grounding import GroundingProblem
-
     return GroundingProblem(problem.logical_forms, problem.log_prior.detach(), list(problem.classifiers),
                             problem.logits.detach()[j:j + 1], [problem.object_ids[j]],
                             torch.tensor([answer]), dict(problem.info))
@@ -76,7 +77,6 @@ def _parameter_gains(problem: Any, logit_var: torch.Tensor | None, samples: int,
     """The (Z, θ) gains of the module docstring, or None when a reading is not a conjunction.
     ``form_logits``: per reading ``(mean, variance)`` of the logits (else the problem's
     logits and ``logit_var`` for every reading)."""
-    from gal_ppl.learning.meanings import conjunctive_classifiers
 
     cols = []
     for z in problem.logical_forms:
@@ -128,7 +128,6 @@ def information_gains(problem: Any, strategy: Any = "exact", logit_var: torch.Te
     of the logits under the classifiers that reading would have
     (:func:`gal_ppl.learning.fewshot.reading_logits`), instead of one ``logit_var`` for all.
     """
-    from gal_ppl.inference import get_strategy
 
     if getattr(problem, "has_relations", False):
         raise GalError("'ask me' needs readings that describe each object on its own; this "

@@ -16,6 +16,13 @@ import os
 from pathlib import Path
 from typing import Any, Callable
 
+from gal_ppl.bootstrap import bootstrap
+from gal_ppl.data.io import load_dataset
+from gal_ppl.experiments.splits import INITIAL, paper_split
+from gal_ppl.joint import JointModel
+from gal_ppl.perception import DEFAULT_EXTRACTOR, featurize_dataset
+from gal_ppl.synth.benchmark import DEFAULT_SCENES, default_benchmark_path, ensure_benchmark
+
 __all__ = ["cache_home", "load_data", "default_model"]
 
 
@@ -31,9 +38,6 @@ def load_data(path: str | Path | None, extractor: str | None = None,
     """The featurised dataset of ``path``; with ``None``, the default ``toys`` benchmark (the
     one ``gal demo`` uses), rendered first when missing. A folder without ``dataset.json`` gets
     the default benchmark rendered into it."""
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.perception import DEFAULT_EXTRACTOR, featurize_dataset
-    from gal_ppl.synth.benchmark import DEFAULT_SCENES, default_benchmark_path, ensure_benchmark
 
     root = Path(path) if path is not None else default_benchmark_path()
     if not (root / "dataset.json").exists():
@@ -46,9 +50,6 @@ def load_data(path: str | Path | None, extractor: str | None = None,
 def default_model(data: Any, cache: Path | None = None,
                   announce: Callable[[str], None] | None = None) -> tuple[Any, Path]:
     """The bootstrapped model of ``data`` (see the module docstring) and its cached folder."""
-    from gal_ppl.bootstrap import bootstrap
-    from gal_ppl.experiments.splits import INITIAL, paper_split
-    from gal_ppl.joint import JointModel
 
     key = json.dumps({"root": str(Path(data.root).resolve()) if data.root else data.name,
                       "config": data.config, "scenes": len(data.scenes), "examples": len(data.examples),

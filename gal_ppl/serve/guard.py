@@ -35,6 +35,8 @@ import secrets
 import socket
 from typing import Any, Awaitable, Callable, Iterable
 
+from gal_ppl.errors import GalError
+
 __all__ = ["Guard", "BodyTooLarge", "allowed_hosts", "is_loopback", "parse_host", "machine_addresses",
            "LOOPBACK_NAMES", "TOKEN_HEADER", "new_token"]
 
@@ -130,8 +132,6 @@ def allowed_hosts(bind: str, port: int | None, extra: Iterable[str] = ()) -> lis
     for e in extra:
         parsed = parse_host(e)
         if parsed is None or not (_NAME.fullmatch(parsed[0]) or _is_ip(parsed[0])):
-            from gal_ppl.errors import GalError
-
             raise GalError(f"--allow-host {e!r} is not a host name or address (NAME or NAME:PORT)")
         pairs.add((parsed[0].rstrip("."), parsed[1] if parsed[1] is not None else port))
     pairs |= {(n, port) for n in names}

@@ -18,21 +18,23 @@ import copy
 from dataclasses import replace
 from typing import Any, Sequence
 
+from gal_ppl.ccg.parser import tokenize
 from gal_ppl.data.model import Dataset, Example, Scene
+from gal_ppl.inference import get_strategy
+from gal_ppl.learning import OnlineEM, add_new_words
+from gal_ppl.learning.fewshot import fewshot_lesson, start_new_classifiers
 
 __all__ = ["learner_classes", "unknown_words", "introduce_words", "teach", "snapshot"]
 
 
 def learner_classes() -> tuple[Any, Any]:
     """``(OnlineEM, add_new_words)`` from the learning layer (imported when first needed)."""
-    from gal_ppl.learning import OnlineEM, add_new_words
 
     return OnlineEM, add_new_words
 
 
 def unknown_words(model: Any, sentence: str) -> list[str]:
     """Words of ``sentence`` the parser has no meaning for yet (new since its training)."""
-    from gal_ppl.ccg.parser import tokenize
 
     return sorted(set(tokenize(sentence)) - set(model.parser.vocabulary()))
 
@@ -72,7 +74,6 @@ def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
     classifier M-step and ``passes / rounds`` parser updates); ``mstep=False`` is the paper's
     plain online EM (``passes`` gradient steps on parser and classifiers alike).
     """
-    from gal_ppl.inference import get_strategy
 
     OnlineEM, _ = learner_classes()
     ids = set(scene.object_ids)
@@ -92,8 +93,6 @@ def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
     learner = OnlineEM(inference=get_strategy(inference), passes=passes, learning_rate=learning_rate,
                        add_words=False, progress=False, seed=seed)
     if mstep:
-        from gal_ppl.learning.fewshot import fewshot_lesson, start_new_classifiers
-
         start_new_classifiers(model)   # a new classifier starts at its prior mean, not at noise
         fewshot_lesson(model, learner, data, example, scene, passes=int(passes), strategy=inference,
                        rounds=rounds, words=unknown_words(model, sentence) + list(added["unknown_words"]))

@@ -15,29 +15,37 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from gal_ppl.data.rgbd import load_frame
+from gal_ppl.perception.cloud_io import cloud_from_frame, read_cloud
+from gal_ppl.perception.segment import segment_cloud
+from gal_ppl.viz import _shift_or, draw_objects
+
 __all__ = ["scene_image", "scene_png", "label_png", "click_points"]
 
 _W, _H, _F = 640, 480, 525.0  # the default camera for projecting a cloud
 
 
 def _png(rgb: np.ndarray) -> bytes:
-    from PIL import Image
+    from PIL import Image  # noqa: PLC0415  PIL loads only to draw
 
     buf = io.BytesIO()
     Image.fromarray(np.asarray(rgb, dtype=np.uint8)).save(buf, format="PNG")
     return buf.getvalue()
 
 
+#: points nearer the camera than this (metres) are not projected
+MIN_DEPTH = 1e-6
+
+
 def _projected(scene: Any) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Image and masks of a cloud scene: its points projected through a pinhole camera."""
-    from gal_ppl.perception.cloud_io import read_cloud
 
     if scene.cloud_path is None:
         raise ValueError(f"scene {scene.id!r} has no image, masks or cloud to draw")
     cloud = read_cloud(scene.cloud_path)
     pts = cloud.flat_points()
     cols = cloud.flat_colors()
-    ok = np.isfinite(pts).all(axis=1) & (pts[:, 2] > 1e-6)
+    ok = np.isfinite(pts).all(axis=1) & (pts[:, 2] > MIN_DEPTH)
     img = np.full((_H, _W, 3), 40, np.uint8)
     if not ok.any():
         return img, {}
@@ -66,7 +74,6 @@ def _projected(scene: Any) -> tuple[np.ndarray, dict[str, np.ndarray]]:
             idx = idx[ok[idx]]
             ou, ov, _ = project(idx)
             m[ov, ou] = True
-            from gal_ppl.viz import _shift_or
 
             m = _shift_or(m, 2)  # points to a clickable blob
         masks[o.id] = m
@@ -77,9 +84,6 @@ def _from_frame(scene: Any) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Image and segment masks of a scene featurised from the feature cache (which keeps no
     pixels): the frame is read and segmented again; segmentation is seeded, so the segment
     ids are the ones the features were computed for."""
-    from gal_ppl.data.rgbd import load_frame
-    from gal_ppl.perception.cloud_io import cloud_from_frame
-    from gal_ppl.perception.segment import segment_cloud
 
     frame = load_frame(scene)
     seg = segment_cloud(cloud_from_frame(frame))
@@ -103,7 +107,6 @@ def _image_and_masks(scene: Any) -> tuple[np.ndarray, dict[str, np.ndarray]]:
 
 def scene_image(scene: Any, highlight: Iterable[str] = ()) -> np.ndarray:
     """The scene's RGB image with segment outlines and ids; ``highlight`` in thick green."""
-    from gal_ppl.viz import draw_objects
 
     rgb, masks = _image_and_masks(scene)
     return draw_objects(rgb, masks, highlight=set(highlight), dim_others=False)
@@ -135,7 +138,6 @@ def click_points(scene: Any) -> dict[str, list[int] | None]:
             continue
         ys, xs = np.nonzero(m)
         # the mask pixel nearest the centroid, away from the outline when possible
-        from gal_ppl.viz import _shift_or
 
         inner = ~_shift_or(~np.asarray(m, bool), 3)
         if inner.any():

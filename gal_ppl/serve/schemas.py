@@ -18,6 +18,9 @@ from typing import Annotated, Any, Optional
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 
+from gal_ppl.data.files import loads_json
+from gal_ppl.errors import DataError, GalError
+from gal_ppl.inference import _resolve, available_strategies, parse_strategy_spec
 from gal_ppl.serve.session import MAX_SENTENCE, MODEL_NAME, RequestError
 
 __all__ = ["SCHEMAS", "MAX_NESTING", "MAX_JSON_BYTES", "parse_body", "validate", "check_spec",
@@ -30,6 +33,8 @@ MAX_JSON_BYTES = 64 * 1024
 #: the largest whole-number option of a strategy from the page (samples, chains, burn-in...)
 MAX_OPTION = 20000
 MAX_SPEC = 200
+#: the bound of a number field of a request (an upload's focal length, a threshold ...)
+MAX_NUMBER = 1e6
 
 
 def _printable(s: str) -> str:
@@ -48,8 +53,6 @@ def check_spec(spec: str) -> str:
     """A strategy spec the page may run: a registered name, options its constructor takes,
     each of the constructor's type (int, float, bool or str; ``true``/``false`` for bools),
     numbers finite, whole numbers 0..:data:`MAX_OPTION`. Raises ValueError saying what is wrong."""
-    from gal_ppl.errors import GalError
-    from gal_ppl.inference import _resolve, available_strategies, parse_strategy_spec
 
     try:
         name, options = parse_strategy_spec(spec)
@@ -144,7 +147,7 @@ def _camera_number(s: str) -> str:
         x = float(s)
     except ValueError:
         raise ValueError("should be a number") from None
-    if not (0 < x < 1e6):
+    if not (0 < x < MAX_NUMBER):
         raise ValueError("should be a positive number below 1e6")
     return s
 
@@ -201,8 +204,6 @@ def validate(schema: type[_Request], data: Any) -> Any:
 def parse_body(raw: bytes) -> Any:
     """The JSON value of a request body (empty: ``{}``); :class:`RequestError` when it is not
     JSON, holds ``NaN``/``Infinity`` or nests deeper than :data:`MAX_NESTING`."""
-    from gal_ppl.data.files import loads_json
-    from gal_ppl.errors import DataError
 
     if not raw.strip():
         return {}

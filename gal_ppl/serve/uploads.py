@@ -17,7 +17,13 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+from gal_ppl.data.files import atomic_write_bytes
+from gal_ppl.data.model import Camera, Scene
+from gal_ppl.data.rgbd import check_frame_sizes, load_frame, png_size
 from gal_ppl.errors import GalError
+from gal_ppl.perception import featurize_scene
+from gal_ppl.perception.cloud_io import read_cloud
+from gal_ppl.serve.schemas import MAX_NUMBER
 from gal_ppl.serve.session import RequestError
 
 __all__ = ["save_upload"]
@@ -33,7 +39,7 @@ def _float(fields: dict[str, str], key: str, default: float) -> float:
         x = float(v)
     except ValueError:
         raise RequestError(f"field {key!r} should be a number, got {v!r}") from None
-    if not (x > 0 and x < 1e6):
+    if not (x > 0 and x < MAX_NUMBER):
         raise RequestError(f"field {key!r} should be a positive number below 1e6, got {v!r}")
     return x
 
@@ -49,9 +55,6 @@ def save_upload(session: Any, uploads: Path, parts: dict[str, tuple[str, bytes]]
                 fields: dict[str, str]) -> Any:
     """A featurised :class:`~gal_ppl.data.model.Scene` from the upload's parts (see the module
     docstring); raises :class:`RequestError` with a message for the page."""
-    from gal_ppl.data.files import atomic_write_bytes
-    from gal_ppl.data.model import Camera, Scene
-    from gal_ppl.perception import featurize_scene
 
     if "cloud" in parts and ("color" in parts or "depth" in parts):
         raise RequestError("upload either a cloud, or a colour and a depth image, not both")
@@ -79,7 +82,6 @@ def save_upload(session: Any, uploads: Path, parts: dict[str, tuple[str, bytes]]
                     raise RequestError(f"{client!r}: the {key} image should be a .png file")
                 atomic_write_bytes(folder / f"frame.{key}.png", data)
                 names[f"frame.{key}.png"] = client
-            from gal_ppl.data.rgbd import check_frame_sizes, png_size
 
             w, h, _ = png_size(folder / "frame.color.png")
             cam = Camera(width=w, height=h, fx=_float(fields, "fx", 525.0), fy=_float(fields, "fy", 525.0),
@@ -89,12 +91,8 @@ def save_upload(session: Any, uploads: Path, parts: dict[str, tuple[str, bytes]]
                           depth_path=folder / "frame.depth.png", info={"uploaded": True})
             check_frame_sizes(scene, folder)
         if scene.cloud_path is not None:
-            from gal_ppl.perception.cloud_io import read_cloud
-
             read_cloud(scene.cloud_path)
         else:
-            from gal_ppl.data.rgbd import load_frame
-
             load_frame(scene)
         scene = featurize_scene(scene, session.model.extractor)
         if not scene.objects:

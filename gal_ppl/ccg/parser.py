@@ -421,7 +421,7 @@ class Parser(Estimator):
         Passing ``passes``, ``learning_rate`` (``lr``) or ``seed`` here still overrides them for
         this fit, with a :class:`DeprecationWarning`: set them with the constructor or
         :meth:`set_params` instead."""
-        from gal_ppl.ccg.learn import fit_supervised  # noqa: PLC0415  (learn imports this module)
+        from gal_ppl.ccg.learn import fit_supervised  # noqa: PLC0415  cycle: ccg.learn imports this module
 
         given = {k: v for k, v in (("passes", passes), ("learning_rate", learning_rate), ("seed", seed),
                                    ("lr", lr)) if v is not None}

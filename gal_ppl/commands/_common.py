@@ -161,7 +161,7 @@ def strategy_and_model(args: argparse.Namespace):
     """What ``gal predict`` and ``gal evaluate`` start with: one torch thread setting, the
     strategy of ``--inference`` and the model folder ``MODEL`` loaded."""
     set_threads()
-    from gal_ppl.joint import JointModel  # noqa: PLC0415  (torch: not on gal --help's path)
+    from gal_ppl.joint import JointModel  # noqa: PLC0415  off gal --help's path
 
     return strategy_from_args(args.inference), JointModel.load(args.model)
 

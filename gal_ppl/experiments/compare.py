@@ -181,10 +181,10 @@ def compare_strategies(problem, specs: Sequence[str | Any], reference: str | Any
             out.append(ref_row)
             continue
         row, post = _run(spec, problem)
-        if post is not None and ref_post is not None and row.error is None:
-            if math.isfinite(row.log_likelihood) and math.isfinite(ref_row.log_likelihood):
-                for k, v in posterior_errors(post.z, post.w, ref_post.z, ref_post.w).items():
-                    setattr(row, k, v)
+        if (post is not None and ref_post is not None and row.error is None
+                and math.isfinite(row.log_likelihood) and math.isfinite(ref_row.log_likelihood)):
+            for k, v in posterior_errors(post.z, post.w, ref_post.z, ref_post.w).items():
+                setattr(row, k, v)
         out.append(row)
     return out
 

@@ -38,16 +38,16 @@ def figure4(res: dict, path: Path) -> str:
     plt = _plt()
     fig4, paper = res["figure4"], res["paper"]
     fig, axes = plt.subplots(1, 3, figsize=(11, 3.6), sharey=True)
-    for ax, (key, title) in zip(axes, MEASURES):
+    for ax, (key, title) in zip(axes, MEASURES, strict=True):
         x = np.arange(len(SYSTEMS))
         ours = [fig4[s]["mean"][key]["mean"] for s, _ in SYSTEMS]
         sd = [fig4[s]["mean"][key]["std"] for s, _ in SYSTEMS]
         theirs = [paper[s][key] for s, _ in SYSTEMS]
         ax.bar(x - 0.2, ours, 0.4, yerr=sd, capsize=3, color="#3b6ea8", label="gal-ppl (toys)")
         ax.bar(x + 0.2, theirs, 0.4, color="#c9c9c9", edgecolor="#777777", hatch="//", label="paper")
-        for xi, v in zip(x, ours):
+        for xi, v in zip(x, ours, strict=True):
             ax.text(xi - 0.2, v + 0.02, f"{v:.2f}", ha="center", fontsize=8)
-        for xi, v in zip(x, theirs):
+        for xi, v in zip(x, theirs, strict=True):
             ax.text(xi + 0.2, v + 0.02, f"{v:.2f}", ha="center", fontsize=8, color="#555555")
         ax.set_xticks(x, [n.replace(" ", "\n") for _, n in SYSTEMS], fontsize=9)
         ax.set_title(title)

@@ -27,6 +27,7 @@ the object store).
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata as md
 import platform
 import time
@@ -84,10 +85,8 @@ class PaperConfig:
 def versions() -> dict[str, str]:
     out = {"python": platform.python_version(), "platform": platform.platform()}
     for pkg in ("gal-ppl", "torch", "pyro-ppl", "numpy", "open3d-cpu", "open3d", "matplotlib"):
-        try:
+        with contextlib.suppress(md.PackageNotFoundError):
             out[pkg] = md.version(pkg)
-        except md.PackageNotFoundError:
-            pass
     return out
 
 
@@ -189,7 +188,7 @@ def execute(task_list: list[dict], jobs: int = 1, progress: bool = True, desc: s
     done = None if on_done is None else (lambda i, r: on_done(r))
     out = ex.map(T.run_task, task_list, data=data, ticks=[T.ticks(t) for t in task_list],
                  progress=progress, desc=desc, on_done=done)
-    return {t["name"]: r for t, r in zip(task_list, out)}
+    return {t["name"]: r for t, r in zip(task_list, out, strict=True)}
 
 
 def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool = True,

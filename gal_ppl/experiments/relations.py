@@ -58,6 +58,8 @@ from gal_ppl.synth.benchmark import data_home, ensure_benchmark
 DEFAULT_INITIAL = ("red", "green", "blue", "yellow", "orange", "purple", "cube", "cylinder", "triangle",
                    "arch", "sphere", "brick", "left_of", "right_of", "in_front_of")
 DEFAULT_LEARN = ("behind", "near")
+#: a classifier's P(r(a, b)) above this: it says the relation holds (and a label 1 is above it)
+DECIDED = 0.5
 
 __all__ = ["RelationsConfig", "RelationsBlocked", "check_support", "relation_split", "scene_folds",
            "run_relations"]
@@ -160,7 +162,7 @@ def scene_folds(data: Dataset, cfg: RelationsConfig) -> tuple[list[set[str]], li
     if not cfg.leave_one_scene_out:
         rng = np.random.default_rng(cfg.seed)
         order = [scenes[i] for i in rng.permutation(len(scenes))]
-        return [set(order[:max(1, int(round(cfg.test_fraction * len(scenes))))])], []
+        return [set(order[:max(1, int(round(cfg.test_fraction * len(scenes))))])], []  # noqa: RUF046  a numpy fraction
     folds, skipped = [], []
     for sid in scenes:
         init, _, test = relation_split(data, cfg.initial, {sid})
@@ -200,8 +202,8 @@ def learned_relation_accuracy(model, data: Dataset, test: Sequence[Example], wor
         x, y = relation_training_set(data, test, rel)
         with torch.no_grad():
             p = model.bank.probs({data.attributes[rel]: x}, [const])[:, 0].numpy()
-        out[rel] = {"word": word, "constant": const, "accuracy": float(((p > 0.5) == (y > 0.5)).mean()),
-                    "pairs": int(len(y))}
+        out[rel] = {"word": word, "constant": const, "accuracy": float(((p > DECIDED) == (y > DECIDED)).mean()),
+                    "pairs": len(y)}
     return out
 
 

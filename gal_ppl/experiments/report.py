@@ -78,7 +78,7 @@ def _figure5(res: dict) -> list[str]:
     extra = " strongest of all its lexemes |" if strongest else ""
     out = ["| word | " + " | ".join(t["columns"]) + " |" + extra,
            "| --- |" + " --- |" * (len(t["columns"]) + bool(strongest))]
-    for w, row in zip(t["words"], t["weights"]):
+    for w, row in zip(t["words"], t["weights"], strict=True):
         best = max((v for v in row if v is not None), default=None)
         cells = ["–" if v is None else (f"**{v:.2f}**" if v == best else f"{v:.2f}") for v in row]
         if strongest:
@@ -146,7 +146,7 @@ def render(res: dict) -> str:
             j = p["joint"]
             L.append(f"| {p['init_sentences']} | {_f(j['precision'])} | {_f(j['recall'])} | **{_f(j['f1'])}** | "
                      f"{_f(p['language_only']['f1'])} |")
-        L += ["", "One split, one run (seed %d) a point; the largest point is joint run 0." % cfg["seed"], "",
+        L += ["", f"One split, one run (seed {cfg['seed']:d}) a point; the largest point is joint run 0.", "",
               "![Figure 6](figure6.png)", ""]
     if "synonyms" in res:
         s = res["synonyms"]

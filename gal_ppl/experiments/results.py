@@ -24,6 +24,12 @@ AVERAGING = ("Micro over objects (headline): P = TP/(TP+FP), R = TP/(TP+FN), F1 
              "selection) over all examples, averaged over examples, then over runs.")
 
 
+#: the paper's joint-model F1 on its Kinect data (Matuszek et al. 2012, Figure 4)
+PAPER_JOINT_F1 = 0.76
+#: the language-only baseline's recall stays below this in the paper (it often selects nothing)
+LANGUAGE_ONLY_RECALL = 0.3
+
+
 def summarise(scores: list[dict]) -> dict[str, Any]:
     return {"runs": scores, "mean": average_runs([SelectionScores(**s) for s in scores])}
 
@@ -111,9 +117,9 @@ def checks(fig4: dict) -> dict[str, Any]:
     """The issue's acceptance checks on Figure 4 (micro F1, means over runs)."""
     f = {k: fig4[k]["mean"]["f1"]["mean"] for k in ("joint", "vision_only", "language_only")}
     r_lang = fig4["language_only"]["mean"]["recall"]["mean"]
-    out = {"joint_f1_at_least_paper": f["joint"] >= 0.76,
+    out = {"joint_f1_at_least_paper": f["joint"] >= PAPER_JOINT_F1,
            "joint_beats_vision_only": f["joint"] > f["vision_only"],
            "vision_only_beats_language_only": f["vision_only"] > f["language_only"],
-           "language_only_recall_below_0.3": r_lang < 0.3}
+           "language_only_recall_below_0.3": r_lang < LANGUAGE_ONLY_RECALL}
     out["all"] = all(out.values())
     return out

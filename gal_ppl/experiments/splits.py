@@ -42,7 +42,7 @@ def paper_split(data: Dataset, seed: int = 0, initial: Sequence[str] = INITIAL,
     scenes = sorted(data.scenes)
     rng = np.random.default_rng([int(seed), 20120626])
     order = [scenes[i] for i in rng.permutation(len(scenes))]
-    n_test = max(1, int(round(test_fraction * len(scenes)))) if len(scenes) > 1 else 0
+    n_test = max(1, int(round(test_fraction * len(scenes)))) if len(scenes) > 1 else 0  # noqa: RUF046  a numpy fraction
     test_scenes, train_scenes = sorted(order[:n_test]), sorted(order[n_test:])
     tr, te = set(train_scenes), set(test_scenes)
     init_set = set(initial)

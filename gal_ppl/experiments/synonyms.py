@@ -55,7 +55,7 @@ def synonym_split(data: Dataset, split: PaperSplit, initial: Sequence[str] = INI
             toks = _tokens(surface)
             if attr in counts and len(toks) == 1:
                 counts[attr][toks[0]] += 1
-    for a, c in counts.items():  # count plurals with their singular (balls -> ball)
+    for c in counts.values():  # count plurals with their singular (balls -> ball)
         for w in sorted(c, key=len, reverse=True):
             for suffix in ("es", "s"):
                 stem = w[: -len(suffix)]

@@ -44,7 +44,7 @@ _PROGRESS = None  # a multiprocessing queue in workers (see init_worker)
 
 def init_worker(queue=None) -> None:
     """Pool initializer: one torch thread (3-4x faster for small Pyro programs on 2 cores) and the progress queue."""
-    global _PROGRESS
+    global _PROGRESS  # noqa: PLW0603  the worker process's queue, set once by the pool initializer
 
     torch.set_num_threads(1)
     _PROGRESS = queue

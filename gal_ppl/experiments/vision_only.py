@@ -151,7 +151,7 @@ class ThesaurusBaseline:
         ok = np.ones(len(scene.objects), dtype=bool)
         for s in sets:
             ok &= self.fires(scene, s)
-        return [o.id for o, k in zip(scene.objects, ok) if k]
+        return [o.id for o, k in zip(scene.objects, ok, strict=True) if k]
 
     def evaluate(self, data: Dataset, examples: Sequence[Example]):
         """``(SelectionScores, rows)`` as :func:`gal_ppl.evaluation.evaluate_model` returns."""

@@ -11,7 +11,6 @@ them with torch from each derivation's feature indices, so autograd reaches
 
 from __future__ import annotations
 
-import re
 import warnings
 from types import MappingProxyType
 from typing import Callable
@@ -21,6 +20,8 @@ import torch
 
 from gal_ppl.ccg.cache import SEEN, TOO_LARGE, CachedChart, ChartCache
 from gal_ppl.ccg.chart import ChartTooLarge, Item, build_chart, cky, score_roots
+from gal_ppl.ccg.io import load_parser, save_parser
+from gal_ppl.ccg.learn import fit_supervised
 from gal_ppl.ccg.lexicon import (
     EMPTY_TEMPLATES,
     RELATION,
@@ -33,19 +34,12 @@ from gal_ppl.ccg.lexicon import (
 from gal_ppl.ccg.model import FeatureIndex, root_feature_names
 from gal_ppl.ccg.result import Derivation, ParseResult
 from gal_ppl.ccg.reuse import BeamReuse
+from gal_ppl.ccg.tokens import tokenize
 from gal_ppl.errors import GalError
 from gal_ppl.estimator import Estimator, learned_alias, renamed_argument
 from gal_ppl.logic import Expr
 
 __all__ = ["Parser", "ParseResult", "Derivation", "tokenize"]
-
-_TOKEN = re.compile(r"[^\W_]+(?:['\-][^\W_]+)*", re.UNICODE)
-
-
-def tokenize(sentence: str) -> list[str]:
-    """Lower-cased words; punctuation dropped, inner hyphens and apostrophes kept (half-pipe)."""
-    return [t.lower() for t in _TOKEN.findall(sentence)]
-
 
 class Parser(Estimator):
     """A FUBL-style probabilistic CCG parser with a factored lexicon.
@@ -257,6 +251,12 @@ class Parser(Estimator):
         self._w_of, self._w_version = w, w._version
         return self._w_list
 
+    def _weight_array(self) -> np.ndarray:
+        """The weights as a float64 numpy array, kept up to date in place as :meth:`_weight_list`
+        (read it at once: the next change of weights overwrites it)."""
+        self._weight_list()
+        return self._w_copy
+
     def lexical_items(self, words: tuple[str, ...], keep: Callable[[Lexeme], bool] | None = None):
         """The lexical items of ``words``: ``(category, lf, score, features, label)`` for every
         lexeme of these words (that ``keep`` accepts) in every template it fits."""
@@ -402,7 +402,7 @@ class Parser(Estimator):
     def reuse_stats(self) -> dict[str, int]:
         """What the beam reuse did (:class:`~gal_ppl.ccg.reuse.BeamReuse`): parses answered
         with unchanged weights (``same``) or a proved beam (``proved``), fresh parses recorded
-        and why (``new``, ``beam``, ``forms``), and the records held now."""
+        and why (``new``; rebuilds: ``bound``, ``tie``, ``lexicon``), and the records held now."""
         return dict(self._reuse.stats, entries=len(self._reuse))
 
     @property
@@ -421,8 +421,6 @@ class Parser(Estimator):
         Passing ``passes``, ``learning_rate`` (``lr``) or ``seed`` here still overrides them for
         this fit, with a :class:`DeprecationWarning`: set them with the constructor or
         :meth:`set_params` instead."""
-        from gal_ppl.ccg.learn import fit_supervised  # noqa: PLC0415  cycle: ccg.learn imports this module
-
         given = {k: v for k, v in (("passes", passes), ("learning_rate", learning_rate), ("seed", seed),
                                    ("lr", lr)) if v is not None}
         if given:
@@ -430,20 +428,20 @@ class Parser(Estimator):
                           "data; give the schedule to Parser(...) or set_params", DeprecationWarning,
                           stacklevel=2)
         rate = learning_rate if learning_rate is not None else lr if lr is not None else self.learning_rate
-        fit_supervised(self, pairs, passes=self.passes if passes is None else passes, learning_rate=rate,
-                       seed=self.seed if seed is None else seed)
+        reuse, self.reuse_size = self.reuse_size, 0  # the lexicon grows at every step: parse afresh
+        try:
+            fit_supervised(self, pairs, passes=self.passes if passes is None else passes, learning_rate=rate,
+                           seed=self.seed if seed is None else seed)
+        finally:
+            self.reuse_size = reuse
         return self
 
     def save(self, directory) -> None:
-        from gal_ppl.ccg.io import save_parser
-
         save_parser(self, directory)
 
     @classmethod
     def load(cls, directory) -> "Parser":
-        from gal_ppl.ccg.io import load_parser
-
-        return load_parser(directory)
+        return load_parser(directory, cls)
 
 
 class _ScratchScorer:

@@ -28,7 +28,7 @@ def learner_parser():
     """A parser trained on six attributes, then given the online learner's new-word lexicon:
     three new constants per channel, every unseen word paired with every constant and none."""
     torch.manual_seed(0)
-    p = Parser().fit([(s, z) for s, z, _ in sample_descriptions(120, *SIX, seed=0)], passes=2, seed=0)
+    p = Parser(passes=2, seed=0).fit([(s, z) for s, z, _ in sample_descriptions(120, *SIX, seed=0)])
     p.cache_size = 4096  # off by default
     sentences = [s for s, _, _ in sample_descriptions(25, *OTHER, seed=3)]
     new = [f"NEW{i}" for i in range(6)]
@@ -241,7 +241,7 @@ RELATIONAL = [
 
 def test_reuse_on_relational_and_negated_language():
     """Relation phrases (multi-word lexemes, ∃) and negation: the reused parse is the fresh one."""
-    p = Parser(reuse_size=64).fit(RELATIONAL, passes=4, seed=0)
+    p = Parser(reuse_size=64, passes=4, seed=0).fit(RELATIONAL)
     sentences = [s for s, _ in RELATIONAL] + ["the red ball left of the green cube", "the cubes that are not red"]
     w = p.weights.detach().clone()
     answered = 0

@@ -30,7 +30,7 @@ def learner_parser():
     channel, every unseen word paired with every new constant, every known meaning and none,
     and the unseen bigrams paired with the new constants (multi-word lexemes)."""
     torch.manual_seed(0)
-    p = Parser().fit([(s, z) for s, z, _ in sample_descriptions(120, *SIX, seed=0)], passes=2, seed=0)
+    p = Parser(passes=2, seed=0).fit([(s, z) for s, z, _ in sample_descriptions(120, *SIX, seed=0)])
     sentences = [s for s, _, _ in sample_descriptions(30, *OTHER, seed=3)] + [
         "the red cube next to the yellow cylinder", "a red", "cube", "purple", "the the the red blue cube arch"]
     new = [f"NEW{i}" for i in range(6)]

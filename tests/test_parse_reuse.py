@@ -27,8 +27,7 @@ def parser():
     unseen word of the other six attributes' sentences paired with three new constants per
     channel, every known meaning and none, all at weight 0), with the reuse on."""
     torch.manual_seed(0)
-    p = Parser(reuse_size=4096).fit([(s, z) for s, z, _ in sample_descriptions(120, *SIX, seed=0)],
-                                    passes=2, seed=0)
+    p = Parser(reuse_size=4096, passes=2, seed=0).fit([(s, z) for s, z, _ in sample_descriptions(120, *SIX, seed=0)])
     pool = [s for s, _, _ in sample_descriptions(200, *OTHER, seed=5)]
     new = [f"NEW{i}" for i in range(6)]
     for i, c in enumerate(new):

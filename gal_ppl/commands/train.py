@@ -43,6 +43,13 @@ def add_arguments(p):
     p.add_argument("--new", type=_new_count, default=3, metavar="K|auto",
                    help="new classifiers per channel (default 3); 'auto': one per unknown word on "
                         "every channel of the model, so distinct new words need not share one")
+    p.add_argument("--mstep", choices=("sgd", "laplace"), default="sgd",
+                   help="classifier M-step: sgd (default, the paper's) or laplace (incremental EM "
+                        "to the Laplace MAP; docs/model.md)")
+    p.add_argument("--window", type=positive_int, default=4096, metavar="N",
+                   help="laplace: lessons kept (default 4096)")
+    p.add_argument("--refit-every", type=positive_int, default=8, metavar="K",
+                   help="laplace: updates between refits (default 8)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in MODEL2")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -60,6 +67,15 @@ def _online_em():
     from gal_ppl.learning import OnlineEM  # noqa: PLC0415  off gal --help's path
 
     return OnlineEM
+
+
+def _msteps(args):
+    if getattr(args, "mstep", "sgd") != "laplace":
+        return None
+    from gal_ppl.learning.laplace_mstep import LaplaceMStep
+
+    return [LaplaceMStep(max_lessons=args.window, refit_every=args.refit_every, estep="stored",
+                         labels="hard", classifiers="all")]
 
 
 def run(args) -> int:
@@ -81,7 +97,7 @@ def run(args) -> int:
                            decay=args.decay, seed=args.seed,
                            new_classifiers=("auto" if args.new == "auto" else
                                             {"color": args.new, "shape": args.new}),
-                           progress=not args.quiet, checkpoint=args.out,
+                           progress=not args.quiet, checkpoint=args.out, msteps=_msteps(args),
                            batch_size=_protocol_batch_size() if args.batch_size is None else args.batch_size)
         if args.resume and OnlineEM.load_state(args.out) is not None:
             model, learner = learner.resume(args.out, ds)

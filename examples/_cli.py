@@ -23,7 +23,7 @@ import re
 import sys
 from pathlib import Path
 
-__all__ = ["in_notebook", "command_line"]
+__all__ = ["command_line", "in_notebook"]
 
 _CELL = re.compile(r'^# %% tags=\["parameters"\]\s*$')
 _LINE = re.compile(r"^([a-z_][a-z0-9_]*)\s*=\s*(.+?)(?:\s+#\s*(.*))?$")

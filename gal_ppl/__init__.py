@@ -18,4 +18,4 @@ __version__ = "0.1.0"
 
 from gal_ppl.errors import DataError, GalError  # noqa: E402  (light, no heavy deps)
 
-__all__ = ["__version__", "GalError", "DataError"]
+__all__ = ["DataError", "GalError", "__version__"]

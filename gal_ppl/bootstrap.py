@@ -19,7 +19,8 @@ notation or a kind of form its templates cannot build).
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -32,8 +33,14 @@ from gal_ppl.joint import JointModel
 from gal_ppl.logic import canonical, parse_lf
 from gal_ppl.perception import ClassifierBank
 
-__all__ = ["BootstrapError", "bootstrap", "supervised_examples", "classifier_training_set",
-           "relation_training_set", "unreached_examples"]
+__all__ = [
+    "BootstrapError",
+    "bootstrap",
+    "classifier_training_set",
+    "relation_training_set",
+    "supervised_examples",
+    "unreached_examples",
+]
 
 
 class BootstrapError(GalError):

@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -412,7 +413,7 @@ class JointModel:
         return root
 
     @classmethod
-    def load(cls, root: str | Path) -> "JointModel":
+    def load(cls, root: str | Path) -> JointModel:
         """Read a model folder written by :meth:`save`, checking its format version and fields.
 
         When ``root`` is missing but a complete ``.<name>.old-*`` of it exists (a save killed

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import io
 import textwrap
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -26,9 +26,21 @@ from gal_ppl.data.files import atomic_write_bytes
 from gal_ppl.data.model import truth_set
 from gal_ppl.logic import And, App, Const, Exists, Lam, atom_key, beta_normal, holds, is_attribute_atom
 
-__all__ = ["draw_objects", "outline", "masks_from_labels", "depth_to_rgb", "save_png", "draw_relations",
-           "relied_pairs", "object_table", "format_table", "draw_table", "true_pairs", "pair_text",
-           "model_world"]
+__all__ = [
+    "depth_to_rgb",
+    "draw_objects",
+    "draw_relations",
+    "draw_table",
+    "format_table",
+    "masks_from_labels",
+    "model_world",
+    "object_table",
+    "outline",
+    "pair_text",
+    "relied_pairs",
+    "save_png",
+    "true_pairs",
+]
 
 #: outline colours: ordinary objects, highlighted (target) objects
 PLAIN = (255, 255, 255)

@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import importlib
 import warnings
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from gal_ppl.errors import GalError
 from gal_ppl.inference.base import (
@@ -30,10 +31,18 @@ from gal_ppl.inference.base import (
 )
 
 __all__ = [
-    "InferenceStrategy", "Posterior", "Prediction",
-    "InferenceError", "UnsupportedProblem", "ZeroProbability", "UnknownStrategy",
+    "InferenceError",
+    "InferenceStrategy",
+    "Posterior",
+    "Prediction",
+    "UnknownStrategy",
+    "UnsupportedProblem",
+    "ZeroProbability",
+    "available_strategies",
     "expected_complete_log_likelihood",
-    "get_strategy", "parse_strategy_spec", "register_strategy", "available_strategies",
+    "get_strategy",
+    "parse_strategy_spec",
+    "register_strategy",
 ]
 
 # The learner moved to its own layer, ``gal_ppl.learning``, above the strategies (it uses

@@ -41,7 +41,7 @@ from gal_ppl.grounding.coupled_plan import MAX_COST
 from gal_ppl.inference.base import InferenceStrategy, Posterior, Prediction, UnsupportedProblem
 from gal_ppl.inference.exact import ExactStrategy
 
-__all__ = ["AffordableExact", "CHEAP_COST", "NEGLIGIBLE", "check_fraction"]
+__all__ = ["CHEAP_COST", "NEGLIGIBLE", "AffordableExact", "check_fraction"]
 
 #: forms costlier than this (tensor elements) may be dropped when their prior is negligible
 CHEAP_COST = 2.0 ** 16

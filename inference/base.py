@@ -37,9 +37,15 @@ from gal_ppl.grounding import GroundingProblem
 from gal_ppl.protocols import StrategyLike
 
 __all__ = [
-    "InferenceError", "UnsupportedProblem", "ZeroProbability",
-    "Posterior", "Prediction", "InferenceStrategy",
-    "expected_complete_log_likelihood", "require_target", "zero_posterior",
+    "InferenceError",
+    "InferenceStrategy",
+    "Posterior",
+    "Prediction",
+    "UnsupportedProblem",
+    "ZeroProbability",
+    "expected_complete_log_likelihood",
+    "require_target",
+    "zero_posterior",
 ]
 
 

@@ -53,7 +53,7 @@ from gal_ppl.inference.base import (
     zero_posterior,
 )
 
-__all__ = ["ExactStrategy", "PREDICT_SET_COST"]
+__all__ = ["PREDICT_SET_COST", "ExactStrategy"]
 
 #: the largest lifted cost of one candidate set scored by the prediction's local search
 PREDICT_SET_COST = 2.0 ** 18

@@ -34,7 +34,7 @@ import torch
 from gal_ppl.grounding import GroundingProblem
 from gal_ppl.inference.base import Prediction
 
-__all__ = ["search_selection", "all_subsets"]
+__all__ = ["all_subsets", "search_selection"]
 
 
 def all_subsets(m: int, start: int = 0, stop: int | None = None) -> torch.Tensor:

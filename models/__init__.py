@@ -26,9 +26,20 @@ from gal_ppl.models.collapsed import CollapsedStory
 from gal_ppl.models.joint import JointStory
 from gal_ppl.models.relational import RelationalStory
 
-__all__ = ["Story", "JointStory", "CollapsedStory", "RelationalStory", "CompiledBeam", "UnsupportedForm",
-           "compile_beam", "deterministic_agreement", "log_truth", "object_log_likelihood",
-           "get_story", "STORIES"]
+__all__ = [
+    "STORIES",
+    "CollapsedStory",
+    "CompiledBeam",
+    "JointStory",
+    "RelationalStory",
+    "Story",
+    "UnsupportedForm",
+    "compile_beam",
+    "deterministic_agreement",
+    "get_story",
+    "log_truth",
+    "object_log_likelihood",
+]
 
 STORIES = {"joint": JointStory, "collapsed": CollapsedStory, "relational": RelationalStory}
 

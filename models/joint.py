@@ -30,7 +30,7 @@ import torch
 from gal_ppl.grounding import GroundingProblem, compile_beam
 from gal_ppl.models.base import Story
 
-__all__ = ["JointStory", "MAX_GLOBAL_W"]
+__all__ = ["MAX_GLOBAL_W", "JointStory"]
 
 MAX_GLOBAL_W = 40   # enumeration dims for w read by non-conjunctive forms (64 on CPU in all)
 

@@ -28,14 +28,15 @@ Example::
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import torch
 
 from gal_ppl.grounding import GroundingProblem
 
-__all__ = ["JointProgram", "Lesson", "register_parameters", "parameter_names"]
+__all__ = ["JointProgram", "Lesson", "parameter_names", "register_parameters"]
 
 PARSER_PARAM = "parser.weights"
 
@@ -104,7 +105,7 @@ class JointProgram:
             out += [pyro.param(w), pyro.param(b)]
         return out
 
-    def __call__(self, lesson: "Lesson | Sequence[Lesson]") -> "GroundingProblem | None | list":
+    def __call__(self, lesson: Lesson | Sequence[Lesson]) -> GroundingProblem | list | None:
         """One lesson's problem (None for an empty beam), or, for a minibatch (a list of
         lessons), the list of their problems; every parameter they read is read with
         ``pyro.param`` once."""

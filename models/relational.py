@@ -53,8 +53,13 @@ from gal_ppl.models.base import Story
 if TYPE_CHECKING:
     from pyro.poutine.runtime import InferDict
 
-__all__ = ["RelationalStory", "RelationalLayout", "relational_layout", "MAX_SHARED_ATOMS",
-           "MAX_ENUM_DIMS"]
+__all__ = [
+    "MAX_ENUM_DIMS",
+    "MAX_SHARED_ATOMS",
+    "RelationalLayout",
+    "RelationalStory",
+    "relational_layout",
+]
 
 #: default limit on the shared atoms the story enumerates jointly (2^16 rows)
 MAX_SHARED_ATOMS = 16

@@ -61,7 +61,7 @@ def test_forms_coupling_objects_are_refused_by_name():
 
 def test_chain_keeps_every_factor_linear_in_the_number_of_classifiers():
     """With K = 12 conjunctive classifiers no site's log-prob spans more than (z, a, w, a')."""
-    import pyro.poutine as poutine
+    from pyro import poutine
 
     forms = [f"λx.color(x,{ATTRS[i]}) ∧ shape(x,{ATTRS[(i + 3) % 12]})" for i in range(10)]
     forms = [parse_lf(f.replace("color(x,cube)", "shape(x,cube)")) for f in forms]

@@ -115,7 +115,7 @@ def test_single_form_beam_and_zero_probability(enum):
 def test_exists_is_an_or_chain_per_object():
     """The ∃ of a relational form is threaded through deterministic chain sites inside the
     objects plate (restriction 2), and the classifier read at y is shared (one site each)."""
-    import pyro.poutine as poutine
+    from pyro import poutine
 
     from gal_ppl.models import RelationalStory, get_story
 

@@ -93,9 +93,8 @@ def test_a_second_writer_is_refused_and_the_lock_is_reentrant(tmp_path):
     finally:
         proc.kill()
         proc.wait()
-    with output_lock(target):
-        with output_lock(target):  # the same process may take it again (save inside a command)
-            pass
+    with output_lock(target), output_lock(target):  # the same process may take it again (save inside a command)
+        pass
     assert not (tmp_path / ".out.lock").exists()
 
 

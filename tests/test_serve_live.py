@@ -124,7 +124,7 @@ def test_a_256_mib_chunked_body_is_cut_off_without_the_memory_growing(server):
             if not part:
                 break
             reply += part
-    except (ConnectionResetError, socket.timeout):
+    except (TimeoutError, ConnectionResetError):
         pass
     sock.close()
     peak = max(peak, rss_bytes(proc.pid))

@@ -155,7 +155,7 @@ def test_attribute_inventory():
                                 "cube", "cylinder", "triangle", "arch", "sphere", "brick"]
     assert set(COLORS) | set(SHAPES) == set(ATTRIBUTES)
     for a, words in SURFACE_WORDS.items():
-        assert len(words) >= 4 and words[0] == a or (a == "sphere" and "sphere" in words)
+        assert (len(words) >= 4 and words[0] == a) or (a == "sphere" and "sphere" in words)
         for w in words:
             assert not set(w.split()) & set(GENERIC_NOUNS), (a, w)
     assert sum(len(v) for v in sentences.FRAMES.values()) >= 25

@@ -9,6 +9,19 @@ from gal_ppl.ccg.model import FeatureIndex
 from gal_ppl.ccg.parser import Derivation, Parser, ParseResult
 from gal_ppl.ccg.tokens import tokenize
 
-__all__ = ["Category", "atomic", "combine", "parse_category", "FactoredLexicon", "Lexeme", "Template",
-           "induce_templates", "make_template", "FeatureIndex", "Derivation", "ParseResult", "Parser",
-           "tokenize"]
+__all__ = [
+           "Category",
+           "Derivation",
+           "FactoredLexicon",
+           "FeatureIndex",
+           "Lexeme",
+           "ParseResult",
+           "Parser",
+           "Template",
+           "atomic",
+           "combine",
+           "induce_templates",
+           "make_template",
+           "parse_category",
+           "tokenize",
+]

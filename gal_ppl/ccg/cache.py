@@ -39,7 +39,7 @@ the unpruned chart is 10 to 100 times the pruned one (median about 300 items, a 
 from __future__ import annotations
 
 from collections import OrderedDict
-from typing import Hashable
+from collections.abc import Hashable
 
 import numpy as np
 
@@ -47,7 +47,7 @@ from gal_ppl.ccg.category import category_rules
 from gal_ppl.ccg.chart import Item, _Chart
 from gal_ppl.logic import Expr
 
-__all__ = ["CachedChart", "ChartCache", "MARGIN", "SEEN", "TOO_LARGE"]
+__all__ = ["MARGIN", "SEEN", "TOO_LARGE", "CachedChart", "ChartCache"]
 
 _SLOW = object()  # the fast pass cannot decide: take the full one
 

@@ -29,8 +29,8 @@ class Category:
     name: str | None = None
     feature: str | None = None
     slash: str | None = None
-    result: "Category | None" = None
-    arg: "Category | None" = None
+    result: Category | None = None
+    arg: Category | None = None
     _h: int | None = field(default=None, compare=False, repr=False)
 
     @property

@@ -42,9 +42,25 @@ from gal_ppl.ccg.chart_items import (
 )
 from gal_ppl.logic import Expr
 
-__all__ = ["Item", "Scorer", "ChartTooLarge", "SET_TYPE", "attribute_constants", "cky", "cky_reference",
-           "chart_roots", "build_chart", "build_chart_reference", "lexical_fill", "skip_extensions",
-           "combine_span", "trailing_skips", "score_roots", "best_roots", "best_forms"]
+__all__ = [
+    "SET_TYPE",
+    "ChartTooLarge",
+    "Item",
+    "Scorer",
+    "attribute_constants",
+    "best_forms",
+    "best_roots",
+    "build_chart",
+    "build_chart_reference",
+    "chart_roots",
+    "cky",
+    "cky_reference",
+    "combine_span",
+    "lexical_fill",
+    "score_roots",
+    "skip_extensions",
+    "trailing_skips",
+]
 
 
 def _prune(items: list[Item], beam: int) -> list[Item]:
@@ -106,7 +122,7 @@ def chart_roots(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2
 
 def build_chart(tokens: list[str], scorer: Scorer, beam: int | None, max_words: int = 2,
                 allow_duplicates: bool = True, limit: int | None = None,
-                created: dict[int, int] | None = None) -> "_Chart":
+                created: dict[int, int] | None = None) -> _Chart:
     """The CKY chart of ``tokens``, span by span in order of length (see
     :func:`build_chart_reference`, whose chart this is). With a ``beam`` and no ``limit`` or
     ``created`` it is built the fast way (the pruned spans without making the items they drop)."""
@@ -117,7 +133,7 @@ def build_chart(tokens: list[str], scorer: Scorer, beam: int | None, max_words: 
 
 def build_chart_reference(tokens: list[str], scorer: Scorer, beam: int | None, max_words: int = 2,
                           allow_duplicates: bool = True, limit: int | None = None,
-                          created: dict[int, int] | None = None) -> "_Chart":
+                          created: dict[int, int] | None = None) -> _Chart:
     """The CKY chart of ``tokens``, span by span in order of length.
 
     The steps for each span: the lexical fill (:func:`lexical_fill`), skipped words

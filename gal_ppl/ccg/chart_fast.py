@@ -31,13 +31,14 @@ interned object and each :class:`IdentityMemo` checks the objects it was asked a
 from __future__ import annotations
 
 from bisect import insort
-from typing import Callable, Hashable, NamedTuple
+from collections.abc import Callable, Hashable
+from typing import NamedTuple
 
 from gal_ppl.ccg.category import Category, apply_lf, category_rules, compose_lf, intern_category
 from gal_ppl.ccg.chart_items import Item, Scorer, _Chart, _is_set, _logsumexp, attribute_constants
 from gal_ppl.logic import Expr
 
-__all__ = ["Candidate", "Node", "IdentityMemo"]
+__all__ = ["Candidate", "IdentityMemo", "Node"]
 
 
 class Candidate(NamedTuple):
@@ -48,8 +49,8 @@ class Candidate(NamedTuple):
     rule: str                        # "lex", "skip", "skip>", "<skip", ">", "<", ">B", "<B"
     cat: Category | None             # None for a skip run
     lf: Expr | None
-    left: "Node | None"              # children (None for a leaf)
-    right: "Node | None"
+    left: Node | None              # children (None for a leaf)
+    right: Node | None
     shared: bool                     # the children share a constant: + dup_constant
     feats: tuple[int, ...] | None    # a leaf's features (None: the children's, see _feats)
     label: object                    # a leaf's ("lex", lexeme, template) or ("skip", word)
@@ -64,8 +65,8 @@ class Node(NamedTuple):
     rule: str
     cat: Category | None
     lf: Expr | None
-    left: "Node | None"
-    right: "Node | None"
+    left: Node | None
+    right: Node | None
     shared: bool
     feats: tuple[int, ...] | None
     label: object
@@ -86,7 +87,7 @@ class IdentityMemo:
     (an id can be reused once its object is gone). Cleared when it outgrows ``limit``. The
     hottest loop (:func:`_span`) reads ``table`` itself."""
 
-    __slots__ = ("table", "limit", "make")
+    __slots__ = ("limit", "make", "table")
 
     def __init__(self, make: Callable, limit: int = 200_000):
         self.table: dict[Hashable, tuple] = {}
@@ -465,7 +466,7 @@ class _RootItem(Item):
     learner only needs a root's features). ``node`` holds the tree's nodes alive, which the
     memos (shared by the roots of one parse, so shared parts stay shared) are keyed by."""
 
-    __slots__ = ("_node", "_memos")
+    __slots__ = ("_memos", "_node")
 
     def __init__(self, cat, lf, score, feats, rule, kids, start, end, label, consts, node, memos):
         super().__init__(cat, lf, score, feats, rule, kids, start, end, label, consts)

@@ -12,14 +12,14 @@ from gal_ppl.ccg.category import Category
 from gal_ppl.logic import Expr, fn, is_attribute_atom
 from gal_ppl.logic.types import E, T
 
-__all__ = ["Item", "Scorer", "ChartTooLarge", "SET_TYPE", "attribute_constants"]
+__all__ = ["SET_TYPE", "ChartTooLarge", "Item", "Scorer", "attribute_constants"]
 
 #: the type of a parse: a set of objects, ``<e,t>``
 SET_TYPE = fn(E, T)
 
 
 class Item:
-    __slots__ = ("cat", "lf", "score", "feats", "rule", "kids", "start", "end", "label", "consts")
+    __slots__ = ("cat", "consts", "end", "feats", "kids", "label", "lf", "rule", "score", "start")
 
     def __init__(self, cat, lf, score, feats, rule, kids, start, end, label=None, consts=None):
         self.cat: Category | None = cat
@@ -27,7 +27,7 @@ class Item:
         self.score: float = score
         self.feats: tuple[int, ...] = feats
         self.rule: str = rule
-        self.kids: tuple["Item", ...] = kids
+        self.kids: tuple[Item, ...] = kids
         self.start, self.end = start, end
         self.label = label      # leaves: ("lex", lexeme, template) or ("skip", word)
         if consts is None:

@@ -61,7 +61,7 @@ class Replay:
     ``why`` it refused (``"bound"``: a dropped piece reaches a cut; ``"tie"``: two root
     derivations tie)."""
 
-    __slots__ = ("rows", "scores", "forms", "why")
+    __slots__ = ("forms", "rows", "scores", "why")
 
     def __init__(self, rows=None, scores=None, forms: tuple = (), why: str | None = None):
         self.rows, self.scores, self.forms, self.why = rows, scores, forms, why

@@ -56,8 +56,8 @@ RELATION_TEMPLATES = (("(N\\N)/N", "λg.λf.λx.f(x) ∧ ∃y.#0(x,y) ∧ g(y)")
 NEGATION_TEMPLATES = (("(N\\N)/N", "λg.λf.λx.f(x) ∧ ¬g(x)"), ("N/N", "λg.λx.¬g(x)"))
 
 
-@functools.lru_cache(maxsize=None)
-def relation_templates() -> tuple["Template", ...]:
+@functools.cache
+def relation_templates() -> tuple[Template, ...]:
     """:data:`RELATION_TEMPLATES` as templates (made once)."""
     return tuple(make_template(cat, lf) for cat, lf in RELATION_TEMPLATES)
 
@@ -162,7 +162,7 @@ def factor(z: Expr) -> tuple[Expr, tuple[str, ...]]:
     return walk(z), tuple(consts)
 
 
-def _unary_templates(v: Var, atoms, max_slots: int, out: dict[str, "Template"]) -> None:
+def _unary_templates(v: Var, atoms, max_slots: int, out: dict[str, Template]) -> None:
     """``N : λv.∧S`` and ``N/N``, ``N\\N : λf.λv.f(v) ∧ (∧S)`` for every set ``S`` of at most
     ``max_slots`` of ``atoms`` (attribute atoms of ``v``), constants factored out."""
     f = Var("f", fn(E, T))

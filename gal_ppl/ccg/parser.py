@@ -12,8 +12,8 @@ them with torch from each derivation's feature indices, so autograd reaches
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable, Iterable
 from types import MappingProxyType
-from typing import Callable, Iterable
 
 import numpy as np
 import torch
@@ -39,7 +39,7 @@ from gal_ppl.errors import GalError
 from gal_ppl.estimator import Estimator, learned_alias, renamed_argument
 from gal_ppl.logic import Expr
 
-__all__ = ["Parser", "ParseResult", "Derivation", "tokenize"]
+__all__ = ["Derivation", "ParseResult", "Parser", "tokenize"]
 
 class Parser(Estimator):
     """A FUBL-style probabilistic CCG parser with a factored lexicon.
@@ -449,7 +449,7 @@ class Parser(Estimator):
         save_parser(self, directory)
 
     @classmethod
-    def load(cls, directory) -> "Parser":
+    def load(cls, directory) -> Parser:
         return load_parser(directory, cls)
 
 

@@ -36,7 +36,7 @@ from gal_ppl.ccg.chart_fast import (
 )
 from gal_ppl.ccg.chart_items import Scorer
 
-__all__ = ["record_chart", "RecordedChart"]
+__all__ = ["RecordedChart", "record_chart"]
 
 
 class RecordedChart(_FastChart):

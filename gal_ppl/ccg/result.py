@@ -35,7 +35,7 @@ class Derivation:
     category: str | None
     logical_form: Expr | None
     rule: str
-    children: list["Derivation"] = field(default_factory=list)
+    children: list[Derivation] = field(default_factory=list)
     lexeme: Lexeme | None = None
     template: str | None = None
 
@@ -54,7 +54,7 @@ class Derivation:
 class ParseResult:
     """The beam for one sentence: distinct canonical logical forms, best first."""
 
-    def __init__(self, parser: "Parser", sentence: str, tokens: list[str], roots: list[Item],
+    def __init__(self, parser: Parser, sentence: str, tokens: list[str], roots: list[Item],
                  reason: str | None = None, truncated: list[str] | None = None,
                  scores: list[float] | None = None):
         self.parser = parser
@@ -113,7 +113,7 @@ class ParseResult:
         state.update(_best_roots=self._best, _resolve_best=None)
         return state
 
-    def _reused(self, resolve_best) -> "ParseResult":
+    def _reused(self, resolve_best) -> ParseResult:
         """A copy (the same forms, derivations and index tensors) whose best derivations are
         found by ``resolve_best()`` when first asked for."""
         out = object.__new__(ParseResult)
@@ -181,7 +181,7 @@ def _lse(xs: list[float]) -> float:
     return m + math.log(sum(math.exp(x - m) for x in xs))
 
 
-def _to_derivation(it: Item, tokens: list[str], parser: "Parser") -> Derivation:
+def _to_derivation(it: Item, tokens: list[str], parser: Parser) -> Derivation:
     words = tuple(tokens[it.start:it.end])
     if it.is_skip:
         return Derivation(words, None, None, "skip")

@@ -24,7 +24,8 @@ the two give the same forms, log-probabilities (1e-9), gradients and best deriva
 from __future__ import annotations
 
 from collections import OrderedDict
-from typing import TYPE_CHECKING, Hashable
+from collections.abc import Hashable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -43,8 +44,19 @@ class _Record:
     """One sentence's recorded chart (its forest once built), the lexicon it was read with,
     and its last answer."""
 
-    __slots__ = ("chart", "tokens", "max_words", "beam", "forest", "version", "signature", "last_w",
-                 "last_rows", "result", "w0")
+    __slots__ = (
+        "beam",
+        "chart",
+        "forest",
+        "last_rows",
+        "last_w",
+        "max_words",
+        "result",
+        "signature",
+        "tokens",
+        "version",
+        "w0",
+    )
 
     def __init__(self, chart: RecordedChart, tokens, max_words: int, beam: int, version: tuple, signature: tuple):
         self.chart, self.tokens, self.max_words, self.beam = chart, tokens, max_words, beam
@@ -56,7 +68,7 @@ class _Record:
         self.result: ParseResult | None = None
 
 
-def _signature(parser: "Parser", tokens: list[str], max_words: int, forms: list) -> tuple:
+def _signature(parser: Parser, tokens: list[str], max_words: int, forms: list) -> tuple:
     """What of the lexicon and feature set a sentence's parse reads: its n-grams' lexical
     entries, its words' skip features, the root features of the forms ``forms``."""
     n = len(tokens)
@@ -90,7 +102,7 @@ class BeamReuse:
     def clear(self) -> None:
         self._entries.clear()
 
-    def parse(self, parser: "Parser", sentence: str, tokens: list[str], beam: int, span_beam: int, max_words: int,
+    def parse(self, parser: Parser, sentence: str, tokens: list[str], beam: int, span_beam: int, max_words: int,
               reason, truncated) -> ParseResult:
         """The parse of ``sentence`` (its ``tokens``, already cut to ``max_tokens``)."""
         key = (sentence, beam, span_beam, max_words)

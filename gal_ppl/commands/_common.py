@@ -12,8 +12,9 @@ import argparse
 import contextlib
 import inspect
 import math
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from gal_ppl.errors import DataError, GalError
 

@@ -72,7 +72,7 @@ def _online_em():
 def _msteps(args):
     if getattr(args, "mstep", "sgd") != "laplace":
         return None
-    from gal_ppl.learning.laplace_mstep import LaplaceMStep
+    from gal_ppl.learning.laplace_mstep import LaplaceMStep  # noqa: PLC0415  off gal --help's path
 
     return [LaplaceMStep(max_lessons=args.window, refit_every=args.refit_every, estep="stored",
                          labels="hard", classifiers="all")]

@@ -26,8 +26,17 @@ from gal_ppl.data.limits import get_limits
 from gal_ppl.data.paths import check_write_target
 from gal_ppl.errors import DataError
 
-__all__ = ["current_umask", "atomic_write_bytes", "atomic_write_text", "json_safe", "dumps_json",
-           "atomic_write_json", "read_json", "loads_json", "read_text_lines"]
+__all__ = [
+    "atomic_write_bytes",
+    "atomic_write_json",
+    "atomic_write_text",
+    "current_umask",
+    "dumps_json",
+    "json_safe",
+    "loads_json",
+    "read_json",
+    "read_text_lines",
+]
 
 
 # --------------------------------------------------------------------------- atomic writes

@@ -15,11 +15,11 @@ The page ``docs/security.md`` lists them with the checks that use them.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, fields, replace
-from typing import Iterator
 
-__all__ = ["Limits", "get_limits", "set_limits", "limits", "ENV"]
+__all__ = ["ENV", "Limits", "get_limits", "limits", "set_limits"]
 
 
 @dataclass(frozen=True)

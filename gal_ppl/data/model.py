@@ -44,7 +44,7 @@ class Camera:
                 "pose": [list(map(float, r)) for r in self.pose]}
 
     @classmethod
-    def from_json(cls, d: dict[str, Any], path: str | Path | None = None) -> "Camera":
+    def from_json(cls, d: dict[str, Any], path: str | Path | None = None) -> Camera:
         """A camera from its JSON object; :class:`~gal_ppl.errors.DataError` naming the field
         (``camera.fx`` ...) when one is missing, not a number, not finite or out of range."""
         from gal_ppl.data.limits import get_limits
@@ -234,7 +234,7 @@ class Dataset:
         return [a for a, k in self.attributes.items() if k == kind]
 
     def subset(self, examples: list[Example] | None = None,
-               scene_ids: list[str] | set[str] | None = None) -> "Dataset":
+               scene_ids: list[str] | set[str] | None = None) -> Dataset:
         """A view with fewer examples and/or scenes (examples of dropped scenes go too)."""
         exs = self.examples if examples is None else examples
         keep = set(self.scenes) if scene_ids is None else set(scene_ids)

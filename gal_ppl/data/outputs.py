@@ -25,15 +25,31 @@ import json
 import os
 import shutil
 import uuid
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterable, Iterator
 
 from gal_ppl.errors import GalError
 
-__all__ = ["MARKER", "OutputError", "LockedError", "prepare_output", "Output", "output_lock",
-           "write_marker", "output_kind", "is_ours", "swap_in", "recover", "clean_litter",
-           "litter_name", "pid_alive", "OUR_FORMATS", "save_picture", "newest_old"]
+__all__ = [
+    "MARKER",
+    "OUR_FORMATS",
+    "LockedError",
+    "Output",
+    "OutputError",
+    "clean_litter",
+    "is_ours",
+    "litter_name",
+    "newest_old",
+    "output_kind",
+    "output_lock",
+    "pid_alive",
+    "prepare_output",
+    "recover",
+    "save_picture",
+    "swap_in",
+    "write_marker",
+]
 
 MARKER = ".gal-ppl-output.json"
 MARKER_FORMAT = "gal-ppl-output"
@@ -289,7 +305,7 @@ class Output:
             cm, self._cm = self._cm, None
             cm.__exit__(None, None, None)
 
-    def __enter__(self) -> "Output":
+    def __enter__(self) -> Output:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -329,7 +345,7 @@ def prepare_output(path: str | Path, kind: str, force: bool = False, inputs: Ite
         if inp is None:
             continue
         ri = os.path.realpath(os.fspath(inp))
-        if os.path.lexists(p) and _same_or_nested(real, ri) or real == ri:
+        if (os.path.lexists(p) and _same_or_nested(real, ri)) or real == ri:
             if not force:
                 raise OutputError(f"this is (or holds, or lies inside) the command's own input {inp}; "
                                   "refusing to overwrite it" + hint, path=path)

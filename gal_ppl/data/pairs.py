@@ -27,8 +27,15 @@ from gal_ppl.errors import DataError
 DEFAULT_CHANNELS: dict[str, str] = {"color": "object", "shape": "object", "relation": "pair"}
 CHANNEL_KINDS = ("object", "pair")
 
-__all__ = ["DEFAULT_CHANNELS", "CHANNEL_KINDS", "parse_channels", "parse_pair_features", "parse_relations",
-           "pair_features_to_json", "relations_to_json"]
+__all__ = [
+    "CHANNEL_KINDS",
+    "DEFAULT_CHANNELS",
+    "pair_features_to_json",
+    "parse_channels",
+    "parse_pair_features",
+    "parse_relations",
+    "relations_to_json",
+]
 
 
 def parse_channels(meta: dict, path: Path) -> dict[str, str]:

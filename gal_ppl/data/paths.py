@@ -21,7 +21,7 @@ from pathlib import Path, PurePosixPath, PureWindowsPath
 
 from gal_ppl.errors import DataError
 
-__all__ = ["resolve_inside", "check_name", "confine_writes", "check_write_target", "is_inside"]
+__all__ = ["check_name", "check_write_target", "confine_writes", "is_inside", "resolve_inside"]
 
 _roots: set[str] = set()
 _roots_lock = threading.Lock()

@@ -23,9 +23,33 @@ from typing import Any
 
 from gal_ppl.errors import DataError
 
-__all__ = ["Spec", "Str", "Name", "Id", "Int", "Num", "Bool", "Null", "AnyValue", "ListOf", "MapOf", "Obj",
-           "OneOf", "Optional", "check", "check_dataset_meta", "check_scene", "check_example",
-           "check_model_files", "DATASET", "SCENE", "EXAMPLE", "MODEL", "CLASSIFIERS", "PARSER"]
+__all__ = [
+    "CLASSIFIERS",
+    "DATASET",
+    "EXAMPLE",
+    "MODEL",
+    "PARSER",
+    "SCENE",
+    "AnyValue",
+    "Bool",
+    "Id",
+    "Int",
+    "ListOf",
+    "MapOf",
+    "Name",
+    "Null",
+    "Num",
+    "Obj",
+    "OneOf",
+    "Optional",
+    "Spec",
+    "Str",
+    "check",
+    "check_dataset_meta",
+    "check_example",
+    "check_model_files",
+    "check_scene",
+]
 
 
 def _kind(v: Any) -> str:

@@ -27,15 +27,16 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import torch
 
 from gal_ppl.errors import GalError
 from gal_ppl.inference import InferenceError, get_strategy
 
-__all__ = ["StrategyResult", "compare_strategies", "error_vs_samples", "posterior_errors", "plan_summary"]
+__all__ = ["StrategyResult", "compare_strategies", "error_vs_samples", "plan_summary", "posterior_errors"]
 
 
 @dataclass

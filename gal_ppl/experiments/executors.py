@@ -36,14 +36,24 @@ import shutil
 import tarfile
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 from gal_ppl.errors import GalError
 from gal_ppl.experiments import tasks as T
 
-__all__ = ["Executor", "LocalExecutor", "RayExecutor", "RayNotInstalled", "require_ray", "get_executor", "EXECUTORS",
-           "INPUT_DIRS", "OUTPUT_DIRS"]
+__all__ = [
+    "EXECUTORS",
+    "INPUT_DIRS",
+    "OUTPUT_DIRS",
+    "Executor",
+    "LocalExecutor",
+    "RayExecutor",
+    "RayNotInstalled",
+    "get_executor",
+    "require_ray",
+]
 
 EXECUTORS = ("local", "ray")
 #: Task fields naming model folders a task reads, and folders it writes.

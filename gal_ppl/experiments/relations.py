@@ -37,8 +37,9 @@ is missing, instead of learning relational sentences as something else.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -61,8 +62,14 @@ DEFAULT_LEARN = ("behind", "near")
 #: a classifier's P(r(a, b)) above this: it says the relation holds (and a label 1 is above it)
 DECIDED = 0.5
 
-__all__ = ["RelationsConfig", "RelationsBlocked", "check_support", "relation_split", "scene_folds",
-           "run_relations"]
+__all__ = [
+    "RelationsBlocked",
+    "RelationsConfig",
+    "check_support",
+    "relation_split",
+    "run_relations",
+    "scene_folds",
+]
 
 
 class RelationsBlocked(GalError):

@@ -10,8 +10,8 @@ scenes only, so no test scene is seen by any stage.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 

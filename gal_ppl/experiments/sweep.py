@@ -52,8 +52,15 @@ from gal_ppl.experiments import tasks as T
 from gal_ppl.experiments.sweep_report import write_plots, write_tables
 from gal_ppl.experiments.sweep_settings import MEASURES, SETTINGS
 
-__all__ = ["SweepPoint", "load_sweep", "expand", "plan_tasks", "run_sweep_task", "run_sweep",
-           "summarise_point"]
+__all__ = [
+    "SweepPoint",
+    "expand",
+    "load_sweep",
+    "plan_tasks",
+    "run_sweep",
+    "run_sweep_task",
+    "summarise_point",
+]
 
 FORMAT = "gal-ppl-sweep"
 _TYPES = {"data": (str,), "extractor": (str,), "inference": (str,), "options": (dict,), "beam": (int,),
@@ -102,9 +109,7 @@ def _flat(table: dict, path: Path, field: str) -> dict:
     for key, value in table.items():
         if key == "options" and isinstance(value, dict):
             out.update({f"options.{k}": v for k, v in value.items()})
-        elif key.startswith("options.") and len(key) > 8:
-            out[key] = value
-        elif key in SETTINGS:
+        elif (key.startswith("options.") and len(key) > 8) or key in SETTINGS:
             out[key] = value
         else:
             raise DataError(f"unknown setting {key!r}; known: {', '.join(SETTINGS)} and options.NAME",

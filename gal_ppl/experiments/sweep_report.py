@@ -10,7 +10,7 @@ from pathlib import Path
 
 from gal_ppl.experiments.sweep_settings import MEASURES, SETTINGS
 
-__all__ = ["write_tables", "write_plots"]
+__all__ = ["write_plots", "write_tables"]
 
 
 def _varied(rows: list[dict]) -> list[str]:

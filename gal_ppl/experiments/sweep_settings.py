@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["SETTINGS", "MEASURES"]
+__all__ = ["MEASURES", "SETTINGS"]
 
 #: Every setting a point may give, with its default.
 SETTINGS: dict[str, Any] = {"data": None, "extractor": "fast", "inference": "exact", "options": {},

@@ -19,8 +19,8 @@ The choice uses the initialisation data only, never the test set.
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 from gal_ppl.ccg.parser import tokenize
 from gal_ppl.data.model import Dataset, Example

@@ -14,7 +14,7 @@ Lookup lower-cases and strips a plural ``s``/``es`` when the stem is listed.
 
 from __future__ import annotations
 
-from typing import Mapping
+from collections.abc import Mapping
 
 #: headword -> (type, synonyms). Headwords are the attribute names of the benchmark.
 THESAURUS: Mapping[str, tuple[str, tuple[str, ...]]] = {

@@ -30,7 +30,8 @@ classifier of every synonym set of the sentence fires. What this implementation 
 from __future__ import annotations
 
 from collections import defaultdict
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -91,7 +92,7 @@ class ThesaurusBaseline:
 
     # ------------------------------------------------------------------ training
     def fit(self, data: Dataset, init_examples: Sequence[Example], train_examples: Sequence[Example],
-            initial_model: Any) -> "ThesaurusBaseline":
+            initial_model: Any) -> ThesaurusBaseline:
         """Learn the sets' classifiers (``data`` featurised); ``initial_model`` is the
         :class:`gal_ppl.joint.JointModel` of the supervised start."""
 

@@ -22,6 +22,15 @@ from gal_ppl.grounding.kernel import (
 )
 from gal_ppl.grounding.problem import GroundingProblem
 
-__all__ = ["GroundingProblem", "CompiledBeam", "UnsupportedForm", "compile_beam", "log_truth",
-           "object_log_likelihood", "log1mexp", "safe_logsumexp", "deterministic_agreement",
-           "MAX_ATOMS"]
+__all__ = [
+                                      "MAX_ATOMS",
+                                      "CompiledBeam",
+                                      "GroundingProblem",
+                                      "UnsupportedForm",
+                                      "compile_beam",
+                                      "deterministic_agreement",
+                                      "log1mexp",
+                                      "log_truth",
+                                      "object_log_likelihood",
+                                      "safe_logsumexp",
+]

@@ -34,8 +34,8 @@ NaN, when the learner masks it out. Pyro-free: plain torch.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -45,7 +45,7 @@ from gal_ppl.grounding.kernel import CompiledBeam, UnsupportedForm, compile_beam
 from gal_ppl.grounding.kernel import _enumerated as _kernel_enumerated  # the same truth-table sum
 from gal_ppl.grounding.problem import GroundingProblem
 
-__all__ = ["ProblemBatch", "batchable", "batch_log_likelihood"]
+__all__ = ["ProblemBatch", "batch_log_likelihood", "batchable"]
 
 
 def batchable(problem: GroundingProblem) -> bool:
@@ -83,7 +83,7 @@ class ProblemBatch:
         return len(self.problems)
 
     @classmethod
-    def from_problems(cls, problems: Sequence[GroundingProblem]) -> "ProblemBatch":
+    def from_problems(cls, problems: Sequence[GroundingProblem]) -> ProblemBatch:
         """Pad ``problems`` (each with a target ``G``; :class:`UnsupportedForm` for one that
         :func:`batchable` refuses)."""
         problems = list(problems)

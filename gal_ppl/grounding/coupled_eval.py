@@ -17,15 +17,22 @@ rows in log space. The plan comes from :mod:`gal_ppl.grounding.coupled_plan`
 from __future__ import annotations
 
 import math
-from typing import Iterator
+from collections.abc import Iterator
 
 import torch
 
 from gal_ppl.grounding.coupled_plan import MAX_COST, CoupledPlan
 from gal_ppl.grounding.kernel import UnsupportedForm
 
-__all__ = ["merged_logits", "conditional_given_false", "form_log_likelihood", "form_rows",
-           "selection_log_probs_form", "global_atoms", "conditional_log_likelihoods"]
+__all__ = [
+    "conditional_given_false",
+    "conditional_log_likelihoods",
+    "form_log_likelihood",
+    "form_rows",
+    "global_atoms",
+    "merged_logits",
+    "selection_log_probs_form",
+]
 
 _CHUNK_ELEMENTS = 2 ** 21
 

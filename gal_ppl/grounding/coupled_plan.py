@@ -41,7 +41,7 @@ from typing import Any
 from gal_ppl.grounding.coupled_rewrite import condition_on_conjunctions, merge_conjunctions
 from gal_ppl.grounding.kernel import UnsupportedForm
 
-__all__ = ["CoupledPlan", "plan_form", "plan_beam", "MAX_COST"]
+__all__ = ["MAX_COST", "CoupledPlan", "plan_beam", "plan_form"]
 
 #: default feasibility limit on :attr:`CoupledPlan.cost` (tensor elements, chunked in memory)
 MAX_COST = 2 ** 26

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["merge_conjunctions", "condition_on_conjunctions"]
+__all__ = ["condition_on_conjunctions", "merge_conjunctions"]
 
 
 def _unary(e, known):

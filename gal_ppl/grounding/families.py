@@ -15,7 +15,7 @@ set ``G`` *sampled from the model itself* (a form from ``P(z|x)``, a world from
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 

@@ -28,8 +28,17 @@ import torch.nn.functional as F
 from gal_ppl.errors import GalError
 from gal_ppl.grounding.problem import GroundingProblem
 
-__all__ = ["UnsupportedForm", "CompiledBeam", "compile_beam", "log1mexp", "safe_logsumexp",
-           "deterministic_agreement", "log_truth", "object_log_likelihood", "MAX_ATOMS"]
+__all__ = [
+    "MAX_ATOMS",
+    "CompiledBeam",
+    "UnsupportedForm",
+    "compile_beam",
+    "deterministic_agreement",
+    "log1mexp",
+    "log_truth",
+    "object_log_likelihood",
+    "safe_logsumexp",
+]
 
 MAX_ATOMS = 16  # a form's truth table has 2^k rows
 

@@ -37,7 +37,7 @@ import torch
 
 from gal_ppl.grounding.lifted_form import LiftedForm, _bits
 
-__all__ = ["relevant_exists", "object_state_weights", "coverage_log_sum", "MATRIX_BITS"]
+__all__ = ["MATRIX_BITS", "coverage_log_sum", "object_state_weights", "relevant_exists"]
 
 #: up to this many tracked bits the per-y steps are built as (2^n x 2^n) matrices at once
 MATRIX_BITS = 7

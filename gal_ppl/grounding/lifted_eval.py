@@ -59,8 +59,17 @@ import torch
 from gal_ppl.grounding.kernel import safe_logsumexp
 from gal_ppl.grounding.lifted_form import LiftedForm, _bits, _bool
 
-__all__ = ["local_probs", "object_coefficients", "LiftedValue", "lifted_log_likelihood", "option_table",
-           "selected_probs", "partner_probs", "expansion_cost", "CHUNK_TERMS"]
+__all__ = [
+    "CHUNK_TERMS",
+    "LiftedValue",
+    "expansion_cost",
+    "lifted_log_likelihood",
+    "local_probs",
+    "object_coefficients",
+    "option_table",
+    "partner_probs",
+    "selected_probs",
+]
 
 #: terms of the expansion evaluated at once
 CHUNK_TERMS = 2 ** 13
@@ -189,7 +198,7 @@ def _expand(lf: LiftedForm, coeffs, L, logpb, options, fixed: dict[int, int], ex
     tb = _bits(2 ** q, q)
 
     def vec(T):          # Σ_{j ∈ T} L_j[x] -> needs x
-        return [j for j in range(q) if T < 2 ** q and tb[T, j]]
+        return [j for j in range(q) if 2 ** q > T and tb[T, j]]
 
     def vector(x, T):
         if isinstance(L, tuple) and T >= 2:          # a witness option (see _witness_options)

@@ -42,7 +42,7 @@ from gal_ppl.grounding.lifted_eval import (
 )
 from gal_ppl.grounding.lifted_form import LiftedForm, analyse_form
 
-__all__ = ["FormPlan", "plan_lifted", "evaluate_lifted", "METHODS", "BOUND_TOL", "EXACT_CHEAP_COST"]
+__all__ = ["BOUND_TOL", "EXACT_CHEAP_COST", "METHODS", "FormPlan", "evaluate_lifted", "plan_lifted"]
 
 METHODS = ("auto", "condition", "lifted")
 #: default largest log(upper / lower) of a bounded answer, and largest estimated rounding error

@@ -19,8 +19,9 @@ independent across pairs and relations.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -71,7 +72,7 @@ class GroundingProblem:
     def num_objects(self) -> int:
         return len(self.object_ids)
 
-    def with_target(self, target: Sequence[str] | torch.Tensor | None) -> "GroundingProblem":
+    def with_target(self, target: Sequence[str] | torch.Tensor | None) -> GroundingProblem:
         """The same problem with ``G`` set (object ids or a boolean mask)."""
         target = target_mask(self.object_ids, target)
         return GroundingProblem(self.logical_forms, self.log_prior, self.classifiers, self.logits,
@@ -81,7 +82,7 @@ class GroundingProblem:
     def classifier_index(self) -> dict[str, int]:
         return {c: i for i, c in enumerate(self.classifiers)}
 
-    def detach(self) -> "GroundingProblem":
+    def detach(self) -> GroundingProblem:
         rl = None if self.relation_logits is None else self.relation_logits.detach()
         return GroundingProblem(self.logical_forms, self.log_prior.detach(), self.classifiers,
                                 self.logits.detach(), self.object_ids, self.target, dict(self.info),

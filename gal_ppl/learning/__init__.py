@@ -17,5 +17,18 @@ from gal_ppl.learning.mstep import EMSVI, EStepRecord, MStep, MStepOptim, Schedu
 from gal_ppl.learning.online_em import OnlineEM, PassStats, add_new_words
 from gal_ppl.learning.optim import OnlineSGD
 
-__all__ = ["OnlineEM", "PassStats", "add_new_words", "EMGuide", "EMLoss", "NoReading", "Unconverged", "OnlineSGD",
-           "MStep", "ScheduledSGD", "EStepRecord", "MStepOptim", "EMSVI"]
+__all__ = [
+           "EMSVI",
+           "EMGuide",
+           "EMLoss",
+           "EStepRecord",
+           "MStep",
+           "MStepOptim",
+           "NoReading",
+           "OnlineEM",
+           "OnlineSGD",
+           "PassStats",
+           "ScheduledSGD",
+           "Unconverged",
+           "add_new_words",
+]

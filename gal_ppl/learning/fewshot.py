@@ -34,8 +34,9 @@ model folder: a saved model is its MAP weights.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import torch
 
@@ -49,8 +50,17 @@ from gal_ppl.learning.laplace import (
     isotropic_prior,
 )
 
-__all__ = ["LessonRecord", "FewShotState", "ClassifierMStep", "state_of", "record_lesson", "fewshot_lesson",
-           "start_new_classifiers", "logit_variances", "reading_logits"]
+__all__ = [
+    "ClassifierMStep",
+    "FewShotState",
+    "LessonRecord",
+    "fewshot_lesson",
+    "logit_variances",
+    "reading_logits",
+    "record_lesson",
+    "start_new_classifiers",
+    "state_of",
+]
 
 STATE_ATTR = "fewshot_state"
 

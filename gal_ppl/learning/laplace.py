@@ -27,16 +27,29 @@ channel typically puts on each feature), the bias their mean bias. Everything is
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import torch
 
 from gal_ppl.errors import GalError
 
-__all__ = ["GaussianPrior", "LaplacePosterior", "augment", "fit_laplace", "log_joint", "log_evidence",
-           "predictive", "channel_prior", "isotropic_prior", "scaled_prior", "fit_empirical_bayes", "SCALES",
-           "isotropic_like"]
+__all__ = [
+    "SCALES",
+    "GaussianPrior",
+    "LaplacePosterior",
+    "augment",
+    "channel_prior",
+    "fit_empirical_bayes",
+    "fit_laplace",
+    "isotropic_like",
+    "isotropic_prior",
+    "log_evidence",
+    "log_joint",
+    "predictive",
+    "scaled_prior",
+]
 
 DT = torch.float64
 
@@ -62,7 +75,7 @@ class GaussianPrior:
     def dim(self) -> int:
         return self.mean.numel()
 
-    def clone(self) -> "GaussianPrior":
+    def clone(self) -> GaussianPrior:
         return GaussianPrior(self.mean.clone(), self.precision.clone())
 
 

@@ -42,7 +42,8 @@ The page's lessons (:func:`gal_ppl.learning.fewshot.fewshot_lesson`) run the sam
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import torch
 

@@ -42,16 +42,24 @@ lessons are not counted twice through what the parser has learned from them).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import torch
 
 from gal_ppl.learning.laplace import fit_empirical_bayes
 
-__all__ = ["Reading", "LessonReadings", "reading_posteriors", "prior_log_probs", "conjunctive_classifiers",
-           "taught_features", "fit_parser_to_readings"]
+__all__ = [
+    "LessonReadings",
+    "Reading",
+    "conjunctive_classifiers",
+    "fit_parser_to_readings",
+    "prior_log_probs",
+    "reading_posteriors",
+    "taught_features",
+]
 
 
 @dataclass

@@ -60,13 +60,14 @@ the update's own clock is the ``t`` passed to ``update``).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import torch
 from pyro.infer import SVI
 
-__all__ = ["MStep", "ScheduledSGD", "EStepRecord", "MStepOptim", "EMSVI"]
+__all__ = ["EMSVI", "EStepRecord", "MStep", "MStepOptim", "ScheduledSGD"]
 
 
 @dataclass(frozen=True)

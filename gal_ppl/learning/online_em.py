@@ -38,9 +38,10 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -264,7 +265,7 @@ class OnlineEM:
 
     # ------------------------------------------------------------------ passes
     def fit(self, model: JointModel, data: Dataset, examples: Sequence[Example] | None = None,
-            start_pass: int = 0) -> "OnlineEM":
+            start_pass: int = 0) -> OnlineEM:
         """``passes`` passes of online EM over ``examples`` (default: all of ``data``'s),
         after adding new classifiers and lexemes for the words the parser does not know."""
         self._check()
@@ -282,7 +283,7 @@ class OnlineEM:
         self._run(model, data, exs, range(start_pass, self.passes), t, batch_size=self.batch_size)
         return self
 
-    def partial_fit(self, model: JointModel, data: Dataset, examples: Sequence[Example]) -> "OnlineEM":
+    def partial_fit(self, model: JointModel, data: Dataset, examples: Sequence[Example]) -> OnlineEM:
         """One pass of updates over ``examples``, in the given order, continuing the schedule,
         one example an update (``B = 1`` whatever ``batch_size`` says: a lesson of
         ``gal serve`` is taught as the paper's per-example online EM).
@@ -379,7 +380,7 @@ class OnlineEM:
         return read_json(path)   # size- and depth-checked, errors name the file and line
 
     def resume(self, root: str | Path, data: Dataset, examples: Sequence[Example] | None = None
-               ) -> tuple[JointModel, "OnlineEM"]:
+               ) -> tuple[JointModel, OnlineEM]:
         """Continue training from the checkpoint in ``root``."""
         state = self.load_state(root)
         if state is None:

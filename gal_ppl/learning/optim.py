@@ -26,7 +26,7 @@ Gradients are dropped after the step (``p.grad = None``).
 from __future__ import annotations
 
 import math
-from typing import Iterable, Mapping
+from collections.abc import Iterable, Mapping
 
 import torch
 from pyro.optim import PyroOptim

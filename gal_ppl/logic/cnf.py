@@ -11,8 +11,8 @@ is preserved.
 
 from __future__ import annotations
 
+from collections.abc import Hashable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Hashable, Iterable, Mapping, Sequence
 
 from gal_ppl.logic.evaluate import atom_key, classifiers_of, relations_of
 from gal_ppl.logic.expr import And, App, Const, Exists, Expr, Lam, Not, Or, Var

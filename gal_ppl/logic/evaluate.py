@@ -14,7 +14,8 @@ or constants of type ``e`` naming an object id.
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence, TypeGuard
+from collections.abc import Mapping, Sequence
+from typing import TypeGuard
 
 from gal_ppl.logic.expr import And, App, Const, Exists, Expr, Lam, Not, Or, Var
 from gal_ppl.logic.reduce import beta_normal

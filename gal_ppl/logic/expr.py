@@ -15,9 +15,9 @@ infer.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Iterator
 
 from gal_ppl.logic.notation import KEYWORDS, _is_name_char, default_const_type
 from gal_ppl.logic.types import C, E, LogicError, T, Type, cached_hash, predicate_type
@@ -37,10 +37,10 @@ class Expr:
     def __str__(self) -> str:
         return self.to_paper()
 
-    def children(self) -> tuple["Expr", ...]:
+    def children(self) -> tuple[Expr, ...]:
         return ()
 
-    def walk(self) -> Iterator["Expr"]:
+    def walk(self) -> Iterator[Expr]:
         """Every node, pre-order."""
         stack = [self]
         while stack:

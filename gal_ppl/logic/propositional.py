@@ -9,8 +9,9 @@ the closed form for conjunctions being the special case ``P = ∧ S_z``).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 from gal_ppl.logic.evaluate import atom_key, is_attribute_atom
 from gal_ppl.logic.expr import And, App, Expr, Lam, Not, Or, Var
@@ -26,7 +27,7 @@ class Prop:
     """
 
     op: str
-    args: tuple["Prop", ...] = ()
+    args: tuple[Prop, ...] = ()
     name: str | None = None
 
     @property

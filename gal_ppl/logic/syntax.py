@@ -39,7 +39,7 @@ def tokenize(text: str) -> list[tuple[str, str, int]]:
         if ch.isspace():
             i += 1
             continue
-        if ch == "&" and text.startswith("&&", i) or ch == "|" and text.startswith("||", i):
+        if (ch == "&" and text.startswith("&&", i)) or (ch == "|" and text.startswith("||", i)):
             out.append((SYMBOLS[ch], ch * 2, i))
             i += 2
             continue

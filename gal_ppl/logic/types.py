@@ -61,8 +61,8 @@ class Type:
     """Base type (``name`` set) or function type ``<arg,ret>`` (``arg`` and ``ret`` set)."""
 
     name: str | None = None
-    arg: "Type | None" = None
-    ret: "Type | None" = None
+    arg: Type | None = None
+    ret: Type | None = None
     _h: int | None = field(default=None, compare=False, repr=False)
 
     @property
@@ -75,7 +75,7 @@ class Type:
     def __repr__(self) -> str:
         return f"Type({str(self)!r})"
 
-    def result(self, n_args: int) -> "Type":
+    def result(self, n_args: int) -> Type:
         """The type after applying ``n_args`` arguments (LogicError if it takes fewer)."""
         t = self
         for _ in range(n_args):
@@ -84,7 +84,7 @@ class Type:
             t = t.ret
         return t
 
-    def args(self) -> tuple["Type", ...]:
+    def args(self) -> tuple[Type, ...]:
         out, t = [], self
         while t.is_function:
             out.append(t.arg)

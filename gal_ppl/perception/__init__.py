@@ -31,9 +31,32 @@ from gal_ppl.perception.pipeline import (
 )
 from gal_ppl.perception.segment import Segment, Segmentation, SegmentParams, segment_cloud
 
-__all__ = ["ClassifierBank", "Cloud", "cloud_from_frame", "read_cloud", "write_pcd",
-           "FastExtractor", "FeatureExtractor", "KernelDescriptorExtractor", "SegmentData",
-           "extractor_names", "get_extractor", "register_extractor", "SegmentationQuality", "iou",
-           "majority_label", "match_segments", "segmentation_quality", "DEFAULT_EXTRACTOR",
-           "describe_segment", "featurize_dataset", "featurize_scene", "scene_from_cloud",
-           "segment_data", "Segment", "Segmentation", "SegmentParams", "segment_cloud"]
+__all__ = [
+                                         "DEFAULT_EXTRACTOR",
+                                         "ClassifierBank",
+                                         "Cloud",
+                                         "FastExtractor",
+                                         "FeatureExtractor",
+                                         "KernelDescriptorExtractor",
+                                         "Segment",
+                                         "SegmentData",
+                                         "SegmentParams",
+                                         "Segmentation",
+                                         "SegmentationQuality",
+                                         "cloud_from_frame",
+                                         "describe_segment",
+                                         "extractor_names",
+                                         "featurize_dataset",
+                                         "featurize_scene",
+                                         "get_extractor",
+                                         "iou",
+                                         "majority_label",
+                                         "match_segments",
+                                         "read_cloud",
+                                         "register_extractor",
+                                         "scene_from_cloud",
+                                         "segment_cloud",
+                                         "segment_data",
+                                         "segmentation_quality",
+                                         "write_pcd",
+]

@@ -29,8 +29,9 @@ from __future__ import annotations
 import hashlib
 import io
 import warnings
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -371,7 +372,7 @@ class ClassifierBank(Estimator):
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> "ClassifierBank":
+    def load(cls, path: str | Path) -> ClassifierBank:
         """Read a bank written by :meth:`save`; :class:`DataError` names the file on any damage."""
         from gal_ppl.data.files import read_json
         from gal_ppl.data.paths import resolve_inside

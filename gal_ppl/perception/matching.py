@@ -61,7 +61,7 @@ class SegmentationQuality:
     def spurious_share(self) -> float:
         return self.unmatched_segments / self.segments if self.segments else 0.0
 
-    def __iadd__(self, other: "SegmentationQuality") -> "SegmentationQuality":
+    def __iadd__(self, other: SegmentationQuality) -> SegmentationQuality:
         for k in self.__dataclass_fields__:
             setattr(self, k, getattr(self, k) + getattr(other, k))
         return self

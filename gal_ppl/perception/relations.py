@@ -41,8 +41,8 @@ bias is shared by objects of similar size, and the classifiers learn what remain
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -57,8 +57,17 @@ PAIR_FEATURES: tuple[str, ...] = ("d_right", "d_depth", "d_height", "distance", 
                                   "overlap_depth", "log_area_ratio", "log_height_ratio", "dir_right",
                                   "dir_depth")
 
-__all__ = ["RELATION_CHANNEL", "RELATIONS", "PAIR_FEATURES", "TableFrame", "SegmentBox", "table_frame",
-           "segment_box", "pair_features", "pair_features_from_points"]
+__all__ = [
+    "PAIR_FEATURES",
+    "RELATIONS",
+    "RELATION_CHANNEL",
+    "SegmentBox",
+    "TableFrame",
+    "pair_features",
+    "pair_features_from_points",
+    "segment_box",
+    "table_frame",
+]
 
 
 @dataclass(frozen=True)

@@ -61,7 +61,7 @@ class Segment:
 
     @property
     def n_points(self) -> int:
-        return int(len(self.indices))
+        return len(self.indices)
 
     def bbox_px(self) -> tuple[int, int, int, int] | None:
         """``(row_min, col_min, row_max, col_max)``, inclusive, for an organized cloud."""
@@ -282,7 +282,7 @@ def segment_cloud(cloud: Cloud, params: SegmentParams | None = None) -> Segmenta
                 mask = mask.reshape(cloud.shape)
             segments.append(Segment(id=f"s{i}", indices=np.sort(g), mask=mask))
     return Segmentation(plane=plane, segments=segments, n_inliers=int(inl.sum()),
-                        n_candidates=int(len(cidx)), params=params, height=height)
+                        n_candidates=len(cidx), params=params, height=height)
 
 
 def _components_organized(cloud: Cloud, cidx: np.ndarray, params: SegmentParams) -> np.ndarray:

@@ -13,7 +13,7 @@ See docs/serve.md.
 
 from gal_ppl.serve.session import NotFound, RequestError, TeachingSession
 
-__all__ = ["TeachingSession", "RequestError", "NotFound", "create_app"]
+__all__ = ["NotFound", "RequestError", "TeachingSession", "create_app"]
 
 
 def create_app(*args, **kwargs):

@@ -29,8 +29,9 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from starlette.applications import Starlette
 from starlette.concurrency import run_in_threadpool
@@ -48,7 +49,7 @@ from gal_ppl.serve.schemas import parse_body, validate
 from gal_ppl.serve.session import NotFound, RequestError, TeachingSession
 from gal_ppl.serve.uploads import save_upload
 
-__all__ = ["create_app", "STATIC", "MAX_UPLOAD_BYTES", "MAX_JSON_BYTES"]
+__all__ = ["MAX_JSON_BYTES", "MAX_UPLOAD_BYTES", "STATIC", "create_app"]
 
 STATIC = Path(__file__).parent / "static"
 MAX_UPLOAD_BYTES = 32 * 1024 * 1024

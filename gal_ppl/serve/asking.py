@@ -49,7 +49,7 @@ from gal_ppl.grounding import GroundingProblem
 from gal_ppl.inference import get_strategy
 from gal_ppl.learning.meanings import conjunctive_classifiers
 
-__all__ = ["entropy_bits", "information_gains", "best_question", "best_question_among"]
+__all__ = ["best_question", "best_question_among", "entropy_bits", "information_gains"]
 
 
 def entropy_bits(p: torch.Tensor) -> float:

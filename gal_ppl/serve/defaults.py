@@ -13,8 +13,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from gal_ppl.bootstrap import bootstrap
 from gal_ppl.data.io import load_dataset
@@ -23,7 +24,7 @@ from gal_ppl.joint import JointModel
 from gal_ppl.perception import DEFAULT_EXTRACTOR, featurize_dataset
 from gal_ppl.synth.benchmark import DEFAULT_SCENES, default_benchmark_path, ensure_benchmark
 
-__all__ = ["cache_home", "load_data", "default_model"]
+__all__ = ["cache_home", "default_model", "load_data"]
 
 
 def cache_home() -> Path:

@@ -33,12 +33,22 @@ import json
 import re
 import secrets
 import socket
-from typing import Any, Awaitable, Callable, Iterable
+from collections.abc import Awaitable, Callable, Iterable
+from typing import Any
 
 from gal_ppl.errors import GalError
 
-__all__ = ["Guard", "BodyTooLarge", "allowed_hosts", "is_loopback", "parse_host", "machine_addresses",
-           "LOOPBACK_NAMES", "TOKEN_HEADER", "new_token"]
+__all__ = [
+    "LOOPBACK_NAMES",
+    "TOKEN_HEADER",
+    "BodyTooLarge",
+    "Guard",
+    "allowed_hosts",
+    "is_loopback",
+    "machine_addresses",
+    "new_token",
+    "parse_host",
+]
 
 LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
 TOKEN_HEADER = "x-gal-token"

@@ -15,8 +15,9 @@ others' membership is unknown and must not be taught as "no").
 from __future__ import annotations
 
 import copy
+from collections.abc import Sequence
 from dataclasses import replace
-from typing import Any, Sequence
+from typing import Any
 
 from gal_ppl.ccg.parser import tokenize
 from gal_ppl.data.model import Dataset, Example, Scene
@@ -24,7 +25,7 @@ from gal_ppl.inference import get_strategy
 from gal_ppl.learning import OnlineEM, add_new_words
 from gal_ppl.learning.fewshot import fewshot_lesson, start_new_classifiers
 
-__all__ = ["learner_classes", "unknown_words", "introduce_words", "teach", "snapshot"]
+__all__ = ["introduce_words", "learner_classes", "snapshot", "teach", "unknown_words"]
 
 
 def learner_classes() -> tuple[Any, Any]:

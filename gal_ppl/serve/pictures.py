@@ -11,7 +11,8 @@ Kinect camera, with a blob of pixels per segment.
 from __future__ import annotations
 
 import io
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 
@@ -20,7 +21,7 @@ from gal_ppl.perception.cloud_io import cloud_from_frame, read_cloud
 from gal_ppl.perception.segment import segment_cloud
 from gal_ppl.viz import _shift_or, draw_objects
 
-__all__ = ["scene_image", "scene_png", "label_png", "click_points"]
+__all__ = ["click_points", "label_png", "scene_image", "scene_png"]
 
 _W, _H, _F = 640, 480, 525.0  # the default camera for projecting a cloud
 

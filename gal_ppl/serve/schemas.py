@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import inspect
 import math
-from typing import Annotated, Any, Optional
+from typing import Annotated, Any
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 
@@ -23,9 +23,22 @@ from gal_ppl.errors import DataError, GalError
 from gal_ppl.inference import _resolve, available_strategies, parse_strategy_spec
 from gal_ppl.serve.session import MAX_SENTENCE, MODEL_NAME, RequestError
 
-__all__ = ["SCHEMAS", "MAX_NESTING", "MAX_JSON_BYTES", "parse_body", "validate", "check_spec",
-           "LookRequest", "TeachRequest", "AskRequest", "AnswerRequest", "EmptyRequest", "SaveRequest",
-           "CompareRequest", "UploadFields"]
+__all__ = [
+    "MAX_JSON_BYTES",
+    "MAX_NESTING",
+    "SCHEMAS",
+    "AnswerRequest",
+    "AskRequest",
+    "CompareRequest",
+    "EmptyRequest",
+    "LookRequest",
+    "SaveRequest",
+    "TeachRequest",
+    "UploadFields",
+    "check_spec",
+    "parse_body",
+    "validate",
+]
 
 #: deepest nesting of a request body (the schemas need 3: object > list > value)
 MAX_NESTING = 8
@@ -133,7 +146,7 @@ DEFAULT_SAMPLES = (25, 50, 100, 200, 400)
 
 class CompareRequest(LookRequest):
     """``POST /api/compare``: strategies side by side on ``objects`` (none: the selection)."""
-    objects: Optional[Ids] = None
+    objects: Ids | None = None
     specs: Annotated[list[Spec], Field(min_length=1, max_length=6, description=(
         "1 to 6 strategy specs such as \"mcsat:num_samples=300\""))] = list(DEFAULT_SPECS)
     samples: Annotated[list[Count], Field(max_length=8, description="up to 8 sample counts, each 1 to 20000"

@@ -21,8 +21,9 @@ from __future__ import annotations
 
 import re
 import threading
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import torch
 
@@ -36,7 +37,7 @@ from gal_ppl.learning.fewshot import reading_logits, start_new_classifiers
 from gal_ppl.serve.asking import best_question
 from gal_ppl.serve.lessons import introduce_words, snapshot, teach, unknown_words
 
-__all__ = ["TeachingSession", "RequestError", "NotFound", "MODEL_NAME"]
+__all__ = ["MODEL_NAME", "NotFound", "RequestError", "TeachingSession"]
 
 #: names a saved model folder may have (no separators, no dots: never a path)
 MODEL_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")   # use with fullmatch

@@ -14,5 +14,14 @@ crowd-style descriptions of pointed-at sets of them.
 Submodules are imported on use (open3d is loaded only when rendering).
 """
 
-__all__ = ["attributes", "shapes", "render", "layout", "sentences", "benchmark", "defects", "kinect_hard",
-           "kinect_language"]
+__all__ = [
+           "attributes",
+           "benchmark",
+           "defects",
+           "kinect_hard",
+           "kinect_language",
+           "layout",
+           "render",
+           "sentences",
+           "shapes",
+]

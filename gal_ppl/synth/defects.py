@@ -28,8 +28,16 @@ import io
 
 import numpy as np
 
-__all__ = ["MATERIALS", "draw_materials", "lateral_edge_noise", "material_loss", "registration_shift",
-           "jpeg", "uneven_light_gain", "smooth_field"]
+__all__ = [
+    "MATERIALS",
+    "draw_materials",
+    "jpeg",
+    "lateral_edge_noise",
+    "material_loss",
+    "registration_shift",
+    "smooth_field",
+    "uneven_light_gain",
+]
 
 #: material -> (probability of the material, share of its pixels without depth). Stated
 #: choices: most toys are matte plastic; dark and glossy ones lose part of their depth in

@@ -29,7 +29,7 @@ from gal_ppl.synth.layout import LayoutConfig, sample_layout
 from gal_ppl.synth.render import SceneGeometry, SensorConfig, render
 from gal_ppl.synth.shapes import Mesh
 
-__all__ = ["NAME", "CLUTTER_OVERLAP", "P_SMALL", "SMALL_SCALE", "layout_config", "config", "render_scene"]
+__all__ = ["CLUTTER_OVERLAP", "NAME", "P_SMALL", "SMALL_SCALE", "config", "layout_config", "render_scene"]
 
 NAME = "kinect-hard"
 CLUTTER_OVERLAP = 0.012  # metres the footprint circles may overlap (a negative gap)

@@ -25,8 +25,22 @@ from gal_ppl.synth.attributes import ATTRIBUTES
 from gal_ppl.synth.attributes import plural as pluralize
 from gal_ppl.synth.sentences import logical_form
 
-__all__ = ["LEXICON", "FRAMES", "HEDGES", "FILLERS", "NOUNS", "ZIPF_S", "P_HEDGE", "P_FILLER", "P_MISSPELL",
-           "word_weights", "describe", "describe_tokens", "logical_form", "config"]
+__all__ = [
+    "FILLERS",
+    "FRAMES",
+    "HEDGES",
+    "LEXICON",
+    "NOUNS",
+    "P_FILLER",
+    "P_HEDGE",
+    "P_MISSPELL",
+    "ZIPF_S",
+    "config",
+    "describe",
+    "describe_tokens",
+    "logical_form",
+    "word_weights",
+]
 
 #: attribute -> ways to name it, commonest first (the order of the Zipf weights).
 LEXICON: dict[str, list[str]] = {

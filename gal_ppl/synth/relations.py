@@ -26,8 +26,8 @@ object well behind and a little to the left is left of the other.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from typing import Sequence
 
 import numpy as np
 

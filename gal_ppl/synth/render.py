@@ -104,7 +104,7 @@ class SensorConfig:
     registration_border: tuple[int, int, int, int] | None = None
 
     @classmethod
-    def kinect_hard(cls) -> "SensorConfig":
+    def kinect_hard(cls) -> SensorConfig:
         """The ``kinect-hard`` benchmark's sensor: every defect on, parameters from the sources
         above (fixed before any comparison with the real frames)."""
         return cls(lateral_edge_noise=True, materials=True, registration_px=3, jpeg_quality=(60, 90),

@@ -33,7 +33,7 @@ class Mesh:
         """Radius of the smallest z-axis circle that holds the footprint (for layouts)."""
         return float(np.max(np.hypot(self.vertices[:, 0], self.vertices[:, 1])))
 
-    def transformed(self, yaw: float, x: float, y: float) -> "Mesh":
+    def transformed(self, yaw: float, x: float, y: float) -> Mesh:
         """The mesh turned by ``yaw`` radians about z and moved to ``(x, y)`` on the table."""
         c, s = np.cos(yaw), np.sin(yaw)
         r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -52,7 +52,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Gate", "FormJump", "parse_gates"]
+__all__ = ["FormJump", "Gate", "parse_gates"]
 
 MAX_ATOMS = 12   # 2^12 assignments per object and form at most
 
@@ -122,7 +122,7 @@ class FormJump:
 
     @staticmethod
     def build(problem, layout: dict, proposal: str = "posterior",
-              block: str = "all") -> "FormJump | str":
+              block: str = "all") -> FormJump | str:
         """The move for ``problem`` (``G`` set) and :func:`~gal_ppl.inference.mcsat.problem_cnf`'s
         layout, or a string saying why there is none."""
         from gal_ppl.logic import NotFactorizable, unary_formula
@@ -170,7 +170,7 @@ class FormJump:
         return FormJump(layout["z"] - 1, layout["w"] - 1, tables, log_l, log_p, layout["gates"],
                         1.0 / (1.0 + np.exp(-l)), proposal, block)
 
-    def bind(self, variables: np.ndarray) -> "_BoundJump | None":
+    def bind(self, variables: np.ndarray) -> _BoundJump | None:
         """The move on a CNF restricted to ``variables`` (0-based global, in the restricted
         order), or None when ``z``, a ``w`` read by a form that can select ``G``, or an input of
         a sampled gate is not among them. Variables outside (other components, e.g. the ``w``

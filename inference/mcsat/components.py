@@ -27,7 +27,7 @@ import numpy as np
 
 from gal_ppl.inference.mcsat.samplesat import MCSATParams, WeightedCNF, mcsat, split_rhat_ess
 
-__all__ = ["components", "restrict", "enumerate_cnf", "ComponentSamples", "sample_by_components"]
+__all__ = ["ComponentSamples", "components", "enumerate_cnf", "restrict", "sample_by_components"]
 
 
 def components(cnf: WeightedCNF) -> list[np.ndarray]:

@@ -38,7 +38,7 @@ from gal_ppl.inference.base import UnsupportedProblem, require_target
 from gal_ppl.inference.mcsat.blockmove import parse_gates
 from gal_ppl.inference.mcsat.samplesat import WeightedCNF
 
-__all__ = ["problem_cnf", "form_selections"]
+__all__ = ["form_selections", "problem_cnf"]
 
 
 def problem_cnf(problem: GroundingProblem, with_target: bool = True) -> tuple[WeightedCNF, dict]:

@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-__all__ = ["split_rhat_ess", "batch_means_ess"]
+__all__ = ["batch_means_ess", "split_rhat_ess"]
 
 
 def _autocov(x: np.ndarray) -> np.ndarray:
@@ -86,7 +86,7 @@ def batch_means_ess(samples: np.ndarray) -> np.ndarray:
     """
     x = np.asarray(samples, dtype=np.float64)
     c, n, v = x.shape
-    nb = max(int(math.isqrt(n)), 1)
+    nb = max(math.isqrt(n), 1)
     length = n // nb
     if length < 1 or c * nb < 2:
         return np.full(v, np.nan)

@@ -40,7 +40,7 @@ import torch
 
 from gal_ppl.grounding import GroundingProblem
 
-__all__ = ["form_problem", "per_form_posterior", "combine_forms", "CONVERGENCE"]
+__all__ = ["CONVERGENCE", "combine_forms", "form_problem", "per_form_posterior"]
 
 #: what ``converged=True`` requires (module docstring)
 #: the reported standard errors are the delta-method estimates times this: a margin for the

@@ -42,14 +42,14 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 
 from gal_ppl.inference.mcsat.mcmc_diagnostics import batch_means_ess, split_rhat_ess
 
-__all__ = ["WeightedCNF", "MCSATParams", "SampleSet", "mcsat", "batch_means_ess", "split_rhat_ess"]
+__all__ = ["MCSATParams", "SampleSet", "WeightedCNF", "batch_means_ess", "mcsat", "split_rhat_ess"]
 
 
 @dataclass(frozen=True)
@@ -69,7 +69,7 @@ class WeightedCNF:
     @staticmethod
     def build(num_vars: int, hard: Sequence[Sequence[int]] = (),
               soft: Sequence[tuple[Sequence[int], float]] = (),
-              groups: Sequence[Sequence[int]] = ()) -> "WeightedCNF":
+              groups: Sequence[Sequence[int]] = ()) -> WeightedCNF:
         """``groups``: sets of variables (1-based) that the hard clauses keep exactly-one; the
         sampler may swap the true member with another (a symmetric move). Declaring a group
         adds nothing to the clauses: the caller states exactly-one itself."""

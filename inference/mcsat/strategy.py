@@ -397,7 +397,7 @@ class MCSATStrategy(InferenceStrategy):
             mask=torch.as_tensor(mask, dtype=torch.bool), log_prob=float(math.log(prob[best])),
             z=torch.as_tensor(zpost, dtype=dtype),
             marginals=torch.as_tensor(prob @ uniq, dtype=dtype), method="samples",
-            diagnostics={"method": "mcsat", "distinct_sets": int(len(uniq)),
+            diagnostics={"method": "mcsat", "distinct_sets": len(uniq),
                          "samples_total": int(res.flat.shape[0]),
                          **{k: v for k, v in res.diagnostics.items() if k != "mcsat"},
                          "wall_time_s": time.perf_counter() - t0})

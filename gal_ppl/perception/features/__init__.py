@@ -15,5 +15,12 @@ from gal_ppl.perception.features.base import (
 from gal_ppl.perception.features.fast import FastExtractor
 from gal_ppl.perception.features.kdes import KernelDescriptorExtractor
 
-__all__ = ["FeatureExtractor", "SegmentData", "FastExtractor", "KernelDescriptorExtractor",
-           "extractor_names", "get_extractor", "register_extractor"]
+__all__ = [
+                                              "FastExtractor",
+                                              "FeatureExtractor",
+                                              "KernelDescriptorExtractor",
+                                              "SegmentData",
+                                              "extractor_names",
+                                              "get_extractor",
+                                              "register_extractor",
+]

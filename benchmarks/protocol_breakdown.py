@@ -88,7 +88,7 @@ def install() -> None:
     import gal_ppl.bootstrap as boot
     import gal_ppl.evaluation as ev
     import gal_ppl.experiments.figures as fig
-    import gal_ppl.experiments.tasks as tasks
+    from gal_ppl.experiments import tasks
 
     _wrap(ev, "evaluate_model", "evaluation (predict, problems)")
     _wrap(boot, "bootstrap", "supervised start (bootstrap)")

@@ -19,17 +19,28 @@ notation or a kind of form its templates cannot build).
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
 
+from gal_ppl.ccg import Parser
+from gal_ppl.ccg.lexicon import RELATION
 from gal_ppl.data.model import Dataset, Example
 from gal_ppl.errors import GalError
 from gal_ppl.joint import JointModel
+from gal_ppl.logic import canonical, parse_lf
+from gal_ppl.perception import ClassifierBank
 
-__all__ = ["BootstrapError", "bootstrap", "supervised_examples", "classifier_training_set",
-           "relation_training_set", "unreached_examples"]
+__all__ = [
+    "BootstrapError",
+    "bootstrap",
+    "classifier_training_set",
+    "relation_training_set",
+    "supervised_examples",
+    "unreached_examples",
+]
 
 
 class BootstrapError(GalError):
@@ -94,7 +105,6 @@ def relation_training_set(data: Dataset, examples: Sequence[Example], relation: 
 
 def unreached_examples(parser, examples: Sequence[Example], beam: int) -> list[Example]:
     """The examples whose gold logical form (canonical) is in no form of the parser's beam."""
-    from gal_ppl.logic import canonical, parse_lf
 
     out = []
     for e in examples:
@@ -110,10 +120,6 @@ def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fas
               beam: int = 10, seed: int = 0, l2: float = 1e-2, progress: bool = False,
               parser_kwargs: dict[str, Any] | None = None) -> JointModel:
     """Train the initial :class:`JointModel` from labelled data (``data`` featurised)."""
-    from gal_ppl.ccg import Parser
-    from gal_ppl.ccg.lexicon import RELATION
-    from gal_ppl.logic import parse_lf
-    from gal_ppl.perception import ClassifierBank
 
     unknown = [a for a in attributes if a not in data.attributes]
     if unknown:
@@ -123,10 +129,11 @@ def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fas
         raise GalError(f"no examples with logical forms about only {list(attributes)}")
     torch.manual_seed(seed)
     parser = Parser(**(parser_kwargs or {}))
+    parser.set_params(passes=parser_passes, seed=seed)
     for a in attributes:  # a relation is a binary predicate to the parser, whatever its pair channel is called
         ch = data.attributes[a]
         parser.add_constant(a, RELATION if is_pair_channel(data, ch) else ch)
-    parser.fit([(e.sentence, parse_lf(e.logical_form)) for e in sup], passes=parser_passes, seed=seed)
+    parser.fit([(e.sentence, parse_lf(e.logical_form)) for e in sup])
 
     unreached = unreached_examples(parser, sup, beam)
     if len(unreached) == len(sup):
@@ -143,7 +150,7 @@ def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fas
         else:
             labelled[a] = classifier_training_set(data, sup, a)
         bank.add(a, data.attributes[a])
-    bank.fit(labelled, channel_of={a: data.attributes[a] for a in attributes}, seed=seed)
+    bank.fit(labelled, channel_of={a: data.attributes[a] for a in attributes})
     return JointModel(parser=parser, bank=bank, attributes={a: data.attributes[a] for a in attributes},
                       extractor=extractor, beam=beam,
                       config={"bootstrap": {"attributes": list(attributes), "examples": len(sup),

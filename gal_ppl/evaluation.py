@@ -17,8 +17,12 @@ deviation over runs).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
-from typing import Iterable, Sequence
+
+import torch
+
+from gal_ppl.joint import scene_features
 
 
 @dataclass
@@ -90,14 +94,10 @@ def evaluate_model(model, data, strategy, examples=None, progress: bool = False)
     An empty beam selects nothing. Returns ``(SelectionScores, rows)`` where each row is
     ``{"id", "scene", "sentence", "target", "selected", "log_prob", "logical_form"}``.
     """
-    import torch
-
-    from gal_ppl.joint import scene_features
 
     if not callable(getattr(strategy, "predict", None)):
         raise TypeError(f"evaluate_model() needs an inference strategy object, got {strategy!r}: "
                         f"use gal_ppl.inference.get_strategy({strategy!r})")
-    strat = strategy
     exs = list(data.examples if examples is None else examples)
     channels = sorted(set(model.bank.channels))
     cache: dict = {}
@@ -105,7 +105,7 @@ def evaluate_model(model, data, strategy, examples=None, progress: bool = False)
     rows = []
     it = exs
     if progress:
-        from tqdm import tqdm
+        from tqdm import tqdm  # noqa: PLC0415  tqdm only for a progress bar
         it = tqdm(exs, desc="evaluate", unit="ex", leave=False)
     with torch.no_grad():
         for ex in it:
@@ -116,13 +116,11 @@ def evaluate_model(model, data, strategy, examples=None, progress: bool = False)
             parse = parses.get(ex.sentence)
             if parse is None:
                 parse = parses[ex.sentence] = model.parser.parse(ex.sentence, beam=model.beam)
-            prob = model.problem(ex.sentence, scene, features=cache[ex.scene], parse=parse)
-            if prob is None:
+            choice = model.select(ex.sentence, scene, strategy, features=cache[ex.scene], parse=parse)
+            if choice is None:
                 selected, lp, top = [], None, None
             else:
-                pred = strat.predict(prob.detach())
-                selected, lp = list(pred.selected), float(pred.log_prob)
-                top = str(prob.logical_forms[int(torch.argmax(prob.log_prior))])
+                selected, lp, top = list(choice.selected), float(choice.log_prob), str(choice.top_form())
             rows.append({"id": ex.id, "scene": ex.scene, "sentence": ex.sentence,
                          "target": list(ex.target), "selected": selected, "log_prob": lp,
                          "logical_form": top})

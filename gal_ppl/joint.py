@@ -15,20 +15,38 @@ from __future__ import annotations
 
 import os
 import shutil
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import torch
 
+from gal_ppl.ccg import Parser
 from gal_ppl.data.files import atomic_write_json, current_umask, read_json
 from gal_ppl.data.model import Scene
+from gal_ppl.data.outputs import (
+    OutputError,
+    clean_litter,
+    litter_name,
+    newest_old,
+    output_lock,
+    recover,
+    swap_in,
+    write_marker,
+)
+from gal_ppl.data.schema import check_model_files
 from gal_ppl.errors import DataError, GalError
 from gal_ppl.grounding import GroundingProblem
 from gal_ppl.grounding.problem import target_mask
+from gal_ppl.logic import classifiers_of, relations_of
+from gal_ppl.perception import ClassifierBank
+from gal_ppl.protocols import ClassifierBankLike, ParseResultLike, ParserLike, PredictionLike, StrategyLike
+
+__all__ = ["MODEL_FORMAT", "MODEL_VERSION", "JointModel", "Selection", "UnknownClassifierError", "scene_features"]
 
 MODEL_FORMAT = "gal-ppl-model"
 MODEL_VERSION = 1
@@ -63,7 +81,6 @@ def scene_features(scene: Scene, channels: Sequence[str]) -> dict[str, torch.Ten
 def _form_symbols(z: Any) -> tuple[frozenset[str], frozenset[str]]:
     """The classifiers and the binary relations a logical form reads, once per form (the
     forms are hashable values and recur from beam to beam; finding these walks the form)."""
-    from gal_ppl.logic import classifiers_of, relations_of
 
     return classifiers_of(z), frozenset(name for name, arity in relations_of(z) if arity == 2)
 
@@ -74,6 +91,66 @@ def _beam_symbols(forms: tuple[Any, ...]) -> tuple[tuple[str, ...], tuple[str, .
     symbols = [_form_symbols(z) for z in forms]
     return (tuple(sorted(frozenset().union(*(c for c, _ in symbols)))),
             tuple(sorted(frozenset().union(*(r for _, r in symbols)))))
+
+
+@dataclass(frozen=True)
+class Selection:
+    """What :meth:`JointModel.select` answers: the problem (detached), the strategy's
+    prediction ``G* = argmax_G P(G | x, O)`` and the parse the problem was made from.
+
+    The prediction's fields (``selected``, ``prob``, ``log_prob``, ``z``, ``marginals``,
+    ``method``, ``diagnostics``) read through, as ``select`` returned the prediction before."""
+
+    problem: GroundingProblem
+    prediction: PredictionLike
+    parse: ParseResultLike
+
+    @property
+    def selected(self) -> list[str]:
+        return self.prediction.selected
+
+    @property
+    def prob(self) -> float:
+        return self.prediction.prob
+
+    @property
+    def log_prob(self) -> float:
+        return self.prediction.log_prob
+
+    @property
+    def z(self) -> torch.Tensor:
+        return self.prediction.z
+
+    @property
+    def marginals(self) -> torch.Tensor | None:
+        return self.prediction.marginals
+
+    @property
+    def method(self) -> str:
+        return self.prediction.method
+
+    @property
+    def diagnostics(self) -> dict[str, Any]:
+        return self.prediction.diagnostics
+
+    def beam(self, top: int | None = None) -> list[dict[str, Any]]:
+        """The beam, most probable first (at most ``top`` forms): ``logical_form``,
+        ``p_z_given_x`` (``P(z | x)``) and ``p_z_given_selection`` (``P(z | x, O, G*)``)."""
+        prior = self.problem.log_prior.detach().double().exp()
+        order = torch.argsort(prior, descending=True)[:top].tolist()
+        return [{"logical_form": str(self.problem.logical_forms[i]), "p_z_given_x": float(prior[i]),
+                 "p_z_given_selection": float(self.prediction.z[i])} for i in order]
+
+    def object_marginals(self) -> dict[str, float] | None:
+        """``{object: P(o ∈ G | x, O)}``, or None when the strategy gives no marginals."""
+        m = self.prediction.marginals
+        if m is None:
+            return None
+        return {o: float(p) for o, p in zip(self.problem.object_ids, m.detach().double().tolist(), strict=True)}
+
+    def top_form(self) -> Any:
+        """The logical form of largest ``P(z | x)``."""
+        return self.problem.logical_forms[int(torch.argmax(self.problem.log_prior))]
 
 
 @dataclass(init=False)
@@ -87,13 +164,13 @@ class JointModel:
     itself is refused (:class:`~gal_ppl.errors.GalError` naming the classifier).
     """
 
-    parser: Any                      # gal_ppl.ccg.Parser
-    bank: Any                        # gal_ppl.perception.ClassifierBank
+    parser: ParserLike               # gal_ppl.ccg.Parser
+    bank: ClassifierBankLike         # gal_ppl.perception.ClassifierBank
     extractor: str = "fast"
     beam: int = 10
     config: dict[str, Any] = field(default_factory=dict)
 
-    def __init__(self, parser: Any, bank: Any, attributes: Mapping[str, str] | None = None,
+    def __init__(self, parser: ParserLike, bank: ClassifierBankLike, attributes: Mapping[str, str] | None = None,
                  extractor: str = "fast", beam: int = 10, config: dict[str, Any] | None = None):
         self.parser, self.bank = parser, bank
         self.extractor, self.beam = extractor, beam
@@ -119,7 +196,7 @@ class JointModel:
     # ------------------------------------------------------------------ problems
     def problem(self, sentence: str, scene: Scene, target: Sequence[str] | None = None,
                 beam: int | None = None, features: dict[str, torch.Tensor] | None = None,
-                parse: Any = None) -> GroundingProblem | None:
+                parse: ParseResultLike | None = None) -> GroundingProblem | None:
         """The object-selection problem of ``sentence`` about ``scene``.
 
         Returns ``None`` when the parser's beam is empty (nothing in the sentence could be
@@ -143,16 +220,13 @@ class JointModel:
             features = scene_features(scene, sorted({self.bank.channel_of[c] for c in used} or
                                                     set(self.bank.channels) - pair_channels))
         for ch, x in features.items():
-            want = self.bank.dims.get(ch)
+            want = self.bank.dims_.get(ch)
             if want is not None and x.shape[1] != want:
                 raise DataError(f"scene {scene.id!r} has {x.shape[1]}-dimensional {ch!r} features; this "
                                 f"model's classifiers take {want} (it was trained on features of the "
                                 f"{self.extractor!r} extractor of another version or configuration: "
                                 "featurise the data again or retrain)")
-        if used:
-            logits = self.bank.logits(features, used)
-        else:
-            logits = torch.zeros((len(scene.objects), 0))
+        logits = self.bank.logits(features, used) if used else torch.zeros((len(scene.objects), 0))
         log_prior = result.log_probs()
         rel_logits = self._relation_logits(scene, rels).to(log_prior.dtype) if rels else None
         object_ids = scene.object_ids
@@ -202,8 +276,8 @@ class JointModel:
                 xs = [p[4].get(ch) for p in shared]
                 if any(x is None for x in xs):
                     raise DataError(f"a scene of the minibatch has no {ch!r} features")
-                want = self.bank.dims.get(ch)
-                for p, x in zip(shared, xs):
+                want = self.bank.dims_.get(ch)
+                for p, x in zip(shared, xs, strict=True):
                     if want is not None and x.shape[1] != want:
                         raise DataError(f"scene {p[2].id!r} has {x.shape[1]}-dimensional {ch!r} features; "
                                         f"this model's classifiers take {want} (featurise the data again "
@@ -220,6 +294,7 @@ class JointModel:
                 out.append(p[1])
                 continue
             _, sentence, scene, target, features, result, used = p
+            assert big is not None   # made above when any lesson is shared
             m = len(scene.objects)
             cols = [union[c] for c in used]
             block = big[row:row + m]
@@ -251,7 +326,7 @@ class JointModel:
             if x.shape[:2] != (m, m):
                 raise DataError(f"scene {scene.id!r}: {ch!r} pair features have shape {tuple(x.shape)}, "
                                 f"expected ({m}, {m}, D) for its {m} objects")
-            want = self.bank.dims.get(ch)
+            want = self.bank.dims_.get(ch)
             if want is not None and x.shape[2] != want:
                 raise DataError(f"scene {scene.id!r} has {x.shape[2]}-dimensional {ch!r} pair features; "
                                 f"this model's relation classifiers take {want}")
@@ -261,10 +336,17 @@ class JointModel:
         return torch.cat([c for _, c in cols], dim=2)[:, :, torch.argsort(torch.tensor(
             [j for js, _ in cols for j in js]))]
 
-    def select(self, sentence: str, scene: Scene, strategy: Any):
+    def select(self, sentence: str, scene: Scene, strategy: StrategyLike, *,
+               beam: int | None = None, features: dict[str, torch.Tensor] | None = None,
+               parse: ParseResultLike | None = None) -> Selection | None:
         """``argmax_G P(G | x, O)`` under ``strategy``, an inference strategy object (anything
-        with ``predict(problem)``, e.g. ``gal_ppl.inference.get_strategy("exact")``): its
-        :class:`~gal_ppl.inference.Prediction`, or ``None`` for an empty beam.
+        with ``predict(problem)``, e.g. ``gal_ppl.inference.get_strategy("exact")``): a
+        :class:`Selection`, the prediction with the problem it answers (the beam's forms,
+        ``log P(z|x)``, the logits) and the parse, or ``None`` for an empty beam.
+
+        The one prediction path: ``gal predict``, :func:`gal_ppl.evaluation.evaluate_model`
+        and ``gal serve`` all select through here. ``beam``, ``features`` and ``parse`` are
+        :meth:`problem`'s (a parse or the scene's features made once and reused).
 
         The strategy is passed in, not named, so that this layer never imports the inference
         layer above it.
@@ -272,11 +354,14 @@ class JointModel:
         if not callable(getattr(strategy, "predict", None)):
             raise TypeError(f"select() needs an inference strategy object with predict(problem), "
                             f"got {strategy!r}: use gal_ppl.inference.get_strategy({strategy!r})")
-        prob = self.problem(sentence, scene)
+        if parse is None:
+            parse = self.parser.parse(sentence, beam=beam or self.beam)
+        prob = self.problem(sentence, scene, beam=beam, features=features, parse=parse)
         if prob is None:
             return None
+        prob = prob.detach()
         with torch.no_grad():
-            return strategy.predict(prob.detach())
+            return Selection(problem=prob, prediction=strategy.predict(prob), parse=parse)
 
     # ------------------------------------------------------------------ parameters
     def named_parameters(self) -> dict[str, torch.Tensor]:
@@ -303,7 +388,6 @@ class JointModel:
         fell between the renames). Holds the output lock of ``root`` while it writes, and
         removes leftovers of interrupted saves. ``extra`` adds JSON files (name -> document),
         e.g. a learner's checkpoint state."""
-        from gal_ppl.data.outputs import clean_litter, litter_name, output_lock, recover, swap_in, write_marker
 
         root = Path(root)
         root.parent.mkdir(parents=True, exist_ok=True)
@@ -329,15 +413,12 @@ class JointModel:
         return root
 
     @classmethod
-    def load(cls, root: str | Path) -> "JointModel":
+    def load(cls, root: str | Path) -> JointModel:
         """Read a model folder written by :meth:`save`, checking its format version and fields.
 
         When ``root`` is missing but a complete ``.<name>.old-*`` of it exists (a save killed
         between its two renames), that copy is put back (or read, while another process holds
         the lock)."""
-        from gal_ppl.ccg import Parser
-        from gal_ppl.data.outputs import OutputError, newest_old, output_lock, recover
-        from gal_ppl.perception import ClassifierBank
 
         root = Path(root)
         if not os.path.lexists(root) and root.parent.is_dir():
@@ -349,7 +430,6 @@ class JointModel:
         meta_path = root / "model.json"
         if not meta_path.exists():
             raise DataError("not a gal-ppl model folder (no model.json)", path=root)
-        from gal_ppl.data.schema import check_model_files
 
         check_model_files(root)  # every field's type of its JSON files, naming file and field
         meta = read_json(meta_path)

@@ -15,7 +15,9 @@ that is missing only fails when asked for. Add your own with :func:`register_str
 from __future__ import annotations
 
 import importlib
-from typing import Any, Callable
+import warnings
+from collections.abc import Callable
+from typing import Any
 
 from gal_ppl.errors import GalError
 from gal_ppl.inference.base import (
@@ -29,10 +31,18 @@ from gal_ppl.inference.base import (
 )
 
 __all__ = [
-    "InferenceStrategy", "Posterior", "Prediction",
-    "InferenceError", "UnsupportedProblem", "ZeroProbability", "UnknownStrategy",
+    "InferenceError",
+    "InferenceStrategy",
+    "Posterior",
+    "Prediction",
+    "UnknownStrategy",
+    "UnsupportedProblem",
+    "ZeroProbability",
+    "available_strategies",
     "expected_complete_log_likelihood",
-    "get_strategy", "parse_strategy_spec", "register_strategy", "available_strategies",
+    "get_strategy",
+    "parse_strategy_spec",
+    "register_strategy",
 ]
 
 # The learner moved to its own layer, ``gal_ppl.learning``, above the strategies (it uses
@@ -42,8 +52,6 @@ _MOVED = {"OnlineEM", "EMGuide", "EMLoss"}
 
 def __getattr__(name: str) -> Any:
     if name in _MOVED:
-        import warnings
-
         warnings.warn(f"gal_ppl.inference.{name} moved: use 'from gal_ppl.learning import {name}'",
                       DeprecationWarning, stacklevel=2)
         return getattr(importlib.import_module("gal_ppl.learning"), name)

@@ -34,11 +34,18 @@ import torch
 
 from gal_ppl.errors import GalError
 from gal_ppl.grounding import GroundingProblem
+from gal_ppl.protocols import StrategyLike
 
 __all__ = [
-    "InferenceError", "UnsupportedProblem", "ZeroProbability",
-    "Posterior", "Prediction", "InferenceStrategy",
-    "expected_complete_log_likelihood", "require_target", "zero_posterior",
+    "InferenceError",
+    "InferenceStrategy",
+    "Posterior",
+    "Prediction",
+    "UnsupportedProblem",
+    "ZeroProbability",
+    "expected_complete_log_likelihood",
+    "require_target",
+    "zero_posterior",
 ]
 
 
@@ -154,8 +161,8 @@ def expected_complete_log_likelihood(problem: GroundingProblem, posterior: Poste
     l = problem.logits
     F = torch.nn.functional
     out = (qz * lp).sum() + (qw * F.logsigmoid(l) + (1 - qw) * F.logsigmoid(-l)).sum()
-    if problem.relations and posterior.r is not None:
-        rho = problem.relation_logits
+    rho = problem.relation_logits
+    if problem.relations and posterior.r is not None and rho is not None:
         qr = posterior.r.detach().to(rho.dtype)
         term = qr * F.logsigmoid(rho) + (1 - qr) * F.logsigmoid(-rho)
         off = ~torch.eye(rho.shape[0], dtype=torch.bool)[..., None].expand_as(rho)
@@ -214,7 +221,7 @@ class InferenceStrategy(abc.ABC):
         objects, else candidates plus local search: see
         :func:`gal_ppl.inference.predict.search_selection`.
         """
-        from gal_ppl.inference.predict import search_selection
+        from gal_ppl.inference.predict import search_selection  # noqa: PLC0415  cycle: inference.predict imports this module
 
         return search_selection(self, problem, max_exhaustive=max_exhaustive, max_nodes=max_nodes)
 
@@ -235,3 +242,9 @@ class InferenceStrategy(abc.ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
+
+
+def _strategy_seam(strategy: InferenceStrategy) -> StrategyLike:
+    """Never called: mypy checks here that every strategy (and so its :class:`Posterior` and
+    :class:`Prediction`) meets the seam :class:`~gal_ppl.joint.JointModel` relies on."""
+    return strategy

@@ -30,7 +30,7 @@ import torch
 from gal_ppl.grounding import GroundingProblem, compile_beam
 from gal_ppl.models.base import Story
 
-__all__ = ["JointStory", "MAX_GLOBAL_W"]
+__all__ = ["MAX_GLOBAL_W", "JointStory"]
 
 MAX_GLOBAL_W = 40   # enumeration dims for w read by non-conjunctive forms (64 on CPU in all)
 
@@ -50,8 +50,8 @@ class JointStory(Story):
     has_w_sites = True
 
     def model(self, problem: GroundingProblem) -> None:
-        import pyro
-        import pyro.distributions as dist
+        import pyro  # noqa: PLC0415  pyro is imported only when a story runs
+        import pyro.distributions as dist  # noqa: PLC0415  pyro is imported only when a story runs
 
         beam = compile_beam(problem)
         target = problem.target

@@ -42,14 +42,24 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import torch
 
 from gal_ppl.grounding import GroundingProblem, UnsupportedForm
+from gal_ppl.logic import And, App, Const, E, Exists, Lam, LogicError, Not, Or, Var, atom_key, canonical, free_vars
 from gal_ppl.models.base import Story
 
-__all__ = ["RelationalStory", "RelationalLayout", "relational_layout", "MAX_SHARED_ATOMS",
-           "MAX_ENUM_DIMS"]
+if TYPE_CHECKING:
+    from pyro.poutine.runtime import InferDict
+
+__all__ = [
+    "MAX_ENUM_DIMS",
+    "MAX_SHARED_ATOMS",
+    "RelationalLayout",
+    "RelationalStory",
+    "relational_layout",
+]
 
 #: default limit on the shared atoms the story enumerates jointly (2^16 rows)
 MAX_SHARED_ATOMS = 16
@@ -85,7 +95,6 @@ class RelationalLayout:
 def relational_layout(problem: GroundingProblem) -> RelationalLayout:
     """The :class:`RelationalLayout` of ``problem``'s beam (structural; UnsupportedForm for a
     form that is no ``λx.φ`` over entities or reads atoms the problem has no logits for)."""
-    from gal_ppl.logic import E, Exists, Lam, canonical, free_vars
 
     ucol = problem.classifier_index()
     rcol = problem.relation_index()
@@ -98,7 +107,7 @@ def relational_layout(problem: GroundingProblem) -> RelationalLayout:
         _scan(form.body, {form.var: "x"}, z, ucol, rcol, lay, i)
         nodes: list = []
 
-        def top(e):
+        def top(e, form=form, nodes=nodes):
             if isinstance(e, Exists):
                 if form.var in free_vars(e):
                     nodes.append(e)
@@ -113,7 +122,6 @@ def relational_layout(problem: GroundingProblem) -> RelationalLayout:
 
 def _scan(e, env: dict, z, ucol: dict, rcol: dict, lay: RelationalLayout, i: int) -> None:
     """Record which families must be shared (read away from the plate's own ``x``)."""
-    from gal_ppl.logic import And, App, Const, E, Exists, LogicError, Not, Or, Var, atom_key
 
     if isinstance(e, (And, Or)):
         for a in e.args:
@@ -125,40 +133,45 @@ def _scan(e, env: dict, z, ucol: dict, rcol: dict, lay: RelationalLayout, i: int
             raise UnsupportedForm(f"{z}: ∃ over type {e.var.vtype} (only entities)")
         _scan(e.body, {**env, e.var: "b"}, z, ucol, rcol, lay, i)
     elif isinstance(e, App):
-        try:
-            name, ents = atom_key(e)
-        except LogicError as exc:
-            raise UnsupportedForm(f"{z}: {exc}") from exc
-        kinds = []
-        for a in ents:
-            if isinstance(a, Var) and a in env:
-                kinds.append(env[a])
-            elif isinstance(a, Const):
-                kinds.append("b")
-            else:
-                raise UnsupportedForm(f"{z}: cannot ground entity term {a}")
-        if len(ents) == 1:
-            if name not in ucol:
-                raise UnsupportedForm(f"logical form {z} reads classifier {name!r}, which the "
-                                      f"problem has no logits for (problem.classifiers)")
-            if kinds[0] == "b":
-                lay.shared_u.add(ucol[name])
-                lay.why.setdefault(("u", ucol[name]), i)
-        elif len(ents) == 2:
-            if name not in rcol:
-                raise UnsupportedForm(f"logical form {z} reads relation {name!r}, which the "
-                                      f"problem has no relation logits for (problem.relations)")
-            if ents[0] == ents[1]:
-                return                                   # r(v, v): the diagonal, false
-            if kinds != ["x", "b"]:
-                lay.shared_r.add(rcol[name])
-                lay.why.setdefault(("r", rcol[name]), i)
-        else:
-            raise UnsupportedForm(f"{z}: atom {e} relates {len(ents)} entities (at most 2)")
+        _scan_atom(e, env, z, ucol, rcol, lay, i)
     elif isinstance(e, Const):
         raise UnsupportedForm(f"{z}: a proposition {e} without entities has no probability")
     else:
         raise UnsupportedForm(f"{z}: cannot evaluate {e}")
+
+
+def _scan_atom(e: App, env: dict, z, ucol: dict, rcol: dict, lay: RelationalLayout, i: int) -> None:
+    """:func:`_scan` of one atom: a classifier or relation read away from ``x`` is shared."""
+    try:
+        name, ents = atom_key(e)
+    except LogicError as exc:
+        raise UnsupportedForm(f"{z}: {exc}") from exc
+    kinds = []
+    for a in ents:
+        if isinstance(a, Var) and a in env:
+            kinds.append(env[a])
+        elif isinstance(a, Const):
+            kinds.append("b")
+        else:
+            raise UnsupportedForm(f"{z}: cannot ground entity term {a}")
+    if len(ents) == 1:
+        if name not in ucol:
+            raise UnsupportedForm(f"logical form {z} reads classifier {name!r}, which the "
+                                  f"problem has no logits for (problem.classifiers)")
+        if kinds[0] == "b":
+            lay.shared_u.add(ucol[name])
+            lay.why.setdefault(("u", ucol[name]), i)
+    elif len(ents) == 2:
+        if name not in rcol:
+            raise UnsupportedForm(f"logical form {z} reads relation {name!r}, which the "
+                                  f"problem has no relation logits for (problem.relations)")
+        if ents[0] == ents[1]:
+            return                                   # r(v, v): the diagonal, false
+        if kinds != ["x", "b"]:
+            lay.shared_r.add(rcol[name])
+            lay.why.setdefault(("r", rcol[name]), i)
+    else:
+        raise UnsupportedForm(f"{z}: atom {e} relates {len(ents)} entities (at most 2)")
 
 
 class _Sites:
@@ -184,8 +197,6 @@ class _Sites:
         return self._stack[key]
 
     def ent(self, a, env):
-        from gal_ppl.logic import Var
-
         if isinstance(a, Var):
             return env[a]
         if a.name not in self.oidx:
@@ -214,7 +225,6 @@ class _Sites:
 
     def eval(self, e, env: dict, chained: dict):
         """``φ`` as a bool tensor (plate dim last where it depends on ``x``)."""
-        from gal_ppl.logic import And, App, Exists, Not, Or, atom_key
 
         if e in chained:
             return chained[e]
@@ -287,8 +297,8 @@ class RelationalStory(Story):
         return True
 
     def model(self, problem: GroundingProblem) -> None:
-        import pyro
-        import pyro.distributions as dist
+        import pyro  # noqa: PLC0415  pyro is imported only when a story runs
+        import pyro.distributions as dist  # noqa: PLC0415  pyro is imported only when a story runs
 
         lay = self.layout(problem)
         if problem.target is None:
@@ -297,8 +307,10 @@ class RelationalStory(Story):
         dtype = problem.logits.dtype
         m = problem.num_objects
         names, rels = problem.classifiers, problem.relations
-        lg, rl = problem.logits, problem.relation_logits
-        enum = {"enumerate": "parallel"}
+        lg = problem.logits
+        rl = (problem.relation_logits if problem.relation_logits is not None
+              else torch.zeros((m, m, 0), dtype=dtype))
+        enum: InferDict = {"enumerate": "parallel"}
         zero = torch.zeros((), dtype=dtype)
 
         z = pyro.sample("z", dist.Categorical(logits=problem.log_prior), infer=enum)
@@ -373,8 +385,8 @@ class RelationalStory(Story):
 def _deterministic(name: str, value: torch.Tensor, dtype) -> torch.Tensor:
     """A site equal to ``value`` (bool) with probability one: a Categorical over {0, 1} with
     logits 0 / -inf (exact; a 0/1 Bernoulli's logits would be clamped)."""
-    import pyro
-    import pyro.distributions as dist
+    import pyro  # noqa: PLC0415  pyro is imported only when a story runs
+    import pyro.distributions as dist  # noqa: PLC0415  pyro is imported only when a story runs
 
     zero = torch.zeros((), dtype=dtype)
     ninf = zero - math.inf

@@ -2,7 +2,19 @@
 
 from __future__ import annotations
 
-from gal_ppl.commands._common import add_data_selection, nonneg_int, positive_int, set_threads
+import io
+import math
+
+from gal_ppl.commands._common import (
+    add_data_selection,
+    check_data_folder,
+    load_data,
+    nonneg_int,
+    optional_out,
+    positive_int,
+    set_threads,
+)
+from gal_ppl.errors import GalError
 
 HELP = "inference strategies side by side: time, log P(G), marginal errors, ESS, R-hat"
 DESCRIPTION = (
@@ -35,18 +47,15 @@ def add_arguments(p):
 
 
 def _problems(args):
-    from gal_ppl.errors import GalError
-
     if args.family:
-        from gal_ppl.grounding.families import generate_problem
+        from gal_ppl.grounding.families import generate_problem  # noqa: PLC0415  off gal --help's path
 
         return [(f"{args.family}-{args.objects}-s{args.seed + k}",
                  generate_problem(args.family, args.objects, seed=args.seed + k))
                 for k in range(args.problems)]
     if not (args.model and args.data):
         raise GalError("give MODEL and DATA, or --family (with --objects)")
-    from gal_ppl.commands._common import check_data_folder, load_data
-    from gal_ppl.joint import JointModel
+    from gal_ppl.joint import JointModel  # noqa: PLC0415  off gal --help's path
 
     check_data_folder(args.data)
     model = JointModel.load(args.model)
@@ -67,7 +76,7 @@ def compare_all(problems, specs, reference="exact"):
     """Rows (dicts) of :func:`gal_ppl.experiments.compare.compare_strategies` for every problem,
     with ``problem`` and ``reference_used`` added; where ``reference`` fails, a long MC-SAT run
     is the reference (``reference_used`` says which)."""
-    from gal_ppl.experiments.compare import compare_strategies
+    from gal_ppl.experiments.compare import compare_strategies  # noqa: PLC0415  off gal --help's path
 
     rows = []
     for pid, problem in problems:
@@ -89,14 +98,13 @@ def compare_all(problems, specs, reference="exact"):
 
 def summarise(rows, specs):
     """Per strategy: mean seconds, mean log P(G), max / mean error, min ESS, max R-hat, failures."""
-    import math
 
     out = []
     for spec in specs:
         mine = [r for r in rows if r["spec"] == spec]
         ok = [r for r in mine if r.get("error") is None]
 
-        def vals(k):
+        def vals(k, ok=ok):
             return [r[k] for r in ok if isinstance(r.get(k), (int, float))]
 
         def agg(f, k):
@@ -122,28 +130,27 @@ def _fmt(v, f="{:.3g}"):
 
 
 def _plot(rows, specs, path):
-    import matplotlib
+    import matplotlib  # noqa: PLC0415  off gal --help's path
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415  off gal --help's path
 
-    from gal_ppl.data.files import atomic_write_bytes  # noqa: F401  (atomic write below)
+    from gal_ppl.data.files import atomic_write_bytes  # noqa: PLC0415  off gal --help's path
 
     fig, ax = plt.subplots(figsize=(6, 4))
     for spec in specs:
         pts = [(r["seconds"], r["error_max"]) for r in rows
                if r["spec"] == spec and r.get("error_max") is not None and r.get("seconds")]
         if pts:
-            ax.scatter(*zip(*pts), label=spec, s=18)
+            ax.scatter(*zip(*pts, strict=True), label=spec, s=18)
     ax.set_xscale("log")
     ax.set_xlabel("seconds per problem")
     ax.set_ylabel("max |marginal error| vs reference")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    import io
 
     buf = io.BytesIO()
-    from gal_ppl.data.outputs import PNG_SOFTWARE
+    from gal_ppl.data.outputs import PNG_SOFTWARE  # noqa: PLC0415  off gal --help's path
 
     fig.savefig(buf, format="png", dpi=110, metadata={"Software": PNG_SOFTWARE})  # ours: -o may replace it
     plt.close(fig)
@@ -152,20 +159,16 @@ def _plot(rows, specs, path):
 
 def run(args) -> int:
     set_threads()
-    import contextlib
-
-    from gal_ppl.commands._common import prepare_out
 
     specs = list(args.inference)
     inputs = [getattr(args, "model", None), getattr(args, "data", None)]
-    guard = (prepare_out(args.plot, "picture", args, inputs=inputs, folder=False) if args.plot
-             else contextlib.nullcontext())
-    with guard:   # the picture's path is checked (and locked) before the strategies run
+    # the picture's path is checked (and locked) before the strategies run
+    with optional_out(args.plot, "picture", args, inputs=inputs):
         return _run(args, specs)
 
 
 def _run(args, specs) -> int:
-    from gal_ppl.data.files import dumps_json
+    from gal_ppl.data.files import dumps_json  # noqa: PLC0415  off gal --help's path
 
     rows = compare_all(_problems(args), specs, reference=args.reference)
     summary = summarise(rows, specs)

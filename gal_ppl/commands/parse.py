@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from gal_ppl.commands._common import positive_int
+from gal_ppl.errors import GalError
 
 HELP = "parse a sentence into logical forms with a trained parser"
 DESCRIPTION = ("Print the top-N logical forms of a sentence with their probabilities P(z|x) and "
@@ -20,13 +23,10 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from pathlib import Path
+    import torch  # noqa: PLC0415  off gal --help's path
 
-    import torch
-
-    from gal_ppl.ccg import Parser
-    from gal_ppl.data.files import dumps_json
-    from gal_ppl.errors import GalError
+    from gal_ppl.ccg import Parser  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.data.files import dumps_json  # noqa: PLC0415  off gal --help's path
 
     torch.set_num_threads(1)
     root = Path(args.model)
@@ -46,7 +46,7 @@ def run(args) -> int:
         print(f"note: {result.reason}")
     if not len(result):
         return 1
-    for z, p in zip(result.logical_forms, result.probs()):
+    for z, p in zip(result.logical_forms, result.probs(), strict=True):
         print(f"{p:8.4f}  {z}")
     print()
     print(result.derivation(0).draw())

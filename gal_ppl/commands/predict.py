@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import math
+from pathlib import Path
+
 from gal_ppl.commands._common import (
     add_force,
     add_inference,
+    optional_out,
     positive_int,
-    prepare_out,
-    set_threads,
-    strategy_from_args,
+    strategy_and_model,
 )
+from gal_ppl.errors import DataError, GalError
 
 HELP = "select the objects of a scene that a sentence describes"
 DESCRIPTION = ("Object selection: argmax over sets G of P(G | x, O). SCENE is a scene JSON of a "
@@ -30,15 +33,12 @@ def add_arguments(p):
 
 def _inputs(path: str) -> list:
     """The scene file and every file it names (an -o onto one of them is refused)."""
-    from pathlib import Path
-
-    from gal_ppl.errors import GalError
 
     p = Path(path)
     out = [p]
     if p.suffix.lower() == ".json" and p.is_file():
         try:
-            from gal_ppl.data.io import read_scene
+            from gal_ppl.data.io import read_scene  # noqa: PLC0415  off gal --help's path
 
             s = read_scene(p)
             out += [q for q in (s.color_path, s.depth_path, s.labels_path, s.cloud_path) if q is not None]
@@ -48,10 +48,7 @@ def _inputs(path: str) -> list:
 
 
 def _load_scene(path: str, extractor: str):
-    from pathlib import Path
-
-    from gal_ppl.errors import DataError
-    from gal_ppl.perception import featurize_scene, scene_from_cloud
+    from gal_ppl.perception import featurize_scene, scene_from_cloud  # noqa: PLC0415  off gal --help's path
 
     p = Path(path)
     if not p.exists():
@@ -59,56 +56,37 @@ def _load_scene(path: str, extractor: str):
     if p.suffix.lower() in (".pcd", ".ply"):
         scene = scene_from_cloud(p)
     else:
-        from gal_ppl.data.io import read_scene
+        from gal_ppl.data.io import read_scene  # noqa: PLC0415  off gal --help's path
 
         scene = read_scene(p)
     return featurize_scene(scene, extractor)
 
 
 def run(args) -> int:
-    from contextlib import nullcontext
-
-    from gal_ppl.errors import DataError
-
     if not args.sentence.strip():
         raise DataError("empty sentence", field="SENTENCE")
-    guard = (prepare_out(args.out, "picture", args, inputs=_inputs(args.scene) + [args.model], folder=False)
-             if args.out else nullcontext())
-    with guard:
+    with optional_out(args.out, "picture", args, inputs=[*_inputs(args.scene), args.model]):
         return _run(args)
 
 
 def _run(args) -> int:
-    set_threads()
-    import torch
+    from gal_ppl.data.files import dumps_json  # noqa: PLC0415  off gal --help's path
 
-    from gal_ppl.data.files import dumps_json
-    from gal_ppl.joint import JointModel
-
-    strategy = strategy_from_args(args.inference)
-    model = JointModel.load(args.model)
+    strategy, model = strategy_and_model(args)
     scene = _load_scene(args.scene, model.extractor)
-    prob = model.problem(args.sentence, scene, beam=args.beam)
+    choice = model.select(args.sentence, scene, strategy, beam=args.beam)
     out = {"sentence": args.sentence, "scene": scene.id, "inference": args.inference}
-    pred = None
-    if prob is None:
+    if choice is None:
         why = model.parser.parse(args.sentence, beam=args.beam).reason or "nothing could be parsed"
         out.update(selected=[], probability=None, logical_forms=[], note=f"no logical form: {why}")
     else:
-        with torch.no_grad():
-            pred = strategy.predict(prob.detach())
-        prior = prob.log_prior.detach().exp()
-        order = torch.argsort(prior, descending=True)[: args.top]
-        out.update(selected=list(pred.selected), probability=pred.prob, method=pred.method,
-                   logical_forms=[{"logical_form": str(prob.logical_forms[i]),
-                                   "p_z_given_x": float(prior[i]),
-                                   "p_z_given_x_O_G": float(pred.z[i])} for i in order.tolist()],
-                   marginals=None if pred.marginals is None else
-                   {o: float(m) for o, m in zip(prob.object_ids, pred.marginals.tolist())},
-                   skipped=prob.info.get("skipped", []))
-        if pred.diagnostics.get("auto_warning"):      # auto never passes an estimate off as converged
-            out["converged"], out["warning"] = False, pred.diagnostics["auto_warning"]
-        pairs = _relied(prob, pred, out["selected"])
+        out.update(selected=list(choice.selected), probability=choice.prob, method=choice.method,
+                   logical_forms=[{"logical_form": row["logical_form"], "p_z_given_x": row["p_z_given_x"],
+                                   "p_z_given_x_O_G": row["p_z_given_selection"]} for row in choice.beam(args.top)],
+                   marginals=choice.object_marginals(), skipped=choice.problem.info.get("skipped", []))
+        if choice.diagnostics.get("auto_warning"):      # auto never passes an estimate off as converged
+            out["converged"], out["warning"] = False, choice.diagnostics["auto_warning"]
+        pairs = _relied(choice.problem, choice.prediction, out["selected"])
         if pairs:
             out["relied_pairs"] = [{"relation": r, "x": a, "y": b} for a, b, r in pairs]
     if args.out:
@@ -119,12 +97,12 @@ def _run(args) -> int:
     else:
         sel = ", ".join(out["selected"]) or "(nothing)"
         p = out.get("probability")
-        print(f"selected: {sel}" + (f"   P(G|x,O) = {p:.3f}" if p is not None and p == p else ""))
+        print(f"selected: {sel}" + (f"   P(G|x,O) = {p:.3f}" if p is not None and not math.isnan(p) else ""))
         for lf in out["logical_forms"]:
             print(f"  {lf['p_z_given_x']:.3f}  {lf['logical_form']}   "
                   f"(given the selection: {lf['p_z_given_x_O_G']:.3f})")
         if out.get("relied_pairs"):
-            from gal_ppl.viz import pair_text
+            from gal_ppl.viz import pair_text  # noqa: PLC0415  off gal --help's path
 
             print("relied on: " + pair_text([(d["x"], d["y"], d["relation"]) for d in out["relied_pairs"]]))
         if out.get("note"):
@@ -140,10 +118,9 @@ def _relied(prob, pred, selected) -> list[tuple[str, str, str]]:
     """The pair relations ``(x, y, relation)`` a relational selection relied on: in the model's
     own world (each atom as its classifier decides it), the pairs that make a selected ``x``
     satisfy the ``∃y`` part of the most probable form given the selection."""
-    import torch
+    import torch  # noqa: PLC0415  off gal --help's path
 
-    from gal_ppl.errors import GalError
-    from gal_ppl.viz import model_world, relied_pairs
+    from gal_ppl.viz import model_world, relied_pairs  # noqa: PLC0415  off gal --help's path
 
     if not prob.relations or not selected:
         return []
@@ -160,9 +137,8 @@ def _draw(scene, out, title, path):
     """The selection on the scene's RGB image (relied-on pairs as arrows), or, for a scene that
     comes as features only, the objects as a table with the selection marked and the relied-on
     pairs listed."""
-    from gal_ppl.data.outputs import save_picture as save_png
-    from gal_ppl.errors import GalError
-    from gal_ppl.viz import draw_objects, draw_relations, draw_table, object_table, pair_text
+    from gal_ppl.data.outputs import save_picture as save_png  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.viz import draw_objects, draw_relations, draw_table, object_table, pair_text  # noqa: PLC0415  off gal --help's path
 
     selected = out["selected"]
     pairs = [(d["x"], d["y"], d["relation"]) for d in out.get("relied_pairs", [])]
@@ -179,6 +155,7 @@ def _draw(scene, out, title, path):
     probs = None if marg is None else {"o in G": [marg[o.id] for o in scene.objects]}
     header, rows = object_table(scene, channels, probs, marks={o: "*" for o in selected})
     p = out.get("probability")
-    head = f"{title}  ->  {{{', '.join(selected)}}}" + (f"  P(G|x,O) = {p:.3f}" if p is not None and p == p else "")
+    known = p is not None and not math.isnan(p)
+    head = f"{title}  ->  {{{', '.join(selected)}}}" + (f"  P(G|x,O) = {p:.3f}" if known else "")
     notes = [f"relied on: {pair_text(pairs, limit=200)}"] if pairs else []
     save_png(path, draw_table(header, rows, highlight=set(selected), title=head, notes=notes))

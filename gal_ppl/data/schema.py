@@ -23,9 +23,33 @@ from typing import Any
 
 from gal_ppl.errors import DataError
 
-__all__ = ["Spec", "Str", "Name", "Id", "Int", "Num", "Bool", "Null", "AnyValue", "ListOf", "MapOf", "Obj",
-           "OneOf", "Optional", "check", "check_dataset_meta", "check_scene", "check_example",
-           "check_model_files", "DATASET", "SCENE", "EXAMPLE", "MODEL", "CLASSIFIERS", "PARSER"]
+__all__ = [
+    "CLASSIFIERS",
+    "DATASET",
+    "EXAMPLE",
+    "MODEL",
+    "PARSER",
+    "SCENE",
+    "AnyValue",
+    "Bool",
+    "Id",
+    "Int",
+    "ListOf",
+    "MapOf",
+    "Name",
+    "Null",
+    "Num",
+    "Obj",
+    "OneOf",
+    "Optional",
+    "Spec",
+    "Str",
+    "check",
+    "check_dataset_meta",
+    "check_example",
+    "check_model_files",
+    "check_scene",
+]
 
 
 def _kind(v: Any) -> str:
@@ -292,7 +316,8 @@ CLASSIFIERS = Obj({"format": Str(), "version": Int(), "dtype": Str(choices=("flo
                   required=("format", "names", "channel_of", "dims", "tensors", "sha256"))
 
 HYPER = Obj({"beam": Int(1), "max_ngram": Int(1), "max_tokens": Int(1), "max_slots": Int(0),
-             "init_scale": Num(), "lr": Num(), "decay": Num(), "induction_beam": Int(1), "span_beam": Int(1)})
+             "init_scale": Num(), "lr": Num(), "learning_rate": Num(), "decay": Num(), "induction_beam": Int(1),
+             "span_beam": Int(1), "cache_size": Int(0), "reuse_size": Int(0), "passes": Int(0), "seed": Int(0)})
 
 PARSER = Obj({"format": Str(), "version": Int(), "hyperparameters": HYPER, "constant_types": NAMES,
               "templates": ListOf(ListOf(Str(nonempty=True), length=2)),

@@ -27,14 +27,16 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import torch
 
 from gal_ppl.errors import GalError
+from gal_ppl.inference import InferenceError, get_strategy
 
-__all__ = ["StrategyResult", "compare_strategies", "error_vs_samples", "posterior_errors", "plan_summary"]
+__all__ = ["StrategyResult", "compare_strategies", "error_vs_samples", "plan_summary", "posterior_errors"]
 
 
 @dataclass
@@ -129,8 +131,6 @@ def plan_summary(forms: list[dict[str, Any]]) -> str:
 
 
 def _run(spec: str | Any, problem) -> tuple[StrategyResult, Any]:
-    from gal_ppl.inference import InferenceError, get_strategy
-
     label = spec if isinstance(spec, str) else type(spec).__name__
     try:
         strategy = get_strategy(spec)
@@ -182,10 +182,10 @@ def compare_strategies(problem, specs: Sequence[str | Any], reference: str | Any
             out.append(ref_row)
             continue
         row, post = _run(spec, problem)
-        if post is not None and ref_post is not None and row.error is None:
-            if math.isfinite(row.log_likelihood) and math.isfinite(ref_row.log_likelihood):
-                for k, v in posterior_errors(post.z, post.w, ref_post.z, ref_post.w).items():
-                    setattr(row, k, v)
+        if (post is not None and ref_post is not None and row.error is None
+                and math.isfinite(row.log_likelihood) and math.isfinite(ref_row.log_likelihood)):
+            for k, v in posterior_errors(post.z, post.w, ref_post.z, ref_post.w).items():
+                setattr(row, k, v)
         out.append(row)
     return out
 
@@ -199,7 +199,6 @@ def error_vs_samples(problem, sample_counts: Sequence[int], base: str = "mcsat",
     (and the ``z``/``w`` parts), ``ess``, ``rhat``; ``error`` holds a message instead when a run
     failed. The reference runs once.
     """
-    from gal_ppl.inference import get_strategy
 
     counts = [int(n) for n in sample_counts]
     if not counts or any(n < 1 for n in counts):

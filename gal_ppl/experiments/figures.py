@@ -7,22 +7,24 @@ import io
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from gal_ppl.data.files import atomic_write_bytes
+
 SYSTEMS = [("joint", "Joint"), ("vision_only", "Vision only"), ("language_only", "Language only")]
 MEASURES = [("precision", "Precision"), ("recall", "Recall"), ("f1", "F1")]
 
 
 def _plt():
-    import matplotlib
+    import matplotlib  # noqa: PLC0415  matplotlib loads only to draw
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415  matplotlib loads only to draw
 
     return plt
 
 
 def _save(fig, path: Path) -> str:
-    from gal_ppl.data.files import atomic_write_bytes
-
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
     _plt().close(fig)
@@ -32,21 +34,20 @@ def _save(fig, path: Path) -> str:
 
 def figure4(res: dict, path: Path) -> str:
     """Grouped bars: P, R, F1 of each system (ours: mean ± sd over runs; the paper's beside)."""
-    import numpy as np
 
     plt = _plt()
     fig4, paper = res["figure4"], res["paper"]
     fig, axes = plt.subplots(1, 3, figsize=(11, 3.6), sharey=True)
-    for ax, (key, title) in zip(axes, MEASURES):
+    for ax, (key, title) in zip(axes, MEASURES, strict=True):
         x = np.arange(len(SYSTEMS))
         ours = [fig4[s]["mean"][key]["mean"] for s, _ in SYSTEMS]
         sd = [fig4[s]["mean"][key]["std"] for s, _ in SYSTEMS]
         theirs = [paper[s][key] for s, _ in SYSTEMS]
         ax.bar(x - 0.2, ours, 0.4, yerr=sd, capsize=3, color="#3b6ea8", label="gal-ppl (toys)")
         ax.bar(x + 0.2, theirs, 0.4, color="#c9c9c9", edgecolor="#777777", hatch="//", label="paper")
-        for xi, v in zip(x, ours):
+        for xi, v in zip(x, ours, strict=True):
             ax.text(xi - 0.2, v + 0.02, f"{v:.2f}", ha="center", fontsize=8)
-        for xi, v in zip(x, theirs):
+        for xi, v in zip(x, theirs, strict=True):
             ax.text(xi + 0.2, v + 0.02, f"{v:.2f}", ha="center", fontsize=8, color="#555555")
         ax.set_xticks(x, [n.replace(" ", "\n") for _, n in SYSTEMS], fontsize=9)
         ax.set_title(title)
@@ -61,7 +62,6 @@ def figure4(res: dict, path: Path) -> str:
 
 def figure5(res: dict, path: Path) -> str:
     """Heatmap of lexeme weights: new words × (NEW0..NEWk, null)."""
-    import numpy as np
 
     plt = _plt()
     t = res["figure5"]
@@ -106,7 +106,6 @@ def figure6(res: dict, path: Path) -> str:
 
 def learning_curve(res: dict, path: Path) -> str:
     """Test F1 after every pass: each run thin, the mean ± sd thick."""
-    import numpy as np
 
     plt = _plt()
     c = res["learning_curve"]

@@ -37,20 +37,39 @@ is missing, instead of learning relational sentences as something else.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
+import torch
 
+from gal_ppl.bootstrap import bootstrap, relation_training_set
+from gal_ppl.data.io import load_dataset
 from gal_ppl.data.model import Dataset, Example
 from gal_ppl.errors import GalError
+from gal_ppl.evaluation import evaluate_model, score_selections
+from gal_ppl.experiments.vision_only import ThesaurusBaseline
+from gal_ppl.inference import get_strategy
+from gal_ppl.learning import OnlineEM
+from gal_ppl.logic import canonical, parse_lf
+from gal_ppl.perception import featurize_dataset
+from gal_ppl.synth.benchmark import data_home, ensure_benchmark
 
 DEFAULT_INITIAL = ("red", "green", "blue", "yellow", "orange", "purple", "cube", "cylinder", "triangle",
                    "arch", "sphere", "brick", "left_of", "right_of", "in_front_of")
 DEFAULT_LEARN = ("behind", "near")
+#: a classifier's P(r(a, b)) above this: it says the relation holds (and a label 1 is above it)
+DECIDED = 0.5
 
-__all__ = ["RelationsConfig", "RelationsBlocked", "check_support", "relation_split", "scene_folds",
-           "run_relations"]
+__all__ = [
+    "RelationsBlocked",
+    "RelationsConfig",
+    "check_support",
+    "relation_split",
+    "run_relations",
+    "scene_folds",
+]
 
 
 class RelationsBlocked(GalError):
@@ -97,7 +116,6 @@ def _is_relational(e: Example, data: Dataset) -> bool:
 def check_support(model, data: Dataset, init: Sequence[Example], strategy) -> dict[str, Any]:
     """Raise :class:`RelationsBlocked` unless the parser reaches some relational gold form and
     ``strategy`` answers a relational problem; returns what was found."""
-    from gal_ppl.logic import canonical, parse_lf
 
     rel = [e for e in init if _is_relational(e, data)]
     if not rel:
@@ -135,7 +153,6 @@ def _scores(scores, rows) -> dict[str, Any]:
 
 def _pooled(folds: Sequence[dict[str, Any]], system: str) -> dict[str, float]:
     """Micro P/R/F1 and exact-set share over the test examples of all folds together."""
-    from gal_ppl.evaluation import score_selections
 
     rows = [r for f in folds for r in f[system]["selections"]]
     sc = score_selections((r["selected"], r["target"]) for r in rows)
@@ -152,7 +169,7 @@ def scene_folds(data: Dataset, cfg: RelationsConfig) -> tuple[list[set[str]], li
     if not cfg.leave_one_scene_out:
         rng = np.random.default_rng(cfg.seed)
         order = [scenes[i] for i in rng.permutation(len(scenes))]
-        return [set(order[:max(1, int(round(cfg.test_fraction * len(scenes))))])], []
+        return [set(order[:max(1, int(round(cfg.test_fraction * len(scenes))))])], []  # noqa: RUF046  a numpy fraction
     folds, skipped = [], []
     for sid in scenes:
         init, _, test = relation_split(data, cfg.initial, {sid})
@@ -173,9 +190,6 @@ def learned_relation_accuracy(model, data: Dataset, test: Sequence[Example], wor
     """For each relation of ``words`` (surface word -> relation) not in the supervised start:
     the constant of the word's strongest lexeme and its classifier's accuracy against the
     geometric truth of the test scenes' pairs."""
-    import torch
-
-    from gal_ppl.bootstrap import relation_training_set
 
     lw = model.parser.lexeme_weights()
     out = {}
@@ -195,18 +209,12 @@ def learned_relation_accuracy(model, data: Dataset, test: Sequence[Example], wor
         x, y = relation_training_set(data, test, rel)
         with torch.no_grad():
             p = model.bank.probs({data.attributes[rel]: x}, [const])[:, 0].numpy()
-        out[rel] = {"word": word, "constant": const, "accuracy": float(((p > 0.5) == (y > 0.5)).mean()),
-                    "pairs": int(len(y))}
+        out[rel] = {"word": word, "constant": const, "accuracy": float(((p > DECIDED) == (y > DECIDED)).mean()),
+                    "pairs": len(y)}
     return out
 
 
 def _one_fold(cfg: RelationsConfig, data: Dataset, test_scenes: set[str], progress: bool) -> dict[str, Any]:
-    from gal_ppl.bootstrap import bootstrap
-    from gal_ppl.evaluation import evaluate_model
-    from gal_ppl.experiments.vision_only import ThesaurusBaseline
-    from gal_ppl.inference import get_strategy
-    from gal_ppl.learning import OnlineEM
-
     init, train, test = relation_split(data, cfg.initial, test_scenes)
     if not init or not test:
         raise GalError(f"split gives {len(init)} supervised and {len(test)} test examples")
@@ -236,13 +244,9 @@ def _one_fold(cfg: RelationsConfig, data: Dataset, test_scenes: set[str], progre
 
 def run_relations(cfg: RelationsConfig, progress: bool = True) -> dict[str, Any]:
     """Run the protocol (see the module docstring); returns a JSON-able result."""
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.perception import featurize_dataset
 
     t0 = time.perf_counter()
     if cfg.data is None:
-        from gal_ppl.synth.benchmark import data_home, ensure_benchmark
-
         path = ensure_benchmark(data_home() / "toys-relations", benchmark="toys-relations", progress=progress)
     else:
         path = cfg.data

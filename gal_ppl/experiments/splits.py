@@ -13,12 +13,13 @@ example (its target cannot be posed on the segments).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
 from gal_ppl.data.model import Dataset, Example
+from gal_ppl.perception.pipeline import has_lost_target
 
 INITIAL = ("yellow", "orange", "purple", "cylinder", "sphere", "brick")
 NEW = ("red", "green", "blue", "cube", "arch", "triangle")
@@ -45,11 +46,9 @@ def paper_split(data: Dataset, seed: int = 0, initial: Sequence[str] = INITIAL,
     scenes = sorted(data.scenes)
     rng = np.random.default_rng([int(seed), 20120626])
     order = [scenes[i] for i in rng.permutation(len(scenes))]
-    n_test = max(1, int(round(test_fraction * len(scenes)))) if len(scenes) > 1 else 0
+    n_test = max(1, int(round(test_fraction * len(scenes)))) if len(scenes) > 1 else 0  # noqa: RUF046  a numpy fraction
     test_scenes, train_scenes = sorted(order[:n_test]), sorted(order[n_test:])
     tr, te = set(train_scenes), set(test_scenes)
-    from gal_ppl.perception.pipeline import has_lost_target
-
     init_set = set(initial)
     init, train, test = [], [], []
     for e in data.examples:

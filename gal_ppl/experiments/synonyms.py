@@ -19,16 +19,16 @@ The choice uses the initialisation data only, never the test set.
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
+from gal_ppl.ccg.parser import tokenize
 from gal_ppl.data.model import Dataset, Example
 from gal_ppl.experiments.splits import INITIAL, PaperSplit
+from gal_ppl.perception.pipeline import has_lost_target
 
 
 def _tokens(text: str) -> list[str]:
-    from gal_ppl.ccg.parser import tokenize
-
     return tokenize(text)
 
 
@@ -56,7 +56,7 @@ def synonym_split(data: Dataset, split: PaperSplit, initial: Sequence[str] = INI
             toks = _tokens(surface)
             if attr in counts and len(toks) == 1:
                 counts[attr][toks[0]] += 1
-    for a, c in counts.items():  # count plurals with their singular (balls -> ball)
+    for c in counts.values():  # count plurals with their singular (balls -> ball)
         for w in sorted(c, key=len, reverse=True):
             for suffix in ("es", "s"):
                 stem = w[: -len(suffix)]
@@ -73,8 +73,6 @@ def synonym_split(data: Dataset, split: PaperSplit, initial: Sequence[str] = INI
     init = [e for e in split.init if not _uses(e, forms)]
     init_set = set(initial)
     train_scenes, test_scenes = set(split.train_scenes), set(split.test_scenes)
-    from gal_ppl.perception.pipeline import has_lost_target
-
     train, test = [], []
     for e in data.examples:
         if not e.attributes or not set(e.attributes) <= init_set or not _uses(e, forms):

@@ -30,19 +30,22 @@ classifier of every synonym set of the sentence fires. What this implementation 
 from __future__ import annotations
 
 from collections import defaultdict
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
+import torch
 
+from gal_ppl.ccg.parser import tokenize
 from gal_ppl.data.model import Dataset, Example, Scene
+from gal_ppl.evaluation import score_selections
 from gal_ppl.experiments import thesaurus as th
+from gal_ppl.perception import ClassifierBank
 
 ALL = "all"
 
 
 def _tokens(sentence: str) -> list[str]:
-    from gal_ppl.ccg.parser import tokenize
-
     return tokenize(sentence)
 
 
@@ -89,10 +92,9 @@ class ThesaurusBaseline:
 
     # ------------------------------------------------------------------ training
     def fit(self, data: Dataset, init_examples: Sequence[Example], train_examples: Sequence[Example],
-            initial_model: Any) -> "ThesaurusBaseline":
+            initial_model: Any) -> ThesaurusBaseline:
         """Learn the sets' classifiers (``data`` featurised); ``initial_model`` is the
         :class:`gal_ppl.joint.JointModel` of the supervised start."""
-        from gal_ppl.perception import ClassifierBank
 
         self.known_words_ = {t for e in init_examples for t in _tokens(e.sentence)}
         self.initial_ = initial_model.bank
@@ -135,7 +137,6 @@ class ThesaurusBaseline:
     # ------------------------------------------------------------------ prediction
     def fires(self, scene: Scene, set_name: str) -> np.ndarray:
         """Whether the set's classifier fires (``P > 0.5``) on each object of the scene."""
-        import torch
 
         bank = self.initial_ if self.classifiers_[set_name] == "initial" else self.bank_
         ch = bank.channel_of[set_name]
@@ -151,11 +152,10 @@ class ThesaurusBaseline:
         ok = np.ones(len(scene.objects), dtype=bool)
         for s in sets:
             ok &= self.fires(scene, s)
-        return [o.id for o, k in zip(scene.objects, ok) if k]
+        return [o.id for o, k in zip(scene.objects, ok, strict=True) if k]
 
     def evaluate(self, data: Dataset, examples: Sequence[Example]):
         """``(SelectionScores, rows)`` as :func:`gal_ppl.evaluation.evaluate_model` returns."""
-        from gal_ppl.evaluation import score_selections
 
         rows = []
         for e in examples:

@@ -34,8 +34,8 @@ NaN, when the learner masks it out. Pyro-free: plain torch.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -46,7 +46,7 @@ from gal_ppl.grounding.kernel import _compile as _kernel_compile  # compile_beam
 from gal_ppl.grounding.kernel import _enumerated as _kernel_enumerated  # the same truth-table sum
 from gal_ppl.grounding.problem import GroundingProblem
 
-__all__ = ["ProblemBatch", "batchable", "batch_log_likelihood", "compile_forms", "sign_arrays"]
+__all__ = ["ProblemBatch", "batch_log_likelihood", "batchable", "compile_forms", "sign_arrays"]
 
 
 def compile_forms(forms: tuple, classifiers: tuple[str, ...]) -> CompiledBeam:
@@ -111,7 +111,7 @@ class ProblemBatch:
         return len(self.beams)
 
     @classmethod
-    def from_problems(cls, problems: Sequence[GroundingProblem]) -> "ProblemBatch":
+    def from_problems(cls, problems: Sequence[GroundingProblem]) -> ProblemBatch:
         """Pad ``problems`` (each with a target ``G``; :class:`UnsupportedForm` for one that
         :func:`batchable` refuses)."""
         problems = list(problems)
@@ -144,6 +144,7 @@ class ProblemBatch:
             for i in beam.general:
                 general.append((j, i))
                 const[j, i] = True      # its row is filled in by enumeration, not by log1mexp
+            assert p.target is not None, "a minibatch problem has its G"
             target[j, :p.num_objects] = p.target.numpy()
             objects[j, :p.num_objects] = True
         lps = [p.log_prior for p in problems]

@@ -41,7 +41,7 @@ from typing import Any
 from gal_ppl.grounding.coupled_rewrite import condition_on_conjunctions, merge_conjunctions
 from gal_ppl.grounding.kernel import UnsupportedForm
 
-__all__ = ["CoupledPlan", "plan_form", "plan_beam", "MAX_COST"]
+__all__ = ["MAX_COST", "CoupledPlan", "plan_beam", "plan_form"]
 
 #: default feasibility limit on :attr:`CoupledPlan.cost` (tensor elements, chunked in memory)
 MAX_COST = 2 ** 26
@@ -82,7 +82,8 @@ class CoupledPlan:
         g = 0
         objs = dict(self.global_objects)
         for k in self.families("u", "global"):
-            g += m if objs.get(k) is None else len(objs[k])
+            some = objs.get(k)
+            g += m if some is None else len(some)
         g += len(self.families("r", "global")) * m * (m - 1)
         return g
 

@@ -36,8 +36,9 @@ them is scored by its ``log_probs()`` instead, one lesson at a time (the same va
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -48,7 +49,7 @@ from gal_ppl.grounding.kernel import UnsupportedForm
 from gal_ppl.joint import _beam_symbols
 from gal_ppl.models.program import PARSER_PARAM, JointProgram, Lesson
 
-__all__ = ["BatchedProgram", "BatchedLessons"]
+__all__ = ["BatchedLessons", "BatchedProgram"]
 
 
 @dataclass
@@ -102,7 +103,7 @@ class BatchedProgram(JointProgram):
         return hit
 
     # ------------------------------------------------------------------ the program
-    def __call__(self, lessons: "Lesson | Sequence[Lesson]") -> BatchedLessons:
+    def __call__(self, lessons: Lesson | Sequence[Lesson]) -> BatchedLessons:  # type: ignore[override]  # a batch's program returns the batch, not one problem
         import pyro
         from pyro import poutine
 
@@ -154,11 +155,12 @@ class BatchedProgram(JointProgram):
         objects = np.zeros((b, m), dtype=bool)
         general = []
         for j, (_, lesson, _, forms, used, beam) in enumerate(rows):
-            s, c = sign_arrays(beam)
-            signs[j, :s.shape[0], :s.shape[1]] = s
-            const[j, :c.shape[0]] = c
+            sign_rows, const_rows = sign_arrays(beam)
+            signs[j, :sign_rows.shape[0], :sign_rows.shape[1]] = sign_rows
+            const[j, :const_rows.shape[0]] = const_rows
             general += [(j, g) for g in beam.general]
             mo = len(lesson.scene.objects)
+            assert lesson.target is not None  # rows hold only lessons with a target (above)
             target[j, :mo] = self._target(lesson.scene, lesson.target)
             objects[j, :mo] = True
         dtype = log_prior.dtype
@@ -170,7 +172,7 @@ class BatchedProgram(JointProgram):
                              general)
         ll = batch.log_likelihood()
         keep = torch.isfinite(ll.detach())
-        with pyro.plate("lessons", b), poutine.mask(mask=keep):
+        with pyro.plate("lessons", b), poutine.mask(mask=keep):  # type: ignore[call-overload]  # a bool tensor; the stub names BoolTensor
             pyro.factor("log_p_G", torch.where(keep, ll, torch.zeros_like(ll)))
         out.index, out.ll, out.keep = [r[0] for r in rows], ll, keep
         return out

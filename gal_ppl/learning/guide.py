@@ -181,14 +181,16 @@ class EMLoss(ELBO):
             from pyro import poutine
 
             tr = poutine.trace(model).get_trace(*args, **kwargs)
-            out: BatchedLessons = tr.nodes["_RETURN"]["value"]
+            batch_out = tr.nodes["_RETURN"]["value"]
+            assert isinstance(batch_out, BatchedLessons)
             batch_in = bool(args) and isinstance(args[0], (list, tuple))
             lessons = list(args[0]) if batch_in else [args[0] if args else None]
-            problems = [out.alone.get(i) for i in range(out.n)]
+            problems = [batch_out.alone.get(i) for i in range(batch_out.n)]
             pre = None
-            if out.index:
-                total = tr.log_prob_sum() if bool(out.keep.any()) else None
-                pre = (out.index, out.ll, out.keep, total)
+            if batch_out.index:
+                assert batch_out.keep is not None  # set with index by BatchedProgram.__call__
+                total = tr.log_prob_sum() if bool(batch_out.keep.any()) else None
+                pre = (batch_out.index, batch_out.ll, batch_out.keep, total)
             return self._batch_loss(problems, lessons, guide, raise_single=not batch_in, pre=pre)
         out = model(*args, **kwargs)
         single = not isinstance(out, list)
@@ -240,9 +242,11 @@ class EMLoss(ELBO):
                 continue
             try:
                 if fisher:
+                    assert strategy is not None   # fisher checked that it has objective()
                     ll = strategy.objective(p)          # log P(G|x,O); raises ZeroProbability
-                    value = float(ll.detach())
-                    if not math.isfinite(value):
+                    exact = float(ll.detach())
+                    value: float | None = exact
+                    if not math.isfinite(exact):
                         raise ZeroProbability("no logical form of the beam is consistent with G")
                     terms.append(ll)
                 else:
@@ -303,7 +307,7 @@ def _is_closed_form(strategy: Any) -> bool:
     return type(strategy) is ExactStrategy
 
 
-def _plate_log_likelihood(problems) -> tuple[torch.Tensor, torch.Tensor]:
+def _plate_log_likelihood(problems) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``Σ_b log P(G_b | x_b, O_b)`` over the consistent lessons of a padded batch, as the
     log-density of a Pyro trace: one ``pyro.factor`` per lesson in ``pyro.plate("lessons")``,
     the inconsistent ones (``-inf``) masked out. Returns ``(the trace's log_prob_sum, the
@@ -321,7 +325,7 @@ def _plate_log_likelihood(problems) -> tuple[torch.Tensor, torch.Tensor]:
             pyro.factor("log_p_G", torch.where(keep, ll, torch.zeros_like(ll)))
 
     tr = poutine.trace(lessons_model).get_trace()
-    return tr.log_prob_sum(), ll, keep
+    return torch.as_tensor(tr.log_prob_sum()), ll, keep   # the same tensor (a float only for no sites)
 
 
 def _outcome(exc: Exception) -> str:

@@ -27,16 +27,29 @@ channel typically puts on each feature), the bias their mean bias. Everything is
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import torch
 
 from gal_ppl.errors import GalError
 
-__all__ = ["GaussianPrior", "LaplacePosterior", "augment", "fit_laplace", "log_joint", "log_evidence",
-           "predictive", "channel_prior", "isotropic_prior", "scaled_prior", "fit_empirical_bayes", "SCALES",
-           "isotropic_like"]
+__all__ = [
+    "SCALES",
+    "GaussianPrior",
+    "LaplacePosterior",
+    "augment",
+    "channel_prior",
+    "fit_empirical_bayes",
+    "fit_laplace",
+    "isotropic_like",
+    "isotropic_prior",
+    "log_evidence",
+    "log_joint",
+    "predictive",
+    "scaled_prior",
+]
 
 DT = torch.float64
 
@@ -62,7 +75,7 @@ class GaussianPrior:
     def dim(self) -> int:
         return self.mean.numel()
 
-    def clone(self) -> "GaussianPrior":
+    def clone(self) -> GaussianPrior:
         return GaussianPrior(self.mean.clone(), self.precision.clone())
 
 
@@ -220,7 +233,7 @@ def channel_prior(bank: Any, channel: str, exclude: Sequence[str] = (), floor: f
     """
     names = [n for n in bank.names if bank.channel_of.get(n) == channel and n not in set(exclude)
              and n in bank.weight]
-    d = bank.dims.get(channel)
+    d = bank.dims_.get(channel)
     if d is None:
         raise GalError(f"the bank has no features of channel {channel!r} yet")
     if len(names) < min_known:
@@ -271,7 +284,8 @@ def fit_empirical_bayes(x: Any, y: Any, prior: GaussianPrior, scales: Sequence[f
     for shape in shapes:
         if shape not in bases:
             raise GalError(f"unknown prior shape {shape!r} (channel or isotropic)")
-        base = bases[shape] if bases[shape] is not None else isotropic_like(prior)
+        chosen = bases[shape]
+        base = chosen if chosen is not None else isotropic_like(prior)
         init = None
         for s in scales:
             pr = scaled_prior(base, s)
@@ -280,4 +294,6 @@ def fit_empirical_bayes(x: Any, y: Any, prior: GaussianPrior, scales: Sequence[f
             ev = log_evidence(x, y, pr, post, weights=weights)
             if best is None or ev > best[3]:
                 best = (post, pr, float(s), ev)
+    if best is None:
+        raise GalError("no prior shape and scale to choose from (shapes and scales must be non-empty)")
     return best

@@ -42,7 +42,8 @@ The page's lessons (:func:`gal_ppl.learning.fewshot.fewshot_lesson`) run the sam
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import torch
 
@@ -101,7 +102,7 @@ class LaplaceMStep(MStep):
         # estep="stored": lesson key -> (raw features per channel, {classifier: q(w = 1)})
         self.evidence_: dict[str, tuple[dict[str, torch.Tensor], dict[str, Any]]] = {}
         self._dirty: set[str] = set()
-        self.model = None
+        self.model: Any = None   # the JointModel, from bind()
         self.updates_ = 0
         self._pending: Mapping[str, Any] | None = None   # a checkpoint's state read before bind
 

@@ -60,13 +60,14 @@ the update's own clock is the ``t`` passed to ``update``).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import torch
 from pyro.infer import SVI
 
-__all__ = ["MStep", "ScheduledSGD", "EStepRecord", "MStepOptim", "EMSVI"]
+__all__ = ["EMSVI", "EStepRecord", "MStep", "MStepOptim", "ScheduledSGD"]
 
 
 @dataclass(frozen=True)
@@ -257,7 +258,7 @@ class EMSVI(SVI):
         with poutine.trace(param_only=True) as capture:
             loss = self.loss_and_grads(self.model, self.guide, *args, **kwargs)
         self.optim.step_named({name: site["value"].unconstrained()
-                               for name, site in capture.trace.nodes.items()})
+                               for name, site in capture.trace.nodes.items() if site["value"] is not None})
         return float(loss)
 
 

@@ -27,7 +27,7 @@ Gradients are dropped after the step (``p.grad = None``).
 from __future__ import annotations
 
 import math
-from typing import Iterable, Mapping
+from collections.abc import Iterable, Mapping
 
 import torch
 from pyro.optim import PyroOptim
@@ -78,7 +78,7 @@ class OnlineSGD(PyroOptim):
         if not bool(torch.isfinite(torch.cat(grads) if len(grads) > 1 else grads[0]).all()):
             keep = []
             for p in ps:
-                if bool(torch.isfinite(p.grad).all()):
+                if p.grad is not None and bool(torch.isfinite(p.grad).all()):
                     keep.append(p)
                 else:
                     self.skipped_nonfinite_ += 1

@@ -13,11 +13,11 @@ See docs/serve.md.
 
 from gal_ppl.serve.session import NotFound, RequestError, TeachingSession
 
-__all__ = ["TeachingSession", "RequestError", "NotFound", "create_app"]
+__all__ = ["NotFound", "RequestError", "TeachingSession", "create_app"]
 
 
 def create_app(*args, **kwargs):
     """:func:`gal_ppl.serve.app.create_app` (imported on use: Starlette loads only then)."""
-    from gal_ppl.serve.app import create_app as _create
+    from gal_ppl.serve.app import create_app as _create  # noqa: PLC0415  starlette loads only when the app is made
 
     return _create(*args, **kwargs)

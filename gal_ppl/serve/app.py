@@ -30,10 +30,12 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from starlette.applications import Starlette
+from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException
 from starlette.requests import Request
 from starlette.responses import FileResponse, JSONResponse, Response
@@ -41,10 +43,15 @@ from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
 from gal_ppl.errors import GalError
+from gal_ppl.serve import schemas as S
 from gal_ppl.serve.guard import LOOPBACK_NAMES, BodyTooLarge, Guard, new_token
+from gal_ppl.serve.pictures import click_points, label_png, scene_png
+from gal_ppl.serve.schemas import parse_body, validate
 from gal_ppl.serve.session import NotFound, RequestError, TeachingSession
+from gal_ppl.serve.strategy_panel import strategy_panel as panel
+from gal_ppl.serve.uploads import save_upload
 
-__all__ = ["create_app", "STATIC", "MAX_UPLOAD_BYTES", "MAX_JSON_BYTES"]
+__all__ = ["MAX_JSON_BYTES", "MAX_UPLOAD_BYTES", "STATIC", "create_app"]
 
 STATIC = Path(__file__).parent / "static"
 MAX_UPLOAD_BYTES = 32 * 1024 * 1024
@@ -62,7 +69,6 @@ async def _json_body(request: Request, schema: Any) -> Any:
     """The body as a ``schema`` instance: read chunk by chunk, cut off with 413 at
     ``MAX_JSON_BYTES`` (never buffered whole first), then :func:`~gal_ppl.serve.schemas.parse_body`
     and :func:`~gal_ppl.serve.schemas.validate`."""
-    from gal_ppl.serve.schemas import parse_body, validate
 
     chunks, seen = [], 0
     async for chunk in request.stream():
@@ -73,7 +79,7 @@ async def _json_body(request: Request, schema: Any) -> Any:
     return validate(schema, parse_body(b"".join(chunks)))
 
 
-def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_BYTES,
+def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_BYTES,  # noqa: C901  one nested handler per route over the session
                upload_dir: str | Path | None = None, hosts: Iterable[tuple[str, int | None]] | None = None,
                token: str | None = None) -> Any:
     """The app serving ``session``; uploads go under ``upload_dir`` (default: a folder
@@ -83,9 +89,6 @@ def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_B
     default: the loopback names on any port); ``token``: the upload token (default: a fresh
     one, given to the page by ``/api/state``). The whole app sits behind
     :class:`~gal_ppl.serve.guard.Guard`."""
-    from starlette.concurrency import run_in_threadpool
-
-    from gal_ppl.serve import schemas as S
 
     uploads = Path(upload_dir) if upload_dir is not None else session.models_dir.parent / "uploads"
     token = token or new_token()
@@ -109,8 +112,6 @@ def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_B
         return await call(f)
 
     def _scene_info(sid: str) -> dict[str, Any]:
-        from gal_ppl.serve.pictures import click_points
-
         scene = session.scene(sid)
         pts = click_points(scene)
         return {"id": scene.id, "objects": [{"id": o.id, "point": pts.get(o.id),
@@ -120,15 +121,11 @@ def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_B
         return await call(_scene_info, request.path_params["sid"])
 
     async def image(request: Request):
-        from gal_ppl.serve.pictures import scene_png
-
         hl = [h for h in request.query_params.get("highlight", "").split(",") if h][:256]
         png = await run_in_threadpool(lambda: scene_png(session.scene(request.path_params["sid"]), hl))
         return Response(png, media_type="image/png", headers={"Cache-Control": "no-store"})
 
     async def labels(request: Request):
-        from gal_ppl.serve.pictures import label_png
-
         png = await run_in_threadpool(lambda: label_png(session.scene(request.path_params["sid"])))
         return Response(png, media_type="image/png")
 
@@ -167,8 +164,6 @@ def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_B
 
     # --- strategy panel (issue 22, item 6) ---
     async def strategy_panel(request: Request):
-        from gal_ppl.serve.strategy_panel import strategy_panel as panel
-
         d = await _json_body(request, S.StrategyPanelRequest)
         if d.pointed > d.num_objects:
             raise RequestError(f"pointed: {d.pointed} pointed-at objects in a scene of {d.num_objects}")
@@ -176,8 +171,6 @@ def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_B
     # --- end strategy panel ---
 
     async def upload(request: Request):
-        from gal_ppl.serve.uploads import save_upload
-
         length = request.headers.get("content-length")
         if length is None:
             return _error(411, "uploads need a Content-Length header")

@@ -14,15 +14,32 @@ from __future__ import annotations
 
 import inspect
 import math
-from typing import Annotated, Any, Optional
+from typing import Annotated, Any
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 
+from gal_ppl.data.files import loads_json
+from gal_ppl.errors import DataError, GalError
+from gal_ppl.inference import _resolve, available_strategies, parse_strategy_spec
 from gal_ppl.serve.session import MAX_SENTENCE, MODEL_NAME, RequestError
 
-__all__ = ["SCHEMAS", "MAX_NESTING", "MAX_JSON_BYTES", "parse_body", "validate", "check_spec",
-           "LookRequest", "TeachRequest", "AskRequest", "AnswerRequest", "EmptyRequest", "SaveRequest",
-           "CompareRequest", "UploadFields", "StrategyPanelRequest"]
+__all__ = [
+    "MAX_JSON_BYTES",
+    "MAX_NESTING",
+    "SCHEMAS",
+    "AnswerRequest",
+    "AskRequest",
+    "CompareRequest",
+    "EmptyRequest",
+    "LookRequest",
+    "SaveRequest",
+    "StrategyPanelRequest",
+    "TeachRequest",
+    "UploadFields",
+    "check_spec",
+    "parse_body",
+    "validate",
+]
 
 #: deepest nesting of a request body (the schemas need 3: object > list > value)
 MAX_NESTING = 8
@@ -30,6 +47,8 @@ MAX_JSON_BYTES = 64 * 1024
 #: the largest whole-number option of a strategy from the page (samples, chains, burn-in...)
 MAX_OPTION = 20000
 MAX_SPEC = 200
+#: the bound of a number field of a request (an upload's focal length, a threshold ...)
+MAX_NUMBER = 1e6
 
 
 def _printable(s: str) -> str:
@@ -48,8 +67,6 @@ def check_spec(spec: str) -> str:
     """A strategy spec the page may run: a registered name, options its constructor takes,
     each of the constructor's type (int, float, bool or str; ``true``/``false`` for bools),
     numbers finite, whole numbers 0..:data:`MAX_OPTION`. Raises ValueError saying what is wrong."""
-    from gal_ppl.errors import GalError
-    from gal_ppl.inference import _resolve, available_strategies, parse_strategy_spec
 
     try:
         name, options = parse_strategy_spec(spec)
@@ -130,7 +147,7 @@ DEFAULT_SAMPLES = (25, 50, 100, 200, 400)
 
 class CompareRequest(LookRequest):
     """``POST /api/compare``: strategies side by side on ``objects`` (none: the selection)."""
-    objects: Optional[Ids] = None
+    objects: Ids | None = None
     specs: Annotated[list[Spec], Field(min_length=1, max_length=6, description=(
         "1 to 6 strategy specs such as \"mcsat:num_samples=300\""))] = list(DEFAULT_SPECS)
     samples: Annotated[list[Count], Field(max_length=8, description="up to 8 sample counts, each 1 to 20000"
@@ -144,7 +161,7 @@ def _camera_number(s: str) -> str:
         x = float(s)
     except ValueError:
         raise ValueError("should be a number") from None
-    if not (0 < x < 1e6):
+    if not (0 < x < MAX_NUMBER):
         raise ValueError("should be a positive number below 1e6")
     return s
 
@@ -214,8 +231,6 @@ def validate(schema: type[_Request], data: Any) -> Any:
 def parse_body(raw: bytes) -> Any:
     """The JSON value of a request body (empty: ``{}``); :class:`RequestError` when it is not
     JSON, holds ``NaN``/``Infinity`` or nests deeper than :data:`MAX_NESTING`."""
-    from gal_ppl.data.files import loads_json
-    from gal_ppl.errors import DataError
 
     if not raw.strip():
         return {}

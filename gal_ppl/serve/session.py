@@ -21,12 +21,23 @@ from __future__ import annotations
 
 import re
 import threading
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
+import torch
+
+from gal_ppl.ccg.display import draw_derivation
+from gal_ppl.ccg.parser import tokenize
 from gal_ppl.errors import GalError
+from gal_ppl.experiments.compare import compare_strategies, error_vs_samples
+from gal_ppl.inference import get_strategy, parse_strategy_spec
+from gal_ppl.joint import scene_features
+from gal_ppl.learning.fewshot import reading_logits, start_new_classifiers
+from gal_ppl.serve.asking import best_question
+from gal_ppl.serve.lessons import introduce_words, snapshot, teach, unknown_words
 
-__all__ = ["TeachingSession", "RequestError", "NotFound", "MODEL_NAME"]
+__all__ = ["MODEL_NAME", "NotFound", "RequestError", "TeachingSession"]
 
 #: names a saved model folder may have (no separators, no dots: never a path)
 MODEL_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")   # use with fullmatch
@@ -39,10 +50,6 @@ class RequestError(GalError):
 
 class NotFound(RequestError):
     """No such scene or object."""
-
-
-def _floats(t) -> list:
-    return [float(x) for x in t.detach().double().reshape(-1).tolist()]
 
 
 class TeachingSession:
@@ -58,7 +65,6 @@ class TeachingSession:
     def __init__(self, model: Any, scenes: dict[str, Any], models_dir: str | Path, *,
                  inference: str = "exact", lesson_passes: int = 20, learning_rate: float = 0.1,
                  seed: int = 0, source: str = "", mstep: bool = True):
-        from gal_ppl.serve.lessons import snapshot
 
         self.model = model
         self.scenes = dict(scenes)
@@ -115,13 +121,10 @@ class TeachingSession:
 
     # ------------------------------------------------------------------ looking
     def _features(self, scene: Any):
-        from gal_ppl.joint import scene_features
-
         return scene_features(scene, sorted(set(self.model.bank.channels)))
 
     def classifier_probs(self, scene: Any) -> dict[str, dict[str, float]]:
         """``{object: {classifier: P(w[o,c] = 1 | o)}}`` for every classifier of the bank."""
-        import torch
 
         names = list(self.model.bank.names)
         with torch.no_grad():
@@ -130,10 +133,6 @@ class TeachingSession:
 
     def look(self, sentence: Any, scene_id: Any) -> dict[str, Any]:
         """The beam, the best derivation, the selection and the classifier probabilities."""
-        import torch
-
-        from gal_ppl.ccg.display import draw_derivation
-        from gal_ppl.inference import get_strategy
 
         sentence = self._sentence(sentence)
         with self.lock:
@@ -141,36 +140,29 @@ class TeachingSession:
             parse = self.model.parser.parse(sentence, beam=self.model.beam)
             out: dict[str, Any] = {"sentence": sentence, "scene": scene.id, "inference": self.inference,
                                    "classifiers": self.classifier_probs(scene)}
-            forms = list(parse.logical_forms)
-            if not forms:
+            choice = self.model.select(sentence, scene, get_strategy(self.inference), parse=parse)
+            if choice is None:
                 out.update(beam=[], selected=[], prob=None, derivation="", objects=[],
                            note=f"no reading of the sentence: {parse.reason or 'nothing could be parsed'}")
                 return out
-            problem = self.model.problem(sentence, scene, parse=parse)
-            with torch.no_grad():
-                pred = get_strategy(self.inference).predict(problem.detach())
-            prior = problem.log_prior.detach().double().exp()
-            order = torch.argsort(prior, descending=True).tolist()
-            out["beam"] = [{"logical_form": str(problem.logical_forms[i]), "p_z_given_x": float(prior[i]),
-                            "p_z_given_selection": float(pred.z[i])} for i in order]
+            out["beam"] = choice.beam()
             try:
                 out["derivation"] = draw_derivation(parse.derivation(0))
             except Exception as exc:  # a display problem must not hide the answer
                 out["derivation"] = f"(no derivation to show: {exc})"
-            marg = None if pred.marginals is None else _floats(pred.marginals)
-            out["selected"] = list(pred.selected)
-            out["prob"] = float(pred.prob)
-            out["method"] = pred.method
-            out["objects"] = [{"id": oid, "selected": oid in set(pred.selected),
-                               "p_in_G": None if marg is None else marg[j]}
-                              for j, oid in enumerate(problem.object_ids)]
-            out["skipped"] = list(problem.info.get("skipped", []))
+            marg = choice.object_marginals()
+            out["selected"] = list(choice.selected)
+            out["prob"] = float(choice.prob)
+            out["method"] = choice.method
+            out["objects"] = [{"id": oid, "selected": oid in set(choice.selected),
+                               "p_in_G": None if marg is None else marg[oid]}
+                              for oid in choice.problem.object_ids]
+            out["skipped"] = list(choice.problem.info.get("skipped", []))
             return out
 
     def lexemes(self, sentence: str) -> dict[str, list[dict[str, Any]]]:
         """The lexeme weights of the sentence's words (Figure 5): ``{word: [{constants, weight}]}``,
         largest first; words without lexemes are left out."""
-        from gal_ppl.ccg.parser import tokenize
 
         words = set(tokenize(sentence))
         out: dict[str, list[dict[str, Any]]] = {}
@@ -185,7 +177,6 @@ class TeachingSession:
     def teach(self, sentence: Any, scene_id: Any, objects: Any, known: Any = None) -> dict[str, Any]:
         """One lesson: ``sentence`` describes exactly ``objects`` of the scene (of ``known``
         only, when given). Returns the selection and lexemes before and after."""
-        from gal_ppl.serve.lessons import snapshot, teach
 
         sentence = self._sentence(sentence)
         with self.lock:
@@ -228,8 +219,6 @@ class TeachingSession:
             return {"undone": lesson, "lessons": len(self._history), "taught_words": sorted(self.taught_words)}
 
     def reset(self) -> dict[str, Any]:
-        from gal_ppl.serve.lessons import snapshot
-
         with self.lock:
             self.model = snapshot(self._initial)
             self._history.clear()
@@ -258,8 +247,6 @@ class TeachingSession:
 
     def ask(self, sentence: Any, scene_id: Any) -> dict[str, Any]:
         """The object whose answer is expected to tell most about what ``sentence`` means."""
-        from gal_ppl.serve.asking import best_question
-        from gal_ppl.serve.lessons import introduce_words, snapshot, unknown_words
 
         sentence = self._sentence(sentence)
         with self.lock:
@@ -271,14 +258,10 @@ class TeachingSession:
                 model = snapshot(model)
                 introduce_words(model, sentence, seed=self.seed + len(self._history))
                 if self.mstep:
-                    from gal_ppl.learning.fewshot import start_new_classifiers
-
                     start_new_classifiers(model)
             problem = self._problem(sentence, scene, model=model)
             forms = None
             if self.mstep:   # the new classifiers' Laplace posteriors, per reading: ask about them too
-                from gal_ppl.learning.fewshot import reading_logits
-
                 forms = reading_logits(model, scene, problem)
             q = best_question(problem, "exact", form_logits=forms)
             q.update(sentence=sentence, scene=scene.id,
@@ -299,8 +282,6 @@ class TeachingSession:
                 sample_counts: Sequence[int] = (25, 50, 100, 200, 400)) -> dict[str, Any]:
         """Strategies side by side on the sentence and scene, ``G`` the clicked objects (or the
         current selection when none are clicked), plus the sampler's error against samples."""
-        from gal_ppl.experiments.compare import compare_strategies, error_vs_samples
-        from gal_ppl.inference import parse_strategy_spec
 
         sentence = self._sentence(sentence)
         if not isinstance(specs, (list, tuple)) or not specs or len(specs) > 6 or \

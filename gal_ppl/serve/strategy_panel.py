@@ -17,7 +17,14 @@ request.
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+
+from gal_ppl.experiments.compare import compare_strategies
+from gal_ppl.grounding import GroundingProblem
+from gal_ppl.grounding.families import generate_problem
 
 __all__ = ["PANEL_FORM", "PANEL_SPECS", "panel_problem", "strategy_panel"]
 
@@ -30,11 +37,6 @@ TOP = 5
 def panel_problem(num_objects: int = 20, pointed: int = 2, seed: int = 0):
     """The panel's scene as a :class:`~gal_ppl.grounding.GroundingProblem` with ``G`` = the
     first ``pointed`` objects (module docstring)."""
-    import torch
-
-    from gal_ppl.grounding import GroundingProblem
-    from gal_ppl.grounding.families import generate_problem
-
     p = generate_problem("custom", num_objects, seed=seed, forms=[PANEL_FORM])
     target = torch.arange(num_objects) < pointed
     return GroundingProblem(p.logical_forms, p.log_prior, p.classifiers, p.logits, p.object_ids, target,
@@ -78,8 +80,6 @@ def strategy_panel(num_objects: int = 20, pointed: int = 2, seed: int = 0,
     docstring): ``spec``, ``seconds``, ``status``, ``plan``, ``log_likelihood``,
     ``top_witnesses`` (``[object, P(red)]``, most probable first), ``error_max`` against the
     reference, ``error`` (the refusal) and the scalar diagnostics."""
-    from gal_ppl.experiments.compare import compare_strategies
-
     problem = panel_problem(num_objects, pointed, seed)
     exacts = [s for s in specs if s.split(":", 1)[0].strip().lower() == "exact"]
     reference = "exact:method=lifted" if "exact:method=lifted" in specs or not exacts else exacts[0]

@@ -28,8 +28,18 @@ import io
 
 import numpy as np
 
-__all__ = ["MATERIALS", "draw_materials", "lateral_edge_noise", "material_loss", "registration_shift",
-           "jpeg", "uneven_light_gain", "smooth_field", "border_mask", "REAL_BORDER"]
+__all__ = [
+    "MATERIALS",
+    "REAL_BORDER",
+    "border_mask",
+    "draw_materials",
+    "jpeg",
+    "lateral_edge_noise",
+    "material_loss",
+    "registration_shift",
+    "smooth_field",
+    "uneven_light_gain",
+]
 
 #: The no-depth border of the PCL sample Kinect frame (``milk_cartoon_all_small_clorox.pcd``),
 #: measured: per edge, the width (px) of its all-missing run at the edge's two ends, from a

@@ -37,8 +37,18 @@ from gal_ppl.synth.layout import LayoutConfig, sample_layout
 from gal_ppl.synth.render import SceneGeometry, SensorConfig, render
 from gal_ppl.synth.shapes import Mesh
 
-__all__ = ["NAME", "CLUTTER_OVERLAP", "P_SMALL", "SMALL_SCALE", "P_NEAR", "NEAR", "layout_config", "config",
-           "near_object", "render_scene"]
+__all__ = [
+    "CLUTTER_OVERLAP",
+    "NAME",
+    "NEAR",
+    "P_NEAR",
+    "P_SMALL",
+    "SMALL_SCALE",
+    "config",
+    "layout_config",
+    "near_object",
+    "render_scene",
+]
 
 NAME = "kinect-hard"
 CLUTTER_OVERLAP = 0.012  # metres the footprint circles may overlap (a negative gap)

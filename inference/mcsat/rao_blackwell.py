@@ -44,8 +44,16 @@ import torch
 
 from gal_ppl.grounding import GroundingProblem
 
-__all__ = ["form_problem", "per_form_posterior", "combine_forms", "lifted_form", "CONVERGENCE",
-           "LIFTED_MAX_COST", "LIFTED_BOUND", "LIFTED_MAX_OBJECTS"]
+__all__ = [
+    "CONVERGENCE",
+    "LIFTED_BOUND",
+    "LIFTED_MAX_COST",
+    "LIFTED_MAX_OBJECTS",
+    "combine_forms",
+    "form_problem",
+    "lifted_form",
+    "per_form_posterior",
+]
 
 #: what ``converged=True`` requires (module docstring)
 #: the reported standard errors are the delta-method estimates times this: a margin for the

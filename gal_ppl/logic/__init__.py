@@ -3,7 +3,8 @@
 Parse and print (:func:`parse_lf`, ``str(z)``, ``z.to_ascii()``), beta reduction and the
 canonical form (:func:`canonical`), the execution model ``z(w)`` (:func:`evaluate`), the
 propositional view of unary forms (:func:`unary_formula`) and object selection as CNF
-(:func:`selection_cnf`). See Matuszek et al. (ICML 2012) section 3.
+(:func:`selection_cnf`); the built-ins ``neq`` (``x ≠ y``) and ``count`` (``|{y : φ(y)}| = n``)
+of :mod:`gal_ppl.logic.builtins`. See Matuszek et al. (ICML 2012) section 3.
 
 Example::
 
@@ -14,6 +15,18 @@ Example::
     ['cube', 'red']
 """
 
+from gal_ppl.logic.builtins import (
+                                   BUILTIN_PREDICATES,
+                                   COUNT,
+                                   NEQ,
+                                   count,
+                                   count_parts,
+                                   is_builtin,
+                                   is_count,
+                                   is_neq,
+                                   neq,
+                                   numeral,
+)
 from gal_ppl.logic.cnf import CNF, selection_cnf
 from gal_ppl.logic.evaluate import atom_key, classifiers_of, evaluate, holds, is_attribute_atom, relations_of
 from gal_ppl.logic.expr import (
@@ -49,4 +62,6 @@ __all__ = [
     "beta_step", "beta_normal", "is_normal", "substitute", "canonical",
     "evaluate", "holds", "classifiers_of", "relations_of", "atom_key", "is_attribute_atom",
     "Prop", "unary_formula", "CNF", "selection_cnf",
+    "NEQ", "COUNT", "BUILTIN_PREDICATES", "neq", "count", "is_neq", "is_count", "is_builtin",
+    "count_parts", "numeral",
 ]

@@ -7,6 +7,11 @@ not selected" for the others. Sub-formulas get Tseitin auxiliaries defined by *e
 auxiliary assignment: the satisfying assignments, restricted to the ``w`` variables, are
 exactly the worlds with ``z(w) == target``, each once, and counting (hence uniform sampling)
 is preserved.
+
+The built-ins ground without new world variables: ``neq(a,b)`` to a constant, and
+``count(λy.φ(y),n)`` to a sequential counter whose gates ``s_{i,j} ↔ s_{i-1,j} ∨ (s_{i-1,j-1} ∧
+φ(o_i))`` ("at least ``j`` of the first ``i`` objects") are equivalences too, so the count of
+models is still the count of worlds.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Hashable, Iterable, Mapping, Sequence
 
+from gal_ppl.logic.builtins import count_parts, is_count, is_neq
 from gal_ppl.logic.evaluate import atom_key, classifiers_of, relations_of
 from gal_ppl.logic.expr import And, App, Const, Exists, Expr, Lam, Not, Or, Var
 from gal_ppl.logic.reduce import beta_normal
@@ -101,6 +107,16 @@ class _Tseitin:
             self.clauses.append((-g,) + tuple(out))
         return g
 
+    @staticmethod
+    def _entity(x: Expr, env: dict) -> str:
+        if isinstance(x, Var):
+            if x not in env:
+                raise LogicError(f"free variable {x.name} in neq")
+            return env[x]
+        if isinstance(x, Const):
+            return x.name
+        raise LogicError(f"cannot ground entity term {x}")
+
     def ground(self, phi: Expr, env: dict, objects: list):
         if isinstance(phi, And):
             return self.gate("and", [self.ground(a, env, objects) for a in phi.args])
@@ -114,6 +130,17 @@ class _Tseitin:
                 raise LogicError(f"∃ over type {phi.var.vtype} is not supported")
             return self.gate("or", [self.ground(phi.body, {**env, phi.var: o}, objects)
                                     for o in objects])
+        if is_neq(phi):
+            return self._entity(phi.args[0], env) != self._entity(phi.args[1], env)
+        if is_count(phi):
+            pred, n = count_parts(phi)
+            least = [True] + [False] * (n + 1)          # least[j]: at least j objects so far
+            for o in objects:
+                lit = self.ground(pred.body, {**env, pred.var: o}, objects)
+                least = [True] + [self.gate("or", [least[j], self.gate("and", [least[j - 1], lit])])
+                                  for j in range(1, n + 2)]
+            more = least[n + 1]
+            return self.gate("and", [least[n], (not more) if isinstance(more, bool) else -more])
         if isinstance(phi, App):
             name, ents = atom_key(phi)
             ids = []

@@ -9,13 +9,15 @@ An atom's truth in a possible world ``w`` is read from ``truth``:
 - relation ``left(x, y)`` (entity arguments only): ``truth[("left", o1, o2)]``.
 
 ``exists`` ranges over the scene's objects. Entity arguments are variables bound to objects
-or constants of type ``e`` naming an object id.
+or constants of type ``e`` naming an object id. The built-ins of :mod:`gal_ppl.logic.builtins`
+read no truth value: ``neq(x,y)`` is ``x ≠ y`` and ``count(λy.φ(y),n)`` is ``|{o : φ(o)}| = n``.
 """
 
 from __future__ import annotations
 
 from typing import Mapping, Sequence
 
+from gal_ppl.logic.builtins import count_parts, is_builtin, is_count, is_neq
 from gal_ppl.logic.expr import And, App, Const, Exists, Expr, Lam, Not, Or, Var
 from gal_ppl.logic.reduce import beta_normal
 from gal_ppl.logic.types import E, LogicError
@@ -40,7 +42,7 @@ def atom_key(a: App) -> tuple[str, tuple[Expr, ...]]:
 
 def is_attribute_atom(a: Expr) -> bool:
     """True for atoms that read one classifier of one object: ``color(x,red)`` or ``red(x)``."""
-    if not isinstance(a, App) or not isinstance(a.fn, Const):
+    if not isinstance(a, App) or not isinstance(a.fn, Const) or is_builtin(a):
         return False
     try:
         _, ents = atom_key(a)
@@ -64,7 +66,7 @@ def relations_of(z: Expr) -> frozenset[tuple[str, int]]:
     z = beta_normal(z)
     out = set()
     for n in z.walk():
-        if isinstance(n, App) and isinstance(n.fn, Const) and not is_attribute_atom(n):
+        if isinstance(n, App) and isinstance(n.fn, Const) and not is_attribute_atom(n) and not is_builtin(n):
             name, ents = atom_key(n)
             if len(ents) >= 2:
                 out.add((name, len(ents)))
@@ -115,6 +117,17 @@ def _holds(phi: Expr, env: dict, objects: list, truth: Mapping) -> bool:
             if _holds(phi.body, inner, objects, truth):
                 return True
         return False
+    if is_neq(phi):
+        a, b = phi.args
+        return _entity(a, env) != _entity(b, env)
+    if is_count(phi):
+        pred, n = count_parts(phi)
+        k = 0
+        for o in objects:
+            inner = dict(env)
+            inner[pred.var] = o
+            k += _holds(pred.body, inner, objects, truth)
+        return k == n
     if isinstance(phi, App):
         name, ents = atom_key(phi)
         key = (name,) + tuple(_entity(x, env) for x in ents)

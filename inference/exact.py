@@ -37,7 +37,14 @@ import math
 import torch
 
 from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam, log_truth
-from gal_ppl.grounding.coupled_eval import _safe_log, form_log_likelihood, form_rows, selection_log_probs_form
+from gal_ppl.grounding.cardinality import (
+    CardinalPlan,
+    plan_beam_any,
+    plan_log_likelihood,
+    plan_selected_probs,
+    plan_selection_log_probs,
+)
+from gal_ppl.grounding.coupled_eval import _safe_log, form_rows
 from gal_ppl.grounding.coupled_plan import MAX_COST, plan_beam
 from gal_ppl.grounding.kernel import UnsupportedForm as _Unsupported
 from gal_ppl.grounding.lifted_eval import selected_probs
@@ -99,7 +106,7 @@ class ExactStrategy(InferenceStrategy):
 
     def _plans(self, problem: GroundingProblem):
         try:
-            return plan_beam(problem)
+            return plan_beam_any(problem)
         except UnsupportedForm as exc:
             raise UnsupportedProblem(f"the exact strategy cannot handle this beam: {exc}") from exc
 
@@ -127,7 +134,7 @@ class ExactStrategy(InferenceStrategy):
             return [FormPlan(str(z), "closed form", ("independent join and project per object",), float(max(m, 1)))
                     for z in problem.logical_forms]
         try:
-            cplans = plan_beam(problem)
+            cplans = plan_beam_any(problem)
             why_c = ""
         except UnsupportedForm as exc:
             cplans, why_c = [None] * len(problem.logical_forms), str(exc)
@@ -137,6 +144,9 @@ class ExactStrategy(InferenceStrategy):
     def _plan_one(self, problem, i, cplan, why_c, target) -> FormPlan:
         z, m = problem.logical_forms[i], problem.num_objects
         cond = None
+        if isinstance(cplan, CardinalPlan):      # count(…): the DP over objects (grounding/cardinality.py)
+            return FormPlan(str(z), "cardinality", ("conditioning on the shared atoms", "DP over objects"),
+                            cplan.cost(m), note=cplan.describe(m))
         if cplan is not None:
             cond = FormPlan(str(z), "conditioning", ("conditioning on the shared atoms",), cplan.cost(m),
                             note=cplan.describe(m))
@@ -233,7 +243,7 @@ class ExactStrategy(InferenceStrategy):
                     plans[i] = FormPlan(p.form, "conditioning", ("conditioning on the shared atoms",), ccost,
                                         note=f"fallback from lifted: {exc}")
             cplans = cplans or self._plans(problem)
-            out.append(form_log_likelihood(cplans[i], problem.logits, problem.relation_logits,
+            out.append(plan_log_likelihood(cplans[i], problem.logits, problem.relation_logits,
                                            problem.object_ids, problem.classifiers, problem.relations,
                                            target, math.inf))
         return torch.stack(out), plans
@@ -333,7 +343,7 @@ class ExactStrategy(InferenceStrategy):
             if not self._factorised(problem):
                 plans = self._coupled_plans(problem)
                 per = torch.stack([
-                    selection_log_probs_form(pl, problem.logits.detach(), _det(problem.relation_logits),
+                    plan_selection_log_probs(pl, problem.logits.detach(), _det(problem.relation_logits),
                                              problem.object_ids, problem.classifiers,
                                              problem.relations, masks, math.inf)
                     if math.isfinite(float(lp[i])) else
@@ -361,6 +371,8 @@ class ExactStrategy(InferenceStrategy):
         m = problem.num_objects
         if self.lifted_prediction(problem):
             return None     # a signed sum is no mixture of products: local search instead
+        if not self._factorised(problem) and any(isinstance(p, CardinalPlan) for p in self._coupled_plans(problem)):
+            return None     # a count couples every object: no mixture of products either
         with torch.no_grad():
             if self._factorised(problem):
                 log_f, log_t = self.tables(problem)
@@ -391,14 +403,9 @@ class ExactStrategy(InferenceStrategy):
                 return torch.stack([selected_probs(analyse_form(z), problem.logits.detach(),
                                                    _det(problem.relation_logits), problem.classifiers,
                                                    problem.relations) for z in problem.logical_forms])
-            out = []
-            for pl in self._coupled_plans(problem):
-                acc = torch.zeros(problem.num_objects, dtype=problem.logits.dtype)
-                for logw, q in form_rows(pl, problem.logits.detach(), _det(problem.relation_logits),
-                                         problem.object_ids, problem.classifiers, problem.relations):
-                    acc = acc + (logw.exp()[:, None] * q).sum(0)
-                out.append(acc)
-            return torch.stack(out)
+            return torch.stack([plan_selected_probs(pl, problem.logits.detach(), _det(problem.relation_logits),
+                                                    problem.object_ids, problem.classifiers, problem.relations)
+                                for pl in self._coupled_plans(problem)])
 
     def selection_marginals(self, problem: GroundingProblem) -> torch.Tensor:
         """``P(o ∈ G | x, O) = Σ_i P(z_i | x) P(o ∈ z_i(w))`` (|O|,)."""

@@ -117,7 +117,7 @@ def _ent(a, env, ctx):
 
 def _eval(e, env: dict, ctx: _Ctx) -> torch.Tensor:
     """``P(e true | row)`` broadcastable to (B, L, X, |O|...)."""
-    from gal_ppl.logic import And, App, Exists, Not, Or, atom_key
+    from gal_ppl.logic import And, App, Exists, Not, Or, atom_key, is_neq
 
     if e in ctx.closed_vals:
         return ctx.place(ctx.closed_vals[e], [0])
@@ -139,6 +139,18 @@ def _eval(e, env: dict, ctx: _Ctx) -> torch.Tensor:
         shape = list(body.shape)
         shape[d] = len(ctx.oidx)
         return 1 - (1 - body.expand(shape)).prod(dim=d, keepdim=True)
+    if is_neq(e):                                # x ≠ y (gal_ppl.logic.builtins): 1 off the diagonal
+        (da, ia), (db, ib) = (_ent(a, env, ctx) for a in e.args)
+        m = len(ctx.oidx)
+        if da is not None and da == db:
+            return torch.zeros([1] * ctx.ndim, dtype=ctx.pu.dtype)
+        if ia is not None and ib is not None:
+            return torch.full([1] * ctx.ndim, float(ia != ib), dtype=ctx.pu.dtype)
+        if ia is not None or ib is not None:
+            v = torch.ones(m, dtype=ctx.pu.dtype)
+            v[ia if ia is not None else ib] = 0.0
+            return ctx.place(v, [db if ia is not None else da])
+        return ctx.place(1 - torch.eye(m, dtype=ctx.pu.dtype), [da, db])
     if isinstance(e, App):
         name, ents = atom_key(e)
         if len(ents) == 1:
@@ -235,6 +247,13 @@ class _Evaluator:
         """``(log P(b), P(φ(o) | b))`` for rows ``bits`` (B, g + c); ``log P(b)`` includes the
         global atoms' prior only when ``with_prior`` (the closed formulas' ``P(ψ = e | s)``
         always)."""
+        logw, ctx, gu = self.context(bits, with_prior)
+        return logw, self.finish(gu, _eval(self.plan.form.body, {self.plan.form.var: 2}, ctx), bits.shape[0])
+
+    def context(self, bits: torch.Tensor, with_prior: bool = True):
+        """``(log P(b) (B,), the evaluation context, the global unary values)`` of rows ``bits``:
+        what :meth:`rows` evaluates the body in (also used for several bodies over one plan,
+        :mod:`gal_ppl.grounding.cardinality`)."""
         plan, m, dtype, g = self.plan, self.m, self.dtype, self.g
         bsz = bits.shape[0]
         logw = torch.zeros(bsz, dtype=dtype)
@@ -256,14 +275,18 @@ class _Evaluator:
             e = bits[:, g + j]
             logw = logw + torch.where(e > 0, _safe_log(p), _safe_log(1 - p))
             ctx.closed_vals[psi] = e
-        q = _eval(plan.form.body, {plan.form.var: 2}, ctx)
-        q = q.reshape(q.shape[:3]).expand(bsz, self.local_w.shape[0], m)
+        return logw, ctx, gu
+
+    def finish(self, gu, q, bsz: int):
+        """``P(φ(o) | b)`` (B, |O|) from the body's value ``q`` given the local rows: the local
+        families summed out."""
+        q = q.reshape(q.shape[:3]).expand(bsz, self.local_w.shape[0], self.m)
         lw = self.local_w[None]
         for j, d, r0 in self.cond:
             p1 = gu[d] + (1 - gu[d]) * r0[None]                                        # (B, X)
             bit = self.lbits[:, j][None, :, None] > 0                                   # (1, L, 1)
             lw = lw * torch.where(bit, p1[:, None, :], 1 - p1[:, None, :])             # (B, L, X)
-        return logw, (lw * q).sum(1).clamp(0.0, 1.0)
+        return (lw * q).sum(1).clamp(0.0, 1.0)
 
 
 def form_rows(plan: CoupledPlan, logits: torch.Tensor, relation_logits: torch.Tensor | None,

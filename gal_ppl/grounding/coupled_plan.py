@@ -154,7 +154,7 @@ def plan_form(z, classifiers: tuple[str, ...], relations: tuple[str, ...] = (), 
 
 
 def _plan(form, z, classifiers: tuple[str, ...], relations: tuple[str, ...], merged, conditional) -> CoupledPlan:
-    from gal_ppl.logic import And, App, Const, E, Exists, LogicError, Not, Or, Var, atom_key, free_vars
+    from gal_ppl.logic import And, App, Const, E, Exists, LogicError, Not, Or, Var, atom_key, free_vars, is_neq
 
     classifiers = classifiers + tuple(n for n, _ in merged) + tuple(n for n, _, _ in conditional)
     cond_cols = {len(classifiers) - len(conditional) + j for j in range(len(conditional))}
@@ -181,6 +181,10 @@ def _plan(form, z, classifiers: tuple[str, ...], relations: tuple[str, ...], mer
             if e.var.vtype != E:
                 raise UnsupportedForm(f"{z}: ∃ over type {e.var.vtype} (only entities)")
             walk(e.body, scope + (e.var,), main, d + 1)
+        elif is_neq(e):     # x ≠ y: deterministic, no family to plan (gal_ppl.logic.builtins)
+            for a in e.args:
+                if not isinstance(a, (Var, Const)) or a.type != E:
+                    raise UnsupportedForm(f"{z}: cannot ground entity term {a} of neq")
         elif isinstance(e, App):
             try:
                 name, ents = atom_key(e)

@@ -1,0 +1,93 @@
+"""Built-in lexical entries for closed-class words (issue 25), as SPF and its successors seed
+their lexicons: numerals and "both", "and", "other than", superlatives ("leftmost",
+"rightmost"), sides without a landmark ("on the left", "on the right") and "between".
+
+They are ordinary lexemes in ordinary templates of the factored lexicon
+(:mod:`gal_ppl.ccg.lexicon`), parsed by the existing combinators (application and composition),
+so a user's data needs no labelled example of them; the content words around them are still
+learned by GENLEX. Each built-in lexeme starts with a positive weight on its own lexical item
+(:data:`PRIOR`) and a negative one on the other templates it happens to fit, and the new
+templates weigh ``-PRIOR`` for every other lexeme (a learned relation word fits the superlative
+template too), so that, untrained, "two" reads as a numeral, "and" as a union and "left of" as
+before.
+
+==========================  =========  ==============================================================
+words                       category   logical form
+==========================  =========  ==============================================================
+two, three, four, five,     N/N        ``λf.λx.f(x) ∧ count(λy.f(y),n)``
+both (2)
+and                         (N\\N)/N    ``λg.λf.λx.f(x) ∨ g(x)``  (the union of the two referents)
+other than                  (N\\N)/N    ``λg.λf.λx.f(x) ∧ ∃y.neq(x,y) ∧ g(y)``  (a relational phrase)
+leftmost, rightmost         N/N        ``λf.λx.f(x) ∧ ¬∃y.f(y) ∧ R(y,x)``  (R = left_of, right_of)
+on the left, on the right   N\\N        the same, after the noun
+between                     (N\\N)/N    ``λg.λf.λx.f(x) ∧ ∃y.∃z.g(y) ∧ g(z) ∧ left_of(y,x) ∧ left_of(x,z)``
+==========================  =========  ==============================================================
+
+"between the ball and the box" parses its object as the union ``ball ∨ box`` ("and"), so the two
+landmarks are two objects of that union on opposite sides of ``x`` along the left-right axis.
+"""
+
+from __future__ import annotations
+
+from gal_ppl.ccg.lexicon import RELATION, make_template, relation_templates
+from gal_ppl.logic import COUNT
+
+__all__ = ["NUMERALS", "CLOSED_CLASS", "PRIOR", "COUNT_CHANNEL", "add_closed_class"]
+
+#: numeral words and their values ("one" is left out: "the red one" is no count)
+NUMERALS = {"two": 2, "three": 3, "four": 4, "five": 5, "both": 2}
+#: the channel of a numeral constant (the predicate its template slot is an argument of)
+COUNT_CHANNEL = COUNT.name
+#: the initial weight of a built-in lexeme's own item (and minus it on the other templates)
+PRIOR = 2.0
+
+_COUNT = ("N/N", "λf.λx.f(x) ∧ count(λy.f(y),#0)")
+_AND = ("(N\\N)/N", "λg.λf.λx.f(x) ∨ g(x)")
+_SUPERLATIVE = ("N/N", "λf.λx.f(x) ∧ ¬∃y.f(y) ∧ #0(y,x)")
+_SIDE = ("N\\N", "λf.λx.f(x) ∧ ¬∃y.f(y) ∧ #0(y,x)")
+_OTHER = ("(N\\N)/N", "λg.λf.λx.f(x) ∧ ∃y.#0(x,y) ∧ g(y)")
+_BETWEEN = ("(N\\N)/N", "λg.λf.λx.f(x) ∧ ∃y.∃z.g(y) ∧ g(z) ∧ #0(y,x) ∧ #0(x,z)")
+
+#: (words, constants, template) of every built-in entry
+CLOSED_CLASS = tuple(
+    [((w,), (str(n),), _COUNT) for w, n in NUMERALS.items()]
+    + [(("and",), (), _AND),
+       (("other", "than"), ("neq",), _OTHER),
+       (("leftmost",), ("left_of",), _SUPERLATIVE), (("rightmost",), ("right_of",), _SUPERLATIVE),
+       (("on", "the", "left"), ("left_of",), _SIDE), (("on", "the", "right"), ("right_of",), _SIDE),
+       (("between",), ("left_of",), _BETWEEN)])
+
+
+def add_closed_class(parser, prior: float = PRIOR) -> list[int]:
+    """Add the built-in entries of :data:`CLOSED_CLASS` to ``parser`` (in place; entries it has
+    already are left as they are). Declares the numeral constants (channel ``count``) and the
+    relations they use (``left_of``, ``right_of``, ``neq``, channel ``relation``). Returns the
+    lexeme feature indices."""
+    out = []
+    for words, consts, (cat, lf) in CLOSED_CLASS:
+        for c in consts:
+            if c not in parser.constant_types:
+                parser.add_constant(c, COUNT_CHANNEL if c.isdigit() else RELATION)
+        if any(parser.constant_types[c] == RELATION for c in consts):
+            for t in relation_templates():        # what add_lexeme would add, before the weights
+                parser.add_template(t)
+        t_new = make_template(cat, lf)
+        shared = t_new.key in {t.key for t in relation_templates()}
+        # a template of its own weighs -prior for every lexeme (learned relation words fit the
+        # superlative's too); the built-in item makes up for it below
+        tw = 0.0 if shared else -prior
+        parser.features.add(f"tmpl\t{t_new.key}", tw)
+        ti = parser.add_template(t_new)
+        lex = parser.lexicon
+        li = next((i for i in lex.lexemes_for(words) if lex.lexemes[i].constants == consts), None)
+        if li is not None:
+            continue
+        li = len(lex.lexemes)
+        # the items' features made before the lexeme connects to its templates: its own item
+        # +prior, the other templates it fits -prior (FeatureIndex.add keeps an existing weight)
+        for tj, t in enumerate(lex.templates):
+            if len(t.slot_types) == len(consts) and all(
+                    parser.constant_types.get(c) == s for c, s in zip(consts, t.slot_types)):
+                parser.features.add(f"item\t{li}\t{tj}", prior - tw if tj == ti else -prior)
+        out.append(parser.add_lexeme(words, consts))
+    return out

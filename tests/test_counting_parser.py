@@ -1,0 +1,86 @@
+"""The built-in closed-class entries (gal_ppl/ccg/closed_class.py) on a parser trained with no
+labelled example of them: numerals, "both", "and", "other than", superlatives, sides without a
+landmark, "between"; and what adding them leaves unchanged."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from gal_ppl.ccg import Parser
+from gal_ppl.ccg.closed_class import CLOSED_CLASS, add_closed_class
+from gal_ppl.logic import canonical, parse_lf
+
+torch.set_num_threads(1)
+
+#: plain, relational and negated sentences only: no numeral, coordination or superlative
+TRAIN = [
+    ("the cube left of the red ball", "λx.shape(x,cube) ∧ ∃y.left_of(x,y) ∧ color(y,red) ∧ shape(y,sphere)"),
+    ("the red one to the right of the cube", "λx.color(x,red) ∧ ∃y.right_of(x,y) ∧ shape(y,cube)"),
+    ("the ball to the left of the green one", "λx.shape(x,sphere) ∧ ∃y.left_of(x,y) ∧ color(y,green)"),
+    ("the ones right of the ball", "λx.∃y.right_of(x,y) ∧ shape(y,sphere)"),
+    ("the ones that are not green", "λx.¬color(x,green)"),
+    ("the balls that are not red", "λx.shape(x,sphere) ∧ ¬color(x,red)"),
+    ("the red ones", "λx.color(x,red)"),
+    ("the green cube", "λx.color(x,green) ∧ shape(x,cube)"),
+    ("the blue ball", "λx.color(x,blue) ∧ shape(x,sphere)"),
+    ("the blue cube", "λx.color(x,blue) ∧ shape(x,cube)"),
+    ("the red ball", "λx.color(x,red) ∧ shape(x,sphere)"),
+]
+
+#: (sentence, the form it should get, whether it is the top parse today or only in the beam)
+HELD_OUT = [
+    ("both red ones", "λx.color(x,red) ∧ count(λy.color(y,red),2)", True),
+    ("the two red ones", "λx.color(x,red) ∧ count(λy.color(y,red),2)", True),
+    ("the cube and the ball", "λx.shape(x,cube) ∨ shape(x,sphere)", True),
+    ("the red cube and the blue ball",
+     "λx.(color(x,red) ∧ shape(x,cube)) ∨ (color(x,blue) ∧ shape(x,sphere))", True),
+    ("the leftmost cube", "λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ left_of(y,x)", True),
+    ("the rightmost red ball",
+     "λx.color(x,red) ∧ shape(x,sphere) ∧ ¬∃y.color(y,red) ∧ shape(y,sphere) ∧ right_of(y,x)", True),
+    ("the cube on the left", "λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ left_of(y,x)", True),
+    ("the ball on the right", "λx.shape(x,sphere) ∧ ¬∃y.shape(y,sphere) ∧ right_of(y,x)", True),
+    ("the cube other than the red one", "λx.shape(x,cube) ∧ ∃y.neq(x,y) ∧ color(y,red)", True),
+    ("the ball between the cube and the green one",
+     "λx.shape(x,sphere) ∧ ∃y.∃z.(shape(y,cube) ∨ color(y,green)) ∧ (shape(z,cube) ∨ color(z,green))"
+     " ∧ left_of(y,x) ∧ left_of(x,z)", False),
+]
+
+
+@pytest.fixture(scope="module")
+def parsers():
+    plain = Parser().fit(TRAIN, passes=6, seed=0)
+    seeded = Parser().fit(TRAIN, passes=6, seed=0)
+    add_closed_class(seeded)
+    return plain, seeded
+
+
+@pytest.mark.parametrize("sentence,form,top", HELD_OUT)
+def test_constructions_parse_without_a_labelled_example(parsers, sentence, form, top):
+    _, parser = parsers
+    want = canonical(parse_lf(form))
+    forms = parser.parse(sentence).logical_forms
+    assert want in forms, (sentence, [str(z) for z in forms])
+    if top:
+        assert forms[0] == want, (sentence, [str(z) for z in forms[:3]])
+
+
+def test_without_the_entries_these_do_not_parse(parsers):
+    plain, _ = parsers
+    for sentence, form, _ in HELD_OUT:
+        assert canonical(parse_lf(form)) not in plain.parse(sentence).logical_forms, sentence
+
+
+def test_the_training_sentences_keep_their_top_parse(parsers):
+    _, parser = parsers
+    for s, z in TRAIN:
+        assert parser.parse(s).logical_forms[0] == canonical(parse_lf(z)), s
+
+
+def test_adding_twice_changes_nothing(parsers):
+    _, parser = parsers
+    n_lex, n_feat = len(parser.lexicon.lexemes), len(parser.features)
+    assert add_closed_class(parser) == []
+    assert (len(parser.lexicon.lexemes), len(parser.features)) == (n_lex, n_feat)
+    assert parser.constant_types["2"] == "count" and parser.constant_types["neq"] == "relation"
+    assert len(CLOSED_CLASS) >= 12

@@ -20,9 +20,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=nonneg_int, default=0, metavar="S", help="random seed (default 0)")
     p.add_argument("--examples-per-scene", type=positive_int, default=7, metavar="N",
                    help="described target sets per scene (default 7)")
-    p.add_argument("--benchmark", choices=["toys", "toys-relations", "kinect-hard"], default="toys",
+    p.add_argument("--benchmark", choices=["toys", "toys-relations", "kinect-hard", "toys-counting"], default="toys",
                    help="'toys' (the paper's attribute descriptions, default), 'toys-relations' (the same "
                         "scenes described with spatial relations and negation, ground-truth relations kept) "
+                        "'toys-counting' (toys-relations with a fifth of the statements counting, "
+                        "coordinating, comparing: 'the two red cubes', 'the leftmost ball', 'between') "
                         "or 'kinect-hard' (a worse Kinect: edge noise, dark/glossy/transparent objects, "
                         "registration offset, JPEG colour, uneven light; clutter; its own description "
                         "grammar)")

@@ -57,7 +57,7 @@ def default_benchmark_path() -> Path:
     return data_home() / "toys"
 
 
-BENCHMARKS = ("toys", "toys-relations", "kinect-hard")
+BENCHMARKS = ("toys", "toys-relations", "kinect-hard", "toys-counting")
 
 
 def generator_config(scenes: int, seed: int, examples_per_scene: int, benchmark: str = "toys") -> dict:
@@ -68,6 +68,11 @@ def generator_config(scenes: int, seed: int, examples_per_scene: int, benchmark:
         from gal_ppl.synth import kinect_hard
 
         return {**generator_config(scenes, seed, examples_per_scene), "kinect_hard": kinect_hard.config()}
+    if benchmark == "toys-counting":
+        from gal_ppl.synth import counting
+
+        return {**generator_config(scenes, seed, examples_per_scene, "toys-relations"),
+                "counting": counting.config()}
     if benchmark != "toys":
         from gal_ppl.synth import relational
         from gal_ppl.synth.relations import RelationConfig
@@ -234,14 +239,14 @@ def generate_dataset(folder: Path, scenes: int = DEFAULT_SCENES, seed: int = 0,
             examples += make_examples(np.random.default_rng(ss_text), scene, examples_per_scene, len(examples),
                                       describe)
         else:
-            from gal_ppl.synth import relational
+            from gal_ppl.synth import counting, relational
 
             scene = relational_scene(sid, ss_scene, folder / "scenes")
-            examples += relational.make_examples(np.random.default_rng(ss_text), scene, examples_per_scene,
-                                                 len(examples))
+            make = counting.make_examples if benchmark == "toys-counting" else relational.make_examples
+            examples += make(np.random.default_rng(ss_text), scene, examples_per_scene, len(examples))
         out_scenes[sid] = scene
     attrs = dict(ATTRIBUTES)
-    if benchmark == "toys-relations":
+    if benchmark in ("toys-relations", "toys-counting"):
         from gal_ppl.synth import relational
 
         attrs = relational.attributes()

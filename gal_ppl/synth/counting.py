@@ -1,0 +1,225 @@
+"""The ``toys-counting`` benchmark: the ``toys-relations`` scenes and descriptions, with about a
+fifth of the statements using the constructions of issue 25 (measured: 0.19 of 280 examples on
+8 scenes x 5 seeds; :data:`P_CONSTRUCTION` is the draw probability, a little higher, since some
+scenes fit no count, "other" or "between").
+
+The scenes, their ground-truth relations and the relational and negated descriptions are those
+of :mod:`gal_ppl.synth.relational` (``toys-relations`` itself is left as it is). With
+probability :data:`P_CONSTRUCTION` a description is drawn instead from :data:`FRAMES`:
+
+===============  =====================================  ===================================================
+construction     example                                logical form
+===============  =====================================  ===================================================
+count            "the two red cubes", "both balls"      ``λx.A(x) ∧ count(λy.A(y),n)``
+coordination     "the red cube and the blue ball"       ``λx.A(x) ∨ B(x)``
+superlative      "the leftmost cube"                    ``λx.A(x) ∧ ¬∃y.A(y) ∧ left_of(y,x)``
+side             "the cube on the right"                ``λx.A(x) ∧ ¬∃y.A(y) ∧ right_of(y,x)``
+other            "the cube other than the red one"      ``λx.A(x) ∧ ∃y.neq(x,y) ∧ B(y)``
+between          "the ball between the cube and the     ``λx.A(x) ∧ ∃y.∃z.(B∨C)(y) ∧ (B∨C)(z) ∧ left_of(y,x)
+                 red one"                               ∧ left_of(x,z)``
+===============  =====================================  ===================================================
+
+These are the readings of the parser's built-in entries (:mod:`gal_ppl.ccg.closed_class`). A
+count is described only when it holds (exactly ``n`` objects fit), a superlative or a side only
+when two or more objects fit ``A``; every target ``G`` is the form evaluated on the scene's
+truth (:func:`gal_ppl.synth.relational.target_of`, which also drops forms that depend on a
+pair too close to call). :func:`construction_of` names a form's construction (for per-construction
+reports). The held-out phrasings (:data:`HELD_OUT_FRAMES`) were written apart from
+:data:`FRAMES`, for testing the parser on wordings the generator never uses.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gal_ppl.data.model import Example, Scene
+from gal_ppl.synth import relational
+from gal_ppl.synth.attributes import ATTRIBUTES
+
+__all__ = ["BENCHMARK", "P_CONSTRUCTION", "FRAMES", "HELD_OUT_FRAMES", "CONSTRUCTIONS", "config",
+           "attributes", "construction_of", "make_examples"]
+
+BENCHMARK = "toys-counting"
+#: the probability that an example is drawn as a construction of issue 25 (about a fifth of
+#: the kept examples use one: some scenes fit no count, "other" or "between")
+P_CONSTRUCTION = 0.27
+NUMBER_WORDS = {2: "two", 3: "three"}
+
+#: construction -> frames; {A}, {B}, {C} noun phrases, {N} a numeral, {pl} plural nouns
+FRAMES: dict[str, list[str]] = {
+    "count": ["the {N} {A}", "{N} {A}", "both {A}"],
+    "coordination": ["the {A} and the {B}"],
+    "superlative": ["the leftmost {A}", "the rightmost {A}"],
+    "side": ["the {A} on the left", "the {A} on the right"],
+    "other": ["the {A} other than the {B}"],
+    "between": ["the {A} between the {B} and the {C}"],
+}
+CONSTRUCTIONS = tuple(FRAMES)
+
+#: other wordings of the same constructions, written separately from FRAMES (never generated):
+#: (sentence pattern, construction); for the parser's held-out tests
+HELD_OUT_FRAMES = (
+    ("exactly {N} {A}", "count"),
+    ("both of the {A}", "count"),
+    ("{A} and {B}", "coordination"),
+    ("the {A} that is leftmost", "superlative"),
+    ("the {A} at the right", "side"),
+    ("a {A} other than a {B}", "other"),
+    ("the {A} that is between the {B} and the {C}", "between"),
+)
+
+
+def config() -> dict:
+    return {"benchmark": BENCHMARK, "p_construction": P_CONSTRUCTION,
+            "frames": {k: len(v) for k, v in FRAMES.items()}, "relational": relational.config()}
+
+
+def attributes() -> dict[str, str]:
+    return relational.attributes()
+
+
+def construction_of(lf) -> str:
+    """The construction of a logical form: ``count``, ``coordination``, ``other``, ``between``,
+    ``superlative`` (a ``¬∃y.A(y) ∧ r(y,x)``, also the sides), ``relational``, ``negated`` or
+    ``plain``."""
+    from gal_ppl.logic import Exists, Lam, Not, Or, canonical, is_count, is_neq, parse_lf
+
+    z = canonical(parse_lf(lf) if isinstance(lf, str) else lf)
+    nodes = list(z.walk())
+    if any(is_count(n) for n in nodes):
+        return "count"
+    if any(is_neq(n) for n in nodes):
+        return "other"
+    if any(isinstance(n, Exists) and isinstance(n.body, Exists) for n in nodes):
+        return "between"
+    body = z.body if isinstance(z, Lam) else z
+    if isinstance(body, Or):
+        return "coordination"
+    if any(isinstance(n, Not) and isinstance(n.arg, Exists) for n in nodes):
+        return "superlative"
+    if any(isinstance(n, Exists) for n in nodes):
+        return "relational"
+    if any(isinstance(n, Not) for n in nodes):
+        return "negated"
+    return "plain"
+
+
+def _np(desc, plural_: bool) -> tuple[str, dict[str, str]]:
+    return relational._np(desc, plural_)
+
+
+def _cj(desc, var: str) -> str:
+    parts = relational._conjuncts(desc, var)
+    return parts[0] if len(parts) == 1 else "(" + " ∧ ".join(parts) + ")"
+
+
+def _fits(scene: Scene, desc) -> set[str]:
+    return {o.id for o in scene.objects if all(o.has(v) for v in desc if v)}
+
+
+def _named(*descs) -> tuple:
+    return tuple(v for d in descs for v in d if v)
+
+
+def _construction(rng, scene: Scene, kind: str) -> tuple | None:
+    frame = FRAMES[kind][int(rng.integers(len(FRAMES[kind])))]
+    a = relational._draw_desc(rng, scene, allow_generic=False)
+    words: dict[str, str] = {}
+    if kind == "count":
+        n = len(_fits(scene, a))
+        if n not in NUMBER_WORDS or (frame.startswith("both") and n != 2):
+            return None
+        text, words = _np(a, True)
+        sentence = frame.format(N=NUMBER_WORDS[n], A=text)
+        lf = f"λx.{_cj(a, 'x')} ∧ count(λy.{_cj(a, 'y')},{n})"
+        named = _named(a)
+    elif kind == "coordination":
+        b = relational._draw_desc(rng, scene, allow_generic=False)
+        if _fits(scene, a) & _fits(scene, b):
+            return None
+        ta, words = _np(a, len(_fits(scene, a)) > 1)
+        tb, wb = _np(b, len(_fits(scene, b)) > 1)
+        words.update(wb)
+        sentence = frame.format(A=ta, B=tb)
+        lf = f"λx.{_cj(a, 'x')} ∨ {_cj(b, 'x')}"
+        named = _named(a, b)
+    elif kind in ("superlative", "side"):
+        if len(_fits(scene, a)) < 2:
+            return None
+        rel = "left_of" if ("left" in frame) else "right_of"
+        ta, words = _np(a, False)
+        sentence = frame.format(A=ta)
+        lf = f"λx.{_cj(a, 'x')} ∧ ¬∃y.{_cj(a, 'y')} ∧ {rel}(y,x)"
+        words[frame.split()[1] if kind == "superlative" else " ".join(frame.split()[-3:])] = rel
+        named = _named(a) + (rel,)
+    elif kind == "other":
+        b = relational._draw_desc(rng, scene)
+        ta, words = _np(a, False)
+        tb, wb = _np(b, False)
+        words.update(wb)
+        words["other than"] = "neq"
+        sentence = frame.format(A=ta, B=tb)
+        lf = f"λx.{_cj(a, 'x')} ∧ ∃y.neq(x,y) ∧ {_cj(b, 'y')}"
+        named = _named(a, b)
+    else:  # between
+        b = relational._draw_desc(rng, scene)
+        c = relational._draw_desc(rng, scene)
+        if b == c:
+            return None
+        ta, words = _np(a, False)
+        tb, wb = _np(b, False)
+        tc, wc = _np(c, False)
+        words.update(wb)
+        words.update(wc)
+        words["between"] = "left_of"
+        sentence = frame.format(A=ta, B=tb, C=tc)
+        u = lambda v: f"({_cj(b, v)} ∨ {_cj(c, v)})"       # noqa: E731
+        lf = f"λx.{_cj(a, 'x')} ∧ ∃y.∃z.{u('y')} ∧ {u('z')} ∧ left_of(y,x) ∧ left_of(x,z)"
+        named = _named(a, b, c) + ("left_of",)
+    g = relational.target_of(lf, scene)
+    if not g:
+        return None
+    if kind in ("other", "between") and g == _fits(scene, a):      # the construction must matter
+        return None
+    sentence = " ".join(relational._fill(sentence, False, {}).split())
+    return sentence, lf, g, words, named
+
+
+def make_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: int,
+                  max_tries: int = 300) -> list[Example]:
+    """Up to ``k`` distinct examples about ``scene``. Each example first draws its kind (a
+    construction, uniformly among :data:`CONSTRUCTIONS`, with probability
+    :data:`P_CONSTRUCTION`; else negated or relational as in ``toys-relations``), then retries
+    that kind until a description fits the scene, so the shares hold among the kept examples
+    (a scene where no description of the kind fits gets another kind)."""
+    out: list[Example] = []
+    seen: set[str] = set()
+    per_kind = max(1, max_tries // max(k, 1))
+    for _ in range(3 * k):
+        if len(out) == k:
+            break
+        u = rng.random()
+        if u < P_CONSTRUCTION:
+            kind = CONSTRUCTIONS[int(rng.integers(len(CONSTRUCTIONS)))]
+            draw = lambda: _construction(rng, scene, kind)      # noqa: E731
+        elif rng.random() < relational.P_NEGATED:
+            draw = lambda: relational._negated(rng, scene)      # noqa: E731
+        else:
+            draw = lambda: relational._relational(rng, scene)   # noqa: E731
+        made = None
+        for _ in range(per_kind):
+            made = draw()
+            if made is not None and made[1] not in seen:
+                break
+            made = None
+        if made is None:
+            continue
+        sentence, lf, g, words, named = made
+        seen.add(lf)
+        unary = [a for a in dict.fromkeys(named) if ATTRIBUTES.get(a)]
+        labels = {o.id: {a: o.has(a) for a in unary} for o in scene.objects}
+        out.append(Example(id=f"e{first_index + len(out):04d}", scene=scene.id, sentence=sentence,
+                           target=tuple(o for o in scene.object_ids if o in g), logical_form=lf,
+                           labels=labels, words=words, attributes=tuple(dict.fromkeys(named))))
+    return out
+

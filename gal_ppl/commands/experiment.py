@@ -70,6 +70,9 @@ def add_arguments(p) -> None:
     from gal_ppl.commands import experiment_relations
 
     experiment_relations.add_arguments(sub.add_parser("relations", help=experiment_relations.HELP))
+    from gal_ppl.commands import experiment_counting
+
+    experiment_counting.add_arguments(sub.add_parser("counting", help=experiment_counting.HELP))
 
 
 def _sizes(spec: str) -> list:
@@ -115,11 +118,16 @@ def run(args) -> int:
     from gal_ppl.errors import GalError
 
     if not getattr(args, "experiment", None):
-        raise GalError("choose an experiment: gal experiment paper | figure6 | synonyms | relations (see --help)")
+        raise GalError("choose an experiment: gal experiment paper | figure6 | synonyms | relations | counting "
+                       "(see --help)")
     if args.experiment == "relations":
         from gal_ppl.commands import experiment_relations
 
         return experiment_relations.run(args)
+    if args.experiment == "counting":
+        from gal_ppl.commands import experiment_counting
+
+        return experiment_counting.run(args)
     if args.executor == "ray":
         from gal_ppl.experiments.executors import require_ray
 

@@ -1,0 +1,118 @@
+"""The relations protocol on ``toys-counting``, reported per construction (issue 25, items 5-6).
+
+As :mod:`gal_ppl.experiments.relations` (supervised start on the training examples about the
+``initial`` attributes, online EM from pointing, scores on unseen scenes), with two changes:
+
+- no construction is labelled: an example whose form counts, coordinates, compares or uses
+  "other"/"between" (:func:`gal_ppl.synth.counting.construction_of`) never joins the supervised
+  start, however known its words; it is a pointing example (``G`` only) in training;
+- the parser gets the built-in closed-class entries (:func:`gal_ppl.ccg.closed_class.add_closed_class`)
+  after its supervised start.
+
+Every test example is scored per construction (``plain``, ``relational``, ``negated`` and
+the constructions of :data:`gal_ppl.synth.counting.CONSTRUCTIONS`): micro P/R/F1, the exact-set
+share, and how many had **no reading** (an empty beam), whose inference was **refused** (the
+strategy raised UnsupportedProblem; nothing selected) and whose selection was **empty**.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from typing import Any, Sequence
+
+__all__ = ["evaluate_by_construction", "run_counting", "summary_table"]
+
+
+def evaluate_by_construction(model, data, strategy, examples: Sequence) -> dict[str, Any]:
+    """Per construction of the gold form: ``{"f1", "precision", "recall", "exact_set", "examples",
+    "no_reading", "refused", "empty"}``, and ``"all"`` pooled."""
+    import torch
+
+    from gal_ppl.evaluation import score_selections
+    from gal_ppl.inference.base import UnsupportedProblem
+    from gal_ppl.joint import scene_features
+    from gal_ppl.synth.counting import construction_of
+
+    channels = sorted(set(model.bank.channels))
+    cache: dict = {}
+    rows = defaultdict(list)
+    with torch.no_grad():
+        for ex in examples:
+            kind = construction_of(ex.logical_form) if ex.logical_form else "unknown"
+            scene = data.scene(ex.scene)
+            if ex.scene not in cache:
+                cache[ex.scene] = scene_features(scene, channels)
+            prob = model.problem(ex.sentence, scene, features=cache[ex.scene])
+            status, selected = "ok", []
+            if prob is None:
+                status = "no_reading"
+            else:
+                try:
+                    selected = list(strategy.predict(prob.detach()).selected)
+                except UnsupportedProblem:
+                    status = "refused"
+            rows[kind].append((selected, list(ex.target), status))
+            rows["all"].append(rows[kind][-1])
+    out = {}
+    for kind, rs in rows.items():
+        sc = score_selections((s, t) for s, t, _ in rs)
+        out[kind] = {"precision": sc.precision, "recall": sc.recall, "f1": sc.f1,
+                     "exact_set": sum(set(s) == set(t) for s, t, _ in rs) / len(rs), "examples": len(rs),
+                     "no_reading": sum(st == "no_reading" for _, _, st in rs),
+                     "refused": sum(st == "refused" for _, _, st in rs),
+                     "empty": sum(st == "ok" and not s for s, _, st in rs)}
+    return out
+
+
+def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", test_fraction: float = 0.3,
+                 progress: bool = False) -> dict[str, Any]:
+    """The protocol of the module docstring on the dataset at ``path``; JSON-able result."""
+    from gal_ppl.bootstrap import bootstrap
+    from gal_ppl.ccg.closed_class import add_closed_class
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.experiments.relations import DEFAULT_INITIAL, RelationsConfig, relation_split, scene_folds
+    from gal_ppl.inference import get_strategy
+    from gal_ppl.learning import OnlineEM
+    from gal_ppl.perception import featurize_dataset
+    from gal_ppl.synth.counting import construction_of
+
+    t0 = time.perf_counter()
+    data = featurize_dataset(load_dataset(path), progress=progress)
+    cfg = RelationsConfig(data=str(path), passes=passes, seed=seed, inference=inference,
+                          test_fraction=test_fraction)
+    (test_scenes,), _ = scene_folds(data, cfg)
+    init, train, test = relation_split(data, DEFAULT_INITIAL, test_scenes)
+    plainish = ("plain", "relational", "negated")
+    moved = [e for e in init if construction_of(e.logical_form) not in plainish]
+    init = [e for e in init if construction_of(e.logical_form) in plainish]
+    train = train + moved
+    strategy = get_strategy(inference)
+    model = bootstrap(data, list(DEFAULT_INITIAL), examples=init, beam=cfg.beam, seed=seed)
+    add_closed_class(model.parser)
+    language_only = evaluate_by_construction(model, data, strategy, test)
+    channels = {ch: 0 for ch in sorted(set(data.channels))}
+    channels.update({ch: cfg.new_relations for ch in data.pair_channels()})
+    OnlineEM(inference=strategy, passes=passes, seed=seed, new_classifiers=channels,
+             progress=progress).fit(model, data, list(train) + list(init))
+    joint = evaluate_by_construction(model, data, strategy, test)
+    return {"data": str(path), "init": len(init), "train": len(train), "test": len(test),
+            "constructions_in_training": len(moved) + sum(construction_of(e.logical_form) not in plainish
+                                                          for e in train if e not in moved),
+            "joint": joint, "language_only": language_only, "passes": passes, "seed": seed,
+            "seconds": time.perf_counter() - t0}
+
+
+def summary_table(res: dict[str, Any]) -> str:
+    """A markdown table: per construction, Joint and language-only F1 / exact set, and the
+    counts of no reading, refused inference and empty selections (Joint)."""
+    lines = ["| construction | test examples | Joint F1 | Joint exact set | language-only F1 | "
+             "language-only exact set | no reading | refused | empty |", "| --- | " + "--- | " * 8]
+    order = ["plain", "relational", "negated", "count", "coordination", "superlative", "other", "between", "all"]
+    kinds = [k for k in order if k in res["joint"]] + sorted(set(res["joint"]) - set(order))
+    for k in kinds:
+        j, lang = res["joint"][k], res["language_only"].get(k, {})
+        lines.append(f"| {k} | {j['examples']} | {j['f1']:.2f} | {j['exact_set']:.2f} | "
+                     f"{lang.get('f1', float('nan')):.2f} | {lang.get('exact_set', float('nan')):.2f} | "
+                     f"{j['no_reading']} | {j['refused']} | {j['empty']} |")
+    return "\n".join(lines)

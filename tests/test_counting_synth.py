@@ -109,3 +109,27 @@ def test_cli_generates_it(tmp_path):
     assert ds.name == "toys-counting" and ds.examples
     digest = hashlib.sha256((out / "examples.jsonl").read_bytes()).hexdigest()
     assert len(digest) == 64
+
+
+@pytest.mark.parametrize("form,kind", [
+    ("λx.color(x,red)", "plain"),
+    ("λx.shape(x,cube) ∧ ¬color(x,red)", "negated"),
+    ("λx.∃y.left_of(x,y) ∧ color(y,red)", "relational"),
+    ("λx.shape(x,cube) ∧ count(λy.shape(y,cube),2)", "count"),
+    ("λx.shape(x,cube) ∨ color(x,red)", "coordination"),
+    ("λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ left_of(y,x)", "superlative"),
+    ("λx.shape(x,cube) ∧ ∃y.neq(x,y) ∧ color(y,red)", "other"),
+    ("λx.∃y.∃z.color(y,red) ∧ color(z,red) ∧ left_of(y,x) ∧ left_of(x,z)", "between"),
+])
+def test_construction_of(form, kind):
+    assert counting.construction_of(form) == kind
+
+
+def test_summary_table_lists_every_construction_and_the_failure_counts():
+    from gal_ppl.experiments.counting import summary_table
+
+    row = {"f1": 0.5, "exact_set": 0.25, "examples": 4, "no_reading": 1, "refused": 2, "empty": 3,
+           "precision": 0.5, "recall": 0.5}
+    res = {"joint": {"count": row, "all": row}, "language_only": {"count": row}}
+    t = summary_table(res)
+    assert "| count | 4 | 0.50 | 0.25 | 0.50 | 0.25 | 1 | 2 | 3 |" in t and "| all |" in t

@@ -22,6 +22,10 @@ def add_arguments(p):
     add_inference(p)
     p.add_argument("--json", action="store_true", help="print scores and per-example predictions as JSON")
     p.add_argument("-o", "--out", metavar="FILE.json", help="also write the JSON here (atomically)")
+    p.add_argument("--by-construction", action="store_true",
+                   help="also report per construction of the gold logical forms (count, coordination, "
+                        "superlative, other, between, relational, ...): scores and how many statements "
+                        "had no reading, had their inference refused, or selected nothing")
     add_force(p)
     add_data_selection(p)
 
@@ -51,6 +55,10 @@ def _run(args) -> int:
            "averaging": "precision/recall/f1: micro over objects; example_*: per example "
                         "(precision over non-empty selections)",
            "scores": scores.to_json(), "predictions": rows}
+    if getattr(args, "by_construction", False):
+        from gal_ppl.experiments.counting import evaluate_by_construction
+
+        out["by_construction"] = evaluate_by_construction(model, ds, strategy, ds.examples)
     if args.out:
         atomic_write_json(args.out, out)
     if args.json:
@@ -60,4 +68,7 @@ def _run(args) -> int:
         print(f"{s.examples} examples: precision {s.precision:.3f}  recall {s.recall:.3f}  F1 {s.f1:.3f} "
               f"(micro over objects); per example P {s.example_precision:.3f} R {s.example_recall:.3f} "
               f"F1 {s.example_f1:.3f}; {s.exact_matches} exact, {s.empty_selections} empty selections")
+        for kind, r in sorted(out.get("by_construction", {}).items()):
+            print(f"  {kind}: {r['examples']} examples, F1 {r['f1']:.3f}, exact set {r['exact_set']:.3f}; "
+                  f"no reading {r['no_reading']}, refused {r['refused']}, empty {r['empty']}")
     return 0

@@ -74,6 +74,9 @@ def add_arguments(p) -> None:
     from gal_ppl.commands import experiment_relations  # noqa: PLC0415  off gal --help's path
 
     experiment_relations.add_arguments(sub.add_parser("relations", help=experiment_relations.HELP))
+    from gal_ppl.commands import experiment_counting  # noqa: PLC0415  off gal --help's path
+
+    experiment_counting.add_arguments(sub.add_parser("counting", help=experiment_counting.HELP))
 
 
 def _sizes(spec: str) -> list:
@@ -116,11 +119,16 @@ def print_summary(res: dict, out) -> None:
 
 def run(args) -> int:
     if not getattr(args, "experiment", None):
-        raise GalError("choose an experiment: gal experiment paper | figure6 | synonyms | relations (see --help)")
+        raise GalError("choose an experiment: gal experiment paper | figure6 | synonyms | relations | counting "
+                       "(see --help)")
     if args.experiment == "relations":
         from gal_ppl.commands import experiment_relations  # noqa: PLC0415  off gal --help's path
 
         return experiment_relations.run(args)
+    if args.experiment == "counting":
+        from gal_ppl.commands import experiment_counting  # noqa: PLC0415  off gal --help's path
+
+        return experiment_counting.run(args)
     if args.executor == "ray":
         from gal_ppl.experiments.executors import require_ray  # noqa: PLC0415  off gal --help's path
 

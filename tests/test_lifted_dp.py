@@ -172,3 +172,51 @@ def test_checkpointed_step_gradient_is_the_autograd_one():
     pi = torch.rand(nb, generator=gen, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda *a: _CheckpointedStep.apply(*a), (v, st, mv, pi))
     assert (_CheckpointedStep.apply(v, st, mv, pi) - _step(v, st, mv, pi)).abs().max() < 1e-15
+
+
+def _mp_scene_reference(p, dps=80):
+    """``(log P(G), P(red_y | G) (|O|,))`` of ``POS`` by inclusion-exclusion over ``G`` in mpmath
+    (benchmarks/mcsat_scale.py's formula): ``P(G) = Σ_S (-1)^|S| Π_y F_y(S)``,
+    ``F_y(S) = (1 - r_y) + r_y Π_{x ∈ S ∪ (O∖G)} (1 - l_xy)``, and the red marginals from the
+    same terms with ``y``'s red branch kept. The sum cancels by ~1e-30 at 100 objects, so 80
+    digits (40 leave ~1e-10)."""
+    import itertools
+
+    import mpmath
+
+    mpmath.mp.dps = dps
+    m = p.num_objects
+    r = [mpmath.mpf(1) / (1 + mpmath.exp(-mpmath.mpf(float(v)))) for v in p.logits[:, 0]]
+    nl = [[mpmath.mpf(1) if a == b else 1 - 1 / (1 + mpmath.exp(-mpmath.mpf(float(p.relation_logits[a, b, 0]))))
+           for b in range(m)] for a in range(m)]
+    g = [x for x in range(m) if bool(p.target[x])]
+    rest = [x for x in range(m) if not bool(p.target[x])]
+    total, red = mpmath.mpf(0), [mpmath.mpf(0)] * m
+    for k in range(len(g) + 1):
+        for S in itertools.combinations(g, k):
+            none = [mpmath.fprod(nl[x][y] for x in list(S) + rest) for y in range(m)]
+            F = [(1 - r[y]) + r[y] * none[y] for y in range(m)]
+            t = mpmath.fprod(F) * (-1 if k % 2 else 1)
+            total += t
+            red = [red[y] + t * r[y] * none[y] / F[y] for y in range(m)]
+    return float(mpmath.log(total)), np.array([float(v / total) for v in red])
+
+
+def test_relational_scene_at_100_objects_against_80_digits():
+    """The MC-SAT benchmark's scene (``custom``, seed 0, 100 objects, G = the first 2): log P(G)
+    and the red marginals to 1e-9 against mpmath, with bound 0. Before the fix the witness
+    probability ``1 - exp(log(1 - ψ))`` of a non-red ``y`` came out as ±1e-16 instead of 0 (the
+    ¬ψ side summed to 1 ± ulp), which swamped the true ~1e-31 per-y witness probability of
+    the selected objects: log P(G) off by 1.8e-3 and w by 5e-4 while log_bound read 0."""
+    from gal_ppl.inference import get_strategy
+
+    m = 100
+    p0 = generate_problem("custom", m, seed=0, forms=[POS])
+    p = GroundingProblem(p0.logical_forms, p0.log_prior, p0.classifiers, p0.logits, p0.object_ids,
+                         torch.arange(m) < 2, relations=p0.relations, relation_logits=p0.relation_logits)
+    assert p.classifiers[0] == "red" and p.relations == ["left_of"]
+    ref, red = _mp_scene_reference(p)
+    post = get_strategy("exact:method=lifted").posterior(p)
+    assert post.diagnostics["log_bound"] == 0.0
+    assert abs(math.expm1(float(post.log_likelihood) - ref)) < 1e-9
+    assert np.abs(post.w[:, 0].numpy() - red).max() < 1e-9

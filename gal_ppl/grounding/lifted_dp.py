@@ -20,7 +20,11 @@ with ``π_y(b) ∝ P(b_y = b) Π_{x one-option} (its factor at y)`` (the objects
 are products over ``y`` and fold into ``π``, ``Z_y`` its normaliser) and ``g_x(e) = P(φ(x) = G_x |
 E(x) = e)`` from the object's local atoms (a sum over the truth table, ``>= 0``). Every step is
 stochastic (rows sum to 1), so nothing under- or overflows and the rounding error is a few
-ulps per multiplication, ``≈ (|O| (n + 2) + n) · 1.1e-16`` relative for ``n`` tracked bits.
+ulps per multiplication, ``≈ (|O| (n + 2) + n) · 1.1e-16`` relative for ``n`` tracked bits,
+provided every input is accurate *relative to itself*: the witness probability
+``ψ = -expm1(L)`` of one ``y`` can be ~1e-31 (100 objects), so ``L = log(1 - ψ)`` must be
+0 exactly where ``ψ`` cannot hold and ``log1p(-ψ)`` where it is small (``_psi_log_not``),
+never ``log`` of a sum of complementary pieces that is 1 only up to an ulp.
 The cost is ``|O| · 2^{k_y} · n · 2^n`` (the same ``2^n`` states the signed sum has terms), and
 it is differentiable (autograd) in every logit. This is the ordered decision diagram a
 knowledge compiler would build for the query with the ``y`` order fixed, found here from the

@@ -123,6 +123,8 @@ def _psi_log_not(lf: LiftedForm, j: int, logits, relation_logits, classifiers, r
         truth = ~truth
     logfalse = torch.where(torch.as_tensor(truth), torch.tensor(-math.inf, dtype=dtype),
                            torch.zeros((), dtype=dtype))                            # log(1 - [ψ])
+    logtrue = torch.where(torch.as_tensor(truth), torch.zeros((), dtype=dtype),
+                          torch.tensor(-math.inf, dtype=dtype))                     # log [ψ]
     ridx = {r: k for k, r in enumerate(relations)}
     if pj:
         eye = torch.eye(m, dtype=torch.bool)
@@ -138,9 +140,26 @@ def _psi_log_not(lf: LiftedForm, j: int, logits, relation_logits, classifiers, r
             lneg = torch.where(eye, torch.zeros((), dtype=dtype), lneg)
             bit = pbits[:, k]
             lp = lp + torch.where(bit > 0, lpos[:, :, None], lneg[:, :, None])       # (X, Y, P)
-        # log(1 - P(ψ | b)) = log Σ_p P(p) [¬ψ(b, p)]
-        return safe_logsumexp(lp[:, :, None, :] + logfalse[None, None], dim=3)         # (X, Y, B)
+        # log(1 - P(ψ | b)) from whichever side is small: log1p(-P(ψ | b)) with P(ψ | b) =
+        # Σ_p P(p) [ψ(b, p)] where that is below 1/2 (exactly 0 where ψ cannot hold), else
+        # log Σ_p P(p) [¬ψ(b, p)]. Summing the ¬ψ side alone where ψ is unlikely gives 1 ± ulp
+        # (the sum of complementary pieces), an absolute error of 1e-16 in the witness
+        # probability that swamps the true, tiny one of a selected object (issue: the
+        # relational scene at 70-100 objects, where log P(G) drifted by 1e-3 with bound 0).
+        lnot = safe_logsumexp(lp[:, :, None, :] + logfalse[None, None], dim=3)         # (X, Y, B)
+        lyes = safe_logsumexp(lp[:, :, None, :] + logtrue[None, None], dim=3)          # log P(ψ | b)
+        return _log1m_exp_or(lyes, lnot)
     return logfalse[:, 0][None, None, :].expand(m, m, nb).clone()
+
+
+def _log1m_exp_or(lyes: torch.Tensor, lnot: torch.Tensor) -> torch.Tensor:
+    """``log(1 - e^lyes)`` accurate to a few ulps *relative* to ``1 - e^lyes`` and to
+    ``e^lyes``: ``log1p(-e^lyes)`` where ``lyes < -log 2`` (Mächler 2012; exactly 0 where
+    ``lyes = -inf``), else ``lnot``, the same quantity summed from the complementary side.
+    Finite gradients on both branches (the unused one sees a clamped input)."""
+    small = lyes < -math.log(2.0)
+    ly = torch.where(small, lyes, torch.full_like(lyes, -1.0))
+    return torch.where(small, torch.log1p(-torch.exp(ly)), lnot)
 
 
 def option_table(lf: LiftedForm, coeffs: torch.Tensor, target: torch.Tensor):

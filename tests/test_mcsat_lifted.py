@@ -1,7 +1,7 @@
 """MC-SAT with the lifted exact sum inside it (``lifted=true``, docs/mcsat.md item 0): a form the
 exact planner answers gets its P(G|z) and conditional marginals from that sum, checked here
-against brute force (tests/honest_beams.py's oracle) and against an independent 40-digit
-inclusion-exclusion at 50 objects; above LIFTED_MAX_OBJECTS, and with ``lifted=false``, forms
+against brute force (tests/honest_beams.py's oracle) and against an independent 80-digit
+inclusion-exclusion at 50 and 100 objects; above LIFTED_MAX_OBJECTS, and with ``lifted=false``, forms
 are sampled."""
 
 from __future__ import annotations
@@ -38,13 +38,15 @@ def test_lifted_forms_are_exact_against_brute_force(seed):
     assert off["lifted_forms"] == 0 and "lifted (exact)" not in off["evidence_proposal"]
 
 
-def test_fifty_objects_against_an_independent_inclusion_exclusion():
+@pytest.mark.parametrize("m", [50, 100])
+def test_against_an_independent_inclusion_exclusion(m):
+    # 80 digits: at 100 objects the inclusion-exclusion cancels by ~1e-30 (40 digits leave 1e-10)
     pytest.importorskip("mpmath")
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
     from mcsat_scale import reference, scene
 
-    p = scene(50, 2, 0)
-    ll, red = reference(p)
+    p = scene(m, 2, 0)
+    ll, red = reference(p, 80)
     post = get_strategy("mcsat").posterior(p)
     assert post.diagnostics["converged"] and post.diagnostics["lifted_forms"] == 1
     assert abs(float(post.log_likelihood) - ll) < 1e-9

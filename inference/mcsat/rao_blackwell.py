@@ -77,13 +77,13 @@ def form_problem(problem: GroundingProblem, i: int) -> GroundingProblem:
 LIFTED_MAX_COST = float(2 ** 22)
 #: the largest certified log(upper/lower) bound taken as exact
 LIFTED_BOUND = 1e-9
-#: the most objects on which the lifted sum is used inside MC-SAT. Measured (benchmarks/
-#: mcsat_scale.py's independent 40-digit inclusion-exclusion, λx.∃y.left_of(x,y) ∧ color(y,red),
-#: |G| = 2-4): exact:method=lifted agrees to 1e-13 at 20-60 objects (7 scenes) but is wrong at
-#: 65, 70, 80 and 100 objects (log P off by 5-30, w by 0.3-0.98) while reporting a bound of 0, and
-#: -inf at 90: a float64 cancellation the exact side does not catch. Until it does, MC-SAT
-#: samples above this size rather than inherit a false "exact".
-LIFTED_MAX_OBJECTS = 50
+#: the most objects on which the lifted sum is used inside MC-SAT: the largest size it was
+#: checked at. Measured (benchmarks/mcsat_scale.py's scene, λx.∃y.left_of(x,y) ∧ color(y,red),
+#: against mpmath inclusion-exclusion at 80-120 digits): exact:method=lifted agrees within 6e-14
+#: on log P and 3e-14 on w at 60-200 objects, |G| = 2-8, several seeds, bound 0. (It was 50
+#: while log(1 - P(ψ | b)) was computed to 1e-16 absolute only, which made the answer wrong from
+#: ~65 objects with a bound of 0; fixed in grounding/lifted_eval.py._psi_log_not.)
+LIFTED_MAX_OBJECTS = 200
 
 
 def lifted_form(sub: GroundingProblem):

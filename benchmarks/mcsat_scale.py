@@ -32,7 +32,7 @@ import torch
 FORM = "λx.∃y.left_of(x,y) ∧ color(y,red)"
 
 
-def reference(problem, digits: int = 40):
+def reference(problem, digits: int = 80):
     """``(log P(G), P(red_y | G) (|O|,))`` by inclusion-exclusion over ``G`` (module docstring)."""
     import mpmath
 

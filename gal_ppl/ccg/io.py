@@ -39,7 +39,7 @@ def save_parser(parser, directory) -> None:
 
 def load_parser(directory, parser_class):
     """The parser saved in ``directory``, an instance of ``parser_class``
-    (:class:`~gal_ppl.ccg.parser.Parser`, whose :meth:`~gal_ppl.ccg.parser.Parser.load` passes
+    (:class:`~gal_ppl.ccg.parser.Parser`, whose ``Parser.load`` passes
     itself); :class:`~gal_ppl.errors.DataError` naming the file and field when it is not one."""
     from gal_ppl.data.files import read_json
     from gal_ppl.data.paths import resolve_inside

@@ -141,6 +141,6 @@ def _record_span(chart: RecordedChart, tokens, scorer: Scorer, i: int, j: int, b
 
 def record_chart(tokens, scorer: Scorer, beam: int, max_words: int) -> RecordedChart:
     """The fresh chart of every span but the whole sentence's, with its dropped pieces; the
-    spans visited as :func:`gal_ppl.ccg.chart_fast._fast_chart` visits them."""
+    spans visited as ``gal_ppl.ccg.chart_fast._fast_chart`` visits them."""
     return _fast_chart(tokens, scorer, beam, max_words, True, chart=RecordedChart(tokens, scorer),
                        span=_record_span)

@@ -10,7 +10,7 @@ As :mod:`gal_ppl.experiments.relations` (supervised start on the training exampl
   after its supervised start.
 
 Every test example is scored per construction (``plain``, ``relational``, ``negated`` and
-the constructions of :data:`gal_ppl.synth.counting.CONSTRUCTIONS`): micro P/R/F1, the exact-set
+the constructions of ``gal_ppl.synth.counting.CONSTRUCTIONS``): micro P/R/F1, the exact-set
 share, and how many had **no reading** (an empty beam), whose inference was **refused** (the
 strategy raised UnsupportedProblem; nothing selected) and whose selection was **empty**.
 """

@@ -41,7 +41,7 @@ def main() -> None:
     train = [(r["sentence"], r["logical_form"]) for r in rows
              if construction_of(r["logical_form"]) in plain][:args.train]
     cons = [r for r in rows if construction_of(r["logical_form"]) not in plain]
-    parser = Parser().fit(train, passes=args.passes, seed=args.seed)
+    parser = Parser(passes=args.passes, seed=args.seed).fit(train)
     add_closed_class(parser)
     top, beam, n = collections.Counter(), collections.Counter(), collections.Counter()
     for r in cons:

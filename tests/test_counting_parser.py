@@ -49,8 +49,8 @@ HELD_OUT = [
 
 @pytest.fixture(scope="module")
 def parsers():
-    plain = Parser().fit(TRAIN, passes=6, seed=0)
-    seeded = Parser().fit(TRAIN, passes=6, seed=0)
+    plain = Parser(passes=6, seed=0).fit(TRAIN)
+    seeded = Parser(passes=6, seed=0).fit(TRAIN)
     add_closed_class(seeded)
     return plain, seeded
 

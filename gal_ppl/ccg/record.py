@@ -59,15 +59,8 @@ def _record_span(chart: RecordedChart, tokens, scorer: Scorer, i: int, j: int, b
         for cat, lf, sc, f, label in scorer.lexical_items(tuple(tokens[i:j])):
             cat = _interned(cat)
             top = tops.setdefault(id(cat), [])
-            c = (-sc, slot, "lex", cat, lf, None, None, False, f, label, sc)
+            _offer(top, (-sc, slot, "lex", cat, lf, None, None, False, f, label, sc), beam, pieces)
             slot += 1
-            if len(top) < beam:
-                insort(top, c)
-            elif c[0] < top[-1][0]:
-                insort(top, c)
-                pieces.append((id(cat), ("c", top.pop())))
-            else:
-                pieces.append((id(cat), ("c", c)))
     if j - i > 1:
         a = chart.skips[(i, i + 1)]
         sa = a[_S]
@@ -75,15 +68,8 @@ def _record_span(chart: RecordedChart, tokens, scorer: Scorer, i: int, j: int, b
             cat = b[_CAT]
             top = tops.setdefault(id(cat), [])
             s = sa + b[_S]
-            c = (-s, slot, "skip>", cat, b[_LF], a, b, False, None, None, s)
+            _offer(top, (-s, slot, "skip>", cat, b[_LF], a, b, False, None, None, s), beam, pieces)
             slot += 1
-            if len(top) < beam:
-                insort(top, c)
-            elif c[0] < top[-1][0]:
-                insort(top, c)
-                pieces.append((id(cat), ("c", top.pop())))
-            else:
-                pieces.append((id(cat), ("c", c)))
         dup = chart.dup_score
         dpos = dup if dup > 0.0 else 0.0
         for k in range(i + 1, j):
@@ -137,6 +123,18 @@ def _record_span(chart: RecordedChart, tokens, scorer: Scorer, i: int, j: int, b
         chart.by_cat[(i, j)] = [(g[0][_CAT], g) for g in groups]
     if pieces:
         chart.pieces[(i, j)] = pieces
+
+
+def _offer(top: list, c: tuple, beam: int, pieces: list) -> None:
+    """Put candidate ``c`` into its category's beam ``top`` (sorted, at most ``beam``), recording
+    what the cut drops (``c`` itself or the beam's last) as a piece of its category."""
+    if len(top) < beam:
+        insort(top, c)
+    elif c[0] < top[-1][0]:
+        insort(top, c)
+        pieces.append((id(c[_CAT]), ("c", top.pop())))
+    else:
+        pieces.append((id(c[_CAT]), ("c", c)))
 
 
 def record_chart(tokens, scorer: Scorer, beam: int, max_words: int) -> RecordedChart:

@@ -11,26 +11,26 @@ that module's ``gal serve`` subprocess fixture.
 from __future__ import annotations
 
 import sys
-import urllib.request
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import json  # noqa: E402
 
 from serve_data import SENTENCE, UNSEEN  # noqa: E402
-from test_serve_browser import ARGS, CHROMIUM, pytestmark, server, sync_playwright  # noqa: E402, F401
+from test_serve_browser import (  # noqa: E402, F401
+    ARGS,
+    CHROMIUM,
+    click_scene_objects,
+    pytestmark,
+    server,
+    sync_playwright,
+)
 
 LESSONS = ("s001", "s005", "s006")     # the lessons of tests/test_fewshot.py's new colour
 
 
 def blue(scene) -> list[str]:
     return [o.id for o in scene.objects if o.attributes.get("color") == "blue"]
-
-
-def get_json(url: str):
-    with urllib.request.urlopen(url, timeout=30) as r:
-        return json.loads(r.read())
 
 
 def test_the_page_shows_the_competing_readings_of_a_new_colour(server):  # noqa: F811 (the fixture)
@@ -52,14 +52,7 @@ def test_the_page_shows_the_competing_readings_of_a_new_colour(server):  # noqa:
                     do(lambda: page.select_option("#scene-select", sid))
 
             def click_objects(sid: str, ids: list[str]):
-                info = get_json(f"{url}api/scene/{sid}")
-                box = page.locator("#canvas").bounding_box()
-                scale = box["width"] / page.evaluate("document.querySelector('#canvas').width")
-                points = {o["id"]: o["point"] for o in info["objects"]}
-                for oid in ids:
-                    x, y = points[oid]
-                    page.locator("#canvas").click(position={"x": x * scale, "y": y * scale})
-                assert page.text_content("#clicked-ids") == (", ".join(ids) or "none")
+                click_scene_objects(page, url, sid, ids)
 
             page.goto(url)
             page.wait_for_selector("body[data-ready='1']", timeout=60_000)

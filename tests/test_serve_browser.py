@@ -86,6 +86,19 @@ def get_json(url: str):
         return json.loads(r.read())
 
 
+def click_scene_objects(page, url: str, sid: str, ids: list[str]) -> None:
+    """Click objects ``ids`` of scene ``sid`` on the page's canvas (at the points the server
+    gives, scaled to the canvas as drawn) and check the page lists exactly them."""
+    info = get_json(f"{url}api/scene/{sid}")
+    box = page.locator("#canvas").bounding_box()
+    scale = box["width"] / page.evaluate("document.querySelector('#canvas').width")
+    points = {o["id"]: o["point"] for o in info["objects"]}
+    for oid in ids:
+        x, y = points[oid]
+        page.locator("#canvas").click(position={"x": x * scale, "y": y * scale})
+    assert page.text_content("#clicked-ids") == (", ".join(ids) or "none")
+
+
 def test_teach_a_new_word_in_the_browser(server, tmp_path):
     url, data = server
     assert url.startswith("http://127.0.0.1:"), url  # loopback by default
@@ -117,15 +130,7 @@ def test_teach_a_new_word_in_the_browser(server, tmp_path):
                     do(lambda: page.select_option("#scene-select", sid))
 
             def click_objects(sid: str, ids: list[str]):
-                info = get_json(f"{url}api/scene/{sid}")
-                box = page.locator("#canvas").bounding_box()
-                width = page.evaluate("document.querySelector('#canvas').width")
-                scale = box["width"] / width
-                points = {o["id"]: o["point"] for o in info["objects"]}
-                for oid in ids:
-                    x, y = points[oid]
-                    page.locator("#canvas").click(position={"x": x * scale, "y": y * scale})
-                assert page.text_content("#clicked-ids") == (", ".join(ids) or "none")
+                click_scene_objects(page, url, sid, ids)
 
             page.goto(url)
             page.wait_for_selector("body[data-ready='1']", timeout=60_000)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import uuid
 from pathlib import Path
 from typing import Any
@@ -148,7 +149,6 @@ def _check_nesting(text: str, path, line, max_nesting: int | None = None) -> Non
     cap = get_limits().max_nesting if max_nesting is None else min(max_nesting, get_limits().max_nesting)
     if text.count("[") + text.count("{") <= cap:
         return
-    import re
 
     bare = re.sub(r'"(?:[^"\\]|\\.)*"', '""', text).encode("utf-8", "replace")
     b = np.frombuffer(bare, dtype=np.uint8)

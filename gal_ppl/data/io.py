@@ -45,8 +45,10 @@ from gal_ppl.data.pairs import (
     relations_to_json,
 )
 from gal_ppl.data.paths import check_name, confine_writes, resolve_inside
+from gal_ppl.data.rgbd import check_frame_sizes
 from gal_ppl.data.schema import check_dataset_meta, check_example, check_scene
 from gal_ppl.errors import DataError
+from gal_ppl.logic import LogicError, classifiers_of, parse_lf
 
 FORMAT = "gal-ppl-dataset"
 VERSION = 1
@@ -307,7 +309,6 @@ def load_dataset(root: str | Path, examples_file: str | Path | None = None,
         if scene.id != str(sid):
             raise DataError(f"scene id {scene.id!r} does not match its file name", path=spath, field="id")
         if check_frames and scene.has_frame:
-            from gal_ppl.data.rgbd import check_frame_sizes
             check_frame_sizes(scene, spath)
         scenes[scene.id] = scene
 
@@ -345,7 +346,6 @@ def check_logical_form(ex: Example, attributes: dict[str, str], path: Path, line
     """An example's logical form must parse (bounded nesting) and name only known attributes."""
     if ex.logical_form is None:
         return
-    from gal_ppl.logic import LogicError, classifiers_of, parse_lf
 
     text = ex.logical_form
     if not text.strip():

@@ -19,6 +19,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, fields, replace
 
+from gal_ppl.errors import GalError
+
 __all__ = ["ENV", "Limits", "get_limits", "limits", "set_limits"]
 
 
@@ -50,12 +52,8 @@ def _from_env() -> Limits:
         try:
             value = float(raw) if f.type in ("float", float) else int(float(raw))
         except ValueError:
-            from gal_ppl.errors import GalError
-
             raise GalError(f"environment variable {ENV[f.name]}={raw!r} should be a number") from None
         if not value > 0:
-            from gal_ppl.errors import GalError
-
             raise GalError(f"environment variable {ENV[f.name]}={raw!r} should be positive")
         kw[f.name] = value
     return replace(base, **kw)

@@ -19,7 +19,9 @@ from typing import Any
 
 import numpy as np
 
+from gal_ppl.data.limits import get_limits
 from gal_ppl.data.pairs import DEFAULT_CHANNELS
+from gal_ppl.errors import DataError
 
 #: The two feature channels of the paper: colour from RGB, shape from depth.
 CHANNELS = ("color", "shape")
@@ -47,9 +49,6 @@ class Camera:
     def from_json(cls, d: dict[str, Any], path: str | Path | None = None) -> Camera:
         """A camera from its JSON object; :class:`~gal_ppl.errors.DataError` naming the field
         (``camera.fx`` ...) when one is missing, not a number, not finite or out of range."""
-        from gal_ppl.data.limits import get_limits
-        from gal_ppl.errors import DataError
-
         if not isinstance(d, dict):
             raise DataError("camera should be a JSON object", path=path, field="camera")
 

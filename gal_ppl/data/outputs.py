@@ -21,6 +21,8 @@
 from __future__ import annotations
 
 import errno
+import fcntl
+import io
 import json
 import os
 import shutil
@@ -29,6 +31,10 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import numpy as np
+
+from gal_ppl.data.files import atomic_write_bytes, atomic_write_json
+from gal_ppl.data.paths import confine_writes, is_inside
 from gal_ppl.errors import GalError
 
 __all__ = [
@@ -75,8 +81,6 @@ class LockedError(OutputError):
 # --------------------------------------------------------------------------- markers
 
 def write_marker(folder: str | Path, kind: str) -> None:
-    from gal_ppl.data.files import atomic_write_json
-
     atomic_write_json(Path(folder) / MARKER, {"format": MARKER_FORMAT, "version": 1, "kind": kind})
 
 
@@ -240,8 +244,6 @@ def output_lock(path: str | Path) -> Iterator[Path]:
 
     Raises :class:`LockedError` at once when another process holds it.
     """
-    import fcntl
-
     path = Path(os.path.abspath(os.fspath(path)))
     lp = _lock_path(path)
     key = str(lp)
@@ -288,8 +290,6 @@ def output_lock(path: str | Path) -> Iterator[Path]:
 # --------------------------------------------------------------------------- prepare_output
 
 def _same_or_nested(a: str, b: str) -> bool:
-    from gal_ppl.data.paths import is_inside
-
     return is_inside(a, b) or is_inside(b, a)
 
 
@@ -328,8 +328,6 @@ def prepare_output(path: str | Path, kind: str, force: bool = False, inputs: Ite
     ``create`` a missing output folder is made now, with its marker. Returns an
     :class:`Output` holding the lock; use it as a context manager.
     """
-    from gal_ppl.data.paths import confine_writes
-
     p = Path(os.path.abspath(os.fspath(path)))
     hint = " (use --force to replace it)"
     parent = p.parent
@@ -391,13 +389,8 @@ def prepare_output(path: str | Path, kind: str, force: bool = False, inputs: Ite
 def save_picture(path: str | Path, rgb) -> Path:
     """Write an ``(H, W, 3)`` uint8 picture as PNG, atomically, with the ``Software: gal-ppl``
     text chunk that lets a later ``-o`` replace it without ``--force``."""
-    import io
-
-    import numpy as np
-    from PIL import Image
-    from PIL.PngImagePlugin import PngInfo
-
-    from gal_ppl.data.files import atomic_write_bytes
+    from PIL import Image  # noqa: PLC0415  PIL loads only when a PNG is written or decoded, off gal --help's path
+    from PIL.PngImagePlugin import PngInfo  # noqa: PLC0415  PIL loads only when a PNG is written or decoded, off gal --help's path
 
     meta = PngInfo()
     meta.add_text("Software", PNG_SOFTWARE)

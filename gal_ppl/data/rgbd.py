@@ -13,11 +13,14 @@ without its ``IEND`` chunk, or whose data stops early, is a truncated PNG and an
 
 from __future__ import annotations
 
+import io
 import struct
 from pathlib import Path
 
 import numpy as np
 
+from gal_ppl.data.files import atomic_write_bytes
+from gal_ppl.data.limits import get_limits
 from gal_ppl.data.model import Camera, Scene
 from gal_ppl.errors import DataError
 
@@ -47,8 +50,6 @@ def check_png(path: str | Path) -> dict:
     """Check a PNG before decoding: IHDR sane, ``width x height`` within the pixel ceiling and
     within what the compressed data can expand to, every chunk inside the file, ``IEND``
     present. Returns ``{"width", "height", "bit_depth", "color_type"}``."""
-    from gal_ppl.data.limits import get_limits
-
     path = Path(path)
     w, h, bits = png_size(path)
     size = path.stat().st_size
@@ -112,7 +113,7 @@ def check_frame_sizes(scene: Scene, where: str | Path) -> None:
 def _read_png(path: Path) -> np.ndarray:
     """Decode a checked PNG (see :func:`check_png`) with PIL: ``(H, W)`` grey (uint8/uint16)
     or ``(H, W, 3|4)`` uint8; :class:`DataError` on corrupt or truncated data."""
-    from PIL import Image
+    from PIL import Image  # noqa: PLC0415  PIL loads only when a PNG is written or decoded, off gal --help's path
 
     path = Path(path)
     if not path.exists():
@@ -143,11 +144,7 @@ def _read_png(path: Path) -> np.ndarray:
 def _write_png(path: Path, arr: np.ndarray) -> None:
     """Write an 8-bit RGB/grey or 16-bit grey PNG atomically. PIL (fast zlib level 1: three
     times faster than open3d's writer, files 20% larger) gives the same bytes every run."""
-    import io
-
-    from PIL import Image
-
-    from gal_ppl.data.files import atomic_write_bytes
+    from PIL import Image  # noqa: PLC0415  PIL loads only when a PNG is written or decoded, off gal --help's path
 
     a = np.ascontiguousarray(arr)
     if not ((a.dtype == np.uint8 and a.ndim in (2, 3)) or (a.dtype == np.uint16 and a.ndim == 2)):

@@ -21,6 +21,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from gal_ppl.data.files import read_json
 from gal_ppl.errors import DataError
 
 __all__ = [
@@ -351,8 +352,6 @@ def check_model_files(root: str | Path) -> None:
     """The JSON files of a model folder (``model.json``, ``classifiers.json``,
     ``parser/parser.json``, those present): see :data:`MODEL`, :data:`CLASSIFIERS`,
     :data:`PARSER`. Every classifier's channel must have a dimension in ``dims``."""
-    from gal_ppl.data.files import read_json
-
     root = Path(root)
     for name, spec in (("model.json", MODEL), ("classifiers.json", CLASSIFIERS), ("parser/parser.json", PARSER)):
         p = root / name

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import multiprocessing as mp
 import os
 import queue as queue_mod
 import shutil
@@ -39,6 +40,8 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
+
+from tqdm import tqdm
 
 from gal_ppl.errors import GalError
 from gal_ppl.experiments import tasks as T
@@ -92,8 +95,6 @@ class Executor:
         the tasks read through :func:`gal_ppl.experiments.tasks.dataset`; ``ticks[i]`` is the
         progress weight of task ``i`` (default 1: the bar counts tasks).
         """
-        from tqdm import tqdm
-
         tasks = list(tasks)
         ticks = [1] * len(tasks) if ticks is None else list(ticks)
         unit = "task" if all(t == 1 for t in ticks) else "step"
@@ -119,8 +120,6 @@ class LocalExecutor(Executor):
         self.workers = jobs
 
     def _run(self, fn, tasks, data, ticks, bar, on_done) -> list:
-        import multiprocessing as mp
-
         results: list = [None] * len(tasks)
         if self.jobs <= 1 or len(tasks) <= 1:
             T.init_worker(None)
@@ -159,7 +158,7 @@ class LocalExecutor(Executor):
 def require_ray():
     """The ``ray`` module, or :class:`RayNotInstalled` saying how to install it."""
     try:
-        import ray
+        import ray  # noqa: PLC0415  Ray is optional (the ray extra) and heavy: imported only when a Ray executor runs
     except ImportError as exc:
         raise RayNotInstalled("the ray executor needs Ray, which is not installed: "
                               "pip install 'gal-ppl[ray]' (or pip install 'ray>=2.9')") from exc
@@ -205,7 +204,7 @@ _WORKER_DIR: tempfile.TemporaryDirectory | None = None   # a Ray worker's scratc
 def _ray_call(fn, task: dict, data_refs: list, inputs: dict, outputs: Sequence[str]):
     """Runs in a Ray worker: receive data (once per worker), run ``fn(task)``, pack outputs."""
     global _WORKER_DIR
-    import ray
+    import ray  # noqa: PLC0415  Ray is optional (the ray extra) and heavy: imported only when a Ray executor runs
 
     T.init_worker(None)
     t0 = time.perf_counter()

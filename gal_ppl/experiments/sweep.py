@@ -47,10 +47,27 @@ import time
 from pathlib import Path
 from typing import Any
 
+try:
+    import tomllib
+except ImportError:  # Python 3.10
+    import tomli as tomllib
+
+import torch
+
+from gal_ppl.bootstrap import bootstrap
+from gal_ppl.data.files import atomic_write_json
+from gal_ppl.data.io import load_dataset
 from gal_ppl.errors import DataError
 from gal_ppl.experiments import tasks as T
+from gal_ppl.experiments.executors import LocalExecutor
+from gal_ppl.experiments.splits import INITIAL, paper_split
 from gal_ppl.experiments.sweep_report import write_plots, write_tables
 from gal_ppl.experiments.sweep_settings import MEASURES, SETTINGS
+from gal_ppl.inference import get_strategy
+from gal_ppl.joint import JointModel
+from gal_ppl.learning import OnlineEM
+from gal_ppl.perception import featurize_dataset
+from gal_ppl.synth.benchmark import ensure_default_benchmark
 
 __all__ = [
     "SweepPoint",
@@ -89,11 +106,6 @@ def _read(path: Path) -> dict:
         except json.JSONDecodeError as exc:
             raise DataError(f"not valid JSON: {exc.msg}", path=path, line=exc.lineno) from exc
     else:
-        try:
-            import tomllib
-        except ImportError:  # Python 3.10
-            import tomli as tomllib
-
         try:
             doc = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
@@ -190,11 +202,6 @@ def _initial_model(ds, s: dict, split):
     """The supervised start for these settings: bootstrapped once per process, saved, and
     reloaded for every task (so a cached start and a fresh one are the same model)."""
     global _SCRATCH
-    import torch
-
-    from gal_ppl.bootstrap import bootstrap
-    from gal_ppl.experiments.splits import INITIAL
-    from gal_ppl.joint import JointModel
 
     key = (s["data"], s["extractor"], s["split_seed"], s["beam"], s["parser_passes"])
     if key not in _INITIAL:
@@ -207,21 +214,8 @@ def _initial_model(ds, s: dict, split):
     return JointModel.load(_INITIAL[key])
 
 
-def _online_em():
-    try:
-        from gal_ppl.learning import OnlineEM
-    except ImportError:
-        from gal_ppl.learning import OnlineEM
-    return OnlineEM
-
-
 def run_sweep_task(task: dict) -> dict:
     """Train and score one (point, seed); a JSON-ready dict (see the module docstring)."""
-    import torch
-
-    from gal_ppl.experiments.splits import paper_split
-    from gal_ppl.inference import get_strategy
-
     s = task["settings"]
     t0 = time.perf_counter()
     ds = T.dataset(s["data"], s["extractor"])
@@ -229,10 +223,10 @@ def run_sweep_task(task: dict) -> dict:
     model = _initial_model(ds, s, split)
     t_init = time.perf_counter() - t0
     torch.manual_seed(task["seed"])
-    learner = _online_em()(inference=get_strategy(s["inference"], **s["options"]), passes=s["passes"],
-                           learning_rate=s["learning_rate"], decay=s["decay"], seed=task["seed"],
-                           new_classifiers={"color": s["new_per_channel"], "shape": s["new_per_channel"]},
-                           progress=False)
+    learner = OnlineEM(inference=get_strategy(s["inference"], **s["options"]), passes=s["passes"],
+                       learning_rate=s["learning_rate"], decay=s["decay"], seed=task["seed"],
+                       new_classifiers={"color": s["new_per_channel"], "shape": s["new_per_channel"]},
+                       progress=False)
     t1 = time.perf_counter()
     learner.fit(model, ds, split.train)
     t_train = time.perf_counter() - t1
@@ -277,20 +271,11 @@ def run_sweep(points: list[SweepPoint], seeds: list[int], out: str | Path, execu
               progress: bool = True) -> list[dict]:
     """Run every unfinished task of the sweep on ``executor`` (default: this process) and write
     the results folder; returns the point summaries in point order."""
-    import torch
-
-    from gal_ppl.data.files import atomic_write_json
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.experiments.executors import LocalExecutor
-    from gal_ppl.perception import featurize_dataset
-
     torch.set_num_threads(1)
     out = Path(out)
     (out / "tasks").mkdir(parents=True, exist_ok=True)
     (out / "points").mkdir(exist_ok=True)
     if any(p["data"] is None for p in points):
-        from gal_ppl.synth.benchmark import ensure_default_benchmark
-
         default = str(ensure_default_benchmark(progress=progress))
         points = [SweepPoint({**p, "data": p["data"] or default}) for p in points]
     atomic_write_json(out / "sweep.json", {"format": FORMAT, "version": 1, "name": name, "seeds": seeds,

@@ -5,9 +5,13 @@ summaries of :func:`~gal_ppl.experiments.sweep.summarise_point` (settings and me
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 from pathlib import Path
 
+from gal_ppl.data.files import atomic_write_text
+from gal_ppl.experiments.figures import _plt, _save
 from gal_ppl.experiments.sweep_settings import MEASURES, SETTINGS
 
 __all__ = ["write_plots", "write_tables"]
@@ -31,11 +35,6 @@ def _pm(s: dict, nd: int = 2) -> str:
 
 def write_tables(rows: list[dict], out: Path) -> None:
     """``results.csv`` (every setting; means and s.d. in their own columns) and ``results.md``."""
-    import csv
-    import io
-
-    from gal_ppl.data.files import atomic_write_text
-
     opts = sorted({k for r in rows for k in r["settings"]["options"]})
     cols = ["point"] + [k for k in SETTINGS if k != "options"] + [f"options.{k}" for k in opts] + ["seeds"]
     cols += [f"{m}_{s}" for m in MEASURES + ("train_seconds",) for s in ("mean", "std")] + ["task_seconds"]
@@ -65,8 +64,6 @@ def write_plots(rows: list[dict], out: Path) -> list[str]:
     """For each numeric setting that varies: F1 and training seconds against it, one line per
     combination of the other varied settings (points without the setting, e.g. ``exact`` in a
     sweep over MC-SAT samples, as dashed horizontal lines). ``f1.png`` (bars) when none varies."""
-    from gal_ppl.experiments.figures import _plt, _save
-
     if not rows:
         return []
     plt = _plt()

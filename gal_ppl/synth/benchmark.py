@@ -23,14 +23,17 @@ import json
 import os
 import shutil
 import uuid
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from gal_ppl.data.io import save_dataset
 from gal_ppl.data.model import Dataset, Example, Scene, SceneObject
+from gal_ppl.data.rgbd import write_color, write_depth, write_labels
 from gal_ppl.errors import GalError
-from gal_ppl.synth import sentences
+from gal_ppl.synth import kinect_hard, kinect_language, sentences
 from gal_ppl.synth.attributes import ATTRIBUTES
 from gal_ppl.synth.layout import LayoutConfig, sample_layout
 from gal_ppl.synth.render import SceneGeometry, SensorConfig, render
@@ -65,17 +68,15 @@ def generator_config(scenes: int, seed: int, examples_per_scene: int, benchmark:
     if benchmark not in BENCHMARKS:
         raise GalError(f"unknown benchmark {benchmark!r}; known: {list(BENCHMARKS)}")
     if benchmark == "kinect-hard":
-        from gal_ppl.synth import kinect_hard
-
         return {**generator_config(scenes, seed, examples_per_scene), "kinect_hard": kinect_hard.config()}
     if benchmark == "toys-counting":
-        from gal_ppl.synth import counting
+        from gal_ppl.synth import counting  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
 
         return {**generator_config(scenes, seed, examples_per_scene, "toys-relations"),
                 "counting": counting.config()}
     if benchmark != "toys":
-        from gal_ppl.synth import relational
-        from gal_ppl.synth.relations import RelationConfig
+        from gal_ppl.synth import relational  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
+        from gal_ppl.synth.relations import RelationConfig  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
 
         return {**generator_config(scenes, seed, examples_per_scene), "relational": relational.config(),
                 "relations": RelationConfig().to_json()}
@@ -166,12 +167,8 @@ def build_scene(scene_id: str, ss: np.random.SeedSequence, folder: Path, benchma
 def build_scene_geometry(scene_id: str, ss: np.random.SeedSequence, folder: Path,
                          benchmark: str = "toys") -> tuple[Scene, list]:
     """:func:`build_scene` and the placed objects (world meshes) of its kept objects, in order."""
-    from gal_ppl.data.rgbd import write_color, write_depth, write_labels
-
     materials = None
     if benchmark == "kinect-hard":
-        from gal_ppl.synth import kinect_hard
-
         lay, objs, frame, counts, visible, info, materials = kinect_hard.render_scene(ss)
     else:
         lay, objs, frame, counts, visible, info = render_scene(ss)
@@ -200,10 +197,8 @@ def build_scene_geometry(scene_id: str, ss: np.random.SeedSequence, folder: Path
 def relational_scene(scene_id: str, ss: np.random.SeedSequence, folder: Path) -> Scene:
     """:func:`build_scene` with the ground-truth relations of its geometry
     (:func:`gal_ppl.synth.relations.geometric_relations`)."""
-    from dataclasses import replace
-
-    from gal_ppl.perception.segment import convex_hull_2d
-    from gal_ppl.synth.relations import geometric_relations
+    from gal_ppl.perception.segment import convex_hull_2d  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
+    from gal_ppl.synth.relations import geometric_relations  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
 
     scene, objs = build_scene_geometry(scene_id, ss, folder)
     hulls = [convex_hull_2d(o.mesh.vertices[:, :2]) for o in objs]
@@ -221,7 +216,6 @@ def generate_dataset(folder: Path, scenes: int = DEFAULT_SCENES, seed: int = 0,
     if scenes < 1 or examples_per_scene < 1:
         raise GalError("need at least one scene and one example per scene")
     cfg = generator_config(scenes, seed, examples_per_scene, benchmark)  # checks the name
-    from tqdm import tqdm
 
     root = np.random.SeedSequence(int(seed))
     children = root.spawn(int(scenes))
@@ -233,13 +227,11 @@ def generate_dataset(folder: Path, scenes: int = DEFAULT_SCENES, seed: int = 0,
         ss_scene, ss_text = children[i].spawn(2)
         if benchmark in ("toys", "kinect-hard"):
             scene = build_scene(sid, ss_scene, folder / "scenes", benchmark)
-            describe = None
-            if benchmark == "kinect-hard":
-                from gal_ppl.synth.kinect_language import describe
+            describe = kinect_language.describe if benchmark == "kinect-hard" else None
             examples += make_examples(np.random.default_rng(ss_text), scene, examples_per_scene, len(examples),
                                       describe)
         else:
-            from gal_ppl.synth import counting, relational
+            from gal_ppl.synth import counting, relational  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
 
             scene = relational_scene(sid, ss_scene, folder / "scenes")
             make = counting.make_examples if benchmark == "toys-counting" else relational.make_examples
@@ -247,7 +239,7 @@ def generate_dataset(folder: Path, scenes: int = DEFAULT_SCENES, seed: int = 0,
         out_scenes[sid] = scene
     attrs = dict(ATTRIBUTES)
     if benchmark in ("toys-relations", "toys-counting"):
-        from gal_ppl.synth import relational
+        from gal_ppl.synth import relational  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
 
         attrs = relational.attributes()
     ds = Dataset(scenes=out_scenes, examples=examples, attributes=attrs, seed=int(seed), config=cfg,

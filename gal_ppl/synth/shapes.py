@@ -160,7 +160,7 @@ def make_shape(shape: str, rng: np.random.Generator) -> Mesh:
 
 def to_open3d(mesh: Mesh):
     """The mesh as an ``open3d.t.geometry.TriangleMesh`` (float32 vertices, uint32 triangles)."""
-    import open3d as o3d
+    import open3d as o3d  # noqa: PLC0415  open3d (heavy) loads only when a scene is ray-cast, not to build meshes
 
     m = o3d.t.geometry.TriangleMesh()
     m.vertex.positions = o3d.core.Tensor(mesh.vertices.astype(np.float32))

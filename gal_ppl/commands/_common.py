@@ -16,6 +16,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from gal_ppl.data.files import read_text_lines
+from gal_ppl.data.io import load_dataset
+from gal_ppl.data.outputs import prepare_output
 from gal_ppl.errors import DataError, GalError
 
 # --------------------------------------------------------------------------- value types
@@ -84,8 +87,6 @@ def parse_scene_ids(spec: str | None) -> list[str] | None:
     if not spec:
         return None
     if spec.startswith("@"):
-        from gal_ppl.data.files import read_text_lines  # noqa: PLC0415  off gal --help's path
-
         return [ln.strip() for ln in read_text_lines(spec[1:], field="--scenes") if ln.strip()]
     return [s.strip() for s in spec.split(",") if s.strip()]
 
@@ -144,8 +145,6 @@ def prepare_out(path, kind: str, args: argparse.Namespace, inputs=(), folder: bo
                 create: bool = False):
     """:func:`gal_ppl.data.outputs.prepare_output` with the command's ``--force``: checks the
     output before any work and holds its lock (use the result in a ``with`` block)."""
-    from gal_ppl.data.outputs import prepare_output  # noqa: PLC0415  off gal --help's path
-
     return prepare_output(path, kind, force=bool(getattr(args, "force", False)),
                           inputs=[i for i in inputs if i], folder=folder, create=create)
 
@@ -179,7 +178,6 @@ def check_data_folder(path) -> None:
 
 def load_data(args: argparse.Namespace, extractor: str | None = None, progress: bool = True):
     """Load DATA (with --examples/--scenes), featurise it, and return the featurised dataset."""
-    from gal_ppl.data.io import load_dataset  # noqa: PLC0415  off gal --help's path
     from gal_ppl.perception import DEFAULT_EXTRACTOR, featurize_dataset  # noqa: PLC0415  off gal --help's path
 
     ds = load_dataset(args.data, examples_file=getattr(args, "examples", None))

@@ -6,8 +6,11 @@ import argparse
 import json
 from pathlib import Path
 
+from gal_ppl.commands import experiment_counting, experiment_relations
 from gal_ppl.commands._common import positive_int, prepare_out, set_threads
+from gal_ppl.commands.sweep import add_executor_arguments, make_executor
 from gal_ppl.errors import GalError
+from gal_ppl.experiments.report import figure4_table
 
 HELP = "reproduce the paper's experiments (Figure 4 ablations, Figures 5 and 6, synonyms)"
 DESCRIPTION = ("Run the paper's protocol on a dataset (default: the toys benchmark, generated if "
@@ -27,8 +30,6 @@ def _common(p) -> None:
     p.add_argument("--inference", default="exact", metavar="NAME", help="inference strategy (default exact)")
     p.add_argument("--jobs", type=positive_int, default=None, metavar="N",
                    help="worker processes (default 1); with --executor ray, the local Ray's CPUs (default all)")
-    from gal_ppl.commands.sweep import add_executor_arguments  # noqa: PLC0415  off gal --help's path
-
     add_executor_arguments(p)
     p.add_argument("--out", metavar="DIR", help="output folder (default ./gal-results/<experiment>)")
     p.add_argument("--force", action="store_true",
@@ -71,11 +72,7 @@ def add_arguments(p) -> None:
     for name, help_ in (("figure6", "F1 against the number of initialisation sentences"),
                         ("synonyms", "initial attributes named by new words")):
         _common(sub.add_parser(name, help=help_))
-    from gal_ppl.commands import experiment_relations  # noqa: PLC0415  off gal --help's path
-
     experiment_relations.add_arguments(sub.add_parser("relations", help=experiment_relations.HELP))
-    from gal_ppl.commands import experiment_counting  # noqa: PLC0415  off gal --help's path
-
     experiment_counting.add_arguments(sub.add_parser("counting", help=experiment_counting.HELP))
 
 
@@ -93,8 +90,6 @@ def _sizes(spec: str) -> list:
 
 
 def print_summary(res: dict, out) -> None:
-    from gal_ppl.experiments.report import figure4_table  # noqa: PLC0415  off gal --help's path
-
     tm = res["timing"]
     if "figure4" in res:
         print(figure4_table(res))
@@ -122,12 +117,8 @@ def run(args) -> int:
         raise GalError("choose an experiment: gal experiment paper | figure6 | synonyms | relations | counting "
                        "(see --help)")
     if args.experiment == "relations":
-        from gal_ppl.commands import experiment_relations  # noqa: PLC0415  off gal --help's path
-
         return experiment_relations.run(args)
     if args.experiment == "counting":
-        from gal_ppl.commands import experiment_counting  # noqa: PLC0415  off gal --help's path
-
         return experiment_counting.run(args)
     if args.executor == "ray":
         from gal_ppl.experiments.executors import require_ray  # noqa: PLC0415  off gal --help's path
@@ -159,7 +150,6 @@ def run(args) -> int:
     out = Path(args.out or f"gal-results/{args.experiment}")
     if not args.out:   # the default: its parent folder is ours to make
         out.parent.mkdir(parents=True, exist_ok=True)
-    from gal_ppl.commands.sweep import make_executor  # noqa: PLC0415  off gal --help's path
 
     # refused before any work: the data folder itself, a plain file, a folder that is not a
     # gal-ppl experiment (unless --force), an output another process is writing

@@ -5,7 +5,13 @@ from __future__ import annotations
 import argparse
 from collections import Counter
 
+import numpy as np
+
 from gal_ppl.commands._common import check_data_folder
+from gal_ppl.data.files import dumps_json
+from gal_ppl.data.io import load_dataset
+from gal_ppl.data.model import truth_set
+from gal_ppl.data.rgbd import read_depth, read_labels
 
 HELP = "summarise a dataset: counts per attribute, vocabulary, sentence lengths"
 
@@ -19,11 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def summarize(ds, read_frames: bool = True) -> dict:
     """The figures ``gal info`` prints, as a JSON-ready dict."""
-
-    import numpy as np  # noqa: PLC0415  off gal --help's path
-
     ex_per_attr = Counter(a for e in ds.examples for a in e.attributes)
-    from gal_ppl.data.model import truth_set  # noqa: PLC0415  off gal --help's path
 
     # an object counts once for each value of each channel's truth set (a mug is also a cup);
     # a relation counts its true ordered pairs
@@ -54,8 +56,6 @@ def summarize(ds, read_frames: bool = True) -> dict:
         "target_size_histogram": {str(k): target_sizes[k] for k in sorted(target_sizes)},
     }
     if read_frames:
-        from gal_ppl.data.rgbd import read_depth, read_labels  # noqa: PLC0415  off gal --help's path
-
         worst = None
         for s in ds.scenes.values():
             if s.depth_path is None or s.labels_path is None:
@@ -95,9 +95,6 @@ def attribute_table(attributes: dict, indent: int = 2) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gal_ppl.data.files import dumps_json  # noqa: PLC0415  off gal --help's path
-    from gal_ppl.data.io import load_dataset  # noqa: PLC0415  off gal --help's path
-
     check_data_folder(args.dataset)
     ds = load_dataset(args.dataset)
     info = summarize(ds, read_frames=not args.no_frames)

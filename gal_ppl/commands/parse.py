@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from gal_ppl.commands._common import positive_int
+from gal_ppl.data.files import dumps_json
 from gal_ppl.errors import GalError
 
 HELP = "parse a sentence into logical forms with a trained parser"
@@ -26,7 +27,6 @@ def run(args) -> int:
     import torch  # noqa: PLC0415  off gal --help's path
 
     from gal_ppl.ccg import Parser  # noqa: PLC0415  off gal --help's path
-    from gal_ppl.data.files import dumps_json  # noqa: PLC0415  off gal --help's path
 
     torch.set_num_threads(1)
     root = Path(args.model)

@@ -12,7 +12,11 @@ from gal_ppl.commands._common import (
     positive_int,
     strategy_and_model,
 )
+from gal_ppl.data.files import dumps_json
+from gal_ppl.data.io import read_scene
+from gal_ppl.data.outputs import save_picture
 from gal_ppl.errors import DataError, GalError
+from gal_ppl.viz import draw_objects, draw_relations, draw_table, model_world, object_table, pair_text, relied_pairs
 
 HELP = "select the objects of a scene that a sentence describes"
 DESCRIPTION = ("Object selection: argmax over sets G of P(G | x, O). SCENE is a scene JSON of a "
@@ -38,8 +42,6 @@ def _inputs(path: str) -> list:
     out = [p]
     if p.suffix.lower() == ".json" and p.is_file():
         try:
-            from gal_ppl.data.io import read_scene  # noqa: PLC0415  off gal --help's path
-
             s = read_scene(p)
             out += [q for q in (s.color_path, s.depth_path, s.labels_path, s.cloud_path) if q is not None]
         except GalError:
@@ -53,12 +55,7 @@ def _load_scene(path: str, extractor: str):
     p = Path(path)
     if not p.exists():
         raise DataError("scene file not found", path=p)
-    if p.suffix.lower() in (".pcd", ".ply"):
-        scene = scene_from_cloud(p)
-    else:
-        from gal_ppl.data.io import read_scene  # noqa: PLC0415  off gal --help's path
-
-        scene = read_scene(p)
+    scene = scene_from_cloud(p) if p.suffix.lower() in (".pcd", ".ply") else read_scene(p)
     return featurize_scene(scene, extractor)
 
 
@@ -70,8 +67,6 @@ def run(args) -> int:
 
 
 def _run(args) -> int:
-    from gal_ppl.data.files import dumps_json  # noqa: PLC0415  off gal --help's path
-
     strategy, model = strategy_and_model(args)
     scene = _load_scene(args.scene, model.extractor)
     choice = model.select(args.sentence, scene, strategy, beam=args.beam)
@@ -102,8 +97,6 @@ def _run(args) -> int:
             print(f"  {lf['p_z_given_x']:.3f}  {lf['logical_form']}   "
                   f"(given the selection: {lf['p_z_given_x_O_G']:.3f})")
         if out.get("relied_pairs"):
-            from gal_ppl.viz import pair_text  # noqa: PLC0415  off gal --help's path
-
             print("relied on: " + pair_text([(d["x"], d["y"], d["relation"]) for d in out["relied_pairs"]]))
         if out.get("note"):
             print(out["note"])
@@ -120,8 +113,6 @@ def _relied(prob, pred, selected) -> list[tuple[str, str, str]]:
     satisfy the ``∃y`` part of the most probable form given the selection."""
     import torch  # noqa: PLC0415  off gal --help's path
 
-    from gal_ppl.viz import model_world, relied_pairs  # noqa: PLC0415  off gal --help's path
-
     if not prob.relations or not selected:
         return []
     score = pred.z if pred is not None and pred.z is not None else prob.log_prior
@@ -137,16 +128,13 @@ def _draw(scene, out, title, path):
     """The selection on the scene's RGB image (relied-on pairs as arrows), or, for a scene that
     comes as features only, the objects as a table with the selection marked and the relied-on
     pairs listed."""
-    from gal_ppl.data.outputs import save_picture as save_png  # noqa: PLC0415  off gal --help's path
-    from gal_ppl.viz import draw_objects, draw_relations, draw_table, object_table, pair_text  # noqa: PLC0415  off gal --help's path
-
     selected = out["selected"]
     pairs = [(d["x"], d["y"], d["relation"]) for d in out.get("relied_pairs", [])]
     rgb = scene.info.get("_rgb")
     if rgb is not None and all(o.mask is not None for o in scene.objects):
         masks = {o.id: o.mask for o in scene.objects}
         pic = draw_objects(rgb, masks, highlight=set(selected), title=title)
-        save_png(path, draw_relations(pic, masks, pairs, top=pic.shape[0] - rgb.shape[0]))
+        save_picture(path, draw_relations(pic, masks, pairs, top=pic.shape[0] - rgb.shape[0]))
         return
     if scene.has_frame or scene.cloud_path is not None or not all(o.features for o in scene.objects):
         raise GalError("this scene has no RGB image and pixel masks to draw on")
@@ -158,4 +146,4 @@ def _draw(scene, out, title, path):
     known = p is not None and not math.isnan(p)
     head = f"{title}  ->  {{{', '.join(selected)}}}" + (f"  P(G|x,O) = {p:.3f}" if known else "")
     notes = [f"relied on: {pair_text(pairs, limit=200)}"] if pairs else []
-    save_png(path, draw_table(header, rows, highlight=set(selected), title=head, notes=notes))
+    save_picture(path, draw_table(header, rows, highlight=set(selected), title=head, notes=notes))

@@ -6,7 +6,13 @@ from dataclasses import replace
 from pathlib import Path
 
 from gal_ppl.commands._common import add_force, nonneg_int, optional_out, positive_int
+from gal_ppl.commands.predict import _inputs
+from gal_ppl.data.files import dumps_json
+from gal_ppl.data.io import read_scene
+from gal_ppl.data.outputs import save_picture
+from gal_ppl.data.rgbd import load_frame
 from gal_ppl.errors import DataError, GalError
+from gal_ppl.viz import draw_objects
 
 HELP = "segment the objects on the table in a PCD/PLY cloud or a scene's RGB-D frame"
 DESCRIPTION = ("Tabletop segmentation (RANSAC support plane, points above it and over its extent, "
@@ -33,9 +39,6 @@ def _load(path):
     if p.suffix.lower() in (".pcd", ".ply"):
         return read_cloud(p)
     if p.suffix.lower() == ".json":
-        from gal_ppl.data.io import read_scene  # noqa: PLC0415  off gal --help's path
-        from gal_ppl.data.rgbd import load_frame  # noqa: PLC0415  off gal --help's path
-
         scene = read_scene(p)
         if scene.has_frame:
             return cloud_from_frame(load_frame(scene), source=str(p))
@@ -46,14 +49,11 @@ def _load(path):
 
 
 def run(args) -> int:
-    from gal_ppl.commands.predict import _inputs  # noqa: PLC0415  off gal --help's path
-
     with optional_out(args.out, "picture", args, inputs=_inputs(args.file)):
         return _run(args)
 
 
 def _run(args) -> int:
-    from gal_ppl.data.files import dumps_json  # noqa: PLC0415  off gal --help's path
     from gal_ppl.perception.pipeline import describe_segment  # noqa: PLC0415  off gal --help's path
     from gal_ppl.perception.segment import SegmentParams, segment_cloud  # noqa: PLC0415  off gal --help's path
 
@@ -68,11 +68,9 @@ def _run(args) -> int:
     if args.out:
         if not cloud.organized or cloud.colors is None:
             raise GalError("a picture needs an organized cloud with colours")
-        from gal_ppl.data.outputs import save_picture as save_png  # noqa: PLC0415  off gal --help's path
-        from gal_ppl.viz import draw_objects  # noqa: PLC0415  off gal --help's path
 
-        save_png(args.out, draw_objects(cloud.colors, {s.id: s.mask for s in seg.segments},
-                                        title=f"{len(objects)} segments"))
+        save_picture(args.out, draw_objects(cloud.colors, {s.id: s.mask for s in seg.segments},
+                                            title=f"{len(objects)} segments"))
     if args.json:
         print(dumps_json({"objects": objects}, indent=None))
     else:

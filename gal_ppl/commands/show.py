@@ -10,8 +10,23 @@ from __future__ import annotations
 
 import argparse
 
+import numpy as np
+
 from gal_ppl.commands._common import check_data_folder, prepare_out
+from gal_ppl.data.io import load_dataset
+from gal_ppl.data.outputs import save_picture
+from gal_ppl.data.rgbd import load_frame
 from gal_ppl.errors import GalError
+from gal_ppl.viz import (
+    depth_to_rgb,
+    draw_objects,
+    draw_table,
+    format_table,
+    masks_from_labels,
+    object_table,
+    pair_text,
+    true_pairs,
+)
 
 #: a relation classifier's P(r(a, b)) above this: the pair is drawn as related
 DECIDED = 0.5
@@ -37,13 +52,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    import numpy as np  # noqa: PLC0415  off gal --help's path
-
-    from gal_ppl.data.io import load_dataset  # noqa: PLC0415  off gal --help's path
-    from gal_ppl.data.outputs import save_picture as save_png  # noqa: PLC0415  off gal --help's path
-    from gal_ppl.data.rgbd import load_frame  # noqa: PLC0415  off gal --help's path
-    from gal_ppl.viz import depth_to_rgb, draw_objects, masks_from_labels  # noqa: PLC0415  off gal --help's path
-
     ds = load_dataset(args.dataset)
     if args.scene not in ds.scenes:
         ids = list(ds.scenes)
@@ -69,7 +77,7 @@ def _run(args: argparse.Namespace) -> int:
         d = depth_to_rgb(frame["depth"])
         pad = np.zeros((img.shape[0] - d.shape[0], d.shape[1], 3), dtype=np.uint8)
         img = np.concatenate([img, np.concatenate([pad, d], axis=0)], axis=1)
-    save_png(args.output, img)
+    save_picture(args.output, img)
     print(args.output)
     return 0
 
@@ -126,9 +134,6 @@ def model_probabilities(model, scene) -> tuple[dict, list]:
 
 
 def _table(ds, scene, example, args) -> int:
-    from gal_ppl.data.outputs import save_picture  # noqa: PLC0415  off gal --help's path
-    from gal_ppl.viz import draw_table, format_table, object_table, pair_text, true_pairs  # noqa: PLC0415  off gal --help's path
-
     probs, predicted = None, None
     if args.model:
         from gal_ppl.joint import JointModel  # noqa: PLC0415  off gal --help's path

@@ -18,6 +18,7 @@ from gal_ppl.commands._common import (
     set_threads,
     strategy_from_args,
 )
+from gal_ppl.data.files import read_json
 
 HELP = "learn new words and classifiers from (sentence, scene, pointed-at objects) by online EM"
 
@@ -82,7 +83,6 @@ def run(args) -> int:
     check_data_folder(args.data)
     with prepare_out(args.out, "model", args, inputs=[args.data, args.init, args.examples]):
         set_threads()
-        from gal_ppl.data.files import read_json  # noqa: PLC0415  off gal --help's path
         from gal_ppl.joint import JointModel  # noqa: PLC0415  off gal --help's path
 
         strategy = strategy_from_args(args.inference)

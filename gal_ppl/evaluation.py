@@ -21,6 +21,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 
 import torch
+from tqdm import tqdm
 
 from gal_ppl.joint import scene_features
 
@@ -105,7 +106,6 @@ def evaluate_model(model, data, strategy, examples=None, progress: bool = False)
     rows = []
     it = exs
     if progress:
-        from tqdm import tqdm  # noqa: PLC0415  tqdm only for a progress bar
         it = tqdm(exs, desc="evaluate", unit="ex", leave=False)
     with torch.no_grad():
         for ex in it:

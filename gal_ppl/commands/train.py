@@ -58,18 +58,6 @@ def add_arguments(p):
     add_data_selection(p)
 
 
-def _protocol_batch_size() -> int:
-    from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE  # noqa: PLC0415  off gal --help's path
-
-    return PROTOCOL_BATCH_SIZE
-
-
-def _online_em():
-    from gal_ppl.learning import OnlineEM  # noqa: PLC0415  off gal --help's path
-
-    return OnlineEM
-
-
 def _msteps(args):
     if getattr(args, "mstep", "sgd") != "laplace":
         return None
@@ -83,10 +71,13 @@ def run(args) -> int:
     check_data_folder(args.data)
     with prepare_out(args.out, "model", args, inputs=[args.data, args.init, args.examples]):
         set_threads()
-        from gal_ppl.joint import JointModel  # noqa: PLC0415  off gal --help's path
+        from gal_ppl.joint import JointModel  # noqa: PLC0415  off gal --help's path (loads torch)
+        from gal_ppl.learning.online_em import (  # noqa: PLC0415  off gal --help's path (loads torch, pyro)
+            PROTOCOL_BATCH_SIZE,
+            OnlineEM,
+        )
 
         strategy = strategy_from_args(args.inference)
-        OnlineEM = _online_em()
         init = JointModel.load(args.init)
         state_file = Path(args.out) / "learner.json"
         if args.resume and state_file.exists():
@@ -98,7 +89,7 @@ def run(args) -> int:
                            new_classifiers=("auto" if args.new == "auto" else
                                             {"color": args.new, "shape": args.new}),
                            progress=not args.quiet, checkpoint=args.out, msteps=_msteps(args),
-                           batch_size=_protocol_batch_size() if args.batch_size is None else args.batch_size)
+                           batch_size=PROTOCOL_BATCH_SIZE if args.batch_size is None else args.batch_size)
         if args.resume and OnlineEM.load_state(args.out) is not None:
             model, learner = learner.resume(args.out, ds)
         else:

@@ -52,6 +52,29 @@ class Expr:
     def type(self) -> Type:
         return type_of(self)
 
+    def __repr__(self) -> str:
+        """``Lam(Var('x', e), App(...))``: the node's fields but the hash cache, a type as it
+        is written (``<e,t>``), anything else by its ``repr``."""
+        vals = (getattr(self, f) for f in self.__dataclass_fields__ if f != "_h")  # type: ignore[attr-defined]
+        return f"{type(self).__name__}({', '.join(str(v) if isinstance(v, Type) else repr(v) for v in vals)})"
+
+
+class _Binder(Expr):
+    """A node that binds :attr:`var` in :attr:`body` (``Lam``, ``Exists``)."""
+
+    __slots__ = ()
+
+    def children(self):
+        return (self.var, self.body)  # type: ignore[attr-defined]
+
+
+class _Junction(Expr):
+    """A node over the tuple :attr:`args` (``And``, ``Or``)."""
+
+    __slots__ = ()
+
+    def children(self):
+        return self.args  # type: ignore[attr-defined]
 
 
 @cached_hash
@@ -61,9 +84,6 @@ class Var(Expr):
     vtype: Type = E
     _h: int | None = field(default=None, compare=False, repr=False)
 
-    def __repr__(self):
-        return f"Var({self.name!r}, {self.vtype})"
-
 
 @cached_hash
 @dataclass(frozen=True, slots=True, repr=False)
@@ -72,36 +92,21 @@ class Const(Expr):
     ctype: Type = C
     _h: int | None = field(default=None, compare=False, repr=False)
 
-    def __repr__(self):
-        return f"Const({self.name!r}, {self.ctype})"
-
 
 @cached_hash
 @dataclass(frozen=True, slots=True, repr=False)
-class Lam(Expr):
+class Lam(_Binder):
     var: Var
     body: Expr
     _h: int | None = field(default=None, compare=False, repr=False)
 
-    def children(self):
-        return (self.var, self.body)
-
-    def __repr__(self):
-        return f"Lam({self.var!r}, {self.body!r})"
-
 
 @cached_hash
 @dataclass(frozen=True, slots=True, repr=False)
-class Exists(Expr):
+class Exists(_Binder):
     var: Var
     body: Expr
     _h: int | None = field(default=None, compare=False, repr=False)
-
-    def children(self):
-        return (self.var, self.body)
-
-    def __repr__(self):
-        return f"Exists({self.var!r}, {self.body!r})"
 
 
 @cached_hash
@@ -114,34 +119,19 @@ class App(Expr):
     def children(self):
         return (self.fn,) + self.args
 
-    def __repr__(self):
-        return f"App({self.fn!r}, {self.args!r})"
+
+@cached_hash
+@dataclass(frozen=True, slots=True, repr=False)
+class And(_Junction):
+    args: tuple[Expr, ...]
+    _h: int | None = field(default=None, compare=False, repr=False)
 
 
 @cached_hash
 @dataclass(frozen=True, slots=True, repr=False)
-class And(Expr):
+class Or(_Junction):
     args: tuple[Expr, ...]
     _h: int | None = field(default=None, compare=False, repr=False)
-
-    def children(self):
-        return self.args
-
-    def __repr__(self):
-        return f"And({self.args!r})"
-
-
-@cached_hash
-@dataclass(frozen=True, slots=True, repr=False)
-class Or(Expr):
-    args: tuple[Expr, ...]
-    _h: int | None = field(default=None, compare=False, repr=False)
-
-    def children(self):
-        return self.args
-
-    def __repr__(self):
-        return f"Or({self.args!r})"
 
 
 @cached_hash
@@ -152,9 +142,6 @@ class Not(Expr):
 
     def children(self):
         return (self.arg,)
-
-    def __repr__(self):
-        return f"Not({self.arg!r})"
 
 
 TRUE = And(())

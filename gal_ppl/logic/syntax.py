@@ -123,7 +123,7 @@ class _Reader:
     def p_expr(self):
         if self.peek()[0] in ("lam", "exists"):
             return self.p_binder()
-        return self.p_disj()
+        return self.p_chain("or")
 
     def p_binder(self):
         kind, _, pos = self.take()
@@ -135,21 +135,16 @@ class _Reader:
         self.take(".", "'.'")
         return ("bind", kind, tok[1], vtype, self.p_expr(), pos)
 
-    def p_disj(self):
+    def p_chain(self, op: str):
+        """``a op b op ...`` as ``("op", op, [a, b, ...], pos)``, one operand as itself: an ``or``
+        chain's operands are ``and`` chains, an ``and`` chain's unary forms (``and`` binds tighter)."""
         pos = self.peek()[2]
-        args = [self.p_conj()]
-        while self.peek()[0] == "or":
+        args = []
+        while True:
+            args.append(self.p_chain("and") if op == "or" else self.p_unary())
+            if self.peek()[0] != op:
+                return args[0] if len(args) == 1 else ("op", op, args, pos)
             self.i += 1
-            args.append(self.p_conj())
-        return args[0] if len(args) == 1 else ("op", "or", args, pos)
-
-    def p_conj(self):
-        pos = self.peek()[2]
-        args = [self.p_unary()]
-        while self.peek()[0] == "and":
-            self.i += 1
-            args.append(self.p_unary())
-        return args[0] if len(args) == 1 else ("op", "and", args, pos)
 
     def p_unary(self):
         kind, _, pos = self.peek()
@@ -173,22 +168,16 @@ class _Reader:
         return node
 
     def p_primary(self):
-        kind, value, pos = self.peek()
-        if kind == "(":
+        if self.peek()[0] == "(":
             self.i += 1
             node = self.p_expr()
             self.take(")", "')'")
             return node
-        if kind in ("name", "var"):
-            self.i += 1
-            return ("ref", value, self.opt_type(), kind == "var", pos)
-        if kind in ("true", "false"):
-            self.i += 1
-            return ("lit", kind == "true", pos)
-        self.fail_here("a logical form")
+        return self.leaf() or self.fail_here("a logical form")
 
-    # ASCII s-expressions -----------------------------------------------------------
-    def a_expr(self):
+    def leaf(self):
+        """The name (with its optional type) or truth constant at the cursor, read, as a raw
+        ``ref``/``lit`` node; None, reading nothing, at any other token. Both notations."""
         kind, value, pos = self.peek()
         if kind in ("name", "var"):
             self.i += 1
@@ -196,7 +185,15 @@ class _Reader:
         if kind in ("true", "false"):
             self.i += 1
             return ("lit", kind == "true", pos)
-        if kind != "(":
+        return None
+
+    # ASCII s-expressions -----------------------------------------------------------
+    def a_expr(self):
+        node = self.leaf()
+        if node is not None:
+            return node
+        pos = self.peek()[2]
+        if self.peek()[0] != "(":
             self.fail_here("'(' or a name")
         self.i += 1
         head, hv, hpos = self.peek()

@@ -17,13 +17,10 @@ misspelt) to the attribute it names; :func:`logical_form` is the same notation.
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 
-from gal_ppl.synth.attributes import ATTRIBUTES
 from gal_ppl.synth.attributes import plural as pluralize
-from gal_ppl.synth.sentences import logical_form
+from gal_ppl.synth.sentences import draw_frame, expand_frame, fix_articles, logical_form, words_of
 
 __all__ = [
     "FILLERS",
@@ -111,7 +108,6 @@ FRAMES: dict[str, list[str]] = {
     ],
 }
 
-_SLOT = re.compile(r"\{([^{}]*)\}")
 _IRREGULAR = {"dice": "dice", "half-pipe": "half-pipes", "box": "boxes",
               "archway": "archways", "arch": "arches", "glass": "glasses"}
 
@@ -148,38 +144,9 @@ def _misspell(rng: np.random.Generator, word: str) -> str:
 def describe_tokens(rng: np.random.Generator, color: str | None, shape: str | None,
                     plural: bool) -> list[tuple[str, str | None]]:
     """``(token, attribute or None)`` pairs of one description (see :func:`describe`)."""
-    if color is None and shape is None:
-        raise ValueError("describe needs a colour, a shape or both")
-    for a, t in ((color, "color"), (shape, "shape")):
-        if a is not None and ATTRIBUTES.get(a) != t:
-            raise ValueError(f"{a!r} is not a {t} attribute")
-    kind = "B" if color and shape else ("C" if color else "S")
-    frame = FRAMES[kind][int(rng.integers(0, len(FRAMES[kind])))]
-    fill: dict[str, tuple[str, str | None]] = {}
-    if color:
-        fill["C"] = (_word(rng, color), color)
-    if shape:
-        s = _word(rng, shape)
-        fill["S"] = (_noun_plural(s) if plural else s, shape)
-    n = NOUNS[int(rng.integers(0, len(NOUNS)))]
-    fill["N"] = (_noun_plural(n) if plural else n, None)
-    toks: list[list] = []
-    pos = 0
-    for m in _SLOT.finditer(frame):
-        toks += [[w, None] for w in frame[pos:m.start()].split()]
-        body = m.group(1)
-        if "|" in body:
-            sg, pl = body.split("|", 1)
-            toks += [[w, None] for w in (pl if plural else sg).split()]
-        else:
-            word, attr = fill[body]
-            toks += [[w, attr] for w in word.split()]
-        pos = m.end()
-    toks += [[w, None] for w in frame[pos:].split()]
-    toks = [[w.strip(","), a] for w, a in toks if w.strip(",")]  # commas are prosody, not words
-    for i in range(len(toks) - 1):
-        if toks[i][0] == "a" and toks[i + 1][0][:1] in "aeiou" and toks[i + 1][0] not in ("one", "ones"):
-            toks[i][0] = "an"
+    frame, fill = draw_frame(rng, FRAMES, color, shape, plural, _word, _noun_plural, NOUNS)
+    toks = [[w.strip(","), a] for w, a in expand_frame(frame, plural, fill) if w.strip(",")]  # commas are prosody
+    fix_articles(toks)
     if rng.random() < P_HEDGE:
         if rng.random() < 0.6:
             toks = [[w, None] for w in HEDGES_BEFORE[int(rng.integers(0, len(HEDGES_BEFORE)))].split()] + toks
@@ -198,19 +165,7 @@ def describe(rng: np.random.Generator, color: str | None, shape: str | None,
     """A description of the pointed-at objects as ``color`` and/or ``shape``:
     ``(sentence, words)`` as :func:`gal_ppl.synth.sentences.describe` returns."""
     toks = describe_tokens(rng, color, shape, plural)
-    words: dict[str, str] = {}
-    i = 0
-    while i < len(toks):
-        a = toks[i][1]
-        if a is None:
-            i += 1
-            continue
-        j = i
-        while j + 1 < len(toks) and toks[j + 1][1] == a:
-            j += 1
-        words[" ".join(w for w, _ in toks[i:j + 1])] = a
-        i = j + 1
-    return " ".join(w for w, _ in toks), words
+    return " ".join(w for w, _ in toks), words_of(toks)
 
 
 def config() -> dict:

@@ -15,6 +15,7 @@ vowel.
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 
 import numpy as np
 
@@ -87,9 +88,35 @@ def surface_word(rng: np.random.Generator, attribute: str) -> str:
     return words[1 + int(rng.integers(0, len(words) - 1))]
 
 
-def _expand(frame: str, plural: bool, fill: dict[str, str]) -> list[tuple[str, str | None]]:
-    """Tokens of a frame, each with the attribute it names (or None)."""
-    out: list[tuple[str, str | None]] = []
+def draw_frame(rng: np.random.Generator, frames: dict[str, list[str]], color: str | None,
+               shape: str | None, plural: bool, word: Callable[[np.random.Generator, str], str],
+               inflect: Callable[[str], str], nouns: list[str]) -> tuple[str, dict[str, tuple[str, str | None]]]:
+    """A frame for a colour, a shape or both (``frames["C" | "S" | "B"]``) and its slot fillers:
+    ``{C}`` the colour's ``word``, ``{S}`` the shape's and ``{N}`` one of ``nouns``, the two
+    nouns through ``inflect`` when ``plural``; each filler with the attribute it names. The
+    frame machinery :mod:`gal_ppl.synth.kinect_language`'s own grammar shares."""
+    if color is None and shape is None:
+        raise ValueError("describe needs a colour, a shape or both")
+    for a, t in ((color, "color"), (shape, "shape")):
+        if a is not None and ATTRIBUTES.get(a) != t:
+            raise ValueError(f"{a!r} is not a {t} attribute")
+    kind = "B" if color and shape else ("C" if color else "S")
+    frame = frames[kind][int(rng.integers(0, len(frames[kind])))]
+    fill: dict[str, tuple[str, str | None]] = {}
+    if color:
+        fill["C"] = (word(rng, color), color)
+    if shape:
+        s = word(rng, shape)
+        fill["S"] = (inflect(s) if plural else s, shape)
+    noun = nouns[int(rng.integers(0, len(nouns)))]
+    fill["N"] = (inflect(noun) if plural else noun, None)
+    return frame, fill
+
+
+def expand_frame(frame: str, plural: bool, fill: dict[str, tuple[str, str | None]]) -> list[list]:
+    """Tokens of a frame as ``[token, attribute or None]``: ``{sg|pl}`` picked by number, the
+    other slots from ``fill`` (see :func:`draw_frame`)."""
+    out: list[list] = []
     pos = 0
     text_parts: list[tuple[str, str | None]] = []
     for m in _SLOT.finditer(frame):
@@ -99,17 +126,17 @@ def _expand(frame: str, plural: bool, fill: dict[str, str]) -> list[tuple[str, s
             sg, pl = body.split("|", 1)
             text_parts.append((pl if plural else sg, None))
         else:
-            word, attr = fill[body]
-            text_parts.append((word, attr))
+            text_parts.append(fill[body])
         pos = m.end()
     text_parts.append((frame[pos:], None))
     for text, attr in text_parts:
         for tok in text.split():
-            out.append((tok, attr))
+            out.append([tok, attr])
     return out
 
 
-def _fix_articles(toks: list[list]) -> None:
+def fix_articles(toks: list[list]) -> None:
+    """"a" becomes "an" before a vowel (not before "one"), in place."""
     for i in range(len(toks) - 1):
         if toks[i][0] == "a" and _VOWEL.match(toks[i + 1][0]) and toks[i + 1][0] not in ("one", "ones"):
             toks[i][0] = "an"
@@ -128,23 +155,9 @@ def _typo(rng: np.random.Generator, word: str) -> str:
 def describe_tokens(rng: np.random.Generator, color: str | None, shape: str | None,
                     plural: bool) -> list[tuple[str, str | None]]:
     """Like :func:`describe` but returns ``(token, attribute or None)`` pairs."""
-    if color is None and shape is None:
-        raise ValueError("describe needs a colour, a shape or both")
-    for a, t in ((color, "color"), (shape, "shape")):
-        if a is not None and ATTRIBUTES.get(a) != t:
-            raise ValueError(f"{a!r} is not a {t} attribute")
-    kind = "B" if color and shape else ("C" if color else "S")
-    frame = FRAMES[kind][int(rng.integers(0, len(FRAMES[kind])))]
-    fill: dict[str, tuple[str, str | None]] = {}
-    if color:
-        fill["C"] = (surface_word(rng, color), color)
-    if shape:
-        s = surface_word(rng, shape)
-        fill["S"] = (pluralize(s) if plural else s, shape)
-    noun = GENERIC_NOUNS[int(rng.integers(0, len(GENERIC_NOUNS)))]
-    fill["N"] = (pluralize(noun) if plural else noun, None)
-    toks = [list(t) for t in _expand(frame, plural, fill)]
-    _fix_articles(toks)
+    frame, fill = draw_frame(rng, FRAMES, color, shape, plural, surface_word, pluralize, GENERIC_NOUNS)
+    toks = expand_frame(frame, plural, fill)
+    fix_articles(toks)
     if rng.random() < P_FILLER_BEFORE:
         toks = [[w, None] for w in FILLERS_BEFORE[int(rng.integers(0, len(FILLERS_BEFORE)))].split()] + toks
     if rng.random() < P_FILLER_AFTER:

@@ -82,40 +82,10 @@ def bare_online_em(model, data, examples, passes=2, learning_rate=0.1, decay=1e-
                    new_classifiers=None, init_scale=0.01):
     """The paper's online EM by hand: per example one ascent step ``p += α_t ∇ log P(G|x,O)``
     with ``α_t = α_0 / (1 + c·t)``, exact closed-form objective, examples in the order of
-    ``numpy.random.default_rng([seed, pass])``. Returns the number of updates."""
-    from gal_ppl.inference.exact import ExactStrategy
-    from gal_ppl.joint import scene_features
-    from gal_ppl.learning import add_new_words
-
-    exs = list(examples)
-    add_new_words(model, [e.sentence for e in exs],
-                  {"color": 3, "shape": 3} if new_classifiers is None else new_classifiers,
-                  seed=seed, init_scale=init_scale)
-    strategy = ExactStrategy()
-    channels = sorted(set(model.bank.channels))
-    feats = {sid: scene_features(data.scene(sid), channels) for sid in {e.scene for e in exs}}
-    t = 0
-    for k in range(passes):
-        for i in np.random.default_rng([int(seed), k]).permutation(len(exs)):
-            ex = exs[int(i)]
-            problem = model.problem(ex.sentence, data.scene(ex.scene), target=ex.target,
-                                    beam=model.beam, features=feats[ex.scene])
-            if problem is None:
-                continue
-            ll = strategy.log_likelihood(problem)
-            if not math.isfinite(float(ll.detach())):
-                continue
-            params = [model.parser.weights] + list(model.bank.parameters())
-            for p in params:
-                p.requires_grad_(True)
-            grads = torch.autograd.grad(ll, params, allow_unused=True)
-            lr = learning_rate / (1.0 + decay * t)
-            with torch.no_grad():
-                for p, g in zip(params, grads):
-                    if g is not None and torch.isfinite(g).all():
-                        p.add_(g, alpha=lr)
-            t += 1
-    return t
+    ``numpy.random.default_rng([seed, pass])``. Returns the number of updates. It is
+    :func:`bare_minibatch_em` with one example a step (the sum of one log-likelihood is it)."""
+    return bare_minibatch_em(model, data, examples, passes=passes, learning_rate=learning_rate, decay=decay,
+                             seed=seed, new_classifiers=new_classifiers, init_scale=init_scale, batch_size=1)
 
 
 def bare_minibatch_em(model, data, examples, passes=2, learning_rate=0.1, decay=1e-5, seed=0,
@@ -154,6 +124,8 @@ def bare_minibatch_em(model, data, examples, passes=2, learning_rate=0.1, decay=
             if not lls:
                 continue
             params = [model.parser.weights] + list(model.bank.parameters())
+            for p in params:
+                p.requires_grad_(True)
             grads = torch.autograd.grad(torch.stack(lls).sum(), params, allow_unused=True)
             lr = learning_rate / (1.0 + decay * t)
             with torch.no_grad():

@@ -18,9 +18,6 @@ import io
 import json
 import os
 import shutil
-import subprocess
-import sys
-import time
 import urllib.request
 from pathlib import Path
 
@@ -44,41 +41,16 @@ pytestmark = [
 
 
 @pytest.fixture(scope="module")
-def server(request, tmp_path_factory):
+def server(tmp_path_factory, gal_serve, serve_cache):
     """``gal serve`` in a subprocess on 127.0.0.1 and a free port: yields (url, data)."""
     from gal_ppl.serve.defaults import load_data
 
     tmp = tmp_path_factory.mktemp("browser")
-    cache = (request.config.cache.mkdir("gal-serve") if getattr(request.config, "cache", None)
-             else tmp_path_factory.mktemp("gal-serve"))   # -p no:cacheprovider
-    data_dir, model_dir = tiny_toys(cache, tmp / "model")
+    data_dir, model_dir = tiny_toys(serve_cache, tmp / "model")
     data = load_data(data_dir, progress=False)
-    gal = Path(sys.executable).with_name("gal")
-    cmd = [str(gal) if gal.exists() else sys.executable, *([] if gal.exists() else ["-m", "gal_ppl.cli"]),
-           "serve", str(model_dir), "--data", str(data_dir), "--port", "0", "--cache", str(tmp / "cache"),
-           "--quiet"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp)
-    url, lines = None, []
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        lines.append(line)
-        if "open http://" in line:
-            url = line.split("open ", 1)[1].split()[0]
-            break
-    if url is None:
-        proc.kill()
-        pytest.fail("gal serve did not print its address:\n" + "".join(lines))
-    try:
+    with gal_serve([str(model_dir), "--data", str(data_dir), "--port", "0", "--cache", str(tmp / "cache"),
+                    "--quiet"], tmp) as (url, _, _):
         yield url, data
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
 
 
 def get_json(url: str):
@@ -99,6 +71,34 @@ def click_scene_objects(page, url: str, sid: str, ids: list[str]) -> None:
     assert page.text_content("#clicked-ids") == (", ".join(ids) or "none")
 
 
+def open_teaching_page(browser, url: str, timeout_ms: int = 60_000):
+    """A new page of ``browser`` at ``url``, loaded, with the lessons' sentence typed, and what
+    the tests do with it: ``(page, errors, do, show, click_objects)``. ``errors`` collects the
+    page's script errors; ``do(fn)`` runs a page action and waits (up to ``timeout_ms``) until
+    the page says it has finished it; ``show(sid)`` picks scene ``sid``; ``click_objects(sid,
+    ids)`` is :func:`click_scene_objects` on this page."""
+    page = browser.new_page(viewport={"width": 1500, "height": 1300})
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+
+    def do(fn):
+        n = int(page.evaluate("document.body.dataset.actions"))
+        fn()
+        page.wait_for_function(f"Number(document.body.dataset.actions) > {n}", timeout=timeout_ms)
+
+    def show(sid: str):
+        if page.input_value("#scene-select") != sid:
+            do(lambda: page.select_option("#scene-select", sid))
+
+    def click_objects(sid: str, ids: list[str]):
+        click_scene_objects(page, url, sid, ids)
+
+    page.goto(url)
+    page.wait_for_selector("body[data-ready='1']", timeout=60_000)
+    page.fill("#sentence", SENTENCE)
+    return page, errors, do, show, click_objects
+
+
 def test_teach_a_new_word_in_the_browser(server, tmp_path):
     url, data = server
     assert url.startswith("http://127.0.0.1:"), url  # loopback by default
@@ -107,34 +107,12 @@ def test_teach_a_new_word_in_the_browser(server, tmp_path):
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         try:
-            page = browser.new_page(viewport={"width": 1500, "height": 1300})
-            errors: list[str] = []
-            page.on("pageerror", lambda e: errors.append(str(e)))
-
-            def actions() -> int:
-                return int(page.evaluate("document.body.dataset.actions"))
-
-            def do(fn):
-                """Run a page action and wait until the page says it has finished it."""
-                n = actions()
-                fn()
-                page.wait_for_function(f"Number(document.body.dataset.actions) > {n}", timeout=60_000)
+            page, errors, do, show, click_objects = open_teaching_page(browser, url)
 
             def shot(name: str):
                 path = tmp_path / f"serve-{name}.png"
                 page.screenshot(path=str(path), full_page=True)
                 shots.append(path)
-
-            def show(sid: str):
-                if page.input_value("#scene-select") != sid:
-                    do(lambda: page.select_option("#scene-select", sid))
-
-            def click_objects(sid: str, ids: list[str]):
-                click_scene_objects(page, url, sid, ids)
-
-            page.goto(url)
-            page.wait_for_selector("body[data-ready='1']", timeout=60_000)
-            page.fill("#sentence", SENTENCE)
 
             # 1. three lessons: click the purple objects, press Teach
             for k, sid in enumerate(LESSONS, 1):

@@ -11,8 +11,6 @@ from __future__ import annotations
 import json
 import select
 import socket
-import subprocess
-import sys
 import time
 import urllib.error
 import urllib.request
@@ -34,39 +32,15 @@ def rss_bytes(pid: int) -> int:
 
 
 @pytest.fixture(scope="module")
-def server(request, tmp_path_factory):
+def server(tmp_path_factory, gal_serve, serve_cache):
     if not Path("/proc/self/status").exists():
         pytest.skip("needs /proc to read the server's memory")
     tmp = tmp_path_factory.mktemp("live")
-    cache = (request.config.cache.mkdir("gal-serve") if getattr(request.config, "cache", None)
-             else tmp_path_factory.mktemp("gal-serve"))
-    data_dir, model_dir = tiny_toys(cache, tmp / "model")
-    cmd = [sys.executable, "-m", "gal_ppl.cli", "serve", str(model_dir), "--data", str(data_dir),
-           "--host", "0.0.0.0", "--port", "0", "--cache", str(tmp / "cache"), "--quiet",
-           "--allow-host", "classroom.example"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp)
-    url, lines = None, []
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        lines.append(line)
-        if "open http://" in line:
-            url = line.split("open ", 1)[1].split()[0]
-            lines.append(proc.stdout.readline())  # the warning a wide bind prints
-            break
-    if url is None:
-        proc.kill()
-        pytest.fail("gal serve did not print its address:\n" + "".join(lines))
-    try:
-        yield url, proc, "".join(lines)
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+    data_dir, model_dir = tiny_toys(serve_cache, tmp / "model")
+    args = [str(model_dir), "--data", str(data_dir), "--host", "0.0.0.0", "--port", "0", "--cache",
+            str(tmp / "cache"), "--quiet", "--allow-host", "classroom.example"]
+    with gal_serve(args, tmp, extra_lines=1) as (url, proc, printed):   # + the warning a wide bind prints
+        yield url, proc, printed
 
 
 def test_wildcard_bind_prints_a_loopback_link_that_works(server):

@@ -16,11 +16,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-from serve_data import SENTENCE, UNSEEN  # noqa: E402
+from serve_data import UNSEEN  # noqa: E402
 from test_serve_browser import (  # noqa: E402, F401
     ARGS,
     CHROMIUM,
-    click_scene_objects,
+    open_teaching_page,
     pytestmark,
     server,
     sync_playwright,
@@ -38,25 +38,7 @@ def test_the_page_shows_the_competing_readings_of_a_new_colour(server):  # noqa:
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         try:
-            page = browser.new_page(viewport={"width": 1500, "height": 1300})
-            errors: list[str] = []
-            page.on("pageerror", lambda e: errors.append(str(e)))
-
-            def do(fn):
-                n = int(page.evaluate("document.body.dataset.actions"))
-                fn()
-                page.wait_for_function(f"Number(document.body.dataset.actions) > {n}", timeout=120_000)
-
-            def show(sid: str):
-                if page.input_value("#scene-select") != sid:
-                    do(lambda: page.select_option("#scene-select", sid))
-
-            def click_objects(sid: str, ids: list[str]):
-                click_scene_objects(page, url, sid, ids)
-
-            page.goto(url)
-            page.wait_for_selector("body[data-ready='1']", timeout=60_000)
-            page.fill("#sentence", SENTENCE)
+            page, errors, do, show, click_objects = open_teaching_page(browser, url, timeout_ms=120_000)
             for k, sid in enumerate(LESSONS, 1):
                 show(sid)
                 click_objects(sid, blue(data.scene(sid)))

@@ -33,6 +33,7 @@ __all__ = [
     "atomic_write_text",
     "current_umask",
     "dumps_json",
+    "existing_file",
     "json_safe",
     "loads_json",
     "read_json",
@@ -107,13 +108,20 @@ def atomic_write_json(path: str | Path, obj: Any, indent: int | None = 1) -> Non
 
 # --------------------------------------------------------------------------- reading helpers
 
-def read_json(path: str | Path) -> Any:
-    """A JSON document; :class:`DataError` naming the file (and line) when missing or malformed."""
+def existing_file(path: str | Path, expected: str, missing: str = "file not found") -> Path:
+    """``path`` as a :class:`~pathlib.Path` when something not a folder is there; else
+    :class:`DataError` naming it: ``missing``, or "is a folder, expected ``expected``"."""
     path = Path(path)
     if not path.exists():
-        raise DataError("file not found", path=path)
+        raise DataError(missing, path=path)
     if path.is_dir():
-        raise DataError("is a folder, expected a JSON file", path=path)
+        raise DataError(f"is a folder, expected {expected}", path=path)
+    return path
+
+
+def read_json(path: str | Path) -> Any:
+    """A JSON document; :class:`DataError` naming the file (and line) when missing or malformed."""
+    path = existing_file(path, "a JSON file")
     cap = get_limits().max_json_bytes
     if path.stat().st_size > cap:
         raise DataError(f"file is {path.stat().st_size} bytes, over the {cap}-byte ceiling for a JSON "

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from gal_ppl.data.files import atomic_write_json, atomic_write_text, loads_json, read_json
+from gal_ppl.data.files import atomic_write_json, atomic_write_text, existing_file, loads_json, read_json
 from gal_ppl.data.limits import get_limits
 from gal_ppl.data.model import Camera, Dataset, Example, Scene, SceneObject
 from gal_ppl.data.pairs import (
@@ -101,11 +101,7 @@ def read_examples(path: str | Path) -> list[tuple[int, Example]]:
     Blank lines are allowed; anything else that is not an example object is an error naming
     the file and line.
     """
-    path = Path(path)
-    if not path.exists():
-        raise DataError("examples file not found", path=path)
-    if path.is_dir():
-        raise DataError("is a folder, expected an examples .jsonl file", path=path)
+    path = existing_file(path, "an examples .jsonl file", missing="examples file not found")
     cap = get_limits().max_jsonl_line_bytes
     out: list[tuple[int, Example]] = []
     seen: dict[str, int] = {}

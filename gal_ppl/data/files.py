@@ -13,6 +13,7 @@ The dataset format built on them is :mod:`gal_ppl.data.io`.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -70,10 +71,8 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
-        try:
+        with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
-        except FileNotFoundError:
-            pass
         raise
 
 

@@ -163,9 +163,9 @@ def parse_scene(d: Any, path: Path, attributes: dict[str, str] | None = None) ->
             if not values or not all(isinstance(v, str) for v in values):
                 raise DataError("an attribute value is a string or a non-empty list of strings", path=path,
                                 field=f"{where}attributes.{kind}")
-            for value in values:
-                if attributes is not None and value not in attributes:
-                    raise DataError(f"unknown attribute {value!r} (dataset.json lists "
+            for v in values:
+                if attributes is not None and v not in attributes:
+                    raise DataError(f"unknown attribute {v!r} (dataset.json lists "
                                     f"{sorted(attributes)})", path=path, field=f"{where}attributes.{kind}")
         feats: dict[str, np.ndarray] = {}
         for ch, vec in (od.get("features") or {}).items():

@@ -20,6 +20,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import fcntl
 import io
@@ -167,10 +168,8 @@ def _litter(path: Path) -> list[tuple[Path, str, int]]:
 
 def _remove(p: Path) -> None:
     if p.is_symlink() or not p.is_dir():
-        try:
+        with contextlib.suppress(FileNotFoundError):
             p.unlink()
-        except FileNotFoundError:
-            pass
     else:
         shutil.rmtree(p, ignore_errors=True)
 
@@ -280,10 +279,8 @@ def output_lock(path: str | Path) -> Iterator[Path]:
         _held[key][1] -= 1
         if _held[key][1] == 0:
             del _held[key]
-            try:
+            with contextlib.suppress(OSError):
                 os.unlink(lp)
-            except OSError:
-                pass
             os.close(fd)
 
 
@@ -343,10 +340,9 @@ def prepare_output(path: str | Path, kind: str, force: bool = False, inputs: Ite
         if inp is None:
             continue
         ri = os.path.realpath(os.fspath(inp))
-        if (os.path.lexists(p) and _same_or_nested(real, ri)) or real == ri:
-            if not force:
-                raise OutputError(f"this is (or holds, or lies inside) the command's own input {inp}; "
-                                  "refusing to overwrite it" + hint, path=path)
+        if ((os.path.lexists(p) and _same_or_nested(real, ri)) or real == ri) and not force:
+            raise OutputError(f"this is (or holds, or lies inside) the command's own input {inp}; "
+                              "refusing to overwrite it" + hint, path=path)
     if os.path.lexists(p) and not force:
         if p.is_symlink():
             raise OutputError("is a symlink; refusing to write through it" + hint, path=path)

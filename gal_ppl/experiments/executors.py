@@ -281,8 +281,8 @@ class RayExecutor(Executor):
         self._owns = False
 
     def _data(self, data: dict) -> list:
-        for key, ds in data.items():
-            key = (str(key[0]), key[1])
+        for (path, extractor), ds in data.items():
+            key = (str(path), extractor)
             if key not in self._data_refs:
                 t0 = time.perf_counter()
                 self._data_refs[key] = self.ray.put(ds)

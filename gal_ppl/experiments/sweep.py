@@ -170,7 +170,7 @@ def expand(doc: dict, path: str | Path = "<sweep>") -> tuple[list[SweepPoint], l
             if not isinstance(v, list) or not v:
                 raise DataError("a grid's values must be non-empty lists", path=path, field=f"grid[{g}].{k}")
         for combo in itertools.product(*flat.values()):
-            rows.append(({**base, **dict(zip(flat, combo))}, f"grid[{g}]"))
+            rows.append(({**base, **dict(zip(flat, combo, strict=True))}, f"grid[{g}]"))
     for i, pt in enumerate(doc.get("points", [])):
         rows.append(({**base, **_flat(pt, path, f"points[{i}]")}, f"points[{i}]"))
     if not rows:

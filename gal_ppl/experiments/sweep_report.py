@@ -79,13 +79,13 @@ def write_plots(rows: list[dict], out: Path) -> list[str]:
             groups.setdefault(label or "all", []).append(r)
         for label, rs in groups.items():
             pts = sorted((r for r in rs if _get(r, key) is not None), key=lambda r: _get(r, key))
-            for ax, m in zip(axes, ("f1", "train_seconds")):
+            for ax, m in zip(axes, ("f1", "train_seconds"), strict=True):
                 if pts:
                     ax.errorbar([_get(r, key) for r in pts], [r[m]["mean"] for r in pts],
                                 yerr=[r[m]["std"] for r in pts], marker="o", capsize=3, label=label)
                 else:
                     ax.axhline(rs[0][m]["mean"], linestyle="--", color="gray", label=label)
-        for ax, ylab in zip(axes, ("test F1 (mean ± s.d.)", "online EM seconds / run")):
+        for ax, ylab in zip(axes, ("test F1 (mean ± s.d.)", "online EM seconds / run"), strict=True):
             ax.set_xlabel(key)
             ax.set_ylabel(ylab)
             ax.grid(alpha=0.3)

@@ -22,21 +22,24 @@ objects, beside the same figures on the kept examples only (the experiment's own
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
+
+import torch
+
+from gal_ppl.data.io import load_dataset
+from gal_ppl.evaluation import evaluate_model, score_selections
+from gal_ppl.experiments.splits import INITIAL, paper_split
+from gal_ppl.experiments.vision_only import ThesaurusBaseline
+from gal_ppl.inference import get_strategy
+from gal_ppl.joint import JointModel
+from gal_ppl.perception import featurize_dataset
 
 
 def main(args: argparse.Namespace) -> None:
-    import torch
 
     torch.set_num_threads(1)
-    from dataclasses import replace
 
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.evaluation import evaluate_model, score_selections
-    from gal_ppl.experiments.splits import INITIAL, paper_split
-    from gal_ppl.inference import get_strategy
-    from gal_ppl.joint import JointModel
-    from gal_ppl.perception import featurize_dataset
 
     raw = load_dataset(args.data)
     feat = featurize_dataset(raw, "fast")
@@ -51,7 +54,6 @@ def main(args: argparse.Namespace) -> None:
     strategy = get_strategy(args.inference)
     print(f"test examples: {len(tests)} in {len(test_scenes)} scenes, {len(tests) - len(kept & {e.id for e in tests})} "
           f"of them dropped by featurising (a target object lost)")
-    from gal_ppl.experiments.vision_only import ThesaurusBaseline
 
     for name in ("init-main", "joint-run0", "vision-only"):
         if name == "vision-only":

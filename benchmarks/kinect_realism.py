@@ -42,9 +42,18 @@ from __future__ import annotations
 import argparse
 import os
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
+import torch
+
+from gal_ppl.data.io import load_dataset
+from gal_ppl.data.rgbd import load_frame
+from gal_ppl.perception.cloud_io import read_cloud
+from gal_ppl.perception.segment import connected_components
+from gal_ppl.synth.benchmark import generate_benchmark
+from gal_ppl.synth.defects import REAL_BORDER
 
 EDGE_STEP = 4  # px between the two pixels compared
 EDGE_REL = 0.04  # relative depth difference that makes an edge (4 cm at 1 m)
@@ -87,7 +96,7 @@ def edge_band(z: np.ndarray) -> np.ndarray:
 
 def plane_noise(points: np.ndarray) -> dict:
     """Robust std (mm) of the largest plane's inlier distances per depth bin, and its pixels."""
-    import open3d as o3d
+    import open3d as o3d  # noqa: PLC0415  open3d is heavy: off gal --help's path
 
     pts = points.reshape(-1, 3)
     pts = pts[np.isfinite(pts).all(axis=1)]
@@ -108,7 +117,6 @@ def plane_noise(points: np.ndarray) -> dict:
 
 def border_connected(missing: np.ndarray) -> np.ndarray:
     """Missing pixels connected through missing pixels (4-neighbours) to the frame's edge."""
-    from gal_ppl.perception.segment import connected_components
 
     h, w = missing.shape
     idx = np.flatnonzero(missing.ravel())
@@ -189,11 +197,7 @@ def rendered(benchmark: str, scenes: int, tmp: Path) -> tuple[list[dict], tuple[
     """Statistics of ``scenes`` generated scenes, the generation's wall and CPU time (s; the
     CPU time of this process, all its threads: less sensitive to other jobs on a shared
     machine than the wall time), the folder."""
-    import time
 
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.data.rgbd import load_frame
-    from gal_ppl.synth.benchmark import generate_benchmark
 
     t0, c0 = time.perf_counter(), time.process_time()
     root = generate_benchmark(tmp / benchmark, scenes=scenes, seed=0, progress=False, benchmark=benchmark)
@@ -225,10 +229,8 @@ def _plane_rows(name: str, st: list[dict]) -> str:
 
 
 def main(args: argparse.Namespace) -> None:
-    import torch
 
     torch.set_num_threads(1)
-    from gal_ppl.perception.cloud_io import read_cloud
 
     real_dir = Path(args.real)
     real, ref_points = {}, None
@@ -265,7 +267,6 @@ def main(args: argparse.Namespace) -> None:
             print(f"{b}: rendered / real  missing {rm:.2f}x, inside {ri:.2f}x, near edges {re:.2f}x "
                   f"-> {verdict} a factor 2; inside: edge-connected {rb:.2f}x, the rest {rr:.2f}x")
     if ref:
-        from gal_ppl.synth.defects import REAL_BORDER
 
         print(f"border of the real Kinect-style frame, measured: {measured_border(ref_points)} "
               f"(left top/bottom, right top/bottom, top left/right, bottom left/right; kinect-hard uses "

@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import argparse
 
+from gal_ppl.data.io import load_dataset
+from gal_ppl.experiments.thesaurus import lookup
+
 
 def main(args: argparse.Namespace) -> None:
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.experiments.thesaurus import lookup
 
     for d in args.data:
         ds = load_dataset(d)

@@ -30,7 +30,7 @@ def main(args) -> int:
         from gal_ppl.synth.benchmark import ensure_default_benchmark
         args.data = ensure_default_benchmark()
     ds = load_dataset(args.data)
-    params = SegmentParams()
+    params = SegmentParams.from_config(ds.config)  # the dataset's own (kinect-hard records one)
     total = SegmentationQuality()
     times = []
     worst = []

@@ -129,3 +129,50 @@ def test_a_cloud_scene_declares_objects_by_segment_id(toys2, tmp_path):
         assert [o.id for o in scene.objects] == ids
         assert scene.object(ids[0]).attributes == {"color": "red"} and scene.object(ids[0]).features
         assert [e.target for e in ds.examples] == [(ids[0],)]
+
+
+def test_a_dataset_records_its_segmentation_and_featurising_reads_it(toys2, tmp_path):
+    import shutil
+
+    from gal_ppl.errors import DataError
+    from gal_ppl.perception.pipeline import scene_segment_params
+    from gal_ppl.perception.segment import SegmentParams
+    from gal_ppl.synth.benchmark import generator_config
+    from gal_ppl.synth.kinect_hard import SEGMENTATION
+
+    # toys records none (its bytes are frozen) and keeps the defaults; kinect-hard records its own
+    assert "segmentation" not in generator_config(2, 3, 7)
+    assert generator_config(2, 3, 7, "kinect-hard")["segmentation"] == SEGMENTATION
+    assert SegmentParams.from_config(generator_config(2, 3, 7)) == SegmentParams()
+    kh = SegmentParams.from_config(generator_config(2, 3, 7, "kinect-hard"))
+    assert (kh.min_points, kh.colour_split) == (150, 0.6) and kh.plane_distance == SegmentParams().plane_distance
+    base = featurize_dataset(load_dataset(toys2), "fast", cache=False)
+    assert base.config["perception"]["segmentation"] == SegmentParams().to_json()
+    # a copy recording a segmentation that keeps only segments of 10^6 points: none survive
+    root = tmp_path / "big"
+    shutil.copytree(toys2, root, ignore=shutil.ignore_patterns("features"))
+    meta = json.loads((root / "dataset.json").read_text())
+    meta["config"]["segmentation"] = {"min_points": 1_000_000}
+    (root / "dataset.json").write_text(json.dumps(meta))
+    out = featurize_dataset(load_dataset(root), "fast")
+    assert out.config["perception"]["segmentation"]["min_points"] == 1_000_000
+    assert all(not s.objects for s in out.scenes.values()) and not out.examples
+    key = json.loads((root / "features" / "fast.json").read_text())["key"]["segmentation"]
+    assert key == SegmentParams(min_points=1_000_000).to_json()   # the cache is keyed by it
+    dropped = len(base.examples) + base.config["perception"]["dropped_examples"]
+    assert out.config["perception"]["dropped_examples"] == dropped
+    scene_file = next((root / "scenes").glob("*.json"))
+    assert scene_segment_params(scene_file).min_points == 1_000_000           # gal segment / predict
+    assert scene_segment_params(toys2 / "scenes" / scene_file.name) == SegmentParams()
+    # an explicit segmentation wins over the record
+    assert featurize_dataset(load_dataset(root), "fast", cache=False,
+                             params=SegmentParams()).config["perception"]["segmentation"]["min_points"] == 300
+    for bad, field in (({"min_pts": 5}, "config.segmentation.min_pts"),
+                       ({"min_points": 1.5}, "config.segmentation.min_points"),
+                       ({"colour_split": "yes"}, "config.segmentation.colour_split"),
+                       ([150], "config.segmentation")):
+        meta["config"]["segmentation"] = bad
+        (root / "dataset.json").write_text(json.dumps(meta))
+        with pytest.raises(DataError) as e:
+            featurize_dataset(load_dataset(root), "fast", cache=False)
+        assert e.value.field == field and e.value.path.endswith("dataset.json")

@@ -16,6 +16,10 @@ from gal_ppl.perception.segment import (
     inside_convex,
     segment_cloud,
 )
+from gal_ppl.synth.kinect_hard import SEGMENTATION
+
+#: the segmentations in use: the defaults (``toys``, real frames) and ``kinect-hard``'s record
+SEGMENTATIONS = {"default": SegmentParams(), "kinect-hard": SegmentParams(**SEGMENTATION)}
 
 # --------------------------------------------------------------------------- pieces
 
@@ -155,9 +159,10 @@ def _inside(seg_mask, bounds):
     return rows.min() >= r0 and rows.max() <= r1 and cols.min() >= c0 and cols.max() <= c1
 
 
-def test_milk_frame_three_separate_objects(real_data):
+@pytest.mark.parametrize("which", sorted(SEGMENTATIONS))
+def test_milk_frame_three_separate_objects(real_data, which):
     cloud = read_cloud(real_data / "milk_cartoon_all_small_clorox.pcd")
-    seg = segment_cloud(cloud)
+    seg = segment_cloud(cloud, SEGMENTATIONS[which])
     valid = cloud.valid()
     owners = {}
     for name, region in MILK.items():
@@ -177,9 +182,10 @@ def test_milk_frame_three_separate_objects(real_data):
     assert det[2] > det[0] + 15                             # the detergent bottle is blue
 
 
-def test_mug_frame_one_mug(real_data):
+@pytest.mark.parametrize("which", sorted(SEGMENTATIONS))
+def test_mug_frame_one_mug(real_data, which):
     cloud = read_cloud(real_data / "table_scene_mug_stereo_textured.pcd")
-    seg = segment_cloud(cloud)
+    seg = segment_cloud(cloud, SEGMENTATIONS[which])
     k, share = _owner(seg, MUG, cloud.valid())
     assert share > 0.9 and _inside(seg.segments[k].mask, MUG_BOUNDS)
     r0, r1, c0, c1 = MUG_BOUNDS
@@ -273,7 +279,9 @@ def test_touching_objects_of_two_colours_split_and_a_cap_on_an_object_does_not()
     cloud, gid = _coloured_boxes([((0.06, 0.06, 0.08), (-0.03, 0.0, 0.04), red),
                                   ((0.06, 0.06, 0.06), (0.03, 0.0, 0.03), blue)])
     assert len(segment_cloud(cloud, SegmentParams(colour_split=0.0)).segments) == 1
-    seg = segment_cloud(cloud)
+    assert SegmentParams().colour_split == 0.0  # off by default (toys, real frames): kinect-hard's record turns it on
+    split = SEGMENTATIONS["kinect-hard"]
+    seg = segment_cloud(cloud, split)
     assert len(seg.segments) == 2
     owners = []
     for s in seg.segments:   # each segment one box, nearly pure
@@ -284,4 +292,4 @@ def test_touching_objects_of_two_colours_split_and_a_cap_on_an_object_does_not()
     # a blue cap standing on a red box: over its footprint, so one object
     cloud, gid = _coloured_boxes([((0.06, 0.06, 0.08), (0.0, 0.0, 0.04), red),
                                   ((0.03, 0.03, 0.03), (0.0, 0.0, 0.095), blue)])
-    assert len(segment_cloud(cloud).segments) == 1
+    assert len(segment_cloud(cloud, split).segments) == 1

@@ -49,6 +49,7 @@ def _inputs(path: str) -> list:
 
 def _load_scene(path: str, extractor: str):
     from gal_ppl.perception import featurize_scene, scene_from_cloud  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.perception.pipeline import scene_segment_params  # noqa: PLC0415  off gal --help's path
 
     p = Path(path)
     if not p.exists():
@@ -59,7 +60,7 @@ def _load_scene(path: str, extractor: str):
         from gal_ppl.data.io import read_scene  # noqa: PLC0415  off gal --help's path
 
         scene = read_scene(p)
-    return featurize_scene(scene, extractor)
+    return featurize_scene(scene, extractor, scene_segment_params(p))  # a dataset scene: its dataset's
 
 
 def run(args) -> int:

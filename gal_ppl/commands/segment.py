@@ -54,11 +54,14 @@ def run(args) -> int:
 
 def _run(args) -> int:
     from gal_ppl.data.files import dumps_json  # noqa: PLC0415  off gal --help's path
-    from gal_ppl.perception.pipeline import describe_segment  # noqa: PLC0415  off gal --help's path
-    from gal_ppl.perception.segment import SegmentParams, segment_cloud  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.perception.pipeline import (  # noqa: PLC0415  off gal --help's path
+        describe_segment,
+        scene_segment_params,
+    )
+    from gal_ppl.perception.segment import segment_cloud  # noqa: PLC0415  off gal --help's path
 
     cloud = _load(args.file)
-    params = SegmentParams()
+    params = scene_segment_params(args.file)  # a dataset scene's: its dataset's segmentation
     if args.min_points is not None:
         params = replace(params, min_points=args.min_points)
     if args.seed is not None:

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gal_ppl.data.files import atomic_write_bytes
 from gal_ppl.data.limits import get_limits
 from gal_ppl.errors import DataError
 
@@ -294,7 +295,7 @@ def read_cloud(path: str | Path, shape: tuple[int, int] | None = None) -> Cloud:
         info = _ply_header(path)
     else:
         raise DataError(f"unknown point cloud format {suffix!r} (expected .pcd or .ply)", path=path)
-    import open3d as o3d  # heavy: only once the header has been checked
+    import open3d as o3d  # noqa: PLC0415  open3d is heavy: off gal --help's path
 
     pcd = o3d.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)
     pts = np.asarray(pcd.points)
@@ -320,7 +321,6 @@ def write_pcd(path: str | Path, cloud: Cloud, binary: bool = True) -> None:
 
     Written atomically. (open3d's writer flattens an organized cloud to ``HEIGHT 1``.)
     """
-    from gal_ppl.data.files import atomic_write_bytes
 
     shape = cloud.shape
     height, width = (shape if cloud.organized else (1, shape[0]))

@@ -20,7 +20,10 @@ matches, ``lost_objects`` out of ``gt_objects``. Scenes that carry features and 
 
 Features are cached under ``<dataset root>/features/<extractor>.npz`` (+ ``.json``), written
 atomically, read with ``allow_pickle=False``; the cache is ignored when the extractor's
-configuration, the segmentation parameters or a scene's frame files change.
+configuration, the segmentation parameters or a scene's frame files change. The segmentation
+is the dataset's (``config["segmentation"]``, :meth:`SegmentParams.from_config
+<gal_ppl.perception.segment.SegmentParams.from_config>`: ``kinect-hard`` records its own,
+``toys`` none, so the defaults) unless the caller passes one.
 
 Every featurised scene also carries the *pair features* of every ordered pair of its segments
 (``scene.pair_features["relation"]``, ``(|O|, |O|, D)``, see
@@ -34,13 +37,20 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import os
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
+from gal_ppl.data.files import atomic_write_bytes, atomic_write_json, read_json
+from gal_ppl.data.limits import get_limits
 from gal_ppl.data.model import Dataset, Example, Scene, SceneObject
+from gal_ppl.data.paths import is_inside
+from gal_ppl.data.rgbd import load_frame
+from gal_ppl.data.schema import check_dataset_meta
 from gal_ppl.errors import DataError, GalError
 from gal_ppl.perception.cloud_io import Cloud, cloud_from_frame, read_cloud
 from gal_ppl.perception.features import FeatureExtractor, SegmentData, get_extractor
@@ -99,9 +109,20 @@ def scene_from_cloud(path: str | Path, scene_id: str | None = None) -> Scene:
     return Scene(id=scene_id or path.stem, objects=[], cloud_path=path)
 
 
+def scene_segment_params(path: str | Path) -> SegmentParams:
+    """The segmentation of the dataset a scene file ``DATA/scenes/<id>.json`` belongs to: its
+    ``DATA/dataset.json``'s ``config["segmentation"]`` (:meth:`SegmentParams.from_config`); the
+    defaults for a file outside a dataset folder (a point cloud, a loose scene)."""
+
+    meta_path = Path(path).parent.parent / "dataset.json"
+    if Path(path).parent.name != "scenes" or not meta_path.is_file():
+        return SegmentParams()
+    meta = check_dataset_meta(read_json(meta_path), meta_path)
+    return SegmentParams.from_config(meta.get("config") if isinstance(meta, dict) else None, str(meta_path))
+
+
 def _load_cloud(scene: Scene) -> tuple[Cloud, np.ndarray | None]:
     if scene.has_frame:
-        from gal_ppl.data.rgbd import load_frame
 
         frame = load_frame(scene)
         return cloud_from_frame(frame, source=str(scene.depth_path)), frame.get("labels")
@@ -187,10 +208,7 @@ def _cache_paths(ds: Dataset, name: str) -> tuple[Path, Path] | None:
 
 
 def _read_cache(paths, key: dict) -> dict[str, dict]:
-    import os
 
-    from gal_ppl.data.limits import get_limits
-    from gal_ppl.data.paths import is_inside
 
     npz_path, json_path = paths
     if not (npz_path.is_file() and json_path.is_file()):
@@ -221,7 +239,6 @@ def _read_cache(paths, key: dict) -> dict[str, dict]:
 
 
 def _write_cache(paths, key: dict, entries: dict[str, dict]) -> None:
-    from gal_ppl.data.files import atomic_write_bytes, atomic_write_json
 
     npz_path, json_path = paths
     arrays, scenes = {}, {}
@@ -242,7 +259,8 @@ def _entry(scene: Scene) -> dict:
     feats = {ch: np.stack([o.features[ch] for o in scene.objects]) if scene.objects
              else np.zeros((0, 0)) for ch in (scene.objects[0].features if scene.objects else {})}
     for ch, a in scene.pair_features.items():  # flattened (|O| * |O|, D), restored on reading
-        feats[f"pair:{ch}"] = np.asarray(a).reshape(len(scene.objects) ** 2, -1)
+        a = np.asarray(a)  # (the last axis named: a scene with no segment has 0 x 0 pairs)
+        feats[f"pair:{ch}"] = a.reshape(len(scene.objects) ** 2, a.shape[-1])
     return {"fingerprint": _fingerprint(scene), "plane": scene.info.get("plane"),
             "objects": [{"id": o.id, "attributes": o.attributes, "info": o.info} for o in scene.objects],
             "features": feats}
@@ -255,7 +273,7 @@ def _scene_from_entry(scene: Scene, entry: dict) -> Scene:
         objects.append(SceneObject(id=od["id"], attributes=dict(od["attributes"]), info=dict(od["info"]),
                                    features={ch: np.asarray(a[i]) for ch, a in obj_feats.items()}))
     m = len(objects)
-    pairs = {ch[5:]: np.asarray(a).reshape(m, m, -1) for ch, a in entry["features"].items()
+    pairs = {ch[5:]: np.asarray(a).reshape(m, m, np.shape(a)[-1]) for ch, a in entry["features"].items()
              if ch.startswith("pair:")}
     new = replace(scene, objects=objects, info={**scene.info, "plane": entry.get("plane")}, pair_features=pairs)
     return _remap_relations(new, scene)
@@ -281,9 +299,13 @@ def featurize_dataset(ds: Dataset, extractor: str | FeatureExtractor = DEFAULT_E
                       params: SegmentParams | None = None, keep_lost: bool = False) -> Dataset:
     """A new dataset whose scenes' objects are featurised segments and whose examples' targets
     refer to them (see the module docstring; ``keep_lost``: keep the examples whose target
-    object was lost, scoring it as missed). ``progress`` shows a tqdm bar."""
+    object was lost, scoring it as missed). ``progress`` shows a tqdm bar. ``params`` default to
+    the dataset's own, ``config["segmentation"]`` of its ``dataset.json``
+    (:meth:`SegmentParams.from_config`)."""
     ext = get_extractor(extractor)
-    params = params or SegmentParams()
+    if params is None:
+        meta = None if ds.root is None else Path(ds.root) / "dataset.json"
+        params = SegmentParams.from_config(ds.config, None if meta is None else str(meta))
     key = {"extractor": ext.config(), "segmentation": params.to_json(),
            "pair_features": list(PAIR_FEATURES)}
     paths = _cache_paths(ds, ext.name) if cache else None
@@ -292,7 +314,6 @@ def featurize_dataset(ds: Dataset, extractor: str | FeatureExtractor = DEFAULT_E
     fresh = 0
     items = list(ds.scenes.items())
     if progress:
-        from tqdm import tqdm
         items = tqdm(items, desc=f"featurise ({ext.name})", unit="scene", leave=False)
     for sid, scene in items:
         if not scene.has_frame and scene.cloud_path is None:

@@ -32,16 +32,20 @@ The paper segments each Kinect frame into objects on a table before computing fe
    more; once more on each piece (three touching objects).
 
 Every parameter has a default that works on the synthetic ``toys`` benchmark and on both real
-frames of PCL's test data (see ``docs/perception.md`` for the measurements).
+frames of PCL's test data (see ``docs/perception.md`` for the measurements); the colour split
+is off by default. A dataset records the parameters it needs in ``dataset.json``'s
+``config["segmentation"]`` (:meth:`SegmentParams.from_config`): ``kinect-hard``'s clutter
+takes ``min_points=150`` and ``colour_split=0.6`` (:data:`gal_ppl.synth.kinect_hard.SEGMENTATION`).
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
 
 import numpy as np
 
-from gal_ppl.errors import GalError
+from gal_ppl.errors import DataError, GalError
 from gal_ppl.perception.cloud_io import Cloud
 
 #: CIELab chroma from which a pixel's hue vector has unit length (see step 5)
@@ -60,14 +64,41 @@ class SegmentParams:
     hull_margin: float = 0.0         # grow (+) or shrink (-) the plane's extent
     cluster_distance: float = 0.025  # 3-D link distance of connected components
     pixel_radius: int = 3            # image-space neighbourhood on organized clouds
-    min_points: int = 150            # smallest segment kept
-    colour_split: float = 0.6        # hue-vector distance of two means that splits a segment (0: off)
+    min_points: int = 300            # smallest segment kept
+    colour_split: float = 0.0        # hue-vector distance of two means that splits a segment (0: off)
     colour_min_share: float = 0.15   # ... each mean holding at least this share of its pixels
     colour_beside: float = 1.0       # ... and the halves this far apart on the plane (see step 5)
     seed: int = 0
 
     def to_json(self) -> dict:
         return asdict(self)
+
+    @classmethod
+    def from_json(cls, doc: Any, where: str = "segmentation", path: str | None = None) -> SegmentParams:
+        """The parameters a JSON object names, the others at their defaults; a name that is no
+        parameter, or a value of the wrong type, is a :class:`DataError` naming ``where.<name>``."""
+        if not isinstance(doc, dict):
+            raise DataError(f"expected an object of segmentation parameters, got {type(doc).__name__}",
+                            path=path, field=where)
+        kinds = {f.name: f.type for f in fields(cls)}
+        out = {}
+        for k, v in doc.items():
+            if k not in kinds:
+                raise DataError(f"unknown segmentation parameter (known: {', '.join(kinds)})",
+                                path=path, field=f"{where}.{k}")
+            want = int if kinds[k] == "int" else float
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or (want is int and not isinstance(v, int)):
+                raise DataError(f"expected {'an integer' if want is int else 'a number'}, got {v!r}",
+                                path=path, field=f"{where}.{k}")
+            out[k] = want(v)
+        return cls(**out)
+
+    @classmethod
+    def from_config(cls, config: dict | None, path: str | None = None) -> SegmentParams:
+        """A dataset's segmentation: ``config["segmentation"]`` of its ``dataset.json`` (see
+        :meth:`from_json`), the defaults where it records none (``toys``, real frames)."""
+        doc = (config or {}).get("segmentation")
+        return cls() if doc is None else cls.from_json(doc, "config.segmentation", path)
 
 
 @dataclass
@@ -333,7 +364,7 @@ def _components_organized(cloud: Cloud, cidx: np.ndarray, params: SegmentParams)
 def hue_vectors(rgb: np.ndarray) -> np.ndarray:
     """``(n, 2)``: CIELab ``(a*, b*)`` of uint8 colours ``(n, 3)`` scaled to length
     ``min(chroma / CHROMA_FULL, 1)`` (a unit hue vector for saturated colours)."""
-    from gal_ppl.perception.features.base import rgb_to_lab
+    from gal_ppl.perception.features.base import rgb_to_lab  # noqa: PLC0415  breaks an import cycle
 
     lab = rgb_to_lab(rgb)
     ab = lab[:, 1:]
@@ -399,7 +430,7 @@ def _colour_split(cloud: Cloud, group: np.ndarray, params: SegmentParams, basis:
 
 
 def _components_dbscan(pts: np.ndarray, params: SegmentParams) -> np.ndarray:
-    import open3d as o3d
+    import open3d as o3d  # noqa: PLC0415  open3d is heavy: off gal --help's path
 
     if len(pts) == 0:
         return np.zeros(0, dtype=np.int64)

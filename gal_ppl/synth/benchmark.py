@@ -67,7 +67,8 @@ def generator_config(scenes: int, seed: int, examples_per_scene: int, benchmark:
     if benchmark == "kinect-hard":
         from gal_ppl.synth import kinect_hard
 
-        return {**generator_config(scenes, seed, examples_per_scene), "kinect_hard": kinect_hard.config()}
+        return {**generator_config(scenes, seed, examples_per_scene), "kinect_hard": kinect_hard.config(),
+                "segmentation": dict(kinect_hard.SEGMENTATION)}
     if benchmark == "toys-counting":
         from gal_ppl.synth import counting
 

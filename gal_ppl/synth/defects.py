@@ -27,6 +27,7 @@ from __future__ import annotations
 import io
 
 import numpy as np
+from PIL import Image
 
 __all__ = [
     "MATERIALS",
@@ -159,7 +160,6 @@ def border_mask(h: int, w: int, border) -> np.ndarray:
 
 def jpeg(rgb: np.ndarray, quality: int) -> np.ndarray:
     """``rgb`` (uint8) encoded as JPEG at ``quality`` (4:2:0 chroma) and decoded again."""
-    from PIL import Image
 
     buf = io.BytesIO()
     Image.fromarray(rgb).save(buf, format="JPEG", quality=int(quality), subsampling=2)

@@ -29,13 +29,16 @@ depth pixels are dropped as in ``toys`` and counted in the scene's ``dropped_obj
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from gal_ppl.errors import GalError
+from gal_ppl.synth import kinect_language
 from gal_ppl.synth.defects import MATERIALS, draw_materials
 from gal_ppl.synth.layout import LayoutConfig, sample_layout
 from gal_ppl.synth.render import SceneGeometry, SensorConfig, render
-from gal_ppl.synth.shapes import Mesh
+from gal_ppl.synth.shapes import Mesh, cylinder
 
 __all__ = [
     "CLUTTER_OVERLAP",
@@ -43,6 +46,7 @@ __all__ = [
     "NEAR",
     "P_NEAR",
     "P_SMALL",
+    "SEGMENTATION",
     "SMALL_SCALE",
     "config",
     "layout_config",
@@ -51,6 +55,12 @@ __all__ = [
 ]
 
 NAME = "kinect-hard"
+#: the segmentation of clutter, recorded as ``config["segmentation"]`` in ``dataset.json`` (the
+#: parameters of :class:`gal_ppl.perception.segment.SegmentParams` that differ from their defaults,
+#: which ``toys`` keeps): segments from 150 points (the small objects, ``P_SMALL``), and touching
+#: objects of different hues standing beside each other split (step 5 of
+#: :mod:`gal_ppl.perception.segment`). Measured in docs/experiments.md (2026-12-22).
+SEGMENTATION = {"min_points": 150, "colour_split": 0.6}
 CLUTTER_OVERLAP = 0.012  # metres the footprint circles may overlap (a negative gap)
 P_SMALL = 0.2
 SMALL_SCALE = (0.5, 0.7)
@@ -70,7 +80,6 @@ def layout_config() -> LayoutConfig:
 
 def config() -> dict:
     """What makes ``kinect-hard`` beyond ``toys``: recorded in ``dataset.json``."""
-    from gal_ppl.synth import kinect_language
 
     return {"benchmark": NAME, "language": kinect_language.config(), "sensor": SensorConfig.kinect_hard().to_json(),
             "layout": layout_config().to_json(), "materials": {k: list(v) for k, v in MATERIALS.items()},
@@ -84,7 +93,6 @@ def near_object(rng: np.random.Generator, camera) -> tuple[Mesh, np.ndarray] | N
     top in the image) is the camera
     ray through column ``column * width`` and row ``top_row * height`` at camera depth
     ``depth``, with a random grey-to-colour albedo."""
-    from gal_ppl.synth.shapes import cylinder
 
     if rng.random() >= P_NEAR:
         return None
@@ -108,7 +116,6 @@ def near_object(rng: np.random.Generator, camera) -> tuple[Mesh, np.ndarray] | N
 
 def _shrink(o, s: float):
     """``o`` (a placed object) scaled by ``s`` about its footprint centre, standing on the table."""
-    from dataclasses import replace
 
     v = o.mesh.vertices.copy()
     cx, cy = o.position[0], o.position[1]

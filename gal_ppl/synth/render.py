@@ -32,6 +32,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gal_ppl.data.model import Camera
+from gal_ppl.synth.defects import (
+    REAL_BORDER,
+    border_mask,
+    jpeg,
+    lateral_edge_noise,
+    material_loss,
+    registration_shift,
+    uneven_light_gain,
+)
+from gal_ppl.synth.shapes import box, to_open3d
 
 #: Kinect v1 IR camera focal length (px) and projector-camera baseline (m).
 IR_FOCAL = 580.0
@@ -110,7 +120,6 @@ class SensorConfig:
         """The ``kinect-hard`` benchmark's sensor: every defect on, parameters from the sources
         above (fixed before any comparison with the real frames; the border measured on the
         real Kinect frame)."""
-        from gal_ppl.synth.defects import REAL_BORDER
 
         return cls(lateral_edge_noise=True, materials=True, registration_px=3, jpeg_quality=(60, 90),
                    uneven_light=True, axial_noise="nguyen", registration_border=REAL_BORDER)
@@ -172,7 +181,6 @@ def look_at(eye: np.ndarray, target: np.ndarray, roll: float = 0.0) -> np.ndarra
 
 
 def _room_meshes(table_size: tuple[float, float]):
-    from gal_ppl.synth.shapes import box
 
     sx, sy = table_size
     top = box(sx, sy, 0.04)
@@ -186,7 +194,7 @@ def _room_meshes(table_size: tuple[float, float]):
 
 
 def _cast(scene, origins: np.ndarray, dirs: np.ndarray) -> dict:
-    import open3d as o3d
+    import open3d as o3d  # noqa: PLC0415  open3d is heavy: off gal --help's path
 
     rays = np.empty((len(dirs), 6), dtype=np.float32)
     rays[:, :3], rays[:, 3:] = origins, dirs
@@ -221,7 +229,7 @@ def render(geom: SceneGeometry, rng: np.random.Generator, sensor: SensorConfig |
     sensor's measurement), ``true_depth`` (noise-free camera z, NaN where no surface),
     ``labels`` (H, W) uint16 (``k`` = the k-th object of ``geom.objects``, 0 = table/room).
     """
-    import open3d as o3d
+    import open3d as o3d  # noqa: PLC0415  open3d is heavy: off gal --help's path
 
     sensor = sensor or SensorConfig()
     cam = geom.camera
@@ -232,7 +240,6 @@ def render(geom: SceneGeometry, rng: np.random.Generator, sensor: SensorConfig |
 
     scene = o3d.t.geometry.RaycastingScene()
     top, floor, wall = _room_meshes(tuple(geom.table.get("size", (1.4, 0.9))))
-    from gal_ppl.synth.shapes import to_open3d
 
     gid_table = scene.add_triangles(to_open3d(top))
     gid_floor = scene.add_triangles(to_open3d(floor))
@@ -294,7 +301,6 @@ def render(geom: SceneGeometry, rng: np.random.Generator, sensor: SensorConfig |
         glossy = np.isin(gid, [g for g, m in zip(gids, materials) if m == "glossy"]) & ~shadowed
         rgb[glossy] += spec[glossy, None]
     if sensor.uneven_light:
-        from gal_ppl.synth.defects import uneven_light_gain
 
         lamp = ldir * sensor.lamp_height / max(ldir[2], 0.2)
         rgb *= uneven_light_gain(pts, lamp, np.zeros(3), h, w, sensor.vignetting)[:, None]
@@ -304,7 +310,6 @@ def render(geom: SceneGeometry, rng: np.random.Generator, sensor: SensorConfig |
     rgb = rgb * 255.0 + rng.normal(0.0, sensor.color_noise, rgb.shape)
     rgb = np.clip(np.round(rgb), 0, 255).astype(np.uint8)
     if sensor.jpeg_quality is not None:
-        from gal_ppl.synth.defects import jpeg
 
         rgb = jpeg(rgb, int(rng.integers(sensor.jpeg_quality[0], sensor.jpeg_quality[1] + 1)))
 
@@ -363,12 +368,10 @@ def render(geom: SceneGeometry, rng: np.random.Generator, sensor: SensorConfig |
         yy, xx = np.mgrid[y0:y1, x0:x1]
         okm[y0:y1, x0:x1] &= (yy - cy) ** 2 + (xx - cx) ** 2 > r * r
     if materials:
-        from gal_ppl.synth.defects import material_loss
 
         okm &= ~material_loss(rng, labels, materials, cos_inc)
     depth = np.where(okm, meas.reshape(h, w), np.nan)
     if sensor.lateral_edge_noise:
-        from gal_ppl.synth.defects import lateral_edge_noise
 
         near = jump.copy()
         for _ in range(int(sensor.lateral_edge_band)):
@@ -380,13 +383,11 @@ def render(geom: SceneGeometry, rng: np.random.Generator, sensor: SensorConfig |
             near = grow
         depth = lateral_edge_noise(rng, depth, near, cos_inc)
     if sensor.registration_px:
-        from gal_ppl.synth.defects import registration_shift
 
         r = int(sensor.registration_px)
         dy, dx = (int(x) for x in rng.integers(-r, r + 1, 2))
         depth = registration_shift(depth, dy, dx)
     if sensor.registration_border:
-        from gal_ppl.synth.defects import border_mask
 
         depth[border_mask(h, w, sensor.registration_border)] = np.nan
     return {"rgb": rgb, "depth": depth, "true_depth": true_depth, "labels": labels}

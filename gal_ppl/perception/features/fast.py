@@ -62,7 +62,7 @@ def color_histograms(colors: np.ndarray) -> np.ndarray:
 
 def shape_statistics(points: np.ndarray, plane: np.ndarray, voxel: float, knn: int,
                      fpfh_radius: float, rng: np.random.Generator, max_points: int) -> np.ndarray:
-    import open3d as o3d
+    import open3d as o3d  # noqa: PLC0415  open3d is heavy: off gal --help's path
 
     frame = plane_frame(plane)
     local = points @ frame.T

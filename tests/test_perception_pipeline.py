@@ -145,7 +145,8 @@ def test_a_dataset_records_its_segmentation_and_featurising_reads_it(toys2, tmp_
     assert generator_config(2, 3, 7, "kinect-hard")["segmentation"] == SEGMENTATION
     assert SegmentParams.from_config(generator_config(2, 3, 7)) == SegmentParams()
     kh = SegmentParams.from_config(generator_config(2, 3, 7, "kinect-hard"))
-    assert (kh.min_points, kh.colour_split) == (150, 0.6) and kh.plane_distance == SegmentParams().plane_distance
+    assert kh == SegmentParams(**SEGMENTATION) and kh.colour_split > 0
+    assert kh.plane_distance == SegmentParams().plane_distance   # what it does not name: the defaults
     base = featurize_dataset(load_dataset(toys2), "fast", cache=False)
     assert base.config["perception"]["segmentation"] == SegmentParams().to_json()
     # a copy recording a segmentation that keeps only segments of 10^6 points: none survive

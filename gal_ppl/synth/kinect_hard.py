@@ -57,9 +57,10 @@ __all__ = [
 NAME = "kinect-hard"
 #: the segmentation of clutter, recorded as ``config["segmentation"]`` in ``dataset.json`` (the
 #: parameters of :class:`gal_ppl.perception.segment.SegmentParams` that differ from their defaults,
-#: which ``toys`` keeps): segments from 150 points (the small objects, ``P_SMALL``), and touching
-#: objects of different hues standing beside each other split (step 5 of
-#: :mod:`gal_ppl.perception.segment`). Measured in docs/experiments.md (2026-12-22).
+#: which ``toys`` keeps): segments from 150 points (the small objects, ``P_SMALL``, and those
+#: losing depth to their material), and touching objects of different hues standing beside each
+#: other split (step 5 of :mod:`gal_ppl.perception.segment`). Measured in docs/experiments.md
+#: (2026-12-22; a variant losing half as many objects left Joint F1 where it was).
 SEGMENTATION = {"min_points": 150, "colour_split": 0.6}
 CLUTTER_OVERLAP = 0.012  # metres the footprint circles may overlap (a negative gap)
 P_SMALL = 0.2

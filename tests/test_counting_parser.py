@@ -43,7 +43,14 @@ HELD_OUT = [
     ("the cube other than the red one", "λx.shape(x,cube) ∧ ∃y.neq(x,y) ∧ color(y,red)", True),
     ("the ball between the cube and the green one",
      "λx.shape(x,sphere) ∧ ∃y.∃z.(shape(y,cube) ∨ color(y,green)) ∧ (shape(z,cube) ∨ color(z,green))"
-     " ∧ left_of(y,x) ∧ left_of(x,z)", False),
+     " ∧ left_of(y,x) ∧ left_of(x,z)", True),
+    # a modifier never scopes over a coordination (its category is NP, which only "between" takes)
+    ("the red cube and the balls", "λx.(color(x,red) ∧ shape(x,cube)) ∨ shape(x,sphere)", True),
+    ("the cube and the ball and the red one", "λx.shape(x,cube) ∨ shape(x,sphere) ∨ color(x,red)", True),
+    # plurals never seen in training read as their singulars ("cubes" as "cube")
+    ("two cubes", "λx.shape(x,cube) ∧ count(λy.shape(y,cube),2)", True),
+    ("both red balls",
+     "λx.color(x,red) ∧ shape(x,sphere) ∧ count(λy.color(y,red) ∧ shape(y,sphere),2)", True),
 ]
 
 
@@ -84,3 +91,13 @@ def test_adding_twice_changes_nothing(parsers):
     assert (len(parser.lexicon.lexemes), len(parser.features)) == (n_lex, n_feat)
     assert parser.constant_types["2"] == "count" and parser.constant_types["neq"] == "relation"
     assert len(CLOSED_CLASS) >= 12
+
+
+def test_plural_fallback_only_with_the_entries(parsers):
+    from gal_ppl.ccg.lexicon import singulars
+
+    plain, seeded = parsers
+    assert singulars("arches") == ("arche", "arch") and singulars("batteries")[-1] == "battery"
+    assert singulars("glass") == () and singulars("is") == ()
+    assert plain.lexicon.lexemes_for(("cubes",)) == []
+    assert seeded.lexicon.lexemes_for(("cubes",)) == seeded.lexicon.lexemes_for(("cube",)) != []

@@ -16,15 +16,21 @@ words                       category   logical form
 ==========================  =========  ==============================================================
 two, three, four, five,     N/N        ``λf.λx.f(x) ∧ count(λy.f(y),n)``
 both (2)
-and                         (N\\N)/N    ``λg.λf.λx.f(x) ∨ g(x)``  (the union of the two referents)
+and                         (NP\\N)/N   ``λg.λf.λx.f(x) ∨ g(x)``  (the union of the two referents)
+                            (NP\\NP)/N  the same, a third conjunct
 other than                  (N\\N)/N    ``λg.λf.λx.f(x) ∧ ∃y.neq(x,y) ∧ g(y)``  (a relational phrase)
 leftmost, rightmost         N/N        ``λf.λx.f(x) ∧ ¬∃y.f(y) ∧ R(y,x)``  (R = left_of, right_of)
 on the left, on the right   N\\N        the same, after the noun
-between                     (N\\N)/N    ``λg.λf.λx.f(x) ∧ ∃y.∃z.g(y) ∧ g(z) ∧ left_of(y,x) ∧ left_of(x,z)``
+between                     (N\\N)/NP   ``λg.λf.λx.f(x) ∧ ∃y.∃z.g(y) ∧ g(z) ∧ left_of(y,x) ∧ left_of(x,z)``
 ==========================  =========  ==============================================================
 
-"between the ball and the box" parses its object as the union ``ball ∨ box`` ("and"), so the two
-landmarks are two objects of that union on opposite sides of ``x`` along the left-right axis.
+A coordination has its own category, ``NP`` (:data:`gal_ppl.ccg.lexicon.PHRASE`), that only
+"between" takes: no adjective, numeral, superlative or relation can scope over it, so "the red
+cube and the ball" is ``(red ∧ cube) ∨ ball``, never ``red ∧ (cube ∨ ball)``, and "between the
+ball and the box" parses its object as the union ``ball ∨ box``: the two landmarks are two
+objects of that union on opposite sides of ``x`` along the left-right axis. With these entries
+the lexicon also reads an unknown plural as its singular ("arches" as "arch",
+:func:`gal_ppl.ccg.lexicon.singulars`), since counts and coordinations are mostly plural.
 """
 
 from __future__ import annotations
@@ -42,16 +48,17 @@ COUNT_CHANNEL = COUNT.name
 PRIOR = 2.0
 
 _COUNT = ("N/N", "λf.λx.f(x) ∧ count(λy.f(y),#0)")
-_AND = ("(N\\N)/N", "λg.λf.λx.f(x) ∨ g(x)")
+_AND = ("(NP\\N)/N", "λg.λf.λx.f(x) ∨ g(x)")
+_AND_MORE = ("(NP\\NP)/N", "λg.λf.λx.f(x) ∨ g(x)")
 _SUPERLATIVE = ("N/N", "λf.λx.f(x) ∧ ¬∃y.f(y) ∧ #0(y,x)")
 _SIDE = ("N\\N", "λf.λx.f(x) ∧ ¬∃y.f(y) ∧ #0(y,x)")
 _OTHER = ("(N\\N)/N", "λg.λf.λx.f(x) ∧ ∃y.#0(x,y) ∧ g(y)")
-_BETWEEN = ("(N\\N)/N", "λg.λf.λx.f(x) ∧ ∃y.∃z.g(y) ∧ g(z) ∧ #0(y,x) ∧ #0(x,z)")
+_BETWEEN = ("(N\\N)/NP", "λg.λf.λx.f(x) ∧ ∃y.∃z.g(y) ∧ g(z) ∧ #0(y,x) ∧ #0(x,z)")
 
 #: (words, constants, template) of every built-in entry
 CLOSED_CLASS = tuple(
     [((w,), (str(n),), _COUNT) for w, n in NUMERALS.items()]
-    + [(("and",), (), _AND),
+    + [(("and",), (), _AND), (("and",), (), _AND_MORE),
        (("other", "than"), ("neq",), _OTHER),
        (("leftmost",), ("left_of",), _SUPERLATIVE), (("rightmost",), ("right_of",), _SUPERLATIVE),
        (("on", "the", "left"), ("left_of",), _SIDE), (("on", "the", "right"), ("right_of",), _SIDE),
@@ -76,10 +83,14 @@ def add_closed_class(parser, prior: float = PRIOR) -> list[int]:
         # a template of its own weighs -prior for every lexeme (learned relation words fit the
         # superlative's too); the built-in item makes up for it below
         tw = 0.0 if shared else -prior
-        parser.features.add(f"tmpl\t{t_new.key}", tw)
-        ti = parser.add_template(t_new)
         lex = parser.lexicon
         li = next((i for i in lex.lexemes_for(words) if lex.lexemes[i].constants == consts), None)
+        if li is not None and lex.template_id(t_new) is None:
+            # a second template of a built-in lexeme ("and"): its item +prior as well, made
+            # before add_template connects the lexeme to it (FeatureIndex.add keeps a weight)
+            parser.features.add(f"item\t{li}\t{len(lex.templates)}", prior - tw)
+        parser.features.add(f"tmpl\t{t_new.key}", tw)
+        ti = parser.add_template(t_new)
         if li is not None:
             continue
         li = len(lex.lexemes)

@@ -52,8 +52,29 @@ RELATION = "relation"
 #: brick``): ``N/N : λg.λx.∃y.R(x,y) ∧ g(y)``. "the", "a", "some" are skipped (existential).
 RELATION_TEMPLATES = (("(N\\N)/N", "λg.λf.λx.f(x) ∧ ∃y.#0(x,y) ∧ g(y)"),
                       ("N/N", "λg.λx.∃y.#0(x,y) ∧ g(y)"))
+#: the category of a coordinated noun phrase ("the cube and the ball"): only the built-in "and"
+#: (:mod:`gal_ppl.ccg.closed_class`) makes it and only "between" takes it, so no modifier scopes
+#: over a coordination ("the red cube and the ball" is never ``red ∧ (cube ∨ ball)``). A
+#: lexicon with a template of this category also reads an unknown plural as its singular
+#: (:func:`singulars`): counts and coordinations are mostly plural, the training statements not.
+PHRASE = "NP"
+
 #: negation with a head noun (``the orange ones that are | not | bricks``) and without one.
 NEGATION_TEMPLATES = (("(N\\N)/N", "λg.λf.λx.f(x) ∧ ¬g(x)"), ("N/N", "λg.λx.¬g(x)"))
+
+
+def singulars(word: str) -> tuple[str, ...]:
+    """The singulars an English plural ``word`` may have, most likely first: ``cubes`` ->
+    ``cube``, ``arches`` -> ``arch``, ``boxes`` -> ``box``, ``batteries`` -> ``battery``; none
+    for a word of three letters or fewer, or ending in ``ss``."""
+    if len(word) <= 3 or not word.endswith("s") or word.endswith("ss"):
+        return ()
+    out = [word[:-1]]
+    if word.endswith("es"):
+        out.append(word[:-2])
+    if word.endswith("ies"):
+        out.append(word[:-3] + "y")
+    return tuple(out)
 
 
 @functools.cache
@@ -234,6 +255,13 @@ def induce_templates(z: Expr, max_slots: int = 1) -> list[Template]:
     return [t]
 
 
+def _is_phrase(t: Template) -> bool:
+    """Whether the category of ``t`` has a :data:`PHRASE` in it."""
+    def atoms(c: Category):
+        return (c.name,) if c.is_atomic else atoms(c.result) + atoms(c.arg)
+    return PHRASE in atoms(t.category)
+
+
 @dataclass
 class FactoredLexicon:
     """Lexemes and templates, each numbered in order of addition (indices are stable)."""
@@ -249,10 +277,12 @@ class FactoredLexicon:
             self._by_words.setdefault(l.words, []).append(i)
         self._items: dict[tuple[int, int], Expr] = {}
         self._max_words = max((len(l.words) for l in self.lexemes), default=1)
+        self._plurals = any(_is_phrase(t) for t in self.templates)
 
     def __setstate__(self, state):  # a copy's lexical forms are the shared ones (intern_form)
         self.__dict__.update(state)
         self._items = {k: intern_form(z) for k, z in self._items.items()}
+        self._plurals = any(_is_phrase(t) for t in self.templates)
 
     def lexeme_id(self, lexeme: Lexeme) -> int | None:
         return self._lex_index.get(lexeme)
@@ -276,10 +306,20 @@ class FactoredLexicon:
             return self._tmpl_index[t.key], False
         self.templates.append(t)
         self._tmpl_index[t.key] = len(self.templates) - 1
+        self._plurals = self._plurals or _is_phrase(t)
         return len(self.templates) - 1, True
 
     def lexemes_for(self, words: tuple[str, ...]) -> list[int]:
-        return self._by_words.get(words, [])
+        """The lexemes of ``words``; with the closed-class entries (a :data:`PHRASE` template),
+        a single word with none reads as its singular's (:func:`singulars`)."""
+        got = self._by_words.get(words)
+        if got or not self._plurals or len(words) != 1:
+            return got or []
+        for stem in singulars(words[0]):
+            got = self._by_words.get((stem,))
+            if got:
+                return got
+        return []
 
     def fits(self, lexeme: Lexeme, template: Template, constant_types: dict[str, str]) -> bool:
         return len(lexeme.constants) == len(template.slot_types) and all(

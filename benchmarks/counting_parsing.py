@@ -5,11 +5,14 @@ form)`` pairs of a ``toys-counting`` dataset (at most ``--train`` of them), adds
 closed-class entries (:func:`gal_ppl.ccg.closed_class.add_closed_class`), then parses every
 construction sentence of the dataset (count, coordination, superlative/side, other, between;
 none was in training) and prints, per construction, the share whose top form equals the gold
-form canonically and the share with the gold form anywhere in the beam.
+form canonically and the share with the gold form anywhere in the beam. Then the same for
+``--held-out`` statements per scene in the held-out wordings
+(:func:`gal_ppl.synth.counting.held_out_examples`, never used by the generator), and for the
+plain, relational and negated pairs not trained on, with and without the entries.
 
 Example::
 
-    .venv/bin/gal generate --benchmark toys-counting --out toys-count --scenes 40
+    .venv/bin/python -m gal_ppl generate --benchmark toys-counting --out toys-count --scenes 40
     .venv/bin/python benchmarks/counting_parsing.py toys-count
 """
 
@@ -20,7 +23,33 @@ import collections
 import json
 from pathlib import Path
 
+import numpy as np
 import torch
+
+from gal_ppl.ccg import Parser
+from gal_ppl.ccg.closed_class import add_closed_class
+from gal_ppl.data.io import load_dataset
+from gal_ppl.logic import canonical, parse_lf
+from gal_ppl.synth.counting import construction_of, held_out_examples
+
+PLAIN = ("plain", "relational", "negated")
+
+
+def report(parser, pairs, title: str) -> None:
+    """Per construction: top-1 exact form and gold form in the beam, over ``(sentence, form)``."""
+    top, beam, n = collections.Counter(), collections.Counter(), collections.Counter()
+    for sentence, lf in pairs:
+        k = construction_of(lf)
+        n[k] += 1
+        forms = parser.parse(sentence).logical_forms
+        gold = canonical(parse_lf(lf))
+        top[k] += bool(forms) and forms[0] == gold
+        beam[k] += gold in forms
+    print(f"## {title}")
+    for k in sorted(n):
+        print(f"{k:13s} n={n[k]:3d}  top-1 exact form {top[k] / n[k]:.2f}  in beam {beam[k] / n[k]:.2f}")
+    total = max(sum(n.values()), 1)
+    print(f"all {sum(n.values())}: top-1 {sum(top.values()) / total:.3f}, in beam {sum(beam.values()) / total:.3f}")
 
 
 def main() -> None:
@@ -29,33 +58,24 @@ def main() -> None:
     ap.add_argument("--train", type=int, default=150, help="training pairs (default 150)")
     ap.add_argument("--passes", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--held-out", type=int, default=3, help="held-out-wording statements per scene (default 3)")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    from gal_ppl.ccg import Parser
-    from gal_ppl.ccg.closed_class import add_closed_class
-    from gal_ppl.logic import canonical, parse_lf
-    from gal_ppl.synth.counting import construction_of
 
     rows = [json.loads(line) for line in (Path(args.data) / "examples.jsonl").read_text().splitlines() if line]
-    plain = ("plain", "relational", "negated")
-    train = [(r["sentence"], r["logical_form"]) for r in rows
-             if construction_of(r["logical_form"]) in plain][:args.train]
-    cons = [r for r in rows if construction_of(r["logical_form"]) not in plain]
+    plain = [(r["sentence"], r["logical_form"]) for r in rows if construction_of(r["logical_form"]) in PLAIN]
+    train, rest = plain[:args.train], plain[args.train:]
+    cons = [(r["sentence"], r["logical_form"]) for r in rows if construction_of(r["logical_form"]) not in PLAIN]
     parser = Parser(passes=args.passes, seed=args.seed).fit(train)
+    report(parser, rest, f"without the entries: {len(rest)} plain/relational/negated pairs not trained on")
     add_closed_class(parser)
-    top, beam, n = collections.Counter(), collections.Counter(), collections.Counter()
-    for r in cons:
-        k = construction_of(r["logical_form"])
-        n[k] += 1
-        forms = parser.parse(r["sentence"]).logical_forms
-        gold = canonical(parse_lf(r["logical_form"]))
-        top[k] += bool(forms) and forms[0] == gold
-        beam[k] += gold in forms
-    for k in sorted(n):
-        print(f"{k:13s} n={n[k]:3d}  top-1 exact form {top[k] / n[k]:.2f}  in beam {beam[k] / n[k]:.2f}")
-    total = sum(n.values())
-    print(f"all {total} construction sentences: top-1 {sum(top.values()) / total:.3f}, in beam "
-          f"{sum(beam.values()) / total:.3f}; parser trained on {len(train)} plain/relational/negated pairs")
+    report(parser, rest, "with the entries: the same pairs")
+    report(parser, cons, "with the entries: the generator's construction sentences")
+    ds = load_dataset(args.data)
+    held = [(e.sentence, e.logical_form) for i, sid in enumerate(sorted(ds.scenes))
+            for e in held_out_examples(np.random.default_rng([args.seed, i]), ds.scene(sid), args.held_out)]
+    report(parser, held, "with the entries: held-out wordings (HELD_OUT_FRAMES)")
+    print(f"parser trained on {len(train)} plain/relational/negated pairs, none of the constructions")
 
 
 if __name__ == "__main__":

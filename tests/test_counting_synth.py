@@ -133,3 +133,39 @@ def test_summary_table_lists_every_construction_and_the_failure_counts():
     res = {"joint": {"count": row, "all": row}, "language_only": {"count": row}}
     t = summary_table(res)
     assert "| count | 4 | 0.50 | 0.25 | 0.50 | 0.25 | 1 | 2 | 3 |" in t and "| all |" in t
+
+
+def test_held_out_wordings_have_true_targets_and_new_sentences(bench):
+    """held_out_examples words every construction by HELD_OUT_FRAMES only, with the target the
+    scene's truth gives its form (and a hand reading where one is written)."""
+    ds = load_dataset(bench)
+    generated = {e.sentence for e in ds.examples}
+    made = [e for i, (sid, sc) in enumerate(sorted(ds.scenes.items()))
+            for seed in range(6) for e in counting.held_out_examples(np.random.default_rng([seed, i]), sc, 5)]
+    assert len(made) >= 20
+    kinds = collections.Counter(counting.construction_of(e.logical_form) for e in made)
+    assert len(kinds) >= 4 and set(kinds) <= set(counting.CONSTRUCTIONS) | {"superlative"}, kinds
+    import re
+
+    def pattern(frame):
+        words = [".+" if w.startswith("{") else "an?" if w == "a" else re.escape(w) for w in frame.split()]
+        return re.compile("^" + " ".join(words) + "$")
+
+    patterns = [pattern(f) for f, _ in counting.HELD_OUT_FRAMES]
+    for e in made:
+        assert e.id.startswith("h") and e.sentence not in generated, e.sentence
+        scene = ds.scene(e.scene)
+        assert set(e.target) == set(relational.target_of(e.logical_form, scene)) != set(), e
+        hand = _by_hand(e, scene)
+        assert hand is None or hand == set(e.target), (e.sentence, hand, e.target)
+        # the sentence is one of the held-out patterns with its slots filled
+        assert any(p.match(e.sentence) for p in patterns), e.sentence
+
+
+def test_summary_table_has_the_held_out_wordings():
+    from gal_ppl.experiments.counting import summary_table
+
+    row = {"f1": 1.0, "exact_set": 1.0, "examples": 2, "no_reading": 0, "refused": 0, "empty": 0,
+           "precision": 1.0, "recall": 1.0}
+    t = summary_table({"joint": {"all": row}, "language_only": {}, "held_out_phrasing": {"between": row}})
+    assert "Held-out wordings" in t and "| between | 2 | 1.00 | 1.00 | 0 | 0 | 0 |" in t

@@ -7,7 +7,15 @@ As :mod:`gal_ppl.experiments.relations` (supervised start on the training exampl
   "other"/"between" (:func:`gal_ppl.synth.counting.construction_of`) never joins the supervised
   start, however known its words; it is a pointing example (``G`` only) in training;
 - the parser gets the built-in closed-class entries (:func:`gal_ppl.ccg.closed_class.add_closed_class`)
-  after its supervised start.
+  after its supervised start;
+- constructions named in ``untrained`` are left out of the EM passes (they are still tested):
+  for "between", whose E-step goes to MC-SAT (the exact planner's cost for its two coupled
+  existentials is beyond ``max_cost`` past 4 objects), at tens of seconds a statement.
+
+Besides the benchmark's own test statements (``joint``), every test scene is described again
+in the held-out wordings (:func:`gal_ppl.synth.counting.held_out_examples`, written apart from
+the generator's frames; ``held_out_per_scene`` of them per scene, seeded by ``seed`` and the
+scene's position), scored separately (``held_out_phrasing``).
 
 Every test example is scored per construction (``plain``, ``relational``, ``negated`` and
 the constructions of ``gal_ppl.synth.counting.CONSTRUCTIONS``): micro P/R/F1, the exact-set
@@ -22,6 +30,7 @@ from collections import defaultdict
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 import torch
 
 from gal_ppl.bootstrap import bootstrap
@@ -34,7 +43,7 @@ from gal_ppl.inference.base import UnsupportedProblem
 from gal_ppl.joint import scene_features
 from gal_ppl.learning import OnlineEM
 from gal_ppl.perception import featurize_dataset
-from gal_ppl.synth.counting import construction_of
+from gal_ppl.synth.counting import construction_of, held_out_examples
 
 __all__ = ["evaluate_by_construction", "run_counting", "summary_table"]
 
@@ -74,7 +83,8 @@ def evaluate_by_construction(model, data, strategy, examples: Sequence) -> dict[
 
 
 def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", test_fraction: float = 0.3,
-                 progress: bool = False) -> dict[str, Any]:
+                 progress: bool = False, untrained: Sequence[str] = (), held_out_per_scene: int = 3
+                 ) -> dict[str, Any]:
     """The protocol of the module docstring on the dataset at ``path``; JSON-able result."""
     t0 = time.perf_counter()
     data = featurize_dataset(load_dataset(path), progress=progress)
@@ -86,6 +96,11 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     moved = [e for e in init if construction_of(e.logical_form) not in plainish]
     init = [e for e in init if construction_of(e.logical_form) in plainish]
     train = train + moved
+    skipped = [e for e in train + init if construction_of(e.logical_form) in set(untrained)]
+    train = [e for e in train if e not in skipped]
+    held_out = [e for i, sid in enumerate(sorted(test_scenes))
+                for e in held_out_examples(np.random.default_rng([seed, i]), data.scene(sid),
+                                           held_out_per_scene, first_index=held_out_per_scene * i)]
     strategy = get_strategy(inference)
     model = bootstrap(data, list(DEFAULT_INITIAL), examples=init, beam=cfg.beam, seed=seed)
     add_closed_class(model.parser)
@@ -95,16 +110,19 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     OnlineEM(inference=strategy, passes=passes, seed=seed, new_classifiers=channels,
              progress=progress).fit(model, data, list(train) + list(init))
     joint = evaluate_by_construction(model, data, strategy, test)
+    held = evaluate_by_construction(model, data, strategy, held_out) if held_out else {}
     return {"data": str(path), "init": len(init), "train": len(train), "test": len(test),
-            "constructions_in_training": len(moved) + sum(construction_of(e.logical_form) not in plainish
-                                                          for e in train if e not in moved),
-            "joint": joint, "language_only": language_only, "passes": passes, "seed": seed,
-            "seconds": time.perf_counter() - t0}
+            "constructions_in_training": sum(construction_of(e.logical_form) not in plainish for e in train),
+            "untrained": sorted(set(untrained)), "left_out_of_training": len(skipped),
+            "joint": joint, "language_only": language_only, "held_out_phrasing": held,
+            "held_out_sentences": [[e.sentence, e.logical_form] for e in held_out],
+            "passes": passes, "seed": seed, "seconds": time.perf_counter() - t0}
 
 
 def summary_table(res: dict[str, Any]) -> str:
     """A markdown table: per construction, Joint and language-only F1 / exact set, and the
-    counts of no reading, refused inference and empty selections (Joint)."""
+    counts of no reading, refused inference and empty selections (Joint); then the Joint
+    scores on the held-out wordings."""
     lines = ["| construction | test examples | Joint F1 | Joint exact set | language-only F1 | "
              "language-only exact set | no reading | refused | empty |", "| --- | " + "--- | " * 8]
     order = ["plain", "relational", "negated", "count", "coordination", "superlative", "other", "between", "all"]
@@ -114,4 +132,13 @@ def summary_table(res: dict[str, Any]) -> str:
         lines.append(f"| {k} | {j['examples']} | {j['f1']:.2f} | {j['exact_set']:.2f} | "
                      f"{lang.get('f1', float('nan')):.2f} | {lang.get('exact_set', float('nan')):.2f} | "
                      f"{j['no_reading']} | {j['refused']} | {j['empty']} |")
+    held = res.get("held_out_phrasing") or {}
+    if held:
+        lines += ["", "Held-out wordings (gal_ppl.synth.counting.HELD_OUT_FRAMES), Joint:", "",
+                  "| construction | test examples | F1 | exact set | no reading | refused | empty |",
+                  "| --- | " + "--- | " * 6]
+        for k in [k for k in order if k in held] + sorted(set(held) - set(order)):
+            j = held[k]
+            lines.append(f"| {k} | {j['examples']} | {j['f1']:.2f} | {j['exact_set']:.2f} | "
+                         f"{j['no_reading']} | {j['refused']} | {j['empty']} |")
     return "\n".join(lines)

@@ -39,9 +39,20 @@ from typing import Any
 
 import torch
 
-from gal_ppl.grounding.coupled_eval import _CHUNK_ELEMENTS, _eval, _Evaluator, _lse, _rows_bits, _safe_log
+from gal_ppl.grounding.coupled_eval import (
+    _CHUNK_ELEMENTS,
+    _eval,
+    _Evaluator,
+    _lse,
+    _rows_bits,
+    _safe_log,
+    form_log_likelihood,
+    form_rows,
+    selection_log_probs_form,
+)
 from gal_ppl.grounding.coupled_plan import CoupledPlan, _plan, plan_form
 from gal_ppl.grounding.kernel import UnsupportedForm
+from gal_ppl.logic import And, E, Lam, Not, Or, canonical, count_parts, is_count, substitute
 
 __all__ = [
     "MAX_PIECES",
@@ -92,7 +103,6 @@ class CardinalPlan:
 
 def is_cardinal_form(z) -> bool:
     """Whether ``z`` uses ``count`` anywhere."""
-    from gal_ppl.logic import is_count
 
     return any(is_count(n) for n in z.walk())
 
@@ -100,7 +110,6 @@ def is_cardinal_form(z) -> bool:
 def plan_cardinal(z, classifiers: tuple[str, ...], relations: tuple[str, ...] = ()) -> CardinalPlan:
     """The :class:`CardinalPlan` of ``z`` (see the module docstring); UnsupportedForm when a count
     is not a conjunct of the description, or the pieces are too many."""
-    from gal_ppl.logic import And, E, Lam, Not, Or, canonical, count_parts, is_count, substitute
 
     form = canonical(z)
     if not isinstance(form, Lam) or form.var.vtype != E:
@@ -315,7 +324,6 @@ def plan_log_likelihood(plan, logits, relation_logits, object_ids, classifiers, 
     """``log P(G | z, O)`` by the plan's own method (cardinality DP or conditioning)."""
     if isinstance(plan, CardinalPlan):
         return cardinal_log_likelihood(plan, logits, relation_logits, object_ids, classifiers, relations, target)
-    from gal_ppl.grounding.coupled_eval import form_log_likelihood
 
     return form_log_likelihood(plan, logits, relation_logits, object_ids, classifiers, relations, target, max_cost)
 
@@ -324,7 +332,6 @@ def plan_selection_log_probs(plan, logits, relation_logits, object_ids, classifi
                              max_cost: float = math.inf) -> torch.Tensor:
     if isinstance(plan, CardinalPlan):
         return cardinal_selection_log_probs(plan, logits, relation_logits, object_ids, classifiers, relations, masks)
-    from gal_ppl.grounding.coupled_eval import selection_log_probs_form
 
     return selection_log_probs_form(plan, logits, relation_logits, object_ids, classifiers, relations, masks,
                                     max_cost)
@@ -334,7 +341,6 @@ def plan_selected_probs(plan, logits, relation_logits, object_ids, classifiers, 
     """``P(o ∈ z(w) | O)`` (|O|,) by the plan's own method."""
     if isinstance(plan, CardinalPlan):
         return cardinal_selected_probs(plan, logits, relation_logits, object_ids, classifiers, relations)
-    from gal_ppl.grounding.coupled_eval import form_rows
 
     acc = torch.zeros(len(object_ids), dtype=logits.dtype)
     with torch.no_grad():

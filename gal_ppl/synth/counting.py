@@ -33,8 +33,8 @@ from __future__ import annotations
 import numpy as np
 
 from gal_ppl.data.model import Example, Scene
+from gal_ppl.logic import Exists, Lam, Not, Or, canonical, is_count, is_neq, parse_lf
 from gal_ppl.synth import relational
-from gal_ppl.synth.attributes import ATTRIBUTES
 
 __all__ = [
     "BENCHMARK",
@@ -45,6 +45,7 @@ __all__ = [
     "attributes",
     "config",
     "construction_of",
+    "held_out_examples",
     "make_examples",
 ]
 
@@ -91,8 +92,6 @@ def construction_of(lf) -> str:
     """The construction of a logical form: ``count``, ``coordination``, ``other``, ``between``,
     ``superlative`` (a ``¬∃y.A(y) ∧ r(y,x)``, also the sides), ``relational``, ``negated`` or
     ``plain``."""
-    from gal_ppl.logic import Exists, Lam, Not, Or, canonical, is_count, is_neq, parse_lf
-
     z = canonical(parse_lf(lf) if isinstance(lf, str) else lf)
     nodes = list(z.walk())
     if any(is_count(n) for n in nodes):
@@ -130,13 +129,16 @@ def _named(*descs) -> tuple:
     return tuple(v for d in descs for v in d if v)
 
 
-def _construction(rng, scene: Scene, kind: str) -> tuple | None:
-    frame = FRAMES[kind][int(rng.integers(len(FRAMES[kind])))]
+def _construction(rng, scene: Scene, kind: str, frame: str | None = None) -> tuple | None:
+    """``(sentence, lf, G, words, named)`` of a description of construction ``kind`` in
+    ``frame`` (default: one of :data:`FRAMES` drawn), or None when none fits the scene."""
+    if frame is None:
+        frame = FRAMES[kind][int(rng.integers(len(FRAMES[kind])))]
     a = relational._draw_desc(rng, scene, allow_generic=False)
     words: dict[str, str] = {}
     if kind == "count":
         n = len(_fits(scene, a))
-        if n not in NUMBER_WORDS or (frame.startswith("both") and n != 2):
+        if n not in NUMBER_WORDS or ("both" in frame.split() and n != 2):
             return None
         text, words = _np(a, True)
         sentence = frame.format(N=NUMBER_WORDS[n], A=text)
@@ -159,7 +161,8 @@ def _construction(rng, scene: Scene, kind: str) -> tuple | None:
         ta, words = _np(a, False)
         sentence = frame.format(A=ta)
         lf = f"λx.{_cj(a, 'x')} ∧ ¬∃y.{_cj(a, 'y')} ∧ {rel}(y,x)"
-        words[frame.split()[1] if kind == "superlative" else " ".join(frame.split()[-3:])] = rel
+        words[next(w for w in frame.split() if w.endswith("most")) if kind == "superlative"
+              else " ".join(frame.split()[-3:])] = rel
         named = _named(a) + (rel,)
     elif kind == "other":
         b = relational._draw_desc(rng, scene)
@@ -223,12 +226,34 @@ def make_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: i
             made = None
         if made is None:
             continue
-        sentence, lf, g, words, named = made
-        seen.add(lf)
-        unary = [a for a in dict.fromkeys(named) if ATTRIBUTES.get(a)]
-        labels = {o.id: {a: o.has(a) for a in unary} for o in scene.objects}
-        out.append(Example(id=f"e{first_index + len(out):04d}", scene=scene.id, sentence=sentence,
-                           target=tuple(o for o in scene.object_ids if o in g), logical_form=lf,
-                           labels=labels, words=words, attributes=tuple(dict.fromkeys(named))))
+        seen.add(made[1])
+        out.append(relational.example_of(scene, f"e{first_index + len(out):04d}", made))
     return out
 
+
+def held_out_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: int = 0,
+                      max_tries: int = 60) -> list[Example]:
+    """Up to ``k`` distinct construction examples about ``scene`` worded by
+    :data:`HELD_OUT_FRAMES` (never by :data:`FRAMES`): each draws a held-out frame uniformly,
+    then retries a description in it as :func:`make_examples` does (a frame that fits the
+    scene nowhere gives way to another); ids ``h0000``, ... The logical
+    forms and targets are those of the same construction in the generator's wording, so a
+    parser that reads the new wording as the old one selects the same set."""
+    out: list[Example] = []
+    seen: set[str] = set()
+    per_frame = max(1, max_tries // max(k, 1))
+    for _ in range(3 * k):
+        if len(out) == k:
+            break
+        frame, kind = HELD_OUT_FRAMES[int(rng.integers(len(HELD_OUT_FRAMES)))]
+        made = None
+        for _ in range(per_frame):      # retried, so that the frames' shares hold (as make_examples)
+            made = _construction(rng, scene, kind, frame)
+            if made is not None and made[1] not in seen:
+                break
+            made = None
+        if made is None:
+            continue
+        seen.add(made[1])
+        out.append(relational.example_of(scene, f"h{first_index + len(out):04d}", made))
+    return out

@@ -27,6 +27,7 @@ import re
 import numpy as np
 
 from gal_ppl.data.model import Example, Scene
+from gal_ppl.logic import evaluate, parse_lf
 from gal_ppl.perception.relations import RELATION_CHANNEL, RELATIONS
 from gal_ppl.synth.attributes import ATTRIBUTES, COLORS, SHAPES, SURFACE_WORDS, plural
 
@@ -135,8 +136,6 @@ def _truth(scene: Scene, unsure_value: bool) -> dict:
 def target_of(lf: str, scene: Scene) -> frozenset[str] | None:
     """``G`` of logical form ``lf`` in ``scene``'s ground truth, or None when it depends on a
     pair too close to call."""
-    from gal_ppl.logic import evaluate, parse_lf
-
     z = parse_lf(lf)
     lo = evaluate(z, scene.object_ids, _truth(scene, False))
     hi = evaluate(z, scene.object_ids, _truth(scene, True))
@@ -218,11 +217,17 @@ def make_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: i
         made = _negated(rng, scene) if rng.random() < P_NEGATED else _relational(rng, scene)
         if made is None or made[1] in seen:
             continue
-        sentence, lf, g, words, named = made
-        seen.add(lf)
-        unary = [a for a in dict.fromkeys(named) if ATTRIBUTES.get(a)]
-        labels = {o.id: {a: o.has(a) for a in unary} for o in scene.objects}
-        out.append(Example(id=f"e{first_index + len(out):04d}", scene=scene.id, sentence=sentence,
-                           target=tuple(o for o in scene.object_ids if o in g), logical_form=lf,
-                           labels=labels, words=words, attributes=tuple(dict.fromkeys(named))))
+        seen.add(made[1])
+        out.append(example_of(scene, f"e{first_index + len(out):04d}", made))
     return out
+
+
+def example_of(scene: Scene, example_id: str, made: tuple) -> Example:
+    """The :class:`Example` of a drawn description ``made = (sentence, lf, G, words, named)``:
+    its target in scene order, and the scene's truth as labels for the named attributes."""
+    sentence, lf, g, words, named = made
+    unary = [a for a in dict.fromkeys(named) if ATTRIBUTES.get(a)]
+    labels = {o.id: {a: o.has(a) for a in unary} for o in scene.objects}
+    return Example(id=example_id, scene=scene.id, sentence=sentence,
+                   target=tuple(o for o in scene.object_ids if o in g), logical_form=lf,
+                   labels=labels, words=words, attributes=tuple(dict.fromkeys(named)))

@@ -87,6 +87,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
                  ) -> dict[str, Any]:
     """The protocol of the module docstring on the dataset at ``path``; JSON-able result."""
     t0 = time.perf_counter()
+    truth = load_dataset(path)      # the scenes' truth, for the held-out wordings' targets
     data = featurize_dataset(load_dataset(path), progress=progress)
     cfg = RelationsConfig(data=str(path), passes=passes, seed=seed, inference=inference,
                           test_fraction=test_fraction)
@@ -99,7 +100,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     skipped = [e for e in train + init if construction_of(e.logical_form) in set(untrained)]
     train = [e for e in train if e not in skipped]
     held_out = [e for i, sid in enumerate(sorted(test_scenes))
-                for e in held_out_examples(np.random.default_rng([seed, i]), data.scene(sid),
+                for e in held_out_examples(np.random.default_rng([seed, i]), truth.scene(sid),
                                            held_out_per_scene, first_index=held_out_per_scene * i)]
     strategy = get_strategy(inference)
     model = bootstrap(data, list(DEFAULT_INITIAL), examples=init, beam=cfg.beam, seed=seed)

@@ -25,7 +25,9 @@ when two or more objects fit ``A``; every target ``G`` is the form evaluated on 
 truth (:func:`gal_ppl.synth.relational.target_of`, which also drops forms that depend on a
 pair too close to call). :func:`construction_of` names a form's construction (for per-construction
 reports). The held-out phrasings (:data:`HELD_OUT_FRAMES`) were written apart from
-:data:`FRAMES`, for testing the parser on wordings the generator never uses.
+:data:`FRAMES` and are never used by :func:`make_examples`; :func:`held_out_examples` draws
+test statements in them (same forms and targets), which ``gal experiment counting`` scores
+apart from the benchmark's own.
 """
 
 from __future__ import annotations
@@ -204,22 +206,29 @@ def make_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: i
     :data:`P_CONSTRUCTION`; else negated or relational as in ``toys-relations``), then retries
     that kind until a description fits the scene, so the shares hold among the kept examples
     (a scene where no description of the kind fits gets another kind)."""
+    def pick():
+        if rng.random() < P_CONSTRUCTION:
+            kind = CONSTRUCTIONS[int(rng.integers(len(CONSTRUCTIONS)))]
+            return lambda: _construction(rng, scene, kind)
+        if rng.random() < relational.P_NEGATED:
+            return lambda: relational._negated(rng, scene)
+        return lambda: relational._relational(rng, scene)
+
+    return _draw_examples(scene, k, "e{:04d}", first_index, max(1, max_tries // max(k, 1)), pick)
+
+
+def _draw_examples(scene: Scene, k: int, id_format: str, first_index: int, tries: int, pick) -> list[Example]:
+    """Up to ``k`` examples with distinct forms: each calls ``pick()`` for a drawing function
+    (a kind or frame) and retries that function up to ``tries`` times until it gives a new
+    description (else that example is skipped), for at most ``3 k`` picks."""
     out: list[Example] = []
     seen: set[str] = set()
-    per_kind = max(1, max_tries // max(k, 1))
     for _ in range(3 * k):
         if len(out) == k:
             break
-        u = rng.random()
-        if u < P_CONSTRUCTION:
-            kind = CONSTRUCTIONS[int(rng.integers(len(CONSTRUCTIONS)))]
-            draw = lambda kind=kind: _construction(rng, scene, kind)      # noqa: E731
-        elif rng.random() < relational.P_NEGATED:
-            draw = lambda: relational._negated(rng, scene)      # noqa: E731
-        else:
-            draw = lambda: relational._relational(rng, scene)   # noqa: E731
+        draw = pick()
         made = None
-        for _ in range(per_kind):
+        for _ in range(tries):
             made = draw()
             if made is not None and made[1] not in seen:
                 break
@@ -227,7 +236,7 @@ def make_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: i
         if made is None:
             continue
         seen.add(made[1])
-        out.append(relational.example_of(scene, f"e{first_index + len(out):04d}", made))
+        out.append(relational.example_of(scene, id_format.format(first_index + len(out)), made))
     return out
 
 
@@ -239,21 +248,8 @@ def held_out_examples(rng: np.random.Generator, scene: Scene, k: int, first_inde
     scene nowhere gives way to another); ids ``h0000``, ... The logical
     forms and targets are those of the same construction in the generator's wording, so a
     parser that reads the new wording as the old one selects the same set."""
-    out: list[Example] = []
-    seen: set[str] = set()
-    per_frame = max(1, max_tries // max(k, 1))
-    for _ in range(3 * k):
-        if len(out) == k:
-            break
+    def pick():
         frame, kind = HELD_OUT_FRAMES[int(rng.integers(len(HELD_OUT_FRAMES)))]
-        made = None
-        for _ in range(per_frame):      # retried, so that the frames' shares hold (as make_examples)
-            made = _construction(rng, scene, kind, frame)
-            if made is not None and made[1] not in seen:
-                break
-            made = None
-        if made is None:
-            continue
-        seen.add(made[1])
-        out.append(relational.example_of(scene, f"h{first_index + len(out):04d}", made))
-    return out
+        return lambda: _construction(rng, scene, kind, frame)
+
+    return _draw_examples(scene, k, "h{:04d}", first_index, max(1, max_tries // max(k, 1)), pick)

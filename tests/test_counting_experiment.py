@@ -9,6 +9,8 @@ import json
 import torch
 
 from gal_ppl.cli import main
+from gal_ppl.data.io import load_dataset
+from gal_ppl.perception import featurize_dataset
 from gal_ppl.synth.benchmark import generate_benchmark
 from gal_ppl.synth.counting import HELD_OUT_FRAMES
 
@@ -29,7 +31,11 @@ def test_experiment_counting_on_a_tiny_set(tmp_path, capsys):
     n_held = len(res["held_out_sentences"])
     assert n_held > 0 and held["all"]["examples"] == n_held
     frames = {f.split("{")[0].split()[0] for f, _ in HELD_OUT_FRAMES if not f.startswith("{")}
-    assert all(s.split()[0] in frames | {"an"} or " and " in s for s, _ in res["held_out_sentences"])
+    assert all(s.split()[0] in frames | {"an"} or " and " in s for s, _, _ in res["held_out_sentences"])
+    # their targets name the featurised segments (s0, s1, ...), as the benchmark's examples do,
+    # not the ground-truth objects (o1, ...) they were drawn on
+    segments = {o.id for sc in featurize_dataset(load_dataset(data)).scenes.values() for o in sc.objects}
+    assert all(t and set(t) <= segments for _, _, t in res["held_out_sentences"])
     for part in (res["joint"], held):
         for row in part.values():
             assert 0.0 <= row["f1"] <= 1.0 and 0.0 <= row["exact_set"] <= 1.0

@@ -15,7 +15,8 @@ As :mod:`gal_ppl.experiments.relations` (supervised start on the training exampl
 Besides the benchmark's own test statements (``joint``), every test scene is described again
 in the held-out wordings (:func:`gal_ppl.synth.counting.held_out_examples`, written apart from
 the generator's frames; ``held_out_per_scene`` of them per scene, seeded by ``seed`` and the
-scene's position), scored separately (``held_out_phrasing``).
+scene's position, drawn on the scene's truth and featurised with the benchmark's examples so
+that their targets name the segments), scored separately (``held_out_phrasing``).
 
 Every test example is scored per construction (``plain``, ``relational``, ``negated`` and
 the constructions of ``gal_ppl.synth.counting.CONSTRUCTIONS``): micro P/R/F1, the exact-set
@@ -28,6 +29,7 @@ from __future__ import annotations
 import time
 from collections import defaultdict
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -87,8 +89,16 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
                  ) -> dict[str, Any]:
     """The protocol of the module docstring on the dataset at ``path``; JSON-able result."""
     t0 = time.perf_counter()
-    truth = load_dataset(path)      # the scenes' truth, for the held-out wordings' targets
-    data = featurize_dataset(load_dataset(path), progress=progress)
+    raw = load_dataset(path)
+    # the held-out wordings about every scene (drawn on its truth), featurised with the rest so
+    # that their targets name the segments; only the test scenes' are used, never in training
+    drawn = [e for i, sid in enumerate(sorted(raw.scenes))
+             for e in held_out_examples(np.random.default_rng([seed, i]), raw.scene(sid),
+                                        held_out_per_scene, first_index=held_out_per_scene * i)]
+    data = featurize_dataset(replace(raw, examples=list(raw.examples) + drawn), progress=progress)
+    held_ids = {e.id for e in drawn}
+    held_all = [e for e in data.examples if e.id in held_ids]
+    data = replace(data, examples=[e for e in data.examples if e.id not in held_ids])
     cfg = RelationsConfig(data=str(path), passes=passes, seed=seed, inference=inference,
                           test_fraction=test_fraction)
     (test_scenes,), _ = scene_folds(data, cfg)
@@ -99,9 +109,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     train = train + moved
     skipped = [e for e in train + init if construction_of(e.logical_form) in set(untrained)]
     train = [e for e in train if e not in skipped]
-    held_out = [e for i, sid in enumerate(sorted(test_scenes))
-                for e in held_out_examples(np.random.default_rng([seed, i]), truth.scene(sid),
-                                           held_out_per_scene, first_index=held_out_per_scene * i)]
+    held_out = [e for e in held_all if e.scene in test_scenes]
     strategy = get_strategy(inference)
     model = bootstrap(data, list(DEFAULT_INITIAL), examples=init, beam=cfg.beam, seed=seed)
     add_closed_class(model.parser)
@@ -116,7 +124,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
             "constructions_in_training": sum(construction_of(e.logical_form) not in plainish for e in train),
             "untrained": sorted(set(untrained)), "left_out_of_training": len(skipped),
             "joint": joint, "language_only": language_only, "held_out_phrasing": held,
-            "held_out_sentences": [[e.sentence, e.logical_form] for e in held_out],
+            "held_out_sentences": [[e.sentence, e.logical_form, list(e.target)] for e in held_out],
             "passes": passes, "seed": seed, "seconds": time.perf_counter() - t0}
 
 

@@ -58,21 +58,9 @@ CHAIN = "λx.shape(x,block) ∧ ∃y.left_of(x,y) ∧ shape(y,ball) ∧ ∃z.beh
 
 def _draw_target(problem, seed):
     """``G = z(w)`` for a world drawn from ``P(w|O) P(r|O)`` (the beam's first form)."""
-    from gal_ppl.logic import evaluate
+    from gal_ppl.grounding.families import draw_target
 
-    g = torch.Generator().manual_seed(seed)
-    ids = problem.object_ids
-    m = len(ids)
-    w = torch.rand(problem.logits.shape, generator=g, dtype=torch.float64) < torch.sigmoid(problem.logits)
-    truth = {(c, ids[o]): bool(w[o, k]) for o in range(m) for k, c in enumerate(problem.classifiers)}
-    if problem.relations:
-        r = torch.rand(problem.relation_logits.shape, generator=g, dtype=torch.float64) < torch.sigmoid(
-            problem.relation_logits)
-        for j, name in enumerate(problem.relations):
-            for a in range(m):
-                for b in range(m):
-                    truth[(name, ids[a], ids[b])] = bool(r[a, b, j]) and a != b
-    return problem.with_target(sorted(evaluate(problem.logical_forms[0], ids, truth)))
+    return draw_target(problem, seed)
 
 
 def small_g_problem(m, seed, max_g=5):
@@ -93,27 +81,11 @@ def small_g_problem(m, seed, max_g=5):
 
 
 def confident_scene(form, m, seed, classifiers, relations):
-    """Sections 2-3: toys-like confident classifier outputs (module docstring), G from the model."""
-    from gal_ppl.grounding import GroundingProblem
-    from gal_ppl.logic import parse_lf
+    """Sections 2-3: toys-like confident classifier outputs
+    (:func:`gal_ppl.grounding.families.confident_problem`), G from the model."""
+    from gal_ppl.grounding.families import confident_problem
 
-    g = torch.Generator().manual_seed(seed)
-    k = len(classifiers)
-    truth = torch.rand(m, k, generator=g) < 1 / 6
-    mag = 6.0 + 8.0 * torch.rand(m, k, generator=g, dtype=torch.float64)
-    logits = torch.where(truth, mag, -mag)
-    unsure = torch.rand(m, k, generator=g) < 0.03
-    logits = torch.where(unsure, torch.randn(m, k, generator=g, dtype=torch.float64), logits)
-    u = torch.rand(m, generator=g, dtype=torch.float64)
-    v = torch.rand(m, generator=g, dtype=torch.float64)
-    rels = []
-    for name in relations:
-        a, b = (u, u) if name == "left_of" else (v, v)
-        rels.append(20.0 * (b[None, :] - a[:, None]))
-    p = GroundingProblem([parse_lf(form)], torch.zeros(1, dtype=torch.float64), list(classifiers), logits,
-                         [f"o{i}" for i in range(m)], relations=list(relations),
-                         relation_logits=torch.stack(rels, -1))
-    return _draw_target(p, seed)
+    return confident_problem(form, m, seed, classifiers, relations)
 
 
 # --------------------------------------------------------------------------- ProbLog

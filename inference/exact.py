@@ -50,7 +50,17 @@ from gal_ppl.grounding.coupled_plan import MAX_COST, plan_beam
 from gal_ppl.grounding.kernel import UnsupportedForm as _Unsupported
 from gal_ppl.grounding.lifted_eval import selected_probs
 from gal_ppl.grounding.lifted_form import analyse_form
-from gal_ppl.grounding.plan import BOUND_TOL, EXACT_CHEAP_COST, METHODS, FormPlan, evaluate_lifted, plan_lifted
+from gal_ppl.grounding.plan import (
+    BOUND_TOL,
+    BOUNDED_METHODS,
+    EXACT_CHEAP_COST,
+    METHODS,
+    FormPlan,
+    evaluate_lifted,
+    plan_chain,
+    plan_lifted,
+    plan_rows,
+)
 from gal_ppl.inference.base import (
     InferenceStrategy,
     Posterior,
@@ -73,8 +83,10 @@ class ExactStrategy(InferenceStrategy):
     - max_cost: the largest :meth:`cost` (tensor elements per form) attempted for forms that
       couple objects; beyond it :class:`UnsupportedProblem`.
     - method: ``"auto"`` (per form the cheaper of conditioning and lifted inclusion-exclusion),
-      ``"condition"`` (always conditioning) or ``"lifted"`` (always lifted; a form the
-      planner's rules do not take is refused).
+      ``"condition"`` (always conditioning), ``"lifted"`` (always lifted; a form the
+      planner's rules do not take is refused) or ``"rows"`` (lifted by conditioning on the
+      quantified objects' rows, :mod:`gal_ppl.grounding.lifted_rows`, even where the ``x``-side
+      expansion would do).
     - bound_tol: the largest ``log(upper/lower)`` of a bounded lifted answer (and the largest
       estimated relative rounding error of the signed sum).
     """
@@ -155,16 +167,10 @@ class ExactStrategy(InferenceStrategy):
             if cond is None:
                 raise UnsupportedProblem(f"the exact strategy cannot handle this beam: {why_c}")
             return cond
-        lifted, why = None, "the pointed-at set G is unknown"
-        if target is not None:
-            try:
-                lifted = plan_lifted(z, problem.logits, problem.classifiers, target, m, self.bound_tol,
-                                     self.max_cost, relations=problem.relations)
-            except UnsupportedForm as exc:
-                why = f"unsafe for the planner's rules: {exc}"
-        if self.method == "lifted":
+        lifted, why = self._lifted_candidate(problem, z, target)
+        if self.method in ("lifted", "rows"):
             if lifted is None:
-                raise UnsupportedProblem(f"exact:method=lifted does not take logical form {i} ({z}): {why}")
+                raise UnsupportedProblem(f"exact:method={self.method} does not take logical form {i} ({z}): {why}")
             return lifted
         if lifted is None:
             if cond is None:
@@ -173,15 +179,37 @@ class ExactStrategy(InferenceStrategy):
             return cond
         if cond is None:
             return lifted
-        exact = [p for p in (cond, lifted) if p.method != "lifted-bounded" and p.cost <= self.max_cost]
+        exact = [p for p in (cond, lifted) if p.method not in BOUNDED_METHODS and p.cost <= self.max_cost]
         best = min(exact, key=lambda p: p.cost) if exact else None
-        if best is not None and (best.cost <= EXACT_CHEAP_COST or lifted.method != "lifted-bounded"):
+        if best is not None and (best.cost <= EXACT_CHEAP_COST or lifted.method not in BOUNDED_METHODS):
             return best
         best = min((cond, lifted), key=lambda p: p.cost)
         if best.cost > self.max_cost:
             best.note = (f"conditioning {cond.note} = {cond.cost:.3g}; lifted ({'; '.join(lifted.rules)}) "
                          f"= {lifted.cost:.3g}")
         return best
+
+    def _lifted_candidate(self, problem, z, target) -> tuple[FormPlan | None, str]:
+        """The lifted plan of form ``z`` (x-side expansion; a two-level chain; conditioning on the
+        quantified rows where the x-side expansion costs more than ``max_cost``), or ``(None, why)``."""
+        m = problem.num_objects
+        if target is None:
+            return None, "the pointed-at set G is unknown"
+        try:
+            lifted = plan_lifted(z, problem.logits, problem.classifiers, target, m, self.bound_tol,
+                                 self.max_cost, relations=problem.relations)
+        except UnsupportedForm as exc:
+            why = f"unsafe for the planner's rules: {exc}"
+            try:
+                return plan_chain(z, m, problem.classifiers, problem.relations), why
+            except UnsupportedForm as exc2:
+                return None, f"{why}; not a two-level chain: {exc2}"
+        if self.method == "rows" and lifted.method in ("lifted", "lifted-bounded"):
+            lifted = plan_rows(lifted, m, "forced (exact:method=rows)")
+        elif lifted.method in ("lifted", "lifted-bounded") and lifted.cost > self.max_cost:
+            lifted = plan_rows(lifted, m, f"{lifted.expanded} uncertain objects cost {lifted.cost:.3g} > "
+                                          f"max_cost {self.max_cost:.3g}")
+        return lifted, ""
 
     def supports(self, problem: GroundingProblem) -> bool:
         return self.cost(problem) <= self.max_cost
@@ -238,7 +266,7 @@ class ExactStrategy(InferenceStrategy):
                 except _Unsupported as exc:
                     cplans = cplans or self._plans(problem)
                     ccost = cplans[i].cost(m)
-                    if self.method == "lifted" or ccost > self.max_cost:
+                    if self.method in ("lifted", "rows") or ccost > self.max_cost:
                         raise UnsupportedProblem(f"{exc}; conditioning costs {ccost:.3g} "
                                                  f"(max_cost {self.max_cost:.3g})") from exc
                     plans[i] = FormPlan(p.form, "conditioning", ("conditioning on the shared atoms",), ccost,
@@ -286,7 +314,7 @@ class ExactStrategy(InferenceStrategy):
         else:
             methods = sorted({q.method for q in plans})
             diag = {"strategy": self.name, "method": "+".join(methods), "cost": max(q.cost for q in plans),
-                    "log_bound": float(sum(q.log_bound for q in plans if q.method == "lifted-bounded")),
+                    "log_bound": float(sum(q.log_bound for q in plans if q.method in BOUNDED_METHODS)),
                     "forms": [q.as_dict() for q in plans]}
         return Posterior(z=z, w=w, log_likelihood=ll.detach(), diagnostics=diag, r=r)
 

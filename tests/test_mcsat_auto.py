@@ -54,20 +54,19 @@ def test_compare_cli_says_not_converged(capsys):
 def test_an_exact_refusal_at_evaluation_goes_to_the_next_rung(monkeypatch):
     """Exact's cost is an estimate made before evaluation: a bounded lifted plan ("the cube left
     of a red ball", confident cube classifiers) fits ``max_cost``, but its bound is not met until
-    it conditions on more objects, which costs more than ``max_cost``: exact refuses only as it
-    evaluates; auto then answers by MC-SAT and says why. (Last round's case, |G| = |O| = 20,
-    refused because the signed sum cancelled; the positive recursion now answers it exactly.)"""
-    import sys
-    from pathlib import Path
-
+    it conditions on more objects, which costs more than ``max_cost``; conditioning on the
+    quantified rows instead (the fallback) is held to 5 rows here, too few: exact refuses only
+    as it evaluates; auto then answers by MC-SAT and says why. (Last round's case, |G| = |O| =
+    20, refused because the signed sum cancelled; the positive recursion now answers it exactly.)"""
+    from gal_ppl.grounding import lifted_rows
     from gal_ppl.grounding import plan as planmod
+    from gal_ppl.grounding.families import confident_problem
     from gal_ppl.inference import UnsupportedProblem
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from coupled_scale import UNSAFE, _scaled, confident_scene
-
     monkeypatch.setattr(planmod, "EXACT_CHEAP_COST", 1.0)        # bounds even at this small size
-    p = _scaled(confident_scene(UNSAFE, 16, 3, ["ball", "cube", "red"], ["left_of"]), 2.5)
+    monkeypatch.setattr(lifted_rows, "MAX_ROWS", 5)              # and the rows fallback cannot finish
+    p = confident_problem("λx.shape(x,cube) ∧ ∃y.left_of(x,y) ∧ color(y,red) ∧ shape(y,ball)", 16, 3,
+                          ["ball", "cube", "red"], ["left_of"], scale=2.5)
     opts = {"max_cost": 10000.0}
     exact = get_strategy("exact", **opts)
     assert exact.cost(p) <= 10000.0

@@ -11,6 +11,11 @@ set ``G`` *sampled from the model itself* (a form from ``P(z|x)``, a world from
 - ``relation``: relational ``∃`` (``λx.∃y.left_of(x,y) ∧ color(y,red)``), which couple every
   object through the shared ``color(y, red)``;
 - ``mixed``: all three kinds in one beam.
+
+:func:`confident_problem` draws a scene with *confident* classifier outputs, as a trained
+classifier gives them (toys-like: ``±(6..14)`` logits, a few uncertain), for the lifted
+planner's unsafe forms and chains (tests and ``benchmarks/coupled_scale.py``);
+:func:`draw_target` draws ``G`` from the model for any problem.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import torch
 from gal_ppl.errors import GalError
 from gal_ppl.grounding.problem import GroundingProblem
 
-__all__ = ["FAMILIES", "family_forms", "generate_problem"]
+__all__ = ["FAMILIES", "confident_problem", "draw_target", "family_forms", "generate_problem"]
 
 FAMILIES: dict[str, tuple[str, ...]] = {
     "unary": ("λx.color(x,red) ∧ shape(x,cube)", "λx.color(x,red)", "λx.shape(x,cube)",
@@ -54,7 +59,7 @@ def generate_problem(family: str, num_objects: int, seed: int = 0,
     ``forms`` overrides the family's forms (relations are then the two above, classifiers
     ``blue cube red``).
     """
-    from gal_ppl.logic import classifiers_of, evaluate, parse_lf, relations_of
+    from gal_ppl.logic import classifiers_of, parse_lf, relations_of
 
     if not isinstance(num_objects, int) or num_objects < 1:
         raise GalError(f"num_objects must be a positive integer, got {num_objects!r}")
@@ -80,13 +85,52 @@ def generate_problem(family: str, num_objects: int, seed: int = 0,
     problem = GroundingProblem(lfs, log_prior, used_c, logits, ids, relations=used_r,
                                relation_logits=rel)
     i = int(torch.multinomial(log_prior.exp(), 1, generator=g))
-    w = torch.rand(m, len(used_c), generator=g, dtype=torch.float64) < torch.sigmoid(logits)
+    return draw_target(problem, g, i)
+
+
+def draw_target(problem: GroundingProblem, g: torch.Generator | int, form: int = 0) -> GroundingProblem:
+    """``problem`` with ``G = z(w)`` for form ``form`` and a world ``w`` (and relations ``r``)
+    drawn from ``P(w|O) P(r|O)`` with generator ``g`` (or a seed)."""
+    from gal_ppl.logic import evaluate
+
+    if isinstance(g, int):
+        g = torch.Generator().manual_seed(g)
+    ids, m = problem.object_ids, problem.num_objects
+    used_c, rel = problem.classifiers, problem.relation_logits
+    w = torch.rand(problem.logits.shape, generator=g, dtype=torch.float64) < torch.sigmoid(problem.logits)
     truth: dict[tuple[str, ...], bool] = {(c, ids[o]): bool(w[o, k]) for o in range(m) for k, c in enumerate(used_c)}
-    if rel is not None:
-        r = torch.rand(m, m, len(used_r), generator=g, dtype=torch.float64) < torch.sigmoid(rel)
-        for j, name in enumerate(used_r):
+    if rel is not None and problem.relations:
+        r = torch.rand(rel.shape, generator=g, dtype=torch.float64) < torch.sigmoid(rel)
+        for j, name in enumerate(problem.relations):
             for a in range(m):
                 for b in range(m):
                     truth[(name, ids[a], ids[b])] = bool(r[a, b, j]) and a != b
-    selected = evaluate(lfs[i], ids, truth)
-    return problem.with_target(sorted(selected))
+    return problem.with_target(sorted(evaluate(problem.logical_forms[form], ids, truth)))
+
+
+def confident_problem(form: str, num_objects: int, seed: int, classifiers: Sequence[str],
+                      relations: Sequence[str], scale: float = 1.0) -> GroundingProblem:
+    """One form over a scene with confident classifier outputs: each object has each attribute
+    with probability 1/6, its logit ``±(6..14)`` (3% of the atoms instead an uncertain ``N(0, 1)``),
+    all multiplied by ``scale``; ``left_of`` from random positions ``u`` (logit ``20 (u_b - u_a)``),
+    any other relation likewise from a second coordinate; ``G`` drawn from the model."""
+    from gal_ppl.logic import parse_lf
+
+    g = torch.Generator().manual_seed(seed)
+    m, k = num_objects, len(classifiers)
+    truth = torch.rand(m, k, generator=g) < 1 / 6
+    mag = 6.0 + 8.0 * torch.rand(m, k, generator=g, dtype=torch.float64)
+    logits = torch.where(truth, mag, -mag)
+    unsure = torch.rand(m, k, generator=g) < 0.03
+    logits = torch.where(unsure, torch.randn(m, k, generator=g, dtype=torch.float64), logits)
+    u = torch.rand(m, generator=g, dtype=torch.float64)
+    v = torch.rand(m, generator=g, dtype=torch.float64)
+    rels = [20.0 * ((u if name == "left_of" else v)[None, :] - (u if name == "left_of" else v)[:, None])
+            for name in relations]
+    p = GroundingProblem([parse_lf(form)], torch.zeros(1, dtype=torch.float64), list(classifiers), logits * scale,
+                         [f"o{i}" for i in range(m)], relations=list(relations),
+                         relation_logits=torch.stack(rels, -1) if rels else None)
+    # G drawn from the unscaled model (as the benchmark always did)
+    q = GroundingProblem(p.logical_forms, p.log_prior, p.classifiers, logits, p.object_ids,
+                         relations=p.relations, relation_logits=p.relation_logits)
+    return p.with_target(draw_target(q, seed).target)

@@ -32,7 +32,9 @@ from typing import Any
 
 import torch
 
+from gal_ppl.grounding import lifted_rows
 from gal_ppl.grounding.kernel import UnsupportedForm
+from gal_ppl.grounding.lifted_chain import analyse_chain, chain_cost, chain_log_likelihood
 from gal_ppl.grounding.lifted_eval import (
     expansion_cost,
     lifted_log_likelihood,
@@ -42,9 +44,13 @@ from gal_ppl.grounding.lifted_eval import (
 )
 from gal_ppl.grounding.lifted_form import LiftedForm, analyse_form
 
-__all__ = ["BOUND_TOL", "EXACT_CHEAP_COST", "METHODS", "FormPlan", "evaluate_lifted", "plan_lifted"]
+__all__ = ["BOUNDED_METHODS", "BOUND_TOL", "EXACT_CHEAP_COST", "METHODS", "FormPlan", "evaluate_lifted", "plan_chain",
+           "plan_lifted", "plan_rows"]
 
-METHODS = ("auto", "condition", "lifted")
+#: the lifted methods whose answer is a certified bound (exact when log_bound is 0)
+BOUNDED_METHODS = ("lifted-bounded", "lifted-rows", "lifted-chain")
+
+METHODS = ("auto", "condition", "lifted", "rows")
 #: default largest log(upper / lower) of a bounded answer, and largest estimated rounding error
 BOUND_TOL = 1e-9
 #: an exact expansion this cheap (tensor elements) is preferred to any bound
@@ -73,13 +79,15 @@ class FormPlan:
     dominant: dict = field(default_factory=dict)
     expanded: int = 0
     lifted: LiftedForm | None = None
+    chain: Any = None
+    rows: int = 0
     _mu: dict = field(default_factory=dict, repr=False, compare=False)        # dominant object -> remainder
     _options: list | None = field(default=None, repr=False, compare=False)   # the option table, once made
 
     def as_dict(self) -> dict[str, Any]:
         return {"form": self.form, "method": self.method, "rules": list(self.rules), "cost": self.cost,
                 "log_bound": self.log_bound, "note": self.note, "expanded_objects": self.expanded,
-                "bounded_objects": len(self.bounded) + len(self.dominant)}
+                "bounded_objects": len(self.bounded) + len(self.dominant), "rows": self.rows}
 
 
 def _rules(lf: LiftedForm, options, target, expand, bounded, dominant) -> tuple[str, ...]:
@@ -169,13 +177,96 @@ def plan_lifted(z, logits, classifiers, target: torch.Tensor, num_objects: int,
     return plan
 
 
+ROWS_RULES = ("independent join (ψ's atoms per pair, given b_y)",
+              "conditioning on the quantified objects' rows b_y (given them every object is independent)",
+              "rows enumerated most probable first; the rest bounded by their prior mass")
+
+
+def plan_rows(plan: FormPlan, num_objects: int, why: str = "") -> FormPlan:
+    """The same form planned by conditioning on the quantified side
+    (:mod:`gal_ppl.grounding.lifted_rows`): for the unsafe forms whose ``x``-side is uncertain.
+    Its cost (per row: |O|^2 x classes x ∃s) times the rows, known after evaluation."""
+    lf = plan.lifted
+    assert lf is not None, "a lifted plan carries its LiftedForm"
+    per_row = float(num_objects) ** 2 * 2 ** len(lf.yunary) * max(lf.q, 1)
+    return FormPlan(plan.form, "lifted-rows", ROWS_RULES, per_row, lifted=lf,
+                    note=f"x-side expansion: {why}" if why else "")
+
+
+def plan_chain(z, num_objects: int, classifiers, relations=None) -> FormPlan:
+    """The :class:`FormPlan` of a two-level chain (:mod:`gal_ppl.grounding.lifted_chain`), or
+    UnsupportedForm."""
+    cf = analyse_chain(z)
+    need = [c for c in cf.inner.yunary + cf.outer.local + cf.outer.yunary if not c.startswith("__")]
+    missing = [c for c in need if c not in classifiers]
+    if missing:
+        raise UnsupportedForm(f"logical form {z} reads classifier {missing[0]!r}, which the problem has no logits for")
+    if relations is not None:
+        rmiss = [r for lf in (cf.inner, cf.outer) for pj in lf.pairs for r, _ in pj if r not in relations]
+        if rmiss:
+            raise UnsupportedForm(f"logical form {z} reads relation {rmiss[0]!r}, which the problem has no "
+                                  f"relation logits for")
+    rules = ("inner ∃z as a derived unary atom D(y): independent across y given the z rows",
+             "conditioning on the inner rows b_z, most probable first (the rest bounded by their mass)",
+             "outer form given P(D | b_z): conditioning on its quantified rows b_y")
+    return FormPlan(str(z), "lifted-chain", rules, chain_cost(cf, num_objects), chain=cf)
+
+
+def _evaluate_rows(plan: FormPlan, logits, relation_logits, classifiers, relations, target, num_objects, tol):
+    g = int(target.sum())
+    max_rows = lifted_rows.MAX_ROWS
+    try:
+        if plan.method == "lifted-chain":
+            val = chain_log_likelihood(plan.chain, logits, relation_logits, classifiers, relations, target, tol,
+                                       max_rows)
+        else:
+            assert plan.lifted is not None, "a rows plan carries its LiftedForm"
+            val = lifted_rows.rows_log_likelihood(plan.lifted, logits, relation_logits, classifiers, relations,
+                                                  target, tol, max_rows)
+    except UnsupportedForm as exc:
+        raise UnsupportedForm(f"{plan.method} for {plan.form} (|G| = {g}, |O| = {num_objects}): {exc}; "
+                              f"cost > {max_rows} rows x {plan.cost:.3g}") from exc
+    if val.log_ratio > tol:
+        raise UnsupportedForm(f"{plan.method} for {plan.form} (|G| = {g}, |O| = {num_objects}): log(upper/lower) = "
+                              f"{val.log_ratio:.3g} > {tol:.2g} after {val.rows} rows")
+    plan.log_bound = val.log_ratio
+    plan.rows = val.rows
+    plan.cost = plan.cost * val.rows
+    plan.rules = (*tuple(r for r in plan.rules if not r.startswith("summed:")),
+                  f"summed: {val.rows} rows, cost limit {val.cost_limit:.3g} nats, prior mass left {val.tail:.2g}")
+    return val.log_lower, plan
+
+
 def evaluate_lifted(plan: FormPlan, logits, relation_logits, classifiers, relations, target,
                     num_objects: int, tol: float = BOUND_TOL, max_cost: float = math.inf):
     """``(log P(G|z,O) or its certified lower bound, plan)``: the plan evaluated; when the bound
     ``log(upper/lower)`` exceeds ``tol`` the dominant-option objects with the largest relative
     remainder are moved to the expansion (conditioned on) and it is evaluated again, until the
     bound holds; UnsupportedForm when that would cost more than ``max_cost`` (the message names
-    the form, ``|G|``, ``|O|`` and the cost) or the signed sum cancels beyond ``tol``."""
+    the form, ``|G|``, ``|O|`` and the cost) or the signed sum cancels beyond ``tol``. A
+    ``lifted-rows`` or ``lifted-chain`` plan is evaluated by its module; a ``lifted-bounded`` one
+    that cannot meet ``tol`` within ``max_cost`` tries conditioning on the quantified rows
+    before it refuses."""
+    if plan.method in ("lifted-rows", "lifted-chain"):
+        return _evaluate_rows(plan, logits, relation_logits, classifiers, relations, target, num_objects, tol)
+    if plan.method == "lifted-bounded":
+        try:
+            return _evaluate_x_side(plan, logits, relation_logits, classifiers, relations, target, num_objects, tol,
+                                    max_cost)
+        except UnsupportedForm as exc:
+            rows = plan_rows(plan, num_objects, str(exc))
+            try:
+                out = _evaluate_rows(rows, logits, relation_logits, classifiers, relations, target, num_objects, tol)
+            except UnsupportedForm as exc2:
+                raise UnsupportedForm(f"{exc}; {exc2}") from exc2
+            plan.__dict__.update(rows.__dict__)
+            return out
+    return _evaluate_x_side(plan, logits, relation_logits, classifiers, relations, target, num_objects, tol, max_cost)
+
+
+def _evaluate_x_side(plan: FormPlan, logits, relation_logits, classifiers, relations, target,
+                     num_objects: int, tol: float, max_cost: float):
+    """:func:`evaluate_lifted` for the expansion over the ``x`` side (plan_lifted's plans)."""
     lf = plan.lifted
     assert lf is not None, "a lifted plan carries its LiftedForm"
     g = int(target.sum())

@@ -241,8 +241,11 @@ def section_relation(args):
 
 def _plan_line(post):
     f = post.diagnostics["forms"][0]
-    return f"{f['method']}, expanded {f['expanded_objects']}, bounded {f['bounded_objects']}, log(upper/lower) " \
-           f"{f['log_bound']:.2g}; rules: {'; '.join(f['rules'])}{'; ' + f['note'] if f['note'] else ''}"
+    rows = f" ({f['rows']} rows)" if f.get("rows") else ""
+    return (f"{f['method']}{rows}, expanded {f['expanded_objects']}, bounded {f['bounded_objects']}, "
+            f"log(upper/lower) {f['log_bound']:.2g}; rules: {'; '.join(f['rules'])}"
+            f"{'; ' + f['note'] if f['note'] else ''}")
+
 
 
 def _scaled(problem, scale):
@@ -314,72 +317,79 @@ def toys_scene(form, m, seed, table):
     return _draw_target(p, seed)
 
 
-def section_unsafe(args):
+def _timed_post(spec, prob, repeats):
+    """``(posterior, wall, cpu)`` of ``get_strategy(spec).posterior`` (medians), or the refusal."""
     from gal_ppl.inference import UnsupportedProblem, get_strategy
 
+    try:
+        return timed_cpu(lambda: get_strategy(spec).posterior(prob), repeats)
+    except UnsupportedProblem as exc:
+        return exc, math.nan, math.nan
+
+
+def _unsafe_line(label, spec, prob, repeats):
+    post, wall, cpu = _timed_post(spec, prob, repeats)
+    g = int(prob.target.sum())
+    if isinstance(post, Exception):
+        return f"   {label} {spec}: |G| = {g}: refused: {str(post)[:260]}"
+    ok = "met" if cpu <= 0.5 and post.diagnostics["forms"][0]["log_bound"] <= 1e-9 else "MISSED"
+    return (f"   {label} {spec}: |G| = {g}: {wall * 1000:.0f} ms wall, {cpu * 1000:.0f} ms CPU (target <= 500 ms "
+            f"within 1e-9: {ok}); {_plan_line(post)}")
+
+
+def section_unsafe(args):
     toys_form = UNSAFE.replace("ball", "sphere")
     table = toys_logits(args.toys_cache)
     cube = torch.sigmoid(torch.as_tensor(table["logits"], dtype=torch.float64)[:, 0])
-    truth = torch.as_tensor(table["truth"])[:, 0]
+    truth = torch.as_tensor(table["truth"])
+    rs = truth[:, 1] & truth[:, 2]
+    lg = torch.as_tensor(table["logits"], dtype=torch.float64)
+    t = torch.sigmoid(lg[:, 1]) * torch.sigmoid(lg[:, 2])
     print(f"\n2. {toys_form}, 50 objects, a trained toys classifier's outputs ({len(cube)} held-out objects; "
-          f"P(cube) of the non-cubes: median {float(cube[~truth].median()):.2g}, max {float(cube[~truth].max()):.2g}; "
-          f"{load()})")
-    for seed in range(args.seed, args.seed + 3):
+          f"P(cube) of the non-cubes: median {float(cube[~truth[:, 0]].median()):.2g}, max "
+          f"{float(cube[~truth[:, 0]].max()):.2g}; P(red ∧ sphere) of the others: median {float(t[~rs].median()):.2g}, "
+          f"90% {float(t[~rs].quantile(0.9)):.2g}; {load()})")
+    for seed in range(args.seed, args.seed + args.unsafe_seeds):
         prob = toys_scene(toys_form, 50, seed, table)
-        unsel = ~prob.target
         pc = torch.sigmoid(prob.logits[:, 0])
-        unsure = int(((pc > 1e-9) & (pc < 1 - 1e-9) & unsel).sum())
-        for tol in (1e-9, 1e-3):
-            spec = f"exact:bound_tol={tol:g}"
-            try:
-                post, t = timed(lambda: get_strategy(spec).posterior(prob), 1)
-                print(f"   seed {seed} {spec}: |G| = {int(prob.target.sum())}, {unsure} unselected objects with "
-                      f"P(cube) in (1e-9, 1 - 1e-9): {t * 1000:.1f} ms; {_plan_line(post)}", flush=True)
-            except UnsupportedProblem as exc:
-                print(f"   seed {seed} {spec}: |G| = {int(prob.target.sum())}, {unsure} uncertain unselected "
-                      f"objects: refused: {str(exc)[:220]}", flush=True)
+        pt = torch.sigmoid(prob.logits[:, 1]) * torch.sigmoid(prob.logits[:, 2])
+        unsel = ~prob.target
+        x_unc = int(((pc > 1e-9) & (pc < 1 - 1e-9) & unsel).sum())
+        y_unc = int(((pt > 1e-9) & (pt < 1 - 1e-9)).sum())
+        y_mid = int(((pt > 1e-3) & (pt < 1 - 1e-3)).sum())
+        print(f"   seed {seed}: uncertain at 1e-9: {x_unc} unselected cube(x) atoms, {y_unc} red∧sphere(y) rows "
+              f"({y_mid} of them in (1e-3, 1 - 1e-3))")
+        for spec in ("exact", "exact:bound_tol=1e-3"):
+            print(_unsafe_line(f"seed {seed}", spec, prob, args.repeats), flush=True)
     print(f"\n   {UNSAFE}, 50 objects, synthetic confident classifier outputs (x scale: logits multiplied)")
     for seed in range(args.seed, args.seed + 3):
         base = confident_scene(UNSAFE, 50, seed, ["ball", "cube", "red"], ["left_of"])
-        for scale, tol in ((1.0, 1e-9), (2.5, 1e-9), (1.0, 1e-3), (2.5, 1e-3)):
-            prob = _scaled(base, scale)
-            spec = f"exact:bound_tol={tol:g}"
-            try:
-                post, t = timed(lambda: get_strategy(spec).posterior(prob), args.repeats)
-                print(f"   seed {seed} x{scale} {spec}: |G| = {int(prob.target.sum())}: {t * 1000:.1f} ms; "
-                      f"{_plan_line(post)}", flush=True)
-            except UnsupportedProblem as exc:
-                print(f"   seed {seed} x{scale} {spec}: |G| = {int(prob.target.sum())}: refused: {str(exc)[:160]}")
+        for scale in (1.0, 2.5):
+            print(_unsafe_line(f"seed {seed} x{scale}", "exact", _scaled(base, scale), args.repeats), flush=True)
 
 
 def section_chain(args):
-    from gal_ppl.inference import UnsupportedProblem, get_strategy
-
-    print(f"\n3. {CHAIN}, 20 objects, confident classifier outputs")
-    for seed in range(args.seed, args.seed + 2):
+    print(f"\n3. {CHAIN}, 20 objects, confident classifier outputs ({load()})")
+    for seed in range(args.seed, args.seed + args.chain_seeds):
         prob = confident_scene(CHAIN, 20, seed, ["ball", "block", "cube", "red"], ["behind", "left_of"])
-        t0 = time.perf_counter()
-        try:
-            post = get_strategy("exact").posterior(prob)
-            print(f"   seed {seed}: {time.perf_counter() - t0:.2f} s; {_plan_line(post)}")
-        except UnsupportedProblem as exc:
-            dt = time.perf_counter() - t0
-            print(f"   seed {seed}: |G| = {int(prob.target.sum())}: refused after {dt:.2f} s: {exc}")
+        print(_unsafe_line(f"seed {seed}", "exact", prob, args.repeats), flush=True)
+    print("   conditioning on this form: refused from 6 objects (2^42 rows; tests/test_lifted_chain.py checks "
+          "conditioning at 4 objects and world enumeration at 3-7)")
 
 
 def section_model(args):
     from gal_ppl.grounding.families import generate_problem
-    from gal_ppl.inference import UnsupportedProblem, get_strategy
 
-    print(f"\n4. {RELATION}, G drawn from the model as grounding/families.py draws it")
+    print(f"\n4. {RELATION}, G drawn from the model as grounding/families.py draws it ({load()})")
     for m in (20, 50):
-        prob = generate_problem("custom", m, seed=args.seed, forms=[RELATION])
-        g = int(prob.target.sum())
-        try:
-            post, t = timed(lambda: get_strategy("exact").posterior(prob), 1)
-            print(f"   {m} objects, |G| = {g}: {t:.2f} s; {_plan_line(post)}")
-        except UnsupportedProblem as exc:
-            print(f"   {m} objects, |G| = {g}: refused: {exc}")
+        for seed in range(args.seed, args.seed + 2):
+            prob = generate_problem("custom", m, seed=seed, forms=[RELATION])
+            g = int(prob.target.sum())
+            post, wall, cpu = _timed_post("exact", prob, 1)
+            if isinstance(post, Exception):
+                print(f"   {m} objects seed {seed}, |G| = {g}: refused after the plan: {str(post)[:300]}")
+            else:
+                print(f"   {m} objects seed {seed}, |G| = {g}: {wall:.2f} s wall, {cpu:.2f} s CPU; {_plan_line(post)}")
 
 
 def section_stability(args):
@@ -434,6 +444,8 @@ if __name__ == "__main__":
     ap.add_argument("--problog-max", type=int, default=16, help="largest |O| given to ProbLog")
     ap.add_argument("--mcsat", nargs="*", default=[], help="MC-SAT strategy specs to compare (section 1)")
     ap.add_argument("--stability", action="store_true", help="also |G| = 20 against extended precision")
+    ap.add_argument("--unsafe-seeds", type=int, default=6, help="toys scenes in section 2")
+    ap.add_argument("--chain-seeds", type=int, default=4, help="scenes in section 3")
     ap.add_argument("--toys-cache", default="~/.cache/gal-ppl/coupled_scale_toys_logits.json",
                     help="where the trained toys classifier's outputs are cached (section 2)")
     main(ap.parse_args())

@@ -20,8 +20,9 @@ search over subsets of ``O`` (the problem's own target is ignored). What the cod
   (``exact`` gives each parse's MAP set), the empty set, and the sets
   ``{o : P(o ∈ G) ≥ t}`` for every distinct marginal ``t`` when marginals are available.
   From each start, all single-object flips are scored and the best improving one taken
-  until none improves (at most ``4 |O|`` moves). The best set found wins; this is a local
-  optimum, not a certificate.
+  until none improves, then the best improving swap (one object out, one in), and flips again,
+  until neither improves (at most ``4 |O|`` moves). The best set found wins; this is a local
+  optimum under both moves, not a certificate (``Prediction.diagnostics["optimum"]`` says so).
 """
 
 from __future__ import annotations
@@ -65,18 +66,20 @@ def search_selection(strategy, problem: GroundingProblem, max_exhaustive: int = 
             if marginals is None:
                 acc += (scores.exp()[:, None] * masks).sum(0)
         method, scored = "exhaustive", 2 ** m
+        optimum = "global (every subset scored)"
         if marginals is None:
             marginals = acc
     else:
         best_mask, best_score, scored = _local_search(strategy, problem, marginals)
         method = "local-search"
+        optimum = "local (single flips and swaps from each start)"
     selected = [o for o, keep in zip(problem.object_ids, best_mask.tolist(), strict=True) if keep]
     if math.isfinite(best_score):
         z = strategy.posterior(problem.with_target(best_mask)).z
     else:
         z = torch.zeros_like(problem.log_prior.detach())
     return Prediction(selected=selected, mask=best_mask, log_prob=best_score, z=z,
-                      marginals=marginals, method=method, diagnostics={"sets_scored": scored})
+                      marginals=marginals, method=method, diagnostics={"sets_scored": scored, "optimum": optimum})
 
 
 def _predict_from_rows(strategy, problem: GroundingProblem, rows, max_nodes: int | None) -> Prediction:
@@ -222,6 +225,11 @@ def _branch_and_bound(lw: np.ndarray, log_in: np.ndarray, log_out: np.ndarray, m
 
 
 def _local_search(strategy, problem, marginals, extra=()):
+    """Hill climbing (module docstring): from each start, the best improving single-object flip
+    until none improves; then the best improving *swap* (one object in, one out, which keeps
+    ``|G|``: the move that single flips cannot make without passing through a worse set), and
+    single flips again, until neither improves (at most ``4 |O|`` moves a start). A local
+    optimum under both moves."""
     starts = _candidates(strategy, problem, marginals) + list(extra)
     m = problem.num_objects
     unique = {tuple(s.tolist()): s for s in starts}
@@ -233,12 +241,30 @@ def _local_search(strategy, problem, marginals, extra=()):
         scored += 1
         for _ in range(4 * m):
             neighbours = mask[None, :] ^ flips
+            inside, outside = torch.nonzero(mask).flatten(), torch.nonzero(~mask).flatten()
+            if len(inside) and len(outside):
+                swaps = mask[None, :].repeat(len(inside) * len(outside), 1)
+                a = inside.repeat_interleave(len(outside))
+                b = outside.repeat(len(inside))
+                r = torch.arange(len(a))
+                swaps[r, a] = False
+                swaps[r, b] = True
+            else:
+                swaps = torch.zeros(0, m, dtype=torch.bool)
             scores = strategy.selection_log_probs(problem, neighbours)
             scored += m
             j = int(scores.argmax())
-            if not scores[j] > score:
+            if scores[j] > score:
+                mask, score = neighbours[j], float(scores[j])
+                continue
+            if not len(swaps):
                 break
-            mask, score = neighbours[j], float(scores[j])
+            sw = strategy.selection_log_probs(problem, swaps)
+            scored += len(swaps)
+            j = int(sw.argmax())
+            if not sw[j] > score:
+                break
+            mask, score = swaps[j], float(sw[j])
         if best_mask is None or score > best_score:
             best_mask, best_score = mask, score
     return best_mask, best_score, scored

@@ -69,6 +69,7 @@ from gal_ppl.inference.base import (
     require_target,
     zero_posterior,
 )
+from gal_ppl.inference.predict import search_selection
 
 __all__ = ["PREDICT_SET_COST", "ExactStrategy"]
 
@@ -204,11 +205,12 @@ class ExactStrategy(InferenceStrategy):
                 return plan_chain(z, m, problem.classifiers, problem.relations), why
             except UnsupportedForm as exc2:
                 return None, f"{why}; not a two-level chain: {exc2}"
+        data = (problem.logits, problem.relation_logits, problem.classifiers, problem.relations, self.bound_tol)
         if self.method == "rows" and lifted.method in ("lifted", "lifted-bounded"):
-            lifted = plan_rows(lifted, m, "forced (exact:method=rows)")
+            lifted = plan_rows(lifted, m, "forced (exact:method=rows)", *data)
         elif lifted.method in ("lifted", "lifted-bounded") and lifted.cost > self.max_cost:
             lifted = plan_rows(lifted, m, f"{lifted.expanded} uncertain objects cost {lifted.cost:.3g} > "
-                                          f"max_cost {self.max_cost:.3g}")
+                                          f"max_cost {self.max_cost:.3g}", *data)
         return lifted, ""
 
     def supports(self, problem: GroundingProblem) -> bool:
@@ -455,8 +457,6 @@ class ExactStrategy(InferenceStrategy):
         ``method`` says so). Infeasible coupling forms are refused up front. ``max_exhaustive``
         is the common signature's; the branch and bound does not need it."""
         if self.lifted_prediction(problem):
-            from gal_ppl.inference.predict import search_selection
-
             problem.info.pop("_lifted_unscored", None)
             pred = search_selection(self, problem, max_exhaustive=min(max_exhaustive, 10), max_nodes=max_nodes)
             if pred.method != "exhaustive":

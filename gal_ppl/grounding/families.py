@@ -26,6 +26,7 @@ import torch
 
 from gal_ppl.errors import GalError
 from gal_ppl.grounding.problem import GroundingProblem
+from gal_ppl.logic import classifiers_of, evaluate, parse_lf, relations_of
 
 __all__ = ["FAMILIES", "confident_problem", "draw_target", "family_forms", "generate_problem"]
 
@@ -59,8 +60,6 @@ def generate_problem(family: str, num_objects: int, seed: int = 0,
     ``forms`` overrides the family's forms (relations are then the two above, classifiers
     ``blue cube red``).
     """
-    from gal_ppl.logic import classifiers_of, parse_lf, relations_of
-
     if not isinstance(num_objects, int) or num_objects < 1:
         raise GalError(f"num_objects must be a positive integer, got {num_objects!r}")
     texts = list(forms) if forms is not None else list(family_forms(family))
@@ -91,8 +90,6 @@ def generate_problem(family: str, num_objects: int, seed: int = 0,
 def draw_target(problem: GroundingProblem, g: torch.Generator | int, form: int = 0) -> GroundingProblem:
     """``problem`` with ``G = z(w)`` for form ``form`` and a world ``w`` (and relations ``r``)
     drawn from ``P(w|O) P(r|O)`` with generator ``g`` (or a seed)."""
-    from gal_ppl.logic import evaluate
-
     if isinstance(g, int):
         g = torch.Generator().manual_seed(g)
     ids, m = problem.object_ids, problem.num_objects
@@ -114,8 +111,6 @@ def confident_problem(form: str, num_objects: int, seed: int, classifiers: Seque
     with probability 1/6, its logit ``±(6..14)`` (3% of the atoms instead an uncertain ``N(0, 1)``),
     all multiplied by ``scale``; ``left_of`` from random positions ``u`` (logit ``20 (u_b - u_a)``),
     any other relation likewise from a second coordinate; ``G`` drawn from the model."""
-    from gal_ppl.logic import parse_lf
-
     g = torch.Generator().manual_seed(seed)
     m, k = num_objects, len(classifiers)
     truth = torch.rand(m, k, generator=g) < 1 / 6

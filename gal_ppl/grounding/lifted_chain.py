@@ -183,6 +183,6 @@ def chain_log_likelihood(cf: ChainForm, logits, relation_logits, classifiers, re
 
 
 def chain_cost(cf: ChainForm, num_objects: int) -> float:
-    """A rough cost before evaluation: ``|O|^3`` tensor elements per inner row (an outer
-    evaluation), the number of rows unknown until enumerated (reported after evaluation)."""
+    """The tensor elements held at once: a chunk of inner rows x |O|^2 (their ``P(D | b_z)``)
+    plus one outer evaluation's chunk; the number of rows is known after evaluation."""
     return float(num_objects) ** 3 * 2 ** (len(cf.inner.yunary) + len(cf.outer.yunary))

@@ -57,7 +57,9 @@ import numpy as np
 import torch
 
 from gal_ppl.grounding.kernel import safe_logsumexp
+from gal_ppl.grounding.lifted_dp import MATRIX_BITS, coverage_log_sum, object_state_weights
 from gal_ppl.grounding.lifted_form import LiftedForm, _bits, _bool
+from gal_ppl.logic import App, atom_key
 
 __all__ = [
     "CHUNK_TERMS",
@@ -102,8 +104,6 @@ def _psi_log_not(lf: LiftedForm, j: int, logits, relation_logits, classifiers, r
                  positive: bool = False) -> torch.Tensor:
     """``log(1 - P(ψ_j(x, y) | b_y))`` (|O|, |O|, 2^{k_y}), relation atoms false on the diagonal
     (``positive``: ``log P(ψ_j(x, y) | b_y)`` instead)."""
-    from gal_ppl.logic import App, atom_key
-
     ex = lf.exists[j]
     x = lf.form.var
     m, dtype = logits.shape[0], logits.dtype
@@ -196,8 +196,6 @@ def expansion_cost(options, expand: list[int], m: int, nb: int, q: int) -> float
     x the tracked objects where the recursion steps bit by bit (more than
     :data:`~gal_ppl.grounding.lifted_dp.MATRIX_BITS` of them: each ``y`` touches every state once
     per bit)."""
-    from gal_ppl.grounding.lifted_dp import MATRIX_BITS
-
     terms = 1.0
     for x in expand:
         terms *= len(options[x])
@@ -313,8 +311,6 @@ def _expand_positive(lf: LiftedForm, coeffs, L, logpb, options, fixed: dict[int,
                      drop: set[int], gx):
     """The same sum as :func:`_expand` by the positive coverage recursion
     (:func:`gal_ppl.grounding.lifted_dp.coverage_log_sum`): ``(log Σ, rounding estimate, states)``."""
-    from gal_ppl.grounding.lifted_dp import coverage_log_sum
-
     m, nb = logpb.shape
     dtype = logpb.dtype
     tb = _bits(2 ** lf.q, lf.q)
@@ -380,8 +376,6 @@ def lifted_log_likelihood(lf: LiftedForm, logits, relation_logits, classifiers, 
     fixed_a = {**fixed, **dominant}
     positive = not signed and not witness
     if positive:
-        from gal_ppl.grounding.lifted_dp import object_state_weights
-
         gx = object_state_weights(lf, lpa, target)
         val, rel_error, terms = _expand_positive(lf, coeffs, L, logpb, options, fixed_a, expand, bounded, gx)
         kappa = 1.0

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from gal_ppl.grounding.kernel import UnsupportedForm
+from gal_ppl.logic import And, App, Const, E, Exists, Lam, LogicError, Not, Or, Var, atom_key, canonical
 
 __all__ = ["LiftedForm", "analyse_form"]
 
@@ -57,8 +58,6 @@ class LiftedForm:
 
 def _bool(e, env, rows: int):
     """Truth of ``e`` (boolean numpy array over rows) with atoms and ∃ nodes looked up in env."""
-    from gal_ppl.logic import And, Not, Or
-
     if e in env:
         return env[e]
     if isinstance(e, And):
@@ -84,8 +83,6 @@ def _bits(n: int, width: int) -> np.ndarray:
 def analyse_form(z) -> LiftedForm:
     """The :class:`LiftedForm` of ``z``, or :class:`UnsupportedForm` saying which shape the
     lifted method does not take (then the form is *unsafe* for it: the planner conditions)."""
-    from gal_ppl.logic import And, App, Const, E, Exists, Lam, LogicError, Not, Or, Var, atom_key, canonical
-
     form = canonical(z)
     if not isinstance(form, Lam) or form.var.vtype != E:
         raise UnsupportedForm(f"{z} is not of the form λx.φ(x) over entities")

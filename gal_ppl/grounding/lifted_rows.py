@@ -47,8 +47,8 @@ from gal_ppl.grounding.lifted_dp import object_state_weights
 from gal_ppl.grounding.lifted_eval import _log_pb, _psi_log_not, local_probs
 from gal_ppl.grounding.lifted_form import LiftedForm, _bits
 
-__all__ = ["COST_STEP", "MAX_ROWS", "MAX_STEP", "RowsValue", "class_logp", "enumerate_sum", "log_witness",
-           "merge_rows", "row_classes", "rows_log_likelihood", "rows_sum", "safe_log"]
+__all__ = ["CHUNK", "COST_STEP", "MAX_ROWS", "MAX_STEP", "RowsValue", "class_logp", "enumerate_sum", "log_witness",
+           "merge_rows", "prior_rows", "row_classes", "rows_log_likelihood", "rows_sum", "safe_log"]
 
 #: the largest number of row assignments enumerated for one form (then the planner refuses)
 MAX_ROWS = 200_000
@@ -57,7 +57,7 @@ COST_STEP = 1.5
 #: ... and by at most this much a round
 MAX_STEP = 3.0
 #: rows evaluated at once
-_CHUNK = 4096
+CHUNK = 4096
 
 
 @dataclass
@@ -179,8 +179,8 @@ def _row_terms(logpc, Lflat, logg, g, rows):
     q = len(Lflat)
     ebits = _bits(2 ** q, q)
     offs = (torch.arange(m) * nc)[None, :]
-    for s in range(0, rows.shape[0], _CHUNK):
-        r = rows[s:s + _CHUNK] + offs
+    for s in range(0, rows.shape[0], CHUNK):
+        r = rows[s:s + CHUNK] + offs
         oh = torch.zeros(r.shape[0], m * nc, dtype=logpc.dtype)
         oh.scatter_(1, r, 1.0)
         lpr = oh @ lpflat                                                           # (N,)
@@ -287,6 +287,28 @@ def _next_limit(limit: float, history: list, log_ratio: float, tol: float) -> fl
         if slope > 0:
             return limit + min(max(COST_STEP, (r1 - math.log(tol)) / slope + 0.25), MAX_STEP)
     return limit + COST_STEP
+
+
+def prior_rows(logpc: torch.Tensor, tol: float, max_rows: int = MAX_ROWS) -> int | None:
+    """A lower bound on the assignments :func:`enumerate_sum` sums before ``log(upper/lower) <=
+    tol``, from the prior alone (no evaluation): since ``lower <= X_max``, the bound is at least
+    ``log1p(R)``, so at least the assignments that bring the prior mass left ``R`` to
+    ``expm1(tol)`` are needed. None when that is more than ``max_rows`` (the plan refuses before
+    it evaluates)."""
+    enum = _Enumerator(logpc)
+    lpd = logpc.detach()
+    best_lp = float(lpd.max(1).values.sum())
+    target = math.expm1(tol)
+    limit = 0.0
+    while True:
+        got = enum.within(limit, max_rows)
+        if got is None:
+            return None
+        _, costs = got
+        lmass = min(best_lp + float(np.logaddexp.reduce(-costs)), 0.0)
+        if -math.expm1(lmass) <= target or len(costs) == 0 or not len(enum.cost) or limit > float(enum.cost.sum()):
+            return len(costs)
+        limit += 2 * COST_STEP
 
 
 def rows_log_likelihood(lf: LiftedForm, logits, relation_logits, classifiers, relations, target: torch.Tensor,

@@ -32,7 +32,7 @@ from typing import Any
 
 import torch
 
-from gal_ppl.grounding import lifted_rows
+from gal_ppl.grounding import lifted_eval, lifted_rows
 from gal_ppl.grounding.kernel import UnsupportedForm
 from gal_ppl.grounding.lifted_chain import analyse_chain, chain_cost, chain_log_likelihood
 from gal_ppl.grounding.lifted_eval import (
@@ -182,15 +182,33 @@ ROWS_RULES = ("independent join (ψ's atoms per pair, given b_y)",
               "rows enumerated most probable first; the rest bounded by their prior mass")
 
 
-def plan_rows(plan: FormPlan, num_objects: int, why: str = "") -> FormPlan:
+def plan_rows(plan: FormPlan, num_objects: int, why: str = "", logits=None, relation_logits=None,
+              classifiers=None, relations=None, tol: float = BOUND_TOL) -> FormPlan:
     """The same form planned by conditioning on the quantified side
     (:mod:`gal_ppl.grounding.lifted_rows`): for the unsafe forms whose ``x``-side is uncertain.
-    Its cost (per row: |O|^2 x classes x ∃s) times the rows, known after evaluation."""
+    Its cost (what ``max_cost`` limits, as for conditioning: the tensor elements held at once)
+    is a chunk of rows x |O| x (|O| x classes); the rows are summed in chunks, their number
+    (``FormPlan.rows``, at most ``MAX_ROWS``) known after evaluation. Before evaluation (given
+    the logits) :func:`~gal_ppl.grounding.lifted_rows.prior_rows` counts the rows the prior
+    mass alone needs, a lower bound: past ``MAX_ROWS`` the cost is inf and the plan is refused
+    before it is tried."""
     lf = plan.lifted
     assert lf is not None, "a lifted plan carries its LiftedForm"
     per_row = float(num_objects) ** 2 * 2 ** len(lf.yunary) * max(lf.q, 1)
-    return FormPlan(plan.form, "lifted-rows", ROWS_RULES, per_row, lifted=lf,
-                    note=f"x-side expansion: {why}" if why else "")
+    need = 1
+    if logits is not None:
+        with torch.no_grad():
+            L = [lifted_eval._psi_log_not(lf, j, logits.detach(), None if relation_logits is None else
+                                          relation_logits.detach(), classifiers, relations) for j in range(lf.q)]
+            logpc, _ = lifted_rows.merge_rows(lifted_eval._log_pb(lf, logits.detach(), classifiers), L)
+            got = lifted_rows.prior_rows(logpc, tol, lifted_rows.MAX_ROWS)
+        need = got if got is not None else math.inf
+    note = f"x-side expansion: {why}" if why else ""
+    if need == math.inf:
+        note = (f"{note}; " if note else "") + (f"the prior mass alone needs more than {lifted_rows.MAX_ROWS} "
+                                                f"rows for {tol:.2g}")
+    cost = math.inf if need == math.inf else per_row * min(need, lifted_rows.CHUNK)
+    return FormPlan(plan.form, "lifted-rows", ROWS_RULES, cost, lifted=lf, note=note)
 
 
 def plan_chain(z, num_objects: int, classifiers, relations=None) -> FormPlan:
@@ -231,9 +249,10 @@ def _evaluate_rows(plan: FormPlan, logits, relation_logits, classifiers, relatio
                               f"{val.log_ratio:.3g} > {tol:.2g} after {val.rows} rows")
     plan.log_bound = val.log_ratio
     plan.rows = val.rows
-    plan.cost = plan.cost * val.rows
+    plan.cost = float(num_objects) ** 2 * val.classes * min(val.rows, lifted_rows.CHUNK)
     plan.rules = (*tuple(r for r in plan.rules if not r.startswith("summed:")),
-                  f"summed: {val.rows} rows, cost limit {val.cost_limit:.3g} nats, prior mass left {val.tail:.2g}")
+                  f"summed: {val.rows} rows (work {float(num_objects) ** 2 * val.classes * val.rows:.3g}), "
+                  f"cost limit {val.cost_limit:.3g} nats, prior mass left {val.tail:.2g}")
     return val.log_lower, plan
 
 

@@ -195,7 +195,7 @@ def plan_rows(plan: FormPlan, num_objects: int, why: str = "", logits=None, rela
     lf = plan.lifted
     assert lf is not None, "a lifted plan carries its LiftedForm"
     per_row = float(num_objects) ** 2 * 2 ** len(lf.yunary) * max(lf.q, 1)
-    need = 1
+    need: float = 1
     if logits is not None:
         with torch.no_grad():
             L = [lifted_eval._psi_log_not(lf, j, logits.detach(), None if relation_logits is None else

@@ -85,8 +85,8 @@ def test_refusal_names_the_form_G_O_and_the_cost(monkeypatch):
     with pytest.raises(UnsupportedProblem) as exc:
         get_strategy("exact:method=rows").posterior(p)
     msg = str(exc.value)
-    assert "shape(x,cube)" in msg and f"|G| = {int(p.target.sum())}" in msg and "|O| = 20" in msg
-    assert "cost" in msg and "3 assignments" in msg
+    assert "shape(x,cube)" in msg and f"|G| = {int(p.target.sum())}" in msg and "over 20 objects" in msg
+    assert "cost" in msg and "more than 3 rows" in msg        # refused before it evaluates (prior_rows)
 
 
 def test_row_classes_merge_rows_with_the_same_truth():

@@ -8,6 +8,7 @@ Run: ``.venv/bin/python benchmarks/lifted_rows_timing.py``
 
 from __future__ import annotations
 
+import argparse
 import os
 import statistics
 import sys
@@ -48,4 +49,5 @@ def main():
 
 
 if __name__ == "__main__":
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
     main()

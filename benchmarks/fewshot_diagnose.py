@@ -10,6 +10,11 @@ false positives and negatives, with the true attributes of the false positives o
 channel; and the word's top lexeme per draw (the reading the parser settled on).
 
     .venv/bin/python benchmarks/fewshot_diagnose.py --attributes red,orange,purple --draws 2
+    .venv/bin/python benchmarks/fewshot_diagnose.py --exclusivity 0,1,3,10   # tune the prior's weight
+
+``--exclusivity`` runs the whole diagnosis once per weight of mutual exclusivity in a new
+classifier's prior (:data:`gal_ppl.learning.fewshot.EXCLUSIVITY`, which the page's learner
+reads): how that default was chosen, on these validation scenes only.
 """
 
 from __future__ import annotations
@@ -29,6 +34,15 @@ from fewshot_teaching import COLOURS, SENTENCE, eligible_scenes, extension, mode
 
 
 def main(args) -> None:
+    from gal_ppl.learning import fewshot  # noqa: PLC0415  torch off the --help path
+
+    for w in [float(v) for v in args.exclusivity.split(",") if v] or [fewshot.EXCLUSIVITY]:
+        fewshot.EXCLUSIVITY = w
+        print(f"mutual exclusivity weight {w:g}")
+        diagnose(args)
+
+
+def diagnose(args) -> None:
     import torch
 
     torch.set_num_threads(1)
@@ -94,5 +108,6 @@ if __name__ == "__main__":
     ap.add_argument("--judge", type=int, default=20, help="validation scenes judged per draw")
     ap.add_argument("--colour-lessons", type=int, default=3)
     ap.add_argument("--shape-lessons", type=int, default=5)
+    ap.add_argument("--exclusivity", default="", help="weights of mutual exclusivity to try (default: the learner's)")
     ap.add_argument("--out", default=None, help="cache folder (shared with fewshot_teaching.py)")
     main(ap.parse_args())

@@ -218,3 +218,28 @@ def test_standardised_features_are_kept_per_tensor_but_never_stale():
     with torch.no_grad():
         bank.weight["red"].add_(1.0)                                        # weights are read every call
     assert torch.equal(bank.logits({"color": x}, ["red"]).detach(), _plain_logits(bank, {"color": x}, ["red"]))
+
+
+def test_constant_feature_gets_the_channel_floor_not_a_huge_scale(tmp_path):
+    """A feature no training object varies on (an empty histogram bin) is standardised with
+    STD_FLOOR times the channel's median spread, so a new object's value there stays on the
+    scale of the others (it was 1/1e-6 before); exemplars of the positives are kept and saved."""
+    from gal_ppl.perception.classifiers import EXEMPLARS, STD_FLOOR, floored_std
+
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(300, 4))
+    x[:, 2] = 0.25                                   # no spread at all
+    y = (x[:, 0] > 0).astype(float)
+    bank = ClassifierBank().fit({"red": (x, y)}, channel_of={"red": "color"})
+    spread = np.unique(x, axis=0).std(0)
+    typical = np.median(spread[spread > 1e-12])
+    assert float(bank.std["color"][2]) == pytest.approx(STD_FLOOR * typical)
+    assert np.allclose(bank.std["color"].numpy()[[0, 1, 3]], spread[[0, 1, 3]])
+    new = np.array([[0.0, 0.0, 0.35, 0.0]])         # 0.1 off the constant
+    z = (new - bank.mean["color"].numpy()) / bank.std["color"].numpy()
+    assert abs(z[0, 2]) < 0.1 / (STD_FLOOR * typical) + 1e-9 and abs(z[0, 2]) < 100
+    assert np.array_equal(floored_std(np.zeros(3)), np.full(3, STD_FLOOR))   # nothing spreads: 1.0 scale
+    ex = bank.exemplars_["red"]
+    assert ex.shape == (EXEMPLARS, 4) and bool((ex[:, 0] > 0).all())       # positives only
+    back = ClassifierBank.load(bank.save(tmp_path / "classifiers.json"))
+    assert torch.equal(back.exemplars_["red"], ex)

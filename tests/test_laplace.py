@@ -135,3 +135,43 @@ def test_channel_prior_from_known_classifiers():
     bank.add("NEW1", "shape")
     p2 = channel_prior(bank, "shape", exclude=["NEW1", "s"], fallback_variance=2.0)
     assert torch.allclose(1 / torch.diagonal(p2.precision), torch.full((3,), 2.0, dtype=DT))
+
+
+def test_exclusive_prior_is_the_laplace_fit_on_the_known_exemplars_as_negatives():
+    """exclusive_prior = the Laplace posterior of the prior times the exemplars labelled 0,
+    each block weighing ``weight`` in all; a new classifier under it leans away from them."""
+    from gal_ppl.learning.laplace import exclusive_prior
+
+    x, _, prior = _data(seed=3)
+    a, b = x[:4] + 2.0, x[4:10] - 2.0
+    got = exclusive_prior(prior, [a, b], weight=3.0)
+    s = torch.cat([torch.full((4,), 0.75, dtype=DT), torch.full((6,), 0.5, dtype=DT)])
+    want = fit_laplace(torch.cat([a, b]), torch.zeros(10, dtype=DT), prior, weights=s)
+    assert torch.allclose(got.mean, want.mean) and torch.allclose(got.precision, want.precision)
+    assert float((augment(a) @ got.mean).mean()) < float((augment(a) @ prior.mean).mean())
+    assert exclusive_prior(prior, [a], weight=0.0) is prior and exclusive_prior(prior, []) is prior
+    with pytest.raises(GalError, match="exclusivity"):
+        exclusive_prior(prior, [a], weight=-1.0)
+
+
+def test_scaled_prior_scales_the_weights_covariance_and_stays_positive_definite():
+    """scaled_prior(P, s) is the law of (sqrt(s) w, b): its covariance is the prior's with the
+    weight block times s and the weight-bias block times sqrt(s); a full (non-diagonal)
+    precision stays positive definite at any scale (dividing the weight block alone did not)."""
+    from gal_ppl.learning.laplace import scaled_prior
+
+    g = torch.Generator().manual_seed(5)
+    a = torch.randn(4, 4, generator=g, dtype=DT)
+    cov = a @ a.T + 0.05 * torch.eye(4, dtype=DT)
+    cov[:3, 3] = cov[3, :3] = 0.95 * cov[:3, 3].sign() * torch.sqrt(cov[3, 3] * torch.diagonal(cov)[:3]) / 2
+    prior = GaussianPrior(torch.zeros(4, dtype=DT), torch.linalg.inv(cov))
+    for s in (1.0, 4.0, 64.0, 1e4):
+        got = torch.linalg.inv(scaled_prior(prior, s).precision)
+        want = cov.clone()
+        want[:3, :3] *= s
+        want[:3, 3] *= math.sqrt(s)
+        want[3, :3] *= math.sqrt(s)
+        assert torch.allclose(got, want, rtol=1e-8, atol=1e-8)
+        assert float(torch.linalg.eigvalsh(scaled_prior(prior, s).precision).min()) > 0
+    diag = isotropic_prior(3, 0.5, bias_variance=2.0)
+    assert torch.allclose(scaled_prior(diag, 4.0).precision, torch.diag(torch.tensor([0.5, 0.5, 0.5, 0.5], dtype=DT)))

@@ -19,7 +19,9 @@ Liang & Klein 2009: keep the evidence, re-solve the M-step):
    and its Laplace posterior ``N(θ̂_c, H_c⁻¹)`` (:mod:`~gal_ppl.learning.laplace`). The prior:
 
    - a **new** classifier (one not yet trained: ``NEW0, NEW1, …``): the channel prior of the
-     classifiers the bank already has on its channel (:func:`~.laplace.channel_prior`);
+     classifiers the bank already has on its channel (:func:`~.laplace.channel_prior`), with
+     ``exclusivity > 0`` updated on those classifiers' exemplar objects as negatives
+     (mutual exclusivity, :func:`~.laplace.exclusive_prior`);
    - a **known** classifier: centred on its weights when the M-step first met it, precision
      ``known_precision · I`` on standardised features (a trust region). When the lessons say
      nothing about it (its ``q`` equals its own prediction, as for a classifier that no likely
@@ -45,6 +47,7 @@ from gal_ppl.learning.laplace import (
     GaussianPrior,
     LaplacePosterior,
     channel_prior,
+    exclusive_prior,
     fit_empirical_bayes,
     fit_laplace,
     isotropic_prior,
@@ -63,6 +66,8 @@ __all__ = [
 ]
 
 STATE_ATTR = "fewshot_state"
+#: the default weight of mutual exclusivity in a new classifier's prior (ClassifierMStep)
+EXCLUSIVITY = 3.0
 
 
 @dataclass
@@ -137,7 +142,10 @@ class ClassifierMStep:
     ``max_lessons``: the window of kept lessons; ``known_precision``: the trust region of a
     known classifier; ``prior_scale``: multiplies the channel prior's variances of a new
     classifier, and with ``empirical_bayes`` (default) a further factor is chosen per fit by
-    the Laplace evidence (:func:`~.laplace.fit_empirical_bayes`); ``new_prefix``: names of
+    the Laplace evidence (:func:`~.laplace.fit_empirical_bayes`); ``exclusivity``: the weight
+    of each known classifier's exemplars as negatives in a new classifier's prior (0: none;
+    :func:`~.laplace.exclusive_prior`; default the module's ``EXCLUSIVITY``, read when the
+    M-step is made); ``new_prefix``: names of
     classifiers that start untrained; ``readings``: soft labels from the readings' posterior
     of :mod:`~gal_ppl.learning.meanings` (evidence and size principle) instead of the plain
     E-step; ``size_weight``: the size principle's weight there.
@@ -149,8 +157,10 @@ class ClassifierMStep:
 
     def __init__(self, strategy: Any = "exact", max_lessons: int = 64, known_precision: float = 20.0,
                  prior_scale: float = 1.0, new_prefix: str = "NEW", max_iter: int = 50,
-                 readings: bool = True, size_weight: float = 1.0, empirical_bayes: bool = True):
+                 readings: bool = True, size_weight: float = 1.0, empirical_bayes: bool = True,
+                 exclusivity: float | None = None):
         self.strategy = strategy
+        self.exclusivity = EXCLUSIVITY if exclusivity is None else float(exclusivity)
         self.empirical_bayes = empirical_bayes
         self.readings = readings
         self.size_weight = size_weight
@@ -183,7 +193,12 @@ class ClassifierMStep:
         ch = bank.channel_of[name]
         if self.is_new(model, name):
             others = [n for n in bank.names if self.is_new(model, n)]
-            return channel_prior(bank, ch, exclude=others, scale=self.prior_scale)
+            prior = channel_prior(bank, ch, exclude=others, scale=self.prior_scale)
+            ex = getattr(bank, "exemplars_", {})
+            known = [n for n in bank.names if bank.channel_of[n] == ch and n not in others and n in ex
+                     and ex[n].shape[-1] == prior.dim - 1]
+            return exclusive_prior(prior, [_standardised(bank, ch, ex[n]) for n in known], self.exclusivity,
+                                   max_iter=self.max_iter)
         theta = torch.cat([bank.weight[name].detach().to(torch.float64).reshape(-1),
                            bank.bias[name].detach().to(torch.float64).reshape(1)])
         return isotropic_prior(theta.numel() - 1, 1.0 / float(self.known_precision), mean=theta)

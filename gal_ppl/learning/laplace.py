@@ -21,7 +21,17 @@ and its evidence (PRML eq. 4.137), the marginal likelihood of the labels under t
 (the last two terms are the Occam factor). :func:`channel_prior` makes the prior of a new
 classifier from the classifiers the bank already has on that channel: the weights' mean 0 and
 per-feature variance the known classifiers' mean squared weight (what a classifier of this
-channel typically puts on each feature), the bias their mean bias. Everything is float64.
+channel typically puts on each feature), the bias their mean bias. :func:`exclusive_prior`
+adds mutual exclusivity (Markman & Wachtel 1988: a child takes a new word for a kind that has
+no name yet): the channel prior updated, as by a Laplace step, on the known classifiers'
+exemplar objects (:attr:`ClassifierBank.exemplars_`) labelled negative, each known classifier
+weighing ``weight`` objects in all::
+
+    p_ME(θ) ∝ N(θ; m, P⁻¹) Π_k Π_{e ∈ E_k} (1 − σ(θ·x̃_e))^{weight / |E_k|}
+
+so a new colour's classifier starts out not firing on yellow things when yellow is known.
+The reading "the word is the known yellow" competes with it in the readings' posterior
+(:mod:`gal_ppl.learning.meanings`), where the lessons decide. Everything is float64.
 """
 
 from __future__ import annotations
@@ -41,6 +51,7 @@ __all__ = [
     "LaplacePosterior",
     "augment",
     "channel_prior",
+    "exclusive_prior",
     "fit_empirical_bayes",
     "fit_laplace",
     "isotropic_like",
@@ -248,16 +259,41 @@ def channel_prior(bank: Any, channel: str, exclude: Sequence[str] = (), floor: f
     return GaussianPrior(mean, torch.diag(1.0 / torch.cat([var_w, var_b.reshape(1)])))
 
 
+def exclusive_prior(prior: GaussianPrior, negatives: Sequence[torch.Tensor], weight: float = 3.0,
+                    max_iter: int = 50) -> GaussianPrior:
+    """``prior`` times mutual-exclusivity pseudo-evidence (module docstring): each ``(n_k, D)``
+    block of ``negatives`` (standardised exemplars of one known classifier) labelled 0 with
+    weight ``weight / n_k`` per object; the Laplace posterior of that, as a prior. ``weight``
+    0 or no negatives: ``prior`` unchanged."""
+    blocks = [torch.as_tensor(x, dtype=DT) for x in negatives if len(x)]
+    if weight < 0:
+        raise GalError(f"the exclusivity weight must be >= 0, got {weight!r}")
+    if not blocks or weight == 0:
+        return prior
+    x = torch.cat(blocks)
+    s = torch.cat([torch.full((len(b),), float(weight) / len(b), dtype=DT) for b in blocks])
+    return fit_laplace(x, torch.zeros(len(x), dtype=DT), prior, weights=s, max_iter=max_iter).as_prior()
+
+
 #: prior scales tried by :func:`fit_empirical_bayes` (multiples of the channel prior's variances)
 SCALES = (1.0, 4.0, 16.0, 64.0)
 
 
 def scaled_prior(prior: GaussianPrior, scale: float) -> GaussianPrior:
-    """``prior`` with its weights' variances (not the bias's) multiplied by ``scale``."""
-    p = prior.precision.clone()
-    d = p.shape[0] - 1
-    p[:d, :d] = p[:d, :d] / float(scale)
-    return GaussianPrior(prior.mean.clone(), p)
+    """``prior`` with its weights' covariance (not the bias's variance) multiplied by
+    ``scale``: the law of ``(√scale · w, b)``, precision ``S P S`` with ``S = diag(1/√scale,
+    …, 1/√scale, 1)`` (the weight block divided by ``scale``, the weight-bias terms by
+    ``√scale``). A congruence keeps the precision positive definite also when it is not
+    diagonal (a prior that lessons were folded into, or :func:`exclusive_prior`'s); dividing
+    the weight block alone, as this did before, made such a prior indefinite for large
+    ``scale``, and the Newton steps of the fit then diverged (the non-finite E-step of
+    multi-pass training with ``LaplaceMStep(estep="rerun")``)."""
+    if not scale > 0:
+        raise GalError(f"a prior scale must be > 0, got {scale!r}")
+    d = prior.dim - 1
+    f = torch.full((d + 1,), 1.0 / math.sqrt(float(scale)), dtype=DT)
+    f[-1] = 1.0
+    return GaussianPrior(prior.mean.clone(), prior.precision * f[:, None] * f[None, :])
 
 
 def isotropic_like(prior: GaussianPrior) -> GaussianPrior:

@@ -13,7 +13,14 @@ online learner steps along the expected gradient (eq. 9).
 
 Features are standardised per channel, ``(x - mean) / std``, with statistics fitted at
 supervised training (:meth:`fit`) and shared by every classifier of that channel, including
-those added later (``NEW0, NEW1, ...``). Models are saved as JSON plus a tensor file read with
+those added later (``NEW0, NEW1, ...``). A feature with (almost) no spread in the training data
+(a colour-histogram bin no training object fills) gets the floor ``STD_FLOOR`` times the
+channel's median spread instead of its own (:func:`floored_std`): dividing by a spread of
+1e-6 would turn a new object's small value there into a ~1e5 standardised feature, on which
+a classifier fitted later (a new word's) could rest its whole decision. :meth:`fit` also keeps
+up to ``EXEMPLARS`` positive objects' raw features per classifier (``exemplars_``), evenly
+spread over the positives: what a new word's prior needs to know of the known attributes'
+extensions (:func:`gal_ppl.learning.laplace.exclusive_prior`). Models are saved as JSON plus a tensor file read with
 ``torch.load(weights_only=True)``; nothing is ever unpickled.
 
 Example::
@@ -41,6 +48,34 @@ from gal_ppl.errors import DataError, GalError
 from gal_ppl.estimator import Estimator, learned_alias
 
 FORMAT = "gal-ppl-classifier-bank"
+
+#: a feature's standard deviation is at least this times its channel's median (:func:`floored_std`)
+STD_FLOOR = 0.05
+#: positive objects kept per classifier by :meth:`ClassifierBank.fit` (``exemplars_``)
+EXEMPLARS = 64
+
+__all__ = ["EXEMPLARS", "STD_FLOOR", "ClassifierBank", "floored_std"]
+
+
+def floored_std(std: np.ndarray, floor: float = STD_FLOOR) -> np.ndarray:
+    """``max(std_d, floor · median_d' std_d')`` per feature ``d``, the median over the features
+    with any spread (1.0 when none has any). A feature constant in the training data carries
+    no information about the classifiers fitted there; with this floor a new object's value on
+    it is standardised on the scale of the channel's typical feature instead of blowing up."""
+    std = np.asarray(std, dtype=np.float64)
+    spread = std[std > 1e-12]
+    typical = float(np.median(spread)) if spread.size else 1.0
+    return np.maximum(std, max(floor * typical, 1e-12))
+
+
+def _exemplars(x: np.ndarray, y: np.ndarray, cap: int = EXEMPLARS) -> torch.Tensor | None:
+    """Up to ``cap`` distinct rows of ``x`` with ``y > 0.5``, evenly spaced in sorted order
+    (deterministic); None when there are none."""
+    pos = np.unique(np.asarray(x, dtype=np.float64)[np.asarray(y) > 0.5], axis=0)
+    if len(pos) == 0:
+        return None
+    idx = np.unique(np.linspace(0, len(pos) - 1, min(cap, len(pos))).round().astype(int))
+    return torch.tensor(pos[idx], dtype=torch.float64)
 
 
 class _Layout:
@@ -108,7 +143,8 @@ class ClassifierBank(Estimator):
     (:meth:`get_params`); the learned state ends in ``_``: ``names_``, ``channel_of_``,
     ``dims_`` (the dimensions known now), ``weight_``, ``bias_``, ``mean_``, ``std_``. The
     older names without ``_`` (``bank.weight``, ``bank.channel_of``, ...) are aliases of the
-    same objects; ``bank.dims`` is the hyperparameter.
+    same objects; ``bank.dims`` is the hyperparameter. ``exemplars_``: up to ``EXEMPLARS``
+    positive objects' raw features per classifier trained by :meth:`fit` (module docstring).
     """
 
     names = learned_alias("names_")
@@ -131,6 +167,7 @@ class ClassifierBank(Estimator):
         self.bias_: dict[str, torch.Tensor] = {}
         self.mean_: dict[str, torch.Tensor] = {}   # per-channel standardisation
         self.std_: dict[str, torch.Tensor] = {}
+        self.exemplars_: dict[str, torch.Tensor] = {}   # classifier -> (k, D) raw positive features
         self._pending: dict[str, tuple[float, torch.Generator | None]] = {}
         self._standardised: dict[tuple[str, int], tuple] = {}   # see _standardise
         self._layouts: dict[tuple[str, ...], _Layout] = {}       # see _logits
@@ -290,10 +327,12 @@ class ClassifierBank(Estimator):
         or :meth:`set_params`); ``l2`` / ``max_iter`` / ``seed`` given here still override them
         for this call, with a :class:`DeprecationWarning` (fit takes data).
 
-        Minimises ``mean_i BCE(sigmoid(w . x_i + b), y_i) + l2/2 ||w||^2`` on standardised ``x``.
-        Names not yet in the bank are added on ``channel_of[name]``. A channel's
-        standardisation is (re)fitted from this call's features when it has none yet or when
-        this call trains every classifier of the channel; otherwise the existing one is kept.
+        Minimises ``mean_i BCE(sigmoid(w . x_i + b), y_i) + l2/2 ||w||^2`` on standardised ``x``
+        and keeps each classifier's ``exemplars_``. Names not yet in the bank are added on
+        ``channel_of[name]``. A channel's standardisation (spreads floored,
+        :func:`floored_std`) is (re)fitted from this call's features when it has none yet or
+        when this call trains every classifier of the channel; otherwise the existing one is
+        kept.
         """
         given = [k for k, v in (("l2", l2), ("seed", seed), ("max_iter", max_iter)) if v is not None]
         if given:
@@ -319,8 +358,13 @@ class ClassifierBank(Estimator):
             if ch not in self.mean_ or set(mine) >= {n for n in self.names_ if self.channel_of_[n] == ch}:
                 allx = np.unique(np.concatenate(xs), axis=0)
                 self.mean_[ch] = torch.tensor(allx.mean(axis=0), dtype=self.dtype)
-                self.std_[ch] = torch.tensor(np.maximum(allx.std(axis=0), 1e-6), dtype=self.dtype)
+                self.std_[ch] = torch.tensor(floored_std(allx.std(axis=0)), dtype=self.dtype)
             for n, x in zip(mine, xs):
+                ex = _exemplars(x, np.asarray(labelled[n][1], dtype=np.float64))
+                if ex is not None:
+                    self.exemplars_[n] = ex
+                else:
+                    self.exemplars_.pop(n, None)
                 y = torch.as_tensor(np.asarray(labelled[n][1], dtype=np.float64), dtype=self.dtype)
                 self._fit_one(n, self._standardise(ch, x), y, l2, max_iter)
         return self
@@ -355,6 +399,9 @@ class ClassifierBank(Estimator):
             if n in self.weight_:
                 tensors[f"weight.{n}"] = self.weight_[n].detach().clone()
                 tensors[f"bias.{n}"] = self.bias_[n].detach().clone()
+        for n, ex in self.exemplars_.items():
+            if n in self.channel_of_:
+                tensors[f"exemplars.{n}"] = ex.detach().clone()
         for ch in self.mean_:
             tensors[f"mean.{ch}"] = self.mean_[ch].clone()
             tensors[f"std.{ch}"] = self.std_[ch].clone()
@@ -455,6 +502,12 @@ class ClassifierBank(Estimator):
                                 field=n)
             bank.weight_[n] = w.to(dtype).clone().requires_grad_(True)
             bank.bias_[n] = b.to(dtype).reshape(()).clone().requires_grad_(True)
+            ex = tensors.get(f"exemplars.{n}")   # absent in banks saved before exemplars
+            if ex is not None:
+                if ex.ndim != 2 or ex.shape[1] != d or not 0 < ex.shape[0] <= 1 << 16:
+                    raise DataError(f"exemplars of classifier {n!r} should be (k, {d}), got {tuple(ex.shape)}",
+                                    path=tpath, field=f"exemplars.{n}")
+                bank.exemplars_[n] = ex.to(torch.float64).clone()
         for ch in meta.get("standardised", []):
             m, s = tensors.get(f"mean.{ch}"), tensors.get(f"std.{ch}")
             if m is None or s is None or tuple(m.shape) != (bank.dims_[ch],) or tuple(s.shape) != (bank.dims_[ch],):

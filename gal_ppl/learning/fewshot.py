@@ -42,10 +42,14 @@ from typing import Any
 
 import torch
 
+from gal_ppl.data.model import Scene, SceneObject
 from gal_ppl.errors import GalError
+from gal_ppl.inference import get_strategy
+from gal_ppl.joint import scene_features
 from gal_ppl.learning.laplace import (
     GaussianPrior,
     LaplacePosterior,
+    augment,
     channel_prior,
     exclusive_prior,
     fit_empirical_bayes,
@@ -84,7 +88,6 @@ class LessonRecord:
     def scene_stub(self) -> Any:
         """A :class:`~gal_ppl.data.model.Scene` with just these objects' ids (what
         :meth:`JointModel.problem` needs besides the features)."""
-        from gal_ppl.data.model import Scene, SceneObject
 
         return Scene(id=self.scene, objects=[SceneObject(id=o) for o in self.object_ids])
 
@@ -117,7 +120,6 @@ def record_lesson(model: Any, scene: Any, sentence: str, target: Sequence[str],
                   channels: Sequence[str] | None = None) -> LessonRecord:
     """Keep the lesson ``(sentence, scene, target)`` (objects already restricted to the known
     ones) in the model's state and return its record."""
-    from gal_ppl.joint import scene_features
 
     chans = sorted(set(model.bank.channels) if channels is None else set(channels))
     feats = {ch: x.clone() for ch, x in scene_features(scene, chans).items()}
@@ -171,7 +173,6 @@ class ClassifierMStep:
         self.max_iter = max_iter
 
     def _strategy(self):
-        from gal_ppl.inference import get_strategy
 
         return get_strategy(self.strategy) if isinstance(self.strategy, str) else self.strategy
 
@@ -234,7 +235,7 @@ class ClassifierMStep:
 
     def reading_posteriors(self, model: Any, records: Sequence[LessonRecord] | None = None):
         """:func:`gal_ppl.learning.meanings.reading_posteriors` on the kept lessons."""
-        from gal_ppl.learning.meanings import reading_posteriors
+        from gal_ppl.learning.meanings import reading_posteriors  # noqa: PLC0415  meanings imports this module (a cycle)
 
         st = state_of(model)
         return reading_posteriors(model, st.lessons if records is None else records, self._strategy(),
@@ -333,7 +334,7 @@ def fewshot_lesson(model: Any, learner: Any, data: Any, example: Any, scene: Any
     weights are what the lessons teach). Returns ``posteriors`` (the classifiers' Laplace
     posteriors after the last refit) and ``readings`` (the competing readings of the
     sentence with their posterior probabilities, :func:`_readings_of`)."""
-    from gal_ppl.learning.meanings import fit_parser_to_readings
+    from gal_ppl.learning.meanings import fit_parser_to_readings  # noqa: PLC0415  meanings imports this module (a cycle)
 
     mstep = ClassifierMStep(strategy) if mstep is None else mstep
     record_lesson(model, scene, example.sentence, example.target)
@@ -399,8 +400,6 @@ def logit_variances(model: Any, scene: Any, classifiers: Sequence[str], mstep: C
     """``(|O|, K)``: the variance ``x̃ᵀ Σ_c x̃`` of each object's logit under classifier ``c``'s
     Laplace posterior (its prior before any lesson) for the classifiers still being learned,
     0 for the others (point estimates). For "ask me" (:mod:`gal_ppl.serve.asking`)."""
-    from gal_ppl.joint import scene_features
-    from gal_ppl.learning.laplace import LaplacePosterior, augment
 
     mstep = ClassifierMStep() if mstep is None else mstep
     st = state_of(model)
@@ -430,8 +429,6 @@ def reading_logits(model: Any, scene: Any, problem: Any, mstep: ClassifierMStep 
     that reading* (fitted to the labels ``z_i`` implies, :mod:`~gal_ppl.learning.meanings`),
     else from :func:`logit_variances` and the bank. What "ask me" needs: the reading "a new
     colour" predicts with the classifier it would have, not with one fitted to a mixture."""
-    from gal_ppl.joint import scene_features
-    from gal_ppl.learning.laplace import augment
 
     st = state_of(model)
     bank = model.bank

@@ -51,6 +51,7 @@ from gal_ppl.errors import GalError
 from gal_ppl.learning.fewshot import ClassifierMStep, LessonRecord, _standardised, state_of
 from gal_ppl.learning.laplace import GaussianPrior, LaplacePosterior, fit_laplace
 from gal_ppl.learning.mstep import MStep
+from gal_ppl.logic import classifiers_of
 
 __all__ = ["LaplaceMStep"]
 
@@ -160,7 +161,6 @@ class LaplaceMStep(MStep):
             labels, chans = {}, {}
             uses = None
             if self.labels != "marginal":
-                from gal_ppl.logic import classifiers_of
 
                 zq = rec.posterior.z.detach().to(torch.float64)
                 forms = [classifiers_of(z) for z in problem.logical_forms]

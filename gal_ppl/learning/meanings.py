@@ -49,7 +49,10 @@ from typing import Any
 
 import torch
 
+from gal_ppl.grounding import GroundingProblem
+from gal_ppl.learning.fewshot import _standardised
 from gal_ppl.learning.laplace import fit_empirical_bayes
+from gal_ppl.logic import And, classifiers_of, is_attribute_atom
 
 __all__ = [
     "LessonReadings",
@@ -92,7 +95,6 @@ class LessonReadings:
 def conjunctive_classifiers(z: Any) -> list[str] | None:
     """The attribute classifiers of ``z`` when it is ``λx. c₁(x) ∧ … ∧ c_k(x)`` (positive unary
     atoms only), else None."""
-    from gal_ppl.logic import And, is_attribute_atom
 
     body = z.body if hasattr(z, "body") else z
     parts = body.args if isinstance(body, And) else (body,)
@@ -141,7 +143,6 @@ def prior_log_probs(model: Any, parse: Any, words: set[str]) -> torch.Tensor:
 
 
 def _single(problem: Any, i: int, logits: torch.Tensor | None = None) -> Any:
-    from gal_ppl.grounding import GroundingProblem
 
     return GroundingProblem([problem.logical_forms[i]], torch.zeros(1, dtype=problem.log_prior.dtype),
                             list(problem.classifiers), problem.logits.detach() if logits is None else logits,
@@ -158,7 +159,6 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
     E-step (``posterior(problem)``); ``prior_of(name)``: a new classifier's Gaussian prior;
     ``is_new(name)``: whether a classifier is still being learned; ``words``: the taught words.
     """
-    from gal_ppl.learning.fewshot import _standardised
 
     bank = model.bank
     lessons: list[LessonReadings] = []
@@ -251,7 +251,6 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
 
 
 def _classifiers_of(z: Any) -> list[str]:
-    from gal_ppl.logic import classifiers_of
 
     return sorted(classifiers_of(z))
 

@@ -44,6 +44,9 @@ import numpy as np
 import torch
 from torch.autograd.function import once_differentiable
 
+from gal_ppl.data.files import atomic_write_bytes, atomic_write_json, read_json
+from gal_ppl.data.paths import resolve_inside
+from gal_ppl.data.schema import CLASSIFIERS, check, check_classifier_channels
 from gal_ppl.errors import DataError, GalError
 from gal_ppl.estimator import Estimator, learned_alias
 
@@ -390,7 +393,6 @@ class ClassifierBank(Estimator):
     def save(self, path: str | Path) -> Path:
         """Write ``path`` (JSON) and ``path.with_suffix('.pt')`` (tensors), both atomically; the
         JSON records the tensor file's SHA-256 so a mismatched or corrupt pair is caught."""
-        from gal_ppl.data.files import atomic_write_bytes, atomic_write_json
 
         path = Path(path)
         tpath = path.with_suffix(".pt")
@@ -421,8 +423,6 @@ class ClassifierBank(Estimator):
     @classmethod
     def load(cls, path: str | Path) -> ClassifierBank:
         """Read a bank written by :meth:`save`; :class:`DataError` names the file on any damage."""
-        from gal_ppl.data.files import read_json
-        from gal_ppl.data.paths import resolve_inside
 
         path = Path(path)
         if not path.is_file():
@@ -437,7 +437,6 @@ class ClassifierBank(Estimator):
         if meta.get("version", 1) != 1:
             raise DataError(f"unknown format version {meta.get('version')!r} (this gal-ppl reads 1)",
                             path=path, field="version")
-        from gal_ppl.data.schema import CLASSIFIERS, check, check_classifier_channels
 
         check_classifier_channels(check(meta, CLASSIFIERS, path), path)  # every field's type
         for key, kind in (("names", list), ("channel_of", dict), ("dims", dict), ("tensors", str),

@@ -175,3 +175,32 @@ def test_scaled_prior_scales_the_weights_covariance_and_stays_positive_definite(
         assert float(torch.linalg.eigvalsh(scaled_prior(prior, s).precision).min()) > 0
     diag = isotropic_prior(3, 0.5, bias_variance=2.0)
     assert torch.allclose(scaled_prior(diag, 4.0).precision, torch.diag(torch.tensor([0.5, 0.5, 0.5, 0.5], dtype=DT)))
+
+
+def test_a_new_classifiers_prior_is_the_channel_prior_with_the_known_exemplars_as_negatives():
+    """ClassifierMStep's prior of NEW0: exclusive_prior(channel_prior, the standardised
+    exemplars of the known classifiers of its channel, EXCLUSIVITY); exclusivity=0 gives the
+    channel prior; a bank without exemplars (saved before them) gives the channel prior too."""
+    from types import SimpleNamespace
+
+    from gal_ppl.learning.fewshot import EXCLUSIVITY, ClassifierMStep, _standardised
+    from gal_ppl.learning.laplace import exclusive_prior
+    from gal_ppl.perception import ClassifierBank
+
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(80, 3))
+    bank = ClassifierBank().fit({"a": (x, (x[:, 0] > 0.3).astype(float)), "b": (x, (x[:, 1] > 0.3).astype(float)),
+                                 "s": (rng.normal(size=(80, 2)), rng.integers(0, 2, 80).astype(float))},
+                                channel_of={"a": "color", "b": "color", "s": "shape"})
+    bank.add("NEW0", "color")
+    base = channel_prior(bank, "color", exclude=["NEW0"])
+    negs = [_standardised(bank, "color", bank.exemplars_[n]) for n in ("a", "b")]
+    want = exclusive_prior(base, negs, EXCLUSIVITY)
+    got = ClassifierMStep().prior(SimpleNamespace(bank=bank), "NEW0", keep=False)
+    assert torch.allclose(got.mean, want.mean) and torch.allclose(got.precision, want.precision)
+    assert float(got.mean[-1]) < float(base.mean[-1])       # leans to "no" on the known ones
+    plain = ClassifierMStep(exclusivity=0).prior(SimpleNamespace(bank=bank), "NEW0", keep=False)
+    assert torch.equal(plain.precision, base.precision)
+    bank.exemplars_.clear()
+    assert torch.equal(ClassifierMStep().prior(SimpleNamespace(bank=bank), "NEW0", keep=False).precision,
+                       base.precision)

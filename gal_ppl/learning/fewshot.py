@@ -71,7 +71,7 @@ __all__ = [
 
 STATE_ATTR = "fewshot_state"
 #: the default weight of mutual exclusivity in a new classifier's prior (ClassifierMStep)
-EXCLUSIVITY = 3.0
+EXCLUSIVITY = 10.0
 
 
 @dataclass

@@ -14,7 +14,9 @@ channel; and the word's top lexeme per draw (the reading the parser settled on).
 
 ``--exclusivity`` runs the whole diagnosis once per weight of mutual exclusivity in a new
 classifier's prior (:data:`gal_ppl.learning.fewshot.EXCLUSIVITY`, which the page's learner
-reads): how that default was chosen, on these validation scenes only.
+reads): how that default was chosen, on these validation scenes only; ``--colour-prior
+whitened`` gives a new colour the within-class-covariance prior
+(:func:`gal_ppl.learning.laplace.whitened_prior`) instead of the channel prior.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from fewshot_teaching import COLOURS, SENTENCE, eligible_scenes, extension, mode
 def main(args) -> None:
     from gal_ppl.learning import fewshot  # noqa: PLC0415  torch off the --help path
 
+    fewshot.PRIOR_SHAPES["color"] = args.colour_prior
     for w in [float(v) for v in args.exclusivity.split(",") if v] or [fewshot.EXCLUSIVITY]:
         fewshot.EXCLUSIVITY = w
         print(f"mutual exclusivity weight {w:g}")
@@ -108,6 +111,8 @@ if __name__ == "__main__":
     ap.add_argument("--judge", type=int, default=20, help="validation scenes judged per draw")
     ap.add_argument("--colour-lessons", type=int, default=3)
     ap.add_argument("--shape-lessons", type=int, default=5)
+    ap.add_argument("--colour-prior", choices=("channel", "whitened"), default="channel",
+                    help="a new colour's prior shape (gal_ppl.learning.fewshot.PRIOR_SHAPES)")
     ap.add_argument("--exclusivity", default="", help="weights of mutual exclusivity to try (default: the learner's)")
     ap.add_argument("--out", default=None, help="cache folder (shared with fewshot_teaching.py)")
     main(ap.parse_args())

@@ -223,6 +223,9 @@ def main(args) -> None:
     torch.set_num_threads(1)
     from gal_ppl.data.io import load_dataset
     from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.learning import fewshot
+
+    fewshot.PRIOR_SHAPES["color"] = args.colour_prior
     from gal_ppl.perception import featurize_dataset
     from gal_ppl.synth.benchmark import ensure_benchmark
 
@@ -312,6 +315,8 @@ if __name__ == "__main__":
     ap.add_argument("--known-names", default=",".join(["purple", "yellow", "sphere", "brick"]),
                     help="known attributes taught under a new name")
     ap.add_argument("--quick", action="store_true", help="red, blue, cube, arch; purple and sphere as names")
+    ap.add_argument("--colour-prior", choices=("channel", "whitened"), default="channel",
+                    help="a new colour's prior shape (gal_ppl.learning.fewshot.PRIOR_SHAPES)")
     ap.add_argument("--ask", default="", help="colours for the 'ask me' against random questions comparison")
     ap.add_argument("--ask-pool", type=int, default=4, help="lesson scenes the questions are about")
     ap.add_argument("--max-answers", type=int, default=12)

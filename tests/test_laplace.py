@@ -178,13 +178,16 @@ def test_scaled_prior_scales_the_weights_covariance_and_stays_positive_definite(
 
 
 def test_a_new_classifiers_prior_is_the_channel_prior_with_the_known_exemplars_as_negatives():
-    """ClassifierMStep's prior of NEW0: exclusive_prior(channel_prior, the standardised
-    exemplars of the known classifiers of its channel, EXCLUSIVITY); exclusivity=0 gives the
-    channel prior; a bank without exemplars (saved before them) gives the channel prior too."""
+    """ClassifierMStep's prior of NEW0: exclusive_prior(channel_prior, E, EXCLUSIVITY), E the
+    standardised exemplars of the known classifiers of its channel; with the channel's shape
+    "whitened" (PRIOR_SHAPES), exclusive_prior(whitened_prior(channel_prior, E), E, ...);
+    exclusivity=0 leaves the prior before it; a bank without exemplars (saved before them)
+    gives the channel prior."""
     from types import SimpleNamespace
 
+    from gal_ppl.learning import fewshot
     from gal_ppl.learning.fewshot import EXCLUSIVITY, ClassifierMStep, _standardised
-    from gal_ppl.learning.laplace import exclusive_prior
+    from gal_ppl.learning.laplace import exclusive_prior, whitened_prior
     from gal_ppl.perception import ClassifierBank
 
     rng = np.random.default_rng(2)
@@ -195,12 +198,49 @@ def test_a_new_classifiers_prior_is_the_channel_prior_with_the_known_exemplars_a
     bank.add("NEW0", "color")
     base = channel_prior(bank, "color", exclude=["NEW0"])
     negs = [_standardised(bank, "color", bank.exemplars_[n]) for n in ("a", "b")]
+    assert fewshot.PRIOR_SHAPES.get("color", "channel") == "channel"
     want = exclusive_prior(base, negs, EXCLUSIVITY)
     got = ClassifierMStep().prior(SimpleNamespace(bank=bank), "NEW0", keep=False)
     assert torch.allclose(got.mean, want.mean) and torch.allclose(got.precision, want.precision)
     assert float(got.mean[-1]) < float(base.mean[-1])       # leans to "no" on the known ones
     plain = ClassifierMStep(exclusivity=0).prior(SimpleNamespace(bank=bank), "NEW0", keep=False)
     assert torch.equal(plain.precision, base.precision)
+    saved = dict(fewshot.PRIOR_SHAPES)
+    try:
+        fewshot.PRIOR_SHAPES["color"] = "whitened"
+        white = whitened_prior(base, negs)
+        want = exclusive_prior(white, negs, EXCLUSIVITY)
+        got = ClassifierMStep().prior(SimpleNamespace(bank=bank), "NEW0", keep=False)
+        assert torch.allclose(got.mean, want.mean) and torch.allclose(got.precision, want.precision)
+    finally:
+        fewshot.PRIOR_SHAPES.clear()
+        fewshot.PRIOR_SHAPES.update(saved)
     bank.exemplars_.clear()
     assert torch.equal(ClassifierMStep().prior(SimpleNamespace(bank=bank), "NEW0", keep=False).precision,
                        base.precision)
+
+
+def test_whitened_prior_is_an_isotropic_prior_on_whitened_features():
+    """whitened_prior: weights' precision = pooled within-class covariance (+ shrink · its mean
+    variance); the MAP under it equals the MAP of an isotropic prior on features whitened by
+    that covariance, mapped back (w = T w', T Tᵀ = S⁻¹)."""
+    from gal_ppl.learning.laplace import whitened_prior
+
+    g = torch.Generator().manual_seed(7)
+    a = torch.randn(20, 3, generator=g, dtype=DT) * torch.tensor([1.0, 0.2, 0.5], dtype=DT) + 1.0
+    b = torch.randn(15, 3, generator=g, dtype=DT) * torch.tensor([0.3, 1.0, 0.5], dtype=DT) - 1.0
+    base = isotropic_prior(3, 1.0, mean=torch.tensor([0.0, 0.0, 0.0, -0.5], dtype=DT), bias_variance=4.0)
+    prior = whitened_prior(base, [a, b], shrink=0.1)
+    c = torch.cat([a - a.mean(0), b - b.mean(0)])
+    s = c.T @ c / len(c)
+    s = s + 0.1 * torch.diagonal(s).mean() * torch.eye(3, dtype=DT)
+    assert torch.allclose(prior.precision[:3, :3], s) and float(prior.precision[3, 3]) == pytest.approx(0.25)
+    assert torch.all(prior.precision[:3, 3] == 0) and float(prior.mean[3]) == -0.5
+    x, y, _ = _data(n=30, d=3, seed=8)
+    post = fit_laplace(x, y, prior)
+    ev, u = torch.linalg.eigh(s)
+    t = u / ev.sqrt()                                  # x' = x T has covariance-whitened weights
+    iso = fit_laplace(x @ t, y, isotropic_prior(3, 1.0, mean=prior.mean, bias_variance=4.0))
+    assert torch.allclose(post.mean[:3], t @ iso.mean[:3], atol=1e-8)
+    assert torch.allclose(post.mean[3], iso.mean[3], atol=1e-8)
+    assert whitened_prior(base, [a[:1]]) is base

@@ -21,7 +21,10 @@ Liang & Klein 2009: keep the evidence, re-solve the M-step):
    - a **new** classifier (one not yet trained: ``NEW0, NEW1, …``): the channel prior of the
      classifiers the bank already has on its channel (:func:`~.laplace.channel_prior`), with
      ``exclusivity > 0`` updated on those classifiers' exemplar objects as negatives
-     (mutual exclusivity, :func:`~.laplace.exclusive_prior`);
+     (mutual exclusivity, :func:`~.laplace.exclusive_prior`); on a channel named in
+     ``PRIOR_SHAPES`` as ``"whitened"`` (none by default) the weights' precision is instead the
+     known classifiers' within-class covariance of their exemplars
+     (:func:`~.laplace.whitened_prior`);
    - a **known** classifier: centred on its weights when the M-step first met it, precision
      ``known_precision · I`` on standardised features (a trust region). When the lessons say
      nothing about it (its ``q`` equals its own prediction, as for a classifier that no likely
@@ -55,6 +58,7 @@ from gal_ppl.learning.laplace import (
     fit_empirical_bayes,
     fit_laplace,
     isotropic_prior,
+    whitened_prior,
 )
 
 __all__ = [
@@ -72,6 +76,12 @@ __all__ = [
 STATE_ATTR = "fewshot_state"
 #: the default weight of mutual exclusivity in a new classifier's prior (ClassifierMStep)
 EXCLUSIVITY = 10.0
+#: the shape of a new classifier's prior before exclusivity, per channel: "channel"
+#: (channel_prior, the default for every channel) or "whitened" (whitened_prior from the known
+#: classifiers' exemplars). Measured (docs/experiments.md, 2026-12-22): whitened colours 84.2%
+#: against 81.7% on the validation split, but 74.2% against 75.8% on the held-out test scenes;
+#: whitened shapes worse on validation (cube 72.5% against 85%, brick 42.5 against 62.5)
+PRIOR_SHAPES: dict[str, str] = {}
 
 
 @dataclass
@@ -198,8 +208,10 @@ class ClassifierMStep:
             ex = getattr(bank, "exemplars_", {})
             known = [n for n in bank.names if bank.channel_of[n] == ch and n not in others and n in ex
                      and ex[n].shape[-1] == prior.dim - 1]
-            return exclusive_prior(prior, [_standardised(bank, ch, ex[n]) for n in known], self.exclusivity,
-                                   max_iter=self.max_iter)
+            blocks = [_standardised(bank, ch, ex[n]) for n in known]
+            if PRIOR_SHAPES.get(ch, "channel") == "whitened":
+                prior = whitened_prior(prior, blocks)
+            return exclusive_prior(prior, blocks, self.exclusivity, max_iter=self.max_iter)
         theta = torch.cat([bank.weight[name].detach().to(torch.float64).reshape(-1),
                            bank.bias[name].detach().to(torch.float64).reshape(1)])
         return isotropic_prior(theta.numel() - 1, 1.0 / float(self.known_precision), mean=theta)

@@ -60,6 +60,7 @@ __all__ = [
     "log_joint",
     "predictive",
     "scaled_prior",
+    "whitened_prior",
 ]
 
 DT = torch.float64
@@ -273,6 +274,31 @@ def exclusive_prior(prior: GaussianPrior, negatives: Sequence[torch.Tensor], wei
     x = torch.cat(blocks)
     s = torch.cat([torch.full((len(b),), float(weight) / len(b), dtype=DT) for b in blocks])
     return fit_laplace(x, torch.zeros(len(x), dtype=DT), prior, weights=s, max_iter=max_iter).as_prior()
+
+
+def whitened_prior(prior: GaussianPrior, classes: Sequence[torch.Tensor], shrink: float = 0.1,
+                   precision: float = 1.0) -> GaussianPrior:
+    """A prior whose weights' precision is ``precision · S``, ``S`` the pooled within-class
+    covariance of ``classes`` (standardised exemplars of the known classifiers of the channel,
+    each block centred on its own mean) plus ``shrink`` times its mean variance on the
+    diagonal; the bias's mean and variance are ``prior``'s. Equivalent to an isotropic prior
+    on the weights of features whitened by ``S``: a new attribute's weights are cheap along
+    directions in which the known attributes' objects vary little among themselves (what tells
+    kinds apart) and dear along the directions of within-kind noise (lighting, viewpoint).
+    ``prior`` unchanged when no block has two objects."""
+    blocks = [torch.as_tensor(x, dtype=DT) for x in classes if len(x) >= 2]
+    if not blocks:
+        return prior
+    d = prior.dim - 1
+    centred = torch.cat([b - b.mean(0) for b in blocks])
+    cov = centred.T @ centred / len(centred)
+    cov = cov + float(shrink) * float(torch.diagonal(cov).mean().clamp_min(1e-12)) * torch.eye(d, dtype=DT)
+    p = torch.zeros(d + 1, d + 1, dtype=DT)
+    p[:d, :d] = float(precision) * 0.5 * (cov + cov.T)
+    p[d, d] = prior.precision[d, d]
+    mean = torch.zeros(d + 1, dtype=DT)
+    mean[d] = prior.mean[d]
+    return GaussianPrior(mean, p)
 
 
 #: prior scales tried by :func:`fit_empirical_bayes` (multiples of the channel prior's variances)

@@ -53,7 +53,7 @@ from gal_ppl.estimator import Estimator, learned_alias
 FORMAT = "gal-ppl-classifier-bank"
 
 #: a feature's standard deviation is at least this times its channel's median (:func:`floored_std`)
-STD_FLOOR = 0.05
+STD_FLOOR = 1e-3
 #: positive objects kept per classifier by :meth:`ClassifierBank.fit` (``exemplars_``)
 EXEMPLARS = 64
 

@@ -46,15 +46,15 @@ def main(args) -> None:
 
 
 def diagnose(args) -> None:
-    import torch
+    import torch  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     torch.set_num_threads(1)
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.experiments.splits import INITIAL, paper_split
-    from gal_ppl.joint import scene_features
-    from gal_ppl.perception import featurize_dataset
-    from gal_ppl.serve import TeachingSession
-    from gal_ppl.synth.benchmark import ensure_benchmark
+    from gal_ppl.data.io import load_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.experiments.splits import INITIAL, paper_split  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.joint import scene_features  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.perception import featurize_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.serve import TeachingSession  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.synth.benchmark import ensure_benchmark  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     root = Path(args.out or Path(tempfile.gettempdir()) / "gal-fewshot-teaching")
     data = featurize_dataset(load_dataset(ensure_benchmark(root / f"toys{args.scenes}", scenes=args.scenes,

@@ -67,7 +67,7 @@ def eligible_scenes(data, scene_ids, attribute, known):
 def plain_lr(model, data, lessons, attribute, channel):
     """L2 logistic regression (C = 1, sklearn's default) on the lessons' objects, features
     standardised by the model's channel statistics; returns a predictor of sets."""
-    import torch
+    import torch  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     bank = model.bank
     xs, ys = [], []
@@ -103,9 +103,9 @@ def plain_lr(model, data, lessons, attribute, channel):
 
 def known_accuracy(model, data, scene_ids, names):
     """Per-object accuracy (P > 0.5 against the truth) of each classifier in ``names``."""
-    import torch
+    import torch  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
-    from gal_ppl.joint import scene_features
+    from gal_ppl.joint import scene_features  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     right = {n: 0 for n in names}
     total = 0
@@ -121,9 +121,9 @@ def known_accuracy(model, data, scene_ids, names):
 
 
 def model_for(root, data, split_seed, known):
-    from gal_ppl.bootstrap import bootstrap
-    from gal_ppl.experiments.splits import paper_split
-    from gal_ppl.joint import JointModel
+    from gal_ppl.bootstrap import bootstrap  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.experiments.splits import paper_split  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.joint import JointModel  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     folder = root / ("model-" + "-".join(known))
     if not (folder / "model.json").exists():
@@ -133,7 +133,7 @@ def model_for(root, data, split_seed, known):
 
 
 def run_case(args, root, data, split, attribute, known, n_lessons, draws):
-    from gal_ppl.serve import TeachingSession
+    from gal_ppl.serve import TeachingSession  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     channel = data.attributes[attribute]
     pool = eligible_scenes(data, split.train_scenes, attribute, known)
@@ -175,10 +175,10 @@ def run_asking(args, root, data, attribute, known, how, draw):
     :func:`gal_ppl.serve.asking.best_question_among` with the new classifiers' logit
     variances) or "random" (a uniformly drawn object of the same pool). Returns the number of
     answers (``args.max_answers + 1`` when never reached) and the accuracy after each."""
-    from gal_ppl.experiments.splits import paper_split
-    from gal_ppl.learning.fewshot import reading_logits
-    from gal_ppl.serve import TeachingSession
-    from gal_ppl.serve.asking import best_question_among
+    from gal_ppl.experiments.splits import paper_split  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.learning.fewshot import reading_logits  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.serve import TeachingSession  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.serve.asking import best_question_among  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     split = paper_split(data, seed=0, initial=known)
     pool = eligible_scenes(data, split.train_scenes, attribute, known)
@@ -218,16 +218,16 @@ def run_asking(args, root, data, attribute, known, how, draw):
 
 
 def main(args) -> None:
-    import torch
+    import torch  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     torch.set_num_threads(1)
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.experiments.splits import INITIAL, paper_split
-    from gal_ppl.learning import fewshot
+    from gal_ppl.data.io import load_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.experiments.splits import INITIAL, paper_split  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.learning import fewshot  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     fewshot.PRIOR_SHAPES["color"] = args.colour_prior
-    from gal_ppl.perception import featurize_dataset
-    from gal_ppl.synth.benchmark import ensure_benchmark
+    from gal_ppl.perception import featurize_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.synth.benchmark import ensure_benchmark  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     root = Path(args.out or Path(tempfile.gettempdir()) / "gal-fewshot-teaching")
     root.mkdir(parents=True, exist_ok=True)

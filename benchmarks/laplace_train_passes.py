@@ -23,20 +23,20 @@ from pathlib import Path
 
 
 def main(args) -> None:
-    import torch
+    import torch  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     torch.set_num_threads(1)
-    from gal_ppl.bootstrap import bootstrap
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.evaluation import evaluate_model
-    from gal_ppl.experiments.splits import INITIAL, paper_split
-    from gal_ppl.inference import get_strategy
-    from gal_ppl.joint import JointModel
-    from gal_ppl.learning import OnlineEM
-    from gal_ppl.learning.laplace_mstep import LaplaceMStep
-    from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE
-    from gal_ppl.perception import featurize_dataset
-    from gal_ppl.synth.benchmark import ensure_benchmark
+    from gal_ppl.bootstrap import bootstrap  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.data.io import load_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.evaluation import evaluate_model  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.experiments.splits import INITIAL, paper_split  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.inference import get_strategy  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.joint import JointModel  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.learning import OnlineEM  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.learning.laplace_mstep import LaplaceMStep  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.perception import featurize_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.synth.benchmark import ensure_benchmark  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     root = Path(args.out or Path(tempfile.gettempdir()) / "gal-fewshot-teaching")
     root.mkdir(parents=True, exist_ok=True)

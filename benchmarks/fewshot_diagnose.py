@@ -10,6 +10,13 @@ false positives and negatives, with the true attributes of the false positives o
 channel; and the word's top lexeme per draw (the reading the parser settled on).
 
     .venv/bin/python benchmarks/fewshot_diagnose.py --attributes red,orange,purple --draws 2
+    .venv/bin/python benchmarks/fewshot_diagnose.py --exclusivity 0,1,3,10   # tune the prior's weight
+
+``--exclusivity`` runs the whole diagnosis once per weight of mutual exclusivity in a new
+classifier's prior (:data:`gal_ppl.learning.fewshot.EXCLUSIVITY`, which the page's learner
+reads): how that default was chosen, on these validation scenes only; ``--colour-prior
+whitened`` gives a new colour the within-class-covariance prior
+(:func:`gal_ppl.learning.laplace.whitened_prior`) instead of the channel prior.
 """
 
 from __future__ import annotations
@@ -29,15 +36,25 @@ from fewshot_teaching import COLOURS, SENTENCE, eligible_scenes, extension, mode
 
 
 def main(args) -> None:
-    import torch
+    from gal_ppl.learning import fewshot  # noqa: PLC0415  torch off the --help path
+
+    fewshot.PRIOR_SHAPES["color"] = args.colour_prior
+    for w in [float(v) for v in args.exclusivity.split(",") if v] or [fewshot.EXCLUSIVITY]:
+        fewshot.EXCLUSIVITY = w
+        print(f"mutual exclusivity weight {w:g}")
+        diagnose(args)
+
+
+def diagnose(args) -> None:
+    import torch  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     torch.set_num_threads(1)
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.experiments.splits import INITIAL, paper_split
-    from gal_ppl.joint import scene_features
-    from gal_ppl.perception import featurize_dataset
-    from gal_ppl.serve import TeachingSession
-    from gal_ppl.synth.benchmark import ensure_benchmark
+    from gal_ppl.data.io import load_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.experiments.splits import INITIAL, paper_split  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.joint import scene_features  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.perception import featurize_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.serve import TeachingSession  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.synth.benchmark import ensure_benchmark  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     root = Path(args.out or Path(tempfile.gettempdir()) / "gal-fewshot-teaching")
     data = featurize_dataset(load_dataset(ensure_benchmark(root / f"toys{args.scenes}", scenes=args.scenes,
@@ -94,5 +111,8 @@ if __name__ == "__main__":
     ap.add_argument("--judge", type=int, default=20, help="validation scenes judged per draw")
     ap.add_argument("--colour-lessons", type=int, default=3)
     ap.add_argument("--shape-lessons", type=int, default=5)
+    ap.add_argument("--colour-prior", choices=("channel", "whitened"), default="channel",
+                    help="a new colour's prior shape (gal_ppl.learning.fewshot.PRIOR_SHAPES)")
+    ap.add_argument("--exclusivity", default="", help="weights of mutual exclusivity to try (default: the learner's)")
     ap.add_argument("--out", default=None, help="cache folder (shared with fewshot_teaching.py)")
     main(ap.parse_args())

@@ -135,3 +135,112 @@ def test_channel_prior_from_known_classifiers():
     bank.add("NEW1", "shape")
     p2 = channel_prior(bank, "shape", exclude=["NEW1", "s"], fallback_variance=2.0)
     assert torch.allclose(1 / torch.diagonal(p2.precision), torch.full((3,), 2.0, dtype=DT))
+
+
+def test_exclusive_prior_is_the_laplace_fit_on_the_known_exemplars_as_negatives():
+    """exclusive_prior = the Laplace posterior of the prior times the exemplars labelled 0,
+    each block weighing ``weight`` in all; a new classifier under it leans away from them."""
+    from gal_ppl.learning.laplace import exclusive_prior
+
+    x, _, prior = _data(seed=3)
+    a, b = x[:4] + 2.0, x[4:10] - 2.0
+    got = exclusive_prior(prior, [a, b], weight=3.0)
+    s = torch.cat([torch.full((4,), 0.75, dtype=DT), torch.full((6,), 0.5, dtype=DT)])
+    want = fit_laplace(torch.cat([a, b]), torch.zeros(10, dtype=DT), prior, weights=s)
+    assert torch.allclose(got.mean, want.mean) and torch.allclose(got.precision, want.precision)
+    assert float((augment(a) @ got.mean).mean()) < float((augment(a) @ prior.mean).mean())
+    assert exclusive_prior(prior, [a], weight=0.0) is prior and exclusive_prior(prior, []) is prior
+    with pytest.raises(GalError, match="exclusivity"):
+        exclusive_prior(prior, [a], weight=-1.0)
+
+
+def test_scaled_prior_scales_the_weights_covariance_and_stays_positive_definite():
+    """scaled_prior(P, s) is the law of (sqrt(s) w, b): its covariance is the prior's with the
+    weight block times s and the weight-bias block times sqrt(s); a full (non-diagonal)
+    precision stays positive definite at any scale (dividing the weight block alone did not)."""
+    from gal_ppl.learning.laplace import scaled_prior
+
+    g = torch.Generator().manual_seed(5)
+    a = torch.randn(4, 4, generator=g, dtype=DT)
+    cov = a @ a.T + 0.05 * torch.eye(4, dtype=DT)
+    cov[:3, 3] = cov[3, :3] = 0.95 * cov[:3, 3].sign() * torch.sqrt(cov[3, 3] * torch.diagonal(cov)[:3]) / 2
+    prior = GaussianPrior(torch.zeros(4, dtype=DT), torch.linalg.inv(cov))
+    for s in (1.0, 4.0, 64.0, 1e4):
+        got = torch.linalg.inv(scaled_prior(prior, s).precision)
+        want = cov.clone()
+        want[:3, :3] *= s
+        want[:3, 3] *= math.sqrt(s)
+        want[3, :3] *= math.sqrt(s)
+        assert torch.allclose(got, want, rtol=1e-8, atol=1e-8)
+        assert float(torch.linalg.eigvalsh(scaled_prior(prior, s).precision).min()) > 0
+    diag = isotropic_prior(3, 0.5, bias_variance=2.0)
+    assert torch.allclose(scaled_prior(diag, 4.0).precision, torch.diag(torch.tensor([0.5, 0.5, 0.5, 0.5], dtype=DT)))
+
+
+def test_a_new_classifiers_prior_is_the_channel_prior_with_the_known_exemplars_as_negatives():
+    """ClassifierMStep's prior of NEW0: exclusive_prior(channel_prior, E, EXCLUSIVITY), E the
+    standardised exemplars of the known classifiers of its channel; with the channel's shape
+    "whitened" (PRIOR_SHAPES), exclusive_prior(whitened_prior(channel_prior, E), E, ...);
+    exclusivity=0 leaves the prior before it; a bank without exemplars (saved before them)
+    gives the channel prior."""
+    from types import SimpleNamespace
+
+    from gal_ppl.learning import fewshot
+    from gal_ppl.learning.fewshot import EXCLUSIVITY, ClassifierMStep, _standardised
+    from gal_ppl.learning.laplace import exclusive_prior, whitened_prior
+    from gal_ppl.perception import ClassifierBank
+
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(80, 3))
+    bank = ClassifierBank().fit({"a": (x, (x[:, 0] > 0.3).astype(float)), "b": (x, (x[:, 1] > 0.3).astype(float)),
+                                 "s": (rng.normal(size=(80, 2)), rng.integers(0, 2, 80).astype(float))},
+                                channel_of={"a": "color", "b": "color", "s": "shape"})
+    bank.add("NEW0", "color")
+    base = channel_prior(bank, "color", exclude=["NEW0"])
+    negs = [_standardised(bank, "color", bank.exemplars_[n]) for n in ("a", "b")]
+    assert fewshot.PRIOR_SHAPES.get("color", "channel") == "channel"
+    want = exclusive_prior(base, negs, EXCLUSIVITY)
+    got = ClassifierMStep().prior(SimpleNamespace(bank=bank), "NEW0", keep=False)
+    assert torch.allclose(got.mean, want.mean) and torch.allclose(got.precision, want.precision)
+    assert float(got.mean[-1]) < float(base.mean[-1])       # leans to "no" on the known ones
+    plain = ClassifierMStep(exclusivity=0).prior(SimpleNamespace(bank=bank), "NEW0", keep=False)
+    assert torch.equal(plain.precision, base.precision)
+    saved = dict(fewshot.PRIOR_SHAPES)
+    try:
+        fewshot.PRIOR_SHAPES["color"] = "whitened"
+        white = whitened_prior(base, negs)
+        want = exclusive_prior(white, negs, EXCLUSIVITY)
+        got = ClassifierMStep().prior(SimpleNamespace(bank=bank), "NEW0", keep=False)
+        assert torch.allclose(got.mean, want.mean) and torch.allclose(got.precision, want.precision)
+    finally:
+        fewshot.PRIOR_SHAPES.clear()
+        fewshot.PRIOR_SHAPES.update(saved)
+    bank.exemplars_.clear()
+    assert torch.equal(ClassifierMStep().prior(SimpleNamespace(bank=bank), "NEW0", keep=False).precision,
+                       base.precision)
+
+
+def test_whitened_prior_is_an_isotropic_prior_on_whitened_features():
+    """whitened_prior: weights' precision = pooled within-class covariance (+ shrink · its mean
+    variance); the MAP under it equals the MAP of an isotropic prior on features whitened by
+    that covariance, mapped back (w = T w', T Tᵀ = S⁻¹)."""
+    from gal_ppl.learning.laplace import whitened_prior
+
+    g = torch.Generator().manual_seed(7)
+    a = torch.randn(20, 3, generator=g, dtype=DT) * torch.tensor([1.0, 0.2, 0.5], dtype=DT) + 1.0
+    b = torch.randn(15, 3, generator=g, dtype=DT) * torch.tensor([0.3, 1.0, 0.5], dtype=DT) - 1.0
+    base = isotropic_prior(3, 1.0, mean=torch.tensor([0.0, 0.0, 0.0, -0.5], dtype=DT), bias_variance=4.0)
+    prior = whitened_prior(base, [a, b], shrink=0.1)
+    c = torch.cat([a - a.mean(0), b - b.mean(0)])
+    s = c.T @ c / len(c)
+    s = s + 0.1 * torch.diagonal(s).mean() * torch.eye(3, dtype=DT)
+    assert torch.allclose(prior.precision[:3, :3], s) and float(prior.precision[3, 3]) == pytest.approx(0.25)
+    assert torch.all(prior.precision[:3, 3] == 0) and float(prior.mean[3]) == -0.5
+    x, y, _ = _data(n=30, d=3, seed=8)
+    post = fit_laplace(x, y, prior)
+    ev, u = torch.linalg.eigh(s)
+    t = u / ev.sqrt()                                  # x' = x T has covariance-whitened weights
+    iso = fit_laplace(x @ t, y, isotropic_prior(3, 1.0, mean=prior.mean, bias_variance=4.0))
+    assert torch.allclose(post.mean[:3], t @ iso.mean[:3], atol=1e-8)
+    assert torch.allclose(post.mean[3], iso.mean[3], atol=1e-8)
+    assert whitened_prior(base, [a[:1]]) is base

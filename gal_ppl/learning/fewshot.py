@@ -19,7 +19,12 @@ Liang & Klein 2009: keep the evidence, re-solve the M-step):
    and its Laplace posterior ``N(θ̂_c, H_c⁻¹)`` (:mod:`~gal_ppl.learning.laplace`). The prior:
 
    - a **new** classifier (one not yet trained: ``NEW0, NEW1, …``): the channel prior of the
-     classifiers the bank already has on its channel (:func:`~.laplace.channel_prior`);
+     classifiers the bank already has on its channel (:func:`~.laplace.channel_prior`), with
+     ``exclusivity > 0`` updated on those classifiers' exemplar objects as negatives
+     (mutual exclusivity, :func:`~.laplace.exclusive_prior`); on a channel named in
+     ``PRIOR_SHAPES`` as ``"whitened"`` (none by default) the weights' precision is instead the
+     known classifiers' within-class covariance of their exemplars
+     (:func:`~.laplace.whitened_prior`);
    - a **known** classifier: centred on its weights when the M-step first met it, precision
      ``known_precision · I`` on standardised features (a trust region). When the lessons say
      nothing about it (its ``q`` equals its own prediction, as for a classifier that no likely
@@ -40,14 +45,20 @@ from typing import Any
 
 import torch
 
+from gal_ppl.data.model import Scene, SceneObject
 from gal_ppl.errors import GalError
+from gal_ppl.inference import get_strategy
+from gal_ppl.joint import scene_features
 from gal_ppl.learning.laplace import (
     GaussianPrior,
     LaplacePosterior,
+    augment,
     channel_prior,
+    exclusive_prior,
     fit_empirical_bayes,
     fit_laplace,
     isotropic_prior,
+    whitened_prior,
 )
 
 __all__ = [
@@ -63,6 +74,14 @@ __all__ = [
 ]
 
 STATE_ATTR = "fewshot_state"
+#: the default weight of mutual exclusivity in a new classifier's prior (ClassifierMStep)
+EXCLUSIVITY = 10.0
+#: the shape of a new classifier's prior before exclusivity, per channel: "channel"
+#: (channel_prior, the default for every channel) or "whitened" (whitened_prior from the known
+#: classifiers' exemplars). Measured (docs/experiments.md, 2026-12-22): whitened colours 84.2%
+#: against 81.7% on the validation split, but 74.2% against 75.8% on the held-out test scenes;
+#: whitened shapes worse on validation (cube 72.5% against 85%, brick 42.5 against 62.5)
+PRIOR_SHAPES: dict[str, str] = {}
 
 
 @dataclass
@@ -79,7 +98,6 @@ class LessonRecord:
     def scene_stub(self) -> Any:
         """A :class:`~gal_ppl.data.model.Scene` with just these objects' ids (what
         :meth:`JointModel.problem` needs besides the features)."""
-        from gal_ppl.data.model import Scene, SceneObject
 
         return Scene(id=self.scene, objects=[SceneObject(id=o) for o in self.object_ids])
 
@@ -112,7 +130,6 @@ def record_lesson(model: Any, scene: Any, sentence: str, target: Sequence[str],
                   channels: Sequence[str] | None = None) -> LessonRecord:
     """Keep the lesson ``(sentence, scene, target)`` (objects already restricted to the known
     ones) in the model's state and return its record."""
-    from gal_ppl.joint import scene_features
 
     chans = sorted(set(model.bank.channels) if channels is None else set(channels))
     feats = {ch: x.clone() for ch, x in scene_features(scene, chans).items()}
@@ -137,7 +154,10 @@ class ClassifierMStep:
     ``max_lessons``: the window of kept lessons; ``known_precision``: the trust region of a
     known classifier; ``prior_scale``: multiplies the channel prior's variances of a new
     classifier, and with ``empirical_bayes`` (default) a further factor is chosen per fit by
-    the Laplace evidence (:func:`~.laplace.fit_empirical_bayes`); ``new_prefix``: names of
+    the Laplace evidence (:func:`~.laplace.fit_empirical_bayes`); ``exclusivity``: the weight
+    of each known classifier's exemplars as negatives in a new classifier's prior (0: none;
+    :func:`~.laplace.exclusive_prior`; default the module's ``EXCLUSIVITY``, read when the
+    M-step is made); ``new_prefix``: names of
     classifiers that start untrained; ``readings``: soft labels from the readings' posterior
     of :mod:`~gal_ppl.learning.meanings` (evidence and size principle) instead of the plain
     E-step; ``size_weight``: the size principle's weight there.
@@ -149,8 +169,10 @@ class ClassifierMStep:
 
     def __init__(self, strategy: Any = "exact", max_lessons: int = 64, known_precision: float = 20.0,
                  prior_scale: float = 1.0, new_prefix: str = "NEW", max_iter: int = 50,
-                 readings: bool = True, size_weight: float = 1.0, empirical_bayes: bool = True):
+                 readings: bool = True, size_weight: float = 1.0, empirical_bayes: bool = True,
+                 exclusivity: float | None = None):
         self.strategy = strategy
+        self.exclusivity = EXCLUSIVITY if exclusivity is None else float(exclusivity)
         self.empirical_bayes = empirical_bayes
         self.readings = readings
         self.size_weight = size_weight
@@ -161,7 +183,6 @@ class ClassifierMStep:
         self.max_iter = max_iter
 
     def _strategy(self):
-        from gal_ppl.inference import get_strategy
 
         return get_strategy(self.strategy) if isinstance(self.strategy, str) else self.strategy
 
@@ -183,7 +204,14 @@ class ClassifierMStep:
         ch = bank.channel_of[name]
         if self.is_new(model, name):
             others = [n for n in bank.names if self.is_new(model, n)]
-            return channel_prior(bank, ch, exclude=others, scale=self.prior_scale)
+            prior = channel_prior(bank, ch, exclude=others, scale=self.prior_scale)
+            ex = getattr(bank, "exemplars_", {})
+            known = [n for n in bank.names if bank.channel_of[n] == ch and n not in others and n in ex
+                     and ex[n].shape[-1] == prior.dim - 1]
+            blocks = [_standardised(bank, ch, ex[n]) for n in known]
+            if PRIOR_SHAPES.get(ch, "channel") == "whitened":
+                prior = whitened_prior(prior, blocks)
+            return exclusive_prior(prior, blocks, self.exclusivity, max_iter=self.max_iter)
         theta = torch.cat([bank.weight[name].detach().to(torch.float64).reshape(-1),
                            bank.bias[name].detach().to(torch.float64).reshape(1)])
         return isotropic_prior(theta.numel() - 1, 1.0 / float(self.known_precision), mean=theta)
@@ -219,7 +247,7 @@ class ClassifierMStep:
 
     def reading_posteriors(self, model: Any, records: Sequence[LessonRecord] | None = None):
         """:func:`gal_ppl.learning.meanings.reading_posteriors` on the kept lessons."""
-        from gal_ppl.learning.meanings import reading_posteriors
+        from gal_ppl.learning.meanings import reading_posteriors  # noqa: PLC0415  meanings imports this module (a cycle)
 
         st = state_of(model)
         return reading_posteriors(model, st.lessons if records is None else records, self._strategy(),
@@ -318,7 +346,7 @@ def fewshot_lesson(model: Any, learner: Any, data: Any, example: Any, scene: Any
     weights are what the lessons teach). Returns ``posteriors`` (the classifiers' Laplace
     posteriors after the last refit) and ``readings`` (the competing readings of the
     sentence with their posterior probabilities, :func:`_readings_of`)."""
-    from gal_ppl.learning.meanings import fit_parser_to_readings
+    from gal_ppl.learning.meanings import fit_parser_to_readings  # noqa: PLC0415  meanings imports this module (a cycle)
 
     mstep = ClassifierMStep(strategy) if mstep is None else mstep
     record_lesson(model, scene, example.sentence, example.target)
@@ -384,8 +412,6 @@ def logit_variances(model: Any, scene: Any, classifiers: Sequence[str], mstep: C
     """``(|O|, K)``: the variance ``x̃ᵀ Σ_c x̃`` of each object's logit under classifier ``c``'s
     Laplace posterior (its prior before any lesson) for the classifiers still being learned,
     0 for the others (point estimates). For "ask me" (:mod:`gal_ppl.serve.asking`)."""
-    from gal_ppl.joint import scene_features
-    from gal_ppl.learning.laplace import LaplacePosterior, augment
 
     mstep = ClassifierMStep() if mstep is None else mstep
     st = state_of(model)
@@ -415,8 +441,6 @@ def reading_logits(model: Any, scene: Any, problem: Any, mstep: ClassifierMStep 
     that reading* (fitted to the labels ``z_i`` implies, :mod:`~gal_ppl.learning.meanings`),
     else from :func:`logit_variances` and the bank. What "ask me" needs: the reading "a new
     colour" predicts with the classifier it would have, not with one fitted to a mixture."""
-    from gal_ppl.joint import scene_features
-    from gal_ppl.learning.laplace import augment
 
     st = state_of(model)
     bank = model.bank

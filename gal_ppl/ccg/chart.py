@@ -24,6 +24,7 @@ from __future__ import annotations
 from typing import Any
 
 from gal_ppl.ccg.category import Category, apply_lf, category_rules, compose_lf
+from gal_ppl.ccg.chart_core import cky_compiled, parser_core
 from gal_ppl.ccg.chart_fast import (
     _fast_best_roots,
     _fast_build_chart,
@@ -54,6 +55,7 @@ __all__ = [
     "build_chart_reference",
     "chart_roots",
     "cky",
+    "cky_python",
     "cky_reference",
     "combine_span",
     "lexical_fill",
@@ -93,8 +95,22 @@ def cky(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
 
     The same derivations in the same order as :func:`cky_reference`, faster: the spans are
     built without the items the beam drops, and the whole sentence's items are made only for
-    the kept forms (see "the fast path" below).
+    the kept forms (:mod:`gal_ppl.ccg.chart_fast`), by the compiled core when it is built and
+    chosen (:mod:`gal_ppl.ccg.chart_core`, ``GAL_PARSER_CORE``), else by :func:`cky_python`.
     """
+    if not tokens:
+        return []
+    if parser_core() == "compiled":
+        return cky_compiled(tokens, scorer, beam, max_words, allow_duplicates, forms or beam,
+                            lambda: cky_python(tokens, scorer, beam, max_words, allow_duplicates, forms))
+    return cky_python(tokens, scorer, beam, max_words, allow_duplicates, forms)
+
+
+def cky_python(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
+               allow_duplicates: bool = True, forms: int | None = None) -> list[Item]:
+    """:func:`cky` with the pure-Python chart (:mod:`gal_ppl.ccg.chart_fast`): what
+    ``GAL_PARSER_CORE=python`` runs, and the oracle of the compiled one
+    (:mod:`gal_ppl.ccg.chart_core`, ``tests/test_ccg_core.py``)."""
     if not tokens:
         return []
     chart = _fast_chart(tokens, scorer, beam, max_words, allow_duplicates)

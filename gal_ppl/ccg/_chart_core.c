@@ -1,0 +1,760 @@
+/* The compiled core of gal_ppl.ccg.chart_fast's chart: the same spans, candidates, cuts and
+ * tie order as the Python path (_fast_chart, _root_candidates, _scored_roots), over
+ * integer-coded categories, logical forms and attribute-constant sets (a 64-bit mask per
+ * parse). Logical forms are made by Python (the `step` callback, memoised here by the forms'
+ * integer ids), as are the combinators of a pair of categories (`rules`) and a root form's
+ * score (`root`). See gal_ppl/ccg/chart_core.py, which codes the inputs and decodes the nodes.
+ *
+ * Scores are summed in exactly the Python path's order (IEEE double arithmetic, no
+ * -ffast-math), candidates are compared by (-score, slot) as Python compares its tuples. */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* ------------------------------------------------------------------ uint64 -> int64 map */
+#define EMPTY_KEY UINT64_MAX
+
+typedef struct {
+    uint64_t *keys;
+    int64_t *vals;
+    size_t cap, len;
+} Map;
+
+static uint64_t mix64(uint64_t x) {
+    x += 0x9e3779b97f4a7c15ULL;
+    x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ULL;
+    x = (x ^ (x >> 27)) * 0x94d049bb133111ebULL;
+    return x ^ (x >> 31);
+}
+
+static int map_init(Map *m, size_t cap) {
+    m->keys = malloc(cap * sizeof(uint64_t));
+    m->vals = malloc(cap * sizeof(int64_t));
+    if (!m->keys || !m->vals) {
+        free(m->keys);
+        free(m->vals);
+        m->keys = NULL;
+        m->vals = NULL;
+        return -1;
+    }
+    memset(m->keys, 0xff, cap * sizeof(uint64_t));
+    m->cap = cap;
+    m->len = 0;
+    return 0;
+}
+
+static void map_free(Map *m) {
+    free(m->keys);
+    free(m->vals);
+    m->keys = NULL;
+    m->vals = NULL;
+    m->cap = m->len = 0;
+}
+
+static int64_t *map_find(Map *m, uint64_t key) {
+    size_t mask = m->cap - 1, h = (size_t)mix64(key) & mask;
+    while (m->keys[h] != EMPTY_KEY) {
+        if (m->keys[h] == key) return &m->vals[h];
+        h = (h + 1) & mask;
+    }
+    return NULL;
+}
+
+static int map_put(Map *m, uint64_t key, int64_t val) {
+    if (2 * (m->len + 1) > m->cap) {
+        Map bigger;
+        if (map_init(&bigger, m->cap * 2) < 0) return -1;
+        for (size_t k = 0; k < m->cap; k++)
+            if (m->keys[k] != EMPTY_KEY) map_put(&bigger, m->keys[k], m->vals[k]);
+        map_free(m);
+        *m = bigger;
+    }
+    size_t mask = m->cap - 1, h = (size_t)mix64(key) & mask;
+    while (m->keys[h] != EMPTY_KEY) {
+        if (m->keys[h] == key) {
+            m->vals[h] = val;
+            return 0;
+        }
+        h = (h + 1) & mask;
+    }
+    m->keys[h] = key;
+    m->vals[h] = val;
+    m->len++;
+    return 0;
+}
+
+/* ------------------------------------------------------------------ nodes and candidates */
+/* the layout chart_core.py unpacks ("=dq10iQ", 64 bytes): keep the two in step */
+typedef struct {
+    double s;        /* score */
+    int64_t slot;    /* creation position within the span */
+    int32_t rule;    /* rule code (chart_core.RULES) */
+    int32_t cat;     /* category id (-1: none) */
+    int32_t lf;      /* form id */
+    int32_t a, b;    /* children: node index, or -(1 + i*(n+1) + j) for the skip run i..j; -1 none */
+    int32_t leaf;    /* a lexical item's index in the parse's leaves (-1 otherwise) */
+    int32_t shared;  /* the children share an attribute constant */
+    int32_t start, end, pad;
+    uint64_t mask;   /* attribute constants, one bit each (per parse) */
+} Cand;
+
+#define R_LEX 0
+#define R_SKIPR 2
+#define R_LSKIP 3
+
+typedef struct {
+    int32_t rule, cat, op, left_fn;
+} Rule;
+
+typedef struct {
+    PyObject_HEAD
+    Map rules;   /* (left cat << 32 | right cat) -> start << 8 | count in rule_list */
+    Map steps;   /* op << 62 | f << 31 | x -> form id (-1: no form) */
+    Rule *rule_list;
+    size_t n_rules, cap_rules;
+    int busy;
+} Core;
+
+typedef struct {   /* one span's kept nodes: offsets into the parse's int buffer */
+    int32_t cell, ncell;   /* node indices, best first */
+    int32_t groups, ngroups;  /* (cat, nodes offset, count) triples, in the groups' order */
+    int present;
+} Span;
+
+typedef struct {   /* the state of one parse */
+    Core *core;
+    int n, beam, max_words, allow_dup;
+    double dup, dpos;
+    double *skip;          /* n word skips */
+    PyObject *lex;         /* list over spans i..j (j - i <= max_words) of lists of item tuples */
+    PyObject *step_cb, *rules_cb, *root_cb;
+    Cand *nodes;
+    size_t n_nodes, cap_nodes;
+    int32_t *ibuf;
+    size_t n_ibuf, cap_ibuf;
+    Span *spans;           /* (n+1)^2 */
+    /* the tops of the span being built */
+    int32_t *top_cat, *top_len;
+    Cand *top_pool;        /* T * (beam + 1) */
+    int T, cap_T;
+} Parse;
+
+static int push_node(Parse *p, const Cand *c) {
+    if (p->n_nodes == p->cap_nodes) {
+        size_t cap = p->cap_nodes ? 2 * p->cap_nodes : 1024;
+        Cand *got = realloc(p->nodes, cap * sizeof(Cand));
+        if (!got) return -1;
+        p->nodes = got;
+        p->cap_nodes = cap;
+    }
+    p->nodes[p->n_nodes++] = *c;
+    return 0;
+}
+
+static int reserve_ibuf(Parse *p, size_t more) {
+    if (p->n_ibuf + more > p->cap_ibuf) {
+        size_t cap = p->cap_ibuf ? p->cap_ibuf : 4096;
+        while (cap < p->n_ibuf + more) cap *= 2;
+        int32_t *got = realloc(p->ibuf, cap * sizeof(int32_t));
+        if (!got) return -1;
+        p->ibuf = got;
+        p->cap_ibuf = cap;
+    }
+    return 0;
+}
+
+/* (-x.s, x.slot) < (-y.s, y.slot), as Python compares the candidate tuples */
+static inline int cand_less(const Cand *x, const Cand *y) {
+    double nx = -x->s, ny = -y->s;
+    return nx < ny || (!(ny < nx) && x->slot < y->slot);
+}
+
+static int top_of(Parse *p, int32_t cat) {
+    for (int t = 0; t < p->T; t++)
+        if (p->top_cat[t] == cat) return t;
+    if (p->T == p->cap_T) {
+        int cap = p->cap_T ? 2 * p->cap_T : 16;
+        int32_t *tc = realloc(p->top_cat, cap * sizeof(int32_t));
+        if (!tc) return -1;
+        p->top_cat = tc;
+        int32_t *tl = realloc(p->top_len, cap * sizeof(int32_t));
+        if (!tl) return -1;
+        p->top_len = tl;
+        Cand *pool = realloc(p->top_pool, (size_t)cap * (p->beam + 1) * sizeof(Cand));
+        if (!pool) return -1;
+        p->top_pool = pool;
+        p->cap_T = cap;
+    }
+    p->top_cat[p->T] = cat;
+    p->top_len[p->T] = 0;
+    return p->T++;
+}
+
+/* bisect.insort (candidates never compare equal: slots differ), then drop the last if `pop` */
+static void insort(Parse *p, int t, const Cand *c, int pop) {
+    Cand *top = p->top_pool + (size_t)t * (p->beam + 1);
+    int len = p->top_len[t], pos = len;
+    while (pos > 0 && cand_less(c, &top[pos - 1])) pos--;
+    memmove(&top[pos + 1], &top[pos], (size_t)(len - pos) * sizeof(Cand));
+    top[pos] = *c;
+    p->top_len[t] = pop ? len : len + 1;
+}
+
+static inline Cand *last_of(Parse *p, int t) {
+    return p->top_pool + (size_t)t * (p->beam + 1) + p->top_len[t] - 1;
+}
+
+/* the lexical, skip>, binary offers of the Python path's lexical branch: insert if room,
+ * else only a strictly better score enters (its slot is the largest so far) */
+static int offer(Parse *p, const Cand *c) {
+    int t = top_of(p, c->cat);
+    if (t < 0) return -1;
+    if (p->top_len[t] < p->beam)
+        insort(p, t, c, 0);
+    else if (-c->s < -last_of(p, t)->s)
+        insort(p, t, c, 1);
+    return 0;
+}
+
+static int get_rules(Parse *p, int32_t lc, int32_t rc, int64_t *out) {
+    uint64_t key = ((uint64_t)(uint32_t)lc << 32) | (uint32_t)rc;
+    int64_t *got = map_find(&p->core->rules, key);
+    if (got) {
+        *out = *got;
+        return 0;
+    }
+    PyObject *res = PyObject_CallFunction(p->rules_cb, "ii", lc, rc);
+    if (!res) return -1;
+    PyObject *seq = PySequence_Fast(res, "rules must return a sequence");
+    Py_DECREF(res);
+    if (!seq) return -1;
+    Py_ssize_t count = PySequence_Fast_GET_SIZE(seq);
+    Core *core = p->core;
+    if (count > 255) {
+        Py_DECREF(seq);
+        PyErr_SetString(PyExc_ValueError, "more than 255 combinators for one pair of categories");
+        return -1;
+    }
+    if (core->n_rules + count > core->cap_rules) {
+        size_t cap = core->cap_rules ? 2 * core->cap_rules : 256;
+        while (cap < core->n_rules + count) cap *= 2;
+        Rule *rl = realloc(core->rule_list, cap * sizeof(Rule));
+        if (!rl) {
+            Py_DECREF(seq);
+            PyErr_NoMemory();
+            return -1;
+        }
+        core->rule_list = rl;
+        core->cap_rules = cap;
+    }
+    size_t start = core->n_rules;
+    for (Py_ssize_t k = 0; k < count; k++) {
+        Rule r;
+        if (!PyArg_ParseTuple(PySequence_Fast_GET_ITEM(seq, k), "iiii", &r.rule, &r.cat, &r.op, &r.left_fn)) {
+            Py_DECREF(seq);
+            return -1;
+        }
+        core->rule_list[start + k] = r;
+    }
+    Py_DECREF(seq);
+    core->n_rules += count;
+    *out = ((int64_t)start << 8) | count;
+    if (map_put(&core->rules, key, *out) < 0) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    return 0;
+}
+
+/* the form of one combinator step (-1: none), or -2 on a Python error */
+static int32_t get_step(Parse *p, int32_t op, int32_t f, int32_t x) {
+    uint64_t key = ((uint64_t)op << 62) | ((uint64_t)(uint32_t)f << 31) | (uint32_t)x;
+    int64_t *got = map_find(&p->core->steps, key);
+    if (got) return (int32_t)*got;
+    PyObject *res = PyObject_CallFunction(p->step_cb, "iii", op, f, x);
+    if (!res) return -2;
+    long v = PyLong_AsLong(res);
+    Py_DECREF(res);
+    if (v == -1 && PyErr_Occurred()) return -2;
+    if (map_put(&p->core->steps, key, v) < 0) {
+        PyErr_NoMemory();
+        return -2;
+    }
+    return (int32_t)v;
+}
+
+static inline Span *span_at(Parse *p, int i, int j) { return &p->spans[i * (p->n + 1) + j]; }
+
+static inline int32_t skip_ref(Parse *p, int i, int j) { return -(1 + i * (p->n + 1) + j); }
+
+/* the lexical items of span i..j as candidates, passed to `emit` */
+static int lexical(Parse *p, int i, int j, int64_t *slot, int root) {
+    PyObject *items = PyList_GET_ITEM(p->lex, (Py_ssize_t)i * p->max_words + (j - i - 1));
+    Py_ssize_t m = PyList_GET_SIZE(items);
+    for (Py_ssize_t q = 0; q < m; q++) {
+        PyObject *it = PyList_GET_ITEM(items, q);
+        Cand c;
+        unsigned long long mask;
+        if (!PyArg_ParseTuple(it, "iidKi", &c.cat, &c.lf, &c.s, &mask, &c.leaf)) return -1;
+        c.mask = mask;
+        c.slot = (*slot)++;
+        c.rule = R_LEX;
+        c.a = c.b = -1;
+        c.shared = 0;
+        c.start = i;
+        c.end = j;
+        c.pad = 0;
+        if (root) {
+            if (push_node(p, &c) < 0) return -1;
+        } else if (offer(p, &c) < 0)
+            return -1;
+    }
+    return 0;
+}
+
+/* span i..j, not the whole sentence: gal_ppl.ccg.chart_fast._span */
+static int build_span(Parse *p, int i, int j) {
+    int64_t slot = 0;
+    p->T = 0;
+    int beam = p->beam;
+    if (j - i <= p->max_words && lexical(p, i, j, &slot, 0) < 0) return -1;
+    if (j - i > 1) {
+        double sa = p->skip[i];
+        Span *below = span_at(p, i + 1, j);
+        if (below->present) {
+            for (int q = 0; q < below->ncell; q++) {
+                int32_t bi = p->ibuf[below->cell + q];
+                const Cand *b = &p->nodes[bi];
+                Cand c = {.s = sa + b->s, .slot = slot++, .rule = R_SKIPR, .cat = b->cat, .lf = b->lf,
+                          .a = skip_ref(p, i, i + 1), .b = bi, .leaf = -1, .shared = 0, .start = i, .end = j,
+                          .pad = 0, .mask = b->mask};
+                if (offer(p, &c) < 0) return -1;
+            }
+        }
+        double dup = p->dup, dpos = p->dpos;
+        for (int k = i + 1; k < j; k++) {
+            Span *left = span_at(p, i, k), *right = span_at(p, k, j);
+            if (!left->present || !right->present) continue;
+            for (int lg = 0; lg < left->ngroups; lg++) {
+                int32_t lc = p->ibuf[left->groups + 3 * lg];
+                int32_t loff = p->ibuf[left->groups + 3 * lg + 1], nl = p->ibuf[left->groups + 3 * lg + 2];
+                for (int rg = 0; rg < right->ngroups; rg++) {
+                    int32_t rc = p->ibuf[right->groups + 3 * rg];
+                    int32_t roff = p->ibuf[right->groups + 3 * rg + 1], nr = p->ibuf[right->groups + 3 * rg + 2];
+                    int64_t rr;
+                    if (get_rules(p, lc, rc, &rr) < 0) return -1;
+                    int nrules = (int)(rr & 0xff);
+                    if (!nrules) continue;
+                    double r0 = p->nodes[p->ibuf[roff]].s;
+                    for (int q = 0; q < nrules; q++) {
+                        Rule rule = p->core->rule_list[(rr >> 8) + q];
+                        int64_t base = slot;
+                        slot += (int64_t)nl * nr;
+                        int t = top_of(p, rule.cat);
+                        if (t < 0) return -1;
+                        for (int ia = 0; ia < nl; ia++) {
+                            int32_t ai = p->ibuf[loff + ia];
+                            const Cand *a = &p->nodes[ai];
+                            double sa2 = a->s;
+                            if (p->top_len[t] >= beam && -(sa2 + r0 + dpos) >= -last_of(p, t)->s) break;
+                            for (int ib = 0; ib < nr; ib++) {
+                                int32_t bi = p->ibuf[roff + ib];
+                                const Cand *b = &p->nodes[bi];
+                                double s = sa2 + b->s;
+                                int full = p->top_len[t] >= beam;
+                                if (full && -(s + dpos) >= -last_of(p, t)->s) break;
+                                int shared = (a->mask & b->mask) != 0;
+                                if (shared) {
+                                    if (!p->allow_dup) continue;
+                                    s = s + dup;
+                                    if (full && -s >= -last_of(p, t)->s) continue;
+                                }
+                                int32_t lf = rule.left_fn ? get_step(p, rule.op, a->lf, b->lf)
+                                                          : get_step(p, rule.op, b->lf, a->lf);
+                                if (lf == -2) return -1;
+                                if (lf < 0) continue;
+                                a = &p->nodes[ai];  /* (the node table is not grown here, but stay safe) */
+                                b = &p->nodes[bi];
+                                Cand c = {.s = s, .slot = base + (int64_t)ia * nr + ib, .rule = rule.rule,
+                                          .cat = rule.cat, .lf = lf, .a = ai, .b = bi, .leaf = -1,
+                                          .shared = shared, .start = i, .end = j, .pad = 0,
+                                          .mask = a->mask | b->mask};
+                                insort(p, t, &c, full);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    /* the groups: nonempty tops sorted by their best candidate; then the cell, best first */
+    int order[p->T > 0 ? p->T : 1];
+    int ng = 0;
+    for (int t = 0; t < p->T; t++)
+        if (p->top_len[t] > 0) order[ng++] = t;
+    if (!ng) return 0;
+    for (int g = 1; g < ng; g++) {  /* insertion sort by the best candidate (a few dozen groups) */
+        int x = order[g], pos = g;
+        while (pos > 0 && cand_less(p->top_pool + (size_t)x * (beam + 1),
+                                    p->top_pool + (size_t)order[pos - 1] * (beam + 1))) {
+            order[pos] = order[pos - 1];
+            pos--;
+        }
+        order[pos] = x;
+    }
+    int total = 0;
+    for (int g = 0; g < ng; g++) total += p->top_len[order[g]];
+    if (reserve_ibuf(p, (size_t)total * 2 + 3 * ng) < 0) return -1;
+    Span *sp = span_at(p, i, j);
+    sp->present = 1;
+    sp->ngroups = ng;
+    sp->groups = (int32_t)p->n_ibuf;
+    p->n_ibuf += 3 * ng;
+    int32_t nodes_off = (int32_t)p->n_ibuf;
+    p->n_ibuf += total;
+    int32_t w = nodes_off;
+    for (int g = 0; g < ng; g++) {
+        int t = order[g];
+        Cand *top = p->top_pool + (size_t)t * (beam + 1);
+        p->ibuf[sp->groups + 3 * g] = p->top_cat[t];
+        p->ibuf[sp->groups + 3 * g + 1] = w;
+        p->ibuf[sp->groups + 3 * g + 2] = p->top_len[t];
+        for (int q = 0; q < p->top_len[t]; q++) {
+            p->ibuf[w++] = (int32_t)p->n_nodes;
+            if (push_node(p, &top[q]) < 0) return -1;
+        }
+    }
+    sp->cell = (int32_t)p->n_ibuf;
+    sp->ncell = total;
+    p->n_ibuf += total;
+    /* merge: insertion sort of the groups' nodes by (-s, slot) (a few dozen at most) */
+    int32_t *cell = p->ibuf + sp->cell;
+    for (int q = 0; q < total; q++) {
+        int32_t x = p->ibuf[nodes_off + q];
+        int pos = q;
+        while (pos > 0 && cand_less(&p->nodes[x], &p->nodes[cell[pos - 1]])) {
+            cell[pos] = cell[pos - 1];
+            pos--;
+        }
+        cell[pos] = x;
+    }
+    return 0;
+}
+
+typedef struct {
+    double negt, neg;
+    int64_t slot;
+    int32_t node;
+    double t;
+} Row;
+
+static int cmp_rows(const void *x, const void *y) {
+    const Row *a = x, *b = y;
+    if (a->negt < b->negt) return -1;
+    if (b->negt < a->negt) return 1;
+    if (a->neg < b->neg) return -1;
+    if (b->neg < a->neg) return 1;
+    return (a->slot > b->slot) - (a->slot < b->slot);
+}
+
+/* the whole sentence's candidates (never pruned), appended to the node table in creation
+ * order: gal_ppl.ccg.chart_fast._root_candidates */
+static int root_candidates(Parse *p) {
+    int n = p->n;
+    int64_t slot = 0;
+    if (n <= p->max_words && lexical(p, 0, n, &slot, 1) < 0) return -1;
+    if (n <= 1) return 0;
+    double *run = malloc((size_t)(n + 1) * sizeof(double));  /* the skip runs k..n */
+    if (!run) return -1;
+    run[n - 1] = p->skip[n - 1];
+    for (int k = n - 2; k >= 0; k--) run[k] = p->skip[k] + run[k + 1];
+    int rc_ = -1;
+    double sa = p->skip[0];
+    Span *below = span_at(p, 1, n);
+    if (below->present) {
+        for (int q = 0; q < below->ncell; q++) {
+            int32_t bi = p->ibuf[below->cell + q];
+            Cand b = p->nodes[bi];
+            Cand c = {.s = sa + b.s, .slot = slot++, .rule = R_SKIPR, .cat = b.cat, .lf = b.lf,
+                      .a = skip_ref(p, 0, 1), .b = bi, .leaf = -1, .shared = 0, .start = 0, .end = n, .pad = 0,
+                      .mask = b.mask};
+            if (push_node(p, &c) < 0) goto done;
+        }
+    }
+    for (int k = 1; k < n; k++) {
+        Span *left = span_at(p, 0, k), *right = span_at(p, k, n);
+        if (!left->present || !right->present) continue;
+        for (int lg = 0; lg < left->ngroups; lg++) {
+            int32_t lc = p->ibuf[left->groups + 3 * lg];
+            int32_t loff = p->ibuf[left->groups + 3 * lg + 1], nl = p->ibuf[left->groups + 3 * lg + 2];
+            for (int rg = 0; rg < right->ngroups; rg++) {
+                int32_t rc = p->ibuf[right->groups + 3 * rg];
+                int32_t roff = p->ibuf[right->groups + 3 * rg + 1], nr = p->ibuf[right->groups + 3 * rg + 2];
+                int64_t rr;
+                if (get_rules(p, lc, rc, &rr) < 0) goto done;
+                int nrules = (int)(rr & 0xff);
+                for (int q = 0; q < nrules; q++) {
+                    Rule rule = p->core->rule_list[(rr >> 8) + q];
+                    for (int ia = 0; ia < nl; ia++) {
+                        int32_t ai = p->ibuf[loff + ia];
+                        for (int ib = 0; ib < nr; ib++) {
+                            int32_t bi = p->ibuf[roff + ib];
+                            Cand a = p->nodes[ai], b = p->nodes[bi];
+                            int shared = (a.mask & b.mask) != 0;
+                            if (shared && !p->allow_dup) continue;
+                            int32_t lf = rule.left_fn ? get_step(p, rule.op, a.lf, b.lf)
+                                                      : get_step(p, rule.op, b.lf, a.lf);
+                            if (lf == -2) goto done;
+                            if (lf < 0) continue;
+                            double s = a.s + b.s;
+                            if (shared) s = s + p->dup;
+                            Cand c = {.s = s, .slot = slot++, .rule = rule.rule, .cat = rule.cat, .lf = lf,
+                                      .a = ai, .b = bi, .leaf = -1, .shared = shared, .start = 0, .end = n,
+                                      .pad = 0, .mask = a.mask | b.mask};
+                            if (push_node(p, &c) < 0) goto done;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    for (int k = 1; k < n; k++) {
+        double ss = run[k];
+        Span *left = span_at(p, 0, k);
+        if (!left->present) continue;
+        for (int q = 0; q < left->ncell; q++) {
+            int32_t ai = p->ibuf[left->cell + q];
+            Cand a = p->nodes[ai];
+            Cand c = {.s = a.s + ss, .slot = slot++, .rule = R_LSKIP, .cat = a.cat, .lf = a.lf, .a = ai,
+                      .b = skip_ref(p, k, n), .leaf = -1, .shared = 0, .start = 0, .end = n, .pad = 0,
+                      .mask = a.mask};
+            if (push_node(p, &c) < 0) goto done;
+        }
+    }
+    rc_ = 0;
+done:
+    free(run);
+    if (rc_ < 0 && !PyErr_Occurred()) PyErr_NoMemory();
+    return rc_;
+}
+
+/* Core.parse(n, beam, max_words, allow_dup, dup, skips, lex, step, rules, root)
+ * -> (form ids, totals, node indices, node table bytes): the whole sentence's candidates of
+ * type <e,t> sorted as _scored_roots sorts them, and every node (chart_core.NODE layout). */
+static PyObject *Core_parse(Core *self, PyObject *args) {
+    Parse P;
+    memset(&P, 0, sizeof P);
+    PyObject *skips;
+    if (!PyArg_ParseTuple(args, "iiipdO!O!OOO", &P.n, &P.beam, &P.max_words, &P.allow_dup, &P.dup,
+                          &PyList_Type, &skips, &PyList_Type, &P.lex, &P.step_cb, &P.rules_cb, &P.root_cb))
+        return NULL;
+    int n = P.n;
+    if (n < 1 || P.beam < 1 || P.max_words < 1 || PyList_GET_SIZE(skips) != n
+            || PyList_GET_SIZE(P.lex) != (Py_ssize_t)n * P.max_words) {
+        PyErr_SetString(PyExc_ValueError, "chart core: inconsistent arguments");
+        return NULL;
+    }
+    for (Py_ssize_t k = 0; k < PyList_GET_SIZE(P.lex); k++)
+        if (!PyList_Check(PyList_GET_ITEM(P.lex, k))) {
+            PyErr_SetString(PyExc_TypeError, "chart core: lex must be a list of lists");
+            return NULL;
+        }
+    if (self->busy) {
+        PyErr_SetString(PyExc_RuntimeError, "chart core: already parsing (re-entered)");
+        return NULL;
+    }
+    self->busy = 1;
+    P.core = self;
+    P.dpos = P.dup > 0.0 ? P.dup : 0.0;
+    PyObject *result = NULL, *fids = NULL, *totals = NULL, *idx = NULL, *table = NULL;
+    Row *rows = NULL;
+    Map rootmemo = {0};
+    double *rootval = NULL;
+    size_t n_rootval = 0, cap_rootval = 0;
+    P.skip = malloc((size_t)n * sizeof(double));
+    P.spans = calloc((size_t)(n + 1) * (n + 1), sizeof(Span));
+    if (!P.skip || !P.spans || map_init(&rootmemo, 256) < 0) {
+        PyErr_NoMemory();
+        goto out;
+    }
+    for (int k = 0; k < n; k++) {
+        P.skip[k] = PyFloat_AsDouble(PyList_GET_ITEM(skips, k));
+        if (P.skip[k] == -1.0 && PyErr_Occurred()) goto out;
+    }
+    /* the spans by length, as _fast_chart visits them */
+    for (int length = 1; length < n; length++) {
+        for (int i = 0; i + length <= n; i++) {
+            int j = i + length;
+            if (length > P.max_words && !span_at(&P, i + 1, j)->present) {
+                int meet = 0;
+                for (int k = i + 1; k < j && !meet; k++)
+                    meet = span_at(&P, i, k)->present && span_at(&P, k, j)->present;
+                if (!meet) continue;
+            }
+            if (build_span(&P, i, j) < 0) {
+                if (!PyErr_Occurred()) PyErr_NoMemory();
+                goto out;
+            }
+        }
+    }
+    size_t first = P.n_nodes;
+    if (root_candidates(&P) < 0) goto out;
+    size_t ncand = P.n_nodes - first, nrows = 0;
+    rows = malloc((ncand ? ncand : 1) * sizeof(Row));
+    if (!rows) {
+        PyErr_NoMemory();
+        goto out;
+    }
+    for (size_t q = first; q < P.n_nodes; q++) {
+        Cand *c = &P.nodes[q];
+        int64_t *got = map_find(&rootmemo, (uint64_t)(uint32_t)c->lf);
+        int64_t at;
+        if (got) {
+            at = *got;
+        } else {
+            PyObject *r = PyObject_CallFunction(P.root_cb, "i", c->lf);
+            if (!r) goto out;
+            at = -1;
+            if (r != Py_None) {
+                double v = PyFloat_AsDouble(r);
+                if (v == -1.0 && PyErr_Occurred()) {
+                    Py_DECREF(r);
+                    goto out;
+                }
+                if (n_rootval == cap_rootval) {
+                    cap_rootval = cap_rootval ? 2 * cap_rootval : 64;
+                    double *rv = realloc(rootval, cap_rootval * sizeof(double));
+                    if (!rv) {
+                        Py_DECREF(r);
+                        PyErr_NoMemory();
+                        goto out;
+                    }
+                    rootval = rv;
+                }
+                rootval[n_rootval] = v;
+                at = (int64_t)n_rootval++;
+            }
+            Py_DECREF(r);
+            if (map_put(&rootmemo, (uint64_t)(uint32_t)c->lf, at) < 0) {
+                PyErr_NoMemory();
+                goto out;
+            }
+        }
+        if (at >= 0) {
+            double t = c->s + rootval[at];
+            rows[nrows++] = (Row){.negt = -t, .neg = -c->s, .slot = c->slot, .node = (int32_t)q, .t = t};
+        }
+    }
+    qsort(rows, nrows, sizeof(Row), cmp_rows);
+    fids = PyList_New((Py_ssize_t)nrows);
+    totals = PyList_New((Py_ssize_t)nrows);
+    idx = PyList_New((Py_ssize_t)nrows);
+    if (!fids || !totals || !idx) goto out;
+    for (size_t q = 0; q < nrows; q++) {
+        PyObject *f = PyLong_FromLong(P.nodes[rows[q].node].lf), *t = PyFloat_FromDouble(rows[q].t),
+                 *x = PyLong_FromLong(rows[q].node);
+        if (!f || !t || !x) {
+            Py_XDECREF(f);
+            Py_XDECREF(t);
+            Py_XDECREF(x);
+            goto out;
+        }
+        PyList_SET_ITEM(fids, (Py_ssize_t)q, f);
+        PyList_SET_ITEM(totals, (Py_ssize_t)q, t);
+        PyList_SET_ITEM(idx, (Py_ssize_t)q, x);
+    }
+    table = PyBytes_FromStringAndSize((const char *)P.nodes, (Py_ssize_t)(P.n_nodes * sizeof(Cand)));
+    if (!table) goto out;
+    result = PyTuple_Pack(4, fids, totals, idx, table);
+out:
+    Py_XDECREF(fids);
+    Py_XDECREF(totals);
+    Py_XDECREF(idx);
+    Py_XDECREF(table);
+    free(rows);
+    free(rootval);
+    map_free(&rootmemo);
+    free(P.skip);
+    free(P.spans);
+    free(P.nodes);
+    free(P.ibuf);
+    free(P.top_cat);
+    free(P.top_len);
+    free(P.top_pool);
+    self->busy = 0;
+    return result;
+}
+
+static PyObject *Core_clear(Core *self, PyObject *Py_UNUSED(ignored)) {
+    if (self->busy) {
+        PyErr_SetString(PyExc_RuntimeError, "chart core: clear while parsing");
+        return NULL;
+    }
+    map_free(&self->rules);
+    map_free(&self->steps);
+    self->n_rules = 0;
+    if (map_init(&self->rules, 1024) < 0 || map_init(&self->steps, 4096) < 0) return PyErr_NoMemory();
+    Py_RETURN_NONE;
+}
+
+static PyObject *Core_sizeof_memos(Core *self, PyObject *Py_UNUSED(ignored)) {
+    return Py_BuildValue("(nn)", (Py_ssize_t)self->rules.len, (Py_ssize_t)self->steps.len);
+}
+
+static int Core_init(Core *self, PyObject *args, PyObject *kwds) {
+    if (!PyArg_ParseTuple(args, "")) return -1;
+    map_free(&self->rules);
+    map_free(&self->steps);
+    if (map_init(&self->rules, 1024) < 0 || map_init(&self->steps, 4096) < 0) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    self->n_rules = 0;
+    self->busy = 0;
+    return 0;
+}
+
+static void Core_dealloc(Core *self) {
+    map_free(&self->rules);
+    map_free(&self->steps);
+    free(self->rule_list);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static PyMethodDef Core_methods[] = {
+    {"parse", (PyCFunction)Core_parse, METH_VARARGS,
+     "parse(n, beam, max_words, allow_dup, dup, skips, lex, step, rules, root) -> "
+     "(form ids, totals, node indices, node table)"},
+    {"clear", (PyCFunction)Core_clear, METH_NOARGS, "Forget the memoised combinators and steps."},
+    {"memo_sizes", (PyCFunction)Core_sizeof_memos, METH_NOARGS, "(rules, steps) memoised."},
+    {NULL, NULL, 0, NULL}};
+
+static PyTypeObject CoreType = {
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "gal_ppl.ccg._chart_core.Core",
+    .tp_basicsize = sizeof(Core),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "The compiled chart's memos (combinators by category ids, steps by form ids).",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Core_init,
+    .tp_dealloc = (destructor)Core_dealloc,
+    .tp_methods = Core_methods,
+};
+
+static struct PyModuleDef moddef = {PyModuleDef_HEAD_INIT, "_chart_core",
+                                    "The compiled core of the CKY chart (see gal_ppl.ccg.chart_core).", -1, NULL};
+
+PyMODINIT_FUNC PyInit__chart_core(void) {
+    if (PyType_Ready(&CoreType) < 0) return NULL;
+    PyObject *m = PyModule_Create(&moddef);
+    if (!m) return NULL;
+    Py_INCREF(&CoreType);
+    if (PyModule_AddObject(m, "Core", (PyObject *)&CoreType) < 0) {
+        Py_DECREF(&CoreType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    if (PyModule_AddIntConstant(m, "NODE_SIZE", (long)sizeof(Cand)) < 0) return NULL;
+    return m;
+}

@@ -1,0 +1,96 @@
+"""The compiled chart core is the pure-Python chart: on random sentences (known words, unknown
+words with the learner's new-word lexicon, repeats, bigrams) under random perturbations of
+the trained weights (small moves, large ones, exact ties, a positive or negative
+``dup_constant``), :func:`~gal_ppl.ccg.chart_core.cky_compiled` gives the same root
+derivations as :func:`~gal_ppl.ccg.chart.cky_python`, in the same order, each the same tree
+(categories, forms, scores bit for bit, feature tuples, rules, labels, constants), and
+``Parser.parse`` the same forms, derivations and ``log P(z | x)``. Also: the switch, and the
+fallback to Python when a parse has more than 64 attribute constants."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from gal_ppl.ccg import Parser, chart_core, induce_templates, tokenize
+from gal_ppl.ccg.chart import cky_python
+from gal_ppl.errors import GalError
+from gal_ppl.logic import parse_lf
+from tests.test_ccg_chart_fast import _same_parse, _same_roots, learner_parser  # noqa: F401  (the fixture)
+
+pytestmark = pytest.mark.skipif(not chart_core.compiled_available(), reason="the compiled core is not built")
+
+
+def _compiled(tokens, p, beam, max_words=2, allow_duplicates=True, forms=None):
+    return chart_core.cky_compiled(tokens, p, beam, max_words, allow_duplicates, forms or beam,
+                                   lambda: pytest.fail("fell back to Python"))
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data(), kind=st.sampled_from(["moved", "large", "ties"]), dup=st.sampled_from([None, 1.5, -1.5]),
+       seed=st.integers(0, 2**31 - 1))
+def test_compiled_chart_is_the_python_chart(learner_parser, data, kind, dup, seed):  # noqa: F811
+    p, sentences = learner_parser
+    vocab = sorted({t for s in sentences for t in tokenize(s)})
+    words = data.draw(st.lists(st.sampled_from(vocab), min_size=1, max_size=9))
+    if data.draw(st.booleans()):  # or a learner's sentence, a little changed
+        words = tokenize(data.draw(st.sampled_from(sentences)))[:9] + words[:2]
+    g = torch.Generator().manual_seed(seed)
+    base = p.weights.detach().clone()
+    if kind == "moved":
+        w = base + 0.05 * torch.randn(len(base), generator=g, dtype=torch.float64)
+    elif kind == "large":
+        w = base + torch.randn(len(base), generator=g, dtype=torch.float64)
+    else:  # exact ties everywhere: the creation order decides
+        w = torch.randint(-2, 3, (len(base),), generator=g).to(torch.float64) * 0.5
+    if dup is not None:
+        w[p._dup] = dup
+    old = p.weights
+    try:
+        p.weights = w.requires_grad_(True)
+        for beam, forms, max_words, dups in [(5, 10, 2, True), (1, 3, 2, True), (3, 4, 1, True), (3, 3, 2, False)]:
+            _same_roots(_compiled(words, p, beam, max_words, dups, forms),
+                        cky_python(words, p, beam, max_words, dups, forms))
+        sentence = " ".join(words)
+        compiled = p.parse(sentence)
+        previous = chart_core.set_parser_core("python")
+        try:
+            python = p.parse(sentence)
+        finally:
+            chart_core.set_parser_core(previous)
+        _same_parse(compiled, python)
+    finally:
+        p.weights = old
+
+
+def test_the_switch():
+    previous = chart_core.set_parser_core("python")
+    try:
+        assert chart_core.parser_core() == "python"
+        with pytest.raises(GalError, match="GAL_PARSER_CORE"):
+            chart_core.set_parser_core("fast")
+    finally:
+        chart_core.set_parser_core(previous)
+    assert chart_core.parser_core() == previous
+
+
+def test_more_than_64_constants_fall_back_to_python():
+    p = Parser()
+    names = [f"c{k}" for k in range(70)]
+    for c in names:
+        p.add_constant(c, "color")
+    p.add_constant("cube", "shape")
+    for t in induce_templates(parse_lf("λx.color(x,c0) ∧ shape(x,cube)")):
+        p.add_template(t)
+    p.add_lexeme(("cube",), ("cube",))
+    for c in names:
+        p.add_lexeme(("thing",), (c,))
+    tokens = tokenize("thing cube")
+    called = []
+    got = chart_core.cky_compiled(tokens, p, 5, 1, True, 10,
+                                  lambda: called.append(1) or cky_python(tokens, p, 5, 1, True, 10))
+    assert called == [1]
+    assert got
+    _same_roots(got, cky_python(tokens, p, 5, 1, True, 10))

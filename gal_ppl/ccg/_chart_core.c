@@ -128,7 +128,9 @@ typedef struct {   /* the state of one parse */
     int n, beam, max_words, allow_dup;
     double dup, dpos;
     double *skip;          /* n word skips */
-    PyObject *lex;         /* list over spans i..j (j - i <= max_words) of lists of item tuples */
+    const int64_t *recs;   /* lexical items, REC fields each, by span (i * max_words + j - i - 1) */
+    const double *rec_s;   /* their scores */
+    int64_t *span_rec;     /* n * max_words + 1: each span's first record */
     PyObject *step_cb, *rules_cb, *root_cb;
     Cand *nodes;
     size_t n_nodes, cap_nodes;
@@ -289,16 +291,21 @@ static inline Span *span_at(Parse *p, int i, int j) { return &p->spans[i * (p->n
 
 static inline int32_t skip_ref(Parse *p, int i, int j) { return -(1 + i * (p->n + 1) + j); }
 
-/* the lexical items of span i..j as candidates, passed to `emit` */
+/* a lexical record: span index, category id, form id, constants mask, features offset, count */
+#define REC 6
+
+/* the lexical items of span i..j as candidates (offered to the span's tops, or, for the
+ * whole sentence, appended to the node table) */
 static int lexical(Parse *p, int i, int j, int64_t *slot, int root) {
-    PyObject *items = PyList_GET_ITEM(p->lex, (Py_ssize_t)i * p->max_words + (j - i - 1));
-    Py_ssize_t m = PyList_GET_SIZE(items);
-    for (Py_ssize_t q = 0; q < m; q++) {
-        PyObject *it = PyList_GET_ITEM(items, q);
+    int64_t sp = (int64_t)i * p->max_words + (j - i - 1);
+    for (int64_t q = p->span_rec[sp]; q < p->span_rec[sp + 1]; q++) {
+        const int64_t *r = p->recs + REC * q;
         Cand c;
-        unsigned long long mask;
-        if (!PyArg_ParseTuple(it, "iidKi", &c.cat, &c.lf, &c.s, &mask, &c.leaf)) return -1;
-        c.mask = mask;
+        c.cat = (int32_t)r[1];
+        c.lf = (int32_t)r[2];
+        c.mask = (uint64_t)r[3];
+        c.s = p->rec_s[q];
+        c.leaf = (int32_t)q;
         c.slot = (*slot)++;
         c.rule = R_LEX;
         c.a = c.b = -1;
@@ -540,49 +547,286 @@ done:
     return rc_;
 }
 
-/* Core.parse(n, beam, max_words, allow_dup, dup, skips, lex, step, rules, root)
- * -> (form ids, totals, node indices, node table bytes): the whole sentence's candidates of
- * type <e,t> sorted as _scored_roots sorts them, and every node (chart_core.NODE layout). */
+/* ------------------------------------------------------------------ a parse's chart */
+typedef struct {
+    PyObject_HEAD
+    Cand *nodes;
+    size_t n_nodes;
+    int64_t *feats;        /* the leaves' features, flat */
+    int64_t *rec_feat;     /* per lexical record: offset, count into feats */
+    int64_t *skip_feat;    /* per word: offset, count */
+    int64_t dup_feat;
+    int n;
+    int64_t *root_feat;    /* per node of the whole sentence's candidates: offset, count into rfeats (-1: none) */
+    int64_t *rfeats;
+    size_t first;          /* the first node of the whole sentence's candidates */
+    double *skip;          /* the words' skip scores */
+} ChartResult;
+
+static void ChartResult_dealloc(ChartResult *self) {
+    free(self->nodes);
+    free(self->feats);
+    free(self->rec_feat);
+    free(self->skip_feat);
+    free(self->root_feat);
+    free(self->rfeats);
+    free(self->skip);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static PyObject *ChartResult_node(ChartResult *self, PyObject *arg) {
+    Py_ssize_t k = PyLong_AsSsize_t(arg);
+    if (k == -1 && PyErr_Occurred()) return NULL;
+    if (k < 0 || (size_t)k >= self->n_nodes) {
+        PyErr_SetString(PyExc_IndexError, "no such node");
+        return NULL;
+    }
+    const Cand *c = &self->nodes[k];
+    return Py_BuildValue("(dLiiiiiiiii)", c->s, (long long)c->slot, c->rule, c->cat, c->lf, c->a, c->b, c->leaf,
+                         c->shared, c->start, c->end);
+}
+
+typedef struct {
+    int64_t *v;
+    size_t len, cap;
+} IntVec;
+
+static int iv_push(IntVec *x, const int64_t *src, int64_t count) {
+    if (x->len + count > x->cap) {
+        size_t cap = x->cap ? 2 * x->cap : 64;
+        while (cap < x->len + count) cap *= 2;
+        int64_t *got = realloc(x->v, cap * sizeof(int64_t));
+        if (!got) return -1;
+        x->v = got;
+        x->cap = cap;
+    }
+    memcpy(x->v + x->len, src, (size_t)count * sizeof(int64_t));
+    x->len += count;
+    return 0;
+}
+
+static int skip_feats(ChartResult *self, int i, int j, IntVec *out) {
+    for (int k = i; k < j; k++)
+        if (iv_push(out, self->feats + self->skip_feat[2 * k], self->skip_feat[2 * k + 1]) < 0) return -1;
+    return 0;
+}
+
+/* chart_fast._feats: the left part's, the right part's, then dup_constant's when shared */
+static int node_feats(ChartResult *self, int32_t k, IntVec *out) {
+    if (k < 0) {  /* the skip run i..j */
+        int code = -1 - k;
+        return skip_feats(self, code / (self->n + 1), code % (self->n + 1), out);
+    }
+    const Cand *c = &self->nodes[k];
+    if (c->rule == R_LEX)
+        return iv_push(out, self->feats + self->rec_feat[2 * c->leaf], self->rec_feat[2 * c->leaf + 1]);
+    if (node_feats(self, c->a, out) < 0 || node_feats(self, c->b, out) < 0) return -1;
+    if (c->shared) return iv_push(out, &self->dup_feat, 1);
+    return 0;
+}
+
+/* features(k): the feature tuple of the whole sentence's candidate k with its root features */
+static PyObject *ChartResult_features(ChartResult *self, PyObject *arg) {
+    Py_ssize_t k = PyLong_AsSsize_t(arg);
+    if (k == -1 && PyErr_Occurred()) return NULL;
+    if (k < (Py_ssize_t)self->first || (size_t)k >= self->n_nodes || self->root_feat[2 * (k - self->first)] < 0) {
+        PyErr_SetString(PyExc_IndexError, "not a root of type <e,t>");
+        return NULL;
+    }
+    IntVec out = {0};
+    if (node_feats(self, (int32_t)k, &out) < 0) {
+        free(out.v);
+        return PyErr_NoMemory();
+    }
+    const int64_t *rf = self->root_feat + 2 * (k - self->first);
+    if (iv_push(&out, self->rfeats + rf[0], rf[1]) < 0) {
+        free(out.v);
+        return PyErr_NoMemory();
+    }
+    PyObject *t = PyTuple_New((Py_ssize_t)out.len);
+    if (t) {
+        for (size_t q = 0; q < out.len; q++) {
+            PyObject *x = PyLong_FromLongLong(out.v[q]);
+            if (!x) {
+                Py_DECREF(t);
+                t = NULL;
+                break;
+            }
+            PyTuple_SET_ITEM(t, (Py_ssize_t)q, x);
+        }
+    }
+    free(out.v);
+    return t;
+}
+
+static PyObject *ChartResult_skips(ChartResult *self, PyObject *Py_UNUSED(ignored)) {
+    PyObject *out = PyList_New(self->n);
+    if (!out) return NULL;
+    for (int k = 0; k < self->n; k++) {
+        PyObject *x = PyFloat_FromDouble(self->skip[k]);
+        if (!x) {
+            Py_DECREF(out);
+            return NULL;
+        }
+        PyList_SET_ITEM(out, k, x);
+    }
+    return out;
+}
+
+static PyMethodDef ChartResult_methods[] = {
+    {"skips", (PyCFunction)ChartResult_skips, METH_NOARGS, "skips() -> the words' skip scores"},
+    {"node", (PyCFunction)ChartResult_node, METH_O,
+     "node(k) -> (score, slot, rule, cat, form, a, b, leaf, shared, start, end)"},
+    {"features", (PyCFunction)ChartResult_features, METH_O,
+     "features(k) -> the feature indices of root candidate k, its root features last"},
+    {NULL, NULL, 0, NULL}};
+
+static PyTypeObject ChartResultType = {
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "gal_ppl.ccg._chart_core.ChartResult",
+    .tp_basicsize = sizeof(ChartResult),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "The node table of one compiled parse (see chart_core._Decoder).",
+    .tp_dealloc = (destructor)ChartResult_dealloc,
+    .tp_methods = ChartResult_methods,
+};
+
+static int get_buffer(PyObject *o, Py_buffer *view, const char *fmt, size_t item, const char *name) {
+    if (PyObject_GetBuffer(o, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return -1;
+    if ((size_t)view->itemsize != item || !view->format || strcmp(view->format, fmt) != 0) {
+        PyErr_Format(PyExc_TypeError, "chart core: %s must be a contiguous buffer of '%s'", name, fmt);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    return 0;
+}
+
+/* a sum of weights in Python's left-to-right order, from the first term */
+static double wsum(const double *w, Py_ssize_t nw, const int64_t *f, int64_t count, int *bad) {
+    double s = 0.0;
+    for (int64_t q = 0; q < count; q++) {
+        if (f[q] < 0 || f[q] >= nw) {
+            *bad = 1;
+            return 0.0;
+        }
+        s = q ? s + w[f[q]] : w[f[q]];
+    }
+    return s;
+}
+
+/* Core.parse(n, beam, max_words, allow_dup, weights, recs, rec_scores, feats, skip_feat,
+ *            skip_scores, dup_score, dup_feat, step, rules, root)
+ * -> (form ids, totals, node indices, ChartResult): the whole sentence's candidates of type
+ * <e,t> sorted as _scored_roots sorts them. With `weights` (a float64 buffer) every score is
+ * the sum of its features' weights (lexical items, skips and dup_constant from the first
+ * term, as Parser sums them; a root form's from 0); with None, rec_scores, skip_scores and
+ * dup_score give them, and root(form id) returns (score, features) or None. */
 static PyObject *Core_parse(Core *self, PyObject *args) {
     Parse P;
     memset(&P, 0, sizeof P);
-    PyObject *skips;
-    if (!PyArg_ParseTuple(args, "iiipdO!O!OOO", &P.n, &P.beam, &P.max_words, &P.allow_dup, &P.dup,
-                          &PyList_Type, &skips, &PyList_Type, &P.lex, &P.step_cb, &P.rules_cb, &P.root_cb))
+    PyObject *weights, *recs_o, *rec_s_o, *feats_o, *skipf_o, *skip_s_o;
+    long long dup_feat;
+    if (!PyArg_ParseTuple(args, "iiipOOOOOOdLOOO", &P.n, &P.beam, &P.max_words, &P.allow_dup, &weights, &recs_o,
+                          &rec_s_o, &feats_o, &skipf_o, &skip_s_o, &P.dup, &dup_feat, &P.step_cb, &P.rules_cb,
+                          &P.root_cb))
         return NULL;
     int n = P.n;
-    if (n < 1 || P.beam < 1 || P.max_words < 1 || PyList_GET_SIZE(skips) != n
-            || PyList_GET_SIZE(P.lex) != (Py_ssize_t)n * P.max_words) {
-        PyErr_SetString(PyExc_ValueError, "chart core: inconsistent arguments");
+    if (n < 1 || P.beam < 1 || P.max_words < 1) {
+        PyErr_SetString(PyExc_ValueError, "chart core: n, beam and max_words must be positive");
         return NULL;
     }
-    for (Py_ssize_t k = 0; k < PyList_GET_SIZE(P.lex); k++)
-        if (!PyList_Check(PyList_GET_ITEM(P.lex, k))) {
-            PyErr_SetString(PyExc_TypeError, "chart core: lex must be a list of lists");
-            return NULL;
-        }
     if (self->busy) {
         PyErr_SetString(PyExc_RuntimeError, "chart core: already parsing (re-entered)");
         return NULL;
     }
-    self->busy = 1;
-    P.core = self;
-    P.dpos = P.dup > 0.0 ? P.dup : 0.0;
-    PyObject *result = NULL, *fids = NULL, *totals = NULL, *idx = NULL, *table = NULL;
+    Py_buffer wv = {0}, rv = {0}, rsv = {0}, fv = {0}, sfv = {0}, ssv = {0};
+    int have_w = weights != Py_None;
+    if (have_w && get_buffer(weights, &wv, "d", 8, "weights") < 0) return NULL;
+    PyObject *result = NULL, *fids = NULL, *totals = NULL, *idx = NULL;
+    ChartResult *chart = NULL;
     Row *rows = NULL;
     Map rootmemo = {0};
-    double *rootval = NULL;
+    double *rootval = NULL, *rec_s = NULL;
+    IntVec rfeats = {0};
     size_t n_rootval = 0, cap_rootval = 0;
-    P.skip = malloc((size_t)n * sizeof(double));
-    P.spans = calloc((size_t)(n + 1) * (n + 1), sizeof(Span));
-    if (!P.skip || !P.spans || map_init(&rootmemo, 256) < 0) {
-        PyErr_NoMemory();
+    self->busy = 1;
+    if (get_buffer(recs_o, &rv, "q", 8, "recs") < 0 || get_buffer(feats_o, &fv, "q", 8, "feats") < 0
+            || get_buffer(skipf_o, &sfv, "q", 8, "skip_feat") < 0) goto out;
+    if (!have_w && (get_buffer(rec_s_o, &rsv, "d", 8, "rec_scores") < 0
+                    || get_buffer(skip_s_o, &ssv, "d", 8, "skip_scores") < 0)) goto out;
+    Py_ssize_t nrec = rv.len / (REC * 8), nfeat = fv.len / 8, nw = have_w ? wv.len / 8 : 0;
+    const int64_t *recs = rv.buf, *feats = fv.buf, *skipf = sfv.buf;
+    if (rv.len % (REC * 8) || sfv.len != 16 * n || (!have_w && (rsv.len != 8 * nrec || ssv.len != 8 * n))) {
+        PyErr_SetString(PyExc_ValueError, "chart core: inconsistent lengths");
         goto out;
     }
-    for (int k = 0; k < n; k++) {
-        P.skip[k] = PyFloat_AsDouble(PyList_GET_ITEM(skips, k));
-        if (P.skip[k] == -1.0 && PyErr_Occurred()) goto out;
+    for (Py_ssize_t q = 0; q < nrec; q++) {
+        const int64_t *r = recs + REC * q;
+        if (r[0] < 0 || r[0] >= (int64_t)n * P.max_words || (q && r[0] < recs[REC * (q - 1)]) || r[4] < 0
+                || r[5] < 0 || r[4] + r[5] > nfeat) {
+            PyErr_SetString(PyExc_ValueError, "chart core: bad lexical record");
+            goto out;
+        }
     }
+    for (int k = 0; k < n; k++)
+        if (skipf[2 * k] < 0 || skipf[2 * k + 1] < 1 || skipf[2 * k] + skipf[2 * k + 1] > nfeat) {
+            PyErr_SetString(PyExc_ValueError, "chart core: bad skip features");
+            goto out;
+        }
+    P.core = self;
+    P.recs = recs;
+    P.skip = malloc((size_t)n * sizeof(double));
+    P.spans = calloc((size_t)(n + 1) * (n + 1), sizeof(Span));
+    P.span_rec = malloc(((size_t)n * P.max_words + 1) * sizeof(int64_t));
+    rec_s = malloc((size_t)(nrec ? nrec : 1) * sizeof(double));
+    chart = PyObject_New(ChartResult, &ChartResultType);
+    if (chart) {
+        chart->nodes = NULL;
+        chart->feats = chart->rec_feat = chart->skip_feat = chart->root_feat = chart->rfeats = NULL;
+        chart->skip = NULL;
+        chart->n_nodes = chart->first = 0;
+        chart->n = n;
+        chart->dup_feat = dup_feat;
+        chart->feats = malloc((size_t)(nfeat ? nfeat : 1) * 8);
+        chart->rec_feat = malloc((size_t)(nrec ? 2 * nrec : 1) * 8);
+        chart->skip_feat = malloc((size_t)2 * n * 8);
+    }
+    if (!P.skip || !P.spans || !P.span_rec || !rec_s || !chart || !chart->feats || !chart->rec_feat
+            || !chart->skip_feat || map_init(&rootmemo, 256) < 0) {
+        if (!PyErr_Occurred()) PyErr_NoMemory();
+        goto out;
+    }
+    memcpy(chart->feats, feats, (size_t)nfeat * 8);
+    memcpy(chart->skip_feat, skipf, (size_t)2 * n * 8);
+    for (Py_ssize_t q = 0; q < nrec; q++) {
+        chart->rec_feat[2 * q] = recs[REC * q + 4];
+        chart->rec_feat[2 * q + 1] = recs[REC * q + 5];
+    }
+    {
+        int bad = 0;
+        const double *w = wv.buf;
+        for (Py_ssize_t q = 0; q < nrec; q++)
+            rec_s[q] = have_w ? wsum(w, nw, feats + recs[REC * q + 4], recs[REC * q + 5], &bad)
+                              : ((const double *)rsv.buf)[q];
+        for (int k = 0; k < n; k++)
+            P.skip[k] = have_w ? wsum(w, nw, feats + skipf[2 * k], skipf[2 * k + 1], &bad) : ((const double *)ssv.buf)[k];
+        if (have_w) {
+            if (dup_feat < 0 || dup_feat >= nw) bad = 1;
+            else P.dup = w[dup_feat];
+        }
+        if (bad) {
+            PyErr_SetString(PyExc_IndexError, "chart core: a feature index outside the weights");
+            goto out;
+        }
+    }
+    P.rec_s = rec_s;
+    {
+        int64_t q = 0, nsp = (int64_t)n * P.max_words;
+        for (int64_t sp = 0; sp <= nsp; sp++) {
+            while (q < nrec && recs[REC * q] < sp) q++;
+            P.span_rec[sp] = q;
+        }
+    }
+    P.dpos = P.dup > 0.0 ? P.dup : 0.0;
     /* the spans by length, as _fast_chart visits them */
     for (int length = 1; length < n; length++) {
         for (int i = 0; i + length <= n; i++) {
@@ -603,7 +847,8 @@ static PyObject *Core_parse(Core *self, PyObject *args) {
     if (root_candidates(&P) < 0) goto out;
     size_t ncand = P.n_nodes - first, nrows = 0;
     rows = malloc((ncand ? ncand : 1) * sizeof(Row));
-    if (!rows) {
+    chart->root_feat = malloc((ncand ? 2 * ncand : 1) * 8);
+    if (!rows || !chart->root_feat) {
         PyErr_NoMemory();
         goto out;
     }
@@ -618,32 +863,69 @@ static PyObject *Core_parse(Core *self, PyObject *args) {
             if (!r) goto out;
             at = -1;
             if (r != Py_None) {
-                double v = PyFloat_AsDouble(r);
-                if (v == -1.0 && PyErr_Occurred()) {
+                PyObject *sc, *fs;
+                if (!PyArg_ParseTuple(r, "OO", &sc, &fs)) {
                     Py_DECREF(r);
                     goto out;
                 }
+                PyObject *seq = PySequence_Fast(fs, "root features must be a sequence");
+                if (!seq) {
+                    Py_DECREF(r);
+                    goto out;
+                }
+                Py_ssize_t m = PySequence_Fast_GET_SIZE(seq);
+                size_t off = rfeats.len;
+                double v = 0.0;
+                int err = 0;
+                for (Py_ssize_t t = 0; t < m && !err; t++) {
+                    int64_t f = PyLong_AsLongLong(PySequence_Fast_GET_ITEM(seq, t));
+                    if (f == -1 && PyErr_Occurred()) err = 1;
+                    else if (iv_push(&rfeats, &f, 1) < 0) err = 2;
+                    else if (have_w && sc == Py_None) {
+                        if (f < 0 || f >= nw) err = 3;
+                        else v += ((const double *)wv.buf)[f];  /* as Python's 0 + w[a] + w[b] ... */
+                    }
+                }
+                Py_DECREF(seq);
+                if (!err && sc != Py_None) {
+                    v = PyFloat_AsDouble(sc);
+                    if (v == -1.0 && PyErr_Occurred()) err = 1;
+                } else if (!err && !have_w) {
+                    PyErr_SetString(PyExc_ValueError, "chart core: a root score is needed without weights");
+                    err = 1;
+                }
+                Py_DECREF(r);
+                if (err) {
+                    if (err == 2) PyErr_NoMemory();
+                    if (err == 3) PyErr_SetString(PyExc_IndexError, "chart core: a root feature outside the weights");
+                    goto out;
+                }
                 if (n_rootval == cap_rootval) {
-                    cap_rootval = cap_rootval ? 2 * cap_rootval : 64;
-                    double *rv = realloc(rootval, cap_rootval * sizeof(double));
-                    if (!rv) {
-                        Py_DECREF(r);
+                    cap_rootval = cap_rootval ? 2 * cap_rootval : 32;
+                    double *vv = realloc(rootval, cap_rootval * 3 * sizeof(double));
+                    if (!vv) {
                         PyErr_NoMemory();
                         goto out;
                     }
-                    rootval = rv;
+                    rootval = vv;
                 }
-                rootval[n_rootval] = v;
+                rootval[3 * n_rootval] = v;
+                rootval[3 * n_rootval + 1] = (double)off;
+                rootval[3 * n_rootval + 2] = (double)m;
                 at = (int64_t)n_rootval++;
+            } else {
+                Py_DECREF(r);
             }
-            Py_DECREF(r);
             if (map_put(&rootmemo, (uint64_t)(uint32_t)c->lf, at) < 0) {
                 PyErr_NoMemory();
                 goto out;
             }
         }
+        chart->root_feat[2 * (q - first)] = -1;
         if (at >= 0) {
-            double t = c->s + rootval[at];
+            double t = c->s + rootval[3 * at];
+            chart->root_feat[2 * (q - first)] = (int64_t)rootval[3 * at + 1];
+            chart->root_feat[2 * (q - first) + 1] = (int64_t)rootval[3 * at + 2];
             rows[nrows++] = (Row){.negt = -t, .neg = -c->s, .slot = c->slot, .node = (int32_t)q, .t = t};
         }
     }
@@ -665,19 +947,34 @@ static PyObject *Core_parse(Core *self, PyObject *args) {
         PyList_SET_ITEM(totals, (Py_ssize_t)q, t);
         PyList_SET_ITEM(idx, (Py_ssize_t)q, x);
     }
-    table = PyBytes_FromStringAndSize((const char *)P.nodes, (Py_ssize_t)(P.n_nodes * sizeof(Cand)));
-    if (!table) goto out;
-    result = PyTuple_Pack(4, fids, totals, idx, table);
+    chart->nodes = P.nodes;
+    chart->n_nodes = P.n_nodes;
+    chart->first = first;
+    P.nodes = NULL;
+    chart->rfeats = rfeats.v;
+    rfeats.v = NULL;
+    chart->skip = P.skip;
+    P.skip = NULL;
+    result = PyTuple_Pack(4, fids, totals, idx, (PyObject *)chart);
 out:
     Py_XDECREF(fids);
     Py_XDECREF(totals);
     Py_XDECREF(idx);
-    Py_XDECREF(table);
+    Py_XDECREF(chart);
+    if (have_w) PyBuffer_Release(&wv);
+    if (rv.obj) PyBuffer_Release(&rv);
+    if (rsv.obj) PyBuffer_Release(&rsv);
+    if (fv.obj) PyBuffer_Release(&fv);
+    if (sfv.obj) PyBuffer_Release(&sfv);
+    if (ssv.obj) PyBuffer_Release(&ssv);
     free(rows);
     free(rootval);
+    free(rec_s);
+    free(rfeats.v);
     map_free(&rootmemo);
     free(P.skip);
     free(P.spans);
+    free(P.span_rec);
     free(P.nodes);
     free(P.ibuf);
     free(P.top_cat);
@@ -746,7 +1043,7 @@ static struct PyModuleDef moddef = {PyModuleDef_HEAD_INIT, "_chart_core",
                                     "The compiled core of the CKY chart (see gal_ppl.ccg.chart_core).", -1, NULL};
 
 PyMODINIT_FUNC PyInit__chart_core(void) {
-    if (PyType_Ready(&CoreType) < 0) return NULL;
+    if (PyType_Ready(&CoreType) < 0 || PyType_Ready(&ChartResultType) < 0) return NULL;
     PyObject *m = PyModule_Create(&moddef);
     if (!m) return NULL;
     Py_INCREF(&CoreType);
@@ -755,6 +1052,5 @@ PyMODINIT_FUNC PyInit__chart_core(void) {
         Py_DECREF(m);
         return NULL;
     }
-    if (PyModule_AddIntConstant(m, "NODE_SIZE", (long)sizeof(Cand)) < 0) return NULL;
     return m;
 }

@@ -27,21 +27,11 @@ extension the Python chart runs.
 from __future__ import annotations
 
 import os
-import struct
+from array import array
 from collections.abc import Callable
 
 from gal_ppl.ccg.category import category_rules
-from gal_ppl.ccg.chart_fast import (
-    _A,
-    _B,
-    _CONSTS,
-    _FastChart,
-    _interned,
-    _is_set_form,
-    _root_items,
-    _skip_runs,
-    _step,
-)
+from gal_ppl.ccg.chart_fast import _A, _B, _CONSTS, _NO_CONSTS, _interned, _is_set_form, _item, _step
 from gal_ppl.ccg.chart_items import Item, Scorer, _logsumexp, attribute_constants
 from gal_ppl.errors import GalError
 
@@ -50,14 +40,12 @@ try:
 except ImportError:  # not built (no C compiler at install time): the Python chart runs
     _chart_core = None
 
-__all__ = ["cky_compiled", "compiled_available", "parser_core", "set_parser_core"]
+__all__ = ["PlanCache", "cky_compiled", "compiled_available", "parser_core", "set_parser_core"]
 
 #: rule codes shared with the C core (0, 2, 3 are the ones it makes itself)
 RULES = ("lex", "skip", "skip>", "<skip", ">", "<", ">B", "<B")
 _RULE_CODE = {r: k for k, r in enumerate(RULES)}
 _OPS = ("apply", "compose")
-# _chart_core.c's Cand: s, slot, rule, cat, lf, a, b, leaf, shared, start, end, pad, mask
-_NODE = struct.Struct("=dq10iQ")
 _MAX_CODES = 2_000_000  # forms and categories coded before the codes (and the C memos) start afresh
 
 
@@ -103,12 +91,13 @@ class _Codes:
         self.cats: list = []
         self.cat_id: dict[int, int] = {}
         self.leaf: dict[tuple[int, int], tuple] = {}  # (id(cat), id(lf)) -> (cat, lf, cat id, form id, consts)
+        self.generation = 0  # bumped by clear (plans hold ids)
 
     def clear(self) -> None:
+        self.generation += 1
         self.core.clear()
-        self.forms.clear()
+        self.forms, self.cats = [], []  # new lists: a parse's decoder keeps the old ones
         self.form_id.clear()
-        self.cats.clear()
         self.cat_id.clear()
         self.leaf.clear()
 
@@ -147,60 +136,147 @@ def _codes() -> _Codes:
     return codes
 
 
+class _Plan:
+    """What a compiled parse of one sentence needs that the weights do not change: the coded
+    lexical items of its n-grams (category, form, constants mask, features) with their leaves'
+    ``(features, label)``, the words' skip features, ``dup_constant``'s index, and the root
+    features of the forms asked about. Made per parse for any :class:`Scorer` (with its
+    scores); kept per sentence by :class:`PlanCache` for a :class:`~gal_ppl.ccg.parser.Parser`
+    (the scores then come from its weight vector, in C)."""
+
+    __slots__ = (
+        "dup_feat",
+        "dup_score",
+        "feats",
+        "generation",
+        "leaves",
+        "ok",
+        "rec_scores",
+        "recs",
+        "roots",
+        "skip_feat",
+        "skip_scores",
+        "stamp",
+        "tokens",
+    )
+
+    def __init__(self, tokens, scorer, max_words: int, codes: _Codes, parser=None):
+        n = len(tokens)
+        self.tokens = tokens
+        self.generation = codes.generation
+        recs, feats = array("q"), array("q")
+        scores = None if parser is not None else array("d")
+        leaves: list[tuple] = []
+        bits: dict[str, int] = {}
+        masks: dict[int, int] = {}  # id(consts) -> mask, this sentence
+        leaf_codes = codes.leaf
+        for i in range(n):
+            for j in range(i + 1, min(n, i + max_words) + 1):
+                span = i * max_words + (j - i - 1)
+                words = tuple(tokens[i:j])
+                if parser is not None:  # Parser.lexical_items without the scores
+                    items = [(cat, lf, None, f, label) for cat, lf, f, label in parser._lexical_entries(words)]
+                else:
+                    items = scorer.lexical_items(words)
+                for cat, lf, sc, f, label in items:
+                    got = leaf_codes.get((id(cat), id(lf)))
+                    if got is None or got[0] is not cat or got[1] is not lf:
+                        got = leaf_codes[(id(cat), id(lf))] = (cat, lf, codes.cat(_interned(cat)), codes.form(lf),
+                                                               attribute_constants(lf))
+                    consts = got[4]
+                    m = masks.get(id(consts))
+                    if m is None:
+                        m = 0
+                        for name in consts:
+                            b = bits.get(name)
+                            if b is None:
+                                b = bits[name] = len(bits)
+                            m |= 1 << b
+                        masks[id(consts)] = m
+                    if m >= 1 << 63:  # stored as a signed 64-bit integer (past 64 bits: not ok, unused)
+                        m = m - (1 << 64) if m < 1 << 64 else 0
+                    recs.extend((span, got[2], got[3], m, len(feats), len(f)))
+                    feats.extend(f)
+                    if scores is not None:
+                        scores.append(sc)
+                    leaves.append((f, label))
+        self.ok = len(bits) <= 64
+        skip_feat, skip_scores = array("q"), None if parser is not None else array("d")
+        for w in tokens:
+            sc, f = scorer.skip_item(w)
+            skip_feat.extend((len(feats), len(f)))
+            feats.extend(f)
+            if skip_scores is not None:
+                skip_scores.append(sc)
+        self.dup_score, dup = scorer.dup_feature()
+        self.dup_feat = dup[0] if len(dup) == 1 else -1
+        if self.dup_feat < 0:
+            self.ok = False
+        self.recs, self.feats, self.leaves, self.rec_scores = recs, feats, leaves, scores
+        self.skip_feat, self.skip_scores = skip_feat, skip_scores
+        self.roots: dict[int, tuple | None] = {}  # form id -> (None, root features) or None
+        self.stamp = None
+
+
+class PlanCache:
+    """The :class:`_Plan` of each sentence a :class:`~gal_ppl.ccg.parser.Parser` parsed (at
+    most ``max_entries``; emptied when full), valid while the parser's lexicon version, feature
+    index and feature count are what they were when the plan was made: a lexeme, template,
+    constant or feature added makes every plan again on its next parse (``stats``: ``hits``,
+    ``made``, ``rebuilt``)."""
+
+    def __init__(self, max_entries: int = 20_000):
+        self.max_entries = max_entries
+        self.plans: dict[tuple, _Plan] = {}
+        self.stats = {"hits": 0, "made": 0, "rebuilt": 0}
+
+    def get(self, parser, tokens: list[str], max_words: int, codes: _Codes) -> _Plan:
+        key = (tuple(tokens), max_words)
+        stamp = (parser._version, id(parser.features_), len(parser.features_))
+        plan = self.plans.get(key)
+        if plan is not None and plan.stamp == stamp and plan.generation == codes.generation:
+            self.stats["hits"] += 1
+            return plan
+        self.stats["rebuilt" if plan is not None else "made"] += 1
+        if len(self.plans) >= self.max_entries:
+            self.plans.clear()
+        plan = self.plans[key] = _Plan(tokens, parser, max_words, codes, parser)
+        plan.stamp = stamp
+        return plan
+
+
 def cky_compiled(tokens: list[str], scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool,
                  forms: int, fallback: Callable[[], list[Item]]) -> list[Item]:
-    """:func:`gal_ppl.ccg.chart_fast.cky_python`'s roots, the chart built in C (``fallback()``
+    """:func:`gal_ppl.ccg.chart.cky_python`'s roots, the chart built in C (``fallback()``
     when this parse cannot be coded: more than 64 attribute constants, or a parse already
-    running in the core, as from another thread)."""
+    running in the core, as from another thread). A scorer with a :class:`PlanCache` in
+    ``_plans`` (a :class:`~gal_ppl.ccg.parser.Parser`) reuses its sentence's plan and has its
+    scores summed from its weights in C; any other scorer is asked for its scores."""
     codes = _codes()
-    n = len(tokens)
-    chart = _FastChart(tokens, scorer)
-    skips = [chart.skips[(i, i + 1)][10] for i in range(n)]
-    lex: list[list] = []
-    leaves: list[tuple] = []
-    bits: dict[str, int] = {}
-    masks: dict[int, int] = {}   # id(consts) -> mask, this parse
-    leaf_codes = codes.leaf
-    for i in range(n):
-        for j in range(i + 1, i + max_words + 1):
-            items: list = []
-            lex.append(items)
-            if j > n:
-                continue
-            for cat, lf, sc, f, label in scorer.lexical_items(tuple(tokens[i:j])):
-                got = leaf_codes.get((id(cat), id(lf)))
-                if got is None or got[0] is not cat or got[1] is not lf:
-                    ic = _interned(cat)
-                    got = leaf_codes[(id(cat), id(lf))] = (cat, lf, codes.cat(ic), codes.form(lf),
-                                                           attribute_constants(lf))
-                consts = got[4]
-                m = masks.get(id(consts))
-                if m is None:
-                    m = 0
-                    for name in consts:
-                        b = bits.get(name)
-                        if b is None:
-                            b = bits[name] = len(bits)
-                        m |= 1 << b
-                    masks[id(consts)] = m
-                items.append((got[2], got[3], sc, m, len(leaves)))
-                leaves.append((f, label))
-    if len(bits) > 64:
+    plans = getattr(scorer, "_plans", None)
+    if isinstance(plans, PlanCache):
+        plan = plans.get(scorer, tokens, max_words, codes)
+        weights = scorer._weight_array()
+    else:
+        plan = _Plan(tokens, scorer, max_words, codes)
+        weights = None
+    if not plan.ok:
         return fallback()
-    root_feats: dict[int, tuple] = {}
-    forms_list = codes.forms
+    roots, forms_list = plan.roots, codes.forms
 
     def root(fid: int):
-        z = forms_list[fid]
-        if not _is_set_form(z):
-            return None
-        s, f = scorer.root_features(z)
-        root_feats[fid] = f
-        return s
+        got = roots.get(fid, False)
+        if got is False:
+            z = forms_list[fid]
+            got = roots[fid] = (None, scorer.root_features(z)[1]) if _is_set_form(z) else None
+        if got is not None and weights is None:  # the scorer's own score
+            return scorer.root_features(forms_list[fid])
+        return got
 
     try:
-        fids, totals, idx, table = codes.core.parse(n, beam, max_words, allow_duplicates, chart.dup_score, skips,
-                                                    lex, codes.step, codes.rules, root)
+        fids, totals, idx, table = codes.core.parse(
+            len(tokens), beam, max_words, allow_duplicates, weights, plan.recs, plan.rec_scores, plan.feats,
+            plan.skip_feat, plan.skip_scores, plan.dup_score, plan.dup_feat, codes.step, codes.rules, root)
     except RuntimeError as e:
         if "re-entered" in str(e):
             return fallback()
@@ -212,45 +288,74 @@ def cky_compiled(tokens: list[str], scorer: Scorer, beam: int, max_words: int, a
     if len(by_lf) > forms:
         keep = set(sorted(by_lf, key=lambda z: -_logsumexp(by_lf[z]))[:forms])
         rows = [r for r in rows if forms_list[fids[r]] in keep]
-    if n > 1:
-        _skip_runs(chart, n, n)
-    decode = _Decoder(table, codes, leaves, chart, n)
-    scored = []
+    decoder = _Decoder(table, codes, plan, (plan.dup_feat,))
+    n = len(tokens)
+    out = []
     for r in rows:
-        c = decode.candidate(idx[r])
-        t = totals[r]
-        scored.append((-t, c[0], c[1], c, root_feats[fids[r]], t))
-    return _root_items(chart, scored, n)
+        k = idx[r]
+        z = forms_list[fids[r]]
+        cat = codes.cats[table.node(k)[3]]
+        out.append(_CompiledRoot(cat, z, totals[r], table.features(k), "root", None, 0, n, None,
+                                 attribute_constants(z), decoder, k))
+    return out
 
 
 class _Decoder:
-    """The C node table back into :mod:`~gal_ppl.ccg.chart_fast`'s candidate and node tuples
-    (only the nodes under kept roots are decoded; each once, so shared parts stay shared)."""
+    """One compiled parse's node table back into :mod:`~gal_ppl.ccg.chart_fast`'s node tuples,
+    on demand (each node once, so shared parts stay shared), with the memos
+    :func:`~gal_ppl.ccg.chart_fast._item` makes the kept roots' trees with."""
 
-    def __init__(self, table: bytes, codes: _Codes, leaves: list[tuple], chart: _FastChart, n: int):
-        self.table, self.codes, self.leaves, self.chart, self.n = table, codes, leaves, chart, n
+    def __init__(self, table, codes: _Codes, plan: _Plan, dup_feats: tuple):
+        self.table, self.codes, self.plan = table, codes, plan
+        self.forms, self.cats = codes.forms, codes.cats  # (the lists, which outlive a clear of the codes)
         self.memo: dict[int, tuple] = {}
+        self.roots: dict[int, tuple] = {}
+        self.skips: dict[tuple[int, int], tuple] = {}
+        self.scores: list[float] | None = None
+        self.items: dict[int, Item] = {}
+        self.feats: dict[int, tuple] = {0: dup_feats}
 
-    def candidate(self, k: int) -> tuple:
-        """Node ``k`` as a candidate tuple (:class:`~gal_ppl.ccg.chart_fast.Candidate`'s layout)."""
-        return self._candidate(_NODE.unpack_from(self.table, k * _NODE.size))
+    def root_node(self, k: int) -> tuple:
+        """Root candidate ``k`` as a node tuple (held here: the memos are keyed by ``id``)."""
+        got = self.roots.get(k)
+        if got is None:
+            c = self._candidate(self.table.node(k))
+            got = self.roots[k] = (*c, attribute_constants(c[4]), 0, len(self.plan.tokens))
+        return got
 
     def _candidate(self, row: tuple) -> tuple:
         s, slot, rule, cat, lf, a, b, leaf, shared = row[:9]
-        z = self.codes.forms[lf]
-        c = self.codes.cats[cat]
+        z, c = self.forms[lf], self.cats[cat]
         if rule == 0:
-            f, label = self.leaves[leaf]
+            f, label = self.plan.leaves[leaf]
             return (-s, slot, "lex", c, z, None, None, False, f, label, s)
         return (-s, slot, RULES[rule], c, z, self.child(a), self.child(b), bool(shared), None, None, s)
+
+    def _skip(self, i: int, j: int) -> tuple:
+        got = self.skips.get((i, j))
+        if got is None:
+            if self.scores is None:
+                self.scores = self.table.skips()
+            if j == i + 1:
+                f = self.plan.feats
+                off, cnt = self.plan.skip_feat[2 * i], self.plan.skip_feat[2 * i + 1]
+                s = self.scores[i]
+                got = (-s, 0, "skip", None, None, None, None, False, tuple(f[off:off + cnt]),
+                       ("skip", self.plan.tokens[i]), s, _NO_CONSTS, i, j)
+            else:
+                a, b = self._skip(i, i + 1), self._skip(i + 1, j)
+                s = a[10] + b[10]
+                got = (-s, 0, "skip", None, None, a, b, False, None, None, s, _NO_CONSTS, i, j)
+            self.skips[(i, j)] = got
+        return got
 
     def child(self, k: int) -> tuple:
         """Node ``k`` as a node tuple (:class:`~gal_ppl.ccg.chart_fast.Node`), or a skip run."""
         if k < 0:  # the skip run i..j
-            return self.chart.skips[divmod(-1 - k, self.n + 1)]
+            return self._skip(*divmod(-1 - k, len(self.plan.tokens) + 1))
         got = self.memo.get(k)
         if got is None:
-            row = _NODE.unpack_from(self.table, k * _NODE.size)
+            row = self.table.node(k)
             c = self._candidate(row)
             rule = c[2]
             if rule == "lex":
@@ -263,3 +368,34 @@ class _Decoder:
                 consts = c[_A][_CONSTS] | c[_B][_CONSTS]
             got = self.memo[k] = (*c, consts, row[9], row[10])
         return got
+
+
+_ITEM_KIDS = Item.kids  # the slot of Item.kids (_CompiledRoot's property shadows it)
+
+
+class _CompiledRoot(Item):
+    """A root of :func:`cky_compiled`: its features come from C; its derivation tree is decoded
+    and made on first use of ``kids`` (the learner only needs a root's features)."""
+
+    __slots__ = ("_decoder", "_k")
+
+    def __init__(self, cat, lf, score, feats, rule, kids, start, end, label, consts, decoder, k):
+        super().__init__(cat, lf, score, feats, rule, kids, start, end, label, consts)
+        self._decoder, self._k = decoder, k
+
+    @property
+    def kids(self) -> tuple[Item, ...]:
+        got = _ITEM_KIDS.__get__(self)
+        if got is None:
+            d = self._decoder
+            got = (_item(d.root_node(self._k), d.items, d.feats),)
+            _ITEM_KIDS.__set__(self, got)
+        return got
+
+    @kids.setter
+    def kids(self, value) -> None:
+        _ITEM_KIDS.__set__(self, value)
+
+    def __reduce__(self):  # a copy or a pickle is a plain Item with its tree
+        return Item, (self.cat, self.lf, self.score, self.feats, self.rule, self.kids, self.start, self.end,
+                      self.label, self.consts)

@@ -20,6 +20,7 @@ import torch
 
 from gal_ppl.ccg.cache import SEEN, TOO_LARGE, CachedChart, ChartCache
 from gal_ppl.ccg.chart import ChartTooLarge, Item, build_chart, cky, score_roots
+from gal_ppl.ccg.chart_core import PlanCache
 from gal_ppl.ccg.io import load_parser, save_parser
 from gal_ppl.ccg.learn import fit_supervised
 from gal_ppl.ccg.lexicon import (
@@ -92,6 +93,7 @@ class Parser(Estimator):
         self.passes = passes
         self.seed = seed
         self._reuse = BeamReuse(reuse_size)
+        self._plans = PlanCache()   # the compiled chart's weight-free part of each sentence (chart_core)
         self._version = 0           # bumped by every change of lexicon, constants, templates
         self._chart_cache = ChartCache(cache_size)
         self._root_cache: dict[int, tuple[Expr, tuple[int, ...]]] = {}  # id(form) -> (form, root features)
@@ -119,7 +121,7 @@ class Parser(Estimator):
 
     def __getstate__(self):  # copies and pickles rebuild the weight list (_weight_list) and reuse store
         state = dict(self.__dict__)
-        state.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[], _reuse=None)
+        state.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[], _reuse=None, _plans=None)
         return state
 
     def __setstate__(self, state):
@@ -127,6 +129,7 @@ class Parser(Estimator):
         self.__dict__.update(state)
         self.__dict__.setdefault("reuse_size", 0)  # a parser pickled before the reuse store
         self._reuse = BeamReuse(self.reuse_size)
+        self._plans = PlanCache()
         self._entries_version = -1  # rebuilt from the lexicon, whose forms are the shared ones
 
     _renamed = MappingProxyType({"lr": "learning_rate"})

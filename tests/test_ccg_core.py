@@ -94,3 +94,40 @@ def test_more_than_64_constants_fall_back_to_python():
     assert called == [1]
     assert got
     _same_roots(got, cky_python(tokens, p, 5, 1, True, 10))
+
+
+def test_a_lexicon_change_rebuilds_the_plan():
+    """A sentence's plan is reused while the lexicon stands, and made again (still the Python
+    chart's beam) once a lexeme for one of its words is added."""
+    q = Parser(passes=1, seed=0).fit([("the red cube", "λx.color(x,red) ∧ shape(x,cube)"),
+                                      ("a blue ball", "λx.color(x,blue) ∧ shape(x,ball)")])
+    q.parse("the red ball")
+    before = dict(q._plans.stats)
+    q.parse("the red ball")
+    assert q._plans.stats["hits"] == before["hits"] + 1
+    q.add_lexeme(("crimson",), ("red",))
+    q.parse("the red ball")
+    assert q._plans.stats["rebuilt"] == before["rebuilt"] + 1
+    q.add_lexeme(("red",), ("blue",))
+    compiled = q.parse("the red ball")
+    previous = chart_core.set_parser_core("python")
+    try:
+        python = q.parse("the red ball")
+    finally:
+        chart_core.set_parser_core(previous)
+    _same_parse(compiled, python)
+    assert len(compiled.logical_forms) >= 2  # the new meaning of "red" is in the beam
+
+
+def test_derivation_index_gives_log_probs(learner_parser):  # noqa: F811
+    p, sentences = learner_parser
+    for s in sentences[:8]:
+        r = p.parse(s)
+        if not len(r):
+            continue
+        idx = r.derivation_index()
+        w = p.weights.detach()
+        scores = torch.zeros(idx.n, dtype=w.dtype).index_add(0, idx.rows, w[idx.cols])
+        lse = torch.stack([torch.logsumexp(scores[g], 0) for g in idx.groups])
+        assert torch.allclose(lse - torch.logsumexp(lse, 0), r.log_probs().detach(), rtol=0, atol=1e-12)
+        assert sorted(k for g in idx.groups for k in g) == list(range(idx.n))

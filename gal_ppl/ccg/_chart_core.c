@@ -115,6 +115,10 @@ typedef struct {
     Rule *rule_list;
     size_t n_rules, cap_rules;
     int busy;
+    Map roots;             /* form id -> root features (offset << 16 | count in root_store), -1: not <e,t> */
+    long long root_gen;    /* the feature index the root memo is for (chart_core._Codes.root_gen) */
+    int64_t *root_store;
+    size_t n_root_store, cap_root_store;
 } Core;
 
 typedef struct {   /* one span's kept nodes: offsets into the parse's int buffer */
@@ -700,6 +704,36 @@ static int get_buffer(PyObject *o, Py_buffer *view, const char *fmt, size_t item
     return 0;
 }
 
+/* one root form's (score, features offset, count) in a parse's table of them */
+static int push_root(double **vals, size_t *n, size_t *cap, double v, size_t off, int64_t m) {
+    if (*n == *cap) {
+        size_t c = *cap ? 2 * *cap : 32;
+        double *got = realloc(*vals, c * 3 * sizeof(double));
+        if (!got) return -1;
+        *vals = got;
+        *cap = c;
+    }
+    (*vals)[3 * *n] = v;
+    (*vals)[3 * *n + 1] = (double)off;
+    (*vals)[3 * *n + 2] = (double)m;
+    (*n)++;
+    return 0;
+}
+
+static int store_push(Core *core, const int64_t *src, int64_t m) {
+    if (core->n_root_store + m > core->cap_root_store) {
+        size_t c = core->cap_root_store ? 2 * core->cap_root_store : 1024;
+        while (c < core->n_root_store + m) c *= 2;
+        int64_t *got = realloc(core->root_store, c * sizeof(int64_t));
+        if (!got) return -1;
+        core->root_store = got;
+        core->cap_root_store = c;
+    }
+    memcpy(core->root_store + core->n_root_store, src, (size_t)m * sizeof(int64_t));
+    core->n_root_store += m;
+    return 0;
+}
+
 /* a sum of weights in Python's left-to-right order, from the first term */
 static double wsum(const double *w, Py_ssize_t nw, const int64_t *f, int64_t count, int *bad) {
     double s = 0.0;
@@ -724,10 +758,10 @@ static PyObject *Core_parse(Core *self, PyObject *args) {
     Parse P;
     memset(&P, 0, sizeof P);
     PyObject *weights, *recs_o, *rec_s_o, *feats_o, *skipf_o, *skip_s_o;
-    long long dup_feat;
-    if (!PyArg_ParseTuple(args, "iiipOOOOOOdLOOO", &P.n, &P.beam, &P.max_words, &P.allow_dup, &weights, &recs_o,
+    long long dup_feat, root_gen;
+    if (!PyArg_ParseTuple(args, "iiipOOOOOOdLOOOL", &P.n, &P.beam, &P.max_words, &P.allow_dup, &weights, &recs_o,
                           &rec_s_o, &feats_o, &skipf_o, &skip_s_o, &P.dup, &dup_feat, &P.step_cb, &P.rules_cb,
-                          &P.root_cb))
+                          &P.root_cb, &root_gen))
         return NULL;
     int n = P.n;
     if (n < 1 || P.beam < 1 || P.max_words < 1) {
@@ -740,6 +774,13 @@ static PyObject *Core_parse(Core *self, PyObject *args) {
     }
     Py_buffer wv = {0}, rv = {0}, rsv = {0}, fv = {0}, sfv = {0}, ssv = {0};
     int have_w = weights != Py_None;
+    int global_roots = have_w && root_gen >= 0;  /* root features memoised across parses */
+    if (global_roots && root_gen != self->root_gen) {
+        map_free(&self->roots);
+        if (map_init(&self->roots, 1024) < 0) return PyErr_NoMemory();
+        self->n_root_store = 0;
+        self->root_gen = root_gen;
+    }
     if (have_w && get_buffer(weights, &wv, "d", 8, "weights") < 0) return NULL;
     PyObject *result = NULL, *fids = NULL, *totals = NULL, *idx = NULL;
     ChartResult *chart = NULL;
@@ -858,6 +899,28 @@ static PyObject *Core_parse(Core *self, PyObject *args) {
         int64_t at;
         if (got) {
             at = *got;
+        } else if (global_roots && map_find(&self->roots, (uint64_t)(uint32_t)c->lf)) {
+            int64_t code = *map_find(&self->roots, (uint64_t)(uint32_t)c->lf);
+            at = -1;
+            if (code >= 0) {
+                int64_t off = code >> 16, m = code & 0xffff;
+                size_t roff = rfeats.len;
+                double v = 0.0;
+                for (int64_t t = 0; t < m; t++) {
+                    int64_t f = self->root_store[off + t];
+                    if (f < 0 || f >= nw) {
+                        PyErr_SetString(PyExc_IndexError, "chart core: a root feature outside the weights");
+                        goto out;
+                    }
+                    v += ((const double *)wv.buf)[f];  /* as Python's 0 + w[a] + w[b] ... */
+                }
+                if (iv_push(&rfeats, self->root_store + off, m) < 0 || push_root(&rootval, &n_rootval, &cap_rootval,
+                                                                                    v, roff, m) < 0) {
+                    PyErr_NoMemory();
+                    goto out;
+                }
+                at = (int64_t)n_rootval - 1;
+            }
         } else {
             PyObject *r = PyObject_CallFunction(P.root_cb, "i", c->lf);
             if (!r) goto out;
@@ -900,21 +963,25 @@ static PyObject *Core_parse(Core *self, PyObject *args) {
                     if (err == 3) PyErr_SetString(PyExc_IndexError, "chart core: a root feature outside the weights");
                     goto out;
                 }
-                if (n_rootval == cap_rootval) {
-                    cap_rootval = cap_rootval ? 2 * cap_rootval : 32;
-                    double *vv = realloc(rootval, cap_rootval * 3 * sizeof(double));
-                    if (!vv) {
+                if (push_root(&rootval, &n_rootval, &cap_rootval, v, off, m) < 0) {
+                    PyErr_NoMemory();
+                    goto out;
+                }
+                at = (int64_t)n_rootval - 1;
+                if (global_roots && m <= 0xffff) {
+                    int64_t goff = (int64_t)self->n_root_store;
+                    if (store_push(self, rfeats.v + off, m) < 0
+                            || map_put(&self->roots, (uint64_t)(uint32_t)c->lf, (goff << 16) | m) < 0) {
                         PyErr_NoMemory();
                         goto out;
                     }
-                    rootval = vv;
                 }
-                rootval[3 * n_rootval] = v;
-                rootval[3 * n_rootval + 1] = (double)off;
-                rootval[3 * n_rootval + 2] = (double)m;
-                at = (int64_t)n_rootval++;
             } else {
                 Py_DECREF(r);
+                if (global_roots && map_put(&self->roots, (uint64_t)(uint32_t)c->lf, -1) < 0) {
+                    PyErr_NoMemory();
+                    goto out;
+                }
             }
             if (map_put(&rootmemo, (uint64_t)(uint32_t)c->lf, at) < 0) {
                 PyErr_NoMemory();
@@ -991,8 +1058,12 @@ static PyObject *Core_clear(Core *self, PyObject *Py_UNUSED(ignored)) {
     }
     map_free(&self->rules);
     map_free(&self->steps);
+    map_free(&self->roots);
     self->n_rules = 0;
-    if (map_init(&self->rules, 1024) < 0 || map_init(&self->steps, 4096) < 0) return PyErr_NoMemory();
+    self->n_root_store = 0;
+    self->root_gen = -1;
+    if (map_init(&self->rules, 1024) < 0 || map_init(&self->steps, 4096) < 0 || map_init(&self->roots, 1024) < 0)
+        return PyErr_NoMemory();
     Py_RETURN_NONE;
 }
 
@@ -1004,19 +1075,24 @@ static int Core_init(Core *self, PyObject *args, PyObject *kwds) {
     if (!PyArg_ParseTuple(args, "")) return -1;
     map_free(&self->rules);
     map_free(&self->steps);
-    if (map_init(&self->rules, 1024) < 0 || map_init(&self->steps, 4096) < 0) {
+    map_free(&self->roots);
+    if (map_init(&self->rules, 1024) < 0 || map_init(&self->steps, 4096) < 0 || map_init(&self->roots, 1024) < 0) {
         PyErr_NoMemory();
         return -1;
     }
     self->n_rules = 0;
     self->busy = 0;
+    self->root_gen = -1;
+    self->n_root_store = 0;
     return 0;
 }
 
 static void Core_dealloc(Core *self) {
     map_free(&self->rules);
     map_free(&self->steps);
+    map_free(&self->roots);
     free(self->rule_list);
+    free(self->root_store);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 

@@ -30,6 +30,8 @@ import os
 from array import array
 from collections.abc import Callable
 
+import numpy as np
+
 from gal_ppl.ccg.category import category_rules
 from gal_ppl.ccg.chart_fast import _A, _B, _CONSTS, _NO_CONSTS, _interned, _is_set_form, _item, _step
 from gal_ppl.ccg.chart_items import Item, Scorer, _logsumexp, attribute_constants
@@ -92,9 +94,21 @@ class _Codes:
         self.cat_id: dict[int, int] = {}
         self.leaf: dict[tuple[int, int], tuple] = {}  # (id(cat), id(lf)) -> (cat, lf, cat id, form id, consts)
         self.generation = 0  # bumped by clear (plans hold ids)
+        self.root_owner: object = None  # the feature index (and size) the C core's root memo is for
+        self.root_size = -1
+        self.root_gen = 0
+
+    def root_memo(self, features) -> int:
+        """The generation of the C core's memo of root features for this feature index and
+        size (a new one when either changed: the index is held, so its id is not reused)."""
+        if features is not self.root_owner or len(features) != self.root_size:
+            self.root_owner, self.root_size = features, len(features)
+            self.root_gen += 1
+        return self.root_gen
 
     def clear(self) -> None:
         self.generation += 1
+        self.root_owner = None
         self.core.clear()
         self.forms, self.cats = [], []  # new lists: a parse's decoder keeps the old ones
         self.form_id.clear()
@@ -148,6 +162,7 @@ class _Plan:
         "dup_feat",
         "dup_score",
         "feats",
+        "features",
         "generation",
         "leaves",
         "ok",
@@ -232,17 +247,32 @@ class PlanCache:
 
     def get(self, parser, tokens: list[str], max_words: int, codes: _Codes) -> _Plan:
         key = (tuple(tokens), max_words)
-        stamp = (parser._version, id(parser.features_), len(parser.features_))
+        features = parser.features_
+        stamp = (parser._version, len(features))
         plan = self.plans.get(key)
-        if plan is not None and plan.stamp == stamp and plan.generation == codes.generation:
+        if (plan is not None and plan.stamp == stamp and plan.features is features
+                and plan.generation == codes.generation):
             self.stats["hits"] += 1
             return plan
         self.stats["rebuilt" if plan is not None else "made"] += 1
         if len(self.plans) >= self.max_entries:
             self.plans.clear()
         plan = self.plans[key] = _Plan(tokens, parser, max_words, codes, parser)
-        plan.stamp = stamp
+        plan.stamp, plan.features = stamp, features
         return plan
+
+
+def _weights_buffer(parser) -> np.ndarray:
+    """The parser's weights as a float64 array: the weight tensor's own memory when it is a
+    contiguous float64 CPU tensor (no copy: the C core reads it during the parse), else
+    :meth:`~gal_ppl.ccg.parser.Parser._weight_array`'s copy."""
+    try:
+        w = parser.weights.detach().numpy()
+    except (TypeError, RuntimeError):  # not on the CPU, or not a plain tensor
+        return parser._weight_array()
+    if w.dtype != np.float64 or not w.flags.c_contiguous:
+        return parser._weight_array()
+    return w
 
 
 def cky_compiled(tokens: list[str], scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool,
@@ -256,10 +286,11 @@ def cky_compiled(tokens: list[str], scorer: Scorer, beam: int, max_words: int, a
     plans = getattr(scorer, "_plans", None)
     if isinstance(plans, PlanCache):
         plan = plans.get(scorer, tokens, max_words, codes)
-        weights = scorer._weight_array()
+        weights = _weights_buffer(scorer)
+        root_gen = codes.root_memo(scorer.features_)
     else:
         plan = _Plan(tokens, scorer, max_words, codes)
-        weights = None
+        weights, root_gen = None, -1
     if not plan.ok:
         return fallback()
     roots, forms_list = plan.roots, codes.forms
@@ -276,7 +307,7 @@ def cky_compiled(tokens: list[str], scorer: Scorer, beam: int, max_words: int, a
     try:
         fids, totals, idx, table = codes.core.parse(
             len(tokens), beam, max_words, allow_duplicates, weights, plan.recs, plan.rec_scores, plan.feats,
-            plan.skip_feat, plan.skip_scores, plan.dup_score, plan.dup_feat, codes.step, codes.rules, root)
+            plan.skip_feat, plan.skip_scores, plan.dup_score, plan.dup_feat, codes.step, codes.rules, root, root_gen)
     except RuntimeError as e:
         if "re-entered" in str(e):
             return fallback()

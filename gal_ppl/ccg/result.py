@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from itertools import chain
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import torch
@@ -24,7 +25,19 @@ from gal_ppl.logic import Expr
 if TYPE_CHECKING:
     from gal_ppl.ccg.parser import Parser
 
-__all__ = ["Derivation", "ParseResult"]
+__all__ = ["Derivation", "DerivationIndex", "ParseResult"]
+
+
+class DerivationIndex(NamedTuple):
+    """The beam's derivations as index tensors (what :meth:`ParseResult.log_probs` computes
+    from): derivation ``rows[k]`` has feature ``cols[k]`` (one entry per occurrence, so a
+    derivation's score is ``Σ_k θ[cols[k]]`` over its entries), ``groups[i]`` lists the
+    derivations of logical form ``i`` (numbered ``0 .. n-1``, form by form, best form first)."""
+
+    rows: torch.Tensor
+    cols: torch.Tensor
+    groups: list[list[int]]
+    n: int
 
 
 @dataclass
@@ -70,20 +83,17 @@ class ParseResult:
         self.logical_forms: list[Expr] = order
         self._best_roots: list[Item] | None = [roots[groups[z][0]] for z in order]
         self._resolve_best = None  # a reused parse (gal_ppl.ccg.reuse) finds its best derivations on demand
-        rows, cols = [], []
+        feats = [roots[r].feats for z in order for r in groups[z]]
         self._groups: list[list[int]] = []
         k = 0
         for z in order:
-            ids = []
-            for r in groups[z]:
-                f = roots[r].feats
-                ids.append(k)
-                rows += [k] * len(f)
-                cols += f
-                k += 1
-            self._groups.append(ids)
-        self._rows = torch.from_numpy(np.array(rows, dtype=np.int64))  # faster than torch.tensor(list)
-        self._cols = torch.from_numpy(np.array(cols, dtype=np.int64))
+            size = len(groups[z])
+            self._groups.append(list(range(k, k + size)))
+            k += size
+        lens = [len(f) for f in feats]
+        # (numpy from the chained tuples, then torch.from_numpy: faster than lists or torch.tensor)
+        self._rows = torch.from_numpy(np.repeat(np.arange(k, dtype=np.int64), lens))
+        self._cols = torch.from_numpy(np.fromiter(chain.from_iterable(feats), dtype=np.int64, count=sum(lens)))
         self._n = k
         # the forms by number of derivations: one logsumexp per size over a (forms, size) index,
         # not one per form (a row's sum is the form's own: padding to one width would change
@@ -136,6 +146,12 @@ class ParseResult:
     @property
     def num_derivations(self) -> int:
         return self._n
+
+    def derivation_index(self) -> DerivationIndex:
+        """The derivations' feature indices and their forms (:class:`DerivationIndex`), for a
+        caller that scores many beams at once (the batched learner); read-only views of this
+        result's own tensors."""
+        return DerivationIndex(self._rows, self._cols, self._groups, self._n)
 
     def log_probs(self, weights: torch.Tensor | None = None) -> torch.Tensor:
         """``log P(z_i | x)`` (N,), normalised over the beam; differentiable in the weights."""

@@ -1,0 +1,140 @@
+"""Parse cost during training and fresh, side by side: this checkout's compiled chart core,
+its pure-Python chart (``GAL_PARSER_CORE=python``), and other installations (today's main,
+the baseline commit 6283193), in alternating rounds, each run in its own process.
+
+One run (``--worker``): the paper split of the toys benchmark (seed 0), the supervised start
+(``bootstrap``), then ``--passes`` passes of online EM with exact inference (``OnlineEM``, its
+default minibatch where it has one), with ``Parser.parse`` timed (CPU, ``time.process_time``).
+It prints one JSON line: the parse CPU per example of each training pass, the amortised figure
+(all the training's parse CPU over examples x passes), and the fresh figure (every training
+sentence parsed once more with the trained model: ms a parse), plus a checksum of the final
+weights (runs of the same code must agree; the compiled and the Python chart must agree).
+
+The driver runs ``--repeat`` rounds over the installations given (``--python LABEL=PYTHON``,
+each a Python with gal-ppl installed; ``self`` and ``self-python`` are this checkout's
+``.venv`` with the compiled and the pure-Python chart), from ``/`` so that no source tree
+shadows an installed package, and prints each run and, per installation, the median and its
+ratio to the first installation given.
+
+    .venv/bin/python benchmarks/parse_core.py --repeat 3 --passes 3 \\
+        --python base=/work/wt/baseline-6283193/.venv/bin/python --python main=/work/main/.venv/bin/python
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+
+def worker(args) -> None:
+    import importlib
+
+    import torch
+
+    torch.set_num_threads(1)
+    from gal_ppl.bootstrap import bootstrap
+    from gal_ppl.ccg import Parser
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.perception import featurize_dataset
+
+    try:
+        online_em = importlib.import_module("gal_ppl.learning").OnlineEM
+    except (ImportError, AttributeError):  # the baseline's home of the learner
+        online_em = importlib.import_module("gal_ppl.inference").OnlineEM
+    data = featurize_dataset(load_dataset(os.path.expanduser(args.data)), progress=False)
+    split = paper_split(data, seed=0)
+    torch.manual_seed(0)
+    model = bootstrap(data, INITIAL, examples=split.init, seed=0)
+    original = Parser.parse
+    spent = [0.0, 0]
+    per_pass: list[float] = []
+
+    def timed(self, *a, **k):
+        t = time.process_time()
+        try:
+            return original(self, *a, **k)
+        finally:
+            spent[0] += time.process_time() - t
+            spent[1] += 1
+
+    def callback(k, m, stats):
+        per_pass.append(1000 * spent[0] / len(split.train))
+        spent[0], spent[1] = 0.0, 0
+
+    Parser.parse = timed
+    try:
+        online_em(inference="exact", passes=args.passes, progress=False, seed=0,
+                  callback=callback).fit(model, data, split.train)
+    finally:
+        Parser.parse = original
+    parser = model.parser
+    t = time.process_time()
+    for e in split.train:
+        parser.parse(e.sentence)
+    fresh = 1000 * (time.process_time() - t) / len(split.train)
+    core = "python"
+    try:
+        core = importlib.import_module("gal_ppl.ccg.chart_core").parser_core()
+    except ImportError:
+        pass
+    w = parser.weights.detach()
+    print(json.dumps({"per_pass": per_pass, "amortised": sum(per_pass) / len(per_pass), "fresh": fresh,
+                      "core": core, "weights_sum": float(w.sum()), "weights_abs": float(w.abs().sum()),
+                      "examples": len(split.train), "load": os.getloadavg()[0]}))
+
+
+def driver(args) -> None:
+    here = Path(__file__).resolve().parent.parent
+    me = str(here / ".venv" / "bin" / "python")
+    pythons = [("self", me, {"GAL_PARSER_CORE": "compiled"}), ("self-python", me, {"GAL_PARSER_CORE": "python"})]
+    for spec in args.python:
+        label, _, py = spec.partition("=")
+        pythons.append((label, py, {}))
+    if args.first:
+        pythons.sort(key=lambda p: p[0] != args.first)
+    results: dict[str, list[dict]] = {label: [] for label, _, _ in pythons}
+    print(f"load {os.getloadavg()[0]:.1f}; {args.repeat} rounds x {len(pythons)} installations, "
+          f"{args.passes} passes each")
+    for r in range(args.repeat):
+        for label, py, env in pythons:
+            e = dict(os.environ, **env)
+            if not env:
+                e.pop("GAL_PARSER_CORE", None)
+            cmd = [py, str(Path(__file__).resolve()), "--worker", "--passes", str(args.passes), "--data", args.data]
+            out = subprocess.run(cmd, cwd="/", env=e, capture_output=True, text=True, check=False)
+            if out.returncode != 0:
+                print(f"  {label}: failed\n{out.stderr[-2000:]}")
+                continue
+            got = json.loads(out.stdout.strip().splitlines()[-1])
+            results[label].append(got)
+            print(f"  round {r + 1} {label:12} ({got['core']:8}): ms a parse by pass "
+                  f"{' '.join(f'{x:.3f}' for x in got['per_pass'])}; amortised {got['amortised']:.3f}; "
+                  f"fresh {got['fresh']:.3f}; weights sum {got['weights_sum']:.9f}; load {got['load']:.1f}")
+            sys.stdout.flush()
+    ref = pythons[0][0]
+    print(f"\n| installation | amortised ms/example (median) | fresh ms/parse (median) | amortised vs {ref} "
+          f"| fresh vs {ref} |\n| --- | --- | --- | --- | --- |")
+    med = {k: (statistics.median(x["amortised"] for x in v), statistics.median(x["fresh"] for x in v))
+           for k, v in results.items() if v}
+    for label, (a, f) in med.items():
+        if ref in med:
+            print(f"| {label} | {a:.3f} | {f:.3f} | {a / med[ref][0]:.2f} | {f / med[ref][1]:.2f} |")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--worker", action="store_true", help="one run in this process (JSON line)")
+    ap.add_argument("--data", default="~/.local/share/gal-ppl/toys")
+    ap.add_argument("--passes", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--python", action="append", default=[], help="LABEL=PYTHON: another installation")
+    ap.add_argument("--first", default=None, help="the installation the ratios are to (default: the first)")
+    a = ap.parse_args()
+    worker(a) if a.worker else driver(a)

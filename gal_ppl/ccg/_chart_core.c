@@ -109,6 +109,26 @@ typedef struct {
 } Rule;
 
 typedef struct {
+    int64_t *v;
+    size_t len, cap;
+} IntVec;
+
+static int iv_push(IntVec *x, const int64_t *src, int64_t count) {
+    if (x->len + count > x->cap) {
+        size_t cap = x->cap ? 2 * x->cap : 64;
+        while (cap < x->len + count) cap *= 2;
+        int64_t *got = realloc(x->v, cap * sizeof(int64_t));
+        if (!got) return -1;
+        x->v = got;
+        x->cap = cap;
+    }
+    memcpy(x->v + x->len, src, (size_t)count * sizeof(int64_t));
+    x->len += count;
+    return 0;
+}
+
+
+typedef struct {
     PyObject_HEAD
     Map rules;   /* (left cat << 32 | right cat) -> start << 8 | count in rule_list */
     Map steps;   /* op << 62 | f << 31 | x -> form id (-1: no form) */
@@ -117,8 +137,7 @@ typedef struct {
     int busy;
     Map roots;             /* form id -> root features (offset << 16 | count in root_store), -1: not <e,t> */
     long long root_gen;    /* the feature index the root memo is for (chart_core._Codes.root_gen) */
-    int64_t *root_store;
-    size_t n_root_store, cap_root_store;
+    IntVec root_store;     /* the root features of the forms memoised */
 } Core;
 
 typedef struct {   /* one span's kept nodes: offsets into the parse's int buffer */
@@ -590,25 +609,6 @@ static PyObject *ChartResult_node(ChartResult *self, PyObject *arg) {
                          c->shared, c->start, c->end);
 }
 
-typedef struct {
-    int64_t *v;
-    size_t len, cap;
-} IntVec;
-
-static int iv_push(IntVec *x, const int64_t *src, int64_t count) {
-    if (x->len + count > x->cap) {
-        size_t cap = x->cap ? 2 * x->cap : 64;
-        while (cap < x->len + count) cap *= 2;
-        int64_t *got = realloc(x->v, cap * sizeof(int64_t));
-        if (!got) return -1;
-        x->v = got;
-        x->cap = cap;
-    }
-    memcpy(x->v + x->len, src, (size_t)count * sizeof(int64_t));
-    x->len += count;
-    return 0;
-}
-
 static int skip_feats(ChartResult *self, int i, int j, IntVec *out) {
     for (int k = i; k < j; k++)
         if (iv_push(out, self->feats + self->skip_feat[2 * k], self->skip_feat[2 * k + 1]) < 0) return -1;
@@ -720,20 +720,6 @@ static int push_root(double **vals, size_t *n, size_t *cap, double v, size_t off
     return 0;
 }
 
-static int store_push(Core *core, const int64_t *src, int64_t m) {
-    if (core->n_root_store + m > core->cap_root_store) {
-        size_t c = core->cap_root_store ? 2 * core->cap_root_store : 1024;
-        while (c < core->n_root_store + m) c *= 2;
-        int64_t *got = realloc(core->root_store, c * sizeof(int64_t));
-        if (!got) return -1;
-        core->root_store = got;
-        core->cap_root_store = c;
-    }
-    memcpy(core->root_store + core->n_root_store, src, (size_t)m * sizeof(int64_t));
-    core->n_root_store += m;
-    return 0;
-}
-
 /* a sum of weights in Python's left-to-right order, from the first term */
 static double wsum(const double *w, Py_ssize_t nw, const int64_t *f, int64_t count, int *bad) {
     double s = 0.0;
@@ -778,7 +764,7 @@ static PyObject *Core_parse(Core *self, PyObject *args) {
     if (global_roots && root_gen != self->root_gen) {
         map_free(&self->roots);
         if (map_init(&self->roots, 1024) < 0) return PyErr_NoMemory();
-        self->n_root_store = 0;
+        self->root_store.len = 0;
         self->root_gen = root_gen;
     }
     if (have_w && get_buffer(weights, &wv, "d", 8, "weights") < 0) return NULL;
@@ -907,14 +893,14 @@ static PyObject *Core_parse(Core *self, PyObject *args) {
                 size_t roff = rfeats.len;
                 double v = 0.0;
                 for (int64_t t = 0; t < m; t++) {
-                    int64_t f = self->root_store[off + t];
+                    int64_t f = self->root_store.v[off + t];
                     if (f < 0 || f >= nw) {
                         PyErr_SetString(PyExc_IndexError, "chart core: a root feature outside the weights");
                         goto out;
                     }
                     v += ((const double *)wv.buf)[f];  /* as Python's 0 + w[a] + w[b] ... */
                 }
-                if (iv_push(&rfeats, self->root_store + off, m) < 0 || push_root(&rootval, &n_rootval, &cap_rootval,
+                if (iv_push(&rfeats, self->root_store.v + off, m) < 0 || push_root(&rootval, &n_rootval, &cap_rootval,
                                                                                     v, roff, m) < 0) {
                     PyErr_NoMemory();
                     goto out;
@@ -969,8 +955,8 @@ static PyObject *Core_parse(Core *self, PyObject *args) {
                 }
                 at = (int64_t)n_rootval - 1;
                 if (global_roots && m <= 0xffff) {
-                    int64_t goff = (int64_t)self->n_root_store;
-                    if (store_push(self, rfeats.v + off, m) < 0
+                    int64_t goff = (int64_t)self->root_store.len;
+                    if (iv_push(&self->root_store, rfeats.v + off, m) < 0
                             || map_put(&self->roots, (uint64_t)(uint32_t)c->lf, (goff << 16) | m) < 0) {
                         PyErr_NoMemory();
                         goto out;
@@ -1060,7 +1046,7 @@ static PyObject *Core_clear(Core *self, PyObject *Py_UNUSED(ignored)) {
     map_free(&self->steps);
     map_free(&self->roots);
     self->n_rules = 0;
-    self->n_root_store = 0;
+    self->root_store.len = 0;
     self->root_gen = -1;
     if (map_init(&self->rules, 1024) < 0 || map_init(&self->steps, 4096) < 0 || map_init(&self->roots, 1024) < 0)
         return PyErr_NoMemory();
@@ -1083,7 +1069,7 @@ static int Core_init(Core *self, PyObject *args, PyObject *kwds) {
     self->n_rules = 0;
     self->busy = 0;
     self->root_gen = -1;
-    self->n_root_store = 0;
+    self->root_store.len = 0;
     return 0;
 }
 
@@ -1092,7 +1078,7 @@ static void Core_dealloc(Core *self) {
     map_free(&self->steps);
     map_free(&self->roots);
     free(self->rule_list);
-    free(self->root_store);
+    free(self->root_store.v);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 

@@ -29,11 +29,12 @@ from __future__ import annotations
 import os
 from array import array
 from collections.abc import Callable
+from functools import partial
 
 import numpy as np
 
 from gal_ppl.ccg.category import category_rules
-from gal_ppl.ccg.chart_fast import _A, _B, _CONSTS, _NO_CONSTS, _interned, _is_set_form, _item, _step
+from gal_ppl.ccg.chart_fast import _A, _B, _CONSTS, _NO_CONSTS, _interned, _is_set_form, _RootItem, _step
 from gal_ppl.ccg.chart_items import Item, Scorer, _logsumexp, attribute_constants
 from gal_ppl.errors import GalError
 
@@ -116,18 +117,12 @@ class _Codes:
         self.leaf.clear()
 
     def form(self, z) -> int:
-        k = self.form_id.get(id(z))
-        if k is None:
-            k = self.form_id[id(z)] = len(self.forms)
-            self.forms.append(z)
-        return k
+        """The id of form ``z``."""
+        return _code(z, self.forms, self.form_id)
 
     def cat(self, c) -> int:
-        k = self.cat_id.get(id(c))
-        if k is None:
-            k = self.cat_id[id(c)] = len(self.cats)
-            self.cats.append(c)
-        return k
+        """The id of category ``c``."""
+        return _code(c, self.cats, self.cat_id)
 
     def step(self, op: int, f: int, x: int) -> int:
         z = _step(_OPS[op], self.forms[f], self.forms[x])
@@ -136,6 +131,15 @@ class _Codes:
     def rules(self, lc: int, rc: int) -> tuple:
         return tuple((_RULE_CODE[rule], self.cat(cat), _OPS.index(op), int(left_fn))
                      for rule, cat, op, left_fn in category_rules(self.cats[lc], self.cats[rc]))
+
+
+def _code(obj, table: list, ids: dict[int, int]) -> int:
+    """``obj``'s position in ``table`` (appended on first sight), found by its identity."""
+    k = ids.get(id(obj))
+    if k is None:
+        k = ids[id(obj)] = len(table)
+        table.append(obj)
+    return k
 
 
 _CODES: list[_Codes] = []  # the one _Codes, made on first use
@@ -320,14 +324,15 @@ def cky_compiled(tokens: list[str], scorer: Scorer, beam: int, max_words: int, a
         keep = set(sorted(by_lf, key=lambda z: -_logsumexp(by_lf[z]))[:forms])
         rows = [r for r in rows if forms_list[fids[r]] in keep]
     decoder = _Decoder(table, codes, plan, (plan.dup_feat,))
+    memos = (decoder.items, decoder.feats)  # a root's tree is decoded on first use of its kids
     n = len(tokens)
     out = []
     for r in rows:
         k = idx[r]
         z = forms_list[fids[r]]
         cat = codes.cats[table.node(k)[3]]
-        out.append(_CompiledRoot(cat, z, totals[r], table.features(k), "root", None, 0, n, None,
-                                 attribute_constants(z), decoder, k))
+        out.append(_RootItem(cat, z, totals[r], table.features(k), "root", None, 0, n, None, attribute_constants(z),
+                             partial(decoder.root_node, k), memos))
     return out
 
 
@@ -399,34 +404,3 @@ class _Decoder:
                 consts = c[_A][_CONSTS] | c[_B][_CONSTS]
             got = self.memo[k] = (*c, consts, row[9], row[10])
         return got
-
-
-_ITEM_KIDS = Item.kids  # the slot of Item.kids (_CompiledRoot's property shadows it)
-
-
-class _CompiledRoot(Item):
-    """A root of :func:`cky_compiled`: its features come from C; its derivation tree is decoded
-    and made on first use of ``kids`` (the learner only needs a root's features)."""
-
-    __slots__ = ("_decoder", "_k")
-
-    def __init__(self, cat, lf, score, feats, rule, kids, start, end, label, consts, decoder, k):
-        super().__init__(cat, lf, score, feats, rule, kids, start, end, label, consts)
-        self._decoder, self._k = decoder, k
-
-    @property
-    def kids(self) -> tuple[Item, ...]:
-        got = _ITEM_KIDS.__get__(self)
-        if got is None:
-            d = self._decoder
-            got = (_item(d.root_node(self._k), d.items, d.feats),)
-            _ITEM_KIDS.__set__(self, got)
-        return got
-
-    @kids.setter
-    def kids(self, value) -> None:
-        _ITEM_KIDS.__set__(self, value)
-
-    def __reduce__(self):  # a copy or a pickle is a plain Item with its tree
-        return Item, (self.cat, self.lf, self.score, self.feats, self.rule, self.kids, self.start, self.end,
-                      self.label, self.consts)

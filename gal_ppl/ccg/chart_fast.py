@@ -127,6 +127,16 @@ def _step(op: str, f: Expr, a: Expr) -> Expr | None:
     return _APPLY.two(f, a) if op == "apply" else _COMPOSE.two(f, a)
 
 
+def _combined(memo: dict, op: str, alf: Expr, blf: Expr, left_fn: bool) -> Expr | None:
+    """The form of combining a left part's form ``alf`` with a right part's ``blf`` (the functor
+    on the left when ``left_fn``), from ``memo`` (the op's :class:`IdentityMemo` table) when there."""
+    f, x = (alf, blf) if left_fn else (blf, alf)
+    got = memo.get((id(f), id(x)))
+    if got is not None and got[0] is f and got[1] is x:
+        return got[2]
+    return _step(op, f, x)
+
+
 class _FastChart:
     """The kept nodes of each span (``cells``, best first), the same by category in order of
     first appearance (``by_cat``: ``[(category, nodes)]``) and the skip runs (``skips``)."""
@@ -253,12 +263,7 @@ def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, 
                                     s = s + dup
                                     if full and -s >= top[-1][0]:
                                         continue
-                                f, x = (alf, b[_LF]) if left_fn else (b[_LF], alf)
-                                got = memo.get((id(f), id(x)))
-                                if got is not None and got[0] is f and got[1] is x:
-                                    lf = got[2]
-                                else:
-                                    lf = _step(op, f, x)
+                                lf = _combined(memo, op, alf, b[_LF], left_fn)
                                 if lf is None:
                                     continue
                                 insort(top, (-s, base + ia * nr + ib, rule, cat, lf, a, b, shared, None, None, s))
@@ -313,12 +318,7 @@ def _root_candidates(chart: _FastChart, tokens, scorer: Scorer, n: int, max_word
                                 shared = not ac.isdisjoint(b[_CONSTS])
                                 if shared and not allow_duplicates:
                                     continue
-                                f, x = (alf, b[_LF]) if left_fn else (b[_LF], alf)
-                                got = memo.get((id(f), id(x)))
-                                if got is not None and got[0] is f and got[1] is x:
-                                    lf = got[2]
-                                else:
-                                    lf = _step(op, f, x)
+                                lf = _combined(memo, op, alf, b[_LF], left_fn)
                                 if lf is None:
                                     continue
                                 s = sa + b[_S]
@@ -463,8 +463,9 @@ _ITEM_KIDS = Item.kids  # the slot of Item.kids (_RootItem's property shadows it
 
 class _RootItem(Item):
     """A root of :func:`cky` whose derivation tree is made on first use of ``kids`` (the
-    learner only needs a root's features). ``node`` holds the tree's nodes alive, which the
-    memos (shared by the roots of one parse, so shared parts stay shared) are keyed by."""
+    learner only needs a root's features). ``node`` (or a function that makes it, called
+    then) holds the tree's nodes alive, which the memos (shared by the roots of one parse, so
+    shared parts stay shared) are keyed by."""
 
     __slots__ = ("_memos", "_node")
 
@@ -476,7 +477,10 @@ class _RootItem(Item):
     def kids(self) -> tuple[Item, ...]:
         got = _ITEM_KIDS.__get__(self)
         if got is None:
-            got = (_item(self._node, *self._memos),)
+            node = self._node
+            if not isinstance(node, tuple):  # a maker of the node (the compiled chart decodes it)
+                node = self._node = node()
+            got = (_item(node, *self._memos),)
             _ITEM_KIDS.__set__(self, got)
         return got
 

@@ -9,6 +9,10 @@ fallback to Python when a parse has more than 64 attribute constants."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
@@ -20,7 +24,7 @@ from gal_ppl.errors import GalError
 from gal_ppl.logic import parse_lf
 from tests.test_ccg_chart_fast import _same_parse, _same_roots, learner_parser  # noqa: F401  (the fixture)
 
-pytestmark = pytest.mark.skipif(not chart_core.compiled_available(), reason="the compiled core is not built")
+compiled = pytest.mark.skipif(not chart_core.compiled_available(), reason="the compiled core is not built")
 
 
 def _compiled(tokens, p, beam, max_words=2, allow_duplicates=True, forms=None):
@@ -28,6 +32,7 @@ def _compiled(tokens, p, beam, max_words=2, allow_duplicates=True, forms=None):
                                    lambda: pytest.fail("fell back to Python"))
 
 
+@compiled
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data(), kind=st.sampled_from(["moved", "large", "ties"]), dup=st.sampled_from([None, 1.5, -1.5]),
        seed=st.integers(0, 2**31 - 1))
@@ -65,6 +70,7 @@ def test_compiled_chart_is_the_python_chart(learner_parser, data, kind, dup, see
         p.weights = old
 
 
+@compiled
 def test_the_switch():
     previous = chart_core.set_parser_core("python")
     try:
@@ -76,6 +82,7 @@ def test_the_switch():
     assert chart_core.parser_core() == previous
 
 
+@compiled
 def test_more_than_64_constants_fall_back_to_python():
     p = Parser()
     names = [f"c{k}" for k in range(70)]
@@ -96,6 +103,7 @@ def test_more_than_64_constants_fall_back_to_python():
     _same_roots(got, cky_python(tokens, p, 5, 1, True, 10))
 
 
+@compiled
 def test_a_lexicon_change_rebuilds_the_plan():
     """A sentence's plan is reused while the lexicon stands, and made again (still the Python
     chart's beam) once a lexeme for one of its words is added."""
@@ -119,6 +127,7 @@ def test_a_lexicon_change_rebuilds_the_plan():
     assert len(compiled.logical_forms) >= 2  # the new meaning of "red" is in the beam
 
 
+@compiled
 def test_derivation_index_gives_log_probs(learner_parser):  # noqa: F811
     p, sentences = learner_parser
     for s in sentences[:8]:
@@ -131,3 +140,19 @@ def test_derivation_index_gives_log_probs(learner_parser):  # noqa: F811
         lse = torch.stack([torch.logsumexp(scores[g], 0) for g in idx.groups])
         assert torch.allclose(lse - torch.logsumexp(lse, 0), r.log_probs().detach(), rtol=0, atol=1e-12)
         assert sorted(k for g in idx.groups for k in g) == list(range(idx.n))
+
+
+def test_without_the_extension_the_python_chart_runs():
+    """An install without a C compiler: the package imports, the parser runs the Python chart
+    (the same parse), and asking for the compiled core says how to get it."""
+    code = (
+        "import sys; sys.modules['gal_ppl.ccg._chart_core'] = None\n"
+        "from gal_ppl.ccg import Parser, chart_core\n"
+        "assert chart_core.parser_core() == 'python' and not chart_core.compiled_available()\n"
+        "p = Parser(passes=1).fit([('the red cube', 'λx.color(x,red) ∧ shape(x,cube)')])\n"
+        "print(p.parse('the red cube').logical_forms[0])\n"
+        "try:\n    chart_core.set_parser_core('compiled')\nexcept Exception as e:\n    print(e)\n")
+    env = dict(os.environ)
+    env.pop("GAL_PARSER_CORE", None)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True).stdout
+    assert "color(x,red)" in out and "not built" in out

@@ -312,6 +312,9 @@ static int32_t get_step(Parse *p, int32_t op, int32_t f, int32_t x) {
 
 static inline Span *span_at(Parse *p, int i, int j) { return &p->spans[i * (p->n + 1) + j]; }
 
+/* group g of a span: (category, offset of its nodes in ibuf, count) */
+static inline const int32_t *group_of(Parse *p, const Span *sp, int g) { return p->ibuf + sp->groups + 3 * g; }
+
 static inline int32_t skip_ref(Parse *p, int i, int j) { return -(1 + i * (p->n + 1) + j); }
 
 /* a lexical record: span index, category id, form id, constants mask, features offset, count */
@@ -368,11 +371,11 @@ static int build_span(Parse *p, int i, int j) {
             Span *left = span_at(p, i, k), *right = span_at(p, k, j);
             if (!left->present || !right->present) continue;
             for (int lg = 0; lg < left->ngroups; lg++) {
-                int32_t lc = p->ibuf[left->groups + 3 * lg];
-                int32_t loff = p->ibuf[left->groups + 3 * lg + 1], nl = p->ibuf[left->groups + 3 * lg + 2];
+                const int32_t *L = group_of(p, left, lg);
+                int32_t lc = L[0], loff = L[1], nl = L[2];
                 for (int rg = 0; rg < right->ngroups; rg++) {
-                    int32_t rc = p->ibuf[right->groups + 3 * rg];
-                    int32_t roff = p->ibuf[right->groups + 3 * rg + 1], nr = p->ibuf[right->groups + 3 * rg + 2];
+                    const int32_t *R = group_of(p, right, rg);
+                    int32_t rc = R[0], roff = R[1], nr = R[2];
                     int64_t rr;
                     if (get_rules(p, lc, rc, &rr) < 0) return -1;
                     int nrules = (int)(rr & 0xff);
@@ -517,13 +520,12 @@ static int root_candidates(Parse *p) {
         Span *left = span_at(p, 0, k), *right = span_at(p, k, n);
         if (!left->present || !right->present) continue;
         for (int lg = 0; lg < left->ngroups; lg++) {
-            int32_t lc = p->ibuf[left->groups + 3 * lg];
-            int32_t loff = p->ibuf[left->groups + 3 * lg + 1], nl = p->ibuf[left->groups + 3 * lg + 2];
+            const int32_t *L = group_of(p, left, lg);
             for (int rg = 0; rg < right->ngroups; rg++) {
-                int32_t rc = p->ibuf[right->groups + 3 * rg];
-                int32_t roff = p->ibuf[right->groups + 3 * rg + 1], nr = p->ibuf[right->groups + 3 * rg + 2];
+                const int32_t *R = group_of(p, right, rg);
+                int32_t loff = L[1], nl = L[2], roff = R[1], nr = R[2];
                 int64_t rr;
-                if (get_rules(p, lc, rc, &rr) < 0) goto done;
+                if (get_rules(p, L[0], R[0], &rr) < 0) goto done;
                 int nrules = (int)(rr & 0xff);
                 for (int q = 0; q < nrules; q++) {
                     Rule rule = p->core->rule_list[(rr >> 8) + q];

@@ -34,7 +34,7 @@ from functools import partial
 import numpy as np
 
 from gal_ppl.ccg.category import category_rules
-from gal_ppl.ccg.chart_fast import _A, _B, _CONSTS, _NO_CONSTS, _interned, _is_set_form, _RootItem, _step
+from gal_ppl.ccg.chart_fast import _NO_CONSTS, _consts, _interned, _is_set_form, _RootItem, _step
 from gal_ppl.ccg.chart_items import Item, Scorer, _logsumexp, attribute_constants
 from gal_ppl.errors import GalError
 
@@ -393,14 +393,5 @@ class _Decoder:
         if got is None:
             row = self.table.node(k)
             c = self._candidate(row)
-            rule = c[2]
-            if rule == "lex":
-                consts = attribute_constants(c[4])
-            elif rule == "skip>":
-                consts = c[_B][_CONSTS]
-            elif rule == "<skip":
-                consts = c[_A][_CONSTS]
-            else:
-                consts = c[_A][_CONSTS] | c[_B][_CONSTS]
-            got = self.memo[k] = (*c, consts, row[9], row[10])
+            got = self.memo[k] = (*c, _consts(c), row[9], row[10])
         return got

@@ -162,20 +162,24 @@ def _skip_runs(chart: _FastChart, n: int, j: int) -> None:
             skips[(i, j)] = (-s, 0, "skip", None, None, a, b, False, None, None, s, _NO_CONSTS, i, j)
 
 
+def _consts(c: tuple) -> frozenset:
+    """The attribute constants of candidate ``c``'s form: a leaf's own, else its parts' union
+    (a skip contributes none)."""
+    rule = c[_RULE]
+    if rule == "lex":
+        return attribute_constants(c[_LF])
+    if rule == "skip>":
+        return c[_B][_CONSTS]
+    if rule == "<skip":
+        return c[_A][_CONSTS]
+    return c[_A][_CONSTS] | c[_B][_CONSTS]
+
+
 def _nodes(top: list[tuple], i: int, j: int) -> list[tuple]:
     """The nodes of one category's kept candidates."""
     out = []
     for c in top:
-        rule = c[_RULE]
-        if rule == "lex":
-            consts = attribute_constants(c[_LF])
-        elif rule == "skip>":
-            consts = c[_B][_CONSTS]
-        elif rule == "<skip":
-            consts = c[_A][_CONSTS]
-        else:
-            consts = c[_A][_CONSTS] | c[_B][_CONSTS]
-        out.append(c + (consts, i, j))
+        out.append(c + (_consts(c), i, j))
     return out
 
 

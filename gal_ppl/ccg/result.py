@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from gal_ppl.ccg.chart import Item
+from gal_ppl.ccg.display import draw_derivation
 from gal_ppl.ccg.lexicon import Lexeme
 from gal_ppl.logic import Expr
 
@@ -59,8 +60,6 @@ class Derivation:
                 "template": self.template, "children": [c.to_dict() for c in self.children]}
 
     def draw(self) -> str:
-        from gal_ppl.ccg.display import draw_derivation
-
         return draw_derivation(self)
 
 

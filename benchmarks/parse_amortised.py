@@ -15,7 +15,8 @@ Usage: ``.venv/bin/python benchmarks/parse_amortised.py [--data DIR] [--passes 3
 from __future__ import annotations
 
 import argparse
-import time
+
+from parse_core import ParseClock  # (benchmarks/ is the script's folder, first on sys.path)
 
 
 def train(data, split, passes: int, batch_size: int, reuse: int):
@@ -30,28 +31,10 @@ def train(data, split, passes: int, batch_size: int, reuse: int):
     torch.manual_seed(0)
     model = bootstrap(data, INITIAL, examples=split.init, seed=0)
     model.parser.reuse_size = reuse
-    original = Parser.parse
-    spent = [0.0, 0]
     per_pass: list[tuple[float, int]] = []
-
-    def timed(self, *a, **k):
-        t = time.process_time()
-        try:
-            return original(self, *a, **k)
-        finally:
-            spent[0] += time.process_time() - t
-            spent[1] += 1
-
-    def callback(k, m, stats):
-        per_pass.append((spent[0], spent[1]))
-        spent[0], spent[1] = 0.0, 0
-
-    Parser.parse = timed
-    try:
+    with ParseClock(Parser) as clock:
         OnlineEM(inference="exact", passes=passes, batch_size=batch_size, progress=False, seed=0,
-                 callback=callback).fit(model, data, split.train)
-    finally:
-        Parser.parse = original
+                 callback=lambda k, m, stats: per_pass.append(clock.lap())).fit(model, data, split.train)
     return per_pass, dict(model.parser.reuse_stats), model.parser.weights.detach().clone()
 
 

@@ -23,6 +23,7 @@ ratio to the first installation given.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import statistics
@@ -32,17 +33,50 @@ import time
 from pathlib import Path
 
 
-def worker(args) -> None:
-    import importlib
+class ParseClock:
+    """``with ParseClock(Parser) as clock:`` adds the CPU time of every ``Parser.parse`` call
+    to ``clock.seconds`` (and counts them in ``clock.calls``); :meth:`lap` returns both and
+    starts again. The class's ``parse`` is restored on exit."""
 
-    import torch
+    def __init__(self, parser_class):
+        self.cls, self.seconds, self.calls = parser_class, 0.0, 0
+
+    def __enter__(self) -> ParseClock:
+        self.original = original = self.cls.parse
+        clock = self
+
+        def parse(parser, *a, **k):
+            start = time.process_time()
+            try:
+                return original(parser, *a, **k)
+            finally:
+                clock.seconds += time.process_time() - start
+                clock.calls += 1
+
+        self.cls.parse = parse
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.cls.parse = self.original
+
+    def lap(self) -> tuple[float, int]:
+        got = (self.seconds, self.calls)
+        self.seconds, self.calls = 0.0, 0
+        return got
+
+
+def worker(args) -> None:
+    # imported here: the worker runs under another installation's Python too (found by what exists)
+    import importlib  # noqa: PLC0415  (see above)
+
+    import torch  # noqa: PLC0415
 
     torch.set_num_threads(1)
-    from gal_ppl.bootstrap import bootstrap
-    from gal_ppl.ccg import Parser
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.experiments.splits import INITIAL, paper_split
-    from gal_ppl.perception import featurize_dataset
+    from gal_ppl.bootstrap import bootstrap  # noqa: PLC0415
+    from gal_ppl.ccg import Parser  # noqa: PLC0415
+    from gal_ppl.data.io import load_dataset  # noqa: PLC0415
+    from gal_ppl.experiments.splits import INITIAL, paper_split  # noqa: PLC0415
+    from gal_ppl.perception import featurize_dataset  # noqa: PLC0415
 
     try:
         online_em = importlib.import_module("gal_ppl.learning").OnlineEM
@@ -52,38 +86,19 @@ def worker(args) -> None:
     split = paper_split(data, seed=0)
     torch.manual_seed(0)
     model = bootstrap(data, INITIAL, examples=split.init, seed=0)
-    original = Parser.parse
-    spent = [0.0, 0]
     per_pass: list[float] = []
-
-    def timed(self, *a, **k):
-        t = time.process_time()
-        try:
-            return original(self, *a, **k)
-        finally:
-            spent[0] += time.process_time() - t
-            spent[1] += 1
-
-    def callback(k, m, stats):
-        per_pass.append(1000 * spent[0] / len(split.train))
-        spent[0], spent[1] = 0.0, 0
-
-    Parser.parse = timed
-    try:
+    with ParseClock(Parser) as clock:
         online_em(inference="exact", passes=args.passes, progress=False, seed=0,
-                  callback=callback).fit(model, data, split.train)
-    finally:
-        Parser.parse = original
+                  callback=lambda k, m, stats: per_pass.append(1000 * clock.lap()[0] / len(split.train))
+                  ).fit(model, data, split.train)
     parser = model.parser
     t = time.process_time()
     for e in split.train:
         parser.parse(e.sentence)
     fresh = 1000 * (time.process_time() - t) / len(split.train)
     core = "python"
-    try:
+    with contextlib.suppress(ImportError):  # an installation without the switch runs the Python chart
         core = importlib.import_module("gal_ppl.ccg.chart_core").parser_core()
-    except ImportError:
-        pass
     w = parser.weights.detach()
     print(json.dumps({"per_pass": per_pass, "amortised": sum(per_pass) / len(per_pass), "fresh": fresh,
                       "core": core, "weights_sum": float(w.sum()), "weights_abs": float(w.abs().sum()),

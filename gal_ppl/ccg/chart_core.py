@@ -1,0 +1,397 @@
+"""The switch between the pure-Python chart and the compiled one, and the compiled one's codes.
+
+:func:`cky_compiled` gives exactly :func:`gal_ppl.ccg.chart_fast.cky_python`'s roots (the same
+derivations, scores, feature tuples and tie order; ``tests/test_ccg_core.py`` checks it on
+random sentences and random weights) with the chart built by the C extension
+``gal_ppl/ccg/_chart_core.c``. The extension sees integers only:
+
+- categories and logical forms as ids (:class:`_Codes`, by object identity, as the Python
+  path's memos compare them: equal categories and combinator results are interned objects);
+- a derivation's attribute constants as a 64-bit mask, one bit per constant of the parse (a
+  sentence whose lexical items have more than 64 constants is parsed in Python);
+- its scores as the same float sums in the same order.
+
+Python still makes the logical forms of combinator steps (``step``, memoised in C by the two
+forms' ids), the combinators of a pair of categories (``rules``) and the root features of a
+form (``root``). The C side returns the whole sentence's candidates of type ``<e,t>`` sorted
+as :func:`~gal_ppl.ccg.chart_fast._scored_roots` sorts them, plus its node table; the cut to
+the best forms and the :class:`~gal_ppl.ccg.chart_items.Item` of the kept roots are made
+here from the same tuples as the Python path (:func:`~gal_ppl.ccg.chart_fast._root_items`).
+
+Which chart runs: ``GAL_PARSER_CORE`` (``compiled``, the default when the extension is built,
+or ``python``), read at import; :func:`set_parser_core` changes it at run time. Asking for
+``compiled`` without the extension is an error naming the fix; with no setting and no
+extension the Python chart runs.
+"""
+
+from __future__ import annotations
+
+import os
+from array import array
+from collections.abc import Callable
+from functools import partial
+
+import numpy as np
+
+from gal_ppl.ccg.category import category_rules
+from gal_ppl.ccg.chart_fast import _NO_CONSTS, _consts, _interned, _is_set_form, _RootItem, _step
+from gal_ppl.ccg.chart_items import Item, Scorer, _logsumexp, attribute_constants
+from gal_ppl.errors import GalError
+
+try:
+    from gal_ppl.ccg import _chart_core
+except ImportError:  # not built (no C compiler at install time): the Python chart runs
+    _chart_core = None
+
+__all__ = ["PlanCache", "cky_compiled", "compiled_available", "parser_core", "set_parser_core"]
+
+#: rule codes shared with the C core (0, 2, 3 are the ones it makes itself)
+RULES = ("lex", "skip", "skip>", "<skip", ">", "<", ">B", "<B")
+_RULE_CODE = {r: k for k, r in enumerate(RULES)}
+_OPS = ("apply", "compose")
+_MAX_CODES = 2_000_000  # forms and categories coded before the codes (and the C memos) start afresh
+
+
+def compiled_available() -> bool:
+    """Whether the C extension was built (``pip install`` builds it when a compiler is there)."""
+    return _chart_core is not None
+
+
+def _check(name: str) -> str:
+    if name not in ("python", "compiled"):
+        raise GalError(f"GAL_PARSER_CORE must be 'python' or 'compiled', not {name!r}")
+    if name == "compiled" and _chart_core is None:
+        raise GalError("GAL_PARSER_CORE=compiled, but the compiled chart core (gal_ppl/ccg/_chart_core.c) "
+                       "is not built: reinstall with a C compiler (pip install -e .), or set "
+                       "GAL_PARSER_CORE=python")
+    return name
+
+
+_CORE = _check(os.environ["GAL_PARSER_CORE"]) if os.environ.get("GAL_PARSER_CORE") else (
+    "compiled" if _chart_core is not None else "python")
+
+
+def parser_core() -> str:
+    """The chart :func:`gal_ppl.ccg.chart.cky` runs now: ``"compiled"`` or ``"python"``."""
+    return _CORE
+
+
+def set_parser_core(name: str) -> str:
+    """Run the ``"compiled"`` or the ``"python"`` chart from now on; returns the previous setting."""
+    global _CORE
+    old, _CORE = _CORE, _check(name)
+    return old
+
+
+class _Codes:
+    """Integer ids of the forms and categories the C core has seen (by identity: the objects
+    are held, so an id is never reused), with the C core whose memos use them."""
+
+    def __init__(self):
+        self.core = _chart_core.Core()
+        self.forms: list = []
+        self.form_id: dict[int, int] = {}
+        self.cats: list = []
+        self.cat_id: dict[int, int] = {}
+        self.leaf: dict[tuple[int, int], tuple] = {}  # (id(cat), id(lf)) -> (cat, lf, cat id, form id, consts)
+        self.generation = 0  # bumped by clear (plans hold ids)
+        self.root_owner: object = None  # the feature index (and size) the C core's root memo is for
+        self.root_size = -1
+        self.root_gen = 0
+
+    def root_memo(self, features) -> int:
+        """The generation of the C core's memo of root features for this feature index and
+        size (a new one when either changed: the index is held, so its id is not reused)."""
+        if features is not self.root_owner or len(features) != self.root_size:
+            self.root_owner, self.root_size = features, len(features)
+            self.root_gen += 1
+        return self.root_gen
+
+    def clear(self) -> None:
+        self.generation += 1
+        self.root_owner = None
+        self.core.clear()
+        self.forms, self.cats = [], []  # new lists: a parse's decoder keeps the old ones
+        self.form_id.clear()
+        self.cat_id.clear()
+        self.leaf.clear()
+
+    def form(self, z) -> int:
+        """The id of form ``z``."""
+        return _code(z, self.forms, self.form_id)
+
+    def cat(self, c) -> int:
+        """The id of category ``c``."""
+        return _code(c, self.cats, self.cat_id)
+
+    def step(self, op: int, f: int, x: int) -> int:
+        z = _step(_OPS[op], self.forms[f], self.forms[x])
+        return -1 if z is None else self.form(z)
+
+    def rules(self, lc: int, rc: int) -> tuple:
+        return tuple((_RULE_CODE[rule], self.cat(cat), _OPS.index(op), int(left_fn))
+                     for rule, cat, op, left_fn in category_rules(self.cats[lc], self.cats[rc]))
+
+
+def _code(obj, table: list, ids: dict[int, int]) -> int:
+    """``obj``'s position in ``table`` (appended on first sight), found by its identity."""
+    k = ids.get(id(obj))
+    if k is None:
+        k = ids[id(obj)] = len(table)
+        table.append(obj)
+    return k
+
+
+_CODES: list[_Codes] = []  # the one _Codes, made on first use
+
+
+def _codes() -> _Codes:
+    if not _CODES:
+        _CODES.append(_Codes())
+    codes = _CODES[0]
+    if len(codes.forms) + len(codes.cats) > _MAX_CODES:
+        codes.clear()
+    return codes
+
+
+class _Plan:
+    """What a compiled parse of one sentence needs that the weights do not change: the coded
+    lexical items of its n-grams (category, form, constants mask, features) with their leaves'
+    ``(features, label)``, the words' skip features, ``dup_constant``'s index, and the root
+    features of the forms asked about. Made per parse for any :class:`Scorer` (with its
+    scores); kept per sentence by :class:`PlanCache` for a :class:`~gal_ppl.ccg.parser.Parser`
+    (the scores then come from its weight vector, in C)."""
+
+    __slots__ = (
+        "dup_feat",
+        "dup_score",
+        "feats",
+        "features",
+        "generation",
+        "leaves",
+        "ok",
+        "rec_scores",
+        "recs",
+        "roots",
+        "skip_feat",
+        "skip_scores",
+        "stamp",
+        "tokens",
+    )
+
+    def __init__(self, tokens, scorer, max_words: int, codes: _Codes, parser=None):
+        n = len(tokens)
+        self.tokens = tokens
+        self.generation = codes.generation
+        recs, feats = array("q"), array("q")
+        scores = None if parser is not None else array("d")
+        leaves: list[tuple] = []
+        bits: dict[str, int] = {}
+        masks: dict[int, int] = {}  # id(consts) -> mask, this sentence
+        leaf_codes = codes.leaf
+        for i in range(n):
+            for j in range(i + 1, min(n, i + max_words) + 1):
+                span = i * max_words + (j - i - 1)
+                words = tuple(tokens[i:j])
+                if parser is not None:  # Parser.lexical_items without the scores
+                    items = [(cat, lf, None, f, label) for cat, lf, f, label in parser._lexical_entries(words)]
+                else:
+                    items = scorer.lexical_items(words)
+                for cat, lf, sc, f, label in items:
+                    got = leaf_codes.get((id(cat), id(lf)))
+                    if got is None or got[0] is not cat or got[1] is not lf:
+                        got = leaf_codes[(id(cat), id(lf))] = (cat, lf, codes.cat(_interned(cat)), codes.form(lf),
+                                                               attribute_constants(lf))
+                    consts = got[4]
+                    m = masks.get(id(consts))
+                    if m is None:
+                        m = 0
+                        for name in consts:
+                            b = bits.get(name)
+                            if b is None:
+                                b = bits[name] = len(bits)
+                            m |= 1 << b
+                        masks[id(consts)] = m
+                    if m >= 1 << 63:  # stored as a signed 64-bit integer (past 64 bits: not ok, unused)
+                        m = m - (1 << 64) if m < 1 << 64 else 0
+                    recs.extend((span, got[2], got[3], m, len(feats), len(f)))
+                    feats.extend(f)
+                    if scores is not None:
+                        scores.append(sc)
+                    leaves.append((f, label))
+        self.ok = len(bits) <= 64
+        skip_feat, skip_scores = array("q"), None if parser is not None else array("d")
+        for w in tokens:
+            sc, f = scorer.skip_item(w)
+            skip_feat.extend((len(feats), len(f)))
+            feats.extend(f)
+            if skip_scores is not None:
+                skip_scores.append(sc)
+        self.dup_score, dup = scorer.dup_feature()
+        self.dup_feat = dup[0] if len(dup) == 1 else -1
+        if self.dup_feat < 0:
+            self.ok = False
+        self.recs, self.feats, self.leaves, self.rec_scores = recs, feats, leaves, scores
+        self.skip_feat, self.skip_scores = skip_feat, skip_scores
+        self.roots: dict[int, tuple | None] = {}  # form id -> (None, root features) or None
+        self.stamp = None
+
+
+class PlanCache:
+    """The :class:`_Plan` of each sentence a :class:`~gal_ppl.ccg.parser.Parser` parsed (at
+    most ``max_entries``; emptied when full), valid while the parser's lexicon version, feature
+    index and feature count are what they were when the plan was made: a lexeme, template,
+    constant or feature added makes every plan again on its next parse (``stats``: ``hits``,
+    ``made``, ``rebuilt``)."""
+
+    def __init__(self, max_entries: int = 20_000):
+        self.max_entries = max_entries
+        self.plans: dict[tuple, _Plan] = {}
+        self.stats = {"hits": 0, "made": 0, "rebuilt": 0}
+
+    def get(self, parser, tokens: list[str], max_words: int, codes: _Codes) -> _Plan:
+        key = (tuple(tokens), max_words)
+        features = parser.features_
+        stamp = (parser._version, len(features))
+        plan = self.plans.get(key)
+        if (plan is not None and plan.stamp == stamp and plan.features is features
+                and plan.generation == codes.generation):
+            self.stats["hits"] += 1
+            return plan
+        self.stats["rebuilt" if plan is not None else "made"] += 1
+        if len(self.plans) >= self.max_entries:
+            self.plans.clear()
+        plan = self.plans[key] = _Plan(tokens, parser, max_words, codes, parser)
+        plan.stamp, plan.features = stamp, features
+        return plan
+
+
+def _weights_buffer(parser) -> np.ndarray:
+    """The parser's weights as a float64 array: the weight tensor's own memory when it is a
+    contiguous float64 CPU tensor (no copy: the C core reads it during the parse), else
+    :meth:`~gal_ppl.ccg.parser.Parser._weight_array`'s copy."""
+    try:
+        w = parser.weights.detach().numpy()
+    except (TypeError, RuntimeError):  # not on the CPU, or not a plain tensor
+        return parser._weight_array()
+    if w.dtype != np.float64 or not w.flags.c_contiguous:
+        return parser._weight_array()
+    return w
+
+
+def cky_compiled(tokens: list[str], scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool,
+                 forms: int, fallback: Callable[[], list[Item]]) -> list[Item]:
+    """:func:`gal_ppl.ccg.chart.cky_python`'s roots, the chart built in C (``fallback()``
+    when this parse cannot be coded: more than 64 attribute constants, or a parse already
+    running in the core, as from another thread). A scorer with a :class:`PlanCache` in
+    ``_plans`` (a :class:`~gal_ppl.ccg.parser.Parser`) reuses its sentence's plan and has its
+    scores summed from its weights in C; any other scorer is asked for its scores."""
+    codes = _codes()
+    plans = getattr(scorer, "_plans", None)
+    if isinstance(plans, PlanCache):
+        plan = plans.get(scorer, tokens, max_words, codes)
+        weights = _weights_buffer(scorer)
+        root_gen = codes.root_memo(scorer.features_)
+    else:
+        plan = _Plan(tokens, scorer, max_words, codes)
+        weights, root_gen = None, -1
+    if not plan.ok:
+        return fallback()
+    roots, forms_list = plan.roots, codes.forms
+
+    def root(fid: int):
+        got = roots.get(fid, False)
+        if got is False:
+            z = forms_list[fid]
+            got = roots[fid] = (None, scorer.root_features(z)[1]) if _is_set_form(z) else None
+        if got is not None and weights is None:  # the scorer's own score
+            return scorer.root_features(forms_list[fid])
+        return got
+
+    try:
+        fids, totals, idx, table = codes.core.parse(
+            len(tokens), beam, max_words, allow_duplicates, weights, plan.recs, plan.rec_scores, plan.feats,
+            plan.skip_feat, plan.skip_scores, plan.dup_score, plan.dup_feat, codes.step, codes.rules, root, root_gen)
+    except RuntimeError as e:
+        if "re-entered" in str(e):
+            return fallback()
+        raise
+    by_lf: dict = {}
+    for fid, t in zip(fids, totals):
+        by_lf.setdefault(forms_list[fid], []).append(t)
+    rows = range(len(fids))
+    if len(by_lf) > forms:
+        keep = set(sorted(by_lf, key=lambda z: -_logsumexp(by_lf[z]))[:forms])
+        rows = [r for r in rows if forms_list[fids[r]] in keep]
+    decoder = _Decoder(table, codes, plan, (plan.dup_feat,))
+    memos = (decoder.items, decoder.feats)  # a root's tree is decoded on first use of its kids
+    n = len(tokens)
+    out = []
+    for r in rows:
+        k = idx[r]
+        z = forms_list[fids[r]]
+        cat = codes.cats[table.node(k)[3]]
+        out.append(_RootItem(cat, z, totals[r], table.features(k), "root", None, 0, n, None, attribute_constants(z),
+                             partial(decoder.root_node, k), memos))
+    return out
+
+
+class _Decoder:
+    """One compiled parse's node table back into :mod:`~gal_ppl.ccg.chart_fast`'s node tuples,
+    on demand (each node once, so shared parts stay shared), with the memos
+    :func:`~gal_ppl.ccg.chart_fast._item` makes the kept roots' trees with."""
+
+    def __init__(self, table, codes: _Codes, plan: _Plan, dup_feats: tuple):
+        self.table, self.codes, self.plan = table, codes, plan
+        self.forms, self.cats = codes.forms, codes.cats  # (the lists, which outlive a clear of the codes)
+        self.memo: dict[int, tuple] = {}
+        self.roots: dict[int, tuple] = {}
+        self.skips: dict[tuple[int, int], tuple] = {}
+        self.scores: list[float] | None = None
+        self.items: dict[int, Item] = {}
+        self.feats: dict[int, tuple] = {0: dup_feats}
+
+    def root_node(self, k: int) -> tuple:
+        """Root candidate ``k`` as a node tuple (held here: the memos are keyed by ``id``)."""
+        got = self.roots.get(k)
+        if got is None:
+            c = self._candidate(self.table.node(k))
+            got = self.roots[k] = (*c, attribute_constants(c[4]), 0, len(self.plan.tokens))
+        return got
+
+    def _candidate(self, row: tuple) -> tuple:
+        s, slot, rule, cat, lf, a, b, leaf, shared = row[:9]
+        z, c = self.forms[lf], self.cats[cat]
+        if rule == 0:
+            f, label = self.plan.leaves[leaf]
+            return (-s, slot, "lex", c, z, None, None, False, f, label, s)
+        return (-s, slot, RULES[rule], c, z, self.child(a), self.child(b), bool(shared), None, None, s)
+
+    def _skip(self, i: int, j: int) -> tuple:
+        got = self.skips.get((i, j))
+        if got is None:
+            if self.scores is None:
+                self.scores = self.table.skips()
+            if j == i + 1:
+                f = self.plan.feats
+                off, cnt = self.plan.skip_feat[2 * i], self.plan.skip_feat[2 * i + 1]
+                s = self.scores[i]
+                got = (-s, 0, "skip", None, None, None, None, False, tuple(f[off:off + cnt]),
+                       ("skip", self.plan.tokens[i]), s, _NO_CONSTS, i, j)
+            else:
+                a, b = self._skip(i, i + 1), self._skip(i + 1, j)
+                s = a[10] + b[10]
+                got = (-s, 0, "skip", None, None, a, b, False, None, None, s, _NO_CONSTS, i, j)
+            self.skips[(i, j)] = got
+        return got
+
+    def child(self, k: int) -> tuple:
+        """Node ``k`` as a node tuple (:class:`~gal_ppl.ccg.chart_fast.Node`), or a skip run."""
+        if k < 0:  # the skip run i..j
+            return self._skip(*divmod(-1 - k, len(self.plan.tokens) + 1))
+        got = self.memo.get(k)
+        if got is None:
+            row = self.table.node(k)
+            c = self._candidate(row)
+            got = self.memo[k] = (*c, _consts(c), row[9], row[10])
+        return got

@@ -98,12 +98,22 @@ def test_parameters_live_in_the_param_store_during_training():
     def callback(k, m, stats):
         store = pyro.get_param_store()
         seen["parser"] = store["parser.weights"] is m.parser.weights
-        seen["bank"] = all(store[f"bank.{c}.weight"] is m.bank.weight[c] for c in m.bank.names)
+        # the classifiers stacked per channel: each bank tensor is a row of the store's leaf
+        rows = {}
+        for c in m.bank.names:
+            rows.setdefault(m.bank.channel_of[c], []).append(c)
+        seen["bank"] = all(
+            m.bank.weight[c].data_ptr() == store[f"bank[{ch}].weight"][k].data_ptr()
+            and m.bank.bias[c].data_ptr() == store[f"bank[{ch}].bias"][k].data_ptr()
+            for ch, names in rows.items() for k, c in enumerate(names))
+        seen["leaves"] = sorted(n for n in store.get_all_param_names() if n != "outside")
 
     pyro.get_param_store()["outside"] = torch.zeros(1)   # the caller's store survives the fit
     OnlineEM(inference="exact", passes=1, seed=0, progress=False, callback=callback,
              new_classifiers={"color": 2, "shape": 1}).fit(model, ds, train)
-    assert seen == {"parser": True, "bank": True}
+    assert seen == {"parser": True, "bank": True, "leaves": [
+        "bank[color].bias", "bank[color].weight", "bank[shape].bias", "bank[shape].weight", "parser.weights"]}
+    assert all(t.is_leaf for t in model.bank.parameters())    # ordinary leaves again after the run
     assert "outside" in pyro.get_param_store() and "parser.weights" not in pyro.get_param_store()
     del pyro.get_param_store()["outside"]
 
@@ -409,7 +419,7 @@ def test_the_batched_program_gives_the_one_lesson_at_a_time_loss_outcomes_and_gr
     from gal_ppl.joint import scene_features
     from gal_ppl.learning import add_new_words
     from gal_ppl.learning.batched import BatchedLessons, BatchedProgram
-    from gal_ppl.models.program import JointProgram, Lesson, register_parameters
+    from gal_ppl.models.program import JointProgram, Lesson, parameter_names, register_parameters
 
     ds, model, train = _start()
     add_new_words(model, [e.sentence for e in train], {"color": 2, "shape": 1}, seed=0, init_scale=0.3)
@@ -419,11 +429,13 @@ def test_the_batched_program_gives_the_one_lesson_at_a_time_loss_outcomes_and_gr
     lessons[4] = Lesson(train[4].sentence, ds.scene(train[4].scene), train[4].target)   # no features
     lessons.append(Lesson("qqq zzz", ds.scene(train[0].scene), train[0].target,
                           scene_features(ds.scene(train[0].scene), chans)))          # empty beam
-    params = [model.parser.weights] + model.bank.parameters()
     got = []
     for program in (JointProgram(model), BatchedProgram(model)):
         with pyro.get_param_store().scope():
             register_parameters(model)
+            # the store's leaves: θ and the classifiers stacked per channel
+            params = [pyro.get_param_store().get_param(n) for n in parameter_names(model)]
+            assert len(params) == 5
             loss = EMLoss()
             value = loss.differentiable_loss(program, EMGuide("exact"), lessons)
             got.append((float(value), list(loss.outcomes_), torch.autograd.grad(value, params, allow_unused=True)))
@@ -441,4 +453,4 @@ def test_the_batched_program_gives_the_one_lesson_at_a_time_loss_outcomes_and_gr
             assert (a is None or not a.any()) and (b is None or not b.any())
             continue
         assert torch.allclose(a, b, atol=1e-9, rtol=0)
-    assert any(a is not None and a.abs().max() > 1e-3 for a in g1)   # the gradient is not trivially 0
+    assert all(a is not None and a.abs().max() > 1e-3 for a in g1)   # no leaf's gradient is trivially 0

@@ -2,8 +2,9 @@
 
 :class:`BatchedProgram` is the Pyro model of one update under the default learner (the
 ``exact`` closed form with the Fisher shortcut, :class:`~gal_ppl.learning.guide.EMLoss`): it
-reads ``θ`` and the classifiers of the minibatch's beams with ``pyro.param`` (once each per
-update), and scores every lesson whose forms factorise over objects in one
+reads ``θ`` and the stacked classifier leaves of the channels the minibatch's beams read
+with ``pyro.param`` (once each per update: five sites at most on the paper's data), and
+scores every lesson whose forms factorise over objects in one
 :class:`~gal_ppl.grounding.batch.ProblemBatch`, built from the parses and the parameters
 directly, with no per-lesson :class:`~gal_ppl.grounding.GroundingProblem` and no per-lesson
 tensor op:
@@ -13,8 +14,9 @@ tensor op:
     log_prior  (B, N)     log P(z_i | x_b) = logsumexp over a form's derivations, padded
                           with -inf, minus the row's logsumexp (Kwiatkowski et al. 2011, eq. 1)
     logits     (B, M, K)  x_o·β_c + b_c: the objects' standardised features (cached per scene,
-                          concatenated once per channel) times the stacked weights of the
-                          minibatch's classifiers, gathered into each lesson's own columns
+                          concatenated once per channel) times the channel's stacked leaf
+                          ``bank[<channel>].weight`` (every classifier of the channel), gathered
+                          into each lesson's own columns
 
 then ``log P(G_b | x_b, O_b)`` (:meth:`ProblemBatch.log_likelihood`) is one ``pyro.factor``
 per lesson inside ``pyro.plate("lessons")``, an inconsistent lesson (``P(G|x,O) = 0``)
@@ -47,7 +49,7 @@ import torch.nn.functional as F
 from gal_ppl.grounding.batch import ProblemBatch, compile_forms, sign_arrays
 from gal_ppl.grounding.kernel import UnsupportedForm
 from gal_ppl.joint import _beam_symbols
-from gal_ppl.models.program import PARSER_PARAM, JointProgram, Lesson
+from gal_ppl.models.program import PARSER_PARAM, JointProgram, Lesson, StackedRows, bank_param_names
 
 __all__ = ["BatchedLessons", "BatchedProgram"]
 
@@ -75,6 +77,7 @@ class BatchedProgram(JointProgram):
         super().__init__(model)
         self._std: dict[tuple[str, str], tuple[Any, Any, torch.Tensor]] = {}   # standardised features
         self._targets: dict[tuple[str, tuple[str, ...]], np.ndarray] = {}
+        self._rows = StackedRows(model)       # the classifiers of each channel's stacked rows
 
     # ------------------------------------------------------------------ cached inputs
     def _standardised(self, scene_id: str, channel: str, x: torch.Tensor) -> torch.Tensor:
@@ -216,28 +219,33 @@ class BatchedProgram(JointProgram):
 
     def _logits(self, rows: list, union: dict[str, int], m: int, k: int, dtype) -> torch.Tensor:
         """``(B, M, K)`` logits: per channel, the minibatch's objects' standardised features
-        times the stacked ``pyro.param`` weights of its classifiers, gathered into each
-        lesson's columns (padding reads an appended zero row and column)."""
+        times the channel's stacked ``pyro.param`` weights (every classifier of the channel:
+        one ``addmm``), gathered into each lesson's columns (padding reads an appended zero
+        row and column)."""
         import pyro
 
         bank = self.model.bank
-        names = list(union)
-        by_channel: dict[str, list[str]] = {}
-        for c in names:
-            by_channel.setdefault(bank.channel_of[c], []).append(c)
-        blocks, order = [], []
-        for ch, group in by_channel.items():
+        rows_of = self._rows.channels()
+        channels = list(dict.fromkeys(bank.channel_of[c] for c in union))
+        blocks, col_of = [], {}
+        off = 0
+        for ch in channels:
             xs = [self._standardised(r[1].scene.id, ch, r[1].features[ch]) for r in rows]
             x = xs[0] if len(xs) == 1 else torch.cat(xs)
-            w = torch.stack([pyro.param(f"bank.{c}.weight") for c in group])
-            bias = torch.stack([pyro.param(f"bank.{c}.bias") for c in group])
+            wname, bname = bank_param_names(ch)
+            w, bias = pyro.param(wname), pyro.param(bname)
             blocks.append(torch.addmm(bias, x, w.t()))
-            order += group
+            names = rows_of[ch]
+            if w.shape[0] != len(names):
+                raise RuntimeError(f"{wname} has {w.shape[0]} rows but the bank {len(names)} classifiers "
+                                   "on the channel: register_parameters(model) after the bank grows")
+            for j, c in enumerate(names):
+                col_of[c] = off + j
+            off += w.shape[0]
         big = blocks[0] if len(blocks) == 1 else torch.cat(blocks, dim=1)
-        col_of = {c: j for j, c in enumerate(order)}
         total = big.shape[0]
         ridx = np.full((len(rows), m), total, dtype=np.int64)
-        cidx = np.full((len(rows), k), len(order), dtype=np.int64)
+        cidx = np.full((len(rows), k), off, dtype=np.int64)
         start = 0
         for j, r in enumerate(rows):
             mo = len(r[1].scene.objects)

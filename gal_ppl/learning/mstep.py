@@ -2,15 +2,22 @@
 
 One online EM update (:class:`~gal_ppl.learning.OnlineEM`, one ``pyro.infer.SVI.step`` per
 minibatch of lessons) is an **E-step** (the guide's posterior ``q(z, w | x, O, G)`` of each
-lesson) followed by **M-steps**. The parameters live in Pyro's param store under the names of
-:func:`gal_ppl.models.program.parameter_names`::
+lesson) followed by **M-steps**. The parameters live in Pyro's param store as θ
+(``parser.weights``) and the classifiers stacked per channel (``bank[<channel>].weight``,
+``(K_ch, D_ch)``, and ``bank[<channel>].bias``: :mod:`gal_ppl.models.program`); the M-steps
+see them under the per-parameter names
 
     parser.weights              θ, the parser's log-linear weights
-    bank.<classifier>.weight    β_c, a classifier's logistic weights
+    bank.<classifier>.weight    β_c, a classifier's logistic weights (a row of its channel's leaf)
     bank.<classifier>.bias      b_c
 
 and each parameter belongs to exactly one M-step: the first of ``OnlineEM(msteps=[...])``
-whose :meth:`MStep.owns` accepts its name. The default, and the catch-all appended after
+whose :meth:`MStep.owns` accepts its name. Where one M-step owns every row of a stacked leaf
+(the default learner: the catch-all owns everything) it is handed the stacked leaf itself,
+under its store name ``bank[<channel>].weight``; where the rows have different owners,
+each owner is handed its rows one classifier each, ``bank.<classifier>.weight`` -> a view of
+the row (sharing the leaf's memory, so an in-place step writes the store) whose ``.grad``
+is the row of the leaf's gradient. The default, and the catch-all appended after
 any plugged ones, is :class:`ScheduledSGD`, the paper's step (Section 4.2).
 
 The interface (stable: other M-steps are written against it)
@@ -24,7 +31,8 @@ Subclass :class:`MStep` and implement:
 ``update(params, records, t, n) -> None``
     Called once per update, after the backward pass of the minibatch's loss, with
     ``params``: ``{name: tensor}`` for every parameter this M-step owns that the update's
-    model read (``tensor`` is the param store's own unconstrained leaf; ``tensor.grad`` is
+    model read (``tensor`` is the param store's own unconstrained leaf, or a row of it, see
+    above; ``tensor.grad`` is
     the gradient of the minibatch loss ``-Σ_b log P(G_b | x_b, O_b)`` (or of ``-Σ_b Q_b``),
     None when the loss does not reach it); ``records``: the lessons' E-step records
     (:class:`EStepRecord`, detached) when :attr:`MStep.wants_posterior` is true, else None;
@@ -164,12 +172,14 @@ class MStepOptim:
     examples stepped on; it advances by the update's count after every M-step ran.
     """
 
-    def __init__(self, msteps: Sequence[MStep], loss: Any, start: int = 0):
+    def __init__(self, msteps: Sequence[MStep], loss: Any, start: int = 0,
+                 rows: Callable[[str], Sequence[str] | None] | None = None):
         self.msteps = list(msteps)
         if not self.msteps:
             raise ValueError("at least one M-step is needed")
         self.loss = loss
         self.t = int(start)
+        self.rows = rows        # stacked leaf name -> its rows' classifiers (None: not stacked)
         self._owner: dict[str, int] = {}
 
     @property
@@ -208,8 +218,20 @@ class MStepOptim:
             return
         groups: dict[int, dict[str, torch.Tensor]] = {}
         for name, p in named.items():
-            m = self.owner(name)
-            groups.setdefault(id(m), {})[name] = p
+            rows = self.rows(name) if self.rows is not None else None
+            if rows is None:
+                groups.setdefault(id(self.owner(name)), {})[name] = p
+                continue
+            kind = name.rpartition(".")[2]
+            owners = [self.owner(f"bank.{c}.{kind}") for c in rows]
+            if all(m is owners[0] for m in owners):
+                groups.setdefault(id(owners[0]), {})[name] = p
+                continue
+            for k, (c, m) in enumerate(zip(rows, owners, strict=True)):
+                row = p.detach()[k]           # a view: an in-place step writes the leaf
+                if p.grad is not None:
+                    row.grad = p.grad[k]
+                groups.setdefault(id(m), {})[f"bank.{c}.{kind}"] = row
         records = getattr(self.loss, "records_", None)
         for m in self.msteps:
             mine = groups.get(id(m))

@@ -53,7 +53,7 @@ from gal_ppl.data.model import CHANNELS, Dataset, Example
 from gal_ppl.joint import JointModel, scene_features
 from gal_ppl.learning.guide import EMGuide, EMLoss
 from gal_ppl.learning.mstep import EMSVI, MStep, MStepOptim, check_msteps
-from gal_ppl.models.program import JointProgram, Lesson, register_parameters
+from gal_ppl.models.program import JointProgram, Lesson, StackedRows, register_parameters, release_parameters
 
 DEFAULT_BATCH_SIZE = 1   # OnlineEM's: the paper's per-example online EM (and gal serve's lessons)
 # gal train's and gal experiment paper's, picked by measurement (docs/experiments.md, "Minibatch
@@ -258,13 +258,14 @@ class OnlineEM:
 
         guide = self.inference if isinstance(self.inference, EMGuide) else EMGuide(self.inference)
         loss = EMLoss(fisher=self.fisher)
-        optim = MStepOptim(self._msteps(), loss, start=start)
+        optim = MStepOptim(self._msteps(), loss, start=start,
+                           rows=None if model is None else StackedRows(model))
         loss.want_records = optim.wants_posterior
         if program is None:
             # the default learner (closed-form exact E-step, Fisher shortcut, no M-step asking
             # for posteriors) scores a minibatch as one padded tensor program
             b = self.batch_size if batch_size is None else batch_size
-            fast = (b > 1 and self.fisher and _is_closed_form(guide.strategy)
+            fast = (b >= 1 and self.fisher and _is_closed_form(guide.strategy)
                     and not optim.wants_posterior)
             program = BatchedProgram(model) if fast else JointProgram(model)
         return EMSVI(program, guide, optim, loss)
@@ -343,39 +344,47 @@ class OnlineEM:
         # whatever the caller had in it comes back afterwards
         with pyro.get_param_store().scope():
             register_parameters(model)
-            svi = self.make_svi(model, start=t, batch_size=batch_size)
-            for k in passes:
-                order = (np.random.default_rng([int(self.seed), k]).permutation(len(exs)) if shuffle
-                         else np.arange(len(exs)))
-                stats = PassStats(index=k)
-                lls = []
-                t0 = time.perf_counter()
-                # minibatches never cross a pass: a pass ends on a (possibly smaller) last batch
-                batches = [order[i:i + batch_size] for i in range(0, len(order), batch_size)]
-                it = batches
-                if self.progress:
-                    from tqdm import tqdm
-                    it = tqdm(batches, desc=f"pass {k + 1}/{self.passes}", unit="batch", leave=False)
-                for idx in it:
-                    lessons = []
-                    for i in idx:
-                        ex = exs[int(i)]
-                        lessons.append(Lesson(ex.sentence, data.scene(ex.scene), ex.target, feats[ex.scene],
-                                              self.beam))
-                    for outcome, ll in self.step_batch(svi, lessons):
-                        if outcome == "update":
-                            stats.updates += 1
-                            if ll is not None:
-                                lls.append(ll)
-                        else:
-                            setattr(stats, f"skipped_{outcome}", getattr(stats, f"skipped_{outcome}") + 1)
-                stats.seconds = time.perf_counter() - t0
-                stats.mean_log_likelihood = float(np.mean(lls)) if lls else float("nan")
-                self.history_.append(stats)
-                if self.checkpoint is not None:
-                    self.save_checkpoint(model, self.checkpoint, k + 1)
-                if self.callback is not None:
-                    self.callback(k, model, stats)
+            try:
+                self._passes(model, data, exs, feats, passes, t, shuffle, batch_size)
+            finally:
+                release_parameters(model)
+
+    def _passes(self, model: JointModel, data: Dataset, exs: list[Example], feats: dict, passes, t: int,
+                shuffle: bool, batch_size: int) -> None:
+        """The passes of :meth:`_run`, with the parameters registered."""
+        svi = self.make_svi(model, start=t, batch_size=batch_size)
+        for k in passes:
+            order = (np.random.default_rng([int(self.seed), k]).permutation(len(exs)) if shuffle
+                     else np.arange(len(exs)))
+            stats = PassStats(index=k)
+            lls = []
+            t0 = time.perf_counter()
+            # minibatches never cross a pass: a pass ends on a (possibly smaller) last batch
+            batches = [order[i:i + batch_size] for i in range(0, len(order), batch_size)]
+            it = batches
+            if self.progress:
+                from tqdm import tqdm
+                it = tqdm(batches, desc=f"pass {k + 1}/{self.passes}", unit="batch", leave=False)
+            for idx in it:
+                lessons = []
+                for i in idx:
+                    ex = exs[int(i)]
+                    lessons.append(Lesson(ex.sentence, data.scene(ex.scene), ex.target, feats[ex.scene],
+                                          self.beam))
+                for outcome, ll in self.step_batch(svi, lessons):
+                    if outcome == "update":
+                        stats.updates += 1
+                        if ll is not None:
+                            lls.append(ll)
+                    else:
+                        setattr(stats, f"skipped_{outcome}", getattr(stats, f"skipped_{outcome}") + 1)
+            stats.seconds = time.perf_counter() - t0
+            stats.mean_log_likelihood = float(np.mean(lls)) if lls else float("nan")
+            self.history_.append(stats)
+            if self.checkpoint is not None:
+                self.save_checkpoint(model, self.checkpoint, k + 1)
+            if self.callback is not None:
+                self.callback(k, model, stats)
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, model: JointModel, root: str | Path, passes_done: int) -> None:

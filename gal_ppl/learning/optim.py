@@ -20,7 +20,9 @@ the ``torch.optim.SGD`` is set to ``α_t`` through its ``param_groups`` (the doc
 schedule a torch optimiser by hand).
 
 A parameter whose gradient is not finite is not stepped, and ``skipped_nonfinite_`` counts
-them (one finiteness check over all the gradients, then per tensor only when it fails).
+them (one finiteness check over all the gradients, then per tensor only when it fails); of a
+stacked classifier leaf (``bank[<channel>].weight``, one classifier a row) only the rows with
+a non-finite gradient are held back, each counted.
 Gradients are dropped after the step (``p.grad = None``).
 """
 
@@ -67,18 +69,28 @@ class OnlineSGD(PyroOptim):
 
     def step_named(self, params: Mapping[str, torch.Tensor]) -> None:
         """Step ``{name: tensor}`` by ``α_t`` (one ``torch.optim.SGD.step`` for all of them)."""
-        ps = []
+        ps, names = [], []
         grads = []
-        for p in params.values():
+        for name, p in params.items():
             if p.grad is not None:
                 ps.append(p)
+                names.append(name)
                 grads.append(p.grad.reshape(-1))
         if not ps:
             return
         if not bool(torch.isfinite(torch.cat(grads) if len(grads) > 1 else grads[0]).all()):
             keep = []
-            for p in ps:
-                if p.grad is not None and bool(torch.isfinite(p.grad).all()):
+            for name, p in zip(names, ps, strict=True):
+                assert p.grad is not None   # only tensors with a gradient were collected
+                ok = torch.isfinite(p.grad)
+                if bool(ok.all()):
+                    keep.append(p)
+                elif name.startswith("bank[") and p.grad.ndim >= 1:
+                    # a stacked leaf (one classifier a row): only the rows with a non-finite
+                    # gradient stay where they are, as each classifier's own tensor did
+                    bad = ~ok.reshape(p.grad.shape[0], -1).all(1)
+                    self.skipped_nonfinite_ += int(bad.sum())
+                    p.grad[bad] = 0.0
                     keep.append(p)
                 else:
                     self.skipped_nonfinite_ += 1

@@ -43,8 +43,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import pyro
 import torch
 import torch.nn.functional as F
+from pyro import poutine
 
 from gal_ppl.grounding.batch import ProblemBatch, compile_forms, sign_arrays
 from gal_ppl.grounding.kernel import UnsupportedForm
@@ -107,9 +109,6 @@ class BatchedProgram(JointProgram):
 
     # ------------------------------------------------------------------ the program
     def __call__(self, lessons: Lesson | Sequence[Lesson]) -> BatchedLessons:  # type: ignore[override]  # a batch's program returns the batch, not one problem
-        import pyro
-        from pyro import poutine
-
         lessons = [lessons] if isinstance(lessons, Lesson) else list(lessons)
         model = self.model
         parser, bank = model.parser, model.bank
@@ -222,8 +221,6 @@ class BatchedProgram(JointProgram):
         times the channel's stacked ``pyro.param`` weights (every classifier of the channel:
         one ``addmm``), gathered into each lesson's columns (padding reads an appended zero
         row and column)."""
-        import pyro
-
         bank = self.model.bank
         rows_of = self._rows.channels()
         channels = list(dict.fromkeys(bank.channel_of[c] for c in union))

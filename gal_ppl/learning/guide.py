@@ -38,10 +38,14 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import pyro
 import torch
+from pyro import poutine
 from pyro.infer import ELBO
 
 from gal_ppl.grounding import GroundingProblem
+from gal_ppl.grounding.batch import ProblemBatch, batchable
+from gal_ppl.inference import UnknownStrategy, get_strategy
 from gal_ppl.inference.base import (
     InferenceError,
     Posterior,
@@ -49,6 +53,9 @@ from gal_ppl.inference.base import (
     ZeroProbability,
     expected_complete_log_likelihood,
 )
+from gal_ppl.inference.exact import ExactStrategy
+from gal_ppl.learning.batched import BatchedLessons, BatchedProgram
+from gal_ppl.learning.mstep import EStepRecord
 
 __all__ = ["EMGuide", "EMLoss", "NoReading", "Unconverged"]
 
@@ -80,8 +87,6 @@ class EMGuide:
     """
 
     def __init__(self, estep: Any = "exact", require_converged: bool = True):
-        from gal_ppl.inference import UnknownStrategy, get_strategy
-
         self.estep = estep
         self.require_converged = require_converged
         if isinstance(estep, (str, type)):
@@ -163,8 +168,6 @@ class EMLoss(ELBO):
     def _get_trace(self, model, guide, args, kwargs):
         """``(model trace, guide trace)`` for ``ELBO``'s trace machinery: the guide samples
         nothing (its ``q`` is a computed posterior), so its trace is empty."""
-        from pyro import poutine
-
         model_trace = poutine.trace(model).get_trace(*args, **kwargs)
         return model_trace, poutine.Trace()
 
@@ -173,12 +176,9 @@ class EMLoss(ELBO):
         lesson whose example cannot be stepped on raises (:class:`NoReading`,
         :class:`~gal_ppl.inference.ZeroProbability`, :class:`Unconverged`,
         :class:`~gal_ppl.inference.UnsupportedProblem`), a minibatch records it in ``outcomes_``."""
-        from gal_ppl.learning.batched import BatchedLessons, BatchedProgram
-
         if isinstance(model, BatchedProgram):
             # the default learner's minibatch program: its trace's pyro.factor sites carry
             # log P(G_b|x_b,O_b) of the lessons scored together (module gal_ppl.learning.batched)
-            from pyro import poutine
 
             tr = poutine.trace(model).get_trace(*args, **kwargs)
             batch_out = tr.nodes["_RETURN"]["value"]
@@ -214,8 +214,6 @@ class EMLoss(ELBO):
         """The minibatch's ``-Σ Q_b``; ``pre``: ``(positions, log P(G|x,O), keep, the trace's
         log_prob_sum or None)`` of lessons already scored together (:class:`BatchedProgram`),
         whose entries in ``problems`` are None and are not skipped as empty."""
-        from gal_ppl.grounding.batch import batchable
-
         b = len(problems)
         outcomes: list[tuple[str, float | None] | None] = [None] * b
         posts: list[Posterior | None] = [None] * b
@@ -283,8 +281,6 @@ class EMLoss(ELBO):
         self.last_log_likelihood = outcomes[stepped[-1]][1] if stepped else None   # type: ignore[index]
         self.records_ = None
         if self.want_records:
-            from gal_ppl.learning.mstep import EStepRecord
-
             recs = []
             for j, i in enumerate(stepped):
                 q = posts[i] if posts[i] is not None else guide(problems[i])
@@ -302,8 +298,6 @@ class EMLoss(ELBO):
 
 
 def _is_closed_form(strategy: Any) -> bool:
-    from gal_ppl.inference.exact import ExactStrategy
-
     return type(strategy) is ExactStrategy
 
 
@@ -312,11 +306,6 @@ def _plate_log_likelihood(problems) -> tuple[torch.Tensor, torch.Tensor, torch.T
     log-density of a Pyro trace: one ``pyro.factor`` per lesson in ``pyro.plate("lessons")``,
     the inconsistent ones (``-inf``) masked out. Returns ``(the trace's log_prob_sum, the
     per-lesson log-likelihoods (B,), keep (B,) bool)``."""
-    import pyro
-    from pyro import poutine
-
-    from gal_ppl.grounding.batch import ProblemBatch
-
     ll = ProblemBatch.from_problems(problems).log_likelihood()
     keep = torch.isfinite(ll.detach())
 

@@ -72,8 +72,13 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import pyro
 import torch
+from pyro import poutine
 from pyro.infer import SVI
+from pyro.infer.abstract_infer import TracePosterior
+
+from gal_ppl.learning.optim import OnlineSGD
 
 __all__ = ["EMSVI", "EStepRecord", "MStep", "MStepOptim", "ScheduledSGD"]
 
@@ -128,8 +133,6 @@ class ScheduledSGD(MStep):
 
     def __init__(self, learning_rate: float = 0.1, decay: float = 1e-5,
                  owns: Callable[[str], bool] | None = None):
-        from gal_ppl.learning.optim import OnlineSGD
-
         self.optim = OnlineSGD(learning_rate, decay)
         self._owns = owns
 
@@ -197,8 +200,6 @@ class MStepOptim:
 
     def __call__(self, params, *args, **kwargs) -> None:
         """``pyro.optim``'s calling convention: the tensors, named through the param store."""
-        import pyro
-
         store = pyro.get_param_store()
         named = {}
         for p in params:
@@ -264,8 +265,6 @@ class EMSVI(SVI):
     """
 
     def __init__(self, model: Any, guide: Any, optim: MStepOptim, loss: Any):
-        from pyro.infer.abstract_infer import TracePosterior
-
         if not isinstance(optim, MStepOptim):
             raise TypeError(f"EMSVI steps with an MStepOptim, got {optim!r}")
         self.model, self.guide, self.optim = model, guide, optim
@@ -275,8 +274,6 @@ class EMSVI(SVI):
         self.loss_and_grads = loss.loss_and_grads
 
     def step(self, *args: Any, **kwargs: Any) -> float:
-        from pyro import poutine
-
         with poutine.trace(param_only=True) as capture:
             loss = self.loss_and_grads(self.model, self.guide, *args, **kwargs)
         self.optim.step_named({name: site["value"].unconstrained()

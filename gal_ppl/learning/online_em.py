@@ -40,18 +40,24 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
+import pyro
 import torch
+from tqdm import tqdm
 
 from gal_ppl.ccg.parser import tokenize  # the parser's own words: "unknown" means unknown to it
+from gal_ppl.data.files import read_json
 from gal_ppl.data.model import CHANNELS, Dataset, Example
+from gal_ppl.estimator import Estimator, learned_alias, renamed_argument
 from gal_ppl.joint import JointModel, scene_features
-from gal_ppl.learning.guide import EMGuide, EMLoss
+from gal_ppl.learning.batched import BatchedProgram
+from gal_ppl.learning.guide import EMGuide, EMLoss, _is_closed_form
 from gal_ppl.learning.mstep import EMSVI, MStep, MStepOptim, check_msteps
 from gal_ppl.models.program import JointProgram, Lesson, StackedRows, register_parameters, release_parameters
 
@@ -59,6 +65,7 @@ DEFAULT_BATCH_SIZE = 1   # OnlineEM's: the paper's per-example online EM (and ga
 # gal train's and gal experiment paper's, picked by measurement (docs/experiments.md, "Minibatch
 # online EM"): the largest B of {1, 4, 16, 64} whose Figure 4 F1 means stayed within 0.01 of B = 1's
 PROTOCOL_BATCH_SIZE = 4
+DEFAULT_NEW_CLASSIFIERS: Mapping[str, int] = MappingProxyType({"color": 3, "shape": 3})
 
 
 @dataclass
@@ -97,7 +104,7 @@ def new_classifier_counts(model: JointModel, unknown: Sequence[str], spec: Any,
     return counts
 
 
-def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict[str, int] | str,
+def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: Mapping[str, int] | str,
                   seed: int = 0, init_scale: float = 0.01, phrases: int = 1,
                   pair_channels: Sequence[str] = ("relation",)) -> dict[str, Any]:
     """Add ``NEW0..`` classifiers and constants, and lexemes for every unknown word.
@@ -162,13 +169,38 @@ def add_new_words(model: JointModel, sentences: Sequence[str], per_channel: dict
             "phrases": sorted(" ".join(g) for g in phrases_added)}
 
 
+def _jsonable(value: Any) -> Any:
+    """A hyperparameter as JSON: numbers, strings, None, lists and string-keyed mappings as
+    they are, a path as a string, a function by its qualified name, anything else by its repr."""
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if callable(value) and hasattr(value, "__qualname__"):
+        return f"{getattr(value, '__module__', '')}.{value.__qualname__}"
+    return repr(value)
+
+
 def _pair_channels(data: Dataset) -> tuple[str, ...]:
     pairs = getattr(data, "pair_channels", None)
     return tuple(pairs()) + ("relation",) if callable(pairs) else ("relation",)
 
 
-class OnlineEM:
+class OnlineEM(Estimator):
     """The paper's online EM learner: one ``pyro.infer.SVI`` step per minibatch of lessons.
+
+    An estimator of the library's contract (:mod:`gal_ppl.estimator`, scikit-learn's): the
+    constructor's arguments are hyperparameters, stored as given (:meth:`get_params`,
+    :meth:`set_params`; ``type(learner)(**learner.get_params())`` is an unfitted copy), checked
+    when :meth:`fit` runs; ``fit`` takes data and learns in place on the :class:`JointModel`;
+    what a run learns ends in ``_``: ``history_`` (one :class:`PassStats` a pass),
+    ``new_words_`` (what :func:`add_new_words` added) and ``msteps_`` (the M-steps, with their
+    state). The configuration written to a checkpoint (:meth:`config`) is ``get_params``.
+    ``lr`` is the old name of ``learning_rate`` (accepted, with a :class:`DeprecationWarning`).
 
     ``inference`` is the E-step: a strategy name with options (``"exact"``, ``"enum"``,
     ``"mcsat:num_samples=100"``), a strategy object or an :class:`EMGuide`. ``fisher``: see
@@ -176,9 +208,9 @@ class OnlineEM:
     module docstring); ``B = 1`` is the paper's per-example online EM. ``msteps``: M-steps
     (:mod:`gal_ppl.learning.mstep`) that own some parameters, tried in order; a
     :class:`~gal_ppl.learning.mstep.ScheduledSGD` with ``learning_rate`` and ``decay`` owns the
-    rest. Hyperparameters are stored as given (scikit-learn style); ``fit`` learns in place on
-    the :class:`JointModel` and records ``history_`` (one :class:`PassStats` a pass) and
-    ``new_words_`` (what :func:`add_new_words` added).
+    rest. ``new_classifiers``: new classifiers per channel before training (None: 3 colour and
+    3 shape ones, :data:`DEFAULT_NEW_CLASSIFIERS`; ``"auto"``: see
+    :func:`new_classifier_counts`).
 
     Example::
 
@@ -186,20 +218,27 @@ class OnlineEM:
         learner.fit(model, train_dataset)
     """
 
+    _renamed = MappingProxyType({"lr": "learning_rate"})
+    #: the old name of :attr:`learning_rate` (reads and writes it)
+    lr = learned_alias("learning_rate", "The old name of :attr:`learning_rate`.")
+
     def __init__(self, inference: Any = "exact", passes: int = 10, learning_rate: float = 0.1,
                  decay: float = 1e-5, beam: int | None = None, seed: int = 0,
-                 new_classifiers: dict[str, int] | None = None, init_scale: float = 0.01,
+                 new_classifiers: dict[str, int] | str | None = None, init_scale: float = 0.01,
                  add_words: bool = True, progress: bool = True, checkpoint: str | Path | None = None,
                  callback: Callable[[int, JointModel, PassStats], None] | None = None,
                  fisher: bool = True, phrases: int = 1, batch_size: int = DEFAULT_BATCH_SIZE,
-                 msteps: Sequence[MStep] | None = None):
+                 msteps: Sequence[MStep] | None = None, lr: float | None = None):
+        if lr is not None:
+            renamed_argument("OnlineEM", "lr", "learning_rate")
+            learning_rate = lr
         self.inference = inference
         self.passes = passes
         self.learning_rate = learning_rate
         self.decay = decay
         self.beam = beam
         self.seed = seed
-        self.new_classifiers = {"color": 3, "shape": 3} if new_classifiers is None else new_classifiers
+        self.new_classifiers = new_classifiers
         self.init_scale = init_scale
         self.add_words = add_words
         self.progress = progress
@@ -211,13 +250,20 @@ class OnlineEM:
         self.msteps = msteps
 
     def config(self) -> dict[str, Any]:
-        return {"inference": self.inference if isinstance(self.inference, str) else type(self.inference).__name__,
-                "passes": self.passes, "learning_rate": self.learning_rate, "decay": self.decay,
-                "beam": self.beam, "seed": self.seed, "new_classifiers": self.new_classifiers,
-                "init_scale": self.init_scale, "phrases": self.phrases, "batch_size": self.batch_size,
-                "msteps": [repr(m) for m in (self.msteps or [])],
-                "schedule": "lr_t = lr / (1 + decay * t), t = examples stepped on; "
-                            "a minibatch steps on the sum of its examples' gradients"}
+        """``get_params()`` as JSON (what a checkpoint's ``learner.json`` and the model's
+        ``config["training"]`` record): an object (strategy, M-step, callback) by its repr or
+        name, a path as a string; ``schedule`` says how the learning rate moves."""
+        out: dict[str, Any] = {}
+        for name, value in self.get_params(deep=False).items():
+            out[name] = _jsonable(value)
+        if not isinstance(self.inference, str):
+            out["inference"] = type(self.inference).__name__
+        out["schedule"] = ("lr_t = learning_rate / (1 + decay * t), t = examples stepped on; "
+                           "a minibatch steps on the sum of its examples' gradients")
+        return out
+
+    def _new_classifiers(self) -> Mapping[str, int] | str:
+        return DEFAULT_NEW_CLASSIFIERS if self.new_classifiers is None else self.new_classifiers
 
     # ------------------------------------------------------------------ the Pyro pieces
     def _check(self) -> None:
@@ -249,13 +295,12 @@ class OnlineEM:
         """``EMSVI(JointProgram(model), EMGuide(inference), MStepOptim(msteps), EMLoss())`` (a
         ``pyro.infer.SVI``, :class:`~gal_ppl.learning.mstep.EMSVI`);
         ``program`` replaces ``JointProgram(model)`` (any callable reading ``pyro.param``).
-        Minibatches of two or more lessons (``batch_size``, default this learner's) under the
-        closed-form exact E-step with the Fisher shortcut go through
-        :class:`~gal_ppl.learning.batched.BatchedProgram`; one lesson an update keeps the
-        per-lesson program, whose fixed cost per update is lower."""
-        from gal_ppl.learning.batched import BatchedProgram
-        from gal_ppl.learning.guide import _is_closed_form
-
+        Under the closed-form exact E-step with the Fisher shortcut (and no M-step asking for
+        posteriors) every minibatch, one lesson included, goes through
+        :class:`~gal_ppl.learning.batched.BatchedProgram`: with the classifiers stacked per
+        channel its fixed cost per update is no higher than the per-lesson program's at
+        ``B = 1``. ``batch_size`` is accepted for callers of earlier versions; the program no
+        longer depends on it."""
         guide = self.inference if isinstance(self.inference, EMGuide) else EMGuide(self.inference)
         loss = EMLoss(fisher=self.fisher)
         optim = MStepOptim(self._msteps(), loss, start=start,
@@ -264,9 +309,7 @@ class OnlineEM:
         if program is None:
             # the default learner (closed-form exact E-step, Fisher shortcut, no M-step asking
             # for posteriors) scores a minibatch as one padded tensor program
-            b = self.batch_size if batch_size is None else batch_size
-            fast = (b >= 1 and self.fisher and _is_closed_form(guide.strategy)
-                    and not optim.wants_posterior)
+            fast = self.fisher and _is_closed_form(guide.strategy) and not optim.wants_posterior
             program = BatchedProgram(model) if fast else JointProgram(model)
         return EMSVI(program, guide, optim, loss)
 
@@ -291,7 +334,7 @@ class OnlineEM:
         if not exs:
             raise ValueError("no training examples")
         if self.add_words and start_pass == 0:
-            self.new_words_ = add_new_words(model, [e.sentence for e in exs], self.new_classifiers,
+            self.new_words_ = add_new_words(model, [e.sentence for e in exs], self._new_classifiers(),
                                             seed=self.seed, init_scale=self.init_scale,
                                             phrases=self.phrases, pair_channels=_pair_channels(data))
         else:
@@ -318,7 +361,7 @@ class OnlineEM:
         if fresh:
             have_new = any(n.startswith("NEW") for n in model.bank.names)
             added = add_new_words(model, [e.sentence for e in exs],
-                                  {} if have_new else self.new_classifiers,
+                                  {} if have_new else self._new_classifiers(),
                                   seed=self.seed, init_scale=self.init_scale, phrases=self.phrases,
                                   pair_channels=_pair_channels(data))
             prev = getattr(self, "new_words_", {}) or {}
@@ -333,8 +376,6 @@ class OnlineEM:
 
     def _run(self, model: JointModel, data: Dataset, exs: list[Example], passes, t: int,
              shuffle: bool = True, batch_size: int = 1) -> None:
-        import pyro
-
         channels = sorted(set(model.bank.channels))
         feats = {sid: scene_features(data.scene(sid), channels) for sid in {e.scene for e in exs}}
         for m in self._msteps():
@@ -363,7 +404,6 @@ class OnlineEM:
             batches = [order[i:i + batch_size] for i in range(0, len(order), batch_size)]
             it = batches
             if self.progress:
-                from tqdm import tqdm
                 it = tqdm(batches, desc=f"pass {k + 1}/{self.passes}", unit="batch", leave=False)
             for idx in it:
                 lessons = []
@@ -398,8 +438,6 @@ class OnlineEM:
 
     @staticmethod
     def load_state(root: str | Path) -> dict[str, Any] | None:
-        from gal_ppl.data.files import read_json
-
         path = Path(root) / "learner.json"
         if not path.exists():
             return None

@@ -11,7 +11,7 @@
 - :mod:`~gal_ppl.learning.online_em`: :class:`OnlineEM`, the loop (one ``SVI.step`` per
   minibatch of ``batch_size`` lessons).
 - :mod:`~gal_ppl.learning.batched`: :class:`BatchedProgram`, the default learner's model of a
-  minibatch of two or more lessons as one padded tensor program.
+  minibatch of lessons (one included) as one padded tensor program.
 """
 
 from gal_ppl.learning.batched import BatchedLessons, BatchedProgram

@@ -3,9 +3,9 @@
 Per minibatch of ``B`` training examples ``(x, O, G)`` (``batch_size``; ``B = 1`` is the
 paper's per-example online EM), one ``SVI.step`` (:class:`~.mstep.EMSVI`): the model is
 :class:`~gal_ppl.models.program.JointProgram` (reads ``θ`` and the classifier weights from
-Pyro's param store, builds the beams and logits), or, for ``B ≥ 2`` under the default
-closed-form E-step, :class:`~.batched.BatchedProgram` (the same, as one padded tensor program
-for the minibatch), the guide :class:`~.guide.EMGuide` (the
+Pyro's param store, builds the beams and logits), or, under the default closed-form
+E-step, :class:`~.batched.BatchedProgram` (the same, as one padded tensor program for the
+minibatch, one lesson included), the guide :class:`~.guide.EMGuide` (the
 **E-step**: any inference strategy's posterior over ``(z, w)`` given ``G``), the loss
 :class:`~.guide.EMLoss` (a ``pyro.infer.ELBO``: the **M-step** objective
 ``-Σ_b E_q[log P(z|x_b) + log P(w|O_b)]``) and the M-steps (:mod:`~.mstep`; by default

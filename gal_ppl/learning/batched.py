@@ -30,9 +30,9 @@ The values equal the one-lesson-at-a-time computation up to floating-point summa
 (tests/test_learning_pyro.py checks loss and gradient to 1e-9; the frozen ``B = 1``
 reference weights to 1e-6 after a pass).
 
-Seam: the derivations' feature indices are read from :class:`~gal_ppl.ccg.ParseResult`'s
-``_rows`` / ``_cols`` / ``_groups`` (what its own ``log_probs`` uses); a parse result without
-them is scored by its ``log_probs()`` instead, one lesson at a time (the same values).
+Seam: the derivations' feature indices come from :meth:`ParseResult.derivation_index`
+(what its own ``log_probs`` uses); a parse result without that method is scored by its
+``log_probs()`` instead, one lesson at a time (the same values).
 """
 
 from __future__ import annotations
@@ -181,16 +181,17 @@ class BatchedProgram(JointProgram):
 
     def _log_prior(self, theta: torch.Tensor, results: list, n: int) -> torch.Tensor:
         """``log P(z_i | x_b)`` (B, N), -inf on padded forms (see the module docstring)."""
-        if not all(hasattr(r, "_rows") and hasattr(r, "_cols") and hasattr(r, "_groups") for r in results):
+        if not all(hasattr(r, "derivation_index") for r in results):
             lps = [r.log_probs(theta) for r in results]
             return torch.stack([F.pad(lp, (0, n - lp.shape[0]), value=-math.inf) for lp in lps])
         d_rows, d_cols, groups = [], [], []
         off = 0
         for r in results:
-            d_rows.append(r._rows.numpy() + off)
-            d_cols.append(r._cols.numpy())
-            groups.append([[d + off for d in g] for g in r._groups])
-            off += r._n
+            ix = r.derivation_index()
+            d_rows.append(ix.rows.numpy() + off)
+            d_cols.append(ix.cols.numpy())
+            groups.append([[d + off for d in g] for g in ix.groups])
+            off += ix.n
         f = sum(len(g) for g in groups)
         width = max(len(d) for g in groups for d in g)
         scores = torch.zeros(off, dtype=theta.dtype).index_add(

@@ -3,7 +3,7 @@
 The learned quantities of Matuszek et al. (2012) are the parser's log-linear weights ``θ``
 (``P(z | x) ∝ exp θ·φ(x, z)``) and the classifier bank's logistic weights ``β_c``
 (``P(w[o, c] = 1 | o) = σ(β_c·φ(o) + b_c)``). :func:`register_parameters` puts them in Pyro's
-param store as a handful of leaves, one per kind and feature channel:
+param store as a handful of leaves, one per kind and feature channel::
 
     parser.weights                      θ (the parser's own tensor, the same object)
     bank[<channel>].weight              (K_ch, D_ch): the β_c of the channel's classifiers,

@@ -3,8 +3,9 @@
 Every import counts, at the top of a module or inside a function; imports under
 ``if TYPE_CHECKING:`` (annotations only, never executed) do not. A module that imports
 ``gal_ppl.pkg.name`` depends on the module file ``name`` when there is one, else on the
-package ``gal_ppl.pkg`` (its ``__init__``). The circles that remain are listed in ``KNOWN``
-with the reason they stay; a new one fails.
+package ``gal_ppl.pkg`` (its ``__init__``); a compiled extension (a ``name.c`` source beside the
+modules, e.g. ``ccg/_chart_core.c``) imports nothing of ours and is a leaf. The circles that
+remain are listed in ``KNOWN`` with the reason they stay; a new one fails.
 """
 
 from __future__ import annotations
@@ -37,8 +38,18 @@ def module_files() -> dict[str, Path]:
     return mods
 
 
+def extension_modules() -> set[str]:
+    """The C extensions' dotted names (``gal_ppl/ccg/_chart_core.c`` → ``gal_ppl.ccg._chart_core``)."""
+    return {".".join([pkg, *f.relative_to(root).with_suffix("").parts])
+            for pkg, root in PACKAGES.items() for f in root.rglob("*.c")}
+
+
 def import_graph(mods: dict[str, Path]) -> dict[str, set[str]]:
+    extensions = extension_modules()
+
     def resolve(name: str) -> str | None:
+        if name in extensions:
+            return None
         while name and name not in mods:
             name = name.rpartition(".")[0]
         return name or None

@@ -45,7 +45,7 @@ from gal_ppl.grounding.cardinality import (
     plan_selected_probs,
     plan_selection_log_probs,
 )
-from gal_ppl.grounding.coupled_eval import _safe_log, form_rows
+from gal_ppl.grounding.coupled_eval import _safe_log, form_rows_pn
 from gal_ppl.grounding.coupled_plan import MAX_COST, plan_beam
 from gal_ppl.grounding.kernel import UnsupportedForm as _Unsupported
 from gal_ppl.grounding.lifted_eval import selected_probs
@@ -414,11 +414,11 @@ class ExactStrategy(InferenceStrategy):
             for i, pl in enumerate(self._coupled_plans(problem)):
                 if not math.isfinite(float(lp[i])):
                     continue
-                for logw, q in form_rows(pl, problem.logits.detach(), _det(problem.relation_logits),
-                                         problem.object_ids, problem.classifiers, problem.relations):
+                for logw, q, nq in form_rows_pn(pl, problem.logits.detach(), _det(problem.relation_logits),
+                                                problem.object_ids, problem.classifiers, problem.relations):
                     ws.append(lp[i] + logw.to(lp.dtype))
                     ins.append(_safe_log(q).to(lp.dtype))
-                    outs.append(_safe_log(1 - q).to(lp.dtype))
+                    outs.append(_safe_log(nq).to(lp.dtype))     # the ¬ side itself, not 1 - q
                     forms.append(torch.full((len(logw),), i, dtype=torch.long))
             if not ws:
                 empty = torch.zeros((0, m), dtype=lp.dtype)

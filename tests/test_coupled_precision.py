@@ -4,14 +4,13 @@ Conditioning (gal_ppl/grounding/coupled_eval.py) evaluates ``q = P(φ(o) | row)`
 (``∃``: ``1 - Π(1 - p)``) and an unselected object's factor as ``log(1 - q)``: where ``φ(o)`` is
 nearly sure, ``1 - q`` is a difference of numbers equal to an ulp and loses every digit. Here
 ``o0`` is left of a sure red ``o3`` (logits +40) but not pointed at: ``P(G) ≈ e^-43``, and
-conditioning returns ``e^-45.5``. The lifted and rows methods compute ``log P(¬∃…)`` from the
-``¬`` side (``log1p`` of the small witness probability) and agree. Not fixed this round (the
-fix carries ``P(¬e)`` beside ``P(e)`` through ``_eval``); the strict xfail fails once it is.
+conditioning returned ``e^-45.5``. The lifted and rows methods compute ``log P(¬∃…)`` from the
+``¬`` side (``log1p`` of the small witness probability); conditioning now carries ``P(¬e)``
+beside ``P(e)`` through its evaluation (``coupled_eval._eval_pn``), and all three agree.
 """
 
 from __future__ import annotations
 
-import pytest
 import torch
 
 from gal_ppl.grounding import GroundingProblem
@@ -38,9 +37,9 @@ def test_lifted_and_rows_agree_on_a_nearly_sure_unselected_object():
     assert abs(a - b) < 1e-9 and -44.0 < a < -42.0
 
 
-@pytest.mark.xfail(strict=True, reason="coupled_eval computes log(1 - q) from q (issue 22 item 7, not fixed)")
 def test_conditioning_on_a_nearly_sure_unselected_object():
     p = _problem()
     a = float(get_strategy("exact:method=lifted").log_likelihood(p))
     c = float(get_strategy("exact:method=condition").log_likelihood(p))
     assert abs(a - c) < 1e-9
+

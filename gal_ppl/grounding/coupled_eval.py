@@ -8,9 +8,10 @@ variable, ``∧`` multiplies, ``∨`` and ``∃`` give ``1 - Π(1 - p)``, ``¬``
     log P(G | z, O) = logsumexp_b [ log P(b) + Σ_o log P(φ(o) = G_o | b) ].
 
 Relation atoms ``r(o, o)`` (the diagonal) are false. Everything is torch and differentiable in
-the classifier and relation logits; the probabilities are combined in probability space
-(float64 keeps ``1 - Π(1 - p)`` accurate for the logits a classifier produces) and summed over
-rows in log space. The plan comes from :mod:`gal_ppl.grounding.coupled_plan`
+the classifier and relation logits; the probabilities are combined in probability space and
+summed over rows in log space. Each node carries ``P(e)`` and ``P(¬e)`` side by side
+(:func:`_eval_pn`), so an unselected object's ``log P(¬φ(o) | b)`` is never ``log(1 - q)`` of a
+``q`` near 1 (issue 22 item 7). The plan comes from :mod:`gal_ppl.grounding.coupled_plan`
 (docs/inference.md, "forms that couple objects").
 """
 
@@ -29,6 +30,7 @@ __all__ = [
     "conditional_log_likelihoods",
     "form_log_likelihood",
     "form_rows",
+    "form_rows_pn",
     "global_atoms",
     "merged_logits",
     "selection_log_probs_form",
@@ -93,8 +95,9 @@ def conditional_given_false(plan: CoupledPlan, logits: torch.Tensor, classifiers
 class _Ctx:
     """Tensors for one chunk of rows: axis 0 rows b, 1 local rows l, 2 object x, 3.. ∃ vars."""
 
-    def __init__(self, plan, pu, pr, object_ids, gu, gr, local_bits, closed_vals):
+    def __init__(self, plan, pu, pr, object_ids, gu, gr, local_bits, closed_vals, nu, nr):
         self.plan, self.pu, self.pr = plan, pu, pr
+        self.nu, self.nr = nu, nr          # P(¬atom): σ(-l), never 1 - σ(l)
         self.oidx = {o: i for i, o in enumerate(object_ids)}
         self.ndim = 3 + plan.depth
         self.gu, self.gr, self.local_bits, self.closed_vals = gu, gr, local_bits, closed_vals
@@ -124,57 +127,94 @@ def _ent(a, env, ctx):
 
 def _eval(e, env: dict, ctx: _Ctx) -> torch.Tensor:
     """``P(e true | row)`` broadcastable to (B, L, X, |O|...)."""
-    from gal_ppl.logic import And, App, Exists, Not, Or, atom_key, is_neq
+    return _eval_pn(e, env, ctx, (True, False))[0]
+
+
+def _bits(v: torch.Tensor, want) -> tuple:
+    """A 0/1 value's pair: its complement ``1 - v`` is exact."""
+    return (v if want[0] else None), (1 - v if want[1] else None)
+
+
+def _eval_pn(e, env: dict, ctx: _Ctx, want=(True, True)) -> tuple:
+    """``(P(e true | row), P(e false | row))``, each broadcastable to (B, L, X, |O|...), the
+    sides ``want`` does not ask for ``None``.
+
+    Both sides are carried so that a false side is never computed as ``1 - p`` from a ``p`` near
+    1 (issue 22 item 7): an atom's is ``σ(-l)``; ``∧`` multiplies the true sides and its false
+    side is ``n_1 + p_1 (n_2 + p_2 (…))`` (positive terms, no cancellation); ``∨`` the mirror
+    image; ``¬`` swaps the pair; ``∃`` multiplies the false sides, its true side ``1 - Π n``
+    (linear-space, as before: a witness probability below an ulp is not resolved)."""
+    from gal_ppl.logic import And, Exists, Not, Or
 
     if e in ctx.closed_vals:
-        return ctx.place(ctx.closed_vals[e], [0])
-    if isinstance(e, And):
-        out = torch.ones([1] * ctx.ndim, dtype=ctx.pu.dtype)
-        for a in e.args:
-            out = out * _eval(a, env, ctx)
-        return out
-    if isinstance(e, Or):
-        none = torch.ones([1] * ctx.ndim, dtype=ctx.pu.dtype)
-        for a in e.args:
-            none = none * (1 - _eval(a, env, ctx))
-        return 1 - none
+        return _bits(ctx.place(ctx.closed_vals[e], [0]), want)
+    if isinstance(e, And | Or):
+        conj = isinstance(e, And)
+        if not want[1 if conj else 0]:                  # only the multiplying side
+            side = 0 if conj else 1
+            prod = None
+            for a in e.args:
+                t = _eval_pn(a, env, ctx, (conj, not conj))[side]
+                prod = t if prod is None else prod * t
+            return (prod, None) if conj else (None, prod)
+        pairs = [_eval_pn(a, env, ctx) for a in e.args]
+        if not conj:
+            pairs = [(n, p) for p, n in pairs]
+        prod, comp = pairs[-1]
+        for p, n in reversed(pairs[:-1]):
+            prod, comp = p * prod, n + p * comp
+        return (prod, comp) if conj else (comp, prod)
     if isinstance(e, Not):
-        return 1 - _eval(e.arg, env, ctx)
+        n, p = _eval_pn(e.arg, env, ctx, (want[1], want[0]))
+        return p, n
     if isinstance(e, Exists):
         d = 3 + len(env) - 1
-        body = _eval(e.body, {**env, e.var: d}, ctx)
-        shape = list(body.shape)
-        shape[d] = len(ctx.oidx)
-        return 1 - (1 - body.expand(shape)).prod(dim=d, keepdim=True)
+        n = _eval_pn(e.body, {**env, e.var: d}, ctx, (False, True))[1]
+        m = len(ctx.oidx)
+        none = n.prod(dim=d, keepdim=True) if n.shape[d] == m else n ** m
+        return (1 - none if want[0] else None), none
+    return _atom_pn(e, env, ctx, want)
+
+
+def _atom_pn(e, env: dict, ctx: _Ctx, want) -> tuple:
+    """:func:`_eval_pn` of an atom or ``x ≠ y``."""
+    from gal_ppl.logic import App, atom_key, is_neq
+
     if is_neq(e):                                # x ≠ y (gal_ppl.logic.builtins): 1 off the diagonal
         (da, ia), (db, ib) = (_ent(a, env, ctx) for a in e.args)
         m = len(ctx.oidx)
         if da is not None and da == db:
-            return torch.zeros([1] * ctx.ndim, dtype=ctx.pu.dtype)
+            return _bits(torch.zeros([1] * ctx.ndim, dtype=ctx.pu.dtype), want)
         if ia is not None and ib is not None:
-            return torch.full([1] * ctx.ndim, float(ia != ib), dtype=ctx.pu.dtype)
+            return _bits(torch.full([1] * ctx.ndim, float(ia != ib), dtype=ctx.pu.dtype), want)
         if ia is not None or ib is not None:
             v = torch.ones(m, dtype=ctx.pu.dtype)
             v[ia if ia is not None else ib] = 0.0
-            return ctx.place(v, [db if ia is not None else da])
-        return ctx.place(1 - torch.eye(m, dtype=ctx.pu.dtype), [da, db])
-    if isinstance(e, App):
-        name, ents = atom_key(e)
-        if len(ents) == 1:
-            col = ctx.ucol[name]
-            mode = ctx.plan.mode("u", col)
-            dim, idx = _ent(ents[0], env, ctx)
-            if mode == "local":
-                return ctx.place(ctx.local_bits[col], [1])
-            src, lead = (ctx.gu[col], [0]) if mode == "global" else (ctx.pu[:, col], [])
-            if idx is not None:
-                return ctx.place(src[..., idx], lead) if lead else src[idx].reshape([1] * ctx.ndim)
-            return ctx.place(src, lead + [dim])
-        col = ctx.rcol[name]
-        src, lead = (ctx.gr[col], [0]) if ctx.plan.mode("r", col) == "global" else (ctx.pr[..., col], [])
-        (da, ia), (db, ib) = (_ent(a, env, ctx) for a in ents)
-        if da is not None and da == db:          # r(y, y): the diagonal, false
-            return torch.zeros([1] * ctx.ndim, dtype=ctx.pu.dtype)
+            return _bits(ctx.place(v, [db if ia is not None else da]), want)
+        return _bits(ctx.place(1 - torch.eye(m, dtype=ctx.pu.dtype), [da, db]), want)
+    if not isinstance(e, App):
+        raise UnsupportedForm(f"cannot evaluate {e}")
+    name, ents = atom_key(e)
+    if len(ents) == 1:
+        col = ctx.ucol[name]
+        mode = ctx.plan.mode("u", col)
+        dim, idx = _ent(ents[0], env, ctx)
+        if mode == "local":
+            return _bits(ctx.place(ctx.local_bits[col], [1]), want)
+        if mode == "global":
+            src = ctx.gu[col]
+            return _bits(ctx.place(src[..., idx], [0]) if idx is not None else ctx.place(src, [0, dim]), want)
+        sides = (ctx.pu[:, col], ctx.nu[:, col])
+        if idx is not None:
+            return tuple(s[idx].reshape([1] * ctx.ndim) if w else None for s, w in zip(sides, want))
+        return tuple(ctx.place(s, [dim]) if w else None for s, w in zip(sides, want))
+    col = ctx.rcol[name]
+    glob = ctx.plan.mode("r", col) == "global"
+    (da, ia), (db, ib) = (_ent(a, env, ctx) for a in ents)
+    if da is not None and da == db:              # r(y, y): the diagonal, false
+        return _bits(torch.zeros([1] * ctx.ndim, dtype=ctx.pu.dtype), want)
+
+    def read(src, lead):
         if ia is not None and ib is not None:
             t, dims = src[..., ia, ib], []
         elif ia is not None:
@@ -184,7 +224,10 @@ def _eval(e, env: dict, ctx: _Ctx) -> torch.Tensor:
         else:
             t, dims = src, [da, db]
         return ctx.place(t, lead + dims) if (lead + dims) else t.reshape([1] * ctx.ndim)
-    raise UnsupportedForm(f"cannot evaluate {e}")
+
+    if glob:
+        return _bits(read(ctx.gr[col], [0]), want)
+    return tuple(read(s[..., col], []) if w else None for s, w in zip((ctx.pr, ctx.nr), want))
 
 
 def _rows_bits(start: int, stop: int, n: int, dtype) -> torch.Tensor:
@@ -215,11 +258,12 @@ class _Evaluator:
         logits, classifiers = merged_logits(plan, logits, classifiers)
         m, dtype = len(object_ids), logits.dtype
         self.plan, self.m, self.dtype, self.object_ids = plan, m, dtype, object_ids
-        self.pu = torch.sigmoid(logits)
-        self.pr = None
+        self.pu, self.nu = torch.sigmoid(logits), torch.sigmoid(-logits)
+        self.pr = self.nr = None
         if relation_logits is not None and relation_logits.numel():
-            off = (1 - torch.eye(m, dtype=dtype))[:, :, None]
-            self.pr = torch.sigmoid(relation_logits) * off
+            eye = torch.eye(m, dtype=dtype)[:, :, None]
+            self.pr = torch.sigmoid(relation_logits) * (1 - eye)
+            self.nr = torch.sigmoid(-relation_logits) * (1 - eye) + eye     # the diagonal false
         self.atoms = global_atoms(plan, object_ids)
         self.g, self.c = len(self.atoms), len(plan.closed)
         if self.atoms:
@@ -252,11 +296,14 @@ class _Evaluator:
         self.rcol = {name: j for j, name in enumerate(relations)}
 
     def rows(self, bits: torch.Tensor, with_prior: bool = True):
-        """``(log P(b), P(φ(o) | b))`` for rows ``bits`` (B, g + c); ``log P(b)`` includes the
-        global atoms' prior only when ``with_prior`` (the closed formulas' ``P(ψ = e | s)``
-        always)."""
+        """``(log P(b), P(φ(o) | b), P(¬φ(o) | b))`` for rows ``bits`` (B, g + c); ``log P(b)``
+        includes the global atoms' prior only when ``with_prior`` (the closed formulas'
+        ``P(ψ = e | s)`` always). The two sides are each computed directly (never one as 1 minus
+        the other: :func:`_eval_pn`)."""
         logw, ctx, gu = self.context(bits, with_prior)
-        return logw, self.finish(gu, _eval(self.plan.form.body, {self.plan.form.var: 2}, ctx), bits.shape[0])
+        p, n = _eval_pn(self.plan.form.body, {self.plan.form.var: 2}, ctx)
+        bsz = bits.shape[0]
+        return logw, self.finish(gu, p, bsz), self.finish(gu, n, bsz)
 
     def context(self, bits: torch.Tensor, with_prior: bool = True):
         """``(log P(b) (B,), the evaluation context, the global unary values)`` of rows ``bits``:
@@ -275,19 +322,20 @@ class _Evaluator:
             else:
                 gr[atom[1]][:, atom[2], atom[3]] = bits[:, a]
         ctx = _Ctx(plan, self.pu, self.pr, self.object_ids, gu, gr,
-                   {k: self.lbits[:, j] for j, k in enumerate(self.local)}, {})
+                   {k: self.lbits[:, j] for j, k in enumerate(self.local)}, {}, self.nu, self.nr)
         ctx.ucol, ctx.rcol = self.ucol, self.rcol
         for j, psi in enumerate(plan.closed):
-            p = _eval(psi, {}, ctx).reshape(-1)
+            p, n = (t.reshape(-1) for t in _eval_pn(psi, {}, ctx))
             p = p.expand(bsz) if p.numel() == 1 else p
+            n = n.expand(bsz) if n.numel() == 1 else n
             e = bits[:, g + j]
-            logw = logw + torch.where(e > 0, _safe_log(p), _safe_log(1 - p))
+            logw = logw + torch.where(e > 0, _safe_log(p), _safe_log(n))
             ctx.closed_vals[psi] = e
         return logw, ctx, gu
 
     def finish(self, gu, q, bsz: int):
-        """``P(φ(o) | b)`` (B, |O|) from the body's value ``q`` given the local rows: the local
-        families summed out."""
+        """``P(φ(o) = v | b)`` (B, |O|) from the body's value ``q = P(φ(o) = v | b, l)`` given
+        the local rows ``l``: the local families summed out."""
         q = q.reshape(q.shape[:3]).expand(bsz, self.local_w.shape[0], self.m)
         lw = self.local_w[None]
         for j, d, r0 in self.cond:
@@ -305,6 +353,16 @@ def form_rows(plan: CoupledPlan, logits: torch.Tensor, relation_logits: torch.Te
     The rows enumerate the global atoms and the closed formulas; the local families are
     summed out inside ``P(φ(o) | b)``. Differentiable in ``logits`` and ``relation_logits``.
     """
+    for logw, q, _ in form_rows_pn(plan, logits, relation_logits, object_ids, classifiers, relations,
+                                   chunk_elements):
+        yield logw, q
+
+
+def form_rows_pn(plan: CoupledPlan, logits: torch.Tensor, relation_logits: torch.Tensor | None,
+                 object_ids, classifiers, relations, chunk_elements: int = _CHUNK_ELEMENTS
+                 ) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """:func:`form_rows` with ``P(¬φ(o) | b)`` (B, |O|) as a third member, computed from the
+    ``¬`` side (accurate where ``φ(o)`` is nearly sure, where ``1 - P(φ(o) | b)`` is not)."""
     ev = _Evaluator(plan, logits, relation_logits, object_ids, classifiers, relations)
     step = max(1, chunk_elements // ev.per_row)
     total = 2 ** (ev.g + ev.c)
@@ -332,8 +390,8 @@ def conditional_log_likelihoods(plan: CoupledPlan, logits, relation_logits, obje
         out = []
         step = max(1, _CHUNK_ELEMENTS // ev.per_row)
         for start in range(0, bits.shape[0], step):
-            logw, q = ev.rows(bits[start:start + step], with_prior=False)
-            out.append(logw + torch.where(t, _safe_log(q), _safe_log(1 - q)).sum(-1))
+            logw, q, nq = ev.rows(bits[start:start + step], with_prior=False)
+            out.append(logw + torch.where(t, _safe_log(q), _safe_log(nq)).sum(-1))
         per = torch.cat(out).reshape(s, 2 ** ev.c)
         return _lse(per, dim=1)
 
@@ -358,8 +416,8 @@ def form_log_likelihood(plan: CoupledPlan, logits, relation_logits, object_ids, 
     _check(plan, len(object_ids), max_cost)
     t = target.to(torch.bool)
     parts = []
-    for logw, q in form_rows(plan, logits, relation_logits, object_ids, classifiers, relations):
-        per = torch.where(t, _safe_log(q), _safe_log(1 - q)).sum(-1)
+    for logw, q, nq in form_rows_pn(plan, logits, relation_logits, object_ids, classifiers, relations):
+        per = torch.where(t, _safe_log(q), _safe_log(nq)).sum(-1)
         parts.append(_lse(logw + per))
     return _lse(torch.stack(parts))
 
@@ -372,8 +430,8 @@ def selection_log_probs_form(plan: CoupledPlan, logits, relation_logits, object_
     masks = masks.to(torch.bool)
     with torch.no_grad():
         acc = torch.full((masks.shape[0],), -math.inf, dtype=logits.dtype)
-        for logw, q in form_rows(plan, logits, relation_logits, object_ids, classifiers, relations):
-            lq, l1q = _safe_log(q), _safe_log(1 - q)                               # (B, X)
+        for logw, q, nq in form_rows_pn(plan, logits, relation_logits, object_ids, classifiers, relations):
+            lq, l1q = _safe_log(q), _safe_log(nq)                                  # (B, X)
             for s in range(0, masks.shape[0], chunk):
                 mk = masks[s:s + chunk, None, :]
                 per = torch.where(mk, lq[None], l1q[None]).sum(-1) + logw[None]      # (S, B)

@@ -26,7 +26,8 @@ from typing import Any
 import torch
 
 from gal_ppl.grounding import GroundingProblem
-from gal_ppl.inference.affordable import check_fraction
+from gal_ppl.inference import get_strategy
+from gal_ppl.inference.affordable import AffordableExact, check_fraction
 from gal_ppl.inference.base import InferenceStrategy, Posterior, Prediction, UnsupportedProblem
 
 __all__ = ["AutoStrategy"]
@@ -61,8 +62,6 @@ class AutoStrategy(InferenceStrategy):
 
     def _get(self, name: str):
         if name not in self._cache:
-            from gal_ppl.inference import get_strategy
-
             if name == "enum":
                 self._cache[name] = get_strategy("enum", story=self.story or "collapsed")
             elif name == "mcsat":
@@ -70,8 +69,6 @@ class AutoStrategy(InferenceStrategy):
             elif name == "exact":
                 self._cache[name] = get_strategy("exact", **self.exact_options)
             elif name == "exact-affordable":
-                from gal_ppl.inference.affordable import AffordableExact
-
                 self._cache[name] = AffordableExact(max_dropped=self.max_dropped, exact=self._get("exact"),
                                                     negligible=self.negligible)
             else:

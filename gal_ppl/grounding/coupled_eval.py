@@ -23,7 +23,8 @@ from collections.abc import Iterator
 import torch
 
 from gal_ppl.grounding.coupled_plan import MAX_COST, CoupledPlan
-from gal_ppl.grounding.kernel import UnsupportedForm
+from gal_ppl.grounding.kernel import UnsupportedForm, log1mexp, safe_logsumexp
+from gal_ppl.logic import And, App, Exists, Not, Or, Var, atom_key, is_neq
 
 __all__ = [
     "conditional_given_false",
@@ -51,7 +52,6 @@ def merged_logits(plan: CoupledPlan, logits: torch.Tensor, classifiers) -> tuple
     ``Π_c σ(l_c)``, i.e. ``log p - log(1 - p)`` with ``log p = Σ_c log σ(l_c)``."""
     if not plan.merged and not plan.conditional:
         return logits, tuple(classifiers)
-    from gal_ppl.grounding.kernel import log1mexp
 
     names = list(classifiers)
     cols = list(logits.unbind(1))
@@ -69,8 +69,6 @@ def merged_logits(plan: CoupledPlan, logits: torch.Tensor, classifiers) -> tuple
 def conditional_given_false(plan: CoupledPlan, logits: torch.Tensor, classifiers) -> dict[str, torch.Tensor]:
     """For each conditional column ``∧T`` given ``D = ∧S``: ``P(∧T | ¬D)`` per object (|O|,),
     ``P(∧T) (1 - P(∧(S∖T))) / (1 - P(∧S))`` in log space (0 where ``¬D`` is impossible)."""
-    from gal_ppl.grounding.kernel import log1mexp
-
     names = list(classifiers)
     cols = list(logits.unbind(1))
     merged = dict(plan.merged)
@@ -116,8 +114,6 @@ class _Ctx:
 
 def _ent(a, env, ctx):
     """(dim, None) for a bound variable, (None, index) for an object constant."""
-    from gal_ppl.logic import Var
-
     if isinstance(a, Var):
         return env[a], None
     if a.name not in ctx.oidx:
@@ -144,8 +140,6 @@ def _eval_pn(e, env: dict, ctx: _Ctx, want=(True, True)) -> tuple:
     side is ``n_1 + p_1 (n_2 + p_2 (…))`` (positive terms, no cancellation); ``∨`` the mirror
     image; ``¬`` swaps the pair; ``∃`` multiplies the false sides, its true side ``1 - Π n``
     (linear-space, as before: a witness probability below an ulp is not resolved)."""
-    from gal_ppl.logic import And, Exists, Not, Or
-
     if e in ctx.closed_vals:
         return _bits(ctx.place(ctx.closed_vals[e], [0]), want)
     if isinstance(e, And | Or):
@@ -178,8 +172,6 @@ def _eval_pn(e, env: dict, ctx: _Ctx, want=(True, True)) -> tuple:
 
 def _atom_pn(e, env: dict, ctx: _Ctx, want) -> tuple:
     """:func:`_eval_pn` of an atom or ``x ≠ y``."""
-    from gal_ppl.logic import App, atom_key, is_neq
-
     if is_neq(e):                                # x ≠ y (gal_ppl.logic.builtins): 1 off the diagonal
         (da, ia), (db, ib) = (_ent(a, env, ctx) for a in e.args)
         m = len(ctx.oidx)
@@ -440,6 +432,4 @@ def selection_log_probs_form(plan: CoupledPlan, logits, relation_logits, object_
 
 
 def _lse(x: torch.Tensor, dim: int = 0) -> torch.Tensor:
-    from gal_ppl.grounding.kernel import safe_logsumexp
-
     return safe_logsumexp(x, dim=dim)

@@ -40,6 +40,22 @@ from typing import Any
 
 from gal_ppl.grounding.coupled_rewrite import condition_on_conjunctions, merge_conjunctions
 from gal_ppl.grounding.kernel import UnsupportedForm
+from gal_ppl.logic import (
+    And,
+    App,
+    Const,
+    E,
+    Exists,
+    Lam,
+    LogicError,
+    Not,
+    Or,
+    Var,
+    atom_key,
+    canonical,
+    free_vars,
+    is_neq,
+)
 
 __all__ = ["MAX_COST", "CoupledPlan", "plan_beam", "plan_form"]
 
@@ -102,8 +118,6 @@ class CoupledPlan:
 
 
 def _is_closed(e, free_vars) -> bool:
-    from gal_ppl.logic import Exists
-
     return not free_vars(e) and any(isinstance(n, Exists) for n in e.walk())
 
 
@@ -132,8 +146,6 @@ def plan_form(z, classifiers: tuple[str, ...], relations: tuple[str, ...] = (), 
     that reads a classifier or relation the problem has no logits for, or an atom of another
     shape (three or more entities, predicates without an entity).
     """
-    from gal_ppl.logic import E, Lam, canonical
-
     form = canonical(z)
     if not isinstance(form, Lam) or form.var.vtype != E:
         raise UnsupportedForm(f"{z} is not of the form λx.φ(x) over entities")
@@ -155,8 +167,6 @@ def plan_form(z, classifiers: tuple[str, ...], relations: tuple[str, ...] = (), 
 
 
 def _plan(form, z, classifiers: tuple[str, ...], relations: tuple[str, ...], merged, conditional) -> CoupledPlan:
-    from gal_ppl.logic import And, App, Const, E, Exists, LogicError, Not, Or, Var, atom_key, free_vars, is_neq
-
     classifiers = classifiers + tuple(n for n, _ in merged) + tuple(n for n, _, _ in conditional)
     cond_cols = {len(classifiers) - len(conditional) + j for j in range(len(conditional))}
     ucol = {c: k for k, c in enumerate(classifiers)}

@@ -15,13 +15,13 @@ from __future__ import annotations
 
 from typing import Any
 
+from gal_ppl.logic import And, App, Const, E, Exists, Not, Or, T, atom_key, fn, is_attribute_atom
+
 __all__ = ["condition_on_conjunctions", "merge_conjunctions"]
 
 
 def _unary(e, known):
     """``(classifier, entity)`` of a unary atom reading one of ``known``, else None."""
-    from gal_ppl.logic import atom_key, is_attribute_atom
-
     if is_attribute_atom(e):
         name, ents = atom_key(e)
         if name in known:
@@ -49,8 +49,6 @@ def _fresh_namer(known):
 def _literal(e, known):
     """``(key, entity)`` of a unary literal over one of ``known``: ``c(e)`` has key ``c``,
     ``¬c(e)`` key ``~c``; else None."""
-    from gal_ppl.logic import Not
-
     u = _unary(e, known)
     if u is not None:
         return u
@@ -66,8 +64,6 @@ def _literal_groups(body, known) -> list[tuple[Any, frozenset]]:
     ``(entity, keys)`` for the literals about one variable (or object) among the direct
     conjuncts of an ``∧``, and for each lone literal elsewhere (under ``∨``, a ``¬`` of more
     than an atom, ``∃``, or the whole body)."""
-    from gal_ppl.logic import And, Exists, Not, Or
-
     out: list[tuple[Any, frozenset]] = []
 
     def visit(e):
@@ -106,8 +102,6 @@ def merge_conjunctions(body, classifiers) -> tuple[Any, tuple[tuple[str, tuple[s
     shape(y,cube)`` it conditions on ``|O|`` shared atoms instead of ``2|O|``, and so for "the
     ones left of a cube that is not orange" (``shape(y,cube) ∧ ¬color(y,orange)``).
     """
-    from gal_ppl.logic import App, Const, E, T, fn
-
     known = set(classifiers)
     groups: dict[str, set[int]] = {}
     for g, (_, keys) in enumerate(_literal_groups(body, known)):
@@ -163,8 +157,6 @@ def condition_on_conjunctions(body, xvar, classifiers):
     conjunctions. Returns ``merged`` entries ``(name, S)`` and ``conditional`` entries
     ``(name, T, parent name)``; nothing when no set qualifies.
     """
-    from gal_ppl.logic import App, Const, E, Not, T, fn
-
     known = set(classifiers)
     atom = lambda k: k.lstrip("~")                       # noqa: E731
     flip = lambda k: k[1:] if k.startswith("~") else "~" + k  # noqa: E731
@@ -229,8 +221,6 @@ def _rewrite_literals(body, known, conjuncts, lone):
     """``body`` with each ``∧``'s unary literals about one entity replaced by
     ``conjuncts(entity, keys, literals) -> [expr, ...]`` and each lone literal by
     ``lone(literal, entity, key)`` (keys as :func:`_literal`)."""
-    from gal_ppl.logic import And, Exists, Not, Or
-
     def rewrite(e):
         lit = _literal(e, known)
         if lit is not None:

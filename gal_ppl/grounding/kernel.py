@@ -27,6 +27,7 @@ import torch.nn.functional as F
 
 from gal_ppl.errors import GalError
 from gal_ppl.grounding.problem import GroundingProblem
+from gal_ppl.logic import NotFactorizable, unary_formula
 
 __all__ = [
     "MAX_ATOMS",
@@ -197,8 +198,6 @@ def _compile(forms: tuple[Any, ...], classifiers: tuple[str, ...]) -> CompiledBe
 def _compile_form(z: Any) -> tuple[tuple[str, ...], torch.Tensor | None, int | None, Exception | None]:
     """One form's ``(atom names, truth table, the true row of a conjunction or None, why it
     does not factorise or None)``; the table is None past :data:`MAX_ATOMS` atoms."""
-    from gal_ppl.logic import NotFactorizable, unary_formula
-
     try:
         prop = unary_formula(z)
     except NotFactorizable as exc:

@@ -52,6 +52,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gal_ppl.logic import NotFactorizable, unary_formula
+
 __all__ = ["FormJump", "Gate", "parse_gates"]
 
 MAX_ATOMS = 12   # 2^12 assignments per object and form at most
@@ -125,8 +127,6 @@ class FormJump:
               block: str = "all") -> FormJump | str:
         """The move for ``problem`` (``G`` set) and :func:`~gal_ppl.inference.mcsat.problem_cnf`'s
         layout, or a string saying why there is none."""
-        from gal_ppl.logic import NotFactorizable, unary_formula
-
         if proposal not in ("posterior", "prior"):
             raise ValueError(f"FormJump proposal must be 'posterior' or 'prior', got {proposal!r}")
         if block not in ("all", "forms"):

@@ -37,6 +37,7 @@ from gal_ppl.grounding import GroundingProblem
 from gal_ppl.inference.base import UnsupportedProblem, require_target
 from gal_ppl.inference.mcsat.blockmove import parse_gates
 from gal_ppl.inference.mcsat.samplesat import WeightedCNF
+from gal_ppl.logic import LogicError, NotFactorizable, classifiers_of, evaluate, selection_cnf, unary_formula
 
 __all__ = ["form_selections", "problem_cnf"]
 
@@ -47,8 +48,6 @@ def problem_cnf(problem: GroundingProblem, with_target: bool = True) -> tuple[We
     ``layout["consistent"]`` (N,) bool, False for forms that cannot select ``G`` at all, and
     ``layout["gates"]``: the Tseitin auxiliaries as :class:`~gal_ppl.inference.mcsat.blockmove.Gate`
     definitions (global variables), or None when they are not plain and/or equivalences."""
-    from gal_ppl.logic import LogicError, selection_cnf
-
     n, m, k = len(problem.logical_forms), problem.num_objects, len(problem.classifiers)
     log_prior = problem.log_prior.detach().double().cpu().numpy()
     logits = problem.logits.detach().double().cpu().numpy()
@@ -153,8 +152,6 @@ def form_selections(form: Any, worlds: np.ndarray, problem: GroundingProblem,
     Unary forms (and/or/not over attribute atoms) are evaluated for all worlds at once through
     :func:`gal_ppl.logic.unary_formula`; others world by world with :func:`gal_ppl.logic.evaluate`
     (each distinct world once)."""
-    from gal_ppl.logic import NotFactorizable, classifiers_of, evaluate, unary_formula
-
     cidx = problem.classifier_index()
     s, m = worlds.shape[0], worlds.shape[1]
     try:

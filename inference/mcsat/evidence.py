@@ -47,6 +47,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from gal_ppl.grounding.coupled_eval import conditional_log_likelihoods, form_log_likelihood, global_atoms
+from gal_ppl.inference.exact import ExactStrategy
+
 __all__ = ["FormEstimate", "estimate_form", "pareto_khat"]
 
 _MAX_FLIP_ELEMENTS = 4e7      # mean-field by exact flips while 2g rows cost at most this
@@ -125,8 +128,6 @@ class _Target:
     """``log c(s)`` for one (form, problem), batched, at 0/1 or fractional ``s``."""
 
     def __init__(self, problem, plan):
-        from gal_ppl.grounding.coupled_eval import global_atoms
-
         self.problem, self.plan = problem, plan
         self.logits = problem.logits.detach().double()
         self.rl = None if problem.relation_logits is None else problem.relation_logits.detach().double()
@@ -139,8 +140,6 @@ class _Target:
             self.lg = np.zeros(0)
 
     def log_c(self, bits: np.ndarray, logits=None, rl=None, grad: bool = False) -> torch.Tensor:
-        from gal_ppl.grounding.coupled_eval import conditional_log_likelihoods
-
         logits = self.logits if logits is None else logits
         rl = self.rl if rl is None else rl
         sb = torch.as_tensor(np.asarray(bits, float), dtype=torch.float64)
@@ -270,11 +269,7 @@ def estimate_form(problem, plan, num_samples: int, rng: np.random.Generator, pro
 
 
 def _exact(problem, plan, marginals: bool) -> FormEstimate:
-    from gal_ppl.grounding.coupled_eval import form_log_likelihood
-
     if marginals:
-        from gal_ppl.inference.exact import ExactStrategy
-
         post = ExactStrategy().posterior(problem)
         ll = float(post.log_likelihood)
         w = post.w.double().numpy().copy()

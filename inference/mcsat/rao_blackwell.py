@@ -38,11 +38,17 @@ against brute force, docs/mcsat.md says how to rerun it).
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import torch
 
-from gal_ppl.grounding import GroundingProblem
+from gal_ppl.grounding import GroundingProblem, UnsupportedForm
+from gal_ppl.grounding.coupled_plan import plan_form
+from gal_ppl.inference.base import InferenceError, Posterior, UnsupportedProblem, ZeroProbability, zero_posterior
+from gal_ppl.inference.exact import ExactStrategy
+from gal_ppl.inference.mcsat.encoding import problem_cnf
+from gal_ppl.inference.mcsat.evidence import FormEstimate, estimate_form
 
 __all__ = [
     "CONVERGENCE",
@@ -95,9 +101,6 @@ def lifted_form(sub: GroundingProblem):
     the planner refuses within :data:`LIFTED_MAX_COST`, its bound is looser, or the scene has
     more than :data:`LIFTED_MAX_OBJECTS` objects (the form is then sampled). This is
     Rao-Blackwellisation of the form's shared atoms by the exact sum."""
-    from gal_ppl.inference.base import InferenceError, ZeroProbability
-    from gal_ppl.inference.exact import ExactStrategy
-    from gal_ppl.inference.mcsat.evidence import FormEstimate
 
     if sub.num_objects > LIFTED_MAX_OBJECTS:
         return None
@@ -199,8 +202,6 @@ def combine_forms(log_prior: np.ndarray, ests: list, shape_w, shape_r):
 def _chain_marginals(strategy, problem: GroundingProblem, i: int):
     """MC-SAT chains on form ``i``'s CNF: ``((w, r) marginals, diagnostics)``, or ``(None, why)``
     (``"impossible"`` when an exactly solved component has no satisfying state)."""
-    from gal_ppl.inference.mcsat.encoding import problem_cnf
-
     sub = form_problem(problem, i)
     cnf, layout = problem_cnf(sub, with_target=True)
     if not layout["consistent"].any():
@@ -225,12 +226,7 @@ def per_form_posterior(strategy, problem: GroundingProblem):
     ``strategy``: the :class:`~gal_ppl.inference.mcsat.MCSATStrategy` whose settings are used
     (``proposal``, ``likelihood_samples`` for the importance sampler, ``num_samples`` and
     ``chains`` for MC-SAT chains, ``seed``)."""
-    import time
 
-    from gal_ppl.grounding import UnsupportedForm
-    from gal_ppl.grounding.coupled_plan import plan_form
-    from gal_ppl.inference.base import Posterior, UnsupportedProblem, zero_posterior
-    from gal_ppl.inference.mcsat.evidence import estimate_form
 
     t0 = time.perf_counter()
     n, m, k = len(problem.logical_forms), problem.num_objects, len(problem.classifiers)
@@ -351,8 +347,6 @@ def _converged(ll, ll_se, z, z_se, w, w_se, r, r_se, ests) -> bool:
 
 
 def _impossible():
-    from gal_ppl.inference.mcsat.evidence import FormEstimate
-
     return FormEstimate(-math.inf, 0.0, 0.0, math.inf, 0, 0, True, "mcsat chains (no state)")
 
 

@@ -43,8 +43,11 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
-from gal_ppl.grounding import GroundingProblem
+from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam
+from gal_ppl.grounding.coupled_plan import plan_form
+from gal_ppl.inference import UnknownStrategy
 from gal_ppl.inference.base import (
+    InferenceError,
     InferenceStrategy,
     Posterior,
     Prediction,
@@ -55,6 +58,8 @@ from gal_ppl.inference.base import (
 from gal_ppl.inference.mcsat.blockmove import FormJump
 from gal_ppl.inference.mcsat.components import sample_by_components
 from gal_ppl.inference.mcsat.encoding import form_selections, problem_cnf
+from gal_ppl.inference.mcsat.evidence import estimate_form
+from gal_ppl.inference.mcsat.rao_blackwell import CONVERGENCE, combine_forms, form_problem, per_form_posterior
 from gal_ppl.inference.mcsat.samplesat import MCSATParams, WeightedCNF
 
 __all__ = ["MCSATStrategy"]
@@ -104,8 +109,6 @@ class MCSATStrategy(InferenceStrategy):
                  jump_block: str = "all", rao_blackwell: str | bool = "auto",
                  max_rhat: float = 1.1, proposal: str = "auto", chain_fallback: bool = True,
                  max_rounds: int = 3, lifted: bool = True, seed: int = 0):
-        from gal_ppl.inference import UnknownStrategy
-
         def bad(name, value, want):
             raise UnknownStrategy(f"mcsat option {name}={value!r}: expected {want}")
 
@@ -205,10 +208,6 @@ class MCSATStrategy(InferenceStrategy):
         (exact where it shares none; :func:`gal_ppl.inference.mcsat.evidence.estimate_form`,
         the strategy's proposal without MC-SAT chains). The error is infinite when some form's
         sampler never reproduced ``G`` and the form is not proven impossible."""
-        from gal_ppl.grounding import UnsupportedForm
-        from gal_ppl.grounding.coupled_plan import plan_form
-        from gal_ppl.inference.mcsat.evidence import estimate_form
-        from gal_ppl.inference.mcsat.rao_blackwell import combine_forms, form_problem
 
         lp = problem.log_prior.detach().double().cpu().numpy()
         ests: list = [None] * len(lp)
@@ -232,8 +231,6 @@ class MCSATStrategy(InferenceStrategy):
         :class:`~gal_ppl.inference.base.InferenceError` when a form's importance sampler never
         reproduced ``G`` (its share is unknown: never silently dropped); ``-inf`` only when
         every form is proven impossible. Detached: MC-SAT gives no gradient."""
-        from gal_ppl.inference.base import InferenceError
-
         require_target(problem)
         ll, se = self._evidence(problem)
         if not math.isfinite(se):
@@ -252,7 +249,6 @@ class MCSATStrategy(InferenceStrategy):
     def _per_form(self, problem: GroundingProblem) -> bool:
         if self.rao_blackwell != "auto":
             return bool(self.rao_blackwell)
-        from gal_ppl.grounding import UnsupportedForm, compile_beam
 
         try:
             compile_beam(problem)
@@ -266,8 +262,6 @@ class MCSATStrategy(InferenceStrategy):
         beam), else one chain over ``(z, w)`` with the form-jumping move (module docstring)."""
         require_target(problem)
         if self._per_form(problem):
-            from gal_ppl.inference.mcsat.rao_blackwell import per_form_posterior
-
             return per_form_posterior(self, problem)
         t0 = time.perf_counter()
         cnf, layout = problem_cnf(problem, with_target=True)
@@ -307,7 +301,6 @@ class MCSATStrategy(InferenceStrategy):
         z_se = se_of(res.marginals[zi], res.ess[zi])
         w_se = se_of(res.marginals[wi], res.ess[wi])
         worst = float(max(z_se.max(initial=0.0), w_se.max(initial=0.0)))
-        from gal_ppl.inference.mcsat.rao_blackwell import CONVERGENCE
 
         chains_ok = bool((not rhat.size or float(rhat.max()) < self.max_rhat)
                          and (self.kernel == "metropolis" or int(mc.get("samplesat_failures", 0)) == 0))

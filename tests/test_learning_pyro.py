@@ -177,6 +177,25 @@ def test_partial_fit_teaches_one_lesson_at_a_time():
     assert set(pred.selected) == set(red[0].target)
 
 
+def test_partial_fit_passes_in_one_run_equals_one_call_a_pass():
+    # what gal serve's lessons do: n passes over one lesson in one run (one registration
+    # of the parameters, one program) give the weights and history of n one-pass calls
+    ds, model, train = _start()
+    red = [e for e in train if "red" in e.attributes][:2]
+    other = copy.deepcopy(model)
+    kw = {"inference": "exact", "seed": 0, "progress": False, "new_classifiers": {"color": 2, "shape": 1}}
+    one, many = OnlineEM(**kw), OnlineEM(**kw)
+    for _ in range(5):
+        one.partial_fit(model, ds, red)
+    many.partial_fit(other, ds, red, passes=5)
+    _assert_same(_weights(other), _weights(model), 0.0)
+    assert [s.index for s in many.history_] == [s.index for s in one.history_] == list(range(5))
+    assert [(s.updates, s.mean_log_likelihood) for s in many.history_] == \
+        [(s.updates, s.mean_log_likelihood) for s in one.history_]
+    with pytest.raises(ValueError):
+        many.partial_fit(other, ds, red, passes=0)
+
+
 def test_auto_new_classifiers_give_every_new_word_room_on_every_channel():
     from gal_ppl.learning import add_new_words
 

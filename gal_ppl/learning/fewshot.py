@@ -372,8 +372,7 @@ def fewshot_lesson(model: Any, learner: Any, data: Any, example: Any, scene: Any
             fit_parser_to_readings(model, lessons, set(st.words))
         else:
             saved = _classifier_values(model.bank)
-            for _ in range(per):
-                learner.partial_fit(model, data, [example])
+            learner.partial_fit(model, data, [example], passes=per)   # per passes in one run
             _restore(model.bank, saved)
     if not (parser_mstep and mstep.readings):
         posteriors = mstep.refit(model)

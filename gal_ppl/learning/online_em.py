@@ -344,16 +344,22 @@ class OnlineEM(Estimator):
         self._run(model, data, exs, range(start_pass, self.passes), t, batch_size=self.batch_size)
         return self
 
-    def partial_fit(self, model: JointModel, data: Dataset, examples: Sequence[Example]) -> OnlineEM:
-        """One pass of updates over ``examples``, in the given order, continuing the schedule,
-        one example an update (``B = 1`` whatever ``batch_size`` says: a lesson of
-        ``gal serve`` is taught as the paper's per-example online EM).
+    def partial_fit(self, model: JointModel, data: Dataset, examples: Sequence[Example],
+                    passes: int = 1) -> OnlineEM:
+        """``passes`` passes (default one) of updates over ``examples``, each in the given
+        order, continuing the schedule, one example an update (``B = 1`` whatever
+        ``batch_size`` says: a lesson of ``gal serve`` is taught as the paper's per-example
+        online EM). ``partial_fit(..., passes=n)`` gives the same weights and ``history_`` as
+        ``n`` calls of ``partial_fit(...)``, in one run: the parameters are registered in the
+        param store and released once, the program and its caches made once.
 
         Words the parser does not know get new lexemes (and, the first time, the
         ``new_classifiers`` of each channel) as in :meth:`fit`; nothing learned is reset.
         For teaching one lesson at a time (``gal serve``).
         """
         self._check()
+        if isinstance(passes, bool) or not isinstance(passes, int) or passes < 1:
+            raise ValueError(f"OnlineEM.partial_fit passes must be a positive integer, got {passes!r}")
         exs = list(examples)
         self.new_words_ = getattr(self, "new_words_", None) or {}
         known = model.parser.vocabulary() | {w for (ws, _) in model.parser.lexeme_weights() for w in ws}
@@ -371,7 +377,8 @@ class OnlineEM(Estimator):
                 "lexemes_added": int(prev.get("lexemes_added", 0)) + added["lexemes_added"]}
         self.history_ = list(getattr(self, "history_", []))
         t = sum(s.updates for s in self.history_)
-        self._run(model, data, exs, [len(self.history_)], t, shuffle=False, batch_size=1)
+        k = len(self.history_)
+        self._run(model, data, exs, range(k, k + passes), t, shuffle=False, batch_size=1)
         return self
 
     def _run(self, model: JointModel, data: Dataset, exs: list[Example], passes, t: int,

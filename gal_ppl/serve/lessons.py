@@ -63,7 +63,7 @@ def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
           seed: int = 0, mstep: bool = True, rounds: int = 2) -> dict[str, Any]:
     """Teach ``model`` (in place) that ``sentence`` describes exactly ``target`` in ``scene``.
 
-    ``passes`` online EM updates on the example (``OnlineEM.partial_fit``, one pass each) with
+    ``passes`` online EM updates on the example (``OnlineEM.partial_fit(passes=passes)``: one run) with
     step size ``learning_rate`` (the learner's schedule ``α_t = α_0 / (1 + c t)``; the default
     0.1 is the paper's). Returns what was added (``new_constants``, ``unknown_words``), the
     learner's mean ``log P(G|x,O)`` per pass (``log_likelihoods``), the number of ``updates``,
@@ -100,9 +100,8 @@ def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
         fs = fewshot_lesson(model, learner, data, example, scene, passes=int(passes), strategy=inference,
                             rounds=rounds, words=unknown_words(model, sentence) + list(added["unknown_words"]))
         readings = fs.get("readings", [])
-    elif hasattr(learner, "partial_fit"):  # one pass over the lesson per call, nothing reset
-        for _ in range(int(passes)):
-            learner.partial_fit(model, data, [example])
+    elif hasattr(learner, "partial_fit"):  # the passes over the lesson in one run, nothing reset
+        learner.partial_fit(model, data, [example], passes=int(passes))
     else:
         learner.fit(model, data, [example])
     history = list(getattr(learner, "history_", []))

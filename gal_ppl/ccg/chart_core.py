@@ -1,6 +1,6 @@
 """The switch between the pure-Python chart and the compiled one, and the compiled one's codes.
 
-:func:`cky_compiled` gives exactly :func:`gal_ppl.ccg.chart_fast.cky_python`'s roots (the same
+:func:`cky_compiled` gives exactly :func:`gal_ppl.ccg.chart.cky_python`'s roots (the same
 derivations, scores, feature tuples and tie order; ``tests/test_ccg_core.py`` checks it on
 random sentences and random weights) with the chart built by the C extension
 ``gal_ppl/ccg/_chart_core.c``. The extension sees integers only:
@@ -14,9 +14,9 @@ random sentences and random weights) with the chart built by the C extension
 Python still makes the logical forms of combinator steps (``step``, memoised in C by the two
 forms' ids), the combinators of a pair of categories (``rules``) and the root features of a
 form (``root``). The C side returns the whole sentence's candidates of type ``<e,t>`` sorted
-as :func:`~gal_ppl.ccg.chart_fast._scored_roots` sorts them, plus its node table; the cut to
+as ``chart_fast._scored_roots`` sorts them, plus its node table; the cut to
 the best forms and the :class:`~gal_ppl.ccg.chart_items.Item` of the kept roots are made
-here from the same tuples as the Python path (:func:`~gal_ppl.ccg.chart_fast._root_items`).
+here from the same tuples as the Python path (``chart_fast._root_items``).
 
 Which chart runs: ``GAL_PARSER_CORE`` (``compiled``, the default when the extension is built,
 or ``python``), read at import; :func:`set_parser_core` changes it at run time. Asking for

@@ -11,7 +11,8 @@ import torch
 
 from gal_ppl.ccg.lexicon import make_template
 from gal_ppl.ccg.model import FeatureIndex
-from gal_ppl.data.files import atomic_write_bytes, atomic_write_json
+from gal_ppl.data.files import atomic_write_bytes, atomic_write_json, read_json
+from gal_ppl.data.paths import resolve_inside
 from gal_ppl.errors import DataError, GalError
 
 FORMAT = "gal-ppl-parser"
@@ -41,9 +42,6 @@ def load_parser(directory, parser_class):
     """The parser saved in ``directory``, an instance of ``parser_class``
     (:class:`~gal_ppl.ccg.parser.Parser`, whose ``Parser.load`` passes
     itself); :class:`~gal_ppl.errors.DataError` naming the file and field when it is not one."""
-    from gal_ppl.data.files import read_json
-    from gal_ppl.data.paths import resolve_inside
-
     d = Path(directory)
     meta_path = d / "parser.json"
     if not meta_path.exists():

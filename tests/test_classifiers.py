@@ -237,8 +237,8 @@ def test_constant_feature_gets_the_channel_floor_not_a_huge_scale(tmp_path):
     assert np.allclose(bank.std["color"].numpy()[[0, 1, 3]], spread[[0, 1, 3]])
     new = np.array([[0.0, 0.0, 0.35, 0.0]])         # 0.1 off the constant
     z = (new - bank.mean["color"].numpy()) / bank.std["color"].numpy()
-    assert abs(z[0, 2]) == pytest.approx(0.1 / (STD_FLOOR * typical))    # ~1000 times less than under 1e-6
-    assert abs(z[0, 2]) < 1e-2 * 0.1 / 1e-6
+    assert abs(z[0, 2]) == pytest.approx(0.1 / (STD_FLOOR * typical))    # ~100 times less than under 1e-6
+    assert abs(z[0, 2]) < 0.1 * 0.1 / 1e-6
     assert np.array_equal(floored_std(np.zeros(3)), np.full(3, STD_FLOOR))   # nothing spreads: 1.0 scale
     ex = bank.exemplars_["red"]
     assert ex.shape == (EXEMPLARS, 4) and bool((ex[:, 0] > 0).all())       # positives only

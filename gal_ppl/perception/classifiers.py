@@ -52,8 +52,9 @@ from gal_ppl.estimator import Estimator, learned_alias
 
 FORMAT = "gal-ppl-classifier-bank"
 
-#: a feature's standard deviation is at least this times its channel's median (:func:`floored_std`)
-STD_FLOOR = 1e-3
+#: a feature's standard deviation is at least this times its channel's median (:func:`floored_std`);
+#: 1e-3 cost gal demo 0.02 of Joint F1 (docs/model.md), 1e-4 gives the same as no floor there
+STD_FLOOR = 1e-4
 #: positive objects kept per classifier by :meth:`ClassifierBank.fit` (``exemplars_``)
 EXEMPLARS = 64
 

@@ -66,6 +66,7 @@ __all__ = [
     "FewShotState",
     "LessonRecord",
     "fewshot_lesson",
+    "install_posterior",
     "logit_variances",
     "reading_logits",
     "record_lesson",
@@ -309,14 +310,20 @@ class ClassifierMStep:
             else:
                 init = st.posteriors[c].mean if c in st.posteriors else None
                 post = fit_laplace(x, y, prior, init=init, max_iter=self.max_iter)
-            if not bool(torch.isfinite(post.mean).all()):
-                raise GalError(f"the M-step of classifier {c!r} did not converge (non-finite weights)")
-            with torch.no_grad():
-                bank.weight[c].copy_(post.weight.to(bank.weight[c].dtype))
-                bank.bias[c].copy_(post.bias.to(bank.bias[c].dtype))
+            install_posterior(bank, c, post)
             st.posteriors[c] = post
             done[c] = post
         return done
+
+
+def install_posterior(bank: Any, c: str, post: Any) -> None:
+    """Write a refitted classifier's posterior mean into the bank (in place, so the param store's
+    rows see it); :class:`GalError` naming ``c`` when the fit did not converge."""
+    if not bool(torch.isfinite(post.mean).all()):
+        raise GalError(f"the M-step of classifier {c!r} did not converge (non-finite weights)")
+    with torch.no_grad():
+        bank.weight[c].copy_(post.weight.to(bank.weight[c].dtype))
+        bank.bias[c].copy_(post.bias.to(bank.bias[c].dtype))
 
 
 def _classifier_values(bank: Any) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:

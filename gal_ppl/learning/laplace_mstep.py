@@ -47,8 +47,7 @@ from typing import Any
 
 import torch
 
-from gal_ppl.errors import GalError
-from gal_ppl.learning.fewshot import ClassifierMStep, LessonRecord, _standardised, state_of
+from gal_ppl.learning.fewshot import ClassifierMStep, LessonRecord, _standardised, install_posterior, state_of
 from gal_ppl.learning.laplace import GaussianPrior, LaplacePosterior, fit_laplace
 from gal_ppl.learning.mstep import MStep
 from gal_ppl.logic import classifiers_of
@@ -221,11 +220,7 @@ class LaplaceMStep(MStep):
             init = st.posteriors[c].mean if c in st.posteriors else None
             post = fit_laplace(x, y, self.mstep.prior(self.model, c), weights=s, init=init,
                                max_iter=self.max_iter)
-            if not bool(torch.isfinite(post.mean).all()):
-                raise GalError(f"the M-step of classifier {c!r} did not converge (non-finite weights)")
-            with torch.no_grad():
-                bank.weight[c].copy_(post.weight.to(bank.weight[c].dtype))
-                bank.bias[c].copy_(post.bias.to(bank.bias[c].dtype))
+            install_posterior(bank, c, post)
             st.posteriors[c] = post
             done[c] = post
         return done

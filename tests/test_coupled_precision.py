@@ -43,3 +43,15 @@ def test_conditioning_on_a_nearly_sure_unselected_object():
     c = float(get_strategy("exact:method=condition").log_likelihood(p))
     assert abs(a - c) < 1e-9
 
+
+
+def test_count_dp_on_nearly_sure_objects():
+    """The count DP (grounding/cardinality.py) multiplies each object's pattern by the false side
+    of its pieces: with two sure red objects (logits +40) and "the red one, when exactly one is
+    red" pointing at o0, ``P(G) = σ(40) σ(-40) σ(3)``; ``1 - σ(40)`` rounds to 0 and gave -inf."""
+    logits = torch.tensor([[40.0], [40.0], [-3.0]], dtype=torch.float64)
+    p = GroundingProblem([parse_lf("λx.color(x,red) ∧ count(λy.color(y,red),1)")], torch.zeros(1, dtype=torch.float64),
+                         ["red"], logits, ["o0", "o1", "o2"]).with_target(["o0"])
+    ls = torch.nn.functional.logsigmoid
+    expected = float(ls(logits[0, 0]) + ls(-logits[1, 0]) + ls(-logits[2, 0]))
+    assert abs(float(get_strategy("exact").log_likelihood(p)) - expected) < 1e-9

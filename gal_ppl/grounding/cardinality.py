@@ -41,7 +41,7 @@ import torch
 
 from gal_ppl.grounding.coupled_eval import (
     _CHUNK_ELEMENTS,
-    _eval,
+    _eval_pn,
     _Evaluator,
     _lse,
     _rows_bits,
@@ -226,14 +226,15 @@ def _pattern_rows(plan: CardinalPlan, logits, relation_logits, object_ids, class
         bsz = bits.shape[0]
         logw, ctx, gu = ev.context(bits)
         lw = ev.local_w[None]                                                        # (1, L, X)
-        qs = [_eval(p, {x: 2}, ctx) for p in plan.pieces]
-        qs = [q.reshape(q.shape[:3]).expand(bsz, lw.shape[1], ev.m) for q in qs]     # (B, L, X)
+        # both sides of each piece, so a false side is never 1 - q of a q near 1 (issue 22 item 7)
+        pns = [_eval_pn(p, {x: 2}, ctx) for p in plan.pieces]
+        qs = [tuple(v.reshape(v.shape[:3]).expand(bsz, lw.shape[1], ev.m) for v in pn) for pn in pns]  # (B, L, X)
         w1 = torch.zeros(bsz, ev.m, 2 ** k, dtype=ev.dtype)
         w0 = torch.zeros(bsz, ev.m, 2 ** k, dtype=ev.dtype)
         for pat, s, d in zip(patterns, sel, inc):
             prob = lw
-            for q, b in zip(qs, pat):
-                prob = prob * (q if b else 1 - q)
+            for (q, nq), b in zip(qs, pat):
+                prob = prob * (q if b else nq)
             prob = prob.sum(1)                                                       # (B, X)
             onehot = torch.zeros(2 ** k, dtype=ev.dtype)
             onehot[d] = 1.0

@@ -68,6 +68,18 @@ def _mutate(data: bytes, ops) -> bytes:
     return bytes(b)
 
 
+def _read_mutated(read, path, data: bytes, ops, **ceilings):
+    """``read(path)`` of ``data`` mutated by ``ops`` and written to ``path``, under the lowered
+    ``ceilings`` (:func:`gal_ppl.data.limits.limits`); None where the reader refuses the file
+    with a DataError, the one error allowed."""
+    path.write_bytes(_mutate(data, ops))
+    with limits(**ceilings):
+        try:
+            return read(path)
+        except DataError:
+            return None
+
+
 OPS = st.lists(st.tuples(st.sampled_from(["flip", "cut", "number", "number"]), st.integers(0, 1 << 20),
                          st.sampled_from([0, 1, -1, 3, 255, 4096, 65535, 10**6, 10**8, 2**31, 2**32 + 1,
                                           -2**31, 10**12])),
@@ -79,13 +91,9 @@ OPS = st.lists(st.tuples(st.sampled_from(["flip", "cut", "number", "number"]), s
 def test_cloud_reader_fuzz(originals, tmp_path, name, ops):
     from gal_ppl.perception.cloud_io import read_cloud
 
-    p = tmp_path / name
-    p.write_bytes(_mutate(originals[name], ops))
-    with limits(max_points=CAP):
-        try:
-            c = read_cloud(p)
-        except DataError:
-            return
+    c = _read_mutated(read_cloud, tmp_path / name, originals[name], ops, max_points=CAP)
+    if c is None:
+        return
     n = int(np.prod(c.shape))
     assert 0 < n <= CAP and c.points.shape[-1] == 3
 
@@ -95,13 +103,9 @@ def test_cloud_reader_fuzz(originals, tmp_path, name, ops):
 def test_png_reader_fuzz(originals, tmp_path, name, ops):
     from gal_ppl.data.rgbd import _read_png
 
-    p = tmp_path / name
-    p.write_bytes(_mutate(originals[name], ops))
-    with limits(max_pixels=CAP):
-        try:
-            a = _read_png(p)
-        except DataError:
-            return
+    a = _read_mutated(_read_png, tmp_path / name, originals[name], ops, max_pixels=CAP)
+    if a is None:
+        return
     assert a.shape[0] * a.shape[1] <= CAP
 
 

@@ -21,6 +21,38 @@ from gal_ppl.synth.kinect_hard import SEGMENTATION
 #: the segmentations in use: the defaults (``toys``, real frames) and ``kinect-hard``'s record
 SEGMENTATIONS = {"default": SegmentParams(), "kinect-hard": SegmentParams(**SEGMENTATION)}
 
+
+
+def _add_box(scene, size, centre) -> int:
+    """An axis-aligned box of ``size`` centred on ``centre`` added to the open3d ray-casting
+    ``scene``; its geometry id."""
+    import open3d as o3d
+
+    m = o3d.geometry.TriangleMesh.create_box(*size)
+    m.translate(np.asarray(centre) - np.asarray(size) / 2)
+    return scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))
+
+
+def _look(scene, eye):
+    """A 640x480, 60-degree pinhole view of ``scene`` from ``eye`` towards the origin (z up):
+    each pixel's hit point in the camera frame (x right, y down, z forward, so "towards the
+    camera" is the origin; NaN where the ray hits nothing) and its geometry id."""
+    import open3d as o3d
+
+    target = np.zeros(3)
+    rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
+        60.0, o3d.core.Tensor(target, o3d.core.float32), o3d.core.Tensor(eye, o3d.core.float32),
+        o3d.core.Tensor([0, 0, 1], o3d.core.float32), 640, 480)
+    hit = scene.cast_rays(rays)
+    t = hit["t_hit"].numpy()
+    r = rays.numpy()
+    pts = r[..., :3] + r[..., 3:] * np.where(np.isfinite(t), t, np.nan)[..., None]
+    gid = hit["geometry_ids"].numpy().astype(np.int64)
+    fwd = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(fwd, [0, 0, 1])
+    right /= np.linalg.norm(right)
+    return (pts - eye) @ np.stack([right, np.cross(fwd, right), fwd]).T, gid
+
 # --------------------------------------------------------------------------- pieces
 
 @pytest.mark.parametrize("seed", range(5))
@@ -65,31 +97,14 @@ def _toy_cloud(extra_outside=False):
     scene = o3d.t.geometry.RaycastingScene()
 
     def add(size, centre):
-        m = o3d.geometry.TriangleMesh.create_box(*size)
-        m.translate(np.asarray(centre) - np.asarray(size) / 2)
-        return scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))
+        return _add_box(scene, size, centre)
 
     add((1.2, 0.8, 0.02), (0, 0, -0.01))               # table top at z = 0
     ids = [add((0.06, 0.06, 0.08), (-0.15, 0.0, 0.04)), add((0.05, 0.1, 0.05), (0.12, 0.05, 0.025))]
     add((0.1, 0.1, 0.005), (0.0, -0.25, 0.0025))       # thinner than min_height: not an object
     if extra_outside:
         ids.append(add((0.08, 0.08, 0.08), (0.9, 0.0, 0.1)))  # beyond the table's extent
-    eye, target = np.array([0.0, -0.6, 0.55]), np.zeros(3)
-    rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-        60.0, o3d.core.Tensor(target, o3d.core.float32), o3d.core.Tensor(eye, o3d.core.float32),
-        o3d.core.Tensor([0, 0, 1], o3d.core.float32), 640, 480)
-    hit = scene.cast_rays(rays)
-    t = hit["t_hit"].numpy()
-    r = rays.numpy()
-    t = np.where(np.isfinite(t), t, np.nan)
-    pts_world = r[..., :3] + r[..., 3:] * t[..., None]
-    gid = hit["geometry_ids"].numpy().astype(np.int64)
-    # to a camera frame (x right, y down, z forward) so "towards the camera" is the origin
-    fwd = (target - eye) / np.linalg.norm(target - eye)
-    right = np.cross(fwd, [0, 0, 1])
-    right /= np.linalg.norm(right)
-    down = np.cross(fwd, right)
-    pts = (pts_world - eye) @ np.stack([right, down, fwd]).T
+    pts, gid = _look(scene, eye=np.array([0.0, -0.6, 0.55]))
     rng = np.random.default_rng(0)
     pts += rng.normal(0, 0.001, pts.shape)                # a little sensor noise
     cols = np.full(pts.shape, 128, np.uint8)
@@ -246,26 +261,9 @@ def _coloured_boxes(boxes):
     scene = o3d.t.geometry.RaycastingScene()
     colour = {}
 
-    def add(size, centre, rgb):
-        m = o3d.geometry.TriangleMesh.create_box(*size)
-        m.translate(np.asarray(centre) - np.asarray(size) / 2)
-        colour[scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))] = rgb
-    add((1.2, 0.8, 0.02), (0, 0, -0.01), (128, 128, 128))
-    for b in boxes:
-        add(*b)
-    eye, target = np.array([0.0, -0.5, 0.45]), np.zeros(3)
-    rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-        60.0, o3d.core.Tensor(target, o3d.core.float32), o3d.core.Tensor(eye, o3d.core.float32),
-        o3d.core.Tensor([0, 0, 1], o3d.core.float32), 640, 480)
-    hit = scene.cast_rays(rays)
-    t = hit["t_hit"].numpy()
-    r = rays.numpy()
-    pts = r[..., :3] + r[..., 3:] * np.where(np.isfinite(t), t, np.nan)[..., None]
-    gid = hit["geometry_ids"].numpy().astype(np.int64)
-    fwd = (target - eye) / np.linalg.norm(target - eye)
-    right = np.cross(fwd, [0, 0, 1])
-    right /= np.linalg.norm(right)
-    pts = (pts - eye) @ np.stack([right, np.cross(fwd, right), fwd]).T
+    for size, centre, rgb in [((1.2, 0.8, 0.02), (0, 0, -0.01), (128, 128, 128)), *boxes]:
+        colour[_add_box(scene, size, centre)] = rgb
+    pts, gid = _look(scene, eye=np.array([0.0, -0.5, 0.45]))
     cols = np.zeros(pts.shape, np.uint8)
     for g, rgb in colour.items():
         cols[gid == g] = rgb

@@ -18,23 +18,19 @@ from __future__ import annotations
 
 import argparse
 import pickle
+import sys
 import tempfile
 import time
 from pathlib import Path
-
-
-def _strip(x):
-    if isinstance(x, dict):
-        return {k: _strip(v) for k, v in x.items() if "seconds" not in k and k not in ("timing", "figures")}
-    if isinstance(x, list):
-        return [_strip(v) for v in x]
-    return x
 
 
 def main(args) -> None:
     import torch
 
     torch.set_num_threads(1)
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_executors import without_timings  # what the test compares: the results less the seconds
+
     from gal_ppl.data.io import load_dataset
     from gal_ppl.experiments.executors import LocalExecutor, RayExecutor
     from gal_ppl.experiments.paper import PaperConfig, run_paper
@@ -68,7 +64,7 @@ def main(args) -> None:
     print(f"local executor ({args.jobs} processes): {t_local:7.1f} s")
     print(f"ray executor (local Ray, num_cpus={args.jobs}): {t_ray:7.1f} s   (+ {t_start:.1f} s to start Ray)")
     print(f"ratio ray / local: {t_ray / t_local:.2f} (with Ray's start: {(t_ray + t_start) / t_local:.2f})")
-    print(f"identical results: {'yes' if _strip(local) == _strip(on_ray) else 'NO'}")
+    print(f"identical results: {'yes' if without_timings(local) == without_timings(on_ray) else 'NO'}")
     print(f"data to workers: the featurised data set is {len(pickle.dumps(ds)) / 1e6:.2f} MB pickled; "
           f"one ray.put took {put * 1000:.0f} ms")
     for pid, w in sorted(workers.items()):

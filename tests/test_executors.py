@@ -70,12 +70,14 @@ def test_ray_missing_says_how_to_install(monkeypatch):
 
 
 # --------------------------------------------------------------------------- Ray against local
-def _strip(x):
-    """Results without wall-clock figures (they are the one thing an executor may change)."""
+def without_timings(x):
+    """Results without wall-clock figures (they are the one thing an executor may change);
+    benchmarks/executor_speed.py compares its two runs with it too."""
     if isinstance(x, dict):
-        return {k: _strip(v) for k, v in x.items() if "seconds" not in k and k not in ("timing", "figures")}
+        return {k: without_timings(v) for k, v in x.items()
+                if "seconds" not in k and k not in ("timing", "figures")}
     if isinstance(x, list):
-        return [_strip(v) for v in x]
+        return [without_timings(v) for v in x]
     return x
 
 
@@ -106,7 +108,7 @@ def test_paper_protocol_on_ray_equals_local(tiny, ray_executor, tmp_path):
     start = len(ray_executor.stats_)
     on_ray = run_paper(cfg, tmp_path / "ray", executor=ray_executor, progress=False)
     assert on_ray["timing"]["executor"] == "ray"
-    assert _strip(on_ray) == _strip(local)
+    assert without_timings(on_ray) == without_timings(local)
     # model folders written by Ray tasks came back to the paths the tasks named, byte for byte
     for name in ("init-main", "joint-run0"):
         assert _files(tmp_path / "ray" / "models" / name) == _files(tmp_path / "local" / "models" / name)
@@ -128,11 +130,11 @@ def test_sweep_on_ray_equals_local(tiny, ray_executor, tmp_path):
     points, seeds, name = expand(tomllib.loads(SWEEP.format(data=tiny)))
     local = run_sweep(points, seeds, tmp_path / "local", executor=LocalExecutor(1), progress=False)
     on_ray = run_sweep(points, seeds, tmp_path / "ray", executor=ray_executor, progress=False)
-    assert _strip(on_ray) == _strip(local)
+    assert without_timings(on_ray) == without_timings(local)
     for p in points:
         for s in seeds:
             a, b = (json.loads((tmp_path / w / "tasks" / f"{p.id}-seed{s}.json").read_text()) for w in ("local", "ray"))
-            assert _strip(a) == _strip(b)
+            assert without_timings(a) == without_timings(b)
     ours, theirs = ((tmp_path / w / "results.md").read_text().splitlines() for w in ("local", "ray"))
     cut = lambda rows: [r.rsplit("|", 3)[0] for r in rows]   # noqa: E731  (without the seconds columns)
     assert cut(ours) == cut(theirs)

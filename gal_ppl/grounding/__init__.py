@@ -6,31 +6,13 @@
 - :func:`compile_beam` / :func:`log_truth`: the closed form of ``P(G | z, O)`` for forms
   whose selection factorises over objects (the ``exact`` strategy's kernel).
 
-Nothing here imports Pyro: the stories in :mod:`gal_ppl.models` build on it.
+Nothing here imports Pyro: the stories in :mod:`gal_ppl.models` build on it. The package
+exports the problem and the kernel's own ``__all__`` (the names are listed once, there).
 """
 
-from gal_ppl.grounding.kernel import (
-                                      MAX_ATOMS,
-                                      CompiledBeam,
-                                      UnsupportedForm,
-                                      compile_beam,
-                                      deterministic_agreement,
-                                      log1mexp,
-                                      log_truth,
-                                      object_log_likelihood,
-                                      safe_logsumexp,
-)
+from gal_ppl.grounding import kernel
+from gal_ppl.grounding.kernel import *  # noqa: F403  the kernel's __all__, re-exported as it is
 from gal_ppl.grounding.problem import GroundingProblem
 
-__all__ = [
-                                      "MAX_ATOMS",
-                                      "CompiledBeam",
-                                      "GroundingProblem",
-                                      "UnsupportedForm",
-                                      "compile_beam",
-                                      "deterministic_agreement",
-                                      "log1mexp",
-                                      "log_truth",
-                                      "object_log_likelihood",
-                                      "safe_logsumexp",
-]
+__all__ = ["GroundingProblem"]
+__all__ += kernel.__all__

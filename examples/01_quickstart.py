@@ -69,24 +69,12 @@ from gal_ppl.inference import get_strategy
 from gal_ppl.learning import OnlineEM
 from gal_ppl.perception import featurize_dataset, featurize_scene
 from gal_ppl.synth.benchmark import ensure_benchmark
-from gal_ppl.viz import draw_objects, save_png
+from gal_ppl.viz import draw_objects, save_png, show_picture
 
 torch.set_num_threads(1)
 out = Path(out)
 out.mkdir(parents=True, exist_ok=True)
 t0 = time.perf_counter()
-
-
-def show(path):
-    """The picture inline in a notebook; its path on the command line."""
-    try:
-        from IPython.display import Image, display
-
-        get_ipython()  # noqa: F821 - defined only inside IPython
-    except (ImportError, NameError):
-        print(f"picture: {path}")
-        return
-    display(Image(filename=str(path)))
 
 
 # %% [markdown]
@@ -115,7 +103,7 @@ scene_pixels = featurize_scene(raw.scene(example.scene), "fast")
 masks = {o.id: o.mask for o in scene_pixels.objects}
 save_png(out / "scene.png", draw_objects(scene_pixels.info["_rgb"], masks, highlight=set(example.target),
                                          title=f"\u201c{example.sentence}\u201d  G = {set(example.target)}"))
-show(out / "scene.png")
+show_picture(out / "scene.png")
 
 # %% [markdown]
 # ## 2. Bootstrap
@@ -191,7 +179,7 @@ for sentence, truth in sentences:
 width = max(p.shape[1] for p in panels)
 panels = [np.pad(p, ((0, 4), (0, width - p.shape[1]), (0, 0))) for p in panels]
 save_png(out / "selections.png", np.concatenate(panels, axis=0))
-show(out / "selections.png")
+show_picture(out / "selections.png")
 print(f"({time.perf_counter() - t0:.0f} s in all)")
 
 # %% [markdown]

@@ -82,6 +82,7 @@ from gal_ppl.inference import get_strategy
 from gal_ppl.joint import JointModel
 from gal_ppl.perception import featurize_dataset
 from gal_ppl.synth.benchmark import ensure_benchmark
+from gal_ppl.viz import show_picture, showcase_problem
 
 matplotlib.use("Agg")   # figures are written as PNG files (and shown inline in a notebook)
 import matplotlib.pyplot as plt
@@ -97,34 +98,23 @@ def save_figure(fig, path):
     fig.savefig(buf, format="png", dpi=100)
     atomic_write_bytes(path, buf.getvalue())
     plt.close(fig)
-    if hasattr(builtins, "__IPYTHON__"):
-        from IPython.display import Image, display
-
-        display(Image(data=buf.getvalue()))
-    print(f"plot: {path}")
+    show_picture(path)
 
 
 # %% [markdown]
 # ## One problem
 #
-# A bootstrapped model and the example with the largest beam among those it can pose.
+# A bootstrapped model and the example with the largest beam among those it can pose
+# (`gal_ppl.viz.showcase_problem`: the most logical forms, then the most objects).
 
 # %%
 path = Path(data) if data else ensure_benchmark(out / "data", scenes, seed, progress=False)
 dataset = featurize_dataset(load_dataset(path))
 model = JointModel.load(model_dir) if model_dir else bootstrap(dataset, INITIAL, parser_passes=2, seed=seed)
-best = None
-for ex in dataset.examples:
-    if not set(ex.attributes) <= set(model.bank.names):
-        continue
-    prob = model.problem(ex.sentence, dataset.scene(ex.scene), target=ex.target)
-    if prob is not None and prob.classifiers:
-        key = (len(prob.logical_forms), prob.num_objects)
-        if best is None or key > best[0]:
-            best = (key, ex, prob.detach())
+best = showcase_problem(model, dataset)   # the example whose beam has the most logical forms
 if best is None:
     raise SystemExit("no example the model can parse; train a model first (--model-dir)")
-_, example, problem = best
+example, problem = best
 print(f"example {example.id}: \u201c{example.sentence}\u201d, G = {list(example.target)}")
 print(f"  {len(problem.logical_forms)} logical forms, {problem.num_objects} objects, "
       f"classifiers {problem.classifiers}")

@@ -73,23 +73,11 @@ from gal_ppl.inference import get_strategy
 from gal_ppl.joint import JointModel, scene_features
 from gal_ppl.perception import featurize_dataset, featurize_scene, scene_from_cloud
 from gal_ppl.synth.benchmark import ensure_benchmark
-from gal_ppl.viz import draw_objects, save_png
+from gal_ppl.viz import draw_objects, save_png, show_picture
 
 torch.set_num_threads(1)
 ALL = ["red", "green", "blue", "yellow", "orange", "purple",
        "cube", "cylinder", "triangle", "arch", "sphere", "brick"]
-
-
-def show(path):
-    """The picture inline in a notebook; its path on the command line."""
-    try:
-        from IPython.display import Image, display
-
-        get_ipython()  # noqa: F821 - defined only inside IPython
-    except (ImportError, NameError):
-        print(f"picture: {path}")
-        return
-    display(Image(filename=str(path)))
 
 
 def default_folders() -> list[Path]:
@@ -153,7 +141,7 @@ for path in found:
     masks = {o.id: o.mask for o in scene.objects}
     seg_png = out / f"{path.stem}.segments.png"
     save_png(seg_png, draw_objects(rgb, masks, title=f"{path.name}: {len(masks)} segments"))
-    show(seg_png)
+    show_picture(seg_png)
     with torch.no_grad():
         feats = scene_features(scene, sorted(set(model.bank.channels)))
         probs = model.bank.probs(feats, model.bank.names)     # P(w[o, c] = 1 | o)
@@ -173,7 +161,7 @@ for path in found:
     panels = [np.pad(p, ((0, 4), (0, width - p.shape[1]), (0, 0))) for p in panels]
     sel_png = out / f"{path.stem}.selection.png"
     save_png(sel_png, np.concatenate(panels, axis=0))
-    show(sel_png)
+    show_picture(sel_png)
 
 # %% [markdown]
 # ## Exercises

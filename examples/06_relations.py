@@ -67,21 +67,9 @@ from gal_ppl.learning import OnlineEM
 from gal_ppl.perception import featurize_dataset, featurize_scene
 from gal_ppl.perception.relations import RELATIONS
 from gal_ppl.synth.benchmark import ensure_benchmark
-from gal_ppl.viz import draw_objects, draw_relations, relied_pairs, save_png
+from gal_ppl.viz import draw_objects, draw_relations, relied_pairs, save_png, show_picture
 
 torch.set_num_threads(1)
-
-
-def show(path):
-    """The picture inline in a notebook; its path on the command line."""
-    try:
-        from IPython.display import Image, display
-
-        get_ipython()  # noqa: F821 - defined only inside IPython
-    except (ImportError, NameError):
-        print(f"picture: {path}")
-        return
-    display(Image(filename=str(path)))
 
 
 # %% [markdown]
@@ -173,7 +161,7 @@ pic = draw_objects(frame["rgb"], masks, highlight=selected, title=f"{e.sentence}
 pic = draw_relations(pic, masks, pairs, top=pic.shape[0] - frame["rgb"].shape[0])
 save_png(out / "relations.png", pic)
 print(f"{len(pairs)} pair relations drawn")
-show(out / "relations.png")
+show_picture(out / "relations.png")
 
 # %% [markdown]
 # ## Exercises

@@ -66,6 +66,7 @@ from gal_ppl.logic import evaluate
 from gal_ppl.models import JointStory
 from gal_ppl.perception import featurize_dataset
 from gal_ppl.synth.benchmark import ensure_benchmark
+from gal_ppl.viz import showcase_problem
 
 torch.set_num_threads(1)
 torch.set_default_dtype(torch.float64)
@@ -81,19 +82,10 @@ path = Path(data) if data else ensure_benchmark(Path(out) / "data", scenes, seed
 dataset = featurize_dataset(load_dataset(path))
 split = paper_split(dataset, seed=seed)
 model = bootstrap(dataset, INITIAL, examples=split.init, parser_passes=2, seed=seed)
-best = None
-for ex in dataset.examples:
-    if not set(ex.attributes) <= set(model.bank.names):
-        continue
-    prob = model.problem(ex.sentence, dataset.scene(ex.scene), target=ex.target)
-    if prob is None or not prob.classifiers or prob.num_objects * len(prob.classifiers) > max_cells:
-        continue
-    key = (len(prob.logical_forms), prob.num_objects)
-    if best is None or key > best[0]:
-        best = (key, ex, prob.detach())
+best = showcase_problem(model, dataset, max_cells=max_cells)   # the most logical forms, |O| * K <= max_cells
 assert best is not None, "no small problem in this dataset: raise max_cells"
 assert len(INITIAL) == 6   # the six known attributes
-_, example, problem = best
+example, problem = best
 objects, classifiers = problem.object_ids, problem.classifiers
 G = frozenset(o for o, t in zip(objects, problem.target.tolist()) if t)
 print(f"\u201c{example.sentence}\u201d  G = {sorted(G)}")

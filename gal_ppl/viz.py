@@ -1,7 +1,9 @@
 """Pictures of scenes: object outlines and ids on the RGB image, a highlighted target set, a title;
 arrows for the pair relations a selection relied on; and, for scenes that come as features
 only (no image), the objects as a table (ids, ground truth per channel, classifier
-probabilities) with the pair relations that hold listed under it.
+probabilities) with the pair relations that hold listed under it. Two helpers for the
+tutorials: :func:`show_picture` (a written picture inline in a notebook, its path in a
+script) and :func:`showcase_problem` (the example worth looking at: the largest beam).
 
 Plain numpy and PIL (PIL comes with matplotlib); the font is matplotlib's DejaVu Sans when
 it is there, PIL's built-in font otherwise; tables are drawn with matplotlib (Agg). Used by
@@ -15,16 +17,22 @@ Example::
 
 from __future__ import annotations
 
+import builtins
 import io
 import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from gal_ppl.data.files import atomic_write_bytes
-from gal_ppl.data.model import truth_set
+from gal_ppl.data.model import Dataset, Example, truth_set
 from gal_ppl.logic import And, App, Const, Exists, Lam, atom_key, beta_normal, holds, is_attribute_atom
+
+if TYPE_CHECKING:   # for the annotations only: both load torch, which this module does not need
+    from gal_ppl.grounding import GroundingProblem
+    from gal_ppl.joint import JointModel
 
 __all__ = [
     "depth_to_rgb",
@@ -39,6 +47,8 @@ __all__ = [
     "pair_text",
     "relied_pairs",
     "save_png",
+    "show_picture",
+    "showcase_problem",
     "true_pairs",
 ]
 
@@ -193,6 +203,43 @@ def save_png(path: str | Path, rgb: np.ndarray) -> Path:
     Image.fromarray(np.asarray(rgb, dtype=np.uint8)).save(buf, format="PNG")
     atomic_write_bytes(path, buf.getvalue())
     return Path(path)
+
+
+def show_picture(path: str | Path) -> Path:
+    """Show the picture written at ``path``: inline when running inside IPython or Jupyter (as
+    the cell's output), else print ``picture: <path>`` (a script). Returns the path. The
+    tutorials call it after each :func:`save_png`."""
+    path = Path(path)
+    if hasattr(builtins, "__IPYTHON__"):
+        from IPython.display import Image, display  # noqa: PLC0415  IPython exists only when running inside it
+
+        display(Image(filename=str(path)))
+    else:
+        print(f"picture: {path}")
+    return path
+
+
+def showcase_problem(model: JointModel, dataset: Dataset,
+                     max_cells: int | None = None) -> tuple[Example, GroundingProblem] | None:
+    """The example of ``dataset`` to look at one grounding problem on, and that problem
+    (detached from the model's parameters): among the examples whose attributes the model's
+    bank knows and whose sentence it can pose with at least one classifier, the one with the
+    most logical forms in its beam, then the most objects (the first of equals). With
+    ``max_cells``, only problems of at most that many objects x classifiers (small enough to
+    enumerate every ``w``). ``None`` when no example qualifies."""
+    best = None
+    for ex in dataset.examples:
+        if not set(ex.attributes) <= set(model.bank.names):
+            continue
+        prob = model.problem(ex.sentence, dataset.scene(ex.scene), target=ex.target)
+        if prob is None or not prob.classifiers:
+            continue
+        if max_cells is not None and prob.num_objects * len(prob.classifiers) > max_cells:
+            continue
+        key = (len(prob.logical_forms), prob.num_objects)
+        if best is None or key > best[0]:
+            best = (key, ex, prob.detach())
+    return None if best is None else (best[1], best[2])
 
 
 def draw_relations(picture: np.ndarray, masks: Mapping[str, np.ndarray], pairs, top: int = 0) -> np.ndarray:

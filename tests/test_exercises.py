@@ -22,6 +22,7 @@ from conftest import REAL_DATA
 from gal_ppl.bootstrap import bootstrap
 from gal_ppl.experiments.splits import INITIAL, paper_split
 from gal_ppl.inference import UnsupportedProblem, get_strategy
+from gal_ppl.viz import save_png, show_picture, showcase_problem
 
 torch.set_num_threads(1)
 
@@ -48,21 +49,47 @@ def model(toys):
 
 
 def a_problem(model, data, *, max_cells=None):
-    """The example with the largest beam that the model can pose (as tutorials 02 and 07 pick it)."""
-    best = None
+    """The example with the largest beam that the model can pose, as tutorials 02 and 07 pick
+    it (:func:`gal_ppl.viz.showcase_problem`), and its problem."""
+    found = showcase_problem(model, data, max_cells=max_cells)
+    assert found is not None
+    return found
+
+
+def test_show_picture_inline_in_a_notebook_else_the_path(tmp_path, capsys, monkeypatch):
+    """The tutorials' pictures: the path printed by a script, the image itself in a notebook."""
+    import builtins
+
+    import IPython.display
+    import numpy as np
+
+    path = save_png(tmp_path / "p.png", np.zeros((2, 3, 3), np.uint8))
+    assert show_picture(str(path)) == path and capsys.readouterr().out == f"picture: {path}\n"
+    shown = []
+    monkeypatch.setattr(builtins, "__IPYTHON__", True, raising=False)
+    monkeypatch.setattr(IPython.display, "display", shown.append)
+    assert show_picture(path) == path and capsys.readouterr().out == ""
+    assert len(shown) == 1 and shown[0].data == path.read_bytes()
+
+
+@pytest.mark.parametrize("max_cells", [None, 14])
+def test_showcase_problem_is_the_largest_beam(model, toys, max_cells):
+    """Against every example posed one by one: no qualifying example has a larger (forms,
+    objects), none before the pick has as large, and the pick fits ``max_cells``."""
+    data = toys[0]
+    example, problem = a_problem(model, data, max_cells=max_cells)
+    keys = []
     for ex in data.examples:
-        if not set(ex.attributes) <= set(model.bank.names):
-            continue
-        prob = model.problem(ex.sentence, data.scene(ex.scene), target=ex.target)
-        if prob is None or not prob.classifiers:
-            continue
-        if max_cells is not None and prob.num_objects * len(prob.classifiers) > max_cells:
-            continue
-        key = (len(prob.logical_forms), prob.num_objects)
-        if best is None or key > best[0]:
-            best = (key, ex, prob.detach())
-    assert best is not None
-    return best[1], best[2]
+        prob = model.problem(ex.sentence, data.scene(ex.scene), target=ex.target) \
+            if set(ex.attributes) <= set(model.bank.names) else None
+        fits = prob is not None and bool(prob.classifiers) and (
+            max_cells is None or prob.num_objects * len(prob.classifiers) <= max_cells)
+        keys.append((len(prob.logical_forms), prob.num_objects) if fits else None)
+    picked = [ex.id for ex in data.examples].index(example.id)
+    assert keys[picked] == (len(problem.logical_forms), problem.num_objects)
+    assert all(k is None or k <= keys[picked] for k in keys)
+    assert all(k is None or k < keys[picked] for k in keys[:picked])
+    assert not problem.logits.requires_grad
 
 
 # --- 01 quickstart -----------------------------------------------------------------------

@@ -112,9 +112,7 @@ def _example(sid, sentence, target):
 
 # %%
 out = Path(out)
-path = Path(data) if data else out / "data"
-if not data:
-    ensure_benchmark(path, scenes, seed, progress=False, announce=print)
+path = Path(data) if data else ensure_benchmark(out / "data", scenes, seed, progress=False, announce=print)
 data = featurize_dataset(load_dataset(path))
 split = paper_split(data, seed=seed)
 model = bootstrap(data, INITIAL, examples=split.init, parser_passes=2, seed=seed)

@@ -128,9 +128,7 @@ def miss_one(examples, p: float, seed: int):
 
 
 out = Path(out)
-path = Path(data) if data else out / "data"
-if not data:
-    ensure_benchmark(path, scenes, seed, progress=False, announce=print)
+path = Path(data) if data else ensure_benchmark(out / "data", scenes, seed, progress=False, announce=print)
 dataset = featurize_dataset(load_dataset(path))
 split = paper_split(dataset, seed=seed)
 train, n_missed = miss_one(split.train, miss, seed)

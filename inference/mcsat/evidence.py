@@ -31,7 +31,15 @@ multiple importance sampling, balance heuristic) is built from
   factor is a product over ``s`` (the unselected objects of a positive ``∃``) this is exact, so
   the proposal respects the evidence;
 - ``adapted``: the posterior-weighted means of ``s`` from a pilot batch (one cross-entropy step);
+- ``witness``: given the pointing evidence, each object that needs a witness for its ``∃``
+  (a selected object of a positive ``∃``) draws one in proportion to ``P(ψ(x, y))``, the
+  other atoms from a mean-field base, so its draws reproduce ``G``; its exact marginal density
+  enters the mixture (:mod:`gal_ppl.inference.mcsat.proposals`);
 - ``chain``: the marginals of MC-SAT chains on the form's CNF, when given.
+
+Every component is a vector of log-odds, each Bernoulli side ``log σ(±l)`` (never ``log(1 − p)``
+of a rounded ``p``). A shared atom's marginal, a weighted frequency, has its standard error
+floored at ``sqrt(p̃(1 − p̃)/ESS)`` (a rare atom that no draw set is not known to ±0).
 
 Reported per form (:class:`FormEstimate`): the estimate, its relative standard error, the
 posterior importance ESS ``1/Σ W̄²``, the Pareto ``k̂`` of the weights (Vehtari et al. 2024;
@@ -49,10 +57,10 @@ import torch
 
 from gal_ppl.grounding.coupled_eval import conditional_log_likelihoods, form_log_likelihood, global_atoms
 from gal_ppl.inference.exact import ExactStrategy
+from gal_ppl.inference.mcsat.proposals import Witness, logit_of, mean_field, mixture, witness_proposal
 
 __all__ = ["FormEstimate", "estimate_form", "pareto_khat"]
 
-_MAX_FLIP_ELEMENTS = 4e7      # mean-field by exact flips while 2g rows cost at most this
 _MIN_ESS_FOR_SE = 10.0        # below this posterior ESS the relative s.e. is reported infinite
 
 
@@ -77,6 +85,8 @@ class FormEstimate:
     batch_r: np.ndarray | None = None
     batch_d: np.ndarray | None = None     # (B,) per-batch influence of the evidence
     widen: float = 1.0
+    w_floor: np.ndarray | None = None     # s.e. floors of the shared atoms' frequencies (0 elsewhere)
+    r_floor: np.ndarray | None = None
 
 
 def pareto_khat(log_w: np.ndarray) -> float:
@@ -119,11 +129,6 @@ def pareto_khat(log_w: np.ndarray) -> float:
     return (m * kp + 10 * 0.5) / (m + 10)        # k > 0.7: too heavy a tail to trust
 
 
-def _bern_logpmf(s: np.ndarray, q: np.ndarray) -> np.ndarray:
-    q = np.clip(q, 1e-12, 1 - 1e-12)
-    return np.where(s, np.log(q), np.log1p(-q)).sum(axis=-1)
-
-
 class _Target:
     """``log c(s)`` for one (form, problem), batched, at 0/1 or fractional ``s``."""
 
@@ -149,51 +154,12 @@ class _Target:
                                                self.target, sb, grad=grad)
 
     def prior(self) -> np.ndarray:
-        return 1.0 / (1.0 + np.exp(-self.lg))
+        return np.exp(-np.logaddexp(0.0, -self.lg))
 
     def log_prior(self, s: np.ndarray) -> np.ndarray:
         lp = -np.logaddexp(0.0, -self.lg)
         ln = -np.logaddexp(0.0, self.lg)
         return np.where(s, lp, ln).sum(axis=-1)
-
-
-def _mean_field(t: _Target, iters: int = 12) -> np.ndarray | None:
-    """The damped mean-field fixed point of ``P(s) c(s)`` (module docstring); None when the
-    exact per-atom flips would cost too much."""
-    g = len(t.atoms)
-    m = len(t.problem.object_ids)
-    per_row = float(m) ** (1 + t.plan.depth) * (2 ** len(t.plan.closed))
-    if 2 * g * per_row > _MAX_FLIP_ELEMENTS:
-        return None
-    q = t.prior().copy()
-    eye = np.eye(g, dtype=bool)
-    for _ in range(iters):
-        hi = np.where(eye, 1.0, q[None, :])
-        lo = np.where(eye, 0.0, q[None, :])
-        lc = t.log_c(np.concatenate([hi, lo])).numpy()
-        with np.errstate(invalid="ignore"):
-            delta = lc[:g] - lc[g:]
-        delta = np.where(np.isnan(delta), 0.0, np.clip(delta, -50, 50))
-        new = 1.0 / (1.0 + np.exp(-(t.lg + delta)))
-        if np.abs(new - q).max() < 1e-4:
-            q = new
-            break
-        q = 0.5 * q + 0.5 * new
-    return np.clip(q, 1e-6, 1 - 1e-6)
-
-
-def _mixture(components: list[tuple[str, float, np.ndarray]], n: int, rng: np.random.Generator):
-    """``n`` draws from a mixture of product Bernoullis, and their mixture log-density."""
-    wts = np.array([c[1] for c in components], float)
-    wts = wts / wts.sum()
-    which = rng.choice(len(components), size=n, p=wts)
-    g = len(components[0][2])
-    u = rng.random((n, g))
-    qs = np.stack([np.clip(c[2], 1e-12, 1 - 1e-12) for c in components])
-    s = u < qs[which]
-    logq = np.logaddexp.reduce(np.stack([math.log(w) + _bern_logpmf(s, q) for w, q in zip(wts, qs)]),
-                               axis=0)
-    return s, logq
 
 
 def _weights(t: _Target, s: np.ndarray, logq: np.ndarray):
@@ -204,45 +170,50 @@ def _weights(t: _Target, s: np.ndarray, logq: np.ndarray):
 
 def estimate_form(problem, plan, num_samples: int, rng: np.random.Generator, proposal: str = "auto",
                   chain: tuple[np.ndarray, np.ndarray | None] | None = None, alpha: float = 0.1,
-                  marginals: bool = True, batches: int = 64) -> FormEstimate:
+                  marginals: bool = True, batches: int = 64, witness: bool = True) -> FormEstimate:
     """:class:`FormEstimate` for the one-form ``problem`` (module docstring).
 
     proposal: ``"prior"`` (``P(s)`` alone), ``"mcsat"`` (``chain``'s marginals ``(w, r)`` mixed
     with the prior), ``"auto"`` (prior + evidence + adapted, and the chain's marginals when
-    given). ``alpha``: the prior's share of a mixture."""
+    given; with ``witness``, the witness proposal of :mod:`~gal_ppl.inference.mcsat.proposals`
+    where some object needs one). ``alpha``: the prior's share of a mixture."""
     t = _Target(problem, plan)
     g = len(t.atoms)
     if not g:       # nothing shared: exact
         return _exact(problem, plan, marginals)
-    prior = t.prior()
-    comps: list[tuple[str, float, np.ndarray]] = [("prior", 1.0, prior)]
+    prior = t.lg                      # every component in log-odds (proposals.py)
+    comps: list[tuple[str, float, np.ndarray | Witness]] = [("prior", 1.0, prior)]
     chain_q = None
     if chain is not None:
         wm, rm = chain
         chain_q = np.array([wm[a[2], a[1]] if a[0] == "u" else rm[a[2], a[3], a[1]] for a in t.atoms])
-        chain_q = np.clip(chain_q, 0.02, 0.98)
+        chain_q = logit_of(chain_q, 0.02)
     notes: dict = {}
     if proposal == "mcsat" and chain_q is not None:
         comps = [("prior", alpha, prior), ("chain", 1 - alpha, chain_q)]
     elif proposal == "auto":
-        mf = _mean_field(t)
-        others = [("evidence", 1.0, mf)] if mf is not None else []
+        mf = mean_field(t)
+        others: list = [("evidence", 1.0, mf)] if mf is not None else []
+        wit = witness_proposal(t) if witness else None
+        if wit is not None:
+            others.append(("witness", 1.0, wit))
+            notes["witness_objects"] = len(wit.objects)
         if chain_q is not None:
             others.append(("chain", 1.0, chain_q))
         pilot_comps = [("prior", 1.0, prior)] + others
         n0 = max(200, num_samples // 4)
-        s0, lq0 = _mixture(pilot_comps, n0, rng)
+        s0, lq0 = mixture(pilot_comps, n0, rng)
         lr0, lc0 = _weights(t, s0, lq0)
         lw0 = lr0 + lc0
         if np.isfinite(lw0).any():
             w0 = np.exp(lw0 - lw0.max())
-            adapted = np.clip((w0[:, None] * s0).sum(0) / w0.sum(), 0.01, 0.99)
+            adapted = logit_of((w0[:, None] * s0).sum(0) / w0.sum(), 0.01)
             others.append(("adapted", 1.0, adapted))
             notes["pilot_ess"] = float(w0.sum() ** 2 / (w0 ** 2).sum())
         share = (1 - alpha) / max(len(others), 1)
         comps = [("prior", alpha if others else 1.0, prior)] + [(nm, share, q) for nm, _, q in others]
     name = "+".join(f"{c[0]}" for c in comps)
-    s, logq = _mixture(comps, num_samples, rng)
+    s, logq = mixture(comps, num_samples, rng)
     lr, lc = _weights(t, s, logq)
     hits = int(np.isfinite(lc).sum())
     if hits == 0:
@@ -348,6 +319,18 @@ def _marginals(t: _Target, s: np.ndarray, lc: np.ndarray, wt: np.ndarray, rt: np
     est.w, est.w_se, est.batch_w = ratio(A_w)
     if pr is not None:
         est.r, est.r_se, est.batch_r = ratio(A_r)
+    # a shared atom's marginal is a weighted frequency: from ESS effective draws its error is not
+    # known to be below sqrt(p~(1 - p~) / ESS), p~ = (ESS m + 1/2) / (ESS + 1) (a draw count's
+    # Jeffreys-style pseudo-count), however small the batch spread (a rare atom no draw set)
+    est.w_floor = np.zeros_like(est.w)
+    est.r_floor = None if pr is None else np.zeros_like(est.r)
+    for atom in t.atoms:
+        arr, key = (est.w, (atom[2], atom[1])) if atom[0] == "u" else (est.r, (atom[2], atom[3], atom[1]))
+        pt = (est.ess * float(arr[key]) + 0.5) / (est.ess + 1.0)
+        fl = (est.w_floor if atom[0] == "u" else est.r_floor)
+        fl[key] = math.sqrt(pt * (1 - pt) / max(est.ess, 1.0))
+        se = est.w_se if atom[0] == "u" else est.r_se
+        se[key] = max(float(se[key]), fl[key])
 
 
 def _t_widen(dof: int, z: float = 4.0) -> float:

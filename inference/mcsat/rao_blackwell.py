@@ -191,6 +191,9 @@ def combine_forms(log_prior: np.ndarray, ests: list, shape_w, shape_r):
             nb = len(e.batch_d)
             infl = bn + (x_i[i] - x)[None] * e.batch_d.reshape((-1,) + (1,) * x.ndim)
             var += z[i] ** 2 * e.widen ** 2 * nb / (nb - 1) * (infl ** 2).sum(0)
+            floor = e.w_floor if se_attr == "w_se" else e.r_floor
+            if floor is not None:       # the shared atoms' frequency floor (evidence._marginals)
+                var += (z[i] * floor) ** 2
         return np.sqrt(var)
 
     w_se = site_se(w_i, w, "w_se")

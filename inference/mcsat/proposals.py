@@ -1,0 +1,249 @@
+"""The importance proposals of :mod:`gal_ppl.inference.mcsat.evidence`, over one form's shared atoms ``s``.
+
+Every product component is a vector of **log-odds**, never of probabilities: a Bernoulli's two
+sides are ``log σ(l)`` and ``log σ(−l)``, so an atom with logit ``+40`` has its false side
+``−40``, not the ``log(1 − p)`` of a ``p`` that rounded to 1 (:func:`bern_logpmf`; issue 22,
+the complement class). The components:
+
+- the prior ``P(s)`` (the atoms' own logits);
+- :func:`mean_field`: the damped mean-field fit of ``P(s) c(s)``;
+- :class:`Witness`, the **witness proposal** (issue 22, item 5). Given the pointing evidence,
+  an object ``x`` whose factor ``P(φ(x) = G_x | s)`` is small with every shared atom off and
+  grows when one atom ``a`` is on (a selected object of ``∃y.ψ(x,y)``; an unselected one of a
+  negated ``∃``) needs a witness. For each such ``x`` the proposal draws a witness atom ``a_x``
+  with probability ``π_xa ∝ q_a · (P(φ(x) = G_x | e_a) − P(φ(x) = G_x | 0))`` (``q`` the base
+  product's marginal, ``e_a`` the row with only ``a`` on: for ``ψ = left_of(x,y) ∧ red(y)``
+  this is ``P(red(y)) · P(left_of(x,y))``, ``P(ψ(x,y))``), draws the other atoms from the base
+  product (the mean-field fit) and sets every ``s_{a_x}`` to 1. So its draws reproduce ``G``.
+
+The witness component's marginal density over ``s`` is a sum over witness tuples
+(``|O|^{|X|}`` terms). The importance weight is instead taken on the extended space of
+``(s, component, witness tuple)`` (auxiliary-variable importance sampling: any conditional
+``λ(k | s)`` that sums to 1 over ``k`` keeps ``E_Q[r f(s)] = E_P[f(s)]``), with
+``λ(tuple | s) ∝ Π_x π_{x a_x} s_{a_x} / q_{a_x}`` (each ``x``'s witness chosen independently
+among the atoms on in ``s``) and ``λ(c | s) ∝ w_c q_c(s)`` for the product components.
+Then every draw's weight is ``P(s) / D(s)`` with
+
+    D(s) = Σ_c w_c q_c(s) + w_W · q_base(s) · Π_x A_x(s),   A_x(s) = Σ_a π_xa s_a / q_a,
+
+times ``Π_x (1/q_{a_x}) / Π_{a ∈ {a_x}} (1/q_a)`` for a witness draw whose objects share a
+witness (1 otherwise). Each weight's expectation under the proposal is exact, so the
+self-normalised ratio of :mod:`~gal_ppl.inference.mcsat.evidence` stays a weighted average of
+``c(s) ∈ [0, 1]`` (``P̂ ≤ 1``) and its error estimates keep their meaning. Where the atoms are
+not coupled by the selected objects only (e.g. ``∀``), no object needs a witness and the
+component is left out (``None``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+# the per-object conditional factors given rows of the shared atoms; shared with
+# grounding/cardinality.py, which uses it the same way
+from gal_ppl.grounding.coupled_eval import _Evaluator
+
+__all__ = ["Witness", "bern_logpmf", "log_sigmoid", "logit_of", "mean_field", "mixture", "witness_proposal"]
+
+#: the most elements (rows x per-row cost) a proposal's construction may evaluate
+MAX_ELEMENTS = 4e7
+#: the most witness tuples summed for a row's exact marginal density
+MAX_TUPLES = 4096
+#: the most objects given a witness (past it the tuples of a row are too many to sum)
+MAX_WITNESSES = 6
+#: an object needs a witness when its factor with every shared atom off is below this
+NEED = 0.5
+
+
+def log_sigmoid(x: np.ndarray) -> np.ndarray:
+    """``log σ(x)``, accurate at both ends."""
+    return -np.logaddexp(0.0, -np.asarray(x, float))
+
+
+def logit_of(p: np.ndarray, floor: float) -> np.ndarray:
+    """Log-odds of probabilities kept in ``[floor, 1 − floor]`` (a proposal's deliberate floor)."""
+    p = np.clip(np.asarray(p, float), floor, 1 - floor)
+    return np.log(p) - np.log1p(-p)
+
+
+def bern_logpmf(s: np.ndarray, logit: np.ndarray) -> np.ndarray:
+    """``Σ_a log P(s_a)`` under independent Bernoullis of log-odds ``logit`` (both sides from the
+    log-odds: ``log σ(l)``, ``log σ(−l)``)."""
+    return np.where(s, log_sigmoid(logit), log_sigmoid(-np.asarray(logit, float))).sum(axis=-1)
+
+
+@dataclass
+class Witness:
+    """The witness component (module docstring): base log-odds (g,), the objects that need a
+    witness (X,), in the order they choose, and their scores (X, g), ``q_a`` times the gain."""
+
+    base: np.ndarray
+    objects: np.ndarray
+    score: np.ndarray
+
+    def __post_init__(self):
+        self._log_rho = -log_sigmoid(self.base)              # log 1/q_a >= 0
+        self._delta = np.exp(-self.base)                     # 1/q_a - 1
+        self._total = self.score.sum(axis=1)                 # (X,)
+        self._cdf = np.cumsum(self.score / self._total[:, None], axis=1)
+
+    def draw(self, u: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Draws given uniforms ``u`` (n, g) for the base atoms: the objects choose their
+        witnesses in turn, an atom already chosen with weight ``score / q_a`` (it costs no
+        ``q_a`` again), a new one with weight ``score``."""
+        n, g = u.shape
+        x = len(self.objects)
+        s = u < np.exp(log_sigmoid(self.base))[None, :]
+        v, v2 = rng.random((n, x)), rng.random((n, x))
+        chosen = np.empty((n, x), dtype=np.int64)
+        rows = np.arange(n)
+        for j in range(x):
+            fresh = np.minimum(np.searchsorted(self._cdf[j], v[:, j], side="right"), g - 1)
+            if j == 0:
+                chosen[:, 0] = fresh
+                continue
+            prev = chosen[:, :j]
+            first = np.ones((n, j), dtype=bool)
+            for k in range(1, j):
+                first[:, k] = (prev[:, :k] != prev[:, k:k + 1]).all(axis=1)
+            wprev = self.score[j][prev] * self._delta[prev] * first          # (n, j)
+            cum = np.cumsum(wprev, axis=1)
+            z = self._total[j] + cum[:, -1]
+            t = v2[:, j] * z - self._total[j]          # >= 0: reuse, the slot where t falls
+            slot = np.minimum((cum <= t[:, None]).sum(axis=1), j - 1)
+            chosen[:, j] = np.where(t >= 0, prev[rows, slot], fresh)
+        np.put_along_axis(s, chosen, True, axis=1)
+        return s
+
+    def log_density(self, s: np.ndarray) -> np.ndarray:
+        """The exact marginal log-density of the draws at ``s``: ``log q_base(s)`` plus the log of
+        the sum over the witness tuples ``t`` drawn from the atoms on in ``s`` of their
+        probability times ``Π_{a ∈ t} 1/q_a``; ``-inf`` where no tuple exists or more than
+        :data:`MAX_TUPLES` do (there the component claims no density: the mixture's other
+        components cover those rows, and a witness draw there gets weight 0)."""
+        out = np.full(len(s), -math.inf)
+        live = self.score > 0
+        pats, inv = np.unique(s, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        x = len(self.objects)
+        for k, on in enumerate(pats):
+            idx = np.flatnonzero(on)
+            cand = [np.flatnonzero(live[j, idx]) for j in range(x)]       # local indices
+            if math.prod(len(c) for c in cand) == 0 or math.prod(len(c) for c in cand) > MAX_TUPLES:
+                continue
+            tup = np.array(np.meshgrid(*cand, indexing="ij")).reshape(x, -1).T    # (T, X)
+            sc, de = self.score[:, idx], self._delta[idx]
+            used = np.zeros((len(tup), len(idx)), dtype=bool)
+            lp = np.zeros(len(tup))
+            for j in range(x):
+                a = tup[:, j]
+                z = self._total[j] + (used * (sc[j] * de)[None, :]).sum(axis=1)
+                lp += np.log(sc[j, a] * (1.0 + de[a] * used[np.arange(len(tup)), a])) - np.log(z)
+                used[np.arange(len(tup)), a] = True
+            out[inv == k] = float(np.logaddexp.reduce(lp + used @ self._log_rho[idx]))
+        return bern_logpmf(s, self.base) + out
+
+
+def mixture(components: list, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` draws from a mixture of ``(name, weight, log-odds (g,) or Witness)`` components and
+    the mixture's log-density at each (``+inf`` for a witness draw where that component claims
+    none: its importance weight ``P(s) / density`` is 0; module docstring)."""
+    wts = np.array([c[1] for c in components], float)
+    wts = wts / wts.sum()
+    which = rng.choice(len(components), size=n, p=wts)
+    specs = [c[2] for c in components]
+    g = len(specs[0].base if isinstance(specs[0], Witness) else specs[0])
+    u = rng.random((n, g))
+    s = np.zeros((n, g), dtype=bool)
+    for c, spec in enumerate(specs):
+        idx = np.flatnonzero(which == c)
+        if isinstance(spec, Witness):
+            s[idx] = spec.draw(u[idx], rng)
+        else:
+            s[idx] = u[idx] < np.exp(log_sigmoid(spec))[None, :]
+    dens = np.stack([math.log(w) + (spec.log_density(s) if isinstance(spec, Witness) else bern_logpmf(s, spec))
+                     for w, spec in zip(wts, specs)])
+    logq = np.logaddexp.reduce(dens, axis=0)
+    own = dens[which, np.arange(n)]
+    return s, np.where(np.isneginf(own), math.inf, logq)
+
+
+def mean_field(t, iters: int = 12) -> np.ndarray | None:
+    """Log-odds of the damped mean-field fixed point of ``P(s) c(s)`` for a target ``t``
+    (:class:`gal_ppl.inference.mcsat.evidence._Target`: per-atom log-odds ``logit + log c(q,
+    s_a=1) − log c(q, s_a=0)`` with ``c`` at fractional ``q``), kept in ``[1e-6, 1 − 1e-6]``;
+    None when the exact per-atom flips would cost more than :data:`MAX_ELEMENTS`."""
+    g = len(t.atoms)
+    m = len(t.problem.object_ids)
+    per_row = float(m) ** (1 + t.plan.depth) * (2 ** len(t.plan.closed))
+    if 2 * g * per_row > MAX_ELEMENTS:
+        return None
+    q = t.prior().copy()
+    eye = np.eye(g, dtype=bool)
+    for _ in range(iters):
+        hi = np.where(eye, 1.0, q[None, :])
+        lo = np.where(eye, 0.0, q[None, :])
+        lc = t.log_c(np.concatenate([hi, lo])).numpy()
+        with np.errstate(invalid="ignore"):
+            delta = lc[:g] - lc[g:]
+        delta = np.where(np.isnan(delta), 0.0, np.clip(delta, -50, 50))
+        new = np.exp(log_sigmoid(t.lg + delta))
+        if np.abs(new - q).max() < 1e-4:
+            q = new
+            break
+        q = 0.5 * q + 0.5 * new
+    return logit_of(q, 1e-6)
+
+
+def _factors(ev, target: torch.Tensor, bits: torch.Tensor) -> np.ndarray:
+    """``P(φ(o) = G_o | s)`` (B, |O|) at rows ``bits`` (B, g) of the shared atoms (0/1 or
+    fractional), the closed formulas at their most favourable value for each object (a score,
+    not a probability, where the plan has closed formulas)."""
+    c = ev.c
+    b = bits.shape[0]
+    if c:
+        closed = ((torch.arange(2 ** c)[:, None] >> torch.arange(c)[None, :]) & 1).to(torch.float64)
+        bits = torch.cat([bits.repeat_interleave(2 ** c, 0), closed.repeat(b, 1)], dim=1)
+    with torch.no_grad():
+        _, pos, neg = ev.rows(bits, with_prior=False)
+    return torch.where(target[None, :], pos, neg).reshape(b, 2 ** c, -1).amax(dim=1).numpy()
+
+
+def witness_proposal(t, iters: int = 12) -> Witness | None:
+    """The witness component for target ``t`` (module docstring); None when no object needs a
+    witness, more than :data:`MAX_WITNESSES` do or the scoring rows cost more than
+    :data:`MAX_ELEMENTS`. Its base is the mean-field
+    fit of ``P(s)`` times the factors of the objects that need *no* witness (exact where those
+    factors are products over the atoms, as the unselected objects' of a positive ``∃`` are)."""
+    p = t.problem
+    ev = _Evaluator(t.plan, t.logits, t.rl, p.object_ids, p.classifiers, p.relations)
+    g, c = ev.g, ev.c
+    if not g or (2 * g + 1) * (2 ** c) * ev.per_row > MAX_ELEMENTS:
+        return None
+    eye = torch.eye(g, dtype=torch.float64)
+    f = _factors(ev, t.target, torch.cat([torch.zeros(1, g, dtype=torch.float64), eye]))
+    gain = np.clip(f[1:] - f[0][None, :], 0.0, None)                 # (g, |O|)
+    need = np.flatnonzero((f[0] < NEED) & (gain.max(axis=0) > 0))
+    if not need.size or need.size > MAX_WITNESSES:
+        return None
+    rest = np.setdiff1d(np.arange(f.shape[1]), need)
+    q = t.prior().copy()
+    base = t.lg
+    for _ in range(iters):          # mean field of P(s) Π_{o not in need} P(φ(o) = G_o | s)
+        qt = torch.as_tensor(q)[None, :].expand(g, g)
+        hi = _factors(ev, t.target, torch.where(eye > 0, 1.0, qt))[:, rest]
+        lo = _factors(ev, t.target, torch.where(eye > 0, 0.0, qt))[:, rest]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            delta = (np.log(hi) - np.log(lo)).sum(axis=1)
+        delta = np.where(np.isnan(delta), 0.0, np.clip(delta, -50, 50))
+        base = np.clip(t.lg + delta, -50, 50)
+        new = np.exp(log_sigmoid(base))
+        if np.abs(new - q).max() < 1e-6:
+            break
+        q = 0.5 * q + 0.5 * new
+    base = np.asarray(base, float)
+    score = (np.exp(log_sigmoid(base))[:, None] * gain[:, need]).T      # (X, g)
+    return Witness(base, need, score)

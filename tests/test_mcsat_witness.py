@@ -91,9 +91,9 @@ def test_the_estimate_with_witnesses_against_brute_force(seed):
 def test_lifted_false_at_50_objects_against_inclusion_exclusion():
     # issue 22 item 5: last round 0.082 after 26 s; the witness proposal reaches 0.02 in one round
     pytest.importorskip("mpmath")
+    p = _scene(50, 2)
     from mcsat_scale import reference
 
-    p = _scene(50, 2)
     ll, red = reference(p, 80)
     post = get_strategy("mcsat:lifted=false,max_rounds=1").posterior(p)
     d = post.diagnostics

@@ -57,10 +57,11 @@ import torch
 
 from gal_ppl.grounding.coupled_eval import conditional_log_likelihoods, form_log_likelihood, global_atoms
 from gal_ppl.inference.exact import ExactStrategy
-from gal_ppl.inference.mcsat.proposals import Witness, logit_of, mean_field, mixture, witness_proposal
+from gal_ppl.inference.mcsat.proposals import Witness, bern_logpmf, logit_of, mean_field, mixture, witness_proposal
 
 __all__ = ["FormEstimate", "estimate_form", "pareto_khat"]
 
+_ROUNDING = 1e-12             # the smallest relative s.e. reported (float64 sums of the weights)
 _MIN_ESS_FOR_SE = 10.0        # below this posterior ESS the relative s.e. is reported infinite
 
 
@@ -168,6 +169,41 @@ def _weights(t: _Target, s: np.ndarray, logq: np.ndarray):
     return lr, lc
 
 
+def _choose_weights(prior, others: list, alpha: float, lw0, lq0, dens0, notes: dict) -> list:
+    """The mixture's weights, chosen per problem from the pilot (``lw0``: its draws' log-weights
+    ``log P(s) c(s) − log q0(s)``, ``lq0``: ``log q0``, ``dens0``: every component's
+    log-density at them): among the prior's share ``alpha`` with the rest equal, and (with a
+    witness component) the witness alone or given half, the one whose importance ESS fraction
+    ``(E_{q0}[p/q0])² / E_{q0}[p² / (q q0)]`` (the pilot's estimate of ``E_q[(p/q)²]``) is largest."""
+    if not others:
+        return [("prior", 1.0, prior)]
+    names = ["prior"] + [nm for nm, _, _ in others]
+    n = len(names)
+    cands = {"equal": np.array([alpha] + [(1 - alpha) / (n - 1)] * (n - 1))}
+    if "witness" in names and n > 2:
+        wi = names.index("witness")
+        solo = np.zeros(n)
+        solo[0], solo[wi] = alpha, 1 - alpha
+        half = np.array([alpha] + [(1 - alpha) / (2 * (n - 2))] * (n - 1))
+        half[wi] = (1 - alpha) / 2
+        cands |= {"witness": solo, "witness-half": half}
+    best, pick = -math.inf, "equal"
+    ok = np.isfinite(lw0)
+    if ok.any() and len(cands) > 1:
+        for key, wv in cands.items():
+            with np.errstate(divide="ignore"):
+                lm = np.logaddexp.reduce(np.log(wv)[:, None] + dens0[:, ok], axis=0)
+            a = float(np.logaddexp.reduce(lw0[ok]))
+            b = float(np.logaddexp.reduce(2 * lw0[ok] + lq0[ok] - lm))
+            frac = math.exp(2 * a - math.log(len(lw0)) - b)
+            notes[f"pilot_ess_fraction_{key}"] = frac
+            if frac > best:
+                best, pick = frac, key
+    notes["weights"] = pick
+    wv = cands[pick]
+    return [(nm, float(w), q) for nm, w, q in zip(names, wv, [prior] + [q for _, _, q in others]) if w > 0]
+
+
 def estimate_form(problem, plan, num_samples: int, rng: np.random.Generator, proposal: str = "auto",
                   chain: tuple[np.ndarray, np.ndarray | None] | None = None, alpha: float = 0.1,
                   marginals: bool = True, batches: int = 64, witness: bool = True) -> FormEstimate:
@@ -202,18 +238,18 @@ def estimate_form(problem, plan, num_samples: int, rng: np.random.Generator, pro
             others.append(("chain", 1.0, chain_q))
         pilot_comps = [("prior", 1.0, prior)] + others
         n0 = max(200, num_samples // 4)
-        s0, lq0 = mixture(pilot_comps, n0, rng)
+        s0, lq0, dens0, _ = mixture(pilot_comps, n0, rng, details=True)
         lr0, lc0 = _weights(t, s0, lq0)
         lw0 = lr0 + lc0
         if np.isfinite(lw0).any():
             w0 = np.exp(lw0 - lw0.max())
             adapted = logit_of((w0[:, None] * s0).sum(0) / w0.sum(), 0.01)
             others.append(("adapted", 1.0, adapted))
+            dens0 = np.vstack([dens0, bern_logpmf(s0, adapted)[None, :]])
             notes["pilot_ess"] = float(w0.sum() ** 2 / (w0 ** 2).sum())
-        share = (1 - alpha) / max(len(others), 1)
-        comps = [("prior", alpha if others else 1.0, prior)] + [(nm, share, q) for nm, _, q in others]
+        comps = _choose_weights(prior, others, alpha, lw0, lq0, dens0, notes)
     name = "+".join(f"{c[0]}" for c in comps)
-    s, logq = mixture(comps, num_samples, rng)
+    s, logq, _, which = mixture(comps, num_samples, rng, details=True)
     lr, lc = _weights(t, s, logq)
     hits = int(np.isfinite(lc).sum())
     if hits == 0:
@@ -225,7 +261,14 @@ def estimate_form(problem, plan, num_samples: int, rng: np.random.Generator, pro
     log_p = min(float(np.logaddexp.reduce(lw[np.isfinite(lw)])) - log_norm, 0.0)
     rbar = np.exp(lr - log_norm)
     u = np.where(np.isfinite(lc), np.exp(np.minimum(lc - log_p, 700)), 0.0)
-    rel_se = float(math.sqrt(float((rbar ** 2 * (u - 1) ** 2).sum())))
+    e = rbar * (u - 1)          # each draw's influence on the ratio (delta method)
+    for c in np.unique(which):  # stratified draws: the spread within each component's draws
+        at = which == c
+        if at.sum() >= 2:
+            e[at] -= e[at].mean()
+    # floored at the float64 rounding of the sums (a proposal can make every weight r c equal,
+    # the witness proposal nearly does: then the sampling error is below the rounding)
+    rel_se = max(float(math.sqrt(float((e ** 2).sum()))), _ROUNDING)
     top = float(np.max(lw))
     wt = np.exp(lw - top)
     wt = np.where(np.isfinite(wt), wt, 0.0)

@@ -51,7 +51,7 @@ __all__ = ["Witness", "bern_logpmf", "log_sigmoid", "logit_of", "mean_field", "m
 #: the most elements (rows x per-row cost) a proposal's construction may evaluate
 MAX_ELEMENTS = 4e7
 #: the most witness tuples summed for a row's exact marginal density
-MAX_TUPLES = 4096
+MAX_TUPLES = 1024
 #: the most objects given a witness (past it the tuples of a row are too many to sum)
 MAX_WITNESSES = 6
 #: an object needs a witness when its factor with every shared atom off is below this
@@ -78,45 +78,45 @@ def bern_logpmf(s: np.ndarray, logit: np.ndarray) -> np.ndarray:
 @dataclass
 class Witness:
     """The witness component (module docstring): base log-odds (g,), the objects that need a
-    witness (X,), in the order they choose, and their scores (X, g), ``q_a`` times the gain."""
+    witness (X,), in the order they choose, and their gains (X, g): how much turning atom ``a``
+    on alone raises the object's factor."""
 
     base: np.ndarray
     objects: np.ndarray
-    score: np.ndarray
+    gain: np.ndarray
 
     def __post_init__(self):
         self._log_rho = -log_sigmoid(self.base)              # log 1/q_a >= 0
-        self._delta = np.exp(-self.base)                     # 1/q_a - 1
-        self._total = self.score.sum(axis=1)                 # (X,)
-        self._cdf = np.cumsum(self.score / self._total[:, None], axis=1)
+        q, nq = np.exp(log_sigmoid(self.base)), np.exp(log_sigmoid(-self.base))
+        self._score = q[None, :] * self.gain                 # a new witness: q_a · gain
+        self._extra = nq[None, :] * self.gain                # reusing one costs no q_a: gain − score
+        self._total = self._score.sum(axis=1)                # (X,)
+
+    def _weights(self, j: int, used: np.ndarray) -> np.ndarray:
+        """Object ``j``'s unnormalised choice weights (B, g) given the atoms ``used`` (B, g)
+        chosen before it: ``gain`` for a used atom, ``q_a · gain`` for a new one, each times the
+        look-ahead ``Π_{k>j} Z_k(used ∪ {a})``, ``Z_k(F) = Σ_a score_ka + Σ_{a ∈ F} extra_ka``
+        (the later objects' total weight once ``a`` is on: a first choice that also witnesses
+        the later objects is preferred, as the target prefers it)."""
+        w = np.where(used, self.gain[j][None, :], self._score[j][None, :])
+        for k in range(j + 1, len(self.objects)):
+            zk = self._total[k] + (used * self._extra[k][None, :]).sum(axis=1)
+            w = w * (zk[:, None] + np.where(used, 0.0, self._extra[k][None, :]))
+        return w
 
     def draw(self, u: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Draws given uniforms ``u`` (n, g) for the base atoms: the objects choose their
-        witnesses in turn, an atom already chosen with weight ``score / q_a`` (it costs no
-        ``q_a`` again), a new one with weight ``score``."""
+        """Draws given uniforms ``u`` (n, g) for the base atoms: the base product, then the
+        objects choose their witnesses in turn (:meth:`_weights`) and those atoms are set on."""
         n, g = u.shape
-        x = len(self.objects)
         s = u < np.exp(log_sigmoid(self.base))[None, :]
-        v, v2 = rng.random((n, x)), rng.random((n, x))
-        chosen = np.empty((n, x), dtype=np.int64)
+        v = rng.random((n, len(self.objects)))
+        used = np.zeros((n, g), dtype=bool)
         rows = np.arange(n)
-        for j in range(x):
-            fresh = np.minimum(np.searchsorted(self._cdf[j], v[:, j], side="right"), g - 1)
-            if j == 0:
-                chosen[:, 0] = fresh
-                continue
-            prev = chosen[:, :j]
-            first = np.ones((n, j), dtype=bool)
-            for k in range(1, j):
-                first[:, k] = (prev[:, :k] != prev[:, k:k + 1]).all(axis=1)
-            wprev = self.score[j][prev] * self._delta[prev] * first          # (n, j)
-            cum = np.cumsum(wprev, axis=1)
-            z = self._total[j] + cum[:, -1]
-            t = v2[:, j] * z - self._total[j]          # >= 0: reuse, the slot where t falls
-            slot = np.minimum((cum <= t[:, None]).sum(axis=1), j - 1)
-            chosen[:, j] = np.where(t >= 0, prev[rows, slot], fresh)
-        np.put_along_axis(s, chosen, True, axis=1)
-        return s
+        for j in range(len(self.objects)):
+            cdf = np.cumsum(self._weights(j, used), axis=1)
+            a = np.minimum((cdf <= (v[:, j] * cdf[:, -1])[:, None]).sum(axis=1), g - 1)
+            used[rows, a] = True
+        return s | used
 
     def log_density(self, s: np.ndarray) -> np.ndarray:
         """The exact marginal log-density of the draws at ``s``: ``log q_base(s)`` plus the log of
@@ -125,35 +125,44 @@ class Witness:
         :data:`MAX_TUPLES` do (there the component claims no density: the mixture's other
         components cover those rows, and a witness draw there gets weight 0)."""
         out = np.full(len(s), -math.inf)
-        live = self.score > 0
+        live = self.gain > 0
         pats, inv = np.unique(s, axis=0, return_inverse=True)
         inv = inv.reshape(-1)
         x = len(self.objects)
         for k, on in enumerate(pats):
             idx = np.flatnonzero(on)
-            cand = [np.flatnonzero(live[j, idx]) for j in range(x)]       # local indices
-            if math.prod(len(c) for c in cand) == 0 or math.prod(len(c) for c in cand) > MAX_TUPLES:
+            cand = [idx[live[j, idx]] for j in range(x)]
+            count = math.prod(len(c) for c in cand)
+            if count == 0 or count > MAX_TUPLES:
                 continue
             tup = np.array(np.meshgrid(*cand, indexing="ij")).reshape(x, -1).T    # (T, X)
-            sc, de = self.score[:, idx], self._delta[idx]
-            used = np.zeros((len(tup), len(idx)), dtype=bool)
+            rows = np.arange(len(tup))
+            used = np.zeros((len(tup), len(on)), dtype=bool)
             lp = np.zeros(len(tup))
             for j in range(x):
-                a = tup[:, j]
-                z = self._total[j] + (used * (sc[j] * de)[None, :]).sum(axis=1)
-                lp += np.log(sc[j, a] * (1.0 + de[a] * used[np.arange(len(tup)), a])) - np.log(z)
-                used[np.arange(len(tup)), a] = True
-            out[inv == k] = float(np.logaddexp.reduce(lp + used @ self._log_rho[idx]))
+                w = self._weights(j, used)
+                lp += np.log(w[rows, tup[:, j]]) - np.log(w.sum(axis=1))
+                used[rows, tup[:, j]] = True
+            out[inv == k] = float(np.logaddexp.reduce(lp + used @ self._log_rho))
         return bern_logpmf(s, self.base) + out
 
 
-def mixture(components: list, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def mixture(components: list, n: int, rng: np.random.Generator, details: bool = False):
     """``n`` draws from a mixture of ``(name, weight, log-odds (g,) or Witness)`` components and
     the mixture's log-density at each (``+inf`` for a witness draw where that component claims
-    none: its importance weight ``P(s) / density`` is 0; module docstring)."""
+    none: its importance weight ``P(s) / density`` is 0; module docstring); with ``details``,
+    also every component's own log-density at the draws (C, n) and the component of each draw.
+    The draws are stratified (deterministic mixture sampling, Owen & Zhou 2000): ``n w_c`` of
+    them from component ``c``, in random order; with the balance-heuristic density every
+    weight's expectation is still exact, and the number of draws per component no longer adds
+    its binomial noise to the self-normalised ratio."""
     wts = np.array([c[1] for c in components], float)
     wts = wts / wts.sum()
     which = rng.choice(len(components), size=n, p=wts)
+    if len(components) > 1:     # stratified: n w_c draws from component c (largest remainder)
+        counts = np.floor(n * wts).astype(int)
+        counts[np.argsort(n * wts - counts)[::-1][: n - counts.sum()]] += 1
+        which = rng.permutation(np.repeat(np.arange(len(components)), counts))
     specs = [c[2] for c in components]
     g = len(specs[0].base if isinstance(specs[0], Witness) else specs[0])
     u = rng.random((n, g))
@@ -164,11 +173,11 @@ def mixture(components: list, n: int, rng: np.random.Generator) -> tuple[np.ndar
             s[idx] = spec.draw(u[idx], rng)
         else:
             s[idx] = u[idx] < np.exp(log_sigmoid(spec))[None, :]
-    dens = np.stack([math.log(w) + (spec.log_density(s) if isinstance(spec, Witness) else bern_logpmf(s, spec))
-                     for w, spec in zip(wts, specs)])
-    logq = np.logaddexp.reduce(dens, axis=0)
-    own = dens[which, np.arange(n)]
-    return s, np.where(np.isneginf(own), math.inf, logq)
+    dens = np.stack([spec.log_density(s) if isinstance(spec, Witness) else bern_logpmf(s, spec)
+                     for spec in specs])
+    logq = np.logaddexp.reduce(np.log(wts)[:, None] + dens, axis=0)
+    logq = np.where(np.isneginf(dens[which, np.arange(n)]), math.inf, logq)
+    return (s, logq, dens, which) if details else (s, logq)
 
 
 def mean_field(t, iters: int = 12) -> np.ndarray | None:
@@ -238,12 +247,13 @@ def witness_proposal(t, iters: int = 12) -> Witness | None:
         lo = _factors(ev, t.target, torch.where(eye > 0, 0.0, qt))[:, rest]
         with np.errstate(divide="ignore", invalid="ignore"):
             delta = (np.log(hi) - np.log(lo)).sum(axis=1)
-        delta = np.where(np.isnan(delta), 0.0, np.clip(delta, -50, 50))
-        base = np.clip(t.lg + delta, -50, 50)
+        # no clip at ±50: 100 unselected objects push an atom's log-odds past -50, and a
+        # clipped base makes the weights vary by e^13 (measured); ±700 keeps exp finite
+        delta = np.where(np.isnan(delta), 0.0, np.clip(delta, -700, 700))
+        base = np.clip(t.lg + delta, -700, 700)
         new = np.exp(log_sigmoid(base))
         if np.abs(new - q).max() < 1e-6:
             break
         q = 0.5 * q + 0.5 * new
     base = np.asarray(base, float)
-    score = (np.exp(log_sigmoid(base))[:, None] * gain[:, need]).T      # (X, g)
-    return Witness(base, need, score)
+    return Witness(base, need, gain[:, need].T.copy())

@@ -101,3 +101,12 @@ def test_lifted_false_at_50_objects_against_inclusion_exclusion():
     err = np.abs(post.w[:, 0].double().numpy() - red)
     assert err.max() <= 0.05 and (err <= 4 * d["w_se"][:, 0] + 1e-9).all()
     assert abs(float(post.log_likelihood) - ll) <= 4 * d["log_likelihood_se"]
+
+
+def test_the_witness_option():
+    p = _scene(8, 2)
+    on = get_strategy("mcsat:lifted=false,max_rounds=1").posterior(p).diagnostics
+    off = get_strategy("mcsat:lifted=false,witness=false,max_rounds=1").posterior(p).diagnostics
+    assert "witness" in on["evidence_proposal"][0] and "witness" not in off["evidence_proposal"][0]
+    with pytest.raises(Exception, match="witness"):
+        get_strategy("mcsat:witness=3")

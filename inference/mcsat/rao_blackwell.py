@@ -223,6 +223,25 @@ def _chain_marginals(strategy, problem: GroundingProblem, i: int):
     return (res.marginals[wv], res.marginals[rv] if nr else None), info
 
 
+class _ChainLog:
+    """The proposal chains run for the forms (:func:`_chain_marginals`): their max R-hat and
+    min ESS per form, and the SampleSAT failures in all (one place for the first round and
+    the later ones)."""
+
+    def __init__(self, n: int):
+        self.rhat = np.full(n, np.nan)
+        self.ess = np.full(n, np.nan)
+        self.failures = 0
+
+    def run(self, strategy, problem: GroundingProblem, i: int):
+        """Form ``i``'s chain marginals (None: no state satisfies its hard clauses), recorded."""
+        chain, info = _chain_marginals(strategy, problem, i)
+        if chain is not None:
+            self.rhat[i], self.ess[i] = info["rhat"], info["ess"]
+            self.failures += info["failures"]
+        return chain
+
+
 def per_form_posterior(strategy, problem: GroundingProblem):
     """:class:`~gal_ppl.inference.base.Posterior` by per-form estimates (module docstring).
 
@@ -236,12 +255,10 @@ def per_form_posterior(strategy, problem: GroundingProblem):
     nr = len(problem.relations)
     lp = problem.log_prior.detach().double().cpu().numpy()
     ests: list = [None] * n
-    rhat_i = np.full(n, np.nan)
-    ess_i = np.full(n, np.nan)
+    chain_log = _ChainLog(n)
     rounds = np.zeros(n, dtype=int)
     plans: list = [None] * n
     chains: list = [None] * n
-    failures = 0
     for i in range(n):
         if not np.isfinite(lp[i]):
             continue
@@ -258,14 +275,13 @@ def per_form_posterior(strategy, problem: GroundingProblem):
                 continue
         chain = None
         if strategy.proposal == "mcsat":
-            chain, info = _chain_marginals(strategy, problem, i)
+            chain = chain_log.run(strategy, problem, i)
             if chain is None:
                 ests[i] = _impossible()
                 continue
-            rhat_i[i], ess_i[i] = info["rhat"], info["ess"]
-            failures += info["failures"]
         est = estimate_form(sub, plan, strategy.likelihood_samples,
-                            np.random.default_rng([strategy.seed, i, 1]), strategy.proposal, chain)
+                            np.random.default_rng([strategy.seed, i, 1]), strategy.proposal, chain,
+                            witness=getattr(strategy, "witness", True))
         rounds[i] = 1
         ests[i] = est
         plans[i], chains[i] = plan, chain
@@ -288,16 +304,15 @@ def per_form_posterior(strategy, problem: GroundingProblem):
             if (strategy.proposal == "auto" and chain is None and not _form_ok(ests[i])
                     and (rnd >= 3 or _proposal_failed(ests[i]))
                     and strategy.chain_fallback and m <= _CHAIN_FALLBACK_OBJECTS):
-                chain, info = _chain_marginals(strategy, problem, i)
+                chain = chain_log.run(strategy, problem, i)
                 if chain is None:
                     ests[i] = _impossible()
                     continue
-                rhat_i[i], ess_i[i] = info["rhat"], info["ess"]
-                failures += info["failures"]
                 chains[i] = chain
             ests[i] = estimate_form(form_problem(problem, i), plans[i],
                                     strategy.likelihood_samples * 4 ** (rnd - 1),
-                                    np.random.default_rng([strategy.seed, i, rnd]), strategy.proposal, chain)
+                                    np.random.default_rng([strategy.seed, i, rnd]), strategy.proposal, chain,
+                                    witness=getattr(strategy, "witness", True))
             rounds[i] = rnd
     ll, ll_se, z, z_se, w, w_se, r, r_se = combine_forms(lp, ests, (m, k), (m, m, nr) if nr else None)
     if not math.isfinite(ll) and math.isfinite(ll_se):
@@ -326,12 +341,12 @@ def per_form_posterior(strategy, problem: GroundingProblem):
             "lifted_forms": sum(1 for e in ests if e is not None and e.proposal == "lifted (exact)"),
             "sampled_forms": sum(1 for e in ests if e is not None and e.proposal != "lifted (exact)"
                                  and not e.impossible and e.samples > 0),
-            "rhat_forms": rhat_i.copy(), "ess_forms": ess_i.copy(),
-            "rhat_max": float(np.nanmax(rhat_i)) if np.isfinite(rhat_i).any() else float("nan"),
-            "chain_ess_min": float(np.nanmin(ess_i)) if np.isfinite(ess_i).any() else float("nan"),
+            "rhat_forms": chain_log.rhat.copy(), "ess_forms": chain_log.ess.copy(),
+            "rhat_max": float(np.nanmax(chain_log.rhat)) if np.isfinite(chain_log.rhat).any() else float("nan"),
+            "chain_ess_min": float(np.nanmin(chain_log.ess)) if np.isfinite(chain_log.ess).any() else float("nan"),
             "importance_ess_min": float(min([e.ess for e in live], default=math.inf)),
             "ess_min": float(min([e.ess for e in live], default=math.inf)),
-            "samplesat_failures": failures, "converged": converged,
+            "samplesat_failures": chain_log.failures, "converged": converged,
             "convergence_rule": dict(CONVERGENCE), "wall_time_s": time.perf_counter() - t0}
     if not converged:
         diag["not_converged_reason"] = _reason(ests, forms_ok, ll_se, worst)

@@ -82,7 +82,9 @@ class MCSATStrategy(InferenceStrategy):
     :mod:`gal_ppl.inference.mcsat.rao_blackwell`); ``lifted`` (default true): on the per-form
     path, a form the exact planner answers within ``LIFTED_MAX_COST`` and a certified bound of
     1e-9 gets its ``P(G|z)`` and conditional marginals from that exact sum (Rao-Blackwellising
-    its shared atoms completely), the others are sampled; ``jump``: the form-jumping
+    its shared atoms completely), the others are sampled; ``witness`` (default true): under
+    ``proposal="auto"`` the sampled forms' mixture includes the witness proposal
+    (:mod:`gal_ppl.inference.mcsat.proposals`) where some object needs a witness; ``jump``: the form-jumping
     block move run after every MC-SAT step of :meth:`posterior` (``"posterior"``: proposals from
     the collapsed ``P(z|x,O,G)``, always accepted; ``"prior"``: proposals from ``P(z|x)`` with an
     MH test; ``"off"``: none; ``jump_block``: which ``w`` it redraws, ``"all"`` or ``"forms"``,
@@ -108,7 +110,7 @@ class MCSATStrategy(InferenceStrategy):
                  exact_max: int = 16, likelihood_samples: int = 2000, jump: str = "posterior",
                  jump_block: str = "all", rao_blackwell: str | bool = "auto",
                  max_rhat: float = 1.1, proposal: str = "auto", chain_fallback: bool = True,
-                 max_rounds: int = 3, lifted: bool = True, seed: int = 0):
+                 max_rounds: int = 3, lifted: bool = True, witness: bool = True, seed: int = 0):
         def bad(name, value, want):
             raise UnknownStrategy(f"mcsat option {name}={value!r}: expected {want}")
 
@@ -141,7 +143,9 @@ class MCSATStrategy(InferenceStrategy):
         self.chain_fallback, self.max_rounds = chain_fallback, max_rounds
         if not isinstance(lifted, bool):
             bad("lifted", lifted, "true or false")
-        self.lifted = lifted
+        if not isinstance(witness, bool):
+            bad("witness", witness, "true or false")
+        self.lifted, self.witness = lifted, witness
         if not isinstance(exact_components, bool):
             bad("exact_components", exact_components, "true or false")
         self.rao_blackwell, self.max_rhat, self.proposal = rao_blackwell, max_rhat, proposal
@@ -220,7 +224,8 @@ class MCSATStrategy(InferenceStrategy):
                 raise UnsupportedProblem(f"mcsat cannot handle logical form {i} ({z}): {exc}") from exc
             ests[i] = estimate_form(form_problem(problem, i), plan, self.likelihood_samples,
                                     np.random.default_rng([self.seed, i, 2]),
-                                    "prior" if self.proposal == "prior" else "auto", marginals=False)
+                                    "prior" if self.proposal == "prior" else "auto", marginals=False,
+                                    witness=self.witness)
         ll, se = combine_forms(lp, ests, (problem.num_objects, len(problem.classifiers)), None)[:2]
         self._unknown = [i for i, e in enumerate(ests)
                          if e is not None and not e.impossible and e.hits == 0]

@@ -41,8 +41,14 @@ def test_the_panel_shows_both_exact_methods_beside_mcsat_at_20_objects(client):
     assert [x["spec"] for x in r["results"]] == ["exact:method=condition", "exact:method=lifted", "mcsat",
                                                  "mcsat:lifted=false"]
     assert r["pointed"] == ["o0", "o1"] and r["reference"] == "exact:method=lifted"
-    # conditioning on 2^20 rows is refused, and the row says what it would cost
+    # conditioning on 2^20 rows is refused, and the row says what it would cost, as its own fields
     assert cond["status"] == "refused" and "costs" in cond["error"] and "20 objects" in cond["error"]
+    assert cond["refused"] and cond["method"] == "conditioning" and cond["cost"] == 2 ** 20 * 400
+    assert cond["cost"] > cond["max_cost"] and "conditioning on the shared atoms" in cond["rules"]
+    assert lifted["method"] == "lifted" and lifted["log_bound"] == 0 and 0 < lifted["cost"] <= lifted["max_cost"]
+    assert any("inclusion-exclusion" in rule for rule in lifted["rules"])
+    assert mc["method"] == "mcsat: lifted sum" and sampler["method"].startswith("mcsat: importance sampling")
+    assert "witness" in sampler["method"] and sampler["log_likelihood_se"] > 0
     # lifted is exact: against an independent 40-digit inclusion-exclusion
     assert lifted["status"] == "exact" and lifted["reference"] and "lifted" in lifted["plan"]
     ll_ref, red_ref = reference(panel_problem(20, 2, 0))

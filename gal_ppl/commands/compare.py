@@ -21,7 +21,10 @@ DESCRIPTION = (
     "Run several inference strategies on the same problems and compare them with a reference "
     "(exact by default; where exact is infeasible, a long MC-SAT run, and the table says so). "
     "Problems come from a dataset (MODEL DATA: every example with its pointing G) or from a "
-    "generated family (--family exists|relation|mixed|unary --objects N).")
+    "generated family (--family exists|relation|mixed|unary --objects N). --panel: the strategy "
+    "panel of gal serve, both exact methods beside MC-SAT on a relational scene (--objects, "
+    "default 20, --pointed, --seed), one table row per method: its answer, time, cost and bound, "
+    "or why it refused.")
 
 _LONG_MCSAT = "mcsat:proposal=prior,likelihood_samples=50000,seed=12345"
 
@@ -29,14 +32,21 @@ _LONG_MCSAT = "mcsat:proposal=prior,likelihood_samples=50000,seed=12345"
 def add_arguments(p):
     p.add_argument("model", metavar="MODEL", nargs="?", help="a model folder (with DATA)")
     p.add_argument("data", metavar="DATA", nargs="?", help="a dataset folder (with MODEL)")
-    p.add_argument("--inference", nargs="+", default=["exact", "mcsat:num_samples=300"],
-                   metavar="SPEC", help="strategies to compare, e.g. exact enum \"mcsat:num_samples=300\"")
+    p.add_argument("--inference", nargs="+", default=None, metavar="SPEC",
+                   help="strategies to compare, e.g. exact enum \"mcsat:num_samples=300\" (default: exact "
+                        "and mcsat:num_samples=300; with --panel: exact by conditioning and lifted, mcsat, "
+                        "mcsat:lifted=false)")
     p.add_argument("--reference", default="exact", metavar="SPEC",
                    help="the strategy errors are measured against (default exact; falls back to "
                         "a long MC-SAT run per problem where exact refuses)")
     p.add_argument("--family", choices=["unary", "exists", "relation", "mixed"],
                    help="generated problems instead of a dataset")
-    p.add_argument("--objects", type=positive_int, default=10, help="objects per generated problem")
+    p.add_argument("--objects", type=positive_int, default=None,
+                   help="objects per generated problem (default 10; 20 with --panel)")
+    p.add_argument("--panel", action="store_true",
+                   help="the strategy panel's relational scene: λx.∃y.left_of(x,y) ∧ color(y,red), "
+                        "G = the first --pointed objects")
+    p.add_argument("--pointed", type=positive_int, default=2, help="|G| of the --panel scene (default 2)")
     p.add_argument("--problems", type=positive_int, default=5,
                    help="how many problems (generated ones, or the first examples of DATA)")
     p.add_argument("--seed", type=nonneg_int, default=0, help="seed of the first generated problem")
@@ -72,9 +82,10 @@ def _problems(args):
     return out
 
 
-def compare_all(problems, specs, reference="exact"):
+def compare_all(problems, specs, reference="exact", keep_w=False):
     """Rows (dicts) of :func:`gal_ppl.experiments.compare.compare_strategies` for every problem,
-    with ``problem`` and ``reference_used`` added; where ``reference`` fails, a long MC-SAT run
+    with ``problem`` and ``reference_used`` added (the ``z``/``w`` marginals only with
+    ``keep_w``); where ``reference`` fails, a long MC-SAT run
     is the reference (``reference_used`` says which)."""
     from gal_ppl.experiments.compare import compare_strategies  # noqa: PLC0415  off gal --help's path
 
@@ -89,8 +100,9 @@ def compare_all(problems, specs, reference="exact"):
             res = compare_strategies(problem, specs, reference=used)
         for r in res:
             d = r.to_json()
-            d.pop("z", None)
-            d.pop("w", None)
+            if not keep_w:
+                d.pop("z", None)
+                d.pop("w", None)
             d.update(problem=pid, reference_used=used, objects=problem.num_objects)
             rows.append(d)
     return rows
@@ -159,18 +171,46 @@ def _plot(rows, specs, path):
 
 def run(args) -> int:
     set_threads()
-
-    specs = list(args.inference)
+    if args.panel:
+        return _panel(args)
+    if args.objects is None:
+        args.objects = 10
+    specs = list(args.inference or ["exact", "mcsat:num_samples=300"])
     inputs = [getattr(args, "model", None), getattr(args, "data", None)]
     # the picture's path is checked (and locked) before the strategies run
     with optional_out(args.plot, "picture", args, inputs=inputs):
         return _run(args, specs)
 
 
+def _panel(args) -> int:
+    """``--panel``: gal serve's strategy panel as a table (one row per method)."""
+    from gal_ppl.data.files import dumps_json  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.experiments.compare import method_lines  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.serve.strategy_panel import PANEL_SPECS, panel_problem, strategy_panel  # noqa: PLC0415  torch
+
+    if args.family or args.model or args.data or args.plot:
+        raise GalError("--panel makes its own scene: give no MODEL DATA, --family or --plot with it")
+    m = 20 if args.objects is None else args.objects
+    if args.pointed > m:
+        raise GalError(f"--pointed {args.pointed} is more than the scene's {m} objects")
+    specs = list(args.inference or PANEL_SPECS)
+    out = strategy_panel(m, args.pointed, args.seed, specs=specs, full=True)
+    if args.json:
+        print(dumps_json({"format": "gal-ppl-compare-panel", **out}, indent=1))
+        return 0
+    p = panel_problem(m, args.pointed, args.seed)
+    print(f"{out['form']} over {m} objects, G = {{{', '.join(out['pointed'])}}} (seed {args.seed}); "
+          f"errors against {out['reference']}")
+    for line in method_lines(out["rows"], p.object_ids, p.classifiers):
+        print(line)
+    return 0
+
+
 def _run(args, specs) -> int:
     from gal_ppl.data.files import dumps_json  # noqa: PLC0415  off gal --help's path
 
-    rows = compare_all(_problems(args), specs, reference=args.reference)
+    problems = _problems(args)
+    rows = compare_all(problems, specs, reference=args.reference, keep_w=len(problems) == 1)
     summary = summarise(rows, specs)
     if args.plot:
         _plot(rows, specs, args.plot)
@@ -194,6 +234,13 @@ def _run(args, specs) -> int:
             print(f"    plan: {pl[:150]}")
         for f in s["failures"]:
             print(f"    failed: {f[:150]}")
+    if len(problems) == 1:       # one problem: a row per method, as the panel shows it
+        from gal_ppl.experiments.compare import method_lines  # noqa: PLC0415  off gal --help's path
+
+        pid, prob = problems[0]
+        print(f"\n{pid}, {prob.num_objects} objects, |G| = {int(prob.target.sum())}:")
+        for line in method_lines(rows, prob.object_ids, prob.classifiers):
+            print(line)
     if args.plot:
         print(f"plot: {args.plot}")
     return 0

@@ -22,7 +22,7 @@ from typing import Any
 
 import torch
 
-from gal_ppl.experiments.compare import compare_strategies
+from gal_ppl.experiments.compare import compare_strategies, plan_summary
 from gal_ppl.grounding import GroundingProblem
 from gal_ppl.grounding.families import generate_problem
 
@@ -43,25 +43,12 @@ def panel_problem(num_objects: int = 20, pointed: int = 2, seed: int = 0):
                             relations=p.relations, relation_logits=p.relation_logits)
 
 
-def _status(row: dict[str, Any]) -> str:
-    """``"exact"``, ``"bounded (log(upper/lower) ...)"``, ``"converged"``, ``"NOT converged: ..."``
-    or ``"refused"``."""
-    if row.get("error"):
-        return "refused"
-    d = row.get("diagnostics") or {}
-    if str(d.get("strategy", row.get("name", ""))).startswith("exact") or "log_bound" in d:
-        bound = float(d.get("log_bound") or 0.0)
-        return "exact" if bound == 0.0 else f"bounded (log(upper/lower) {bound:.2g})"
-    if d.get("converged"):
-        return "converged (estimate; every marginal promised within 0.05 and 4 s.e.)"
-    why = d.get("not_converged_reason") or d.get("auto_warning") or ""
-    return "NOT converged" + (f": {why}" if why else "")
-
-
 def _plan(row: dict[str, Any]) -> str:
     d = row.get("diagnostics") or {}
     if d.get("plan"):
         return str(d["plan"])
+    if row.get("plans"):     # a refusal: what the planner would have done
+        return plan_summary(row["plans"])
     if d.get("method") == "mcsat" or "proposal" in d:
         lifted, sampled = int(d.get("lifted_forms") or 0), int(d.get("sampled_forms") or 0)
         parts = []
@@ -75,11 +62,15 @@ def _plan(row: dict[str, Any]) -> str:
 
 
 def strategy_panel(num_objects: int = 20, pointed: int = 2, seed: int = 0,
-                   specs: Sequence[str] = PANEL_SPECS) -> dict[str, Any]:
+                   specs: Sequence[str] = PANEL_SPECS, full: bool = False) -> dict[str, Any]:
     """Every strategy of ``specs`` on :func:`panel_problem`, one JSON-safe row each (module
-    docstring): ``spec``, ``seconds``, ``status``, ``plan``, ``log_likelihood``,
-    ``top_witnesses`` (``[object, P(red)]``, most probable first), ``error_max`` against the
-    reference, ``error`` (the refusal) and the scalar diagnostics."""
+    docstring): ``spec``, ``method`` (as the planner names it: ``conditioning``, ``lifted``,
+    ``lifted-rows``, ...; or MC-SAT's), ``seconds``, ``status``, ``plan``, ``log_likelihood`` and
+    its ``log_likelihood_se`` (an estimate's), the planner's ``cost``, ``max_cost`` and
+    ``log_bound``, its ``rules``, ``top_witnesses`` (``[object, P(red)]``, most probable first),
+    ``error_max`` against the reference, ``refused`` and ``error`` (the refusal, with the cost
+    and plan filled in from the planner) and the scalar diagnostics. ``full``: also ``rows``,
+    :func:`~gal_ppl.experiments.compare.compare_strategies`' own rows."""
     problem = panel_problem(num_objects, pointed, seed)
     exacts = [s for s in specs if s.split(":", 1)[0].strip().lower() == "exact"]
     reference = "exact:method=lifted" if "exact:method=lifted" in specs or not exacts else exacts[0]
@@ -93,9 +84,17 @@ def strategy_panel(num_objects: int = 20, pointed: int = 2, seed: int = 0,
             red = [(ids[i], float(w[col])) for i, w in enumerate(r["w"])]
             top = [[o, p] for o, p in sorted(red, key=lambda t: -t[1])[:TOP]]
         ll = r.get("log_likelihood")
-        rows.append({"spec": r["spec"], "seconds": r.get("seconds"), "status": _status(r), "plan": _plan(r),
+        rows.append({"spec": r["spec"], "method": r.get("method"), "seconds": r.get("seconds"),
+                     "status": r.get("status"), "plan": _plan(r),
                      "log_likelihood": ll if isinstance(ll, float) and math.isfinite(ll) else None,
+                     "log_likelihood_se": r.get("log_likelihood_se"), "cost": r.get("cost"),
+                     "max_cost": r.get("max_cost"), "log_bound": r.get("log_bound"),
                      "top_witnesses": top, "error_max": r.get("error_max"), "reference": r.get("reference"),
-                     "error": r.get("error"), "diagnostics": r.get("diagnostics") or {}})
-    return {"form": PANEL_FORM, "num_objects": num_objects, "pointed": ids[:pointed], "seed": seed,
-            "reference": reference, "results": rows}
+                     "refused": r.get("refused"), "error": r.get("error"),
+                     "rules": [rule for f in r.get("plans") or [] for rule in f.get("rules") or []],
+                     "diagnostics": r.get("diagnostics") or {}})
+    out = {"form": PANEL_FORM, "num_objects": num_objects, "pointed": ids[:pointed], "seed": seed,
+           "reference": reference, "results": rows}
+    if full:        # also compare's own rows (the marginals included), for gal compare --panel
+        out["rows"] = results
+    return out

@@ -278,8 +278,10 @@ async function strategyPanel() {
     pointed: Number($("#panel-pointed").value), seed: Number($("#panel-seed").value), specs });
   $("#panel-form").textContent = `${r.form} over ${r.num_objects} objects, G = {${r.pointed.join(", ")}}; errors against ${r.reference}.`;
   $("#panel-table tbody").innerHTML = r.results.map((x) =>
-    `<tr data-spec="${esc(x.spec)}"><td>${esc(x.spec)}${x.reference ? " (reference)" : ""}</td><td>${fmt(x.seconds)}</td>` +
-    `<td>${esc(x.status)}</td><td>${esc(x.plan)}</td><td>${fmt(x.log_likelihood, 4)}</td>` +
+    `<tr data-spec="${esc(x.spec)}"><td>${esc(x.spec)}${x.reference ? " (reference)" : ""}</td>` +
+    `<td>${esc(x.method || "")}</td><td>${fmt(x.seconds)}</td>` +
+    `<td>${esc(x.status)}</td><td>${esc(x.plan)}</td><td>${x.cost == null ? (x.refused ? "inf" : "-") : Number(x.cost).toExponential(1)}</td>` +
+    `<td>${x.log_bound == null ? "-" : Number(x.log_bound).toExponential(1)}</td><td>${fmt(x.log_likelihood, 4)}</td><td>${fmt(x.log_likelihood_se, 2)}</td>` +
     `<td>${x.top_witnesses.map(([o, p]) => `${esc(o)} ${fmt(p, 3)}`).join(", ")}</td>` +
     `<td>${fmt(x.error_max, 4)}</td><td>${esc(x.error || "")}</td></tr>`).join("");
   say(`ran ${r.results.length} strategies on ${r.num_objects} objects`, "ok");

@@ -10,10 +10,13 @@ strategy and evaluated with mpmath at 40 digits:
     P(red_y, G) = Σ_{S ⊆ G} (-1)^{|S|} Π_y F_y(S) · r_y Π_{x ∈ S ∪ (O∖G)} (1 - l_xy) / F_y(S)
 
 (``r_y = P(red(y))``, ``l_xy = P(left_of(x, y))``, ``l_yy = 0``). For every MC-SAT variant and a
-ladder of sample sizes it prints the wall time, ``log P̂(G)`` against the exact one, the largest
+ladder of sample sizes it prints the wall and process CPU time, ``log P̂(G)`` against the exact one, the largest
 error of the ``red`` marginals, ``converged`` and the time at which the error first reaches
-``<= 0.02`` ("time to 0.02"). Also the case "every object in G" (no small expansion: only
-``log P̂ <= 0`` is checked, the exact value is not computed).
+``<= 0.02`` ("time to 0.02"). The variants: the default (``lifted=true``: a safe form is the exact
+sum inside MC-SAT), the sampler alone (``lifted=false``, its own rounds), and one round at a ladder of
+``likelihood_samples`` for ``proposal=auto`` (with the witness proposal), ``auto`` with
+``witness=false`` (last round's mixture), ``prior`` and ``mcsat``. Also the case "every object in
+G" (no small expansion: only ``log P̂ <= 0`` is checked, the exact value is not computed).
 
     .venv/bin/python benchmarks/mcsat_scale.py                    # 20, 50, 100 objects
     .venv/bin/python benchmarks/mcsat_scale.py --objects 50 --pointed 2
@@ -59,6 +62,12 @@ def reference(problem, digits: int = 80):
     return float(mpmath.log(total)), np.array([float(v / total) for v in red])
 
 
+def load() -> str:
+    import os
+
+    return "load average %.1f %.1f %.1f" % os.getloadavg() + f" on {os.cpu_count()} cores"
+
+
 def scene(m: int, pointed: int | None, seed: int):
     from gal_ppl.grounding import GroundingProblem
     from gal_ppl.grounding.families import generate_problem
@@ -72,9 +81,11 @@ def scene(m: int, pointed: int | None, seed: int):
 VARIANTS = [   # (label, spec template, ladder of likelihood_samples)
     ("exact:method=lifted", "exact:method=lifted", [None]),      # the baseline, same run
     ("mcsat (default)", "mcsat:seed={seed}", [None]),            # lifted=true: safe forms exact
-    ("mcsat lifted=false", "mcsat:lifted=false,seed={seed}", [None]),   # the sampler alone
+    ("mcsat lifted=false", "mcsat:lifted=false,seed={seed}", [None]),   # the sampler alone, its rounds
     ("mcsat proposal=auto", "mcsat:lifted=false,likelihood_samples={n},max_rounds=1,seed={seed}",
-     [250, 1000, 4000, 16000]),
+     [250, 500, 1000, 2000, 4000, 16000]),                       # with the witness proposal
+    ("mcsat auto witness=false", "mcsat:lifted=false,witness=false,likelihood_samples={n},max_rounds=1,"
+                                 "seed={seed}", [250, 1000, 4000, 16000]),   # last round's mixture
     ("mcsat proposal=prior", "mcsat:lifted=false,proposal=prior,likelihood_samples={n},max_rounds=1,seed={seed}",
      [250, 1000, 4000, 16000]),
     ("mcsat proposal=mcsat", "mcsat:lifted=false,proposal=mcsat,num_samples=200,likelihood_samples={n},"
@@ -94,7 +105,8 @@ def run(m: int, pointed: int | None, seed: int, budget: float) -> None:
     else:
         ll_ref, red_ref = None, None
         print(f"\n{m} objects, every object in G (no exact value; log P(G) <= 0 is checked)")
-    print(f"  {'variant':24s} {'n x rnd':>7s} {'seconds':>8s} {'log P̂(G)':>10s} {'s.e.':>7s} "
+    print(f"  ({load()})")
+    print(f"  {'variant':24s} {'n x rnd':>7s} {'seconds':>8s} {'cpu s':>7s} {'log P̂(G)':>10s} {'s.e.':>7s} "
           f"{'err log P':>9s} {'w err max':>9s} {'conv':>5s}")
     for label, spec, ladder in VARIANTS:
         reached = None
@@ -104,15 +116,15 @@ def run(m: int, pointed: int | None, seed: int, budget: float) -> None:
                       f"(issue 22 measured 525 s at 50)")
                 break
             s = get_strategy(spec.format(n=n, seed=seed))
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             post = s.posterior(p)
-            dt = time.perf_counter() - t0
+            dt, dc = time.perf_counter() - t0, time.process_time() - c0
             d = post.diagnostics
             ll = float(post.log_likelihood)
             err_ll = "-" if ll_ref is None else f"{ll - ll_ref:9.4f}"
             err_w = "-" if red_ref is None else float(np.abs(post.w[:, 0].numpy() - red_ref).max())
             if isinstance(err_w, float) and err_w <= 0.02 and reached is None:
-                reached = dt
+                reached = (dt, dc)
             conv = str(d.get("converged", "exact"))
             if d.get("converged") and red_ref is not None:    # the promise of docs/mcsat.md, on w and log P
                 e = np.abs(post.w[:, 0].numpy() - red_ref)
@@ -120,18 +132,18 @@ def run(m: int, pointed: int | None, seed: int, budget: float) -> None:
                         and abs(ll - ll_ref) <= 4 * d["log_likelihood_se"] + 1e-9)
                 conv = "True (kept)" if kept else "True (FALSE CLAIM)"
             if "rounds" not in d:       # the exact baseline
-                print(f"  {label:24s} {'-':>7s} {dt:8.3f} {ll:10.4f} {'0':>7s} {err_ll:>9s} "
+                print(f"  {label:24s} {'-':>7s} {dt:8.3f} {dc:7.3f} {ll:10.4f} {'0':>7s} {err_ll:>9s} "
                       f"{err_w if isinstance(err_w, str) else f'{err_w:9.4f}':>9s}  exact ({d.get('method')})")
                 continue
             n_used = f"{n if n else d['likelihood_samples']}x{int(np.max(d['rounds']))}"
-            print(f"  {label:24s} {n_used:>7s} {dt:8.3f} {ll:10.4f} {d['log_likelihood_se']:7.3g} "
+            print(f"  {label:24s} {n_used:>7s} {dt:8.3f} {dc:7.3f} {ll:10.4f} {d['log_likelihood_se']:7.3g} "
                   f"{err_ll:>9s} {err_w if isinstance(err_w, str) else f'{err_w:9.4f}':>9s} "
                   f"{conv:>5s}" + ("" if ll <= 0 else "  LOG P > 0"))
             if dt > budget:
                 break
         if red_ref is not None and (not label.endswith("mcsat") or m <= 20):
             print(f"  {'':24s} time to w error <= 0.02: "
-                  + ("not reached" if reached is None else f"{reached:.3f} s"))
+                  + ("not reached" if reached is None else f"{reached[0]:.3f} s wall, {reached[1]:.3f} s CPU"))
 
 
 def beams(first: int, count: int, spec: str) -> None:

@@ -12,11 +12,13 @@ strategy and evaluated with mpmath at 40 digits:
 (``r_y = P(red(y))``, ``l_xy = P(left_of(x, y))``, ``l_yy = 0``). For every MC-SAT variant and a
 ladder of sample sizes it prints the wall and process CPU time, ``log P̂(G)`` against the exact one, the largest
 error of the ``red`` marginals, ``converged`` and the time at which the error first reaches
-``<= 0.02`` ("time to 0.02"). The variants: the default (``lifted=true``: a safe form is the exact
-sum inside MC-SAT), the sampler alone (``lifted=false``, its own rounds), and one round at a ladder of
-``likelihood_samples`` for ``proposal=auto`` (with the witness proposal), ``auto`` with
-``witness=false`` (last round's mixture), ``prior`` and ``mcsat``. Also the case "every object in
-G" (no small expansion: only ``log P̂ <= 0`` is checked, the exact value is not computed).
+``<= 0.02`` ("time to 0.02"; a ladder's error is not monotone in the draws, so also the first
+size from which every larger one stays ``<= 0.02``). The variants: the default (``lifted=true``:
+a safe form is the exact sum inside MC-SAT), the sampler alone (``lifted=false``, its own
+rounds), and one round at a ladder of ``likelihood_samples`` for ``proposal=auto`` (with the
+witness proposal), ``auto`` with ``witness=false`` (last round's mixture), ``prior`` and
+``mcsat``. Also the case "every object in G" (no small expansion: only ``log P̂ <= 0`` is
+checked, the exact value is not computed).
 
     .venv/bin/python benchmarks/mcsat_scale.py                    # 20, 50, 100 objects
     .venv/bin/python benchmarks/mcsat_scale.py --objects 50 --pointed 2
@@ -110,6 +112,7 @@ def run(m: int, pointed: int | None, seed: int, budget: float) -> None:
           f"{'err log P':>9s} {'w err max':>9s} {'conv':>5s}")
     for label, spec, ladder in VARIANTS:
         reached = None
+        errs = []       # (n, w error, wall, cpu) along the ladder
         for n in ladder:
             if label.endswith("mcsat") and m > 20:
                 print(f"  {label:24s} {'-':>7s}  skipped: MC-SAT chains over {m} objects take minutes "
@@ -125,6 +128,8 @@ def run(m: int, pointed: int | None, seed: int, budget: float) -> None:
             err_w = "-" if red_ref is None else float(np.abs(post.w[:, 0].numpy() - red_ref).max())
             if isinstance(err_w, float) and err_w <= 0.02 and reached is None:
                 reached = (dt, dc)
+            if isinstance(err_w, float):
+                errs.append((n, err_w, dt, dc))
             conv = str(d.get("converged", "exact"))
             if d.get("converged") and red_ref is not None:    # the promise of docs/mcsat.md, on w and log P
                 e = np.abs(post.w[:, 0].numpy() - red_ref)
@@ -142,8 +147,12 @@ def run(m: int, pointed: int | None, seed: int, budget: float) -> None:
             if dt > budget:
                 break
         if red_ref is not None and (not label.endswith("mcsat") or m <= 20):
+            stays = next((e for k, e in enumerate(errs) if all(x[1] <= 0.02 for x in errs[k:])), None)
             print(f"  {'':24s} time to w error <= 0.02: "
-                  + ("not reached" if reached is None else f"{reached[0]:.3f} s wall, {reached[1]:.3f} s CPU"))
+                  + ("not reached" if reached is None else f"{reached[0]:.3f} s wall, {reached[1]:.3f} s CPU")
+                  + ("" if stays is None or len(errs) < 2 else
+                     f"; <= 0.02 at every larger size of the ladder from {stays[0]} draws "
+                     f"({stays[2]:.3f} s wall, {stays[3]:.3f} s CPU)"))
 
 
 def beams(first: int, count: int, spec: str) -> None:

@@ -96,7 +96,7 @@ VARIANTS = [   # (label, spec template, ladder of likelihood_samples)
 
 
 def run(m: int, pointed: int | None, seed: int, budget: float) -> None:
-    from gal_ppl.inference import get_strategy
+    from gal_ppl.inference import UnsupportedProblem, get_strategy
 
     p = scene(m, pointed, seed)
     if pointed is not None:
@@ -120,7 +120,11 @@ def run(m: int, pointed: int | None, seed: int, budget: float) -> None:
                 break
             s = get_strategy(spec.format(n=n, seed=seed))
             t0, c0 = time.perf_counter(), time.process_time()
-            post = s.posterior(p)
+            try:
+                post = s.posterior(p)
+            except UnsupportedProblem as exc:      # exact where |G| is large: a row saying so
+                print(f"  {label:24s} {'-':>7s}  refused: {str(exc)[:160]}")
+                break
             dt, dc = time.perf_counter() - t0, time.process_time() - c0
             d = post.diagnostics
             ll = float(post.log_likelihood)

@@ -8,30 +8,33 @@ the complement class). The components:
 - the prior ``P(s)`` (the atoms' own logits);
 - :func:`mean_field`: the damped mean-field fit of ``P(s) c(s)``;
 - :class:`Witness`, the **witness proposal** (issue 22, item 5). Given the pointing evidence,
-  an object ``x`` whose factor ``P(φ(x) = G_x | s)`` is small with every shared atom off and
-  grows when one atom ``a`` is on (a selected object of ``∃y.ψ(x,y)``; an unselected one of a
-  negated ``∃``) needs a witness. For each such ``x`` the proposal draws a witness atom ``a_x``
-  with probability ``π_xa ∝ q_a · (P(φ(x) = G_x | e_a) − P(φ(x) = G_x | 0))`` (``q`` the base
-  product's marginal, ``e_a`` the row with only ``a`` on: for ``ψ = left_of(x,y) ∧ red(y)``
-  this is ``P(red(y)) · P(left_of(x,y))``, ``P(ψ(x,y))``), draws the other atoms from the base
-  product (the mean-field fit) and sets every ``s_{a_x}`` to 1. So its draws reproduce ``G``.
+  an object ``x`` whose factor ``P(φ(x) = G_x | s)`` is below 1/2 with every shared atom off
+  and grows when one atom ``a`` is on (a selected object of ``∃y.ψ(x,y)``; an unselected one of
+  a negated ``∃``) needs a witness; its gain ``γ_xa = P(φ(x) = G_x | e_a) − P(φ(x) = G_x | 0)``
+  (``e_a``: only ``a`` on; for ``ψ = left_of(x,y) ∧ red(y)``, ``P(left_of(x,y))``). The base
+  product ``q`` is the mean-field fit of ``P(s)`` times the factors of the objects that need no
+  witness (exact where those factors are products over the atoms, as the unselected objects' of
+  a positive ``∃`` are). The objects choose in turn: object ``j`` takes atom ``a`` with weight
+  ``q_a γ_ja`` if it is new (``P(ψ(x,y))`` under ``q``), ``γ_ja`` if an earlier object chose it
+  (it costs no ``q_a`` again), each times the look-ahead ``Π_{k>j} Z_k(F ∪ {a})`` (``Z_k``: the
+  later object's total weight once ``a`` is on), so a first choice that also witnesses the later
+  objects is preferred as the target prefers it. The chosen atoms are set on, the others drawn
+  from ``q``: every draw reproduces ``G``.
 
-The witness component's marginal density over ``s`` is a sum over witness tuples
-(``|O|^{|X|}`` terms). The importance weight is instead taken on the extended space of
-``(s, component, witness tuple)`` (auxiliary-variable importance sampling: any conditional
-``λ(k | s)`` that sums to 1 over ``k`` keeps ``E_Q[r f(s)] = E_P[f(s)]``), with
-``λ(tuple | s) ∝ Π_x π_{x a_x} s_{a_x} / q_{a_x}`` (each ``x``'s witness chosen independently
-among the atoms on in ``s``) and ``λ(c | s) ∝ w_c q_c(s)`` for the product components.
-Then every draw's weight is ``P(s) / D(s)`` with
+The witness component's density at ``s`` is its exact marginal: ``q(s)`` times the sum, over the
+witness tuples drawn from the atoms on in ``s``, of the tuple's probability times
+``Π_{a ∈ tuple} 1/q_a``, summed per distinct state. Where more than :data:`MAX_TUPLES` tuples (or
+none) exist the component claims density 0: the mixture's density there is the other
+components' (the prior's share covers every state), and a witness draw that lands there gets
+importance weight 0. That keeps every weight's expectation exact (``E_Q[r f] = E_P[f]``: the
+component's density is the probability of its own draws, restricted to the states it claims),
+so the self-normalised ratio of :mod:`~gal_ppl.inference.mcsat.evidence` stays a weighted
+average of ``c(s) ∈ [0, 1]`` (``P̂ ≤ 1``) and its error estimates keep their meaning. Where no
+object needs a witness (e.g. ``∀``), more than :data:`MAX_WITNESSES` do, or the scoring rows cost
+too much, the component is left out (``None``).
 
-    D(s) = Σ_c w_c q_c(s) + w_W · q_base(s) · Π_x A_x(s),   A_x(s) = Σ_a π_xa s_a / q_a,
-
-times ``Π_x (1/q_{a_x}) / Π_{a ∈ {a_x}} (1/q_a)`` for a witness draw whose objects share a
-witness (1 otherwise). Each weight's expectation under the proposal is exact, so the
-self-normalised ratio of :mod:`~gal_ppl.inference.mcsat.evidence` stays a weighted average of
-``c(s) ∈ [0, 1]`` (``P̂ ≤ 1``) and its error estimates keep their meaning. Where the atoms are
-not coupled by the selected objects only (e.g. ``∀``), no object needs a witness and the
-component is left out (``None``).
+:func:`mixture` draws a fixed number from each component (stratified) and returns the
+balance-heuristic density ``Σ_c w_c q_c(s)``.
 """
 
 from __future__ import annotations

@@ -177,3 +177,65 @@ def test_a_dataset_records_its_segmentation_and_featurising_reads_it(toys2, tmp_
         with pytest.raises(DataError) as e:
             featurize_dataset(load_dataset(root), "fast", cache=False)
         assert e.value.field == field and e.value.path.endswith("dataset.json")
+
+
+def test_a_dataset_records_its_extractor_parameters(toys2, tmp_path):
+    """kinect-hard records ``{"fast": {"bins": true}}``; toys none, so its features are the
+    defaults' exactly; the record is read by featurize_dataset and its errors name the field."""
+    import shutil
+
+    from gal_ppl.errors import DataError
+    from gal_ppl.perception.features.fast import BIN_DIM, SHAPE_DIM, binned_extents
+    from gal_ppl.perception.pipeline import dataset_extractor
+    from gal_ppl.synth.benchmark import generator_config
+    from gal_ppl.synth.kinect_hard import FEATURES
+
+    assert "features" not in generator_config(2, 3, 7)
+    assert generator_config(2, 3, 7, "kinect-hard")["features"] == FEATURES
+    assert dataset_extractor("fast", generator_config(2, 3, 7)).bins is False
+    assert dataset_extractor("fast", generator_config(2, 3, 7, "kinect-hard")).bins is True
+    given = FastExtractor(knn=8)
+    assert dataset_extractor(given, generator_config(2, 3, 7, "kinect-hard")) is given  # an object wins
+    base = featurize_dataset(load_dataset(toys2), "fast", cache=False)
+    root = tmp_path / "binned"
+    shutil.copytree(toys2, root, ignore=shutil.ignore_patterns("features"))
+    meta = json.loads((root / "dataset.json").read_text())
+    meta["config"]["features"] = {"fast": {"bins": True}, "kdes": {}}
+    (root / "dataset.json").write_text(json.dumps(meta))
+    out = featurize_dataset(load_dataset(root), "fast")
+    assert out.config["perception"]["extractor"]["bins"] is True
+    for sid, scene in out.scenes.items():
+        for o, b in zip(scene.objects, base.scenes[sid].objects, strict=True):
+            x = o.features["shape"]
+            assert x.shape == (SHAPE_DIM + BIN_DIM,) and b.features["shape"].shape == (SHAPE_DIM,)
+            assert np.array_equal(x[:SHAPE_DIM], b.features["shape"])      # the old part unchanged
+            assert np.allclose(x[SHAPE_DIM:].reshape(5, 8).sum(axis=1), 1.0)  # five soft one-hots
+            assert np.array_equal(x[SHAPE_DIM:], binned_extents(b.features["shape"]))
+            assert np.array_equal(o.features["color"], b.features["color"])
+    key = json.loads((root / "features" / "fast.json").read_text())["key"]["extractor"]
+    assert key["bins"] is True   # the cache is keyed by it
+    for bad, field in (({"fast": {"bins": 1}}, "config.features.fast.bins"),
+                       ({"fast": {"binz": True}}, "config.features.fast.binz"),
+                       ({"fast": [1]}, "config.features.fast"),
+                       (["fast"], "config.features")):
+        meta["config"]["features"] = bad
+        (root / "dataset.json").write_text(json.dumps(meta))
+        with pytest.raises(DataError) as e:
+            featurize_dataset(load_dataset(root), "fast", cache=False)
+        assert e.value.field == field and e.value.path.endswith("dataset.json")
+
+
+def test_binned_extents_by_hand():
+    from gal_ppl.perception.features.fast import BIN_RANGES, binned_extents
+
+    shape = np.zeros(102)
+    shape[0], shape[1] = 10 * 0.02, 10 * 0.11            # height at its range's low end, major at its high end
+    lo, hi = BIN_RANGES[0]
+    shape[3] = np.exp(lo + (hi - lo) * (2.5 / 8))         # the centre of the third bin
+    shape[4] = np.exp(sum(BIN_RANGES[1]) / 2)             # between the 4th and 5th bin centres
+    shape[5] = 100.0                                      # clipped to 5, beyond the range: the last bin
+    b = binned_extents(shape).reshape(5, 8)
+    assert np.allclose(b[0], np.eye(8)[2])
+    assert np.allclose(b[1], 0.5 * (np.eye(8)[3] + np.eye(8)[4]))
+    assert np.allclose(b[2], np.eye(8)[7])
+    assert np.allclose(b[3], np.eye(8)[0]) and np.allclose(b[4], np.eye(8)[7])

@@ -23,7 +23,10 @@ atomically, read with ``allow_pickle=False``; the cache is ignored when the extr
 configuration, the segmentation parameters or a scene's frame files change. The segmentation
 is the dataset's (``config["segmentation"]``, :meth:`SegmentParams.from_config
 <gal_ppl.perception.segment.SegmentParams.from_config>`: ``kinect-hard`` records its own,
-``toys`` none, so the defaults) unless the caller passes one.
+``toys`` none, so the defaults) unless the caller passes one. So are the extractor's
+parameters when the extractor is named: ``config["features"]`` maps an extractor name to the
+parameters that differ from its defaults (:func:`dataset_extractor`; ``kinect-hard`` records
+``{"fast": {"bins": true}}``, ``toys`` none).
 
 Every featurised scene also carries the *pair features* of every ordered pair of its segments
 (``scene.pair_features["relation"]``, ``(|O|, |O|, D)``, see
@@ -107,6 +110,37 @@ def scene_from_cloud(path: str | Path, scene_id: str | None = None) -> Scene:
     path = Path(path)
     read_cloud(path)  # validate now, with a clear error
     return Scene(id=scene_id or path.stem, objects=[], cloud_path=path)
+
+
+def dataset_extractor(extractor: str | FeatureExtractor, config: dict | None,
+                      path: str | None = None) -> FeatureExtractor:
+    """The extractor a dataset featurises with: an extractor object as given; a name, built
+    with the parameters the dataset records for it in ``config["features"][name]`` (the
+    defaults where there is none). A record that is not an object, or names a parameter the
+    extractor does not have, is a :class:`DataError` naming ``config.features.<name>``."""
+    ext = get_extractor(extractor)
+    if not isinstance(extractor, str):
+        return ext
+    doc = (config or {}).get("features")
+    if doc is None:
+        return ext
+    if not isinstance(doc, dict):
+        raise DataError(f"expected an object of extractor name -> parameters, got {type(doc).__name__}",
+                        path=path, field="config.features")
+    params = doc.get(extractor)
+    if params is None:
+        return ext
+    where = f"config.features.{extractor}"
+    if not isinstance(params, dict):
+        raise DataError(f"expected an object of parameters, got {type(params).__name__}", path=path, field=where)
+    known = ext.get_params(deep=False)
+    for k, v in params.items():
+        if k not in known:
+            raise DataError(f"unknown parameter of the {extractor!r} extractor (known: {', '.join(known)})",
+                            path=path, field=f"{where}.{k}")
+        if type(v) is not type(known[k]) and not (isinstance(known[k], float) and type(v) is int):
+            raise DataError(f"expected {type(known[k]).__name__}, got {v!r}", path=path, field=f"{where}.{k}")
+    return type(ext)(**{**known, **params})
 
 
 def scene_segment_params(path: str | Path) -> SegmentParams:
@@ -301,10 +335,11 @@ def featurize_dataset(ds: Dataset, extractor: str | FeatureExtractor = DEFAULT_E
     refer to them (see the module docstring; ``keep_lost``: keep the examples whose target
     object was lost, scoring it as missed). ``progress`` shows a tqdm bar. ``params`` default to
     the dataset's own, ``config["segmentation"]`` of its ``dataset.json``
-    (:meth:`SegmentParams.from_config`)."""
-    ext = get_extractor(extractor)
+    (:meth:`SegmentParams.from_config`); a named extractor takes the dataset's parameters for
+    it (:func:`dataset_extractor`)."""
+    meta = None if ds.root is None else Path(ds.root) / "dataset.json"
+    ext = dataset_extractor(extractor, ds.config, None if meta is None else str(meta))
     if params is None:
-        meta = None if ds.root is None else Path(ds.root) / "dataset.json"
         params = SegmentParams.from_config(ds.config, None if meta is None else str(meta))
     key = {"extractor": ext.config(), "segmentation": params.to_json(),
            "pair_features": list(PAIR_FEATURES)}

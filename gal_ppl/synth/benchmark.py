@@ -69,7 +69,8 @@ def generator_config(scenes: int, seed: int, examples_per_scene: int, benchmark:
         raise GalError(f"unknown benchmark {benchmark!r}; known: {list(BENCHMARKS)}")
     if benchmark == "kinect-hard":
         return {**generator_config(scenes, seed, examples_per_scene), "kinect_hard": kinect_hard.config(),
-                "segmentation": dict(kinect_hard.SEGMENTATION)}
+                "segmentation": dict(kinect_hard.SEGMENTATION),
+                "features": {k: dict(v) for k, v in kinect_hard.FEATURES.items()}}
     if benchmark == "toys-counting":
         from gal_ppl.synth import counting  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
 

@@ -42,6 +42,7 @@ from gal_ppl.synth.shapes import Mesh, cylinder
 
 __all__ = [
     "CLUTTER_OVERLAP",
+    "FEATURES",
     "NAME",
     "NEAR",
     "P_NEAR",
@@ -62,6 +63,12 @@ NAME = "kinect-hard"
 #: other split (step 5 of :mod:`gal_ppl.perception.segment`). Measured in docs/experiments.md
 #: (2026-12-22; a variant losing half as many objects left Joint F1 where it was).
 SEGMENTATION = {"min_points": 150, "colour_split": 0.6}
+#: the feature extractors' parameters, recorded as ``config["features"]`` in ``dataset.json``
+#: (:func:`gal_ppl.perception.pipeline.dataset_extractor`; ``toys`` records none): the ``fast``
+#: shape channel with its extents and ratios binned, so that a linear classifier can pick the
+#: arch's band of height / width between the brick's and the cube's (measured in
+#: docs/experiments.md, "2026-12-22, kinect").
+FEATURES = {"fast": {"bins": True}}
 CLUTTER_OVERLAP = 0.012  # metres the footprint circles may overlap (a negative gap)
 P_SMALL = 0.2
 SMALL_SCALE = (0.5, 0.7)

@@ -14,6 +14,16 @@ Shape channel (102 dims), from the 3-D points in the frame of the support plane:
   descriptor (33 bins) on a voxel-downsampled copy (Rusu et al. 2009), and a height profile
   (8 bins of height / object height) with 4 x 4 occupancy grids of the two side views
   (major or minor horizontal axis against relative height).
+
+With ``bins`` (off by default; ``kinect-hard`` turns it on in its ``dataset.json``, see
+:func:`gal_ppl.perception.pipeline.dataset_extractor`) the shape channel also carries the
+three extent ratios and the height and major extent *binned* (``BIN_DIM`` = 40 more dims):
+each value (the ratios as logarithms) spread over 8 bins by linear interpolation between the
+bin centres. A logistic-regression classifier is linear in its features, so on the raw ratio
+it can only say "the taller the more likely"; an arch (height / width 0.55-0.75) lies
+*between* a brick (about 0.5) and a cube (about 1), a band that only the bins let one
+classifier select. Measured on ``kinect-hard`` (docs/experiments.md, 2026-12-22, kinect):
+supervised arch balanced accuracy 70% -> 91%, top-1 shape accuracy 88% -> 93%.
 """
 
 from __future__ import annotations
@@ -33,6 +43,13 @@ from gal_ppl.perception.segment import convex_hull_2d, extreme_points_2d
 
 COLOR_DIM = 6 + 36 + 12 + 4 + 6
 SHAPE_DIM = 3 + 3 + 3 + 2 + 8 + 8 + 33 + 2 + 8 + 32
+#: the binned extents and ratios of ``bins=True``: (minor / major, height / major, height /
+#: minor) as logarithms, height, major extent; 8 bins each
+BIN_DIM = 5 * 8
+#: bin ranges: the ratios' logarithms, then height and major extent in metres (the toy blocks
+#: are 3.5 to 9 cm, shrunk to half by ``kinect-hard``'s small objects)
+BIN_RANGES = ((np.log(0.2), np.log(1.2)), (np.log(0.3), np.log(1.5)), (np.log(0.4), np.log(2.5)),
+              (0.02, 0.08), (0.03, 0.11))
 
 
 def _polygon_area(h: np.ndarray) -> float:
@@ -123,6 +140,14 @@ def shape_statistics(points: np.ndarray, plane: np.ndarray, voxel: float, knn: i
     return np.concatenate([extents * 10.0, ratios, eig, fill, hist_n, hist_c, fpfh, counts, prof, *views])
 
 
+def binned_extents(shape: np.ndarray, bins: int = 8) -> np.ndarray:
+    """The ``BIN_DIM`` binned values of a shape vector of :func:`shape_statistics` (extents x 10
+    at 0..2, ratios at 3..5): see the module docstring."""
+    vals = [*np.log(np.clip(shape[3:6], 0.05, 5.0)), shape[0] / 10.0, shape[1] / 10.0]
+    return np.concatenate([soft_histogram(np.array([v]), lo, hi, bins)
+                           for v, (lo, hi) in zip(vals, BIN_RANGES, strict=True)])
+
+
 class FastExtractor(FeatureExtractor):
     """CIELab colour histograms and geometric shape statistics (see the module docstring)."""
 
@@ -130,22 +155,32 @@ class FastExtractor(FeatureExtractor):
     version = 3
 
     def __init__(self, voxel: float = 0.005, knn: int = 16, fpfh_radius: float = 0.025,
-                 max_points: int = 1500, seed: int = 0):
+                 max_points: int = 1500, seed: int = 0, bins: bool = False):
         self.voxel = voxel
         self.knn = knn
         self.fpfh_radius = fpfh_radius
         self.max_points = max_points
         self.seed = seed
+        self.bins = bins
+
+    def config(self) -> dict:
+        """As :meth:`FeatureExtractor.config`, without ``bins`` when it is off: the features are
+        then those of the extractor before ``bins`` existed, and so are their caches' keys."""
+        out = super().config()
+        if not self.bins:
+            out.pop("bins")
+        return out
 
     def dims(self) -> dict[str, int]:
-        return {"color": COLOR_DIM, "shape": SHAPE_DIM}
+        return {"color": COLOR_DIM, "shape": SHAPE_DIM + (BIN_DIM if self.bins else 0)}
 
     def extract(self, seg: SegmentData) -> dict[str, np.ndarray]:
         rng = np.random.default_rng(self.seed)
         pts = np.asarray(seg.points, dtype=np.float64)
-        return {"color": color_histograms(seg.colors),
-                "shape": shape_statistics(pts, seg.plane, self.voxel, self.knn, self.fpfh_radius,
-                                          rng, self.max_points)}
+        shape = shape_statistics(pts, seg.plane, self.voxel, self.knn, self.fpfh_radius, rng, self.max_points)
+        if self.bins:
+            shape = np.concatenate([shape, binned_extents(shape)])
+        return {"color": color_histograms(seg.colors), "shape": shape}
 
 
 register_extractor("fast", FastExtractor)

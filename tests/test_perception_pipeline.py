@@ -186,7 +186,7 @@ def test_a_dataset_records_its_extractor_parameters(toys2, tmp_path):
 
     from gal_ppl.errors import DataError
     from gal_ppl.perception.features.fast import BIN_DIM, SHAPE_DIM, binned_extents
-    from gal_ppl.perception.pipeline import dataset_extractor
+    from gal_ppl.perception.pipeline import dataset_extractor, scene_extractor
     from gal_ppl.synth.benchmark import generator_config
     from gal_ppl.synth.kinect_hard import FEATURES
 
@@ -214,6 +214,9 @@ def test_a_dataset_records_its_extractor_parameters(toys2, tmp_path):
             assert np.array_equal(o.features["color"], b.features["color"])
     key = json.loads((root / "features" / "fast.json").read_text())["key"]["extractor"]
     assert key["bins"] is True   # the cache is keyed by it
+    scene_file = next((root / "scenes").glob("*.json"))
+    assert scene_extractor(scene_file, "fast").bins is True                  # gal predict
+    assert scene_extractor(toys2 / "scenes" / scene_file.name, "fast").bins is False
     for bad, field in (({"fast": {"bins": 1}}, "config.features.fast.bins"),
                        ({"fast": {"binz": True}}, "config.features.fast.binz"),
                        ({"fast": [1]}, "config.features.fast"),

@@ -51,13 +51,14 @@ def _inputs(path: str) -> list:
 
 def _load_scene(path: str, extractor: str):
     from gal_ppl.perception import featurize_scene, scene_from_cloud  # noqa: PLC0415  off gal --help's path
-    from gal_ppl.perception.pipeline import scene_segment_params  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.perception.pipeline import scene_extractor, scene_segment_params  # noqa: PLC0415  off gal --help's path
 
     p = Path(path)
     if not p.exists():
         raise DataError("scene file not found", path=p)
     scene = scene_from_cloud(p) if p.suffix.lower() in (".pcd", ".ply") else read_scene(p)
-    return featurize_scene(scene, extractor, scene_segment_params(p))  # a dataset scene: its dataset's
+    # a dataset scene: its dataset's segmentation and extractor parameters
+    return featurize_scene(scene, scene_extractor(p, extractor), scene_segment_params(p))
 
 
 def run(args) -> int:

@@ -143,16 +143,29 @@ def dataset_extractor(extractor: str | FeatureExtractor, config: dict | None,
     return type(ext)(**{**known, **params})
 
 
+def _scene_dataset_config(path: str | Path) -> tuple[dict | None, str | None]:
+    """``config`` of the ``DATA/dataset.json`` a scene file ``DATA/scenes/<id>.json`` belongs
+    to, and that file's path; ``(None, None)`` for a file outside a dataset folder."""
+    meta_path = Path(path).parent.parent / "dataset.json"
+    if Path(path).parent.name != "scenes" or not meta_path.is_file():
+        return None, None
+    meta = check_dataset_meta(read_json(meta_path), meta_path)
+    return (meta.get("config") if isinstance(meta, dict) else None), str(meta_path)
+
+
 def scene_segment_params(path: str | Path) -> SegmentParams:
     """The segmentation of the dataset a scene file ``DATA/scenes/<id>.json`` belongs to: its
     ``DATA/dataset.json``'s ``config["segmentation"]`` (:meth:`SegmentParams.from_config`); the
     defaults for a file outside a dataset folder (a point cloud, a loose scene)."""
+    config, meta_path = _scene_dataset_config(path)
+    return SegmentParams.from_config(config, meta_path)
 
-    meta_path = Path(path).parent.parent / "dataset.json"
-    if Path(path).parent.name != "scenes" or not meta_path.is_file():
-        return SegmentParams()
-    meta = check_dataset_meta(read_json(meta_path), meta_path)
-    return SegmentParams.from_config(meta.get("config") if isinstance(meta, dict) else None, str(meta_path))
+
+def scene_extractor(path: str | Path, extractor: str | FeatureExtractor) -> FeatureExtractor:
+    """The extractor for a scene file: :func:`dataset_extractor` with the record of the dataset
+    it belongs to (``config["features"]``), the extractor's defaults outside a dataset folder."""
+    config, meta_path = _scene_dataset_config(path)
+    return dataset_extractor(extractor, config, meta_path)
 
 
 def _load_cloud(scene: Scene) -> tuple[Cloud, np.ndarray | None]:

@@ -46,6 +46,11 @@ def _common(p) -> None:
     p.add_argument("--new-per-channel", type=new_count, default=3, metavar="K|auto",
                    help="new classifiers per channel for online EM (default 3, the paper's); 'auto': one "
                         "per unknown word")
+    p.add_argument("--restarts", type=positive_int, default=1, metavar="K",
+                   help="EM restarts per joint run, the best by training log-likelihood after "
+                        "--restart-passes passes goes on (default 1: none)")
+    p.add_argument("--restart-passes", type=positive_int, default=3, metavar="P",
+                   help="passes of each restart before the choice (default 3)")
     p.add_argument("--json", action="store_true", help="print results.json to stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
@@ -140,7 +145,8 @@ def run(args) -> int:
         raise GalError("--jobs must be at least 1")
     cfg = PaperConfig(data=data, extractor=args.extractor, runs=args.runs, passes=args.passes,
                       inference=args.inference, seed=args.seed, figure6_sizes=_sizes(args.figure6_sizes),
-                      synonym_runs=args.synonym_runs, parts=parts, new_per_channel=args.new_per_channel)
+                      synonym_runs=args.synonym_runs, parts=parts, new_per_channel=args.new_per_channel,
+                      restarts=getattr(args, "restarts", 1), restart_passes=getattr(args, "restart_passes", 3))
     if getattr(args, "batch_size", None) is not None:
         cfg.batch_size = args.batch_size
     if args.initial is not None:

@@ -9,6 +9,8 @@ Protocol, on one data split (:func:`~gal_ppl.experiments.splits.paper_split` wit
   micro over objects per run, then averaged over runs; per-example averages beside them
   (:mod:`gal_ppl.evaluation`). Language-only and vision-only do not depend on the order of
   the training data, so they are computed once (standard deviation 0).
+  With ``restarts`` > 1 each joint run is the best of that many EM restarts by training
+  likelihood (:class:`PaperConfig`; :func:`~gal_ppl.experiments.tasks.run_train`).
 * **Learning curve**: test F1 after every pass of every joint run.
 * **New classifiers**: the meaning and accuracy of each ``NEWk``
   (:mod:`~gal_ppl.experiments.analysis`); **Figure 5**: the lexeme weights of run 0.
@@ -78,6 +80,12 @@ class PaperConfig:
     synonym_runs: int = 2
     parts: list[str] = field(default_factory=lambda: list(PARTS))
     keep_rows: bool = True
+    #: EM restarts per joint run: each starts from the supervised start with its own learner
+    #: seed (``seed + r + RESTART_STRIDE * k``; restart 0 is the plain run), runs
+    #: ``restart_passes`` passes, and the one with the highest mean training log-likelihood
+    #: of its last pass goes on to ``passes`` (the test set plays no part in the choice)
+    restarts: int = 1
+    restart_passes: int = 3
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -147,6 +155,7 @@ def plan(cfg: PaperConfig, ds, models_dir: Path) -> tuple[list[dict], list[dict]
         runs = cfg.runs if "figure4" in cfg.parts else 1
         for r in range(runs):
             stage2.append(dict(train, name=f"joint-run{r}", seed=cfg.seed + r, init_dir=str(models_dir / "init-main"),
+                               restarts=cfg.restarts, restart_passes=cfg.restart_passes,
                                train_ids=_ids(split.train), eval={"test": test}, curve="test", analyse=True,
                                keep_rows=cfg.keep_rows and r == 0,
                                save_dir=str(models_dir / "joint-run0") if r == 0 else None))
@@ -203,6 +212,9 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
         raise GalError(f"unknown experiment part(s) {bad}; choose from {list(PARTS)}")
     if cfg.runs < 1 or cfg.passes < 1:
         raise GalError("--runs and --passes must be at least 1")
+    if cfg.restarts < 1 or (cfg.restarts > 1 and not 1 <= cfg.restart_passes <= cfg.passes):
+        raise GalError(f"--restarts must be at least 1 and --restart-passes in 1..--passes ({cfg.passes}), "
+                       f"got {cfg.restarts} and {cfg.restart_passes}")
     if cfg.batch_size is not None and (isinstance(cfg.batch_size, bool) or not isinstance(cfg.batch_size, int)
                                        or not 1 <= cfg.batch_size <= 4096):
         raise GalError(f"--batch-size must be an integer in 1..4096, got {cfg.batch_size!r}")

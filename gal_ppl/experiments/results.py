@@ -72,6 +72,8 @@ def assemble(cfg, info: dict, res1: dict, res2: dict, timing: dict, versions: di
     for n, r in sorted(res2.items()):
         if r["kind"] == "train":
             out["training"][n] = r["history"]
+    if any("restarts" in r for r in joint):   # what each restart reached and which went on
+        out["restarts"] = {r["name"]: r["restarts"] for r in joint if "restarts" in r}
     init = res1["init-main"]
     lang = summarise([init["eval"]["test"]])
     if "figure4" in cfg.parts:

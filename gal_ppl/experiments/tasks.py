@@ -40,6 +40,8 @@ from gal_ppl.perception import featurize_dataset
 _DATA: dict[tuple[str, str], Any] = {}
 _FROZEN: set[tuple[str, str]] = set()   # the datasets after whose arrival a worker ran gc.freeze()
 _PROGRESS = None  # a multiprocessing queue in workers (see init_worker)
+#: restart k of a joint run with learner seed s uses seed s + RESTART_STRIDE * k
+RESTART_STRIDE = 1000
 
 
 def init_worker(queue=None) -> None:
@@ -140,16 +142,47 @@ def run_train(task: dict) -> dict:
                           "mean_log_likelihood": stats.mean_log_likelihood, "seconds": stats.seconds})
         _tick(task["name"])
 
-    learner = OnlineEM(inference=task["inference"], passes=task["passes"], seed=task["seed"],
-                       new_classifiers=task["new_classifiers"], progress=False, callback=callback,
-                       batch_size=(PROTOCOL_BATCH_SIZE if task.get("batch_size") is None
-                                   else int(task["batch_size"])))
-    learner.fit(model, ds, train)
+    def make_learner(seed, passes, cb):
+        return OnlineEM(inference=task["inference"], passes=passes, seed=seed,
+                        new_classifiers=task["new_classifiers"], progress=False, callback=cb,
+                        batch_size=(PROTOCOL_BATCH_SIZE if task.get("batch_size") is None
+                                    else int(task["batch_size"])))
+
+    restarts, tried = int(task.get("restarts") or 1), []
+    if restarts == 1:
+        learner = make_learner(task["seed"], task["passes"], callback)
+        learner.fit(model, ds, train)
+    else:
+        # EM restarts: each from the supervised start with its own seed for `restart_passes`
+        # passes; the highest mean training log-likelihood of the last pass goes on (the test
+        # set is scored for the learning curve only, never for the choice)
+        p0 = int(task["restart_passes"])
+        best = None
+        for k in range(restarts):
+            curve.clear()
+            m_k = model if k == 0 else JointModel.load(task["init_dir"])
+            l_k = make_learner(task["seed"] + RESTART_STRIDE * k, p0, callback)
+            l_k.fit(m_k, ds, train)
+            ll = l_k.history_[-1].mean_log_likelihood
+            tried.append({"seed": l_k.seed, "mean_log_likelihood": ll,
+                          "test_f1": curve[-1]["f1"] if curve else None})
+            if best is None or ll > best[0]:
+                best = (ll, k, m_k, l_k, list(curve), dict(last))
+        _, k_best, model, learner, kept, last_k = best
+        curve[:] = kept
+        last.clear()
+        last.update(last_k)
+        tried[k_best]["chosen"] = True
+        learner.passes = task["passes"]
+        if task["passes"] > p0:
+            learner.fit(model, ds, train, start_pass=p0)
     t_train = time.perf_counter() - t0
     out: dict[str, Any] = {"name": task["name"], "kind": "train", "seed": task["seed"], "curve": curve,
                            "batch_size": learner.batch_size,
                            "history": [dict(s.__dict__) for s in learner.history_],
                            "new_words": learner.new_words_, "eval": {}, "per_attribute": {}, "rows": {}}
+    if tried:
+        out["restarts"] = tried
     for name, ids in task["eval"].items():
         if name == task.get("curve") and last.get("passes") == task["passes"]:
             # the model has not changed since the last pass's curve point scored this set
@@ -197,5 +230,9 @@ def run_task(task: dict) -> dict:
 
 
 def ticks(task: dict) -> int:
-    """How many progress ticks a task sends (passes for training, one otherwise)."""
-    return int(task["passes"]) if task["kind"] == "train" else 1
+    """How many progress ticks a task sends (passes for training, with its restarts' extra
+    passes; one otherwise)."""
+    if task["kind"] != "train":
+        return 1
+    extra = (int(task.get("restarts") or 1) - 1) * int(task.get("restart_passes") or 0)
+    return int(task["passes"]) + extra

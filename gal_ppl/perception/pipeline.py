@@ -23,7 +23,10 @@ atomically, read with ``allow_pickle=False``; the cache is ignored when the extr
 configuration, the segmentation parameters or a scene's frame files change. The segmentation
 is the dataset's (``config["segmentation"]``, :meth:`SegmentParams.from_config
 <gal_ppl.perception.segment.SegmentParams.from_config>`: ``kinect-hard`` records its own,
-``toys`` none, so the defaults) unless the caller passes one.
+``toys`` none, so the defaults) unless the caller passes one. So are the extractor's
+parameters when the extractor is named: ``config["features"]`` maps an extractor name to the
+parameters that differ from its defaults (:func:`dataset_extractor`; ``kinect-hard`` records
+``{"fast": {"bins": true}}``, ``toys`` none).
 
 Every featurised scene also carries the *pair features* of every ordered pair of its segments
 (``scene.pair_features["relation"]``, ``(|O|, |O|, D)``, see
@@ -109,16 +112,60 @@ def scene_from_cloud(path: str | Path, scene_id: str | None = None) -> Scene:
     return Scene(id=scene_id or path.stem, objects=[], cloud_path=path)
 
 
+def dataset_extractor(extractor: str | FeatureExtractor, config: dict | None,
+                      path: str | None = None) -> FeatureExtractor:
+    """The extractor a dataset featurises with: an extractor object as given; a name, built
+    with the parameters the dataset records for it in ``config["features"][name]`` (the
+    defaults where there is none). A record that is not an object, or names a parameter the
+    extractor does not have, is a :class:`DataError` naming ``config.features.<name>``."""
+    ext = get_extractor(extractor)
+    if not isinstance(extractor, str):
+        return ext
+    doc = (config or {}).get("features")
+    if doc is None:
+        return ext
+    if not isinstance(doc, dict):
+        raise DataError(f"expected an object of extractor name -> parameters, got {type(doc).__name__}",
+                        path=path, field="config.features")
+    params = doc.get(extractor)
+    if params is None:
+        return ext
+    where = f"config.features.{extractor}"
+    if not isinstance(params, dict):
+        raise DataError(f"expected an object of parameters, got {type(params).__name__}", path=path, field=where)
+    known = ext.get_params(deep=False)
+    for k, v in params.items():
+        if k not in known:
+            raise DataError(f"unknown parameter of the {extractor!r} extractor (known: {', '.join(known)})",
+                            path=path, field=f"{where}.{k}")
+        if type(v) is not type(known[k]) and not (isinstance(known[k], float) and type(v) is int):
+            raise DataError(f"expected {type(known[k]).__name__}, got {v!r}", path=path, field=f"{where}.{k}")
+    return type(ext)(**{**known, **params})
+
+
+def _scene_dataset_config(path: str | Path) -> tuple[dict | None, str | None]:
+    """``config`` of the ``DATA/dataset.json`` a scene file ``DATA/scenes/<id>.json`` belongs
+    to, and that file's path; ``(None, None)`` for a file outside a dataset folder."""
+    meta_path = Path(path).parent.parent / "dataset.json"
+    if Path(path).parent.name != "scenes" or not meta_path.is_file():
+        return None, None
+    meta = check_dataset_meta(read_json(meta_path), meta_path)
+    return (meta.get("config") if isinstance(meta, dict) else None), str(meta_path)
+
+
 def scene_segment_params(path: str | Path) -> SegmentParams:
     """The segmentation of the dataset a scene file ``DATA/scenes/<id>.json`` belongs to: its
     ``DATA/dataset.json``'s ``config["segmentation"]`` (:meth:`SegmentParams.from_config`); the
     defaults for a file outside a dataset folder (a point cloud, a loose scene)."""
+    config, meta_path = _scene_dataset_config(path)
+    return SegmentParams.from_config(config, meta_path)
 
-    meta_path = Path(path).parent.parent / "dataset.json"
-    if Path(path).parent.name != "scenes" or not meta_path.is_file():
-        return SegmentParams()
-    meta = check_dataset_meta(read_json(meta_path), meta_path)
-    return SegmentParams.from_config(meta.get("config") if isinstance(meta, dict) else None, str(meta_path))
+
+def scene_extractor(path: str | Path, extractor: str | FeatureExtractor) -> FeatureExtractor:
+    """The extractor for a scene file: :func:`dataset_extractor` with the record of the dataset
+    it belongs to (``config["features"]``), the extractor's defaults outside a dataset folder."""
+    config, meta_path = _scene_dataset_config(path)
+    return dataset_extractor(extractor, config, meta_path)
 
 
 def _load_cloud(scene: Scene) -> tuple[Cloud, np.ndarray | None]:
@@ -301,10 +348,11 @@ def featurize_dataset(ds: Dataset, extractor: str | FeatureExtractor = DEFAULT_E
     refer to them (see the module docstring; ``keep_lost``: keep the examples whose target
     object was lost, scoring it as missed). ``progress`` shows a tqdm bar. ``params`` default to
     the dataset's own, ``config["segmentation"]`` of its ``dataset.json``
-    (:meth:`SegmentParams.from_config`)."""
-    ext = get_extractor(extractor)
+    (:meth:`SegmentParams.from_config`); a named extractor takes the dataset's parameters for
+    it (:func:`dataset_extractor`)."""
+    meta = None if ds.root is None else Path(ds.root) / "dataset.json"
+    ext = dataset_extractor(extractor, ds.config, None if meta is None else str(meta))
     if params is None:
-        meta = None if ds.root is None else Path(ds.root) / "dataset.json"
         params = SegmentParams.from_config(ds.config, None if meta is None else str(meta))
     key = {"extractor": ext.config(), "segmentation": params.to_json(),
            "pair_features": list(PAIR_FEATURES)}

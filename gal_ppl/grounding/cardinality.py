@@ -4,10 +4,26 @@ the objects (the Poisson-binomial), on top of the conditioning plan of
 
 A numeral or "both" adds ``count(λy.ψ(y),n)`` (:mod:`gal_ppl.logic.builtins`) beside the
 description: "two cups are near the monitor" is ``λx.φ(x) ∧ count(λy.φ(y),2)``, "a computer and
-two cups" ``λx.(computer(x) ∨ cup(x)) ∧ count(λy.computer(y),1) ∧ count(λy.cup(y),2)``. With
-``c`` the conjunction of the counts, ``z(w) = {o : φ(o)}`` when ``c`` holds and ``∅`` otherwise:
+two cups" ``λx.(computer(x) ∨ cup(x)) ∧ count(λy.computer(y),1) ∧ count(λy.cup(y),2)``.
 
-    P(z(w) = G) = P(c ∧ {o : φ(o)} = G) + [G = ∅] · (1 - P(c)).
+The count is **evidence about the scene**, not a conjunct of the selection (issue 25). With
+``c`` the conjunction of the counts (the presupposition ``|{o : ψ_k(o)}| = n_k`` for every
+``k``), the selection keeps the paper's deterministic pointing, ``G = {o : φ(o)}`` (eq. 1 with
+``P(G | z, w) = [z(w) = G]``), and the presupposition multiplies in as the probability that the
+statement is true of the world, ``P(c | w) = [c(w)]``:
+
+    P(G, c | z, O) = Σ_w P(w | O) [{o : φ_w(o)} = G] [c(w)]                      (learning)
+    P(G | z, O, c) = P(G, c | z, O) / P(c | z, O),  P(c | z, O) = Σ_G P(G, c | z, O)   (prediction)
+
+The learner's likelihood is the joint (a reading whose presupposition the scene makes unlikely
+explains the pointing less well, and the counts teach the classifiers); a prediction is
+``argmax_G P(G, c | z, O)``, the same set as the normalised ``P(G | z, O, c)``, whose
+probabilities sum to one over ``G`` (:func:`cardinal_selection_log_probs`) and whose marginals
+are ``P(o ∈ G | z, O, c) = P(φ(o) ∧ c) / P(c)`` (:func:`cardinal_selected_probs`). So "two red
+cups" selects the two most probable red cups when the classifiers are unsure, never the empty
+set (the reading of a count as a conjunct, ``G = ∅`` when ``c`` fails, gave ∅ the mass
+``1 - P(c)``, a complement of a linear-space probability as well). A reading with
+``P(c) = 0`` predicts nothing (every ``log P(G | z, O, c)`` is ``-inf``).
 
 The method. The description ``φ`` and the counted sets ``ψ_k`` are split into *pieces*: each
 ``ψ_k`` is one, and ``φ`` is a boolean combination of pieces (a conjunct or disjunct of ``φ``
@@ -16,11 +32,13 @@ one more piece). The conditioning plan of ``λx.∧ pieces`` (no merged columns)
 ``b``, every atom two pieces or two objects share; given ``b`` and an object's local row, the
 pieces of one object are independent read-once formulas, and the objects are independent. So
 each object has a distribution over the ``2^r`` patterns of its ``r`` pieces,
-``P(π | b, o) = Σ_l P(l | o) Π_j P(piece_j = π_j | b, l, o)``, and the counts
-``(|{o : ψ_k(o)}|)_k`` (clipped at ``n_k + 1``) are a sum of independent per-object increments:
-a dynamic program over objects with ``Π_k (n_k + 2)`` states, the Poisson-binomial when there
-is one count. Restricting each object's patterns to those with ``φ(π) = G_o`` gives
-``P(c ∧ φ(w) = G | b)``; no restriction gives ``P(c | b)``. Everything is torch and
+``P(π | b, o) = Σ_l P(l | o) Π_j P(piece_j = π_j | b, l, o)`` (each false side from
+``coupled_eval._eval_pn``, never ``1 - q``), and the counts ``(|{o : ψ_k(o)}|)_k`` (clipped at
+``n_k + 1``) are a sum of independent per-object increments: a dynamic program over objects
+with ``Π_k (n_k + 2)`` states, the Poisson-binomial when there is one count. Restricting each
+object's patterns to those with ``φ(π) = G_o`` gives ``P(c ∧ φ(w) = G | b)``; no restriction
+gives ``P(c | b)``. Every term is a sum of products of probabilities (nothing is subtracted),
+so sure objects (logits ±40) keep their tiny probabilities. Everything is torch and
 differentiable in the logits (Fisher's identity gives the posteriors, as for conditioning).
 
 Cost: the inner plan's rows times ``|O| · 2^r · Π_k (n_k + 2)`` per row
@@ -58,12 +76,14 @@ __all__ = [
     "MAX_PIECES",
     "CardinalPlan",
     "cardinal_log_likelihood",
+    "cardinal_log_presupposition",
     "cardinal_selected_probs",
     "cardinal_selection_log_probs",
     "is_cardinal_form",
     "plan_beam_any",
     "plan_cardinal",
     "plan_log_likelihood",
+    "plan_log_presupposition",
     "plan_selected_probs",
     "plan_selection_log_probs",
 ]
@@ -272,61 +292,87 @@ def _dp(weights: torch.Tensor, plan: CardinalPlan) -> torch.Tensor:
     return state[(...,) + tuple(n for _, n in plan.counts)]
 
 
+def _log_rows(plan: CardinalPlan, logits, relation_logits, object_ids, classifiers, relations, weights
+              ) -> torch.Tensor:
+    """``log Σ_b P(b) DP(weights(w1, w0))`` over the plan's rows (scalar, differentiable)."""
+    parts = [_lse(logw + _safe_log(_dp(weights(w1, w0), plan).clamp(min=0.0)))
+             for logw, w1, w0 in _pattern_rows(plan, logits, relation_logits, object_ids, classifiers, relations)]
+    return _lse(torch.stack(parts))
+
+
 def cardinal_log_likelihood(plan: CardinalPlan, logits, relation_logits, object_ids, classifiers, relations,
                             target: torch.Tensor) -> torch.Tensor:
-    """``log P(G | z, O)`` (scalar; ``-inf`` when zero) for ``G = target`` (|O|,) bool."""
-    t = target.to(torch.bool)
-    empty = not bool(t.any())
-    parts = []
-    for logw, w1, w0 in _pattern_rows(plan, logits, relation_logits, object_ids, classifiers, relations):
-        pg = _dp(torch.where(t[None, :, None], w1, w0), plan)
-        if empty:
-            pg = pg + (1 - _dp(w1 + w0, plan))
-        parts.append(_lse(logw + _safe_log(pg.clamp(min=0.0))))
-    return _lse(torch.stack(parts))
+    """``log P(G, c | z, O)`` (scalar; ``-inf`` when zero) for ``G = target`` (|O|,) bool: the
+    pointing and the presupposition together, the learner's likelihood (module docstring)."""
+    t = target.to(torch.bool)[None, :, None]
+    return _log_rows(plan, logits, relation_logits, object_ids, classifiers, relations,
+                     lambda w1, w0: torch.where(t, w1, w0))
+
+
+def cardinal_log_presupposition(plan: CardinalPlan, logits, relation_logits, object_ids, classifiers,
+                                relations) -> torch.Tensor:
+    """``log P(c | z, O)``: the probability that every count of the form holds (scalar)."""
+    return _log_rows(plan, logits, relation_logits, object_ids, classifiers, relations, lambda w1, w0: w1 + w0)
 
 
 def cardinal_selection_log_probs(plan: CardinalPlan, logits, relation_logits, object_ids, classifiers,
                                  relations, masks: torch.Tensor, chunk: int = 256) -> torch.Tensor:
-    """``log P(G_s | z, O)`` for candidate sets ``masks`` (S, |O|) -> (S,), without autograd."""
+    """``log P(G_s | z, O, c) = log P(G_s, c | z, O) - log P(c | z, O)`` for candidate sets
+    ``masks`` (S, |O|) -> (S,), without autograd; they sum to one over every set (all ``-inf``
+    when ``P(c) = 0``)."""
     masks = masks.to(torch.bool)
-    empty = ~masks.any(1)
     with torch.no_grad():
         acc = torch.full((masks.shape[0],), -math.inf, dtype=logits.dtype)
+        pcs = []
         for logw, w1, w0 in _pattern_rows(plan, logits, relation_logits, object_ids, classifiers, relations):
-            pc = _dp(w1 + w0, plan)                                                   # (B,)
+            pcs.append(_lse(logw + _safe_log(_dp(w1 + w0, plan).clamp(min=0.0))))
             for s in range(0, masks.shape[0], chunk):
                 mk = masks[s:s + chunk, None, :, None]                                 # (S, 1, X, 1)
                 pg = _dp(torch.where(mk, w1[None], w0[None]), plan)                    # (S, B)
-                pg = pg + empty[s:s + chunk, None].to(pg.dtype) * (1 - pc)[None]
                 per = _lse(logw[None] + _safe_log(pg.clamp(min=0.0)), dim=1)
                 acc[s:s + chunk] = torch.logaddexp(acc[s:s + chunk], per)
-    return acc
+        log_pc = _lse(torch.stack(pcs)).to(acc.dtype)
+    if not math.isfinite(float(log_pc)):
+        return torch.full_like(acc, -math.inf)
+    return acc - log_pc
 
 
 def cardinal_selected_probs(plan: CardinalPlan, logits, relation_logits, object_ids, classifiers,
                             relations) -> torch.Tensor:
-    """``P(o ∈ z(w) | O)`` (|O|,) = ``P(c ∧ φ(o))``, without autograd."""
+    """``P(o ∈ G | z, O, c) = P(φ(o) ∧ c) / P(c)`` (|O|,), without autograd (zeros when
+    ``P(c) = 0``)."""
     m = len(object_ids)
     eye = torch.eye(m, dtype=torch.bool)
     with torch.no_grad():
         acc = torch.zeros(m, dtype=logits.dtype)
+        pc = torch.zeros((), dtype=logits.dtype)
         for logw, w1, w0 in _pattern_rows(plan, logits, relation_logits, object_ids, classifiers, relations):
             # batch (object o forced into the set, row b): o's weights w1, the others' w1 + w0
             w = torch.where(eye[:, None, :, None], w1[None], (w1 + w0)[None])          # (X, B, X, 2^K)
             acc = acc + (_dp(w, plan) * logw.exp()[None]).sum(1)
-    return acc
+            pc = pc + (_dp(w1 + w0, plan) * logw.exp()).sum()
+    return acc / pc if float(pc) > 0 else acc * 0.0
 
 
 # --------------------------------------------------------------------------- dispatch
 
 def plan_log_likelihood(plan, logits, relation_logits, object_ids, classifiers, relations, target,
                         max_cost: float = math.inf) -> torch.Tensor:
-    """``log P(G | z, O)`` by the plan's own method (cardinality DP or conditioning)."""
+    """``log P(G | z, O)`` by the plan's own method (conditioning, or the cardinality DP's
+    ``log P(G, c | z, O)``)."""
     if isinstance(plan, CardinalPlan):
         return cardinal_log_likelihood(plan, logits, relation_logits, object_ids, classifiers, relations, target)
 
     return form_log_likelihood(plan, logits, relation_logits, object_ids, classifiers, relations, target, max_cost)
+
+
+def plan_log_presupposition(plan, logits, relation_logits, object_ids, classifiers, relations) -> torch.Tensor:
+    """``log P(c | z, O)`` of a cardinality plan, ``0`` for any other plan (a form without a
+    count presupposes nothing): the weight a beam-level prediction ``P(G | x, O, c)`` would give
+    each reading (not used by ``exact``, which normalises per reading)."""
+    if isinstance(plan, CardinalPlan):
+        return cardinal_log_presupposition(plan, logits, relation_logits, object_ids, classifiers, relations)
+    return torch.zeros((), dtype=logits.dtype)
 
 
 def plan_selection_log_probs(plan, logits, relation_logits, object_ids, classifiers, relations, masks,

@@ -169,3 +169,23 @@ def test_summary_table_has_the_held_out_wordings():
            "precision": 1.0, "recall": 1.0}
     t = summary_table({"joint": {"all": row}, "language_only": {}, "held_out_phrasing": {"between": row}})
     assert "Held-out wordings" in t and "| between | 2 | 1.00 | 1.00 | 0 | 0 | 0 |" in t
+
+
+def test_construction_examples_take_the_kinds_in_turn_with_true_targets(bench):
+    """The extra test statements of ``gal experiment counting --test-per-scene``: generator
+    wording, at most ``per_kind`` of each construction, targets the scene's truth gives,
+    excluded forms skipped, ids distinct."""
+    ds = load_dataset(bench)
+    made = []
+    for i, (sid, sc) in enumerate(sorted(ds.scenes.items())):
+        have = frozenset(e.logical_form for e in ds.examples if e.scene == sid)
+        got = counting.construction_examples(np.random.default_rng([0, i, 1]), sc, 3, exclude=have)
+        assert len({e.logical_form for e in got}) == len(got) and not {e.logical_form for e in got} & have
+        made += got
+    kinds = collections.Counter(counting.construction_of(e.logical_form) for e in made)
+    assert set(kinds) == set(counting.CONSTRUCTIONS) - {"side"}, kinds
+    assert min(kinds.values()) >= 3 and max(kinds.values()) <= 3 * len(ds.scenes), kinds
+    assert len({(e.scene, e.id) for e in made}) == len(made)
+    for e in made:
+        assert e.id.startswith("t")
+        assert set(e.target) == set(relational.target_of(e.logical_form, ds.scene(e.scene))) != set()

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from gal_ppl.commands._common import positive_int
+from gal_ppl.commands._common import nonneg_int, positive_int
 from gal_ppl.commands.experiment_relations import add_protocol_arguments, write_experiment
 
 HELP = ("counting, coordination, superlatives, 'other', 'between' learned with no labelled example: "
@@ -20,6 +20,9 @@ def add_arguments(p) -> None:
                         "E-step goes to MC-SAT)")
     p.add_argument("--held-out-per-scene", type=positive_int, default=3, metavar="K",
                    help="statements in the held-out wordings per test scene (default 3)")
+    p.add_argument("--test-per-scene", type=nonneg_int, default=0, metavar="K",
+                   help="up to K more statements of each construction per test scene, in the generator's "
+                        "wording, tested and never trained on (default 0)")
     add_protocol_arguments(p, passes=3, out="counting")
 
 
@@ -32,4 +35,5 @@ def run(args) -> int:
         args, "counting", "Counting experiment", data,
         lambda: run_counting(data, passes=args.passes, seed=args.seed, inference=args.inference,
                              test_fraction=args.test_fraction, progress=not args.quiet, untrained=untrained,
-                             held_out_per_scene=args.held_out_per_scene), summary_table)
+                             held_out_per_scene=args.held_out_per_scene,
+                             test_per_scene=args.test_per_scene), summary_table)

@@ -18,6 +18,14 @@ the generator's frames; ``held_out_per_scene`` of them per scene, seeded by ``se
 scene's position, drawn on the scene's truth and featurised with the benchmark's examples so
 that their targets name the segments), scored separately (``held_out_phrasing``).
 
+With ``test_per_scene`` > 0, every test scene also gets up to that many more statements of each
+construction in the generator's own wording (:func:`gal_ppl.synth.counting.construction_examples`, the kinds
+in turn, forms the scene's examples already have skipped, seeded by ``seed`` and the scene's
+position), scored with the benchmark's test statements in ``joint`` and ``language_only``: the
+benchmark keeps its realistic share of constructions (about a fifth) for training, while each
+construction gets enough test statements for its share to mean something. They are never
+trained on; ``test_extra`` counts them.
+
 Every test example is scored per construction (``plain``, ``relational``, ``negated`` and
 the constructions of ``gal_ppl.synth.counting.CONSTRUCTIONS``): micro P/R/F1, the exact-set
 share, and how many had **no reading** (an empty beam), whose inference was **refused** (the
@@ -45,7 +53,7 @@ from gal_ppl.inference.base import UnsupportedProblem
 from gal_ppl.joint import scene_features
 from gal_ppl.learning import OnlineEM
 from gal_ppl.perception import featurize_dataset
-from gal_ppl.synth.counting import construction_of, held_out_examples
+from gal_ppl.synth.counting import construction_examples, construction_of, held_out_examples
 
 __all__ = ["evaluate_by_construction", "run_counting", "summary_table"]
 
@@ -85,8 +93,8 @@ def evaluate_by_construction(model, data, strategy, examples: Sequence) -> dict[
 
 
 def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", test_fraction: float = 0.3,
-                 progress: bool = False, untrained: Sequence[str] = (), held_out_per_scene: int = 3
-                 ) -> dict[str, Any]:
+                 progress: bool = False, untrained: Sequence[str] = (), held_out_per_scene: int = 3,
+                 test_per_scene: int = 0) -> dict[str, Any]:
     """The protocol of the module docstring on the dataset at ``path``; JSON-able result."""
     t0 = time.perf_counter()
     raw = load_dataset(path)
@@ -95,10 +103,18 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     drawn = [e for i, sid in enumerate(sorted(raw.scenes))
              for e in held_out_examples(np.random.default_rng([seed, i]), raw.scene(sid),
                                         held_out_per_scene, first_index=held_out_per_scene * i)]
-    data = featurize_dataset(replace(raw, examples=list(raw.examples) + drawn), progress=progress)
-    held_ids = {e.id for e in drawn}
+    forms: dict = defaultdict(set)
+    for e in raw.examples:
+        forms[e.scene].add(e.logical_form)
+    extra = [e for i, sid in enumerate(sorted(raw.scenes))
+             for e in construction_examples(np.random.default_rng([seed, i, 1]), raw.scene(sid), test_per_scene,
+                                            first_index=test_per_scene * i, exclude=frozenset(forms[sid]))
+             ] if test_per_scene > 0 else []
+    data = featurize_dataset(replace(raw, examples=list(raw.examples) + drawn + extra), progress=progress)
+    held_ids, extra_ids = {e.id for e in drawn}, {e.id for e in extra}
     held_all = [e for e in data.examples if e.id in held_ids]
-    data = replace(data, examples=[e for e in data.examples if e.id not in held_ids])
+    extra_all = [e for e in data.examples if e.id in extra_ids]
+    data = replace(data, examples=[e for e in data.examples if e.id not in held_ids | extra_ids])
     cfg = RelationsConfig(data=str(path), passes=passes, seed=seed, inference=inference,
                           test_fraction=test_fraction)
     (test_scenes,), _ = scene_folds(data, cfg)
@@ -110,6 +126,8 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     skipped = [e for e in train + init if construction_of(e.logical_form) in set(untrained)]
     train = [e for e in train if e not in skipped]
     held_out = [e for e in held_all if e.scene in test_scenes]
+    test_extra = [e for e in extra_all if e.scene in test_scenes]
+    test = list(test) + test_extra
     strategy = get_strategy(inference)
     model = bootstrap(data, list(DEFAULT_INITIAL), examples=init, beam=cfg.beam, seed=seed)
     add_closed_class(model.parser)
@@ -121,6 +139,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     joint = evaluate_by_construction(model, data, strategy, test)
     held = evaluate_by_construction(model, data, strategy, held_out) if held_out else {}
     return {"data": str(path), "init": len(init), "train": len(train), "test": len(test),
+            "test_extra": len(test_extra), "test_per_scene": test_per_scene,
             "constructions_in_training": sum(construction_of(e.logical_form) not in plainish for e in train),
             "untrained": sorted(set(untrained)), "left_out_of_training": len(skipped),
             "joint": joint, "language_only": language_only, "held_out_phrasing": held,

@@ -44,8 +44,10 @@ __all__ = [
     "FRAMES",
     "HELD_OUT_FRAMES",
     "P_CONSTRUCTION",
+    "REPORTED",
     "attributes",
     "config",
+    "construction_examples",
     "construction_of",
     "held_out_examples",
     "make_examples",
@@ -237,6 +239,33 @@ def _draw_examples(scene: Scene, k: int, id_format: str, first_index: int, tries
             continue
         seen.add(made[1])
         out.append(relational.example_of(scene, id_format.format(first_index + len(out)), made))
+    return out
+
+
+#: the constructions :func:`construction_of` reports, each with the generator's kinds it covers
+REPORTED = {"count": ("count",), "coordination": ("coordination",), "superlative": ("superlative", "side"),
+            "other": ("other",), "between": ("between",)}
+
+
+def construction_examples(rng: np.random.Generator, scene: Scene, per_kind: int, first_index: int = 0,
+                          exclude: frozenset[str] = frozenset(), max_tries: int = 200) -> list[Example]:
+    """Up to ``per_kind`` distinct examples about ``scene`` of each construction that
+    :func:`construction_of` reports (:data:`REPORTED`; a superlative or a side drawn evenly), in
+    the generator's own wording (:data:`FRAMES`), forms in ``exclude`` skipped; ids ``t0000``,
+    ... For more test statements per construction on the test scenes than the benchmark's
+    realistic share gives (``gal experiment counting --test-per-scene``), without changing the
+    benchmark or its training statements. Each draw is retried up to ``max_tries`` times (a
+    rare fit, such as "other", needs many); a construction that fits the scene fewer times
+    gets fewer."""
+    out: list[Example] = []
+    seen = set(exclude)
+    for kinds in REPORTED.values():
+        def draw(kinds=kinds):
+            made = _construction(rng, scene, kinds[int(rng.integers(len(kinds)))])
+            return None if made is None or made[1] in seen else made
+        got = _draw_examples(scene, per_kind, "t{:04d}", first_index + len(out), max_tries, lambda d=draw: d)
+        seen.update(e.logical_form for e in got)
+        out += got
     return out
 
 

@@ -20,7 +20,7 @@ from collections.abc import Hashable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from gal_ppl.logic.builtins import count_parts, is_count, is_neq
-from gal_ppl.logic.evaluate import atom_key, classifiers_of, relations_of
+from gal_ppl.logic.evaluate import atom_key, classifiers_of, entity_value, relations_of
 from gal_ppl.logic.expr import And, App, Const, Exists, Expr, Lam, Not, Or, Var
 from gal_ppl.logic.reduce import beta_normal
 from gal_ppl.logic.types import E, LogicError
@@ -107,16 +107,6 @@ class _Tseitin:
             self.clauses.append((-g,) + tuple(out))
         return g
 
-    @staticmethod
-    def _entity(x: Expr, env: dict) -> str:
-        if isinstance(x, Var):
-            if x not in env:
-                raise LogicError(f"free variable {x.name} in neq")
-            return env[x]
-        if isinstance(x, Const):
-            return x.name
-        raise LogicError(f"cannot ground entity term {x}")
-
     def ground(self, phi: Expr, env: dict, objects: list):
         if isinstance(phi, And):
             return self.gate("and", [self.ground(a, env, objects) for a in phi.args])
@@ -131,7 +121,7 @@ class _Tseitin:
             return self.gate("or", [self.ground(phi.body, {**env, phi.var: o}, objects)
                                     for o in objects])
         if is_neq(phi):
-            return self._entity(phi.args[0], env) != self._entity(phi.args[1], env)
+            return entity_value(phi.args[0], env, "ground") != entity_value(phi.args[1], env, "ground")
         if is_count(phi):
             pred, n = count_parts(phi)
             least = [True] + [False] * (n + 1)          # least[j]: at least j objects so far

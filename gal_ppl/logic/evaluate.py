@@ -92,14 +92,19 @@ def holds(phi: Expr, env: Mapping[Var, str], objects: Sequence[str], truth: Mapp
     return _holds(beta_normal(phi), dict(env), list(objects), truth)
 
 
-def _entity(x: Expr, env: dict) -> str:
+def entity_value(x: Expr, env: Mapping, verb: str = "evaluate") -> str:
+    """The object an entity term names: a variable's value in ``env`` or a constant's name;
+    LogicError (saying what could not ``verb`` it) for a free variable or any other term."""
     if isinstance(x, Var):
         if x not in env:
-            raise LogicError(f"free variable {x.name} has no value")
+            raise LogicError(f"free variable {x.name} has no value (cannot {verb} it)")
         return env[x]
     if isinstance(x, Const):
         return x.name
-    raise LogicError(f"cannot evaluate entity term {x}")
+    raise LogicError(f"cannot {verb} entity term {x}")
+
+
+
 
 
 def _holds(phi: Expr, env: dict, objects: list, truth: Mapping) -> bool:
@@ -120,7 +125,7 @@ def _holds(phi: Expr, env: dict, objects: list, truth: Mapping) -> bool:
         return False
     if is_neq(phi):
         a, b = phi.args
-        return _entity(a, env) != _entity(b, env)
+        return entity_value(a, env) != entity_value(b, env)
     if is_count(phi):
         pred, n = count_parts(phi)
         k = 0
@@ -131,7 +136,7 @@ def _holds(phi: Expr, env: dict, objects: list, truth: Mapping) -> bool:
         return k == n
     if isinstance(phi, App):
         name, ents = atom_key(phi)
-        key = (name,) + tuple(_entity(x, env) for x in ents)
+        key = (name,) + tuple(entity_value(x, env) for x in ents)
     elif isinstance(phi, Const):
         key = (phi.name,)
     else:

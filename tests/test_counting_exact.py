@@ -1,7 +1,7 @@
 """Exact inference for the constructions of issue 25 against every possible world.
 
 Cardinality (``count``: the DP over objects of gal_ppl/grounding/cardinality.py), inequality
-(``neq``: "the other", through the conditioning plan), superlatives and sides without a landmark
+(``neq``: "the other" and "one … the other", through the conditioning plan), superlatives and sides without a landmark
 (``¬∃y.φ(y) ∧ left_of(y,x)``) and "between" (two pair relations), on scenes of 3-6 objects:
 ``log P(G)``, ``P(z | G)``, ``P(w | G)``, ``P(r | G)``, the probability of every selection, the
 marginals and the argmax, each to 1e-9 of a sum over every world with the logic's own
@@ -47,6 +47,10 @@ OTHER = ["λx.shape(x,cube) ∧ color(x,blue) ∧ (∃y.neq(x,y) ∧ shape(y,cub
          " ∧ count(λy.shape(y,cube),2)",
          "λx.shape(x,cube) ∧ color(x,blue) ∧ (∃y.neq(x,y) ∧ shape(y,cube) ∧ color(y,red))",
          "λx.shape(x,cube) ∧ ¬∃y.neq(x,y) ∧ shape(y,cube)"]
+_D = "(color({v},red) ∧ shape({v},cube) ∧ ∃{w}.neq({v},{w}) ∧ color({w},blue) ∧ shape({w},cube)) ∨ " \
+     "(color({v},blue) ∧ shape({v},cube) ∧ ∃{w}.neq({v},{w}) ∧ color({w},red) ∧ shape({w},cube))"
+ONE_OTHER = [f"λx.({_D.format(v='x', w='y')}) ∧ count(λy.{_D.format(v='y', w='z')},2)",   # the two cubes one red
+             f"λx.{_D.format(v='x', w='y')}"]                                            # and the other blue
 RELATIONAL_COUNT = ["λx.shape(x,cube) ∧ (∃y.left_of(x,y) ∧ color(y,red))"
                     " ∧ count(λy.shape(y,cube) ∧ ∃z.left_of(y,z) ∧ color(z,red),2)",
                     "λx.∃y.left_of(x,y) ∧ color(y,red)"]
@@ -57,7 +61,8 @@ BETWEEN = ["λx.∃y.∃z.left_of(y,x) ∧ left_of(x,z) ∧ color(y,red) ∧ sha
            "λx.∃y.left_of(x,y) ∧ color(y,red)"]
 
 CASES = [(COUNT_UNARY, 5, 0), (COUNT_UNARY[1:2], 6, 1), (BOTH, 4, 2), (BOTH, 5, 3), (OTHER, 4, 4),
-         (OTHER, 3, 5), (RELATIONAL_COUNT, 3, 6), (SUPERLATIVE, 3, 7), (SUPERLATIVE, 3, 8), (BETWEEN, 3, 9)]
+         (OTHER, 3, 5), (RELATIONAL_COUNT, 3, 6), (SUPERLATIVE, 3, 7), (SUPERLATIVE, 3, 8), (BETWEEN, 3, 9),
+         (ONE_OTHER, 3, 10), (ONE_OTHER, 4, 11)]
 
 
 def _problem(forms, m, seed):

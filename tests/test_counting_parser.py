@@ -47,6 +47,12 @@ HELD_OUT = [
     # a modifier never scopes over a coordination (its category is NP, which only "between" takes)
     ("the red cube and the balls", "λx.(color(x,red) ∧ shape(x,cube)) ∨ shape(x,sphere)", True),
     ("the cube and the ball and the red one", "λx.shape(x,cube) ∨ shape(x,sphere) ∨ color(x,red)", True),
+    # "one A and the other B": the numeral counts the noun with its modifier
+    ("the two cubes one red and the other green",
+     "λx.((color(x,red) ∧ shape(x,cube) ∧ ∃y.neq(x,y) ∧ color(y,green) ∧ shape(y,cube)) ∨ (color(x,green) ∧ "
+     "shape(x,cube) ∧ ∃y.neq(x,y) ∧ color(y,red) ∧ shape(y,cube))) ∧ count(λy.(color(y,red) ∧ shape(y,cube) ∧ "
+     "∃z.neq(y,z) ∧ color(z,green) ∧ shape(z,cube)) ∨ (color(y,green) ∧ shape(y,cube) ∧ ∃z.neq(y,z) ∧ "
+     "color(z,red) ∧ shape(z,cube)),2)", True),
     # plurals never seen in training read as their singulars ("cubes" as "cube")
     ("two cubes", "λx.shape(x,cube) ∧ count(λy.shape(y,cube),2)", True),
     ("both red balls",

@@ -1,6 +1,7 @@
 """Built-in lexical entries for closed-class words (issue 25), as SPF and its successors seed
 their lexicons: numerals and "both", "and", "other than", superlatives ("leftmost",
-"rightmost"), sides without a landmark ("on the left", "on the right") and "between".
+"rightmost"), sides without a landmark ("on the left", "on the right"), "between" and "one A and
+the other B".
 
 They are ordinary lexemes in ordinary templates of the factored lexicon
 (:mod:`gal_ppl.ccg.lexicon`), parsed by the existing combinators (application and composition),
@@ -23,6 +24,16 @@ leftmost, rightmost         N/N        ``λf.λx.f(x) ∧ ¬∃y.f(y) ∧ R(y,x)
 on the left, on the right   N\\N        the same, after the noun
 between                     (N\\N)/NP   ``λg.λf.λx.f(x) ∧ ∃y.∃z.g(y) ∧ g(z) ∧ left_of(y,x) ∧ left_of(x,z)``
 ==========================  =========  ==============================================================
+
+"one … the other" within a noun phrase, by two more entries: "and the other" of category
+``((N\\N)/(N/N))\\(N/N)``, ``λa.λb.λf.λx.(a(f)(x) ∧ ∃y.neq(x,y) ∧ b(f)(y)) ∨ (b(f)(x) ∧
+∃y.neq(x,y) ∧ a(f)(y))`` (``a``, ``b`` the adjectives, ``f`` the noun), and "one" of category
+``(N\\N)/(N\\N)``, ``λh.h``: "the two cubes one red and the other green" is
+``λx.D(x) ∧ count(λy.D(y),2)`` with ``D(x) = (red(x) ∧ cube(x) ∧ ∃y.neq(x,y) ∧ green(y) ∧
+cube(y)) ∨ (green(x) ∧ cube(x) ∧ ∃y.neq(x,y) ∧ red(y) ∧ cube(y))``: the numeral counts the
+modified noun, so the two cubes are the ones with a partner of the other colour. "one" alone is
+no numeral ("the red one"); its entry only passes an "A and the other B" on. Across two clauses
+("one mug is white, the other is blue") it is not parsed: the grammar has no clauses.
 
 A coordination has its own category, ``NP`` (:data:`gal_ppl.ccg.lexicon.PHRASE`), that only
 "between" takes: no adjective, numeral, superlative or relation can scope over it, so "the red
@@ -54,6 +65,13 @@ _SUPERLATIVE = ("N/N", "λf.λx.f(x) ∧ ¬∃y.f(y) ∧ #0(y,x)")
 _SIDE = ("N\\N", "λf.λx.f(x) ∧ ¬∃y.f(y) ∧ #0(y,x)")
 _OTHER = ("(N\\N)/N", "λg.λf.λx.f(x) ∧ ∃y.#0(x,y) ∧ g(y)")
 _BETWEEN = ("(N\\N)/NP", "λg.λf.λx.f(x) ∧ ∃y.∃z.g(y) ∧ g(z) ∧ #0(y,x) ∧ #0(x,z)")
+#: "one A and the other B" after a noun: of the noun's objects, each is A with another that is B,
+#: or B with another that is A (``a``, ``b`` the two adjectives, ``f`` the noun)
+_THE_OTHER = ("((N\\N)/(N/N))\\(N/N)",
+              "λa:<<e,t>,<e,t>>.λb:<<e,t>,<e,t>>.λf:<e,t>.λx.(a(f,x) ∧ ∃y.#0(x,y) ∧ b(f,y)) ∨ "
+              "(b(f,x) ∧ ∃y.#0(x,y) ∧ a(f,y))")
+#: "one" before "A and the other B": passes the modifier on
+_ONE = ("(N\\N)/(N\\N)", "λh:<<e,t>,<e,t>>.h")
 
 #: (words, constants, template) of every built-in entry
 CLOSED_CLASS = tuple(
@@ -62,7 +80,8 @@ CLOSED_CLASS = tuple(
        (("other", "than"), ("neq",), _OTHER),
        (("leftmost",), ("left_of",), _SUPERLATIVE), (("rightmost",), ("right_of",), _SUPERLATIVE),
        (("on", "the", "left"), ("left_of",), _SIDE), (("on", "the", "right"), ("right_of",), _SIDE),
-       (("between",), ("left_of",), _BETWEEN)])
+       (("between",), ("left_of",), _BETWEEN),
+       (("and", "the", "other"), ("neq",), _THE_OTHER), (("one",), (), _ONE)])
 
 
 def add_closed_class(parser, prior: float = PRIOR) -> list[int]:

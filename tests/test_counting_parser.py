@@ -60,6 +60,13 @@ HELD_OUT = [
 ]
 
 
+#: "each (of)": the distributive reading is the form itself (a parser that skips "each" may
+#: get these too, so they are not in HELD_OUT's "without the entries" check)
+EACH = [("each of the two cubes", "λx.shape(x,cube) ∧ count(λy.shape(y,cube),2)"),
+        ("each of the cube and the ball", "λx.shape(x,cube) ∨ shape(x,sphere)"),
+        ("each red ball", "λx.color(x,red) ∧ shape(x,sphere)")]
+
+
 @pytest.fixture(scope="module")
 def parsers():
     plain = Parser(passes=6, seed=0).fit(TRAIN)
@@ -107,3 +114,9 @@ def test_plural_fallback_only_with_the_entries(parsers):
     assert singulars("glass") == () and singulars("is") == ()
     assert plain.lexicon.lexemes_for(("cubes",)) == []
     assert seeded.lexicon.lexemes_for(("cubes",)) == seeded.lexicon.lexemes_for(("cube",)) != []
+
+
+@pytest.mark.parametrize("sentence,form", EACH)
+def test_each_is_read_distributively(parsers, sentence, form):
+    _, parser = parsers
+    assert parser.parse(sentence).logical_forms[0] == canonical(parse_lf(form)), sentence

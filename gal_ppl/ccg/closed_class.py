@@ -35,6 +35,13 @@ modified noun, so the two cubes are the ones with a partner of the other colour.
 no numeral ("the red one"); its entry only passes an "A and the other B" on. Across two clauses
 ("one mug is white, the other is blue") it is not parsed: the grammar has no clauses.
 
+"each" and "each of" (``N/N`` and, before a coordination, ``NP/NP``: ``λf.f``) add no operator:
+every description of this logic is already distributive (``λx.φ(x)`` selects each object that
+satisfies ``φ`` on its own), so "each of the two cubes" is "the two cubes" and "each of the cube
+and the ball" the union. The readings where "each" would differ, collective ones such as "the
+cubes left of the two balls" meaning left of both, need a universal over a counted landmark,
+which the logic does not have.
+
 A coordination has its own category, ``NP`` (:data:`gal_ppl.ccg.lexicon.PHRASE`), that only
 "between" takes: no adjective, numeral, superlative or relation can scope over it, so "the red
 cube and the ball" is ``(red ∧ cube) ∨ ball``, never ``red ∧ (cube ∨ ball)``, and "between the
@@ -72,6 +79,9 @@ _THE_OTHER = ("((N\\N)/(N/N))\\(N/N)",
               "(b(f,x) ∧ ∃y.#0(x,y) ∧ a(f,y))")
 #: "one" before "A and the other B": passes the modifier on
 _ONE = ("(N\\N)/(N\\N)", "λh:<<e,t>,<e,t>>.h")
+#: "each (of)": distributive, which every description already is (each object satisfies it alone)
+_EACH = ("N/N", "λf:<e,t>.f")
+_EACH_OF_PHRASE = ("NP/NP", "λf:<e,t>.f")
 
 #: (words, constants, template) of every built-in entry
 CLOSED_CLASS = tuple(
@@ -81,7 +91,8 @@ CLOSED_CLASS = tuple(
        (("leftmost",), ("left_of",), _SUPERLATIVE), (("rightmost",), ("right_of",), _SUPERLATIVE),
        (("on", "the", "left"), ("left_of",), _SIDE), (("on", "the", "right"), ("right_of",), _SIDE),
        (("between",), ("left_of",), _BETWEEN),
-       (("and", "the", "other"), ("neq",), _THE_OTHER), (("one",), (), _ONE)])
+       (("and", "the", "other"), ("neq",), _THE_OTHER), (("one",), (), _ONE),
+       (("each",), (), _EACH), (("each", "of"), (), _EACH), (("each", "of"), (), _EACH_OF_PHRASE)])
 
 
 def add_closed_class(parser, prior: float = PRIOR) -> list[int]:

@@ -1,5 +1,6 @@
 """``gal experiment counting`` end to end on a tiny toys-counting set: the per-construction
-report, the held-out wordings scored apart, and ``--untrained`` keeping a construction out of
+report, the held-out wordings scored apart, ``--test-per-scene``'s extra test statements, and
+``--untrained`` keeping a construction out of
 the EM passes (gal_ppl/experiments/counting.py, gal_ppl/commands/experiment_counting.py)."""
 
 from __future__ import annotations
@@ -22,11 +23,16 @@ def test_experiment_counting_on_a_tiny_set(tmp_path, capsys):
                               benchmark="toys-counting")
     out = tmp_path / "res"
     rc = main(["experiment", "counting", "--data", str(data), "--passes", "1", "--untrained", "between",
-               "--held-out-per-scene", "4", "--test-fraction", "0.5", "--out", str(out), "--quiet"])
+               "--held-out-per-scene", "4", "--test-fraction", "0.5", "--test-per-scene", "1", "--out", str(out),
+               "--quiet"])
     assert rc == 0
     res = json.loads((out / "results.json").read_text())
     assert res["untrained"] == ["between"] and res["passes"] == 1
     assert res["test"] == res["joint"]["all"]["examples"] > 0
+    # --test-per-scene: up to one more of each construction per test scene, tested, never trained on
+    assert 0 < res["test_extra"] <= 2 * 5 and res["test_per_scene"] == 1
+    assert (res["train"] + res["init"] + res["left_out_of_training"] + res["test"] - res["test_extra"]
+            == len(load_dataset(data).examples))
     held = res["held_out_phrasing"]
     n_held = len(res["held_out_sentences"])
     assert n_held > 0 and held["all"]["examples"] == n_held

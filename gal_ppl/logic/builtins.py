@@ -10,8 +10,11 @@ gives them a fixed meaning instead of a classifier:
 - ``count(λy.φ(y),n)`` (type ``<<e,t>,<c,t>>``, ``n`` a numeral constant ``0``, ``1``, ...):
   ``|{o : φ(o)}| = n`` over the scene's objects, a closed formula. Numerals and "both" put it
   beside the description as a presupposition: "two cups are near the monitor" is
-  ``λx.ψ(x) ∧ count(λy.ψ(y),2)`` with ``ψ = cup ∧ ∃z.near(·,z) ∧ monitor(z)``, which selects
-  ``{o : ψ(o)}`` when there are exactly two such objects and nothing otherwise.
+  ``λx.ψ(x) ∧ count(λy.ψ(y),2)`` with ``ψ = cup ∧ ∃z.near(·,z) ∧ monitor(z)``. As a formula
+  (:func:`~gal_ppl.logic.evaluate`) it selects ``{o : ψ(o)}`` when there are exactly two such
+  objects and nothing otherwise; the model reads the count as evidence about the scene instead
+  (the selection is ``{o : ψ(o)}`` and the count conditions the world,
+  :mod:`gal_ppl.grounding.cardinality`).
 
 No classifier or relation classifier is ever trained for these names:
 :func:`~gal_ppl.logic.classifiers_of` and :func:`~gal_ppl.logic.relations_of` skip them (the

@@ -47,11 +47,24 @@ HELD_OUT = [
     # a modifier never scopes over a coordination (its category is NP, which only "between" takes)
     ("the red cube and the balls", "λx.(color(x,red) ∧ shape(x,cube)) ∨ shape(x,sphere)", True),
     ("the cube and the ball and the red one", "λx.shape(x,cube) ∨ shape(x,sphere) ∨ color(x,red)", True),
+    # "one A and the other B": the numeral counts the noun with its modifier
+    ("the two cubes one red and the other green",
+     "λx.((color(x,red) ∧ shape(x,cube) ∧ ∃y.neq(x,y) ∧ color(y,green) ∧ shape(y,cube)) ∨ (color(x,green) ∧ "
+     "shape(x,cube) ∧ ∃y.neq(x,y) ∧ color(y,red) ∧ shape(y,cube))) ∧ count(λy.(color(y,red) ∧ shape(y,cube) ∧ "
+     "∃z.neq(y,z) ∧ color(z,green) ∧ shape(z,cube)) ∨ (color(y,green) ∧ shape(y,cube) ∧ ∃z.neq(y,z) ∧ "
+     "color(z,red) ∧ shape(z,cube)),2)", True),
     # plurals never seen in training read as their singulars ("cubes" as "cube")
     ("two cubes", "λx.shape(x,cube) ∧ count(λy.shape(y,cube),2)", True),
     ("both red balls",
      "λx.color(x,red) ∧ shape(x,sphere) ∧ count(λy.color(y,red) ∧ shape(y,sphere),2)", True),
 ]
+
+
+#: "each (of)": the distributive reading is the form itself (a parser that skips "each" may
+#: get these too, so they are not in HELD_OUT's "without the entries" check)
+EACH = [("each of the two cubes", "λx.shape(x,cube) ∧ count(λy.shape(y,cube),2)"),
+        ("each of the cube and the ball", "λx.shape(x,cube) ∨ shape(x,sphere)"),
+        ("each red ball", "λx.color(x,red) ∧ shape(x,sphere)")]
 
 
 @pytest.fixture(scope="module")
@@ -101,3 +114,9 @@ def test_plural_fallback_only_with_the_entries(parsers):
     assert singulars("glass") == () and singulars("is") == ()
     assert plain.lexicon.lexemes_for(("cubes",)) == []
     assert seeded.lexicon.lexemes_for(("cubes",)) == seeded.lexicon.lexemes_for(("cube",)) != []
+
+
+@pytest.mark.parametrize("sentence,form", EACH)
+def test_each_is_read_distributively(parsers, sentence, form):
+    _, parser = parsers
+    assert parser.parse(sentence).logical_forms[0] == canonical(parse_lf(form)), sentence

@@ -4,5 +4,5 @@ succeeds and the parser runs its pure-Python chart (the same beams; see gal_ppl/
 
 from setuptools import Extension, setup
 
-setup(ext_modules=[Extension("gal_ppl.ccg._chart_core", ["gal_ppl/ccg/_chart_core.c"], optional=True,
+setup(ext_modules=[Extension("gal_ppl.ccg._chart_core", ["gal_ppl/ccg/_chart_core.c"], optional=True, libraries=["m"],
                              extra_compile_args=["-O2", "-std=c99", "-fno-fast-math", "-ffp-contract=off"])])

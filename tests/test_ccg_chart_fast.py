@@ -86,6 +86,8 @@ def _same_parse(a, b) -> None:
     assert a.logical_forms == b.logical_forms
     assert a.skipped == b.skipped
     assert a.num_derivations == b.num_derivations
+    ia, ib = a.derivation_index(), b.derivation_index()
+    assert torch.equal(ia.rows, ib.rows) and torch.equal(ia.cols, ib.cols) and ia.groups == ib.groups
     for i in range(len(a)):
         assert a.derivation(i).to_dict() == b.derivation(i).to_dict()
     if len(a):

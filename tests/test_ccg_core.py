@@ -59,13 +59,35 @@ def test_compiled_chart_is_the_python_chart(learner_parser, data, kind, dup, see
             _same_roots(_compiled(words, p, beam, max_words, dups, forms),
                         cky_python(words, p, beam, max_words, dups, forms))
         sentence = " ".join(words)
-        compiled = p.parse(sentence)
-        previous = chart_core.set_parser_core("python")
-        try:
-            python = p.parse(sentence)
-        finally:
-            chart_core.set_parser_core(previous)
-        _same_parse(compiled, python)
+        for move in (0.0, 0.0, 1e-3, 0.3):  # the same weights again (the last result reused), then moved
+            if move:
+                with torch.no_grad():
+                    p.weights.add_(move * torch.randn(len(base), generator=g, dtype=torch.float64))
+            compiled = p.parse(sentence)
+            previous = chart_core.set_parser_core("python")
+            try:
+                python = p.parse(sentence)
+            finally:
+                chart_core.set_parser_core(previous)
+            _same_parse(compiled, python)
+    finally:
+        p.weights = old
+
+
+@compiled
+def test_a_parse_with_the_same_arrays_reuses_the_last_result(learner_parser):  # noqa: F811
+    """A sentence parsed again with the same beam arrays shares the last result's index
+    tensors; its best derivations are the new chart's, with the new scores."""
+    p, sentences = learner_parser
+    s = next(s for s in sentences if len(p.parse(s)) > 1)
+    a, b = p.parse(s), p.parse(s)
+    assert b is not a and b._rows is a._rows and b.logical_forms == a.logical_forms
+    old = p.weights
+    try:
+        p.weights = (old.detach() + 1e-9).requires_grad_(True)
+        c = p.parse(s)
+        assert c._rows is a._rows  # so small a move changes no derivation, form or order
+        assert c._best[0].score != a._best[0].score and c._best[0].score == pytest.approx(a._best[0].score)
     finally:
         p.weights = old
 

@@ -9,6 +9,7 @@
  * -ffast-math), candidates are compared by (-score, slot) as Python compares its tuples. */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
@@ -631,23 +632,29 @@ static int node_feats(ChartResult *self, int32_t k, IntVec *out) {
     return 0;
 }
 
+/* root candidate k's features, its root features last; -1 (an error set) when k is not a
+ * root of type <e,t> or memory runs out */
+static int root_row_feats(ChartResult *self, Py_ssize_t k, IntVec *out) {
+    if (k < (Py_ssize_t)self->first || (size_t)k >= self->n_nodes || self->root_feat[2 * (k - self->first)] < 0) {
+        PyErr_SetString(PyExc_IndexError, "not a root of type <e,t>");
+        return -1;
+    }
+    const int64_t *rf = self->root_feat + 2 * (k - self->first);
+    if (node_feats(self, (int32_t)k, out) < 0 || iv_push(out, self->rfeats + rf[0], rf[1]) < 0) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    return 0;
+}
+
 /* features(k): the feature tuple of the whole sentence's candidate k with its root features */
 static PyObject *ChartResult_features(ChartResult *self, PyObject *arg) {
     Py_ssize_t k = PyLong_AsSsize_t(arg);
     if (k == -1 && PyErr_Occurred()) return NULL;
-    if (k < (Py_ssize_t)self->first || (size_t)k >= self->n_nodes || self->root_feat[2 * (k - self->first)] < 0) {
-        PyErr_SetString(PyExc_IndexError, "not a root of type <e,t>");
-        return NULL;
-    }
     IntVec out = {0};
-    if (node_feats(self, (int32_t)k, &out) < 0) {
+    if (root_row_feats(self, k, &out) < 0) {
         free(out.v);
-        return PyErr_NoMemory();
-    }
-    const int64_t *rf = self->root_feat + 2 * (k - self->first);
-    if (iv_push(&out, self->rfeats + rf[0], rf[1]) < 0) {
-        free(out.v);
-        return PyErr_NoMemory();
+        return NULL;
     }
     PyObject *t = PyTuple_New((Py_ssize_t)out.len);
     if (t) {
@@ -735,6 +742,130 @@ static double wsum(const double *w, Py_ssize_t nw, const int64_t *f, int64_t cou
     return s;
 }
 
+/* ------------------------------------------------------------------ the cut to the best forms */
+typedef struct {
+    double key;   /* minus the form's log-sum */
+    int64_t g;    /* the form's position of first appearance */
+} FormKey;
+
+static int cmp_forms(const void *x, const void *y) {
+    const FormKey *a = x, *b = y;
+    if (a->key < b->key) return -1;
+    if (b->key < a->key) return 1;
+    return (a->g > b->g) - (a->g < b->g);
+}
+
+/* The cut to the `forms` best forms in ParseResult's order (chart_core.parse_compiled): the
+ * forms in order of first appearance among the sorted rows; a form's log-sum of its rows'
+ * totals as chart_items._logsumexp computes it (the max, then 0.0 + exp(t - max) added in
+ * row order, then max + log(sum)); the forms sorted by it, best first, stably; the first
+ * `forms` kept, each with its rows in row order. *sig gets the int64s [G, K, F, the kept
+ * forms' ids (G), their row counts (G), each kept row's feature count (K), the features (F)],
+ * which are what the ParseResult is made of (the same bytes: the same result); *kept the K
+ * rows' node indices (int64) then their totals (double). */
+static int cut_forms(ChartResult *chart, const Cand *nodes, const Row *rows, size_t nrows, int forms,
+                     PyObject **sig, PyObject **kept) {
+    int rc_ = -1;
+    Map gm = {0};
+    int64_t *grp = malloc((nrows ? nrows : 1) * sizeof(int64_t));
+    int64_t *gform = malloc((nrows ? nrows : 1) * sizeof(int64_t)), *count = NULL, *rank = NULL, *pos = NULL;
+    double *gmax = malloc((nrows ? nrows : 1) * sizeof(double)), *gsum = NULL;
+    FormKey *order = NULL;
+    IntVec head = {0}, feats = {0}, lens = {0};
+    size_t ng = 0;
+    if (!grp || !gform || !gmax || map_init(&gm, 64) < 0) goto done;
+    for (size_t q = 0; q < nrows; q++) {
+        uint64_t key = (uint64_t)(uint32_t)nodes[rows[q].node].lf;
+        int64_t *got = map_find(&gm, key);
+        int64_t g;
+        if (got) {
+            g = *got;
+            if (rows[q].t > gmax[g]) gmax[g] = rows[q].t;
+        } else {
+            g = (int64_t)ng++;
+            if (map_put(&gm, key, g) < 0) goto done;
+            gform[g] = (int64_t)key;
+            gmax[g] = rows[q].t;
+        }
+        grp[q] = g;
+    }
+    gsum = calloc(ng ? ng : 1, sizeof(double));
+    count = calloc(ng ? ng : 1, sizeof(int64_t));
+    rank = malloc((ng ? ng : 1) * sizeof(int64_t));
+    pos = malloc((ng ? ng : 1) * sizeof(int64_t));
+    order = malloc((ng ? ng : 1) * sizeof(FormKey));
+    if (!gsum || !count || !rank || !pos || !order) goto done;
+    for (size_t q = 0; q < nrows; q++) {
+        gsum[grp[q]] += exp(rows[q].t - gmax[grp[q]]);
+        count[grp[q]]++;
+    }
+    for (size_t g = 0; g < ng; g++) order[g] = (FormKey){.key = -(gmax[g] + log(gsum[g])), .g = (int64_t)g};
+    qsort(order, ng, sizeof(FormKey), cmp_forms);
+    size_t keep = ng < (size_t)forms ? ng : (size_t)forms, k = 0;
+    for (size_t g = 0; g < ng; g++) rank[g] = -1;
+    int64_t hdr[3] = {(int64_t)keep, 0, 0};
+    if (iv_push(&head, hdr, 3) < 0) goto done;
+    for (size_t r = 0; r < keep; r++) {
+        rank[order[r].g] = (int64_t)r;
+        pos[r] = (int64_t)k;
+        k += (size_t)count[order[r].g];
+        if (iv_push(&head, &gform[order[r].g], 1) < 0) goto done;
+    }
+    for (size_t r = 0; r < keep; r++)
+        if (iv_push(&head, &count[order[r].g], 1) < 0) goto done;
+    int64_t *slot_of = malloc((k ? k : 1) * sizeof(int64_t));  /* output position -> row */
+    if (!slot_of) goto done;
+    for (size_t q = 0; q < nrows; q++)
+        if (rank[grp[q]] >= 0) slot_of[pos[rank[grp[q]]]++] = (int64_t)q;
+    *kept = PyBytes_FromStringAndSize(NULL, (Py_ssize_t)(k * 16));
+    if (!*kept) {
+        free(slot_of);
+        goto done;
+    }
+    int64_t *kidx = (int64_t *)PyBytes_AS_STRING(*kept);
+    double *ktot = (double *)(kidx + k);
+    for (size_t r = 0; r < k; r++) {
+        const Row *row = &rows[slot_of[r]];
+        size_t before = feats.len;
+        kidx[r] = row->node;
+        ktot[r] = row->t;
+        if (root_row_feats(chart, row->node, &feats) < 0) {
+            free(slot_of);
+            goto done;
+        }
+        int64_t m = (int64_t)(feats.len - before);
+        if (iv_push(&lens, &m, 1) < 0) {
+            free(slot_of);
+            goto done;
+        }
+    }
+    free(slot_of);
+    head.v[1] = (int64_t)k;
+    head.v[2] = (int64_t)feats.len;
+    *sig = PyBytes_FromStringAndSize(NULL, (Py_ssize_t)((head.len + lens.len + feats.len) * 8));
+    if (!*sig) goto done;
+    char *out = PyBytes_AS_STRING(*sig);
+    memcpy(out, head.v, head.len * 8);
+    if (lens.len) memcpy(out + head.len * 8, lens.v, lens.len * 8);
+    if (feats.len) memcpy(out + (head.len + lens.len) * 8, feats.v, feats.len * 8);
+    rc_ = 0;
+done:
+    if (rc_ < 0 && !PyErr_Occurred()) PyErr_NoMemory();
+    map_free(&gm);
+    free(grp);
+    free(gform);
+    free(gmax);
+    free(gsum);
+    free(count);
+    free(rank);
+    free(pos);
+    free(order);
+    free(head.v);
+    free(feats.v);
+    free(lens.v);
+    return rc_;
+}
+
 /* Core.parse(n, beam, max_words, allow_dup, weights, recs, rec_scores, feats, skip_feat,
  *            skip_scores, dup_score, dup_feat, step, rules, root)
  * -> (form ids, totals, node indices, ChartResult): the whole sentence's candidates of type
@@ -747,9 +878,10 @@ static PyObject *Core_parse(Core *self, PyObject *args) {
     memset(&P, 0, sizeof P);
     PyObject *weights, *recs_o, *rec_s_o, *feats_o, *skipf_o, *skip_s_o;
     long long dup_feat, root_gen;
-    if (!PyArg_ParseTuple(args, "iiipOOOOOOdLOOOL", &P.n, &P.beam, &P.max_words, &P.allow_dup, &weights, &recs_o,
+    int forms = 0;
+    if (!PyArg_ParseTuple(args, "iiipOOOOOOdLOOOL|i", &P.n, &P.beam, &P.max_words, &P.allow_dup, &weights, &recs_o,
                           &rec_s_o, &feats_o, &skipf_o, &skip_s_o, &P.dup, &dup_feat, &P.step_cb, &P.rules_cb,
-                          &P.root_cb, &root_gen))
+                          &P.root_cb, &root_gen, &forms))
         return NULL;
     int n = P.n;
     if (n < 1 || P.beam < 1 || P.max_words < 1) {
@@ -770,7 +902,7 @@ static PyObject *Core_parse(Core *self, PyObject *args) {
         self->root_gen = root_gen;
     }
     if (have_w && get_buffer(weights, &wv, "d", 8, "weights") < 0) return NULL;
-    PyObject *result = NULL, *fids = NULL, *totals = NULL, *idx = NULL;
+    PyObject *result = NULL, *fids = NULL, *totals = NULL, *idx = NULL, *sig = NULL, *kept = NULL;
     ChartResult *chart = NULL;
     Row *rows = NULL;
     Map rootmemo = {0};
@@ -985,12 +1117,25 @@ static PyObject *Core_parse(Core *self, PyObject *args) {
         }
     }
     qsort(rows, nrows, sizeof(Row), cmp_rows);
+    chart->nodes = P.nodes;
+    chart->n_nodes = P.n_nodes;
+    chart->first = first;
+    P.nodes = NULL;
+    chart->rfeats = rfeats.v;
+    rfeats.v = NULL;
+    chart->skip = P.skip;
+    P.skip = NULL;
+    if (forms > 0) {  /* the cut and ParseResult's arrays (the rows themselves are not wanted) */
+        if (cut_forms(chart, chart->nodes, rows, nrows, forms, &sig, &kept) < 0) goto out;
+        result = PyTuple_Pack(3, sig, kept, (PyObject *)chart);
+        goto out;
+    }
     fids = PyList_New((Py_ssize_t)nrows);
     totals = PyList_New((Py_ssize_t)nrows);
     idx = PyList_New((Py_ssize_t)nrows);
     if (!fids || !totals || !idx) goto out;
     for (size_t q = 0; q < nrows; q++) {
-        PyObject *f = PyLong_FromLong(P.nodes[rows[q].node].lf), *t = PyFloat_FromDouble(rows[q].t),
+        PyObject *f = PyLong_FromLong(chart->nodes[rows[q].node].lf), *t = PyFloat_FromDouble(rows[q].t),
                  *x = PyLong_FromLong(rows[q].node);
         if (!f || !t || !x) {
             Py_XDECREF(f);
@@ -1002,16 +1147,10 @@ static PyObject *Core_parse(Core *self, PyObject *args) {
         PyList_SET_ITEM(totals, (Py_ssize_t)q, t);
         PyList_SET_ITEM(idx, (Py_ssize_t)q, x);
     }
-    chart->nodes = P.nodes;
-    chart->n_nodes = P.n_nodes;
-    chart->first = first;
-    P.nodes = NULL;
-    chart->rfeats = rfeats.v;
-    rfeats.v = NULL;
-    chart->skip = P.skip;
-    P.skip = NULL;
     result = PyTuple_Pack(4, fids, totals, idx, (PyObject *)chart);
 out:
+    Py_XDECREF(sig);
+    Py_XDECREF(kept);
     Py_XDECREF(fids);
     Py_XDECREF(totals);
     Py_XDECREF(idx);

@@ -36,6 +36,7 @@ import numpy as np
 from gal_ppl.ccg.category import category_rules
 from gal_ppl.ccg.chart_fast import _NO_CONSTS, _consts, _interned, _is_set_form, _RootItem, _step
 from gal_ppl.ccg.chart_items import Item, Scorer, _logsumexp, attribute_constants
+from gal_ppl.ccg.result import ParseResult
 from gal_ppl.errors import GalError
 
 try:
@@ -43,7 +44,7 @@ try:
 except ImportError:  # not built (no C compiler at install time): the Python chart runs
     _chart_core = None
 
-__all__ = ["PlanCache", "cky_compiled", "compiled_available", "parser_core", "set_parser_core"]
+__all__ = ["PlanCache", "cky_compiled", "compiled_available", "parse_compiled", "parser_core", "set_parser_core"]
 
 #: rule codes shared with the C core (0, 2, 3 are the ones it makes itself)
 RULES = ("lex", "skip", "skip>", "<skip", ">", "<", ">B", "<B")
@@ -168,6 +169,7 @@ class _Plan:
         "feats",
         "features",
         "generation",
+        "last",
         "leaves",
         "ok",
         "rec_scores",
@@ -235,6 +237,7 @@ class _Plan:
         self.skip_feat, self.skip_scores = skip_feat, skip_scores
         self.roots: dict[int, tuple | None] = {}  # form id -> (None, root features) or None
         self.stamp = None
+        self.last: tuple | None = None  # (sentence, beams, reason), arrays, result: parse_compiled's last
 
 
 class PlanCache:
@@ -268,24 +271,30 @@ class PlanCache:
 
 def _weights_buffer(parser) -> np.ndarray:
     """The parser's weights as a float64 array: the weight tensor's own memory when it is a
-    contiguous float64 CPU tensor (no copy: the C core reads it during the parse), else
+    contiguous float64 CPU tensor (no copy: the C core reads it during the parse; the view is
+    kept while the parser's tensor and its storage are the same), else
     :meth:`~gal_ppl.ccg.parser.Parser._weight_array`'s copy."""
+    w = parser.features_.weights
+    held = parser._w_view
+    if held is not None and held[0] is w and held[1] == w.data_ptr():
+        return held[2]
     try:
-        w = parser.weights.detach().numpy()
+        a = w.detach().numpy()
     except (TypeError, RuntimeError):  # not on the CPU, or not a plain tensor
         return parser._weight_array()
-    if w.dtype != np.float64 or not w.flags.c_contiguous:
+    if a.dtype != np.float64 or not a.flags.c_contiguous:
         return parser._weight_array()
-    return w
+    parser._w_view = (w, w.data_ptr(), a)
+    return a
 
 
-def cky_compiled(tokens: list[str], scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool,
-                 forms: int, fallback: Callable[[], list[Item]]) -> list[Item]:
-    """:func:`gal_ppl.ccg.chart.cky_python`'s roots, the chart built in C (``fallback()``
-    when this parse cannot be coded: more than 64 attribute constants, or a parse already
-    running in the core, as from another thread). A scorer with a :class:`PlanCache` in
-    ``_plans`` (a :class:`~gal_ppl.ccg.parser.Parser`) reuses its sentence's plan and has its
-    scores summed from its weights in C; any other scorer is asked for its scores."""
+def _core_parse(tokens: list[str], scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool,
+                forms: int) -> tuple | None:
+    """One run of the C core over ``tokens``: ``(codes, plan, its output)``, or None when this
+    parse cannot be coded (more than 64 attribute constants, or a parse already running in the
+    core, as from another thread). ``forms`` > 0 asks for the cut to that many forms and
+    :class:`~gal_ppl.ccg.result.ParseResult`'s arrays (:func:`parse_compiled`), 0 for every
+    sorted root row (:func:`cky_compiled`)."""
     codes = _codes()
     plans = getattr(scorer, "_plans", None)
     if isinstance(plans, PlanCache):
@@ -296,7 +305,7 @@ def cky_compiled(tokens: list[str], scorer: Scorer, beam: int, max_words: int, a
         plan = _Plan(tokens, scorer, max_words, codes)
         weights, root_gen = None, -1
     if not plan.ok:
-        return fallback()
+        return None
     roots, forms_list = plan.roots, codes.forms
 
     def root(fid: int):
@@ -309,13 +318,36 @@ def cky_compiled(tokens: list[str], scorer: Scorer, beam: int, max_words: int, a
         return got
 
     try:
-        fids, totals, idx, table = codes.core.parse(
-            len(tokens), beam, max_words, allow_duplicates, weights, plan.recs, plan.rec_scores, plan.feats,
-            plan.skip_feat, plan.skip_scores, plan.dup_score, plan.dup_feat, codes.step, codes.rules, root, root_gen)
+        out = codes.core.parse(len(tokens), beam, max_words, allow_duplicates, weights, plan.recs, plan.rec_scores,
+                               plan.feats, plan.skip_feat, plan.skip_scores, plan.dup_score, plan.dup_feat, codes.step,
+                               codes.rules, root, root_gen, forms)
     except RuntimeError as e:
         if "re-entered" in str(e):
-            return fallback()
+            return None
         raise
+    return codes, plan, out
+
+
+def _root_item(codes: _Codes, plan: _Plan, table, decoder: _Decoder, k: int, total: float) -> _RootItem:
+    """The root item of the whole sentence's candidate ``k`` (its tree decoded on first use)."""
+    node = table.node(k)
+    z = codes.forms[node[4]]
+    return _RootItem(codes.cats[node[3]], z, total, table.features(k), "root", None, 0, len(plan.tokens), None,
+                     attribute_constants(z), partial(decoder.root_node, k), (decoder.items, decoder.feats))
+
+
+def cky_compiled(tokens: list[str], scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool,
+                 forms: int, fallback: Callable[[], list[Item]]) -> list[Item]:
+    """:func:`gal_ppl.ccg.chart.cky_python`'s roots, the chart built in C (``fallback()``
+    when this parse cannot be coded, see :func:`_core_parse`). A scorer with a
+    :class:`PlanCache` in ``_plans`` (a :class:`~gal_ppl.ccg.parser.Parser`) reuses its
+    sentence's plan and has its scores summed from its weights in C; any other scorer is
+    asked for its scores."""
+    got = _core_parse(tokens, scorer, beam, max_words, allow_duplicates, 0)
+    if got is None:
+        return fallback()
+    codes, plan, (fids, totals, idx, table) = got
+    forms_list = codes.forms
     by_lf: dict = {}
     for fid, t in zip(fids, totals):
         by_lf.setdefault(forms_list[fid], []).append(t)
@@ -323,17 +355,45 @@ def cky_compiled(tokens: list[str], scorer: Scorer, beam: int, max_words: int, a
     if len(by_lf) > forms:
         keep = set(sorted(by_lf, key=lambda z: -_logsumexp(by_lf[z]))[:forms])
         rows = [r for r in rows if forms_list[fids[r]] in keep]
+    decoder = _Decoder(table, codes, plan, (plan.dup_feat,))  # a root's tree is decoded on first use of its kids
+    return [_root_item(codes, plan, table, decoder, idx[r], totals[r]) for r in rows]
+
+
+def parse_compiled(parser, sentence: str, tokens: list[str], beam: int, forms: int, max_words: int,
+                   reason: str | None, truncated: list[str]) -> ParseResult | None:
+    """``Parser.parse``'s result with the compiled chart: the cut to the ``forms`` best forms
+    and the result's order and index arrays made in C, the same as
+    ``ParseResult(parser, ..., cky_compiled(...))`` (``tests/test_ccg_core.py``). When the
+    arrays are those of the sentence's last parse (the same derivations of the same forms in
+    the same order, as most parses of a training pass after the first find), that result is
+    reused: its forms, index tensors and size groups are shared, its best derivations are this
+    chart's. None when the parse cannot be coded (the caller parses in Python)."""
+    got = _core_parse(tokens, parser, beam, max_words, True, forms)
+    if got is None:
+        return None
+    codes, plan, (sig, kept, table) = got
+    key = (sentence, beam, forms, reason)
+    arr = np.frombuffer(sig, dtype=np.int64)
+    g, k = int(arr[0]), int(arr[1])
+    best = partial(_best_roots, codes, plan, table, kept, arr[3 + g:3 + 2 * g], k)
+    last = plan.last
+    if last is not None and last[0] == key and last[1] == sig:
+        return last[2]._reused(best)
+    lens = arr[3 + 2 * g:3 + 2 * g + k]
+    result = ParseResult._from_index(parser, sentence, list(tokens), [codes.forms[f] for f in arr[3:3 + g].tolist()],
+                                     arr[3 + g:3 + 2 * g].tolist(), np.repeat(np.arange(k, dtype=np.int64), lens),
+                                     arr[3 + 2 * g + k:].copy(), best, reason=reason, truncated=truncated)
+    plan.last = (key, sig, result)
+    return result
+
+
+def _best_roots(codes: _Codes, plan: _Plan, table, kept: bytes, counts: np.ndarray, k: int) -> list[Item]:
+    """The best derivation of each kept form (the first of its rows) of :func:`parse_compiled`."""
+    idx = np.frombuffer(kept, dtype=np.int64, count=k).tolist()
+    totals = np.frombuffer(kept, dtype=np.float64, offset=8 * k).tolist()
     decoder = _Decoder(table, codes, plan, (plan.dup_feat,))
-    memos = (decoder.items, decoder.feats)  # a root's tree is decoded on first use of its kids
-    n = len(tokens)
-    out = []
-    for r in rows:
-        k = idx[r]
-        z = forms_list[fids[r]]
-        cat = codes.cats[table.node(k)[3]]
-        out.append(_RootItem(cat, z, totals[r], table.features(k), "root", None, 0, n, None, attribute_constants(z),
-                             partial(decoder.root_node, k), memos))
-    return out
+    starts = np.concatenate(([0], np.cumsum(counts)[:-1])).tolist() if len(counts) else []
+    return [_root_item(codes, plan, table, decoder, idx[r], totals[r]) for r in starts]
 
 
 class _Decoder:

@@ -94,5 +94,11 @@ def _is_set(z: Expr) -> bool:
 
 
 def _logsumexp(xs: list[float]) -> float:
+    """``log Σ exp(x)``: the max, then ``exp(x - max)`` added from 0.0 in order (a plain
+    loop, not ``sum``, whose float algorithm changed in Python 3.12: the compiled core,
+    ``_chart_core.c``'s ``cut_forms``, adds in the same order and must agree bit for bit)."""
     m = max(xs)
-    return m + math.log(sum(math.exp(x - m) for x in xs))
+    s = 0.0
+    for x in xs:
+        s += math.exp(x - m)
+    return m + math.log(s)

@@ -20,7 +20,7 @@ import torch
 
 from gal_ppl.ccg.cache import SEEN, TOO_LARGE, CachedChart, ChartCache
 from gal_ppl.ccg.chart import ChartTooLarge, Item, build_chart, cky, score_roots
-from gal_ppl.ccg.chart_core import PlanCache
+from gal_ppl.ccg.chart_core import PlanCache, parse_compiled, parser_core
 from gal_ppl.ccg.io import load_parser, save_parser
 from gal_ppl.ccg.learn import fit_supervised
 from gal_ppl.ccg.lexicon import (
@@ -106,6 +106,8 @@ class Parser(Estimator):
         self._w_version = -1
         self._w_copy: np.ndarray | None = None   # ... its values as a numpy copy
         self._w_list: list[float] = []            # ... and as Python floats
+        self._w_view: tuple | None = None         # (weight tensor, its data pointer, a numpy view): chart_core
+        self._sentences: dict[str, tuple] = {}    # sentence -> (tokens, words cut, reason): parse
         self.lexicon_ = FactoredLexicon()
         self.features_ = FeatureIndex()
         self.constant_types_: dict[str, str] = {}
@@ -121,11 +123,11 @@ class Parser(Estimator):
 
     def __getstate__(self):  # copies and pickles rebuild the weight list (_weight_list) and reuse store
         state = dict(self.__dict__)
-        state.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[], _reuse=None, _plans=None)
+        state.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[], _reuse=None, _plans=None, _w_view=None)
         return state
 
     def __setstate__(self, state):
-        self.__dict__.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[])
+        self.__dict__.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[], _w_view=None, _sentences={})
         self.__dict__.update(state)
         self.__dict__.setdefault("reuse_size", 0)  # a parser pickled before the reuse store
         self._reuse = BeamReuse(self.reuse_size)
@@ -341,14 +343,20 @@ class Parser(Estimator):
         beam = self.beam if beam is None else int(beam)
         if beam < 1:
             raise GalError(f"beam must be at least 1, got {beam}")
-        tokens = tokenize(sentence)
-        if not tokens:
+        got = self._sentences.get(sentence)
+        if got is None or got[3] != self.max_tokens:
+            if len(self._sentences) > 50_000:
+                self._sentences.clear()
+            tokens = tokenize(sentence)
+            rest, cut = tokens[self.max_tokens:], tuple(tokens[:self.max_tokens])
+            reason = None
+            if rest:
+                reason = f"sentence has {len(tokens)} words; words after {self.max_tokens} skipped"
+            got = self._sentences[sentence] = (cut, rest, reason, self.max_tokens)
+        cut, rest, reason, _ = got
+        if not cut:
             return ParseResult(self, sentence, [], [], reason="empty sentence: no words to parse")
-        rest = tokens[self.max_tokens:]
-        tokens = tokens[:self.max_tokens]
-        reason = None
-        if rest:
-            reason = f"sentence has {len(tokens) + len(rest)} words; words after {self.max_tokens} skipped"
+        tokens = list(cut)
         if self.reuse_size > 0 and self.cache_size <= 0:
             reuse = self._reuse
             if reuse.max_entries != self.reuse_size:  # reuse_size was changed after construction
@@ -356,6 +364,11 @@ class Parser(Estimator):
                 reuse.clear()
             return reuse.parse(self, sentence, tokens, beam, self.span_beam or beam, max(self.lexicon_.max_words, 1),
                                reason, rest)
+        if self.cache_size <= 0 and parser_core() == "compiled":
+            done = parse_compiled(self, sentence, cut, self.span_beam or beam, beam,
+                                  max(self.lexicon_.max_words, 1), reason, rest)
+            if done is not None:
+                return done
         roots, scores = self._roots(tokens, beam)
         return ParseResult(self, sentence, tokens, roots, reason=reason, truncated=rest, scores=scores)
 

@@ -10,7 +10,6 @@ scores with torch from each derivation's feature indices, so autograd reaches
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from itertools import chain
 from typing import TYPE_CHECKING, NamedTuple
@@ -18,7 +17,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 import torch
 
-from gal_ppl.ccg.chart import Item
+from gal_ppl.ccg.chart_items import Item, _logsumexp
 from gal_ppl.ccg.display import draw_derivation
 from gal_ppl.ccg.lexicon import Lexeme
 from gal_ppl.logic import Expr
@@ -78,44 +77,69 @@ class ParseResult:
         groups: dict[Expr, list[int]] = {}
         for k, r in enumerate(roots):
             groups.setdefault(r.lf, []).append(k)
-        order = sorted(groups, key=lambda z: -_lse([scores[k] for k in groups[z]]))
-        self.logical_forms: list[Expr] = order
+        order = sorted(groups, key=lambda z: -_logsumexp([scores[k] for k in groups[z]]))
         self._best_roots: list[Item] | None = [roots[groups[z][0]] for z in order]
         self._resolve_best = None  # a reused parse (gal_ppl.ccg.reuse) finds its best derivations on demand
         feats = [roots[r].feats for z in order for r in groups[z]]
-        self._groups: list[list[int]] = []
-        k = 0
-        for z in order:
-            size = len(groups[z])
-            self._groups.append(list(range(k, k + size)))
-            k += size
         lens = [len(f) for f in feats]
         # (numpy from the chained tuples, then torch.from_numpy: faster than lists or torch.tensor)
-        self._rows = torch.from_numpy(np.repeat(np.arange(k, dtype=np.int64), lens))
-        self._cols = torch.from_numpy(np.fromiter(chain.from_iterable(feats), dtype=np.int64, count=sum(lens)))
+        rows = np.repeat(np.arange(len(feats), dtype=np.int64), lens)
+        cols = np.fromiter(chain.from_iterable(feats), dtype=np.int64, count=sum(lens))
+        self._set_index(order, [len(groups[z]) for z in order], rows, cols, truncated)
+
+    @classmethod
+    def _from_index(cls, parser: Parser, sentence: str, tokens: list[str], forms: list[Expr], counts: list[int],
+                    rows: np.ndarray, cols: np.ndarray, resolve_best, reason: str | None = None,
+                    truncated: list[str] | None = None) -> ParseResult:
+        """The result whose distinct forms are ``forms`` (best first), form ``i`` with
+        ``counts[i]`` derivations (numbered form by form), derivation ``rows[k]`` having feature
+        ``cols[k]``; its best derivations found by ``resolve_best()`` when first asked for
+        (what the compiled chart makes, :func:`gal_ppl.ccg.chart_core.parse_compiled`)."""
+        out = object.__new__(cls)
+        out.parser, out.sentence, out.tokens, out.reason = parser, sentence, tokens, reason
+        out._best_roots, out._resolve_best = None, resolve_best
+        out._set_index(forms, counts, rows, cols, truncated)
+        return out
+
+    def _set_index(self, forms: list[Expr], counts: list[int], rows: np.ndarray, cols: np.ndarray,
+                   truncated: list[str] | None) -> None:
+        self.logical_forms: list[Expr] = forms
+        self._groups: list[list[int]] = []
+        k = 0
+        for size in counts:
+            self._groups.append(list(range(k, k + size)))
+            k += size
+        self._rows = torch.from_numpy(rows)
+        self._cols = torch.from_numpy(cols)
         self._n = k
-        # the forms by number of derivations: one logsumexp per size over a (forms, size) index,
-        # not one per form (a row's sum is the form's own: padding to one width would change
-        # torch's summation order); a form with one derivation has its score as its log-sum
+        self._sizes: list | None = None  # made on the first log_probs (_size_index)
+        self._unsort: torch.Tensor | None = None
+        self._truncated = list(truncated or [])
+        if not forms and self.reason is None:
+            self.reason = "no parse: every word was skipped (no known word)"
+
+    def _size_index(self) -> list:
+        """The forms by number of derivations: one logsumexp per size over a (forms, size)
+        index, not one per form (a row's sum is the form's own: padding to one width would
+        change torch's summation order); a form with one derivation has its score as its
+        log-sum. Sets ``_unsort``, the groups' order from the sizes' concatenation if not the same."""
         by_size: dict[int, list[int]] = {}
         for g, ids in enumerate(self._groups):
             by_size.setdefault(len(ids), []).append(g)
-        self._sizes = []
+        sizes = []
         if len(by_size) > 1 or 1 not in by_size:
             for size in sorted(by_size):
                 idx = [self._groups[g] for g in by_size[size]]
-                self._sizes.append((size, torch.from_numpy(np.array(idx if size > 1 else [i for i, in idx],
-                                                                   dtype=np.int64))))
+                sizes.append((size, torch.from_numpy(np.array(idx if size > 1 else [i for i, in idx],
+                                                              dtype=np.int64))))
         order_of = [g for size in sorted(by_size) for g in by_size[size]]
-        self._unsort = None  # the groups' order from the sizes' concatenation, if not the same
         if order_of != sorted(order_of):
             inv = [0] * len(order_of)
             for pos, g in enumerate(order_of):
                 inv[g] = pos
             self._unsort = torch.from_numpy(np.array(inv, dtype=np.int64))
-        self._truncated = list(truncated or [])
-        if not order and reason is None:
-            self.reason = "no parse: every word was skipped (no known word)"
+        self._sizes = sizes
+        return sizes
 
     def __getstate__(self):  # a copy or pickle holds its best derivations, not the way to find them
         state = dict(self.__dict__)
@@ -158,10 +182,11 @@ class ParseResult:
         if not self.logical_forms:
             return torch.zeros(0, dtype=w.dtype)
         scores = torch.zeros(self._n, dtype=w.dtype).index_add(0, self._rows, w[self._cols])
-        if not self._sizes:  # one derivation per form
+        sizes = self._sizes if self._sizes is not None else self._size_index()
+        if not sizes:  # one derivation per form
             lse = scores
         else:
-            parts = [scores[idx] if size == 1 else torch.logsumexp(scores[idx], 1) for size, idx in self._sizes]
+            parts = [scores[idx] if size == 1 else torch.logsumexp(scores[idx], 1) for size, idx in sizes]
             lse = parts[0] if len(parts) == 1 else torch.cat(parts)
             if self._unsort is not None:
                 lse = lse[self._unsort]
@@ -189,11 +214,6 @@ class ParseResult:
                 "skipped": self.skipped,
                 "parses": [{"logical_form": str(z), "ascii": z.to_ascii(), "probability": p}
                            for z, p in zip(self.logical_forms, probs)]}
-
-
-def _lse(xs: list[float]) -> float:
-    m = max(xs)
-    return m + math.log(sum(math.exp(x - m) for x in xs))
 
 
 def _to_derivation(it: Item, tokens: list[str], parser: Parser) -> Derivation:

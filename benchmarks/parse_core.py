@@ -108,7 +108,8 @@ def worker(args) -> None:
 def driver(args) -> None:
     here = Path(__file__).resolve().parent.parent
     me = str(here / ".venv" / "bin" / "python")
-    pythons = [("self", me, {"GAL_PARSER_CORE": "compiled"}), ("self-python", me, {"GAL_PARSER_CORE": "python"})]
+    pythons = [] if args.skip_self else [("self", me, {"GAL_PARSER_CORE": "compiled"}),
+                                         ("self-python", me, {"GAL_PARSER_CORE": "python"})]
     for spec in args.python:
         label, _, py = spec.partition("=")
         pythons.append((label, py, {}))
@@ -150,6 +151,8 @@ if __name__ == "__main__":
     ap.add_argument("--passes", type=int, default=3)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--python", action="append", default=[], help="LABEL=PYTHON: another installation")
+    ap.add_argument("--skip-self", action="store_true",
+                    help="only the installations given (a frozen copy of this tree, while it is being edited)")
     ap.add_argument("--first", default=None, help="the installation the ratios are to (default: the first)")
     a = ap.parse_args()
     worker(a) if a.worker else driver(a)

@@ -24,12 +24,10 @@ autograd's backward pass, the rest.
     .venv/bin/python benchmarks/parser_speed.py [--train 300] [--test 500] [--passes 5] [--beam 10]
                                                 [--learn 300] [--learn-passes 5]
     .venv/bin/python benchmarks/parser_speed.py --profile-training DIR [--profile-passes 2]
-    .venv/bin/python benchmarks/parser_speed.py --learner-reuse DIR [--profile-passes 2]
 
 ``--compare-chart REV`` also times ``cky`` with ``chart.py`` of git revision ``REV`` against
-this checkout's on the learner workload. ``--learner-reuse DIR`` runs the real learner (exact
-online EM on the paper split) three times, beam reuse (:mod:`gal_ppl.ccg.reuse`) off, on and
-off, and prints the parse cost per pass and how many parses the reuse answered.
+this checkout's on the learner workload. (The beam reuse's modes, ``--learner-reuse``, went
+with it: ``benchmarks/parse_core.py`` times the learner's parses.)
 """
 
 from __future__ import annotations
@@ -72,16 +70,6 @@ def main(args) -> None:
     print(f"held-out exact match (six attributes): {hits / len(test):.3f} ({hits}/{len(test)})")
     print(f"other six attributes: their words skipped in {skipped / len(unseen):.3f} of sentences")
     print(f"speed at beam {args.beam}: {len(test) / dt:.0f} sentences/s ({1000 * dt / len(test):.2f} ms each)")
-    once = {}
-    for size in (0, 4096, 0, 4096):  # sentences parsed once (evaluation): what recording each one costs
-        parser.reuse_size = size
-        parser._reuse.clear()
-        t0 = time.process_time()
-        for s, _, _ in test:
-            parser.parse(s, beam=args.beam)
-        once.setdefault(size, []).append(time.process_time() - t0)
-    print(f"parsed once, beam reuse on / off (recording cost): {min(once[4096]) / min(once[0]):.2f} "
-          f"({1000 * min(once[4096]) / len(test):.2f} vs {1000 * min(once[0]) / len(test):.2f} ms each)")
     if args.learn:
         learner_workload(parser, other, args)
 
@@ -104,16 +92,17 @@ def learner_workload(trained, other, args) -> None:
         for consts in [(c,) for c in new] + existing + [()]:
             base.add_lexeme((word,), consts)
 
-    def run(cache_size: int, reference: bool = False, reuse: int = 0):
+    def run(cache_size: int, reference: bool = False):
         import gal_ppl.ccg.parser as parser_module
+        from gal_ppl.ccg import chart_core
         from gal_ppl.ccg.chart import cky, cky_reference
 
         p = copy.deepcopy(base)
         p.cache_size = cache_size
-        p.reuse_size = reuse
         order = np.random.default_rng(args.seed).permutation(len(sentences))
         times = []
         parser_module.cky = cky_reference if reference else cky
+        core = chart_core.set_parser_core("python") if reference else chart_core.parser_core()
         try:
             for _ in range(args.learn_passes):
                 spent = 0.0
@@ -130,17 +119,16 @@ def learner_workload(trained, other, args) -> None:
                 times.append(1000 * spent / len(sentences))
         finally:
             parser_module.cky = cky
+            chart_core.set_parser_core(core)
         return p, times
 
     run(0, reference=True)  # warm-up: the logical-form caches of the combinators fill once per process
     ref, t_ref = run(0, reference=True)
     off, t_off = run(0)
     on, t_on = run(args.cache_size)
-    re_, t_re = run(0, reuse=args.reuse_size)
     off2, t_off2 = run(0)  # the baseline again, after: the machine's load drifts
     same = float((off.weights - on.weights).detach().abs().max())
     same_ref = float((off.weights - ref.weights).detach().abs().max())
-    same_re = float((off.weights - re_.weights).detach().abs().max())
     print(f"learner workload: {len(sentences)} sentences, {len(base.lexicon.lexemes)} lexemes, "
           f"{args.learn_passes} passes; ms per parse by pass")
     print("  reference chart: " + " ".join(f"{t:.2f}" for t in t_ref) + f"  (total {sum(t_ref):.2f})")
@@ -150,56 +138,9 @@ def learner_workload(trained, other, args) -> None:
           f"{same_ref:.1e}")
     print(f"  cache on / off: {sum(t_on) / sum(t_off):.2f}; max |w_on - w_off| after the run: {same:.1e}; "
           f"cache {getattr(on, 'cache_stats', None)}")
-    print("  beam reuse:      " + " ".join(f"{t:.3f}" for t in t_re) + f"  (total {sum(t_re):.2f})")
     print("  fast chart again:" + " ".join(f" {t:.2f}" for t in t_off2) + f"  (total {sum(t_off2):.2f})")
-    fresh = (sum(t_off) + sum(t_off2)) / 2
-    print(f"  beam reuse: {sum(t_re) / len(t_re):.3f} ms a parse amortised over the {len(t_re)} passes "
-          f"({sum(t_re[1:]) / max(len(t_re) - 1, 1):.3f} after the first), fresh {fresh / len(t_re):.3f}; "
-          f"reuse / fresh {sum(t_re) / fresh:.3f}; max |w_reuse - w_fresh| after the run: {same_re:.1e}")
-    print(f"  reuse counts {re_._reuse.stats}")
-    reuse_costs(base, sentences, args)
     if args.compare_chart:
         compare_chart(base, sentences, args.compare_chart, args.beam)
-
-
-def reuse_costs(base, sentences, args) -> None:
-    """CPU ms of one parse by the beam reuse's paths, beside a fresh parse: unchanged weights,
-    a beam proved the same after a tiny move of every weight (1e-7), a fresh parse."""
-    import copy
-
-    import torch
-
-    p = copy.deepcopy(base)
-    p.reuse_size = 4096
-    g = torch.Generator().manual_seed(args.seed)
-    w = p.weights.detach().clone()
-    p.weights = (w + 0.05 * torch.randn(len(w), generator=g, dtype=torch.float64)).requires_grad_(True)
-    for s in sentences:
-        p.parse(s, beam=args.beam)  # recorded
-    t0 = time.process_time()
-    for s in sentences:
-        p.parse(s, beam=args.beam)
-    same = (time.process_time() - t0) / len(sentences)
-    proved, n = 0.0, 0
-    for _ in range(3):
-        p.weights = (p.weights.detach() + 1e-7 * torch.randn(len(w), generator=g, dtype=torch.float64)
-                     ).requires_grad_(True)
-        p.features.values()
-        for s in sentences:
-            before = p._reuse.stats["proved"]
-            t0 = time.process_time()
-            p.parse(s, beam=args.beam)
-            dt = time.process_time() - t0
-            if p._reuse.stats["proved"] > before:
-                proved, n = proved + dt, n + 1
-    p.reuse_size = 0
-    t0 = time.process_time()
-    for s in sentences:
-        p.parse(s, beam=args.beam)
-    fresh = (time.process_time() - t0) / len(sentences)
-    print(f"  beam reuse paths, ms a parse: same weights {1000 * same:.3f}, "
-          f"proved beam {1000 * proved / max(n, 1):.3f} ({n} of {3 * len(sentences)} parses after a 1e-7 move "
-          f"proved), fresh {1000 * fresh:.3f}")
 
 
 def profile_training(args) -> None:
@@ -309,63 +250,6 @@ def compare_chart(base, sentences, rev: str, beam: int) -> None:
           f"{1000 * b / len(toks):.3f}; now / then {b / a:.3f}")
 
 
-def learner_reuse(args) -> None:
-    """The real learner (exact online EM, the paper split, seed 0) with the beam reuse off, on
-    and off again: CPU ms per parse in each pass, the reuse's counts, and whether the runs end
-    with the same weights."""
-    import torch
-
-    from gal_ppl.bootstrap import bootstrap
-    from gal_ppl.ccg import Parser
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.experiments.splits import INITIAL, paper_split
-    from gal_ppl.learning import OnlineEM
-    from gal_ppl.perception import featurize_dataset
-
-    torch.set_num_threads(1)
-    data = featurize_dataset(load_dataset(args.learner_reuse), progress=False)
-    split = paper_split(data, seed=0)
-    original = Parser.parse
-    spent = [0.0, 0]
-
-    def timed(self, *a, **k):
-        t = time.process_time()
-        try:
-            return original(self, *a, **k)
-        finally:
-            spent[0] += time.process_time() - t
-            spent[1] += 1
-
-    finals = {}
-    for run, size in enumerate((0, 4096, 0)):
-        torch.manual_seed(0)
-        model = bootstrap(data, INITIAL, examples=split.init, seed=0)
-        model.parser.reuse_size = size
-        per_pass, answered = [], []
-
-        def callback(k, m, stats, parser=model.parser):
-            per_pass.append(1000 * spent[0] / max(spent[1], 1))
-            st = parser.reuse_stats
-            answered.append((st["same"] + st["proved"] - sum(a for a, _ in answered), spent[1]))
-            spent[0], spent[1] = 0.0, 0
-
-        Parser.parse = timed
-        try:
-            spent[0], spent[1] = 0.0, 0
-            extra = {} if args.learner_decay is None else {"decay": args.learner_decay}
-            OnlineEM(inference="exact", passes=args.profile_passes, progress=False, seed=0,
-                     callback=callback, **extra).fit(model, data, split.train)
-        finally:
-            Parser.parse = original
-        finals[run] = model.parser.weights.detach().clone()
-        label = "reuse on " if size else "reuse off"
-        print(f"  {label}: ms per parse by pass " + " ".join(f"{t:.3f}" for t in per_pass)
-              + f"  (mean {sum(per_pass) / len(per_pass):.3f})"
-              + (f"; counts {model.parser.reuse_stats}; answered from the record by pass "
-                 + " ".join(f"{a}/{n}" for a, n in answered) if size else ""))
-    print(f"  max |w_on - w_off| after the runs: {float((finals[1] - finals[0]).abs().max()):.1e}")
-
-
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--train", type=int, default=300)
@@ -377,14 +261,8 @@ if __name__ == "__main__":
     ap.add_argument("--learn-passes", type=int, default=5)
     ap.add_argument("--learn-rate", type=float, default=0.1, help="the workload's ascent step")
     ap.add_argument("--cache-size", type=int, default=4096, help="chart cache entries for the 'on' run")
-    ap.add_argument("--reuse-size", type=int, default=4096, help="beam reuse entries for the 'reuse' run")
     ap.add_argument("--profile-training", metavar="DIR", help="profile the online learner on this dataset")
     ap.add_argument("--profile-passes", type=int, default=2)
     ap.add_argument("--compare-chart", metavar="REV", help="also time cky with chart.py of this git revision")
-    ap.add_argument("--learner-decay", type=float, help="--learner-reuse: OnlineEM's decay (default: its own)")
-    ap.add_argument("--learner-reuse", metavar="DIR", help="the real learner on this dataset, beam reuse off/on")
     a = ap.parse_args()
-    if a.learner_reuse:
-        learner_reuse(a)
-    else:
-        profile_training(a) if a.profile_training else main(a)
+    profile_training(a) if a.profile_training else main(a)

@@ -112,3 +112,27 @@ def test_learning_rate_name():
     assert torch.equal(a.weights, b.weights)
     c = Parser(passes=2, learning_rate=0.5, seed=0).fit(PAIRS[:2])
     assert not torch.equal(a.weights, c.weights)
+
+
+def test_a_folder_saved_with_the_beam_reuse_loads(tmp_path):
+    """``reuse_size`` (the beam reuse, removed: the compiled core's plans superseded it) in an
+    older parser.json is read and dropped; the parser parses as the saved one did, and a
+    parser pickled with it unpickles without it."""
+    import json
+    import pickle
+
+    p = Parser(passes=2, seed=0).fit(PAIRS)
+    p.save(tmp_path)
+    meta = json.loads((tmp_path / "parser.json").read_text())
+    assert "reuse_size" not in meta["hyperparameters"]
+    meta["hyperparameters"]["reuse_size"] = 4096
+    (tmp_path / "parser.json").write_text(json.dumps(meta))
+    q = Parser.load(tmp_path)
+    assert "reuse_size" not in q.get_params()
+    for s, _ in PAIRS:
+        assert q.parse(s).logical_forms == p.parse(s).logical_forms
+    old = p.__getstate__()
+    old.update(reuse_size=64, _reuse=None)
+    r = pickle.loads(pickle.dumps(p))
+    r.__setstate__(old)
+    assert not hasattr(r, "reuse_size") and r.parse(PAIRS[0][0]).logical_forms == p.parse(PAIRS[0][0]).logical_forms

@@ -23,7 +23,7 @@ from gal_ppl.perception.features import get_extractor
 PAIRS = [("a red cube", "λx.color(x,red) ∧ shape(x,cube)"), ("the blue one", "λx.color(x,blue)")]
 
 
-@pytest.mark.parametrize("make", [lambda: Parser(beam=7, passes=3, learning_rate=0.2, reuse_size=4),
+@pytest.mark.parametrize("make", [lambda: Parser(beam=7, passes=3, learning_rate=0.2, cache_size=4),
                                   lambda: ClassifierBank(l2=0.5, max_iter=9),
                                   lambda: get_extractor("fast").set_params(knn=8),
                                   lambda: get_extractor("kdes").set_params(dim=16, seed=3)])

@@ -1225,8 +1225,9 @@ static void Core_dealloc(Core *self) {
 
 static PyMethodDef Core_methods[] = {
     {"parse", (PyCFunction)Core_parse, METH_VARARGS,
-     "parse(n, beam, max_words, allow_dup, dup, skips, lex, step, rules, root) -> "
-     "(form ids, totals, node indices, node table)"},
+     "parse(n, beam, max_words, allow_dup, weights, recs, rec_scores, feats, skip_feat, skip_scores, dup, "
+     "dup_feat, step, rules, root, root_gen[, forms]) -> (form ids, totals, node indices, node table), or with "
+     "forms > 0 (the arrays of the cut to that many forms, the kept rows, node table)"},
     {"clear", (PyCFunction)Core_clear, METH_NOARGS, "Forget the memoised combinators and steps."},
     {"memo_sizes", (PyCFunction)Core_sizeof_memos, METH_NOARGS, "(rules, steps) memoised."},
     {NULL, NULL, 0, NULL}};

@@ -183,6 +183,19 @@ def _nodes(top: list[tuple], i: int, j: int) -> list[tuple]:
     return out
 
 
+def _offer(tops: dict[int, list], c: tuple, beam: int) -> None:
+    """Offer candidate ``c`` to its category's best candidates in ``tops`` (sorted, at most
+    ``beam``): it enters when there is room or when it beats the worst, which then drops."""
+    top = tops.get(id(c[_CAT]))
+    if top is None:
+        top = tops[id(c[_CAT])] = []
+    if len(top) < beam:
+        insort(top, c)
+    elif c[0] < top[-1][0]:
+        insort(top, c)
+        top.pop()
+
+
 def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, max_words: int,
           allow_duplicates: bool) -> None:
     """Span ``i..j`` (not the whole sentence): its kept nodes, best first, and their groups."""
@@ -191,16 +204,8 @@ def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, 
     if j - i <= max_words:
         for cat, lf, sc, f, label in scorer.lexical_items(tuple(tokens[i:j])):
             cat = _interned(cat)
-            top = tops.get(id(cat))
-            if top is None:
-                top = tops[id(cat)] = []
-            c = (-sc, slot, "lex", cat, lf, None, None, False, f, label, sc)
+            _offer(tops, (-sc, slot, "lex", cat, lf, None, None, False, f, label, sc), beam)
             slot += 1
-            if len(top) < beam:
-                insort(top, c)
-            elif c[0] < top[-1][0]:
-                insort(top, c)
-                top.pop()
     if j - i > 1:
         a = chart.skips[(i, i + 1)]
         sa = a[_S]
@@ -216,18 +221,9 @@ def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, 
                 slot += 1
         else:
             for b in below:
-                cat = b[_CAT]
-                top = tops.get(id(cat))
-                if top is None:
-                    top = tops[id(cat)] = []
                 s = sa + b[_S]
-                c = (-s, slot, "skip>", cat, b[_LF], a, b, False, None, None, s)
+                _offer(tops, (-s, slot, "skip>", b[_CAT], b[_LF], a, b, False, None, None, s), beam)
                 slot += 1
-                if len(top) < beam:
-                    insort(top, c)
-                elif c[0] < top[-1][0]:
-                    insort(top, c)
-                    top.pop()
         dup = chart.dup_score
         dpos = dup if dup > 0.0 else 0.0
         by_cat = chart.by_cat
@@ -346,7 +342,7 @@ def _fast_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_duplica
     """The nodes of every span but the whole sentence's. A span longer than ``max_words`` with
     no items right of its first word and no split into two spans with items has none itself.
     ``chart`` and ``span`` (default: a new chart, :func:`_span`) let a caller fill another
-    kind of chart span by span in the same order (:func:`gal_ppl.ccg.record.record_chart`)."""
+    kind of chart span by span in the same order."""
     n = len(tokens)
     chart = _FastChart(tokens, scorer) if chart is None else chart
     span = _span if span is None else span

@@ -19,6 +19,8 @@ FORMAT = "gal-ppl-parser"
 VERSION = 1
 #: hyperparameters under their old names in parser.json files written before get_params
 RENAMED = {"lr": "learning_rate"}
+#: hyperparameters of parser.json files written before they were removed (read and dropped)
+REMOVED = ("reuse_size",)  # the beam reuse (ccg/reuse.py), superseded by the compiled core's plans
 
 
 def save_parser(parser, directory) -> None:
@@ -61,8 +63,9 @@ def load_parser(directory, parser_class):
                 raise DataError(f"both {old!r} and its new name {new!r} given", path=meta_path,
                                 field=f"hyperparameters.{old}")
             hyper = {(new if k == old else k): v for k, v in hyper.items()}
+    hyper = {k: v for k, v in hyper.items() if k not in REMOVED}  # a folder saved with them loads as before
     for key, lo in (("beam", 1), ("max_ngram", 1), ("max_tokens", 1), ("max_slots", 1), ("induction_beam", 1),
-                    ("span_beam", 1), ("cache_size", 0), ("reuse_size", 0), ("passes", 0), ("seed", 0)):
+                    ("span_beam", 1), ("cache_size", 0), ("passes", 0), ("seed", 0)):
         v = hyper.get(key)
         if v is not None and (isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= 100000):
             raise DataError(f"should be a {'positive' if lo else 'non-negative'} integer, got {v!r}", path=meta_path,

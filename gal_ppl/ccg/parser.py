@@ -34,7 +34,6 @@ from gal_ppl.ccg.lexicon import (
 )
 from gal_ppl.ccg.model import FeatureIndex, root_feature_names
 from gal_ppl.ccg.result import Derivation, ParseResult
-from gal_ppl.ccg.reuse import BeamReuse
 from gal_ppl.ccg.tokens import tokenize
 from gal_ppl.errors import GalError
 from gal_ppl.estimator import Estimator, learned_alias, renamed_argument
@@ -61,9 +60,9 @@ class Parser(Estimator):
     unpruned chart is kept and re-pruned
     with the current weights on the next parse, exactly (:mod:`gal_ppl.ccg.cache`); 0, the
     default, turns the cache off: on the toys sentences it costs more than it saves
-    (``benchmarks/parser_speed.py``, docs/parser.md). ``reuse_size`` bounds the sentences whose
-    last beam is kept and reused when provably the fresh one (:mod:`gal_ppl.ccg.reuse`; 0, the
-    default, is off; the chart cache, when also on, takes precedence).
+    (``benchmarks/parser_speed.py``, docs/parser.md). With the compiled chart core a sentence's
+    weight-free part (its plan) is kept while the lexicon stands, and a parse whose beam arrays
+    are the last parse's shares that result (:mod:`gal_ppl.ccg.chart_core`).
 
     Example::
 
@@ -75,7 +74,7 @@ class Parser(Estimator):
     def __init__(self, beam: int = 10, max_ngram: int = 2, max_tokens: int = 25, max_slots: int = 1,
                  init_scale: float = 2.0, learning_rate: float = 0.1, decay: float = 1e-5,
                  induction_beam: int = 40, span_beam: int | None = 5, cache_size: int = 0,
-                 lr: float | None = None, reuse_size: int = 0, passes: int = 10, seed: int = 0):
+                 lr: float | None = None, passes: int = 10, seed: int = 0):
         if lr is not None:
             renamed_argument("Parser", "lr", "learning_rate")
             learning_rate = lr
@@ -89,10 +88,8 @@ class Parser(Estimator):
         self.decay = decay
         self.induction_beam = induction_beam
         self.cache_size = cache_size
-        self.reuse_size = reuse_size
         self.passes = passes
         self.seed = seed
-        self._reuse = BeamReuse(reuse_size)
         self._plans = PlanCache()   # the compiled chart's weight-free part of each sentence (chart_core)
         self._version = 0           # bumped by every change of lexicon, constants, templates
         self._chart_cache = ChartCache(cache_size)
@@ -121,16 +118,16 @@ class Parser(Estimator):
             self.add_template(make_template(cat, lf))
         self.fit_stats_: dict = {}
 
-    def __getstate__(self):  # copies and pickles rebuild the weight list (_weight_list) and reuse store
+    def __getstate__(self):  # copies and pickles rebuild the weight list (_weight_list) and the plans
         state = dict(self.__dict__)
-        state.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[], _reuse=None, _plans=None, _w_view=None)
+        state.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[], _plans=None, _w_view=None)
         return state
 
     def __setstate__(self, state):
         self.__dict__.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[], _w_view=None, _sentences={})
         self.__dict__.update(state)
-        self.__dict__.setdefault("reuse_size", 0)  # a parser pickled before the reuse store
-        self._reuse = BeamReuse(self.reuse_size)
+        for gone in ("reuse_size", "_reuse"):  # a parser pickled with the beam reuse (removed)
+            self.__dict__.pop(gone, None)
         self._plans = PlanCache()
         self._entries_version = -1  # rebuilt from the lexicon, whose forms are the shared ones
 
@@ -357,13 +354,6 @@ class Parser(Estimator):
         if not cut:
             return ParseResult(self, sentence, [], [], reason="empty sentence: no words to parse")
         tokens = list(cut)
-        if self.reuse_size > 0 and self.cache_size <= 0:
-            reuse = self._reuse
-            if reuse.max_entries != self.reuse_size:  # reuse_size was changed after construction
-                reuse.max_entries = self.reuse_size
-                reuse.clear()
-            return reuse.parse(self, sentence, tokens, beam, self.span_beam or beam, max(self.lexicon_.max_words, 1),
-                               reason, rest)
         if self.cache_size <= 0 and parser_core() == "compiled":
             done = parse_compiled(self, sentence, cut, self.span_beam or beam, beam,
                                   max(self.lexicon_.max_words, 1), reason, rest)
@@ -424,13 +414,6 @@ class Parser(Estimator):
         return cky(tokens, scorer, beam, max_words=max_words, allow_duplicates=allow_duplicates)
 
     @property
-    def reuse_stats(self) -> dict[str, int]:
-        """What the beam reuse did (:class:`~gal_ppl.ccg.reuse.BeamReuse`): parses answered
-        with unchanged weights (``same``) or a proved beam (``proved``), fresh parses recorded
-        and why (``new``; rebuilds: ``bound``, ``tie``, ``lexicon``), and the records held now."""
-        return dict(self._reuse.stats, entries=len(self._reuse))
-
-    @property
     def cache_stats(self) -> dict[str, int]:
         """Parses answered by rescoring a cached chart (``hits``) or parsed afresh (``fresh``),
         charts recorded, too large to record, rescorings declined for a tie, and the entries
@@ -453,12 +436,8 @@ class Parser(Estimator):
                           "data; give the schedule to Parser(...) or set_params", DeprecationWarning,
                           stacklevel=2)
         rate = learning_rate if learning_rate is not None else lr if lr is not None else self.learning_rate
-        reuse, self.reuse_size = self.reuse_size, 0  # the lexicon grows at every step: parse afresh
-        try:
-            fit_supervised(self, pairs, passes=self.passes if passes is None else passes, learning_rate=rate,
-                           seed=self.seed if seed is None else seed)
-        finally:
-            self.reuse_size = reuse
+        fit_supervised(self, pairs, passes=self.passes if passes is None else passes, learning_rate=rate,
+                       seed=self.seed if seed is None else seed)
         return self
 
     def save(self, directory) -> None:

@@ -79,7 +79,7 @@ class ParseResult:
             groups.setdefault(r.lf, []).append(k)
         order = sorted(groups, key=lambda z: -_logsumexp([scores[k] for k in groups[z]]))
         self._best_roots: list[Item] | None = [roots[groups[z][0]] for z in order]
-        self._resolve_best = None  # a reused parse (gal_ppl.ccg.reuse) finds its best derivations on demand
+        self._resolve_best = None  # a compiled parse (chart_core.parse_compiled) finds them on demand
         feats = [roots[r].feats for z in order for r in groups[z]]
         lens = [len(f) for f in feats]
         # (numpy from the chained tuples, then torch.from_numpy: faster than lists or torch.tensor)

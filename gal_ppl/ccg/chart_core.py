@@ -223,13 +223,15 @@ class _Plan:
                     leaves.append((f, label))
         self.ok = len(bits) <= 64
         skip_feat, skip_scores = array("q"), None if parser is not None else array("d")
-        for w in tokens:
-            sc, f = scorer.skip_item(w)
+        for w in tokens:  # (a Parser's scores are summed in C: its features only, no weight list)
+            if parser is not None:
+                f = parser._skip_features(w)
+            else:
+                sc, f = scorer.skip_item(w)
+                skip_scores.append(sc)
             skip_feat.extend((len(feats), len(f)))
             feats.extend(f)
-            if skip_scores is not None:
-                skip_scores.append(sc)
-        self.dup_score, dup = scorer.dup_feature()
+        self.dup_score, dup = (0.0, (parser._dup,)) if parser is not None else scorer.dup_feature()
         self.dup_feat = dup[0] if len(dup) == 1 else -1
         if self.dup_feat < 0:
             self.ok = False

@@ -297,15 +297,20 @@ class Parser(Estimator):
 
     def skip_item(self, word: str):
         w = self._weight_list()
+        f = self._skip_features(word)
+        if len(f) == 1:
+            return w[f[0]], f
+        return w[f[0]] + w[f[1]], f
+
+    def _skip_features(self, word: str) -> tuple[int, ...]:
+        """The features of skipping ``word`` (``skip``, and ``skipw`` when the word has one)."""
         if self._skips_size != len(self.features_):  # a skipw feature may have been added
             self._skips, self._skips_size = {}, len(self.features_)
         f = self._skips.get(word)
         if f is None:
             j = self.features_.get(f"skipw\t{word}")
             f = self._skips[word] = (self._skip,) if j is None else (self._skip, j)
-        if len(f) == 1:
-            return w[f[0]], f
-        return w[f[0]] + w[f[1]], f
+        return f
 
     def dup_feature(self):
         return self._weight_list()[self._dup], (self._dup,)

@@ -20,7 +20,7 @@ import torch
 
 from gal_ppl.ccg.cache import SEEN, TOO_LARGE, CachedChart, ChartCache
 from gal_ppl.ccg.chart import ChartTooLarge, Item, build_chart, cky, score_roots
-from gal_ppl.ccg.chart_core import PlanCache
+from gal_ppl.ccg.chart_core import PlanCache, parse_compiled, parser_core
 from gal_ppl.ccg.io import load_parser, save_parser
 from gal_ppl.ccg.learn import fit_supervised
 from gal_ppl.ccg.lexicon import (
@@ -34,7 +34,6 @@ from gal_ppl.ccg.lexicon import (
 )
 from gal_ppl.ccg.model import FeatureIndex, root_feature_names
 from gal_ppl.ccg.result import Derivation, ParseResult
-from gal_ppl.ccg.reuse import BeamReuse
 from gal_ppl.ccg.tokens import tokenize
 from gal_ppl.errors import GalError
 from gal_ppl.estimator import Estimator, learned_alias, renamed_argument
@@ -61,9 +60,9 @@ class Parser(Estimator):
     unpruned chart is kept and re-pruned
     with the current weights on the next parse, exactly (:mod:`gal_ppl.ccg.cache`); 0, the
     default, turns the cache off: on the toys sentences it costs more than it saves
-    (``benchmarks/parser_speed.py``, docs/parser.md). ``reuse_size`` bounds the sentences whose
-    last beam is kept and reused when provably the fresh one (:mod:`gal_ppl.ccg.reuse`; 0, the
-    default, is off; the chart cache, when also on, takes precedence).
+    (``benchmarks/parser_speed.py``, docs/parser.md). With the compiled chart core a sentence's
+    weight-free part (its plan) is kept while the lexicon stands, and a parse whose beam arrays
+    are the last parse's shares that result (:mod:`gal_ppl.ccg.chart_core`).
 
     Example::
 
@@ -75,7 +74,7 @@ class Parser(Estimator):
     def __init__(self, beam: int = 10, max_ngram: int = 2, max_tokens: int = 25, max_slots: int = 1,
                  init_scale: float = 2.0, learning_rate: float = 0.1, decay: float = 1e-5,
                  induction_beam: int = 40, span_beam: int | None = 5, cache_size: int = 0,
-                 lr: float | None = None, reuse_size: int = 0, passes: int = 10, seed: int = 0):
+                 lr: float | None = None, passes: int = 10, seed: int = 0):
         if lr is not None:
             renamed_argument("Parser", "lr", "learning_rate")
             learning_rate = lr
@@ -89,10 +88,8 @@ class Parser(Estimator):
         self.decay = decay
         self.induction_beam = induction_beam
         self.cache_size = cache_size
-        self.reuse_size = reuse_size
         self.passes = passes
         self.seed = seed
-        self._reuse = BeamReuse(reuse_size)
         self._plans = PlanCache()   # the compiled chart's weight-free part of each sentence (chart_core)
         self._version = 0           # bumped by every change of lexicon, constants, templates
         self._chart_cache = ChartCache(cache_size)
@@ -106,6 +103,8 @@ class Parser(Estimator):
         self._w_version = -1
         self._w_copy: np.ndarray | None = None   # ... its values as a numpy copy
         self._w_list: list[float] = []            # ... and as Python floats
+        self._w_view: tuple | None = None         # (weight tensor, its data pointer, a numpy view): chart_core
+        self._sentences: dict[str, tuple] = {}    # sentence -> (tokens, words cut, reason): parse
         self.lexicon_ = FactoredLexicon()
         self.features_ = FeatureIndex()
         self.constant_types_: dict[str, str] = {}
@@ -119,16 +118,16 @@ class Parser(Estimator):
             self.add_template(make_template(cat, lf))
         self.fit_stats_: dict = {}
 
-    def __getstate__(self):  # copies and pickles rebuild the weight list (_weight_list) and reuse store
+    def __getstate__(self):  # copies and pickles rebuild the weight list (_weight_list) and the plans
         state = dict(self.__dict__)
-        state.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[], _reuse=None, _plans=None)
+        state.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[], _plans=None, _w_view=None)
         return state
 
     def __setstate__(self, state):
-        self.__dict__.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[])
+        self.__dict__.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[], _w_view=None, _sentences={})
         self.__dict__.update(state)
-        self.__dict__.setdefault("reuse_size", 0)  # a parser pickled before the reuse store
-        self._reuse = BeamReuse(self.reuse_size)
+        for gone in ("reuse_size", "_reuse"):  # a parser pickled with the beam reuse (removed)
+            self.__dict__.pop(gone, None)
         self._plans = PlanCache()
         self._entries_version = -1  # rebuilt from the lexicon, whose forms are the shared ones
 
@@ -298,15 +297,20 @@ class Parser(Estimator):
 
     def skip_item(self, word: str):
         w = self._weight_list()
+        f = self._skip_features(word)
+        if len(f) == 1:
+            return w[f[0]], f
+        return w[f[0]] + w[f[1]], f
+
+    def _skip_features(self, word: str) -> tuple[int, ...]:
+        """The features of skipping ``word`` (``skip``, and ``skipw`` when the word has one)."""
         if self._skips_size != len(self.features_):  # a skipw feature may have been added
             self._skips, self._skips_size = {}, len(self.features_)
         f = self._skips.get(word)
         if f is None:
             j = self.features_.get(f"skipw\t{word}")
             f = self._skips[word] = (self._skip,) if j is None else (self._skip, j)
-        if len(f) == 1:
-            return w[f[0]], f
-        return w[f[0]] + w[f[1]], f
+        return f
 
     def dup_feature(self):
         return self._weight_list()[self._dup], (self._dup,)
@@ -341,21 +345,25 @@ class Parser(Estimator):
         beam = self.beam if beam is None else int(beam)
         if beam < 1:
             raise GalError(f"beam must be at least 1, got {beam}")
-        tokens = tokenize(sentence)
-        if not tokens:
+        got = self._sentences.get(sentence)
+        if got is None or got[3] != self.max_tokens:
+            if len(self._sentences) > 50_000:
+                self._sentences.clear()
+            tokens = tokenize(sentence)
+            rest, cut = tokens[self.max_tokens:], tuple(tokens[:self.max_tokens])
+            reason = None
+            if rest:
+                reason = f"sentence has {len(tokens)} words; words after {self.max_tokens} skipped"
+            got = self._sentences[sentence] = (cut, rest, reason, self.max_tokens)
+        cut, rest, reason, _ = got
+        if not cut:
             return ParseResult(self, sentence, [], [], reason="empty sentence: no words to parse")
-        rest = tokens[self.max_tokens:]
-        tokens = tokens[:self.max_tokens]
-        reason = None
-        if rest:
-            reason = f"sentence has {len(tokens) + len(rest)} words; words after {self.max_tokens} skipped"
-        if self.reuse_size > 0 and self.cache_size <= 0:
-            reuse = self._reuse
-            if reuse.max_entries != self.reuse_size:  # reuse_size was changed after construction
-                reuse.max_entries = self.reuse_size
-                reuse.clear()
-            return reuse.parse(self, sentence, tokens, beam, self.span_beam or beam, max(self.lexicon_.max_words, 1),
-                               reason, rest)
+        tokens = list(cut)
+        if self.cache_size <= 0 and parser_core() == "compiled":
+            done = parse_compiled(self, sentence, cut, self.span_beam or beam, beam,
+                                  max(self.lexicon_.max_words, 1), reason, rest)
+            if done is not None:
+                return done
         roots, scores = self._roots(tokens, beam)
         return ParseResult(self, sentence, tokens, roots, reason=reason, truncated=rest, scores=scores)
 
@@ -411,13 +419,6 @@ class Parser(Estimator):
         return cky(tokens, scorer, beam, max_words=max_words, allow_duplicates=allow_duplicates)
 
     @property
-    def reuse_stats(self) -> dict[str, int]:
-        """What the beam reuse did (:class:`~gal_ppl.ccg.reuse.BeamReuse`): parses answered
-        with unchanged weights (``same``) or a proved beam (``proved``), fresh parses recorded
-        and why (``new``; rebuilds: ``bound``, ``tie``, ``lexicon``), and the records held now."""
-        return dict(self._reuse.stats, entries=len(self._reuse))
-
-    @property
     def cache_stats(self) -> dict[str, int]:
         """Parses answered by rescoring a cached chart (``hits``) or parsed afresh (``fresh``),
         charts recorded, too large to record, rescorings declined for a tie, and the entries
@@ -440,12 +441,8 @@ class Parser(Estimator):
                           "data; give the schedule to Parser(...) or set_params", DeprecationWarning,
                           stacklevel=2)
         rate = learning_rate if learning_rate is not None else lr if lr is not None else self.learning_rate
-        reuse, self.reuse_size = self.reuse_size, 0  # the lexicon grows at every step: parse afresh
-        try:
-            fit_supervised(self, pairs, passes=self.passes if passes is None else passes, learning_rate=rate,
-                           seed=self.seed if seed is None else seed)
-        finally:
-            self.reuse_size = reuse
+        fit_supervised(self, pairs, passes=self.passes if passes is None else passes, learning_rate=rate,
+                       seed=self.seed if seed is None else seed)
         return self
 
     def save(self, directory) -> None:

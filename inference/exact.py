@@ -57,6 +57,7 @@ from gal_ppl.grounding.plan import (
     METHODS,
     FormPlan,
     evaluate_lifted,
+    plan_between,
     plan_chain,
     plan_lifted,
     plan_rows,
@@ -201,6 +202,10 @@ class ExactStrategy(InferenceStrategy):
                                  self.max_cost, relations=problem.relations)
         except UnsupportedForm as exc:
             why = f"unsafe for the planner's rules: {exc}"
+            try:
+                return plan_between(z, m, problem.classifiers, target, problem.relations), why
+            except UnsupportedForm as exc3:
+                why = f"{why}; not between: {exc3}"
             try:
                 return plan_chain(z, m, problem.classifiers, problem.relations), why
             except UnsupportedForm as exc2:

@@ -54,9 +54,24 @@ from typing import Any
 import numpy as np
 import torch
 
+from gal_ppl.grounding.coupled_eval import _safe_log
 from gal_ppl.grounding.kernel import UnsupportedForm
 from gal_ppl.grounding.lifted_form import _bits, _bool
-from gal_ppl.logic import And, App, E, Exists, Lam, LogicError, Not, Or, Var, atom_key, canonical, free_vars
+from gal_ppl.logic import (
+    And,
+    App,
+    E,
+    Exists,
+    Lam,
+    LogicError,
+    Not,
+    Or,
+    Var,
+    atom_key,
+    canonical,
+    free_vars,
+    substitute,
+)
 
 __all__ = ["BetweenForm", "analyse_between", "between_cost", "between_log_likelihood", "between_terms"]
 
@@ -100,7 +115,8 @@ def _unary(e, v, names: list[str], atoms: dict) -> None:
 def _pieces(ex: Exists, x: Var):
     """``∃y1..∃yn.∧ conjuncts`` split into one ``(var, restriction conjuncts, relation atom)`` per
     quantified variable (miniscoping); UnsupportedForm for another shape."""
-    qvars, e = [], ex
+    qvars: list[Var] = []
+    e: Any = ex
     while isinstance(e, Exists):
         if e.var.vtype != E:
             raise UnsupportedForm(f"∃ over type {e.var.vtype}")
@@ -170,7 +186,6 @@ def analyse_between(z) -> BetweenForm:
     if n1 != n2 or xf1 == xf2:
         raise UnsupportedForm(f"{z}: the two ∃ do not read one relation in opposite directions")
     u = Var("u", E)
-    from gal_ppl.logic import substitute  # noqa: PLC0415  (kept beside its one use; logic is light)
     key1 = sorted(str(substitute(c, v1, u)) for c in r1)
     key2 = sorted(str(substitute(c, v2, u)) for c in r2)
     if key1 != key2:
@@ -249,16 +264,15 @@ def between_cost(bf: BetweenForm, target, num_objects: int) -> float:
 def _row_log_probs(bf: BetweenForm, logits, classifiers) -> torch.Tensor:
     cols = [list(classifiers).index(c) for c in bf.classifiers]
     lg = logits[:, cols] if cols else logits[:, :0]
-    bits = torch.as_tensor(_bits(2 ** len(cols), len(cols)), dtype=logits.dtype)
+    bits = torch.as_tensor(_bits(2 ** len(cols), len(cols)))
     lp, ln = torch.nn.functional.logsigmoid(lg), torch.nn.functional.logsigmoid(-lg)
-    return lp @ bits.T + ln @ (1 - bits).T                               # (m, rows)
+    return torch.where(bits[None], lp[:, None, :], ln[:, None, :]).sum(-1)     # (m, rows); a sure atom's -inf kept
 
 
 def between_log_likelihood(bf: BetweenForm, logits, relation_logits, classifiers, relations,
                            target) -> torch.Tensor:
     """``log P(G | z, O)`` exactly, by the positive sum of the module docstring (autograd in
     ``logits`` and ``relation_logits``)."""
-    from gal_ppl.grounding.coupled_eval import _safe_log  # noqa: PLC0415  (coupled_eval imports the planners)
     m = logits.shape[0]
     dtype = logits.dtype
     t = [bool(v) for v in target.tolist()]

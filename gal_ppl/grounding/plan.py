@@ -34,6 +34,7 @@ import torch
 
 from gal_ppl.grounding import lifted_eval, lifted_rows
 from gal_ppl.grounding.kernel import UnsupportedForm
+from gal_ppl.grounding.lifted_between import analyse_between, between_cost, between_log_likelihood
 from gal_ppl.grounding.lifted_chain import analyse_chain, chain_cost, chain_log_likelihood
 from gal_ppl.grounding.lifted_eval import (
     expansion_cost,
@@ -44,8 +45,8 @@ from gal_ppl.grounding.lifted_eval import (
 )
 from gal_ppl.grounding.lifted_form import LiftedForm, analyse_form
 
-__all__ = ["BOUNDED_METHODS", "BOUND_TOL", "EXACT_CHEAP_COST", "METHODS", "FormPlan", "evaluate_lifted", "plan_chain",
-           "plan_lifted", "plan_rows"]
+__all__ = ["BOUNDED_METHODS", "BOUND_TOL", "EXACT_CHEAP_COST", "METHODS", "FormPlan", "evaluate_lifted",
+           "plan_between", "plan_chain", "plan_lifted", "plan_rows"]
 
 #: the lifted methods whose answer is a certified bound (exact when log_bound is 0)
 BOUNDED_METHODS = ("lifted-bounded", "lifted-rows", "lifted-chain")
@@ -80,6 +81,7 @@ class FormPlan:
     expanded: int = 0
     lifted: LiftedForm | None = None
     chain: Any = None
+    between: Any = None
     rows: int = 0
     _mu: dict = field(default_factory=dict, repr=False, compare=False)        # dominant object -> remainder
     _options: list | None = field(default=None, repr=False, compare=False)   # the option table, once made
@@ -230,6 +232,30 @@ def plan_chain(z, num_objects: int, classifiers, relations=None) -> FormPlan:
     return FormPlan(str(z), "lifted-chain", rules, chain_cost(cf, num_objects), chain=cf)
 
 
+BETWEEN_RULES = ("miniscoping: ∃y.∃z.(U(y) ∧ U(z) ∧ r(y,x) ∧ r(x,z)) = in(x) ∧ out(x)",
+                 "conditioning on the classes U(x) (given them, objects outside U are independent)",
+                 "inside U: inclusion-exclusion on the unselected objects' in-edges, first witness on the "
+                 "selected ones' (positive terms only)")
+
+
+def plan_between(z, num_objects: int, classifiers, target, relations=None) -> FormPlan:
+    """The :class:`FormPlan` of a "between" form (:mod:`gal_ppl.grounding.lifted_between`),
+    exact; UnsupportedForm for another shape, a classifier or relation the problem lacks, or an
+    unknown ``G``."""
+    bf = analyse_between(z)
+    missing = [c for c in bf.classifiers if c not in classifiers]
+    if missing:
+        raise UnsupportedForm(f"logical form {z} reads classifier {missing[0]!r}, which the problem has no logits for")
+    if relations is not None and bf.relation not in relations:
+        raise UnsupportedForm(f"logical form {z} reads relation {bf.relation!r}, which the problem has no "
+                              f"relation logits for")
+    if target is None:
+        raise UnsupportedForm("the between plan needs the pointed-at set G")
+    cost = between_cost(bf, target, num_objects)
+    return FormPlan(str(z), "lifted-between", BETWEEN_RULES, cost, between=bf,
+                    note=f"{cost / max(num_objects, 1) ** 2:.3g} positive terms of |O|^2")
+
+
 def _evaluate_rows(plan: FormPlan, logits, relation_logits, classifiers, relations, target, num_objects, tol):
     g = int(target.sum())
     max_rows = lifted_rows.MAX_ROWS
@@ -266,6 +292,8 @@ def evaluate_lifted(plan: FormPlan, logits, relation_logits, classifiers, relati
     ``lifted-rows`` or ``lifted-chain`` plan is evaluated by its module; a ``lifted-bounded`` one
     that cannot meet ``tol`` within ``max_cost`` tries conditioning on the quantified rows
     before it refuses."""
+    if plan.method == "lifted-between":
+        return between_log_likelihood(plan.between, logits, relation_logits, classifiers, relations, target), plan
     if plan.method in ("lifted-rows", "lifted-chain"):
         return _evaluate_rows(plan, logits, relation_logits, classifiers, relations, target, num_objects, tol)
     if plan.method == "lifted-bounded":

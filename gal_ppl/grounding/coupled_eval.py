@@ -66,9 +66,12 @@ def merged_logits(plan: CoupledPlan, logits: torch.Tensor, classifiers) -> tuple
     return torch.stack(cols, 1), tuple(names)
 
 
-def conditional_given_false(plan: CoupledPlan, logits: torch.Tensor, classifiers) -> dict[str, torch.Tensor]:
-    """For each conditional column ``∧T`` given ``D = ∧S``: ``P(∧T | ¬D)`` per object (|O|,),
-    ``P(∧T) (1 - P(∧(S∖T))) / (1 - P(∧S))`` in log space (0 where ``¬D`` is impossible)."""
+def conditional_given_false(plan: CoupledPlan, logits: torch.Tensor, classifiers
+                            ) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    """For each conditional column ``∧T`` given ``D = ∧S``: ``(P(∧T | ¬D), P(¬∧T | ¬D))`` per
+    object (each (|O|,)), ``P(∧T) (1 - P(∧(S∖T))) / (1 - P(∧S))`` and ``(1 - P(∧T)) / (1 -
+    P(∧S))`` (``¬∧T`` implies ``¬D``), both in log space, never one as 1 minus the other (0 where
+    ``¬D`` is impossible)."""
     names = list(classifiers)
     cols = list(logits.unbind(1))
     merged = dict(plan.merged)
@@ -83,8 +86,10 @@ def conditional_given_false(plan: CoupledPlan, logits: torch.Tensor, classifiers
         rest = [c for c in whole if c not in members]
         num = logp(members) + log1mexp(logp(rest))
         den = log1mexp(logp(whole))
-        r = torch.where(torch.isfinite(den), (num - den).clamp(max=0.0), torch.full_like(num, -math.inf)).exp()
-        out[name] = r
+        ok = torch.isfinite(den)
+        r = torch.where(ok, (num - den).clamp(max=0.0), torch.full_like(num, -math.inf)).exp()
+        rc = torch.where(ok, (log1mexp(logp(members)) - den).clamp(max=0.0), torch.full_like(num, -math.inf)).exp()
+        out[name] = (r, rc)
     return out
 
 
@@ -138,8 +143,10 @@ def _eval_pn(e, env: dict, ctx: _Ctx, want=(True, True)) -> tuple:
     Both sides are carried so that a false side is never computed as ``1 - p`` from a ``p`` near
     1 (issue 22 item 7): an atom's is ``σ(-l)``; ``∧`` multiplies the true sides and its false
     side is ``n_1 + p_1 (n_2 + p_2 (…))`` (positive terms, no cancellation); ``∨`` the mirror
-    image; ``¬`` swaps the pair; ``∃`` multiplies the false sides, its true side ``1 - Π n``
-    (linear-space, as before: a witness probability below an ulp is not resolved)."""
+    image; ``¬`` swaps the pair; ``∃`` multiplies the false sides, its true side is ``1 - Π n``
+    where ``Π n <= 1 - 1e-5`` and the series ``Σp - ((Σp)^2 - Σp^2)/2`` of the witness
+    probabilities nearer 1 (relative error < 2e-11 either way: a witness probability below an
+    ulp is kept, where ``1 - Π n`` rounded it to 0)."""
     if e in ctx.closed_vals:
         return _bits(ctx.place(ctx.closed_vals[e], [0]), want)
     if isinstance(e, And | Or):
@@ -163,10 +170,28 @@ def _eval_pn(e, env: dict, ctx: _Ctx, want=(True, True)) -> tuple:
         return p, n
     if isinstance(e, Exists):
         d = 3 + len(env) - 1
-        n = _eval_pn(e.body, {**env, e.var: d}, ctx, (False, True))[1]
         m = len(ctx.oidx)
-        none = n.prod(dim=d, keepdim=True) if n.shape[d] == m else n ** m
-        return (1 - none if want[0] else None), none
+        if not want[0]:
+            n = _eval_pn(e.body, {**env, e.var: d}, ctx, (False, True))[1]
+            return None, (n.prod(dim=d, keepdim=True) if n.shape[d] == m else n ** m)
+        p, n = torch.broadcast_tensors(*_eval_pn(e.body, {**env, e.var: d}, ctx, (True, True)))
+        if n.shape[d] != m:          # the body does not read the variable: 1 - n^m, by log1p where p is small
+            small = p < 0.5
+            ps = torch.where(small, p, torch.zeros_like(p))
+            return torch.where(small, -torch.expm1(m * torch.log1p(-ps)), 1 - n ** m), n ** m
+        # the true side: 1 - Π n where that is accurate (Π n <= 1 - 1e-5: relative error below
+        # |O| 1.1e-16 / 1e-5); nearer 1 (every witness probability p_y < 1e-5, where 1 - Π n
+        # rounds a p_y below an ulp to 0) the series Σp - ((Σp)^2 - Σp^2) / 2, whose error is
+        # below (Σp)^3 / 6, relative < 2e-11
+        none = n.prod(dim=d, keepdim=True)
+        near = (none > 1 - 1e-5).movedim(d, -1).squeeze(-1)
+        true = (1 - none).movedim(d, -1).squeeze(-1)
+        if bool(near.any()):            # the series on those slices only
+            sel = p.movedim(d, -1).expand(*near.shape, m)[near]                      # (k, |O|)
+            s1, s2 = sel.sum(-1), (sel * sel).sum(-1)
+            true = true.clone()
+            true[near] = s1 - (s1 * s1 - s2) / 2
+        return true.unsqueeze(-1).movedim(-1, d), none
     return _atom_pn(e, env, ctx, want)
 
 
@@ -330,10 +355,11 @@ class _Evaluator:
         the local rows ``l``: the local families summed out."""
         q = q.reshape(q.shape[:3]).expand(bsz, self.local_w.shape[0], self.m)
         lw = self.local_w[None]
-        for j, d, r0 in self.cond:
+        for j, d, (r0, r0c) in self.cond:
             p1 = gu[d] + (1 - gu[d]) * r0[None]                                        # (B, X)
+            n1 = (1 - gu[d]) * r0c[None]                  # its complement, not 1 - p1 (gu is 0 or 1)
             bit = self.lbits[:, j][None, :, None] > 0                                   # (1, L, 1)
-            lw = lw * torch.where(bit, p1[:, None, :], 1 - p1[:, None, :])             # (B, L, X)
+            lw = lw * torch.where(bit, p1[:, None, :], n1[:, None, :])                 # (B, L, X)
         return (lw * q).sum(1).clamp(0.0, 1.0)
 
 

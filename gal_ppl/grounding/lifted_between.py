@@ -45,7 +45,6 @@ cancellation, and it is differentiable in every logit (the marginals by Fisher's
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -220,12 +219,12 @@ def analyse_between(z) -> BetweenForm:
     return BetweenForm(form, tuple(names), n1, urow, np.ascontiguousarray(truth), str(z))
 
 
-def _codes(target: list[bool], witness: list[bool], m: int) -> np.ndarray:
+def _codes(witness: list[bool], m: int) -> np.ndarray:
     """Every state vector: per object 0 = outside K; an IE object 1 = base, 2 = forbid; a
     witness object 1 = no in-edge, 2 + j = first witness the j-th other object. Rows whose
     witness is outside K, dropped. (T, m) int."""
-    ranges = [range(m + 1) if witness[x] else range(3) for x in range(m)]
-    allc = np.array(list(itertools.product(*ranges)), dtype=np.int64).reshape(-1, m)
+    shape = tuple(m + 1 if witness[x] else 3 for x in range(m))
+    allc = np.stack(np.unravel_index(np.arange(math.prod(shape)), shape), 1).astype(np.int64).reshape(-1, m)
     keep = np.ones(len(allc), dtype=bool)
     for x in range(m):
         if witness[x]:
@@ -292,55 +291,63 @@ def between_log_likelihood(bf: BetweenForm, logits, relation_logits, classifiers
     # forbid weight of an IE object: Σ_rows P [U] ([φ(r,0,o)=G] - [φ(r,1,o)=G]), each difference 0 or 1
     diff = (hit[:, :, 0, :] - hit[:, :, 1, :]).clamp_min(0)
     beta = torch.einsum("mr,mro->mo", prow * uc.to(dtype)[None], diff)  # (m, o)
-    wit = _witness_objects(bf, target)
-    codes = _codes(t, wit, m)
-    total = []
-    for s in range(0, len(codes), CHUNK):
-        total.append(_terms(torch.as_tensor(codes[s:s + CHUNK]), wit, Gt, beta, lq, lpp, _safe_log))
+    wit = tuple(_witness_objects(bf, target))
+    total = [_terms(chunk, Gt, beta, lq, lpp) for chunk in _structure(m, wit)]
     return torch.logsumexp(torch.cat(total), 0)
 
 
-def _terms(codes, wit, Gt, beta, lq, lpp, safe_log):
-    """log of each term (T,) for state vectors ``codes`` (T, m)."""
-    T, m = codes.shape
-    dtype = lq.dtype
-    inK = codes != 0                                                    # (T, m)
-    kf = inK.to(dtype)
-    witt = torch.as_tensor(wit)[None, :].expand(T, m)
-    # in-edge status of every edge a -> b (a, b in K), set by b's choice: 0 free, 1 absent, 2 present
+@lru_cache(maxsize=4)
+def _structure(m: int, wit: tuple[bool, ...]) -> list[tuple]:
+    """The terms' structure, which depends on ``|O|`` and which objects take the first-witness
+    split only (cached across calls: EM evaluates one problem many times). Per chunk of state
+    vectors: ``(inK (T, m) bool, absent, present, free (T, m, m) bool masks of the out-edges
+    within K, any_present (T, m), choice (T, m): 0 base / first witness, 1 forbid, 2 no in-edge)``."""
+    codes = _codes(list(wit), m)
+    out = []
     idx = torch.arange(m)
-    status = torch.zeros(T, m, m, dtype=torch.long)                     # [t, a, b]
-    forbid = inK & ((~witt & (codes == 2)) | (witt & (codes == 1)))     # every in-edge from K absent
-    status = torch.where(forbid[:, None, :], 1, status)
-    j = codes - 2
-    v = torch.where(j >= idx[None], j + 1, j)                           # the witness's index
-    has_w = witt & (j >= 0)
-    vv = torch.where(has_w, v, torch.full_like(v, -1))                  # (T, b)
-    a = idx[None, :, None]
-    present = has_w[:, None, :] & (a == vv[:, None, :])
-    absent_w = has_w[:, None, :] & (a < vv[:, None, :])
-    status = torch.where(present, 2, torch.where(absent_w, 1, status))
-    both = (inK[:, :, None] & inK[:, None, :]) & (idx[:, None] != idx[None, :])[None]
-    absent = (both & (status == 1)).to(dtype)
-    pres = both & (status == 2)
-    free = (both & (status == 0)).to(dtype)
+    witt_row = torch.as_tensor(wit)
+    for s in range(0, len(codes), CHUNK):
+        c = torch.as_tensor(codes[s:s + CHUNK])
+        T = c.shape[0]
+        inK = c != 0
+        witt = witt_row[None, :].expand(T, m)
+        forbid = inK & ((~witt & (c == 2)) | (witt & (c == 1)))           # every in-edge from K absent
+        status = torch.where(forbid[:, None, :], 1, torch.zeros(T, m, m, dtype=torch.long))   # [t, a, b]
+        j = c - 2
+        v = torch.where(j >= idx[None], j + 1, j)                         # the witness's index
+        has_w = witt & (j >= 0)
+        vv = torch.where(has_w, v, torch.full_like(v, -1))
+        a = idx[None, :, None]
+        present = has_w[:, None, :] & (a == vv[:, None, :])
+        absent_w = has_w[:, None, :] & (a < vv[:, None, :])
+        status = torch.where(present, 2, torch.where(absent_w, 1, status))
+        both = (inK[:, :, None] & inK[:, None, :]) & (idx[:, None] != idx[None, :])[None]
+        pres = both & (status == 2)
+        choice = torch.where(~witt & (c == 2), 1, torch.where(witt & (c == 1), 2, 0))
+        out.append((inK, both & (status == 1), pres, both & (status == 0), pres.any(-1), choice))
+    return out
+
+
+def _terms(chunk, Gt, beta, lq, lpp):
+    """log of each term (T,) of one chunk of :func:`_structure`."""
+    inK, absent, pres, free, any_pres, choice = chunk
+    T, m = inK.shape
+    dtype = lq.dtype
+    kf = inK.to(dtype)
     # objects in K: own out-edges (within K) and their weights
-    lw = (absent * lq[None]).sum(-1) + (pres.to(dtype) * lpp[None]).sum(-1)     # (T, m)
-    any_pres = pres.any(-1)
-    lnf = (free * lq[None]).sum(-1)                                     # log P(no free out-edge present)
+    lw = torch.einsum("tab,ab->ta", absent.to(dtype), lq) + torch.einsum("tab,ab->ta", pres.to(dtype), lpp)
+    lnf = torch.einsum("tab,ab->ta", free.to(dtype), lq)                # log P(no free out-edge present)
     nf, yf = lnf.exp(), -torch.expm1(lnf)
-    # h(o) by choice: IE base g(1,o), IE forbid beta(o), witness none g(0,o), witness v g(1,o)
-    g1 = Gt[:, 1, 1, :][None].expand(T, m, 2)
-    g0 = Gt[:, 1, 0, :][None].expand(T, m, 2)
-    h = torch.where((~witt & (codes == 2))[..., None], beta[None].expand(T, m, 2),
-                    torch.where((witt & (codes == 1))[..., None], g0, g1))
+    # h(o) by choice: IE base / first witness g(1,o), IE forbid beta(o), no in-edge g(0,o)
+    hsel = torch.stack([Gt[:, 1, 1, :], beta, Gt[:, 1, 0, :]])           # (3, m, o)
+    h = hsel[choice, torch.arange(m)[None, :]]                           # (T, m, o)
     mix = torch.where(any_pres, h[..., 1], h[..., 0] * nf + h[..., 1] * yf)
-    fk = safe_log(mix) + lw
+    fk = _safe_log(mix) + lw
     # objects outside K: in from K, out to K, independent
     lnin = kf @ lq                                                      # (T, m): Σ_y K_y log(1-p_yx)
     lnout = kf @ lq.T                                                   # Σ_z K_z log(1-p_xz)
     ni, yi, no, yo = lnin.exp(), -torch.expm1(lnin), lnout.exp(), -torch.expm1(lnout)
     G0 = Gt[:, 0][None]                                                 # (1, m, i, o)
     f0 = (G0[..., 0, 0] * ni * no + G0[..., 0, 1] * ni * yo + G0[..., 1, 0] * yi * no + G0[..., 1, 1] * yi * yo)
-    lf = torch.where(inK, fk, safe_log(f0))
+    lf = torch.where(inK, fk, _safe_log(f0))
     return lf.sum(-1)

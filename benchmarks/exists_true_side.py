@@ -5,7 +5,7 @@ of ``1 - Π_y n_y``. This times ``form_log_likelihood`` + backward for
 ``λx.∃y.left_of(x,y) ∧ color(y,red)`` at 10, 14 and 16 objects (CPU time, median of
 ``--repeats``), interleaved with a baseline copy of the module from an older commit:
 
-    git show 613bb17:gal_ppl/grounding/coupled_eval.py > /tmp/old_coupled_eval.py
+    git show c354a60:gal_ppl/grounding/coupled_eval.py > /tmp/old_coupled_eval.py
     python benchmarks/exists_true_side.py --baseline /tmp/old_coupled_eval.py
 
 and prints new/old per size (and the two log-likelihoods, which agree where both are finite).

@@ -37,7 +37,7 @@ import math
 
 import torch
 
-from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam, log_truth
+from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam, factorises, log_truth
 from gal_ppl.grounding.cardinality import (
     CardinalPlan,
     plan_beam_any,
@@ -113,11 +113,7 @@ class ExactStrategy(InferenceStrategy):
 
     # -- which path ---------------------------------------------------------------------
     def _factorised(self, problem: GroundingProblem) -> bool:
-        try:
-            compile_beam(problem)
-        except UnsupportedForm:
-            return False
-        return True
+        return factorises(problem)
 
     def _plans(self, problem: GroundingProblem):
         try:

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import torch
 
-from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam, deterministic_agreement
+from gal_ppl.grounding import GroundingProblem, deterministic_agreement, factorises
 
 __all__ = ["Story"]
 
@@ -47,11 +47,7 @@ class Story:
 
     def supports(self, problem: GroundingProblem) -> bool:
         """Whether :meth:`model` can run on this problem."""
-        try:
-            compile_beam(problem)
-        except UnsupportedForm:
-            return False
-        return True
+        return factorises(problem)
 
     def agreement(self, selected: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """``log P(G_o = target | o ∈ z(w) = selected)``, broadcast; deterministic here."""

@@ -2,8 +2,8 @@
 enumerate worlds.
 
 - 3 objects: :func:`oracles.brute_force` over every world of every classifier and relation atom
-  (a beam of "between" and "not between"): log P(G), the z, w and r marginals, for
-  every target;
+  (a beam of "between" and "not between"; and two different restrictions ``U ≠ V``): log P(G),
+  the z, w and r marginals;
 - 4-7 objects: an independent enumeration (numpy) of every world of the classifier atoms and, given
   it, every world of the relation atoms between two objects of ``U`` (the only atoms read by two
   objects), the other atoms summed per object in closed form. To keep that finite, ``U`` is
@@ -32,14 +32,17 @@ torch.set_num_threads(1)
 
 BETWEEN = ("λx.shape(x,brick) ∧ ∃y.∃z.(shape(y,brick) ∨ color(y,purple)) ∧ (shape(z,brick) ∨ color(z,purple)) "
            "∧ left_of(y,x) ∧ left_of(x,z)")
+TWO = "λx.shape(x,brick) ∧ ∃y.∃z.shape(y,brick) ∧ color(z,purple) ∧ left_of(y,x) ∧ left_of(x,z)"
 NOT_BETWEEN = ("λx.shape(x,brick) ∧ ¬(∃y.∃z.color(y,purple) ∧ color(z,purple) ∧ left_of(y,x) ∧ left_of(x,z))")
 
 
 def test_analyse_between_takes_the_parser_form_and_refuses_others():
     bf = analyse_between(parse_lf(BETWEEN))
     assert bf.relation == "left_of" and set(bf.classifiers) == {"brick", "purple"}
-    for text in ["λx.∃y.∃z.red(y) ∧ blue(z) ∧ left_of(y,x) ∧ left_of(x,z)",          # two restrictions
-                 "λx.∃y.∃z.red(y) ∧ red(z) ∧ left_of(y,x) ∧ behind(x,z)",          # two relations
+    two = analyse_between(parse_lf("λx.∃y.∃z.color(y,red) ∧ color(z,blue) ∧ left_of(y,x) ∧ left_of(x,z)"))
+    assert set(two.classes()) == {(False, False), (False, True), (True, False), (True, True)}
+    assert bf.classes() == ((False, False), (True, True))
+    for text in ["λx.∃y.∃z.red(y) ∧ red(z) ∧ left_of(y,x) ∧ behind(x,z)",          # two relations
                  "λx.∃y.∃z.red(y) ∧ red(z) ∧ left_of(x,y) ∧ left_of(x,z)",         # one direction
                  "λx.∃y.red(y) ∧ left_of(y,x)",                                    # one ∃
                  "λx.∃y.∃z.red(y) ∧ red(z) ∧ left_of(y,x) ∧ left_of(x,z) ∧ left_of(y,z)"]:
@@ -63,6 +66,18 @@ def test_between_matches_every_world_at_three_objects(seed, bits):
 
 BETWEEN_CUBE = ("λx.shape(x,cube) ∧ ∃y.∃z.(shape(y,brick) ∨ color(y,purple)) ∧ (shape(z,brick) ∨ color(z,purple)) "
                 "∧ left_of(y,x) ∧ left_of(x,z)")
+
+
+def test_two_restrictions_match_every_world_at_three_objects():
+    """"the brick right of a brick and left of a purple one": U = brick, V = purple differ."""
+    p = generate_problem("custom", 3, seed=5, forms=[TWO])
+    p.target = torch.tensor([1, 0, 1], dtype=torch.bool)
+    post = get_strategy("exact").posterior(p)
+    assert post.diagnostics["method"] == "lifted-between"
+    ll, z, w, _, r = brute_force(p)
+    assert float(post.log_likelihood) == pytest.approx(ll, abs=1e-9)
+    assert torch.allclose(post.w, w, atol=1e-9)
+    assert torch.allclose(post.r, r, atol=1e-9)
 
 
 def _oracle(p, only_u: list[int]):

@@ -39,7 +39,7 @@ from functools import lru_cache
 from typing import Any
 
 from gal_ppl.grounding.coupled_rewrite import condition_on_conjunctions, merge_conjunctions
-from gal_ppl.grounding.kernel import UnsupportedForm
+from gal_ppl.grounding.kernel import UnsupportedForm, checked_atom_key, entity_lambda
 from gal_ppl.logic import (
     And,
     App,
@@ -47,12 +47,9 @@ from gal_ppl.logic import (
     E,
     Exists,
     Lam,
-    LogicError,
     Not,
     Or,
     Var,
-    atom_key,
-    canonical,
     free_vars,
     is_neq,
 )
@@ -146,9 +143,7 @@ def plan_form(z, classifiers: tuple[str, ...], relations: tuple[str, ...] = (), 
     that reads a classifier or relation the problem has no logits for, or an atom of another
     shape (three or more entities, predicates without an entity).
     """
-    form = canonical(z)
-    if not isinstance(form, Lam) or form.var.vtype != E:
-        raise UnsupportedForm(f"{z} is not of the form λx.φ(x) over entities")
+    form = entity_lambda(z)
     classifiers, relations = tuple(classifiers), tuple(relations)
     if not merge:
         return _plan(form, z, classifiers, relations, (), ())
@@ -197,10 +192,7 @@ def _plan(form, z, classifiers: tuple[str, ...], relations: tuple[str, ...], mer
                 if not isinstance(a, (Var, Const)) or a.type != E:
                     raise UnsupportedForm(f"{z}: cannot ground entity term {a} of neq")
         elif isinstance(e, App):
-            try:
-                name, ents = atom_key(e)
-            except LogicError as exc:
-                raise UnsupportedForm(f"{z}: {exc}") from exc
+            name, ents = checked_atom_key(e, z)
             if len(ents) == 1:
                 if name not in ucol:
                     raise UnsupportedForm(f"logical form {z} reads classifier {name!r}, which the "

@@ -27,14 +27,17 @@ import torch.nn.functional as F
 
 from gal_ppl.errors import GalError
 from gal_ppl.grounding.problem import GroundingProblem
-from gal_ppl.logic import NotFactorizable, unary_formula
+from gal_ppl.logic import E, Lam, LogicError, NotFactorizable, atom_key, canonical, unary_formula
 
 __all__ = [
     "MAX_ATOMS",
     "CompiledBeam",
     "UnsupportedForm",
+    "checked_atom_key",
     "compile_beam",
     "deterministic_agreement",
+    "entity_lambda",
+    "factorises",
     "log1mexp",
     "log_truth",
     "object_log_likelihood",
@@ -46,6 +49,23 @@ MAX_ATOMS = 16  # a form's truth table has 2^k rows
 
 class UnsupportedForm(GalError, ValueError):
     """A logical form whose selection does not factorise over objects (the message names it)."""
+
+
+def entity_lambda(z) -> Lam:
+    """The canonical form of ``z`` when it is ``λx.φ(x)`` over entities, else UnsupportedForm."""
+    form = canonical(z)
+    if not isinstance(form, Lam) or form.var.vtype != E:
+        raise UnsupportedForm(f"{z} is not of the form λx.φ(x) over entities")
+    return form
+
+
+def checked_atom_key(atom, z) -> tuple[str, tuple]:
+    """:func:`gal_ppl.logic.atom_key` of ``atom``, a LogicError turned into UnsupportedForm
+    naming form ``z`` (what every planner does with an atom it cannot read)."""
+    try:
+        return atom_key(atom)
+    except LogicError as exc:
+        raise UnsupportedForm(f"{z}: {exc}") from exc
 
 
 def log1mexp(x: torch.Tensor) -> torch.Tensor:
@@ -161,6 +181,16 @@ def compile_beam(problem: GroundingProblem) -> CompiledBeam:
     beam = _compile(tuple(problem.logical_forms), tuple(problem.classifiers))
     problem.info["_compiled_beam"] = (key, beam)
     return beam
+
+
+def factorises(problem: GroundingProblem) -> bool:
+    """Whether every form of ``problem``'s beam factorises over objects (:func:`compile_beam`
+    takes it)."""
+    try:
+        compile_beam(problem)
+    except UnsupportedForm:
+        return False
+    return True
 
 
 @lru_cache(maxsize=4096)

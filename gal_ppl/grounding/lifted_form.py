@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from gal_ppl.grounding.kernel import UnsupportedForm
-from gal_ppl.logic import And, App, Const, E, Exists, Lam, LogicError, Not, Or, Var, atom_key, canonical
+from gal_ppl.grounding.kernel import UnsupportedForm, checked_atom_key, entity_lambda
+from gal_ppl.logic import And, App, Const, E, Exists, Lam, Not, Or, Var
 
-__all__ = ["LiftedForm", "analyse_form"]
+__all__ = ["LiftedForm", "analyse_form", "top_level"]
 
 
 @dataclass(frozen=True)
@@ -79,41 +79,47 @@ def _bits(n: int, width: int) -> np.ndarray:
     return ((np.arange(n)[:, None] >> np.arange(width)) & 1).astype(bool)
 
 
-@lru_cache(maxsize=4096)
-def analyse_form(z) -> LiftedForm:
-    """The :class:`LiftedForm` of ``z``, or :class:`UnsupportedForm` saying which shape the
-    lifted method does not take (then the form is *unsafe* for it: the planner conditions)."""
-    form = canonical(z)
-    if not isinstance(form, Lam) or form.var.vtype != E:
-        raise UnsupportedForm(f"{z} is not of the form λx.φ(x) over entities")
-    x = form.var
-    local: list[str] = []
+def top_level(form: Lam, z) -> tuple[list, list[str], dict[Any, str]]:
+    """``(the ∃ nodes, the local classifiers, {local atom: classifier})`` of ``form = λx.φ``
+    under φ's top-level and/or/not, each in the order met (an ∃ once); UnsupportedForm naming
+    ``z`` for an atom not about ``x`` alone or any other node."""
     exists: list[Any] = []
-    local_atoms: dict[Any, str] = {}
+    atoms: list[Any] = []
 
-    def top(e):
+    def walk(e):
         if isinstance(e, (And, Or)):
             for a in e.args:
-                top(a)
+                walk(a)
         elif isinstance(e, Not):
-            top(e.arg)
+            walk(e.arg)
         elif isinstance(e, Exists):
             if e not in exists:
                 exists.append(e)
         elif isinstance(e, App):
-            try:
-                name, ents = atom_key(e)
-            except LogicError as exc:
-                raise UnsupportedForm(f"{z}: {exc}") from exc
-            if len(ents) != 1 or ents[0] != x:
-                raise UnsupportedForm(f"{z}: atom {e} outside an ∃ is not about x alone")
-            local_atoms[e] = name
-            if name not in local:
-                local.append(name)
+            atoms.append(e)
         else:
             raise UnsupportedForm(f"{z}: cannot plan {e}")
 
-    top(form.body)
+    walk(form.body)
+    local: list[str] = []
+    local_atoms: dict[Any, str] = {}
+    for e in atoms:
+        name, ents = checked_atom_key(e, z)
+        if len(ents) != 1 or ents[0] != form.var:
+            raise UnsupportedForm(f"{z}: atom {e} outside an ∃ is not about x alone")
+        local_atoms[e] = name
+        if name not in local:
+            local.append(name)
+    return exists, local, local_atoms
+
+
+@lru_cache(maxsize=4096)
+def analyse_form(z) -> LiftedForm:
+    """The :class:`LiftedForm` of ``z``, or :class:`UnsupportedForm` saying which shape the
+    lifted method does not take (then the form is *unsafe* for it: the planner conditions)."""
+    form = entity_lambda(z)
+    x = form.var
+    exists, local, local_atoms = top_level(form, z)
     yunary: list[str] = []
     pairs: list[tuple[tuple[str, bool], ...]] = []
     rel_owner: dict[str, int] = {}
@@ -126,10 +132,7 @@ def analyse_form(z) -> LiftedForm:
             if isinstance(n, Exists):
                 raise UnsupportedForm(f"{z}: a nested ∃ (a chain) is not one ∃ level")
             if isinstance(n, App):
-                try:
-                    name, ents = atom_key(n)
-                except LogicError as exc:
-                    raise UnsupportedForm(f"{z}: {exc}") from exc
+                name, ents = checked_atom_key(n, z)
                 if any(not isinstance(a, Var) for a in ents):
                     raise UnsupportedForm(f"{z}: atom {n} names an object constant")
                 if len(ents) == 1:

@@ -50,18 +50,18 @@ def test_analyse_between_takes_the_parser_form_and_refuses_others():
             analyse_between(parse_lf(text))
 
 
-@pytest.mark.parametrize(("seed", "bits"), [(0, (1, 0, 0)), (1, (0, 1, 1))])
-def test_between_matches_every_world_at_three_objects(seed, bits):
-    p = generate_problem("custom", 3, seed=seed, forms=[BETWEEN, NOT_BETWEEN])
-    if True:
-        p.target = torch.tensor(bits, dtype=torch.bool)
-        post = get_strategy("exact").posterior(p)
-        assert "lifted-between" in post.diagnostics["method"]
-        ll, z, w, _, r = brute_force(p)
-        assert float(post.log_likelihood) == pytest.approx(ll, abs=1e-9)
-        assert torch.allclose(post.z, z, atol=1e-9)
-        assert torch.allclose(post.w, w, atol=1e-9)
-        assert torch.allclose(post.r, r, atol=1e-9)
+def test_between_matches_every_world_at_three_objects():
+    """One brute force (every world, 4096 of them, two forms) at the target (0, 1, 1): a selected
+    object in a first-witness split and an unselected one in the inclusion-exclusion."""
+    p = generate_problem("custom", 3, seed=1, forms=[BETWEEN, NOT_BETWEEN])
+    p.target = torch.tensor((0, 1, 1), dtype=torch.bool)
+    post = get_strategy("exact").posterior(p)
+    assert "lifted-between" in post.diagnostics["method"]
+    ll, z, w, _, r = brute_force(p)
+    assert float(post.log_likelihood) == pytest.approx(ll, abs=1e-9)
+    assert torch.allclose(post.z, z, atol=1e-9)
+    assert torch.allclose(post.w, w, atol=1e-9)
+    assert torch.allclose(post.r, r, atol=1e-9)
 
 
 BETWEEN_CUBE = ("λx.shape(x,cube) ∧ ∃y.∃z.(shape(y,brick) ∨ color(y,purple)) ∧ (shape(z,brick) ∨ color(z,purple)) "

@@ -37,7 +37,7 @@ import math
 
 import torch
 
-from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam, log_truth
+from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam, factorises, log_truth
 from gal_ppl.grounding.cardinality import (
     CardinalPlan,
     plan_beam_any,
@@ -57,6 +57,7 @@ from gal_ppl.grounding.plan import (
     METHODS,
     FormPlan,
     evaluate_lifted,
+    plan_between,
     plan_chain,
     plan_lifted,
     plan_rows,
@@ -112,11 +113,7 @@ class ExactStrategy(InferenceStrategy):
 
     # -- which path ---------------------------------------------------------------------
     def _factorised(self, problem: GroundingProblem) -> bool:
-        try:
-            compile_beam(problem)
-        except UnsupportedForm:
-            return False
-        return True
+        return factorises(problem)
 
     def _plans(self, problem: GroundingProblem):
         try:
@@ -201,6 +198,10 @@ class ExactStrategy(InferenceStrategy):
                                  self.max_cost, relations=problem.relations)
         except UnsupportedForm as exc:
             why = f"unsafe for the planner's rules: {exc}"
+            try:
+                return plan_between(z, m, problem.classifiers, target, problem.relations), why
+            except UnsupportedForm as exc3:
+                why = f"{why}; not between: {exc3}"
             try:
                 return plan_chain(z, m, problem.classifiers, problem.relations), why
             except UnsupportedForm as exc2:

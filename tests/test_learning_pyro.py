@@ -106,7 +106,7 @@ def test_parameters_live_in_the_param_store_during_training():
             m.bank.weight[c].data_ptr() == store[f"bank[{ch}].weight"][k].data_ptr()
             and m.bank.bias[c].data_ptr() == store[f"bank[{ch}].bias"][k].data_ptr()
             for ch, names in rows.items() for k, c in enumerate(names))
-        seen["leaves"] = sorted(n for n in store.get_all_param_names() if n != "outside")
+        seen["leaves"] = sorted(n for n in store if n != "outside")
 
     pyro.get_param_store()["outside"] = torch.zeros(1)   # the caller's store survives the fit
     OnlineEM(inference="exact", passes=1, seed=0, progress=False, callback=callback,

@@ -10,8 +10,12 @@ script runs under another installation's Python (the baseline commit 6283193 ins
 its own venv: its learner's names are found by what exists), from ``/`` so that no source
 tree shadows the installed package::
 
-    cd / && REPO/.venv/bin/python REPO/benchmarks/protocol_breakdown.py --runs 1
-    cd / && BASE/.venv/bin/python REPO/benchmarks/protocol_breakdown.py --runs 1
+    cd / && REPO/.venv/bin/python REPO/benchmarks/protocol_breakdown.py --runs 1 --data REPO_COPY
+    cd / && BASE/.venv/bin/python REPO/benchmarks/protocol_breakdown.py --runs 1 --data BASE_COPY
+
+Give each installation its own copy of the dataset (``--data``), featurised by it beforehand:
+the feature cache lives in the dataset folder under a key that differs between versions, and a
+run that finds the other's cache featurises afresh ("featurisation" below, about 30 core-s).
 
 Scale the training and evaluation rows by the runs of the full protocol (10): the supervised
 start and the vision-only baseline are made once.
@@ -88,12 +92,19 @@ def install() -> None:
     import gal_ppl.bootstrap as boot
     import gal_ppl.evaluation as ev
     import gal_ppl.experiments.figures as fig
-    from gal_ppl.experiments import tasks
+    from gal_ppl.experiments import paper, tasks
 
     _wrap(ev, "evaluate_model", "evaluation (predict, problems)")
     _wrap(boot, "bootstrap", "supervised start (bootstrap)")
     _wrap(tasks, "run_vision", "vision-only baseline")
     _wrap(fig, "write_all", "figures and report")
+    # the names the experiment imported into its own modules (``from ... import name``)
+    for mod in (tasks, paper):
+        for owner, name in ((ev, "evaluate_model"), (boot, "bootstrap")):
+            if name in mod.__dict__:
+                setattr(mod, name, getattr(owner, name))
+        if "featurize_dataset" in mod.__dict__:
+            _wrap(mod, "featurize_dataset", "featurisation (a stale feature cache)")
 
 
 def main(args) -> None:

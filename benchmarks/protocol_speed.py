@@ -12,8 +12,12 @@ batch size's F1 difference to ``B = 1``'s::
     .venv/bin/python benchmarks/protocol_speed.py --baseline-python /work/wt/baseline-6283193/.venv/bin/python \\
         [--runs 10] [--passes 10] [--jobs 2] [--repeat 3] [--batch-size 1 16]
 
-Each command runs in a fresh temporary output folder, from ``/`` (so that no source tree
-shadows the installed package). The machine it runs on is the machine measured: on a shared
+The feature cache is kept in the dataset folder under a key that differs between versions:
+give the baseline its own copy of the dataset (``--baseline-data``), featurised once by each
+installation beforehand; with one folder each run featurises the 142 scenes afresh (about 30
+core-s a run) and overwrites the other's cache. Each command runs in a fresh temporary output
+folder, from ``/`` (so that no source tree shadows the installed package). The machine it runs
+on is the machine measured: on a shared
 one, alternate and repeat, and compare ratios.
 """
 
@@ -33,14 +37,14 @@ from pathlib import Path
 SYSTEMS = [("joint", "Joint"), ("vision_only", "Vision"), ("language_only", "Language")]
 
 
-def run(python: str, args, batch_size: int | None) -> dict:
+def run(python: str, args, batch_size: int | None, data: str | None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [python, "-m", "gal_ppl", "experiment", "paper", "--runs", str(args.runs), "--passes",
                str(args.passes), "--jobs", str(args.jobs), "--out", str(Path(tmp) / "out"), "--quiet"]
         for part in args.skip:
             cmd += ["--skip", part]
-        if args.data:
-            cmd += ["--data", args.data]
+        if data:
+            cmd += ["--data", data]
         if batch_size is not None:
             cmd += ["--batch-size", str(batch_size)]
         t, c = time.perf_counter(), _child_cpu()
@@ -61,11 +65,12 @@ def _child_cpu() -> float:
 def main(args) -> None:
     configs = [("baseline", args.baseline_python, None)] + [
         (f"B={b}", sys.executable, b) for b in args.batch_size]
+    data_of = {"baseline": args.baseline_data or args.data}
     out: dict[str, list[dict]] = {name: [] for name, _, _ in configs}
     for r in range(args.repeat):
         order = configs if r % 2 == 0 else configs[::-1]
         for name, python, b in order:
-            res = run(python, args, b)
+            res = run(python, args, b, data_of.get(name, args.data))
             out[name].append(res)
             f1 = " ".join(f"{label} {res['f1'][k]:.3f}" for k, label in SYSTEMS)
             print(f"round {r + 1} {name:>9}: {res['wall']:7.1f} s wall, {res['cpu']:7.1f} CPU s, F1 {f1} "
@@ -93,6 +98,10 @@ if __name__ == "__main__":
     ap.add_argument("--baseline-python", required=True, metavar="PYTHON",
                     help="the Python of the baseline's own environment (non-editable install)")
     ap.add_argument("--data", default=None, help="dataset folder (default: the toys benchmark)")
+    ap.add_argument("--baseline-data", default=None,
+                    help="the baseline's copy of the dataset (default: --data). The feature cache lives in the "
+                         "dataset folder and its key differs between versions, so with one folder each run "
+                         "would featurise afresh, overwriting the other's cache: give each its own copy")
     ap.add_argument("--runs", type=int, default=10)
     ap.add_argument("--passes", type=int, default=10)
     ap.add_argument("--jobs", type=int, default=2)

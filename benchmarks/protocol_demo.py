@@ -1,0 +1,72 @@
+"""``gal demo``, side by side: a baseline installation against this checkout, alternating.
+
+Runs ``gal demo --quiet`` (2 runs x 3 passes, Figure 6 at three sizes, one synonym run;
+``--jobs 2``) with the baseline's Python (e.g. commit 6283193 installed non-editable into its
+own venv) and with this checkout's, ``--repeat`` rounds, the order alternating, and prints
+each run's wall time and CPU time (user + system of the command and its worker processes),
+the Joint, Vision-only and Language-only F1 means, and the ratios of the medians::
+
+    .venv/bin/python benchmarks/protocol_demo.py --baseline-python /work/wt/baseline-6283193/.venv/bin/python \\
+        --baseline-home BASE_HOME --home HOME [--repeat 2]
+
+``gal demo`` reads the toys benchmark from ``$GAL_DATA_HOME/toys``: give each installation its
+own data home (``--baseline-home``, ``--home``), holding the same benchmark (a copy), so
+that each finds its own feature cache (its key differs between versions; with one folder
+every run would featurise afresh and overwrite the other's cache). Each run writes into a
+fresh temporary folder, from ``/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from protocol_speed import SYSTEMS, _child_cpu
+
+
+def run(python: str, home: str | None) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ)
+        if home:
+            env["GAL_DATA_HOME"] = home
+        cmd = [python, "-m", "gal_ppl", "demo", "--quiet", "--out", str(Path(tmp) / "demo")]
+        t, c = time.perf_counter(), _child_cpu()
+        subprocess.run(cmd, cwd="/", check=True, stdout=subprocess.DEVNULL, env=env)
+        wall, cpu = time.perf_counter() - t, _child_cpu() - c
+        res = json.loads((Path(tmp) / "demo" / "results.json").read_text())
+    f1 = {k: res["figure4"][k]["mean"]["f1"]["mean"] for k, _ in SYSTEMS}
+    sd = res["figure4"]["joint"]["mean"]["f1"].get("std")
+    return {"wall": wall, "cpu": cpu, "f1": f1, "joint_sd": sd}
+
+
+def main(args) -> None:
+    configs = [("baseline", args.baseline_python, args.baseline_home), ("this tree", sys.executable, args.home)]
+    out: dict[str, list[dict]] = {name: [] for name, _, _ in configs}
+    for r in range(args.repeat):
+        for name, python, home in (configs if r % 2 == 0 else configs[::-1]):
+            res = run(python, home)
+            out[name].append(res)
+            f1 = " ".join(f"{label} {res['f1'][k]:.3f}" for k, label in SYSTEMS)
+            print(f"round {r + 1} {name:>9}: {res['wall']:6.1f} s wall, {res['cpu']:6.1f} CPU s, F1 {f1} "
+                  f"(Joint sd {res['joint_sd']}) (load {os.getloadavg()[0]:.1f})", flush=True)
+    med = {name: (statistics.median(x["wall"] for x in rs), statistics.median(x["cpu"] for x in rs))
+           for name, rs in out.items()}
+    bw, bc = med["baseline"]
+    for name, (w, c) in med.items():
+        print(f"{name:>9}: median {w:6.1f} s wall ({bw / w:.2f}x), {c:6.1f} CPU s ({bc / c:.2f}x)")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--baseline-python", required=True, metavar="PYTHON")
+    ap.add_argument("--baseline-home", default=None, help="GAL_DATA_HOME for the baseline")
+    ap.add_argument("--home", default=None, help="GAL_DATA_HOME for this checkout")
+    ap.add_argument("--repeat", type=int, default=2)
+    main(ap.parse_args())

@@ -38,6 +38,7 @@ def _run(args) -> int:
 
     set_threads()
     from gal_ppl.experiments.paper import PaperConfig, run_paper  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.learning.online_em import DEMO_BATCH_SIZE  # noqa: PLC0415  off gal --help's path
     from gal_ppl.synth.benchmark import default_benchmark_path, ensure_default_benchmark  # noqa: PLC0415  off gal --help's path
 
     t0 = time.perf_counter()
@@ -45,7 +46,7 @@ def _run(args) -> int:
         print(f"building the toys benchmark in {default_benchmark_path()} (once; a minute or two)")
     data = ensure_default_benchmark(progress=not args.quiet)
     cfg = PaperConfig(data=str(data), runs=args.runs, passes=args.passes, seed=args.seed,
-                      figure6_sizes=[25, 100, None], synonym_runs=1)
+                      figure6_sizes=[25, 100, None], synonym_runs=1, batch_size=DEMO_BATCH_SIZE)
     out = Path(args.out)
     print(f"running the paper's protocol, shortened: {args.runs} runs x {args.passes} passes, --jobs {args.jobs}")
     res = run_paper(cfg, out, jobs=args.jobs, progress=not args.quiet)

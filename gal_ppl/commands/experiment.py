@@ -25,7 +25,7 @@ def _common(p) -> None:
     p.add_argument("--runs", type=positive_int, default=10, help="joint runs over shuffled orders (default 10)")
     p.add_argument("--passes", type=positive_int, default=10, help="online EM passes a run (default 10)")
     p.add_argument("--batch-size", type=positive_int, default=None, metavar="B",
-                   help="lessons per online EM update (minibatch online EM; default 4, picked by "
+                   help="lessons per online EM update (minibatch online EM; default 16, picked by "
                         "measurement: docs/experiments.md; 1 is the paper's per-example update)")
     p.add_argument("--inference", default="exact", metavar="NAME", help="inference strategy (default exact)")
     p.add_argument("--jobs", type=positive_int, default=None, metavar="N",

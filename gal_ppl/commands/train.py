@@ -36,7 +36,7 @@ def add_arguments(p):
     p.add_argument("--passes", type=positive_int, default=10,
                    help="passes over the data (default 10, as the paper)")
     p.add_argument("--batch-size", type=positive_int, default=None, metavar="B",
-                   help="lessons per online EM update (minibatch online EM; default 4, picked by "
+                   help="lessons per online EM update (minibatch online EM; default 16, picked by "
                         "measurement: docs/experiments.md; 1 is the paper's per-example update)")
     p.add_argument("--lr", type=positive_float, default=0.1, help="learning rate (default 0.1)")
     p.add_argument("--decay", type=nonneg_float, default=1e-5,

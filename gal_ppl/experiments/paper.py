@@ -67,7 +67,7 @@ class PaperConfig:
     extractor: str = "fast"
     runs: int = 10
     passes: int = 10
-    batch_size: int | None = None   # lessons per online EM update; None: PROTOCOL_BATCH_SIZE (4)
+    batch_size: int | None = None   # lessons per online EM update; None: PROTOCOL_BATCH_SIZE (16)
     inference: str = "exact"
     seed: int = 0
     beam: int = 10

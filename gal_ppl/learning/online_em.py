@@ -63,8 +63,12 @@ from gal_ppl.models.program import JointProgram, Lesson, StackedRows, register_p
 
 DEFAULT_BATCH_SIZE = 1   # OnlineEM's: the paper's per-example online EM (and gal serve's lessons)
 # gal train's and gal experiment paper's, picked by measurement (docs/experiments.md, "Minibatch
-# online EM"): the largest B of {1, 4, 16, 64} whose Figure 4 F1 means stayed within 0.01 of B = 1's
-PROTOCOL_BATCH_SIZE = 4
+# online EM" and "2026-12-22, learner"): the largest B of {1, 4, 16, 64} whose Figure 4 Joint F1
+# mean stayed within 0.01 of B = 1's (16: 0.895 against 0.897 over 10 runs; 64: 0.825)
+PROTOCOL_BATCH_SIZE = 16
+# gal demo's (its protocol shortened to 3 passes): with B = 16 its Joint F1 fell to 0.86 +- 0.03
+# against 0.88 +- 0.01 at B = 4 (docs/experiments.md, "2026-12-22, learner"), so it keeps 4
+DEMO_BATCH_SIZE = 4
 DEFAULT_NEW_CLASSIFIERS: Mapping[str, int] = MappingProxyType({"color": 3, "shape": 3})
 
 

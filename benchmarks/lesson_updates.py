@@ -90,7 +90,8 @@ def per_pass_lesson(model, scene, ex, passes: int) -> None:
 def side_by_side(args) -> None:
     me = [sys.executable, str(Path(__file__).resolve()), "--measure", "--lessons", str(args.lessons),
           "--passes", str(args.passes), "--data", args.data]
-    base = [args.baseline_python, *me[1:]]
+    # the baseline on its own copy of the dataset: the feature cache's key differs between versions
+    base = [args.baseline_python, *me[1:-1], args.baseline_data or args.data]
     got: dict[str, list[float]] = {"baseline": [], "new": [], "per-pass": []}
     for r in range(args.repeat):
         order = [("baseline", base), ("new", me), ("per-pass", [*me, "--per-pass"])]
@@ -114,6 +115,9 @@ if __name__ == "__main__":
     ap.add_argument("--passes", type=int, default=20, help="updates a lesson (the page's default 20)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--baseline-python", default=None)
+    ap.add_argument("--baseline-data", default=None,
+                    help="the baseline's copy of the dataset (default: --data); with one folder each run "
+                         "featurises afresh and overwrites the other's feature cache (a version-dependent key)")
     ap.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--per-pass", action="store_true",
                     help="time this checkout's lesson as one partial_fit run a pass (the teach loop before)")

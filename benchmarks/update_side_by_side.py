@@ -40,6 +40,11 @@ def main(args) -> None:
     base_cmd = [args.baseline_python, args.baseline_script, "--passes", str(args.passes)]
     new_cmd = [sys.executable, str(HERE / "training_speed.py"), "--passes", str(args.passes), "--bare",
                "--batch-size", *map(str, args.batch_size)]
+    # each installation its own copy of the dataset: the feature cache's key differs between versions
+    if args.baseline_data or args.data:
+        base_cmd.insert(2, args.baseline_data or args.data)
+    if args.data:
+        new_cmd.insert(2, args.data)
     base_rest, base_parse, new = [], [], {b: [] for b in args.batch_size}
     new_parse = {b: [] for b in args.batch_size}
     bares = []
@@ -74,6 +79,11 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--baseline-python", required=True)
     ap.add_argument("--baseline-script", required=True)
+    ap.add_argument("--data", default=None, help="this checkout's dataset folder (default: the scripts' own)")
+    ap.add_argument("--baseline-data", default=None,
+                    help="the baseline's copy of the dataset (default: --data); give each installation its own "
+                         "copy, featurised by it: with one folder every run featurises afresh and overwrites "
+                         "the other's feature cache (a version-dependent key)")
     ap.add_argument("--passes", type=int, default=3)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--batch-size", type=int, nargs="+", default=[1, 4, 16, 64])

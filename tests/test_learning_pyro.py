@@ -239,7 +239,7 @@ def test_the_step_skips_a_nonfinite_gradient_per_tensor():
                torch.zeros(2, requires_grad=True))
     a.grad, b.grad, c.grad = torch.ones(3), torch.tensor(2.0), torch.tensor([1.0, float("inf")])
     opt([a, b, c])
-    assert a.tolist() == [-1.0] * 3 and float(b) == -2.0 and c.tolist() == [0.0, 0.0]
+    assert a.tolist() == [-1.0] * 3 and float(b.detach()) == -2.0 and c.tolist() == [0.0, 0.0]
     assert opt.skipped_nonfinite_ == 1
     assert a.grad is None and b.grad is None and c.grad is None   # consumed by the step
     # finite gradients whose sum overflows are all stepped (the per-tensor check decides)

@@ -106,7 +106,7 @@ def test_parameters_live_in_the_param_store_during_training():
             m.bank.weight[c].data_ptr() == store[f"bank[{ch}].weight"][k].data_ptr()
             and m.bank.bias[c].data_ptr() == store[f"bank[{ch}].bias"][k].data_ptr()
             for ch, names in rows.items() for k, c in enumerate(names))
-        seen["leaves"] = sorted(n for n in store.get_all_param_names() if n != "outside")
+        seen["leaves"] = sorted(n for n in store if n != "outside")
 
     pyro.get_param_store()["outside"] = torch.zeros(1)   # the caller's store survives the fit
     OnlineEM(inference="exact", passes=1, seed=0, progress=False, callback=callback,
@@ -239,7 +239,7 @@ def test_the_step_skips_a_nonfinite_gradient_per_tensor():
                torch.zeros(2, requires_grad=True))
     a.grad, b.grad, c.grad = torch.ones(3), torch.tensor(2.0), torch.tensor([1.0, float("inf")])
     opt([a, b, c])
-    assert a.tolist() == [-1.0] * 3 and float(b) == -2.0 and c.tolist() == [0.0, 0.0]
+    assert a.tolist() == [-1.0] * 3 and float(b.detach()) == -2.0 and c.tolist() == [0.0, 0.0]
     assert opt.skipped_nonfinite_ == 1
     assert a.grad is None and b.grad is None and c.grad is None   # consumed by the step
     # finite gradients whose sum overflows are all stepped (the per-tensor check decides)

@@ -313,3 +313,34 @@ def test_expected_information_gain_matches_brute_force():
                                                                           dtype=torch.float64)),
                             prob.classifiers, prob.logits, prob.object_ids)
     assert max(g["gain_bits"] for g in information_gains(sure)) < 1e-9
+
+
+# ---------------------------------------------------------------------------- the cached default model
+
+def test_default_model_cache_key_names_the_code_version_and_the_data(data, tmp_path, monkeypatch):
+    """An upgraded install (another ``__version__``) or changed features is another cache
+    folder, not the old bank; the same code and data load the folder built before."""
+    import copy
+
+    from gal_ppl.serve import defaults
+
+    m1, f1 = defaults.default_model(data, cache=tmp_path)
+    assert (f1 / "model.json").exists()
+    m2, f2 = defaults.default_model(data, cache=tmp_path)
+    assert f2 == f1
+    assert torch.equal(m2.parser.weights, m1.parser.weights)
+    key = defaults.model_key(data)
+    assert key["version"] == defaults.__version__ and key["split_seed"] == defaults.SPLIT_SEED
+    monkeypatch.setattr(defaults, "__version__", key["version"] + ".post1")
+    _, f3 = defaults.default_model(data, cache=tmp_path)
+    assert f3 != f1 and (f3 / "model.json").exists()
+    monkeypatch.undo()
+    changed = copy.deepcopy(data)
+    sid = sorted(changed.scenes)[0]
+    obj = changed.scenes[sid].objects[0]
+    ch = sorted(obj.features)[0]
+    obj.features[ch] = obj.features[ch] + 1e-3
+    assert defaults.model_key(changed)["features"] != key["features"]
+    changed2 = copy.deepcopy(data)
+    changed2.config = {**changed2.config, "seed": "another"}
+    assert defaults.model_key(changed2) != key

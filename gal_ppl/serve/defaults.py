@@ -5,11 +5,16 @@ README's tour make it: the data split by :func:`gal_ppl.experiments.splits.paper
 (seed 0), the parser and classifiers bootstrapped from the initialisation examples about the
 six ``INITIAL`` attributes. It is built on first use and cached as a model folder under the
 cache folder (``$GAL_CACHE_HOME``, else ``$XDG_CACHE_HOME/gal-ppl``, else
-``~/.cache/gal-ppl``), keyed by the dataset's configuration, so a second start loads it.
+``~/.cache/gal-ppl``), so a second start loads it. The folder's key (:func:`model_key`) is
+everything the model is a function of: the package version (an upgraded install bootstraps
+anew instead of serving an old bank), the split seed, the initial attributes, the dataset's
+configuration, scenes and examples, and a digest of the featurised objects (the extractor's
+output, so a changed feature extractor is a new key too).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -17,6 +22,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from gal_ppl import __version__
 from gal_ppl.bootstrap import bootstrap
 from gal_ppl.data.io import load_dataset
 from gal_ppl.experiments.splits import INITIAL, paper_split
@@ -24,7 +32,10 @@ from gal_ppl.joint import JointModel
 from gal_ppl.perception import DEFAULT_EXTRACTOR, featurize_dataset
 from gal_ppl.synth.benchmark import DEFAULT_SCENES, default_benchmark_path, ensure_benchmark
 
-__all__ = ["cache_home", "default_model", "load_data"]
+__all__ = ["SPLIT_SEED", "cache_home", "default_model", "load_data", "model_key"]
+
+#: the seed of :func:`~gal_ppl.experiments.splits.paper_split` for the default model
+SPLIT_SEED = 0
 
 
 def cache_home() -> Path:
@@ -52,16 +63,38 @@ def default_model(data: Any, cache: Path | None = None,
                   announce: Callable[[str], None] | None = None) -> tuple[Any, Path]:
     """The bootstrapped model of ``data`` (see the module docstring) and its cached folder."""
 
-    key = json.dumps({"root": str(Path(data.root).resolve()) if data.root else data.name,
-                      "config": data.config, "scenes": len(data.scenes), "examples": len(data.examples),
-                      "initial": list(INITIAL)}, sort_keys=True, default=str)
-    digest = hashlib.sha256(key.encode()).hexdigest()[:12]
+    digest = hashlib.sha256(json.dumps(model_key(data), sort_keys=True, default=str).encode()).hexdigest()[:12]
     folder = (cache or cache_home()) / "serve" / f"bootstrap-{data.name}-{digest}"
     if (folder / "model.json").exists():
         return JointModel.load(folder), folder
     if announce:
         announce(f"bootstrapping a model on {', '.join(INITIAL)} (once; cached in {folder})")
-    split = paper_split(data, seed=0)
+    split = paper_split(data, seed=SPLIT_SEED)
     model = bootstrap(data, [a for a in INITIAL if a in data.attributes], examples=split.init)
     model.save(folder)
     return model, folder
+
+
+def _features_digest(data: Any) -> str:
+    """sha256 over every object's features, channel by channel, in scene order."""
+    h = hashlib.sha256()
+    for sid in sorted(data.scenes):
+        for o in data.scenes[sid].objects:
+            h.update(o.id.encode())
+            for ch in sorted(o.features):
+                h.update(ch.encode())
+                h.update(np.ascontiguousarray(np.asarray(o.features[ch], dtype=np.float64)).tobytes())
+    return h.hexdigest()
+
+
+def model_key(data: Any) -> dict[str, Any]:
+    """What the default model of ``data`` is a function of (the cache folder's key): the code's
+    version, the split seed, the initial attributes, the dataset (where, its configuration,
+    scene ids, a digest of its examples with their labels) and a digest of its featurised
+    objects."""
+    ex = hashlib.sha256(json.dumps([dataclasses.asdict(e) for e in data.examples], sort_keys=True,
+                                   default=str).encode()).hexdigest()
+    return {"version": __version__, "split_seed": SPLIT_SEED, "initial": list(INITIAL),
+            "root": str(Path(data.root).resolve()) if data.root else data.name,
+            "config": data.config, "scenes": sorted(data.scenes), "examples": ex,
+            "features": _features_digest(data)}

@@ -32,7 +32,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from fewshot_teaching import COLOURS, SENTENCE, eligible_scenes, extension, model_for  # noqa: E402
+from fewshot_teaching import (  # noqa: E402
+    COLOURS,
+    SENTENCE,
+    eligible_scenes,
+    extension,
+    lesson_arguments,
+    model_for,
+)
 
 
 def main(args) -> None:
@@ -105,14 +112,8 @@ def diagnose(args) -> None:
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scenes", type=int, default=142)
+    lesson_arguments(ap, draws=2)
     ap.add_argument("--attributes", default="red,orange,purple,blue,green,yellow")
-    ap.add_argument("--draws", type=int, default=2)
     ap.add_argument("--judge", type=int, default=20, help="validation scenes judged per draw")
-    ap.add_argument("--colour-lessons", type=int, default=3)
-    ap.add_argument("--shape-lessons", type=int, default=5)
-    ap.add_argument("--colour-prior", choices=("channel", "whitened"), default="channel",
-                    help="a new colour's prior shape (gal_ppl.learning.fewshot.PRIOR_SHAPES)")
     ap.add_argument("--exclusivity", default="", help="weights of mutual exclusivity to try (default: the learner's)")
-    ap.add_argument("--out", default=None, help="cache folder (shared with fewshot_teaching.py)")
     main(ap.parse_args())

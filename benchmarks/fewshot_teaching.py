@@ -49,6 +49,18 @@ COLOURS = ("red", "green", "blue", "yellow", "orange", "purple")
 SHAPES = ("cube", "cylinder", "triangle", "arch", "sphere", "brick")
 
 
+def lesson_arguments(ap: argparse.ArgumentParser, draws: int) -> None:
+    """The options this benchmark and ``fewshot_diagnose.py`` share: the data, the draws of
+    lesson scenes, the lessons per kind of attribute, a new colour's prior and the cache."""
+    ap.add_argument("--scenes", type=int, default=142, help="toys scenes to render (the default benchmark's)")
+    ap.add_argument("--draws", type=int, default=draws, help="draws of lesson scenes")
+    ap.add_argument("--colour-lessons", type=int, default=3)
+    ap.add_argument("--shape-lessons", type=int, default=5)
+    ap.add_argument("--colour-prior", choices=("channel", "whitened"), default="channel",
+                    help="a new colour's prior shape (gal_ppl.learning.fewshot.PRIOR_SHAPES)")
+    ap.add_argument("--out", default=None, help="cache folder for data and models (shared by the few-shot benchmarks)")
+
+
 def extension(scene, attribute):
     return frozenset(o.id for o in scene.objects if o.has(attribute))
 
@@ -302,24 +314,18 @@ def main(args) -> None:
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scenes", type=int, default=142, help="toys scenes to render (the default benchmark's)")
-    ap.add_argument("--draws", type=int, default=3)
+    lesson_arguments(ap, draws=3)
     ap.add_argument("--test", type=int, default=20, help="unseen scenes judged per draw")
     ap.add_argument("--passes", type=int, default=20, help="parser updates per lesson (the page's default)")
     ap.add_argument("--lr", type=float, default=0.1)
     ap.add_argument("--learner", choices=("mstep", "sgd"), default="mstep")
-    ap.add_argument("--colour-lessons", type=int, default=3)
-    ap.add_argument("--shape-lessons", type=int, default=5)
     ap.add_argument("--name-lessons", type=int, default=2)
     ap.add_argument("--attributes", default=",".join(COLOURS + SHAPES), help="attributes held out in turn")
     ap.add_argument("--known-names", default=",".join(["purple", "yellow", "sphere", "brick"]),
                     help="known attributes taught under a new name")
     ap.add_argument("--quick", action="store_true", help="red, blue, cube, arch; purple and sphere as names")
-    ap.add_argument("--colour-prior", choices=("channel", "whitened"), default="channel",
-                    help="a new colour's prior shape (gal_ppl.learning.fewshot.PRIOR_SHAPES)")
     ap.add_argument("--ask", default="", help="colours for the 'ask me' against random questions comparison")
     ap.add_argument("--ask-pool", type=int, default=4, help="lesson scenes the questions are about")
     ap.add_argument("--max-answers", type=int, default=12)
     ap.add_argument("--target", type=float, default=0.9)
-    ap.add_argument("--out", default=None, help="cache folder for data and models")
     main(ap.parse_args())

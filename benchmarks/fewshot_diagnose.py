@@ -11,11 +11,13 @@ channel; and the word's top lexeme per draw (the reading the parser settled on).
 
     .venv/bin/python benchmarks/fewshot_diagnose.py --attributes red,orange,purple --draws 2
     .venv/bin/python benchmarks/fewshot_diagnose.py --exclusivity 0,1,3,10   # tune the prior's weight
+    .venv/bin/python benchmarks/fewshot_diagnose.py --balance 0,0.5,1        # tune the positives' share
 
 ``--exclusivity`` runs the whole diagnosis once per weight of mutual exclusivity in a new
 classifier's prior (:data:`gal_ppl.learning.fewshot.EXCLUSIVITY`, which the page's learner
-reads): how that default was chosen, on these validation scenes only; ``--colour-prior
-whitened`` gives a new colour the within-class-covariance prior
+reads; ``--balance`` likewise the positives' share of a new classifier's likelihood,
+:data:`~gal_ppl.learning.fewshot.POSITIVE_BALANCE`): how those defaults were chosen, on these
+validation scenes only; ``--colour-prior whitened`` gives a new colour the within-class-covariance prior
 (:func:`gal_ppl.learning.laplace.whitened_prior`) instead of the channel prior.
 """
 
@@ -47,9 +49,11 @@ def main(args) -> None:
 
     fewshot.PRIOR_SHAPES["color"] = args.colour_prior
     for w in [float(v) for v in args.exclusivity.split(",") if v] or [fewshot.EXCLUSIVITY]:
-        fewshot.EXCLUSIVITY = w
-        print(f"mutual exclusivity weight {w:g}")
-        diagnose(args)
+        for r in [float(v) for v in args.balance.split(",") if v] or [fewshot.POSITIVE_BALANCE]:
+            for as_data in [v == "data" for v in args.exclusive_as.split(",") if v] or [fewshot.EXCLUSIVE_DATA]:
+                fewshot.EXCLUSIVITY, fewshot.POSITIVE_BALANCE, fewshot.EXCLUSIVE_DATA = w, r, as_data
+                print(f"mutual exclusivity weight {w:g} (as {'data' if as_data else 'prior'}), positive balance {r:g}")
+                diagnose(args)
 
 
 def diagnose(args) -> None:
@@ -116,4 +120,7 @@ if __name__ == "__main__":
     ap.add_argument("--attributes", default="red,orange,purple,blue,green,yellow")
     ap.add_argument("--judge", type=int, default=20, help="validation scenes judged per draw")
     ap.add_argument("--exclusivity", default="", help="weights of mutual exclusivity to try (default: the learner's)")
+    ap.add_argument("--exclusive-as", default="", help="data,prior: how the refit sees mutual exclusivity "
+                    "(fewshot.EXCLUSIVE_DATA)")
+    ap.add_argument("--balance", default="", help="positive balances to try (fewshot.POSITIVE_BALANCE; 0: none)")
     main(ap.parse_args())

@@ -51,7 +51,7 @@ def test_refit_is_the_laplace_map_of_the_estep_soft_labels(model, data):
 
     for sid in ("s001", "s005"):
         record_lesson(model, data.scene(sid), SENTENCE, blue(data.scene(sid)))
-    ms = ClassifierMStep(readings=False, empirical_bayes=False)
+    ms = ClassifierMStep(readings=False, empirical_bayes=False, balance=0.0, exclusive_data=False)
     # the oracle: the strategy's own posterior given G on each lesson, gathered by hand
     xs, ys = [], []
     exact = get_strategy("exact")
@@ -72,6 +72,68 @@ def test_refit_is_the_laplace_map_of_the_estep_soft_labels(model, data):
     (g,) = torch.autograd.grad(log_joint(t, augment(x), y, torch.ones_like(y), prior), t)
     # stationary: the Newton decrement g^T H^-1 g (scale-free) is at the solver's tolerance
     assert float(g @ torch.linalg.solve(got.precision, g)) < 1e-9 and float(g.norm()) < 1e-5
+
+
+def test_a_new_classifiers_refit_weighs_the_positives_by_the_balance(model, data):
+    """With ``balance`` r the new classifier's MAP is that of the class-weighted likelihood
+    Σ f q log σ + (1 − q) log(1 − σ), f = max(1, r (Σ(1 − q) + exclusivity · K) / n⁺), n⁺ the
+    pointed-at objects: checked by a zero gradient of that objective written out by hand."""
+    for sid in ("s001", "s005"):
+        record_lesson(model, data.scene(sid), SENTENCE, blue(data.scene(sid)))
+    plain = ClassifierMStep(readings=False, empirical_bayes=False, balance=0.0)
+    ev = plain.estep(model, state_of(model).lessons)
+    x = torch.cat([p[0] for p in ev["NEW0"]])
+    q = torch.cat([p[1] for p in ev["NEW0"]])
+    ms = ClassifierMStep(readings=False, empirical_bayes=False, balance=0.5, exclusive_data=False)
+    known = [n for n in model.bank.names if model.bank.channel_of[n] == "color" and not n.startswith("NEW")
+             and n in model.bank.exemplars_]
+    assert known                                   # the exclusivity pseudo-negatives count
+    n_pos = sum(len(r.target) for r in state_of(model).lessons)
+    f = max(1.0, 0.5 * (float((1 - q).sum()) + ms.exclusivity * len(known)) / n_pos)
+    assert f > 1
+    got = ms.refit(model, evidence=ev)["NEW0"]
+    prior = ms.prior(model, "NEW0")
+    t = got.mean.clone().requires_grad_(True)
+    a = augment(x) @ t
+    obj = (f * q * torch.nn.functional.logsigmoid(a) + (1 - q) * torch.nn.functional.logsigmoid(-a)).sum()
+    d = t - prior.mean
+    (g,) = torch.autograd.grad(obj - 0.5 * d @ (prior.precision @ d), t)
+    assert float(g @ torch.linalg.solve(got.precision, g)) < 1e-9
+    # and the positives' fitted probabilities rise against the plain fit
+    base = fit_laplace(x, q, prior)
+    pos = q > 0.5
+    xp = augment(x[pos])
+    assert float(torch.sigmoid(xp @ got.mean).mean()) > float(torch.sigmoid(xp @ base.mean).mean())
+
+
+def test_exclusivity_as_data_fits_the_known_exemplars_as_weighted_negatives(model, data):
+    """With ``exclusive_data`` the new classifier's MAP is that of the lessons' soft labels, each
+    known colour's exemplars labelled 0 with weight exclusivity / n_k, under the channel prior
+    (not exclusive_prior's Gaussian approximation): a zero gradient of that objective by hand;
+    and the fitted classifier fires on fewer known exemplars than the Gaussian-prior fit."""
+    for sid in ("s001", "s005"):
+        record_lesson(model, data.scene(sid), SENTENCE, blue(data.scene(sid)))
+    ms = ClassifierMStep(readings=False, empirical_bayes=False, balance=0.0, exclusive_data=True)
+    ev = ms.estep(model, state_of(model).lessons)
+    x = torch.cat([p[0] for p in ev["NEW0"]])
+    q = torch.cat([p[1] for p in ev["NEW0"]])
+    bank = model.bank
+    known = [n for n in bank.names if bank.channel_of[n] == "color" and not n.startswith("NEW")
+             and n in bank.exemplars_]
+    blocks = [_std(bank, "color", bank.exemplars_[n]) for n in known]
+    assert blocks and all(len(b) for b in blocks)
+    base = ms.base_prior(model, "NEW0")      # kept from its first use: the known classifiers move in the refit
+    got = ms.refit(model, evidence=ev)["NEW0"]
+    assert torch.equal(ms.base_prior(model, "NEW0").precision, base.precision)
+    xs = torch.cat([x, *blocks])
+    ys = torch.cat([q, torch.zeros(len(xs) - len(x), dtype=DT)])
+    ws = torch.cat([torch.ones_like(q), *[torch.full((len(b),), ms.exclusivity / len(b), dtype=DT) for b in blocks]])
+    t = got.mean.clone().requires_grad_(True)
+    (g,) = torch.autograd.grad(log_joint(t, augment(xs), ys, ws, base), t)
+    assert float(g @ torch.linalg.solve(got.precision, g)) < 1e-9
+    approx = fit_laplace(x, q, ms.prior(model, "NEW0"))       # exclusive_prior's Gaussian
+    ex = augment(torch.cat(blocks))
+    assert float(torch.sigmoid(ex @ got.mean).sum()) < float(torch.sigmoid(ex @ approx.mean).sum())
 
 
 def test_a_known_classifier_moves_only_as_far_as_the_evidence_says(model, data):

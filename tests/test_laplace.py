@@ -15,6 +15,7 @@ from gal_ppl.learning.laplace import (
     GaussianPrior,
     augment,
     channel_prior,
+    class_balanced,
     fit_laplace,
     isotropic_prior,
     log_evidence,
@@ -244,3 +245,20 @@ def test_whitened_prior_is_an_isotropic_prior_on_whitened_features():
     assert torch.allclose(post.mean[:3], t @ iso.mean[:3], atol=1e-8)
     assert torch.allclose(post.mean[3], iso.mean[3], atol=1e-8)
     assert whitened_prior(base, [a[:1]]) is base
+
+
+def test_class_balanced_is_the_class_weighted_likelihood():
+    x, y, prior = _data(n=10, d=3, seed=3)
+    x2, y2, s2 = class_balanced(x, y, ratio=2.0, positives=2.0, extra_negative=1.5)
+    f = max(1.0, 2.0 * (float((1 - y).sum()) + 1.5) / 2.0)
+    theta = torch.randn(4, dtype=DT)
+    a = augment(x) @ theta
+    want = (f * y * torch.nn.functional.logsigmoid(a) + (1 - y) * torch.nn.functional.logsigmoid(-a)).sum()
+    d = theta - prior.mean
+    got = log_joint(theta, augment(x2), y2, s2, prior) + 0.5 * d @ (prior.precision @ d)
+    assert torch.allclose(got, want, atol=1e-12)
+    # a small ratio (f = 1) is the soft-label likelihood itself: the same MAP
+    x1, y1, s1 = class_balanced(x, y, ratio=1e-6)
+    assert torch.allclose(fit_laplace(x1, y1, prior, weights=s1).mean, fit_laplace(x, y, prior).mean, atol=1e-9)
+    with pytest.raises(GalError, match="ratio"):
+        class_balanced(x, y, ratio=0.0)

@@ -54,6 +54,7 @@ from gal_ppl.learning.laplace import (
     LaplacePosterior,
     augment,
     channel_prior,
+    class_balanced,
     exclusive_prior,
     fit_empirical_bayes,
     fit_laplace,
@@ -77,6 +78,14 @@ __all__ = [
 STATE_ATTR = "fewshot_state"
 #: the default weight of mutual exclusivity in a new classifier's prior (ClassifierMStep)
 EXCLUSIVITY = 10.0
+#: the positives' share of a new classifier's likelihood (:func:`~.laplace.class_balanced`'s
+#: ratio; 0: the plain soft-label likelihood). Chosen on the validation split only
+#: (docs/experiments.md, 2026-12-22, fewshot)
+POSITIVE_BALANCE = 0.5
+#: whether a new classifier's refit sees the known exemplars as weighted negative data (True)
+#: or only through the Gaussian approximation of exclusive_prior (False; the readings' evidence
+#: of :mod:`~gal_ppl.learning.meanings` always uses that prior)
+EXCLUSIVE_DATA = True
 #: the shape of a new classifier's prior before exclusivity, per channel: "channel"
 #: (channel_prior, the default for every channel) or "whitened" (whitened_prior from the known
 #: classifiers' exemplars). Measured (docs/experiments.md, 2026-12-22): whitened colours 84.2%
@@ -116,6 +125,7 @@ class FewShotState:
     # classifier each reading would have, for "ask me"
     reading_fits: dict[str, dict[str, LaplacePosterior]] = field(default_factory=dict)
     folded: int = 0                                    # lessons folded into the priors
+    base_priors: dict[str, GaussianPrior] = field(default_factory=dict)   # before exclusivity (base_prior)
 
 
 def state_of(model: Any) -> FewShotState:
@@ -171,8 +181,11 @@ class ClassifierMStep:
     def __init__(self, strategy: Any = "exact", max_lessons: int = 64, known_precision: float = 20.0,
                  prior_scale: float = 1.0, new_prefix: str = "NEW", max_iter: int = 50,
                  readings: bool = True, size_weight: float = 1.0, empirical_bayes: bool = True,
-                 exclusivity: float | None = None):
+                 exclusivity: float | None = None, balance: float | None = None,
+                 exclusive_data: bool | None = None):
         self.strategy = strategy
+        self.exclusive_data = EXCLUSIVE_DATA if exclusive_data is None else bool(exclusive_data)
+        self.balance = POSITIVE_BALANCE if balance is None else float(balance)
         self.exclusivity = EXCLUSIVITY if exclusivity is None else float(exclusivity)
         self.empirical_bayes = empirical_bayes
         self.readings = readings
@@ -200,22 +213,46 @@ class ClassifierMStep:
             st.new.add(name)
         return st.priors[name]
 
-    def _make_prior(self, model: Any, name: str) -> GaussianPrior:
+    def _exemplar_blocks(self, model: Any, name: str) -> list[torch.Tensor]:
+        """The standardised exemplars of each known classifier of ``name``'s channel."""
+        bank = model.bank
+        ex = getattr(bank, "exemplars_", {})
+        return [_standardised(bank, bank.channel_of[name], ex[n]) for n in self._known_exemplars(model, name)]
+
+    def base_prior(self, model: Any, name: str) -> GaussianPrior:
+        """A new classifier's prior before mutual exclusivity: the channel prior of the known
+        classifiers (or, per ``PRIOR_SHAPES``, the whitened one), made from them as they are when
+        first asked for and kept (the known classifiers move in later refits)."""
+        st = state_of(model)
+        if name not in st.base_priors:
+            st.base_priors[name] = self._base_prior(model, name)
+        return st.base_priors[name]
+
+    def _base_prior(self, model: Any, name: str) -> GaussianPrior:
         bank = model.bank
         ch = bank.channel_of[name]
+        others = [n for n in bank.names if self.is_new(model, n)]
+        prior = channel_prior(bank, ch, exclude=others, scale=self.prior_scale)
+        if PRIOR_SHAPES.get(ch, "channel") == "whitened":
+            prior = whitened_prior(prior, self._exemplar_blocks(model, name))
+        return prior
+
+    def _make_prior(self, model: Any, name: str) -> GaussianPrior:
+        bank = model.bank
         if self.is_new(model, name):
-            others = [n for n in bank.names if self.is_new(model, n)]
-            prior = channel_prior(bank, ch, exclude=others, scale=self.prior_scale)
-            ex = getattr(bank, "exemplars_", {})
-            known = [n for n in bank.names if bank.channel_of[n] == ch and n not in others and n in ex
-                     and ex[n].shape[-1] == prior.dim - 1]
-            blocks = [_standardised(bank, ch, ex[n]) for n in known]
-            if PRIOR_SHAPES.get(ch, "channel") == "whitened":
-                prior = whitened_prior(prior, blocks)
-            return exclusive_prior(prior, blocks, self.exclusivity, max_iter=self.max_iter)
+            return exclusive_prior(self._base_prior(model, name), self._exemplar_blocks(model, name),
+                                   self.exclusivity, max_iter=self.max_iter)
         theta = torch.cat([bank.weight[name].detach().to(torch.float64).reshape(-1),
                            bank.bias[name].detach().to(torch.float64).reshape(1)])
         return isotropic_prior(theta.numel() - 1, 1.0 / float(self.known_precision), mean=theta)
+
+    def _known_exemplars(self, model: Any, name: str) -> list[str]:
+        """The known classifiers of ``name``'s channel with exemplars (mutual exclusivity's)."""
+        bank = model.bank
+        ch, ex = bank.channel_of[name], getattr(bank, "exemplars_", {})
+        d = bank.dims_.get(ch)
+        return [n for n in bank.names if bank.channel_of[n] == ch and not self.is_new(model, n) and n in ex
+                and ex[n].shape[-1] == d]
 
     def estep(self, model: Any, records: Sequence[LessonRecord]) -> dict[str, list[tuple[torch.Tensor, torch.Tensor]]]:
         """``{classifier: [(standardised features, q(w = 1)) per lesson]}`` under the current
@@ -305,11 +342,28 @@ class ClassifierMStep:
             prior = self.prior(model, c)
             x = torch.cat([p[0] for p in parts])
             y = torch.cat([p[1] for p in parts])
+            w = torch.ones_like(y)
+            blocks = self._exemplar_blocks(model, c) if c in st.new and self.exclusive_data else []
+            as_data = bool(blocks) and self.exclusivity > 0 and not st.folded
+            if as_data:
+                # mutual exclusivity as the data it stands for (exclusive_prior's pseudo-negatives),
+                # not as its Gaussian approximation: the fit sees each known exemplar
+                prior = self.base_prior(model, c)
+                x = torch.cat([x, *blocks])
+                y = torch.cat([y, torch.zeros(sum(len(b) for b in blocks), dtype=y.dtype)])
+                w = torch.cat([w, *[torch.full((len(b),), self.exclusivity / len(b), dtype=y.dtype) for b in blocks]])
+            s = w
+            if c in st.new and self.balance > 0:
+                # the pointed-at objects' count, not Σ q: a reading that leaves c out keeps c weak;
+                # the exclusivity pseudo-negatives count among the negatives, as data or in the prior
+                pointed = sum(len(rec.target) for rec in st.lessons)
+                extra = 0.0 if as_data else self.exclusivity * len(self._known_exemplars(model, c))
+                x, y, s = class_balanced(x, y, self.balance, positives=pointed, extra_negative=extra, weights=w)
             if c in st.new and self.empirical_bayes:
-                post, _, _, _ = fit_empirical_bayes(x, y, prior, max_iter=self.max_iter)
+                post, _, _, _ = fit_empirical_bayes(x, y, prior, weights=s, max_iter=self.max_iter)
             else:
                 init = st.posteriors[c].mean if c in st.posteriors else None
-                post = fit_laplace(x, y, prior, init=init, max_iter=self.max_iter)
+                post = fit_laplace(x, y, prior, weights=s, init=init, max_iter=self.max_iter)
             install_posterior(bank, c, post)
             st.posteriors[c] = post
             done[c] = post

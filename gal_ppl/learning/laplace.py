@@ -51,6 +51,7 @@ __all__ = [
     "LaplacePosterior",
     "augment",
     "channel_prior",
+    "class_balanced",
     "exclusive_prior",
     "fit_empirical_bayes",
     "fit_laplace",
@@ -299,6 +300,29 @@ def whitened_prior(prior: GaussianPrior, classes: Sequence[torch.Tensor], shrink
     mean = torch.zeros(d + 1, dtype=DT)
     mean[d] = prior.mean[d]
     return GaussianPrior(mean, p)
+
+
+def class_balanced(x: Any, y: Any, ratio: float, positives: float | None = None, extra_negative: float = 0.0,
+                   weights: Any = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Soft labels as a class-weighted likelihood: each object twice, once labelled 1 with
+    weight ``f · s_i y_i`` and once labelled 0 with weight ``s_i (1 − y_i)`` (``s``:
+    ``weights``, default 1), so that the fit maximises ``Σ_i s_i [f y_i log σ(a_i) + (1 − y_i)
+    log(1 − σ(a_i))]`` (for ``f = 1`` the soft-label likelihood of the module docstring, term
+    for term). ``f = max(1, ratio · N⁻ / N⁺)``: the positives' total weight ``ratio`` times
+    the negatives' ``N⁻ = Σ s(1 − y) + extra_negative``
+    (``extra_negative``: pseudo-negatives' weight already in the prior, e.g.
+    :func:`exclusive_prior`'s), ``N⁺`` = ``positives`` when given (the number of pointed-at
+    objects, so that a classifier the lessons give little soft evidence stays weak), else
+    ``Σ y``, at least 1. Returns ``(x2, y2, weights)`` for :func:`fit_laplace`."""
+    x = torch.as_tensor(x, dtype=DT)
+    y = _labels(y, x.shape[0], "soft labels")
+    s = torch.ones_like(y) if weights is None else _labels(weights, x.shape[0], "object weights")
+    if not ratio > 0:
+        raise GalError(f"a class-balance ratio must be > 0, got {ratio!r}")
+    n_pos = float((s * y).sum()) if positives is None else float(positives)
+    f = max(1.0, float(ratio) * (float((s * (1 - y)).sum()) + float(extra_negative)) / max(1.0, n_pos))
+    return (torch.cat([x, x]), torch.cat([torch.ones_like(y), torch.zeros_like(y)]),
+            torch.cat([f * s * y, s * (1 - y)]))
 
 
 #: prior scales tried by :func:`fit_empirical_bayes` (multiples of the channel prior's variances)

@@ -97,8 +97,11 @@ class LaplaceMStep(MStep):
         self.estep = estep
         self.labels = labels
         self.max_iter = max_iter
+        # the page's class balance and exclusivity-as-data were chosen for few-shot lessons and
+        # not measured on the training protocol: the training M-step keeps the plain likelihood
         self.mstep = ClassifierMStep(max_lessons=max_lessons, readings=readings,
-                                     known_precision=known_precision, max_iter=max_iter)
+                                     known_precision=known_precision, max_iter=max_iter,
+                                     balance=0.0, exclusive_data=False)
         # estep="stored": lesson key -> (raw features per channel, {classifier: q(w = 1)})
         self.evidence_: dict[str, tuple[dict[str, torch.Tensor], dict[str, Any]]] = {}
         self._dirty: set[str] = set()

@@ -76,8 +76,9 @@ def test_refit_is_the_laplace_map_of_the_estep_soft_labels(model, data):
 
 def test_a_new_classifiers_refit_weighs_the_positives_by_the_balance(model, data):
     """With ``balance`` r the new classifier's MAP is that of the class-weighted likelihood
-    Σ f q log σ + (1 − q) log(1 − σ), f = max(1, r (Σ(1 − q) + exclusivity · K) / n⁺), n⁺ the
-    pointed-at objects: checked by a zero gradient of that objective written out by hand."""
+    Σ f q log σ + (1 − q) log(1 − σ), f = 1 + (f₀ − 1) min(1, Σq / n⁺), f₀ = max(1, r (Σ(1 − q)
+    + exclusivity · K) / n⁺), n⁺ the pointed-at objects: checked by a zero gradient of that
+    objective written out by hand."""
     for sid in ("s001", "s005"):
         record_lesson(model, data.scene(sid), SENTENCE, blue(data.scene(sid)))
     plain = ClassifierMStep(readings=False, empirical_bayes=False, balance=0.0)
@@ -90,6 +91,7 @@ def test_a_new_classifiers_refit_weighs_the_positives_by_the_balance(model, data
     assert known                                   # the exclusivity pseudo-negatives count
     n_pos = sum(len(r.target) for r in state_of(model).lessons)
     f = max(1.0, 0.5 * (float((1 - q).sum()) + ms.exclusivity * len(known)) / n_pos)
+    f = 1 + (f - 1) * min(1.0, float(q.sum()) / n_pos)    # as far as the labels believe in the positives
     assert f > 1
     got = ms.refit(model, evidence=ev)["NEW0"]
     prior = ms.prior(model, "NEW0")

@@ -251,6 +251,7 @@ def test_class_balanced_is_the_class_weighted_likelihood():
     x, y, prior = _data(n=10, d=3, seed=3)
     x2, y2, s2 = class_balanced(x, y, ratio=2.0, positives=2.0, extra_negative=1.5)
     f = max(1.0, 2.0 * (float((1 - y).sum()) + 1.5) / 2.0)
+    assert float(y.sum()) > 2.0           # rho = 1: the full balance
     theta = torch.randn(4, dtype=DT)
     a = augment(x) @ theta
     want = (f * y * torch.nn.functional.logsigmoid(a) + (1 - y) * torch.nn.functional.logsigmoid(-a)).sum()
@@ -260,5 +261,11 @@ def test_class_balanced_is_the_class_weighted_likelihood():
     # a small ratio (f = 1) is the soft-label likelihood itself: the same MAP
     x1, y1, s1 = class_balanced(x, y, ratio=1e-6)
     assert torch.allclose(fit_laplace(x1, y1, prior, weights=s1).mean, fit_laplace(x, y, prior).mean, atol=1e-9)
+    # labels that give the positives little belief (rho = sum y / N+) move f towards 1
+    yl = y * 0.05
+    _, _, s3 = class_balanced(x, yl, ratio=2.0, positives=4.0)
+    f_full = max(1.0, 2.0 * float((1 - yl).sum()) / 4.0)
+    rho = float(yl.sum()) / 4.0
+    assert torch.allclose(s3[:10], (1 + (f_full - 1) * rho) * yl, atol=1e-12)
     with pytest.raises(GalError, match="ratio"):
         class_balanced(x, y, ratio=0.0)

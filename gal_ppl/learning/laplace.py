@@ -313,14 +313,20 @@ def class_balanced(x: Any, y: Any, ratio: float, positives: float | None = None,
     (``extra_negative``: pseudo-negatives' weight already in the prior, e.g.
     :func:`exclusive_prior`'s), ``N⁺`` = ``positives`` when given (the number of pointed-at
     objects, so that a classifier the lessons give little soft evidence stays weak), else
-    ``Σ y``, at least 1. Returns ``(x2, y2, weights)`` for :func:`fit_laplace`."""
+    ``Σ y``, at least 1. With ``positives`` given, ``f`` is moved towards 1 by the labels' own
+    belief ``ρ = min(1, Σ s y / N⁺)``, ``f ← 1 + (f − 1) ρ``: a classifier that the readings
+    give little of the pointed-at objects (a new word taken for a known one) is not inflated.
+    Returns ``(x2, y2, weights)`` for :func:`fit_laplace`."""
     x = torch.as_tensor(x, dtype=DT)
     y = _labels(y, x.shape[0], "soft labels")
     s = torch.ones_like(y) if weights is None else _labels(weights, x.shape[0], "object weights")
     if not ratio > 0:
         raise GalError(f"a class-balance ratio must be > 0, got {ratio!r}")
-    n_pos = float((s * y).sum()) if positives is None else float(positives)
+    soft = float((s * y).sum())
+    n_pos = soft if positives is None else float(positives)
     f = max(1.0, float(ratio) * (float((s * (1 - y)).sum()) + float(extra_negative)) / max(1.0, n_pos))
+    if positives is not None:   # balance only as far as the labels believe in the positives
+        f = 1.0 + (f - 1.0) * min(1.0, soft / max(1.0, n_pos))
     return (torch.cat([x, x]), torch.cat([torch.ones_like(y), torch.zeros_like(y)]),
             torch.cat([f * s * y, s * (1 - y)]))
 

@@ -120,7 +120,4 @@ if __name__ == "__main__":
     ap.add_argument("--attributes", default="red,orange,purple,blue,green,yellow")
     ap.add_argument("--judge", type=int, default=20, help="validation scenes judged per draw")
     ap.add_argument("--exclusivity", default="", help="weights of mutual exclusivity to try (default: the learner's)")
-    ap.add_argument("--exclusive-as", default="", help="data,prior: how the refit sees mutual exclusivity "
-                    "(fewshot.EXCLUSIVE_DATA)")
-    ap.add_argument("--balance", default="", help="positive balances to try (fewshot.POSITIVE_BALANCE; 0: none)")
     main(ap.parse_args())

@@ -59,6 +59,10 @@ def lesson_arguments(ap: argparse.ArgumentParser, draws: int) -> None:
     ap.add_argument("--colour-prior", choices=("channel", "whitened"), default="channel",
                     help="a new colour's prior shape (gal_ppl.learning.fewshot.PRIOR_SHAPES)")
     ap.add_argument("--out", default=None, help="cache folder for data and models (shared by the few-shot benchmarks)")
+    ap.add_argument("--exclusive-as", default="", help="data, prior or both (data,prior): how a new classifier's "
+                    "refit sees mutual exclusivity (fewshot.EXCLUSIVE_DATA; default the learner's)")
+    ap.add_argument("--balance", default="", help="positive balance(s) (fewshot.POSITIVE_BALANCE; 0: none; "
+                    "default the learner's)")
 
 
 def extension(scene, attribute):
@@ -238,6 +242,10 @@ def main(args) -> None:
     from gal_ppl.learning import fewshot  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     fewshot.PRIOR_SHAPES["color"] = args.colour_prior
+    if args.exclusive_as:
+        fewshot.EXCLUSIVE_DATA = args.exclusive_as == "data"
+    if args.balance:
+        fewshot.POSITIVE_BALANCE = float(args.balance)
     from gal_ppl.perception import featurize_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.synth.benchmark import ensure_benchmark  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
@@ -251,6 +259,8 @@ def main(args) -> None:
     else:
         held = [a for a in args.attributes.split(",") if a]
         names = [a for a in args.known_names.split(",") if a]
+    print(f"exclusivity as {'data' if fewshot.EXCLUSIVE_DATA else 'prior'}, positive balance "
+          f"{fewshot.POSITIVE_BALANCE:g}, colour prior {args.colour_prior}")
     print(f"{args.scenes} toys scenes (seed 0), learner {args.learner!r}, {args.draws} draws of lesson "
           f"scenes, up to {args.test} unseen test scenes each; 'glorp' taught through TeachingSession.teach")
     print(f"{'attribute':>9} {'case':>12} {'lessons':>7} {'exact sets':>11} {'plain LR':>9} "

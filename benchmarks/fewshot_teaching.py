@@ -140,8 +140,10 @@ def model_for(root, data, split_seed, known):
     from gal_ppl.bootstrap import bootstrap  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.experiments.splits import paper_split  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.joint import JointModel  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.serve.defaults import model_digest  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
-    folder = root / ("model-" + "-".join(known))
+    # keyed by the code version and the data as well: an old bootstrap does not outlive an upgrade
+    folder = root / ("model-" + "-".join(known) + "-" + model_digest(data, known=list(known), split=split_seed))
     if not (folder / "model.json").exists():
         split = paper_split(data, seed=split_seed, initial=known)
         bootstrap(data, list(known), examples=split.init).save(folder)

@@ -36,6 +36,7 @@ def main(args) -> None:
     from gal_ppl.learning.laplace_mstep import LaplaceMStep  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.perception import featurize_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.serve.defaults import model_digest  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.synth.benchmark import ensure_benchmark  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     root = Path(args.out or Path(tempfile.gettempdir()) / "gal-fewshot-teaching")
@@ -43,7 +44,8 @@ def main(args) -> None:
     data = featurize_dataset(load_dataset(ensure_benchmark(root / f"toys{args.scenes}", scenes=args.scenes,
                                                            seed=0, progress=False)), progress=False)
     split = paper_split(data, seed=args.seed, initial=INITIAL)
-    folder = root / ("model-" + "-".join(INITIAL) + ("" if args.seed == 0 else f"-split{args.seed}"))
+    folder = root / ("model-" + "-".join(INITIAL) + ("" if args.seed == 0 else f"-split{args.seed}") + "-"
+                     + model_digest(data, known=list(INITIAL), split=args.seed))
     if not (folder / "model.json").exists():
         bootstrap(data, list(INITIAL), examples=split.init, seed=args.seed).save(folder)
     strategy = get_strategy("exact")

@@ -330,6 +330,8 @@ def test_default_model_cache_key_names_the_code_version_and_the_data(data, tmp_p
     assert f2 == f1
     assert torch.equal(m2.parser.weights, m1.parser.weights)
     key = defaults.model_key(data)
+    assert f1.name.endswith(defaults.model_digest(data))
+    assert defaults.model_digest(data, known=["red"]) != defaults.model_digest(data)
     assert key["version"] == defaults.__version__ and key["split_seed"] == defaults.SPLIT_SEED
     monkeypatch.setattr(defaults, "__version__", key["version"] + ".post1")
     _, f3 = defaults.default_model(data, cache=tmp_path)

@@ -32,7 +32,7 @@ from gal_ppl.joint import JointModel
 from gal_ppl.perception import DEFAULT_EXTRACTOR, featurize_dataset
 from gal_ppl.synth.benchmark import DEFAULT_SCENES, default_benchmark_path, ensure_benchmark
 
-__all__ = ["SPLIT_SEED", "cache_home", "default_model", "load_data", "model_key"]
+__all__ = ["SPLIT_SEED", "cache_home", "default_model", "load_data", "model_digest", "model_key"]
 
 #: the seed of :func:`~gal_ppl.experiments.splits.paper_split` for the default model
 SPLIT_SEED = 0
@@ -63,7 +63,7 @@ def default_model(data: Any, cache: Path | None = None,
                   announce: Callable[[str], None] | None = None) -> tuple[Any, Path]:
     """The bootstrapped model of ``data`` (see the module docstring) and its cached folder."""
 
-    digest = hashlib.sha256(json.dumps(model_key(data), sort_keys=True, default=str).encode()).hexdigest()[:12]
+    digest = model_digest(data)
     folder = (cache or cache_home()) / "serve" / f"bootstrap-{data.name}-{digest}"
     if (folder / "model.json").exists():
         return JointModel.load(folder), folder
@@ -98,3 +98,11 @@ def model_key(data: Any) -> dict[str, Any]:
             "root": str(Path(data.root).resolve()) if data.root else data.name,
             "config": data.config, "scenes": sorted(data.scenes), "examples": ex,
             "features": _features_digest(data)}
+
+
+def model_digest(data: Any, **extra: Any) -> str:
+    """12 hex digits of sha256 over :func:`model_key` of ``data`` and ``extra`` (what else a
+    cached model depends on, e.g. its attributes or split seed): the name part of a cache
+    folder of a model bootstrapped from ``data``."""
+    key = {**model_key(data), **{f"extra.{k}": v for k, v in extra.items()}}
+    return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:12]

@@ -263,9 +263,10 @@ def test_class_balanced_is_the_class_weighted_likelihood():
     assert torch.allclose(fit_laplace(x1, y1, prior, weights=s1).mean, fit_laplace(x, y, prior).mean, atol=1e-9)
     # labels that give the positives little belief (rho = sum y / N+) move f towards 1
     yl = y * 0.05
-    _, _, s3 = class_balanced(x, yl, ratio=2.0, positives=4.0)
+    _, y3, s3 = class_balanced(x, yl, ratio=2.0, positives=4.0)
     f_full = max(1.0, 2.0 * float((1 - yl).sum()) / 4.0)
     rho = float(yl.sum()) / 4.0
-    assert torch.allclose(s3[:10], (1 + (f_full - 1) * rho) * yl, atol=1e-12)
+    assert torch.allclose(s3 * y3, (1 + (f_full - 1) * rho) * yl, atol=1e-12)   # the positive terms' weights
+    assert torch.allclose(s3 * (1 - y3), 1 - yl, atol=1e-12)                     # the negative terms' unchanged
     with pytest.raises(GalError, match="ratio"):
         class_balanced(x, y, ratio=0.0)

@@ -304,19 +304,20 @@ def whitened_prior(prior: GaussianPrior, classes: Sequence[torch.Tensor], shrink
 
 def class_balanced(x: Any, y: Any, ratio: float, positives: float | None = None, extra_negative: float = 0.0,
                    weights: Any = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Soft labels as a class-weighted likelihood: each object twice, once labelled 1 with
-    weight ``f · s_i y_i`` and once labelled 0 with weight ``s_i (1 − y_i)`` (``s``:
-    ``weights``, default 1), so that the fit maximises ``Σ_i s_i [f y_i log σ(a_i) + (1 − y_i)
-    log(1 − σ(a_i))]`` (for ``f = 1`` the soft-label likelihood of the module docstring, term
-    for term). ``f = max(1, ratio · N⁻ / N⁺)``: the positives' total weight ``ratio`` times
-    the negatives' ``N⁻ = Σ s(1 − y) + extra_negative``
-    (``extra_negative``: pseudo-negatives' weight already in the prior, e.g.
-    :func:`exclusive_prior`'s), ``N⁺`` = ``positives`` when given (the number of pointed-at
-    objects, so that a classifier the lessons give little soft evidence stays weak), else
-    ``Σ y``, at least 1. With ``positives`` given, ``f`` is moved towards 1 by the labels' own
-    belief ``ρ = min(1, Σ s y / N⁺)``, ``f ← 1 + (f − 1) ρ``: a classifier that the readings
-    give little of the pointed-at objects (a new word taken for a known one) is not inflated.
-    Returns ``(x2, y2, weights)`` for :func:`fit_laplace`."""
+    """Soft labels as a class-weighted likelihood ``Σ_i s_i [f y_i log σ(a_i) + (1 − y_i)
+    log(1 − σ(a_i))]`` (``s``: ``weights``, default 1; for ``f = 1`` the soft-label likelihood of
+    the module docstring), written as soft labels again: ``u log σ + v log(1 − σ) = (u + v)
+    [y' log σ + (1 − y') log(1 − σ)]``, so each object keeps one row, with weight
+    ``s_i (f y_i + 1 − y_i)`` and label ``y' = f y_i / (f y_i + 1 − y_i)``.
+
+    ``f = max(1, ratio · N⁻ / N⁺)``: the positives' total weight ``ratio`` times the negatives'
+    ``N⁻ = Σ s(1 − y) + extra_negative`` (``extra_negative``: pseudo-negatives' weight already
+    in the prior, e.g. :func:`exclusive_prior`'s); ``N⁺`` = ``positives`` when given (the
+    number of pointed-at objects), else ``Σ s y``, at least 1. With ``positives`` given, ``f``
+    is moved towards 1 by the labels' own belief ``ρ = min(1, Σ s y / N⁺)``, ``f ← 1 + (f − 1)
+    ρ``: a classifier that the readings give little of the pointed-at objects (a new word
+    taken for a known one) is not inflated.
+    Returns ``(x, labels, weights)`` for :func:`fit_laplace`."""
     x = torch.as_tensor(x, dtype=DT)
     y = _labels(y, x.shape[0], "soft labels")
     s = torch.ones_like(y) if weights is None else _labels(weights, x.shape[0], "object weights")
@@ -327,8 +328,9 @@ def class_balanced(x: Any, y: Any, ratio: float, positives: float | None = None,
     f = max(1.0, float(ratio) * (float((s * (1 - y)).sum()) + float(extra_negative)) / max(1.0, n_pos))
     if positives is not None:   # balance only as far as the labels believe in the positives
         f = 1.0 + (f - 1.0) * min(1.0, soft / max(1.0, n_pos))
-    return (torch.cat([x, x]), torch.cat([torch.ones_like(y), torch.zeros_like(y)]),
-            torch.cat([f * s * y, s * (1 - y)]))
+    pos, neg = f * s * y, s * (1 - y)
+    w = pos + neg
+    return x, torch.where(w > 0, pos / w.clamp_min(1e-300), torch.zeros_like(y)), w
 
 
 #: prior scales tried by :func:`fit_empirical_bayes` (multiples of the channel prior's variances)

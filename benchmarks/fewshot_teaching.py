@@ -49,6 +49,22 @@ COLOURS = ("red", "green", "blue", "yellow", "orange", "purple")
 SHAPES = ("cube", "cylinder", "triangle", "arch", "sphere", "brick")
 
 
+def lesson_arguments(ap: argparse.ArgumentParser, draws: int) -> None:
+    """The options this benchmark and ``fewshot_diagnose.py`` share: the data, the draws of
+    lesson scenes, the lessons per kind of attribute, a new colour's prior and the cache."""
+    ap.add_argument("--scenes", type=int, default=142, help="toys scenes to render (the default benchmark's)")
+    ap.add_argument("--draws", type=int, default=draws, help="draws of lesson scenes")
+    ap.add_argument("--colour-lessons", type=int, default=3)
+    ap.add_argument("--shape-lessons", type=int, default=5)
+    ap.add_argument("--colour-prior", choices=("channel", "whitened"), default="channel",
+                    help="a new colour's prior shape (gal_ppl.learning.fewshot.PRIOR_SHAPES)")
+    ap.add_argument("--out", default=None, help="cache folder for data and models (shared by the few-shot benchmarks)")
+    ap.add_argument("--exclusive-as", default="", help="data, prior or both (data,prior): how a new classifier's "
+                    "refit sees mutual exclusivity (fewshot.EXCLUSIVE_DATA; default the learner's)")
+    ap.add_argument("--balance", default="", help="positive balance(s) (fewshot.POSITIVE_BALANCE; 0: none; "
+                    "default the learner's)")
+
+
 def extension(scene, attribute):
     return frozenset(o.id for o in scene.objects if o.has(attribute))
 
@@ -124,8 +140,10 @@ def model_for(root, data, split_seed, known):
     from gal_ppl.bootstrap import bootstrap  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.experiments.splits import paper_split  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.joint import JointModel  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.serve.defaults import model_digest  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
-    folder = root / ("model-" + "-".join(known))
+    # keyed by the code version and the data as well: an old bootstrap does not outlive an upgrade
+    folder = root / ("model-" + "-".join(known) + "-" + model_digest(data, known=list(known), split=split_seed))
     if not (folder / "model.json").exists():
         split = paper_split(data, seed=split_seed, initial=known)
         bootstrap(data, list(known), examples=split.init).save(folder)
@@ -226,6 +244,10 @@ def main(args) -> None:
     from gal_ppl.learning import fewshot  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     fewshot.PRIOR_SHAPES["color"] = args.colour_prior
+    if args.exclusive_as:
+        fewshot.EXCLUSIVE_DATA = args.exclusive_as == "data"
+    if args.balance:
+        fewshot.POSITIVE_BALANCE = float(args.balance)
     from gal_ppl.perception import featurize_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.synth.benchmark import ensure_benchmark  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
@@ -239,6 +261,8 @@ def main(args) -> None:
     else:
         held = [a for a in args.attributes.split(",") if a]
         names = [a for a in args.known_names.split(",") if a]
+    print(f"exclusivity as {'data' if fewshot.EXCLUSIVE_DATA else 'prior'}, positive balance "
+          f"{fewshot.POSITIVE_BALANCE:g}, colour prior {args.colour_prior}")
     print(f"{args.scenes} toys scenes (seed 0), learner {args.learner!r}, {args.draws} draws of lesson "
           f"scenes, up to {args.test} unseen test scenes each; 'glorp' taught through TeachingSession.teach")
     print(f"{'attribute':>9} {'case':>12} {'lessons':>7} {'exact sets':>11} {'plain LR':>9} "
@@ -302,24 +326,18 @@ def main(args) -> None:
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scenes", type=int, default=142, help="toys scenes to render (the default benchmark's)")
-    ap.add_argument("--draws", type=int, default=3)
+    lesson_arguments(ap, draws=3)
     ap.add_argument("--test", type=int, default=20, help="unseen scenes judged per draw")
     ap.add_argument("--passes", type=int, default=20, help="parser updates per lesson (the page's default)")
     ap.add_argument("--lr", type=float, default=0.1)
     ap.add_argument("--learner", choices=("mstep", "sgd"), default="mstep")
-    ap.add_argument("--colour-lessons", type=int, default=3)
-    ap.add_argument("--shape-lessons", type=int, default=5)
     ap.add_argument("--name-lessons", type=int, default=2)
     ap.add_argument("--attributes", default=",".join(COLOURS + SHAPES), help="attributes held out in turn")
     ap.add_argument("--known-names", default=",".join(["purple", "yellow", "sphere", "brick"]),
                     help="known attributes taught under a new name")
     ap.add_argument("--quick", action="store_true", help="red, blue, cube, arch; purple and sphere as names")
-    ap.add_argument("--colour-prior", choices=("channel", "whitened"), default="channel",
-                    help="a new colour's prior shape (gal_ppl.learning.fewshot.PRIOR_SHAPES)")
     ap.add_argument("--ask", default="", help="colours for the 'ask me' against random questions comparison")
     ap.add_argument("--ask-pool", type=int, default=4, help="lesson scenes the questions are about")
     ap.add_argument("--max-answers", type=int, default=12)
     ap.add_argument("--target", type=float, default=0.9)
-    ap.add_argument("--out", default=None, help="cache folder for data and models")
     main(ap.parse_args())

@@ -53,7 +53,7 @@ from gal_ppl.data.rgbd import load_frame
 from gal_ppl.perception.cloud_io import read_cloud
 from gal_ppl.perception.segment import connected_components
 from gal_ppl.synth.benchmark import generate_benchmark
-from gal_ppl.synth.defects import REAL_BORDER
+from gal_ppl.synth.defects import REAL_BORDER, dilate4
 
 EDGE_STEP = 4  # px between the two pixels compared
 EDGE_REL = 0.04  # relative depth difference that makes an edge (4 cm at 1 m)
@@ -64,18 +64,6 @@ SHADOW_MARGIN = 40  # px left out for the shadow runs
 FOCAL, BASELINE = 525.0, 0.075
 Z_BINS = (0.5, 0.75, 1.0, 1.25, 1.5, 2.0, 3.0)
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _dilate(mask: np.ndarray, r: int) -> np.ndarray:
-    out = mask.copy()
-    for _ in range(r):
-        g = out.copy()
-        g[1:] |= out[:-1]
-        g[:-1] |= out[1:]
-        g[:, 1:] |= out[:, :-1]
-        g[:, :-1] |= out[:, 1:]
-        out = g
-    return out
 
 
 def edge_band(z: np.ndarray) -> np.ndarray:
@@ -91,7 +79,7 @@ def edge_band(z: np.ndarray) -> np.ndarray:
         jump[ok] = np.abs(a[ok] - b[ok]) > EDGE_REL * np.minimum(a[ok], b[ok])
         for k in range(s + 1):  # both pixels and those between them (a missing band inside)
             ee[k:k + jump.shape[0]] |= jump
-    return _dilate(edge, EDGE_BAND)
+    return dilate4(edge, EDGE_BAND)
 
 
 def plane_noise(points: np.ndarray) -> dict:

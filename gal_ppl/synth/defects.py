@@ -33,6 +33,7 @@ __all__ = [
     "MATERIALS",
     "REAL_BORDER",
     "border_mask",
+    "dilate4",
     "draw_materials",
     "jpeg",
     "lateral_edge_noise",
@@ -178,3 +179,18 @@ def uneven_light_gain(pts: np.ndarray, lamp: np.ndarray, centre: np.ndarray, h: 
     v, u = np.mgrid[0:h, 0:w]
     rr = ((u - (w - 1) / 2) ** 2 + (v - (h - 1) / 2) ** 2) / (((w - 1) / 2) ** 2 + ((h - 1) / 2) ** 2)
     return falloff * (1.0 - vignetting * rr.ravel())
+
+
+def dilate4(mask: np.ndarray, steps: int) -> np.ndarray:
+    """``mask`` grown ``steps`` times by its 4-neighbourhood (a pixel joins when one of its
+    up, down, left or right neighbours is in): the band of pixels within ``steps`` city-block
+    steps of the mask."""
+    out = mask.copy()
+    for _ in range(int(steps)):
+        grown = out.copy()
+        grown[1:] |= out[:-1]
+        grown[:-1] |= out[1:]
+        grown[:, 1:] |= out[:, :-1]
+        grown[:, :-1] |= out[:, 1:]
+        out = grown
+    return out

@@ -35,6 +35,7 @@ from gal_ppl.data.model import Camera
 from gal_ppl.synth.defects import (
     REAL_BORDER,
     border_mask,
+    dilate4,
     jpeg,
     lateral_edge_noise,
     material_loss,
@@ -373,14 +374,7 @@ def render(geom: SceneGeometry, rng: np.random.Generator, sensor: SensorConfig |
     depth = np.where(okm, meas.reshape(h, w), np.nan)
     if sensor.lateral_edge_noise:
 
-        near = jump.copy()
-        for _ in range(int(sensor.lateral_edge_band)):
-            grow = near.copy()
-            grow[1:] |= near[:-1]
-            grow[:-1] |= near[1:]
-            grow[:, 1:] |= near[:, :-1]
-            grow[:, :-1] |= near[:, 1:]
-            near = grow
+        near = dilate4(jump, int(sensor.lateral_edge_band))
         depth = lateral_edge_noise(rng, depth, near, cos_inc)
     if sensor.registration_px:
 

@@ -3,12 +3,18 @@
 :class:`JointModel` turns a sentence and a scene into a :class:`GroundingProblem` (the
 beam with ``log P(z|x)`` and the classifier logits of every object), which the Pyro stories
 and inference strategies then take. It is also what ``gal bootstrap`` and ``gal train`` write
-to a model folder::
+to a model folder (:mod:`gal_ppl.model_files`)::
 
     MODEL/
-      model.json          format, attributes, extractor, beam, seeds and config of how it was made
-      parser/             gal_ppl.ccg.Parser.save
-      classifiers.json    gal_ppl.perception.ClassifierBank.save (+ its tensor file)
+      model.json              format, attributes, extractor, beam, seeds and config of how it
+                              was made, the tensor file's name and SHA-256
+      parser/parser.json      the parser's structure (lexicon, features, hyperparameters)
+      classifiers.json        the bank's structure (classifiers, channels, hyperparameters)
+      parameters.safetensors  every number, under the param-store names of gal_ppl.params
+
+Its parameters are leaves of Pyro's param store (:mod:`gal_ppl.params`): :meth:`JointModel.load`
+puts them there, the parser and the bank reading them (one copy), and :meth:`JointModel.save`
+writes that state.
 """
 
 from __future__ import annotations
@@ -43,13 +49,17 @@ from gal_ppl.errors import DataError, GalError
 from gal_ppl.grounding import GroundingProblem
 from gal_ppl.grounding.problem import target_mask
 from gal_ppl.logic import classifiers_of, relations_of
+from gal_ppl.model_files import read_parts, write_parts
+from gal_ppl.params import PARSER_PARAM, register_parameters, release_parameters
 from gal_ppl.perception import ClassifierBank
 from gal_ppl.protocols import ClassifierBankLike, ParseResultLike, ParserLike, PredictionLike, StrategyLike
 
 __all__ = ["MODEL_FORMAT", "MODEL_VERSION", "JointModel", "Selection", "UnknownClassifierError", "scene_features"]
 
 MODEL_FORMAT = "gal-ppl-model"
-MODEL_VERSION = 1
+MODEL_VERSION = 2
+#: format 1: parser/weights.pt and classifiers.pt, still read (gal_ppl.model_files)
+MODEL_VERSIONS = (1, 2)
 
 
 class UnknownClassifierError(GalError):
@@ -173,6 +183,9 @@ class JointModel:
     def __init__(self, parser: ParserLike, bank: ClassifierBankLike, attributes: Mapping[str, str] | None = None,
                  extractor: str = "fast", beam: int = 10, config: dict[str, Any] | None = None):
         self.parser, self.bank = parser, bank
+        #: the param-store leaves this model was last registered or loaded with, by name
+        #: (gal_ppl.params.register_parameters): the tensors its parser and bank read
+        self.param_leaves: dict[str, torch.Tensor] = {}
         self.extractor, self.beam = extractor, beam
         self.config = {} if config is None else config
         for name, channel in (attributes or {}).items():
@@ -366,7 +379,7 @@ class JointModel:
     # ------------------------------------------------------------------ parameters
     def named_parameters(self) -> dict[str, torch.Tensor]:
         """The learned tensors under their param-store names (the learner puts these very
-        objects into Pyro's param store, :func:`gal_ppl.models.program.register_parameters`)::
+        objects into Pyro's param store, :func:`gal_ppl.params.register_parameters`)::
 
             parser.weights              θ
             bank.<classifier>.weight    β_c
@@ -398,11 +411,10 @@ class JointModel:
             tmp.mkdir()
             os.chmod(tmp, 0o777 & ~current_umask())
             try:
-                self.parser.save(tmp / "parser")
-                self.bank.save(tmp / "classifiers.json")
+                tensors = write_parts(self, tmp)   # structure in JSON, numbers in one safetensors file
                 atomic_write_json(tmp / "model.json", {
                     "format": MODEL_FORMAT, "version": MODEL_VERSION, "attributes": dict(self.attributes),
-                    "extractor": self.extractor, "beam": self.beam, "config": self.config})
+                    "extractor": self.extractor, "beam": self.beam, "config": self.config, **tensors})
                 for name, doc in (extra or {}).items():
                     atomic_write_json(tmp / name, doc)
                 write_marker(tmp, "model")
@@ -414,7 +426,13 @@ class JointModel:
 
     @classmethod
     def load(cls, root: str | Path) -> JointModel:
-        """Read a model folder written by :meth:`save`, checking its format version and fields.
+        """Read a model folder written by :meth:`save`, checking its format version and fields,
+        and put its parameters into Pyro's param store (``pyro.get_param_store()``, under the
+        names of :mod:`gal_ppl.params`): the loaded model's parser and bank read those very
+        tensors, so a change made through the store is the model's. Pyro's store is one
+        namespace per process; the last model loaded or registered owns the names (``with
+        pyro.get_param_store().scope(): JointModel.load(...)`` keeps a load apart). Folders of
+        format 1 load too (:mod:`gal_ppl.model_files`).
 
         When ``root`` is missing but a complete ``.<name>.old-*`` of it exists (a save killed
         between its two renames), that copy is put back (or read, while another process holds
@@ -435,9 +453,10 @@ class JointModel:
         meta = read_json(meta_path)
         if not isinstance(meta, dict) or meta.get("format") != MODEL_FORMAT:
             raise DataError(f"field 'format' should be {MODEL_FORMAT!r}", path=meta_path, field="format")
-        if meta.get("version", 1) != MODEL_VERSION:
-            raise DataError(f"unknown format version {meta.get('version')!r} (this gal-ppl reads "
-                            f"{MODEL_VERSION})", path=meta_path, field="version")
+        version = meta.get("version", 1)
+        if version not in MODEL_VERSIONS:
+            raise DataError(f"unknown format version {version!r} (this gal-ppl reads "
+                            f"{' and '.join(map(str, MODEL_VERSIONS))})", path=meta_path, field="version")
         attributes, extractor = meta.get("attributes", {}), meta.get("extractor", "fast")
         beam, config = meta.get("beam", 10), meta.get("config", {}) or {}
         if not isinstance(attributes, dict) or not all(isinstance(k, str) and isinstance(v, str)
@@ -449,11 +468,19 @@ class JointModel:
             raise DataError(f"beam should be a positive integer, got {beam!r}", path=meta_path, field="beam")
         if not isinstance(config, dict):
             raise DataError("config should be an object", path=meta_path, field="config")
-        parser, bank = Parser.load(root / "parser"), ClassifierBank.load(root / "classifiers.json")
+        stacked: dict[str, torch.Tensor] = {}
+        if version == 1:
+            parser, bank = Parser.load(root / "parser"), ClassifierBank.load(root / "classifiers.json")
+        else:
+            parser, bank, stacked = read_parts(root, meta, Parser, ClassifierBank)
         try:
-            return cls(parser=parser, bank=bank, attributes=dict(attributes), extractor=extractor,
-                       beam=beam, config=config)
+            model = cls(parser=parser, bank=bank, attributes=dict(attributes), extractor=extractor,
+                        beam=beam, config=config)
         except DataError:
             raise
         except GalError as exc:   # the parts of the folder disagree about a classifier's channel
             raise DataError(str(exc), path=meta_path, field="attributes") from exc
+        model.param_leaves = {PARSER_PARAM: parser.weights, **stacked}
+        register_parameters(model)   # the store holds them; the bank's rows are views of them
+        release_parameters(model)    # ... leaves again, sharing the store's memory
+        return model

@@ -23,6 +23,6 @@ if ! .venv/bin/python -c 'import torch, sys; sys.exit(0 if torch.__version__.sta
   pip_install torch==2.13.0
 fi
 pip_install -e '.[dev]'
-.venv/bin/python -c 'import gal_ppl, torch, pyro, open3d' \
+.venv/bin/python -c 'import gal_ppl, torch, pyro, open3d, safetensors' \
   || { echo "install.sh: the environment does not import; see the messages above" >&2; exit 1; }
 echo "gal-ppl installed in .venv (run .venv/bin/gal --help)"

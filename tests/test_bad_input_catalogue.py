@@ -88,33 +88,30 @@ def png_header_only(w: int, h: int) -> bytes:
             + chunk(b"IDAT", zlib.compress(b"\0" * 64)) + chunk(b"IEND", b""))
 
 
-def _bank_tensor(e: Env, fn) -> None:
+def _tensor_file(e: Env, fn) -> None:
+    """Change the model folder's tensor file with ``fn`` (of the dict of its tensors) and
+    record the new file's SHA-256 in model.json, so that the loader's own checks are reached."""
     import hashlib
-    import io
 
-    import torch
+    from safetensors.torch import load, save
 
-    tp = e.model / "classifiers.pt"
-    t = torch.load(tp, weights_only=True)
+    tp = e.model / "parameters.safetensors"
+    t = load(tp.read_bytes())
     fn(t)
-    buf = io.BytesIO()
-    torch.save(t, buf)
-    tp.write_bytes(buf.getvalue())
-    e.edit_json(e.model / "classifiers.json", lambda d: d.update(sha256=hashlib.sha256(buf.getvalue()).hexdigest()))
+    blob = save(t)
+    tp.write_bytes(blob)
+    e.edit_json(e.model / "model.json", lambda d: d.update(sha256=hashlib.sha256(blob).hexdigest()))
 
 
 def _parser_weights(e: Env, value) -> None:
-    import torch
-
-    p = e.model / "parser" / "weights.pt"
-    w = torch.load(p, weights_only=True)
-    w[0] = value
-    torch.save(w, p)
+    def put(t):
+        t["parser.weights"][0] = value
+    _tensor_file(e, put)
 
 
 def _nan_first(t):
-    k = next(k for k in t if k.startswith("weight."))
-    t[k][0] = float("nan")
+    k = next(k for k in sorted(t) if k.startswith("bank[") and k.endswith("].weight"))
+    t[k].view(-1)[0] = float("nan")
 
 
 def _symlink_color(e: Env):
@@ -222,11 +219,16 @@ CASES = [
     ("model-missing", ["predict", "{tmp}/nomodel", SCENE, "the red ones"], None, r"nomodel: not a gal-ppl model folder"),
     ("model-version", ["predict", M, SCENE, "the red ones"], lambda e: e.edit_json(e.model / "model.json", lambda d: d.update(version=7)), r"model.json \[version\]: unknown format version 7"),
     ("model-beam-bad", ["predict", M, SCENE, "the red ones"], lambda e: e.edit_json(e.model / "model.json", lambda d: d.update(beam=0)), r"model.json \[beam\]"),
-    ("bank-tensors-escape", ["predict", M, SCENE, "the red ones"], lambda e: e.edit_json(e.model / "classifiers.json", lambda d: d.update(tensors="/etc/passwd")), r"classifiers.json \[tensors\]: file name '/etc/passwd' is an absolute path"),
-    ("bank-tensors-dotdot", ["predict", M, SCENE, "the red ones"], lambda e: e.edit_json(e.model / "classifiers.json", lambda d: d.update(tensors="../data/dataset.json")), r"classifiers.json \[tensors\]: .*'\.\.'"),
-    ("bank-nan-weights", ["predict", M, SCENE, "the red ones"], lambda e: _bank_tensor(e, _nan_first), r"classifiers.pt \[weight\.\w+\]: tensor .* NaN"),
-    ("parser-version", ["parse", M, "the red ones"], lambda e: e.edit_json(e.model / "parser" / "parser.json", lambda d: d.update(version=2)), r"parser.json \[version\]: unknown format version 2"),
-    ("parser-nan-weights", ["parse", M, "the red ones"], lambda e: _parser_weights(e, float("inf")), r"weights.pt: weights hold NaN or infinity"),
+    ("model-tensors-escape", ["predict", M, SCENE, "the red ones"], lambda e: e.edit_json(e.model / "model.json", lambda d: d.update(tensors="/etc/passwd")), r"model.json \[tensors\]: file name '/etc/passwd' is an absolute path"),
+    ("model-tensors-dotdot", ["predict", M, SCENE, "the red ones"], lambda e: e.edit_json(e.model / "model.json", lambda d: d.update(tensors="../data/dataset.json")), r"model.json \[tensors\]: .*'\.\.'"),
+    ("model-tensors-truncated", ["predict", M, SCENE, "the red ones"], lambda e: (e.model / "parameters.safetensors").write_bytes((e.model / "parameters.safetensors").read_bytes()[:-9]), r"parameters.safetensors: not a readable safetensors file"),
+    ("model-tensors-flipped", ["predict", M, SCENE, "the red ones"], lambda e: (e.model / "parameters.safetensors").write_bytes((e.model / "parameters.safetensors").read_bytes()[:-1] + b"!"), r"parameters.safetensors \[sha256\]: tensor file does not match its model.json"),
+    ("model-tensor-missing", ["predict", M, SCENE, "the red ones"], lambda e: _tensor_file(e, lambda t: t.pop(next(k for k in sorted(t) if k.endswith("].bias")))), r"parameters.safetensors \[bank\[\w+\]\.bias\]: missing tensor"),
+    ("model-tensor-misshapen", ["predict", M, SCENE, "the red ones"], lambda e: _tensor_file(e, lambda t: t.update({"parser.weights": t["parser.weights"][:-1].clone()})), r"parameters.safetensors \[parser.weights\]: weights have shape \(\d+,\); parser.json names \d+ features"),
+    ("model-tensor-extra", ["predict", M, SCENE, "the red ones"], lambda e: _tensor_file(e, lambda t: t.update({"bank[mauve].weight": t["parser.weights"].clone()})), r"parameters.safetensors \[bank\[mauve\]\.weight\]: tensor .* belongs to no classifier"),
+    ("bank-nan-weights", ["predict", M, SCENE, "the red ones"], lambda e: _tensor_file(e, _nan_first), r"parameters.safetensors \[bank\[\w+\]\.weight\]: tensor .* NaN"),
+    ("parser-version", ["parse", M, "the red ones"], lambda e: e.edit_json(e.model / "parser" / "parser.json", lambda d: d.update(version=3)), r"parser.json \[version\]: unknown format version 3"),
+    ("parser-nan-weights", ["parse", M, "the red ones"], lambda e: _parser_weights(e, float("inf")), r"parameters.safetensors \[parser.weights\]: tensor .* NaN, infinity"),
     ("predict-empty-sentence", ["predict", M, SCENE, "   "], None, r"\[SENTENCE\]: empty sentence"),
     # ---- outputs: never destroy what gal-ppl did not write
     ("bootstrap-onto-its-data", ["bootstrap", D, "--attributes", ATTRS, "-o", D], None, r"own input"),

@@ -193,8 +193,9 @@ def model_dir(tmp_path_factory, byo):
 
 
 MODEL_FIELDS = st.sampled_from(["model.json:version", "model.json:beam", "model.json:attributes",
-                                "model.json:extractor", "classifiers.json:tensors", "classifiers.json:dims",
-                                "classifiers.json:names", "classifiers.json:dtype", "classifiers.json:version",
+                                "model.json:extractor", "model.json:tensors", "model.json:sha256",
+                                "classifiers.json:dims", "classifiers.json:names", "classifiers.json:dtype",
+                                "classifiers.json:version",
                                 "parser/parser.json:version", "parser/parser.json:hyperparameters",
                                 "parser/parser.json:templates", "parser/parser.json:features"])
 
@@ -215,11 +216,11 @@ def test_model_loader_fuzz(model_dir, tmp_path, edits, flips):
         doc = json.loads(p.read_text())
         doc[key] = value
         p.write_text(json.dumps(doc, ensure_ascii=False))
-    for f in flips:  # damage the tensor files too
-        for t in (root / "classifiers.pt", root / "parser" / "weights.pt"):
-            b = bytearray(t.read_bytes())
-            b[f % len(b)] ^= 0xFF
-            t.write_bytes(bytes(b))
+    for f in flips:  # damage the tensor file too
+        t = root / "parameters.safetensors"
+        b = bytearray(t.read_bytes())
+        b[f % len(b)] ^= 0xFF
+        t.write_bytes(bytes(b))
     try:
         JointModel.load(root)
     except DataError:

@@ -23,7 +23,8 @@ REPO = Path(__file__).resolve().parents[1]
 LAYERS: dict[str, int] = {
     "gal_ppl": 0, "gal_ppl.errors": 0, "gal_ppl.data": 0, "gal_ppl.logic": 0,
     "gal_ppl.perception": 1, "gal_ppl.perception.features": 1, "gal_ppl.ccg": 1, "gal_ppl.synth": 1,
-    "gal_ppl.grounding": 2, "gal_ppl.joint": 2, "gal_ppl.protocols": 2, "gal_ppl.bootstrap": 2,
+    "gal_ppl.grounding": 2, "gal_ppl.joint": 2, "gal_ppl.model_files": 2, "gal_ppl.params": 2,
+    "gal_ppl.protocols": 2, "gal_ppl.bootstrap": 2,
     "gal_ppl.evaluation": 2, "gal_ppl.viz": 2,
     "gal_ppl.models": 3,
     "gal_ppl.inference": 4, "gal_ppl.inference.mcsat": 4,

@@ -109,12 +109,15 @@ def test_parameters_live_in_the_param_store_during_training():
         seen["leaves"] = sorted(n for n in store if n != "outside")
 
     pyro.get_param_store()["outside"] = torch.zeros(1)   # the caller's store survives the fit
+    before = dict(pyro.get_param_store().items())          # (a model loaded earlier may be in it)
     OnlineEM(inference="exact", passes=1, seed=0, progress=False, callback=callback,
              new_classifiers={"color": 2, "shape": 1}).fit(model, ds, train)
     assert seen == {"parser": True, "bank": True, "leaves": [
         "bank[color].bias", "bank[color].weight", "bank[shape].bias", "bank[shape].weight", "parser.weights"]}
     assert all(t.is_leaf for t in model.bank.parameters())    # ordinary leaves again after the run
-    assert "outside" in pyro.get_param_store() and "parser.weights" not in pyro.get_param_store()
+    after = dict(pyro.get_param_store().items())
+    assert after.keys() == before.keys() and all(after[n] is before[n] for n in before)
+    assert all(after[n] is not t for n, t in model.param_leaves.items() if n in after)   # nothing leaked
     del pyro.get_param_store()["outside"]
 
 

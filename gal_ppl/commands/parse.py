@@ -35,7 +35,12 @@ def run(args) -> int:
         raise GalError(f"{root}: no parser found (expected {root}/parser/parser.json or {root}/parser.json)")
     if args.beam < 1:
         raise GalError(f"--beam must be at least 1, got {args.beam}")
-    parser = Parser.load(where)
+    if where != root and (root / "model.json").is_file():   # a model folder: θ is in its tensor file
+        from gal_ppl.model_files import read_parser  # noqa: PLC0415  off gal --help's path
+
+        parser = read_parser(root, Parser)
+    else:
+        parser = Parser.load(where)
     result = parser.parse(args.sentence, beam=args.beam)
     if args.json:
         out = result.to_dict()

@@ -309,12 +309,12 @@ EXAMPLE = Obj({"id": Id(), "scene": Id(), "sentence": Str(nonempty=True), "targe
               required=("id", "scene", "sentence", "target"))
 
 MODEL = Obj({"format": Str(), "version": Int(), "attributes": NAMES, "extractor": Name(),
-             "beam": Int(1, 100000), "config": CONFIG}, required=("format",))
+             "beam": Int(1, 100000), "config": CONFIG, "tensors": Name(), "sha256": Name()}, required=("format",))
 
 CLASSIFIERS = Obj({"format": Str(), "version": Int(), "dtype": Str(choices=("float64", "float32")),
                    "names": ListOf(Name()), "channel_of": NAMES, "dims": MapOf(Int(1, 1 << 20)),
                    "standardised": ListOf(Name()), "tensors": Name(), "sha256": Name()},
-                  required=("format", "names", "channel_of", "dims", "tensors", "sha256"))
+                  required=("format", "names", "channel_of", "dims"))   # version 1 also needs tensors, sha256
 
 HYPER = Obj({"beam": Int(1), "max_ngram": Int(1), "max_tokens": Int(1), "max_slots": Int(0),
              "init_scale": Num(), "lr": Num(), "learning_rate": Num(), "decay": Num(), "induction_beam": Int(1),
@@ -324,7 +324,7 @@ PARSER = Obj({"format": Str(), "version": Int(), "hyperparameters": HYPER, "cons
               "templates": ListOf(ListOf(Str(nonempty=True), length=2)),
               "lexemes": ListOf(ListOf(ListOf(Str()), length=2)),
               "features": ListOf(Str(nonempty=True, controls="\t")),   # feature names hold tabs
-              "fit_stats": CONFIG}, required=("format",))
+              "fit_stats": CONFIG, "weights": Name()}, required=("format",))
 
 
 def check_dataset_meta(meta: Any, path: str | Path) -> Any:

@@ -60,6 +60,7 @@ from gal_ppl.learning.batched import BatchedProgram
 from gal_ppl.learning.guide import EMGuide, EMLoss, _is_closed_form
 from gal_ppl.learning.mstep import EMSVI, MStep, MStepOptim, check_msteps
 from gal_ppl.models.program import JointProgram, Lesson, StackedRows, register_parameters, release_parameters
+from gal_ppl.params import holds_leaves
 
 DEFAULT_BATCH_SIZE = 1   # OnlineEM's: the paper's per-example online EM (and gal serve's lessons)
 # gal train's and gal experiment paper's, picked by measurement (docs/experiments.md, "Minibatch
@@ -393,13 +394,19 @@ class OnlineEM(Estimator):
             if callable(getattr(m, "bind", None)):
                 m.bind(model)
         # a scope of its own: the store holds this model's tensors and nothing else, and
-        # whatever the caller had in it comes back afterwards
+        # whatever the caller had in it comes back afterwards; when the caller's store held
+        # this model's leaves (JointModel.load puts them there), it holds the trained model after
+        # (the same leaves, moved in place, or those of a channel that grew)
+        published = holds_leaves(model)
         with pyro.get_param_store().scope():
             register_parameters(model)
             try:
                 self._passes(model, data, exs, feats, passes, t, shuffle, batch_size)
             finally:
                 release_parameters(model)
+        if published:
+            register_parameters(model)
+            release_parameters(model)
 
     def _passes(self, model: JointModel, data: Dataset, exs: list[Example], feats: dict, passes, t: int,
                 shuffle: bool, batch_size: int) -> None:

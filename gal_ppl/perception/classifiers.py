@@ -20,8 +20,8 @@ channel's median spread instead of its own (:func:`floored_std`): dividing by a 
 a classifier fitted later (a new word's) could rest its whole decision. :meth:`fit` also keeps
 up to ``EXEMPLARS`` positive objects' raw features per classifier (``exemplars_``), evenly
 spread over the positives: what a new word's prior needs to know of the known attributes'
-extensions (:func:`gal_ppl.learning.laplace.exclusive_prior`). Models are saved as JSON plus a tensor file read with
-``torch.load(weights_only=True)``; nothing is ever unpickled.
+extensions (:func:`gal_ppl.learning.laplace.exclusive_prior`). Saving and loading are
+:mod:`gal_ppl.perception.bank_io`'s (JSON plus tensors; nothing is ever unpickled).
 
 Example::
 
@@ -33,8 +33,6 @@ Example::
 
 from __future__ import annotations
 
-import hashlib
-import io
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -44,13 +42,9 @@ import numpy as np
 import torch
 from torch.autograd.function import once_differentiable
 
-from gal_ppl.data.files import atomic_write_bytes, atomic_write_json, read_json
-from gal_ppl.data.paths import resolve_inside
-from gal_ppl.data.schema import CLASSIFIERS, check, check_classifier_channels
-from gal_ppl.errors import DataError, GalError
+from gal_ppl.errors import GalError
 from gal_ppl.estimator import Estimator, learned_alias
-
-FORMAT = "gal-ppl-classifier-bank"
+from gal_ppl.perception.bank_io import load_bank, save_bank
 
 #: a feature's standard deviation is at least this times its channel's median (:func:`floored_std`);
 #: 1e-3 cost gal demo 0.02 of Joint F1 (docs/model.md), 1e-4 gives the same as no floor there
@@ -392,126 +386,12 @@ class ClassifierBank(Estimator):
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | Path) -> Path:
-        """Write ``path`` (JSON) and ``path.with_suffix('.pt')`` (tensors), both atomically; the
-        JSON records the tensor file's SHA-256 so a mismatched or corrupt pair is caught."""
-
-        path = Path(path)
-        tpath = path.with_suffix(".pt")
-        tensors = {}
-        for n in self.names_:
-            if n in self.weight_:
-                tensors[f"weight.{n}"] = self.weight_[n].detach().clone()
-                tensors[f"bias.{n}"] = self.bias_[n].detach().clone()
-        for n, ex in self.exemplars_.items():
-            if n in self.channel_of_:
-                tensors[f"exemplars.{n}"] = ex.detach().clone()
-        for ch in self.mean_:
-            tensors[f"mean.{ch}"] = self.mean_[ch].clone()
-            tensors[f"std.{ch}"] = self.std_[ch].clone()
-        buf = io.BytesIO()
-        torch.save(tensors, buf)
-        blob = buf.getvalue()
-        atomic_write_bytes(tpath, blob)
-        atomic_write_json(path, {"format": FORMAT, "version": 1, "dtype": str(self.dtype).split(".")[-1],
-                                 "names": self.names_, "channel_of": self.channel_of_, "dims": self.dims_,
-                                 "standardised": sorted(self.mean_), "tensors": tpath.name,
-                                 "sha256": hashlib.sha256(blob).hexdigest(),
-                                 # fit's hyperparameters (get_params; dims and dtype are fields above)
-                                 "params": {k: v for k, v in self.get_params(deep=False).items()
-                                            if k not in ("dims", "dtype")}})
-        return path
+        """Write the bank alone: ``path`` (JSON) and ``path.with_suffix('.pt')`` (tensors), both
+        atomically (:func:`gal_ppl.perception.bank_io.save_bank`). A model folder keeps the
+        bank's numbers in its own tensor file instead (:mod:`gal_ppl.model_files`)."""
+        return save_bank(self, path)
 
     @classmethod
     def load(cls, path: str | Path) -> ClassifierBank:
         """Read a bank written by :meth:`save`; :class:`DataError` names the file on any damage."""
-
-        path = Path(path)
-        if not path.is_file():
-            raise DataError("classifier bank file not found", path=path)
-        try:
-            meta = read_json(path)
-        except DataError as e:
-            raise DataError(f"corrupt classifier bank: {e.message}", path=path, line=e.line) from None
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise DataError(f"not a classifier bank (field 'format' should be {FORMAT!r})", path=path,
-                            field="format")
-        if meta.get("version", 1) != 1:
-            raise DataError(f"unknown format version {meta.get('version')!r} (this gal-ppl reads 1)",
-                            path=path, field="version")
-
-        check_classifier_channels(check(meta, CLASSIFIERS, path), path)  # every field's type
-        for key, kind in (("names", list), ("channel_of", dict), ("dims", dict), ("tensors", str),
-                          ("sha256", str)):
-            if key not in meta:
-                raise DataError(f"missing field {key!r}", path=path, field=key)
-            if not isinstance(meta[key], kind):
-                raise DataError(f"field {key!r} should be a {kind.__name__}", path=path, field=key)
-        if len(set(map(str, meta["names"]))) != len(meta["names"]):
-            raise DataError("duplicate classifier names", path=path, field="names")
-        for ch, dim in meta["dims"].items():
-            if isinstance(dim, bool) or not isinstance(dim, int) or not 0 < dim <= 1 << 20:
-                raise DataError(f"dimension of channel {ch!r} should be a positive integer", path=path,
-                                field=f"dims.{ch}")
-        tpath = resolve_inside(path.parent, meta["tensors"], file=path, field="tensors")
-        if not tpath.is_file():
-            raise DataError("tensor file of the classifier bank not found", path=tpath)
-        blob = tpath.read_bytes()
-        if hashlib.sha256(blob).hexdigest() != meta["sha256"]:
-            raise DataError("tensor file does not match its classifier bank (corrupt or replaced)",
-                            path=tpath, field="sha256")
-        try:
-            tensors = torch.load(io.BytesIO(blob), weights_only=True)
-        except Exception as e:  # torch raises several kinds on damaged files
-            raise DataError(f"cannot read tensors: {e}", path=tpath) from None
-        if not isinstance(tensors, dict) or not all(isinstance(t, torch.Tensor) for t in tensors.values()):
-            raise DataError("tensor file should hold a dict of tensors", path=tpath)
-        for key, t in tensors.items():
-            if not t.is_floating_point() or not torch.isfinite(t).all():
-                raise DataError(f"tensor {key!r} holds NaN, infinity or non-float values", path=tpath, field=key)
-        for ch in meta.get("standardised", []):
-            s = tensors.get(f"std.{ch}")
-            if s is not None and not (s > 0).all():
-                raise DataError(f"standard deviations of channel {ch!r} should be positive", path=tpath,
-                                field=f"std.{ch}")
-        dtype = {"float64": torch.float64, "float32": torch.float32}.get(str(meta.get("dtype", "float64")))
-        if dtype is None:
-            raise DataError(f"dtype should be float64 or float32, got {meta.get('dtype')!r}", path=path,
-                            field="dtype")
-        params = meta.get("params", {})   # absent in banks saved before get_params
-        if not isinstance(params, dict):
-            raise DataError("field 'params' should be an object", path=path, field="params")
-        l2, max_iter = params.get("l2", 1e-2), params.get("max_iter", 200)
-        if isinstance(l2, bool) or not isinstance(l2, (int, float)) or not 0 <= l2 < float("inf"):
-            raise DataError(f"l2 should be a non-negative number, got {l2!r}", path=path, field="params.l2")
-        if isinstance(max_iter, bool) or not isinstance(max_iter, int) or not 1 <= max_iter <= 1 << 20:
-            raise DataError(f"max_iter should be a positive integer, got {max_iter!r}", path=path,
-                            field="params.max_iter")
-        bank = cls(dims={k: int(v) for k, v in meta["dims"].items()}, dtype=dtype, l2=l2, max_iter=max_iter)
-        for n in meta["names"]:
-            if n not in meta["channel_of"]:
-                raise DataError(f"classifier {n!r} has no channel", path=path, field="channel_of")
-            bank.names_.append(n)
-            bank.channel_of_[n] = meta["channel_of"][n]
-            d = bank.dims_.get(bank.channel_of_[n])
-            w, b = tensors.get(f"weight.{n}"), tensors.get(f"bias.{n}")
-            if d is None:
-                bank._pending[n] = (0.0, None)
-                continue
-            if w is None or b is None or tuple(w.shape) != (d,) or b.numel() != 1:
-                raise DataError(f"weights of classifier {n!r} missing or of the wrong shape", path=tpath,
-                                field=n)
-            bank.weight_[n] = w.to(dtype).clone().requires_grad_(True)
-            bank.bias_[n] = b.to(dtype).reshape(()).clone().requires_grad_(True)
-            ex = tensors.get(f"exemplars.{n}")   # absent in banks saved before exemplars
-            if ex is not None:
-                if ex.ndim != 2 or ex.shape[1] != d or not 0 < ex.shape[0] <= 1 << 16:
-                    raise DataError(f"exemplars of classifier {n!r} should be (k, {d}), got {tuple(ex.shape)}",
-                                    path=tpath, field=f"exemplars.{n}")
-                bank.exemplars_[n] = ex.to(torch.float64).clone()
-        for ch in meta.get("standardised", []):
-            m, s = tensors.get(f"mean.{ch}"), tensors.get(f"std.{ch}")
-            if m is None or s is None or tuple(m.shape) != (bank.dims_[ch],) or tuple(s.shape) != (bank.dims_[ch],):
-                raise DataError(f"standardisation of channel {ch!r} missing or malformed", path=tpath,
-                                field=ch)
-            bank.mean_[ch], bank.std_[ch] = m.to(dtype), s.to(dtype)
-        return bank
+        return load_bank(cls, path)

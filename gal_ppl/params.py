@@ -135,20 +135,29 @@ def _own_leaves(model: Any, store: Any, ch: str, names: list[str]) -> tuple[torc
     return None
 
 
+def _stacked(model: Any, store: Any) -> list[tuple[list[str], torch.Tensor, torch.Tensor]]:
+    """Per channel: its classifiers and the stacked leaves their rows lie in (the store's,
+    else ``model.param_leaves``), or a stacked copy of the rows' current values."""
+    bank = model.bank
+    out = []
+    for ch, names in channel_rows(bank).items():
+        found = _own_leaves(model, store, ch, names)
+        if found is None:
+            with torch.no_grad():
+                found = (torch.stack([bank.weight[c].detach() for c in names]),
+                         torch.stack([bank.bias[c].detach().reshape(()) for c in names]))
+        out.append((names, *found))
+    return out
+
+
 def parameter_state(model: Any) -> dict[str, torch.Tensor]:
     """``{name: tensor}`` of ``model``'s parameters as :func:`register_parameters` would put
     them in the store, without touching one: ``θ``, and per channel the stacked leaves its
     rows lie in (or, when they lie in none, a stacked copy of the rows' current values)."""
     out: dict[str, torch.Tensor] = {PARSER_PARAM: model.parser.weights}
-    bank = model.bank
-    for ch, names in channel_rows(bank).items():
-        wname, bname = bank_param_names(ch)
-        found = _own_leaves(model, None, ch, names)
-        if found is None:
-            with torch.no_grad():
-                found = (torch.stack([bank.weight[c].detach() for c in names]),
-                         torch.stack([bank.bias[c].detach().reshape(()) for c in names]))
-        out[wname], out[bname] = found
+    for names, w, b in _stacked(model, None):
+        wname, bname = bank_param_names(model.bank.channel_of[names[0]])
+        out[wname], out[bname] = w, b
     return out
 
 
@@ -184,14 +193,8 @@ def register_parameters(model: Any) -> None:
         _put(store, PARSER_PARAM, theta)
     leaves = {PARSER_PARAM: theta}
     bank = model.bank
-    for ch, names in channel_rows(bank).items():
-        wname, bname = bank_param_names(ch)
-        found = _own_leaves(model, store, ch, names)
-        if found is None:
-            with torch.no_grad():
-                found = (torch.stack([bank.weight[c].detach() for c in names]).requires_grad_(True),
-                         torch.stack([bank.bias[c].detach().reshape(()) for c in names]).requires_grad_(True))
-        w, b = found
+    for names, w, b in _stacked(model, store):
+        wname, bname = bank_param_names(bank.channel_of[names[0]])
         leaves[wname], leaves[bname] = w, b
         _put(store, wname, w)
         _put(store, bname, b)

@@ -82,8 +82,9 @@ def read_tensors(path: str | Path, sha256: str | None = None) -> dict[str, torch
     path = Path(path)
     if not path.is_file():
         raise DataError("tensor file not found", path=path)
-    if path.stat().st_size > get_limits().max_json_bytes:
-        raise DataError(f"tensor file is over {get_limits().max_json_bytes} bytes", path=path)
+    cap = get_limits().max_tensor_bytes
+    if path.stat().st_size > cap:
+        raise DataError(f"tensor file is over {cap} bytes (GAL_MAX_TENSOR_BYTES)", path=path)
     blob = path.read_bytes()
     try:
         tensors = load(blob)

@@ -157,8 +157,10 @@ def test_a_format_1_folder_still_loads(data, tmp_path):
     strategy = get_strategy("exact")
     for p in expected["predictions"]:
         s = back.select(p["sentence"], data.scene(p["scene"]), strategy)
-        assert (None if s is None else s.selected) == p["selected"]
-        assert (None if s is None else s.prob) == pytest.approx(p["prob"], abs=1e-12) if p["prob"] else s is None
+        if p["selected"] is None:
+            assert s is None
+        else:
+            assert s is not None and s.selected == p["selected"] and s.prob == pytest.approx(p["prob"], abs=1e-12)
     assert in_store(back)
     again = JointModel.load(back.save(tmp_path / "v2"))       # re-saved in format 2
     assert same_numbers(back, again)
@@ -242,6 +244,7 @@ DAMAGE = [
     ("std-zero", lambda r: _rewrite(r, lambda t: t["bank[shape].std"].zero_()),
      "parameters.safetensors [bank[shape].std]", "should be positive"),
     ("escape", lambda r: _edit(r / "model.json", tensors="../elsewhere.safetensors"), "model.json [tensors]", "'..'"),
+    ("too-big", lambda r: _edit(r / "model.json"), "parameters.safetensors", "GAL_MAX_TENSOR_BYTES"),
     ("no-checksum", lambda r: _edit(r / "model.json", sha256=None), "model.json [sha256]", "SHA-256"),
 ]
 
@@ -258,9 +261,11 @@ def _edit(path: Path, **changes) -> None:
 
 @pytest.mark.parametrize("name,damage,where,what", DAMAGE, ids=[d[0] for d in DAMAGE])
 def test_a_damaged_tensor_file_is_named_with_its_field(model, tmp_path, name, damage, where, what):
+    from gal_ppl.data.limits import limits
+
     root = model.save(tmp_path / "m")
     damage(root)
-    with pytest.raises(DataError) as info:
+    with pytest.raises(DataError) as info, limits(max_tensor_bytes=1000 if name == "too-big" else 1 << 30):
         JointModel.load(root)
     msg = str(info.value)
     assert where in msg and what in msg, msg
@@ -276,3 +281,4 @@ def test_a_model_folders_parser_needs_its_tensor_file(model, tmp_path):
     with pytest.raises(DataError, match=r"parser.json \[weights\].*'parser.weights'.*load the model folder"):
         Parser.load(root / "parser")
     assert main(["parse", str(root), "here is a yellow toy", "--json"]) == 0
+    assert main(["parse", str(root / "parser"), "here is a yellow toy", "--json"]) == 0

@@ -35,10 +35,11 @@ def run(args) -> int:
         raise GalError(f"{root}: no parser found (expected {root}/parser/parser.json or {root}/parser.json)")
     if args.beam < 1:
         raise GalError(f"--beam must be at least 1, got {args.beam}")
-    if where != root and (root / "model.json").is_file():   # a model folder: θ is in its tensor file
+    folder = root if where != root else root.parent   # MODEL, or MODEL/parser given itself
+    if (folder / "model.json").is_file() and (folder / "parser" / "parser.json").is_file():
         from gal_ppl.model_files import read_parser  # noqa: PLC0415  off gal --help's path
 
-        parser = read_parser(root, Parser)
+        parser = read_parser(folder, Parser)   # θ is in the model folder's tensor file
     else:
         parser = Parser.load(where)
     result = parser.parse(args.sentence, beam=args.beam)

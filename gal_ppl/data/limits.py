@@ -34,6 +34,7 @@ class Limits:
     max_jsonl_line_bytes: int = 1 << 24  # one line of an examples file (16 MiB)
     max_nesting: int = 200             # nesting depth of JSON arrays/objects and logical forms
     max_feature_abs: float = 1e12      # |feature value|; larger ones overflow float32 logits
+    max_tensor_bytes: int = 1 << 30    # a model folder's tensor file (1 GiB), read whole
 
 
 #: Environment variable of each ceiling.

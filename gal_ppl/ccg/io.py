@@ -1,7 +1,7 @@
 """Saving and loading a parser: ``parser.json`` (hyperparameters, lexicon, feature names) and
 its weight vector ``θ``, both written atomically.
 
-A parser saved alone (:meth:`~gal_ppl.ccg.parser.Parser.save`, format version 1) keeps ``θ`` in
+A parser saved alone (``Parser.save`` of :class:`~gal_ppl.ccg.parser.Parser`, format version 1) keeps ``θ`` in
 ``weights.pt`` beside ``parser.json`` (a plain tensor, loaded with ``weights_only=True``). In a
 model folder (:mod:`gal_ppl.model_files`, ``parser.json`` version 2) ``θ`` is the
 ``parser.weights`` tensor of the folder's one tensor file, and ``parser.json`` names it in its

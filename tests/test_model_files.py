@@ -15,7 +15,9 @@ import json
 import shutil
 from pathlib import Path
 
+import pyro
 import pytest
+import safetensors.torch as safetensors_torch
 import torch
 from test_learner import make_dataset
 
@@ -25,9 +27,6 @@ from gal_ppl.errors import DataError
 from gal_ppl.inference import get_strategy
 from gal_ppl.joint import JointModel
 from gal_ppl.params import bank_param_names, in_store, parameter_names, register_parameters, release_parameters
-
-pyro = pytest.importorskip("pyro")
-safetensors_torch = pytest.importorskip("safetensors.torch")
 
 DATA = Path(__file__).parent / "data"
 
@@ -124,21 +123,29 @@ def test_the_loaded_model_is_a_view_of_the_param_store(model, data, tmp_path):
 
 
 def test_a_learner_on_a_loaded_model_trains_the_stores_leaves(data, tmp_path):
-    """The learner's scope takes the loaded leaves themselves (no copy): after the fit the
-    caller's store still holds the model, grown channels included."""
+    """The learner's scope takes the loaded leaves themselves (no copy) and steps them in
+    place; after the fit the caller's store holds the trained model, grown channels included."""
     from gal_ppl.learning import OnlineEM
 
     start = bootstrap(data, ["yellow", "sphere"], parser_passes=2, seed=0)
-    m = JointModel.load(start.save(tmp_path / "m"))
-    leaf = pyro.get_param_store()["bank[shape].weight"]
-    OnlineEM(inference="exact", passes=1, seed=0, progress=False,
-             new_classifiers={"color": 2, "shape": 1}).fit(m, data)
+    root = start.save(tmp_path / "m")
+    m = JointModel.load(root)
     store = pyro.get_param_store()
-    assert in_store(m) and len(m.bank) > len(start.bank)
-    assert store["bank[color].weight"].shape[0] == sum(1 for c in m.bank.names if m.bank.channel_of[c] == "color")
-    shape_rows = [c for c in m.bank.names if m.bank.channel_of[c] == "shape"]
-    if len(shape_rows) == 1:                                 # the channel did not grow: its leaf was trained in place
-        assert store["bank[shape].weight"] is leaf
+    leaves = {n: store[n] for n in parameter_names(m)}
+    loaded = {n: t.detach().clone() for n, t in leaves.items()}
+    OnlineEM(inference="exact", passes=1, seed=0, progress=False, add_words=False).fit(m, data)
+    assert len(m.bank) == len(start.bank) and in_store(m)
+    assert all(store[n] is t for n, t in leaves.items())              # the same tensors ...
+    assert not all(torch.equal(loaded[n], t.detach()) for n, t in leaves.items())   # ... trained
+    assert same_numbers(m, JointModel.load(m.save(tmp_path / "trained")))
+
+    grown = JointModel.load(root)                                       # new words: channels grow
+    OnlineEM(inference="exact", passes=1, seed=0, progress=False,
+             new_classifiers={"color": 2, "shape": 1}).fit(grown, data)
+    assert len(grown.bank) > len(start.bank) and in_store(grown)
+    for ch in ("color", "shape"):
+        rows = [c for c in grown.bank.names if grown.bank.channel_of[c] == ch]
+        assert pyro.get_param_store()[f"bank[{ch}].weight"].shape[0] == len(rows) > 1
 
 
 def test_a_format_1_folder_still_loads(data, tmp_path):

@@ -169,6 +169,8 @@ def test_a_format_1_folder_still_loads(data, tmp_path):
         else:
             assert s is not None and s.selected == p["selected"] and s.prob == pytest.approx(p["prob"], abs=1e-12)
     assert in_store(back)
+    from gal_ppl.cli import main
+    assert main(["parse", str(root), "here is a yellow toy", "--json"]) == 0     # gal parse reads format 1 too
     again = JointModel.load(back.save(tmp_path / "v2"))       # re-saved in format 2
     assert same_numbers(back, again)
 

@@ -194,7 +194,7 @@ def run_asking(args, root, data, attribute, known, how, draw):
     variances) or "random" (a uniformly drawn object of the same pool). Returns the number of
     answers (``args.max_answers + 1`` when never reached) and the accuracy after each."""
     from gal_ppl.experiments.splits import paper_split  # noqa: PLC0415  torch/gal_ppl off the script's --help path
-    from gal_ppl.learning.fewshot import reading_logits  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.learning.logit_uncertainty import reading_logits  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.serve import TeachingSession  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.serve.asking import best_question_among  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 

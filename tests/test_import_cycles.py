@@ -20,8 +20,6 @@ PACKAGES = {"gal_ppl": ROOT / "gal_ppl", "gal_ppl.models": ROOT / "models", "gal
 KNOWN = {
     # base.InferenceStrategy.predict calls predict.search_selection, which returns base.Prediction
     frozenset({"gal_ppl.inference.base", "gal_ppl.inference.predict"}),
-    # few-shot teaching and its meaning proposals (the learner issue's package)
-    frozenset({"gal_ppl.learning.fewshot", "gal_ppl.learning.meanings"}),
 }
 
 

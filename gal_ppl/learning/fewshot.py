@@ -31,28 +31,24 @@ Liang & Klein 2009: keep the evidence, re-solve the M-step):
      reading uses), the optimum stays at its weights; it moves only as far as the evidence
      outweighs that precision.
 
-The state (:class:`FewShotState`: lessons, priors, posteriors) is kept on the model object
-(``model.fewshot_state``), so that a copy of the model (``gal serve``'s undo snapshot,
-:func:`gal_ppl.serve.lessons.snapshot`) copies it and reset drops it. It is not written to a
-model folder: a saved model is its MAP weights.
+The state (:class:`~gal_ppl.learning.lesson_state.FewShotState`: lessons, priors, posteriors)
+is kept on the model object (:mod:`~gal_ppl.learning.lesson_state`). One lesson's rounds of this
+M-step and the parser's are :func:`gal_ppl.learning.teaching.fewshot_lesson`; the logits'
+uncertainty under its posteriors, for "ask me", is :mod:`~gal_ppl.learning.logit_uncertainty`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import torch
 
-from gal_ppl.data.model import Scene, SceneObject
 from gal_ppl.errors import GalError
 from gal_ppl.inference import get_strategy
-from gal_ppl.joint import scene_features
 from gal_ppl.learning.laplace import (
     GaussianPrior,
     LaplacePosterior,
-    augment,
     channel_prior,
     class_balanced,
     exclusive_prior,
@@ -61,21 +57,18 @@ from gal_ppl.learning.laplace import (
     isotropic_prior,
     whitened_prior,
 )
+from gal_ppl.learning.lesson_state import FewShotState, LessonRecord, _standardised, record_lesson, state_of
+from gal_ppl.learning.meanings import reading_posteriors
 
 __all__ = [
     "ClassifierMStep",
     "FewShotState",
     "LessonRecord",
-    "fewshot_lesson",
     "install_posterior",
-    "logit_variances",
-    "reading_logits",
     "record_lesson",
-    "start_new_classifiers",
     "state_of",
 ]
 
-STATE_ATTR = "fewshot_state"
 #: the default weight of mutual exclusivity in a new classifier's prior (ClassifierMStep)
 EXCLUSIVITY = 10.0
 #: the positives' share of a new classifier's likelihood (:func:`~.laplace.class_balanced`'s
@@ -92,70 +85,6 @@ EXCLUSIVE_DATA = True
 #: against 81.7% on the validation split, but 74.2% against 75.8% on the held-out test scenes;
 #: whitened shapes worse on validation (cube 72.5% against 85%, brick 42.5 against 62.5)
 PRIOR_SHAPES: dict[str, str] = {}
-
-
-@dataclass
-class LessonRecord:
-    """One kept lesson: the sentence, the ids of its (known) objects, their raw features per
-    channel (``(|O|, D)`` tensors) and the pointed-at set ``G``."""
-
-    sentence: str
-    scene: str
-    object_ids: tuple[str, ...]
-    features: dict[str, torch.Tensor]
-    target: tuple[str, ...]
-
-    def scene_stub(self) -> Any:
-        """A :class:`~gal_ppl.data.model.Scene` with just these objects' ids (what
-        :meth:`JointModel.problem` needs besides the features)."""
-
-        return Scene(id=self.scene, objects=[SceneObject(id=o) for o in self.object_ids])
-
-
-@dataclass
-class FewShotState:
-    """What the classifier M-step keeps between lessons (see the module docstring)."""
-
-    lessons: list[LessonRecord] = field(default_factory=list)
-    priors: dict[str, GaussianPrior] = field(default_factory=dict)
-    posteriors: dict[str, LaplacePosterior] = field(default_factory=dict)
-    new: set[str] = field(default_factory=set)        # classifiers whose prior is the channel prior
-    words: set[str] = field(default_factory=set)      # the words taught (their lexemes start at 0)
-    # reading (form) -> {new classifier: its Laplace posterior given that reading}: the
-    # classifier each reading would have, for "ask me"
-    reading_fits: dict[str, dict[str, LaplacePosterior]] = field(default_factory=dict)
-    folded: int = 0                                    # lessons folded into the priors
-    base_priors: dict[str, GaussianPrior] = field(default_factory=dict)   # before exclusivity (base_prior)
-
-
-def state_of(model: Any) -> FewShotState:
-    """The model's :class:`FewShotState` (created empty on first use)."""
-    st = getattr(model, STATE_ATTR, None)
-    if st is None:
-        st = FewShotState()
-        setattr(model, STATE_ATTR, st)
-    return st
-
-
-def record_lesson(model: Any, scene: Any, sentence: str, target: Sequence[str],
-                  channels: Sequence[str] | None = None) -> LessonRecord:
-    """Keep the lesson ``(sentence, scene, target)`` (objects already restricted to the known
-    ones) in the model's state and return its record."""
-
-    chans = sorted(set(model.bank.channels) if channels is None else set(channels))
-    feats = {ch: x.clone() for ch, x in scene_features(scene, chans).items()}
-    keep = set(target)
-    rec = LessonRecord(sentence, scene.id, tuple(scene.object_ids), feats,
-                       tuple(o for o in scene.object_ids if o in keep))
-    state_of(model).lessons.append(rec)
-    return rec
-
-
-def _standardised(bank: Any, channel: str, x: torch.Tensor) -> torch.Tensor:
-    x = x.to(torch.float64)
-    if channel in bank.mean:
-        x = (x - bank.mean[channel].to(torch.float64)) / bank.std[channel].to(torch.float64)
-    return x
 
 
 class ClassifierMStep:
@@ -285,8 +214,6 @@ class ClassifierMStep:
 
     def reading_posteriors(self, model: Any, records: Sequence[LessonRecord] | None = None):
         """:func:`gal_ppl.learning.meanings.reading_posteriors` on the kept lessons."""
-        from gal_ppl.learning.meanings import reading_posteriors  # noqa: PLC0415  meanings imports this module (a cycle)
-
         st = state_of(model)
         return reading_posteriors(model, st.lessons if records is None else records, self._strategy(),
                                   lambda c: self.prior(model, c), lambda c: self.is_new(model, c),
@@ -378,151 +305,3 @@ def install_posterior(bank: Any, c: str, post: Any) -> None:
     with torch.no_grad():
         bank.weight[c].copy_(post.weight.to(bank.weight[c].dtype))
         bank.bias[c].copy_(post.bias.to(bank.bias[c].dtype))
-
-
-def _classifier_values(bank: Any) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
-    return {c: (bank.weight[c].detach().clone(), bank.bias[c].detach().clone()) for c in bank.weight}
-
-
-def _restore(bank: Any, saved: dict[str, tuple[torch.Tensor, torch.Tensor]]) -> None:
-    with torch.no_grad():
-        for c, (w, b) in saved.items():
-            if c in bank.weight:
-                bank.weight[c].copy_(w)
-                bank.bias[c].copy_(b)
-
-
-def fewshot_lesson(model: Any, learner: Any, data: Any, example: Any, scene: Any, *, passes: int = 20,
-                   strategy: Any = "exact", rounds: int = 2, mstep: ClassifierMStep | None = None,
-                   words: Sequence[str] = (), parser_mstep: bool = True) -> dict[str, Any]:
-    """One lesson with M-steps: keep the lesson, then ``rounds`` times (E-step on the kept
-    lessons and classifier refit, :class:`ClassifierMStep`; then the parser's M-step).
-
-    The parser's M-step: with ``parser_mstep`` (default) the taught words' lexeme weights are
-    fitted to the readings' posterior (:func:`gal_ppl.learning.meanings.fit_parser_to_readings`);
-    otherwise ``passes // rounds`` online EM updates of ``learner``
-    (:class:`~gal_ppl.learning.OnlineEM`, ``partial_fit`` on this lesson), whose classifier
-    steps are undone (that group's M-step is the refit). ``scene`` has the lesson's (known)
-    objects only; ``words``: the sentence's words that were new to the parser (their lexemes'
-    weights are what the lessons teach). Returns ``posteriors`` (the classifiers' Laplace
-    posteriors after the last refit) and ``readings`` (the competing readings of the
-    sentence with their posterior probabilities, :func:`_readings_of`)."""
-    from gal_ppl.learning.meanings import fit_parser_to_readings  # noqa: PLC0415  meanings imports this module (a cycle)
-
-    mstep = ClassifierMStep(strategy) if mstep is None else mstep
-    record_lesson(model, scene, example.sentence, example.target)
-    st = state_of(model)
-    st.words |= set(words)
-    per = max(1, int(passes) // max(1, int(rounds)))
-    posteriors: dict[str, LaplacePosterior] = {}
-    shown: list[dict[str, Any]] = []
-    for _ in range(max(1, int(rounds))):
-        if parser_mstep and mstep.readings:
-            # one reading posterior serves both M-steps of the round (it does not depend on
-            # the parser's learned weights: P₀ has the taught words' lexemes at 0)
-            mstep._fold(model)
-            lessons, readings = mstep.reading_posteriors(model)
-            shown = _readings_of(lessons, example.sentence)
-            st.reading_fits = {f: dict(r.refit) for f, r in readings.items() if r.refit}
-            posteriors = mstep.refit(model, evidence=mstep._estep_readings(model, st.lessons, None, lessons))
-            fit_parser_to_readings(model, lessons, set(st.words))
-            continue
-        posteriors = mstep.refit(model)
-        if parser_mstep:
-            lessons, _ = mstep.reading_posteriors(model)
-            fit_parser_to_readings(model, lessons, set(st.words))
-        else:
-            saved = _classifier_values(model.bank)
-            learner.partial_fit(model, data, [example], passes=per)   # per passes in one run
-            _restore(model.bank, saved)
-    if not (parser_mstep and mstep.readings):
-        posteriors = mstep.refit(model)
-    return {"posteriors": posteriors, "readings": shown}
-
-
-def _readings_of(lessons: Sequence[Any], sentence: str, top: int = 8) -> list[dict[str, Any]]:
-    """The readings' posterior ``q(z)`` of the newest kept lesson of ``sentence``
-    (:mod:`~gal_ppl.learning.meanings`), largest first: ``[{"form", "p"}]``, at most ``top``."""
-    for les in reversed(list(lessons)):
-        if les.record.sentence == sentence:
-            pairs = sorted(zip(les.forms, les.q.tolist()), key=lambda fp: -fp[1])[:top]
-            return [{"form": f, "p": float(p)} for f, p in pairs]
-    return []
-
-
-def start_new_classifiers(model: Any, mstep: ClassifierMStep | None = None) -> list[str]:
-    """Put every new classifier that no lesson has fitted yet at its prior mean (weights 0, the
-    channel's mean bias): what the M-step believes before any evidence. Returns their names."""
-    mstep = ClassifierMStep() if mstep is None else mstep
-    st = state_of(model)
-    bank = model.bank
-    out = []
-    for c in bank.names:
-        if c in bank.weight and mstep.is_new(model, c) and c not in st.posteriors:
-            prior = mstep.prior(model, c)
-            with torch.no_grad():
-                bank.weight[c].copy_(prior.mean[:-1].to(bank.weight[c].dtype))
-                bank.bias[c].copy_(prior.mean[-1].to(bank.bias[c].dtype))
-            out.append(c)
-    return out
-
-
-def logit_variances(model: Any, scene: Any, classifiers: Sequence[str], mstep: ClassifierMStep | None = None
-                    ) -> torch.Tensor:
-    """``(|O|, K)``: the variance ``x̃ᵀ Σ_c x̃`` of each object's logit under classifier ``c``'s
-    Laplace posterior (its prior before any lesson) for the classifiers still being learned,
-    0 for the others (point estimates). For "ask me" (:mod:`gal_ppl.serve.asking`)."""
-
-    mstep = ClassifierMStep() if mstep is None else mstep
-    st = state_of(model)
-    bank = model.bank
-    out = torch.zeros(len(scene.objects), len(classifiers), dtype=torch.float64)
-    chans = sorted({bank.channel_of[c] for c in classifiers if mstep.is_new(model, c) and c in bank.weight})
-    if not chans:
-        return out
-    feats = scene_features(scene, chans)
-    for k, c in enumerate(classifiers):
-        if c not in bank.weight or not mstep.is_new(model, c):
-            continue
-        post = st.posteriors.get(c)
-        if post is None:
-            prior = mstep.prior(model, c, keep=False)
-            post = LaplacePosterior(prior.mean, prior.precision)
-        xa = augment(_standardised(bank, bank.channel_of[c], feats[bank.channel_of[c]]))
-        sol = torch.cholesky_solve(xa.T, torch.linalg.cholesky(post.precision))
-        out[:, k] = (xa * sol.T).sum(1).clamp_min(0)
-    return out
-
-
-def reading_logits(model: Any, scene: Any, problem: Any, mstep: ClassifierMStep | None = None
-                   ) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """Per reading ``z_i`` of ``problem``: ``(mean, variance)`` of every object's logits
-    (``(|O|, K)`` each), a new classifier of ``z_i`` taken from its Laplace posterior *given
-    that reading* (fitted to the labels ``z_i`` implies, :mod:`~gal_ppl.learning.meanings`),
-    else from :func:`logit_variances` and the bank. What "ask me" needs: the reading "a new
-    colour" predicts with the classifier it would have, not with one fitted to a mixture."""
-
-    st = state_of(model)
-    bank = model.bank
-    base_mu = problem.logits.detach().to(torch.float64)
-    base_var = logit_variances(model, scene, problem.classifiers, mstep)
-    feats = None
-    out = []
-    for z in problem.logical_forms:
-        fits = st.reading_fits.get(str(z), {})
-        mu, var = base_mu, base_var
-        if fits:
-            mu, var = base_mu.clone(), base_var.clone()
-            if feats is None:
-                feats = scene_features(scene, sorted({bank.channel_of[c] for c in bank.names
-                                                      if bank.channel_of[c] != "relation"}))
-            for c, post in fits.items():
-                if c not in problem.classifiers:
-                    continue
-                k = problem.classifiers.index(c)
-                xa = augment(_standardised(bank, bank.channel_of[c], feats[bank.channel_of[c]]))
-                mu[:, k] = xa @ post.mean
-                sol = torch.cholesky_solve(xa.T, torch.linalg.cholesky(post.precision))
-                var[:, k] = (xa * sol.T).sum(1).clamp_min(0)
-        out.append((mu, var))
-    return out

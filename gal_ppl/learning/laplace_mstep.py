@@ -5,7 +5,7 @@
 new classifiers (``bank.NEW*``; with ``classifiers="all"`` every classifier) and, instead of
 a gradient step, re-solves them: each update's E-step records (the exact posterior of each
 lesson, which it asks for with ``wants_posterior``) are kept as lessons in the model's
-:class:`~gal_ppl.learning.fewshot.FewShotState` (the last ``max_lessons``; older ones folded
+:class:`~gal_ppl.learning.lesson_state.FewShotState` (the last ``max_lessons``; older ones folded
 into the priors, so the state is bounded over any number of updates), and every
 ``refit_every`` updates :meth:`ClassifierMStep.refit <gal_ppl.learning.fewshot.ClassifierMStep.refit>`
 re-runs the E-step on the kept lessons and refits each owned classifier to its Laplace MAP
@@ -35,7 +35,7 @@ Which labels are stored (``labels``), for classifier ``c`` and ``P_u = Σ_{z use
   split seed 1 (a validation split), Joint F1 after 2 passes 0.862 (hard) against 0.795
   (responsibility); ``benchmarks/laplace_train_passes.py``.
 
-The page's lessons (:func:`gal_ppl.learning.fewshot.fewshot_lesson`) run the same
+The page's lessons (:func:`gal_ppl.learning.teaching.fewshot_lesson`) run the same
 :class:`~gal_ppl.learning.fewshot.ClassifierMStep`, with the readings' posterior of
 :mod:`gal_ppl.learning.meanings` as E-step and the parser's M-step beside it.
 """
@@ -47,8 +47,9 @@ from typing import Any
 
 import torch
 
-from gal_ppl.learning.fewshot import ClassifierMStep, LessonRecord, _standardised, install_posterior, state_of
+from gal_ppl.learning.fewshot import ClassifierMStep, install_posterior
 from gal_ppl.learning.laplace import GaussianPrior, LaplacePosterior, fit_laplace
+from gal_ppl.learning.lesson_state import LessonRecord, _standardised, state_of
 from gal_ppl.learning.mstep import MStep
 from gal_ppl.logic import classifiers_of
 

@@ -50,8 +50,8 @@ from typing import Any
 import torch
 
 from gal_ppl.grounding import GroundingProblem
-from gal_ppl.learning.fewshot import _standardised
 from gal_ppl.learning.laplace import fit_empirical_bayes
+from gal_ppl.learning.lesson_state import _standardised
 from gal_ppl.logic import And, classifiers_of, is_attribute_atom
 
 __all__ = [
@@ -155,7 +155,7 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
                        ) -> tuple[list[LessonReadings], dict[str, Reading]]:
     """``q_l(z)`` for every kept lesson and the :class:`Reading` scores (module docstring).
 
-    ``records``: :class:`~gal_ppl.learning.fewshot.LessonRecord`; ``strategy``: the exact
+    ``records``: :class:`~gal_ppl.learning.lesson_state.LessonRecord`; ``strategy``: the exact
     E-step (``posterior(problem)``); ``prior_of(name)``: a new classifier's Gaussian prior;
     ``is_new(name)``: whether a classifier is still being learned; ``words``: the taught words.
     """

@@ -126,7 +126,7 @@ def information_gains(problem: Any, strategy: Any = "exact", logit_var: torch.Te
     ``z_if_no`` (``P(Z | A_o)`` as lists). Readings that relate objects to each other have no
     one-object question and are refused. ``form_logits``: per reading, the ``(mean, variance)``
     of the logits under the classifiers that reading would have
-    (:func:`gal_ppl.learning.fewshot.reading_logits`), instead of one ``logit_var`` for all.
+    (:func:`gal_ppl.learning.logit_uncertainty.reading_logits`), instead of one ``logit_var`` for all.
     """
 
     if getattr(problem, "has_relations", False):

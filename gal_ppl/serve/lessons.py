@@ -23,7 +23,7 @@ from gal_ppl.ccg.parser import tokenize
 from gal_ppl.data.model import Dataset, Example, Scene
 from gal_ppl.inference import get_strategy
 from gal_ppl.learning import OnlineEM, add_new_words
-from gal_ppl.learning.fewshot import fewshot_lesson, start_new_classifiers
+from gal_ppl.learning.teaching import fewshot_lesson, start_new_classifiers
 
 __all__ = ["introduce_words", "learner_classes", "snapshot", "teach", "unknown_words"]
 
@@ -72,7 +72,7 @@ def teach(model: Any, scene: Scene, sentence: str, target: Sequence[str], *,
     posterior probabilities after the lesson (``[{"form", "p"}]``, largest first).
 
     ``mstep`` (default): the classifiers are not stepped but refitted to the evidence of every
-    kept lesson (:func:`gal_ppl.learning.fewshot.fewshot_lesson`: ``rounds`` rounds of E-step,
+    kept lesson (:func:`gal_ppl.learning.teaching.fewshot_lesson`: ``rounds`` rounds of E-step,
     classifier M-step and ``passes / rounds`` parser updates); ``mstep=False`` is the paper's
     plain online EM (``passes`` gradient steps on parser and classifiers alike).
     """

@@ -33,7 +33,8 @@ from gal_ppl.errors import GalError
 from gal_ppl.experiments.compare import compare_strategies, error_vs_samples
 from gal_ppl.inference import get_strategy, parse_strategy_spec
 from gal_ppl.joint import scene_features
-from gal_ppl.learning.fewshot import reading_logits, start_new_classifiers
+from gal_ppl.learning.logit_uncertainty import reading_logits
+from gal_ppl.learning.teaching import start_new_classifiers
 from gal_ppl.serve.asking import best_question
 from gal_ppl.serve.lessons import introduce_words, snapshot, teach, unknown_words
 

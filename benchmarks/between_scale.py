@@ -14,10 +14,10 @@ and prints its largest classifier-marginal error against the exact answer (slow)
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import torch
+from _common import cli_parser
 
 from gal_ppl.grounding.coupled_plan import plan_beam
 from gal_ppl.grounding.families import confident_problem
@@ -28,7 +28,7 @@ FORM = ("λx.shape(x,brick) ∧ ∃y.∃z.(shape(y,brick) ∨ color(y,purple)) �
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = cli_parser(__doc__)
     ap.add_argument("--sizes", default="6,10,20")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--mcsat", action="store_true", help="also time the default MC-SAT (slow)")

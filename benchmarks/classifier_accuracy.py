@@ -13,10 +13,10 @@ near 83%), beside the paper's newly learned classifiers on real Kinect data (97%
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
+from _common import add_data, add_seed, cli_parser, dataset, one_thread
 
 PAPER = {"color": 0.97, "shape": 0.74}
 
@@ -71,13 +71,11 @@ def evaluate(fds, attributes: dict[str, str], seed: int, l2: float):
     return rows, len(tr_objs), len(te_objs), len(train), len(test)
 
 
-def main(args) -> int:
+def main(args) -> None:
     from gal_ppl.data import load_dataset
     from gal_ppl.perception import featurize_dataset
 
-    if args.data is None:
-        from gal_ppl.synth.benchmark import ensure_default_benchmark
-        args.data = ensure_default_benchmark()
+    args.data = dataset(args.data)
     ds = load_dataset(args.data)
     attributes = dict(ds.attributes)
     print(f"data: {args.data}  scenes: {len(ds.scenes)}  attributes: {len(attributes)}")
@@ -108,17 +106,14 @@ def main(args) -> int:
     print("\nsummary: extractor channel accuracy balanced ms/object")
     for name, ch, acc, bal, ms in summary:
         print(f"   {name:6s} {ch:6s} {100 * acc:5.1f}% {100 * bal:5.1f}% {ms:6.1f}")
-    return 0
 
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--data", default=None, help="dataset folder (default: the cached toys benchmark)")
+    p = cli_parser(__doc__)
+    add_data(p)
     p.add_argument("--extractors", default="fast,kdes")
-    p.add_argument("--seed", type=int, default=0)
+    add_seed(p)
     p.add_argument("--l2", type=float, default=1e-2)
     p.add_argument("--timing-scenes", type=int, default=5)
-    import torch
-
-    torch.set_num_threads(1)
-    raise SystemExit(main(p.parse_args()))
+    one_thread()
+    main(p.parse_args())

@@ -18,13 +18,13 @@ Example::
 
 from __future__ import annotations
 
-import argparse
 import collections
 import json
 from pathlib import Path
 
 import numpy as np
 import torch
+from _common import add_seed, cli_parser
 
 from gal_ppl.ccg import Parser
 from gal_ppl.ccg.closed_class import add_closed_class
@@ -53,11 +53,11 @@ def report(parser, pairs, title: str) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = cli_parser(__doc__)
     ap.add_argument("data", help="a toys-counting dataset folder")
     ap.add_argument("--train", type=int, default=150, help="training pairs (default 150)")
     ap.add_argument("--passes", type=int, default=3)
-    ap.add_argument("--seed", type=int, default=0)
+    add_seed(ap)
     ap.add_argument("--held-out", type=int, default=3, help="held-out-wording statements per scene (default 3)")
     args = ap.parse_args()
     torch.set_num_threads(1)

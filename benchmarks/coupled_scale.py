@@ -41,13 +41,13 @@ Run: ``.venv/bin/python benchmarks/coupled_scale.py [--sizes 10 14 16 20 50 100]
 
 from __future__ import annotations
 
-import argparse
 import math
 import multiprocessing as mp
 import statistics
 import time
 
 import torch
+from _common import add_seed, cli_parser, load
 
 RELATION = "λx.∃y.left_of(x,y) ∧ color(y,red)"
 UNSAFE = "λx.shape(x,cube) ∧ ∃y.left_of(x,y) ∧ color(y,red) ∧ shape(y,ball)"
@@ -158,12 +158,6 @@ def timed_cpu(fn, repeats):
         walls.append(time.perf_counter() - t0)
         cpus.append(time.process_time() - c0)
     return out, statistics.median(walls), statistics.median(cpus)
-
-
-def load() -> str:
-    import os
-
-    return "load average %.1f %.1f %.1f" % os.getloadavg() + f" on {os.cpu_count()} cores"
 
 
 def signed_sum_gradient(prob):
@@ -434,11 +428,11 @@ def main(args):
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = cli_parser(__doc__)
     ap.add_argument("--sections", nargs="+", default=["relation", "unsafe", "chain", "model"],
                     choices=["relation", "unsafe", "chain", "model"])
     ap.add_argument("--sizes", nargs="+", type=int, default=[10, 14, 16, 20, 50, 100])
-    ap.add_argument("--seed", type=int, default=0)
+    add_seed(ap)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--problog-limit", type=float, default=120.0, help="seconds per ProbLog run (the cap)")
     ap.add_argument("--problog-max", type=int, default=16, help="largest |O| given to ProbLog")

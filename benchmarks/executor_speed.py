@@ -16,18 +16,17 @@ per task).
 
 from __future__ import annotations
 
-import argparse
 import pickle
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from _common import add_data, add_protocol, cli_parser, dataset, one_thread
+
 
 def main(args) -> None:
-    import torch
-
-    torch.set_num_threads(1)
+    one_thread()
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from test_executors import without_timings  # what the test compares: the results less the seconds
 
@@ -35,9 +34,8 @@ def main(args) -> None:
     from gal_ppl.experiments.executors import LocalExecutor, RayExecutor
     from gal_ppl.experiments.paper import PaperConfig, run_paper
     from gal_ppl.perception import featurize_dataset
-    from gal_ppl.synth.benchmark import ensure_default_benchmark
 
-    data = str(Path(args.data).absolute()) if args.data else str(ensure_default_benchmark())
+    data = dataset(args.data)
     ds = featurize_dataset(load_dataset(data), progress=False)   # fill the cache outside the timings
     cfg = PaperConfig(data=data, runs=args.runs, passes=args.passes, parts=args.parts.split(","),
                       inference=args.inference)
@@ -73,11 +71,9 @@ def main(args) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--data", help="dataset folder (default: the toys benchmark)")
-    ap.add_argument("--runs", type=int, default=10)
-    ap.add_argument("--passes", type=int, default=10)
-    ap.add_argument("--jobs", type=int, default=2)
+    ap = cli_parser(__doc__)
+    add_data(ap)
+    add_protocol(ap)
     ap.add_argument("--inference", default="exact")
     ap.add_argument("--parts", default="figure4", help="comma-separated: figure4, figure6, synonyms")
     main(ap.parse_args())

@@ -13,12 +13,12 @@ and prints new/old per size (and the two log-likelihoods, which agree where both
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import statistics
 import time
 
 import torch
+from _common import cli_parser
 
 from gal_ppl.grounding import coupled_eval
 from gal_ppl.grounding.coupled_plan import plan_form
@@ -41,7 +41,7 @@ def _time(mod, plan, p, repeats):
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = cli_parser(__doc__)
     ap.add_argument("--baseline", help="an older coupled_eval.py to time beside the current one")
     ap.add_argument("--sizes", default="10,14,16")
     ap.add_argument("--repeats", type=int, default=5)

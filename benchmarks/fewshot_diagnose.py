@@ -23,7 +23,6 @@ validation scenes only; ``--colour-prior whitened`` gives a new colour the withi
 
 from __future__ import annotations
 
-import argparse
 import collections
 import sys
 import tempfile
@@ -34,6 +33,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _common import cli_parser  # noqa: E402
 from fewshot_teaching import (  # noqa: E402
     COLOURS,
     SENTENCE,
@@ -115,7 +115,7 @@ def diagnose(args) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = cli_parser(__doc__)
     lesson_arguments(ap, draws=2)
     ap.add_argument("--attributes", default="red,orange,purple,blue,green,yellow")
     ap.add_argument("--judge", type=int, default=20, help="validation scenes judged per draw")

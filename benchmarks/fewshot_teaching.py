@@ -43,6 +43,7 @@ import zlib
 from pathlib import Path
 
 import numpy as np
+from _common import cli_parser
 
 SENTENCE = "these are the glorp objects"
 COLOURS = ("red", "green", "blue", "yellow", "orange", "purple")
@@ -325,7 +326,7 @@ def main(args) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = cli_parser(__doc__)
     lesson_arguments(ap, draws=3)
     ap.add_argument("--test", type=int, default=20, help="unseen scenes judged per draw")
     ap.add_argument("--passes", type=int, default=20, help="parser updates per lesson (the page's default)")

@@ -14,6 +14,8 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from _common import add_seed, cli_parser
+
 
 def main(args: argparse.Namespace) -> None:
     from gal_ppl.data.io import load_dataset
@@ -33,7 +35,7 @@ def main(args: argparse.Namespace) -> None:
 
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = cli_parser(__doc__)
     p.add_argument("--scenes", type=int, default=142)
-    p.add_argument("--seed", type=int, default=0)
+    add_seed(p)
     main(p.parse_args())

@@ -25,11 +25,11 @@ measured in the same run; the target is at most 1.5x.
 
 from __future__ import annotations
 
-import argparse
 import math
 import time
 
 import torch
+from _common import cli_parser
 
 
 def make_problem(n: int, m: int, k: int, seed: int, orforms: bool = False):
@@ -241,7 +241,7 @@ def learner_update_ratio(min_time: float) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = cli_parser(__doc__)
     ap.add_argument("--quick", action="store_true", help="one size, conjunctions only")
     ap.add_argument("--min-time", type=float, default=0.5, help="seconds of timing per cell")
     ap.add_argument("--mcsat-samples", type=int, default=200)

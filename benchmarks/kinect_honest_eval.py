@@ -26,6 +26,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import torch
+from _common import add_data, cli_parser
 
 from gal_ppl.data.io import load_dataset
 from gal_ppl.evaluation import evaluate_model, score_selections
@@ -77,8 +78,8 @@ def main(args: argparse.Namespace) -> None:
 
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--data", required=True)
+    p = cli_parser(__doc__)
+    add_data(p, help="the dataset folder the experiment ran on", required=True)
     p.add_argument("--results", required=True)
     p.add_argument("--inference", default="exact")
     main(p.parse_args())

@@ -262,7 +262,9 @@ def main(args: argparse.Namespace) -> None:
 
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    from _common import cli_parser  # here: tests import this module as benchmarks.kinect_realism
+
+    p = cli_parser(__doc__)
     p.add_argument("--scenes", type=int, default=20)
     p.add_argument("--real", default=os.environ.get("GAL_REAL_DATA", str(REPO.parent / "shared" / "data" / "real")))
     main(p.parse_args())

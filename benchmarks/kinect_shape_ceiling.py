@@ -16,11 +16,11 @@ data set is featurised once, with its own record (``config["features"]``).
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import numpy as np
+from _common import add_data, add_seed, cli_parser, one_thread
 
 SHAPES = ("cube", "cylinder", "sphere", "brick", "triangle", "arch")
 
@@ -79,7 +79,7 @@ def arch_views(ds, objs, pred: np.ndarray, y: np.ndarray) -> None:
         f"{m} {100 * ok[[r[1] == m for r in rows]].mean():.0f}% of {sum(r[1] == m for r in rows)}" for m in mats))
 
 
-def main(args) -> int:
+def main(args) -> None:
     from gal_ppl.data import load_dataset
     from gal_ppl.perception import featurize_dataset
     from gal_ppl.perception.features.fast import SHAPE_DIM
@@ -101,15 +101,12 @@ def main(args) -> int:
     for name, feats in (("fast", x[:, :SHAPE_DIM]), ("fast, bins", x)):
         pred = report(name, cross_validated(feats, y, folds, args.l2), y)
         arch_views(raw, objs, pred, y)
-    return 0
 
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--data", required=True, help="a kinect-hard dataset folder")
-    p.add_argument("--seed", type=int, default=0)
+    p = cli_parser(__doc__)
+    add_data(p, help="a kinect-hard dataset folder", required=True)
+    add_seed(p)
     p.add_argument("--l2", type=float, default=1e-2)
-    import torch
-
-    torch.set_num_threads(1)
-    raise SystemExit(main(p.parse_args()))
+    one_thread()
+    main(p.parse_args())

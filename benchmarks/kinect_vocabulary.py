@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 
+from _common import cli_parser
+
 from gal_ppl.data.io import load_dataset
 from gal_ppl.experiments.thesaurus import lookup
 
@@ -40,6 +42,6 @@ def main(args: argparse.Namespace) -> None:
 
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = cli_parser(__doc__)
     p.add_argument("--data", action="append", required=True)
     main(p.parse_args())

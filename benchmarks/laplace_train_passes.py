@@ -16,10 +16,11 @@ within ``--within`` (default 0.01) of each learner's final F1, and the seconds p
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 import time
 from pathlib import Path
+
+from _common import add_seed, cli_parser
 
 
 def main(args) -> None:
@@ -81,9 +82,9 @@ def main(args) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = cli_parser(__doc__)
     ap.add_argument("--scenes", type=int, default=142)
-    ap.add_argument("--seed", type=int, default=0)
+    add_seed(ap)
     ap.add_argument("--passes", type=int, default=10)
     ap.add_argument("--learners", default="sgd,laplace")
     ap.add_argument("--window", type=int, default=4096, help="as gal train --window")

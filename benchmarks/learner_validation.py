@@ -15,11 +15,11 @@ the parser's derivations per category per chart span.)
 
 from __future__ import annotations
 
-import argparse
 import multiprocessing as mp
 import time
 
 import numpy as np
+from _common import add_data, cli_parser, dataset
 
 
 def _run(job):
@@ -60,17 +60,14 @@ def _run(job):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", default=None, help="dataset folder (default: the toys benchmark)")
+    p = cli_parser(__doc__)
+    add_data(p)
     p.add_argument("--passes", type=int, default=5)
     p.add_argument("--orders", type=int, default=2)
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--settings", nargs="+", default=["k=3,init=0.01", "k=3,init=0.3", "k=5,init=0.3"])
     args = p.parse_args(argv)
-    if args.data is None:
-        from gal_ppl.synth.benchmark import ensure_default_benchmark
-
-        args.data = str(ensure_default_benchmark())
+    args.data = dataset(args.data)
     settings = []
     for s in args.settings:
         kv = dict(x.split("=") for x in s.split(","))

@@ -11,12 +11,11 @@ same), from ``/``::
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import time
-from pathlib import Path
 
 import torch
+from _common import cli_parser, dataset
 
 
 def main(args) -> None:
@@ -33,7 +32,7 @@ def main(args) -> None:
         from gal_ppl.inference import OnlineEM
     from gal_ppl.perception import featurize_dataset
 
-    data = featurize_dataset(load_dataset(args.data), progress=False)
+    data = featurize_dataset(load_dataset(dataset(args.data)), progress=False)
     split = paper_split(data, seed=0)
     torch.manual_seed(0)
     model = bootstrap(data, INITIAL, examples=split.init, seed=0)
@@ -50,8 +49,8 @@ def main(args) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("data", nargs="?", default=str(Path.home() / ".local/share/gal-ppl/toys"))
+    ap = cli_parser(__doc__)
+    ap.add_argument("data", nargs="?", default=None, help="dataset folder (default: the cached toys benchmark)")
     ap.add_argument("--updates", type=int, default=20)
     ap.add_argument("--lessons", type=int, default=10)
     main(ap.parse_args())

@@ -26,13 +26,14 @@ from __future__ import annotations
 import argparse
 import copy
 import inspect
-import os
 import re
 import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from _common import add_baseline, cli_parser, dataset, load
 
 LINE = re.compile(r"median lesson: ([\d.]+) ms")
 
@@ -50,7 +51,7 @@ def measure(args) -> None:
     from gal_ppl.perception import featurize_dataset  # noqa: PLC0415  the measured process only: the driver runs two installations
     from gal_ppl.serve.lessons import teach  # noqa: PLC0415  the measured process only: the driver runs two installations
 
-    data = featurize_dataset(load_dataset(args.data), progress=False)
+    data = featurize_dataset(load_dataset(dataset(args.data)), progress=False)
     split = paper_split(data, seed=0)
     start = bootstrap(data, INITIAL, examples=split.init, seed=0)
     plain = {"mstep": False} if "mstep" in inspect.signature(teach).parameters else {}
@@ -88,10 +89,11 @@ def per_pass_lesson(model, scene, ex, passes: int) -> None:
 
 
 def side_by_side(args) -> None:
+    data = dataset(args.data)
     me = [sys.executable, str(Path(__file__).resolve()), "--measure", "--lessons", str(args.lessons),
-          "--passes", str(args.passes), "--data", args.data]
+          "--passes", str(args.passes), "--data", data]
     # the baseline on its own copy of the dataset: the feature cache's key differs between versions
-    base = [args.baseline_python, *me[1:-1], args.baseline_data or args.data]
+    base = [args.baseline_python, *me[1:-1], args.baseline_data or data]
     got: dict[str, list[float]] = {"baseline": [], "new": [], "per-pass": []}
     for r in range(args.repeat):
         order = [("baseline", base), ("new", me), ("per-pass", [*me, "--per-pass"])]
@@ -100,7 +102,7 @@ def side_by_side(args) -> None:
             m = LINE.search(out)
             assert m is not None, out
             got[name].append(float(m.group(1)))
-            print(f"round {r + 1} {name}: {out.strip()} (load {os.getloadavg()[0]:.1f})", flush=True)
+            print(f"round {r + 1} {name}: {out.strip()} ({load()})", flush=True)
     b, n = statistics.median(got["baseline"]), statistics.median(got["new"])
     p = statistics.median(got["per-pass"])
     print(f"medians over {args.repeat} rounds: baseline {b:.1f} ms, this checkout {n:.1f} ms a lesson "
@@ -109,15 +111,11 @@ def side_by_side(args) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", default=str(Path.home() / ".local/share/gal-ppl/toys"))
+    ap = cli_parser(__doc__)
+    add_baseline(ap, required=False)
     ap.add_argument("--lessons", type=int, default=10)
     ap.add_argument("--passes", type=int, default=20, help="updates a lesson (the page's default 20)")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--baseline-python", default=None)
-    ap.add_argument("--baseline-data", default=None,
-                    help="the baseline's copy of the dataset (default: --data); with one folder each run "
-                         "featurises afresh and overwrites the other's feature cache (a version-dependent key)")
     ap.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--per-pass", action="store_true",
                     help="time this checkout's lesson as one partial_fit run a pass (the teach loop before)")

@@ -11,11 +11,10 @@ Run: ``.venv/bin/python benchmarks/lifted_argmax.py [--objects 8] [--seeds 40]``
 
 from __future__ import annotations
 
-import argparse
-import os
 import time
 
 import torch
+from _common import cli_parser, load
 
 from gal_ppl.grounding.families import generate_problem
 from gal_ppl.inference.exact import ExactStrategy
@@ -29,7 +28,7 @@ def main(args):
     torch.set_num_threads(1)
     ex = ExactStrategy(method="lifted")
     print(f"argmax_G by local search vs every subset, {args.objects} objects, {args.seeds} scenes a form "
-          f"(load {os.getloadavg()[0]:.1f})")
+          f"({load()})")
     for form in FORMS:
         hits, worst, t_l, t_g = 0, 0.0, 0.0, 0.0
         for seed in range(args.seeds):
@@ -50,7 +49,7 @@ def main(args):
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = cli_parser(__doc__)
     ap.add_argument("--objects", type=int, default=8)
     ap.add_argument("--seeds", type=int, default=40)
     main(ap.parse_args())

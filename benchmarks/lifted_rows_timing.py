@@ -8,8 +8,6 @@ Run: ``.venv/bin/python benchmarks/lifted_rows_timing.py``
 
 from __future__ import annotations
 
-import argparse
-import os
 import statistics
 import sys
 import time
@@ -19,6 +17,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _common import cli_parser, load  # noqa: E402
 from coupled_scale import CHAIN, UNSAFE, confident_scene, toys_logits, toys_scene  # noqa: E402
 
 from gal_ppl.inference import get_strategy  # noqa: E402
@@ -40,7 +39,7 @@ def _line(label, problem):
 def main():
     torch.set_num_threads(1)
     table = toys_logits("~/.cache/gal-ppl/coupled_scale_toys_logits.json")
-    print(f"load average {os.getloadavg()[0]:.1f}")
+    print(load())
     for seed in range(6):
         _line(f"toys unsafe, 50 objects, seed {seed}", toys_scene(UNSAFE.replace("ball", "sphere"), 50, seed, table))
     for seed in range(4):
@@ -49,5 +48,5 @@ def main():
 
 
 if __name__ == "__main__":
-    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()
+    cli_parser(__doc__).parse_args()
     main()

@@ -28,6 +28,7 @@ import time
 
 import numpy as np
 import torch
+from _common import cli_parser
 
 from gal_ppl.grounding import GroundingProblem
 from gal_ppl.inference.mcsat import MCSATStrategy
@@ -183,7 +184,7 @@ def main(args: argparse.Namespace) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = cli_parser(__doc__)
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--only", choices=["cnf", "grounding", "timing", "coupled"], help="one table only")
     main(ap.parse_args())

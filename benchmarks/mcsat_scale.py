@@ -27,12 +27,12 @@ checked, the exact value is not computed).
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import time
 
 import numpy as np
 import torch
+from _common import add_seed, cli_parser, load
 
 FORM = "λx.∃y.left_of(x,y) ∧ color(y,red)"
 
@@ -62,12 +62,6 @@ def reference(problem, digits: int = 80):
             for y in range(m):
                 red[y] += sign * prod * r[y] * none[y] / F[y]
     return float(mpmath.log(total)), np.array([float(v / total) for v in red])
-
-
-def load() -> str:
-    import os
-
-    return "load average %.1f %.1f %.1f" % os.getloadavg() + f" on {os.cpu_count()} cores"
 
 
 def scene(m: int, pointed: int | None, seed: int):
@@ -195,11 +189,11 @@ def beams(first: int, count: int, spec: str) -> None:
 
 def main() -> None:
     torch.set_num_threads(1)
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = cli_parser(__doc__)
     ap.add_argument("--objects", type=int, nargs="+", default=[20, 50, 100])
     ap.add_argument("--pointed", type=int, nargs="+", default=[2],
                     help="|G| values (the first objects); 0 means every object")
-    ap.add_argument("--seed", type=int, default=0)
+    add_seed(ap)
     ap.add_argument("--budget", type=float, default=60.0, help="stop a ladder after a run this long (s)")
     ap.add_argument("--beams", metavar="FIRST:COUNT", help="count the honesty check on these beams instead")
     ap.add_argument("--spec", default="mcsat", help="the strategy for --beams")

@@ -16,8 +16,7 @@ Usage: ``.venv/bin/python benchmarks/parse_amortised.py [--data DIR] [--passes 3
 
 from __future__ import annotations
 
-import argparse
-
+from _common import add_data, cli_parser, dataset, load
 from parse_core import ParseClock  # (benchmarks/ is the script's folder, first on sys.path)
 
 
@@ -40,8 +39,6 @@ def train(data, split, passes: int, batch_size: int):
 
 
 def main(args) -> None:
-    import os
-
     import torch
 
     from gal_ppl.ccg import chart_core
@@ -50,9 +47,9 @@ def main(args) -> None:
     from gal_ppl.perception import featurize_dataset
 
     torch.set_num_threads(1)
-    data = featurize_dataset(load_dataset(os.path.expanduser(args.data)), progress=False)
+    data = featurize_dataset(load_dataset(dataset(args.data)), progress=False)
     split = paper_split(data, seed=0)
-    print(f"load {os.getloadavg()[0]:.1f}; {len(split.train)} training examples, {args.passes} passes, "
+    print(f"{load()}; {len(split.train)} training examples, {args.passes} passes, "
           f"batch size {args.batch_size}")
     cores = ["compiled", "python"] if chart_core.compiled_available() else ["python"]
     finals: dict[str, list] = {c: [] for c in cores}
@@ -78,8 +75,8 @@ def main(args) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", default="~/.local/share/gal-ppl/toys", help="dataset (default: the toys benchmark)")
+    ap = cli_parser(__doc__)
+    add_data(ap)
     ap.add_argument("--passes", type=int, default=3)
     ap.add_argument("--batch-size", type=int, default=4, help="OnlineEM's minibatch (gal experiment paper's default)")
     ap.add_argument("--repeat", type=int, default=1)

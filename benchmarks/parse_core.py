@@ -22,7 +22,6 @@ ratio to the first installation given.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import os
@@ -31,6 +30,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+from _common import add_data, cli_parser, dataset, load
 
 
 class ParseClock:
@@ -82,7 +83,7 @@ def worker(args) -> None:
         online_em = importlib.import_module("gal_ppl.learning").OnlineEM
     except (ImportError, AttributeError):  # the baseline's home of the learner
         online_em = importlib.import_module("gal_ppl.inference").OnlineEM
-    data = featurize_dataset(load_dataset(os.path.expanduser(args.data)), progress=False)
+    data = featurize_dataset(load_dataset(dataset(args.data)), progress=False)
     split = paper_split(data, seed=0)
     torch.manual_seed(0)
     model = bootstrap(data, INITIAL, examples=split.init, seed=0)
@@ -116,14 +117,15 @@ def driver(args) -> None:
     if args.first:
         pythons.sort(key=lambda p: p[0] != args.first)
     results: dict[str, list[dict]] = {label: [] for label, _, _ in pythons}
-    print(f"load {os.getloadavg()[0]:.1f}; {args.repeat} rounds x {len(pythons)} installations, "
+    data = dataset(args.data)
+    print(f"{load()}; {args.repeat} rounds x {len(pythons)} installations, "
           f"{args.passes} passes each")
     for r in range(args.repeat):
         for label, py, env in pythons:
             e = dict(os.environ, **env)
             if not env:
                 e.pop("GAL_PARSER_CORE", None)
-            cmd = [py, str(Path(__file__).resolve()), "--worker", "--passes", str(args.passes), "--data", args.data]
+            cmd = [py, str(Path(__file__).resolve()), "--worker", "--passes", str(args.passes), "--data", data]
             out = subprocess.run(cmd, cwd="/", env=e, capture_output=True, text=True, check=False)
             if out.returncode != 0:
                 print(f"  {label}: failed\n{out.stderr[-2000:]}")
@@ -145,9 +147,9 @@ def driver(args) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = cli_parser(__doc__)
     ap.add_argument("--worker", action="store_true", help="one run in this process (JSON line)")
-    ap.add_argument("--data", default="~/.local/share/gal-ppl/toys")
+    add_data(ap)
     ap.add_argument("--passes", type=int, default=3)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--python", action="append", default=[], help="LABEL=PYTHON: another installation")

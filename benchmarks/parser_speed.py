@@ -32,8 +32,9 @@ with it: ``benchmarks/parse_core.py`` times the learner's parses.)
 
 from __future__ import annotations
 
-import argparse
 import time
+
+from _common import add_seed, cli_parser
 
 
 def main(args) -> None:
@@ -251,12 +252,12 @@ def compare_chart(base, sentences, rev: str, beam: int) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = cli_parser(__doc__)
     ap.add_argument("--train", type=int, default=300)
     ap.add_argument("--test", type=int, default=500)
     ap.add_argument("--passes", type=int, default=5)
     ap.add_argument("--beam", type=int, default=10)
-    ap.add_argument("--seed", type=int, default=0)
+    add_seed(ap)
     ap.add_argument("--learn", type=int, default=300, help="sentences of the learner workload (0: skip)")
     ap.add_argument("--learn-passes", type=int, default=5)
     ap.add_argument("--learn-rate", type=float, default=0.1, help="the workload's ascent step")

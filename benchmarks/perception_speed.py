@@ -7,11 +7,11 @@ the real frames in ../shared/data/real when present. Reading the files is not ti
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
 import numpy as np
+from _common import add_data, cli_parser, dataset, load, one_thread
 
 
 def time_frame(cloud, extractor, runs: int) -> tuple[float, float, float, int]:
@@ -37,15 +37,12 @@ def time_frame(cloud, extractor, runs: int) -> tuple[float, float, float, int]:
     return float(np.median(seg_t[1:])), float(np.median(tot_t[1:])), float(np.median(cpu_t[1:])), n
 
 
-def main(args) -> int:
+def main(args) -> None:
     from gal_ppl.data import load_dataset
     from gal_ppl.data.rgbd import load_frame
     from gal_ppl.perception import DEFAULT_EXTRACTOR, cloud_from_frame, read_cloud
 
-    if args.data is None:
-        from gal_ppl.synth.benchmark import ensure_default_benchmark
-        args.data = ensure_default_benchmark()
-    ds = load_dataset(args.data)
+    ds = load_dataset(dataset(args.data))
     frames = {}
     for sid in list(ds.scenes)[: args.frames]:
         frames[f"toys/{sid}"] = cloud_from_frame(load_frame(ds.scenes[sid]))
@@ -53,26 +50,20 @@ def main(args) -> int:
     for name in ("milk_cartoon_all_small_clorox.pcd", "table_scene_mug_stereo_textured.pcd"):
         if (real / name).is_file():
             frames[name] = read_cloud(real / name)
-    import os
-
-    print(f"default extractor: {DEFAULT_EXTRACTOR}; median of {args.runs} runs; target < 0.5 s; "
-          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(f"default extractor: {DEFAULT_EXTRACTOR}; median of {args.runs} runs; target < 0.5 s; {load()}")
     for ext in args.extractors.split(","):
         for name, cloud in frames.items():
             seg, total, cpu, n = time_frame(cloud, ext, args.runs)
             print(f"  {ext:5s} {name:38s} {n:2d} segments  segment {1000 * seg:5.0f} ms  "
                   f"segment+featurise {1000 * total:5.0f} ms (CPU {1000 * cpu:4.0f} ms)")
-    return 0
 
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--data", default=None, help="dataset folder (default: the cached toys benchmark)")
+    p = cli_parser(__doc__)
+    add_data(p)
     p.add_argument("--real", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"))
     p.add_argument("--frames", type=int, default=3, help="toys frames to time")
-    p.add_argument("--runs", type=int, default=7)
+    p.add_argument("--runs", type=int, default=7, help="timed runs a frame, after one warm-up (the median is printed)")
     p.add_argument("--extractors", default="fast,kdes")
-    import torch
-
-    torch.set_num_threads(1)
-    raise SystemExit(main(p.parse_args()))
+    one_thread()
+    main(p.parse_args())

@@ -23,13 +23,14 @@ start and the vision-only baseline are made once.
 
 from __future__ import annotations
 
-import argparse
 import collections
 import importlib
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from _common import add_data, add_protocol, cli_parser, one_thread
 
 ACC: collections.Counter = collections.Counter()
 STACK: list[list] = []     # [label, start, child seconds]
@@ -108,9 +109,7 @@ def install() -> None:
 
 
 def main(args) -> None:
-    import torch
-
-    torch.set_num_threads(1)
+    one_thread()
     install()
     from gal_ppl.cli import main as gal
 
@@ -136,10 +135,9 @@ def main(args) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", default=None)
-    ap.add_argument("--runs", type=int, default=1)
-    ap.add_argument("--passes", type=int, default=10)
+    ap = cli_parser(__doc__)
+    add_data(ap, help="dataset folder (default: the toys benchmark; give each installation its own copy)")
+    add_protocol(ap, runs=1, jobs=None)
     ap.add_argument("--batch-size", type=int, default=None, help="passed on when given (not to the baseline)")
     ap.add_argument("--skip", nargs="*", default=["figure6", "synonyms"])
     main(ap.parse_args())

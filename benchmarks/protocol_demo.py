@@ -18,7 +18,6 @@ fresh temporary folder, from ``/``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import statistics
@@ -28,6 +27,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from _common import cli_parser, load
 from protocol_speed import SYSTEMS, _child_cpu
 
 
@@ -55,7 +55,7 @@ def main(args) -> None:
             out[name].append(res)
             f1 = " ".join(f"{label} {res['f1'][k]:.3f}" for k, label in SYSTEMS)
             print(f"round {r + 1} {name:>9}: {res['wall']:6.1f} s wall, {res['cpu']:6.1f} CPU s, F1 {f1} "
-                  f"(Joint sd {res['joint_sd']}) (load {os.getloadavg()[0]:.1f})", flush=True)
+                  f"(Joint sd {res['joint_sd']}) ({load()})", flush=True)
     med = {name: (statistics.median(x["wall"] for x in rs), statistics.median(x["cpu"] for x in rs))
            for name, rs in out.items()}
     bw, bc = med["baseline"]
@@ -64,7 +64,7 @@ def main(args) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = cli_parser(__doc__)
     ap.add_argument("--baseline-python", required=True, metavar="PYTHON")
     ap.add_argument("--baseline-home", default=None, help="GAL_DATA_HOME for the baseline")
     ap.add_argument("--home", default=None, help="GAL_DATA_HOME for this checkout")

@@ -23,9 +23,7 @@ one, alternate and repeat, and compare ratios.
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
 import resource
 import statistics
 import subprocess
@@ -33,6 +31,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from _common import add_baseline, add_protocol, cli_parser, load
 
 SYSTEMS = [("joint", "Joint"), ("vision_only", "Vision"), ("language_only", "Language")]
 
@@ -74,7 +74,7 @@ def main(args) -> None:
             out[name].append(res)
             f1 = " ".join(f"{label} {res['f1'][k]:.3f}" for k, label in SYSTEMS)
             print(f"round {r + 1} {name:>9}: {res['wall']:7.1f} s wall, {res['cpu']:7.1f} CPU s, F1 {f1} "
-                  f"(load {os.getloadavg()[0]:.1f})", flush=True)
+                  f"({load()})", flush=True)
     base = statistics.median(x["wall"] for x in out["baseline"])
     base_cpu = statistics.median(x["cpu"] for x in out["baseline"])
     print(f"\n{args.runs} runs x {args.passes} passes, --jobs {args.jobs}, parts skipped: {args.skip}; "
@@ -94,17 +94,9 @@ def main(args) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--baseline-python", required=True, metavar="PYTHON",
-                    help="the Python of the baseline's own environment (non-editable install)")
-    ap.add_argument("--data", default=None, help="dataset folder (default: the toys benchmark)")
-    ap.add_argument("--baseline-data", default=None,
-                    help="the baseline's copy of the dataset (default: --data). The feature cache lives in the "
-                         "dataset folder and its key differs between versions, so with one folder each run "
-                         "would featurise afresh, overwriting the other's cache: give each its own copy")
-    ap.add_argument("--runs", type=int, default=10)
-    ap.add_argument("--passes", type=int, default=10)
-    ap.add_argument("--jobs", type=int, default=2)
+    ap = cli_parser(__doc__)
+    add_baseline(ap)
+    add_protocol(ap)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--batch-size", type=int, nargs="+", default=[1, 16])
     ap.add_argument("--skip", nargs="*", default=["figure6", "synonyms"],

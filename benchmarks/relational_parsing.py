@@ -20,12 +20,13 @@ Example::
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
 from collections import Counter
 from pathlib import Path
+
+from _common import add_seed, cli_parser
 
 
 def kind_of(z) -> str:
@@ -48,11 +49,11 @@ def read_pairs(root: Path) -> list[tuple[str, str, str]]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = cli_parser(__doc__)
     ap.add_argument("data", type=Path, help="a toys-relations dataset folder (examples.jsonl)")
     ap.add_argument("--train-scenes", type=int, default=28, help="scenes (in order) whose examples train")
     ap.add_argument("--passes", type=int, default=10)
-    ap.add_argument("--seed", type=int, default=0)
+    add_seed(ap)
     ap.add_argument("--beam", type=int, default=10)
     args = ap.parse_args(argv)
 

@@ -19,22 +19,22 @@ experiment"). Example::
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 
 import numpy as np
+from _common import add_seed, cli_parser
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = cli_parser(__doc__)
     p.add_argument("data", help="a featurisable dataset with relations (e.g. toys-relations)")
     p.add_argument("--passes", type=int, default=5)
     p.add_argument("--unlabelled-only", action="store_true",
                    help="online EM over the unlabelled examples only (default: and the labelled ones)")
     p.add_argument("--validation-fraction", type=float, default=0.3,
                    help="share of the training scenes held out for validation (default 0.3)")
-    p.add_argument("--seed", type=int, default=0, help="the protocol's split seed (its test scenes)")
+    add_seed(p, help="the protocol's split seed (its test scenes)")
     p.add_argument("--validation-seed", type=int, default=12345)
     p.add_argument("--inference", default="auto")
     args = p.parse_args(argv)

@@ -9,13 +9,13 @@ share of segments that match no object (target <= 5%), plus merges, splits and t
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
+from _common import add_data, cli_parser, dataset, one_thread
 
 
-def main(args) -> int:
+def main(args) -> None:
     from gal_ppl.data import load_dataset
     from gal_ppl.data.rgbd import load_frame
     from gal_ppl.perception import (
@@ -26,9 +26,7 @@ def main(args) -> int:
         segmentation_quality,
     )
 
-    if args.data is None:
-        from gal_ppl.synth.benchmark import ensure_default_benchmark
-        args.data = ensure_default_benchmark()
+    args.data = dataset(args.data)
     ds = load_dataset(args.data)
     params = SegmentParams.from_config(ds.config)  # the dataset's own (kinect-hard records one)
     total = SegmentationQuality()
@@ -57,15 +55,12 @@ def main(args) -> int:
     for sid, q in worst[:10]:
         print(f"  {sid}: {q.matched_once}/{q.objects} matched, {q.unmatched_segments}/{q.segments} "
               f"unmatched, {q.merged} merged, {q.split} split")
-    return 0
 
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--data", default=None, help="dataset folder (default: the cached toys benchmark)")
+    p = cli_parser(__doc__)
+    add_data(p)
     p.add_argument("--scenes", type=int, default=None, help="only the first N scenes")
     p.add_argument("--min-points", type=int, default=500)
-    import torch
-
-    torch.set_num_threads(1)
-    raise SystemExit(main(p.parse_args()))
+    one_thread()
+    main(p.parse_args())

@@ -23,10 +23,11 @@ MC-SAT with 300 samples over every component) as the page makes them.
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 import time
 from pathlib import Path
+
+from _common import cli_parser
 
 SENTENCE = "these are the glorp objects"
 
@@ -99,7 +100,7 @@ def main(args) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = cli_parser(__doc__)
     ap.add_argument("--scenes", type=int, default=12)
     ap.add_argument("--passes", type=int, default=20, help="online EM updates per lesson")
     ap.add_argument("--lr", type=float, default=0.1)

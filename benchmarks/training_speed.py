@@ -25,11 +25,11 @@ scales the per-update costs of passes 2+ to the updates of ``gal experiment pape
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
 import torch
+from _common import cli_parser, dataset
 
 
 def weights(model) -> dict[str, torch.Tensor]:
@@ -246,6 +246,7 @@ def main(args) -> None:
     from gal_ppl.experiments.splits import INITIAL, paper_split
     from gal_ppl.perception import featurize_dataset
 
+    args.data = dataset(args.data)
     data = featurize_dataset(load_dataset(args.data), progress=False)
     split = paper_split(data, seed=0)
     torch.manual_seed(0)
@@ -277,8 +278,8 @@ def main(args) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("data", nargs="?", default=str(Path.home() / ".local/share/gal-ppl/toys"))
+    ap = cli_parser(__doc__)
+    ap.add_argument("data", nargs="?", default=None, help="dataset folder (default: the cached toys benchmark)")
     ap.add_argument("--passes", type=int, default=3)
     ap.add_argument("--batch-size", type=int, nargs="+", default=[1], metavar="B",
                     help="lessons per update; several sizes: one run each (default 1)")

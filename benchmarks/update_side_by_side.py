@@ -17,12 +17,13 @@ CPU time of each process (the scripts' default clock), from ``/``.
 
 from __future__ import annotations
 
-import argparse
 import re
 import statistics
 import subprocess
 import sys
 from pathlib import Path
+
+from _common import add_baseline, cli_parser
 
 HERE = Path(__file__).resolve().parent
 LINE = re.compile(r"passes 2\+: ([\d.]+) ms/example, of which parsing ([\d.]+), the rest ([\d.]+)")
@@ -76,14 +77,9 @@ def main(args) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--baseline-python", required=True)
-    ap.add_argument("--baseline-script", required=True)
-    ap.add_argument("--data", default=None, help="this checkout's dataset folder (default: the scripts' own)")
-    ap.add_argument("--baseline-data", default=None,
-                    help="the baseline's copy of the dataset (default: --data); give each installation its own "
-                         "copy, featurised by it: with one folder every run featurises afresh and overwrites "
-                         "the other's feature cache (a version-dependent key)")
+    ap = cli_parser(__doc__)
+    add_baseline(ap)
+    ap.add_argument("--baseline-script", required=True, help="the baseline's own benchmarks/training_speed.py")
     ap.add_argument("--passes", type=int, default=3)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--batch-size", type=int, nargs="+", default=[1, 4, 16, 64])

@@ -1,7 +1,11 @@
-"""Errors that gal-ppl raises on bad input. Each names where the problem is."""
+"""Errors that gal-ppl raises on bad input. Each names where the problem is.
+
+:func:`accepts` turns a check that refuses by raising into the yes/no of a ``supports`` method.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -30,3 +34,19 @@ class DataError(GalError, ValueError):
             where = f"{where} [{field}]" if where else f"[{field}]"
         self.message = message
         super().__init__(f"{where}: {message}" if where else message)
+
+
+def accepts(check: Callable[[], object], refusal: type[Exception] | tuple[type[Exception], ...]) -> bool:
+    """Whether ``check()`` returns without raising ``refusal`` (any other error propagates).
+
+    A ``supports(problem)`` written as the call that would refuse the problem, so that the
+    refusal's conditions and reason stay in that one call::
+
+        def supports(self, problem):
+            return accepts(lambda: self.restrict(problem), UnsupportedProblem)
+    """
+    try:
+        check()
+    except refusal:
+        return False
+    return True

@@ -36,6 +36,7 @@ from typing import Any
 
 import torch
 
+from gal_ppl.errors import accepts
 from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam
 from gal_ppl.grounding.coupled_plan import MAX_COST
 from gal_ppl.inference.base import InferenceStrategy, Posterior, Prediction, UnsupportedProblem
@@ -127,11 +128,7 @@ class AffordableExact(InferenceStrategy):
         return sub, kept, dropped, mass
 
     def supports(self, problem: GroundingProblem) -> bool:
-        try:
-            self.restrict(problem)
-        except UnsupportedProblem:
-            return False
-        return True
+        return accepts(lambda: self.restrict(problem), UnsupportedProblem)
 
     def drops(self, problem: GroundingProblem) -> bool:
         """Whether this strategy answers ``problem`` by dropping some form (``auto`` then uses it;

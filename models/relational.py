@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from gal_ppl.errors import accepts
 from gal_ppl.grounding import GroundingProblem, UnsupportedForm
 from gal_ppl.logic import And, App, Const, E, Exists, Lam, LogicError, Not, Or, Var, atom_key, canonical, free_vars
 from gal_ppl.models.base import Story
@@ -290,11 +291,7 @@ class RelationalStory(Story):
         return lay
 
     def supports(self, problem: GroundingProblem) -> bool:
-        try:
-            self.layout(problem)
-        except UnsupportedForm:
-            return False
-        return True
+        return accepts(lambda: self.layout(problem), UnsupportedForm)
 
     def model(self, problem: GroundingProblem) -> None:
         import pyro  # noqa: PLC0415  pyro is imported only when a story runs

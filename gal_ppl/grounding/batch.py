@@ -41,7 +41,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from gal_ppl.grounding.kernel import CompiledBeam, UnsupportedForm, compile_beam, log1mexp, safe_logsumexp
+from gal_ppl.grounding.kernel import CompiledBeam, UnsupportedForm, compile_beam, factorises, log1mexp, safe_logsumexp
 from gal_ppl.grounding.kernel import _compile as _kernel_compile  # compile_beam's own (cached) compiler
 from gal_ppl.grounding.kernel import _enumerated as _kernel_enumerated  # the same truth-table sum
 from gal_ppl.grounding.problem import GroundingProblem
@@ -79,13 +79,7 @@ def sign_arrays(beam: CompiledBeam) -> tuple[np.ndarray, np.ndarray]:
 def batchable(problem: GroundingProblem) -> bool:
     """Whether ``problem`` can go into a :class:`ProblemBatch` (every form factorises over
     objects, no relation atoms)."""
-    if problem.relations:
-        return False
-    try:
-        compile_beam(problem)
-    except UnsupportedForm:
-        return False
-    return True
+    return not problem.relations and factorises(problem)
 
 
 @dataclass

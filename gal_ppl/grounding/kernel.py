@@ -25,7 +25,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from gal_ppl.errors import GalError
+from gal_ppl.errors import GalError, accepts
 from gal_ppl.grounding.problem import GroundingProblem
 from gal_ppl.logic import E, Lam, LogicError, NotFactorizable, atom_key, canonical, unary_formula
 
@@ -186,11 +186,7 @@ def compile_beam(problem: GroundingProblem) -> CompiledBeam:
 def factorises(problem: GroundingProblem) -> bool:
     """Whether every form of ``problem``'s beam factorises over objects (:func:`compile_beam`
     takes it)."""
-    try:
-        compile_beam(problem)
-    except UnsupportedForm:
-        return False
-    return True
+    return accepts(lambda: compile_beam(problem), UnsupportedForm)
 
 
 @lru_cache(maxsize=4096)

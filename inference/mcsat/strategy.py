@@ -43,6 +43,7 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
+from gal_ppl.errors import accepts
 from gal_ppl.grounding import GroundingProblem, UnsupportedForm, compile_beam
 from gal_ppl.grounding.coupled_plan import plan_form
 from gal_ppl.inference import UnknownStrategy
@@ -169,11 +170,8 @@ class MCSATStrategy(InferenceStrategy):
                 f"chains={self.chains}, jump={self.jump!r}, seed={self.seed})")
 
     def supports(self, problem: GroundingProblem) -> bool:
-        try:
-            problem_cnf(problem.with_target(torch.zeros(problem.num_objects, dtype=torch.bool)))
-        except UnsupportedProblem:
-            return False
-        return True
+        return accepts(lambda: problem_cnf(problem.with_target(torch.zeros(problem.num_objects, dtype=torch.bool))),
+                       UnsupportedProblem)
 
     def _sample(self, cnf: WeightedCNF, rng: np.random.Generator, move=None):
         return sample_by_components(cnf, self.params, rng,

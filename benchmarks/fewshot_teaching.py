@@ -43,6 +43,7 @@ import zlib
 from pathlib import Path
 
 import numpy as np
+from _common import cli_parser
 
 SENTENCE = "these are the glorp objects"
 COLOURS = ("red", "green", "blue", "yellow", "orange", "purple")
@@ -194,7 +195,7 @@ def run_asking(args, root, data, attribute, known, how, draw):
     variances) or "random" (a uniformly drawn object of the same pool). Returns the number of
     answers (``args.max_answers + 1`` when never reached) and the accuracy after each."""
     from gal_ppl.experiments.splits import paper_split  # noqa: PLC0415  torch/gal_ppl off the script's --help path
-    from gal_ppl.learning.fewshot import reading_logits  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.learning.logit_uncertainty import reading_logits  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.serve import TeachingSession  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.serve.asking import best_question_among  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
@@ -325,7 +326,7 @@ def main(args) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = cli_parser(__doc__)
     lesson_arguments(ap, draws=3)
     ap.add_argument("--test", type=int, default=20, help="unseen scenes judged per draw")
     ap.add_argument("--passes", type=int, default=20, help="parser updates per lesson (the page's default)")

@@ -1,6 +1,6 @@
 """The built-in closed-class entries (gal_ppl/ccg/closed_class.py) on a parser trained with no
 labelled example of them: numerals, "both", "and", "other than", superlatives, sides without a
-landmark, "between"; and what adding them leaves unchanged."""
+landmark, "between", size comparisons; and what adding them leaves unchanged."""
 
 from __future__ import annotations
 
@@ -57,6 +57,17 @@ HELD_OUT = [
     ("two cubes", "λx.shape(x,cube) ∧ count(λy.shape(y,cube),2)", True),
     ("both red balls",
      "λx.color(x,red) ∧ shape(x,sphere) ∧ count(λy.color(y,red) ∧ shape(y,sphere),2)", True),
+    # size: "bigger than" a relational phrase over the learned relation bigger, "smaller than"
+    # its converse, the superlatives by their definitions
+    ("the cube bigger than the red ball",
+     "λx.shape(x,cube) ∧ ∃y.bigger(x,y) ∧ color(y,red) ∧ shape(y,sphere)", True),
+    ("the ball larger than the cube", "λx.shape(x,sphere) ∧ ∃y.bigger(x,y) ∧ shape(y,cube)", True),
+    ("the red cube smaller than the ball",
+     "λx.color(x,red) ∧ shape(x,cube) ∧ ∃y.bigger(y,x) ∧ shape(y,sphere)", True),
+    ("the biggest cube", "λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ bigger(y,x)", True),
+    ("the largest red ball",
+     "λx.color(x,red) ∧ shape(x,sphere) ∧ ¬∃y.color(y,red) ∧ shape(y,sphere) ∧ bigger(y,x)", True),
+    ("the smallest ball", "λx.shape(x,sphere) ∧ ¬∃y.shape(y,sphere) ∧ bigger(x,y)", True),
 ]
 
 
@@ -120,3 +131,17 @@ def test_plural_fallback_only_with_the_entries(parsers):
 def test_each_is_read_distributively(parsers, sentence, form):
     _, parser = parsers
     assert parser.parse(sentence).logical_forms[0] == canonical(parse_lf(form)), sentence
+
+
+def test_size_entries_need_a_bigger_classifier_and_get_a_fresh_one():
+    """The size entries read ``bigger``, which no labelled data names: a bank without it gets a
+    fresh (zero) relation classifier, a bank with one keeps its own."""
+    from gal_ppl.ccg.closed_class import add_closed_class_classifiers, closed_class_relations
+    from gal_ppl.perception import ClassifierBank
+
+    assert closed_class_relations() == ("left_of", "right_of", "bigger")
+    bank = ClassifierBank()
+    bank.add("left_of", "relation")
+    bank.add("right_of", "relation")
+    assert add_closed_class_classifiers(bank) == ["bigger"] and bank.channel_of["bigger"] == "relation"
+    assert add_closed_class_classifiers(bank) == []

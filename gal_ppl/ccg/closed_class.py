@@ -1,7 +1,8 @@
 """Built-in lexical entries for closed-class words (issue 25), as SPF and its successors seed
 their lexicons: numerals and "both", "and", "other than", superlatives ("leftmost",
-"rightmost"), sides without a landmark ("on the left", "on the right"), "between" and "one A and
-the other B".
+"rightmost"), sides without a landmark ("on the left", "on the right"), "between", "one A and
+the other B", and size: "bigger than", "larger than", "smaller than" and "the biggest",
+"largest", "smallest" over a learned relation ``bigger``.
 
 They are ordinary lexemes in ordinary templates of the factored lexicon
 (:mod:`gal_ppl.ccg.lexicon`), parsed by the existing combinators (application and composition),
@@ -23,7 +24,16 @@ other than                  (N\\N)/N    ``λg.λf.λx.f(x) ∧ ∃y.neq(x,y) ∧
 leftmost, rightmost         N/N        ``λf.λx.f(x) ∧ ¬∃y.f(y) ∧ R(y,x)``  (R = left_of, right_of)
 on the left, on the right   N\\N        the same, after the noun
 between                     (N\\N)/NP   ``λg.λf.λx.f(x) ∧ ∃y.∃z.g(y) ∧ g(z) ∧ left_of(y,x) ∧ left_of(x,z)``
+bigger than, larger than    (N\\N)/N    ``λg.λf.λx.f(x) ∧ ∃y.bigger(x,y) ∧ g(y)``  (a relational phrase)
+smaller than                (N\\N)/N    ``λg.λf.λx.f(x) ∧ ∃y.bigger(y,x) ∧ g(y)``  (the converse)
+biggest, largest            N/N        ``λf.λx.f(x) ∧ ¬∃y.f(y) ∧ bigger(y,x)``
+smallest                    N/N        ``λf.λx.f(x) ∧ ¬∃y.f(y) ∧ bigger(x,y)``
 ==========================  =========  ==============================================================
+
+``bigger`` is a relation like ``left_of`` (a classifier on the pair features, which hold the
+log ratios of footprint area and top height of the two objects), but no labelled data names it:
+:func:`add_closed_class_classifiers` gives a bank that lacks it a fresh classifier (weights
+zero), which online EM then learns from pointing alone.
 
 "one … the other" within a noun phrase, by two more entries: "and the other" of category
 ``((N\\N)/(N/N))\\(N/N)``, ``λa.λb.λf.λx.(a(f)(x) ∧ ∃y.neq(x,y) ∧ b(f)(y)) ∨ (b(f)(x) ∧
@@ -54,9 +64,10 @@ the lexicon also reads an unknown plural as its singular ("arches" as "arch",
 from __future__ import annotations
 
 from gal_ppl.ccg.lexicon import RELATION, make_template, relation_templates
-from gal_ppl.logic import COUNT
+from gal_ppl.logic import BUILTIN_PREDICATES, COUNT
 
-__all__ = ["CLOSED_CLASS", "COUNT_CHANNEL", "NUMERALS", "PRIOR", "add_closed_class"]
+__all__ = ["CLOSED_CLASS", "COUNT_CHANNEL", "NUMERALS", "PRIOR", "SIZE", "add_closed_class",
+           "add_closed_class_classifiers", "closed_class_relations"]
 
 #: numeral words and their values ("one" is left out: "the red one" is no count)
 NUMERALS = {"two": 2, "three": 3, "four": 4, "five": 5, "both": 2}
@@ -77,6 +88,13 @@ _BETWEEN = ("(N\\N)/NP", "λg.λf.λx.f(x) ∧ ∃y.∃z.g(y) ∧ g(z) ∧ #0(y,
 _THE_OTHER = ("((N\\N)/(N/N))\\(N/N)",
               "λa:<<e,t>,<e,t>>.λb:<<e,t>,<e,t>>.λf:<e,t>.λx.(a(f,x) ∧ ∃y.#0(x,y) ∧ b(f,y)) ∨ "
               "(b(f,x) ∧ ∃y.#0(x,y) ∧ a(f,y))")
+#: "bigger than" as a relational phrase, "smaller than" its converse, "smallest" the converse
+#: superlative
+_RELATIONAL = ("(N\\N)/N", "λg.λf.λx.f(x) ∧ ∃y.#0(x,y) ∧ g(y)")
+_CONVERSE = ("(N\\N)/N", "λg.λf.λx.f(x) ∧ ∃y.#0(y,x) ∧ g(y)")
+_SUPERLATIVE_CONVERSE = ("N/N", "λf.λx.f(x) ∧ ¬∃y.f(y) ∧ #0(x,y)")
+#: the size relation the comparatives and superlatives of size read
+SIZE = "bigger"
 #: "one" before "A and the other B": passes the modifier on
 _ONE = ("(N\\N)/(N\\N)", "λh:<<e,t>,<e,t>>.h")
 #: "each (of)": distributive, which every description already is (each object satisfies it alone)
@@ -92,14 +110,18 @@ CLOSED_CLASS = tuple(
        (("on", "the", "left"), ("left_of",), _SIDE), (("on", "the", "right"), ("right_of",), _SIDE),
        (("between",), ("left_of",), _BETWEEN),
        (("and", "the", "other"), ("neq",), _THE_OTHER), (("one",), (), _ONE),
-       (("each",), (), _EACH), (("each", "of"), (), _EACH), (("each", "of"), (), _EACH_OF_PHRASE)])
+       (("each",), (), _EACH), (("each", "of"), (), _EACH), (("each", "of"), (), _EACH_OF_PHRASE),
+       (("bigger", "than"), (SIZE,), _RELATIONAL), (("larger", "than"), (SIZE,), _RELATIONAL),
+       (("smaller", "than"), (SIZE,), _CONVERSE),
+       (("biggest",), (SIZE,), _SUPERLATIVE), (("largest",), (SIZE,), _SUPERLATIVE),
+       (("smallest",), (SIZE,), _SUPERLATIVE_CONVERSE)])
 
 
 def add_closed_class(parser, prior: float = PRIOR) -> list[int]:
     """Add the built-in entries of :data:`CLOSED_CLASS` to ``parser`` (in place; entries it has
     already are left as they are). Declares the numeral constants (channel ``count``) and the
-    relations they use (``left_of``, ``right_of``, ``neq``, channel ``relation``). Returns the
-    lexeme feature indices."""
+    relations they use (``left_of``, ``right_of``, ``bigger``, ``neq``, channel ``relation``).
+    Returns the lexeme feature indices."""
     out = []
     for words, consts, (cat, lf) in CLOSED_CLASS:
         for c in consts:
@@ -132,3 +154,21 @@ def add_closed_class(parser, prior: float = PRIOR) -> list[int]:
                 parser.features.add(f"item\t{li}\t{tj}", prior - tw if tj == ti else -prior)
         out.append(parser.add_lexeme(words, consts))
     return out
+
+
+def closed_class_relations() -> tuple[str, ...]:
+    """The relations the built-in entries read that a classifier must give (``left_of``,
+    ``right_of``, ``bigger``; not the logic's own ``neq``), in entry order."""
+    return tuple(dict.fromkeys(c for _, consts, _ in CLOSED_CLASS for c in consts
+                               if not c.isdigit() and c not in BUILTIN_PREDICATES))
+
+
+def add_closed_class_classifiers(bank, channel: str = RELATION) -> list[str]:
+    """Give ``bank`` (a :class:`gal_ppl.perception.ClassifierBank`) a fresh relation classifier
+    on ``channel`` (weights zero) for every relation of :func:`closed_class_relations` it lacks
+    (``bigger`` after a supervised start that labelled only positions), so that the entries'
+    forms can be grounded and online EM can learn it from pointing. Returns the names added."""
+    added = [r for r in closed_class_relations() if r not in bank.channel_of]
+    for r in added:
+        bank.add(r, channel)
+    return added

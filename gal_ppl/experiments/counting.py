@@ -7,7 +7,9 @@ As :mod:`gal_ppl.experiments.relations` (supervised start on the training exampl
   "other"/"between" (:func:`gal_ppl.synth.counting.construction_of`) never joins the supervised
   start, however known its words; it is a pointing example (``G`` only) in training;
 - the parser gets the built-in closed-class entries (:func:`gal_ppl.ccg.closed_class.add_closed_class`)
-  after its supervised start;
+  after its supervised start, and the bank a fresh classifier for the size relation ``bigger``
+  they read (:func:`gal_ppl.ccg.closed_class.add_closed_class_classifiers`): no labelled pair
+  trains it, online EM learns it from the comparisons' pointing alone;
 - constructions named in ``untrained`` are left out of the EM passes (they are still tested):
   for "between", whose E-step goes to MC-SAT (the exact planner's cost for its two coupled
   existentials is beyond ``max_cost`` past 4 objects), at tens of seconds a statement.
@@ -16,7 +18,9 @@ Besides the benchmark's own test statements (``joint``), every test scene is des
 in the held-out wordings (:func:`gal_ppl.synth.counting.held_out_examples`, written apart from
 the generator's frames; ``held_out_per_scene`` of them per scene, seeded by ``seed`` and the
 scene's position, drawn on the scene's truth and featurised with the benchmark's examples so
-that their targets name the segments), scored separately (``held_out_phrasing``).
+that their targets name the segments), scored separately (``held_out_phrasing``); the size
+comparisons in theirs (:data:`gal_ppl.synth.counting.HELD_OUT_COMPARISON_FRAMES`, ``max(1,
+held_out_per_scene // 2)`` per scene, a stream of their own) beside them.
 
 With ``test_per_scene`` > 0, every test scene also gets up to that many more statements of each
 construction in the generator's own wording (:func:`gal_ppl.synth.counting.construction_examples`, the kinds
@@ -44,7 +48,7 @@ import numpy as np
 import torch
 
 from gal_ppl.bootstrap import bootstrap
-from gal_ppl.ccg.closed_class import add_closed_class
+from gal_ppl.ccg.closed_class import add_closed_class, add_closed_class_classifiers
 from gal_ppl.data.io import load_dataset
 from gal_ppl.evaluation import score_selections
 from gal_ppl.experiments.relations import DEFAULT_INITIAL, RelationsConfig, relation_split, scene_folds
@@ -53,7 +57,12 @@ from gal_ppl.inference.base import UnsupportedProblem
 from gal_ppl.joint import scene_features
 from gal_ppl.learning import OnlineEM
 from gal_ppl.perception import featurize_dataset
-from gal_ppl.synth.counting import construction_examples, construction_of, held_out_examples
+from gal_ppl.synth.counting import (
+    HELD_OUT_COMPARISON_FRAMES,
+    construction_examples,
+    construction_of,
+    held_out_examples,
+)
 
 __all__ = ["evaluate_by_construction", "run_counting", "summary_table"]
 
@@ -103,6 +112,10 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     drawn = [e for i, sid in enumerate(sorted(raw.scenes))
              for e in held_out_examples(np.random.default_rng([seed, i]), raw.scene(sid),
                                         held_out_per_scene, first_index=held_out_per_scene * i)]
+    k_size = max(1, held_out_per_scene // 2)
+    drawn += [e for i, sid in enumerate(sorted(raw.scenes)) if "bigger" in raw.scene(sid).relations
+              for e in held_out_examples(np.random.default_rng([seed, i, 2]), raw.scene(sid), k_size,
+                                         first_index=k_size * i, frames=HELD_OUT_COMPARISON_FRAMES, prefix="hc")]
     forms: dict = defaultdict(set)
     for e in raw.examples:
         forms[e.scene].add(e.logical_form)
@@ -131,6 +144,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     strategy = get_strategy(inference)
     model = bootstrap(data, list(DEFAULT_INITIAL), examples=init, beam=cfg.beam, seed=seed)
     add_closed_class(model.parser)
+    sized = add_closed_class_classifiers(model.bank)
     language_only = evaluate_by_construction(model, data, strategy, test)
     channels = {ch: 0 for ch in sorted(set(data.channels))}
     channels.update({ch: cfg.new_relations for ch in data.pair_channels()})
@@ -141,7 +155,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     return {"data": str(path), "init": len(init), "train": len(train), "test": len(test),
             "test_extra": len(test_extra), "test_per_scene": test_per_scene,
             "constructions_in_training": sum(construction_of(e.logical_form) not in plainish for e in train),
-            "untrained": sorted(set(untrained)), "left_out_of_training": len(skipped),
+            "untrained": sorted(set(untrained)), "fresh_relations": sized, "left_out_of_training": len(skipped),
             "joint": joint, "language_only": language_only, "held_out_phrasing": held,
             "held_out_sentences": [[e.sentence, e.logical_form, list(e.target)] for e in held_out],
             "passes": passes, "seed": seed, "seconds": time.perf_counter() - t0}
@@ -153,7 +167,8 @@ def summary_table(res: dict[str, Any]) -> str:
     scores on the held-out wordings."""
     lines = ["| construction | test examples | Joint F1 | Joint exact set | language-only F1 | "
              "language-only exact set | no reading | refused | empty |", "| --- | " + "--- | " * 8]
-    order = ["plain", "relational", "negated", "count", "coordination", "superlative", "other", "between", "all"]
+    order = ["plain", "relational", "negated", "count", "coordination", "superlative", "other", "between",
+             "comparison", "size_superlative", "all"]
     kinds = [k for k in order if k in res["joint"]] + sorted(set(res["joint"]) - set(order))
     for k in kinds:
         j, lang = res["joint"][k], res["language_only"].get(k, {})

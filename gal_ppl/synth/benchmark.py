@@ -196,9 +196,10 @@ def build_scene_geometry(scene_id: str, ss: np.random.SeedSequence, folder: Path
                  depth_path=paths["depth"], labels_path=paths["labels"], info=scene_info), objs
 
 
-def relational_scene(scene_id: str, ss: np.random.SeedSequence, folder: Path) -> Scene:
+def relational_scene(scene_id: str, ss: np.random.SeedSequence, folder: Path, sizes: bool = False) -> Scene:
     """:func:`build_scene` with the ground-truth relations of its geometry
-    (:func:`gal_ppl.synth.relations.geometric_relations`)."""
+    (:func:`gal_ppl.synth.relations.geometric_relations`); with ``sizes`` also ``bigger``
+    from the objects' true extents (:func:`gal_ppl.synth.relations.size_relations`)."""
     from gal_ppl.perception.segment import convex_hull_2d  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
     from gal_ppl.synth.relations import geometric_relations  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
 
@@ -206,6 +207,11 @@ def relational_scene(scene_id: str, ss: np.random.SeedSequence, folder: Path) ->
     hulls = [convex_hull_2d(o.mesh.vertices[:, :2]) for o in objs]
     centres = np.array([o.position[:2] for o in objs])
     true, unsure = geometric_relations(scene.object_ids, centres, hulls, scene.camera.pose)
+    if sizes:
+        from gal_ppl.synth.relations import size_relations  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
+
+        st, su = size_relations(scene.object_ids, [o.mesh.size for o in objs])
+        true, unsure = {**true, **st}, {**unsure, **su}
     return replace(scene, relations=true, relations_unsure=unsure)
 
 
@@ -223,6 +229,7 @@ def generate_dataset(folder: Path, scenes: int = DEFAULT_SCENES, seed: int = 0,
     children = root.spawn(int(scenes))
     out_scenes: dict[str, Scene] = {}
     examples: list[Example] = []
+    compared: list[Example] = []
     width = max(3, len(str(scenes - 1)))
     for i in tqdm(range(scenes), desc=f"generating {benchmark}", unit="scene", disable=not progress):
         sid = f"s{i:0{width}d}"
@@ -235,15 +242,20 @@ def generate_dataset(folder: Path, scenes: int = DEFAULT_SCENES, seed: int = 0,
         else:
             from gal_ppl.synth import counting, relational  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
 
-            scene = relational_scene(sid, ss_scene, folder / "scenes")
-            make = counting.make_examples if benchmark == "toys-counting" else relational.make_examples
+            counts = benchmark == "toys-counting"
+            scene = relational_scene(sid, ss_scene, folder / "scenes", sizes=counts)
+            make = counting.make_examples if counts else relational.make_examples
             examples += make(np.random.default_rng(ss_text), scene, examples_per_scene, len(examples))
+            if counts:   # size comparisons from a stream of their own: the other statements stay as they were
+                compared += counting.comparison_examples(np.random.default_rng(ss_text.spawn(1)[0]), scene,
+                                                         examples_per_scene, len(compared))
         out_scenes[sid] = scene
+    examples += compared
     attrs = dict(ATTRIBUTES)
     if benchmark in ("toys-relations", "toys-counting"):
-        from gal_ppl.synth import relational  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
+        from gal_ppl.synth import counting, relational  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
 
-        attrs = relational.attributes()
+        attrs = counting.attributes() if benchmark == "toys-counting" else relational.attributes()
     ds = Dataset(scenes=out_scenes, examples=examples, attributes=attrs, seed=int(seed), config=cfg,
                  name=benchmark)
     save_dataset(ds, folder)

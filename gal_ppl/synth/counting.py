@@ -19,6 +19,21 @@ between          "the ball between the cube and the     ``λx.A(x) ∧ ∃y.∃z
                  red one"                               ∧ left_of(x,z)``
 ===============  =====================================  ===================================================
 
+Size comparisons (:data:`COMPARISON_FRAMES`) over the scene's true sizes (``bigger`` of
+:func:`gal_ppl.synth.relations.size_relations`, the objects' box volumes, a ratio of 1.5 or
+less too close to call), drawn from a stream of their own (:func:`comparison_examples`) and
+added to each scene's examples (ids ``c0000``, ...), so the other statements are those of a
+dataset without them:
+
+================  =====================================  ===================================================
+construction      example                                logical form
+================  =====================================  ===================================================
+comparison        "the cube bigger than the red one",    ``λx.A(x) ∧ ∃y.bigger(x,y) ∧ B(y)``
+                  "the ball smaller than the arch"       ``λx.A(x) ∧ ∃y.bigger(y,x) ∧ B(y)``
+size_superlative  "the biggest cube", "the smallest      ``λx.A(x) ∧ ¬∃y.A(y) ∧ bigger(y,x)``,
+                  ball"                                  ``λx.A(x) ∧ ¬∃y.A(y) ∧ bigger(x,y)``
+================  =====================================  ===================================================
+
 These are the readings of the parser's built-in entries (:mod:`gal_ppl.ccg.closed_class`). A
 count is described only when it holds (exactly ``n`` objects fit), a superlative or a side only
 when two or more objects fit ``A``; every target ``G`` is the form evaluated on the scene's
@@ -35,17 +50,23 @@ from __future__ import annotations
 import numpy as np
 
 from gal_ppl.data.model import Example, Scene
-from gal_ppl.logic import Exists, Lam, Not, Or, canonical, is_count, is_neq, parse_lf
+from gal_ppl.logic import App, Const, Exists, Lam, Not, Or, canonical, is_count, is_neq, parse_lf
 from gal_ppl.synth import relational
+from gal_ppl.synth.relations import SIZE_RATIO, SIZE_RELATION
 
 __all__ = [
     "BENCHMARK",
+    "COMPARISONS",
+    "COMPARISON_FRAMES",
     "CONSTRUCTIONS",
     "FRAMES",
+    "HELD_OUT_COMPARISON_FRAMES",
     "HELD_OUT_FRAMES",
+    "P_COMPARISON",
     "P_CONSTRUCTION",
     "REPORTED",
     "attributes",
+    "comparison_examples",
     "config",
     "construction_examples",
     "construction_of",
@@ -70,6 +91,19 @@ FRAMES: dict[str, list[str]] = {
 }
 CONSTRUCTIONS = tuple(FRAMES)
 
+#: the probability, per example a scene gets, of one more statement comparing sizes (drawn
+#: from a stream of its own: :func:`comparison_examples`; kept when one fits the scene)
+P_COMPARISON = 0.08
+#: size comparisons: construction -> frames ({A}, {B} noun phrases)
+COMPARISON_FRAMES: dict[str, list[str]] = {
+    "comparison": ["the {A} bigger than the {B}", "the {A} larger than the {B}", "the {A} smaller than the {B}"],
+    "size_superlative": ["the biggest {A}", "the largest {A}", "the smallest {A}"],
+}
+COMPARISONS = tuple(COMPARISON_FRAMES)
+#: the size words, and whether each reads ``bigger`` the other way round
+_SIZE_WORDS = {"bigger": False, "larger": False, "smaller": True, "biggest": False, "largest": False,
+               "smallest": True}
+
 #: other wordings of the same constructions, written separately from FRAMES (never generated):
 #: (sentence pattern, construction); for the parser's held-out tests
 HELD_OUT_FRAMES = (
@@ -81,21 +115,35 @@ HELD_OUT_FRAMES = (
     ("a {A} other than a {B}", "other"),
     ("the {A} that is between the {B} and the {C}", "between"),
 )
+#: held-out wordings of the size comparisons, written apart from COMPARISON_FRAMES (a tuple of
+#: its own, so that the draws of HELD_OUT_FRAMES stay those of a benchmark without sizes)
+HELD_OUT_COMPARISON_FRAMES = (
+    ("the {A} that is bigger than the {B}", "comparison"),
+    ("a {A} smaller than a {B}", "comparison"),
+    ("the {A} that is larger than a {B}", "comparison"),
+    ("the {A} that is smallest", "size_superlative"),
+    ("the largest of the {A}", "size_superlative"),
+)
 
 
 def config() -> dict:
     return {"benchmark": BENCHMARK, "p_construction": P_CONSTRUCTION,
-            "frames": {k: len(v) for k, v in FRAMES.items()}, "relational": relational.config()}
+            "frames": {k: len(v) for k, v in FRAMES.items()}, "relational": relational.config(),
+            "comparison": {"p_comparison": P_COMPARISON, "size_ratio": SIZE_RATIO,
+                           "frames": {k: len(v) for k, v in COMPARISON_FRAMES.items()}}}
 
 
 def attributes() -> dict[str, str]:
-    return relational.attributes()
+    """Those of ``toys-relations`` and the size relation ``bigger`` (channel ``relation``)."""
+    rel = relational.attributes()
+    return {**rel, SIZE_RELATION: rel["left_of"]}
 
 
 def construction_of(lf) -> str:
     """The construction of a logical form: ``count``, ``coordination``, ``other``, ``between``,
-    ``superlative`` (a ``¬∃y.A(y) ∧ r(y,x)``, also the sides), ``relational``, ``negated`` or
-    ``plain``."""
+    ``size_superlative`` and ``comparison`` (the forms that read ``bigger``, with and without a
+    ``¬∃y``), ``superlative`` (a ``¬∃y.A(y) ∧ r(y,x)``, also the sides), ``relational``,
+    ``negated`` or ``plain``."""
     z = canonical(parse_lf(lf) if isinstance(lf, str) else lf)
     nodes = list(z.walk())
     if any(is_count(n) for n in nodes):
@@ -107,6 +155,9 @@ def construction_of(lf) -> str:
     body = z.body if isinstance(z, Lam) else z
     if isinstance(body, Or):
         return "coordination"
+    if any(isinstance(n, App) and isinstance(n.fn, Const) and n.fn.name == SIZE_RELATION for n in nodes):
+        return "size_superlative" if any(isinstance(n, Not) and isinstance(n.arg, Exists) for n in nodes) \
+            else "comparison"
     if any(isinstance(n, Not) and isinstance(n.arg, Exists) for n in nodes):
         return "superlative"
     if any(isinstance(n, Exists) for n in nodes):
@@ -133,9 +184,52 @@ def _named(*descs) -> tuple:
     return tuple(v for d in descs for v in d if v)
 
 
+def _comparison(rng, scene: Scene, kind: str, frame: str) -> tuple | None:
+    """``(sentence, lf, G, words, named)`` of a size comparison (``kind`` of
+    :data:`COMPARISONS`) in ``frame``, or None when none fits the scene: a comparative only when
+    the size matters (some object fits ``A`` but not the whole), a superlative only when two or
+    more objects fit ``A``, either only when no pair too close to call decides it."""
+    word = next(w for w in frame.split() if w in _SIZE_WORDS)
+    a = relational._draw_desc(rng, scene, allow_generic=False)
+    fits = _fits(scene, a)
+    if kind == "comparison":
+        b = relational._draw_desc(rng, scene)
+        if b == a:              # "the cube bigger than the cube": people say "the bigger cube"
+            return None
+        atom = f"{SIZE_RELATION}(y,x)" if _SIZE_WORDS[word] else f"{SIZE_RELATION}(x,y)"
+        lf = "λx." + " ∧ ".join(relational._conjuncts(a, "x") + [
+            "∃y." + " ∧ ".join([atom] + relational._conjuncts(b, "y"))])
+        g = relational.target_of(lf, scene)
+        if not g or fits <= g:
+            return None
+        ta, words = _np(a, len(g) > 1 and frame.startswith("the "))
+        tb, wb = _np(b, False)
+        words.update(wb)
+        words[f"{word} than"] = SIZE_RELATION
+        named = _named(a) + (SIZE_RELATION,) + _named(b)
+        sentence = frame.format(A=ta, B=tb)
+    else:
+        if len(fits) < 2:
+            return None
+        atom = f"{SIZE_RELATION}(x,y)" if _SIZE_WORDS[word] else f"{SIZE_RELATION}(y,x)"
+        lf = f"λx.{_cj(a, 'x')} ∧ ¬∃y.{_cj(a, 'y')} ∧ {atom}"
+        g = relational.target_of(lf, scene)
+        if not g:
+            return None
+        ta, words = _np(a, "of the" in frame)
+        words[word] = SIZE_RELATION
+        named = _named(a) + (SIZE_RELATION,)
+        sentence = frame.format(A=ta)
+    return " ".join(relational._fill(sentence, False, {}).split()), lf, g, words, named
+
+
 def _construction(rng, scene: Scene, kind: str, frame: str | None = None) -> tuple | None:
     """``(sentence, lf, G, words, named)`` of a description of construction ``kind`` in
-    ``frame`` (default: one of :data:`FRAMES` drawn), or None when none fits the scene."""
+    ``frame`` (default: one of :data:`FRAMES` or :data:`COMPARISON_FRAMES` drawn), or None
+    when none fits the scene."""
+    if kind in COMPARISON_FRAMES:
+        frames = COMPARISON_FRAMES[kind]
+        return _comparison(rng, scene, kind, frame or frames[int(rng.integers(len(frames)))])
     if frame is None:
         frame = FRAMES[kind][int(rng.integers(len(FRAMES[kind])))]
     a = relational._draw_desc(rng, scene, allow_generic=False)
@@ -219,6 +313,23 @@ def make_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: i
     return _draw_examples(scene, k, "e{:04d}", first_index, max(1, max_tries // max(k, 1)), pick)
 
 
+def comparison_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: int,
+                        max_tries: int = 60) -> list[Example]:
+    """The size comparisons a scene with ``k`` examples gets besides them: ``n ~ Binomial(k,
+    P_COMPARISON)`` draws, each of a kind of :data:`COMPARISONS` drawn evenly, retried until
+    one fits (else skipped), forms distinct; ids ``c0000``, ... from ``first_index``. The
+    scene needs the truth of ``bigger`` (:func:`gal_ppl.synth.relations.size_relations`)."""
+    if SIZE_RELATION not in scene.relations:
+        raise ValueError(f"scene {scene.id!r} has no {SIZE_RELATION!r} truth to compare sizes by")
+    n = int(rng.binomial(k, P_COMPARISON))
+
+    def pick():
+        kind = COMPARISONS[int(rng.integers(len(COMPARISONS)))]
+        return lambda: _construction(rng, scene, kind)
+
+    return _draw_examples(scene, n, "c{:04d}", first_index, max_tries, pick) if n else []
+
+
 def _draw_examples(scene: Scene, k: int, id_format: str, first_index: int, tries: int, pick) -> list[Example]:
     """Up to ``k`` examples with distinct forms: each calls ``pick()`` for a drawing function
     (a kind or frame) and retries that function up to ``tries`` times until it gives a new
@@ -244,14 +355,16 @@ def _draw_examples(scene: Scene, k: int, id_format: str, first_index: int, tries
 
 #: the constructions :func:`construction_of` reports, each with the generator's kinds it covers
 REPORTED = {"count": ("count",), "coordination": ("coordination",), "superlative": ("superlative", "side"),
-            "other": ("other",), "between": ("between",)}
+            "other": ("other",), "between": ("between",), "comparison": ("comparison",),
+            "size_superlative": ("size_superlative",)}
 
 
 def construction_examples(rng: np.random.Generator, scene: Scene, per_kind: int, first_index: int = 0,
                           exclude: frozenset[str] = frozenset(), max_tries: int = 200) -> list[Example]:
     """Up to ``per_kind`` distinct examples about ``scene`` of each construction that
     :func:`construction_of` reports (:data:`REPORTED`; a superlative or a side drawn evenly), in
-    the generator's own wording (:data:`FRAMES`), forms in ``exclude`` skipped; ids ``t0000``,
+    the generator's own wording (:data:`FRAMES`, :data:`COMPARISON_FRAMES`; the comparisons only
+    in a scene with the truth of ``bigger``), forms in ``exclude`` skipped; ids ``t0000``,
     ... For more test statements per construction on the test scenes than the benchmark's
     realistic share gives (``gal experiment counting --test-per-scene``), without changing the
     benchmark or its training statements. Each draw is retried up to ``max_tries`` times (a
@@ -260,6 +373,8 @@ def construction_examples(rng: np.random.Generator, scene: Scene, per_kind: int,
     out: list[Example] = []
     seen = set(exclude)
     for kinds in REPORTED.values():
+        if kinds[0] in COMPARISONS and SIZE_RELATION not in scene.relations:   # a scene without sizes
+            continue
         def draw(kinds=kinds):
             made = _construction(rng, scene, kinds[int(rng.integers(len(kinds)))])
             return None if made is None or made[1] in seen else made
@@ -270,15 +385,16 @@ def construction_examples(rng: np.random.Generator, scene: Scene, per_kind: int,
 
 
 def held_out_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: int = 0,
-                      max_tries: int = 60) -> list[Example]:
-    """Up to ``k`` distinct construction examples about ``scene`` worded by
-    :data:`HELD_OUT_FRAMES` (never by :data:`FRAMES`): each draws a held-out frame uniformly,
+                      max_tries: int = 60, frames: tuple = HELD_OUT_FRAMES, prefix: str = "h") -> list[Example]:
+    """Up to ``k`` distinct construction examples about ``scene`` worded by ``frames``
+    (:data:`HELD_OUT_FRAMES`, or :data:`HELD_OUT_COMPARISON_FRAMES` for sizes; never by
+    :data:`FRAMES`): each draws a held-out frame uniformly,
     then retries a description in it as :func:`make_examples` does (a frame that fits the
-    scene nowhere gives way to another); ids ``h0000``, ... The logical
+    scene nowhere gives way to another); ids ``h0000``, ... (``prefix``). The logical
     forms and targets are those of the same construction in the generator's wording, so a
     parser that reads the new wording as the old one selects the same set."""
     def pick():
-        frame, kind = HELD_OUT_FRAMES[int(rng.integers(len(HELD_OUT_FRAMES)))]
+        frame, kind = frames[int(rng.integers(len(frames)))]
         return lambda: _construction(rng, scene, kind, frame)
 
-    return _draw_examples(scene, k, "h{:04d}", first_index, max(1, max_tries // max(k, 1)), pick)
+    return _draw_examples(scene, k, prefix + "{:04d}", first_index, max(1, max_tries // max(k, 1)), pick)

@@ -124,7 +124,7 @@ def _truth(scene: Scene, unsure_value: bool) -> dict:
     for o in scene.objects:
         for a in ATTRIBUTES:
             t[(a, o.id)] = o.has(a)
-    for r in RELATIONS:
+    for r in RELATIONS + tuple(r for r in scene.relations if r not in RELATIONS):   # toys-counting's bigger
         true = scene.relations.get(r, frozenset())
         shaky = scene.relations_unsure.get(r, frozenset())
         for a in ids:

@@ -22,6 +22,12 @@ where ``gap`` is the distance between the two footprints (convex hulls of the me
 vertices on the table). Pairs too close to call are left out of the truth
 (``Scene.relations_unsure``) and no sentence depends on them. ``left_of`` is projective: an
 object well behind and a little to the left is left of the other.
+
+Size (``toys-counting`` only, :func:`size_relations`): ``bigger(a, b)`` compares the objects'
+true extents, the volumes ``V`` of their axis-aligned boxes in their own frames
+(``SceneObject.info["size"]``, what a footprint area times a top height measures): true when
+``V_a > SIZE_RATIO · V_b``, false when ``V_a < V_b / SIZE_RATIO``, too close to call between.
+``toys-relations`` scenes have no size relation, so their files stay as they were.
 """
 
 from __future__ import annotations
@@ -33,7 +39,13 @@ import numpy as np
 
 from gal_ppl.perception.relations import RELATIONS
 
-__all__ = ["RelationConfig", "camera_table_axes", "footprint_gap", "geometric_relations"]
+__all__ = ["SIZE_RATIO", "SIZE_RELATION", "RelationConfig", "camera_table_axes", "footprint_gap",
+           "geometric_relations", "size_relations"]
+
+#: the learned size relation of ``toys-counting`` (and of the parser's "bigger than", "smallest")
+SIZE_RELATION = "bigger"
+#: volume ratio at or below which ``bigger`` is too close to call (either way)
+SIZE_RATIO = 1.5
 
 
 @dataclass(frozen=True)
@@ -102,3 +114,25 @@ def geometric_relations(ids: Sequence[str], centres: np.ndarray, hulls: Sequence
             elif gap <= cfg.far:
                 unsure["near"].add(pair)
     return ({r: frozenset(p) for r, p in true.items()}, {r: frozenset(p) for r, p in unsure.items()})
+
+
+def size_relations(ids: Sequence[str], sizes, ratio: float = SIZE_RATIO
+                   ) -> tuple[dict[str, frozenset], dict[str, frozenset]]:
+    """``(true, unsure)`` of :data:`SIZE_RELATION` over the ordered pairs of ``ids`` from their
+    extents ``sizes`` (``(|O|, 3)``, metres; see the module docstring)."""
+    ext = np.asarray(sizes, dtype=np.float64)
+    if ext.shape != (len(ids), 3) or not np.isfinite(ext).all() or (ext <= 0).any():
+        raise ValueError(f"sizes must be {len(ids)} positive finite (x, y, z) extents, got shape {ext.shape}")
+    if not ratio >= 1.0:
+        raise ValueError(f"the size ratio must be at least 1, got {ratio}")
+    vol = ext.prod(axis=1)
+    true, unsure = set(), set()
+    for i, a in enumerate(ids):
+        for j, b in enumerate(ids):
+            if i == j:
+                continue
+            if vol[i] > ratio * vol[j]:
+                true.add((a, b))
+            elif vol[i] * ratio >= vol[j]:
+                unsure.add((a, b))
+    return {SIZE_RELATION: frozenset(true)}, {SIZE_RELATION: frozenset(unsure)}

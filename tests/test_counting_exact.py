@@ -2,7 +2,8 @@
 
 Cardinality (``count``: the DP over objects of gal_ppl/grounding/cardinality.py), inequality
 (``neq``: "the other" and "one … the other", through the conditioning plan), superlatives and sides without a landmark
-(``¬∃y.φ(y) ∧ left_of(y,x)``) and "between" (two pair relations), on scenes of 3-6 objects:
+(``¬∃y.φ(y) ∧ left_of(y,x)``), "between" (two pair relations) and size comparisons over
+the learned ``bigger`` (comparatives, their converse, superlatives), on scenes of 3-6 objects:
 ``log P(G)``, ``P(z | G)``, ``P(w | G)``, ``P(r | G)``, the probability of every selection, the
 marginals and the argmax, each to 1e-9 of a sum over every world with the logic's own
 evaluator, for the generated ``G``, the empty set and other sets.
@@ -60,9 +61,18 @@ SUPERLATIVE = ["λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ left_of(y,x)",   
 BETWEEN = ["λx.∃y.∃z.left_of(y,x) ∧ left_of(x,z) ∧ color(y,red) ∧ shape(z,cube)",
            "λx.∃y.left_of(x,y) ∧ color(y,red)"]
 
+#: size (the learned relation ``bigger``): "the cube bigger than the red one", "... smaller than
+#: ...", "the biggest cube", "the smallest cube"; then bigger beside left_of in one problem
+SIZE = ["λx.shape(x,cube) ∧ ∃y.bigger(x,y) ∧ color(y,red)",
+        "λx.shape(x,cube) ∧ ∃y.bigger(y,x) ∧ color(y,red)",
+        "λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ bigger(y,x)",
+        "λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ bigger(x,y)"]
+SIZE_AND_SIDE = ["λx.¬∃y.bigger(y,x)", "λx.¬∃y.left_of(y,x)", "λx.∃y.bigger(x,y) ∧ left_of(x,y)"]
+
 CASES = [(COUNT_UNARY, 5, 0), (COUNT_UNARY[1:2], 6, 1), (BOTH, 4, 2), (BOTH, 5, 3), (OTHER, 4, 4),
          (OTHER, 3, 5), (RELATIONAL_COUNT, 3, 6), (SUPERLATIVE, 3, 7), (SUPERLATIVE, 3, 8), (BETWEEN, 3, 9),
-         (ONE_OTHER, 3, 10), (ONE_OTHER, 4, 11)]
+         (ONE_OTHER, 3, 10), (ONE_OTHER, 4, 11), (SIZE, 3, 12), (SIZE, 3, 13),
+         (SIZE_AND_SIDE, 3, 15)]
 
 
 def _problem(forms, m, seed):
@@ -171,7 +181,7 @@ def test_exact_matches_every_world(forms, m, seed):
         post = st.posterior(p)
         assert abs(float(post.log_likelihood) - ll) < TOL
         assert np.abs(post.z.numpy() - pz).max() < TOL
-        assert np.abs(post.w.numpy() - pw).max() < TOL
+        assert np.abs(post.w.numpy() - pw).max(initial=0.0) < TOL     # (no classifier: no w)
         if p.relations:
             off = ~np.eye(m, dtype=bool)[:, :, None]
             assert np.abs(np.where(off, post.r.numpy() - pr, 0.0)).max() < TOL
@@ -307,3 +317,15 @@ def test_a_count_on_sure_objects_keeps_every_tiny_probability(logits):
             assert abs(ll - v) < 1e-9
     best = max(range(len(lj)), key=lambda s: lj[s])
     assert abs(st.predict(p).log_prob - (lj[best] - log_pc)) < 1e-9
+
+
+@pytest.mark.parametrize("form", SIZE)
+def test_mcsat_estimates_the_size_forms(form):
+    """MC-SAT on the size forms (a relation like any other to it): ``log P(G)`` within four of
+    its standard errors of every world's sum."""
+    p = _problem([form], 3, 4)
+    if not bool(p.target.any()):
+        p = p.with_target(torch.arange(3) == 0)
+    ll = brute_force(p)[0]
+    post = get_strategy("mcsat:num_samples=300,likelihood_samples=3000,seed=0").posterior(p)
+    assert abs(float(post.log_likelihood) - ll) <= 4 * post.diagnostics["log_likelihood_se"] + 1e-6

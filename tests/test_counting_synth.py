@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import collections
 import hashlib
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -16,6 +17,11 @@ from gal_ppl.data.io import load_dataset
 from gal_ppl.logic import canonical, parse_lf
 from gal_ppl.synth import counting, relational
 from gal_ppl.synth.benchmark import BENCHMARKS, generate_benchmark, generator_config
+from gal_ppl.synth.relations import SIZE_RATIO, size_relations
+
+#: a 3-scene, seed-5, 6-per-scene ``toys-relations`` benchmark on main before the size
+#: comparisons of toys-counting were added (commit da49ae3), every file's path and bytes
+FROZEN_RELATIONS3_SEED5 = "fade4ccd9032026a3bbb740d06536de8c79f8f7fc4e45362d9b00435bdc49c8d"
 
 
 @pytest.fixture(scope="module")
@@ -43,6 +49,18 @@ def _by_hand(e, scene) -> set[str] | None:
         count = next(a for a in body.args if hasattr(a, "fn") and getattr(a.fn, "name", "") == "count")
         fit = _fits(scene, piece)
         return fit if len(fit) == int(count.args[1].name) else set()
+    if kind in ("comparison", "size_superlative"):    # from the objects' extents, not the stored truth
+        vol = {o.id: float(np.prod(o.info["size"])) for o in scene.objects}
+        own = dict(re.findall(r"(color|shape)\(x,(\w+)\)", e.logical_form))
+        a = {o.id for o in scene.objects if all(o.attributes[k] == v for k, v in own.items())}
+        small = "small" in e.sentence
+        if kind == "comparison":
+            other = dict(re.findall(r"(color|shape)\(y,(\w+)\)", e.logical_form))
+            b = {o.id for o in scene.objects if all(o.attributes[k] == v for k, v in other.items())}
+            return {x for x in a if any((vol[y] > SIZE_RATIO * vol[x]) if small else (vol[x] > SIZE_RATIO * vol[y])
+                                        for y in b if y != x)}
+        return {x for x in a if not any((vol[x] > SIZE_RATIO * vol[y]) if small else (vol[y] > SIZE_RATIO * vol[x])
+                                        for y in a if y != x)}
     if kind == "superlative":
         rel = "left_of" if "left" in e.logical_form else "right_of"
         a = next(x for x in body.args if x.__class__.__name__ != "Not")
@@ -85,8 +103,13 @@ def test_frames_read_as_the_parser_reads_them():
         for f in frames:
             text = f.replace("{N}", "two")
             assert any(w in text.split() or w in text for w in words), (kind, f)
+    for kind, frames in counting.COMPARISON_FRAMES.items():
+        for f in frames:
+            assert any(w in f.split() or w in f for w in words), (kind, f)
     assert {k for _, k in counting.HELD_OUT_FRAMES} == set(counting.CONSTRUCTIONS)
-    assert not {f for f, _ in counting.HELD_OUT_FRAMES} & {f for fs in counting.FRAMES.values() for f in fs}
+    assert {k for _, k in counting.HELD_OUT_COMPARISON_FRAMES} == set(counting.COMPARISONS)
+    generated = {f for fs in [*counting.FRAMES.values(), *counting.COMPARISON_FRAMES.values()] for f in fs}
+    assert not {f for f, _ in counting.HELD_OUT_FRAMES + counting.HELD_OUT_COMPARISON_FRAMES} & generated
 
 
 def test_share_of_constructions_is_about_a_fifth(bench):
@@ -120,6 +143,8 @@ def test_cli_generates_it(tmp_path):
     ("λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ left_of(y,x)", "superlative"),
     ("λx.shape(x,cube) ∧ ∃y.neq(x,y) ∧ color(y,red)", "other"),
     ("λx.∃y.∃z.color(y,red) ∧ color(z,red) ∧ left_of(y,x) ∧ left_of(x,z)", "between"),
+    ("λx.shape(x,cube) ∧ ∃y.bigger(y,x) ∧ color(y,red)", "comparison"),
+    ("λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ bigger(x,y)", "size_superlative"),
 ])
 def test_construction_of(form, kind):
     assert counting.construction_of(form) == kind
@@ -183,9 +208,57 @@ def test_construction_examples_take_the_kinds_in_turn_with_true_targets(bench):
         assert len({e.logical_form for e in got}) == len(got) and not {e.logical_form for e in got} & have
         made += got
     kinds = collections.Counter(counting.construction_of(e.logical_form) for e in made)
-    assert set(kinds) == set(counting.CONSTRUCTIONS) - {"side"}, kinds
+    assert set(kinds) == set(counting.CONSTRUCTIONS) - {"side"} | set(counting.COMPARISONS), kinds
     assert min(kinds.values()) >= 3 and max(kinds.values()) <= 3 * len(ds.scenes), kinds
     assert len({(e.scene, e.id) for e in made}) == len(made)
     for e in made:
         assert e.id.startswith("t")
         assert set(e.target) == set(relational.target_of(e.logical_form, ds.scene(e.scene))) != set()
+
+
+def test_size_truth_has_a_margin_of_doubt():
+    """``bigger`` from box volumes: 8 and 1 (true one way), 1 and 1.2 (too close to call both
+    ways), 1.2 and 8 (true the other way)."""
+    true, unsure = size_relations(["a", "b", "c"], [[2, 2, 2], [1, 1, 1], [1.2, 1, 1]])
+    assert true["bigger"] == {("a", "b"), ("a", "c")}
+    assert unsure["bigger"] == {("b", "c"), ("c", "b")}
+    with pytest.raises(ValueError, match="positive"):
+        size_relations(["a"], [[0, 1, 1]])
+
+
+def test_comparisons_come_from_their_own_stream(bench, tmp_path, monkeypatch):
+    """The size comparisons (ids c...) read ``bigger``; without them the other statements
+    are the same, byte for byte (a stream of their own), and every scene holds size truth."""
+    ds = load_dataset(bench)
+    cmp = [e for e in ds.examples if e.id.startswith("c")]
+    assert all(counting.construction_of(e.logical_form) in counting.COMPARISONS for e in cmp)
+    assert all(counting.construction_of(e.logical_form) not in counting.COMPARISONS
+               for e in ds.examples if not e.id.startswith("c"))
+    assert ds.attributes["bigger"] == "relation" and all("bigger" in sc.relations for sc in ds.scenes.values())
+    monkeypatch.setattr(counting, "comparison_examples", lambda *a, **k: [])
+    bare = generate_benchmark(tmp_path / "bare", scenes=3, seed=1, progress=False, examples_per_scene=10,
+                              benchmark="toys-counting")
+    lines = [ln for ln in (bench / "examples.jsonl").read_text().splitlines() if '"id": "c' not in ln]
+    assert lines == (bare / "examples.jsonl").read_text().splitlines()
+
+
+def test_comparisons_have_the_targets_the_sizes_give(bench):
+    """Comparison statements drawn on the benchmark's scenes (more than its share, several
+    seeds): every target is the scene's truth and the hand reading of the objects' sizes."""
+    ds = load_dataset(bench)
+    made = [e for i, (sid, sc) in enumerate(sorted(ds.scenes.items())) for seed in range(4)
+            for e in counting.construction_examples(np.random.default_rng([seed, i]), sc, 3)
+            if counting.construction_of(e.logical_form) in counting.COMPARISONS]
+    kinds = collections.Counter(counting.construction_of(e.logical_form) for e in made)
+    assert kinds["comparison"] >= 3 and kinds["size_superlative"] >= 3, kinds
+    for e in made:
+        assert set(e.target) == _by_hand(e, ds.scene(e.scene)) != set(), (e.sentence, e.target)
+
+
+def test_toys_relations_is_byte_identical_to_the_frozen_digest(tmp_path):
+    from test_kinect_toys_frozen import _tree_digest
+
+    root = generate_benchmark(tmp_path / "rel", scenes=3, seed=5, progress=False, examples_per_scene=6,
+                              benchmark="toys-relations")
+    assert _tree_digest(root) == FROZEN_RELATIONS3_SEED5
+    assert not any("bigger" in sc.relations for sc in load_dataset(root).scenes.values())

@@ -30,7 +30,7 @@ def test_experiment_counting_on_a_tiny_set(tmp_path, capsys):
     assert res["untrained"] == ["between"] and res["passes"] == 1
     assert res["test"] == res["joint"]["all"]["examples"] > 0
     # --test-per-scene: up to one more of each construction per test scene, tested, never trained on
-    assert 0 < res["test_extra"] <= 2 * 5 and res["test_per_scene"] == 1
+    assert 0 < res["test_extra"] <= 2 * 7 and res["test_per_scene"] == 1
     assert (res["train"] + res["init"] + res["left_out_of_training"] + res["test"] - res["test_extra"]
             == len(load_dataset(data).examples))
     held = res["held_out_phrasing"]

@@ -63,6 +63,8 @@ the lexicon also reads an unknown plural as its singular ("arches" as "arch",
 
 from __future__ import annotations
 
+import numpy as np
+
 from gal_ppl.ccg.lexicon import RELATION, make_template, relation_templates
 from gal_ppl.logic import BUILTIN_PREDICATES, COUNT
 
@@ -163,12 +165,19 @@ def closed_class_relations() -> tuple[str, ...]:
                                if not c.isdigit() and c not in BUILTIN_PREDICATES))
 
 
-def add_closed_class_classifiers(bank, channel: str = RELATION) -> list[str]:
+def add_closed_class_classifiers(bank, channels: dict[str, tuple[str, int]] | None = None) -> list[str]:
     """Give ``bank`` (a :class:`gal_ppl.perception.ClassifierBank`) a fresh relation classifier
-    on ``channel`` (weights zero) for every relation of :func:`closed_class_relations` it lacks
-    (``bigger`` after a supervised start that labelled only positions), so that the entries'
-    forms can be grounded and online EM can learn it from pointing. Returns the names added."""
+    (weights zero) for every relation of :func:`closed_class_relations` it lacks (``bigger``
+    after a supervised start that labelled only positions), so that the entries' forms can be
+    grounded and online EM can learn it from pointing. ``channels``: relation -> ``(pair
+    channel, its feature dimension)`` for those not on ``relation`` (``{"bigger": ("size",
+    3)}`` where the data has the size block); the dimension fixes the new weights' length.
+    Returns the names added."""
+    channels = channels or {}
     added = [r for r in closed_class_relations() if r not in bank.channel_of]
     for r in added:
-        bank.add(r, channel)
+        ch, d = channels.get(r, (RELATION, None))
+        bank.add(r, ch)
+        if d is not None and ch not in bank.dims_:     # materialise it: one call fixes the dimension
+            bank.relation_logits(np.zeros((1, 1, int(d))), [r], channel=ch)
     return added

@@ -57,12 +57,14 @@ from gal_ppl.inference.base import UnsupportedProblem
 from gal_ppl.joint import scene_features
 from gal_ppl.learning import OnlineEM
 from gal_ppl.perception import featurize_dataset
+from gal_ppl.perception.relations import SIZE_CHANNEL, SIZE_PAIR_FEATURES
 from gal_ppl.synth.counting import (
     HELD_OUT_COMPARISON_FRAMES,
     construction_examples,
     construction_of,
     held_out_examples,
 )
+from gal_ppl.synth.relations import SIZE_RELATION
 
 __all__ = ["evaluate_by_construction", "run_counting", "summary_table"]
 
@@ -113,7 +115,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
              for e in held_out_examples(np.random.default_rng([seed, i]), raw.scene(sid),
                                         held_out_per_scene, first_index=held_out_per_scene * i)]
     k_size = max(1, held_out_per_scene // 2)
-    drawn += [e for i, sid in enumerate(sorted(raw.scenes)) if "bigger" in raw.scene(sid).relations
+    drawn += [e for i, sid in enumerate(sorted(raw.scenes)) if SIZE_RELATION in raw.scene(sid).relations
               for e in held_out_examples(np.random.default_rng([seed, i, 2]), raw.scene(sid), k_size,
                                          first_index=k_size * i, frames=HELD_OUT_COMPARISON_FRAMES, prefix="hc")]
     forms: dict = defaultdict(set)
@@ -144,10 +146,12 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     strategy = get_strategy(inference)
     model = bootstrap(data, list(DEFAULT_INITIAL), examples=init, beam=cfg.beam, seed=seed)
     add_closed_class(model.parser)
-    sized = add_closed_class_classifiers(model.bank)
+    size_block = {SIZE_RELATION: (SIZE_CHANNEL, len(SIZE_PAIR_FEATURES))} if SIZE_CHANNEL in data.channels else {}
+    sized = add_closed_class_classifiers(model.bank, size_block)
     language_only = evaluate_by_construction(model, data, strategy, test)
     channels = {ch: 0 for ch in sorted(set(data.channels))}
-    channels.update({ch: cfg.new_relations for ch in data.pair_channels()})
+    # new relations on the relation channel only (the size block is bigger's alone)
+    channels.update({ch: cfg.new_relations for ch in data.pair_channels() if ch != SIZE_CHANNEL})
     OnlineEM(inference=strategy, passes=passes, seed=seed, new_classifiers=channels,
              progress=progress).fit(model, data, list(train) + list(init))
     joint = evaluate_by_construction(model, data, strategy, test)

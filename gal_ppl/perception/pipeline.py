@@ -30,7 +30,8 @@ parameters that differ from its defaults (:func:`dataset_extractor`; ``kinect-ha
 
 Every featurised scene also carries the *pair features* of every ordered pair of its segments
 (``scene.pair_features["relation"]``, ``(|O|, |O|, D)``, see
-:mod:`gal_ppl.perception.relations`), cached with the object features, and its ground-truth
+:mod:`gal_ppl.perception.relations`; also ``"size"`` when the dataset declares that channel),
+cached with the object features, and its ground-truth
 relations (``scene.relations``) rewritten in terms of segments: ``r(s_a, s_b)`` is true
 (unsure) when it is for the ground-truth objects that ``s_a`` and ``s_b`` match.
 """
@@ -58,7 +59,7 @@ from gal_ppl.errors import DataError, GalError
 from gal_ppl.perception.cloud_io import Cloud, cloud_from_frame, read_cloud
 from gal_ppl.perception.features import FeatureExtractor, SegmentData, get_extractor
 from gal_ppl.perception.matching import majority_label
-from gal_ppl.perception.relations import PAIR_FEATURES, RELATION_CHANNEL, pair_features_from_points
+from gal_ppl.perception.relations import PAIR_FEATURES, SIZE_CHANNEL, SIZE_PAIR_FEATURES, pair_blocks_from_points
 from gal_ppl.perception.segment import Segment, SegmentParams, segment_cloud
 
 #: The default extractor (see docs/perception.md for the measurements behind the choice).
@@ -179,11 +180,12 @@ def _load_cloud(scene: Scene) -> tuple[Cloud, np.ndarray | None]:
 
 
 def featurize_scene(scene: Scene, extractor: str | FeatureExtractor = DEFAULT_EXTRACTOR,
-                    params: SegmentParams | None = None, keep_rgb: bool = True) -> Scene:
+                    params: SegmentParams | None = None, keep_rgb: bool = True, sizes: bool = False) -> Scene:
     """The scene with its objects replaced by featurised segments (see the module docstring).
 
     A scene without frame or cloud whose objects carry features is returned unchanged. With
-    ``keep_rgb`` the RGB image is kept in ``info["_rgb"]`` for drawing (never saved).
+    ``keep_rgb`` the RGB image is kept in ``info["_rgb"]`` for drawing (never saved); with
+    ``sizes`` the pair features have the ``size`` block too.
     """
     if not scene.has_frame and scene.cloud_path is None:
         if scene.objects and all(o.features for o in scene.objects):
@@ -218,7 +220,7 @@ def featurize_scene(scene: Scene, extractor: str | FeatureExtractor = DEFAULT_EX
     if keep_rgb and cloud.organized and cloud.colors is not None:
         info["_rgb"] = cloud.colors
     flat = cloud.flat_points()
-    pairs = {RELATION_CHANNEL: pair_features_from_points([flat[s.indices] for s in seg.segments], seg.plane)}
+    pairs = pair_blocks_from_points([flat[s.indices] for s in seg.segments], seg.plane, sizes=sizes)
     return _remap_relations(replace(scene, objects=objects, info=info, pair_features=pairs), scene)
 
 
@@ -356,6 +358,9 @@ def featurize_dataset(ds: Dataset, extractor: str | FeatureExtractor = DEFAULT_E
         params = SegmentParams.from_config(ds.config, None if meta is None else str(meta))
     key = {"extractor": ext.config(), "segmentation": params.to_json(),
            "pair_features": list(PAIR_FEATURES)}
+    sizes = SIZE_CHANNEL in ds.channels   # a dataset that declares the size block (toys-counting)
+    if sizes:
+        key["size_pair_features"] = list(SIZE_PAIR_FEATURES)
     paths = _cache_paths(ds, ext.name) if cache else None
     cached = _read_cache(paths, key) if paths else {}
     scenes: dict[str, Scene] = {}
@@ -372,7 +377,7 @@ def featurize_dataset(ds: Dataset, extractor: str | FeatureExtractor = DEFAULT_E
             scenes[sid] = _scene_from_entry(scene, entry)
             continue
         try:
-            new = featurize_scene(scene, ext, params, keep_rgb=False)
+            new = featurize_scene(scene, ext, params, keep_rgb=False, sizes=sizes)
         except DataError:
             raise
         except GalError as e:

@@ -34,6 +34,12 @@ The pair features of ``(a, b)`` are, in :data:`PAIR_FEATURES` order (lengths in 
 ``dir_depth``         ``d_depth / distance``
 ====================  ==========================================================
 
+Size has a block of its own, the pair channel :data:`SIZE_CHANNEL` (``size``), computed only
+for a dataset that declares it (``toys-counting``), so the ``relation`` features above stay as
+they were: ``log_area_ratio``, ``log_height_ratio`` and their sum ``log_volume_ratio`` (the
+footprint box times the top height), :data:`SIZE_PAIR_FEATURES`. A relation classifier on it
+(``bigger``) sees sizes only, so a few pointing examples cannot teach it a position instead.
+
 The diagonal ``(a, a)`` is all zeros and unused. Only the visible surface of an object is
 in the cloud, so centres are biased towards the camera by about half an object's depth; the
 bias is shared by objects of similar size, and the classifiers learn what remains.
@@ -52,6 +58,10 @@ from gal_ppl.errors import GalError
 RELATION_CHANNEL = "relation"
 #: The spatial relations the toys benchmark labels and bootstrap can train.
 RELATIONS: tuple[str, ...] = ("left_of", "right_of", "behind", "in_front_of", "near")
+#: The pair channel of the size features (its own block, beside ``relation``).
+SIZE_CHANNEL = "size"
+#: Names of the size pair features, in column order.
+SIZE_PAIR_FEATURES: tuple[str, ...] = ("log_area_ratio", "log_height_ratio", "log_volume_ratio")
 #: Names of the pair features, in column order.
 PAIR_FEATURES: tuple[str, ...] = ("d_right", "d_depth", "d_height", "distance", "gap", "overlap_right",
                                   "overlap_depth", "log_area_ratio", "log_height_ratio", "dir_right",
@@ -61,11 +71,15 @@ __all__ = [
     "PAIR_FEATURES",
     "RELATIONS",
     "RELATION_CHANNEL",
+    "SIZE_CHANNEL",
+    "SIZE_PAIR_FEATURES",
     "SegmentBox",
     "TableFrame",
+    "pair_blocks_from_points",
     "pair_features",
     "pair_features_from_points",
     "segment_box",
+    "size_pair_features",
     "table_frame",
 ]
 
@@ -167,5 +181,28 @@ def pair_features(boxes: Sequence[SegmentBox]) -> np.ndarray:
 
 def pair_features_from_points(segments_points: Sequence[np.ndarray], plane: Sequence[float]) -> np.ndarray:
     """:func:`pair_features` of segments given by their points (camera frame) and the plane."""
+    return pair_blocks_from_points(segments_points, plane)[RELATION_CHANNEL]
+
+
+def size_pair_features(boxes: Sequence[SegmentBox]) -> np.ndarray:
+    """``(|O|, |O|, len(SIZE_PAIR_FEATURES))`` float64 array of the size block (see the module
+    docstring); the diagonal is zero."""
+    m = len(boxes)
+    if m == 0:
+        return np.zeros((0, 0, len(SIZE_PAIR_FEATURES)))
+    la = np.log(np.array([b.area for b in boxes]))
+    lh = np.log(np.array([b.top for b in boxes]))
+    da, dh = la[:, None] - la[None, :], lh[:, None] - lh[None, :]
+    return np.stack([da, dh, da + dh], axis=-1)
+
+
+def pair_blocks_from_points(segments_points: Sequence[np.ndarray], plane: Sequence[float],
+                            sizes: bool = False) -> dict[str, np.ndarray]:
+    """``{"relation": pair_features}`` of segments given by their points (camera frame) and the
+    plane, with ``sizes`` also ``{"size": size_pair_features}`` (the boxes made once)."""
     frame = table_frame(plane)
-    return pair_features([segment_box(p, frame) for p in segments_points])
+    boxes = [segment_box(p, frame) for p in segments_points]
+    out = {RELATION_CHANNEL: pair_features(boxes)}
+    if sizes:
+        out[SIZE_CHANNEL] = size_pair_features(boxes)
+    return out

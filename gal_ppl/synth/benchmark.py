@@ -258,6 +258,8 @@ def generate_dataset(folder: Path, scenes: int = DEFAULT_SCENES, seed: int = 0,
         attrs = counting.attributes() if benchmark == "toys-counting" else relational.attributes()
     ds = Dataset(scenes=out_scenes, examples=examples, attributes=attrs, seed=int(seed), config=cfg,
                  name=benchmark)
+    if benchmark == "toys-counting":
+        ds.channels = counting.channels()
     save_dataset(ds, folder)
     return ds
 

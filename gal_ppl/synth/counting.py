@@ -50,7 +50,9 @@ from __future__ import annotations
 import numpy as np
 
 from gal_ppl.data.model import Example, Scene
+from gal_ppl.data.pairs import DEFAULT_CHANNELS
 from gal_ppl.logic import App, Const, Exists, Lam, Not, Or, canonical, is_count, is_neq, parse_lf
+from gal_ppl.perception.relations import SIZE_CHANNEL
 from gal_ppl.synth import relational
 from gal_ppl.synth.relations import SIZE_RATIO, SIZE_RELATION
 
@@ -66,6 +68,7 @@ __all__ = [
     "P_CONSTRUCTION",
     "REPORTED",
     "attributes",
+    "channels",
     "comparison_examples",
     "config",
     "construction_examples",
@@ -134,9 +137,15 @@ def config() -> dict:
 
 
 def attributes() -> dict[str, str]:
-    """Those of ``toys-relations`` and the size relation ``bigger`` (channel ``relation``)."""
-    rel = relational.attributes()
-    return {**rel, SIZE_RELATION: rel["left_of"]}
+    """Those of ``toys-relations`` and the size relation ``bigger`` (on the pair channel
+    ``size``: :func:`channels`)."""
+    return {**relational.attributes(), SIZE_RELATION: SIZE_CHANNEL}
+
+
+def channels() -> dict[str, str]:
+    """The benchmark's channels: the default ones and the pair channel ``size`` (the size block
+    of :mod:`gal_ppl.perception.relations`, which ``bigger`` reads)."""
+    return {**DEFAULT_CHANNELS, SIZE_CHANNEL: "pair"}
 
 
 def construction_of(lf) -> str:

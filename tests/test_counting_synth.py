@@ -234,7 +234,8 @@ def test_comparisons_come_from_their_own_stream(bench, tmp_path, monkeypatch):
     assert all(counting.construction_of(e.logical_form) in counting.COMPARISONS for e in cmp)
     assert all(counting.construction_of(e.logical_form) not in counting.COMPARISONS
                for e in ds.examples if not e.id.startswith("c"))
-    assert ds.attributes["bigger"] == "relation" and all("bigger" in sc.relations for sc in ds.scenes.values())
+    assert ds.attributes["bigger"] == "size" and ds.channels["size"] == "pair"
+    assert all("bigger" in sc.relations for sc in ds.scenes.values())
     monkeypatch.setattr(counting, "comparison_examples", lambda *a, **k: [])
     bare = generate_benchmark(tmp_path / "bare", scenes=3, seed=1, progress=False, examples_per_scene=10,
                               benchmark="toys-counting")

@@ -211,7 +211,7 @@ def _comparison(rng, scene: Scene, kind: str, frame: str) -> tuple | None:
         g = relational.target_of(lf, scene)
         if not g or fits <= g:
             return None
-        ta, words = _np(a, len(g) > 1 and frame.startswith("the "))
+        ta, words = _np(a, len(g) > 1 and frame.startswith("the ") and " is " not in frame)
         tb, wb = _np(b, False)
         words.update(wb)
         words[f"{word} than"] = SIZE_RELATION
@@ -369,7 +369,8 @@ REPORTED = {"count": ("count",), "coordination": ("coordination",), "superlative
 
 
 def construction_examples(rng: np.random.Generator, scene: Scene, per_kind: int, first_index: int = 0,
-                          exclude: frozenset[str] = frozenset(), max_tries: int = 200) -> list[Example]:
+                          exclude: frozenset[str] = frozenset(), max_tries: int = 200,
+                          only: tuple[str, ...] | None = None) -> list[Example]:
     """Up to ``per_kind`` distinct examples about ``scene`` of each construction that
     :func:`construction_of` reports (:data:`REPORTED`; a superlative or a side drawn evenly), in
     the generator's own wording (:data:`FRAMES`, :data:`COMPARISON_FRAMES`; the comparisons only
@@ -378,10 +379,15 @@ def construction_examples(rng: np.random.Generator, scene: Scene, per_kind: int,
     realistic share gives (``gal experiment counting --test-per-scene``), without changing the
     benchmark or its training statements. Each draw is retried up to ``max_tries`` times (a
     rare fit, such as "other", needs many); a construction that fits the scene fewer times
-    gets fewer."""
+    gets fewer. ``only``: the reported constructions to draw (default all)."""
+    unknown = sorted(set(only or ()) - set(REPORTED))
+    if unknown:
+        raise ValueError(f"unknown construction(s) {unknown}; known: {list(REPORTED)}")
     out: list[Example] = []
     seen = set(exclude)
-    for kinds in REPORTED.values():
+    for name, kinds in REPORTED.items():
+        if only is not None and name not in only:
+            continue
         if kinds[0] in COMPARISONS and SIZE_RELATION not in scene.relations:   # a scene without sizes
             continue
         def draw(kinds=kinds):

@@ -1,0 +1,85 @@
+"""Size comparisons end to end: a model whose supervised start labelled no size learns the
+relation ``bigger`` (a fresh classifier on the ``size`` pair block, gal_ppl/ccg/closed_class.py)
+from pointing at the objects of "bigger than" / "smaller than" / "the biggest" statements on a
+tiny toys-counting set, and then selects the referents of such statements about unseen scenes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from gal_ppl.bootstrap import bootstrap
+from gal_ppl.ccg.closed_class import add_closed_class, add_closed_class_classifiers
+from gal_ppl.data.io import load_dataset
+from gal_ppl.experiments.relations import DEFAULT_INITIAL
+from gal_ppl.inference import get_strategy
+from gal_ppl.learning import OnlineEM
+from gal_ppl.perception import featurize_dataset
+from gal_ppl.perception.relations import SIZE_CHANNEL, SIZE_PAIR_FEATURES
+from gal_ppl.synth import counting
+from gal_ppl.synth.benchmark import generate_benchmark
+
+torch.set_num_threads(1)
+
+SIZES = ("comparison", "size_superlative")
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = generate_benchmark(tmp_path_factory.mktemp("size") / "d", scenes=10, seed=2, progress=False,
+                              examples_per_scene=4, benchmark="toys-counting")
+    raw = load_dataset(root)
+    extra = [e for i, sid in enumerate(sorted(raw.scenes))
+             for e in counting.construction_examples(np.random.default_rng([7, i]), raw.scene(sid), 3,
+                                                     first_index=10 * i, only=SIZES)]
+    data = featurize_dataset(replace(raw, examples=list(raw.examples) + extra))
+    test_scenes = set(sorted(data.scenes)[-3:])
+    sized = [e for e in data.examples if counting.construction_of(e.logical_form) in SIZES]
+    init = [e for e in data.examples if e.scene not in test_scenes and set(e.attributes) <= set(DEFAULT_INITIAL)
+            and counting.construction_of(e.logical_form) in ("plain", "relational", "negated")]
+    model = bootstrap(data, list(DEFAULT_INITIAL), examples=init, seed=0)
+    add_closed_class(model.parser)
+    assert add_closed_class_classifiers(model.bank, {"bigger": (SIZE_CHANNEL, len(SIZE_PAIR_FEATURES))}) == ["bigger"]
+    strategy = get_strategy("auto")
+    test = [e for e in sized if e.scene in test_scenes]
+
+    def exact():
+        hits = 0
+        for e in test:
+            sel = model.select(e.sentence, data.scene(e.scene), strategy)
+            hits += sel is not None and set(sel.selected) == set(e.target)
+        return hits
+
+    before = exact()
+    OnlineEM(inference=strategy, passes=3, seed=0, new_classifiers={}, progress=False).fit(
+        model, data, [e for e in sized if e.scene not in test_scenes])
+    return model, data, test_scenes, test, before, exact()
+
+
+def test_bigger_is_learned_from_pointing_alone(trained):
+    """On the unseen scenes the learned ``bigger`` orders every pair the truth calls sure the
+    right way round more often than not (zero weights, before training, order none)."""
+    model, data, test_scenes, _, _, _ = trained
+    right = total = 0
+    for sid in test_scenes:
+        sc = data.scene(sid)
+        x = torch.as_tensor(np.asarray(sc.pair_features[SIZE_CHANNEL], dtype=np.float32))
+        lg = model.bank.relation_logits(x, ["bigger"], channel=SIZE_CHANNEL).detach()[:, :, 0]
+        for i, a in enumerate(sc.object_ids):
+            for j, b in enumerate(sc.object_ids):
+                if i != j and sc.relation_truth("bigger", a, b):
+                    total += 1
+                    right += bool(lg[i, j] > lg[j, i])
+    assert total >= 5 and right / total >= 0.8, (right, total)
+
+
+def test_a_bigger_than_statement_is_predicted_on_unseen_scenes(trained):
+    """The size statements about the unseen scenes ("the cube bigger than the red one", "the
+    smallest ball", ...): more of them selected exactly after training than before, some."""
+    _, _, _, test, before, after = trained
+    assert len(test) >= 3
+    assert after > before and after >= 1, (before, after, [e.sentence for e in test])

@@ -57,18 +57,16 @@ HELD_OUT = [
     ("two cubes", "λx.shape(x,cube) ∧ count(λy.shape(y,cube),2)", True),
     ("both red balls",
      "λx.color(x,red) ∧ shape(x,sphere) ∧ count(λy.color(y,red) ∧ shape(y,sphere),2)", True),
-    # size: "bigger than" a relational phrase over the learned relation bigger, "smaller than"
-    # its converse, the superlatives by their definitions
-    ("the cube bigger than the red ball",
-     "λx.shape(x,cube) ∧ ∃y.bigger(x,y) ∧ color(y,red) ∧ shape(y,sphere)", True),
-    ("the ball larger than the cube", "λx.shape(x,sphere) ∧ ∃y.bigger(x,y) ∧ shape(y,cube)", True),
-    ("the red cube smaller than the ball",
-     "λx.color(x,red) ∧ shape(x,cube) ∧ ∃y.bigger(y,x) ∧ shape(y,sphere)", True),
-    ("the biggest cube", "λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ bigger(y,x)", True),
-    ("the largest red ball",
-     "λx.color(x,red) ∧ shape(x,sphere) ∧ ¬∃y.color(y,red) ∧ shape(y,sphere) ∧ bigger(y,x)", True),
-    ("the smallest ball", "λx.shape(x,sphere) ∧ ¬∃y.shape(y,sphere) ∧ bigger(x,y)", True),
-]
+] + [(*line.split(" | "), True) for line in """
+the cube bigger than the red ball | λx.shape(x,cube) ∧ ∃y.bigger(x,y) ∧ color(y,red) ∧ shape(y,sphere)
+the ball larger than the cube | λx.shape(x,sphere) ∧ ∃y.bigger(x,y) ∧ shape(y,cube)
+the red cube smaller than the ball | λx.color(x,red) ∧ shape(x,cube) ∧ ∃y.bigger(y,x) ∧ shape(y,sphere)
+the biggest cube | λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ bigger(y,x)
+the largest red ball | λx.color(x,red) ∧ shape(x,sphere) ∧ ¬∃y.color(y,red) ∧ shape(y,sphere) ∧ bigger(y,x)
+the smallest ball | λx.shape(x,sphere) ∧ ¬∃y.shape(y,sphere) ∧ bigger(x,y)
+""".strip().splitlines()]
+# (the last six: size, "bigger than" a relational phrase over the learned relation bigger,
+# "smaller than" its converse, the superlatives by their definitions)
 
 
 #: "each (of)": the distributive reading is the form itself (a parser that skips "each" may

@@ -30,10 +30,12 @@ biggest, largest            N/N        ``λf.λx.f(x) ∧ ¬∃y.f(y) ∧ bigger
 smallest                    N/N        ``λf.λx.f(x) ∧ ¬∃y.f(y) ∧ bigger(x,y)``
 ==========================  =========  ==============================================================
 
-``bigger`` is a relation like ``left_of`` (a classifier on the pair features, which hold the
-log ratios of footprint area and top height of the two objects), but no labelled data names it:
+``bigger`` is a relation like ``left_of`` (a classifier on pair features: where the data has
+it, the ``size`` block of :mod:`gal_ppl.perception.relations`, the log ratios of the two
+objects' footprint areas, top heights and box volumes), but no labelled data names it:
 :func:`add_closed_class_classifiers` gives a bank that lacks it a fresh classifier (weights
-zero), which online EM then learns from pointing alone.
+zero), which online EM then learns from pointing alone. "smaller than" and "smallest" read it
+the other way round, so there is no second relation to learn.
 
 "one … the other" within a noun phrase, by two more entries: "and the other" of category
 ``((N\\N)/(N/N))\\(N/N)``, ``λa.λb.λf.λx.(a(f)(x) ∧ ∃y.neq(x,y) ∧ b(f)(y)) ∨ (b(f)(x) ∧

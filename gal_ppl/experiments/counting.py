@@ -181,7 +181,7 @@ def summary_table(res: dict[str, Any]) -> str:
                      f"{j['no_reading']} | {j['refused']} | {j['empty']} |")
     held = res.get("held_out_phrasing") or {}
     if held:
-        lines += ["", "Held-out wordings (gal_ppl.synth.counting.HELD_OUT_FRAMES), Joint:", "",
+        lines += ["", "Held-out wordings (gal_ppl.synth.counting.HELD_OUT_FRAMES, HELD_OUT_COMPARISON_FRAMES), Joint:", "",
                   "| construction | test examples | F1 | exact set | no reading | refused | empty |",
                   "| --- | " + "--- | " * 6]
         for k in [k for k in order if k in held] + sorted(set(held) - set(order)):

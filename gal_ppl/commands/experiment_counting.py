@@ -23,6 +23,9 @@ def add_arguments(p) -> None:
     p.add_argument("--test-per-scene", type=nonneg_int, default=0, metavar="K",
                    help="up to K more statements of each construction per test scene, in the generator's "
                         "wording, tested and never trained on (default 0)")
+    p.add_argument("--label-sizes", action="store_true",
+                   help="train bigger from the labelled pairs of the supervised start (as left_of) instead of "
+                        "from pointing alone: a bound for the default")
     add_protocol_arguments(p, passes=3, out="counting")
 
 
@@ -36,4 +39,5 @@ def run(args) -> int:
         lambda: run_counting(data, passes=args.passes, seed=args.seed, inference=args.inference,
                              test_fraction=args.test_fraction, progress=not args.quiet, untrained=untrained,
                              held_out_per_scene=args.held_out_per_scene,
-                             test_per_scene=args.test_per_scene), summary_table)
+                             test_per_scene=args.test_per_scene, label_sizes=args.label_sizes),
+        summary_table)

@@ -105,8 +105,11 @@ def evaluate_by_construction(model, data, strategy, examples: Sequence) -> dict[
 
 def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", test_fraction: float = 0.3,
                  progress: bool = False, untrained: Sequence[str] = (), held_out_per_scene: int = 3,
-                 test_per_scene: int = 0) -> dict[str, Any]:
-    """The protocol of the module docstring on the dataset at ``path``; JSON-able result."""
+                 test_per_scene: int = 0, label_sizes: bool = False) -> dict[str, Any]:
+    """The protocol of the module docstring on the dataset at ``path``; JSON-able result.
+    ``label_sizes``: ``bigger`` joins the supervised start's labelled relations (trained from
+    the pair truth of its scenes, as ``left_of`` is) instead of starting fresh: the bound on
+    what learning it from pointing can give."""
     t0 = time.perf_counter()
     raw = load_dataset(path)
     # the held-out wordings about every scene (drawn on its truth), featurised with the rest so
@@ -133,7 +136,8 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     cfg = RelationsConfig(data=str(path), passes=passes, seed=seed, inference=inference,
                           test_fraction=test_fraction)
     (test_scenes,), _ = scene_folds(data, cfg)
-    init, train, test = relation_split(data, DEFAULT_INITIAL, test_scenes)
+    initial = list(DEFAULT_INITIAL) + ([SIZE_RELATION] if label_sizes else [])
+    init, train, test = relation_split(data, initial, test_scenes)
     plainish = ("plain", "relational", "negated")
     moved = [e for e in init if construction_of(e.logical_form) not in plainish]
     init = [e for e in init if construction_of(e.logical_form) in plainish]
@@ -144,7 +148,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     test_extra = [e for e in extra_all if e.scene in test_scenes]
     test = list(test) + test_extra
     strategy = get_strategy(inference)
-    model = bootstrap(data, list(DEFAULT_INITIAL), examples=init, beam=cfg.beam, seed=seed)
+    model = bootstrap(data, initial, examples=init, beam=cfg.beam, seed=seed)
     add_closed_class(model.parser)
     size_block = {SIZE_RELATION: (SIZE_CHANNEL, len(SIZE_PAIR_FEATURES))} if SIZE_CHANNEL in data.channels else {}
     sized = add_closed_class_classifiers(model.bank, size_block)
@@ -159,7 +163,8 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     return {"data": str(path), "init": len(init), "train": len(train), "test": len(test),
             "test_extra": len(test_extra), "test_per_scene": test_per_scene,
             "constructions_in_training": sum(construction_of(e.logical_form) not in plainish for e in train),
-            "untrained": sorted(set(untrained)), "fresh_relations": sized, "left_out_of_training": len(skipped),
+            "untrained": sorted(set(untrained)), "fresh_relations": sized, "label_sizes": bool(label_sizes),
+            "left_out_of_training": len(skipped),
             "joint": joint, "language_only": language_only, "held_out_phrasing": held,
             "held_out_sentences": [[e.sentence, e.logical_form, list(e.target)] for e in held_out],
             "passes": passes, "seed": seed, "seconds": time.perf_counter() - t0}
@@ -181,7 +186,8 @@ def summary_table(res: dict[str, Any]) -> str:
                      f"{j['no_reading']} | {j['refused']} | {j['empty']} |")
     held = res.get("held_out_phrasing") or {}
     if held:
-        lines += ["", "Held-out wordings (gal_ppl.synth.counting.HELD_OUT_FRAMES, HELD_OUT_COMPARISON_FRAMES), Joint:", "",
+        lines += ["", "Held-out wordings (gal_ppl.synth.counting.HELD_OUT_FRAMES, HELD_OUT_COMPARISON_FRAMES), "
+                  "Joint:", "",
                   "| construction | test examples | F1 | exact set | no reading | refused | empty |",
                   "| --- | " + "--- | " * 6]
         for k in [k for k in order if k in held] + sorted(set(held) - set(order)):

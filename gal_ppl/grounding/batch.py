@@ -36,44 +36,26 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from gal_ppl.grounding.kernel import CompiledBeam, UnsupportedForm, compile_beam, log1mexp, safe_logsumexp
-from gal_ppl.grounding.kernel import _compile as _kernel_compile  # compile_beam's own (cached) compiler
+from gal_ppl.grounding.kernel import _compile_form as _kernel_compile_form  # compile_beam's per-form (cached) compiler
 from gal_ppl.grounding.kernel import _enumerated as _kernel_enumerated  # the same truth-table sum
 from gal_ppl.grounding.problem import GroundingProblem
 
-__all__ = ["ProblemBatch", "batch_log_likelihood", "batchable", "compile_forms", "sign_arrays"]
+__all__ = ["ProblemBatch", "batch_log_likelihood", "batchable", "form_truth_table"]
 
 
-def compile_forms(forms: tuple, classifiers: tuple[str, ...]) -> CompiledBeam:
-    """:func:`~gal_ppl.grounding.compile_beam` of a beam given by its forms and classifier
-    columns (no :class:`GroundingProblem` needed; the same cache); :class:`UnsupportedForm`
-    for forms coupling objects."""
-    return _kernel_compile(tuple(forms), tuple(classifiers))
-
-
-_SIGNS: dict[int, tuple[CompiledBeam, np.ndarray, np.ndarray]] = {}
-
-
-def sign_arrays(beam: CompiledBeam) -> tuple[np.ndarray, np.ndarray]:
-    """``(signs (N, K) int8, const (N,) bool)`` of a compiled beam, made once per beam (the
-    beams are cached values that recur from update to update): ``const`` marks the rows that
-    :meth:`ProblemBatch.log_truth` fills without ``log1mexp`` (the empty conjunction and the
-    non-conjunctive forms)."""
-    hit = _SIGNS.get(id(beam))
-    if hit is not None and hit[0] is beam:
-        return hit[1], hit[2]
-    rows = np.asarray(beam.sign_rows, dtype=np.int8).reshape(len(beam.sign_rows), beam.num_classifiers)
-    const = ~(rows != 0).any(1)
-    const[list(beam.general)] = True
-    if len(_SIGNS) >= 8192:
-        _SIGNS.clear()
-    _SIGNS[id(beam)] = (beam, rows, const)
-    return rows, const
+def form_truth_table(z: Any) -> tuple[tuple[str, ...], torch.Tensor | None, int | None, Exception | None]:
+    """One logical form's ``(atom names, truth table, the true row of a conjunction or None,
+    why it does not factorise or None)``, as :func:`~gal_ppl.grounding.compile_beam` compiles
+    each form of a beam (the same per-form cache): row ``r`` of the table is the form's value
+    when atom ``j`` is ``(r >> j) & 1``; the table is None past ``MAX_ATOMS`` atoms."""
+    return _kernel_compile_form(z)
 
 
 def batchable(problem: GroundingProblem) -> bool:
@@ -95,8 +77,8 @@ class ProblemBatch:
     Build with :meth:`from_problems`; every tensor keeps the autograd graph of the problems'
     ``log_prior`` and ``logits`` (the learner's parameters)."""
 
-    problems: list[GroundingProblem]   # empty for a batch built by :func:`sign_arrays` callers
-    beams: list[CompiledBeam]
+    problems: list[GroundingProblem]   # empty for a batch built from parses (the learner's)
+    beams: list[CompiledBeam]          # empty when general_atoms gives the general forms' tables
     log_prior: torch.Tensor      # (B, N)
     logits: torch.Tensor         # (B, M, K)
     pos: torch.Tensor            # (B, N, K)
@@ -105,6 +87,8 @@ class ProblemBatch:
     target: torch.Tensor         # (B, M) bool
     objects: torch.Tensor        # (B, M) bool
     general: list[tuple[int, int]]   # (b, i): non-conjunctive form i of problem b
+    # per entry of ``general``: (its atoms' columns, its truth table); None: the beams' own
+    general_atoms: list[tuple[tuple[int, ...], torch.Tensor]] | None = None
 
     @property
     def size(self) -> int:
@@ -161,46 +145,81 @@ class ProblemBatch:
                    torch.from_numpy(neg).to(dtype) if any_neg else None, torch.from_numpy(const),
                    torch.from_numpy(target), torch.from_numpy(objects), general)
 
+    def _conjunctions(self) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """``(logσ(l), logσ(-l) or None, log P(o ∈ z_i))`` of the conjunctive rows (B, N, M)."""
+        ls_pos = F.logsigmoid(self.logits)
+        log_t = torch.bmm(self.pos, ls_pos.transpose(1, 2))        # (B, N, M)
+        ls_neg = None
+        if self.neg is not None:
+            ls_neg = F.logsigmoid(-self.logits)
+            log_t = log_t + torch.bmm(self.neg, ls_neg.transpose(1, 2))
+        return ls_pos, ls_neg, log_t
+
     def log_truth(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``(log P(o ∉ z_i), log P(o ∈ z_i))``, each (B, N, M); constant rows (``const``) are
         0 / -inf for the empty conjunction and padding, the enumerated values for
         non-conjunctive forms."""
-        ls_pos = F.logsigmoid(self.logits)
-        log_t = self.pos @ ls_pos.transpose(1, 2)                   # (B, N, M)
-        ls_neg = None
-        if self.neg is not None:
-            ls_neg = F.logsigmoid(-self.logits)
-            log_t = log_t + self.neg @ ls_neg.transpose(1, 2)
+        ls_pos, ls_neg, log_t = self._conjunctions()
         c = self.const[:, :, None]
-        log_f = log1mexp(torch.where(c, torch.full_like(log_t, -1.0), log_t))
-        log_f = torch.where(c, torch.full_like(log_f, -math.inf), log_f)
-        log_t = torch.where(c, torch.zeros_like(log_t), log_t)
+        log_f = log1mexp(torch.where(c, -1.0, log_t))
+        log_f = torch.where(c, -math.inf, log_f)
+        log_t = torch.where(c, 0.0, log_t)
         if self.general:
-            if ls_neg is None:
-                ls_neg = F.logsigmoid(-self.logits)
-            gt, gf = [], []
-            for j, i in self.general:
-                beam = self.beams[j]
-                f, t = _enumerated(beam.atoms[i], beam.tables[i], ls_pos[j], ls_neg[j])
-                gt.append(t)
-                gf.append(f)
-            bi = torch.tensor([j for j, _ in self.general])
-            ii = torch.tensor([i for _, i in self.general])
-            log_t = log_t.index_put((bi, ii), torch.stack(gt))
-            log_f = log_f.index_put((bi, ii), torch.stack(gf))
+            gf, gt = self._general_rows(ls_pos, ls_neg)
+            at = self._general_index()
+            log_t = log_t.index_put(at, torch.stack(gt))
+            log_f = log_f.index_put(at, torch.stack(gf))
         return log_f, log_t
+
+    def _general_rows(self, ls_pos: torch.Tensor, ls_neg: torch.Tensor | None
+                      ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """``(log P(o ∉ z), log P(o ∈ z))`` (M,) of each non-conjunctive form (``general``),
+        by enumerating its truth table."""
+        if ls_neg is None:
+            ls_neg = F.logsigmoid(-self.logits)
+        gf, gt = [], []
+        for g, (j, i) in enumerate(self.general):
+            if self.general_atoms is not None:
+                atoms, table = self.general_atoms[g]
+            else:
+                atoms, table = self.beams[j].atoms[i], self.beams[j].tables[i]
+            f, t = _enumerated(atoms, table, ls_pos[j], ls_neg[j])
+            gf.append(f)
+            gt.append(t)
+        return gf, gt
+
+    def _general_index(self) -> tuple[torch.Tensor, torch.Tensor]:
+        return torch.tensor([j for j, _ in self.general]), torch.tensor([i for _, i in self.general])
 
     def parse_log_likelihoods(self) -> torch.Tensor:
         """``log P(G_b | z_i, O_b)`` (B, N); padded forms' entries are meaningless (their prior
-        is -inf)."""
-        log_f, log_t = self.log_truth()
-        per = torch.where(self.target[:, None, :], log_t, log_f)
-        per = torch.where(self.objects[:, None, :], per, torch.zeros_like(per))
+        is -inf). The values of :meth:`log_truth`'s ``where(G, log_t, log_f)`` summed over the
+        real objects, with the constant entries (constant rows, padded objects) put in by
+        one ``where`` from a constant (fewer graph nodes for the backward pass)."""
+        ls_pos, ls_neg, log_t = self._conjunctions()
+        c = self.const[:, :, None]
+        target = self.target[:, None, :]
+        per = torch.where(target, log_t, log1mexp(torch.where(c, -1.0, log_t)))
+        # a constant row (true, padding) gives 0 on G and -inf off it; a padded object 0
+        off_g = (self.objects & ~self.target)[:, None, :]
+        fixed = torch.zeros(off_g.shape, dtype=per.dtype).masked_fill_(off_g, -math.inf)
+        per = torch.where(c | ~self.objects[:, None, :], fixed, per)
+        if self.general:
+            gf, gt = self._general_rows(ls_pos, ls_neg)
+            gper = [torch.where(self.objects[j], torch.where(self.target[j], t, f), 0.0)
+                    for (j, _), f, t in zip(self.general, gf, gt, strict=True)]
+            per = per.index_put(self._general_index(), torch.stack(gper))
         return per.sum(-1)
 
     def log_likelihood(self) -> torch.Tensor:
-        """``log P(G_b | x_b, O_b)`` (B,), ``-inf`` where zero, differentiable."""
-        return safe_logsumexp(self.log_prior + self.parse_log_likelihoods(), dim=-1)
+        """``log P(G_b | x_b, O_b)`` (B,), ``-inf`` where zero, differentiable: a plain
+        ``logsumexp`` when no row is ``-inf`` throughout (the same values and gradient),
+        :func:`~gal_ppl.grounding.safe_logsumexp` otherwise (a zero gradient, not NaN)."""
+        joint = self.log_prior + self.parse_log_likelihoods()
+        out = joint.logsumexp(-1)
+        if np.isneginf(out.detach().numpy()).any():
+            out = safe_logsumexp(joint, dim=-1)
+        return out
 
 
 def _shared_logits(problems, m: int, k: int, dtype) -> torch.Tensor | None:

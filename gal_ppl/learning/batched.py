@@ -13,18 +13,25 @@ tensor op:
                           and one index_add over the derivations' feature indices
     log_prior  (B, N)     log P(z_i | x_b) = logsumexp over a form's derivations, padded
                           with -inf, minus the row's logsumexp (Kwiatkowski et al. 2011, eq. 1)
-    logits     (B, M, K)  x_o·β_c + b_c: the objects' standardised features (cached per scene,
+    logits     (B, M, U)  x_o·β_c + b_c: the objects' standardised features (cached per scene,
                           concatenated once per channel) times the channel's stacked leaf
-                          ``bank[<channel>].weight`` (every classifier of the channel), gathered
-                          into each lesson's own columns
+                          ``bank[<channel>].weight`` (every classifier of the channel), the
+                          columns every classifier of the channels the minibatch reads (the
+                          stacked rows, channel after channel), the rows each lesson's objects
+    pos, neg   (B, N, U)  each form's literals in those columns, looked up in a table of the
+                          forms seen so far (:class:`FormTable`: a form is compiled once per
+                          run, not once per beam it appears in; the beams change with θ, the
+                          forms much less)
 
 then ``log P(G_b | x_b, O_b)`` (:meth:`ProblemBatch.log_likelihood`) is one ``pyro.factor``
-per lesson inside ``pyro.plate("lessons")``, an inconsistent lesson (``P(G|x,O) = 0``)
-masked out with ``poutine.mask``; the loss is the trace's ``-log_prob_sum()`` and autograd's
-one backward pass gives every parameter its gradient (no hand-derived gradient). Lessons
-that do not fit (forms coupling objects, relation atoms, no cached features) go through
-:meth:`JointModel.problem` one at a time and the loss scores them with the strategy's
-``objective``, as before.
+per lesson inside ``pyro.plate("lessons")`` (one plate object per minibatch size, reused),
+an inconsistent lesson (``P(G|x,O) = 0``) masked out with ``poutine.mask`` (no mask when every
+lesson is consistent: the same log-density); the loss is the trace's ``-log_prob_sum()`` and
+autograd's one backward pass gives every parameter its gradient (no hand-derived gradient).
+A lesson reads zeros in the columns its forms do not name (no literal there), so the shared
+columns change nothing but the shape. Lessons that do not fit (forms coupling objects,
+relation atoms, no cached features) go through :meth:`JointModel.problem` one at a time and
+the loss scores them with the strategy's ``objective``, as before.
 
 The values equal the one-lesson-at-a-time computation up to floating-point summation order
 (tests/test_learning_pyro.py checks loss and gradient to 1e-9; the frozen ``B = 1``
@@ -40,6 +47,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from itertools import chain
 from typing import Any
 
 import numpy as np
@@ -48,12 +56,11 @@ import torch
 import torch.nn.functional as F
 from pyro import poutine
 
-from gal_ppl.grounding.batch import ProblemBatch, compile_forms, sign_arrays
-from gal_ppl.grounding.kernel import UnsupportedForm
-from gal_ppl.joint import _beam_symbols
+from gal_ppl.grounding.batch import ProblemBatch, form_truth_table
+from gal_ppl.joint import _form_symbols
 from gal_ppl.models.program import PARSER_PARAM, JointProgram, Lesson, StackedRows, bank_param_names
 
-__all__ = ["BatchedLessons", "BatchedProgram"]
+__all__ = ["BatchedLessons", "BatchedProgram", "FormTable"]
 
 
 @dataclass
@@ -71,29 +78,129 @@ class BatchedLessons:
     alone: dict[int, Any] = field(default_factory=dict)
 
 
+class FormTable:
+    """The logical forms seen by one :class:`BatchedProgram`, each compiled once against the
+    bank's classifier **slots** (every materialised classifier, channel after channel in the
+    stacked rows' order: slot = the channel's offset + the classifier's row in its leaf).
+
+    :meth:`entry` gives a form's ``(form, id, channel bits, ok)``: ``id`` its row in
+    ``signs`` (``(forms, slots)`` int8, ``+1``/``-1`` for a positive/negated literal of a
+    conjunction) and ``const`` (no literal: the empty conjunction, or a form that is not a
+    conjunction, whose ``(slots, truth table)`` is ``general[id]``); ``ok`` is False for a
+    form the batch cannot take (relations, a classifier without a row, no factorisation,
+    more atoms than the kernel's tables hold: :func:`~gal_ppl.grounding.batch.form_truth_table`).
+    Keyed by the form object (its id, holding the form); equal forms that are distinct objects
+    get a row each, with the same values. Laid out anew when the bank's stacked rows change."""
+
+    LIMIT = 1 << 16    # forms held before the table is emptied (between minibatches)
+
+    def __init__(self) -> None:
+        self.rows_of: dict[str, list[str]] | None = None
+        self.clear()
+
+    def clear(self) -> None:
+        self.ids: dict[int, tuple[Any, int, int, bool]] = {}
+        self.signs = np.zeros((64, len(getattr(self, "slot_of", ()))), dtype=np.int8)
+        self.const = np.zeros(64, dtype=bool)
+        self.is_general = np.zeros(64, dtype=bool)
+        self.general: dict[int, tuple[tuple[int, ...], torch.Tensor]] = {}
+        self.size = 0
+        self._columns: dict[int, np.ndarray | None] = {}
+        self._chans: dict[int, list[str]] = {}
+
+    def layout(self, rows_of: dict[str, list[str]], channel_of: dict[str, str]) -> None:
+        """Use the slots of ``rows_of`` (channel -> the classifiers of its stacked rows)."""
+        if rows_of is self.rows_of:
+            return
+        self.rows_of = rows_of
+        self.channels = list(rows_of)
+        self.bit = {ch: 1 << k for k, ch in enumerate(self.channels)}
+        self.slot_of: dict[str, int] = {}
+        self.slot_channel = []
+        for k, ch in enumerate(self.channels):
+            for c in rows_of[ch]:
+                self.slot_of[c] = len(self.slot_of)
+                self.slot_channel.append(k)
+        self.channel_bit = {c: self.bit[ch] for c, ch in channel_of.items() if ch in self.bit}
+        self.clear()
+
+    def entry(self, z: Any) -> tuple[Any, int, int, bool]:
+        got = self.ids.get(id(z))
+        if got is not None and got[0] is z:
+            return got
+        return self._add(z)
+
+    def _add(self, z: Any) -> tuple[Any, int, int, bool]:
+        classifiers, relations = _form_symbols(z)
+        names, table, row, cause = form_truth_table(z)
+        slot_of = self.slot_of
+        ok = (not relations and cause is None and table is not None and set(names) <= classifiers
+              and all(c in slot_of for c in classifiers))
+        bits = 0
+        for c in classifiers:
+            bits |= self.channel_bit.get(c, 0)
+        k = self.size
+        if k == self.signs.shape[0]:
+            grow = max(64, k)
+            self.signs = np.concatenate([self.signs, np.zeros((grow, self.signs.shape[1]), dtype=np.int8)])
+            self.const = np.concatenate([self.const, np.zeros(grow, dtype=bool)])
+            self.is_general = np.concatenate([self.is_general, np.zeros(grow, dtype=bool)])
+        if ok:
+            assert table is not None   # ok says so
+            if row is not None:        # a conjunction of literals
+                for j, a in enumerate(names):
+                    self.signs[k, slot_of[a]] = 1 if (row >> j) & 1 else -1
+                self.const[k] = not names
+            else:                      # filled in by enumerating its truth table
+                self.const[k] = self.is_general[k] = True
+                self.general[k] = (tuple(slot_of[a] for a in names), table)
+        self.size = k + 1
+        out = self.ids[id(z)] = (z, k, bits, ok)
+        return out
+
+    def channels_of(self, bits: int) -> list[str]:
+        """The channels of ``bits``, in slot order."""
+        got = self._chans.get(bits)
+        if got is None:
+            got = self._chans[bits] = [ch for ch in self.channels if bits & self.bit[ch]]
+        return got
+
+    def columns(self, bits: int) -> np.ndarray | None:
+        """The slots of the channels in ``bits`` (the minibatch's columns); None: every slot."""
+        if bits not in self._columns:
+            keep = [self.bit[self.channels[k]] & bits != 0 for k in self.slot_channel]
+            self._columns[bits] = None if all(keep) else np.flatnonzero(keep)
+        return self._columns[bits]
+
+
 class BatchedProgram(JointProgram):
     """``model(lessons)`` for the default learner (see the module docstring); a single
     :class:`Lesson` is a minibatch of one."""
 
     def __init__(self, model: Any):
         super().__init__(model)
-        self._std: dict[tuple[str, str], tuple[Any, Any, torch.Tensor]] = {}   # standardised features
+        self._std: dict[tuple[str, str, int], tuple[Any, Any, torch.Tensor]] = {}   # standardised features
         self._targets: dict[tuple[str, tuple[str, ...]], np.ndarray] = {}
         self._rows = StackedRows(model)       # the classifiers of each channel's stacked rows
+        self._forms = FormTable()
+        self._plates: dict[int, Any] = {}
 
     # ------------------------------------------------------------------ cached inputs
-    def _standardised(self, scene_id: str, channel: str, x: torch.Tensor) -> torch.Tensor:
-        """``(x - mean) / std`` of the bank's channel, once per scene and channel (the
-        statistics are fixed during EM; a changed tensor or statistic is recomputed)."""
+    def _standardised(self, scene_id: str, channel: str, x: torch.Tensor, m: int) -> torch.Tensor:
+        """``(x - mean) / std`` of the bank's channel padded with zero rows to ``m`` rows,
+        once per scene, channel and ``m`` (the statistics are fixed during EM; a changed
+        tensor or statistic is recomputed)."""
         bank = self.model.bank
         mean = bank.mean.get(channel)
-        hit = self._std.get((scene_id, channel))
+        key = (scene_id, channel, m)
+        hit = self._std.get(key)
         if hit is not None and hit[0] is x and hit[1] is mean:
             return hit[2]
         out = x.to(bank.dtype)
         if mean is not None:
             out = (out - mean) / bank.std[channel]
-        self._std[(scene_id, channel)] = (x, mean, out)
+        out = F.pad(out, (0, 0, 0, m - out.shape[0]))
+        self._std[key] = (x, mean, out)
         return out
 
     def _target(self, scene: Any, target: Sequence[str]) -> np.ndarray:
@@ -107,75 +214,99 @@ class BatchedProgram(JointProgram):
             hit = self._targets[key] = np.array([o in ids for o in object_ids], dtype=bool)
         return hit
 
+    def _plate(self, size: int) -> Any:
+        """``pyro.plate("lessons", size)``, one object per size (made outside any trace: a
+        full-size plate's index site carries nothing)."""
+        plate = self._plates.get(size)
+        if plate is None:
+            with poutine.block():
+                plate = self._plates[size] = pyro.plate("lessons", size)
+        return plate
+
     # ------------------------------------------------------------------ the program
     def __call__(self, lessons: Lesson | Sequence[Lesson]) -> BatchedLessons:  # type: ignore[override]  # a batch's program returns the batch, not one problem
         lessons = [lessons] if isinstance(lessons, Lesson) else list(lessons)
         model = self.model
         parser, bank = model.parser, model.bank
+        table = self._forms
+        table.layout(self._rows.channels(), bank.channel_of)
+        if table.size > table.LIMIT:
+            table.clear()
+        entry, known = table.entry, table.ids.get
         out = BatchedLessons(n=len(lessons))
-        rows = []     # (position, lesson, parse, forms, classifiers, beam)
+        rows = []     # (position, lesson, parse, form ids, channel bits)
         for i, lesson in enumerate(lessons):
             result = parser.parse(lesson.sentence, beam=lesson.beam or model.beam)
-            forms = tuple(result.logical_forms)
+            forms = result.logical_forms
             if not forms:
                 out.alone[i] = None
                 continue
-            used, rels = _beam_symbols(forms)
-            beam = None
-            if (not rels and used and lesson.features is not None and lesson.target is not None
-                    and all(c in bank.channel_of for c in used)
-                    and all(bank.channel_of[c] in lesson.features for c in used)):
-                try:
-                    beam = compile_forms(forms, used)
-                except UnsupportedForm:
-                    beam = None
-            if beam is None:
-                problem = model.problem(lesson.sentence, lesson.scene, target=lesson.target,
-                                        beam=lesson.beam or model.beam, features=lesson.features,
-                                        parse=result)
-                out.alone[i] = problem
-                self.parameters_for(problem)
+            ids, bits, ok = [], 0, True
+            for z in forms:
+                e = known(id(z))
+                if e is None or e[0] is not z:
+                    e = entry(z)
+                ids.append(e[1])
+                bits |= e[2]
+                ok = ok and e[3]
+            feats = lesson.features
+            if (ok and bits and feats is not None and lesson.target is not None
+                    and all(ch in feats for ch in table.channels_of(bits))):
+                rows.append((i, lesson, result, ids, bits))
                 continue
-            rows.append((i, lesson, result, forms, used, beam))
+            problem = model.problem(lesson.sentence, lesson.scene, target=lesson.target,
+                                    beam=lesson.beam or model.beam, features=lesson.features, parse=result)
+            out.alone[i] = problem
+            self.parameters_for(problem)
         if out.alone:
             pyro.param(PARSER_PARAM)     # read once; a repeated read is the same site
         if not rows:
             return out
         theta = pyro.param(PARSER_PARAM)
-        union: dict[str, int] = {}
+        b = len(rows)
+        nf = np.array([len(r[3]) for r in rows], dtype=np.int64)
+        mo = np.array([len(r[1].scene.objects) for r in rows], dtype=np.int64)
+        n, m = int(nf.max()), int(mo.max())
+        bits = 0
         for r in rows:
-            for c in r[4]:
-                union.setdefault(c, len(union))
-        b, n = len(rows), max(len(r[3]) for r in rows)
-        m = max(len(r[1].scene.objects) for r in rows)
-        k = max(len(r[4]) for r in rows)
+            bits |= r[4]
         log_prior = self._log_prior(theta, [r[2] for r in rows], n)
-        logits = self._logits(rows, union, m, k, log_prior.dtype)
-        signs = np.zeros((b, n, k), dtype=np.int8)
+        logits = self._logits(rows, table.channels_of(bits), m, log_prior.dtype)
+        form_ids = np.fromiter(chain.from_iterable(r[3] for r in rows), dtype=np.int64, count=int(nf.sum()))
+        cols = table.columns(bits)
+        form_rows = table.signs[form_ids] if cols is None else table.signs[form_ids][:, cols]
+        b_of = np.repeat(np.arange(b), nf)
+        i_of = np.arange(len(form_ids)) - np.repeat(np.cumsum(nf) - nf, nf)
+        signs = np.zeros((b, n, form_rows.shape[1]), dtype=np.int8)
+        signs[b_of, i_of] = form_rows
         const = np.ones((b, n), dtype=bool)
+        const[b_of, i_of] = table.const[form_ids]
+        general, general_atoms = [], []
+        for f in np.flatnonzero(table.is_general[form_ids]).tolist():
+            slots, truth = table.general[int(form_ids[f])]
+            general.append((int(b_of[f]), int(i_of[f])))
+            general_atoms.append((slots if cols is None else tuple(int(np.searchsorted(cols, s)) for s in slots),
+                                  truth))
         target = np.zeros((b, m), dtype=bool)
-        objects = np.zeros((b, m), dtype=bool)
-        general = []
-        for j, (_, lesson, _, forms, used, beam) in enumerate(rows):
-            sign_rows, const_rows = sign_arrays(beam)
-            signs[j, :sign_rows.shape[0], :sign_rows.shape[1]] = sign_rows
-            const[j, :const_rows.shape[0]] = const_rows
-            general += [(j, g) for g in beam.general]
-            mo = len(lesson.scene.objects)
-            assert lesson.target is not None  # rows hold only lessons with a target (above)
-            target[j, :mo] = self._target(lesson.scene, lesson.target)
-            objects[j, :mo] = True
+        for j, r in enumerate(rows):
+            assert r[1].target is not None  # rows hold only lessons with a target (above)
+            target[j, :mo[j]] = self._target(r[1].scene, r[1].target)
+        objects = np.arange(m)[None, :] < mo[:, None]
         dtype = log_prior.dtype
         neg = signs == -1
-        batch = ProblemBatch([], [r[5] for r in rows], log_prior, logits,
-                             torch.from_numpy((signs == 1).astype(np.float64)).to(dtype),
+        batch = ProblemBatch([], [], log_prior, logits, torch.from_numpy((signs == 1).astype(np.float64)).to(dtype),
                              torch.from_numpy(neg.astype(np.float64)).to(dtype) if neg.any() else None,
                              torch.from_numpy(const), torch.from_numpy(target), torch.from_numpy(objects),
-                             general)
+                             general, general_atoms)
         ll = batch.log_likelihood()
-        keep = torch.isfinite(ll.detach())
-        with pyro.plate("lessons", b), poutine.mask(mask=keep):  # type: ignore[call-overload]  # a bool tensor; the stub names BoolTensor
-            pyro.factor("log_p_G", torch.where(keep, ll, torch.zeros_like(ll)))
+        finite = np.isfinite(ll.detach().numpy())
+        keep = torch.from_numpy(finite)
+        if finite.all():
+            with self._plate(b):
+                pyro.factor("log_p_G", ll)
+        else:
+            with self._plate(b), poutine.mask(mask=keep):  # type: ignore[call-overload]  # a bool tensor; the stub names BoolTensor
+                pyro.factor("log_p_G", torch.where(keep, ll, 0.0))
         out.index, out.ll, out.keep = [r[0] for r in rows], ll, keep
         return out
 
@@ -184,74 +315,59 @@ class BatchedProgram(JointProgram):
         if not all(hasattr(r, "derivation_index") for r in results):
             lps = [r.log_probs(theta) for r in results]
             return torch.stack([F.pad(lp, (0, n - lp.shape[0]), value=-math.inf) for lp in lps])
-        d_rows, d_cols, groups = [], [], []
-        off = 0
-        for r in results:
-            ix = r.derivation_index()
-            d_rows.append(ix.rows.numpy() + off)
-            d_cols.append(ix.cols.numpy())
-            groups.append([[d + off for d in g] for g in ix.groups])
-            off += ix.n
-        f = sum(len(g) for g in groups)
-        width = max(len(d) for g in groups for d in g)
-        scores = torch.zeros(off, dtype=theta.dtype).index_add(
-            0, torch.from_numpy(np.concatenate(d_rows)), theta[torch.from_numpy(np.concatenate(d_cols))])
-        # each form's derivations, padded to one width with the appended -inf slot
-        form_of = np.full((len(results), n), f, dtype=np.int64)
-        if width == 1:
-            flat = np.fromiter((g[0] for gs in groups for g in gs), dtype=np.int64, count=f)
-            lse = scores[torch.from_numpy(flat)]
-        else:
-            idx = np.full((f, width), off, dtype=np.int64)
-            row = 0
-            for gs in groups:
-                for g in gs:
-                    idx[row, :len(g)] = g
-                    row += 1
-            padded = torch.cat([scores, scores.new_full((1,), -math.inf)])
-            lse = padded[torch.from_numpy(idx)].logsumexp(1)
-        row = 0
-        for j, gs in enumerate(groups):
-            form_of[j, :len(gs)] = np.arange(row, row + len(gs))
-            row += len(gs)
-        lp = torch.cat([lse, lse.new_full((1,), -math.inf)])[torch.from_numpy(form_of)]
+        ixs = [r.derivation_index() for r in results]
+        nd = np.array([ix.n for ix in ixs], dtype=np.int64)
+        nf = np.array([len(ix.groups) for ix in ixs], dtype=np.int64)
+        dof = np.cumsum(nd) - nd                # each lesson's first derivation
+        off = int(nd.sum())
+        # each form's derivations: numbered form by form (DerivationIndex), so that form i
+        # is the run counts[i] long from starts[i] (checked; other numberings go the slow way)
+        groups = [g for ix in ixs for g in ix.groups]
+        counts = np.array([len(g) for g in groups], dtype=np.int64)
+        starts = np.cumsum(counts) - counts
+        if (int(counts.sum()) != off or not np.array_equal(np.add.reduceat(counts, np.cumsum(nf) - nf), nd)
+                or not np.array_equal(np.fromiter(chain.from_iterable(groups), dtype=np.int64, count=off),
+                                      np.arange(off) - np.repeat(dof, nd))):
+            lps = [r.log_probs(theta) for r in results]
+            return torch.stack([F.pad(lp, (0, n - lp.shape[0]), value=-math.inf) for lp in lps])
+        rows = [ix.rows.numpy() for ix in ixs]
+        lens = np.array([len(r) for r in rows], dtype=np.int64)
+        rows = np.concatenate(rows) + np.repeat(dof, lens)
+        cols = torch.from_numpy(np.concatenate([ix.cols.numpy() for ix in ixs]))
+        width = int(counts.max())
+        real = np.arange(n)[None, :] < nf[:, None]           # (B, N): the lessons' own forms
+        if width == 1:      # one derivation a form: its score is its log-sum
+            lse = torch.zeros(off, dtype=theta.dtype).index_add(0, torch.from_numpy(rows), theta[cols])
+        else:               # the forms' derivations padded to one width with an -inf slot
+            base = torch.zeros(off + 1, dtype=theta.dtype)
+            base[off] = -math.inf
+            scores = base.index_add(0, torch.from_numpy(rows), theta[cols])
+            span = np.arange(width)
+            idx = np.where(span[None, :] < counts[:, None], starts[:, None] + span[None, :], off)
+            lse = scores[torch.from_numpy(idx)].logsumexp(1)
+        # (B, N), -inf on padded forms: the forms are numbered lesson by lesson, as the mask's
+        # True entries are in row-major order
+        lp = torch.full((len(ixs), n), -math.inf, dtype=theta.dtype).masked_scatter(torch.from_numpy(real), lse)
         return lp - lp.logsumexp(1, keepdim=True)
 
-    def _logits(self, rows: list, union: dict[str, int], m: int, k: int, dtype) -> torch.Tensor:
-        """``(B, M, K)`` logits: per channel, the minibatch's objects' standardised features
-        times the channel's stacked ``pyro.param`` weights (every classifier of the channel:
-        one ``addmm``), gathered into each lesson's columns (padding reads an appended zero
-        row and column)."""
-        bank = self.model.bank
+    def _logits(self, rows: list, channels: list[str], m: int, dtype) -> torch.Tensor:
+        """``(B, M, U)`` logits: per channel, the minibatch's objects' standardised features,
+        each lesson's padded with zero rows to ``M``, times the channel's stacked
+        ``pyro.param`` weights (every classifier of the channel: one ``addmm``); a padded
+        object's logits are the biases (masked out by ``objects``)."""
         rows_of = self._rows.channels()
-        channels = list(dict.fromkeys(bank.channel_of[c] for c in union))
-        blocks, col_of = [], {}
-        off = 0
+        blocks = []
         for ch in channels:
-            xs = [self._standardised(r[1].scene.id, ch, r[1].features[ch]) for r in rows]
+            xs = [self._standardised(r[1].scene.id, ch, r[1].features[ch], m) for r in rows]
             x = xs[0] if len(xs) == 1 else torch.cat(xs)
             wname, bname = bank_param_names(ch)
             w, bias = pyro.param(wname), pyro.param(bname)
-            blocks.append(torch.addmm(bias, x, w.t()))
-            names = rows_of[ch]
-            if w.shape[0] != len(names):
-                raise RuntimeError(f"{wname} has {w.shape[0]} rows but the bank {len(names)} classifiers "
+            if w.shape[0] != len(rows_of[ch]):
+                raise RuntimeError(f"{wname} has {w.shape[0]} rows but the bank {len(rows_of[ch])} classifiers "
                                    "on the channel: register_parameters(model) after the bank grows")
-            for j, c in enumerate(names):
-                col_of[c] = off + j
-            off += w.shape[0]
+            blocks.append(torch.addmm(bias, x, w.t()))
         big = blocks[0] if len(blocks) == 1 else torch.cat(blocks, dim=1)
-        total = big.shape[0]
-        ridx = np.full((len(rows), m), total, dtype=np.int64)
-        cidx = np.full((len(rows), k), off, dtype=np.int64)
-        start = 0
-        for j, r in enumerate(rows):
-            mo = len(r[1].scene.objects)
-            ridx[j, :mo] = np.arange(start, start + mo)
-            cidx[j, :len(r[4])] = [col_of[c] for c in r[4]]
-            start += mo
-        padded = F.pad(big.to(dtype), (0, 1, 0, 1))
-        return padded[torch.from_numpy(ridx)[:, :, None], torch.from_numpy(cidx)[:, None, :]]
+        return big.to(dtype).view(len(rows), m, big.shape[1])
 
     def __repr__(self) -> str:
         return "BatchedProgram()"

@@ -257,9 +257,9 @@ class EMLoss(ELBO):
                 continue
             outcomes[i] = ("update", value)
         if pre is not None:
-            vals = pre[1].detach().tolist()
+            vals, kept = pre[1].detach().tolist(), pre[2].tolist()
             for j, i in enumerate(pre[0]):
-                if bool(pre[2][j]):
+                if kept[j]:
                     outcomes[i] = ("update", vals[j])
                 else:
                     skip(i, ZeroProbability("no logical form of the beam is consistent with G"))

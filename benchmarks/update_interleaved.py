@@ -17,7 +17,6 @@ timed apart), per example; the medians, and both against ``training_speed.py``'s
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import sys
 import time
@@ -25,6 +24,7 @@ import types
 from pathlib import Path
 
 import torch
+from _common import cli_parser, dataset
 
 _HERE = Path(__file__).resolve().parent
 
@@ -75,6 +75,7 @@ def main(args) -> None:
     assert spec is not None and spec.loader is not None
     ts = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(ts)
+    args.data = dataset(args.data)
     data = featurize_dataset(load_dataset(args.data), progress=False)
     split = paper_split(data, seed=0)
     torch.manual_seed(0)
@@ -140,8 +141,8 @@ def main(args) -> None:
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("data", nargs="?", default=str(Path.home() / ".local/share/gal-ppl/toys"))
+    ap = cli_parser(__doc__)
+    ap.add_argument("data", nargs="?", default=None, help="dataset folder (default: the cached toys benchmark)")
     ap.add_argument("--base", required=True, help="another checkout (its gal_ppl/learning/ modules)")
     ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--rounds", type=int, default=3)

@@ -86,6 +86,760 @@ static int map_put(Map *m, uint64_t key, int64_t val) {
     return 0;
 }
 
+/* ------------------------------------------------------------------ logical forms in C */
+/* gal_ppl.logic's forms, hash-consed (equal forms are one id) so that a combinator step
+ * (category.apply_lf / compose_lf: canonical(f(a)), canonical(λv.f(g(v)))) is made here
+ * without a Python call: reduce._normal's normal-order pass, then reduce._canon's renaming by
+ * depth and and/or tidying, operands sorted by their Python repr (reduce.sort_key), which is
+ * made here byte for byte. Where the Python code would do what is not written here (rename a
+ * binder that a substitution would capture, bound variables deeper than the base names, a
+ * base name among the form's constants or free variables, the step budget) the step is
+ * T_FALLBACK and Python makes it (chart_core._Codes.step). */
+enum { K_VAR, K_CONST, K_LAM, K_EXISTS, K_APP, K_AND, K_OR, K_NOT };
+#define T_FALLBACK (-2)
+#define T_ERROR (-3)
+#define T_MAX_STEPS 10000
+
+typedef struct {
+    int32_t kind, a, b;   /* VAR/CONST: name id, type id; LAM/EXISTS: variable, body; APP: function; NOT: operand */
+    int32_t type;         /* type id; -1: ill-typed */
+    int32_t nargs, next;  /* APP/AND/OR: operand count; the next term with the same hash */
+    int64_t args;         /* offset of the operands in the operand store */
+    char *repr;           /* Python's repr (reduce.sort_key), made on first use */
+    Py_ssize_t rlen;
+} Term;
+
+typedef struct {
+    int32_t name, arg, ret;  /* a base type: its name id (arg, ret -1); a function type: name -1 */
+    char *str;               /* str(type): "e", "<e,<c,t>>" */
+    Py_ssize_t slen;
+} TypeRec;
+
+typedef struct {
+    PyObject_HEAD
+    Term *t;
+    size_t nt, ct;
+    int32_t *av;
+    size_t na, ca;
+    Map index;           /* content hash -> the newest term with it (older ones through Term.next) */
+    TypeRec *ty;
+    size_t nty, cty;
+    Map tindex;          /* type key -> type id */
+    PyObject *names;     /* list of str, by name id */
+    PyObject *name_ids;  /* dict str -> name id */
+    char **nrepr;        /* repr of each name, UTF-8 */
+    Py_ssize_t *nrlen;
+    size_t cnr;
+    int32_t t_type, v_name, pool_e[6], pool_f[4];
+} Terms;
+
+typedef struct {
+    int32_t *v;
+    size_t len, cap;
+} I32;
+
+static int i32_push(I32 *x, int32_t v) {
+    if (x->len == x->cap) {
+        size_t cap = x->cap ? 2 * x->cap : 16;
+        int32_t *got = realloc(x->v, cap * sizeof(int32_t));
+        if (!got) return -1;
+        x->v = got;
+        x->cap = cap;
+    }
+    x->v[x->len++] = v;
+    return 0;
+}
+
+static char *dup_bytes(const char *s, Py_ssize_t n) {
+    char *out = malloc((size_t)n + 1);
+    if (out) {
+        memcpy(out, s, (size_t)n);
+        out[n] = 0;
+    }
+    return out;
+}
+
+/* the id of name `s` (a str), made on first sight with its repr */
+static int32_t terms_name(Terms *T, PyObject *s) {
+    PyObject *got = PyDict_GetItemWithError(T->name_ids, s);
+    if (got) return (int32_t)PyLong_AsLong(got);
+    if (PyErr_Occurred()) return T_ERROR;
+    Py_ssize_t k = PyList_GET_SIZE(T->names), n;
+    if ((size_t)k == T->cnr) {
+        size_t cap = T->cnr ? 2 * T->cnr : 64;
+        char **r = realloc(T->nrepr, cap * sizeof(char *));
+        if (!r) return (PyErr_NoMemory(), T_ERROR);
+        T->nrepr = r;
+        Py_ssize_t *l = realloc(T->nrlen, cap * sizeof(Py_ssize_t));
+        if (!l) return (PyErr_NoMemory(), T_ERROR);
+        T->nrlen = l;
+        T->cnr = cap;
+    }
+    PyObject *rep = PyObject_Repr(s);
+    if (!rep) return T_ERROR;
+    const char *u = PyUnicode_AsUTF8AndSize(rep, &n);
+    char *copy = u ? dup_bytes(u, n) : NULL;
+    Py_DECREF(rep);
+    if (!copy) return (PyErr_Occurred() ? 0 : (PyErr_NoMemory(), 0), T_ERROR);
+    PyObject *id = PyLong_FromSsize_t(k);
+    if (!id || PyDict_SetItem(T->name_ids, s, id) < 0 || PyList_Append(T->names, s) < 0) {
+        Py_XDECREF(id);
+        free(copy);
+        return T_ERROR;
+    }
+    Py_DECREF(id);
+    T->nrepr[k] = copy;
+    T->nrlen[k] = n;
+    return (int32_t)k;
+}
+
+static int32_t terms_cname(Terms *T, const char *s) {
+    PyObject *o = PyUnicode_FromString(s);
+    if (!o) return T_ERROR;
+    int32_t k = terms_name(T, o);
+    Py_DECREF(o);
+    return k;
+}
+
+/* the id of the base type named `name` (arg, ret ignored) or, name < 0, of <arg,ret> */
+static int32_t terms_type(Terms *T, int32_t name, int32_t arg, int32_t ret) {
+    uint64_t key = name >= 0 ? ((uint64_t)1 << 63) | (uint32_t)name : ((uint64_t)(uint32_t)arg << 32) | (uint32_t)ret;
+    int64_t *got = map_find(&T->tindex, key);
+    if (got) return (int32_t)*got;
+    if (T->nty == T->cty) {
+        size_t cap = T->cty ? 2 * T->cty : 64;
+        TypeRec *r = realloc(T->ty, cap * sizeof(TypeRec));
+        if (!r) return (PyErr_NoMemory(), T_ERROR);
+        T->ty = r;
+        T->cty = cap;
+    }
+    TypeRec r = {name, name >= 0 ? -1 : arg, name >= 0 ? -1 : ret, NULL, 0};
+    if (name >= 0) {
+        Py_ssize_t n;
+        const char *u = PyUnicode_AsUTF8AndSize(PyList_GET_ITEM(T->names, name), &n);
+        if (!u) return T_ERROR;
+        r.str = dup_bytes(u, n);
+        r.slen = n;
+    } else {
+        const TypeRec *a = &T->ty[arg], *b = &T->ty[ret];
+        r.slen = a->slen + b->slen + 3;
+        r.str = malloc((size_t)r.slen + 1);
+        if (r.str) {
+            r.str[0] = '<';
+            memcpy(r.str + 1, a->str, (size_t)a->slen);
+            r.str[1 + a->slen] = ',';
+            memcpy(r.str + 2 + a->slen, b->str, (size_t)b->slen);
+            r.str[2 + a->slen + b->slen] = '>';
+            r.str[r.slen] = 0;
+        }
+    }
+    if (!r.str) return (PyErr_NoMemory(), T_ERROR);
+    int32_t k = (int32_t)T->nty;
+    if (map_put(&T->tindex, key, k) < 0) {
+        free(r.str);
+        return (PyErr_NoMemory(), T_ERROR);
+    }
+    T->ty[T->nty++] = r;
+    return k;
+}
+
+static inline const int32_t *targs(const Terms *T, int32_t e) { return T->av + T->t[e].args; }
+
+/* the type of a new term (-1: ill-typed), as gal_ppl.logic.expr.type_of decides */
+static int32_t type_of_new(Terms *T, int kind, int32_t a, int32_t b, const int32_t *args, int32_t nargs) {
+    int32_t tt = T->t_type;
+    switch (kind) {
+    case K_VAR:
+    case K_CONST:
+        return b;
+    case K_LAM: {
+        int32_t bt = T->t[b].type;
+        return bt < 0 ? -1 : terms_type(T, -1, T->t[a].type, bt);
+    }
+    case K_EXISTS:
+        return T->t[b].type == tt ? tt : -1;
+    case K_NOT:
+        return T->t[a].type == tt ? tt : -1;
+    case K_AND:
+    case K_OR:
+        for (int32_t k = 0; k < nargs; k++)
+            if (T->t[args[k]].type != tt) return -1;
+        return tt;
+    default: {  /* K_APP */
+        int32_t ty = T->t[a].type;
+        for (int32_t k = 0; k < nargs; k++) {
+            if (ty < 0 || T->ty[ty].name >= 0 || T->ty[ty].arg != T->t[args[k]].type) return -1;
+            ty = T->ty[ty].ret;
+        }
+        return ty;
+    }
+    }
+}
+
+/* the id of the term (kind, a, b, args): made on first sight (T_ERROR: out of memory) */
+static int32_t mk(Terms *T, int kind, int32_t a, int32_t b, const int32_t *args, int32_t nargs) {
+    uint64_t h = mix64(((uint64_t)kind << 58) ^ ((uint64_t)(uint32_t)a << 29) ^ (uint64_t)(uint32_t)b ^
+                       ((uint64_t)(uint32_t)nargs << 50));
+    for (int32_t k = 0; k < nargs; k++) h = mix64(h ^ (uint32_t)args[k]);
+    if (h == EMPTY_KEY) h = 0;
+    int64_t *got = map_find(&T->index, h);
+    int32_t head = got ? (int32_t)*got : -1;
+    for (int32_t e = head; e >= 0; e = T->t[e].next) {
+        const Term *x = &T->t[e];
+        if (x->kind == kind && x->a == a && x->b == b && x->nargs == nargs &&
+                (nargs == 0 || !memcmp(T->av + x->args, args, (size_t)nargs * sizeof(int32_t))))
+            return e;
+    }
+    int32_t ty = type_of_new(T, kind, a, b, args, nargs);
+    if (ty == T_ERROR) return T_ERROR;
+    if (T->nt == T->ct) {
+        size_t cap = T->ct ? 2 * T->ct : 1024;
+        Term *r = realloc(T->t, cap * sizeof(Term));
+        if (!r) return (PyErr_NoMemory(), T_ERROR);
+        T->t = r;
+        T->ct = cap;
+    }
+    if (T->na + (size_t)nargs > T->ca) {
+        size_t cap = T->ca ? 2 * T->ca : 4096;
+        while (cap < T->na + (size_t)nargs) cap *= 2;
+        int32_t *r = realloc(T->av, cap * sizeof(int32_t));
+        if (!r) return (PyErr_NoMemory(), T_ERROR);
+        T->av = r;
+        T->ca = cap;
+    }
+    int32_t id = (int32_t)T->nt;
+    if (map_put(&T->index, h, id) < 0) return (PyErr_NoMemory(), T_ERROR);
+    Term x = {kind, a, b, ty, nargs, head, (int64_t)T->na, NULL, 0};
+    if (nargs) memcpy(T->av + T->na, args, (size_t)nargs * sizeof(int32_t));
+    T->na += (size_t)nargs;
+    T->t[T->nt++] = x;
+    return id;
+}
+
+/* --- the repr (reduce.sort_key), as gal_ppl.logic.expr.Expr.__repr__ writes it */
+typedef struct {
+    char *s;
+    size_t len, cap;
+} Buf;
+
+static int buf_add(Buf *b, const char *s, size_t n) {
+    if (b->len + n > b->cap) {
+        size_t cap = b->cap ? 2 * b->cap : 128;
+        while (cap < b->len + n) cap *= 2;
+        char *r = realloc(b->s, cap);
+        if (!r) return -1;
+        b->s = r;
+        b->cap = cap;
+    }
+    memcpy(b->s + b->len, s, n);
+    b->len += n;
+    return 0;
+}
+
+static const char *const KIND_NAME[] = {"Var(", "Const(", "Lam(", "Exists(", "App(", "And(", "Or(", "Not("};
+
+static int term_repr(Terms *T, int32_t e) {
+    if (T->t[e].repr) return 0;
+    int kind = T->t[e].kind;
+    int32_t a = T->t[e].a, b = T->t[e].b, n = T->t[e].nargs;
+    Buf out = {0};
+    int bad = buf_add(&out, KIND_NAME[kind], strlen(KIND_NAME[kind]));
+    if (kind == K_VAR || kind == K_CONST) {
+        bad |= buf_add(&out, T->nrepr[a], (size_t)T->nrlen[a]) | buf_add(&out, ", ", 2) |
+               buf_add(&out, T->ty[b].str, (size_t)T->ty[b].slen);
+    } else if (kind == K_LAM || kind == K_EXISTS) {
+        if (term_repr(T, a) < 0 || term_repr(T, b) < 0) bad = -1;
+        else
+            bad |= buf_add(&out, T->t[a].repr, (size_t)T->t[a].rlen) | buf_add(&out, ", ", 2) |
+                   buf_add(&out, T->t[b].repr, (size_t)T->t[b].rlen);
+    } else if (kind == K_NOT) {
+        if (term_repr(T, a) < 0) bad = -1;
+        else bad |= buf_add(&out, T->t[a].repr, (size_t)T->t[a].rlen);
+    } else {  /* APP: "App(fn, (a,))"; AND, OR: "And((a, b))", "And(())" */
+        if (kind == K_APP) {
+            if (term_repr(T, a) < 0) bad = -1;
+            else bad |= buf_add(&out, T->t[a].repr, (size_t)T->t[a].rlen) | buf_add(&out, ", ", 2);
+        }
+        bad |= buf_add(&out, "(", 1);
+        for (int32_t k = 0; k < n && !bad; k++) {
+            int32_t x = targs(T, e)[k];
+            if (term_repr(T, x) < 0) bad = -1;
+            else bad |= (k ? buf_add(&out, ", ", 2) : 0) | buf_add(&out, T->t[x].repr, (size_t)T->t[x].rlen);
+        }
+        bad |= buf_add(&out, n == 1 ? ",)" : ")", n == 1 ? 2 : 1);
+    }
+    bad |= buf_add(&out, ")", 1);
+    if (bad) {
+        free(out.s);
+        if (!PyErr_Occurred()) PyErr_NoMemory();
+        return -1;
+    }
+    T->t[e].repr = out.s;
+    T->t[e].rlen = (Py_ssize_t)out.len;
+    return 0;
+}
+
+/* --- reduce._subst, reduce._normal, reduce._canon over ids */
+static int free_in(const Terms *T, int32_t v, int32_t e) {
+    const Term *x = &T->t[e];
+    switch (x->kind) {
+    case K_VAR:
+        return e == v;
+    case K_CONST:
+        return 0;
+    case K_LAM:
+    case K_EXISTS:
+        return x->a != v && free_in(T, v, x->b);
+    case K_NOT:
+        return free_in(T, v, x->a);
+    default:
+        if (x->kind == K_APP && free_in(T, v, x->a)) return 1;
+        for (int32_t k = 0; k < x->nargs; k++)
+            if (free_in(T, v, T->av[x->args + k])) return 1;
+        return 0;
+    }
+}
+
+typedef int32_t (*Walk)(Terms *T, int32_t e, void *ctx);
+
+/* `e` with `f` applied to each direct subterm (a binder's variable kept), as reduce._rebuild */
+static int32_t rebuild(Terms *T, int32_t e, Walk f, void *ctx) {
+    int kind = T->t[e].kind;
+    int32_t a = T->t[e].a, b = T->t[e].b, n = T->t[e].nargs;
+    if (kind == K_VAR || kind == K_CONST) return e;
+    if (kind == K_LAM || kind == K_EXISTS) {
+        int32_t body = f(T, b, ctx);
+        return body < 0 ? body : mk(T, kind, a, body, NULL, 0);
+    }
+    if (kind == K_NOT) {
+        int32_t x = f(T, a, ctx);
+        return x < 0 ? x : mk(T, K_NOT, x, -1, NULL, 0);
+    }
+    int32_t local[16], *args = n <= 16 ? local : malloc((size_t)n * sizeof(int32_t));
+    if (!args) return (PyErr_NoMemory(), T_ERROR);
+    memcpy(args, targs(T, e), (size_t)n * sizeof(int32_t));  /* (the store moves as terms are made) */
+    int32_t out = 0;
+    if (kind == K_APP) {
+        a = f(T, a, ctx);
+        if (a < 0) out = a;
+    }
+    for (int32_t k = 0; k < n && out >= 0; k++) {
+        args[k] = f(T, args[k], ctx);
+        if (args[k] < 0) out = args[k];
+    }
+    if (out >= 0) out = mk(T, kind, kind == K_APP ? a : -1, -1, args, n);
+    if (args != local) free(args);
+    return out;
+}
+
+typedef struct {
+    int32_t var, value;
+} Subst;
+
+static int32_t subst(Terms *T, int32_t e, void *ctx) {
+    const Subst *s = ctx;
+    int kind = T->t[e].kind;
+    if (kind == K_VAR) return e == s->var ? s->value : e;
+    if (kind == K_CONST) return e;
+    if (kind == K_LAM || kind == K_EXISTS) {
+        if (T->t[e].a == s->var) return e;
+        if (free_in(T, T->t[e].a, s->value)) return T_FALLBACK;  /* Python renames the binder */
+    }
+    return rebuild(T, e, subst, ctx);
+}
+
+static int32_t normal(Terms *T, int32_t e, void *ctx) {
+    int *budget = ctx;
+    while (T->t[e].kind == K_APP) {
+        I32 args = {0};
+        int32_t head = T->t[e].a, out = 0;
+        for (int32_t k = 0; k < T->t[e].nargs && out >= 0; k++)
+            if (i32_push(&args, targs(T, e)[k]) < 0) out = T_ERROR;
+        size_t first = 0;  /* args.v[first:] are the arguments left */
+        while (out >= 0) {
+            int hk = T->t[head].kind;
+            if (hk == K_APP) {  /* f(a)(b) == f(a, b) */
+                int32_t m = T->t[head].nargs;
+                I32 more = {0};
+                for (int32_t k = 0; k < m && out >= 0; k++)
+                    if (i32_push(&more, targs(T, head)[k]) < 0) out = T_ERROR;
+                for (size_t k = first; k < args.len && out >= 0; k++)
+                    if (i32_push(&more, args.v[k]) < 0) out = T_ERROR;
+                free(args.v);
+                args = more;
+                first = 0;
+                head = T->t[head].a;
+            } else if (hk == K_LAM) {
+                if (--*budget < 0) {
+                    out = T_FALLBACK;  /* Python raises: no normal form within the budget */
+                    break;
+                }
+                Subst s = {T->t[head].a, args.v[first]};
+                head = subst(T, T->t[head].b, &s);
+                if (head < 0) out = head;
+                first++;
+                if (first == args.len) break;
+            } else {
+                int32_t app = mk(T, K_APP, head, -1, args.v + first, (int32_t)(args.len - first));
+                free(args.v);
+                return app < 0 ? app : rebuild(T, app, normal, ctx);
+            }
+        }
+        free(args.v);
+        if (out < 0) return out;
+        e = head;  /* a redex's whole result: normalise it in turn */
+    }
+    return rebuild(T, e, normal, ctx);
+}
+
+typedef struct {
+    I32 env;  /* (old variable, new variable) pairs in scope, innermost last */
+    int depth;
+} Canon;
+
+static Terms *sort_terms;  /* the store the comparison reads (set around each qsort; the GIL is held) */
+
+static int cmp_repr(const void *x, const void *y) {
+    const Term *a = &sort_terms->t[*(const int32_t *)x], *b = &sort_terms->t[*(const int32_t *)y];
+    size_t n = (size_t)(a->rlen < b->rlen ? a->rlen : b->rlen);
+    int c = memcmp(a->repr, b->repr, n);
+    return c ? c : (a->rlen > b->rlen) - (a->rlen < b->rlen);
+}
+
+static int32_t canon(Terms *T, int32_t e, void *ctx) {
+    Canon *c = ctx;
+    int kind = T->t[e].kind;
+    if (kind == K_VAR) {
+        for (size_t k = c->env.len; k >= 2; k -= 2)
+            if (c->env.v[k - 2] == e) return c->env.v[k - 1];
+        return e;
+    }
+    if (kind == K_LAM || kind == K_EXISTS) {
+        int32_t var = T->t[e].a, body = T->t[e].b, vt = T->t[var].type;
+        int is_fn = T->ty[vt].name < 0;
+        if (c->depth >= (is_fn ? 4 : 6)) return T_FALLBACK;
+        int32_t nv = mk(T, K_VAR, is_fn ? T->pool_f[c->depth] : T->pool_e[c->depth], vt, NULL, 0);
+        if (nv < 0) return nv;
+        if (i32_push(&c->env, var) < 0 || i32_push(&c->env, nv) < 0) return (PyErr_NoMemory(), T_ERROR);
+        c->depth++;
+        int32_t got = canon(T, body, ctx);
+        c->depth--;
+        c->env.len -= 2;
+        return got < 0 ? got : mk(T, kind, nv, got, NULL, 0);
+    }
+    if (kind == K_AND || kind == K_OR) {
+        int32_t n = T->t[e].nargs;
+        I32 flat = {0};
+        int32_t out = 0;
+        for (int32_t k = 0; k < n && out >= 0; k++) {
+            int32_t a = canon(T, targs(T, e)[k], ctx);
+            if (a < 0) {
+                out = a;
+                break;
+            }
+            int32_t m = T->t[a].kind == kind ? T->t[a].nargs : 1;
+            for (int32_t q = 0; q < m && out >= 0; q++) {
+                int32_t b = T->t[a].kind == kind ? targs(T, a)[q] : a;
+                if (T->t[b].kind == kind && T->t[b].nargs == 0) continue;  /* the identity element */
+                int seen = 0;  /* (equal sort keys are equal terms: one id) */
+                for (size_t r = 0; r < flat.len && !seen; r++) seen = flat.v[r] == b;
+                if (!seen && (term_repr(T, b) < 0 || i32_push(&flat, b) < 0)) out = T_ERROR;
+            }
+        }
+        if (out >= 0) {
+            sort_terms = T;
+            qsort(flat.v, flat.len, sizeof(int32_t), cmp_repr);
+            out = flat.len == 1 ? flat.v[0] : mk(T, kind, -1, -1, flat.v, (int32_t)flat.len);
+        }
+        if (out == T_ERROR && !PyErr_Occurred()) PyErr_NoMemory();
+        free(flat.v);
+        return out;
+    }
+    return rebuild(T, e, canon, ctx);
+}
+
+/* whether a constant's or a free variable's name in `e` is one of the base names canon
+ * gives bound variables (Python leaves those out of its pools: not written here) */
+static int base_name_used(const Terms *T, int32_t e, I32 *bound) {
+    const Term *x = &T->t[e];
+    switch (x->kind) {
+    case K_CONST:
+    case K_VAR: {
+        if (x->kind == K_VAR)
+            for (size_t k = 0; k < bound->len; k++)
+                if (bound->v[k] == e) return 0;
+        for (int k = 0; k < 6; k++)
+            if (x->a == T->pool_e[k]) return 1;
+        for (int k = 0; k < 4; k++)
+            if (x->a == T->pool_f[k]) return 1;
+        return 0;
+    }
+    case K_LAM:
+    case K_EXISTS: {
+        if (i32_push(bound, x->a) < 0) return -1;
+        int got = base_name_used(T, x->b, bound);
+        bound->len--;
+        return got;
+    }
+    case K_NOT:
+        return base_name_used(T, x->a, bound);
+    default:
+        if (x->kind == K_APP) {
+            int got = base_name_used(T, x->a, bound);
+            if (got) return got;
+        }
+        for (int32_t k = 0; k < x->nargs; k++) {
+            int got = base_name_used(T, T->av[x->args + k], bound);
+            if (got) return got;
+        }
+        return 0;
+    }
+}
+
+/* reduce.canonical(e) */
+static int32_t canonical_id(Terms *T, int32_t e) {
+    int budget = T_MAX_STEPS;
+    int32_t nf = normal(T, e, &budget);
+    if (nf < 0) return nf;
+    I32 bound = {0};
+    int used = base_name_used(T, nf, &bound);
+    free(bound.v);
+    if (used) return used < 0 ? (PyErr_NoMemory(), T_ERROR) : T_FALLBACK;
+    Canon c = {{0}, 0};
+    int32_t out = canon(T, nf, &c);
+    free(c.env.v);
+    return out;
+}
+
+/* category.apply_lf (op 0) or compose_lf (op 1) of forms f and x: a form id, -1 (the types do
+ * not fit), T_FALLBACK (Python makes it) or T_ERROR (an exception is set) */
+static int32_t terms_step(Terms *T, int op, int32_t f, int32_t x) {
+    if (f < 0 || x < 0 || (size_t)f >= T->nt || (size_t)x >= T->nt) {
+        PyErr_SetString(PyExc_IndexError, "terms: no such form");
+        return T_ERROR;
+    }
+    int32_t ft = T->t[f].type, xt = T->t[x].type;
+    if (ft < 0 || xt < 0 || T->ty[ft].name >= 0) return -1;
+    int32_t e;
+    if (op == 0) {
+        if (T->ty[ft].arg != xt) return -1;
+        e = mk(T, K_APP, f, -1, &x, 1);
+    } else {
+        if (T->ty[xt].name >= 0 || T->ty[xt].ret != T->ty[ft].arg) return -1;
+        int32_t v = mk(T, K_VAR, T->v_name, T->ty[xt].arg, NULL, 0);
+        if (v < 0) return v;
+        int32_t gv = mk(T, K_APP, x, -1, &v, 1);
+        if (gv < 0) return gv;
+        int32_t body = mk(T, K_APP, f, -1, &gv, 1);
+        if (body < 0) return body;
+        e = mk(T, K_LAM, v, body, NULL, 0);
+    }
+    return e < 0 ? e : canonical_id(T, e);
+}
+
+/* --- the Terms type: Python codes its forms here and reads the made ones back */
+static void terms_free(Terms *T) {
+    for (size_t k = 0; k < T->nt; k++) free(T->t[k].repr);
+    for (size_t k = 0; k < T->nty; k++) free(T->ty[k].str);
+    Py_ssize_t nn = T->names ? PyList_GET_SIZE(T->names) : 0;
+    for (Py_ssize_t k = 0; k < nn; k++) free(T->nrepr[k]);
+    free(T->t);
+    free(T->av);
+    free(T->ty);
+    free(T->nrepr);
+    free(T->nrlen);
+    map_free(&T->index);
+    map_free(&T->tindex);
+    Py_CLEAR(T->names);
+    Py_CLEAR(T->name_ids);
+    T->t = NULL;
+    T->av = NULL;
+    T->ty = NULL;
+    T->nrepr = NULL;
+    T->nrlen = NULL;
+    T->nt = T->ct = T->na = T->ca = T->nty = T->cty = T->cnr = 0;
+}
+
+static int terms_start(Terms *T) {
+    static const char *const pe[6] = {"x", "y", "z", "u", "v", "w"}, *const pf[4] = {"f", "g", "h", "k"};
+    T->names = PyList_New(0);
+    T->name_ids = PyDict_New();
+    if (!T->names || !T->name_ids) return -1;
+    if (map_init(&T->index, 4096) < 0 || map_init(&T->tindex, 64) < 0) return (PyErr_NoMemory(), -1);
+    int32_t t = terms_cname(T, "t");
+    if (t < 0 || (T->t_type = terms_type(T, t, -1, -1)) < 0 || (T->v_name = terms_cname(T, "v_")) < 0) return -1;
+    for (int k = 0; k < 6; k++)
+        if ((T->pool_e[k] = terms_cname(T, pe[k])) < 0) return -1;
+    for (int k = 0; k < 4; k++)
+        if ((T->pool_f[k] = terms_cname(T, pf[k])) < 0) return -1;
+    return 0;
+}
+
+static int Terms_init(Terms *self, PyObject *args, PyObject *kwds) {
+    if (!PyArg_ParseTuple(args, "")) return -1;
+    terms_free(self);
+    return terms_start(self);
+}
+
+static void Terms_dealloc(Terms *self) {
+    terms_free(self);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int check_term(Terms *T, long long k) {
+    if (k < 0 || (size_t)k >= T->nt) {
+        PyErr_Format(PyExc_IndexError, "terms: no form %lld", k);
+        return -1;
+    }
+    return 0;
+}
+
+static int check_type(Terms *T, long long k) {
+    if (k < 0 || (size_t)k >= T->nty) {
+        PyErr_Format(PyExc_IndexError, "terms: no type %lld", k);
+        return -1;
+    }
+    return 0;
+}
+
+static PyObject *Terms_type(Terms *self, PyObject *args) {
+    PyObject *name;
+    long long arg = -1, ret = -1;
+    if (!PyArg_ParseTuple(args, "O|LL", &name, &arg, &ret)) return NULL;
+    int32_t k;
+    if (name != Py_None) {
+        if (!PyUnicode_Check(name)) return PyErr_Format(PyExc_TypeError, "terms: a base type's name is a str");
+        int32_t nm = terms_name(self, name);
+        if (nm < 0) return NULL;
+        k = terms_type(self, nm, -1, -1);
+    } else {
+        if (check_type(self, arg) < 0 || check_type(self, ret) < 0) return NULL;
+        k = terms_type(self, -1, (int32_t)arg, (int32_t)ret);
+    }
+    return k < 0 ? NULL : PyLong_FromLong(k);
+}
+
+static PyObject *Terms_term(Terms *self, PyObject *args) {
+    int kind;
+    PyObject *a, *ops = NULL;
+    long long b = -1;
+    if (!PyArg_ParseTuple(args, "iO|LO!", &kind, &a, &b, &PyTuple_Type, &ops)) return NULL;
+    if (kind < K_VAR || kind > K_NOT) return PyErr_Format(PyExc_ValueError, "terms: no kind %d", kind);
+    int32_t ia = -1, local[16], *av = local, out = T_ERROR;
+    Py_ssize_t n = ops ? PyTuple_GET_SIZE(ops) : 0;
+    if (kind == K_VAR || kind == K_CONST) {
+        if (!PyUnicode_Check(a)) return PyErr_Format(PyExc_TypeError, "terms: a name is a str");
+        if (check_type(self, b) < 0 || (ia = terms_name(self, a)) < 0) return NULL;
+        n = 0;
+    } else if (kind != K_AND && kind != K_OR) {
+        long long v = PyLong_AsLongLong(a);
+        if ((v == -1 && PyErr_Occurred()) || check_term(self, v) < 0) return NULL;
+        ia = (int32_t)v;
+        if (kind == K_LAM || kind == K_EXISTS) {
+            if (self->t[ia].kind != K_VAR) return PyErr_Format(PyExc_ValueError, "terms: a binder binds a variable");
+            if (check_term(self, b) < 0) return NULL;
+            n = 0;
+        } else if (kind == K_NOT) {
+            n = 0;
+        } else if (n < 1) {
+            return PyErr_Format(PyExc_ValueError, "terms: an application has arguments");
+        }
+    }
+    if (n > 16 && !(av = malloc((size_t)n * sizeof(int32_t)))) return PyErr_NoMemory();
+    for (Py_ssize_t k = 0; k < n; k++) {
+        long long v = PyLong_AsLongLong(PyTuple_GET_ITEM(ops, k));
+        if ((v == -1 && PyErr_Occurred()) || check_term(self, v) < 0) goto done;
+        av[k] = (int32_t)v;
+    }
+    out = mk(self, kind, ia, (kind == K_APP || kind == K_AND || kind == K_OR || kind == K_NOT) ? -1 : (int32_t)b, av,
+             (int32_t)n);
+done:
+    if (av != local) free(av);
+    return out < 0 ? NULL : PyLong_FromLong(out);
+}
+
+static PyObject *Terms_info(Terms *self, PyObject *arg) {
+    long long k = PyLong_AsLongLong(arg);
+    if ((k == -1 && PyErr_Occurred()) || check_term(self, k) < 0) return NULL;
+    const Term *x = &self->t[k];
+    PyObject *ops = PyTuple_New(x->nargs);
+    if (!ops) return NULL;
+    for (int32_t q = 0; q < x->nargs; q++) {
+        PyObject *v = PyLong_FromLong(self->av[x->args + q]);
+        if (!v) {
+            Py_DECREF(ops);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(ops, q, v);
+    }
+    if (x->kind == K_VAR || x->kind == K_CONST)
+        return Py_BuildValue("(iOiN)", x->kind, PyList_GET_ITEM(self->names, x->a), x->b, ops);
+    return Py_BuildValue("(iiiN)", x->kind, x->a, x->b, ops);
+}
+
+static PyObject *Terms_type_info(Terms *self, PyObject *arg) {
+    long long k = PyLong_AsLongLong(arg);
+    if ((k == -1 && PyErr_Occurred()) || check_type(self, k) < 0) return NULL;
+    const TypeRec *r = &self->ty[k];
+    if (r->name >= 0) return Py_BuildValue("(Oii)", PyList_GET_ITEM(self->names, r->name), -1, -1);
+    return Py_BuildValue("(Oii)", Py_None, r->arg, r->ret);
+}
+
+static PyObject *Terms_type_of(Terms *self, PyObject *arg) {
+    long long k = PyLong_AsLongLong(arg);
+    if ((k == -1 && PyErr_Occurred()) || check_term(self, k) < 0) return NULL;
+    return PyLong_FromLong(self->t[k].type);
+}
+
+static PyObject *Terms_repr(Terms *self, PyObject *arg) {
+    long long k = PyLong_AsLongLong(arg);
+    if ((k == -1 && PyErr_Occurred()) || check_term(self, k) < 0 || term_repr(self, (int32_t)k) < 0) return NULL;
+    return PyUnicode_DecodeUTF8(self->t[k].repr, self->t[k].rlen, "strict");
+}
+
+static PyObject *Terms_step(Terms *self, PyObject *args) {
+    int op;
+    long long f, x;
+    if (!PyArg_ParseTuple(args, "iLL", &op, &f, &x)) return NULL;
+    if (check_term(self, f) < 0 || check_term(self, x) < 0) return NULL;
+    int32_t got = terms_step(self, op != 0, (int32_t)f, (int32_t)x);
+    return got == T_ERROR ? NULL : PyLong_FromLong(got);
+}
+
+static PyObject *Terms_len(Terms *self, PyObject *Py_UNUSED(ignored)) { return PyLong_FromSize_t(self->nt); }
+
+static PyObject *Terms_clear(Terms *self, PyObject *Py_UNUSED(ignored)) {
+    terms_free(self);
+    return terms_start(self) < 0 ? NULL : (Py_INCREF(Py_None), Py_None);
+}
+
+static PyMethodDef Terms_methods[] = {
+    {"type", (PyCFunction)Terms_type, METH_VARARGS, "type(name) or type(None, arg, ret) -> type id"},
+    {"term", (PyCFunction)Terms_term, METH_VARARGS,
+     "term(kind, a, b=-1, args=()) -> form id (kinds: var, const, lam, exists, app, and, or, not = 0..7; a var or "
+     "const: its name and type id; lam, exists: variable and body ids; app: function id and args; not: operand)"},
+    {"info", (PyCFunction)Terms_info, METH_O, "info(id) -> (kind, a, b, args), a var's or const's a its name"},
+    {"type_info", (PyCFunction)Terms_type_info, METH_O, "type_info(id) -> (name, -1, -1) or (None, arg, ret)"},
+    {"type_of", (PyCFunction)Terms_type_of, METH_O, "type_of(id) -> type id, -1 if ill-typed"},
+    {"repr", (PyCFunction)Terms_repr, METH_O, "repr(id) -> the form's Python repr (reduce.sort_key)"},
+    {"step", (PyCFunction)Terms_step, METH_VARARGS,
+     "step(op, f, x) -> the canonical form of f(x) (op 0) or of λv.f(x(v)) (op 1): an id, -1 if the types do not "
+     "fit, -2 where the Python code is needed"},
+    {"size", (PyCFunction)Terms_len, METH_NOARGS, "the number of forms made"},
+    {"clear", (PyCFunction)Terms_clear, METH_NOARGS, "forget every form and type"},
+    {NULL, NULL, 0, NULL}};
+
+static PyTypeObject TermsType = {
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "gal_ppl.ccg._chart_core.Terms",
+    .tp_basicsize = sizeof(Terms),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Logical forms hash-consed by structure, with the combinator steps made in C.",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Terms_init,
+    .tp_dealloc = (destructor)Terms_dealloc,
+    .tp_methods = Terms_methods,
+};
+
 /* ------------------------------------------------------------------ nodes and candidates */
 /* the layout chart_core.py unpacks ("=dq10iQ", 64 bytes): keep the two in step */
 typedef struct {
@@ -139,6 +893,7 @@ typedef struct {
     Map roots;             /* form id -> root features (offset << 16 | count in root_store), -1: not <e,t> */
     long long root_gen;    /* the feature index the root memo is for (chart_core._Codes.root_gen) */
     IntVec root_store;     /* the root features of the forms memoised */
+    Terms *terms;          /* the forms the ids name, whose steps are made here (NULL: every step by `step`) */
 } Core;
 
 typedef struct {   /* one span's kept nodes: offsets into the parse's int buffer */
@@ -299,11 +1054,15 @@ static int32_t get_step(Parse *p, int32_t op, int32_t f, int32_t x) {
     uint64_t key = ((uint64_t)op << 62) | ((uint64_t)(uint32_t)f << 31) | (uint32_t)x;
     int64_t *got = map_find(&p->core->steps, key);
     if (got) return (int32_t)*got;
-    PyObject *res = PyObject_CallFunction(p->step_cb, "iii", op, f, x);
-    if (!res) return -2;
-    long v = PyLong_AsLong(res);
-    Py_DECREF(res);
-    if (v == -1 && PyErr_Occurred()) return -2;
+    long v = p->core->terms ? terms_step(p->core->terms, op, f, x) : T_FALLBACK;
+    if (v == T_ERROR) return -2;
+    if (v == T_FALLBACK) {  /* what the C forms do not write: Python's apply_lf / compose_lf */
+        PyObject *res = PyObject_CallFunction(p->step_cb, "iii", op, f, x);
+        if (!res) return -2;
+        v = PyLong_AsLong(res);
+        Py_DECREF(res);
+        if (v == -1 && PyErr_Occurred()) return -2;
+    }
     if (map_put(&p->core->steps, key, v) < 0) {
         PyErr_NoMemory();
         return -2;
@@ -1199,7 +1958,10 @@ static PyObject *Core_sizeof_memos(Core *self, PyObject *Py_UNUSED(ignored)) {
 }
 
 static int Core_init(Core *self, PyObject *args, PyObject *kwds) {
-    if (!PyArg_ParseTuple(args, "")) return -1;
+    PyObject *terms = NULL;
+    if (!PyArg_ParseTuple(args, "|O!", &TermsType, &terms)) return -1;
+    Py_XINCREF(terms);
+    Py_XSETREF(self->terms, (Terms *)terms);
     map_free(&self->rules);
     map_free(&self->steps);
     map_free(&self->roots);
@@ -1220,6 +1982,7 @@ static void Core_dealloc(Core *self) {
     map_free(&self->roots);
     free(self->rule_list);
     free(self->root_store.v);
+    Py_CLEAR(self->terms);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
@@ -1247,12 +2010,19 @@ static struct PyModuleDef moddef = {PyModuleDef_HEAD_INIT, "_chart_core",
                                     "The compiled core of the CKY chart (see gal_ppl.ccg.chart_core).", -1, NULL};
 
 PyMODINIT_FUNC PyInit__chart_core(void) {
-    if (PyType_Ready(&CoreType) < 0 || PyType_Ready(&ChartResultType) < 0) return NULL;
+    if (PyType_Ready(&CoreType) < 0 || PyType_Ready(&ChartResultType) < 0 || PyType_Ready(&TermsType) < 0)
+        return NULL;
     PyObject *m = PyModule_Create(&moddef);
     if (!m) return NULL;
     Py_INCREF(&CoreType);
     if (PyModule_AddObject(m, "Core", (PyObject *)&CoreType) < 0) {
         Py_DECREF(&CoreType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    Py_INCREF(&TermsType);
+    if (PyModule_AddObject(m, "Terms", (PyObject *)&TermsType) < 0) {
+        Py_DECREF(&TermsType);
         Py_DECREF(m);
         return NULL;
     }

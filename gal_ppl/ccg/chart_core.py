@@ -35,6 +35,7 @@ import numpy as np
 
 from gal_ppl.ccg.category import category_rules
 from gal_ppl.ccg.chart_fast import _NO_CONSTS, _consts, _interned, _is_set_form, _RootItem, _step
+from gal_ppl.ccg.chart_forms import CodedForms
 from gal_ppl.ccg.chart_items import Item, Scorer, _logsumexp, attribute_constants
 from gal_ppl.ccg.result import ParseResult
 from gal_ppl.errors import GalError
@@ -85,13 +86,14 @@ def set_parser_core(name: str) -> str:
 
 
 class _Codes:
-    """Integer ids of the forms and categories the C core has seen (by identity: the objects
-    are held, so an id is never reused), with the C core whose memos use them."""
+    """Integer ids of the forms and categories the C core has seen (categories by identity:
+    the objects are held, so an id is never reused; forms by structure, in the C form store
+    ``terms``, :mod:`~gal_ppl.ccg.chart_forms`), with the C core whose memos use them."""
 
     def __init__(self):
-        self.core = _chart_core.Core()
-        self.forms: list = []
-        self.form_id: dict[int, int] = {}
+        self.terms = _chart_core.Terms()
+        self.core = _chart_core.Core(self.terms)
+        self.forms = CodedForms(self.terms)  # (the combinator steps made in C, see chart_forms)
         self.cats: list = []
         self.cat_id: dict[int, int] = {}
         self.leaf: dict[tuple[int, int], tuple] = {}  # (id(cat), id(lf)) -> (cat, lf, cat id, form id, consts)
@@ -112,20 +114,22 @@ class _Codes:
         self.generation += 1
         self.root_owner = None
         self.core.clear()
-        self.forms, self.cats = [], []  # new lists: a parse's decoder keeps the old ones
-        self.form_id.clear()
+        self.terms = _chart_core.Terms()  # a new store: a parse's decoder keeps the old one
+        self.core = _chart_core.Core(self.terms)
+        self.forms, self.cats = CodedForms(self.terms), []  # new lists, likewise
         self.cat_id.clear()
         self.leaf.clear()
 
     def form(self, z) -> int:
         """The id of form ``z``."""
-        return _code(z, self.forms, self.form_id)
+        return self.forms.code(z)
 
     def cat(self, c) -> int:
         """The id of category ``c``."""
         return _code(c, self.cats, self.cat_id)
 
     def step(self, op: int, f: int, x: int) -> int:
+        """A combinator step the C form store leaves to Python (see :mod:`~gal_ppl.ccg.chart_forms`)."""
         z = _step(_OPS[op], self.forms[f], self.forms[x])
         return -1 if z is None else self.form(z)
 

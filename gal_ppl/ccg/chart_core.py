@@ -154,7 +154,7 @@ def _codes() -> _Codes:
     if not _CODES:
         _CODES.append(_Codes())
     codes = _CODES[0]
-    if len(codes.forms) + len(codes.cats) > _MAX_CODES:
+    if codes.terms.size() + len(codes.cats) > _MAX_CODES:
         codes.clear()
     return codes
 
@@ -386,7 +386,7 @@ def parse_compiled(parser, sentence: str, tokens: list[str], beam: int, forms: i
     if last is not None and last[0] == key and last[1] == sig:
         return last[2]._reused(best)
     lens = arr[3 + 2 * g:3 + 2 * g + k]
-    result = ParseResult._from_index(parser, sentence, list(tokens), [codes.forms[f] for f in arr[3:3 + g].tolist()],
+    result = ParseResult._from_index(parser, sentence, list(tokens), codes.forms.many(arr[3:3 + g].tolist()),
                                      arr[3 + g:3 + 2 * g].tolist(), np.repeat(np.arange(k, dtype=np.int64), lens),
                                      arr[3 + 2 * g + k:].copy(), best, reason=reason, truncated=truncated)
     plan.last = (key, sig, result)

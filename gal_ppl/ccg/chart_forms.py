@@ -58,6 +58,15 @@ class CodedForms:
             self._ids[id(z)] = (z, k)
         return z
 
+    def many(self, ids: list[int]) -> list[Expr]:
+        """``[self[k] for k in ids]``, the forms read before found without a call each."""
+        objs, n = self._objs, len(self._objs)
+        out = [objs[k] if k < n else None for k in ids]
+        for i, z in enumerate(out):
+            if z is None:
+                out[i] = self[ids[i]]
+        return out
+
     def _read(self, k: int, memo: dict[int, Expr]) -> Expr:
         z = memo.get(k)
         if z is not None:

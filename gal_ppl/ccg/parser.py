@@ -358,12 +358,12 @@ class Parser(Estimator):
         cut, rest, reason, _ = got
         if not cut:
             return ParseResult(self, sentence, [], [], reason="empty sentence: no words to parse")
-        tokens = list(cut)
         if self.cache_size <= 0 and parser_core() == "compiled":
             done = parse_compiled(self, sentence, cut, self.span_beam or beam, beam,
                                   max(self.lexicon_.max_words, 1), reason, rest)
             if done is not None:
                 return done
+        tokens = list(cut)
         roots, scores = self._roots(tokens, beam)
         return ParseResult(self, sentence, tokens, roots, reason=reason, truncated=rest, scores=scores)
 

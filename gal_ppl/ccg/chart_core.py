@@ -185,7 +185,7 @@ class _Plan:
         "tokens",
     )
 
-    def __init__(self, tokens, scorer, max_words: int, codes: _Codes, parser=None):
+    def __init__(self, tokens, scorer, max_words: int, codes: _Codes, parser=None, ngrams: dict | None = None):
         n = len(tokens)
         self.tokens = tokens
         self.generation = codes.generation
@@ -194,21 +194,21 @@ class _Plan:
         leaves: list[tuple] = []
         bits: dict[str, int] = {}
         masks: dict[int, int] = {}  # id(consts) -> mask, this sentence
-        leaf_codes = codes.leaf
         for i in range(n):
             for j in range(i + 1, min(n, i + max_words) + 1):
                 span = i * max_words + (j - i - 1)
                 words = tuple(tokens[i:j])
-                if parser is not None:  # Parser.lexical_items without the scores
-                    items = [(cat, lf, None, f, label) for cat, lf, f, label in parser._lexical_entries(words)]
+                if parser is not None:  # Parser.lexical_items without the scores, coded once per n-gram
+                    coded = ngrams.get(words) if ngrams is not None else None
+                    if coded is None:
+                        coded = [(*_leaf(codes, cat, lf), f, (f, label), None)
+                                 for cat, lf, f, label in parser._lexical_entries(words)]
+                        if ngrams is not None:
+                            ngrams[words] = coded
                 else:
-                    items = scorer.lexical_items(words)
-                for cat, lf, sc, f, label in items:
-                    got = leaf_codes.get((id(cat), id(lf)))
-                    if got is None or got[0] is not cat or got[1] is not lf:
-                        got = leaf_codes[(id(cat), id(lf))] = (cat, lf, codes.cat(_interned(cat)), codes.form(lf),
-                                                               attribute_constants(lf))
-                    consts = got[4]
+                    coded = [(*_leaf(codes, cat, lf), f, (f, label), sc)
+                             for cat, lf, sc, f, label in scorer.lexical_items(words)]
+                for cid, fid, consts, f, leaf, sc in coded:
                     m = masks.get(id(consts))
                     if m is None:
                         m = 0
@@ -220,11 +220,11 @@ class _Plan:
                         masks[id(consts)] = m
                     if m >= 1 << 63:  # stored as a signed 64-bit integer (past 64 bits: not ok, unused)
                         m = m - (1 << 64) if m < 1 << 64 else 0
-                    recs.extend((span, got[2], got[3], m, len(feats), len(f)))
+                    recs.extend((span, cid, fid, m, len(feats), len(f)))
                     feats.extend(f)
                     if scores is not None:
                         scores.append(sc)
-                    leaves.append((f, label))
+                    leaves.append(leaf)
         self.ok = len(bits) <= 64
         skip_feat, skip_scores = array("q"), None if parser is not None else array("d")
         for w in tokens:  # (a Parser's scores are summed in C: its features only, no weight list)
@@ -246,17 +246,29 @@ class _Plan:
         self.last: tuple | None = None  # (sentence, beams, reason), arrays, result: parse_compiled's last
 
 
+def _leaf(codes: _Codes, cat, lf) -> tuple:
+    """A lexical item's ``(category id, form id, attribute constants)``, kept by the objects' identity."""
+    got = codes.leaf.get((id(cat), id(lf)))
+    if got is None or got[0] is not cat or got[1] is not lf:
+        got = codes.leaf[(id(cat), id(lf))] = (cat, lf, codes.cat(_interned(cat)), codes.form(lf),
+                                               attribute_constants(lf))
+    return got[2:]
+
+
 class PlanCache:
     """The :class:`_Plan` of each sentence a :class:`~gal_ppl.ccg.parser.Parser` parsed (at
     most ``max_entries``; emptied when full), valid while the parser's lexicon version, feature
     index and feature count are what they were when the plan was made: a lexeme, template,
     constant or feature added makes every plan again on its next parse (``stats``: ``hits``,
-    ``made``, ``rebuilt``)."""
+    ``made``, ``rebuilt``). The plans made under one such state share the coded lexical items
+    of each n-gram (``ngrams``: an n-gram's items are coded once, not once per sentence)."""
 
     def __init__(self, max_entries: int = 20_000):
         self.max_entries = max_entries
         self.plans: dict[tuple, _Plan] = {}
         self.stats = {"hits": 0, "made": 0, "rebuilt": 0}
+        self.ngrams: dict[tuple[str, ...], list] = {}
+        self.ngrams_for: tuple = ()  # (stamp, feature index, codes generation) the n-grams were coded under
 
     def get(self, parser, tokens: list[str], max_words: int, codes: _Codes) -> _Plan:
         key = (tuple(tokens), max_words)
@@ -270,7 +282,11 @@ class PlanCache:
         self.stats["rebuilt" if plan is not None else "made"] += 1
         if len(self.plans) >= self.max_entries:
             self.plans.clear()
-        plan = self.plans[key] = _Plan(tokens, parser, max_words, codes, parser)
+        state = (stamp, features, codes.generation)
+        if (len(self.ngrams_for) != 3 or self.ngrams_for[0] != stamp or self.ngrams_for[1] is not features
+                or self.ngrams_for[2] != codes.generation or len(self.ngrams) >= self.max_entries):
+            self.ngrams, self.ngrams_for = {}, state
+        plan = self.plans[key] = _Plan(tokens, parser, max_words, codes, parser, self.ngrams)
         plan.stamp, plan.features = stamp, features
         return plan
 

@@ -1,9 +1,11 @@
 /* The compiled core of gal_ppl.ccg.chart_fast's chart: the same spans, candidates, cuts and
  * tie order as the Python path (_fast_chart, _root_candidates, _scored_roots), over
  * integer-coded categories, logical forms and attribute-constant sets (a 64-bit mask per
- * parse). Logical forms are made by Python (the `step` callback, memoised here by the forms'
- * integer ids), as are the combinators of a pair of categories (`rules`) and a root form's
- * score (`root`). See gal_ppl/ccg/chart_core.py, which codes the inputs and decodes the nodes.
+ * parse). Logical forms are ids of the form store (Terms, below), which makes a combinator
+ * step's form itself (memoised here by the forms' ids) and leaves the cases it does not write
+ * to Python (the `step` callback); Python makes the combinators of a pair of categories
+ * (`rules`) and a root form's score (`root`). See gal_ppl/ccg/chart_core.py, which codes the
+ * inputs and decodes the nodes, and gal_ppl/ccg/chart_forms.py, which codes the forms.
  *
  * Scores are summed in exactly the Python path's order (IEEE double arithmetic, no
  * -ffast-math), candidates are compared by (-score, slot) as Python compares its tuples. */

@@ -5,14 +5,16 @@ derivations, scores, feature tuples and tie order; ``tests/test_ccg_core.py`` ch
 random sentences and random weights) with the chart built by the C extension
 ``gal_ppl/ccg/_chart_core.c``. The extension sees integers only:
 
-- categories and logical forms as ids (:class:`_Codes`, by object identity, as the Python
-  path's memos compare them: equal categories and combinator results are interned objects);
+- categories as ids (:class:`_Codes`, by object identity, as the Python path's memos compare
+  them: equal categories are interned objects), logical forms as ids of the C form store, by
+  structure (:mod:`~gal_ppl.ccg.chart_forms`);
 - a derivation's attribute constants as a 64-bit mask, one bit per constant of the parse (a
   sentence whose lexical items have more than 64 constants is parsed in Python);
 - its scores as the same float sums in the same order.
 
-Python still makes the logical forms of combinator steps (``step``, memoised in C by the two
-forms' ids), the combinators of a pair of categories (``rules``) and the root features of a
+The C side makes the logical forms of combinator steps (memoised by the two forms' ids),
+leaving to Python (``step``) the cases it does not write (:mod:`~gal_ppl.ccg.chart_forms`);
+Python makes the combinators of a pair of categories (``rules``) and the root features of a
 form (``root``). The C side returns the whole sentence's candidates of type ``<e,t>`` sorted
 as ``chart_fast._scored_roots`` sorts them, plus its node table; the cut to
 the best forms and the :class:`~gal_ppl.ccg.chart_items.Item` of the kept roots are made

@@ -1,4 +1,4 @@
-"""The C form store's combinator steps (``_chart_core.Terms.step``, read back through
+"""The C form store's combinator steps (``_chart_core.Core.step``, read back through
 :class:`~gal_ppl.ccg.chart_forms.CodedForms`) against Python's
 :func:`~gal_ppl.ccg.category.apply_lf` / :func:`~gal_ppl.ccg.category.compose_lf`: on random
 forms with redexes, capture, shadowing and constants named like bound variables (from
@@ -28,7 +28,7 @@ def _store():
     from gal_ppl.ccg import _chart_core
     from gal_ppl.ccg.chart_forms import CodedForms
 
-    return CodedForms(_chart_core.Terms())
+    return CodedForms(_chart_core.Core())
 
 
 def _c_step(forms, op: int, f, x):

@@ -88,6 +88,18 @@ static int map_put(Map *m, uint64_t key, int64_t val) {
     return 0;
 }
 
+/* room for `need` items of `item` bytes at *v (capacity *cap, doubling from `first`); -1: no memory */
+static int reserve(void **v, size_t *cap, size_t need, size_t item, size_t first) {
+    if (need <= *cap) return 0;
+    size_t c = *cap ? 2 * *cap : first;
+    while (c < need) c *= 2;
+    void *got = realloc(*v, c * item);
+    if (!got) return -1;
+    *v = got;
+    *cap = c;
+    return 0;
+}
+
 /* ------------------------------------------------------------------ logical forms in C */
 /* gal_ppl.logic's forms, hash-consed (equal forms are one id) so that a combinator step
  * (category.apply_lf / compose_lf: canonical(f(a)), canonical(λv.f(g(v)))) is made here
@@ -117,8 +129,7 @@ typedef struct {
     Py_ssize_t slen;
 } TypeRec;
 
-typedef struct {
-    PyObject_HEAD
+typedef struct {  /* (held by Core: its methods term, info, type, ... read and write it) */
     Term *t;
     size_t nt, ct;
     int32_t *av;
@@ -141,13 +152,7 @@ typedef struct {
 } I32;
 
 static int i32_push(I32 *x, int32_t v) {
-    if (x->len == x->cap) {
-        size_t cap = x->cap ? 2 * x->cap : 16;
-        int32_t *got = realloc(x->v, cap * sizeof(int32_t));
-        if (!got) return -1;
-        x->v = got;
-        x->cap = cap;
-    }
+    if (reserve((void **)&x->v, &x->cap, x->len + 1, sizeof(int32_t), 16) < 0) return -1;
     x->v[x->len++] = v;
     return 0;
 }
@@ -208,13 +213,7 @@ static int32_t terms_type(Terms *T, int32_t name, int32_t arg, int32_t ret) {
     uint64_t key = name >= 0 ? ((uint64_t)1 << 63) | (uint32_t)name : ((uint64_t)(uint32_t)arg << 32) | (uint32_t)ret;
     int64_t *got = map_find(&T->tindex, key);
     if (got) return (int32_t)*got;
-    if (T->nty == T->cty) {
-        size_t cap = T->cty ? 2 * T->cty : 64;
-        TypeRec *r = realloc(T->ty, cap * sizeof(TypeRec));
-        if (!r) return (PyErr_NoMemory(), T_ERROR);
-        T->ty = r;
-        T->cty = cap;
-    }
+    if (reserve((void **)&T->ty, &T->cty, T->nty + 1, sizeof(TypeRec), 64) < 0) return (PyErr_NoMemory(), T_ERROR);
     TypeRec r = {name, name >= 0 ? -1 : arg, name >= 0 ? -1 : ret, NULL, 0};
     if (name >= 0) {
         Py_ssize_t n;
@@ -294,21 +293,9 @@ static int32_t mk(Terms *T, int kind, int32_t a, int32_t b, const int32_t *args,
     }
     int32_t ty = type_of_new(T, kind, a, b, args, nargs);
     if (ty == T_ERROR) return T_ERROR;
-    if (T->nt == T->ct) {
-        size_t cap = T->ct ? 2 * T->ct : 1024;
-        Term *r = realloc(T->t, cap * sizeof(Term));
-        if (!r) return (PyErr_NoMemory(), T_ERROR);
-        T->t = r;
-        T->ct = cap;
-    }
-    if (T->na + (size_t)nargs > T->ca) {
-        size_t cap = T->ca ? 2 * T->ca : 4096;
-        while (cap < T->na + (size_t)nargs) cap *= 2;
-        int32_t *r = realloc(T->av, cap * sizeof(int32_t));
-        if (!r) return (PyErr_NoMemory(), T_ERROR);
-        T->av = r;
-        T->ca = cap;
-    }
+    if (reserve((void **)&T->t, &T->ct, T->nt + 1, sizeof(Term), 1024) < 0 ||
+            reserve((void **)&T->av, &T->ca, T->na + (size_t)nargs, sizeof(int32_t), 4096) < 0)
+        return (PyErr_NoMemory(), T_ERROR);
     int32_t id = (int32_t)T->nt;
     if (map_put(&T->index, h, id) < 0) return (PyErr_NoMemory(), T_ERROR);
     Term x = {kind, a, b, ty, nargs, head, (int64_t)T->na, NULL, 0};
@@ -325,14 +312,7 @@ typedef struct {
 } Buf;
 
 static int buf_add(Buf *b, const char *s, size_t n) {
-    if (b->len + n > b->cap) {
-        size_t cap = b->cap ? 2 * b->cap : 128;
-        while (cap < b->len + n) cap *= 2;
-        char *r = realloc(b->s, cap);
-        if (!r) return -1;
-        b->s = r;
-        b->cap = cap;
-    }
+    if (reserve((void **)&b->s, &b->cap, b->len + n, 1, 128) < 0) return -1;
     memcpy(b->s + b->len, s, n);
     b->len += n;
     return 0;
@@ -639,7 +619,7 @@ static int32_t terms_step(Terms *T, int op, int32_t f, int32_t x) {
     return e < 0 ? e : canonical_id(T, e);
 }
 
-/* --- the Terms type: Python codes its forms here and reads the made ones back */
+/* --- the form store's start and end (Core's methods term, info, type, ... below code and read it) */
 static void terms_free(Terms *T) {
     for (size_t k = 0; k < T->nt; k++) free(T->t[k].repr);
     for (size_t k = 0; k < T->nty; k++) free(T->ty[k].str);
@@ -677,17 +657,6 @@ static int terms_start(Terms *T) {
     return 0;
 }
 
-static int Terms_init(Terms *self, PyObject *args, PyObject *kwds) {
-    if (!PyArg_ParseTuple(args, "")) return -1;
-    terms_free(self);
-    return terms_start(self);
-}
-
-static void Terms_dealloc(Terms *self) {
-    terms_free(self);
-    Py_TYPE(self)->tp_free((PyObject *)self);
-}
-
 static int check_term(Terms *T, long long k) {
     if (k < 0 || (size_t)k >= T->nt) {
         PyErr_Format(PyExc_IndexError, "terms: no form %lld", k);
@@ -703,144 +672,6 @@ static int check_type(Terms *T, long long k) {
     }
     return 0;
 }
-
-static PyObject *Terms_type(Terms *self, PyObject *args) {
-    PyObject *name;
-    long long arg = -1, ret = -1;
-    if (!PyArg_ParseTuple(args, "O|LL", &name, &arg, &ret)) return NULL;
-    int32_t k;
-    if (name != Py_None) {
-        if (!PyUnicode_Check(name)) return PyErr_Format(PyExc_TypeError, "terms: a base type's name is a str");
-        int32_t nm = terms_name(self, name);
-        if (nm < 0) return NULL;
-        k = terms_type(self, nm, -1, -1);
-    } else {
-        if (check_type(self, arg) < 0 || check_type(self, ret) < 0) return NULL;
-        k = terms_type(self, -1, (int32_t)arg, (int32_t)ret);
-    }
-    return k < 0 ? NULL : PyLong_FromLong(k);
-}
-
-static PyObject *Terms_term(Terms *self, PyObject *args) {
-    int kind;
-    PyObject *a, *ops = NULL;
-    long long b = -1;
-    if (!PyArg_ParseTuple(args, "iO|LO!", &kind, &a, &b, &PyTuple_Type, &ops)) return NULL;
-    if (kind < K_VAR || kind > K_NOT) return PyErr_Format(PyExc_ValueError, "terms: no kind %d", kind);
-    int32_t ia = -1, local[16], *av = local, out = T_ERROR;
-    Py_ssize_t n = ops ? PyTuple_GET_SIZE(ops) : 0;
-    if (kind == K_VAR || kind == K_CONST) {
-        if (!PyUnicode_Check(a)) return PyErr_Format(PyExc_TypeError, "terms: a name is a str");
-        if (check_type(self, b) < 0 || (ia = terms_name(self, a)) < 0) return NULL;
-        n = 0;
-    } else if (kind != K_AND && kind != K_OR) {
-        long long v = PyLong_AsLongLong(a);
-        if ((v == -1 && PyErr_Occurred()) || check_term(self, v) < 0) return NULL;
-        ia = (int32_t)v;
-        if (kind == K_LAM || kind == K_EXISTS) {
-            if (self->t[ia].kind != K_VAR) return PyErr_Format(PyExc_ValueError, "terms: a binder binds a variable");
-            if (check_term(self, b) < 0) return NULL;
-            n = 0;
-        } else if (kind == K_NOT) {
-            n = 0;
-        } else if (n < 1) {
-            return PyErr_Format(PyExc_ValueError, "terms: an application has arguments");
-        }
-    }
-    if (n > 16 && !(av = malloc((size_t)n * sizeof(int32_t)))) return PyErr_NoMemory();
-    for (Py_ssize_t k = 0; k < n; k++) {
-        long long v = PyLong_AsLongLong(PyTuple_GET_ITEM(ops, k));
-        if ((v == -1 && PyErr_Occurred()) || check_term(self, v) < 0) goto done;
-        av[k] = (int32_t)v;
-    }
-    out = mk(self, kind, ia, (kind == K_APP || kind == K_AND || kind == K_OR || kind == K_NOT) ? -1 : (int32_t)b, av,
-             (int32_t)n);
-done:
-    if (av != local) free(av);
-    return out < 0 ? NULL : PyLong_FromLong(out);
-}
-
-static PyObject *Terms_info(Terms *self, PyObject *arg) {
-    long long k = PyLong_AsLongLong(arg);
-    if ((k == -1 && PyErr_Occurred()) || check_term(self, k) < 0) return NULL;
-    const Term *x = &self->t[k];
-    PyObject *ops = PyTuple_New(x->nargs);
-    if (!ops) return NULL;
-    for (int32_t q = 0; q < x->nargs; q++) {
-        PyObject *v = PyLong_FromLong(self->av[x->args + q]);
-        if (!v) {
-            Py_DECREF(ops);
-            return NULL;
-        }
-        PyTuple_SET_ITEM(ops, q, v);
-    }
-    if (x->kind == K_VAR || x->kind == K_CONST)
-        return Py_BuildValue("(iOiN)", x->kind, PyList_GET_ITEM(self->names, x->a), x->b, ops);
-    return Py_BuildValue("(iiiN)", x->kind, x->a, x->b, ops);
-}
-
-static PyObject *Terms_type_info(Terms *self, PyObject *arg) {
-    long long k = PyLong_AsLongLong(arg);
-    if ((k == -1 && PyErr_Occurred()) || check_type(self, k) < 0) return NULL;
-    const TypeRec *r = &self->ty[k];
-    if (r->name >= 0) return Py_BuildValue("(Oii)", PyList_GET_ITEM(self->names, r->name), -1, -1);
-    return Py_BuildValue("(Oii)", Py_None, r->arg, r->ret);
-}
-
-static PyObject *Terms_type_of(Terms *self, PyObject *arg) {
-    long long k = PyLong_AsLongLong(arg);
-    if ((k == -1 && PyErr_Occurred()) || check_term(self, k) < 0) return NULL;
-    return PyLong_FromLong(self->t[k].type);
-}
-
-static PyObject *Terms_repr(Terms *self, PyObject *arg) {
-    long long k = PyLong_AsLongLong(arg);
-    if ((k == -1 && PyErr_Occurred()) || check_term(self, k) < 0 || term_repr(self, (int32_t)k) < 0) return NULL;
-    return PyUnicode_DecodeUTF8(self->t[k].repr, self->t[k].rlen, "strict");
-}
-
-static PyObject *Terms_step(Terms *self, PyObject *args) {
-    int op;
-    long long f, x;
-    if (!PyArg_ParseTuple(args, "iLL", &op, &f, &x)) return NULL;
-    if (check_term(self, f) < 0 || check_term(self, x) < 0) return NULL;
-    int32_t got = terms_step(self, op != 0, (int32_t)f, (int32_t)x);
-    return got == T_ERROR ? NULL : PyLong_FromLong(got);
-}
-
-static PyObject *Terms_len(Terms *self, PyObject *Py_UNUSED(ignored)) { return PyLong_FromSize_t(self->nt); }
-
-static PyObject *Terms_clear(Terms *self, PyObject *Py_UNUSED(ignored)) {
-    terms_free(self);
-    return terms_start(self) < 0 ? NULL : (Py_INCREF(Py_None), Py_None);
-}
-
-static PyMethodDef Terms_methods[] = {
-    {"type", (PyCFunction)Terms_type, METH_VARARGS, "type(name) or type(None, arg, ret) -> type id"},
-    {"term", (PyCFunction)Terms_term, METH_VARARGS,
-     "term(kind, a, b=-1, args=()) -> form id (kinds: var, const, lam, exists, app, and, or, not = 0..7; a var or "
-     "const: its name and type id; lam, exists: variable and body ids; app: function id and args; not: operand)"},
-    {"info", (PyCFunction)Terms_info, METH_O, "info(id) -> (kind, a, b, args), a var's or const's a its name"},
-    {"type_info", (PyCFunction)Terms_type_info, METH_O, "type_info(id) -> (name, -1, -1) or (None, arg, ret)"},
-    {"type_of", (PyCFunction)Terms_type_of, METH_O, "type_of(id) -> type id, -1 if ill-typed"},
-    {"repr", (PyCFunction)Terms_repr, METH_O, "repr(id) -> the form's Python repr (reduce.sort_key)"},
-    {"step", (PyCFunction)Terms_step, METH_VARARGS,
-     "step(op, f, x) -> the canonical form of f(x) (op 0) or of λv.f(x(v)) (op 1): an id, -1 if the types do not "
-     "fit, -2 where the Python code is needed"},
-    {"size", (PyCFunction)Terms_len, METH_NOARGS, "the number of forms made"},
-    {"clear", (PyCFunction)Terms_clear, METH_NOARGS, "forget every form and type"},
-    {NULL, NULL, 0, NULL}};
-
-static PyTypeObject TermsType = {
-    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "gal_ppl.ccg._chart_core.Terms",
-    .tp_basicsize = sizeof(Terms),
-    .tp_flags = Py_TPFLAGS_DEFAULT,
-    .tp_doc = "Logical forms hash-consed by structure, with the combinator steps made in C.",
-    .tp_new = PyType_GenericNew,
-    .tp_init = (initproc)Terms_init,
-    .tp_dealloc = (destructor)Terms_dealloc,
-    .tp_methods = Terms_methods,
-};
 
 /* ------------------------------------------------------------------ nodes and candidates */
 /* the layout chart_core.py unpacks ("=dq10iQ", 64 bytes): keep the two in step */
@@ -871,14 +702,7 @@ typedef struct {
 } IntVec;
 
 static int iv_push(IntVec *x, const int64_t *src, int64_t count) {
-    if (x->len + count > x->cap) {
-        size_t cap = x->cap ? 2 * x->cap : 64;
-        while (cap < x->len + count) cap *= 2;
-        int64_t *got = realloc(x->v, cap * sizeof(int64_t));
-        if (!got) return -1;
-        x->v = got;
-        x->cap = cap;
-    }
+    if (reserve((void **)&x->v, &x->cap, x->len + (size_t)count, sizeof(int64_t), 64) < 0) return -1;
     memcpy(x->v + x->len, src, (size_t)count * sizeof(int64_t));
     x->len += count;
     return 0;
@@ -895,7 +719,7 @@ typedef struct {
     Map roots;             /* form id -> root features (offset << 16 | count in root_store), -1: not <e,t> */
     long long root_gen;    /* the feature index the root memo is for (chart_core._Codes.root_gen) */
     IntVec root_store;     /* the root features of the forms memoised */
-    Terms *terms;          /* the forms the ids name, whose steps are made here (NULL: every step by `step`) */
+    Terms terms;           /* the forms the ids name, whose steps are made here */
 } Core;
 
 typedef struct {   /* one span's kept nodes: offsets into the parse's int buffer */
@@ -1056,7 +880,7 @@ static int32_t get_step(Parse *p, int32_t op, int32_t f, int32_t x) {
     uint64_t key = ((uint64_t)op << 62) | ((uint64_t)(uint32_t)f << 31) | (uint32_t)x;
     int64_t *got = map_find(&p->core->steps, key);
     if (got) return (int32_t)*got;
-    long v = p->core->terms ? terms_step(p->core->terms, op, f, x) : T_FALLBACK;
+    long v = terms_step(&p->core->terms, op, f, x);
     if (v == T_ERROR) return -2;
     if (v == T_FALLBACK) {  /* what the C forms do not write: Python's apply_lf / compose_lf */
         PyObject *res = PyObject_CallFunction(p->step_cb, "iii", op, f, x);
@@ -1950,6 +1774,8 @@ static PyObject *Core_clear(Core *self, PyObject *Py_UNUSED(ignored)) {
     self->n_rules = 0;
     self->root_store.len = 0;
     self->root_gen = -1;
+    terms_free(&self->terms);
+    if (terms_start(&self->terms) < 0) return NULL;
     if (map_init(&self->rules, 1024) < 0 || map_init(&self->steps, 4096) < 0 || map_init(&self->roots, 1024) < 0)
         return PyErr_NoMemory();
     Py_RETURN_NONE;
@@ -1960,10 +1786,9 @@ static PyObject *Core_sizeof_memos(Core *self, PyObject *Py_UNUSED(ignored)) {
 }
 
 static int Core_init(Core *self, PyObject *args, PyObject *kwds) {
-    PyObject *terms = NULL;
-    if (!PyArg_ParseTuple(args, "|O!", &TermsType, &terms)) return -1;
-    Py_XINCREF(terms);
-    Py_XSETREF(self->terms, (Terms *)terms);
+    if (!PyArg_ParseTuple(args, "")) return -1;
+    terms_free(&self->terms);
+    if (terms_start(&self->terms) < 0) return -1;
     map_free(&self->rules);
     map_free(&self->steps);
     map_free(&self->roots);
@@ -1984,15 +1809,140 @@ static void Core_dealloc(Core *self) {
     map_free(&self->roots);
     free(self->rule_list);
     free(self->root_store.v);
-    Py_CLEAR(self->terms);
+    terms_free(&self->terms);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
+
+static PyObject *Terms_type(Core *core, PyObject *args) {
+    Terms *self = &core->terms;
+    PyObject *name;
+    long long arg = -1, ret = -1;
+    if (!PyArg_ParseTuple(args, "O|LL", &name, &arg, &ret)) return NULL;
+    int32_t k;
+    if (name != Py_None) {
+        if (!PyUnicode_Check(name)) return PyErr_Format(PyExc_TypeError, "terms: a base type's name is a str");
+        int32_t nm = terms_name(self, name);
+        if (nm < 0) return NULL;
+        k = terms_type(self, nm, -1, -1);
+    } else {
+        if (check_type(self, arg) < 0 || check_type(self, ret) < 0) return NULL;
+        k = terms_type(self, -1, (int32_t)arg, (int32_t)ret);
+    }
+    return k < 0 ? NULL : PyLong_FromLong(k);
+}
+
+static PyObject *Terms_term(Core *core, PyObject *args) {
+    Terms *self = &core->terms;
+    int kind;
+    PyObject *a, *ops = NULL;
+    long long b = -1;
+    if (!PyArg_ParseTuple(args, "iO|LO!", &kind, &a, &b, &PyTuple_Type, &ops)) return NULL;
+    if (kind < K_VAR || kind > K_NOT) return PyErr_Format(PyExc_ValueError, "terms: no kind %d", kind);
+    int32_t ia = -1, local[16], *av = local, out = T_ERROR;
+    Py_ssize_t n = ops ? PyTuple_GET_SIZE(ops) : 0;
+    if (kind == K_VAR || kind == K_CONST) {
+        if (!PyUnicode_Check(a)) return PyErr_Format(PyExc_TypeError, "terms: a name is a str");
+        if (check_type(self, b) < 0 || (ia = terms_name(self, a)) < 0) return NULL;
+        n = 0;
+    } else if (kind != K_AND && kind != K_OR) {
+        long long v = PyLong_AsLongLong(a);
+        if ((v == -1 && PyErr_Occurred()) || check_term(self, v) < 0) return NULL;
+        ia = (int32_t)v;
+        if (kind == K_LAM || kind == K_EXISTS) {
+            if (self->t[ia].kind != K_VAR) return PyErr_Format(PyExc_ValueError, "terms: a binder binds a variable");
+            if (check_term(self, b) < 0) return NULL;
+            n = 0;
+        } else if (kind == K_NOT) {
+            n = 0;
+        } else if (n < 1) {
+            return PyErr_Format(PyExc_ValueError, "terms: an application has arguments");
+        }
+    }
+    if (n > 16 && !(av = malloc((size_t)n * sizeof(int32_t)))) return PyErr_NoMemory();
+    for (Py_ssize_t k = 0; k < n; k++) {
+        long long v = PyLong_AsLongLong(PyTuple_GET_ITEM(ops, k));
+        if ((v == -1 && PyErr_Occurred()) || check_term(self, v) < 0) goto done;
+        av[k] = (int32_t)v;
+    }
+    out = mk(self, kind, ia, (kind == K_APP || kind == K_AND || kind == K_OR || kind == K_NOT) ? -1 : (int32_t)b, av,
+             (int32_t)n);
+done:
+    if (av != local) free(av);
+    return out < 0 ? NULL : PyLong_FromLong(out);
+}
+
+static PyObject *Terms_info(Core *core, PyObject *arg) {
+    Terms *self = &core->terms;
+    long long k = PyLong_AsLongLong(arg);
+    if ((k == -1 && PyErr_Occurred()) || check_term(self, k) < 0) return NULL;
+    const Term *x = &self->t[k];
+    PyObject *ops = PyTuple_New(x->nargs);
+    if (!ops) return NULL;
+    for (int32_t q = 0; q < x->nargs; q++) {
+        PyObject *v = PyLong_FromLong(self->av[x->args + q]);
+        if (!v) {
+            Py_DECREF(ops);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(ops, q, v);
+    }
+    if (x->kind == K_VAR || x->kind == K_CONST)
+        return Py_BuildValue("(iOiN)", x->kind, PyList_GET_ITEM(self->names, x->a), x->b, ops);
+    return Py_BuildValue("(iiiN)", x->kind, x->a, x->b, ops);
+}
+
+static PyObject *Terms_type_info(Core *core, PyObject *arg) {
+    Terms *self = &core->terms;
+    long long k = PyLong_AsLongLong(arg);
+    if ((k == -1 && PyErr_Occurred()) || check_type(self, k) < 0) return NULL;
+    const TypeRec *r = &self->ty[k];
+    if (r->name >= 0) return Py_BuildValue("(Oii)", PyList_GET_ITEM(self->names, r->name), -1, -1);
+    return Py_BuildValue("(Oii)", Py_None, r->arg, r->ret);
+}
+
+static PyObject *Terms_type_of(Core *core, PyObject *arg) {
+    Terms *self = &core->terms;
+    long long k = PyLong_AsLongLong(arg);
+    if ((k == -1 && PyErr_Occurred()) || check_term(self, k) < 0) return NULL;
+    return PyLong_FromLong(self->t[k].type);
+}
+
+static PyObject *Terms_repr(Core *core, PyObject *arg) {
+    Terms *self = &core->terms;
+    long long k = PyLong_AsLongLong(arg);
+    if ((k == -1 && PyErr_Occurred()) || check_term(self, k) < 0 || term_repr(self, (int32_t)k) < 0) return NULL;
+    return PyUnicode_DecodeUTF8(self->t[k].repr, self->t[k].rlen, "strict");
+}
+
+static PyObject *Terms_step(Core *core, PyObject *args) {
+    Terms *self = &core->terms;
+    int op;
+    long long f, x;
+    if (!PyArg_ParseTuple(args, "iLL", &op, &f, &x)) return NULL;
+    if (check_term(self, f) < 0 || check_term(self, x) < 0) return NULL;
+    int32_t got = terms_step(self, op != 0, (int32_t)f, (int32_t)x);
+    return got == T_ERROR ? NULL : PyLong_FromLong(got);
+}
+
+static PyObject *Terms_len(Core *core, PyObject *Py_UNUSED(ignored)) { return PyLong_FromSize_t(core->terms.nt); }
 
 static PyMethodDef Core_methods[] = {
     {"parse", (PyCFunction)Core_parse, METH_VARARGS,
      "parse(n, beam, max_words, allow_dup, weights, recs, rec_scores, feats, skip_feat, skip_scores, dup, "
      "dup_feat, step, rules, root, root_gen[, forms]) -> (form ids, totals, node indices, node table), or with "
      "forms > 0 (the arrays of the cut to that many forms, the kept rows, node table)"},
+    {"type", (PyCFunction)Terms_type, METH_VARARGS, "type(name) or type(None, arg, ret) -> a type id of the form store"},
+    {"info", (PyCFunction)Terms_info, METH_O, "info(id) -> (kind, a, b, args), a var's or const's a its name"},
+    {"term", (PyCFunction)Terms_term, METH_VARARGS,
+     "term(kind, a, b=-1, args=()) -> form id (kinds: var, const, lam, exists, app, and, or, not = 0..7; a var or "
+     "const: its name and type id; lam, exists: variable and body ids; app: function id and args; not: operand)"},
+    {"type_info", (PyCFunction)Terms_type_info, METH_O, "type_info(id) -> (name, -1, -1) or (None, arg, ret)"},
+    {"type_of", (PyCFunction)Terms_type_of, METH_O, "type_of(id) -> type id, -1 if ill-typed"},
+    {"step", (PyCFunction)Terms_step, METH_VARARGS,
+     "step(op, f, x) -> the canonical form of f(x) (op 0) or of λv.f(x(v)) (op 1): an id, -1 if the types do not "
+     "fit, -2 where the Python code is needed"},
+    {"repr", (PyCFunction)Terms_repr, METH_O, "repr(id) -> the form's Python repr (reduce.sort_key)"},
+    {"size", (PyCFunction)Terms_len, METH_NOARGS, "the number of forms in the form store"},
     {"clear", (PyCFunction)Core_clear, METH_NOARGS, "Forget the memoised combinators and steps."},
     {"memo_sizes", (PyCFunction)Core_sizeof_memos, METH_NOARGS, "(rules, steps) memoised."},
     {NULL, NULL, 0, NULL}};
@@ -2001,7 +1951,7 @@ static PyTypeObject CoreType = {
     PyVarObject_HEAD_INIT(NULL, 0).tp_name = "gal_ppl.ccg._chart_core.Core",
     .tp_basicsize = sizeof(Core),
     .tp_flags = Py_TPFLAGS_DEFAULT,
-    .tp_doc = "The compiled chart's memos (combinators by category ids, steps by form ids).",
+    .tp_doc = "The compiled chart's memos (combinators by category ids, steps by form ids) and its form store.",
     .tp_new = PyType_GenericNew,
     .tp_init = (initproc)Core_init,
     .tp_dealloc = (destructor)Core_dealloc,
@@ -2012,19 +1962,12 @@ static struct PyModuleDef moddef = {PyModuleDef_HEAD_INIT, "_chart_core",
                                     "The compiled core of the CKY chart (see gal_ppl.ccg.chart_core).", -1, NULL};
 
 PyMODINIT_FUNC PyInit__chart_core(void) {
-    if (PyType_Ready(&CoreType) < 0 || PyType_Ready(&ChartResultType) < 0 || PyType_Ready(&TermsType) < 0)
-        return NULL;
+    if (PyType_Ready(&CoreType) < 0 || PyType_Ready(&ChartResultType) < 0) return NULL;
     PyObject *m = PyModule_Create(&moddef);
     if (!m) return NULL;
     Py_INCREF(&CoreType);
     if (PyModule_AddObject(m, "Core", (PyObject *)&CoreType) < 0) {
         Py_DECREF(&CoreType);
-        Py_DECREF(m);
-        return NULL;
-    }
-    Py_INCREF(&TermsType);
-    if (PyModule_AddObject(m, "Terms", (PyObject *)&TermsType) < 0) {
-        Py_DECREF(&TermsType);
         Py_DECREF(m);
         return NULL;
     }

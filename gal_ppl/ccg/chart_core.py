@@ -89,13 +89,12 @@ def set_parser_core(name: str) -> str:
 
 class _Codes:
     """Integer ids of the forms and categories the C core has seen (categories by identity:
-    the objects are held, so an id is never reused; forms by structure, in the C form store
-    ``terms``, :mod:`~gal_ppl.ccg.chart_forms`), with the C core whose memos use them."""
+    the objects are held, so an id is never reused; forms by structure, in the C core's form
+    store, :mod:`~gal_ppl.ccg.chart_forms`), with the C core whose memos use them."""
 
     def __init__(self):
-        self.terms = _chart_core.Terms()
-        self.core = _chart_core.Core(self.terms)
-        self.forms = CodedForms(self.terms)  # (the combinator steps made in C, see chart_forms)
+        self.core = _chart_core.Core()
+        self.forms = CodedForms(self.core)  # (the core's form store, where the steps are made: chart_forms)
         self.cats: list = []
         self.cat_id: dict[int, int] = {}
         self.leaf: dict[tuple[int, int], tuple] = {}  # (id(cat), id(lf)) -> (cat, lf, cat id, form id, consts)
@@ -115,10 +114,8 @@ class _Codes:
     def clear(self) -> None:
         self.generation += 1
         self.root_owner = None
-        self.core.clear()
-        self.terms = _chart_core.Terms()  # a new store: a parse's decoder keeps the old one
-        self.core = _chart_core.Core(self.terms)
-        self.forms, self.cats = CodedForms(self.terms), []  # new lists, likewise
+        self.core = _chart_core.Core()  # a new core and form store: a parse's decoder keeps the old ones
+        self.forms, self.cats = CodedForms(self.core), []
         self.cat_id.clear()
         self.leaf.clear()
 
@@ -156,7 +153,7 @@ def _codes() -> _Codes:
     if not _CODES:
         _CODES.append(_Codes())
     codes = _CODES[0]
-    if codes.terms.size() + len(codes.cats) > _MAX_CODES:
+    if codes.core.size() + len(codes.cats) > _MAX_CODES:
         codes.clear()
     return codes
 

@@ -1,8 +1,8 @@
 """The compiled chart's logical forms: :mod:`gal_ppl.logic` forms coded as ids of the C
-extension's form store (``_chart_core.Terms``) and read back.
+extension's form store (held by ``_chart_core.Core``) and read back.
 
 The store hash-conses forms by structure (equal forms are one id, as the Python chart's
-dictionaries compare forms by ``==``) and makes the combinator steps itself: ``Terms.step`` is
+dictionaries compare forms by ``==``) and makes the combinator steps itself: ``Core.step`` is
 :func:`~gal_ppl.ccg.category.apply_lf` / :func:`~gal_ppl.ccg.category.compose_lf` (the
 canonical form of ``f(a)`` or ``λv.f(g(v))``) over ids, without a Python call. Where the
 Python code does what the C side does not write (renaming a binder a substitution would
@@ -34,11 +34,12 @@ _VAR, _CONST, _LAM, _EXISTS, _APP, _AND, _OR, _NOT = range(8)
 
 
 class CodedForms:
-    """The forms of one C form store ``terms``: ``forms[k]`` is form ``k`` as a Python form,
-    :meth:`code` the id of a Python form; ``len(forms)`` the forms the store holds."""
+    """The forms of the form store of one C core ``store`` (a ``_chart_core.Core``):
+    ``forms[k]`` is form ``k`` as a Python form, :meth:`code` the id of a Python form;
+    ``len(forms)`` the forms the store holds."""
 
-    def __init__(self, terms):
-        self.terms = terms
+    def __init__(self, store):
+        self.terms = store
         self._objs: list[Expr | None] = []         # id -> the Python form read or coded
         self._ids: dict[int, tuple[Expr, int]] = {}  # id(form) -> (form, its id): by identity
         self._types: list[Type | None] = []

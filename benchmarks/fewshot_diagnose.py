@@ -12,6 +12,7 @@ channel; and the word's top lexeme per draw (the reading the parser settled on).
     .venv/bin/python benchmarks/fewshot_diagnose.py --attributes red,orange,purple --draws 2
     .venv/bin/python benchmarks/fewshot_diagnose.py --exclusivity 0,1,3,10   # tune the prior's weight
     .venv/bin/python benchmarks/fewshot_diagnose.py --balance 0,0.5,1        # tune the positives' share
+    .venv/bin/python benchmarks/fewshot_diagnose.py --attributes "" --names brick,purple   # a new name, 2 lessons
 
 ``--exclusivity`` runs the whole diagnosis once per weight of mutual exclusivity in a new
 classifier's prior (:data:`gal_ppl.learning.fewshot.EXCLUSIVITY`, which the page's learner
@@ -71,9 +72,11 @@ def diagnose(args) -> None:
     data = featurize_dataset(load_dataset(ensure_benchmark(root / f"toys{args.scenes}", scenes=args.scenes,
                                                            seed=0, progress=False)), progress=False)
     means = []
-    for attr in [a for a in args.attributes.split(",") if a]:
-        n = args.colour_lessons if attr in COLOURS else args.shape_lessons
-        known = tuple(k for k in INITIAL if k != attr)
+    cases = [(a, False) for a in args.attributes.split(",") if a] + [(a, True) for a in args.names.split(",") if a]
+    for attr, as_name in cases:
+        n = args.name_lessons if as_name else args.colour_lessons if attr in COLOURS else args.shape_lessons
+        # a new name for a known attribute: the model keeps it (issue 23's third case)
+        known = tuple(INITIAL) if as_name else tuple(k for k in INITIAL if k != attr)
         split = paper_split(data, seed=0, initial=known)
         pool = eligible_scenes(data, split.train_scenes, attr, known)
         ch = data.attributes[attr]
@@ -90,7 +93,8 @@ def diagnose(args) -> None:
             for sid in lessons:
                 session.teach(SENTENCE, sid, sorted(extension(data.scene(sid), attr)))
             bank = session.model.bank
-            new = [c for c in bank.names if c.startswith("NEW") and bank.channel_of[c] == ch][:1]
+            new = [attr] if as_name else [c for c in bank.names
+                                          if c.startswith("NEW") and bank.channel_of[c] == ch][:1]
             for sid in val:
                 scene, truth = data.scene(sid), extension(data.scene(sid), attr)
                 right += frozenset(session.look(SENTENCE, sid)["selected"]) == truth
@@ -107,7 +111,8 @@ def diagnose(args) -> None:
             top = session.lexemes(SENTENCE).get("glorp", [{"constants": []}])[0]["constants"]
             tops.update([" ".join(top) or "-"])
         means.append(100.0 * right / total)
-        print(f"{attr:>9}: selection right {100.0 * right / total:5.1f}%, new classifier alone "
+        label = attr + (" (name)" if as_name else "")
+        print(f"{label:>16}: selection right {100.0 * right / total:5.1f}%, new classifier alone "
               f"{100.0 * alone / total:5.1f}%; false positives {fp} ({dict(fp_of)}), false negatives {fn}; "
               f"top lexeme {dict(tops)}", flush=True)
     if means:
@@ -119,5 +124,7 @@ if __name__ == "__main__":
     lesson_arguments(ap, draws=2)
     ap.add_argument("--attributes", default="red,orange,purple,blue,green,yellow")
     ap.add_argument("--judge", type=int, default=20, help="validation scenes judged per draw")
+    ap.add_argument("--names", default="", help="known attributes taught under a new name (the model keeps them)")
+    ap.add_argument("--name-lessons", type=int, default=2)
     ap.add_argument("--exclusivity", default="", help="weights of mutual exclusivity to try (default: the learner's)")
     main(ap.parse_args())

@@ -193,18 +193,26 @@ def run_asking(args, root, data, attribute, known, how, draw):
     ``how`` = "ask" (the object of largest expected gain over the pool's scenes,
     :func:`gal_ppl.serve.asking.best_question_among` with the new classifiers' logit
     variances) or "random" (a uniformly drawn object of the same pool). Returns the number of
-    answers (``args.max_answers + 1`` when never reached) and the accuracy after each."""
+    answers (``args.max_answers + 1`` when never reached) and the accuracy after each.
+    ``args.ask_score``: "bald" (the reading and weights, :mod:`gal_ppl.serve.asking`) or
+    "epig" (the pool's predictions, :func:`gal_ppl.serve.asking_pool.best_question_in_pool`);
+    ``args.ask_on`` "validation": lesson draws of seeds 100, 101, ... judged on training scenes
+    that are not in the draw's pool (how the score was chosen), instead of the unseen test
+    scenes. ``args.ask_log`` prints each question."""
     from gal_ppl.experiments.splits import paper_split  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.learning.logit_uncertainty import reading_logits  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.serve import TeachingSession  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.serve.asking import best_question_among  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.serve.asking_pool import best_question_in_pool  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     split = paper_split(data, seed=0, initial=known)
     pool = eligible_scenes(data, split.train_scenes, attribute, known)
-    rng = np.random.default_rng([draw, zlib.crc32(attribute.encode()), 7])
+    val = args.ask_on == "validation"
+    rng = np.random.default_rng([100 + draw if val else draw, zlib.crc32(attribute.encode()), 7])
     picks = [pool[i] for i in rng.choice(len(pool), size=min(1 + args.ask_pool, len(pool)), replace=False)]
     first, qpool = picks[0], picks[1:]
-    tests = sorted(split.test_scenes, key=lambda sid: not extension(data.scene(sid), attribute))[:args.test]
+    judged = [s for s in split.train_scenes if s not in picks] if val else split.test_scenes
+    tests = sorted(judged, key=lambda sid: not extension(data.scene(sid), attribute))[:args.test]
     session = TeachingSession(model_for(root, data, 0, known), {sid: data.scene(sid) for sid in picks + tests},
                               Path(tempfile.mkdtemp()))
     session.teach(SENTENCE, first, sorted(extension(data.scene(first), attribute)))
@@ -220,18 +228,23 @@ def run_asking(args, root, data, attribute, known, how, draw):
         if not left:
             break
         if how == "ask":
-            problems, forms = {}, {}
-            for sid in qpool:
-                problem = session._problem(SENTENCE, data.scene(sid))
-                problems[sid] = problem
-                forms[sid] = reading_logits(session.model, data.scene(sid), problem)
-            q = best_question_among(problems, form_logits=forms, exclude=asked)
+            problems = {sid: session._problem(SENTENCE, data.scene(sid)) for sid in qpool}
+            q = None
+            if args.ask_score == "epig":
+                q = best_question_in_pool(session.model, problems, {sid: data.scene(sid) for sid in qpool},
+                                          exclude=asked, seed=len(asked))
+            if q is None:
+                forms = {sid: reading_logits(session.model, data.scene(sid), problems[sid]) for sid in qpool}
+                q = best_question_among(problems, form_logits=forms, exclude=asked)
             sid, oid = q["scene"], q["object"]
         else:
             sid, oid = left[int(rng.integers(len(left)))]
         asked.add((sid, oid))
         session.answer(SENTENCE, sid, oid, oid in extension(data.scene(sid), attribute))
         curve.append(accuracy())
+        if args.ask_log:
+            kinds = ",".join(a for a in data.attributes if data.scene(sid).object(oid).has(a))
+            print(f"    {attribute} draw {draw} {how}: {sid}/{oid} ({kinds}) -> accuracy {curve[-1]:.2f}", flush=True)
     reached = len(asked) if curve[-1] >= args.target else args.max_answers + 1
     return reached, curve
 
@@ -341,4 +354,9 @@ if __name__ == "__main__":
     ap.add_argument("--ask-pool", type=int, default=4, help="lesson scenes the questions are about")
     ap.add_argument("--max-answers", type=int, default=12)
     ap.add_argument("--target", type=float, default=0.9)
+    ap.add_argument("--ask-score", choices=("bald", "epig"), default="bald",
+                    help="how 'ask me' scores a question (gal_ppl.serve.asking or asking_pool)")
+    ap.add_argument("--ask-on", choices=("test", "validation"), default="test",
+                    help="judge the asking on the unseen test scenes or on a validation split of training scenes")
+    ap.add_argument("--ask-log", action="store_true", help="print each question asked and the accuracy after it")
     main(ap.parse_args())

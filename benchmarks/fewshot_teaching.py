@@ -29,9 +29,10 @@ M-step) for comparison. Data and models are cached under ``--out`` (default: a f
 
 ``--ask`` compares "ask me" with random questions (issue 23's fourth target): one lesson, then
 answers to questions about the objects of a pool of lesson scenes (``--ask-pool``) until 90% of
-the unseen scenes are exactly right; "ask me" picks the object of largest expected gain over
-the readings and the new classifier's weights across the pool's scenes, random questions draw
-from the same objects.
+the unseen scenes are exactly right; "ask me" picks the object of the pool's scenes whose answer
+the page is least sure of (``--ask-score entropy``, the page's; ``bald``: the largest expected
+gain over the readings and the new classifier's weights; ``epig``: the gain about the pool's
+other answers), random questions draw from the same objects.
 """
 
 from __future__ import annotations
@@ -194,8 +195,11 @@ def run_asking(args, root, data, attribute, known, how, draw):
     :func:`gal_ppl.serve.asking.best_question_among` with the new classifiers' logit
     variances) or "random" (a uniformly drawn object of the same pool). Returns the number of
     answers (``args.max_answers + 1`` when never reached) and the accuracy after each.
-    ``args.ask_score``: "bald" (the reading and weights, :mod:`gal_ppl.serve.asking`) or
-    "epig" (the pool's predictions, :func:`gal_ppl.serve.asking_pool.best_question_in_pool`);
+    ``args.ask_score``: "bald" (the reading and weights, :mod:`gal_ppl.serve.asking`),
+    "bald-installed" (the same with the top reading's classifier the one the page selects
+    with, :func:`gal_ppl.serve.asking_pool.installed_reading_logits`) or "epig" (the pool's
+    predictions, :func:`gal_ppl.serve.asking_pool.best_question_in_pool`) or "entropy" (the
+    answer's entropy at the point estimates, :func:`~gal_ppl.serve.asking_pool.best_question_by_answer_entropy`);
     ``args.ask_on`` "validation": lesson draws of seeds 100, 101, ... judged on training scenes
     that are not in the draw's pool (how the score was chosen), instead of the unseen test
     scenes. ``args.ask_log`` prints each question."""
@@ -203,7 +207,11 @@ def run_asking(args, root, data, attribute, known, how, draw):
     from gal_ppl.learning.logit_uncertainty import reading_logits  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.serve import TeachingSession  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.serve.asking import best_question_among  # noqa: PLC0415  torch/gal_ppl off the script's --help path
-    from gal_ppl.serve.asking_pool import best_question_in_pool  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.serve.asking_pool import (  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+        best_question_by_answer_entropy,
+        best_question_in_pool,
+        installed_reading_logits,
+    )
 
     split = paper_split(data, seed=0, initial=known)
     pool = eligible_scenes(data, split.train_scenes, attribute, known)
@@ -233,8 +241,12 @@ def run_asking(args, root, data, attribute, known, how, draw):
             if args.ask_score == "epig":
                 q = best_question_in_pool(session.model, problems, {sid: data.scene(sid) for sid in qpool},
                                           exclude=asked, seed=len(asked))
+            elif args.ask_score == "entropy":
+                q = best_question_by_answer_entropy(session.model, problems, {sid: data.scene(sid) for sid in qpool},
+                                                    exclude=asked)
             if q is None:
-                forms = {sid: reading_logits(session.model, data.scene(sid), problems[sid]) for sid in qpool}
+                logits = installed_reading_logits if args.ask_score == "bald-installed" else reading_logits
+                forms = {sid: logits(session.model, data.scene(sid), problems[sid]) for sid in qpool}
                 q = best_question_among(problems, form_logits=forms, exclude=asked)
             sid, oid = q["scene"], q["object"]
         else:
@@ -354,7 +366,8 @@ if __name__ == "__main__":
     ap.add_argument("--ask-pool", type=int, default=4, help="lesson scenes the questions are about")
     ap.add_argument("--max-answers", type=int, default=12)
     ap.add_argument("--target", type=float, default=0.9)
-    ap.add_argument("--ask-score", choices=("bald", "epig"), default="bald",
+    ap.add_argument("--ask-score", choices=("bald", "bald-installed", "entropy", "epig"),
+                    default="entropy",
                     help="how 'ask me' scores a question (gal_ppl.serve.asking or asking_pool)")
     ap.add_argument("--ask-on", choices=("test", "validation"), default="test",
                     help="judge the asking on the unseen test scenes or on a validation split of training scenes")

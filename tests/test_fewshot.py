@@ -322,19 +322,26 @@ def test_one_answer_separates_blue_from_sphere():
     assert max(yes) > 0.9 and max(no) > 0.9 and yes.index(max(yes)) != no.index(max(no))
 
 
-def test_ask_on_a_session_counts_the_new_classifiers_uncertainty(toys, data, tmp_path):
+def test_ask_on_a_session_is_the_answer_entropy_at_the_refitted_classifiers(toys, data, tmp_path):
     from gal_ppl.joint import JointModel
     from gal_ppl.serve import TeachingSession
+    from gal_ppl.serve.asking_pool import best_question_by_answer_entropy
 
     session = TeachingSession(JointModel.load(toys[1]), data.scenes, tmp_path)
     before = weights_of(session.model)
     q = session.ask(SENTENCE, "s001")         # before any lesson: the new word's prior
-    assert q["object"] in data.scene("s001").object_ids and "gain_parameters_bits" in q
-    assert q["gain_parameters_bits"] > 0
+    assert q["object"] in data.scene("s001").object_ids and 0 <= q["gain_bits"] <= 1
+    assert q["prior_entropy_bits"] > 0
     assert all(torch.equal(a, b) for a, b in zip(weights_of(session.model), before))   # a look only
     session.teach(SENTENCE, "s001", blue(data.scene("s001")))
     q = session.ask(SENTENCE, "s005")
-    assert q["gain_bits"] >= q["gain_readings_bits"] >= 0
+    scene = data.scene("s005")
+    ref = best_question_by_answer_entropy(session.model, {"s005": session._problem(SENTENCE, scene)},
+                                          {"s005": scene})
+    assert q["object"] == ref["object"] and q["gain_bits"] == pytest.approx(ref["gain_bits"])
+    assert q["gain_bits"] == max(g["gain_bits"] for g in q["gains"])
+    without = TeachingSession(JointModel.load(toys[1]), data.scenes, tmp_path / "sgd", mstep=False)
+    assert "gain_parameters_bits" in without.ask(SENTENCE, "s001")   # no M-steps: the exact gain
 
 
 def weights_of(model):

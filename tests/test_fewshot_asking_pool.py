@@ -104,3 +104,51 @@ def test_a_sessions_pool_question_is_an_unasked_object_of_the_pool(toys, data, t
     # seeded: the same call gives the same gains
     same = best_question_in_pool(session.model, problems, scenes, samples=64)
     assert [g["gain_bits"] for g in same["gains"]] == [g["gain_bits"] for g in first["gains"]]
+
+
+def test_installed_logits_and_the_answer_entropy_question(toys, data, tmp_path):  # noqa: F811 (fixtures)
+    from gal_ppl.joint import JointModel, scene_features
+    from gal_ppl.learning.fewshot import state_of
+    from gal_ppl.learning.laplace import augment
+    from gal_ppl.learning.logit_uncertainty import reading_logits
+    from gal_ppl.learning.meanings import conjunctive_classifiers
+    from gal_ppl.serve import TeachingSession
+    from gal_ppl.serve.asking_pool import best_question_by_answer_entropy, installed_reading_logits
+
+    session = TeachingSession(JointModel.load(toys[1]), data.scenes, tmp_path)
+    session.teach(SENTENCE, "s001", [o.id for o in data.scene("s001").objects
+                                     if o.attributes.get("color") == "blue"])
+    model, st = session.model, state_of(session.model)
+    scene = data.scene("s002")
+    problem = session._problem(SENTENCE, scene)
+    plain = reading_logits(model, scene, problem)
+    mine = installed_reading_logits(model, scene, problem)
+    top = int(torch.argmax(problem.log_prior))
+    new = [c for c in conjunctive_classifiers(problem.logical_forms[top]) if c in st.posteriors]
+    assert new, "the top reading after a lesson uses the refitted new classifier"
+    for i, ((m0, v0), (m1, v1)) in enumerate(zip(plain, mine)):
+        if i != top:
+            assert torch.equal(m0, m1) and torch.equal(v0, v1)
+    bank = model.bank
+    for c in new:
+        ch = bank.channel_of[c]
+        x = (scene_features(scene, [ch])[ch].double() - bank.mean[ch].double()) / bank.std[ch].double()
+        k = problem.classifiers.index(c)
+        assert torch.allclose(mine[top][0][:, k], augment(x) @ st.posteriors[c].mean)
+        assert (mine[top][1][:, k] >= 0).all()
+    # the answer entropy, by hand from those means
+    prior = problem.log_prior.double().exp()
+    prior = prior / prior.sum()
+    p_yes = sum(float(prior[i]) * torch.sigmoid(mine[i][0][:, [problem.classifiers.index(c) for c in
+                                                               conjunctive_classifiers(z)]]).prod(1)
+                for i, z in enumerate(problem.logical_forms))
+    q = best_question_by_answer_entropy(model, {"s002": problem}, {"s002": scene})
+    assert [g["p_yes"] for g in q["gains"]] == pytest.approx(p_yes.tolist(), abs=1e-9)
+    for g in q["gains"]:
+        p = g["p_yes"]
+        h = 0.0 if p in (0.0, 1.0) else -(p * math.log2(p) + (1 - p) * math.log2(1 - p))
+        assert g["gain_bits"] == pytest.approx(h, abs=1e-9)
+    assert q["gain_bits"] == max(g["gain_bits"] for g in q["gains"])
+    other = best_question_by_answer_entropy(model, {"s002": problem}, {"s002": scene},
+                                            exclude={("s002", q["object"])})
+    assert other["object"] != q["object"]

@@ -41,9 +41,11 @@ from gal_ppl.joint import scene_features
 from gal_ppl.learning.fewshot import ClassifierMStep
 from gal_ppl.learning.laplace import DT, LaplacePosterior, augment
 from gal_ppl.learning.lesson_state import _standardised, state_of
+from gal_ppl.learning.logit_uncertainty import reading_logits
 from gal_ppl.learning.meanings import conjunctive_classifiers
 
-__all__ = ["best_question_in_pool", "epig_bits", "sample_weights"]
+__all__ = ["best_question_by_answer_entropy", "best_question_in_pool", "epig_bits", "installed_reading_logits",
+           "sample_weights"]
 
 #: joint probabilities below this count as 0 in the mutual information (0 log 0 = 0)
 TINY = 1e-300
@@ -171,4 +173,70 @@ def best_question_in_pool(model: Any, problems: Mapping[str, Any], scenes: Mappi
     best = max(cand, key=lambda k: (round(float(gains[k]), 12), -k))
     table = [{"scene": s, "object": o, "gain_bits": float(gains[k]), "p_yes": float(p_yes[k])}
              for k, (s, o) in enumerate(where)]
+    return {**table[best], "gains": table}
+
+
+def installed_reading_logits(model: Any, scene: Any, problem: Any, mstep: ClassifierMStep | None = None
+                             ) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """:func:`~gal_ppl.learning.logit_uncertainty.reading_logits` with the top reading's new
+    classifiers taken from the posteriors the page predicts with (``FewShotState.posteriors``,
+    the refit with the known exemplars as data) instead of that reading's own fit (under the
+    Gaussian exclusivity prior): for the BALD gain of :mod:`gal_ppl.serve.asking`, so that the
+    reading the page believes asks with the classifier it selects with."""
+    mstep = ClassifierMStep() if mstep is None else mstep
+    st = state_of(model)
+    out = reading_logits(model, scene, problem, mstep)
+    if not problem.logical_forms:
+        return out
+    top = int(torch.argmax(problem.log_prior.detach()))
+    cs = [c for c in conjunctive_classifiers(problem.logical_forms[top]) or []
+          if c in st.posteriors and c in problem.classifiers and mstep.is_new(model, c)]
+    if not cs:
+        return out
+    bank = model.bank
+    feats = scene_features(scene, sorted({bank.channel_of[c] for c in cs}))
+    mu, var = out[top][0].clone(), out[top][1].clone()
+    for c in cs:
+        k = problem.classifiers.index(c)
+        xa = augment(_standardised(bank, bank.channel_of[c], feats[bank.channel_of[c]]))
+        post = st.posteriors[c]
+        mu[:, k] = xa @ post.mean
+        var[:, k] = (xa * torch.cholesky_solve(xa.T, torch.linalg.cholesky(post.precision)).T).sum(1).clamp_min(0)
+    out[top] = (mu, var)
+    return out
+
+
+def best_question_by_answer_entropy(model: Any, problems: Mapping[str, Any], scenes: Mapping[str, Any],
+                                    exclude: set[tuple[str, str]] | None = None,
+                                    mstep: ClassifierMStep | None = None) -> dict[str, Any] | None:
+    """The (scene, object) whose answer the page is least sure of: ``H(A_o)`` in bits with
+    ``P(A_o = 1) = Σ_i π_i Π_{c ∈ z_i} σ(θ̂_c·x̃_o)``, the classifiers at their point
+    estimates (:func:`installed_reading_logits`' means). A truthful answer is a deterministic
+    function of the word's meaning (the paper's pointing likelihood), so ``H(A_o | meaning) =
+    0`` and the information the answer gives about the meaning is ``H(A_o)`` itself; what
+    differs from :mod:`gal_ppl.serve.asking` is that the weights' Laplace spread is left out of
+    ``P(A_o = 1)`` (module docstring: broad along directions no object varies in). Returns
+    ``{"scene", "object", "gain_bits", "p_yes", "gains"}``, or None when a reading is not a
+    conjunction of attributes."""
+    mstep = ClassifierMStep() if mstep is None else mstep
+    table = []
+    for sid, pr in problems.items():
+        cols = [conjunctive_classifiers(z) for z in pr.logical_forms]
+        if any(c is None or any(k not in pr.classifiers for k in c) for c in cols):
+            return None
+        prior = pr.log_prior.detach().to(DT).exp()
+        prior = prior / prior.sum()
+        forms = installed_reading_logits(model, scenes[sid], pr, mstep)
+        p_yes = torch.zeros(len(pr.object_ids), dtype=DT)
+        for i, cs in enumerate(cols):
+            mu = forms[i][0].to(DT)
+            p_yes = p_yes + prior[i] * torch.sigmoid(mu[:, [pr.classifiers.index(c) for c in cs]]).prod(1)
+        p = p_yes.clamp(0, 1)
+        h = -(p * torch.log2(p.clamp_min(TINY)) + (1 - p) * torch.log2((1 - p).clamp_min(TINY)))
+        table += [{"scene": sid, "object": o, "gain_bits": float(h[j]), "p_yes": float(p[j])}
+                  for j, o in enumerate(pr.object_ids)]
+    cand = [k for k, g in enumerate(table) if not exclude or (g["scene"], g["object"]) not in exclude]
+    if not cand:
+        raise GalError("no object left to ask about")
+    best = max(cand, key=lambda k: (round(table[k]["gain_bits"], 12), -k))
     return {**table[best], "gains": table}

@@ -11,8 +11,10 @@ What each operation computes (all under the paper's eq. 1,
   ``argmax_G P(G|x,O)`` with ``P(o ∈ G)`` per object, and every classifier's ``P(w[o,c]=1|o)``;
 - :meth:`TeachingSession.teach`: a lesson (:func:`gal_ppl.serve.lessons.teach`) and what it
   changed: the sentence's lexeme weights (the paper's Figure 5) and the selection before/after;
-- :meth:`TeachingSession.ask`: the question of largest expected information gain
-  (:mod:`gal_ppl.serve.asking`); :meth:`answer` turns its answer into a one-object lesson;
+- :meth:`TeachingSession.ask`: the question of largest expected information gain (with the
+  M-steps the answer's entropy at the refitted classifiers,
+  :func:`gal_ppl.serve.asking_pool.best_question_by_answer_entropy`; without them
+  :mod:`gal_ppl.serve.asking`); :meth:`answer` turns its answer into a one-object lesson;
 - :meth:`TeachingSession.compare`: strategies side by side
   (:func:`gal_ppl.experiments.compare.compare_strategies`).
 """
@@ -35,7 +37,8 @@ from gal_ppl.inference import get_strategy, parse_strategy_spec
 from gal_ppl.joint import scene_features
 from gal_ppl.learning.logit_uncertainty import reading_logits
 from gal_ppl.learning.teaching import start_new_classifiers
-from gal_ppl.serve.asking import best_question
+from gal_ppl.serve.asking import best_question, entropy_bits
+from gal_ppl.serve.asking_pool import best_question_by_answer_entropy
 from gal_ppl.serve.lessons import introduce_words, snapshot, teach, unknown_words
 
 __all__ = ["MODEL_NAME", "NotFound", "RequestError", "TeachingSession"]
@@ -261,10 +264,15 @@ class TeachingSession:
                 if self.mstep:
                     start_new_classifiers(model)
             problem = self._problem(sentence, scene, model=model)
-            forms = None
-            if self.mstep:   # the new classifiers' Laplace posteriors, per reading: ask about them too
-                forms = reading_logits(model, scene, problem)
-            q = best_question(problem, "exact", form_logits=forms)
+            q = None
+            if self.mstep:   # the answer's entropy at the refitted classifiers (docs/serve.md)
+                q = best_question_by_answer_entropy(model, {scene.id: problem}, {scene.id: scene})
+            if q is None:    # no M-steps, or readings that are not conjunctions: the exact gain
+                forms = reading_logits(model, scene, problem) if self.mstep else None
+                q = best_question(problem, "exact", form_logits=forms)
+            else:
+                prior = problem.log_prior.detach().double().exp()
+                q["prior_entropy_bits"] = entropy_bits(prior / prior.sum())
             q.update(sentence=sentence, scene=scene.id,
                      question=f"Is {q['object']} one of \u201c{sentence}\u201d?")
             return q

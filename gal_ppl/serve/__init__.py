@@ -4,6 +4,7 @@
   behind one lock (look, teach, undo, reset, save, ask, compare);
 - :mod:`~gal_ppl.serve.lessons`: a lesson as online EM steps through the learner;
 - :mod:`~gal_ppl.serve.asking`: "ask me", the question of largest expected information gain;
+- :mod:`~gal_ppl.serve.asking_pool`: with the M-steps, the answer the page is least sure of (and EPIG);
 - :mod:`~gal_ppl.serve.pictures`, :mod:`~gal_ppl.serve.uploads`: scene pictures, uploads;
 - :mod:`~gal_ppl.serve.app`: the Starlette app (``create_app``), with the page in ``static/``;
 - :mod:`~gal_ppl.serve.defaults`: the default data and bootstrapped model.

@@ -1,8 +1,17 @@
-""""Ask me" over a pool of scenes: the expected information gain about the *predictions*.
+""""Ask me" with the M-steps: the answer's entropy at the refitted classifiers, and EPIG over a pool.
+
+**The page's question** (:func:`best_question_by_answer_entropy`, since 2026-12-22 (2)): the
+object whose answer the page is least sure of, ``H(A_o)`` with ``P(A_o = 1) = Σ_i π_i Π_{c ∈
+z_i} σ(θ̂_c·x̃_o)`` at the point estimates the page selects with
+(:func:`installed_reading_logits`). A truthful answer is a deterministic function of the
+meaning, so ``H(A_o)`` is the information it gives about the meaning. Chosen on the
+validation split over the BALD gain and over EPIG (below); docs/serve.md has the figures.
+
+**EPIG**, measured and not the page's:
 
 :mod:`gal_ppl.serve.asking` scores a question by what its answer says about the reading and
 the new classifiers' weights (BALD). Logged on the validation split (docs/experiments.md,
-2026-12-22 (2), fewshot), that gain was 0.6-0.9 bits for almost every object after one lesson
+2026-12-22 (2), fewshot), that gain was 0.5-0.9 bits for almost every object after one lesson
 of a new colour (a yellow sphere, plainly not "glorp", had ``P(yes) = 0.43`` and 0.8 bits):
 a new classifier's Laplace posterior over 64 weights is broad along directions that no
 object of the scenes varies in, and an answer narrows those directions as much as any other,

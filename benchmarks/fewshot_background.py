@@ -24,6 +24,7 @@ page's path (no parser, no readings): the reading is right for every colour on t
 (docs/experiments.md), so the classifier alone is what decides.
 
     .venv/bin/python benchmarks/fewshot_background.py --background all --weights 0,3,10,30
+    .venv/bin/python benchmarks/fewshot_background.py --weights 0 --prior-mean 1   # a prior mean, no background
 """
 
 from __future__ import annotations
@@ -94,6 +95,8 @@ def main(args) -> None:
         unclaimed = bg[(pk < 0.5).all(1)]
         blocks = [_standardised(bank, ch, bank.exemplars_[c]) for c in kn if c in bank.exemplars_]
         prior = channel_prior(bank, ch)
+        if args.prior_mean:   # a prior mean from the known classifiers: beta times their mean weights
+            prior.mean[:-1] = args.prior_mean * torch.stack([bank.weight[c].detach().double() for c in kn]).mean(0)
         for w_bg in weights:
             right = total = 0
             errors: collections.Counter = collections.Counter()
@@ -158,4 +161,6 @@ if __name__ == "__main__":
     ap.add_argument("--weights", default="0,3,10,30", help="total weights W of the background negatives")
     ap.add_argument("--radius", type=float, default=1.5)
     ap.add_argument("--clusters", type=int, default=8)
+    ap.add_argument("--prior-mean", type=float, default=0.0,
+                    help="beta: the new classifier's prior mean beta times the known classifiers' mean weights")
     main(ap.parse_args())

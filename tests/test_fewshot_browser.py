@@ -2,7 +2,8 @@
 a new colour (blue, which the default model does not know) taught in three lessons by
 clicking; after each lesson the page lists the competing readings of "glorp" with their
 probabilities and a chart of how they moved; after the third the new colour's reading leads,
-and the word selects exactly the blue objects of a scene it was never taught on.
+and the word selects exactly the blue objects of a scene it was never taught on; "ask me" over
+any scene, asked from a taught scene, shows the scene it proposes and takes the answer there.
 
 Skipped, as tests/test_serve_browser.py is, when playwright or chromium is missing; it uses
 that module's ``gal serve`` subprocess fixture.
@@ -59,6 +60,20 @@ def test_the_page_shows_the_competing_readings_of_a_new_colour(server):  # noqa:
             show(UNSEEN)
             do(lambda: page.click("#look-btn"))
             assert page.get_attribute("#selected-ids", "data-ids") == ",".join(blue(data.scene(UNSEEN)))
+
+            # "ask me" over any scene, from a taught scene (every answer of it known): the page
+            # shows the scene the model proposes, and the truthful answer is a lesson there
+            show(LESSONS[-1])
+            page.check("#ask-any-scene")
+            do(lambda: page.click("#ask-btn"))
+            asked_scene = page.get_attribute("#question", "data-scene")
+            asked = page.get_attribute("#question", "data-object")
+            assert asked_scene not in LESSONS and page.input_value("#scene-select") == asked_scene
+            assert page.is_visible("#question") and asked in data.scene(asked_scene).object_ids
+            assert page.text_content("#question-text").startswith(f"In scene {asked_scene}: ")
+            yes = asked in blue(data.scene(asked_scene))
+            do(lambda: page.click("#answer-yes" if yes else "#answer-no"))
+            assert page.text_content("#lesson-count") == str(len(LESSONS) + 1), page.text_content("#message")
 
             # undo takes the last lesson's point off the chart
             do(lambda: page.click("#undo-btn"))

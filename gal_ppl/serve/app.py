@@ -10,7 +10,7 @@ status, never a traceback)::
     GET  /api/scene/{id}/labels.png label map: red channel = 1 + object index
     POST /api/look      {sentence, scene}              beam, derivation, selection, classifiers
     POST /api/teach     {sentence, scene, objects}     a lesson, and what it changed
-    POST /api/ask       {sentence, scene}              the most informative question
+    POST /api/ask       {sentence, scene, pool?, score?}  the most informative question (in pool other scenes too)
     POST /api/answer    {sentence, scene, object, answer: bool}
     POST /api/undo | /api/reset | /api/save {name}
     POST /api/compare   {sentence, scene, objects?, specs?, samples?}
@@ -139,7 +139,7 @@ def create_app(session: TeachingSession, *, max_upload_bytes: int = MAX_UPLOAD_B
 
     async def ask(request: Request):
         d = await _json_body(request, S.AskRequest)
-        return await call(session.ask, d.sentence, d.scene)
+        return await call(session.ask, d.sentence, d.scene, d.pool, d.score)
 
     async def answer(request: Request):
         d = await _json_body(request, S.AnswerRequest)

@@ -14,14 +14,14 @@ from __future__ import annotations
 
 import inspect
 import math
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 
 from gal_ppl.data.files import loads_json
 from gal_ppl.errors import DataError, GalError
 from gal_ppl.inference import _resolve, available_strategies, parse_strategy_spec
-from gal_ppl.serve.session import MAX_SENTENCE, MODEL_NAME, RequestError
+from gal_ppl.serve.session import ASK_SCORES, MAX_ASK_POOL, MAX_SENTENCE, MODEL_NAME, RequestError
 
 __all__ = [
     "MAX_JSON_BYTES",
@@ -117,7 +117,12 @@ class LookRequest(_Request):
 
 
 class AskRequest(LookRequest):
-    """``POST /api/ask``: as look."""
+    """``POST /api/ask``: as look, the question about ``scene`` or ``pool`` other scenes of the
+    session (the answer's ``scene`` says which), scored by ``score``."""
+    pool: Annotated[int, Field(ge=0, le=MAX_ASK_POOL, description=(
+        f"how many other scenes the question may be about, 0 to {MAX_ASK_POOL}"))] = 0
+    score: Literal["entropy", "epig"] = Field(default="entropy", description=(   # = ASK_SCORES
+        f"how a question is scored: {' or '.join(ASK_SCORES)}"))
 
 
 class TeachRequest(LookRequest):

@@ -11,8 +11,9 @@ What each operation computes (all under the paper's eq. 1,
   ``argmax_G P(G|x,O)`` with ``P(o ∈ G)`` per object, and every classifier's ``P(w[o,c]=1|o)``;
 - :meth:`TeachingSession.teach`: a lesson (:func:`gal_ppl.serve.lessons.teach`) and what it
   changed: the sentence's lexeme weights (the paper's Figure 5) and the selection before/after;
-- :meth:`TeachingSession.ask`: the question of largest expected information gain (with the
-  M-steps the answer's entropy at the refitted classifiers,
+- :meth:`TeachingSession.ask`: the question of largest expected information gain over the
+  shown scene and, with ``pool``, seeded other scenes of the session (it may propose a scene;
+  with the M-steps the answer's entropy at the refitted classifiers,
   :func:`gal_ppl.serve.asking_pool.best_question_by_answer_entropy`; without them
   :mod:`gal_ppl.serve.asking`); :meth:`answer` turns its answer into a one-object lesson;
 - :meth:`TeachingSession.compare`: strategies side by side
@@ -21,6 +22,7 @@ What each operation computes (all under the paper's eq. 1,
 
 from __future__ import annotations
 
+import random
 import re
 import threading
 from collections.abc import Sequence
@@ -37,15 +39,19 @@ from gal_ppl.inference import get_strategy, parse_strategy_spec
 from gal_ppl.joint import scene_features
 from gal_ppl.learning.logit_uncertainty import reading_logits
 from gal_ppl.learning.teaching import start_new_classifiers
-from gal_ppl.serve.asking import best_question, entropy_bits
-from gal_ppl.serve.asking_pool import best_question_by_answer_entropy
+from gal_ppl.serve.asking import best_question_among, entropy_bits
+from gal_ppl.serve.asking_pool import best_question_by_answer_entropy, best_question_in_pool
 from gal_ppl.serve.lessons import introduce_words, snapshot, teach, unknown_words
 
-__all__ = ["MODEL_NAME", "NotFound", "RequestError", "TeachingSession"]
+__all__ = ["ASK_SCORES", "MAX_ASK_POOL", "MODEL_NAME", "NotFound", "RequestError", "TeachingSession"]
 
 #: names a saved model folder may have (no separators, no dots: never a path)
 MODEL_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")   # use with fullmatch
 MAX_SENTENCE = 300
+#: the most other scenes an "ask me" question may be about (each costs a parse and a pass of the classifiers)
+MAX_ASK_POOL = 16
+#: how "ask me" may score a question (TeachingSession.ask)
+ASK_SCORES = ("entropy", "epig")
 
 
 class RequestError(GalError):
@@ -249,12 +255,46 @@ class TeachingSession:
             raise RequestError(f"no reading of the sentence: {why}")
         return problem.detach()
 
-    def ask(self, sentence: Any, scene_id: Any) -> dict[str, Any]:
-        """The object whose answer is expected to tell most about what ``sentence`` means."""
+    def _ask_pool(self, scene: Any, pool: int) -> list[str]:
+        """``scene`` and ``pool`` other scenes of the session, drawn without replacement with the
+        session's seed and the lessons so far (the same request asks about the same scenes)."""
+        if not isinstance(pool, int) or isinstance(pool, bool) or not 0 <= pool <= MAX_ASK_POOL:
+            raise RequestError(f"'pool' should be a whole number of other scenes, 0 to {MAX_ASK_POOL}")
+        others = [sid for sid in self.scenes if sid != scene.id]
+        rng = random.Random(self.seed + len(self._history))
+        return [scene.id] + sorted(rng.sample(others, min(pool, len(others))))
+
+    def _answered(self, sentence: str) -> set[tuple[str, str]]:
+        """The ``(scene, object)`` pairs whose answer for ``sentence`` the lessons still in the
+        history gave: every object of a lesson's scene, the asked object of an answer."""
+        out: set[tuple[str, str]] = set()
+        for _, lesson in self._history:
+            if lesson["sentence"] == sentence and lesson["scene"] in self.scenes:
+                ids = lesson["known"] if lesson["known"] is not None else self.scenes[lesson["scene"]].object_ids
+                out |= {(lesson["scene"], o) for o in ids}
+        return out
+
+    def ask(self, sentence: Any, scene_id: Any, pool: int = 0, score: str = "entropy") -> dict[str, Any]:
+        """The (scene, object) whose answer is expected to tell most about what ``sentence``
+        means, over the scene and ``pool`` other scenes of the session (:meth:`_ask_pool`;
+        ``"scene"`` of the answer is the one to show, ``"proposed_scene"`` whether it is not
+        ``scene_id``). Objects whose answer the lessons of the sentence already gave are not
+        asked about. ``score``: ``"entropy"`` (the page's, the answer's entropy at the refitted
+        classifiers) or ``"epig"`` (:func:`~gal_ppl.serve.asking_pool.best_question_in_pool`,
+        measured no better than random questions: docs/serve.md); without the M-steps, or
+        for readings that are not conjunctions, the exact gain of :mod:`gal_ppl.serve.asking`."""
 
         sentence = self._sentence(sentence)
+        if score not in ASK_SCORES:
+            raise RequestError(f"'score' should be one of {', '.join(ASK_SCORES)}")
         with self.lock:
             scene = self.scene(scene_id)
+            sids = self._ask_pool(scene, pool)
+            scenes = {sid: self.scenes[sid] for sid in sids}
+            exclude = self._answered(sentence)
+            if all((sid, o) in exclude for sid in sids for o in scenes[sid].object_ids):
+                raise RequestError("every object of these scenes has its answer from a lesson already: "
+                                   "ask about other scenes, or teach another scene")
             model = self.model
             if unknown_words(model, sentence):
                 # the hypotheses about a new word are the lexemes its first lesson would add:
@@ -263,18 +303,21 @@ class TeachingSession:
                 introduce_words(model, sentence, seed=self.seed + len(self._history))
                 if self.mstep:
                     start_new_classifiers(model)
-            problem = self._problem(sentence, scene, model=model)
-            q = None
-            if self.mstep:   # the answer's entropy at the refitted classifiers (docs/serve.md)
-                q = best_question_by_answer_entropy(model, {scene.id: problem}, {scene.id: scene})
+            problems = {sid: self._problem(sentence, s, model=model) for sid, s in scenes.items()}
+            q, used = None, score
+            if self.mstep and score == "epig":
+                q = best_question_in_pool(model, problems, scenes, exclude=exclude, seed=self.seed)
+            if self.mstep and q is None:   # the answer's entropy at the refitted classifiers (docs/serve.md)
+                q, used = best_question_by_answer_entropy(model, problems, scenes, exclude=exclude), "entropy"
             if q is None:    # no M-steps, or readings that are not conjunctions: the exact gain
-                forms = reading_logits(model, scene, problem) if self.mstep else None
-                q = best_question(problem, "exact", form_logits=forms)
+                forms = {sid: reading_logits(model, scenes[sid], problems[sid]) for sid in sids} if self.mstep else None
+                q, used = best_question_among(problems, "exact", exclude=exclude, form_logits=forms), "exact"
             else:
-                prior = problem.log_prior.detach().double().exp()
+                prior = problems[scene.id].log_prior.detach().double().exp()
                 q["prior_entropy_bits"] = entropy_bits(prior / prior.sum())
-            q.update(sentence=sentence, scene=scene.id,
-                     question=f"Is {q['object']} one of \u201c{sentence}\u201d?")
+            where = "" if q["scene"] == scene.id else f"In scene {q['scene']}: "
+            q.update(sentence=sentence, pool=sids, proposed_scene=q["scene"] != scene.id, score=used,
+                     question=f"{where}Is {q['object']} one of \u201c{sentence}\u201d?")
             return q
 
     def answer(self, sentence: Any, scene_id: Any, object_id: Any, yes: Any) -> dict[str, Any]:

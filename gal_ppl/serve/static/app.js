@@ -210,16 +210,26 @@ async function teach() {
   say(`lesson ${r.lessons} taught: "${r.lesson.sentence}" is ${objects.join(", ") || "nothing"} in ${r.lesson.scene}`, "ok");
 }
 
+// how many other scenes "ask me" may propose with "any scene" ticked (the setting measured in
+// docs/serve.md, "The model asks")
+const ASK_POOL = 4;
+
 async function ask() {
-  const q = await api("/api/ask", { sentence: $("#sentence").value, scene: state.scene });
+  const pool = $("#ask-any-scene").checked ? ASK_POOL : 0;
+  const q = await api("/api/ask", { sentence: $("#sentence").value, scene: state.scene, pool });
+  if (q.scene !== state.scene) {  // the model proposes another scene: show it
+    $("#scene-select").value = q.scene;
+    await showScene(q.scene);
+  }
   state.question = q;
+  $("#question").dataset.scene = q.scene;
   $("#question").hidden = false;
   $("#question-text").textContent = q.question;
   $("#question").dataset.object = q.object;
   $("#question-gain").textContent = `(expected gain ${fmt(q.gain_bits)} bits of ${fmt(q.prior_entropy_bits)} ` +
     `about the meaning; P(yes) = ${fmt(q.p_yes)})`;
   paint();
-  say(`the model asks about ${q.object}`, "ok");
+  say(`the model asks about ${q.object}${q.proposed_scene ? ` of scene ${q.scene}, shown now` : ""}`, "ok");
 }
 
 async function answer(yes) {

@@ -12,6 +12,7 @@ within ``--within`` (default 0.01) of each learner's final F1, and the seconds p
 
     .venv/bin/python benchmarks/laplace_train_passes.py --passes 10
     .venv/bin/python benchmarks/laplace_train_passes.py --passes 3 --learners laplace
+    .venv/bin/python benchmarks/laplace_train_passes.py --passes 4 --learners laplace --swap
 """
 
 from __future__ import annotations
@@ -21,6 +22,63 @@ import time
 from pathlib import Path
 
 from _common import add_seed, cli_parser
+
+
+def _weights(model):
+    """``(parser weights, [classifier parameters])``, detached copies."""
+    return (model.parser.weights.detach().clone(), [p.detach().clone() for p in model.bank.parameters()])
+
+
+def _install(model, weights) -> None:
+    import torch  # noqa: PLC0415  torch off the script's --help path
+
+    parser, bank = weights
+    params = list(model.bank.parameters())
+    if parser.shape != model.parser.weights.shape or [p.shape for p in params] != [b.shape for b in bank]:
+        raise SystemExit("--swap: the model's parameters changed shape between passes")
+    with torch.no_grad():
+        model.parser.weights.copy_(parser)
+        for p, b in zip(params, bank):
+            p.copy_(b)
+
+
+def swap_passes(model, kept, curve, new, f1, name: str) -> None:
+    """Where a slow pass comes from: the test Joint F1 of the final model with the parser's
+    weights of pass ``k`` (the final classifiers), and with the classifiers of pass ``k`` (the
+    final parser), and with pass ``k``'s weights of the new words' lexemes only (``new``:
+    their indices; the rest final), beside pass ``k``'s own and the final one; and how far each part moved in
+    the pass (L2 norm of the change of the parser's weights and of the classifiers' parameters
+    since the pass before; none for the first, whose start has other shapes: fit adds the new
+    words first). Pass ``k``'s own F1, recomputed from the
+    kept weights, must be the curve's (else the kept weights are not all the model learns)."""
+    import torch  # noqa: PLC0415  torch off the script's --help path
+
+    final = kept[-1]
+    print(f"  {name:>8} --swap: pass k | F1 of pass k | parser of k + final classifiers | "
+          "final parser + classifiers of k | new words' lexemes of k, the rest final | "
+          "|dparser| | |dclassifiers| in pass k")
+    prev = None
+    for k, w in enumerate(kept):
+        _install(model, (w[0], final[1]))
+        parser_k = f1(model)
+        _install(model, (final[0], w[1]))
+        bank_k = f1(model)
+        mixed = final[0].clone()
+        mixed[new] = w[0][new]
+        _install(model, (mixed, final[1]))
+        lex_k = f1(model)
+        _install(model, w)
+        own = f1(model)
+        if abs(own - curve[k]) > 1e-9:
+            raise SystemExit(f"--swap: pass {k + 1}'s weights give F1 {own:.4f}, its curve {curve[k]:.4f}")
+        dp = db = float("nan")
+        if prev is not None:
+            dp = float((w[0] - prev[0]).norm())
+            db = float(torch.cat([(a - b).flatten() for a, b in zip(w[1], prev[1])]).norm())
+        print(f"  {name:>8} --swap: {k + 1} | {own:.3f} | {parser_k:.3f} | {bank_k:.3f} | {lex_k:.3f} | "
+              f"{dp:.3f} | {db:.3f}", flush=True)
+        prev = w
+    _install(model, final)
 
 
 def main(args) -> None:
@@ -58,8 +116,12 @@ def main(args) -> None:
         curve, secs = [], []
         t_last = [time.perf_counter()]
 
-        def callback(k, m, stats, curve=curve, secs=secs, t_last=t_last):
+        kept = []   # (parser weights, classifier parameters) after each pass, for --swap
+
+        def callback(k, m, stats, curve=curve, secs=secs, t_last=t_last, kept=kept):
             secs.append(time.perf_counter() - t_last[0])
+            if args.swap:
+                kept.append(_weights(m))
             scores, _ = evaluate_model(m, data, strategy, split.test)
             curve.append(float(scores.f1))
             print(f"  {name:>8} pass {k + 1}: Joint F1 {scores.f1:.3f}  ({secs[-1]:.1f} s training, "
@@ -70,11 +132,16 @@ def main(args) -> None:
                                  labels=args.labels, classifiers=args.classifiers)]
                   if name == "laplace" else None)
         learner = OnlineEM(inference=strategy, passes=args.passes, seed=args.seed, progress=False,
+                           learning_rate=args.learning_rate,
                            callback=callback, batch_size=PROTOCOL_BATCH_SIZE, msteps=msteps)
         learner.fit(model, data, split.train)
         final = curve[-1]
         first = next(i + 1 for i, f in enumerate(curve) if f >= final - args.within)
         finals[name] = final
+        if args.swap:
+            new = model.parser.lexeme_feature_indices(learner.new_words_.get("unknown_words", []))
+            swap_passes(model, kept, curve, new,
+                        lambda m: float(evaluate_model(m, data, strategy, split.test)[0].f1), name)
         print(f"{name:>8}: final Joint F1 {final:.3f} after {args.passes} passes; first within "
               f"{args.within} of it: pass {first}; mean {sum(secs) / len(secs):.1f} s a pass", flush=True)
     if "sgd" in finals and "laplace" in finals:
@@ -95,6 +162,12 @@ if __name__ == "__main__":
                     help="the stored labels (gal train's: 'hard', chosen on split seed 1)")
     ap.add_argument("--classifiers", choices=("new", "all"), default="all",
                     help="what the Laplace M-step refits (gal train's: 'all', known ones in a trust region)")
+    ap.add_argument("--learning-rate", type=float, default=0.1,
+                    help="OnlineEM's learning rate (the SGD of whatever no other M-step owns: with the "
+                         "Laplace M-step of every classifier, the parser's weights; default 0.1, gal train's)")
     ap.add_argument("--within", type=float, default=0.01)
+    ap.add_argument("--swap", action="store_true",
+                    help="after training, the F1 of the final model with each pass's parser or classifiers "
+                         "(where the slow passes come from)")
     ap.add_argument("--out", default=None, help="cache folder for data and models (shared with fewshot_teaching.py)")
     main(ap.parse_args())

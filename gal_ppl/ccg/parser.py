@@ -34,6 +34,7 @@ from gal_ppl.ccg.lexicon import (
 )
 from gal_ppl.ccg.model import FeatureIndex, root_feature_names
 from gal_ppl.ccg.result import Derivation, ParseResult
+from gal_ppl.ccg.spelling import spelt
 from gal_ppl.ccg.tokens import tokenize
 from gal_ppl.errors import GalError
 from gal_ppl.estimator import Estimator, learned_alias, renamed_argument
@@ -74,7 +75,9 @@ class Parser(Estimator):
     def __init__(self, beam: int = 10, max_ngram: int = 2, max_tokens: int = 25, max_slots: int = 1,
                  init_scale: float = 2.0, learning_rate: float = 0.1, decay: float = 1e-5,
                  induction_beam: int = 40, span_beam: int | None = 5, cache_size: int = 0,
-                 lr: float | None = None, passes: int = 10, seed: int = 0):
+                 lr: float | None = None, passes: int = 10, seed: int = 0, spelling: bool = False):
+        if not isinstance(spelling, bool):
+            raise GalError(f"spelling must be True or False, got {spelling!r}")
         if lr is not None:
             renamed_argument("Parser", "lr", "learning_rate")
             learning_rate = lr
@@ -90,6 +93,7 @@ class Parser(Estimator):
         self.cache_size = cache_size
         self.passes = passes
         self.seed = seed
+        self.spelling = spelling    # unknown words read as the known word one edit away (ccg/spelling.py)
         self._plans = PlanCache()   # the compiled chart's weight-free part of each sentence (chart_core)
         self._version = 0           # bumped by every change of lexicon, constants, templates
         self._chart_cache = ChartCache(cache_size)
@@ -346,15 +350,16 @@ class Parser(Estimator):
         if beam < 1:
             raise GalError(f"beam must be at least 1, got {beam}")
         got = self._sentences.get(sentence)
-        if got is None or got[3] != self.max_tokens:
+        key = (self.max_tokens, (self._version, len(self.features_)) if self.spelling else None)
+        if got is None or got[3] != key:
             if len(self._sentences) > 50_000:
                 self._sentences.clear()
-            tokens = tokenize(sentence)
+            tokens = spelt(self, tokenize(sentence)) if self.spelling else tokenize(sentence)
             rest, cut = tokens[self.max_tokens:], tuple(tokens[:self.max_tokens])
             reason = None
             if rest:
                 reason = f"sentence has {len(tokens)} words; words after {self.max_tokens} skipped"
-            got = self._sentences[sentence] = (cut, rest, reason, self.max_tokens)
+            got = self._sentences[sentence] = (cut, rest, reason, key)
         cut, rest, reason, _ = got
         if not cut:
             return ParseResult(self, sentence, [], [], reason="empty sentence: no words to parse")

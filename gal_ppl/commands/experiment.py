@@ -51,6 +51,12 @@ def _common(p) -> None:
                         "--restart-passes passes goes on (default 1: none)")
     p.add_argument("--restart-passes", type=positive_int, default=3, metavar="P",
                    help="passes of each restart before the choice (default 3)")
+    p.add_argument("--warmup-passes", type=int, default=None, metavar="N",
+                   help="first passes of each joint run that update per lesson (B = 1) before "
+                        "--batch-size applies (default 0)")
+    p.add_argument("--spelling", action=argparse.BooleanOptionalAction, default=None,
+                   help="read a word no supervised or training sentence had as the known word one edit "
+                        "away, when there is exactly one (the parser's spelling option; default off)")
     p.add_argument("--json", action="store_true", help="print results.json to stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
@@ -149,6 +155,10 @@ def run(args) -> int:
                       restarts=getattr(args, "restarts", 1), restart_passes=getattr(args, "restart_passes", 3))
     if getattr(args, "batch_size", None) is not None:
         cfg.batch_size = args.batch_size
+    if getattr(args, "warmup_passes", None) is not None:
+        cfg.warmup_passes = args.warmup_passes
+    if getattr(args, "spelling", None) is not None:
+        cfg.spelling = args.spelling
     if args.initial is not None:
         cfg.initial = [a.strip() for a in args.initial.split(",") if a.strip()]
         if not cfg.initial:

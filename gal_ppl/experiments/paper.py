@@ -86,6 +86,13 @@ class PaperConfig:
     #: of its last pass goes on to ``passes`` (the test set plays no part in the choice)
     restarts: int = 1
     restart_passes: int = 3
+    #: the parser's ``spelling`` option (:mod:`gal_ppl.ccg.spelling`), set on the supervised
+    #: start and so on every model trained from it: a word no supervised or training sentence
+    #: had is read as the known word one edit away, when there is exactly one
+    spelling: bool = False
+    #: passes at the start of every joint run (restarts included) that update per lesson
+    #: (``OnlineEM(warmup_passes=...)``) before ``batch_size`` applies
+    warmup_passes: int = 0
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -143,13 +150,14 @@ def plan(cfg: PaperConfig, ds, models_dir: Path) -> tuple[list[dict], list[dict]
     split = paper_split(ds, seed=cfg.seed, initial=cfg.initial)
     base = {"data": cfg.data, "extractor": cfg.extractor, "inference": cfg.inference, "beam": cfg.beam,
             "parser_passes": cfg.parser_passes, "attributes": list(cfg.initial), "seed": cfg.seed,
-            "keep_rows": cfg.keep_rows}
+            "keep_rows": cfg.keep_rows, "spelling": cfg.spelling}
     test = _ids(split.test)
     info: dict[str, Any] = {"split": split.summary(), "test_scenes": split.test_scenes}
     stage1 = [dict(base, kind="bootstrap", name="init-main", init_ids=_ids(split.init),
                    model_dir=str(models_dir / "init-main"), eval={"test": test})]
     stage2: list[dict] = []
     train = dict(base, kind="train", passes=cfg.passes, batch_size=cfg.batch_size, test_scenes=split.test_scenes,
+                 warmup_passes=cfg.warmup_passes,
                  new_classifiers=new_classifiers(cfg, ds))
     if "figure4" in cfg.parts or "figure6" in cfg.parts:
         runs = cfg.runs if "figure4" in cfg.parts else 1

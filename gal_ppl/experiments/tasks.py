@@ -110,6 +110,7 @@ def run_bootstrap(task: dict) -> dict:
     model = bootstrap(ds, task["attributes"], extractor=task["extractor"],
                       examples=_examples(ds, task["init_ids"]), parser_passes=task["parser_passes"],
                       beam=task["beam"], seed=task["seed"])
+    model.parser.spelling = bool(task.get("spelling", False))  # after the supervised fit, which it must not read
     model.save(task["model_dir"])
     out: dict[str, Any] = {"name": task["name"], "kind": "bootstrap", "init_examples": len(task["init_ids"]),
                            "eval": {}, "per_attribute": {}, "rows": {}}
@@ -145,6 +146,7 @@ def run_train(task: dict) -> dict:
     def make_learner(seed, passes, cb):
         return OnlineEM(inference=task["inference"], passes=passes, seed=seed,
                         new_classifiers=task["new_classifiers"], progress=False, callback=cb,
+                        warmup_passes=int(task.get("warmup_passes") or 0),
                         batch_size=(PROTOCOL_BATCH_SIZE if task.get("batch_size") is None
                                     else int(task["batch_size"])))
 

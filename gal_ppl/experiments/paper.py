@@ -88,11 +88,13 @@ class PaperConfig:
     restart_passes: int = 3
     #: the parser's ``spelling`` option (:mod:`gal_ppl.ccg.spelling`), set on the supervised
     #: start and so on every model trained from it: a word no supervised or training sentence
-    #: had is read as the known word one edit away, when there is exactly one
-    spelling: bool = False
+    #: had is read as the known word one edit away, when there is exactly one (on by default:
+    #: docs/experiments.md, "2026-12-22 (7)"; with the warm-up below, Joint F1 on kinect-hard's
+    #: validation split 0.737 -> 0.765, on toys 0.888 -> 0.894)
+    spelling: bool = True
     #: passes at the start of every joint run (restarts included) that update per lesson
-    #: (``OnlineEM(warmup_passes=...)``) before ``batch_size`` applies
-    warmup_passes: int = 0
+    #: (``OnlineEM(warmup_passes=...)``) before ``batch_size`` applies (1 since the same section)
+    warmup_passes: int = 1
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -130,6 +132,8 @@ def check_config(cfg: PaperConfig, ds) -> None:
     if cfg.new_per_channel != "auto" and (isinstance(cfg.new_per_channel, bool)
                                           or not isinstance(cfg.new_per_channel, int) or cfg.new_per_channel < 0):
         raise GalError(f"new classifiers per channel must be a count >= 0 or 'auto', got {cfg.new_per_channel!r}")
+    if isinstance(cfg.warmup_passes, bool) or not isinstance(cfg.warmup_passes, int) or cfg.warmup_passes < 0:
+        raise GalError(f"--warmup-passes must be a count >= 0, got {cfg.warmup_passes!r}")
     split = paper_split(ds, seed=cfg.seed, initial=cfg.initial)
     empty = [name for name, part in (("supervised (examples naming initial attributes only, with a logical "
                                       "form, in training scenes)", split.init),

@@ -52,11 +52,9 @@ def _common(p) -> None:
     p.add_argument("--restart-passes", type=positive_int, default=3, metavar="P",
                    help="passes of each restart before the choice (default 3)")
     p.add_argument("--warmup-passes", type=int, default=None, metavar="N",
-                   help="first passes of each joint run that update per lesson (B = 1) before "
-                        "--batch-size applies (default 1)")
+                   help="first passes per lesson (default 1)")
     p.add_argument("--spelling", action=argparse.BooleanOptionalAction, default=None,
-                   help="read a word no supervised or training sentence had as the known word one edit "
-                        "away, when there is exactly one (the parser's spelling option; default on)")
+                   help="unseen words read one edit away (default on)")
     p.add_argument("--json", action="store_true", help="print results.json to stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 

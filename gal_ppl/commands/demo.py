@@ -46,7 +46,9 @@ def _run(args) -> int:
         print(f"building the toys benchmark in {default_benchmark_path()} (once; a minute or two)")
     data = ensure_default_benchmark(progress=not args.quiet)
     cfg = PaperConfig(data=str(data), runs=args.runs, passes=args.passes, seed=args.seed,
-                      figure6_sizes=[25, 100, None], synonym_runs=1, batch_size=DEMO_BATCH_SIZE)
+                      figure6_sizes=[25, 100, None], synonym_runs=1, batch_size=DEMO_BATCH_SIZE,
+                      # the settings its figures were measured with (docs/experiments.md, "2026-12-22 (7)")
+                      spelling=False, warmup_passes=0)
     out = Path(args.out)
     print(f"running the paper's protocol, shortened: {args.runs} runs x {args.passes} passes, --jobs {args.jobs}")
     res = run_paper(cfg, out, jobs=args.jobs, progress=not args.quiet)

@@ -86,6 +86,15 @@ class PaperConfig:
     #: of its last pass goes on to ``passes`` (the test set plays no part in the choice)
     restarts: int = 1
     restart_passes: int = 3
+    #: the parser's ``spelling`` option (:mod:`gal_ppl.ccg.spelling`), set on the supervised
+    #: start and so on every model trained from it: a word no supervised or training sentence
+    #: had is read as the known word one edit away, when there is exactly one (on by default:
+    #: docs/experiments.md, "2026-12-22 (9)"; with the warm-up below, Joint F1 on kinect-hard's
+    #: validation split 0.737 -> 0.765, on toys 0.888 -> 0.894)
+    spelling: bool = True
+    #: passes at the start of every joint run (restarts included) that update per lesson
+    #: (``OnlineEM(warmup_passes=...)``) before ``batch_size`` applies (1 since the same section)
+    warmup_passes: int = 1
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -123,6 +132,8 @@ def check_config(cfg: PaperConfig, ds) -> None:
     if cfg.new_per_channel != "auto" and (isinstance(cfg.new_per_channel, bool)
                                           or not isinstance(cfg.new_per_channel, int) or cfg.new_per_channel < 0):
         raise GalError(f"new classifiers per channel must be a count >= 0 or 'auto', got {cfg.new_per_channel!r}")
+    if isinstance(cfg.warmup_passes, bool) or not isinstance(cfg.warmup_passes, int) or cfg.warmup_passes < 0:
+        raise GalError(f"--warmup-passes must be a count >= 0, got {cfg.warmup_passes!r}")
     split = paper_split(ds, seed=cfg.seed, initial=cfg.initial)
     empty = [name for name, part in (("supervised (examples naming initial attributes only, with a logical "
                                       "form, in training scenes)", split.init),
@@ -143,13 +154,14 @@ def plan(cfg: PaperConfig, ds, models_dir: Path) -> tuple[list[dict], list[dict]
     split = paper_split(ds, seed=cfg.seed, initial=cfg.initial)
     base = {"data": cfg.data, "extractor": cfg.extractor, "inference": cfg.inference, "beam": cfg.beam,
             "parser_passes": cfg.parser_passes, "attributes": list(cfg.initial), "seed": cfg.seed,
-            "keep_rows": cfg.keep_rows}
+            "keep_rows": cfg.keep_rows, "spelling": cfg.spelling}
     test = _ids(split.test)
     info: dict[str, Any] = {"split": split.summary(), "test_scenes": split.test_scenes}
     stage1 = [dict(base, kind="bootstrap", name="init-main", init_ids=_ids(split.init),
                    model_dir=str(models_dir / "init-main"), eval={"test": test})]
     stage2: list[dict] = []
     train = dict(base, kind="train", passes=cfg.passes, batch_size=cfg.batch_size, test_scenes=split.test_scenes,
+                 warmup_passes=cfg.warmup_passes,
                  new_classifiers=new_classifiers(cfg, ds))
     if "figure4" in cfg.parts or "figure6" in cfg.parts:
         runs = cfg.runs if "figure4" in cfg.parts else 1

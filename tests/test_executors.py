@@ -5,6 +5,7 @@ results for the same seeds, and each Ray worker receiving the data set once."""
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -32,6 +33,36 @@ def test_local_pool_returns_results_in_task_order():
     assert LocalExecutor(1).map(len, tasks, progress=False) == out
     with pytest.raises(GalError, match="at least 1"):
         LocalExecutor(0)
+
+
+def _worker_view(task):
+    """In a worker: its pid and the data sets it holds (read by the pool's initializer)."""
+    import os
+
+    from gal_ppl.experiments import tasks as T
+
+    return os.getpid(), sorted(T._DATA)
+
+
+def test_a_started_pool_serves_every_map_with_the_warm_data_read(tiny):
+    from gal_ppl.experiments.executors import LocalExecutor
+
+    key = (str(tiny), "fast")
+    tasks = [{"name": f"t{i}"} for i in range(6)]
+    with LocalExecutor(2) as ex:
+        assert ex.start(warm=[key]) is ex and ex.start() is ex     # a second start is a no-op
+        first = ex.map(_worker_view, tasks, progress=False)
+        second = ex.map(_worker_view, tasks, progress=False)
+        pool = ex._pool
+        assert pool is not None
+    assert ex._pool is None                                         # the with block ended it
+    pids = {pid for pid, _ in first + second}
+    assert 1 <= len(pids) <= 2 and os.getpid() not in pids          # the same workers for both maps
+    assert all(held == [key] for _, held in first + second)         # read before the first task
+    # a map of one task runs in this process, pool or not (the supervised start of Figure 4)
+    with LocalExecutor(2) as ex:
+        ex.start()
+        assert ex.map(_worker_view, tasks[:1], progress=False)[0][0] == os.getpid()
 
 
 def test_a_tasks_error_reaches_the_caller_after_the_tasks_before_it():

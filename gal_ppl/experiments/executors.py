@@ -109,7 +109,14 @@ class Executor:
 
 
 class LocalExecutor(Executor):
-    """``jobs`` spawned worker processes on this machine (in-process for ``jobs == 1``)."""
+    """``jobs`` spawned worker processes on this machine (in-process for ``jobs == 1``).
+
+    By default each :meth:`map` starts its own pool and ends it. :meth:`start` starts one pool
+    now that every later :meth:`map` uses, until :meth:`close` (or the ``with`` block) ends it:
+    the workers import the library and read the ``warm`` data sets from the featurisation cache
+    while this process goes on (``gal experiment paper`` runs its supervised start here
+    meanwhile, so the workers' start-up is off the protocol's critical path). A map of one
+    task runs in this process, pool or not."""
 
     name = "local"
 
@@ -118,6 +125,25 @@ class LocalExecutor(Executor):
             raise GalError("--jobs must be at least 1")
         self.jobs = jobs
         self.workers = jobs
+        self._pool: Any = None
+        self._queue: Any = None
+
+    def start(self, warm: Sequence[tuple[str, str]] = ()) -> LocalExecutor:
+        """Start the pool of ``jobs`` workers now (a no-op with one job or a pool running),
+        each reading the data sets ``warm`` (``(path, extractor)`` pairs, featurised and cached
+        already) as it starts."""
+        if self.jobs > 1 and self._pool is None:
+            ctx = mp.get_context("spawn")
+            self._queue = ctx.Queue()
+            self._pool = ctx.Pool(processes=self.jobs, initializer=T.init_worker,
+                                  initargs=(self._queue, [(str(p), e) for p, e in warm]))
+        return self
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+            self._pool = self._queue = None
 
     def _run(self, fn, tasks, data, ticks, bar, on_done) -> list:
         results: list = [None] * len(tasks)
@@ -130,27 +156,33 @@ class LocalExecutor(Executor):
                 if on_done:
                     on_done(i, results[i])
             return results
+        if self._pool is not None:
+            return self._collect(self._pool, self._queue, fn, tasks, ticks, bar, on_done, results)
         ctx = mp.get_context("spawn")
         q = ctx.Queue()
+        with ctx.Pool(processes=min(self.jobs, len(tasks)), initializer=T.init_worker, initargs=(q,)) as pool:
+            return self._collect(pool, q, fn, tasks, ticks, bar, on_done, results)
+
+    @staticmethod
+    def _collect(pool, q, fn, tasks, ticks, bar, on_done, results) -> list:
         names = {t.get("name"): i for i, t in enumerate(tasks)}
         seen = [0] * len(tasks)   # ticks a task sent itself (tasks.run_* tick per pass)
-        with ctx.Pool(processes=min(self.jobs, len(tasks)), initializer=T.init_worker, initargs=(q,)) as pool:
-            pending = {i: pool.apply_async(fn, (t,)) for i, t in enumerate(tasks)}
-            while pending:
-                try:
-                    while True:
-                        i = names.get(q.get(timeout=0.2))
-                        if i is not None and seen[i] < ticks[i]:
-                            seen[i] += 1
-                            bar.update(1)
-                except queue_mod.Empty:
-                    pass
-                for i in [i for i, a in pending.items() if a.ready()]:
-                    results[i] = pending.pop(i).get()  # re-raises a worker's error
-                    bar.update(ticks[i] - seen[i])
-                    seen[i] = ticks[i]
-                    if on_done:
-                        on_done(i, results[i])
+        pending = {i: pool.apply_async(fn, (t,)) for i, t in enumerate(tasks)}
+        while pending:
+            try:
+                while True:
+                    i = names.get(q.get(timeout=0.2))
+                    if i is not None and seen[i] < ticks[i]:
+                        seen[i] += 1
+                        bar.update(1)
+            except queue_mod.Empty:
+                pass
+            for i in [i for i, a in pending.items() if a.ready()]:
+                results[i] = pending.pop(i).get()  # re-raises a worker's error
+                bar.update(ticks[i] - seen[i])
+                seen[i] = ticks[i]
+                if on_done:
+                    on_done(i, results[i])
         return results
 
 

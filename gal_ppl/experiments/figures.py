@@ -24,6 +24,12 @@ def _plt():
     return plt
 
 
+def load_matplotlib() -> None:
+    """Import matplotlib (Agg) now, e.g. in a thread while the experiment's workers run, so
+    that drawing the figures at the end does not wait for the import."""
+    _plt()
+
+
 def _save(fig, path: Path) -> str:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
@@ -126,13 +132,15 @@ def learning_curve(res: dict, path: Path) -> str:
     return _save(fig, path)
 
 
-def write_all(res: dict, out: Path) -> dict[str, Any]:
-    """Every figure the results allow; returns ``{figure: file name}``."""
+def write_all(res: dict, out: Path, made: dict[str, str] | None = None) -> dict[str, Any]:
+    """Every figure the results allow; returns ``{figure: file name}``. ``made``: figures
+    already drawn from these results (``{figure: file name}``), not drawn again."""
     out = Path(out)
-    made = {}
+    made = dict(made or {})
     if "figure4" in res:
         made["figure4"] = figure4(res, out / "figure4.png")
-        made["figure5"] = figure5(res, out / "figure5.png")
+        if "figure5" not in made:
+            made["figure5"] = figure5(res, out / "figure5.png")
         if res.get("learning_curve"):
             made["learning_curve"] = learning_curve(res, out / "learning_curve.png")
     if "figure6" in res:

@@ -24,7 +24,11 @@ starts, then training and the baseline), run on an executor
 context, one torch thread each) or this process when ``jobs == 1``; or Ray tasks on a cluster.
 Results are assembled by task name, so they depend neither on ``jobs`` nor on the executor.
 The dataset is featurised here first (local workers read the cache; Ray workers get it from
-the object store).
+the object store). The default local pool starts right after that and serves both stages: its
+workers import the library and read the cached features while a stage of one task (Figure 4's
+supervised start) runs in this process; a drawing thread imports matplotlib while the runs
+train and draws Figure 5 (run 0's lexeme weights) as soon as run 0 is in, so that less waits at
+either end of the run (the results are the same; the main thread draws the rest after it).
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ import importlib.metadata as md
 import platform
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -231,13 +236,32 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
                           if k not in ("extractor", "segmentation")}
     done_at: dict[str, float] = {}
 
+    # one drawing thread, off the end of the run: it imports matplotlib while the workers
+    # train, and draws Figure 5 (run 0's lexeme weights, results["figure5"] as assembled)
+    # as soon as run 0 is in; the main thread draws nothing before it has finished
+    drawing = ThreadPoolExecutor(max_workers=1, thread_name_prefix="figures")
+    early: dict[str, Future] = {}
+
     def mark(r):
         done_at[r["name"]] = time.perf_counter() - t0
+        if r["name"] == "joint-run0" and "figure4" in cfg.parts and "figure5" in r:
+            early["figure5"] = drawing.submit(figures.figure5, {"figure5": {"run": 0, **r["figure5"]}},
+                                              out / "figure5.png")
 
-    ex = executor or LocalExecutor(jobs)
     data = {(cfg.data, cfg.extractor): ds}   # shipped once per worker where that means anything
-    res1 = execute(stage1, progress=progress, desc="supervised starts", on_done=mark, executor=ex, data=data)
-    res2 = execute(stage2, progress=progress, desc="training runs", on_done=mark, executor=ex, data=data)
+    # our own local pool starts now and stays for both stages: its workers import the library
+    # and read the cached features while the supervised start (one task) runs in this process
+    ex = executor or LocalExecutor(jobs)
+    if isinstance(ex, LocalExecutor):
+        ex.start(warm=list(data))   # the caller's pool too (gal experiment's); it ends it
+    try:
+        res1 = execute(stage1, progress=progress, desc="supervised starts", on_done=mark, executor=ex, data=data)
+        drawing.submit(figures.load_matplotlib)
+        res2 = execute(stage2, progress=progress, desc="training runs", on_done=mark, executor=ex, data=data)
+    finally:
+        if executor is None:
+            ex.close()
+        drawing.shutdown(wait=True)
     wall = time.perf_counter() - t0
     fig4 = [n for n in done_at if n.startswith("joint-run") or n in ("vision-only", "init-main")]
     timing = {"total_seconds": wall, "featurise_seconds": t_feat, "jobs": ex.workers,
@@ -247,7 +271,7 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     results = R.assemble(cfg, info, res1, res2, timing, versions(), PAPER)
     atomic_write_json(out / "results.json", results)
 
-    results["figures"] = figures.write_all(results, out)
+    results["figures"] = figures.write_all(results, out, made={k: f.result() for k, f in early.items()})
     atomic_write_json(out / "results.json", results)
     report.write_report(results, out / "report.md")
     return results

@@ -44,12 +44,16 @@ _PROGRESS = None  # a multiprocessing queue in workers (see init_worker)
 RESTART_STRIDE = 1000
 
 
-def init_worker(queue=None) -> None:
-    """Pool initializer: one torch thread (3-4x faster for small Pyro programs on 2 cores) and the progress queue."""
+def init_worker(queue=None, warm=()) -> None:
+    """Pool initializer: one torch thread (3-4x faster for small Pyro programs on 2 cores), the
+    progress queue, and the data sets ``warm`` (``(path, extractor)`` pairs, already featurised
+    and cached) read now (:func:`dataset`), before the first task."""
     global _PROGRESS  # noqa: PLW0603  the worker process's queue, set once by the pool initializer
 
     torch.set_num_threads(1)
     _PROGRESS = queue
+    for path, extractor in warm:
+        dataset(path, extractor)
 
 
 def _tick(name: str) -> None:

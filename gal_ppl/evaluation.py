@@ -116,7 +116,9 @@ def evaluate_model(model, data, strategy, examples=None, progress: bool = False)
             parse = parses.get(ex.sentence)
             if parse is None:
                 parse = parses[ex.sentence] = model.parser.parse(ex.sentence, beam=model.beam)
-            choice = model.select(ex.sentence, scene, strategy, features=cache[ex.scene], parse=parse)
+            # (the rows never read the parse's skipped words: not found, see JointModel.problem)
+            choice = model.select(ex.sentence, scene, strategy, features=cache[ex.scene], parse=parse,
+                                  skipped=False)
             if choice is None:
                 selected, lp, top = [], None, None
             else:

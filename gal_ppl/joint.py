@@ -209,8 +209,12 @@ class JointModel:
     # ------------------------------------------------------------------ problems
     def problem(self, sentence: str, scene: Scene, target: Sequence[str] | None = None,
                 beam: int | None = None, features: dict[str, torch.Tensor] | None = None,
-                parse: ParseResultLike | None = None) -> GroundingProblem | None:
+                parse: ParseResultLike | None = None, skipped: bool = True) -> GroundingProblem | None:
         """The object-selection problem of ``sentence`` about ``scene``.
+
+        ``info["skipped"]`` lists the words the top form's best derivation skips; with
+        ``skipped=False`` it is left out (finding that derivation is a tenth of an
+        evaluation's cost, and :func:`~gal_ppl.evaluation.evaluate_model` never reads it).
 
         Returns ``None`` when the parser's beam is empty (nothing in the sentence could be
         parsed into a logical form): such a sentence selects nothing.
@@ -243,11 +247,12 @@ class JointModel:
         log_prior = result.log_probs()
         rel_logits = self._relation_logits(scene, rels).to(log_prior.dtype) if rels else None
         object_ids = scene.object_ids
+        info: dict[str, Any] = {"sentence": sentence, "scene": scene.id}
+        if skipped:
+            info["skipped"] = list(getattr(result, "skipped", []))
         return GroundingProblem(logical_forms=forms, log_prior=log_prior, classifiers=used,
                                 logits=logits.to(log_prior.dtype), object_ids=object_ids,
-                                target=target_mask(object_ids, target),
-                                info={"sentence": sentence, "scene": scene.id,
-                                      "skipped": list(getattr(result, "skipped", []))},
+                                target=target_mask(object_ids, target), info=info,
                                 relations=rels, relation_logits=rel_logits)
 
     def problems(self, lessons: Sequence[tuple]) -> list[GroundingProblem | None]:
@@ -351,15 +356,15 @@ class JointModel:
 
     def select(self, sentence: str, scene: Scene, strategy: StrategyLike, *,
                beam: int | None = None, features: dict[str, torch.Tensor] | None = None,
-               parse: ParseResultLike | None = None) -> Selection | None:
+               parse: ParseResultLike | None = None, skipped: bool = True) -> Selection | None:
         """``argmax_G P(G | x, O)`` under ``strategy``, an inference strategy object (anything
         with ``predict(problem)``, e.g. ``gal_ppl.inference.get_strategy("exact")``): a
         :class:`Selection`, the prediction with the problem it answers (the beam's forms,
         ``log P(z|x)``, the logits) and the parse, or ``None`` for an empty beam.
 
         The one prediction path: ``gal predict``, :func:`gal_ppl.evaluation.evaluate_model`
-        and ``gal serve`` all select through here. ``beam``, ``features`` and ``parse`` are
-        :meth:`problem`'s (a parse or the scene's features made once and reused).
+        and ``gal serve`` all select through here. ``beam``, ``features``, ``parse`` and
+        ``skipped`` are :meth:`problem`'s (a parse or the scene's features made once and reused).
 
         The strategy is passed in, not named, so that this layer never imports the inference
         layer above it.
@@ -369,7 +374,7 @@ class JointModel:
                             f"got {strategy!r}: use gal_ppl.inference.get_strategy({strategy!r})")
         if parse is None:
             parse = self.parser.parse(sentence, beam=beam or self.beam)
-        prob = self.problem(sentence, scene, beam=beam, features=features, parse=parse)
+        prob = self.problem(sentence, scene, beam=beam, features=features, parse=parse, skipped=skipped)
         if prob is None:
             return None
         prob = prob.detach()

@@ -185,7 +185,7 @@ def _branch_and_bound(lw: np.ndarray, log_in: np.ndarray, log_out: np.ndarray, m
     best_score, best_sel = -math.inf, None
     if len(start):
         cands = np.stack(start)
-        scores = np.array([_lse(lw + np.where(c[None, :], log_in, log_out).sum(-1)) for c in cands])
+        scores = _start_scores(lw, log_in, log_out, cands)
         j = int(scores.argmax())
         if float(scores[j]) > best_score:
             best_score, best_sel = float(scores[j]), cands[j][perm].copy()
@@ -222,6 +222,20 @@ def _branch_and_bound(lw: np.ndarray, log_in: np.ndarray, log_out: np.ndarray, m
     else:
         best_score = -math.inf
     return mask, best_score, nodes, complete
+
+
+def _start_scores(lw: np.ndarray, log_in: np.ndarray, log_out: np.ndarray, cands: np.ndarray) -> np.ndarray:
+    """``_lse(lw + Σ_o (log_in if c_o else log_out))`` of every candidate row ``c`` of ``cands``
+    (C, M), as one (C, R, M) sum: the same sums and exponentials, value for value, as one
+    candidate at a time (each row's reductions run over the same contiguous axis)."""
+    x = lw[None, :] + np.where(cands[:, None, :], log_in[None], log_out[None]).sum(-1)   # (C, R)
+    out = np.full(len(cands), -math.inf)
+    mx = x.max(1)
+    ok = mx != -math.inf
+    if ok.any():
+        s = np.exp(x[ok] - mx[ok][:, None]).sum(1)
+        out[ok] = [float(a) + math.log(float(b)) for a, b in zip(mx[ok], s, strict=True)]
+    return out
 
 
 def _local_search(strategy, problem, marginals, extra=()):

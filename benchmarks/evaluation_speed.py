@@ -1,0 +1,114 @@
+"""CPU time of one ``evaluate_model`` over the paper split's test examples (the per-pass
+evaluation of the paper protocol's learning curve), this tree against another source tree,
+alternating, with a check that both give the same rows.
+
+Each measurement is a fresh process (``--worker``) that imports the library from one tree
+(``PYTHONPATH``; a tree exported with ``git archive COMMIT`` plus this checkout's compiled chart
+core, ``gal_ppl/ccg/_chart_core*.so``, copied in), loads the featurised dataset and the saved
+models, and evaluates each model ``--rounds`` times in turn with the ``exact`` strategy on one
+torch thread. "cold" is each model's first evaluation in the process (its beams and forms not
+compiled yet, as after a pass of training), "warm" the later ones. The rows (selections,
+``log P(G*|x,O)`` to the last digit, top forms) are hashed: the two trees must print the same
+hash. The parent alternates the trees ``--repeat`` times and prints the medians and the ratios::
+
+    git archive BASE | tar -x -C /tmp/before && cp gal_ppl/ccg/_chart_core*.so /tmp/before/gal_ppl/ccg/
+    .venv/bin/python benchmarks/evaluation_speed.py --data DATA --baseline-tree /tmp/before \\
+        --models OUT/models/init-main OUT/models/joint-run0 --repeat 3
+
+(``OUT`` a ``gal experiment paper`` output folder, ``DATA`` its dataset, featurised.)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+from _common import add_data, cli_parser, dataset, load, one_thread
+
+HERE = Path(__file__).resolve().parent
+
+
+def worker(data: str, models: list[str], rounds: int) -> dict:
+    """Evaluate each model ``rounds`` times: cold and warm CPU seconds, and the rows' hash."""
+    import time
+
+    one_thread()
+    from gal_ppl.evaluation import evaluate_model
+    from gal_ppl.experiments.splits import paper_split
+    from gal_ppl.experiments.tasks import dataset as load_featurised
+    from gal_ppl.inference import get_strategy
+    from gal_ppl.joint import JointModel
+
+    ds = load_featurised(data, "fast")
+    exs = list(paper_split(ds, seed=0).test)
+    loaded = [JointModel.load(m) for m in models]
+    strategy = get_strategy("exact")
+    cold, warm, digest = [], [], hashlib.sha256()
+    for r in range(rounds):
+        for model in loaded:
+            t = time.process_time()
+            _, rows = evaluate_model(model, ds, strategy, exs)
+            (cold if r == 0 else warm).append(time.process_time() - t)
+            if r == 0:
+                digest.update(json.dumps(rows, sort_keys=True).encode())
+    import gal_ppl
+
+    return {"cold": sum(cold), "warm": sum(warm) / max(1, rounds - 1), "examples": len(exs),
+            "rows": digest.hexdigest()[:16], "tree": str(Path(gal_ppl.__file__).parent.parent)}
+
+
+def measure(tree: str | None, data: str, models: list[str], rounds: int) -> dict:
+    env = dict(os.environ)
+    if tree:
+        env["PYTHONPATH"] = os.path.abspath(tree) + os.pathsep + env.get("PYTHONPATH", "")
+    cmd = [sys.executable, str(HERE / "evaluation_speed.py"), "--worker", "--data", data,
+           "--rounds", str(rounds), "--models", *models]
+    out = subprocess.run(cmd, env=env, cwd="/" if tree else None, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = cli_parser(__doc__)
+    add_data(ap)
+    ap.add_argument("--models", nargs="+", required=True, help="saved model folders (JointModel.save)")
+    ap.add_argument("--baseline-tree", default=None, help="a source tree to compare with (imported by PYTHONPATH)")
+    ap.add_argument("--repeat", type=int, default=3, help="alternations of the two trees (default 3)")
+    ap.add_argument("--rounds", type=int, default=4, help="evaluations of each model a process (default 4)")
+    ap.add_argument("--worker", action="store_true", help=argparse_hidden())
+    args = ap.parse_args()
+    data = dataset(args.data)
+    models = [os.path.abspath(m) for m in args.models]
+    if args.worker:
+        print(json.dumps(worker(data, models, args.rounds)))
+        return
+    trees = {"this": str(HERE.parent)} | ({"baseline": args.baseline_tree} if args.baseline_tree else {})
+    got: dict[str, list[dict]] = {k: [] for k in trees}
+    for i in range(args.repeat):
+        for name, tree in trees.items():
+            res = measure(tree, data, models, args.rounds)
+            got[name].append(res)
+            print(f"round {i + 1} {name:8s} cold {res['cold']:.3f} s, warm {res['warm']:.3f} s a round of "
+                  f"{len(models)} x {res['examples']} examples, rows {res['rows']} ({load()})", flush=True)
+    med = {k: {f: statistics.median(r[f] for r in v) for f in ("cold", "warm")} for k, v in got.items()}
+    for k, v in med.items():
+        print(f"median {k:8s} cold {v['cold']:.3f} s, warm {v['warm']:.3f} s")
+    if "baseline" in med:
+        hashes = {r["rows"] for v in got.values() for r in v}
+        print(f"baseline / this: cold {med['baseline']['cold'] / med['this']['cold']:.2f}x, "
+              f"warm {med['baseline']['warm'] / med['this']['warm']:.2f}x; rows "
+              f"{'IDENTICAL' if len(hashes) == 1 else 'DIFFER: ' + ', '.join(sorted(hashes))}")
+
+
+def argparse_hidden() -> str:
+    import argparse
+
+    return argparse.SUPPRESS
+
+
+if __name__ == "__main__":
+    main()

@@ -96,8 +96,15 @@ def _predict_from_rows(strategy, problem: GroundingProblem, rows, max_nodes: int
     wq = w[:, None] * q
     marginals = wq.sum(0) if len(w) else np.zeros(m)
     per_form = np.zeros((n, m))
-    np.add.at(per_form, fm, wq)
-    prior = np.bincount(fm, weights=w, minlength=n) if len(fm) else np.zeros(n)
+    # one row a form (a factorising beam): plain assignment, the sums of one term each
+    single = bool(len(fm)) and bool((fm[1:] > fm[:-1]).all())
+    if single:
+        per_form[fm] = wq
+        prior = np.zeros(n)
+        prior[fm] = w
+    else:
+        np.add.at(per_form, fm, wq)
+        prior = np.bincount(fm, weights=w, minlength=n) if len(fm) else np.zeros(n)
     starts = [row > 0.5 * p for row, p in zip(per_form, prior, strict=True) if p > 0]   # each parse's likely set
     starts.append(np.zeros(m, dtype=bool))
     starts += [marginals >= t for t in sorted(set(marginals.tolist()))]
@@ -116,8 +123,11 @@ def _predict_from_rows(strategy, problem: GroundingProblem, rows, max_nodes: int
     if math.isfinite(best_score):
         sc = lw + np.where(best_mask.numpy()[None, :], li, lo).sum(-1)
         per = np.full(n, -math.inf)
-        for i in np.unique(fm):
-            per[i] = _lse(sc[fm == i])
+        if single:    # _lse of one term x is x + log(1) (-0.0 made 0.0, as there)
+            per[fm] = np.where(sc == -math.inf, -math.inf, sc + 0.0)
+        else:
+            for i in np.unique(fm):
+                per[i] = _lse(sc[fm == i])
         z = torch.softmax(torch.from_numpy(per), 0).to(dtype)
     return Prediction(selected=selected, mask=best_mask, log_prob=best_score, z=z, marginals=marg,
                       method=method, diagnostics={"sets_scored": scored})
@@ -178,6 +188,7 @@ def _branch_and_bound(lw: np.ndarray, log_in: np.ndarray, log_out: np.ndarray, m
         order = list(range(m))
     perm = np.array(order, dtype=np.int64)
     li, lo = log_in[:, perm], log_out[:, perm]
+    both = np.ascontiguousarray(np.stack([li.T, lo.T], axis=1))   # (M, 2, R): depth k's in / out columns
     best_each = np.maximum(li, lo)
     suffix = np.zeros((r, m + 1))
     suffix[:, :m] = np.cumsum(best_each[:, ::-1], axis=1)[:, ::-1]
@@ -203,13 +214,13 @@ def _branch_and_bound(lw: np.ndarray, log_in: np.ndarray, log_out: np.ndarray, m
                 best_score, best_sel = sc, np.array(chosen, dtype=bool)
             continue
         kids = []
-        rest = suffix[:, k + 1]
-        for val, col in ((True, li[:, k]), (False, lo[:, k])):
-            p = partial + col
-            bound = _lse(p + rest)
+        ps = partial + both[k]                       # (2, R): o_k in, o_k out
+        bounds = _row_lse(ps + suffix[:, k + 1])
+        for j, val in ((0, True), (1, False)):
+            bound = float(bounds[j])
             nodes += 1
             if bound > best_score:
-                kids.append((bound, val, p))
+                kids.append((bound, val, ps[j]))
         kids.sort(key=lambda t: t[0])
         for bound, val, p in kids:
             stack.append((k + 1, p, chosen + [val], bound))
@@ -228,13 +239,21 @@ def _start_scores(lw: np.ndarray, log_in: np.ndarray, log_out: np.ndarray, cands
     """``_lse(lw + Σ_o (log_in if c_o else log_out))`` of every candidate row ``c`` of ``cands``
     (C, M), as one (C, R, M) sum: the same sums and exponentials, value for value, as one
     candidate at a time (each row's reductions run over the same contiguous axis)."""
-    x = lw[None, :] + np.where(cands[:, None, :], log_in[None], log_out[None]).sum(-1)   # (C, R)
-    out = np.full(len(cands), -math.inf)
+    return _row_lse(lw[None, :] + np.where(cands[:, None, :], log_in[None], log_out[None]).sum(-1))
+
+
+def _row_lse(x: np.ndarray) -> np.ndarray:
+    """:func:`_lse` of each row of a (C, R) array, value for value (the same max, exponentials
+    and sum over each contiguous row, ``math.log`` of it)."""
+    out = np.full(len(x), -math.inf)
     mx = x.max(1)
     ok = mx != -math.inf
-    if ok.any():
+    if ok.all():
+        s = np.exp(x - mx[:, None]).sum(1)
+        out[:] = [a + math.log(b) for a, b in zip(mx.tolist(), s.tolist(), strict=True)]
+    elif ok.any():
         s = np.exp(x[ok] - mx[ok][:, None]).sum(1)
-        out[ok] = [float(a) + math.log(float(b)) for a, b in zip(mx[ok], s, strict=True)]
+        out[ok] = [a + math.log(b) for a, b in zip(mx[ok].tolist(), s.tolist(), strict=True)]
     return out
 
 

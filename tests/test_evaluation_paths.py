@@ -69,7 +69,7 @@ def test_problem_leaves_the_skipped_words_out_only_when_asked(trained):
 
 @pytest.mark.parametrize("seed", range(5))
 def test_start_scores_equal_scoring_each_start_alone(seed):
-    from gal_ppl.inference.predict import _lse, _start_scores
+    from gal_ppl.inference.predict import _lse, _row_lse, _start_scores
 
     rng = np.random.default_rng(seed)
     r, m, c = rng.integers(1, 12), rng.integers(1, 9), rng.integers(1, 10)
@@ -80,4 +80,5 @@ def test_start_scores_equal_scoring_each_start_alone(seed):
     cands = rng.uniform(size=(c, m)) < 0.5
     alone = np.array([_lse(lw + np.where(x[None, :], li, lo).sum(-1)) for x in cands])
     got = _start_scores(lw, li, lo, cands)
+    assert _row_lse(np.full((2, 3), -math.inf)).tolist() == [-math.inf, -math.inf]
     assert got.tolist() == alone.tolist()

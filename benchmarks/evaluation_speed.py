@@ -15,7 +15,10 @@ hash. The parent alternates the trees ``--repeat`` times and prints the medians 
     .venv/bin/python benchmarks/evaluation_speed.py --data DATA --baseline-tree /tmp/before \\
         --models OUT/models/init-main OUT/models/joint-run0 --repeat 3
 
-(``OUT`` a ``gal experiment paper`` output folder, ``DATA`` its dataset, featurised.)
+(``OUT`` a ``gal experiment paper`` output folder, ``DATA`` its dataset, featurised.) With
+``--train-passes P`` each process instead trains the first model (the supervised start,
+``init-main``) ``P`` passes and times the test evaluation after each pass, as the protocol's
+learning curve does: "cold" is then the sum of those ``P`` evaluations.
 """
 
 from __future__ import annotations
@@ -33,8 +36,9 @@ from _common import add_data, cli_parser, dataset, load, one_thread
 HERE = Path(__file__).resolve().parent
 
 
-def worker(data: str, models: list[str], rounds: int) -> dict:
-    """Evaluate each model ``rounds`` times: cold and warm CPU seconds, and the rows' hash."""
+def worker(data: str, models: list[str], rounds: int, train_passes: int = 0) -> dict:
+    """Evaluate each model ``rounds`` times: cold and warm CPU seconds, and the rows' hash
+    (with ``train_passes``, :func:`_in_training` instead)."""
     import time
 
     one_thread()
@@ -45,10 +49,13 @@ def worker(data: str, models: list[str], rounds: int) -> dict:
     from gal_ppl.joint import JointModel
 
     ds = load_featurised(data, "fast")
-    exs = list(paper_split(ds, seed=0).test)
+    split = paper_split(ds, seed=0)
+    exs = list(split.test)
     loaded = [JointModel.load(m) for m in models]
     strategy = get_strategy("exact")
     cold, warm, digest = [], [], hashlib.sha256()
+    if train_passes:
+        return _in_training(loaded[0], ds, split, strategy, train_passes)
     for r in range(rounds):
         for model in loaded:
             t = time.process_time()
@@ -62,12 +69,40 @@ def worker(data: str, models: list[str], rounds: int) -> dict:
             "rows": digest.hexdigest()[:16], "tree": str(Path(gal_ppl.__file__).parent.parent)}
 
 
-def measure(tree: str | None, data: str, models: list[str], rounds: int) -> dict:
+def _in_training(model, ds, split, strategy, passes: int) -> dict:
+    """The protocol's learning curve: ``passes`` passes of online EM (exact, B = 16, seed 0)
+    from ``model`` on the split's training examples, the test set evaluated after each; the
+    evaluations' CPU seconds summed ("cold": fresh weights and beams each time)."""
+    import time
+
+    import torch
+
+    from gal_ppl.evaluation import evaluate_model
+    from gal_ppl.learning import OnlineEM
+
+    torch.manual_seed(0)
+    spent, digest = [], hashlib.sha256()
+
+    def callback(k, m, stats):
+        t = time.process_time()
+        _, rows = evaluate_model(m, ds, strategy, list(split.test))
+        spent.append(time.process_time() - t)
+        digest.update(json.dumps(rows, sort_keys=True).encode())
+
+    OnlineEM(inference="exact", passes=passes, seed=0, batch_size=16, progress=False,
+             callback=callback).fit(model, ds, split.train)
+    import gal_ppl
+
+    return {"cold": sum(spent), "warm": float("nan"), "examples": len(split.test),
+            "rows": digest.hexdigest()[:16], "tree": str(Path(gal_ppl.__file__).parent.parent)}
+
+
+def measure(tree: str | None, data: str, models: list[str], rounds: int, train_passes: int = 0) -> dict:
     env = dict(os.environ)
     if tree:
         env["PYTHONPATH"] = os.path.abspath(tree) + os.pathsep + env.get("PYTHONPATH", "")
     cmd = [sys.executable, str(HERE / "evaluation_speed.py"), "--worker", "--data", data,
-           "--rounds", str(rounds), "--models", *models]
+           "--rounds", str(rounds), "--train-passes", str(train_passes), "--models", *models]
     out = subprocess.run(cmd, env=env, cwd="/" if tree else None, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -79,18 +114,21 @@ def main() -> None:
     ap.add_argument("--baseline-tree", default=None, help="a source tree to compare with (imported by PYTHONPATH)")
     ap.add_argument("--repeat", type=int, default=3, help="alternations of the two trees (default 3)")
     ap.add_argument("--rounds", type=int, default=4, help="evaluations of each model a process (default 4)")
+    ap.add_argument("--train-passes", type=int, default=0,
+                    help="instead: train the first model this many passes, the test set evaluated after "
+                         "each (the learning curve), and time those evaluations")
     ap.add_argument("--worker", action="store_true", help=argparse_hidden())
     args = ap.parse_args()
     data = dataset(args.data)
     models = [os.path.abspath(m) for m in args.models]
     if args.worker:
-        print(json.dumps(worker(data, models, args.rounds)))
+        print(json.dumps(worker(data, models, args.rounds, args.train_passes)))
         return
     trees = {"this": str(HERE.parent)} | ({"baseline": args.baseline_tree} if args.baseline_tree else {})
     got: dict[str, list[dict]] = {k: [] for k in trees}
     for i in range(args.repeat):
         for name, tree in trees.items():
-            res = measure(tree, data, models, args.rounds)
+            res = measure(tree, data, models, args.rounds, args.train_passes)
             got[name].append(res)
             print(f"round {i + 1} {name:8s} cold {res['cold']:.3f} s, warm {res['warm']:.3f} s a round of "
                   f"{len(models)} x {res['examples']} examples, rows {res['rows']} ({load()})", flush=True)

@@ -409,6 +409,8 @@ class ExactStrategy(InferenceStrategy):
             if self._factorised(problem):
                 log_f, log_t = self.tables(problem)
                 keep = torch.isfinite(lp)
+                if bool(keep.all()):    # (the usual case: the same values without three gathers)
+                    return lp, log_t.detach(), log_f.detach(), torch.arange(len(lp))
                 idx = torch.arange(len(lp))[keep]
                 return lp[keep], log_t.detach()[keep], log_f.detach()[keep], idx
             ws, ins, outs, forms = [], [], [], []

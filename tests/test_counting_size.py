@@ -115,3 +115,34 @@ def test_the_size_block_is_log_ratios_and_apart_from_the_relation_features():
     assert set(pair_blocks_from_points(pts, plane)) == {"relation"}
     both = pair_blocks_from_points(pts, plane, sizes=True)
     assert set(both) == {"relation", SIZE_CHANNEL} and both[SIZE_CHANNEL].shape == (2, 2, 3)
+
+
+def test_a_classifier_on_the_size_block_is_antisymmetric_and_its_bias_cancels():
+    """On the antisymmetric ``size`` block, ``P(bigger(a,b)) = 1 - P(bigger(b,a))`` whatever the
+    weights and bias, the bias gets no gradient and the weight one from both orders; on the
+    ``relation`` block the same weights and bias give the plain logistic score."""
+    from gal_ppl.perception import ClassifierBank
+    from gal_ppl.perception.relations import ANTISYMMETRIC_PAIR_CHANNELS, RELATION_CHANNEL
+
+    assert SIZE_CHANNEL in ANTISYMMETRIC_PAIR_CHANNELS and RELATION_CHANNEL not in ANTISYMMETRIC_PAIR_CHANNELS
+    rng = np.random.default_rng(3)
+    la = rng.normal(size=(4, 3))
+    x = torch.as_tensor(la[:, None, :] - la[None, :, :])          # log ratios: x[b, a] = -x[a, b]
+    bank = ClassifierBank()
+    bank.add("bigger", SIZE_CHANNEL)
+    bank.add("wider", RELATION_CHANNEL)
+    w, b = torch.tensor([0.7, -0.2, 1.1], dtype=torch.float64), torch.tensor(0.9, dtype=torch.float64)
+    bank.relation_logits(x, ["bigger"], channel=SIZE_CHANNEL)     # materialise the weights
+    bank.relation_logits(x, ["wider"], channel=RELATION_CHANNEL)
+    for name in ("bigger", "wider"):
+        bank.weight_[name] = w.clone().requires_grad_(True)
+        bank.bias_[name] = b.clone().requires_grad_(True)
+    lg = bank.relation_logits(x, ["bigger"], channel=SIZE_CHANNEL)[:, :, 0]
+    p = torch.sigmoid(lg)
+    assert torch.allclose(p + p.T, torch.ones(4, 4, dtype=torch.float64))
+    assert torch.allclose(lg, torch.einsum("abd,d->ab", x, w))     # the bias is gone
+    lg[0, 1].backward()
+    assert float(bank.bias_["bigger"].grad) == 0.0
+    assert torch.allclose(bank.weight_["bigger"].grad, x[0, 1])     # (x[0,1] - x[1,0]) / 2
+    plain = bank.relation_logits(x, ["wider"], channel=RELATION_CHANNEL)[:, :, 0]
+    assert torch.allclose(plain, torch.einsum("abd,d->ab", x, w) + b)

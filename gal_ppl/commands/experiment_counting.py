@@ -26,6 +26,9 @@ def add_arguments(p) -> None:
     p.add_argument("--label-sizes", action="store_true",
                    help="train bigger from the labelled pairs of the supervised start (as left_of) instead of "
                         "from pointing alone: a bound for the default")
+    p.add_argument("--no-presupposition", action="store_true",
+                   help="predict the plain argmax (the empty set allowed) instead of the best non-empty set "
+                        "(every statement refers); both are reported by default")
     add_protocol_arguments(p, passes=3, out="counting")
 
 
@@ -39,5 +42,6 @@ def run(args) -> int:
         lambda: run_counting(data, passes=args.passes, seed=args.seed, inference=args.inference,
                              test_fraction=args.test_fraction, progress=not args.quiet, untrained=untrained,
                              held_out_per_scene=args.held_out_per_scene,
-                             test_per_scene=args.test_per_scene, label_sizes=args.label_sizes),
+                             test_per_scene=args.test_per_scene, label_sizes=args.label_sizes,
+                             presuppose=not args.no_presupposition),
         summary_table)

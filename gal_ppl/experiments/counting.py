@@ -41,7 +41,7 @@ from __future__ import annotations
 import time
 from collections import defaultdict
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -54,6 +54,7 @@ from gal_ppl.evaluation import score_selections
 from gal_ppl.experiments.relations import DEFAULT_INITIAL, RelationsConfig, relation_split, scene_folds
 from gal_ppl.inference import get_strategy
 from gal_ppl.inference.base import UnsupportedProblem
+from gal_ppl.inference.presuppose import predict_nonempty
 from gal_ppl.joint import scene_features
 from gal_ppl.learning import OnlineEM
 from gal_ppl.perception import featurize_dataset
@@ -66,12 +67,17 @@ from gal_ppl.synth.counting import (
 )
 from gal_ppl.synth.relations import SIZE_RELATION
 
-__all__ = ["evaluate_by_construction", "run_counting", "summary_table"]
+__all__ = ["CountingRun", "evaluate_by_construction", "prepare_counting", "run_counting", "summary_table",
+           "train_counting"]
 
 
-def evaluate_by_construction(model, data, strategy, examples: Sequence) -> dict[str, Any]:
+def evaluate_by_construction(model, data, strategy, examples: Sequence, presuppose: bool = False) -> dict[str, Any]:
     """Per construction of the gold form: ``{"f1", "precision", "recall", "exact_set", "examples",
-    "no_reading", "refused", "empty"}``, and ``"all"`` pooled."""
+    "no_reading", "refused", "empty"}``, and ``"all"`` pooled. ``empty`` counts the argmax
+    selections that are empty. With ``presuppose`` the scores are those of the prediction under
+    the existence presupposition (``argmax_{G ≠ ∅}``, :func:`gal_ppl.inference.presuppose.predict_nonempty`)
+    and ``argmax_f1`` / ``argmax_exact_set`` those of the plain argmax (``∅`` allowed), the same
+    run's."""
     channels = sorted(set(model.bank.channels))
     cache: dict = {}
     rows = defaultdict(list)
@@ -82,35 +88,58 @@ def evaluate_by_construction(model, data, strategy, examples: Sequence) -> dict[
             if ex.scene not in cache:
                 cache[ex.scene] = scene_features(scene, channels)
             prob = model.problem(ex.sentence, scene, features=cache[ex.scene])
-            status, selected = "ok", []
+            status, selected, argmax = "ok", [], []
             if prob is None:
                 status = "no_reading"
             else:
                 try:
-                    selected = list(strategy.predict(prob.detach()).selected)
+                    pred = strategy.predict(prob.detach())
+                    argmax = selected = list(pred.selected)
+                    if presuppose and not selected:
+                        selected = list(predict_nonempty(strategy, prob.detach(), pred=pred).selected)
                 except UnsupportedProblem:
                     status = "refused"
-            rows[kind].append((selected, list(ex.target), status))
+            rows[kind].append((selected, list(ex.target), status, argmax))
             rows["all"].append(rows[kind][-1])
     out = {}
     for kind, rs in rows.items():
-        sc = score_selections((s, t) for s, t, _ in rs)
+        sc = score_selections((s, t) for s, t, _, _ in rs)
         out[kind] = {"precision": sc.precision, "recall": sc.recall, "f1": sc.f1,
-                     "exact_set": sum(set(s) == set(t) for s, t, _ in rs) / len(rs), "examples": len(rs),
-                     "no_reading": sum(st == "no_reading" for _, _, st in rs),
-                     "refused": sum(st == "refused" for _, _, st in rs),
-                     "empty": sum(st == "ok" and not s for s, _, st in rs)}
+                     "exact_set": sum(set(s) == set(t) for s, t, _, _ in rs) / len(rs), "examples": len(rs),
+                     "no_reading": sum(st == "no_reading" for _, _, st, _ in rs),
+                     "refused": sum(st == "refused" for _, _, st, _ in rs),
+                     "empty": sum(st == "ok" and not a for _, _, st, a in rs)}
+        if presuppose:
+            plain = score_selections((a, t) for _, t, _, a in rs)
+            out[kind].update({"argmax_f1": plain.f1,
+                              "argmax_exact_set": sum(set(a) == set(t) for _, t, _, a in rs) / len(rs)})
     return out
 
 
-def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", test_fraction: float = 0.3,
-                 progress: bool = False, untrained: Sequence[str] = (), held_out_per_scene: int = 3,
-                 test_per_scene: int = 0, label_sizes: bool = False) -> dict[str, Any]:
-    """The protocol of the module docstring on the dataset at ``path``; JSON-able result.
-    ``label_sizes``: ``bigger`` joins the supervised start's labelled relations (trained from
-    the pair truth of its scenes, as ``left_of`` is) instead of starting fresh: the bound on
-    what learning it from pointing can give."""
-    t0 = time.perf_counter()
+@dataclass
+class CountingRun:
+    """What :func:`prepare_counting` sets up: the featurised data, the bootstrapped model with
+    the closed-class entries and the fresh size classifier, the strategy, and the examples of
+    each role (``init`` supervised, ``train`` pointing, ``test`` with the extra statements,
+    ``held_out`` the held-out wordings of the test scenes, ``skipped`` left out of EM)."""
+
+    data: Any
+    model: Any
+    strategy: Any
+    init: list
+    train: list
+    test: list
+    test_extra: list
+    held_out: list
+    skipped: list
+    sized: list
+    config: Any
+
+
+def prepare_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", test_fraction: float = 0.3,
+                     progress: bool = False, untrained: Sequence[str] = (), held_out_per_scene: int = 3,
+                     test_per_scene: int = 0, label_sizes: bool = False) -> CountingRun:
+    """Everything of :func:`run_counting` before its EM passes (arguments as there)."""
     raw = load_dataset(path)
     # the held-out wordings about every scene (drawn on its truth), featurised with the rest so
     # that their targets name the segments; only the test scenes' are used, never in training
@@ -152,21 +181,47 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     add_closed_class(model.parser)
     size_block = {SIZE_RELATION: (SIZE_CHANNEL, len(SIZE_PAIR_FEATURES))} if SIZE_CHANNEL in data.channels else {}
     sized = add_closed_class_classifiers(model.bank, size_block)
-    language_only = evaluate_by_construction(model, data, strategy, test)
+    return CountingRun(data=data, model=model, strategy=strategy, init=init, train=train, test=test,
+                       test_extra=test_extra, held_out=held_out, skipped=skipped, sized=sized, config=cfg)
+
+
+def train_counting(run: CountingRun, progress: bool = False) -> None:
+    """The EM passes of :func:`run_counting` on ``run.model`` (in place)."""
+    data, cfg = run.data, run.config
     channels = {ch: 0 for ch in sorted(set(data.channels))}
     # new relations on the relation channel only (the size block is bigger's alone)
     channels.update({ch: cfg.new_relations for ch in data.pair_channels() if ch != SIZE_CHANNEL})
-    OnlineEM(inference=strategy, passes=passes, seed=seed, new_classifiers=channels,
-             progress=progress).fit(model, data, list(train) + list(init))
-    joint = evaluate_by_construction(model, data, strategy, test)
-    held = evaluate_by_construction(model, data, strategy, held_out) if held_out else {}
-    return {"data": str(path), "init": len(init), "train": len(train), "test": len(test),
-            "test_extra": len(test_extra), "test_per_scene": test_per_scene,
-            "constructions_in_training": sum(construction_of(e.logical_form) not in plainish for e in train),
-            "untrained": sorted(set(untrained)), "fresh_relations": sized, "label_sizes": bool(label_sizes),
-            "left_out_of_training": len(skipped),
+    OnlineEM(inference=run.strategy, passes=cfg.passes, seed=cfg.seed, new_classifiers=channels,
+             progress=progress).fit(run.model, data, list(run.train) + list(run.init))
+
+
+def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", test_fraction: float = 0.3,
+                 progress: bool = False, untrained: Sequence[str] = (), held_out_per_scene: int = 3,
+                 test_per_scene: int = 0, label_sizes: bool = False, presuppose: bool = True) -> dict[str, Any]:
+    """The protocol of the module docstring on the dataset at ``path``; JSON-able result.
+    ``presuppose``: every statement refers, so the prediction is ``argmax_{G ≠ ∅}``
+    (:func:`gal_ppl.inference.presuppose.predict_nonempty`); each row also has the plain
+    argmax's ``argmax_f1`` and ``argmax_exact_set``.
+    ``label_sizes``: ``bigger`` joins the supervised start's labelled relations (trained from
+    the pair truth of its scenes, as ``left_of`` is) instead of starting fresh: the bound on
+    what learning it from pointing can give."""
+    t0 = time.perf_counter()
+    run = prepare_counting(path, passes=passes, seed=seed, inference=inference, test_fraction=test_fraction,
+                           progress=progress, untrained=untrained, held_out_per_scene=held_out_per_scene,
+                           test_per_scene=test_per_scene, label_sizes=label_sizes)
+    model, data, strategy, test = run.model, run.data, run.strategy, run.test
+    language_only = evaluate_by_construction(model, data, strategy, test, presuppose=presuppose)
+    train_counting(run, progress=progress)
+    joint = evaluate_by_construction(model, data, strategy, test, presuppose=presuppose)
+    held = evaluate_by_construction(model, data, strategy, run.held_out, presuppose=presuppose) if run.held_out else {}
+    plainish = ("plain", "relational", "negated")
+    return {"data": str(path), "init": len(run.init), "train": len(run.train), "test": len(test),
+            "test_extra": len(run.test_extra), "test_per_scene": test_per_scene,
+            "constructions_in_training": sum(construction_of(e.logical_form) not in plainish for e in run.train),
+            "untrained": sorted(set(untrained)), "fresh_relations": run.sized, "label_sizes": bool(label_sizes),
+            "presuppose": bool(presuppose), "left_out_of_training": len(run.skipped),
             "joint": joint, "language_only": language_only, "held_out_phrasing": held,
-            "held_out_sentences": [[e.sentence, e.logical_form, list(e.target)] for e in held_out],
+            "held_out_sentences": [[e.sentence, e.logical_form, list(e.target)] for e in run.held_out],
             "passes": passes, "seed": seed, "seconds": time.perf_counter() - t0}
 
 
@@ -174,8 +229,11 @@ def summary_table(res: dict[str, Any]) -> str:
     """A markdown table: per construction, Joint and language-only F1 / exact set, and the
     counts of no reading, refused inference and empty selections (Joint); then the Joint
     scores on the held-out wordings."""
+    argmax = any("argmax_exact_set" in r for r in res["joint"].values())
     lines = ["| construction | test examples | Joint F1 | Joint exact set | language-only F1 | "
-             "language-only exact set | no reading | refused | empty |", "| --- | " + "--- | " * 8]
+             "language-only exact set | no reading | refused | empty |"
+             + (" Joint F1, ∅ allowed | Joint exact set, ∅ allowed |" if argmax else ""),
+             "| --- | " + "--- | " * (10 if argmax else 8)]
     order = ["plain", "relational", "negated", "count", "coordination", "superlative", "other", "between",
              "comparison", "size_superlative", "all"]
     kinds = [k for k in order if k in res["joint"]] + sorted(set(res["joint"]) - set(order))
@@ -183,15 +241,21 @@ def summary_table(res: dict[str, Any]) -> str:
         j, lang = res["joint"][k], res["language_only"].get(k, {})
         lines.append(f"| {k} | {j['examples']} | {j['f1']:.2f} | {j['exact_set']:.2f} | "
                      f"{lang.get('f1', float('nan')):.2f} | {lang.get('exact_set', float('nan')):.2f} | "
-                     f"{j['no_reading']} | {j['refused']} | {j['empty']} |")
+                     f"{j['no_reading']} | {j['refused']} | {j['empty']} |"
+                     + (f" {j['argmax_f1']:.2f} | {j['argmax_exact_set']:.2f} |" if "argmax_f1" in j else ""))
+    if argmax:
+        lines += ["", "Joint F1 and exact set: the prediction under the existence presupposition "
+                  "(argmax over the non-empty sets); empty, and the last two columns: the plain argmax."]
     held = res.get("held_out_phrasing") or {}
     if held:
         lines += ["", "Held-out wordings (gal_ppl.synth.counting.HELD_OUT_FRAMES, HELD_OUT_COMPARISON_FRAMES), "
                   "Joint:", "",
-                  "| construction | test examples | F1 | exact set | no reading | refused | empty |",
-                  "| --- | " + "--- | " * 6]
+                  "| construction | test examples | F1 | exact set | no reading | refused | empty |"
+                  + (" F1, ∅ allowed | exact set, ∅ allowed |" if argmax else ""),
+                  "| --- | " + "--- | " * (8 if argmax else 6)]
         for k in [k for k in order if k in held] + sorted(set(held) - set(order)):
             j = held[k]
             lines.append(f"| {k} | {j['examples']} | {j['f1']:.2f} | {j['exact_set']:.2f} | "
-                         f"{j['no_reading']} | {j['refused']} | {j['empty']} |")
+                         f"{j['no_reading']} | {j['refused']} | {j['empty']} |"
+                         + (f" {j['argmax_f1']:.2f} | {j['argmax_exact_set']:.2f} |" if "argmax_f1" in j else ""))
     return "\n".join(lines)

@@ -45,6 +45,7 @@ from torch.autograd.function import once_differentiable
 from gal_ppl.errors import GalError
 from gal_ppl.estimator import Estimator, learned_alias
 from gal_ppl.perception.bank_io import load_bank, save_bank
+from gal_ppl.perception.relations import ANTISYMMETRIC_PAIR_CHANNELS
 
 #: a feature's standard deviation is at least this times its channel's median (:func:`floored_std`);
 #: 1e-3 cost gal demo 0.02 of Joint F1 (docs/model.md), 1e-4 gives the same as no floor there
@@ -302,7 +303,9 @@ class ClassifierBank(Estimator):
         ``names`` (bound to the pair channel ``channel``) on every ordered pair, from pair
         features ``(|O|, |O|, D)`` (:mod:`gal_ppl.perception.relations`). The same logistic
         regression as :meth:`logits`, one row per ordered pair; the diagonal is computed and
-        unused."""
+        unused. On an antisymmetric channel (log ratios, ``ANTISYMMETRIC_PAIR_CHANNELS``) the
+        logit is ``(s(o1,o2) - s(o2,o1)) / 2`` of that score ``s``: ``theta_r . psi(o1, o2)``
+        without the bias, so ``P(r(o1,o2)) = 1 - P(r(o2,o1))``."""
         x = pair_features if isinstance(pair_features, torch.Tensor) else torch.as_tensor(np.asarray(pair_features))
         if x.ndim != 3 or x.shape[0] != x.shape[1]:
             raise GalError(f"pair features should be (objects, objects, dims), got shape {tuple(x.shape)}")
@@ -312,7 +315,10 @@ class ClassifierBank(Estimator):
         m = x.shape[0]
         if not names:
             return torch.zeros((m, m, 0), dtype=self.dtype)
-        return self._logits({channel: x.reshape(m * m, x.shape[2])}, names, keep=False).reshape(m, m, len(names))
+        out = self._logits({channel: x.reshape(m * m, x.shape[2])}, names, keep=False).reshape(m, m, len(names))
+        if channel in ANTISYMMETRIC_PAIR_CHANNELS:
+            out = (out - out.transpose(0, 1)) / 2
+        return out
 
     # ------------------------------------------------------------------ supervised training
     def fit(self, labelled: Mapping[str, tuple[Any, Any]], channel_of: Mapping[str, str] | None = None,

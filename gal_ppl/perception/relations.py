@@ -39,6 +39,9 @@ for a dataset that declares it (``toys-counting``), so the ``relation`` features
 they were: ``log_area_ratio``, ``log_height_ratio`` and their sum ``log_volume_ratio`` (the
 footprint box times the top height), :data:`SIZE_PAIR_FEATURES`. A relation classifier on it
 (``bigger``) sees sizes only, so a few pointing examples cannot teach it a position instead.
+The block is antisymmetric (:data:`ANTISYMMETRIC_PAIR_CHANNELS`), and so is a classifier on it:
+``P(bigger(a,b)) = 1 - P(bigger(b,a))``, and each statement about ``bigger(a,b)`` teaches its
+converse as well.
 
 The diagonal ``(a, a)`` is all zeros and unused. Only the visible surface of an object is
 in the cloud, so centres are biased towards the camera by about half an object's depth; the
@@ -62,12 +65,18 @@ RELATIONS: tuple[str, ...] = ("left_of", "right_of", "behind", "in_front_of", "n
 SIZE_CHANNEL = "size"
 #: Names of the size pair features, in column order.
 SIZE_PAIR_FEATURES: tuple[str, ...] = ("log_area_ratio", "log_height_ratio", "log_volume_ratio")
+#: Pair channels whose features are antisymmetric, ``psi(b, a) = -psi(a, b)`` (log ratios): a
+#: relation classifier on one is made antisymmetric too, its logit ``(s(a,b) - s(b,a)) / 2`` of
+#: the logistic score ``s``, so ``P(r(a,b)) = 1 - P(r(b,a))`` and the bias cancels
+#: (:meth:`gal_ppl.perception.ClassifierBank.relation_logits`).
+ANTISYMMETRIC_PAIR_CHANNELS: frozenset[str] = frozenset({SIZE_CHANNEL})
 #: Names of the pair features, in column order.
 PAIR_FEATURES: tuple[str, ...] = ("d_right", "d_depth", "d_height", "distance", "gap", "overlap_right",
                                   "overlap_depth", "log_area_ratio", "log_height_ratio", "dir_right",
                                   "dir_depth")
 
 __all__ = [
+    "ANTISYMMETRIC_PAIR_CHANNELS",
     "PAIR_FEATURES",
     "RELATIONS",
     "RELATION_CHANNEL",

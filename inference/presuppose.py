@@ -1,0 +1,94 @@
+"""The existence presupposition of a description at prediction time (issue 25).
+
+"the cube between the ball and the arch", "the smallest cube", "two red ones": a statement
+that points at objects presupposes that it refers, ``G ≠ ∅``, as a numeral presupposes its
+count (docs/relations.md, "Exact inference"). Read as evidence, the prediction becomes
+
+    P(G | x, O, G ≠ ∅) = P(G | x, O) / (1 - P(∅ | x, O))     for G ≠ ∅,
+
+whose argmax is the argmax of ``P(G | x, O)`` over the non-empty sets: the same set whenever
+that is not empty, else the best non-empty one. The learner is unchanged (every observed ``G``
+of a pointing example is non-empty already, and its likelihood stays the paper's).
+
+:func:`predict_nonempty` asks the strategy for its argmax first; only when that is ``∅`` it
+scores the non-empty sets with the strategy's ``selection_log_probs``: all ``2^|O| - 1`` of
+them up to :data:`EXHAUSTIVE` objects (the exact maximum), otherwise hill climbing by single
+flips that never empty the set, from every singleton and from the nested sets of the objects
+ordered by their marginals (a local optimum, said in ``method``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+
+from gal_ppl.grounding import GroundingProblem
+from gal_ppl.inference.base import Prediction
+from gal_ppl.inference.predict import all_subsets
+
+__all__ = ["EXHAUSTIVE", "predict_nonempty"]
+
+#: up to this many objects the best non-empty set is found among all of them
+EXHAUSTIVE = 8
+
+
+def predict_nonempty(strategy: Any, problem: GroundingProblem, pred: Prediction | None = None,
+                     **kwargs: Any) -> Prediction:
+    """``argmax_{G ≠ ∅} P(G | x, O)`` under ``strategy`` (module docstring): the strategy's own
+    :meth:`predict` (``pred``, when already made; else asked with ``kwargs``) when it selects
+    something; ``diagnostics["presupposition"]`` records ``log P(∅)`` where it had not."""
+    pred = strategy.predict(problem, **kwargs) if pred is None else pred
+    m = problem.num_objects
+    if pred.selected or m == 0:
+        return pred
+    with torch.no_grad():
+        if m <= EXHAUSTIVE:
+            masks = all_subsets(m, 1)
+            scores = strategy.selection_log_probs(problem, masks)
+            j = int(scores.argmax())
+            mask, score, scored = masks[j], float(scores[j]), len(masks)
+            how = "every non-empty set scored"
+        else:
+            mask, score, scored = _climb(strategy, problem, pred.marginals)
+            how = "a local optimum: single flips from singletons and nested marginal sets"
+    if not math.isfinite(score):       # every non-empty set impossible: nothing refers
+        pred.diagnostics["presupposition"] = {"empty_log_prob": pred.log_prob, "kept": "∅ (no non-empty set possible)"}
+        return pred
+    selected = [o for o, keep in zip(problem.object_ids, mask.tolist(), strict=True) if keep]
+    z = strategy.posterior(problem.with_target(mask)).z
+    return Prediction(selected=selected, mask=mask.clone(), log_prob=score, z=z.detach(), marginals=pred.marginals,
+                      method=f"{pred.method}; ∅ excluded by the existence presupposition ({how})",
+                      diagnostics={**pred.diagnostics,
+                                   "presupposition": {"empty_log_prob": pred.log_prob, "scored": scored}})
+
+
+def _climb(strategy: Any, problem: GroundingProblem, marginals: torch.Tensor | None):
+    m = problem.num_objects
+    eye = torch.eye(m, dtype=torch.bool)
+    starts = list(eye.unbind(0))
+    if marginals is not None:
+        order = torch.argsort(-marginals.detach())
+        for k in range(2, m + 1):
+            s = torch.zeros(m, dtype=torch.bool)
+            s[order[:k]] = True
+            starts.append(s)
+    start_scores = strategy.selection_log_probs(problem, torch.stack(starts))
+    scored = len(starts)
+    best_mask, best_score = None, -math.inf
+    for i in torch.argsort(-start_scores)[:3].tolist():      # climb from the three best starts
+        mask, score = starts[i], float(start_scores[i])
+        for _ in range(4 * m):
+            neighbours = mask[None, :] ^ eye
+            neighbours = neighbours[neighbours.any(1)]          # never the empty set
+            scores = strategy.selection_log_probs(problem, neighbours)
+            scored += len(neighbours)
+            j = int(scores.argmax())
+            if not scores[j] > score:
+                break
+            mask, score = neighbours[j], float(scores[j])
+        if score > best_score:
+            best_mask, best_score = mask, score
+    assert best_mask is not None
+    return best_mask, best_score, scored

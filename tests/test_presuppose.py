@@ -1,0 +1,90 @@
+"""The existence presupposition at prediction time (inference/presuppose.py): the best
+non-empty set, checked against every world (the ``enum`` strategy and a hand product) on small
+scenes, and the hill climb past ``EXHAUSTIVE`` objects on a factorising form, whose best
+non-empty set is known in closed form."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import pytest
+import torch
+from oracles import brute_force  # every (z, w) summed: the shared oracle
+
+from gal_ppl.grounding import GroundingProblem
+from gal_ppl.inference import get_strategy
+from gal_ppl.inference.presuppose import EXHAUSTIVE, predict_nonempty
+from gal_ppl.logic import parse_lf
+
+
+def _logit(p):
+    return math.log(p / (1 - p))
+
+
+def _problem(forms, probs, left=None, prior=None):
+    m = len(probs)
+    ids = [f"o{i}" for i in range(m)]
+    lg = torch.tensor([[_logit(p) for p in row] for row in probs], dtype=torch.float64)
+    kw = {}
+    if left is not None:
+        kw = {"relations": ["left_of"], "relation_logits": torch.tensor(
+            [[[_logit(left(a, b))] for b in range(m)] for a in range(m)], dtype=torch.float64)}
+    lp = torch.log(torch.tensor(prior or [1.0 / len(forms)] * len(forms), dtype=torch.float64))
+    return GroundingProblem([parse_lf(z) for z in forms], lp, ["cube", "red"], lg, ids, **kw)
+
+
+def test_a_factorising_form_whose_argmax_is_empty_gets_its_likeliest_object():
+    p = [0.3, 0.45, 0.1, 0.2]
+    prob = _problem(["λx.shape(x,cube)"], [[q, 0.5] for q in p])
+    exact = get_strategy("exact")
+    assert exact.predict(prob).selected == []
+    pred = predict_nonempty(exact, prob)
+    # by hand: P(G) = prod_{o in G} p_o prod_{o not in G} (1 - p_o) over the non-empty sets
+    best = max((s for k in range(1, 5) for s in itertools.combinations(range(4), k)),
+               key=lambda s: math.prod(p[o] if o in s else 1 - p[o] for o in range(4)))
+    assert pred.selected == [f"o{o}" for o in best] == ["o1"]
+    assert pred.log_prob == pytest.approx(math.log(math.prod(p[o] if o == 1 else 1 - p[o] for o in range(4))))
+    assert pred.diagnostics["presupposition"]["empty_log_prob"] == pytest.approx(
+        math.log(math.prod(1 - q for q in p)))
+    assert "presupposition" in pred.method
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_a_coupled_beam_matches_every_world(seed):
+    """A superlative and a relational reading in one beam, unsure classifiers: the best
+    non-empty set of ``exact`` is the one every world's sum (the shared oracle) scores best."""
+    g = torch.Generator().manual_seed(seed)
+    m = 3
+    probs = (torch.rand(m, 2, generator=g, dtype=torch.float64) * 0.6).tolist()
+    lefts = torch.rand(m, m, generator=g, dtype=torch.float64).tolist()
+    prob = _problem(["λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ left_of(y,x)",
+                     "λx.color(x,red) ∧ ∃y.left_of(x,y) ∧ shape(y,cube)"],
+                    probs, left=lambda a, b: min(max(lefts[a][b], 0.02), 0.98), prior=[0.7, 0.3])
+    exact = get_strategy("exact")
+    pred = predict_nonempty(exact, prob)
+    sets = brute_force(prob)[3]
+    best = max((s for s in sets if s), key=lambda s: sets[s])
+    assert set(pred.selected) == set(best)
+    assert pred.log_prob == pytest.approx(math.log(sets[best]), abs=1e-9)
+    plain = exact.predict(prob)
+    if plain.selected:                       # nothing to presuppose: the same answer
+        assert pred.selected == plain.selected
+    else:
+        assert max(sets, key=lambda s: sets[s]) == frozenset()
+
+
+def test_past_the_exhaustive_size_the_climb_finds_the_likeliest_object():
+    m = EXHAUSTIVE + 3
+    p = [0.05 + 0.4 * ((7 * i) % m) / m for i in range(m)]
+    prob = _problem(["λx.shape(x,cube)"], [[q, 0.5] for q in p])
+    pred = predict_nonempty(get_strategy("exact"), prob)
+    assert pred.selected == [f"o{max(range(m), key=lambda o: p[o])}"]
+    assert "local optimum" in pred.method
+
+
+def test_a_non_empty_argmax_is_kept():
+    prob = _problem(["λx.shape(x,cube)"], [[0.9, 0.5], [0.2, 0.5], [0.7, 0.5]])
+    exact = get_strategy("exact")
+    first = exact.predict(prob)
+    assert predict_nonempty(exact, prob, pred=first) is first and first.selected == ["o0", "o2"]

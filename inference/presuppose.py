@@ -78,16 +78,16 @@ def _climb(strategy: Any, problem: GroundingProblem, marginals: torch.Tensor | N
     scored = len(starts)
     best_mask, best_score = None, -math.inf
     for i in torch.argsort(-start_scores)[:3].tolist():      # climb from the three best starts
-        mask, score = starts[i], float(start_scores[i])
-        for _ in range(4 * m):
-            neighbours = mask[None, :] ^ eye
-            neighbours = neighbours[neighbours.any(1)]          # never the empty set
-            scores = strategy.selection_log_probs(problem, neighbours)
-            scored += len(neighbours)
-            j = int(scores.argmax())
-            if not scores[j] > score:
-                break
-            mask, score = neighbours[j], float(scores[j])
+        mask, score, improved = starts[i], float(start_scores[i]), True
+        while improved:                 # each move strictly better: no set is visited twice
+            near = mask[None, :] ^ eye
+            near = near[near.any(1)]    # never the empty set
+            near_scores = strategy.selection_log_probs(problem, near)
+            scored += len(near)
+            improved = bool(near_scores.max() > score)
+            if improved:
+                j = int(near_scores.argmax())
+                mask, score = near[j], float(near_scores[j])
         if score > best_score:
             best_mask, best_score = mask, score
     assert best_mask is not None

@@ -14,7 +14,9 @@ of a pointing example is non-empty already, and its likelihood stays the paper's
 scores the non-empty sets with the strategy's ``selection_log_probs``: all ``2^|O| - 1`` of
 them up to :data:`EXHAUSTIVE` objects (the exact maximum), otherwise hill climbing by single
 flips that never empty the set, from every singleton and from the nested sets of the objects
-ordered by their marginals (a local optimum, said in ``method``).
+ordered by their marginals (a local optimum, said in ``method``). Where the strategy's answer
+was sampled (MC-SAT) or its sets cannot be scored (``InferenceError``, ``UnsupportedProblem``)
+the object of the largest marginal is taken, with ``log_prob`` NaN (not computed).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from typing import Any
 import torch
 
 from gal_ppl.grounding import GroundingProblem
-from gal_ppl.inference.base import Prediction
+from gal_ppl.inference.base import InferenceError, Prediction, UnsupportedProblem
 from gal_ppl.inference.predict import all_subsets
 
 __all__ = ["EXHAUSTIVE", "predict_nonempty"]
@@ -43,25 +45,43 @@ def predict_nonempty(strategy: Any, problem: GroundingProblem, pred: Prediction 
     m = problem.num_objects
     if pred.selected or m == 0:
         return pred
-    with torch.no_grad():
-        if m <= EXHAUSTIVE:
-            masks = all_subsets(m, 1)
-            scores = strategy.selection_log_probs(problem, masks)
-            j = int(scores.argmax())
-            mask, score, scored = masks[j], float(scores[j]), len(masks)
-            how = "every non-empty set scored"
-        else:
-            mask, score, scored = _climb(strategy, problem, pred.marginals)
-            how = "a local optimum: single flips from singletons and nested marginal sets"
-    if not math.isfinite(score):       # every non-empty set impossible: nothing refers
-        pred.diagnostics["presupposition"] = {"empty_log_prob": pred.log_prob, "kept": "∅ (no non-empty set possible)"}
-        return pred
+    sampled = pred.diagnostics.get("strategy", getattr(strategy, "name", "")) == "mcsat"
+    try:
+        if sampled:             # scoring sets one by one by sampling: slow and unreliable
+            raise _NotScored
+        with torch.no_grad():
+            if m <= EXHAUSTIVE:
+                masks = all_subsets(m, 1)
+                scores = strategy.selection_log_probs(problem, masks)
+                j = int(scores.argmax())
+                mask, score, scored = masks[j], float(scores[j]), len(masks)
+                how = "every non-empty set scored"
+            else:
+                mask, score, scored = _climb(strategy, problem, pred.marginals)
+                how = "a local optimum: single flips from singletons and nested marginal sets"
+        if not math.isfinite(score):       # every non-empty set impossible: nothing refers
+            pred.diagnostics["presupposition"] = {"empty_log_prob": pred.log_prob,
+                                                  "kept": "∅ (no non-empty set possible)"}
+            return pred
+        z = strategy.posterior(problem.with_target(mask)).z.detach()
+    except (_NotScored, InferenceError, UnsupportedProblem) as exc:
+        if pred.marginals is None:
+            pred.diagnostics["presupposition"] = {"empty_log_prob": pred.log_prob,
+                                                  "kept": f"∅ (sets not scored, no marginals: {exc})"}
+            return pred
+        mask = torch.zeros(m, dtype=torch.bool)
+        mask[int(pred.marginals.argmax())] = True
+        score, scored, z = math.nan, 0, pred.z
+        how = "sets not scored (a sampled answer): the object of the largest marginal"
     selected = [o for o, keep in zip(problem.object_ids, mask.tolist(), strict=True) if keep]
-    z = strategy.posterior(problem.with_target(mask)).z
-    return Prediction(selected=selected, mask=mask.clone(), log_prob=score, z=z.detach(), marginals=pred.marginals,
+    return Prediction(selected=selected, mask=mask.clone(), log_prob=score, z=z, marginals=pred.marginals,
                       method=f"{pred.method}; ∅ excluded by the existence presupposition ({how})",
                       diagnostics={**pred.diagnostics,
                                    "presupposition": {"empty_log_prob": pred.log_prob, "scored": scored}})
+
+
+class _NotScored(Exception):
+    """The strategy's sets are not scored (its answer was sampled)."""
 
 
 def _climb(strategy: Any, problem: GroundingProblem, marginals: torch.Tensor | None):

@@ -88,3 +88,18 @@ def test_a_non_empty_argmax_is_kept():
     exact = get_strategy("exact")
     first = exact.predict(prob)
     assert predict_nonempty(exact, prob, pred=first) is first and first.selected == ["o0", "o2"]
+
+
+def test_a_strategy_whose_sets_cannot_be_scored_gets_the_object_of_the_largest_marginal():
+    """MC-SAT's sets are not scored one by one (slow, and its importance sampler may never
+    reproduce a set): the object of the largest marginal, log_prob not computed."""
+    from gal_ppl.inference.base import InferenceError
+
+    class Unscored(type(get_strategy("exact"))):
+        def selection_log_probs(self, problem, masks):
+            raise InferenceError("not reproduced")
+
+    p = [0.3, 0.45, 0.1]
+    prob = _problem(["λx.shape(x,cube)"], [[q, 0.5] for q in p])
+    pred = predict_nonempty(Unscored(), prob)
+    assert pred.selected == ["o1"] and math.isnan(pred.log_prob) and "largest marginal" in pred.method

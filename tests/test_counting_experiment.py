@@ -46,6 +46,9 @@ def test_experiment_counting_on_a_tiny_set(tmp_path, capsys):
         for row in part.values():
             assert 0.0 <= row["f1"] <= 1.0 and 0.0 <= row["exact_set"] <= 1.0
             assert row["no_reading"] + row["refused"] + row["empty"] <= row["examples"]
+            # the existence presupposition replaces an empty argmax only, and no target is empty
+            assert row["exact_set"] >= row["argmax_exact_set"] and 0.0 <= row["argmax_f1"] <= 1.0
+    assert res["presuppose"] is True
     report = (out / "report.md").read_text()
-    assert "# Counting experiment" in report and "Held-out wordings" in report
+    assert "# Counting experiment" in report and "Held-out wordings" in report and "∅ allowed" in report
     assert "| all |" in capsys.readouterr().out

@@ -1,6 +1,6 @@
 """"Ask me" with the M-steps: the answer's entropy at the refitted classifiers, and EPIG over a pool.
 
-**The page's question** (:func:`best_question_by_answer_entropy`, since 2026-12-22 (2)): the
+**The page's question** (:func:`best_question_by_answer_entropy`, since 2026-12-22 (8)): the
 object whose answer the page is least sure of, ``H(A_o)`` with ``P(A_o = 1) = Σ_i π_i Π_{c ∈
 z_i} σ(θ̂_c·x̃_o)`` at the point estimates the page selects with
 (:func:`installed_reading_logits`). A truthful answer is a deterministic function of the

@@ -3,13 +3,13 @@ extension's form store (held by ``_chart_core.Core``) and read back.
 
 The store hash-conses forms by structure (equal forms are one id, as the Python chart's
 dictionaries compare forms by ``==``) and makes the combinator steps itself: ``Core.step`` is
-:func:`~gal_ppl.ccg.category.apply_lf` / :func:`~gal_ppl.ccg.category.compose_lf` (the
+``gal_ppl.ccg.category.apply_lf`` / ``compose_lf`` (the
 canonical form of ``f(a)`` or ``λv.f(g(v))``) over ids, without a Python call. Where the
 Python code does what the C side does not write (renaming a binder a substitution would
 capture, bound variables nested deeper than the base names ``x y z u v w`` / ``f g h k``, one
 of those names among the form's constants or free variables, a form without a normal form
 within the step budget) it answers ``-2`` and the chart asks Python
-(:meth:`~gal_ppl.ccg.chart_core._Codes.step`). ``tests/test_ccg_terms.py`` checks the C steps
+(``gal_ppl.ccg.chart_core._Codes.step``). ``tests/test_ccg_terms.py`` checks the C steps
 against the Python ones on random forms.
 
 :class:`CodedForms` codes a Python form (:meth:`CodedForms.code`, by the object's identity:

@@ -260,7 +260,7 @@ def test_auto_picks_exact_and_matches_it():
     problem, _ = random_problem(2)
     auto = get_strategy("auto")
     assert auto.choose(problem).name == "exact"
-    assert float(auto.log_likelihood(problem)) == float(ExactStrategy().log_likelihood(problem))
+    assert float(auto.log_likelihood(problem).detach()) == float(ExactStrategy().log_likelihood(problem).detach())
 
 
 def test_a_user_strategy_gets_predict_and_objective_from_the_base_class():

@@ -460,7 +460,8 @@ def test_the_batched_program_gives_the_one_lesson_at_a_time_loss_outcomes_and_gr
             assert len(params) == 5
             loss = EMLoss()
             value = loss.differentiable_loss(program, EMGuide("exact"), lessons)
-            got.append((float(value.detach()), list(loss.outcomes_), torch.autograd.grad(value, params, allow_unused=True)))
+            got.append((float(value.detach()), list(loss.outcomes_),
+                        torch.autograd.grad(value, params, allow_unused=True)))
     with pyro.get_param_store().scope():
         register_parameters(model)
         out = BatchedProgram(model)(lessons)

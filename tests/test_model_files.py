@@ -157,7 +157,7 @@ def test_a_format_1_folder_still_loads(data, tmp_path):
     back = JointModel.load(root)
     assert back.parser.weights.tolist() == expected["parser.weights"]
     for c, wb in expected["bank"].items():
-        assert back.bank.weight[c].tolist() == wb["weight"] and float(back.bank.bias[c]) == wb["bias"]
+        assert back.bank.weight[c].tolist() == wb["weight"] and float(back.bank.bias[c].detach()) == wb["bias"]
     assert {ch: t.tolist() for ch, t in back.bank.mean.items()} == expected["mean"]
     assert {ch: t.tolist() for ch, t in back.bank.std.items()} == expected["std"]
     assert {c: t.tolist() for c, t in back.bank.exemplars_.items()} == expected["exemplars"]

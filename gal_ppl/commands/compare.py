@@ -150,15 +150,21 @@ def _plot(rows, specs, path):
     from gal_ppl.data.files import atomic_write_bytes  # noqa: PLC0415  off gal --help's path
 
     fig, ax = plt.subplots(figsize=(6, 4))
+    plotted = 0
     for spec in specs:
         pts = [(r["seconds"], r["error_max"]) for r in rows
                if r["spec"] == spec and r.get("error_max") is not None and r.get("seconds")]
         if pts:
             ax.scatter(*zip(*pts, strict=True), label=spec, s=18)
+            plotted += 1
     ax.set_xscale("log")
     ax.set_xlabel("seconds per problem")
     ax.set_ylabel("max |marginal error| vs reference")
-    ax.legend(fontsize=8)
+    if plotted:
+        ax.legend(fontsize=8)
+    else:  # every method was refused or had no reference: say so on the figure, not by a blank legend
+        ax.text(0.5, 0.5, "no method has an error against the reference", ha="center", va="center",
+                transform=ax.transAxes, fontsize=9)
     fig.tight_layout()
 
     buf = io.BytesIO()

@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _common import add_seed, cli_parser
+from _common import add_data, add_seed, cli_parser
 
 
 def _weights(model):
@@ -93,6 +93,7 @@ def main(args) -> None:
     from gal_ppl.joint import JointModel  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.learning import OnlineEM  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.learning.laplace_mstep import LaplaceMStep  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.learning.lexeme_mstep import LexemeMStep  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.perception import featurize_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.serve.defaults import model_digest  # noqa: PLC0415  torch/gal_ppl off the script's --help path
@@ -100,13 +101,17 @@ def main(args) -> None:
 
     root = Path(args.out or Path(tempfile.gettempdir()) / "gal-fewshot-teaching")
     root.mkdir(parents=True, exist_ok=True)
-    data = featurize_dataset(load_dataset(ensure_benchmark(root / f"toys{args.scenes}", scenes=args.scenes,
-                                                           seed=0, progress=False)), progress=False)
+    source = (Path(args.data) if args.data else
+              ensure_benchmark(root / f"toys{args.scenes}", scenes=args.scenes, seed=0, progress=False))
+    data = featurize_dataset(load_dataset(source), progress=False)
     split = paper_split(data, seed=args.seed, initial=INITIAL)
     folder = root / ("model-" + "-".join(INITIAL) + ("" if args.seed == 0 else f"-split{args.seed}") + "-"
-                     + model_digest(data, known=list(INITIAL), split=args.seed))
+                     + model_digest(data, known=list(INITIAL), split=args.seed)
+                     + ("-spelling" if args.spelling else ""))
     if not (folder / "model.json").exists():
-        bootstrap(data, list(INITIAL), examples=split.init, seed=args.seed).save(folder)
+        init = bootstrap(data, list(INITIAL), examples=split.init, seed=args.seed)
+        init.parser.spelling = bool(args.spelling)   # as the protocol's bootstrap task sets it, after the fit
+        init.save(folder)
     strategy = get_strategy("exact")
     print(f"{args.scenes} toys scenes, split seed {args.seed}: {len(split.train)} training examples "
           f"(pointing only), {len(split.test)} test examples; minibatches of {PROTOCOL_BATCH_SIZE}")
@@ -130,9 +135,12 @@ def main(args) -> None:
 
         msteps = ([LaplaceMStep(max_lessons=args.window, refit_every=args.refit_every, estep=args.estep,
                                  labels=args.labels, classifiers=args.classifiers)]
-                  if name == "laplace" else None)
+                  if name.startswith("laplace") else None)
+        if name == "laplace+lex":
+            msteps.append(LexemeMStep(learning_rate=args.learning_rate, l2=args.lex_l2,
+                                      max_lessons=args.window, refit_examples=args.lex_refit_examples))
         learner = OnlineEM(inference=strategy, passes=args.passes, seed=args.seed, progress=False,
-                           learning_rate=args.learning_rate,
+                           learning_rate=args.learning_rate, warmup_passes=args.warmup_passes,
                            callback=callback, batch_size=PROTOCOL_BATCH_SIZE, msteps=msteps)
         learner.fit(model, data, split.train)
         final = curve[-1]
@@ -144,16 +152,28 @@ def main(args) -> None:
                         lambda m: float(evaluate_model(m, data, strategy, split.test)[0].f1), name)
         print(f"{name:>8}: final Joint F1 {final:.3f} after {args.passes} passes; first within "
               f"{args.within} of it: pass {first}; mean {sum(secs) / len(secs):.1f} s a pass", flush=True)
-    if "sgd" in finals and "laplace" in finals:
-        print(f"final Joint F1, laplace - sgd: {finals['laplace'] - finals['sgd']:+.3f}")
+    for other in ("laplace", "laplace+lex"):
+        if "sgd" in finals and other in finals:
+            print(f"final Joint F1, {other} - sgd: {finals[other] - finals['sgd']:+.3f}")
 
 
 if __name__ == "__main__":
     ap = cli_parser(__doc__)
     ap.add_argument("--scenes", type=int, default=142)
+    add_data(ap, help="dataset folder (default: the toys benchmark of --scenes scenes, generated into --out)")
+    ap.add_argument("--warmup-passes", type=int, default=0,
+                    help="OnlineEM's per-lesson first passes (gal experiment paper's default: 1)")
+    ap.add_argument("--spelling", action="store_true",
+                    help="the parser's spelling option on the supervised start (gal experiment paper's default)")
+    ap.add_argument("--lex-l2", type=float, default=1.0,
+                    help="laplace+lex: the L2 precision of the new words' lexeme weights")
+    ap.add_argument("--lex-refit-examples", type=int, default=128,
+                    help="laplace+lex: examples between refits of the new words' lexeme weights")
     add_seed(ap)
     ap.add_argument("--passes", type=int, default=10)
-    ap.add_argument("--learners", default="sgd,laplace")
+    ap.add_argument("--learners", default="sgd,laplace",
+                    help="comma-separated: sgd, laplace (the classifiers' Laplace M-step), laplace+lex "
+                         "(and the new words' lexeme weights refitted, LexemeMStep)")
     ap.add_argument("--window", type=int, default=4096, help="as gal train --window")
     ap.add_argument("--refit-every", type=int, default=8, help="as gal train --refit-every")
     ap.add_argument("--estep", choices=("stored", "rerun"), default="stored",

@@ -55,6 +55,8 @@ def _common(p) -> None:
                    help="first passes per lesson (default 1)")
     p.add_argument("--spelling", action=argparse.BooleanOptionalAction, default=None,
                    help="unseen words read one edit away (default on)")
+    p.add_argument("--mstep", choices=("sgd", "laplace", "laplace-lexemes"), default=None,
+                   help="the learner's M-step, as gal train's (default sgd)")
     p.add_argument("--json", action="store_true", help="print results.json to stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
@@ -151,12 +153,9 @@ def run(args) -> int:
                       inference=args.inference, seed=args.seed, figure6_sizes=_sizes(args.figure6_sizes),
                       synonym_runs=args.synonym_runs, parts=parts, new_per_channel=args.new_per_channel,
                       restarts=getattr(args, "restarts", 1), restart_passes=getattr(args, "restart_passes", 3))
-    if getattr(args, "batch_size", None) is not None:
-        cfg.batch_size = args.batch_size
-    if getattr(args, "warmup_passes", None) is not None:
-        cfg.warmup_passes = args.warmup_passes
-    if getattr(args, "spelling", None) is not None:
-        cfg.spelling = args.spelling
+    for name in ("batch_size", "warmup_passes", "spelling", "mstep"):   # given: replaces the default
+        if getattr(args, name, None) is not None:
+            setattr(cfg, name, getattr(args, name))
     if args.initial is not None:
         cfg.initial = [a.strip() for a in args.initial.split(",") if a.strip()]
         if not cfg.initial:

@@ -44,9 +44,10 @@ def add_arguments(p):
     p.add_argument("--new", type=_new_count, default=3, metavar="K|auto",
                    help="new classifiers per channel (default 3); 'auto': one per unknown word on "
                         "every channel of the model, so distinct new words need not share one")
-    p.add_argument("--mstep", choices=("sgd", "laplace"), default="sgd",
-                   help="classifier M-step: sgd (default, the paper's) or laplace (incremental EM "
-                        "to the Laplace MAP; docs/model.md)")
+    p.add_argument("--mstep", choices=("sgd", "laplace", "laplace-lexemes"), default="sgd",
+                   help="M-step: sgd (default, the paper's), laplace (the classifiers by incremental EM "
+                        "to the Laplace MAP; docs/model.md) or laplace-lexemes (and the new words' lexeme "
+                        "weights refitted to their optimum)")
     p.add_argument("--window", type=positive_int, default=4096, metavar="N",
                    help="laplace: lessons kept (default 4096)")
     p.add_argument("--refit-every", type=positive_int, default=8, metavar="K",
@@ -59,12 +60,10 @@ def add_arguments(p):
 
 
 def _msteps(args):
-    if getattr(args, "mstep", "sgd") != "laplace":
-        return None
-    from gal_ppl.learning.laplace_mstep import LaplaceMStep  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.learning.lexeme_mstep import training_msteps  # noqa: PLC0415  off gal --help's path
 
-    return [LaplaceMStep(max_lessons=args.window, refit_every=args.refit_every, estep="stored",
-                         labels="hard", classifiers="all")]
+    return training_msteps(getattr(args, "mstep", "sgd"), learning_rate=args.lr, decay=args.decay,
+                           window=args.window, refit_every=args.refit_every)
 
 
 def run(args) -> int:

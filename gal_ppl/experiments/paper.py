@@ -100,6 +100,9 @@ class PaperConfig:
     #: passes at the start of every joint run (restarts included) that update per lesson
     #: (``OnlineEM(warmup_passes=...)``) before ``batch_size`` applies (1 since the same section)
     warmup_passes: int = 1
+    #: the learner's M-steps (``gal_ppl.learning.lexeme_mstep.MSTEP_CHOICES``): ``sgd``, the
+    #: paper's, for every parameter; ``laplace``, ``laplace-lexemes``: refits (docs/model.md)
+    mstep: str = "sgd"
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -139,6 +142,8 @@ def check_config(cfg: PaperConfig, ds) -> None:
         raise GalError(f"new classifiers per channel must be a count >= 0 or 'auto', got {cfg.new_per_channel!r}")
     if isinstance(cfg.warmup_passes, bool) or not isinstance(cfg.warmup_passes, int) or cfg.warmup_passes < 0:
         raise GalError(f"--warmup-passes must be a count >= 0, got {cfg.warmup_passes!r}")
+    if cfg.mstep not in ("sgd", "laplace", "laplace-lexemes"):
+        raise GalError(f"--mstep must be sgd, laplace or laplace-lexemes, got {cfg.mstep!r}")
     split = paper_split(ds, seed=cfg.seed, initial=cfg.initial)
     empty = [name for name, part in (("supervised (examples naming initial attributes only, with a logical "
                                       "form, in training scenes)", split.init),
@@ -166,7 +171,7 @@ def plan(cfg: PaperConfig, ds, models_dir: Path) -> tuple[list[dict], list[dict]
                    model_dir=str(models_dir / "init-main"), eval={"test": test})]
     stage2: list[dict] = []
     train = dict(base, kind="train", passes=cfg.passes, batch_size=cfg.batch_size, test_scenes=split.test_scenes,
-                 warmup_passes=cfg.warmup_passes,
+                 warmup_passes=cfg.warmup_passes, mstep=cfg.mstep,
                  new_classifiers=new_classifiers(cfg, ds))
     if "figure4" in cfg.parts or "figure6" in cfg.parts:
         runs = cfg.runs if "figure4" in cfg.parts else 1

@@ -34,6 +34,7 @@ from gal_ppl.experiments.vision_only import ThesaurusBaseline
 from gal_ppl.inference import get_strategy
 from gal_ppl.joint import JointModel
 from gal_ppl.learning import OnlineEM
+from gal_ppl.learning.lexeme_mstep import training_msteps
 from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE
 from gal_ppl.perception import featurize_dataset
 
@@ -150,6 +151,7 @@ def run_train(task: dict) -> dict:
     def make_learner(seed, passes, cb):
         return OnlineEM(inference=task["inference"], passes=passes, seed=seed,
                         new_classifiers=task["new_classifiers"], progress=False, callback=cb,
+                        msteps=training_msteps(task.get("mstep") or "sgd"),
                         warmup_passes=int(task.get("warmup_passes") or 0),
                         batch_size=(PROTOCOL_BATCH_SIZE if task.get("batch_size") is None
                                     else int(task["batch_size"])))

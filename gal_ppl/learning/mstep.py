@@ -47,6 +47,11 @@ Subclass :class:`MStep` and implement:
 ``bind(model) -> None`` (optional)
     Called at the start of every run (:meth:`OnlineEM.fit` / ``partial_fit``) with the
     :class:`~gal_ppl.joint.JointModel`, e.g. to read the bank's channels or features.
+``taught(words) -> None`` (optional)
+    Called at the start of every run, after ``bind``, with the new words the learner added
+    lexemes for (``OnlineEM.new_words_["unknown_words"]``), e.g. for an M-step of their
+    lexemes' weights (:class:`~gal_ppl.learning.lexeme_mstep.LexemeMStep`, which owns
+    ``parser.weights``, refits those words' entries and steps the rest by SGD).
 ``state_dict() -> dict`` / ``load_state_dict(state)`` (optional)
     JSON-able state (running sufficient statistics, soft-labelled evidence ...): what a
     checkpoint (``learner.json``) or the server's undo keeps and restores. Tensors must be
@@ -103,6 +108,10 @@ class MStep:
 
     def bind(self, model: Any) -> None:
         """The model being trained (called at the start of every run)."""
+
+    def taught(self, words: Sequence[str]) -> None:
+        """The words the learner added lexemes for (called at the start of every run, after
+        :meth:`bind`)."""
 
     def update(self, params: Mapping[str, torch.Tensor], records: Sequence[EStepRecord] | None,
                t: int, n: int) -> None:

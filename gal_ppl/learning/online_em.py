@@ -397,9 +397,12 @@ class OnlineEM(Estimator):
              shuffle: bool = True, batch_size: int = 1) -> None:
         channels = sorted(set(model.bank.channels))
         feats = {sid: scene_features(data.scene(sid), channels) for sid in {e.scene for e in exs}}
+        words = list((getattr(self, "new_words_", None) or {}).get("unknown_words", []))
         for m in self._msteps():
             if callable(getattr(m, "bind", None)):
                 m.bind(model)
+            if callable(getattr(m, "taught", None)):   # an M-step of the new words' lexemes
+                m.taught(words)
         # a scope of its own: the store holds this model's tensors and nothing else, and
         # whatever the caller had in it comes back afterwards; when the caller's store held
         # this model's leaves (JointModel.load puts them there), it holds the trained model after

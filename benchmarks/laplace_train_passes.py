@@ -10,7 +10,14 @@ model, the same examples and seed, and the test examples' Joint F1 (micro, as ``
 paper`` reports it) is measured after every pass; the script prints the curves, the first pass
 within ``--within`` (default 0.01) of each learner's final F1, and the seconds per pass.
 
+``--learners laplace+lex`` also refits the new words' lexeme weights
+(:class:`gal_ppl.learning.lexeme_mstep.LexemeMStep`, ``--mstep laplace-lexemes``);
+``--warmup-passes 1 --spelling`` are the settings of ``gal experiment paper`` (the defaults here,
+0 and off, are those of the figures measured before them).
+
     .venv/bin/python benchmarks/laplace_train_passes.py --passes 10
+    .venv/bin/python benchmarks/laplace_train_passes.py --passes 10 --learners sgd,laplace,laplace+lex \
+        --warmup-passes 1 --spelling --seed 1
     .venv/bin/python benchmarks/laplace_train_passes.py --passes 3 --learners laplace
     .venv/bin/python benchmarks/laplace_train_passes.py --passes 4 --learners laplace --swap
 """
@@ -138,7 +145,8 @@ def main(args) -> None:
                   if name.startswith("laplace") else None)
         if name == "laplace+lex":
             msteps.append(LexemeMStep(learning_rate=args.learning_rate, l2=args.lex_l2,
-                                      max_lessons=args.window, refit_examples=args.lex_refit_examples))
+                                      max_lessons=args.window, refit_every=args.refit_every,
+                                      labels=args.lex_labels))
         learner = OnlineEM(inference=strategy, passes=args.passes, seed=args.seed, progress=False,
                            learning_rate=args.learning_rate, warmup_passes=args.warmup_passes,
                            callback=callback, batch_size=PROTOCOL_BATCH_SIZE, msteps=msteps)
@@ -167,8 +175,8 @@ if __name__ == "__main__":
                     help="the parser's spelling option on the supervised start (gal experiment paper's default)")
     ap.add_argument("--lex-l2", type=float, default=1.0,
                     help="laplace+lex: the L2 precision of the new words' lexeme weights")
-    ap.add_argument("--lex-refit-examples", type=int, default=128,
-                    help="laplace+lex: examples between refits of the new words' lexeme weights")
+    ap.add_argument("--lex-labels", choices=("posterior", "pointing"), default="posterior",
+                    help="laplace+lex: the refit's target, the E-step's q(z) or q re-weighted to P0 (LexemeMStep)")
     add_seed(ap)
     ap.add_argument("--passes", type=int, default=10)
     ap.add_argument("--learners", default="sgd,laplace",

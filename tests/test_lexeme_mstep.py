@@ -40,8 +40,8 @@ def setup():
 
 def _learner(**kw):
     plugs = [LaplaceMStep(estep="stored", labels="hard", classifiers="all", refit_every=2),
-             LexemeMStep(l2=kw.pop("l2", 1.0), refit_examples=kw.pop("refit_examples", 2),
-                         max_lessons=kw.pop("max_lessons", 4096))]
+             LexemeMStep(l2=kw.pop("l2", 1.0), refit_every=kw.pop("refit_every", 2),
+                         max_lessons=kw.pop("max_lessons", 4096), labels=kw.pop("labels", "posterior"))]
     return OnlineEM(progress=False, seed=1, batch_size=kw.pop("batch_size", 2), msteps=plugs,
                     new_classifiers={"color": 2, "shape": 1}, **kw), plugs[1]
 
@@ -63,23 +63,34 @@ def test_the_objective_is_the_parse_distributions_expected_log_probability(setup
         p = model.parser.parse(e.sentence, beam=model.beam)
         di = p.derivation_index()
         q = torch.softmax(torch.randn(len(p.logical_forms), generator=gen, dtype=DT), 0)
-        parses.append((p, q))
-        evidence.append(LexemeEvidence(di.rows.numpy(), di.cols.numpy(), [len(g) for g in di.groups], q.numpy()))
+        prior = p.log_probs().detach().to(DT)
+        parses.append((p, q, prior))
+        evidence.append(LexemeEvidence(di.rows.numpy(), di.cols.numpy(), [len(g) for g in di.groups], q.numpy(),
+                                       prior.numpy()))
     theta = torch.randn(len(idx), generator=gen, dtype=DT)
     l2 = 0.7
     w = model.parser.weights.detach().to(DT).clone()
     w[torch.tensor(idx)] = theta
-    want = sum(float((q * p.log_probs(w)).sum()) for p, q in parses) - 0.5 * l2 * float(theta @ theta)
+    want = sum(float((q * p.log_probs(w)).sum()) for p, q, _ in parses) - 0.5 * l2 * float(theta @ theta)
     got = float(lexeme_objective(evidence, model.parser.weights, idx, theta, l2))
+    assert math.isclose(got, want, rel_tol=1e-10, abs_tol=1e-10)
+    # labels="pointing": q̃ ∝ P₀(z | x) q(z) / P(z | x), P₀ the parse with the new words' weights at 0
+    w0 = model.parser.weights.detach().to(DT).clone()
+    w0[torch.tensor(idx)] = 0.0
+    want = -0.5 * l2 * float(theta @ theta)
+    for p, q, prior in parses:
+        qt = torch.softmax(p.log_probs(w0).double() + torch.log(q) - prior, 0)
+        want += float((qt * p.log_probs(w)).sum())
+    got = float(lexeme_objective(evidence, model.parser.weights, idx, theta, l2, labels="pointing"))
     assert math.isclose(got, want, rel_tol=1e-10, abs_tol=1e-10)
 
 
-def _newton_oracle(evidence, weights, idx, l2, start, iters=100):
+def _newton_oracle(evidence, weights, idx, l2, start, labels, iters=100):
     """argmax F by Newton's method with the exact Hessian (autograd) and step halving."""
     theta = start.clone()
 
     def f(t):
-        return lexeme_objective(evidence, weights, idx, t, l2)
+        return lexeme_objective(evidence, weights, idx, t, l2, labels=labels)
 
     for _ in range(iters):
         g = torch.autograd.functional.jacobian(f, theta)
@@ -95,14 +106,15 @@ def _newton_oracle(evidence, weights, idx, l2, start, iters=100):
     return theta
 
 
-def test_the_refit_is_the_optimum_of_the_stored_evidence(setup):
-    """After training with the M-step, the new words' lexeme weights are the maximum of ``F``
-    on the buffer as it was at the last refit (oracle: Newton with the exact Hessian, 1e-6),
-    and the other weights moved by SGD."""
+@pytest.mark.parametrize("labels", ["posterior", "pointing"])
+def test_the_refit_is_the_optimum_of_the_stored_evidence(setup, labels):
+    """After training with the M-step, the buffer's refit is the maximum of ``F`` (oracle:
+    Newton with the exact Hessian, 1e-6), the last refit converged, and the other weights
+    moved by SGD."""
     ds, _, train = setup
     model = bootstrap(ds, ["yellow", "sphere"], parser_passes=3, seed=0)
     theta0 = model.parser.weights.detach().clone()
-    learner, plug = _learner(passes=2, refit_examples=1, batch_size=1)
+    learner, plug = _learner(passes=2, refit_every=1, batch_size=1, labels=labels)
     learner.fit(model, ds, train)
     assert plug.refits_ > 0 and plug.evidence_ and plug.last_fit_["grad_max"] < 1e-6
     idx = plug.index()
@@ -110,8 +122,8 @@ def test_the_refit_is_the_optimum_of_the_stored_evidence(setup):
     w = model.parser.weights.detach()
     ev = list(plug.evidence_.values())
     # refit now (the same evidence, the weights outside S as they are) and check it against the oracle
-    got, info = refit_lexemes(ev, w, idx, l2=plug.l2)
-    want = _newton_oracle(ev, w, idx, plug.l2, torch.zeros(len(idx), dtype=DT))
+    got, info = refit_lexemes(ev, w, idx, l2=plug.l2, labels=labels)
+    want = _newton_oracle(ev, w, idx, plug.l2, torch.zeros(len(idx), dtype=DT), labels)
     assert float((got - want).abs().max()) < 1e-6
     assert info["grad_max"] < 1e-6
     other = [i for i in range(theta0.numel()) if i not in set(idx)]
@@ -134,6 +146,8 @@ def test_the_evidence_is_bounded_and_a_lesson_seen_again_replaces_its_own(setup)
         LexemeMStep(max_lessons=0)
     with pytest.raises(ValueError, match="l2"):
         LexemeMStep(l2=-1.0)
+    with pytest.raises(ValueError, match="labels"):
+        LexemeMStep(labels="soft")
 
 
 def test_resume_restores_the_evidence_and_equals_the_uninterrupted_run(setup, tmp_path):
@@ -156,3 +170,18 @@ def test_resume_restores_the_evidence_and_equals_the_uninterrupted_run(setup, tm
     assert torch.allclose(resumed.parser.weights.detach(), full.parser.weights.detach(), atol=1e-8)
     for a, b in zip(resumed.bank.parameters(), full.bank.parameters()):
         assert torch.allclose(a.detach(), b.detach(), atol=1e-8)
+
+
+def test_the_cli_names_of_the_msteps():
+    from gal_ppl.learning.lexeme_mstep import MSTEP_CHOICES, training_msteps
+
+    assert MSTEP_CHOICES == ("sgd", "laplace", "laplace-lexemes")
+    assert training_msteps("sgd") is None
+    (lap,) = training_msteps("laplace", window=7, refit_every=3)
+    assert isinstance(lap, LaplaceMStep) and lap.max_lessons == 7 and lap.refit_every == 3
+    lap, lex = training_msteps("laplace-lexemes", learning_rate=0.2, decay=0.0, window=7, refit_every=3)
+    assert isinstance(lex, LexemeMStep) and lex.max_lessons == 7 and lex.refit_every == 3
+    assert lex.sgd.learning_rate == 0.2 and lex.sgd.decay == 0.0
+    assert lex.owns("parser.weights") and not lex.owns("bank[color].weight")
+    with pytest.raises(ValueError, match="unknown M-step"):
+        training_msteps("adam")

@@ -10,7 +10,7 @@ owns the parser's weight vector ``parser.weights`` and updates it in two parts:
 - the weights ``θ_S`` of ``S``, the lexemes containing a new word (the words the learner added
   lexemes for, :meth:`LexemeMStep.taught`) and their items
   (:meth:`~gal_ppl.ccg.parser.Parser.lexeme_feature_indices`), are **refitted** every
-  ``refit_examples`` examples to the maximum of the stored evidence (incremental EM, Neal & Hinton
+  ``refit_every`` updates to the maximum of the stored evidence (incremental EM, Neal & Hinton
   1998, as the classifiers' ``estep="stored"``)::
 
       F(θ_S) = Σ_l Σ_z q_l(z) log P(z | x_l; θ_S, θ_rest) − (l2 / 2) ‖θ_S‖²
@@ -59,27 +59,31 @@ MSTEP_CHOICES = ("sgd", "laplace", "laplace-lexemes")
 
 class LexemeEvidence:
     """One kept lesson's beam and posterior: derivation ``rows[k]`` has feature ``cols[k]``,
-    form ``i`` has ``counts[i]`` derivations (numbered form by form), ``q[i]`` its posterior."""
+    form ``i`` has ``counts[i]`` derivations (numbered form by form), ``q[i]`` its posterior and
+    ``prior[i]`` its ``log P(z | x)`` at that E-step (None: not kept)."""
 
-    __slots__ = ("cols", "counts", "q", "rows")
+    __slots__ = ("cols", "counts", "prior", "q", "rows")
 
-    def __init__(self, rows: Any, cols: Any, counts: Any, q: Any):
+    def __init__(self, rows: Any, cols: Any, counts: Any, q: Any, prior: Any = None):
         self.rows = np.asarray(rows, dtype=np.int64)
         self.cols = np.asarray(cols, dtype=np.int64)
         self.counts = np.asarray(counts, dtype=np.int64)
         self.q = np.asarray(q, dtype=np.float64)
+        self.prior = None if prior is None else np.asarray(prior, dtype=np.float64)
         if self.rows.shape != self.cols.shape or self.counts.shape != self.q.shape or not len(self.q):
             raise ValueError("lexeme evidence: rows/cols and counts/q must pair up, with at least one form")
+        if self.prior is not None and (self.prior.shape != self.q.shape or not np.isfinite(self.prior).all()):
+            raise ValueError("lexeme evidence: prior must be one finite log-probability per form")
         if len(self.rows) and int(self.rows.max()) >= int(self.counts.sum()):
             raise ValueError("lexeme evidence: a derivation index past the forms' derivations")
 
     def to_json(self) -> dict[str, list]:
         return {"rows": self.rows.tolist(), "cols": self.cols.tolist(), "counts": self.counts.tolist(),
-                "q": self.q.tolist()}
+                "q": self.q.tolist(), "prior": None if self.prior is None else self.prior.tolist()}
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> LexemeEvidence:
-        return cls(d["rows"], d["cols"], d["counts"], d["q"])
+        return cls(d["rows"], d["cols"], d["counts"], d["q"], d.get("prior"))
 
 
 def _segment_logsumexp(x: torch.Tensor, seg: torch.Tensor, n: int) -> torch.Tensor:
@@ -92,11 +96,12 @@ def _segment_logsumexp(x: torch.Tensor, seg: torch.Tensor, n: int) -> torch.Tens
 class _Packed:
     """The kept lessons as one tensor program: ``s = base + index_add(θ_S entries)``."""
 
-    def __init__(self, evidence: Sequence[LexemeEvidence], weights: torch.Tensor, index: torch.Tensor):
+    def __init__(self, evidence: Sequence[LexemeEvidence], weights: torch.Tensor, index: torch.Tensor,
+                 labels: str = "posterior"):
         w = weights.detach().to(torch.float64)
         pos = torch.full((w.shape[0],), -1, dtype=torch.int64)
         pos[index] = torch.arange(index.numel())
-        rows, cols, form_of, lesson_of, q = [], [], [], [], []
+        rows, cols, form_of, lesson_of, q, prior = [], [], [], [], [], []
         d0 = f0 = 0
         for li, ev in enumerate(evidence):
             rows.append(torch.from_numpy(ev.rows) + d0)
@@ -104,6 +109,10 @@ class _Packed:
             form_of.append(torch.repeat_interleave(torch.arange(len(ev.counts)) + f0, torch.from_numpy(ev.counts)))
             lesson_of.append(torch.full((len(ev.counts),), li, dtype=torch.int64))
             q.append(torch.from_numpy(ev.q))
+            if labels == "pointing":
+                if ev.prior is None:
+                    raise ValueError("labels='pointing' needs each lesson's log P(z | x) (evidence.prior)")
+                prior.append(torch.from_numpy(ev.prior))
             d0 += int(ev.counts.sum())
             f0 += len(ev.counts)
         self.n_derivations, self.n_forms, self.n_lessons = d0, f0, len(evidence)
@@ -118,6 +127,16 @@ class _Packed:
         self.lesson_of_form = torch.cat(lesson_of)
         self.lesson_of = self.lesson_of_form[self.form_of]
         self.q = torch.cat(q)
+        if labels == "pointing":
+            # q̃(z) ∝ P₀(z | x) P(G | z): the E-step's pointing likelihood, P(G | z) ∝ q(z) / P(z | x),
+            # under the parser with θ_S at its start 0 (the lesson's own past not counted again)
+            lp0 = (_segment_logsumexp(self.base, self.form_of, f0)
+                   - _segment_logsumexp(self.base, self.lesson_of, len(evidence))[self.lesson_of_form])
+            logit = lp0 + torch.log(self.q) - torch.cat(prior)
+            lse = _segment_logsumexp(logit, self.lesson_of_form, len(evidence))
+            self.q = torch.nan_to_num(torch.exp(logit - lse[self.lesson_of_form]), nan=0.0)
+        elif labels != "posterior":
+            raise ValueError(f"lexeme labels must be 'posterior' or 'pointing', got {labels!r}")
 
     def value(self, theta: torch.Tensor, l2: float) -> torch.Tensor:
         s = self.base.index_add(0, self.rows_s, theta[self.cols_s])
@@ -127,15 +146,17 @@ class _Packed:
 
 
 def lexeme_objective(evidence: Sequence[LexemeEvidence], weights: torch.Tensor, index: Sequence[int],
-                     theta: torch.Tensor, l2: float) -> torch.Tensor:
+                     theta: torch.Tensor, l2: float, labels: str = "posterior") -> torch.Tensor:
     """``F(θ_S)`` of the module docstring for the weights ``weights`` with their entries ``index``
-    replaced by ``theta`` (differentiable in ``theta``)."""
+    replaced by ``theta`` (differentiable in ``theta``); ``labels``: ``q`` as stored or re-weighted
+    (``"pointing"``, :class:`LexemeMStep`)."""
     idx = torch.as_tensor(list(index), dtype=torch.int64)
-    return _Packed(evidence, weights, idx).value(theta.to(torch.float64), float(l2))
+    return _Packed(evidence, weights, idx, labels).value(theta.to(torch.float64), float(l2))
 
 
 def refit_lexemes(evidence: Sequence[LexemeEvidence], weights: torch.Tensor, index: Sequence[int],
-                  l2: float = 1.0, max_iter: int = 200, tol: float = 1e-9) -> tuple[torch.Tensor, dict[str, Any]]:
+                  l2: float = 1.0, max_iter: int = 200, tol: float = 1e-9,
+                  labels: str = "posterior") -> tuple[torch.Tensor, dict[str, Any]]:
     """``argmax F(θ_S)`` (module docstring) by L-BFGS from ``weights[index]``: returns the new
     ``θ_S`` (float64) and ``{"value", "grad_max", "iterations"}`` at it. The weights themselves
     are not changed."""
@@ -145,7 +166,7 @@ def refit_lexemes(evidence: Sequence[LexemeEvidence], weights: torch.Tensor, ind
     theta = weights.detach().to(torch.float64)[idx].clone()
     if not evidence or not idx.numel():
         return theta, {"value": 0.0, "grad_max": 0.0, "iterations": 0}
-    packed = _Packed(evidence, weights, idx)
+    packed = _Packed(evidence, weights, idx, labels)
     theta.requires_grad_(True)
     opt = torch.optim.LBFGS([theta], lr=1.0, max_iter=int(max_iter), tolerance_grad=float(tol),
                             tolerance_change=1e-15, history_size=20, line_search_fn="strong_wolfe")
@@ -169,25 +190,30 @@ class LexemeMStep(MStep):
     """The parser's M-step: the new words' lexeme weights refitted, the rest by SGD (module docstring).
 
     ``learning_rate``, ``decay``: the SGD of the other weights (give the learner's own);
-    ``l2``: the refit's ridge; ``max_lessons``: the buffer's size; ``refit_examples``: examples
-    between refits (counted in examples, not updates, so a per-lesson warm-up pass refits as
-    often as a pass of minibatches); ``max_iter``, ``tol``: L-BFGS's iterations and gradient
-    tolerance.
+    ``l2``: the refit's ridge; ``max_lessons``: the buffer's size; ``refit_every``: updates
+    between refits (as the classifiers' ``refit_every``: in a per-lesson warm-up pass that is
+    every 8 lessons); ``labels``: the refit's target, ``"posterior"`` (the E-step's ``q(z)``:
+    EM) or ``"pointing"`` (``q̃(z) ∝ P₀(z | x) q(z) / P(z | x)``, the pointing likelihood under
+    the parser with ``θ_S = 0``, so that a lesson's own past is not counted again, as the page's
+    readings do); ``max_iter``, ``tol``: L-BFGS's iterations and gradient tolerance.
     """
 
     wants_posterior = True
 
     def __init__(self, learning_rate: float = 0.1, decay: float = 1e-5, l2: float = 1.0,
-                 max_lessons: int = 4096, refit_examples: int = 128, max_iter: int = 200, tol: float = 1e-9):
-        for name, v in (("max_lessons", max_lessons), ("refit_examples", refit_examples), ("max_iter", max_iter)):
+                 max_lessons: int = 4096, refit_every: int = 8, max_iter: int = 200, tol: float = 1e-9,
+                 labels: str = "posterior"):
+        if labels not in ("posterior", "pointing"):
+            raise ValueError(f"LexemeMStep labels must be 'posterior' or 'pointing', got {labels!r}")
+        for name, v in (("max_lessons", max_lessons), ("refit_every", refit_every), ("max_iter", max_iter)):
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"LexemeMStep {name} must be a positive integer, got {v!r}")
         if isinstance(l2, bool) or not isinstance(l2, (int, float)) or not l2 > 0:
             raise ValueError(f"LexemeMStep l2 must be a number > 0, got {l2!r}")
         self.sgd = ScheduledSGD(learning_rate, decay)
-        self.l2, self.max_lessons, self.refit_examples = float(l2), max_lessons, refit_examples
-        self.since_ = 0     # examples since the last refit
-        self.max_iter, self.tol = max_iter, float(tol)
+        self.l2, self.max_lessons, self.refit_every = float(l2), max_lessons, refit_every
+        self.since_ = 0     # updates since the last refit
+        self.max_iter, self.tol, self.labels = max_iter, float(tol), labels
         self.words: set[str] = set()
         self.evidence_: dict[str, LexemeEvidence] = {}
         self.updates_ = self.refits_ = self.dropped_ = self.mismatched_ = 0
@@ -228,8 +254,8 @@ class LexemeMStep(MStep):
                 p.grad[self._index[2]] = 0.0
             self.sgd.update({PARSER_PARAM: p}, None, t, n)
         self.updates_ += 1
-        self.since_ += int(n)
-        if self._dirty and idx and self.since_ >= self.refit_examples:
+        self.since_ += 1
+        if self._dirty and idx and self.since_ >= self.refit_every:
             self.refit()
 
     def refit(self) -> dict[str, Any]:
@@ -237,7 +263,7 @@ class LexemeMStep(MStep):
         idx = self.index()
         w = self.model.parser.weights
         theta, info = refit_lexemes(list(self.evidence_.values()), w, idx, l2=self.l2,
-                                    max_iter=self.max_iter, tol=self.tol)
+                                    max_iter=self.max_iter, tol=self.tol, labels=self.labels)
         with torch.no_grad():
             w.index_copy_(0, torch.as_tensor(idx, dtype=torch.int64), theta.to(w.dtype))
         self.refits_ += 1
@@ -258,7 +284,8 @@ class LexemeMStep(MStep):
                 continue
             di = parse.derivation_index()
             ev = LexemeEvidence(di.rows.numpy(), di.cols.numpy(), [len(g) for g in di.groups],
-                                z.detach().to(torch.float64).numpy())
+                                z.detach().to(torch.float64).numpy(),
+                                problem.log_prior.detach().to(torch.float64).numpy())
             key = "\t".join([lesson.scene.id, lesson.sentence, ",".join(sorted(lesson.target or ())),
                              ",".join(problem.object_ids)])
             self.evidence_.pop(key, None)      # seen again: its newest E-step replaces the old one
@@ -288,15 +315,16 @@ class LexemeMStep(MStep):
 
     def __repr__(self) -> str:
         return (f"LexemeMStep(learning_rate={self.sgd.learning_rate}, decay={self.sgd.decay}, l2={self.l2}, "
-                f"max_lessons={self.max_lessons}, refit_examples={self.refit_examples})")
+                f"max_lessons={self.max_lessons}, refit_every={self.refit_every}, labels={self.labels!r})")
 
 
 def training_msteps(name: str, learning_rate: float = 0.1, decay: float = 1e-5, window: int = 4096,
-                    refit_every: int = 8, l2: float = 1.0, refit_examples: int = 128) -> list[MStep] | None:
+                    refit_every: int = 8, l2: float = 1.0,
+                    labels: str = "posterior") -> list[MStep] | None:
     """The M-steps of ``--mstep name`` (:data:`MSTEP_CHOICES`), fresh ones for one learner
     (None for ``sgd``: the learner's own catch-all). ``window``: both refits' buffer;
-    ``refit_every``: updates between the classifiers' refits, ``refit_examples``: examples between
-    the lexemes' ones; ``learning_rate`` and ``decay``: the SGD of what no refit owns."""
+    ``refit_every``: updates between refits; ``learning_rate`` and ``decay``: the SGD of what no
+    refit owns; ``l2``, ``labels``: :class:`LexemeMStep`'s."""
     if name not in MSTEP_CHOICES:
         raise ValueError(f"unknown M-step {name!r}; choose one of {', '.join(MSTEP_CHOICES)}")
     if name == "sgd":
@@ -307,5 +335,5 @@ def training_msteps(name: str, learning_rate: float = 0.1, decay: float = 1e-5, 
                                      labels="hard", classifiers="all")]
     if name == "laplace-lexemes":
         out.append(LexemeMStep(learning_rate=learning_rate, decay=decay, l2=l2, max_lessons=window,
-                               refit_examples=refit_examples))
+                               refit_every=refit_every, labels=labels))
     return out

@@ -140,12 +140,14 @@ def main(args) -> None:
                   f"{stats.updates} updates)", flush=True)
             t_last[0] = time.perf_counter()
 
-        msteps = ([LaplaceMStep(max_lessons=args.window, refit_every=args.refit_every, estep=args.estep,
+        msteps = ([LaplaceMStep(max_lessons=args.window, refit_every=args.refit_every,
+                                      refit_examples=args.lex_refit_examples, estep=args.estep,
                                  labels=args.labels, classifiers=args.classifiers)]
                   if name.startswith("laplace") else None)
         if name == "laplace+lex":
             msteps.append(LexemeMStep(learning_rate=args.learning_rate, l2=args.lex_l2,
                                       max_lessons=args.window, refit_every=args.refit_every,
+                                      refit_examples=args.lex_refit_examples,
                                       labels=args.lex_labels))
         learner = OnlineEM(inference=strategy, passes=args.passes, seed=args.seed, progress=False,
                            learning_rate=args.learning_rate, warmup_passes=args.warmup_passes,
@@ -175,6 +177,8 @@ if __name__ == "__main__":
                     help="the parser's spelling option on the supervised start (gal experiment paper's default)")
     ap.add_argument("--lex-l2", type=float, default=1.0,
                     help="laplace+lex: the L2 precision of the new words' lexeme weights")
+    ap.add_argument("--lex-refit-examples", type=int, default=None,
+                    help="laplace+lex: refit every N examples instead of every --refit-every updates")
     ap.add_argument("--lex-labels", choices=("posterior", "pointing"), default="posterior",
                     help="laplace+lex: the refit's target, the E-step's q(z) or q re-weighted to P0 (LexemeMStep)")
     add_seed(ap)

@@ -148,6 +148,8 @@ def test_the_evidence_is_bounded_and_a_lesson_seen_again_replaces_its_own(setup)
         LexemeMStep(l2=-1.0)
     with pytest.raises(ValueError, match="labels"):
         LexemeMStep(labels="soft")
+    with pytest.raises(ValueError, match="refit_examples"):
+        LexemeMStep(refit_examples=0)
 
 
 def test_resume_restores_the_evidence_and_equals_the_uninterrupted_run(setup, tmp_path):

@@ -195,14 +195,16 @@ class LexemeMStep(MStep):
     every 8 lessons); ``labels``: the refit's target, ``"posterior"`` (the E-step's ``q(z)``:
     EM) or ``"pointing"`` (``q̃(z) ∝ P₀(z | x) q(z) / P(z | x)``, the pointing likelihood under
     the parser with ``θ_S = 0``, so that a lesson's own past is not counted again, as the page's
-    readings do); ``max_iter``, ``tol``: L-BFGS's iterations and gradient tolerance.
+    readings do); ``max_iter``, ``tol``: L-BFGS's iterations and gradient tolerance;
+    ``refit_examples``: when given, the cadence in examples instead of updates (a per-lesson
+    pass then refits as rarely as a pass of minibatches).
     """
 
     wants_posterior = True
 
     def __init__(self, learning_rate: float = 0.1, decay: float = 1e-5, l2: float = 1.0,
                  max_lessons: int = 4096, refit_every: int = 8, max_iter: int = 200, tol: float = 1e-9,
-                 labels: str = "posterior"):
+                 labels: str = "posterior", refit_examples: int | None = None):
         if labels not in ("posterior", "pointing"):
             raise ValueError(f"LexemeMStep labels must be 'posterior' or 'pointing', got {labels!r}")
         for name, v in (("max_lessons", max_lessons), ("refit_every", refit_every), ("max_iter", max_iter)):
@@ -212,7 +214,11 @@ class LexemeMStep(MStep):
             raise ValueError(f"LexemeMStep l2 must be a number > 0, got {l2!r}")
         self.sgd = ScheduledSGD(learning_rate, decay)
         self.l2, self.max_lessons, self.refit_every = float(l2), max_lessons, refit_every
-        self.since_ = 0     # updates since the last refit
+        if refit_examples is not None and (isinstance(refit_examples, bool) or not isinstance(refit_examples, int)
+                                           or refit_examples < 1):
+            raise ValueError(f"LexemeMStep refit_examples must be None or a positive integer, got {refit_examples!r}")
+        self.refit_examples = refit_examples
+        self.since_ = 0     # updates (or, with refit_examples, examples) since the last refit
         self.max_iter, self.tol, self.labels = max_iter, float(tol), labels
         self.words: set[str] = set()
         self.evidence_: dict[str, LexemeEvidence] = {}
@@ -254,8 +260,9 @@ class LexemeMStep(MStep):
                 p.grad[self._index[2]] = 0.0
             self.sgd.update({PARSER_PARAM: p}, None, t, n)
         self.updates_ += 1
-        self.since_ += 1
-        if self._dirty and idx and self.since_ >= self.refit_every:
+        self.since_ += 1 if self.refit_examples is None else int(n)
+        if self._dirty and idx and self.since_ >= (self.refit_every if self.refit_examples is None
+                                                   else self.refit_examples):
             self.refit()
 
     def refit(self) -> dict[str, Any]:

@@ -187,3 +187,18 @@ def test_the_cli_names_of_the_msteps():
     assert lex.owns("parser.weights") and not lex.owns("bank[color].weight")
     with pytest.raises(ValueError, match="unknown M-step"):
         training_msteps("adam")
+
+
+def test_gal_experiment_paper_hands_its_mstep_to_every_joint_run(tmp_path):
+    from gal_ppl.errors import GalError
+    from gal_ppl.experiments.paper import PaperConfig, check_config, plan
+
+    ds = make_dataset(scenes=12)
+    cfg = PaperConfig(data="unused", initial=["yellow", "sphere"], parts=["figure4"], runs=2,
+                      mstep="laplace-lexemes")
+    _, stage2, _ = plan(cfg, ds, tmp_path)
+    trains = [t for t in stage2 if t["kind"] == "train"]
+    assert len(trains) == 2 and all(t["mstep"] == "laplace-lexemes" for t in trains)
+    cfg.mstep = "adam"
+    with pytest.raises(GalError, match="--mstep"):
+        check_config(cfg, ds)

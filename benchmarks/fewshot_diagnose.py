@@ -38,10 +38,12 @@ from _common import cli_parser  # noqa: E402
 from fewshot_teaching import (  # noqa: E402
     COLOURS,
     SENTENCE,
+    background_channels,
     eligible_scenes,
     extension,
     lesson_arguments,
     model_for,
+    with_background,
 )
 
 
@@ -88,7 +90,8 @@ def diagnose(args) -> None:
             lessons = [pool[i] for i in sorted(rng.choice(len(pool), size=n, replace=False))]
             val = sorted([s for s in split.train_scenes if s not in lessons],
                          key=lambda s: not extension(data.scene(s), attr))[:args.judge]
-            session = TeachingSession(model_for(root, data, 0, known), {s: data.scene(s) for s in lessons + val},
+            model = with_background(model_for(root, data, 0, known), data, split, background_channels(args))
+            session = TeachingSession(model, {s: data.scene(s) for s in lessons + val},
                                       Path(tempfile.mkdtemp()))
             for sid in lessons:
                 session.teach(SENTENCE, sid, sorted(extension(data.scene(sid), attr)))

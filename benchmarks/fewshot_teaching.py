@@ -63,6 +63,8 @@ def lesson_arguments(ap: argparse.ArgumentParser, draws: int) -> None:
     ap.add_argument("--out", default=None, help="cache folder for data and models (shared by the few-shot benchmarks)")
     ap.add_argument("--exclusive-as", default="", help="data, prior or both (data,prior): how a new classifier's "
                     "refit sees mutual exclusivity (fewshot.EXCLUSIVE_DATA; default the learner's)")
+    ap.add_argument("--background", default="", help="channels (e.g. color) whose new classifiers see the "
+                    "bootstrap scenes' objects as unlabelled background (gal_ppl.learning.generative)")
     ap.add_argument("--balance", default="", help="positive balance(s) (fewshot.POSITIVE_BALANCE; 0: none; "
                     "default the learner's)")
 
@@ -152,6 +154,25 @@ def model_for(root, data, split_seed, known):
     return JointModel.load(folder)
 
 
+def with_background(model, data, split, channels):
+    """Give ``model`` the objects of its own bootstrap scenes (``split.init``'s, unique feature
+    rows) as the unlabelled background of a new classifier's refit on each of ``channels``
+    (:func:`gal_ppl.learning.generative.set_background`); the model returned."""
+    import torch  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+
+    from gal_ppl.learning.generative import set_background  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+
+    scenes = sorted({e.scene for e in split.init})
+    for ch in channels:
+        x = np.stack([np.asarray(o.features[ch], dtype=np.float64) for s in scenes for o in data.scene(s).objects])
+        set_background(model, ch, torch.unique(torch.tensor(x), dim=0))
+    return model
+
+
+def background_channels(args):
+    return [c for c in getattr(args, "background", "").split(",") if c]
+
+
 def run_case(args, root, data, split, attribute, known, n_lessons, draws):
     from gal_ppl.serve import TeachingSession  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
@@ -164,7 +185,7 @@ def run_case(args, root, data, split, attribute, known, n_lessons, draws):
     for d in range(draws):
         rng = np.random.default_rng([d, zlib.crc32(attribute.encode())])
         lessons = [pool[i] for i in sorted(rng.choice(len(pool), size=min(n_lessons, len(pool)), replace=False))]
-        model = model_for(root, data, 0, known)
+        model = with_background(model_for(root, data, 0, known), data, split, background_channels(args))
         names = [n for n in model.bank.names]
         acc0 = known_accuracy(model, data, split.test_scenes, names)
         session = TeachingSession(model, {sid: data.scene(sid) for sid in lessons + tests}, Path(tempfile.mkdtemp()),
@@ -288,7 +309,8 @@ def main(args) -> None:
         held = [a for a in args.attributes.split(",") if a]
         names = [a for a in args.known_names.split(",") if a]
     print(f"exclusivity as {'data' if fewshot.EXCLUSIVE_DATA else 'prior'}, positive balance "
-          f"{fewshot.POSITIVE_BALANCE:g}, colour prior {args.colour_prior}")
+          f"{fewshot.POSITIVE_BALANCE:g}, colour prior {args.colour_prior}, background "
+          f"{args.background or 'none'}")
     print(f"{args.scenes} toys scenes (seed 0), learner {args.learner!r}, {args.draws} draws of lesson "
           f"scenes, up to {args.test} unseen test scenes each; 'glorp' taught through TeachingSession.teach")
     print(f"{'attribute':>9} {'case':>12} {'lessons':>7} {'exact sets':>11} {'plain LR':>9} "

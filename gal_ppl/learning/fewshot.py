@@ -46,6 +46,7 @@ import torch
 
 from gal_ppl.errors import GalError
 from gal_ppl.inference import get_strategy
+from gal_ppl.learning.generative import background_evidence
 from gal_ppl.learning.laplace import (
     GaussianPrior,
     LaplacePosterior,
@@ -270,6 +271,7 @@ class ClassifierMStep:
             x = torch.cat([p[0] for p in parts])
             y = torch.cat([p[1] for p in parts])
             w = torch.ones_like(y)
+            y0 = y
             blocks = self._exemplar_blocks(model, c) if c in st.new and self.exclusive_data else []
             as_data = bool(blocks) and self.exclusivity > 0 and not st.folded
             if as_data:
@@ -279,6 +281,12 @@ class ClassifierMStep:
                 x = torch.cat([x, *blocks])
                 y = torch.cat([y, torch.zeros(sum(len(b) for b in blocks), dtype=y.dtype)])
                 w = torch.cat([w, *[torch.full((len(b),), self.exclusivity / len(b), dtype=y.dtype) for b in blocks]])
+            if c in st.new and blocks:
+                # the size principle in feature space: the model's unlabelled objects, labelled by
+                # a mixture with the new word's tight class (gal_ppl.learning.generative)
+                more = background_evidence(model, bank.channel_of[c], x[:len(y0)], y0, blocks)
+                if more is not None:
+                    x, y, w = torch.cat([x, more[0]]), torch.cat([y, more[1]]), torch.cat([w, more[2]])
             s = w
             if c in st.new and self.balance > 0:
                 # the pointed-at objects' count, not Σ q: a reading that leaves c out keeps c weak;

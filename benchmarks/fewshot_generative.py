@@ -1,0 +1,199 @@
+"""A generative size principle for a new colour: a tight Gaussian around the positives (validation only).
+
+The discriminative refit of a new colour (:class:`gal_ppl.learning.fewshot.ClassifierMStep`)
+draws its boundary far too wide when the new colour's neighbour is unknown too (orange takes red,
+purple takes blue): three lessons rarely show that neighbour as a negative. Xu & Tenenbaum's
+size principle, in feature space: a new word's extension is a *tight* class, a Gaussian
+around its positives with the spread the known kinds have among themselves (the pooled
+within-class covariance ``Σ_w`` of the known classifiers' exemplars), and an object of the
+model's own bootstrap scenes far from it under ``Σ_w`` is evidence against the word. This
+measures, on the VALIDATION split of ``benchmarks/fewshot_diagnose.py`` (lesson draws of seeds
+100, 101, ...; judged on training scenes that were not lessons, by exact set; the new
+classifier alone with the lessons' hard labels, as ``fewshot_background.py`` does), the
+variants (``--variants``):
+
+- ``refit``: the page's refit (reproduces ``fewshot_background.py --weights 0``);
+- ``gauss``: the generative rule itself, positive iff ``d²(x) = (z − μ₊)ᵀ Σ_w⁻¹ (z − μ₊) < τ``
+  in the summary space ``z`` (not linear in the features, so not a classifier the bank can
+  hold; the figure says what the rule could give);
+- ``far``: the page's refit plus the bootstrap objects with ``d² > τ`` as negatives of total
+  weight ``--weight`` (:mod:`gal_ppl.learning.generative`, the page's candidate);
+- ``soft``: the same with every bootstrap object a negative of weight ``σ((d² − τ)/2)``;
+- ``mix``: every bootstrap object with its responsibility of the new word's component in
+  :func:`gal_ppl.learning.generative.anchored_mixture` as a soft label, total weight ``--weight``
+  (what the page does with ``set_background``); ``mixq``: only the mixture, the number of
+  background objects it labels wrongly per draw; ``oracle``: the background's true labels (the
+  ceiling of a refit with that background).
+
+``τ`` is the ``--quantile`` of the known exemplars' own ``d²`` to their class means (each known
+kind is as tight as the new one is assumed to be). The summary space (``--space``): ``lab`` (the
+mean and spread of L*a*b*, 6 of the 64 colour features), ``pca`` (the ``--pca`` leading principal
+components of the standardised bootstrap objects) or ``full`` (all 64).
+
+    .venv/bin/python benchmarks/fewshot_generative.py --draws 6 --variants refit,gauss,far --space lab
+"""
+
+from __future__ import annotations
+
+import collections
+import sys
+import tempfile
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import cli_parser  # noqa: E402
+from fewshot_teaching import COLOURS, eligible_scenes, extension, model_for  # noqa: E402
+
+
+def mixture(gen, args, space, x, y, blocks, bg):
+    return gen.anchored_mixture(space, x, y, blocks, bg, free=args.free, shrink=args.shrink,
+                                fix_new=args.fix_new, restarts=args.restarts)
+
+
+def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, attr, draw):
+    """The background's labels and weights in the refit of variant ``var`` (None: not in it)."""
+    import torch  # noqa: PLC0415  torch off the --help path
+
+    dt = torch.float64
+    flat = torch.full((len(bg),), args.weight / len(bg), dtype=dt)
+    if var == "oracle":   # the background's true labels: the ceiling of this way of fitting
+        return torch.tensor([float(attr in k.split(",")) for k in bg_kind], dtype=dt), flat
+    if var == "mix":
+        r = mixture(gen, args, space, x, y, blocks, bg)
+        if args.mix_report:
+            per = collections.defaultdict(list)
+            for k, ri in zip(bg_kind, r.tolist()):
+                per[k].append(ri)
+            print(f"    {attr} draw {draw}: P(word) of the background by kind "
+                  + ", ".join(f"{k} {np.mean(v):.2f}" for k, v in sorted(per.items())))
+        return (r.clamp(0, 1) if not args.hard else (r > 0.5).to(dt)), flat
+    if var in ("far", "soft"):
+        wneg = tight.negative_weights(bg, soft=var == "soft")
+        if float(wneg.sum()) > 0:
+            return torch.zeros(len(bg), dtype=dt), (args.weight * wneg / max(1.0, float((wneg > 0).sum()))
+                                                    if var == "far" else args.weight * wneg / len(bg))
+    return None
+
+
+def main(args) -> None:
+    import torch  # noqa: PLC0415  torch off the --help path
+
+    torch.set_num_threads(1)
+    from gal_ppl.data.io import load_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.experiments.splits import INITIAL, paper_split  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.learning import fewshot  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.learning import generative as gen  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.learning.laplace import DT, channel_prior, class_balanced, fit_empirical_bayes  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.learning.lesson_state import _standardised  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.perception import featurize_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.synth.benchmark import ensure_benchmark  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+
+    root = Path(args.out or Path(tempfile.gettempdir()) / "gal-fewshot-teaching")
+    data = featurize_dataset(load_dataset(ensure_benchmark(root / f"toys{args.scenes}", scenes=args.scenes,
+                                                           seed=0, progress=False)), progress=False)
+
+    def feats(scene, ch):
+        return torch.tensor(np.stack([np.asarray(o.features[ch], dtype=np.float64) for o in scene.objects]))
+
+    variants = [v for v in args.variants.split(",") if v]
+    if args.balance is not None:
+        fewshot.POSITIVE_BALANCE = args.balance
+    means: dict[str, list[float]] = collections.defaultdict(list)
+    for attr in [a for a in args.attributes.split(",") if a]:
+        n = args.colour_lessons if attr in COLOURS else args.shape_lessons
+        known = tuple(k for k in INITIAL if k != attr)
+        split = paper_split(data, seed=0, initial=known)
+        bank = model_for(root, data, 0, known).bank
+        ch = data.attributes[attr]
+        pool = eligible_scenes(data, split.train_scenes, attr, known)
+        init_scenes = sorted({e.scene for e in split.init})
+        bg = torch.unique(torch.cat([_standardised(bank, ch, feats(data.scene(s), ch)) for s in init_scenes]), dim=0)
+        kinds_of = {tuple(r.tolist()): ",".join(a for a in data.attributes if data.attributes[a] == ch and o.has(a))
+                    or "-" for s in init_scenes for o, r in zip(data.scene(s).objects,
+                                                                 _standardised(bank, ch, feats(data.scene(s), ch)))}
+        bg_kind = [kinds_of[tuple(r.tolist())] for r in bg]
+        kn = [c for c in bank.names if bank.channel_of[c] == ch and c in bank.exemplars_]
+        blocks = [_standardised(bank, ch, bank.exemplars_[c]) for c in kn]
+        space = gen.summary_space(bank, ch, bg, args.space, args.pca)
+        prior = channel_prior(bank, ch)
+        for var in variants:
+            right = total = 0
+            errors: collections.Counter = collections.Counter()
+            for d in range(args.draws):
+                rng = np.random.default_rng([100 + d, zlib.crc32(attr.encode())])
+                lessons = [pool[i] for i in sorted(rng.choice(len(pool), size=n, replace=False))]
+                val = sorted([s for s in split.train_scenes if s not in lessons],
+                             key=lambda s: not extension(data.scene(s), attr))[:args.judge]
+                x = torch.cat([_standardised(bank, ch, feats(data.scene(s), ch)) for s in lessons])
+                y = torch.tensor([1.0 if o.has(attr) else 0.0 for s in lessons for o in data.scene(s).objects],
+                                 dtype=DT)
+                tight = gen.TightClass.fit(space, x, y, blocks, shrink=args.shrink, quantile=args.quantile)
+                xs, ys = [x, *blocks], [y, torch.zeros(sum(len(b) for b in blocks), dtype=DT)]
+                ws = [torch.ones_like(y), *[torch.full((len(b),), fewshot.EXCLUSIVITY / len(b), dtype=DT)
+                                            for b in blocks]]
+                if var == "mixq":   # the mixture's labels of the background alone, against the truth
+                    r = mixture(gen, args, space, x, y, blocks, bg)
+                    right += int(((r > 0.5) != torch.tensor([attr in k.split(",") for k in bg_kind])).sum())
+                    total += 1
+                    continue
+                rows = background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, attr, d)
+                if rows is not None:
+                    xs.append(bg)
+                    ys.append(rows[0])
+                    ws.append(rows[1])
+                if var != "gauss":
+                    xx, yy, ss = class_balanced(torch.cat(xs), torch.cat(ys), fewshot.POSITIVE_BALANCE,
+                                                positives=float(y.sum()), weights=torch.cat(ws))
+                    post, _, _, _ = fit_empirical_bayes(xx, yy, prior, weights=ss)
+                for sid in val:
+                    sc = data.scene(sid)
+                    xv = _standardised(bank, ch, feats(sc, ch))
+                    if var == "gauss":
+                        yes = tight.inside(xv)
+                    else:
+                        yes = torch.cat([xv, torch.ones(len(xv), 1, dtype=DT)], 1) @ post.mean > 0
+                    mine = frozenset(o.id for o, ai in zip(sc.objects, yes) if bool(ai))
+                    truth = extension(sc, attr)
+                    right += mine == truth
+                    total += 1
+                    for o in sc.objects:
+                        if (o.id in mine) != (o.id in truth):
+                            kinds = ",".join(a for a in data.attributes if data.attributes[a] == ch and o.has(a)) or "-"
+                            errors[("FP " if o.id in mine else "FN ") + kinds] += 1
+            means[var].append(100.0 * right / total if var != "mixq" else right / total)
+            if var == "mixq":
+                print(f"{attr:>8} {var:>6}: {right / total:5.1f} background objects mislabelled a draw", flush=True)
+            else:
+                print(f"{attr:>8} {var:>6}: {100.0 * right / total:5.1f}% exactly right; errors {dict(errors)}",
+                      flush=True)
+    for var, ms in means.items():
+        print(f"mean {var} (space {args.space}, quantile {args.quantile:g}, weight {args.weight:g}, "
+              f"shrink {args.shrink:g}): {np.mean(ms):.1f}%")
+
+
+if __name__ == "__main__":
+    ap = cli_parser(__doc__)
+    ap.add_argument("--scenes", type=int, default=142, help="toys scenes to render (the default benchmark's)")
+    ap.add_argument("--out", default=None, help="cache folder for data and models (shared by the few-shot benchmarks)")
+    ap.add_argument("--attributes", default=",".join(COLOURS))
+    ap.add_argument("--draws", type=int, default=6)
+    ap.add_argument("--judge", type=int, default=25, help="validation scenes judged per draw")
+    ap.add_argument("--colour-lessons", type=int, default=3)
+    ap.add_argument("--shape-lessons", type=int, default=5)
+    ap.add_argument("--variants", default="refit,gauss,far")
+    ap.add_argument("--space", choices=("lab", "hue", "abhue", "pca", "full"), default="lab")
+    ap.add_argument("--pca", type=int, default=8, help="principal components of --space pca")
+    ap.add_argument("--quantile", type=float, default=0.99)
+    ap.add_argument("--shrink", type=float, default=0.1)
+    ap.add_argument("--free", type=int, default=3, help="mix: components for kinds with no word")
+    ap.add_argument("--fix-new", action="store_true", help="mix: the word's component stays at the positives")
+    ap.add_argument("--restarts", type=int, default=1, help="mix: EM restarts, the likeliest kept")
+    ap.add_argument("--mix-report", action="store_true", help="mix: the background's P(word) by true kind")
+    ap.add_argument("--balance", type=float, default=None, help="the positives' share (fewshot.POSITIVE_BALANCE)")
+    ap.add_argument("--hard", action="store_true", help="mix: the responsibilities rounded to labels")
+    ap.add_argument("--weight", type=float, default=10.0, help="total weight of the far background negatives")
+    main(ap.parse_args())

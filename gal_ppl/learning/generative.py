@@ -1,0 +1,263 @@
+"""The size principle in feature space: a new word's extension as a tight class.
+
+Xu & Tenenbaum (2007) get a word from a few positive examples because the hypothesis that
+fits them *tightly* is likelier by the size principle. For a new classifier of the bank the
+hypotheses are regions of feature space, and the tight one is a Gaussian around the word's
+positives with the spread that the kinds the model already knows have among themselves:
+
+    z = (x̃ − c) B                         (a summary space: a linear map of the standardised features)
+    Σ_w = pooled within-class covariance of the known classifiers' exemplars in z, plus
+          ``shrink`` times its mean variance on the diagonal
+    μ₊ = the positives' mean (soft labels as weights),   Σ₊ = (1 + 1/n₊) Σ_w
+    d²(x) = (z − μ₊)ᵀ Σ₊⁻¹ (z − μ₊)
+
+and an object is inside the new word's extension when ``d² < τ``, ``τ`` the ``quantile`` of the
+known exemplars' own ``d²`` to their class means (each known kind is as tight as the new one is
+taken to be). The bank holds linear classifiers, so the region is not itself installed: the
+objects of the model's own bootstrap scenes outside it enter the discriminative refit as
+negatives (:class:`~gal_ppl.learning.fewshot.ClassifierMStep`, ``background``), which draws the
+linear boundary between the positives and an unknown neighbour kind that the lessons never
+showed as a negative.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+
+from gal_ppl.errors import GalError
+
+__all__ = [
+    "BACKGROUND_WEIGHT",
+    "MIXTURE",
+    "MixtureOptions",
+    "SummarySpace",
+    "TightClass",
+    "anchored_mixture",
+    "background_evidence",
+    "set_background",
+    "summary_space",
+]
+
+DT = torch.float64
+#: parts of the 64 colour features (gal_ppl.perception.features.fast.color_histograms): the
+#: chroma-weighted hue histogram, the hue histogram with the a*b* one, the mean and spread of L*a*b*
+COLOUR_PARTS = {"hue": (42, 54), "abhue": (6, 54), "lab": (58, 64)}
+
+
+@dataclass
+class SummarySpace:
+    """``z = (x − centre) @ basis``: ``basis`` is ``(D, k)``."""
+
+    centre: torch.Tensor
+    basis: torch.Tensor
+
+    def __call__(self, x: Any) -> torch.Tensor:
+        x = torch.as_tensor(x, dtype=DT)
+        if x.ndim != 2 or x.shape[1] != self.basis.shape[0]:
+            raise GalError(f"a summary space over {self.basis.shape[0]} features got shape {tuple(x.shape)}")
+        return (x - self.centre) @ self.basis
+
+
+def summary_space(bank: Any, channel: str, objects: Any, kind: str = "full", k: int = 8) -> SummarySpace:
+    """The space a tight class lives in, for standardised features of ``channel``: ``"full"``
+    (all of them), ``"pca"`` (the ``k`` leading principal components of ``objects``, standardised
+    features of the model's own objects) or ``"lab"`` (the colour channel's last six features,
+    the mean and spread of L*a*b*; an error on another channel's dimension)."""
+    x = torch.as_tensor(objects, dtype=DT)
+    d = int(bank.dims_[channel])
+    if x.ndim != 2 or x.shape[1] != d:
+        raise GalError(f"summary_space: objects of shape {tuple(x.shape)} for a channel of {d} features")
+    if kind == "full":
+        return SummarySpace(torch.zeros(d, dtype=DT), torch.eye(d, dtype=DT))
+    if kind in COLOUR_PARTS:
+        if d != 64:
+            raise GalError(f"the {kind!r} summary needs the 64 colour features, channel {channel!r} has {d}")
+        lo, hi = COLOUR_PARTS[kind]
+        return SummarySpace(torch.zeros(d, dtype=DT), torch.eye(d, dtype=DT)[:, lo:hi])
+    if kind == "pca":
+        if not 1 <= k <= d or len(x) < 2:
+            raise GalError(f"pca summary: k = {k} components of {d} features from {len(x)} objects")
+        c = x.mean(0)
+        _, _, vt = torch.linalg.svd(x - c, full_matrices=False)
+        return SummarySpace(c, vt[:k].T.contiguous())
+    raise GalError(f"unknown summary space {kind!r} (full, pca or lab)")
+
+
+def _pooled(blocks: Sequence[torch.Tensor], shrink: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The blocks centred on their own means, and their pooled covariance plus ``shrink`` times
+    its mean variance on the diagonal."""
+    centred = torch.cat([b - b.mean(0) for b in blocks])
+    cov = centred.T @ centred / len(centred)
+    ridge = float(shrink) * float(torch.diagonal(cov).mean().clamp_min(1e-12))
+    return centred, 0.5 * (cov + cov.T) + ridge * torch.eye(cov.shape[0], dtype=DT)
+
+
+@dataclass
+class TightClass:
+    """The new word's Gaussian (module docstring) in ``space``: ``mean`` μ₊, ``precision``
+    Σ₊⁻¹, ``threshold`` τ."""
+
+    space: SummarySpace
+    mean: torch.Tensor
+    precision: torch.Tensor
+    threshold: float
+
+    @classmethod
+    def fit(cls, space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Tensor], shrink: float = 0.1,
+            quantile: float = 0.99) -> TightClass:
+        """From standardised features ``x`` with soft labels ``y`` (the positives) and the
+        known classifiers' standardised exemplars ``classes`` (one block each; those with at
+        least two objects give the within-class spread)."""
+        z = space(x)
+        y = torch.as_tensor(y, dtype=DT).reshape(-1)
+        if len(y) != len(z):
+            raise GalError(f"TightClass.fit: {len(y)} labels for {len(z)} objects")
+        n_pos = float(y.sum())
+        if n_pos <= 0:
+            raise GalError("TightClass.fit needs at least one positive")
+        if not 0 < quantile <= 1 or shrink < 0:
+            raise GalError(f"TightClass.fit: quantile in (0, 1] and shrink >= 0, got {quantile!r}, {shrink!r}")
+        blocks = [space(b) for b in classes if len(b) >= 2]
+        if not blocks:
+            raise GalError("TightClass.fit needs a known class with two exemplars (the within-class spread)")
+        centred, cov = _pooled(blocks, shrink)
+        prec = torch.cholesky_inverse(torch.linalg.cholesky(cov))
+        d2_known = (centred @ prec * centred).sum(1)
+        tau = float(torch.quantile(d2_known, float(quantile)))
+        mean = (y[:, None] * z).sum(0) / n_pos
+        return cls(space, mean, prec / (1.0 + 1.0 / max(1.0, n_pos)), tau)
+
+    def distance2(self, x: Any) -> torch.Tensor:
+        """``d²`` of each object (standardised features) to the word's mean."""
+        r = self.space(x) - self.mean
+        return (r @ self.precision * r).sum(1)
+
+    def inside(self, x: Any) -> torch.Tensor:
+        """Whether each object lies in the tight extension (``d² < τ``)."""
+        return self.distance2(x) < self.threshold
+
+    def negative_weights(self, x: Any, soft: bool = False) -> torch.Tensor:
+        """Each object's weight as a negative of the word: 1 outside the extension, 0 inside;
+        ``soft``: ``σ((d² − τ) / 2)``, the outside's log-odds at a Gaussian's half-``d²`` scale."""
+        d2 = self.distance2(x)
+        if soft:
+            return torch.sigmoid(0.5 * (d2 - self.threshold))
+        return (d2 >= self.threshold).to(DT)
+
+
+def anchored_mixture(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Tensor], background: Any,
+                     free: int = 3, shrink: float = 0.1, iters: int = 30, fix_new: bool = False,
+                     restarts: int = 1, seed: int = 0) -> torch.Tensor:
+    """``P(new word | object)`` for each ``background`` object under a Gaussian mixture with
+    one shared covariance (the known kinds' within-class ``Σ_w``, fixed): one component per known
+    classifier (its exemplars' mean, fixed), one for the new word (started at the lessons'
+    positives, which stay in it) and ``free`` components for kinds the model has no word for
+    (started at the background objects farthest from every other component, then fitted by EM
+    with the mixing weights). The lessons' negatives (``y`` near 0) are in the data too, with no
+    share of the new word's component. Returns the new component's responsibilities."""
+    z_bg = space(background)
+    z = space(x)
+    y = torch.as_tensor(y, dtype=DT).reshape(-1)
+    blocks = [space(b) for b in classes if len(b) >= 2]
+    if not blocks or float(y.sum()) <= 0 or free < 0:
+        raise GalError("anchored_mixture needs known classes with two exemplars, a positive and free >= 0")
+    k = z.shape[1]
+    _, cov = _pooled(blocks, shrink)
+    chol = torch.linalg.cholesky(cov)
+    fixed = torch.stack([b.mean(0) for b in blocks])
+    new_mean = (y[:, None] * z).sum(0) / float(y.sum())
+
+    def d2(pts, means):
+        r = torch.linalg.solve_triangular(chol, (pts[:, None, :] - means[None]).reshape(-1, k).T, upper=False)
+        return (r ** 2).sum(0).reshape(len(pts), len(means))
+
+    pts = torch.cat([z_bg, z])
+    n_bg = len(z_bg)
+    mask = torch.ones(len(pts), 1 + free + len(fixed), dtype=DT)
+    mask[n_bg:, 0] = y           # a lesson positive is the word's; a negative is not
+    mask[n_bg:, 1:] = (1 - y)[:, None]
+    best = None
+    for restart in range(max(1, restarts)):
+        g = torch.Generator().manual_seed(seed + restart)
+        means = [new_mean]
+        for _ in range(free):   # k-means++ starts (farthest-point for restart 0) for the kinds nobody named
+            far = d2(z_bg, torch.cat([torch.stack(means), fixed])).min(1).values
+            j = int(far.argmax()) if restart == 0 else int(torch.multinomial(far / far.sum(), 1, generator=g))
+            means.append(z_bg[j])
+        pi = torch.full((mask.shape[1],), 1.0 / mask.shape[1], dtype=DT)
+        for _ in range(iters):
+            m = torch.cat([torch.stack(means), fixed])
+            logit = -0.5 * d2(pts, m) + pi.log()
+            r = torch.softmax(logit, 1) * mask
+            r = r / r.sum(1, keepdim=True).clamp_min(1e-300)
+            nk = r.sum(0)
+            pi = (nk / nk.sum()).clamp_min(1e-6)
+            means = [(r[:, j:j + 1] * pts).sum(0) / nk[j].clamp_min(1e-12) if float(nk[j]) > 1e-9 else means[j]
+                     for j in range(1 + free)]
+            if fix_new:
+                means[0] = new_mean
+        ll = float(torch.logsumexp(logit + mask.clamp_min(1e-300).log(), 1).sum())
+        if best is None or ll > best[0]:
+            best = (ll, r)
+    assert best is not None   # restarts >= 1
+    r = best[1]
+    return r[:n_bg, 0]
+
+
+#: the defaults the page's refit uses with a background (chosen on the validation split of
+#: ``benchmarks/fewshot_generative.py``; docs/experiments.md, "generative size principle")
+@dataclass(frozen=True)
+class MixtureOptions:
+    """How :func:`background_evidence` labels a background: :func:`summary_space`'s ``space``
+    and :func:`anchored_mixture`'s other arguments."""
+
+    space: str = "hue"
+    free: int = 3
+    shrink: float = 0.1
+    restarts: int = 6
+    fix_new: bool = True
+
+
+MIXTURE = MixtureOptions()
+#: the background objects' total weight in a new classifier's refit
+BACKGROUND_WEIGHT = 3.0
+
+
+def set_background(model: Any, channel: str, features: Any) -> None:
+    """Keep ``features`` (raw ``(n, D)`` features of ``channel``: objects the model has seen, e.g.
+    its bootstrap scenes', unlabelled for any new word) as the background of a new classifier's
+    refit on that channel (:func:`background_evidence`); ``None`` removes it."""
+    store = model.__dict__.setdefault("_fewshot_background", {})
+    if features is None:
+        store.pop(channel, None)
+        return
+    x = torch.as_tensor(features, dtype=DT)
+    d = model.bank.dims_.get(channel)
+    if x.ndim != 2 or d is None or x.shape[1] != d or not len(x) or not bool(torch.isfinite(x).all()):
+        raise GalError(f"background of channel {channel!r}: finite (n, {d}) features, got shape {tuple(x.shape)}")
+    store[channel] = x
+
+
+def background_evidence(model: Any, channel: str, x: torch.Tensor, y: torch.Tensor,
+                        classes: Sequence[torch.Tensor], weight: float | None = None
+                        ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
+    """The background of ``channel`` (:func:`set_background`) as soft-labelled data for a new
+    classifier whose lessons are ``x`` (standardised) with soft labels ``y``: each object's
+    label its :func:`anchored_mixture` responsibility of the new word, its weight ``weight / n``
+    (default ``BACKGROUND_WEIGHT``). ``None`` without a background, positives or known classes."""
+    from gal_ppl.learning.lesson_state import _standardised  # noqa: PLC0415  a sibling, kept off import
+
+    raw = model.__dict__.get("_fewshot_background", {}).get(channel)
+    if raw is None or float(torch.as_tensor(y).sum()) <= 0 or not [b for b in classes if len(b) >= 2]:
+        return None
+    bg = _standardised(model.bank, channel, raw)
+    o = MIXTURE
+    space = summary_space(model.bank, channel, bg, o.space)
+    r = anchored_mixture(space, x, y, classes, bg, free=o.free, shrink=o.shrink, restarts=o.restarts,
+                         fix_new=o.fix_new)
+    w = BACKGROUND_WEIGHT if weight is None else float(weight)
+    return bg, r.clamp(0, 1), torch.full((len(bg),), w / len(bg), dtype=DT)

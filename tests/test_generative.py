@@ -1,0 +1,158 @@
+"""The size principle in feature space (gal_ppl.learning.generative): against brute force."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from serve_data import SENTENCE, data, toys  # noqa: E402, F401 (data, toys: shared fixtures)
+
+from gal_ppl.errors import GalError  # noqa: E402
+from gal_ppl.learning import generative as gen  # noqa: E402
+
+DT = torch.float64
+
+
+class _Bank:
+    def __init__(self, d):
+        self.dims_ = {"c": d}
+
+
+def test_summary_spaces_are_the_named_linear_maps():
+    rng = np.random.default_rng(0)
+    x = torch.tensor(rng.normal(size=(50, 64)) * np.linspace(0.1, 3, 64))
+    full = gen.summary_space(_Bank(64), "c", x, "full")
+    assert torch.equal(full(x), x)
+    hue = gen.summary_space(_Bank(64), "c", x, "hue")
+    assert torch.equal(hue(x), x[:, 42:54])
+    pca = gen.summary_space(_Bank(64), "c", x, "pca", k=3)
+    assert torch.allclose(pca.basis.T @ pca.basis, torch.eye(3, dtype=DT), atol=1e-10)
+    # the leading components: their variance is the top of the covariance's spectrum
+    ev = torch.linalg.eigvalsh(torch.cov(x.T)).flip(0)[:3]
+    assert torch.allclose(torch.var(pca(x), 0), ev, rtol=1e-8)
+    with pytest.raises(GalError, match="64 colour features"):
+        gen.summary_space(_Bank(10), "c", x[:, :10], "hue")
+    with pytest.raises(GalError, match="unknown summary"):
+        gen.summary_space(_Bank(64), "c", x, "nope")
+
+
+def test_tight_class_is_the_pooled_mahalanobis_rule():
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(40, 3)) @ np.diag([1.0, 0.5, 2.0])
+    b = rng.normal(size=(30, 3)) @ np.diag([1.0, 0.5, 2.0]) + 5
+    pos = rng.normal(size=(4, 3)) - 5
+    x = torch.tensor(np.vstack([pos, rng.normal(size=(3, 3)) + 9]))
+    y = torch.tensor([1.0] * 4 + [0.0] * 3)
+    space = gen.SummarySpace(torch.zeros(3, dtype=DT), torch.eye(3, dtype=DT))
+    t = gen.TightClass.fit(space, x, y, [torch.tensor(a), torch.tensor(b)], shrink=0.2, quantile=0.9)
+    # brute force in numpy
+    r = np.vstack([a - a.mean(0), b - b.mean(0)])
+    cov = r.T @ r / len(r)
+    cov += 0.2 * np.trace(cov) / 3 * np.eye(3)
+    d2k = np.einsum("ij,jk,ik->i", r, np.linalg.inv(cov), r)
+    assert t.threshold == pytest.approx(float(np.quantile(d2k, 0.9)), rel=1e-9)
+    q = rng.normal(size=(20, 3)) * 3 - 4
+    mu = pos.mean(0)
+    want = np.einsum("ij,jk,ik->i", q - mu, np.linalg.inv(cov * (1 + 1 / 4)), q - mu)
+    assert np.allclose(t.distance2(torch.tensor(q)).numpy(), want, rtol=1e-9)
+    assert torch.equal(t.inside(torch.tensor(q)), torch.tensor(want < t.threshold))
+    assert torch.equal(t.negative_weights(torch.tensor(q)), torch.tensor((want >= t.threshold).astype(float)))
+    with pytest.raises(GalError, match="positive"):
+        gen.TightClass.fit(space, x, torch.zeros(7), [torch.tensor(a)])
+
+
+def test_anchored_mixture_with_fixed_means_is_em_over_the_mixing_weights():
+    """With no free components and the word's mean fixed, only the mixing weights move: the
+    oracle is that EM written out in numpy."""
+    rng = np.random.default_rng(2)
+    a = rng.normal(size=(20, 2)) + [4, 0]
+    bg = np.vstack([rng.normal(size=(15, 2)) + [0, 0], rng.normal(size=(25, 2)) + [4, 0]])
+    x = np.vstack([rng.normal(size=(3, 2)) * 0.3, [[4.0, 0.5]]])
+    y = np.array([1.0, 1.0, 1.0, 0.0])
+    space = gen.SummarySpace(torch.zeros(2, dtype=DT), torch.eye(2, dtype=DT))
+    got = gen.anchored_mixture(space, torch.tensor(x), torch.tensor(y), [torch.tensor(a)], torch.tensor(bg),
+                               free=0, shrink=0.0, iters=25, fix_new=True)
+    r0 = a - a.mean(0)
+    p = np.linalg.inv(r0.T @ r0 / len(r0))
+    means = np.stack([x[:3].mean(0), a.mean(0)])
+    pts = np.vstack([bg, x])
+    mask = np.ones((len(pts), 2))
+    mask[len(bg):, 0] = y
+    mask[len(bg):, 1] = 1 - y
+    pi = np.array([0.5, 0.5])
+    dd = np.stack([np.einsum("ij,jk,ik->i", pts - m, p, pts - m) for m in means], 1)
+    for _ in range(25):
+        lg = -0.5 * dd + np.log(pi)
+        r = np.exp(lg - lg.max(1, keepdims=True)) * mask
+        r /= r.sum(1, keepdims=True)
+        pi = np.maximum(r.sum(0) / r.sum(), 1e-6)
+    assert np.allclose(got.numpy(), r[:len(bg), 0], atol=1e-10)
+    assert got[:15].mean() > 0.9 and got[15:].mean() < 0.1
+
+
+def test_anchored_mixture_gives_an_unnamed_neighbour_its_own_component():
+    """The new word's positives at 0, an unknown kind at 3 in the background, a known kind at
+    -6: with a free component the neighbour's objects are not the word's."""
+    rng = np.random.default_rng(3)
+    known = rng.normal(size=(30, 2)) * 0.5 + [-6, 0]
+    mine = rng.normal(size=(30, 2)) * 0.5
+    other = rng.normal(size=(30, 2)) * 0.5 + [3, 0]
+    bg = torch.tensor(np.vstack([known, mine, other]))
+    x = torch.tensor(rng.normal(size=(3, 2)) * 0.5)
+    space = gen.SummarySpace(torch.zeros(2, dtype=DT), torch.eye(2, dtype=DT))
+    r = gen.anchored_mixture(space, x, torch.ones(3, dtype=DT), [torch.tensor(known)], bg, free=1, restarts=3,
+                             fix_new=True, shrink=0.0)
+    assert float(r[30:60].mean()) > 0.9 and float(r[60:].mean()) < 0.1 and float(r[:30].max()) < 1e-6
+    none = gen.anchored_mixture(space, x, torch.ones(3, dtype=DT), [torch.tensor(known)], bg, free=0,
+                                fix_new=True, shrink=0.0)
+    assert float(none[60:].mean()) > 0.5          # without one, the neighbour is taken for the word
+
+
+def test_a_background_enters_a_new_classifiers_refit_as_its_mixture_labels(toys, data):  # noqa: F811
+    from gal_ppl.joint import JointModel
+    from gal_ppl.learning.fewshot import ClassifierMStep, record_lesson, state_of
+    from gal_ppl.learning.laplace import class_balanced, fit_empirical_bayes
+    from gal_ppl.learning.lesson_state import _standardised
+    from gal_ppl.serve.lessons import introduce_words
+
+    model = JointModel.load(toys[1])
+    introduce_words(model, SENTENCE, seed=0)
+    bank = model.bank
+    with pytest.raises(GalError, match="background of channel"):
+        gen.set_background(model, "color", torch.zeros(3, 5))
+    raw = torch.cat([torch.tensor(np.stack([np.asarray(o.features["color"], dtype=np.float64)
+                                            for o in data.scene(s).objects])) for s in ("s002", "s003", "s004")])
+    gen.set_background(model, "color", raw)
+    for sid in ("s001", "s005"):
+        blue = [o.id for o in data.scene(sid).objects if o.attributes.get("color") == "blue"]
+        record_lesson(model, data.scene(sid), SENTENCE, blue)
+    ms = ClassifierMStep(readings=False)
+    ev = ms.estep(model, state_of(model).lessons)
+    got = ms.refit(model, evidence=ev)["NEW0"]
+    # the oracle: the same data assembled by hand
+    x = torch.cat([p[0] for p in ev["NEW0"]])
+    q = torch.cat([p[1] for p in ev["NEW0"]])
+    known = [n for n in bank.names
+             if bank.channel_of[n] == "color" and not n.startswith("NEW") and n in bank.exemplars_]
+    blocks = [_standardised(bank, "color", bank.exemplars_[n]) for n in known]
+    bg = _standardised(bank, "color", raw)
+    o = gen.MIXTURE
+    space = gen.summary_space(bank, "color", bg, o.space)
+    r = gen.anchored_mixture(space, x, q, blocks, bg, free=o.free, shrink=o.shrink, restarts=o.restarts,
+                             fix_new=o.fix_new)
+    xs = torch.cat([x, *blocks, bg])
+    ys = torch.cat([q, torch.zeros(sum(len(b) for b in blocks), dtype=DT), r])
+    ws = torch.cat([torch.ones_like(q), *[torch.full((len(b),), ms.exclusivity / len(b), dtype=DT) for b in blocks],
+                    torch.full((len(bg),), gen.BACKGROUND_WEIGHT / len(bg), dtype=DT)])
+    pointed = sum(len(rec.target) for rec in state_of(model).lessons)
+    xx, yy, ss = class_balanced(xs, ys, ms.balance, positives=pointed, weights=ws)
+    want, _, _, _ = fit_empirical_bayes(xx, yy, ms.base_prior(model, "NEW0"), weights=ss)
+    assert torch.allclose(got.mean, want.mean, atol=1e-8)
+    gen.set_background(model, "color", None)
+    plain = ClassifierMStep(readings=False).refit(model, evidence=ev)["NEW0"]
+    assert not torch.allclose(plain.mean, got.mean, atol=1e-6)   # the background did enter

@@ -27,7 +27,6 @@ from __future__ import annotations
 import collections
 import sys
 import tempfile
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +42,8 @@ from fewshot_teaching import (  # noqa: E402
     extension,
     lesson_arguments,
     model_for,
+    toys_data,
+    validation_draw,
     with_background,
 )
 
@@ -63,16 +64,11 @@ def diagnose(args) -> None:
     import torch  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     torch.set_num_threads(1)
-    from gal_ppl.data.io import load_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.experiments.splits import INITIAL, paper_split  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.joint import scene_features  # noqa: PLC0415  torch/gal_ppl off the script's --help path
-    from gal_ppl.perception import featurize_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.serve import TeachingSession  # noqa: PLC0415  torch/gal_ppl off the script's --help path
-    from gal_ppl.synth.benchmark import ensure_benchmark  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
-    root = Path(args.out or Path(tempfile.gettempdir()) / "gal-fewshot-teaching")
-    data = featurize_dataset(load_dataset(ensure_benchmark(root / f"toys{args.scenes}", scenes=args.scenes,
-                                                           seed=0, progress=False)), progress=False)
+    root, data = toys_data(args)
     means = []
     cases = [(a, False) for a in args.attributes.split(",") if a] + [(a, True) for a in args.names.split(",") if a]
     for attr, as_name in cases:
@@ -86,10 +82,7 @@ def diagnose(args) -> None:
         fp_of: collections.Counter = collections.Counter()
         tops: collections.Counter = collections.Counter()
         for d in range(args.draws):
-            rng = np.random.default_rng([100 + d, zlib.crc32(attr.encode())])
-            lessons = [pool[i] for i in sorted(rng.choice(len(pool), size=n, replace=False))]
-            val = sorted([s for s in split.train_scenes if s not in lessons],
-                         key=lambda s: not extension(data.scene(s), attr))[:args.judge]
+            lessons, val = validation_draw(data, split, pool, attr, n, d, args.judge)
             model = with_background(model_for(root, data, 0, known), data, split, background_channels(args))
             session = TeachingSession(model, {s: data.scene(s) for s in lessons + val},
                                       Path(tempfile.mkdtemp()))

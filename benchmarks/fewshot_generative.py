@@ -37,8 +37,6 @@ from __future__ import annotations
 
 import collections
 import sys
-import tempfile
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +44,97 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import cli_parser  # noqa: E402
-from fewshot_teaching import COLOURS, eligible_scenes, extension, model_for  # noqa: E402
+from fewshot_teaching import (  # noqa: E402
+    COLOURS,
+    eligible_scenes,
+    extension,
+    model_for,
+    toys_data,
+    validation_draw,
+)
+
+
+def simulation_arguments(ap, draws):
+    """The options of the validation simulations (this script and ``fewshot_background.py``)."""
+    ap.add_argument("--scenes", type=int, default=142, help="toys scenes to render (the default benchmark's)")
+    ap.add_argument("--out", default=None, help="cache folder for data and models (shared by the few-shot benchmarks)")
+    ap.add_argument("--attributes", default=",".join(COLOURS))
+    ap.add_argument("--draws", type=int, default=draws)
+    ap.add_argument("--judge", type=int, default=25, help="validation scenes judged per draw")
+    ap.add_argument("--colour-lessons", type=int, default=3)
+    ap.add_argument("--shape-lessons", type=int, default=5)
+
+
+def feats(scene, ch):
+    """The raw ``ch`` features of a scene's objects, ``(n, D)`` float64."""
+    import torch  # noqa: PLC0415  torch off the --help path
+
+    return torch.tensor(np.stack([np.asarray(o.features[ch], dtype=np.float64) for o in scene.objects]))
+
+
+def colour_case(root, data, attr, args):
+    """What the validation simulations need for held-out ``attr``: the model bootstrapped
+    without it (``bank``), its split, channel, lesson pool and number of lessons, the bootstrap
+    scenes' objects (``bg``, standardised, unique rows) with their true kinds (``bg_kind``, for
+    diagnosis only), the known classifiers of the channel (``known``) and the standardised
+    exemplars of those that have them (``blocks``)."""
+    import torch  # noqa: PLC0415  torch off the --help path
+
+    from gal_ppl.experiments.splits import INITIAL, paper_split  # noqa: PLC0415  torch/gal_ppl off the --help path
+    from gal_ppl.learning.lesson_state import _standardised  # noqa: PLC0415  torch/gal_ppl off the --help path
+
+    known = tuple(k for k in INITIAL if k != attr)
+    split = paper_split(data, seed=0, initial=known)
+    bank = model_for(root, data, 0, known).bank
+    ch = data.attributes[attr]
+    init_scenes = sorted({e.scene for e in split.init})
+    rows = {}
+    for sid in init_scenes:
+        for o, r in zip(data.scene(sid).objects, _standardised(bank, ch, feats(data.scene(sid), ch))):
+            kinds = [a for a in data.attributes if data.attributes[a] == ch and o.has(a)]
+            rows[tuple(r.tolist())] = ",".join(kinds) or "-"
+    bg = torch.unique(torch.tensor(list(rows), dtype=torch.float64), dim=0)
+    kn = [c for c in bank.names if bank.channel_of[c] == ch]
+    return {"n": args.colour_lessons if attr in COLOURS else args.shape_lessons, "split": split, "bank": bank,
+            "ch": ch, "pool": eligible_scenes(data, split.train_scenes, attr, known), "bg": bg,
+            "bg_kind": [rows[tuple(r.tolist())] for r in bg], "known": kn,
+            "blocks": [_standardised(bank, ch, bank.exemplars_[c]) for c in kn if c in bank.exemplars_]}
+
+
+def lesson_xy(data, bank, ch, lessons, attr):
+    """The lessons' objects, standardised, and their hard labels (pointed at: 1)."""
+    import torch  # noqa: PLC0415  torch off the --help path
+
+    from gal_ppl.learning.lesson_state import _standardised  # noqa: PLC0415  torch/gal_ppl off the --help path
+
+    x = torch.cat([_standardised(bank, ch, feats(data.scene(s), ch)) for s in lessons])
+    y = torch.tensor([1.0 if o.has(attr) else 0.0 for s in lessons for o in data.scene(s).objects],
+                     dtype=torch.float64)
+    return x, y
+
+
+def judge(data, bank, ch, scenes, attr, predict, errors):
+    """Scenes of ``scenes`` whose selection ``predict(standardised features) -> bools`` is exactly
+    ``attr``'s objects; each wrong object counted in ``errors`` by its true kinds."""
+    from gal_ppl.learning.lesson_state import _standardised  # noqa: PLC0415  torch/gal_ppl off the --help path
+
+    right = 0
+    for sid in scenes:
+        sc = data.scene(sid)
+        yes = predict(_standardised(bank, ch, feats(sc, ch)))
+        mine = frozenset(o.id for o, ai in zip(sc.objects, yes) if bool(ai))
+        truth = extension(sc, attr)
+        right += mine == truth
+        for o in sc.objects:
+            if (o.id in mine) != (o.id in truth):
+                kinds = ",".join(a for a in data.attributes if data.attributes[a] == ch and o.has(a)) or "-"
+                errors[("FP " if o.id in mine else "FN ") + kinds] += 1
+    return right
+
+
+def linear(theta):
+    """``predict`` of :func:`judge` for a linear classifier ``θ = (w, b)``."""
+    return lambda xv: xv @ theta[:-1] + theta[-1] > 0
 
 
 def mixture(gen, args, space, x, y, blocks, bg):
@@ -83,87 +171,49 @@ def main(args) -> None:
     import torch  # noqa: PLC0415  torch off the --help path
 
     torch.set_num_threads(1)
-    from gal_ppl.data.io import load_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
-    from gal_ppl.experiments.splits import INITIAL, paper_split  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.learning import fewshot  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.learning import generative as gen  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.learning.laplace import DT, channel_prior, class_balanced, fit_empirical_bayes  # noqa: PLC0415  torch/gal_ppl off the script's --help path
-    from gal_ppl.learning.lesson_state import _standardised  # noqa: PLC0415  torch/gal_ppl off the script's --help path
-    from gal_ppl.perception import featurize_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
-    from gal_ppl.synth.benchmark import ensure_benchmark  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
-    root = Path(args.out or Path(tempfile.gettempdir()) / "gal-fewshot-teaching")
-    data = featurize_dataset(load_dataset(ensure_benchmark(root / f"toys{args.scenes}", scenes=args.scenes,
-                                                           seed=0, progress=False)), progress=False)
-
-    def feats(scene, ch):
-        return torch.tensor(np.stack([np.asarray(o.features[ch], dtype=np.float64) for o in scene.objects]))
-
+    root, data = toys_data(args)
     variants = [v for v in args.variants.split(",") if v]
     if args.balance is not None:
         fewshot.POSITIVE_BALANCE = args.balance
     means: dict[str, list[float]] = collections.defaultdict(list)
     for attr in [a for a in args.attributes.split(",") if a]:
-        n = args.colour_lessons if attr in COLOURS else args.shape_lessons
-        known = tuple(k for k in INITIAL if k != attr)
-        split = paper_split(data, seed=0, initial=known)
-        bank = model_for(root, data, 0, known).bank
-        ch = data.attributes[attr]
-        pool = eligible_scenes(data, split.train_scenes, attr, known)
-        init_scenes = sorted({e.scene for e in split.init})
-        bg = torch.unique(torch.cat([_standardised(bank, ch, feats(data.scene(s), ch)) for s in init_scenes]), dim=0)
-        kinds_of = {tuple(r.tolist()): ",".join(a for a in data.attributes if data.attributes[a] == ch and o.has(a))
-                    or "-" for s in init_scenes for o, r in zip(data.scene(s).objects,
-                                                                 _standardised(bank, ch, feats(data.scene(s), ch)))}
-        bg_kind = [kinds_of[tuple(r.tolist())] for r in bg]
-        kn = [c for c in bank.names if bank.channel_of[c] == ch and c in bank.exemplars_]
-        blocks = [_standardised(bank, ch, bank.exemplars_[c]) for c in kn]
+        c = colour_case(root, data, attr, args)
+        bank, ch, bg, blocks = c["bank"], c["ch"], c["bg"], c["blocks"]
         space = gen.summary_space(bank, ch, bg, args.space, args.pca)
         prior = channel_prior(bank, ch)
         for var in variants:
             right = total = 0
             errors: collections.Counter = collections.Counter()
             for d in range(args.draws):
-                rng = np.random.default_rng([100 + d, zlib.crc32(attr.encode())])
-                lessons = [pool[i] for i in sorted(rng.choice(len(pool), size=n, replace=False))]
-                val = sorted([s for s in split.train_scenes if s not in lessons],
-                             key=lambda s: not extension(data.scene(s), attr))[:args.judge]
-                x = torch.cat([_standardised(bank, ch, feats(data.scene(s), ch)) for s in lessons])
-                y = torch.tensor([1.0 if o.has(attr) else 0.0 for s in lessons for o in data.scene(s).objects],
-                                 dtype=DT)
+                lessons, val = validation_draw(data, c["split"], c["pool"], attr, c["n"], d, args.judge)
+                x, y = lesson_xy(data, bank, ch, lessons, attr)
                 tight = gen.TightClass.fit(space, x, y, blocks, shrink=args.shrink, quantile=args.quantile)
+                if var == "mixq":   # the mixture's labels of the background alone, against the truth
+                    r = mixture(gen, args, space, x, y, blocks, bg)
+                    right += int(((r > 0.5) != torch.tensor([attr in k.split(",") for k in c["bg_kind"]])).sum())
+                    total += 1
+                    continue
+                if var == "gauss":
+                    right += judge(data, bank, ch, val, attr, tight.inside, errors)
+                    total += len(val)
+                    continue
                 xs, ys = [x, *blocks], [y, torch.zeros(sum(len(b) for b in blocks), dtype=DT)]
                 ws = [torch.ones_like(y), *[torch.full((len(b),), fewshot.EXCLUSIVITY / len(b), dtype=DT)
                                             for b in blocks]]
-                if var == "mixq":   # the mixture's labels of the background alone, against the truth
-                    r = mixture(gen, args, space, x, y, blocks, bg)
-                    right += int(((r > 0.5) != torch.tensor([attr in k.split(",") for k in bg_kind])).sum())
-                    total += 1
-                    continue
-                rows = background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, attr, d)
+                rows = background_rows(gen, args, var, space, tight, x, y, blocks, bg, c["bg_kind"], attr, d)
                 if rows is not None:
                     xs.append(bg)
                     ys.append(rows[0])
                     ws.append(rows[1])
-                if var != "gauss":
-                    xx, yy, ss = class_balanced(torch.cat(xs), torch.cat(ys), fewshot.POSITIVE_BALANCE,
-                                                positives=float(y.sum()), weights=torch.cat(ws))
-                    post, _, _, _ = fit_empirical_bayes(xx, yy, prior, weights=ss)
-                for sid in val:
-                    sc = data.scene(sid)
-                    xv = _standardised(bank, ch, feats(sc, ch))
-                    if var == "gauss":
-                        yes = tight.inside(xv)
-                    else:
-                        yes = torch.cat([xv, torch.ones(len(xv), 1, dtype=DT)], 1) @ post.mean > 0
-                    mine = frozenset(o.id for o, ai in zip(sc.objects, yes) if bool(ai))
-                    truth = extension(sc, attr)
-                    right += mine == truth
-                    total += 1
-                    for o in sc.objects:
-                        if (o.id in mine) != (o.id in truth):
-                            kinds = ",".join(a for a in data.attributes if data.attributes[a] == ch and o.has(a)) or "-"
-                            errors[("FP " if o.id in mine else "FN ") + kinds] += 1
+                xx, yy, ss = class_balanced(torch.cat(xs), torch.cat(ys), fewshot.POSITIVE_BALANCE,
+                                            positives=float(y.sum()), weights=torch.cat(ws))
+                post, _, _, _ = fit_empirical_bayes(xx, yy, prior, weights=ss)
+                right += judge(data, bank, ch, val, attr, linear(post.mean), errors)
+                total += len(val)
             means[var].append(100.0 * right / total if var != "mixq" else right / total)
             if var == "mixq":
                 print(f"{attr:>8} {var:>6}: {right / total:5.1f} background objects mislabelled a draw", flush=True)
@@ -177,13 +227,7 @@ def main(args) -> None:
 
 if __name__ == "__main__":
     ap = cli_parser(__doc__)
-    ap.add_argument("--scenes", type=int, default=142, help="toys scenes to render (the default benchmark's)")
-    ap.add_argument("--out", default=None, help="cache folder for data and models (shared by the few-shot benchmarks)")
-    ap.add_argument("--attributes", default=",".join(COLOURS))
-    ap.add_argument("--draws", type=int, default=6)
-    ap.add_argument("--judge", type=int, default=25, help="validation scenes judged per draw")
-    ap.add_argument("--colour-lessons", type=int, default=3)
-    ap.add_argument("--shape-lessons", type=int, default=5)
+    simulation_arguments(ap, draws=6)
     ap.add_argument("--variants", default="refit,gauss,far")
     ap.add_argument("--space", choices=("lab", "hue", "abhue", "pca", "full"), default="lab")
     ap.add_argument("--pca", type=int, default=8, help="principal components of --space pca")

@@ -154,6 +154,29 @@ def model_for(root, data, split_seed, known):
     return JointModel.load(folder)
 
 
+def validation_draw(data, split, pool, attribute, n_lessons, draw, judge):
+    """The validation split's draw ``draw`` (seed ``100 + draw``): ``n_lessons`` lesson scenes
+    of ``pool`` and the ``judge`` training scenes that are not lessons, those with the attribute
+    first."""
+    rng = np.random.default_rng([100 + draw, zlib.crc32(attribute.encode())])
+    lessons = [pool[i] for i in sorted(rng.choice(len(pool), size=n_lessons, replace=False))]
+    val = sorted([s for s in split.train_scenes if s not in lessons],
+                 key=lambda s: not extension(data.scene(s), attribute))[:judge]
+    return lessons, val
+
+
+def toys_data(args):
+    """``(cache folder, featurised toys data set)`` of ``args.out`` and ``args.scenes``."""
+    from gal_ppl.data.io import load_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.perception import featurize_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.synth.benchmark import ensure_benchmark  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+
+    root = Path(args.out or Path(tempfile.gettempdir()) / "gal-fewshot-teaching")
+    root.mkdir(parents=True, exist_ok=True)
+    data_dir = ensure_benchmark(root / f"toys{args.scenes}", scenes=args.scenes, seed=0, progress=False)
+    return root, featurize_dataset(load_dataset(data_dir), progress=False)
+
+
 def with_background(model, data, split, channels):
     """Give ``model`` the objects of its own bootstrap scenes (``split.init``'s, unique feature
     rows) as the unlabelled background of a new classifier's refit on each of ``channels``

@@ -143,8 +143,8 @@ def test_a_background_enters_a_new_classifiers_refit_as_its_mixture_labels(toys,
     bg = _standardised(bank, "color", raw)
     o = gen.MIXTURE
     space = gen.summary_space(bank, "color", bg, o.space)
-    r = gen.anchored_mixture(space, x, q, blocks, bg, free=o.free, shrink=o.shrink, restarts=o.restarts,
-                             fix_new=o.fix_new)
+    r = gen.anchored_mixture(space, x, (q > 0.5).double(), blocks, bg, free=o.free, shrink=o.shrink,
+                             restarts=o.restarts, fix_new=o.fix_new)
     xs = torch.cat([x, *blocks, bg])
     ys = torch.cat([q, torch.zeros(sum(len(b) for b in blocks), dtype=DT), r])
     ws = torch.cat([torch.ones_like(q), *[torch.full((len(b),), ms.exclusivity / len(b), dtype=DT) for b in blocks],

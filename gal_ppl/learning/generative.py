@@ -149,15 +149,21 @@ class TightClass:
         return (d2 >= self.threshold).to(DT)
 
 
+#: EM steps each start of :func:`anchored_mixture` gets before the likeliest goes on
+SCREEN = 8
+
+
 def anchored_mixture(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Tensor], background: Any,
                      free: int = 3, shrink: float = 0.1, iters: int = 30, fix_new: bool = False,
-                     restarts: int = 1, seed: int = 0) -> torch.Tensor:
+                     restarts: int = 1, seed: int = 0, tol: float = 1e-7) -> torch.Tensor:
     """``P(new word | object)`` for each ``background`` object under a Gaussian mixture with
     one shared covariance (the known kinds' within-class ``Σ_w``, fixed): one component per known
     classifier (its exemplars' mean, fixed), one for the new word (started at the lessons'
     positives, which stay in it) and ``free`` components for kinds the model has no word for
     (started at the background objects farthest from every other component, then fitted by EM
-    with the mixing weights). The lessons' negatives (``y`` near 0) are in the data too, with no
+    with the mixing weights, ``iters`` EM steps at most, until no mixing weight moves by ``tol``;
+    of ``restarts`` starts, k-means++ ones after the first, seeded by ``seed``, the likeliest
+    after ``SCREEN`` steps goes on). The lessons' negatives (``y`` near 0) are in the data too, with no
     share of the new word's component. Returns the new component's responsibilities."""
     z_bg = space(background)
     z = space(x)
@@ -165,46 +171,61 @@ def anchored_mixture(space: SummarySpace, x: Any, y: Any, classes: Sequence[torc
     blocks = [space(b) for b in classes if len(b) >= 2]
     if not blocks or float(y.sum()) <= 0 or free < 0:
         raise GalError("anchored_mixture needs known classes with two exemplars, a positive and free >= 0")
-    k = z.shape[1]
     _, cov = _pooled(blocks, shrink)
     chol = torch.linalg.cholesky(cov)
-    fixed = torch.stack([b.mean(0) for b in blocks])
+
+    def white(a):   # coordinates in which Σ_w is the identity: d² is a squared distance
+        return torch.linalg.solve_triangular(chol, a.T, upper=False).T
+
+    z_bg, z = white(z_bg), white(z)
+    fixed = white(torch.stack([b.mean(0) for b in blocks]))
     new_mean = (y[:, None] * z).sum(0) / float(y.sum())
 
     def d2(pts, means):
-        r = torch.linalg.solve_triangular(chol, (pts[:, None, :] - means[None]).reshape(-1, k).T, upper=False)
-        return (r ** 2).sum(0).reshape(len(pts), len(means))
+        return ((pts * pts).sum(1, keepdim=True) - 2 * pts @ means.T + (means * means).sum(1)).clamp_min(0)
 
     pts = torch.cat([z_bg, z])
     n_bg = len(z_bg)
     mask = torch.ones(len(pts), 1 + free + len(fixed), dtype=DT)
     mask[n_bg:, 0] = y           # a lesson positive is the word's; a negative is not
     mask[n_bg:, 1:] = (1 - y)[:, None]
-    best = None
-    for restart in range(max(1, restarts)):
-        g = torch.Generator().manual_seed(seed + restart)
-        means = [new_mean]
-        for _ in range(free):   # k-means++ starts (farthest-point for restart 0) for the kinds nobody named
-            far = d2(z_bg, torch.cat([torch.stack(means), fixed])).min(1).values
-            j = int(far.argmax()) if restart == 0 else int(torch.multinomial(far / far.sum(), 1, generator=g))
-            means.append(z_bg[j])
-        pi = torch.full((mask.shape[1],), 1.0 / mask.shape[1], dtype=DT)
-        for _ in range(iters):
-            m = torch.cat([torch.stack(means), fixed])
-            logit = -0.5 * d2(pts, m) + pi.log()
+    def em(means, pi, steps):
+        """``steps`` EM steps (fewer once no mixing weight moves by ``tol``): the means, the
+        mixing weights, the responsibilities and the log-likelihood."""
+        for _ in range(steps):
+            logit = -0.5 * d2(pts, torch.cat([means, fixed])) + pi.log()
             r = torch.softmax(logit, 1) * mask
             r = r / r.sum(1, keepdim=True).clamp_min(1e-300)
             nk = r.sum(0)
-            pi = (nk / nk.sum()).clamp_min(1e-6)
-            means = [(r[:, j:j + 1] * pts).sum(0) / nk[j].clamp_min(1e-12) if float(nk[j]) > 1e-9 else means[j]
-                     for j in range(1 + free)]
+            pi_old, pi = pi, (nk / nk.sum()).clamp_min(1e-6)
+            upd = (r[:, :1 + free].T @ pts) / nk[:1 + free, None].clamp_min(1e-12)
+            means = torch.where(nk[:1 + free, None] > 1e-9, upd, means)   # an emptied component stays put
             if fix_new:
                 means[0] = new_mean
+            if float((pi - pi_old).abs().max()) < tol:
+                break
+        logit = -0.5 * d2(pts, torch.cat([means, fixed])) + pi.log()
+        r = torch.softmax(logit, 1) * mask
         ll = float(torch.logsumexp(logit + mask.clamp_min(1e-300).log(), 1).sum())
-        if best is None or ll > best[0]:
-            best = (ll, r)
+        return means, pi, r / r.sum(1, keepdim=True).clamp_min(1e-300), ll
+
+    best = None
+    screen = iters if restarts <= 1 else min(iters, SCREEN)
+    for restart in range(max(1, restarts)):
+        g = torch.Generator().manual_seed(seed + restart)
+        starts = [new_mean]
+        for _ in range(free):   # k-means++ starts (farthest-point for restart 0) for the kinds nobody named
+            far = d2(z_bg, torch.cat([torch.stack(starts), fixed])).min(1).values
+            j = int(far.argmax()) if restart == 0 else int(torch.multinomial(far / far.sum(), 1, generator=g))
+            starts.append(z_bg[j])
+        pi0 = torch.full((mask.shape[1],), 1.0 / mask.shape[1], dtype=DT)
+        got = em(torch.stack(starts), pi0, screen)
+        if best is None or got[3] > best[3]:
+            best = got
     assert best is not None   # restarts >= 1
-    r = best[1]
+    if screen < iters:        # the likeliest start after the screening steps goes on to ``iters``
+        best = em(best[0], best[1], iters - screen)
+    r = best[2]
     return r[:n_bg, 0]
 
 
@@ -247,17 +268,27 @@ def background_evidence(model: Any, channel: str, x: torch.Tensor, y: torch.Tens
                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
     """The background of ``channel`` (:func:`set_background`) as soft-labelled data for a new
     classifier whose lessons are ``x`` (standardised) with soft labels ``y``: each object's
-    label its :func:`anchored_mixture` responsibility of the new word, its weight ``weight / n``
-    (default ``BACKGROUND_WEIGHT``). ``None`` without a background, positives or known classes."""
+    label its :func:`anchored_mixture` responsibility of the new word given the lessons' hard
+    labels (``y > 0.5``; the last few fits are kept), its weight ``weight / n`` (default
+    ``BACKGROUND_WEIGHT``). ``None`` without a background, positives or known classes."""
     from gal_ppl.learning.lesson_state import _standardised  # noqa: PLC0415  a sibling, kept off import
 
     raw = model.__dict__.get("_fewshot_background", {}).get(channel)
-    if raw is None or float(torch.as_tensor(y).sum()) <= 0 or not [b for b in classes if len(b) >= 2]:
+    hard = (torch.as_tensor(y, dtype=DT).reshape(-1) > 0.5).to(DT)
+    if raw is None or float(hard.sum()) <= 0 or not [b for b in classes if len(b) >= 2]:
         return None
     bg = _standardised(model.bank, channel, raw)
-    o = MIXTURE
-    space = summary_space(model.bank, channel, bg, o.space)
-    r = anchored_mixture(space, x, y, classes, bg, free=o.free, shrink=o.shrink, restarts=o.restarts,
-                         fix_new=o.fix_new)
+    # the mixture sees the lessons' hard labels, so it is a function of the kept lessons alone:
+    # a lesson's refit rounds (and its looks) share one fit
+    key = (channel, len(bg), x.detach().to(DT).numpy().tobytes(), hard.numpy().tobytes(),
+           tuple(float(b.sum()) for b in classes))
+    cache = model.__dict__.setdefault("_fewshot_background_fits", {})
+    if key not in cache:
+        o = MIXTURE
+        space = summary_space(model.bank, channel, bg, o.space)
+        cache[key] = anchored_mixture(space, x, hard, classes, bg, free=o.free, shrink=o.shrink,
+                                      restarts=o.restarts, fix_new=o.fix_new)
+        while len(cache) > 8:
+            cache.pop(next(iter(cache)))
     w = BACKGROUND_WEIGHT if weight is None else float(weight)
-    return bg, r.clamp(0, 1), torch.full((len(bg),), w / len(bg), dtype=DT)
+    return bg, cache[key].clamp(0, 1), torch.full((len(bg),), w / len(bg), dtype=DT)

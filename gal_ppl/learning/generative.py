@@ -3,21 +3,25 @@
 Xu & Tenenbaum (2007) get a word from a few positive examples because the hypothesis that
 fits them *tightly* is likelier by the size principle. For a new classifier of the bank the
 hypotheses are regions of feature space, and the tight one is a Gaussian around the word's
-positives with the spread that the kinds the model already knows have among themselves:
+positives with the spread that the kinds the model already knows have among themselves
+(:class:`TightClass`)::
 
-    z = (x̃ − c) B                         (a summary space: a linear map of the standardised features)
-    Σ_w = pooled within-class covariance of the known classifiers' exemplars in z, plus
-          ``shrink`` times its mean variance on the diagonal
-    μ₊ = the positives' mean (soft labels as weights),   Σ₊ = (1 + 1/n₊) Σ_w
+    z = (x̃ − c) B          a summary space: a linear map of the standardised features
+    Σ_w                    the known classifiers' exemplars' pooled within-class covariance
+                           in z, plus ``shrink`` times its mean variance on the diagonal
+    μ₊, Σ₊ = (1 + 1/n₊) Σ_w    the positives' mean (soft labels as weights) and spread
     d²(x) = (z − μ₊)ᵀ Σ₊⁻¹ (z − μ₊)
 
 and an object is inside the new word's extension when ``d² < τ``, ``τ`` the ``quantile`` of the
 known exemplars' own ``d²`` to their class means (each known kind is as tight as the new one is
-taken to be). The bank holds linear classifiers, so the region is not itself installed: the
-objects of the model's own bootstrap scenes outside it enter the discriminative refit as
-negatives (:class:`~gal_ppl.learning.fewshot.ClassifierMStep`, ``background``), which draws the
-linear boundary between the positives and an unknown neighbour kind that the lessons never
-showed as a negative.
+taken to be). On the toys colours that region alone is too broad or too narrow in every summary
+tried (docs/experiments.md), and the bank holds linear classifiers anyway. What the refit uses
+(:class:`~gal_ppl.learning.fewshot.ClassifierMStep`, when a background is given by
+:func:`set_background`) is :func:`anchored_mixture`: objects the model has seen, unlabelled
+for the new word, in a mixture with one covariance ``Σ_w``, components fixed at the known
+kinds' and the word's means and free ones for kinds nobody named; each object's responsibility
+of the word's component is its soft label in the refit (:func:`background_evidence`), so an
+object nearer an unnamed neighbour kind than the word is a negative the lessons never showed.
 """
 
 from __future__ import annotations

@@ -34,6 +34,7 @@ import multiprocessing as mp
 import os
 import queue as queue_mod
 import shutil
+import sys
 import tarfile
 import tempfile
 import time
@@ -128,12 +129,27 @@ class LocalExecutor(Executor):
         self._pool: Any = None
         self._queue: Any = None
 
-    def start(self, warm: Sequence[tuple[str, str]] = ()) -> LocalExecutor:
+    def start(self, warm: Sequence[tuple[str, str]] = (), *, inherit: dict | None = None) -> LocalExecutor:
         """Start the pool of ``jobs`` workers now (a no-op with one job or a pool running),
         each reading the data sets ``warm`` (``(path, extractor)`` pairs, featurised and cached
-        already) as it starts."""
+        already) as it starts.
+
+        ``inherit`` (``{(path, extractor): dataset}``, the data sets this process holds): on
+        Linux the workers are then *forked* from this process instead of spawned, so they start
+        with its imported modules (torch's lazily imported parts included) and these data sets
+        in memory, and import and read nothing. Call it only from a process that runs no other
+        thread and holds no Pyro or torch state a task could read (``gal experiment paper``
+        does, right after its supervised start: every task seeds what it uses and loads its
+        model from its folder). Elsewhere the workers are spawned and read ``warm`` as without
+        it. Forked workers are this process's children, as spawned ones are, so their CPU time
+        still counts in its ``RUSAGE_CHILDREN``."""
         if self.jobs > 1 and self._pool is None:
-            ctx = mp.get_context("spawn")
+            fork = inherit is not None and sys.platform.startswith("linux")
+            ctx = mp.get_context("fork" if fork else "spawn")
+            if fork:
+                assert inherit is not None
+                T._DATA.update({(str(p), e): ds for (p, e), ds in inherit.items()})
+                warm = list(inherit)
             self._queue = ctx.Queue()
             self._pool = ctx.Pool(processes=self.jobs, initializer=T.init_worker,
                                   initargs=(self._queue, [(str(p), e) for p, e in warm]))

@@ -261,13 +261,20 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
                                               out / "figure5.png")
 
     data = {(cfg.data, cfg.extractor): ds}   # shipped once per worker where that means anything
-    # our own local pool starts now and stays for both stages: its workers import the library
-    # and read the cached features while the supervised start (one task) runs in this process
+    # the local pool (the caller's too: gal experiment's; it ends it) stays for both stages.
+    # With one supervised start, that runs in this process first and the workers are forked
+    # after it (on Linux): they start with this process's imports (torch's optimiser machinery,
+    # which the supervised fit imports, included) and the featurised data set, and import and
+    # read nothing. With several, the pool starts now for them (spawned: its workers import
+    # the library and read the cached features meanwhile).
     ex = executor or LocalExecutor(jobs)
-    if isinstance(ex, LocalExecutor):
-        ex.start(warm=list(data))   # the caller's pool too (gal experiment's); it ends it
+    local = isinstance(ex, LocalExecutor)
+    if local and len(stage1) > 1:
+        ex.start(warm=list(data))
     try:
         res1 = execute(stage1, progress=progress, desc="supervised starts", on_done=mark, executor=ex, data=data)
+        if local:
+            ex.start(warm=list(data), inherit=data)   # before the drawing thread starts
         drawing.submit(figures.load_matplotlib)
         res2 = execute(stage2, progress=progress, desc="training runs", on_done=mark, executor=ex, data=data)
     finally:

@@ -105,9 +105,10 @@ def _predict_from_rows(strategy, problem: GroundingProblem, rows, max_nodes: int
     else:
         np.add.at(per_form, fm, wq)
         prior = np.bincount(fm, weights=w, minlength=n) if len(fm) else np.zeros(n)
-    starts = [row > 0.5 * p for row, p in zip(per_form, prior, strict=True) if p > 0]   # each parse's likely set
-    starts.append(np.zeros(m, dtype=bool))
-    starts += [marginals >= t for t in sorted(set(marginals.tolist()))]
+    # the starting sets, one row each: each parse's likely set, the empty set, and the sets
+    # {o : P(o ∈ G) ≥ t} for every distinct marginal t (the comparisons of one row at a time)
+    starts = np.concatenate([per_form[prior > 0] > 0.5 * prior[prior > 0][:, None], np.zeros((1, m), dtype=bool),
+                             marginals[None, :] >= np.unique(marginals)[:, None]])
     best, best_score, scored, complete = _branch_and_bound(lw, li, lo, marginals, starts, max_nodes)
     best_mask = torch.from_numpy(best)
     marg = torch.from_numpy(marginals).to(dtype)
@@ -192,10 +193,11 @@ def _branch_and_bound(lw: np.ndarray, log_in: np.ndarray, log_out: np.ndarray, m
     best_each = np.maximum(li, lo)
     suffix = np.zeros((r, m + 1))
     suffix[:, :m] = np.cumsum(best_each[:, ::-1], axis=1)[:, ::-1]
+    suffix_at = np.ascontiguousarray(suffix.T)      # (M + 1, R): row k is suffix[:, k], the same values
 
     best_score, best_sel = -math.inf, None
     if len(start):
-        cands = np.stack(start)
+        cands = start if isinstance(start, np.ndarray) else np.stack(start)
         scores = _start_scores(lw, log_in, log_out, cands)
         j = int(scores.argmax())
         if float(scores[j]) > best_score:
@@ -213,17 +215,22 @@ def _branch_and_bound(lw: np.ndarray, log_in: np.ndarray, log_out: np.ndarray, m
             if sc > best_score:
                 best_score, best_sel = sc, np.array(chosen, dtype=bool)
             continue
-        kids = []
         ps = partial + both[k]                       # (2, R): o_k in, o_k out
-        bounds = _row_lse(ps + suffix[:, k + 1])
-        for j, val in ((0, True), (1, False)):
-            bound = float(bounds[j])
-            nodes += 1
-            if bound > best_score:
-                kids.append((bound, val, ps[j]))
-        kids.sort(key=lambda t: t[0])
-        for bound, val, p in kids:
-            stack.append((k + 1, p, chosen + [val], bound))
+        b_in, b_out = _row_lse(ps + suffix_at[k + 1]).tolist()
+        nodes += 2
+        # the children that can still win, the worse pushed first (on equal bounds, "in" first)
+        if b_in > best_score:
+            if b_out > best_score:
+                if b_out < b_in:
+                    stack.append((k + 1, ps[1], chosen + [False], b_out))
+                    stack.append((k + 1, ps[0], chosen + [True], b_in))
+                else:
+                    stack.append((k + 1, ps[0], chosen + [True], b_in))
+                    stack.append((k + 1, ps[1], chosen + [False], b_out))
+            else:
+                stack.append((k + 1, ps[0], chosen + [True], b_in))
+        elif b_out > best_score:
+            stack.append((k + 1, ps[1], chosen + [False], b_out))
         if max_nodes is not None and nodes > max_nodes:
             complete = False
             break

@@ -102,22 +102,28 @@ class _Layout:
             self.inverse = torch.tensor(inverse)
 
 
+def _bank_forward(layout: _Layout, xs: list[torch.Tensor], params) -> torch.Tensor:
+    """The values of :class:`_BankLogits` (its forward; without a graph under ``no_grad``)."""
+    blocks, i = [], 0
+    for (_, group, _, _), x in zip(layout.groups, xs):
+        k = 2 * len(group)
+        w = torch.cat(params[i:i + k:2]).view(len(group), -1)   # (K_ch, D): torch.stack's values, fewer ops
+        b = torch.stack(params[i + 1:i + k:2])                   # (K_ch,)
+        blocks.append(x @ w.T + b)
+        i += k
+    out = blocks[0] if len(blocks) == 1 else torch.cat(blocks, dim=1)
+    if layout.inverse is not None:
+        out = out[:, layout.inverse]
+    return out
+
+
 class _BankLogits(torch.autograd.Function):
     """``x_ch @ W_ch.T + b_ch`` per channel group of a :class:`_Layout`, columns in names order,
     as one autograd node over the classifiers' own (weight, bias) leaves."""
 
     @staticmethod
     def forward(ctx, layout: _Layout, xs: list[torch.Tensor], *params: torch.Tensor) -> torch.Tensor:
-        blocks, i = [], 0
-        for (_, group, _, _), x in zip(layout.groups, xs):
-            k = 2 * len(group)
-            w = torch.cat(params[i:i + k:2]).view(len(group), -1)   # (K_ch, D): torch.stack's values, fewer ops
-            b = torch.stack(params[i + 1:i + k:2])                   # (K_ch,)
-            blocks.append(x @ w.T + b)
-            i += k
-        out = blocks[0] if len(blocks) == 1 else torch.cat(blocks, dim=1)
-        if layout.inverse is not None:
-            out = out[:, layout.inverse]
+        out = _bank_forward(layout, xs, params)
         ctx.layout, ctx.xs = layout, xs
         return out
 
@@ -292,6 +298,8 @@ class ClassifierBank(Estimator):
             xs.append(x)
             for n in group:
                 params += (self.weight_[n], self.bias_[n])
+        if not torch.is_grad_enabled():   # evaluation: the same values, no autograd node
+            return _bank_forward(layout, xs, params)
         return _BankLogits.apply(layout, xs, *params)
 
     def probs(self, features: Mapping[str, Any], names: Sequence[str]) -> torch.Tensor:

@@ -65,6 +65,33 @@ def test_a_started_pool_serves_every_map_with_the_warm_data_read(tiny):
         assert ex.map(_worker_view, tasks[:1], progress=False)[0][0] == os.getpid()
 
 
+def _worker_data(task):
+    """In a worker: its pid and what it holds under the task's data key."""
+    import os
+
+    from gal_ppl.experiments import tasks as T
+
+    return os.getpid(), T._DATA.get(tuple(task["key"]))
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="forked workers on Linux only")
+def test_a_pool_started_with_inherit_forks_and_reads_nothing(tmp_path):
+    """``start(inherit=...)`` forks the workers: they hold this process's data sets without
+    reading them (the path does not exist: a spawned worker would fail to read it)."""
+    from gal_ppl.experiments import tasks as T
+    from gal_ppl.experiments.executors import LocalExecutor
+
+    key = (str(tmp_path / "no-such-data"), "fast")
+    held = {"a data set": [1, 2, 3]}
+    try:
+        with LocalExecutor(2) as ex:
+            ex.start(inherit={key: held})
+            out = ex.map(_worker_data, [{"name": f"t{i}", "key": list(key)} for i in range(4)], progress=False)
+        assert all(pid != os.getpid() and got == held for pid, got in out)
+    finally:
+        T._DATA.pop(key, None)
+
+
 def test_a_tasks_error_reaches_the_caller_after_the_tasks_before_it():
     from gal_ppl.experiments.executors import LocalExecutor
 

@@ -118,6 +118,19 @@ def test_workers_give_the_same_numbers_as_one_process(tiny, tmp_path):
     assert seq["init-main"]["eval"] == seq["init-copy"]["eval"]
 
 
+def test_the_protocol_with_forked_workers_gives_the_numbers_of_one_process(tiny, tmp_path):
+    """``run_paper`` with two jobs forks its workers after the supervised start (Linux): every
+    run's scores, learning curve, Figure 5 table and the vision-only baseline are those of
+    the same protocol run in one process."""
+    from gal_ppl.experiments.paper import PaperConfig, run_paper
+
+    cfg = PaperConfig(data=str(tiny), runs=2, passes=2, parts=["figure4"])
+    one = run_paper(cfg, tmp_path / "one", jobs=1, progress=False)
+    two = run_paper(cfg, tmp_path / "two", jobs=2, progress=False)
+    for key in ("figure4", "learning_curve", "vision_only", "figure5", "rows"):
+        assert one[key] == two[key], key
+
+
 def test_a_training_task_scores_its_final_model_once_as_its_last_curve_point(tiny, tmp_path):
     """Over several passes, the final test scores are the last pass's curve point (the model
     after the last pass), which is what a fresh evaluation of the saved model gives, and not

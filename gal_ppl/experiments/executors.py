@@ -9,9 +9,10 @@ per-task result files there, so an interruption loses only the tasks in flight):
     with get_executor("ray", address="auto") as ex:         # or "local", jobs=4
         results = ex.map(run_task, tasks, data={(path, "fast"): featurised})
 
-* :class:`LocalExecutor`: today's pool of ``jobs`` worker processes ("spawn", one torch thread
-  each) on this machine, or this process when ``jobs == 1``. Workers read featurised data sets
-  from the featurisation cache in the data set's folder (a shared path), once per worker.
+* :class:`LocalExecutor`: a pool of ``jobs`` worker processes (spawned, or forked from a
+  process that holds the featurised data sets: ``start(inherit=...)``; one torch thread each)
+  on this machine, or this process when ``jobs == 1``. Spawned workers read featurised data
+  sets from the featurisation cache in the data set's folder (a shared path), once per worker.
 * :class:`RayExecutor`: Ray tasks (one CPU each) on the cluster at ``address`` (``"auto"``, a
   ``ray://host:10001`` client address), or on a local Ray started for the run with ``jobs``
   CPUs and no dashboard. Featurised data sets go into Ray's object store once
@@ -110,7 +111,8 @@ class Executor:
 
 
 class LocalExecutor(Executor):
-    """``jobs`` spawned worker processes on this machine (in-process for ``jobs == 1``).
+    """``jobs`` worker processes on this machine (in-process for ``jobs == 1``), spawned unless
+    :meth:`start` is given ``inherit``.
 
     By default each :meth:`map` starts its own pool and ends it. :meth:`start` starts one pool
     now that every later :meth:`map` uses, until :meth:`close` (or the ``with`` block) ends it:

@@ -20,13 +20,15 @@ Protocol, on one data split (:func:`~gal_ppl.experiments.splits.paper_split` wit
 
 Work is a list of tasks (:mod:`~gal_ppl.experiments.tasks`) in two stages (the supervised
 starts, then training and the baseline), run on an executor
-(:mod:`~gal_ppl.experiments.executors`): by default ``jobs`` worker processes ("spawn"
-context, one torch thread each) or this process when ``jobs == 1``; or Ray tasks on a cluster.
+(:mod:`~gal_ppl.experiments.executors`): by default ``jobs`` worker processes (one torch
+thread each) or this process when ``jobs == 1``; or Ray tasks on a cluster.
 Results are assembled by task name, so they depend neither on ``jobs`` nor on the executor.
 The dataset is featurised here first (local workers read the cache; Ray workers get it from
-the object store). The default local pool starts right after that and serves both stages: its
-workers import the library and read the cached features while a stage of one task (Figure 4's
-supervised start) runs in this process; a drawing thread imports matplotlib while the runs
+the object store). With one supervised start (Figure 4's), it runs in this process first and
+the default local pool is then forked from it on Linux (its workers start with the imported library and the
+featurised data set, and import and read nothing; elsewhere, and with several supervised
+starts, the pool is spawned before them and its workers import and read the cache meanwhile);
+the pool serves both stages. A drawing thread imports matplotlib while the runs
 train and draws Figure 5 (run 0's lexeme weights) as soon as run 0 is in, so that less waits at
 either end of the run (the results are the same; the main thread draws the rest after it).
 """

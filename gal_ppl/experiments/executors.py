@@ -9,9 +9,10 @@ per-task result files there, so an interruption loses only the tasks in flight):
     with get_executor("ray", address="auto") as ex:         # or "local", jobs=4
         results = ex.map(run_task, tasks, data={(path, "fast"): featurised})
 
-* :class:`LocalExecutor`: today's pool of ``jobs`` worker processes ("spawn", one torch thread
-  each) on this machine, or this process when ``jobs == 1``. Workers read featurised data sets
-  from the featurisation cache in the data set's folder (a shared path), once per worker.
+* :class:`LocalExecutor`: a pool of ``jobs`` worker processes (spawned, or forked from a
+  process that holds the featurised data sets: ``start(inherit=...)``; one torch thread each)
+  on this machine, or this process when ``jobs == 1``. Spawned workers read featurised data
+  sets from the featurisation cache in the data set's folder (a shared path), once per worker.
 * :class:`RayExecutor`: Ray tasks (one CPU each) on the cluster at ``address`` (``"auto"``, a
   ``ray://host:10001`` client address), or on a local Ray started for the run with ``jobs``
   CPUs and no dashboard. Featurised data sets go into Ray's object store once
@@ -34,6 +35,7 @@ import multiprocessing as mp
 import os
 import queue as queue_mod
 import shutil
+import sys
 import tarfile
 import tempfile
 import time
@@ -109,7 +111,8 @@ class Executor:
 
 
 class LocalExecutor(Executor):
-    """``jobs`` spawned worker processes on this machine (in-process for ``jobs == 1``).
+    """``jobs`` worker processes on this machine (in-process for ``jobs == 1``), spawned unless
+    :meth:`start` is given ``inherit``.
 
     By default each :meth:`map` starts its own pool and ends it. :meth:`start` starts one pool
     now that every later :meth:`map` uses, until :meth:`close` (or the ``with`` block) ends it:
@@ -128,12 +131,27 @@ class LocalExecutor(Executor):
         self._pool: Any = None
         self._queue: Any = None
 
-    def start(self, warm: Sequence[tuple[str, str]] = ()) -> LocalExecutor:
+    def start(self, warm: Sequence[tuple[str, str]] = (), *, inherit: dict | None = None) -> LocalExecutor:
         """Start the pool of ``jobs`` workers now (a no-op with one job or a pool running),
         each reading the data sets ``warm`` (``(path, extractor)`` pairs, featurised and cached
-        already) as it starts."""
+        already) as it starts.
+
+        ``inherit`` (``{(path, extractor): dataset}``, the data sets this process holds): on
+        Linux the workers are then *forked* from this process instead of spawned, so they start
+        with its imported modules (torch's lazily imported parts included) and these data sets
+        in memory, and import and read nothing. Call it only from a process that runs no other
+        thread and holds no Pyro or torch state a task could read (``gal experiment paper``
+        does, right after its supervised start: every task seeds what it uses and loads its
+        model from its folder). Elsewhere the workers are spawned and read ``warm`` as without
+        it. Forked workers are this process's children, as spawned ones are, so their CPU time
+        still counts in its ``RUSAGE_CHILDREN``."""
         if self.jobs > 1 and self._pool is None:
-            ctx = mp.get_context("spawn")
+            fork = inherit is not None and sys.platform.startswith("linux")
+            ctx = mp.get_context("fork" if fork else "spawn")
+            if fork:
+                assert inherit is not None
+                T._DATA.update({(str(p), e): ds for (p, e), ds in inherit.items()})
+                warm = list(inherit)
             self._queue = ctx.Queue()
             self._pool = ctx.Pool(processes=self.jobs, initializer=T.init_worker,
                                   initargs=(self._queue, [(str(p), e) for p, e in warm]))

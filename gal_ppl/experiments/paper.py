@@ -20,13 +20,15 @@ Protocol, on one data split (:func:`~gal_ppl.experiments.splits.paper_split` wit
 
 Work is a list of tasks (:mod:`~gal_ppl.experiments.tasks`) in two stages (the supervised
 starts, then training and the baseline), run on an executor
-(:mod:`~gal_ppl.experiments.executors`): by default ``jobs`` worker processes ("spawn"
-context, one torch thread each) or this process when ``jobs == 1``; or Ray tasks on a cluster.
+(:mod:`~gal_ppl.experiments.executors`): by default ``jobs`` worker processes (one torch
+thread each) or this process when ``jobs == 1``; or Ray tasks on a cluster.
 Results are assembled by task name, so they depend neither on ``jobs`` nor on the executor.
 The dataset is featurised here first (local workers read the cache; Ray workers get it from
-the object store). The default local pool starts right after that and serves both stages: its
-workers import the library and read the cached features while a stage of one task (Figure 4's
-supervised start) runs in this process; a drawing thread imports matplotlib while the runs
+the object store). With one supervised start (Figure 4's), it runs in this process first and
+the default local pool is then forked from it on Linux (its workers start with the imported library and the
+featurised data set, and import and read nothing; elsewhere, and with several supervised
+starts, the pool is spawned before them and its workers import and read the cache meanwhile);
+the pool serves both stages. A drawing thread imports matplotlib while the runs
 train and draws Figure 5 (run 0's lexeme weights) as soon as run 0 is in, so that less waits at
 either end of the run (the results are the same; the main thread draws the rest after it).
 """
@@ -266,13 +268,20 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
                                               out / "figure5.png")
 
     data = {(cfg.data, cfg.extractor): ds}   # shipped once per worker where that means anything
-    # our own local pool starts now and stays for both stages: its workers import the library
-    # and read the cached features while the supervised start (one task) runs in this process
+    # the local pool (the caller's too: gal experiment's; it ends it) stays for both stages.
+    # With one supervised start, that runs in this process first and the workers are forked
+    # after it (on Linux): they start with this process's imports (torch's optimiser machinery,
+    # which the supervised fit imports, included) and the featurised data set, and import and
+    # read nothing. With several, the pool starts now for them (spawned: its workers import
+    # the library and read the cached features meanwhile).
     ex = executor or LocalExecutor(jobs)
-    if isinstance(ex, LocalExecutor):
-        ex.start(warm=list(data))   # the caller's pool too (gal experiment's); it ends it
+    local = isinstance(ex, LocalExecutor)
+    if local and len(stage1) > 1:
+        ex.start(warm=list(data))
     try:
         res1 = execute(stage1, progress=progress, desc="supervised starts", on_done=mark, executor=ex, data=data)
+        if local:
+            ex.start(warm=list(data), inherit=data)   # before the drawing thread starts
         drawing.submit(figures.load_matplotlib)
         res2 = execute(stage2, progress=progress, desc="training runs", on_done=mark, executor=ex, data=data)
     finally:

@@ -4,7 +4,8 @@ the baseline commit 6283193), in alternating rounds, each run in its own process
 
 One run (``--worker``): the paper split of the toys benchmark (seed 0), the supervised start
 (``bootstrap``), then ``--passes`` passes of online EM with exact inference (``OnlineEM``, its
-default minibatch where it has one), with ``Parser.parse`` timed (CPU, ``time.process_time``).
+default minibatch where it has one, or ``--batch-size protocol``: the paper protocol's minibatch
+and warm-up pass), with ``Parser.parse`` and ``Parser.parse_many`` timed (CPU, ``time.process_time``).
 It prints one JSON line: the parse CPU per example of each training pass, the amortised figure
 (all the training's parse CPU over examples x passes), and the fresh figure (every training
 sentence parsed once more with the trained model: ms a parse), plus a checksum of the final
@@ -35,30 +36,42 @@ from _common import add_data, cli_parser, dataset, load
 
 
 class ParseClock:
-    """``with ParseClock(Parser) as clock:`` adds the CPU time of every ``Parser.parse`` call
-    to ``clock.seconds`` (and counts them in ``clock.calls``); :meth:`lap` returns both and
-    starts again. The class's ``parse`` is restored on exit."""
+    """``with ParseClock(Parser) as clock:`` adds the CPU time of every ``Parser.parse`` and
+    ``Parser.parse_many`` call (where the installation has it: the batched learner parses a
+    minibatch in one call) to ``clock.seconds`` and counts the sentences parsed in
+    ``clock.calls``; a call inside another (``parse_many`` falling back to ``parse``) is
+    counted once, in the outer one. :meth:`lap` returns both and starts again. The class's
+    methods are restored on exit. ``clock``: CPU time by default."""
 
-    def __init__(self, parser_class):
-        self.cls, self.seconds, self.calls = parser_class, 0.0, 0
+    def __init__(self, parser_class, clock=time.process_time):
+        self.cls, self.clock, self.seconds, self.calls, self.depth = parser_class, clock, 0.0, 0, 0
 
-    def __enter__(self) -> ParseClock:
-        self.original = original = self.cls.parse
+    def _timed(self, original, many: bool):
         clock = self
 
-        def parse(parser, *a, **k):
-            start = time.process_time()
+        def timed(parser, *a, **k):
+            if clock.depth:
+                return original(parser, *a, **k)
+            clock.depth = 1
+            start = clock.clock()
             try:
                 return original(parser, *a, **k)
             finally:
-                clock.seconds += time.process_time() - start
-                clock.calls += 1
+                clock.seconds += clock.clock() - start
+                clock.calls += len(a[0]) if many else 1
+                clock.depth = 0
 
-        self.cls.parse = parse
+        return timed
+
+    def __enter__(self) -> ParseClock:
+        self.originals = {name: getattr(self.cls, name) for name in ("parse", "parse_many") if hasattr(self.cls, name)}
+        for name, original in self.originals.items():
+            setattr(self.cls, name, self._timed(original, name == "parse_many"))
         return self
 
     def __exit__(self, *exc) -> None:
-        self.cls.parse = self.original
+        for name, original in self.originals.items():
+            setattr(self.cls, name, original)
 
     def lap(self) -> tuple[float, int]:
         got = (self.seconds, self.calls)
@@ -88,8 +101,9 @@ def worker(args) -> None:
     torch.manual_seed(0)
     model = bootstrap(data, INITIAL, examples=split.init, seed=0)
     per_pass: list[float] = []
+    options = _learner_options(online_em, args.batch_size)
     with ParseClock(Parser) as clock:
-        online_em(inference="exact", passes=args.passes, progress=False, seed=0,
+        online_em(inference="exact", passes=args.passes, progress=False, seed=0, **options,
                   callback=lambda k, m, stats: per_pass.append(1000 * clock.lap()[0] / len(split.train))
                   ).fit(model, data, split.train)
     parser = model.parser
@@ -103,7 +117,28 @@ def worker(args) -> None:
     w = parser.weights.detach()
     print(json.dumps({"per_pass": per_pass, "amortised": sum(per_pass) / len(per_pass), "fresh": fresh,
                       "core": core, "weights_sum": float(w.sum()), "weights_abs": float(w.abs().sum()),
-                      "examples": len(split.train), "load": os.getloadavg()[0]}))
+                      "examples": len(split.train), "load": os.getloadavg()[0], "learner": options}))
+
+
+def _learner_options(online_em, batch_size: str) -> dict:
+    """``OnlineEM``'s minibatch options for ``--batch-size``: ``default`` none (the learner's
+    own default), ``protocol`` the paper protocol's (``gal experiment paper``: its batch size
+    and warm-up passes), a number that batch size; an installation whose learner has no such
+    argument (6283193: one update per example) is given none."""
+    import inspect  # noqa: PLC0415
+
+    has = inspect.signature(online_em).parameters
+    if batch_size == "default" or "batch_size" not in has:
+        return {}
+    if batch_size != "protocol":
+        return {"batch_size": int(batch_size)}
+    from gal_ppl.experiments.paper import PaperConfig  # noqa: PLC0415
+    from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE  # noqa: PLC0415
+
+    out = {"batch_size": PROTOCOL_BATCH_SIZE}
+    if "warmup_passes" in has:
+        out["warmup_passes"] = PaperConfig(data="").warmup_passes
+    return out
 
 
 def driver(args) -> None:
@@ -125,7 +160,8 @@ def driver(args) -> None:
             e = dict(os.environ, **env)
             if not env:
                 e.pop("GAL_PARSER_CORE", None)
-            cmd = [py, str(Path(__file__).resolve()), "--worker", "--passes", str(args.passes), "--data", data]
+            cmd = [py, str(Path(__file__).resolve()), "--worker", "--passes", str(args.passes), "--data", data,
+                   "--batch-size", args.batch_size]
             out = subprocess.run(cmd, cwd="/", env=e, capture_output=True, text=True, check=False)
             if out.returncode != 0:
                 print(f"  {label}: failed\n{out.stderr[-2000:]}")
@@ -134,7 +170,8 @@ def driver(args) -> None:
             results[label].append(got)
             print(f"  round {r + 1} {label:12} ({got['core']:8}): ms a parse by pass "
                   f"{' '.join(f'{x:.3f}' for x in got['per_pass'])}; amortised {got['amortised']:.3f}; "
-                  f"fresh {got['fresh']:.3f}; weights sum {got['weights_sum']:.9f}; load {got['load']:.1f}")
+                  f"fresh {got['fresh']:.3f}; weights sum {got['weights_sum']:.9f}; load {got['load']:.1f}; "
+                  f"learner {got.get('learner', {})}")
             sys.stdout.flush()
     ref = pythons[0][0]
     print(f"\n| installation | amortised ms/example (median) | fresh ms/parse (median) | amortised vs {ref} "
@@ -152,6 +189,9 @@ if __name__ == "__main__":
     add_data(ap)
     ap.add_argument("--passes", type=int, default=3)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--batch-size", default="default",
+                    help="the learner's minibatch: 'default' (OnlineEM's own), 'protocol' (gal experiment paper's "
+                         "batch size and warm-up passes) or a number; ignored by a learner without minibatches")
     ap.add_argument("--python", action="append", default=[], help="LABEL=PYTHON: another installation")
     ap.add_argument("--skip-self", action="store_true",
                     help="only the installations given (a frozen copy of this tree, while it is being edited)")

@@ -4,9 +4,10 @@ The paper split (seed 0) of a featurised dataset (default: the toys benchmark), 
 start on the paper's initial attributes (as ``gal experiment paper``'s bootstrap task makes it),
 then ``--passes`` passes of exact online EM through Pyro (``OnlineEM``: one ``SVI.step`` per
 minibatch of ``--batch-size`` lessons; several sizes give one run each, from the same start).
-``Parser.parse`` is wrapped in a timer, so the time of a pass (the process's CPU time by
-default, which other jobs on a shared machine disturb less than wall time; the first pass
-includes adding the new words) is split into parsing and everything else (the grounding
+``Parser.parse`` and ``Parser.parse_many`` (the minibatch's sentences in one call) are
+wrapped in a timer, so the time of a pass (the process's CPU time by default, which other
+jobs on a shared machine disturb less than wall time; the first pass includes adding the new
+words) is split into parsing and everything else (the grounding
 problems, the objective, autograd's backward, the M-step): the part this benchmark is for.
 
 ``--bare`` also times, in the same process, the **bare closed-form exact step** in numpy (no
@@ -30,6 +31,7 @@ from pathlib import Path
 
 import torch
 from _common import cli_parser, dataset
+from parse_core import ParseClock  # (benchmarks/ is the script's folder, first on sys.path)
 
 
 def weights(model) -> dict[str, torch.Tensor]:
@@ -40,7 +42,7 @@ def weights(model) -> dict[str, torch.Tensor]:
 
 
 _PARTS = [("EMSVI.step (one update)", 0), ("EMLoss.differentiable_loss (forward)", 1),
-          ("BatchedProgram (the minibatch program)", 2), ("Parser.parse", 3),
+          ("BatchedProgram (the minibatch program)", 2), ("Parser.parse_many (the minibatch parsed)", 3),
           ("BatchedProgram._log_prior", 3), ("BatchedProgram._logits", 3),
           ("ProblemBatch.log_likelihood", 3),
           ("JointModel.problems (other programs)", 2), ("ParseResult.log_probs", 3),
@@ -63,7 +65,7 @@ def _breakdown() -> dict:
 
     acc: collections.Counter = collections.Counter()
     undo = []
-    targets = [(EMSVI, "step"), (EMLoss, "differentiable_loss"), (BatchedProgram, "__call__"), (Parser, "parse"),
+    targets = [(EMSVI, "step"), (EMLoss, "differentiable_loss"), (BatchedProgram, "__call__"), (Parser, "parse_many"),
                (BatchedProgram, "_log_prior"), (BatchedProgram, "_logits"), (ProblemBatch, "log_likelihood"),
                (JointModel, "problems"), (ParseResult, "log_probs"),
                (ClassifierBank, "logits"), (EMLoss, "_batch_loss"), (ProblemBatch, "from_problems"),
@@ -184,37 +186,26 @@ def run_one(args, data, split, init_dir, batch_size: int, clock) -> dict:
     from gal_ppl.learning import OnlineEM
 
     model = JointModel.load(init_dir)
-    parse_time = [0.0]
-    original = Parser.parse
-
-    def timed_parse(self, *a, **k):
-        t = clock()
-        try:
-            return original(self, *a, **k)
-        finally:
-            parse_time[0] += clock() - t
-
     per_pass = []
     started = [0.0]
+    parses = ParseClock(Parser, clock)  # Parser.parse and parse_many (a minibatch's sentences in one call)
 
     def callback(k, m, stats):
         now = clock()
-        per_pass.append((now - started[0], parse_time[0], stats.updates, len(split.train)))
-        parse_time[0] = 0.0
+        per_pass.append((now - started[0], parses.lap()[0], stats.updates, len(split.train)))
         started[0] = clock()
 
-    Parser.parse = timed_parse
     parts = _breakdown() if args.breakdown else None
     try:
-        learner = OnlineEM(inference="exact", passes=args.passes, progress=False, seed=0, callback=callback,
-                           batch_size=batch_size)
-        parse_time[0] = 0.0
-        started[0] = clock()
-        learner.fit(model, data, split.train)
+        with parses:
+            learner = OnlineEM(inference="exact", passes=args.passes, progress=False, seed=0, callback=callback,
+                               batch_size=batch_size)
+            parses.lap()
+            started[0] = clock()
+            learner.fit(model, data, split.train)
     finally:
         for undo in reversed((parts or {}).get("undo", [])):
             undo()
-        Parser.parse = original
     print(f"batch size {batch_size}: {args.passes} passes of exact online EM (EMSVI); {args.clock} time")
     print(f"{'pass':>4} {'updates':>8} {'s':>7} {'ms/example':>11} {'parse ms':>9} {'rest ms':>8}")
     for k, (sec, parse, updates, n) in enumerate(per_pass):

@@ -9,7 +9,7 @@ parser and the same data, compares them under the same load. ``--base`` is a che
 rest (parser, kernel, program, bank) is this checkout's, so only the update path differs. The
 paper split (seed 0) of the featurised dataset, the supervised start, pass 1 by this checkout
 (adding the new words), then ``2 x --rounds`` passes alternating (this checkout first), the
-schedule's clock carried across; each pass's CPU time minus its parse (``Parser.parse``
+schedule's clock carried across; each pass's CPU time minus its parse (``Parser.parse``, ``parse_many``
 timed apart), per example; the medians, and both against ``training_speed.py``'s bare step::
 
     .venv/bin/python benchmarks/update_interleaved.py --base /tmp/base [DATA] [--batch-size 16] [--rounds 3]
@@ -25,6 +25,7 @@ from pathlib import Path
 
 import torch
 from _common import cli_parser, dataset
+from parse_core import ParseClock  # (benchmarks/ is the script's folder, first on sys.path)
 
 _HERE = Path(__file__).resolve().parent
 
@@ -82,15 +83,7 @@ def main(args) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         bootstrap(data, INITIAL, examples=split.init, seed=0).save(Path(tmp) / "init")
         model = JointModel.load(Path(tmp) / "init")
-    parse_s = [0.0]
-    original = Parser.parse
-
-    def timed_parse(self, *a, **k):
-        t = time.process_time()
-        try:
-            return original(self, *a, **k)
-        finally:
-            parse_s[0] += time.process_time() - t
+    parses = ParseClock(Parser)  # Parser.parse and parse_many (this checkout's learner parses a minibatch at once)
 
     state: dict = {}
     res: dict[str, list[float]] = {"this": [], "base": []}
@@ -103,7 +96,7 @@ def main(args) -> None:
     def callback(k, m, stats):
         now = time.process_time()
         if k >= 1:
-            res[state["which"]].append(1e3 * (now - state["t0"] - parse_s[0]) / len(split.train))
+            res[state["which"]].append(1e3 * (now - state["t0"] - parses.seconds) / len(split.train))
         if "base" not in state:
             loss = old["guide"].EMLoss()
             optim = old["mstep"].MStepOptim([old["mstep"].ScheduledSGD(0.1, 1e-5)], loss, start=0,
@@ -113,7 +106,7 @@ def main(args) -> None:
         state["which"] = "this" if k % 2 == 0 else "base"
         state["base"].optim.t = state["this"].optim.t   # one schedule clock
         state["current"] = state[state["which"]]
-        parse_s[0] = 0.0
+        parses.lap()
         state["t0"] = time.process_time()
 
     step_batch = OnlineEM.step_batch
@@ -124,12 +117,13 @@ def main(args) -> None:
             svi.optim.t = state["current"].optim.t
         return out
 
-    Parser.parse, OnlineEM.make_svi, OnlineEM.step_batch = timed_parse, make_svi, stepped
+    OnlineEM.make_svi, OnlineEM.step_batch = make_svi, stepped
     try:
-        OnlineEM(inference="exact", passes=1 + 2 * args.rounds, progress=False, seed=0, callback=callback,
-                 batch_size=args.batch_size).fit(model, data, split.train)
+        with parses:
+            OnlineEM(inference="exact", passes=1 + 2 * args.rounds, progress=False, seed=0, callback=callback,
+                     batch_size=args.batch_size).fit(model, data, split.train)
     finally:
-        Parser.parse, OnlineEM.make_svi, OnlineEM.step_batch = original, made, step_batch
+        OnlineEM.make_svi, OnlineEM.step_batch = made, step_batch
     bare, n = ts.bare_numpy_steps(model, data, split.train)
     med = {k: sorted(v)[len(v) // 2] for k, v in res.items()}
     for k in ("base", "this"):

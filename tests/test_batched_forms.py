@@ -13,6 +13,7 @@ import torch
 from test_learner import make_dataset
 
 from gal_ppl.bootstrap import bootstrap
+from gal_ppl.ccg.parse_batch import ParseBatch
 from gal_ppl.ccg.result import ParseResult
 from gal_ppl.joint import scene_features
 from gal_ppl.learning import EMGuide, EMLoss
@@ -61,6 +62,9 @@ def setup(monkeypatch):
         scene = ds.scene(ex.scene)
         lessons.append(Lesson(sentence, scene, ex.target, scene_features(scene, chans)))
     monkeypatch.setattr(type(model.parser), "parse", lambda self, sentence, *a, **k: results[sentence])
+    # (the batched learner parses a minibatch in one call: the same results, as one ParseBatch)
+    monkeypatch.setattr(type(model.parser), "parse_many",
+                        lambda self, sentences, *a, **k: ParseBatch.from_results([results[s] for s in sentences]))
     return model, lessons
 
 

@@ -309,20 +309,28 @@ def _weights_buffer(parser) -> np.ndarray:
     return a
 
 
+def parser_setup(parser) -> tuple[_Codes, np.ndarray, int]:
+    """What the C core's runs for a :class:`~gal_ppl.ccg.parser.Parser` share while its
+    weights and codes stand: ``(codes, weights buffer, root memo generation)`` (made once per
+    minibatch by :func:`gal_ppl.ccg.parse_batch.parse_many`)."""
+    codes = _codes()
+    return codes, _weights_buffer(parser), codes.root_memo(parser.features_)
+
+
 def _core_parse(tokens: list[str], scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool,
-                forms: int) -> tuple | None:
+                forms: int, setup: tuple | None = None) -> tuple | None:
     """One run of the C core over ``tokens``: ``(codes, plan, its output)``, or None when this
     parse cannot be coded (more than 64 attribute constants, or a parse already running in the
     core, as from another thread). ``forms`` > 0 asks for the cut to that many forms and
     :class:`~gal_ppl.ccg.result.ParseResult`'s arrays (:func:`parse_compiled`), 0 for every
-    sorted root row (:func:`cky_compiled`)."""
-    codes = _codes()
+    sorted root row (:func:`cky_compiled`). ``setup``: a parser's :func:`parser_setup`, made
+    by the caller (None: made here)."""
     plans = getattr(scorer, "_plans", None)
     if isinstance(plans, PlanCache):
+        codes, weights, root_gen = setup or parser_setup(scorer)
         plan = plans.get(scorer, tokens, max_words, codes)
-        weights = _weights_buffer(scorer)
-        root_gen = codes.root_memo(scorer.features_)
     else:
+        codes = _codes()
         plan = _Plan(tokens, scorer, max_words, codes)
         weights, root_gen = None, -1
     if not plan.ok:

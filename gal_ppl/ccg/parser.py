@@ -12,7 +12,7 @@ them with torch from each derivation's feature indices, so autograd reaches
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from types import MappingProxyType
 
 import numpy as np
@@ -33,6 +33,7 @@ from gal_ppl.ccg.lexicon import (
     relation_templates,
 )
 from gal_ppl.ccg.model import FeatureIndex, root_feature_names
+from gal_ppl.ccg.parse_batch import ParseBatch, parse_many
 from gal_ppl.ccg.result import Derivation, ParseResult
 from gal_ppl.ccg.spelling import spelt
 from gal_ppl.ccg.tokens import tokenize
@@ -349,18 +350,7 @@ class Parser(Estimator):
         beam = self.beam if beam is None else int(beam)
         if beam < 1:
             raise GalError(f"beam must be at least 1, got {beam}")
-        got = self._sentences.get(sentence)
-        key = (self.max_tokens, (self._version, len(self.features_)) if self.spelling else None)
-        if got is None or got[3] != key:
-            if len(self._sentences) > 50_000:
-                self._sentences.clear()
-            tokens = spelt(self, tokenize(sentence)) if self.spelling else tokenize(sentence)
-            rest, cut = tokens[self.max_tokens:], tuple(tokens[:self.max_tokens])
-            reason = None
-            if rest:
-                reason = f"sentence has {len(tokens)} words; words after {self.max_tokens} skipped"
-            got = self._sentences[sentence] = (cut, rest, reason, key)
-        cut, rest, reason, _ = got
+        cut, rest, reason = self._prepared(sentence)
         if not cut:
             return ParseResult(self, sentence, [], [], reason="empty sentence: no words to parse")
         if self.cache_size <= 0 and parser_core() == "compiled":
@@ -371,6 +361,30 @@ class Parser(Estimator):
         tokens = list(cut)
         roots, scores = self._roots(tokens, beam)
         return ParseResult(self, sentence, tokens, roots, reason=reason, truncated=rest, scores=scores)
+
+    def parse_many(self, sentences: Sequence[str], beam: int | Sequence[int] | None = None) -> ParseBatch:
+        """:meth:`parse` of every sentence (``beam`` one for all or one per sentence), as one
+        :class:`~gal_ppl.ccg.parse_batch.ParseBatch`: the same beams, their arrays flat for
+        the minibatch and each :class:`ParseResult` made only when asked for."""
+        one = beam is None or isinstance(beam, int)
+        beams = [int(self.beam if beam is None else beam)] * len(sentences) if one else [int(b) for b in beam]
+        if len(beams) != len(sentences) or any(not isinstance(s, str) for s in sentences) or min(beams, default=1) < 1:
+            raise GalError(f"parse_many takes sentences (strings) and one beam >= 1 or one per sentence, got "
+                           f"{len(sentences)} sentences and beams {beams[:5]}")
+        return parse_many(self, sentences, beams)
+
+    def _prepared(self, sentence: str) -> tuple[tuple[str, ...], list[str], str | None]:
+        """``sentence``'s tokens up to ``max_tokens``, the rest, and why they were cut (kept per sentence)."""
+        got = self._sentences.get(sentence)
+        key = (self.max_tokens, (self._version, len(self.features_)) if self.spelling else None)
+        if got is None or got[3] != key:
+            if len(self._sentences) > 50_000:
+                self._sentences.clear()
+            tokens = spelt(self, tokenize(sentence)) if self.spelling else tokenize(sentence)
+            rest, cut = tokens[self.max_tokens:], tuple(tokens[:self.max_tokens])
+            reason = f"sentence has {len(tokens)} words; words after {self.max_tokens} skipped" if rest else None
+            got = self._sentences[sentence] = (cut, rest, reason, key)
+        return got[0], got[1], got[2]
 
     def _roots(self, tokens: list[str], beam: int) -> tuple[list[Item], list[float] | None]:
         """The root derivations of the ``beam`` best forms (and their scores when rescored):

@@ -37,9 +37,13 @@ The values equal the one-lesson-at-a-time computation up to floating-point summa
 (tests/test_learning_pyro.py checks loss and gradient to 1e-9; the frozen ``B = 1``
 reference weights to 1e-6 after a pass).
 
-Seam: the derivations' feature indices come from :meth:`ParseResult.derivation_index`
-(what its own ``log_probs`` uses); a parse result without that method is scored by its
-``log_probs()`` instead, one lesson at a time (the same values).
+Seam: the minibatch's sentences are parsed in one
+:meth:`~gal_ppl.ccg.parser.Parser.parse_many` call, whose
+:class:`~gal_ppl.ccg.parse_batch.ParseBatch` holds every beam's derivations as flat feature
+arrays (the ones each result's ``log_probs`` uses), so no per-lesson result or tensor is
+made; a parser without ``parse_many`` is asked ``parse`` per lesson (its results' arrays read
+back), and a parse result that is not a :class:`~gal_ppl.ccg.result.ParseResult` is scored
+by its ``log_probs()``, one lesson at a time (the same values).
 """
 
 from __future__ import annotations
@@ -56,6 +60,8 @@ import torch
 import torch.nn.functional as F
 from pyro import poutine
 
+from gal_ppl.ccg.parse_batch import ParseBatch
+from gal_ppl.ccg.result import ParseResult
 from gal_ppl.grounding.batch import ProblemBatch, form_truth_table
 from gal_ppl.joint import _form_symbols
 from gal_ppl.models.program import PARSER_PARAM, JointProgram, Lesson, StackedRows, bank_param_names
@@ -234,10 +240,11 @@ class BatchedProgram(JointProgram):
             table.clear()
         entry, known = table.entry, table.ids.get
         out = BatchedLessons(n=len(lessons))
-        rows = []     # (position, lesson, parse, form ids, channel bits)
+        rows = []     # (position, lesson, form ids, channel bits)
+        parses = _parses(parser, [lesson.sentence for lesson in lessons],
+                         [lesson.beam or model.beam for lesson in lessons])
         for i, lesson in enumerate(lessons):
-            result = parser.parse(lesson.sentence, beam=lesson.beam or model.beam)
-            forms = result.logical_forms
+            forms = parses.forms[i]
             if not forms:
                 out.alone[i] = None
                 continue
@@ -252,10 +259,10 @@ class BatchedProgram(JointProgram):
             feats = lesson.features
             if (ok and bits and feats is not None and lesson.target is not None
                     and all(ch in feats for ch in table.channels_of(bits))):
-                rows.append((i, lesson, result, ids, bits))
+                rows.append((i, lesson, ids, bits))
                 continue
             problem = model.problem(lesson.sentence, lesson.scene, target=lesson.target,
-                                    beam=lesson.beam or model.beam, features=lesson.features, parse=result)
+                                    beam=lesson.beam or model.beam, features=lesson.features, parse=parses.result(i))
             out.alone[i] = problem
             self.parameters_for(problem)
         if out.alone:
@@ -264,15 +271,15 @@ class BatchedProgram(JointProgram):
             return out
         theta = pyro.param(PARSER_PARAM)
         b = len(rows)
-        nf = np.array([len(r[3]) for r in rows], dtype=np.int64)
+        nf = np.array([len(r[2]) for r in rows], dtype=np.int64)
         mo = np.array([len(r[1].scene.objects) for r in rows], dtype=np.int64)
         n, m = int(nf.max()), int(mo.max())
         bits = 0
         for r in rows:
-            bits |= r[4]
-        log_prior = self._log_prior(theta, [r[2] for r in rows], n)
+            bits |= r[3]
+        log_prior = self._log_prior(theta, parses, [r[0] for r in rows], n)
         logits = self._logits(rows, table.channels_of(bits), m, log_prior.dtype)
-        form_ids = np.fromiter(chain.from_iterable(r[3] for r in rows), dtype=np.int64, count=int(nf.sum()))
+        form_ids = np.fromiter(chain.from_iterable(r[2] for r in rows), dtype=np.int64, count=int(nf.sum()))
         cols = table.columns(bits)
         form_rows = table.signs[form_ids] if cols is None else table.signs[form_ids][:, cols]
         b_of = np.repeat(np.arange(b), nf)
@@ -310,30 +317,18 @@ class BatchedProgram(JointProgram):
         out.index, out.ll, out.keep = [r[0] for r in rows], ll, keep
         return out
 
-    def _log_prior(self, theta: torch.Tensor, results: list, n: int) -> torch.Tensor:
-        """``log P(z_i | x_b)`` (B, N), -inf on padded forms (see the module docstring)."""
-        if not all(hasattr(r, "derivation_index") for r in results):
-            lps = [r.log_probs(theta) for r in results]
+    def _log_prior(self, theta: torch.Tensor, parses: Any, positions: list[int], n: int) -> torch.Tensor:
+        """``log P(z_i | x_b)`` (B, N), -inf on padded forms, of the parses at ``positions``
+        (see the module docstring)."""
+        if not isinstance(parses, ParseBatch):  # results without their arrays: one at a time
+            lps = [parses[p].log_probs(theta) for p in positions]
             return torch.stack([F.pad(lp, (0, n - lp.shape[0]), value=-math.inf) for lp in lps])
-        ixs = [r.derivation_index() for r in results]
-        nd = np.array([ix.n for ix in ixs], dtype=np.int64)
-        nf = np.array([len(ix.groups) for ix in ixs], dtype=np.int64)
-        dof = np.cumsum(nd) - nd                # each lesson's first derivation
-        off = int(nd.sum())
-        # each form's derivations: numbered form by form (DerivationIndex), so that form i
-        # is the run counts[i] long from starts[i] (checked; other numberings go the slow way)
-        groups = [g for ix in ixs for g in ix.groups]
-        counts = np.array([len(g) for g in groups], dtype=np.int64)
+        # each form's derivations are consecutive, numbered across the minibatch (ParseBatch)
+        nf, counts, lens, feats = parses.index(positions)
+        off = int(counts.sum())
         starts = np.cumsum(counts) - counts
-        if (int(counts.sum()) != off or not np.array_equal(np.add.reduceat(counts, np.cumsum(nf) - nf), nd)
-                or not np.array_equal(np.fromiter(chain.from_iterable(groups), dtype=np.int64, count=off),
-                                      np.arange(off) - np.repeat(dof, nd))):
-            lps = [r.log_probs(theta) for r in results]
-            return torch.stack([F.pad(lp, (0, n - lp.shape[0]), value=-math.inf) for lp in lps])
-        rows = [ix.rows.numpy() for ix in ixs]
-        lens = np.array([len(r) for r in rows], dtype=np.int64)
-        rows = np.concatenate(rows) + np.repeat(dof, lens)
-        cols = torch.from_numpy(np.concatenate([ix.cols.numpy() for ix in ixs]))
+        rows = np.repeat(np.arange(off), lens)
+        cols = torch.from_numpy(feats)
         width = int(counts.max())
         real = np.arange(n)[None, :] < nf[:, None]           # (B, N): the lessons' own forms
         if width == 1:      # one derivation a form: its score is its log-sum
@@ -347,7 +342,7 @@ class BatchedProgram(JointProgram):
             lse = scores[torch.from_numpy(idx)].logsumexp(1)
         # (B, N), -inf on padded forms: the forms are numbered lesson by lesson, as the mask's
         # True entries are in row-major order
-        lp = torch.full((len(ixs), n), -math.inf, dtype=theta.dtype).masked_scatter(torch.from_numpy(real), lse)
+        lp = torch.full((len(nf), n), -math.inf, dtype=theta.dtype).masked_scatter(torch.from_numpy(real), lse)
         return lp - lp.logsumexp(1, keepdim=True)
 
     def _logits(self, rows: list, channels: list[str], m: int, dtype) -> torch.Tensor:
@@ -371,3 +366,30 @@ class BatchedProgram(JointProgram):
 
     def __repr__(self) -> str:
         return "BatchedProgram()"
+
+
+class _Parses:
+    """The parses of a parser without :meth:`~gal_ppl.ccg.parser.Parser.parse_many` whose
+    results are not :class:`~gal_ppl.ccg.result.ParseResult` objects, by position, as
+    :class:`~gal_ppl.ccg.parse_batch.ParseBatch` gives them (each scored by its ``log_probs``)."""
+
+    def __init__(self, results: list):
+        self.results, self.forms = results, [r.logical_forms for r in results]
+
+    def result(self, i: int) -> Any:
+        return self.results[i]
+
+    def __getitem__(self, i: int) -> Any:
+        return self.results[i]
+
+
+def _parses(parser: Any, sentences: list[str], beams: list[int]) -> Any:
+    """The minibatch's parses: one :meth:`~gal_ppl.ccg.parser.Parser.parse_many` call when the
+    parser has it, else ``parse`` sentence by sentence."""
+    many = getattr(parser, "parse_many", None)
+    if many is not None:
+        return many(sentences, beam=beams)
+    results = [parser.parse(s, beam=b) for s, b in zip(sentences, beams)]
+    if all(isinstance(r, ParseResult) for r in results):  # (whose derivations are numbered form by form)
+        return ParseBatch.from_results(results)
+    return _Parses(results)

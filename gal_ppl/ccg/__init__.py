@@ -6,6 +6,7 @@ See Kwiatkowski et al. (2011) and ``docs/parser.md`` (design and usage).
 from gal_ppl.ccg.category import Category, atomic, combine, parse_category
 from gal_ppl.ccg.lexicon import FactoredLexicon, Lexeme, Template, induce_templates, make_template
 from gal_ppl.ccg.model import FeatureIndex
+from gal_ppl.ccg.parse_batch import ParseBatch
 from gal_ppl.ccg.parser import Derivation, Parser, ParseResult
 from gal_ppl.ccg.tokens import tokenize
 
@@ -15,6 +16,7 @@ __all__ = [
            "FactoredLexicon",
            "FeatureIndex",
            "Lexeme",
+           "ParseBatch",
            "ParseResult",
            "Parser",
            "Template",

@@ -1,4 +1,4 @@
-"""A minibatch of sentences parsed in one call: :meth:`Parser.parse_many`'s :class:`ParseBatch`.
+"""A minibatch of sentences parsed in one call: :meth:`~gal_ppl.ccg.parser.Parser.parse_many`'s :class:`ParseBatch`.
 
 The batched learner (:mod:`gal_ppl.learning.batched`) scores ``B`` beams at once from their
 derivations' feature indices. Parsing each sentence with :meth:`~gal_ppl.ccg.parser.Parser.parse`
@@ -117,7 +117,7 @@ def _made(batch: ParseBatch, s: int, parser, sentence: str, tokens: tuple, best:
 
 
 def parse_many(parser, sentences: Sequence[str], beams: Sequence[int]) -> ParseBatch:
-    """:meth:`Parser.parse_many` (the sentences and beams checked there)."""
+    """:meth:`~gal_ppl.ccg.parser.Parser.parse_many` (the sentences and beams checked there)."""
     compiled = parser.cache_size <= 0 and parser_core() == "compiled"
     max_words = max(parser.lexicon_.max_words, 1)
     span_beam = parser.span_beam

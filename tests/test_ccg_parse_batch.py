@@ -101,3 +101,24 @@ def test_parse_many_checks_its_input(learner_parser):  # noqa: F811
     with pytest.raises(GalError, match="strings"):
         p.parse_many([sentences[0], 3])
     assert len(p.parse_many([])) == 0
+
+
+@pytest.mark.skipif(not chart_core.compiled_available(), reason="the compiled core is not built")
+def test_a_parse_after_parse_many_reuses_its_arrays(learner_parser):  # noqa: F811
+    """``Parser.parse`` of a sentence ``parse_many`` parsed last, with the same weights, makes
+    its result from the batch's arrays once (the same result ``ParseBatch.result`` would give,
+    sharing its index tensors from then on) and it is the Python chart's parse."""
+    p, sentences = learner_parser
+    some = [s for s in sentences if len(p.parse(s)) > 1][:4]
+    batch = p.parse_many(some)
+    a = p.parse(some[1])
+    b = p.parse(some[1])
+    assert b._rows is a._rows and a.logical_forms == batch.forms[1]
+    previous = chart_core.set_parser_core("python")
+    try:
+        fresh = p.parse(some[1])
+    finally:
+        chart_core.set_parser_core(previous)
+    assert a.logical_forms == fresh.logical_forms
+    assert torch.equal(a.log_probs().detach(), fresh.log_probs().detach())
+    assert str(a.derivation(0).to_dict()) == str(fresh.derivation(0).to_dict())

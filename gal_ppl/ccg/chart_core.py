@@ -47,7 +47,8 @@ try:
 except ImportError:  # not built (no C compiler at install time): the Python chart runs
     _chart_core = None
 
-__all__ = ["PlanCache", "cky_compiled", "compiled_available", "parse_compiled", "parser_core", "set_parser_core"]
+__all__ = ["PlanCache", "cky_compiled", "compiled_available", "compiled_result", "parse_compiled", "parser_core",
+           "parser_setup", "set_parser_core"]
 
 #: rule codes shared with the C core (0, 2, 3 are the ones it makes itself)
 RULES = ("lex", "skip", "skip>", "<skip", ">", "<", ">B", "<B")
@@ -393,9 +394,9 @@ def parse_compiled(parser, sentence: str, tokens: list[str], beam: int, forms: i
     """``Parser.parse``'s result with the compiled chart: the cut to the ``forms`` best forms
     and the result's order and index arrays made in C, the same as
     ``ParseResult(parser, ..., cky_compiled(...))`` (``tests/test_ccg_core.py``). When the
-    arrays are those of the sentence's last parse (the same derivations of the same forms in
-    the same order, as most parses of a training pass after the first find), that result is
-    reused: its forms, index tensors and size groups are shared, its best derivations are this
+    arrays are those of the sentence's last parse (here or by
+    :func:`~gal_ppl.ccg.parse_batch.parse_many`; the same derivations of the same forms in the
+    same order), that result (made now, for a parse of ``parse_many``'s) is reused: its forms, index tensors and size groups are shared, its best derivations are this
     chart's. None when the parse cannot be coded (the caller parses in Python)."""
     got = _core_parse(tokens, parser, beam, max_words, True, forms)
     if got is None:
@@ -407,13 +408,25 @@ def parse_compiled(parser, sentence: str, tokens: list[str], beam: int, forms: i
     best = partial(_best_roots, codes, plan, table, kept, arr[3 + g:3 + 2 * g], k)
     last = plan.last
     if last is not None and last[0] == key and last[1] == sig:
-        return last[2]._reused(best)
-    lens = arr[3 + 2 * g:3 + 2 * g + k]
-    result = ParseResult._from_index(parser, sentence, list(tokens), codes.forms.many(arr[3:3 + g].tolist()),
-                                     arr[3 + g:3 + 2 * g].tolist(), np.repeat(np.arange(k, dtype=np.int64), lens),
-                                     arr[3 + 2 * g + k:].copy(), best, reason=reason, truncated=truncated)
+        got = last[2]
+        if isinstance(got, list):  # a parse of Parser.parse_many's, its result not made yet
+            got = compiled_result(*got)
+            plan.last = (key, sig, got)
+        return got._reused(best)
+    result = compiled_result(parser, sentence, tokens, codes.forms.many(arr[3:3 + g].tolist()), arr[3 + g:3 + 2 * g],
+                             arr[3 + 2 * g:3 + 2 * g + k], arr[3 + 2 * g + k:], best, reason, truncated)
     plan.last = (key, sig, result)
     return result
+
+
+def compiled_result(parser, sentence: str, tokens, forms: list, counts: np.ndarray, lens: np.ndarray,
+                    cols: np.ndarray, best, reason: str | None, truncated: list[str]) -> ParseResult:
+    """The :class:`~gal_ppl.ccg.result.ParseResult` of a compiled parse from the C core's
+    arrays (the kept ``forms``, each one's derivation ``counts``, each derivation's feature
+    count ``lens``, the features ``cols``), its best derivations found by ``best()``."""
+    return ParseResult._from_index(parser, sentence, list(tokens), forms, counts.tolist(),
+                                   np.repeat(np.arange(len(lens), dtype=np.int64), lens), cols.copy(), best,
+                                   reason=reason, truncated=truncated)
 
 
 def _best_roots(codes: _Codes, plan: _Plan, table, kept: bytes, counts: np.ndarray, k: int) -> list[Item]:

@@ -26,7 +26,7 @@ from functools import partial
 
 import numpy as np
 
-from gal_ppl.ccg.chart_core import _best_roots, _core_parse, parser_core, parser_setup
+from gal_ppl.ccg.chart_core import _best_roots, _core_parse, compiled_result, parser_core, parser_setup
 from gal_ppl.ccg.result import ParseResult
 
 __all__ = ["ParseBatch", "parse_many"]
@@ -50,7 +50,7 @@ class ParseBatch:
     def __init__(self, forms: list[list], nf: np.ndarray, counts: np.ndarray, lens: np.ndarray, cols: np.ndarray,
                  makers: list):
         self.forms, self.nf, self.counts, self.lens, self.cols = forms, nf, counts, lens, cols
-        self._makers = makers  # per sentence: its ParseResult, or _made's arguments
+        self._makers = makers  # per sentence: its ParseResult, or compiled_result's arguments
         self._offsets: tuple | None = None
 
     @classmethod
@@ -67,7 +67,7 @@ class ParseBatch:
         """Sentence ``s``'s parse (the one ``Parser.parse`` gives)."""
         got = self._makers[s]
         if not isinstance(got, ParseResult):
-            got = self._makers[s] = _made(self, s, *got)
+            got = self._makers[s] = compiled_result(*got)
         return got
 
     def index(self, positions: Sequence[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -104,18 +104,6 @@ def _joined(parts: list[tuple]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return tuple(np.concatenate([p[k] for p in parts]) for k in range(3))  # type: ignore[return-value]
 
 
-def _made(batch: ParseBatch, s: int, parser, sentence: str, tokens: tuple, best: tuple, reason: str | None,
-          rest: list[str]) -> ParseResult:
-    """The :class:`ParseResult` of compiled sentence ``s`` of ``batch`` (as ``parse_compiled``
-    makes it; ``best``: :func:`~gal_ppl.ccg.chart_core._best_roots`'s arguments but the counts)."""
-    codes, plan, table, kept = best
-    _, counts, lens, cols = batch.index([s])
-    return ParseResult._from_index(parser, sentence, list(tokens), batch.forms[s], counts.tolist(),
-                                   np.repeat(np.arange(len(lens), dtype=np.int64), lens), cols,
-                                   partial(_best_roots, codes, plan, table, kept, counts, len(lens)),
-                                   reason=reason, truncated=rest)
-
-
 def parse_many(parser, sentences: Sequence[str], beams: Sequence[int]) -> ParseBatch:
     """:meth:`~gal_ppl.ccg.parser.Parser.parse_many` (the sentences and beams checked there)."""
     compiled = parser.cache_size <= 0 and parser_core() == "compiled"
@@ -137,12 +125,17 @@ def parse_many(parser, sentences: Sequence[str], beams: Sequence[int]) -> ParseB
             nf.append(len(r))
             parts.append(_result_arrays(r))
             continue
-        _, plan, (sig, kept, table) = got
+        codes, plan, (sig, kept, table) = got
         g, k, _ = _HEAD.unpack_from(sig)  # then the kept forms' ids, counts, each derivation's length, features
         arr = np.frombuffer(sig, dtype=np.int64, offset=24)
         ids.append(arr[:g])
-        parts.append((arr[g:2 * g], arr[2 * g:2 * g + k], arr[2 * g + k:]))
-        made.append((parser, sentence, cut, (setup[0], plan, table, kept), reason, rest))  # type: ignore[index]  # (compiled)
+        part = (arr[g:2 * g], arr[2 * g:2 * g + k], arr[2 * g + k:])
+        parts.append(part)
+        pending = [parser, sentence, cut, None, *part, partial(_best_roots, codes, plan, table, kept, part[0], k),
+                   reason, rest]   # compiled_result's arguments, the forms (None) filled in below
+        made.append(pending)
+        # the sentence's last parse, as parse_compiled keeps it (a parse with the same arrays reuses its result)
+        plan.last = ((sentence, span_beam or beam, beam, reason), sig, pending)
         forms.append(None)
         nf.append(g)
     if ids:
@@ -150,6 +143,6 @@ def parse_many(parser, sentences: Sequence[str], beams: Sequence[int]) -> ParseB
         at = 0
         for s, z in enumerate(forms):
             if z is None:
-                forms[s] = every[at:at + nf[s]]
+                forms[s] = made[s][3] = every[at:at + nf[s]]
                 at += nf[s]
     return ParseBatch(forms, np.array(nf, dtype=np.int64), *_joined(parts), made)

@@ -396,8 +396,9 @@ def parse_compiled(parser, sentence: str, tokens: list[str], beam: int, forms: i
     ``ParseResult(parser, ..., cky_compiled(...))`` (``tests/test_ccg_core.py``). When the
     arrays are those of the sentence's last parse (here or by
     :func:`~gal_ppl.ccg.parse_batch.parse_many`; the same derivations of the same forms in the
-    same order), that result (made now, for a parse of ``parse_many``'s) is reused: its forms, index tensors and size groups are shared, its best derivations are this
-    chart's. None when the parse cannot be coded (the caller parses in Python)."""
+    same order), that result (made now, for a parse of ``parse_many``'s) is reused: its forms,
+    index tensors and size groups are shared, its best derivations are this chart's. None when
+    the parse cannot be coded (the caller parses in Python)."""
     got = _core_parse(tokens, parser, beam, max_words, True, forms)
     if got is None:
         return None

@@ -104,10 +104,9 @@ def test_parse_many_checks_its_input(learner_parser):  # noqa: F811
 
 
 @pytest.mark.skipif(not chart_core.compiled_available(), reason="the compiled core is not built")
-def test_a_parse_after_parse_many_reuses_its_arrays(learner_parser):  # noqa: F811
-    """``Parser.parse`` of a sentence ``parse_many`` parsed last, with the same weights, makes
-    its result from the batch's arrays once (the same result ``ParseBatch.result`` would give,
-    sharing its index tensors from then on) and it is the Python chart's parse."""
+def test_a_parse_after_parse_many_is_the_python_parse(learner_parser):  # noqa: F811
+    """``Parser.parse`` of sentences ``parse_many`` parsed (the same plans, the same C core)
+    is still the Python chart's parse, and a second parse reuses the first's index tensors."""
     p, sentences = learner_parser
     some = [s for s in sentences if len(p.parse(s)) > 1][:4]
     batch = p.parse_many(some)

@@ -394,11 +394,11 @@ def parse_compiled(parser, sentence: str, tokens: list[str], beam: int, forms: i
     """``Parser.parse``'s result with the compiled chart: the cut to the ``forms`` best forms
     and the result's order and index arrays made in C, the same as
     ``ParseResult(parser, ..., cky_compiled(...))`` (``tests/test_ccg_core.py``). When the
-    arrays are those of the sentence's last parse (here or by
-    :func:`~gal_ppl.ccg.parse_batch.parse_many`; the same derivations of the same forms in the
-    same order), that result (made now, for a parse of ``parse_many``'s) is reused: its forms,
-    index tensors and size groups are shared, its best derivations are this chart's. None when
-    the parse cannot be coded (the caller parses in Python)."""
+    arrays are those of the sentence's last parse here (the same derivations of the same forms
+    in the same order; :func:`~gal_ppl.ccg.parse_batch.parse_many` keeps none: holding each
+    sentence's batch arrays and chart for it cost the training parse about 10%), that result
+    is reused: its forms, index tensors and size groups are shared, its best derivations are
+    this chart's. None when the parse cannot be coded (the caller parses in Python)."""
     got = _core_parse(tokens, parser, beam, max_words, True, forms)
     if got is None:
         return None
@@ -409,11 +409,7 @@ def parse_compiled(parser, sentence: str, tokens: list[str], beam: int, forms: i
     best = partial(_best_roots, codes, plan, table, kept, arr[3 + g:3 + 2 * g], k)
     last = plan.last
     if last is not None and last[0] == key and last[1] == sig:
-        got = last[2]
-        if isinstance(got, list):  # a parse of Parser.parse_many's, its result not made yet
-            got = compiled_result(*got)
-            plan.last = (key, sig, got)
-        return got._reused(best)
+        return last[2]._reused(best)
     result = compiled_result(parser, sentence, tokens, codes.forms.many(arr[3:3 + g].tolist()), arr[3 + g:3 + 2 * g],
                              arr[3 + 2 * g:3 + 2 * g + k], arr[3 + 2 * g + k:], best, reason, truncated)
     plan.last = (key, sig, result)

@@ -134,8 +134,6 @@ def parse_many(parser, sentences: Sequence[str], beams: Sequence[int]) -> ParseB
         pending = [parser, sentence, cut, None, *part, partial(_best_roots, codes, plan, table, kept, part[0], k),
                    reason, rest]   # compiled_result's arguments, the forms (None) filled in below
         made.append(pending)
-        # the sentence's last parse, as parse_compiled keeps it (a parse with the same arrays reuses its result)
-        plan.last = ((sentence, span_beam or beam, beam, reason), sig, pending)
         forms.append(None)
         nf.append(g)
     if ids:

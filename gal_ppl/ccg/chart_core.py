@@ -47,7 +47,8 @@ try:
 except ImportError:  # not built (no C compiler at install time): the Python chart runs
     _chart_core = None
 
-__all__ = ["PlanCache", "cky_compiled", "compiled_available", "parse_compiled", "parser_core", "set_parser_core"]
+__all__ = ["PlanCache", "cky_compiled", "compiled_available", "compiled_result", "parse_compiled", "parser_core",
+           "parser_setup", "set_parser_core"]
 
 #: rule codes shared with the C core (0, 2, 3 are the ones it makes itself)
 RULES = ("lex", "skip", "skip>", "<skip", ">", "<", ">B", "<B")
@@ -309,20 +310,28 @@ def _weights_buffer(parser) -> np.ndarray:
     return a
 
 
+def parser_setup(parser) -> tuple[_Codes, np.ndarray, int]:
+    """What the C core's runs for a :class:`~gal_ppl.ccg.parser.Parser` share while its
+    weights and codes stand: ``(codes, weights buffer, root memo generation)`` (made once per
+    minibatch by :func:`gal_ppl.ccg.parse_batch.parse_many`)."""
+    codes = _codes()
+    return codes, _weights_buffer(parser), codes.root_memo(parser.features_)
+
+
 def _core_parse(tokens: list[str], scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool,
-                forms: int) -> tuple | None:
+                forms: int, setup: tuple | None = None) -> tuple | None:
     """One run of the C core over ``tokens``: ``(codes, plan, its output)``, or None when this
     parse cannot be coded (more than 64 attribute constants, or a parse already running in the
     core, as from another thread). ``forms`` > 0 asks for the cut to that many forms and
     :class:`~gal_ppl.ccg.result.ParseResult`'s arrays (:func:`parse_compiled`), 0 for every
-    sorted root row (:func:`cky_compiled`)."""
-    codes = _codes()
+    sorted root row (:func:`cky_compiled`). ``setup``: a parser's :func:`parser_setup`, made
+    by the caller (None: made here)."""
     plans = getattr(scorer, "_plans", None)
     if isinstance(plans, PlanCache):
+        codes, weights, root_gen = setup or parser_setup(scorer)
         plan = plans.get(scorer, tokens, max_words, codes)
-        weights = _weights_buffer(scorer)
-        root_gen = codes.root_memo(scorer.features_)
     else:
+        codes = _codes()
         plan = _Plan(tokens, scorer, max_words, codes)
         weights, root_gen = None, -1
     if not plan.ok:
@@ -385,10 +394,11 @@ def parse_compiled(parser, sentence: str, tokens: list[str], beam: int, forms: i
     """``Parser.parse``'s result with the compiled chart: the cut to the ``forms`` best forms
     and the result's order and index arrays made in C, the same as
     ``ParseResult(parser, ..., cky_compiled(...))`` (``tests/test_ccg_core.py``). When the
-    arrays are those of the sentence's last parse (the same derivations of the same forms in
-    the same order, as most parses of a training pass after the first find), that result is
-    reused: its forms, index tensors and size groups are shared, its best derivations are this
-    chart's. None when the parse cannot be coded (the caller parses in Python)."""
+    arrays are those of the sentence's last parse here (the same derivations of the same forms
+    in the same order; :func:`~gal_ppl.ccg.parse_batch.parse_many` keeps none: holding each
+    sentence's batch arrays and chart for it cost the training parse about 10%), that result
+    is reused: its forms, index tensors and size groups are shared, its best derivations are
+    this chart's. None when the parse cannot be coded (the caller parses in Python)."""
     got = _core_parse(tokens, parser, beam, max_words, True, forms)
     if got is None:
         return None
@@ -400,12 +410,20 @@ def parse_compiled(parser, sentence: str, tokens: list[str], beam: int, forms: i
     last = plan.last
     if last is not None and last[0] == key and last[1] == sig:
         return last[2]._reused(best)
-    lens = arr[3 + 2 * g:3 + 2 * g + k]
-    result = ParseResult._from_index(parser, sentence, list(tokens), codes.forms.many(arr[3:3 + g].tolist()),
-                                     arr[3 + g:3 + 2 * g].tolist(), np.repeat(np.arange(k, dtype=np.int64), lens),
-                                     arr[3 + 2 * g + k:].copy(), best, reason=reason, truncated=truncated)
+    result = compiled_result(parser, sentence, tokens, codes.forms.many(arr[3:3 + g].tolist()), arr[3 + g:3 + 2 * g],
+                             arr[3 + 2 * g:3 + 2 * g + k], arr[3 + 2 * g + k:], best, reason, truncated)
     plan.last = (key, sig, result)
     return result
+
+
+def compiled_result(parser, sentence: str, tokens, forms: list, counts: np.ndarray, lens: np.ndarray,
+                    cols: np.ndarray, best, reason: str | None, truncated: list[str]) -> ParseResult:
+    """The :class:`~gal_ppl.ccg.result.ParseResult` of a compiled parse from the C core's
+    arrays (the kept ``forms``, each one's derivation ``counts``, each derivation's feature
+    count ``lens``, the features ``cols``), its best derivations found by ``best()``."""
+    return ParseResult._from_index(parser, sentence, list(tokens), forms, counts.tolist(),
+                                   np.repeat(np.arange(len(lens), dtype=np.int64), lens), cols.copy(), best,
+                                   reason=reason, truncated=truncated)
 
 
 def _best_roots(codes: _Codes, plan: _Plan, table, kept: bytes, counts: np.ndarray, k: int) -> list[Item]:

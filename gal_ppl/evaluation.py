@@ -87,12 +87,16 @@ def average_runs(runs: Sequence[SelectionScores]) -> dict[str, dict[str, float]]
     return out
 
 
-def evaluate_model(model, data, strategy, examples=None, progress: bool = False):
+def evaluate_model(model, data, strategy, examples=None, progress: bool = False, presuppose: bool = False,
+                   refused: tuple[type[BaseException], ...] = ()):
     """Object selection on every example of ``data`` (featurised): scores and per-example rows.
 
-    ``strategy`` is an inference strategy object (``gal_ppl.inference.get_strategy(name)``).
+    ``strategy`` is an inference strategy object (``gal_ppl.inference.get_strategy(name)``);
+    ``presuppose`` is :meth:`~gal_ppl.joint.JointModel.select`'s (the argmax over non-empty sets).
 
-    An empty beam selects nothing. Returns ``(SelectionScores, rows)`` where each row is
+    An empty beam selects nothing. An exception of a class in ``refused`` (e.g. the strategy's
+    ``UnsupportedProblem``) selects nothing too, and its row has ``"refused"`` (the message);
+    any other stops the evaluation. Returns ``(SelectionScores, rows)`` where each row is
     ``{"id", "scene", "sentence", "target", "selected", "log_prob", "logical_form"}``.
     """
 
@@ -117,13 +121,17 @@ def evaluate_model(model, data, strategy, examples=None, progress: bool = False)
             if parse is None:
                 parse = parses[ex.sentence] = model.parser.parse(ex.sentence, beam=model.beam)
             # (the rows never read the parse's skipped words: not found, see JointModel.problem)
-            choice = model.select(ex.sentence, scene, strategy, features=cache[ex.scene], parse=parse,
-                                  skipped=False)
+            why = None
+            try:
+                choice = model.select(ex.sentence, scene, strategy, features=cache[ex.scene], parse=parse,
+                                      skipped=False, presuppose=presuppose)
+            except refused as exc:
+                choice, why = None, str(exc) or type(exc).__name__
             if choice is None:
                 selected, lp, top = [], None, None
             else:
                 selected, lp, top = list(choice.selected), float(choice.log_prob), str(choice.top_form())
             rows.append({"id": ex.id, "scene": ex.scene, "sentence": ex.sentence,
                          "target": list(ex.target), "selected": selected, "log_prob": lp,
-                         "logical_form": top})
+                         "logical_form": top, **({"refused": why} if why is not None else {})})
     return score_selections((r["selected"], r["target"]) for r in rows), rows

@@ -47,7 +47,7 @@ from gal_ppl.data.outputs import (
 from gal_ppl.data.schema import check_model_files
 from gal_ppl.errors import DataError, GalError
 from gal_ppl.grounding import GroundingProblem
-from gal_ppl.grounding.problem import target_mask
+from gal_ppl.grounding.problem import predict_selection, target_mask
 from gal_ppl.logic import classifiers_of, relations_of
 from gal_ppl.model_files import read_parts, write_parts
 from gal_ppl.params import PARSER_PARAM, register_parameters, release_parameters
@@ -356,7 +356,8 @@ class JointModel:
 
     def select(self, sentence: str, scene: Scene, strategy: StrategyLike, *,
                beam: int | None = None, features: dict[str, torch.Tensor] | None = None,
-               parse: ParseResultLike | None = None, skipped: bool = True) -> Selection | None:
+               parse: ParseResultLike | None = None, skipped: bool = True,
+               presuppose: bool = False) -> Selection | None:
         """``argmax_G P(G | x, O)`` under ``strategy``, an inference strategy object (anything
         with ``predict(problem)``, e.g. ``gal_ppl.inference.get_strategy("exact")``): a
         :class:`Selection`, the prediction with the problem it answers (the beam's forms,
@@ -365,6 +366,9 @@ class JointModel:
         The one prediction path: ``gal predict``, :func:`gal_ppl.evaluation.evaluate_model`
         and ``gal serve`` all select through here. ``beam``, ``features``, ``parse`` and
         ``skipped`` are :meth:`problem`'s (a parse or the scene's features made once and reused).
+
+        ``presuppose``: the description refers, so the answer is ``argmax_{G ≠ ∅} P(G | x, O)``
+        (:func:`gal_ppl.grounding.problem.predict_selection`).
 
         The strategy is passed in, not named, so that this layer never imports the inference
         layer above it.
@@ -379,7 +383,8 @@ class JointModel:
             return None
         prob = prob.detach()
         with torch.no_grad():
-            return Selection(problem=prob, prediction=strategy.predict(prob), parse=parse)
+            pred = predict_selection(strategy, prob, presuppose)
+            return Selection(problem=prob, prediction=pred, parse=parse)
 
     # ------------------------------------------------------------------ parameters
     def named_parameters(self) -> dict[str, torch.Tensor]:

@@ -225,6 +225,14 @@ class InferenceStrategy(abc.ABC):
 
         return search_selection(self, problem, max_exhaustive=max_exhaustive, max_nodes=max_nodes)
 
+    def predict_nonempty(self, problem: GroundingProblem, pred: Prediction | None = None) -> Prediction:
+        """``argmax_{G ≠ ∅} P(G | x, O)``, the prediction under the existence presupposition
+        (:func:`gal_ppl.inference.presuppose.predict_nonempty`): :meth:`predict`'s answer
+        (``pred`` when already made) unless that is ``∅``."""
+        from gal_ppl.inference.presuppose import predict_nonempty  # noqa: PLC0415  cycle: it imports this module
+
+        return predict_nonempty(self, problem, pred=pred)
+
     def objective(self, problem: GroundingProblem) -> torch.Tensor:
         """What the learner's M-step ascends; its gradient is the paper's eqs. (8)-(9).
 

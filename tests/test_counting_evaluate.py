@@ -28,3 +28,7 @@ def test_evaluate_reports_by_construction(tmp_path, capsys):
     for k, v in by.items():
         assert {"f1", "exact_set", "no_reading", "refused", "empty"} <= set(v)
         assert f"  {k}: {v['examples']} examples" in text
+    assert res["presuppose"] is True and res["refused"] == 0    # the default: the best non-empty set
+    assert all(r["selected"] for r in res["predictions"] if r["logical_form"] is not None)
+    assert main(["evaluate", str(model), str(root), "--no-presuppose", "-o", str(out), "--force"]) == 0
+    assert json.loads(out.read_text())["presuppose"] is False

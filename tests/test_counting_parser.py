@@ -64,8 +64,17 @@ the red cube smaller than the ball | λx.color(x,red) ∧ shape(x,cube) ∧ ∃y
 the biggest cube | λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ bigger(y,x)
 the largest red ball | λx.color(x,red) ∧ shape(x,sphere) ∧ ¬∃y.color(y,red) ∧ shape(y,sphere) ∧ bigger(y,x)
 the smallest ball | λx.shape(x,sphere) ∧ ¬∃y.shape(y,sphere) ∧ bigger(x,y)
-""".strip().splitlines()]
-# (the last six: size, "bigger than" a relational phrase over the learned relation bigger,
+the cube that is leftmost | λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ left_of(y,x)
+the ball at the right | λx.shape(x,sphere) ∧ ¬∃y.shape(y,sphere) ∧ right_of(y,x)
+the cube at the left | λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ left_of(y,x)
+the ball that is biggest | λx.shape(x,sphere) ∧ ¬∃y.shape(y,sphere) ∧ bigger(y,x)
+the cube that is smallest | λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ bigger(x,y)
+""".strip().splitlines()] + [
+    # after its noun, with a colour the noun's plain reading (the relative skipped) still wins
+    ("the red ball that is rightmost",
+     "λx.color(x,red) ∧ shape(x,sphere) ∧ ¬∃y.color(y,red) ∧ shape(y,sphere) ∧ right_of(y,x)", False)]
+# (the superlatives and sides after the noun: their N\N entries, "that is" skipped)
+# (the six before them: size, "bigger than" a relational phrase over the learned relation bigger,
 # "smaller than" its converse, the superlatives by their definitions)
 
 

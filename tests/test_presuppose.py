@@ -103,3 +103,62 @@ def test_a_strategy_whose_sets_cannot_be_scored_gets_the_object_of_the_largest_m
     prob = _problem(["λx.shape(x,cube)"], [[q, 0.5] for q in p])
     pred = predict_nonempty(Unscored(), prob)
     assert pred.selected == ["o1"] and math.isnan(pred.log_prob) and "largest marginal" in pred.method
+
+
+def test_the_select_path_presupposes_only_when_asked():
+    """``predict_selection`` (the step of ``JointModel.select``): the plain argmax without
+    ``presuppose``, the best non-empty set with it, and a clear error for a strategy that cannot."""
+    from gal_ppl.grounding.problem import predict_selection
+
+    p = [0.3, 0.45, 0.1, 0.2]
+    prob = _problem(["λx.shape(x,cube)"], [[q, 0.5] for q in p])
+    exact = get_strategy("exact")
+    assert predict_selection(exact, prob).selected == []
+    assert predict_selection(exact, prob, presuppose=True).selected == predict_nonempty(exact, prob).selected == ["o1"]
+    full = _problem(["λx.shape(x,cube)"], [[0.9, 0.5], [0.2, 0.5]])
+    assert predict_selection(exact, full, presuppose=True).selected == ["o0"]
+
+    class Bare:                       # predict only: fine until the presupposition is needed
+        def predict(self, problem):
+            return exact.predict(problem)
+
+    assert predict_selection(Bare(), full, presuppose=True).selected == ["o0"]
+    with pytest.raises(TypeError, match="predict_nonempty"):
+        predict_selection(Bare(), prob, presuppose=True)
+
+
+def test_evaluation_counts_a_refused_inference_and_goes_on(tmp_path):
+    """``evaluate_model(..., refused=(UnsupportedProblem,))``: a refused statement selects
+    nothing and is marked, the others are scored as before; without ``refused`` it stops."""
+    from gal_ppl.bootstrap import bootstrap
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.evaluation import evaluate_model
+    from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.inference.base import UnsupportedProblem
+    from gal_ppl.perception import featurize_dataset
+    from gal_ppl.synth.benchmark import generate_benchmark
+
+    torch.set_num_threads(1)
+    ds = featurize_dataset(load_dataset(generate_benchmark(tmp_path / "toys", scenes=6, seed=0, progress=False)),
+                           extractor="fast", progress=False)
+    split = paper_split(ds, seed=0)
+    torch.manual_seed(0)
+    model = bootstrap(ds, INITIAL, examples=split.init, seed=0)
+    exs = list(split.init)[:6]
+    exact = get_strategy("exact")
+    bad = {exs[1].sentence, exs[4].sentence}
+
+    class Picky(type(exact)):
+        def predict(self, problem, **kw):
+            if problem.info["sentence"] in bad:
+                raise UnsupportedProblem("not this one")
+            return super().predict(problem, **kw)
+
+    _, plain = evaluate_model(model, ds, exact, exs)
+    scores, rows = evaluate_model(model, ds, Picky(), exs, refused=(UnsupportedProblem,))
+    assert [("refused" in r) for r in rows] == [e.sentence in bad for e in exs]
+    for r, q in zip(rows, plain, strict=True):
+        assert r["selected"] == ([] if "refused" in r else q["selected"])
+    assert scores.examples == len(exs)
+    with pytest.raises(UnsupportedProblem):
+        evaluate_model(model, ds, Picky(), exs)

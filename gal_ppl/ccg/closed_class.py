@@ -23,11 +23,14 @@ and                         (NP\\N)/N   ``λg.λf.λx.f(x) ∨ g(x)``  (the unio
 other than                  (N\\N)/N    ``λg.λf.λx.f(x) ∧ ∃y.neq(x,y) ∧ g(y)``  (a relational phrase)
 leftmost, rightmost         N/N        ``λf.λx.f(x) ∧ ¬∃y.f(y) ∧ R(y,x)``  (R = left_of, right_of)
 on the left, on the right   N\\N        the same, after the noun
+at the left, at the right   N\\N        the same
+leftmost, rightmost         N\\N        the same, after the noun ("the cube that is leftmost")
 between                     (N\\N)/NP   ``λg.λf.λx.f(x) ∧ ∃y.∃z.g(y) ∧ g(z) ∧ left_of(y,x) ∧ left_of(x,z)``
 bigger than, larger than    (N\\N)/N    ``λg.λf.λx.f(x) ∧ ∃y.bigger(x,y) ∧ g(y)``  (a relational phrase)
 smaller than                (N\\N)/N    ``λg.λf.λx.f(x) ∧ ∃y.bigger(y,x) ∧ g(y)``  (the converse)
 biggest, largest            N/N        ``λf.λx.f(x) ∧ ¬∃y.f(y) ∧ bigger(y,x)``
 smallest                    N/N        ``λf.λx.f(x) ∧ ¬∃y.f(y) ∧ bigger(x,y)``
+biggest, largest, smallest  N\\N        the same two, after the noun ("the ball that is smallest")
 ==========================  =========  ==============================================================
 
 ``bigger`` is a relation like ``left_of`` (a classifier on pair features: where the data has
@@ -97,6 +100,8 @@ _THE_OTHER = ("((N\\N)/(N/N))\\(N/N)",
 _RELATIONAL = ("(N\\N)/N", "λg.λf.λx.f(x) ∧ ∃y.#0(x,y) ∧ g(y)")
 _CONVERSE = ("(N\\N)/N", "λg.λf.λx.f(x) ∧ ∃y.#0(y,x) ∧ g(y)")
 _SUPERLATIVE_CONVERSE = ("N/N", "λf.λx.f(x) ∧ ¬∃y.f(y) ∧ #0(x,y)")
+#: a converse superlative after its noun ("the cube that is smallest")
+_SIDE_CONVERSE = ("N\\N", "λf.λx.f(x) ∧ ¬∃y.f(y) ∧ #0(x,y)")
 #: the size relation the comparatives and superlatives of size read
 SIZE = "bigger"
 #: "one" before "A and the other B": passes the modifier on
@@ -112,13 +117,18 @@ CLOSED_CLASS = tuple(
        (("other", "than"), ("neq",), _OTHER),
        (("leftmost",), ("left_of",), _SUPERLATIVE), (("rightmost",), ("right_of",), _SUPERLATIVE),
        (("on", "the", "left"), ("left_of",), _SIDE), (("on", "the", "right"), ("right_of",), _SIDE),
+       # "at the left/right" and, after the noun ("the cube that is leftmost"), the superlatives
+       (("at", "the", "left"), ("left_of",), _SIDE), (("at", "the", "right"), ("right_of",), _SIDE),
+       (("leftmost",), ("left_of",), _SIDE), (("rightmost",), ("right_of",), _SIDE),
        (("between",), ("left_of",), _BETWEEN),
        (("and", "the", "other"), ("neq",), _THE_OTHER), (("one",), (), _ONE),
        (("each",), (), _EACH), (("each", "of"), (), _EACH), (("each", "of"), (), _EACH_OF_PHRASE),
        (("bigger", "than"), (SIZE,), _RELATIONAL), (("larger", "than"), (SIZE,), _RELATIONAL),
        (("smaller", "than"), (SIZE,), _CONVERSE),
        (("biggest",), (SIZE,), _SUPERLATIVE), (("largest",), (SIZE,), _SUPERLATIVE),
-       (("smallest",), (SIZE,), _SUPERLATIVE_CONVERSE)])
+       (("smallest",), (SIZE,), _SUPERLATIVE_CONVERSE),
+       (("biggest",), (SIZE,), _SIDE), (("largest",), (SIZE,), _SIDE),
+       (("smallest",), (SIZE,), _SIDE_CONVERSE)])
 
 
 def add_closed_class(parser, prior: float = PRIOR) -> list[int]:
@@ -141,23 +151,35 @@ def add_closed_class(parser, prior: float = PRIOR) -> list[int]:
         tw = 0.0 if shared else -prior
         lex = parser.lexicon
         li = next((i for i in lex.lexemes_for(words) if lex.lexemes[i].constants == consts), None)
-        if li is not None and lex.template_id(t_new) is None:
-            # a second template of a built-in lexeme ("and"): its item +prior as well, made
-            # before add_template connects the lexeme to it (FeatureIndex.add keeps a weight)
-            parser.features.add(f"item\t{li}\t{len(lex.templates)}", prior - tw)
+        if li is not None:
+            # a second template of a built-in lexeme ("and", "leftmost" after its noun): its
+            # item +prior as well, made before add_template connects the lexeme to a new
+            # template (FeatureIndex.add keeps a weight: a trained one stays)
+            tid = lex.template_id(t_new)
+            parser.features.add(f"item\t{li}\t{len(lex.templates) if tid is None else tid}", prior - tw)
         parser.features.add(f"tmpl\t{t_new.key}", tw)
         ti = parser.add_template(t_new)
         if li is not None:
             continue
         li = len(lex.lexemes)
-        # the items' features made before the lexeme connects to its templates: its own item
-        # +prior, the other templates it fits -prior (FeatureIndex.add keeps an existing weight)
+        # the items' features made before the lexeme connects to its templates: its own items
+        # +prior (this entry's template, and those of its other entries already made: "biggest"
+        # after the noun), the other templates it fits -prior (FeatureIndex.add keeps a weight)
+        own = _own_templates(words, consts)
+        shared_keys = {t.key for t in relation_templates()}
         for tj, t in enumerate(lex.templates):
             if len(t.slot_types) == len(consts) and all(
                     parser.constant_types.get(c) == s for c, s in zip(consts, t.slot_types)):
-                parser.features.add(f"item\t{li}\t{tj}", prior - tw if tj == ti else -prior)
+                w = prior - tw if tj == ti else (prior - (0.0 if t.key in shared_keys else -prior)
+                                                 if t.key in own else -prior)
+                parser.features.add(f"item\t{li}\t{tj}", w)
         out.append(parser.add_lexeme(words, consts))
     return out
+
+
+def _own_templates(words: tuple[str, ...], consts: tuple[str, ...]) -> set[str]:
+    """The template keys of every built-in entry of the lexeme ``(words, consts)``."""
+    return {make_template(cat, lf).key for w, c, (cat, lf) in CLOSED_CLASS if w == words and c == consts}
 
 
 def closed_class_relations() -> tuple[str, ...]:

@@ -78,6 +78,19 @@ def add_inference(p: argparse.ArgumentParser, default: str = "auto") -> None:
                         "options after a colon, e.g. mcsat:num_samples=100,chains=4 or auto:max_dropped=0")
 
 
+#: ``--presuppose``'s default: every description refers, so the prediction is the best
+#: non-empty set (docs/experiments.md, the presupposition's default and what it changes on toys)
+PRESUPPOSE = True
+
+
+def add_presuppose(p: argparse.ArgumentParser, default: bool = PRESUPPOSE) -> None:
+    p.add_argument("--presuppose", action=argparse.BooleanOptionalAction, default=default,
+                   help="the existence presupposition: a description refers, so the prediction is the "
+                        "best non-empty set, argmax over G != {} of P(G | x, O), which differs from the "
+                        "plain argmax only where that selects nothing (--no-presuppose: the paper's plain "
+                        f"argmax; default {'on' if default else 'off'})")
+
+
 def add_force(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true",
                    help="replace the output even when it is not a gal-ppl output of this kind")

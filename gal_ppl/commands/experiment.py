@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from gal_ppl.commands import experiment_counting, experiment_relations
-from gal_ppl.commands._common import positive_int, prepare_out, set_threads
+from gal_ppl.commands._common import add_presuppose, positive_int, prepare_out, set_threads
 from gal_ppl.commands.sweep import add_executor_arguments, make_executor
 from gal_ppl.errors import GalError
 from gal_ppl.experiments.report import figure4_table
@@ -28,6 +28,7 @@ def _common(p) -> None:
                    help="lessons per online EM update (minibatch online EM; default 16, picked by "
                         "measurement: docs/experiments.md; 1 is the paper's per-example update)")
     p.add_argument("--inference", default="exact", metavar="NAME", help="inference strategy (default exact)")
+    add_presuppose(p)
     p.add_argument("--jobs", type=positive_int, default=None, metavar="N",
                    help="worker processes (default 1); with --executor ray, the local Ray's CPUs (default all)")
     add_executor_arguments(p)
@@ -148,7 +149,8 @@ def run(args) -> int:
     if args.jobs is not None and args.jobs < 1:
         raise GalError("--jobs must be at least 1")
     cfg = PaperConfig(data=data, extractor=args.extractor, runs=args.runs, passes=args.passes,
-                      inference=args.inference, seed=args.seed, figure6_sizes=_sizes(args.figure6_sizes),
+                      inference=args.inference, presuppose=args.presuppose, seed=args.seed,
+                      figure6_sizes=_sizes(args.figure6_sizes),
                       synonym_runs=args.synonym_runs, parts=parts, new_per_channel=args.new_per_channel,
                       restarts=getattr(args, "restarts", 1), restart_passes=getattr(args, "restart_passes", 3))
     if getattr(args, "batch_size", None) is not None:

@@ -26,9 +26,9 @@ def add_arguments(p) -> None:
     p.add_argument("--label-sizes", action="store_true",
                    help="train bigger from the labelled pairs of the supervised start (as left_of) instead of "
                         "from pointing alone: a bound for the default")
-    p.add_argument("--no-presupposition", action="store_true",
-                   help="predict the plain argmax (the empty set allowed) instead of the best non-empty set "
-                        "(every statement refers); both are reported by default")
+    p.add_argument("--no-presupposition", dest="presuppose", action="store_false",
+                   help="the older spelling of --no-presuppose (the plain argmax is reported beside the "
+                        "presupposed prediction either way)")
     add_protocol_arguments(p, passes=3, out="counting")
 
 
@@ -43,5 +43,5 @@ def run(args) -> int:
                              test_fraction=args.test_fraction, progress=not args.quiet, untrained=untrained,
                              held_out_per_scene=args.held_out_per_scene,
                              test_per_scene=args.test_per_scene, label_sizes=args.label_sizes,
-                             presuppose=not args.no_presupposition),
+                             presuppose=args.presuppose),
         summary_table)

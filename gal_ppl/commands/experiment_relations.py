@@ -9,7 +9,7 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
-from gal_ppl.commands._common import fraction, positive_int, prepare_out, set_threads
+from gal_ppl.commands._common import add_presuppose, fraction, positive_int, prepare_out, set_threads
 
 HELP = "learn relation words (behind, near) from pointing; Joint vs vision-only vs language-only"
 
@@ -20,6 +20,7 @@ def add_protocol_arguments(p, passes: int, out: str) -> None:
     ``./gal-results/<out>``), ``--force``, ``--json``, ``--quiet``."""
     p.add_argument("--passes", type=positive_int, default=passes, help=f"online EM passes (default {passes})")
     p.add_argument("--inference", default="auto", metavar="NAME", help="inference strategy (default auto)")
+    add_presuppose(p)
     p.add_argument("--test-fraction", type=fraction, default=0.3, help="share of scenes held out (default 0.3)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", metavar="DIR", help=f"output folder (default ./gal-results/{out})")
@@ -74,7 +75,8 @@ def run(args) -> int:
 
     initial = tuple(a.strip() for a in args.initial.split(",") if a.strip()) if args.initial else DEFAULT_INITIAL
     cfg = RelationsConfig(data=str(Path(args.data).expanduser().absolute()) if args.data else None,
-                          initial=initial, inference=args.inference, passes=args.passes, seed=args.seed,
+                          initial=initial, inference=args.inference, presuppose=args.presuppose,
+                          passes=args.passes, seed=args.seed,
                           test_fraction=args.test_fraction, leave_one_scene_out=args.leave_one_scene_out,
                           new_relations=args.new_relations, extractor=args.extractor,
                           keep_labelled=not args.unlabelled_only)

@@ -8,6 +8,7 @@ from pathlib import Path
 from gal_ppl.commands._common import (
     add_force,
     add_inference,
+    add_presuppose,
     optional_out,
     positive_int,
     strategy_and_model,
@@ -28,6 +29,7 @@ def add_arguments(p):
     p.add_argument("scene", metavar="SCENE", help="DATA/scenes/<id>.json, or a .pcd/.ply point cloud")
     p.add_argument("sentence")
     add_inference(p)
+    add_presuppose(p)
     p.add_argument("--beam", type=positive_int, default=None)
     p.add_argument("--top", type=positive_int, default=5, help="logical forms to show (default 5)")
     p.add_argument("--json", action="store_true")
@@ -71,7 +73,7 @@ def run(args) -> int:
 def _run(args) -> int:
     strategy, model = strategy_and_model(args)
     scene = _load_scene(args.scene, model.extractor)
-    choice = model.select(args.sentence, scene, strategy, beam=args.beam)
+    choice = model.select(args.sentence, scene, strategy, beam=args.beam, presuppose=args.presuppose)
     out = {"sentence": args.sentence, "scene": scene.id, "inference": args.inference}
     if choice is None:
         why = model.parser.parse(args.sentence, beam=args.beam).reason or "nothing could be parsed"

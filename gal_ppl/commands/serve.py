@@ -5,7 +5,7 @@ from __future__ import annotations
 import socket
 from pathlib import Path
 
-from gal_ppl.commands._common import port, positive_float, positive_int, set_threads
+from gal_ppl.commands._common import add_presuppose, port, positive_float, positive_int, set_threads
 from gal_ppl.errors import GalError
 
 HELP = "a local web page to teach the model new words by pointing, and to compare inference"
@@ -35,6 +35,7 @@ def add_arguments(p) -> None:
                    help="cache folder (default $GAL_CACHE_HOME or ~/.cache/gal-ppl)")
     p.add_argument("--inference", default="exact", metavar="NAME",
                    help="strategy for looks and lessons (default exact; 'ask me' always uses exact)")
+    add_presuppose(p)
     p.add_argument("--lesson-passes", type=positive_int, default=20, metavar="K",
                    help="online EM updates per lesson (default 20)")
     p.add_argument("--learning-rate", type=positive_float, default=0.1,
@@ -82,7 +83,8 @@ def run(args) -> int:
     models_dir = Path(args.models).expanduser() if args.models else cache / "serve" / "models"
     models_dir.mkdir(parents=True, exist_ok=True)
     session = TeachingSession(model, data.scenes, models_dir, inference=args.inference,
-                              lesson_passes=args.lesson_passes, learning_rate=args.learning_rate,
+                              presuppose=args.presuppose, lesson_passes=args.lesson_passes,
+                              learning_rate=args.learning_rate,
                               source=source)
     # bind first, so the printed address is the real one (also with --port 0)
     family = socket.AF_INET6 if ":" in args.host else socket.AF_INET

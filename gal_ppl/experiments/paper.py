@@ -76,6 +76,9 @@ class PaperConfig:
     passes: int = 10
     batch_size: int | None = None   # lessons per online EM update; None: PROTOCOL_BATCH_SIZE (16)
     inference: str = "exact"
+    #: predict the best non-empty set (``JointModel.select(presuppose=True)``): the CLI's
+    #: default, ``gal_ppl.commands._common.PRESUPPOSE`` (docs/experiments.md, section (13), constr)
+    presuppose: bool = True
     seed: int = 0
     beam: int = 10
     parser_passes: int = 10
@@ -157,7 +160,8 @@ def _ids(exs) -> list[str]:
 def plan(cfg: PaperConfig, ds, models_dir: Path) -> tuple[list[dict], list[dict], dict]:
     """The two stages of tasks, and what the split was."""
     split = paper_split(ds, seed=cfg.seed, initial=cfg.initial)
-    base = {"data": cfg.data, "extractor": cfg.extractor, "inference": cfg.inference, "beam": cfg.beam,
+    base = {"data": cfg.data, "extractor": cfg.extractor, "inference": cfg.inference,
+            "presuppose": cfg.presuppose, "beam": cfg.beam,
             "parser_passes": cfg.parser_passes, "attributes": list(cfg.initial), "seed": cfg.seed,
             "keep_rows": cfg.keep_rows, "spelling": cfg.spelling}
     test = _ids(split.test)

@@ -81,6 +81,8 @@ class RelationsConfig:
     data: str | None = None
     initial: tuple[str, ...] = DEFAULT_INITIAL
     inference: str = "auto"
+    #: predict the best non-empty set (``JointModel.select(presuppose=True)``)
+    presuppose: bool = True
     passes: int = 5
     seed: int = 0
     test_fraction: float = 0.3
@@ -222,7 +224,7 @@ def _one_fold(cfg: RelationsConfig, data: Dataset, test_scenes: set[str], progre
     model = bootstrap(data, list(cfg.initial), examples=init, beam=cfg.beam, seed=cfg.seed,
                       extractor=cfg.extractor)
     support = check_support(model, data, init, strategy)
-    lang = _scores(*evaluate_model(model, data, strategy, test))
+    lang = _scores(*evaluate_model(model, data, strategy, test, presuppose=cfg.presuppose))
     vision = ThesaurusBaseline().fit(data, init, train, model)
     vis = _scores(*vision.evaluate(data, test))
     channels = {ch: 0 for ch in sorted(set(data.channels))}
@@ -230,7 +232,7 @@ def _one_fold(cfg: RelationsConfig, data: Dataset, test_scenes: set[str], progre
     learner = OnlineEM(inference=strategy, passes=cfg.passes, seed=cfg.seed, new_classifiers=channels,
                        progress=progress)
     learner.fit(model, data, list(train) + (list(init) if cfg.keep_labelled else []))
-    joint = _scores(*evaluate_model(model, data, strategy, test))
+    joint = _scores(*evaluate_model(model, data, strategy, test, presuppose=cfg.presuppose))
     words = {}
     for e in train:
         for w, a in (e.words or {}).items():

@@ -68,18 +68,20 @@ class TeachingSession:
     ``model``: a :class:`gal_ppl.joint.JointModel`; ``scenes``: featurised scenes by id (with
     ``info["_rgb"]`` and object masks for pictures); ``models_dir``: where :meth:`save`
     writes; ``inference``: the strategy spec for looks and lessons; ``lesson_passes`` and
-    ``learning_rate``: the online EM updates a lesson takes; ``mstep``: refit the classifiers
+    ``learning_rate``: the online EM updates a lesson takes; ``presuppose``: a look selects
+    the best non-empty set (:meth:`gal_ppl.joint.JointModel.select`); ``mstep``: refit the classifiers
     to the kept lessons' evidence (:mod:`gal_ppl.learning.fewshot`) instead of stepping them.
     """
 
     def __init__(self, model: Any, scenes: dict[str, Any], models_dir: str | Path, *,
                  inference: str = "exact", lesson_passes: int = 20, learning_rate: float = 0.1,
-                 seed: int = 0, source: str = "", mstep: bool = True):
+                 seed: int = 0, source: str = "", mstep: bool = True, presuppose: bool = False):
 
         self.model = model
         self.scenes = dict(scenes)
         self.models_dir = Path(models_dir)
         self.inference = inference
+        self.presuppose = bool(presuppose)
         self.lesson_passes = lesson_passes
         self.learning_rate = learning_rate
         self.seed = seed
@@ -150,7 +152,8 @@ class TeachingSession:
             parse = self.model.parser.parse(sentence, beam=self.model.beam)
             out: dict[str, Any] = {"sentence": sentence, "scene": scene.id, "inference": self.inference,
                                    "classifiers": self.classifier_probs(scene)}
-            choice = self.model.select(sentence, scene, get_strategy(self.inference), parse=parse)
+            choice = self.model.select(sentence, scene, get_strategy(self.inference), parse=parse,
+                                       presuppose=self.presuppose)
             if choice is None:
                 out.update(beam=[], selected=[], prob=None, derivation="", objects=[],
                            note=f"no reading of the sentence: {parse.reason or 'nothing could be parsed'}")

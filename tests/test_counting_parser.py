@@ -9,6 +9,7 @@ import torch
 
 from gal_ppl.ccg import Parser
 from gal_ppl.ccg.closed_class import CLOSED_CLASS, add_closed_class
+from gal_ppl.ccg.lexicon import relation_templates
 from gal_ppl.logic import canonical, parse_lf
 
 torch.set_num_threads(1)
@@ -69,10 +70,8 @@ the ball at the right | λx.shape(x,sphere) ∧ ¬∃y.shape(y,sphere) ∧ right
 the cube at the left | λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ left_of(y,x)
 the ball that is biggest | λx.shape(x,sphere) ∧ ¬∃y.shape(y,sphere) ∧ bigger(y,x)
 the cube that is smallest | λx.shape(x,cube) ∧ ¬∃y.shape(y,cube) ∧ bigger(x,y)
-""".strip().splitlines()] + [
-    # after its noun, with a colour the noun's plain reading (the relative skipped) still wins
-    ("the red ball that is rightmost",
-     "λx.color(x,red) ∧ shape(x,sphere) ∧ ¬∃y.color(y,red) ∧ shape(y,sphere) ∧ right_of(y,x)", False)]
+the red ball that is rightmost | λx.color(x,red) ∧ shape(x,sphere) ∧ ¬∃y.color(y,red) ∧ shape(y,sphere) ∧ right_of(y,x)
+""".strip().splitlines()]
 # (the superlatives and sides after the noun: their N\N entries, "that is" skipped)
 # (the six before them: size, "bigger than" a relational phrase over the learned relation bigger,
 # "smaller than" its converse, the superlatives by their definitions)
@@ -113,6 +112,30 @@ def test_the_training_sentences_keep_their_top_parse(parsers):
     _, parser = parsers
     for s, z in TRAIN:
         assert parser.parse(s).logical_forms[0] == canonical(parse_lf(z)), s
+
+
+def test_every_template_of_a_built_in_word_gets_its_item_weight(parsers):
+    """"leftmost" before and after its noun, "and" of two and of three conjuncts: each built-in
+    (lexeme, template) item is +PRIOR over its template's weight (-PRIOR for a template of its
+    own, 0 at the start for the relational one), whichever entry made the template first
+    (before, "leftmost" after its noun was left at 0 under a -PRIOR template)."""
+    from gal_ppl.ccg.closed_class import PRIOR, _own_templates
+
+    _, parser = parsers
+    lex, feats = parser.lexicon, parser.features
+    shared = {t.key for t in relation_templates()}
+    checked = 0
+    for (words, consts), keys in _own_templates().items():
+        li = next(i for i in lex.lexemes_for(words) if lex.lexemes[i].constants == consts)
+        for key in keys:
+            tj = next(j for j, t in enumerate(lex.templates) if t.key == key)
+            item = float(feats.weights[feats.get(f"item\t{li}\t{tj}")])
+            tmpl = float(feats.weights[feats.get(f"tmpl\t{key}")])
+            # a template shared with the learned relation words keeps its trained weight
+            assert item == (PRIOR if key in shared else 2 * PRIOR), (words, key, item)
+            assert key in shared or tmpl == -PRIOR, (words, key, tmpl)
+            checked += 1
+    assert checked > len(_own_templates())      # some words have two templates
 
 
 def test_adding_twice_changes_nothing(parsers):

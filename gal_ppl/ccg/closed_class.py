@@ -137,6 +137,8 @@ def add_closed_class(parser, prior: float = PRIOR) -> list[int]:
     relations they use (``left_of``, ``right_of``, ``bigger``, ``neq``, channel ``relation``).
     Returns the lexeme feature indices."""
     out = []
+    own = _own_templates()
+    shared_keys = {t.key for t in relation_templates()}
     for words, consts, (cat, lf) in CLOSED_CLASS:
         for c in consts:
             if c not in parser.constant_types:
@@ -151,12 +153,13 @@ def add_closed_class(parser, prior: float = PRIOR) -> list[int]:
         tw = 0.0 if shared else -prior
         lex = parser.lexicon
         li = next((i for i in lex.lexemes_for(words) if lex.lexemes[i].constants == consts), None)
-        if li is not None:
-            # a second template of a built-in lexeme ("and", "leftmost" after its noun): its
-            # item +prior as well, made before add_template connects the lexeme to a new
-            # template (FeatureIndex.add keeps a weight: a trained one stays)
-            tid = lex.template_id(t_new)
-            parser.features.add(f"item\t{li}\t{len(lex.templates) if tid is None else tid}", prior - tw)
+        if lex.template_id(t_new) is None:
+            # a new template that is also another built-in lexeme's ("and", "leftmost" after its
+            # noun as "on the left"): those items +prior as well, made before add_template
+            # connects the lexemes to it (FeatureIndex.add keeps a weight: a trained one stays)
+            for lj, lexeme in enumerate(lex.lexemes):
+                if t_new.key in own.get((lexeme.words, lexeme.constants), ()):
+                    parser.features.add(f"item\t{lj}\t{len(lex.templates)}", prior - tw)
         parser.features.add(f"tmpl\t{t_new.key}", tw)
         ti = parser.add_template(t_new)
         if li is not None:
@@ -165,21 +168,23 @@ def add_closed_class(parser, prior: float = PRIOR) -> list[int]:
         # the items' features made before the lexeme connects to its templates: its own items
         # +prior (this entry's template, and those of its other entries already made: "biggest"
         # after the noun), the other templates it fits -prior (FeatureIndex.add keeps a weight)
-        own = _own_templates(words, consts)
-        shared_keys = {t.key for t in relation_templates()}
+        mine = own.get((words, consts), set())
         for tj, t in enumerate(lex.templates):
             if len(t.slot_types) == len(consts) and all(
                     parser.constant_types.get(c) == s for c, s in zip(consts, t.slot_types)):
                 w = prior - tw if tj == ti else (prior - (0.0 if t.key in shared_keys else -prior)
-                                                 if t.key in own else -prior)
+                                                 if t.key in mine else -prior)
                 parser.features.add(f"item\t{li}\t{tj}", w)
         out.append(parser.add_lexeme(words, consts))
     return out
 
 
-def _own_templates(words: tuple[str, ...], consts: tuple[str, ...]) -> set[str]:
-    """The template keys of every built-in entry of the lexeme ``(words, consts)``."""
-    return {make_template(cat, lf).key for w, c, (cat, lf) in CLOSED_CLASS if w == words and c == consts}
+def _own_templates() -> dict[tuple[tuple[str, ...], tuple[str, ...]], set[str]]:
+    """``(words, constants)`` of every built-in lexeme -> the keys of its entries' templates."""
+    out: dict[tuple[tuple[str, ...], tuple[str, ...]], set[str]] = {}
+    for words, consts, (cat, lf) in CLOSED_CLASS:
+        out.setdefault((words, consts), set()).add(make_template(cat, lf).key)
+    return out
 
 
 def closed_class_relations() -> tuple[str, ...]:

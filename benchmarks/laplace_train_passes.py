@@ -140,8 +140,7 @@ def main(args) -> None:
                   f"{stats.updates} updates)", flush=True)
             t_last[0] = time.perf_counter()
 
-        msteps = ([LaplaceMStep(max_lessons=args.window, refit_every=args.refit_every,
-                                      refit_examples=args.lex_refit_examples, estep=args.estep,
+        msteps = ([LaplaceMStep(max_lessons=args.window, refit_every=args.refit_every, estep=args.estep,
                                  labels=args.labels, classifiers=args.classifiers)]
                   if name.startswith("laplace") else None)
         if name == "laplace+lex":

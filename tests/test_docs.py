@@ -93,12 +93,14 @@ def help_argv(argv: list[str]) -> list[str]:
     return head + ["--help"]
 
 
-def run(argv: list[str], cwd: Path, env: dict, timeout: float = 300) -> tuple[int, str]:
+def run(argv: list[str], cwd: Path, env: dict, timeout: float = 300, tail: int | None = 2500) -> tuple[int, str]:
+    """The exit status and the output, its last ``tail`` characters (all of it with ``None``)."""
     try:
         p = subprocess.run(argv, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
     except (OSError, subprocess.TimeoutExpired) as e:
         return 1, str(e)
-    return p.returncode, (p.stdout + p.stderr)[-2500:]
+    out = p.stdout + p.stderr
+    return p.returncode, out if tail is None else out[-tail:]
 
 
 def test_every_documented_command_runs(tmp_path):
@@ -144,10 +146,10 @@ def test_readme_command_table_matches_the_cli():
     assert sorted(documented) == sorted(_available()), \
         f"README table {sorted(documented)} vs gal --help {sorted(_available())}"
     for command, usage in rows:
-        rc, help_text = run([str(VENV_BIN / "gal"), command, "--help"], REPO, dict(os.environ))
+        rc, help_text = run([str(VENV_BIN / "gal"), command, "--help"], REPO, dict(os.environ), tail=None)
         if command == "experiment":
             sub = usage.split()[0]
-            rc, help_text = run([str(VENV_BIN / "gal"), command, sub, "--help"], REPO, dict(os.environ))
+            rc, help_text = run([str(VENV_BIN / "gal"), command, sub, "--help"], REPO, dict(os.environ), tail=None)
         assert rc == 0, help_text
         for opt in re.findall(r"(?<![\w-])(--?[a-z][a-z-]*)", usage):
             assert re.search(rf"(?<![\w-]){re.escape(opt)}\b", help_text), \

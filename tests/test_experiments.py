@@ -78,6 +78,7 @@ def test_protocol_writes_every_output_with_its_schema(protocol):
 def _evaluate_saved(tiny, out, name):
     """A model the protocol saved, evaluated afresh on the paper split's test examples."""
     from gal_ppl.evaluation import evaluate_model
+    from gal_ppl.experiments.paper import PaperConfig
     from gal_ppl.experiments.splits import paper_split
     from gal_ppl.experiments.tasks import dataset
     from gal_ppl.inference import get_strategy
@@ -85,7 +86,7 @@ def _evaluate_saved(tiny, out, name):
 
     ds = dataset(str(tiny), "fast")
     return evaluate_model(JointModel.load(out / "models" / name), ds, get_strategy("exact"),
-                          paper_split(ds, seed=0).test)
+                          paper_split(ds, seed=0).test, presuppose=PaperConfig.presuppose)
 
 
 def test_language_only_equals_the_initial_model_evaluated_directly(tiny, protocol):

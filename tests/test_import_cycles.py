@@ -18,8 +18,10 @@ PACKAGES = {"gal_ppl": ROOT / "gal_ppl", "gal_ppl.models": ROOT / "models", "gal
 
 #: circles not untangled yet, each a set of modules, with the reason
 KNOWN = {
-    # base.InferenceStrategy.predict calls predict.search_selection, which returns base.Prediction
-    frozenset({"gal_ppl.inference.base", "gal_ppl.inference.predict"}),
+    # base.InferenceStrategy.predict calls predict.search_selection, which returns base.Prediction;
+    # base.InferenceStrategy.predict_nonempty calls presuppose.predict_nonempty, which returns
+    # base.Prediction and enumerates with predict.all_subsets (both calls are imports inside the method)
+    frozenset({"gal_ppl.inference.base", "gal_ppl.inference.predict", "gal_ppl.inference.presuppose"}),
 }
 
 

@@ -182,7 +182,9 @@ def test_a_sweep_point_is_the_paper_protocols_joint_run(tiny, swept, tmp_path):
 
     out, points, *_ = swept
     ours = json.loads((out / "tasks" / f"{points[0].id}-seed0.json").read_text())["eval"]["test"]
-    cfg = PaperConfig(data=str(tiny), runs=1, passes=1, parser_passes=3, parts=["figure4"], keep_rows=False)
+    # a sweep scores by the plain argmax (it has no presuppose setting), the protocol's default presupposes
+    cfg = PaperConfig(data=str(tiny), runs=1, passes=1, parser_passes=3, parts=["figure4"], keep_rows=False,
+                      presuppose=False)
     res = run_paper(cfg, tmp_path, jobs=1, progress=False)
     assert res["figure4"]["joint"]["runs"][0] == ours
 

@@ -129,8 +129,8 @@ def test_every_template_of_a_built_in_word_gets_its_item_weight(parsers):
         li = next(i for i in lex.lexemes_for(words) if lex.lexemes[i].constants == consts)
         for key in keys:
             tj = next(j for j, t in enumerate(lex.templates) if t.key == key)
-            item = float(feats.weights[feats.get(f"item\t{li}\t{tj}")])
-            tmpl = float(feats.weights[feats.get(f"tmpl\t{key}")])
+            item = float(feats.weights.detach()[feats.get(f"item\t{li}\t{tj}")])
+            tmpl = float(feats.weights.detach()[feats.get(f"tmpl\t{key}")])
             # a template shared with the learned relation words keeps its trained weight
             assert item == (PRIOR if key in shared else 2 * PRIOR), (words, key, item)
             assert key in shared or tmpl == -PRIOR, (words, key, tmpl)

@@ -139,7 +139,8 @@ def linear(theta):
 
 def mixture(gen, args, space, x, y, blocks, bg):
     return gen.anchored_mixture(space, x, y, blocks, bg, free=args.free, shrink=args.shrink,
-                                fix_new=args.fix_new, restarts=args.restarts)
+                                fix_new=args.fix_new, restarts=args.restarts, cov_prior=args.cov_prior,
+                                new_prior=args.new_prior, merge=args.merge)
 
 
 def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, attr, draw):
@@ -150,6 +151,10 @@ def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, att
     flat = torch.full((len(bg),), args.weight / len(bg), dtype=dt)
     if var == "oracle":   # the background's true labels: the ceiling of this way of fitting
         return torch.tensor([float(attr in k.split(",")) for k in bg_kind], dtype=dt), flat
+    if var == "mixnear":   # the mixture's labels, the weight on the objects near the positives
+        r = mixture(gen, args, space, x, y, blocks, bg)
+        k = torch.exp(-0.5 * tight.distance2(bg) / (args.near * tight.threshold))
+        return r.clamp(0, 1), args.weight * k / k.sum()
     if var == "mix":
         r = mixture(gen, args, space, x, y, blocks, bg)
         if args.mix_report:
@@ -229,15 +234,23 @@ if __name__ == "__main__":
     ap = cli_parser(__doc__)
     simulation_arguments(ap, draws=6)
     ap.add_argument("--variants", default="refit,gauss,far")
-    ap.add_argument("--space", choices=("lab", "hue", "abhue", "pca", "full"), default="lab")
+    ap.add_argument("--space", choices=("lab", "hue", "abhue", "huelab", "pca", "full"), default="lab")
     ap.add_argument("--pca", type=int, default=8, help="principal components of --space pca")
     ap.add_argument("--quantile", type=float, default=0.99)
     ap.add_argument("--shrink", type=float, default=0.1)
     ap.add_argument("--free", type=int, default=3, help="mix: components for kinds with no word")
     ap.add_argument("--fix-new", action="store_true", help="mix: the word's component stays at the positives")
     ap.add_argument("--restarts", type=int, default=1, help="mix: EM restarts, the likeliest kept")
+    ap.add_argument("--new-prior", type=float, default=0.0,
+                    help="mix, without --fix-new: the word's mean anchored at the positives by this many objects")
+    ap.add_argument("--merge", type=float, default=0.0,
+                    help="mix: free components nearer the word than this times the closest known pair merge into it")
+    ap.add_argument("--cov-prior", type=float, default=None,
+                    help="mix: fit the shared covariance too, Σ_w its prior worth this many objects")
     ap.add_argument("--mix-report", action="store_true", help="mix: the background's P(word) by true kind")
     ap.add_argument("--balance", type=float, default=None, help="the positives' share (fewshot.POSITIVE_BALANCE)")
+    ap.add_argument("--near", type=float, default=1.0,
+                    help="mixnear: a background object's weight ∝ exp(−d²/(2 near τ)), d² to the positives")
     ap.add_argument("--hard", action="store_true", help="mix: the responsibilities rounded to labels")
     ap.add_argument("--weight", type=float, default=10.0, help="total weight of the far background negatives")
     main(ap.parse_args())

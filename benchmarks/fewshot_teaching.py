@@ -63,8 +63,9 @@ def lesson_arguments(ap: argparse.ArgumentParser, draws: int) -> None:
     ap.add_argument("--out", default=None, help="cache folder for data and models (shared by the few-shot benchmarks)")
     ap.add_argument("--exclusive-as", default="", help="data, prior or both (data,prior): how a new classifier's "
                     "refit sees mutual exclusivity (fewshot.EXCLUSIVE_DATA; default the learner's)")
-    ap.add_argument("--background", default="", help="channels (e.g. color) whose new classifiers see the "
-                    "bootstrap scenes' objects as unlabelled background (gal_ppl.learning.generative)")
+    ap.add_argument("--background", default="model", help="the unlabelled background of a new classifier's "
+                    "refit (gal_ppl.learning.generative): 'model' (the model folder's own, the page's), 'none', "
+                    "or channels (e.g. color) given the bootstrap scenes' objects anew")
     ap.add_argument("--balance", default="", help="positive balance(s) (fewshot.POSITIVE_BALANCE; 0: none; "
                     "default the learner's)")
 
@@ -178,13 +179,18 @@ def toys_data(args):
 
 
 def with_background(model, data, split, channels):
-    """Give ``model`` the objects of its own bootstrap scenes (``split.init``'s, unique feature
-    rows) as the unlabelled background of a new classifier's refit on each of ``channels``
-    (:func:`gal_ppl.learning.generative.set_background`); the model returned."""
+    """The model with the background its folder keeps (``channels`` ``None``: a bootstrapped
+    model's, its bootstrap scenes' objects, :mod:`gal_ppl.perception.background`), none (``[]``),
+    or the objects of its own bootstrap scenes (``split.init``'s, unique feature rows) set anew
+    on each of ``channels`` (:func:`gal_ppl.perception.background.set_background`)."""
     import torch  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
-    from gal_ppl.learning.generative import set_background  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.perception.background import backgrounds, set_background  # noqa: PLC0415  off --help's path
 
+    if channels is None:
+        return model
+    for ch in list(backgrounds(model)):
+        set_background(model, ch, None)
     scenes = sorted({e.scene for e in split.init})
     for ch in channels:
         x = np.stack([np.asarray(o.features[ch], dtype=np.float64) for s in scenes for o in data.scene(s).objects])
@@ -193,7 +199,11 @@ def with_background(model, data, split, channels):
 
 
 def background_channels(args):
-    return [c for c in getattr(args, "background", "").split(",") if c]
+    """``--background``: ``model`` (``None``: the model folder's own), ``none`` (``[]``) or channels."""
+    got = getattr(args, "background", "model")
+    if got == "model":
+        return None
+    return [] if got == "none" else [c for c in got.split(",") if c]
 
 
 def run_case(args, root, data, split, attribute, known, n_lessons, draws):
@@ -333,7 +343,7 @@ def main(args) -> None:
         names = [a for a in args.known_names.split(",") if a]
     print(f"exclusivity as {'data' if fewshot.EXCLUSIVE_DATA else 'prior'}, positive balance "
           f"{fewshot.POSITIVE_BALANCE:g}, colour prior {args.colour_prior}, background "
-          f"{args.background or 'none'}")
+          f"{args.background}")
     print(f"{args.scenes} toys scenes (seed 0), learner {args.learner!r}, {args.draws} draws of lesson "
           f"scenes, up to {args.test} unseen test scenes each; 'glorp' taught through TeachingSession.teach")
     print(f"{'attribute':>9} {'case':>12} {'lessons':>7} {'exact sets':>11} {'plain LR':>9} "

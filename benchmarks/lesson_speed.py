@@ -1,4 +1,5 @@
-"""The updates of one ``gal serve`` lesson: ``OnlineEM.partial_fit`` on one example, ``B = 1``.
+"""The updates of one ``gal serve`` lesson: ``OnlineEM.partial_fit`` on one example, ``B = 1``;
+with ``--server``, whole lessons of the page (``TeachingSession.teach``, the refit included).
 
 The toys paper split (seed 0), the supervised start on the paper's initial attributes, then
 for each of ``--lessons`` training examples ``--updates`` calls of ``partial_fit`` (the page's
@@ -7,19 +8,77 @@ time of a lesson's updates. Runs under any installation (the baseline's too: the
 same), from ``/``::
 
     .venv/bin/python benchmarks/lesson_speed.py [DATA] [--updates 20] [--lessons 10]
+    .venv/bin/python benchmarks/lesson_speed.py --server --colours orange,purple
+
+``--server``: for each of ``--colours`` held out in turn (a model bootstrapped without it on
+the paper's other initial attributes, with its background, :mod:`gal_ppl.perception.background`),
+``--draws`` draws of three lessons as ``benchmarks/fewshot_teaching.py`` teaches them, each
+lesson timed twice side by side, on the model folder as it is and with its background taken
+away (the order alternating): the CPU time (``time.process_time``, one thread) of a
+``TeachingSession.teach`` call, mean and largest per colour.
 """
 
 from __future__ import annotations
 
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import torch
-from _common import cli_parser, dataset
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import cli_parser, dataset  # noqa: E402
+
+
+def server(args) -> None:
+    import tempfile
+    import zlib
+    from pathlib import Path
+
+    import numpy as np
+    from fewshot_teaching import SENTENCE, eligible_scenes, extension, model_for, toys_data
+
+    from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.perception.background import backgrounds, set_background
+    from gal_ppl.serve import TeachingSession
+
+    root, data = toys_data(args)
+    every = {"model": [], "none": []}
+    for attr in [a for a in args.colours.split(",") if a]:
+        known = tuple(a for a in INITIAL if a != attr)
+        split = paper_split(data, seed=0, initial=known)
+        pool = eligible_scenes(data, split.train_scenes, attr, known)
+        got = {"model": [], "none": []}
+        for d in range(args.draws):
+            rng = np.random.default_rng([d, zlib.crc32(attr.encode())])
+            lessons = [pool[i] for i in sorted(rng.choice(len(pool), size=3, replace=False))]
+            sessions = {}
+            for how in ("model", "none"):
+                model = model_for(root, data, 0, known)
+                if how == "none":
+                    for ch in list(backgrounds(model)):
+                        set_background(model, ch, None)
+                sessions[how] = TeachingSession(model, {s: data.scene(s) for s in lessons}, Path(tempfile.mkdtemp()))
+            for k, sid in enumerate(lessons):
+                for how in (("model", "none") if (d + k) % 2 == 0 else ("none", "model")):
+                    c0 = time.process_time()
+                    sessions[how].teach(SENTENCE, sid, sorted(extension(data.scene(sid), attr)))
+                    got[how].append(time.process_time() - c0)
+        for how, ts in got.items():
+            every[how] += ts
+        print(f"{attr:>8}: CPU s a lesson with the background mean {np.mean(got['model']):.3f} (max "
+              f"{max(got['model']):.3f}), without {np.mean(got['none']):.3f} (max {max(got['none']):.3f})", flush=True)
+    print(f"all: with the background {np.mean(every['model']):.3f} (max {max(every['model']):.3f}), without "
+          f"{np.mean(every['none']):.3f} (max {max(every['none']):.3f}); ratio "
+          f"{np.mean(every['model']) / np.mean(every['none']):.2f}")
 
 
 def main(args) -> None:
     torch.set_num_threads(1)
+    if args.server:
+        server(args)
+        return
     import pyro
 
     pyro.enable_validation(False)
@@ -53,4 +112,9 @@ if __name__ == "__main__":
     ap.add_argument("data", nargs="?", default=None, help="dataset folder (default: the cached toys benchmark)")
     ap.add_argument("--updates", type=int, default=20)
     ap.add_argument("--lessons", type=int, default=10)
+    ap.add_argument("--server", action="store_true", help="time the page's lessons (TeachingSession.teach)")
+    ap.add_argument("--colours", default="red,green,blue,yellow,orange,purple", help="--server: colours held out")
+    ap.add_argument("--draws", type=int, default=3, help="--server: draws of three lessons per colour")
+    ap.add_argument("--scenes", type=int, default=142, help="--server: toys scenes (the few-shot benchmarks')")
+    ap.add_argument("--out", default=None, help="--server: the few-shot benchmarks' cache folder")
     main(ap.parse_args())

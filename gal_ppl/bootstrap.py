@@ -32,6 +32,7 @@ from gal_ppl.errors import GalError
 from gal_ppl.joint import JointModel
 from gal_ppl.logic import canonical, parse_lf
 from gal_ppl.perception import ClassifierBank
+from gal_ppl.perception.background import keep_background
 
 __all__ = [
     "BootstrapError",
@@ -151,10 +152,14 @@ def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fas
             labelled[a] = classifier_training_set(data, sup, a)
         bank.add(a, data.attributes[a])
     bank.fit(labelled, channel_of={a: data.attributes[a] for a in attributes})
-    return JointModel(parser=parser, bank=bank, attributes={a: data.attributes[a] for a in attributes},
+    model = JointModel(parser=parser, bank=bank, attributes={a: data.attributes[a] for a in attributes},
                       extractor=extractor, beam=beam,
                       config={"bootstrap": {"attributes": list(attributes), "examples": len(sup),
                                             "unreached": len(unreached),
                                             "unreached_ids": [e.id for e in unreached[:20]],
                                             "parser_passes": parser_passes, "seed": seed, "l2": l2,
                                             "extractor": extractor}})
+    # the scenes it was trained on, unlabelled for any later word: a new colour's background
+    keep_background(model, [data.scene(s) for s in sorted({e.scene for e in (data.examples if examples is None
+                                                                             else examples)})])
+    return model

@@ -16,15 +16,23 @@ A model folder of format 2 (what :meth:`gal_ppl.joint.JointModel.save` writes)::
                                 bank[<ch>].bias         (K_ch,) b              } (gal_ppl.params)
                                 bank[<ch>].mean/.std    standardisation of the channel
                                 bank.<c>.exemplars      (k, D) positive examples of classifier c
+                                background.<ch>         (n, D) raw features of unlabelled objects
+                                                        of channel ch, n <= 1024 (optional;
+                                                        gal_ppl.perception.background)
 
-The leaves are :func:`gal_ppl.params.parameter_state` of the model, so the file is the param
-store's state as the learner registers it, name for name; loading puts them back into
+The ``bank`` and ``parser`` entries are :func:`gal_ppl.params.parameter_state` of the model, so
+the file is the param store's state as the learner registers it, name for name; loading puts them back into
 Pyro's param store, the parser and the bank reading them (the bank's rows are leaves that
 share the stacked tensors' memory: one copy). The safetensors file is parsed without pickle
 (a header of names, dtypes, shapes and offsets, then raw bytes); its SHA-256 in
 ``model.json`` catches a damaged or swapped file that still parses. The folder is written
 whole (:meth:`JointModel.save` writes it beside the old one and renames it in), every file in
 it atomically.
+
+The ``background.<ch>`` entries are no parameters: the sample of objects the model has seen that a
+new colour's refit labels by its mixture (:mod:`gal_ppl.perception.background`); loading puts them
+back on the bank (``bank.background_``), and a folder without them (older ones) loads with no
+background, which the refit then does without.
 
 Folders of format 1 (``parser/weights.pt`` and ``classifiers.pt``, plain tensors read with
 ``torch.load(weights_only=True)``) still load, through the parser's and the bank's own
@@ -45,14 +53,17 @@ from gal_ppl.data.limits import get_limits
 from gal_ppl.data.paths import resolve_inside
 from gal_ppl.errors import DataError
 from gal_ppl.params import PARSER_PARAM, parameter_state
+from gal_ppl.perception.background import MAX_BACKGROUND, backgrounds, set_background
 from gal_ppl.perception.bank_io import bank_document, bank_from_tensors, bank_tensors, check_tensors
 
 TENSORS = "parameters.safetensors"
+#: the prefix of a background tensor's name (``background.<channel>``)
+BACKGROUND_PREFIX = "background."
 #: the ``format`` entry of the safetensors file's metadata
 TENSOR_FORMAT = "gal-ppl-parameters"
 
-__all__ = ["TENSORS", "TENSOR_FORMAT", "model_tensors", "read_parser", "read_parts", "read_tensors", "write_parts",
-           "write_tensors"]
+__all__ = ["BACKGROUND_PREFIX", "TENSORS", "TENSOR_FORMAT", "model_tensors", "read_parser", "read_parts",
+           "read_tensors", "write_parts", "write_tensors"]
 
 
 def model_tensors(model: Any) -> dict[str, torch.Tensor]:
@@ -60,6 +71,8 @@ def model_tensors(model: Any) -> dict[str, torch.Tensor]:
     state = parameter_state(model)
     out = {PARSER_PARAM: state.pop(PARSER_PARAM).detach()}
     out.update(bank_tensors(model.bank, state))
+    for ch, x in sorted(backgrounds(model).items()):
+        out[BACKGROUND_PREFIX + ch] = x.detach()
     return out
 
 
@@ -134,11 +147,13 @@ def _tensor_file(root: Path, meta: dict[str, Any]) -> tuple[Path, dict[str, torc
 
 def read_parts(root: Path, meta: dict[str, Any], parser_class: Any, bank_class: Any
                ) -> tuple[Any, Any, dict[str, torch.Tensor]]:
-    """The parser, the bank and the stacked leaves of a model folder of format 2 (``meta``
-    is its ``model.json``); :class:`DataError` naming the file and field on any damage or
-    mismatch (a missing, extra or misshapen tensor)."""
+    """The parser, the bank (with its background, when the folder has one) and the stacked
+    leaves of a model folder of format 2 (``meta`` is its ``model.json``); :class:`DataError`
+    naming the file and field on any damage or mismatch (a missing, extra or misshapen tensor)."""
     tpath, tensors = _tensor_file(root, meta)
     known = {PARSER_PARAM}
+    background = {k[len(BACKGROUND_PREFIX):]: tensors.pop(k) for k in sorted(tensors)
+                  if k.startswith(BACKGROUND_PREFIX)}
     extra = sorted(k for k in tensors if k not in known and not k.startswith("bank"))
     if extra:
         raise DataError(f"tensor {extra[0]!r} is no parameter of a model", path=tpath, field=extra[0])
@@ -146,4 +161,10 @@ def read_parts(root: Path, meta: dict[str, Any], parser_class: Any, bank_class: 
         raise DataError(f"missing tensor {PARSER_PARAM!r}", path=tpath, field=PARSER_PARAM)
     parser = load_parser(root / "parser", parser_class, weights=tensors[PARSER_PARAM], weights_path=tpath)
     bank, stacked = bank_from_tensors(bank_class, root / "classifiers.json", tensors, tpath)
+    for ch, x in background.items():
+        d, name = bank.dims_.get(ch), BACKGROUND_PREFIX + ch
+        if d is None or x.ndim != 2 or x.shape[1] != d or not 0 < len(x) <= MAX_BACKGROUND:
+            raise DataError(f"background of channel {ch!r} should be (n, {d}) with 0 < n <= {MAX_BACKGROUND}, "
+                            f"got {tuple(x.shape)}", path=tpath, field=name)
+        set_background(bank, ch, x)
     return parser, bank, stacked

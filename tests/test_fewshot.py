@@ -112,7 +112,11 @@ def test_exclusivity_as_data_fits_the_known_exemplars_as_weighted_negatives(mode
     """With ``exclusive_data`` the new classifier's MAP is that of the lessons' soft labels, each
     known colour's exemplars labelled 0 with weight exclusivity / n_k, under the channel prior
     (not exclusive_prior's Gaussian approximation): a zero gradient of that objective by hand;
-    and the fitted classifier fires on fewer known exemplars than the Gaussian-prior fit."""
+    and the fitted classifier fires on fewer known exemplars than the Gaussian-prior fit. (Without
+    the model's background, whose part test_generative checks.)"""
+    from gal_ppl.perception.background import set_background
+
+    set_background(model, "color", None)
     for sid in ("s001", "s005"):
         record_lesson(model, data.scene(sid), SENTENCE, blue(data.scene(sid)))
     ms = ClassifierMStep(readings=False, empirical_bayes=False, balance=0.0, exclusive_data=True)

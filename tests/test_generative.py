@@ -156,3 +156,66 @@ def test_a_background_enters_a_new_classifiers_refit_as_its_mixture_labels(toys,
     gen.set_background(model, "color", None)
     plain = ClassifierMStep(readings=False).refit(model, evidence=ev)["NEW0"]
     assert not torch.allclose(plain.mean, got.mean, atol=1e-6)   # the background did enter
+
+
+def test_a_background_sample_is_the_distinct_rows_capped_by_a_seeded_draw():
+    from gal_ppl.perception.background import background_sample
+
+    x = torch.arange(40, dtype=DT).reshape(20, 2)
+    both = torch.cat([x, x.flip(0)])                       # every row twice
+    assert torch.equal(background_sample(both), x)          # distinct rows, in sorted order
+    a, b = background_sample(both, cap=7, seed=3), background_sample(both, cap=7, seed=3)
+    assert torch.equal(a, b) and len(a) == 7                # seeded: the same draw
+    assert len(torch.unique(a, dim=0)) == 7 and all(any(torch.equal(r, s) for s in x) for r in a)
+    assert torch.equal(a, a[torch.argsort(a[:, 0])])        # kept in the sorted order
+    assert not torch.equal(a, background_sample(both, cap=7, seed=4))
+    with pytest.raises(GalError, match="cap"):
+        background_sample(x, cap=0)
+
+
+def test_a_bootstrapped_model_keeps_its_scenes_objects_as_its_background(toys, data):  # noqa: F811
+    """The model folder holds them (background.color in its tensor file), loaded onto the bank;
+    the rows are objects of the bootstrap scenes, at most MAX_BACKGROUND; the shape channel
+    has none."""
+    from gal_ppl.experiments.splits import paper_split
+    from gal_ppl.joint import JointModel
+    from gal_ppl.perception.background import MAX_BACKGROUND, backgrounds, set_background
+
+    model = JointModel.load(toys[1])
+    bg = backgrounds(model)
+    assert sorted(bg) == ["color"] and 0 < len(bg["color"]) <= MAX_BACKGROUND
+    scenes = sorted({e.scene for e in paper_split(data, seed=0).init})
+    rows = {tuple(np.asarray(o.features["color"], dtype=np.float64).tolist())
+            for s in scenes for o in data.scene(s).objects}
+    assert {tuple(r.tolist()) for r in bg["color"]} == rows
+    with pytest.raises(GalError, match="at most"):
+        set_background(model, "color", torch.zeros(MAX_BACKGROUND + 1, 64, dtype=DT))
+
+
+def test_the_servers_lessons_use_the_models_background_and_reset_keeps_it(toys, data, tmp_path):  # noqa: F811
+    """A lesson through TeachingSession refits the new colour with the folder's background (the
+    same lesson on a model without one gives other weights); undo and reset give back a model
+    with the background it started with."""
+    from gal_ppl.joint import JointModel
+    from gal_ppl.perception.background import backgrounds, set_background
+    from gal_ppl.serve import TeachingSession
+
+    def lesson(model):
+        s = TeachingSession(model, data.scenes, tmp_path / "models")
+        blue = [o.id for o in data.scene("s001").objects if o.attributes.get("color") == "blue"]
+        s.teach(SENTENCE, "s001", blue)
+        return s
+
+    with_bg = lesson(JointModel.load(toys[1]))
+    start = backgrounds(JointModel.load(toys[1]))["color"]
+    bare = JointModel.load(toys[1])
+    set_background(bare, "color", None)
+    without = lesson(bare)
+    new = [c for c in with_bg.model.bank.names if c.startswith("NEW") and with_bg.model.bank.channel_of[c] == "color"]
+    assert new and not torch.allclose(with_bg.model.bank.weight[new[0]], without.model.bank.weight[new[0]], atol=1e-6)
+    assert torch.equal(backgrounds(with_bg.model)["color"], start)
+    with_bg.undo()
+    assert torch.equal(backgrounds(with_bg.model)["color"], start)
+    set_background(with_bg.model, "color", None)          # whatever happened to the live model ...
+    with_bg.reset()
+    assert torch.equal(backgrounds(with_bg.model)["color"], start)   # ... reset restores the start

@@ -255,6 +255,10 @@ DAMAGE = [
     ("escape", lambda r: _edit(r / "model.json", tensors="../elsewhere.safetensors"), "model.json [tensors]", "'..'"),
     ("too-big", lambda r: _edit(r / "model.json"), "parameters.safetensors", "GAL_MAX_TENSOR_BYTES"),
     ("no-checksum", lambda r: _edit(r / "model.json", sha256=None), "model.json [sha256]", "SHA-256"),
+    ("background-misshapen", lambda r: _rewrite(r, lambda t: t.update({"background.color": torch.zeros(2, 5)})),
+     "parameters.safetensors [background.color]", "should be (n, 3)"),
+    ("background-stranger", lambda r: _rewrite(r, lambda t: t.update({"background.mauve": torch.zeros(2, 3)})),
+     "parameters.safetensors [background.mauve]", "background of channel 'mauve'"),
 ]
 
 
@@ -279,6 +283,25 @@ def test_a_damaged_tensor_file_is_named_with_its_field(model, tmp_path, name, da
     msg = str(info.value)
     assert where in msg and what in msg, msg
     assert not (Path(__file__).parent / "UNPICKLED").exists()     # nothing was unpickled
+
+
+def test_a_background_is_saved_and_loaded_with_the_model(model, tmp_path):
+    """background.<channel> in the tensor file, back on the loaded bank bit for bit; a copy of
+    the model (undo's snapshot) copies it; a folder written without one loads with none."""
+    from gal_ppl.perception.background import backgrounds, set_background
+
+    m = copy.deepcopy(model)
+    rows = torch.linspace(0, 1, 12, dtype=torch.float64).reshape(4, 3)
+    set_background(m, "color", rows)
+    root = m.save(tmp_path / "m")
+    tensors = safetensors_torch.load((root / "parameters.safetensors").read_bytes())
+    assert torch.equal(tensors["background.color"], rows)
+    back = JointModel.load(root)
+    assert sorted(backgrounds(back)) == ["color"] and torch.equal(backgrounds(back)["color"], rows)
+    assert same_numbers(back, m)
+    assert torch.equal(backgrounds(copy.deepcopy(back))["color"], rows)
+    set_background(m, "color", None)
+    assert backgrounds(JointModel.load(m.save(tmp_path / "bare"))) == {}
 
 
 def test_a_model_folders_parser_needs_its_tensor_file(model, tmp_path):

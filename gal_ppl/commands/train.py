@@ -75,6 +75,7 @@ def run(args) -> int:
             PROTOCOL_BATCH_SIZE,
             OnlineEM,
         )
+        from gal_ppl.perception.background import backgrounds, keep_background  # noqa: PLC0415  (torch)
 
         strategy = strategy_from_args(args.inference)
         init = JointModel.load(args.init)
@@ -83,6 +84,8 @@ def run(args) -> int:
             read_json(state_file)  # a damaged checkpoint is an error naming it, not a traceback
             JointModel.load(args.out)
         ds = load_data(args, extractor=args.extractor or init.extractor)
+        if not backgrounds(init):   # a folder from before models kept one: the training scenes' objects
+            keep_background(init, [ds.scene(s) for s in sorted({e.scene for e in ds.examples})])
         learner = OnlineEM(inference=strategy, passes=args.passes, learning_rate=args.lr,
                            decay=args.decay, seed=args.seed,
                            new_classifiers=("auto" if args.new == "auto" else

@@ -33,6 +33,7 @@ from typing import Any
 import torch
 
 from gal_ppl.errors import GalError
+from gal_ppl.perception.background import backgrounds, set_background
 
 __all__ = [
     "BACKGROUND_WEIGHT",
@@ -42,6 +43,7 @@ __all__ = [
     "TightClass",
     "anchored_mixture",
     "background_evidence",
+    "backgrounds",
     "set_background",
     "summary_space",
 ]
@@ -49,7 +51,7 @@ __all__ = [
 DT = torch.float64
 #: parts of the 64 colour features (gal_ppl.perception.features.fast.color_histograms): the
 #: chroma-weighted hue histogram, the hue histogram with the a*b* one, the mean and spread of L*a*b*
-COLOUR_PARTS = {"hue": (42, 54), "abhue": (6, 54), "lab": (58, 64)}
+COLOUR_PARTS = {"hue": ((42, 54),), "abhue": ((6, 54),), "lab": ((58, 64),), "huelab": ((42, 54), (58, 64))}
 
 
 @dataclass
@@ -80,8 +82,8 @@ def summary_space(bank: Any, channel: str, objects: Any, kind: str = "full", k: 
     if kind in COLOUR_PARTS:
         if d != 64:
             raise GalError(f"the {kind!r} summary needs the 64 colour features, channel {channel!r} has {d}")
-        lo, hi = COLOUR_PARTS[kind]
-        return SummarySpace(torch.zeros(d, dtype=DT), torch.eye(d, dtype=DT)[:, lo:hi])
+        cols = [i for lo, hi in COLOUR_PARTS[kind] for i in range(lo, hi)]
+        return SummarySpace(torch.zeros(d, dtype=DT), torch.eye(d, dtype=DT)[:, cols])
     if kind == "pca":
         if not 1 <= k <= d or len(x) < 2:
             raise GalError(f"pca summary: k = {k} components of {d} features from {len(x)} objects")
@@ -159,7 +161,8 @@ SCREEN = 8
 
 def anchored_mixture(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Tensor], background: Any,
                      free: int = 3, shrink: float = 0.1, iters: int = 30, fix_new: bool = False,
-                     restarts: int = 1, seed: int = 0, tol: float = 1e-7) -> torch.Tensor:
+                     restarts: int = 1, seed: int = 0, tol: float = 1e-7,
+                     cov_prior: float | None = None, new_prior: float = 0.0, merge: float = 0.0) -> torch.Tensor:
     """``P(new word | object)`` for each ``background`` object under a Gaussian mixture with
     one shared covariance (the known kinds' within-class ``Σ_w``, fixed): one component per known
     classifier (its exemplars' mean, fixed), one for the new word (started at the lessons'
@@ -168,7 +171,14 @@ def anchored_mixture(space: SummarySpace, x: Any, y: Any, classes: Sequence[torc
     with the mixing weights, ``iters`` EM steps at most, until no mixing weight moves by ``tol``;
     of ``restarts`` starts, k-means++ ones after the first, seeded by ``seed``, the likeliest
     after ``SCREEN`` steps goes on). The lessons' negatives (``y`` near 0) are in the data too, with no
-    share of the new word's component. Returns the new component's responsibilities."""
+    share of the new word's component. ``cov_prior`` (a number of objects ``ν₀``): the shared
+    covariance is fitted too, its MAP ``(ν₀ Σ_w + Σ_n Σ_k r_nk (z_n − μ_k)(z_n − μ_k)ᵀ) / (ν₀ + N)``
+    at each M-step (``None``: fixed at ``Σ_w``); ``new_prior`` (without ``fix_new``): the word's
+    mean is the MAP ``(n₀ μ₊ + Σ_n r_n0 z_n) / (n₀ + Σ_n r_n0)``, anchored at the positives'
+    mean ``μ₊`` by ``n₀`` pseudo-objects (0: the plain EM mean); ``merge`` > 0: a free component
+    whose mean's ``d²`` to the word's is under ``merge`` times the smallest ``d²`` between two
+    known kinds' means is taken for part of the word (its responsibility added to the word's).
+    Returns the new component's responsibilities."""
     z_bg = space(background)
     z = space(x)
     y = torch.as_tensor(y, dtype=DT).reshape(-1)
@@ -193,44 +203,86 @@ def anchored_mixture(space: SummarySpace, x: Any, y: Any, classes: Sequence[torc
     mask = torch.ones(len(pts), 1 + free + len(fixed), dtype=DT)
     mask[n_bg:, 0] = y           # a lesson positive is the word's; a negative is not
     mask[n_bg:, 1:] = (1 - y)[:, None]
-    def em(means, pi, steps):
-        """``steps`` EM steps (fewer once no mixing weight moves by ``tol``): the means, the
-        mixing weights, the responsibilities and the log-likelihood."""
-        for _ in range(steps):
-            logit = -0.5 * d2(pts, torch.cat([means, fixed])) + pi.log()
-            r = torch.softmax(logit, 1) * mask
-            r = r / r.sum(1, keepdim=True).clamp_min(1e-300)
-            nk = r.sum(0)
-            pi_old, pi = pi, (nk / nk.sum()).clamp_min(1e-6)
-            upd = (r[:, :1 + free].T @ pts) / nk[:1 + free, None].clamp_min(1e-12)
-            means = torch.where(nk[:1 + free, None] > 1e-9, upd, means)   # an emptied component stays put
-            if fix_new:
-                means[0] = new_mean
-            if float((pi - pi_old).abs().max()) < tol:
-                break
-        logit = -0.5 * d2(pts, torch.cat([means, fixed])) + pi.log()
-        r = torch.softmax(logit, 1) * mask
-        ll = float(torch.logsumexp(logit + mask.clamp_min(1e-300).log(), 1).sum())
-        return means, pi, r / r.sum(1, keepdim=True).clamp_min(1e-300), ll
+    log_mask = mask.clamp_min(1e-300).log()
+    pp = (pts * pts).sum(1)[None, :, None]
+    # the fixed components' part of d², the same in every step and start
+    d2_fixed = d2(pts, fixed)[None]
 
-    best = None
+    def em(means, pi, steps, chol=None):
+        """``steps`` EM steps of every start at once (``means`` ``(R, 1 + free, k)``, ``pi``
+        ``(R, K)``, ``chol`` the covariances' Cholesky factors ``(R, k, k)`` or ``None``; a start
+        stops once none of its mixing weights moves by ``tol``): the means, the mixing weights,
+        the responsibilities, the log-likelihoods ``(R,)`` and the factors."""
+
+        def logits(means, pi, chol):
+            if chol is None:
+                moving = (pp - 2 * pts @ means.transpose(1, 2) + (means * means).sum(2)[:, None, :]).clamp_min(0)
+                return -0.5 * torch.cat([moving, d2_fixed.expand(len(means), -1, -1)], 2) + pi.log()[:, None, :]
+            allm = torch.cat([means, fixed.expand(len(means), -1, -1)], 1)            # (R, K, k)
+            res = pts[None, :, None, :] - allm[:, None, :, :]                          # (R, N, K, k)
+            sol = torch.linalg.solve_triangular(chol[:, None], res.transpose(2, 3), upper=False)
+            logdet = torch.log(torch.diagonal(chol, dim1=1, dim2=2)).sum(1)          # ½ log|Σ|
+            return -0.5 * (sol * sol).sum(2) - logdet[:, None, None] + pi.log()[:, None, :]
+
+        def cov_step(r, means):
+            allm = torch.cat([means, fixed.expand(len(means), -1, -1)], 1)
+            res = pts[None, :, None, :] - allm[:, None, :, :]
+            scatter = torch.einsum("rnk,rnki,rnkj->rij", r, res, res)
+            cov = (cov_prior * torch.eye(pts.shape[1], dtype=DT) + scatter) / (cov_prior + len(pts))
+            return torch.linalg.cholesky(0.5 * (cov + cov.transpose(1, 2)))
+
+        if chol is None and cov_prior is not None:
+            chol = torch.eye(pts.shape[1], dtype=DT).expand(len(means), -1, -1)
+        active = torch.ones(len(means), dtype=torch.bool)
+        for _ in range(steps):
+            r = torch.softmax(logits(means, pi, chol), 2) * mask
+            r = r / r.sum(2, keepdim=True).clamp_min(1e-300)
+            nk = r.sum(1)
+            new_pi = (nk / nk.sum(1, keepdim=True)).clamp_min(1e-6)
+            upd = (r[:, :, :1 + free].transpose(1, 2) @ pts) / nk[:, :1 + free, None].clamp_min(1e-12)
+            upd = torch.where(nk[:, :1 + free, None] > 1e-9, upd, means)   # an emptied component stays put
+            if fix_new:
+                upd[:, 0] = new_mean
+            elif new_prior:   # the word's mean a MAP, its prior the positives' mean worth ``new_prior`` objects
+                upd[:, 0] = (new_prior * new_mean + (r[:, :, 0].unsqueeze(1) @ pts)[:, 0]) / (new_prior + nk[:, :1])
+            moved = (new_pi - pi).abs().amax(1)
+            means = torch.where(active[:, None, None], upd, means)
+            pi = torch.where(active[:, None], new_pi, pi)
+            if chol is not None:   # the shared covariance's MAP, Σ_w (the identity here) its prior mean
+                chol = torch.where(active[:, None, None], cov_step(r, means), chol)
+            active = active & (moved >= tol)
+            if not bool(active.any()):
+                break
+        logit = logits(means, pi, chol)
+        r = torch.softmax(logit, 2) * mask
+        ll = torch.logsumexp(logit + log_mask, 2).sum(1)
+        return means, pi, r / r.sum(2, keepdim=True).clamp_min(1e-300), ll, chol
+
     screen = iters if restarts <= 1 else min(iters, SCREEN)
+    starts = []
     for restart in range(max(1, restarts)):
         g = torch.Generator().manual_seed(seed + restart)
-        starts = [new_mean]
+        start = [new_mean]
         for _ in range(free):   # k-means++ starts (farthest-point for restart 0) for the kinds nobody named
-            far = d2(z_bg, torch.cat([torch.stack(starts), fixed])).min(1).values
+            far = d2(z_bg, torch.cat([torch.stack(start), fixed])).min(1).values
             j = int(far.argmax()) if restart == 0 else int(torch.multinomial(far / far.sum(), 1, generator=g))
-            starts.append(z_bg[j])
-        pi0 = torch.full((mask.shape[1],), 1.0 / mask.shape[1], dtype=DT)
-        got = em(torch.stack(starts), pi0, screen)
-        if best is None or got[3] > best[3]:
-            best = got
-    assert best is not None   # restarts >= 1
+            start.append(z_bg[j])
+        starts.append(torch.stack(start))
+    k_all = mask.shape[1]
+    means, pi, r, ll, chol = em(torch.stack(starts), torch.full((len(starts), k_all), 1.0 / k_all, dtype=DT),
+                                screen)
+    i = int(torch.argmax(ll))   # the first of the likeliest, as a strict ">" over the starts in order
+    best = means[i:i + 1], pi[i:i + 1], r[i:i + 1], ll[i:i + 1], None if chol is None else chol[i:i + 1]
     if screen < iters:        # the likeliest start after the screening steps goes on to ``iters``
-        best = em(best[0], best[1], iters - screen)
-    r = best[2]
-    return r[:n_bg, 0]
+        best = em(best[0], best[1], iters - screen, best[4])
+    r = best[2][0, :n_bg]
+    if merge and free:
+        # a free component nearer the word than ``merge`` times the closest two known kinds are
+        # to each other is the word's own (a kind split in two), not a kind nobody named
+        gap = float(d2(fixed, fixed).fill_diagonal_(float("inf")).min()) if len(fixed) > 1 else float("inf")
+        near = d2(best[0][0, 1:], best[0][0, :1])[:, 0] < merge * gap
+        return r[:, 0] + (r[:, 1:1 + free] * near.to(DT)).sum(1)
+    return r[:, 0]
 
 
 #: the defaults the page's refit uses with a background (chosen on the validation split of
@@ -252,21 +304,6 @@ MIXTURE = MixtureOptions()
 BACKGROUND_WEIGHT = 3.0
 
 
-def set_background(model: Any, channel: str, features: Any) -> None:
-    """Keep ``features`` (raw ``(n, D)`` features of ``channel``: objects the model has seen, e.g.
-    its bootstrap scenes', unlabelled for any new word) as the background of a new classifier's
-    refit on that channel (:func:`background_evidence`); ``None`` removes it."""
-    store = model.__dict__.setdefault("_fewshot_background", {})
-    if features is None:
-        store.pop(channel, None)
-        return
-    x = torch.as_tensor(features, dtype=DT)
-    d = model.bank.dims_.get(channel)
-    if x.ndim != 2 or d is None or x.shape[1] != d or not len(x) or not bool(torch.isfinite(x).all()):
-        raise GalError(f"background of channel {channel!r}: finite (n, {d}) features, got shape {tuple(x.shape)}")
-    store[channel] = x
-
-
 def background_evidence(model: Any, channel: str, x: torch.Tensor, y: torch.Tensor,
                         classes: Sequence[torch.Tensor], weight: float | None = None
                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
@@ -277,7 +314,7 @@ def background_evidence(model: Any, channel: str, x: torch.Tensor, y: torch.Tens
     ``BACKGROUND_WEIGHT``). ``None`` without a background, positives or known classes."""
     from gal_ppl.learning.lesson_state import _standardised  # noqa: PLC0415  a sibling, kept off import
 
-    raw = model.__dict__.get("_fewshot_background", {}).get(channel)
+    raw = backgrounds(model).get(channel)
     hard = (torch.as_tensor(y, dtype=DT).reshape(-1) > 0.5).to(DT)
     if raw is None or float(hard.sum()) <= 0 or not [b for b in classes if len(b) >= 2]:
         return None

@@ -30,6 +30,7 @@ from gal_ppl.data.io import load_dataset
 from gal_ppl.experiments.splits import INITIAL, paper_split
 from gal_ppl.joint import JointModel
 from gal_ppl.perception import DEFAULT_EXTRACTOR, featurize_dataset
+from gal_ppl.perception.background import MAX_BACKGROUND
 from gal_ppl.synth.benchmark import DEFAULT_SCENES, default_benchmark_path, ensure_benchmark
 
 __all__ = ["SPLIT_SEED", "cache_home", "default_model", "load_data", "model_digest", "model_key"]
@@ -89,12 +90,15 @@ def _features_digest(data: Any) -> str:
 
 def model_key(data: Any) -> dict[str, Any]:
     """What the default model of ``data`` is a function of (the cache folder's key): the code's
-    version, the split seed, the initial attributes, the dataset (where, its configuration,
-    scene ids, a digest of its examples with their labels) and a digest of its featurised
-    objects."""
+    version, the split seed, the initial attributes, the background's cap, the dataset (where,
+    its configuration, scene ids, a digest of its examples with their labels) and a digest of
+    its featurised objects."""
     ex = hashlib.sha256(json.dumps([dataclasses.asdict(e) for e in data.examples], sort_keys=True,
                                    default=str).encode()).hexdigest()
+    # "background": what a bootstrapped folder keeps beside its parameters (a folder cached
+    # before models kept a background is not served in place of one that does)
     return {"version": __version__, "split_seed": SPLIT_SEED, "initial": list(INITIAL),
+            "background": MAX_BACKGROUND,
             "root": str(Path(data.root).resolve()) if data.root else data.name,
             "config": data.config, "scenes": sorted(data.scenes), "examples": ex,
             "features": _features_digest(data)}

@@ -41,6 +41,7 @@ from fewshot_teaching import (  # noqa: E402
     eligible_scenes,
     extension,
     lesson_arguments,
+    mixture_options,
     model_for,
     toys_data,
     validation_draw,
@@ -52,6 +53,7 @@ def main(args) -> None:
     from gal_ppl.learning import fewshot  # noqa: PLC0415  torch off the --help path
 
     fewshot.PRIOR_SHAPES["color"] = args.colour_prior
+    print(f"background {args.background}, mixture {mixture_options(args)}")
     for w in [float(v) for v in args.exclusivity.split(",") if v] or [fewshot.EXCLUSIVITY]:
         for r in [float(v) for v in args.balance.split(",") if v] or [fewshot.POSITIVE_BALANCE]:
             for as_data in [v == "data" for v in args.exclusive_as.split(",") if v] or [fewshot.EXCLUSIVE_DATA]:

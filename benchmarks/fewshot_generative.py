@@ -138,7 +138,8 @@ def linear(theta):
 
 
 def mixture(gen, args, space, x, y, blocks, bg):
-    return gen.anchored_mixture(space, x, y, blocks, bg, free=args.free, shrink=args.shrink,
+    free = [int(f) for f in str(args.free).split(",")]
+    return gen.anchored_mixture(space, x, y, blocks, bg, free=free[0] if len(free) == 1 else free, shrink=args.shrink,
                                 fix_new=args.fix_new, restarts=args.restarts, cov_prior=args.cov_prior,
                                 new_prior=args.new_prior, merge=args.merge)
 
@@ -238,7 +239,8 @@ if __name__ == "__main__":
     ap.add_argument("--pca", type=int, default=8, help="principal components of --space pca")
     ap.add_argument("--quantile", type=float, default=0.99)
     ap.add_argument("--shrink", type=float, default=0.1)
-    ap.add_argument("--free", type=int, default=3, help="mix: components for kinds with no word")
+    ap.add_argument("--free", default="3", help="mix: components for kinds with no word; several (2,3,4,5): "
+                    "the count of largest BIC per fit")
     ap.add_argument("--fix-new", action="store_true", help="mix: the word's component stays at the positives")
     ap.add_argument("--restarts", type=int, default=1, help="mix: EM restarts, the likeliest kept")
     ap.add_argument("--new-prior", type=float, default=0.0,

@@ -66,6 +66,8 @@ def lesson_arguments(ap: argparse.ArgumentParser, draws: int) -> None:
     ap.add_argument("--background", default="model", help="the unlabelled background of a new classifier's "
                     "refit (gal_ppl.learning.generative): 'model' (the model folder's own, the page's), 'none', "
                     "or channels (e.g. color) given the bootstrap scenes' objects anew")
+    ap.add_argument("--free", type=int, default=None, help="the background mixture's free components "
+                    "(gal_ppl.learning.generative.MIXTURE.free; default the learner's)")
     ap.add_argument("--balance", default="", help="positive balance(s) (fewshot.POSITIVE_BALANCE; 0: none; "
                     "default the learner's)")
 
@@ -196,6 +198,17 @@ def with_background(model, data, split, channels):
         x = np.stack([np.asarray(o.features[ch], dtype=np.float64) for s in scenes for o in data.scene(s).objects])
         set_background(model, ch, torch.unique(torch.tensor(x), dim=0))
     return model
+
+
+def mixture_options(args):
+    """``--free``: the background mixture's free components, set on the learner's ``MIXTURE``."""
+    import dataclasses  # noqa: PLC0415
+
+    from gal_ppl.learning import generative  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+
+    if getattr(args, "free", None) is not None:
+        generative.MIXTURE = dataclasses.replace(generative.MIXTURE, free=int(args.free))
+    return generative.MIXTURE
 
 
 def background_channels(args):
@@ -343,7 +356,7 @@ def main(args) -> None:
         names = [a for a in args.known_names.split(",") if a]
     print(f"exclusivity as {'data' if fewshot.EXCLUSIVE_DATA else 'prior'}, positive balance "
           f"{fewshot.POSITIVE_BALANCE:g}, colour prior {args.colour_prior}, background "
-          f"{args.background}")
+          f"{args.background}, mixture {mixture_options(args)}")
     print(f"{args.scenes} toys scenes (seed 0), learner {args.learner!r}, {args.draws} draws of lesson "
           f"scenes, up to {args.test} unseen test scenes each; 'glorp' taught through TeachingSession.teach")
     print(f"{'attribute':>9} {'case':>12} {'lessons':>7} {'exact sets':>11} {'plain LR':>9} "

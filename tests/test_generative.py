@@ -219,3 +219,67 @@ def test_the_servers_lessons_use_the_models_background_and_reset_keeps_it(toys, 
     set_background(with_bg.model, "color", None)          # whatever happened to the live model ...
     with_bg.reset()
     assert torch.equal(backgrounds(with_bg.model)["color"], start)   # ... reset restores the start
+
+
+def _three_kinds(seed=3, gap=3.0):
+    rng = np.random.default_rng(seed)
+    known = rng.normal(size=(30, 2)) * 0.5 + [-6, 0]
+    mine = rng.normal(size=(30, 2)) * 0.5
+    other = rng.normal(size=(30, 2)) * 0.5 + [gap, 0]
+    space = gen.SummarySpace(torch.zeros(2, dtype=DT), torch.eye(2, dtype=DT))
+    return space, torch.tensor(known), torch.tensor(np.vstack([known, mine, other])), \
+        torch.tensor(rng.normal(size=(3, 2)) * 0.5)
+
+
+def test_a_list_of_free_counts_takes_the_one_of_largest_bic():
+    """The oracle: each count's own fit and its BIC, log L − ½ free (k + 1) log N, by hand."""
+    space, known, bg, x = _three_kinds()
+    y = torch.ones(3, dtype=DT)
+    kw = dict(restarts=3, fix_new=True, shrink=0.0)
+    scores = {}
+    for f in (0, 1, 2):
+        r, ll, n = gen.mixture_fit(space, x, y, [known], bg, free=f, **kw)
+        assert n == len(bg) + len(x)
+        scores[f] = (ll - 0.5 * f * 3 * np.log(n), r)
+    best = max(scores, key=lambda f: scores[f][0])
+    assert best >= 1                                  # the unnamed kind is worth its parameters
+    assert torch.equal(gen.anchored_mixture(space, x, y, [known], bg, free=[0, 1, 2], **kw), scores[best][1])
+    assert torch.equal(gen.anchored_mixture(space, x, y, [known], bg, free=1, **kw), scores[1][1])
+    with pytest.raises(GalError, match="non-empty"):
+        gen.anchored_mixture(space, x, y, [known], bg, free=[], **kw)
+
+
+def test_a_fitted_covariance_with_a_strong_prior_is_the_fixed_one():
+    """cov_prior → ∞ keeps Σ = Σ_w (the same responsibilities as the fixed covariance); a weak
+    prior lets the covariance follow the data (the background here spreads 4x Σ_w: other
+    responsibilities)."""
+    space, known, bg, x = _three_kinds()
+    y = torch.ones(3, dtype=DT)
+    kw = dict(free=1, restarts=2, fix_new=True, shrink=0.0)
+    fixed = gen.anchored_mixture(space, x, y, [known], bg, **kw)
+    strong = gen.anchored_mixture(space, x, y, [known], bg, cov_prior=1e12, **kw)
+    assert torch.allclose(fixed, strong, atol=1e-8)
+    wide = torch.cat([bg[:30], bg[30:] * 2.0])
+    assert not torch.allclose(gen.anchored_mixture(space, x, y, [known], wide, cov_prior=1.0, **kw),
+                              gen.anchored_mixture(space, x, y, [known], wide, **kw), atol=1e-3)
+
+
+def test_merge_gives_a_free_component_next_to_the_word_back_to_it():
+    """The word's kind split in two (positives at 0, the rest of its kind at 1.5, an unnamed
+    kind far off at 12, two known kinds 8 apart): the free component that took the near half
+    merges into the word, the far one does not."""
+    space, known, _, x = _three_kinds()
+    rng = np.random.default_rng(5)
+    near = torch.tensor(rng.normal(size=(30, 2)) * 0.5 + [1.5, 0])
+    far = torch.tensor(rng.normal(size=(30, 2)) * 0.5 + [12, 0])
+    known2 = torch.tensor(rng.normal(size=(30, 2)) * 0.5 + [-6, 8])
+    bg = torch.cat([known, near, far, known2])
+    y = torch.ones(3, dtype=DT)
+    kw = dict(free=2, restarts=3, fix_new=True, shrink=0.0)
+    plain = gen.anchored_mixture(space, x, y, [known, known2], bg, **kw)
+    merged = gen.anchored_mixture(space, x, y, [known, known2], bg, merge=0.25, **kw)
+    assert float(merged[30:60].mean()) > 0.9 and float(merged[60:90].max()) < 1e-6
+    assert float(plain[30:60].mean()) < 0.5                 # unmerged, the near half is a kind of its own
+    # one known kind gives no scale of how far apart two kinds are: nothing merges
+    assert torch.equal(gen.anchored_mixture(space, x, y, [known], bg[:90], merge=0.25, **kw),
+                       gen.anchored_mixture(space, x, y, [known], bg[:90], **kw))

@@ -26,6 +26,7 @@ object nearer an unnamed neighbour kind than the word is a negative the lessons 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -160,9 +161,28 @@ SCREEN = 8
 
 
 def anchored_mixture(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Tensor], background: Any,
-                     free: int = 3, shrink: float = 0.1, iters: int = 30, fix_new: bool = False,
-                     restarts: int = 1, seed: int = 0, tol: float = 1e-7,
-                     cov_prior: float | None = None, new_prior: float = 0.0, merge: float = 0.0) -> torch.Tensor:
+                     free: int | Sequence[int] = 3, **options: Any) -> torch.Tensor:
+    """:func:`mixture_fit`'s responsibilities of the word; with ``free`` a sequence of counts,
+    those of the count of largest BIC, ``log L − ½ p log N`` with ``p = free (k + 1)`` free
+    parameters (the free components' means and mixing weights), a Dirichlet-process-like
+    choice of how many kinds nobody named the background holds (the first of ties)."""
+    if isinstance(free, int):
+        return mixture_fit(space, x, y, classes, background, free=free, **options)[0]
+    fits = []
+    for f in free:
+        r, ll, n = mixture_fit(space, x, y, classes, background, free=int(f), **options)
+        k = space.basis.shape[1]
+        fits.append((ll - 0.5 * int(f) * (k + 1) * math.log(n), r))
+    if not fits:
+        raise GalError("anchored_mixture: free should be a count or a non-empty sequence of counts")
+    return max(fits, key=lambda t: t[0])[1]
+
+
+def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Tensor], background: Any,
+                free: int = 3, shrink: float = 0.1, iters: int = 30, fix_new: bool = False,
+                restarts: int = 1, seed: int = 0, tol: float = 1e-7,
+                cov_prior: float | None = None, new_prior: float = 0.0, merge: float = 0.0
+                ) -> tuple[torch.Tensor, float, int]:
     """``P(new word | object)`` for each ``background`` object under a Gaussian mixture with
     one shared covariance (the known kinds' within-class ``Σ_w``, fixed): one component per known
     classifier (its exemplars' mean, fixed), one for the new word (started at the lessons'
@@ -178,7 +198,8 @@ def anchored_mixture(space: SummarySpace, x: Any, y: Any, classes: Sequence[torc
     mean ``μ₊`` by ``n₀`` pseudo-objects (0: the plain EM mean); ``merge`` > 0: a free component
     whose mean's ``d²`` to the word's is under ``merge`` times the smallest ``d²`` between two
     known kinds' means is taken for part of the word (its responsibility added to the word's).
-    Returns the new component's responsibilities."""
+    Returns the new component's responsibilities, the fit's log-likelihood and its number of
+    objects."""
     z_bg = space(background)
     z = space(x)
     y = torch.as_tensor(y, dtype=DT).reshape(-1)
@@ -279,10 +300,11 @@ def anchored_mixture(space: SummarySpace, x: Any, y: Any, classes: Sequence[torc
     if merge and free:
         # a free component nearer the word than ``merge`` times the closest two known kinds are
         # to each other is the word's own (a kind split in two), not a kind nobody named
-        gap = float(d2(fixed, fixed).fill_diagonal_(float("inf")).min()) if len(fixed) > 1 else float("inf")
+        # (with one known kind there is no such scale, and nothing merges)
+        gap = float(d2(fixed, fixed).fill_diagonal_(float("inf")).min()) if len(fixed) > 1 else 0.0
         near = d2(best[0][0, 1:], best[0][0, :1])[:, 0] < merge * gap
-        return r[:, 0] + (r[:, 1:1 + free] * near.to(DT)).sum(1)
-    return r[:, 0]
+        return r[:, 0] + (r[:, 1:1 + free] * near.to(DT)).sum(1), float(best[3][0]), len(pts)
+    return r[:, 0], float(best[3][0]), len(pts)
 
 
 #: the defaults the page's refit uses with a background (chosen on the validation split of

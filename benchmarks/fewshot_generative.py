@@ -21,7 +21,9 @@ variants (``--variants``):
 - ``soft``: the same with every bootstrap object a negative of weight ``σ((d² − τ)/2)``;
 - ``mix``: every bootstrap object with its responsibility of the new word's component in
   :func:`gal_ppl.learning.generative.anchored_mixture` as a soft label, total weight ``--weight``
-  (what the page does with ``set_background``); ``mixq``: only the mixture, the number of
+  (what the page does with a model's background); ``mixnear``: the same labels with the weight
+  ``--weight`` spread as ``exp(−d²/(2 near τ))``, ``d²`` to the positives in the tight class's
+  metric (on the objects near the word); ``mixq``: only the mixture, the number of
   background objects it labels wrongly per draw; ``oracle``: the background's true labels (the
   ceiling of a refit with that background).
 
@@ -31,6 +33,9 @@ mean and spread of L*a*b*, 6 of the 64 colour features), ``pca`` (the ``--pca`` 
 components of the standardised bootstrap objects) or ``full`` (all 64).
 
     .venv/bin/python benchmarks/fewshot_generative.py --draws 6 --variants refit,gauss,far --space lab
+
+The mixture's options (``--free``, a count or several counts for the BIC's choice,
+``--cov-prior``, ``--new-prior``, ``--merge``) are :func:`gal_ppl.learning.generative.anchored_mixture`'s.
 """
 
 from __future__ import annotations
@@ -218,8 +223,16 @@ def main(args) -> None:
                 xx, yy, ss = class_balanced(torch.cat(xs), torch.cat(ys), fewshot.POSITIVE_BALANCE,
                                             positives=float(y.sum()), weights=torch.cat(ws))
                 post, _, _, _ = fit_empirical_bayes(xx, yy, prior, weights=ss)
-                right += judge(data, bank, ch, val, attr, linear(post.mean), errors)
+                got = judge(data, bank, ch, val, attr, linear(post.mean), errors)
+                right += got
                 total += len(val)
+                if args.per_draw:
+                    wrong = ""
+                    if var in ("mix", "mixnear"):
+                        truth = torch.tensor([attr in k.split(",") for k in c["bg_kind"]])
+                        wrong = f", {int(((mixture(gen, args, space, x, y, blocks, bg) > 0.5) != truth).sum())} " \
+                                "background objects mislabelled"
+                    print(f"    {attr} {var} draw {d}: {got}/{len(val)} scenes{wrong}", flush=True)
             means[var].append(100.0 * right / total if var != "mixq" else right / total)
             if var == "mixq":
                 print(f"{attr:>8} {var:>6}: {right / total:5.1f} background objects mislabelled a draw", flush=True)
@@ -253,6 +266,7 @@ if __name__ == "__main__":
     ap.add_argument("--balance", type=float, default=None, help="the positives' share (fewshot.POSITIVE_BALANCE)")
     ap.add_argument("--near", type=float, default=1.0,
                     help="mixnear: a background object's weight ∝ exp(−d²/(2 near τ)), d² to the positives")
+    ap.add_argument("--per-draw", action="store_true", help="each draw's scenes right (and the mixture's mislabelled)")
     ap.add_argument("--hard", action="store_true", help="mix: the responsibilities rounded to labels")
     ap.add_argument("--weight", type=float, default=10.0, help="total weight of the far background negatives")
     main(ap.parse_args())

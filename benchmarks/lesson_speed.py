@@ -13,9 +13,10 @@ same), from ``/``::
 ``--server``: for each of ``--colours`` held out in turn (a model bootstrapped without it on
 the paper's other initial attributes, with its background, :mod:`gal_ppl.perception.background`),
 ``--draws`` draws of three lessons as ``benchmarks/fewshot_teaching.py`` teaches them, each
-lesson timed twice side by side, on the model folder as it is and with its background taken
-away (the order alternating): the CPU time (``time.process_time``, one thread) of a
-``TeachingSession.teach`` call, mean and largest per colour.
+lesson timed side by side on the model with its background taken away and with it, the mixture
+with each of ``--free``'s counts of free components (the order rotating): the CPU time
+(``time.process_time``, one thread) of a ``TeachingSession.teach`` call, mean and largest per
+colour.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from _common import cli_parser, dataset  # noqa: E402
 
 
 def server(args) -> None:
+    import dataclasses
     import tempfile
     import zlib
     from pathlib import Path
@@ -40,38 +42,46 @@ def server(args) -> None:
     from fewshot_teaching import SENTENCE, eligible_scenes, extension, model_for, toys_data
 
     from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.learning import generative
     from gal_ppl.perception.background import backgrounds, set_background
     from gal_ppl.serve import TeachingSession
 
     root, data = toys_data(args)
-    every = {"model": [], "none": []}
+    base = generative.MIXTURE
+    # "none": the model without its background; "free F": with it, the mixture's F free components
+    conf = {"none": base, **{f"free {f}": dataclasses.replace(base, free=int(f))
+                             for f in str(args.free).split(",") if f}}
+    every: dict[str, list[float]] = {k: [] for k in conf}
     for attr in [a for a in args.colours.split(",") if a]:
         known = tuple(a for a in INITIAL if a != attr)
         split = paper_split(data, seed=0, initial=known)
         pool = eligible_scenes(data, split.train_scenes, attr, known)
-        got = {"model": [], "none": []}
+        got: dict[str, list[float]] = {k: [] for k in conf}
         for d in range(args.draws):
             rng = np.random.default_rng([d, zlib.crc32(attr.encode())])
             lessons = [pool[i] for i in sorted(rng.choice(len(pool), size=3, replace=False))]
             sessions = {}
-            for how in ("model", "none"):
+            for how in conf:
                 model = model_for(root, data, 0, known)
                 if how == "none":
                     for ch in list(backgrounds(model)):
                         set_background(model, ch, None)
                 sessions[how] = TeachingSession(model, {s: data.scene(s) for s in lessons}, Path(tempfile.mkdtemp()))
+            order = list(conf)
             for k, sid in enumerate(lessons):
-                for how in (("model", "none") if (d + k) % 2 == 0 else ("none", "model")):
+                turn = (d * len(lessons) + k) % len(order)       # the order rotates lesson by lesson
+                for how in order[turn:] + order[:turn]:
+                    generative.MIXTURE = conf[how]
                     c0 = time.process_time()
                     sessions[how].teach(SENTENCE, sid, sorted(extension(data.scene(sid), attr)))
                     got[how].append(time.process_time() - c0)
+        generative.MIXTURE = base
         for how, ts in got.items():
             every[how] += ts
-        print(f"{attr:>8}: CPU s a lesson with the background mean {np.mean(got['model']):.3f} (max "
-              f"{max(got['model']):.3f}), without {np.mean(got['none']):.3f} (max {max(got['none']):.3f})", flush=True)
-    print(f"all: with the background {np.mean(every['model']):.3f} (max {max(every['model']):.3f}), without "
-          f"{np.mean(every['none']):.3f} (max {max(every['none']):.3f}); ratio "
-          f"{np.mean(every['model']) / np.mean(every['none']):.2f}")
+        print(f"{attr:>8}: CPU s a lesson, " + ", ".join(f"{how} {np.mean(ts):.3f} (max {max(ts):.3f})"
+                                                    for how, ts in got.items()), flush=True)
+    print("all: " + ", ".join(f"{how} {np.mean(ts):.3f} (max {max(ts):.3f})" for how, ts in every.items())
+          + f"; with the background / without {np.mean(every[list(conf)[-1]]) / np.mean(every['none']):.2f}")
 
 
 def main(args) -> None:
@@ -117,4 +127,6 @@ if __name__ == "__main__":
     ap.add_argument("--draws", type=int, default=3, help="--server: draws of three lessons per colour")
     ap.add_argument("--scenes", type=int, default=142, help="--server: toys scenes (the few-shot benchmarks')")
     ap.add_argument("--out", default=None, help="--server: the few-shot benchmarks' cache folder")
+    ap.add_argument("--free", default="4", help="--server: the background mixture's free components, one count "
+                    "or several (3,4) timed side by side")
     main(ap.parse_args())

@@ -308,14 +308,16 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
 
 
 #: the defaults the page's refit uses with a background (chosen on the validation split of
-#: ``benchmarks/fewshot_generative.py``; docs/experiments.md, "generative size principle")
+#: ``benchmarks/fewshot_generative.py`` and ``fewshot_diagnose.py``; docs/experiments.md,
+#: "(14), colour" and "background in the model folder": 4 free components, 87.6% against 86.2%
+#: with 3 on validation)
 @dataclass(frozen=True)
 class MixtureOptions:
     """How :func:`background_evidence` labels a background: :func:`summary_space`'s ``space``
     and :func:`anchored_mixture`'s other arguments."""
 
     space: str = "hue"
-    free: int = 3
+    free: int = 4
     shrink: float = 0.1
     restarts: int = 6
     fix_new: bool = True

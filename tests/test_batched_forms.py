@@ -42,7 +42,7 @@ def _result(parser, sentence, forms, rng):
         k = int(rng.integers(1, 4))
         rows += [d] * k
         cols += [int(c) for c in rng.integers(0, parser.weights.shape[0], size=k)]
-    return ParseResult._from_index(parser, sentence, sentence.split(), [parse_lf(z) for z in forms], counts,
+    return ParseResult.from_index(parser, sentence, sentence.split(), [parse_lf(z) for z in forms], counts,
                                    np.array(rows, dtype=np.int64), np.array(cols, dtype=np.int64), lambda: [])
 
 

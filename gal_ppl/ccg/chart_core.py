@@ -202,7 +202,7 @@ class _Plan:
                     coded = ngrams.get(words) if ngrams is not None else None
                     if coded is None:
                         coded = [(*_leaf(codes, cat, lf), f, (f, label), None)
-                                 for cat, lf, f, label in parser._lexical_entries(words)]
+                                 for cat, lf, f, label in parser.lexical_entries(words)]
                         if ngrams is not None:
                             ngrams[words] = coded
                 else:
@@ -229,13 +229,13 @@ class _Plan:
         skip_feat, skip_scores = array("q"), None if parser is not None else array("d")
         for w in tokens:  # (a Parser's scores are summed in C: its features only, no weight list)
             if parser is not None:
-                f = parser._skip_features(w)
+                f = parser.skip_features(w)
             else:
                 sc, f = scorer.skip_item(w)
                 skip_scores.append(sc)
             skip_feat.extend((len(feats), len(f)))
             feats.extend(f)
-        self.dup_score, dup = (0.0, (parser._dup,)) if parser is not None else scorer.dup_feature()
+        self.dup_score, dup = (0.0, (parser.dup_index,)) if parser is not None else scorer.dup_feature()
         self.dup_feat = dup[0] if len(dup) == 1 else -1
         if self.dup_feat < 0:
             self.ok = False
@@ -273,7 +273,7 @@ class PlanCache:
     def get(self, parser, tokens: list[str], max_words: int, codes: _Codes) -> _Plan:
         key = (tuple(tokens), max_words)
         features = parser.features_
-        stamp = (parser._version, len(features))
+        stamp = (parser.version, len(features))
         plan = self.plans.get(key)
         if (plan is not None and plan.stamp == stamp and plan.features is features
                 and plan.generation == codes.generation):
@@ -291,31 +291,12 @@ class PlanCache:
         return plan
 
 
-def _weights_buffer(parser) -> np.ndarray:
-    """The parser's weights as a float64 array: the weight tensor's own memory when it is a
-    contiguous float64 CPU tensor (no copy: the C core reads it during the parse; the view is
-    kept while the parser's tensor and its storage are the same), else
-    :meth:`~gal_ppl.ccg.parser.Parser._weight_array`'s copy."""
-    w = parser.features_.weights
-    held = parser._w_view
-    if held is not None and held[0] is w and held[1] == w.data_ptr():
-        return held[2]
-    try:
-        a = w.detach().numpy()
-    except (TypeError, RuntimeError):  # not on the CPU, or not a plain tensor
-        return parser._weight_array()
-    if a.dtype != np.float64 or not a.flags.c_contiguous:
-        return parser._weight_array()
-    parser._w_view = (w, w.data_ptr(), a)
-    return a
-
-
 def parser_setup(parser) -> tuple[_Codes, np.ndarray, int]:
     """What the C core's runs for a :class:`~gal_ppl.ccg.parser.Parser` share while its
     weights and codes stand: ``(codes, weights buffer, root memo generation)`` (made once per
     minibatch by :func:`gal_ppl.ccg.parse_batch.parse_many`)."""
     codes = _codes()
-    return codes, _weights_buffer(parser), codes.root_memo(parser.features_)
+    return codes, parser.weights_buffer(), codes.root_memo(parser.features_)
 
 
 def _core_parse(tokens: list[str], scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool,
@@ -326,7 +307,7 @@ def _core_parse(tokens: list[str], scorer: Scorer, beam: int, max_words: int, al
     :class:`~gal_ppl.ccg.result.ParseResult`'s arrays (:func:`parse_compiled`), 0 for every
     sorted root row (:func:`cky_compiled`). ``setup``: a parser's :func:`parser_setup`, made
     by the caller (None: made here)."""
-    plans = getattr(scorer, "_plans", None)
+    plans = getattr(scorer, "plan_cache", None)
     if isinstance(plans, PlanCache):
         codes, weights, root_gen = setup or parser_setup(scorer)
         plan = plans.get(scorer, tokens, max_words, codes)
@@ -409,7 +390,7 @@ def parse_compiled(parser, sentence: str, tokens: list[str], beam: int, forms: i
     best = partial(_best_roots, codes, plan, table, kept, arr[3 + g:3 + 2 * g], k)
     last = plan.last
     if last is not None and last[0] == key and last[1] == sig:
-        return last[2]._reused(best)
+        return last[2].reused(best)
     result = compiled_result(parser, sentence, tokens, codes.forms.many(arr[3:3 + g].tolist()), arr[3 + g:3 + 2 * g],
                              arr[3 + 2 * g:3 + 2 * g + k], arr[3 + 2 * g + k:], best, reason, truncated)
     plan.last = (key, sig, result)
@@ -421,7 +402,7 @@ def compiled_result(parser, sentence: str, tokens, forms: list, counts: np.ndarr
     """The :class:`~gal_ppl.ccg.result.ParseResult` of a compiled parse from the C core's
     arrays (the kept ``forms``, each one's derivation ``counts``, each derivation's feature
     count ``lens``, the features ``cols``), its best derivations found by ``best()``."""
-    return ParseResult._from_index(parser, sentence, list(tokens), forms, counts.tolist(),
+    return ParseResult.from_index(parser, sentence, list(tokens), forms, counts.tolist(),
                                    np.repeat(np.arange(len(lens), dtype=np.int64), lens), cols.copy(), best,
                                    reason=reason, truncated=truncated)
 

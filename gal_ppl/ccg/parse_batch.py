@@ -116,7 +116,7 @@ def parse_many(parser, sentences: Sequence[str], beams: Sequence[int]) -> ParseB
     ids: list[np.ndarray] = []   # the compiled sentences' form ids, read in one call
     parts: list[tuple] = []      # per sentence: (counts, lens, cols)
     for sentence, beam in zip(sentences, beams):
-        cut, rest, reason = parser._prepared(sentence)
+        cut, rest, reason = parser.prepare(sentence)
         got = _core_parse(cut, parser, span_beam or beam, max_words, True, beam, setup) if cut and compiled else None
         if got is None:  # the Python chart, or what the compiled one does not take: Parser.parse
             r = parser.parse(sentence, beam=beam)

@@ -12,7 +12,7 @@ them with torch from each derivation's feature indices, so autograd reaches
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from types import MappingProxyType
 
 import numpy as np
@@ -23,17 +23,10 @@ from gal_ppl.ccg.chart import ChartTooLarge, Item, build_chart, cky, score_roots
 from gal_ppl.ccg.chart_core import PlanCache, parse_compiled, parser_core
 from gal_ppl.ccg.io import load_parser, save_parser
 from gal_ppl.ccg.learn import fit_supervised
-from gal_ppl.ccg.lexicon import (
-    EMPTY_TEMPLATES,
-    RELATION,
-    FactoredLexicon,
-    Lexeme,
-    Template,
-    make_template,
-    relation_templates,
-)
+from gal_ppl.ccg.lexicon import EMPTY_TEMPLATES, FactoredLexicon, Lexeme, make_template
 from gal_ppl.ccg.model import FeatureIndex, root_feature_names
 from gal_ppl.ccg.parse_batch import ParseBatch, parse_many
+from gal_ppl.ccg.parser_lexicon import ParserLexicon
 from gal_ppl.ccg.result import Derivation, ParseResult
 from gal_ppl.ccg.spelling import spelt
 from gal_ppl.ccg.tokens import tokenize
@@ -43,7 +36,7 @@ from gal_ppl.logic import Expr
 
 __all__ = ["Derivation", "ParseResult", "Parser", "tokenize"]
 
-class Parser(Estimator):
+class Parser(ParserLexicon, Estimator):
     """A FUBL-style probabilistic CCG parser with a factored lexicon.
 
     An estimator of scikit-learn's contract (:mod:`gal_ppl.estimator`): hyperparameters are
@@ -56,7 +49,9 @@ class Parser(Estimator):
     derivations each span of the chart keeps *per category* (None: ``beam``). 5 and 10 per
     category gave the same validation F1 after online EM on ``toys`` (0.898 and 0.894 after
     six passes, ``benchmarks/learner_validation.py --settings "k=3,span=5" "k=3,span=10"``);
-    5 is faster. ``learning_rate`` and ``decay`` set the supervised schedule
+    5 is faster. The lexicon's edits (``add_constant``, ``add_template``, ``add_lexeme``) and
+    :attr:`version` come from :class:`~gal_ppl.ccg.parser_lexicon.ParserLexicon`.
+    ``learning_rate`` and ``decay`` set the supervised schedule
     ``learning_rate / (1 + decay·t)`` (``lr`` is the old name of ``learning_rate``, still
     accepted with a :class:`DeprecationWarning`). ``cache_size`` bounds the sentences whose
     unpruned chart is kept and re-pruned
@@ -96,7 +91,9 @@ class Parser(Estimator):
         self.seed = seed
         self.spelling = spelling    # unknown words read as the known word one edit away (ccg/spelling.py)
         self._plans = PlanCache()   # the compiled chart's weight-free part of each sentence (chart_core)
-        self._version = 0           # bumped by every change of lexicon, constants, templates
+        self._version = 0           # bumped by every change of lexicon, constants, templates (see version)
+        self._version_size = 0      # ... and of the feature count, when version is read
+        self._spelling_vocab: tuple = (None, frozenset())  # (version, vocabulary()) for spelling
         self._chart_cache = ChartCache(cache_size)
         self._root_cache: dict[int, tuple[Expr, tuple[int, ...]]] = {}  # id(form) -> (form, root features)
         self._root_cache_size = -1  # ... valid while the feature set has this size
@@ -129,7 +126,8 @@ class Parser(Estimator):
         return state
 
     def __setstate__(self, state):
-        self.__dict__.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[], _w_view=None, _sentences={})
+        self.__dict__.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[], _w_view=None, _sentences={},
+                             _version_size=-1, _spelling_vocab=(None, frozenset()))
         self.__dict__.update(state)
         for gone in ("reuse_size", "_reuse"):  # a parser pickled with the beam reuse (removed)
             self.__dict__.pop(gone, None)
@@ -165,80 +163,6 @@ class Parser(Estimator):
             raise GalError(f"weights must have shape ({len(self.features_)},), got {tuple(w.shape)}")
         self.features_.weights = w
 
-    # ------------------------------------------------------------------ lexicon
-    def add_constant(self, name: str, kind: str) -> None:
-        """Declare constant ``name`` (e.g. ``NEW0``) of channel ``kind`` (``color``/``shape``)."""
-        old = self.constant_types_.get(name)
-        if old is not None and old != kind:
-            raise GalError(f"constant {name!r} is already of type {old!r}, not {kind!r}")
-        self.constant_types_[name] = kind
-        self._version += 1
-        for li, lex in enumerate(self.lexicon_.lexemes):  # lexemes waiting for this constant
-            if name in lex.constants:
-                self._connect_lexeme(li)
-
-    def add_template(self, t: Template) -> int:
-        ti, new = self.lexicon_.add_template(t)
-        if new:
-            self._version += 1
-            self._tmpl_feat.append(self.features_.add(f"tmpl\t{t.key}"))
-            for li in range(len(self.lexicon_.lexemes)):
-                self._connect(li, ti)
-        return ti
-
-    def add_lexeme(self, words: tuple[str, ...], constants: tuple[str, ...], weight: float = 0.0) -> int:
-        """Add a lexeme usable in every template that fits it; returns its feature index."""
-        words = tuple(w.lower() for w in words)
-        if not words or any(not w for w in words):
-            raise GalError(f"a lexeme needs one or more non-empty words, got {words!r}")
-        unknown = [c for c in constants if c not in self.constant_types_]
-        if unknown:
-            raise GalError(f"unknown constants {unknown}: declare them with add_constant(name, kind)")
-        if any(self.constant_types_[c] == RELATION for c in constants):
-            for t in relation_templates():  # a relation word (NEWk of online EM too) is a relation phrase
-                self.add_template(t)
-        li, new = self.lexicon_.add_lexeme(Lexeme(words, tuple(constants)))
-        if new:
-            self._version += 1
-            self._lex_feat.append(self.features_.add(f"lex\t{' '.join(words)}\t{' '.join(constants)}", weight))
-            self._connect_lexeme(li)
-        return self._lex_feat[li]
-
-    def _connect_lexeme(self, li: int):
-        for ti in range(len(self.lexicon_.templates)):
-            self._connect(li, ti)
-
-    def _connect(self, li: int, ti: int):
-        lex, t = self.lexicon_.lexemes[li], self.lexicon_.templates[ti]
-        if (li, ti) in self._item_feat or not self.lexicon_.fits(lex, t, self.constant_types_):
-            return
-        self._version += 1
-        self._item_feat[(li, ti)] = self.features_.add(f"item\t{li}\t{ti}")
-        self._fits.setdefault(li, []).append(ti)
-
-    def known_words(self) -> set[str]:
-        """Words some lexeme of the lexicon contains."""
-        return {w for lex in self.lexicon_.lexemes for w in lex.words}
-
-    def vocabulary(self) -> set[str]:
-        """Words of the supervised training sentences (lexeme or not: a word the supervised
-        data taught the parser to skip is known to mean nothing) plus :meth:`known_words`."""
-        seen = {name.split("\t", 1)[1] for name in self.features_.names if name.startswith("skipw\t")}
-        return seen | self.known_words()
-
-    def lexeme_weights(self) -> dict[tuple[tuple[str, ...], tuple[str, ...]], float]:
-        w = self.features_.values()
-        return {(l.words, l.constants): float(w[f]) for l, f in zip(self.lexicon_.lexemes, self._lex_feat)}
-
-    def lexeme_feature_indices(self, words: Iterable[str]) -> list[int]:
-        """The feature indices (into ``weights``) of every lexeme containing one of ``words``
-        and of its lexeme-template items: the weights that say what those words mean."""
-        words = set(words)
-        taught = {li for li, lx in enumerate(self.lexicon_.lexemes) if set(lx.words) & words}
-        idx = {self._lex_feat[li] for li in taught}
-        idx |= {f for (li, _), f in self._item_feat.items() if li in taught}
-        return sorted(idx)
-
     # ------------------------------------------------------------------ scoring (chart.Scorer)
     def _weight_list(self) -> list[float]:
         """The weights as Python floats (``features.value_list()``'s values), kept up to date in
@@ -273,41 +197,43 @@ class Parser(Estimator):
         self._weight_list()
         return self._w_copy
 
+    def weights_buffer(self) -> np.ndarray:
+        """The weights as a float64 array for the compiled chart core to read during a parse:
+        the weight tensor's own memory when it is a contiguous float64 CPU tensor (no copy; the
+        view is kept while the tensor and its storage are the same), else a copy kept up to date
+        in place (read it at once: the next change of weights overwrites it)."""
+        w = self.features_.weights
+        held = self._w_view
+        if held is not None and held[0] is w and held[1] == w.data_ptr():
+            return held[2]
+        try:
+            a = w.detach().numpy()
+        except (TypeError, RuntimeError):  # not on the CPU, or not a plain tensor
+            return self._weight_array()
+        if a.dtype != np.float64 or not a.flags.c_contiguous:
+            return self._weight_array()
+        self._w_view = (w, w.data_ptr(), a)
+        return a
+
     def lexical_items(self, words: tuple[str, ...], keep: Callable[[Lexeme], bool] | None = None):
         """The lexical items of ``words``: ``(category, lf, score, features, label)`` for every
         lexeme of these words (that ``keep`` accepts) in every template it fits."""
         w = self._weight_list()
         out = []
-        for cat, lf, f, label in self._lexical_entries(words):
+        for cat, lf, f, label in self.lexical_entries(words):
             if keep is not None and not keep(label[1]):
                 continue
             out.append((cat, lf, w[f[0]] + w[f[1]] + w[f[2]], f, label))
         return out
 
-    def _lexical_entries(self, words: tuple[str, ...]) -> list[tuple]:
-        """The weight-free part of :meth:`lexical_items`, kept per lexicon version."""
-        if self._entries_version != self._version:
-            self._entries, self._entries_version = {}, self._version
-        out = self._entries.get(words)
-        if out is None:
-            out = []
-            for li in self.lexicon_.lexemes_for(words):
-                lex = self.lexicon_.lexemes[li]
-                for ti in self._fits.get(li, ()):
-                    t = self.lexicon_.templates[ti]
-                    f = (self._lex_feat[li], self._tmpl_feat[ti], self._item_feat[(li, ti)])
-                    out.append((t.category, self.lexicon_.item_lf(li, ti), f, ("lex", lex, t)))
-            self._entries[words] = out
-        return out
-
     def skip_item(self, word: str):
         w = self._weight_list()
-        f = self._skip_features(word)
+        f = self.skip_features(word)
         if len(f) == 1:
             return w[f[0]], f
         return w[f[0]] + w[f[1]], f
 
-    def _skip_features(self, word: str) -> tuple[int, ...]:
+    def skip_features(self, word: str) -> tuple[int, ...]:
         """The features of skipping ``word`` (``skip``, and ``skipw`` when the word has one)."""
         if self._skips_size != len(self.features_):  # a skipw feature may have been added
             self._skips, self._skips_size = {}, len(self.features_)
@@ -316,6 +242,17 @@ class Parser(Estimator):
             j = self.features_.get(f"skipw\t{word}")
             f = self._skips[word] = (self._skip,) if j is None else (self._skip, j)
         return f
+
+    @property
+    def dup_index(self) -> int:
+        """The index of the ``dup_constant`` feature (two items sharing a constant combined)."""
+        return self._dup
+
+    @property
+    def plan_cache(self) -> PlanCache:
+        """The compiled chart's weight-free part of each sentence parsed
+        (:class:`~gal_ppl.ccg.chart_core.PlanCache`)."""
+        return self._plans
 
     def dup_feature(self):
         return self._weight_list()[self._dup], (self._dup,)
@@ -350,7 +287,7 @@ class Parser(Estimator):
         beam = self.beam if beam is None else int(beam)
         if beam < 1:
             raise GalError(f"beam must be at least 1, got {beam}")
-        cut, rest, reason = self._prepared(sentence)
+        cut, rest, reason = self.prepare(sentence)
         if not cut:
             return ParseResult(self, sentence, [], [], reason="empty sentence: no words to parse")
         if self.cache_size <= 0 and parser_core() == "compiled":
@@ -373,18 +310,24 @@ class Parser(Estimator):
                            f"{len(sentences)} sentences and beams {beams[:5]}")
         return parse_many(self, sentences, beams)
 
-    def _prepared(self, sentence: str) -> tuple[tuple[str, ...], list[str], str | None]:
+    def prepare(self, sentence: str) -> tuple[tuple[str, ...], list[str], str | None]:
         """``sentence``'s tokens up to ``max_tokens``, the rest, and why they were cut (kept per sentence)."""
         got = self._sentences.get(sentence)
-        key = (self.max_tokens, (self._version, len(self.features_)) if self.spelling else None)
+        key = (self.max_tokens, self.version if self.spelling else None)
         if got is None or got[3] != key:
             if len(self._sentences) > 50_000:
                 self._sentences.clear()
-            tokens = spelt(self, tokenize(sentence)) if self.spelling else tokenize(sentence)
+            tokens = self._spelt(tokenize(sentence)) if self.spelling else tokenize(sentence)
             rest, cut = tokens[self.max_tokens:], tuple(tokens[:self.max_tokens])
             reason = f"sentence has {len(tokens)} words; words after {self.max_tokens} skipped" if rest else None
             got = self._sentences[sentence] = (cut, rest, reason, key)
         return got[0], got[1], got[2]
+
+    def _spelt(self, tokens: list[str]) -> list[str]:
+        """:func:`~gal_ppl.ccg.spelling.spelt` against this parser's vocabulary (kept per :attr:`version`)."""
+        if self._spelling_vocab[0] != self.version:
+            self._spelling_vocab = (self.version, frozenset(self.vocabulary()))
+        return spelt(tokens, self._spelling_vocab[1], lambda t: bool(self.lexical_entries((t,))))
 
     def _roots(self, tokens: list[str], beam: int) -> tuple[list[Item], list[float] | None]:
         """The root derivations of the ``beam`` best forms (and their scores when rescored):

@@ -88,9 +88,9 @@ class ParseResult:
         self._set_index(order, [len(groups[z]) for z in order], rows, cols, truncated)
 
     @classmethod
-    def _from_index(cls, parser: Parser, sentence: str, tokens: list[str], forms: list[Expr], counts: list[int],
-                    rows: np.ndarray, cols: np.ndarray, resolve_best, reason: str | None = None,
-                    truncated: list[str] | None = None) -> ParseResult:
+    def from_index(cls, parser: Parser, sentence: str, tokens: list[str], forms: list[Expr], counts: list[int],
+                   rows: np.ndarray, cols: np.ndarray, resolve_best, reason: str | None = None,
+                   truncated: list[str] | None = None) -> ParseResult:
         """The result whose distinct forms are ``forms`` (best first), form ``i`` with
         ``counts[i]`` derivations (numbered form by form), derivation ``rows[k]`` having feature
         ``cols[k]``; its best derivations found by ``resolve_best()`` when first asked for
@@ -146,7 +146,7 @@ class ParseResult:
         state.update(_best_roots=self._best, _resolve_best=None)
         return state
 
-    def _reused(self, resolve_best) -> ParseResult:
+    def reused(self, resolve_best) -> ParseResult:
         """A copy (the same forms, derivations and index tensors) whose best derivations are
         found by ``resolve_best()`` when first asked for."""
         out = object.__new__(ParseResult)

@@ -16,7 +16,7 @@ test data: the vocabulary is what the parser learnt.
 
 from __future__ import annotations
 
-from collections.abc import Collection, Sequence
+from collections.abc import Callable, Collection, Sequence
 
 __all__ = ["MIN_LENGTH", "correct", "normalise", "spelt", "within_one_edit"]
 
@@ -59,13 +59,9 @@ def normalise(tokens: Sequence[str], vocabulary: Collection[str], min_length: in
     return [correct(t, vocabulary, min_length) for t in tokens]
 
 
-def spelt(parser, tokens: list[str]) -> list[str]:
-    """``tokens`` as ``parser`` (a :class:`~gal_ppl.ccg.parser.Parser`) reads them with its
-    ``spelling`` on: each word it cannot read (not in its vocabulary, no lexical entry: an
-    unknown plural of a known singular is read by the lexicon) goes through :func:`correct`
-    against the vocabulary, kept on the parser while its lexicon and features do not change."""
-    key = (parser._version, len(parser.features_))
-    if getattr(parser, "_spelling_vocab", (None, None))[0] != key:
-        parser._spelling_vocab = (key, frozenset(parser.vocabulary()))
-    vocab = parser._spelling_vocab[1]
-    return [t if t in vocab or parser._lexical_entries((t,)) else correct(t, vocab) for t in tokens]
+def spelt(tokens: Sequence[str], vocabulary: Collection[str], readable: Callable[[str], bool]) -> list[str]:
+    """``tokens`` as a parser with its ``spelling`` on reads them: each word it cannot read (not
+    in ``vocabulary``, the parser's :meth:`~gal_ppl.ccg.parser.Parser.vocabulary`, and not
+    ``readable``, having no lexical entry: an unknown plural of a known singular is read by the
+    lexicon) goes through :func:`correct` against the vocabulary."""
+    return [t if t in vocabulary or readable(t) else correct(t, vocabulary) for t in tokens]

@@ -150,7 +150,7 @@ class LocalExecutor(Executor):
             ctx = mp.get_context("fork" if fork else "spawn")
             if fork:
                 assert inherit is not None
-                T._DATA.update({(str(p), e): ds for (p, e), ds in inherit.items()})
+                T.preload(inherit)
                 warm = list(inherit)
             self._queue = ctx.Queue()
             self._pool = ctx.Pool(processes=self.jobs, initializer=T.init_worker,
@@ -167,7 +167,7 @@ class LocalExecutor(Executor):
         results: list = [None] * len(tasks)
         if self.jobs <= 1 or len(tasks) <= 1:
             T.init_worker(None)
-            T._DATA.update({(str(p), e): ds for (p, e), ds in data.items()})
+            T.preload(data)
             for i, t in enumerate(tasks):
                 results[i] = fn(t)
                 bar.update(ticks[i])
@@ -260,8 +260,8 @@ def _ray_call(fn, task: dict, data_refs: list, inputs: dict, outputs: Sequence[s
     t0 = time.perf_counter()
     datasets = folders = 0
     for key, ref in data_refs:          # refs inside a list: Ray does not resolve them eagerly
-        if key not in T._DATA:
-            T._DATA[key] = ray.get(ref)
+        if not T.holds(*key):
+            T.preload({key: ray.get(ref)})
             datasets += 1
     if _WORKER_DIR is None:
         _WORKER_DIR = tempfile.TemporaryDirectory(prefix="gal-ray-")

@@ -22,6 +22,7 @@ from __future__ import annotations
 import gc
 import multiprocessing
 import time
+from collections.abc import Mapping
 from typing import Any
 
 import torch
@@ -84,6 +85,19 @@ def dataset(path: str, extractor: str):
         gc.freeze()
         _FROZEN.add(key)
     return _DATA[key]
+
+
+def preload(datasets: Mapping[tuple[str, str], Any]) -> None:
+    """Hold ``datasets`` (``{(path, extractor): featurised dataset}``, as :func:`dataset` makes
+    them) so that :func:`dataset` answers from them without reading: the data sets a parent
+    process passes to its forked workers or a Ray worker receives. One already held is replaced."""
+    for (path, extractor), ds in datasets.items():
+        _DATA[(str(path), extractor)] = ds
+
+
+def holds(path: str, extractor: str) -> bool:
+    """Whether this process holds the featurised data set ``(path, extractor)`` (:func:`dataset` would not read it)."""
+    return (str(path), extractor) in _DATA
 
 
 def _examples(ds, ids):

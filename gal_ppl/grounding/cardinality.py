@@ -59,8 +59,8 @@ import torch
 
 from gal_ppl.grounding.coupled_eval import (
     _CHUNK_ELEMENTS,
+    PlanEvaluator,
     _eval_pn,
-    _Evaluator,
     _lse,
     _rows_bits,
     _safe_log,
@@ -232,7 +232,7 @@ def _pattern_rows(plan: CardinalPlan, logits, relation_logits, object_ids, class
     """Chunks ``(log P(b) (B,), W1 (B, |O|, 2^K), W0 (B, |O|, 2^K))``: per row and object, the
     probability that ``φ(o)`` is true (W1) / false (W0) and the counted pieces take each value
     (the K-bit increment of the counts)."""
-    ev = _Evaluator(plan.inner, logits, relation_logits, object_ids, classifiers, relations)
+    ev = PlanEvaluator(plan.inner, logits, relation_logits, object_ids, classifiers, relations)
     r, k = len(plan.pieces), len(plan.counts)
     patterns = list(itertools.product((0, 1), repeat=r))
     sel = [_select_value(plan.select, p) for p in patterns]

@@ -27,6 +27,7 @@ from gal_ppl.grounding.kernel import UnsupportedForm, log1mexp, safe_logsumexp
 from gal_ppl.logic import And, App, Exists, Not, Or, Var, atom_key, is_neq
 
 __all__ = [
+    "PlanEvaluator",
     "conditional_given_false",
     "conditional_log_likelihoods",
     "form_log_likelihood",
@@ -268,8 +269,19 @@ def global_atoms(plan: CoupledPlan, object_ids) -> list[tuple]:
     return out
 
 
-class _Evaluator:
-    """The tensors of one (plan, problem) pair; :meth:`rows` evaluates given row bits."""
+class PlanEvaluator:
+    """One coupled plan evaluated on one problem's classifier outputs, row by row.
+
+    Made from a :class:`~gal_ppl.grounding.coupled_plan.CoupledPlan` and the problem's unary
+    ``logits`` (objects, classifiers), ``relation_logits`` (objects, objects, relations) or
+    None, its ``object_ids`` and the ``classifiers`` and ``relations`` naming the columns. A
+    *row* fixes the plan's ``g`` global atoms and its ``c`` closed formulas (``bits`` of shape
+    (B, g + c)); the local families are summed out in closed form. :meth:`rows` gives each
+    row's ``log P(b)`` and ``P(φ(o) | b)``, ``P(¬φ(o) | b)`` per object; :meth:`context` and
+    :meth:`finish` are its two halves, for several bodies over one plan. ``per_row`` is the
+    cost of one row in tensor elements (what a caller sizes its chunks or proposals by).
+    Differentiable in the logits. Used by :func:`form_rows_pn`, the cardinality forms
+    (:mod:`gal_ppl.grounding.cardinality`) and MC-SAT's witness proposal."""
 
     def __init__(self, plan, logits, relation_logits, object_ids, classifiers, relations):
         logits, classifiers = merged_logits(plan, logits, classifiers)
@@ -381,7 +393,7 @@ def form_rows_pn(plan: CoupledPlan, logits: torch.Tensor, relation_logits: torch
                  ) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
     """:func:`form_rows` with ``P(¬φ(o) | b)`` (B, |O|) as a third member, computed from the
     ``¬`` side (accurate where ``φ(o)`` is nearly sure, where ``1 - P(φ(o) | b)`` is not)."""
-    ev = _Evaluator(plan, logits, relation_logits, object_ids, classifiers, relations)
+    ev = PlanEvaluator(plan, logits, relation_logits, object_ids, classifiers, relations)
     step = max(1, chunk_elements // ev.per_row)
     total = 2 ** (ev.g + ev.c)
     for start in range(0, total, step):
@@ -395,7 +407,7 @@ def conditional_log_likelihoods(plan: CoupledPlan, logits, relation_logits, obje
     (:func:`global_atoms` order): the closed formulas summed out exactly, everything else in
     closed form. What a Monte Carlo estimator of ``P(G | z)`` averages (conditional Monte
     Carlo: only the coupled atoms are sampled). ``grad``: keep the autograd graph."""
-    ev = _Evaluator(plan, logits, relation_logits, object_ids, classifiers, relations)
+    ev = PlanEvaluator(plan, logits, relation_logits, object_ids, classifiers, relations)
     t = target.to(torch.bool)
     s = global_bits.shape[0]
     with torch.set_grad_enabled(grad and torch.is_grad_enabled()):

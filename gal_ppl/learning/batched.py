@@ -25,8 +25,10 @@ tensor op:
 
 then ``log P(G_b | x_b, O_b)`` (:meth:`ProblemBatch.log_likelihood`) is one ``pyro.factor``
 per lesson inside ``pyro.plate("lessons")`` (one plate object per minibatch size, reused),
-an inconsistent lesson (``P(G|x,O) = 0``) masked out with ``poutine.mask`` (no mask when every
-lesson is consistent: the same log-density); the loss is the trace's ``-log_prob_sum()`` and
+an inconsistent lesson (``P(G|x,O) = 0``, ``-inf``) masked out with ``poutine.mask`` (no mask
+when every lesson is consistent: the same log-density), while a NaN (or ``+inf``) raises a
+:class:`~gal_ppl.errors.GalError` naming the lesson (a NaN feature or parameter is bad input,
+not an inconsistent lesson); the loss is the trace's ``-log_prob_sum()`` and
 autograd's one backward pass gives every parameter its gradient (no hand-derived gradient).
 A lesson reads zeros in the columns its forms do not name (no literal there), so the shared
 columns change nothing but the shape. Lessons that do not fit (forms coupling objects,
@@ -62,6 +64,7 @@ from pyro import poutine
 
 from gal_ppl.ccg.parse_batch import ParseBatch
 from gal_ppl.ccg.result import ParseResult
+from gal_ppl.errors import GalError
 from gal_ppl.grounding.batch import ProblemBatch, form_truth_table
 from gal_ppl.joint import _form_symbols
 from gal_ppl.models.program import PARSER_PARAM, JointProgram, Lesson, StackedRows, bank_param_names
@@ -306,7 +309,15 @@ class BatchedProgram(JointProgram):
                              torch.from_numpy(const), torch.from_numpy(target), torch.from_numpy(objects),
                              general, general_atoms)
         ll = batch.log_likelihood()
-        finite = np.isfinite(ll.detach().numpy())
+        values = ll.detach().numpy()
+        bad = np.flatnonzero(np.isnan(values) | (values == math.inf))
+        if len(bad):  # not a log-probability: bad input (NaN features, a NaN weight), not an inconsistent lesson
+            lesson = rows[int(bad[0])][1]
+            raise GalError(f"log P(G|x,O) is {values[bad[0]]} for the lesson {lesson.sentence!r} of scene "
+                           f"{getattr(lesson.scene, 'id', '?')!r} ({len(bad)} of the minibatch's {b}): a NaN in "
+                           "its features or in the parser's or classifiers' parameters (an inconsistent lesson "
+                           "gives -inf)")
+        finite = np.isfinite(values)
         keep = torch.from_numpy(finite)
         if finite.all():
             with self._plate(b):

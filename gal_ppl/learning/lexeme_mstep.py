@@ -243,7 +243,7 @@ class LexemeMStep(MStep):
         """``S``: the parser's feature indices of the new words' lexemes and items (made again
         only when the words, the lexicon or the feature set changed)."""
         parser = self.model.parser
-        key = (frozenset(self.words), id(parser), getattr(parser, "_version", None), len(parser.weights))
+        key = (frozenset(self.words), id(parser), parser.version, len(parser.weights))
         if self._index is None or self._index[0] != key:
             idx = parser.lexeme_feature_indices(self.words) if self.words else []
             self._index = (key, idx, torch.as_tensor(idx, dtype=torch.int64))

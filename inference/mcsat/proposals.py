@@ -47,7 +47,7 @@ import torch
 
 # the per-object conditional factors given rows of the shared atoms; shared with
 # grounding/cardinality.py, which uses it the same way
-from gal_ppl.grounding.coupled_eval import _Evaluator
+from gal_ppl.grounding.coupled_eval import PlanEvaluator
 
 __all__ = ["Witness", "bern_logpmf", "log_sigmoid", "logit_of", "mean_field", "mixture", "witness_proposal"]
 
@@ -231,7 +231,7 @@ def witness_proposal(t, iters: int = 12) -> Witness | None:
     fit of ``P(s)`` times the factors of the objects that need *no* witness (exact where those
     factors are products over the atoms, as the unselected objects' of a positive ``∃`` are)."""
     p = t.problem
-    ev = _Evaluator(t.plan, t.logits, t.rl, p.object_ids, p.classifiers, p.relations)
+    ev = PlanEvaluator(t.plan, t.logits, t.rl, p.object_ids, p.classifiers, p.relations)
     g, c = ev.g, ev.c
     if not g or (2 * g + 1) * (2 ** c) * ev.per_row > MAX_ELEMENTS:
         return None

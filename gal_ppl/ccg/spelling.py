@@ -1,7 +1,7 @@
 """Misspelt words read as the known word one edit away (the parser's ``spelling`` option).
 
 A word the parser has never seen (in no supervised sentence and in no lexeme: not in
-:meth:`~gal_ppl.ccg.parser.Parser.vocabulary`) is otherwise skipped. With ``spelling`` on, such
+:meth:`~gal_ppl.ccg.parser_lexicon.ParserLexicon.vocabulary`) is otherwise skipped. With ``spelling`` on, such
 a word of at least :data:`MIN_LENGTH` letters is read as the word of the vocabulary within one
 edit of it (a letter left out, added, changed, or two neighbours swapped: the optimal string
 alignment distance of Damerau 1964, who found one such edit behind about 80% of misspellings)
@@ -61,7 +61,7 @@ def normalise(tokens: Sequence[str], vocabulary: Collection[str], min_length: in
 
 def spelt(tokens: Sequence[str], vocabulary: Collection[str], readable: Callable[[str], bool]) -> list[str]:
     """``tokens`` as a parser with its ``spelling`` on reads them: each word it cannot read (not
-    in ``vocabulary``, the parser's :meth:`~gal_ppl.ccg.parser.Parser.vocabulary`, and not
+    in ``vocabulary``, the parser's :meth:`~gal_ppl.ccg.parser_lexicon.ParserLexicon.vocabulary`, and not
     ``readable``, having no lexical entry: an unknown plural of a known singular is read by the
     lexicon) goes through :func:`correct` against the vocabulary."""
     return [t if t in vocabulary or readable(t) else correct(t, vocabulary) for t in tokens]

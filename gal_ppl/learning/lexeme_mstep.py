@@ -9,7 +9,7 @@ owns the parser's weight vector ``parser.weights`` and updates it in two parts:
 
 - the weights ``θ_S`` of ``S``, the lexemes containing a new word (the words the learner added
   lexemes for, :meth:`LexemeMStep.taught`) and their items
-  (:meth:`~gal_ppl.ccg.parser.Parser.lexeme_feature_indices`), are **refitted** every
+  (:meth:`~gal_ppl.ccg.parser_lexicon.ParserLexicon.lexeme_feature_indices`), are **refitted** every
   ``refit_every`` updates to the maximum of the stored evidence (incremental EM, Neal & Hinton
   1998, as the classifiers' ``estep="stored"``)::
 

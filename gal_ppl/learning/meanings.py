@@ -258,7 +258,7 @@ def _classifiers_of(z: Any) -> list[str]:
 
 def taught_features(model: Any, words: set[str]) -> list[int]:
     """The parser's feature indices of the taught words' lexemes and their lexeme-template items
-    (:meth:`gal_ppl.ccg.parser.Parser.lexeme_feature_indices`)."""
+    (:meth:`gal_ppl.ccg.parser_lexicon.ParserLexicon.lexeme_feature_indices`)."""
     return model.parser.lexeme_feature_indices(words)
 
 

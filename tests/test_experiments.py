@@ -132,6 +132,21 @@ def test_the_protocol_with_forked_workers_gives_the_numbers_of_one_process(tiny,
         assert one[key] == two[key], key
 
 
+def test_several_supervised_starts_on_forked_workers_give_the_numbers_of_one_process(tiny, tmp_path):
+    """With several supervised starts (Figure 6's smaller initial sets, the synonym split) the
+    pool is forked before them (Linux) and its workers run them: the results are those of one
+    process."""
+    from gal_ppl.experiments.paper import PaperConfig, run_paper
+
+    cfg = PaperConfig(data=str(tiny), runs=1, passes=1, parts=["figure4", "figure6", "synonyms"],
+                      figure6_sizes=[4, None], synonym_runs=1)
+    one = run_paper(cfg, tmp_path / "one", jobs=1, progress=False)
+    two = run_paper(cfg, tmp_path / "two", jobs=2, progress=False)
+    assert len(one["figure6"]["points"]) >= 2
+    for key in ("figure4", "figure6", "synonyms", "learning_curve"):
+        assert one[key] == two[key], key
+
+
 def test_a_training_task_scores_its_final_model_once_as_its_last_curve_point(tiny, tmp_path):
     """Over several passes, the final test scores are the last pass's curve point (the model
     after the last pass), which is what a fresh evaluation of the saved model gives, and not

@@ -276,12 +276,13 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     # With one supervised start, that runs in this process first and the workers are forked
     # after it (on Linux): they start with this process's imports (torch's optimiser machinery,
     # which the supervised fit imports, included) and the featurised data set, and import and
-    # read nothing. With several, the pool starts now for them (spawned: its workers import
-    # the library and read the cached features meanwhile).
+    # read nothing. With several, the pool is forked now for them, from this process before it
+    # runs anything of Pyro or torch's training (spawned workers would import the library and
+    # read the cached features again: 2.5-3 core-s each, a sixth of `gal demo`'s CPU time).
     ex = executor or LocalExecutor(jobs)
     local = isinstance(ex, LocalExecutor)
     if local and len(stage1) > 1:
-        ex.start(warm=list(data))
+        ex.start(warm=list(data), inherit=data)
     try:
         res1 = execute(stage1, progress=progress, desc="supervised starts", on_done=mark, executor=ex, data=data)
         if local:

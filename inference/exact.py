@@ -321,6 +321,18 @@ class ExactStrategy(InferenceStrategy):
                     "forms": [q.as_dict() for q in plans]}
         return Posterior(z=z, w=w, log_likelihood=ll.detach(), diagnostics=diag, r=r)
 
+    def posterior_z(self, problem: GroundingProblem) -> torch.Tensor:
+        """:meth:`posterior`'s ``z`` alone (what a prediction reports for its chosen set): for a
+        factorising beam the softmax of the same terms without the backward pass that the
+        ``w`` marginals take (the same values), else ``posterior(problem).z``."""
+        if not self._factorised(problem):
+            return self.posterior(problem).z
+        with torch.no_grad():
+            joint = problem.log_prior.detach() + self.parse_log_likelihoods(problem)
+            if not torch.isfinite(joint.logsumexp(0)).item():
+                return zero_posterior(problem, strategy=self.name).z
+            return torch.softmax(joint, 0)
+
     # -- prediction ---------------------------------------------------------------------
     def lifted_prediction(self, problem: GroundingProblem) -> bool:
         """Whether ``argmax_G`` goes through lifted scores (a local search): conditioning cannot

@@ -95,19 +95,23 @@ def _predict_from_rows(strategy, problem: GroundingProblem, rows, max_nodes: int
     q = np.exp(li)
     wq = w[:, None] * q
     marginals = wq.sum(0) if len(w) else np.zeros(m)
-    per_form = np.zeros((n, m))
     # one row a form (a factorising beam): plain assignment, the sums of one term each
     single = bool(len(fm)) and bool((fm[1:] > fm[:-1]).all())
-    if single:
+    if single and len(fm) == n:     # every form a row, in order: the assignment is the identity
+        per_form, prior = wq, w
+    elif single:
+        per_form = np.zeros((n, m))
         per_form[fm] = wq
         prior = np.zeros(n)
         prior[fm] = w
     else:
+        per_form = np.zeros((n, m))
         np.add.at(per_form, fm, wq)
         prior = np.bincount(fm, weights=w, minlength=n) if len(fm) else np.zeros(n)
     # the starting sets, one row each: each parse's likely set, the empty set, and the sets
     # {o : P(o ∈ G) ≥ t} for every distinct marginal t (the comparisons of one row at a time)
-    starts = np.concatenate([per_form[prior > 0] > 0.5 * prior[prior > 0][:, None], np.zeros((1, m), dtype=bool),
+    live = prior > 0
+    starts = np.concatenate([per_form[live] > 0.5 * prior[live][:, None], np.zeros((1, m), dtype=bool),
                              marginals[None, :] >= np.unique(marginals)[:, None]])
     best, best_score, scored, complete = _branch_and_bound(lw, li, lo, marginals, starts, max_nodes)
     best_mask = torch.from_numpy(best)
@@ -120,7 +124,7 @@ def _predict_from_rows(strategy, problem: GroundingProblem, rows, max_nodes: int
         scored += more
         method = "branch-and-bound (node budget spent) + local-search"
     selected = [o for o, keep in zip(problem.object_ids, best_mask.tolist(), strict=True) if keep]
-    z = torch.zeros(n, dtype=dtype)
+    z = None
     if math.isfinite(best_score):
         sc = lw + np.where(best_mask.numpy()[None, :], li, lo).sum(-1)
         per = np.full(n, -math.inf)
@@ -130,6 +134,8 @@ def _predict_from_rows(strategy, problem: GroundingProblem, rows, max_nodes: int
             for i in np.unique(fm):
                 per[i] = _lse(sc[fm == i])
         z = torch.softmax(torch.from_numpy(per), 0).to(dtype)
+    if z is None:
+        z = torch.zeros(n, dtype=dtype)
     return Prediction(selected=selected, mask=best_mask, log_prob=best_score, z=z, marginals=marg,
                       method=method, diagnostics={"sets_scored": scored})
 
@@ -184,16 +190,17 @@ def _branch_and_bound(lw: np.ndarray, log_in: np.ndarray, log_out: np.ndarray, m
     if r == 0 or m == 0:
         return np.zeros(m, dtype=bool), (_lse(lw) if r else -math.inf), 1, True
     if marginals is not None:
-        order = sorted(range(m), key=lambda o: (abs(float(marginals[o]) - 0.5), o))
+        mg = marginals.tolist()
+        order = sorted(range(m), key=lambda o: (abs(mg[o] - 0.5), o))
     else:
         order = list(range(m))
     perm = np.array(order, dtype=np.int64)
     li, lo = log_in[:, perm], log_out[:, perm]
     both = np.ascontiguousarray(np.stack([li.T, lo.T], axis=1))   # (M, 2, R): depth k's in / out columns
-    best_each = np.maximum(li, lo)
-    suffix = np.zeros((r, m + 1))
-    suffix[:, :m] = np.cumsum(best_each[:, ::-1], axis=1)[:, ::-1]
-    suffix_at = np.ascontiguousarray(suffix.T)      # (M + 1, R): row k is suffix[:, k], the same values
+    # (M + 1, R): row k is Σ_{j >= k} max(in, out) of every row, the cumulative sums from the end
+    # (each row's running sum in the same order, so the same values as along the other axis)
+    suffix_at = np.zeros((m + 1, r))
+    suffix_at[:m] = np.cumsum(np.maximum(li, lo).T[::-1], axis=0)[::-1]
 
     best_score, best_sel = -math.inf, None
     if len(start):
@@ -216,7 +223,7 @@ def _branch_and_bound(lw: np.ndarray, log_in: np.ndarray, log_out: np.ndarray, m
                 best_score, best_sel = sc, np.array(chosen, dtype=bool)
             continue
         ps = partial + both[k]                       # (2, R): o_k in, o_k out
-        b_in, b_out = _row_lse(ps + suffix_at[k + 1]).tolist()
+        b_in, b_out = _pair_lse(ps + suffix_at[k + 1])
         nodes += 2
         # the children that can still win, the worse pushed first (on equal bounds, "in" first)
         if b_in > best_score:
@@ -247,6 +254,18 @@ def _start_scores(lw: np.ndarray, log_in: np.ndarray, log_out: np.ndarray, cands
     (C, M), as one (C, R, M) sum: the same sums and exponentials, value for value, as one
     candidate at a time (each row's reductions run over the same contiguous axis)."""
     return _row_lse(lw[None, :] + np.where(cands[:, None, :], log_in[None], log_out[None]).sum(-1))
+
+
+def _pair_lse(x: np.ndarray) -> tuple[float, float]:
+    """:func:`_row_lse` of a (2, R) array as two floats: the same values, with fewer calls
+    when neither row is all ``-inf``."""
+    mx = x.max(1)
+    a, b = mx.tolist()
+    if a == -math.inf or b == -math.inf:
+        a, b = _row_lse(x).tolist()
+        return a, b
+    s, t = np.exp(x - mx[:, None]).sum(1).tolist()
+    return a + math.log(s), b + math.log(t)
 
 
 def _row_lse(x: np.ndarray) -> np.ndarray:

@@ -63,7 +63,9 @@ def predict_nonempty(strategy: Any, problem: GroundingProblem, pred: Prediction 
             pred.diagnostics["presupposition"] = {"empty_log_prob": pred.log_prob,
                                                   "kept": "∅ (no non-empty set possible)"}
             return pred
-        z = strategy.posterior(problem.with_target(mask)).z.detach()
+        chosen = problem.with_target(mask)
+        z_only = getattr(strategy, "posterior_z", None)      # the exact strategy's, without w
+        z = (z_only(chosen) if callable(z_only) else strategy.posterior(chosen).z).detach()
     except (_NotScored, InferenceError, UnsupportedProblem) as exc:
         if pred.marginals is None:
             pred.diagnostics["presupposition"] = {"empty_log_prob": pred.log_prob,

@@ -82,3 +82,88 @@ def test_start_scores_equal_scoring_each_start_alone(seed):
     got = _start_scores(lw, li, lo, cands)
     assert _row_lse(np.full((2, 3), -math.inf)).tolist() == [-math.inf, -math.inf]
     assert got.tolist() == alone.tolist()
+
+
+def _reference_branch_and_bound(lw, log_in, log_out, marginals, start):
+    """The branch and bound as first written (one ``_row_lse`` a node, the suffix sums along
+    the rows): the fast one must visit the same nodes and return the same floats."""
+    from gal_ppl.inference.predict import _lse, _row_lse, _start_scores
+
+    r, m = log_in.shape
+    order = sorted(range(m), key=lambda o: (abs(float(marginals[o]) - 0.5), o))
+    perm = np.array(order, dtype=np.int64)
+    li, lo = log_in[:, perm], log_out[:, perm]
+    both = np.stack([li.T, lo.T], axis=1)
+    suffix = np.zeros((r, m + 1))
+    suffix[:, :m] = np.cumsum(np.maximum(li, lo)[:, ::-1], axis=1)[:, ::-1]
+    scores = _start_scores(lw, log_in, log_out, start)
+    j = int(scores.argmax())
+    best_score, best_sel = float(scores[j]), start[j][perm].copy()
+    if not best_score > -math.inf:
+        best_score, best_sel = -math.inf, None
+    nodes, stack = len(start), [(0, lw.copy(), [], math.inf)]
+    while stack:
+        k, partial, chosen, bound = stack.pop()
+        if not bound > best_score:
+            continue
+        if k == m:
+            sc = _lse(partial)
+            if sc > best_score:
+                best_score, best_sel = sc, np.array(chosen, dtype=bool)
+            continue
+        ps = partial + both[k]
+        b_in, b_out = _row_lse(ps + suffix[:, k + 1]).tolist()
+        nodes += 2
+        kids = [(b_in, 0, True), (b_out, 1, False)]
+        for b, row, flag in sorted(kids, key=lambda c: (c[0], not c[2])):   # worse first, "in" last on ties
+            if b > best_score:
+                stack.append((k + 1, ps[row], chosen + [flag], b))
+    mask = np.zeros(m, dtype=bool)
+    if best_sel is not None and math.isfinite(best_score):
+        mask[perm] = best_sel
+    else:
+        best_score = -math.inf
+    return mask, best_score, nodes
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_branch_and_bound_visits_the_nodes_and_returns_the_floats_of_the_plain_one(seed):
+    from gal_ppl.inference.predict import _branch_and_bound
+
+    rng = np.random.default_rng(seed)
+    r, m = int(rng.integers(1, 12)), int(rng.integers(1, 10))
+    lw = rng.normal(size=r) - 2.0
+    li, lo = np.log(rng.uniform(size=(r, m))), np.log(rng.uniform(size=(r, m)))
+    li[rng.uniform(size=(r, m)) < 0.15] = -math.inf
+    lo[rng.uniform(size=(r, m)) < 0.15] = -math.inf
+    marginals = (np.exp(lw)[:, None] * np.exp(li)).sum(0)
+    start = np.concatenate([np.zeros((1, m), dtype=bool), rng.uniform(size=(3, m)) < 0.5])
+    want_mask, want_score, want_nodes = _reference_branch_and_bound(lw, li, lo, marginals, start)
+    mask, score, nodes, complete = _branch_and_bound(lw, li, lo, marginals, start, None)
+    assert complete and nodes == want_nodes
+    assert mask.tolist() == want_mask.tolist()
+    assert score == want_score or (math.isinf(score) and math.isinf(want_score))
+
+
+def test_posterior_z_is_the_posteriors_z_exactly(trained):
+    import torch
+
+    from gal_ppl.inference import get_strategy
+    from gal_ppl.joint import scene_features
+
+    model, ds, exs = trained
+    strategy = get_strategy("exact")
+    rng = np.random.default_rng(0)
+    checked = 0
+    for ex in exs:
+        scene = ds.scene(ex.scene)
+        with torch.no_grad():
+            problem = model.problem(ex.sentence, scene, features=scene_features(scene, model.bank.channels))
+        if problem is None:
+            continue
+        problem = problem.detach()
+        for mask in (rng.uniform(size=problem.num_objects) < 0.5, np.zeros(problem.num_objects, dtype=bool)):
+            p = problem.with_target(torch.from_numpy(mask))
+            assert torch.equal(strategy.posterior_z(p), strategy.posterior(p).z)
+            checked += 1
+    assert checked >= 20

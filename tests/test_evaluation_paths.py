@@ -101,23 +101,24 @@ def _reference_branch_and_bound(lw, log_in, log_out, marginals, start):
     best_score, best_sel = float(scores[j]), start[j][perm].copy()
     if not best_score > -math.inf:
         best_score, best_sel = -math.inf, None
-    nodes, stack = len(start), [(0, lw.copy(), [], math.inf)]
-    while stack:
-        k, partial, chosen, bound = stack.pop()
-        if not bound > best_score:
-            continue
+    state = {"best": (best_score, best_sel), "nodes": len(start)}
+
+    def visit(k, partial, chosen):          # depth first, the likelier child first
         if k == m:
             sc = _lse(partial)
-            if sc > best_score:
-                best_score, best_sel = sc, np.array(chosen, dtype=bool)
-            continue
+            if sc > state["best"][0]:
+                state["best"] = (sc, np.array(chosen, dtype=bool))
+            return
         ps = partial + both[k]
-        b_in, b_out = _row_lse(ps + suffix[:, k + 1]).tolist()
-        nodes += 2
-        kids = [(b_in, 0, True), (b_out, 1, False)]
-        for b, row, flag in sorted(kids, key=lambda c: (c[0], not c[2])):   # worse first, "in" last on ties
-            if b > best_score:
-                stack.append((k + 1, ps[row], chosen + [flag], b))
+        bounds = _row_lse(ps + suffix[:, k + 1]).tolist()
+        state["nodes"] += 2
+        # on equal bounds "out" is explored first (the stack pushed "in" first)
+        for row in ((0, 1) if bounds[0] > bounds[1] else (1, 0)):
+            if bounds[row] > state["best"][0]:
+                visit(k + 1, ps[row], chosen + [row == 0])
+
+    visit(0, lw.copy(), [])
+    (best_score, best_sel), nodes = state["best"], state["nodes"]
     mask = np.zeros(m, dtype=bool)
     if best_sel is not None and math.isfinite(best_score):
         mask[perm] = best_sel

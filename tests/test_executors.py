@@ -35,6 +35,27 @@ def test_local_pool_returns_results_in_task_order():
         LocalExecutor(0)
 
 
+def _pid(task):
+    import os
+
+    return os.getpid()
+
+
+def test_tasks_named_here_run_in_this_process_and_keep_their_place():
+    import os
+
+    from gal_ppl.experiments.executors import LocalExecutor
+
+    tasks = [{"name": f"t{i}"} for i in range(4)]
+    seen = []
+    with LocalExecutor(2) as ex:
+        out = ex.map(_pid, tasks, progress=False, here=[2], on_done=lambda i, r: seen.append(i))
+    assert out[2] == os.getpid()
+    assert all(pid != os.getpid() for k, pid in enumerate(out) if k != 2)
+    assert sorted(seen) == [0, 1, 2, 3]
+    assert LocalExecutor(1).map(len, tasks, progress=False, here=[0, 3]) == [1, 1, 1, 1]
+
+
 def _worker_view(task):
     """In a worker: its pid and the data sets it holds (read by the pool's initializer)."""
     import os

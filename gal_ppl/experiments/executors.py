@@ -90,23 +90,27 @@ class Executor:
 
     def map(self, fn: Callable[[dict], Any], tasks: Sequence[dict], *, data: dict | None = None,
             ticks: Sequence[int] | None = None, progress: bool = True, desc: str = "tasks",
-            on_done: OnDone | None = None) -> list:
+            on_done: OnDone | None = None, here: Sequence[int] = ()) -> list:
         """``[fn(t) for t in tasks]``, run by this executor.
 
         ``data`` maps ``(path, extractor)`` to a featurised :class:`~gal_ppl.data.model.Dataset`
         the tasks read through :func:`gal_ppl.experiments.tasks.dataset`; ``ticks[i]`` is the
-        progress weight of task ``i`` (default 1: the bar counts tasks).
+        progress weight of task ``i`` (default 1: the bar counts tasks). ``here``: indices of
+        tasks that a :class:`LocalExecutor` with worker processes runs in this process while
+        its workers run the others (this process is otherwise idle until they are done; a
+        short task so placed leaves no worker alone at the end); other executors run them as
+        the rest.
         """
         tasks = list(tasks)
         ticks = [1] * len(tasks) if ticks is None else list(ticks)
         unit = "task" if all(t == 1 for t in ticks) else "step"
         bar = tqdm(total=sum(ticks), desc=desc, unit=unit, disable=not progress, leave=False)
         try:
-            return self._run(fn, tasks, data or {}, ticks, bar, on_done)
+            return self._run(fn, tasks, data or {}, ticks, bar, on_done, tuple(here))
         finally:
             bar.close()
 
-    def _run(self, fn, tasks, data, ticks, bar, on_done) -> list:  # pragma: no cover - interface
+    def _run(self, fn, tasks, data, ticks, bar, on_done, here=()) -> list:  # pragma: no cover - interface
         raise NotImplementedError
 
 
@@ -163,7 +167,7 @@ class LocalExecutor(Executor):
             self._pool.join()
             self._pool = self._queue = None
 
-    def _run(self, fn, tasks, data, ticks, bar, on_done) -> list:
+    def _run(self, fn, tasks, data, ticks, bar, on_done, here=()) -> list:
         results: list = [None] * len(tasks)
         if self.jobs <= 1 or len(tasks) <= 1:
             T.init_worker(None)
@@ -174,22 +178,31 @@ class LocalExecutor(Executor):
                 if on_done:
                     on_done(i, results[i])
             return results
+        here = tuple(i for i in here if 0 <= i < len(tasks))
+        if here:   # this process's tasks read the data sets as an in-process map does
+            T._DATA.update({(str(p), e): ds for (p, e), ds in data.items()})
         if self._pool is not None:
-            return self._collect(self._pool, self._queue, fn, tasks, ticks, bar, on_done, results)
+            return self._collect(self._pool, self._queue, fn, tasks, ticks, bar, on_done, results, here)
         ctx = mp.get_context("spawn")
         q = ctx.Queue()
         with ctx.Pool(processes=min(self.jobs, len(tasks)), initializer=T.init_worker, initargs=(q,)) as pool:
-            return self._collect(pool, q, fn, tasks, ticks, bar, on_done, results)
+            return self._collect(pool, q, fn, tasks, ticks, bar, on_done, results, here)
 
     @staticmethod
-    def _collect(pool, q, fn, tasks, ticks, bar, on_done, results) -> list:
+    def _collect(pool, q, fn, tasks, ticks, bar, on_done, results, here=()) -> list:
         names = {t.get("name"): i for i, t in enumerate(tasks)}
         seen = [0] * len(tasks)   # ticks a task sent itself (tasks.run_* tick per pass)
-        pending = {i: pool.apply_async(fn, (t,)) for i, t in enumerate(tasks)}
+        pending = {i: pool.apply_async(fn, (t,)) for i, t in enumerate(tasks) if i not in here}
+        for i in here:            # while the workers run the others
+            results[i] = fn(tasks[i])
+            bar.update(ticks[i])
+            seen[i] = ticks[i]
+            if on_done:
+                on_done(i, results[i])
         while pending:
             try:
                 while True:
-                    i = names.get(q.get(timeout=0.2))
+                    i = names.get(q.get(timeout=0.05))
                     if i is not None and seen[i] < ticks[i]:
                         seen[i] += 1
                         bar.update(1)
@@ -354,7 +367,7 @@ class RayExecutor(Executor):
             out[field] = self._dir_refs[path]
         return out
 
-    def _run(self, fn, tasks, data, ticks, bar, on_done) -> list:
+    def _run(self, fn, tasks, data, ticks, bar, on_done, here=()) -> list:
         ray = self.ray
         refs = self._data(data)
         self._dir_refs.clear()   # folders written by an earlier stage may have changed

@@ -28,7 +28,8 @@ the object store). With one supervised start (Figure 4's), it runs in this proce
 the default local pool is then forked from it on Linux (its workers start with the imported library and the
 featurised data set, and import and read nothing; elsewhere, and with several supervised
 starts, the pool is spawned before them and its workers import and read the cache meanwhile);
-the pool serves both stages. A drawing thread imports matplotlib while the runs
+the pool serves both stages, and the vision-only baseline runs in this process while the workers
+train (no worker is left alone with it at the end). A drawing thread imports matplotlib while the runs
 train and draws Figure 5 (run 0's lexeme weights) as soon as run 0 is in, so that less waits at
 either end of the run (the results are the same; the main thread draws the rest after it).
 """
@@ -219,13 +220,15 @@ def plan(cfg: PaperConfig, ds, models_dir: Path) -> tuple[list[dict], list[dict]
 
 def execute(task_list: list[dict], jobs: int = 1, progress: bool = True, desc: str = "experiment",
             on_done: Callable[[dict], None] | None = None, executor: Executor | None = None,
-            data: dict | None = None) -> dict[str, dict]:
+            data: dict | None = None, here: tuple[str, ...] = ()) -> dict[str, dict]:
     """Run tasks on ``executor`` (default: a :class:`LocalExecutor` of ``jobs`` processes);
-    results by task name. ``data`` as in :meth:`Executor.map`."""
+    results by task name. ``data`` as in :meth:`Executor.map`; ``here``: the kinds of task
+    this process runs itself while local workers run the rest (:meth:`Executor.map`)."""
     ex = executor or LocalExecutor(jobs)
     done = None if on_done is None else (lambda i, r: on_done(r))
     out = ex.map(T.run_task, task_list, data=data, ticks=[T.ticks(t) for t in task_list],
-                 progress=progress, desc=desc, on_done=done)
+                 progress=progress, desc=desc, on_done=done,
+                 here=[i for i, t in enumerate(task_list) if t["kind"] in here])
     return {t["name"]: r for t, r in zip(task_list, out, strict=True)}
 
 
@@ -287,7 +290,10 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
         if local:
             ex.start(warm=list(data), inherit=data)   # before the drawing thread starts
         drawing.submit(figures.load_matplotlib)
-        res2 = execute(stage2, progress=progress, desc="training runs", on_done=mark, executor=ex, data=data)
+        # the vision-only baseline (one short task) runs here while the workers train, so that
+        # no worker is left to run it alone at the end
+        res2 = execute(stage2, progress=progress, desc="training runs", on_done=mark, executor=ex, data=data,
+                       here=("vision",))
     finally:
         if executor is None:
             ex.close()

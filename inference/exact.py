@@ -413,12 +413,13 @@ class ExactStrategy(InferenceStrategy):
         needs (:func:`gal_ppl.inference.predict.search_selection`), computed once."""
         lp = problem.log_prior.detach()
         m = problem.num_objects
-        if self.lifted_prediction(problem):
+        factorised = self._factorised(problem)     # (then lifted_prediction is False)
+        if not factorised and self.lifted_prediction(problem):
             return None     # a signed sum is no mixture of products: local search instead
-        if not self._factorised(problem) and any(isinstance(p, CardinalPlan) for p in self._coupled_plans(problem)):
+        if not factorised and any(isinstance(p, CardinalPlan) for p in self._coupled_plans(problem)):
             return None     # a count couples every object: no mixture of products either
         with torch.no_grad():
-            if self._factorised(problem):
+            if factorised:
                 log_f, log_t = self.tables(problem)
                 keep = torch.isfinite(lp)
                 if bool(keep.all()):    # (the usual case: the same values without three gathers)
@@ -471,6 +472,8 @@ class ExactStrategy(InferenceStrategy):
         sets scored, past which the best set found is improved by local search and the
         ``method`` says so). Infeasible coupling forms are refused up front. ``max_exhaustive``
         is the common signature's; the branch and bound does not need it."""
+        if self._factorised(problem):      # the closed form: nothing to lift or refuse
+            return super().predict(problem, max_exhaustive=max_exhaustive, max_nodes=max_nodes)
         if self.lifted_prediction(problem):
             problem.info.pop("_lifted_unscored", None)
             pred = search_selection(self, problem, max_exhaustive=min(max_exhaustive, 10), max_nodes=max_nodes)

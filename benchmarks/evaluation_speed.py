@@ -18,7 +18,8 @@ hash. The parent alternates the trees ``--repeat`` times and prints the medians 
 (``OUT`` a ``gal experiment paper`` output folder, ``DATA`` its dataset, featurised.) With
 ``--train-passes P`` each process instead trains the first model (the supervised start,
 ``init-main``) ``P`` passes and times the test evaluation after each pass, as the protocol's
-learning curve does: "cold" is then the sum of those ``P`` evaluations.
+learning curve does: "cold" is then the sum of those ``P`` evaluations. ``--presuppose`` selects
+with the existence presupposition, as the protocol's evaluations do (its rows hash differs).
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from _common import add_data, cli_parser, dataset, load, one_thread
 HERE = Path(__file__).resolve().parent
 
 
-def worker(data: str, models: list[str], rounds: int, train_passes: int = 0) -> dict:
+def worker(data: str, models: list[str], rounds: int, train_passes: int = 0, presuppose: bool = False) -> dict:
     """Evaluate each model ``rounds`` times: cold and warm CPU seconds, and the rows' hash
     (with ``train_passes``, :func:`_in_training` instead)."""
     import time
@@ -55,11 +56,11 @@ def worker(data: str, models: list[str], rounds: int, train_passes: int = 0) -> 
     strategy = get_strategy("exact")
     cold, warm, digest = [], [], hashlib.sha256()
     if train_passes:
-        return _in_training(loaded[0], ds, split, strategy, train_passes)
+        return _in_training(loaded[0], ds, split, strategy, train_passes, presuppose)
     for r in range(rounds):
         for model in loaded:
             t = time.process_time()
-            _, rows = evaluate_model(model, ds, strategy, exs)
+            _, rows = evaluate_model(model, ds, strategy, exs, presuppose=presuppose)
             (cold if r == 0 else warm).append(time.process_time() - t)
             if r == 0:
                 digest.update(json.dumps(rows, sort_keys=True).encode())
@@ -69,7 +70,7 @@ def worker(data: str, models: list[str], rounds: int, train_passes: int = 0) -> 
             "rows": digest.hexdigest()[:16], "tree": str(Path(gal_ppl.__file__).parent.parent)}
 
 
-def _in_training(model, ds, split, strategy, passes: int) -> dict:
+def _in_training(model, ds, split, strategy, passes: int, presuppose: bool = False) -> dict:
     """The protocol's learning curve: ``passes`` passes of online EM (exact, B = 16, seed 0)
     from ``model`` on the split's training examples, the test set evaluated after each; the
     evaluations' CPU seconds summed ("cold": fresh weights and beams each time)."""
@@ -85,7 +86,7 @@ def _in_training(model, ds, split, strategy, passes: int) -> dict:
 
     def callback(k, m, stats):
         t = time.process_time()
-        _, rows = evaluate_model(m, ds, strategy, list(split.test))
+        _, rows = evaluate_model(m, ds, strategy, list(split.test), presuppose=presuppose)
         spent.append(time.process_time() - t)
         digest.update(json.dumps(rows, sort_keys=True).encode())
 
@@ -97,12 +98,15 @@ def _in_training(model, ds, split, strategy, passes: int) -> dict:
             "rows": digest.hexdigest()[:16], "tree": str(Path(gal_ppl.__file__).parent.parent)}
 
 
-def measure(tree: str | None, data: str, models: list[str], rounds: int, train_passes: int = 0) -> dict:
+def measure(tree: str | None, data: str, models: list[str], rounds: int, train_passes: int = 0,
+            presuppose: bool = False) -> dict:
     env = dict(os.environ)
     if tree:
         env["PYTHONPATH"] = os.path.abspath(tree) + os.pathsep + env.get("PYTHONPATH", "")
     cmd = [sys.executable, str(HERE / "evaluation_speed.py"), "--worker", "--data", data,
            "--rounds", str(rounds), "--train-passes", str(train_passes), "--models", *models]
+    if presuppose:
+        cmd.append("--presuppose")
     out = subprocess.run(cmd, env=env, cwd="/" if tree else None, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -117,18 +121,20 @@ def main() -> None:
     ap.add_argument("--train-passes", type=int, default=0,
                     help="instead: train the first model this many passes, the test set evaluated after "
                          "each (the learning curve), and time those evaluations")
+    ap.add_argument("--presuppose", action="store_true",
+                    help="select with the existence presupposition (the protocol's default; the rows differ)")
     ap.add_argument("--worker", action="store_true", help=argparse_hidden())
     args = ap.parse_args()
     data = dataset(args.data)
     models = [os.path.abspath(m) for m in args.models]
     if args.worker:
-        print(json.dumps(worker(data, models, args.rounds, args.train_passes)))
+        print(json.dumps(worker(data, models, args.rounds, args.train_passes, args.presuppose)))
         return
     trees = {"this": str(HERE.parent)} | ({"baseline": args.baseline_tree} if args.baseline_tree else {})
     got: dict[str, list[dict]] = {k: [] for k in trees}
     for i in range(args.repeat):
         for name, tree in trees.items():
-            res = measure(tree, data, models, args.rounds, args.train_passes)
+            res = measure(tree, data, models, args.rounds, args.train_passes, args.presuppose)
             got[name].append(res)
             print(f"round {i + 1} {name:8s} cold {res['cold']:.3f} s, warm {res['warm']:.3f} s a round of "
                   f"{len(models)} x {res['examples']} examples, rows {res['rows']} ({load()})", flush=True)

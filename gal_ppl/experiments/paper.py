@@ -26,8 +26,9 @@ Results are assembled by task name, so they depend neither on ``jobs`` nor on th
 The dataset is featurised here first (local workers read the cache; Ray workers get it from
 the object store). With one supervised start (Figure 4's), it runs in this process first and
 the default local pool is then forked from it on Linux (its workers start with the imported library and the
-featurised data set, and import and read nothing; elsewhere, and with several supervised
-starts, the pool is spawned before them and its workers import and read the cache meanwhile);
+featurised data set, and import and read nothing); with several supervised starts it is forked
+before them, from this process before any training has run in it; off Linux it is spawned
+before them and its workers import and read the cache meanwhile;
 the pool serves both stages, and the vision-only baseline runs in this process while the workers
 train (no worker is left alone with it at the end). A drawing thread imports matplotlib while the runs
 train and draws Figure 5 (run 0's lexeme weights) as soon as run 0 is in, so that less waits at

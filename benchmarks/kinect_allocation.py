@@ -44,14 +44,24 @@ def distinct(run: dict, channel: str) -> bool:
     return len(set(m)) == len(m)
 
 
+def splits(results: dict) -> list[str]:
+    """Per joint run (in run order), its split-merge moves as ``channel:kept>freed``, ``-`` if none."""
+    moves = results.get("split_merge", {})
+    names = sorted(moves, key=lambda n: int(n[9:]) if n[9:].isdigit() else -1)
+    return [",".join(f"{m['channel']}:{m['keep']}>{m['split']}" for m in moves[n]) or "-" for n in names]
+
+
 def main(folders: list[str]) -> None:
     for d in folders:
-        rows = allocation(json.loads((Path(d) / "results.json").read_text()))
+        res = json.loads((Path(d) / "results.json").read_text())
+        rows = allocation(res)
         channels = sorted({ch for r in rows for ch in r["meanings"]})
         counts = ", ".join(f"{ch} {sum(distinct(r, ch) for r in rows)}/{len(rows)}" for ch in channels)
         runs = " ".join(f"{r['f1']:.2f}" + "".join(f"[{ch}: {','.join(r['meanings'][ch])}]"
                                                   for ch in channels if not distinct(r, ch)) for r in rows)
         print(f"{d}: runs with distinct meanings: {counts}; Joint F1 per run: {runs}")
+        if "split_merge" in res:
+            print("  split-merge moves per run: " + " ".join(splits(res)))
 
 
 if __name__ == "__main__":

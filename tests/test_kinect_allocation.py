@@ -37,3 +37,12 @@ def test_results_without_classifiers_or_mismatched_runs_are_refused():
     res["figure4"]["joint"]["runs"].append({"f1": 0.5})
     with pytest.raises(GalError, match="1 runs of classifiers against 2"):
         ka.allocation(res)
+
+
+def test_the_split_merge_moves_are_listed_per_run(capsys, tmp_path):
+    res = _results([(0.8, [("shape", "cube")]), (0.7, [("shape", "cube")])])
+    res["split_merge"] = {"joint-run1": [{"channel": "shape", "keep": "NEW3", "split": "NEW4"}], "joint-run0": []}
+    assert ka.splits(res) == ["-", "shape:NEW3>NEW4"]
+    (tmp_path / "results.json").write_text(__import__("json").dumps(res))
+    ka.main([str(tmp_path)])
+    assert "split-merge moves per run: - shape:NEW3>NEW4" in capsys.readouterr().out

@@ -68,3 +68,20 @@ def test_bad_restart_settings_are_refused(tiny, tmp_path):
         with pytest.raises(GalError, match="--restart"):
             run_paper(PaperConfig(data=str(tiny), runs=1, passes=2, parts=["figure4"], **kw), tmp_path / "x",
                       progress=False)
+
+
+@pytest.mark.parametrize("restarts", [1, 2])
+def test_the_split_merge_move_runs_after_the_restart_passes_and_is_recorded(tiny, tmp_path, restarts):
+    from gal_ppl.experiments import tasks as T
+
+    task = _tasks(tiny, tmp_path, restarts=restarts, restart_passes=1, split_merge=True)
+    assert task["split_merge"] is True
+    out = T.run_task(task)
+    assert isinstance(out["split_merge"], list)
+    assert all(set(m) >= {"channel", "keep", "split", "unexplained"} for m in out["split_merge"])
+    assert len(out["history"]) == len(out["curve"]) == 2
+    assert out["curve"][-1]["f1"] == out["eval"]["test"]["f1"]
+    plain = T.run_task(_tasks(tiny, tmp_path / "plain", restarts=restarts, restart_passes=1))
+    assert "split_merge" not in plain
+    if not out["split_merge"]:   # no duplicate: the move did nothing, the run is the plain one
+        assert out["eval"] == plain["eval"]

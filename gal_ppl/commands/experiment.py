@@ -58,6 +58,9 @@ def _common(p) -> None:
                    help="unseen words read one edit away (default on)")
     p.add_argument("--mstep", choices=("sgd", "laplace", "laplace-lexemes"), default=None,
                    help="the learner's M-step, as gal train's (default sgd)")
+    p.add_argument("--split-merge", action=argparse.BooleanOptionalAction, default=None,
+                   help="after --restart-passes passes, repair two new constants of one meaning "
+                        "(gal_ppl.learning.allocation; default off)")
     p.add_argument("--json", action="store_true", help="print results.json to stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
@@ -155,7 +158,7 @@ def run(args) -> int:
                       figure6_sizes=_sizes(args.figure6_sizes),
                       synonym_runs=args.synonym_runs, parts=parts, new_per_channel=args.new_per_channel,
                       restarts=getattr(args, "restarts", 1), restart_passes=getattr(args, "restart_passes", 3))
-    for name in ("batch_size", "warmup_passes", "spelling", "mstep"):   # given: replaces the default
+    for name in ("batch_size", "warmup_passes", "spelling", "mstep", "split_merge"):   # given: replaces the default
         if getattr(args, name, None) is not None:
             setattr(cfg, name, getattr(args, name))
     if args.initial is not None:

@@ -108,6 +108,9 @@ class PaperConfig:
     #: the learner's M-steps (``gal_ppl.learning.lexeme_mstep.MSTEP_CHOICES``): ``sgd``, the
     #: paper's, for every parameter; ``laplace``, ``laplace-lexemes``: refits (docs/model.md)
     mstep: str = "sgd"
+    #: the split-merge move over each channel's new constants (:mod:`gal_ppl.learning.allocation`)
+    #: after ``restart_passes`` passes (after the restarts' choice when there are restarts)
+    split_merge: bool = False
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -177,7 +180,7 @@ def plan(cfg: PaperConfig, ds, models_dir: Path) -> tuple[list[dict], list[dict]
                    model_dir=str(models_dir / "init-main"), eval={"test": test})]
     stage2: list[dict] = []
     train = dict(base, kind="train", passes=cfg.passes, batch_size=cfg.batch_size, test_scenes=split.test_scenes,
-                 warmup_passes=cfg.warmup_passes, mstep=cfg.mstep,
+                 warmup_passes=cfg.warmup_passes, mstep=cfg.mstep, split_merge=cfg.split_merge,
                  new_classifiers=new_classifiers(cfg, ds))
     if "figure4" in cfg.parts or "figure6" in cfg.parts:
         runs = cfg.runs if "figure4" in cfg.parts else 1

@@ -74,6 +74,8 @@ def assemble(cfg, info: dict, res1: dict, res2: dict, timing: dict, versions: di
             out["training"][n] = r["history"]
     if any("restarts" in r for r in joint):   # what each restart reached and which went on
         out["restarts"] = {r["name"]: r["restarts"] for r in joint if "restarts" in r}
+    if any("split_merge" in r for r in joint):   # the allocation move's splits (learning/allocation.py)
+        out["split_merge"] = {r["name"]: r["split_merge"] for r in joint if "split_merge" in r}
     init = res1["init-main"]
     lang = summarise([init["eval"]["test"]])
     if "figure4" in cfg.parts:

@@ -34,6 +34,7 @@ from gal_ppl.experiments.vision_only import ThesaurusBaseline
 from gal_ppl.inference import get_strategy
 from gal_ppl.joint import JointModel
 from gal_ppl.learning import OnlineEM
+from gal_ppl.learning.allocation import split_merge
 from gal_ppl.learning.lexeme_mstep import training_msteps
 from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE
 from gal_ppl.perception import featurize_dataset
@@ -129,6 +130,31 @@ def run_bootstrap(task: dict) -> dict:
     return out
 
 
+def _best_restart(task, model, ds, train, make_learner, callback, curve: list, last: dict, p0: int):
+    """EM restarts: each from the supervised start with its own seed for ``p0`` passes; the
+    highest mean training log-likelihood of the last pass goes on (the test set is scored for
+    the learning curve only, never for the choice). One restart is the run's first ``p0``
+    passes. Returns the chosen model and learner and what each restart reached; ``curve`` and
+    ``last`` are left as the chosen restart's."""
+    best, tried = None, []
+    for k in range(int(task.get("restarts") or 1)):
+        curve.clear()
+        m_k = model if k == 0 else JointModel.load(task["init_dir"])
+        l_k = make_learner(task["seed"] + RESTART_STRIDE * k, p0, callback)
+        l_k.fit(m_k, ds, train)
+        ll = l_k.history_[-1].mean_log_likelihood
+        tried.append({"seed": l_k.seed, "mean_log_likelihood": ll,
+                      "test_f1": curve[-1]["f1"] if curve else None})
+        if best is None or ll > best[0]:
+            best = (ll, k, m_k, l_k, list(curve), dict(last))
+    _, k_best, model, learner, kept, last_k = best
+    curve[:] = kept
+    last.clear()
+    last.update(last_k)
+    tried[k_best]["chosen"] = True
+    return model, learner, tried
+
+
 def run_train(task: dict) -> dict:
     t0 = time.perf_counter()
     torch.manual_seed(task["seed"])
@@ -158,31 +184,18 @@ def run_train(task: dict) -> dict:
                                     else int(task["batch_size"])))
 
     restarts, tried = int(task.get("restarts") or 1), []
-    if restarts == 1:
+    p0 = int(task.get("restart_passes") or 3)
+    # the split-merge move after pass p0 (the restarts' choice), when passes are left to refine it
+    split = bool(task.get("split_merge")) and task["passes"] > p0
+    moves: list[dict] = []
+    if restarts == 1 and not split:
         learner = make_learner(task["seed"], task["passes"], callback)
         learner.fit(model, ds, train)
     else:
-        # EM restarts: each from the supervised start with its own seed for `restart_passes`
-        # passes; the highest mean training log-likelihood of the last pass goes on (the test
-        # set is scored for the learning curve only, never for the choice)
-        p0 = int(task["restart_passes"])
-        best = None
-        for k in range(restarts):
-            curve.clear()
-            m_k = model if k == 0 else JointModel.load(task["init_dir"])
-            l_k = make_learner(task["seed"] + RESTART_STRIDE * k, p0, callback)
-            l_k.fit(m_k, ds, train)
-            ll = l_k.history_[-1].mean_log_likelihood
-            tried.append({"seed": l_k.seed, "mean_log_likelihood": ll,
-                          "test_f1": curve[-1]["f1"] if curve else None})
-            if best is None or ll > best[0]:
-                best = (ll, k, m_k, l_k, list(curve), dict(last))
-        _, k_best, model, learner, kept, last_k = best
-        curve[:] = kept
-        last.clear()
-        last.update(last_k)
-        tried[k_best]["chosen"] = True
+        model, learner, tried = _best_restart(task, model, ds, train, make_learner, callback, curve, last, p0)
         learner.passes = task["passes"]
+        if split:
+            moves = split_merge(model, ds, train, learner.new_words_.get("new_constants", []))
         if task["passes"] > p0:
             learner.fit(model, ds, train, start_pass=p0)
     t_train = time.perf_counter() - t0
@@ -190,8 +203,10 @@ def run_train(task: dict) -> dict:
                            "batch_size": learner.batch_size,
                            "history": [dict(s.__dict__) for s in learner.history_],
                            "new_words": learner.new_words_, "eval": {}, "per_attribute": {}, "rows": {}}
-    if tried:
+    if restarts > 1:
         out["restarts"] = tried
+    if split:
+        out["split_merge"] = moves
     for name, ids in task["eval"].items():
         if name == task.get("curve") and last.get("passes") == task["passes"]:
             # the model has not changed since the last pass's curve point scored this set

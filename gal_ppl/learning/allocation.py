@@ -3,30 +3,30 @@
 Online EM gives each channel ``k`` new constants (``NEW0..``, :func:`~.online_em.add_new_words`),
 and nothing in its objective keeps two of them from coming to mean one attribute (docs/
 experiments.md, issue 26: in the bad runs of ``kinect-hard`` two shape constants both mean
-cube, no constant means triangle, and the training likelihood after a few passes does not
-tell that allocation from a good one). The move (after Ueda et al. 2000's split-and-merge EM,
-restricted to what needs no held-out data):
+arch or cube, another shape is left without one, and the training likelihood after a few
+passes does not tell that allocation from a good one). The move, after Ueda et al. (2000)'s
+split-and-merge EM, reads only the model and the training examples' words and targets
+``G`` (never the examples' labels):
 
-* **Duplicates.** Two new constants of one channel are a duplicate when their classifiers
-  claim (``P(w = 1 | o) > 0.5``) nearly the same training objects: the Jaccard overlap of
-  the two claimed sets is at least ``overlap``. Everything is read from the training scenes'
-  objects and the model, never from labels.
-* **Merge.** Of the two, the one claiming more objects is kept; every word's lexeme with the
-  other constant gives its weight to the kept one's (the larger of the two stays) and is set
-  to 0, so the words that leaned on either lean on the kept constant.
-* **Split.** The freed constant's classifier is refitted (L2 logistic regression, the
-  bank's own) with the objects that *no* classifier of the channel claims, the objects no
-  constant explains, as positives against the objects some classifier claims. EM then
-  refines it: a word naming the unexplained attribute gets a higher ``P(G | x, O)`` through
-  the freed constant than through any other.
-* **Acceptance.** A duplicate's second constant explains no object the first does not, so
-  reusing it loses nothing the model explains; the move is made only when at least
-  ``min_unexplained`` objects are left unexplained (otherwise the channel may truly have as
-  many attributes as it has constants in use, and nothing is touched). Where no duplicate
-  exists the move does nothing.
+* **Word targets.** A word belongs to a constant when its strongest single-word lexeme is
+  that constant alone; a constant's word targets are the target objects of the training
+  examples with one of its words (what the language says its objects are).
+* **Duplicates.** Two new constants of one channel are one attribute when each one's
+  classifier explains the other's word targets: the smaller of the two mean
+  probabilities is at least ``overlap`` (0.5; on kinect-hard's validation split at pass 3
+  the duplicates scored 0.57-0.67 and every distinct pair at most 0.34, where the
+  classifiers' own agreement on the training objects did not separate them).
+* **Merge.** The one with fewer word targets is freed: its words' lexemes give their weight
+  to the kept constant's (the larger stays) and become 0.
+* **Split.** The new constant of the channel that explains its own word targets worst
+  (the merged pair's included) is split: its words whose targets it explains with mean
+  probability below 0.5 move to the freed constant (their lexeme weight swapped), and
+  the freed classifier is refitted (the bank's L2 logistic regression) to those targets
+  against every other word's targets of the channel. EM then refines both.
+* **Acceptance.** Only when the split has at least ``min_unexplained`` targets and leaves the
+  split constant some words; otherwise, and where no duplicate exists, nothing is touched.
 
-The move repeats while a channel still has a duplicate and unexplained objects (three
-constants of one meaning: two splits), at most once per new constant.
+The move repeats while the channel has a duplicate among the constants not yet freed.
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from gal_ppl.ccg.parser import tokenize
 from gal_ppl.data.model import Dataset, Example
 from gal_ppl.errors import GalError
 from gal_ppl.joint import scene_features
@@ -57,6 +58,44 @@ def channel_features(model: Any, data: Dataset, examples: Sequence[Example], cha
     return np.concatenate(rows).astype(np.float64)
 
 
+def word_targets(model: Any, data: Dataset, examples: Sequence[Example], channel: str,
+                 constants: Sequence[str]) -> dict[str, dict[str, np.ndarray]]:
+    """Per constant of ``constants``, per word whose strongest single-word lexeme is that
+    constant alone: the ``channel`` features ``(m, D)`` of the target objects of the examples
+    with that word (what the language says the constant's objects are; ``G`` only, no labels)."""
+    best: dict[str, tuple[float, tuple[str, ...]]] = {}
+    for (words, consts), w in model.parser.lexeme_weights().items():
+        if len(words) == 1 and (words[0] not in best or w > best[words[0]][0]):
+            best[words[0]] = (w, consts)
+    owner = {t: cs[0] for t, (_, cs) in best.items() if len(cs) == 1 and cs[0] in set(constants)}
+    rows: dict[str, dict[str, list[np.ndarray]]] = {c: {} for c in constants}
+    feats: dict[str, tuple[np.ndarray, list[str]]] = {}
+    for e in examples:
+        toks = [t for t in dict.fromkeys(tokenize(e.sentence)) if t in owner]
+        if not toks:
+            continue
+        if e.scene not in feats:
+            sc = data.scene(e.scene)
+            feats[e.scene] = (scene_features(sc, [channel])[channel].numpy(), [o.id for o in sc.objects])
+        f, ids = feats[e.scene]
+        for t in toks:
+            rows[owner[t]].setdefault(t, []).extend(f[ids.index(o)] for o in e.target if o in ids)
+    return {c: {t: np.asarray(r, dtype=np.float64) for t, r in ws.items() if r} for c, ws in rows.items()}
+
+
+def stacked(by_word: dict[str, np.ndarray], dim: int) -> np.ndarray:
+    rows = [r for _, r in sorted(by_word.items())]
+    return np.concatenate(rows) if rows else np.zeros((0, dim))
+
+
+def mean_prob(model: Any, channel: str, name: str, x: np.ndarray) -> float:
+    """Mean ``P(w = 1 | o)`` of classifier ``name`` over the rows of ``x`` (nan when none)."""
+    if not len(x):
+        return float("nan")
+    with torch.no_grad():
+        return float(model.bank.probs({channel: torch.as_tensor(x)}, [name]).mean())
+
+
 def claims(model: Any, x: np.ndarray, channel: str, names: Sequence[str]) -> np.ndarray:
     """``P(w = 1 | o) > 0.5`` of each of ``names`` (classifiers of ``channel``): ``(n, k)`` bools."""
     with torch.no_grad():
@@ -67,20 +106,6 @@ def claims(model: Any, x: np.ndarray, channel: str, names: Sequence[str]) -> np.
 def jaccard(a: np.ndarray, b: np.ndarray) -> float:
     union = int(np.sum(a | b))
     return float(np.sum(a & b)) / union if union else 0.0
-
-
-def find_duplicate(claimed: np.ndarray, names: Sequence[str], overlap: float = DUPLICATE_OVERLAP
-                   ) -> tuple[str, str, float] | None:
-    """The most overlapping pair ``(keep, free, overlap)`` of ``names`` (columns of
-    ``claimed``) at or above ``overlap``, ``keep`` the one claiming more objects; None if none."""
-    best = None
-    for i in range(len(names)):
-        for j in range(i + 1, len(names)):
-            o = jaccard(claimed[:, i], claimed[:, j])
-            if o >= overlap and (best is None or o > best[2]):
-                keep, free = (i, j) if claimed[:, i].sum() >= claimed[:, j].sum() else (j, i)
-                best = (names[keep], names[free], o)
-    return best
 
 
 def merge_lexemes(parser: Any, keep: str, free: str) -> int:
@@ -115,43 +140,83 @@ def refit(model: Any, name: str, x: np.ndarray, y: np.ndarray) -> None:
     bank.weight_[name], bank.bias_[name] = old_w, old_b
 
 
+def word_duplicate(model: Any, channel: str, targets: dict[str, dict[str, np.ndarray]], names: Sequence[str],
+                   overlap: float) -> tuple[str, str, float] | None:
+    """The pair of ``names`` whose classifiers best explain each other's word targets (the
+    smaller of the two mean probabilities), ``(keep, free, score)`` with ``keep`` the one with
+    more targets, when that score is at least ``overlap``; None otherwise."""
+    best = None
+    x = {c: stacked(targets.get(c, {}), 0) for c in names}
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            if not len(x[a]) or not len(x[b]):
+                continue
+            m = min(mean_prob(model, channel, a, x[b]), mean_prob(model, channel, b, x[a]))
+            if m >= overlap and (best is None or m > best[2]):
+                best = (a, b, m) if len(x[a]) >= len(x[b]) else (b, a, m)
+    return best
+
+
+def swap_lexemes(parser: Any, words: Sequence[str], old: str, new: str) -> None:
+    """Each word's lexeme with ``old`` gives its weight to its lexeme with ``new`` (which
+    must exist) and becomes 0."""
+    lex = parser.lexeme_weights()
+    w = parser.weights
+    with torch.no_grad():
+        for t in words:
+            if ((t,), (new,)) not in lex:
+                raise GalError(f"word {t!r} has no lexeme with {new!r}: the move adds no lexeme")
+            w[parser.add_lexeme((t,), (new,))] = lex[((t,), (old,))]
+            w[parser.add_lexeme((t,), (old,))] = 0.0
+
+
 def split_merge(model: Any, data: Dataset, examples: Sequence[Example], new_constants: Sequence[str],
                 overlap: float = DUPLICATE_OVERLAP, min_unexplained: int = MIN_UNEXPLAINED) -> list[dict]:
-    """Apply the move to every channel of ``new_constants`` over the objects of the examples'
-    scenes (:func:`repair`)."""
-    bank = model.bank
-    channels = sorted({bank.channel_of[c] for c in new_constants if c in bank})
-    xs = {ch: channel_features(model, data, examples, ch) for ch in channels}
-    return repair(model, xs, new_constants, overlap, min_unexplained)
+    """The move on every channel of ``new_constants``, read from the examples (their words'
+    lexemes and their targets ``G``), never from labels; one record per split.
 
-
-def repair(model: Any, xs: dict[str, np.ndarray], new_constants: Sequence[str],
-           overlap: float = DUPLICATE_OVERLAP, min_unexplained: int = MIN_UNEXPLAINED) -> list[dict]:
-    """The move on each channel of ``xs`` (channel -> the objects' features, ``(n, D)``):
-    returns one record per split (channel, kept and freed constant, overlap, unexplained
-    objects, lexemes reset); an empty list when there was no duplicate to repair."""
+    Per channel, while two of its new constants are a duplicate (:func:`word_duplicate`
+    at ``overlap``): the pair is merged (:func:`merge_lexemes`), and the freed constant
+    takes over the words that the worst-explaining new constant of the channel explains
+    worst, i.e. the words of the constant with the lowest mean probability of its own word
+    targets, whose own targets' mean probability under it is below 0.5; the freed
+    classifier is refitted with their targets (at least ``min_unexplained``) against every
+    other word's targets of the channel. Without such words nothing is touched."""
     if not 0 < overlap <= 1 or min_unexplained < 1:
         raise GalError(f"split-merge needs 0 < overlap <= 1 and min_unexplained >= 1, got {overlap}, "
                        f"{min_unexplained}")
+    if not examples:
+        raise GalError("the split-merge move needs training examples")
     bank = model.bank
     done: list[dict] = []
-    for ch, x in sorted(xs.items()):
+    for ch in sorted({bank.channel_of[c] for c in new_constants if c in bank}):
         new = [c for c in new_constants if c in bank and bank.channel_of[c] == ch]
-        if len(new) < 2:
-            continue
         everyone = [c for c in bank.names if bank.channel_of[c] == ch]
         freed: set[str] = set()
         for _ in range(len(new) - 1):
-            dup = find_duplicate(claims(model, x, ch, new), new, overlap)
-            if dup is None or dup[1] in freed:
+            targets = word_targets(model, data, examples, ch, everyone)
+            dup = word_duplicate(model, ch, targets, [c for c in new if c not in freed], overlap)
+            if dup is None:
                 break
-            keep, free, o = dup
-            unexplained = np.asarray(~claims(model, x, ch, [c for c in everyone if c != free]).any(axis=1))
-            if int(unexplained.sum()) < min_unexplained or unexplained.all():
+            keep, free, score = dup
+            rest = [c for c in new if c not in (free, *freed)]
+            # the new constant whose classifier explains its own word targets worst, merged targets included
+            merged = {c: dict(targets.get(c, {})) for c in rest}
+            merged[keep].update(targets.get(free, {}))
+            selfx = {c: mean_prob(model, ch, c, stacked(merged[c], 0)) for c in rest if merged[c]}
+            if not selfx:
                 break
+            worst = min(selfx, key=lambda c: selfx[c])
+            move = sorted(t for t, xt in merged[worst].items() if mean_prob(model, ch, worst, xt) < 0.5)
+            pos = stacked({t: merged[worst][t] for t in move}, 0)
+            if len(pos) < min_unexplained or len(move) == len(merged[worst]):
+                break
+            neg = [xt for c, ws in targets.items() for t, xt in ws.items() if t not in set(move)]
             reset = merge_lexemes(model.parser, keep, free)
-            refit(model, free, x, np.asarray(unexplained, dtype=np.float64))
+            swap_lexemes(model.parser, move, worst, free)
+            x = np.concatenate([pos, *neg])
+            refit(model, free, x, np.r_[np.ones(len(pos)), np.zeros(len(x) - len(pos))])
             freed.add(free)
-            done.append({"channel": ch, "keep": keep, "split": free, "overlap": round(o, 3),
-                         "unexplained": int(unexplained.sum()), "objects": len(x), "lexemes_reset": reset})
+            done.append({"channel": ch, "keep": keep, "split": free, "from": worst, "overlap": round(score, 3),
+                         "words": move, "unexplained": len(pos), "lexemes_reset": reset})
     return done

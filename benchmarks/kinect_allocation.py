@@ -34,13 +34,15 @@ def allocation(results: dict) -> list[dict]:
         by: dict[str, list[str]] = {}
         for c in consts:
             by.setdefault(c["channel"], []).append(c["meaning"])
-        out.append({"f1": f, "meanings": {ch: sorted(m) for ch, m in sorted(by.items())}})
+        # a constant that no word chose means nothing (None), listed as "-" after the others
+        out.append({"f1": f, "meanings": {ch: sorted((v or "-" for v in m), key=lambda v: (v == "-", v))
+                                          for ch, m in sorted(by.items())}})
     return out
 
 
 def distinct(run: dict, channel: str) -> bool:
     """Whether the run's new constants on ``channel`` mean distinct attributes."""
-    m = run["meanings"].get(channel, [])
+    m = [v for v in run["meanings"].get(channel, []) if v != "-"]   # unused constants duplicate nothing
     return len(set(m)) == len(m)
 
 

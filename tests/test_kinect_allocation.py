@@ -46,3 +46,8 @@ def test_the_split_merge_moves_are_listed_per_run(capsys, tmp_path):
     (tmp_path / "results.json").write_text(__import__("json").dumps(res))
     ka.main([str(tmp_path)])
     assert "split-merge moves per run: - shape:NEW3>NEW4" in capsys.readouterr().out
+
+
+def test_unused_constants_are_listed_and_duplicate_nothing():
+    rows = ka.allocation(_results([(0.9, [("shape", None), ("shape", "cube"), ("shape", None)])]))
+    assert rows[0]["meanings"] == {"shape": ["cube", "-", "-"]} and ka.distinct(rows[0], "shape")

@@ -81,7 +81,7 @@ def test_the_split_merge_move_runs_after_the_restart_passes_and_is_recorded(tiny
     assert all(set(m) >= {"channel", "keep", "split", "unexplained"} for m in out["split_merge"])
     assert len(out["history"]) == len(out["curve"]) == 2
     assert out["curve"][-1]["f1"] == out["eval"]["test"]["f1"]
-    plain = T.run_task(_tasks(tiny, tmp_path / "plain", restarts=restarts, restart_passes=1))
+    plain = T.run_task(_tasks(tiny, tmp_path / "plain", restarts=restarts, restart_passes=1, split_merge=False))
     assert "split_merge" not in plain
     if not out["split_merge"]:   # no duplicate: the move did nothing, the run is the plain one
         assert out["eval"] == plain["eval"]

@@ -60,7 +60,7 @@ def _common(p) -> None:
                    help="the learner's M-step, as gal train's (default sgd)")
     p.add_argument("--split-merge", action=argparse.BooleanOptionalAction, default=None,
                    help="after --restart-passes passes, repair two new constants of one meaning "
-                        "(gal_ppl.learning.allocation; default off)")
+                        "(gal_ppl.learning.allocation; default on)")
     p.add_argument("--json", action="store_true", help="print results.json to stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 

@@ -109,8 +109,11 @@ class PaperConfig:
     #: paper's, for every parameter; ``laplace``, ``laplace-lexemes``: refits (docs/model.md)
     mstep: str = "sgd"
     #: the split-merge move over each channel's new constants (:mod:`gal_ppl.learning.allocation`)
-    #: after ``restart_passes`` passes (after the restarts' choice when there are restarts)
-    split_merge: bool = False
+    #: after ``restart_passes`` passes (after the restarts' choice when there are restarts), when
+    #: passes are left (on since docs/experiments.md section (13), merge: kinect-hard's
+    #: validation split 0.773 -> 0.781, toys 0.908 -> 0.911; it changes only the runs in which it
+    #: finds a duplicate)
+    split_merge: bool = True
 
     def to_json(self) -> dict:
         return asdict(self)

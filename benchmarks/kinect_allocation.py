@@ -34,24 +34,36 @@ def allocation(results: dict) -> list[dict]:
         by: dict[str, list[str]] = {}
         for c in consts:
             by.setdefault(c["channel"], []).append(c["meaning"])
-        out.append({"f1": f, "meanings": {ch: sorted(m) for ch, m in sorted(by.items())}})
+        # a constant that no word chose means nothing (None), listed as "-" after the others
+        out.append({"f1": f, "meanings": {ch: sorted((v or "-" for v in m), key=lambda v: (v == "-", v))
+                                          for ch, m in sorted(by.items())}})
     return out
 
 
 def distinct(run: dict, channel: str) -> bool:
     """Whether the run's new constants on ``channel`` mean distinct attributes."""
-    m = run["meanings"].get(channel, [])
+    m = [v for v in run["meanings"].get(channel, []) if v != "-"]   # unused constants duplicate nothing
     return len(set(m)) == len(m)
+
+
+def splits(results: dict) -> list[str]:
+    """Per joint run (in run order), its split-merge moves as ``channel:kept>freed``, ``-`` if none."""
+    moves = results.get("split_merge", {})
+    names = sorted(moves, key=lambda n: int(n[9:]) if n[9:].isdigit() else -1)
+    return [",".join(f"{m['channel']}:{m['keep']}>{m['split']}" for m in moves[n]) or "-" for n in names]
 
 
 def main(folders: list[str]) -> None:
     for d in folders:
-        rows = allocation(json.loads((Path(d) / "results.json").read_text()))
+        res = json.loads((Path(d) / "results.json").read_text())
+        rows = allocation(res)
         channels = sorted({ch for r in rows for ch in r["meanings"]})
         counts = ", ".join(f"{ch} {sum(distinct(r, ch) for r in rows)}/{len(rows)}" for ch in channels)
         runs = " ".join(f"{r['f1']:.2f}" + "".join(f"[{ch}: {','.join(r['meanings'][ch])}]"
                                                   for ch in channels if not distinct(r, ch)) for r in rows)
         print(f"{d}: runs with distinct meanings: {counts}; Joint F1 per run: {runs}")
+        if "split_merge" in res:
+            print("  split-merge moves per run: " + " ".join(splits(res)))
 
 
 if __name__ == "__main__":

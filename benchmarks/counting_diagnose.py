@@ -37,7 +37,7 @@ from gal_ppl.data.io import load_dataset
 from gal_ppl.experiments.counting import prepare_counting, train_counting
 from gal_ppl.inference.presuppose import predict_nonempty
 from gal_ppl.joint import JointModel, UnknownClassifierError
-from gal_ppl.logic import canonical, parse_lf
+from gal_ppl.logic import LogicError, canonical, parse_lf
 from gal_ppl.synth.counting import construction_of
 from gal_ppl.synth.relational import target_of
 from gal_ppl.synth.relations import SIZE_RELATION
@@ -82,7 +82,10 @@ def diagnose(run, raw, kinds, verbose: bool = False) -> dict:
                 rank = next((i for i, z in enumerate(forms) if canonical(z) == gold), None)
                 truth_scene = raw.scene(ex.scene)
                 gold_truth = target_of(str(gold), truth_scene)
-                top_truth = target_of(str(forms[0]), truth_scene) if forms else None
+                try:
+                    top_truth = target_of(str(forms[0]), truth_scene) if forms else None
+                except LogicError:      # the top form reads a learned relation the truth does not name
+                    top_truth = None
                 try:
                     gold_prob = model.problem(ex.sentence, scene, parse=_OneForm(gold))
                     gold_sel: set | None = set(predict_nonempty(strategy, gold_prob.detach()).selected)

@@ -42,7 +42,8 @@ from gal_ppl.data.model import Dataset, Example
 from gal_ppl.errors import GalError
 from gal_ppl.joint import scene_features
 
-#: Jaccard overlap of two claimed sets at which two new constants are one attribute
+#: the mean probability with which each of two new constants' classifiers must explain the
+#: other's word targets for the two to be one attribute (:func:`word_duplicate`)
 DUPLICATE_OVERLAP = 0.5
 #: fewest unexplained objects for a split
 MIN_UNEXPLAINED = 5
@@ -130,9 +131,10 @@ def merge_lexemes(parser: Any, keep: str, free: str) -> int:
 def refit(model: Any, name: str, x: np.ndarray, y: np.ndarray) -> None:
     """Refit classifier ``name`` on ``(x, y)`` in place (its tensors keep their memory)."""
     bank = model.bank
-    ch = bank.channel_of[name]
     old_w, old_b = bank.weight[name], bank.bias[name]
-    bank._fit_one(name, bank._standardise(ch, x), torch.as_tensor(y, dtype=bank.dtype), bank.l2, bank.max_iter)
+    # one classifier of its channel: the channel's standardisation is kept; its exemplars
+    # become these training objects (what a Laplace M-step later reads as its evidence)
+    bank.fit({name: (x, y)})
     new_w, new_b = bank.weight[name], bank.bias[name]
     with torch.no_grad():
         old_w.copy_(new_w)

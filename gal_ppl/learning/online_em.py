@@ -68,7 +68,8 @@ DEFAULT_BATCH_SIZE = 1   # OnlineEM's: the paper's per-example online EM (and ga
 # mean stayed within 0.01 of B = 1's (16: 0.895 against 0.897 over 10 runs; 64: 0.825)
 PROTOCOL_BATCH_SIZE = 16
 # gal demo's (its protocol shortened to 3 passes): with B = 16 its Joint F1 fell to 0.86 +- 0.03
-# against 0.88 +- 0.01 at B = 4 (docs/experiments.md, "2026-12-22, learner"), so it keeps 4
+# against 0.88 +- 0.01 at B = 4 (docs/experiments.md, "2026-12-22, learner"; remeasured in
+# section (23): 0.889 +- 0.018 at B = 16 against 0.902 +- 0.009), so it keeps 4
 DEMO_BATCH_SIZE = 4
 DEFAULT_NEW_CLASSIFIERS: Mapping[str, int] = MappingProxyType({"color": 3, "shape": 3})
 

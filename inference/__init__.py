@@ -23,6 +23,7 @@ from gal_ppl.errors import GalError
 from gal_ppl.inference.base import (
     InferenceError,
     InferenceStrategy,
+    NotALogProbability,
     Posterior,
     Prediction,
     UnsupportedProblem,
@@ -33,6 +34,7 @@ from gal_ppl.inference.base import (
 __all__ = [
     "InferenceError",
     "InferenceStrategy",
+    "NotALogProbability",
     "Posterior",
     "Prediction",
     "UnknownStrategy",

@@ -21,6 +21,9 @@ Zero-probability examples: when no logical form of the beam is consistent with `
 returns a :class:`Posterior` with ``log_likelihood = -inf``, ``consistent = False``,
 ``z`` all zero and ``w`` the prior ``sigmoid(logits)`` (nothing to condition on), and
 ``objective`` raises :class:`ZeroProbability`, which a learner catches, counts and skips.
+A NaN (or ``+inf``) there is never an inconsistent example but bad input (a NaN feature, a NaN
+weight): :func:`check_log_likelihood` and :attr:`Posterior.consistent` raise
+:class:`NotALogProbability` for it, so that no learner counts it as a skip.
 """
 
 from __future__ import annotations
@@ -39,10 +42,12 @@ from gal_ppl.protocols import StrategyLike
 __all__ = [
     "InferenceError",
     "InferenceStrategy",
+    "NotALogProbability",
     "Posterior",
     "Prediction",
     "UnsupportedProblem",
     "ZeroProbability",
+    "check_log_likelihood",
     "expected_complete_log_likelihood",
     "require_target",
     "zero_posterior",
@@ -62,6 +67,23 @@ class ZeroProbability(InferenceError):
 
     Raised by :meth:`InferenceStrategy.objective`; a learner counts the example and skips it.
     """
+
+
+class NotALogProbability(GalError, ValueError):
+    """A strategy's ``log P(G | x, O)`` is NaN or ``+inf``: bad input (a NaN in the features or
+    in the parser's or classifiers' parameters), not an inconsistent example (that is ``-inf``)."""
+
+
+def check_log_likelihood(value: Any, where: str = "") -> float:
+    """``value`` (a float or a scalar tensor) as a float, after checking it is a log-probability:
+    finite or ``-inf``. Raises :class:`NotALogProbability` naming ``where`` (e.g. the lesson)
+    for NaN or ``+inf``, which a learner must never count as a zero-probability skip."""
+    v = float(torch.as_tensor(value).detach()) if not isinstance(value, (int, float)) else float(value)
+    if math.isnan(v) or v == math.inf:
+        at = f" for {where}" if where else ""
+        raise NotALogProbability(f"log P(G|x,O) is {v}{at}: a NaN in the scene's features or in the "
+                                 "parser's or classifiers' parameters (an inconsistent example gives -inf)")
+    return v
 
 
 @dataclass
@@ -85,8 +107,9 @@ class Posterior:
 
     @property
     def consistent(self) -> bool:
-        """False when ``P(G | x, O) = 0`` (then ``z`` and ``w`` carry no information)."""
-        return bool(torch.isfinite(torch.as_tensor(self.log_likelihood)).item())
+        """False when ``P(G | x, O) = 0`` (then ``z`` and ``w`` carry no information). Raises
+        :class:`NotALogProbability` when ``log_likelihood`` is NaN or ``+inf`` (bad input)."""
+        return math.isfinite(check_log_likelihood(self.log_likelihood, "this posterior"))
 
 
 @dataclass
@@ -239,11 +262,12 @@ class InferenceStrategy(abc.ABC):
         Exact strategies return ``log P(G | x, O)`` (differentiable; Fisher's identity makes
         its gradient the posterior-expected complete-data gradient). The generic default is
         :func:`expected_complete_log_likelihood` of :meth:`posterior`. Raises
-        :class:`ZeroProbability` when ``P(G | x, O) = 0``, so no NaN gradient is ever formed.
+        :class:`ZeroProbability` when ``P(G | x, O) = 0``, so no NaN gradient is ever formed,
+        and :class:`NotALogProbability` when it is NaN (bad input, never a skip).
         """
         if self.exact:
             ll = self.log_likelihood(problem)
-            if not math.isfinite(ll.detach().item()):
+            if not math.isfinite(check_log_likelihood(ll, f"{self!r}'s objective")):   # NaN raises
                 raise ZeroProbability("no logical form of the beam is consistent with G")
             return ll
         return expected_complete_log_likelihood(problem, self.posterior(problem))

@@ -15,12 +15,20 @@ maps its sites back to ``w`` and ``Posterior.r`` through ``unpack_marginals``.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
 
 from gal_ppl.grounding import GroundingProblem, compile_beam, log_truth, object_log_likelihood
-from gal_ppl.inference.base import InferenceStrategy, Posterior, UnsupportedProblem, require_target, zero_posterior
+from gal_ppl.inference.base import (
+    InferenceStrategy,
+    Posterior,
+    UnsupportedProblem,
+    check_log_likelihood,
+    require_target,
+    zero_posterior,
+)
 from gal_ppl.models import CollapsedStory, JointStory, Story, UnsupportedForm, get_story
 
 __all__ = ["EnumStrategy"]
@@ -83,7 +91,7 @@ class EnumStrategy(InferenceStrategy):
                              dict(problem.info), list(problem.relations), rl)
         with torch.enable_grad():
             ll = self.log_likelihood(p)
-        if not torch.isfinite(ll).item():
+        if not math.isfinite(check_log_likelihood(ll, "the enumerated posterior")):   # NaN raises
             return zero_posterior(problem, strategy=self.name)
         single = len(p.logical_forms) == 1
         if single:

@@ -67,6 +67,7 @@ from gal_ppl.inference.base import (
     Posterior,
     Prediction,
     UnsupportedProblem,
+    check_log_likelihood,
     require_target,
     zero_posterior,
 )
@@ -299,7 +300,7 @@ class ExactStrategy(InferenceStrategy):
                 terms, plans = self._coupled_terms(p, require_target(p))
                 joint = p.log_prior + terms
             ll = joint.logsumexp(0)
-            if not torch.isfinite(ll).item():
+            if not math.isfinite(check_log_likelihood(ll, "the exact posterior")):   # NaN raises
                 return zero_posterior(problem, strategy=self.name)
             leaves = [t for t in (logits, rl) if t is not None and t.numel()]
             grads = torch.autograd.grad(ll, leaves, allow_unused=True) if leaves else []
@@ -329,7 +330,7 @@ class ExactStrategy(InferenceStrategy):
             return self.posterior(problem).z
         with torch.no_grad():
             joint = problem.log_prior.detach() + self.parse_log_likelihoods(problem)
-            if not torch.isfinite(joint.logsumexp(0)).item():
+            if not math.isfinite(check_log_likelihood(joint.logsumexp(0), "the exact posterior over z")):
                 return zero_posterior(problem, strategy=self.name).z
             return torch.softmax(joint, 0)
 

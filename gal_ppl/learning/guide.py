@@ -48,9 +48,11 @@ from gal_ppl.grounding.batch import ProblemBatch, batchable
 from gal_ppl.inference import UnknownStrategy, get_strategy
 from gal_ppl.inference.base import (
     InferenceError,
+    NotALogProbability,
     Posterior,
     UnsupportedProblem,
     ZeroProbability,
+    check_log_likelihood,
     expected_complete_log_likelihood,
 )
 from gal_ppl.inference.exact import ExactStrategy
@@ -242,7 +244,7 @@ class EMLoss(ELBO):
                 if fisher:
                     assert strategy is not None   # fisher checked that it has objective()
                     ll = strategy.objective(p)          # log P(G|x,O); raises ZeroProbability
-                    exact = float(ll.detach())
+                    exact = check_log_likelihood(ll)   # NaN: bad input, raised
                     value: float | None = exact
                     if not math.isfinite(exact):
                         raise ZeroProbability("no logical form of the beam is consistent with G")
@@ -252,6 +254,8 @@ class EMLoss(ELBO):
                     posts[i] = q
                     value = float(q.log_likelihood) if q.log_likelihood is not None else None
                     terms.append(expected_complete_log_likelihood(p, q))
+            except NotALogProbability as exc:   # bad input: raised, naming the lesson, never skipped
+                raise NotALogProbability(f"{exc} ({_lesson_name(lessons, i)})") from exc
             except (ZeroProbability, Unconverged, UnsupportedProblem) as exc:
                 skip(i, exc)
                 continue
@@ -267,6 +271,8 @@ class EMLoss(ELBO):
                 terms.append(pre[3])
         if batched:
             total, ll, keep = _plate_log_likelihood([problems[i] for i in batched])
+            for j, v in enumerate(ll.detach().tolist()):
+                check_log_likelihood(v, _lesson_name(lessons, batched[j]))   # NaN: bad input, not masked
             vals = ll.detach().tolist()
             for j, i in enumerate(batched):
                 if keep[j]:
@@ -315,6 +321,15 @@ def _plate_log_likelihood(problems) -> tuple[torch.Tensor, torch.Tensor, torch.T
 
     tr = poutine.trace(lessons_model).get_trace()
     return torch.as_tensor(tr.log_prob_sum()), ll, keep   # the same tensor (a float only for no sites)
+
+
+def _lesson_name(lessons, i: int) -> str:
+    """The lesson at position ``i`` of a minibatch, as an error message names it."""
+    lesson = lessons[i] if i < len(lessons) else None
+    if lesson is None:
+        return f"the minibatch's lesson {i}"
+    scene = getattr(getattr(lesson, "scene", None), "id", "?")
+    return f"the lesson {getattr(lesson, 'sentence', lesson)!r} of scene {scene!r}"
 
 
 def _outcome(exc: Exception) -> str:

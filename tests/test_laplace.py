@@ -19,6 +19,7 @@ from gal_ppl.learning.laplace import (
     fit_laplace,
     isotropic_prior,
     log_evidence,
+    logdet_spd,
     log_joint,
     predictive,
 )
@@ -270,3 +271,37 @@ def test_class_balanced_is_the_class_weighted_likelihood():
     assert torch.allclose(s3 * (1 - y3), 1 - yl, atol=1e-12)                     # the negative terms' unchanged
     with pytest.raises(GalError, match="ratio"):
         class_balanced(x, y, ratio=0.0)
+
+
+def test_logdet_spd_is_slogdet_and_falls_back_where_cholesky_fails():
+    g = torch.Generator().manual_seed(3)
+    a = torch.randn(7, 7, generator=g, dtype=torch.float64)
+    spd = a @ a.T + 0.5 * torch.eye(7, dtype=torch.float64)
+    assert logdet_spd(spd) == pytest.approx(float(torch.linalg.slogdet(spd)[1]), abs=1e-10)
+    # not positive definite: Cholesky fails, slogdet's log |det| answers (the sign dropped)
+    bad = torch.diag(torch.tensor([2.0, -3.0, 1.5], dtype=torch.float64))
+    assert logdet_spd(bad) == pytest.approx(math.log(9.0), abs=1e-12)
+
+
+def test_newton_with_cholesky_solves_is_the_lu_newton_fit():
+    # the refit's Newton steps solve by Cholesky and reuse the last Hessian: the same MAP and
+    # Hessian as a plain LU Newton iteration from the prior mean (to rounding)
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(40, 4, generator=g, dtype=torch.float64)
+    y = torch.rand(40, generator=g, dtype=torch.float64)
+    s = torch.rand(40, generator=g, dtype=torch.float64) + 0.1
+    prior = isotropic_prior(4, 2.0)
+    post = fit_laplace(x, y, prior, weights=s)
+    xa = torch.cat([x, torch.ones(40, 1, dtype=torch.float64)], 1)
+    theta = prior.mean.clone()
+    for _ in range(30):   # undamped Newton converges from the prior mean on this well-posed fit
+        p = torch.sigmoid(xa @ theta)
+        grad = xa.T @ (s * (y - p)) - prior.precision @ (theta - prior.mean)
+        hess = (xa.T * (s * p * (1 - p))) @ xa + prior.precision
+        theta = theta + torch.linalg.solve(hess, grad)
+    p = torch.sigmoid(xa @ theta)
+    hess = (xa.T * (s * p * (1 - p))) @ xa + prior.precision
+    # the fit stops at a Newton decrement of 1e-10: θ within about 1e-5 of the optimum
+    assert torch.allclose(post.mean, theta, atol=1e-5)
+    assert torch.allclose(post.precision, hess, atol=1e-5)
+    assert post.grad_norm < 1e-4

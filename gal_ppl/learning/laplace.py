@@ -59,6 +59,7 @@ __all__ = [
     "isotropic_prior",
     "log_evidence",
     "log_joint",
+    "logdet_spd",
     "predictive",
     "scaled_prior",
     "whitened_prior",
@@ -140,10 +141,33 @@ def log_joint(theta: torch.Tensor, xa: torch.Tensor, y: torch.Tensor, s: torch.T
               prior: GaussianPrior) -> torch.Tensor:
     """``L(θ)`` of the module docstring (soft-label log-likelihood plus log prior, without the
     prior's normalising constant). Differentiable in ``theta``."""
-    a = xa @ theta
+    return _log_joint_at(xa @ theta, theta, y, s, prior)
+
+
+def _log_joint_at(a: torch.Tensor, theta: torch.Tensor, y: torch.Tensor, s: torch.Tensor,
+                  prior: GaussianPrior) -> torch.Tensor:
+    """:func:`log_joint` with the activations ``a = X̃θ`` already computed."""
     lik = (s * (y * torch.nn.functional.logsigmoid(a) + (1 - y) * torch.nn.functional.logsigmoid(-a))).sum()
     d = theta - prior.mean
     return lik - 0.5 * d @ (prior.precision @ d)
+
+
+def _gradient_hessian(xa: torch.Tensor, a: torch.Tensor, y: torch.Tensor, s: torch.Tensor, theta: torch.Tensor,
+                      prior: GaussianPrior) -> tuple[torch.Tensor, torch.Tensor]:
+    """``∇L`` and ``H = −∇²L`` at ``θ`` (activations ``a = X̃θ``)."""
+    p = torch.sigmoid(a)
+    g = xa.T @ (s * (y - p)) - prior.precision @ (theta - prior.mean)
+    h = (xa.T * (s * p * (1 - p))) @ xa + prior.precision
+    return g, h
+
+
+def _solve_spd(h: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+    """``H⁻¹ g`` for a symmetric positive definite ``H`` by its Cholesky factor (LU where the
+    factorisation fails numerically)."""
+    chol, info = torch.linalg.cholesky_ex(h)
+    if int(info) != 0:
+        return torch.linalg.solve(h, g)
+    return torch.cholesky_solve(g[:, None], chol)[:, 0]
 
 
 def fit_laplace(x: Any, y: Any, prior: GaussianPrior, weights: Any = None, init: Any = None,
@@ -166,27 +190,26 @@ def fit_laplace(x: Any, y: Any, prior: GaussianPrior, weights: Any = None, init:
     if (s < 0).any():
         raise GalError("object weights must be >= 0")
     theta = prior.mean.clone() if init is None else torch.as_tensor(init, dtype=DT).reshape(-1).clone()
-    f = float(log_joint(theta, xa, y, s, prior))
+    a = xa @ theta
+    f = float(_log_joint_at(a, theta, y, s, prior))
     it = 0
+    g, h = _gradient_hessian(xa, a, y, s, theta, prior)
     for it in range(1, max_iter + 1):
-        p = torch.sigmoid(xa @ theta)
-        g = xa.T @ (s * (y - p)) - prior.precision @ (theta - prior.mean)
-        h = (xa.T * (s * p * (1 - p))) @ xa + prior.precision
-        step = torch.linalg.solve(h, g)
+        step = _solve_spd(h, g)
         dec = float(g @ step) / 2
         if dec < tol:
             break
         t = 1.0
         while True:   # backtracking (Armijo) on the concave objective: Newton may overshoot
             cand = theta + t * step
-            fc = float(log_joint(cand, xa, y, s, prior))
+            a_c = xa @ cand
+            fc = float(_log_joint_at(a_c, cand, y, s, prior))
             if fc >= f + 0.25 * t * 2 * dec or t < 1e-8:
                 break
             t *= 0.5
-        theta, f = cand, fc
-    p = torch.sigmoid(xa @ theta)
-    g = xa.T @ (s * (y - p)) - prior.precision @ (theta - prior.mean)
-    h = (xa.T * (s * p * (1 - p))) @ xa + prior.precision
+        theta, f, a = cand, fc, a_c
+        # the gradient and Hessian at the new θ serve the next step, or the posterior
+        g, h = _gradient_hessian(xa, a, y, s, theta, prior)
     h = 0.5 * (h + h.T)
     return LaplacePosterior(theta, h, it, float(g.norm()))
 
@@ -213,9 +236,16 @@ def log_evidence(x: Any, y: Any, prior: GaussianPrior, post: LaplacePosterior | 
     y = _labels(y, xa.shape[0], "labels")
     s = torch.ones(xa.shape[0], dtype=DT) if weights is None else _labels(weights, xa.shape[0], "object weights")
     lj = float(log_joint(post.mean, xa, y, s, prior))
-    _, logdet_h = torch.linalg.slogdet(post.precision)
-    _, logdet_p = torch.linalg.slogdet(prior.precision)
-    return lj - 0.5 * float(logdet_h - logdet_p)
+    return lj - 0.5 * (logdet_spd(post.precision) - logdet_spd(prior.precision))
+
+
+def logdet_spd(a: torch.Tensor) -> float:
+    """``log det A`` of a symmetric positive definite ``A`` from its Cholesky factor
+    (``slogdet``'s LU where the factorisation fails numerically)."""
+    chol, info = torch.linalg.cholesky_ex(a)
+    if int(info) != 0:
+        return float(torch.linalg.slogdet(a)[1])
+    return 2.0 * float(torch.log(torch.diagonal(chol)).sum())
 
 
 def isotropic_prior(dim: int, variance: float, mean: Any = None, bias_variance: float | None = None

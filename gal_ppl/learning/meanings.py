@@ -50,7 +50,7 @@ from typing import Any
 import torch
 
 from gal_ppl.grounding import GroundingProblem
-from gal_ppl.learning.laplace import fit_empirical_bayes
+from gal_ppl.learning.laplace import fit_empirical_bayes, logdet_spd
 from gal_ppl.learning.lesson_state import _standardised
 from gal_ppl.logic import And, classifiers_of, is_attribute_atom
 
@@ -207,9 +207,8 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
             post, prior, _, _ = fit_empirical_bayes(x, y, prior_of(c), max_iter=max_iter)
             r.refit[c] = post
             d = post.mean - prior.mean
-            _, ld_h = torch.linalg.slogdet(post.precision)
-            _, ld_p = torch.linalg.slogdet(prior.precision)
-            r.occam += float(-0.5 * d @ (prior.precision @ d) - 0.5 * (ld_h - ld_p))
+            r.occam += float(-0.5 * d @ (prior.precision @ d)) - 0.5 * (logdet_spd(post.precision)
+                                                                      - logdet_spd(prior.precision))
         conj = conjunctive_classifiers(z)
         sizes, n_obj, in_h = 0.0, 0, 0.0
         for li, i in where:

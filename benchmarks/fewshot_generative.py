@@ -103,7 +103,8 @@ def colour_case(root, data, attr, args):
     return {"n": args.colour_lessons if attr in COLOURS else args.shape_lessons, "split": split, "bank": bank,
             "ch": ch, "pool": eligible_scenes(data, split.train_scenes, attr, known), "bg": bg,
             "bg_kind": [rows[tuple(r.tolist())] for r in bg], "known": kn,
-            "blocks": [_standardised(bank, ch, bank.exemplars_[c]) for c in kn if c in bank.exemplars_]}
+            "blocks": [_standardised(bank, ch, bank.exemplars_[c]) for c in kn if c in bank.exemplars_],
+            "block_names": [c for c in kn if c in bank.exemplars_]}
 
 
 def lesson_xy(data, bank, ch, lessons, attr):
@@ -142,14 +143,28 @@ def linear(theta):
     return lambda xv: xv @ theta[:-1] + theta[-1] > 0
 
 
-def mixture(gen, args, space, x, y, blocks, bg):
+def known_claims(bank, names, rows):
+    """Whether each known classifier of ``names`` fires (``P > 0.5``) on each standardised row."""
+    import torch  # noqa: PLC0415  torch off the --help path
+
+    w = torch.stack([bank.weight[c].detach().double().reshape(-1) for c in names], 1)
+    b = torch.stack([bank.bias[c].detach().double().reshape(()) for c in names])
+    return rows @ w + b > 0
+
+
+def mixture(gen, args, space, x, y, blocks, bg, claim=None):
+    import torch  # noqa: PLC0415  torch off the --help path
+
     free = [int(f) for f in str(args.free).split(",")]
+    claims = None
+    if args.claims and claim is not None:
+        claims = known_claims(claim[0], claim[1], torch.cat([bg, x]))
     return gen.anchored_mixture(space, x, y, blocks, bg, free=free[0] if len(free) == 1 else free, shrink=args.shrink,
                                 fix_new=args.fix_new, restarts=args.restarts, cov_prior=args.cov_prior,
-                                new_prior=args.new_prior, merge=args.merge)
+                                new_prior=args.new_prior, merge=args.merge, claims=claims)
 
 
-def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, attr, draw):
+def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, attr, draw, claim=None):
     """The background's labels and weights in the refit of variant ``var`` (None: not in it)."""
     import torch  # noqa: PLC0415  torch off the --help path
 
@@ -158,11 +173,11 @@ def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, att
     if var == "oracle":   # the background's true labels: the ceiling of this way of fitting
         return torch.tensor([float(attr in k.split(",")) for k in bg_kind], dtype=dt), flat
     if var == "mixnear":   # the mixture's labels, the weight on the objects near the positives
-        r = mixture(gen, args, space, x, y, blocks, bg)
+        r = mixture(gen, args, space, x, y, blocks, bg, claim)
         k = torch.exp(-0.5 * tight.distance2(bg) / (args.near * tight.threshold))
         return r.clamp(0, 1), args.weight * k / k.sum()
     if var == "mix":
-        r = mixture(gen, args, space, x, y, blocks, bg)
+        r = mixture(gen, args, space, x, y, blocks, bg, claim)
         if args.mix_report:
             per = collections.defaultdict(list)
             for k, ri in zip(bg_kind, r.tolist()):
@@ -202,9 +217,10 @@ def main(args) -> None:
             for d in range(args.draws):
                 lessons, val = validation_draw(data, c["split"], c["pool"], attr, c["n"], d, args.judge)
                 x, y = lesson_xy(data, bank, ch, lessons, attr)
+                claim = (bank, c["block_names"])
                 tight = gen.TightClass.fit(space, x, y, blocks, shrink=args.shrink, quantile=args.quantile)
                 if var == "mixq":   # the mixture's labels of the background alone, against the truth
-                    r = mixture(gen, args, space, x, y, blocks, bg)
+                    r = mixture(gen, args, space, x, y, blocks, bg, claim)
                     right += int(((r > 0.5) != torch.tensor([attr in k.split(",") for k in c["bg_kind"]])).sum())
                     total += 1
                     continue
@@ -215,7 +231,7 @@ def main(args) -> None:
                 xs, ys = [x, *blocks], [y, torch.zeros(sum(len(b) for b in blocks), dtype=DT)]
                 ws = [torch.ones_like(y), *[torch.full((len(b),), fewshot.EXCLUSIVITY / len(b), dtype=DT)
                                             for b in blocks]]
-                rows = background_rows(gen, args, var, space, tight, x, y, blocks, bg, c["bg_kind"], attr, d)
+                rows = background_rows(gen, args, var, space, tight, x, y, blocks, bg, c["bg_kind"], attr, d, claim)
                 if rows is not None:
                     xs.append(bg)
                     ys.append(rows[0])
@@ -230,8 +246,8 @@ def main(args) -> None:
                     wrong = ""
                     if var in ("mix", "mixnear"):
                         truth = torch.tensor([attr in k.split(",") for k in c["bg_kind"]])
-                        wrong = f", {int(((mixture(gen, args, space, x, y, blocks, bg) > 0.5) != truth).sum())} " \
-                                "background objects mislabelled"
+                        r = mixture(gen, args, space, x, y, blocks, bg, claim)
+                        wrong = f", {int(((r > 0.5) != truth).sum())} background objects mislabelled"
                     print(f"    {attr} {var} draw {d}: {got}/{len(val)} scenes{wrong}", flush=True)
             means[var].append(100.0 * right / total if var != "mixq" else right / total)
             if var == "mixq":
@@ -262,6 +278,8 @@ if __name__ == "__main__":
                     help="mix: free components nearer the word than this times the closest known pair merge into it")
     ap.add_argument("--cov-prior", type=float, default=None,
                     help="mix: fit the shared covariance too, Σ_w its prior worth this many objects")
+    ap.add_argument("--claims", action="store_true", help="mix: an object a known classifier fires on is that "
+                    "known kind's, one none fires on the word's or a free kind's (anchored_mixture's claims)")
     ap.add_argument("--mix-report", action="store_true", help="mix: the background's P(word) by true kind")
     ap.add_argument("--balance", type=float, default=None, help="the positives' share (fewshot.POSITIVE_BALANCE)")
     ap.add_argument("--near", type=float, default=1.0,

@@ -283,3 +283,57 @@ def test_merge_gives_a_free_component_next_to_the_word_back_to_it():
     # one known kind gives no scale of how far apart two kinds are: nothing merges
     assert torch.equal(gen.anchored_mixture(space, x, y, [known], bg[:90], merge=0.25, **kw),
                        gen.anchored_mixture(space, x, y, [known], bg[:90], **kw))
+
+
+def test_claims_give_the_known_kinds_their_objects_and_the_rest_to_the_word_or_a_free_kind():
+    """``claims``: an object a known classifier fires on is that kind's (no share of the word's);
+    one none fires on cannot go to a known kind (free=0: it is the word's, whatever its
+    distance); a lesson positive stays the word's even where a known classifier fires on it.
+    The oracle is the fixed-means EM over the mixing weights written out in numpy with that mask."""
+    rng = np.random.default_rng(7)
+    a = rng.normal(size=(20, 2)) + [4, 0]
+    bg = np.vstack([rng.normal(size=(15, 2)), rng.normal(size=(25, 2)) + [4, 0]])
+    x = np.vstack([rng.normal(size=(3, 2)) * 0.3, [[4.0, 0.5]]])
+    y = np.array([1.0, 1.0, 1.0, 0.0])
+    claims = np.zeros((len(bg) + len(x), 1), dtype=bool)
+    claims[15:35] = True          # most of the known kind's objects, and two of the word's
+    claims[3:5] = True
+    claims[40] = True             # a lesson positive: stays the word's
+    space = gen.SummarySpace(torch.zeros(2, dtype=DT), torch.eye(2, dtype=DT))
+    got = gen.anchored_mixture(space, torch.tensor(x), torch.tensor(y), [torch.tensor(a)], torch.tensor(bg),
+                               free=0, shrink=0.0, iters=25, fix_new=True, claims=torch.tensor(claims))
+    r0 = a - a.mean(0)
+    p = np.linalg.inv(r0.T @ r0 / len(r0))
+    means = np.stack([x[:3].mean(0), a.mean(0)])
+    pts = np.vstack([bg, x])
+    cl = claims[:, 0].copy()
+    cl[len(bg):] &= y <= 0.5
+    mask = np.stack([~cl, cl], 1).astype(float)
+    mask[len(bg):, 0] *= y
+    pi = np.array([0.5, 0.5])
+    dd = np.stack([np.einsum("ij,jk,ik->i", pts - m, p, pts - m) for m in means], 1)
+    for _ in range(25):
+        lg = -0.5 * dd + np.log(pi)
+        r = np.exp(lg - lg.max(1, keepdims=True)) * mask
+        r /= np.maximum(r.sum(1, keepdims=True), 1e-300)
+        pi = np.maximum(r.sum(0) / r.sum(), 1e-6)
+    assert np.allclose(got.numpy(), r[:len(bg), 0], atol=1e-10)
+    assert float(got[15:35].max()) == 0.0 and float(got[3:5].max()) == 0.0
+    assert float(got[35:].min()) == 1.0           # unclaimed, with no free kind: the word's
+    with pytest.raises(GalError, match="claims"):
+        gen.anchored_mixture(space, torch.tensor(x), torch.tensor(y), [torch.tensor(a)], torch.tensor(bg),
+                             free=0, fix_new=True, claims=torch.zeros(3, 1, dtype=torch.bool))
+
+
+def test_known_claims_are_the_classifiers_verdicts():
+    class Bank:
+        def __init__(self):
+            self.weight = {"a": torch.tensor([1.0, -1.0]), "b": torch.tensor([0.0, 2.0])}
+            self.bias = {"a": torch.tensor(0.5), "b": torch.tensor(-1.0)}
+
+    bank = Bank()
+    rows = torch.tensor([[0.0, 0.0], [2.0, 0.0], [0.0, 1.0]], dtype=DT)
+    got = gen.known_claims(bank, ["a", "b"], rows)
+    want = torch.stack([torch.sigmoid(rows @ bank.weight[c].double() + bank.bias[c].double()) > 0.5
+                        for c in ("a", "b")], 1)
+    assert torch.equal(got, want)

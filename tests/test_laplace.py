@@ -19,8 +19,8 @@ from gal_ppl.learning.laplace import (
     fit_laplace,
     isotropic_prior,
     log_evidence,
-    logdet_spd,
     log_joint,
+    logdet_spd,
     predictive,
 )
 
@@ -283,16 +283,19 @@ def test_logdet_spd_is_slogdet_and_falls_back_where_cholesky_fails():
     assert logdet_spd(bad) == pytest.approx(math.log(9.0), abs=1e-12)
 
 
-def test_newton_with_cholesky_solves_is_the_lu_newton_fit():
-    # the refit's Newton steps solve by Cholesky and reuse the last Hessian: the same MAP and
-    # Hessian as a plain LU Newton iteration from the prior mean (to rounding)
+@pytest.mark.parametrize(("n", "start"), [(40, None), (400, None), (400, "far")])
+def test_newton_with_cholesky_solves_is_the_lu_newton_fit(n, start):
+    # the refit's Newton steps solve by Cholesky (past FROZEN_HESSIAN_ROWS objects by a kept
+    # factor while it pays): the same MAP and Hessian at it as a plain LU Newton iteration from
+    # the prior mean, from the prior mean or a far start
     g = torch.Generator().manual_seed(5)
-    x = torch.randn(40, 4, generator=g, dtype=torch.float64)
-    y = torch.rand(40, generator=g, dtype=torch.float64)
-    s = torch.rand(40, generator=g, dtype=torch.float64) + 0.1
+    x = torch.randn(n, 4, generator=g, dtype=torch.float64) * 2
+    y = (torch.rand(n, generator=g, dtype=torch.float64) < torch.sigmoid(x[:, 0] - x[:, 1])).double()
+    s = torch.rand(n, generator=g, dtype=torch.float64) + 0.1
     prior = isotropic_prior(4, 2.0)
-    post = fit_laplace(x, y, prior, weights=s)
-    xa = torch.cat([x, torch.ones(40, 1, dtype=torch.float64)], 1)
+    init = None if start is None else torch.tensor([3.0, -4.0, 2.0, 5.0, -1.0], dtype=torch.float64)
+    post = fit_laplace(x, y, prior, weights=s, init=init)
+    xa = torch.cat([x, torch.ones(n, 1, dtype=torch.float64)], 1)
     theta = prior.mean.clone()
     for _ in range(30):   # undamped Newton converges from the prior mean on this well-posed fit
         p = torch.sigmoid(xa @ theta)

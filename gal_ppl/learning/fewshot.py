@@ -284,7 +284,8 @@ class ClassifierMStep:
             if c in st.new and blocks:
                 # the size principle in feature space: the model's unlabelled objects, labelled by
                 # a mixture with the new word's tight class (gal_ppl.learning.generative)
-                more = background_evidence(model, bank.channel_of[c], x[:len(y0)], y0, blocks)
+                more = background_evidence(model, bank.channel_of[c], x[:len(y0)], y0, blocks,
+                                           names=self._known_exemplars(model, c))
                 if more is not None:
                     x, y, w = torch.cat([x, more[0]]), torch.cat([y, more[1]]), torch.cat([w, more[2]])
             s = w
@@ -295,7 +296,8 @@ class ClassifierMStep:
                 extra = 0.0 if as_data else self.exclusivity * len(self._known_exemplars(model, c))
                 x, y, s = class_balanced(x, y, self.balance, positives=pointed, extra_negative=extra, weights=w)
             if c in st.new and self.empirical_bayes:
-                post, _, _, _ = fit_empirical_bayes(x, y, prior, weights=s, max_iter=self.max_iter)
+                post, _, _, _ = fit_empirical_bayes(x, y, prior, weights=s, max_iter=self.max_iter,
+                                                    warm=st.warm_starts.setdefault(c, {}))
             else:
                 init = st.posteriors[c].mean if c in st.posteriors else None
                 post = fit_laplace(x, y, prior, weights=s, init=init, max_iter=self.max_iter)

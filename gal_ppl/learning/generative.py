@@ -45,6 +45,7 @@ __all__ = [
     "anchored_mixture",
     "background_evidence",
     "backgrounds",
+    "known_claims",
     "set_background",
     "summary_space",
 ]
@@ -181,8 +182,8 @@ def anchored_mixture(space: SummarySpace, x: Any, y: Any, classes: Sequence[torc
 def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Tensor], background: Any,
                 free: int = 3, shrink: float = 0.1, iters: int = 30, fix_new: bool = False,
                 restarts: int = 1, seed: int = 0, tol: float = 1e-7,
-                cov_prior: float | None = None, new_prior: float = 0.0, merge: float = 0.0
-                ) -> tuple[torch.Tensor, float, int]:
+                cov_prior: float | None = None, new_prior: float = 0.0, merge: float = 0.0,
+                claims: Any = None) -> tuple[torch.Tensor, float, int]:
     """``P(new word | object)`` for each ``background`` object under a Gaussian mixture with
     one shared covariance (the known kinds' within-class ``Σ_w``, fixed): one component per known
     classifier (its exemplars' mean, fixed), one for the new word (started at the lessons'
@@ -198,6 +199,12 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
     mean ``μ₊`` by ``n₀`` pseudo-objects (0: the plain EM mean); ``merge`` > 0: a free component
     whose mean's ``d²`` to the word's is under ``merge`` times the smallest ``d²`` between two
     known kinds' means is taken for part of the word (its responsibility added to the word's).
+    ``claims`` (``(n_background + n_lessons, n_known)`` booleans, the rows in that order and the
+    columns those of ``classes`` with two exemplars: whether each known classifier fires on the
+    object): an object some known classifier claims belongs to the claiming known components
+    only, one none claims to the word's and the free components only (a lesson positive stays
+    the word's): the trained classifiers decide the known kinds, the mixture only what they
+    leave unexplained.
     Returns the new component's responsibilities, the fit's log-likelihood and its number of
     objects."""
     z_bg = space(background)
@@ -224,6 +231,15 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
     mask = torch.ones(len(pts), 1 + free + len(fixed), dtype=DT)
     mask[n_bg:, 0] = y           # a lesson positive is the word's; a negative is not
     mask[n_bg:, 1:] = (1 - y)[:, None]
+    if claims is not None:
+        cl = torch.as_tensor(claims).to(torch.bool).clone()
+        if tuple(cl.shape) != (len(pts), len(fixed)):
+            raise GalError(f"mixture claims: shape {tuple(cl.shape)} for {len(pts)} objects and "
+                           f"{len(fixed)} known kinds")
+        cl[n_bg:] &= (y <= 0.5)[:, None]          # a lesson positive is the word's whatever a known one says
+        claimed = cl.any(1)
+        mask[:, 1 + free:] = torch.where(claimed[:, None], cl.to(DT), torch.zeros_like(mask[:, 1 + free:]))
+        mask[:, :1 + free] *= (~claimed).to(DT)[:, None]
     log_mask = mask.clamp_min(1e-300).log()
     pp = (pts * pts).sum(1)[None, :, None]
     # the fixed components' part of d², the same in every step and start
@@ -321,6 +337,9 @@ class MixtureOptions:
     shrink: float = 0.1
     restarts: int = 6
     fix_new: bool = True
+    #: whether the known classifiers' own verdicts fix which objects are known kinds
+    #: (:func:`mixture_fit`'s ``claims``)
+    claims: bool = False
 
 
 MIXTURE = MixtureOptions()
@@ -328,14 +347,25 @@ MIXTURE = MixtureOptions()
 BACKGROUND_WEIGHT = 3.0
 
 
+def known_claims(bank: Any, names: Sequence[str], rows: torch.Tensor) -> torch.Tensor:
+    """``(n, len(names))`` booleans: whether each classifier of ``names`` fires (``P > 0.5``) on
+    each of the standardised ``rows``."""
+    w = torch.stack([bank.weight[c].detach().to(DT).reshape(-1) for c in names], 1)
+    b = torch.stack([bank.bias[c].detach().to(DT).reshape(()) for c in names])
+    return rows.to(DT) @ w + b > 0
+
+
 def background_evidence(model: Any, channel: str, x: torch.Tensor, y: torch.Tensor,
-                        classes: Sequence[torch.Tensor], weight: float | None = None
+                        classes: Sequence[torch.Tensor], weight: float | None = None,
+                        names: Sequence[str] | None = None
                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
     """The background of ``channel`` (:func:`set_background`) as soft-labelled data for a new
     classifier whose lessons are ``x`` (standardised) with soft labels ``y``: each object's
     label its :func:`anchored_mixture` responsibility of the new word given the lessons' hard
     labels (``y > 0.5``; the last few fits are kept), its weight ``weight / n`` (default
-    ``BACKGROUND_WEIGHT``). ``None`` without a background, positives or known classes."""
+    ``BACKGROUND_WEIGHT``). ``names``: the known classifiers of ``classes`` (one each), whose
+    verdicts are the mixture's ``claims`` when ``MIXTURE.claims`` is set. ``None`` without a
+    background, positives or known classes."""
     from gal_ppl.learning.lesson_state import _standardised  # noqa: PLC0415  a sibling, kept off import
 
     raw = backgrounds(model).get(channel)
@@ -345,14 +375,19 @@ def background_evidence(model: Any, channel: str, x: torch.Tensor, y: torch.Tens
     bg = _standardised(model.bank, channel, raw)
     # the mixture sees the lessons' hard labels, so it is a function of the kept lessons alone:
     # a lesson's refit rounds (and its looks) share one fit
+    o = MIXTURE
+    claims = None
+    if o.claims and names is not None:
+        if len(names) != len(classes) or any(len(b) < 2 for b in classes):
+            raise GalError("background_evidence: one known classifier name per class of two or more exemplars")
+        claims = known_claims(model.bank, names, torch.cat([bg, x.detach().to(DT)]))
     key = (channel, len(bg), x.detach().to(DT).numpy().tobytes(), hard.numpy().tobytes(),
-           tuple(float(b.sum()) for b in classes))
+           tuple(float(b.sum()) for b in classes), o, None if claims is None else claims.numpy().tobytes())
     cache = model.__dict__.setdefault("_fewshot_background_fits", {})
     if key not in cache:
-        o = MIXTURE
         space = summary_space(model.bank, channel, bg, o.space)
         cache[key] = anchored_mixture(space, x, hard, classes, bg, free=o.free, shrink=o.shrink,
-                                      restarts=o.restarts, fix_new=o.fix_new)
+                                      restarts=o.restarts, fix_new=o.fix_new, claims=claims)
         while len(cache) > 8:
             cache.pop(next(iter(cache)))
     w = BACKGROUND_WEIGHT if weight is None else float(weight)

@@ -161,13 +161,30 @@ def _gradient_hessian(xa: torch.Tensor, a: torch.Tensor, y: torch.Tensor, s: tor
     return g, h
 
 
-def _solve_spd(h: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
-    """``H⁻¹ g`` for a symmetric positive definite ``H`` by its Cholesky factor (LU where the
-    factorisation fails numerically)."""
+def _gradient(xa: torch.Tensor, a: torch.Tensor, y: torch.Tensor, s: torch.Tensor, theta: torch.Tensor,
+              prior: GaussianPrior) -> torch.Tensor:
+    """``∇L`` at ``θ`` (activations ``a = X̃θ``)."""
+    return xa.T @ (s * (y - torch.sigmoid(a))) - prior.precision @ (theta - prior.mean)
+
+
+def _cholesky(h: torch.Tensor) -> torch.Tensor | None:
+    """The Cholesky factor of ``h``, ``None`` where the factorisation fails numerically."""
     chol, info = torch.linalg.cholesky_ex(h)
-    if int(info) != 0:
+    return None if int(info) != 0 else chol
+
+
+def _solve_spd(h: torch.Tensor, g: torch.Tensor, chol: torch.Tensor | None) -> torch.Tensor:
+    """``H⁻¹ g`` for a symmetric positive definite ``H`` by its Cholesky factor ``chol`` (LU
+    where there is none)."""
+    if chol is None:
         return torch.linalg.solve(h, g)
     return torch.cholesky_solve(g[:, None], chol)[:, 0]
+
+
+#: past this many objects :func:`fit_laplace` keeps a Hessian's Cholesky factor for the next
+#: steps while each step's Newton decrement falls at least tenfold (the chord method: the
+#: gradient exact, so the same MAP; it stops only on a decrement by the Hessian at its θ)
+FROZEN_HESSIAN_ROWS = 200
 
 
 def fit_laplace(x: Any, y: Any, prior: GaussianPrior, weights: Any = None, init: Any = None,
@@ -194,11 +211,21 @@ def fit_laplace(x: Any, y: Any, prior: GaussianPrior, weights: Any = None, init:
     f = float(_log_joint_at(a, theta, y, s, prior))
     it = 0
     g, h = _gradient_hessian(xa, a, y, s, theta, prior)
+    chol, fresh = _cholesky(h), True      # ``fresh``: the factor is of the Hessian at this θ
+    last = math.inf
     for it in range(1, max_iter + 1):
-        step = _solve_spd(h, g)
+        step = _solve_spd(h, g, chol)
         dec = float(g @ step) / 2
-        if dec < tol:
-            break
+        if dec < tol or (not fresh and dec > 0.1 * last):
+            if fresh:
+                break
+            # a step by an older Hessian (it stopped, or gains too little): the Hessian here
+            h = _gradient_hessian(xa, a, y, s, theta, prior)[1]
+            chol, fresh = _cholesky(h), True
+            step = _solve_spd(h, g, chol)
+            dec = float(g @ step) / 2
+            if dec < tol:
+                break
         t = 1.0
         while True:   # backtracking (Armijo) on the concave objective: Newton may overshoot
             cand = theta + t * step
@@ -207,8 +234,15 @@ def fit_laplace(x: Any, y: Any, prior: GaussianPrior, weights: Any = None, init:
             if fc >= f + 0.25 * t * 2 * dec or t < 1e-8:
                 break
             t *= 0.5
-        theta, f, a = cand, fc, a_c
-        # the gradient and Hessian at the new θ serve the next step, or the posterior
+        theta, f, a, last = cand, fc, a_c, dec
+        # the gradient at the new θ; its Hessian only where the last one's steps stop paying
+        # (many objects: the Hessian costs n d², a step by a kept Cholesky factor n d + d²)
+        if n > FROZEN_HESSIAN_ROWS:
+            g, fresh = _gradient(xa, a, y, s, theta, prior), False
+        else:
+            g, h = _gradient_hessian(xa, a, y, s, theta, prior)
+            chol, fresh = _cholesky(h), True
+    if not fresh:
         g, h = _gradient_hessian(xa, a, y, s, theta, prior)
     h = 0.5 * (h + h.T)
     return LaplacePosterior(theta, h, it, float(g.norm()))
@@ -393,7 +427,8 @@ def isotropic_like(prior: GaussianPrior) -> GaussianPrior:
 
 
 def fit_empirical_bayes(x: Any, y: Any, prior: GaussianPrior, scales: Sequence[float] = SCALES,
-                        weights: Any = None, max_iter: int = 50, shapes: Sequence[str] = ("channel",)
+                        weights: Any = None, max_iter: int = 50, shapes: Sequence[str] = ("channel",),
+                        warm: dict[tuple[str, float], torch.Tensor] | None = None
                         ) -> tuple[LaplacePosterior, GaussianPrior, float, float]:
     """Type-II maximum likelihood of the prior: for each shape (``"channel"``: ``prior`` as
     given, per-feature variances; ``"isotropic"``: :func:`isotropic_like`) and each ``s`` in
@@ -402,7 +437,12 @@ def fit_empirical_bayes(x: Any, y: Any, prior: GaussianPrior, scales: Sequence[f
     (MacKay 1992; PRML §3.5 for the same idea in linear regression). With both shapes the
     evidence decides whether the known classifiers' preference among the features carries
     over to a new one (measured on the toys' training scenes it did not pay: the channel shape
-    alone is the default)."""
+    alone is the default).
+
+    ``warm``: ``{(shape, scale): θ}``, where each fit's Newton steps start (else at the previous
+    scale's MAP, the first at the prior mean), updated in place with each fit's MAP: a refit on
+    a little more evidence starts at the last one's optima (the objective is strictly concave,
+    so the MAP is the same, to the Newton tolerance, from any start; fewer steps reach it)."""
     best = None
     bases = {"channel": prior, "isotropic": None}
     for shape in shapes:
@@ -413,8 +453,12 @@ def fit_empirical_bayes(x: Any, y: Any, prior: GaussianPrior, scales: Sequence[f
         init = None
         for s in scales:
             pr = scaled_prior(base, s)
+            if warm is not None and (shape, float(s)) in warm and warm[(shape, float(s))].numel() == pr.dim:
+                init = warm[(shape, float(s))]
             post = fit_laplace(x, y, pr, weights=weights, init=init, max_iter=max_iter)
             init = post.mean
+            if warm is not None:
+                warm[(shape, float(s))] = post.mean
             ev = log_evidence(x, y, pr, post, weights=weights)
             if best is None or ev > best[3]:
                 best = (post, pr, float(s), ev)

@@ -161,7 +161,8 @@ def mixture(gen, args, space, x, y, blocks, bg, claim=None):
         claims = known_claims(claim[0], claim[1], torch.cat([bg, x]))
     return gen.anchored_mixture(space, x, y, blocks, bg, free=free[0] if len(free) == 1 else free, shrink=args.shrink,
                                 fix_new=args.fix_new, restarts=args.restarts, cov_prior=args.cov_prior,
-                                new_prior=args.new_prior, merge=args.merge, claims=claims)
+                                new_prior=args.new_prior, merge=args.merge, claims=claims,
+                                seed_negatives=args.seed_negatives)
 
 
 def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, attr, draw, claim=None):
@@ -280,6 +281,8 @@ if __name__ == "__main__":
                     help="mix: fit the shared covariance too, Σ_w its prior worth this many objects")
     ap.add_argument("--claims", action="store_true", help="mix: an object a known classifier fires on is that "
                     "known kind's, one none fires on the word's or a free kind's (anchored_mixture's claims)")
+    ap.add_argument("--seed-negatives", action="store_true", help="mix: free components start at the lessons' "
+                    "negatives no known kind explains (anchored_mixture's seed_negatives)")
     ap.add_argument("--mix-report", action="store_true", help="mix: the background's P(word) by true kind")
     ap.add_argument("--balance", type=float, default=None, help="the positives' share (fewshot.POSITIVE_BALANCE)")
     ap.add_argument("--near", type=float, default=1.0,

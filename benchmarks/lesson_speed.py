@@ -16,7 +16,14 @@ the paper's other initial attributes, with its background, :mod:`gal_ppl.percept
 lesson timed side by side on the model with its background taken away and with it, the mixture
 with each of ``--free``'s counts of free components (the order rotating): the CPU time
 (``time.process_time``, one thread) of a ``TeachingSession.teach`` call, mean and largest per
-colour.
+colour. ``--dump FILE``: every lesson's CPU time and every classifier's weights after it, per
+setting, as JSON; ``--compare A B`` prints two dumps' largest weight difference and their CPU
+times (run the dumps one after the other, this script with ``PYTHONPATH`` at a baseline's tree
+and then at this one, to compare two versions of the code on the same lessons)::
+
+    PYTHONPATH=/path/to/baseline .venv/bin/python benchmarks/lesson_speed.py --server --dump base.json
+    .venv/bin/python benchmarks/lesson_speed.py --server --dump this.json
+    .venv/bin/python benchmarks/lesson_speed.py --compare base.json this.json
 """
 
 from __future__ import annotations
@@ -52,6 +59,7 @@ def server(args) -> None:
     conf = {"none": base, **{f"free {f}": dataclasses.replace(base, free=int(f))
                              for f in str(args.free).split(",") if f}}
     every: dict[str, list[float]] = {k: [] for k in conf}
+    dump: dict[str, dict] = {}
     for attr in [a for a in args.colours.split(",") if a]:
         known = tuple(a for a in INITIAL if a != attr)
         split = paper_split(data, seed=0, initial=known)
@@ -75,17 +83,52 @@ def server(args) -> None:
                     c0 = time.process_time()
                     sessions[how].teach(SENTENCE, sid, sorted(extension(data.scene(sid), attr)))
                     got[how].append(time.process_time() - c0)
+                    if args.dump:
+                        bank = sessions[how].model.bank
+                        dump[f"{how}/{attr}/{d}/{k}"] = {"cpu_s": got[how][-1], "weights": {
+                            c: torch.cat([bank.weight[c].detach().double().reshape(-1),
+                                          bank.bias[c].detach().double().reshape(1)]).tolist()
+                            for c in sorted(bank.weight)}}
         generative.MIXTURE = base
         for how, ts in got.items():
             every[how] += ts
         print(f"{attr:>8}: CPU s a lesson, " + ", ".join(f"{how} {np.mean(ts):.3f} (max {max(ts):.3f})"
                                                     for how, ts in got.items()), flush=True)
+    if args.dump:
+        import json
+        import os
+
+        tmp = Path(args.dump).with_suffix(".tmp")
+        tmp.write_text(json.dumps(dump))
+        os.replace(tmp, args.dump)
     print("all: " + ", ".join(f"{how} {np.mean(ts):.3f} (max {max(ts):.3f})" for how, ts in every.items())
           + f"; with the background / without {np.mean(every[list(conf)[-1]]) / np.mean(every['none']):.2f}")
 
 
+def compare(a_path: str, b_path: str) -> None:
+    """Two ``--dump`` files: the largest difference of any classifier weight after any lesson
+    both have, and their CPU times a lesson."""
+    import json
+
+    import numpy as np
+
+    a, b = json.loads(Path(a_path).read_text()), json.loads(Path(b_path).read_text())
+    both = [k for k in a if k in b]
+    if not both:
+        raise SystemExit(f"{a_path} and {b_path} have no lesson in common")
+    worst = max(float(np.abs(np.subtract(a[k]["weights"][c], b[k]["weights"][c])).max())
+                for k in both for c in a[k]["weights"])
+    ta, tb = np.array([a[k]["cpu_s"] for k in both]), np.array([b[k]["cpu_s"] for k in both])
+    print(f"{len(both)} lessons; largest weight difference {worst:.3g}; CPU s a lesson: "
+          f"{a_path} {ta.mean():.3f} (max {ta.max():.3f}), {b_path} {tb.mean():.3f} (max {tb.max():.3f}); "
+          f"ratio {tb.mean() / ta.mean():.3f}")
+
+
 def main(args) -> None:
     torch.set_num_threads(1)
+    if args.compare:
+        compare(*args.compare)
+        return
     if args.server:
         server(args)
         return
@@ -129,4 +172,6 @@ if __name__ == "__main__":
     ap.add_argument("--out", default=None, help="--server: the few-shot benchmarks' cache folder")
     ap.add_argument("--free", default="4", help="--server: the background mixture's free components, one count "
                     "or several (3,4) timed side by side")
+    ap.add_argument("--dump", default=None, help="--server: write each lesson's CPU time and weights (JSON)")
+    ap.add_argument("--compare", nargs=2, default=None, metavar=("A", "B"), help="compare two --dump files")
     main(ap.parse_args())

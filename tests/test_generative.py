@@ -337,3 +337,29 @@ def test_known_claims_are_the_classifiers_verdicts():
     want = torch.stack([torch.sigmoid(rows @ bank.weight[c].double() + bank.bias[c].double()) > 0.5
                         for c in ("a", "b")], 1)
     assert torch.equal(got, want)
+
+
+def test_seed_negatives_start_a_free_component_at_a_lesson_negative():
+    """With no EM step (``iters=0``) the responsibilities are those of the starts under equal
+    mixing weights: the free component at the lesson negative farther than 2k from the word and
+    the known kind (not at the background's farthest point), the oracle written out in numpy."""
+    rng = np.random.default_rng(11)
+    a = rng.normal(size=(20, 2)) * 0.5 + [-6, 0]
+    bg = np.vstack([rng.normal(size=(20, 2)) * 0.5 + [3, 0], [[0.0, 9.0]]])
+    x = np.vstack([rng.normal(size=(3, 2)) * 0.3, [[3.2, 0.1]], [[0.2, 0.1]]])
+    y = np.array([1.0, 1.0, 1.0, 0.0, 0.0])
+    space = gen.SummarySpace(torch.zeros(2, dtype=DT), torch.eye(2, dtype=DT))
+    got = gen.anchored_mixture(space, torch.tensor(x), torch.tensor(y), [torch.tensor(a)], torch.tensor(bg),
+                               free=1, shrink=0.0, iters=0, fix_new=True, seed_negatives=True)
+    r0 = a - a.mean(0)
+    p = np.linalg.inv(r0.T @ r0 / len(r0))
+    # the negative at (0.2, 0.1) is within 2k of the word's mean: not a start; (3.2, 0.1) is
+    means = np.stack([x[:3].mean(0), x[3], a.mean(0)])
+    dd = np.stack([np.einsum("ij,jk,ik->i", bg - m, p, bg - m) for m in means], 1)
+    lg = -0.5 * dd
+    r = np.exp(lg - lg.max(1, keepdims=True))
+    r /= r.sum(1, keepdims=True)
+    assert np.allclose(got.numpy(), r[:, 0], atol=1e-10)
+    plain = gen.anchored_mixture(space, torch.tensor(x), torch.tensor(y), [torch.tensor(a)], torch.tensor(bg),
+                                 free=1, shrink=0.0, iters=0, fix_new=True)
+    assert not torch.allclose(plain, got)   # farthest-point starts at (0, 9) instead

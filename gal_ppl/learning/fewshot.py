@@ -218,7 +218,8 @@ class ClassifierMStep:
         st = state_of(model)
         return reading_posteriors(model, st.lessons if records is None else records, self._strategy(),
                                   lambda c: self.prior(model, c), lambda c: self.is_new(model, c),
-                                  set(st.words), size_weight=self.size_weight)
+                                  set(st.words), size_weight=self.size_weight,
+                                  warm_of=lambda f, c: st.warm_starts.setdefault(f"{f}\t{c}", {}))
 
     def _estep_readings(self, model: Any, records: Sequence[LessonRecord], strategy: Any, lessons: Any = None):
         """Soft labels ``q_l(w_oc) = Σ_z q_l(z) E[w_oc | z, G_l]``, ``q_l(z)`` the readings'

@@ -183,7 +183,7 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
                 free: int = 3, shrink: float = 0.1, iters: int = 30, fix_new: bool = False,
                 restarts: int = 1, seed: int = 0, tol: float = 1e-7,
                 cov_prior: float | None = None, new_prior: float = 0.0, merge: float = 0.0,
-                claims: Any = None) -> tuple[torch.Tensor, float, int]:
+                claims: Any = None, seed_negatives: bool = False) -> tuple[torch.Tensor, float, int]:
     """``P(new word | object)`` for each ``background`` object under a Gaussian mixture with
     one shared covariance (the known kinds' within-class ``Σ_w``, fixed): one component per known
     classifier (its exemplars' mean, fixed), one for the new word (started at the lessons'
@@ -205,6 +205,10 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
     only, one none claims to the word's and the free components only (a lesson positive stays
     the word's): the trained classifiers decide the known kinds, the mixture only what they
     leave unexplained.
+    ``seed_negatives``: every start puts its free components first at the lessons' negatives
+    (those no known classifier claims, with ``claims``), farthest first, while one lies more
+    than ``2k`` (``k`` the summary's dimension: twice a kind's mean squared spread) from every
+    component so far: kinds the lessons showed not to be the word.
     Returns the new component's responsibilities, the fit's log-likelihood and its number of
     objects."""
     z_bg = space(background)
@@ -296,11 +300,22 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
         return means, pi, r / r.sum(2, keepdim=True).clamp_min(1e-300), ll, chol
 
     screen = iters if restarts <= 1 else min(iters, SCREEN)
+    unexplained = z[:0]
+    if seed_negatives:   # the lessons' negatives (no known classifier's, with claims): kinds that are not the word
+        keep = y <= 0.5
+        if claims is not None:
+            keep = keep & ~claimed[n_bg:]
+        unexplained = z[keep]
     starts = []
     for restart in range(max(1, restarts)):
         g = torch.Generator().manual_seed(seed + restart)
         start = [new_mean]
         for _ in range(free):   # k-means++ starts (farthest-point for restart 0) for the kinds nobody named
+            if len(unexplained):   # first the lessons' negatives no known kind explains, a kind apart
+                far_n = d2(unexplained, torch.cat([torch.stack(start), fixed])).min(1).values
+                if float(far_n.max()) > 2 * pts.shape[1]:
+                    start.append(unexplained[int(far_n.argmax())])
+                    continue
             far = d2(z_bg, torch.cat([torch.stack(start), fixed])).min(1).values
             j = int(far.argmax()) if restart == 0 else int(torch.multinomial(far / far.sum(), 1, generator=g))
             start.append(z_bg[j])

@@ -9,7 +9,9 @@ complete-data log-likelihood of the M-step is the cross-entropy with soft labels
 
 is concave; :func:`fit_laplace` finds its maximum (the MAP) by Newton/IRLS steps with
 backtracking (``∇L = X̃ᵀ S (y − σ) − P(θ − m)``, ``−∇²L = H = X̃ᵀ S Λ X̃ + P``, Λ = diag σ(1−σ)),
-and the Laplace posterior is ``N(θ̂, H⁻¹)``. Its predictive probability for a new object is
+and the Laplace posterior is ``N(θ̂, H⁻¹)`` (with many objects the steps between two Hessians
+reuse the last one's Cholesky factor, the chord method, while that pays:
+``FROZEN_HESSIAN_ROWS``). Its predictive probability for a new object is
 the probit approximation (PRML eq. 4.153)::
 
     P(w = 1 | x̃) ≈ σ(μ_a / sqrt(1 + π σ_a² / 8)),   μ_a = θ̂·x̃,  σ_a² = x̃ᵀ H⁻¹ x̃

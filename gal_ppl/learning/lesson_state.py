@@ -60,7 +60,8 @@ class FewShotState:
     reading_fits: dict[str, dict[str, LaplacePosterior]] = field(default_factory=dict)
     folded: int = 0                                    # lessons folded into the priors
     base_priors: dict[str, GaussianPrior] = field(default_factory=dict)   # before exclusivity (base_prior)
-    # classifier -> {(prior shape, scale): MAP}: where the next refit's empirical-Bayes fits start
+    # classifier (or "reading\tclassifier", a reading's refit) -> {(prior shape, scale): MAP}:
+    # where the next refit's empirical-Bayes fits start
     warm_starts: dict[str, dict[tuple[str, float], torch.Tensor]] = field(default_factory=dict)
 
 

@@ -151,13 +151,16 @@ def _single(problem: Any, i: int, logits: torch.Tensor | None = None) -> Any:
 
 
 def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_of: Any,
-                       is_new: Any, words: set[str], size_weight: float = 1.0, max_iter: int = 30
-                       ) -> tuple[list[LessonReadings], dict[str, Reading]]:
+                       is_new: Any, words: set[str], size_weight: float = 1.0, max_iter: int = 30,
+                       warm_of: Any = None) -> tuple[list[LessonReadings], dict[str, Reading]]:
     """``q_l(z)`` for every kept lesson and the :class:`Reading` scores (module docstring).
 
     ``records``: :class:`~gal_ppl.learning.lesson_state.LessonRecord`; ``strategy``: the exact
     E-step (``posterior(problem)``); ``prior_of(name)``: a new classifier's Gaussian prior;
-    ``is_new(name)``: whether a classifier is still being learned; ``words``: the taught words.
+    ``is_new(name)``: whether a classifier is still being learned; ``words``: the taught words;
+    ``warm_of(form, name)``: where a reading's refit of a new classifier starts
+    (:func:`~gal_ppl.learning.laplace.fit_empirical_bayes`'s ``warm``, kept between calls; the
+    same optima, fewer Newton steps), ``None``: at the prior mean.
     """
 
     bank = model.bank
@@ -204,7 +207,8 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
             if not xs:
                 continue
             x, y = torch.cat(xs), torch.cat(ys)
-            post, prior, _, _ = fit_empirical_bayes(x, y, prior_of(c), max_iter=max_iter)
+            post, prior, _, _ = fit_empirical_bayes(x, y, prior_of(c), max_iter=max_iter,
+                                                    warm=None if warm_of is None else warm_of(f, c))
             r.refit[c] = post
             d = post.mean - prior.mean
             r.occam += float(-0.5 * d @ (prior.precision @ d)) - 0.5 * (logdet_spd(post.precision)

@@ -185,6 +185,8 @@ def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, att
                 per[k].append(ri)
             print(f"    {attr} draw {draw}: P(word) of the background by kind "
                   + ", ".join(f"{k} {np.mean(v):.2f}" for k, v in sorted(per.items())))
+        if args.neg_weight is not None:   # the objects the mixture calls negatives weigh --neg-weight in all
+            flat = torch.where(r < 0.5, args.neg_weight, args.weight).to(dt) / len(bg)
         return (r.clamp(0, 1) if not args.hard else (r > 0.5).to(dt)), flat
     if var in ("far", "soft"):
         wneg = tight.negative_weights(bg, soft=var == "soft")
@@ -283,6 +285,8 @@ if __name__ == "__main__":
                     "known kind's, one none fires on the word's or a free kind's (anchored_mixture's claims)")
     ap.add_argument("--seed-negatives", action="store_true", help="mix: free components start at the lessons' "
                     "negatives no known kind explains (anchored_mixture's seed_negatives)")
+    ap.add_argument("--neg-weight", type=float, default=None, help="mix: the total weight of the background "
+                    "objects the mixture labels negative (P(word) < 0.5; default --weight)")
     ap.add_argument("--mix-report", action="store_true", help="mix: the background's P(word) by true kind")
     ap.add_argument("--balance", type=float, default=None, help="the positives' share (fewshot.POSITIVE_BALANCE)")
     ap.add_argument("--near", type=float, default=1.0,

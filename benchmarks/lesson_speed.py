@@ -24,6 +24,9 @@ and then at this one, to compare two versions of the code on the same lessons)::
     PYTHONPATH=/path/to/baseline .venv/bin/python benchmarks/lesson_speed.py --server --dump base.json
     .venv/bin/python benchmarks/lesson_speed.py --server --dump this.json
     .venv/bin/python benchmarks/lesson_speed.py --compare base.json this.json
+
+``--count-hessians``: the number of Newton Hessians of every refit (``n d²`` work each) and
+the objects summed over them, the work the CPU times measure without the load's noise.
 """
 
 from __future__ import annotations
@@ -37,6 +40,35 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import cli_parser, dataset  # noqa: E402
+
+
+def count_hessians() -> dict[str, int]:
+    """Count the refit's Newton Hessians (``n d²`` work each): ``{"hessians", "rows"}`` (the
+    objects summed over them), filled as lessons run. Under a tree whose ``fit_laplace`` has no
+    ``_gradient_hessian`` (before the chord steps) each fit's ``iterations + 1`` Hessians."""
+    from gal_ppl.learning import fewshot, laplace
+
+    got = {"hessians": 0, "rows": 0}
+    if hasattr(laplace, "_gradient_hessian"):
+        inner = laplace._gradient_hessian
+
+        def counted(xa, *a, **k):
+            got["hessians"] += 1
+            got["rows"] += int(xa.shape[0])
+            return inner(xa, *a, **k)
+
+        laplace._gradient_hessian = counted
+    else:
+        fit = laplace.fit_laplace
+
+        def counted_fit(x, *a, **k):
+            post = fit(x, *a, **k)
+            got["hessians"] += post.iterations + 1
+            got["rows"] += len(x) * (post.iterations + 1)
+            return post
+
+        laplace.fit_laplace = fewshot.fit_laplace = counted_fit
+    return got
 
 
 def server(args) -> None:
@@ -54,6 +86,7 @@ def server(args) -> None:
     from gal_ppl.serve import TeachingSession
 
     root, data = toys_data(args)
+    hessians = count_hessians() if args.count_hessians else None
     base = generative.MIXTURE
     # "none": the model without its background; "free F": with it, the mixture's F free components
     conf = {"none": base, **{f"free {f}": dataclasses.replace(base, free=int(f))
@@ -101,6 +134,8 @@ def server(args) -> None:
         tmp = Path(args.dump).with_suffix(".tmp")
         tmp.write_text(json.dumps(dump))
         os.replace(tmp, args.dump)
+    if hessians is not None:
+        print(f"Newton Hessians of the refits: {hessians['hessians']} over {hessians['rows']} objects in all")
     print("all: " + ", ".join(f"{how} {np.mean(ts):.3f} (max {max(ts):.3f})" for how, ts in every.items())
           + f"; with the background / without {np.mean(every[list(conf)[-1]]) / np.mean(every['none']):.2f}")
 
@@ -172,6 +207,7 @@ if __name__ == "__main__":
     ap.add_argument("--out", default=None, help="--server: the few-shot benchmarks' cache folder")
     ap.add_argument("--free", default="4", help="--server: the background mixture's free components, one count "
                     "or several (3,4) timed side by side")
+    ap.add_argument("--count-hessians", action="store_true", help="--server: count the refits' Newton Hessians")
     ap.add_argument("--dump", default=None, help="--server: write each lesson's CPU time and weights (JSON)")
     ap.add_argument("--compare", nargs=2, default=None, metavar=("A", "B"), help="compare two --dump files")
     main(ap.parse_args())

@@ -218,7 +218,8 @@ class ClassifierMStep:
         st = state_of(model)
         return reading_posteriors(model, st.lessons if records is None else records, self._strategy(),
                                   lambda c: self.prior(model, c), lambda c: self.is_new(model, c),
-                                  set(st.words), size_weight=self.size_weight)
+                                  set(st.words), size_weight=self.size_weight,
+                                  warm_of=lambda f, c: st.warm_starts.setdefault(f"{f}\t{c}", {}))
 
     def _estep_readings(self, model: Any, records: Sequence[LessonRecord], strategy: Any, lessons: Any = None):
         """Soft labels ``q_l(w_oc) = Σ_z q_l(z) E[w_oc | z, G_l]``, ``q_l(z)`` the readings'
@@ -284,7 +285,8 @@ class ClassifierMStep:
             if c in st.new and blocks:
                 # the size principle in feature space: the model's unlabelled objects, labelled by
                 # a mixture with the new word's tight class (gal_ppl.learning.generative)
-                more = background_evidence(model, bank.channel_of[c], x[:len(y0)], y0, blocks)
+                more = background_evidence(model, bank.channel_of[c], x[:len(y0)], y0, blocks,
+                                           names=self._known_exemplars(model, c))
                 if more is not None:
                     x, y, w = torch.cat([x, more[0]]), torch.cat([y, more[1]]), torch.cat([w, more[2]])
             s = w
@@ -295,7 +297,8 @@ class ClassifierMStep:
                 extra = 0.0 if as_data else self.exclusivity * len(self._known_exemplars(model, c))
                 x, y, s = class_balanced(x, y, self.balance, positives=pointed, extra_negative=extra, weights=w)
             if c in st.new and self.empirical_bayes:
-                post, _, _, _ = fit_empirical_bayes(x, y, prior, weights=s, max_iter=self.max_iter)
+                post, _, _, _ = fit_empirical_bayes(x, y, prior, weights=s, max_iter=self.max_iter,
+                                                    warm=st.warm_starts.setdefault(c, {}))
             else:
                 init = st.posteriors[c].mean if c in st.posteriors else None
                 post = fit_laplace(x, y, prior, weights=s, init=init, max_iter=self.max_iter)

@@ -9,7 +9,9 @@ complete-data log-likelihood of the M-step is the cross-entropy with soft labels
 
 is concave; :func:`fit_laplace` finds its maximum (the MAP) by Newton/IRLS steps with
 backtracking (``∇L = X̃ᵀ S (y − σ) − P(θ − m)``, ``−∇²L = H = X̃ᵀ S Λ X̃ + P``, Λ = diag σ(1−σ)),
-and the Laplace posterior is ``N(θ̂, H⁻¹)``. Its predictive probability for a new object is
+and the Laplace posterior is ``N(θ̂, H⁻¹)`` (with many objects the steps between two Hessians
+reuse the last one's Cholesky factor, the chord method, while that pays:
+``FROZEN_HESSIAN_ROWS``). Its predictive probability for a new object is
 the probit approximation (PRML eq. 4.153)::
 
     P(w = 1 | x̃) ≈ σ(μ_a / sqrt(1 + π σ_a² / 8)),   μ_a = θ̂·x̃,  σ_a² = x̃ᵀ H⁻¹ x̃
@@ -59,6 +61,7 @@ __all__ = [
     "isotropic_prior",
     "log_evidence",
     "log_joint",
+    "logdet_spd",
     "predictive",
     "scaled_prior",
     "whitened_prior",
@@ -140,10 +143,50 @@ def log_joint(theta: torch.Tensor, xa: torch.Tensor, y: torch.Tensor, s: torch.T
               prior: GaussianPrior) -> torch.Tensor:
     """``L(θ)`` of the module docstring (soft-label log-likelihood plus log prior, without the
     prior's normalising constant). Differentiable in ``theta``."""
-    a = xa @ theta
+    return _log_joint_at(xa @ theta, theta, y, s, prior)
+
+
+def _log_joint_at(a: torch.Tensor, theta: torch.Tensor, y: torch.Tensor, s: torch.Tensor,
+                  prior: GaussianPrior) -> torch.Tensor:
+    """:func:`log_joint` with the activations ``a = X̃θ`` already computed."""
     lik = (s * (y * torch.nn.functional.logsigmoid(a) + (1 - y) * torch.nn.functional.logsigmoid(-a))).sum()
     d = theta - prior.mean
     return lik - 0.5 * d @ (prior.precision @ d)
+
+
+def _gradient_hessian(xa: torch.Tensor, a: torch.Tensor, y: torch.Tensor, s: torch.Tensor, theta: torch.Tensor,
+                      prior: GaussianPrior) -> tuple[torch.Tensor, torch.Tensor]:
+    """``∇L`` and ``H = −∇²L`` at ``θ`` (activations ``a = X̃θ``)."""
+    p = torch.sigmoid(a)
+    g = xa.T @ (s * (y - p)) - prior.precision @ (theta - prior.mean)
+    h = (xa.T * (s * p * (1 - p))) @ xa + prior.precision
+    return g, h
+
+
+def _gradient(xa: torch.Tensor, a: torch.Tensor, y: torch.Tensor, s: torch.Tensor, theta: torch.Tensor,
+              prior: GaussianPrior) -> torch.Tensor:
+    """``∇L`` at ``θ`` (activations ``a = X̃θ``)."""
+    return xa.T @ (s * (y - torch.sigmoid(a))) - prior.precision @ (theta - prior.mean)
+
+
+def _cholesky(h: torch.Tensor) -> torch.Tensor | None:
+    """The Cholesky factor of ``h``, ``None`` where the factorisation fails numerically."""
+    chol, info = torch.linalg.cholesky_ex(h)
+    return None if int(info) != 0 else chol
+
+
+def _solve_spd(h: torch.Tensor, g: torch.Tensor, chol: torch.Tensor | None) -> torch.Tensor:
+    """``H⁻¹ g`` for a symmetric positive definite ``H`` by its Cholesky factor ``chol`` (LU
+    where there is none)."""
+    if chol is None:
+        return torch.linalg.solve(h, g)
+    return torch.cholesky_solve(g[:, None], chol)[:, 0]
+
+
+#: past this many objects :func:`fit_laplace` keeps a Hessian's Cholesky factor for the next
+#: steps while each step's Newton decrement falls at least tenfold (the chord method: the
+#: gradient exact, so the same MAP; it stops only on a decrement by the Hessian at its θ)
+FROZEN_HESSIAN_ROWS = 200
 
 
 def fit_laplace(x: Any, y: Any, prior: GaussianPrior, weights: Any = None, init: Any = None,
@@ -166,27 +209,43 @@ def fit_laplace(x: Any, y: Any, prior: GaussianPrior, weights: Any = None, init:
     if (s < 0).any():
         raise GalError("object weights must be >= 0")
     theta = prior.mean.clone() if init is None else torch.as_tensor(init, dtype=DT).reshape(-1).clone()
-    f = float(log_joint(theta, xa, y, s, prior))
+    a = xa @ theta
+    f = float(_log_joint_at(a, theta, y, s, prior))
     it = 0
+    g, h = _gradient_hessian(xa, a, y, s, theta, prior)
+    chol, fresh = _cholesky(h), True      # ``fresh``: the factor is of the Hessian at this θ
+    last = math.inf
     for it in range(1, max_iter + 1):
-        p = torch.sigmoid(xa @ theta)
-        g = xa.T @ (s * (y - p)) - prior.precision @ (theta - prior.mean)
-        h = (xa.T * (s * p * (1 - p))) @ xa + prior.precision
-        step = torch.linalg.solve(h, g)
+        step = _solve_spd(h, g, chol)
         dec = float(g @ step) / 2
-        if dec < tol:
-            break
+        if dec < tol or (not fresh and dec > 0.1 * last):
+            if fresh:
+                break
+            # a step by an older Hessian (it stopped, or gains too little): the Hessian here
+            h = _gradient_hessian(xa, a, y, s, theta, prior)[1]
+            chol, fresh = _cholesky(h), True
+            step = _solve_spd(h, g, chol)
+            dec = float(g @ step) / 2
+            if dec < tol:
+                break
         t = 1.0
         while True:   # backtracking (Armijo) on the concave objective: Newton may overshoot
             cand = theta + t * step
-            fc = float(log_joint(cand, xa, y, s, prior))
+            a_c = xa @ cand
+            fc = float(_log_joint_at(a_c, cand, y, s, prior))
             if fc >= f + 0.25 * t * 2 * dec or t < 1e-8:
                 break
             t *= 0.5
-        theta, f = cand, fc
-    p = torch.sigmoid(xa @ theta)
-    g = xa.T @ (s * (y - p)) - prior.precision @ (theta - prior.mean)
-    h = (xa.T * (s * p * (1 - p))) @ xa + prior.precision
+        theta, f, a, last = cand, fc, a_c, dec
+        # the gradient at the new θ; its Hessian only where the last one's steps stop paying
+        # (many objects: the Hessian costs n d², a step by a kept Cholesky factor n d + d²)
+        if n > FROZEN_HESSIAN_ROWS:
+            g, fresh = _gradient(xa, a, y, s, theta, prior), False
+        else:
+            g, h = _gradient_hessian(xa, a, y, s, theta, prior)
+            chol, fresh = _cholesky(h), True
+    if not fresh:
+        g, h = _gradient_hessian(xa, a, y, s, theta, prior)
     h = 0.5 * (h + h.T)
     return LaplacePosterior(theta, h, it, float(g.norm()))
 
@@ -213,9 +272,16 @@ def log_evidence(x: Any, y: Any, prior: GaussianPrior, post: LaplacePosterior | 
     y = _labels(y, xa.shape[0], "labels")
     s = torch.ones(xa.shape[0], dtype=DT) if weights is None else _labels(weights, xa.shape[0], "object weights")
     lj = float(log_joint(post.mean, xa, y, s, prior))
-    _, logdet_h = torch.linalg.slogdet(post.precision)
-    _, logdet_p = torch.linalg.slogdet(prior.precision)
-    return lj - 0.5 * float(logdet_h - logdet_p)
+    return lj - 0.5 * (logdet_spd(post.precision) - logdet_spd(prior.precision))
+
+
+def logdet_spd(a: torch.Tensor) -> float:
+    """``log det A`` of a symmetric positive definite ``A`` from its Cholesky factor
+    (``slogdet``'s LU where the factorisation fails numerically)."""
+    chol, info = torch.linalg.cholesky_ex(a)
+    if int(info) != 0:
+        return float(torch.linalg.slogdet(a)[1])
+    return 2.0 * float(torch.log(torch.diagonal(chol)).sum())
 
 
 def isotropic_prior(dim: int, variance: float, mean: Any = None, bias_variance: float | None = None
@@ -363,7 +429,8 @@ def isotropic_like(prior: GaussianPrior) -> GaussianPrior:
 
 
 def fit_empirical_bayes(x: Any, y: Any, prior: GaussianPrior, scales: Sequence[float] = SCALES,
-                        weights: Any = None, max_iter: int = 50, shapes: Sequence[str] = ("channel",)
+                        weights: Any = None, max_iter: int = 50, shapes: Sequence[str] = ("channel",),
+                        warm: dict[tuple[str, float], torch.Tensor] | None = None
                         ) -> tuple[LaplacePosterior, GaussianPrior, float, float]:
     """Type-II maximum likelihood of the prior: for each shape (``"channel"``: ``prior`` as
     given, per-feature variances; ``"isotropic"``: :func:`isotropic_like`) and each ``s`` in
@@ -372,7 +439,12 @@ def fit_empirical_bayes(x: Any, y: Any, prior: GaussianPrior, scales: Sequence[f
     (MacKay 1992; PRML §3.5 for the same idea in linear regression). With both shapes the
     evidence decides whether the known classifiers' preference among the features carries
     over to a new one (measured on the toys' training scenes it did not pay: the channel shape
-    alone is the default)."""
+    alone is the default).
+
+    ``warm``: ``{(shape, scale): θ}``, where each fit's Newton steps start (else at the previous
+    scale's MAP, the first at the prior mean), updated in place with each fit's MAP: a refit on
+    a little more evidence starts at the last one's optima (the objective is strictly concave,
+    so the MAP is the same, to the Newton tolerance, from any start; fewer steps reach it)."""
     best = None
     bases = {"channel": prior, "isotropic": None}
     for shape in shapes:
@@ -383,8 +455,12 @@ def fit_empirical_bayes(x: Any, y: Any, prior: GaussianPrior, scales: Sequence[f
         init = None
         for s in scales:
             pr = scaled_prior(base, s)
+            if warm is not None and (shape, float(s)) in warm and warm[(shape, float(s))].numel() == pr.dim:
+                init = warm[(shape, float(s))]
             post = fit_laplace(x, y, pr, weights=weights, init=init, max_iter=max_iter)
             init = post.mean
+            if warm is not None:
+                warm[(shape, float(s))] = post.mean
             ev = log_evidence(x, y, pr, post, weights=weights)
             if best is None or ev > best[3]:
                 best = (post, pr, float(s), ev)

@@ -7,10 +7,15 @@ seeds), runs the supervised start once and then every joint run in this process 
 seen) replaced by each ``--schedule ALPHA0:C``. Prints, per schedule, one JSON line: the mean
 Joint F1 curve over the runs (the test examples of the split after each pass), its final, the
 first pass within 0.01 of the final, and the CPU seconds of the runs. With the default
-schedule (``0.1:1e-5``) the curves are the protocol's own. Choose on a validation split
-(``--seed 1``), never on the test seeds.
+schedule (``0.1:1e-5``) the curves are the protocol's own. ``--fresh LB:CB`` runs instead (at
+the default schedule) the M-step :class:`~gal_ppl.learning.fresh_mstep.FreshSGD` with the new
+words' lexeme gradients scaled by ``LB`` and the new classifiers' by ``CB`` (after ``--mstep
+NAME``'s M-steps, when given: it then owns what they do not); ``--mstep NAME`` a named M-step
+of ``gal experiment paper --mstep``. Choose on a validation split (``--seed 1``),
+never on the test seeds.
 
     .venv/bin/python benchmarks/vision_schedule_curves.py --data DIR --seed 1 --runs 10 --schedule 0.1:1e-5 0.3:1e-5
+    .venv/bin/python benchmarks/vision_schedule_curves.py --data DIR --seed 1 --runs 10 --schedule --fresh 4:1 4:4
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import json
 import statistics
 import tempfile
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
@@ -27,6 +33,7 @@ from _common import add_data, cli_parser
 
 from gal_ppl.experiments import paper, tasks
 from gal_ppl.learning import OnlineEM
+from gal_ppl.learning.fresh_mstep import FreshSGD
 
 
 def schedule(text: str) -> tuple[float, float]:
@@ -38,24 +45,67 @@ def schedule(text: str) -> tuple[float, float]:
     return a, c
 
 
-def curves(data: str, seed: int, runs: int, passes: int, schedules: list[tuple[float, float]]) -> list[dict]:
+def fresh(text: str) -> tuple[float, ...]:
+    """``LB:CB`` or ``LB:CB:LATE`` as floats (an argparse type)."""
+    try:
+        out = tuple(float(x) for x in text.split(":"))
+    except ValueError:
+        raise SystemExit(f"--fresh wants LB:CB[:LATE] (e.g. 4:1), got {text!r}") from None
+    if len(out) not in (2, 3):
+        raise SystemExit(f"--fresh wants LB:CB[:LATE] (e.g. 4:1), got {text!r}")
+    return out
+
+
+def _fresh_learner(boost: tuple[float, ...], examples: int):
+    """``OnlineEM`` with FreshSGD; ``LATE`` (a third factor) is the new classifiers' factor
+    after the first pass (``examples`` training examples)."""
+    late = {} if len(boost) == 2 else {"late_classifier_boost": boost[2], "switch_at": examples}
+
+    def make(*args, msteps=None, **kwargs):   # after --mstep's own M-steps: it owns what they do not
+        fresh = FreshSGD(lexeme_boost=boost[0], classifier_boost=boost[1], **late)
+        return OnlineEM(*args, msteps=[*(msteps or []), fresh], **kwargs)
+    return make
+
+
+def protocol_trains(data: str, seed: int, runs: int, passes: int, folder: Path, mstep: str | None = None):
+    """The protocol's data set and ``joint-run*`` training tasks on the split of ``seed``, after
+    running its supervised start into ``folder`` (shared with benchmarks/curve_diagnose.py)."""
     cfg = paper.PaperConfig(data=str(Path(data).absolute()), parts=["figure4"], runs=runs, passes=passes, seed=seed)
     ds = tasks.dataset(cfg.data, cfg.extractor)
     paper.check_config(cfg, ds)
+    stage1, stage2, _ = paper.plan(cfg, ds, folder)
+    tasks.run_task(dict(stage1[0], eval={}))   # init-main, the joint runs' start
+    return ds, [dict(t, keep_rows=False, save_dir=None, mstep=mstep or t.get("mstep"))
+                for t in stage2 if t["kind"] == "train"]
+
+
+def protocol_parser(doc: str | None):
+    """The command line both scripts share: ``--data``, ``--seed`` (default 1), ``--runs``, ``--passes``."""
+    p = cli_parser(doc)
+    add_data(p, required=True)
+    p.add_argument("--seed", type=int, default=1, help="split seed (default 1: a validation split)")
+    p.add_argument("--runs", type=int, default=10, help="joint runs (default 10)")
+    p.add_argument("--passes", type=int, default=10, help="passes (default 10)")
+    return p
+
+
+def curves(data: str, seed: int, runs: int, passes: int, schedules: list[tuple[float, float]],
+           boosts: Sequence[tuple[float, ...]] = (), mstep: str | None = None) -> list[dict]:
     out = []
     with tempfile.TemporaryDirectory(prefix="vision-schedule-") as d:
-        stage1, stage2, _ = paper.plan(cfg, ds, Path(d))
-        tasks.run_task(dict(stage1[0], eval={}))   # init-main, the joint runs' start
-        trains = [dict(t, keep_rows=False, save_dir=None) for t in stage2 if t["kind"] == "train"]
+        _, trains = protocol_trains(data, seed, runs, passes, Path(d), mstep)
         original = tasks.OnlineEM
+        settings = ([({"alpha0": a, "c": c}, functools.partial(OnlineEM, learning_rate=a, decay=c))
+                     for a, c in schedules]
+                    + [({"fresh": list(b)}, _fresh_learner(b, len(trains[0]["train_ids"]))) for b in boosts])
         try:
-            for a, c in schedules:
-                tasks.OnlineEM = functools.partial(OnlineEM, learning_rate=a, decay=c)
+            for setting, learner in settings:
+                tasks.OnlineEM = learner
                 t0 = time.process_time()
                 cs = [[p["f1"] for p in tasks.run_task(t)["curve"]] for t in trains]
                 mean = [statistics.mean(p) for p in zip(*cs, strict=True)]
                 final = mean[-1]
-                out.append({"alpha0": a, "c": c, "runs": len(cs), "mean": [round(m, 3) for m in mean],
+                out.append({**setting, "mstep": mstep or "sgd", "runs": len(cs), "mean": [round(m, 3) for m in mean],
                             "final": round(final, 3),
                             "first_within_0.01": next(i + 1 for i, m in enumerate(mean) if m >= final - 0.01),
                             "cpu_seconds": round(time.process_time() - t0, 1)})
@@ -66,13 +116,13 @@ def curves(data: str, seed: int, runs: int, passes: int, schedules: list[tuple[f
 
 
 if __name__ == "__main__":
-    p = cli_parser(__doc__)
-    add_data(p, required=True)
-    p.add_argument("--seed", type=int, default=1, help="split seed (default 1: a validation split)")
-    p.add_argument("--runs", type=int, default=10, help="joint runs (default 10)")
-    p.add_argument("--passes", type=int, default=10, help="passes (default 10)")
-    p.add_argument("--schedule", type=schedule, nargs="+", default=[(0.1, 1e-5)], metavar="ALPHA0:C",
-                   help="schedules to run (default the paper's 0.1:1e-5)")
+    p = protocol_parser(__doc__)
+    p.add_argument("--schedule", type=schedule, nargs="*", default=[(0.1, 1e-5)], metavar="ALPHA0:C",
+                   help="schedules to run (default the paper's 0.1:1e-5; none: only --fresh)")
+    p.add_argument("--fresh", type=fresh, nargs="*", default=[], metavar="LB:CB[:LATE]",
+                   help="FreshSGD settings to run (lexeme boost : new-classifier boost [: the new "
+                        "classifiers' boost after the first pass])")
+    p.add_argument("--mstep", default=None, help="the protocol's --mstep for every setting (default: its own)")
     args = p.parse_args()
     torch.set_num_threads(1)
-    curves(args.data, args.seed, args.runs, args.passes, args.schedule)
+    curves(args.data, args.seed, args.runs, args.passes, args.schedule, args.fresh, args.mstep)

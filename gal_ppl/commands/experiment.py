@@ -56,7 +56,7 @@ def _common(p) -> None:
                    help="first passes per lesson (default 1)")
     p.add_argument("--spelling", action=argparse.BooleanOptionalAction, default=None,
                    help="unseen words read one edit away (default on)")
-    p.add_argument("--mstep", choices=("sgd", "laplace", "laplace-lexemes"), default=None,
+    p.add_argument("--mstep", choices=("sgd", "laplace", "laplace-lexemes", "fresh"), default=None,
                    help="the learner's M-step, as gal train's (default sgd)")
     p.add_argument("--split-merge", action=argparse.BooleanOptionalAction, default=None,
                    help="after --restart-passes passes, repair two new constants of one meaning "

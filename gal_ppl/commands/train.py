@@ -44,10 +44,11 @@ def add_arguments(p):
     p.add_argument("--new", type=_new_count, default=3, metavar="K|auto",
                    help="new classifiers per channel (default 3); 'auto': one per unknown word on "
                         "every channel of the model, so distinct new words need not share one")
-    p.add_argument("--mstep", choices=("sgd", "laplace", "laplace-lexemes"), default="sgd",
+    p.add_argument("--mstep", choices=("sgd", "laplace", "laplace-lexemes", "fresh"), default="sgd",
                    help="M-step: sgd (default, the paper's), laplace (the classifiers by incremental EM "
-                        "to the Laplace MAP; docs/model.md) or laplace-lexemes (and the new words' lexeme "
-                        "weights refitted to their optimum)")
+                        "to the Laplace MAP; docs/model.md), laplace-lexemes (and the new words' lexeme "
+                        "weights refitted to their optimum) or fresh (the paper's step with the new words' lexeme "
+                        "gradients scaled up and the new classifiers' down)")
     p.add_argument("--window", type=positive_int, default=4096, metavar="N",
                    help="laplace: lessons kept (default 4096)")
     p.add_argument("--refit-every", type=positive_int, default=8, metavar="K",

@@ -108,7 +108,8 @@ class PaperConfig:
     #: (``OnlineEM(warmup_passes=...)``) before ``batch_size`` applies (1 since the same section)
     warmup_passes: int = 1
     #: the learner's M-steps (``gal_ppl.learning.lexeme_mstep.MSTEP_CHOICES``): ``sgd``, the
-    #: paper's, for every parameter; ``laplace``, ``laplace-lexemes``: refits (docs/model.md)
+    #: paper's, for every parameter; ``laplace``, ``laplace-lexemes``: refits; ``fresh``: the
+    #: paper's step, the new words' gradients scaled (docs/model.md)
     mstep: str = "sgd"
     #: the split-merge move over each channel's new constants (:mod:`gal_ppl.learning.allocation`)
     #: after ``restart_passes`` passes (after the restarts' choice when there are restarts), when
@@ -155,8 +156,8 @@ def check_config(cfg: PaperConfig, ds) -> None:
         raise GalError(f"new classifiers per channel must be a count >= 0 or 'auto', got {cfg.new_per_channel!r}")
     if isinstance(cfg.warmup_passes, bool) or not isinstance(cfg.warmup_passes, int) or cfg.warmup_passes < 0:
         raise GalError(f"--warmup-passes must be a count >= 0, got {cfg.warmup_passes!r}")
-    if cfg.mstep not in ("sgd", "laplace", "laplace-lexemes"):
-        raise GalError(f"--mstep must be sgd, laplace or laplace-lexemes, got {cfg.mstep!r}")
+    if cfg.mstep not in ("sgd", "laplace", "laplace-lexemes", "fresh"):
+        raise GalError(f"--mstep must be sgd, laplace, laplace-lexemes or fresh, got {cfg.mstep!r}")
     split = paper_split(ds, seed=cfg.seed, initial=cfg.initial)
     empty = [name for name, part in (("supervised (examples naming initial attributes only, with a logical "
                                       "form, in training scenes)", split.init),

@@ -53,8 +53,10 @@ __all__ = ["MSTEP_CHOICES", "LexemeEvidence", "LexemeMStep", "lexeme_objective",
 #: the M-steps ``gal train --mstep`` and ``gal experiment paper --mstep`` name: ``sgd`` (the
 #: paper's step for everything), ``laplace`` (every classifier refitted,
 #: :class:`~gal_ppl.learning.laplace_mstep.LaplaceMStep`; the parser by SGD) and
-#: ``laplace-lexemes`` (and the new words' lexeme weights refitted, :class:`LexemeMStep`)
-MSTEP_CHOICES = ("sgd", "laplace", "laplace-lexemes")
+#: ``laplace-lexemes`` (and the new words' lexeme weights refitted, :class:`LexemeMStep`) and
+#: ``fresh`` (the paper's step with the new words' gradients scaled,
+#: :class:`~gal_ppl.learning.fresh_mstep.FreshSGD`)
+MSTEP_CHOICES = ("sgd", "laplace", "laplace-lexemes", "fresh")
 
 
 class LexemeEvidence:
@@ -336,6 +338,11 @@ def training_msteps(name: str, learning_rate: float = 0.1, decay: float = 1e-5, 
         raise ValueError(f"unknown M-step {name!r}; choose one of {', '.join(MSTEP_CHOICES)}")
     if name == "sgd":
         return None
+    if name == "fresh":
+        from gal_ppl.learning.fresh_mstep import FRESH_CLASSIFIER_BOOST, FRESH_LEXEME_BOOST, FreshSGD  # noqa: PLC0415
+
+        return [FreshSGD(learning_rate=learning_rate, decay=decay, lexeme_boost=FRESH_LEXEME_BOOST,
+                         classifier_boost=FRESH_CLASSIFIER_BOOST)]
     from gal_ppl.learning.laplace_mstep import LaplaceMStep  # noqa: PLC0415  it imports the few-shot refit
 
     out: list[MStep] = [LaplaceMStep(max_lessons=window, refit_every=refit_every, estep="stored",

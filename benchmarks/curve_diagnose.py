@@ -1,0 +1,107 @@
+"""What limits the paper protocol's Joint F1 after pass ``--at``: the lexicon or the classifiers.
+
+Plans the protocol as ``gal experiment paper`` does (``experiments.paper.plan`` on the split of
+``--seed``), runs the supervised start once and every ``joint-run*`` training task in this
+process (the protocol's own learner, curves and seeds), keeping a copy of the model after pass
+``--at`` and after the last pass. Then scores, on the split's test examples, the model of pass
+``--at`` with one parameter group replaced by the same run's final one:
+
+    at          the model after pass --at (its own curve's point)
+    +lexicon    its parser weights θ replaced by the final θ (the lexicon's weights)
+    +classifiers its classifiers (every weight and bias of the bank) replaced by the final ones
+    final       the final model
+
+A group whose swap closes the gap to ``final`` is what pass ``--at`` still lacks. Prints one
+JSON line per run and the means. ``--fresh LB CB`` diagnoses
+:class:`~gal_ppl.learning.fresh_mstep.FreshSGD` instead of the default M-step. Diagnose on a
+validation split (``--seed 1``).
+
+    .venv/bin/python benchmarks/curve_diagnose.py --data DIR --seed 1 --runs 10 --at 2
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import tempfile
+from pathlib import Path
+
+import torch
+from vision_schedule_curves import protocol_parser, protocol_trains
+
+from gal_ppl.experiments import tasks
+from gal_ppl.joint import JointModel
+from gal_ppl.learning import OnlineEM
+from gal_ppl.learning.fresh_mstep import FreshSGD
+
+
+def _snapshotting(at: int, snaps: dict, root: Path, boost: tuple[float, float] | None = None):
+    """``OnlineEM`` whose callback also saves the model after pass ``at`` and the last (folders
+    under ``root``; ``snaps[pass]`` their paths)."""
+
+    class Snap(OnlineEM):
+        def __init__(self, *a, callback=None, **k):
+            if boost is not None:      # --fresh: FreshSGD in place of the default M-step
+                k["msteps"] = [FreshSGD(lexeme_boost=boost[0], classifier_boost=boost[1])]
+            def cb(i, model, stats):
+                if i + 1 == at or i + 1 == snaps["passes"]:
+                    snaps[i + 1] = root / f"pass{i + 1}"
+                    model.save(snaps[i + 1])
+                if callback is not None:
+                    callback(i, model, stats)
+            super().__init__(*a, callback=cb, **k)
+    return Snap
+
+
+def _hybrid(base: Path, final, group: str):
+    m = JointModel.load(base)
+    with torch.no_grad():
+        if group == "lexicon":
+            if m.parser.weights.shape != final.parser.weights.shape:
+                raise RuntimeError("the lexicon grew after the snapshot: the swap is not defined")
+            m.parser.weights.copy_(final.parser.weights)
+        else:
+            src = final.bank.named_parameters()
+            for name, p in m.bank.named_parameters().items():
+                p.copy_(src[name])
+    return m
+
+
+def diagnose(data: str, seed: int, runs: int, passes: int, at: int,
+             boost: tuple[float, float] | None = None) -> dict:
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="curve-diagnose-") as d:
+        ds, trains = protocol_trains(data, seed, runs, passes, Path(d))
+        original = tasks.OnlineEM
+        try:
+            for t in trains:
+                snaps: dict = {"passes": passes}
+                tasks.OnlineEM = _snapshotting(at, snaps, Path(d) / t["name"], boost)
+                tasks.run_task(t)
+                base, final = snaps[at], JointModel.load(snaps[passes])
+
+                def f1(m, t=t):
+                    ids, inference = t["eval"]["test"], t["inference"]
+                    return tasks._evaluate(m, ds, ids, inference, t.get("presuppose", False))[0]["f1"]
+                row = {"run": t["name"], "at": f1(JointModel.load(base)),
+                       "+lexicon": f1(_hybrid(base, final, "lexicon")),
+                       "+classifiers": f1(_hybrid(base, final, "classifiers")), "final": f1(final)}
+                rows.append(row)
+                print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
+        finally:
+            tasks.OnlineEM = original
+    mean = {k: round(statistics.mean(r[k] for r in rows), 3) for k in ("at", "+lexicon", "+classifiers", "final")}
+    print(json.dumps({"mean": mean, "runs": len(rows), "at_pass": at}), flush=True)
+    return mean
+
+
+if __name__ == "__main__":
+    p = protocol_parser(__doc__)
+    p.add_argument("--at", type=int, default=2, help="the pass whose model is diagnosed (default 2)")
+    p.add_argument("--fresh", type=float, nargs=2, default=None, metavar=("LB", "CB"),
+                   help="run FreshSGD (lexeme boost, new-classifier boost) instead of the default M-step")
+    args = p.parse_args()
+    if not 1 <= args.at < args.passes:
+        raise SystemExit("--at must be a pass before the last")
+    torch.set_num_threads(1)
+    diagnose(args.data, args.seed, args.runs, args.passes, args.at, None if args.fresh is None else tuple(args.fresh))

@@ -1,7 +1,8 @@
 """The M-step that steps the new words' parameters further (gal_ppl.learning.fresh_mstep): at
-boosts 1 it is the paper's SGD exactly; the late factor applies from its switch; otherwise, on one update from the same start, the new
-words' lexeme weights and the NEW classifiers move by their boost times SGD's move and every
-other parameter by SGD's move; it keeps the batched program; bad settings are refused."""
+boosts 1 it is the paper's SGD exactly; on one update from the same start, the new words' lexeme
+weights and the NEW classifiers move by their boost times SGD's move and every other parameter
+by SGD's move; the late factor applies from its switch; it keeps the batched program;
+`--mstep fresh` is the chosen factors; bad settings are refused."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_learner import make_dataset  # noqa: E402
 
 from gal_ppl.bootstrap import bootstrap  # noqa: E402
-from gal_ppl.learning import OnlineEM  # noqa: E402
+from gal_ppl.learning import OnlineEM, add_new_words  # noqa: E402
 from gal_ppl.learning.batched import BatchedProgram  # noqa: E402
 from gal_ppl.learning.fresh_mstep import FreshSGD, is_fresh_classifier  # noqa: E402
 
@@ -38,9 +39,8 @@ def _fit(ds, exs, msteps, passes=1, batch_size=2):
 
 
 def _start(ds, exs):
-    """The model after add_new_words, before any step (the learner's start), by a 0-pass twin."""
+    """The model after add_new_words, before any step: the learner's start (its seed, 1)."""
     model = bootstrap(ds, ["yellow", "sphere"], parser_passes=3, seed=0)
-    from gal_ppl.learning import add_new_words
     add_new_words(model, [e.sentence for e in exs], {"color": 2, "shape": 1}, seed=1)
     return model
 
@@ -115,3 +115,13 @@ def test_bad_settings_are_refused():
         FreshSGD(late_classifier_boost=2.0, switch_at=-1)
     with pytest.raises(RuntimeError, match="bind"):
         FreshSGD().update({}, None, 0, 1)
+
+
+def test_mstep_fresh_is_the_chosen_factors_at_the_learners_rate():
+    from gal_ppl.learning.fresh_mstep import FRESH_CLASSIFIER_BOOST, FRESH_LEXEME_BOOST
+    from gal_ppl.learning.lexeme_mstep import training_msteps
+
+    (m,) = training_msteps("fresh", learning_rate=0.2, decay=0.0)
+    assert isinstance(m, FreshSGD) and m.owns("parser.weights") and m.owns("bank[color].weight")
+    assert (m.lexeme_boost, m.classifier_boost) == (FRESH_LEXEME_BOOST, FRESH_CLASSIFIER_BOOST)
+    assert m.sgd.learning_rate == 0.2 and m.sgd.decay == 0.0 and m.switch_at is None

@@ -76,13 +76,14 @@ class FreshSGD(MStep):
         self.model: Any = None
         self.words: set[str] = set()
         self._index: tuple[Any, torch.Tensor] | None = None
+        self._rows: tuple[Any, dict[str, list[int]]] | None = None
 
     def owns(self, name: str) -> bool:
         return True
 
     def bind(self, model: Any) -> None:
         self.model = model
-        self._index = None
+        self._index = self._rows = None
 
     def taught(self, words: Iterable[str]) -> None:
         self.words = set(self.words) | {str(w) for w in words}
@@ -98,8 +99,14 @@ class FreshSGD(MStep):
         return self._index[1]
 
     def _fresh_rows(self, channel: str) -> list[int]:
-        rows = channel_rows(self.model.bank).get(channel, [])
-        return [i for i, c in enumerate(rows) if is_fresh_classifier(c)]
+        """The rows of ``channel``'s stacked leaf that are new classifiers (made again only when
+        the bank's classifiers change)."""
+        bank = self.model.bank
+        key = (tuple(bank.names), len(bank.weight))
+        if self._rows is None or self._rows[0] != key:
+            self._rows = (key, {ch: [i for i, c in enumerate(rows) if is_fresh_classifier(c)]
+                                for ch, rows in channel_rows(bank).items()})
+        return self._rows[1].get(channel, [])
 
     def update(self, params: Mapping[str, torch.Tensor], records: Sequence[Any] | None, t: int, n: int) -> None:
         if self.model is None:

@@ -74,7 +74,7 @@ class FreshSGD(MStep):
         self.switch_at = switch_at
         self.sgd = ScheduledSGD(learning_rate, decay)
         self.model: Any = None
-        self.words: set[str] = set()
+        self.words: frozenset[str] = frozenset()
         self._index: tuple[Any, torch.Tensor] | None = None
         self._rows: tuple[Any, dict[str, list[int]]] | None = None
 
@@ -86,13 +86,13 @@ class FreshSGD(MStep):
         self._index = self._rows = None
 
     def taught(self, words: Iterable[str]) -> None:
-        self.words = set(self.words) | {str(w) for w in words}
+        self.words = self.words | {str(w) for w in words}
         self._index = None
 
     def lexeme_index(self) -> torch.Tensor:
         """``S``: the parser's feature indices of the new words' lexemes and items."""
         parser = self.model.parser
-        key = (frozenset(self.words), id(parser), parser.version, len(parser.weights))
+        key = (self.words, id(parser), parser.version, len(parser.weights))
         if self._index is None or self._index[0] != key:
             idx = parser.lexeme_feature_indices(self.words) if self.words else []
             self._index = (key, torch.as_tensor(idx, dtype=torch.int64))

@@ -92,9 +92,8 @@ def test_a_bigger_than_statement_is_predicted_on_unseen_scenes(trained):
 
 
 def test_the_size_block_is_log_ratios_and_apart_from_the_relation_features():
-    """``size`` pair features: the log ratio of top height times the root of the width,
-    antisymmetric, zero on the diagonal; the ``relation`` block is computed as before and only
-    the size block is new."""
+    """``size`` pair features: log area, log height and their sum, antisymmetric, zero on the
+    diagonal; the ``relation`` block is computed as before and only the size block is new."""
     from gal_ppl.perception.relations import (
         PAIR_FEATURES,
         SegmentBox,
@@ -106,16 +105,16 @@ def test_the_size_block_is_log_ratios_and_apart_from_the_relation_features():
     boxes = [SegmentBox(lo=np.zeros(2), hi=np.array([0.04, 0.02]), top=0.05),
              SegmentBox(lo=np.array([0.1, 0.0]), hi=np.array([0.12, 0.02]), top=0.025)]
     s = size_pair_features(boxes)
-    assert s.shape == (2, 2, 1) and np.allclose(s[0, 0], 0) and np.allclose(s[0, 1], -s[1, 0])
-    assert np.allclose(s[0, 1], [np.log(2) + 0.5 * np.log(2)])    # twice the height, twice the width
-    h = pair_features(boxes)[..., PAIR_FEATURES.index("log_height_ratio")]
-    assert np.allclose(s[..., 0] - h, -(s[..., 0] - h).T) and not np.allclose(s[..., 0], h)
+    assert s.shape == (2, 2, 3) and np.allclose(s[0, 0], 0) and np.allclose(s[0, 1], -s[1, 0])
+    assert np.allclose(s[0, 1], [np.log(2), np.log(2), np.log(4)])
+    cols = [PAIR_FEATURES.index("log_area_ratio"), PAIR_FEATURES.index("log_height_ratio")]
+    assert np.allclose(pair_features(boxes)[..., cols], s[..., :2])
     rng = np.random.default_rng(0)
     pts = [rng.normal([0, 0, 1.0], 0.02, (50, 3)), rng.normal([0.1, 0, 1.0], 0.03, (50, 3))]
     plane = [0.0, -1.0, 0.0, 0.2]
     assert set(pair_blocks_from_points(pts, plane)) == {"relation"}
     both = pair_blocks_from_points(pts, plane, sizes=True)
-    assert set(both) == {"relation", SIZE_CHANNEL} and both[SIZE_CHANNEL].shape == (2, 2, 1)
+    assert set(both) == {"relation", SIZE_CHANNEL} and both[SIZE_CHANNEL].shape == (2, 2, 3)
 
 
 def test_a_classifier_on_the_size_block_is_antisymmetric_and_its_bias_cancels():

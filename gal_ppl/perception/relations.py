@@ -36,20 +36,9 @@ The pair features of ``(a, b)`` are, in :data:`PAIR_FEATURES` order (lengths in 
 
 Size has a block of its own, the pair channel :data:`SIZE_CHANNEL` (``size``), computed only
 for a dataset that declares it (``toys-counting``), so the ``relation`` features above stay as
-they were: one feature, ``log_size_ratio``, the log ratio of ``top * sqrt(width)`` (top
-height, width the footprint's extent along ``right``), :data:`SIZE_PAIR_FEATURES`. A view sees
-only part of an object, and its neighbours hide more of it: the footprint's depth is cut by the
-visible surface and by occlusion, its width less, the top height least. On the 286 pairs of a
-30-scene ``toys-counting`` validation set (seed 1) whose true box volumes differ by more than
-1.5x, the sign of the log footprint-area ratio orders 0.62 right, of the log box-volume ratio
-0.79, of the log top height 0.90, of ``log(top * sqrt(width))`` 0.93 (a logistic fit on width,
-depth and height there weights the log width 0.58 of the log height and the depth about
-nothing); on 108 pairs of a seed-2 set, 0.69, 0.85, 0.88 and 0.95. A classifier learned from a
-few pointing statements on area, height and volume weighted the area most and ordered 0.76
-(docs/experiments.md). On one feature, any positive weight orders the pairs as the feature
-does, and the pointing learns only the sign and how sharp ``bigger`` is. A relation classifier
-on the block (``bigger``) sees sizes only, so a few pointing examples cannot teach it a
-position instead.
+they were: ``log_area_ratio``, ``log_height_ratio`` and their sum ``log_volume_ratio`` (the
+footprint box times the top height), :data:`SIZE_PAIR_FEATURES`. A relation classifier on it
+(``bigger``) sees sizes only, so a few pointing examples cannot teach it a position instead.
 The block is antisymmetric (:data:`ANTISYMMETRIC_PAIR_CHANNELS`), and so is a classifier on it:
 ``P(bigger(a,b)) = 1 - P(bigger(b,a))``, and each statement about ``bigger(a,b)`` teaches its
 converse as well.
@@ -75,7 +64,7 @@ RELATIONS: tuple[str, ...] = ("left_of", "right_of", "behind", "in_front_of", "n
 #: The pair channel of the size features (its own block, beside ``relation``).
 SIZE_CHANNEL = "size"
 #: Names of the size pair features, in column order.
-SIZE_PAIR_FEATURES: tuple[str, ...] = ("log_size_ratio",)
+SIZE_PAIR_FEATURES: tuple[str, ...] = ("log_area_ratio", "log_height_ratio", "log_volume_ratio")
 #: Pair channels whose features are antisymmetric, ``psi(b, a) = -psi(a, b)`` (log ratios): a
 #: relation classifier on one is made antisymmetric too, its logit ``(s(a,b) - s(b,a)) / 2`` of
 #: the logistic score ``s``, so ``P(r(a,b)) = 1 - P(r(b,a))`` and the bias cancels
@@ -206,12 +195,14 @@ def pair_features_from_points(segments_points: Sequence[np.ndarray], plane: Sequ
 
 def size_pair_features(boxes: Sequence[SegmentBox]) -> np.ndarray:
     """``(|O|, |O|, len(SIZE_PAIR_FEATURES))`` float64 array of the size block (see the module
-    docstring): ``log(top_a sqrt(width_a) / (top_b sqrt(width_b)))``; the diagonal is zero."""
+    docstring); the diagonal is zero."""
     m = len(boxes)
     if m == 0:
         return np.zeros((0, 0, len(SIZE_PAIR_FEATURES)))
-    ls = np.log(np.array([b.top * np.sqrt(max(float(b.hi[0] - b.lo[0]), 1e-3)) for b in boxes]))
-    return (ls[:, None] - ls[None, :])[..., None]
+    la = np.log(np.array([b.area for b in boxes]))
+    lh = np.log(np.array([b.top for b in boxes]))
+    da, dh = la[:, None] - la[None, :], lh[:, None] - lh[None, :]
+    return np.stack([da, dh, da + dh], axis=-1)
 
 
 def pair_blocks_from_points(segments_points: Sequence[np.ndarray], plane: Sequence[float],

@@ -54,6 +54,8 @@ def _common(p) -> None:
                    help="passes of each restart before the choice (default 3)")
     p.add_argument("--warmup-passes", type=int, default=None, metavar="N",
                    help="first passes per lesson (default 1)")
+    p.add_argument("--warmup-batch-size", type=positive_int, default=None, metavar="B",
+                   help="lessons per update in those first passes (default 4; 1: per lesson)")
     p.add_argument("--spelling", action=argparse.BooleanOptionalAction, default=None,
                    help="unseen words read one edit away (default on)")
     p.add_argument("--mstep", choices=("sgd", "laplace", "laplace-lexemes"), default=None,
@@ -158,7 +160,8 @@ def run(args) -> int:
                       figure6_sizes=_sizes(args.figure6_sizes),
                       synonym_runs=args.synonym_runs, parts=parts, new_per_channel=args.new_per_channel,
                       restarts=getattr(args, "restarts", 1), restart_passes=getattr(args, "restart_passes", 3))
-    for name in ("batch_size", "warmup_passes", "spelling", "mstep", "split_merge"):   # given: replaces the default
+    # given: replaces the default
+    for name in ("batch_size", "warmup_passes", "warmup_batch_size", "spelling", "mstep", "split_merge"):
         if getattr(args, name, None) is not None:
             setattr(cfg, name, getattr(args, name))
     if args.initial is not None:

@@ -107,6 +107,11 @@ class PaperConfig:
     #: passes at the start of every joint run (restarts included) that update per lesson
     #: (``OnlineEM(warmup_passes=...)``) before ``batch_size`` applies (1 since the same section)
     warmup_passes: int = 1
+    #: lessons per update in those passes (``OnlineEM(warmup_batch_size=...)``; 1: per lesson).
+    #: 4, chosen on toys' validation split (split seed 1; docs/experiments.md, "fast2: the
+    #: warm-up pass in minibatches of 4"): Joint F1 0.940 at 1, 0.942 at 2, 0.940 at 4, 0.935 at
+    #: 8, at about a fifth of the per-lesson pass's updates' cost
+    warmup_batch_size: int = 4
     #: the learner's M-steps (``gal_ppl.learning.lexeme_mstep.MSTEP_CHOICES``): ``sgd``, the
     #: paper's, for every parameter; ``laplace``, ``laplace-lexemes``: refits (docs/model.md)
     mstep: str = "sgd"
@@ -155,6 +160,9 @@ def check_config(cfg: PaperConfig, ds) -> None:
         raise GalError(f"new classifiers per channel must be a count >= 0 or 'auto', got {cfg.new_per_channel!r}")
     if isinstance(cfg.warmup_passes, bool) or not isinstance(cfg.warmup_passes, int) or cfg.warmup_passes < 0:
         raise GalError(f"--warmup-passes must be a count >= 0, got {cfg.warmup_passes!r}")
+    wb = cfg.warmup_batch_size
+    if isinstance(wb, bool) or not isinstance(wb, int) or not 1 <= wb <= 4096:
+        raise GalError(f"--warmup-batch-size must be an integer in 1..4096, got {wb!r}")
     if cfg.mstep not in ("sgd", "laplace", "laplace-lexemes"):
         raise GalError(f"--mstep must be sgd, laplace or laplace-lexemes, got {cfg.mstep!r}")
     split = paper_split(ds, seed=cfg.seed, initial=cfg.initial)
@@ -185,7 +193,8 @@ def plan(cfg: PaperConfig, ds, models_dir: Path) -> tuple[list[dict], list[dict]
                    model_dir=str(models_dir / "init-main"), eval={"test": test})]
     stage2: list[dict] = []
     train = dict(base, kind="train", passes=cfg.passes, batch_size=cfg.batch_size, test_scenes=split.test_scenes,
-                 warmup_passes=cfg.warmup_passes, mstep=cfg.mstep, split_merge=cfg.split_merge,
+                 warmup_passes=cfg.warmup_passes, warmup_batch_size=cfg.warmup_batch_size, mstep=cfg.mstep,
+                 split_merge=cfg.split_merge,
                  new_classifiers=new_classifiers(cfg, ds))
     if "figure4" in cfg.parts or "figure6" in cfg.parts:
         runs = cfg.runs if "figure4" in cfg.parts else 1

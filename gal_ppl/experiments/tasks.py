@@ -194,6 +194,7 @@ def run_train(task: dict) -> dict:
                         new_classifiers=task["new_classifiers"], progress=False, callback=cb,
                         msteps=training_msteps(task.get("mstep") or "sgd"),
                         warmup_passes=int(task.get("warmup_passes") or 0),
+                        warmup_batch_size=int(task.get("warmup_batch_size") or 1),
                         batch_size=(PROTOCOL_BATCH_SIZE if task.get("batch_size") is None
                                     else int(task["batch_size"])))
 

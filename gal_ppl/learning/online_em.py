@@ -213,8 +213,9 @@ class OnlineEM(Estimator):
     :class:`EMLoss`. ``batch_size`` (``B``): lessons per update (minibatch online EM, see the
     module docstring); ``B = 1`` is the paper's per-example online EM. ``warmup_passes``: the
     first passes of a run (counted from pass 0, so a resumed run repeats them as it was) update
-    per lesson (``B = 1``) whatever ``batch_size`` says: the per-example updates of the paper
-    while the new constants are still undecided, the minibatch's speed after. ``msteps``: M-steps
+    in minibatches of ``warmup_batch_size`` lessons (default 1: per lesson, the per-example
+    updates of the paper; never more than ``batch_size``), while the new constants are still
+    undecided; the minibatch's speed after. ``msteps``: M-steps
     (:mod:`gal_ppl.learning.mstep`) that own some parameters, tried in order; a
     :class:`~gal_ppl.learning.mstep.ScheduledSGD` with ``learning_rate`` and ``decay`` owns the
     rest. ``new_classifiers``: new classifiers per channel before training (None: 3 colour and
@@ -237,7 +238,8 @@ class OnlineEM(Estimator):
                  add_words: bool = True, progress: bool = True, checkpoint: str | Path | None = None,
                  callback: Callable[[int, JointModel, PassStats], None] | None = None,
                  fisher: bool = True, phrases: int = 1, batch_size: int = DEFAULT_BATCH_SIZE,
-                 msteps: Sequence[MStep] | None = None, lr: float | None = None, warmup_passes: int = 0):
+                 msteps: Sequence[MStep] | None = None, lr: float | None = None, warmup_passes: int = 0,
+                 warmup_batch_size: int = 1):
         if lr is not None:
             renamed_argument("OnlineEM", "lr", "learning_rate")
             learning_rate = lr
@@ -258,6 +260,7 @@ class OnlineEM(Estimator):
         self.batch_size = batch_size
         self.msteps = msteps
         self.warmup_passes = warmup_passes
+        self.warmup_batch_size = warmup_batch_size
 
     def config(self) -> dict[str, Any]:
         """``get_params()`` as JSON (what a checkpoint's ``learner.json`` and the model's
@@ -296,6 +299,9 @@ class OnlineEM(Estimator):
         w = self.warmup_passes
         if isinstance(w, bool) or not isinstance(w, int) or w < 0:
             raise ValueError(f"OnlineEM warmup_passes must be an integer >= 0, got {w!r}")
+        wb = self.warmup_batch_size
+        if isinstance(wb, bool) or not isinstance(wb, int) or not 1 <= wb <= 4096:
+            raise ValueError(f"OnlineEM warmup_batch_size must be an integer in 1..4096, got {wb!r}")
 
     def _msteps(self) -> list[MStep]:
         """The M-steps of this learner, made once (their state lives across runs)."""
@@ -430,8 +436,9 @@ class OnlineEM(Estimator):
             lls = []
             t0 = time.perf_counter()
             # minibatches never cross a pass: a pass ends on a (possibly smaller) last batch; the
-            # first warmup_passes passes update per lesson
-            b = 1 if k < self.warmup_passes else batch_size
+            # first warmup_passes passes update in minibatches of warmup_batch_size lessons (one by
+            # default), never more than batch_size (partial_fit's lessons stay per lesson)
+            b = min(self.warmup_batch_size, batch_size) if k < self.warmup_passes else batch_size
             batches = [order[i:i + b] for i in range(0, len(order), b)]
             it = batches
             if self.progress:

@@ -96,6 +96,36 @@ def _worker_data(task):
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="forked workers on Linux only")
+def _frozen(task):
+    import gc
+
+    return os.getpid(), gc.get_freeze_count()
+
+
+def test_forked_workers_start_with_the_inherited_objects_frozen_and_this_process_does_not(tmp_path):
+    """``start(inherit=...)`` freezes this process's objects out of the workers' collector
+    (``gc.freeze`` before the fork) and unfreezes them here after it; spawned workers freeze nothing."""
+    import gc
+
+    from gal_ppl.experiments import tasks as T
+    from gal_ppl.experiments.executors import LocalExecutor
+
+    key = (str(tmp_path / "no-such-data"), "fast")
+    assert gc.get_freeze_count() == 0
+    try:
+        with LocalExecutor(2) as ex:
+            ex.start(inherit={key: {"a data set": [1]}})
+            assert gc.get_freeze_count() == 0
+            out = ex.map(_frozen, [{"name": f"t{i}"} for i in range(4)], progress=False)
+        assert all(pid != os.getpid() and frozen > 1000 for pid, frozen in out)
+    finally:
+        T._DATA.pop(key, None)
+    with LocalExecutor(2) as ex:
+        ex.start()
+        out = ex.map(_frozen, [{"name": f"t{i}"} for i in range(2)], progress=False)
+    assert all(pid != os.getpid() and frozen == 0 for pid, frozen in out)
+
+
 def test_a_pool_started_with_inherit_forks_and_reads_nothing(tmp_path):
     """``start(inherit=...)`` forks the workers: they hold this process's data sets without
     reading them (the path does not exist: a spawned worker would fail to read it)."""

@@ -122,12 +122,17 @@ def test_workers_give_the_same_numbers_as_one_process(tiny, tmp_path):
 def test_the_protocol_with_forked_workers_gives_the_numbers_of_one_process(tiny, tmp_path):
     """``run_paper`` with two jobs forks its workers after the supervised start (Linux): every
     run's scores, learning curve, Figure 5 table and the vision-only baseline are those of
-    the same protocol run in one process."""
+    the same protocol run in one process. The run freezes its objects out of the garbage
+    collector while it runs and leaves it as it found it."""
+    import gc
+
     from gal_ppl.experiments.paper import PaperConfig, run_paper
 
     cfg = PaperConfig(data=str(tiny), runs=2, passes=2, parts=["figure4"])
+    assert gc.get_freeze_count() == 0
     one = run_paper(cfg, tmp_path / "one", jobs=1, progress=False)
     two = run_paper(cfg, tmp_path / "two", jobs=2, progress=False)
+    assert gc.get_freeze_count() == 0
     for key in ("figure4", "learning_curve", "vision_only", "figure5", "rows"):
         assert one[key] == two[key], key
 

@@ -150,9 +150,10 @@ class LocalExecutor(Executor):
         model from its folder). Elsewhere the workers are spawned and read ``warm`` as without
         it. Forked workers are this process's children, as spawned ones are, so their CPU time
         still counts in its ``RUSAGE_CHILDREN``. The objects they inherit are frozen out of
-        their garbage collector (``gc.freeze()`` around the fork, undone here after it): a
-        worker's full collections then skip this process's few hundred thousand objects
-        (0.1-0.2 CPU s each) and leave their memory pages shared instead of writing to them."""
+        their garbage collector (``gc.freeze()`` before the fork, undone here after it unless
+        this process had frozen objects already): a worker's full collections then skip this
+        process's few hundred thousand objects (0.1-0.2 CPU s each) and leave their memory pages
+        shared instead of writing to them."""
         if self.jobs > 1 and self._pool is None:
             fork = inherit is not None and sys.platform.startswith("linux")
             ctx = mp.get_context("fork" if fork else "spawn")
@@ -161,13 +162,14 @@ class LocalExecutor(Executor):
                 T.preload(inherit)
                 warm = list(inherit)
             self._queue = ctx.Queue()
+            thaw = fork and gc.get_freeze_count() == 0
             if fork:
                 gc.freeze()
             try:
                 self._pool = ctx.Pool(processes=self.jobs, initializer=T.init_worker,
                                       initargs=(self._queue, [(str(p), e) for p, e in warm]))
             finally:
-                if fork:
+                if thaw:
                     gc.unfreeze()
         return self
 

@@ -38,6 +38,7 @@ either end of the run (the results are the same; the main thread draws the rest 
 from __future__ import annotations
 
 import contextlib
+import gc
 import importlib.metadata as md
 import platform
 import time
@@ -300,6 +301,11 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     # read the cached features again: 2.5-3 core-s each, a sixth of `gal demo`'s CPU time).
     ex = executor or LocalExecutor(jobs)
     local = isinstance(ex, LocalExecutor)
+    # the library and the data set live as long as the run: out of the collector's full passes
+    # (the supervised start's collections walked them: 0.4 of its 3.6 CPU s), unfrozen at the end
+    frozen = gc.get_freeze_count() == 0
+    if frozen:
+        gc.freeze()
     if local and len(stage1) > 1:
         ex.start(warm=list(data), inherit=data)
     try:
@@ -315,6 +321,8 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
         if executor is None:
             ex.close()
         drawing.shutdown(wait=True)
+        if frozen:
+            gc.unfreeze()
     wall = time.perf_counter() - t0
     fig4 = [n for n in done_at if n.startswith("joint-run") or n in ("vision-only", "init-main")]
     timing = {"total_seconds": wall, "featurise_seconds": t_feat, "jobs": ex.workers,

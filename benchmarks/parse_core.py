@@ -122,8 +122,8 @@ def worker(args) -> None:
 
 def _learner_options(online_em, batch_size: str) -> dict:
     """``OnlineEM``'s minibatch options for ``--batch-size``: ``default`` none (the learner's
-    own default), ``protocol`` the paper protocol's (``gal experiment paper``: its batch size
-    and warm-up passes), a number that batch size; an installation whose learner has no such
+    own default), ``protocol`` the paper protocol's (``gal experiment paper``: its batch size,
+    warm-up passes and their batch size), a number that batch size; an installation whose learner has no such
     argument (6283193: one update per example) is given none."""
     import inspect  # noqa: PLC0415
 
@@ -138,6 +138,8 @@ def _learner_options(online_em, batch_size: str) -> dict:
     out = {"batch_size": PROTOCOL_BATCH_SIZE}
     if "warmup_passes" in has:
         out["warmup_passes"] = PaperConfig(data="").warmup_passes
+    if "warmup_batch_size" in has:
+        out["warmup_batch_size"] = PaperConfig(data="").warmup_batch_size
     return out
 
 

@@ -38,6 +38,7 @@ either end of the run (the results are the same; the main thread draws the rest 
 from __future__ import annotations
 
 import contextlib
+import gc
 import importlib.metadata as md
 import platform
 import time
@@ -107,6 +108,11 @@ class PaperConfig:
     #: passes at the start of every joint run (restarts included) that update per lesson
     #: (``OnlineEM(warmup_passes=...)``) before ``batch_size`` applies (1 since the same section)
     warmup_passes: int = 1
+    #: lessons per update in those passes (``OnlineEM(warmup_batch_size=...)``; 1: per lesson).
+    #: 4, chosen on toys' validation split (split seed 1; docs/experiments.md, "fast2: the
+    #: warm-up pass in minibatches of 4"): Joint F1 0.940 at 1, 0.942 at 2, 0.940 at 4, 0.935 at
+    #: 8, at about a fifth of the per-lesson pass's updates' cost
+    warmup_batch_size: int = 4
     #: the learner's M-steps (``gal_ppl.learning.lexeme_mstep.MSTEP_CHOICES``): ``sgd``, the
     #: paper's, for every parameter; ``laplace``, ``laplace-lexemes``: refits; ``fresh``: the
     #: paper's step, the new words' gradients scaled (docs/model.md)
@@ -156,6 +162,9 @@ def check_config(cfg: PaperConfig, ds) -> None:
         raise GalError(f"new classifiers per channel must be a count >= 0 or 'auto', got {cfg.new_per_channel!r}")
     if isinstance(cfg.warmup_passes, bool) or not isinstance(cfg.warmup_passes, int) or cfg.warmup_passes < 0:
         raise GalError(f"--warmup-passes must be a count >= 0, got {cfg.warmup_passes!r}")
+    wb = cfg.warmup_batch_size
+    if isinstance(wb, bool) or not isinstance(wb, int) or not 1 <= wb <= 4096:
+        raise GalError(f"--warmup-batch-size must be an integer in 1..4096, got {wb!r}")
     if cfg.mstep not in ("sgd", "laplace", "laplace-lexemes", "fresh"):
         raise GalError(f"--mstep must be sgd, laplace, laplace-lexemes or fresh, got {cfg.mstep!r}")
     split = paper_split(ds, seed=cfg.seed, initial=cfg.initial)
@@ -186,7 +195,8 @@ def plan(cfg: PaperConfig, ds, models_dir: Path) -> tuple[list[dict], list[dict]
                    model_dir=str(models_dir / "init-main"), eval={"test": test})]
     stage2: list[dict] = []
     train = dict(base, kind="train", passes=cfg.passes, batch_size=cfg.batch_size, test_scenes=split.test_scenes,
-                 warmup_passes=cfg.warmup_passes, mstep=cfg.mstep, split_merge=cfg.split_merge,
+                 warmup_passes=cfg.warmup_passes, warmup_batch_size=cfg.warmup_batch_size, mstep=cfg.mstep,
+                 split_merge=cfg.split_merge,
                  new_classifiers=new_classifiers(cfg, ds))
     if "figure4" in cfg.parts or "figure6" in cfg.parts:
         runs = cfg.runs if "figure4" in cfg.parts else 1
@@ -292,6 +302,11 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     # read the cached features again: 2.5-3 core-s each, a sixth of `gal demo`'s CPU time).
     ex = executor or LocalExecutor(jobs)
     local = isinstance(ex, LocalExecutor)
+    # the library and the data set live as long as the run: out of the collector's full passes
+    # (the supervised start's collections walked them: 0.4 of its 3.6 CPU s), unfrozen at the end
+    frozen = gc.get_freeze_count() == 0
+    if frozen:
+        gc.freeze()
     if local and len(stage1) > 1:
         ex.start(warm=list(data), inherit=data)
     try:
@@ -307,6 +322,8 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
         if executor is None:
             ex.close()
         drawing.shutdown(wait=True)
+        if frozen:
+            gc.unfreeze()
     wall = time.perf_counter() - t0
     fig4 = [n for n in done_at if n.startswith("joint-run") or n in ("vision-only", "init-main")]
     timing = {"total_seconds": wall, "featurise_seconds": t_feat, "jobs": ex.workers,

@@ -23,9 +23,13 @@ items share it during its induction.
 
 Then one step of online gradient ascent on ``log P(z_gold | x)`` with latent derivations
 (the gold form's derivations against all the beam's, eq. 1 of Kwiatkowski et al. 2011),
-taken by autograd through :meth:`ParseResult.log_probs` and ``torch.optim.SGD`` (ascent) with
-the schedule ``learning_rate / (1 + decay·t)`` (``LambdaLR``), ``t`` counting updates;
-``passes`` passes over a seeded shuffle.
+taken by autograd through :meth:`ParseResult.log_probs`, with the rate
+``learning_rate / (1 + decay·t)``, ``t`` counting updates; ``passes`` passes over a seeded
+shuffle. The step is the update ``torch.optim.SGD(maximize=True)`` with a ``LambdaLR``
+schedule makes, written out (:func:`sgd_ascent_step`: the same arithmetic, a test checks the
+weights against the optimiser's bit for bit): the optimiser's per-step machinery (profiler
+records, hooks, the scheduler) cost more than the step itself, ~0.1 ms an update of a
+supervised start's thousands, and its first construction imports ``torch._dynamo``.
 """
 
 from __future__ import annotations
@@ -140,7 +144,6 @@ def fit_supervised(parser: Parser, pairs, passes: int = 10, learning_rate: float
     rng = np.random.default_rng(seed)
     t = 0
     stats = Counter()
-    opt = None
     for _ in range(passes):
         for idx in rng.permutation(len(data)):
             _, tokens, gold = data[idx]
@@ -151,26 +154,25 @@ def fit_supervised(parser: Parser, pairs, passes: int = 10, learning_rate: float
             if gold not in result.logical_forms:
                 stats["gold_not_in_beam"] += 1
                 continue
-            if opt is None or opt.param_groups[0]["params"][0] is not parser.weights:
-                # induction grew the weight vector (a new leaf tensor): SGD keeps no state, so a
-                # new optimiser on the new tensor, resuming the schedule at update t, is the same
-                opt, schedule = _sgd(parser.weights, learning_rate, parser.decay, t)
-            opt.zero_grad()
+            w = parser.weights   # induction may have grown it (a new leaf tensor): SGD keeps no state
+            w.grad = None
             result.log_probs()[result.logical_forms.index(gold)].backward()
-            opt.step()
-            schedule.step()
+            sgd_ascent_step(w, learning_rate, parser.decay, t)
             t += 1
             stats["updates"] += 1
     parser.fit_stats_ = dict(stats, examples=len(data), passes=passes)
     return parser
 
 
-def _sgd(weights: torch.Tensor, learning_rate: float, decay: float, t: int):
-    """Gradient *ascent* on ``weights`` with rate ``learning_rate / (1 + decay·(t + k))`` at
-    the optimiser's ``k``-th step (``torch.optim.SGD`` with a ``LambdaLR`` schedule)."""
-    opt = torch.optim.SGD([weights], lr=learning_rate, maximize=True)
-    schedule = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: 1.0 / (1.0 + decay * (t + k)))
-    return opt, schedule
+def sgd_ascent_step(weights: torch.Tensor, learning_rate: float, decay: float, t: int) -> None:
+    """One step of gradient *ascent* on ``weights`` (its ``.grad``) at the rate
+    ``learning_rate / (1 + decay·t)``: what ``torch.optim.SGD([weights], lr=learning_rate,
+    maximize=True)`` under ``LambdaLR(opt, lambda k: 1 / (1 + decay·k))`` does at its ``t``-th
+    step (no momentum, no weight decay: ``w ← w − lr·(−g)``, the same floating-point result as
+    ``w + lr·g``; the rate computed as the scheduler does, ``base · factor``)."""
+    lr = learning_rate * (1.0 / (1.0 + decay * t))
+    with torch.no_grad():
+        weights.add_(weights.grad, alpha=lr)
 
 
 def _induce(parser: Parser, tokens: list[str], gold: Expr, init) -> int:

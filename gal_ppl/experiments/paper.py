@@ -38,6 +38,7 @@ either end of the run (the results are the same; the main thread draws the rest 
 from __future__ import annotations
 
 import contextlib
+import importlib
 import importlib.metadata as md
 import platform
 import time
@@ -292,6 +293,10 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     ex = executor or LocalExecutor(jobs)
     local = isinstance(ex, LocalExecutor)
     if local and len(stage1) > 1:
+        # torch.optim's first optimiser imports torch._dynamo (1.2-1.7 CPU s): the supervised
+        # starts' classifier fits (L-BFGS) and this process's vision-only baseline construct one,
+        # so it is imported once here, before the fork, not once in every worker
+        importlib.import_module("torch._dynamo")
         ex.start(warm=list(data), inherit=data)
     try:
         res1 = execute(stage1, progress=progress, desc="supervised starts", on_done=mark, executor=ex, data=data)

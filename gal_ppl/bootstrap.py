@@ -108,8 +108,11 @@ def unreached_examples(parser, examples: Sequence[Example], beam: int) -> list[E
     """The examples whose gold logical form (canonical) is in no form of the parser's beam."""
 
     out = []
+    golds: dict[str, Any] = {}   # each distinct gold form read once
     for e in examples:
-        gold = canonical(parse_lf(e.logical_form))
+        if e.logical_form not in golds:
+            golds[e.logical_form] = canonical(parse_lf(e.logical_form))
+        gold = golds[e.logical_form]
         forms = {canonical(z) for z in parser.parse(e.sentence, beam=beam).logical_forms}
         if gold not in forms:
             out.append(e)
@@ -134,7 +137,8 @@ def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fas
     for a in attributes:  # a relation is a binary predicate to the parser, whatever its pair channel is called
         ch = data.attributes[a]
         parser.add_constant(a, RELATION if is_pair_channel(data, ch) else ch)
-    parser.fit([(e.sentence, parse_lf(e.logical_form)) for e in sup])
+    forms = {lf: parse_lf(lf) for lf in dict.fromkeys(e.logical_form for e in sup)}
+    parser.fit([(e.sentence, forms[e.logical_form]) for e in sup])
 
     unreached = unreached_examples(parser, sup, beam)
     if len(unreached) == len(sup):

@@ -113,7 +113,9 @@ def fit_supervised(parser: Parser, pairs, passes: int = 10, learning_rate: float
     if lr is not None:
         learning_rate = lr
     data = prepare(pairs)
-    # constants and their channels, templates, vocabulary, root-feature vocabulary
+    # constants and their channels, templates, vocabulary, root-feature vocabulary (the
+    # templates of a gold form once: a training set repeats its few forms many times)
+    templates: dict[Expr, list] = {}
     for _, tokens, z in data:
         for n in z.walk():
             if is_relation_atom(n):
@@ -121,7 +123,9 @@ def fit_supervised(parser: Parser, pairs, passes: int = 10, learning_rate: float
             elif isinstance(n, App) and is_attribute_atom(n):
                 for a in n.args[1:]:
                     parser.add_constant(a.name, n.fn.name)
-        for t in induce_templates(z, parser.max_slots):
+        if z not in templates:
+            templates[z] = induce_templates(z, parser.max_slots)
+        for t in templates[z]:
             parser.add_template(t)
         for w in tokens:
             parser.features.add(f"skipw\t{w}")

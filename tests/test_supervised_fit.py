@@ -17,8 +17,9 @@ PAIRS = [("a red cube", "λx.color(x,red) ∧ shape(x,cube)"),
          ("the red ball", "λx.color(x,red) ∧ shape(x,ball)")]
 
 
-def _optimiser_step(weights, learning_rate, decay, t):
+def _optimiser_step(weights, grad, learning_rate, decay, t):
     """The oracle: a fresh torch.optim.SGD on the tensor, its LambdaLR schedule resumed at t."""
+    weights.grad = grad
     opt = torch.optim.SGD([weights], lr=learning_rate, maximize=True)
     torch.optim.lr_scheduler.LambdaLR(opt, lambda k: 1.0 / (1.0 + decay * (t + k)))
     opt.step()
@@ -28,7 +29,7 @@ def _optimiser_step(weights, learning_rate, decay, t):
 def test_the_step_is_torch_sgd(monkeypatch, decay, rate):
     a = Parser(passes=4, seed=3, decay=decay, learning_rate=rate).fit(PAIRS)
     calls = []
-    monkeypatch.setattr(learn, "sgd_ascent_step", lambda *a: (calls.append(a[3]), _optimiser_step(*a)))
+    monkeypatch.setattr(learn, "sgd_ascent_step", lambda *a: (calls.append(a[4]), _optimiser_step(*a)))
     b = Parser(passes=4, seed=3, decay=decay, learning_rate=rate).fit(PAIRS)
     assert calls == list(range(len(calls))) and len(calls) == b.fit_stats_["updates"] > 0
     assert a.fit_stats_ == b.fit_stats_
@@ -38,6 +39,5 @@ def test_the_step_is_torch_sgd(monkeypatch, decay, rate):
 
 def test_the_step_moves_up_the_gradient():
     w = torch.zeros(3, requires_grad=True)
-    (w * torch.tensor([1.0, -2.0, 0.5])).sum().backward()
-    learn.sgd_ascent_step(w, 0.5, 1.0, 1)   # rate 0.5 / (1 + 1)
+    learn.sgd_ascent_step(w, torch.tensor([1.0, -2.0, 0.5]), 0.5, 1.0, 1)   # rate 0.5 / (1 + 1)
     assert torch.equal(w.detach(), torch.tensor([0.25, -0.5, 0.125]))

@@ -151,32 +151,34 @@ def fit_supervised(parser: Parser, pairs, passes: int = 10, learning_rate: float
     for _ in range(passes):
         for idx in rng.permutation(len(data)):
             _, tokens, gold = data[idx]
-            result = parser.parse(" ".join(tokens))
-            if not result.logical_forms or result.logical_forms[0] != gold:
+            sentence = " ".join(tokens)
+            result = parser.parse(sentence)
+            forms = result.logical_forms
+            if not forms or forms[0] != gold:
                 stats["induction"] += _induce(parser, tokens, gold, init)
-                result = parser.parse(" ".join(tokens))
-            if gold not in result.logical_forms:
+                result = parser.parse(sentence)
+                forms = result.logical_forms
+            if gold not in forms:
                 stats["gold_not_in_beam"] += 1
                 continue
             w = parser.weights   # induction may have grown it (a new leaf tensor): SGD keeps no state
-            w.grad = None
-            result.log_probs()[result.logical_forms.index(gold)].backward()
-            sgd_ascent_step(w, learning_rate, parser.decay, t)
+            (grad,) = torch.autograd.grad(result.log_probs()[forms.index(gold)], w)
+            sgd_ascent_step(w, grad, learning_rate, parser.decay, t)
             t += 1
             stats["updates"] += 1
     parser.fit_stats_ = dict(stats, examples=len(data), passes=passes)
     return parser
 
 
-def sgd_ascent_step(weights: torch.Tensor, learning_rate: float, decay: float, t: int) -> None:
-    """One step of gradient *ascent* on ``weights`` (its ``.grad``) at the rate
+def sgd_ascent_step(weights: torch.Tensor, grad: torch.Tensor, learning_rate: float, decay: float, t: int) -> None:
+    """One step of gradient *ascent* on ``weights`` along ``grad`` at the rate
     ``learning_rate / (1 + decay·t)``: what ``torch.optim.SGD([weights], lr=learning_rate,
     maximize=True)`` under ``LambdaLR(opt, lambda k: 1 / (1 + decay·k))`` does at its ``t``-th
     step (no momentum, no weight decay: ``w ← w − lr·(−g)``, the same floating-point result as
     ``w + lr·g``; the rate computed as the scheduler does, ``base · factor``)."""
     lr = learning_rate * (1.0 / (1.0 + decay * t))
     with torch.no_grad():
-        weights.add_(weights.grad, alpha=lr)
+        weights.add_(grad, alpha=lr)
 
 
 def _induce(parser: Parser, tokens: list[str], gold: Expr, init) -> int:

@@ -16,6 +16,7 @@ own ``D/run-*`` folder)::
 
     .venv/bin/python benchmarks/protocol_phases.py [--python PY] [--data DIR] [--runs 10] [--jobs 2]
     .venv/bin/python benchmarks/protocol_phases.py --analyse D/run-A D/run-B
+    .venv/bin/python benchmarks/protocol_phases.py --demo [--python PY] [--home HOME]   # gal demo instead
 
 The tracer adds a few microseconds per wrapped call (a few thousand calls a run).
 """
@@ -35,7 +36,8 @@ from _common import add_data, add_protocol, cli_parser
 
 TRACER = r'''
 import os, sys, time, json, functools, inspect, importlib.abc
-if os.environ.get("GAL_TRACE_DIR") and not os.environ.get("GAL_TRACE") and "experiment" in sys.argv:
+if (os.environ.get("GAL_TRACE_DIR") and not os.environ.get("GAL_TRACE")
+        and ("experiment" in sys.argv or "demo" in sys.argv)):
     _d = os.path.join(os.environ["GAL_TRACE_DIR"], f"run-{time.time_ns()}-{os.getpid()}")
     os.makedirs(_d, exist_ok=True)
     os.environ["GAL_TRACE"] = os.path.join(_d, "t")     # inherited by the spawned workers
@@ -197,14 +199,19 @@ def main(args) -> None:
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([tmp] + [p for p in [os.environ.get("PYTHONPATH")] if p]),
                    GAL_TRACE=str(trace / "t"))
         env.pop("GAL_TRACE_DIR", None)
-        cmd = [args.python, "-m", "gal_ppl", "experiment", "paper", "--runs", str(args.runs), "--passes",
-               str(args.passes), "--jobs", str(args.jobs), "--out", str(Path(tmp) / "out"), "--quiet"]
-        for part in args.skip:
-            cmd += ["--skip", part]
-        if args.data:
-            cmd += ["--data", args.data]
-        if args.batch_size is not None:
-            cmd += ["--batch-size", str(args.batch_size)]
+        if args.demo:   # gal demo as it is (its toys benchmark from GAL_DATA_HOME: --home)
+            cmd = [args.python, "-m", "gal_ppl", "demo", "--out", str(Path(tmp) / "out"), "--quiet"]
+            if args.home:
+                env["GAL_DATA_HOME"] = args.home
+        else:
+            cmd = [args.python, "-m", "gal_ppl", "experiment", "paper", "--runs", str(args.runs), "--passes",
+                   str(args.passes), "--jobs", str(args.jobs), "--out", str(Path(tmp) / "out"), "--quiet"]
+            for part in args.skip:
+                cmd += ["--skip", part]
+            if args.data:
+                cmd += ["--data", args.data]
+            if args.batch_size is not None:
+                cmd += ["--batch-size", str(args.batch_size)]
         subprocess.run(cmd, cwd="/", check=True, stdout=subprocess.DEVNULL, env=env)
         Path(trace, "exe").write_text(args.python)
         analyse([str(trace)])
@@ -218,4 +225,6 @@ if __name__ == "__main__":
     ap.add_argument("--batch-size", type=int, default=None)
     ap.add_argument("--skip", nargs="*", default=["figure6", "synonyms"])
     ap.add_argument("--analyse", nargs="+", metavar="DIR", help="read traces written before instead of running")
+    ap.add_argument("--demo", action="store_true", help="trace `gal demo` (its own settings) instead of the protocol")
+    ap.add_argument("--home", default=None, help="with --demo: GAL_DATA_HOME, the folder of its toys benchmark")
     main(ap.parse_args())

@@ -26,10 +26,10 @@ Then one step of online gradient ascent on ``log P(z_gold | x)`` with latent der
 taken by autograd through :meth:`ParseResult.log_probs`, with the rate
 ``learning_rate / (1 + decay·t)``, ``t`` counting updates; ``passes`` passes over a seeded
 shuffle. The step is the update ``torch.optim.SGD(maximize=True)`` with a ``LambdaLR``
-schedule makes, written out (:func:`sgd_ascent_step`: the same arithmetic, a test checks the
+schedule makes, written out (``sgd_ascent_step``: the same arithmetic, a test checks the
 weights against the optimiser's bit for bit): the optimiser's per-step machinery (profiler
 records, hooks, the scheduler) cost more than the step itself, ~0.1 ms an update of a
-supervised start's thousands, and its first construction imports ``torch._dynamo``.
+supervised start's thousands.
 """
 
 from __future__ import annotations

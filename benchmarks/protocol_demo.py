@@ -7,7 +7,7 @@ each run's wall time and CPU time (user + system of the command and its worker p
 the Joint, Vision-only and Language-only F1 means, and the ratios of the medians::
 
     .venv/bin/python benchmarks/protocol_demo.py --baseline-python /work/wt/baseline-6283193/.venv/bin/python \\
-        --baseline-home BASE_HOME --home HOME [--repeat 2]
+        --baseline-home BASE_HOME --home HOME [--repeat 2] [--before DIR]
 
 ``gal demo`` reads the toys benchmark from ``$GAL_DATA_HOME/toys``: give each installation its
 own data home (``--baseline-home``, ``--home``), holding the same benchmark (a copy), so
@@ -31,11 +31,13 @@ from _common import cli_parser, load
 from protocol_speed import SYSTEMS, _child_cpu
 
 
-def run(python: str, home: str | None) -> dict:
+def run(python: str, home: str | None, pythonpath: str | None = None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         env = dict(os.environ)
         if home:
             env["GAL_DATA_HOME"] = home
+        if pythonpath:
+            env["PYTHONPATH"] = pythonpath
         cmd = [python, "-m", "gal_ppl", "demo", "--quiet", "--out", str(Path(tmp) / "demo")]
         t, c = time.perf_counter(), _child_cpu()
         subprocess.run(cmd, cwd="/", check=True, stdout=subprocess.DEVNULL, env=env)
@@ -47,11 +49,14 @@ def run(python: str, home: str | None) -> dict:
 
 
 def main(args) -> None:
-    configs = [("baseline", args.baseline_python, args.baseline_home), ("this tree", sys.executable, args.home)]
-    out: dict[str, list[dict]] = {name: [] for name, _, _ in configs}
+    configs = [("baseline", args.baseline_python, args.baseline_home, None)]
+    if args.before:   # this checkout's Python, an older gal_ppl/ first on the path
+        configs.append(("before", sys.executable, args.home, args.before))
+    configs.append(("this tree", sys.executable, args.home, None))
+    out: dict[str, list[dict]] = {name: [] for name, *_ in configs}
     for r in range(args.repeat):
-        for name, python, home in (configs if r % 2 == 0 else configs[::-1]):
-            res = run(python, home)
+        for name, python, home, path in (configs if r % 2 == 0 else configs[::-1]):
+            res = run(python, home, path)
             out[name].append(res)
             f1 = " ".join(f"{label} {res['f1'][k]:.3f}" for k, label in SYSTEMS)
             print(f"round {r + 1} {name:>9}: {res['wall']:6.1f} s wall, {res['cpu']:6.1f} CPU s, F1 {f1} "
@@ -69,4 +74,8 @@ if __name__ == "__main__":
     ap.add_argument("--baseline-home", default=None, help="GAL_DATA_HOME for the baseline")
     ap.add_argument("--home", default=None, help="GAL_DATA_HOME for this checkout")
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--before", default=None, metavar="DIR",
+                    help="also run this checkout's Python with DIR first on PYTHONPATH (DIR/gal_ppl an older "
+                         "commit's package, e.g. `git archive COMMIT gal_ppl | tar -x -C DIR` with the compiled "
+                         "gal_ppl/ccg/_chart_core*.so copied in; models/ and inference/ stay this checkout's)")
     main(ap.parse_args())

@@ -23,9 +23,13 @@ items share it during its induction.
 
 Then one step of online gradient ascent on ``log P(z_gold | x)`` with latent derivations
 (the gold form's derivations against all the beam's, eq. 1 of Kwiatkowski et al. 2011),
-taken by autograd through :meth:`ParseResult.log_probs` and ``torch.optim.SGD`` (ascent) with
-the schedule ``learning_rate / (1 + decay·t)`` (``LambdaLR``), ``t`` counting updates;
-``passes`` passes over a seeded shuffle.
+taken by autograd through :meth:`ParseResult.log_probs`, with the rate
+``learning_rate / (1 + decay·t)``, ``t`` counting updates; ``passes`` passes over a seeded
+shuffle. The step is the update ``torch.optim.SGD(maximize=True)`` with a ``LambdaLR``
+schedule makes, written out (``sgd_ascent_step``: the same arithmetic, a test checks the
+weights against the optimiser's bit for bit): the optimiser's per-step machinery (profiler
+records, hooks, the scheduler) cost more than the step itself, ~0.1 ms an update of a
+supervised start's thousands.
 """
 
 from __future__ import annotations
@@ -109,7 +113,9 @@ def fit_supervised(parser: Parser, pairs, passes: int = 10, learning_rate: float
     if lr is not None:
         learning_rate = lr
     data = prepare(pairs)
-    # constants and their channels, templates, vocabulary, root-feature vocabulary
+    # constants and their channels, templates, vocabulary, root-feature vocabulary (the
+    # templates of a gold form once: a training set repeats its few forms many times)
+    templates: dict[Expr, list] = {}
     for _, tokens, z in data:
         for n in z.walk():
             if is_relation_atom(n):
@@ -117,7 +123,9 @@ def fit_supervised(parser: Parser, pairs, passes: int = 10, learning_rate: float
             elif isinstance(n, App) and is_attribute_atom(n):
                 for a in n.args[1:]:
                     parser.add_constant(a.name, n.fn.name)
-        for t in induce_templates(z, parser.max_slots):
+        if z not in templates:
+            templates[z] = induce_templates(z, parser.max_slots)
+        for t in templates[z]:
             parser.add_template(t)
         for w in tokens:
             parser.features.add(f"skipw\t{w}")
@@ -140,37 +148,37 @@ def fit_supervised(parser: Parser, pairs, passes: int = 10, learning_rate: float
     rng = np.random.default_rng(seed)
     t = 0
     stats = Counter()
-    opt = None
     for _ in range(passes):
         for idx in rng.permutation(len(data)):
             _, tokens, gold = data[idx]
-            result = parser.parse(" ".join(tokens))
-            if not result.logical_forms or result.logical_forms[0] != gold:
+            sentence = " ".join(tokens)
+            result = parser.parse(sentence)
+            forms = result.logical_forms
+            if not forms or forms[0] != gold:
                 stats["induction"] += _induce(parser, tokens, gold, init)
-                result = parser.parse(" ".join(tokens))
-            if gold not in result.logical_forms:
+                result = parser.parse(sentence)
+                forms = result.logical_forms
+            if gold not in forms:
                 stats["gold_not_in_beam"] += 1
                 continue
-            if opt is None or opt.param_groups[0]["params"][0] is not parser.weights:
-                # induction grew the weight vector (a new leaf tensor): SGD keeps no state, so a
-                # new optimiser on the new tensor, resuming the schedule at update t, is the same
-                opt, schedule = _sgd(parser.weights, learning_rate, parser.decay, t)
-            opt.zero_grad()
-            result.log_probs()[result.logical_forms.index(gold)].backward()
-            opt.step()
-            schedule.step()
+            w = parser.weights   # induction may have grown it (a new leaf tensor): SGD keeps no state
+            (grad,) = torch.autograd.grad(result.log_probs()[forms.index(gold)], w)
+            sgd_ascent_step(w, grad, learning_rate, parser.decay, t)
             t += 1
             stats["updates"] += 1
     parser.fit_stats_ = dict(stats, examples=len(data), passes=passes)
     return parser
 
 
-def _sgd(weights: torch.Tensor, learning_rate: float, decay: float, t: int):
-    """Gradient *ascent* on ``weights`` with rate ``learning_rate / (1 + decay·(t + k))`` at
-    the optimiser's ``k``-th step (``torch.optim.SGD`` with a ``LambdaLR`` schedule)."""
-    opt = torch.optim.SGD([weights], lr=learning_rate, maximize=True)
-    schedule = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: 1.0 / (1.0 + decay * (t + k)))
-    return opt, schedule
+def sgd_ascent_step(weights: torch.Tensor, grad: torch.Tensor, learning_rate: float, decay: float, t: int) -> None:
+    """One step of gradient *ascent* on ``weights`` along ``grad`` at the rate
+    ``learning_rate / (1 + decay·t)``: what ``torch.optim.SGD([weights], lr=learning_rate,
+    maximize=True)`` under ``LambdaLR(opt, lambda k: 1 / (1 + decay·k))`` does at its ``t``-th
+    step (no momentum, no weight decay: ``w ← w − lr·(−g)``, the same floating-point result as
+    ``w + lr·g``; the rate computed as the scheduler does, ``base · factor``)."""
+    lr = learning_rate * (1.0 / (1.0 + decay * t))
+    with torch.no_grad():
+        weights.add_(grad, alpha=lr)
 
 
 def _induce(parser: Parser, tokens: list[str], gold: Expr, init) -> int:

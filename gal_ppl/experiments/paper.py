@@ -112,7 +112,9 @@ class PaperConfig:
     #: lessons per update in those passes (``OnlineEM(warmup_batch_size=...)``; 1: per lesson).
     #: 4, chosen on toys' validation split (split seed 1; docs/experiments.md, "fast2: the
     #: warm-up pass in minibatches of 4"): Joint F1 0.940 at 1, 0.942 at 2, 0.940 at 4, 0.935 at
-    #: 8, at about a fifth of the per-lesson pass's updates' cost
+    #: 8, at about a fifth of the per-lesson pass's updates' cost; on kinect-hard's validation
+    #: split 4 costs 0.014 (0.767 against 0.781: "the warm-up's minibatch on kinect-hard"), so
+    #: that benchmark's recipe passes --warmup-batch-size 1 with its --restarts 4
     warmup_batch_size: int = 4
     #: the learner's M-steps (``gal_ppl.learning.lexeme_mstep.MSTEP_CHOICES``): ``sgd``, the
     #: paper's, for every parameter; ``laplace``, ``laplace-lexemes``: refits; ``fresh``: the

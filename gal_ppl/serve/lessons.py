@@ -40,9 +40,27 @@ def unknown_words(model: Any, sentence: str) -> list[str]:
     return sorted(set(tokenize(sentence)) - set(model.parser.vocabulary()))
 
 
+#: the memo tables a snapshot starts empty, by owner (``parser``, ``bank``): each is refilled on
+#: demand from the state it is kept for (the parser's lexical entries per lexicon version, its
+#: root features per form, the bank's standardised features per tensor and its logits' layouts
+#: per name tuple), so an empty one gives the same answers; a deep copy of them is wasted work
+#: (the copied entries are keyed by the identities of the original's objects, which the copy
+#: does not hold, or rebuilt on first use, as the parser's entries are)
+SNAPSHOT_EMPTY = {"parser": ("_entries", "_root_cache"), "bank": ("_standardised", "_layouts")}
+
+
 def snapshot(model: Any) -> Any:
-    """An independent copy of the model (parser and classifier weights included), for undo."""
-    return copy.deepcopy(model)
+    """An independent copy of the model (parser and classifier weights, lexicon, the few-shot
+    state included), for undo: a deep copy, less the memo tables of :data:`SNAPSHOT_EMPTY`,
+    which the copy starts empty (of the same type)."""
+    memo: dict[int, Any] = {}
+    for owner, names in SNAPSHOT_EMPTY.items():
+        state = getattr(getattr(model, owner, None), "__dict__", {})
+        for name in names:
+            table = state.get(name)
+            if isinstance(table, dict):
+                memo[id(table)] = type(table)()
+    return copy.deepcopy(model, memo)
 
 
 def introduce_words(model: Any, sentence: str, *, new_classifiers: dict[str, int] | None = None,

@@ -167,6 +167,11 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
     lessons: list[LessonReadings] = []
     readings: dict[str, Reading] = {}
     per_form: dict[str, list[tuple[int, int]]] = {}
+    # the exact strategy's log P(G | z, θ) is a function of its inputs alone: a reading with no
+    # new classifier to refit is scored with the first pass's value (its logits are the same),
+    # and one with refits by log_likelihood (no backward pass for w marginals nobody reads)
+    exact = getattr(strategy, "name", None) == "exact" and hasattr(strategy, "log_likelihood")
+    first: dict[tuple[int, int], float] = {}
     for rec in records:
         # the readings are the beam under P₀ (every span keeping the whole beam: under P₀ the
         # taught word's lexemes tie, and a narrower span beam would drop some at random): a
@@ -184,6 +189,7 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
             with torch.no_grad():
                 post = strategy.posterior(_single(problem, i))
             w_given.append(post.w.detach().to(torch.float64) if post.consistent else None)
+            first[(len(lessons), i)] = float(post.log_likelihood) if post.consistent else -math.inf
             per_form.setdefault(f, []).append((len(lessons), i))
         lessons.append(LessonReadings(rec, problem, forms, parse, torch.zeros(len(forms), dtype=torch.float64),
                                       prior_log_probs(model, parse, words), w_given))
@@ -224,9 +230,8 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
                 ch = bank.channel_of[c]
                 x = _standardised(bank, ch, les.record.features[ch])
                 logits[:, k] = x @ theta[:-1] + theta[-1]
-            with torch.no_grad():
-                post = strategy.posterior(_single(les.problem, i, logits.to(les.problem.logits.dtype)))
-            ll = float(post.log_likelihood) if post.consistent else -math.inf
+            ll = first[(li, i)] if exact and not r.refit else _log_likelihood(
+                strategy, _single(les.problem, i, logits.to(les.problem.logits.dtype)), exact)
             r.fit += ll
             r.positives += int(les.problem.target.sum()) if les.problem.target is not None else 0
             if conj is not None:
@@ -251,6 +256,18 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
         if torch.isfinite(logq).any():
             les.q = torch.softmax(torch.nan_to_num(logq, nan=-math.inf), 0)
     return lessons, readings
+
+
+def _log_likelihood(strategy: Any, problem: Any, exact: bool) -> float:
+    """``log P(G | z, θ)`` of a one-form problem, ``-inf`` when not finite: by the strategy's
+    ``log_likelihood`` where it is the exact one (the value its posterior reports), else as its
+    posterior's."""
+    with torch.no_grad():
+        if exact:
+            v = float(strategy.log_likelihood(problem))
+            return v if math.isfinite(v) else -math.inf
+        post = strategy.posterior(problem)
+    return float(post.log_likelihood) if post.consistent else -math.inf
 
 
 def _classifiers_of(z: Any) -> list[str]:

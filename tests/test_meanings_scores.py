@@ -1,0 +1,67 @@
+"""The readings' scores of :func:`gal_ppl.learning.meanings.reading_posteriors` with the exact
+strategy's shortcuts (a reading with no new classifier scored with its first posterior's
+log-likelihood, one with refits by ``log_likelihood`` without the backward pass) against the
+same computation one posterior at a time (a strategy that only has ``posterior``)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from serve_data import SENTENCE, data, toys  # noqa: E402, F401 (data, toys: shared fixtures)
+
+from gal_ppl.inference import get_strategy  # noqa: E402
+from gal_ppl.learning.fewshot import ClassifierMStep, record_lesson, state_of  # noqa: E402
+from gal_ppl.learning.meanings import reading_posteriors  # noqa: E402
+
+
+class OneAtATime:
+    """The exact strategy seen through ``posterior`` alone (no shortcut applies)."""
+
+    name = "exact, one posterior at a time"
+
+    def __init__(self):
+        self.inner, self.calls = get_strategy("exact"), 0
+
+    def posterior(self, problem):
+        self.calls += 1
+        return self.inner.posterior(problem)
+
+
+def blue(scene) -> list[str]:
+    return [o.id for o in scene.objects if o.attributes.get("color") == "blue"]
+
+
+def test_the_shortcut_scores_equal_the_one_at_a_time_ones(toys, data):  # noqa: F811
+    from gal_ppl.joint import JointModel
+    from gal_ppl.serve.lessons import introduce_words
+
+    model = JointModel.load(toys[1])
+    introduce_words(model, SENTENCE, seed=0)
+    for sid in ("s001", "s005", "s006"):
+        record_lesson(model, data.scene(sid), SENTENCE, blue(data.scene(sid)))
+    ms = ClassifierMStep()
+    st = state_of(model)
+    args = (lambda c: ms.prior(model, c), lambda c: ms.is_new(model, c), set(st.words) | {"glorp"})
+    slow = OneAtATime()
+    les_a, read_a = reading_posteriors(model, st.lessons, get_strategy("exact"), *args)
+    les_b, read_b = reading_posteriors(model, st.lessons, slow, *args)
+    assert read_a.keys() == read_b.keys()
+    assert any(r.refit for r in read_a.values()) and any(not r.refit for r in read_a.values())
+    assert slow.calls == 2 * sum(len(les.forms) for les in les_b)
+    for f, a in read_a.items():
+        b = read_b[f]
+        for v, u in ((a.fit, b.fit), (a.occam, b.occam), (a.score, b.score)):
+            assert v == u or abs(v - u) <= 1e-9, (f, v, u)
+        assert a.size == pytest.approx(b.size, abs=1e-12) if b.size is not None else a.size is None
+        for c in b.refit:
+            assert torch.allclose(a.refit[c].mean, b.refit[c].mean, rtol=0, atol=1e-9)
+    for la, lb in zip(les_a, les_b):
+        assert torch.allclose(la.q, lb.q, rtol=0, atol=1e-12)
+        for wa, wb in zip(la.w_given_z, lb.w_given_z):
+            assert (wa is None) == (wb is None) and (wa is None or torch.equal(wa, wb))

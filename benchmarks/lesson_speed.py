@@ -17,7 +17,8 @@ lesson timed side by side on the model with its background taken away and with i
 with each of ``--free``'s counts of free components (the order rotating): the CPU time
 (``time.process_time``, one thread) of a ``TeachingSession.teach`` call, mean and largest per
 colour. ``--dump FILE``: every lesson's CPU time and every classifier's weights after it, per
-setting, as JSON; ``--compare A B`` prints two dumps' largest weight difference and their CPU
+setting, as JSON (and the readings' posteriors and the selection it shows); ``--compare A B``
+prints two dumps' largest weight (and readings' posterior) difference and their CPU
 times (run the dumps one after the other, this script with ``PYTHONPATH`` at a baseline's tree
 and then at this one, to compare two versions of the code on the same lessons)::
 
@@ -114,11 +115,12 @@ def server(args) -> None:
                 for how in order[turn:] + order[:turn]:
                     generative.MIXTURE = conf[how]
                     c0 = time.process_time()
-                    sessions[how].teach(SENTENCE, sid, sorted(extension(data.scene(sid), attr)))
+                    out = sessions[how].teach(SENTENCE, sid, sorted(extension(data.scene(sid), attr)))
                     got[how].append(time.process_time() - c0)
                     if args.dump:
                         bank = sessions[how].model.bank
-                        dump[f"{how}/{attr}/{d}/{k}"] = {"cpu_s": got[how][-1], "weights": {
+                        dump[f"{how}/{attr}/{d}/{k}"] = {"cpu_s": got[how][-1], "readings": out.get("readings", []),
+                                                         "selected": out["after"].get("selected"), "weights": {
                             c: torch.cat([bank.weight[c].detach().double().reshape(-1),
                                           bank.bias[c].detach().double().reshape(1)]).tolist()
                             for c in sorted(bank.weight)}}
@@ -153,6 +155,14 @@ def compare(a_path: str, b_path: str) -> None:
         raise SystemExit(f"{a_path} and {b_path} have no lesson in common")
     worst = max(float(np.abs(np.subtract(a[k]["weights"][c], b[k]["weights"][c])).max())
                 for k in both for c in a[k]["weights"])
+    # the readings' posteriors and the selections after each lesson (dumps that have them)
+    p_diff = max((abs(ra["p"] - rb["p"]) for k in both if "readings" in a[k] and "readings" in b[k]
+                  for ra, rb in zip(a[k]["readings"], b[k]["readings"])), default=0.0)
+    other = [k for k in both if "readings" in a[k] and "readings" in b[k]
+             and ([r["form"] for r in a[k]["readings"]] != [r["form"] for r in b[k]["readings"]]
+                  or a[k]["selected"] != b[k]["selected"])]
+    print(f"readings' posteriors: largest difference {p_diff:.3g}; lessons whose readings' order or "
+          f"selection differ: {len(other)}")
     ta, tb = np.array([a[k]["cpu_s"] for k in both]), np.array([b[k]["cpu_s"] for k in both])
     print(f"{len(both)} lessons; largest weight difference {worst:.3g}; CPU s a lesson: "
           f"{a_path} {ta.mean():.3f} (max {ta.max():.3f}), {b_path} {tb.mean():.3f} (max {tb.max():.3f}); "

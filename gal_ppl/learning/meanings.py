@@ -172,12 +172,17 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
     # and one with refits by log_likelihood (no backward pass for w marginals nobody reads)
     exact = getattr(strategy, "name", None) == "exact" and hasattr(strategy, "log_likelihood")
     first: dict[tuple[int, int], float] = {}
+    parses: dict[str, tuple[Any, Any]] = {}   # sentence -> its beam under P₀ and log P₀ (one model here)
     for rec in records:
         # the readings are the beam under P₀ (every span keeping the whole beam: under P₀ the
         # taught word's lexemes tie, and a narrower span beam would drop some at random): a
         # reading the lessons so far made unlikely stays in it, so later evidence can bring it back
-        with _parser_weights(model.parser, _prior_weights(model, words), span_beam=None):
-            parse = model.parser.parse(rec.sentence, beam=max(int(model.beam), 2 * int(model.parser.span_beam or 0)))
+        if rec.sentence not in parses:
+            beam = max(int(model.beam), 2 * int(model.parser.span_beam or 0))
+            with _parser_weights(model.parser, _prior_weights(model, words), span_beam=None):
+                parse = model.parser.parse(rec.sentence, beam=beam)
+            parses[rec.sentence] = (parse, prior_log_probs(model, parse, words) if list(parse.logical_forms) else None)
+        parse, log_prior0 = parses[rec.sentence]
         if not list(parse.logical_forms):
             continue
         problem = model.problem(rec.sentence, rec.scene_stub(), target=list(rec.target), features=rec.features,
@@ -192,7 +197,7 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
             first[(len(lessons), i)] = float(post.log_likelihood) if post.consistent else -math.inf
             per_form.setdefault(f, []).append((len(lessons), i))
         lessons.append(LessonReadings(rec, problem, forms, parse, torch.zeros(len(forms), dtype=torch.float64),
-                                      prior_log_probs(model, parse, words), w_given))
+                                      log_prior0.clone(), w_given))
     for f, where in per_form.items():
         r = Reading(form=f, lessons=len(where))
         l0, i0 = where[0]

@@ -27,7 +27,8 @@ and then at this one, to compare two versions of the code on the same lessons)::
     .venv/bin/python benchmarks/lesson_speed.py --compare base.json this.json
 
 ``--count-hessians``: the number of Newton Hessians of every refit (``n d²`` work each) and
-the objects summed over them, the work the CPU times measure without the load's noise.
+the objects summed over them, the work the CPU times measure without the load's noise;
+``--count-posteriors``: the exact strategy's posteriors and ``log_likelihood`` calls.
 """
 
 from __future__ import annotations
@@ -72,6 +73,23 @@ def count_hessians() -> dict[str, int]:
     return got
 
 
+def count_posteriors() -> dict[str, int]:
+    """Count the exact strategy's calls (``{"posterior", "log_likelihood"}``: a posterior runs a
+    backward pass for the ``w`` marginals, ``log_likelihood`` none), filled as lessons run."""
+    from gal_ppl.inference.exact import ExactStrategy
+
+    got = {"posterior": 0, "log_likelihood": 0}
+    for name in got:
+        inner = getattr(ExactStrategy, name)
+
+        def counted(self, problem, _inner=inner, _name=name):
+            got[_name] += 1
+            return _inner(self, problem)
+
+        setattr(ExactStrategy, name, counted)
+    return got
+
+
 def server(args) -> None:
     import dataclasses
     import tempfile
@@ -88,6 +106,7 @@ def server(args) -> None:
 
     root, data = toys_data(args)
     hessians = count_hessians() if args.count_hessians else None
+    calls = count_posteriors() if args.count_posteriors else None
     base = generative.MIXTURE
     # "none": the model without its background; "free F": with it, the mixture's F free components
     conf = {"none": base, **{f"free {f}": dataclasses.replace(base, free=int(f))
@@ -136,6 +155,9 @@ def server(args) -> None:
         tmp = Path(args.dump).with_suffix(".tmp")
         tmp.write_text(json.dumps(dump))
         os.replace(tmp, args.dump)
+    if calls is not None:
+        print(f"exact strategy calls: {calls['posterior']} posteriors (with the backward pass), "
+              f"{calls['log_likelihood']} log_likelihood")
     if hessians is not None:
         print(f"Newton Hessians of the refits: {hessians['hessians']} over {hessians['rows']} objects in all")
     print("all: " + ", ".join(f"{how} {np.mean(ts):.3f} (max {max(ts):.3f})" for how, ts in every.items())
@@ -217,6 +239,7 @@ if __name__ == "__main__":
     ap.add_argument("--out", default=None, help="--server: the few-shot benchmarks' cache folder")
     ap.add_argument("--free", default="4", help="--server: the background mixture's free components, one count "
                     "or several (3,4) timed side by side")
+    ap.add_argument("--count-posteriors", action="store_true", help="--server: count the exact strategy's calls")
     ap.add_argument("--count-hessians", action="store_true", help="--server: count the refits' Newton Hessians")
     ap.add_argument("--dump", default=None, help="--server: write each lesson's CPU time and weights (JSON)")
     ap.add_argument("--compare", nargs=2, default=None, metavar=("A", "B"), help="compare two --dump files")

@@ -161,6 +161,12 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
     ``warm_of(form, name)``: where a reading's refit of a new classifier starts
     (:func:`~gal_ppl.learning.laplace.fit_empirical_bayes`'s ``warm``, kept between calls; the
     same optima, fewer Newton steps), ``None``: at the prior mean.
+
+    With the exact strategy the scores take no posterior that the first pass has: a reading
+    with no new classifier to refit keeps its first posterior's ``log P(G | z, θ)`` (its logits
+    are the same), one with refits is scored by ``strategy.log_likelihood`` (no backward pass
+    for ``w``); the lessons of one sentence share its beam under ``P₀``. The same values as
+    one posterior at a time (``tests/test_meanings_scores.py``).
     """
 
     bank = model.bank

@@ -64,4 +64,36 @@ def test_the_shortcut_scores_equal_the_one_at_a_time_ones(toys, data):  # noqa: 
     for la, lb in zip(les_a, les_b):
         assert torch.allclose(la.q, lb.q, rtol=0, atol=1e-12)
         for wa, wb in zip(la.w_given_z, lb.w_given_z):
-            assert (wa is None) == (wb is None) and (wa is None or torch.equal(wa, wb))
+            assert (wa is None) == (wb is None) and (wa is None or torch.allclose(wa, wb, rtol=0, atol=1e-9))
+
+
+def test_a_conjunctions_closed_form_posterior_is_the_exact_one(toys, data):  # noqa: F811
+    from gal_ppl.joint import JointModel
+    from gal_ppl.learning.meanings import _single, conjunction_posterior
+    from gal_ppl.serve.lessons import introduce_words
+
+    model = JointModel.load(toys[1])
+    introduce_words(model, SENTENCE, seed=0)
+    exact, seen, inconsistent = get_strategy("exact"), 0, 0
+    for sentence in (SENTENCE, "these are the yellow objects", "the purple cylinders"):
+        for sid in ("s001", "s005", "s006"):
+            scene = data.scene(sid)
+            for target in (blue(scene), [o.id for o in scene.objects if o.attributes.get("color") == "yellow"]):
+                problem = model.problem(sentence, scene, target=target)
+                if problem is None:
+                    continue
+                problem = problem.detach()
+                for i in range(len(problem.logical_forms)):
+                    got = conjunction_posterior(problem, i)
+                    if got is None:
+                        continue
+                    seen += 1
+                    with torch.no_grad():
+                        post = exact.posterior(_single(problem, i))
+                    assert (got[0] is None) == (not post.consistent)
+                    if got[0] is None:
+                        inconsistent += 1
+                        continue
+                    assert abs(got[1] - float(post.log_likelihood)) <= 1e-9 * max(1.0, abs(got[1]))
+                    assert torch.allclose(got[0], post.w.double(), rtol=0, atol=1e-9)
+    assert seen >= 10, seen

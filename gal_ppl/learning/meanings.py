@@ -197,10 +197,14 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
         forms = [str(z) for z in problem.logical_forms]
         w_given: list[torch.Tensor | None] = []
         for i, f in enumerate(forms):
-            with torch.no_grad():
-                post = strategy.posterior(_single(problem, i))
-            w_given.append(post.w.detach().to(torch.float64) if post.consistent else None)
-            first[(len(lessons), i)] = float(post.log_likelihood) if post.consistent else -math.inf
+            got = conjunction_posterior(problem, i) if exact else None
+            if got is None:
+                with torch.no_grad():
+                    post = strategy.posterior(_single(problem, i))
+                got = (post.w.detach().to(torch.float64) if post.consistent else None,
+                       float(post.log_likelihood) if post.consistent else -math.inf)
+            w_given.append(got[0])
+            first[(len(lessons), i)] = got[1]
             per_form.setdefault(f, []).append((len(lessons), i))
         lessons.append(LessonReadings(rec, problem, forms, parse, torch.zeros(len(forms), dtype=torch.float64),
                                       log_prior0.clone(), w_given))
@@ -267,6 +271,35 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
         if torch.isfinite(logq).any():
             les.q = torch.softmax(torch.nan_to_num(logq, nan=-math.inf), 0)
     return lessons, readings
+
+
+def conjunction_posterior(problem: Any, i: int) -> tuple[torch.Tensor | None, float] | None:
+    """The exact posterior of form ``i`` alone in closed form, when it is a conjunction of
+    unary attributes ``λx. c₁(x) ∧ … ∧ c_k(x)`` (else None): ``(E[w | z, G] (|O|, K) as
+    float64, or None when P(G | z) = 0; log P(G | z))``. With ``p_o = Π_c σ_oc``:
+    ``log P(G | z) = Σ_{o ∈ G} log p_o + Σ_{o ∉ G} log(1 − p_o)``, and ``E[w_oc]`` is 1 for
+    ``o ∈ G``, ``(σ_oc − p_o) / (1 − p_o)`` for ``o ∉ G`` (``c`` in the form), ``σ_oc`` for a
+    classifier not in it: the exact strategy's values to rounding."""
+    names = conjunctive_classifiers(problem.logical_forms[i])
+    cols = list(problem.classifiers)
+    if not names or problem.target is None or any(c not in cols for c in names):
+        return None
+    ks = [cols.index(c) for c in dict.fromkeys(names)]
+    logits = problem.logits.detach()
+    target = problem.target.bool()
+    with torch.no_grad():
+        lg = logits[:, ks].to(torch.float64)
+        log_in = torch.nn.functional.logsigmoid(lg).sum(1)
+        log_out = torch.log(-torch.expm1(log_in))
+        ll = float(torch.where(target, log_in, log_out).sum())
+        if not math.isfinite(ll):
+            return None, -math.inf
+        sig = torch.sigmoid(logits).to(logits.dtype)
+        w = sig.clone()
+        p = log_in.exp()[:, None]
+        rest = ((sig[:, ks].to(torch.float64) - p) / (1 - p)).to(logits.dtype)
+        w[:, ks] = torch.where(target[:, None], torch.ones_like(rest), rest)
+    return w.clamp(0.0, 1.0).to(torch.float64), ll
 
 
 def _log_likelihood(strategy: Any, problem: Any, exact: bool) -> float:

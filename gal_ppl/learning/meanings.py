@@ -282,9 +282,9 @@ def conjunction_posterior(problem: Any, i: int) -> tuple[torch.Tensor | None, fl
     classifier not in it: the exact strategy's values to rounding."""
     names = conjunctive_classifiers(problem.logical_forms[i])
     cols = list(problem.classifiers)
-    if not names or problem.target is None or any(c not in cols for c in names):
-        return None
-    ks = [cols.index(c) for c in dict.fromkeys(names)]
+    if not names or len(set(names)) < len(names) or problem.target is None or any(c not in cols for c in names):
+        return None   # (a repeated attribute is left to the strategy)
+    ks = [cols.index(c) for c in names]
     logits = problem.logits.detach()
     target = problem.target.bool()
     with torch.no_grad():

@@ -28,7 +28,9 @@ and then at this one, to compare two versions of the code on the same lessons)::
 
 ``--count-hessians``: the number of Newton Hessians of every refit (``n d²`` work each) and
 the objects summed over them, the work the CPU times measure without the load's noise;
-``--count-posteriors``: the exact strategy's posteriors and ``log_likelihood`` calls.
+``--count-posteriors``: the exact strategy's posteriors and ``log_likelihood`` calls;
+``--time-readings``: the readings' posteriors after three lessons, CPU a call with the exact
+strategy's shortcuts and one posterior at a time, side by side.
 """
 
 from __future__ import annotations
@@ -88,6 +90,59 @@ def count_posteriors() -> dict[str, int]:
 
         setattr(ExactStrategy, name, counted)
     return got
+
+
+def time_readings(args) -> None:
+    """The readings' posteriors of the kept lessons after three lessons of each of ``--colours``
+    (draw 0, with the background), CPU a call side by side, alternating: the exact strategy
+    (its shortcuts: the closed form of conjunctions, no second posterior) and the same strategy
+    seen through ``posterior`` alone (one posterior at a time with its backward pass)."""
+    import tempfile
+    import zlib
+
+    import numpy as np
+    from fewshot_teaching import SENTENCE, eligible_scenes, extension, model_for, toys_data
+
+    from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.inference import get_strategy
+    from gal_ppl.learning.fewshot import ClassifierMStep, state_of
+    from gal_ppl.learning.meanings import reading_posteriors
+    from gal_ppl.serve import TeachingSession
+
+    class OneAtATime:
+        name = "exact, one posterior at a time"
+
+        def __init__(self):
+            self.inner = get_strategy("exact")
+
+        def posterior(self, problem):
+            return self.inner.posterior(problem)
+
+    root, data = toys_data(args)
+    ratios = []
+    for attr in [a for a in args.colours.split(",") if a]:
+        known = tuple(a for a in INITIAL if a != attr)
+        pool = eligible_scenes(data, paper_split(data, seed=0, initial=known).train_scenes, attr, known)
+        rng = np.random.default_rng([0, zlib.crc32(attr.encode())])
+        lessons = [pool[i] for i in sorted(rng.choice(len(pool), size=3, replace=False))]
+        s = TeachingSession(model_for(root, data, 0, known), {x: data.scene(x) for x in lessons},
+                            Path(tempfile.mkdtemp()))
+        for sid in lessons:
+            s.teach(SENTENCE, sid, sorted(extension(data.scene(sid), attr)))
+        model, ms = s.model, ClassifierMStep()
+        st = state_of(model)
+        call = (lambda c: ms.prior(model, c), lambda c: ms.is_new(model, c), set(st.words))
+        got = {"exact": [], "one at a time": []}
+        for _ in range(5):
+            for how, strategy in (("exact", get_strategy("exact")), ("one at a time", OneAtATime())):
+                c0 = time.process_time()
+                reading_posteriors(model, st.lessons, strategy, *call)
+                got[how].append(time.process_time() - c0)
+        a, b = float(np.median(got["exact"])), float(np.median(got["one at a time"]))
+        ratios.append(a / b)
+        print(f"{attr:>8}: readings' posteriors of 3 lessons, median CPU s a call: shortcuts {a:.4f}, "
+              f"one posterior at a time {b:.4f}; ratio {a / b:.3f}", flush=True)
+    print(f"mean ratio {np.mean(ratios):.3f}")
 
 
 def server(args) -> None:
@@ -196,6 +251,9 @@ def main(args) -> None:
     if args.compare:
         compare(*args.compare)
         return
+    if args.time_readings:
+        time_readings(args)
+        return
     if args.server:
         server(args)
         return
@@ -239,6 +297,8 @@ if __name__ == "__main__":
     ap.add_argument("--out", default=None, help="--server: the few-shot benchmarks' cache folder")
     ap.add_argument("--free", default="4", help="--server: the background mixture's free components, one count "
                     "or several (3,4) timed side by side")
+    ap.add_argument("--time-readings", action="store_true", help="the readings' posteriors with and without "
+                    "the exact strategy's shortcuts, side by side")
     ap.add_argument("--count-posteriors", action="store_true", help="--server: count the exact strategy's calls")
     ap.add_argument("--count-hessians", action="store_true", help="--server: count the refits' Newton Hessians")
     ap.add_argument("--dump", default=None, help="--server: write each lesson's CPU time and weights (JSON)")

@@ -57,6 +57,7 @@ from gal_ppl.logic import And, classifiers_of, is_attribute_atom
 __all__ = [
     "LessonReadings",
     "Reading",
+    "conjunction_posterior",
     "conjunctive_classifiers",
     "fit_parser_to_readings",
     "prior_log_probs",
@@ -162,7 +163,8 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
     (:func:`~gal_ppl.learning.laplace.fit_empirical_bayes`'s ``warm``, kept between calls; the
     same optima, fewer Newton steps), ``None``: at the prior mean.
 
-    With the exact strategy the scores take no posterior that the first pass has: a reading
+    With the exact strategy a conjunction's posterior is taken in closed form
+    (:func:`conjunction_posterior`), and the scores take no posterior that the first pass has: a reading
     with no new classifier to refit keeps its first posterior's ``log P(G | z, θ)`` (its logits
     are the same), one with refits is scored by ``strategy.log_likelihood`` (no backward pass
     for ``w``); the lessons of one sentence share its beam under ``P₀``. The same values as

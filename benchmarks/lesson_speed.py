@@ -17,7 +17,8 @@ lesson timed side by side on the model with its background taken away and with i
 with each of ``--free``'s counts of free components (the order rotating): the CPU time
 (``time.process_time``, one thread) of a ``TeachingSession.teach`` call, mean and largest per
 colour. ``--dump FILE``: every lesson's CPU time and every classifier's weights after it, per
-setting, as JSON; ``--compare A B`` prints two dumps' largest weight difference and their CPU
+setting, as JSON (and the readings' posteriors and the selection it shows); ``--compare A B``
+prints two dumps' largest weight (and readings' posterior) difference and their CPU
 times (run the dumps one after the other, this script with ``PYTHONPATH`` at a baseline's tree
 and then at this one, to compare two versions of the code on the same lessons)::
 
@@ -26,7 +27,10 @@ and then at this one, to compare two versions of the code on the same lessons)::
     .venv/bin/python benchmarks/lesson_speed.py --compare base.json this.json
 
 ``--count-hessians``: the number of Newton Hessians of every refit (``n d²`` work each) and
-the objects summed over them, the work the CPU times measure without the load's noise.
+the objects summed over them, the work the CPU times measure without the load's noise;
+``--count-posteriors``: the exact strategy's posteriors and ``log_likelihood`` calls;
+``--time-readings``: the readings' posteriors after three lessons, CPU a call with the exact
+strategy's shortcuts and one posterior at a time, side by side.
 """
 
 from __future__ import annotations
@@ -71,6 +75,76 @@ def count_hessians() -> dict[str, int]:
     return got
 
 
+def count_posteriors() -> dict[str, int]:
+    """Count the exact strategy's calls (``{"posterior", "log_likelihood"}``: a posterior runs a
+    backward pass for the ``w`` marginals, ``log_likelihood`` none), filled as lessons run."""
+    from gal_ppl.inference.exact import ExactStrategy
+
+    got = {"posterior": 0, "log_likelihood": 0}
+    for name in got:
+        inner = getattr(ExactStrategy, name)
+
+        def counted(self, problem, _inner=inner, _name=name):
+            got[_name] += 1
+            return _inner(self, problem)
+
+        setattr(ExactStrategy, name, counted)
+    return got
+
+
+def time_readings(args) -> None:
+    """The readings' posteriors of the kept lessons after three lessons of each of ``--colours``
+    (draw 0, with the background), CPU a call side by side, alternating: the exact strategy
+    (its shortcuts: the closed form of conjunctions, no second posterior) and the same strategy
+    seen through ``posterior`` alone (one posterior at a time with its backward pass)."""
+    import tempfile
+    import zlib
+
+    import numpy as np
+    from fewshot_teaching import SENTENCE, eligible_scenes, extension, model_for, toys_data
+
+    from gal_ppl.experiments.splits import INITIAL, paper_split
+    from gal_ppl.inference import get_strategy
+    from gal_ppl.learning.fewshot import ClassifierMStep, state_of
+    from gal_ppl.learning.meanings import reading_posteriors
+    from gal_ppl.serve import TeachingSession
+
+    class OneAtATime:
+        name = "exact, one posterior at a time"
+
+        def __init__(self):
+            self.inner = get_strategy("exact")
+
+        def posterior(self, problem):
+            return self.inner.posterior(problem)
+
+    root, data = toys_data(args)
+    ratios = []
+    for attr in [a for a in args.colours.split(",") if a]:
+        known = tuple(a for a in INITIAL if a != attr)
+        pool = eligible_scenes(data, paper_split(data, seed=0, initial=known).train_scenes, attr, known)
+        rng = np.random.default_rng([0, zlib.crc32(attr.encode())])
+        lessons = [pool[i] for i in sorted(rng.choice(len(pool), size=3, replace=False))]
+        s = TeachingSession(model_for(root, data, 0, known), {x: data.scene(x) for x in lessons},
+                            Path(tempfile.mkdtemp()))
+        for sid in lessons:
+            s.teach(SENTENCE, sid, sorted(extension(data.scene(sid), attr)))
+        model, ms = s.model, ClassifierMStep()
+        st = state_of(model)
+        call = (lambda c: ms.prior(model, c), lambda c: ms.is_new(model, c), set(st.words))
+        got = {"exact": [], "one at a time": []}
+        for _ in range(5):
+            for how, strategy in (("exact", get_strategy("exact")), ("one at a time", OneAtATime())):
+                c0 = time.process_time()
+                reading_posteriors(model, st.lessons, strategy, *call)
+                got[how].append(time.process_time() - c0)
+        a, b = float(np.median(got["exact"])), float(np.median(got["one at a time"]))
+        ratios.append(a / b)
+        print(f"{attr:>8}: readings' posteriors of 3 lessons, median CPU s a call: shortcuts {a:.4f}, "
+              f"one posterior at a time {b:.4f}; ratio {a / b:.3f}", flush=True)
+    print(f"mean ratio {np.mean(ratios):.3f}")
+
+
 def server(args) -> None:
     import dataclasses
     import tempfile
@@ -87,6 +161,7 @@ def server(args) -> None:
 
     root, data = toys_data(args)
     hessians = count_hessians() if args.count_hessians else None
+    calls = count_posteriors() if args.count_posteriors else None
     base = generative.MIXTURE
     # "none": the model without its background; "free F": with it, the mixture's F free components
     conf = {"none": base, **{f"free {f}": dataclasses.replace(base, free=int(f))
@@ -114,11 +189,12 @@ def server(args) -> None:
                 for how in order[turn:] + order[:turn]:
                     generative.MIXTURE = conf[how]
                     c0 = time.process_time()
-                    sessions[how].teach(SENTENCE, sid, sorted(extension(data.scene(sid), attr)))
+                    out = sessions[how].teach(SENTENCE, sid, sorted(extension(data.scene(sid), attr)))
                     got[how].append(time.process_time() - c0)
                     if args.dump:
                         bank = sessions[how].model.bank
-                        dump[f"{how}/{attr}/{d}/{k}"] = {"cpu_s": got[how][-1], "weights": {
+                        dump[f"{how}/{attr}/{d}/{k}"] = {"cpu_s": got[how][-1], "readings": out.get("readings", []),
+                                                         "selected": out["after"].get("selected"), "weights": {
                             c: torch.cat([bank.weight[c].detach().double().reshape(-1),
                                           bank.bias[c].detach().double().reshape(1)]).tolist()
                             for c in sorted(bank.weight)}}
@@ -134,6 +210,9 @@ def server(args) -> None:
         tmp = Path(args.dump).with_suffix(".tmp")
         tmp.write_text(json.dumps(dump))
         os.replace(tmp, args.dump)
+    if calls is not None:
+        print(f"exact strategy calls: {calls['posterior']} posteriors (with the backward pass), "
+              f"{calls['log_likelihood']} log_likelihood")
     if hessians is not None:
         print(f"Newton Hessians of the refits: {hessians['hessians']} over {hessians['rows']} objects in all")
     print("all: " + ", ".join(f"{how} {np.mean(ts):.3f} (max {max(ts):.3f})" for how, ts in every.items())
@@ -153,6 +232,14 @@ def compare(a_path: str, b_path: str) -> None:
         raise SystemExit(f"{a_path} and {b_path} have no lesson in common")
     worst = max(float(np.abs(np.subtract(a[k]["weights"][c], b[k]["weights"][c])).max())
                 for k in both for c in a[k]["weights"])
+    # the readings' posteriors and the selections after each lesson (dumps that have them)
+    p_diff = max((abs(ra["p"] - rb["p"]) for k in both if "readings" in a[k] and "readings" in b[k]
+                  for ra, rb in zip(a[k]["readings"], b[k]["readings"])), default=0.0)
+    other = [k for k in both if "readings" in a[k] and "readings" in b[k]
+             and ([r["form"] for r in a[k]["readings"]] != [r["form"] for r in b[k]["readings"]]
+                  or a[k]["selected"] != b[k]["selected"])]
+    print(f"readings' posteriors: largest difference {p_diff:.3g}; lessons whose readings' order or "
+          f"selection differ: {len(other)}")
     ta, tb = np.array([a[k]["cpu_s"] for k in both]), np.array([b[k]["cpu_s"] for k in both])
     print(f"{len(both)} lessons; largest weight difference {worst:.3g}; CPU s a lesson: "
           f"{a_path} {ta.mean():.3f} (max {ta.max():.3f}), {b_path} {tb.mean():.3f} (max {tb.max():.3f}); "
@@ -163,6 +250,9 @@ def main(args) -> None:
     torch.set_num_threads(1)
     if args.compare:
         compare(*args.compare)
+        return
+    if args.time_readings:
+        time_readings(args)
         return
     if args.server:
         server(args)
@@ -207,6 +297,9 @@ if __name__ == "__main__":
     ap.add_argument("--out", default=None, help="--server: the few-shot benchmarks' cache folder")
     ap.add_argument("--free", default="4", help="--server: the background mixture's free components, one count "
                     "or several (3,4) timed side by side")
+    ap.add_argument("--time-readings", action="store_true", help="the readings' posteriors with and without "
+                    "the exact strategy's shortcuts, side by side")
+    ap.add_argument("--count-posteriors", action="store_true", help="--server: count the exact strategy's calls")
     ap.add_argument("--count-hessians", action="store_true", help="--server: count the refits' Newton Hessians")
     ap.add_argument("--dump", default=None, help="--server: write each lesson's CPU time and weights (JSON)")
     ap.add_argument("--compare", nargs=2, default=None, metavar=("A", "B"), help="compare two --dump files")

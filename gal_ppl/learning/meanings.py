@@ -57,6 +57,7 @@ from gal_ppl.logic import And, classifiers_of, is_attribute_atom
 __all__ = [
     "LessonReadings",
     "Reading",
+    "conjunction_posterior",
     "conjunctive_classifiers",
     "fit_parser_to_readings",
     "prior_log_probs",
@@ -161,18 +162,35 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
     ``warm_of(form, name)``: where a reading's refit of a new classifier starts
     (:func:`~gal_ppl.learning.laplace.fit_empirical_bayes`'s ``warm``, kept between calls; the
     same optima, fewer Newton steps), ``None``: at the prior mean.
+
+    With the exact strategy a conjunction's posterior is taken in closed form
+    (:func:`conjunction_posterior`), and the scores take no posterior that the first pass has: a reading
+    with no new classifier to refit keeps its first posterior's ``log P(G | z, θ)`` (its logits
+    are the same), one with refits is scored by ``strategy.log_likelihood`` (no backward pass
+    for ``w``); the lessons of one sentence share its beam under ``P₀``. The same values as
+    one posterior at a time (``tests/test_meanings_scores.py``).
     """
 
     bank = model.bank
     lessons: list[LessonReadings] = []
     readings: dict[str, Reading] = {}
     per_form: dict[str, list[tuple[int, int]]] = {}
+    # the exact strategy's log P(G | z, θ) is a function of its inputs alone: a reading with no
+    # new classifier to refit is scored with the first pass's value (its logits are the same),
+    # and one with refits by log_likelihood (no backward pass for w marginals nobody reads)
+    exact = getattr(strategy, "name", None) == "exact" and hasattr(strategy, "log_likelihood")
+    first: dict[tuple[int, int], float] = {}
+    parses: dict[str, tuple[Any, Any]] = {}   # sentence -> its beam under P₀ and log P₀ (one model here)
     for rec in records:
         # the readings are the beam under P₀ (every span keeping the whole beam: under P₀ the
         # taught word's lexemes tie, and a narrower span beam would drop some at random): a
         # reading the lessons so far made unlikely stays in it, so later evidence can bring it back
-        with _parser_weights(model.parser, _prior_weights(model, words), span_beam=None):
-            parse = model.parser.parse(rec.sentence, beam=max(int(model.beam), 2 * int(model.parser.span_beam or 0)))
+        if rec.sentence not in parses:
+            beam = max(int(model.beam), 2 * int(model.parser.span_beam or 0))
+            with _parser_weights(model.parser, _prior_weights(model, words), span_beam=None):
+                parse = model.parser.parse(rec.sentence, beam=beam)
+            parses[rec.sentence] = (parse, prior_log_probs(model, parse, words) if list(parse.logical_forms) else None)
+        parse, log_prior0 = parses[rec.sentence]
         if not list(parse.logical_forms):
             continue
         problem = model.problem(rec.sentence, rec.scene_stub(), target=list(rec.target), features=rec.features,
@@ -181,12 +199,17 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
         forms = [str(z) for z in problem.logical_forms]
         w_given: list[torch.Tensor | None] = []
         for i, f in enumerate(forms):
-            with torch.no_grad():
-                post = strategy.posterior(_single(problem, i))
-            w_given.append(post.w.detach().to(torch.float64) if post.consistent else None)
+            got = conjunction_posterior(problem, i) if exact else None
+            if got is None:
+                with torch.no_grad():
+                    post = strategy.posterior(_single(problem, i))
+                got = (post.w.detach().to(torch.float64) if post.consistent else None,
+                       float(post.log_likelihood) if post.consistent else -math.inf)
+            w_given.append(got[0])
+            first[(len(lessons), i)] = got[1]
             per_form.setdefault(f, []).append((len(lessons), i))
         lessons.append(LessonReadings(rec, problem, forms, parse, torch.zeros(len(forms), dtype=torch.float64),
-                                      prior_log_probs(model, parse, words), w_given))
+                                      log_prior0.clone(), w_given))
     for f, where in per_form.items():
         r = Reading(form=f, lessons=len(where))
         l0, i0 = where[0]
@@ -224,9 +247,8 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
                 ch = bank.channel_of[c]
                 x = _standardised(bank, ch, les.record.features[ch])
                 logits[:, k] = x @ theta[:-1] + theta[-1]
-            with torch.no_grad():
-                post = strategy.posterior(_single(les.problem, i, logits.to(les.problem.logits.dtype)))
-            ll = float(post.log_likelihood) if post.consistent else -math.inf
+            ll = first[(li, i)] if exact and not r.refit else _log_likelihood(
+                strategy, _single(les.problem, i, logits.to(les.problem.logits.dtype)), exact)
             r.fit += ll
             r.positives += int(les.problem.target.sum()) if les.problem.target is not None else 0
             if conj is not None:
@@ -251,6 +273,47 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
         if torch.isfinite(logq).any():
             les.q = torch.softmax(torch.nan_to_num(logq, nan=-math.inf), 0)
     return lessons, readings
+
+
+def conjunction_posterior(problem: Any, i: int) -> tuple[torch.Tensor | None, float] | None:
+    """The exact posterior of form ``i`` alone in closed form, when it is a conjunction of
+    unary attributes ``λx. c₁(x) ∧ … ∧ c_k(x)`` (else None): ``(E[w | z, G] (|O|, K) as
+    float64, or None when P(G | z) = 0; log P(G | z))``. With ``p_o = Π_c σ_oc``:
+    ``log P(G | z) = Σ_{o ∈ G} log p_o + Σ_{o ∉ G} log(1 − p_o)``, and ``E[w_oc]`` is 1 for
+    ``o ∈ G``, ``(σ_oc − p_o) / (1 − p_o)`` for ``o ∉ G`` (``c`` in the form), ``σ_oc`` for a
+    classifier not in it: the exact strategy's values to rounding."""
+    names = conjunctive_classifiers(problem.logical_forms[i])
+    cols = list(problem.classifiers)
+    if not names or len(set(names)) < len(names) or problem.target is None or any(c not in cols for c in names):
+        return None   # (a repeated attribute is left to the strategy)
+    ks = [cols.index(c) for c in names]
+    logits = problem.logits.detach()
+    target = problem.target.bool()
+    with torch.no_grad():
+        lg = logits[:, ks].to(torch.float64)
+        log_in = torch.nn.functional.logsigmoid(lg).sum(1)
+        log_out = torch.log(-torch.expm1(log_in))
+        ll = float(torch.where(target, log_in, log_out).sum())
+        if not math.isfinite(ll):
+            return None, -math.inf
+        sig = torch.sigmoid(logits).to(logits.dtype)
+        w = sig.clone()
+        p = log_in.exp()[:, None]
+        rest = ((sig[:, ks].to(torch.float64) - p) / (1 - p)).to(logits.dtype)
+        w[:, ks] = torch.where(target[:, None], torch.ones_like(rest), rest)
+    return w.clamp(0.0, 1.0).to(torch.float64), ll
+
+
+def _log_likelihood(strategy: Any, problem: Any, exact: bool) -> float:
+    """``log P(G | z, θ)`` of a one-form problem, ``-inf`` when not finite: by the strategy's
+    ``log_likelihood`` where it is the exact one (the value its posterior reports), else as its
+    posterior's."""
+    with torch.no_grad():
+        if exact:
+            v = float(strategy.log_likelihood(problem))
+            return v if math.isfinite(v) else -math.inf
+        post = strategy.posterior(problem)
+    return float(post.log_likelihood) if post.consistent else -math.inf
 
 
 def _classifiers_of(z: Any) -> list[str]:

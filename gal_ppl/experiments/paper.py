@@ -310,13 +310,13 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     frozen = gc.get_freeze_count() == 0
     if frozen:
         gc.freeze()
-    if local and len(stage1) > 1:
-        # torch.optim's first optimiser imports torch._dynamo (1.2-1.7 CPU s): the supervised
-        # starts' classifier fits (L-BFGS) and this process's vision-only baseline construct one,
-        # so it is imported once here, before the fork, not once in every worker
-        importlib.import_module("torch._dynamo")
-        ex.start(warm=list(data), inherit=data)
     try:
+        if local and len(stage1) > 1:
+            # torch.optim's first optimiser imports torch._dynamo (1.2-1.7 CPU s): the supervised
+            # starts' classifier fits (L-BFGS) and this process's vision-only baseline construct
+            # one, so it is imported once here, before the fork, not once in every worker
+            importlib.import_module("torch._dynamo")
+            ex.start(warm=list(data), inherit=data)
         res1 = execute(stage1, progress=progress, desc="supervised starts", on_done=mark, executor=ex, data=data)
         if local:
             ex.start(warm=list(data), inherit=data)   # before the drawing thread starts

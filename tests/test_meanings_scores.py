@@ -97,3 +97,25 @@ def test_a_conjunctions_closed_form_posterior_is_the_exact_one(toys, data):  # n
                     assert abs(got[1] - float(post.log_likelihood)) <= 1e-9 * max(1.0, abs(got[1]))
                     assert torch.allclose(got[0], post.w.double(), rtol=0, atol=1e-9)
     assert seen >= 10, seen
+
+
+def test_a_nan_logit_in_a_conjunction_raises_as_the_strategy_does(toys, data):  # noqa: F811
+    """The closed form takes the exact strategy's place, so a NaN is bad input there too,
+    never an inconsistent reading (-inf)."""
+    import math
+
+    from gal_ppl.inference import NotALogProbability
+    from gal_ppl.joint import JointModel
+    from gal_ppl.learning.meanings import _single, conjunction_posterior
+    from gal_ppl.serve.lessons import introduce_words
+
+    model = JointModel.load(toys[1])
+    introduce_words(model, SENTENCE, seed=0)
+    scene = data.scene("s001")
+    problem = model.problem(SENTENCE, scene, target=blue(scene)).detach()
+    i = next(i for i in range(len(problem.logical_forms)) if conjunction_posterior(problem, i) is not None)
+    problem.logits[0, :] = math.nan
+    with pytest.raises(NotALogProbability):
+        conjunction_posterior(problem, i)
+    with pytest.raises(NotALogProbability):
+        get_strategy("exact").posterior(_single(problem, i))

@@ -50,6 +50,7 @@ from typing import Any
 import torch
 
 from gal_ppl.grounding import GroundingProblem
+from gal_ppl.inference.base import check_log_likelihood
 from gal_ppl.learning.laplace import fit_empirical_bayes, logdet_spd
 from gal_ppl.learning.lesson_state import _standardised
 from gal_ppl.logic import And, classifiers_of, is_attribute_atom
@@ -281,7 +282,8 @@ def conjunction_posterior(problem: Any, i: int) -> tuple[torch.Tensor | None, fl
     float64, or None when P(G | z) = 0; log P(G | z))``. With ``p_o = Π_c σ_oc``:
     ``log P(G | z) = Σ_{o ∈ G} log p_o + Σ_{o ∉ G} log(1 − p_o)``, and ``E[w_oc]`` is 1 for
     ``o ∈ G``, ``(σ_oc − p_o) / (1 − p_o)`` for ``o ∉ G`` (``c`` in the form), ``σ_oc`` for a
-    classifier not in it: the exact strategy's values to rounding."""
+    classifier not in it: the exact strategy's values to rounding. A NaN (a NaN logit) raises
+    :class:`~gal_ppl.inference.NotALogProbability`, as the strategy does."""
     names = conjunctive_classifiers(problem.logical_forms[i])
     cols = list(problem.classifiers)
     if not names or len(set(names)) < len(names) or problem.target is None or any(c not in cols for c in names):
@@ -293,7 +295,8 @@ def conjunction_posterior(problem: Any, i: int) -> tuple[torch.Tensor | None, fl
         lg = logits[:, ks].to(torch.float64)
         log_in = torch.nn.functional.logsigmoid(lg).sum(1)
         log_out = torch.log(-torch.expm1(log_in))
-        ll = float(torch.where(target, log_in, log_out).sum())
+        ll = check_log_likelihood(torch.where(target, log_in, log_out).sum(),
+                                  f"the reading {problem.logical_forms[i]}")   # NaN: bad input, raised
         if not math.isfinite(ll):
             return None, -math.inf
         sig = torch.sigmoid(logits).to(logits.dtype)
@@ -305,13 +308,12 @@ def conjunction_posterior(problem: Any, i: int) -> tuple[torch.Tensor | None, fl
 
 
 def _log_likelihood(strategy: Any, problem: Any, exact: bool) -> float:
-    """``log P(G | z, θ)`` of a one-form problem, ``-inf`` when not finite: by the strategy's
-    ``log_likelihood`` where it is the exact one (the value its posterior reports), else as its
-    posterior's."""
+    """``log P(G | z, θ)`` of a one-form problem (``-inf`` when zero; NaN raises
+    :class:`~gal_ppl.inference.NotALogProbability`): by the strategy's ``log_likelihood`` where
+    it is the exact one (the value its posterior reports), else as its posterior's."""
     with torch.no_grad():
         if exact:
-            v = float(strategy.log_likelihood(problem))
-            return v if math.isfinite(v) else -math.inf
+            return check_log_likelihood(strategy.log_likelihood(problem), "a reading's refit")
         post = strategy.posterior(problem)
     return float(post.log_likelihood) if post.consistent else -math.inf
 

@@ -79,6 +79,21 @@ def test_a_nan_weight_raises_on_every_learner_path(start, inference, fisher, bat
         learner.fit(m, ds, train)
 
 
+@pytest.mark.parametrize("fisher", [True, False])
+def test_mcsat_refuses_a_nan_weight_naming_the_lesson(start, fisher):
+    """MC-SAT's encoding reads the logits before any sampling: a NaN there is bad input
+    (:class:`NotALogProbability`, named by lesson like the exact paths), never a plain ValueError."""
+    ds, model, train = start
+    m = copy.deepcopy(model)
+    with torch.no_grad():
+        for t in m.bank.named_parameters().values():
+            t.fill_(math.nan)
+    learner = OnlineEM(inference="mcsat", passes=1, seed=0, progress=False, fisher=fisher,
+                       batch_size=1, warmup_passes=0, new_classifiers={"color": 2, "shape": 1})
+    with pytest.raises(NotALogProbability, match=r"logits have NaN entries .*lesson"):
+        learner.fit(m, ds, train)
+
+
 def test_an_inconsistent_lesson_is_still_counted_and_skipped(start):
     """The control: -inf is a zero-probability lesson, counted, not an error."""
     ds, model, train = start

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from gal_ppl.grounding import GroundingProblem
-from gal_ppl.inference.base import UnsupportedProblem, require_target
+from gal_ppl.inference.base import NotALogProbability, UnsupportedProblem, require_target
 from gal_ppl.inference.mcsat.blockmove import parse_gates
 from gal_ppl.inference.mcsat.samplesat import WeightedCNF
 from gal_ppl.logic import LogicError, NotFactorizable, classifiers_of, evaluate, selection_cnf, unary_formula
@@ -57,7 +57,7 @@ def problem_cnf(problem: GroundingProblem, with_target: bool = True) -> tuple[We
     hard += [(-int(zvar[i]), -int(zvar[j])) for i in range(n) for j in range(i + 1, n)]
     finite = np.isfinite(log_prior)
     if np.isnan(log_prior).any() or np.isposinf(log_prior).any():
-        raise ValueError("log_prior has NaN or +inf entries")
+        raise NotALogProbability("the parse beam's log_prior has NaN or +inf entries (a NaN in the parser's weights)")
     soft: list[tuple[tuple[int, ...], float]] = []
     low = log_prior[finite].min() if finite.any() else 0.0
     for i in range(n):
@@ -66,7 +66,8 @@ def problem_cnf(problem: GroundingProblem, with_target: bool = True) -> tuple[We
         else:
             hard.append((-int(zvar[i]),))
     if np.isnan(logits).any():
-        raise ValueError("logits have NaN entries")
+        raise NotALogProbability("the classifiers' logits have NaN entries "
+                                 "(a NaN in the scene's features or the classifiers' weights)")
     for o in range(m):
         for c in range(k):
             l, v = logits[o, c], int(wvar[o, c])
@@ -82,7 +83,8 @@ def problem_cnf(problem: GroundingProblem, with_target: bool = True) -> tuple[We
     if nr:   # relation atoms: soft unit clauses from their logits; r(o, o) is false
         rlog = problem.relation_logits.detach().double().cpu().numpy()
         if np.isnan(rlog).any():
-            raise ValueError("relation_logits have NaN entries")
+            raise NotALogProbability("the relation logits have NaN entries "
+                                     "(a NaN in the pair features or the relations' weights)")
         for a in range(m):
             for b in range(m):
                 for j in range(nr):

@@ -136,3 +136,21 @@ def test_a_folder_saved_with_the_beam_reuse_loads(tmp_path):
     r = pickle.loads(pickle.dumps(p))
     r.__setstate__(old)
     assert not hasattr(r, "reuse_size") and r.parse(PAIRS[0][0]).logical_forms == p.parse(PAIRS[0][0]).logical_forms
+
+
+def test_a_copy_parses_like_the_original_and_its_new_lexemes_stay_its_own():
+    """A deep copy (the server's undo snapshot, the protocol's runs) drops the parser's memos and
+    rebuilds them: it parses every sentence as the original does, and a lexeme added to the copy
+    afterwards (its memo rebuilt) reaches neither the original's beam nor its entries."""
+    import copy
+
+    p = Parser(passes=2, seed=0).fit(PAIRS)
+    before = {s: (p.parse(s).logical_forms, p.parse(s).log_probs().tolist()) for s, _ in PAIRS}
+    q = copy.deepcopy(p)
+    for s, _ in PAIRS:
+        assert (q.parse(s).logical_forms, q.parse(s).log_probs().tolist()) == before[s]
+    q.add_constant("green", "color")
+    q.add_lexeme(("red",), ("green",), weight=5.0)
+    assert any("green" in str(lf) for lf in q.parse("a red cube").logical_forms)
+    for s, _ in PAIRS:
+        assert (p.parse(s).logical_forms, p.parse(s).log_probs().tolist()) == before[s]

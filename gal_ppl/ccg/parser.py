@@ -120,9 +120,10 @@ class Parser(ParserLexicon, Estimator):
             self.add_template(make_template(cat, lf))
         self.fit_stats_: dict = {}
 
-    def __getstate__(self):  # copies and pickles rebuild the weight list (_weight_list) and the plans
+    def __getstate__(self):  # copies and pickles rebuild the weight list, the plans and the entry memo
         state = dict(self.__dict__)
-        state.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[], _plans=None, _w_view=None)
+        state.update(_w_of=None, _w_version=-1, _w_copy=None, _w_list=[], _plans=None, _w_view=None,
+                     _entries={}, _entries_version=-1)
         return state
 
     def __setstate__(self, state):

@@ -79,6 +79,25 @@ def test_a_nan_weight_raises_on_every_learner_path(start, inference, fisher, bat
         learner.fit(m, ds, train)
 
 
+class _NaNMarginals(ExactStrategy):
+    """A finite ``log P(G|x,O)`` with NaN object marginals (as a NaN feature in one object would)."""
+
+    def posterior(self, problem):
+        q = super().posterior(problem)
+        return Posterior(z=q.z, w=q.w * math.nan, log_likelihood=q.log_likelihood, diagnostics=q.diagnostics, r=q.r)
+
+
+def test_nan_marginals_under_a_finite_likelihood_raise_instead_of_skipping(start):
+    """The explicit E-step (``fisher=False``) reads the marginals: NaN ones are bad input, named by
+    lesson, not an "unsupported" lesson the learner counts and skips."""
+    ds, model, train = start
+    m = copy.deepcopy(model)
+    learner = OnlineEM(inference=_NaNMarginals(), passes=1, seed=0, progress=False, fisher=False,
+                       batch_size=1, warmup_passes=0, new_classifiers={"color": 2, "shape": 1})
+    with pytest.raises(NotALogProbability, match=r"non-finite w marginals .*lesson"):
+        learner.fit(m, ds, train)
+
+
 @pytest.mark.parametrize("fisher", [True, False])
 def test_mcsat_refuses_a_nan_weight_naming_the_lesson(start, fisher):
     """MC-SAT's encoding reads the logits before any sampling: a NaN there is bad input

@@ -113,9 +113,10 @@ class EMGuide:
                               f"{ {k: v for k, v in q.diagnostics.items() if 'rhat' in k or 'ess' in k} }")
         bad = [name for name, t in (("z", q.z), ("w", q.w), ("r", getattr(q, "r", None)))
                if t is not None and not bool(torch.isfinite(t).all())]
-        if bad:
-            raise UnsupportedProblem(f"the E-step ({self.estep!r}) returned non-finite "
-                                     f"{'/'.join(bad)} marginals")
+        if bad:   # a finite P(G|x,O) with NaN marginals: bad input (a NaN feature), never a skip
+            raise NotALogProbability(f"the E-step ({self.estep!r}) returned non-finite "
+                                     f"{'/'.join(bad)} marginals under a finite log P(G|x,O): a NaN "
+                                     "in the scene's features or in the model's parameters")
         self.posterior_ = q
         return q
 

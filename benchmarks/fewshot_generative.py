@@ -162,7 +162,7 @@ def mixture(gen, args, space, x, y, blocks, bg, claim=None):
     return gen.anchored_mixture(space, x, y, blocks, bg, free=free[0] if len(free) == 1 else free, shrink=args.shrink,
                                 fix_new=args.fix_new, restarts=args.restarts, cov_prior=args.cov_prior,
                                 new_prior=args.new_prior, merge=args.merge, claims=claims,
-                                seed_negatives=args.seed_negatives)
+                                seed_negatives=args.seed_negatives, new_scale=args.new_scale)
 
 
 def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, attr, draw, claim=None):
@@ -196,13 +196,30 @@ def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, att
     return None
 
 
+def refit(gen, bank, ch, bg, prior, x, y, s, space=None):
+    """The new classifier's ``θ`` by :func:`~gal_ppl.learning.laplace.fit_empirical_bayes`; with
+    ``space`` (a summary of identity columns, e.g. ``hue``) its weights only on those columns
+    (the prior's rows and columns of the others dropped: the weights there fixed at 0)."""
+    import torch  # noqa: PLC0415  torch off the --help path
+
+    from gal_ppl.learning.laplace import GaussianPrior, fit_empirical_bayes  # noqa: PLC0415  off --help's path
+
+    if not space:
+        return fit_empirical_bayes(x, y, prior, weights=s)[0].mean
+    basis = gen.summary_space(bank, ch, bg, space).basis
+    cols = [int(i) for i in basis.argmax(0)] + [basis.shape[0]]
+    sub = GaussianPrior(prior.mean[cols], prior.precision[cols][:, cols])
+    post = fit_empirical_bayes(x @ basis, y, sub, weights=s)[0]
+    return torch.cat([basis @ post.mean[:-1], post.mean[-1:]])
+
+
 def main(args) -> None:
     import torch  # noqa: PLC0415  torch off the --help path
 
     torch.set_num_threads(1)
     from gal_ppl.learning import fewshot  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.learning import generative as gen  # noqa: PLC0415  torch/gal_ppl off the script's --help path
-    from gal_ppl.learning.laplace import DT, channel_prior, class_balanced, fit_empirical_bayes  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.learning.laplace import DT, channel_prior, class_balanced  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     root, data = toys_data(args)
     variants = [v for v in args.variants.split(",") if v]
@@ -241,8 +258,8 @@ def main(args) -> None:
                     ws.append(rows[1])
                 xx, yy, ss = class_balanced(torch.cat(xs), torch.cat(ys), fewshot.POSITIVE_BALANCE,
                                             positives=float(y.sum()), weights=torch.cat(ws))
-                post, _, _, _ = fit_empirical_bayes(xx, yy, prior, weights=ss)
-                got = judge(data, bank, ch, val, attr, linear(post.mean), errors)
+                theta = refit(gen, bank, ch, bg, prior, xx, yy, ss, args.refit_space)
+                got = judge(data, bank, ch, val, attr, linear(theta), errors)
                 right += got
                 total += len(val)
                 if args.per_draw:
@@ -293,5 +310,9 @@ if __name__ == "__main__":
                     help="mixnear: a background object's weight ∝ exp(−d²/(2 near τ)), d² to the positives")
     ap.add_argument("--per-draw", action="store_true", help="each draw's scenes right (and the mixture's mislabelled)")
     ap.add_argument("--hard", action="store_true", help="mix: the responsibilities rounded to labels")
+    ap.add_argument("--new-scale", type=float, default=1.0, help="mix: the word's component's covariance "
+                    "this times the known kinds' (below 1: tighter)")
+    ap.add_argument("--refit-space", default=None, choices=("hue", "abhue", "lab", "huelab"),
+                    help="the refit's weights only on these colour features (the rest fixed at 0)")
     ap.add_argument("--weight", type=float, default=10.0, help="total weight of the far background negatives")
     main(ap.parse_args())

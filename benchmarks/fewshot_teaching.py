@@ -70,6 +70,14 @@ def lesson_arguments(ap: argparse.ArgumentParser, draws: int) -> None:
                     "(gal_ppl.learning.generative.MIXTURE.free; default the learner's)")
     ap.add_argument("--balance", default="", help="positive balance(s) (fewshot.POSITIVE_BALANCE; 0: none; "
                     "default the learner's)")
+    ap.add_argument("--claims", choices=("on", "off"), default=None, help="the known classifiers' verdicts fix "
+                    "the mixture's known kinds (generative.MIXTURE.claims; default the learner's)")
+    ap.add_argument("--refit-columns", default=None, help="the colour summary whose features alone a new "
+                    "colour weighs (fewshot.REFIT_COLUMNS['color']: abhue, hue, huelab, lab), or 'all'; "
+                    "default the learner's")
+    ap.add_argument("--known-prior", choices=("laplace", "region"), default=None, help="a known classifier's "
+                    "prior in the refit: its Laplace posterior on the kept objects or the trust region alone "
+                    "(fewshot.KNOWN_LAPLACE; default the learner's)")
 
 
 def extension(scene, attribute):
@@ -204,11 +212,23 @@ def mixture_options(args):
     """``--free``: the background mixture's free components, set on the learner's ``MIXTURE``."""
     import dataclasses  # noqa: PLC0415
 
-    from gal_ppl.learning import generative  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.learning import fewshot, generative  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     if getattr(args, "free", None) is not None:
         generative.MIXTURE = dataclasses.replace(generative.MIXTURE, free=int(args.free))
-    return generative.MIXTURE
+    if getattr(args, "claims", None) is not None:
+        generative.MIXTURE = dataclasses.replace(generative.MIXTURE, claims=args.claims == "on")
+    cols = getattr(args, "refit_columns", None)
+    if cols is not None:
+        if cols != "all" and cols not in generative.COLOUR_PARTS:
+            raise SystemExit(f"--refit-columns: all or one of {sorted(generative.COLOUR_PARTS)}, got {cols!r}")
+        fewshot.REFIT_COLUMNS.pop("color", None)
+        if cols != "all":
+            fewshot.REFIT_COLUMNS["color"] = cols
+    if getattr(args, "known_prior", None) is not None:
+        fewshot.KNOWN_LAPLACE = args.known_prior == "laplace"
+    return (f"{generative.MIXTURE}, new colours weigh {fewshot.REFIT_COLUMNS.get('color', 'all')} features, "
+            f"known prior {'Laplace' if fewshot.KNOWN_LAPLACE else 'trust region'}")
 
 
 def background_channels(args):

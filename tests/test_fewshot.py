@@ -162,6 +162,50 @@ def test_a_known_classifier_moves_only_as_far_as_the_evidence_says(model, data):
     assert 0 < moved <= float(g0.norm()) / ms.known_precision + 1e-9
 
 
+def test_a_known_classifiers_prior_is_its_laplace_posterior_on_the_kept_objects(model, data):
+    """With KNOWN_LAPLACE (the default) a known classifier's prior is laplace_at(θ, its
+    channel's known exemplars and background as distinct standardised rows, the trust region);
+    off, the trust region alone. On contradicting labels the posterior prior moves it less."""
+    from types import SimpleNamespace
+
+    from gal_ppl.learning import fewshot
+    from gal_ppl.learning.laplace import isotropic_prior, laplace_at
+    from gal_ppl.perception.background import backgrounds
+
+    bank = model.bank
+    ms = ClassifierMStep(readings=False)
+    theta0 = torch.cat([bank.weight["purple"].detach(), bank.bias["purple"].detach().reshape(1)]).double().clone()
+    region = isotropic_prior(theta0.numel() - 1, 1.0 / ms.known_precision, mean=theta0)
+    known = [n for n in bank.names
+             if bank.channel_of[n] == "color" and not n.startswith("NEW") and n in bank.exemplars_]
+    rows = [_std(bank, "color", bank.exemplars_[n]) for n in known]
+    if "color" in backgrounds(bank):
+        rows.append(_std(bank, "color", backgrounds(bank)["color"]))
+    want = laplace_at(theta0, torch.unique(torch.cat(rows), dim=0), region)
+    got = ms.prior(SimpleNamespace(bank=bank), "purple", keep=False)
+    assert torch.allclose(got.precision, want.precision, atol=1e-9) and torch.allclose(got.mean, theta0)
+    assert float(torch.linalg.eigvalsh(got.precision - region.precision).min()) > -1e-9   # tighter everywhere
+    record_lesson(model, data.scene("s003"), SENTENCE, [])
+    x = _std(bank, "color", state_of(model).lessons[0].features["color"])
+    flipped = 1 - (torch.sigmoid(augment(x) @ theta0) > 0.5).double()
+    moved = {}
+    saved = fewshot.KNOWN_LAPLACE
+    try:
+        for on in (True, False):
+            fewshot.KNOWN_LAPLACE = on
+            state_of(model).priors.clear()
+            with torch.no_grad():
+                bank.weight["purple"].copy_(theta0[:-1].to(bank.weight["purple"].dtype))
+                bank.bias["purple"].copy_(theta0[-1].to(bank.bias["purple"].dtype))
+            post = ClassifierMStep(readings=False).refit(model, evidence={"purple": [(x, flipped)]})["purple"]
+            moved[on] = float((post.mean - theta0).norm())
+        assert torch.allclose(ClassifierMStep().prior(SimpleNamespace(bank=bank), "purple", keep=False).precision,
+                              region.precision)
+    finally:
+        fewshot.KNOWN_LAPLACE = saved
+    assert 0 < moved[True] < moved[False]
+
+
 def test_one_classifier_reading_scores_its_laplace_evidence(model, data):
     for sid in ("s001", "s005", "s006"):
         record_lesson(model, data.scene(sid), SENTENCE, blue(data.scene(sid)))

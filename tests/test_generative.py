@@ -66,6 +66,28 @@ def test_tight_class_is_the_pooled_mahalanobis_rule():
         gen.TightClass.fit(space, x, torch.zeros(7), [torch.tensor(a)])
 
 
+def _numpy_fixed_mixture(x, y, a, bg, iters, scale=1.0):
+    """The oracle: EM over the mixing weights of the word's component (at the positives' mean,
+    covariance ``scale`` times the known kind's) and one known kind ``a``, in numpy; the word's
+    responsibilities of ``bg``."""
+    r0 = a - a.mean(0)
+    p = np.linalg.inv(r0.T @ r0 / len(r0))
+    means = np.stack([x[y > 0.5].mean(0), a.mean(0)])
+    pts = np.vstack([bg, x])
+    mask = np.ones((len(pts), 2))
+    mask[len(bg):, 0] = y
+    mask[len(bg):, 1] = 1 - y
+    pi = np.array([0.5, 0.5])
+    dd = np.stack([np.einsum("ij,jk,ik->i", pts - m, p, pts - m) for m in means], 1)
+    dd[:, 0] = dd[:, 0] / scale + x.shape[1] * np.log(scale)
+    for _ in range(iters):
+        lg = -0.5 * dd + np.log(pi)
+        r = np.exp(lg - lg.max(1, keepdims=True)) * mask
+        r /= r.sum(1, keepdims=True)
+        pi = np.maximum(r.sum(0) / r.sum(), 1e-6)
+    return r[:len(bg), 0]
+
+
 def test_anchored_mixture_with_fixed_means_is_em_over_the_mixing_weights():
     """With no free components and the word's mean fixed, only the mixing weights move: the
     oracle is that EM written out in numpy."""
@@ -77,21 +99,7 @@ def test_anchored_mixture_with_fixed_means_is_em_over_the_mixing_weights():
     space = gen.SummarySpace(torch.zeros(2, dtype=DT), torch.eye(2, dtype=DT))
     got = gen.anchored_mixture(space, torch.tensor(x), torch.tensor(y), [torch.tensor(a)], torch.tensor(bg),
                                free=0, shrink=0.0, iters=25, fix_new=True)
-    r0 = a - a.mean(0)
-    p = np.linalg.inv(r0.T @ r0 / len(r0))
-    means = np.stack([x[:3].mean(0), a.mean(0)])
-    pts = np.vstack([bg, x])
-    mask = np.ones((len(pts), 2))
-    mask[len(bg):, 0] = y
-    mask[len(bg):, 1] = 1 - y
-    pi = np.array([0.5, 0.5])
-    dd = np.stack([np.einsum("ij,jk,ik->i", pts - m, p, pts - m) for m in means], 1)
-    for _ in range(25):
-        lg = -0.5 * dd + np.log(pi)
-        r = np.exp(lg - lg.max(1, keepdims=True)) * mask
-        r /= r.sum(1, keepdims=True)
-        pi = np.maximum(r.sum(0) / r.sum(), 1e-6)
-    assert np.allclose(got.numpy(), r[:len(bg), 0], atol=1e-10)
+    assert np.allclose(got.numpy(), _numpy_fixed_mixture(x, y, a, bg, 25), atol=1e-10)
     assert got[:15].mean() > 0.9 and got[15:].mean() < 0.1
 
 
@@ -115,8 +123,9 @@ def test_anchored_mixture_gives_an_unnamed_neighbour_its_own_component():
 
 def test_a_background_enters_a_new_classifiers_refit_as_its_mixture_labels(toys, data):  # noqa: F811
     from gal_ppl.joint import JointModel
+    from gal_ppl.learning import fewshot
     from gal_ppl.learning.fewshot import ClassifierMStep, record_lesson, state_of
-    from gal_ppl.learning.laplace import class_balanced, fit_empirical_bayes
+    from gal_ppl.learning.laplace import GaussianPrior, class_balanced, fit_empirical_bayes
     from gal_ppl.learning.lesson_state import _standardised
     from gal_ppl.serve.lessons import introduce_words
 
@@ -143,16 +152,26 @@ def test_a_background_enters_a_new_classifiers_refit_as_its_mixture_labels(toys,
     bg = _standardised(bank, "color", raw)
     o = gen.MIXTURE
     space = gen.summary_space(bank, "color", bg, o.space)
+    claims = gen.known_claims(bank, known, torch.cat([bg, x])) if o.claims else None
     r = gen.anchored_mixture(space, x, (q > 0.5).double(), blocks, bg, free=o.free, shrink=o.shrink,
-                             restarts=o.restarts, fix_new=o.fix_new)
+                             restarts=o.restarts, fix_new=o.fix_new, claims=claims)
     xs = torch.cat([x, *blocks, bg])
     ys = torch.cat([q, torch.zeros(sum(len(b) for b in blocks), dtype=DT), r])
     ws = torch.cat([torch.ones_like(q), *[torch.full((len(b),), ms.exclusivity / len(b), dtype=DT) for b in blocks],
                     torch.full((len(bg),), gen.BACKGROUND_WEIGHT / len(bg), dtype=DT)])
     pointed = sum(len(rec.target) for rec in state_of(model).lessons)
     xx, yy, ss = class_balanced(xs, ys, ms.balance, positives=pointed, weights=ws)
-    want, _, _, _ = fit_empirical_bayes(xx, yy, ms.base_prior(model, "NEW0"), weights=ss)
-    assert torch.allclose(got.mean, want.mean, atol=1e-8)
+    prior = ms.base_prior(model, "NEW0")
+    # a new colour weighs the features of fewshot.REFIT_COLUMNS' summary alone: the fit on those
+    # columns under the prior's rows and columns of them, the other weights 0
+    cols = [i for lo, hi in gen.COLOUR_PARTS[fewshot.REFIT_COLUMNS["color"]] for i in range(lo, hi)]
+    keep = cols + [prior.dim - 1]
+    sub = GaussianPrior(prior.mean[keep], prior.precision[keep][:, keep])
+    want, _, _, _ = fit_empirical_bayes(xx[:, cols], yy, sub, weights=ss)
+    full = torch.zeros(prior.dim, dtype=DT)
+    full[keep] = want.mean
+    assert torch.allclose(got.mean, full, atol=1e-8)
+    assert torch.allclose(got.precision[keep][:, keep], want.precision)
     gen.set_background(model, "color", None)
     plain = ClassifierMStep(readings=False).refit(model, evidence=ev)["NEW0"]
     assert not torch.allclose(plain.mean, got.mean, atol=1e-6)   # the background did enter
@@ -363,3 +382,23 @@ def test_seed_negatives_start_a_free_component_at_a_lesson_negative():
     plain = gen.anchored_mixture(space, torch.tensor(x), torch.tensor(y), [torch.tensor(a)], torch.tensor(bg),
                                  free=1, shrink=0.0, iters=0, fix_new=True)
     assert not torch.allclose(plain, got)   # farthest-point starts at (0, 9) instead
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.5, 2.0])
+def test_new_scale_gives_the_words_component_that_times_the_shared_covariance(scale):
+    """The numpy EM oracle of the fixed-means mixture with the word's covariance ``scale · Σ_w``
+    (log-density ``−½ d²/s − ½ k log s``); ``scale`` 1 is the plain mixture; a non-positive
+    scale or one with a fitted covariance is refused."""
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(20, 2)) + [4, 0]
+    bg = np.vstack([rng.normal(size=(15, 2)) * 1.5, rng.normal(size=(25, 2)) + [4, 0]])
+    x = np.vstack([rng.normal(size=(3, 2)) * 0.3, [[4.0, 0.5]]])
+    y = np.array([1.0, 1.0, 1.0, 0.0])
+    space = gen.SummarySpace(torch.zeros(2, dtype=DT), torch.eye(2, dtype=DT))
+    got = gen.anchored_mixture(space, torch.tensor(x), torch.tensor(y), [torch.tensor(a)], torch.tensor(bg),
+                               free=0, shrink=0.0, iters=25, fix_new=True, new_scale=scale)
+    assert np.allclose(got.numpy(), _numpy_fixed_mixture(x, y, a, bg, 25, scale), atol=1e-10)
+    for bad in ({"new_scale": 0.0}, {"new_scale": 0.5, "cov_prior": 10.0}):
+        with pytest.raises(GalError, match="new_scale"):
+            gen.anchored_mixture(space, torch.tensor(x), torch.tensor(y), [torch.tensor(a)], torch.tensor(bg),
+                                 free=0, **bad)

@@ -308,3 +308,51 @@ def test_newton_with_cholesky_solves_is_the_lu_newton_fit(n, start):
     assert torch.allclose(post.mean, theta, atol=1e-5)
     assert torch.allclose(post.precision, hess, atol=1e-5)
     assert post.grad_norm < 1e-4
+
+
+def test_laplace_at_is_the_hessian_at_theta_plus_the_prior_precision():
+    """laplace_at's precision is -∇² of the log-likelihood at θ (autograd; the labels do not
+    enter a logistic Hessian) plus the prior's precision, its mean θ; a mismatched θ or
+    feature count is refused."""
+    from gal_ppl.learning.laplace import laplace_at
+
+    x, y, prior = _data(n=30, d=4, seed=5)
+    theta = torch.randn(5, generator=torch.Generator().manual_seed(1), dtype=DT)
+    got = laplace_at(theta, x, prior)
+    xa, s = augment(x), torch.ones(len(y), dtype=DT)
+    flat = GaussianPrior(torch.zeros(5, dtype=DT), torch.zeros(5, 5, dtype=DT) + 1e-300 * torch.eye(5, dtype=DT))
+    h = torch.autograd.functional.hessian(lambda t: -log_joint(t, xa, y, s, flat), theta)
+    assert torch.allclose(got.precision, h + prior.precision, atol=1e-10)
+    assert torch.equal(got.mean, theta)
+    assert torch.allclose(laplace_at(theta, x[:0], prior).precision, prior.precision)   # no objects: the prior's
+    with pytest.raises(GalError, match="θ has"):
+        laplace_at(theta[:-1], x, prior)
+    with pytest.raises(GalError, match="objects of"):
+        laplace_at(theta, x[:, :3], prior)
+
+
+def test_fit_on_columns_is_the_full_fit_with_the_other_weights_pinned_at_zero():
+    """fit_on_columns against brute force: the full fit whose prior pins the other weights at
+    0 by a huge precision (the same MAP to 1e-7, the same precision on the kept block); bad
+    columns are refused."""
+    from gal_ppl.learning.fewshot import fit_on_columns
+    from gal_ppl.learning.laplace import fit_empirical_bayes
+
+    x, y, prior = _data(n=40, d=6, seed=3)
+    cols = [1, 3, 4]
+    got = fit_on_columns(x, y, prior, cols)
+    keep = cols + [6]
+    pinned = prior.precision.clone()
+    mean = prior.mean.clone()
+    for i in (0, 2, 5):
+        pinned[i, :] = 0.0
+        pinned[:, i] = 0.0
+        pinned[i, i] = 1e12
+        mean[i] = 0.0
+    want, _, _, _ = fit_empirical_bayes(x, y, GaussianPrior(mean, pinned))
+    assert torch.allclose(got.mean, want.mean, atol=1e-7)
+    assert all(float(got.mean[i]) == 0.0 for i in (0, 2, 5))
+    assert torch.allclose(got.precision[keep][:, keep], want.precision[keep][:, keep], atol=1e-6)
+    for bad in ([], [1, 1], [6], [-1]):
+        with pytest.raises(GalError, match="distinct columns"):
+            fit_on_columns(x, y, prior, bad)

@@ -25,11 +25,14 @@ Liang & Klein 2009: keep the evidence, re-solve the M-step):
      ``PRIOR_SHAPES`` as ``"whitened"`` (none by default) the weights' precision is instead the
      known classifiers' within-class covariance of their exemplars
      (:func:`~.laplace.whitened_prior`);
-   - a **known** classifier: centred on its weights when the M-step first met it, precision
-     ``known_precision · I`` on standardised features (a trust region). When the lessons say
-     nothing about it (its ``q`` equals its own prediction, as for a classifier that no likely
-     reading uses), the optimum stays at its weights; it moves only as far as the evidence
-     outweighs that precision.
+   - a **known** classifier: its own Laplace posterior when the M-step first met it,
+     ``N(θ_c, (X̃ᵀ Λ_c X̃ + known_precision · I)⁻¹)`` with ``X`` the objects the model kept of
+     its channel's training data (the known classifiers' exemplars and the channel's
+     background; ``Λ_c = diag σ(1−σ)`` at ``θ_c``, :func:`~.laplace.laplace_at`) and the trust
+     region ``known_precision · I`` on standardised features as its floor (``KNOWN_LAPLACE``
+     off: the trust region alone). When the lessons say nothing about it (its ``q`` equals its
+     own prediction, as for a classifier that no likely reading uses), the optimum stays at its
+     weights; it moves only as far as the evidence outweighs what its training objects said.
 
 The state (:class:`~gal_ppl.learning.lesson_state.FewShotState`: lessons, priors, posteriors)
 is kept on the model object (:mod:`~gal_ppl.learning.lesson_state`). One lesson's rounds of this
@@ -46,7 +49,7 @@ import torch
 
 from gal_ppl.errors import GalError
 from gal_ppl.inference import get_strategy
-from gal_ppl.learning.generative import background_evidence
+from gal_ppl.learning.generative import COLOUR_PARTS, background_evidence
 from gal_ppl.learning.laplace import (
     GaussianPrior,
     LaplacePosterior,
@@ -56,10 +59,12 @@ from gal_ppl.learning.laplace import (
     fit_empirical_bayes,
     fit_laplace,
     isotropic_prior,
+    laplace_at,
     whitened_prior,
 )
 from gal_ppl.learning.lesson_state import FewShotState, LessonRecord, _standardised, record_lesson, state_of
 from gal_ppl.learning.meanings import reading_posteriors
+from gal_ppl.perception.background import backgrounds
 
 __all__ = [
     "ClassifierMStep",
@@ -86,6 +91,18 @@ EXCLUSIVE_DATA = True
 #: against 81.7% on the validation split, but 74.2% against 75.8% on the held-out test scenes;
 #: whitened shapes worse on validation (cube 72.5% against 85%, brick 42.5 against 62.5)
 PRIOR_SHAPES: dict[str, str] = {}
+#: a known classifier's prior in the refit: its Laplace posterior on the objects the model kept
+#: of its channel's training data (``True``: ``N(θ, (X̃ᵀΛX̃ + known_precision·I)⁻¹)``, the known
+#: classifiers' exemplars and the channel's background, :func:`~.laplace.laplace_at`) or the
+#: trust region ``N(θ, I / known_precision)`` alone (``False``)
+KNOWN_LAPLACE = True
+#: per channel, the colour summary (:data:`gal_ppl.learning.generative.COLOUR_PARTS`) whose
+#: features alone a new classifier there weighs (the rest fixed at 0; :func:`fit_on_columns`):
+#: "abhue", the a*b* and hue histograms, leaves out the lightness histogram and the L*a*b*
+#: means and spreads. Chosen on the validation split (docs/experiments.md, "(37), colour3")
+REFIT_COLUMNS: dict[str, str] = {"color": "abhue"}
+#: the precision of a weight :func:`fit_on_columns` holds at 0
+FIXED_PRECISION = 1e8
 
 
 class ClassifierMStep:
@@ -174,7 +191,23 @@ class ClassifierMStep:
                                    self.exclusivity, max_iter=self.max_iter)
         theta = torch.cat([bank.weight[name].detach().to(torch.float64).reshape(-1),
                            bank.bias[name].detach().to(torch.float64).reshape(1)])
-        return isotropic_prior(theta.numel() - 1, 1.0 / float(self.known_precision), mean=theta)
+        region = isotropic_prior(theta.numel() - 1, 1.0 / float(self.known_precision), mean=theta)
+        if not KNOWN_LAPLACE:
+            return region
+        return laplace_at(theta, self._kept_objects(model, name), region)
+
+    def _kept_objects(self, model: Any, name: str) -> torch.Tensor:
+        """The standardised objects the model kept of ``name``'s channel's training data: its
+        known classifiers' exemplars and the channel's background, distinct rows."""
+        bank = model.bank
+        ch = bank.channel_of[name]
+        parts = self._exemplar_blocks(model, name)
+        bg = backgrounds(bank).get(ch)
+        if bg is not None:
+            parts.append(_standardised(bank, ch, bg))
+        if not parts:
+            return torch.zeros(0, int(bank.dims_.get(ch, 0)), dtype=torch.float64)
+        return torch.unique(torch.cat(parts), dim=0)
 
     def _known_exemplars(self, model: Any, name: str) -> list[str]:
         """The known classifiers of ``name``'s channel with exemplars (mutual exclusivity's)."""
@@ -296,7 +329,11 @@ class ClassifierMStep:
                 pointed = sum(len(rec.target) for rec in st.lessons)
                 extra = 0.0 if as_data else self.exclusivity * len(self._known_exemplars(model, c))
                 x, y, s = class_balanced(x, y, self.balance, positives=pointed, extra_negative=extra, weights=w)
-            if c in st.new and self.empirical_bayes:
+            cols = refit_columns(bank, bank.channel_of[c]) if c in st.new else None
+            if c in st.new and self.empirical_bayes and cols is not None:
+                post = fit_on_columns(x, y, prior, cols, weights=s, max_iter=self.max_iter,
+                                      warm=st.warm_starts.setdefault(f"{c}\tcolumns", {}))
+            elif c in st.new and self.empirical_bayes:
                 post, _, _, _ = fit_empirical_bayes(x, y, prior, weights=s, max_iter=self.max_iter,
                                                     warm=st.warm_starts.setdefault(c, {}))
             else:
@@ -306,6 +343,37 @@ class ClassifierMStep:
             st.posteriors[c] = post
             done[c] = post
         return done
+
+
+def refit_columns(bank: Any, channel: str) -> list[int] | None:
+    """The features a new classifier of ``channel`` may weigh (``REFIT_COLUMNS``: those of a
+    colour summary of :data:`gal_ppl.learning.generative.COLOUR_PARTS`, on a channel of the 64
+    colour features), ``None`` where it weighs them all."""
+    part = REFIT_COLUMNS.get(channel)
+    if part is None or int(bank.dims_.get(channel, 0)) != 64:
+        return None
+    return [i for lo, hi in COLOUR_PARTS[part] for i in range(lo, hi)]
+
+
+def fit_on_columns(x: torch.Tensor, y: torch.Tensor, prior: GaussianPrior, cols: Sequence[int],
+                   weights: Any = None, max_iter: int = 50, warm: Any = None) -> LaplacePosterior:
+    """The empirical-Bayes Laplace fit (:func:`~.laplace.fit_empirical_bayes`) of a classifier
+    whose weights outside ``cols`` are 0: the fit on those features under ``prior``'s rows and
+    columns of them and the bias (its conditional at 0 elsewhere), returned over every feature,
+    the fixed weights with precision ``FIXED_PRECISION`` (so ``N(θ̂, H⁻¹)`` gives them no
+    spread)."""
+    d = prior.dim
+    idx = [int(i) for i in cols]
+    if not idx or len(set(idx)) != len(idx) or min(idx) < 0 or max(idx) >= d - 1:
+        raise GalError(f"fit_on_columns: distinct columns among the {d - 1} features, got {list(cols)}")
+    keep = torch.tensor(idx + [d - 1])
+    sub = GaussianPrior(prior.mean[keep], prior.precision[keep][:, keep])
+    post, _, _, _ = fit_empirical_bayes(x[:, keep[:-1]], y, sub, weights=weights, max_iter=max_iter, warm=warm)
+    mean = torch.zeros(d, dtype=torch.float64)
+    mean[keep] = post.mean
+    precision = torch.eye(d, dtype=torch.float64) * FIXED_PRECISION
+    precision[keep[:, None], keep[None, :]] = post.precision
+    return LaplacePosterior(mean, precision, post.iterations, post.grad_norm)
 
 
 def install_posterior(bank: Any, c: str, post: Any) -> None:

@@ -183,7 +183,8 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
                 free: int = 3, shrink: float = 0.1, iters: int = 30, fix_new: bool = False,
                 restarts: int = 1, seed: int = 0, tol: float = 1e-7,
                 cov_prior: float | None = None, new_prior: float = 0.0, merge: float = 0.0,
-                claims: Any = None, seed_negatives: bool = False) -> tuple[torch.Tensor, float, int]:
+                claims: Any = None, seed_negatives: bool = False, new_scale: float = 1.0
+                ) -> tuple[torch.Tensor, float, int]:
     """``P(new word | object)`` for each ``background`` object under a Gaussian mixture with
     one shared covariance (the known kinds' within-class ``Σ_w``, fixed): one component per known
     classifier (its exemplars' mean, fixed), one for the new word (started at the lessons'
@@ -209,12 +210,17 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
     (those no known classifier claims, with ``claims``), farthest first, while one lies more
     than ``2k`` (``k`` the summary's dimension: twice a kind's mean squared spread) from every
     component so far: kinds the lessons showed not to be the word.
+    ``new_scale`` (> 0; with a fixed covariance only): the word's component has covariance
+    ``new_scale · Σ_w`` (below 1: the size principle inside the mixture, the word's extent
+    tighter than a known kind's).
     Returns the new component's responsibilities, the fit's log-likelihood and its number of
     objects."""
     z_bg = space(background)
     z = space(x)
     y = torch.as_tensor(y, dtype=DT).reshape(-1)
     blocks = [space(b) for b in classes if len(b) >= 2]
+    if not new_scale > 0 or (new_scale != 1.0 and cov_prior is not None):
+        raise GalError(f"anchored_mixture: new_scale > 0, and only with a fixed covariance, got {new_scale!r}")
     if not blocks or float(y.sum()) <= 0 or free < 0:
         raise GalError("anchored_mixture needs known classes with two exemplars, a positive and free >= 0")
     _, cov = _pooled(blocks, shrink)
@@ -258,6 +264,9 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
         def logits(means, pi, chol):
             if chol is None:
                 moving = (pp - 2 * pts @ means.transpose(1, 2) + (means * means).sum(2)[:, None, :]).clamp_min(0)
+                if new_scale != 1.0:   # the word's covariance new_scale · Σ_w: d² / s + k log s
+                    moving = torch.cat([moving[:, :, :1] / new_scale + pts.shape[1] * math.log(new_scale),
+                                        moving[:, :, 1:]], 2)
                 return -0.5 * torch.cat([moving, d2_fixed.expand(len(means), -1, -1)], 2) + pi.log()[:, None, :]
             allm = torch.cat([means, fixed.expand(len(means), -1, -1)], 1)            # (R, K, k)
             res = pts[None, :, None, :] - allm[:, None, :, :]                          # (R, N, K, k)
@@ -353,8 +362,9 @@ class MixtureOptions:
     restarts: int = 6
     fix_new: bool = True
     #: whether the known classifiers' own verdicts fix which objects are known kinds
-    #: (:func:`mixture_fit`'s ``claims``)
-    claims: bool = False
+    #: (:func:`mixture_fit`'s ``claims``; on since the new colour's refit weighs the a*b* and hue
+    #: features alone, ``fewshot.REFIT_COLUMNS``: 89.6% against 88.8% without on validation)
+    claims: bool = True
 
 
 MIXTURE = MixtureOptions()

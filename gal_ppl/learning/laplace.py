@@ -59,6 +59,7 @@ __all__ = [
     "fit_laplace",
     "isotropic_like",
     "isotropic_prior",
+    "laplace_at",
     "log_evidence",
     "log_joint",
     "logdet_spd",
@@ -294,6 +295,22 @@ def isotropic_prior(dim: int, variance: float, mean: Any = None, bias_variance: 
         var[-1] = float(bias_variance)
     m = torch.zeros(dim + 1, dtype=DT) if mean is None else torch.as_tensor(mean, dtype=DT).reshape(-1)
     return GaussianPrior(m, torch.diag(1.0 / var))
+
+
+def laplace_at(theta: Any, x: Any, prior: GaussianPrior) -> GaussianPrior:
+    """The Laplace posterior ``N(θ, (X̃ᵀ Λ X̃ + P)⁻¹)`` of a classifier already at its optimum
+    ``θ`` on objects ``x`` ``(n, D)`` (standardised), as a prior: the Hessian of the logistic
+    log-likelihood there needs the objects only, not their labels (``Λ = diag σ(1−σ)`` at
+    ``θ``), so the objects a model kept of its training data give a trained classifier's
+    posterior precision (with ``prior``'s precision added, its mean replaced by ``θ``)."""
+    theta = torch.as_tensor(theta, dtype=DT).reshape(-1)
+    if theta.numel() != prior.dim:
+        raise GalError(f"laplace_at: θ has {theta.numel()} numbers, the prior {prior.dim}")
+    xa = augment(x)
+    if xa.shape[1] != prior.dim:
+        raise GalError(f"laplace_at: objects of {xa.shape[1] - 1} features for a classifier of {prior.dim - 1}")
+    p = torch.sigmoid(xa @ theta)
+    return GaussianPrior(theta.clone(), (xa.T * (p * (1 - p))) @ xa + prior.precision)
 
 
 def channel_prior(bank: Any, channel: str, exclude: Sequence[str] = (), floor: float = 1e-3,

@@ -39,6 +39,7 @@ from gal_ppl.ccg.category import category_rules
 from gal_ppl.ccg.chart_fast import _NO_CONSTS, _consts, _interned, _is_set_form, _RootItem, _step
 from gal_ppl.ccg.chart_forms import CodedForms
 from gal_ppl.ccg.chart_items import Item, Scorer, _logsumexp, attribute_constants
+from gal_ppl.ccg.plan_share import SHARED_PLANS, lexicon_signature, own_copy
 from gal_ppl.ccg.result import ParseResult
 from gal_ppl.errors import GalError
 
@@ -260,15 +261,17 @@ class PlanCache:
     most ``max_entries``; emptied when full), valid while the parser's lexicon version, feature
     index and feature count are what they were when the plan was made: a lexeme, template,
     constant or feature added makes every plan again on its next parse (``stats``: ``hits``,
-    ``made``, ``rebuilt``). The plans made under one such state share the coded lexical items
+    ``made``, ``rebuilt``, and ``shared``: found in :data:`SHARED_PLANS`, made by another
+    parser of equal lexicon). The plans made under one such state share the coded lexical items
     of each n-gram (``ngrams``: an n-gram's items are coded once, not once per sentence)."""
 
     def __init__(self, max_entries: int = 20_000):
         self.max_entries = max_entries
         self.plans: dict[tuple, _Plan] = {}
-        self.stats = {"hits": 0, "made": 0, "rebuilt": 0}
+        self.stats = {"hits": 0, "made": 0, "rebuilt": 0, "shared": 0}
         self.ngrams: dict[tuple[str, ...], list] = {}
         self.ngrams_for: tuple = ()  # (stamp, feature index, codes generation) the n-grams were coded under
+        self.signature_for: tuple = ()  # (stamp, feature index, codes generation, signature number)
 
     def get(self, parser, tokens: list[str], max_words: int, codes: _Codes) -> _Plan:
         key = (tuple(tokens), max_words)
@@ -279,15 +282,27 @@ class PlanCache:
                 and plan.generation == codes.generation):
             self.stats["hits"] += 1
             return plan
-        self.stats["rebuilt" if plan is not None else "made"] += 1
         if len(self.plans) >= self.max_entries:
             self.plans.clear()
+        sig = self.signature_for
+        if len(sig) != 4 or sig[0] != stamp or sig[1] is not features or sig[2] != codes.generation:
+            sig = self.signature_for = (stamp, features, codes.generation,
+                                        SHARED_PLANS.number(lexicon_signature(parser)))
+        shared_key = (key, codes.generation, sig[3])
+        got = SHARED_PLANS.get(shared_key)
+        if got is not None:
+            self.stats["shared"] += 1
+            plan = self.plans[key] = own_copy(got)
+            plan.stamp, plan.features = stamp, features
+            return plan
+        self.stats["rebuilt" if plan is not None else "made"] += 1
         state = (stamp, features, codes.generation)
         if (len(self.ngrams_for) != 3 or self.ngrams_for[0] != stamp or self.ngrams_for[1] is not features
                 or self.ngrams_for[2] != codes.generation or len(self.ngrams) >= self.max_entries):
             self.ngrams, self.ngrams_for = {}, state
         plan = self.plans[key] = _Plan(tokens, parser, max_words, codes, parser, self.ngrams)
         plan.stamp, plan.features = stamp, features
+        SHARED_PLANS.put(shared_key, plan)
         return plan
 
 

@@ -47,7 +47,8 @@ class FeatureIndex:
             weights = torch.zeros(len(self.names), dtype=dtype)
         if weights.shape != (len(self.names),):
             raise ValueError(f"weights have shape {tuple(weights.shape)}, {len(self.names)} features")
-        self.weights = weights.detach().clone().requires_grad_(True)
+        self._weights = weights.detach().clone().requires_grad_(True)
+        self._pending: list[float] = []  # the initial weights of features added since weights was last read
         self._cache_key = None
         self._cache = np.zeros(0)
         self._cache_list: list[float] = []
@@ -65,10 +66,23 @@ class FeatureIndex:
             return i
         self.names.append(name)
         self.index[name] = len(self.names) - 1
-        w = self.weights
-        grow = torch.tensor([float(init)], dtype=w.dtype)
-        self.weights = torch.cat([w.detach(), grow]).requires_grad_(w.requires_grad)
+        self._pending.append(float(init))  # appended to weights when next read (one cat for many adds)
         return len(self.names) - 1
+
+    @property
+    def weights(self) -> torch.Tensor:
+        """The weight vector θ, a leaf tensor of one entry per feature: the features added
+        since the last read are appended (a new leaf, ``requires_grad`` as before) when read."""
+        if self._pending:
+            w = self._weights
+            grow = torch.tensor(self._pending, dtype=w.dtype)
+            self._weights = torch.cat([w.detach(), grow]).requires_grad_(w.requires_grad)
+            self._pending = []
+        return self._weights
+
+    @weights.setter
+    def weights(self, w: torch.Tensor) -> None:
+        self._weights, self._pending = w, []
 
     def values(self) -> np.ndarray:
         """A float64 numpy copy of the current weights, refreshed when they change."""

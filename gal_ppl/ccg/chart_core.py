@@ -261,7 +261,7 @@ class PlanCache:
     most ``max_entries``; emptied when full), valid while the parser's lexicon version, feature
     index and feature count are what they were when the plan was made: a lexeme, template,
     constant or feature added makes every plan again on its next parse (``stats``: ``hits``,
-    ``made``, ``rebuilt``, and ``shared``: found in :data:`SHARED_PLANS`, made by another
+    ``made``, ``rebuilt``, and ``shared``: found in :data:`~gal_ppl.ccg.plan_share.SHARED_PLANS`, made by another
     parser of equal lexicon). The plans made under one such state share the coded lexical items
     of each n-gram (``ngrams``: an n-gram's items are coded once, not once per sentence)."""
 

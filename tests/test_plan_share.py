@@ -80,3 +80,21 @@ def test_a_parser_whose_lexicon_differs_makes_its_own_plans(learner_parser):  # 
     oracle._plans = type(other.plan_cache)()
     for a, b in zip(got, _parse_all(oracle, sentences), strict=True):
         _identical(a, b)
+
+
+def test_the_store_keeps_the_plans_of_the_signatures_last_used():
+    from gal_ppl.ccg.plan_share import SharedPlans
+    store = SharedPlans(max_entries=2, max_signatures=2)
+    a, b = store.number(("a",)), store.number(("b",))
+    assert a != b and store.number(("a",)) == a       # a used again: b is now the oldest
+    store.put(("s1",), a, "plan a1")
+    store.put(("s1",), b, "plan b1")
+    c = store.number(("c",))                         # past the bound: b and its plans go
+    assert c not in (a, b) and store.get(("s1",), a) == "plan a1" and store.get(("s1",), b) is None
+    store.put(("s2",), b, "dropped")                 # a dropped signature's plan is not kept
+    assert store.get(("s2",), b) is None
+    store.put(("s2",), a, "plan a2")
+    store.put(("s3",), a, "plan a3")                 # past max_entries: that signature's plans start afresh
+    assert store.get(("s1",), a) is None and store.get(("s3",), a) == "plan a3"
+    assert store.number(("b",)) not in (a, b, c)     # a number is never reused; a, the oldest, goes
+    assert store.get(("s3",), a) is None

@@ -288,8 +288,8 @@ class PlanCache:
         if len(sig) != 4 or sig[0] != stamp or sig[1] is not features or sig[2] != codes.generation:
             sig = self.signature_for = (stamp, features, codes.generation,
                                         SHARED_PLANS.number(lexicon_signature(parser)))
-        shared_key = (key, codes.generation, sig[3])
-        got = SHARED_PLANS.get(shared_key)
+        shared_key = (key, codes.generation)
+        got = SHARED_PLANS.get(shared_key, sig[3])
         if got is not None:
             self.stats["shared"] += 1
             plan = self.plans[key] = own_copy(got)
@@ -302,7 +302,7 @@ class PlanCache:
             self.ngrams, self.ngrams_for = {}, state
         plan = self.plans[key] = _Plan(tokens, parser, max_words, codes, parser, self.ngrams)
         plan.stamp, plan.features = stamp, features
-        SHARED_PLANS.put(shared_key, plan)
+        SHARED_PLANS.put(shared_key, sig[3], plan)
         return plan
 
 

@@ -11,6 +11,7 @@ last parse's result, which names its parser). The plans do not depend on the wei
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from itertools import count
 from typing import Any
 
@@ -34,36 +35,45 @@ def lexicon_signature(parser: Any) -> tuple:
 
 class SharedPlans:
     """Plans keyed by ``(tokens and max_words, codes generation, signature number)``, the
-    signatures numbered by :meth:`number` (numbers never reused). Bounded: the plans are
-    emptied past ``max_entries``, plans and numbers past ``max_signatures`` signatures."""
+    signatures numbered by :meth:`number` (numbers never reused). Bounded: the plans of the
+    ``max_signatures`` signatures last numbered or used are kept (a parser's stale states, as a
+    supervised fit adds lexeme after lexeme, go first), at most ``max_entries`` of each."""
 
-    def __init__(self, max_entries: int = 60_000, max_signatures: int = 64):
+    def __init__(self, max_entries: int = 20_000, max_signatures: int = 4):
         self.max_entries, self.max_signatures = max_entries, max_signatures
-        self.plans: dict[tuple, Any] = {}
-        self.signatures: dict[tuple, int] = {}
+        self.signatures: OrderedDict[tuple, int] = OrderedDict()
+        self.plans: dict[int, dict[tuple, Any]] = {}   # signature number -> its plans
         self.stats = {"shared": 0, "signatures": 0}
         self._numbers = count(1)
 
     def number(self, signature: tuple) -> int:
-        """The number of ``signature`` (a new one for a signature not seen)."""
+        """The number of ``signature`` (a new one for a signature not seen), now the most
+        recently used; the least recently used signature and its plans go past the bound."""
         k = self.signatures.get(signature)
         if k is None:
-            if len(self.signatures) >= self.max_signatures:
-                self.clear()
             k = self.signatures[signature] = next(self._numbers)
+            self.plans[k] = {}
             self.stats["signatures"] += 1
+            while len(self.signatures) > self.max_signatures:
+                _, old = self.signatures.popitem(last=False)
+                self.plans.pop(old, None)
+        else:
+            self.signatures.move_to_end(signature)
         return k
 
-    def get(self, key: tuple):
-        got = self.plans.get(key)
+    def get(self, key: tuple, number: int):
+        got = self.plans.get(number, {}).get(key)
         if got is not None:
             self.stats["shared"] += 1
         return got
 
-    def put(self, key: tuple, plan: Any) -> None:
-        if len(self.plans) >= self.max_entries:
-            self.plans.clear()
-        self.plans[key] = plan
+    def put(self, key: tuple, number: int, plan: Any) -> None:
+        plans = self.plans.get(number)
+        if plans is None:   # its signature was dropped since it was numbered
+            return
+        if len(plans) >= self.max_entries:
+            plans.clear()
+        plans[key] = plan
 
     def clear(self) -> None:
         self.plans.clear()

@@ -1,0 +1,138 @@
+"""What ``bigger`` learns from pointing with each candidate ``size`` block, on validation data.
+
+The protocol of ``tests/test_counting_size.py``: a supervised start on the plain, relational
+and negated statements of all but the last two scenes (no size labelled), the built-in entries,
+a fresh ``bigger`` (zero weights, or ``--start``), then online EM over the size statements
+(the data set's plus 3 constructed per scene, ``only`` the size constructions) of the training
+scenes. Printed per block: the learned weights, the share of the pairs the truth decides that
+the learned ``bigger`` orders right (the two test scenes, and all scenes), the typical
+``|logit|`` on those pairs (atoms near 1/2 show as a small one), and the test size statements
+selected exactly (of those whose top parse is the gold form) before and after training.
+
+Blocks (``--blocks``): ``old`` the three columns of :data:`gal_ppl.perception.relations.SIZE_PAIR_FEATURES`
+before 2026-12-23 (log area, log height, their sum), ``plus`` those and ``log(top * sqrt(width))``,
+``one`` that column alone. ``--start W`` starts ``bigger`` at weight ``W`` on the height
+column (``old``/``plus``: the 2nd; ``one``: its only one) instead of zero. Validation data only
+(it reads the truth).
+
+```bash
+.venv/bin/gal generate --benchmark toys-counting --out s2 --scenes 14 --seed 2 --examples-per-scene 4   # long
+.venv/bin/python benchmarks/counting_size_learn.py s2 --blocks old plus one   # long
+```
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import torch
+from _common import cli_parser, load, one_thread
+
+SIZES = ("comparison", "size_superlative")
+
+
+def block(name: str):
+    """The size block function of candidate ``name`` (boxes -> ``(m, m, k)`` log ratios)."""
+    def f(boxes):
+        m = len(boxes)
+        la = np.log(np.array([b.area for b in boxes])) if m else np.zeros(0)
+        lh = np.log(np.array([b.top for b in boxes])) if m else np.zeros(0)
+        lw = np.log(np.array([max(float(b.hi[0] - b.lo[0]), 1e-3) for b in boxes])) if m else np.zeros(0)
+        d = lambda v: v[:, None] - v[None, :]                       # noqa: E731
+        cols = {"old": [d(la), d(lh), d(la) + d(lh)],
+                "plus": [d(la), d(lh), d(la) + d(lh), d(lh) + d(lw) / 2],
+                "one": [d(lh) + d(lw) / 2]}[name]
+        return np.stack(cols, axis=-1).reshape(m, m, len(cols))
+    return f
+
+
+def run(path: str, name: str, start: float, passes: int) -> dict:
+    from gal_ppl.bootstrap import bootstrap
+    from gal_ppl.ccg.closed_class import add_closed_class, add_closed_class_classifiers
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.experiments.relations import DEFAULT_INITIAL
+    from gal_ppl.inference import get_strategy
+    from gal_ppl.learning import OnlineEM
+    from gal_ppl.logic import canonical, parse_lf
+    from gal_ppl.perception import pipeline, relations
+    from gal_ppl.perception.relations import SIZE_CHANNEL
+    from gal_ppl.synth import counting
+
+    plain = relations.size_pair_features
+    relations.size_pair_features = block(name)
+    try:
+        raw = load_dataset(path)
+        extra = [e for i, sid in enumerate(sorted(raw.scenes))
+                 for e in counting.construction_examples(np.random.default_rng([7, i]), raw.scene(sid), 3,
+                                                         first_index=10 * i, only=SIZES)]
+        data = pipeline.featurize_dataset(replace(raw, examples=list(raw.examples) + extra), cache=False)
+    finally:
+        relations.size_pair_features = plain
+    dim = data.scene(sorted(data.scenes)[0]).pair_features[SIZE_CHANNEL].shape[-1]
+    test_scenes = set(sorted(data.scenes)[-2:])
+    sized = [e for e in data.examples if counting.construction_of(e.logical_form) in SIZES]
+    init = [e for e in data.examples if e.scene not in test_scenes and set(e.attributes) <= set(DEFAULT_INITIAL)
+            and counting.construction_of(e.logical_form) in ("plain", "relational", "negated")]
+    model = bootstrap(data, list(DEFAULT_INITIAL), examples=init, seed=0)
+    add_closed_class(model.parser)
+    add_closed_class_classifiers(model.bank, {"bigger": (SIZE_CHANNEL, dim)})
+    if start:
+        with torch.no_grad():
+            model.bank.weight_["bigger"][0 if name == "one" else 1] = start
+    strategy = get_strategy("auto")
+    test = [e for e in sized if e.scene in test_scenes
+            and model.parser.parse(e.sentence).logical_forms[:1] == [canonical(parse_lf(e.logical_form))]]
+
+    def exact():
+        hits = 0
+        for e in test:
+            sel = model.select(e.sentence, data.scene(e.scene), strategy)
+            hits += sel is not None and set(sel.selected) == set(e.target)
+        return hits
+
+    def order(scenes):
+        right = total = 0
+        mags = []
+        for sid in scenes:
+            sc = data.scene(sid)
+            x = torch.as_tensor(np.asarray(sc.pair_features[SIZE_CHANNEL], dtype=np.float32))
+            lg = model.bank.relation_logits(x, ["bigger"], channel=SIZE_CHANNEL).detach()[:, :, 0]
+            for i, a in enumerate(sc.object_ids):
+                for j, b in enumerate(sc.object_ids):
+                    if i != j and sc.relation_truth("bigger", a, b):
+                        total += 1
+                        right += bool(lg[i, j] > 0)
+                        mags.append(abs(float(lg[i, j])))
+        return right / max(total, 1), total, float(np.median(mags)) if mags else 0.0
+
+    before = exact()
+    t0 = time.process_time()
+    OnlineEM(inference=strategy, passes=passes, seed=0, new_classifiers={}, progress=False).fit(
+        model, data, [e for e in sized if e.scene not in test_scenes])
+    cpu = time.process_time() - t0
+    acc_test, n_test, mag_test = order(test_scenes)
+    acc_all, n_all, mag_all = order(sorted(data.scenes))
+    return {"block": name, "start": start, "weight": [round(float(w), 3) for w in model.bank.weight_["bigger"].detach()],
+            "pairs_test": f"{acc_test:.3f} of {n_test}", "pairs_all": f"{acc_all:.3f} of {n_all}",
+            "median_abs_logit_all": round(mag_all, 3), "median_abs_logit_test": round(mag_test, 3),
+            "exact_before": before, "exact_after": exact(), "test_statements": len(test),
+            "em_cpu_s": round(cpu, 1)}
+
+
+def main() -> None:
+    ap = cli_parser(__doc__)
+    ap.add_argument("data", help="a toys-counting dataset folder (validation)")
+    ap.add_argument("--blocks", nargs="+", default=["old", "plus", "one"], choices=["old", "plus", "one"])
+    ap.add_argument("--start", type=float, default=0.0)
+    ap.add_argument("--passes", type=int, default=3)
+    args = ap.parse_args()
+    one_thread()
+    print(f"load {load()}")
+    for name in args.blocks:
+        print(run(args.data, name, args.start, args.passes), flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -114,7 +114,8 @@ def run(path: str, name: str, start: float, passes: int) -> dict:
     cpu = time.process_time() - t0
     acc_test, n_test, mag_test = order(test_scenes)
     acc_all, n_all, mag_all = order(sorted(data.scenes))
-    return {"block": name, "start": start, "weight": [round(float(w), 3) for w in model.bank.weight_["bigger"].detach()],
+    weight = [round(float(w), 3) for w in model.bank.weight_["bigger"].detach()]
+    return {"block": name, "start": start, "weight": weight,
             "pairs_test": f"{acc_test:.3f} of {n_test}", "pairs_all": f"{acc_all:.3f} of {n_all}",
             "median_abs_logit_all": round(mag_all, 3), "median_abs_logit_test": round(mag_test, 3),
             "exact_before": before, "exact_after": exact(), "test_statements": len(test),

@@ -92,8 +92,8 @@ def test_a_bigger_than_statement_is_predicted_on_unseen_scenes(trained):
 
 
 def test_the_size_block_is_log_ratios_and_apart_from_the_relation_features():
-    """``size`` pair features: log area, log height and their sum, antisymmetric, zero on the
-    diagonal; the ``relation`` block is computed as before and only the size block is new."""
+    """``size`` pair features: log area, log height, their sum and log ``top * sqrt(width)``,
+    antisymmetric, zero on the diagonal; the ``relation`` block is computed as before and only the size block is new."""
     from gal_ppl.perception.relations import (
         PAIR_FEATURES,
         SegmentBox,
@@ -105,8 +105,8 @@ def test_the_size_block_is_log_ratios_and_apart_from_the_relation_features():
     boxes = [SegmentBox(lo=np.zeros(2), hi=np.array([0.04, 0.02]), top=0.05),
              SegmentBox(lo=np.array([0.1, 0.0]), hi=np.array([0.12, 0.02]), top=0.025)]
     s = size_pair_features(boxes)
-    assert s.shape == (2, 2, 3) and np.allclose(s[0, 0], 0) and np.allclose(s[0, 1], -s[1, 0])
-    assert np.allclose(s[0, 1], [np.log(2), np.log(2), np.log(4)])
+    assert s.shape == (2, 2, 4) and np.allclose(s[0, 0], 0) and np.allclose(s[0, 1], -s[1, 0])
+    assert np.allclose(s[0, 1], [np.log(2), np.log(2), np.log(4), 1.5 * np.log(2)])
     cols = [PAIR_FEATURES.index("log_area_ratio"), PAIR_FEATURES.index("log_height_ratio")]
     assert np.allclose(pair_features(boxes)[..., cols], s[..., :2])
     rng = np.random.default_rng(0)
@@ -114,7 +114,7 @@ def test_the_size_block_is_log_ratios_and_apart_from_the_relation_features():
     plane = [0.0, -1.0, 0.0, 0.2]
     assert set(pair_blocks_from_points(pts, plane)) == {"relation"}
     both = pair_blocks_from_points(pts, plane, sizes=True)
-    assert set(both) == {"relation", SIZE_CHANNEL} and both[SIZE_CHANNEL].shape == (2, 2, 3)
+    assert set(both) == {"relation", SIZE_CHANNEL} and both[SIZE_CHANNEL].shape == (2, 2, 4)
 
 
 def test_a_classifier_on_the_size_block_is_antisymmetric_and_its_bias_cancels():

@@ -36,8 +36,10 @@ The pair features of ``(a, b)`` are, in :data:`PAIR_FEATURES` order (lengths in 
 
 Size has a block of its own, the pair channel :data:`SIZE_CHANNEL` (``size``), computed only
 for a dataset that declares it (``toys-counting``), so the ``relation`` features above stay as
-they were: ``log_area_ratio``, ``log_height_ratio`` and their sum ``log_volume_ratio`` (the
-footprint box times the top height), :data:`SIZE_PAIR_FEATURES`. A relation classifier on it
+they were: ``log_area_ratio``, ``log_height_ratio``, their sum ``log_volume_ratio`` (the
+footprint box times the top height) and ``log_top_sqrt_width_ratio``, the log ratio of
+``top * sqrt(width)`` (width along ``right``: the view cuts an object's depth, and its
+neighbours hide it, more than its width or its top), :data:`SIZE_PAIR_FEATURES`. A relation classifier on it
 (``bigger``) sees sizes only, so a few pointing examples cannot teach it a position instead.
 The block is antisymmetric (:data:`ANTISYMMETRIC_PAIR_CHANNELS`), and so is a classifier on it:
 ``P(bigger(a,b)) = 1 - P(bigger(b,a))``, and each statement about ``bigger(a,b)`` teaches its
@@ -64,7 +66,8 @@ RELATIONS: tuple[str, ...] = ("left_of", "right_of", "behind", "in_front_of", "n
 #: The pair channel of the size features (its own block, beside ``relation``).
 SIZE_CHANNEL = "size"
 #: Names of the size pair features, in column order.
-SIZE_PAIR_FEATURES: tuple[str, ...] = ("log_area_ratio", "log_height_ratio", "log_volume_ratio")
+SIZE_PAIR_FEATURES: tuple[str, ...] = ("log_area_ratio", "log_height_ratio", "log_volume_ratio",
+                                       "log_top_sqrt_width_ratio")
 #: Pair channels whose features are antisymmetric, ``psi(b, a) = -psi(a, b)`` (log ratios): a
 #: relation classifier on one is made antisymmetric too, its logit ``(s(a,b) - s(b,a)) / 2`` of
 #: the logistic score ``s``, so ``P(r(a,b)) = 1 - P(r(b,a))`` and the bias cancels
@@ -201,8 +204,9 @@ def size_pair_features(boxes: Sequence[SegmentBox]) -> np.ndarray:
         return np.zeros((0, 0, len(SIZE_PAIR_FEATURES)))
     la = np.log(np.array([b.area for b in boxes]))
     lh = np.log(np.array([b.top for b in boxes]))
-    da, dh = la[:, None] - la[None, :], lh[:, None] - lh[None, :]
-    return np.stack([da, dh, da + dh], axis=-1)
+    lw = np.log(np.array([max(float(b.hi[0] - b.lo[0]), 1e-3) for b in boxes]))
+    da, dh, dw = (v[:, None] - v[None, :] for v in (la, lh, lw))
+    return np.stack([da, dh, da + dh, dh + dw / 2], axis=-1)
 
 
 def pair_blocks_from_points(segments_points: Sequence[np.ndarray], plane: Sequence[float],

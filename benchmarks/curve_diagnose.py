@@ -9,11 +9,13 @@ process (the protocol's own learner, curves and seeds), keeping a copy of the mo
     at          the model after pass --at (its own curve's point)
     +lexicon    its parser weights θ replaced by the final θ (the lexicon's weights)
     +classifiers its classifiers (every weight and bias of the bank) replaced by the final ones
+    +new        only the new classifiers (the bank's ``NEW*``) replaced by the final ones
     final       the final model
 
 A group whose swap closes the gap to ``final`` is what pass ``--at`` still lacks. Prints one
 JSON line per run and the means. ``--fresh LB CB`` diagnoses
-:class:`~gal_ppl.learning.fresh_mstep.FreshSGD` instead of the default M-step. Diagnose on a
+:class:`~gal_ppl.learning.fresh_mstep.FreshSGD` instead of the default M-step, ``--refit
+PASSES[:SCALE[:LB:CB]]`` :class:`~gal_ppl.learning.refit_mstep.RefitSGD`. Diagnose on a
 validation split (``--seed 1``).
 
     .venv/bin/python benchmarks/curve_diagnose.py --data DIR --seed 1 --runs 10 --at 2
@@ -27,15 +29,17 @@ import tempfile
 from pathlib import Path
 
 import torch
-from vision_schedule_curves import protocol_parser, protocol_trains
+from vision_schedule_curves import protocol_parser, protocol_trains, refit
 
 from gal_ppl.experiments import tasks
 from gal_ppl.joint import JointModel
 from gal_ppl.learning import OnlineEM
-from gal_ppl.learning.fresh_mstep import FreshSGD
+from gal_ppl.learning.fresh_mstep import FreshSGD, is_fresh_classifier
+from gal_ppl.learning.refit_mstep import RefitSGD
 
 
-def _snapshotting(at: int, snaps: dict, root: Path, boost: tuple[float, float] | None = None):
+def _snapshotting(at: int, snaps: dict, root: Path, boost: tuple[float, float] | None = None,
+                  refit_args: dict | None = None):
     """``OnlineEM`` whose callback also saves the model after pass ``at`` and the last (folders
     under ``root``; ``snaps[pass]`` their paths)."""
 
@@ -43,6 +47,8 @@ def _snapshotting(at: int, snaps: dict, root: Path, boost: tuple[float, float] |
         def __init__(self, *a, callback=None, **k):
             if boost is not None:      # --fresh: FreshSGD in place of the default M-step
                 k["msteps"] = [FreshSGD(lexeme_boost=boost[0], classifier_boost=boost[1])]
+            if refit_args is not None:   # --refit: RefitSGD
+                k["msteps"] = [RefitSGD(**refit_args)]
             def cb(i, model, stats):
                 if i + 1 == at or i + 1 == snaps["passes"]:
                     snaps[i + 1] = root / f"pass{i + 1}"
@@ -63,12 +69,13 @@ def _hybrid(base: Path, final, group: str):
         else:
             src = final.bank.named_parameters()
             for name, p in m.bank.named_parameters().items():
-                p.copy_(src[name])
+                if group == "classifiers" or is_fresh_classifier(name.split(".")[0]):
+                    p.copy_(src[name])
     return m
 
 
 def diagnose(data: str, seed: int, runs: int, passes: int, at: int,
-             boost: tuple[float, float] | None = None) -> dict:
+             boost: tuple[float, float] | None = None, refit_args: dict | None = None) -> dict:
     rows = []
     with tempfile.TemporaryDirectory(prefix="curve-diagnose-") as d:
         ds, trains = protocol_trains(data, seed, runs, passes, Path(d))
@@ -76,7 +83,7 @@ def diagnose(data: str, seed: int, runs: int, passes: int, at: int,
         try:
             for t in trains:
                 snaps: dict = {"passes": passes}
-                tasks.OnlineEM = _snapshotting(at, snaps, Path(d) / t["name"], boost)
+                tasks.OnlineEM = _snapshotting(at, snaps, Path(d) / t["name"], boost, refit_args)
                 tasks.run_task(t)
                 base, final = snaps[at], JointModel.load(snaps[passes])
 
@@ -85,12 +92,14 @@ def diagnose(data: str, seed: int, runs: int, passes: int, at: int,
                     return tasks._evaluate(m, ds, ids, inference, t.get("presuppose", False))[0]["f1"]
                 row = {"run": t["name"], "at": f1(JointModel.load(base)),
                        "+lexicon": f1(_hybrid(base, final, "lexicon")),
-                       "+classifiers": f1(_hybrid(base, final, "classifiers")), "final": f1(final)}
+                       "+classifiers": f1(_hybrid(base, final, "classifiers")),
+                       "+new": f1(_hybrid(base, final, "new")), "final": f1(final)}
                 rows.append(row)
                 print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}), flush=True)
         finally:
             tasks.OnlineEM = original
-    mean = {k: round(statistics.mean(r[k] for r in rows), 3) for k in ("at", "+lexicon", "+classifiers", "final")}
+    keys = ("at", "+lexicon", "+classifiers", "+new", "final")
+    mean = {k: round(statistics.mean(r[k] for r in rows), 3) for k in keys}
     print(json.dumps({"mean": mean, "runs": len(rows), "at_pass": at}), flush=True)
     return mean
 
@@ -100,8 +109,11 @@ if __name__ == "__main__":
     p.add_argument("--at", type=int, default=2, help="the pass whose model is diagnosed (default 2)")
     p.add_argument("--fresh", type=float, nargs=2, default=None, metavar=("LB", "CB"),
                    help="run FreshSGD (lexeme boost, new-classifier boost) instead of the default M-step")
+    p.add_argument("--refit", type=refit, default=None, metavar="PASSES[:SCALE[:LB:CB]]",
+                   help="run RefitSGD (benchmarks/vision_schedule_curves.py --refit) instead")
     args = p.parse_args()
     if not 1 <= args.at < args.passes:
         raise SystemExit("--at must be a pass before the last")
     torch.set_num_threads(1)
-    diagnose(args.data, args.seed, args.runs, args.passes, args.at, None if args.fresh is None else tuple(args.fresh))
+    diagnose(args.data, args.seed, args.runs, args.passes, args.at, None if args.fresh is None else tuple(args.fresh),
+             args.refit)

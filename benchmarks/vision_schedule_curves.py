@@ -10,9 +10,13 @@ first pass within 0.01 of the final, and the CPU seconds of the runs. With the d
 schedule (``0.1:1e-5``) the curves are the protocol's own. ``--fresh LB:CB`` runs instead (at
 the default schedule) the M-step :class:`~gal_ppl.learning.fresh_mstep.FreshSGD` with the new
 words' lexeme gradients scaled by ``LB`` and the new classifiers' by ``CB`` (after ``--mstep
-NAME``'s M-steps, when given: it then owns what they do not); ``--mstep NAME`` a named M-step
-of ``gal experiment paper --mstep``. Choose on a validation split (``--seed 1``),
-never on the test seeds.
+NAME``'s M-steps, when given: it then owns what they do not); ``--refit
+PASSES[:SCALE[:LB:CB[:KNOWN]]]``
+:class:`~gal_ppl.learning.refit_mstep.RefitSGD` (the new classifiers refitted at the end of the
+comma-separated passes, its prior's variances times ``SCALE``, FreshSGD's factors ``LB:CB``,
+default 5:0.25; ``KNOWN``: the known classifiers refitted too, their prior centred on their
+weights with the channel prior's variances times ``KNOWN``); ``--mstep NAME`` a named M-step
+of ``gal experiment paper --mstep``. Choose on a validation split (``--seed 1``), never on the test seeds.
 
     .venv/bin/python benchmarks/vision_schedule_curves.py --data DIR --seed 1 --runs 10 --schedule 0.1:1e-5 0.3:1e-5
     .venv/bin/python benchmarks/vision_schedule_curves.py --data DIR --seed 1 --runs 10 --schedule --fresh 4:1 4:4
@@ -34,6 +38,7 @@ from _common import add_data, cli_parser
 from gal_ppl.experiments import paper, tasks
 from gal_ppl.learning import OnlineEM
 from gal_ppl.learning.fresh_mstep import FreshSGD
+from gal_ppl.learning.refit_mstep import RefitSGD
 
 
 def schedule(text: str) -> tuple[float, float]:
@@ -54,6 +59,30 @@ def fresh(text: str) -> tuple[float, ...]:
     if len(out) not in (2, 3):
         raise SystemExit(f"--fresh wants LB:CB[:LATE] (e.g. 4:1), got {text!r}")
     return out
+
+
+def refit(text: str) -> dict:
+    """``PASSES[:SCALE[:LB:CB[:KNOWN]]]`` as RefitSGD's keyword arguments (an argparse type)."""
+    parts = text.split(":")
+    try:
+        out: dict = {"refit_passes": tuple(int(k) for k in parts[0].split(","))}
+        if len(parts) > 1:
+            out["prior_scale"] = float(parts[1])
+        if len(parts) >= 4:
+            out["lexeme_boost"], out["classifier_boost"] = float(parts[2]), float(parts[3])
+        if len(parts) == 5:
+            out["known_scale"] = float(parts[4])
+        elif len(parts) in (3,) or len(parts) > 5:
+            raise ValueError
+    except ValueError:
+        raise SystemExit(f"--refit wants PASSES[:SCALE[:LB:CB[:KNOWN]]] (e.g. 1,2:1), got {text!r}") from None
+    return out
+
+
+def _refit_learner(kwargs: dict):
+    def make(*args, msteps=None, **kw):
+        return OnlineEM(*args, msteps=[*(msteps or []), RefitSGD(**kwargs)], **kw)
+    return make
 
 
 def _fresh_learner(boost: tuple[float, ...], examples: int):
@@ -90,14 +119,17 @@ def protocol_parser(doc: str | None):
 
 
 def curves(data: str, seed: int, runs: int, passes: int, schedules: list[tuple[float, float]],
-           boosts: Sequence[tuple[float, ...]] = (), mstep: str | None = None) -> list[dict]:
+           boosts: Sequence[tuple[float, ...]] = (), mstep: str | None = None,
+           refits: Sequence[dict] = ()) -> list[dict]:
     out = []
     with tempfile.TemporaryDirectory(prefix="vision-schedule-") as d:
         _, trains = protocol_trains(data, seed, runs, passes, Path(d), mstep)
         original = tasks.OnlineEM
         settings = ([({"alpha0": a, "c": c}, functools.partial(OnlineEM, learning_rate=a, decay=c))
                      for a, c in schedules]
-                    + [({"fresh": list(b)}, _fresh_learner(b, len(trains[0]["train_ids"]))) for b in boosts])
+                    + [({"fresh": list(b)}, _fresh_learner(b, len(trains[0]["train_ids"]))) for b in boosts]
+                    + [({"refit": {k: (list(v) if isinstance(v, tuple) else v) for k, v in r.items()}},
+                        _refit_learner(r)) for r in refits])
         try:
             for setting, learner in settings:
                 tasks.OnlineEM = learner
@@ -122,7 +154,10 @@ if __name__ == "__main__":
     p.add_argument("--fresh", type=fresh, nargs="*", default=[], metavar="LB:CB[:LATE]",
                    help="FreshSGD settings to run (lexeme boost : new-classifier boost [: the new "
                         "classifiers' boost after the first pass])")
+    p.add_argument("--refit", type=refit, nargs="*", default=[], metavar="PASSES[:SCALE[:LB:CB[:KNOWN]]]",
+                   help="RefitSGD settings to run (the passes whose end refits the new classifiers, "
+                        "comma-separated [: the prior's scale [: FreshSGD's factors]])")
     p.add_argument("--mstep", default=None, help="the protocol's --mstep for every setting (default: its own)")
     args = p.parse_args()
     torch.set_num_threads(1)
-    curves(args.data, args.seed, args.runs, args.passes, args.schedule, args.fresh, args.mstep)
+    curves(args.data, args.seed, args.runs, args.passes, args.schedule, args.fresh, args.mstep, args.refit)

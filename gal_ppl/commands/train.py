@@ -44,11 +44,12 @@ def add_arguments(p):
     p.add_argument("--new", type=_new_count, default=3, metavar="K|auto",
                    help="new classifiers per channel (default 3); 'auto': one per unknown word on "
                         "every channel of the model, so distinct new words need not share one")
-    p.add_argument("--mstep", choices=("sgd", "laplace", "laplace-lexemes", "fresh"), default="sgd",
+    p.add_argument("--mstep", choices=("sgd", "laplace", "laplace-lexemes", "fresh", "refit"), default="sgd",
                    help="M-step: sgd (default, the paper's), laplace (the classifiers by incremental EM "
                         "to the Laplace MAP; docs/model.md), laplace-lexemes (and the new words' lexeme "
-                        "weights refitted to their optimum) or fresh (the paper's step with the new words' lexeme "
-                        "gradients scaled up and the new classifiers' down)")
+                        "weights refitted to their optimum), fresh (the paper's step with the new words' lexeme "
+                        "gradients scaled up and the new classifiers' down) or refit (fresh, and the new "
+                        "classifiers refitted on their soft labels at the end of the first passes)")
     p.add_argument("--window", type=positive_int, default=4096, metavar="N",
                    help="laplace: lessons kept (default 4096)")
     p.add_argument("--refit-every", type=positive_int, default=8, metavar="K",

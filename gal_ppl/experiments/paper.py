@@ -118,7 +118,8 @@ class PaperConfig:
     warmup_batch_size: int = 4
     #: the learner's M-steps (``gal_ppl.learning.lexeme_mstep.MSTEP_CHOICES``): ``sgd``, the
     #: paper's, for every parameter; ``laplace``, ``laplace-lexemes``: refits; ``fresh``: the
-    #: paper's step, the new words' gradients scaled (docs/model.md)
+    #: paper's step, the new words' gradients scaled; ``refit``: and the new classifiers refitted at
+    #: the end of the first passes (docs/model.md)
     mstep: str = "sgd"
     #: the split-merge move over each channel's new constants (:mod:`gal_ppl.learning.allocation`)
     #: after ``restart_passes`` passes (after the restarts' choice when there are restarts), when
@@ -168,8 +169,8 @@ def check_config(cfg: PaperConfig, ds) -> None:
     wb = cfg.warmup_batch_size
     if isinstance(wb, bool) or not isinstance(wb, int) or not 1 <= wb <= 4096:
         raise GalError(f"--warmup-batch-size must be an integer in 1..4096, got {wb!r}")
-    if cfg.mstep not in ("sgd", "laplace", "laplace-lexemes", "fresh"):
-        raise GalError(f"--mstep must be sgd, laplace, laplace-lexemes or fresh, got {cfg.mstep!r}")
+    if cfg.mstep not in ("sgd", "laplace", "laplace-lexemes", "fresh", "refit"):
+        raise GalError(f"--mstep must be sgd, laplace, laplace-lexemes, fresh or refit, got {cfg.mstep!r}")
     split = paper_split(ds, seed=cfg.seed, initial=cfg.initial)
     empty = [name for name, part in (("supervised (examples naming initial attributes only, with a logical "
                                       "form, in training scenes)", split.init),

@@ -50,6 +50,7 @@ by its ``log_probs()``, one lesson at a time (the same values).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -193,6 +194,9 @@ class BatchedProgram(JointProgram):
         self._rows = StackedRows(model)       # the classifiers of each channel's stacked rows
         self._forms = FormTable()
         self._plates: dict[int, Any] = {}
+        # called as hook(program, rows, channels, counts, logits, grad) with the minibatch logits'
+        # gradient in the backward pass (gal_ppl.learning.refit_mstep reads q = σ(a) - grad)
+        self.logit_hooks: list[Any] = []
 
     # ------------------------------------------------------------------ cached inputs
     def _standardised(self, scene_id: str, channel: str, x: torch.Tensor, m: int) -> torch.Tensor:
@@ -282,6 +286,8 @@ class BatchedProgram(JointProgram):
             bits |= r[3]
         log_prior = self._log_prior(theta, parses, [r[0] for r in rows], n)
         logits = self._logits(rows, table.channels_of(bits), m, log_prior.dtype)
+        for hook in self.logit_hooks if logits.requires_grad else ():
+            logits.register_hook(functools.partial(hook, self, rows, table.channels_of(bits), mo, logits.detach()))
         form_ids = np.fromiter(chain.from_iterable(r[2] for r in rows), dtype=np.int64, count=int(nf.sum()))
         cols = table.columns(bits)
         form_rows = table.signs[form_ids] if cols is None else table.signs[form_ids][:, cols]

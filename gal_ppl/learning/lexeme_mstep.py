@@ -55,8 +55,9 @@ __all__ = ["MSTEP_CHOICES", "LexemeEvidence", "LexemeMStep", "lexeme_objective",
 #: :class:`~gal_ppl.learning.laplace_mstep.LaplaceMStep`; the parser by SGD) and
 #: ``laplace-lexemes`` (and the new words' lexeme weights refitted, :class:`LexemeMStep`) and
 #: ``fresh`` (the paper's step with the new words' gradients scaled,
-#: :class:`~gal_ppl.learning.fresh_mstep.FreshSGD`)
-MSTEP_CHOICES = ("sgd", "laplace", "laplace-lexemes", "fresh")
+#: :class:`~gal_ppl.learning.fresh_mstep.FreshSGD`) and ``refit`` (and the new classifiers refitted
+#: at the end of the first passes, :class:`~gal_ppl.learning.refit_mstep.RefitSGD`)
+MSTEP_CHOICES = ("sgd", "laplace", "laplace-lexemes", "fresh", "refit")
 
 
 class LexemeEvidence:
@@ -343,6 +344,10 @@ def training_msteps(name: str, learning_rate: float = 0.1, decay: float = 1e-5, 
 
         return [FreshSGD(learning_rate=learning_rate, decay=decay, lexeme_boost=FRESH_LEXEME_BOOST,
                          classifier_boost=FRESH_CLASSIFIER_BOOST)]
+    if name == "refit":
+        from gal_ppl.learning.refit_mstep import RefitSGD  # noqa: PLC0415
+
+        return [RefitSGD(learning_rate=learning_rate, decay=decay)]
     from gal_ppl.learning.laplace_mstep import LaplaceMStep  # noqa: PLC0415  it imports the few-shot refit
 
     out: list[MStep] = [LaplaceMStep(max_lessons=window, refit_every=refit_every, estep="stored",

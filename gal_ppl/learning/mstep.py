@@ -281,6 +281,8 @@ class EMSVI(SVI):
         TracePosterior.__init__(self)
         self.loss = loss.loss
         self.loss_and_grads = loss.loss_and_grads
+        for m in optim.msteps:   # an M-step reading the program (refit_mstep.RefitSGD: its logits' gradient)
+            getattr(m, "observe", lambda program: None)(model)
 
     def step(self, *args: Any, **kwargs: Any) -> float:
         with poutine.trace(param_only=True) as capture:

@@ -458,6 +458,8 @@ class OnlineEM(Estimator):
                         setattr(stats, f"skipped_{outcome}", getattr(stats, f"skipped_{outcome}") + 1)
             stats.seconds = time.perf_counter() - t0
             stats.mean_log_likelihood = float(np.mean(lls)) if lls else float("nan")
+            for m in self._msteps():   # an M-step acting at a pass's end (refit_mstep.RefitSGD)
+                getattr(m, "end_pass", lambda k: None)(k)
             self.history_.append(stats)
             if self.checkpoint is not None:
                 self.save_checkpoint(model, self.checkpoint, k + 1)

@@ -1,0 +1,176 @@
+"""The new classifiers refitted at the end of the first passes, on that pass's soft labels.
+
+:class:`RefitSGD` is :class:`~gal_ppl.learning.fresh_mstep.FreshSGD` (the paper's SGD with the
+new words' lexeme gradients scaled by ``lexeme_boost`` and the new classifiers' by
+``classifier_boost``) plus, at the end of each pass of ``refit_passes`` (1-based), a refit of
+every new classifier (the bank's ``NEW*``) to the regularised optimum of that pass's M-step
+objective, the known classifiers left to SGD. The evidence is read from the batched program's
+backward pass, so the learner keeps its tensor program: the loss is ``-Σ_b log P(G_b | x_b,
+O_b)``, and by Fisher's identity its gradient with respect to an object's logit ``a_oc =
+β_c·x_o + b_c`` is
+
+    ∂(-log P(G | x, O)) / ∂a_oc = σ(a_oc) − q_oc,        q_oc = E_{P(z, w | x, O, G)}[w_oc]
+
+so the E-step's marginal ``q_oc = σ(a_oc) − ∂loss/∂a_oc`` comes free of the gradient the update
+computes anyway (a hook on the logits, :attr:`~gal_ppl.learning.batched.BatchedProgram.logit_hooks`).
+A lesson whose beam never names ``c`` has a zero gradient there (``q = σ(a)``: no evidence) and
+is not kept. During a refit pass each new classifier keeps the standardised features ``x_o``
+and ``q_oc`` of every object of the lessons that named it (at most ``max_objects``, the oldest
+dropped: bounded, so ``gal train`` stays online), and at the pass's end
+(:meth:`RefitSGD.end_pass`) its ``(β_c, b_c)`` becomes the MAP of
+
+    Σ_o [q_o log σ(β·x_o + b) + (1 − q_o) log(1 − σ(β·x_o + b))] − ½ (θ − m)ᵀ P (θ − m)
+
+by :func:`~gal_ppl.learning.laplace.fit_laplace` (Newton steps from the current weights), the
+prior :func:`~gal_ppl.learning.laplace.channel_prior` of the channel's known classifiers (mean
+0 weights with their per-feature spread, their mean bias) with its variances times
+``prior_scale``. The buffer is emptied after each refit; outside the refit passes nothing is
+kept and the update is FreshSGD's.
+
+``--mstep refit`` (``gal train``, ``gal experiment paper``) is :data:`REFIT_PASSES`,
+:data:`REFIT_PRIOR_SCALE` and FreshSGD's factors, chosen on the protocol's validation split
+(docs/experiments.md, "curve2").
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import torch
+
+from gal_ppl.learning.fresh_mstep import FRESH_CLASSIFIER_BOOST, FRESH_LEXEME_BOOST, FreshSGD, is_fresh_classifier
+from gal_ppl.learning.laplace import DT, GaussianPrior, channel_prior, fit_laplace, scaled_prior
+
+__all__ = ["REFIT_PASSES", "REFIT_PRIOR_SCALE", "RefitSGD", "soft_labels"]
+
+#: ``--mstep refit``'s passes and prior scale (chosen on the validation split)
+REFIT_PASSES = (1, 2)
+REFIT_PRIOR_SCALE = 1.0
+
+
+def soft_labels(logits: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
+    """``q = σ(a) − ∂loss/∂a`` (module docstring), clamped to [0, 1] against rounding."""
+    return (torch.sigmoid(logits) - grad).clamp(0.0, 1.0)
+
+
+def _check_scale(name: str, v: Any) -> None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+        raise ValueError(f"RefitSGD {name} must be a finite number > 0, got {v!r}")
+
+
+class RefitSGD(FreshSGD):
+    """FreshSGD with the new classifiers refitted at the end of ``refit_passes`` (module docstring)."""
+
+    def __init__(self, learning_rate: float = 0.1, decay: float = 1e-5,
+                 lexeme_boost: float = FRESH_LEXEME_BOOST, classifier_boost: float = FRESH_CLASSIFIER_BOOST,
+                 refit_passes: Iterable[int] = REFIT_PASSES, prior_scale: float = REFIT_PRIOR_SCALE,
+                 max_objects: int = 20000, known_scale: float | None = None):
+        super().__init__(learning_rate, decay, lexeme_boost=lexeme_boost, classifier_boost=classifier_boost)
+        passes = tuple(sorted(set(refit_passes)))
+        if any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in passes):
+            raise ValueError(f"RefitSGD refit_passes must be passes numbered from 1, got {refit_passes!r}")
+        _check_scale("prior_scale", prior_scale)
+        if known_scale is not None:
+            _check_scale("known_scale", known_scale)
+        if isinstance(max_objects, bool) or not isinstance(max_objects, int) or max_objects < 1:
+            raise ValueError(f"RefitSGD max_objects must be a positive integer, got {max_objects!r}")
+        self.refit_passes, self.prior_scale, self.max_objects = passes, float(prior_scale), max_objects
+        self.known_scale = None if known_scale is None else float(known_scale)
+        self.passes_done = 0
+        self.refits_ = 0
+        self._evidence: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {}
+        self._counts: dict[str, int] = {}
+
+    # ------------------------------------------------------------------ the evidence
+    def collecting(self) -> bool:
+        """Whether the pass now running is one whose end refits."""
+        return self.passes_done + 1 in self.refit_passes
+
+    def observe(self, program: Any) -> None:
+        """Read the soft labels of ``program``'s minibatches (a program without logit hooks,
+        the per-lesson one, gives none: then nothing is refitted)."""
+        hooks = getattr(program, "logit_hooks", None)
+        if hooks is not None and self._seen not in hooks:
+            hooks.append(self._seen)
+
+    def _seen(self, program: Any, rows: list, channels: list[str], counts: Any, logits: torch.Tensor,
+              grad: torch.Tensor) -> None:
+        """The backward pass's gradient of a minibatch's ``(B, M, U)`` logits (the columns the
+        stacked rows of ``channels``, channel after channel)."""
+        if not self.collecting():
+            return
+        rows_of = program._rows.channels()
+        m = logits.shape[1]
+        u = 0
+        for ch in channels:
+            for c in rows_of[ch]:
+                if self.known_scale is not None or is_fresh_classifier(c):
+                    named = (grad[:, :, u] != 0).any(1).tolist()
+                    for j, r in enumerate(rows):
+                        if named[j]:
+                            k = int(counts[j])
+                            x = program._standardised(r[1].scene.id, ch, r[1].features[ch], m)[:k]
+                            self._add(c, x, soft_labels(logits[j, :k, u], grad[j, :k, u]))
+                u += 1
+
+    def _add(self, c: str, x: torch.Tensor, q: torch.Tensor) -> None:
+        ev = self._evidence.setdefault(c, [])
+        ev.append((x.detach().to(DT), q.detach().to(DT)))
+        self._counts[c] = self._counts.get(c, 0) + len(q)
+        while self._counts[c] > self.max_objects and len(ev) > 1:   # the oldest lessons dropped
+            self._counts[c] -= len(ev.pop(0)[1])
+
+    # ------------------------------------------------------------------ the refit
+    def end_pass(self, k: int) -> None:
+        """The end of pass ``k`` (0-based): refit the new classifiers when it is a refit pass."""
+        if k + 1 in self.refit_passes:
+            self.refit()
+        self.passes_done = k + 1
+        self._evidence, self._counts = {}, {}
+
+    def refit(self) -> None:
+        """Every new classifier with evidence to the MAP on it (module docstring), in place."""
+        if self.model is None:
+            raise RuntimeError("RefitSGD.refit before bind(model)")
+        bank = self.model.bank
+        fresh = [c for c in bank.names if is_fresh_classifier(c)]
+        priors: dict[str, Any] = {}
+        for c, ev in self._evidence.items():
+            if c not in bank.weight:
+                continue
+            ch = bank.channel_of[c]
+            if ch not in priors:
+                priors[ch] = channel_prior(bank, ch, exclude=fresh)
+            w, b = bank.weight[c], bank.bias[c]
+            init = torch.cat([w.detach().to(DT).reshape(-1), b.detach().to(DT).reshape(1)])
+            if is_fresh_classifier(c):
+                prior = scaled_prior(priors[ch], self.prior_scale)
+            else:      # a known classifier: a trust region around where it is
+                assert self.known_scale is not None   # else no evidence was kept for it
+                prior = GaussianPrior(init.clone(), priors[ch].precision / self.known_scale)
+            post = fit_laplace(torch.cat([e[0] for e in ev]), torch.cat([e[1] for e in ev]), prior, init=init)
+            if not bool(torch.isfinite(post.mean).all()):
+                continue      # a failed fit leaves the classifier as SGD left it
+            with torch.no_grad():   # views of the store's rows during a run: the store is written
+                w.copy_(post.weight.reshape(w.shape).to(w.dtype))
+                b.copy_(post.bias.reshape(b.shape).to(b.dtype))
+            self.refits_ += 1
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, Any]:
+        return {**super().state_dict(), "refit_passes": list(self.refit_passes), "prior_scale": self.prior_scale,
+                "max_objects": self.max_objects, "known_scale": self.known_scale, "passes_done": self.passes_done,
+                "refits": self.refits_}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        super().load_state_dict(state)
+        self.passes_done = int(state.get("passes_done", self.passes_done))
+        self.refits_ = int(state.get("refits", self.refits_))
+
+    def __repr__(self) -> str:
+        return (f"RefitSGD(learning_rate={self.sgd.learning_rate}, decay={self.sgd.decay}, "
+                f"lexeme_boost={self.lexeme_boost}, classifier_boost={self.classifier_boost}, "
+                f"refit_passes={self.refit_passes}, prior_scale={self.prior_scale}, max_objects={self.max_objects}, "
+                f"known_scale={self.known_scale})")

@@ -1,0 +1,155 @@
+"""The new classifiers refitted at a pass's end (gal_ppl.learning.refit_mstep): the soft labels
+read from the batched program's backward pass are the exact E-step's marginals (the oracle: the
+exact strategy's posterior of each lesson's own problem); no refit pass is FreshSGD exactly; a
+refit pass changes the new classifiers only, to the MAP of the objects' soft labels (the
+penalised objective's gradient vanishes there); the evidence is bounded; bad settings are
+refused; `--mstep refit` is the chosen settings."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pyro
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from test_fresh_mstep import _fit, _start  # noqa: E402
+from test_learner import make_dataset  # noqa: E402
+
+from gal_ppl.inference import get_strategy  # noqa: E402
+from gal_ppl.joint import scene_features  # noqa: E402
+from gal_ppl.learning import EMGuide, EMLoss  # noqa: E402
+from gal_ppl.learning.batched import BatchedProgram  # noqa: E402
+from gal_ppl.learning.fresh_mstep import FreshSGD, is_fresh_classifier  # noqa: E402
+from gal_ppl.learning.laplace import augment  # noqa: E402
+from gal_ppl.learning.refit_mstep import REFIT_PASSES, REFIT_PRIOR_SCALE, RefitSGD, soft_labels  # noqa: E402
+from gal_ppl.models.program import Lesson, register_parameters, release_parameters  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def lessons():
+    torch.manual_seed(0)
+    ds = make_dataset(scenes=12)
+    return ds, [e for e in ds.examples if "red" in e.attributes]
+
+
+def _same(a, b):
+    return torch.equal(a.parser.weights.detach(), b.parser.weights.detach()) and all(
+        torch.equal(x.detach(), y.detach()) for x, y in zip(a.bank.parameters(), b.bank.parameters(), strict=True))
+
+
+def test_the_gradients_soft_labels_are_the_exact_posteriors_marginals(lessons):
+    ds, train = lessons
+    model = _start(ds, train)
+    chans = sorted(set(model.bank.channels))
+    batch = [Lesson(e.sentence, ds.scene(e.scene), e.target, scene_features(ds.scene(e.scene), chans))
+               for e in train[:8]]
+    seen = []
+    with pyro.get_param_store().scope():
+        register_parameters(model)
+        try:
+            program = BatchedProgram(model)
+            program.logit_hooks.append(lambda *a: seen.append(a))
+            EMLoss(fisher=True).loss_and_grads(program, EMGuide("exact"), batch)
+            rows_of = program._rows.channels()
+        finally:
+            release_parameters(model)
+    assert len(seen) == 1
+    _, rows, channels, counts, logits, grad = seen[0]
+    columns = [c for ch in channels for c in rows_of[ch]]
+    exact = get_strategy("exact")
+    checked = 0
+    for j, r in enumerate(rows):
+        lesson = r[1]
+        problem = model.problem(lesson.sentence, lesson.scene, target=lesson.target, beam=model.beam,
+                                features=lesson.features)
+        post = exact.posterior(problem)
+        k = int(counts[j])
+        assert list(problem.object_ids) == list(lesson.scene.object_ids)
+        for u, c in enumerate(columns):
+            if c not in problem.classifiers:
+                assert torch.all(grad[j, :k, u] == 0)      # a column its beam never names: no evidence
+                continue
+            q = soft_labels(logits[j, :k, u], grad[j, :k, u])
+            want = post.w[:, list(problem.classifiers).index(c)].to(q.dtype)
+            assert torch.allclose(q, want, atol=1e-9), (c, q, want)
+            checked += int(is_fresh_classifier(c))
+    assert checked > 0
+
+
+def test_no_refit_pass_is_fresh_sgd_exactly(lessons):
+    ds, train = lessons
+    a, _ = _fit(ds, train, [FreshSGD(lexeme_boost=2.0, classifier_boost=0.5)], passes=2)
+    m = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(5,))
+    b, _ = _fit(ds, train, [m], passes=2)
+    assert _same(a, b) and m.refits_ == 0 and m.passes_done == 2
+
+
+def test_a_refit_moves_only_the_new_classifiers_to_their_soft_label_map(lessons):
+    ds, train = lessons
+    a, _ = _fit(ds, train, [FreshSGD(lexeme_boost=2.0, classifier_boost=0.5)], passes=1)
+    m = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,))
+    kept = {}
+    real_refit = m.refit
+
+    def refit():     # the evidence the refit sees, kept for the check
+        kept.update({c: (torch.cat([e[0] for e in ev]), torch.cat([e[1] for e in ev]))
+                     for c, ev in m._evidence.items()})
+        real_refit()
+    m.refit = refit
+    b, _ = _fit(ds, train, [m], passes=1)
+    assert m.refits_ > 0 and kept
+    assert torch.equal(a.parser.weights.detach(), b.parser.weights.detach())
+    pa, pb = a.bank.named_parameters(), b.bank.named_parameters()
+    for name in pa:
+        same = torch.equal(pa[name].detach(), pb[name].detach())
+        assert same == (name.split(".")[0] not in kept), name
+    from gal_ppl.learning.laplace import channel_prior, scaled_prior
+    fresh = [c for c in b.bank.names if is_fresh_classifier(c)]
+    for c, (x, q) in kept.items():
+        assert is_fresh_classifier(c) and ((q >= 0) & (q <= 1)).all()
+        # the refit's optimum: the penalised objective's gradient is 0 there (the prior of the
+        # known classifiers, which the refit did not move)
+        prior = scaled_prior(channel_prior(b.bank, b.bank.channel_of[c], exclude=fresh), REFIT_PRIOR_SCALE)
+        theta = torch.cat([pb[f"{c}.weight"].detach().double().reshape(-1), pb[f"{c}.bias"].detach().double()
+                           .reshape(1)])
+        xa = augment(x)
+        g = xa.T @ (q - torch.sigmoid(xa @ theta)) - prior.precision @ (theta - prior.mean)
+        assert g.abs().max() < 1e-6, (c, g.abs().max())
+
+
+def test_the_evidence_is_bounded():
+    m = RefitSGD(max_objects=10)
+    for _ in range(7):
+        m._add("NEW0", torch.zeros(4, 3), torch.full((4,), 0.5))
+    assert m._counts["NEW0"] == sum(len(e[1]) for e in m._evidence["NEW0"]) <= 10
+
+
+def test_bad_settings_are_refused():
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="refit_passes"):
+            RefitSGD(refit_passes=(bad,))
+    for bad in (0.0, -1.0, float("nan"), float("inf"), True):
+        with pytest.raises(ValueError, match="prior_scale"):
+            RefitSGD(prior_scale=bad)
+        with pytest.raises(ValueError, match="known_scale"):
+            RefitSGD(known_scale=bad)
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(ValueError, match="max_objects"):
+            RefitSGD(max_objects=bad)
+    with pytest.raises(RuntimeError, match="bind"):
+        RefitSGD().refit()
+
+
+def test_mstep_refit_is_the_chosen_settings_at_the_learners_rate():
+    from gal_ppl.learning.fresh_mstep import FRESH_CLASSIFIER_BOOST, FRESH_LEXEME_BOOST
+    from gal_ppl.learning.lexeme_mstep import training_msteps
+
+    (m,) = training_msteps("refit", learning_rate=0.2, decay=0.0)
+    assert isinstance(m, RefitSGD) and m.owns("parser.weights")
+    assert (m.lexeme_boost, m.classifier_boost) == (FRESH_LEXEME_BOOST, FRESH_CLASSIFIER_BOOST)
+    assert m.refit_passes == REFIT_PASSES and m.prior_scale == REFIT_PRIOR_SCALE
+    assert m.sgd.learning_rate == 0.2 and m.sgd.decay == 0.0

@@ -153,3 +153,28 @@ def test_mstep_refit_is_the_chosen_settings_at_the_learners_rate():
     assert (m.lexeme_boost, m.classifier_boost) == (FRESH_LEXEME_BOOST, FRESH_CLASSIFIER_BOOST)
     assert m.refit_passes == REFIT_PASSES and m.prior_scale == REFIT_PRIOR_SCALE
     assert m.sgd.learning_rate == 0.2 and m.sgd.decay == 0.0
+
+
+
+def test_the_em_rounds_move_only_the_new_classifiers_and_never_lower_the_map_objective(lessons):
+    ds, train = lessons
+    models, steps = {}, {}
+    for n in (0, 4):
+        m = steps[n] = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=n)
+        models[n], _ = _fit(ds, train, [m], passes=1)
+        assert m.refits_ > 0 and not m._lessons and not m._evidence     # emptied after the pass
+    assert len(steps[4].objective_) == 4 and not steps[0].objective_
+    # batch EM on the refitted classifiers (MAP-EM): log P(G) + log prior never falls
+    obj = steps[4].objective_
+    assert all(b >= a - 1e-6 * abs(a) for a, b in zip(obj, obj[1:])), obj
+    assert obj[-1] > obj[0]
+    pa, pn = models[0].bank.named_parameters(), models[4].bank.named_parameters()
+    assert torch.equal(models[0].parser.weights.detach(), models[4].parser.weights.detach())
+    moved = 0.0
+    for k in pa:
+        if is_fresh_classifier(k.split(".")[0]):
+            moved = max(moved, float((pn[k].detach() - pa[k].detach()).abs().max()))
+        else:     # the known classifiers: as the update left them
+            assert torch.equal(pa[k].detach(), pn[k].detach()), k
+        assert pn[k].grad is None
+    assert moved > 0

@@ -24,8 +24,11 @@ dropped: bounded, so ``gal train`` stays online), and at the pass's end
 by :func:`~gal_ppl.learning.laplace.fit_laplace` (Newton steps from the current weights), the
 prior :func:`~gal_ppl.learning.laplace.channel_prior` of the channel's known classifiers (mean
 0 weights with their per-feature spread, their mean bias) with its variances times
-``prior_scale``. The buffer is emptied after each refit; outside the refit passes nothing is
-kept and the update is FreshSGD's.
+``prior_scale``. With ``iterations = n`` the refit is followed by ``n`` rounds of batch EM on
+the new classifiers alone: the E-step again on the pass's lessons that named one (the lexicon as
+the pass left it, the refitted classifiers; its soft labels through the same hook, no parameter
+stepped), then the refit on those soft labels. The buffer is emptied after each refit; outside
+the refit passes nothing is kept and the update is FreshSGD's.
 
 ``--mstep refit`` (``gal train``, ``gal experiment paper``) is :data:`REFIT_PASSES`,
 :data:`REFIT_PRIOR_SCALE` and FreshSGD's factors, chosen on the protocol's validation split
@@ -38,6 +41,7 @@ import math
 from collections.abc import Iterable, Mapping
 from typing import Any
 
+import pyro
 import torch
 
 from gal_ppl.learning.fresh_mstep import FRESH_CLASSIFIER_BOOST, FRESH_LEXEME_BOOST, FreshSGD, is_fresh_classifier
@@ -66,7 +70,7 @@ class RefitSGD(FreshSGD):
     def __init__(self, learning_rate: float = 0.1, decay: float = 1e-5,
                  lexeme_boost: float = FRESH_LEXEME_BOOST, classifier_boost: float = FRESH_CLASSIFIER_BOOST,
                  refit_passes: Iterable[int] = REFIT_PASSES, prior_scale: float = REFIT_PRIOR_SCALE,
-                 max_objects: int = 20000, known_scale: float | None = None):
+                 max_objects: int = 20000, known_scale: float | None = None, iterations: int = 0):
         super().__init__(learning_rate, decay, lexeme_boost=lexeme_boost, classifier_boost=classifier_boost)
         passes = tuple(sorted(set(refit_passes)))
         if any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in passes):
@@ -76,6 +80,15 @@ class RefitSGD(FreshSGD):
             _check_scale("known_scale", known_scale)
         if isinstance(max_objects, bool) or not isinstance(max_objects, int) or max_objects < 1:
             raise ValueError(f"RefitSGD max_objects must be a positive integer, got {max_objects!r}")
+        if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
+            raise ValueError(f"RefitSGD iterations must be an integer >= 0, got {iterations!r}")
+        self.iterations = iterations
+        self._program: Any = None
+        self._lessons: dict[int, Any] = {}
+        self._priors: dict[str, GaussianPrior] = {}
+        #: after each E-step round: Σ log P(G | x, O) over the round's lessons plus the refitted
+        #: classifiers' log prior (up to a constant), which batch EM never lowers
+        self.objective_: list[float] = []
         self.refit_passes, self.prior_scale, self.max_objects = passes, float(prior_scale), max_objects
         self.known_scale = None if known_scale is None else float(known_scale)
         self.passes_done = 0
@@ -94,6 +107,7 @@ class RefitSGD(FreshSGD):
         hooks = getattr(program, "logit_hooks", None)
         if hooks is not None and self._seen not in hooks:
             hooks.append(self._seen)
+            self._program = program
 
     def _seen(self, program: Any, rows: list, channels: list[str], counts: Any, logits: torch.Tensor,
               grad: torch.Tensor) -> None:
@@ -110,6 +124,7 @@ class RefitSGD(FreshSGD):
                     named = (grad[:, :, u] != 0).any(1).tolist()
                     for j, r in enumerate(rows):
                         if named[j]:
+                            self._lessons.setdefault(id(r[1]), r[1])
                             k = int(counts[j])
                             x = program._standardised(r[1].scene.id, ch, r[1].features[ch], m)[:k]
                             self._add(c, x, soft_labels(logits[j, :k, u], grad[j, :k, u]))
@@ -127,8 +142,37 @@ class RefitSGD(FreshSGD):
         """The end of pass ``k`` (0-based): refit the new classifiers when it is a refit pass."""
         if k + 1 in self.refit_passes:
             self.refit()
+            for _ in range(self.iterations if self._program is not None else 0):
+                self._evidence, self._counts = {}, {}
+                self._estep()
+                self.refit()
         self.passes_done = k + 1
-        self._evidence, self._counts = {}, {}
+        self._evidence, self._counts, self._lessons, self._priors = {}, {}, {}, {}
+
+    def _estep(self, chunk: int = 64) -> None:
+        """The E-step again on the pass's lessons that named a refitted classifier, at the
+        parameters now (the lexicon as the pass left it, the classifiers refitted): their soft
+        labels come through the logits' hook as in an update; no parameter is stepped (the
+        gradients it leaves are dropped)."""
+        lessons = list(self._lessons.values())
+        store = pyro.get_param_store()
+        total = 0.0
+        try:
+            for i in range(0, len(lessons), chunk):
+                out = self._program(lessons[i:i + chunk])
+                if out.ll is not None and bool(out.keep.any()):
+                    ll = out.ll[out.keep].sum()
+                    (-ll).backward()
+                    total += float(ll.detach())
+        finally:
+            for _, p in store.named_parameters():
+                p.grad = None
+        bank = self.model.bank
+        for c, prior in self._priors.items():
+            d = torch.cat([bank.weight[c].detach().to(DT).reshape(-1), bank.bias[c].detach().to(DT).reshape(1)])
+            d = d - prior.mean
+            total -= 0.5 * float(d @ prior.precision @ d)
+        self.objective_.append(total)
 
     def refit(self) -> None:
         """Every new classifier with evidence to the MAP on it (module docstring), in place."""
@@ -150,6 +194,7 @@ class RefitSGD(FreshSGD):
             else:      # a known classifier: a trust region around where it is
                 assert self.known_scale is not None   # else no evidence was kept for it
                 prior = GaussianPrior(init.clone(), priors[ch].precision / self.known_scale)
+            self._priors[c] = prior
             post = fit_laplace(torch.cat([e[0] for e in ev]), torch.cat([e[1] for e in ev]), prior, init=init)
             if not bool(torch.isfinite(post.mean).all()):
                 continue      # a failed fit leaves the classifier as SGD left it
@@ -162,7 +207,7 @@ class RefitSGD(FreshSGD):
     def state_dict(self) -> dict[str, Any]:
         return {**super().state_dict(), "refit_passes": list(self.refit_passes), "prior_scale": self.prior_scale,
                 "max_objects": self.max_objects, "known_scale": self.known_scale, "passes_done": self.passes_done,
-                "refits": self.refits_}
+                "iterations": self.iterations, "refits": self.refits_}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         super().load_state_dict(state)
@@ -173,4 +218,4 @@ class RefitSGD(FreshSGD):
         return (f"RefitSGD(learning_rate={self.sgd.learning_rate}, decay={self.sgd.decay}, "
                 f"lexeme_boost={self.lexeme_boost}, classifier_boost={self.classifier_boost}, "
                 f"refit_passes={self.refit_passes}, prior_scale={self.prior_scale}, max_objects={self.max_objects}, "
-                f"known_scale={self.known_scale})")
+                f"known_scale={self.known_scale}, iterations={self.iterations})")

@@ -25,7 +25,13 @@ from gal_ppl.learning import EMGuide, EMLoss  # noqa: E402
 from gal_ppl.learning.batched import BatchedProgram  # noqa: E402
 from gal_ppl.learning.fresh_mstep import FreshSGD, is_fresh_classifier  # noqa: E402
 from gal_ppl.learning.laplace import augment  # noqa: E402
-from gal_ppl.learning.refit_mstep import REFIT_PASSES, REFIT_PRIOR_SCALE, RefitSGD, soft_labels  # noqa: E402
+from gal_ppl.learning.refit_mstep import (  # noqa: E402
+    REFIT_ITERATIONS,
+    REFIT_PASSES,
+    REFIT_PRIOR_SCALE,
+    RefitSGD,
+    soft_labels,
+)
 from gal_ppl.models.program import Lesson, register_parameters, release_parameters  # noqa: E402
 
 
@@ -83,7 +89,7 @@ def test_the_gradients_soft_labels_are_the_exact_posteriors_marginals(lessons):
 def test_no_refit_pass_is_fresh_sgd_exactly(lessons):
     ds, train = lessons
     a, _ = _fit(ds, train, [FreshSGD(lexeme_boost=2.0, classifier_boost=0.5)], passes=2)
-    m = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(5,))
+    m = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(5,), iterations=3)
     b, _ = _fit(ds, train, [m], passes=2)
     assert _same(a, b) and m.refits_ == 0 and m.passes_done == 2
 
@@ -91,7 +97,7 @@ def test_no_refit_pass_is_fresh_sgd_exactly(lessons):
 def test_a_refit_moves_only_the_new_classifiers_to_their_soft_label_map(lessons):
     ds, train = lessons
     a, _ = _fit(ds, train, [FreshSGD(lexeme_boost=2.0, classifier_boost=0.5)], passes=1)
-    m = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,))
+    m = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=0)
     kept = {}
     real_refit = m.refit
 
@@ -140,6 +146,9 @@ def test_bad_settings_are_refused():
     for bad in (0, -3, 2.5, True):
         with pytest.raises(ValueError, match="max_objects"):
             RefitSGD(max_objects=bad)
+    for bad in (-1, 2.5, True, "2"):
+        with pytest.raises(ValueError, match="iterations"):
+            RefitSGD(iterations=bad)
     with pytest.raises(RuntimeError, match="bind"):
         RefitSGD().refit()
 
@@ -151,7 +160,7 @@ def test_mstep_refit_is_the_chosen_settings_at_the_learners_rate():
     (m,) = training_msteps("refit", learning_rate=0.2, decay=0.0)
     assert isinstance(m, RefitSGD) and m.owns("parser.weights")
     assert (m.lexeme_boost, m.classifier_boost) == (FRESH_LEXEME_BOOST, FRESH_CLASSIFIER_BOOST)
-    assert m.refit_passes == REFIT_PASSES and m.prior_scale == REFIT_PRIOR_SCALE
+    assert m.refit_passes == REFIT_PASSES and m.prior_scale == REFIT_PRIOR_SCALE and m.iterations == REFIT_ITERATIONS
     assert m.sgd.learning_rate == 0.2 and m.sgd.decay == 0.0
 
 

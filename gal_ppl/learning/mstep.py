@@ -52,6 +52,16 @@ Subclass :class:`MStep` and implement:
     lexemes for (``OnlineEM.new_words_["unknown_words"]``), e.g. for an M-step of their
     lexemes' weights (:class:`~gal_ppl.learning.lexeme_mstep.LexemeMStep`, which owns
     ``parser.weights``, refits those words' entries and steps the rest by SGD).
+``observe(program) -> None`` (optional)
+    Called with the update's Pyro model (the program) when the learner makes its SVI
+    (:class:`EMSVI`), e.g. to add a hook to
+    ``BatchedProgram.logit_hooks``, which hands it each
+    minibatch's logits and their gradient in the backward pass
+    (:class:`~gal_ppl.learning.refit_mstep.RefitSGD` reads the E-step's marginals there).
+``end_pass(k) -> None`` (optional)
+    Called after pass ``k`` (0-based) of :meth:`~gal_ppl.learning.OnlineEM.fit`, before the pass's checkpoint
+    and callback, with the parameters still in the store (an in-place change is what the
+    checkpoint saves and the callback scores).
 ``state_dict() -> dict`` / ``load_state_dict(state)`` (optional)
     JSON-able state (running sufficient statistics, soft-labelled evidence ...): what a
     checkpoint (``learner.json``) or the server's undo keeps and restores. Tensors must be

@@ -12,7 +12,7 @@ O_b)``, and by Fisher's identity its gradient with respect to an object's logit 
     ∂(-log P(G | x, O)) / ∂a_oc = σ(a_oc) − q_oc,        q_oc = E_{P(z, w | x, O, G)}[w_oc]
 
 so the E-step's marginal ``q_oc = σ(a_oc) − ∂loss/∂a_oc`` comes free of the gradient the update
-computes anyway (a hook on the logits, :attr:`~gal_ppl.learning.batched.BatchedProgram.logit_hooks`).
+computes anyway (a hook on the logits, ``BatchedProgram.logit_hooks``).
 A lesson whose beam never names ``c`` has a zero gradient there (``q = σ(a)``: no evidence) and
 is not kept. During a refit pass each new classifier keeps the standardised features ``x_o``
 and ``q_oc`` of every object of the lessons that named it (at most ``max_objects``, the oldest
@@ -31,7 +31,7 @@ stepped), then the refit on those soft labels. The buffer is emptied after each 
 the refit passes nothing is kept and the update is FreshSGD's.
 
 ``--mstep refit`` (``gal train``, ``gal experiment paper``) is :data:`REFIT_PASSES`,
-:data:`REFIT_PRIOR_SCALE` and FreshSGD's factors, chosen on the protocol's validation split
+:data:`REFIT_PRIOR_SCALE`, :data:`REFIT_ITERATIONS` and FreshSGD's factors, chosen on the protocol's validation split
 (docs/experiments.md, "curve2").
 """
 
@@ -46,17 +46,33 @@ import torch
 
 from gal_ppl.learning.fresh_mstep import FRESH_CLASSIFIER_BOOST, FRESH_LEXEME_BOOST, FreshSGD, is_fresh_classifier
 from gal_ppl.learning.laplace import DT, GaussianPrior, channel_prior, fit_laplace, scaled_prior
+from gal_ppl.params import channel_of_param
 
-__all__ = ["REFIT_PASSES", "REFIT_PRIOR_SCALE", "RefitSGD", "soft_labels"]
+__all__ = ["REFIT_ITERATIONS", "REFIT_PASSES", "REFIT_PRIOR_SCALE", "RefitSGD", "soft_labels"]
 
-#: ``--mstep refit``'s passes and prior scale (chosen on the validation split)
+#: ``--mstep refit``'s passes, prior scale and rounds of batch EM (chosen on the validation split)
 REFIT_PASSES = (1, 2)
 REFIT_PRIOR_SCALE = 1.0
+REFIT_ITERATIONS = 4
 
 
 def soft_labels(logits: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
     """``q = σ(a) − ∂loss/∂a`` (module docstring), clamped to [0, 1] against rounding."""
     return (torch.sigmoid(logits) - grad).clamp(0.0, 1.0)
+
+
+def _parsed_once(parse_many: Any) -> Any:
+    """``parse_many`` answering a repeated call (the same sentences and beams) from its first
+    answer: valid while the parser's weights do not change (the E-step rounds of a refit)."""
+    memo: dict = {}
+
+    def parse(sentences: Any, beam: Any = None) -> Any:
+        key = (tuple(sentences), beam if beam is None or isinstance(beam, int) else tuple(beam))
+        got = memo.get(key)
+        if got is None:
+            got = memo[key] = parse_many(sentences, beam=beam)
+        return got
+    return parse
 
 
 def _check_scale(name: str, v: Any) -> None:
@@ -70,7 +86,8 @@ class RefitSGD(FreshSGD):
     def __init__(self, learning_rate: float = 0.1, decay: float = 1e-5,
                  lexeme_boost: float = FRESH_LEXEME_BOOST, classifier_boost: float = FRESH_CLASSIFIER_BOOST,
                  refit_passes: Iterable[int] = REFIT_PASSES, prior_scale: float = REFIT_PRIOR_SCALE,
-                 max_objects: int = 20000, known_scale: float | None = None, iterations: int = 0):
+                 max_objects: int = 20000, known_scale: float | None = None,
+                 iterations: int = REFIT_ITERATIONS):
         super().__init__(learning_rate, decay, lexeme_boost=lexeme_boost, classifier_boost=classifier_boost)
         passes = tuple(sorted(set(refit_passes)))
         if any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in passes):
@@ -117,18 +134,29 @@ class RefitSGD(FreshSGD):
             return
         rows_of = program._rows.channels()
         m = logits.shape[1]
-        u = 0
+        objects = torch.arange(m)[None, :] < torch.as_tensor(counts)[:, None]     # (B, M)
+        u0 = 0
         for ch in channels:
-            for c in rows_of[ch]:
-                if self.known_scale is not None or is_fresh_classifier(c):
-                    named = (grad[:, :, u] != 0).any(1).tolist()
-                    for j, r in enumerate(rows):
-                        if named[j]:
-                            self._lessons.setdefault(id(r[1]), r[1])
-                            k = int(counts[j])
-                            x = program._standardised(r[1].scene.id, ch, r[1].features[ch], m)[:k]
-                            self._add(c, x, soft_labels(logits[j, :k, u], grad[j, :k, u]))
-                u += 1
+            names = rows_of[ch]
+            mine = [(u0 + i, c) for i, c in enumerate(names) if self.known_scale is not None or is_fresh_classifier(c)]
+            u0 += len(names)
+            if not mine:
+                continue
+            cols = [u for u, _ in mine]
+            g = grad[:, :, cols]
+            named = (g != 0).any(1)                      # (B, F): the lessons whose beam names the column
+            some = named.any(1).nonzero().flatten().tolist()
+            if not some:
+                continue
+            x = torch.stack([program._standardised(rows[j][1].scene.id, ch, rows[j][1].features[ch], m)
+                             for j in some])            # (b, M, D)
+            q = soft_labels(logits[some][:, :, cols], g[some])
+            for j in some:
+                self._lessons.setdefault(id(rows[j][1]), rows[j][1])
+            for f, (_, c) in enumerate(mine):
+                keep = objects[some] & named[some, f][:, None]
+                if bool(keep.any()):
+                    self._add(c, x[keep], q[:, :, f][keep])
 
     def _add(self, c: str, x: torch.Tensor, q: torch.Tensor) -> None:
         ev = self._evidence.setdefault(c, [])
@@ -142,27 +170,36 @@ class RefitSGD(FreshSGD):
         """The end of pass ``k`` (0-based): refit the new classifiers when it is a refit pass."""
         if k + 1 in self.refit_passes:
             self.refit()
-            for _ in range(self.iterations if self._program is not None else 0):
-                self._evidence, self._counts = {}, {}
-                self._estep()
-                self.refit()
+            rounds = self.iterations if self._program is not None else 0
+            parser = self.model.parser if rounds else None
+            if parser is not None:   # θ is fixed during the rounds: each chunk is parsed once
+                parser.parse_many = _parsed_once(parser.parse_many)
+            try:
+                for _ in range(rounds):
+                    self._evidence, self._counts = {}, {}
+                    self._estep()
+                    self.refit()
+            finally:
+                if parser is not None:
+                    del parser.parse_many     # the parser's own method again
         self.passes_done = k + 1
         self._evidence, self._counts, self._lessons, self._priors = {}, {}, {}, {}
 
-    def _estep(self, chunk: int = 64) -> None:
+    def _estep(self, chunk: int = 128) -> None:
         """The E-step again on the pass's lessons that named a refitted classifier, at the
         parameters now (the lexicon as the pass left it, the classifiers refitted): their soft
         labels come through the logits' hook as in an update; no parameter is stepped (the
         gradients it leaves are dropped)."""
         lessons = list(self._lessons.values())
         store = pyro.get_param_store()
+        leaves = [p for name, p in store.named_parameters() if channel_of_param(name) is not None]
         total = 0.0
         try:
             for i in range(0, len(lessons), chunk):
                 out = self._program(lessons[i:i + chunk])
                 if out.ll is not None and bool(out.keep.any()):
                     ll = out.ll[out.keep].sum()
-                    (-ll).backward()
+                    (-ll).backward(inputs=leaves)     # the classifiers' side only: θ's is not needed
                     total += float(ll.detach())
         finally:
             for _, p in store.named_parameters():

@@ -187,3 +187,24 @@ def test_the_em_rounds_move_only_the_new_classifiers_and_never_lower_the_map_obj
             assert torch.equal(pa[k].detach(), pn[k].detach()), k
         assert pn[k].grad is None
     assert moved > 0
+
+
+def test_a_resumed_run_equals_the_uninterrupted_one(lessons, tmp_path):
+    from gal_ppl.bootstrap import bootstrap
+    from gal_ppl.learning import OnlineEM
+
+    ds, train = lessons
+
+    def learner(passes, checkpoint=None):
+        return OnlineEM(progress=False, seed=1, passes=passes, batch_size=2, checkpoint=checkpoint,
+                        msteps=[RefitSGD(refit_passes=(1, 2), iterations=1)],
+                        new_classifiers={"color": 2, "shape": 1})
+
+    whole = bootstrap(ds, ["yellow", "sphere"], parser_passes=3, seed=0)
+    learner(2).fit(whole, ds, train)
+    first = bootstrap(ds, ["yellow", "sphere"], parser_passes=3, seed=0)
+    learner(1, checkpoint=tmp_path / "ck").fit(first, ds, train)
+    again = learner(2, checkpoint=tmp_path / "ck")
+    resumed, _ = again.resume(tmp_path / "ck", ds, train)
+    assert again.msteps_[0].passes_done == 2 and again.msteps_[0].refits_ > 0
+    assert _same(whole, resumed)

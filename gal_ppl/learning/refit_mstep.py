@@ -1,0 +1,258 @@
+"""The new classifiers refitted at the end of the first passes, on that pass's soft labels.
+
+:class:`RefitSGD` is :class:`~gal_ppl.learning.fresh_mstep.FreshSGD` (the paper's SGD with the
+new words' lexeme gradients scaled by ``lexeme_boost`` and the new classifiers' by
+``classifier_boost``) plus, at the end of each pass of ``refit_passes`` (1-based), a refit of
+every new classifier (the bank's ``NEW*``) to the regularised optimum of that pass's M-step
+objective, the known classifiers left to SGD. The evidence is read from the batched program's
+backward pass, so the learner keeps its tensor program: the loss is ``-Σ_b log P(G_b | x_b,
+O_b)``, and by Fisher's identity its gradient with respect to an object's logit ``a_oc =
+β_c·x_o + b_c`` is
+
+    ∂(-log P(G | x, O)) / ∂a_oc = σ(a_oc) − q_oc,        q_oc = E_{P(z, w | x, O, G)}[w_oc]
+
+so the E-step's marginal ``q_oc = σ(a_oc) − ∂loss/∂a_oc`` comes free of the gradient the update
+computes anyway (a hook on the logits, ``BatchedProgram.logit_hooks``).
+A lesson whose beam never names ``c`` has a zero gradient there (``q = σ(a)``: no evidence) and
+is not kept. During a refit pass each new classifier keeps the standardised features ``x_o``
+and ``q_oc`` of every object of the lessons that named it (at most ``max_objects``, the oldest
+dropped: bounded, so ``gal train`` stays online), and at the pass's end
+(:meth:`RefitSGD.end_pass`) its ``(β_c, b_c)`` becomes the MAP of
+
+    Σ_o [q_o log σ(β·x_o + b) + (1 − q_o) log(1 − σ(β·x_o + b))] − ½ (θ − m)ᵀ P (θ − m)
+
+by :func:`~gal_ppl.learning.laplace.fit_laplace` (Newton steps from the current weights), the
+prior :func:`~gal_ppl.learning.laplace.channel_prior` of the channel's known classifiers (mean
+0 weights with their per-feature spread, their mean bias) with its variances times
+``prior_scale``. With ``iterations = n`` the refit is followed by ``n`` rounds of batch EM on
+the new classifiers alone: the E-step again on the pass's lessons that named one (the lexicon as
+the pass left it, the refitted classifiers; its soft labels through the same hook, no parameter
+stepped), then the refit on those soft labels. The buffer is emptied after each refit; outside
+the refit passes nothing is kept and the update is FreshSGD's.
+
+``--mstep refit`` (``gal train``, ``gal experiment paper``) is :data:`REFIT_PASSES`,
+:data:`REFIT_PRIOR_SCALE`, :data:`REFIT_ITERATIONS` and FreshSGD's factors, chosen on the protocol's validation split
+(docs/experiments.md, "(40), curve2").
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import pyro
+import torch
+
+from gal_ppl.learning.fresh_mstep import FRESH_CLASSIFIER_BOOST, FRESH_LEXEME_BOOST, FreshSGD, is_fresh_classifier
+from gal_ppl.learning.laplace import DT, GaussianPrior, channel_prior, fit_laplace, scaled_prior
+from gal_ppl.params import channel_of_param
+
+__all__ = ["REFIT_ITERATIONS", "REFIT_PASSES", "REFIT_PRIOR_SCALE", "RefitSGD", "soft_labels"]
+
+#: ``--mstep refit``'s passes, prior scale and rounds of batch EM (chosen on the validation split)
+REFIT_PASSES = (1, 2)
+REFIT_PRIOR_SCALE = 1.0
+REFIT_ITERATIONS = 4
+
+
+def soft_labels(logits: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
+    """``q = σ(a) − ∂loss/∂a`` (module docstring), clamped to [0, 1] against rounding."""
+    return (torch.sigmoid(logits) - grad).clamp(0.0, 1.0)
+
+
+def _parsed_once(parse_many: Any) -> Any:
+    """``parse_many`` answering a repeated call (the same sentences and beams) from its first
+    answer: valid while the parser's weights do not change (the E-step rounds of a refit)."""
+    memo: dict = {}
+
+    def parse(sentences: Any, beam: Any = None) -> Any:
+        key = (tuple(sentences), beam if beam is None or isinstance(beam, int) else tuple(beam))
+        got = memo.get(key)
+        if got is None:
+            got = memo[key] = parse_many(sentences, beam=beam)
+        return got
+    return parse
+
+
+def _check_scale(name: str, v: Any) -> None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+        raise ValueError(f"RefitSGD {name} must be a finite number > 0, got {v!r}")
+
+
+class RefitSGD(FreshSGD):
+    """FreshSGD with the new classifiers refitted at the end of ``refit_passes`` (module docstring)."""
+
+    def __init__(self, learning_rate: float = 0.1, decay: float = 1e-5,
+                 lexeme_boost: float = FRESH_LEXEME_BOOST, classifier_boost: float = FRESH_CLASSIFIER_BOOST,
+                 refit_passes: Iterable[int] = REFIT_PASSES, prior_scale: float = REFIT_PRIOR_SCALE,
+                 max_objects: int = 20000, known_scale: float | None = None,
+                 iterations: int = REFIT_ITERATIONS):
+        super().__init__(learning_rate, decay, lexeme_boost=lexeme_boost, classifier_boost=classifier_boost)
+        passes = tuple(sorted(set(refit_passes)))
+        if any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in passes):
+            raise ValueError(f"RefitSGD refit_passes must be passes numbered from 1, got {refit_passes!r}")
+        _check_scale("prior_scale", prior_scale)
+        if known_scale is not None:
+            _check_scale("known_scale", known_scale)
+        if isinstance(max_objects, bool) or not isinstance(max_objects, int) or max_objects < 1:
+            raise ValueError(f"RefitSGD max_objects must be a positive integer, got {max_objects!r}")
+        if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
+            raise ValueError(f"RefitSGD iterations must be an integer >= 0, got {iterations!r}")
+        self.iterations = iterations
+        self._program: Any = None
+        self._lessons: dict[int, Any] = {}
+        self._priors: dict[str, GaussianPrior] = {}
+        #: after each E-step round: Σ log P(G | x, O) over the round's lessons plus the refitted
+        #: classifiers' log prior (up to a constant), which batch EM never lowers
+        self.objective_: list[float] = []
+        self.refit_passes, self.prior_scale, self.max_objects = passes, float(prior_scale), max_objects
+        self.known_scale = None if known_scale is None else float(known_scale)
+        self.passes_done = 0
+        self.refits_ = 0
+        self._evidence: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {}
+        self._counts: dict[str, int] = {}
+
+    # ------------------------------------------------------------------ the evidence
+    def collecting(self) -> bool:
+        """Whether the pass now running is one whose end refits."""
+        return self.passes_done + 1 in self.refit_passes
+
+    def observe(self, program: Any) -> None:
+        """Read the soft labels of ``program``'s minibatches (a program without logit hooks,
+        the per-lesson one, gives none: then nothing is refitted)."""
+        hooks = getattr(program, "logit_hooks", None)
+        if hooks is not None and self._seen not in hooks:
+            hooks.append(self._seen)
+            self._program = program
+
+    def _seen(self, program: Any, rows: list, channels: list[str], counts: Any, logits: torch.Tensor,
+              grad: torch.Tensor) -> None:
+        """The backward pass's gradient of a minibatch's ``(B, M, U)`` logits (the columns the
+        stacked rows of ``channels``, channel after channel)."""
+        if not self.collecting():
+            return
+        rows_of = program._rows.channels()
+        m = logits.shape[1]
+        objects = torch.arange(m)[None, :] < torch.as_tensor(counts)[:, None]     # (B, M)
+        u0 = 0
+        for ch in channels:
+            names = rows_of[ch]
+            mine = [(u0 + i, c) for i, c in enumerate(names) if self.known_scale is not None or is_fresh_classifier(c)]
+            u0 += len(names)
+            if not mine:
+                continue
+            cols = [u for u, _ in mine]
+            g = grad[:, :, cols]
+            named = (g != 0).any(1)                      # (B, F): the lessons whose beam names the column
+            some = named.any(1).nonzero().flatten().tolist()
+            if not some:
+                continue
+            x = torch.stack([program._standardised(rows[j][1].scene.id, ch, rows[j][1].features[ch], m)
+                             for j in some])            # (b, M, D)
+            q = soft_labels(logits[some][:, :, cols], g[some])
+            for j in some:
+                self._lessons.setdefault(id(rows[j][1]), rows[j][1])
+            for f, (_, c) in enumerate(mine):
+                keep = objects[some] & named[some, f][:, None]
+                if bool(keep.any()):
+                    self._add(c, x[keep], q[:, :, f][keep])
+
+    def _add(self, c: str, x: torch.Tensor, q: torch.Tensor) -> None:
+        ev = self._evidence.setdefault(c, [])
+        ev.append((x.detach().to(DT), q.detach().to(DT)))
+        self._counts[c] = self._counts.get(c, 0) + len(q)
+        while self._counts[c] > self.max_objects and len(ev) > 1:   # the oldest lessons dropped
+            self._counts[c] -= len(ev.pop(0)[1])
+
+    # ------------------------------------------------------------------ the refit
+    def end_pass(self, k: int) -> None:
+        """The end of pass ``k`` (0-based): refit the new classifiers when it is a refit pass."""
+        if k + 1 in self.refit_passes:
+            self.refit()
+            rounds = self.iterations if self._program is not None else 0
+            parser = self.model.parser if rounds else None
+            if parser is not None:   # θ is fixed during the rounds: each chunk is parsed once
+                parser.parse_many = _parsed_once(parser.parse_many)
+            try:
+                for _ in range(rounds):
+                    self._evidence, self._counts = {}, {}
+                    self._estep()
+                    self.refit()
+            finally:
+                if parser is not None:
+                    del parser.parse_many     # the parser's own method again
+        self.passes_done = k + 1
+        self._evidence, self._counts, self._lessons, self._priors = {}, {}, {}, {}
+
+    def _estep(self, chunk: int = 128) -> None:
+        """The E-step again on the pass's lessons that named a refitted classifier, at the
+        parameters now (the lexicon as the pass left it, the classifiers refitted): their soft
+        labels come through the logits' hook as in an update; no parameter is stepped (the
+        gradients it leaves are dropped)."""
+        lessons = list(self._lessons.values())
+        store = pyro.get_param_store()
+        leaves = [p for name, p in store.named_parameters() if channel_of_param(name) is not None]
+        total = 0.0
+        try:
+            for i in range(0, len(lessons), chunk):
+                out = self._program(lessons[i:i + chunk])
+                if out.ll is not None and bool(out.keep.any()):
+                    ll = out.ll[out.keep].sum()
+                    (-ll).backward(inputs=leaves)     # the classifiers' side only: θ's is not needed
+                    total += float(ll.detach())
+        finally:
+            for _, p in store.named_parameters():
+                p.grad = None
+        bank = self.model.bank
+        for c, prior in self._priors.items():
+            d = torch.cat([bank.weight[c].detach().to(DT).reshape(-1), bank.bias[c].detach().to(DT).reshape(1)])
+            d = d - prior.mean
+            total -= 0.5 * float(d @ prior.precision @ d)
+        self.objective_.append(total)
+
+    def refit(self) -> None:
+        """Every new classifier with evidence to the MAP on it (module docstring), in place."""
+        if self.model is None:
+            raise RuntimeError("RefitSGD.refit before bind(model)")
+        bank = self.model.bank
+        fresh = [c for c in bank.names if is_fresh_classifier(c)]
+        priors: dict[str, Any] = {}
+        for c, ev in self._evidence.items():
+            if c not in bank.weight:
+                continue
+            ch = bank.channel_of[c]
+            if ch not in priors:
+                priors[ch] = channel_prior(bank, ch, exclude=fresh)
+            w, b = bank.weight[c], bank.bias[c]
+            init = torch.cat([w.detach().to(DT).reshape(-1), b.detach().to(DT).reshape(1)])
+            if is_fresh_classifier(c):
+                prior = scaled_prior(priors[ch], self.prior_scale)
+            else:      # a known classifier: a trust region around where it is
+                assert self.known_scale is not None   # else no evidence was kept for it
+                prior = GaussianPrior(init.clone(), priors[ch].precision / self.known_scale)
+            self._priors[c] = prior
+            post = fit_laplace(torch.cat([e[0] for e in ev]), torch.cat([e[1] for e in ev]), prior, init=init)
+            if not bool(torch.isfinite(post.mean).all()):
+                continue      # a failed fit leaves the classifier as SGD left it
+            with torch.no_grad():   # views of the store's rows during a run: the store is written
+                w.copy_(post.weight.reshape(w.shape).to(w.dtype))
+                b.copy_(post.bias.reshape(b.shape).to(b.dtype))
+            self.refits_ += 1
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, Any]:
+        return {**super().state_dict(), "refit_passes": list(self.refit_passes), "prior_scale": self.prior_scale,
+                "max_objects": self.max_objects, "known_scale": self.known_scale, "passes_done": self.passes_done,
+                "iterations": self.iterations, "refits": self.refits_}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        super().load_state_dict(state)
+        self.passes_done = int(state.get("passes_done", self.passes_done))
+        self.refits_ = int(state.get("refits", self.refits_))
+
+    def __repr__(self) -> str:
+        return (f"RefitSGD(learning_rate={self.sgd.learning_rate}, decay={self.sgd.decay}, "
+                f"lexeme_boost={self.lexeme_boost}, classifier_boost={self.classifier_boost}, "
+                f"refit_passes={self.refit_passes}, prior_scale={self.prior_scale}, max_objects={self.max_objects}, "
+                f"known_scale={self.known_scale}, iterations={self.iterations})")

@@ -247,3 +247,78 @@ def test_sweep_on_ray_equals_local(tiny, ray_executor, tmp_path):
     ours, theirs = ((tmp_path / w / "results.md").read_text().splitlines() for w in ("local", "ray"))
     cut = lambda rows: [r.rsplit("|", 3)[0] for r in rows]   # noqa: E731  (without the seconds columns)
     assert cut(ours) == cut(theirs)
+
+
+def test_start_order_puts_each_task_after_its_predecessor_and_refuses_cycles():
+    """Over random forests of predecessors the order is a permutation, every task comes after
+    the one it waits for, and each task comes as early in the list's order as that allows (the
+    predecessors it waits for just before it); cycles and bad indices are refused."""
+    import random
+
+    from gal_ppl.experiments.scheduling import start_order
+
+    rng = random.Random(0)
+    for _ in range(300):
+        n = rng.randint(1, 8)
+        after = [None if i == 0 or rng.random() < 0.4 else rng.randrange(n) for i in range(n)]
+        # no cycles: keep only predecessors of lower rank in a random ranking
+        rank = rng.sample(range(n), n)
+        after = [a if a is not None and rank[a] < rank[i] else None for i, a in enumerate(after)]
+        order = start_order(n, after)
+        assert sorted(order) == list(range(n))
+        pos = {i: k for k, i in enumerate(order)}
+        assert all(a is None or pos[a] < pos[i] for i, a in enumerate(after))
+        # the list's order as far as the waits allow: each task right after its own
+        # predecessors (those not placed yet), the tasks in the order of the list
+        ref: list[int] = []
+        for i in range(n):
+            chain = [i]
+            while after[chain[-1]] is not None and after[chain[-1]] not in ref + chain:
+                chain.append(after[chain[-1]])
+            ref += [j for j in reversed(chain) if j not in ref]
+        assert order == ref
+        assert start_order(n, [None] * n) == list(range(n))
+    assert start_order(3, [2, None, None]) == [2, 0, 1]
+    assert start_order(4, None) == [0, 1, 2, 3]
+    with pytest.raises(GalError, match="wait for one another"):
+        start_order(3, [1, 2, 0])
+    with pytest.raises(GalError, match="wait for one another"):
+        start_order(2, [0, None])
+    with pytest.raises(GalError, match="not in 0..1"):
+        start_order(2, [5, None])
+    with pytest.raises(GalError, match="predecessors"):
+        start_order(2, [None])
+
+
+def _stamp(task):
+    """Sleep a little, then record start and end times in a file named after the task."""
+    import time
+    from pathlib import Path
+
+    t0 = time.time()
+    time.sleep(task["sleep"])
+    Path(task["dir"], task["name"]).write_text(f"{t0} {time.time()}")
+    return os.getpid()
+
+
+def test_a_task_starts_only_after_its_predecessor_finished_in_a_pool_or_here(tmp_path):
+    """``after``: on a pool of two workers (and this process's thread for the tasks ``here``)
+    each task starts after the one it waits for ended, the others do not wait for a stage, and
+    the results keep the tasks' order; one job runs them in ``start_order``."""
+    from gal_ppl.experiments.executors import LocalExecutor
+
+    sleeps = [0.4, 0.05, 0.05, 0.05, 0.05]
+    after = [None, None, 0, 1, 0]      # task 4 runs here, after task 0
+    tasks = [{"name": f"t{i}", "sleep": s, "dir": str(tmp_path)} for i, s in enumerate(sleeps)]
+    seen = []
+    with LocalExecutor(2) as ex:
+        out = ex.map(_stamp, tasks, progress=False, after=after, here=[4], on_done=lambda i, r: seen.append(i))
+    times = {i: tuple(map(float, (tmp_path / f"t{i}").read_text().split())) for i in range(5)}
+    assert all(a is None or times[a][1] <= times[i][0] for i, a in enumerate(after))
+    assert times[3][0] < times[0][1]              # task 3 waited for task 1 only, not for task 0
+    assert out[4] == os.getpid() and all(pid != os.getpid() for pid in out[:4])
+    assert sorted(seen) == list(range(5)) and seen.index(1) < seen.index(3)
+    seen.clear()
+    LocalExecutor(1).map(_stamp, tasks, progress=False, after=[2, None, None, None, None],
+                         on_done=lambda i, r: seen.append(i))
+    assert seen == [2, 0, 1, 3, 4]

@@ -150,6 +150,14 @@ def test_several_supervised_starts_on_forked_workers_give_the_numbers_of_one_pro
     assert len(one["figure6"]["points"]) >= 2
     for key in ("figure4", "figure6", "synonyms", "learning_curve"):
         assert one[key] == two[key], key
+    # the figures drawn while the last runs trained are those of the whole results
+    from gal_ppl.experiments import figures
+
+    redrawn = tmp_path / "redrawn"
+    redrawn.mkdir()
+    assert figures.write_all(two, redrawn) == two["figures"]
+    for name in ("figure4", "figure5", "learning_curve", "figure6"):
+        assert (redrawn / f"{name}.png").read_bytes() == (tmp_path / "two" / f"{name}.png").read_bytes(), name
 
 
 def test_a_training_task_scores_its_final_model_once_as_its_last_curve_point(tiny, tmp_path):

@@ -34,7 +34,6 @@ import hashlib
 import io
 import multiprocessing as mp
 import os
-import queue as queue_mod
 import shutil
 import sys
 import tarfile
@@ -48,6 +47,7 @@ from tqdm import tqdm
 
 from gal_ppl.errors import GalError
 from gal_ppl.experiments import tasks as T
+from gal_ppl.experiments.scheduling import Schedule, start_order
 
 __all__ = [
     "EXECUTORS",
@@ -91,7 +91,8 @@ class Executor:
 
     def map(self, fn: Callable[[dict], Any], tasks: Sequence[dict], *, data: dict | None = None,
             ticks: Sequence[int] | None = None, progress: bool = True, desc: str = "tasks",
-            on_done: OnDone | None = None, here: Sequence[int] = ()) -> list:
+            on_done: OnDone | None = None, here: Sequence[int] = (),
+            after: Sequence[int | None] | None = None) -> list:
         """``[fn(t) for t in tasks]``, run by this executor.
 
         ``data`` maps ``(path, extractor)`` to a featurised :class:`~gal_ppl.data.model.Dataset`
@@ -100,18 +101,23 @@ class Executor:
         tasks that a :class:`LocalExecutor` with worker processes runs in this process while
         its workers run the others (this process is otherwise idle until they are done; a
         short task so placed leaves no worker alone at the end); other executors run them as
-        the rest.
+        the rest. ``after[i]``: the index of the task that must have finished before task ``i``
+        starts (it reads what that one wrote: a training run the model folder of its supervised
+        start), or ``None``; tasks start in the order of the list as far as that allows, each
+        as soon as its own is done (no stage waits for the slowest task of the one before).
         """
         tasks = list(tasks)
         ticks = [1] * len(tasks) if ticks is None else list(ticks)
+        order = start_order(len(tasks), after)
         unit = "task" if all(t == 1 for t in ticks) else "step"
         bar = tqdm(total=sum(ticks), desc=desc, unit=unit, disable=not progress, leave=False)
         try:
-            return self._run(fn, tasks, data or {}, ticks, bar, on_done, tuple(here))
+            return self._run(fn, tasks, data or {}, ticks, bar, on_done, tuple(here),
+                             [None] * len(tasks) if after is None else list(after), order)
         finally:
             bar.close()
 
-    def _run(self, fn, tasks, data, ticks, bar, on_done, here=()) -> list:  # pragma: no cover - interface
+    def _run(self, fn, tasks, data, ticks, bar, on_done, here, after, order) -> list:  # pragma: no cover
         raise NotImplementedError
 
 
@@ -179,13 +185,13 @@ class LocalExecutor(Executor):
             self._pool.join()
             self._pool = self._queue = None
 
-    def _run(self, fn, tasks, data, ticks, bar, on_done, here=()) -> list:
+    def _run(self, fn, tasks, data, ticks, bar, on_done, here, after, order) -> list:
         results: list = [None] * len(tasks)
         if self.jobs <= 1 or len(tasks) <= 1:
             T.init_worker(None)
             T.preload(data)
-            for i, t in enumerate(tasks):
-                results[i] = fn(t)
+            for i in order:
+                results[i] = fn(tasks[i])
                 bar.update(ticks[i])
                 if on_done:
                     on_done(i, results[i])
@@ -193,40 +199,13 @@ class LocalExecutor(Executor):
         here = tuple(i for i in here if 0 <= i < len(tasks))
         if here:   # this process's tasks read the data sets as an in-process map does
             T._DATA.update({(str(p), e): ds for (p, e), ds in data.items()})
+        run = Schedule(fn, tasks, ticks, bar, on_done, results, here, after)
         if self._pool is not None:
-            return self._collect(self._pool, self._queue, fn, tasks, ticks, bar, on_done, results, here)
+            return run.collect(self._pool, self._queue, self.jobs)
         ctx = mp.get_context("spawn")
         q = ctx.Queue()
         with ctx.Pool(processes=min(self.jobs, len(tasks)), initializer=T.init_worker, initargs=(q,)) as pool:
-            return self._collect(pool, q, fn, tasks, ticks, bar, on_done, results, here)
-
-    @staticmethod
-    def _collect(pool, q, fn, tasks, ticks, bar, on_done, results, here=()) -> list:
-        names = {t.get("name"): i for i, t in enumerate(tasks)}
-        seen = [0] * len(tasks)   # ticks a task sent itself (tasks.run_* tick per pass)
-        pending = {i: pool.apply_async(fn, (t,)) for i, t in enumerate(tasks) if i not in here}
-        for i in here:            # while the workers run the others
-            results[i] = fn(tasks[i])
-            bar.update(ticks[i])
-            seen[i] = ticks[i]
-            if on_done:
-                on_done(i, results[i])
-        while pending:
-            try:
-                while True:
-                    i = names.get(q.get(timeout=0.05))
-                    if i is not None and seen[i] < ticks[i]:
-                        seen[i] += 1
-                        bar.update(1)
-            except queue_mod.Empty:
-                pass
-            for i in [i for i, a in pending.items() if a.ready()]:
-                results[i] = pending.pop(i).get()  # re-raises a worker's error
-                bar.update(ticks[i] - seen[i])
-                seen[i] = ticks[i]
-                if on_done:
-                    on_done(i, results[i])
-        return results
+            return run.collect(pool, q, min(self.jobs, len(tasks)))
 
 
 # --------------------------------------------------------------------------- Ray
@@ -379,27 +358,31 @@ class RayExecutor(Executor):
             out[field] = self._dir_refs[path]
         return out
 
-    def _run(self, fn, tasks, data, ticks, bar, on_done, here=()) -> list:
+    def _run(self, fn, tasks, data, ticks, bar, on_done, here, after, order) -> list:
         ray = self.ray
         refs = self._data(data)
         self._dir_refs.clear()   # folders written by an earlier stage may have changed
         results: list = [None] * len(tasks)
-        todo = list(range(len(tasks)))[::-1]
+        todo = order[::-1]   # popped from the end: the list's order, each after its predecessor
         live: dict[Any, int] = {}
         cap = self.jobs if (self.jobs and self.address) else len(tasks)
         try:
-            self._loop(fn, tasks, refs, ticks, bar, on_done, results, todo, live, cap)
+            self._loop(fn, tasks, refs, ticks, bar, on_done, results, todo, live, cap, after)
         except BaseException:
             for ref in live:   # an error or an interruption: stop what is in flight
                 ray.cancel(ref, force=True)
             raise
         return results
 
-    def _loop(self, fn, tasks, refs, ticks, bar, on_done, results, todo, live, cap) -> None:
+    def _loop(self, fn, tasks, refs, ticks, bar, on_done, results, todo, live, cap, after) -> None:
         ray = self.ray
+        finished: set[int] = set()
         while todo or live:
-            while todo and len(live) < cap:
-                i = todo.pop()
+            while len(live) < cap:
+                i = next((k for k in reversed(todo) if after[k] is None or after[k] in finished), None)
+                if i is None:
+                    break   # the rest wait for tasks in flight (todo is in start order: some are)
+                todo.remove(i)
                 t = tasks[i]
                 outs = [f for f in OUTPUT_DIRS if t.get(f)]
                 live[self._remote.remote(fn, t, refs, self._inputs(t), outs)] = i
@@ -410,6 +393,7 @@ class RayExecutor(Executor):
                 for field, blob in packed.items():
                     unpack_dir(blob, tasks[i][field])
                 results[i] = result
+                finished.add(i)
                 self.stats_.append({"task": tasks[i].get("name", i), **stats})
                 bar.update(ticks[i])
                 if on_done:

@@ -132,17 +132,32 @@ def learning_curve(res: dict, path: Path) -> str:
     return _save(fig, path)
 
 
-def write_all(res: dict, out: Path, made: dict[str, str] | None = None) -> dict[str, Any]:
-    """Every figure the results allow; returns ``{figure: file name}``. ``made``: figures
-    already drawn from these results (``{figure: file name}``), not drawn again."""
-    out = Path(out)
-    made = dict(made or {})
+DRAW = {"figure4": figure4, "figure5": figure5, "learning_curve": learning_curve, "figure6": figure6}
+
+
+def planned(res: dict) -> list[str]:
+    """The figures the results allow, in the order :func:`write_all` draws them."""
+    out = []
     if "figure4" in res:
-        made["figure4"] = figure4(res, out / "figure4.png")
-        if "figure5" not in made:
-            made["figure5"] = figure5(res, out / "figure5.png")
-        if res.get("learning_curve"):
-            made["learning_curve"] = learning_curve(res, out / "learning_curve.png")
+        out += ["figure4", "figure5"] + (["learning_curve"] if res.get("learning_curve") else [])
     if "figure6" in res:
-        made["figure6"] = figure6(res, out / "figure6.png")
+        out.append("figure6")
+    return out
+
+
+def write_all(res: dict, out: Path, made: dict[str, str] | None = None,
+              only: set[str] | None = None) -> dict[str, Any]:
+    """Every figure the results allow (``only``: those of them named there); returns ``{figure:
+    file name}``. ``made``: figures already drawn from these results (``{figure: file name}``),
+    not drawn again; the answer lists them first, Figure 5 (drawn as soon as run 0 is in)
+    first of all, then the others in :func:`planned`'s order."""
+    out = Path(out)
+    given = dict(made or {})
+    made = {k: given.pop(k) for k in ["figure5"] if k in given}
+    for name in planned(res):
+        if name in given:
+            made[name] = given.pop(name)
+        elif name not in made and (only is None or name in only):
+            made[name] = DRAW[name](res, out / f"{name}.png")
+    made.update(given)
     return made

@@ -30,9 +30,13 @@ featurised data set, and import and read nothing); with several supervised start
 before them, from this process before any training has run in it; off Linux it is spawned
 before them and its workers import and read the cache meanwhile;
 the pool serves both stages, and the vision-only baseline runs in this process while the workers
-train (no worker is left alone with it at the end). A drawing thread imports matplotlib while the runs
-train and draws Figure 5 (run 0's lexeme weights) as soon as run 0 is in, so that less waits at
-either end of the run (the results are the same; the main thread draws the rest after it).
+train (no worker is left alone with it at the end). With several supervised starts on a local
+pool the two stages are one map in which each training run (and the baseline) starts as soon
+as its own supervised start is in (:mod:`~gal_ppl.experiments.scheduling`). A drawing thread
+imports matplotlib while the runs train and draws Figure 5 (run 0's lexeme weights) as soon as
+run 0 is in, and Figure 4, the learning curve and Figure 6 as soon as the tasks each shows are,
+so that less waits at either end of the run (the same figures; the main thread draws what is
+left after it).
 """
 
 from __future__ import annotations
@@ -45,7 +49,7 @@ import platform
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -239,18 +243,58 @@ def plan(cfg: PaperConfig, ds, models_dir: Path) -> tuple[list[dict], list[dict]
     return stage1, stage2, info
 
 
+def predecessors(task_list: list[dict]) -> list[int | None]:
+    """For each task, the index of the task that writes the model folder it starts from
+    (``init_dir``: its supervised start), or ``None`` (:meth:`Executor.map`'s ``after``)."""
+    writer = {str(t["model_dir"]): i for i, t in enumerate(task_list) if t.get("model_dir")}
+    return [writer.get(str(t.get("init_dir"))) for t in task_list]
+
+
 def execute(task_list: list[dict], jobs: int = 1, progress: bool = True, desc: str = "experiment",
             on_done: Callable[[dict], None] | None = None, executor: Executor | None = None,
             data: dict | None = None, here: tuple[str, ...] = ()) -> dict[str, dict]:
     """Run tasks on ``executor`` (default: a :class:`LocalExecutor` of ``jobs`` processes);
     results by task name. ``data`` as in :meth:`Executor.map`; ``here``: the kinds of task
-    this process runs itself while local workers run the rest (:meth:`Executor.map`)."""
+    this process runs itself while local workers run the rest (:meth:`Executor.map`). A task
+    whose ``init_dir`` another task of the list writes starts after that one
+    (:func:`predecessors`)."""
     ex = executor or LocalExecutor(jobs)
     done = None if on_done is None else (lambda i, r: on_done(r))
+    after = predecessors(task_list)
     out = ex.map(T.run_task, task_list, data=data, ticks=[T.ticks(t) for t in task_list],
                  progress=progress, desc=desc, on_done=done,
-                 here=[i for i, t in enumerate(task_list) if t["kind"] in here])
+                 here=[i for i, t in enumerate(task_list) if t["kind"] in here],
+                 after=after if any(a is not None for a in after) else None)
     return {t["name"]: r for t, r in zip(task_list, out, strict=True)}
+
+
+#: the figures of each part of the protocol that :func:`draw_part` draws
+PART_FIGURES = {"figure4": {"figure4", "learning_curve"}, "figure6": {"figure6"}}
+
+
+def early_figures(cfg: PaperConfig, stage1: list[dict], stage2: list[dict]) -> dict[str, set[str]]:
+    """``{part: the names of the tasks its figures show}`` for the parts of ``cfg`` with figures
+    (Figure 4 and the learning curve: the joint runs, the vision-only baseline and the main
+    supervised start; Figure 6: its runs, its supervised starts, joint run 0 and the main start)."""
+    names = {t["name"] for t in stage1 + stage2}
+    out = {}
+    if "figure4" in cfg.parts:
+        out["figure4"] = {n for n in names if n.startswith("joint-run")} | {"vision-only", "init-main"}
+    if "figure6" in cfg.parts:
+        out["figure6"] = ({n for n in names if n.startswith(("figure6-n", "init-n"))}
+                          | {"joint-run0", "init-main"})
+    return {part: needs for part, needs in out.items() if needs <= names}
+
+
+def draw_part(cfg: PaperConfig, info: dict, part: str, got: dict[str, dict], out: Path) -> dict[str, str]:
+    """Draw the figures of ``part`` (:data:`PART_FIGURES`) from the results ``got`` of the tasks
+    they show, assembled as :func:`~gal_ppl.experiments.results.assemble` assembles that part of
+    ``results.json`` (so the same figures as from the whole); ``{figure: file name}``."""
+    res1 = {n: r for n, r in got.items() if r["kind"] == "bootstrap"}
+    res2 = {n: r for n, r in got.items() if r["kind"] != "bootstrap"}
+    res = R.assemble(replace(cfg, parts=[part]), info, res1, res2, {}, {}, PAPER)
+    drawn = figures.write_all(res, out, made={"figure5": "(drawn apart)"}, only=PART_FIGURES[part])
+    return {k: v for k, v in drawn.items() if k in PART_FIGURES[part]}
 
 
 def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool = True,
@@ -284,16 +328,25 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     done_at: dict[str, float] = {}
 
     # one drawing thread, off the end of the run: it imports matplotlib while the workers
-    # train, and draws Figure 5 (run 0's lexeme weights, results["figure5"] as assembled)
-    # as soon as run 0 is in; the main thread draws nothing before it has finished
+    # train, draws Figure 5 (run 0's lexeme weights, results["figure5"] as assembled) as soon
+    # as run 0 is in, and each other figure as soon as the tasks it shows are (from those
+    # tasks' results assembled as results.json's part is: the same figure, while the last
+    # training runs go on); the main thread draws what is left after the run
     drawing = ThreadPoolExecutor(max_workers=1, thread_name_prefix="figures")
     early: dict[str, Future] = {}
+    got: dict[str, dict] = {}
+    waiting = early_figures(cfg, stage1, stage2)
 
     def mark(r):
         done_at[r["name"]] = time.perf_counter() - t0
+        got[r["name"]] = r
         if r["name"] == "joint-run0" and "figure4" in cfg.parts and "figure5" in r:
             early["figure5"] = drawing.submit(figures.figure5, {"figure5": {"run": 0, **r["figure5"]}},
                                               out / "figure5.png")
+        for part, needs in list(waiting.items()):
+            if needs <= got.keys():
+                del waiting[part]
+                early[part] = drawing.submit(draw_part, cfg, info, part, dict(got), out)
 
     data = {(cfg.data, cfg.extractor): ds}   # shipped once per worker where that means anything
     # the local pool (the caller's too: gal experiment's; it ends it) stays for both stages.
@@ -311,20 +364,31 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     if frozen:
         gc.freeze()
     try:
-        if local and len(stage1) > 1:
+        if local and len(stage1) > 1 and ex.jobs > 1:
             # torch.optim's first optimiser imports torch._dynamo (1.2-1.7 CPU s): the supervised
             # starts' classifier fits (L-BFGS) and this process's vision-only baseline construct
             # one, so it is imported once here, before the fork, not once in every worker
             importlib.import_module("torch._dynamo")
             ex.start(warm=list(data), inherit=data)
-        res1 = execute(stage1, progress=progress, desc="supervised starts", on_done=mark, executor=ex, data=data)
-        if local:
-            ex.start(warm=list(data), inherit=data)   # before the drawing thread starts
-        drawing.submit(figures.load_matplotlib)
-        # the vision-only baseline (one short task) runs here while the workers train, so that
-        # no worker is left to run it alone at the end
-        res2 = execute(stage2, progress=progress, desc="training runs", on_done=mark, executor=ex, data=data,
-                       here=("vision",))
+            drawing.submit(figures.load_matplotlib)
+            # one map of both stages: each training run starts as soon as its own supervised
+            # start is in, and the vision-only baseline runs here (in a thread) as soon as the
+            # main start is, while the workers go on (`gal demo`: no worker waits at the end of
+            # the supervised starts for the slowest of them)
+            both = execute(stage1 + stage2, progress=progress, desc="supervised starts and training runs",
+                           on_done=mark, executor=ex, data=data, here=("vision",))
+            res1 = {t["name"]: both[t["name"]] for t in stage1}
+            res2 = {t["name"]: both[t["name"]] for t in stage2}
+        else:
+            res1 = execute(stage1, progress=progress, desc="supervised starts", on_done=mark, executor=ex,
+                           data=data)
+            if local:
+                ex.start(warm=list(data), inherit=data)   # before the drawing thread starts
+            drawing.submit(figures.load_matplotlib)
+            # the vision-only baseline (one short task) runs here while the workers train, so that
+            # no worker is left to run it alone at the end
+            res2 = execute(stage2, progress=progress, desc="training runs", on_done=mark, executor=ex,
+                           data=data, here=("vision",))
     finally:
         if executor is None:
             ex.close()
@@ -340,7 +404,11 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     results = R.assemble(cfg, info, res1, res2, timing, versions(), PAPER)
     atomic_write_json(out / "results.json", results)
 
-    results["figures"] = figures.write_all(results, out, made={k: f.result() for k, f in early.items()})
+    made: dict[str, str] = {}
+    for name, f in early.items():
+        got_ = f.result()
+        made.update(got_ if isinstance(got_, dict) else {name: got_})
+    results["figures"] = figures.write_all(results, out, made=made)
     atomic_write_json(out / "results.json", results)
     report.write_report(results, out / "report.md")
     return results

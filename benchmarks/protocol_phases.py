@@ -172,6 +172,34 @@ def core_seconds(ev: list[dict]) -> tuple[dict[str, float], float, float]:
     return rows, total, ev[-1]["t"] - ev[0]["t"]
 
 
+#: the phases during which a process keeps a core busy (tasks, the parent's figures)
+BUSY = {"run_bootstrap", "run_train", "run_vision", "write_all"}
+
+
+def idle_core(ev: list[dict]) -> tuple[float, float]:
+    """``(span, idle)``: the wall seconds from the run's first task to its last event, and how
+    much of it fewer than two of the run's processes were in a task or drawing (a core's worth
+    idle on two cores: half the time one was, all of the time none was)."""
+    stack: dict[int, list] = collections.defaultdict(list)
+    busy = []
+    for e in ev:
+        if e["ev"] == "begin":
+            stack[e["pid"]].append(e)
+        elif e["ev"] == "end":
+            b = stack[e["pid"]].pop()
+            if e["fn"].split(":")[1].split(".")[-1] in BUSY:
+                busy.append((b["t"], e["t"]))
+    if not busy:
+        return 0.0, 0.0
+    first, end = min(a for a, _ in busy), ev[-1]["t"]
+    cuts = sorted({first, end} | {a for a, _ in busy} | {b for _, b in busy})
+    idle = 0.0
+    for a, b in zip(cuts, cuts[1:]):
+        k = sum(1 for s, t in busy if s <= (a + b) / 2 < t)
+        idle += (b - a) * max(0, 2 - k) / 2
+    return end - first, idle
+
+
 def analyse(folders: list[str]) -> None:
     tables = []
     for d in folders:
@@ -186,6 +214,9 @@ def analyse(folders: list[str]) -> None:
         print(f"| {k} | " + " | ".join(f"{t[0][k]:.1f}" for t in tables) + " |")
     print("| **total core-s** | " + " | ".join(f"{t[1]:.1f}" for t in tables) + " |")
     print("| wall s | " + " | ".join(f"{t[2]:.1f}" for t in tables) + " |")
+    spans = [idle_core(events(d)) for d in folders]
+    print("| first task to exit, s (a core's worth idle) | "
+          + " | ".join(f"{span:.1f} ({idle:.1f})" for span, idle in spans) + " |")
 
 
 def main(args) -> None:

@@ -29,6 +29,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+# numpy's unique (the selection's search, inference/predict.py) imports numpy.ma on first use:
+# loaded here, with the server, the first lesson does not pay it (12-20 ms of CPU, a tenth of a
+# lesson; benchmarks/lesson_speed.py --server, docs/experiments.md)
+import numpy.ma  # noqa: F401
 import torch
 
 from gal_ppl.ccg.display import draw_derivation

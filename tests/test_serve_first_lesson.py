@@ -1,10 +1,19 @@
-"""The server's first lesson imports no module: what a lesson's code loads on first use is loaded
-with the server (``gal_ppl.serve.session``), so the first lesson costs what the others do."""
+"""A lesson pays for itself only: what a lesson's code loads on first use is loaded with the
+server (``gal_ppl.serve.session``), and a session freezes the loaded model out of the
+collector's way (:func:`gal_ppl.serve.session.freeze_loaded`), so a lesson's full collection
+does not walk it."""
 
 from __future__ import annotations
 
+import gc
 import subprocess
 import sys
+
+import pytest
+
+pytest.importorskip("starlette")
+
+from serve_data import data, session, toys  # noqa: E402, F401
 
 
 def test_the_server_module_loads_what_numpy_unique_imports_on_first_use():
@@ -16,3 +25,12 @@ def test_the_server_module_loads_what_numpy_unique_imports_on_first_use():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
     assert out.stdout.strip() == "[]", out.stdout
 
+
+def test_a_session_moves_its_loaded_model_out_of_the_collectors_generations(session):
+    try:
+        assert gc.get_freeze_count() > 0
+        tracked = {id(o) for o in gc.get_objects()}
+        for part in (session.model, session.model.parser, session.model.bank, session._initial):
+            assert id(part) not in tracked
+    finally:
+        gc.unfreeze()    # the rest of the test process collects as usual

@@ -22,6 +22,7 @@ What each operation computes (all under the paper's eq. 1,
 
 from __future__ import annotations
 
+import gc
 import random
 import re
 import threading
@@ -66,6 +67,18 @@ class NotFound(RequestError):
     """No such scene or object."""
 
 
+def freeze_loaded() -> None:
+    """Collect the garbage, then move every object alive (the loaded model, its start copy, the
+    data and the caches) to the collector's permanent generation (``gc.freeze()``): a
+    lesson's full collection then walks only what lessons made, not the whole model. Without
+    it a lesson that happens to trigger a generation-2 collection pauses about 0.1 s of CPU,
+    the largest lessons of ``benchmarks/lesson_speed.py --server`` (docs/experiments.md). The
+    collector never frees a frozen object that ends in a reference cycle, so what may leak is
+    bounded by what was alive when a session started (a replaced start model)."""
+    gc.collect()
+    gc.freeze()
+
+
 class TeachingSession:
     """A model and the scenes it is taught on (scikit-learn style: settings as given).
 
@@ -94,6 +107,7 @@ class TeachingSession:
         self.lock = threading.RLock()
         self._initial = snapshot(model)
         self._history: list[tuple[Any, dict[str, Any]]] = []
+        freeze_loaded()
 
     @property
     def taught_words(self) -> set[str]:

@@ -208,3 +208,36 @@ def test_a_resumed_run_equals_the_uninterrupted_one(lessons, tmp_path):
     resumed, _ = again.resume(tmp_path / "ck", ds, train)
     assert again.msteps_[0].passes_done == 2 and again.msteps_[0].refits_ > 0
     assert _same(whole, resumed)
+
+
+def test_the_rounds_rescored_from_the_kept_batches_equal_the_rounds_rebuilt(lessons):
+    """Rounds 2.. recompute only the logits of the minibatches kept by round 1 (`_rescore`): the
+    soft labels of every round, the objective and the refitted weights equal those of rounds that
+    rebuild the whole program each time (`_estep`, the parse included) to 1e-9."""
+    ds, train = lessons
+    runs = {}
+    for rebuild in (False, True):
+        m = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=4)
+        rounds: list = []
+        real_refit = m.refit
+
+        def refit(m=m, rounds=rounds, real_refit=real_refit):    # each round's evidence, kept
+            rounds.append({c: (torch.cat([e[0] for e in ev]), torch.cat([e[1] for e in ev]))
+                           for c, ev in m._evidence.items()})
+            real_refit()
+        m.refit = refit
+        if rebuild:
+            m._rescore = lambda kept, m=m: m._estep([])
+        model, _ = _fit(ds, train, [m], passes=1)
+        runs[rebuild] = (model, m, rounds)
+    (a, ma, ra), (b, mb, rb) = runs[False], runs[True]
+    assert len(ra) == len(rb) == 5 and all(ra)
+    for ea, eb in zip(ra, rb, strict=True):
+        assert ea.keys() == eb.keys()
+        for c in ea:
+            assert torch.equal(ea[c][0], eb[c][0])
+            assert torch.allclose(ea[c][1], eb[c][1], atol=1e-9, rtol=0), c
+    assert ma.objective_ == pytest.approx(mb.objective_, abs=1e-9, rel=0)
+    assert all(torch.allclose(x.detach(), y.detach(), atol=1e-9, rtol=0)
+               for x, y in zip(a.bank.parameters(), b.bank.parameters(), strict=True))
+    assert any(not torch.equal(ra[1][c][1], ra[2][c][1]) for c in ra[1])     # the rounds moved the labels

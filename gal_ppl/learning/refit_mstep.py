@@ -37,6 +37,7 @@ the refit passes nothing is kept and the update is FreshSGD's.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Mapping
 from typing import Any
@@ -59,20 +60,6 @@ REFIT_ITERATIONS = 4
 def soft_labels(logits: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
     """``q = σ(a) − ∂loss/∂a`` (module docstring), clamped to [0, 1] against rounding."""
     return (torch.sigmoid(logits) - grad).clamp(0.0, 1.0)
-
-
-def _parsed_once(parse_many: Any) -> Any:
-    """``parse_many`` answering a repeated call (the same sentences and beams) from its first
-    answer: valid while the parser's weights do not change (the E-step rounds of a refit)."""
-    memo: dict = {}
-
-    def parse(sentences: Any, beam: Any = None) -> Any:
-        key = (tuple(sentences), beam if beam is None or isinstance(beam, int) else tuple(beam))
-        got = memo.get(key)
-        if got is None:
-            got = memo[key] = parse_many(sentences, beam=beam)
-        return got
-    return parse
 
 
 def _check_scale(name: str, v: Any) -> None:
@@ -171,29 +158,29 @@ class RefitSGD(FreshSGD):
         if k + 1 in self.refit_passes:
             self.refit()
             rounds = self.iterations if self._program is not None else 0
-            parser = self.model.parser if rounds else None
-            if parser is not None:   # θ is fixed during the rounds: each chunk is parsed once
-                parser.parse_many = _parsed_once(parser.parse_many)
-            try:
-                for _ in range(rounds):
-                    self._evidence, self._counts = {}, {}
-                    self._estep()
-                    self.refit()
-            finally:
-                if parser is not None:
-                    del parser.parse_many     # the parser's own method again
+            kept: list = []
+            for r in range(rounds):
+                self._evidence, self._counts = {}, {}
+                if r == 0:
+                    self._estep(kept)
+                else:
+                    self._rescore(kept)
+                self.refit()
         self.passes_done = k + 1
         self._evidence, self._counts, self._lessons, self._priors = {}, {}, {}, {}
 
-    def _estep(self, chunk: int = 128) -> None:
+    def _estep(self, kept: list, chunk: int = 128) -> None:
         """The E-step again on the pass's lessons that named a refitted classifier, at the
         parameters now (the lexicon as the pass left it, the classifiers refitted): their soft
         labels come through the logits' hook as in an update; no parameter is stepped (the
-        gradients it leaves are dropped)."""
+        gradients it leaves are dropped). Each scored minibatch's problem structure (the
+        parses' log-priors, the forms' literals, the targets: what θ fixes) is appended to
+        ``kept`` for :meth:`_rescore`."""
         lessons = list(self._lessons.values())
         store = pyro.get_param_store()
         leaves = [p for name, p in store.named_parameters() if channel_of_param(name) is not None]
         total = 0.0
+        self._program.kept_batches = kept
         try:
             for i in range(0, len(lessons), chunk):
                 out = self._program(lessons[i:i + chunk])
@@ -202,8 +189,33 @@ class RefitSGD(FreshSGD):
                     (-ll).backward(inputs=leaves)     # the classifiers' side only: θ's is not needed
                     total += float(ll.detach())
         finally:
+            self._program.kept_batches = None
             for _, p in store.named_parameters():
                 p.grad = None
+        self._objective(total)
+
+    def _rescore(self, kept: list) -> None:
+        """:meth:`_estep` again on the minibatches ``kept`` by the round before (θ and the
+        lessons do not change between rounds, so neither do their parses, forms and
+        log-priors): only the logits are recomputed from the classifiers now, and the soft
+        labels read from the gradient of ``-Σ log P(G)`` with respect to them, as the hook
+        reads them (the same values as a rebuilt program's)."""
+        total = 0.0
+        for rows, channels, counts, m, batch in kept:
+            log_prior = batch.log_prior.detach()
+            logits = self._program._logits(rows, channels, m, log_prior.dtype).detach().requires_grad_(True)
+            ll = dataclasses.replace(batch, log_prior=log_prior, logits=logits).log_likelihood()
+            keep = torch.isfinite(ll)
+            if not bool(keep.any()):
+                continue
+            s = ll[keep].sum()
+            (grad,) = torch.autograd.grad(-s, logits)
+            self._seen(self._program, rows, channels, counts, logits.detach(), grad)
+            total += float(s.detach())
+        self._objective(total)
+
+    def _objective(self, total: float) -> None:
+        """``total`` (a round's Σ log P(G)) plus the refitted classifiers' log prior, recorded."""
         bank = self.model.bank
         for c, prior in self._priors.items():
             d = torch.cat([bank.weight[c].detach().to(DT).reshape(-1), bank.bias[c].detach().to(DT).reshape(1)])

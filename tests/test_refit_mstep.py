@@ -210,13 +210,30 @@ def test_a_resumed_run_equals_the_uninterrupted_one(lessons, tmp_path):
     assert _same(whole, resumed)
 
 
-def test_the_rounds_rescored_from_the_kept_batches_equal_the_rounds_rebuilt(lessons):
-    """Rounds 2.. recompute only the logits of the minibatches kept by round 1 (`_rescore`): the
-    soft labels of every round, the objective and the refitted weights equal those of rounds that
-    rebuild the whole program each time (`_estep`, the parse included) to 1e-9."""
-    ds, train = lessons
+def test_the_rounds_rescored_from_the_kept_batches_equal_the_rounds_rebuilt(lessons, monkeypatch):
+    """Rounds 2.. recompute only the logits of the minibatches kept by round 1 (`_rescore`) and
+    the refit merges an object seen in several lessons (`_merged`): the soft labels of every
+    round, the objective and the refitted weights equal those of rounds that rebuild the whole
+    program each time (`_estep`, the parse included) and fit every object's copy, as before, to
+    1e-9."""
+    from gal_ppl.learning import refit_mstep
+
+    ds, red = lessons
+    train = red + red     # each lesson twice a pass: its objects seen in two lessons
     runs = {}
+    merged = []
+    real_merged = refit_mstep._merged
+
+    def spy(ev):
+        out = real_merged(ev)
+        merged.append(out[2] is not None)
+        return out
+    monkeypatch.setattr(refit_mstep, "_merged", spy)
     for rebuild in (False, True):
+        if rebuild:
+            assert any(merged)      # some object was seen in several lessons, and merged
+            monkeypatch.setattr(refit_mstep, "_merged", lambda ev: (torch.cat([e[0] for e in ev]),
+                                                                    torch.cat([e[1] for e in ev]), None))
         m = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=4)
         rounds: list = []
         real_refit = m.refit
@@ -241,3 +258,26 @@ def test_the_rounds_rescored_from_the_kept_batches_equal_the_rounds_rebuilt(less
     assert all(torch.allclose(x.detach(), y.detach(), atol=1e-9, rtol=0)
                for x, y in zip(a.bank.parameters(), b.bank.parameters(), strict=True))
     assert any(not torch.equal(ra[1][c][1], ra[2][c][1]) for c in ra[1])     # the rounds moved the labels
+
+
+def test_merged_evidence_is_the_same_fit():
+    """An object's repeats merged into one weighted row: the same MAP as the rows fitted apart
+    (the oracle: fit_laplace on every copy); rows that differ under one key are not merged."""
+    from gal_ppl.learning.laplace import GaussianPrior, fit_laplace
+    from gal_ppl.learning.refit_mstep import _merged
+
+    g = torch.Generator().manual_seed(3)
+    base = torch.randn(6, 3, generator=g, dtype=torch.float64)
+    ev = []
+    for _ in range(4):
+        pick = torch.randperm(6, generator=g)[:4]
+        ev.append((base[pick], torch.rand(4, generator=g, dtype=torch.float64), pick))
+    x, q, n = _merged(ev)
+    assert n is not None and len(q) < 16 and float(n.sum()) == 16
+    prior = GaussianPrior(torch.zeros(4, dtype=torch.float64), torch.eye(4, dtype=torch.float64))
+    want = fit_laplace(torch.cat([e[0] for e in ev]), torch.cat([e[1] for e in ev]), prior)
+    got = fit_laplace(x, q, prior, weights=n)
+    assert torch.allclose(got.mean, want.mean, atol=1e-9, rtol=0)
+    ev[1] = (ev[1][0] + 1.0, ev[1][1], ev[1][2])       # the same keys, other features: kept apart
+    assert _merged(ev)[2] is None
+    assert _merged([(base, torch.rand(6, dtype=torch.float64), None)])[2] is None

@@ -62,6 +62,24 @@ def soft_labels(logits: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
     return (torch.sigmoid(logits) - grad).clamp(0.0, 1.0)
 
 
+def _merged(ev: list) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """``(x, q, weights)`` of evidence ``ev`` with each object seen in several lessons once, its
+    weight the times seen and its label their mean: ``Σ_o [q_o log σ + (1 − q_o) log(1 − σ)]``
+    over the repeats is ``n (q̄ log σ + (1 − q̄) log(1 − σ))``, the same objective (weights
+    None: nothing to merge, or keys missing, or a key whose rows differ)."""
+    x, q = torch.cat([e[0] for e in ev]), torch.cat([e[1] for e in ev])
+    if any(e[2] is None for e in ev):
+        return x, q, None
+    uniq, inv = torch.unique(torch.cat([e[2] for e in ev]), return_inverse=True)
+    if len(uniq) == len(q):
+        return x, q, None
+    first = torch.full((len(uniq),), len(q), dtype=torch.long).scatter_reduce_(0, inv, torch.arange(len(q)), "amin")
+    if not torch.equal(x[first][inv], x):
+        return x, q, None
+    n = torch.zeros(len(uniq), dtype=DT).index_add_(0, inv, torch.ones(len(q), dtype=DT))
+    return x[first], torch.zeros(len(uniq), dtype=DT).index_add_(0, inv, q) / n, n
+
+
 def _check_scale(name: str, v: Any) -> None:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
         raise ValueError(f"RefitSGD {name} must be a finite number > 0, got {v!r}")
@@ -97,7 +115,8 @@ class RefitSGD(FreshSGD):
         self.known_scale = None if known_scale is None else float(known_scale)
         self.passes_done = 0
         self.refits_ = 0
-        self._evidence: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {}
+        self._evidence: dict[str, list[tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]]] = {}
+        self._scene_no: dict[str, int] = {}
         self._counts: dict[str, int] = {}
 
     # ------------------------------------------------------------------ the evidence
@@ -138,16 +157,21 @@ class RefitSGD(FreshSGD):
             x = torch.stack([program._standardised(rows[j][1].scene.id, ch, rows[j][1].features[ch], m)
                              for j in some])            # (b, M, D)
             q = soft_labels(logits[some][:, :, cols], g[some])
+            scene_no = self._scene_no
             for j in some:
                 self._lessons.setdefault(id(rows[j][1]), rows[j][1])
+            # each object's key: (its scene's number, its row), to merge an object seen in several lessons
+            keys = (torch.tensor([scene_no.setdefault(rows[j][1].scene.id, len(scene_no)) for j in some])[:, None]
+                    * (1 << 20) + torch.arange(m)[None, :])
             for f, (_, c) in enumerate(mine):
                 keep = objects[some] & named[some, f][:, None]
                 if bool(keep.any()):
-                    self._add(c, x[keep], q[:, :, f][keep])
+                    self._add(c, x[keep], q[:, :, f][keep], keys[keep])
 
-    def _add(self, c: str, x: torch.Tensor, q: torch.Tensor) -> None:
+    def _add(self, c: str, x: torch.Tensor, q: torch.Tensor, keys: torch.Tensor | None = None) -> None:
+        """Evidence for ``c``: objects' features ``x``, soft labels ``q`` and keys (None: unmerged)."""
         ev = self._evidence.setdefault(c, [])
-        ev.append((x.detach().to(DT), q.detach().to(DT)))
+        ev.append((x.detach().to(DT), q.detach().to(DT), keys))
         self._counts[c] = self._counts.get(c, 0) + len(q)
         while self._counts[c] > self.max_objects and len(ev) > 1:   # the oldest lessons dropped
             self._counts[c] -= len(ev.pop(0)[1])
@@ -167,7 +191,7 @@ class RefitSGD(FreshSGD):
                     self._rescore(kept)
                 self.refit()
         self.passes_done = k + 1
-        self._evidence, self._counts, self._lessons, self._priors = {}, {}, {}, {}
+        self._evidence, self._counts, self._lessons, self._priors, self._scene_no = {}, {}, {}, {}, {}
 
     def _estep(self, kept: list, chunk: int = 128) -> None:
         """The E-step again on the pass's lessons that named a refitted classifier, at the
@@ -244,7 +268,8 @@ class RefitSGD(FreshSGD):
                 assert self.known_scale is not None   # else no evidence was kept for it
                 prior = GaussianPrior(init.clone(), priors[ch].precision / self.known_scale)
             self._priors[c] = prior
-            post = fit_laplace(torch.cat([e[0] for e in ev]), torch.cat([e[1] for e in ev]), prior, init=init)
+            x, q, n = _merged(ev)
+            post = fit_laplace(x, q, prior, weights=n, init=init)
             if not bool(torch.isfinite(post.mean).all()):
                 continue      # a failed fit leaves the classifier as SGD left it
             with torch.no_grad():   # views of the store's rows during a run: the store is written

@@ -27,7 +27,14 @@ prior :func:`~gal_ppl.learning.laplace.channel_prior` of the channel's known cla
 ``prior_scale``. With ``iterations = n`` the refit is followed by ``n`` rounds of batch EM on
 the new classifiers alone: the E-step again on the pass's lessons that named one (the lexicon as
 the pass left it, the refitted classifiers; its soft labels through the same hook, no parameter
-stepped), then the refit on those soft labels. The buffer is emptied after each refit; outside
+stepped), then the refit on those soft labels. θ does not move during the rounds, so neither do the
+lessons' parses, forms and log-priors: the first round's minibatch program keeps each
+minibatch's problem structure (``BatchedProgram.kept_batches``) and the later rounds
+recompute only the logits from the refitted classifiers and read the soft labels from the
+gradient of ``-Σ log P(G)`` with respect to them (:meth:`RefitSGD._rescore`: the same values
+as a rebuilt program's). An object seen in several lessons of the pass (the same scene, its
+features equal) is fitted once with weight the times seen and label the mean of its soft
+labels, the same objective. The buffer is emptied after each refit; outside
 the refit passes nothing is kept and the update is FreshSGD's.
 
 ``--mstep refit`` (``gal train``, ``gal experiment paper``) is :data:`REFIT_PASSES`,

@@ -27,7 +27,14 @@ prior :func:`~gal_ppl.learning.laplace.channel_prior` of the channel's known cla
 ``prior_scale``. With ``iterations = n`` the refit is followed by ``n`` rounds of batch EM on
 the new classifiers alone: the E-step again on the pass's lessons that named one (the lexicon as
 the pass left it, the refitted classifiers; its soft labels through the same hook, no parameter
-stepped), then the refit on those soft labels. The buffer is emptied after each refit; outside
+stepped), then the refit on those soft labels. θ does not move during the rounds, so neither do the
+lessons' parses, forms and log-priors: the first round's minibatch program keeps each
+minibatch's problem structure (``BatchedProgram.kept_batches``) and the later rounds
+recompute only the logits from the refitted classifiers and read the soft labels from the
+gradient of ``-Σ log P(G)`` with respect to them (:meth:`RefitSGD._rescore`: the same values
+as a rebuilt program's). An object seen in several lessons of the pass (the same scene, its
+features equal) is fitted once with weight the times seen and label the mean of its soft
+labels, the same objective. The buffer is emptied after each refit; outside
 the refit passes nothing is kept and the update is FreshSGD's.
 
 ``--mstep refit`` (``gal train``, ``gal experiment paper``) is :data:`REFIT_PASSES`,
@@ -37,6 +44,7 @@ the refit passes nothing is kept and the update is FreshSGD's.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Mapping
 from typing import Any
@@ -61,18 +69,22 @@ def soft_labels(logits: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
     return (torch.sigmoid(logits) - grad).clamp(0.0, 1.0)
 
 
-def _parsed_once(parse_many: Any) -> Any:
-    """``parse_many`` answering a repeated call (the same sentences and beams) from its first
-    answer: valid while the parser's weights do not change (the E-step rounds of a refit)."""
-    memo: dict = {}
-
-    def parse(sentences: Any, beam: Any = None) -> Any:
-        key = (tuple(sentences), beam if beam is None or isinstance(beam, int) else tuple(beam))
-        got = memo.get(key)
-        if got is None:
-            got = memo[key] = parse_many(sentences, beam=beam)
-        return got
-    return parse
+def _merged(ev: list) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """``(x, q, weights)`` of evidence ``ev`` with each object seen in several lessons once, its
+    weight the times seen and its label their mean: ``Σ_o [q_o log σ + (1 − q_o) log(1 − σ)]``
+    over the repeats is ``n (q̄ log σ + (1 − q̄) log(1 − σ))``, the same objective (weights
+    None: nothing to merge, or keys missing, or a key whose rows differ)."""
+    x, q = torch.cat([e[0] for e in ev]), torch.cat([e[1] for e in ev])
+    if any(e[2] is None for e in ev):
+        return x, q, None
+    uniq, inv = torch.unique(torch.cat([e[2] for e in ev]), return_inverse=True)
+    if len(uniq) == len(q):
+        return x, q, None
+    first = torch.full((len(uniq),), len(q), dtype=torch.long).scatter_reduce_(0, inv, torch.arange(len(q)), "amin")
+    if not torch.equal(x[first][inv], x):
+        return x, q, None
+    n = torch.zeros(len(uniq), dtype=DT).index_add_(0, inv, torch.ones(len(q), dtype=DT))
+    return x[first], torch.zeros(len(uniq), dtype=DT).index_add_(0, inv, q) / n, n
 
 
 def _check_scale(name: str, v: Any) -> None:
@@ -110,7 +122,8 @@ class RefitSGD(FreshSGD):
         self.known_scale = None if known_scale is None else float(known_scale)
         self.passes_done = 0
         self.refits_ = 0
-        self._evidence: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {}
+        self._evidence: dict[str, list[tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]]] = {}
+        self._scene_no: dict[str, int] = {}
         self._counts: dict[str, int] = {}
 
     # ------------------------------------------------------------------ the evidence
@@ -151,16 +164,21 @@ class RefitSGD(FreshSGD):
             x = torch.stack([program._standardised(rows[j][1].scene.id, ch, rows[j][1].features[ch], m)
                              for j in some])            # (b, M, D)
             q = soft_labels(logits[some][:, :, cols], g[some])
+            scene_no = self._scene_no
             for j in some:
                 self._lessons.setdefault(id(rows[j][1]), rows[j][1])
+            # each object's key: (its scene's number, its row), to merge an object seen in several lessons
+            keys = (torch.tensor([scene_no.setdefault(rows[j][1].scene.id, len(scene_no)) for j in some])[:, None]
+                    * (1 << 20) + torch.arange(m)[None, :])
             for f, (_, c) in enumerate(mine):
                 keep = objects[some] & named[some, f][:, None]
                 if bool(keep.any()):
-                    self._add(c, x[keep], q[:, :, f][keep])
+                    self._add(c, x[keep], q[:, :, f][keep], keys[keep])
 
-    def _add(self, c: str, x: torch.Tensor, q: torch.Tensor) -> None:
+    def _add(self, c: str, x: torch.Tensor, q: torch.Tensor, keys: torch.Tensor | None = None) -> None:
+        """Evidence for ``c``: objects' features ``x``, soft labels ``q`` and keys (None: unmerged)."""
         ev = self._evidence.setdefault(c, [])
-        ev.append((x.detach().to(DT), q.detach().to(DT)))
+        ev.append((x.detach().to(DT), q.detach().to(DT), keys))
         self._counts[c] = self._counts.get(c, 0) + len(q)
         while self._counts[c] > self.max_objects and len(ev) > 1:   # the oldest lessons dropped
             self._counts[c] -= len(ev.pop(0)[1])
@@ -171,29 +189,29 @@ class RefitSGD(FreshSGD):
         if k + 1 in self.refit_passes:
             self.refit()
             rounds = self.iterations if self._program is not None else 0
-            parser = self.model.parser if rounds else None
-            if parser is not None:   # θ is fixed during the rounds: each chunk is parsed once
-                parser.parse_many = _parsed_once(parser.parse_many)
-            try:
-                for _ in range(rounds):
-                    self._evidence, self._counts = {}, {}
-                    self._estep()
-                    self.refit()
-            finally:
-                if parser is not None:
-                    del parser.parse_many     # the parser's own method again
+            kept: list = []
+            for r in range(rounds):
+                self._evidence, self._counts = {}, {}
+                if r == 0:
+                    self._estep(kept)
+                else:
+                    self._rescore(kept)
+                self.refit()
         self.passes_done = k + 1
-        self._evidence, self._counts, self._lessons, self._priors = {}, {}, {}, {}
+        self._evidence, self._counts, self._lessons, self._priors, self._scene_no = {}, {}, {}, {}, {}
 
-    def _estep(self, chunk: int = 128) -> None:
+    def _estep(self, kept: list, chunk: int = 128) -> None:
         """The E-step again on the pass's lessons that named a refitted classifier, at the
         parameters now (the lexicon as the pass left it, the classifiers refitted): their soft
         labels come through the logits' hook as in an update; no parameter is stepped (the
-        gradients it leaves are dropped)."""
+        gradients it leaves are dropped). Each scored minibatch's problem structure (the
+        parses' log-priors, the forms' literals, the targets: what θ fixes) is appended to
+        ``kept`` for :meth:`_rescore`."""
         lessons = list(self._lessons.values())
         store = pyro.get_param_store()
         leaves = [p for name, p in store.named_parameters() if channel_of_param(name) is not None]
         total = 0.0
+        self._program.kept_batches = kept
         try:
             for i in range(0, len(lessons), chunk):
                 out = self._program(lessons[i:i + chunk])
@@ -202,8 +220,33 @@ class RefitSGD(FreshSGD):
                     (-ll).backward(inputs=leaves)     # the classifiers' side only: θ's is not needed
                     total += float(ll.detach())
         finally:
+            self._program.kept_batches = None
             for _, p in store.named_parameters():
                 p.grad = None
+        self._objective(total)
+
+    def _rescore(self, kept: list) -> None:
+        """:meth:`_estep` again on the minibatches ``kept`` by the round before (θ and the
+        lessons do not change between rounds, so neither do their parses, forms and
+        log-priors): only the logits are recomputed from the classifiers now, and the soft
+        labels read from the gradient of ``-Σ log P(G)`` with respect to them, as the hook
+        reads them (the same values as a rebuilt program's)."""
+        total = 0.0
+        for rows, channels, counts, m, batch in kept:
+            log_prior = batch.log_prior.detach()
+            logits = self._program._logits(rows, channels, m, log_prior.dtype).detach().requires_grad_(True)
+            ll = dataclasses.replace(batch, log_prior=log_prior, logits=logits).log_likelihood()
+            keep = torch.isfinite(ll)
+            if not bool(keep.any()):
+                continue
+            s = ll[keep].sum()
+            (grad,) = torch.autograd.grad(-s, logits)
+            self._seen(self._program, rows, channels, counts, logits.detach(), grad)
+            total += float(s.detach())
+        self._objective(total)
+
+    def _objective(self, total: float) -> None:
+        """``total`` (a round's Σ log P(G)) plus the refitted classifiers' log prior, recorded."""
         bank = self.model.bank
         for c, prior in self._priors.items():
             d = torch.cat([bank.weight[c].detach().to(DT).reshape(-1), bank.bias[c].detach().to(DT).reshape(1)])
@@ -232,7 +275,8 @@ class RefitSGD(FreshSGD):
                 assert self.known_scale is not None   # else no evidence was kept for it
                 prior = GaussianPrior(init.clone(), priors[ch].precision / self.known_scale)
             self._priors[c] = prior
-            post = fit_laplace(torch.cat([e[0] for e in ev]), torch.cat([e[1] for e in ev]), prior, init=init)
+            x, q, n = _merged(ev)
+            post = fit_laplace(x, q, prior, weights=n, init=init)
             if not bool(torch.isfinite(post.mean).all()):
                 continue      # a failed fit leaves the classifier as SGD left it
             with torch.no_grad():   # views of the store's rows during a run: the store is written

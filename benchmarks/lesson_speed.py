@@ -158,6 +158,7 @@ def server(args) -> None:
     from gal_ppl.learning import generative
     from gal_ppl.perception.background import backgrounds, set_background
     from gal_ppl.serve import TeachingSession
+    from gal_ppl.serve.session import freeze_loaded
 
     root, data = toys_data(args)
     hessians = count_hessians() if args.count_hessians else None
@@ -183,6 +184,7 @@ def server(args) -> None:
                     for ch in list(backgrounds(model)):
                         set_background(model, ch, None)
                 sessions[how] = TeachingSession(model, {s: data.scene(s) for s in lessons}, Path(tempfile.mkdtemp()))
+            freeze_loaded()   # as gal serve does after building its session
             order = list(conf)
             for k, sid in enumerate(lessons):
                 turn = (d * len(lessons) + k) % len(order)       # the order rotates lesson by lesson

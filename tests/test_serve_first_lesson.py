@@ -1,7 +1,7 @@
 """A lesson pays for itself only: what a lesson's code loads on first use is loaded with the
-server (``gal_ppl.serve.session``), and a session freezes the loaded model out of the
-collector's way (:func:`gal_ppl.serve.session.freeze_loaded`), so a lesson's full collection
-does not walk it."""
+server (``gal_ppl.serve.session``), and ``gal serve`` freezes the loaded model out of the
+collector's way after building its session (:func:`gal_ppl.serve.session.freeze_loaded`), so a
+lesson's full collection does not walk it."""
 
 from __future__ import annotations
 
@@ -26,7 +26,11 @@ def test_the_server_module_loads_what_numpy_unique_imports_on_first_use():
     assert out.stdout.strip() == "[]", out.stdout
 
 
-def test_a_session_moves_its_loaded_model_out_of_the_collectors_generations(session):
+def test_freezing_moves_a_sessions_loaded_model_out_of_the_collectors_generations(session):
+    from gal_ppl.serve.session import freeze_loaded
+
+    assert id(session.model) in {id(o) for o in gc.get_objects()}   # a session alone freezes nothing
+    freeze_loaded()
     try:
         assert gc.get_freeze_count() > 0
         tracked = {id(o) for o in gc.get_objects()}

@@ -66,7 +66,7 @@ def run(args) -> int:
     from gal_ppl.serve.app import create_app  # noqa: PLC0415  off gal --help's path
     from gal_ppl.serve.defaults import cache_home, default_model, load_data  # noqa: PLC0415  off gal --help's path
     from gal_ppl.serve.guard import allowed_hosts, is_loopback  # noqa: PLC0415  off gal --help's path
-    from gal_ppl.serve.session import TeachingSession  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.serve.session import TeachingSession, freeze_loaded  # noqa: PLC0415  off gal --help's path
 
     get_strategy(args.inference)  # a bad name fails now, not on the first click
     allowed_hosts("127.0.0.1", None, args.allow_host)  # and so does a bad --allow-host
@@ -86,6 +86,7 @@ def run(args) -> int:
                               presuppose=args.presuppose, lesson_passes=args.lesson_passes,
                               learning_rate=args.learning_rate,
                               source=source)
+    freeze_loaded()   # the loaded model out of the collector's generations: no lesson walks it
     # bind first, so the printed address is the real one (also with --port 0)
     family = socket.AF_INET6 if ":" in args.host else socket.AF_INET
     sock = socket.socket(family, socket.SOCK_STREAM)

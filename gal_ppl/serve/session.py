@@ -74,7 +74,9 @@ def freeze_loaded() -> None:
     it a lesson that happens to trigger a generation-2 collection pauses about 0.1 s of CPU,
     the largest lessons of ``benchmarks/lesson_speed.py --server`` (docs/experiments.md). The
     collector never frees a frozen object that ends in a reference cycle, so what may leak is
-    bounded by what was alive when a session started (a replaced start model)."""
+    bounded by what was alive when it was called (a replaced start model). A process-wide
+    setting, so the library leaves it to the program: ``gal serve`` calls it once, after
+    building its session; a program that serves one session may do the same."""
     gc.collect()
     gc.freeze()
 
@@ -107,7 +109,6 @@ class TeachingSession:
         self.lock = threading.RLock()
         self._initial = snapshot(model)
         self._history: list[tuple[Any, dict[str, Any]]] = []
-        freeze_loaded()
 
     @property
     def taught_words(self) -> set[str]:

@@ -30,8 +30,6 @@ import numpy as np
 import torch
 from _common import cli_parser, load, one_thread
 
-SIZES = ("comparison", "size_superlative")
-
 
 def block(name: str):
     """The size block function of candidate ``name`` (boxes -> ``(m, m, k)`` log ratios)."""
@@ -49,48 +47,28 @@ def block(name: str):
 
 
 def run(path: str, name: str, start: float, passes: int) -> dict:
-    from gal_ppl.bootstrap import bootstrap
-    from gal_ppl.ccg.closed_class import add_closed_class, add_closed_class_classifiers
     from gal_ppl.data.io import load_dataset
-    from gal_ppl.experiments.relations import DEFAULT_INITIAL
-    from gal_ppl.inference import get_strategy
+    from gal_ppl.experiments.counting import exact_size_hits, size_examples, size_start
     from gal_ppl.learning import OnlineEM
-    from gal_ppl.logic import canonical, parse_lf
     from gal_ppl.perception import pipeline, relations
     from gal_ppl.perception.relations import SIZE_CHANNEL
-    from gal_ppl.synth import counting
 
     plain = relations.size_pair_features
     relations.size_pair_features = block(name)
     try:
         raw = load_dataset(path)
-        extra = [e for i, sid in enumerate(sorted(raw.scenes))
-                 for e in counting.construction_examples(np.random.default_rng([7, i]), raw.scene(sid), 3,
-                                                         first_index=10 * i, only=SIZES)]
-        data = pipeline.featurize_dataset(replace(raw, examples=list(raw.examples) + extra), cache=False)
+        data = pipeline.featurize_dataset(replace(raw, examples=list(raw.examples) + size_examples(raw)), cache=False)
     finally:
         relations.size_pair_features = plain
-    dim = data.scene(sorted(data.scenes)[0]).pair_features[SIZE_CHANNEL].shape[-1]
     test_scenes = set(sorted(data.scenes)[-2:])
-    sized = [e for e in data.examples if counting.construction_of(e.logical_form) in SIZES]
-    init = [e for e in data.examples if e.scene not in test_scenes and set(e.attributes) <= set(DEFAULT_INITIAL)
-            and counting.construction_of(e.logical_form) in ("plain", "relational", "negated")]
-    model = bootstrap(data, list(DEFAULT_INITIAL), examples=init, seed=0)
-    add_closed_class(model.parser)
-    add_closed_class_classifiers(model.bank, {"bigger": (SIZE_CHANNEL, dim)})
+    st = size_start(data, test_scenes)
+    model, strategy, test = st.model, st.strategy, st.test
     if start:
         with torch.no_grad():
             model.bank.weight_["bigger"][0 if name == "one" else 1] = start
-    strategy = get_strategy("auto")
-    test = [e for e in sized if e.scene in test_scenes
-            and model.parser.parse(e.sentence).logical_forms[:1] == [canonical(parse_lf(e.logical_form))]]
 
     def exact():
-        hits = 0
-        for e in test:
-            sel = model.select(e.sentence, data.scene(e.scene), strategy)
-            hits += sel is not None and set(sel.selected) == set(e.target)
-        return hits
+        return exact_size_hits(st, data)
 
     def order(scenes):
         right = total = 0
@@ -110,7 +88,7 @@ def run(path: str, name: str, start: float, passes: int) -> dict:
     before = exact()
     t0 = time.process_time()
     OnlineEM(inference=strategy, passes=passes, seed=0, new_classifiers={}, progress=False).fit(
-        model, data, [e for e in sized if e.scene not in test_scenes])
+        model, data, [e for e in st.sized if e.scene not in test_scenes])
     cpu = time.process_time() - t0
     acc_test, n_test, mag_test = order(test_scenes)
     acc_all, n_all, mag_all = order(sorted(data.scenes))

@@ -12,21 +12,14 @@ import numpy as np
 import pytest
 import torch
 
-from gal_ppl.bootstrap import bootstrap
-from gal_ppl.ccg.closed_class import add_closed_class, add_closed_class_classifiers
 from gal_ppl.data.io import load_dataset
-from gal_ppl.experiments.relations import DEFAULT_INITIAL
-from gal_ppl.inference import get_strategy
+from gal_ppl.experiments.counting import exact_size_hits, size_examples, size_start
 from gal_ppl.learning import OnlineEM
-from gal_ppl.logic import canonical, parse_lf
 from gal_ppl.perception import featurize_dataset
 from gal_ppl.perception.relations import SIZE_CHANNEL, SIZE_PAIR_FEATURES
-from gal_ppl.synth import counting
 from gal_ppl.synth.benchmark import generate_benchmark
 
 torch.set_num_threads(1)
-
-SIZES = ("comparison", "size_superlative")
 
 
 @pytest.fixture(scope="module")
@@ -34,34 +27,15 @@ def trained(tmp_path_factory):
     root = generate_benchmark(tmp_path_factory.mktemp("size") / "d", scenes=14, seed=2, progress=False,
                               examples_per_scene=4, benchmark="toys-counting")
     raw = load_dataset(root)
-    extra = [e for i, sid in enumerate(sorted(raw.scenes))
-             for e in counting.construction_examples(np.random.default_rng([7, i]), raw.scene(sid), 3,
-                                                     first_index=10 * i, only=SIZES)]
-    data = featurize_dataset(replace(raw, examples=list(raw.examples) + extra))
+    data = featurize_dataset(replace(raw, examples=list(raw.examples) + size_examples(raw)))
     test_scenes = set(sorted(data.scenes)[-2:])
-    sized = [e for e in data.examples if counting.construction_of(e.logical_form) in SIZES]
-    init = [e for e in data.examples if e.scene not in test_scenes and set(e.attributes) <= set(DEFAULT_INITIAL)
-            and counting.construction_of(e.logical_form) in ("plain", "relational", "negated")]
-    model = bootstrap(data, list(DEFAULT_INITIAL), examples=init, seed=0)
-    add_closed_class(model.parser)
-    assert add_closed_class_classifiers(model.bank, {"bigger": (SIZE_CHANNEL, len(SIZE_PAIR_FEATURES))}) == ["bigger"]
-    strategy = get_strategy("auto")
-    # the statements about unseen scenes that the parser reads right (its top parse is the gold
-    # form): what is left to get right is the grounding, the learned relation
-    test = [e for e in sized if e.scene in test_scenes
-            and model.parser.parse(e.sentence).logical_forms[:1] == [canonical(parse_lf(e.logical_form))]]
-
-    def exact():
-        hits = 0
-        for e in test:
-            sel = model.select(e.sentence, data.scene(e.scene), strategy)
-            hits += sel is not None and set(sel.selected) == set(e.target)
-        return hits
-
-    before = exact()
-    OnlineEM(inference=strategy, passes=3, seed=0, new_classifiers={}, progress=False).fit(
-        model, data, [e for e in sized if e.scene not in test_scenes])
-    return model, data, test_scenes, test, before, exact()
+    start = size_start(data, test_scenes)
+    assert start.added == ["bigger"]
+    assert start.model.bank.weight_["bigger"].shape[-1] == len(SIZE_PAIR_FEATURES)
+    before = exact_size_hits(start, data)
+    OnlineEM(inference=start.strategy, passes=3, seed=0, new_classifiers={}, progress=False).fit(
+        start.model, data, [e for e in start.sized if e.scene not in test_scenes])
+    return start.model, data, test_scenes, start.test, before, exact_size_hits(start, data)
 
 
 def test_bigger_is_learned_from_pointing_alone(trained):

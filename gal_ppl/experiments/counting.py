@@ -57,6 +57,7 @@ from gal_ppl.inference.base import UnsupportedProblem
 from gal_ppl.inference.presuppose import predict_nonempty
 from gal_ppl.joint import scene_features
 from gal_ppl.learning import OnlineEM
+from gal_ppl.logic import canonical, parse_lf
 from gal_ppl.perception import featurize_dataset
 from gal_ppl.perception.relations import SIZE_CHANNEL, SIZE_PAIR_FEATURES
 from gal_ppl.synth.counting import (
@@ -67,8 +68,60 @@ from gal_ppl.synth.counting import (
 )
 from gal_ppl.synth.relations import SIZE_RELATION
 
-__all__ = ["CountingRun", "evaluate_by_construction", "prepare_counting", "run_counting", "summary_table",
-           "train_counting"]
+__all__ = ["SIZE_CONSTRUCTIONS", "CountingRun", "SizeStart", "evaluate_by_construction", "exact_size_hits",
+           "prepare_counting", "run_counting", "size_examples", "size_start", "summary_table", "train_counting"]
+
+#: the constructions that read the learned ``bigger`` relation
+SIZE_CONSTRUCTIONS = ("comparison", "size_superlative")
+
+
+def size_examples(raw, per_scene: int = 3) -> list:
+    """``per_scene`` constructed size statements (:data:`SIZE_CONSTRUCTIONS` only) for every
+    scene of ``raw``, scene ``i`` drawn from ``default_rng([7, i])`` (ids from ``10 * i``)."""
+    return [e for i, sid in enumerate(sorted(raw.scenes))
+            for e in construction_examples(np.random.default_rng([7, i]), raw.scene(sid), per_scene,
+                                           first_index=10 * i, only=SIZE_CONSTRUCTIONS)]
+
+
+@dataclass
+class SizeStart:
+    """A model that labelled no size, ready to learn ``bigger`` from pointing (:func:`size_start`):
+    ``sized`` every size statement of the data, ``test`` those of ``test_scenes`` whose top parse is
+    the gold form (what is left to get right there is the learned relation), ``added`` what
+    :func:`~gal_ppl.ccg.closed_class.add_closed_class_classifiers` added."""
+
+    model: Any
+    strategy: Any
+    test_scenes: set
+    sized: list
+    test: list
+    added: list
+
+
+def size_start(data, test_scenes: set, seed: int = 0, inference: str = "auto") -> SizeStart:
+    """The size-learning start of ``tests/test_counting_size.py`` and
+    ``benchmarks/counting_size_learn.py``: a supervised start on the plain, relational and
+    negated statements of the scenes outside ``test_scenes`` (no size labelled), the built-in
+    closed-class entries and a fresh ``bigger`` on the ``size`` pair block (zero weights)."""
+    sized = [e for e in data.examples if construction_of(e.logical_form) in SIZE_CONSTRUCTIONS]
+    init = [e for e in data.examples if e.scene not in test_scenes and set(e.attributes) <= set(DEFAULT_INITIAL)
+            and construction_of(e.logical_form) in ("plain", "relational", "negated")]
+    model = bootstrap(data, list(DEFAULT_INITIAL), examples=init, seed=seed)
+    add_closed_class(model.parser)
+    dim = data.scene(sorted(data.scenes)[0]).pair_features[SIZE_CHANNEL].shape[-1]
+    added = add_closed_class_classifiers(model.bank, {"bigger": (SIZE_CHANNEL, dim)})
+    test = [e for e in sized if e.scene in test_scenes
+            and model.parser.parse(e.sentence).logical_forms[:1] == [canonical(parse_lf(e.logical_form))]]
+    return SizeStart(model, get_strategy(inference), set(test_scenes), sized, test, added)
+
+
+def exact_size_hits(start: SizeStart, data) -> int:
+    """How many of ``start.test`` the model selects exactly now."""
+    hits = 0
+    for e in start.test:
+        sel = start.model.select(e.sentence, data.scene(e.scene), start.strategy)
+        hits += sel is not None and set(sel.selected) == set(e.target)
+    return hits
 
 
 def evaluate_by_construction(model, data, strategy, examples: Sequence, presuppose: bool = False) -> dict[str, Any]:

@@ -152,17 +152,20 @@ def known_claims(bank, names, rows):
     return rows @ w + b > 0
 
 
-def mixture(gen, args, space, x, y, blocks, bg, claim=None):
+def mixture(gen, args, space, x, y, blocks, bg, claim=None, full=False):
     import torch  # noqa: PLC0415  torch off the --help path
 
     free = [int(f) for f in str(args.free).split(",")]
     claims = None
     if args.claims and claim is not None:
         claims = known_claims(claim[0], claim[1], torch.cat([bg, x]))
-    return gen.anchored_mixture(space, x, y, blocks, bg, free=free[0] if len(free) == 1 else free, shrink=args.shrink,
-                                fix_new=args.fix_new, restarts=args.restarts, cov_prior=args.cov_prior,
-                                new_prior=args.new_prior, merge=args.merge, claims=claims,
-                                seed_negatives=args.seed_negatives, new_scale=args.new_scale)
+    opts = dict(shrink=args.shrink, fix_new=args.fix_new, restarts=args.restarts, cov_prior=args.cov_prior,
+                new_prior=args.new_prior, merge=args.merge, claims=claims, seed_negatives=args.seed_negatives,
+                new_scale=args.new_scale, word_share=args.word_share,
+                word_cov=args.word_cov)
+    if full:   # every component's responsibilities (one free count only)
+        return gen.mixture_fit(space, x, y, blocks, bg, free=free[0], full=True, **opts)[0]
+    return gen.anchored_mixture(space, x, y, blocks, bg, free=free[0] if len(free) == 1 else free, **opts)
 
 
 def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, attr, draw, claim=None):
@@ -177,6 +180,13 @@ def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, att
         r = mixture(gen, args, space, x, y, blocks, bg, claim)
         k = torch.exp(-0.5 * tight.distance2(bg) / (args.near * tight.threshold))
         return r.clamp(0, 1), args.weight * k / k.sum()
+    if var == "mixshown":   # the mixture's labels, more weight on kinds a lesson showed as negatives
+        resp = mixture(gen, args, space, x, y, blocks, bg, claim, full=True)
+        nf = int(str(args.free).split(",")[0])
+        shown = gen.shown_kinds(resp, len(bg), y, nf)
+        unshown = resp[:len(bg), 1:1 + nf].sum(1) - shown   # free kinds no lesson showed (the word's own split?)
+        base = args.weight * (1.0 - (1.0 - args.unshown_weight) * unshown)
+        return resp[:len(bg), 0].clamp(0, 1), (base + args.shown_weight * shown) / len(bg)
     if var == "mix":
         r = mixture(gen, args, space, x, y, blocks, bg, claim)
         if args.mix_report:
@@ -249,8 +259,11 @@ def main(args) -> None:
                     total += len(val)
                     continue
                 xs, ys = [x, *blocks], [y, torch.zeros(sum(len(b) for b in blocks), dtype=DT)]
-                ws = [torch.ones_like(y), *[torch.full((len(b),), fewshot.EXCLUSIVITY / len(b), dtype=DT)
-                                            for b in blocks]]
+                lw = torch.ones_like(y)
+                if args.lesson_neg_weight != 1.0:   # the lessons' unpointed objects no known classifier claims
+                    free_neg = (y <= 0.5) & ~gen.known_claims(bank, c["block_names"], x).any(1)
+                    lw = torch.where(free_neg, args.lesson_neg_weight, 1.0).to(DT)
+                ws = [lw, *[torch.full((len(b),), fewshot.EXCLUSIVITY / len(b), dtype=DT) for b in blocks]]
                 rows = background_rows(gen, args, var, space, tight, x, y, blocks, bg, c["bg_kind"], attr, d, claim)
                 if rows is not None:
                     xs.append(bg)
@@ -304,6 +317,15 @@ if __name__ == "__main__":
                     "negatives no known kind explains (anchored_mixture's seed_negatives)")
     ap.add_argument("--neg-weight", type=float, default=None, help="mix: the total weight of the background "
                     "objects the mixture labels negative (P(word) < 0.5; default --weight)")
+    ap.add_argument("--shown-weight", type=float, default=30.0, help="mixshown: the weight a background object "
+                    "of a kind the lessons showed as a negative adds (x its share, / the background's size)")
+    ap.add_argument("--lesson-neg-weight", type=float, default=1.0, help="the weight of each lesson object "
+                    "left unpointed that no known classifier fires on")
+    ap.add_argument("--unshown-weight", type=float, default=1.0, help="mixshown: the share of --weight kept by "
+                    "a background object of a free kind no lesson showed as a negative")
+    ap.add_argument("--word-cov", type=float, default=None, help="mix: the word's component its own covariance, "
+                    "Σ_w its prior worth this many objects (default: Σ_w)")
+    ap.add_argument("--word-share", type=float, default=None, help="mix: the word's mixing weight at most this")
     ap.add_argument("--mix-report", action="store_true", help="mix: the background's P(word) by true kind")
     ap.add_argument("--balance", type=float, default=None, help="the positives' share (fewshot.POSITIVE_BALANCE)")
     ap.add_argument("--near", type=float, default=1.0,

@@ -47,6 +47,7 @@ __all__ = [
     "backgrounds",
     "known_claims",
     "set_background",
+    "shown_kinds",
     "summary_space",
 ]
 
@@ -183,7 +184,8 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
                 free: int = 3, shrink: float = 0.1, iters: int = 30, fix_new: bool = False,
                 restarts: int = 1, seed: int = 0, tol: float = 1e-7,
                 cov_prior: float | None = None, new_prior: float = 0.0, merge: float = 0.0,
-                claims: Any = None, seed_negatives: bool = False, new_scale: float = 1.0
+                claims: Any = None, seed_negatives: bool = False, new_scale: float = 1.0,
+                full: bool = False, word_share: float | None = None, word_cov: float | None = None
                 ) -> tuple[torch.Tensor, float, int]:
     """``P(new word | object)`` for each ``background`` object under a Gaussian mixture with
     one shared covariance (the known kinds' within-class ``Σ_w``, fixed): one component per known
@@ -214,7 +216,9 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
     ``new_scale · Σ_w`` (below 1: the size principle inside the mixture, the word's extent
     tighter than a known kind's).
     Returns the new component's responsibilities, the fit's log-likelihood and its number of
-    objects."""
+    objects; with ``full``, instead of the first, every component's responsibilities of every
+    object, ``(n_background + n_lessons, 1 + free + n_known)`` (the word's column first, then the
+    free components', then the known kinds'; ``merge`` not applied)."""
     z_bg = space(background)
     z = space(x)
     y = torch.as_tensor(y, dtype=DT).reshape(-1)
@@ -255,7 +259,11 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
     # the fixed components' part of d², the same in every step and start
     d2_fixed = d2(pts, fixed)[None]
 
-    def em(means, pi, steps, chol=None):
+    if word_cov is not None and (not word_cov > 0 or cov_prior is not None or new_scale != 1.0):
+        raise GalError(f"anchored_mixture: word_cov > 0, with a fixed shared covariance, got {word_cov!r}")
+    eye = torch.eye(pts.shape[1], dtype=DT)
+
+    def em(means, pi, steps, chol=None, wchol=None):
         """``steps`` EM steps of every start at once (``means`` ``(R, 1 + free, k)``, ``pi``
         ``(R, K)``, ``chol`` the covariances' Cholesky factors ``(R, k, k)`` or ``None``; a start
         stops once none of its mixing weights moves by ``tol``): the means, the mixing weights,
@@ -267,6 +275,11 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
                 if new_scale != 1.0:   # the word's covariance new_scale · Σ_w: d² / s + k log s
                     moving = torch.cat([moving[:, :, :1] / new_scale + pts.shape[1] * math.log(new_scale),
                                         moving[:, :, 1:]], 2)
+                if wchol is not None:   # the word's own covariance: d² under it + log |Σ_0| (Σ_w's is 0 here)
+                    res0 = (pts[None] - means[:, :1]).transpose(1, 2)                   # (R, k, N)
+                    sol0 = torch.linalg.solve_triangular(wchol, res0, upper=False)
+                    own = (sol0 * sol0).sum(1) + 2 * torch.log(torch.diagonal(wchol, dim1=1, dim2=2)).sum(1)[:, None]
+                    moving = torch.cat([own[:, :, None], moving[:, :, 1:]], 2)
                 return -0.5 * torch.cat([moving, d2_fixed.expand(len(means), -1, -1)], 2) + pi.log()[:, None, :]
             allm = torch.cat([means, fixed.expand(len(means), -1, -1)], 1)            # (R, K, k)
             res = pts[None, :, None, :] - allm[:, None, :, :]                          # (R, N, K, k)
@@ -283,12 +296,18 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
 
         if chol is None and cov_prior is not None:
             chol = torch.eye(pts.shape[1], dtype=DT).expand(len(means), -1, -1)
+        if wchol is None and word_cov is not None:
+            wchol = eye.expand(len(means), -1, -1)
         active = torch.ones(len(means), dtype=torch.bool)
         for _ in range(steps):
             r = torch.softmax(logits(means, pi, chol), 2) * mask
             r = r / r.sum(2, keepdim=True).clamp_min(1e-300)
             nk = r.sum(1)
             new_pi = (nk / nk.sum(1, keepdim=True)).clamp_min(1e-6)
+            if word_share is not None:   # the word's mixing weight held at most at word_share
+                w0 = new_pi[:, :1].clamp_max(word_share)
+                rest = new_pi[:, 1:] / new_pi[:, 1:].sum(1, keepdim=True) * (1 - w0)
+                new_pi = torch.cat([w0, rest], 1)
             upd = (r[:, :, :1 + free].transpose(1, 2) @ pts) / nk[:, :1 + free, None].clamp_min(1e-12)
             upd = torch.where(nk[:, :1 + free, None] > 1e-9, upd, means)   # an emptied component stays put
             if fix_new:
@@ -300,13 +319,22 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
             pi = torch.where(active[:, None], new_pi, pi)
             if chol is not None:   # the shared covariance's MAP, Σ_w (the identity here) its prior mean
                 chol = torch.where(active[:, None, None], cov_step(r, means), chol)
+            if wchol is not None:   # the word's covariance's MAP, Σ_w its prior mean worth word_cov objects
+                res0 = pts[None] - means[:, :1]
+                scatter0 = torch.einsum("rn,rni,rnj->rij", r[:, :, 0], res0, res0)
+                cov0 = (word_cov * eye + scatter0) / (word_cov + nk[:, :1, None])
+                ev, vec = torch.linalg.eigh(0.5 * (cov0 + cov0.transpose(1, 2)))
+                # the size principle: tighter than a known kind along a direction, never broader
+                cov0 = vec @ torch.diag_embed(ev.clamp(1e-3, 1.0)) @ vec.transpose(1, 2)
+                wchol = torch.where(active[:, None, None], torch.linalg.cholesky(0.5 * (cov0 + cov0.transpose(1, 2))),
+                                    wchol)
             active = active & (moved >= tol)
             if not bool(active.any()):
                 break
         logit = logits(means, pi, chol)
         r = torch.softmax(logit, 2) * mask
         ll = torch.logsumexp(logit + log_mask, 2).sum(1)
-        return means, pi, r / r.sum(2, keepdim=True).clamp_min(1e-300), ll, chol
+        return means, pi, r / r.sum(2, keepdim=True).clamp_min(1e-300), ll, chol, wchol
 
     screen = iters if restarts <= 1 else min(iters, SCREEN)
     unexplained = z[:0]
@@ -330,12 +358,15 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
             start.append(z_bg[j])
         starts.append(torch.stack(start))
     k_all = mask.shape[1]
-    means, pi, r, ll, chol = em(torch.stack(starts), torch.full((len(starts), k_all), 1.0 / k_all, dtype=DT),
-                                screen)
+    means, pi, r, ll, chol, wchol = em(torch.stack(starts), torch.full((len(starts), k_all), 1.0 / k_all, dtype=DT),
+                                       screen)
     i = int(torch.argmax(ll))   # the first of the likeliest, as a strict ">" over the starts in order
-    best = means[i:i + 1], pi[i:i + 1], r[i:i + 1], ll[i:i + 1], None if chol is None else chol[i:i + 1]
+    best = (means[i:i + 1], pi[i:i + 1], r[i:i + 1], ll[i:i + 1], None if chol is None else chol[i:i + 1],
+            None if wchol is None else wchol[i:i + 1])
     if screen < iters:        # the likeliest start after the screening steps goes on to ``iters``
-        best = em(best[0], best[1], iters - screen, best[4])
+        best = em(best[0], best[1], iters - screen, best[4], best[5])
+    if full:
+        return best[2][0], float(best[3][0]), len(pts)
     r = best[2][0, :n_bg]
     if merge and free:
         # a free component nearer the word than ``merge`` times the closest two known kinds are
@@ -346,6 +377,24 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
         return r[:, 0] + (r[:, 1:1 + free] * near.to(DT)).sum(1), float(best[3][0]), len(pts)
     return r[:, 0], float(best[3][0]), len(pts)
 
+
+
+def shown_kinds(resp: torch.Tensor, n_background: int, y: Any, free: int) -> torch.Tensor:
+    """How surely each background object is of a kind the lessons showed not to be the word:
+    ``c_i = Σ_k s_k r_ik`` over the free components ``k`` of :func:`mixture_fit`'s full
+    responsibilities ``resp`` (background rows first, then the lessons' objects with labels
+    ``y``), ``s_k = 1 − Π_n (1 − r_nk)`` over the lessons' negatives ``n`` (``y ≤ 0.5``): the
+    chance that at least one object the lessons left unpointed is of kind ``k``. A kind nobody
+    named that a lesson showed as a negative is evidence against the word; one the lessons never
+    showed (possibly the word's own kind split off) is not."""
+    resp = torch.as_tensor(resp, dtype=DT)
+    y = torch.as_tensor(y, dtype=DT).reshape(-1)
+    if resp.ndim != 2 or resp.shape[0] != n_background + len(y) or not 0 <= free < resp.shape[1]:
+        raise GalError(f"shown_kinds: responsibilities {tuple(resp.shape)} for {n_background} background "
+                       f"objects, {len(y)} lesson objects and {free} free components")
+    neg = resp[n_background:][y <= 0.5, 1:1 + free]
+    s = 1.0 - torch.prod(1.0 - neg.clamp(0, 1), 0) if len(neg) else torch.zeros(free, dtype=DT)
+    return resp[:n_background, 1:1 + free] @ s
 
 #: the defaults the page's refit uses with a background (chosen on the validation split of
 #: ``benchmarks/fewshot_generative.py`` and ``fewshot_diagnose.py``; docs/experiments.md,
@@ -365,6 +414,10 @@ class MixtureOptions:
     #: (:func:`mixture_fit`'s ``claims``; on since the new colour's refit weighs the a*b* and hue
     #: features alone, ``fewshot.REFIT_COLUMNS``: 89.6% against 88.8% without on validation)
     claims: bool = True
+    #: the weight a background object of a kind the lessons showed as a negative adds, times
+    #: how surely it is of such a kind (:func:`shown_kinds`), over the background's size (0: none;
+    #: docs/experiments.md, "(46), orange": 90.1% against 89.6% on validation)
+    shown_weight: float = 10.0
 
 
 MIXTURE = MixtureOptions()
@@ -387,10 +440,12 @@ def background_evidence(model: Any, channel: str, x: torch.Tensor, y: torch.Tens
     """The background of ``channel`` (:func:`set_background`) as soft-labelled data for a new
     classifier whose lessons are ``x`` (standardised) with soft labels ``y``: each object's
     label its :func:`anchored_mixture` responsibility of the new word given the lessons' hard
-    labels (``y > 0.5``; the last few fits are kept), its weight ``weight / n`` (default
-    ``BACKGROUND_WEIGHT``). ``names``: the known classifiers of ``classes`` (one each), whose
-    verdicts are the mixture's ``claims`` when ``MIXTURE.claims`` is set. ``None`` without a
-    background, positives or known classes."""
+    labels (``y > 0.5``; the last few fits are kept), its weight ``(weight + S c_i) / n``
+    (``weight`` default ``BACKGROUND_WEIGHT``, ``S`` ``MIXTURE.shown_weight``, ``c_i``
+    :func:`shown_kinds`: kinds nobody named that a lesson left unpointed weigh more).
+    ``names``: the known classifiers of ``classes`` (one each), whose verdicts are the
+    mixture's ``claims`` when ``MIXTURE.claims`` is set. ``None`` without a background,
+    positives or known classes."""
     from gal_ppl.learning.lesson_state import _standardised  # noqa: PLC0415  a sibling, kept off import
 
     raw = backgrounds(model).get(channel)
@@ -411,9 +466,11 @@ def background_evidence(model: Any, channel: str, x: torch.Tensor, y: torch.Tens
     cache = model.__dict__.setdefault("_fewshot_background_fits", {})
     if key not in cache:
         space = summary_space(model.bank, channel, bg, o.space)
-        cache[key] = anchored_mixture(space, x, hard, classes, bg, free=o.free, shrink=o.shrink,
-                                      restarts=o.restarts, fix_new=o.fix_new, claims=claims)
+        resp = mixture_fit(space, x, hard, classes, bg, free=o.free, shrink=o.shrink, restarts=o.restarts,
+                           fix_new=o.fix_new, claims=claims, full=True)[0]
+        cache[key] = (resp[:len(bg), 0], shown_kinds(resp, len(bg), hard, o.free))
         while len(cache) > 8:
             cache.pop(next(iter(cache)))
     w = BACKGROUND_WEIGHT if weight is None else float(weight)
-    return bg, cache[key].clamp(0, 1), torch.full((len(bg),), w / len(bg), dtype=DT)
+    r, shown = cache[key]
+    return bg, r.clamp(0, 1), (w + o.shown_weight * shown) / len(bg)

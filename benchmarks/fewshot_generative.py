@@ -161,8 +161,7 @@ def mixture(gen, args, space, x, y, blocks, bg, claim=None, full=False):
         claims = known_claims(claim[0], claim[1], torch.cat([bg, x]))
     opts = dict(shrink=args.shrink, fix_new=args.fix_new, restarts=args.restarts, cov_prior=args.cov_prior,
                 new_prior=args.new_prior, merge=args.merge, claims=claims, seed_negatives=args.seed_negatives,
-                new_scale=args.new_scale, word_share=args.word_share,
-                word_cov=args.word_cov)
+                new_scale=args.new_scale)
     if full:   # every component's responsibilities (one free count only)
         return gen.mixture_fit(space, x, y, blocks, bg, free=free[0], full=True, **opts)[0]
     return gen.anchored_mixture(space, x, y, blocks, bg, free=free[0] if len(free) == 1 else free, **opts)
@@ -323,9 +322,6 @@ if __name__ == "__main__":
                     "left unpointed that no known classifier fires on")
     ap.add_argument("--unshown-weight", type=float, default=1.0, help="mixshown: the share of --weight kept by "
                     "a background object of a free kind no lesson showed as a negative")
-    ap.add_argument("--word-cov", type=float, default=None, help="mix: the word's component its own covariance, "
-                    "Σ_w its prior worth this many objects (default: Σ_w)")
-    ap.add_argument("--word-share", type=float, default=None, help="mix: the word's mixing weight at most this")
     ap.add_argument("--mix-report", action="store_true", help="mix: the background's P(word) by true kind")
     ap.add_argument("--balance", type=float, default=None, help="the positives' share (fewshot.POSITIVE_BALANCE)")
     ap.add_argument("--near", type=float, default=1.0,

@@ -121,6 +121,43 @@ def test_anchored_mixture_gives_an_unnamed_neighbour_its_own_component():
     assert float(none[60:].mean()) > 0.5          # without one, the neighbour is taken for the word
 
 
+
+def test_full_responsibilities_are_the_mixtures_and_shown_kinds_the_brute_force_product():
+    """``full=True``: every component's responsibilities, rows summing to 1, the word's column
+    of the background rows the default result; ``shown_kinds`` against a loop over objects and
+    components (``c_i = Σ_k (1 − Π_n (1 − r_nk)) r_ik``, n the lessons' negatives)."""
+    rng = np.random.default_rng(7)
+    known = rng.normal(size=(30, 2)) * 0.5 + [-6, 0]
+    bg = torch.tensor(np.vstack([known, rng.normal(size=(30, 2)) * 0.5, rng.normal(size=(30, 2)) * 0.5 + [3, 0],
+                                 rng.normal(size=(30, 2)) * 0.5 + [0, 5]]))
+    x = torch.tensor(np.vstack([rng.normal(size=(3, 2)) * 0.5, [[3.2, 0.1], [-6.1, 0.0]]]))
+    y = torch.tensor([1.0, 1.0, 1.0, 0.0, 0.0], dtype=DT)
+    space = gen.SummarySpace(torch.zeros(2, dtype=DT), torch.eye(2, dtype=DT))
+    kw = dict(free=2, restarts=3, fix_new=True, shrink=0.0)
+    resp, ll, n = gen.mixture_fit(space, x, y, [torch.tensor(known)], bg, full=True, **kw)
+    r, ll0, n0 = gen.mixture_fit(space, x, y, [torch.tensor(known)], bg, **kw)
+    assert resp.shape == (len(bg) + len(x), 1 + 2 + 1) and (ll, n) == (ll0, n0)
+    assert torch.allclose(resp.sum(1), torch.ones(len(resp), dtype=DT)) and torch.equal(resp[:len(bg), 0], r)
+    want = []
+    for i in range(len(bg)):
+        c = 0.0
+        for k in range(1, 3):
+            miss = 1.0
+            for j in range(len(x)):
+                if float(y[j]) <= 0.5:
+                    miss *= 1.0 - float(resp[len(bg) + j, k])
+            c += (1.0 - miss) * float(resp[i, k])
+        want.append(c)
+    got = gen.shown_kinds(resp, len(bg), y, 2)
+    assert np.allclose(got.numpy(), want, atol=1e-12)
+    # the lesson negative at (3, 0) shows that kind; the kind at (0, 5) no lesson showed
+    assert float(got[60:90].min()) > 0.9 and float(got[90:].max()) < 0.1 and float(got[30:60].max()) < 0.1
+    assert float(got[:30].max()) < 1e-6   # the known kind's objects are no free kind's
+    with pytest.raises(GalError, match="shown_kinds"):
+        gen.shown_kinds(resp, len(bg) + 1, y, 2)
+    with pytest.raises(GalError, match="shown_kinds"):
+        gen.shown_kinds(resp, len(bg), y, 4)
+
 def test_a_background_enters_a_new_classifiers_refit_as_its_mixture_labels(toys, data):  # noqa: F811
     from gal_ppl.joint import JointModel
     from gal_ppl.learning import fewshot
@@ -157,8 +194,15 @@ def test_a_background_enters_a_new_classifiers_refit_as_its_mixture_labels(toys,
                              restarts=o.restarts, fix_new=o.fix_new, claims=claims)
     xs = torch.cat([x, *blocks, bg])
     ys = torch.cat([q, torch.zeros(sum(len(b) for b in blocks), dtype=DT), r])
+    # each background object's weight: the flat share plus shown_weight times how surely it is
+    # of a free kind a lesson left unpointed (shown_kinds on the same fit's full responsibilities)
+    resp = gen.mixture_fit(space, x, (q > 0.5).double(), blocks, bg, free=o.free, shrink=o.shrink,
+                           restarts=o.restarts, fix_new=o.fix_new, claims=claims, full=True)[0]
+    assert torch.equal(resp[:len(bg), 0], r)
+    shown = gen.shown_kinds(resp, len(bg), (q > 0.5).double(), o.free)
+    assert float(shown.max()) > 0.5   # these lessons do leave a kind nobody named unpointed
     ws = torch.cat([torch.ones_like(q), *[torch.full((len(b),), ms.exclusivity / len(b), dtype=DT) for b in blocks],
-                    torch.full((len(bg),), gen.BACKGROUND_WEIGHT / len(bg), dtype=DT)])
+                    (gen.BACKGROUND_WEIGHT + o.shown_weight * shown) / len(bg)])
     pointed = sum(len(rec.target) for rec in state_of(model).lessons)
     xx, yy, ss = class_balanced(xs, ys, ms.balance, positives=pointed, weights=ws)
     prior = ms.base_prior(model, "NEW0")

@@ -185,8 +185,7 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
                 restarts: int = 1, seed: int = 0, tol: float = 1e-7,
                 cov_prior: float | None = None, new_prior: float = 0.0, merge: float = 0.0,
                 claims: Any = None, seed_negatives: bool = False, new_scale: float = 1.0,
-                full: bool = False, word_share: float | None = None, word_cov: float | None = None
-                ) -> tuple[torch.Tensor, float, int]:
+                full: bool = False) -> tuple[torch.Tensor, float, int]:
     """``P(new word | object)`` for each ``background`` object under a Gaussian mixture with
     one shared covariance (the known kinds' within-class ``Σ_w``, fixed): one component per known
     classifier (its exemplars' mean, fixed), one for the new word (started at the lessons'
@@ -259,11 +258,7 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
     # the fixed components' part of d², the same in every step and start
     d2_fixed = d2(pts, fixed)[None]
 
-    if word_cov is not None and (not word_cov > 0 or cov_prior is not None or new_scale != 1.0):
-        raise GalError(f"anchored_mixture: word_cov > 0, with a fixed shared covariance, got {word_cov!r}")
-    eye = torch.eye(pts.shape[1], dtype=DT)
-
-    def em(means, pi, steps, chol=None, wchol=None):
+    def em(means, pi, steps, chol=None):
         """``steps`` EM steps of every start at once (``means`` ``(R, 1 + free, k)``, ``pi``
         ``(R, K)``, ``chol`` the covariances' Cholesky factors ``(R, k, k)`` or ``None``; a start
         stops once none of its mixing weights moves by ``tol``): the means, the mixing weights,
@@ -275,11 +270,6 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
                 if new_scale != 1.0:   # the word's covariance new_scale · Σ_w: d² / s + k log s
                     moving = torch.cat([moving[:, :, :1] / new_scale + pts.shape[1] * math.log(new_scale),
                                         moving[:, :, 1:]], 2)
-                if wchol is not None:   # the word's own covariance: d² under it + log |Σ_0| (Σ_w's is 0 here)
-                    res0 = (pts[None] - means[:, :1]).transpose(1, 2)                   # (R, k, N)
-                    sol0 = torch.linalg.solve_triangular(wchol, res0, upper=False)
-                    own = (sol0 * sol0).sum(1) + 2 * torch.log(torch.diagonal(wchol, dim1=1, dim2=2)).sum(1)[:, None]
-                    moving = torch.cat([own[:, :, None], moving[:, :, 1:]], 2)
                 return -0.5 * torch.cat([moving, d2_fixed.expand(len(means), -1, -1)], 2) + pi.log()[:, None, :]
             allm = torch.cat([means, fixed.expand(len(means), -1, -1)], 1)            # (R, K, k)
             res = pts[None, :, None, :] - allm[:, None, :, :]                          # (R, N, K, k)
@@ -296,18 +286,12 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
 
         if chol is None and cov_prior is not None:
             chol = torch.eye(pts.shape[1], dtype=DT).expand(len(means), -1, -1)
-        if wchol is None and word_cov is not None:
-            wchol = eye.expand(len(means), -1, -1)
         active = torch.ones(len(means), dtype=torch.bool)
         for _ in range(steps):
             r = torch.softmax(logits(means, pi, chol), 2) * mask
             r = r / r.sum(2, keepdim=True).clamp_min(1e-300)
             nk = r.sum(1)
             new_pi = (nk / nk.sum(1, keepdim=True)).clamp_min(1e-6)
-            if word_share is not None:   # the word's mixing weight held at most at word_share
-                w0 = new_pi[:, :1].clamp_max(word_share)
-                rest = new_pi[:, 1:] / new_pi[:, 1:].sum(1, keepdim=True) * (1 - w0)
-                new_pi = torch.cat([w0, rest], 1)
             upd = (r[:, :, :1 + free].transpose(1, 2) @ pts) / nk[:, :1 + free, None].clamp_min(1e-12)
             upd = torch.where(nk[:, :1 + free, None] > 1e-9, upd, means)   # an emptied component stays put
             if fix_new:
@@ -319,22 +303,13 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
             pi = torch.where(active[:, None], new_pi, pi)
             if chol is not None:   # the shared covariance's MAP, Σ_w (the identity here) its prior mean
                 chol = torch.where(active[:, None, None], cov_step(r, means), chol)
-            if wchol is not None:   # the word's covariance's MAP, Σ_w its prior mean worth word_cov objects
-                res0 = pts[None] - means[:, :1]
-                scatter0 = torch.einsum("rn,rni,rnj->rij", r[:, :, 0], res0, res0)
-                cov0 = (word_cov * eye + scatter0) / (word_cov + nk[:, :1, None])
-                ev, vec = torch.linalg.eigh(0.5 * (cov0 + cov0.transpose(1, 2)))
-                # the size principle: tighter than a known kind along a direction, never broader
-                cov0 = vec @ torch.diag_embed(ev.clamp(1e-3, 1.0)) @ vec.transpose(1, 2)
-                wchol = torch.where(active[:, None, None], torch.linalg.cholesky(0.5 * (cov0 + cov0.transpose(1, 2))),
-                                    wchol)
             active = active & (moved >= tol)
             if not bool(active.any()):
                 break
         logit = logits(means, pi, chol)
         r = torch.softmax(logit, 2) * mask
         ll = torch.logsumexp(logit + log_mask, 2).sum(1)
-        return means, pi, r / r.sum(2, keepdim=True).clamp_min(1e-300), ll, chol, wchol
+        return means, pi, r / r.sum(2, keepdim=True).clamp_min(1e-300), ll, chol
 
     screen = iters if restarts <= 1 else min(iters, SCREEN)
     unexplained = z[:0]
@@ -358,13 +333,12 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
             start.append(z_bg[j])
         starts.append(torch.stack(start))
     k_all = mask.shape[1]
-    means, pi, r, ll, chol, wchol = em(torch.stack(starts), torch.full((len(starts), k_all), 1.0 / k_all, dtype=DT),
-                                       screen)
+    means, pi, r, ll, chol = em(torch.stack(starts), torch.full((len(starts), k_all), 1.0 / k_all, dtype=DT),
+                                screen)
     i = int(torch.argmax(ll))   # the first of the likeliest, as a strict ">" over the starts in order
-    best = (means[i:i + 1], pi[i:i + 1], r[i:i + 1], ll[i:i + 1], None if chol is None else chol[i:i + 1],
-            None if wchol is None else wchol[i:i + 1])
+    best = means[i:i + 1], pi[i:i + 1], r[i:i + 1], ll[i:i + 1], None if chol is None else chol[i:i + 1]
     if screen < iters:        # the likeliest start after the screening steps goes on to ``iters``
-        best = em(best[0], best[1], iters - screen, best[4], best[5])
+        best = em(best[0], best[1], iters - screen, best[4])
     if full:
         return best[2][0], float(best[3][0]), len(pts)
     r = best[2][0, :n_bg]

@@ -161,7 +161,7 @@ def mixture(gen, args, space, x, y, blocks, bg, claim=None, full=False):
         claims = known_claims(claim[0], claim[1], torch.cat([bg, x]))
     opts = dict(shrink=args.shrink, fix_new=args.fix_new, restarts=args.restarts, cov_prior=args.cov_prior,
                 new_prior=args.new_prior, merge=args.merge, claims=claims, seed_negatives=args.seed_negatives,
-                new_scale=args.new_scale, anchor_negatives=args.anchor_negatives)
+                new_scale=args.new_scale)
     if full:   # every component's responsibilities (one free count only)
         return gen.mixture_fit(space, x, y, blocks, bg, free=free[0], full=True, **opts)[0]
     return gen.anchored_mixture(space, x, y, blocks, bg, free=free[0] if len(free) == 1 else free, **opts)
@@ -181,7 +181,7 @@ def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, att
         return r.clamp(0, 1), args.weight * k / k.sum()
     if var == "mixshown":   # the mixture's labels, more weight on kinds a lesson showed as negatives
         resp = mixture(gen, args, space, x, y, blocks, bg, claim, full=True)
-        nf = resp.shape[1] - 1 - len([b for b in blocks if len(b) >= 2])
+        nf = int(str(args.free).split(",")[0])
         shown = gen.shown_kinds(resp, len(bg), y, nf)
         unshown = resp[:len(bg), 1:1 + nf].sum(1) - shown   # free kinds no lesson showed (the word's own split?)
         base = args.weight * (1.0 - (1.0 - args.unshown_weight) * unshown)
@@ -296,8 +296,7 @@ if __name__ == "__main__":
     ap = cli_parser(__doc__)
     simulation_arguments(ap, draws=6)
     ap.add_argument("--variants", default="refit,gauss,far")
-    ap.add_argument("--space", choices=("lab", "hue", "abhue", "huelab", "huelm", "hueab", "pca", "full"),
-                    default="lab")
+    ap.add_argument("--space", choices=("lab", "hue", "abhue", "huelab", "pca", "full"), default="lab")
     ap.add_argument("--pca", type=int, default=8, help="principal components of --space pca")
     ap.add_argument("--quantile", type=float, default=0.99)
     ap.add_argument("--shrink", type=float, default=0.1)
@@ -323,8 +322,6 @@ if __name__ == "__main__":
                     "left unpointed that no known classifier fires on")
     ap.add_argument("--unshown-weight", type=float, default=1.0, help="mixshown: the share of --weight kept by "
                     "a background object of a free kind no lesson showed as a negative")
-    ap.add_argument("--anchor-negatives", action="store_true", help="mix: a fixed component at each lesson "
-                    "negative no known classifier claims")
     ap.add_argument("--mix-report", action="store_true", help="mix: the background's P(word) by true kind")
     ap.add_argument("--balance", type=float, default=None, help="the positives' share (fewshot.POSITIVE_BALANCE)")
     ap.add_argument("--near", type=float, default=1.0,

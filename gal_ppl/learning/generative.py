@@ -54,8 +54,7 @@ __all__ = [
 DT = torch.float64
 #: parts of the 64 colour features (gal_ppl.perception.features.fast.color_histograms): the
 #: chroma-weighted hue histogram, the hue histogram with the a*b* one, the mean and spread of L*a*b*
-COLOUR_PARTS = {"hue": ((42, 54),), "abhue": ((6, 54),), "lab": ((58, 64),), "huelab": ((42, 54), (58, 64)),
-                "huelm": ((42, 54), (58, 61)), "hueab": ((42, 54), (59, 61))}
+COLOUR_PARTS = {"hue": ((42, 54),), "abhue": ((6, 54),), "lab": ((58, 64),), "huelab": ((42, 54), (58, 64))}
 
 
 @dataclass
@@ -186,7 +185,7 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
                 restarts: int = 1, seed: int = 0, tol: float = 1e-7,
                 cov_prior: float | None = None, new_prior: float = 0.0, merge: float = 0.0,
                 claims: Any = None, seed_negatives: bool = False, new_scale: float = 1.0,
-                full: bool = False, anchor_negatives: bool = False) -> tuple[torch.Tensor, float, int]:
+                full: bool = False) -> tuple[torch.Tensor, float, int]:
     """``P(new word | object)`` for each ``background`` object under a Gaussian mixture with
     one shared covariance (the known kinds' within-class ``Σ_w``, fixed): one component per known
     classifier (its exemplars' mean, fixed), one for the new word (started at the lessons'
@@ -236,13 +235,6 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
     z_bg, z = white(z_bg), white(z)
     fixed = white(torch.stack([b.mean(0) for b in blocks]))
     new_mean = (y[:, None] * z).sum(0) / float(y.sum())
-    anchors = z[:0]
-    if anchor_negatives:   # a fixed component at each lesson negative no known classifier claims
-        keep = y <= 0.5
-        if claims is not None:
-            keep = keep & ~torch.as_tensor(claims).to(torch.bool)[len(z_bg):].any(1)
-        anchors = z[keep]
-    free_k, free = free, free + len(anchors)
 
     def d2(pts, means):
         return ((pts * pts).sum(1, keepdim=True) - 2 * pts @ means.T + (means * means).sum(1)).clamp_min(0)
@@ -302,8 +294,6 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
             new_pi = (nk / nk.sum(1, keepdim=True)).clamp_min(1e-6)
             upd = (r[:, :, :1 + free].transpose(1, 2) @ pts) / nk[:, :1 + free, None].clamp_min(1e-12)
             upd = torch.where(nk[:, :1 + free, None] > 1e-9, upd, means)   # an emptied component stays put
-            if len(anchors):
-                upd[:, 1 + free_k:] = anchors
             if fix_new:
                 upd[:, 0] = new_mean
             elif new_prior:   # the word's mean a MAP, its prior the positives' mean worth ``new_prior`` objects
@@ -332,7 +322,7 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
     for restart in range(max(1, restarts)):
         g = torch.Generator().manual_seed(seed + restart)
         start = [new_mean]
-        for _ in range(free_k):   # k-means++ starts (farthest-point for restart 0) for the kinds nobody named
+        for _ in range(free):   # k-means++ starts (farthest-point for restart 0) for the kinds nobody named
             if len(unexplained):   # first the lessons' negatives no known kind explains, a kind apart
                 far_n = d2(unexplained, torch.cat([torch.stack(start), fixed])).min(1).values
                 if float(far_n.max()) > 2 * pts.shape[1]:
@@ -341,7 +331,7 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
             far = d2(z_bg, torch.cat([torch.stack(start), fixed])).min(1).values
             j = int(far.argmax()) if restart == 0 else int(torch.multinomial(far / far.sum(), 1, generator=g))
             start.append(z_bg[j])
-        starts.append(torch.stack(start + list(anchors)))
+        starts.append(torch.stack(start))
     k_all = mask.shape[1]
     means, pi, r, ll, chol = em(torch.stack(starts), torch.full((len(starts), k_all), 1.0 / k_all, dtype=DT),
                                 screen)

@@ -24,7 +24,9 @@ variants (``--variants``):
   (what the page does with a model's background); ``mixnear``: the same labels with the weight
   ``--weight`` spread as ``exp(−d²/(2 near τ))``, ``d²`` to the positives in the tight class's
   metric (on the objects near the word); ``mixq``: only the mixture, the number of
-  background objects it labels wrongly per draw; ``oracle``: the background's true labels (the
+  background objects it labels wrongly per draw; ``mixshown``: the page's (``mix`` with each
+  object's weight ``(--weight + --shown-weight c_i) / n``, ``c_i`` its share of the free kinds a
+  lesson left unpointed, :func:`gal_ppl.learning.generative.shown_kinds`); ``oracle``: the background's true labels (the
   ceiling of a refit with that background).
 
 ``τ`` is the ``--quantile`` of the known exemplars' own ``d²`` to their class means (each known
@@ -270,6 +272,12 @@ def main(args) -> None:
                     ws.append(rows[1])
                 xx, yy, ss = class_balanced(torch.cat(xs), torch.cat(ys), fewshot.POSITIVE_BALANCE,
                                             positives=float(y.sum()), weights=torch.cat(ws))
+                if args.bg_positive is not None and rows is not None:
+                    # the background's positive part at --bg-positive times its share (not the balance's f)
+                    n_bg, r_bg, s_bg = len(bg), rows[0], rows[1]
+                    u, v = args.bg_positive * s_bg * r_bg, s_bg * (1 - r_bg)
+                    yy = torch.cat([yy[:-n_bg], u / (u + v).clamp_min(1e-300)])
+                    ss = torch.cat([ss[:-n_bg], u + v])
                 theta = refit(gen, bank, ch, bg, prior, xx, yy, ss, args.refit_space)
                 got = judge(data, bank, ch, val, attr, linear(theta), errors)
                 right += got
@@ -322,6 +330,8 @@ if __name__ == "__main__":
                     "left unpointed that no known classifier fires on")
     ap.add_argument("--unshown-weight", type=float, default=1.0, help="mixshown: the share of --weight kept by "
                     "a background object of a free kind no lesson showed as a negative")
+    ap.add_argument("--bg-positive", type=float, default=None, help="the background's positive part weighs "
+                    "this times its share, outside the class balance (default: inside it)")
     ap.add_argument("--mix-report", action="store_true", help="mix: the background's P(word) by true kind")
     ap.add_argument("--balance", type=float, default=None, help="the positives' share (fewshot.POSITIVE_BALANCE)")
     ap.add_argument("--near", type=float, default=1.0,

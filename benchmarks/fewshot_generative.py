@@ -23,7 +23,8 @@ variants (``--variants``):
   :func:`gal_ppl.learning.generative.anchored_mixture` as a soft label, total weight ``--weight``
   (what the page does with a model's background); ``mixnear``: the same labels with the weight
   ``--weight`` spread as ``exp(−d²/(2 near τ))``, ``d²`` to the positives in the tight class's
-  metric (on the objects near the word); ``mixq``: only the mixture, the number of
+  metric (on the objects near the word); ``oracleshown``: ``mixshown``'s weights with the background's
+  true labels; ``mixq``: only the mixture, the number of
   background objects it labels wrongly per draw; ``mixshown``: the page's (``mix`` with each
   object's weight ``(--weight + --shown-weight c_i) / n``, ``c_i`` its share of the free kinds a
   lesson left unpointed, :func:`gal_ppl.learning.generative.shown_kinds`); ``oracle``: the background's true labels (the
@@ -181,8 +182,11 @@ def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, att
         r = mixture(gen, args, space, x, y, blocks, bg, claim)
         k = torch.exp(-0.5 * tight.distance2(bg) / (args.near * tight.threshold))
         return r.clamp(0, 1), args.weight * k / k.sum()
-    if var == "mixshown":   # the mixture's labels, more weight on kinds a lesson showed as negatives
+    if var in ("mixshown", "oracleshown"):   # more weight on kinds a lesson showed as negatives
         resp = mixture(gen, args, space, x, y, blocks, bg, claim, full=True)
+        if var == "oracleshown":   # the same weights, the background's true labels (diagnosis)
+            resp = resp.clone()
+            resp[:len(bg), 0] = torch.tensor([float(attr in k.split(",")) for k in bg_kind], dtype=dt)
         nf = int(str(args.free).split(",")[0])
         shown = gen.shown_kinds(resp, len(bg), y, nf)
         unshown = resp[:len(bg), 1:1 + nf].sum(1) - shown   # free kinds no lesson showed (the word's own split?)

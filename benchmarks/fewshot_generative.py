@@ -189,6 +189,8 @@ def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, att
             resp[:len(bg), 0] = torch.tensor([float(attr in k.split(",")) for k in bg_kind], dtype=dt)
         nf = int(str(args.free).split(",")[0])
         shown = gen.shown_kinds(resp, len(bg), y, nf)
+        if args.shown_count:   # the expected count of the lessons' negatives of each kind, not the chance of one
+            shown = resp[:len(bg), 1:1 + nf] @ resp[len(bg):][y <= 0.5, 1:1 + nf].sum(0)
         unshown = resp[:len(bg), 1:1 + nf].sum(1) - shown   # free kinds no lesson showed (the word's own split?)
         base = args.weight * (1.0 - (1.0 - args.unshown_weight) * unshown)
         return resp[:len(bg), 0].clamp(0, 1), (base + args.shown_weight * shown) / len(bg)
@@ -336,6 +338,8 @@ if __name__ == "__main__":
                     "a background object of a free kind no lesson showed as a negative")
     ap.add_argument("--bg-positive", type=float, default=None, help="the background's positive part weighs "
                     "this times its share, outside the class balance (default: inside it)")
+    ap.add_argument("--shown-count", action="store_true", help="mixshown: a kind's weight by its expected "
+                    "number of lesson negatives instead of the chance of one")
     ap.add_argument("--mix-report", action="store_true", help="mix: the background's P(word) by true kind")
     ap.add_argument("--balance", type=float, default=None, help="the positives' share (fewshot.POSITIVE_BALANCE)")
     ap.add_argument("--near", type=float, default=1.0,

@@ -54,7 +54,8 @@ from gal_ppl.params import PARSER_PARAM, register_parameters, release_parameters
 from gal_ppl.perception import ClassifierBank
 from gal_ppl.protocols import ClassifierBankLike, ParseResultLike, ParserLike, PredictionLike, StrategyLike
 
-__all__ = ["MODEL_FORMAT", "MODEL_VERSION", "JointModel", "Selection", "UnknownClassifierError", "scene_features"]
+__all__ = ["MODEL_FORMAT", "MODEL_VERSION", "JointModel", "Selection", "UnknownClassifierError", "form_symbols",
+           "scene_features"]
 
 MODEL_FORMAT = "gal-ppl-model"
 MODEL_VERSION = 2
@@ -88,7 +89,7 @@ def scene_features(scene: Scene, channels: Sequence[str]) -> dict[str, torch.Ten
 
 
 @lru_cache(maxsize=65536)
-def _form_symbols(z: Any) -> tuple[frozenset[str], frozenset[str]]:
+def form_symbols(z: Any) -> tuple[frozenset[str], frozenset[str]]:
     """The classifiers and the binary relations a logical form reads, once per form (the
     forms are hashable values and recur from beam to beam; finding these walks the form)."""
 
@@ -98,7 +99,7 @@ def _form_symbols(z: Any) -> tuple[frozenset[str], frozenset[str]]:
 @lru_cache(maxsize=16384)
 def _beam_symbols(forms: tuple[Any, ...]) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """The sorted classifiers and binary relations a beam reads."""
-    symbols = [_form_symbols(z) for z in forms]
+    symbols = [form_symbols(z) for z in forms]
     return (tuple(sorted(frozenset().union(*(c for c, _ in symbols)))),
             tuple(sorted(frozenset().union(*(r for _, r in symbols)))))
 

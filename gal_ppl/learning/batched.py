@@ -67,7 +67,7 @@ from gal_ppl.ccg.parse_batch import ParseBatch
 from gal_ppl.ccg.result import ParseResult
 from gal_ppl.errors import GalError
 from gal_ppl.grounding.batch import ProblemBatch, form_truth_table
-from gal_ppl.joint import _form_symbols
+from gal_ppl.joint import form_symbols
 from gal_ppl.models.program import PARSER_PARAM, JointProgram, Lesson, StackedRows, bank_param_names
 
 __all__ = ["BatchedLessons", "BatchedProgram", "FormTable"]
@@ -141,7 +141,7 @@ class FormTable:
         return self._add(z)
 
     def _add(self, z: Any) -> tuple[Any, int, int, bool]:
-        classifiers, relations = _form_symbols(z)
+        classifiers, relations = form_symbols(z)
         names, table, row, cause = form_truth_table(z)
         slot_of = self.slot_of
         ok = (not relations and cause is None and table is not None and set(names) <= classifiers

@@ -59,7 +59,7 @@ from gal_ppl.inference.exact import ExactStrategy
 from gal_ppl.learning.batched import BatchedLessons, BatchedProgram
 from gal_ppl.learning.mstep import EStepRecord
 
-__all__ = ["EMGuide", "EMLoss", "NoReading", "Unconverged"]
+__all__ = ["EMGuide", "EMLoss", "NoReading", "Unconverged", "is_closed_form"]
 
 
 class NoReading(UnsupportedProblem):
@@ -222,7 +222,7 @@ class EMLoss(ELBO):
         posts: list[Posterior | None] = [None] * b
         strategy = getattr(guide, "strategy", None)
         fisher = self.fisher and getattr(guide, "exact", False) and callable(getattr(strategy, "objective", None))
-        closed = fisher and _is_closed_form(strategy)
+        closed = fisher and is_closed_form(strategy)
         terms: list[torch.Tensor] = []
         batched: list[int] = []
 
@@ -304,7 +304,10 @@ class EMLoss(ELBO):
         return f"EMLoss(fisher={self.fisher})"
 
 
-def _is_closed_form(strategy: Any) -> bool:
+def is_closed_form(strategy: Any) -> bool:
+    """Whether ``strategy`` is the exact factorising one, whose posterior marginals the loss
+    reads in closed form (the Fisher shortcut's condition); a subclass may change the
+    posterior, so only the class itself counts."""
     return type(strategy) is ExactStrategy
 
 

@@ -185,7 +185,8 @@ def refit_lexemes(evidence: Sequence[LexemeEvidence], weights: torch.Tensor, ind
     th = theta.clone().requires_grad_(True)
     val = packed.value(th, float(l2))
     (g,) = torch.autograd.grad(val, th)
-    iters = int(opt.state[opt._params[0]].get("n_iter", 0)) if opt._params[0] in opt.state else 0
+    param = opt.param_groups[0]["params"][0]
+    iters = int(opt.state[param].get("n_iter", 0)) if param in opt.state else 0
     return theta, {"value": float(val.detach()), "grad_max": float(g.abs().max()), "iterations": iters}
 
 

@@ -57,7 +57,7 @@ from gal_ppl.data.model import CHANNELS, Dataset, Example
 from gal_ppl.estimator import Estimator, learned_alias, renamed_argument
 from gal_ppl.joint import JointModel, scene_features
 from gal_ppl.learning.batched import BatchedProgram
-from gal_ppl.learning.guide import EMGuide, EMLoss, _is_closed_form
+from gal_ppl.learning.guide import EMGuide, EMLoss, is_closed_form
 from gal_ppl.learning.mstep import EMSVI, MStep, MStepOptim, check_msteps
 from gal_ppl.models.program import JointProgram, Lesson, StackedRows, register_parameters, release_parameters
 from gal_ppl.params import holds_leaves
@@ -328,7 +328,7 @@ class OnlineEM(Estimator):
         if program is None:
             # the default learner (closed-form exact E-step, Fisher shortcut, no M-step asking
             # for posteriors) scores a minibatch as one padded tensor program
-            fast = self.fisher and _is_closed_form(guide.strategy) and not optim.wants_posterior
+            fast = self.fisher and is_closed_form(guide.strategy) and not optim.wants_posterior
             program = BatchedProgram(model) if fast else JointProgram(model)
         return EMSVI(program, guide, optim, loss)
 

@@ -11,12 +11,13 @@ schedule (``0.1:1e-5``) the curves are the protocol's own. ``--fresh LB:CB`` run
 the default schedule) the M-step :class:`~gal_ppl.learning.fresh_mstep.FreshSGD` with the new
 words' lexeme gradients scaled by ``LB`` and the new classifiers' by ``CB`` (after ``--mstep
 NAME``'s M-steps, when given: it then owns what they do not); ``--refit
-PASSES[:SCALE[:LB:CB[:KNOWN[:ITER]]]]``
+PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON]]]]]``
 :class:`~gal_ppl.learning.refit_mstep.RefitSGD` (the new classifiers refitted at the end of the
 comma-separated passes, its prior's variances times ``SCALE``, FreshSGD's factors ``LB:CB``,
 default 5:0.25; ``KNOWN``: the known classifiers refitted too, their prior centred on their
 weights with the channel prior's variances times ``KNOWN``, empty for not; ``ITER``: rounds of
-batch EM on the new classifiers after each refit); ``--mstep NAME`` a named M-step
+batch EM on the new classifiers after each refit; ``NEWTON``: Newton steps a refit, a partial
+M-step, default to the optimum); ``--mstep NAME`` a named M-step
 of ``gal experiment paper --mstep``. Choose on a validation split (``--seed 1``), never on the test seeds.
 
     .venv/bin/python benchmarks/vision_schedule_curves.py --data DIR --seed 1 --runs 10 --schedule 0.1:1e-5 0.3:1e-5
@@ -63,7 +64,7 @@ def fresh(text: str) -> tuple[float, ...]:
 
 
 def refit(text: str) -> dict:
-    """``PASSES[:SCALE[:LB:CB[:KNOWN[:ITER]]]]`` as RefitSGD's keyword arguments (an argparse type)."""
+    """``PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON]]]]]`` as RefitSGD's keyword arguments (an argparse type)."""
     parts = text.split(":")
     try:
         out: dict = {"refit_passes": tuple(int(k) for k in parts[0].split(","))}
@@ -73,12 +74,15 @@ def refit(text: str) -> dict:
             out["lexeme_boost"], out["classifier_boost"] = float(parts[2]), float(parts[3])
         if len(parts) >= 5 and parts[4]:
             out["known_scale"] = float(parts[4])
-        if len(parts) == 6:
+        if len(parts) >= 6 and parts[5]:
             out["iterations"] = int(parts[5])
-        elif len(parts) in (3,) or len(parts) > 6:
+        if len(parts) == 7:
+            out["newton_steps"] = int(parts[6])
+        elif len(parts) in (3,) or len(parts) > 7:
             raise ValueError
     except ValueError:
-        raise SystemExit(f"--refit wants PASSES[:SCALE[:LB:CB[:KNOWN[:ITER]]]] (e.g. 1,2:1), got {text!r}") from None
+        raise SystemExit("--refit wants PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON]]]]] (e.g. 1,2:1), "
+                         f"got {text!r}") from None
     return out
 
 
@@ -157,7 +161,8 @@ if __name__ == "__main__":
     p.add_argument("--fresh", type=fresh, nargs="*", default=[], metavar="LB:CB[:LATE]",
                    help="FreshSGD settings to run (lexeme boost : new-classifier boost [: the new "
                         "classifiers' boost after the first pass])")
-    p.add_argument("--refit", type=refit, nargs="*", default=[], metavar="PASSES[:SCALE[:LB:CB[:KNOWN[:ITER]]]]",
+    p.add_argument("--refit", type=refit, nargs="*", default=[],
+                   metavar="PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON]]]]]",
                    help="RefitSGD settings to run (the passes whose end refits the new classifiers, "
                         "comma-separated [: the prior's scale [: FreshSGD's factors]])")
     p.add_argument("--mstep", default=None, help="the protocol's --mstep for every setting (default: its own)")

@@ -17,6 +17,7 @@ from gal_ppl.learning.laplace import (
     channel_prior,
     class_balanced,
     fit_laplace,
+    fit_map,
     isotropic_prior,
     log_evidence,
     log_joint,
@@ -356,3 +357,26 @@ def test_fit_on_columns_is_the_full_fit_with_the_other_weights_pinned_at_zero():
     for bad in ([], [1, 1], [6], [-1]):
         with pytest.raises(GalError, match="distinct columns"):
             fit_on_columns(x, y, prior, bad)
+
+
+@pytest.mark.parametrize("n", [40, 400])     # Newton with a Hessian each step; the chord steps past 200 objects
+def test_fit_map_is_fit_laplaces_optimum_and_a_few_steps_climb(n):
+    """``fit_map``: the same Newton steps as ``fit_laplace`` (its θ, value for value, to the
+    optimum and after ``max_iter`` steps), each step raising the objective from the start."""
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(n, 4, generator=g, dtype=DT)
+    y = torch.sigmoid(x @ torch.tensor([2.0, -1.0, 0.5, 0.0], dtype=DT) + 0.3)
+    y = torch.where(torch.rand(n, generator=g, dtype=DT) < 0.2, 1 - y, y)
+    prior = isotropic_prior(4, 2.0)
+    start = torch.full((5,), 3.0, dtype=DT)
+    assert torch.equal(fit_map(x, y, prior, init=start), fit_laplace(x, y, prior, init=start).mean)
+    xa = augment(x)
+    s = torch.ones(n, dtype=DT)
+    last = float(log_joint(start, xa, y, s, prior))
+    for k in (1, 2, 3):
+        theta = fit_map(x, y, prior, init=start, max_iter=k)
+        assert torch.equal(theta, fit_laplace(x, y, prior, init=start, max_iter=k).mean)
+        now = float(log_joint(theta, xa, y, s, prior))
+        assert now > last
+        last = now
+    assert last <= float(log_joint(fit_map(x, y, prior, init=start), xa, y, s, prior)) + 1e-12

@@ -10,6 +10,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import numpy as np
 import pyro
 import pytest
 import torch
@@ -102,8 +103,7 @@ def test_a_refit_moves_only_the_new_classifiers_to_their_soft_label_map(lessons)
     real_refit = m.refit
 
     def refit():     # the evidence the refit sees, kept for the check
-        kept.update({c: (torch.cat([e[0] for e in ev]), torch.cat([e[1] for e in ev]))
-                     for c, ev in m._evidence.items()})
+        kept.update({c: m.evidence(c) for c in m._evidence})
         real_refit()
     m.refit = refit
     b, _ = _fit(ds, train, [m], passes=1)
@@ -115,23 +115,25 @@ def test_a_refit_moves_only_the_new_classifiers_to_their_soft_label_map(lessons)
         assert same == (name.split(".")[0] not in kept), name
     from gal_ppl.learning.laplace import channel_prior, scaled_prior
     fresh = [c for c in b.bank.names if is_fresh_classifier(c)]
-    for c, (x, q) in kept.items():
+    for c, (x, q, n) in kept.items():
         assert is_fresh_classifier(c) and ((q >= 0) & (q <= 1)).all()
+        n = torch.ones(len(q), dtype=q.dtype) if n is None else n
         # the refit's optimum: the penalised objective's gradient is 0 there (the prior of the
         # known classifiers, which the refit did not move)
         prior = scaled_prior(channel_prior(b.bank, b.bank.channel_of[c], exclude=fresh), REFIT_PRIOR_SCALE)
         theta = torch.cat([pb[f"{c}.weight"].detach().double().reshape(-1), pb[f"{c}.bias"].detach().double()
                            .reshape(1)])
         xa = augment(x)
-        g = xa.T @ (q - torch.sigmoid(xa @ theta)) - prior.precision @ (theta - prior.mean)
+        g = xa.T @ (n * (q - torch.sigmoid(xa @ theta))) - prior.precision @ (theta - prior.mean)
         assert g.abs().max() < 1e-6, (c, g.abs().max())
 
 
 def test_the_evidence_is_bounded():
     m = RefitSGD(max_objects=10)
-    for _ in range(7):
-        m._add("NEW0", torch.zeros(4, 3), torch.full((4,), 0.5))
-    assert m._counts["NEW0"] == sum(len(e[1]) for e in m._evidence["NEW0"]) <= 10
+    for k in range(7):
+        m._add("NEW0", np.full(4, 0.5), np.arange(4) + 4 * k)
+    assert m._counts["NEW0"] == sum(len(e[0]) for e in m._evidence["NEW0"]) <= 10
+    assert m._evidence["NEW0"][-1][1].tolist() == [24, 25, 26, 27]      # the newest kept
 
 
 def test_bad_settings_are_refused():
@@ -224,22 +226,22 @@ def test_the_rounds_rescored_from_the_kept_batches_equal_the_rounds_rebuilt(less
     merged = []
     real_merged = refit_mstep._merged
 
-    def spy(ev):
-        out = real_merged(ev)
+    def spy(keys, q):
+        out = real_merged(keys, q)
         merged.append(out[2] is not None)
         return out
     monkeypatch.setattr(refit_mstep, "_merged", spy)
     for rebuild in (False, True):
         if rebuild:
             assert any(merged)      # some object was seen in several lessons, and merged
-            monkeypatch.setattr(refit_mstep, "_merged", lambda ev: (torch.cat([e[0] for e in ev]),
-                                                                    torch.cat([e[1] for e in ev]), None))
+            monkeypatch.setattr(refit_mstep, "_merged", lambda keys, q: (np.arange(len(keys)), q, None))
         m = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=4)
         rounds: list = []
         real_refit = m.refit
 
         def refit(m=m, rounds=rounds, real_refit=real_refit):    # each round's evidence, kept
-            rounds.append({c: (torch.cat([e[0] for e in ev]), torch.cat([e[1] for e in ev]))
+            rounds.append({c: (torch.from_numpy(np.concatenate([e[1] for e in ev])),
+                               torch.from_numpy(np.concatenate([e[0] for e in ev])))
                            for c, ev in m._evidence.items()})
             real_refit()
         m.refit = refit
@@ -262,22 +264,99 @@ def test_the_rounds_rescored_from_the_kept_batches_equal_the_rounds_rebuilt(less
 
 def test_merged_evidence_is_the_same_fit():
     """An object's repeats merged into one weighted row: the same MAP as the rows fitted apart
-    (the oracle: fit_laplace on every copy); rows that differ under one key are not merged."""
+    (the oracle: fit_laplace on every copy); with no repeat nothing is merged."""
     from gal_ppl.learning.laplace import GaussianPrior, fit_laplace
     from gal_ppl.learning.refit_mstep import _merged
 
     g = torch.Generator().manual_seed(3)
     base = torch.randn(6, 3, generator=g, dtype=torch.float64)
-    ev = []
-    for _ in range(4):
-        pick = torch.randperm(6, generator=g)[:4]
-        ev.append((base[pick], torch.rand(4, generator=g, dtype=torch.float64), pick))
-    x, q, n = _merged(ev)
-    assert n is not None and len(q) < 16 and float(n.sum()) == 16
+    picks = [torch.randperm(6, generator=g)[:4] for _ in range(4)]
+    keys = torch.cat(picks).numpy()
+    q = torch.rand(16, generator=g, dtype=torch.float64).numpy()
+    rows, qm, n = _merged(keys, q)
+    assert n is not None and len(qm) < 16 and float(n.sum()) == 16
+    assert keys[rows].tolist() == sorted(set(keys.tolist()))          # one row an object, in key order
+    for r, k in enumerate(keys[rows]):
+        assert qm[r] == pytest.approx(q[keys == k].mean(), abs=1e-15) and n[r] == (keys == k).sum()
     prior = GaussianPrior(torch.zeros(4, dtype=torch.float64), torch.eye(4, dtype=torch.float64))
-    want = fit_laplace(torch.cat([e[0] for e in ev]), torch.cat([e[1] for e in ev]), prior)
-    got = fit_laplace(x, q, prior, weights=n)
+    want = fit_laplace(base[torch.from_numpy(keys)], torch.from_numpy(q), prior)
+    got = fit_laplace(base[torch.from_numpy(keys[rows])], torch.from_numpy(qm), prior, weights=torch.from_numpy(n))
     assert torch.allclose(got.mean, want.mean, atol=1e-9, rtol=0)
-    ev[1] = (ev[1][0] + 1.0, ev[1][1], ev[1][2])       # the same keys, other features: kept apart
-    assert _merged(ev)[2] is None
-    assert _merged([(base, torch.rand(6, dtype=torch.float64), None)])[2] is None
+    rows, qm, n = _merged(np.array([5, 2, 7]), q[:3])
+    assert n is None and rows.tolist() == [0, 1, 2] and np.array_equal(qm, q[:3])
+
+
+def test_a_scene_seen_with_other_features_is_numbered_apart():
+    """Objects merge by (scene number, row): lessons of one scene with the same features (the
+    same tensor or an equal one) share the number, other features get one of their own."""
+    from types import SimpleNamespace
+
+    class Program:
+        def _standardised(self, scene_id, channel, x, m):
+            return torch.nn.functional.pad(x * 2.0, (0, 0, 0, m - len(x)))
+
+    m = RefitSGD()
+    x = torch.arange(6.0).reshape(3, 2)
+    scene = SimpleNamespace(id="s1")
+    lesson = lambda feats: SimpleNamespace(scene=scene, features={"color": feats, "shape": x})  # noqa: E731
+    p = Program()
+    a = m._scene_number(p, lesson(x), "color", 4)
+    assert m._scene_number(p, lesson(x), "color", 5) == a
+    assert m._scene_number(p, lesson(x.clone()), "color", 4) == a
+    other = m._scene_number(p, lesson(x + 1), "color", 4)
+    assert other != a and m._scene_number(p, lesson(x + 1), "color", 4) == other
+    assert m._scene_number(p, lesson(x), "shape", 4) == a        # the same scene on another channel
+    table, start = m._features("color")
+    assert torch.equal(table[start[a]:start[a] + 3], x.double() * 2) and torch.equal(
+        table[start[other]:start[other] + 3], (x + 1).double() * 2)
+    assert len(m._lessons) == 6          # every lesson kept for the rounds
+
+
+def test_the_evidence_is_every_named_lessons_objects_soft_labels(lessons):
+    """The oracle, lesson by lesson and object by object: each minibatch's soft labels
+    ``σ(a) − ∂loss/∂a`` of every object of a lesson whose beam names a new classifier, the
+    repeats of an object (the same scene, the same row) averaged with their count; the
+    refit's evidence (``RefitSGD.evidence``) is that, with the object's standardised features."""
+    ds, red = lessons
+    train = red + red
+    m = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=0)
+    calls, got = [], {}
+    real_refit = m.refit
+
+    def refit():
+        got.update({c: m.evidence(c) for c in m._evidence})
+        real_refit()
+    m.refit = refit
+    real_seen = m._seen
+
+    def seen(program, rows, channels, counts, logits, grad):
+        if m.collecting():
+            calls.append((program, rows, channels, counts, logits.clone(), grad.clone()))
+        real_seen(program, rows, channels, counts, logits, grad)
+    m._seen = seen
+    _fit(ds, train, [m], passes=1)
+    assert calls and got
+    want: dict = {}
+    number: dict = {}
+    for program, rows, channels, counts, logits, grad in calls:
+        rows_of = program._rows.channels()
+        columns = [(ch, c) for ch in channels for c in rows_of[ch]]
+        for j, r in enumerate(rows):
+            lesson = r[1]
+            for u, (ch, c) in enumerate(columns):
+                if not is_fresh_classifier(c) or not bool((grad[j, :, u] != 0).any()):
+                    continue
+                no = number.setdefault(lesson.scene.id, len(number))
+                x = program._standardised(lesson.scene.id, ch, lesson.features[ch], logits.shape[1])
+                for o in range(int(counts[j])):
+                    q = float((torch.sigmoid(logits[j, o, u]) - grad[j, o, u]).clamp(0, 1))
+                    want.setdefault(c, {}).setdefault((no, o), [x[o].double(), []])[1].append(q)
+    assert want.keys() == got.keys()
+    for c, objs in want.items():
+        x, q, n = got[c]
+        keys = sorted(objs)
+        assert n is not None and len(q) == len(keys)      # every lesson twice: every object merged
+        assert torch.equal(x, torch.stack([objs[k][0] for k in keys]))
+        assert torch.allclose(q, torch.tensor([sum(objs[k][1]) / len(objs[k][1]) for k in keys],
+                                              dtype=torch.float64), atol=1e-12, rtol=0)
+        assert n.tolist() == [len(objs[k][1]) for k in keys]

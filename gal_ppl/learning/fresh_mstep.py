@@ -77,6 +77,8 @@ class FreshSGD(MStep):
         self.words: frozenset[str] = frozenset()
         self._index: tuple[Any, torch.Tensor] | None = None
         self._rows: tuple[Any, dict[str, list[int]]] | None = None
+        self._scales: dict[tuple, torch.Tensor] = {}
+        self._lexeme: tuple[Any, torch.Tensor, torch.Tensor] | None = None
 
     def owns(self, name: str) -> bool:
         return True
@@ -98,6 +100,20 @@ class FreshSGD(MStep):
             self._index = (key, torch.as_tensor(idx, dtype=torch.int64))
         return self._index[1]
 
+    def _lexeme_scale(self, g: torch.Tensor) -> torch.Tensor | None:
+        """``lexeme_boost`` at :meth:`lexeme_index` and 1 elsewhere, shaped as θ's gradient
+        ``g`` (times it, the gradient with those entries times the boost, value for value);
+        None when there is no such entry."""
+        idx = self.lexeme_index()
+        if not idx.numel():
+            return None
+        key = (id(idx), g.shape, g.dtype, self.lexeme_boost)
+        if self._lexeme is None or self._lexeme[0] != key:
+            scale = torch.ones(g.shape, dtype=g.dtype)
+            scale[idx] = self.lexeme_boost
+            self._lexeme = (key, idx, scale)
+        return self._lexeme[2]
+
     def _fresh_rows(self, channel: str) -> list[int]:
         """The rows of ``channel``'s stacked leaf that are new classifiers (made again only when
         the bank's classifiers change)."""
@@ -106,7 +122,23 @@ class FreshSGD(MStep):
         if self._rows is None or self._rows[0] != key:
             self._rows = (key, {ch: [i for i, c in enumerate(rows) if is_fresh_classifier(c)]
                                 for ch, rows in channel_rows(bank).items()})
+            self._scales = {}
         return self._rows[1].get(channel, [])
+
+    def _row_scale(self, channel: str, cb: float, shape: tuple[int, ...], dtype: torch.dtype) -> torch.Tensor | None:
+        """A column ``(K, 1, ...)`` of ``cb`` on ``channel``'s new rows and 1 elsewhere (the
+        gradient times it is the gradient with those rows times ``cb``, value for value: a
+        product by 1 is exact); None when the channel has no new row."""
+        rows = self._fresh_rows(channel)
+        if not rows:
+            return None
+        key = (channel, cb, shape[0], len(shape), dtype)
+        got = self._scales.get(key)
+        if got is None:
+            got = torch.ones(shape[0], dtype=dtype)
+            got[rows] = cb
+            got = self._scales[key] = got.reshape(-1, *([1] * (len(shape) - 1)))
+        return got
 
     def update(self, params: Mapping[str, torch.Tensor], records: Sequence[Any] | None, t: int, n: int) -> None:
         if self.model is None:
@@ -122,15 +154,15 @@ class FreshSGD(MStep):
                     continue
                 if name == PARSER_PARAM:
                     if self.lexeme_boost != 1.0:
-                        idx = self.lexeme_index()
-                        if idx.numel():
-                            g[idx] *= self.lexeme_boost
+                        scale = self._lexeme_scale(g)
+                        if scale is not None:
+                            g.mul_(scale)
                 elif cb != 1.0:
                     stacked = channel_of_param(name)
                     if stacked is not None:          # a channel's stacked leaf: its NEW rows
-                        rows = self._fresh_rows(stacked[0])
-                        if rows:
-                            g[rows] *= cb
+                        scale = self._row_scale(stacked[0], cb, tuple(g.shape), g.dtype)
+                        if scale is not None:
+                            g.mul_(scale)
                     elif name.startswith("bank.") and is_fresh_classifier(name.split(".")[1]):
                         g *= cb   # one classifier's row, handed on its own
         self.sgd.update(params, None, t, n)

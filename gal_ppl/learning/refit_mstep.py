@@ -49,19 +49,22 @@ import math
 from collections.abc import Iterable, Mapping
 from typing import Any
 
+import numpy as np
 import pyro
 import torch
 
 from gal_ppl.learning.fresh_mstep import FRESH_CLASSIFIER_BOOST, FRESH_LEXEME_BOOST, FreshSGD, is_fresh_classifier
-from gal_ppl.learning.laplace import DT, GaussianPrior, channel_prior, fit_laplace, scaled_prior
+from gal_ppl.learning.laplace import DT, GaussianPrior, channel_prior, fit_laplace, fit_map, scaled_prior
 from gal_ppl.params import channel_of_param
 
-__all__ = ["REFIT_ITERATIONS", "REFIT_PASSES", "REFIT_PRIOR_SCALE", "RefitSGD", "soft_labels"]
+__all__ = ["REFIT_ITERATIONS", "REFIT_NEWTON_STEPS", "REFIT_PASSES", "REFIT_PRIOR_SCALE", "RefitSGD", "soft_labels"]
 
 #: ``--mstep refit``'s passes, prior scale and rounds of batch EM (chosen on the validation split)
 REFIT_PASSES = (1, 2)
 REFIT_PRIOR_SCALE = 1.0
 REFIT_ITERATIONS = 4
+#: Newton steps of each refit (None: to the optimum, :func:`~gal_ppl.learning.laplace.fit_laplace`)
+REFIT_NEWTON_STEPS: int | None = None
 
 
 def soft_labels(logits: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
@@ -69,22 +72,19 @@ def soft_labels(logits: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
     return (torch.sigmoid(logits) - grad).clamp(0.0, 1.0)
 
 
-def _merged(ev: list) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-    """``(x, q, weights)`` of evidence ``ev`` with each object seen in several lessons once, its
-    weight the times seen and its label their mean: ``Σ_o [q_o log σ + (1 − q_o) log(1 − σ)]``
-    over the repeats is ``n (q̄ log σ + (1 − q̄) log(1 − σ))``, the same objective (weights
-    None: nothing to merge, or keys missing, or a key whose rows differ)."""
-    x, q = torch.cat([e[0] for e in ev]), torch.cat([e[1] for e in ev])
-    if any(e[2] is None for e in ev):
-        return x, q, None
-    uniq, inv = torch.unique(torch.cat([e[2] for e in ev]), return_inverse=True)
-    if len(uniq) == len(q):
-        return x, q, None
-    first = torch.full((len(uniq),), len(q), dtype=torch.long).scatter_reduce_(0, inv, torch.arange(len(q)), "amin")
-    if not torch.equal(x[first][inv], x):
-        return x, q, None
-    n = torch.zeros(len(uniq), dtype=DT).index_add_(0, inv, torch.ones(len(q), dtype=DT))
-    return x[first], torch.zeros(len(uniq), dtype=DT).index_add_(0, inv, q) / n, n
+def _merged(keys: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """``(rows, q, weights)`` of evidence with objects' ``keys`` and soft labels ``q``, each
+    object seen in several lessons once (``rows``: the place of its first sighting, in key
+    order), its weight the times seen and its label their mean: ``Σ_o [q_o log σ + (1 − q_o)
+    log(1 − σ)]`` over the repeats is ``n (q̄ log σ + (1 − q̄) log(1 − σ))``, the same objective
+    (weights None, the rows in order: nothing to merge)."""
+    uniq, first, inv = np.unique(keys, return_index=True, return_inverse=True)
+    if len(uniq) == len(keys):
+        return np.arange(len(keys)), q, None
+    n = np.bincount(inv, minlength=len(uniq)).astype(np.float64)
+    total = np.zeros(len(uniq))
+    np.add.at(total, inv, q)          # in the order seen, as a running sum
+    return first, total / n, n
 
 
 def _check_scale(name: str, v: Any) -> None:
@@ -99,7 +99,7 @@ class RefitSGD(FreshSGD):
                  lexeme_boost: float = FRESH_LEXEME_BOOST, classifier_boost: float = FRESH_CLASSIFIER_BOOST,
                  refit_passes: Iterable[int] = REFIT_PASSES, prior_scale: float = REFIT_PRIOR_SCALE,
                  max_objects: int = 20000, known_scale: float | None = None,
-                 iterations: int = REFIT_ITERATIONS):
+                 iterations: int = REFIT_ITERATIONS, newton_steps: int | None = REFIT_NEWTON_STEPS):
         super().__init__(learning_rate, decay, lexeme_boost=lexeme_boost, classifier_boost=classifier_boost)
         passes = tuple(sorted(set(refit_passes)))
         if any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in passes):
@@ -111,7 +111,10 @@ class RefitSGD(FreshSGD):
             raise ValueError(f"RefitSGD max_objects must be a positive integer, got {max_objects!r}")
         if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
             raise ValueError(f"RefitSGD iterations must be an integer >= 0, got {iterations!r}")
-        self.iterations = iterations
+        if newton_steps is not None and (isinstance(newton_steps, bool) or not isinstance(newton_steps, int)
+                                         or newton_steps < 1):
+            raise ValueError(f"RefitSGD newton_steps must be None or an integer >= 1, got {newton_steps!r}")
+        self.iterations, self.newton_steps = iterations, newton_steps
         self._program: Any = None
         self._lessons: dict[int, Any] = {}
         self._priors: dict[str, GaussianPrior] = {}
@@ -122,8 +125,13 @@ class RefitSGD(FreshSGD):
         self.known_scale = None if known_scale is None else float(known_scale)
         self.passes_done = 0
         self.refits_ = 0
-        self._evidence: dict[str, list[tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]]] = {}
+        self._evidence: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
         self._scene_no: dict[str, int] = {}
+        self._numbers = 0
+        self._renumbered: dict[tuple[str, str], list[int]] = {}
+        self._scene_x: dict[tuple[int, str], tuple[torch.Tensor, torch.Tensor]] = {}
+        self._tables: dict[str, tuple[int, torch.Tensor, np.ndarray]] = {}
+        self._plans: dict[tuple[str, ...], tuple[Any, list]] = {}
         self._counts: dict[str, int] = {}
 
     # ------------------------------------------------------------------ the evidence
@@ -139,49 +147,114 @@ class RefitSGD(FreshSGD):
             hooks.append(self._seen)
             self._program = program
 
-    def _seen(self, program: Any, rows: list, channels: list[str], counts: Any, logits: torch.Tensor,
-              grad: torch.Tensor) -> None:
-        """The backward pass's gradient of a minibatch's ``(B, M, U)`` logits (the columns the
-        stacked rows of ``channels``, channel after channel)."""
-        if not self.collecting():
-            return
+    def _plan(self, program: Any, channels: list[str]) -> list[tuple[str, torch.Tensor, list[str]]]:
+        """Per channel of ``channels`` with a classifier to keep evidence for: ``(channel, those
+        classifiers' columns of the minibatch's logits, the classifiers)`` (made again when the
+        stacked rows change)."""
         rows_of = program._rows.channels()
-        m = logits.shape[1]
-        objects = torch.arange(m)[None, :] < torch.as_tensor(counts)[:, None]     # (B, M)
-        u0 = 0
+        key = tuple(channels)
+        hit = self._plans.get(key)
+        if hit is not None and hit[0] is rows_of:
+            return hit[1]
+        plan, u0 = [], 0
         for ch in channels:
             names = rows_of[ch]
             mine = [(u0 + i, c) for i, c in enumerate(names) if self.known_scale is not None or is_fresh_classifier(c)]
+            if mine:
+                plan.append((ch, torch.tensor([u for u, _ in mine]), [c for _, c in mine]))
             u0 += len(names)
-            if not mine:
-                continue
-            cols = [u for u, _ in mine]
+        self._plans[key] = (rows_of, plan)
+        return plan
+
+    def _seen(self, program: Any, rows: list, channels: list[str], counts: Any, logits: torch.Tensor,
+              grad: torch.Tensor) -> None:
+        """The backward pass's gradient of a minibatch's ``(B, M, U)`` logits (the columns the
+        stacked rows of ``channels``, channel after channel). Kept per classifier: its soft
+        labels and the objects' keys (the scene's number, the row); the features are read at
+        the refit (:meth:`_features`)."""
+        if not self.collecting():
+            return
+        plan = self._plan(program, channels)
+        if not plan:
+            return
+        m = logits.shape[1]
+        objects = np.arange(m)[None, :] < np.asarray(counts)[:, None]      # (B, M)
+        for ch, cols, names in plan:
             g = grad[:, :, cols]
-            named = (g != 0).any(1)                      # (B, F): the lessons whose beam names the column
-            some = named.any(1).nonzero().flatten().tolist()
+            named = (g != 0).any(1).numpy()              # (B, F): the lessons whose beam names the column
+            some = np.flatnonzero(named.any(1)).tolist()
             if not some:
                 continue
-            x = torch.stack([program._standardised(rows[j][1].scene.id, ch, rows[j][1].features[ch], m)
-                             for j in some])            # (b, M, D)
-            q = soft_labels(logits[some][:, :, cols], g[some])
-            scene_no = self._scene_no
-            for j in some:
-                self._lessons.setdefault(id(rows[j][1]), rows[j][1])
+            q = soft_labels(logits[some][:, :, cols], g[some]).to(DT).numpy()
+            nos = np.array([self._scene_number(program, rows[j][1], ch, m) for j in some], dtype=np.int64)
             # each object's key: (its scene's number, its row), to merge an object seen in several lessons
-            keys = (torch.tensor([scene_no.setdefault(rows[j][1].scene.id, len(scene_no)) for j in some])[:, None]
-                    * (1 << 20) + torch.arange(m)[None, :])
-            for f, (_, c) in enumerate(mine):
-                keep = objects[some] & named[some, f][:, None]
-                if bool(keep.any()):
-                    self._add(c, x[keep], q[:, :, f][keep], keys[keep])
+            keys = nos[:, None] * (1 << 20) + np.arange(m)[None, :]
+            live = objects[some]
+            for f, c in enumerate(names):
+                keep = live & named[some, f][:, None]
+                if keep.any():
+                    self._add(c, q[:, :, f][keep], keys[keep])
 
-    def _add(self, c: str, x: torch.Tensor, q: torch.Tensor, keys: torch.Tensor | None = None) -> None:
-        """Evidence for ``c``: objects' features ``x``, soft labels ``q`` and keys (None: unmerged)."""
+    def _scene_number(self, program: Any, lesson: Any, channel: str, m: int) -> int:
+        """The number of ``lesson``'s scene (numbered as first seen; a scene whose features on
+        ``channel`` differ from those that scene's number was given with gets a number of its
+        own), its standardised features kept; the lesson kept for the rounds."""
+        self._lessons.setdefault(id(lesson), lesson)
+        x = lesson.features[channel]
+        sid = lesson.scene.id
+        no = self._scene_no.get(sid)
+        if no is None:
+            no = self._scene_no[sid] = self._numbers
+            self._numbers += 1
+        for k in (no, *self._renumbered.get((sid, channel), ())):
+            hit = self._scene_x.get((k, channel))
+            if hit is None:
+                self._scene_x[(k, channel)] = (x, program._standardised(sid, channel, x, m)[:len(x)])
+                return k
+            if hit[0] is x or torch.equal(hit[0], x):
+                return k
+        k = self._numbers
+        self._numbers += 1
+        self._renumbered.setdefault((sid, channel), []).append(k)
+        self._scene_x[(k, channel)] = (x, program._standardised(sid, channel, x, m)[:len(x)])
+        return k
+
+    def _add(self, c: str, q: np.ndarray, keys: np.ndarray) -> None:
+        """Evidence for ``c``: objects' soft labels ``q`` and keys (scene number · 2^20 + row)."""
         ev = self._evidence.setdefault(c, [])
-        ev.append((x.detach().to(DT), q.detach().to(DT), keys))
+        ev.append((q, keys))
         self._counts[c] = self._counts.get(c, 0) + len(q)
         while self._counts[c] > self.max_objects and len(ev) > 1:   # the oldest lessons dropped
-            self._counts[c] -= len(ev.pop(0)[1])
+            self._counts[c] -= len(ev.pop(0)[0])
+
+    def evidence(self, c: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """``(x, q, weights)`` kept for ``c``: the standardised features and soft labels of its
+        objects, each object seen in several lessons once (:func:`_merged`; weights None: none
+        was)."""
+        ev = self._evidence[c]
+        keys = np.concatenate([e[1] for e in ev])
+        rows, q, n = _merged(keys, np.concatenate([e[0] for e in ev]))
+        keys = keys[rows]
+        table, start = self._features(self.model.bank.channel_of[c])
+        x = table[torch.from_numpy(start[keys >> 20] + (keys & ((1 << 20) - 1)))]
+        return x, torch.from_numpy(q), None if n is None else torch.from_numpy(n)
+
+    def _features(self, channel: str) -> tuple[torch.Tensor, np.ndarray]:
+        """Every numbered scene's standardised features on ``channel`` stacked (float64), and
+        each scene number's first row there (made again when scenes were numbered since)."""
+        hit = self._tables.get(channel)
+        if hit is not None and hit[0] == len(self._scene_x):
+            return hit[1], hit[2]
+        start = np.zeros(self._numbers, dtype=np.int64)
+        blocks, at = [], 0
+        for (no, ch), (_, x) in self._scene_x.items():
+            if ch == channel:
+                start[no] = at
+                blocks.append(x)
+                at += len(x)
+        table = torch.cat(blocks).to(DT)
+        self._tables[channel] = (len(self._scene_x), table, start)
+        return table, start
 
     # ------------------------------------------------------------------ the refit
     def end_pass(self, k: int) -> None:
@@ -199,6 +272,7 @@ class RefitSGD(FreshSGD):
                 self.refit()
         self.passes_done = k + 1
         self._evidence, self._counts, self._lessons, self._priors, self._scene_no = {}, {}, {}, {}, {}
+        self._scene_x, self._tables, self._renumbered, self._numbers = {}, {}, {}, 0
 
     def _estep(self, kept: list, chunk: int = 128) -> None:
         """The E-step again on the pass's lessons that named a refitted classifier, at the
@@ -275,20 +349,23 @@ class RefitSGD(FreshSGD):
                 assert self.known_scale is not None   # else no evidence was kept for it
                 prior = GaussianPrior(init.clone(), priors[ch].precision / self.known_scale)
             self._priors[c] = prior
-            x, q, n = _merged(ev)
-            post = fit_laplace(x, q, prior, weights=n, init=init)
-            if not bool(torch.isfinite(post.mean).all()):
+            x, q, n = self.evidence(c)
+            if self.newton_steps is None:
+                theta = fit_laplace(x, q, prior, weights=n, init=init).mean
+            else:
+                theta = fit_map(x, q, prior, weights=n, init=init, max_iter=self.newton_steps)
+            if not bool(torch.isfinite(theta).all()):
                 continue      # a failed fit leaves the classifier as SGD left it
             with torch.no_grad():   # views of the store's rows during a run: the store is written
-                w.copy_(post.weight.reshape(w.shape).to(w.dtype))
-                b.copy_(post.bias.reshape(b.shape).to(b.dtype))
+                w.copy_(theta[:-1].reshape(w.shape).to(w.dtype))
+                b.copy_(theta[-1:].reshape(b.shape).to(b.dtype))
             self.refits_ += 1
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
         return {**super().state_dict(), "refit_passes": list(self.refit_passes), "prior_scale": self.prior_scale,
                 "max_objects": self.max_objects, "known_scale": self.known_scale, "passes_done": self.passes_done,
-                "iterations": self.iterations, "refits": self.refits_}
+                "iterations": self.iterations, "newton_steps": self.newton_steps, "refits": self.refits_}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         super().load_state_dict(state)
@@ -299,4 +376,4 @@ class RefitSGD(FreshSGD):
         return (f"RefitSGD(learning_rate={self.sgd.learning_rate}, decay={self.sgd.decay}, "
                 f"lexeme_boost={self.lexeme_boost}, classifier_boost={self.classifier_boost}, "
                 f"refit_passes={self.refit_passes}, prior_scale={self.prior_scale}, max_objects={self.max_objects}, "
-                f"known_scale={self.known_scale}, iterations={self.iterations})")
+                f"known_scale={self.known_scale}, iterations={self.iterations}, newton_steps={self.newton_steps})")

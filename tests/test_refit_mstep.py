@@ -28,6 +28,7 @@ from gal_ppl.learning.fresh_mstep import FreshSGD, is_fresh_classifier  # noqa: 
 from gal_ppl.learning.laplace import augment  # noqa: E402
 from gal_ppl.learning.refit_mstep import (  # noqa: E402
     REFIT_ITERATIONS,
+    REFIT_NEWTON_STEPS,
     REFIT_PASSES,
     REFIT_PRIOR_SCALE,
     RefitSGD,
@@ -98,7 +99,7 @@ def test_no_refit_pass_is_fresh_sgd_exactly(lessons):
 def test_a_refit_moves_only_the_new_classifiers_to_their_soft_label_map(lessons):
     ds, train = lessons
     a, _ = _fit(ds, train, [FreshSGD(lexeme_boost=2.0, classifier_boost=0.5)], passes=1)
-    m = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=0)
+    m = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=0, newton_steps=None)
     kept = {}
     real_refit = m.refit
 
@@ -163,6 +164,7 @@ def test_mstep_refit_is_the_chosen_settings_at_the_learners_rate():
     assert isinstance(m, RefitSGD) and m.owns("parser.weights")
     assert (m.lexeme_boost, m.classifier_boost) == (FRESH_LEXEME_BOOST, FRESH_CLASSIFIER_BOOST)
     assert m.refit_passes == REFIT_PASSES and m.prior_scale == REFIT_PRIOR_SCALE and m.iterations == REFIT_ITERATIONS
+    assert m.newton_steps == REFIT_NEWTON_STEPS == 2
     assert m.sgd.learning_rate == 0.2 and m.sgd.decay == 0.0
 
 

@@ -367,16 +367,21 @@ class BatchedProgram(JointProgram):
         lp = torch.full((len(nf), n), -math.inf, dtype=theta.dtype).masked_scatter(torch.from_numpy(real), lse)
         return lp - lp.logsumexp(1, keepdim=True)
 
-    def _logits(self, rows: list, channels: list[str], m: int, dtype) -> torch.Tensor:
+    def _logits(self, rows: list, channels: list[str], m: int, dtype, features: dict | None = None) -> torch.Tensor:
         """``(B, M, U)`` logits: per channel, the minibatch's objects' standardised features,
         each lesson's padded with zero rows to ``M``, times the channel's stacked
         ``pyro.param`` weights (every classifier of the channel: one ``addmm``); a padded
-        object's logits are the biases (masked out by ``objects``)."""
+        object's logits are the biases (masked out by ``objects``). ``features``: a dict that
+        keeps each channel's stacked features for the next call on the same rows."""
         rows_of = self._rows.channels()
         blocks = []
         for ch in channels:
-            xs = [self._standardised(r[1].scene.id, ch, r[1].features[ch], m) for r in rows]
-            x = xs[0] if len(xs) == 1 else torch.cat(xs)
+            x = None if features is None else features.get(ch)
+            if x is None:
+                xs = [self._standardised(r[1].scene.id, ch, r[1].features[ch], m) for r in rows]
+                x = xs[0] if len(xs) == 1 else torch.cat(xs)
+                if features is not None:
+                    features[ch] = x
             wname, bname = bank_param_names(ch)
             w, bias = pyro.param(wname), pyro.param(bname)
             if w.shape[0] != len(rows_of[ch]):

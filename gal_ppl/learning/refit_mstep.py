@@ -37,9 +37,14 @@ features equal) is fitted once with weight the times seen and label the mean of 
 labels, the same objective. The buffer is emptied after each refit; outside
 the refit passes nothing is kept and the update is FreshSGD's.
 
+With ``newton_steps = k`` each refit takes at most ``k`` of those Newton steps from the
+current weights (a partial M-step: generalised EM, each step raising the objective; None: to
+the optimum).
+
 ``--mstep refit`` (``gal train``, ``gal experiment paper``) is :data:`REFIT_PASSES`,
-:data:`REFIT_PRIOR_SCALE`, :data:`REFIT_ITERATIONS` and FreshSGD's factors, chosen on the protocol's validation split
-(docs/experiments.md, "(40), curve2").
+:data:`REFIT_PRIOR_SCALE`, :data:`REFIT_ITERATIONS`, :data:`REFIT_NEWTON_STEPS` and FreshSGD's
+factors, chosen on the protocol's validation split (docs/experiments.md, "(40), curve2" and
+"refit3").
 """
 
 from __future__ import annotations
@@ -64,7 +69,7 @@ REFIT_PASSES = (1, 2)
 REFIT_PRIOR_SCALE = 1.0
 REFIT_ITERATIONS = 4
 #: Newton steps of each refit (None: to the optimum, :func:`~gal_ppl.learning.laplace.fit_laplace`)
-REFIT_NEWTON_STEPS: int | None = None
+REFIT_NEWTON_STEPS: int | None = 2
 
 
 def soft_labels(logits: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
@@ -132,6 +137,7 @@ class RefitSGD(FreshSGD):
         self._scene_x: dict[tuple[int, str], tuple[torch.Tensor, torch.Tensor]] = {}
         self._tables: dict[str, tuple[int, torch.Tensor, np.ndarray]] = {}
         self._plans: dict[tuple[str, ...], tuple[Any, list]] = {}
+        self._stacked: dict[int, dict] = {}
         self._counts: dict[str, int] = {}
 
     # ------------------------------------------------------------------ the evidence
@@ -263,6 +269,7 @@ class RefitSGD(FreshSGD):
             self.refit()
             rounds = self.iterations if self._program is not None else 0
             kept: list = []
+            self._stacked = {}
             for r in range(rounds):
                 self._evidence, self._counts = {}, {}
                 if r == 0:
@@ -272,7 +279,7 @@ class RefitSGD(FreshSGD):
                 self.refit()
         self.passes_done = k + 1
         self._evidence, self._counts, self._lessons, self._priors, self._scene_no = {}, {}, {}, {}, {}
-        self._scene_x, self._tables, self._renumbered, self._numbers = {}, {}, {}, 0
+        self._scene_x, self._tables, self._renumbered, self._numbers, self._stacked = {}, {}, {}, 0, {}
 
     def _estep(self, kept: list, chunk: int = 128) -> None:
         """The E-step again on the pass's lessons that named a refitted classifier, at the
@@ -306,9 +313,10 @@ class RefitSGD(FreshSGD):
         labels read from the gradient of ``-Σ log P(G)`` with respect to them, as the hook
         reads them (the same values as a rebuilt program's)."""
         total = 0.0
-        for rows, channels, counts, m, batch in kept:
+        for i, (rows, channels, counts, m, batch) in enumerate(kept):
             log_prior = batch.log_prior.detach()
-            logits = self._program._logits(rows, channels, m, log_prior.dtype).detach().requires_grad_(True)
+            features = self._stacked.setdefault(i, {})     # the rows' features, stacked once for the rounds
+            logits = self._program._logits(rows, channels, m, log_prior.dtype, features).detach().requires_grad_(True)
             ll = dataclasses.replace(batch, log_prior=log_prior, logits=logits).log_likelihood()
             keep = torch.isfinite(ll)
             if not bool(keep.any()):

@@ -200,8 +200,7 @@ def fit_laplace(x: Any, y: Any, prior: GaussianPrior, weights: Any = None, init:
     (default the prior mean). Stops when the Newton decrement ``gᵀH⁻¹g / 2`` is below ``tol``.
     With no objects the posterior is the prior.
     """
-    xa, y, s, theta = _fit_inputs(x, y, prior, weights, init)
-    theta, a, g, h, fresh, it = _newton(xa, y, s, prior, theta, max_iter, tol)
+    xa, y, s, theta, a, g, h, fresh, it = _newton(x, y, prior, weights, init, max_iter, tol)
     if not fresh:
         g, h = _gradient_hessian(xa, a, y, s, theta, prior)
     h = 0.5 * (h + h.T)
@@ -210,15 +209,12 @@ def fit_laplace(x: Any, y: Any, prior: GaussianPrior, weights: Any = None, init:
 
 def fit_map(x: Any, y: Any, prior: GaussianPrior, weights: Any = None, init: Any = None,
             max_iter: int = 50, tol: float = 1e-10) -> torch.Tensor:
-    """:func:`fit_laplace`'s ``θ`` alone (the same Newton steps; no Hessian for the posterior
-    at the end): with a small ``max_iter`` a partial M-step, e.g. of generalised EM."""
-    xa, y, s, theta = _fit_inputs(x, y, prior, weights, init)
-    return _newton(xa, y, s, prior, theta, max_iter, tol)[0]
+    """:func:`fit_laplace`'s ``θ`` alone, by the same steps (with a small ``max_iter``: a partial M-step)."""
+    return _newton(x, y, prior, weights, init, max_iter, tol)[3]
 
 
-def _fit_inputs(x: Any, y: Any, prior: GaussianPrior, weights: Any, init: Any
-                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """:func:`fit_laplace`'s inputs checked: ``X̃``, the labels, the weights and the start."""
+def _newton(x: Any, y: Any, prior: GaussianPrior, weights: Any, init: Any, max_iter: int, tol: float) -> tuple:
+    """:func:`fit_laplace`'s checks and damped Newton steps: ``(X̃, y, s, θ, X̃θ, ∇L, H, fresh, steps)``."""
     xa = augment(x)
     n, d = xa.shape
     if d != prior.dim:
@@ -230,14 +226,6 @@ def _fit_inputs(x: Any, y: Any, prior: GaussianPrior, weights: Any, init: Any
     if (s < 0).any():
         raise GalError("object weights must be >= 0")
     theta = prior.mean.clone() if init is None else torch.as_tensor(init, dtype=DT).reshape(-1).clone()
-    return xa, y, s, theta
-
-
-def _newton(xa: torch.Tensor, y: torch.Tensor, s: torch.Tensor, prior: GaussianPrior, theta: torch.Tensor,
-            max_iter: int, tol: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, bool, int]:
-    """The damped Newton steps of :func:`fit_laplace` from ``theta``: ``(θ, X̃θ, ∇L, H, fresh,
-    steps)``, ``fresh`` whether ``H`` is the Hessian at ``θ``."""
-    n = xa.shape[0]
     a = xa @ theta
     f = float(_log_joint_at(a, theta, y, s, prior))
     it = 0
@@ -273,7 +261,7 @@ def _newton(xa: torch.Tensor, y: torch.Tensor, s: torch.Tensor, prior: GaussianP
         else:
             g, h = _gradient_hessian(xa, a, y, s, theta, prior)
             chol, fresh = _cholesky(h), True
-    return theta, a, g, h, fresh, it
+    return xa, y, s, theta, a, g, h, fresh, it
 
 
 def predictive(x: Any, post: LaplacePosterior, moderated: bool = True) -> torch.Tensor:

@@ -57,6 +57,7 @@ __all__ = [
     "exclusive_prior",
     "fit_empirical_bayes",
     "fit_laplace",
+    "fit_map",
     "isotropic_like",
     "isotropic_prior",
     "laplace_at",
@@ -199,6 +200,21 @@ def fit_laplace(x: Any, y: Any, prior: GaussianPrior, weights: Any = None, init:
     (default the prior mean). Stops when the Newton decrement ``gᵀH⁻¹g / 2`` is below ``tol``.
     With no objects the posterior is the prior.
     """
+    xa, y, s, theta, a, g, h, fresh, it = _newton(x, y, prior, weights, init, max_iter, tol)
+    if not fresh:
+        g, h = _gradient_hessian(xa, a, y, s, theta, prior)
+    h = 0.5 * (h + h.T)
+    return LaplacePosterior(theta, h, it, float(g.norm()))
+
+
+def fit_map(x: Any, y: Any, prior: GaussianPrior, weights: Any = None, init: Any = None,
+            max_iter: int = 50, tol: float = 1e-10) -> torch.Tensor:
+    """:func:`fit_laplace`'s ``θ`` alone, by the same steps (with a small ``max_iter``: a partial M-step)."""
+    return _newton(x, y, prior, weights, init, max_iter, tol)[3]
+
+
+def _newton(x: Any, y: Any, prior: GaussianPrior, weights: Any, init: Any, max_iter: int, tol: float) -> tuple:
+    """:func:`fit_laplace`'s checks and damped Newton steps: ``(X̃, y, s, θ, X̃θ, ∇L, H, fresh, steps)``."""
     xa = augment(x)
     n, d = xa.shape
     if d != prior.dim:
@@ -245,10 +261,7 @@ def fit_laplace(x: Any, y: Any, prior: GaussianPrior, weights: Any = None, init:
         else:
             g, h = _gradient_hessian(xa, a, y, s, theta, prior)
             chol, fresh = _cholesky(h), True
-    if not fresh:
-        g, h = _gradient_hessian(xa, a, y, s, theta, prior)
-    h = 0.5 * (h + h.T)
-    return LaplacePosterior(theta, h, it, float(g.norm()))
+    return xa, y, s, theta, a, g, h, fresh, it
 
 
 def predictive(x: Any, post: LaplacePosterior, moderated: bool = True) -> torch.Tensor:

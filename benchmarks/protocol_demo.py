@@ -14,6 +14,12 @@ own data home (``--baseline-home``, ``--home``), holding the same benchmark (a c
 that each finds its own feature cache (its key differs between versions; with one folder
 every run would featurise afresh and overwrite the other's cache). Each run writes into a
 fresh temporary folder, from ``/``.
+
+Before the first round each installation's ``gal_ppl`` package is compiled to bytecode
+(``python -m compileall``, which writes ``__pycache__`` even under ``PYTHONDONTWRITEBYTECODE``):
+a ``pip install`` does that for a non-editable installation, while an editable checkout run
+with ``PYTHONDONTWRITEBYTECODE=1`` would otherwise compile its ~140 modules from source in
+every run (0.8 CPU s of the command's serial start), which is no part of what is compared.
 """
 
 from __future__ import annotations
@@ -48,12 +54,27 @@ def run(python: str, home: str | None, pythonpath: str | None = None) -> dict:
     return {"wall": wall, "cpu": cpu, "f1": f1, "joint_sd": sd}
 
 
+def compile_package(python: str, pythonpath: str | None) -> str:
+    """Compile the ``gal_ppl`` that ``python`` imports (with ``pythonpath`` first) to bytecode;
+    its folder."""
+    env = dict(os.environ)
+    if pythonpath:
+        env["PYTHONPATH"] = pythonpath
+    where = subprocess.run([python, "-c", "import gal_ppl, os; print(os.path.dirname(gal_ppl.__file__))"],
+                           cwd="/", env=env, check=True, capture_output=True, text=True).stdout.strip()
+    subprocess.run([python, "-m", "compileall", "-q", where], cwd="/", env=env, check=True,
+                   stdout=subprocess.DEVNULL)
+    return where
+
+
 def main(args) -> None:
     configs = [("baseline", args.baseline_python, args.baseline_home, None)]
     if args.before:   # this checkout's Python, an older gal_ppl/ first on the path
         configs.append(("before", sys.executable, args.home, args.before))
     configs.append(("this tree", sys.executable, args.home, None))
     out: dict[str, list[dict]] = {name: [] for name, *_ in configs}
+    for name, python, _, path in configs:
+        print(f"{name}: bytecode of {compile_package(python, path)}", flush=True)
     for r in range(args.repeat):
         for name, python, home, path in (configs if r % 2 == 0 else configs[::-1]):
             res = run(python, home, path)

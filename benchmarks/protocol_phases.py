@@ -18,7 +18,8 @@ own ``D/run-*`` folder)::
     .venv/bin/python benchmarks/protocol_phases.py --analyse D/run-A D/run-B
     .venv/bin/python benchmarks/protocol_phases.py --demo [--python PY] [--home HOME]   # gal demo instead
 
-The tracer adds a few microseconds per wrapped call (a few thousand calls a run).
+The tracer adds a few microseconds per wrapped call (a few thousand calls a run). The
+installation's ``gal_ppl`` is compiled to bytecode first (``protocol_demo.compile_package``).
 """
 
 from __future__ import annotations
@@ -223,6 +224,9 @@ def main(args) -> None:
     if args.analyse:
         analyse(args.analyse)
         return
+    from protocol_demo import compile_package  # as an installed package is: no source compiled per run
+
+    compile_package(args.python, os.environ.get("PYTHONPATH"))
     with tempfile.TemporaryDirectory() as tmp:
         Path(tmp, "sitecustomize.py").write_text(TRACER)
         trace = Path(tmp) / "trace"

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import importlib
 import importlib.util
 import os
@@ -110,6 +111,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"gal {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if argv is None:   # the program's own command line, about to exit
+            # the interpreter's shutdown would walk every object left (torch's modules, a run's
+            # data) in its collections: 1.0-1.3 CPU s after `gal demo`, 0.2 with them frozen;
+            # nothing of ours waits for the collector (files are written and closed, atexit runs)
+            gc.freeze()
 
 
 def _subparser(parser: argparse.ArgumentParser, name: str | None):

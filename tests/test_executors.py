@@ -322,3 +322,77 @@ def test_a_task_starts_only_after_its_predecessor_finished_in_a_pool_or_here(tmp
     LocalExecutor(1).map(_stamp, tasks, progress=False, after=[2, None, None, None, None],
                          on_done=lambda i, r: seen.append(i))
     assert seen == [2, 0, 1, 3, 4]
+
+
+def _ahead_view(task):
+    """The pid, whether torch._dynamo is imported, and an L-BFGS fit's weights."""
+    import torch
+
+    if task.get("fail"):
+        raise ValueError(f"task {task['name']} fails")
+    g = torch.Generator().manual_seed(task["seed"])
+    x, y = torch.randn(40, 3, generator=g, dtype=torch.float64), torch.randn(40, generator=g, dtype=torch.float64)
+    w = torch.zeros(3, dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.LBFGS([w], max_iter=20, line_search_fn="strong_wolfe")
+
+    def closure():
+        opt.zero_grad()
+        loss = ((x @ w - y) ** 2).mean() + 0.1 * (w ** 2).sum()
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    return os.getpid(), "torch._dynamo" in sys.modules, w.detach().tolist()
+
+
+def test_a_task_started_ahead_runs_in_its_own_forked_process_and_its_result_takes_its_place():
+    """``start_ahead``: the task runs in a process forked before the pool (neither this one nor
+    a worker), its result in its place of the map, its ``on_done`` called, the others on the
+    pool; the same results as a map without it; a failing ahead task's error reaches the caller."""
+    from gal_ppl.experiments.executors import LocalExecutor
+
+    tasks = [{"name": f"t{i}", "seed": i} for i in range(4)]
+    plain = LocalExecutor(1).map(_ahead_view, tasks, progress=False)
+    seen = []
+    with LocalExecutor(2) as ex:
+        assert ex.start_ahead(_ahead_view, tasks[1], inherit={})
+        ex.start(inherit={})
+        out = ex.map(_ahead_view, tasks, progress=False, on_done=lambda i, r: seen.append(i),
+                     after=[None, None, 1, None])
+    assert [w for *_, w in out] == [w for *_, w in plain]        # the same fits, bit for bit
+    pids = [p for p, *_ in out]
+    assert os.getpid() not in pids and pids[1] not in pids[:1] + pids[2:]
+    assert sorted(seen) == [0, 1, 2, 3] and seen.index(1) < seen.index(2)
+    with LocalExecutor(2) as ex, pytest.raises(ValueError, match="t0 fails"):
+        ex.start_ahead(_ahead_view, {"name": "t0", "seed": 0, "fail": True}, inherit={})
+        ex.start(inherit={})
+        ex.map(_ahead_view, [{"name": "t0", "seed": 0, "fail": True}, tasks[1]], progress=False)
+    assert not LocalExecutor(1).start_ahead(_ahead_view, tasks[0], inherit={})   # no pool, nothing forked
+
+
+def test_defer_dynamo_builds_optimisers_without_torch_dynamo_and_the_same_steps():
+    """In a fresh interpreter: with ``defer_dynamo`` an L-BFGS fit imports no ``torch._dynamo``
+    and gives the weights a fit gives without it; once ``torch._dynamo`` is imported the
+    wrapper's own ``disable`` is built and cached in place of the deferral."""
+    import subprocess
+
+    code = (
+        "import sys, os; sys.path.insert(0, sys.argv[1])\n"
+        "from test_executors import _ahead_view\n"
+        "from gal_ppl.experiments.scheduling import defer_dynamo\n"
+        "import torch\n"
+        "if sys.argv[2] == 'defer': assert defer_dynamo() >= 1\n"
+        "_, dyn, w = _ahead_view({'name': 'x', 'seed': 3})\n"
+        "from torch.optim.optimizer import Optimizer\n"
+        "import torch._dynamo\n"
+        "_ahead_view({'name': 'x', 'seed': 3})\n"
+        "f = Optimizer.add_param_group.__wrapped__.__dynamo_disable\n"
+        "print(dyn, repr(w), getattr(f, '__name__', ''))\n")
+    got = {}
+    for mode in ("defer", "plain"):
+        r = subprocess.run([sys.executable, "-c", code, str(Path(__file__).parent), mode], capture_output=True,
+                           text=True, check=True)
+        got[mode] = r.stdout.split()
+    assert got["defer"][0] == "False" and got["plain"][0] == "True"
+    assert got["defer"][1:-1] == got["plain"][1:-1]
+    assert got["defer"][-1] != "lazy"       # replaced by torch._dynamo.disable's wrapper once imported

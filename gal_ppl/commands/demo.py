@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import time
 from pathlib import Path
 
@@ -36,10 +37,19 @@ def run(args) -> int:
 def _run(args) -> int:
     from gal_ppl.commands.experiment import print_summary  # noqa: PLC0415  off gal --help's path
 
-    set_threads()
-    from gal_ppl.experiments.paper import PaperConfig, run_paper  # noqa: PLC0415  off gal --help's path
-    from gal_ppl.learning.online_em import DEMO_BATCH_SIZE  # noqa: PLC0415  off gal --help's path
-    from gal_ppl.synth.benchmark import default_benchmark_path, ensure_default_benchmark  # noqa: PLC0415  off gal --help's path
+    # torch and the library: half a million objects that live as long as the process. Imported
+    # with the collector off (its full passes over them as the heap grows: 0.7-0.9 of the
+    # imports' 3-4 CPU s) and then frozen out of its care (gc.freeze: every later collection,
+    # this process's and its forked workers', skips them)
+    gc.disable()
+    try:
+        set_threads()
+        from gal_ppl.experiments.paper import PaperConfig, run_paper  # noqa: PLC0415  off gal --help's path
+        from gal_ppl.learning.online_em import DEMO_BATCH_SIZE  # noqa: PLC0415  off gal --help's path
+        from gal_ppl.synth.benchmark import default_benchmark_path, ensure_default_benchmark  # noqa: PLC0415  off gal --help's path
+        gc.freeze()
+    finally:
+        gc.enable()
 
     t0 = time.perf_counter()
     if not (default_benchmark_path() / "dataset.json").exists():

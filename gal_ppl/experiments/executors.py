@@ -47,7 +47,7 @@ from tqdm import tqdm
 
 from gal_ppl.errors import GalError
 from gal_ppl.experiments import tasks as T
-from gal_ppl.experiments.scheduling import Schedule, start_order
+from gal_ppl.experiments.scheduling import Ahead, Schedule, start_order
 
 __all__ = [
     "EXECUTORS",
@@ -141,6 +141,23 @@ class LocalExecutor(Executor):
         self.workers = jobs
         self._pool: Any = None
         self._queue: Any = None
+        self._ahead: list[Ahead] = []
+
+    def start_ahead(self, fn: Callable[[dict], Any], task: dict, *, inherit: dict) -> bool:
+        """Run ``fn(task)`` now in a process forked from this one (Linux, ``jobs > 1``), before
+        :meth:`start` forks the pool: the next :meth:`map` whose list holds ``task`` (an equal
+        dict) counts it as running there and takes its result from it (:class:`Ahead`).
+        ``inherit`` as in :meth:`start`. ``gal demo`` runs its main supervised start so while
+        this process imports ``torch._dynamo`` for the pool's workers. False (nothing started)
+        where the pool could not be forked."""
+        if self.jobs <= 1 or self._pool is not None or not sys.platform.startswith("linux"):
+            return False
+        T.preload(inherit)
+        if self._queue is None:
+            self._queue = mp.get_context("fork").Queue()
+        q = self._queue
+        self._ahead.append(Ahead(fn, task, lambda: T.init_worker(q)))
+        return True
 
     def start(self, warm: Sequence[tuple[str, str]] = (), *, inherit: dict | None = None) -> LocalExecutor:
         """Start the pool of ``jobs`` workers now (a no-op with one job or a pool running),
@@ -167,7 +184,8 @@ class LocalExecutor(Executor):
                 assert inherit is not None
                 T.preload(inherit)
                 warm = list(inherit)
-            self._queue = ctx.Queue()
+            if self._queue is None or not fork:
+                self._queue = ctx.Queue()
             thaw = fork and gc.get_freeze_count() == 0
             if fork:
                 gc.freeze()
@@ -180,14 +198,23 @@ class LocalExecutor(Executor):
         return self
 
     def close(self) -> None:
+        for a in self._ahead:
+            a.close()
+        self._ahead = []
         if self._pool is not None:
             self._pool.terminate()
             self._pool.join()
-            self._pool = self._queue = None
+        self._pool = self._queue = None
 
     def _run(self, fn, tasks, data, ticks, bar, on_done, here, after, order) -> list:
         results: list = [None] * len(tasks)
-        if self.jobs <= 1 or len(tasks) <= 1:
+        ahead: dict[int, Ahead] = {}
+        for a in list(self._ahead):   # tasks started ahead (start_ahead): their results come from there
+            i = next((k for k, t in enumerate(tasks) if t == a.task and k not in ahead), None)
+            if i is not None:
+                ahead[i] = a
+                self._ahead.remove(a)
+        if self.jobs <= 1 or (len(tasks) <= 1 and not ahead):
             T.init_worker(None)
             T.preload(data)
             for i in order:
@@ -200,12 +227,16 @@ class LocalExecutor(Executor):
         if here:   # this process's tasks read the data sets as an in-process map does
             T._DATA.update({(str(p), e): ds for (p, e), ds in data.items()})
         run = Schedule(fn, tasks, ticks, bar, on_done, results, here, after)
-        if self._pool is not None:
-            return run.collect(self._pool, self._queue, self.jobs)
-        ctx = mp.get_context("spawn")
-        q = ctx.Queue()
-        with ctx.Pool(processes=min(self.jobs, len(tasks)), initializer=T.init_worker, initargs=(q,)) as pool:
-            return run.collect(pool, q, min(self.jobs, len(tasks)))
+        try:
+            if self._pool is not None:
+                return run.collect(self._pool, self._queue, self.jobs, ahead)
+            ctx = mp.get_context("spawn")
+            q = ctx.Queue()
+            with ctx.Pool(processes=min(self.jobs, len(tasks)), initializer=T.init_worker, initargs=(q,)) as pool:
+                return run.collect(pool, q, min(self.jobs, len(tasks)), ahead)
+        finally:
+            for a in ahead.values():
+                a.close()
 
 
 # --------------------------------------------------------------------------- Ray

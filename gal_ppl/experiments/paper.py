@@ -27,7 +27,10 @@ The dataset is featurised here first (local workers read the cache; Ray workers 
 the object store). With one supervised start (Figure 4's), it runs in this process first and
 the default local pool is then forked from it on Linux (its workers start with the imported library and the
 featurised data set, and import and read nothing); with several supervised starts it is forked
-before them, from this process before any training has run in it; off Linux it is spawned
+before them, from this process before any training has run in it, after this process has
+imported ``torch._dynamo`` (which the training runs' SGD steps need), while the main supervised
+start already runs in a process forked before that import (it needs none:
+:meth:`~gal_ppl.experiments.executors.LocalExecutor.start_ahead`); off Linux it is spawned
 before them and its workers import and read the cache meanwhile;
 the pool serves both stages, and the vision-only baseline runs in this process while the workers
 train (no worker is left alone with it at the end). With several supervised starts on a local
@@ -366,10 +369,18 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
         gc.freeze()
     try:
         if local and len(stage1) > 1 and ex.jobs > 1:
-            # torch.optim's first optimiser imports torch._dynamo (1.2-1.7 CPU s): the supervised
-            # starts' classifier fits (L-BFGS) and this process's vision-only baseline construct
-            # one, so it is imported once here, before the fork, not once in every worker
-            importlib.import_module("torch._dynamo")
+            # torch.optim's first optimiser imports torch._dynamo (1.2-1.7 CPU s): the training
+            # runs' SGD steps need it, so it is imported once here, before the pool's fork, not
+            # once in every worker; meanwhile the main supervised start (the longest, which the
+            # joint runs and the baseline wait for) runs in a process forked first, which needs
+            # no torch._dynamo for its L-BFGS fits (scheduling.defer_dynamo), on the other core
+            ex.start_ahead(T.run_task, stage1[0], inherit=data)
+            gc.disable()   # its ~200,000 objects live as long as the process: no collections meanwhile
+            try:
+                importlib.import_module("torch._dynamo")
+                gc.freeze()
+            finally:
+                gc.enable()
             ex.start(warm=list(data), inherit=data)
             drawing.submit(figures.load_matplotlib)
             # one map of both stages: each training run starts as soon as its own supervised

@@ -4,20 +4,27 @@
 one it waits for); :class:`Schedule` runs a map on a pool: each free worker takes the first
 ready task (its predecessor done), the tasks named ``here`` run in a thread of this process,
 and no stage waits for the slowest task of the one before (``gal demo``'s Figure 6 and
-synonym runs start as soon as their own supervised start is in).
+synonym runs start as soon as their own supervised start is in). :class:`Ahead` runs one task
+of a map in a process forked before the pool (:meth:`LocalExecutor.start_ahead`), that
+:class:`Schedule` counts as in flight from the start.
 """
 
 from __future__ import annotations
 
 import contextlib
+import gc
+import multiprocessing as mp
 import queue as queue_mod
-from collections.abc import Sequence
+import sys
+import threading
+import types
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 from gal_ppl.errors import GalError
 
-__all__ = ["Schedule", "start_order"]
+__all__ = ["Ahead", "Schedule", "defer_dynamo", "start_order"]
 
 
 def start_order(n: int, after: Sequence[int | None] | None) -> list[int]:
@@ -45,6 +52,119 @@ def start_order(n: int, after: Sequence[int | None] | None) -> list[int]:
             placed[k] = True
             order.append(k)
     return order
+
+
+def defer_dynamo() -> int:
+    """Let this process construct ``torch.optim`` optimisers without importing ``torch._dynamo``
+    (1.2-1.7 CPU s) while nothing has imported it; returns how many methods it applies to.
+
+    ``Optimizer.add_param_group`` (which every optimiser's constructor calls), ``state_dict``,
+    ``load_state_dict`` and ``zero_grad`` are wrapped by ``torch._disable_dynamo``, which
+    imports ``torch._dynamo`` on the first call to build ``torch._dynamo.disable(fn)`` and
+    caches it on ``fn`` as ``__dynamo_disable``. This puts a function there first that calls
+    ``fn`` itself while ``torch._dynamo`` is not imported (no frame can be compiled then, so
+    ``disable`` has nothing to turn off: the same call) and, once it is, builds and caches the
+    real ``disable`` as the wrapper would have. A torch whose wrapper is not of that shape is
+    left as it is (0). For a process that runs supervised starts only (:class:`Ahead`): a
+    ``torch.optim.SGD`` step imports ``torch._dynamo`` anyway."""
+    from torch.optim.optimizer import Optimizer  # noqa: PLC0415  torch loads with the tasks, not with this module
+
+    n = 0
+    for f in vars(Optimizer).values():
+        code = getattr(f, "__code__", None)
+        if not isinstance(f, types.FunctionType) or code is None or "__dynamo_disable" not in code.co_consts:
+            continue
+        cells = dict(zip(code.co_freevars, (c.cell_contents for c in f.__closure__ or ()), strict=True))
+        fn, recursive = cells.get("fn"), cells.get("recursive", True)
+        if not isinstance(fn, types.FunctionType) or getattr(fn, "__dynamo_disable", None) is not None:
+            continue
+
+        def lazy(*args, _fn=fn, _recursive=recursive, **kwargs):
+            dynamo = sys.modules.get("torch._dynamo")
+            if dynamo is None:
+                return _fn(*args, **kwargs)
+            real = dynamo.disable(_fn, _recursive, wrapping=False)
+            _fn.__dynamo_disable = real   # type: ignore[attr-defined]
+            return real(*args, **kwargs)
+
+        fn.__dynamo_disable = lazy   # type: ignore[attr-defined]
+        n += 1
+    return n
+
+
+def _ahead_main(fn, task, conn, init: Callable[[], None]) -> None:   # pragma: no cover - runs in the forked process
+    try:
+        init()
+        defer_dynamo()
+        out = ("ok", fn(task))
+    except BaseException as exc:  # noqa: BLE001  sent to the parent, which raises it
+        out = ("error", exc)
+    try:
+        conn.send(out)
+    except Exception as exc:  # noqa: BLE001  an unpicklable result or error
+        conn.send(("error", GalError(f"task {task.get('name')!r}: {out[0]} could not be sent back: {exc!r}")))
+    conn.close()
+
+
+class Ahead:
+    """One task run by ``fn`` in a process forked from this one now (Linux), before the pool: a
+    supervised start that needs neither ``torch._dynamo`` (:func:`defer_dynamo`) nor the pool,
+    so that it runs while this process imports ``torch._dynamo`` for the pool's workers (which
+    then inherit it) instead of leaving a core idle. :meth:`done` / :meth:`result` as an
+    ``AsyncResult``'s ``ready`` / ``get``; ``wake`` is called with ``None`` when the result is
+    in. Fork it only where :meth:`LocalExecutor.start` may fork (no other thread running)."""
+
+    def __init__(self, fn, task: dict, init: Callable[[], None]):
+        ctx = mp.get_context("fork")
+        self.task = task
+        self._recv, send = ctx.Pipe(duplex=False)
+        thaw = gc.get_freeze_count() == 0
+        gc.freeze()   # as the pool's fork: the child's collections skip what it inherits
+        try:
+            self._proc = ctx.Process(target=_ahead_main, args=(fn, task, send, init), daemon=True,
+                                     name=f"ahead-{task.get('name')}")
+            self._proc.start()
+        finally:
+            if thaw:
+                gc.unfreeze()
+        send.close()
+        self._out: tuple | None = None
+        self._lock = threading.Lock()
+
+    def watch(self, wake: Callable[[Any], None]) -> None:
+        """Call ``wake(None)`` from a thread as soon as the result (or an error) is in."""
+        def wait() -> None:
+            with contextlib.suppress(OSError):
+                self._recv.poll(None)
+            wake(None)
+        threading.Thread(target=wait, daemon=True, name="ahead-wait").start()
+
+    def done(self) -> bool:
+        with self._lock:
+            if self._out is None and (self._recv.poll() or not self._proc.is_alive()):
+                try:
+                    self._out = self._recv.recv()
+                except EOFError:
+                    self._out = ("error", GalError(f"task {self.task.get('name')!r}: its process ended "
+                                                   f"with code {self._proc.exitcode} and sent no result"))
+                self._proc.join()
+            return self._out is not None
+
+    def result(self):
+        if not self.done():
+            raise GalError("Ahead.result before the task is done")   # pragma: no cover - collect waits for done()
+        assert self._out is not None
+        kind, value = self._out
+        if kind == "error":
+            raise value
+        return value
+
+    def close(self) -> None:
+        """End the process if it still runs (an error elsewhere); reap it."""
+        if self._proc.is_alive():
+            self._proc.terminate()
+        self._proc.join()
+        self._recv.close()
 
 
 class Schedule:
@@ -84,16 +204,23 @@ class Schedule:
                     self.seen[i] += 1
                     self.bar.update(1)
 
-    def collect(self, pool, q, workers: int) -> list:
+    def collect(self, pool, q, workers: int, ahead: dict[int, Ahead] | None = None) -> list:
+        """Run the map on ``pool`` (``workers`` processes, progress ticks on ``q``); the tasks of
+        ``ahead`` (index: :class:`Ahead`) already run in processes of their own."""
         names = {t.get("name"): i for i, t in enumerate(self.tasks)}
-        pending: dict[int, Any] = {}
+        pending: dict[int, Any] = dict(ahead or {})
+        outside = set(pending)   # not in the pool: they leave its workers free
+        self.ready = [i for i in self.ready if i not in outside]
+        for a in pending.values():
+            a.watch(self.wake.put)
         local: tuple[int, Future] | None = None
         thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="here") if self.here else None
         left = len(self.tasks)
         ok = False
         try:
             while left:
-                for i in [i for i in self.ready if i not in self.here][:max(0, workers - len(pending))]:
+                busy = len(pending.keys() - outside)
+                for i in [i for i in self.ready if i not in self.here][:max(0, workers - busy)]:
                     self.ready.remove(i)
                     pending[i] = pool.apply_async(self.fn, (self.tasks[i],),
                                                   callback=self.wake.put, error_callback=self.wake.put)
@@ -111,8 +238,9 @@ class Schedule:
                     while True:
                         self.wake.get_nowait()
                 self._ticks(q, names)
-                for i in [i for i, a in pending.items() if a.ready()]:
-                    self._finish(i, pending.pop(i).get())  # re-raises a worker's error
+                for i in [i for i, a in pending.items() if (a.done() if i in outside else a.ready())]:
+                    a = pending.pop(i)
+                    self._finish(i, a.result() if i in outside else a.get())  # re-raises a worker's error
                     left -= 1
                 if local is not None and local[1].done():
                     self._finish(local[0], local[1].result())

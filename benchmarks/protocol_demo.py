@@ -4,7 +4,9 @@ Runs ``gal demo --quiet`` (2 runs x 3 passes, Figure 6 at three sizes, one synon
 ``--jobs 2``) with the baseline's Python (e.g. commit 6283193 installed non-editable into its
 own venv) and with this checkout's, ``--repeat`` rounds, the order alternating, and prints
 each run's wall time and CPU time (user + system of the command and its worker processes),
-the Joint, Vision-only and Language-only F1 means, and the ratios of the medians::
+the Joint, Vision-only and Language-only F1 means, the command's serial ends (seconds from its
+start to its first line, the imports, and from its last line to its exit), and the ratios of
+the medians::
 
     .venv/bin/python benchmarks/protocol_demo.py --baseline-python /work/wt/baseline-6283193/.venv/bin/python \\
         --baseline-home BASE_HOME --home HOME [--repeat 2] [--before DIR]
@@ -46,12 +48,21 @@ def run(python: str, home: str | None, pythonpath: str | None = None) -> dict:
             env["PYTHONPATH"] = pythonpath
         cmd = [python, "-m", "gal_ppl", "demo", "--quiet", "--out", str(Path(tmp) / "demo")]
         t, c = time.perf_counter(), _child_cpu()
-        subprocess.run(cmd, cwd="/", check=True, stdout=subprocess.DEVNULL, env=env)
-        wall, cpu = time.perf_counter() - t, _child_cpu() - c
+        first = last = None
+        with subprocess.Popen(cmd, cwd="/", stdout=subprocess.PIPE, env=env, text=True) as p:
+            assert p.stdout is not None
+            for _ in p.stdout:   # the first line comes after the imports; the last before the exit
+                last = time.perf_counter()
+                first = first or last
+        if p.returncode:
+            raise subprocess.CalledProcessError(p.returncode, cmd)
+        end = time.perf_counter()
+        wall, cpu = end - t, _child_cpu() - c
         res = json.loads((Path(tmp) / "demo" / "results.json").read_text())
     f1 = {k: res["figure4"][k]["mean"]["f1"]["mean"] for k, _ in SYSTEMS}
     sd = res["figure4"]["joint"]["mean"]["f1"].get("std")
-    return {"wall": wall, "cpu": cpu, "f1": f1, "joint_sd": sd}
+    return {"wall": wall, "cpu": cpu, "f1": f1, "joint_sd": sd,
+            "head": (first or end) - t, "tail": end - (last or end)}
 
 
 def compile_package(python: str, pythonpath: str | None) -> str:
@@ -81,7 +92,8 @@ def main(args) -> None:
             out[name].append(res)
             f1 = " ".join(f"{label} {res['f1'][k]:.3f}" for k, label in SYSTEMS)
             print(f"round {r + 1} {name:>9}: {res['wall']:6.1f} s wall, {res['cpu']:6.1f} CPU s, F1 {f1} "
-                  f"(Joint sd {res['joint_sd']}) ({load()})", flush=True)
+                  f"(Joint sd {res['joint_sd']}); start to first line {res['head']:.2f} s, last line to "
+                  f"exit {res['tail']:.2f} s ({load()})", flush=True)
     med = {name: (statistics.median(x["wall"] for x in rs), statistics.median(x["cpu"] for x in rs))
            for name, rs in out.items()}
     bw, bc = med["baseline"]

@@ -146,7 +146,7 @@ class LocalExecutor(Executor):
     def start_ahead(self, fn: Callable[[dict], Any], task: dict, *, inherit: dict) -> bool:
         """Run ``fn(task)`` now in a process forked from this one (Linux, ``jobs > 1``), before
         :meth:`start` forks the pool: the next :meth:`map` whose list holds ``task`` (an equal
-        dict) counts it as running there and takes its result from it (:class:`Ahead`).
+        dict) counts it as running there and takes its result from it (``scheduling.Ahead``).
         ``inherit`` as in :meth:`start`. ``gal demo`` runs its main supervised start so while
         this process imports ``torch._dynamo`` for the pool's workers. False (nothing started)
         where the pool could not be forked."""

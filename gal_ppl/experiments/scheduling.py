@@ -5,8 +5,9 @@ one it waits for); :class:`Schedule` runs a map on a pool: each free worker take
 ready task (its predecessor done), the tasks named ``here`` run in a thread of this process,
 and no stage waits for the slowest task of the one before (``gal demo``'s Figure 6 and
 synonym runs start as soon as their own supervised start is in). :class:`Ahead` runs one task
-of a map in a process forked before the pool (:meth:`LocalExecutor.start_ahead`), that
-:class:`Schedule` counts as in flight from the start.
+of a map in a process forked before the pool
+(:meth:`~gal_ppl.experiments.executors.LocalExecutor.start_ahead`), that :class:`Schedule`
+counts as in flight from the start.
 """
 
 from __future__ import annotations
@@ -112,7 +113,8 @@ class Ahead:
     so that it runs while this process imports ``torch._dynamo`` for the pool's workers (which
     then inherit it) instead of leaving a core idle. :meth:`done` / :meth:`result` as an
     ``AsyncResult``'s ``ready`` / ``get``; ``wake`` is called with ``None`` when the result is
-    in. Fork it only where :meth:`LocalExecutor.start` may fork (no other thread running)."""
+    in. Fork it only where :meth:`~gal_ppl.experiments.executors.LocalExecutor.start` may
+    fork (no other thread running)."""
 
     def __init__(self, fn, task: dict, init: Callable[[], None]):
         ctx = mp.get_context("fork")

@@ -34,10 +34,10 @@ import torch
 from _common import add_seed, cli_parser
 
 from gal_ppl.data.io import load_dataset
-from gal_ppl.experiments.counting import prepare_counting, train_counting
+from gal_ppl.experiments.counting import COUNTING_MSTEPS, prepare_counting, train_counting
 from gal_ppl.inference.presuppose import predict_nonempty
-from gal_ppl.joint import JointModel, UnknownClassifierError
-from gal_ppl.logic import LogicError, canonical, parse_lf
+from gal_ppl.joint import JointModel, UnknownClassifierError, scene_features
+from gal_ppl.logic import LogicError, canonical, constants, parse_lf
 from gal_ppl.synth.counting import construction_of
 from gal_ppl.synth.relational import target_of
 from gal_ppl.synth.relations import SIZE_RELATION
@@ -59,6 +59,7 @@ class _OneForm:
 def diagnose(run, raw, kinds, verbose: bool = False) -> dict:
     model, data, strategy = run.model, run.data, run.strategy
     causes: dict[str, Counter] = defaultdict(Counter)
+    errors: dict[str, dict[str, list]] = {}      # per scene, perception_errors
     groups = [("test", run.test), ("held-out wording", run.held_out)]
     with torch.no_grad():
         for label, examples in groups:
@@ -100,6 +101,11 @@ def diagnose(run, raw, kinds, verbose: bool = False) -> dict:
                 causes[key][cause] += 1
                 if cause == "grounding" and gold_sel == set(ex.target):
                     causes[key]["grounding, gold form alone right"] += 1
+                if ex.scene not in errors:
+                    errors.update(perception_errors(run, [ex.scene]))
+                named = sorted(c for c in constants(gold) if errors[ex.scene].get(c))
+                for c in named:          # the form's classifiers that err somewhere on the scene
+                    causes[key][f"{cause}, {c} wrong on the scene"] += 1
                 if verbose:
                     prior = torch.softmax(prob.log_prior, 0).tolist() if prob is not None else []
                     alone = sorted(gold_sel) if gold_sel is not None else "(unknown classifier)"
@@ -108,7 +114,64 @@ def diagnose(run, raw, kinds, verbose: bool = False) -> dict:
                     for z, p in list(zip(forms, prior))[:3]:
                         print(f"  {p:.3f} {z}")
                     print(f"  target {sorted(ex.target)} selected {sorted(selected)} gold alone {alone}")
+                    print(f"  its classifiers' errors on the scene {({c: errors[ex.scene][c] for c in named})}")
     return {k: dict(v) for k, v in causes.items()}
+
+
+def perception_errors(run, scenes) -> dict[str, dict[str, list]]:
+    """Per scene, every decision of a named classifier that the truth contradicts at 0.5:
+    ``{scene: {classifier: [segment id or (a, b), ...]}}``, on the featurised scene (its
+    segments carry the truth). The object classifiers (the bank's non-pair rows whose name the
+    truth uses) on every segment; the relations the scene's truth names on every ordered pair it
+    decides (``relation_truth`` not None)."""
+    model, data = run.model, run.data
+    bank = model.bank
+    pair_chs = set(data.pair_channels()) | {"relation"}
+    used = {c for sc in data.scenes.values() for o in sc.objects for c in bank.names if o.has(c)}
+    names = [c for c in bank.names if bank.channel_of[c] not in pair_chs and c in used]
+    out: dict[str, dict[str, list]] = {}
+    for sid in scenes:
+        scene = truth = data.scene(sid)
+        wrong: dict[str, list] = defaultdict(list)
+        chs = sorted({bank.channel_of[c] for c in names})
+        with torch.no_grad():
+            p = bank.probs(scene_features(scene, chs), names) if names else torch.zeros(0, 0)
+        for i, o in enumerate(scene.objects):
+            for k, c in enumerate(names):
+                if (float(p[i, k]) > 0.5) != o.has(c):
+                    wrong[c].append(o.id)
+        ids = scene.object_ids
+        for r in sorted(truth.relations):
+            if r not in bank.channel_of:
+                continue
+            ch = bank.channel_of[r]
+            if ch not in scene.pair_features:
+                continue
+            with torch.no_grad():
+                pr = torch.sigmoid(bank.relation_logits(torch.as_tensor(scene.pair_features[ch]), [r],
+                                                        channel=ch))[:, :, 0]
+            for i, a in enumerate(ids):
+                for j, b in enumerate(ids):
+                    t = truth.relation_truth(r, a, b) if i != j else None
+                    if t is not None and (float(pr[i, j]) > 0.5) != t:
+                        wrong[r].append((a, b))
+        out[sid] = dict(wrong)
+    return out
+
+
+def object_report(run) -> dict:
+    """The classifiers' accuracy on the test scenes (:func:`perception_errors`): per classifier
+    its wrong decisions and the decisions made (objects, or decided pairs for a relation)."""
+    scenes = sorted({e.scene for e in run.test})
+    errors = perception_errors(run, scenes)
+    wrong: Counter = Counter()
+    for per in errors.values():
+        for c, items in per.items():
+            wrong[c] += len(items)
+    n_objects = sum(len(run.data.scene(s).objects) for s in scenes)
+    return {"scenes": len(scenes), "objects": n_objects, "wrong": dict(sorted(wrong.items())),
+            "scenes_with_an_object_error": sum(any(not isinstance(x, tuple) for v in per.values() for x in v)
+                                               for per in errors.values())}
 
 
 def size_report(run) -> dict:
@@ -157,6 +220,7 @@ def main() -> None:
     ap.add_argument("--kinds", nargs="*", default=list(KINDS))
     ap.add_argument("--label-sizes", action="store_true")
     ap.add_argument("--verbose", action="store_true")
+    ap.add_argument("--mstep", choices=COUNTING_MSTEPS, default="sgd", help="the learner's M-steps")
     ap.add_argument("--save", metavar="DIR", help="write the trained model folder there")
     ap.add_argument("--load", metavar="DIR", help="a model folder written by --save on the same data and "
                     "arguments: no training")
@@ -168,13 +232,14 @@ def main() -> None:
     if args.load:
         run.model = JointModel.load(args.load)
     else:
-        train_counting(run)
+        train_counting(run, mstep=args.mstep)
     if args.save:
         run.model.save(args.save)
     raw = load_dataset(path)
     for key, c in sorted(diagnose(run, raw, set(args.kinds), verbose=args.verbose).items()):
         print(key, c)
     print("bigger:", size_report(run))
+    print("classifiers on the test scenes:", object_report(run))
 
 
 if __name__ == "__main__":

@@ -29,6 +29,9 @@ def add_arguments(p) -> None:
     p.add_argument("--no-presupposition", dest="presuppose", action="store_false",
                    help="the older spelling of --no-presuppose (the plain argmax is reported beside the "
                         "presupposed prediction either way)")
+    p.add_argument("--mstep", choices=("sgd", "fresh"), default="sgd",
+                   help="the learner's M-steps: sgd (the paper's step) or fresh (the new words' lexeme steps "
+                        "x5, the new relations' x0.25, as gal train --mstep fresh; default sgd)")
     add_protocol_arguments(p, passes=3, out="counting")
 
 
@@ -43,5 +46,5 @@ def run(args) -> int:
                              test_fraction=args.test_fraction, progress=not args.quiet, untrained=untrained,
                              held_out_per_scene=args.held_out_per_scene,
                              test_per_scene=args.test_per_scene, label_sizes=args.label_sizes,
-                             presuppose=args.presuppose),
+                             presuppose=args.presuppose, mstep=args.mstep),
         summary_table)

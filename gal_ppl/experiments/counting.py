@@ -68,8 +68,9 @@ from gal_ppl.synth.counting import (
 )
 from gal_ppl.synth.relations import SIZE_RELATION
 
-__all__ = ["SIZE_CONSTRUCTIONS", "CountingRun", "SizeStart", "evaluate_by_construction", "exact_size_hits",
-           "prepare_counting", "run_counting", "size_examples", "size_start", "summary_table", "train_counting"]
+__all__ = ["COUNTING_MSTEPS", "SIZE_CONSTRUCTIONS", "CountingRun", "SizeStart", "counting_msteps",
+           "evaluate_by_construction", "exact_size_hits", "prepare_counting", "run_counting", "size_examples",
+           "size_start", "summary_table", "train_counting"]
 
 #: the constructions that read the learned ``bigger`` relation
 SIZE_CONSTRUCTIONS = ("comparison", "size_superlative")
@@ -238,33 +239,55 @@ def prepare_counting(path, passes: int = 3, seed: int = 0, inference: str = "aut
                        test_extra=test_extra, held_out=held_out, skipped=skipped, sized=sized, config=cfg)
 
 
-def train_counting(run: CountingRun, progress: bool = False) -> None:
-    """The EM passes of :func:`run_counting` on ``run.model`` (in place)."""
+#: the M-steps :func:`train_counting` names: ``sgd`` (the paper's step) and ``fresh``
+#: (:class:`~gal_ppl.learning.fresh_mstep.FreshSGD`, the new words' lexeme steps boosted, the
+#: new classifiers' damped). ``refit`` is not offered: its soft labels come from the batched
+#: program, which the closed-form exact strategy alone uses, and the protocol's ``auto``
+#: strategy trains through the per-lesson program, where it would refit nothing.
+COUNTING_MSTEPS = ("sgd", "fresh")
+
+
+def counting_msteps(name: str) -> list | None:
+    """The M-steps of ``mstep=name`` (:data:`COUNTING_MSTEPS`; None for ``sgd``, the learner's own)."""
+    if name not in COUNTING_MSTEPS:
+        raise ValueError(f"unknown M-step {name!r}; choose one of {', '.join(COUNTING_MSTEPS)}")
+    from gal_ppl.learning.lexeme_mstep import training_msteps  # noqa: PLC0415
+
+    return training_msteps(name)
+
+
+def train_counting(run: CountingRun, progress: bool = False, mstep: str = "sgd") -> None:
+    """The EM passes of :func:`run_counting` on ``run.model`` (in place); ``mstep``: the
+    M-steps (:func:`counting_msteps`)."""
     data, cfg = run.data, run.config
+    msteps = counting_msteps(mstep)
     channels = {ch: 0 for ch in sorted(set(data.channels))}
     # new relations on the relation channel only (the size block is bigger's alone)
     channels.update({ch: cfg.new_relations for ch in data.pair_channels() if ch != SIZE_CHANNEL})
     OnlineEM(inference=run.strategy, passes=cfg.passes, seed=cfg.seed, new_classifiers=channels,
-             progress=progress).fit(run.model, data, list(run.train) + list(run.init))
+             progress=progress, msteps=msteps).fit(run.model, data, list(run.train) + list(run.init))
 
 
 def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", test_fraction: float = 0.3,
                  progress: bool = False, untrained: Sequence[str] = (), held_out_per_scene: int = 3,
-                 test_per_scene: int = 0, label_sizes: bool = False, presuppose: bool = True) -> dict[str, Any]:
+                 test_per_scene: int = 0, label_sizes: bool = False, presuppose: bool = True,
+                 mstep: str = "sgd") -> dict[str, Any]:
     """The protocol of the module docstring on the dataset at ``path``; JSON-able result.
     ``presuppose``: every statement refers, so the prediction is ``argmax_{G ≠ ∅}``
     (:func:`gal_ppl.inference.presuppose.predict_nonempty`); each row also has the plain
     argmax's ``argmax_f1`` and ``argmax_exact_set``.
     ``label_sizes``: ``bigger`` joins the supervised start's labelled relations (trained from
     the pair truth of its scenes, as ``left_of`` is) instead of starting fresh: the bound on
-    what learning it from pointing can give."""
+    what learning it from pointing can give. ``mstep``: the learner's M-steps
+    (:data:`COUNTING_MSTEPS`)."""
+    counting_msteps(mstep)            # an unknown name fails before the featurisation
     t0 = time.perf_counter()
     run = prepare_counting(path, passes=passes, seed=seed, inference=inference, test_fraction=test_fraction,
                            progress=progress, untrained=untrained, held_out_per_scene=held_out_per_scene,
                            test_per_scene=test_per_scene, label_sizes=label_sizes)
     model, data, strategy, test = run.model, run.data, run.strategy, run.test
     language_only = evaluate_by_construction(model, data, strategy, test, presuppose=presuppose)
-    train_counting(run, progress=progress)
+    train_counting(run, progress=progress, mstep=mstep)
     joint = evaluate_by_construction(model, data, strategy, test, presuppose=presuppose)
     held = evaluate_by_construction(model, data, strategy, run.held_out, presuppose=presuppose) if run.held_out else {}
     plainish = ("plain", "relational", "negated")
@@ -275,7 +298,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
             "presuppose": bool(presuppose), "left_out_of_training": len(run.skipped),
             "joint": joint, "language_only": language_only, "held_out_phrasing": held,
             "held_out_sentences": [[e.sentence, e.logical_form, list(e.target)] for e in run.held_out],
-            "passes": passes, "seed": seed, "seconds": time.perf_counter() - t0}
+            "passes": passes, "mstep": mstep, "seed": seed, "seconds": time.perf_counter() - t0}
 
 
 def summary_table(res: dict[str, Any]) -> str:

@@ -1,0 +1,75 @@
+"""The counting protocol's ``mstep`` (gal_ppl/experiments/counting.py, ``gal experiment counting
+--mstep``) and the per-object errors of benchmarks/counting_diagnose.py."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from gal_ppl.experiments.counting import (
+    COUNTING_MSTEPS,
+    counting_msteps,
+    prepare_counting,
+    run_counting,
+    train_counting,
+)
+from gal_ppl.learning.fresh_mstep import FreshSGD
+from gal_ppl.synth.benchmark import generate_benchmark
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+from counting_diagnose import perception_errors  # noqa: E402
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    return generate_benchmark(tmp_path_factory.mktemp("c") / "d", scenes=4, seed=2, progress=False,
+                              examples_per_scene=6, benchmark="toys-counting")
+
+
+def test_counting_msteps_names():
+    assert COUNTING_MSTEPS == ("sgd", "fresh")
+    assert counting_msteps("sgd") is None
+    (fresh,) = counting_msteps("fresh")
+    assert isinstance(fresh, FreshSGD)
+    with pytest.raises(ValueError, match="refit"):
+        counting_msteps("refit")
+
+
+def test_run_counting_rejects_an_unknown_mstep_first(tmp_path):
+    # before the data set is read: the path does not exist
+    with pytest.raises(ValueError, match="unknown M-step"):
+        run_counting(tmp_path / "absent", mstep="laplace")
+
+
+def test_fresh_moves_the_training(tiny):
+    weights = {}
+    for m in ("sgd", "fresh"):
+        run = prepare_counting(tiny, passes=1, untrained=["between"], test_fraction=0.5)
+        train_counting(run, mstep=m)
+        weights[m] = {k: v.detach().clone() for k, v in run.model.bank.weight.items()}
+    assert weights["sgd"].keys() == weights["fresh"].keys()
+    # the same data and seed: only the M-step differs, and it changes what is learned
+    assert any(not torch.equal(weights["sgd"][k], weights["fresh"][k]) for k in weights["sgd"])
+
+
+def test_perception_errors_against_a_forced_classifier(tiny):
+    run = prepare_counting(tiny, passes=1, untrained=["between"], test_fraction=0.5)
+    bank = run.model.bank
+    c = "red"
+    with torch.no_grad():          # red says yes to every object: its errors are the non-red objects
+        bank.weight[c].zero_()
+        bank.bias[c].fill_(50.0)
+    scenes = sorted({e.scene for e in run.test})
+    errors = perception_errors(run, scenes)
+    for sid in scenes:
+        scene = run.data.scene(sid)
+        expect = [o.id for o in scene.objects if not o.has(c)]
+        assert expect and errors[sid].get(c, []) == expect
+        for r, pairs in errors[sid].items():      # a relation's errors are decided pairs only
+            if r in scene.relations:
+                assert all(scene.relation_truth(r, a, b) is not None for a, b in pairs)

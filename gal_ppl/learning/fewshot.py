@@ -224,7 +224,7 @@ class ClassifierMStep:
         strategy = self._strategy()
         out: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {}
         if self.readings:
-            return self._estep_readings(model, records, strategy)
+            return self.estep_readings(model, records, strategy)
         for rec in records:
             problem = model.problem(rec.sentence, rec.scene_stub(), target=list(rec.target),
                                     features=rec.features)
@@ -254,7 +254,7 @@ class ClassifierMStep:
                                   set(st.words), size_weight=self.size_weight,
                                   warm_of=lambda f, c: st.warm_starts.setdefault(f"{f}\t{c}", {}))
 
-    def _estep_readings(self, model: Any, records: Sequence[LessonRecord], strategy: Any, lessons: Any = None):
+    def estep_readings(self, model: Any, records: Sequence[LessonRecord], strategy: Any, lessons: Any = None):
         """Soft labels ``q_l(w_oc) = Σ_z q_l(z) E[w_oc | z, G_l]``, ``q_l(z)`` the readings'
         posterior of :mod:`~gal_ppl.learning.meanings` (evidence and size principle), or of
         the given ``lessons`` (:meth:`reading_posteriors`' first result)."""
@@ -275,7 +275,7 @@ class ClassifierMStep:
                 out.setdefault(c, []).append((x, w[:, k].clamp(0, 1)))
         return out
 
-    def _fold(self, model: Any) -> None:
+    def fold(self, model: Any) -> None:
         """Fold the lessons beyond the window into the priors (assumed-density filtering)."""
         st = state_of(model)
         while len(st.lessons) > self.max_lessons:
@@ -291,7 +291,7 @@ class ClassifierMStep:
         then the MAP and Laplace posterior of every classifier they touch (or of ``names``
         only), written into the bank."""
         st = state_of(model)
-        self._fold(model)
+        self.fold(model)
         if evidence is None:
             evidence = self.estep(model, st.lessons)
         bank = model.bank

@@ -63,11 +63,11 @@ def fewshot_lesson(model: Any, learner: Any, data: Any, example: Any, scene: Any
         if parser_mstep and mstep.readings:
             # one reading posterior serves both M-steps of the round (it does not depend on
             # the parser's learned weights: P₀ has the taught words' lexemes at 0)
-            mstep._fold(model)
+            mstep.fold(model)
             lessons, readings = mstep.reading_posteriors(model)
             shown = _readings_of(lessons, example.sentence)
             st.reading_fits = {f: dict(r.refit) for f, r in readings.items() if r.refit}
-            posteriors = mstep.refit(model, evidence=mstep._estep_readings(model, st.lessons, None, lessons))
+            posteriors = mstep.refit(model, evidence=mstep.estep_readings(model, st.lessons, None, lessons))
             fit_parser_to_readings(model, lessons, set(st.words))
             continue
         posteriors = mstep.refit(model)

@@ -352,7 +352,6 @@ def mixture_fit(space: SummarySpace, x: Any, y: Any, classes: Sequence[torch.Ten
     return r[:, 0], float(best[3][0]), len(pts)
 
 
-
 def shown_kinds(resp: torch.Tensor, n_background: int, y: Any, free: int) -> torch.Tensor:
     """How surely each background object is of a kind the lessons showed not to be the word:
     ``c_i = Σ_k s_k r_ik`` over the free components ``k`` of :func:`mixture_fit`'s full
@@ -369,6 +368,7 @@ def shown_kinds(resp: torch.Tensor, n_background: int, y: Any, free: int) -> tor
     neg = resp[n_background:][y <= 0.5, 1:1 + free]
     s = 1.0 - torch.prod(1.0 - neg.clamp(0, 1), 0) if len(neg) else torch.zeros(free, dtype=DT)
     return resp[:n_background, 1:1 + free] @ s
+
 
 #: the defaults the page's refit uses with a background (chosen on the validation split of
 #: ``benchmarks/fewshot_generative.py`` and ``fewshot_diagnose.py``; docs/experiments.md,

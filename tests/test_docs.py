@@ -107,6 +107,7 @@ def test_every_documented_command_runs(tmp_path):
     env = dict(os.environ, GAL_DATA_HOME=str(tmp_path / "data-home"), PYTHONUNBUFFERED="1",
                MPLBACKEND="Agg")
     failures, ran = [], 0
+    helped: dict[tuple[str, ...], tuple[int, str]] = {}   # a --help's answer depends on its argv alone
     for doc in DOCS:
         where = doc.relative_to(REPO)
         for k, (lang, line, text) in enumerate(blocks(doc)):
@@ -119,7 +120,13 @@ def test_every_documented_command_runs(tmp_path):
                         argv = help_argv(argv_of(cmd))
                     else:
                         argv = argv_of(shrink(cmd))
-                    rc, out = run(argv, tmp_path, env)
+                    if argv[-1] == "--help":   # the same program's help, asked again by a later page
+                        key = tuple(argv)
+                        if key not in helped:
+                            helped[key] = run(argv, tmp_path, env)
+                        rc, out = helped[key]
+                    else:
+                        rc, out = run(argv, tmp_path, env)
                     ran += 1
                     if rc != 0:
                         failures.append(f"{where}:{n}: `{cmd}` exited {rc}\n{out}")

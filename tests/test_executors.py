@@ -291,12 +291,18 @@ def test_start_order_puts_each_task_after_its_predecessor_and_refuses_cycles():
 
 
 def _stamp(task):
-    """Sleep a little, then record start and end times in a file named after the task."""
+    """Sleep a little (or, with ``until``, wait up to a minute for that task's file), then record
+    start and end times in a file named after the task."""
     import time
     from pathlib import Path
 
     t0 = time.time()
-    time.sleep(task["sleep"])
+    if task.get("until"):
+        mark = Path(task["dir"], task["until"])
+        while not mark.exists() and time.time() - t0 < 60:
+            time.sleep(0.01)
+    else:
+        time.sleep(task["sleep"])
     Path(task["dir"], task["name"]).write_text(f"{t0} {time.time()}")
     return os.getpid()
 
@@ -310,6 +316,9 @@ def test_a_task_starts_only_after_its_predecessor_finished_in_a_pool_or_here(tmp
     sleeps = [0.4, 0.05, 0.05, 0.05, 0.05]
     after = [None, None, 0, 1, 0]      # task 4 runs here, after task 0
     tasks = [{"name": f"t{i}", "sleep": s, "dir": str(tmp_path)} for i, s in enumerate(sleeps)]
+    # task 0 ends only once task 3 has (or after a minute): no machine's load can order them
+    # otherwise, and a map that held task 3 for task 0 (a stage) still fails below
+    tasks[0]["until"] = "t3"
     seen = []
     with LocalExecutor(2) as ex:
         out = ex.map(_stamp, tasks, progress=False, after=after, here=[4], on_done=lambda i, r: seen.append(i))

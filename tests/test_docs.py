@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shlex
@@ -103,11 +104,39 @@ def run(argv: list[str], cwd: Path, env: dict, timeout: float = 300, tail: int |
     return p.returncode, out if tail is None else out[-tail:]
 
 
+def help_argvs() -> list[list[str]]:
+    """Every distinct ``--help`` the docs' commands ask for (a long command's, the install's)."""
+    seen: dict[tuple[str, ...], None] = {}
+    for doc in DOCS:
+        for lang, line, text in blocks(doc):
+            if lang in SHELL_LANGS:
+                for _, cmd in shell_commands(text, line):
+                    if cmd in INSTALL:
+                        argv = help_argv(argv_of(cmd.split("&&")[-1].strip()))
+                    else:
+                        argv = help_argv(argv_of(cmd)) if LONG.search(cmd) else argv_of(shrink(cmd))
+                    if argv[-1] == "--help":
+                        seen[tuple(argv)] = None
+    return [list(a) for a in seen]
+
+
+def help_all(cwd: Path, env: dict) -> dict[tuple[str, ...], tuple[int, str]]:
+    """Each distinct help's ``(status, output)``, all asked of one interpreter
+    (tests/help_batch.py: torch and the library imported once, not once a program; a help that
+    fails there is run again as its own process, which decides)."""
+    argvs = help_argvs()
+    p = subprocess.run([sys.executable, str(REPO / "tests" / "help_batch.py")], input=json.dumps(argvs),
+                       cwd=cwd, env=env, capture_output=True, text=True, timeout=1200)
+    assert p.returncode == 0, p.stdout[-2500:] + p.stderr[-2500:]
+    answers = json.loads(p.stdout)
+    return {tuple(a): (rc, out[-2500:]) for a, (rc, out) in zip(argvs, answers, strict=True)}
+
+
 def test_every_documented_command_runs(tmp_path):
     env = dict(os.environ, GAL_DATA_HOME=str(tmp_path / "data-home"), PYTHONUNBUFFERED="1",
                MPLBACKEND="Agg")
     failures, ran = [], 0
-    helped: dict[tuple[str, ...], tuple[int, str]] = {}   # a --help's answer depends on its argv alone
+    helped = help_all(tmp_path, env)   # a --help's answer depends on its argv alone
     for doc in DOCS:
         where = doc.relative_to(REPO)
         for k, (lang, line, text) in enumerate(blocks(doc)):
@@ -120,11 +149,8 @@ def test_every_documented_command_runs(tmp_path):
                         argv = help_argv(argv_of(cmd))
                     else:
                         argv = argv_of(shrink(cmd))
-                    if argv[-1] == "--help":   # the same program's help, asked again by a later page
-                        key = tuple(argv)
-                        if key not in helped:
-                            helped[key] = run(argv, tmp_path, env)
-                        rc, out = helped[key]
+                    if argv[-1] == "--help":
+                        rc, out = helped[tuple(argv)]
                     else:
                         rc, out = run(argv, tmp_path, env)
                     ran += 1

@@ -13,6 +13,20 @@ channel; and the word's top lexeme per draw (the reading the parser settled on).
     .venv/bin/python benchmarks/fewshot_diagnose.py --exclusivity 0,1,3,10   # tune the prior's weight
     .venv/bin/python benchmarks/fewshot_diagnose.py --balance 0,0.5,1        # tune the positives' share
     .venv/bin/python benchmarks/fewshot_diagnose.py --attributes "" --names brick,purple   # a new name, 2 lessons
+    .venv/bin/python benchmarks/fewshot_diagnose.py --attributes "" --names brick,purple --aside 24 --folds 0,1
+
+``--aside K``: judge on unseen scenes, as the test is, not on the training scenes the known
+classifiers were fitted on: each fold (``--folds``, seeds of the draw) sets ``K`` training scenes
+aside, bootstraps the model without them (cached under ``--out``), draws the lessons from the
+rest and judges the aside scenes (those with the attribute first, then ones without it, where
+the right answer is none; ``--judge`` of them). The training scenes judged by default are the
+known classifiers' own (a new name's selection is then just their fit, whatever the selection
+rule), so a question about how readings become a selection needs this. Beside the page's
+selection (``argmax_G Σ_z P(z | x) P(G | z, O)``) every row also judges the set of the top
+reading alone (``argmax_G P(G | z*, O)``, ``z* = argmax_z P(z | x)``) and the page's
+selection under the existence presupposition (``argmax_{G ≠ ∅}``, :mod:`gal_ppl.inference.presuppose`).
+``--integrate-scale on`` integrates a new classifier's prior scale out of the readings'
+evidence (:data:`gal_ppl.learning.meanings.INTEGRATE_SCALE`).
 
 ``--exclusivity`` runs the whole diagnosis once per weight of mutual exclusivity in a new
 classifier's prior (:data:`gal_ppl.learning.fewshot.EXCLUSIVITY`, which the page's learner
@@ -50,8 +64,10 @@ from fewshot_teaching import (  # noqa: E402
 
 
 def main(args) -> None:
-    from gal_ppl.learning import fewshot  # noqa: PLC0415  torch off the --help path
+    from gal_ppl.learning import fewshot, meanings  # noqa: PLC0415  torch off the --help path
 
+    if args.integrate_scale is not None:
+        meanings.INTEGRATE_SCALE = args.integrate_scale == "on"
     fewshot.PRIOR_SHAPES["color"] = args.colour_prior
     print(f"background {args.background}, mixture {mixture_options(args)}")
     for w in [float(v) for v in args.exclusivity.split(",") if v] or [fewshot.EXCLUSIVITY]:
@@ -62,15 +78,56 @@ def main(args) -> None:
                 diagnose(args)
 
 
+def aside_draws(args, root, data, split, attr, known, n):
+    """``(model folder, lessons, judged scenes)`` per fold and draw of ``--aside`` (module docstring)."""
+    import zlib  # noqa: PLC0415
+
+    from gal_ppl.bootstrap import bootstrap  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.serve.defaults import model_digest  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+
+    for f in [int(v) for v in args.folds.split(",") if v]:
+        order = list(np.random.default_rng([f, 777]).permutation(split.train_scenes))
+        aside = set(order[:args.aside])
+        digest = model_digest(data, known=list(known), split=0)
+        folder = Path(root) / f"model-{'-'.join(known)}-aside{args.aside}-fold{f}-{digest}"
+        if not (folder / "model.json").exists():
+            bootstrap(data, list(known), examples=[e for e in split.init if e.scene not in aside]).save(folder)
+        pool = eligible_scenes(data, [s for s in split.train_scenes if s not in aside], attr, known)
+        judged = sorted(aside, key=lambda s: (not extension(data.scene(s), attr), s))[:args.judge]
+        for d in range(args.draws):
+            rng = np.random.default_rng([200 + d, f, zlib.crc32(attr.encode())])
+            yield folder, [pool[i] for i in sorted(rng.choice(len(pool), size=n, replace=False))], judged
+
+
+def top_reading_set(model, scene, strategy):
+    """The set of the most probable reading alone, ``argmax_G P(G | z*, O)``, and the page's
+    selection under the existence presupposition (module docstring)."""
+    import torch  # noqa: PLC0415
+
+    from gal_ppl.grounding import GroundingProblem  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+
+    choice = model.select(SENTENCE, scene, strategy)
+    if choice is None:
+        return frozenset(), frozenset()
+    p = choice.problem
+    i = int(torch.argmax(p.log_prior))
+    one = GroundingProblem([p.logical_forms[i]], torch.zeros(1, dtype=p.log_prior.dtype), list(p.classifiers),
+                           p.logits, list(p.object_ids), None, dict(p.info), list(p.relations), p.relation_logits)
+    presupposed = model.select(SENTENCE, scene, strategy, presuppose=True)
+    return frozenset(strategy.predict(one).selected), frozenset(presupposed.selected)
+
+
 def diagnose(args) -> None:
     import torch  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     torch.set_num_threads(1)
     from gal_ppl.experiments.splits import INITIAL, paper_split  # noqa: PLC0415  torch/gal_ppl off the script's --help path
-    from gal_ppl.joint import scene_features  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.inference import get_strategy  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.joint import JointModel, scene_features  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.serve import TeachingSession  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     root, data = toys_data(args)
+    exact = get_strategy("exact")
     means = []
     cases = [(a, False) for a in args.attributes.split(",") if a] + [(a, True) for a in args.names.split(",") if a]
     for attr, as_name in cases:
@@ -80,12 +137,18 @@ def diagnose(args) -> None:
         split = paper_split(data, seed=0, initial=known)
         pool = eligible_scenes(data, split.train_scenes, attr, known)
         ch = data.attributes[attr]
-        right = alone = total = fp = fn = 0
+        right = alone = total = fp = fn = top_right = pres_right = 0
         fp_of: collections.Counter = collections.Counter()
         tops: collections.Counter = collections.Counter()
-        for d in range(args.draws):
-            lessons, val = validation_draw(data, split, pool, attr, n, d, args.judge)
-            model = with_background(model_for(root, data, 0, known), data, split, background_channels(args))
+        # one model loaded at a time (generators): the last one loaded owns Pyro's param store
+        if args.aside:
+            draws = ((JointModel.load(folder), lessons, val)
+                     for folder, lessons, val in aside_draws(args, root, data, split, attr, known, n))
+        else:
+            draws = ((model_for(root, data, 0, known), *validation_draw(data, split, pool, attr, n, d, args.judge))
+                     for d in range(args.draws))
+        for loaded, lessons, val in draws:
+            model = with_background(loaded, data, split, background_channels(args))
             session = TeachingSession(model, {s: data.scene(s) for s in lessons + val},
                                       Path(tempfile.mkdtemp()))
             for sid in lessons:
@@ -96,6 +159,9 @@ def diagnose(args) -> None:
             for sid in val:
                 scene, truth = data.scene(sid), extension(data.scene(sid), attr)
                 right += frozenset(session.look(SENTENCE, sid)["selected"]) == truth
+                top_set, presupposed = top_reading_set(session.model, scene, exact)
+                top_right += top_set == truth
+                pres_right += presupposed == truth
                 with torch.no_grad():
                     p = bank.probs(scene_features(scene, sorted(set(bank.channels))), new)[:, 0]
                 mine = frozenset(o.id for o, pi in zip(scene.objects, p) if pi > 0.5)
@@ -110,7 +176,9 @@ def diagnose(args) -> None:
             tops.update([" ".join(top) or "-"])
         means.append(100.0 * right / total)
         label = attr + (" (name)" if as_name else "")
-        print(f"{label:>16}: selection right {100.0 * right / total:5.1f}%, new classifier alone "
+        print(f"{label:>16}: selection right {100.0 * right / total:5.1f}% (top reading's set "
+              f"{100.0 * top_right / total:5.1f}%, presupposed {100.0 * pres_right / total:5.1f}%; {total} judged), "
+              f"new classifier alone "
               f"{100.0 * alone / total:5.1f}%; false positives {fp} ({dict(fp_of)}), false negatives {fn}; "
               f"top lexeme {dict(tops)}", flush=True)
     if means:
@@ -124,5 +192,10 @@ if __name__ == "__main__":
     ap.add_argument("--judge", type=int, default=20, help="validation scenes judged per draw")
     ap.add_argument("--names", default="", help="known attributes taught under a new name (the model keeps them)")
     ap.add_argument("--name-lessons", type=int, default=2)
+    ap.add_argument("--aside", type=int, default=0, help="training scenes set aside from the bootstrap and judged "
+                    "(0: judge training scenes, the known classifiers' own; module docstring)")
+    ap.add_argument("--folds", default="0,1,2", help="with --aside: the folds (seeds of the scenes set aside)")
+    ap.add_argument("--integrate-scale", choices=("on", "off"), default=None, help="a new classifier's prior "
+                    "scale integrated out of the readings' evidence (meanings.INTEGRATE_SCALE; default the learner's)")
     ap.add_argument("--exclusivity", default="", help="weights of mutual exclusivity to try (default: the learner's)")
     main(ap.parse_args())

@@ -119,3 +119,82 @@ def test_a_nan_logit_in_a_conjunction_raises_as_the_strategy_does(toys, data):  
         conjunction_posterior(problem, i)
     with pytest.raises(NotALogProbability):
         get_strategy("exact").posterior(_single(problem, i))
+
+
+def test_the_scale_integrated_evidence_against_each_scales_own():
+    """``scale_integrated_fit`` against brute force: every scale's Laplace fit and evidence one
+    by one; the correction is ``logsumexp − log |S| − max`` (in ``[−log |S|, 0]``), the fit the
+    best scale's; ``integrate=False`` is ``fit_empirical_bayes`` over the grid with 0."""
+    import math
+
+    from gal_ppl.learning.laplace import (
+        SCALES,
+        GaussianPrior,
+        fit_empirical_bayes,
+        fit_laplace,
+        log_evidence,
+        scaled_prior,
+    )
+    from gal_ppl.learning.meanings import scale_integrated_fit
+
+    g = torch.Generator().manual_seed(7)
+    dt = torch.float64
+    for n in (6, 60):
+        x = torch.randn(n, 4, generator=g, dtype=dt)
+        y = (x[:, 0] > 0).to(dt)
+        prior = GaussianPrior(torch.zeros(5, dtype=dt), torch.diag(torch.rand(5, generator=g, dtype=dt) + 0.5))
+        evs, fits = [], []
+        for s in SCALES:
+            pr = scaled_prior(prior, s)
+            post = fit_laplace(x, y, pr)
+            fits.append(post)
+            evs.append(log_evidence(x, y, pr, post))
+        best = max(range(len(SCALES)), key=lambda i: evs[i])
+        want = math.log(sum(math.exp(e - evs[best]) for e in evs) / len(SCALES))
+        post, pr, hyper = scale_integrated_fit(x, y, prior, integrate=True)
+        assert hyper == pytest.approx(want, abs=1e-9)
+        assert -math.log(len(SCALES)) - 1e-12 <= hyper <= 0.0
+        assert torch.allclose(post.mean, fits[best].mean, atol=1e-7)
+        assert torch.allclose(pr.precision, scaled_prior(prior, SCALES[best]).precision)
+        post0, pr0, hyper0 = scale_integrated_fit(x, y, prior, integrate=False)
+        ref, ref_prior, _, _ = fit_empirical_bayes(x, y, prior)
+        assert hyper0 == 0.0 and torch.equal(post0.mean, ref.mean) and torch.equal(pr0.precision, ref_prior.precision)
+    # a grid of one scale: nothing to integrate, no correction
+    assert scale_integrated_fit(x, y, prior, scales=(1.0,), integrate=True)[2] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_integrating_the_scale_lowers_only_the_readings_with_new_classifiers(toys, data, monkeypatch):  # noqa: F811
+    """With ``INTEGRATE_SCALE`` a reading that refits a new classifier loses at most
+    ``log |S|`` per refit, by its correction alone (the same fit, to the Newton tolerance: each
+    scale's fit starts at the prior mean, not the last scale's optimum); one with no refit keeps
+    its score."""
+    import math
+
+    from gal_ppl.joint import JointModel
+    from gal_ppl.learning import meanings
+    from gal_ppl.learning.laplace import SCALES
+    from gal_ppl.serve.lessons import introduce_words
+
+    model = JointModel.load(toys[1])
+    introduce_words(model, SENTENCE, seed=0)
+    for sid in ("s001", "s005"):
+        record_lesson(model, data.scene(sid), SENTENCE, blue(data.scene(sid)))
+    ms = ClassifierMStep()
+    st = state_of(model)
+    args = (lambda c: ms.prior(model, c), lambda c: ms.is_new(model, c), set(st.words) | {"glorp"})
+    monkeypatch.setattr(meanings, "INTEGRATE_SCALE", False)
+    _, off = reading_posteriors(model, st.lessons, get_strategy("exact"), *args)
+    monkeypatch.setattr(meanings, "INTEGRATE_SCALE", True)
+    _, on = reading_posteriors(model, st.lessons, get_strategy("exact"), *args)
+    assert off.keys() == on.keys() and any(r.refit for r in off.values())
+    lowered = 0
+    for f, a in off.items():
+        b = on[f]
+        assert b.fit == pytest.approx(a.fit, abs=1e-5)
+        if not a.refit:
+            assert b.score == a.score
+            continue
+        d = b.score - a.score
+        assert -len(a.refit) * math.log(len(SCALES)) - 1e-5 <= d <= 1e-5, (f, d)
+        lowered += d < -1e-3
+    assert lowered

@@ -19,7 +19,13 @@ integrating the classifiers' parameters out, and, among equally good ones, the *
   its prior ``N(m_c, P_c⁻¹)``; ``H_zc`` is that fit's Hessian. For a one-classifier reading
   the first two lines are exactly the Laplace evidence ``log ∫ Π_l P(G_l | z, θ) p(θ) dθ``
   (PRML eq. 4.137): a reading that needs a fresh classifier pays for what it learns, one
-  that a trained classifier already explains does not;
+  that a trained classifier already explains does not. The prior's scale ``s`` of a new
+  classifier (the empirical-Bayes grid of :func:`~gal_ppl.learning.laplace.fit_empirical_bayes`)
+  is maximised (type-II ML: ``θ̂_zc``, ``P_c`` and ``H_zc`` are those of the best scale); with
+  :data:`INTEGRATE_SCALE` it is integrated out of the reading's evidence instead, the Occam
+  line adding ``log (1/|S|) Σ_s Z_s − max_s log Z_s`` (:func:`scale_integrated_fit`; ``−log |S|``
+  at most), the price of the one quantity a new classifier's reading fits and a known one's
+  does not (not the default: it moved no validation figure up);
 - ``|h_z|``: the reading's extension size, the mean over the lessons' objects of
   ``P(o ∈ z(w))`` (``Π_{c ∈ z} σ(θ_c·x̃_o)`` for a conjunction of attributes), and ``n⁺`` the
   number of pointed-at objects: the size principle ``P(X | h) = Π_i [x_i ∈ h] / |h|``
@@ -51,11 +57,12 @@ import torch
 
 from gal_ppl.grounding import GroundingProblem
 from gal_ppl.inference.base import check_log_likelihood
-from gal_ppl.learning.laplace import fit_empirical_bayes, logdet_spd
+from gal_ppl.learning.laplace import SCALES, fit_empirical_bayes, logdet_spd
 from gal_ppl.learning.lesson_state import _standardised
 from gal_ppl.logic import And, classifiers_of, is_attribute_atom
 
 __all__ = [
+    "INTEGRATE_SCALE",
     "LessonReadings",
     "Reading",
     "conjunction_posterior",
@@ -63,8 +70,15 @@ __all__ = [
     "fit_parser_to_readings",
     "prior_log_probs",
     "reading_posteriors",
+    "scale_integrated_fit",
     "taught_features",
 ]
+
+
+#: a new classifier's prior scale in a reading's score: maximised (type-II ML alone, False,
+#: the default) or integrated out over the grid (:func:`scale_integrated_fit`); measured on
+#: validation it changed no selection of a new colour and cost a new name 0.2 points
+INTEGRATE_SCALE = False
 
 
 @dataclass
@@ -231,12 +245,12 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
             if not xs:
                 continue
             x, y = torch.cat(xs), torch.cat(ys)
-            post, prior, _, _ = fit_empirical_bayes(x, y, prior_of(c), max_iter=max_iter,
-                                                    warm=None if warm_of is None else warm_of(f, c))
+            post, prior, hyper = scale_integrated_fit(x, y, prior_of(c), max_iter=max_iter,
+                                                      warm=None if warm_of is None else warm_of(f, c))
             r.refit[c] = post
             d = post.mean - prior.mean
             r.occam += float(-0.5 * d @ (prior.precision @ d)) - 0.5 * (logdet_spd(post.precision)
-                                                                      - logdet_spd(prior.precision))
+                                                                      - logdet_spd(prior.precision)) + hyper
         conj = conjunctive_classifiers(z)
         sizes, n_obj, in_h = 0.0, 0, 0.0
         for li, i in where:
@@ -274,6 +288,33 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
         if torch.isfinite(logq).any():
             les.q = torch.softmax(torch.nan_to_num(logq, nan=-math.inf), 0)
     return lessons, readings
+
+
+def scale_integrated_fit(x: torch.Tensor, y: torch.Tensor, prior: Any, max_iter: int = 30, warm: Any = None,
+                         scales: Sequence[float] = SCALES, integrate: bool | None = None) -> tuple[Any, Any, float]:
+    """A new classifier's Laplace fit for a reading's score, with its prior scale ``s``
+    integrated out: ``(the fit and prior of the best scale, log Σ_s Z_s / |scales| − max_s log Z_s)``.
+
+    :func:`~gal_ppl.learning.laplace.fit_empirical_bayes` picks the scale of the largest
+    evidence ``Z_s`` (type-II ML), which is right for the classifier's weights but overstates
+    the evidence of the reading: a reading with a new classifier has one more free quantity
+    than a reading a trained classifier explains, and maximising over it hands it up to
+    ``log |scales|`` nats that no lesson paid for. Under a uniform prior over the grid (log-spaced,
+    so uniform in ``log s``) the reading's evidence is ``log (1/|S|) Σ_s Z_s``; the returned
+    correction (``≤ 0``, ``−log |S|`` when one scale dominates, 0 when all are equal) is what
+    that adds to the maximised one (MacKay 1992's Occam factor of a hyperparameter). With
+    ``integrate`` False (the default, :data:`INTEGRATE_SCALE`) the correction is 0 and the fit
+    is :func:`~gal_ppl.learning.laplace.fit_empirical_bayes`'s over the whole grid. ``warm``:
+    :func:`~gal_ppl.learning.laplace.fit_empirical_bayes`'s, shared by the scales."""
+    integrate = INTEGRATE_SCALE if integrate is None else bool(integrate)
+    if not integrate:
+        post, pr, _, _ = fit_empirical_bayes(x, y, prior, scales=scales, max_iter=max_iter, warm=warm)
+        return post, pr, 0.0
+    fits = [fit_empirical_bayes(x, y, prior, scales=(s,), max_iter=max_iter, warm=warm) for s in scales]
+    evidences = torch.tensor([f[3] for f in fits], dtype=torch.float64)
+    best = int(torch.argmax(evidences))
+    hyper = float(torch.logsumexp(evidences, 0) - math.log(len(fits)) - evidences[best])
+    return fits[best][0], fits[best][1], hyper
 
 
 def conjunction_posterior(problem: Any, i: int) -> tuple[torch.Tensor | None, float] | None:

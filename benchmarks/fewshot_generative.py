@@ -310,7 +310,8 @@ if __name__ == "__main__":
     ap = cli_parser(__doc__)
     simulation_arguments(ap, draws=6)
     ap.add_argument("--variants", default="refit,gauss,far")
-    ap.add_argument("--space", choices=("lab", "hue", "abhue", "huelab", "pca", "full"), default="lab")
+    ap.add_argument("--space", choices=("lab", "hue", "abhue", "huelab", "pca", "full", "circ", "huecirc"),
+                    default="lab")
     ap.add_argument("--pca", type=int, default=8, help="principal components of --space pca")
     ap.add_argument("--quantile", type=float, default=0.99)
     ap.add_argument("--shrink", type=float, default=0.1)
@@ -348,7 +349,7 @@ if __name__ == "__main__":
     ap.add_argument("--hard", action="store_true", help="mix: the responsibilities rounded to labels")
     ap.add_argument("--new-scale", type=float, default=1.0, help="mix: the word's component's covariance "
                     "this times the known kinds' (below 1: tighter)")
-    ap.add_argument("--refit-space", default=None, choices=("hue", "abhue", "lab", "huelab"),
+    ap.add_argument("--refit-space", default=None, choices=("hue", "abhue", "lab", "huelab", "abhuem", "abhuelm"),
                     help="the refit's weights only on these colour features (the rest fixed at 0)")
     ap.add_argument("--weight", type=float, default=10.0, help="total weight of the far background negatives")
     main(ap.parse_args())

@@ -74,6 +74,8 @@ def lesson_arguments(ap: argparse.ArgumentParser, draws: int) -> None:
                     "the mixture's known kinds (generative.MIXTURE.claims; default the learner's)")
     ap.add_argument("--shown-weight", type=float, default=None, help="the weight a background object of a kind "
                     "a lesson left unpointed adds (generative.MIXTURE.shown_weight; 0: none; default the learner's)")
+    ap.add_argument("--mix-space", default=None, help="the background mixture's summary space "
+                    "(generative.MIXTURE.space: hue, circ, huecirc, ...; default the learner's)")
     ap.add_argument("--refit-columns", default=None, help="the colour summary whose features alone a new "
                     "colour weighs (fewshot.REFIT_COLUMNS['color']: abhue, hue, huelab, lab), or 'all'; "
                     "default the learner's")
@@ -222,6 +224,8 @@ def mixture_options(args):
         generative.MIXTURE = dataclasses.replace(generative.MIXTURE, claims=args.claims == "on")
     if getattr(args, "shown_weight", None) is not None:
         generative.MIXTURE = dataclasses.replace(generative.MIXTURE, shown_weight=float(args.shown_weight))
+    if getattr(args, "mix_space", None) is not None:
+        generative.MIXTURE = dataclasses.replace(generative.MIXTURE, space=args.mix_space)
     cols = getattr(args, "refit_columns", None)
     if cols is not None:
         if cols != "all" and cols not in generative.COLOUR_PARTS:

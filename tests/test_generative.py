@@ -41,6 +41,46 @@ def test_summary_spaces_are_the_named_linear_maps():
         gen.summary_space(_Bank(64), "c", x, "nope")
 
 
+class _StdBank(_Bank):
+    def __init__(self, mean, std):
+        super().__init__(64)
+        self.mean_, self.std_ = {"c": torch.tensor(mean)}, {"c": torch.tensor(std)}
+
+
+def test_the_circular_summary_is_the_mean_hues_direction_standardised():
+    """The oracle: the raw a*b* means by hand, their direction shrunk by the chroma, then
+    standardised on the objects given; the hue angle is that of the a*b* means."""
+    rng = np.random.default_rng(3)
+    mean, std = rng.uniform(0, 0.3, 64), rng.uniform(0.05, 0.4, 64)
+    x = rng.normal(size=(40, 64))
+    bank = _StdBank(mean, std)
+    circ = gen.summary_space(bank, "c", torch.tensor(x), "circ")
+    raw = x[:, 59:61] * std[59:61] + mean[59:61]
+    u = raw / (np.hypot(raw[:, 0], raw[:, 1])[:, None] + gen.HUE_CHROMA)
+    want = (u - u.mean(0)) / u.std(0, ddof=1)
+    assert circ.dim == 2
+    assert np.allclose(circ(torch.tensor(x)).numpy(), want, atol=1e-12)
+    # the direction's angle is the mean hue's, whatever the chroma
+    ang = np.arctan2(*(circ(torch.tensor(x)).numpy() * u.std(0, ddof=1) + u.mean(0))[:, ::-1].T)
+    assert np.allclose(ang, np.arctan2(raw[:, 1], raw[:, 0]), atol=1e-12)
+    both = gen.summary_space(bank, "c", torch.tensor(x), "huecirc")
+    assert both.dim == 14
+    assert torch.equal(both(torch.tensor(x))[:, :12], torch.tensor(x)[:, 42:54])
+    assert torch.allclose(both(torch.tensor(x))[:, 12:], circ(torch.tensor(x)))
+    with pytest.raises(GalError, match="standardisation"):
+        gen.summary_space(_Bank(64), "c", torch.tensor(x), "circ")
+    # a mixture lives in it like in a linear summary: three kinds on the circle of hues
+    hues = np.concatenate([rng.normal(h, 0.05, 30) for h in (0.5, 1.0, 2.5)])
+    ab = 0.4 * np.stack([np.cos(hues), np.sin(hues)], 1)
+    z = rng.normal(size=(90, 64))
+    z[:, 59:61] = (ab - mean[59:61]) / std[59:61]
+    z = torch.tensor(z)
+    space = gen.summary_space(bank, "c", z, "circ")
+    r = gen.anchored_mixture(space, z[:3], torch.ones(3, dtype=DT), [z[60:]], z[:60], free=[0, 1], restarts=2,
+                             fix_new=True)
+    assert bool((r[:30] > 0.9).all()) and bool((r[30:60] < 0.1).all())   # the neighbour kind is not the word
+
+
 def test_tight_class_is_the_pooled_mahalanobis_rule():
     rng = np.random.default_rng(1)
     a = rng.normal(size=(40, 3)) @ np.diag([1.0, 0.5, 2.0])

@@ -39,6 +39,7 @@ from gal_ppl.perception.background import backgrounds, set_background
 __all__ = [
     "BACKGROUND_WEIGHT",
     "MIXTURE",
+    "MeanHue",
     "MixtureOptions",
     "SummarySpace",
     "TightClass",
@@ -53,29 +54,67 @@ __all__ = [
 
 DT = torch.float64
 #: parts of the 64 colour features (gal_ppl.perception.features.fast.color_histograms): the
-#: chroma-weighted hue histogram, the hue histogram with the a*b* one, the mean and spread of L*a*b*
-COLOUR_PARTS = {"hue": ((42, 54),), "abhue": ((6, 54),), "lab": ((58, 64),), "huelab": ((42, 54), (58, 64))}
+#: chroma-weighted hue histogram, the hue histogram with the a*b* one, the mean and spread of L*a*b*;
+#: "abhuem": the a*b* and hue histograms with the a*b* means (a half-plane through the origin of the
+#: a*b* means is a mean-hue threshold, which the 30-degree hue bins cannot draw), "abhuelm": with the
+#: L*a*b* means
+COLOUR_PARTS = {"hue": ((42, 54),), "abhue": ((6, 54),), "lab": ((58, 64),), "huelab": ((42, 54), (58, 64)),
+                "abhuem": ((6, 54), (59, 61)), "abhuelm": ((6, 54), (58, 61))}
+
+
+#: the circular summaries: a linear part's columns ("circ": none), then :class:`MeanHue`'s two
+CIRCULAR_PARTS = {"circ": (), "huecirc": ((42, 54),)}
+#: the a*b* means' columns of the 64, and the chroma (raw: over 100) that shrinks a grey's hue to 0
+AB_MEANS, HUE_CHROMA = (59, 60), 0.05
+
+
+@dataclass
+class MeanHue:
+    """The mean hue's direction, ``(ā, b̄) / (ρ + ρ₀)`` with ``ρ = |(ā, b̄)|`` (``ρ₀``
+    ``HUE_CHROMA``: a grey object's hue is noise), from the raw a*b* means ``raw = x̃ · std +
+    mean`` of standardised colour features, then ``(u − centre) / scale``: a colour word is an
+    arc of hues, and two hues 25 degrees apart can share a 30-degree bin of the hue histogram."""
+
+    mean: torch.Tensor
+    std: torch.Tensor
+    centre: torch.Tensor
+    scale: torch.Tensor
+
+    @staticmethod
+    def direction(raw_ab: torch.Tensor) -> torch.Tensor:
+        return raw_ab / (raw_ab.norm(dim=1, keepdim=True) + HUE_CHROMA)
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        return (self.direction(x[:, list(AB_MEANS)] * self.std + self.mean) - self.centre) / self.scale
 
 
 @dataclass
 class SummarySpace:
-    """``z = (x − centre) @ basis``: ``basis`` is ``(D, k)``."""
+    """``z = (x − centre) @ basis``: ``basis`` is ``(D, k)``; with ``circular``
+    (:class:`MeanHue`), its two columns appended."""
 
     centre: torch.Tensor
     basis: torch.Tensor
+    circular: MeanHue | None = None
+
+    @property
+    def dim(self) -> int:
+        return self.basis.shape[1] + (0 if self.circular is None else 2)
 
     def __call__(self, x: Any) -> torch.Tensor:
         x = torch.as_tensor(x, dtype=DT)
         if x.ndim != 2 or x.shape[1] != self.basis.shape[0]:
             raise GalError(f"a summary space over {self.basis.shape[0]} features got shape {tuple(x.shape)}")
-        return (x - self.centre) @ self.basis
+        z = (x - self.centre) @ self.basis
+        return z if self.circular is None else torch.cat([z, self.circular(x)], 1)
 
 
 def summary_space(bank: Any, channel: str, objects: Any, kind: str = "full", k: int = 8) -> SummarySpace:
     """The space a tight class lives in, for standardised features of ``channel``: ``"full"``
     (all of them), ``"pca"`` (the ``k`` leading principal components of ``objects``, standardised
-    features of the model's own objects) or ``"lab"`` (the colour channel's last six features,
-    the mean and spread of L*a*b*; an error on another channel's dimension)."""
+    features of the model's own objects), a part of the colour features (``COLOUR_PARTS``) or
+    a circular one (``CIRCULAR_PARTS``: with :class:`MeanHue`, standardised on ``objects``; an
+    error on another channel's dimension)."""
     x = torch.as_tensor(objects, dtype=DT)
     d = int(bank.dims_[channel])
     if x.ndim != 2 or x.shape[1] != d:
@@ -87,13 +126,22 @@ def summary_space(bank: Any, channel: str, objects: Any, kind: str = "full", k: 
             raise GalError(f"the {kind!r} summary needs the 64 colour features, channel {channel!r} has {d}")
         cols = [i for lo, hi in COLOUR_PARTS[kind] for i in range(lo, hi)]
         return SummarySpace(torch.zeros(d, dtype=DT), torch.eye(d, dtype=DT)[:, cols])
+    if kind in CIRCULAR_PARTS:   # the mean hue's direction, standardised on ``objects``
+        if d != 64 or channel not in getattr(bank, "std_", {}):
+            raise GalError(f"the {kind!r} summary needs the 64 colour features and their standardisation")
+        ab = list(AB_MEANS)
+        std, mean = (torch.as_tensor(getattr(bank, a)[channel], dtype=DT)[ab] for a in ("std_", "mean_"))
+        u = MeanHue.direction(x[:, ab] * std + mean)
+        cols = [i for lo, hi in CIRCULAR_PARTS[kind] for i in range(lo, hi)]
+        return SummarySpace(torch.zeros(d, dtype=DT), torch.eye(d, dtype=DT)[:, cols],
+                            MeanHue(mean, std, u.mean(0), u.std(0).clamp_min(1e-6)))
     if kind == "pca":
         if not 1 <= k <= d or len(x) < 2:
             raise GalError(f"pca summary: k = {k} components of {d} features from {len(x)} objects")
         c = x.mean(0)
         _, _, vt = torch.linalg.svd(x - c, full_matrices=False)
         return SummarySpace(c, vt[:k].T.contiguous())
-    raise GalError(f"unknown summary space {kind!r} (full, pca or lab)")
+    raise GalError(f"unknown summary space {kind!r} (full, pca, {', '.join([*COLOUR_PARTS, *CIRCULAR_PARTS])})")
 
 
 def _pooled(blocks: Sequence[torch.Tensor], shrink: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -173,7 +221,7 @@ def anchored_mixture(space: SummarySpace, x: Any, y: Any, classes: Sequence[torc
     fits = []
     for f in free:
         r, ll, n = mixture_fit(space, x, y, classes, background, free=int(f), **options)
-        k = space.basis.shape[1]
+        k = space.dim
         fits.append((ll - 0.5 * int(f) * (k + 1) * math.log(n), r))
     if not fits:
         raise GalError("anchored_mixture: free should be a count or a non-empty sequence of counts")
@@ -379,7 +427,9 @@ class MixtureOptions:
     """How :func:`background_evidence` labels a background: :func:`summary_space`'s ``space``
     and :func:`anchored_mixture`'s other arguments."""
 
-    space: str = "hue"
+    #: "circ", the mean hue's direction (:class:`MeanHue`; docs/experiments.md, "(51), colour6":
+    #: 91.1% against the hue histogram's 90.1% on validation)
+    space: str = "circ"
     free: int = 4
     shrink: float = 0.1
     restarts: int = 6

@@ -349,7 +349,8 @@ if __name__ == "__main__":
     ap.add_argument("--hard", action="store_true", help="mix: the responsibilities rounded to labels")
     ap.add_argument("--new-scale", type=float, default=1.0, help="mix: the word's component's covariance "
                     "this times the known kinds' (below 1: tighter)")
-    ap.add_argument("--refit-space", default=None, choices=("hue", "abhue", "lab", "huelab", "abhuem", "abhuelm"),
+    ap.add_argument("--refit-space", default=None,
+                    choices=("hue", "abhue", "lab", "huelab", "abhuem", "abhuelm", "abhuec"),
                     help="the refit's weights only on these colour features (the rest fixed at 0)")
     ap.add_argument("--weight", type=float, default=10.0, help="total weight of the far background negatives")
     main(ap.parse_args())

@@ -231,13 +231,14 @@ def test_a_background_enters_a_new_classifiers_refit_as_its_mixture_labels(toys,
     space = gen.summary_space(bank, "color", bg, o.space)
     claims = gen.known_claims(bank, known, torch.cat([bg, x])) if o.claims else None
     r = gen.anchored_mixture(space, x, (q > 0.5).double(), blocks, bg, free=o.free, shrink=o.shrink,
-                             restarts=o.restarts, fix_new=o.fix_new, claims=claims)
+                             restarts=o.restarts, fix_new=o.fix_new, new_prior=o.new_prior, claims=claims)
     xs = torch.cat([x, *blocks, bg])
     ys = torch.cat([q, torch.zeros(sum(len(b) for b in blocks), dtype=DT), r])
     # each background object's weight: the flat share plus shown_weight times how surely it is
     # of a free kind a lesson left unpointed (shown_kinds on the same fit's full responsibilities)
     resp = gen.mixture_fit(space, x, (q > 0.5).double(), blocks, bg, free=o.free, shrink=o.shrink,
-                           restarts=o.restarts, fix_new=o.fix_new, claims=claims, full=True)[0]
+                           restarts=o.restarts, fix_new=o.fix_new, new_prior=o.new_prior, claims=claims,
+                           full=True)[0]
     assert torch.equal(resp[:len(bg), 0], r)
     shown = gen.shown_kinds(resp, len(bg), (q > 0.5).double(), o.free)
     assert float(shown.max()) > 0.5   # these lessons do leave a kind nobody named unpointed
@@ -486,3 +487,39 @@ def test_new_scale_gives_the_words_component_that_times_the_shared_covariance(sc
         with pytest.raises(GalError, match="new_scale"):
             gen.anchored_mixture(space, torch.tensor(x), torch.tensor(y), [torch.tensor(a)], torch.tensor(bg),
                                  free=0, **bad)
+
+
+def test_new_prior_is_em_with_the_words_mean_a_map_anchored_at_the_positives():
+    """The oracle: the same EM by hand (numpy, whitened by the known kind's own covariance, no
+    free component), the word's mean ``(n₀ μ₊ + Σ r z) / (n₀ + Σ r)`` at each M-step."""
+    rng = np.random.default_rng(5)
+    known = rng.normal(size=(40, 2)) * [1.0, 0.5] + [4.0, 0.0]
+    bg = np.vstack([rng.normal(size=(30, 2)) * [1.0, 0.5] + [0.0, 1.0], known[:20] + 0.1])
+    x = rng.normal(size=(3, 2)) * 0.3 + [-0.8, 0.0]
+    space = gen.SummarySpace(torch.zeros(2, dtype=DT), torch.eye(2, dtype=DT))
+    n0, steps = 7.0, 12
+    resp = gen.mixture_fit(space, torch.tensor(x), torch.ones(3, dtype=DT), [torch.tensor(known)],
+                           torch.tensor(bg), free=0, shrink=0.0, iters=steps, tol=0.0, new_prior=n0, full=True)[0]
+    c = known - known.mean(0)
+    white = np.linalg.inv(np.linalg.cholesky(c.T @ c / len(c)))
+    pts, zk = np.vstack([bg, x]) @ white.T, known.mean(0) @ white.T
+    mu_pos = (x @ white.T).mean(0)
+    mask = np.ones((len(pts), 2))
+    mask[len(bg):, 1] = 0.0
+    mu, pi = mu_pos.copy(), np.full(2, 0.5)
+
+    def r_of(mu, pi):
+        lg = -0.5 * np.stack([((pts - mu) ** 2).sum(1), ((pts - zk) ** 2).sum(1)], 1) + np.log(pi)
+        r = np.exp(lg - lg.max(1, keepdims=True)) * mask
+        return r / r.sum(1, keepdims=True)
+
+    for _ in range(steps):
+        r = r_of(mu, pi)
+        nk = r.sum(0)
+        pi = np.maximum(nk / nk.sum(), 1e-6)
+        mu = (n0 * mu_pos + r[:, 0] @ pts) / (n0 + nk[0])
+    assert np.allclose(resp.numpy(), r_of(mu, pi), atol=1e-9)
+    # the anchor matters: without it (n₀ = 0) the mean goes elsewhere, with a fixed one it stays
+    free_mean = gen.mixture_fit(space, torch.tensor(x), torch.ones(3, dtype=DT), [torch.tensor(known)],
+                                torch.tensor(bg), free=0, shrink=0.0, iters=steps, tol=0.0, full=True)[0]
+    assert not torch.allclose(free_mean, resp, atol=1e-4)

@@ -54,12 +54,10 @@ __all__ = [
 
 DT = torch.float64
 #: parts of the 64 colour features (gal_ppl.perception.features.fast.color_histograms): the
-#: chroma-weighted hue histogram, the hue histogram with the a*b* one, the mean and spread of L*a*b*;
-#: "abhuem": the a*b* and hue histograms with the a*b* means (a half-plane through the origin of the
-#: a*b* means is a mean-hue threshold, which the 30-degree hue bins cannot draw), "abhuelm": with the
-#: L*a*b* means
+#: chroma-weighted hue histogram, the hue histogram with the a*b* one, the mean and spread of
+#: L*a*b*; "abhue" with the a*b* means ("abhuem"), the L*a*b* means, the chroma histogram
 COLOUR_PARTS = {"hue": ((42, 54),), "abhue": ((6, 54),), "lab": ((58, 64),), "huelab": ((42, 54), (58, 64)),
-                "abhuem": ((6, 54), (59, 61)), "abhuelm": ((6, 54), (58, 61))}
+                "abhuem": ((6, 54), (59, 61)), "abhuelm": ((6, 54), (58, 61)), "abhuec": ((6, 58),)}
 
 
 #: the circular summaries: a linear part's columns ("circ": none), then :class:`MeanHue`'s two
@@ -418,10 +416,9 @@ def shown_kinds(resp: torch.Tensor, n_background: int, y: Any, free: int) -> tor
     return resp[:n_background, 1:1 + free] @ s
 
 
-#: the defaults the page's refit uses with a background (chosen on the validation split of
-#: ``benchmarks/fewshot_generative.py`` and ``fewshot_diagnose.py``; docs/experiments.md,
-#: "(14), colour" and "background in the model folder": 4 free components, 87.6% against 86.2%
-#: with 3 on validation)
+#: the page's refit's defaults with a background (chosen on the validation split of
+#: ``benchmarks/fewshot_generative.py`` and ``fewshot_diagnose.py``; docs/experiments.md, "(14),
+#: colour": 4 free components, 87.6% against 86.2% with 3 on validation)
 @dataclass(frozen=True)
 class MixtureOptions:
     """How :func:`background_evidence` labels a background: :func:`summary_space`'s ``space``
@@ -433,7 +430,10 @@ class MixtureOptions:
     free: int = 4
     shrink: float = 0.1
     restarts: int = 6
-    fix_new: bool = True
+    #: the word's mean fitted, a MAP anchored at the positives' by ``new_prior`` pseudo-objects
+    #: (about a kind's count in a background; "(51), colour6": 91.6% against 91.1% fixed)
+    fix_new: bool = False
+    new_prior: float = 100.0
     #: whether the known classifiers' own verdicts fix which objects are known kinds
     #: (:func:`mixture_fit`'s ``claims``; on since the new colour's refit weighs the a*b* and hue
     #: features alone, ``fewshot.REFIT_COLUMNS``: 89.6% against 88.8% without on validation)
@@ -491,7 +491,7 @@ def background_evidence(model: Any, channel: str, x: torch.Tensor, y: torch.Tens
     if key not in cache:
         space = summary_space(model.bank, channel, bg, o.space)
         resp = mixture_fit(space, x, hard, classes, bg, free=o.free, shrink=o.shrink, restarts=o.restarts,
-                           fix_new=o.fix_new, claims=claims, full=True)[0]
+                           fix_new=o.fix_new, new_prior=o.new_prior, claims=claims, full=True)[0]
         cache[key] = (resp[:len(bg), 0], shown_kinds(resp, len(bg), hard, o.free))
         while len(cache) > 8:
             cache.pop(next(iter(cache)))

@@ -76,6 +76,9 @@ def lesson_arguments(ap: argparse.ArgumentParser, draws: int) -> None:
                     "a lesson left unpointed adds (generative.MIXTURE.shown_weight; 0: none; default the learner's)")
     ap.add_argument("--mix-space", default=None, help="the background mixture's summary space "
                     "(generative.MIXTURE.space: hue, circ, huecirc, ...; default the learner's)")
+    ap.add_argument("--word-anchor", default=None, help="the mixture's word mean: 'fixed' at the lessons' "
+                    "positives or a MAP anchored there by this many pseudo-objects (generative.MIXTURE.fix_new, "
+                    "new_prior; default the learner's)")
     ap.add_argument("--refit-columns", default=None, help="the colour summary whose features alone a new "
                     "colour weighs (fewshot.REFIT_COLUMNS['color']: abhue, hue, huelab, lab), or 'all'; "
                     "default the learner's")
@@ -226,6 +229,11 @@ def mixture_options(args):
         generative.MIXTURE = dataclasses.replace(generative.MIXTURE, shown_weight=float(args.shown_weight))
     if getattr(args, "mix_space", None) is not None:
         generative.MIXTURE = dataclasses.replace(generative.MIXTURE, space=args.mix_space)
+    anchor = getattr(args, "word_anchor", None)
+    if anchor is not None:
+        fixed = anchor == "fixed"
+        generative.MIXTURE = dataclasses.replace(generative.MIXTURE, fix_new=fixed,
+                                                 new_prior=generative.MIXTURE.new_prior if fixed else float(anchor))
     cols = getattr(args, "refit_columns", None)
     if cols is not None:
         if cols != "all" and cols not in generative.COLOUR_PARTS:

@@ -18,9 +18,9 @@ taken to be). On the toys colours that region alone is too broad or too narrow i
 tried (docs/experiments.md), and the bank holds linear classifiers anyway. What the refit uses
 (:class:`~gal_ppl.learning.fewshot.ClassifierMStep`, when a background is given by
 :func:`set_background`) is :func:`anchored_mixture`: objects the model has seen, unlabelled
-for the new word, in a mixture with one covariance ``Σ_w``, components fixed at the known
-kinds' and the word's means and free ones for kinds nobody named; each object's responsibility
-of the word's component is its soft label in the refit (:func:`background_evidence`), so an
+for the new word, in a mixture with one covariance ``Σ_w``, components at the known kinds' means,
+at the word's (anchored at its positives') and free ones for kinds nobody named; each responsibility
+of the word's component is an object's soft label in the refit (:func:`background_evidence`), so an
 object nearer an unnamed neighbour kind than the word is a negative the lessons never showed.
 """
 

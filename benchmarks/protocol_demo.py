@@ -22,10 +22,18 @@ Before the first round each installation's ``gal_ppl`` package is compiled to by
 a ``pip install`` does that for a non-editable installation, while an editable checkout run
 with ``PYTHONDONTWRITEBYTECODE=1`` would otherwise compile its ~140 modules from source in
 every run (0.8 CPU s of the command's serial start), which is no part of what is compared.
+
+Without ``--baseline-python`` it compares ``--before`` with this checkout alone (one data home,
+``--home``), and also checks that the two give the same demo: ``results.json`` equal in every
+run once its timings are left out (the keys ``timing`` and ``seconds``/``*_seconds``), and the
+PNG figures the same bytes::
+
+    .venv/bin/python benchmarks/protocol_demo.py --before DIR --home HOME --repeat 3
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import statistics
@@ -59,10 +67,21 @@ def run(python: str, home: str | None, pythonpath: str | None = None) -> dict:
         end = time.perf_counter()
         wall, cpu = end - t, _child_cpu() - c
         res = json.loads((Path(tmp) / "demo" / "results.json").read_text())
+        pngs = {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in sorted((Path(tmp) / "demo").glob("*.png"))}
     f1 = {k: res["figure4"][k]["mean"]["f1"]["mean"] for k, _ in SYSTEMS}
     sd = res["figure4"]["joint"]["mean"]["f1"].get("std")
     return {"wall": wall, "cpu": cpu, "f1": f1, "joint_sd": sd,
-            "head": (first or end) - t, "tail": end - (last or end)}
+            "head": (first or end) - t, "tail": end - (last or end), "results": untimed(res), "pngs": pngs}
+
+
+def untimed(doc):
+    """``doc`` (a results.json) without its timings: the keys ``timing``, ``seconds`` and ``*_seconds``."""
+    if isinstance(doc, dict):
+        return {k: untimed(v) for k, v in doc.items()
+                if k not in {"timing", "seconds"} and not k.endswith("_seconds")}
+    if isinstance(doc, list):
+        return [untimed(v) for v in doc]
+    return doc
 
 
 def compile_package(python: str, pythonpath: str | None) -> str:
@@ -79,7 +98,9 @@ def compile_package(python: str, pythonpath: str | None) -> str:
 
 
 def main(args) -> None:
-    configs = [("baseline", args.baseline_python, args.baseline_home, None)]
+    if not args.baseline_python and not args.before:
+        raise SystemExit("give --baseline-python, --before DIR, or both")
+    configs = [("baseline", args.baseline_python, args.baseline_home, None)] if args.baseline_python else []
     if args.before:   # this checkout's Python, an older gal_ppl/ first on the path
         configs.append(("before", sys.executable, args.home, args.before))
     configs.append(("this tree", sys.executable, args.home, None))
@@ -96,14 +117,21 @@ def main(args) -> None:
                   f"exit {res['tail']:.2f} s ({load()})", flush=True)
     med = {name: (statistics.median(x["wall"] for x in rs), statistics.median(x["cpu"] for x in rs))
            for name, rs in out.items()}
-    bw, bc = med["baseline"]
+    bw, bc = med[configs[0][0]]
     for name, (w, c) in med.items():
         print(f"{name:>9}: median {w:6.1f} s wall ({bw / w:.2f}x), {c:6.1f} CPU s ({bc / c:.2f}x)")
+    if args.before:
+        runs = out["before"] + out["this tree"]
+        same = all(r["results"] == runs[0]["results"] for r in runs)
+        pngs = all(r["pngs"] == runs[0]["pngs"] for r in runs)
+        print(f"before and this tree: results.json equal but for the timings in all {len(runs)} runs: "
+              f"{'yes' if same else 'NO'}; PNGs the same bytes: {'yes' if pngs else 'NO'}")
 
 
 if __name__ == "__main__":
     ap = cli_parser(__doc__)
-    ap.add_argument("--baseline-python", required=True, metavar="PYTHON")
+    ap.add_argument("--baseline-python", default=None, metavar="PYTHON",
+                    help="the baseline installation's Python (without it: --before against this checkout)")
     ap.add_argument("--baseline-home", default=None, help="GAL_DATA_HOME for the baseline")
     ap.add_argument("--home", default=None, help="GAL_DATA_HOME for this checkout")
     ap.add_argument("--repeat", type=int, default=2)

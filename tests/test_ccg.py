@@ -200,3 +200,28 @@ def test_bad_input(trained):
     assert time.perf_counter() - t0 < 10 and "300 words" in r.reason and r.logical_forms
     with pytest.raises(GalError):
         trained.parse(None)
+
+
+def test_template_instantiation_is_the_substituted_form_and_shared_between_equal_templates():
+    """Template.instantiate is remembered process-wide by the template's value: its form is
+    the template's text with the slots replaced, parsed and made canonical (an oracle that
+    does not use the lexicon's filling), and two equal templates made apart (two loaded
+    models) give the same object; a wrong number of constants is still an error."""
+    from gal_ppl.ccg.lexicon import make_template
+    from gal_ppl.logic import LogicError
+
+    cases = [("N", "λx.color(x,#0)", ("red",)), ("N/N", "λf.λx.f(x) ∧ shape(x,#0)", ("cube",)),
+             ("N", "λx.color(x,#0) ∧ shape(x,#1)", ("blue", "ball")),
+             ("N", "λx.color(x,#0) ∧ shape(x,#1)", ("red", "cube"))]
+    for cat, lf, consts in cases:
+        text = lf
+        for i, c in enumerate(consts):
+            text = text.replace(f"#{i}", c)
+        t1, t2 = make_template(cat, lf), make_template(cat, lf)
+        z = t1.instantiate(consts)
+        assert z == canonical(parse_lf(text))
+        assert t2.instantiate(consts) is z and t1.instantiate(list(consts)) is z
+        with pytest.raises(LogicError):
+            t1.instantiate(consts + ("green",))
+    a = make_template("N", "λx.color(x,#0)")
+    assert a.instantiate(("red",)) != a.instantiate(("blue",))

@@ -102,10 +102,15 @@ class Template:
         return f"{self.category} : {self.lf}"
 
     def instantiate(self, constants: tuple[str, ...]) -> Expr:
-        """The template's logical form with ``#i`` replaced by ``constants[i]`` (canonical)."""
+        """The template's logical form with ``#i`` replaced by ``constants[i]`` (canonical).
+
+        A pure function of the template and the constants, so it is remembered process-wide
+        (``_instantiated``): each training run loads its model afresh, and its lexicon
+        and GENLEX's scratch charts would otherwise fill and canonicalise the same few
+        thousand (template, constants) pairs again (a toys run's plans: half their cost)."""
         if len(constants) != len(self.slot_types):
             raise LogicError(f"template {self.key} takes {len(self.slot_types)} constants")
-        return canonical(_fill(self.lf, {f"{SLOT}{i}": c for i, c in enumerate(constants)}))
+        return _instantiated(self, tuple(constants))
 
 
 def make_template(category: str | Category, lf: str | Expr) -> Template:
@@ -123,6 +128,13 @@ def make_template(category: str | Category, lf: str | Expr) -> Template:
     if sorted(slots) != list(range(len(slots))):
         raise LogicError(f"template slots must be #0..#k-1, got {sorted(slots)} in {z}")
     return Template(cat, z, tuple(slots[i] for i in range(len(slots))))
+
+
+@functools.lru_cache(maxsize=1 << 16)
+def _instantiated(t: Template, constants: tuple[str, ...]) -> Expr:
+    """:meth:`Template.instantiate`'s form, by the template's value (category, form, slot
+    types: equal templates of two loaded models share their entries) and the constants."""
+    return canonical(_fill(t.lf, {f"{SLOT}{i}": c for i, c in enumerate(constants)}))
 
 
 def _fill(e: Expr, values: dict[str, str]) -> Expr:

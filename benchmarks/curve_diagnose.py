@@ -15,7 +15,7 @@ process (the protocol's own learner, curves and seeds), keeping a copy of the mo
 A group whose swap closes the gap to ``final`` is what pass ``--at`` still lacks. Prints one
 JSON line per run and the means. ``--fresh LB CB`` diagnoses
 :class:`~gal_ppl.learning.fresh_mstep.FreshSGD` instead of the default M-step, ``--refit
-PASSES[:SCALE[:LB:CB]]`` :class:`~gal_ppl.learning.refit_mstep.RefitSGD`. Diagnose on a
+PASSES[:SCALE[...]]`` (as there) :class:`~gal_ppl.learning.refit_mstep.RefitSGD`. Diagnose on a
 validation split (``--seed 1``).
 
     .venv/bin/python benchmarks/curve_diagnose.py --data DIR --seed 1 --runs 10 --at 2
@@ -109,7 +109,8 @@ if __name__ == "__main__":
     p.add_argument("--at", type=int, default=2, help="the pass whose model is diagnosed (default 2)")
     p.add_argument("--fresh", type=float, nargs=2, default=None, metavar=("LB", "CB"),
                    help="run FreshSGD (lexeme boost, new-classifier boost) instead of the default M-step")
-    p.add_argument("--refit", type=refit, default=None, metavar="PASSES[:SCALE[:LB:CB]]",
+    p.add_argument("--refit", type=refit, default=None,
+                   metavar="PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL]]]]]]]",
                    help="run RefitSGD (benchmarks/vision_schedule_curves.py --refit) instead")
     args = p.parse_args()
     if not 1 <= args.at < args.passes:

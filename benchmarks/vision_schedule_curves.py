@@ -11,13 +11,16 @@ schedule (``0.1:1e-5``) the curves are the protocol's own. ``--fresh LB:CB`` run
 the default schedule) the M-step :class:`~gal_ppl.learning.fresh_mstep.FreshSGD` with the new
 words' lexeme gradients scaled by ``LB`` and the new classifiers' by ``CB`` (after ``--mstep
 NAME``'s M-steps, when given: it then owns what they do not); ``--refit
-PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON]]]]]``
+PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL]]]]]]]``
 :class:`~gal_ppl.learning.refit_mstep.RefitSGD` (the new classifiers refitted at the end of the
 comma-separated passes, its prior's variances times ``SCALE``, FreshSGD's factors ``LB:CB``,
 default 5:0.25; ``KNOWN``: the known classifiers refitted too, their prior centred on their
 weights with the channel prior's variances times ``KNOWN``, empty for not; ``ITER``: rounds of
 batch EM on the new classifiers after each refit; ``NEWTON``: Newton steps a refit, a partial
-M-step, default to the optimum); ``--mstep NAME`` a named M-step
+M-step, default ``REFIT_NEWTON_STEPS``; ``EVERY``: a refit with its rounds also after every
+``EVERY`` examples of a refit pass; ``TOL``: the rounds stop once one raised the MAP-EM
+objective by less than ``TOL`` nats; without ``ITER``, RefitSGD's defaults for both, with
+``ITER`` and no ``TOL``, ``ITER`` rounds exactly); ``--mstep NAME`` a named M-step
 of ``gal experiment paper --mstep``. Choose on a validation split (``--seed 1``), never on the test seeds.
 
     .venv/bin/python benchmarks/vision_schedule_curves.py --data DIR --seed 1 --runs 10 --schedule 0.1:1e-5 0.3:1e-5
@@ -40,6 +43,7 @@ from _common import add_data, cli_parser
 from gal_ppl.experiments import paper, tasks
 from gal_ppl.learning import OnlineEM
 from gal_ppl.learning.fresh_mstep import FreshSGD
+from gal_ppl.learning.lexeme_mstep import LexemeMStep
 from gal_ppl.learning.refit_mstep import RefitSGD
 
 
@@ -64,7 +68,8 @@ def fresh(text: str) -> tuple[float, ...]:
 
 
 def refit(text: str) -> dict:
-    """``PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON]]]]]`` as RefitSGD's keyword arguments (an argparse type)."""
+    """``PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL]]]]]]]`` as RefitSGD's keyword
+    arguments (an argparse type)."""
     parts = text.split(":")
     try:
         out: dict = {"refit_passes": tuple(int(k) for k in parts[0].split(","))}
@@ -76,19 +81,27 @@ def refit(text: str) -> dict:
             out["known_scale"] = float(parts[4])
         if len(parts) >= 6 and parts[5]:
             out["iterations"] = int(parts[5])
-        if len(parts) == 7:
+            out["tol"] = None          # ITER rounds exactly, unless TOL is given
+        if len(parts) >= 7 and parts[6]:
             out["newton_steps"] = int(parts[6])
-        elif len(parts) in (3,) or len(parts) > 7:
+        if len(parts) >= 8 and parts[7]:
+            out["refit_every"] = int(parts[7])
+        if len(parts) == 9 and parts[8]:
+            out["tol"] = float(parts[8])
+        if len(parts) in (3,) or len(parts) > 9:
             raise ValueError
     except ValueError:
-        raise SystemExit("--refit wants PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON]]]]] (e.g. 1,2:1), "
+        raise SystemExit("--refit wants PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL]]]]]]] (e.g. 1,2:1), "
                          f"got {text!r}") from None
     return out
 
 
-def _refit_learner(kwargs: dict):
+def _refit_learner(kwargs: dict, lexemes: int | None = None):
+    """``OnlineEM`` with RefitSGD (after ``--mstep``'s M-steps); ``lexemes = k``: the new
+    words' lexemes refitted every ``k`` updates first (LexemeMStep, which then owns θ)."""
     def make(*args, msteps=None, **kw):
-        return OnlineEM(*args, msteps=[*(msteps or []), RefitSGD(**kwargs)], **kw)
+        lex = [] if lexemes is None else [LexemeMStep(refit_every=lexemes)]
+        return OnlineEM(*args, msteps=[*(msteps or []), *lex, RefitSGD(**kwargs)], **kw)
     return make
 
 
@@ -127,7 +140,7 @@ def protocol_parser(doc: str | None):
 
 def curves(data: str, seed: int, runs: int, passes: int, schedules: list[tuple[float, float]],
            boosts: Sequence[tuple[float, ...]] = (), mstep: str | None = None,
-           refits: Sequence[dict] = ()) -> list[dict]:
+           refits: Sequence[dict] = (), lexemes: int | None = None) -> list[dict]:
     out = []
     with tempfile.TemporaryDirectory(prefix="vision-schedule-") as d:
         _, trains = protocol_trains(data, seed, runs, passes, Path(d), mstep)
@@ -135,8 +148,9 @@ def curves(data: str, seed: int, runs: int, passes: int, schedules: list[tuple[f
         settings = ([({"alpha0": a, "c": c}, functools.partial(OnlineEM, learning_rate=a, decay=c))
                      for a, c in schedules]
                     + [({"fresh": list(b)}, _fresh_learner(b, len(trains[0]["train_ids"]))) for b in boosts]
-                    + [({"refit": {k: (list(v) if isinstance(v, tuple) else v) for k, v in r.items()}},
-                        _refit_learner(r)) for r in refits])
+                    + [({"refit": {k: (list(v) if isinstance(v, tuple) else v) for k, v in r.items()},
+                         **({} if lexemes is None else {"lexemes": lexemes})},
+                        _refit_learner(r, lexemes)) for r in refits])
         try:
             for setting, learner in settings:
                 tasks.OnlineEM = learner
@@ -162,10 +176,13 @@ if __name__ == "__main__":
                    help="FreshSGD settings to run (lexeme boost : new-classifier boost [: the new "
                         "classifiers' boost after the first pass])")
     p.add_argument("--refit", type=refit, nargs="*", default=[],
-                   metavar="PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON]]]]]",
+                   metavar="PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL]]]]]]]",
                    help="RefitSGD settings to run (the passes whose end refits the new classifiers, "
                         "comma-separated [: the prior's scale [: FreshSGD's factors]])")
     p.add_argument("--mstep", default=None, help="the protocol's --mstep for every setting (default: its own)")
+    p.add_argument("--lexemes", type=int, default=None, metavar="K",
+                   help="with --refit: the new words' lexemes refitted every K updates (LexemeMStep)")
     args = p.parse_args()
     torch.set_num_threads(1)
-    curves(args.data, args.seed, args.runs, args.passes, args.schedule, args.fresh, args.mstep, args.refit)
+    curves(args.data, args.seed, args.runs, args.passes, args.schedule, args.fresh, args.mstep, args.refit,
+           args.lexemes)

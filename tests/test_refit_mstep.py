@@ -31,6 +31,7 @@ from gal_ppl.learning.refit_mstep import (  # noqa: E402
     REFIT_NEWTON_STEPS,
     REFIT_PASSES,
     REFIT_PRIOR_SCALE,
+    REFIT_TOL,
     RefitSGD,
     soft_labels,
 )
@@ -164,7 +165,8 @@ def test_mstep_refit_is_the_chosen_settings_at_the_learners_rate():
     assert isinstance(m, RefitSGD) and m.owns("parser.weights")
     assert (m.lexeme_boost, m.classifier_boost) == (FRESH_LEXEME_BOOST, FRESH_CLASSIFIER_BOOST)
     assert m.refit_passes == REFIT_PASSES and m.prior_scale == REFIT_PRIOR_SCALE and m.iterations == REFIT_ITERATIONS
-    assert m.newton_steps == REFIT_NEWTON_STEPS == 2
+    assert m.newton_steps == REFIT_NEWTON_STEPS == 2 and m.tol is REFIT_TOL is None and REFIT_ITERATIONS == 4
+    assert m.refit_every is None
     assert m.sgd.learning_rate == 0.2 and m.sgd.decay == 0.0
 
 
@@ -173,7 +175,7 @@ def test_the_em_rounds_move_only_the_new_classifiers_and_never_lower_the_map_obj
     ds, train = lessons
     models, steps = {}, {}
     for n in (0, 4):
-        m = steps[n] = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=n)
+        m = steps[n] = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=n, tol=None)
         models[n], _ = _fit(ds, train, [m], passes=1)
         assert m.refits_ > 0 and not m._lessons and not m._evidence     # emptied after the pass
     assert len(steps[4].objective_) == 4 and not steps[0].objective_
@@ -237,7 +239,7 @@ def test_the_rounds_rescored_from_the_kept_batches_equal_the_rounds_rebuilt(less
         if rebuild:
             assert any(merged)      # some object was seen in several lessons, and merged
             monkeypatch.setattr(refit_mstep, "_merged", lambda keys, q: (np.arange(len(keys)), q, None))
-        m = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=4)
+        m = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=4, tol=None)
         rounds: list = []
         real_refit = m.refit
 
@@ -362,3 +364,34 @@ def test_the_evidence_is_every_named_lessons_objects_soft_labels(lessons):
         assert torch.allclose(q, torch.tensor([sum(objs[k][1]) / len(objs[k][1]) for k in keys],
                                               dtype=torch.float64), atol=1e-12, rtol=0)
         assert n.tolist() == [len(objs[k][1]) for k in keys]
+
+
+def test_refits_every_k_examples_and_rounds_stopped_by_the_objective(lessons):
+    """``refit_every`` past the pass's length is the end-of-pass refit exactly; a smaller one
+    refits mid-pass too, each block of rounds never lowering the MAP-EM objective; ``tol``
+    stops a block once a round gained less than ``tol`` nats (a huge one: after 2 rounds)."""
+    ds, train = lessons
+    kw = dict(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=3, tol=None)
+    base_step = RefitSGD(**kw)
+    base, _ = _fit(ds, train, [base_step], passes=1)
+    far_step = RefitSGD(**kw, refit_every=10 * len(train))
+    far, _ = _fit(ds, train, [far_step], passes=1)
+    assert _same(base, far) and far_step.refits_ == base_step.refits_
+    mid_step = RefitSGD(**kw, refit_every=4)
+    mid, _ = _fit(ds, train, [mid_step], passes=1)
+    blocks = -(-len(train) // 4)           # a block after every 4 examples, the last one at the pass's end
+    assert len(mid_step.objective_) >= 3 * (blocks - 1) and mid_step.refits_ > base_step.refits_
+    assert not _same(base, mid) and not mid_step._evidence and mid_step._pass_seen == 0
+    stop_step = RefitSGD(**{**kw, "iterations": 6, "tol": 1e9})
+    _fit(ds, train, [stop_step], passes=1)
+    assert len(stop_step.objective_) == 2
+    all_step = RefitSGD(**{**kw, "iterations": 6, "tol": 1e-300})
+    _fit(ds, train, [all_step], passes=1)
+    obj = all_step.objective_
+    assert 2 <= len(obj) <= 6 and all(b >= a - 1e-6 * abs(a) for a, b in zip(obj, obj[1:])), obj
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(ValueError, match="refit_every"):
+            RefitSGD(refit_every=bad)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="tol"):
+            RefitSGD(tol=bad)

@@ -37,14 +37,18 @@ features equal) is fitted once with weight the times seen and label the mean of 
 labels, the same objective. The buffer is emptied after each refit; outside
 the refit passes nothing is kept and the update is FreshSGD's.
 
+With ``refit_every = k`` a refit pass also refits, with its rounds, after every ``k`` of its
+examples (on the pass's lessons so far); with ``tol`` a block of rounds stops once a round
+raised the MAP-EM objective by less than ``tol`` nats (at most ``iterations`` rounds).
+
 With ``newton_steps = k`` each refit takes at most ``k`` of those Newton steps from the
 current weights (a partial M-step: generalised EM, each step raising the objective; None: to
 the optimum).
 
 ``--mstep refit`` (``gal train``, ``gal experiment paper``) is :data:`REFIT_PASSES`,
-:data:`REFIT_PRIOR_SCALE`, :data:`REFIT_ITERATIONS`, :data:`REFIT_NEWTON_STEPS` and FreshSGD's
-factors, chosen on the protocol's validation split (docs/experiments.md, "(40), curve2" and
-"refit3").
+:data:`REFIT_PRIOR_SCALE`, :data:`REFIT_ITERATIONS`, :data:`REFIT_NEWTON_STEPS`, :data:`REFIT_TOL`
+and FreshSGD's factors, chosen on the protocol's validation split (docs/experiments.md, "(40),
+curve2" and "refit3"; "refit4" for the mid-pass refits and the convergence test, not chosen).
 """
 
 from __future__ import annotations
@@ -62,12 +66,17 @@ from gal_ppl.learning.fresh_mstep import FRESH_CLASSIFIER_BOOST, FRESH_LEXEME_BO
 from gal_ppl.learning.laplace import DT, GaussianPrior, channel_prior, fit_laplace, fit_map, scaled_prior
 from gal_ppl.params import channel_of_param
 
-__all__ = ["REFIT_ITERATIONS", "REFIT_NEWTON_STEPS", "REFIT_PASSES", "REFIT_PRIOR_SCALE", "RefitSGD", "soft_labels"]
+__all__ = ["REFIT_ITERATIONS", "REFIT_NEWTON_STEPS", "REFIT_PASSES", "REFIT_PRIOR_SCALE", "REFIT_TOL", "RefitSGD",
+           "soft_labels"]
 
 #: ``--mstep refit``'s passes, prior scale and rounds of batch EM (chosen on the validation split)
 REFIT_PASSES = (1, 2)
 REFIT_PRIOR_SCALE = 1.0
 REFIT_ITERATIONS = 4
+#: a block of rounds stops once a round raised the MAP-EM objective by less than this many nats
+#: (None: always ``iterations`` rounds; at most 12 rounds with 0.5 lifted pass 2 on validation at
+#: +16-29% protocol CPU, docs/experiments.md "refit4")
+REFIT_TOL: float | None = None
 #: Newton steps of each refit (None: to the optimum, :func:`~gal_ppl.learning.laplace.fit_laplace`)
 REFIT_NEWTON_STEPS: int | None = 2
 
@@ -104,7 +113,8 @@ class RefitSGD(FreshSGD):
                  lexeme_boost: float = FRESH_LEXEME_BOOST, classifier_boost: float = FRESH_CLASSIFIER_BOOST,
                  refit_passes: Iterable[int] = REFIT_PASSES, prior_scale: float = REFIT_PRIOR_SCALE,
                  max_objects: int = 20000, known_scale: float | None = None,
-                 iterations: int = REFIT_ITERATIONS, newton_steps: int | None = REFIT_NEWTON_STEPS):
+                 iterations: int = REFIT_ITERATIONS, newton_steps: int | None = REFIT_NEWTON_STEPS,
+                 refit_every: int | None = None, tol: float | None = REFIT_TOL):
         super().__init__(learning_rate, decay, lexeme_boost=lexeme_boost, classifier_boost=classifier_boost)
         passes = tuple(sorted(set(refit_passes)))
         if any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in passes):
@@ -119,7 +129,14 @@ class RefitSGD(FreshSGD):
         if newton_steps is not None and (isinstance(newton_steps, bool) or not isinstance(newton_steps, int)
                                          or newton_steps < 1):
             raise ValueError(f"RefitSGD newton_steps must be None or an integer >= 1, got {newton_steps!r}")
+        if refit_every is not None and (isinstance(refit_every, bool) or not isinstance(refit_every, int)
+                                        or refit_every < 1):
+            raise ValueError(f"RefitSGD refit_every must be None or an integer >= 1, got {refit_every!r}")
+        if tol is not None:
+            _check_scale("tol", tol)
         self.iterations, self.newton_steps = iterations, newton_steps
+        self.refit_every, self.tol = refit_every, None if tol is None else float(tol)
+        self._pass_seen = 0
         self._program: Any = None
         self._lessons: dict[int, Any] = {}
         self._priors: dict[str, GaussianPrior] = {}
@@ -263,21 +280,45 @@ class RefitSGD(FreshSGD):
         return table, start
 
     # ------------------------------------------------------------------ the refit
+    def update(self, params: Mapping[str, torch.Tensor], records: Any, t: int, n: int) -> None:
+        """FreshSGD's step; with ``refit_every = k``, during a refit pass, also the refit and its
+        rounds (:meth:`_refit_rounds`) after every ``k`` examples of the pass, on the pass's
+        lessons so far (their soft labels then those of the last round, the later lessons'
+        from their updates)."""
+        super().update(params, records, t, n)
+        if self.refit_every is None or not self.collecting():
+            return
+        before, self._pass_seen = self._pass_seen, self._pass_seen + n
+        if self._pass_seen // self.refit_every > before // self.refit_every and self._evidence:
+            self._refit_rounds()
+
+    def _refit_rounds(self) -> None:
+        """The refit, then ``iterations`` rounds of E-step and refit on the pass's lessons so
+        far (fewer when ``tol`` is set and a round raised the objective by less than ``tol``
+        nats)."""
+        self.refit()
+        rounds = self.iterations if self._program is not None else 0
+        kept: list = []
+        self._stacked = {}
+        start = len(self.objective_)
+        for r in range(rounds):
+            self._evidence, self._counts = {}, {}
+            if r == 0:
+                self._estep(kept)
+            else:
+                self._rescore(kept)
+            self.refit()
+            if (self.tol is not None and len(self.objective_) - start >= 2
+                    and self.objective_[-1] - self.objective_[-2] < self.tol):
+                break
+        self._stacked = {}
+
     def end_pass(self, k: int) -> None:
         """The end of pass ``k`` (0-based): refit the new classifiers when it is a refit pass."""
         if k + 1 in self.refit_passes:
-            self.refit()
-            rounds = self.iterations if self._program is not None else 0
-            kept: list = []
-            self._stacked = {}
-            for r in range(rounds):
-                self._evidence, self._counts = {}, {}
-                if r == 0:
-                    self._estep(kept)
-                else:
-                    self._rescore(kept)
-                self.refit()
+            self._refit_rounds()
         self.passes_done = k + 1
+        self._pass_seen = 0
         self._evidence, self._counts, self._lessons, self._priors, self._scene_no = {}, {}, {}, {}, {}
         self._scene_x, self._tables, self._renumbered, self._numbers, self._stacked = {}, {}, {}, 0, {}
 
@@ -373,7 +414,8 @@ class RefitSGD(FreshSGD):
     def state_dict(self) -> dict[str, Any]:
         return {**super().state_dict(), "refit_passes": list(self.refit_passes), "prior_scale": self.prior_scale,
                 "max_objects": self.max_objects, "known_scale": self.known_scale, "passes_done": self.passes_done,
-                "iterations": self.iterations, "newton_steps": self.newton_steps, "refits": self.refits_}
+                "iterations": self.iterations, "newton_steps": self.newton_steps, "refits": self.refits_,
+                "refit_every": self.refit_every, "tol": self.tol}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         super().load_state_dict(state)
@@ -384,4 +426,5 @@ class RefitSGD(FreshSGD):
         return (f"RefitSGD(learning_rate={self.sgd.learning_rate}, decay={self.sgd.decay}, "
                 f"lexeme_boost={self.lexeme_boost}, classifier_boost={self.classifier_boost}, "
                 f"refit_passes={self.refit_passes}, prior_scale={self.prior_scale}, max_objects={self.max_objects}, "
-                f"known_scale={self.known_scale}, iterations={self.iterations}, newton_steps={self.newton_steps})")
+                f"known_scale={self.known_scale}, iterations={self.iterations}, newton_steps={self.newton_steps}, "
+                f"refit_every={self.refit_every}, tol={self.tol})")

@@ -424,14 +424,14 @@ class MixtureOptions:
     """How :func:`background_evidence` labels a background: :func:`summary_space`'s ``space``
     and :func:`anchored_mixture`'s other arguments."""
 
-    #: "circ", the mean hue's direction (:class:`MeanHue`; docs/experiments.md, "(51), colour6":
+    #: "circ", the mean hue's direction (:class:`MeanHue`; docs/experiments.md, "(52), colour6":
     #: 91.1% against the hue histogram's 90.1% on validation)
     space: str = "circ"
     free: int = 4
     shrink: float = 0.1
     restarts: int = 6
     #: the word's mean fitted, a MAP anchored at the positives' by ``new_prior`` pseudo-objects
-    #: (about a kind's count in a background; "(51), colour6": 91.6% against 91.1% fixed)
+    #: (about a kind's count in a background; "(52), colour6": 91.6% against 91.1% fixed)
     fix_new: bool = False
     new_prior: float = 100.0
     #: whether the known classifiers' own verdicts fix which objects are known kinds

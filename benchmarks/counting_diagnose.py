@@ -56,11 +56,23 @@ class _OneForm:
         return torch.zeros(1, dtype=torch.float64)
 
 
+def _gold_alone(model, strategy, sentence, scene, gold, features) -> set | None:
+    """The presupposed selection of the gold form as a one-form beam (None: it names a relation
+    never learned)."""
+    try:
+        gold_prob = model.problem(sentence, scene, parse=_OneForm(gold), features=features)
+    except UnknownClassifierError:
+        return None
+    return set(predict_nonempty(strategy, gold_prob.detach()).selected)
+
+
 def diagnose(run, raw, kinds, verbose: bool = False) -> dict:
     model, data, strategy = run.model, run.data, run.strategy
     causes: dict[str, Counter] = defaultdict(Counter)
     errors: dict[str, dict[str, list]] = {}      # per scene, perception_errors
     groups = [("test", run.test), ("held-out wording", run.held_out)]
+    channels = sorted(set(model.bank.channels))
+    feats: dict = {}           # each scene's features once, for the statement and its gold form
     with torch.no_grad():
         for label, examples in groups:
             for ex in examples:
@@ -68,7 +80,9 @@ def diagnose(run, raw, kinds, verbose: bool = False) -> dict:
                 if kind not in kinds:
                     continue
                 scene = data.scene(ex.scene)
-                prob = model.problem(ex.sentence, scene)
+                if ex.scene not in feats:
+                    feats[ex.scene] = scene_features(scene, channels)
+                prob = model.problem(ex.sentence, scene, features=feats[ex.scene])
                 argmax = strategy.predict(prob.detach()) if prob is not None else None
                 selected = set(predict_nonempty(strategy, prob.detach(), pred=argmax).selected) if argmax else set()
                 key = f"{kind} ({label})"
@@ -87,11 +101,8 @@ def diagnose(run, raw, kinds, verbose: bool = False) -> dict:
                     top_truth = target_of(str(forms[0]), truth_scene) if forms else None
                 except LogicError:      # the top form reads a learned relation the truth does not name
                     top_truth = None
-                try:
-                    gold_prob = model.problem(ex.sentence, scene, parse=_OneForm(gold))
-                    gold_sel: set | None = set(predict_nonempty(strategy, gold_prob.detach()).selected)
-                except UnknownClassifierError:        # the gold form names a relation never learned
-                    gold_sel = None
+                gold_sel = (selected if rank == 0 and len(forms) == 1     # the beam is the gold alone
+                            else _gold_alone(model, strategy, ex.sentence, scene, gold, feats[ex.scene]))
                 if rank is None:
                     cause = "no gold"
                 elif top_truth != gold_truth:

@@ -16,6 +16,7 @@ read no truth value: ``neq(x,y)`` is ``x ≠ y`` and ``count(λy.φ(y),n)`` is `
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from functools import lru_cache
 from typing import TypeGuard
 
 from gal_ppl.logic.builtins import count_parts, is_builtin, is_count, is_neq
@@ -24,11 +25,13 @@ from gal_ppl.logic.reduce import beta_normal
 from gal_ppl.logic.types import E, LogicError
 
 
+@lru_cache(maxsize=65536)
 def atom_key(a: App) -> tuple[str, tuple[Expr, ...]]:
     """``(name, entity_args)``: the truth-table name of an atom and its entity arguments.
 
     ``color(x, red)`` -> ``("red", (x,))``; ``red(x)`` -> ``("red", (x,))``;
-    ``left(x, y)`` -> ``("left", (x, y))``. LogicError for anything else.
+    ``left(x, y)`` -> ``("left", (x, y))``. LogicError for anything else. Memoised on the atom
+    (the evaluators and the planners ask it again for the same atoms).
     """
     if not isinstance(a.fn, Const):
         raise LogicError(f"cannot evaluate an application of {a.fn} (not a predicate constant)")
@@ -78,8 +81,40 @@ def evaluate(z: Expr, objects: Sequence[str], truth: Mapping[tuple, bool]) -> fr
     """``z(w)``: the objects ``o`` for which ``z(o)`` is true, with ``w`` given by ``truth``.
 
     ``z`` must denote a set of entities (type ``<e,t>``, e.g. ``λx.φ(x)``). LogicError if it does
-    not, or if ``truth`` lacks a value the evaluation needs.
+    not, or if ``truth`` lacks a value the evaluation needs. ``z`` is compiled once
+    (:func:`gal_ppl.logic.compiled.compile_set`, memoised); :func:`interpret` is the same
+    function by walking the expression, the compiled form's oracle.
     """
+    from gal_ppl.logic.compiled import compile_set  # noqa: PLC0415  (compiled reads atom_key from here)
+
+    f, size = compile_set(z)
+    if not isinstance(objects, (list, tuple)):
+        objects = list(objects)
+    env: list = [None] * size
+    out = []
+    for o in objects:
+        env[0] = o
+        if f(env, objects, truth):
+            out.append(o)
+    return frozenset(out)
+
+
+def holds(phi: Expr, env: Mapping[Var, str], objects: Sequence[str], truth: Mapping[tuple, bool]) -> bool:
+    """Truth of a formula (type ``t``) with its free entity variables bound by ``env`` (compiled
+    once, :func:`gal_ppl.logic.compiled.compile_formula`; :func:`interpret_holds` is the oracle)."""
+    from gal_ppl.logic.compiled import compile_formula  # noqa: PLC0415
+
+    free = tuple(env)
+    f, size = compile_formula(phi, free)
+    if not isinstance(objects, (list, tuple)):
+        objects = list(objects)
+    slots: list = [env[v] for v in free] + [None] * (size - len(free))
+    return f(slots, objects, truth)
+
+
+def interpret(z: Expr, objects: Sequence[str], truth: Mapping[tuple, bool]) -> frozenset[str]:
+    """:func:`evaluate` by walking the expression at every node of every world (the oracle of
+    the compiled evaluator)."""
     z = beta_normal(z)
     if not isinstance(z, Lam) or z.var.vtype != E:
         raise LogicError(f"z(w) needs a logical form of type <e,t> (λx.φ), got {z} of type {z.type}")
@@ -87,8 +122,8 @@ def evaluate(z: Expr, objects: Sequence[str], truth: Mapping[tuple, bool]) -> fr
     return frozenset(o for o in objects if _holds(z.body, {z.var: o}, objects, truth))
 
 
-def holds(phi: Expr, env: Mapping[Var, str], objects: Sequence[str], truth: Mapping[tuple, bool]) -> bool:
-    """Truth of a formula (type ``t``) with its free entity variables bound by ``env``."""
+def interpret_holds(phi: Expr, env: Mapping[Var, str], objects: Sequence[str], truth: Mapping[tuple, bool]) -> bool:
+    """:func:`holds` by walking the expression (the oracle of the compiled evaluator)."""
     return _holds(beta_normal(phi), dict(env), list(objects), truth)
 
 
@@ -102,9 +137,6 @@ def entity_value(x: Expr, env: Mapping, verb: str = "evaluate") -> str:
     if isinstance(x, Const):
         return x.name
     raise LogicError(f"cannot {verb} entity term {x}")
-
-
-
 
 
 def _holds(phi: Expr, env: dict, objects: list, truth: Mapping) -> bool:

@@ -23,6 +23,7 @@ Attribute words are the canonical ones; relations have several phrasings (:data:
 from __future__ import annotations
 
 import re
+from functools import lru_cache
 
 import numpy as np
 
@@ -136,10 +137,19 @@ def _truth(scene: Scene, unsure_value: bool) -> dict:
 def target_of(lf: str, scene: Scene) -> frozenset[str] | None:
     """``G`` of logical form ``lf`` in ``scene``'s ground truth, or None when it depends on a
     pair too close to call."""
-    z = parse_lf(lf)
+    z = _parsed(lf)
     lo = evaluate(z, scene.object_ids, _truth(scene, False))
+    if not any(scene.relations_unsure.get(r) for r in scene.relations_unsure):
+        return lo                 # no pair too close to call: the second world is the first
     hi = evaluate(z, scene.object_ids, _truth(scene, True))
     return lo if lo == hi else None
+
+
+@lru_cache(maxsize=16384)
+def _parsed(lf: str):
+    """``parse_lf(lf)``, memoised (the generators ask ``target_of`` for the same forms on every
+    scene; an expression is immutable)."""
+    return parse_lf(lf)
 
 
 def _draw_desc(rng, scene: Scene, allow_generic: bool = True) -> tuple:

@@ -20,7 +20,13 @@ from gal_ppl.learning.fresh_mstep import FreshSGD
 from gal_ppl.synth.benchmark import generate_benchmark
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
-from counting_diagnose import perception_errors  # noqa: E402
+from counting_diagnose import _gold_alone, _OneForm, diagnose, perception_errors  # noqa: E402
+
+from gal_ppl.data.io import load_dataset  # noqa: E402
+from gal_ppl.inference.presuppose import predict_nonempty  # noqa: E402
+from gal_ppl.joint import UnknownClassifierError, scene_features  # noqa: E402
+from gal_ppl.logic import canonical, parse_lf  # noqa: E402
+from gal_ppl.synth.counting import construction_of  # noqa: E402
 
 torch.set_num_threads(1)
 
@@ -73,3 +79,41 @@ def test_perception_errors_against_a_forced_classifier(tiny):
         for r, pairs in errors[sid].items():      # a relation's errors are decided pairs only
             if r in scene.relations:
                 assert all(scene.relation_truth(r, a, b) is not None for a, b in pairs)
+
+
+def test_diagnose_gold_alone_as_grounded_afresh(tiny):
+    """diagnose's gold-form-alone selection (the scene's features computed once, the gold form
+    not grounded again when it is the whole beam) against the gold form grounded from scratch,
+    on every statement; and diagnose counts every statement of the kinds asked for."""
+    run = prepare_counting(tiny, passes=1, untrained=["between"], test_fraction=0.5)
+    kinds = {"plain", "relational", "negated", "coordination", "count", "other", "superlative"}
+    causes = diagnose(run, load_dataset(tiny), kinds)
+    channels = sorted(set(run.model.bank.channels))
+    counted: dict = {}
+    checked = 0
+    with torch.no_grad():
+        for label, examples in (("test", run.test), ("held-out wording", run.held_out)):
+            for ex in examples:
+                kind = construction_of(ex.logical_form)
+                if kind not in kinds:
+                    continue
+                key = f"{kind} ({label})"
+                counted[key] = counted.get(key, 0) + 1
+                scene = run.data.scene(ex.scene)
+                feats = scene_features(scene, channels)
+                prob = run.model.problem(ex.sentence, scene, features=feats)
+                if prob is None:
+                    continue
+                sel = set(predict_nonempty(run.strategy, prob.detach()).selected)
+                gold = canonical(parse_lf(ex.logical_form))
+                forms = [canonical(z) for z in prob.logical_forms]
+                ours = (sel if forms == [gold] else
+                        _gold_alone(run.model, run.strategy, ex.sentence, scene, gold, feats))
+                try:
+                    fresh = run.model.problem(ex.sentence, scene, parse=_OneForm(gold))
+                except UnknownClassifierError:     # a gold relation never learned
+                    assert ours is None
+                    continue
+                assert ours == set(predict_nonempty(run.strategy, fresh.detach()).selected)
+                checked += 1
+    assert checked and counted == {k: c["statements"] for k, c in causes.items()}

@@ -178,11 +178,17 @@ def _junction(fs: tuple[Compiled, ...], conj: bool) -> Compiled:
         return lambda env, objects, truth: a(env, objects, truth) or b(env, objects, truth)
     if conj:
         def conj_all(env, objects, truth):
-            return all(f(env, objects, truth) for f in fs)
+            for f in fs:  # noqa: SIM110  (a loop: twice the speed of all() over a generator)
+                if not f(env, objects, truth):
+                    return False
+            return True
         return conj_all
 
     def disj_any(env, objects, truth):
-        return any(f(env, objects, truth) for f in fs)
+        for f in fs:  # noqa: SIM110
+            if f(env, objects, truth):
+                return True
+        return False
     return disj_any
 
 

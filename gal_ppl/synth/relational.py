@@ -139,7 +139,7 @@ def target_of(lf: str, scene: Scene) -> frozenset[str] | None:
     pair too close to call."""
     z = _parsed(lf)
     lo = evaluate(z, scene.object_ids, _truth(scene, False))
-    if not any(scene.relations_unsure.get(r) for r in scene.relations_unsure):
+    if not any(scene.relations_unsure.values()):
         return lo                 # no pair too close to call: the second world is the first
     hi = evaluate(z, scene.object_ids, _truth(scene, True))
     return lo if lo == hi else None

@@ -45,9 +45,10 @@ from gal_ppl.grounding.cardinality import (
     plan_selected_probs,
     plan_selection_log_probs,
 )
-from gal_ppl.grounding.coupled_eval import _safe_log, form_rows_pn
+from gal_ppl.grounding.coupled_eval import form_rows_pn
 from gal_ppl.grounding.coupled_plan import MAX_COST, plan_beam
 from gal_ppl.grounding.kernel import UnsupportedForm as _Unsupported
+from gal_ppl.grounding.kernel import safe_log
 from gal_ppl.grounding.lifted_eval import selected_probs
 from gal_ppl.grounding.lifted_form import analyse_form
 from gal_ppl.grounding.plan import (
@@ -434,8 +435,8 @@ class ExactStrategy(InferenceStrategy):
                 for logw, q, nq in form_rows_pn(pl, problem.logits.detach(), _det(problem.relation_logits),
                                                 problem.object_ids, problem.classifiers, problem.relations):
                     ws.append(lp[i] + logw.to(lp.dtype))
-                    ins.append(_safe_log(q).to(lp.dtype))
-                    outs.append(_safe_log(nq).to(lp.dtype))     # the ¬ side itself, not 1 - q
+                    ins.append(safe_log(q).to(lp.dtype))
+                    outs.append(safe_log(nq).to(lp.dtype))     # the ¬ side itself, not 1 - q
                     forms.append(torch.full((len(logw),), i, dtype=torch.long))
             if not ws:
                 empty = torch.zeros((0, m), dtype=lp.dtype)

@@ -6,7 +6,7 @@ nearly sure, ``1 - q`` is a difference of numbers equal to an ulp and loses ever
 ``o0`` is left of a sure red ``o3`` (logits +40) but not pointed at: ``P(G) ≈ e^-43``, and
 conditioning returned ``e^-45.5``. The lifted and rows methods compute ``log P(¬∃…)`` from the
 ``¬`` side (``log1p`` of the small witness probability); conditioning now carries ``P(¬e)``
-beside ``P(e)`` through its evaluation (``coupled_eval._eval_pn``), and all three agree.
+beside ``P(e)`` through its evaluation (``coupled_eval.eval_pn``), and all three agree.
 Two more instances of the class, each with its test below: the ∃'s true side ``1 - Π n`` (a
 witness probability below an ulp rounded to 0) and a conditional column's complement.
 """

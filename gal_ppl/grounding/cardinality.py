@@ -33,7 +33,7 @@ one more piece). The conditioning plan of ``λx.∧ pieces`` (no merged columns)
 pieces of one object are independent read-once formulas, and the objects are independent. So
 each object has a distribution over the ``2^r`` patterns of its ``r`` pieces,
 ``P(π | b, o) = Σ_l P(l | o) Π_j P(piece_j = π_j | b, l, o)`` (each false side from
-``coupled_eval._eval_pn``, never ``1 - q``), and the counts ``(|{o : ψ_k(o)}|)_k`` (clipped at
+``coupled_eval.eval_pn``, never ``1 - q``), and the counts ``(|{o : ψ_k(o)}|)_k`` (clipped at
 ``n_k + 1``) are a sum of independent per-object increments: a dynamic program over objects
 with ``Π_k (n_k + 2)`` states, the Poisson-binomial when there is one count. Restricting each
 object's patterns to those with ``φ(π) = G_o`` gives ``P(c ∧ φ(w) = G | b)``; no restriction
@@ -58,14 +58,14 @@ from typing import Any
 import torch
 
 from gal_ppl.grounding.coupled_eval import (
-    _CHUNK_ELEMENTS,
+    CHUNK_ELEMENTS,
     PlanEvaluator,
-    _eval_pn,
-    _lse,
-    _rows_bits,
-    _safe_log,
+    eval_pn,
     form_log_likelihood,
     form_rows,
+    lse,
+    rows_bits,
+    safe_log,
     selection_log_probs_form,
 )
 from gal_ppl.grounding.coupled_plan import CoupledPlan, _plan, plan_form
@@ -228,7 +228,7 @@ def _select_value(t, bits) -> bool:
 
 
 def _pattern_rows(plan: CardinalPlan, logits, relation_logits, object_ids, classifiers, relations,
-                  chunk_elements: int = _CHUNK_ELEMENTS) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+                  chunk_elements: int = CHUNK_ELEMENTS) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
     """Chunks ``(log P(b) (B,), W1 (B, |O|, 2^K), W0 (B, |O|, 2^K))``: per row and object, the
     probability that ``φ(o)`` is true (W1) / false (W0) and the counted pieces take each value
     (the K-bit increment of the counts)."""
@@ -242,12 +242,12 @@ def _pattern_rows(plan: CardinalPlan, logits, relation_logits, object_ids, class
     total = 2 ** (ev.g + ev.c)
     x = plan.inner.form.var
     for start in range(0, total, step):
-        bits = _rows_bits(start, min(total, start + step), ev.g + ev.c, ev.dtype)
+        bits = rows_bits(start, min(total, start + step), ev.g + ev.c, ev.dtype)
         bsz = bits.shape[0]
         logw, ctx, gu = ev.context(bits)
         lw = ev.local_w[None]                                                        # (1, L, X)
         # both sides of each piece, so a false side is never 1 - q of a q near 1 (issue 22 item 7)
-        pns = [_eval_pn(p, {x: 2}, ctx) for p in plan.pieces]
+        pns = [eval_pn(p, {x: 2}, ctx) for p in plan.pieces]
         qs = [tuple(v.reshape(v.shape[:3]).expand(bsz, lw.shape[1], ev.m) for v in pn) for pn in pns]  # (B, L, X)
         w1 = torch.zeros(bsz, ev.m, 2 ** k, dtype=ev.dtype)
         w0 = torch.zeros(bsz, ev.m, 2 ** k, dtype=ev.dtype)
@@ -295,9 +295,9 @@ def _dp(weights: torch.Tensor, plan: CardinalPlan) -> torch.Tensor:
 def _log_rows(plan: CardinalPlan, logits, relation_logits, object_ids, classifiers, relations, weights
               ) -> torch.Tensor:
     """``log Σ_b P(b) DP(weights(w1, w0))`` over the plan's rows (scalar, differentiable)."""
-    parts = [_lse(logw + _safe_log(_dp(weights(w1, w0), plan).clamp(min=0.0)))
+    parts = [lse(logw + safe_log(_dp(weights(w1, w0), plan).clamp(min=0.0)))
              for logw, w1, w0 in _pattern_rows(plan, logits, relation_logits, object_ids, classifiers, relations)]
-    return _lse(torch.stack(parts))
+    return lse(torch.stack(parts))
 
 
 def cardinal_log_likelihood(plan: CardinalPlan, logits, relation_logits, object_ids, classifiers, relations,
@@ -325,13 +325,13 @@ def cardinal_selection_log_probs(plan: CardinalPlan, logits, relation_logits, ob
         acc = torch.full((masks.shape[0],), -math.inf, dtype=logits.dtype)
         pcs = []
         for logw, w1, w0 in _pattern_rows(plan, logits, relation_logits, object_ids, classifiers, relations):
-            pcs.append(_lse(logw + _safe_log(_dp(w1 + w0, plan).clamp(min=0.0))))
+            pcs.append(lse(logw + safe_log(_dp(w1 + w0, plan).clamp(min=0.0))))
             for s in range(0, masks.shape[0], chunk):
                 mk = masks[s:s + chunk, None, :, None]                                 # (S, 1, X, 1)
                 pg = _dp(torch.where(mk, w1[None], w0[None]), plan)                    # (S, B)
-                per = _lse(logw[None] + _safe_log(pg.clamp(min=0.0)), dim=1)
+                per = lse(logw[None] + safe_log(pg.clamp(min=0.0)), dim=1)
                 acc[s:s + chunk] = torch.logaddexp(acc[s:s + chunk], per)
-        log_pc = _lse(torch.stack(pcs)).to(acc.dtype)
+        log_pc = lse(torch.stack(pcs)).to(acc.dtype)
     if not math.isfinite(float(log_pc)):
         return torch.full_like(acc, -math.inf)
     return acc - log_pc

@@ -10,7 +10,7 @@ variable, ``∧`` multiplies, ``∨`` and ``∃`` give ``1 - Π(1 - p)``, ``¬``
 Relation atoms ``r(o, o)`` (the diagonal) are false. Everything is torch and differentiable in
 the classifier and relation logits; the probabilities are combined in probability space and
 summed over rows in log space. Each node carries ``P(e)`` and ``P(¬e)`` side by side
-(:func:`_eval_pn`), so an unselected object's ``log P(¬φ(o) | b)`` is never ``log(1 - q)`` of a
+(:func:`eval_pn`), so an unselected object's ``log P(¬φ(o) | b)`` is never ``log(1 - q)`` of a
 ``q`` near 1 (issue 22 item 7). The plan comes from :mod:`gal_ppl.grounding.coupled_plan`
 (docs/inference.md, "forms that couple objects").
 """
@@ -23,7 +23,7 @@ from collections.abc import Iterator
 import torch
 
 from gal_ppl.grounding.coupled_plan import MAX_COST, CoupledPlan
-from gal_ppl.grounding.kernel import UnsupportedForm, log1mexp, safe_logsumexp
+from gal_ppl.grounding.kernel import UnsupportedForm, log1mexp, safe_log, safe_logsumexp
 from gal_ppl.logic import And, App, Exists, Not, Or, Var, atom_key, is_neq
 
 __all__ = [
@@ -38,7 +38,7 @@ __all__ = [
     "selection_log_probs_form",
 ]
 
-_CHUNK_ELEMENTS = 2 ** 21
+CHUNK_ELEMENTS = 2 ** 21
 
 
 def _member_logsigmoid(cols, names, member: str) -> torch.Tensor:
@@ -129,7 +129,7 @@ def _ent(a, env, ctx):
 
 def _eval(e, env: dict, ctx: _Ctx) -> torch.Tensor:
     """``P(e true | row)`` broadcastable to (B, L, X, |O|...)."""
-    return _eval_pn(e, env, ctx, (True, False))[0]
+    return eval_pn(e, env, ctx, (True, False))[0]
 
 
 def _bits(v: torch.Tensor, want) -> tuple:
@@ -137,7 +137,7 @@ def _bits(v: torch.Tensor, want) -> tuple:
     return (v if want[0] else None), (1 - v if want[1] else None)
 
 
-def _eval_pn(e, env: dict, ctx: _Ctx, want=(True, True)) -> tuple:
+def eval_pn(e, env: dict, ctx: _Ctx, want=(True, True)) -> tuple:
     """``(P(e true | row), P(e false | row))``, each broadcastable to (B, L, X, |O|...), the
     sides ``want`` does not ask for ``None``.
 
@@ -156,10 +156,10 @@ def _eval_pn(e, env: dict, ctx: _Ctx, want=(True, True)) -> tuple:
             side = 0 if conj else 1
             prod = None
             for a in e.args:
-                t = _eval_pn(a, env, ctx, (conj, not conj))[side]
+                t = eval_pn(a, env, ctx, (conj, not conj))[side]
                 prod = t if prod is None else prod * t
             return (prod, None) if conj else (None, prod)
-        pairs = [_eval_pn(a, env, ctx) for a in e.args]
+        pairs = [eval_pn(a, env, ctx) for a in e.args]
         if not conj:
             pairs = [(n, p) for p, n in pairs]
         prod, comp = pairs[-1]
@@ -167,15 +167,15 @@ def _eval_pn(e, env: dict, ctx: _Ctx, want=(True, True)) -> tuple:
             prod, comp = p * prod, n + p * comp
         return (prod, comp) if conj else (comp, prod)
     if isinstance(e, Not):
-        n, p = _eval_pn(e.arg, env, ctx, (want[1], want[0]))
+        n, p = eval_pn(e.arg, env, ctx, (want[1], want[0]))
         return p, n
     if isinstance(e, Exists):
         d = 3 + len(env) - 1
         m = len(ctx.oidx)
         if not want[0]:
-            n = _eval_pn(e.body, {**env, e.var: d}, ctx, (False, True))[1]
+            n = eval_pn(e.body, {**env, e.var: d}, ctx, (False, True))[1]
             return None, (n.prod(dim=d, keepdim=True) if n.shape[d] == m else n ** m)
-        p, n = torch.broadcast_tensors(*_eval_pn(e.body, {**env, e.var: d}, ctx, (True, True)))
+        p, n = torch.broadcast_tensors(*eval_pn(e.body, {**env, e.var: d}, ctx, (True, True)))
         if n.shape[d] != m:          # the body does not read the variable: 1 - n^m, by log1p where p is small
             small = p < 0.5
             ps = torch.where(small, p, torch.zeros_like(p))
@@ -197,7 +197,7 @@ def _eval_pn(e, env: dict, ctx: _Ctx, want=(True, True)) -> tuple:
 
 
 def _atom_pn(e, env: dict, ctx: _Ctx, want) -> tuple:
-    """:func:`_eval_pn` of an atom or ``x ≠ y``."""
+    """:func:`eval_pn` of an atom or ``x ≠ y``."""
     if is_neq(e):                                # x ≠ y (gal_ppl.logic.builtins): 1 off the diagonal
         (da, ia), (db, ib) = (_ent(a, env, ctx) for a in e.args)
         m = len(ctx.oidx)
@@ -248,7 +248,7 @@ def _atom_pn(e, env: dict, ctx: _Ctx, want) -> tuple:
     return tuple(read(s[..., col], []) if w else None for s, w in zip((ctx.pr, ctx.nr), want))
 
 
-def _rows_bits(start: int, stop: int, n: int, dtype) -> torch.Tensor:
+def rows_bits(start: int, stop: int, n: int, dtype) -> torch.Tensor:
     rows = torch.arange(start, stop, dtype=torch.long)
     return ((rows[:, None] >> torch.arange(n)) & 1).to(dtype)
 
@@ -303,7 +303,7 @@ class PlanEvaluator:
             self.gls_neg = torch.nn.functional.logsigmoid(-gl)
         self.local = plan.families("u", "local")
         nl = len(self.local)
-        self.lbits = _rows_bits(0, 2 ** nl, nl, dtype)                                   # (L, k)
+        self.lbits = rows_bits(0, 2 ** nl, nl, dtype)                                   # (L, k)
         # conditional local columns: P(∧T(o) | D(o)) from the row's D bits (see rows)
         given_false = conditional_given_false(plan, logits, classifiers) if plan.conditional else {}
         parent = {n: par for n, _, par in plan.conditional}
@@ -328,9 +328,9 @@ class PlanEvaluator:
         """``(log P(b), P(φ(o) | b), P(¬φ(o) | b))`` for rows ``bits`` (B, g + c); ``log P(b)``
         includes the global atoms' prior only when ``with_prior`` (the closed formulas'
         ``P(ψ = e | s)`` always). The two sides are each computed directly (never one as 1 minus
-        the other: :func:`_eval_pn`)."""
+        the other: :func:`eval_pn`)."""
         logw, ctx, gu = self.context(bits, with_prior)
-        p, n = _eval_pn(self.plan.form.body, {self.plan.form.var: 2}, ctx)
+        p, n = eval_pn(self.plan.form.body, {self.plan.form.var: 2}, ctx)
         bsz = bits.shape[0]
         return logw, self.finish(gu, p, bsz), self.finish(gu, n, bsz)
 
@@ -354,11 +354,11 @@ class PlanEvaluator:
                    {k: self.lbits[:, j] for j, k in enumerate(self.local)}, {}, self.nu, self.nr)
         ctx.ucol, ctx.rcol = self.ucol, self.rcol
         for j, psi in enumerate(plan.closed):
-            p, n = (t.reshape(-1) for t in _eval_pn(psi, {}, ctx))
+            p, n = (t.reshape(-1) for t in eval_pn(psi, {}, ctx))
             p = p.expand(bsz) if p.numel() == 1 else p
             n = n.expand(bsz) if n.numel() == 1 else n
             e = bits[:, g + j]
-            logw = logw + torch.where(e > 0, _safe_log(p), _safe_log(n))
+            logw = logw + torch.where(e > 0, safe_log(p), safe_log(n))
             ctx.closed_vals[psi] = e
         return logw, ctx, gu
 
@@ -376,7 +376,7 @@ class PlanEvaluator:
 
 
 def form_rows(plan: CoupledPlan, logits: torch.Tensor, relation_logits: torch.Tensor | None,
-              object_ids, classifiers, relations, chunk_elements: int = _CHUNK_ELEMENTS
+              object_ids, classifiers, relations, chunk_elements: int = CHUNK_ELEMENTS
               ) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
     """Chunks ``(log P(b) (B,), P(φ(o) | b) (B, |O|))`` over the rows ``b`` of the plan.
 
@@ -389,7 +389,7 @@ def form_rows(plan: CoupledPlan, logits: torch.Tensor, relation_logits: torch.Te
 
 
 def form_rows_pn(plan: CoupledPlan, logits: torch.Tensor, relation_logits: torch.Tensor | None,
-                 object_ids, classifiers, relations, chunk_elements: int = _CHUNK_ELEMENTS
+                 object_ids, classifiers, relations, chunk_elements: int = CHUNK_ELEMENTS
                  ) -> Iterator[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
     """:func:`form_rows` with ``P(¬φ(o) | b)`` (B, |O|) as a third member, computed from the
     ``¬`` side (accurate where ``φ(o)`` is nearly sure, where ``1 - P(φ(o) | b)`` is not)."""
@@ -397,7 +397,7 @@ def form_rows_pn(plan: CoupledPlan, logits: torch.Tensor, relation_logits: torch
     step = max(1, chunk_elements // ev.per_row)
     total = 2 ** (ev.g + ev.c)
     for start in range(0, total, step):
-        yield ev.rows(_rows_bits(start, min(total, start + step), ev.g + ev.c, ev.dtype))
+        yield ev.rows(rows_bits(start, min(total, start + step), ev.g + ev.c, ev.dtype))
 
 
 def conditional_log_likelihoods(plan: CoupledPlan, logits, relation_logits, object_ids,
@@ -412,25 +412,18 @@ def conditional_log_likelihoods(plan: CoupledPlan, logits, relation_logits, obje
     s = global_bits.shape[0]
     with torch.set_grad_enabled(grad and torch.is_grad_enabled()):
         if ev.c:
-            closed = _rows_bits(0, 2 ** ev.c, ev.c, ev.dtype)
+            closed = rows_bits(0, 2 ** ev.c, ev.c, ev.dtype)
             bits = torch.cat([global_bits.to(ev.dtype).repeat_interleave(len(closed), 0),
                               closed.repeat(s, 1)], dim=1)
         else:
             bits = global_bits.to(ev.dtype)
         out = []
-        step = max(1, _CHUNK_ELEMENTS // ev.per_row)
+        step = max(1, CHUNK_ELEMENTS // ev.per_row)
         for start in range(0, bits.shape[0], step):
             logw, q, nq = ev.rows(bits[start:start + step], with_prior=False)
-            out.append(logw + torch.where(t, _safe_log(q), _safe_log(nq)).sum(-1))
+            out.append(logw + torch.where(t, safe_log(q), safe_log(nq)).sum(-1))
         per = torch.cat(out).reshape(s, 2 ** ev.c)
-        return _lse(per, dim=1)
-
-
-def _safe_log(p: torch.Tensor) -> torch.Tensor:
-    """``log p`` that is ``-inf`` with a zero gradient (not NaN) where ``p == 0``."""
-    pos = p > 0
-    return torch.where(pos, torch.where(pos, p, torch.ones_like(p)).log(),
-                       torch.full_like(p, -math.inf))
+        return lse(per, dim=1)
 
 
 def _check(plan: CoupledPlan, m: int, max_cost: float):
@@ -447,9 +440,9 @@ def form_log_likelihood(plan: CoupledPlan, logits, relation_logits, object_ids, 
     t = target.to(torch.bool)
     parts = []
     for logw, q, nq in form_rows_pn(plan, logits, relation_logits, object_ids, classifiers, relations):
-        per = torch.where(t, _safe_log(q), _safe_log(nq)).sum(-1)
-        parts.append(_lse(logw + per))
-    return _lse(torch.stack(parts))
+        per = torch.where(t, safe_log(q), safe_log(nq)).sum(-1)
+        parts.append(lse(logw + per))
+    return lse(torch.stack(parts))
 
 
 def selection_log_probs_form(plan: CoupledPlan, logits, relation_logits, object_ids, classifiers,
@@ -461,13 +454,14 @@ def selection_log_probs_form(plan: CoupledPlan, logits, relation_logits, object_
     with torch.no_grad():
         acc = torch.full((masks.shape[0],), -math.inf, dtype=logits.dtype)
         for logw, q, nq in form_rows_pn(plan, logits, relation_logits, object_ids, classifiers, relations):
-            lq, l1q = _safe_log(q), _safe_log(nq)                                  # (B, X)
+            lq, l1q = safe_log(q), safe_log(nq)                                  # (B, X)
             for s in range(0, masks.shape[0], chunk):
                 mk = masks[s:s + chunk, None, :]
                 per = torch.where(mk, lq[None], l1q[None]).sum(-1) + logw[None]      # (S, B)
-                acc[s:s + chunk] = torch.logaddexp(acc[s:s + chunk], _lse(per, dim=1))
+                acc[s:s + chunk] = torch.logaddexp(acc[s:s + chunk], lse(per, dim=1))
     return acc
 
 
-def _lse(x: torch.Tensor, dim: int = 0) -> torch.Tensor:
+def lse(x: torch.Tensor, dim: int = 0) -> torch.Tensor:
+    """:func:`~gal_ppl.grounding.kernel.safe_logsumexp` over ``dim`` (0 by default)."""
     return safe_logsumexp(x, dim=dim)

@@ -41,6 +41,7 @@ __all__ = [
     "log1mexp",
     "log_truth",
     "object_log_likelihood",
+    "safe_log",
     "safe_logsumexp",
 ]
 
@@ -77,6 +78,12 @@ def log1mexp(x: torch.Tensor) -> torch.Tensor:
     (probability one) gives ``-inf``: callers keep constant-true forms off this path.
     """
     return torch.log(-torch.expm1(x))
+
+
+def safe_log(p: torch.Tensor) -> torch.Tensor:
+    """``log p`` for ``p >= 0``, ``-inf`` with a zero (not NaN) gradient where ``p = 0``."""
+    live = p > 0
+    return torch.where(live, torch.log(torch.where(live, p, torch.ones_like(p))), torch.full_like(p, -math.inf))
 
 
 def safe_logsumexp(x: torch.Tensor, dim: int) -> torch.Tensor:

@@ -56,8 +56,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from gal_ppl.grounding.coupled_eval import _safe_log
-from gal_ppl.grounding.kernel import UnsupportedForm, checked_atom_key, entity_lambda
+from gal_ppl.grounding.kernel import UnsupportedForm, checked_atom_key, entity_lambda, safe_log
 from gal_ppl.grounding.lifted_form import _bits, _bool, top_level
 from gal_ppl.logic import And, App, E, Exists, Var, free_vars
 
@@ -328,4 +327,4 @@ def _terms(chunk, Gt, beta, lq, lpp):
     lnf = torch.einsum("tab,ab->ta", free.to(dtype), lq)
     nf, yf = lnf.exp(), -torch.expm1(lnf)
     mix = torch.where(any_pres, h[..., 1], h[..., 0] * nf + h[..., 1] * yf)
-    return (_safe_log(mix) + lw).sum(-1)
+    return (safe_log(mix) + lw).sum(-1)

@@ -42,13 +42,13 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from gal_ppl.grounding.kernel import UnsupportedForm, safe_logsumexp
+from gal_ppl.grounding.kernel import UnsupportedForm, safe_log, safe_logsumexp
 from gal_ppl.grounding.lifted_dp import object_state_weights
 from gal_ppl.grounding.lifted_eval import _log_pb, _psi_log_not, local_probs
 from gal_ppl.grounding.lifted_form import LiftedForm, _bits
 
 __all__ = ["CHUNK", "COST_STEP", "MAX_ROWS", "MAX_STEP", "RowsValue", "class_logp", "enumerate_sum", "log_witness",
-           "merge_rows", "prior_rows", "row_classes", "rows_log_likelihood", "rows_sum", "safe_log"]
+           "merge_rows", "prior_rows", "row_classes", "rows_log_likelihood", "rows_sum"]
 
 #: the largest number of row assignments enumerated for one form (then the planner refuses)
 MAX_ROWS = 200_000
@@ -155,12 +155,6 @@ class _Enumerator:
             rows.append(r)
             costs.append(cost)
         return torch.as_tensor(np.concatenate(rows)), np.concatenate(costs)
-
-
-def safe_log(p: torch.Tensor) -> torch.Tensor:
-    """``log p`` for ``p >= 0``, ``-inf`` with a zero (not NaN) gradient where ``p = 0``."""
-    live = p > 0
-    return torch.where(live, torch.log(torch.where(live, p, torch.ones_like(p))), torch.full_like(p, -math.inf))
 
 
 def log_witness(S: torch.Tensor) -> torch.Tensor:

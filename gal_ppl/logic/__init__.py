@@ -15,6 +15,7 @@ Example::
     ['cube', 'red']
 """
 
+from gal_ppl.logic.atoms import atom_key
 from gal_ppl.logic.builtins import (
                                    BUILTIN_PREDICATES,
                                    COUNT,
@@ -28,27 +29,27 @@ from gal_ppl.logic.builtins import (
                                    numeral,
 )
 from gal_ppl.logic.cnf import CNF, selection_cnf
-from gal_ppl.logic.evaluate import atom_key, classifiers_of, evaluate, holds, is_attribute_atom, relations_of
+from gal_ppl.logic.evaluate import classifiers_of, evaluate, holds, is_attribute_atom, relations_of
 from gal_ppl.logic.expr import (
-                                FALSE,
-                                TRUE,
-                                And,
-                                App,
-                                Const,
-                                Exists,
-                                Expr,
-                                Lam,
-                                Not,
-                                Or,
-                                Var,
-                                atom,
-                                conj,
-                                constants,
-                                disj,
-                                free_vars,
-                                to_ascii,
-                                to_paper,
-                                type_of,
+                                   FALSE,
+                                   TRUE,
+                                   And,
+                                   App,
+                                   Const,
+                                   Exists,
+                                   Expr,
+                                   Lam,
+                                   Not,
+                                   Or,
+                                   Var,
+                                   atom,
+                                   conj,
+                                   constants,
+                                   disj,
+                                   free_vars,
+                                   to_ascii,
+                                   to_paper,
+                                   type_of,
 )
 from gal_ppl.logic.propositional import Prop, unary_formula
 from gal_ppl.logic.reduce import beta_normal, beta_step, canonical, is_normal, substitute

@@ -19,8 +19,9 @@ from __future__ import annotations
 from collections.abc import Hashable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
+from gal_ppl.logic.atoms import atom_key
 from gal_ppl.logic.builtins import count_parts, is_count, is_neq
-from gal_ppl.logic.evaluate import atom_key, classifiers_of, entity_value, relations_of
+from gal_ppl.logic.evaluate import classifiers_of, entity_value, relations_of
 from gal_ppl.logic.expr import And, App, Const, Exists, Expr, Lam, Not, Or, Var
 from gal_ppl.logic.reduce import beta_normal
 from gal_ppl.logic.types import E, LogicError

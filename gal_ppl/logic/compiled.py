@@ -2,7 +2,7 @@
 
 :func:`compile_formula` turns a formula (type ``t``) into a function ``f(env, objects, truth)``
 that returns what :func:`gal_ppl.logic.evaluate.holds` would on the same world: the atoms'
-truth-table keys (:func:`~gal_ppl.logic.evaluate.atom_key`), the dispatch on the node kind and
+truth-table keys (:func:`~gal_ppl.logic.atoms.atom_key`), the dispatch on the node kind and
 the bound variables' places are decided when the form is compiled, not at every node of every
 world. Variables live in the slots of the list ``env``: the free variables first, in the order
 given, then one slot per binder (``∃``, the predicate of ``count``), so that binding a variable
@@ -22,6 +22,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 from functools import lru_cache
 
+from gal_ppl.logic.atoms import atom_key
 from gal_ppl.logic.builtins import count_parts, is_count, is_neq
 from gal_ppl.logic.expr import And, App, Const, Exists, Expr, Lam, Not, Or, Var
 from gal_ppl.logic.reduce import beta_normal
@@ -149,8 +150,6 @@ class _Compiler:
                 return k == n
             return count
         if isinstance(phi, App):
-            from gal_ppl.logic.evaluate import atom_key  # noqa: PLC0415  (evaluate imports this module)
-
             try:
                 name, ents = atom_key(phi)
             except LogicError as exc:

@@ -16,32 +16,14 @@ read no truth value: ``neq(x,y)`` is ``x ≠ y`` and ``count(λy.φ(y),n)`` is `
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from functools import lru_cache
 from typing import TypeGuard
 
+from gal_ppl.logic.atoms import atom_key
 from gal_ppl.logic.builtins import count_parts, is_builtin, is_count, is_neq
+from gal_ppl.logic.compiled import compile_formula, compile_set
 from gal_ppl.logic.expr import And, App, Const, Exists, Expr, Lam, Not, Or, Var
 from gal_ppl.logic.reduce import beta_normal
 from gal_ppl.logic.types import E, LogicError
-
-
-@lru_cache(maxsize=65536)
-def atom_key(a: App) -> tuple[str, tuple[Expr, ...]]:
-    """``(name, entity_args)``: the truth-table name of an atom and its entity arguments.
-
-    ``color(x, red)`` -> ``("red", (x,))``; ``red(x)`` -> ``("red", (x,))``;
-    ``left(x, y)`` -> ``("left", (x, y))``. LogicError for anything else. Memoised on the atom
-    (the evaluators and the planners ask it again for the same atoms).
-    """
-    if not isinstance(a.fn, Const):
-        raise LogicError(f"cannot evaluate an application of {a.fn} (not a predicate constant)")
-    ents = tuple(x for x in a.args if x.type == E)
-    others = tuple(x for x in a.args if x.type != E)
-    if not others:
-        return a.fn.name, ents
-    if len(others) == 1 and isinstance(others[0], Const) and ents:
-        return others[0].name, ents
-    raise LogicError(f"atom {a} is neither an attribute atom, a predicate nor a relation")
 
 
 def is_attribute_atom(a: Expr) -> TypeGuard[App]:
@@ -85,8 +67,6 @@ def evaluate(z: Expr, objects: Sequence[str], truth: Mapping[tuple, bool]) -> fr
     (:func:`gal_ppl.logic.compiled.compile_set`, memoised); :func:`interpret` is the same
     function by walking the expression, the compiled form's oracle.
     """
-    from gal_ppl.logic.compiled import compile_set  # noqa: PLC0415  (compiled reads atom_key from here)
-
     f, size = compile_set(z)
     if not isinstance(objects, (list, tuple)):
         objects = list(objects)
@@ -102,8 +82,6 @@ def evaluate(z: Expr, objects: Sequence[str], truth: Mapping[tuple, bool]) -> fr
 def holds(phi: Expr, env: Mapping[Var, str], objects: Sequence[str], truth: Mapping[tuple, bool]) -> bool:
     """Truth of a formula (type ``t``) with its free entity variables bound by ``env`` (compiled
     once, :func:`gal_ppl.logic.compiled.compile_formula`; :func:`interpret_holds` is the oracle)."""
-    from gal_ppl.logic.compiled import compile_formula  # noqa: PLC0415
-
     free = tuple(env)
     f, size = compile_formula(phi, free)
     if not isinstance(objects, (list, tuple)):

@@ -13,7 +13,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from gal_ppl.logic.evaluate import atom_key, is_attribute_atom
+from gal_ppl.logic.atoms import atom_key
+from gal_ppl.logic.evaluate import is_attribute_atom
 from gal_ppl.logic.expr import And, App, Expr, Lam, Not, Or, Var
 from gal_ppl.logic.reduce import canonical
 from gal_ppl.logic.types import E, LogicError, NotFactorizable

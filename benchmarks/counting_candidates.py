@@ -56,9 +56,9 @@ def run_candidate(path, opts: dict, args) -> dict:
     t0 = time.process_time()
     run = prepare_counting(path, passes=opts.get("passes", args.passes), seed=args.seed, untrained=["between"],
                            held_out_per_scene=args.held_out_per_scene, test_per_scene=args.test_per_scene,
-                           l2=opts.get("l2", 1e-2))
+                           l2=opts.get("l2"))
     t1 = time.process_time()
-    train_counting(run, mstep=opts.get("mstep", "sgd"), learning_rate=opts.get("lr", 0.1))
+    train_counting(run, mstep=opts.get("mstep", "sgd"), learning_rate=opts.get("lr"))
     t2 = time.process_time()
     skip = set(args.skip)
     keep = [e for e in run.test if construction_of(e.logical_form) not in skip]

@@ -192,9 +192,9 @@ class CountingRun:
 
 def prepare_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", test_fraction: float = 0.3,
                      progress: bool = False, untrained: Sequence[str] = (), held_out_per_scene: int = 3,
-                     test_per_scene: int = 0, label_sizes: bool = False, l2: float = 1e-2) -> CountingRun:
+                     test_per_scene: int = 0, label_sizes: bool = False, l2: float | None = None) -> CountingRun:
     """Everything of :func:`run_counting` before its EM passes (arguments as there; ``l2``: the
-    supervised start's classifier regularisation, :func:`gal_ppl.bootstrap.bootstrap`'s)."""
+    supervised start's classifier regularisation, None: :func:`gal_ppl.bootstrap.bootstrap`'s default)."""
     raw = load_dataset(path)
     # the held-out wordings about every scene (drawn on its truth), featurised with the rest so
     # that their targets name the segments; only the test scenes' are used, never in training
@@ -232,7 +232,7 @@ def prepare_counting(path, passes: int = 3, seed: int = 0, inference: str = "aut
     test_extra = [e for e in extra_all if e.scene in test_scenes]
     test = list(test) + test_extra
     strategy = get_strategy(inference)
-    model = bootstrap(data, initial, examples=init, beam=cfg.beam, seed=seed, l2=l2)
+    model = bootstrap(data, initial, examples=init, beam=cfg.beam, seed=seed, **({} if l2 is None else {"l2": l2}))
     add_closed_class(model.parser)
     size_block = {SIZE_RELATION: (SIZE_CHANNEL, len(SIZE_PAIR_FEATURES))} if SIZE_CHANNEL in data.channels else {}
     sized = add_closed_class_classifiers(model.bank, size_block)
@@ -257,18 +257,19 @@ def counting_msteps(name: str) -> list | None:
     return training_msteps(name)
 
 
-def train_counting(run: CountingRun, progress: bool = False, mstep: str = "sgd", learning_rate: float = 0.1) -> None:
+def train_counting(run: CountingRun, progress: bool = False, mstep: str = "sgd",
+                   learning_rate: float | None = None) -> None:
     """The EM passes of :func:`run_counting` on ``run.model`` (in place); ``mstep``: the
     M-steps (:func:`counting_msteps`); ``learning_rate``: the EM step size
-    (:class:`~gal_ppl.learning.OnlineEM`'s)."""
+    (None: :class:`~gal_ppl.learning.OnlineEM`'s default)."""
     data, cfg = run.data, run.config
     msteps = counting_msteps(mstep)
     channels = {ch: 0 for ch in sorted(set(data.channels))}
     # new relations on the relation channel only (the size block is bigger's alone)
     channels.update({ch: cfg.new_relations for ch in data.pair_channels() if ch != SIZE_CHANNEL})
+    step = {} if learning_rate is None else {"learning_rate": learning_rate}
     OnlineEM(inference=run.strategy, passes=cfg.passes, seed=cfg.seed, new_classifiers=channels,
-             progress=progress, msteps=msteps, learning_rate=learning_rate).fit(run.model, data,
-                                                                                 list(run.train) + list(run.init))
+             progress=progress, msteps=msteps, **step).fit(run.model, data, list(run.train) + list(run.init))
 
 
 def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", test_fraction: float = 0.3,

@@ -89,7 +89,7 @@ def colour_case(root, data, attr, args):
     import torch  # noqa: PLC0415  torch off the --help path
 
     from gal_ppl.experiments.splits import INITIAL, paper_split  # noqa: PLC0415  torch/gal_ppl off the --help path
-    from gal_ppl.learning.lesson_state import _standardised  # noqa: PLC0415  torch/gal_ppl off the --help path
+    from gal_ppl.learning.lesson_state import standardised_features  # noqa: PLC0415  torch/gal_ppl off the --help path
 
     known = tuple(k for k in INITIAL if k != attr)
     split = paper_split(data, seed=0, initial=known)
@@ -98,7 +98,7 @@ def colour_case(root, data, attr, args):
     init_scenes = sorted({e.scene for e in split.init})
     rows = {}
     for sid in init_scenes:
-        for o, r in zip(data.scene(sid).objects, _standardised(bank, ch, feats(data.scene(sid), ch))):
+        for o, r in zip(data.scene(sid).objects, standardised_features(bank, ch, feats(data.scene(sid), ch))):
             kinds = [a for a in data.attributes if data.attributes[a] == ch and o.has(a)]
             rows[tuple(r.tolist())] = ",".join(kinds) or "-"
     bg = torch.unique(torch.tensor(list(rows), dtype=torch.float64), dim=0)
@@ -106,7 +106,7 @@ def colour_case(root, data, attr, args):
     return {"n": args.colour_lessons if attr in COLOURS else args.shape_lessons, "split": split, "bank": bank,
             "ch": ch, "pool": eligible_scenes(data, split.train_scenes, attr, known), "bg": bg,
             "bg_kind": [rows[tuple(r.tolist())] for r in bg], "known": kn,
-            "blocks": [_standardised(bank, ch, bank.exemplars_[c]) for c in kn if c in bank.exemplars_],
+            "blocks": [standardised_features(bank, ch, bank.exemplars_[c]) for c in kn if c in bank.exemplars_],
             "block_names": [c for c in kn if c in bank.exemplars_]}
 
 
@@ -114,9 +114,9 @@ def lesson_xy(data, bank, ch, lessons, attr):
     """The lessons' objects, standardised, and their hard labels (pointed at: 1)."""
     import torch  # noqa: PLC0415  torch off the --help path
 
-    from gal_ppl.learning.lesson_state import _standardised  # noqa: PLC0415  torch/gal_ppl off the --help path
+    from gal_ppl.learning.lesson_state import standardised_features  # noqa: PLC0415  torch/gal_ppl off the --help path
 
-    x = torch.cat([_standardised(bank, ch, feats(data.scene(s), ch)) for s in lessons])
+    x = torch.cat([standardised_features(bank, ch, feats(data.scene(s), ch)) for s in lessons])
     y = torch.tensor([1.0 if o.has(attr) else 0.0 for s in lessons for o in data.scene(s).objects],
                      dtype=torch.float64)
     return x, y
@@ -125,12 +125,12 @@ def lesson_xy(data, bank, ch, lessons, attr):
 def judge(data, bank, ch, scenes, attr, predict, errors):
     """Scenes of ``scenes`` whose selection ``predict(standardised features) -> bools`` is exactly
     ``attr``'s objects; each wrong object counted in ``errors`` by its true kinds."""
-    from gal_ppl.learning.lesson_state import _standardised  # noqa: PLC0415  torch/gal_ppl off the --help path
+    from gal_ppl.learning.lesson_state import standardised_features  # noqa: PLC0415  torch/gal_ppl off the --help path
 
     right = 0
     for sid in scenes:
         sc = data.scene(sid)
-        yes = predict(_standardised(bank, ch, feats(sc, ch)))
+        yes = predict(standardised_features(bank, ch, feats(sc, ch)))
         mine = frozenset(o.id for o, ai in zip(sc.objects, yes) if bool(ai))
         truth = extension(sc, attr)
         right += mine == truth

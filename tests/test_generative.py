@@ -203,7 +203,7 @@ def test_a_background_enters_a_new_classifiers_refit_as_its_mixture_labels(toys,
     from gal_ppl.learning import fewshot
     from gal_ppl.learning.fewshot import ClassifierMStep, record_lesson, state_of
     from gal_ppl.learning.laplace import GaussianPrior, class_balanced, fit_empirical_bayes
-    from gal_ppl.learning.lesson_state import _standardised
+    from gal_ppl.learning.lesson_state import standardised_features
     from gal_ppl.serve.lessons import introduce_words
 
     model = JointModel.load(toys[1])
@@ -225,8 +225,8 @@ def test_a_background_enters_a_new_classifiers_refit_as_its_mixture_labels(toys,
     q = torch.cat([p[1] for p in ev["NEW0"]])
     known = [n for n in bank.names
              if bank.channel_of[n] == "color" and not n.startswith("NEW") and n in bank.exemplars_]
-    blocks = [_standardised(bank, "color", bank.exemplars_[n]) for n in known]
-    bg = _standardised(bank, "color", raw)
+    blocks = [standardised_features(bank, "color", bank.exemplars_[n]) for n in known]
+    bg = standardised_features(bank, "color", raw)
     o = gen.MIXTURE
     space = gen.summary_space(bank, "color", bg, o.space)
     claims = gen.known_claims(bank, known, torch.cat([bg, x])) if o.claims else None

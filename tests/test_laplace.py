@@ -189,7 +189,7 @@ def test_a_new_classifiers_prior_is_the_channel_prior_with_the_known_exemplars_a
     from types import SimpleNamespace
 
     from gal_ppl.learning import fewshot
-    from gal_ppl.learning.fewshot import EXCLUSIVITY, ClassifierMStep, _standardised
+    from gal_ppl.learning.fewshot import EXCLUSIVITY, ClassifierMStep, standardised_features
     from gal_ppl.learning.laplace import exclusive_prior, whitened_prior
     from gal_ppl.perception import ClassifierBank
 
@@ -200,7 +200,7 @@ def test_a_new_classifiers_prior_is_the_channel_prior_with_the_known_exemplars_a
                                 channel_of={"a": "color", "b": "color", "s": "shape"})
     bank.add("NEW0", "color")
     base = channel_prior(bank, "color", exclude=["NEW0"])
-    negs = [_standardised(bank, "color", bank.exemplars_[n]) for n in ("a", "b")]
+    negs = [standardised_features(bank, "color", bank.exemplars_[n]) for n in ("a", "b")]
     assert fewshot.PRIOR_SHAPES.get("color", "channel") == "channel"
     want = exclusive_prior(base, negs, EXCLUSIVITY)
     got = ClassifierMStep().prior(SimpleNamespace(bank=bank), "NEW0", keep=False)

@@ -62,7 +62,7 @@ from gal_ppl.learning.laplace import (
     laplace_at,
     whitened_prior,
 )
-from gal_ppl.learning.lesson_state import FewShotState, LessonRecord, _standardised, record_lesson, state_of
+from gal_ppl.learning.lesson_state import FewShotState, LessonRecord, record_lesson, standardised_features, state_of
 from gal_ppl.learning.meanings import reading_posteriors
 from gal_ppl.perception.background import backgrounds
 
@@ -164,7 +164,7 @@ class ClassifierMStep:
         """The standardised exemplars of each known classifier of ``name``'s channel."""
         bank = model.bank
         ex = getattr(bank, "exemplars_", {})
-        return [_standardised(bank, bank.channel_of[name], ex[n]) for n in self._known_exemplars(model, name)]
+        return [standardised_features(bank, bank.channel_of[name], ex[n]) for n in self._known_exemplars(model, name)]
 
     def base_prior(self, model: Any, name: str) -> GaussianPrior:
         """A new classifier's prior before mutual exclusivity: the channel prior of the known
@@ -204,7 +204,7 @@ class ClassifierMStep:
         parts = self._exemplar_blocks(model, name)
         bg = backgrounds(bank).get(ch)
         if bg is not None:
-            parts.append(_standardised(bank, ch, bg))
+            parts.append(standardised_features(bank, ch, bg))
         if not parts:
             return torch.zeros(0, int(bank.dims_.get(ch, 0)), dtype=torch.float64)
         return torch.unique(torch.cat(parts), dim=0)
@@ -238,7 +238,7 @@ class ClassifierMStep:
                 ch = model.bank.channel_of[c]
                 if ch not in rec.features:
                     continue
-                x = _standardised(model.bank, ch, rec.features[ch])
+                x = standardised_features(model.bank, ch, rec.features[ch])
                 out.setdefault(c, []).append((x, q.w[:, k].detach().to(torch.float64).clamp(0, 1)))
         return out
 
@@ -271,7 +271,7 @@ class ClassifierMStep:
                 ch = model.bank.channel_of[c]
                 if ch not in les.record.features:
                     continue
-                x = _standardised(model.bank, ch, les.record.features[ch])
+                x = standardised_features(model.bank, ch, les.record.features[ch])
                 out.setdefault(c, []).append((x, w[:, k].clamp(0, 1)))
         return out
 

@@ -470,13 +470,13 @@ def background_evidence(model: Any, channel: str, x: torch.Tensor, y: torch.Tens
     ``names``: the known classifiers of ``classes`` (one each), whose verdicts are the
     mixture's ``claims`` when ``MIXTURE.claims`` is set. ``None`` without a background,
     positives or known classes."""
-    from gal_ppl.learning.lesson_state import _standardised  # noqa: PLC0415  a sibling, kept off import
+    from gal_ppl.learning.lesson_state import standardised_features  # noqa: PLC0415  a sibling, kept off import
 
     raw = backgrounds(model).get(channel)
     hard = (torch.as_tensor(y, dtype=DT).reshape(-1) > 0.5).to(DT)
     if raw is None or float(hard.sum()) <= 0 or not [b for b in classes if len(b) >= 2]:
         return None
-    bg = _standardised(model.bank, channel, raw)
+    bg = standardised_features(model.bank, channel, raw)
     # the mixture sees the lessons' hard labels, so it is a function of the kept lessons alone:
     # a lesson's refit rounds (and its looks) share one fit
     o = MIXTURE

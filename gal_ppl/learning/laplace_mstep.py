@@ -49,7 +49,7 @@ import torch
 
 from gal_ppl.learning.fewshot import ClassifierMStep, install_posterior
 from gal_ppl.learning.laplace import GaussianPrior, LaplacePosterior, fit_laplace
-from gal_ppl.learning.lesson_state import LessonRecord, _standardised, state_of
+from gal_ppl.learning.lesson_state import LessonRecord, standardised_features, state_of
 from gal_ppl.learning.mstep import MStep
 from gal_ppl.logic import classifiers_of
 
@@ -198,7 +198,7 @@ class LaplaceMStep(MStep):
             st = state_of(self.model)
             for c, (y, s) in labels.items():
                 ch = bank.channel_of[c]
-                x = _standardised(bank, ch, chans[ch])
+                x = standardised_features(bank, ch, chans[ch])
                 st.priors[c] = fit_laplace(x, y, self.mstep.prior(self.model, c), weights=s,
                                            max_iter=self.max_iter).as_prior()
             st.folded += 1
@@ -218,7 +218,7 @@ class LaplaceMStep(MStep):
             if c not in bank.weight:
                 continue
             ch = bank.channel_of[c]
-            x = _standardised(bank, ch, torch.cat([p[0] for p in ps]))
+            x = standardised_features(bank, ch, torch.cat([p[0] for p in ps]))
             y = torch.cat([p[1] for p in ps])
             s = torch.cat([p[2] for p in ps])
             init = st.posteriors[c].mean if c in st.posteriors else None

@@ -4,7 +4,7 @@ A kept lesson (:class:`LessonRecord`) is its sentence, its objects' ids and thei
 per channel (a few kB), and the pointed-at set ``G``; the classifier M-step of
 :mod:`~gal_ppl.learning.fewshot` re-runs its E-step on these, and the readings' posterior of
 :mod:`~gal_ppl.learning.meanings` scores its readings on them. :class:`FewShotState` holds the
-kept lessons with the priors and posteriors the M-step made; :func:`_standardised` gives a
+kept lessons with the priors and posteriors the M-step made; :func:`standardised_features` gives a
 lesson's raw features as the bank's classifiers see them. The state lives on the model object
 (``model.fewshot_state``, :func:`state_of`), so that a copy of the model (``gal serve``'s undo
 snapshot, :func:`gal_ppl.serve.lessons.snapshot`) copies it and reset drops it. It is not
@@ -23,7 +23,7 @@ from gal_ppl.data.model import Scene, SceneObject
 from gal_ppl.joint import scene_features
 from gal_ppl.learning.laplace import GaussianPrior, LaplacePosterior
 
-__all__ = ["STATE_ATTR", "FewShotState", "LessonRecord", "record_lesson", "state_of"]
+__all__ = ["STATE_ATTR", "FewShotState", "LessonRecord", "record_lesson", "standardised_features", "state_of"]
 
 STATE_ATTR = "fewshot_state"
 
@@ -88,7 +88,7 @@ def record_lesson(model: Any, scene: Any, sentence: str, target: Sequence[str],
     return rec
 
 
-def _standardised(bank: Any, channel: str, x: torch.Tensor) -> torch.Tensor:
+def standardised_features(bank: Any, channel: str, x: torch.Tensor) -> torch.Tensor:
     """``x`` as the bank's classifiers of ``channel`` see it (float64, standardised by the
     bank's feature mean and spread where it keeps them)."""
     x = x.to(torch.float64)

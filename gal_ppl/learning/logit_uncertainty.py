@@ -19,7 +19,7 @@ import torch
 from gal_ppl.joint import scene_features
 from gal_ppl.learning.fewshot import ClassifierMStep
 from gal_ppl.learning.laplace import LaplacePosterior, augment
-from gal_ppl.learning.lesson_state import _standardised, state_of
+from gal_ppl.learning.lesson_state import standardised_features, state_of
 
 __all__ = ["logit_variances", "reading_logits"]
 
@@ -51,7 +51,7 @@ def logit_variances(model: Any, scene: Any, classifiers: Sequence[str], mstep: C
         if post is None:
             prior = mstep.prior(model, c, keep=False)
             post = LaplacePosterior(prior.mean, prior.precision)
-        xa = augment(_standardised(bank, bank.channel_of[c], feats[bank.channel_of[c]]))
+        xa = augment(standardised_features(bank, bank.channel_of[c], feats[bank.channel_of[c]]))
         out[:, k] = _variance(xa, post)
     return out
 
@@ -82,7 +82,7 @@ def reading_logits(model: Any, scene: Any, problem: Any, mstep: ClassifierMStep 
                 if c not in problem.classifiers:
                     continue
                 k = problem.classifiers.index(c)
-                xa = augment(_standardised(bank, bank.channel_of[c], feats[bank.channel_of[c]]))
+                xa = augment(standardised_features(bank, bank.channel_of[c], feats[bank.channel_of[c]]))
                 mu[:, k] = xa @ post.mean
                 var[:, k] = _variance(xa, post)
         out.append((mu, var))

@@ -58,7 +58,7 @@ import torch
 from gal_ppl.grounding import GroundingProblem
 from gal_ppl.inference.base import check_log_likelihood
 from gal_ppl.learning.laplace import SCALES, fit_empirical_bayes, logdet_spd
-from gal_ppl.learning.lesson_state import _standardised
+from gal_ppl.learning.lesson_state import standardised_features
 from gal_ppl.logic import And, classifiers_of, is_attribute_atom
 
 __all__ = [
@@ -240,7 +240,7 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
                 if wz is None:
                     continue
                 ch = bank.channel_of[c]
-                xs.append(_standardised(bank, ch, les.record.features[ch]))
+                xs.append(standardised_features(bank, ch, les.record.features[ch]))
                 ys.append(wz[:, les.problem.classifiers.index(c)].clamp(0, 1))
             if not xs:
                 continue
@@ -260,7 +260,7 @@ def reading_posteriors(model: Any, records: Sequence[Any], strategy: Any, prior_
                 theta = fit.mean
                 k = les.problem.classifiers.index(c)
                 ch = bank.channel_of[c]
-                x = _standardised(bank, ch, les.record.features[ch])
+                x = standardised_features(bank, ch, les.record.features[ch])
                 logits[:, k] = x @ theta[:-1] + theta[-1]
             ll = first[(li, i)] if exact and not r.refit else _log_likelihood(
                 strategy, _single(les.problem, i, logits.to(les.problem.logits.dtype)), exact)

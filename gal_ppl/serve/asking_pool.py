@@ -49,7 +49,7 @@ from gal_ppl.errors import GalError
 from gal_ppl.joint import scene_features
 from gal_ppl.learning.fewshot import ClassifierMStep
 from gal_ppl.learning.laplace import DT, LaplacePosterior, augment
-from gal_ppl.learning.lesson_state import _standardised, state_of
+from gal_ppl.learning.lesson_state import standardised_features, state_of
 from gal_ppl.learning.logit_uncertainty import reading_logits
 from gal_ppl.learning.meanings import conjunctive_classifiers
 
@@ -164,7 +164,7 @@ def best_question_in_pool(model: Any, problems: Mapping[str, Any], scenes: Mappi
                 if c not in pr.classifiers:
                     raise GalError(f"classifier {c!r} of a reading is not in the problem's classifiers")
                 if (i, c) in draws:
-                    xa = augment(_standardised(bank, bank.channel_of[c], feats[bank.channel_of[c]]))
+                    xa = augment(standardised_features(bank, bank.channel_of[c], feats[bank.channel_of[c]]))
                     a = draws[(i, c)] @ xa.T                                  # (S, |O|)
                 else:
                     a = pr.logits.detach().to(DT)[:, pr.classifiers.index(c)][None, :].expand(samples, -1)
@@ -207,7 +207,7 @@ def installed_reading_logits(model: Any, scene: Any, problem: Any, mstep: Classi
     mu, var = out[top][0].clone(), out[top][1].clone()
     for c in cs:
         k = problem.classifiers.index(c)
-        xa = augment(_standardised(bank, bank.channel_of[c], feats[bank.channel_of[c]]))
+        xa = augment(standardised_features(bank, bank.channel_of[c], feats[bank.channel_of[c]]))
         post = st.posteriors[c]
         mu[:, k] = xa @ post.mean
         var[:, k] = (xa * torch.cholesky_solve(xa.T, torch.linalg.cholesky(post.precision)).T).sum(1).clamp_min(0)

@@ -63,7 +63,7 @@ def test_the_gradients_soft_labels_are_the_exact_posteriors_marginals(lessons):
             program = BatchedProgram(model)
             program.logit_hooks.append(lambda *a: seen.append(a))
             EMLoss(fisher=True).loss_and_grads(program, EMGuide("exact"), batch)
-            rows_of = program._rows.channels()
+            rows_of = program.bank_rows.channels()
         finally:
             release_parameters(model)
     assert len(seen) == 1
@@ -296,7 +296,7 @@ def test_a_scene_seen_with_other_features_is_numbered_apart():
     from types import SimpleNamespace
 
     class Program:
-        def _standardised(self, scene_id, channel, x, m):
+        def standardised(self, scene_id, channel, x, m):
             return torch.nn.functional.pad(x * 2.0, (0, 0, 0, m - len(x)))
 
     m = RefitSGD()
@@ -343,7 +343,7 @@ def test_the_evidence_is_every_named_lessons_objects_soft_labels(lessons):
     want: dict = {}
     number: dict = {}
     for program, rows, channels, counts, logits, grad in calls:
-        rows_of = program._rows.channels()
+        rows_of = program.bank_rows.channels()
         columns = [(ch, c) for ch in channels for c in rows_of[ch]]
         for j, r in enumerate(rows):
             lesson = r[1]
@@ -351,7 +351,7 @@ def test_the_evidence_is_every_named_lessons_objects_soft_labels(lessons):
                 if not is_fresh_classifier(c) or not bool((grad[j, :, u] != 0).any()):
                     continue
                 no = number.setdefault(lesson.scene.id, len(number))
-                x = program._standardised(lesson.scene.id, ch, lesson.features[ch], logits.shape[1])
+                x = program.standardised(lesson.scene.id, ch, lesson.features[ch], logits.shape[1])
                 for o in range(int(counts[j])):
                     q = float((torch.sigmoid(logits[j, o, u]) - grad[j, o, u]).clamp(0, 1))
                     want.setdefault(c, {}).setdefault((no, o), [x[o].double(), []])[1].append(q)

@@ -191,7 +191,7 @@ class BatchedProgram(JointProgram):
         super().__init__(model)
         self._std: dict[tuple[str, str, int], tuple[Any, Any, torch.Tensor]] = {}   # standardised features
         self._targets: dict[tuple[str, tuple[str, ...]], np.ndarray] = {}
-        self._rows = StackedRows(model)       # the classifiers of each channel's stacked rows
+        self.bank_rows = StackedRows(model)       # the classifiers of each channel's stacked rows
         self._forms = FormTable()
         self._plates: dict[int, Any] = {}
         # called as hook(program, rows, channels, counts, logits, grad) with the minibatch logits'
@@ -202,7 +202,7 @@ class BatchedProgram(JointProgram):
         self.kept_batches: list | None = None
 
     # ------------------------------------------------------------------ cached inputs
-    def _standardised(self, scene_id: str, channel: str, x: torch.Tensor, m: int) -> torch.Tensor:
+    def standardised(self, scene_id: str, channel: str, x: torch.Tensor, m: int) -> torch.Tensor:
         """``(x - mean) / std`` of the bank's channel padded with zero rows to ``m`` rows,
         once per scene, channel and ``m`` (the statistics are fixed during EM; a changed
         tensor or statistic is recomputed)."""
@@ -245,7 +245,7 @@ class BatchedProgram(JointProgram):
         model = self.model
         parser, bank = model.parser, model.bank
         table = self._forms
-        table.layout(self._rows.channels(), bank.channel_of)
+        table.layout(self.bank_rows.channels(), bank.channel_of)
         if table.size > table.LIMIT:
             table.clear()
         entry, known = table.entry, table.ids.get
@@ -373,12 +373,12 @@ class BatchedProgram(JointProgram):
         ``pyro.param`` weights (every classifier of the channel: one ``addmm``); a padded
         object's logits are the biases (masked out by ``objects``). ``features``: a dict that
         keeps each channel's stacked features for the next call on the same rows."""
-        rows_of = self._rows.channels()
+        rows_of = self.bank_rows.channels()
         blocks = []
         for ch in channels:
             x = None if features is None else features.get(ch)
             if x is None:
-                xs = [self._standardised(r[1].scene.id, ch, r[1].features[ch], m) for r in rows]
+                xs = [self.standardised(r[1].scene.id, ch, r[1].features[ch], m) for r in rows]
                 x = xs[0] if len(xs) == 1 else torch.cat(xs)
                 if features is not None:
                     features[ch] = x

@@ -174,7 +174,7 @@ class RefitSGD(FreshSGD):
         """Per channel of ``channels`` with a classifier to keep evidence for: ``(channel, those
         classifiers' columns of the minibatch's logits, the classifiers)`` (made again when the
         stacked rows change)."""
-        rows_of = program._rows.channels()
+        rows_of = program.bank_rows.channels()
         key = tuple(channels)
         hit = self._plans.get(key)
         if hit is not None and hit[0] is rows_of:
@@ -232,14 +232,14 @@ class RefitSGD(FreshSGD):
         for k in (no, *self._renumbered.get((sid, channel), ())):
             hit = self._scene_x.get((k, channel))
             if hit is None:
-                self._scene_x[(k, channel)] = (x, program._standardised(sid, channel, x, m)[:len(x)])
+                self._scene_x[(k, channel)] = (x, program.standardised(sid, channel, x, m)[:len(x)])
                 return k
             if hit[0] is x or torch.equal(hit[0], x):
                 return k
         k = self._numbers
         self._numbers += 1
         self._renumbered.setdefault((sid, channel), []).append(k)
-        self._scene_x[(k, channel)] = (x, program._standardised(sid, channel, x, m)[:len(x)])
+        self._scene_x[(k, channel)] = (x, program.standardised(sid, channel, x, m)[:len(x)])
         return k
 
     def _add(self, c: str, q: np.ndarray, keys: np.ndarray) -> None:

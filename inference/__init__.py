@@ -14,6 +14,10 @@ that is missing only fails when asked for. Add your own with :func:`register_str
 
 from __future__ import annotations
 
+if __name__ != "gal_ppl.inference":  # the folder installed as gal_ppl.inference: a second name would load a second copy
+    raise ImportError(f"import this package as gal_ppl.inference, not as {__name__!r}: under two names its modules "
+                      "would load twice, as two module objects with separate state")
+
 import importlib
 import warnings
 from collections.abc import Callable

@@ -12,6 +12,10 @@
 Pyro is imported only when a story runs.
 """
 
+if __name__ != "gal_ppl.models":  # the folder installed as gal_ppl.models: a second name would load a second copy
+    raise ImportError(f"import this package as gal_ppl.models, not as {__name__!r}: under two names its modules "
+                      "would load twice, as two module objects with separate state")
+
 from gal_ppl.errors import GalError
 from gal_ppl.grounding import (
     CompiledBeam,

@@ -36,6 +36,7 @@ if TYPE_CHECKING:   # for the annotations only: both load torch, which this modu
 
 __all__ = [
     "depth_to_rgb",
+    "dilate",
     "draw_objects",
     "draw_relations",
     "draw_table",
@@ -89,7 +90,7 @@ def _wrap(text: str, font, width_px: int) -> list[str]:
     return lines or [""]
 
 
-def _shift_or(m: np.ndarray, r: int) -> np.ndarray:
+def dilate(m: np.ndarray, r: int) -> np.ndarray:
     """Binary dilation of ``m`` by a (2r+1) square (pure numpy)."""
     out = m.copy()
     for dy in range(-r, r + 1):
@@ -104,9 +105,9 @@ def _shift_or(m: np.ndarray, r: int) -> np.ndarray:
 def outline(mask: np.ndarray, width: int = 1) -> np.ndarray:
     """Pixels of ``mask``'s boundary band: in the dilated mask but not in the eroded one."""
     m = np.asarray(mask, dtype=bool)
-    inner = ~_shift_or(~m, 1)
+    inner = ~dilate(~m, 1)
     band = m & ~inner
-    return _shift_or(band, width - 1) if width > 1 else band
+    return dilate(band, width - 1) if width > 1 else band
 
 
 def draw_objects(rgb: np.ndarray, masks: Mapping[str, np.ndarray], highlight=frozenset(),

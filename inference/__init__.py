@@ -49,6 +49,7 @@ __all__ = [
     "get_strategy",
     "parse_strategy_spec",
     "register_strategy",
+    "strategy_factory",
 ]
 
 # The learner moved to its own layer, ``gal_ppl.learning``, above the strategies (it uses
@@ -94,7 +95,8 @@ def available_strategies() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def _resolve(name: str) -> Callable[..., Any]:
+def strategy_factory(name: str) -> Callable[..., Any]:
+    """The class or factory registered as ``name`` (a lazily named module is imported now)."""
     factory = _REGISTRY[name]
     if isinstance(factory, str):
         module, _, attr = factory.partition(":")
@@ -153,7 +155,7 @@ def get_strategy(strategy: str | Any = "auto", **kwargs: Any) -> Any:
             raise UnknownStrategy(f"unknown inference strategy {name!r}; "
                                   f"known: {', '.join(available_strategies())}")
         try:
-            return _resolve(key)(**{**options, **kwargs})
+            return strategy_factory(key)(**{**options, **kwargs})
         except TypeError as exc:  # an option the strategy's constructor does not take
             raise UnknownStrategy(f"bad options for inference strategy {name!r}: {exc}") from exc
     if isinstance(strategy, type):

@@ -37,7 +37,7 @@ def add_arguments(p):
     add_force(p)
 
 
-def _inputs(path: str) -> list:
+def scene_inputs(path: str) -> list:
     """The scene file and every file it names (an -o onto one of them is refused)."""
 
     p = Path(path)
@@ -66,7 +66,7 @@ def _load_scene(path: str, extractor: str):
 def run(args) -> int:
     if not args.sentence.strip():
         raise DataError("empty sentence", field="SENTENCE")
-    with optional_out(args.out, "picture", args, inputs=[*_inputs(args.scene), args.model]):
+    with optional_out(args.out, "picture", args, inputs=[*scene_inputs(args.scene), args.model]):
         return _run(args)
 
 

@@ -6,7 +6,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from gal_ppl.commands._common import add_force, nonneg_int, optional_out, positive_int
-from gal_ppl.commands.predict import _inputs
+from gal_ppl.commands.predict import scene_inputs
 from gal_ppl.data.files import dumps_json
 from gal_ppl.data.io import read_scene
 from gal_ppl.data.outputs import save_picture
@@ -49,7 +49,7 @@ def _load(path):
 
 
 def run(args) -> int:
-    with optional_out(args.out, "picture", args, inputs=_inputs(args.file)):
+    with optional_out(args.out, "picture", args, inputs=scene_inputs(args.file)):
         return _run(args)
 
 

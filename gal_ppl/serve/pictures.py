@@ -19,7 +19,7 @@ import numpy as np
 from gal_ppl.data.rgbd import load_frame
 from gal_ppl.perception.cloud_io import cloud_from_frame, read_cloud
 from gal_ppl.perception.segment import segment_cloud
-from gal_ppl.viz import _shift_or, draw_objects
+from gal_ppl.viz import dilate, draw_objects
 
 __all__ = ["click_points", "label_png", "scene_image", "scene_png"]
 
@@ -76,7 +76,7 @@ def _projected(scene: Any) -> tuple[np.ndarray, dict[str, np.ndarray]]:
             ou, ov, _ = project(idx)
             m[ov, ou] = True
 
-            m = _shift_or(m, 2)  # points to a clickable blob
+            m = dilate(m, 2)  # points to a clickable blob
         masks[o.id] = m
     return img, masks
 
@@ -140,7 +140,7 @@ def click_points(scene: Any) -> dict[str, list[int] | None]:
         ys, xs = np.nonzero(m)
         # the mask pixel nearest the centroid, away from the outline when possible
 
-        inner = ~_shift_or(~np.asarray(m, bool), 3)
+        inner = ~dilate(~np.asarray(m, bool), 3)
         if inner.any():
             ys, xs = np.nonzero(inner)
         cy, cx = ys.mean(), xs.mean()

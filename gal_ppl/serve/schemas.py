@@ -20,7 +20,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationErr
 
 from gal_ppl.data.files import loads_json
 from gal_ppl.errors import DataError, GalError
-from gal_ppl.inference import _resolve, available_strategies, parse_strategy_spec
+from gal_ppl.inference import available_strategies, parse_strategy_spec, strategy_factory
 from gal_ppl.serve.session import ASK_SCORES, MAX_ASK_POOL, MAX_SENTENCE, MODEL_NAME, RequestError
 
 __all__ = [
@@ -76,7 +76,7 @@ def check_spec(spec: str) -> str:
     if key not in available_strategies():
         raise ValueError(f"unknown inference strategy {name!r}; known: {', '.join(available_strategies())}")
     try:
-        params = inspect.signature(_resolve(key)).parameters
+        params = inspect.signature(strategy_factory(key)).parameters
     except (GalError, TypeError, ValueError) as exc:
         raise ValueError(f"strategy {name!r} cannot be used: {exc}") from None
     for opt, value in options.items():

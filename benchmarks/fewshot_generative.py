@@ -187,13 +187,21 @@ def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, att
         if var == "oracleshown":   # the same weights, the background's true labels (diagnosis)
             resp = resp.clone()
             resp[:len(bg), 0] = torch.tensor([float(attr in k.split(",")) for k in bg_kind], dtype=dt)
+
         nf = int(str(args.free).split(",")[0])
         shown = gen.shown_kinds(resp, len(bg), y, nf)
         if args.shown_count:   # the expected count of the lessons' negatives of each kind, not the chance of one
             shown = resp[:len(bg), 1:1 + nf] @ resp[len(bg):][y <= 0.5, 1:1 + nf].sum(0)
         unshown = resp[:len(bg), 1:1 + nf].sum(1) - shown   # free kinds no lesson showed (the word's own split?)
+        if args.kind_weight:   # a shown free kind weighs like a known kind's exemplars: E s_k over its members
+            rk = resp[:len(bg), 1:1 + nf]
+            sk = 1.0 - torch.prod(1.0 - resp[len(bg):][y <= 0.5, 1:1 + nf].clamp(0, 1), 0)
+            per = rk * (args.kind_weight * sk / rk.sum(0).clamp_min(1e-9))
+            r0 = resp[:len(bg), 0].clamp(0, 1)
+            return r0, (args.weight / len(bg) + per.sum(1)) * gen_confidence(r0, args.confidence)
         base = args.weight * (1.0 - (1.0 - args.unshown_weight) * unshown)
-        return resp[:len(bg), 0].clamp(0, 1), (base + args.shown_weight * shown) / len(bg)
+        r0 = resp[:len(bg), 0].clamp(0, 1)
+        return r0, (base + args.shown_weight * shown) * gen_confidence(r0, args.confidence) / len(bg)
     if var == "mix":
         r = mixture(gen, args, space, x, y, blocks, bg, claim)
         if args.mix_report:
@@ -211,6 +219,17 @@ def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, att
             return torch.zeros(len(bg), dtype=dt), (args.weight * wneg / max(1.0, float((wneg > 0).sum()))
                                                     if var == "far" else args.weight * wneg / len(bg))
     return None
+
+
+def gen_confidence(r, power):
+    """``(1 − H(r))^power``, ``H`` the binary entropy in bits of each soft label (0: all 1)."""
+    import torch  # noqa: PLC0415  torch off the --help path
+
+    if not power:
+        return torch.ones_like(r)
+    rc = r.clamp(1e-12, 1 - 1e-12)
+    h = -(rc * rc.log2() + (1 - rc) * (1 - rc).log2())
+    return (1.0 - h).clamp_min(0) ** power
 
 
 def refit(gen, bank, ch, bg, prior, x, y, s, space=None):
@@ -242,6 +261,8 @@ def main(args) -> None:
     variants = [v for v in args.variants.split(",") if v]
     if args.balance is not None:
         fewshot.POSITIVE_BALANCE = args.balance
+    if args.exclusivity is not None:
+        fewshot.EXCLUSIVITY = args.exclusivity
     means: dict[str, list[float]] = collections.defaultdict(list)
     for attr in [a for a in args.attributes.split(",") if a]:
         c = colour_case(root, data, attr, args)
@@ -341,7 +362,13 @@ if __name__ == "__main__":
                     "this times its share, outside the class balance (default: inside it)")
     ap.add_argument("--shown-count", action="store_true", help="mixshown: a kind's weight by its expected "
                     "number of lesson negatives instead of the chance of one")
+    ap.add_argument("--kind-weight", type=float, default=0.0, help="mixshown: each free kind a lesson showed "
+                    "as a negative weighs this times the chance it was shown, spread over its members")
+    ap.add_argument("--confidence", type=float, default=0.0, help="mixshown: each background object's weight "
+                    "times (1 − H(r))^this, H the binary entropy of its label (0: off)")
     ap.add_argument("--mix-report", action="store_true", help="mix: the background's P(word) by true kind")
+    ap.add_argument("--exclusivity", type=float, default=None, help="the known exemplars' weight as negatives "
+                    "(fewshot.EXCLUSIVITY)")
     ap.add_argument("--balance", type=float, default=None, help="the positives' share (fewshot.POSITIVE_BALANCE)")
     ap.add_argument("--near", type=float, default=1.0,
                     help="mixnear: a background object's weight ∝ exp(−d²/(2 near τ)), d² to the positives")

@@ -440,8 +440,8 @@ class MixtureOptions:
     claims: bool = True
     #: the weight a background object of a kind the lessons showed as a negative adds, times
     #: how surely it is of such a kind (:func:`shown_kinds`), over the background's size (0: none;
-    #: docs/experiments.md, "(46), orange": 90.1% against 89.6% on validation)
-    shown_weight: float = 10.0
+    #: 30, chosen again for the "circ" mixture, "(58), colour7": 91.8% against 10's 91.6%)
+    shown_weight: float = 30.0
 
 
 MIXTURE = MixtureOptions()

@@ -187,7 +187,6 @@ def background_rows(gen, args, var, space, tight, x, y, blocks, bg, bg_kind, att
         if var == "oracleshown":   # the same weights, the background's true labels (diagnosis)
             resp = resp.clone()
             resp[:len(bg), 0] = torch.tensor([float(attr in k.split(",")) for k in bg_kind], dtype=dt)
-
         nf = int(str(args.free).split(",")[0])
         shown = gen.shown_kinds(resp, len(bg), y, nf)
         if args.shown_count:   # the expected count of the lessons' negatives of each kind, not the chance of one

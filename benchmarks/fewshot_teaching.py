@@ -85,6 +85,9 @@ def lesson_arguments(ap: argparse.ArgumentParser, draws: int) -> None:
     ap.add_argument("--known-prior", choices=("laplace", "region"), default=None, help="a known classifier's "
                     "prior in the refit: its Laplace posterior on the kept objects or the trust region alone "
                     "(fewshot.KNOWN_LAPLACE; default the learner's)")
+    ap.add_argument("--known-seen", choices=("once", "again"), default=None, help="a lesson's object the model "
+                    "was trained on: left out of a known classifier's evidence (once) or counted again "
+                    "(fewshot.KNOWN_SEEN_ONCE; default the learner's)")
 
 
 def extension(scene, attribute):
@@ -243,8 +246,11 @@ def mixture_options(args):
             fewshot.REFIT_COLUMNS["color"] = cols
     if getattr(args, "known_prior", None) is not None:
         fewshot.KNOWN_LAPLACE = args.known_prior == "laplace"
+    if getattr(args, "known_seen", None) is not None:
+        fewshot.KNOWN_SEEN_ONCE = args.known_seen == "once"
     return (f"{generative.MIXTURE}, new colours weigh {fewshot.REFIT_COLUMNS.get('color', 'all')} features, "
-            f"known prior {'Laplace' if fewshot.KNOWN_LAPLACE else 'trust region'}")
+            f"known prior {'Laplace' if fewshot.KNOWN_LAPLACE else 'trust region'}, trained objects counted "
+            f"{'once' if fewshot.KNOWN_SEEN_ONCE else 'again'}")
 
 
 def background_channels(args):

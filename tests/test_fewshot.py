@@ -142,7 +142,10 @@ def test_exclusivity_as_data_fits_the_known_exemplars_as_weighted_negatives(mode
     assert float(torch.sigmoid(ex @ got.mean).sum()) < float(torch.sigmoid(ex @ approx.mean).sum())
 
 
-def test_a_known_classifier_moves_only_as_far_as_the_evidence_says(model, data):
+def test_a_known_classifier_moves_only_as_far_as_the_evidence_says(model, data, monkeypatch):
+    from gal_ppl.learning import fewshot
+
+    monkeypatch.setattr(fewshot, "KNOWN_SEEN_ONCE", False)   # s003 is a bootstrap scene: counted again here
     record_lesson(model, data.scene("s003"), SENTENCE, [])
     ms = ClassifierMStep(readings=False)
     bank = model.bank
@@ -162,13 +165,15 @@ def test_a_known_classifier_moves_only_as_far_as_the_evidence_says(model, data):
     assert 0 < moved <= float(g0.norm()) / ms.known_precision + 1e-9
 
 
-def test_a_known_classifiers_prior_is_its_laplace_posterior_on_the_kept_objects(model, data):
+def test_a_known_classifiers_prior_is_its_laplace_posterior_on_the_kept_objects(model, data, monkeypatch):
     """With KNOWN_LAPLACE (the default) a known classifier's prior is laplace_at(θ, its
     channel's known exemplars and background as distinct standardised rows, the trust region);
     off, the trust region alone. On contradicting labels the posterior prior moves it less."""
     from types import SimpleNamespace
 
     from gal_ppl.learning import fewshot
+
+    monkeypatch.setattr(fewshot, "KNOWN_SEEN_ONCE", False)   # s003 is a bootstrap scene: counted again here
     from gal_ppl.learning.laplace import isotropic_prior, laplace_at
     from gal_ppl.perception.background import backgrounds
 
@@ -250,8 +255,9 @@ def test_the_parser_mstep_makes_p_z_given_x_the_readings_posterior(model, data):
     assert max(q.values()) > 0.5
 
 
-def test_the_kept_lessons_are_bounded_and_undo_reset_restore_them(toys, data, tmp_path):
+def test_the_kept_lessons_are_bounded_and_undo_reset_restore_them(toys, data, tmp_path, monkeypatch):
     from gal_ppl.joint import JointModel
+    from gal_ppl.learning import fewshot
     from gal_ppl.serve import TeachingSession
 
     session = TeachingSession(JointModel.load(toys[1]), data.scenes, tmp_path)
@@ -265,17 +271,22 @@ def test_the_kept_lessons_are_bounded_and_undo_reset_restore_them(toys, data, tm
     # a window of two: the oldest lesson is folded into the priors, the state stays bounded
     from gal_ppl.serve.lessons import introduce_words
 
-    m = JointModel.load(toys[1])
-    introduce_words(m, SENTENCE, seed=0)
-    ms = ClassifierMStep(max_lessons=2)
-    for sid in ("s001", "s005", "s006"):
-        record_lesson(m, data.scene(sid), SENTENCE, blue(data.scene(sid)))
-        ms.refit(m)
-    st = state_of(m)
-    assert len(st.lessons) == 2 and st.folded == 1
     base = ClassifierMStep().prior(JointModel.load(toys[1]), "purple")
-    # the folded prior of a known classifier is sharper than its trust region alone
-    assert torch.linalg.det(st.priors["purple"].precision) > torch.linalg.det(base.precision)
+    for once in (True, False):
+        monkeypatch.setattr(fewshot, "KNOWN_SEEN_ONCE", once)
+        m = JointModel.load(toys[1])
+        introduce_words(m, SENTENCE, seed=0)
+        ms = ClassifierMStep(max_lessons=2)
+        for sid in ("s001", "s005", "s006"):
+            record_lesson(m, data.scene(sid), SENTENCE, blue(data.scene(sid)))
+            ms.refit(m)
+        st = state_of(m)
+        assert len(st.lessons) == 2 and st.folded == 1
+        folded = torch.linalg.slogdet(st.priors["purple"].precision).logabsdet
+        if once:   # s001 is a bootstrap scene: folding it adds nothing to a known classifier's prior
+            assert torch.allclose(st.priors["purple"].precision, base.precision)
+        else:      # counted again, the folded prior is sharper than the one it started from
+            assert folded > torch.linalg.slogdet(base.precision).logabsdet
 
 
 def test_a_new_colour_from_three_lessons_on_the_tiny_toys(toys, data, tmp_path):
@@ -533,3 +544,60 @@ def test_gal_train_mstep_laplace_trains_checkpoints_and_resumes(toys, tmp_path):
     # the second pass revisited the same lessons: their labels were replaced, not added
     assert len(state2["msteps"][0]["evidence"]) == len(plug["evidence"])
     assert state2["msteps"][0]["updates"] == 2 * plug["updates"]
+
+
+def test_trained_objects_are_the_lessons_objects_among_the_background(model, data):
+    """trained_objects against brute force: an object is the model's own when its raw colour row
+    equals one of the background's rows; a scene's objects moved off those rows are not."""
+    from gal_ppl.learning.fewshot import trained_objects
+    from gal_ppl.perception.background import backgrounds
+
+    bg = backgrounds(model.bank)["color"]
+    found = {}
+    for sid in sorted(data.scenes)[:8]:
+        rec = record_lesson(model, data.scene(sid), SENTENCE, [])
+        want = [any(float((x.double() - row.double()).abs().max()) < 1e-6 for row in bg) for x in rec.features["color"]]
+        assert trained_objects(model.bank, rec).tolist() == want
+        found[sid] = want
+    assert any(all(v) for v in found.values())   # a bootstrap scene among them
+    rec.features["color"] = rec.features["color"] + 1e-3
+    assert not trained_objects(model.bank, rec).any()
+
+
+def test_a_known_classifier_counts_an_object_it_was_trained_on_once(model, data):
+    """Contradicting labels on a bootstrap scene's objects leave a known classifier where it
+    stands (their labels are in its posterior already); the same labels on objects it never saw
+    (features moved off the background's rows), or with KNOWN_SEEN_ONCE off, move it."""
+    from gal_ppl.learning import fewshot
+    from gal_ppl.learning.fewshot import trained_objects
+
+    bank = model.bank
+    sid = next(s for s in sorted(data.scenes)
+               if trained_objects(bank, record_lesson(model, data.scene(s), SENTENCE, [])).all())
+    st = state_of(model)
+    st.lessons = st.lessons[-1:]
+    theta0 = torch.cat([bank.weight["purple"].detach(), bank.bias["purple"].detach().reshape(1)]).clone()
+
+    def moved(shift: float, seen_once: bool) -> float:
+        rec = record_lesson(model, data.scene(sid), SENTENCE, [])
+        rec.features = {ch: x + shift for ch, x in rec.features.items()}
+        st.lessons = [rec]
+        st.priors.clear()
+        st.posteriors.clear()
+        with torch.no_grad():
+            bank.weight["purple"].copy_(theta0[:-1])
+            bank.bias["purple"].copy_(theta0[-1:].reshape(bank.bias["purple"].shape))
+        x = _std(bank, "color", rec.features["color"])
+        flipped = 1 - (torch.sigmoid(augment(x) @ theta0.double()) > 0.5).double()
+        saved = fewshot.KNOWN_SEEN_ONCE
+        try:
+            fewshot.KNOWN_SEEN_ONCE = seen_once
+            w = ClassifierMStep(readings=False).evidence_weights(model, "purple", x)
+            assert w.tolist() == [0.0 if seen_once and shift == 0 else 1.0] * len(x)
+            post = ClassifierMStep(readings=False).refit(model, evidence={"purple": [(x, flipped)]})["purple"]
+        finally:
+            fewshot.KNOWN_SEEN_ONCE = saved
+        return float((post.mean - theta0.double()).norm())
+
+    assert moved(0.0, True) < 1e-9
+    assert moved(1e-3, True) > 1e-3 and moved(0.0, False) > 1e-3

@@ -33,6 +33,10 @@ Liang & Klein 2009: keep the evidence, re-solve the M-step):
      off: the trust region alone). When the lessons say nothing about it (its ``q`` equals its
      own prediction, as for a classifier that no likely reading uses), the optimum stays at its
      weights; it moves only as far as the evidence outweighs what its training objects said.
+     A lesson's object the model was trained on (``KNOWN_SEEN_ONCE``: one of its background's
+     objects, :func:`trained_objects`) adds nothing to a known classifier's evidence: the
+     bootstrap labelled it for every known attribute, so its label is already in that
+     classifier's posterior, and one datum counts once. A scene the model never saw moves it.
 
 The state (:class:`~gal_ppl.learning.lesson_state.FewShotState`: lessons, priors, posteriors)
 is kept on the model object (:mod:`~gal_ppl.learning.lesson_state`). One lesson's rounds of this
@@ -73,6 +77,7 @@ __all__ = [
     "install_posterior",
     "record_lesson",
     "state_of",
+    "trained_objects",
 ]
 
 #: the default weight of mutual exclusivity in a new classifier's prior (ClassifierMStep)
@@ -103,6 +108,12 @@ KNOWN_LAPLACE = True
 REFIT_COLUMNS: dict[str, str] = {"color": "abhue"}
 #: the precision of a weight :func:`fit_on_columns` holds at 0
 FIXED_PRECISION = 1e8
+#: whether a lesson's object the model was trained on (:func:`trained_objects`) is left out of a
+#: known classifier's evidence (``True``: its label is already in that classifier's posterior;
+#: ``False``: counted again). Chosen on validation scenes (docs/experiments.md, "(58), names7")
+KNOWN_SEEN_ONCE = True
+#: how near (Euclidean, raw features) a lesson's object must be to a background row to be it
+SEEN_TOLERANCE = 1e-5
 
 
 class ClassifierMStep:
@@ -275,6 +286,25 @@ class ClassifierMStep:
                 out.setdefault(c, []).append((x, w[:, k].clamp(0, 1)))
         return out
 
+    def evidence_weights(self, model: Any, name: str, x: torch.Tensor,
+                         records: Sequence[LessonRecord] | None = None) -> torch.Tensor:
+        """The weight of each row of ``x`` (standardised objects of ``name``'s channel from the
+        kept lessons, or ``records``) in ``name``'s refit: 1, and 0 for a known classifier's row
+        of an object the model was trained on (``KNOWN_SEEN_ONCE``, :func:`trained_objects`)."""
+        w = torch.ones(len(x), dtype=torch.float64)
+        if not KNOWN_SEEN_ONCE or self.is_new(model, name) or not len(x):
+            return w
+        bank = model.bank
+        ch = bank.channel_of[name]
+        recs = state_of(model).lessons if records is None else records
+        seen = [standardised_features(bank, ch, r.features[ch])[trained_objects(bank, r)]
+                for r in recs if ch in r.features]
+        seen = [s for s in seen if len(s)]
+        if seen:
+            d = torch.cdist(x.to(torch.float64), torch.cat(seen)).min(1).values
+            w[d <= 1e-9 * (1.0 + x.abs().amax(1))] = 0.0
+        return w
+
     def fold(self, model: Any) -> None:
         """Fold the lessons beyond the window into the priors (assumed-density filtering)."""
         st = state_of(model)
@@ -282,7 +312,8 @@ class ClassifierMStep:
             old = st.lessons.pop(0)
             for c, parts in self.estep(model, [old]).items():
                 x, y = parts[0]
-                st.priors[c] = fit_laplace(x, y, self.prior(model, c), max_iter=self.max_iter).as_prior()
+                seen = self.evidence_weights(model, c, x, [old])
+                st.priors[c] = fit_laplace(x, y, self.prior(model, c), weights=seen, max_iter=self.max_iter).as_prior()
             st.folded += 1
 
     def refit(self, model: Any, names: Sequence[str] | None = None, evidence: Any = None
@@ -304,7 +335,7 @@ class ClassifierMStep:
             prior = self.prior(model, c)
             x = torch.cat([p[0] for p in parts])
             y = torch.cat([p[1] for p in parts])
-            w = torch.ones_like(y)
+            w = self.evidence_weights(model, c, x)
             y0 = y
             blocks = self._exemplar_blocks(model, c) if c in st.new and self.exclusive_data else []
             as_data = bool(blocks) and self.exclusivity > 0 and not st.folded
@@ -343,6 +374,20 @@ class ClassifierMStep:
             st.posteriors[c] = post
             done[c] = post
         return done
+
+
+def trained_objects(bank: Any, record: LessonRecord) -> torch.Tensor:
+    """Which objects of a kept lesson the model was trained on (a bool per object): those whose
+    raw features on a channel with a background (:func:`gal_ppl.perception.background.backgrounds`,
+    the objects of the model's bootstrap scenes, each labelled there for every known attribute)
+    are one of its rows, within ``SEEN_TOLERANCE``. A background subsampled to its cap misses some."""
+    seen = torch.zeros(len(record.object_ids), dtype=torch.bool)
+    for ch, bg in backgrounds(bank).items():
+        x = record.features.get(ch)
+        if x is None or not len(bg) or x.ndim != 2 or x.shape[-1] != bg.shape[-1] or len(x) != len(seen):
+            continue
+        seen |= torch.cdist(x.to(torch.float64), bg.to(torch.float64)).min(1).values <= SEEN_TOLERANCE
+    return seen
 
 
 def refit_columns(bank: Any, channel: str) -> list[int] | None:

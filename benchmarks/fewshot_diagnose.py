@@ -25,6 +25,10 @@ rule), so a question about how readings become a selection needs this. Beside th
 selection (``argmax_G Σ_z P(z | x) P(G | z, O)``) every row also judges the set of the top
 reading alone (``argmax_G P(G | z*, O)``, ``z* = argmax_z P(z | x)``) and the page's
 selection under the existence presupposition (``argmax_{G ≠ ∅}``, :mod:`gal_ppl.inference.presuppose`).
+``--boundary`` (with ``--names``) prints, per name, the known classifier alone before the
+lessons and how many of its wrong objects, and of the lessons' objects, sit near its boundary
+(``P`` 0.3-0.7); ``--known-seen`` once / again: a lesson's object the model was trained on left
+out of a known classifier's refit or counted again (:data:`gal_ppl.learning.fewshot.KNOWN_SEEN_ONCE`).
 ``--integrate-scale on`` integrates a new classifier's prior scale out of the readings'
 evidence (:data:`gal_ppl.learning.meanings.INTEGRATE_SCALE`).
 
@@ -99,6 +103,29 @@ def aside_draws(args, root, data, split, attr, known, n):
             yield folder, [pool[i] for i in sorted(rng.choice(len(pool), size=n, replace=False))], judged
 
 
+def boundary_before(model, data, attr, lessons, judged):
+    """``--boundary``: before the lessons, the known classifier ``attr`` alone (``P > 0.5``) on the
+    judged scenes: scenes exactly right, wrong objects and those of them at ``P`` 0.3-0.7; and
+    the lessons' objects and those of them at ``P`` 0.3-0.7."""
+    import torch  # noqa: PLC0415
+
+    from gal_ppl.joint import scene_features  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+
+    bank, out = model.bank, collections.Counter()
+    chans = sorted(set(bank.channels))
+    for sid, is_lesson in [(s, True) for s in lessons] + [(s, False) for s in judged]:
+        scene = data.scene(sid)
+        with torch.no_grad():
+            p = [float(v) for v in bank.probs(scene_features(scene, chans), [attr])[:, 0]]
+        near = [0.3 < v < 0.7 for v in p]
+        if is_lesson:
+            out.update(lesson=len(p), lesson_near=sum(near))
+            continue
+        wrong = [(v > 0.5) != o.has(attr) for o, v in zip(scene.objects, p)]
+        out.update(right=int(not any(wrong)), wrong=sum(wrong), wrong_near=sum(w and n for w, n in zip(wrong, near)))
+    return out
+
+
 def top_reading_set(model, scene, strategy):
     """The set of the most probable reading alone, ``argmax_G P(G | z*, O)``, and the page's
     selection under the existence presupposition (module docstring)."""
@@ -139,6 +166,7 @@ def diagnose(args) -> None:
         ch = data.attributes[attr]
         right = alone = total = fp = fn = top_right = pres_right = 0
         fp_of: collections.Counter = collections.Counter()
+        edge: collections.Counter = collections.Counter()
         tops: collections.Counter = collections.Counter()
         # one model loaded at a time (generators): the last one loaded owns Pyro's param store
         if args.aside:
@@ -149,6 +177,8 @@ def diagnose(args) -> None:
                      for d in range(args.draws))
         for loaded, lessons, val in draws:
             model = with_background(loaded, data, split, background_channels(args))
+            if args.boundary and as_name:
+                edge.update(boundary_before(model, data, attr, lessons, val))
             session = TeachingSession(model, {s: data.scene(s) for s in lessons + val},
                                       Path(tempfile.mkdtemp()))
             for sid in lessons:
@@ -176,6 +206,10 @@ def diagnose(args) -> None:
             tops.update([" ".join(top) or "-"])
         means.append(100.0 * right / total)
         label = attr + (" (name)" if as_name else "")
+        if args.boundary and as_name:
+            print(f"{label:>16}: before the lessons the known classifier alone {100.0 * edge['right'] / total:5.1f}%; "
+                  f"its wrong objects {edge['wrong']}, {edge['wrong_near']} of them at P 0.3-0.7; the lessons' "
+                  f"objects {edge['lesson']}, {edge['lesson_near']} of them at P 0.3-0.7", flush=True)
         print(f"{label:>16}: selection right {100.0 * right / total:5.1f}% (top reading's set "
               f"{100.0 * top_right / total:5.1f}%, presupposed {100.0 * pres_right / total:5.1f}%; {total} judged), "
               f"new classifier alone "
@@ -197,5 +231,7 @@ if __name__ == "__main__":
     ap.add_argument("--folds", default="0,1,2", help="with --aside: the folds (seeds of the scenes set aside)")
     ap.add_argument("--integrate-scale", choices=("on", "off"), default=None, help="a new classifier's prior "
                     "scale integrated out of the readings' evidence (meanings.INTEGRATE_SCALE; default the learner's)")
+    ap.add_argument("--boundary", action="store_true", help="with --names: the known classifier alone before the "
+                    "lessons, and how many of its wrong objects and of the lessons' objects sit at P 0.3-0.7")
     ap.add_argument("--exclusivity", default="", help="weights of mutual exclusivity to try (default: the learner's)")
     main(ap.parse_args())

@@ -601,3 +601,24 @@ def test_a_known_classifier_counts_an_object_it_was_trained_on_once(model, data)
 
     assert moved(0.0, True) < 1e-9
     assert moved(1e-3, True) > 1e-3 and moved(0.0, False) > 1e-3
+
+
+def test_the_trained_rows_are_remembered_for_the_same_lessons_only(model, data):
+    """One M-step's weights follow its kept lessons: a lesson replaced by objects the model never
+    saw is no longer left out, with the same ClassifierMStep (its remembered rows renewed)."""
+    from gal_ppl.learning.fewshot import trained_objects
+
+    bank = model.bank
+    sid = next(s for s in sorted(data.scenes)
+               if trained_objects(bank, record_lesson(model, data.scene(s), SENTENCE, [])).all())
+    st = state_of(model)
+    st.lessons = st.lessons[-1:]
+    ms = ClassifierMStep(readings=False)
+    x = _std(bank, "color", st.lessons[0].features["color"])
+    assert ms.evidence_weights(model, "purple", x).tolist() == [0.0] * len(x)
+    assert ms.evidence_weights(model, "NEW0", x).tolist() == [1.0] * len(x)   # a new classifier: all
+    moved = record_lesson(model, data.scene(sid), SENTENCE, [])
+    moved.features = {ch: f + 1e-3 for ch, f in moved.features.items()}
+    st.lessons = [moved]
+    x = _std(bank, "color", moved.features["color"])
+    assert ms.evidence_weights(model, "purple", x).tolist() == [1.0] * len(x)

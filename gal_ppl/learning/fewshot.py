@@ -153,6 +153,8 @@ class ClassifierMStep:
         self.prior_scale = prior_scale
         self.new_prefix = new_prefix
         self.max_iter = max_iter
+        # channel -> (the records, their trained objects' standardised rows): _trained_rows
+        self._trained_memo: dict[str, tuple[tuple[LessonRecord, ...], torch.Tensor]] = {}
 
     def _strategy(self):
 
@@ -294,16 +296,26 @@ class ClassifierMStep:
         w = torch.ones(len(x), dtype=torch.float64)
         if not KNOWN_SEEN_ONCE or self.is_new(model, name) or not len(x):
             return w
-        bank = model.bank
-        ch = bank.channel_of[name]
-        recs = state_of(model).lessons if records is None else records
-        seen = [standardised_features(bank, ch, r.features[ch])[trained_objects(bank, r)]
-                for r in recs if ch in r.features]
-        seen = [s for s in seen if len(s)]
-        if seen:
-            d = torch.cdist(x.to(torch.float64), torch.cat(seen)).min(1).values
+        seen = self._trained_rows(model, model.bank.channel_of[name],
+                                  state_of(model).lessons if records is None else records)
+        if len(seen):
+            d = torch.cdist(x.to(torch.float64), seen).min(1).values
             w[d <= 1e-9 * (1.0 + x.abs().amax(1))] = 0.0
         return w
+
+    def _trained_rows(self, model: Any, channel: str, records: Sequence[LessonRecord]) -> torch.Tensor:
+        """The standardised rows of ``channel`` of the ``records``' objects the model was trained
+        on, remembered for the same records (the M-step's calls of one lesson share them)."""
+        memo = self._trained_memo
+        got = memo.get(channel)
+        if got is not None and len(got[0]) == len(records) and all(a is b for a, b in zip(got[0], records)):
+            return got[1]
+        bank = model.bank
+        parts = [standardised_features(bank, channel, r.features[channel])[trained_objects(bank, r)]
+                 for r in records if channel in r.features]
+        rows = torch.cat(parts) if parts else torch.zeros(0, int(bank.dims_.get(channel, 0)), dtype=torch.float64)
+        memo[channel] = (tuple(records), rows)
+        return rows
 
     def fold(self, model: Any) -> None:
         """Fold the lessons beyond the window into the priors (assumed-density filtering)."""

@@ -31,7 +31,8 @@ def test_the_step_is_torch_sgd(monkeypatch, decay, rate):
     calls = []
     monkeypatch.setattr(learn, "sgd_ascent_step", lambda *a: (calls.append(a[4]), _optimiser_step(*a)))
     b = Parser(passes=4, seed=3, decay=decay, learning_rate=rate).fit(PAIRS)
-    assert calls == list(range(len(calls))) and len(calls) == b.fit_stats_["updates"] > 0
+    # the steps in the schedule's order (an update whose beam is the gold form alone steps nothing)
+    assert calls == sorted(set(calls)) and len(calls) > 0 and calls[-1] < b.fit_stats_["updates"]
     assert a.fit_stats_ == b.fit_stats_
     assert torch.equal(a.weights, b.weights)
     assert a.lexicon.lexemes == b.lexicon.lexemes
@@ -41,3 +42,23 @@ def test_the_step_moves_up_the_gradient():
     w = torch.zeros(3, requires_grad=True)
     learn.sgd_ascent_step(w, torch.tensor([1.0, -2.0, 0.5]), 0.5, 1.0, 1)   # rate 0.5 / (1 + 1)
     assert torch.equal(w.detach(), torch.tensor([0.25, -0.5, 0.125]))
+
+
+def test_a_one_form_beam_is_no_step(monkeypatch):
+    """ONE_FORM_SHORTCUT counts an update whose beam is the gold form alone without computing
+    its gradient: autograd's is exactly zero there, so the weights are the same bits as when
+    it is computed and stepped along (the oracle: the shortcut off)."""
+    step = learn.sgd_ascent_step
+    taken = []
+    monkeypatch.setattr(learn, "sgd_ascent_step", lambda w, g, *r: (taken.append(g.clone()), step(w, g, *r)))
+    a = Parser(passes=4, seed=3).fit(PAIRS)
+    monkeypatch.setattr(learn, "ONE_FORM_SHORTCUT", False)
+    every = []
+    monkeypatch.setattr(learn, "sgd_ascent_step", lambda w, g, *r: (every.append(g.clone()), step(w, g, *r)))
+    b = Parser(passes=4, seed=3).fit(PAIRS)
+    zero = [g for g in every if not g.any()]
+    assert zero and len(taken) == len(every) - len(zero) > 0   # the skipped updates: the zero gradients
+    assert len(every) == a.fit_stats_["updates"] == b.fit_stats_["updates"]
+    assert a.fit_stats_ == b.fit_stats_ and a.lexicon.lexemes == b.lexicon.lexemes
+    assert a.weights.dtype == b.weights.dtype
+    assert a.weights.detach().numpy().tobytes() == b.weights.detach().numpy().tobytes()

@@ -29,7 +29,11 @@ shuffle. The step is the update ``torch.optim.SGD(maximize=True)`` with a ``Lamb
 schedule makes, written out (``sgd_ascent_step``: the same arithmetic, a test checks the
 weights against the optimiser's bit for bit): the optimiser's per-step machinery (profiler
 records, hooks, the scheduler) cost more than the step itself, ~0.1 ms an update of a
-supervised start's thousands.
+supervised start's thousands. A beam of one form (the gold) is no step at all: ``log P(z_gold |
+x) = 0`` for every ``θ`` (the form's log-sum minus itself), so autograd's gradient is exactly
+zero and the step leaves every weight as it is; such an update is counted (``t`` and
+``fit_stats_["updates"]``) without building the graph (``ONE_FORM_SHORTCUT``; 73% of
+``gal demo``'s supervised updates).
 """
 
 from __future__ import annotations
@@ -54,6 +58,9 @@ if TYPE_CHECKING:   # annotations only: the parser calls this module (Parser.fit
 MAX_RELATION_WORDS = 4
 #: the co-occurrence name of a negation (a lexeme without constants).
 NEGATION = "¬"
+#: count an update whose beam holds the gold form alone without its (exactly zero) gradient;
+#: False computes that gradient and steps along it (the tests' oracle: the same weights bit for bit)
+ONE_FORM_SHORTCUT = True
 
 
 def gold_constants(z: Expr) -> tuple[frozenset[str], frozenset[str], bool, bool]:
@@ -160,6 +167,10 @@ def fit_supervised(parser: Parser, pairs, passes: int = 10, learning_rate: float
                 forms = result.logical_forms
             if gold not in forms:
                 stats["gold_not_in_beam"] += 1
+                continue
+            if len(forms) == 1 and ONE_FORM_SHORTCUT:   # the gold alone: log P = 0 for every θ
+                t += 1
+                stats["updates"] += 1
                 continue
             w = parser.weights   # induction may have grown it (a new leaf tensor): SGD keeps no state
             (grad,) = torch.autograd.grad(result.log_probs()[forms.index(gold)], w)

@@ -160,6 +160,30 @@ def test_several_supervised_starts_on_forked_workers_give_the_numbers_of_one_pro
         assert (redrawn / f"{name}.png").read_bytes() == (tmp_path / "two" / f"{name}.png").read_bytes(), name
 
 
+def test_largest_first_orders_each_stage_by_example_passes(tiny, tmp_path):
+    """The one map's order (``largest_first``): the supervised starts by sentences times parser
+    passes, the runs by examples times passes (the synonym runs, on more examples, first),
+    ties in the plan's order; the same tasks."""
+    from gal_ppl.experiments import tasks as T
+    from gal_ppl.experiments.paper import PaperConfig, largest_first, plan
+
+    cfg = PaperConfig(data=str(tiny), runs=2, passes=2, parts=["figure4", "figure6", "synonyms"],
+                      figure6_sizes=[4, None], synonym_runs=1)
+    stage1, stage2, _ = plan(cfg, T.dataset(str(tiny), "fast"), tmp_path)
+    for stage in (stage1, stage2):
+        got = largest_first(stage)
+        assert sorted(t["name"] for t in got) == sorted(t["name"] for t in stage)
+        sizes = [len(t["init_ids"]) * t["parser_passes"] if t["kind"] == "bootstrap"
+                 else len(t["train_ids"]) * t["passes"] if t["kind"] == "train" else 0 for t in got]
+        assert sizes == sorted(sizes, reverse=True)
+        for a, b in zip(got, got[1:]):   # stable: equal sizes keep the plan's order
+            if sizes[got.index(a)] == sizes[got.index(b)]:
+                assert stage.index(a) < stage.index(b)
+    runs = largest_first(stage2)
+    assert runs[0]["name"] == "synonyms-run0" and len(runs[0]["train_ids"]) > len(runs[1]["train_ids"])
+    assert [t["name"] for t in runs if t["name"].startswith("joint-run")] == ["joint-run0", "joint-run1"]
+
+
 def test_a_training_task_scores_its_final_model_once_as_its_last_curve_point(tiny, tmp_path):
     """Over several passes, the final test scores are the last pass's curve point (the model
     after the last pass), which is what a fresh evaluation of the saved model gives, and not

@@ -32,7 +32,8 @@ before them and its workers import and read the cache meanwhile;
 the pool serves both stages, and the vision-only baseline runs in this process while the workers
 train (no worker is left alone with it at the end). With several supervised starts on a local
 pool the two stages are one map in which each training run (and the baseline) starts as soon
-as its own supervised start is in (:mod:`~gal_ppl.experiments.scheduling`). A drawing thread
+as its own supervised start is in (:mod:`~gal_ppl.experiments.scheduling`), each stage's
+tasks on the most example-passes first (:func:`largest_first`). A drawing thread
 imports matplotlib while the runs train and draws Figure 5 (run 0's lexeme weights) as soon as
 run 0 is in, and Figure 4, the learning curve and Figure 6 as soon as the tasks each shows are,
 so that less waits at either end of the run (the same figures; the main thread draws what is
@@ -244,6 +245,24 @@ def plan(cfg: PaperConfig, ds, models_dir: Path) -> tuple[list[dict], list[dict]
     return stage1, stage2, info
 
 
+def largest_first(task_list: list[dict]) -> list[dict]:
+    """``task_list`` with the tasks on the most example-passes first (a stable sort; a
+    supervised start: its sentences times its parser passes; a training run: its examples
+    times its passes, restarts' included; a baseline: none): the order in which a pool's
+    free workers take the ready tasks of one map (:class:`~gal_ppl.experiments.scheduling.Schedule`),
+    so that the longest runs (the synonym runs, on the training set and the synonyms' examples)
+    do not start last and run alone at the end. Results are by name: the order changes no number."""
+
+    def size(t: dict) -> int:
+        if t["kind"] == "bootstrap":
+            return len(t["init_ids"]) * int(t["parser_passes"])
+        if t["kind"] == "train":
+            return len(t["train_ids"]) * T.ticks(t)
+        return 0
+
+    return sorted(task_list, key=lambda t: -size(t))
+
+
 def predecessors(task_list: list[dict]) -> list[int | None]:
     """For each task, the index of the task that writes the model folder it starts from
     (``init_dir``: its supervised start), or ``None`` (:meth:`Executor.map`'s ``after``)."""
@@ -382,7 +401,9 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
             # start is in, and the vision-only baseline runs here (in a thread) as soon as the
             # main start is, while the workers go on (`gal demo`: no worker waits at the end of
             # the supervised starts for the slowest of them)
-            both = execute(stage1 + stage2, progress=progress, desc="supervised starts and training runs",
+            # (the supervised starts, then the runs, each stage's longest first: largest_first)
+            both = execute(largest_first(stage1) + largest_first(stage2), progress=progress,
+                           desc="supervised starts and training runs",
                            on_done=mark, executor=ex, data=data, here=("vision",))
             res1 = {t["name"]: both[t["name"]] for t in stage1}
             res2 = {t["name"]: both[t["name"]] for t in stage2}

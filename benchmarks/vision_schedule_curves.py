@@ -6,12 +6,12 @@ seeds), runs the supervised start once and then every joint run in this process 
 ``OnlineEM``'s ``learning_rate`` and ``decay`` (``α_t = α_0 / (1 + c·t)``, ``t`` the examples
 seen) replaced by each ``--schedule ALPHA0:C``. Prints, per schedule, one JSON line: the mean
 Joint F1 curve over the runs (the test examples of the split after each pass), its final, the
-first pass within 0.01 of the final, and the CPU seconds of the runs. With the default
+first pass within 0.01 of the final, the CPU seconds of the runs and each run's pass 2 and final. With the default
 schedule (``0.1:1e-5``) the curves are the protocol's own. ``--fresh LB:CB`` runs instead (at
 the default schedule) the M-step :class:`~gal_ppl.learning.fresh_mstep.FreshSGD` with the new
 words' lexeme gradients scaled by ``LB`` and the new classifiers' by ``CB`` (after ``--mstep
 NAME``'s M-steps, when given: it then owns what they do not); ``--refit
-PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL]]]]]]]``
+PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS]]]]]]]]]``
 :class:`~gal_ppl.learning.refit_mstep.RefitSGD` (the new classifiers refitted at the end of the
 comma-separated passes, its prior's variances times ``SCALE``, FreshSGD's factors ``LB:CB``,
 default 5:0.25; ``KNOWN``: the known classifiers refitted too, their prior centred on their
@@ -19,7 +19,9 @@ weights with the channel prior's variances times ``KNOWN``, empty for not; ``ITE
 batch EM on the new classifiers after each refit; ``NEWTON``: Newton steps a refit, a partial
 M-step, default ``REFIT_NEWTON_STEPS``; ``EVERY``: a refit with its rounds also after every
 ``EVERY`` examples of a refit pass; ``TOL``: the rounds stop once one raised the MAP-EM
-objective by less than ``TOL`` nats; without ``ITER``, RefitSGD's defaults for both, with
+objective by less than ``TOL`` nats; ``LEX``: the new words' lexemes refitted in each round
+with the ridge ``LEX`` by at most ``LEXSTEPS`` L-BFGS iterations (``RefitSGD(lexeme_l2=...)``);
+without ``ITER``, RefitSGD's defaults for both, with
 ``ITER`` and no ``TOL``, ``ITER`` rounds exactly); ``--mstep NAME`` a named M-step
 of ``gal experiment paper --mstep``. Choose on a validation split (``--seed 1``), never on the test seeds.
 
@@ -68,7 +70,7 @@ def fresh(text: str) -> tuple[float, ...]:
 
 
 def refit(text: str) -> dict:
-    """``PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL]]]]]]]`` as RefitSGD's keyword
+    """``PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS]]]]]]]]]`` as RefitSGD's keyword
     arguments (an argparse type)."""
     parts = text.split(":")
     try:
@@ -86,13 +88,17 @@ def refit(text: str) -> dict:
             out["newton_steps"] = int(parts[6])
         if len(parts) >= 8 and parts[7]:
             out["refit_every"] = int(parts[7])
-        if len(parts) == 9 and parts[8]:
+        if len(parts) >= 9 and parts[8]:
             out["tol"] = float(parts[8])
-        if len(parts) in (3,) or len(parts) > 9:
+        if len(parts) >= 10 and parts[9]:
+            out["lexeme_l2"] = float(parts[9])
+        if len(parts) == 11 and parts[10]:
+            out["lexeme_steps"] = int(parts[10])
+        if len(parts) in (3,) or len(parts) > 11:
             raise ValueError
     except ValueError:
-        raise SystemExit("--refit wants PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL]]]]]]] (e.g. 1,2:1), "
-                         f"got {text!r}") from None
+        raise SystemExit("--refit wants PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS]]]]]]]]] "
+                         f"(e.g. 1,2:1), got {text!r}") from None
     return out
 
 
@@ -161,7 +167,8 @@ def curves(data: str, seed: int, runs: int, passes: int, schedules: list[tuple[f
                 out.append({**setting, "mstep": mstep or "sgd", "runs": len(cs), "mean": [round(m, 3) for m in mean],
                             "final": round(final, 3),
                             "first_within_0.01": next(i + 1 for i, m in enumerate(mean) if m >= final - 0.01),
-                            "cpu_seconds": round(time.process_time() - t0, 1)})
+                            "cpu_seconds": round(time.process_time() - t0, 1),
+                            "runs_pass2_final": [[round(c[min(1, len(c) - 1)], 3), round(c[-1], 3)] for c in cs]})
                 print(json.dumps(out[-1]), flush=True)
         finally:
             tasks.OnlineEM = original
@@ -176,7 +183,7 @@ if __name__ == "__main__":
                    help="FreshSGD settings to run (lexeme boost : new-classifier boost [: the new "
                         "classifiers' boost after the first pass])")
     p.add_argument("--refit", type=refit, nargs="*", default=[],
-                   metavar="PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL]]]]]]]",
+                   metavar="PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS]]]]]]]]]",
                    help="RefitSGD settings to run (the passes whose end refits the new classifiers, "
                         "comma-separated [: the prior's scale [: FreshSGD's factors]])")
     p.add_argument("--mstep", default=None, help="the protocol's --mstep for every setting (default: its own)")

@@ -197,8 +197,8 @@ class BatchedProgram(JointProgram):
         # called as hook(program, rows, channels, counts, logits, grad) with the minibatch logits'
         # gradient in the backward pass (gal_ppl.learning.refit_mstep reads q = σ(a) - grad)
         self.logit_hooks: list[Any] = []
-        # a list: each scored minibatch's (rows, channels, counts, M, ProblemBatch) appended, for
-        # a caller that recomputes the logits alone while θ is fixed (refit_mstep's EM rounds)
+        # a list: each scored minibatch's (rows, channels, counts, M, ProblemBatch, parses) appended,
+        # for a caller that recomputes the logits (and the beams' log-priors) alone (refit_mstep's EM rounds)
         self.kept_batches: list | None = None
 
     # ------------------------------------------------------------------ cached inputs
@@ -318,7 +318,7 @@ class BatchedProgram(JointProgram):
                              torch.from_numpy(const), torch.from_numpy(target), torch.from_numpy(objects),
                              general, general_atoms)
         if self.kept_batches is not None:
-            self.kept_batches.append((rows, table.channels_of(bits), mo, m, batch))
+            self.kept_batches.append((rows, table.channels_of(bits), mo, m, batch, parses))
         ll = batch.log_likelihood()
         values = ll.detach().numpy()
         bad = np.flatnonzero(np.isnan(values) | (values == math.inf))

@@ -47,7 +47,7 @@ import torch
 from gal_ppl.learning.mstep import MStep, ScheduledSGD
 from gal_ppl.params import PARSER_PARAM
 
-__all__ = ["MSTEP_CHOICES", "LexemeEvidence", "LexemeMStep", "lexeme_objective", "refit_lexemes",
+__all__ = ["MSTEP_CHOICES", "LexemeEvidence", "LexemeMStep", "lexeme_objective", "refit_lexemes", "segment_logsumexp",
            "training_msteps"]
 
 #: the M-steps ``gal train --mstep`` and ``gal experiment paper --mstep`` name: ``sgd`` (the
@@ -89,7 +89,7 @@ class LexemeEvidence:
         return cls(d["rows"], d["cols"], d["counts"], d["q"], d.get("prior"))
 
 
-def _segment_logsumexp(x: torch.Tensor, seg: torch.Tensor, n: int) -> torch.Tensor:
+def segment_logsumexp(x: torch.Tensor, seg: torch.Tensor, n: int) -> torch.Tensor:
     """``log Σ_{i: seg[i] = j} exp(x[i])`` for ``j < n`` (differentiable in ``x``)."""
     m = torch.full((n,), -torch.inf, dtype=x.dtype).scatter_reduce(0, seg, x.detach(), "amax", include_self=True)
     m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
@@ -133,18 +133,18 @@ class _Packed:
         if labels == "pointing":
             # q̃(z) ∝ P₀(z | x) P(G | z): the E-step's pointing likelihood, P(G | z) ∝ q(z) / P(z | x),
             # under the parser with θ_S at its start 0 (the lesson's own past not counted again)
-            lp0 = (_segment_logsumexp(self.base, self.form_of, f0)
-                   - _segment_logsumexp(self.base, self.lesson_of, len(evidence))[self.lesson_of_form])
+            lp0 = (segment_logsumexp(self.base, self.form_of, f0)
+                   - segment_logsumexp(self.base, self.lesson_of, len(evidence))[self.lesson_of_form])
             logit = lp0 + torch.log(self.q) - torch.cat(prior)
-            lse = _segment_logsumexp(logit, self.lesson_of_form, len(evidence))
+            lse = segment_logsumexp(logit, self.lesson_of_form, len(evidence))
             self.q = torch.nan_to_num(torch.exp(logit - lse[self.lesson_of_form]), nan=0.0)
         elif labels != "posterior":
             raise ValueError(f"lexeme labels must be 'posterior' or 'pointing', got {labels!r}")
 
     def value(self, theta: torch.Tensor, l2: float) -> torch.Tensor:
         s = self.base.index_add(0, self.rows_s, theta[self.cols_s])
-        lse_f = _segment_logsumexp(s, self.form_of, self.n_forms)
-        lse_l = _segment_logsumexp(s, self.lesson_of, self.n_lessons)
+        lse_f = segment_logsumexp(s, self.form_of, self.n_forms)
+        lse_l = segment_logsumexp(s, self.lesson_of, self.n_lessons)
         return (self.q * (lse_f - lse_l[self.lesson_of_form])).sum() - 0.5 * l2 * (theta @ theta)
 
 

@@ -45,6 +45,13 @@ With ``newton_steps = k`` each refit takes at most ``k`` of those Newton steps f
 current weights (a partial M-step: generalised EM, each step raising the objective; None: to
 the optimum).
 
+With ``lexeme_l2 = λ`` each round also refits, from the same E-step, the parser's weights of the
+new words' lexemes on the first round's beams (:class:`~gal_ppl.learning.beam_lexemes.BeamLexemes`:
+the forms' posterior as the gradient of ``Σ log P(G)`` with respect to the beams' log-priors,
+at most ``lexeme_steps`` L-BFGS iterations up ``Σ q log P(z | x; θ_S) − (λ / 2) ‖θ_S‖²``); the
+lexicon and the new classifiers then move together, and the objective the rounds never lower
+is ``Σ log P(G)`` plus both log-priors.
+
 ``--mstep refit`` (``gal train``, ``gal experiment paper``) is :data:`REFIT_PASSES`,
 :data:`REFIT_PRIOR_SCALE`, :data:`REFIT_ITERATIONS`, :data:`REFIT_NEWTON_STEPS`, :data:`REFIT_TOL`
 and FreshSGD's factors, chosen on the protocol's validation split (docs/experiments.md, "(40),
@@ -62,12 +69,13 @@ import numpy as np
 import pyro
 import torch
 
+from gal_ppl.learning.beam_lexemes import BeamLexemes
 from gal_ppl.learning.fresh_mstep import FRESH_CLASSIFIER_BOOST, FRESH_LEXEME_BOOST, FreshSGD, is_fresh_classifier
 from gal_ppl.learning.laplace import DT, GaussianPrior, channel_prior, fit_laplace, fit_map, scaled_prior
 from gal_ppl.params import channel_of_param
 
-__all__ = ["REFIT_ITERATIONS", "REFIT_NEWTON_STEPS", "REFIT_PASSES", "REFIT_PRIOR_SCALE", "REFIT_TOL", "RefitSGD",
-           "soft_labels"]
+__all__ = ["REFIT_ITERATIONS", "REFIT_LEXEME_L2", "REFIT_LEXEME_STEPS", "REFIT_NEWTON_STEPS", "REFIT_PASSES",
+           "REFIT_PRIOR_SCALE", "REFIT_TOL", "RefitSGD", "soft_labels"]
 
 #: ``--mstep refit``'s passes, prior scale and rounds of batch EM (chosen on the validation split)
 REFIT_PASSES = (1, 2)
@@ -79,6 +87,9 @@ REFIT_ITERATIONS = 4
 REFIT_TOL: float | None = None
 #: Newton steps of each refit (None: to the optimum, :func:`~gal_ppl.learning.laplace.fit_laplace`)
 REFIT_NEWTON_STEPS: int | None = 2
+#: the new lexemes' ridge in the rounds (None: θ left to SGD) and their L-BFGS iterations a round
+REFIT_LEXEME_L2: float | None = None
+REFIT_LEXEME_STEPS = 5
 
 
 def soft_labels(logits: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
@@ -114,7 +125,8 @@ class RefitSGD(FreshSGD):
                  refit_passes: Iterable[int] = REFIT_PASSES, prior_scale: float = REFIT_PRIOR_SCALE,
                  max_objects: int = 20000, known_scale: float | None = None,
                  iterations: int = REFIT_ITERATIONS, newton_steps: int | None = REFIT_NEWTON_STEPS,
-                 refit_every: int | None = None, tol: float | None = REFIT_TOL):
+                 refit_every: int | None = None, tol: float | None = REFIT_TOL,
+                 lexeme_l2: float | None = REFIT_LEXEME_L2, lexeme_steps: int = REFIT_LEXEME_STEPS):
         super().__init__(learning_rate, decay, lexeme_boost=lexeme_boost, classifier_boost=classifier_boost)
         passes = tuple(sorted(set(refit_passes)))
         if any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in passes):
@@ -134,6 +146,13 @@ class RefitSGD(FreshSGD):
             raise ValueError(f"RefitSGD refit_every must be None or an integer >= 1, got {refit_every!r}")
         if tol is not None:
             _check_scale("tol", tol)
+        if lexeme_l2 is not None:
+            _check_scale("lexeme_l2", lexeme_l2)
+        if isinstance(lexeme_steps, bool) or not isinstance(lexeme_steps, int) or lexeme_steps < 1:
+            raise ValueError(f"RefitSGD lexeme_steps must be an integer >= 1, got {lexeme_steps!r}")
+        self.lexeme_l2 = None if lexeme_l2 is None else float(lexeme_l2)
+        self.lexeme_steps = lexeme_steps
+        self._beams: BeamLexemes | None = None
         self.iterations, self.newton_steps = iterations, newton_steps
         self.refit_every, self.tol = refit_every, None if tol is None else float(tol)
         self._pass_seen = 0
@@ -308,10 +327,15 @@ class RefitSGD(FreshSGD):
             else:
                 self._rescore(kept)
             self.refit()
+            if self._beams is not None and self._beams.ok:   # the new lexemes, from the same E-step
+                theta = self._beams.fit(self.lexeme_l2 or 1.0, self.lexeme_steps)
+                w = self.model.parser.weights
+                with torch.no_grad():
+                    w.index_copy_(0, self._beams.index, theta.to(w.dtype))
             if (self.tol is not None and len(self.objective_) - start >= 2
                     and self.objective_[-1] - self.objective_[-2] < self.tol):
                 break
-        self._stacked = {}
+        self._stacked, self._beams = {}, None
 
     def end_pass(self, k: int) -> None:
         """The end of pass ``k`` (0-based): refit the new classifiers when it is a refit pass."""
@@ -334,10 +358,11 @@ class RefitSGD(FreshSGD):
         leaves = [p for name, p in store.named_parameters() if channel_of_param(name) is not None]
         total = 0.0
         self._program.kept_batches = kept
+        lexemes = self.lexeme_l2 is not None
         try:
             for i in range(0, len(lessons), chunk):
                 out = self._program(lessons[i:i + chunk])
-                if out.ll is not None and bool(out.keep.any()):
+                if not lexemes and out.ll is not None and bool(out.keep.any()):
                     ll = out.ll[out.keep].sum()
                     (-ll).backward(inputs=leaves)     # the classifiers' side only: θ's is not needed
                     total += float(ll.detach())
@@ -345,6 +370,10 @@ class RefitSGD(FreshSGD):
             self._program.kept_batches = None
             for _, p in store.named_parameters():
                 p.grad = None
+        if lexemes:    # the beams kept, the E-step read from them (θ's side too)
+            self._beams = BeamLexemes(self.model.parser.weights, self.lexeme_index(), kept)
+            self._rescore(kept)
+            return
         self._objective(total)
 
     def _rescore(self, kept: list) -> None:
@@ -354,18 +383,30 @@ class RefitSGD(FreshSGD):
         labels read from the gradient of ``-Σ log P(G)`` with respect to them, as the hook
         reads them (the same values as a rebuilt program's)."""
         total = 0.0
-        for i, (rows, channels, counts, m, batch) in enumerate(kept):
+        beams = self._beams if self._beams is not None and self._beams.ok else None
+        priors = beams.log_priors() if beams is not None else None
+        posteriors = []
+        for i, (rows, channels, counts, m, batch, _) in enumerate(kept):
             log_prior = batch.log_prior.detach()
+            if priors is not None:    # at the θ_S now
+                log_prior = priors[i].to(log_prior.dtype).requires_grad_(True)
             features = self._stacked.setdefault(i, {})     # the rows' features, stacked once for the rounds
             logits = self._program._logits(rows, channels, m, log_prior.dtype, features).detach().requires_grad_(True)
             ll = dataclasses.replace(batch, log_prior=log_prior, logits=logits).log_likelihood()
             keep = torch.isfinite(ll)
             if not bool(keep.any()):
+                posteriors.append(torch.zeros_like(log_prior))
                 continue
             s = ll[keep].sum()
-            (grad,) = torch.autograd.grad(-s, logits)
+            if priors is None:
+                (grad,) = torch.autograd.grad(-s, logits)
+            else:       # q(z_i) = ∂ log P(G) / ∂ log P(z_i | x)
+                grad, g_prior = torch.autograd.grad(-s, (logits, log_prior))
+                posteriors.append((-g_prior).clamp(0.0, 1.0))
             self._seen(self._program, rows, channels, counts, logits.detach(), grad)
             total += float(s.detach())
+        if beams is not None:
+            beams.set_posterior(posteriors)
         self._objective(total)
 
     def _objective(self, total: float) -> None:
@@ -375,6 +416,8 @@ class RefitSGD(FreshSGD):
             d = torch.cat([bank.weight[c].detach().to(DT).reshape(-1), bank.bias[c].detach().to(DT).reshape(1)])
             d = d - prior.mean
             total -= 0.5 * float(d @ prior.precision @ d)
+        if self._beams is not None and self._beams.ok:
+            total -= self._beams.penalty(self.lexeme_l2 or 1.0)
         self.objective_.append(total)
 
     def refit(self) -> None:
@@ -415,7 +458,8 @@ class RefitSGD(FreshSGD):
         return {**super().state_dict(), "refit_passes": list(self.refit_passes), "prior_scale": self.prior_scale,
                 "max_objects": self.max_objects, "known_scale": self.known_scale, "passes_done": self.passes_done,
                 "iterations": self.iterations, "newton_steps": self.newton_steps, "refits": self.refits_,
-                "refit_every": self.refit_every, "tol": self.tol}
+                "refit_every": self.refit_every, "tol": self.tol,
+                "lexeme_l2": self.lexeme_l2, "lexeme_steps": self.lexeme_steps}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         super().load_state_dict(state)
@@ -427,4 +471,5 @@ class RefitSGD(FreshSGD):
                 f"lexeme_boost={self.lexeme_boost}, classifier_boost={self.classifier_boost}, "
                 f"refit_passes={self.refit_passes}, prior_scale={self.prior_scale}, max_objects={self.max_objects}, "
                 f"known_scale={self.known_scale}, iterations={self.iterations}, newton_steps={self.newton_steps}, "
-                f"refit_every={self.refit_every}, tol={self.tol})")
+                f"refit_every={self.refit_every}, tol={self.tol}, lexeme_l2={self.lexeme_l2}, "
+                f"lexeme_steps={self.lexeme_steps})")

@@ -11,7 +11,7 @@ schedule (``0.1:1e-5``) the curves are the protocol's own. ``--fresh LB:CB`` run
 the default schedule) the M-step :class:`~gal_ppl.learning.fresh_mstep.FreshSGD` with the new
 words' lexeme gradients scaled by ``LB`` and the new classifiers' by ``CB`` (after ``--mstep
 NAME``'s M-steps, when given: it then owns what they do not); ``--refit
-PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS]]]]]]]]]``
+PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS[:LEXPASSES]]]]]]]]]]``
 :class:`~gal_ppl.learning.refit_mstep.RefitSGD` (the new classifiers refitted at the end of the
 comma-separated passes, its prior's variances times ``SCALE``, FreshSGD's factors ``LB:CB``,
 default 5:0.25; ``KNOWN``: the known classifiers refitted too, their prior centred on their
@@ -20,7 +20,8 @@ batch EM on the new classifiers after each refit; ``NEWTON``: Newton steps a ref
 M-step, default ``REFIT_NEWTON_STEPS``; ``EVERY``: a refit with its rounds also after every
 ``EVERY`` examples of a refit pass; ``TOL``: the rounds stop once one raised the MAP-EM
 objective by less than ``TOL`` nats; ``LEX``: the new words' lexemes refitted in each round
-with the ridge ``LEX`` by at most ``LEXSTEPS`` L-BFGS iterations (``RefitSGD(lexeme_l2=...)``);
+with the ridge ``LEX`` by at most ``LEXSTEPS`` L-BFGS iterations (``RefitSGD(lexeme_l2=...)``), at the
+comma-separated passes ``LEXPASSES`` only when given;
 without ``ITER``, RefitSGD's defaults for both, with
 ``ITER`` and no ``TOL``, ``ITER`` rounds exactly); ``--mstep NAME`` a named M-step
 of ``gal experiment paper --mstep``. Choose on a validation split (``--seed 1``), never on the test seeds.
@@ -70,8 +71,8 @@ def fresh(text: str) -> tuple[float, ...]:
 
 
 def refit(text: str) -> dict:
-    """``PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS]]]]]]]]]`` as RefitSGD's keyword
-    arguments (an argparse type)."""
+    """``PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS[:LEXPASSES]]]]]]]]]]`` as RefitSGD's
+    keyword arguments (an argparse type)."""
     parts = text.split(":")
     try:
         out: dict = {"refit_passes": tuple(int(k) for k in parts[0].split(","))}
@@ -92,13 +93,15 @@ def refit(text: str) -> dict:
             out["tol"] = float(parts[8])
         if len(parts) >= 10 and parts[9]:
             out["lexeme_l2"] = float(parts[9])
-        if len(parts) == 11 and parts[10]:
+        if len(parts) >= 11 and parts[10]:
             out["lexeme_steps"] = int(parts[10])
-        if len(parts) in (3,) or len(parts) > 11:
+        if len(parts) == 12 and parts[11]:
+            out["lexeme_passes"] = tuple(int(k) for k in parts[11].split(","))
+        if len(parts) in (3,) or len(parts) > 12:
             raise ValueError
     except ValueError:
-        raise SystemExit("--refit wants PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS]]]]]]]]] "
-                         f"(e.g. 1,2:1), got {text!r}") from None
+        raise SystemExit("--refit wants PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS"
+                         f"[:LEXPASSES]]]]]]]]]]] (e.g. 1,2:1), got {text!r}") from None
     return out
 
 
@@ -183,7 +186,7 @@ if __name__ == "__main__":
                    help="FreshSGD settings to run (lexeme boost : new-classifier boost [: the new "
                         "classifiers' boost after the first pass])")
     p.add_argument("--refit", type=refit, nargs="*", default=[],
-                   metavar="PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS]]]]]]]]]",
+                   metavar="PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS[:LEXPASSES]]]]]]]]]]",
                    help="RefitSGD settings to run (the passes whose end refits the new classifiers, "
                         "comma-separated [: the prior's scale [: FreshSGD's factors]])")
     p.add_argument("--mstep", default=None, help="the protocol's --mstep for every setting (default: its own)")

@@ -118,6 +118,10 @@ def test_the_rounds_never_lower_the_objective_and_move_only_the_new_lexemes(less
         m = steps[l2] = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=4, tol=None,
                                  lexeme_l2=l2)
         models[l2], _ = _fit(ds, train, [m], passes=1)
+    # the lexemes refitted only at a later pass: this pass's rounds are those without them
+    later, _ = _fit(ds, train, [RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1, 2), iterations=4,
+                                         tol=None, lexeme_l2=1.0, lexeme_passes=(2,))], passes=1)
+    assert torch.equal(later.parser.weights.detach(), models[None].parser.weights.detach())
     obj = steps[1.0].objective_
     assert len(obj) == 4 and all(b >= a - 1e-6 * abs(a) for a, b in zip(obj, obj[1:])), obj
     idx = steps[1.0].lexeme_index()
@@ -131,7 +135,8 @@ def test_the_rounds_never_lower_the_objective_and_move_only_the_new_lexemes(less
 
 
 def test_bad_lexeme_settings_are_refused():
-    for kw in ({"lexeme_l2": 0.0}, {"lexeme_l2": float("nan")}, {"lexeme_steps": 0}, {"lexeme_steps": True}):
+    for kw in ({"lexeme_l2": 0.0}, {"lexeme_l2": float("nan")}, {"lexeme_steps": 0}, {"lexeme_steps": True},
+               {"refit_passes": (1,), "lexeme_passes": (2,)}):
         with pytest.raises(ValueError, match="lexeme"):
             RefitSGD(**kw)
     assert BeamLexemes(torch.zeros(3, dtype=torch.float64), torch.tensor([1]), []).ok is False

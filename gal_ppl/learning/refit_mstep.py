@@ -48,7 +48,8 @@ the optimum).
 With ``lexeme_l2 = λ`` each round also refits, from the same E-step, the parser's weights of the
 new words' lexemes on the first round's beams (:class:`~gal_ppl.learning.beam_lexemes.BeamLexemes`:
 the forms' posterior as the gradient of ``Σ log P(G)`` with respect to the beams' log-priors,
-at most ``lexeme_steps`` L-BFGS iterations up ``Σ q log P(z | x; θ_S) − (λ / 2) ‖θ_S‖²``); the
+at most ``lexeme_steps`` L-BFGS iterations up ``Σ q log P(z | x; θ_S) − (λ / 2) ‖θ_S‖²``; only
+at the passes ``lexeme_passes`` when given); the
 lexicon and the new classifiers then move together, and the objective the rounds never lower
 is ``Σ log P(G)`` plus both log-priors.
 
@@ -126,7 +127,8 @@ class RefitSGD(FreshSGD):
                  max_objects: int = 20000, known_scale: float | None = None,
                  iterations: int = REFIT_ITERATIONS, newton_steps: int | None = REFIT_NEWTON_STEPS,
                  refit_every: int | None = None, tol: float | None = REFIT_TOL,
-                 lexeme_l2: float | None = REFIT_LEXEME_L2, lexeme_steps: int = REFIT_LEXEME_STEPS):
+                 lexeme_l2: float | None = REFIT_LEXEME_L2, lexeme_steps: int = REFIT_LEXEME_STEPS,
+                 lexeme_passes: Iterable[int] | None = None):
         super().__init__(learning_rate, decay, lexeme_boost=lexeme_boost, classifier_boost=classifier_boost)
         passes = tuple(sorted(set(refit_passes)))
         if any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in passes):
@@ -152,6 +154,9 @@ class RefitSGD(FreshSGD):
             raise ValueError(f"RefitSGD lexeme_steps must be an integer >= 1, got {lexeme_steps!r}")
         self.lexeme_l2 = None if lexeme_l2 is None else float(lexeme_l2)
         self.lexeme_steps = lexeme_steps
+        self.lexeme_passes = None if lexeme_passes is None else tuple(sorted(set(lexeme_passes)))
+        if self.lexeme_passes is not None and not set(self.lexeme_passes) <= set(passes):
+            raise ValueError(f"RefitSGD lexeme_passes must be refit passes, got {lexeme_passes!r}")
         self._beams: BeamLexemes | None = None
         self.iterations, self.newton_steps = iterations, newton_steps
         self.refit_every, self.tol = refit_every, None if tol is None else float(tol)
@@ -358,7 +363,8 @@ class RefitSGD(FreshSGD):
         leaves = [p for name, p in store.named_parameters() if channel_of_param(name) is not None]
         total = 0.0
         self._program.kept_batches = kept
-        lexemes = self.lexeme_l2 is not None
+        lexemes = self.lexeme_l2 is not None and (self.lexeme_passes is None
+                                                  or self.passes_done + 1 in self.lexeme_passes)
         try:
             for i in range(0, len(lessons), chunk):
                 out = self._program(lessons[i:i + chunk])
@@ -459,7 +465,8 @@ class RefitSGD(FreshSGD):
                 "max_objects": self.max_objects, "known_scale": self.known_scale, "passes_done": self.passes_done,
                 "iterations": self.iterations, "newton_steps": self.newton_steps, "refits": self.refits_,
                 "refit_every": self.refit_every, "tol": self.tol,
-                "lexeme_l2": self.lexeme_l2, "lexeme_steps": self.lexeme_steps}
+                "lexeme_l2": self.lexeme_l2, "lexeme_steps": self.lexeme_steps,
+                "lexeme_passes": None if self.lexeme_passes is None else list(self.lexeme_passes)}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         super().load_state_dict(state)
@@ -472,4 +479,4 @@ class RefitSGD(FreshSGD):
                 f"refit_passes={self.refit_passes}, prior_scale={self.prior_scale}, max_objects={self.max_objects}, "
                 f"known_scale={self.known_scale}, iterations={self.iterations}, newton_steps={self.newton_steps}, "
                 f"refit_every={self.refit_every}, tol={self.tol}, lexeme_l2={self.lexeme_l2}, "
-                f"lexeme_steps={self.lexeme_steps})")
+                f"lexeme_steps={self.lexeme_steps}, lexeme_passes={self.lexeme_passes})")

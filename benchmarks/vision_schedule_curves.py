@@ -23,7 +23,9 @@ objective by less than ``TOL`` nats; ``LEX``: the new words' lexemes refitted in
 with the ridge ``LEX`` by at most ``LEXSTEPS`` L-BFGS iterations (``RefitSGD(lexeme_l2=...)``), at the
 comma-separated passes ``LEXPASSES`` only when given;
 without ``ITER``, RefitSGD's defaults for both, with
-``ITER`` and no ``TOL``, ``ITER`` rounds exactly); ``--mstep NAME`` a named M-step
+``ITER`` and no ``TOL``, ``ITER`` rounds exactly); ``--restarts K:P`` every run the best of
+``K`` EM restarts after ``P`` passes (the protocol's ``--restarts`` and ``--restart-passes``,
+the split-merge move then after pass ``P``); ``--mstep NAME`` a named M-step
 of ``gal experiment paper --mstep``. Choose on a validation split (``--seed 1``), never on the test seeds.
 
     .venv/bin/python benchmarks/vision_schedule_curves.py --data DIR --seed 1 --runs 10 --schedule 0.1:1e-5 0.3:1e-5
@@ -149,10 +151,13 @@ def protocol_parser(doc: str | None):
 
 def curves(data: str, seed: int, runs: int, passes: int, schedules: list[tuple[float, float]],
            boosts: Sequence[tuple[float, ...]] = (), mstep: str | None = None,
-           refits: Sequence[dict] = (), lexemes: int | None = None) -> list[dict]:
+           refits: Sequence[dict] = (), lexemes: int | None = None,
+           restarts: tuple[int, int] | None = None) -> list[dict]:
     out = []
     with tempfile.TemporaryDirectory(prefix="vision-schedule-") as d:
         _, trains = protocol_trains(data, seed, runs, passes, Path(d), mstep)
+        if restarts is not None:       # --restarts K:P, the protocol's --restarts and --restart-passes
+            trains = [dict(t, restarts=restarts[0], restart_passes=restarts[1]) for t in trains]
         original = tasks.OnlineEM
         settings = ([({"alpha0": a, "c": c}, functools.partial(OnlineEM, learning_rate=a, decay=c))
                      for a, c in schedules]
@@ -190,9 +195,12 @@ if __name__ == "__main__":
                    help="RefitSGD settings to run (the passes whose end refits the new classifiers, "
                         "comma-separated [: the prior's scale [: FreshSGD's factors]])")
     p.add_argument("--mstep", default=None, help="the protocol's --mstep for every setting (default: its own)")
+    p.add_argument("--restarts", type=lambda v: tuple(int(x) for x in v.split(":")), default=None, metavar="K:P",
+                   help="every run the best of K EM restarts after P passes (the protocol's --restarts, "
+                        "--restart-passes; the split-merge move then after pass P)")
     p.add_argument("--lexemes", type=int, default=None, metavar="K",
                    help="with --refit: the new words' lexemes refitted every K updates (LexemeMStep)")
     args = p.parse_args()
     torch.set_num_threads(1)
     curves(args.data, args.seed, args.runs, args.passes, args.schedule, args.fresh, args.mstep, args.refit,
-           args.lexemes)
+           args.lexemes, args.restarts)

@@ -28,6 +28,8 @@ from gal_ppl.learning.fresh_mstep import FreshSGD, is_fresh_classifier  # noqa: 
 from gal_ppl.learning.laplace import augment  # noqa: E402
 from gal_ppl.learning.refit_mstep import (  # noqa: E402
     REFIT_ITERATIONS,
+    REFIT_LEXEME_L2,
+    REFIT_LEXEME_STEPS,
     REFIT_NEWTON_STEPS,
     REFIT_PASSES,
     REFIT_PRIOR_SCALE,
@@ -166,7 +168,8 @@ def test_mstep_refit_is_the_chosen_settings_at_the_learners_rate():
     assert (m.lexeme_boost, m.classifier_boost) == (FRESH_LEXEME_BOOST, FRESH_CLASSIFIER_BOOST)
     assert m.refit_passes == REFIT_PASSES and m.prior_scale == REFIT_PRIOR_SCALE and m.iterations == REFIT_ITERATIONS
     assert m.newton_steps == REFIT_NEWTON_STEPS == 2 and m.tol is REFIT_TOL is None and REFIT_ITERATIONS == 4
-    assert m.refit_every is None
+    assert m.refit_every is None and m.lexeme_l2 is REFIT_LEXEME_L2 is None
+    assert m.lexeme_steps == REFIT_LEXEME_STEPS == 5 and m.lexeme_passes is None
     assert m.sgd.learning_rate == 0.2 and m.sgd.decay == 0.0
 
 
@@ -175,7 +178,8 @@ def test_the_em_rounds_move_only_the_new_classifiers_and_never_lower_the_map_obj
     ds, train = lessons
     models, steps = {}, {}
     for n in (0, 4):
-        m = steps[n] = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=n, tol=None)
+        m = steps[n] = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=n, tol=None,
+                                lexeme_l2=None)     # the classifiers' rounds alone (the lexemes': test_beam_lexemes)
         models[n], _ = _fit(ds, train, [m], passes=1)
         assert m.refits_ > 0 and not m._lessons and not m._evidence     # emptied after the pass
     assert len(steps[4].objective_) == 4 and not steps[0].objective_
@@ -239,7 +243,7 @@ def test_the_rounds_rescored_from_the_kept_batches_equal_the_rounds_rebuilt(less
         if rebuild:
             assert any(merged)      # some object was seen in several lessons, and merged
             monkeypatch.setattr(refit_mstep, "_merged", lambda keys, q: (np.arange(len(keys)), q, None))
-        m = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=4, tol=None)
+        m = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=4, tol=None, lexeme_l2=None)
         rounds: list = []
         real_refit = m.refit
 

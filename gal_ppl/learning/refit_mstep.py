@@ -89,6 +89,8 @@ REFIT_TOL: float | None = None
 #: Newton steps of each refit (None: to the optimum, :func:`~gal_ppl.learning.laplace.fit_laplace`)
 REFIT_NEWTON_STEPS: int | None = 2
 #: the new lexemes' ridge in the rounds (None: θ left to SGD) and their L-BFGS iterations a round
+#: (1.0 with two EM restarts after pass 1 held on validation but left the test split's pass 2
+#: 0.019 short at +37% protocol CPU: docs/experiments.md, "refit5")
 REFIT_LEXEME_L2: float | None = None
 REFIT_LEXEME_STEPS = 5
 

@@ -161,7 +161,7 @@ def test_bad_settings_are_refused():
 
 def test_mstep_refit_is_the_chosen_settings_at_the_learners_rate():
     from gal_ppl.learning.fresh_mstep import FRESH_CLASSIFIER_BOOST, FRESH_LEXEME_BOOST
-    from gal_ppl.learning.lexeme_mstep import training_msteps
+    from gal_ppl.learning.mstep_choices import training_msteps
 
     (m,) = training_msteps("refit", learning_rate=0.2, decay=0.0)
     assert isinstance(m, RefitSGD) and m.owns("parser.weights")

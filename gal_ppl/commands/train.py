@@ -62,7 +62,7 @@ def add_arguments(p):
 
 
 def _msteps(args):
-    from gal_ppl.learning.lexeme_mstep import training_msteps  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.learning.mstep_choices import training_msteps  # noqa: PLC0415  off gal --help's path
 
     return training_msteps(getattr(args, "mstep", "sgd"), learning_rate=args.lr, decay=args.decay,
                            window=args.window, refit_every=args.refit_every)

@@ -252,7 +252,7 @@ def counting_msteps(name: str) -> list | None:
     """The M-steps of ``mstep=name`` (:data:`COUNTING_MSTEPS`; None for ``sgd``, the learner's own)."""
     if name not in COUNTING_MSTEPS:
         raise ValueError(f"unknown M-step {name!r}; choose one of {', '.join(COUNTING_MSTEPS)}")
-    from gal_ppl.learning.lexeme_mstep import training_msteps  # noqa: PLC0415
+    from gal_ppl.learning.mstep_choices import training_msteps  # noqa: PLC0415
 
     return training_msteps(name)
 

@@ -121,7 +121,7 @@ class PaperConfig:
     #: split 4 costs 0.014 (0.767 against 0.781: "the warm-up's minibatch on kinect-hard"), so
     #: that benchmark's recipe passes --warmup-batch-size 1 with its --restarts 4
     warmup_batch_size: int = 4
-    #: the learner's M-steps (``gal_ppl.learning.lexeme_mstep.MSTEP_CHOICES``): ``sgd``, the
+    #: the learner's M-steps (``gal_ppl.learning.mstep_choices.MSTEP_CHOICES``): ``sgd``, the
     #: paper's, for every parameter; ``laplace``, ``laplace-lexemes``: refits; ``fresh``: the
     #: paper's step, the new words' gradients scaled; ``refit``: and the new classifiers refitted at
     #: the end of the first passes (docs/model.md)

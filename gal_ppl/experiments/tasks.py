@@ -36,7 +36,7 @@ from gal_ppl.inference import get_strategy
 from gal_ppl.joint import JointModel
 from gal_ppl.learning import OnlineEM
 from gal_ppl.learning.allocation import split_merge
-from gal_ppl.learning.lexeme_mstep import training_msteps
+from gal_ppl.learning.mstep_choices import training_msteps
 from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE
 from gal_ppl.perception import featurize_dataset
 

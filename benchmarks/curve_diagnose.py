@@ -110,7 +110,7 @@ if __name__ == "__main__":
     p.add_argument("--fresh", type=float, nargs=2, default=None, metavar=("LB", "CB"),
                    help="run FreshSGD (lexeme boost, new-classifier boost) instead of the default M-step")
     p.add_argument("--refit", type=refit, default=None,
-                   metavar="PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL]]]]]]]",
+                   metavar="PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS[:LEXPASSES]]]]]]]]]]",
                    help="run RefitSGD (benchmarks/vision_schedule_curves.py --refit) instead")
     args = p.parse_args()
     if not 1 <= args.at < args.passes:

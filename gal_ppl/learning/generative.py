@@ -62,7 +62,7 @@ COLOUR_PARTS = {"hue": ((42, 54),), "abhue": ((6, 54),), "lab": ((58, 64),), "hu
 
 #: the circular summaries: a linear part's columns ("circ": none), then :class:`MeanHue`'s two
 CIRCULAR_PARTS = {"circ": (), "huecirc": ((42, 54),)}
-#: the a*b* means' columns of the 64, and the chroma (raw: over 100) that shrinks a grey's hue to 0
+#: the a*b* means' columns of the 64, and the chroma (raw, in units of 100 of a*, b*) that shrinks a grey's hue to 0
 AB_MEANS, HUE_CHROMA = (59, 60), 0.05
 
 

@@ -119,10 +119,9 @@ def segment_report(data, raw, sid: str, seg_id: str) -> dict:
 def main() -> None:
     ap = cli_parser(__doc__)
     ap.add_argument("data", help="a toys-counting dataset folder")
-    ap.add_argument("--passes", type=int, default=3)
     add_seed(ap)
-    ap.add_argument("--test-per-scene", type=int, default=3)
-    ap.add_argument("--held-out-per-scene", type=int, default=3)
+    for flag in ("--passes", "--test-per-scene", "--held-out-per-scene"):   # the protocol's
+        ap.add_argument(flag, type=int, default=3)
     ap.add_argument("--l2", type=float, default=1e-2, help="the supervised banks' regularisation")
     ap.add_argument("--no-train", action="store_true", help="skip the EM passes (the learned bank)")
     args = ap.parse_args()

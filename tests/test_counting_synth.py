@@ -75,7 +75,8 @@ def test_registered_and_toys_relations_config_unchanged():
     assert "counting" not in rel and rel["relational"] == relational.config()
     cnt = generator_config(3, 5, 6, "toys-counting")
     assert cnt["counting"]["p_construction"] == counting.P_CONSTRUCTION
-    assert {k: v for k, v in cnt.items() if k != "counting"} == rel
+    assert cnt["features"] == {"fast": {"bins": True}} and "features" not in rel   # the binned shape extents
+    assert {k: v for k, v in cnt.items() if k not in ("counting", "features")} == rel
 
 
 def test_constructions_have_true_targets(bench):

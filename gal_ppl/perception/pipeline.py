@@ -25,8 +25,8 @@ is the dataset's (``config["segmentation"]``, :meth:`SegmentParams.from_config
 <gal_ppl.perception.segment.SegmentParams.from_config>`: ``kinect-hard`` records its own,
 ``toys`` none, so the defaults) unless the caller passes one. So are the extractor's
 parameters when the extractor is named: ``config["features"]`` maps an extractor name to the
-parameters that differ from its defaults (:func:`dataset_extractor`; ``kinect-hard`` records
-``{"fast": {"bins": true}}``, ``toys`` none).
+parameters that differ from its defaults (:func:`dataset_extractor`; ``kinect-hard`` and
+``toys-counting`` record ``{"fast": {"bins": true}}``, ``toys`` and ``toys-relations`` none).
 
 Every featurised scene also carries the *pair features* of every ordered pair of its segments
 (``scene.pair_features["relation"]``, ``(|O|, |O|, D)``, see

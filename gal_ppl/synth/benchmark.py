@@ -61,6 +61,11 @@ def default_benchmark_path() -> Path:
 
 
 BENCHMARKS = ("toys", "toys-relations", "kinect-hard", "toys-counting")
+#: ``toys-counting``'s extractor parameters (``config["features"]``): the shape channel with its
+#: extents and ratios binned, as ``kinect-hard``'s, so that a linear classifier can pick the
+#: arch's band of height / width between the brick's and the cube's (one wrong object breaks a
+#: count's or a coordination's set; docs/experiments.md, "objerr"). ``toys-relations`` records none.
+COUNTING_FEATURES = {"fast": {"bins": True}}
 
 
 def generator_config(scenes: int, seed: int, examples_per_scene: int, benchmark: str = "toys") -> dict:
@@ -75,7 +80,7 @@ def generator_config(scenes: int, seed: int, examples_per_scene: int, benchmark:
         from gal_ppl.synth import counting  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
 
         return {**generator_config(scenes, seed, examples_per_scene, "toys-relations"),
-                "counting": counting.config()}
+                "counting": counting.config(), "features": {k: dict(v) for k, v in COUNTING_FEATURES.items()}}
     if benchmark != "toys":
         from gal_ppl.synth import relational  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
         from gal_ppl.synth.relations import RelationConfig  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it

@@ -64,7 +64,8 @@ BENCHMARKS = ("toys", "toys-relations", "kinect-hard", "toys-counting")
 #: ``toys-counting``'s extractor parameters (``config["features"]``): the shape channel with its
 #: extents and ratios binned, as ``kinect-hard``'s, so that a linear classifier can pick the
 #: arch's band of height / width between the brick's and the cube's (one wrong object breaks a
-#: count's or a coordination's set; docs/experiments.md, "objerr"). ``toys-relations`` records none.
+#: count's or a coordination's set; docs/experiments.md, "the binned shape extents on
+#: toys-counting"). ``toys-relations`` records none.
 COUNTING_FEATURES = {"fast": {"bins": True}}
 
 

@@ -52,10 +52,13 @@ def object_names(bank, data) -> list[str]:
 
 
 def _features(scene, channels, bins: bool) -> dict[str, torch.Tensor]:
+    """The scene's features, the shape channel extended by the binned extents (``bins``) unless
+    the data folder was featurised with them already (its ``config.features``)."""
     feats = scene_features(scene, channels)
-    if bins and SHAPE in feats:
+    if bins and SHAPE in feats and feats[SHAPE].shape[1] == SHAPE_DIM:
         x = feats[SHAPE].numpy()
-        feats[SHAPE] = torch.as_tensor(np.stack([np.concatenate([r, binned_extents(r)]) for r in x]))
+        rows = [np.concatenate([r, binned_extents(r)]) for r in x]
+        feats[SHAPE] = torch.as_tensor(np.stack(rows), dtype=torch.float32)
     return feats
 
 

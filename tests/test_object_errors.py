@@ -60,10 +60,23 @@ def test_supervised_on_the_start_scenes_is_the_start(tiny):
 def test_bins_extend_the_shape_channel(tiny):
     _, run = tiny
     scene = run.data.scene(sorted(run.data.scenes)[0])
-    plain, binned = _features(scene, ["color", "shape"], False), _features(scene, ["color", "shape"], True)
-    assert binned["shape"].shape == (len(scene.objects), SHAPE_DIM + BIN_DIM)
-    assert torch.equal(binned["shape"][:, :SHAPE_DIM], plain["shape"]) and torch.equal(binned["color"], plain["color"])
-    assert np.allclose(binned["shape"][0, SHAPE_DIM:].numpy(), binned_extents(plain["shape"][0].numpy()))
+    # toys-counting is featurised with the bins (its config.features): the extractor's bins are
+    # binned_extents of the plain part, and asking for bins again adds nothing
+    own, binned = _features(scene, ["color", "shape"], False), _features(scene, ["color", "shape"], True)
+    assert own["shape"].shape == (len(scene.objects), SHAPE_DIM + BIN_DIM)
+    assert torch.equal(binned["shape"], own["shape"]) and torch.equal(binned["color"], own["color"])
+    for row in own["shape"].numpy():
+        assert np.allclose(row[SHAPE_DIM:], binned_extents(row[:SHAPE_DIM]), atol=1e-6)
+    # a folder featurised without them (the scene's shape rows cut to the plain part) gets them appended
+    plain = {o.id: dict(o.features) for o in scene.objects}
+    for o in scene.objects:
+        o.features["shape"] = np.asarray(o.features["shape"])[:SHAPE_DIM]
+    try:
+        extended = _features(scene, ["shape"], True)["shape"]
+    finally:
+        for o in scene.objects:
+            o.features.update(plain[o.id])
+    assert torch.allclose(extended, own["shape"], atol=1e-6)
 
 
 def test_segment_report_against_the_label_image(tiny):

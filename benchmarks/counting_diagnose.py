@@ -14,6 +14,17 @@ argmax was empty.)
 - ``grounding``: the top form means the target on the scene's truth, but the classifiers'
   selection differs; the gold form alone (as a one-form beam) is grounded too, to tell a beam
   mixture's fault from the classifiers'.
+- ``refused``: the strategy refused the problem (``UnsupportedProblem``; nothing selected).
+
+Each ``grounding`` miss is then sorted further by oracles (:func:`oracle_cause`): the gold form
+alone grounded with the object classifiers' logits replaced by the truth of the segments (±20),
+with the relations' replaced by the truth of every pair it decides, and with both:
+``mixture`` (the gold form alone is right: the other readings' mass moved the set),
+``objects`` (only the true objects mend it), ``relations`` (only the true relations),
+``objects or relations`` (either does), ``objects and relations`` (both are needed), and
+``inference`` (not even both: the set selection itself, or pairs too close to call).
+A ``parse`` or ``no gold`` miss is tagged with the top form's construction and the constants
+it has that the gold form lacks and the other way round.
 
 With ``--verbose`` it prints each wrong statement (sentence, gold, top forms with their prior,
 target, selection). Then the learned size relation ``bigger`` on the test scenes: its weights
@@ -35,6 +46,9 @@ from _common import add_seed, cli_parser
 
 from gal_ppl.data.io import load_dataset
 from gal_ppl.experiments.counting import COUNTING_MSTEPS, prepare_counting, train_counting
+from gal_ppl.grounding import GroundingProblem
+from gal_ppl.grounding.conjuncts import predict_each_conjunct
+from gal_ppl.inference.base import UnsupportedProblem
 from gal_ppl.inference.presuppose import predict_nonempty
 from gal_ppl.joint import JointModel, UnknownClassifierError, scene_features
 from gal_ppl.logic import LogicError, canonical, constants, parse_lf
@@ -56,23 +70,82 @@ class _OneForm:
         return torch.zeros(1, dtype=torch.float64)
 
 
-def _gold_alone(model, strategy, sentence, scene, gold, features) -> set | None:
+def select(strategy, prob, pred=None, each_conjunct: bool = True) -> set:
+    """The protocol's prediction (``gal experiment counting``'s): ``argmax_{G ≠ ∅}``
+    (:func:`~gal_ppl.inference.presuppose.predict_nonempty`) and, with ``each_conjunct``, each
+    coordination reading's per-conjunct presupposition (:mod:`gal_ppl.grounding.conjuncts`)."""
+    nonempty = predict_nonempty(strategy, prob, pred=pred)
+    return set(predict_each_conjunct(strategy, prob, nonempty) if each_conjunct else nonempty.selected)
+
+
+def _gold_alone(model, strategy, sentence, scene, gold, features, each_conjunct: bool = True) -> set | None:
     """The presupposed selection of the gold form as a one-form beam (None: it names a relation
     never learned)."""
+    gold_prob = _gold_problem(model, sentence, scene, gold, features)
+    return None if gold_prob is None else select(strategy, gold_prob, each_conjunct=each_conjunct)
+
+
+def _gold_problem(model, sentence, scene, gold, features) -> GroundingProblem | None:
     try:
-        gold_prob = model.problem(sentence, scene, parse=_OneForm(gold), features=features)
+        return model.problem(sentence, scene, parse=_OneForm(gold), features=features).detach()
     except UnknownClassifierError:
         return None
-    return set(predict_nonempty(strategy, gold_prob.detach()).selected)
 
 
-def diagnose(run, raw, kinds, verbose: bool = False) -> dict:
+#: the logit an oracle gives a true (+) or false (-) atom
+ORACLE_LOGIT = 20.0
+
+
+def with_truth(prob: GroundingProblem, scene, objects: bool, relations: bool, known) -> GroundingProblem:
+    """``prob`` with the object classifiers' logits (``objects``) and / or the relations' on the
+    pairs the truth decides (``relations``) replaced by ``±ORACLE_LOGIT`` from ``scene``'s truth
+    (a featurised scene: its segments carry the attributes), for the object classifiers in
+    ``known`` (the names some segment of the data has); the others (a word learned under a new
+    name) and an undecided pair keep the model's."""
+    logits = prob.logits.clone()
+    if objects:
+        for k, c in enumerate(prob.classifiers):
+            if c not in known:
+                continue          # no segment has it: a learned name the truth does not use
+            logits[:, k] = torch.tensor([ORACLE_LOGIT if o.has(c) else -ORACLE_LOGIT for o in scene.objects],
+                                        dtype=logits.dtype)
+    rl = prob.relation_logits
+    if relations and rl is not None:
+        rl = rl.clone()
+        ids = scene.object_ids
+        for j, r in enumerate(prob.relations):
+            for a_i, a in enumerate(ids):
+                for b_i, b in enumerate(ids):
+                    t = scene.relation_truth(r, a, b) if a_i != b_i else None
+                    if t is not None:
+                        rl[a_i, b_i, j] = ORACLE_LOGIT if t else -ORACLE_LOGIT
+    return GroundingProblem(prob.logical_forms, prob.log_prior, prob.classifiers, logits, prob.object_ids,
+                            prob.target, dict(prob.info), list(prob.relations), rl)
+
+
+def oracle_cause(strategy, gold_prob: GroundingProblem, scene, target: set, known, each_conjunct: bool = True
+                 ) -> str:
+    """Which truth mends the gold form's selection (module docstring): ``mixture`` is not
+    decided here (the caller knows whether the gold form alone is right)."""
+    def right(objects, relations) -> bool:
+        p = with_truth(gold_prob, scene, objects, relations, known)
+        return select(strategy, p, each_conjunct=each_conjunct) == target
+    o, r = right(True, False), right(False, True)
+    if o and r:
+        return "objects or relations"
+    if o or r:
+        return "objects" if o else "relations"
+    return "objects and relations" if right(True, True) else "inference"
+
+
+def diagnose(run, raw, kinds, verbose: bool = False, each_conjunct: bool = True) -> dict:
     model, data, strategy = run.model, run.data, run.strategy
     causes: dict[str, Counter] = defaultdict(Counter)
     errors: dict[str, dict[str, list]] = {}      # per scene, perception_errors
     groups = [("test", run.test), ("held-out wording", run.held_out)]
     channels = sorted(set(model.bank.channels))
     feats: dict = {}           # each scene's features once, for the statement and its gold form
+    known = known_attributes(run)
     with torch.no_grad():
         for label, examples in groups:
             for ex in examples:
@@ -83,10 +156,14 @@ def diagnose(run, raw, kinds, verbose: bool = False) -> dict:
                 if ex.scene not in feats:
                     feats[ex.scene] = scene_features(scene, channels)
                 prob = model.problem(ex.sentence, scene, features=feats[ex.scene])
-                argmax = strategy.predict(prob.detach()) if prob is not None else None
-                selected = set(predict_nonempty(strategy, prob.detach(), pred=argmax).selected) if argmax else set()
                 key = f"{kind} ({label})"
                 causes[key]["statements"] += 1
+                try:
+                    argmax = strategy.predict(prob.detach()) if prob is not None else None
+                except UnsupportedProblem:
+                    causes[key]["refused"] += 1
+                    continue
+                selected = select(strategy, prob.detach(), argmax, each_conjunct) if argmax else set()
                 if argmax is not None and not argmax.selected:
                     causes[key]["argmax empty"] += 1
                     causes[key]["argmax empty, presupposition right"] += selected == set(ex.target)
@@ -95,38 +172,71 @@ def diagnose(run, raw, kinds, verbose: bool = False) -> dict:
                 gold = canonical(parse_lf(ex.logical_form))
                 forms = list(prob.logical_forms) if prob is not None else []
                 rank = next((i for i, z in enumerate(forms) if canonical(z) == gold), None)
-                truth_scene = raw.scene(ex.scene)
-                gold_truth = target_of(str(gold), truth_scene)
-                try:
-                    top_truth = target_of(str(forms[0]), truth_scene) if forms else None
-                except LogicError:      # the top form reads a learned relation the truth does not name
-                    top_truth = None
                 gold_sel = (selected if rank == 0 and len(forms) == 1     # the beam is the gold alone
-                            else _gold_alone(model, strategy, ex.sentence, scene, gold, feats[ex.scene]))
-                if rank is None:
-                    cause = "no gold"
-                elif top_truth != gold_truth:
-                    cause = "parse"
-                else:
-                    cause = "grounding"
+                            else _gold_alone(model, strategy, ex.sentence, scene, gold, feats[ex.scene],
+                                             each_conjunct))
+                cause = _cause(raw.scene(ex.scene), gold, forms, rank)
                 causes[key][cause] += 1
                 if cause == "grounding" and gold_sel == set(ex.target):
                     causes[key]["grounding, gold form alone right"] += 1
+                detail = _miss_detail(run, ex, scene, feats[ex.scene], cause, gold, forms, gold_sel, known,
+                                      each_conjunct)
+                if detail:
+                    causes[key][f"{cause}: {detail}"] += 1
                 if ex.scene not in errors:
                     errors.update(perception_errors(run, [ex.scene]))
                 named = sorted(c for c in constants(gold) if errors[ex.scene].get(c))
                 for c in named:          # the form's classifiers that err somewhere on the scene
                     causes[key][f"{cause}, {c} wrong on the scene"] += 1
                 if verbose:
-                    prior = torch.softmax(prob.log_prior, 0).tolist() if prob is not None else []
-                    alone = sorted(gold_sel) if gold_sel is not None else "(unknown classifier)"
-                    print(f"\n[{key}] {ex.sentence!r} scene {ex.scene}: {cause}, gold rank {rank}")
-                    print(f"  gold  {gold}")
-                    for z, p in list(zip(forms, prior))[:3]:
-                        print(f"  {p:.3f} {z}")
-                    print(f"  target {sorted(ex.target)} selected {sorted(selected)} gold alone {alone}")
-                    print(f"  its classifiers' errors on the scene {({c: errors[ex.scene][c] for c in named})}")
+                    _print_miss(key, ex, prob, f"{cause} ({detail}), gold rank {rank}", gold, selected, gold_sel,
+                                {c: errors[ex.scene][c] for c in named})
     return {k: dict(v) for k, v in causes.items()}
+
+
+def _cause(truth_scene, gold, forms, rank) -> str:
+    """``no gold``, ``parse`` (the top form means another set on the truth) or ``grounding``."""
+    if rank is None:
+        return "no gold"
+    try:
+        top_truth = target_of(str(forms[0]), truth_scene)
+    except LogicError:      # the top form reads a learned relation the truth does not name
+        return "parse"
+    return "parse" if top_truth != target_of(str(gold), truth_scene) else "grounding"
+
+
+def _print_miss(key, ex, prob, why, gold, selected, gold_sel, errors) -> None:
+    forms = list(prob.logical_forms) if prob is not None else []
+    prior = torch.softmax(prob.log_prior, 0).tolist() if prob is not None else []
+    alone = sorted(gold_sel) if gold_sel is not None else "(unknown classifier)"
+    print(f"\n[{key}] {ex.sentence!r} scene {ex.scene}: {why}")
+    print(f"  gold  {gold}")
+    for z, p in list(zip(forms, prior))[:3]:
+        print(f"  {p:.3f} {z}")
+    print(f"  target {sorted(ex.target)} selected {sorted(selected)} gold alone {alone}")
+    print(f"  its classifiers' errors on the scene {errors}")
+
+
+def _miss_detail(run, ex, scene, features, cause, gold, forms, gold_sel, known, each_conjunct) -> str:
+    """A wrong statement's cause in detail (module docstring): for ``grounding``, ``mixture`` or
+    the oracle's answer; for a wrong top form, its construction and constants against the gold's."""
+    if cause == "grounding":
+        if gold_sel == set(ex.target):
+            return "mixture"
+        gold_prob = _gold_problem(run.model, ex.sentence, scene, gold, features)
+        return "" if gold_prob is None else oracle_cause(run.strategy, gold_prob, scene, set(ex.target), known,
+                                                         each_conjunct)
+    if not forms:
+        return "no reading"
+    top = canonical(forms[0])
+    extra, lacks = sorted(constants(top) - constants(gold)), sorted(constants(gold) - constants(top))
+    return f"top {construction_of(str(top))}, +{','.join(extra)} -{','.join(lacks)}"
+
+
+def known_attributes(run) -> set[str]:
+    """The bank's object classifiers whose name some segment of the data has as its truth."""
+    bank = run.model.bank
+    return {c for sc in run.data.scenes.values() for o in sc.objects for c in bank.names if o.has(c)}
 
 
 def perception_errors(run, scenes) -> dict[str, dict[str, list]]:
@@ -138,7 +248,7 @@ def perception_errors(run, scenes) -> dict[str, dict[str, list]]:
     model, data = run.model, run.data
     bank = model.bank
     pair_chs = set(data.pair_channels()) | {"relation"}
-    used = {c for sc in data.scenes.values() for o in sc.objects for c in bank.names if o.has(c)}
+    used = known_attributes(run)
     names = [c for c in bank.names if bank.channel_of[c] not in pair_chs and c in used]
     out: dict[str, dict[str, list]] = {}
     for sid in scenes:
@@ -235,6 +345,9 @@ def main() -> None:
     ap.add_argument("--save", metavar="DIR", help="write the trained model folder there")
     ap.add_argument("--load", metavar="DIR", help="a model folder written by --save on the same data and "
                     "arguments: no training")
+    ap.add_argument("--no-each-conjunct", dest="each_conjunct", action="store_false",
+                    help="predict without each coordination reading's per-conjunct presupposition (the "
+                    "protocol's prediction until 2026-12-23)")
     args = ap.parse_args()
     path = Path(args.data).expanduser().absolute()
     run = prepare_counting(path, passes=args.passes, seed=args.seed, untrained=args.untrained,
@@ -247,7 +360,8 @@ def main() -> None:
     if args.save:
         run.model.save(args.save)
     raw = load_dataset(path)
-    for key, c in sorted(diagnose(run, raw, set(args.kinds), verbose=args.verbose).items()):
+    causes = diagnose(run, raw, set(args.kinds), verbose=args.verbose, each_conjunct=args.each_conjunct)
+    for key, c in sorted(causes.items()):
         print(key, c)
     print("bigger:", size_report(run))
     print("classifiers on the test scenes:", object_report(run))

@@ -48,7 +48,7 @@ def test_experiment_counting_on_a_tiny_set(tmp_path, capsys):
             assert row["no_reading"] + row["refused"] + row["empty"] <= row["examples"]
             # the existence presupposition replaces an empty argmax only, and no target is empty
             assert row["exact_set"] >= row["argmax_exact_set"] and 0.0 <= row["argmax_f1"] <= 1.0
-    assert res["presuppose"] is True
+    assert res["presuppose"] is True and res["each_conjunct"] is True
     report = (out / "report.md").read_text()
     assert "# Counting experiment" in report and "Held-out wordings" in report and "∅ allowed" in report
     assert "| all |" in capsys.readouterr().out

@@ -20,7 +20,17 @@ from gal_ppl.learning.fresh_mstep import FreshSGD
 from gal_ppl.synth.benchmark import generate_benchmark
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
-from counting_diagnose import _gold_alone, _OneForm, diagnose, perception_errors  # noqa: E402
+from counting_diagnose import (  # noqa: E402
+    ORACLE_LOGIT,
+    _gold_alone,
+    _gold_problem,
+    _OneForm,
+    diagnose,
+    known_attributes,
+    oracle_cause,
+    perception_errors,
+    with_truth,
+)
 
 from gal_ppl.data.io import load_dataset  # noqa: E402
 from gal_ppl.inference.presuppose import predict_nonempty  # noqa: E402
@@ -117,3 +127,36 @@ def test_diagnose_gold_alone_as_grounded_afresh(tiny):
                 assert ours == set(predict_nonempty(run.strategy, fresh.detach()).selected)
                 checked += 1
     assert checked and counted == {k: c["statements"] for k, c in causes.items()}
+
+
+def test_oracle_truth_selects_the_target(tiny):
+    """diagnose's oracles: the object logits replaced by the segments' truth are ±ORACLE_LOGIT
+    exactly where the truth says so; the gold form alone, grounded on both truths, selects the
+    statement's target (a brute-force check of the exact inference on the true world), except
+    where a pair too close to call is left to the model."""
+    run = prepare_counting(tiny, passes=1, untrained=["between"], test_fraction=0.5)
+    known = known_attributes(run)
+    channels = sorted(set(run.model.bank.channels))
+    checked = 0
+    with torch.no_grad():
+        for ex in run.test:
+            if construction_of(ex.logical_form) == "between":
+                continue
+            scene = run.data.scene(ex.scene)
+            gold = canonical(parse_lf(ex.logical_form))
+            prob = _gold_problem(run.model, ex.sentence, scene, gold, scene_features(scene, channels))
+            if prob is None:
+                continue
+            both = with_truth(prob, scene, True, True, known)
+            for k, c in enumerate(prob.classifiers):
+                if c in known:
+                    want = [ORACLE_LOGIT if o.has(c) else -ORACLE_LOGIT for o in scene.objects]
+                    assert both.logits[:, k].tolist() == want
+                else:
+                    assert torch.equal(both.logits[:, k], prob.logits[:, k])
+            if any(scene.relations_unsure.get(r) for r in prob.relations):
+                continue
+            assert set(predict_nonempty(run.strategy, both).selected) == set(ex.target), ex.sentence
+            assert oracle_cause(run.strategy, prob, scene, set(ex.target), known) != "inference"
+            checked += 1
+    assert checked >= 5

@@ -29,6 +29,9 @@ def add_arguments(p) -> None:
     p.add_argument("--no-presupposition", dest="presuppose", action="store_false",
                    help="the older spelling of --no-presuppose (the plain argmax is reported beside the "
                         "presupposed prediction either way)")
+    p.add_argument("--no-each-conjunct", dest="each_conjunct", action="store_false",
+                   help="predict a coordination under the whole statement's presupposition alone, not each "
+                        "conjunct's (the prediction until 2026-12-23)")
     p.add_argument("--mstep", choices=("sgd", "fresh"), default="sgd",
                    help="the learner's M-steps: sgd (the paper's step) or fresh (the new words' lexeme steps "
                         "x5, the new relations' x0.25, as gal train --mstep fresh; default sgd)")
@@ -46,5 +49,5 @@ def run(args) -> int:
                              test_fraction=args.test_fraction, progress=not args.quiet, untrained=untrained,
                              held_out_per_scene=args.held_out_per_scene,
                              test_per_scene=args.test_per_scene, label_sizes=args.label_sizes,
-                             presuppose=args.presuppose, mstep=args.mstep),
+                             presuppose=args.presuppose, mstep=args.mstep, each_conjunct=args.each_conjunct),
         summary_table)

@@ -52,6 +52,7 @@ from gal_ppl.ccg.closed_class import add_closed_class, add_closed_class_classifi
 from gal_ppl.data.io import load_dataset
 from gal_ppl.evaluation import score_selections
 from gal_ppl.experiments.relations import DEFAULT_INITIAL, RelationsConfig, relation_split, scene_folds
+from gal_ppl.grounding.conjuncts import predict_each_conjunct
 from gal_ppl.inference import get_strategy
 from gal_ppl.inference.base import UnsupportedProblem
 from gal_ppl.inference.presuppose import predict_nonempty
@@ -125,13 +126,15 @@ def exact_size_hits(start: SizeStart, data) -> int:
     return hits
 
 
-def evaluate_by_construction(model, data, strategy, examples: Sequence, presuppose: bool = False) -> dict[str, Any]:
+def evaluate_by_construction(model, data, strategy, examples: Sequence, presuppose: bool = False,
+                             each_conjunct: bool = True) -> dict[str, Any]:
     """Per construction of the gold form: ``{"f1", "precision", "recall", "exact_set", "examples",
     "no_reading", "refused", "empty"}``, and ``"all"`` pooled. ``empty`` counts the argmax
     selections that are empty. With ``presuppose`` the scores are those of the prediction under
-    the existence presupposition (``argmax_{G ≠ ∅}``, :func:`gal_ppl.inference.presuppose.predict_nonempty`)
-    and ``argmax_f1`` / ``argmax_exact_set`` those of the plain argmax (``∅`` allowed), the same
-    run's."""
+    the existence presupposition (``argmax_{G ≠ ∅}``, :func:`gal_ppl.inference.presuppose.predict_nonempty`;
+    with ``each_conjunct`` also each coordination reading's per-conjunct presupposition,
+    :func:`gal_ppl.grounding.conjuncts.predict_each_conjunct`) and ``argmax_f1`` /
+    ``argmax_exact_set`` those of the plain argmax (``∅`` allowed), the same run's."""
     channels = sorted(set(model.bank.channels))
     cache: dict = {}
     rows = defaultdict(list)
@@ -149,8 +152,10 @@ def evaluate_by_construction(model, data, strategy, examples: Sequence, presuppo
                 try:
                     pred = strategy.predict(prob.detach())
                     argmax = selected = list(pred.selected)
-                    if presuppose and not selected:
-                        selected = list(predict_nonempty(strategy, prob.detach(), pred=pred).selected)
+                    if presuppose:
+                        nonempty = predict_nonempty(strategy, prob.detach(), pred=pred)
+                        selected = (predict_each_conjunct(strategy, prob, nonempty) if each_conjunct
+                                    else list(nonempty.selected))
                 except UnsupportedProblem:
                     status = "refused"
             rows[kind].append((selected, list(ex.target), status, argmax))
@@ -275,7 +280,7 @@ def train_counting(run: CountingRun, progress: bool = False, mstep: str = "sgd",
 def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", test_fraction: float = 0.3,
                  progress: bool = False, untrained: Sequence[str] = (), held_out_per_scene: int = 3,
                  test_per_scene: int = 0, label_sizes: bool = False, presuppose: bool = True,
-                 mstep: str = "sgd") -> dict[str, Any]:
+                 mstep: str = "sgd", each_conjunct: bool = True) -> dict[str, Any]:
     """The protocol of the module docstring on the dataset at ``path``; JSON-able result.
     ``presuppose``: every statement refers, so the prediction is ``argmax_{G ≠ ∅}``
     (:func:`gal_ppl.inference.presuppose.predict_nonempty`); each row also has the plain
@@ -283,23 +288,26 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     ``label_sizes``: ``bigger`` joins the supervised start's labelled relations (trained from
     the pair truth of its scenes, as ``left_of`` is) instead of starting fresh: the bound on
     what learning it from pointing can give. ``mstep``: the learner's M-steps
-    (:data:`COUNTING_MSTEPS`)."""
+    (:data:`COUNTING_MSTEPS`). ``each_conjunct`` (with ``presuppose``): a coordination reading
+    also presupposes each of its conjuncts (:mod:`gal_ppl.grounding.conjuncts`)."""
     counting_msteps(mstep)            # an unknown name fails before the featurisation
     t0 = time.perf_counter()
     run = prepare_counting(path, passes=passes, seed=seed, inference=inference, test_fraction=test_fraction,
                            progress=progress, untrained=untrained, held_out_per_scene=held_out_per_scene,
                            test_per_scene=test_per_scene, label_sizes=label_sizes)
     model, data, strategy, test = run.model, run.data, run.strategy, run.test
-    language_only = evaluate_by_construction(model, data, strategy, test, presuppose=presuppose)
+    rule = {"presuppose": presuppose, "each_conjunct": each_conjunct}
+    language_only = evaluate_by_construction(model, data, strategy, test, **rule)
     train_counting(run, progress=progress, mstep=mstep)
-    joint = evaluate_by_construction(model, data, strategy, test, presuppose=presuppose)
-    held = evaluate_by_construction(model, data, strategy, run.held_out, presuppose=presuppose) if run.held_out else {}
+    joint = evaluate_by_construction(model, data, strategy, test, **rule)
+    held = evaluate_by_construction(model, data, strategy, run.held_out, **rule) if run.held_out else {}
     plainish = ("plain", "relational", "negated")
     return {"data": str(path), "init": len(run.init), "train": len(run.train), "test": len(test),
             "test_extra": len(run.test_extra), "test_per_scene": test_per_scene,
             "constructions_in_training": sum(construction_of(e.logical_form) not in plainish for e in run.train),
             "untrained": sorted(set(untrained)), "fresh_relations": run.sized, "label_sizes": bool(label_sizes),
-            "presuppose": bool(presuppose), "left_out_of_training": len(run.skipped),
+            "presuppose": bool(presuppose), "each_conjunct": bool(presuppose and each_conjunct),
+            "left_out_of_training": len(run.skipped),
             "joint": joint, "language_only": language_only, "held_out_phrasing": held,
             "held_out_sentences": [[e.sentence, e.logical_form, list(e.target)] for e in run.held_out],
             "passes": passes, "mstep": mstep, "seed": seed, "seconds": time.perf_counter() - t0}

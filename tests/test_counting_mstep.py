@@ -29,11 +29,11 @@ from counting_diagnose import (  # noqa: E402
     known_attributes,
     oracle_cause,
     perception_errors,
+    select,
     with_truth,
 )
 
 from gal_ppl.data.io import load_dataset  # noqa: E402
-from gal_ppl.inference.presuppose import predict_nonempty  # noqa: E402
 from gal_ppl.joint import UnknownClassifierError, scene_features  # noqa: E402
 from gal_ppl.logic import canonical, parse_lf  # noqa: E402
 from gal_ppl.synth.counting import construction_of  # noqa: E402
@@ -114,7 +114,7 @@ def test_diagnose_gold_alone_as_grounded_afresh(tiny):
                 prob = run.model.problem(ex.sentence, scene, features=feats)
                 if prob is None:
                     continue
-                sel = set(predict_nonempty(run.strategy, prob.detach()).selected)
+                sel = select(run.strategy, prob.detach())
                 gold = canonical(parse_lf(ex.logical_form))
                 forms = [canonical(z) for z in prob.logical_forms]
                 ours = (sel if forms == [gold] else
@@ -124,7 +124,7 @@ def test_diagnose_gold_alone_as_grounded_afresh(tiny):
                 except UnknownClassifierError:     # a gold relation never learned
                     assert ours is None
                     continue
-                assert ours == set(predict_nonempty(run.strategy, fresh.detach()).selected)
+                assert ours == select(run.strategy, fresh.detach())
                 checked += 1
     assert checked and counted == {k: c["statements"] for k, c in causes.items()}
 
@@ -156,7 +156,7 @@ def test_oracle_truth_selects_the_target(tiny):
                     assert torch.equal(both.logits[:, k], prob.logits[:, k])
             if any(scene.relations_unsure.get(r) for r in prob.relations):
                 continue
-            assert set(predict_nonempty(run.strategy, both).selected) == set(ex.target), ex.sentence
+            assert select(run.strategy, both) == set(ex.target), ex.sentence
             assert oracle_cause(run.strategy, prob, scene, set(ex.target), known) != "inference"
             checked += 1
     assert checked >= 5

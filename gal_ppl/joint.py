@@ -47,7 +47,8 @@ from gal_ppl.data.outputs import (
 from gal_ppl.data.schema import check_model_files
 from gal_ppl.errors import DataError, GalError
 from gal_ppl.grounding import GroundingProblem
-from gal_ppl.grounding.problem import predict_selection, target_mask
+from gal_ppl.grounding.problem import target_mask
+from gal_ppl.grounding.selection import predict_selection
 from gal_ppl.logic import classifiers_of, relations_of
 from gal_ppl.model_files import read_parts, write_parts
 from gal_ppl.params import PARSER_PARAM, register_parameters, release_parameters
@@ -369,7 +370,7 @@ class JointModel:
         ``skipped`` are :meth:`problem`'s (a parse or the scene's features made once and reused).
 
         ``presuppose``: the description refers, so the answer is ``argmax_{G ≠ ∅} P(G | x, O)``
-        (:func:`gal_ppl.grounding.problem.predict_selection`).
+        (:func:`gal_ppl.grounding.selection.predict_selection`; each noun phrase of a coordination refers too).
 
         The strategy is passed in, not named, so that this layer never imports the inference
         layer above it.

@@ -133,3 +133,36 @@ def test_auto_scores_through_exact_and_a_sampled_reading_falls_back():
     with pytest.raises(NotScored):
         presupposed_selection_log_probs(Sampling(), p, masks)
     assert predict_each_conjunct(Sampling(), p, pred) == list(pred.selected)
+
+
+def test_the_one_prediction_path_applies_it():
+    """``predict_selection`` (JointModel.select's step, so gal predict/evaluate/serve, and the
+    counting experiment) presupposes each conjunct; its Prediction's log-probability and
+    ``z`` are the presupposed model's, checked against every world."""
+    from gal_ppl.grounding.selection import predict_selection
+
+    def logit(q):
+        return math.log(q / (1 - q))
+    ids, cls = ["o0", "o1", "o2"], ["brick", "red", "sphere"]
+    probs = [(0.4, 0.05, 0.05), (0.02, 0.95, 0.95), (0.05, 0.1, 0.1)]
+    lg = torch.tensor([[logit(q) for q in row] for row in probs], dtype=torch.float64)
+    forms = [parse_lf("λx.shape(x,brick) ∨ (color(x,red) ∧ shape(x,sphere))"), parse_lf("λx.color(x,red)")]
+    base = generate_problem("custom", 3, seed=0, forms=[str(f) for f in forms])
+    prior = torch.log(torch.tensor([0.7, 0.3], dtype=torch.float64))
+    p = base.__class__(forms, prior, cls, lg, ids)
+    exact = get_strategy("exact")
+    plain = predict_selection(exact, p, presuppose=True, each_conjunct=False)
+    assert plain.selected == predict_nonempty(exact, p).selected == ["o1"]
+    got = predict_selection(exact, p, presuppose=True)
+    assert got.selected == ["o0", "o1"] and got.method == "each-conjunct"
+    assert got.diagnostics["each_conjunct"]["replaced"] == ["o1"]
+    assert predict_selection(exact, p).selected == exact.predict(p).selected     # no presupposition: untouched
+    masks = _masks(3)
+    k = [tuple(m) for m in masks.tolist()].index((True, True, False))
+    red = [row[1] for row in probs]                    # the plain reading: P(G | red, O), no presupposition
+    per = torch.tensor([_every_world_probs(p, forms[0], masks)[k],
+                        math.prod(q if keep else 1 - q for q, keep in zip(red, (True, True, False)))],
+                       dtype=torch.float64)
+    joint = torch.softmax(prior, 0) * per
+    assert math.isclose(got.log_prob, math.log(float(joint.sum())), rel_tol=1e-9)
+    assert torch.allclose(got.z, joint / joint.sum(), atol=1e-9)

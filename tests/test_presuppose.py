@@ -108,7 +108,7 @@ def test_a_strategy_whose_sets_cannot_be_scored_gets_the_object_of_the_largest_m
 def test_the_select_path_presupposes_only_when_asked():
     """``predict_selection`` (the step of ``JointModel.select``): the plain argmax without
     ``presuppose``, the best non-empty set with it, and a clear error for a strategy that cannot."""
-    from gal_ppl.grounding.problem import predict_selection
+    from gal_ppl.grounding.selection import predict_selection
 
     p = [0.3, 0.45, 0.1, 0.2]
     prob = _problem(["λx.shape(x,cube)"], [[q, 0.5] for q in p])

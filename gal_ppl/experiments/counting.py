@@ -52,10 +52,9 @@ from gal_ppl.ccg.closed_class import add_closed_class, add_closed_class_classifi
 from gal_ppl.data.io import load_dataset
 from gal_ppl.evaluation import score_selections
 from gal_ppl.experiments.relations import DEFAULT_INITIAL, RelationsConfig, relation_split, scene_folds
-from gal_ppl.grounding.conjuncts import predict_each_conjunct
+from gal_ppl.grounding.selection import predict_selection
 from gal_ppl.inference import get_strategy
 from gal_ppl.inference.base import UnsupportedProblem
-from gal_ppl.inference.presuppose import predict_nonempty
 from gal_ppl.joint import scene_features
 from gal_ppl.learning import OnlineEM
 from gal_ppl.logic import canonical, parse_lf
@@ -151,11 +150,9 @@ def evaluate_by_construction(model, data, strategy, examples: Sequence, presuppo
             else:
                 try:
                     pred = strategy.predict(prob.detach())
-                    argmax = selected = list(pred.selected)
-                    if presuppose:
-                        nonempty = predict_nonempty(strategy, prob.detach(), pred=pred)
-                        selected = (predict_each_conjunct(strategy, prob, nonempty) if each_conjunct
-                                    else list(nonempty.selected))
+                    argmax = list(pred.selected)
+                    selected = list(predict_selection(strategy, prob.detach(), presuppose, each_conjunct,
+                                                      pred=pred).selected)
                 except UnsupportedProblem:
                     status = "refused"
             rows[kind].append((selected, list(ex.target), status, argmax))

@@ -27,6 +27,7 @@ likelihood stays the paper's); only the prediction reads the presupposition.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Sequence
@@ -40,7 +41,7 @@ from gal_ppl.grounding.problem import GroundingProblem
 from gal_ppl.logic import And, Lam, Not, Or
 
 __all__ = ["EXHAUSTIVE", "NotScored", "coordination_disjuncts", "each_conjunct_log_probs", "predict_each_conjunct",
-           "presupposed_selection_log_probs"]
+           "presupposed_prediction", "presupposed_selection_log_probs"]
 
 #: up to this many objects :func:`predict_each_conjunct` scores every non-empty set
 EXHAUSTIVE = 12
@@ -110,13 +111,10 @@ def _exact_scorer(strategy: Any, problem: GroundingProblem) -> Any:
     return chosen
 
 
-def presupposed_selection_log_probs(strategy: Any, problem: GroundingProblem, masks: torch.Tensor
-                                    ) -> torch.Tensor:
-    """``log Σ_i P(z_i | x) P(G_s | z_i, O, c_i)`` for each set of ``masks``: the coordination
-    readings of the beam under :func:`each_conjunct_log_probs`, the others (and a coordination
-    whose disjuncts couple objects) under the ``exact`` strategy's ``selection_log_probs`` of
-    that reading alone (``strategy`` itself, or the rung ``auto`` sends it to); :class:`NotScored`
-    when a reading would go to another rung (MC-SAT's samples score no set exactly)."""
+def _reading_log_probs(strategy: Any, problem: GroundingProblem, masks: torch.Tensor
+                       ) -> tuple[torch.Tensor, torch.Tensor]:
+    """``log P(z_i | x)`` (N,) and ``log P(G_s | z_i, O, c_i)`` (S, N) for each set ``s`` of
+    ``masks`` and reading ``i`` (:func:`presupposed_selection_log_probs`)."""
     lp = problem.log_prior.detach()
     cols = []
     for i, z in enumerate(problem.logical_forms):
@@ -133,8 +131,51 @@ def presupposed_selection_log_probs(strategy: Any, problem: GroundingProblem, ma
         one = GroundingProblem([z], torch.zeros(1, dtype=lp.dtype), problem.classifiers, problem.logits,
                                problem.object_ids, None, {}, list(problem.relations), problem.relation_logits)
         cols.append(_exact_scorer(strategy, one).selection_log_probs(one, masks).to(lp.dtype))
-    per = torch.stack(cols, dim=1)                                          # (S, N)
-    return (torch.log_softmax(lp, 0) + per).logsumexp(-1)
+    return torch.log_softmax(lp, 0), torch.stack(cols, dim=1)
+
+
+def presupposed_selection_log_probs(strategy: Any, problem: GroundingProblem, masks: torch.Tensor
+                                    ) -> torch.Tensor:
+    """``log Σ_i P(z_i | x) P(G_s | z_i, O, c_i)`` for each set of ``masks``: the coordination
+    readings of the beam under :func:`each_conjunct_log_probs`, the others (and a coordination
+    whose disjuncts couple objects) under the ``exact`` strategy's ``selection_log_probs`` of
+    that reading alone (``strategy`` itself, or the rung ``auto`` sends it to); :class:`NotScored`
+    when a reading would go to another rung (MC-SAT's samples score no set exactly)."""
+    prior, per = _reading_log_probs(strategy, problem, masks)
+    return (prior + per).logsumexp(-1)
+
+
+def presupposed_prediction(strategy: Any, problem: GroundingProblem, nonempty: Any) -> Any:
+    """The prediction under each coordination reading's per-conjunct presupposition and
+    ``G ≠ ∅`` (module docstring), a copy of ``nonempty`` (the prediction without it,
+    :func:`gal_ppl.inference.presuppose.predict_nonempty`'s, a ``Prediction``) with the chosen
+    set, its ``log P(G* | x, O, c)``, ``z = P(z | x, O, G*, c)`` and no marginals;
+    ``nonempty`` itself when no reading of the beam is a coordination, the scene has more than
+    :data:`EXHAUSTIVE` objects, or a reading could not be scored exactly (:class:`NotScored`,
+    or the strategy refused it)."""
+    m = problem.num_objects
+    if m == 0 or m > EXHAUSTIVE or not any(coordination_disjuncts(z) is not None for z in problem.logical_forms):
+        return nonempty
+    masks = ((torch.arange(1, 2 ** m)[:, None] >> torch.arange(m)) & 1).bool()   # every non-empty set
+    try:
+        with torch.no_grad():
+            prior, per = _reading_log_probs(strategy, problem.detach(), masks)
+    except (NotScored, GalError):       # the strategy refused a reading (UnsupportedProblem is one)
+        return nonempty
+    joint = prior + per                                                     # (S, N)
+    scores = joint.logsumexp(-1)
+    if not bool(torch.isfinite(scores).any()):
+        return nonempty
+    j = int(scores.argmax())
+    best = masks[j]
+    selected = [o for o, keep in zip(problem.object_ids, best.tolist(), strict=True) if keep]
+    if selected == list(nonempty.selected):
+        return nonempty
+    return dataclasses.replace(nonempty, selected=selected, mask=best.clone(), log_prob=float(scores[j]),
+                               z=torch.softmax(joint[j], 0), marginals=None, method="each-conjunct",
+                               diagnostics={**nonempty.diagnostics,
+                                            "each_conjunct": {"replaced": list(nonempty.selected),
+                                                              "scored": int(masks.shape[0])}})
 
 
 def predict_each_conjunct(strategy: Any, problem: GroundingProblem, nonempty: Any) -> list[str]:
@@ -144,16 +185,4 @@ def predict_each_conjunct(strategy: Any, problem: GroundingProblem, nonempty: An
     is when no reading of the beam is a coordination or the scene has more than
     :data:`EXHAUSTIVE` objects, or a reading could not be scored exactly (:class:`NotScored`,
     or the strategy refused it)."""
-    m = problem.num_objects
-    if m == 0 or m > EXHAUSTIVE or not any(coordination_disjuncts(z) is not None for z in problem.logical_forms):
-        return list(nonempty.selected)
-    masks = ((torch.arange(1, 2 ** m)[:, None] >> torch.arange(m)) & 1).bool()   # every non-empty set
-    try:
-        with torch.no_grad():
-            scores = presupposed_selection_log_probs(strategy, problem.detach(), masks)
-    except (NotScored, GalError):       # the strategy refused a reading (UnsupportedProblem is one)
-        return list(nonempty.selected)
-    if not bool(torch.isfinite(scores).any()):
-        return list(nonempty.selected)
-    best = masks[int(scores.argmax())]
-    return [o for o, keep in zip(problem.object_ids, best.tolist(), strict=True) if keep]
+    return list(presupposed_prediction(strategy, problem, nonempty).selected)

@@ -94,20 +94,3 @@ class GroundingProblem:
 
     def relation_index(self) -> dict[str, int]:
         return {r: j for j, r in enumerate(self.relations)}
-
-
-def predict_selection(strategy: Any, problem: GroundingProblem, presuppose: bool = False) -> Any:
-    """``strategy``'s argmax for ``problem``; with ``presuppose`` (every description refers:
-    docs/relations.md, "Exact inference"), ``argmax_{G ≠ ∅} P(G | x, O)``: the same set
-    whenever the plain argmax is not empty, else the best non-empty one, which
-    ``strategy.predict_nonempty(problem, pred)`` finds (asked only then:
-    :meth:`gal_ppl.inference.base.InferenceStrategy.predict_nonempty`). The one prediction
-    step of :meth:`gal_ppl.joint.JointModel.select`."""
-    pred = strategy.predict(problem)
-    if not presuppose or pred.selected:
-        return pred
-    nonempty = getattr(strategy, "predict_nonempty", None)
-    if not callable(nonempty):
-        raise TypeError(f"the existence presupposition needs a strategy with predict_nonempty(problem, pred), "
-                        f"got {strategy!r} (every gal_ppl.inference strategy has it)")
-    return nonempty(problem, pred)

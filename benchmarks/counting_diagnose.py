@@ -30,6 +30,9 @@ With ``--verbose`` it prints each wrong statement (sentence, gold, top forms wit
 target, selection). Then the learned size relation ``bigger`` on the test scenes: its weights
 and bias, its accuracy on the ordered pairs the truth decides, and how far
 ``P(bigger(a,b)) + P(bigger(b,a))`` is from 1.
+With ``--size-pairs`` also where ``bigger`` errs (:func:`size_pairs`): its decided pairs by the
+objects' shapes and by their true volume ratio, and how many the measured volume ratio already
+orders wrongly.
 
 ```bash
 .venv/bin/python benchmarks/counting_diagnose.py tc30 --passes 2 --test-per-scene 3   # long
@@ -38,9 +41,11 @@ and bias, its accuracy on the ordered pairs the truth decides, and how far
 
 from __future__ import annotations
 
+import math
 from collections import Counter, defaultdict
 from pathlib import Path
 
+import numpy as np
 import torch
 from _common import add_seed, cli_parser
 
@@ -52,6 +57,7 @@ from gal_ppl.inference.base import UnsupportedProblem
 from gal_ppl.inference.presuppose import predict_nonempty
 from gal_ppl.joint import JointModel, UnknownClassifierError, scene_features
 from gal_ppl.logic import LogicError, canonical, constants, parse_lf
+from gal_ppl.perception.relations import SIZE_PAIR_FEATURES
 from gal_ppl.synth.counting import construction_of
 from gal_ppl.synth.relational import target_of
 from gal_ppl.synth.relations import SIZE_RELATION
@@ -330,6 +336,60 @@ def size_report(run) -> dict:
             "mean_converse_gap": sum(gap) / max(len(gap), 1), "undecided_pairs": len(undecided)}
 
 
+#: bins of the true ``|log(V_a / V_b)|`` of a decided ``bigger`` pair (its lower ends; a pair
+#: is decided from ``log 1.5 = 0.405`` on)
+SIZE_BINS = (0.405, 0.7, 1.0, 1.5)
+
+
+def size_pairs(run, raw) -> dict:
+    """Where ``bigger`` errs on the test scenes: each decided unordered pair ``{a, b}`` (the truth
+    orders it; antisymmetric, so one decision) counted by its shapes, by the bin of its true
+    ``|log V_a / V_b|`` (:data:`SIZE_BINS`) and by whether the measured ``log_volume_ratio``
+    feature already orders it wrongly (``feature wrong``: the perception's boxes, not the weights).
+    ``{"pairs": {shapes: [wrong, decided]}, "bins": {bin: [wrong, decided]}, "feature wrong":
+    [wrong decisions among them, pairs whose feature sign is wrong], "wrong": [(scene, a, b, P,
+    true log ratio, measured), ...]}``."""
+    model, data = run.model, run.data
+    if SIZE_RELATION not in model.bank.channel_of:
+        return {}
+    ch = model.bank.channel_of[SIZE_RELATION]
+    col = SIZE_PAIR_FEATURES.index("log_volume_ratio")
+    by_shape: dict = defaultdict(lambda: [0, 0])
+    by_bin: dict = defaultdict(lambda: [0, 0])
+    feature_wrong = [0, 0]
+    wrong = []
+    for sid in sorted({e.scene for e in run.test}):
+        scene, truth = data.scene(sid), raw.scene(sid)
+        if ch not in scene.pair_features:
+            continue
+        feats = torch.as_tensor(scene.pair_features[ch])
+        with torch.no_grad():
+            p = torch.sigmoid(model.bank.relation_logits(feats, [SIZE_RELATION], channel=ch))[:, :, 0]
+        true = scene.relations.get(SIZE_RELATION, frozenset())
+        size = {o.id: o.info["size"] for o in truth.objects}         # a segment's object: info["gt"]
+        vol = {o.id: float(np.prod(size[o.info.get("gt", o.id)])) for o in scene.objects}
+        shape = {o.id: o.attributes.get("shape", "?") for o in scene.objects}
+        ids = scene.object_ids
+        for i, a in enumerate(ids):
+            for j, b in enumerate(ids):
+                if (a, b) not in true:        # each decided pair once, ordered as the truth: a bigger
+                    continue
+                ratio, measured = math.log(vol[a] / vol[b]), float(feats[i, j, col])
+                is_wrong = float(p[i, j]) <= 0.5
+                key = "/".join(sorted((shape[a], shape[b])))
+                bin_ = max(lo for lo in SIZE_BINS if ratio >= lo - 1e-9)
+                for d in (by_shape[key], by_bin[f">= {bin_}"]):
+                    d[0] += is_wrong
+                    d[1] += 1
+                if measured <= 0:
+                    feature_wrong[0] += is_wrong
+                    feature_wrong[1] += 1
+                if is_wrong:
+                    wrong.append((sid, a, b, round(float(p[i, j]), 3), round(ratio, 3), round(measured, 3)))
+    return {"pairs": dict(sorted(by_shape.items())), "bins": dict(sorted(by_bin.items())),
+            "feature wrong": feature_wrong, "wrong": wrong}
+
+
 def main() -> None:
     ap = cli_parser(__doc__)
     ap.add_argument("data", help="a toys-counting dataset folder")
@@ -345,6 +405,9 @@ def main() -> None:
     ap.add_argument("--save", metavar="DIR", help="write the trained model folder there")
     ap.add_argument("--load", metavar="DIR", help="a model folder written by --save on the same data and "
                     "arguments: no training")
+    ap.add_argument("--size-pairs", action="store_true",
+                    help="also print where bigger errs on the test scenes: by shapes, true size ratio, and "
+                    "whether the measured volume ratio already orders the pair wrongly")
     ap.add_argument("--no-each-conjunct", dest="each_conjunct", action="store_false",
                     help="predict without each coordination reading's per-conjunct presupposition (the "
                     "protocol's prediction until 2026-12-23)")
@@ -364,6 +427,8 @@ def main() -> None:
     for key, c in sorted(causes.items()):
         print(key, c)
     print("bigger:", size_report(run))
+    if args.size_pairs:
+        print("bigger's errors:", size_pairs(run, raw))
     print("classifiers on the test scenes:", object_report(run))
 
 

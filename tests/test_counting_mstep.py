@@ -160,3 +160,29 @@ def test_oracle_truth_selects_the_target(tiny):
             assert oracle_cause(run.strategy, prob, scene, set(ex.target), known) != "inference"
             checked += 1
     assert checked >= 5
+
+
+def test_size_pairs_of_a_forced_bigger_are_the_feature_sign(tiny):
+    """``bigger`` forced to read only the measured ``log_volume_ratio``: its wrong decisions are
+    exactly the decided pairs whose feature orders them wrongly, and every count adds up."""
+    import math
+
+    from counting_diagnose import SIZE_BINS, size_pairs
+
+    from gal_ppl.perception.relations import SIZE_PAIR_FEATURES
+    from gal_ppl.synth.relations import SIZE_RELATION
+
+    run = prepare_counting(tiny, passes=1, untrained=["between"], test_fraction=0.5)
+    bank = run.model.bank
+    assert SIZE_RELATION in bank.channel_of
+    with torch.no_grad():
+        bank.weight_[SIZE_RELATION].zero_()
+        bank.weight_[SIZE_RELATION][SIZE_PAIR_FEATURES.index("log_volume_ratio")] = 50.0
+    out = size_pairs(run, load_dataset(tiny))
+    decided = sum(n for _, n in out["pairs"].values())
+    assert decided > 0 and decided == sum(n for _, n in out["bins"].values())
+    assert sum(w for w, _ in out["pairs"].values()) == len(out["wrong"]) == out["feature wrong"][0]
+    assert out["feature wrong"][0] == out["feature wrong"][1]        # every sign-wrong pair is an error
+    for _sid, _a, _b, p, ratio, measured in out["wrong"]:
+        assert p <= 0.5 and measured <= 0 and ratio >= math.log(1.5) - 1e-3
+    assert set(out["bins"]) <= {f">= {lo}" for lo in SIZE_BINS}

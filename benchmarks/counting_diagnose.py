@@ -367,12 +367,12 @@ def size_pairs(run, raw) -> dict:
             p = torch.sigmoid(model.bank.relation_logits(feats, [SIZE_RELATION], channel=ch))[:, :, 0]
         true = scene.relations.get(SIZE_RELATION, frozenset())
         size = {o.id: o.info["size"] for o in truth.objects}         # a segment's object: info["gt"]
-        vol = {o.id: float(np.prod(size[o.info.get("gt", o.id)])) for o in scene.objects}
+        vol = {o.id: float(np.prod(size[g])) for o in scene.objects if (g := o.info.get("gt", o.id)) in size}
         shape = {o.id: o.attributes.get("shape", "?") for o in scene.objects}
         ids = scene.object_ids
         for i, a in enumerate(ids):
             for j, b in enumerate(ids):
-                if (a, b) not in true:        # each decided pair once, ordered as the truth: a bigger
+                if (a, b) not in true or a not in vol or b not in vol:   # decided, once: a bigger
                     continue
                 ratio, measured = math.log(vol[a] / vol[b]), float(feats[i, j, col])
                 is_wrong = float(p[i, j]) <= 0.5

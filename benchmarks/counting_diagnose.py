@@ -347,8 +347,8 @@ def size_pairs(run, raw) -> dict:
     ``|log V_a / V_b|`` (:data:`SIZE_BINS`) and by whether the measured ``log_volume_ratio``
     feature already orders it wrongly (``feature wrong``: the perception's boxes, not the weights).
     ``{"pairs": {shapes: [wrong, decided]}, "bins": {bin: [wrong, decided]}, "feature wrong":
-    [wrong decisions among them, pairs whose feature sign is wrong], "wrong": [(scene, a, b, P,
-    true log ratio, measured), ...]}``."""
+    [wrong decisions among them, pairs whose feature sign is wrong], "wrong": [(scene, a, b,
+    "shape of a>shape of b", P(bigger(a, b)), true log ratio, measured), ...]}`` (``a`` the bigger)."""
     model, data = run.model, run.data
     if SIZE_RELATION not in model.bank.channel_of:
         return {}
@@ -385,7 +385,8 @@ def size_pairs(run, raw) -> dict:
                     feature_wrong[0] += is_wrong
                     feature_wrong[1] += 1
                 if is_wrong:
-                    wrong.append((sid, a, b, round(float(p[i, j]), 3), round(ratio, 3), round(measured, 3)))
+                    wrong.append((sid, a, b, f"{shape[a]}>{shape[b]}", round(float(p[i, j]), 3), round(ratio, 3),
+                                  round(measured, 3)))
     return {"pairs": dict(sorted(by_shape.items())), "bins": dict(sorted(by_bin.items())),
             "feature wrong": feature_wrong, "wrong": wrong}
 

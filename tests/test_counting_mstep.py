@@ -183,6 +183,7 @@ def test_size_pairs_of_a_forced_bigger_are_the_feature_sign(tiny):
     assert decided > 0 and decided == sum(n for _, n in out["bins"].values())
     assert sum(w for w, _ in out["pairs"].values()) == len(out["wrong"]) == out["feature wrong"][0]
     assert out["feature wrong"][0] == out["feature wrong"][1]        # every sign-wrong pair is an error
-    for _sid, _a, _b, p, ratio, measured in out["wrong"]:
+    for _sid, _a, _b, shapes, p, ratio, measured in out["wrong"]:
+        assert ">" in shapes
         assert p <= 0.5 and measured <= 0 and ratio >= math.log(1.5) - 1e-3
     assert set(out["bins"]) <= {f">= {lo}" for lo in SIZE_BINS}

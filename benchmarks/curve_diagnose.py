@@ -89,7 +89,7 @@ def diagnose(data: str, seed: int, runs: int, passes: int, at: int,
 
                 def f1(m, t=t):
                     ids, inference = t["eval"]["test"], t["inference"]
-                    return tasks._evaluate(m, ds, ids, inference, t.get("presuppose", False))[0]["f1"]
+                    return tasks.evaluate_ids(m, ds, ids, inference, t.get("presuppose", False))[0]["f1"]
                 row = {"run": t["name"], "at": f1(JointModel.load(base)),
                        "+lexicon": f1(_hybrid(base, final, "lexicon")),
                        "+classifiers": f1(_hybrid(base, final, "classifiers")),

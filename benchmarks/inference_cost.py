@@ -104,7 +104,7 @@ def strategy_step(strategy, build, leaves, cold=False):
     def step():
         if cold:
             base._compile.cache_clear()
-            base._compile_form.cache_clear()
+            base.compile_form.cache_clear()
         obj = strategy.objective(build())
         return torch.autograd.grad(obj, [leaves["theta"], leaves["beta"]])
     return step

@@ -184,11 +184,11 @@ def profile_training(args) -> None:
                  cumulative("gal_ppl/joint.py", "problem") - parse,
              "autograd backward": sum(v[3] for (f, _, fn), v in stats.items() if "run_backward" in fn)}
     lfs = cumulative("ccg/category.py", "apply_lf") + cumulative("ccg/category.py", "compose_lf")
-    roots = (cumulative("ccg/chart_fast.py", "_fast_best_roots")
+    roots = (cumulative("ccg/chart_fast.py", "fast_best_roots")
              - cumulative("ccg/chart_fast.py", "_root_candidates")
              + cumulative("ccg/chart.py", "score_roots") + cumulative("ccg/chart.py", "best_forms")
              + cumulative("ccg/chart.py", "best_roots"))
-    inside = {"chart (CKY spans, pruning)": cumulative("ccg/chart_fast.py", "_fast_chart")
+    inside = {"chart (CKY spans, pruning)": cumulative("ccg/chart_fast.py", "fast_chart")
               + cumulative("ccg/chart_fast.py", "_root_candidates")
               + cumulative("ccg/chart.py", "build_chart_reference")
               - lfs,

@@ -54,7 +54,7 @@ if LOG:
     import atexit
     atexit.register(lambda: log("exit"))
     TARGETS = {
-        "gal_ppl.experiments.tasks": ["dataset", "run_bootstrap", "run_train", "run_vision", "_evaluate"],
+        "gal_ppl.experiments.tasks": ["dataset", "run_bootstrap", "run_train", "run_vision", "evaluate_ids"],
         "gal_ppl.experiments.paper": ["run_paper", "execute"],
         "gal_ppl.experiments.figures": ["write_all"],
         "gal_ppl.experiments.report": ["write_report"],
@@ -161,8 +161,8 @@ def core_seconds(ev: list[dict]) -> tuple[dict[str, float], float, float]:
         "imports (until the experiment's module is in)": sum(imported.values()),
         "loading the dataset and its cached features": fn["load_dataset"] + fn["featurize_dataset"],
         "supervised start (with its language-only evaluation)": fn["run_bootstrap"],
-        "training: online EM passes (parse included)": fn["fit"] - fn["_evaluate"],
-        "per-pass test evaluation (the learning curve)": fn["_evaluate"],
+        "training: online EM passes (parse included)": fn["fit"] - fn["evaluate_ids"],
+        "per-pass test evaluation (the learning curve)": fn["evaluate_ids"],
         "analyses, model load and save": (fn["classifier_accuracy"] + fn["constant_meanings"]
                                           + fn["figure5_table"] + fn["load"] + fn["save"]),
         "vision-only baseline": fn["run_vision"],

@@ -91,13 +91,13 @@ def test_refusal_names_the_form_G_O_and_the_cost(monkeypatch):
 
 def test_row_classes_merge_rows_with_the_same_truth():
     """``red ∧ ball`` reads two classifiers of ``y`` (four rows) but has two classes."""
-    from gal_ppl.grounding.lifted_eval import _log_pb, _psi_log_not
+    from gal_ppl.grounding.lifted_eval import log_pb, psi_log_not
     from gal_ppl.grounding.lifted_form import analyse_form
 
     p = confident_problem(UNSAFE, 6, 0, ["ball", "cube", "red"], ["left_of"])
     lf = analyse_form(p.logical_forms[0])
-    L = _psi_log_not(lf, 0, p.logits, p.relation_logits, p.classifiers, p.relations)
-    logpc, Lc = lifted_rows.merge_rows(_log_pb(lf, p.logits, p.classifiers), [L])
+    L = psi_log_not(lf, 0, p.logits, p.relation_logits, p.classifiers, p.relations)
+    logpc, Lc = lifted_rows.merge_rows(log_pb(lf, p.logits, p.classifiers), [L])
     assert logpc.shape == (6, 2) and Lc[0].shape == (6, 6, 2)
     assert torch.allclose(torch.logsumexp(logpc, 1), torch.zeros(6, dtype=torch.float64), atol=1e-15)
     live = int(bool((Lc[0][:, :, 1] < 0).any()))            # the class where ψ can hold

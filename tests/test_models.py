@@ -200,7 +200,7 @@ def test_a_beam_assembled_from_cached_forms_is_the_beam_compiled_afresh():
                    ["blue", "cube", "green", "red"], 2)
     beams = [compile_beam(a), compile_beam(b)]
     kernel._compile.cache_clear()
-    kernel._compile_form.cache_clear()
+    kernel.compile_form.cache_clear()
     fresh = [compile_beam(problem_of([str(z) for z in p.logical_forms], p.classifiers, 2)) for p in (a, b)]
     for got, want in zip(beams, fresh):
         assert got.atoms == want.atoms and got.general == want.general

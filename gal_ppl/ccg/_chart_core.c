@@ -1,5 +1,5 @@
 /* The compiled core of gal_ppl.ccg.chart_fast's chart: the same spans, candidates, cuts and
- * tie order as the Python path (_fast_chart, _root_candidates, _scored_roots), over
+ * tie order as the Python path (fast_chart, _root_candidates, _scored_roots), over
  * integer-coded categories, logical forms and attribute-constant sets (a 64-bit mask per
  * parse). Logical forms are ids of the form store (Terms, below), which makes a combinator
  * step's form itself (memoised here by the forms' ids) and leaves the cases it does not write
@@ -1342,7 +1342,7 @@ static int cmp_forms(const void *x, const void *y) {
 
 /* The cut to the `forms` best forms in ParseResult's order (chart_core.parse_compiled): the
  * forms in order of first appearance among the sorted rows; a form's log-sum of its rows'
- * totals as chart_items._logsumexp computes it (the max, then 0.0 + exp(t - max) added in
+ * totals as chart_items.float_logsumexp computes it (the max, then 0.0 + exp(t - max) added in
  * row order, then max + log(sum)); the forms sorted by it, best first, stably; the first
  * `forms` kept, each with its rows in row order. *sig gets the int64s [G, K, F, the kept
  * forms' ids (G), their row counts (G), each kept row's feature count (K), the features (F)],
@@ -1573,7 +1573,7 @@ static PyObject *Core_parse(Core *self, PyObject *args) {
         }
     }
     P.dpos = P.dup > 0.0 ? P.dup : 0.0;
-    /* the spans by length, as _fast_chart visits them */
+    /* the spans by length, as fast_chart visits them */
     for (int length = 1; length < n; length++) {
         for (int i = 0; i + length <= n; i++) {
             int j = i + length;

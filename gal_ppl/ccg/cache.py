@@ -44,7 +44,7 @@ from collections.abc import Hashable
 import numpy as np
 
 from gal_ppl.ccg.category import category_rules
-from gal_ppl.ccg.chart import Item, _Chart
+from gal_ppl.ccg.chart_items import Item, ReferenceChart
 from gal_ppl.logic import Expr
 
 __all__ = ["MARGIN", "SEEN", "TOO_LARGE", "CachedChart", "ChartCache"]
@@ -84,7 +84,7 @@ class CachedChart:
     whole sentence only) each trailing skip run.
     """
 
-    def __init__(self, chart: _Chart, roots: list[Item], n: int, created: dict[int, int]):
+    def __init__(self, chart: ReferenceChart, roots: list[Item], n: int, created: dict[int, int]):
         nodes: list[Item] = []
         levels = [0]
         cell: list[int] = []   # span id; -1 for skip items (not in a span's list)

@@ -26,20 +26,20 @@ from typing import Any
 from gal_ppl.ccg.category import Category, apply_lf, category_rules, compose_lf
 from gal_ppl.ccg.chart_core import cky_compiled, parser_core
 from gal_ppl.ccg.chart_fast import (
-    _fast_best_roots,
-    _fast_build_chart,
-    _fast_chart,
-    _interned,  # noqa: F401  (re-exported: the tests use it)
+    fast_best_roots,
+    fast_build_chart,
+    fast_chart,
+    interned_category,  # noqa: F401  (re-exported: the tests use it)
 )
 from gal_ppl.ccg.chart_items import (
     SET_TYPE,
     ChartTooLarge,
     Item,
+    ReferenceChart,
     Scorer,
-    _Chart,
-    _is_set,
-    _logsumexp,
     attribute_constants,
+    float_logsumexp,
+    has_set_type,
 )
 from gal_ppl.logic import Expr
 
@@ -113,8 +113,8 @@ def cky_python(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
     (:mod:`gal_ppl.ccg.chart_core`, ``tests/test_ccg_core.py``)."""
     if not tokens:
         return []
-    chart = _fast_chart(tokens, scorer, beam, max_words, allow_duplicates)
-    return _fast_best_roots(chart, tokens, scorer, max_words, allow_duplicates, forms or beam)
+    chart = fast_chart(tokens, scorer, beam, max_words, allow_duplicates)
+    return fast_best_roots(chart, tokens, scorer, max_words, allow_duplicates, forms or beam)
 
 
 def cky_reference(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2,
@@ -138,18 +138,18 @@ def chart_roots(tokens: list[str], scorer: Scorer, beam: int, max_words: int = 2
 
 def build_chart(tokens: list[str], scorer: Scorer, beam: int | None, max_words: int = 2,
                 allow_duplicates: bool = True, limit: int | None = None,
-                created: dict[int, int] | None = None) -> _Chart:
+                created: dict[int, int] | None = None) -> ReferenceChart:
     """The CKY chart of ``tokens``, span by span in order of length (see
     :func:`build_chart_reference`, whose chart this is). With a ``beam`` and no ``limit`` or
     ``created`` it is built the fast way (the pruned spans without making the items they drop)."""
     if beam is None or limit is not None or created is not None:
         return build_chart_reference(tokens, scorer, beam, max_words, allow_duplicates, limit, created)
-    return _fast_build_chart(tokens, scorer, beam, max_words, allow_duplicates)
+    return fast_build_chart(tokens, scorer, beam, max_words, allow_duplicates)
 
 
 def build_chart_reference(tokens: list[str], scorer: Scorer, beam: int | None, max_words: int = 2,
                           allow_duplicates: bool = True, limit: int | None = None,
-                          created: dict[int, int] | None = None) -> _Chart:
+                          created: dict[int, int] | None = None) -> ReferenceChart:
     """The CKY chart of ``tokens``, span by span in order of length.
 
     The steps for each span: the lexical fill (:func:`lexical_fill`), skipped words
@@ -161,7 +161,7 @@ def build_chart_reference(tokens: list[str], scorer: Scorer, beam: int | None, m
     its span's creation order (what breaks ties between equal scores).
     """
     n = len(tokens)
-    chart = _Chart(tokens, scorer)
+    chart = ReferenceChart(tokens, scorer)
     made = 0
     for length in range(1, n + 1):
         for i in range(0, n - length + 1):
@@ -192,7 +192,7 @@ def lexical_fill(tokens: list[str], i: int, j: int, scorer: Scorer) -> list[Item
             for cat, lf, s, f, label in scorer.lexical_items(tuple(tokens[i:j]))]
 
 
-def skip_extensions(chart: _Chart, i: int, j: int) -> list[Item]:
+def skip_extensions(chart: ReferenceChart, i: int, j: int) -> list[Item]:
     """Extend the skip run ``i+1..j`` by word ``i`` (right-branching, so one item per run) and
     attach the skipped word ``i`` to every item of span ``i+1..j`` (``skip>``)."""
     skips = chart.skips
@@ -204,7 +204,7 @@ def skip_extensions(chart: _Chart, i: int, j: int) -> list[Item]:
             for b in chart.cells.get((i + 1, j), ())]
 
 
-def combine_span(chart: _Chart, i: int, j: int, allow_duplicates: bool = True) -> list[Item]:
+def combine_span(chart: ReferenceChart, i: int, j: int, allow_duplicates: bool = True) -> list[Item]:
     """Every combinator step joining an item of ``i..k`` with one of ``k..j``, all ``k``.
 
     The combinators are decided per pair of categories (cached), then run per pair of items;
@@ -237,7 +237,7 @@ def combine_span(chart: _Chart, i: int, j: int, allow_duplicates: bool = True) -
     return out
 
 
-def trailing_skips(chart: _Chart, n: int) -> list[Item]:
+def trailing_skips(chart: ReferenceChart, n: int) -> list[Item]:
     """Items of ``0..k`` with the skip run ``k..n`` attached: trailing skips, at the top only."""
     out = []
     for k in range(1, n):
@@ -259,7 +259,7 @@ def _root_scores(items, scorer: Scorer) -> list[tuple[float, Item, Any]]:
             continue
         got = memo.get(id(z), False)
         if got is False:
-            got = memo[id(z)] = scorer.root_features(z) if _is_set(z) else None
+            got = memo[id(z)] = scorer.root_features(z) if has_set_type(z) else None
         if got is not None:
             scored.append((it.score + got[0], it, got[1]))
     scored.sort(key=lambda r: -r[0])
@@ -282,7 +282,7 @@ def best_roots(items, scorer: Scorer, forms: int) -> list[Item]:
     by_lf: dict[Expr, list[float]] = {}
     for s, it, _ in scored:
         by_lf.setdefault(it.lf, []).append(s)
-    keep = set(sorted(by_lf, key=lambda z: -_logsumexp(by_lf[z]))[:forms])
+    keep = set(sorted(by_lf, key=lambda z: -float_logsumexp(by_lf[z]))[:forms])
     return [_root_item(s, it, f) for s, it, f in scored if it.lf in keep]
 
 
@@ -292,7 +292,7 @@ def best_forms(roots: list[Item], forms: int) -> list[Item]:
     by_lf: dict[Expr, list[Item]] = {}
     for r in roots:
         by_lf.setdefault(r.lf, []).append(r)
-    best = sorted(by_lf, key=lambda z: -_logsumexp([r.score for r in by_lf[z]]))[:forms]
+    best = sorted(by_lf, key=lambda z: -float_logsumexp([r.score for r in by_lf[z]]))[:forms]
     keep = set(best)
     return [r for r in roots if r.lf in keep]
 

@@ -36,9 +36,9 @@ from functools import partial
 import numpy as np
 
 from gal_ppl.ccg.category import category_rules
-from gal_ppl.ccg.chart_fast import _NO_CONSTS, _consts, _interned, _is_set_form, _RootItem, _step
+from gal_ppl.ccg.chart_fast import NO_CONSTS, RootItem, candidate_consts, combine_forms, interned_category, is_set_form
 from gal_ppl.ccg.chart_forms import CodedForms
-from gal_ppl.ccg.chart_items import Item, Scorer, _logsumexp, attribute_constants
+from gal_ppl.ccg.chart_items import Item, Scorer, attribute_constants, float_logsumexp
 from gal_ppl.ccg.plan_share import SHARED_PLANS, lexicon_signature, own_copy
 from gal_ppl.ccg.result import ParseResult
 from gal_ppl.errors import GalError
@@ -131,7 +131,7 @@ class _Codes:
 
     def step(self, op: int, f: int, x: int) -> int:
         """A combinator step the C form store leaves to Python (see :mod:`~gal_ppl.ccg.chart_forms`)."""
-        z = _step(_OPS[op], self.forms[f], self.forms[x])
+        z = combine_forms(_OPS[op], self.forms[f], self.forms[x])
         return -1 if z is None else self.form(z)
 
     def rules(self, lc: int, rc: int) -> tuple:
@@ -251,7 +251,7 @@ def _leaf(codes: _Codes, cat, lf) -> tuple:
     """A lexical item's ``(category id, form id, attribute constants)``, kept by the objects' identity."""
     got = codes.leaf.get((id(cat), id(lf)))
     if got is None or got[0] is not cat or got[1] is not lf:
-        got = codes.leaf[(id(cat), id(lf))] = (cat, lf, codes.cat(_interned(cat)), codes.form(lf),
+        got = codes.leaf[(id(cat), id(lf))] = (cat, lf, codes.cat(interned_category(cat)), codes.form(lf),
                                                attribute_constants(lf))
     return got[2:]
 
@@ -314,7 +314,7 @@ def parser_setup(parser) -> tuple[_Codes, np.ndarray, int]:
     return codes, parser.weights_buffer(), codes.root_memo(parser.features_)
 
 
-def _core_parse(tokens: list[str], scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool,
+def core_parse(tokens: list[str], scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool,
                 forms: int, setup: tuple | None = None) -> tuple | None:
     """One run of the C core over ``tokens``: ``(codes, plan, its output)``, or None when this
     parse cannot be coded (more than 64 attribute constants, or a parse already running in the
@@ -338,7 +338,7 @@ def _core_parse(tokens: list[str], scorer: Scorer, beam: int, max_words: int, al
         got = roots.get(fid, False)
         if got is False:
             z = forms_list[fid]
-            got = roots[fid] = (None, scorer.root_features(z)[1]) if _is_set_form(z) else None
+            got = roots[fid] = (None, scorer.root_features(z)[1]) if is_set_form(z) else None
         if got is not None and weights is None:  # the scorer's own score
             return scorer.root_features(forms_list[fid])
         return got
@@ -354,22 +354,22 @@ def _core_parse(tokens: list[str], scorer: Scorer, beam: int, max_words: int, al
     return codes, plan, out
 
 
-def _root_item(codes: _Codes, plan: _Plan, table, decoder: _Decoder, k: int, total: float) -> _RootItem:
+def _root_item(codes: _Codes, plan: _Plan, table, decoder: _Decoder, k: int, total: float) -> RootItem:
     """The root item of the whole sentence's candidate ``k`` (its tree decoded on first use)."""
     node = table.node(k)
     z = codes.forms[node[4]]
-    return _RootItem(codes.cats[node[3]], z, total, table.features(k), "root", None, 0, len(plan.tokens), None,
+    return RootItem(codes.cats[node[3]], z, total, table.features(k), "root", None, 0, len(plan.tokens), None,
                      attribute_constants(z), partial(decoder.root_node, k), (decoder.items, decoder.feats))
 
 
 def cky_compiled(tokens: list[str], scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool,
                  forms: int, fallback: Callable[[], list[Item]]) -> list[Item]:
     """:func:`gal_ppl.ccg.chart.cky_python`'s roots, the chart built in C (``fallback()``
-    when this parse cannot be coded, see :func:`_core_parse`). A scorer with a
+    when this parse cannot be coded, see :func:`core_parse`). A scorer with a
     :class:`PlanCache` in ``_plans`` (a :class:`~gal_ppl.ccg.parser.Parser`) reuses its
     sentence's plan and has its scores summed from its weights in C; any other scorer is
     asked for its scores."""
-    got = _core_parse(tokens, scorer, beam, max_words, allow_duplicates, 0)
+    got = core_parse(tokens, scorer, beam, max_words, allow_duplicates, 0)
     if got is None:
         return fallback()
     codes, plan, (fids, totals, idx, table) = got
@@ -379,7 +379,7 @@ def cky_compiled(tokens: list[str], scorer: Scorer, beam: int, max_words: int, a
         by_lf.setdefault(forms_list[fid], []).append(t)
     rows = range(len(fids))
     if len(by_lf) > forms:
-        keep = set(sorted(by_lf, key=lambda z: -_logsumexp(by_lf[z]))[:forms])
+        keep = set(sorted(by_lf, key=lambda z: -float_logsumexp(by_lf[z]))[:forms])
         rows = [r for r in rows if forms_list[fids[r]] in keep]
     decoder = _Decoder(table, codes, plan, (plan.dup_feat,))  # a root's tree is decoded on first use of its kids
     return [_root_item(codes, plan, table, decoder, idx[r], totals[r]) for r in rows]
@@ -395,14 +395,14 @@ def parse_compiled(parser, sentence: str, tokens: list[str], beam: int, forms: i
     sentence's batch arrays and chart for it cost the training parse about 10%), that result
     is reused: its forms, index tensors and size groups are shared, its best derivations are
     this chart's. None when the parse cannot be coded (the caller parses in Python)."""
-    got = _core_parse(tokens, parser, beam, max_words, True, forms)
+    got = core_parse(tokens, parser, beam, max_words, True, forms)
     if got is None:
         return None
     codes, plan, (sig, kept, table) = got
     key = (sentence, beam, forms, reason)
     arr = np.frombuffer(sig, dtype=np.int64)
     g, k = int(arr[0]), int(arr[1])
-    best = partial(_best_roots, codes, plan, table, kept, arr[3 + g:3 + 2 * g], k)
+    best = partial(core_best_roots, codes, plan, table, kept, arr[3 + g:3 + 2 * g], k)
     last = plan.last
     if last is not None and last[0] == key and last[1] == sig:
         return last[2].reused(best)
@@ -422,7 +422,7 @@ def compiled_result(parser, sentence: str, tokens, forms: list, counts: np.ndarr
                                    reason=reason, truncated=truncated)
 
 
-def _best_roots(codes: _Codes, plan: _Plan, table, kept: bytes, counts: np.ndarray, k: int) -> list[Item]:
+def core_best_roots(codes: _Codes, plan: _Plan, table, kept: bytes, counts: np.ndarray, k: int) -> list[Item]:
     """The best derivation of each kept form (the first of its rows) of :func:`parse_compiled`."""
     idx = np.frombuffer(kept, dtype=np.int64, count=k).tolist()
     totals = np.frombuffer(kept, dtype=np.float64, offset=8 * k).tolist()
@@ -472,11 +472,11 @@ class _Decoder:
                 off, cnt = self.plan.skip_feat[2 * i], self.plan.skip_feat[2 * i + 1]
                 s = self.scores[i]
                 got = (-s, 0, "skip", None, None, None, None, False, tuple(f[off:off + cnt]),
-                       ("skip", self.plan.tokens[i]), s, _NO_CONSTS, i, j)
+                       ("skip", self.plan.tokens[i]), s, NO_CONSTS, i, j)
             else:
                 a, b = self._skip(i, i + 1), self._skip(i + 1, j)
                 s = a[10] + b[10]
-                got = (-s, 0, "skip", None, None, a, b, False, None, None, s, _NO_CONSTS, i, j)
+                got = (-s, 0, "skip", None, None, a, b, False, None, None, s, NO_CONSTS, i, j)
             self.skips[(i, j)] = got
         return got
 
@@ -488,5 +488,5 @@ class _Decoder:
         if got is None:
             row = self.table.node(k)
             c = self._candidate(row)
-            got = self.memo[k] = (*c, _consts(c), row[9], row[10])
+            got = self.memo[k] = (*c, candidate_consts(c), row[9], row[10])
         return got

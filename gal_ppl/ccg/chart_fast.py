@@ -23,8 +23,8 @@ checks it against the reference):
   the derivations of the kept forms. (Scores are summed as the reference sums them, never as
   negated sums, which could differ in the sign of a zero.)
 
-Categories are compared by identity (``_interned``, ``_rules``), logical forms by identity
-in the combinators' memo (``_step``): both stand for equality, as equal categories are one
+Categories are compared by identity (``interned_category``, ``_rules``), logical forms by identity
+in the combinators' memo (``combine_forms``): both stand for equality, as equal categories are one
 interned object and each :class:`IdentityMemo` checks the objects it was asked about.
 """
 
@@ -35,7 +35,7 @@ from collections.abc import Callable, Hashable
 from typing import NamedTuple
 
 from gal_ppl.ccg.category import Category, apply_lf, category_rules, compose_lf, intern_category
-from gal_ppl.ccg.chart_items import Item, Scorer, _Chart, _is_set, _logsumexp, attribute_constants
+from gal_ppl.ccg.chart_items import Item, ReferenceChart, Scorer, attribute_constants, float_logsumexp, has_set_type
 from gal_ppl.logic import Expr
 
 __all__ = ["Candidate", "IdentityMemo", "Node"]
@@ -117,12 +117,12 @@ _INTERNED = IdentityMemo(intern_category)  # category -> the interned equal one
 _RULES = IdentityMemo(category_rules)      # (left, right category) -> their combinators
 _APPLY = IdentityMemo(apply_lf)            # (f, a) -> apply_lf(f, a)
 _COMPOSE = IdentityMemo(compose_lf)        # (f, g) -> compose_lf(f, g)
-_SETS = IdentityMemo(_is_set)              # form -> whether it has type <e,t>
-_interned, _rules, _is_set_form = _INTERNED.one, _RULES.two, _SETS.one
-_NO_CONSTS: frozenset = frozenset()
+_SETS = IdentityMemo(has_set_type)              # form -> whether it has type <e,t>
+interned_category, _rules, is_set_form = _INTERNED.one, _RULES.two, _SETS.one
+NO_CONSTS: frozenset = frozenset()
 
 
-def _step(op: str, f: Expr, a: Expr) -> Expr | None:
+def combine_forms(op: str, f: Expr, a: Expr) -> Expr | None:
     """``apply_lf(f, a)`` or ``compose_lf(f, a)``, memoised by the objects' identity."""
     return _APPLY.two(f, a) if op == "apply" else _COMPOSE.two(f, a)
 
@@ -134,7 +134,7 @@ def _combined(memo: dict, op: str, alf: Expr, blf: Expr, left_fn: bool) -> Expr 
     got = memo.get((id(f), id(x)))
     if got is not None and got[0] is f and got[1] is x:
         return got[2]
-    return _step(op, f, x)
+    return combine_forms(op, f, x)
 
 
 class _FastChart:
@@ -149,7 +149,7 @@ class _FastChart:
         for i, w in enumerate(tokens):
             s, f = scorer.skip_item(w)
             self.skips[(i, i + 1)] = (-s, 0, "skip", None, None, None, None, False, f, ("skip", w), s,
-                                      _NO_CONSTS, i, i + 1)
+                                      NO_CONSTS, i, i + 1)
 
 
 def _skip_runs(chart: _FastChart, n: int, j: int) -> None:
@@ -159,10 +159,10 @@ def _skip_runs(chart: _FastChart, n: int, j: int) -> None:
         if (i, j) not in skips:
             a, b = skips[(i, i + 1)], skips[(i + 1, j)]
             s = a[_S] + b[_S]
-            skips[(i, j)] = (-s, 0, "skip", None, None, a, b, False, None, None, s, _NO_CONSTS, i, j)
+            skips[(i, j)] = (-s, 0, "skip", None, None, a, b, False, None, None, s, NO_CONSTS, i, j)
 
 
-def _consts(c: tuple) -> frozenset:
+def candidate_consts(c: tuple) -> frozenset:
     """The attribute constants of candidate ``c``'s form: a leaf's own, else its parts' union
     (a skip contributes none)."""
     rule = c[_RULE]
@@ -179,7 +179,7 @@ def _nodes(top: list[tuple], i: int, j: int) -> list[tuple]:
     """The nodes of one category's kept candidates."""
     out = []
     for c in top:
-        out.append(c + (_consts(c), i, j))
+        out.append(c + (candidate_consts(c), i, j))
     return out
 
 
@@ -203,7 +203,7 @@ def _span(chart: _FastChart, tokens, scorer: Scorer, i: int, j: int, beam: int, 
     slot = 0
     if j - i <= max_words:
         for cat, lf, sc, f, label in scorer.lexical_items(tuple(tokens[i:j])):
-            cat = _interned(cat)
+            cat = interned_category(cat)
             _offer(tops, (-sc, slot, "lex", cat, lf, None, None, False, f, label, sc), beam)
             slot += 1
     if j - i > 1:
@@ -291,7 +291,7 @@ def _root_candidates(chart: _FastChart, tokens, scorer: Scorer, n: int, max_word
     slot = 0
     if n <= max_words:
         for cat, lf, sc, f, label in scorer.lexical_items(tuple(tokens)):
-            out.append((-sc, slot, "lex", _interned(cat), lf, None, None, False, f, label, sc))
+            out.append((-sc, slot, "lex", interned_category(cat), lf, None, None, False, f, label, sc))
             slot += 1
     if n > 1:
         _skip_runs(chart, n, n)
@@ -337,7 +337,7 @@ def _root_candidates(chart: _FastChart, tokens, scorer: Scorer, n: int, max_word
     return out
 
 
-def _fast_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool,
+def fast_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool,
                 chart: _FastChart | None = None, span: Callable | None = None) -> _FastChart:
     """The nodes of every span but the whole sentence's. A span longer than ``max_words`` with
     no items right of its first word and no split into two spans with items has none itself.
@@ -387,15 +387,15 @@ def _item(nd: tuple, items: dict[int, Item], feats: dict[int, tuple]) -> Item:
     return it
 
 
-def _fast_build_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool) -> _Chart:
+def fast_build_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_duplicates: bool) -> ReferenceChart:
     """:func:`build_chart_reference`'s chart with a beam, the fast way (items for every kept node)."""
     n = len(tokens)
-    fast = _fast_chart(tokens, scorer, beam, max_words, allow_duplicates)
+    fast = fast_chart(tokens, scorer, beam, max_words, allow_duplicates)
     for j in range(2, n):
         _skip_runs(fast, n, j)  # the reference makes every skip run
     cands = _root_candidates(fast, tokens, scorer, n, max_words, allow_duplicates)
     cands.sort()
-    chart = _Chart.__new__(_Chart)
+    chart = ReferenceChart.__new__(ReferenceChart)
     chart.cells, chart.by_cat, chart.skips = {}, {}, {}
     chart.dup_score, chart.dup_feats = fast.dup_score, fast.dup_feats
     items: dict[int, Item] = {}
@@ -410,7 +410,7 @@ def _fast_build_chart(tokens, scorer: Scorer, beam: int, max_words: int, allow_d
     return chart
 
 
-def _fast_best_roots(chart: _FastChart, tokens, scorer: Scorer, max_words: int, allow_duplicates: bool,
+def fast_best_roots(chart: _FastChart, tokens, scorer: Scorer, max_words: int, allow_duplicates: bool,
                      forms: int, seen: dict | None = None) -> list[Item]:
     """``best_roots`` of the whole sentence's span, making items for the kept forms only
     (``seen``, when a dict, gets every form of type ``<e,t>`` with its root features)."""
@@ -419,7 +419,7 @@ def _fast_best_roots(chart: _FastChart, tokens, scorer: Scorer, max_words: int, 
     for r in scored:
         by_lf.setdefault(r[3][_LF], []).append(r[5])
     if len(by_lf) > forms:
-        keep = set(sorted(by_lf, key=lambda z: -_logsumexp(by_lf[z]))[:forms])
+        keep = set(sorted(by_lf, key=lambda z: -float_logsumexp(by_lf[z]))[:forms])
         scored = [r for r in scored if r[3][_LF] in keep]
     return _root_items(chart, scored, len(tokens))
 
@@ -436,7 +436,7 @@ def _scored_roots(chart: _FastChart, tokens, scorer: Scorer, max_words: int, all
         z = c[_LF]
         got = memo.get(id(z), False)
         if got is False:
-            got = memo[id(z)] = scorer.root_features(z) if _is_set_form(z) else None
+            got = memo[id(z)] = scorer.root_features(z) if is_set_form(z) else None
             if forms is not None and got is not None:
                 forms[z] = got[1]
         if got is not None:
@@ -454,14 +454,14 @@ def _root_items(chart: _FastChart, scored: list[tuple], n: int, scores: list[flo
     feats = memos[1]
     if scores is None:
         scores = [r[5] for r in scored]
-    return [_RootItem(nd[_CAT], nd[_LF], t, _feats(nd, feats) + r[4], "root", None, 0, n, None,
+    return [RootItem(nd[_CAT], nd[_LF], t, _feats(nd, feats) + r[4], "root", None, 0, n, None,
                       attribute_constants(nd[_LF]), nd, memos) for r, nd, t in zip(scored, nodes, scores)]
 
 
-_ITEM_KIDS = Item.kids  # the slot of Item.kids (_RootItem's property shadows it)
+_ITEM_KIDS = Item.kids  # the slot of Item.kids (RootItem's property shadows it)
 
 
-class _RootItem(Item):
+class RootItem(Item):
     """A root of :func:`cky` whose derivation tree is made on first use of ``kids`` (the
     learner only needs a root's features). ``node`` (or a function that makes it, called
     then) holds the tree's nodes alive, which the memos (shared by the roots of one parse, so

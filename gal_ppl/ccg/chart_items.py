@@ -1,5 +1,5 @@
 """What a CKY chart is made of: :class:`Item` (one derivation), the :class:`Scorer` protocol
-the chart asks the model through, the reference chart's cells (:class:`_Chart`), and small
+the chart asks the model through, the reference chart's cells (:class:`ReferenceChart`), and small
 helpers both chart builders share (:mod:`gal_ppl.ccg.chart`, :mod:`gal_ppl.ccg.chart_fast`)."""
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ class ChartTooLarge(Exception):
     """Raised by :func:`build_chart` when the chart would hold more than ``limit`` items."""
 
 
-class _Chart:
+class ReferenceChart:
     """The cells of one reference CKY run: kept items per span, the same by category, skip runs."""
 
     def __init__(self, tokens: list[str], scorer: Scorer):
@@ -88,12 +88,12 @@ class _Chart:
 
 
 @lru_cache(maxsize=100_000)
-def _is_set(z: Expr) -> bool:
+def has_set_type(z: Expr) -> bool:
     """Whether form ``z`` has type ``<e,t>`` (a parse)."""
     return z.type == SET_TYPE
 
 
-def _logsumexp(xs: list[float]) -> float:
+def float_logsumexp(xs: list[float]) -> float:
     """``log Σ exp(x)``: the max, then ``exp(x - max)`` added from 0.0 in order (a plain
     loop, not ``sum``, whose float algorithm changed in Python 3.12: the compiled core,
     ``_chart_core.c``'s ``cut_forms``, adds in the same order and must agree bit for bit)."""

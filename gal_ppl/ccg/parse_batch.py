@@ -26,7 +26,7 @@ from functools import partial
 
 import numpy as np
 
-from gal_ppl.ccg.chart_core import _best_roots, _core_parse, compiled_result, parser_core, parser_setup
+from gal_ppl.ccg.chart_core import compiled_result, core_best_roots, core_parse, parser_core, parser_setup
 from gal_ppl.ccg.result import ParseResult
 
 __all__ = ["ParseBatch", "parse_many"]
@@ -117,7 +117,7 @@ def parse_many(parser, sentences: Sequence[str], beams: Sequence[int]) -> ParseB
     parts: list[tuple] = []      # per sentence: (counts, lens, cols)
     for sentence, beam in zip(sentences, beams):
         cut, rest, reason = parser.prepare(sentence)
-        got = _core_parse(cut, parser, span_beam or beam, max_words, True, beam, setup) if cut and compiled else None
+        got = core_parse(cut, parser, span_beam or beam, max_words, True, beam, setup) if cut and compiled else None
         if got is None:  # the Python chart, or what the compiled one does not take: Parser.parse
             r = parser.parse(sentence, beam=beam)
             made.append(r)
@@ -131,7 +131,7 @@ def parse_many(parser, sentences: Sequence[str], beams: Sequence[int]) -> ParseB
         ids.append(arr[:g])
         part = (arr[g:2 * g], arr[2 * g:2 * g + k], arr[2 * g + k:])
         parts.append(part)
-        pending = [parser, sentence, cut, None, *part, partial(_best_roots, codes, plan, table, kept, part[0], k),
+        pending = [parser, sentence, cut, None, *part, partial(core_best_roots, codes, plan, table, kept, part[0], k),
                    reason, rest]   # compiled_result's arguments, the forms (None) filled in below
         made.append(pending)
         forms.append(None)

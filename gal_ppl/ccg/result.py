@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 import torch
 
-from gal_ppl.ccg.chart_items import Item, _logsumexp
+from gal_ppl.ccg.chart_items import Item, float_logsumexp
 from gal_ppl.ccg.display import draw_derivation
 from gal_ppl.ccg.lexicon import Lexeme
 from gal_ppl.logic import Expr
@@ -77,7 +77,7 @@ class ParseResult:
         groups: dict[Expr, list[int]] = {}
         for k, r in enumerate(roots):
             groups.setdefault(r.lf, []).append(k)
-        order = sorted(groups, key=lambda z: -_logsumexp([scores[k] for k in groups[z]]))
+        order = sorted(groups, key=lambda z: -float_logsumexp([scores[k] for k in groups[z]]))
         self._best_roots: list[Item] | None = [roots[groups[z][0]] for z in order]
         self._resolve_best = None  # a compiled parse (chart_core.parse_compiled) finds them on demand
         feats = [roots[r].feats for z in order for r in groups[z]]

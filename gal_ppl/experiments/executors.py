@@ -198,7 +198,7 @@ class LocalExecutor(Executor):
             return results
         here = tuple(i for i in here if 0 <= i < len(tasks))
         if here:   # this process's tasks read the data sets as an in-process map does
-            T._DATA.update({(str(p), e): ds for (p, e), ds in data.items()})
+            T.preload(data)
         run = Schedule(fn, tasks, ticks, bar, on_done, results, here, after)
         if self._pool is not None:
             return run.collect(self._pool, self._queue, self.jobs)

@@ -15,7 +15,7 @@ SYSTEMS = [("joint", "Joint"), ("vision_only", "Vision only"), ("language_only",
 MEASURES = [("precision", "Precision"), ("recall", "Recall"), ("f1", "F1")]
 
 
-def _plt():
+def load_pyplot():
     import matplotlib  # noqa: PLC0415  matplotlib loads only to draw
 
     matplotlib.use("Agg")
@@ -27,13 +27,13 @@ def _plt():
 def load_matplotlib() -> None:
     """Import matplotlib (Agg) now, e.g. in a thread while the experiment's workers run, so
     that drawing the figures at the end does not wait for the import."""
-    _plt()
+    load_pyplot()
 
 
-def _save(fig, path: Path) -> str:
+def save_figure(fig, path: Path) -> str:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120, bbox_inches="tight")
-    _plt().close(fig)
+    load_pyplot().close(fig)
     atomic_write_bytes(path, buf.getvalue())
     return path.name
 
@@ -41,7 +41,7 @@ def _save(fig, path: Path) -> str:
 def figure4(res: dict, path: Path) -> str:
     """Grouped bars: P, R, F1 of each system (ours: mean ± sd over runs; the paper's beside)."""
 
-    plt = _plt()
+    plt = load_pyplot()
     fig4, paper = res["figure4"], res["paper"]
     fig, axes = plt.subplots(1, 3, figsize=(11, 3.6), sharey=True)
     for ax, (key, title) in zip(axes, MEASURES, strict=True):
@@ -63,13 +63,13 @@ def figure4(res: dict, path: Path) -> str:
     fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, bbox_to_anchor=(0.5, -0.08))
     runs = len(fig4["joint"]["runs"])
     fig.suptitle(f"Figure 4: object selection on the test set ({runs} joint run{'s' * (runs != 1)})")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def figure5(res: dict, path: Path) -> str:
     """Heatmap of lexeme weights: new words × (NEW0..NEWk, null)."""
 
-    plt = _plt()
+    plt = load_pyplot()
     t = res["figure5"]
     w = np.array([[np.nan if v is None else v for v in row] for row in t["weights"]], dtype=float)
     if w.size == 0:
@@ -90,12 +90,12 @@ def figure5(res: dict, path: Path) -> str:
     fig.colorbar(im, ax=ax, fraction=0.05, label="lexeme weight")
     ax.set_title(f"Figure 5: weights of new words' lexemes (run {t['run']}; words seen ≥ {t['min_count']} times)",
                  fontsize=10, pad=24)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def figure6(res: dict, path: Path) -> str:
     """F1 against the number of supervised initialisation sentences."""
-    plt = _plt()
+    plt = load_pyplot()
     pts = res["figure6"]["points"]
     n = [p["init_sentences"] for p in pts]
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
@@ -107,13 +107,13 @@ def figure6(res: dict, path: Path) -> str:
     ax.set_ylim(0, 1)
     ax.legend(fontsize=8, loc="best")
     ax.set_title("Figure 6: F1 vs. initialisation data (one split, one run a point)", fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def learning_curve(res: dict, path: Path) -> str:
     """Test F1 after every pass: each run thin, the mean ± sd thick."""
 
-    plt = _plt()
+    plt = load_pyplot()
     c = res["learning_curve"]
     x = c["passes"]
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
@@ -129,7 +129,7 @@ def learning_curve(res: dict, path: Path) -> str:
     ax.set_ylim(0, 1)
     ax.legend(fontsize=8, loc="best")
     ax.set_title("Learning curve of the joint model", fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 DRAW = {"figure4": figure4, "figure5": figure5, "learning_curve": learning_curve, "figure6": figure6}

@@ -230,7 +230,7 @@ def run_sweep_task(task: dict) -> dict:
     t1 = time.perf_counter()
     learner.fit(model, ds, split.train)
     t_train = time.perf_counter() - t1
-    scores, _ = T._evaluate(model, ds, [e.id for e in split.test], get_strategy(s["inference"], **s["options"]))
+    scores, _ = T.evaluate_ids(model, ds, [e.id for e in split.test], get_strategy(s["inference"], **s["options"]))
     last = learner.history_[-1] if learner.history_ else None
     return {"name": task["name"], "point": task["point"], "seed": task["seed"], "settings": s,
             "eval": {"test": scores}, "updates": getattr(last, "updates", None),

@@ -11,7 +11,7 @@ import json
 from pathlib import Path
 
 from gal_ppl.data.files import atomic_write_text
-from gal_ppl.experiments.figures import _plt, _save
+from gal_ppl.experiments.figures import load_pyplot, save_figure
 from gal_ppl.experiments.sweep_settings import MEASURES, SETTINGS
 
 __all__ = ["write_plots", "write_tables"]
@@ -66,7 +66,7 @@ def write_plots(rows: list[dict], out: Path) -> list[str]:
     sweep over MC-SAT samples, as dashed horizontal lines). ``f1.png`` (bars) when none varies."""
     if not rows:
         return []
-    plt = _plt()
+    plt = load_pyplot()
     varied = _varied(rows)
     numeric = [k for k in varied if all(isinstance(_get(r, k), (int, float, type(None))) for r in rows)
                and any(_get(r, k) is not None for r in rows)]
@@ -90,12 +90,12 @@ def write_plots(rows: list[dict], out: Path) -> list[str]:
             ax.set_ylabel(ylab)
             ax.grid(alpha=0.3)
         axes[0].legend(fontsize=7)
-        written.append(_save(fig, out / f"sweep_{key.replace('.', '_')}.png"))
+        written.append(save_figure(fig, out / f"sweep_{key.replace('.', '_')}.png"))
     if not numeric:
         fig, ax = plt.subplots(figsize=(max(4, 0.6 * len(rows)), 3.6))
         ax.bar(range(len(rows)), [r["f1"]["mean"] for r in rows], yerr=[r["f1"]["std"] for r in rows], capsize=3)
         ax.set_xticks(range(len(rows)), [", ".join(str(_get(r, k)) for k in varied) or r["id"] for r in rows],
                       rotation=30, ha="right", fontsize=7)
         ax.set_ylabel("test F1 (mean ± s.d.)")
-        written.append(_save(fig, out / "f1.png"))
+        written.append(save_figure(fig, out / "f1.png"))
     return written

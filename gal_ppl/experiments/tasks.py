@@ -106,7 +106,7 @@ def _examples(ds, ids):
     return [by_id[i] for i in ids]
 
 
-def _evaluate(model, ds, ids, inference: str, presuppose: bool = False):
+def evaluate_ids(model, ds, ids, inference: str, presuppose: bool = False):
     exs = _examples(ds, ids)
     scores, rows = evaluate_model(model, ds, get_strategy(inference), exs, presuppose=presuppose)
     return scores.to_json(), rows
@@ -135,7 +135,7 @@ def run_bootstrap(task: dict) -> dict:
     out: dict[str, Any] = {"name": task["name"], "kind": "bootstrap", "init_examples": len(task["init_ids"]),
                            "eval": {}, "per_attribute": {}, "rows": {}}
     for name, ids in task["eval"].items():
-        out["eval"][name], rows = _evaluate(model, ds, ids, task["inference"], task.get("presuppose", False))
+        out["eval"][name], rows = evaluate_ids(model, ds, ids, task["inference"], task.get("presuppose", False))
         out["per_attribute"][name] = _per_attribute(ds, rows)
         if task.get("keep_rows"):
             out["rows"][name] = rows
@@ -180,7 +180,7 @@ def run_train(task: dict) -> dict:
 
     def callback(k, m, stats):
         if task.get("curve"):
-            scores, rows = _evaluate(m, ds, task["eval"][task["curve"]], task["inference"],
+            scores, rows = evaluate_ids(m, ds, task["eval"][task["curve"]], task["inference"],
                                      task.get("presuppose", False))
             last.update(passes=k + 1, scores=scores, rows=rows)
             curve.append({"pass": k + 1, **scores, "updates": stats.updates,
@@ -227,7 +227,7 @@ def run_train(task: dict) -> dict:
             # the model has not changed since the last pass's curve point scored this set
             out["eval"][name], rows = last["scores"], last["rows"]
         else:
-            out["eval"][name], rows = _evaluate(model, ds, ids, task["inference"], task.get("presuppose", False))
+            out["eval"][name], rows = evaluate_ids(model, ds, ids, task["inference"], task.get("presuppose", False))
         out["per_attribute"][name] = _per_attribute(ds, rows)
         if task.get("keep_rows"):
             out["rows"][name] = rows

@@ -42,9 +42,16 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from gal_ppl.grounding.kernel import CompiledBeam, UnsupportedForm, compile_beam, factorises, log1mexp, safe_logsumexp
-from gal_ppl.grounding.kernel import _compile_form as _kernel_compile_form  # compile_beam's per-form (cached) compiler
-from gal_ppl.grounding.kernel import _enumerated as _kernel_enumerated  # the same truth-table sum
+from gal_ppl.grounding.kernel import (
+    CompiledBeam,
+    UnsupportedForm,
+    compile_beam,
+    compile_form,  # compile_beam's per-form (cached) compiler
+    enumerated_sum,  # the same truth-table sum
+    factorises,
+    log1mexp,
+    safe_logsumexp,
+)
 from gal_ppl.grounding.problem import GroundingProblem
 
 __all__ = ["ProblemBatch", "batch_log_likelihood", "batchable", "form_truth_table"]
@@ -55,7 +62,7 @@ def form_truth_table(z: Any) -> tuple[tuple[str, ...], torch.Tensor | None, int 
     why it does not factorise or None)``, as :func:`~gal_ppl.grounding.compile_beam` compiles
     each form of a beam (the same per-form cache): row ``r`` of the table is the form's value
     when atom ``j`` is ``(r >> j) & 1``; the table is None past ``MAX_ATOMS`` atoms."""
-    return _kernel_compile_form(z)
+    return compile_form(z)
 
 
 def batchable(problem: GroundingProblem) -> bool:
@@ -246,4 +253,4 @@ def batch_log_likelihood(problems: Sequence[GroundingProblem]) -> torch.Tensor:
 def _enumerated(atoms, table, ls_pos, ls_neg):
     """``log P(φ false), log P(φ true)`` per object (M,): the kernel's sum over the ``2^k`` rows
     of the form's truth table, on this minibatch row's objects."""
-    return _kernel_enumerated(atoms, table, ls_pos, ls_neg, ls_pos.shape[0], ls_pos.dtype)
+    return enumerated_sum(atoms, table, ls_pos, ls_neg, ls_pos.shape[0], ls_pos.dtype)

@@ -68,7 +68,7 @@ from gal_ppl.grounding.coupled_eval import (
     safe_log,
     selection_log_probs_form,
 )
-from gal_ppl.grounding.coupled_plan import CoupledPlan, _plan, plan_form
+from gal_ppl.grounding.coupled_plan import CoupledPlan, build_plan, plan_form
 from gal_ppl.grounding.kernel import UnsupportedForm
 from gal_ppl.logic import And, E, Lam, Not, Or, canonical, count_parts, is_count, substitute
 
@@ -198,7 +198,7 @@ def plan_cardinal(z, classifiers: tuple[str, ...], relations: tuple[str, ...] = 
     if len(pieces) > MAX_PIECES:
         raise UnsupportedForm(f"{z}: {len(pieces)} pieces to count over (at most {MAX_PIECES})")
     phi = Lam(x, pieces[0] if len(pieces) == 1 else And(tuple(pieces)))
-    inner = _plan(phi, z, tuple(classifiers), tuple(relations), (), ())
+    inner = build_plan(phi, z, tuple(classifiers), tuple(relations), (), ())
     return CardinalPlan(form, inner, tuple(pieces), select, tuple(count_list))
 
 

@@ -146,14 +146,14 @@ def plan_form(z, classifiers: tuple[str, ...], relations: tuple[str, ...] = (), 
     form = entity_lambda(z)
     classifiers, relations = tuple(classifiers), tuple(relations)
     if not merge:
-        return _plan(form, z, classifiers, relations, (), ())
+        return build_plan(form, z, classifiers, relations, (), ())
     body, merged = merge_conjunctions(form.body, classifiers)
-    plain = _plan(Lam(form.var, body) if merged else form, z, classifiers, relations, merged, ())
+    plain = build_plan(Lam(form.var, body) if merged else form, z, classifiers, relations, merged, ())
     body2, more, conditional = condition_on_conjunctions(body, form.var, classifiers + tuple(n for n, _ in merged))
     if not conditional:
         return plain
     try:
-        plan = _plan(Lam(form.var, body2), z, classifiers, relations, merged + more, conditional)
+        plan = build_plan(Lam(form.var, body2), z, classifiers, relations, merged + more, conditional)
     except UnsupportedForm:
         return plain
     names = classifiers + tuple(n for n, _ in plan.merged)
@@ -161,7 +161,7 @@ def plan_form(z, classifiers: tuple[str, ...], relations: tuple[str, ...] = (), 
     return plan if ok and plan.cost(8) < plain.cost(8) else plain
 
 
-def _plan(form, z, classifiers: tuple[str, ...], relations: tuple[str, ...], merged, conditional) -> CoupledPlan:
+def build_plan(form, z, classifiers: tuple[str, ...], relations: tuple[str, ...], merged, conditional) -> CoupledPlan:
     classifiers = classifiers + tuple(n for n, _ in merged) + tuple(n for n, _, _ in conditional)
     cond_cols = {len(classifiers) - len(conditional) + j for j in range(len(conditional))}
     ucol = {c: k for k, c in enumerate(classifiers)}

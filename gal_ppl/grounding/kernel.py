@@ -198,13 +198,13 @@ def factorises(problem: GroundingProblem) -> bool:
 
 @lru_cache(maxsize=4096)
 def _compile(forms: tuple[Any, ...], classifiers: tuple[str, ...]) -> CompiledBeam:
-    """The beam from its forms' own truth tables (:func:`_compile_form`, cached per form: the
+    """The beam from its forms' own truth tables (:func:`compile_form`, cached per form: the
     parser's beams change with its weights, their forms much less), columns by ``classifiers``."""
     col = {c: k for k, c in enumerate(classifiers)}
     atoms, tables, general = [], [], []
     signs = [[0] * len(classifiers) for _ in forms]
     for i, z in enumerate(forms):
-        names, table, row, cause = _compile_form(z)
+        names, table, row, cause = compile_form(z)
         if cause is not None:
             raise UnsupportedForm(f"logical form {i} of the beam, {z}, does not factorise over "
                                   f"objects ({cause}); use the 'mcsat' strategy") from cause
@@ -228,7 +228,7 @@ def _compile(forms: tuple[Any, ...], classifiers: tuple[str, ...]) -> CompiledBe
 
 
 @lru_cache(maxsize=65536)
-def _compile_form(z: Any) -> tuple[tuple[str, ...], torch.Tensor | None, int | None, Exception | None]:
+def compile_form(z: Any) -> tuple[tuple[str, ...], torch.Tensor | None, int | None, Exception | None]:
     """One form's ``(atom names, truth table, the true row of a conjunction or None, why it
     does not factorise or None)``; the table is None past :data:`MAX_ATOMS` atoms."""
     try:
@@ -273,7 +273,7 @@ def log_truth(beam: CompiledBeam, logits: torch.Tensor) -> tuple[torch.Tensor, t
         idx = torch.tensor(beam.general)
         gen_t, gen_f = [], []
         for i in beam.general:
-            f, t = _enumerated(beam.atoms[i], beam.tables[i], ls_pos, ls_neg, m, dtype)
+            f, t = enumerated_sum(beam.atoms[i], beam.tables[i], ls_pos, ls_neg, m, dtype)
             gen_t.append(t)
             gen_f.append(f)
         log_t = log_t.index_copy(0, idx, torch.stack(gen_t))
@@ -281,7 +281,7 @@ def log_truth(beam: CompiledBeam, logits: torch.Tensor) -> tuple[torch.Tensor, t
     return log_f, log_t
 
 
-def _enumerated(atoms, table, ls_pos, ls_neg, m, dtype):
+def enumerated_sum(atoms, table, ls_pos, ls_neg, m, dtype):
     """``log P(φ false), log P(φ true)`` per object by summing the ``2^k`` assignments."""
     if bool(table.all()) or not bool(table.any()):
         const = torch.zeros(m, dtype=dtype)

@@ -57,7 +57,7 @@ import numpy as np
 import torch
 
 from gal_ppl.grounding.kernel import UnsupportedForm, checked_atom_key, entity_lambda, safe_log
-from gal_ppl.grounding.lifted_form import _bits, _bool, top_level
+from gal_ppl.grounding.lifted_form import bool_rows, row_bits, top_level
 from gal_ppl.logic import And, App, E, Exists, Var, free_vars
 
 __all__ = ["BetweenForm", "analyse_between", "between_cost", "between_log_likelihood", "between_terms"]
@@ -162,18 +162,18 @@ def analyse_between(z) -> BetweenForm:
         raise UnsupportedForm(f"{z}: too many classifiers for the between plan")
     k = len(names)
     rows = 2 ** k
-    rb = _bits(rows, k)
+    rb = row_bits(rows, k)
     env: dict[Any, Any] = {a: rb[:, names.index(nm)] for a, nm in ratoms.items()}
     restrict = []
     for _, (_, rest, _) in (pin, pout):
         val = np.ones(rows, dtype=bool)
         for c in rest:
-            val &= _bool(c, env, rows)
+            val &= bool_rows(c, env, rows)
         restrict.append(val)
     urow, vrow = restrict
     # φ(row, in, out): the row repeated over the 4 (in, out) values
     n = rows * 4
-    io = _bits(4, 2)                          # index 2*out + in -> (in, out)
+    io = row_bits(4, 2)                          # index 2*out + in -> (in, out)
     env2: dict[Any, Any] = {a: np.repeat(rb[:, names.index(nm)], 4) for a, nm in xatoms.items()}
     inb, outb = np.tile(io[:, 0], rows), np.tile(io[:, 1], rows)
     for ch in chains:
@@ -183,7 +183,7 @@ def analyse_between(z) -> BetweenForm:
         if any(p[0] is ch for p in (pout,)):
             val &= outb
         env2[ch] = val
-    truth = _bool(form.body, env2, n).reshape(rows, 2, 2).transpose(0, 2, 1)     # (row, in, out)
+    truth = bool_rows(form.body, env2, n).reshape(rows, 2, 2).transpose(0, 2, 1)     # (row, in, out)
     return BetweenForm(form, tuple(names), n1, urow, np.ascontiguousarray(truth), str(z), vrow)
 
 
@@ -242,7 +242,7 @@ def between_cost(bf: BetweenForm, target, num_objects: int) -> float:
 def _row_log_probs(bf: BetweenForm, logits, classifiers) -> torch.Tensor:
     cols = [list(classifiers).index(c) for c in bf.classifiers]
     lg = logits[:, cols] if cols else logits[:, :0]
-    bits = torch.as_tensor(_bits(2 ** len(cols), len(cols)))
+    bits = torch.as_tensor(row_bits(2 ** len(cols), len(cols)))
     lp, ln = torch.nn.functional.logsigmoid(lg), torch.nn.functional.logsigmoid(-lg)
     return torch.where(bits[None], lp[:, None, :], ln[:, None, :]).sum(-1)     # (m, rows); a sure atom's -inf kept
 

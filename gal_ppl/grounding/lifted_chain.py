@@ -35,8 +35,8 @@ import torch
 
 from gal_ppl.grounding.kernel import UnsupportedForm
 from gal_ppl.grounding.lifted_dp import object_state_weights
-from gal_ppl.grounding.lifted_eval import _log_pb, _psi_log_not, local_probs
-from gal_ppl.grounding.lifted_form import LiftedForm, _bits, analyse_form
+from gal_ppl.grounding.lifted_eval import local_probs, log_pb, psi_log_not
+from gal_ppl.grounding.lifted_form import LiftedForm, analyse_form, row_bits
 from gal_ppl.grounding.lifted_rows import (
     COST_STEP,
     MAX_ROWS,
@@ -118,7 +118,7 @@ def _outer_row_logp(outer: LiftedForm, logits, classifiers, logd0, logd1):
     """``log P(b_y)`` of the outer form's rows (N, Y, B) given ``log P(D(y) = 0 / 1)`` (N, Y)."""
     cidx = {c: k for k, c in enumerate(classifiers)}
     ky = len(outer.yunary)
-    bb = _bits(2 ** ky, ky)
+    bb = row_bits(2 ** ky, ky)
     n, m = logd0.shape
     out = torch.zeros(n, m, 2 ** ky, dtype=logits.dtype)
     for k, name in enumerate(outer.yunary):
@@ -138,10 +138,10 @@ def chain_log_likelihood(cf: ChainForm, logits, relation_logits, classifiers, re
     """``log P(G | z, O)`` (a certified lower bound within ``tol``) of the chain ``cf`` (module
     docstring); ``rows`` counts the inner rows and every outer row summed."""
     inner, outer = cf.inner, cf.outer
-    Lz = _psi_log_not(inner, 0, logits, relation_logits, classifiers, relations)             # (Y, Z, Bz)
-    logpcz, Lcz = merge_rows(_log_pb(inner, logits, classifiers), [Lz])
+    Lz = psi_log_not(inner, 0, logits, relation_logits, classifiers, relations)             # (Y, Z, Bz)
+    logpcz, Lcz = merge_rows(log_pb(inner, logits, classifiers), [Lz])
     Lz_flat = Lcz[0].permute(1, 2, 0).reshape(-1, Lcz[0].shape[0]).clamp(min=-1e300)        # (Z*Cz, Y)
-    L_out = [_psi_log_not(outer, j, logits, relation_logits, classifiers, relations) for j in range(outer.q)]
+    L_out = [psi_log_not(outer, j, logits, relation_logits, classifiers, relations) for j in range(outer.q)]
     members, reps = row_classes(L_out)
     Lc = [Lj[:, :, reps] for Lj in L_out]
     g = object_state_weights(outer, local_probs(outer, logits, classifiers), target)

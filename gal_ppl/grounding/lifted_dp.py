@@ -23,7 +23,7 @@ stochastic (rows sum to 1), so nothing under- or overflows and the rounding erro
 ulps per multiplication, ``≈ (|O| (n + 2) + n) · 1.1e-16`` relative for ``n`` tracked bits,
 provided every input is accurate *relative to itself*: the witness probability
 ``ψ = -expm1(L)`` of one ``y`` can be ~1e-31 (100 objects), so ``L = log(1 - ψ)`` must be
-0 exactly where ``ψ`` cannot hold and ``log1p(-ψ)`` where it is small (``_psi_log_not``),
+0 exactly where ``ψ`` cannot hold and ``log1p(-ψ)`` where it is small (``psi_log_not``),
 never ``log`` of a sum of complementary pieces that is 1 only up to an ulp.
 The cost is ``|O| · 2^{k_y} · n · 2^n`` (the same ``2^n`` states the signed sum has terms), and
 it is differentiable (autograd) in every logit. This is the ordered decision diagram a
@@ -39,7 +39,7 @@ import math
 import numpy as np
 import torch
 
-from gal_ppl.grounding.lifted_form import LiftedForm, _bits
+from gal_ppl.grounding.lifted_form import LiftedForm, row_bits
 
 __all__ = ["MATRIX_BITS", "coverage_log_sum", "object_state_weights", "relevant_exists"]
 
@@ -86,7 +86,7 @@ def coverage_log_sum(lf: LiftedForm, L, logpb: torch.Tensor, gx: torch.Tensor, b
     n = len(bits)
     m = base.shape[0]
     # the final weight Π_x g_x(e_x) as a Kronecker product over the tracked bits (x-major)
-    qmask = _bits(2 ** len(J), len(J))
+    qmask = row_bits(2 ** len(J), len(J))
     eidx = torch.as_tensor((qmask * (1 << np.array(J, dtype=np.int64))[None]).sum(1))    # J-subset -> e
     final = torch.ones(1, dtype=dtype)
     for x in expand:

@@ -58,7 +58,7 @@ import torch
 
 from gal_ppl.grounding.kernel import safe_logsumexp
 from gal_ppl.grounding.lifted_dp import MATRIX_BITS, coverage_log_sum, object_state_weights
-from gal_ppl.grounding.lifted_form import LiftedForm, _bits, _bool
+from gal_ppl.grounding.lifted_form import LiftedForm, bool_rows, row_bits
 from gal_ppl.logic import App, atom_key
 
 __all__ = [
@@ -85,7 +85,7 @@ def local_probs(lf: LiftedForm, logits: torch.Tensor, classifiers) -> torch.Tens
     if not kl:
         return torch.ones(m, 1, dtype=dtype)
     cols = torch.stack([logits[:, cidx[c]] for c in lf.local], 1)                     # (X, kl)
-    ab = torch.as_tensor(_bits(2 ** kl, kl), dtype=dtype)                              # (A, kl)
+    ab = torch.as_tensor(row_bits(2 ** kl, kl), dtype=dtype)                              # (A, kl)
     return (ab[None] * torch.nn.functional.logsigmoid(cols)[:, None]
             + (1 - ab[None]) * torch.nn.functional.logsigmoid(-cols)[:, None]).sum(-1).exp()   # (X, A)
 
@@ -100,7 +100,7 @@ def object_coefficients(lf: LiftedForm, logits: torch.Tensor, classifiers, targe
     return torch.where(target.to(torch.bool)[:, None], lpa @ w1, lpa @ w0)
 
 
-def _psi_log_not(lf: LiftedForm, j: int, logits, relation_logits, classifiers, relations,
+def psi_log_not(lf: LiftedForm, j: int, logits, relation_logits, classifiers, relations,
                  positive: bool = False) -> torch.Tensor:
     """``log(1 - P(ψ_j(x, y) | b_y))`` (|O|, |O|, 2^{k_y}), relation atoms false on the diagonal
     (``positive``: ``log P(ψ_j(x, y) | b_y)`` instead)."""
@@ -109,7 +109,7 @@ def _psi_log_not(lf: LiftedForm, j: int, logits, relation_logits, classifiers, r
     m, dtype = logits.shape[0], logits.dtype
     ky, pj = len(lf.yunary), lf.pairs[j]
     nb, npair = 2 ** ky, 2 ** len(pj)
-    bb, pb = _bits(nb, ky), _bits(npair, len(pj))
+    bb, pb = row_bits(nb, ky), row_bits(npair, len(pj))
     env = {}
     for n in ex.body.walk():
         if isinstance(n, App) and n not in env:
@@ -118,7 +118,7 @@ def _psi_log_not(lf: LiftedForm, j: int, logits, relation_logits, classifiers, r
                 env[n] = np.repeat(bb[:, lf.yunary.index(name)], npair)
             else:
                 env[n] = np.tile(pb[:, pj.index((name, ents[0] == x))], nb)
-    truth = _bool(ex.body, env, nb * npair).reshape(nb, npair)                      # (B, P)
+    truth = bool_rows(ex.body, env, nb * npair).reshape(nb, npair)                      # (B, P)
     if positive:
         truth = ~truth
     logfalse = torch.where(torch.as_tensor(truth), torch.tensor(-math.inf, dtype=dtype),
@@ -212,7 +212,7 @@ def _expand(lf: LiftedForm, coeffs, L, logpb, options, fixed: dict[int, int], ex
     m, nb = logpb.shape
     dtype = logpb.dtype
     q = lf.q
-    tb = _bits(2 ** q, q)
+    tb = row_bits(2 ** q, q)
 
     def vec(T):          # Σ_{j ∈ T} L_j[x] -> needs x
         return [j for j in range(q) if 2 ** q > T and tb[T, j]]
@@ -313,7 +313,7 @@ def _expand_positive(lf: LiftedForm, coeffs, L, logpb, options, fixed: dict[int,
     (:func:`gal_ppl.grounding.lifted_dp.coverage_log_sum`): ``(log Σ, rounding estimate, states)``."""
     m, nb = logpb.shape
     dtype = logpb.dtype
-    tb = _bits(2 ** lf.q, lf.q)
+    tb = row_bits(2 ** lf.q, lf.q)
     base = logpb
     logc = torch.zeros((), dtype=dtype)
     for x, T in fixed.items():
@@ -347,13 +347,13 @@ def lifted_log_likelihood(lf: LiftedForm, logits, relation_logits, classifiers, 
     bounded = set(bounded or ())
     dominant = dict(dominant or {})
     m, dtype = logits.shape[0], logits.dtype
-    logpb = _log_pb(lf, logits, classifiers)
+    logpb = log_pb(lf, logits, classifiers)
     lpa = local_probs(lf, logits, classifiers)
     coeffs = object_coefficients(lf, logits, classifiers, target, lpa)
     options = option_table(lf, coeffs, target)
     if any(not o for o in options):
         return LiftedValue(torch.tensor(-math.inf, dtype=dtype), 0.0, 0, 0, 0, m, 1.0, 0.0)
-    L = [_psi_log_not(lf, j, logits, relation_logits, classifiers, relations) for j in range(lf.q)]
+    L = [psi_log_not(lf, j, logits, relation_logits, classifiers, relations) for j in range(lf.q)]
     if witness:
         coeffs, options, L = _witness_options(lf, coeffs, options, L, set(witness), logits, relation_logits,
                                               classifiers, relations)
@@ -418,7 +418,7 @@ def _witness_options(lf, coeffs, options, L, witness, logits, relation_logits, c
     if lf.q != 1:
         raise ValueError("witness expansion needs exactly one ∃")
     m = coeffs.shape[0]
-    Lp = _psi_log_not(lf, 0, logits, relation_logits, classifiers, relations, positive=True)   # log ψ
+    Lp = psi_log_not(lf, 0, logits, relation_logits, classifiers, relations, positive=True)   # log ψ
     Ln = L[0]
     # per object x and witness w: Σ_{y<w} log(1-ψ_xy) + log ψ_xw at y = w, 0 after
     tri = torch.tril(torch.ones(m, m, dtype=Ln.dtype), -1)                      # [w, y]: y < w
@@ -446,9 +446,9 @@ def selected_probs(lf: LiftedForm, logits, relation_logits, classifiers, relatio
     left out, ``Σ_T c_o[T] Π_y E_{b_y}[Π_{j ∈ T} (1 - P(ψ_j(o, y) | b_y))]``."""
     m, dtype = logits.shape[0], logits.dtype
     coeffs = object_coefficients(lf, logits, classifiers, torch.ones(m, dtype=torch.bool))   # (X, 2^q)
-    logpb = _log_pb(lf, logits, classifiers)
-    L = [_psi_log_not(lf, j, logits, relation_logits, classifiers, relations) for j in range(lf.q)]
-    tb = _bits(2 ** lf.q, lf.q)
+    logpb = log_pb(lf, logits, classifiers)
+    L = [psi_log_not(lf, j, logits, relation_logits, classifiers, relations) for j in range(lf.q)]
+    tb = row_bits(2 ** lf.q, lf.q)
     out = torch.zeros(m, dtype=dtype)
     for T in range(2 ** lf.q):
         acc = logpb[None].expand(m, *logpb.shape)
@@ -463,12 +463,12 @@ def partner_probs(lf: LiftedForm, logits, relation_logits, classifiers, relation
     """``P(∃y.ψ_1(x, y))`` per object (|O|,), no autograd: which selected objects make the
     inclusion-exclusion cancel (those unlikely to have a partner)."""
     with torch.no_grad():
-        logpb = _log_pb(lf, logits, classifiers)
-        L = _psi_log_not(lf, 0, logits, relation_logits, classifiers, relations)
+        logpb = log_pb(lf, logits, classifiers)
+        L = psi_log_not(lf, 0, logits, relation_logits, classifiers, relations)
         return -torch.expm1(torch.logsumexp(L + logpb[None], 2).sum(1))
 
 
-def _log_pb(lf: LiftedForm, logits, classifiers) -> torch.Tensor:
+def log_pb(lf: LiftedForm, logits, classifiers) -> torch.Tensor:
     """``log P(b_y)`` (|O|, 2^{k_y}) over the rows of the quantified objects' unary atoms."""
     m, dtype = logits.shape[0], logits.dtype
     cidx = {c: k for k, c in enumerate(classifiers)}
@@ -476,6 +476,6 @@ def _log_pb(lf: LiftedForm, logits, classifiers) -> torch.Tensor:
     if not ky:
         return torch.zeros(m, 1, dtype=dtype)
     cols = torch.stack([logits[:, cidx[c]] for c in lf.yunary], 1)                 # (Y, ky)
-    bb = torch.as_tensor(_bits(2 ** ky, ky), dtype=dtype)
+    bb = torch.as_tensor(row_bits(2 ** ky, ky), dtype=dtype)
     return (bb[None] * torch.nn.functional.logsigmoid(cols)[:, None]
             + (1 - bb[None]) * torch.nn.functional.logsigmoid(-cols)[:, None]).sum(-1)

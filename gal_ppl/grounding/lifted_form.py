@@ -56,26 +56,26 @@ class LiftedForm:
         return [T for T in range(w.shape[1]) if np.any(w[:, T] != 0)]
 
 
-def _bool(e, env, rows: int):
+def bool_rows(e, env, rows: int):
     """Truth of ``e`` (boolean numpy array over rows) with atoms and ∃ nodes looked up in env."""
     if e in env:
         return env[e]
     if isinstance(e, And):
         out = np.ones(rows, dtype=bool)
         for a in e.args:
-            out = out & _bool(a, env, rows)
+            out = out & bool_rows(a, env, rows)
         return out
     if isinstance(e, Or):
         out = np.zeros(rows, dtype=bool)
         for a in e.args:
-            out = out | _bool(a, env, rows)
+            out = out | bool_rows(a, env, rows)
         return out
     if isinstance(e, Not):
-        return ~_bool(e.arg, env, rows)
+        return ~bool_rows(e.arg, env, rows)
     raise UnsupportedForm(f"cannot evaluate {e} here")
 
 
-def _bits(n: int, width: int) -> np.ndarray:
+def row_bits(n: int, width: int) -> np.ndarray:
     return ((np.arange(n)[:, None] >> np.arange(width)) & 1).astype(bool)
 
 
@@ -160,15 +160,15 @@ def analyse_form(z) -> LiftedForm:
         raise UnsupportedForm(f"{z}: too many atoms for the lifted plan")
     # W_t[a, T] = Σ_e [φ(a, e) = t] Π_{j ∉ T} e_j Π_{j ∈ T} (e_j ? -1 : +1)
     la, le = 2 ** kl, 2 ** q
-    abits, ebits = _bits(la, kl), _bits(le, q)
+    abits, ebits = row_bits(la, kl), row_bits(le, q)
     rows = la * le
     env: dict[Any, Any] = {}
     for atom, name in local_atoms.items():
         env[atom] = np.repeat(abits[:, local.index(name)], le)
     for j, ex in enumerate(exists):
         env[ex] = np.tile(ebits[:, j], la)
-    truth = _bool(form.body, env, rows).reshape(la, le)
-    tbits = _bits(le, q)
+    truth = bool_rows(form.body, env, rows).reshape(la, le)
+    tbits = row_bits(le, q)
     M = np.zeros((le, le))
     for e in range(le):
         for T in range(le):

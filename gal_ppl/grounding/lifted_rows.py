@@ -44,8 +44,8 @@ import torch
 
 from gal_ppl.grounding.kernel import UnsupportedForm, safe_log, safe_logsumexp
 from gal_ppl.grounding.lifted_dp import object_state_weights
-from gal_ppl.grounding.lifted_eval import _log_pb, _psi_log_not, local_probs
-from gal_ppl.grounding.lifted_form import LiftedForm, _bits
+from gal_ppl.grounding.lifted_eval import local_probs, log_pb, psi_log_not
+from gal_ppl.grounding.lifted_form import LiftedForm, row_bits
 
 __all__ = ["CHUNK", "COST_STEP", "MAX_ROWS", "MAX_STEP", "RowsValue", "class_logp", "enumerate_sum", "log_witness",
            "merge_rows", "prior_rows", "row_classes", "rows_log_likelihood", "rows_sum"]
@@ -171,7 +171,7 @@ def _row_terms(logpc, Lflat, logg, g, rows):
     lpflat = logpc.reshape(-1).clamp(min=-1e300)
     out = []
     q = len(Lflat)
-    ebits = _bits(2 ** q, q)
+    ebits = row_bits(2 ** q, q)
     offs = (torch.arange(m) * nc)[None, :]
     for s in range(0, rows.shape[0], CHUNK):
         r = rows[s:s + CHUNK] + offs
@@ -309,8 +309,8 @@ def rows_log_likelihood(lf: LiftedForm, logits, relation_logits, classifiers, re
                         tol: float, max_rows: int = MAX_ROWS) -> RowsValue:
     """``log P(G | z, O)`` of the lifted-shape form ``lf`` (or its certified lower bound within
     ``tol``) by conditioning on the quantified objects' rows (module docstring)."""
-    logpb = _log_pb(lf, logits, classifiers)
-    L = [_psi_log_not(lf, j, logits, relation_logits, classifiers, relations) for j in range(lf.q)]
+    logpb = log_pb(lf, logits, classifiers)
+    L = [psi_log_not(lf, j, logits, relation_logits, classifiers, relations) for j in range(lf.q)]
     logpc, Lc = merge_rows(logpb, L)
     g = object_state_weights(lf, local_probs(lf, logits, classifiers), target)
     return rows_sum(logpc, Lc, g, tol, max_rows)

@@ -200,9 +200,9 @@ def plan_rows(plan: FormPlan, num_objects: int, why: str = "", logits=None, rela
     need: float = 1
     if logits is not None:
         with torch.no_grad():
-            L = [lifted_eval._psi_log_not(lf, j, logits.detach(), None if relation_logits is None else
+            L = [lifted_eval.psi_log_not(lf, j, logits.detach(), None if relation_logits is None else
                                           relation_logits.detach(), classifiers, relations) for j in range(lf.q)]
-            logpc, _ = lifted_rows.merge_rows(lifted_eval._log_pb(lf, logits.detach(), classifiers), L)
+            logpc, _ = lifted_rows.merge_rows(lifted_eval.log_pb(lf, logits.detach(), classifiers), L)
             got = lifted_rows.prior_rows(logpc, tol, lifted_rows.MAX_ROWS)
         need = got if got is not None else math.inf
     note = f"x-side expansion: {why}" if why else ""

@@ -19,7 +19,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from functools import lru_cache
 
-from gal_ppl.logic.notation import KEYWORDS, _is_name_char, default_const_type
+from gal_ppl.logic.notation import KEYWORDS, default_const_type, is_name_char
 from gal_ppl.logic.types import C, E, LogicError, T, Type, cached_hash, predicate_type
 
 
@@ -236,8 +236,8 @@ def _var_default(v: Var, body: Expr) -> Type:
 
 
 def _check_name(name: str):
-    if name in KEYWORDS or not name or not _is_name_char(name[0], True) or \
-            not all(_is_name_char(ch, False) for ch in name[1:]):
+    if name in KEYWORDS or not name or not is_name_char(name[0], True) or \
+            not all(is_name_char(ch, False) for ch in name[1:]):
         raise LogicError(f"{name!r} cannot be written as a name")
 
 

@@ -15,10 +15,10 @@ KEYWORDS = {"lambda": "lam", "exists": "exists", "and": "and", "or": "or", "not"
 SYMBOLS = {"λ": "lam", "\\": "lam", "∃": "exists", "∧": "and", "&": "and", "∨": "or", "|": "or",
            "¬": "not", "!": "not", "~": "not", "(": "(", ")": ")", ".": ".", ",": ","}
 _NAME_EXTRA = set("_#-'")
-_PAPER_ONLY = set("λ∃∧∨¬.,&|!~\\")  # characters only the paper notation uses
+PAPER_ONLY_CHARS = set("λ∃∧∨¬.,&|!~\\")  # characters only the paper notation uses
 
 
-def _is_name_char(ch: str, first: bool) -> bool:
+def is_name_char(ch: str, first: bool) -> bool:
     if ch in SYMBOLS or ch in "$:" or ch.isspace():
         return False
     return ch.isalnum() or ch in ("_#" if first else _NAME_EXTRA)

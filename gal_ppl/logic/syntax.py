@@ -27,7 +27,7 @@ and/or, which the parser never builds).
 from __future__ import annotations
 
 from gal_ppl.logic.expr import And, App, Const, Exists, Expr, Lam, Not, Or, Var, type_of
-from gal_ppl.logic.notation import _PAPER_ONLY, KEYWORDS, SYMBOLS, _is_name_char, default_const_type
+from gal_ppl.logic.notation import KEYWORDS, PAPER_ONLY_CHARS, SYMBOLS, default_const_type, is_name_char
 from gal_ppl.logic.types import E, LogicError, T, Type, parse_type, predicate_type
 
 
@@ -73,10 +73,10 @@ def tokenize(text: str) -> list[tuple[str, str, int]]:
             continue
         sigil = ch == "$"
         j = i + 1 if sigil else i
-        if j >= n or not _is_name_char(text[j], True):
+        if j >= n or not is_name_char(text[j], True):
             raise LogicError(f"unexpected character {text[j] if j < n else 'end'!r}", text, j)
         k = j + 1
-        while k < n and _is_name_char(text[k], False):
+        while k < n and is_name_char(text[k], False):
             k += 1
         word = text[j:k]
         if sigil:
@@ -314,7 +314,7 @@ def parse_lf(text: str, notation: str = "auto") -> Expr:
     if notation == "auto":
         stripped = text.lstrip()
         # ASCII never uses the paper's binder dot, commas or operator symbols
-        notation = "ascii" if stripped.startswith("(") and not any(ch in text for ch in _PAPER_ONLY) \
+        notation = "ascii" if stripped.startswith("(") and not any(ch in text for ch in PAPER_ONLY_CHARS) \
             else "paper"
     reader = _Reader(text)
     if reader.peek()[0] == "end":

@@ -177,11 +177,11 @@ def construction_of(lf) -> str:
 
 
 def _np(desc, plural_: bool) -> tuple[str, dict[str, str]]:
-    return relational._np(desc, plural_)
+    return relational.noun_phrase(desc, plural_)
 
 
 def _cj(desc, var: str) -> str:
-    parts = relational._conjuncts(desc, var)
+    parts = relational.desc_conjuncts(desc, var)
     return parts[0] if len(parts) == 1 else "(" + " ∧ ".join(parts) + ")"
 
 
@@ -199,15 +199,15 @@ def _comparison(rng, scene: Scene, kind: str, frame: str) -> tuple | None:
     the size matters (some object fits ``A`` but not the whole), a superlative only when two or
     more objects fit ``A``, either only when no pair too close to call decides it."""
     word = next(w for w in frame.split() if w in _SIZE_WORDS)
-    a = relational._draw_desc(rng, scene, allow_generic=False)
+    a = relational.draw_desc(rng, scene, allow_generic=False)
     fits = _fits(scene, a)
     if kind == "comparison":
-        b = relational._draw_desc(rng, scene)
+        b = relational.draw_desc(rng, scene)
         if b == a:              # "the cube bigger than the cube": people say "the bigger cube"
             return None
         atom = f"{SIZE_RELATION}(y,x)" if _SIZE_WORDS[word] else f"{SIZE_RELATION}(x,y)"
-        lf = "λx." + " ∧ ".join(relational._conjuncts(a, "x") + [
-            "∃y." + " ∧ ".join([atom] + relational._conjuncts(b, "y"))])
+        lf = "λx." + " ∧ ".join(relational.desc_conjuncts(a, "x") + [
+            "∃y." + " ∧ ".join([atom] + relational.desc_conjuncts(b, "y"))])
         g = relational.target_of(lf, scene)
         if not g or fits <= g:
             return None
@@ -229,7 +229,7 @@ def _comparison(rng, scene: Scene, kind: str, frame: str) -> tuple | None:
         words[word] = SIZE_RELATION
         named = _named(a) + (SIZE_RELATION,)
         sentence = frame.format(A=ta)
-    return " ".join(relational._fill(sentence, False, {}).split()), lf, g, words, named
+    return " ".join(relational.fill_frame(sentence, False, {}).split()), lf, g, words, named
 
 
 def _construction(rng, scene: Scene, kind: str, frame: str | None = None) -> tuple | None:
@@ -241,7 +241,7 @@ def _construction(rng, scene: Scene, kind: str, frame: str | None = None) -> tup
         return _comparison(rng, scene, kind, frame or frames[int(rng.integers(len(frames)))])
     if frame is None:
         frame = FRAMES[kind][int(rng.integers(len(FRAMES[kind])))]
-    a = relational._draw_desc(rng, scene, allow_generic=False)
+    a = relational.draw_desc(rng, scene, allow_generic=False)
     words: dict[str, str] = {}
     if kind == "count":
         n = len(_fits(scene, a))
@@ -252,7 +252,7 @@ def _construction(rng, scene: Scene, kind: str, frame: str | None = None) -> tup
         lf = f"λx.{_cj(a, 'x')} ∧ count(λy.{_cj(a, 'y')},{n})"
         named = _named(a)
     elif kind == "coordination":
-        b = relational._draw_desc(rng, scene, allow_generic=False)
+        b = relational.draw_desc(rng, scene, allow_generic=False)
         if _fits(scene, a) & _fits(scene, b):
             return None
         ta, words = _np(a, len(_fits(scene, a)) > 1)
@@ -272,7 +272,7 @@ def _construction(rng, scene: Scene, kind: str, frame: str | None = None) -> tup
               else " ".join(frame.split()[-3:])] = rel
         named = _named(a) + (rel,)
     elif kind == "other":
-        b = relational._draw_desc(rng, scene)
+        b = relational.draw_desc(rng, scene)
         ta, words = _np(a, False)
         tb, wb = _np(b, False)
         words.update(wb)
@@ -281,8 +281,8 @@ def _construction(rng, scene: Scene, kind: str, frame: str | None = None) -> tup
         lf = f"λx.{_cj(a, 'x')} ∧ ∃y.neq(x,y) ∧ {_cj(b, 'y')}"
         named = _named(a, b)
     else:  # between
-        b = relational._draw_desc(rng, scene)
-        c = relational._draw_desc(rng, scene)
+        b = relational.draw_desc(rng, scene)
+        c = relational.draw_desc(rng, scene)
         if b == c:
             return None
         ta, words = _np(a, False)
@@ -300,7 +300,7 @@ def _construction(rng, scene: Scene, kind: str, frame: str | None = None) -> tup
         return None
     if kind in ("other", "between") and g == _fits(scene, a):      # the construction must matter
         return None
-    sentence = " ".join(relational._fill(sentence, False, {}).split())
+    sentence = " ".join(relational.fill_frame(sentence, False, {}).split())
     return sentence, lf, g, words, named
 
 
@@ -316,8 +316,8 @@ def make_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: i
             kind = CONSTRUCTIONS[int(rng.integers(len(CONSTRUCTIONS)))]
             return lambda: _construction(rng, scene, kind)
         if rng.random() < relational.P_NEGATED:
-            return lambda: relational._negated(rng, scene)
-        return lambda: relational._relational(rng, scene)
+            return lambda: relational.draw_negated(rng, scene)
+        return lambda: relational.draw_relational(rng, scene)
 
     return _draw_examples(scene, k, "e{:04d}", first_index, max(1, max_tries // max(k, 1)), pick)
 

@@ -90,7 +90,7 @@ def attributes() -> dict[str, str]:
     return {**ATTRIBUTES, **{r: RELATION_CHANNEL for r in RELATIONS}}
 
 
-def _np(desc: tuple, plural_: bool) -> tuple[str, dict[str, str]]:
+def noun_phrase(desc: tuple, plural_: bool) -> tuple[str, dict[str, str]]:
     """Surface noun phrase of ``(colour or None, shape or None)`` and its words."""
     c, s = desc
     words = {}
@@ -107,12 +107,12 @@ def _np(desc: tuple, plural_: bool) -> tuple[str, dict[str, str]]:
     return " ".join(parts), words
 
 
-def _conjuncts(desc: tuple, var: str) -> list[str]:
+def desc_conjuncts(desc: tuple, var: str) -> list[str]:
     c, s = desc
     return ([f"color({var},{c})"] if c else []) + ([f"shape({var},{s})"] if s else [])
 
 
-def _fill(frame: str, plural_: bool, slots: dict[str, str]) -> str:
+def fill_frame(frame: str, plural_: bool, slots: dict[str, str]) -> str:
     out = _SLOT.sub(lambda m: (m.group(1).split("|", 1)[1 if plural_ else 0] if "|" in m.group(1)
                                else slots[m.group(1)]), frame)
     out = re.sub(r"\ba (?=[aeiou])", "an ", out)
@@ -152,21 +152,21 @@ def _parsed(lf: str):
     return parse_lf(lf)
 
 
-def _draw_desc(rng, scene: Scene, allow_generic: bool = True) -> tuple:
+def draw_desc(rng, scene: Scene, allow_generic: bool = True) -> tuple:
     o = scene.objects[int(rng.integers(len(scene.objects)))]
     kinds = ["CS", "S", "C"] if allow_generic else ["CS", "S"]
     k = kinds[int(rng.integers(len(kinds)))]
     return (o.attributes["color"] if "C" in k else None, o.attributes["shape"] if "S" in k else None)
 
 
-def _relational(rng, scene: Scene) -> tuple | None:
+def draw_relational(rng, scene: Scene) -> tuple | None:
     frame = FRAMES["rel"][int(rng.integers(len(FRAMES["rel"])))]
     rel = RELATIONS[int(rng.integers(len(RELATIONS)))]
     phrase = PHRASES[rel][int(rng.integers(len(PHRASES[rel])))]
-    a = _draw_desc(rng, scene) if "{A}" in frame else (None, None)
-    b = _draw_desc(rng, scene)
-    y = " ∧ ".join([f"{rel}(x,y)"] + _conjuncts(b, "y"))
-    lf = "λx." + " ∧ ".join(_conjuncts(a, "x") + [f"∃y.{y}"])
+    a = draw_desc(rng, scene) if "{A}" in frame else (None, None)
+    b = draw_desc(rng, scene)
+    y = " ∧ ".join([f"{rel}(x,y)"] + desc_conjuncts(b, "y"))
+    lf = "λx." + " ∧ ".join(desc_conjuncts(a, "x") + [f"∃y.{y}"])
     g = target_of(lf, scene)
     if not g:
         return None
@@ -174,15 +174,15 @@ def _relational(rng, scene: Scene) -> tuple | None:
     if fits_a <= g:  # the relation must matter
         return None
     plural_ = len(g) > 1 and not frame.startswith("every")
-    a_text, words = _np(a, plural_)
-    b_text, b_words = _np(b, False)
+    a_text, words = noun_phrase(a, plural_)
+    b_text, b_words = noun_phrase(b, False)
     words.update(b_words)
     words[phrase] = rel
     named = tuple(v for v in a if v) + (rel,) + tuple(v for v in b if v)
-    return _fill(frame, plural_, {"A": a_text, "B": b_text, "R": phrase}), lf, g, words, named
+    return fill_frame(frame, plural_, {"A": a_text, "B": b_text, "R": phrase}), lf, g, words, named
 
 
-def _negated(rng, scene: Scene) -> tuple | None:
+def draw_negated(rng, scene: Scene) -> tuple | None:
     k = int(rng.integers(len(FRAMES["neg"])))
     frame = FRAMES["neg"][k]
     o = scene.objects[int(rng.integers(len(scene.objects)))]
@@ -209,11 +209,11 @@ def _negated(rng, scene: Scene) -> tuple | None:
         ns = plural(SURFACE_WORDS[s][0]) if plural_ else "a " + SURFACE_WORDS[s][0]
         slots["NS"] = ns
         words[ns.split(" ", 1)[-1]] = s
-        slots["CN"], _ = _np((c, None), plural_)
+        slots["CN"], _ = noun_phrase((c, None), plural_)
     elif s:
-        slots["A"], w = _np((None, s), plural_)
+        slots["A"], w = noun_phrase((None, s), plural_)
         words.update(w)
-    return _fill(frame, plural_, slots), lf, g, words, named
+    return fill_frame(frame, plural_, slots), lf, g, words, named
 
 
 def make_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: int,
@@ -224,7 +224,7 @@ def make_examples(rng: np.random.Generator, scene: Scene, k: int, first_index: i
     for _ in range(max_tries):
         if len(out) == k:
             break
-        made = _negated(rng, scene) if rng.random() < P_NEGATED else _relational(rng, scene)
+        made = draw_negated(rng, scene) if rng.random() < P_NEGATED else draw_relational(rng, scene)
         if made is None or made[1] in seen:
             continue
         seen.add(made[1])

@@ -88,7 +88,7 @@ LIFTED_BOUND = 1e-9
 #: against mpmath inclusion-exclusion at 80-120 digits): exact:method=lifted agrees within 6e-14
 #: on log P and 3e-14 on w at 60-200 objects, |G| = 2-8, several seeds, bound 0. (It was 50
 #: while log(1 - P(ψ | b)) was computed to 1e-16 absolute only, which made the answer wrong from
-#: ~65 objects with a bound of 0; fixed in grounding/lifted_eval.py._psi_log_not.)
+#: ~65 objects with a bound of 0; fixed in grounding/lifted_eval.py.psi_log_not.)
 LIFTED_MAX_OBJECTS = 200
 
 

@@ -29,6 +29,11 @@ selection under the existence presupposition (``argmax_{G ≠ ∅}``, :mod:`gal_
 lessons and how many of its wrong objects, and of the lessons' objects, sit near its boundary
 (``P`` 0.3-0.7); ``--known-seen`` once / again: a lesson's object the model was trained on left
 out of a known classifier's refit or counted again (:data:`gal_ppl.learning.fewshot.KNOWN_SEEN_ONCE`).
+``--known-accuracy`` (with ``--aside``) first prints the six known classifiers of each fold's
+model, before any lesson, on its aside scenes: per object, per scene, and their wrong objects'
+kinds. ``--shape-bins on`` features every scene with the shape channel's extents and ratios
+binned (the fast extractor's ``bins``, as ``toys-counting`` records them; the models are
+bootstrapped again on those features and cached apart).
 ``--integrate-scale on`` integrates a new classifier's prior scale out of the readings'
 evidence (:data:`gal_ppl.learning.meanings.INTEGRATE_SCALE`).
 
@@ -82,20 +87,67 @@ def main(args) -> None:
                 diagnose(args)
 
 
+def aside_model(args, root, data, split, known, fold):
+    """``(model folder, scenes set aside)`` of ``--aside``'s fold ``fold``: the model
+    bootstrapped on ``known`` without those scenes, cached under ``root``."""
+    from gal_ppl.bootstrap import bootstrap  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.serve.defaults import model_digest  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+
+    order = list(np.random.default_rng([fold, 777]).permutation(split.train_scenes))
+    aside = set(order[:args.aside])
+    digest = model_digest(data, known=list(known), split=0)
+    folder = Path(root) / f"model-{'-'.join(known)}-aside{args.aside}-fold{fold}-{digest}"
+    if not (folder / "model.json").exists():
+        bootstrap(data, list(known), examples=[e for e in split.init if e.scene not in aside]).save(folder)
+    return folder, aside
+
+
+def known_accuracy_aside(args, root, data) -> None:
+    """``--known-accuracy``: the known classifiers of each ``--aside`` fold's model (the six
+    initial attributes, before any lesson) on that fold's aside scenes, per object (``P > 0.5``
+    against the truth) and per scene (the classifier's set exactly the attribute's objects),
+    summed over the folds."""
+    import torch  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+
+    from gal_ppl.experiments.splits import INITIAL, paper_split  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.joint import JointModel, scene_features  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+
+    split = paper_split(data, seed=0, initial=tuple(INITIAL))
+    obj = {a: 0 for a in INITIAL}
+    scn = {a: 0 for a in INITIAL}
+    wrong: dict[str, collections.Counter] = {a: collections.Counter() for a in INITIAL}
+    n_obj = n_scn = 0
+    for f in [int(v) for v in args.folds.split(",") if v]:
+        folder, aside = aside_model(args, root, data, split, tuple(INITIAL), f)
+        bank = JointModel.load(folder).bank
+        for sid in sorted(aside):
+            s = data.scene(sid)
+            with torch.no_grad():
+                p = bank.probs(scene_features(s, sorted(set(bank.channels))), list(INITIAL))
+            for k, a in enumerate(INITIAL):
+                mine = frozenset(o.id for j, o in enumerate(s.objects) if float(p[j, k]) > 0.5)
+                scn[a] += mine == extension(s, a)
+                for j, o in enumerate(s.objects):
+                    ok = (float(p[j, k]) > 0.5) == o.has(a)
+                    obj[a] += ok
+                    if not ok:
+                        ch = data.attributes[a]
+                        kinds = "/".join(b for b in data.attributes if data.attributes[b] == ch and o.has(b))
+                        wrong[a].update([("fn " if o.has(a) else "fp ") + (kinds or "-")])
+            n_obj += len(s.objects)
+            n_scn += 1
+    for a in INITIAL:
+        print(f"{a:>9} known, before lessons, on {n_scn} aside scenes ({n_obj} objects): per object "
+              f"{100.0 * obj[a] / n_obj:5.1f}%, per scene {100.0 * scn[a] / n_scn:5.1f}%; wrong {dict(wrong[a])}",
+              flush=True)
+
+
 def aside_draws(args, root, data, split, attr, known, n):
     """``(model folder, lessons, judged scenes)`` per fold and draw of ``--aside`` (module docstring)."""
     import zlib  # noqa: PLC0415
 
-    from gal_ppl.bootstrap import bootstrap  # noqa: PLC0415  torch/gal_ppl off the script's --help path
-    from gal_ppl.serve.defaults import model_digest  # noqa: PLC0415  torch/gal_ppl off the script's --help path
-
     for f in [int(v) for v in args.folds.split(",") if v]:
-        order = list(np.random.default_rng([f, 777]).permutation(split.train_scenes))
-        aside = set(order[:args.aside])
-        digest = model_digest(data, known=list(known), split=0)
-        folder = Path(root) / f"model-{'-'.join(known)}-aside{args.aside}-fold{f}-{digest}"
-        if not (folder / "model.json").exists():
-            bootstrap(data, list(known), examples=[e for e in split.init if e.scene not in aside]).save(folder)
+        folder, aside = aside_model(args, root, data, split, known, f)
         pool = eligible_scenes(data, [s for s in split.train_scenes if s not in aside], attr, known)
         judged = sorted(aside, key=lambda s: (not extension(data.scene(s), attr), s))[:args.judge]
         for d in range(args.draws):
@@ -154,6 +206,8 @@ def diagnose(args) -> None:
     from gal_ppl.serve import TeachingSession  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     root, data = toys_data(args)
+    if args.known_accuracy and args.aside:
+        known_accuracy_aside(args, root, data)
     exact = get_strategy("exact")
     means = []
     cases = [(a, False) for a in args.attributes.split(",") if a] + [(a, True) for a in args.names.split(",") if a]
@@ -233,5 +287,7 @@ if __name__ == "__main__":
                     "scale integrated out of the readings' evidence (meanings.INTEGRATE_SCALE; default the learner's)")
     ap.add_argument("--boundary", action="store_true", help="with --names: the known classifier alone before the "
                     "lessons, and how many of its wrong objects and of the lessons' objects sit at P 0.3-0.7")
+    ap.add_argument("--known-accuracy", action="store_true", help="with --aside: the six known classifiers "
+                    "before any lesson on each fold's aside scenes, per object and per scene")
     ap.add_argument("--exclusivity", default="", help="weights of mutual exclusivity to try (default: the learner's)")
     main(ap.parse_args())

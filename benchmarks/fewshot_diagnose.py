@@ -31,9 +31,9 @@ lessons and how many of its wrong objects, and of the lessons' objects, sit near
 out of a known classifier's refit or counted again (:data:`gal_ppl.learning.fewshot.KNOWN_SEEN_ONCE`).
 ``--known-accuracy`` (with ``--aside``) first prints the six known classifiers of each fold's
 model, before any lesson, on its aside scenes: per object, per scene, and their wrong objects'
-kinds. ``--shape-bins on`` features every scene with the shape channel's extents and ratios
-binned (the fast extractor's ``bins``, as ``toys-counting`` records them; the models are
-bootstrapped again on those features and cached apart).
+kinds. ``--shape-bins on|off``: the scenes featurised with the shape channel's extents and
+ratios binned (``fast-bins``) or not (``fast``); the default is the page's extractor
+(:data:`gal_ppl.serve.defaults.SERVE_EXTRACTOR`, ``fast-bins``); the models of each are cached apart.
 ``--integrate-scale on`` integrates a new classifier's prior scale out of the readings'
 evidence (:data:`gal_ppl.learning.meanings.INTEGRATE_SCALE`).
 

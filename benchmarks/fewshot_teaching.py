@@ -85,9 +85,9 @@ def lesson_arguments(ap: argparse.ArgumentParser, draws: int) -> None:
     ap.add_argument("--known-prior", choices=("laplace", "region"), default=None, help="a known classifier's "
                     "prior in the refit: its Laplace posterior on the kept objects or the trust region alone "
                     "(fewshot.KNOWN_LAPLACE; default the learner's)")
-    ap.add_argument("--shape-bins", choices=("on", "off"), default="off", help="the toys scenes featurised with "
-                    "the shape channel's extents and ratios binned (the fast extractor's bins, as toys-counting "
-                    "records them), in a copy of the data beside the plain one; default off (toys' own features)")
+    ap.add_argument("--shape-bins", choices=("on", "off"), default=None, help="the toys scenes featurised with "
+                    "the shape channel's extents and ratios binned (on: the fast-bins extractor) or not (off: fast); "
+                    "default the page's (gal_ppl.serve.defaults.SERVE_EXTRACTOR)")
     ap.add_argument("--known-seen", choices=("once", "again"), default=None, help="a lesson's object the model "
                     "was trained on: left out of a known classifier's evidence (once) or counted again "
                     "(fewshot.KNOWN_SEEN_ONCE; default the learner's)")
@@ -190,29 +190,21 @@ def validation_draw(data, split, pool, attribute, n_lessons, draw, judge):
 
 
 def toys_data(args):
-    """``(cache folder, featurised toys data set)`` of ``args.out`` and ``args.scenes``.
-
-    With ``--shape-bins on`` the same rendered scenes, copied once into ``toys<N>-bins`` (a
-    feature cache is one file per extractor name, so the two featurisations live in two
-    folders), featurised by the fast extractor with ``bins``: the data set's digest differs,
-    so every model bootstrapped from it is cached apart from the plain ones."""
-    import shutil  # noqa: PLC0415
-
+    """``(cache folder, featurised toys data set)`` of ``args.out`` and ``args.scenes``, with
+    the page's extractor (:data:`gal_ppl.serve.defaults.SERVE_EXTRACTOR`) unless
+    ``--shape-bins`` names one: a feature cache is one file per extractor name, and the data's
+    digest keys every model bootstrapped from it, so the two featurisations are cached apart."""
     from gal_ppl.data.io import load_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.perception import featurize_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
-    from gal_ppl.perception.features.fast import FastExtractor  # noqa: PLC0415  torch/gal_ppl off the script's --help path
-    from gal_ppl.synth.benchmark import DEFAULT_EXAMPLES_PER_SCENE, ensure_benchmark, generator_config, is_complete  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.serve.defaults import SERVE_EXTRACTOR  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.synth.benchmark import ensure_benchmark  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     root = Path(args.out or Path(tempfile.gettempdir()) / "gal-fewshot-teaching")
     root.mkdir(parents=True, exist_ok=True)
     data_dir = ensure_benchmark(root / f"toys{args.scenes}", scenes=args.scenes, seed=0, progress=False)
-    if getattr(args, "shape_bins", "off") != "on":
-        return root, featurize_dataset(load_dataset(data_dir), progress=False)
-    copy = root / f"toys{args.scenes}-bins"
-    if not is_complete(copy, generator_config(args.scenes, 0, DEFAULT_EXAMPLES_PER_SCENE)):
-        shutil.rmtree(copy, ignore_errors=True)
-        shutil.copytree(data_dir, copy, ignore=shutil.ignore_patterns("features"))
-    return root, featurize_dataset(load_dataset(copy), extractor=FastExtractor(bins=True), progress=False)
+    bins = getattr(args, "shape_bins", None)
+    extractor = SERVE_EXTRACTOR if bins is None else "fast-bins" if bins == "on" else "fast"
+    return root, featurize_dataset(load_dataset(data_dir), extractor=extractor, progress=False)
 
 
 def with_background(model, data, split, channels):

@@ -297,6 +297,8 @@ if __name__ == "__main__":
     ap.add_argument("--draws", type=int, default=3, help="--server: draws of three lessons per colour")
     ap.add_argument("--scenes", type=int, default=142, help="--server: toys scenes (the few-shot benchmarks')")
     ap.add_argument("--out", default=None, help="--server: the few-shot benchmarks' cache folder")
+    ap.add_argument("--shape-bins", choices=("on", "off"), default=None, help="--server: the toys scenes' shape "
+                    "extents binned (fast-bins) or not (fast); default the page's extractor")
     ap.add_argument("--free", default="4", help="--server: the background mixture's free components, one count "
                     "or several (3,4) timed side by side")
     ap.add_argument("--time-readings", action="store_true", help="the readings' posteriors with and without "

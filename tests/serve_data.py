@@ -32,13 +32,15 @@ def tiny_toys(cache_dir: Path, model_dir: Path) -> tuple[Path, Path]:
     from gal_ppl.data.io import load_dataset
     from gal_ppl.experiments.splits import INITIAL, paper_split
     from gal_ppl.perception import featurize_dataset
+    from gal_ppl.serve.defaults import SERVE_EXTRACTOR
     from gal_ppl.synth.benchmark import ensure_benchmark
 
     torch.set_num_threads(1)
     data_dir = ensure_benchmark(Path(cache_dir) / "toys8", scenes=SCENES, seed=0, progress=False)
-    data = featurize_dataset(load_dataset(data_dir), progress=False)
+    # the page's features (``load_data``'s, the ``data`` fixture's), as ``gal serve``'s default model
+    data = featurize_dataset(load_dataset(data_dir), extractor=SERVE_EXTRACTOR, progress=False)
     split = paper_split(data, seed=0)
-    bootstrap(data, INITIAL, examples=split.init).save(model_dir)
+    bootstrap(data, INITIAL, examples=split.init, extractor=SERVE_EXTRACTOR).save(model_dir)
     return Path(data_dir), Path(model_dir)
 
 

@@ -29,14 +29,22 @@ from gal_ppl.bootstrap import bootstrap
 from gal_ppl.data.io import load_dataset
 from gal_ppl.experiments.splits import INITIAL, paper_split
 from gal_ppl.joint import JointModel
-from gal_ppl.perception import DEFAULT_EXTRACTOR, featurize_dataset
+from gal_ppl.perception import featurize_dataset
 from gal_ppl.perception.background import MAX_BACKGROUND
 from gal_ppl.synth.benchmark import DEFAULT_SCENES, default_benchmark_path, ensure_benchmark
 
-__all__ = ["SPLIT_SEED", "cache_home", "default_model", "load_data", "model_digest", "model_key"]
+__all__ = ["SERVE_EXTRACTOR", "SPLIT_SEED", "cache_home", "default_model", "load_data", "model_digest", "model_key"]
 
 #: the seed of :func:`~gal_ppl.experiments.splits.paper_split` for the default model
 SPLIT_SEED = 0
+#: the extractor of the page's data and default model when no MODEL names one: the fast
+#: descriptors with the shape channel's extents and ratios binned (``FastBinsExtractor``, as
+#: ``kinect-hard`` and ``toys-counting`` record them for ``fast``). Chosen on unseen validation
+#: scenes of the few-shot lessons (docs/experiments.md, section 67: the known brick right on
+#: 95.1% of unseen scenes against 88.2%, a new name for it 94.2% against 89.4%, new shapes
+#: 81.1% against 73.8%, new colours the same); ``toys``' own figures (``gal experiment``, the
+#: paper's protocol) keep the plain ``fast`` features of the data set.
+SERVE_EXTRACTOR = "fast-bins"
 
 
 def cache_home() -> Path:
@@ -50,19 +58,23 @@ def load_data(path: str | Path | None, extractor: str | None = None,
               announce: Callable[[str], None] | None = None, progress: bool = True) -> Any:
     """The featurised dataset of ``path``; with ``None``, the default ``toys`` benchmark (the
     one ``gal demo`` uses), rendered first when missing. A folder without ``dataset.json`` gets
-    the default benchmark rendered into it."""
+    the default benchmark rendered into it. ``extractor`` defaults to :data:`SERVE_EXTRACTOR`."""
 
     root = Path(path) if path is not None else default_benchmark_path()
     if not (root / "dataset.json").exists():
         ensure_benchmark(root, DEFAULT_SCENES, 0, progress=progress, announce=announce)
     if announce:
         announce(f"loading and featurising {root} (cached after the first time)")
-    return featurize_dataset(load_dataset(root), extractor=extractor or DEFAULT_EXTRACTOR, progress=progress)
+    return featurize_dataset(load_dataset(root), extractor=extractor or SERVE_EXTRACTOR, progress=progress)
 
 
 def default_model(data: Any, cache: Path | None = None,
-                  announce: Callable[[str], None] | None = None) -> tuple[Any, Path]:
-    """The bootstrapped model of ``data`` (see the module docstring) and its cached folder."""
+                  announce: Callable[[str], None] | None = None,
+                  extractor: str = SERVE_EXTRACTOR) -> tuple[Any, Path]:
+    """The bootstrapped model of ``data`` (see the module docstring) and its cached folder;
+    ``extractor``: the one ``data`` was featurised with (:func:`load_data`'s), which the model
+    records, so that an uploaded scene is featurised alike (the folder's key has it through the
+    features' digest)."""
 
     digest = model_digest(data)
     folder = (cache or cache_home()) / "serve" / f"bootstrap-{data.name}-{digest}"
@@ -71,7 +83,7 @@ def default_model(data: Any, cache: Path | None = None,
     if announce:
         announce(f"bootstrapping a model on {', '.join(INITIAL)} (once; cached in {folder})")
     split = paper_split(data, seed=SPLIT_SEED)
-    model = bootstrap(data, [a for a in INITIAL if a in data.attributes], examples=split.init)
+    model = bootstrap(data, [a for a in INITIAL if a in data.attributes], examples=split.init, extractor=extractor)
     model.save(folder)
     return model, folder
 

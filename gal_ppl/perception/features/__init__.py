@@ -1,8 +1,9 @@
-"""Feature extractors: one small interface (:class:`FeatureExtractor`), two implementations.
+"""Feature extractors: one small interface (:class:`FeatureExtractor`), three implementations.
 
 ``"fast"`` (:mod:`.fast`): CIELab colour histograms and geometric shape statistics with
-pooled FPFH; ``"kdes"`` (:mod:`.kdes`): kernel descriptors after Bo, Ren and Fox (2011),
-the paper's features. Register your own with :func:`register_extractor`.
+pooled FPFH; ``"fast-bins"``: the same with the shape channel's extents and ratios binned
+(``gal serve``'s default); ``"kdes"`` (:mod:`.kdes`): kernel descriptors after Bo, Ren and
+Fox (2011), the paper's features. Register your own with :func:`register_extractor`.
 """
 
 from gal_ppl.perception.features.base import (
@@ -12,10 +13,11 @@ from gal_ppl.perception.features.base import (
                                               get_extractor,
                                               register_extractor,
 )
-from gal_ppl.perception.features.fast import FastExtractor
+from gal_ppl.perception.features.fast import FastBinsExtractor, FastExtractor
 from gal_ppl.perception.features.kdes import KernelDescriptorExtractor
 
 __all__ = [
+                                              "FastBinsExtractor",
                                               "FastExtractor",
                                               "FeatureExtractor",
                                               "KernelDescriptorExtractor",

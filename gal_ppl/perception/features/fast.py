@@ -183,4 +183,19 @@ class FastExtractor(FeatureExtractor):
         return {"color": color_histograms(seg.colors), "shape": shape}
 
 
+class FastBinsExtractor(FastExtractor):
+    """The fast descriptors with ``bins`` on, under a name of its own (``"fast-bins"``): a
+    model bootstrapped on these features records that name, so a scene it is later given (an
+    upload to ``gal serve``) is featurised alike, and the feature cache (one file per name)
+    keeps them beside the plain ``"fast"`` ones of the same data set. ``gal serve``'s default
+    model uses it (:data:`gal_ppl.serve.defaults.SERVE_EXTRACTOR`)."""
+
+    name = "fast-bins"
+
+    def __init__(self, voxel: float = 0.005, knn: int = 16, fpfh_radius: float = 0.025,
+                 max_points: int = 1500, seed: int = 0, bins: bool = True):
+        super().__init__(voxel, knn, fpfh_radius, max_points, seed, bins)
+
+
 register_extractor("fast", FastExtractor)
+register_extractor("fast-bins", FastBinsExtractor)

@@ -228,6 +228,35 @@ def test_a_dataset_records_its_extractor_parameters(toys2, tmp_path):
         assert e.value.field == field and e.value.path.endswith("dataset.json")
 
 
+def test_fast_bins_is_fast_with_bins_under_its_own_name(toys2, tmp_path):
+    """``"fast-bins"`` (gal serve's default): the features of ``FastExtractor(bins=True)``, its
+    cache a file of its own, so featurising a data set both ways rewrites neither cache."""
+    import shutil
+
+    from gal_ppl.perception import get_extractor
+    from gal_ppl.perception.features.fast import BIN_DIM, SHAPE_DIM, FastBinsExtractor
+
+    root = tmp_path / "both"
+    shutil.copytree(toys2, root, ignore=shutil.ignore_patterns("features"))
+    ext = get_extractor("fast-bins")
+    assert isinstance(ext, FastBinsExtractor) and ext.bins is True and ext.config()["name"] == "fast-bins"
+    assert ext.dims() == {"color": 64, "shape": SHAPE_DIM + BIN_DIM}
+    plain = featurize_dataset(load_dataset(root), "fast")
+    binned = featurize_dataset(load_dataset(root), "fast-bins")
+    direct = featurize_dataset(load_dataset(toys2), FastExtractor(bins=True), cache=False)
+    files = {n: (root / "features" / f"{n}.npz").stat().st_mtime_ns for n in ("fast", "fast-bins")}
+    again = featurize_dataset(load_dataset(root), "fast")
+    assert featurize_dataset(load_dataset(root), "fast-bins").scenes.keys() == binned.scenes.keys()
+    assert {n: (root / "features" / f"{n}.npz").stat().st_mtime_ns for n in files} == files  # both read back
+    for sid, scene in binned.scenes.items():
+        for o, p, d, a in zip(scene.objects, plain.scenes[sid].objects, direct.scenes[sid].objects,
+                              again.scenes[sid].objects, strict=True):
+            assert np.array_equal(o.features["shape"], d.features["shape"])
+            assert np.array_equal(o.features["shape"][:SHAPE_DIM], p.features["shape"])
+            assert np.array_equal(a.features["shape"], p.features["shape"])
+            assert np.array_equal(o.features["color"], p.features["color"])
+
+
 def test_binned_extents_by_hand():
     from gal_ppl.perception.features.fast import BIN_RANGES, binned_extents
 

@@ -317,6 +317,21 @@ def test_expected_information_gain_matches_brute_force():
 
 # ---------------------------------------------------------------------------- the cached default model
 
+def test_the_default_model_records_the_pages_extractor(data, tmp_path):
+    """The page's data is featurised by ``SERVE_EXTRACTOR`` (the binned shape extents) and the
+    default model records it, so an uploaded scene is featurised alike."""
+    from gal_ppl.perception import get_extractor
+    from gal_ppl.serve import defaults
+
+    assert defaults.SERVE_EXTRACTOR == "fast-bins"
+    dims = get_extractor(defaults.SERVE_EXTRACTOR).dims()
+    model, _ = defaults.default_model(data, cache=tmp_path)
+    assert model.extractor == defaults.SERVE_EXTRACTOR
+    assert model.bank.mean["shape"].shape == (dims["shape"],)
+    scene = data.scenes[sorted(data.scenes)[0]]
+    assert all(o.features["shape"].shape == (dims["shape"],) for o in scene.objects)
+
+
 def test_default_model_cache_key_names_the_code_version_and_the_data(data, tmp_path, monkeypatch):
     """An upgraded install (another ``__version__``) or changed features is another cache
     folder, not the old bank; the same code and data load the folder built before."""

@@ -232,8 +232,14 @@ def compare(a_path: str, b_path: str) -> None:
     both = [k for k in a if k in b]
     if not both:
         raise SystemExit(f"{a_path} and {b_path} have no lesson in common")
-    worst = max(float(np.abs(np.subtract(a[k]["weights"][c], b[k]["weights"][c])).max())
-                for k in both for c in a[k]["weights"])
+    # classifiers of other dimensions (another extractor's shape channel) are not compared
+    pairs = [(k, c) for k in both for c in a[k]["weights"]]
+    same = [(k, c) for k, c in pairs if np.shape(a[k]["weights"][c]) == np.shape(b[k]["weights"].get(c))]
+    worst = max((float(np.abs(np.subtract(a[k]["weights"][c], b[k]["weights"][c])).max()) for k, c in same),
+                default=float("nan"))
+    if len(same) < len(pairs):
+        print(f"{len(pairs) - len(same)} of {len(pairs)} classifier weights after a lesson have other "
+              "dimensions in the two dumps: not compared")
     # the readings' posteriors and the selections after each lesson (dumps that have them)
     p_diff = max((abs(ra["p"] - rb["p"]) for k in both if "readings" in a[k] and "readings" in b[k]
                   for ra, rb in zip(a[k]["readings"], b[k]["readings"])), default=0.0)

@@ -42,7 +42,7 @@ SPLIT_SEED = 0
 #: ``kinect-hard`` and ``toys-counting`` record them for ``fast``). Chosen on unseen validation
 #: scenes of the few-shot lessons (docs/experiments.md, section 67: the known brick right on
 #: 95.1% of unseen scenes against 88.2%, a new name for it 94.2% against 89.4%, new shapes
-#: 81.1% against 73.8%, new colours the same); ``toys``' own figures (``gal experiment``, the
+#: 81.1% against 73.8%, new colours 84.4% against 84.3%); ``toys``' own figures (``gal experiment``, the
 #: paper's protocol) keep the plain ``fast`` features of the data set.
 SERVE_EXTRACTOR = "fast-bins"
 

@@ -85,6 +85,9 @@ def lesson_arguments(ap: argparse.ArgumentParser, draws: int) -> None:
     ap.add_argument("--known-prior", choices=("laplace", "region"), default=None, help="a known classifier's "
                     "prior in the refit: its Laplace posterior on the kept objects or the trust region alone "
                     "(fewshot.KNOWN_LAPLACE; default the learner's)")
+    ap.add_argument("--shape-bins", choices=("on", "off"), default=None, help="the toys scenes featurised with "
+                    "the shape channel's extents and ratios binned (on: the fast-bins extractor) or not (off: fast); "
+                    "default the page's (gal_ppl.serve.defaults.SERVE_EXTRACTOR)")
     ap.add_argument("--known-seen", choices=("once", "again"), default=None, help="a lesson's object the model "
                     "was trained on: left out of a known classifier's evidence (once) or counted again "
                     "(fewshot.KNOWN_SEEN_ONCE; default the learner's)")
@@ -187,15 +190,21 @@ def validation_draw(data, split, pool, attribute, n_lessons, draw, judge):
 
 
 def toys_data(args):
-    """``(cache folder, featurised toys data set)`` of ``args.out`` and ``args.scenes``."""
+    """``(cache folder, featurised toys data set)`` of ``args.out`` and ``args.scenes``, with
+    the page's extractor (:data:`gal_ppl.serve.defaults.SERVE_EXTRACTOR`) unless
+    ``--shape-bins`` names one: a feature cache is one file per extractor name, and the data's
+    digest keys every model bootstrapped from it, so the two featurisations are cached apart."""
     from gal_ppl.data.io import load_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.perception import featurize_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
+    from gal_ppl.serve.defaults import SERVE_EXTRACTOR  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.synth.benchmark import ensure_benchmark  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     root = Path(args.out or Path(tempfile.gettempdir()) / "gal-fewshot-teaching")
     root.mkdir(parents=True, exist_ok=True)
     data_dir = ensure_benchmark(root / f"toys{args.scenes}", scenes=args.scenes, seed=0, progress=False)
-    return root, featurize_dataset(load_dataset(data_dir), progress=False)
+    bins = getattr(args, "shape_bins", None)
+    extractor = SERVE_EXTRACTOR if bins is None else "fast-bins" if bins == "on" else "fast"
+    return root, featurize_dataset(load_dataset(data_dir), extractor=extractor, progress=False)
 
 
 def with_background(model, data, split, channels):
@@ -374,7 +383,6 @@ def main(args) -> None:
     import torch  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
     torch.set_num_threads(1)
-    from gal_ppl.data.io import load_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.experiments.splits import INITIAL, paper_split  # noqa: PLC0415  torch/gal_ppl off the script's --help path
     from gal_ppl.learning import fewshot  # noqa: PLC0415  torch/gal_ppl off the script's --help path
 
@@ -383,13 +391,7 @@ def main(args) -> None:
         fewshot.EXCLUSIVE_DATA = args.exclusive_as == "data"
     if args.balance:
         fewshot.POSITIVE_BALANCE = float(args.balance)
-    from gal_ppl.perception import featurize_dataset  # noqa: PLC0415  torch/gal_ppl off the script's --help path
-    from gal_ppl.synth.benchmark import ensure_benchmark  # noqa: PLC0415  torch/gal_ppl off the script's --help path
-
-    root = Path(args.out or Path(tempfile.gettempdir()) / "gal-fewshot-teaching")
-    root.mkdir(parents=True, exist_ok=True)
-    data_dir = ensure_benchmark(root / f"toys{args.scenes}", scenes=args.scenes, seed=0, progress=False)
-    data = featurize_dataset(load_dataset(data_dir), progress=False)
+    root, data = toys_data(args)
     split = paper_split(data, seed=0)
     if args.quick:
         held, names = ["red", "blue", "cube", "arch"], ["purple", "sphere"]

@@ -232,8 +232,14 @@ def compare(a_path: str, b_path: str) -> None:
     both = [k for k in a if k in b]
     if not both:
         raise SystemExit(f"{a_path} and {b_path} have no lesson in common")
-    worst = max(float(np.abs(np.subtract(a[k]["weights"][c], b[k]["weights"][c])).max())
-                for k in both for c in a[k]["weights"])
+    # classifiers of other dimensions (another extractor's shape channel) are not compared
+    pairs = [(k, c) for k in both for c in a[k]["weights"]]
+    same = [(k, c) for k, c in pairs if np.shape(a[k]["weights"][c]) == np.shape(b[k]["weights"].get(c))]
+    worst = max((float(np.abs(np.subtract(a[k]["weights"][c], b[k]["weights"][c])).max()) for k, c in same),
+                default=float("nan"))
+    if len(same) < len(pairs):
+        print(f"{len(pairs) - len(same)} of {len(pairs)} classifier weights after a lesson have other "
+              "dimensions in the two dumps: not compared")
     # the readings' posteriors and the selections after each lesson (dumps that have them)
     p_diff = max((abs(ra["p"] - rb["p"]) for k in both if "readings" in a[k] and "readings" in b[k]
                   for ra, rb in zip(a[k]["readings"], b[k]["readings"])), default=0.0)
@@ -297,6 +303,8 @@ if __name__ == "__main__":
     ap.add_argument("--draws", type=int, default=3, help="--server: draws of three lessons per colour")
     ap.add_argument("--scenes", type=int, default=142, help="--server: toys scenes (the few-shot benchmarks')")
     ap.add_argument("--out", default=None, help="--server: the few-shot benchmarks' cache folder")
+    ap.add_argument("--shape-bins", choices=("on", "off"), default=None, help="--server: the toys scenes' shape "
+                    "extents binned (fast-bins) or not (fast); default the page's extractor")
     ap.add_argument("--free", default="4", help="--server: the background mixture's free components, one count "
                     "or several (3,4) timed side by side")
     ap.add_argument("--time-readings", action="store_true", help="the readings' posteriors with and without "

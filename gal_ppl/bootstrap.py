@@ -33,6 +33,7 @@ from gal_ppl.joint import JointModel
 from gal_ppl.logic import canonical, parse_lf
 from gal_ppl.perception import ClassifierBank
 from gal_ppl.perception.background import keep_background
+from gal_ppl.perception.recipe import RECIPE_KEY, featurisation_recipe
 
 __all__ = [
     "BootstrapError",
@@ -162,7 +163,8 @@ def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fas
                                             "unreached": len(unreached),
                                             "unreached_ids": [e.id for e in unreached[:20]],
                                             "parser_passes": parser_passes, "seed": seed, "l2": l2,
-                                            "extractor": extractor}})
+                                            "extractor": extractor},
+                              RECIPE_KEY: featurisation_recipe(data, extractor)})
     # the scenes it was trained on, unlabelled for any later word: a new colour's background
     keep_background(model, [data.scene(s) for s in sorted({e.scene for e in (data.examples if examples is None
                                                                              else examples)})])

@@ -51,16 +51,16 @@ def scene_inputs(path: str) -> list:
     return out
 
 
-def _load_scene(path: str, extractor: str):
-    from gal_ppl.perception import featurize_scene, scene_from_cloud  # noqa: PLC0415  off gal --help's path
-    from gal_ppl.perception.pipeline import scene_extractor, scene_segment_params  # noqa: PLC0415  off gal --help's path
+def _load_scene(path: str, model, model_path: str | None = None):
+    from gal_ppl.perception import scene_from_cloud  # noqa: PLC0415  off gal --help's path
+    from gal_ppl.perception.recipe import RECIPE_KEY, featurise_like  # noqa: PLC0415  off gal --help's path
 
     p = Path(path)
     if not p.exists():
         raise DataError("scene file not found", path=p)
     scene = scene_from_cloud(p) if p.suffix.lower() in (".pcd", ".ply") else read_scene(p)
-    # a dataset scene: its dataset's segmentation and extractor parameters
-    return featurize_scene(scene, scene_extractor(p, extractor), scene_segment_params(p))
+    # as the model's data was featurised (its recorded recipe); a dataset scene's own segmentation
+    return featurise_like(scene, model.extractor, model.config.get(RECIPE_KEY), p, model_path)
 
 
 def run(args) -> int:
@@ -72,7 +72,7 @@ def run(args) -> int:
 
 def _run(args) -> int:
     strategy, model = strategy_and_model(args)
-    scene = _load_scene(args.scene, model.extractor)
+    scene = _load_scene(args.scene, model, str(Path(args.model) / "model.json"))
     choice = model.select(args.sentence, scene, strategy, beam=args.beam, presuppose=args.presuppose)
     out = {"sentence": args.sentence, "scene": scene.id, "inference": args.inference}
     if choice is None:

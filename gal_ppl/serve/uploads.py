@@ -4,8 +4,8 @@ The bytes are written (atomically) under the server's upload folder, in a fresh 
 upload with names the server chooses; the client's file name is only echoed in messages.
 Validation is the loaders' own: :func:`gal_ppl.perception.cloud_io.read_cloud` for clouds,
 :func:`gal_ppl.data.rgbd.check_frame_sizes` and :func:`gal_ppl.data.rgbd.load_frame` for
-frames; then the scene is segmented and featurised with the model's extractor
-(:func:`gal_ppl.perception.featurize_scene`). Any :class:`~gal_ppl.errors.DataError` comes back
+frames; then the scene is segmented and featurised as the model's training data was
+(:func:`gal_ppl.perception.recipe.featurise_like`). Any :class:`~gal_ppl.errors.DataError` comes back
 as a :class:`~gal_ppl.serve.session.RequestError` naming the uploaded file.
 """
 
@@ -21,8 +21,8 @@ from gal_ppl.data.files import atomic_write_bytes
 from gal_ppl.data.model import Camera, Scene
 from gal_ppl.data.rgbd import check_frame_sizes, load_frame, png_size
 from gal_ppl.errors import GalError
-from gal_ppl.perception import featurize_scene
 from gal_ppl.perception.cloud_io import read_cloud
+from gal_ppl.perception.recipe import RECIPE_KEY, featurise_like
 from gal_ppl.serve.schemas import MAX_NUMBER
 from gal_ppl.serve.session import RequestError
 
@@ -94,7 +94,8 @@ def save_upload(session: Any, uploads: Path, parts: dict[str, tuple[str, bytes]]
             read_cloud(scene.cloud_path)
         else:
             load_frame(scene)
-        scene = featurize_scene(scene, session.model.extractor)
+        model = session.model
+        scene = featurise_like(scene, model.extractor, model.config.get(RECIPE_KEY))
         if not scene.objects:
             raise RequestError("no objects found on a table in this upload")
         scene.info["uploaded"] = True

@@ -1,0 +1,100 @@
+"""How a model's training data was featurised, kept in the model, and a new scene featurised alike.
+
+A classifier is a weight vector over features of one configuration: a data set may set its
+extractor's parameters (``config["features"]``: ``toys-counting`` and ``kinect-hard`` bin the
+shape extents, 142 shape dimensions against 102), its segmentation (``config["segmentation"]``)
+and the pair features' ``size`` block (a data set that declares the ``size`` channel). A scene
+given to the model later (``gal predict`` on a point cloud, an upload to ``gal serve``) has no
+data set to say so, so the model keeps its data's *recipe* in ``model.json``
+(``config.featurisation``)::
+
+    {"extractor": "fast", "params": {"voxel": 0.005, ..., "bins": true},
+     "segmentation": {...}, "sizes": true}
+
+and :func:`featurise_like` uses it: the extractor and the ``size`` block always from the recipe
+(the classifiers' inputs must be those they were trained on), the segmentation from the scene's
+own data set where the scene file has one (the sensor is the scene's), else the recipe's. A
+model written before the recipe existed is featurised as before (the extractor's name, the
+scene's data set or the defaults).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from gal_ppl.data.model import Dataset, Scene
+from gal_ppl.errors import DataError, GalError
+from gal_ppl.perception.features import FeatureExtractor, get_extractor
+from gal_ppl.perception.pipeline import dataset_extractor, featurize_scene, scene_extractor, scene_segment_params
+from gal_ppl.perception.relations import SIZE_CHANNEL
+from gal_ppl.perception.segment import SegmentParams
+
+__all__ = ["RECIPE_KEY", "featurisation_recipe", "featurise_like", "recipe_extractor"]
+
+#: the key of the recipe in a model's ``config``
+RECIPE_KEY = "featurisation"
+_FIELDS = ("extractor", "params", "segmentation", "sizes")
+
+
+def featurisation_recipe(data: Dataset, extractor: str) -> dict[str, Any]:
+    """The recipe of a data set featurised with the extractor named ``extractor`` (as
+    :func:`gal_ppl.perception.featurize_dataset` does it: the data set's parameters for it and
+    its segmentation), JSON-ready."""
+    meta = None if data.root is None else str(Path(data.root) / "dataset.json")
+    ext = dataset_extractor(extractor, data.config, meta)
+    return {"extractor": ext.name, "params": dict(ext.get_params(deep=False)),
+            "segmentation": SegmentParams.from_config(data.config, meta).to_json(),
+            "sizes": SIZE_CHANNEL in data.channels}
+
+
+def _checked(recipe: Any, where: str, path: str | None) -> dict[str, Any]:
+    if not isinstance(recipe, dict):
+        raise DataError(f"expected an object, got {type(recipe).__name__}", path=path, field=where)
+    unknown = sorted(set(recipe) - set(_FIELDS))
+    if unknown:
+        raise DataError(f"unknown field (known: {', '.join(_FIELDS)})", path=path, field=f"{where}.{unknown[0]}")
+    if not isinstance(recipe.get("extractor"), str):
+        raise DataError("expected an extractor name", path=path, field=f"{where}.extractor")
+    if not isinstance(recipe.get("params", {}), dict):
+        raise DataError("expected an object of parameters", path=path, field=f"{where}.params")
+    if not isinstance(recipe.get("sizes", False), bool):
+        raise DataError("expected true or false", path=path, field=f"{where}.sizes")
+    return recipe
+
+
+def recipe_extractor(recipe: Any, model_path: str | None = None) -> FeatureExtractor:
+    """The extractor a recipe names, with its parameters; a :class:`DataError` naming
+    ``config.featurisation.<field>`` (of ``model_path``) for a malformed one."""
+    where = f"config.{RECIPE_KEY}"
+    recipe = _checked(recipe, where, model_path)
+    try:
+        get_extractor(recipe["extractor"])
+    except GalError as exc:
+        raise DataError(str(exc), path=model_path, field=f"{where}.extractor") from None
+    name, params = recipe["extractor"], recipe.get("params", {})
+    try:
+        return dataset_extractor(name, {"features": {name: params}}, model_path)
+    except DataError as exc:   # named as the model file has it, not as a dataset's record
+        inner = (exc.field or "").removeprefix(f"config.features.{name}")
+        raise DataError(exc.message, path=model_path, field=f"{where}.params{inner}") from None
+
+
+def featurise_like(scene: Scene, extractor: str, recipe: Any, scene_path: str | Path | None = None,
+                   model_path: str | None = None) -> Scene:
+    """``scene`` featurised as the model's data was: ``extractor`` is the model's name for its
+    extractor and ``recipe`` its ``config.featurisation`` (None for a model without one);
+    ``scene_path`` the scene's file, whose data set (if any) gives the segmentation."""
+    in_dataset = scene_path is not None and Path(scene_path).parent.name == "scenes" and \
+        (Path(scene_path).parent.parent / "dataset.json").is_file()
+    if recipe is None:   # a model from before the recipe: as its extractor's name says
+        ext = scene_extractor(scene_path, extractor) if scene_path is not None else get_extractor(extractor)
+        params = scene_segment_params(scene_path) if scene_path is not None else None
+        return featurize_scene(scene, ext, params)
+    ext = recipe_extractor(recipe, model_path)
+    if in_dataset:
+        params = scene_segment_params(scene_path)
+    else:
+        seg = recipe.get("segmentation")
+        params = None if seg is None else SegmentParams.from_json(seg, f"config.{RECIPE_KEY}.segmentation", model_path)
+    return featurize_scene(scene, ext, params, sizes=bool(recipe.get("sizes", False)))

@@ -110,7 +110,7 @@ REFIT_COLUMNS: dict[str, str] = {"color": "abhue"}
 FIXED_PRECISION = 1e8
 #: whether a lesson's object the model was trained on (:func:`trained_objects`) is left out of a
 #: known classifier's evidence (``True``: its label is already in that classifier's posterior;
-#: ``False``: counted again). Chosen on validation scenes (docs/experiments.md, "(58), names7")
+#: ``False``: counted again). Chosen on validation scenes (docs/experiments.md, "(59), names7")
 KNOWN_SEEN_ONCE = True
 #: how near (Euclidean, raw features) a lesson's object must be to a background row to be it
 SEEN_TOLERANCE = 1e-5

@@ -108,3 +108,19 @@ def test_a_corrupt_recipe_names_its_field(binned, change, field):
     with pytest.raises(DataError) as e:
         featurise_like(scene_from_cloud(binned[2]), "fast", recipe, model_path="M/model.json")
     assert e.value.field == field and e.value.path == "M/model.json"
+
+
+def test_the_recipe_is_what_featurising_did(binned):
+    """The data's own record of its featurisation wins over the name a caller passes (a model
+    bootstrapped with ``extractor="fast"`` on ``fast-bins`` features records ``fast-bins``)."""
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.perception import featurize_dataset
+    from gal_ppl.perception.recipe import featurisation_recipe
+
+    toys = load_dataset(binned[0])
+    plain = featurisation_recipe(featurize_dataset(toys, "fast", params=None), "kdes")
+    assert plain["extractor"] == "fast" and plain["params"]["bins"] is True   # the folder's record
+    paged = featurisation_recipe(featurize_dataset(toys, "fast-bins"), "fast")
+    assert paged["extractor"] == "fast-bins" and paged["params"]["bins"] is True
+    bare = featurisation_recipe(toys, "fast")   # not featurised here: the name and the folder's record
+    assert bare["extractor"] == "fast" and bare["params"]["bins"] is True and bare["sizes"] is False

@@ -38,14 +38,24 @@ _FIELDS = ("extractor", "params", "segmentation", "sizes")
 
 
 def featurisation_recipe(data: Dataset, extractor: str) -> dict[str, Any]:
-    """The recipe of a data set featurised with the extractor named ``extractor`` (as
-    :func:`gal_ppl.perception.featurize_dataset` does it: the data set's parameters for it and
-    its segmentation), JSON-ready."""
+    """The recipe of a featurised data set, JSON-ready: what
+    :func:`gal_ppl.perception.featurize_dataset` records it did (``config["perception"]``: the
+    extractor's name and parameters, the segmentation), else (a data set featurised otherwise)
+    the extractor named ``extractor`` with the data set's parameters for it and its segmentation."""
     meta = None if data.root is None else str(Path(data.root) / "dataset.json")
-    ext = dataset_extractor(extractor, data.config, meta)
+    done = (data.config or {}).get("perception")
+    used = done.get("extractor") if isinstance(done, dict) else None
+    if isinstance(used, dict) and isinstance(used.get("name"), str):
+        name = used["name"]
+        params = {k: v for k, v in used.items() if k not in ("name", "version")}
+        ext = dataset_extractor(name, {"features": {name: params}}, meta)
+        segmentation = done.get("segmentation")
+    else:
+        ext, segmentation = dataset_extractor(extractor, data.config, meta), None
+    if not isinstance(segmentation, dict):
+        segmentation = SegmentParams.from_config(data.config, meta).to_json()
     return {"extractor": ext.name, "params": dict(ext.get_params(deep=False)),
-            "segmentation": SegmentParams.from_config(data.config, meta).to_json(),
-            "sizes": SIZE_CHANNEL in data.channels}
+            "segmentation": segmentation, "sizes": SIZE_CHANNEL in data.channels}
 
 
 def _checked(recipe: Any, where: str, path: str | None) -> dict[str, Any]:

@@ -12,7 +12,7 @@ from gal_ppl.ccg.category import Category
 from gal_ppl.logic import Expr, fn, is_attribute_atom
 from gal_ppl.logic.types import E, T
 
-__all__ = ["SET_TYPE", "ChartTooLarge", "Item", "Scorer", "attribute_constants"]
+__all__ = ["SET_TYPE", "ChartTooLarge", "Item", "ReferenceChart", "Scorer", "attribute_constants"]
 
 #: the type of a parse: a set of objects, ``<e,t>``
 SET_TYPE = fn(E, T)

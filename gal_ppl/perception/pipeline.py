@@ -59,7 +59,13 @@ from gal_ppl.errors import DataError, GalError
 from gal_ppl.perception.cloud_io import Cloud, cloud_from_frame, read_cloud
 from gal_ppl.perception.features import FeatureExtractor, SegmentData, get_extractor
 from gal_ppl.perception.matching import majority_label
-from gal_ppl.perception.relations import PAIR_FEATURES, SIZE_CHANNEL, SIZE_PAIR_FEATURES, pair_blocks_from_points
+from gal_ppl.perception.relations import (
+    PAIR_FEATURES,
+    SIZE_CHANNEL,
+    SIZE_MEASUREMENT,
+    SIZE_PAIR_FEATURES,
+    pair_blocks_from_points,
+)
 from gal_ppl.perception.segment import Segment, SegmentParams, segment_cloud
 
 #: The default extractor (see docs/perception.md for the measurements behind the choice).
@@ -361,6 +367,7 @@ def featurize_dataset(ds: Dataset, extractor: str | FeatureExtractor = DEFAULT_E
     sizes = SIZE_CHANNEL in ds.channels   # a dataset that declares the size block (toys-counting)
     if sizes:
         key["size_pair_features"] = list(SIZE_PAIR_FEATURES)
+        key["size_measurement"] = SIZE_MEASUREMENT   # a cache of another measurement is recomputed
     paths = _cache_paths(ds, ext.name) if cache else None
     cached = _read_cache(paths, key) if paths else {}
     scenes: dict[str, Scene] = {}

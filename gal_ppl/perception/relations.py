@@ -36,10 +36,19 @@ The pair features of ``(a, b)`` are, in :data:`PAIR_FEATURES` order (lengths in 
 
 Size has a block of its own, the pair channel :data:`SIZE_CHANNEL` (``size``), computed only
 for a dataset that declares it (``toys-counting``), so the ``relation`` features above stay as
-they were: ``log_area_ratio``, ``log_height_ratio``, their sum ``log_volume_ratio`` (the
-footprint box times the top height) and ``log_top_sqrt_width_ratio``, the log ratio of
-``top * sqrt(width)`` (width along ``right``: the view cuts an object's depth, and its
-neighbours hide it, more than its width or its top), :data:`SIZE_PAIR_FEATURES`. A relation classifier on it
+they were. It compares each object's *completed box* (:func:`object_size`), not the table-axis
+box of its visible points: only the surface that faces the camera is in the cloud, so a
+sphere's or a triangular prism's visible points cover about the front half of its footprint
+(a box's top face covers all of it), and an object turned on the table has a table-axis box
+larger than its own. So the visible footprint is completed by symmetry about the vertical
+axis through the centre of the object's top (the median footprint position of its points at
+or above 0.9 of the top height; a toy is symmetric about that axis): each point's reflection
+through that centre is added; the footprint is then the smallest rectangle of any orientation
+(3-degree steps, each side between the 2nd and the 98th percentiles) around those points, and
+the top the 99th percentile of the point heights. The block's columns,
+:data:`SIZE_PAIR_FEATURES`, are ``log_area_ratio`` (the completed footprints),
+``log_height_ratio`` (the tops) and their sum ``log_volume_ratio`` (the completed boxes'
+volumes, what the truth compares). A relation classifier on it
 (``bigger``) sees sizes only, so a few pointing examples cannot teach it a position instead.
 The block is antisymmetric (:data:`ANTISYMMETRIC_PAIR_CHANNELS`), and so is a classifier on it:
 ``P(bigger(a,b)) = 1 - P(bigger(b,a))``, and each statement about ``bigger(a,b)`` teaches its
@@ -66,8 +75,11 @@ RELATIONS: tuple[str, ...] = ("left_of", "right_of", "behind", "in_front_of", "n
 #: The pair channel of the size features (its own block, beside ``relation``).
 SIZE_CHANNEL = "size"
 #: Names of the size pair features, in column order.
-SIZE_PAIR_FEATURES: tuple[str, ...] = ("log_area_ratio", "log_height_ratio", "log_volume_ratio",
-                                       "log_top_sqrt_width_ratio")
+SIZE_PAIR_FEATURES: tuple[str, ...] = ("log_area_ratio", "log_height_ratio", "log_volume_ratio")
+#: How :func:`object_size` measures, named in the feature cache's key so that a cache of another
+#: measurement is recomputed (``"completed-obb"``: the footprint completed by symmetry about
+#: the top's centre, its smallest rectangle of any orientation, the top's 99th percentile).
+SIZE_MEASUREMENT = "completed-obb"
 #: Pair channels whose features are antisymmetric, ``psi(b, a) = -psi(a, b)`` (log ratios): a
 #: relation classifier on one is made antisymmetric too, its logit ``(s(a,b) - s(b,a)) / 2`` of
 #: the logistic score ``s``, so ``P(r(a,b)) = 1 - P(r(b,a))`` and the bias cancels
@@ -84,9 +96,12 @@ __all__ = [
     "RELATIONS",
     "RELATION_CHANNEL",
     "SIZE_CHANNEL",
+    "SIZE_MEASUREMENT",
     "SIZE_PAIR_FEATURES",
+    "ObjectSize",
     "SegmentBox",
     "TableFrame",
+    "object_size",
     "pair_blocks_from_points",
     "pair_features",
     "pair_features_from_points",
@@ -196,26 +211,72 @@ def pair_features_from_points(segments_points: Sequence[np.ndarray], plane: Sequ
     return pair_blocks_from_points(segments_points, plane)[RELATION_CHANNEL]
 
 
-def size_pair_features(boxes: Sequence[SegmentBox]) -> np.ndarray:
-    """``(|O|, |O|, len(SIZE_PAIR_FEATURES))`` float64 array of the size block (see the module
-    docstring); the diagonal is zero."""
-    m = len(boxes)
+@dataclass(frozen=True)
+class ObjectSize:
+    """An object's completed box as :func:`object_size` measures it: its footprint's two sides
+    (``length >= width``, metres) and its top height."""
+
+    length: float
+    width: float
+    top: float
+
+    @property
+    def area(self) -> float:
+        return self.length * self.width
+
+    @property
+    def volume(self) -> float:
+        return self.area * self.top
+
+
+#: the orientations :func:`object_size` tries for the footprint's rectangle (radians, [0, 90))
+_ANGLES = np.radians(np.arange(0.0, 90.0, 3.0))
+
+
+def object_size(points: np.ndarray, frame: TableFrame, trim: float = 2.0) -> ObjectSize:
+    """The completed box of a segment's points (camera frame), see the module docstring: the
+    footprint with each point's reflection through the centre of the top (the median footprint
+    position of the points at or above 0.9 of the top), its smallest rectangle over
+    orientations in 3-degree steps (each side from the ``trim``-th to the ``100 - trim``-th
+    percentile, robust to stray points), and the top, the 99th percentile of the heights."""
+    p = np.asarray(points, dtype=np.float64)
+    p = p[np.isfinite(p).all(axis=1)]
+    if len(p) == 0:
+        raise GalError("a segment with no finite points has no geometry")
+    c = frame.coords(p)
+    top = float(max(np.percentile(c[:, 2], 99), 1e-3))
+    xy = c[:, :2]
+    centre = np.median(xy[c[:, 2] >= 0.9 * top], axis=0)
+    full = np.vstack([xy, 2 * centre - xy])
+    cos, sin = np.cos(_ANGLES), np.sin(_ANGLES)
+    u = full[:, :1] * cos + full[:, 1:] * sin                  # (n, angles): along each orientation
+    v = full[:, 1:] * cos - full[:, :1] * sin                  # across it
+    lo, hi = np.percentile(np.stack([u, v]), [trim, 100 - trim], axis=1)    # (2, 2, angles)
+    sides = np.maximum(hi - lo, 1e-3)                          # (2, angles)
+    best = int(np.argmin(sides[0] * sides[1]))
+    a, b = float(sides[0, best]), float(sides[1, best])
+    return ObjectSize(length=max(a, b), width=min(a, b), top=top)
+
+
+def size_pair_features(sizes: Sequence[ObjectSize]) -> np.ndarray:
+    """``(|O|, |O|, len(SIZE_PAIR_FEATURES))`` float64 array of the size block of the objects'
+    completed boxes (see the module docstring); antisymmetric, the diagonal zero."""
+    m = len(sizes)
     if m == 0:
         return np.zeros((0, 0, len(SIZE_PAIR_FEATURES)))
-    la = np.log(np.array([b.area for b in boxes]))
-    lh = np.log(np.array([b.top for b in boxes]))
-    lw = np.log(np.array([max(float(b.hi[0] - b.lo[0]), 1e-3) for b in boxes]))
-    da, dh, dw = (v[:, None] - v[None, :] for v in (la, lh, lw))
-    return np.stack([da, dh, da + dh, dh + dw / 2], axis=-1)
+    la = np.log(np.array([s.area for s in sizes]))
+    lh = np.log(np.array([s.top for s in sizes]))
+    da, dh = (v[:, None] - v[None, :] for v in (la, lh))
+    return np.stack([da, dh, da + dh], axis=-1)
 
 
 def pair_blocks_from_points(segments_points: Sequence[np.ndarray], plane: Sequence[float],
                             sizes: bool = False) -> dict[str, np.ndarray]:
     """``{"relation": pair_features}`` of segments given by their points (camera frame) and the
-    plane, with ``sizes`` also ``{"size": size_pair_features}`` (the boxes made once)."""
+    plane, with ``sizes`` also ``{"size": size_pair_features}`` of their :func:`object_size`."""
     frame = table_frame(plane)
     boxes = [segment_box(p, frame) for p in segments_points]
     out = {RELATION_CHANNEL: pair_features(boxes)}
     if sizes:
-        out[SIZE_CHANNEL] = size_pair_features(boxes)
+        out[SIZE_CHANNEL] = size_pair_features([object_size(p, frame) for p in segments_points])
     return out

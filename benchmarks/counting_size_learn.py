@@ -9,15 +9,18 @@ the learned ``bigger`` orders right (the two test scenes, and all scenes), the t
 ``|logit|`` on those pairs (atoms near 1/2 show as a small one), and the test size statements
 selected exactly (of those whose top parse is the gold form) before and after training.
 
-Blocks (``--blocks``): ``old`` the three columns of :data:`gal_ppl.perception.relations.SIZE_PAIR_FEATURES`
-before 2026-12-23 (log area, log height, their sum), ``plus`` those and ``log(top * sqrt(width))``,
-``one`` that column alone. ``--start W`` starts ``bigger`` at weight ``W`` on the height
-column (``old``/``plus``: the 2nd; ``one``: its only one) instead of zero. Validation data only
-(it reads the truth).
+Blocks (``--blocks``): ``old`` the three columns of the table-axis box of the visible points
+(:func:`gal_ppl.perception.relations.segment_box`; log area, log height, their sum) of the
+``size`` block before 2026-12-23, ``plus`` those and ``log(top * sqrt(width))`` (the block until
+2026-12-23 (66)), ``one`` that column alone, ``completed`` the block now
+(:data:`gal_ppl.perception.relations.SIZE_PAIR_FEATURES`, the completed boxes of
+:func:`gal_ppl.perception.relations.object_size`). ``--start W`` starts ``bigger`` at weight
+``W`` on the height column (``old``/``plus``/``completed``: the 2nd; ``one``: its only one)
+instead of zero. Validation data only (it reads the truth).
 
 ```bash
 .venv/bin/gal generate --benchmark toys-counting --out s2 --scenes 14 --seed 2 --examples-per-scene 4   # long
-.venv/bin/python benchmarks/counting_size_learn.py s2 --blocks old plus one   # long
+.venv/bin/python benchmarks/counting_size_learn.py s2 --blocks old plus one completed   # long
 ```
 """
 
@@ -32,8 +35,16 @@ from _common import cli_parser, load, one_thread
 
 
 def block(name: str):
-    """The size block function of candidate ``name`` (boxes -> ``(m, m, k)`` log ratios)."""
-    def f(boxes):
+    """The pair blocks function of candidate ``name`` (:func:`gal_ppl.perception.relations.pair_blocks_from_points`
+    with its ``size`` block that candidate's ``(m, m, k)`` log ratios)."""
+    from gal_ppl.perception import relations
+
+    def f(segments_points, plane, sizes=False):
+        out = relations.pair_blocks_from_points(segments_points, plane, sizes=sizes)
+        if not sizes or name == "completed":
+            return out
+        frame = relations.table_frame(plane)
+        boxes = [relations.segment_box(p, frame) for p in segments_points]
         m = len(boxes)
         la = np.log(np.array([b.area for b in boxes])) if m else np.zeros(0)
         lh = np.log(np.array([b.top for b in boxes])) if m else np.zeros(0)
@@ -42,7 +53,8 @@ def block(name: str):
         cols = {"old": [d(la), d(lh), d(la) + d(lh)],
                 "plus": [d(la), d(lh), d(la) + d(lh), d(lh) + d(lw) / 2],
                 "one": [d(lh) + d(lw) / 2]}[name]
-        return np.stack(cols, axis=-1).reshape(m, m, len(cols))
+        out[relations.SIZE_CHANNEL] = np.stack(cols, axis=-1).reshape(m, m, len(cols))
+        return out
     return f
 
 
@@ -50,16 +62,16 @@ def run(path: str, name: str, start: float, passes: int) -> dict:
     from gal_ppl.data.io import load_dataset
     from gal_ppl.experiments.counting import exact_size_hits, size_examples, size_start
     from gal_ppl.learning import OnlineEM
-    from gal_ppl.perception import pipeline, relations
+    from gal_ppl.perception import pipeline
     from gal_ppl.perception.relations import SIZE_CHANNEL
 
-    plain = relations.size_pair_features
-    relations.size_pair_features = block(name)
+    plain = pipeline.pair_blocks_from_points
+    pipeline.pair_blocks_from_points = block(name)
     try:
         raw = load_dataset(path)
         data = pipeline.featurize_dataset(replace(raw, examples=list(raw.examples) + size_examples(raw)), cache=False)
     finally:
-        relations.size_pair_features = plain
+        pipeline.pair_blocks_from_points = plain
     test_scenes = set(sorted(data.scenes)[-2:])
     st = size_start(data, test_scenes)
     model, strategy, test = st.model, st.strategy, st.test
@@ -103,7 +115,8 @@ def run(path: str, name: str, start: float, passes: int) -> dict:
 def main() -> None:
     ap = cli_parser(__doc__)
     ap.add_argument("data", help="a toys-counting dataset folder (validation)")
-    ap.add_argument("--blocks", nargs="+", default=["old", "plus", "one"], choices=["old", "plus", "one"])
+    ap.add_argument("--blocks", nargs="+", default=["old", "plus", "one", "completed"],
+                    choices=["old", "plus", "one", "completed"])
     ap.add_argument("--start", type=float, default=0.0)
     ap.add_argument("--passes", type=int, default=3)
     args = ap.parse_args()

@@ -6,6 +6,7 @@ tiny toys-counting set, and then selects the referents of such statements about 
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -66,29 +67,137 @@ def test_a_bigger_than_statement_is_predicted_on_unseen_scenes(trained):
 
 
 def test_the_size_block_is_log_ratios_and_apart_from_the_relation_features():
-    """``size`` pair features: log area, log height, their sum and log ``top * sqrt(width)``,
-    antisymmetric, zero on the diagonal; the ``relation`` block is computed as before and only the size block is new."""
+    """``size`` pair features: log completed footprint area, log top and their sum (the completed
+    boxes' volumes), antisymmetric, zero on the diagonal; the ``relation`` block is the
+    table-axis boxes' as before and only the size block is new."""
     from gal_ppl.perception.relations import (
-        PAIR_FEATURES,
-        SegmentBox,
+        ObjectSize,
         pair_blocks_from_points,
         pair_features,
+        segment_box,
         size_pair_features,
+        table_frame,
     )
 
-    boxes = [SegmentBox(lo=np.zeros(2), hi=np.array([0.04, 0.02]), top=0.05),
-             SegmentBox(lo=np.array([0.1, 0.0]), hi=np.array([0.12, 0.02]), top=0.025)]
-    s = size_pair_features(boxes)
-    assert s.shape == (2, 2, 4) and np.allclose(s[0, 0], 0) and np.allclose(s[0, 1], -s[1, 0])
-    assert np.allclose(s[0, 1], [np.log(2), np.log(2), np.log(4), 1.5 * np.log(2)])
-    cols = [PAIR_FEATURES.index("log_area_ratio"), PAIR_FEATURES.index("log_height_ratio")]
-    assert np.allclose(pair_features(boxes)[..., cols], s[..., :2])
+    sizes = [ObjectSize(length=0.04, width=0.02, top=0.05), ObjectSize(length=0.02, width=0.02, top=0.025)]
+    s = size_pair_features(sizes)
+    assert s.shape == (2, 2, len(SIZE_PAIR_FEATURES)) == (2, 2, 3)
+    assert np.allclose(s[0, 0], 0) and np.allclose(s[0, 1], -s[1, 0])
+    assert np.allclose(s[0, 1], [np.log(2), np.log(2), np.log(4)])
     rng = np.random.default_rng(0)
     pts = [rng.normal([0, 0, 1.0], 0.02, (50, 3)), rng.normal([0.1, 0, 1.0], 0.03, (50, 3))]
     plane = [0.0, -1.0, 0.0, 0.2]
     assert set(pair_blocks_from_points(pts, plane)) == {"relation"}
     both = pair_blocks_from_points(pts, plane, sizes=True)
-    assert set(both) == {"relation", SIZE_CHANNEL} and both[SIZE_CHANNEL].shape == (2, 2, 4)
+    assert set(both) == {"relation", SIZE_CHANNEL} and both[SIZE_CHANNEL].shape == (2, 2, 3)
+    frame = table_frame(plane)
+    assert np.array_equal(both["relation"], pair_features([segment_box(p, frame) for p in pts]))
+
+
+def _table():
+    """The table's frame as the camera's: right = x, depth = y (away from the camera), up = z."""
+    from gal_ppl.perception.relations import TableFrame
+
+    return TableFrame(right=np.array([1.0, 0, 0]), depth=np.array([0, 1.0, 0]), up=np.array([0, 0, 1.0]), d=0.0)
+
+
+def _visible_box(length, width, height, yaw_deg, rng, n=4000):
+    """Points on the faces of a ``length x width x height`` box turned by ``yaw_deg`` that a camera
+    in front (towards ``-depth``) and above sees: the top and the faces whose normal points at it."""
+    t = np.radians(yaw_deg)
+    rot = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+    u = rng.uniform(-0.5, 0.5, (n, 2))
+    faces = [np.c_[u[:, 0] * length, u[:, 1] * width, np.full(n, height)]]        # the top
+    for axis, half, other in ((0, length / 2, width), (1, width / 2, length)):
+        for sign in (-1, 1):
+            normal = rot @ (np.eye(2)[axis] * sign)
+            if normal[1] < 0:                                   # faces the camera
+                f = np.zeros((n, 3))
+                f[:, axis] = sign * half
+                f[:, 1 - axis] = u[:, 0] * other
+                f[:, 2] = (u[:, 1] + 0.5) * height
+                faces.append(f)
+    p = np.vstack(faces)
+    p[:, :2] = p[:, :2] @ rot.T
+    return p
+
+
+def _visible_sphere(radius, rng, tilt_deg=50.0, n=12000):
+    """The points of a sphere resting on the table that a camera tilted ``tilt_deg`` down sees, as
+    dense as the surface's projected area (a depth image's pixels): kept with probability
+    ``n . view``, the cosine of the surface normal to the direction of the camera."""
+    v = rng.normal(size=(n, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    view = np.array([0.0, -np.cos(np.radians(tilt_deg)), np.sin(np.radians(tilt_deg))])   # towards the camera
+    v = v[rng.uniform(size=n) < v @ view]
+    return v * radius + [0, 0, radius]
+
+
+def test_object_size_completes_the_hidden_half_and_undoes_the_turn():
+    """:func:`object_size` on simulated visible surfaces: a box turned on the table measures its
+    own sides and top (the table-axis box of the same points does not), a sphere's visible
+    half measures about its whole diameter both ways (the table-axis box about half its depth),
+    so the completed volume is nearer the true own-frame box's than the table-axis one."""
+    from gal_ppl.perception.relations import object_size, segment_box
+
+    rng = np.random.default_rng(1)
+    frame = _table()
+    for yaw in (0.0, 20.0, 35.0, 60.0):
+        pts = _visible_box(0.08, 0.04, 0.03, yaw, rng)
+        size = object_size(pts, frame)
+        assert size.length == pytest.approx(0.08, rel=0.08) and size.width == pytest.approx(0.04, rel=0.08)
+        assert size.top == pytest.approx(0.03, rel=0.03)
+        if yaw in (20.0, 35.0, 60.0):
+            box = segment_box(pts, frame)
+            assert float(np.prod(box.hi - box.lo)) > 1.3 * size.area      # the turn inflates the axis box
+    r = 0.03
+    pts = _visible_sphere(r, rng)
+    size, box = object_size(pts, frame), segment_box(pts, frame)
+    assert 0.8 * 2 * r < size.width <= size.length < 2 * r                # a disk's 2-98% rectangle
+    assert float(box.hi[1] - box.lo[1]) < 0.8 * 2 * r < size.width        # the visible half's depth
+    true = np.log((2 * r) ** 3)
+    assert abs(np.log(size.volume) - true) < abs(np.log(box.area * box.top) - true)
+
+
+def test_object_size_rectangle_is_near_the_finest_orientation_search():
+    """The footprint's rectangle over 3-degree steps against a brute-force 0.1-degree search of
+    the same completed points: within 3% in area for turned 2:1 boxes (an oracle of the search;
+    a turn 1.5 degrees off a step inflates such a rectangle by up to about that), and never below it."""
+    from gal_ppl.perception.relations import object_size
+
+    rng = np.random.default_rng(2)
+    frame = _table()
+    for yaw in (7.0, 13.5, 44.0, 70.5):
+        pts = _visible_box(0.07, 0.035, 0.035, yaw, rng)
+        size = object_size(pts, frame)
+        top = np.percentile(pts[:, 2], 99)
+        xy = pts[:, :2]
+        full = np.vstack([xy, 2 * np.median(xy[pts[:, 2] >= 0.9 * top], axis=0) - xy])
+        best = np.inf
+        for a in np.radians(np.arange(0.0, 90.0, 0.1)):
+            u = full @ [np.cos(a), np.sin(a)]
+            v = full @ [-np.sin(a), np.cos(a)]
+            best = min(best, float(np.ptp(np.percentile(u, [2, 98])) * np.ptp(np.percentile(v, [2, 98]))))
+        assert best <= size.area * (1 + 1e-9) and size.area <= 1.03 * best, (yaw, size.area, best)
+
+
+def test_the_feature_cache_is_keyed_by_the_size_measurement(tmp_path, monkeypatch):
+    """A cache written under another size measurement is recomputed, not reused."""
+    from gal_ppl.perception import pipeline
+
+    root = generate_benchmark(tmp_path / "c", scenes=2, seed=4, progress=False, examples_per_scene=2,
+                              benchmark="toys-counting")
+    featurize_dataset(load_dataset(root))
+    key = json.loads((root / "features" / "fast.json").read_text())["key"]
+    assert key["size_measurement"] == "completed-obb" and key["size_pair_features"] == list(SIZE_PAIR_FEATURES)
+    calls = []
+    plain = pipeline.featurize_scene
+    monkeypatch.setattr(pipeline, "featurize_scene", lambda *a, **k: calls.append(1) or plain(*a, **k))
+    featurize_dataset(load_dataset(root))
+    assert calls == []                                             # the same key: read from the cache
+    monkeypatch.setattr(pipeline, "SIZE_MEASUREMENT", "another")
+    featurize_dataset(load_dataset(root))
+    assert len(calls) == 2                                         # another key: both scenes again
 
 
 def test_a_classifier_on_the_size_block_is_antisymmetric_and_its_bias_cancels():

@@ -5,10 +5,10 @@ decides (true box volumes more than 1.5x apart, either way), the sign of a log r
 segments' measurements says which is bigger. This prints the share of those pairs each
 measurement orders right, and per shape the mean (and spread) of the log volume measured
 minus the true own-frame box's. The measurements of the table-axis box of the visible points
-(:func:`gal_ppl.perception.relations.segment_box`, the ``size`` block before 2026-12-23 (66)):
+(:func:`gal_ppl.perception.relations.segment_box`, the default ``"table-box"`` ``size`` block):
 the footprint's width (along the table's ``right``), its depth, the top height (95th
 percentile), the footprint area, the box volume and ``top * sqrt(width)``. Those of the
-completed box (:func:`gal_ppl.perception.relations.object_size`, the block now) and of its two
+completed box (:func:`gal_ppl.perception.relations.object_size`, the opt-in ``"completed-obb"``) and of its two
 halves apart: the top as the 99th percentile, the box with its footprint completed by symmetry
 about the top's centre but on the table's axes, the smallest rectangle of the visible
 footprint without the completion, and both (the completed box; its footprint alone, its top
@@ -58,7 +58,7 @@ def segment_logs(points: np.ndarray, frame) -> np.ndarray:
     centre = np.median(xy[c[:, 2] >= 0.9 * size.top], axis=0)
     full = np.vstack([xy, 2 * centre - xy])
     return np.log([max(float(box.hi[0] - box.lo[0]), 1e-3), max(float(box.hi[1] - box.lo[1]), 1e-3), box.top,
-                   size.top, _rectangle_area(full, np.zeros(1)), _rectangle_area(xy, relations._ANGLES), size.area])
+                   size.top, _rectangle_area(full, np.zeros(1)), _rectangle_area(xy, np.radians(np.arange(0.0, 90.0, 3.0))), size.area])
 
 
 def measurements(path) -> tuple[np.ndarray, np.ndarray, list]:
@@ -73,10 +73,10 @@ def measurements(path) -> tuple[np.ndarray, np.ndarray, list]:
     logs: list[np.ndarray] = []
     plain = pipeline.pair_blocks_from_points
 
-    def with_logs(segments_points, plane, sizes=False):      # the same call, its measurements kept
+    def with_logs(segments_points, plane, sizes=False, **kw):      # the same call, its measurements kept
         frame = relations.table_frame(plane)
         logs.append(np.array([segment_logs(p, frame) for p in segments_points]).reshape(len(segments_points), 7))
-        return plain(segments_points, plane, sizes=sizes)
+        return plain(segments_points, plane, sizes=sizes, **kw)
 
     pipeline.pair_blocks_from_points = with_logs
     try:

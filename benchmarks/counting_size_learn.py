@@ -12,8 +12,8 @@ selected exactly (of those whose top parse is the gold form) before and after tr
 Blocks (``--blocks``): ``old`` the three columns of the table-axis box of the visible points
 (:func:`gal_ppl.perception.relations.segment_box`; log area, log height, their sum) of the
 ``size`` block before 2026-12-23, ``plus`` those and ``log(top * sqrt(width))`` (the block until
-2026-12-23 (66)), ``one`` that column alone, ``completed`` the block now
-(:data:`gal_ppl.perception.relations.SIZE_PAIR_FEATURES`, the completed boxes of
+2026-12-23 (66) and the default, ``"table-box"``), ``one`` that column alone, ``completed`` the
+opt-in ``"completed-obb"`` block (the completed boxes of
 :func:`gal_ppl.perception.relations.object_size`). ``--start W`` starts ``bigger`` at weight
 ``W`` on the height column (``old``/``plus``/``completed``: the 2nd; ``one``: its only one)
 instead of zero. Validation data only (it reads the truth).
@@ -39,8 +39,9 @@ def block(name: str):
     with its ``size`` block that candidate's ``(m, m, k)`` log ratios)."""
     from gal_ppl.perception import relations
 
-    def f(segments_points, plane, sizes=False):
-        out = relations.pair_blocks_from_points(segments_points, plane, sizes=sizes)
+    def f(segments_points, plane, sizes=False, size_measurement=relations.DEFAULT_SIZE_MEASUREMENT):
+        measured = "completed-obb" if name == "completed" else size_measurement
+        out = relations.pair_blocks_from_points(segments_points, plane, sizes=sizes, size_measurement=measured)
         if not sizes or name == "completed":
             return out
         frame = relations.table_frame(plane)

@@ -67,31 +67,70 @@ def test_a_bigger_than_statement_is_predicted_on_unseen_scenes(trained):
 
 
 def test_the_size_block_is_log_ratios_and_apart_from_the_relation_features():
-    """``size`` pair features: log completed footprint area, log top and their sum (the completed
-    boxes' volumes), antisymmetric, zero on the diagonal; the ``relation`` block is the
-    table-axis boxes' as before and only the size block is new."""
+    """``size`` pair features (the default ``"table-box"``): log area, log height, their sum and
+    log ``top * sqrt(width)``, antisymmetric, zero on the diagonal; the ``relation`` block is
+    computed as before and only the size block is new."""
     from gal_ppl.perception.relations import (
-        ObjectSize,
+        PAIR_FEATURES,
+        SegmentBox,
         pair_blocks_from_points,
         pair_features,
-        segment_box,
         size_pair_features,
-        table_frame,
     )
 
-    sizes = [ObjectSize(length=0.04, width=0.02, top=0.05), ObjectSize(length=0.02, width=0.02, top=0.025)]
-    s = size_pair_features(sizes)
-    assert s.shape == (2, 2, len(SIZE_PAIR_FEATURES)) == (2, 2, 3)
-    assert np.allclose(s[0, 0], 0) and np.allclose(s[0, 1], -s[1, 0])
-    assert np.allclose(s[0, 1], [np.log(2), np.log(2), np.log(4)])
+    boxes = [SegmentBox(lo=np.zeros(2), hi=np.array([0.04, 0.02]), top=0.05),
+             SegmentBox(lo=np.array([0.1, 0.0]), hi=np.array([0.12, 0.02]), top=0.025)]
+    s = size_pair_features(boxes)
+    assert s.shape == (2, 2, 4) and np.allclose(s[0, 0], 0) and np.allclose(s[0, 1], -s[1, 0])
+    assert np.allclose(s[0, 1], [np.log(2), np.log(2), np.log(4), 1.5 * np.log(2)])
+    cols = [PAIR_FEATURES.index("log_area_ratio"), PAIR_FEATURES.index("log_height_ratio")]
+    assert np.allclose(pair_features(boxes)[..., cols], s[..., :2])
     rng = np.random.default_rng(0)
     pts = [rng.normal([0, 0, 1.0], 0.02, (50, 3)), rng.normal([0.1, 0, 1.0], 0.03, (50, 3))]
     plane = [0.0, -1.0, 0.0, 0.2]
     assert set(pair_blocks_from_points(pts, plane)) == {"relation"}
     both = pair_blocks_from_points(pts, plane, sizes=True)
-    assert set(both) == {"relation", SIZE_CHANNEL} and both[SIZE_CHANNEL].shape == (2, 2, 3)
+    assert set(both) == {"relation", SIZE_CHANNEL} and both[SIZE_CHANNEL].shape == (2, 2, 4)
+
+
+def test_the_completed_box_block_is_the_opt_in_three_columns():
+    """``size_measurement="completed-obb"``: log completed footprint area, log top and their sum
+    (the completed boxes' volumes), antisymmetric, zero on the diagonal; the ``relation`` block
+    is the table-axis boxes' whichever measurement, and the default's columns are the
+    module's :data:`SIZE_PAIR_FEATURES`."""
+    from gal_ppl.errors import GalError
+    from gal_ppl.perception.relations import (
+        DEFAULT_SIZE_MEASUREMENT,
+        ObjectSize,
+        completed_size_pair_features,
+        object_size,
+        pair_blocks_from_points,
+        pair_features,
+        segment_box,
+        size_pair_feature_names,
+        size_pair_features,
+        table_frame,
+    )
+
+    assert DEFAULT_SIZE_MEASUREMENT == "table-box" and size_pair_feature_names() == SIZE_PAIR_FEATURES
+    assert len(SIZE_PAIR_FEATURES) == 4 and SIZE_PAIR_FEATURES[-1] == "log_top_sqrt_width_ratio"
+    assert size_pair_feature_names("completed-obb") == ("log_area_ratio", "log_height_ratio", "log_volume_ratio")
+    with pytest.raises(GalError, match="table-box"):
+        size_pair_feature_names("obb")
+    sizes = [ObjectSize(length=0.04, width=0.02, top=0.05), ObjectSize(length=0.02, width=0.02, top=0.025)]
+    s = completed_size_pair_features(sizes)
+    assert s.shape == (2, 2, 3) and np.allclose(s[0, 0], 0) and np.allclose(s[0, 1], -s[1, 0])
+    assert np.allclose(s[0, 1], [np.log(2), np.log(2), np.log(4)])
+    rng = np.random.default_rng(0)
+    pts = [rng.normal([0, 0, 1.0], 0.02, (50, 3)), rng.normal([0.1, 0, 1.0], 0.03, (50, 3))]
+    plane = [0.0, -1.0, 0.0, 0.2]
     frame = table_frame(plane)
-    assert np.array_equal(both["relation"], pair_features([segment_box(p, frame) for p in pts]))
+    opt = pair_blocks_from_points(pts, plane, sizes=True, size_measurement="completed-obb")
+    default = pair_blocks_from_points(pts, plane, sizes=True)
+    assert np.array_equal(opt[SIZE_CHANNEL], completed_size_pair_features([object_size(p, frame) for p in pts]))
+    assert np.array_equal(default[SIZE_CHANNEL], size_pair_features([segment_box(p, frame) for p in pts]))
+    assert np.array_equal(opt["relation"], default["relation"])
+    assert np.array_equal(opt["relation"], pair_features([segment_box(p, frame) for p in pts]))
 
 
 def _table():
@@ -181,23 +220,70 @@ def test_object_size_rectangle_is_near_the_finest_orientation_search():
         assert best <= size.area * (1 + 1e-9) and size.area <= 1.03 * best, (yaw, size.area, best)
 
 
-def test_the_feature_cache_is_keyed_by_the_size_measurement(tmp_path, monkeypatch):
-    """A cache written under another size measurement is recomputed, not reused."""
+@pytest.fixture(scope="module")
+def counting2(tmp_path_factory):
+    """A 2-scene ``toys-counting`` folder as ``gal generate`` writes it."""
+    return generate_benchmark(tmp_path_factory.mktemp("measure") / "c", scenes=2, seed=4, progress=False,
+                              examples_per_scene=2, benchmark="toys-counting")
+
+
+def _set_measurement(root, value):
+    meta = json.loads((root / "dataset.json").read_text())
+    meta["config"]["size_measurement"] = value
+    (root / "dataset.json").write_text(json.dumps(meta))
+
+
+def test_the_dataset_chooses_the_size_measurement_and_keys_the_cache(counting2, tmp_path, monkeypatch):
+    """``gal generate`` records no measurement, so the default block (4 columns) and the cache
+    key as before; ``config.size_measurement = "completed-obb"`` gives the 3-column block, is
+    recorded in ``config["perception"]`` and recomputes the cache (then reads it back); switching
+    back recomputes again. ``bigger``'s width follows the data."""
+    import shutil
+
+    from gal_ppl.experiments.counting import size_block_width
     from gal_ppl.perception import pipeline
 
-    root = generate_benchmark(tmp_path / "c", scenes=2, seed=4, progress=False, examples_per_scene=2,
-                              benchmark="toys-counting")
-    featurize_dataset(load_dataset(root))
-    key = json.loads((root / "features" / "fast.json").read_text())["key"]
-    assert key["size_measurement"] == "completed-obb" and key["size_pair_features"] == list(SIZE_PAIR_FEATURES)
+    root = tmp_path / "c"
+    shutil.copytree(counting2, root, ignore=shutil.ignore_patterns("features"))
+    assert "size_measurement" not in json.loads((root / "dataset.json").read_text())["config"]
     calls = []
     plain = pipeline.featurize_scene
-    monkeypatch.setattr(pipeline, "featurize_scene", lambda *a, **k: calls.append(1) or plain(*a, **k))
-    featurize_dataset(load_dataset(root))
-    assert calls == []                                             # the same key: read from the cache
-    monkeypatch.setattr(pipeline, "SIZE_MEASUREMENT", "another")
-    featurize_dataset(load_dataset(root))
-    assert len(calls) == 2                                         # another key: both scenes again
+    monkeypatch.setattr(pipeline, "featurize_scene", lambda *a, **k: calls.append(k.get("size_measurement")) or
+                        plain(*a, **k))
+
+    def featurise(expect_calls):
+        calls.clear()
+        data = featurize_dataset(load_dataset(root))
+        assert calls == expect_calls
+        return data, json.loads((root / "features" / "fast.json").read_text())["key"]
+
+    data, key = featurise(["table-box"] * 2)
+    assert key["size_pair_features"] == list(SIZE_PAIR_FEATURES) and "size_measurement" not in key
+    assert {data.scene(s).pair_features[SIZE_CHANNEL].shape[-1] for s in data.scenes} == {4}
+    assert data.config["perception"]["size_measurement"] == "table-box" and size_block_width(data) == 4
+    _set_measurement(root, "completed-obb")
+    data, key = featurise(["completed-obb"] * 2)                # another key: both scenes again
+    assert key["size_measurement"] == "completed-obb" and len(key["size_pair_features"]) == 3
+    assert {data.scene(s).pair_features[SIZE_CHANNEL].shape[-1] for s in data.scenes} == {3}
+    assert data.config["perception"]["size_measurement"] == "completed-obb" and size_block_width(data) == 3
+    featurise([])                                               # the same key: read from the cache
+    _set_measurement(root, "table-box")
+    data, _ = featurise(["table-box"] * 2)
+    assert size_block_width(data) == 4
+
+
+@pytest.mark.parametrize("value", ["obb", 3, ["completed-obb"]])
+def test_a_bad_size_measurement_names_its_field(counting2, tmp_path, value):
+    import shutil
+
+    from gal_ppl.errors import DataError
+
+    root = tmp_path / "c"
+    shutil.copytree(counting2, root, ignore=shutil.ignore_patterns("features"))
+    _set_measurement(root, value)
+    with pytest.raises(DataError) as e:
+        featurize_dataset(load_dataset(root))
+    assert e.value.field == "config.size_measurement" and str(e.value.path).endswith("dataset.json")
 
 
 def test_a_classifier_on_the_size_block_is_antisymmetric_and_its_bias_cancels():

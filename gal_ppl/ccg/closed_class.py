@@ -200,7 +200,9 @@ def add_closed_class_classifiers(bank, channels: dict[str, tuple[str, int]] | No
     after a supervised start that labelled only positions), so that the entries' forms can be
     grounded and online EM can learn it from pointing. ``channels``: relation -> ``(pair
     channel, its feature dimension)`` for those not on ``relation`` (``{"bigger": ("size",
-    3)}`` where the data has the size block); the dimension fixes the new weights' length.
+    4)}`` where the data has the default size block, 3 columns where it opted into the completed
+    boxes, :func:`gal_ppl.experiments.counting.size_block_width`); the dimension fixes the new
+    weights' length.
     Returns the names added."""
     channels = channels or {}
     added = [r for r in closed_class_relations() if r not in bank.channel_of]

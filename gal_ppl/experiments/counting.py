@@ -59,7 +59,7 @@ from gal_ppl.joint import scene_features
 from gal_ppl.learning import OnlineEM
 from gal_ppl.logic import canonical, parse_lf
 from gal_ppl.perception import featurize_dataset
-from gal_ppl.perception.relations import SIZE_CHANNEL, SIZE_PAIR_FEATURES
+from gal_ppl.perception.relations import DEFAULT_SIZE_MEASUREMENT, SIZE_CHANNEL, size_pair_feature_names
 from gal_ppl.synth.counting import (
     HELD_OUT_COMPARISON_FRAMES,
     construction_examples,
@@ -69,8 +69,8 @@ from gal_ppl.synth.counting import (
 from gal_ppl.synth.relations import SIZE_RELATION
 
 __all__ = ["COUNTING_MSTEPS", "SIZE_CONSTRUCTIONS", "CountingRun", "SizeStart", "counting_msteps",
-           "evaluate_by_construction", "exact_size_hits", "prepare_counting", "run_counting", "size_examples",
-           "size_start", "summary_table", "train_counting"]
+           "evaluate_by_construction", "exact_size_hits", "prepare_counting", "run_counting", "size_block_width",
+           "size_examples", "size_start", "summary_table", "train_counting"]
 
 #: the constructions that read the learned ``bigger`` relation
 SIZE_CONSTRUCTIONS = ("comparison", "size_superlative")
@@ -82,6 +82,20 @@ def size_examples(raw, per_scene: int = 3) -> list:
     return [e for i, sid in enumerate(sorted(raw.scenes))
             for e in construction_examples(np.random.default_rng([7, i]), raw.scene(sid), per_scene,
                                            first_index=10 * i, only=SIZE_CONSTRUCTIONS)]
+
+
+def size_block_width(data) -> int:
+    """The width of the featurised ``data``'s ``size`` pair block, which a new ``bigger``'s
+    weights must match: as its scenes have it (4 columns of the default ``"table-box"``
+    measurement, 3 of the opt-in ``"completed-obb"``, docs/relations.md "Size"), else as
+    ``config["perception"]`` records the measurement (the default where it records none)."""
+    for sid in sorted(data.scenes):
+        block = data.scene(sid).pair_features.get(SIZE_CHANNEL)
+        if block is not None:
+            return int(np.shape(block)[-1])
+    done = (data.config or {}).get("perception")
+    measured = done.get("size_measurement") if isinstance(done, dict) else None
+    return len(size_pair_feature_names(measured or DEFAULT_SIZE_MEASUREMENT))
 
 
 @dataclass
@@ -109,8 +123,7 @@ def size_start(data, test_scenes: set, seed: int = 0, inference: str = "auto") -
             and construction_of(e.logical_form) in ("plain", "relational", "negated")]
     model = bootstrap(data, list(DEFAULT_INITIAL), examples=init, seed=seed)
     add_closed_class(model.parser)
-    dim = data.scene(sorted(data.scenes)[0]).pair_features[SIZE_CHANNEL].shape[-1]
-    added = add_closed_class_classifiers(model.bank, {"bigger": (SIZE_CHANNEL, dim)})
+    added = add_closed_class_classifiers(model.bank, {"bigger": (SIZE_CHANNEL, size_block_width(data))})
     test = [e for e in sized if e.scene in test_scenes
             and model.parser.parse(e.sentence).logical_forms[:1] == [canonical(parse_lf(e.logical_form))]]
     return SizeStart(model, get_strategy(inference), set(test_scenes), sized, test, added)
@@ -236,7 +249,7 @@ def prepare_counting(path, passes: int = 3, seed: int = 0, inference: str = "aut
     strategy = get_strategy(inference)
     model = bootstrap(data, initial, examples=init, beam=cfg.beam, seed=seed, **({} if l2 is None else {"l2": l2}))
     add_closed_class(model.parser)
-    size_block = {SIZE_RELATION: (SIZE_CHANNEL, len(SIZE_PAIR_FEATURES))} if SIZE_CHANNEL in data.channels else {}
+    size_block = {SIZE_RELATION: (SIZE_CHANNEL, size_block_width(data))} if SIZE_CHANNEL in data.channels else {}
     sized = add_closed_class_classifiers(model.bank, size_block)
     return CountingRun(data=data, model=model, strategy=strategy, init=init, train=train, test=test,
                        test_extra=test_extra, held_out=held_out, skipped=skipped, sized=sized, config=cfg)

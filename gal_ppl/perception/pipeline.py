@@ -27,6 +27,9 @@ is the dataset's (``config["segmentation"]``, :meth:`SegmentParams.from_config
 parameters when the extractor is named: ``config["features"]`` maps an extractor name to the
 parameters that differ from its defaults (:func:`dataset_extractor`; ``kinect-hard`` and
 ``toys-counting`` record ``{"fast": {"bins": true}}``, ``toys`` and ``toys-relations`` none).
+A dataset with the ``size`` pair block may choose how each object's size is measured,
+``config["size_measurement"]`` (:func:`dataset_size_measurement`: ``"table-box"`` by default,
+``"completed-obb"`` the opt-in); the cache is keyed by it and ``config["perception"]`` records it.
 
 Every featurised scene also carries the *pair features* of every ordered pair of its segments
 (``scene.pair_features["relation"]``, ``(|O|, |O|, D)``, see
@@ -60,11 +63,12 @@ from gal_ppl.perception.cloud_io import Cloud, cloud_from_frame, read_cloud
 from gal_ppl.perception.features import FeatureExtractor, SegmentData, get_extractor
 from gal_ppl.perception.matching import majority_label
 from gal_ppl.perception.relations import (
+    DEFAULT_SIZE_MEASUREMENT,
     PAIR_FEATURES,
     SIZE_CHANNEL,
-    SIZE_MEASUREMENT,
-    SIZE_PAIR_FEATURES,
+    SIZE_MEASUREMENTS,
     pair_blocks_from_points,
+    size_pair_feature_names,
 )
 from gal_ppl.perception.segment import Segment, SegmentParams, segment_cloud
 
@@ -150,6 +154,21 @@ def dataset_extractor(extractor: str | FeatureExtractor, config: dict | None,
     return type(ext)(**{**known, **params})
 
 
+def dataset_size_measurement(config: dict | None, path: str | None = None) -> str:
+    """How a dataset measures each object's size for the ``size`` pair block:
+    ``config["size_measurement"]`` (a key of
+    :data:`~gal_ppl.perception.relations.SIZE_MEASUREMENTS`), else
+    :data:`~gal_ppl.perception.relations.DEFAULT_SIZE_MEASUREMENT`. Another value or type is a
+    :class:`DataError` naming ``config.size_measurement``."""
+    value = (config or {}).get("size_measurement")
+    if value is None:
+        return DEFAULT_SIZE_MEASUREMENT
+    if not isinstance(value, str) or value not in SIZE_MEASUREMENTS:
+        raise DataError(f"expected one of {', '.join(map(repr, SIZE_MEASUREMENTS))}, got {value!r}",
+                        path=path, field="config.size_measurement")
+    return value
+
+
 def _scene_dataset_config(path: str | Path) -> tuple[dict | None, str | None]:
     """``config`` of the ``DATA/dataset.json`` a scene file ``DATA/scenes/<id>.json`` belongs
     to, and that file's path; ``(None, None)`` for a file outside a dataset folder."""
@@ -186,12 +205,14 @@ def _load_cloud(scene: Scene) -> tuple[Cloud, np.ndarray | None]:
 
 
 def featurize_scene(scene: Scene, extractor: str | FeatureExtractor = DEFAULT_EXTRACTOR,
-                    params: SegmentParams | None = None, keep_rgb: bool = True, sizes: bool = False) -> Scene:
+                    params: SegmentParams | None = None, keep_rgb: bool = True, sizes: bool = False,
+                    size_measurement: str = DEFAULT_SIZE_MEASUREMENT) -> Scene:
     """The scene with its objects replaced by featurised segments (see the module docstring).
 
     A scene without frame or cloud whose objects carry features is returned unchanged. With
     ``keep_rgb`` the RGB image is kept in ``info["_rgb"]`` for drawing (never saved); with
-    ``sizes`` the pair features have the ``size`` block too.
+    ``sizes`` the pair features have the ``size`` block too, measured as ``size_measurement``
+    says (:data:`~gal_ppl.perception.relations.SIZE_MEASUREMENTS`).
     """
     if not scene.has_frame and scene.cloud_path is None:
         if scene.objects and all(o.features for o in scene.objects):
@@ -226,7 +247,8 @@ def featurize_scene(scene: Scene, extractor: str | FeatureExtractor = DEFAULT_EX
     if keep_rgb and cloud.organized and cloud.colors is not None:
         info["_rgb"] = cloud.colors
     flat = cloud.flat_points()
-    pairs = pair_blocks_from_points([flat[s.indices] for s in seg.segments], seg.plane, sizes=sizes)
+    pairs = pair_blocks_from_points([flat[s.indices] for s in seg.segments], seg.plane, sizes=sizes,
+                                    size_measurement=size_measurement)
     return _remap_relations(replace(scene, objects=objects, info=info, pair_features=pairs), scene)
 
 
@@ -365,9 +387,11 @@ def featurize_dataset(ds: Dataset, extractor: str | FeatureExtractor = DEFAULT_E
     key = {"extractor": ext.config(), "segmentation": params.to_json(),
            "pair_features": list(PAIR_FEATURES)}
     sizes = SIZE_CHANNEL in ds.channels   # a dataset that declares the size block (toys-counting)
+    measurement = dataset_size_measurement(ds.config, None if meta is None else str(meta))
     if sizes:
-        key["size_pair_features"] = list(SIZE_PAIR_FEATURES)
-        key["size_measurement"] = SIZE_MEASUREMENT   # a cache of another measurement is recomputed
+        key["size_pair_features"] = list(size_pair_feature_names(measurement))
+        if measurement != DEFAULT_SIZE_MEASUREMENT:   # (the default's key is as before: its caches stay)
+            key["size_measurement"] = measurement     # a cache of another measurement is recomputed
     paths = _cache_paths(ds, ext.name) if cache else None
     cached = _read_cache(paths, key) if paths else {}
     scenes: dict[str, Scene] = {}
@@ -384,7 +408,7 @@ def featurize_dataset(ds: Dataset, extractor: str | FeatureExtractor = DEFAULT_E
             scenes[sid] = _scene_from_entry(scene, entry)
             continue
         try:
-            new = featurize_scene(scene, ext, params, keep_rgb=False, sizes=sizes)
+            new = featurize_scene(scene, ext, params, keep_rgb=False, sizes=sizes, size_measurement=measurement)
         except DataError:
             raise
         except GalError as e:
@@ -419,5 +443,7 @@ def featurize_dataset(ds: Dataset, extractor: str | FeatureExtractor = DEFAULT_E
                             "dropped_examples": dropped, "examples": len(ds.examples), "keep_lost": bool(keep_lost),
                             "lost_target_examples": lost_examples, "lost_targets": lost_targets,
                             "gt_objects": gt_objects, "lost_objects": lost}
+    if sizes:
+        config["perception"]["size_measurement"] = measurement
     return Dataset(scenes=scenes, examples=examples, attributes=dict(ds.attributes), seed=ds.seed,
                    config=config, root=ds.root, name=ds.name, channels=dict(ds.channels))

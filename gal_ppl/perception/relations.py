@@ -36,8 +36,16 @@ The pair features of ``(a, b)`` are, in :data:`PAIR_FEATURES` order (lengths in 
 
 Size has a block of its own, the pair channel :data:`SIZE_CHANNEL` (``size``), computed only
 for a dataset that declares it (``toys-counting``), so the ``relation`` features above stay as
-they were. It compares each object's *completed box* (:func:`object_size`), not the table-axis
-box of its visible points: only the surface that faces the camera is in the cloud, so a
+they were. A data set chooses how each object's size is measured (``config["size_measurement"]``
+of its ``dataset.json``, :data:`SIZE_MEASUREMENTS`); the default, :data:`DEFAULT_SIZE_MEASUREMENT`
+``"table-box"``, is the table-axis box of the visible points: ``log_area_ratio``,
+``log_height_ratio``, their sum ``log_volume_ratio`` (the
+footprint box times the top height) and ``log_top_sqrt_width_ratio``, the log ratio of
+``top * sqrt(width)`` (width along ``right``: the view cuts an object's depth, and its
+neighbours hide it, more than its width or its top), :data:`SIZE_PAIR_FEATURES`.
+
+The option ``"completed-obb"`` compares each object's *completed box* (:func:`object_size`)
+instead: only the surface that faces the camera is in the cloud, so a
 sphere's or a triangular prism's visible points cover about the front half of its footprint
 (a box's top face covers all of it), and an object turned on the table has a table-axis box
 larger than its own. So the visible footprint is completed by symmetry about the vertical
@@ -45,10 +53,14 @@ axis through the centre of the object's top (the median footprint position of it
 or above 0.9 of the top height; a toy is symmetric about that axis): each point's reflection
 through that centre is added; the footprint is then the smallest rectangle of any orientation
 (3-degree steps, each side between the 2nd and the 98th percentiles) around those points, and
-the top the 99th percentile of the point heights. The block's columns,
-:data:`SIZE_PAIR_FEATURES`, are ``log_area_ratio`` (the completed footprints),
+the top the 99th percentile of the point heights. Its three columns
+(:func:`size_pair_feature_names`) are ``log_area_ratio`` (the completed footprints),
 ``log_height_ratio`` (the tops) and their sum ``log_volume_ratio`` (the completed boxes'
-volumes, what the truth compares). A relation classifier on it
+volumes, what the truth compares). It orders more of the pairs the truth decides on
+validation, but the one held-out run was worse overall (docs/experiments.md
+"2026-12-23 (66)"), so it is an opt-in.
+
+A relation classifier on it
 (``bigger``) sees sizes only, so a few pointing examples cannot teach it a position instead.
 The block is antisymmetric (:data:`ANTISYMMETRIC_PAIR_CHANNELS`), and so is a classifier on it:
 ``P(bigger(a,b)) = 1 - P(bigger(b,a))``, and each statement about ``bigger(a,b)`` teaches its
@@ -74,12 +86,17 @@ RELATION_CHANNEL = "relation"
 RELATIONS: tuple[str, ...] = ("left_of", "right_of", "behind", "in_front_of", "near")
 #: The pair channel of the size features (its own block, beside ``relation``).
 SIZE_CHANNEL = "size"
-#: Names of the size pair features, in column order.
-SIZE_PAIR_FEATURES: tuple[str, ...] = ("log_area_ratio", "log_height_ratio", "log_volume_ratio")
-#: How :func:`object_size` measures, named in the feature cache's key so that a cache of another
-#: measurement is recomputed (``"completed-obb"``: the footprint completed by symmetry about
-#: the top's centre, its smallest rectangle of any orientation, the top's 99th percentile).
-SIZE_MEASUREMENT = "completed-obb"
+#: The size measurements a data set may choose (``config["size_measurement"]``), each with its
+#: ``size`` block's column names: ``"table-box"`` the table-axis box of the visible points,
+#: ``"completed-obb"`` the box completed by symmetry about the top's centre (:func:`object_size`).
+SIZE_MEASUREMENTS: dict[str, tuple[str, ...]] = {
+    "table-box": ("log_area_ratio", "log_height_ratio", "log_volume_ratio", "log_top_sqrt_width_ratio"),
+    "completed-obb": ("log_area_ratio", "log_height_ratio", "log_volume_ratio"),
+}
+#: The size measurement of a data set that names none.
+DEFAULT_SIZE_MEASUREMENT = "table-box"
+#: Names of the size pair features, in column order (of the default measurement).
+SIZE_PAIR_FEATURES: tuple[str, ...] = SIZE_MEASUREMENTS[DEFAULT_SIZE_MEASUREMENT]
 #: Pair channels whose features are antisymmetric, ``psi(b, a) = -psi(a, b)`` (log ratios): a
 #: relation classifier on one is made antisymmetric too, its logit ``(s(a,b) - s(b,a)) / 2`` of
 #: the logistic score ``s``, so ``P(r(a,b)) = 1 - P(r(b,a))`` and the bias cancels
@@ -92,20 +109,23 @@ PAIR_FEATURES: tuple[str, ...] = ("d_right", "d_depth", "d_height", "distance", 
 
 __all__ = [
     "ANTISYMMETRIC_PAIR_CHANNELS",
+    "DEFAULT_SIZE_MEASUREMENT",
     "PAIR_FEATURES",
     "RELATIONS",
     "RELATION_CHANNEL",
     "SIZE_CHANNEL",
-    "SIZE_MEASUREMENT",
+    "SIZE_MEASUREMENTS",
     "SIZE_PAIR_FEATURES",
     "ObjectSize",
     "SegmentBox",
     "TableFrame",
+    "completed_size_pair_features",
     "object_size",
     "pair_blocks_from_points",
     "pair_features",
     "pair_features_from_points",
     "segment_box",
+    "size_pair_feature_names",
     "size_pair_features",
     "table_frame",
 ]
@@ -258,12 +278,33 @@ def object_size(points: np.ndarray, frame: TableFrame, trim: float = 2.0) -> Obj
     return ObjectSize(length=max(a, b), width=min(a, b), top=top)
 
 
-def size_pair_features(sizes: Sequence[ObjectSize]) -> np.ndarray:
-    """``(|O|, |O|, len(SIZE_PAIR_FEATURES))`` float64 array of the size block of the objects'
-    completed boxes (see the module docstring); antisymmetric, the diagonal zero."""
-    m = len(sizes)
+def size_pair_feature_names(measurement: str = DEFAULT_SIZE_MEASUREMENT) -> tuple[str, ...]:
+    """The ``size`` block's column names under ``measurement`` (a key of :data:`SIZE_MEASUREMENTS`)."""
+    if measurement not in SIZE_MEASUREMENTS:
+        raise GalError(f"unknown size measurement {measurement!r} (known: {', '.join(SIZE_MEASUREMENTS)})")
+    return SIZE_MEASUREMENTS[measurement]
+
+
+def size_pair_features(boxes: Sequence[SegmentBox]) -> np.ndarray:
+    """``(|O|, |O|, len(SIZE_PAIR_FEATURES))`` float64 array of the size block (see the module
+    docstring); the diagonal is zero."""
+    m = len(boxes)
     if m == 0:
         return np.zeros((0, 0, len(SIZE_PAIR_FEATURES)))
+    la = np.log(np.array([b.area for b in boxes]))
+    lh = np.log(np.array([b.top for b in boxes]))
+    lw = np.log(np.array([max(float(b.hi[0] - b.lo[0]), 1e-3) for b in boxes]))
+    da, dh, dw = (v[:, None] - v[None, :] for v in (la, lh, lw))
+    return np.stack([da, dh, da + dh, dh + dw / 2], axis=-1)
+
+
+def completed_size_pair_features(sizes: Sequence[ObjectSize]) -> np.ndarray:
+    """``(|O|, |O|, 3)`` float64 array of the ``"completed-obb"`` size block of the objects'
+    completed boxes (see the module docstring); antisymmetric, the diagonal zero."""
+    m = len(sizes)
+    width = len(SIZE_MEASUREMENTS["completed-obb"])
+    if m == 0:
+        return np.zeros((0, 0, width))
     la = np.log(np.array([s.area for s in sizes]))
     lh = np.log(np.array([s.top for s in sizes]))
     da, dh = (v[:, None] - v[None, :] for v in (la, lh))
@@ -271,12 +312,19 @@ def size_pair_features(sizes: Sequence[ObjectSize]) -> np.ndarray:
 
 
 def pair_blocks_from_points(segments_points: Sequence[np.ndarray], plane: Sequence[float],
-                            sizes: bool = False) -> dict[str, np.ndarray]:
+                            sizes: bool = False,
+                            size_measurement: str = DEFAULT_SIZE_MEASUREMENT) -> dict[str, np.ndarray]:
     """``{"relation": pair_features}`` of segments given by their points (camera frame) and the
-    plane, with ``sizes`` also ``{"size": size_pair_features}`` of their :func:`object_size`."""
+    plane, with ``sizes`` also ``{"size": ...}`` measured as ``size_measurement`` says
+    (:func:`size_pair_features` of the boxes, made once, or :func:`completed_size_pair_features`
+    of their :func:`object_size`)."""
+    size_pair_feature_names(size_measurement)   # an unknown measurement fails before any work
     frame = table_frame(plane)
     boxes = [segment_box(p, frame) for p in segments_points]
     out = {RELATION_CHANNEL: pair_features(boxes)}
     if sizes:
-        out[SIZE_CHANNEL] = size_pair_features([object_size(p, frame) for p in segments_points])
+        if size_measurement == "completed-obb":
+            out[SIZE_CHANNEL] = completed_size_pair_features([object_size(p, frame) for p in segments_points])
+        else:
+            out[SIZE_CHANNEL] = size_pair_features(boxes)
     return out

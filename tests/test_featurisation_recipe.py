@@ -51,6 +51,7 @@ def test_the_model_records_its_datas_recipe(binned):
     recipe = model.config[RECIPE_KEY]
     assert recipe["extractor"] == "fast" and recipe["params"]["bins"] is True
     assert recipe["sizes"] is False and recipe["segmentation"]["min_points"] == 300
+    assert recipe["size_measurement"] == "table-box"   # the default: the data set names none
     assert model.bank.dims_["shape"] == SHAPE_DIM + BIN_DIM
 
 
@@ -89,7 +90,11 @@ def test_a_recipe_asks_for_the_size_block(binned):
     recipe = {**JointModel.load(binned[1]).config[RECIPE_KEY], "sizes": True}
     scene = featurise_like(scene_from_cloud(binned[2]), "fast", recipe)
     m = len(scene.objects)
-    assert scene.pair_features[SIZE_CHANNEL].shape == (m, m, len(SIZE_PAIR_FEATURES))
+    assert scene.pair_features[SIZE_CHANNEL].shape == (m, m, len(SIZE_PAIR_FEATURES)) == (m, m, 4)
+    opt = featurise_like(scene_from_cloud(binned[2]), "fast", {**recipe, "size_measurement": "completed-obb"})
+    assert opt.pair_features[SIZE_CHANNEL].shape == (m, m, 3)   # the recipe's measurement, not the default
+    old = {k: v for k, v in recipe.items() if k != "size_measurement"}   # a recipe from before the field
+    assert featurise_like(scene_from_cloud(binned[2]), "fast", old).pair_features[SIZE_CHANNEL].shape[-1] == 4
 
 
 @pytest.mark.parametrize("change, field", [({"extractor": 5}, "config.featurisation.extractor"),
@@ -97,6 +102,8 @@ def test_a_recipe_asks_for_the_size_block(binned):
                                            ({"params": [1]}, "config.featurisation.params"),
                                            ({"params": {"binz": True}}, "config.featurisation.params.binz"),
                                            ({"sizes": "yes"}, "config.featurisation.sizes"),
+                                           ({"size_measurement": "obb"}, "config.featurisation.size_measurement"),
+                                           ({"size_measurement": 4}, "config.featurisation.size_measurement"),
                                            ({"colour": 1}, "config.featurisation.colour")])
 def test_a_corrupt_recipe_names_its_field(binned, change, field):
     from gal_ppl.errors import DataError
@@ -124,3 +131,18 @@ def test_the_recipe_is_what_featurising_did(binned):
     assert paged["extractor"] == "fast-bins" and paged["params"]["bins"] is True
     bare = featurisation_recipe(toys, "fast")   # not featurised here: the name and the folder's record
     assert bare["extractor"] == "fast" and bare["params"]["bins"] is True and bare["sizes"] is False
+
+
+def test_the_recipe_carries_the_datas_size_measurement(binned):
+    """A data set that opts into the completed boxes records it in ``config["perception"]`` and
+    the recipe carries it; an unfeaturised data set's recipe has the default."""
+    from dataclasses import replace
+
+    from gal_ppl.data.io import load_dataset
+    from gal_ppl.perception.recipe import featurisation_recipe
+
+    toys = load_dataset(binned[0])
+    done = replace(toys, config={**toys.config, "perception": {**(toys.config.get("perception") or {}),
+                                                                "size_measurement": "completed-obb"}})
+    assert featurisation_recipe(done, "fast")["size_measurement"] == "completed-obb"
+    assert featurisation_recipe(toys, "fast")["size_measurement"] == "table-box"

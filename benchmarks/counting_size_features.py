@@ -35,6 +35,10 @@ NAMES = ("width", "depth", "top height", "footprint area", "box volume", "top * 
          "completed footprint", "completed box volume")
 
 
+#: the orientations of :func:`gal_ppl.perception.relations.object_size`'s search (3-degree steps)
+ANGLES = np.radians(np.arange(0.0, 90.0, 3.0))
+
+
 def _rectangle_area(xy: np.ndarray, angles: np.ndarray) -> float:
     """The smallest area over ``angles`` of the 2nd-98th percentile rectangle of ``xy``."""
     u = xy[:, :1] * np.cos(angles) + xy[:, 1:] * np.sin(angles)
@@ -58,7 +62,7 @@ def segment_logs(points: np.ndarray, frame) -> np.ndarray:
     centre = np.median(xy[c[:, 2] >= 0.9 * size.top], axis=0)
     full = np.vstack([xy, 2 * centre - xy])
     return np.log([max(float(box.hi[0] - box.lo[0]), 1e-3), max(float(box.hi[1] - box.lo[1]), 1e-3), box.top,
-                   size.top, _rectangle_area(full, np.zeros(1)), _rectangle_area(xy, np.radians(np.arange(0.0, 90.0, 3.0))), size.area])
+                   size.top, _rectangle_area(full, np.zeros(1)), _rectangle_area(xy, ANGLES), size.area])
 
 
 def measurements(path) -> tuple[np.ndarray, np.ndarray, list]:

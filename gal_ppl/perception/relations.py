@@ -36,10 +36,31 @@ The pair features of ``(a, b)`` are, in :data:`PAIR_FEATURES` order (lengths in 
 
 Size has a block of its own, the pair channel :data:`SIZE_CHANNEL` (``size``), computed only
 for a dataset that declares it (``toys-counting``), so the ``relation`` features above stay as
-they were: ``log_area_ratio``, ``log_height_ratio``, their sum ``log_volume_ratio`` (the
+they were. A data set chooses how each object's size is measured (``config["size_measurement"]``
+of its ``dataset.json``, :data:`SIZE_MEASUREMENTS`); the default, :data:`DEFAULT_SIZE_MEASUREMENT`
+``"table-box"``, is the table-axis box of the visible points: ``log_area_ratio``,
+``log_height_ratio``, their sum ``log_volume_ratio`` (the
 footprint box times the top height) and ``log_top_sqrt_width_ratio``, the log ratio of
 ``top * sqrt(width)`` (width along ``right``: the view cuts an object's depth, and its
-neighbours hide it, more than its width or its top), :data:`SIZE_PAIR_FEATURES`. A relation classifier on it
+neighbours hide it, more than its width or its top), :data:`SIZE_PAIR_FEATURES`.
+
+The option ``"completed-obb"`` compares each object's *completed box* (:func:`object_size`)
+instead: only the surface that faces the camera is in the cloud, so a
+sphere's or a triangular prism's visible points cover about the front half of its footprint
+(a box's top face covers all of it), and an object turned on the table has a table-axis box
+larger than its own. So the visible footprint is completed by symmetry about the vertical
+axis through the centre of the object's top (the median footprint position of its points at
+or above 0.9 of the top height; a toy is symmetric about that axis): each point's reflection
+through that centre is added; the footprint is then the smallest rectangle of any orientation
+(3-degree steps, each side between the 2nd and the 98th percentiles) around those points, and
+the top the 99th percentile of the point heights. Its three columns
+(:func:`size_pair_feature_names`) are ``log_area_ratio`` (the completed footprints),
+``log_height_ratio`` (the tops) and their sum ``log_volume_ratio`` (the completed boxes'
+volumes, what the truth compares). It orders more of the pairs the truth decides on
+validation, but the one held-out run was worse overall (docs/experiments.md
+"2026-12-23 (66)"), so it is an opt-in.
+
+A relation classifier on it
 (``bigger``) sees sizes only, so a few pointing examples cannot teach it a position instead.
 The block is antisymmetric (:data:`ANTISYMMETRIC_PAIR_CHANNELS`), and so is a classifier on it:
 ``P(bigger(a,b)) = 1 - P(bigger(b,a))``, and each statement about ``bigger(a,b)`` teaches its
@@ -65,9 +86,17 @@ RELATION_CHANNEL = "relation"
 RELATIONS: tuple[str, ...] = ("left_of", "right_of", "behind", "in_front_of", "near")
 #: The pair channel of the size features (its own block, beside ``relation``).
 SIZE_CHANNEL = "size"
-#: Names of the size pair features, in column order.
-SIZE_PAIR_FEATURES: tuple[str, ...] = ("log_area_ratio", "log_height_ratio", "log_volume_ratio",
-                                       "log_top_sqrt_width_ratio")
+#: The size measurements a data set may choose (``config["size_measurement"]``), each with its
+#: ``size`` block's column names: ``"table-box"`` the table-axis box of the visible points,
+#: ``"completed-obb"`` the box completed by symmetry about the top's centre (:func:`object_size`).
+SIZE_MEASUREMENTS: dict[str, tuple[str, ...]] = {
+    "table-box": ("log_area_ratio", "log_height_ratio", "log_volume_ratio", "log_top_sqrt_width_ratio"),
+    "completed-obb": ("log_area_ratio", "log_height_ratio", "log_volume_ratio"),
+}
+#: The size measurement of a data set that names none.
+DEFAULT_SIZE_MEASUREMENT = "table-box"
+#: Names of the size pair features, in column order (of the default measurement).
+SIZE_PAIR_FEATURES: tuple[str, ...] = SIZE_MEASUREMENTS[DEFAULT_SIZE_MEASUREMENT]
 #: Pair channels whose features are antisymmetric, ``psi(b, a) = -psi(a, b)`` (log ratios): a
 #: relation classifier on one is made antisymmetric too, its logit ``(s(a,b) - s(b,a)) / 2`` of
 #: the logistic score ``s``, so ``P(r(a,b)) = 1 - P(r(b,a))`` and the bias cancels
@@ -80,17 +109,23 @@ PAIR_FEATURES: tuple[str, ...] = ("d_right", "d_depth", "d_height", "distance", 
 
 __all__ = [
     "ANTISYMMETRIC_PAIR_CHANNELS",
+    "DEFAULT_SIZE_MEASUREMENT",
     "PAIR_FEATURES",
     "RELATIONS",
     "RELATION_CHANNEL",
     "SIZE_CHANNEL",
+    "SIZE_MEASUREMENTS",
     "SIZE_PAIR_FEATURES",
+    "ObjectSize",
     "SegmentBox",
     "TableFrame",
+    "completed_size_pair_features",
+    "object_size",
     "pair_blocks_from_points",
     "pair_features",
     "pair_features_from_points",
     "segment_box",
+    "size_pair_feature_names",
     "size_pair_features",
     "table_frame",
 ]
@@ -196,6 +231,60 @@ def pair_features_from_points(segments_points: Sequence[np.ndarray], plane: Sequ
     return pair_blocks_from_points(segments_points, plane)[RELATION_CHANNEL]
 
 
+@dataclass(frozen=True)
+class ObjectSize:
+    """An object's completed box as :func:`object_size` measures it: its footprint's two sides
+    (``length >= width``, metres) and its top height."""
+
+    length: float
+    width: float
+    top: float
+
+    @property
+    def area(self) -> float:
+        return self.length * self.width
+
+    @property
+    def volume(self) -> float:
+        return self.area * self.top
+
+
+#: the orientations :func:`object_size` tries for the footprint's rectangle (radians, [0, 90))
+_ANGLES = np.radians(np.arange(0.0, 90.0, 3.0))
+
+
+def object_size(points: np.ndarray, frame: TableFrame, trim: float = 2.0) -> ObjectSize:
+    """The completed box of a segment's points (camera frame), see the module docstring: the
+    footprint with each point's reflection through the centre of the top (the median footprint
+    position of the points at or above 0.9 of the top), its smallest rectangle over
+    orientations in 3-degree steps (each side from the ``trim``-th to the ``100 - trim``-th
+    percentile, robust to stray points), and the top, the 99th percentile of the heights."""
+    p = np.asarray(points, dtype=np.float64)
+    p = p[np.isfinite(p).all(axis=1)]
+    if len(p) == 0:
+        raise GalError("a segment with no finite points has no geometry")
+    c = frame.coords(p)
+    top = float(max(np.percentile(c[:, 2], 99), 1e-3))
+    xy = c[:, :2]
+    centre = np.median(xy[c[:, 2] >= 0.9 * top], axis=0)
+    full = np.vstack([xy, 2 * centre - xy])
+    cos, sin = np.cos(_ANGLES), np.sin(_ANGLES)
+    u = full[:, :1] * cos + full[:, 1:] * sin                  # (n, angles): along each orientation
+    v = full[:, 1:] * cos - full[:, :1] * sin                  # across it
+    lo, hi = np.percentile(np.stack([u, v]), [trim, 100 - trim], axis=1)    # (2, 2, angles)
+    sides = np.maximum(hi - lo, 1e-3)                          # (2, angles)
+    best = int(np.argmin(sides[0] * sides[1]))
+    a, b = float(sides[0, best]), float(sides[1, best])
+    return ObjectSize(length=max(a, b), width=min(a, b), top=top)
+
+
+def size_pair_feature_names(measurement: str = DEFAULT_SIZE_MEASUREMENT) -> tuple[str, ...]:
+    """The ``size`` block's column names under ``measurement`` (a key of :data:`SIZE_MEASUREMENTS`)."""
+    if measurement not in SIZE_MEASUREMENTS:
+        raise GalError(f"unknown size measurement {measurement!r} (known: {', '.join(SIZE_MEASUREMENTS)})")
+    return SIZE_MEASUREMENTS[measurement]
+
+
 def size_pair_features(boxes: Sequence[SegmentBox]) -> np.ndarray:
     """``(|O|, |O|, len(SIZE_PAIR_FEATURES))`` float64 array of the size block (see the module
     docstring); the diagonal is zero."""
@@ -209,13 +298,33 @@ def size_pair_features(boxes: Sequence[SegmentBox]) -> np.ndarray:
     return np.stack([da, dh, da + dh, dh + dw / 2], axis=-1)
 
 
+def completed_size_pair_features(sizes: Sequence[ObjectSize]) -> np.ndarray:
+    """``(|O|, |O|, 3)`` float64 array of the ``"completed-obb"`` size block of the objects'
+    completed boxes (see the module docstring); antisymmetric, the diagonal zero."""
+    m = len(sizes)
+    width = len(SIZE_MEASUREMENTS["completed-obb"])
+    if m == 0:
+        return np.zeros((0, 0, width))
+    la = np.log(np.array([s.area for s in sizes]))
+    lh = np.log(np.array([s.top for s in sizes]))
+    da, dh = (v[:, None] - v[None, :] for v in (la, lh))
+    return np.stack([da, dh, da + dh], axis=-1)
+
+
 def pair_blocks_from_points(segments_points: Sequence[np.ndarray], plane: Sequence[float],
-                            sizes: bool = False) -> dict[str, np.ndarray]:
+                            sizes: bool = False,
+                            size_measurement: str = DEFAULT_SIZE_MEASUREMENT) -> dict[str, np.ndarray]:
     """``{"relation": pair_features}`` of segments given by their points (camera frame) and the
-    plane, with ``sizes`` also ``{"size": size_pair_features}`` (the boxes made once)."""
+    plane, with ``sizes`` also ``{"size": ...}`` measured as ``size_measurement`` says
+    (:func:`size_pair_features` of the boxes, made once, or :func:`completed_size_pair_features`
+    of their :func:`object_size`)."""
+    size_pair_feature_names(size_measurement)   # an unknown measurement fails before any work
     frame = table_frame(plane)
     boxes = [segment_box(p, frame) for p in segments_points]
     out = {RELATION_CHANNEL: pair_features(boxes)}
     if sizes:
-        out[SIZE_CHANNEL] = size_pair_features(boxes)
+        if size_measurement == "completed-obb":
+            out[SIZE_CHANNEL] = completed_size_pair_features([object_size(p, frame) for p in segments_points])
+        else:
+            out[SIZE_CHANNEL] = size_pair_features(boxes)
     return out

@@ -403,6 +403,9 @@ def main() -> None:
     ap.add_argument("--label-sizes", action="store_true")
     ap.add_argument("--verbose", action="store_true")
     ap.add_argument("--mstep", choices=COUNTING_MSTEPS, default="sgd", help="the learner's M-steps")
+    ap.add_argument("--anchor-relations", type=float, metavar="LAMBDA",
+                    help="keep the supervised start's relation classifiers near their fit during EM "
+                    "(AnchoredSGD's strength; inf: fixed); off by default")
     ap.add_argument("--save", metavar="DIR", help="write the trained model folder there")
     ap.add_argument("--load", metavar="DIR", help="a model folder written by --save on the same data and "
                     "arguments: no training")
@@ -420,7 +423,7 @@ def main() -> None:
     if args.load:
         run.model = JointModel.load(args.load)
     else:
-        train_counting(run, mstep=args.mstep)
+        train_counting(run, mstep=args.mstep, anchor_relations=args.anchor_relations)
     if args.save:
         run.model.save(args.save)
     raw = load_dataset(path)

@@ -70,7 +70,7 @@ from gal_ppl.synth.relations import SIZE_RELATION
 
 __all__ = ["COUNTING_MSTEPS", "SIZE_CONSTRUCTIONS", "CountingRun", "SizeStart", "counting_msteps",
            "evaluate_by_construction", "exact_size_hits", "prepare_counting", "run_counting", "size_block_width",
-           "size_examples", "size_start", "summary_table", "train_counting"]
+           "size_examples", "size_start", "summary_table", "supervised_relations", "train_counting"]
 
 #: the constructions that read the learned ``bigger`` relation
 SIZE_CONSTRUCTIONS = ("comparison", "size_superlative")
@@ -272,13 +272,28 @@ def counting_msteps(name: str) -> list | None:
     return training_msteps(name)
 
 
+def supervised_relations(run: CountingRun) -> list[str]:
+    """The relation classifiers fitted in ``run``'s supervised start (its attributes on a pair channel)."""
+    data = run.data
+    return [a for a in run.model.config["bootstrap"]["attributes"]
+            if data.channels.get(data.attributes.get(a, "")) == "pair"]
+
+
 def train_counting(run: CountingRun, progress: bool = False, mstep: str = "sgd",
-                   learning_rate: float | None = None) -> None:
+                   learning_rate: float | None = None, anchor_relations: float | None = None) -> None:
     """The EM passes of :func:`run_counting` on ``run.model`` (in place); ``mstep``: the
     M-steps (:func:`counting_msteps`); ``learning_rate``: the EM step size
-    (None: :class:`~gal_ppl.learning.OnlineEM`'s default)."""
+    (None: :class:`~gal_ppl.learning.OnlineEM`'s default); ``anchor_relations``: None (the
+    default, the paper's step for every classifier) or the strength ``λ`` of
+    :class:`~gal_ppl.learning.anchored_mstep.AnchoredSGD` on the supervised start's relation
+    classifiers (:func:`supervised_relations`; ``inf`` keeps them fixed), an opt-in."""
     data, cfg = run.data, run.config
     msteps = counting_msteps(mstep)
+    if anchor_relations is not None:
+        from gal_ppl.learning.anchored_mstep import AnchoredSGD  # noqa: PLC0415
+
+        lr = {} if learning_rate is None else {"learning_rate": learning_rate}
+        msteps = [AnchoredSGD(supervised_relations(run), anchor_relations, **lr)] + list(msteps or [])
     channels = {ch: 0 for ch in sorted(set(data.channels))}
     # new relations on the relation channel only (the size block is bigger's alone)
     channels.update({ch: cfg.new_relations for ch in data.pair_channels() if ch != SIZE_CHANNEL})

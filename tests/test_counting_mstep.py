@@ -187,3 +187,23 @@ def test_size_pairs_of_a_forced_bigger_are_the_feature_sign(tiny):
         assert ">" in shapes
         assert p <= 0.5 and measured <= 0 and ratio >= math.log(1.5) - 1e-3
     assert set(out["bins"]) <= {f">= {lo}" for lo in SIZE_BINS}
+
+
+def test_anchor_relations_inf_keeps_the_supervised_relations(tiny):
+    """``anchor_relations=inf``: the supervised start's relation classifiers end where they
+    started while the rest of the bank moves; the default (None) moves them."""
+    from gal_ppl.experiments.counting import supervised_relations
+
+    ends = {}
+    for anchor in (None, float("inf")):
+        run = prepare_counting(tiny, passes=1, untrained=["between"], test_fraction=0.5)
+        rels = supervised_relations(run)
+        assert rels and set(rels) <= {"left_of", "right_of", "in_front_of"}
+        start = {k: v.detach().clone() for k, v in run.model.bank.weight.items()}
+        train_counting(run, anchor_relations=anchor)
+        ends[anchor] = (rels, start, {k: v.detach().clone() for k, v in run.model.bank.weight.items()})
+    rels, start, end = ends[float("inf")]
+    assert all(torch.equal(start[r], end[r]) for r in rels)
+    assert any(not torch.equal(start[k], end[k]) for k in start if k not in rels)
+    rels, start, end = ends[None]
+    assert any(not torch.equal(start[r], end[r]) for r in rels)

@@ -2,9 +2,10 @@
 
 The paper's step (:class:`~gal_ppl.learning.mstep.ScheduledSGD`) moves every classifier by the
 E-step's credit alone. A classifier fitted in the supervised start (``left_of``, ``right_of``
-on labelled relational sentences) is then free to take the credit of statements that are not
-about it: on the counting protocol's validation split one of them learned "near", "in front
-of" and size weights within a pass (docs/experiments.md, sections (66) and (68)).
+on labelled relational sentences) is then free to drift: on the counting protocol's validation
+split ``right_of`` took depth, distance and size weights within the first pass, pushed there by
+its own statements' credit (which sees only the pairs a statement informs), not by statements
+about other relations (docs/experiments.md, sections (66) and (68)).
 :class:`AnchoredSGD` owns the named classifiers' weights and biases and takes the paper's
 step followed by the proximal step of a Gaussian prior centred on their values at the start
 of the run (the supervised fit),

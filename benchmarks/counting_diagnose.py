@@ -406,6 +406,9 @@ def main() -> None:
     ap.add_argument("--anchor-relations", type=float, metavar="LAMBDA",
                     help="keep the supervised start's relation classifiers near their fit during EM "
                     "(AnchoredSGD's strength; inf: fixed); off by default")
+    ap.add_argument("--free-bias", action="store_true",
+                    help="with --anchor-relations: anchor the relations' weights only, their biases take "
+                    "the paper's step")
     ap.add_argument("--save", metavar="DIR", help="write the trained model folder there")
     ap.add_argument("--load", metavar="DIR", help="a model folder written by --save on the same data and "
                     "arguments: no training")
@@ -423,7 +426,8 @@ def main() -> None:
     if args.load:
         run.model = JointModel.load(args.load)
     else:
-        train_counting(run, mstep=args.mstep, anchor_relations=args.anchor_relations)
+        train_counting(run, mstep=args.mstep, anchor_relations=args.anchor_relations,
+                       anchor_bias=not args.free_bias)
     if args.save:
         run.model.save(args.save)
     raw = load_dataset(path)

@@ -85,3 +85,29 @@ def test_a_finite_strength_takes_the_proximal_step():
 def test_bad_strengths_are_refused(bad):
     with pytest.raises(ValueError, match="strength"):
         AnchoredSGD(["c"], bad)
+
+
+def test_a_free_bias_takes_the_papers_step_while_the_weights_stay():
+    m = AnchoredSGD(["c"], math.inf, learning_rate=0.2, decay=0.0, anchor_bias=False)
+    w = torch.tensor([1.0, -2.0], dtype=torch.float64)
+    b = torch.tensor([0.5], dtype=torch.float64)
+    w0, b0 = w.clone(), b.clone()
+    w.grad = torch.tensor([0.5, 4.0], dtype=torch.float64)
+    b.grad = torch.tensor([2.0], dtype=torch.float64)
+    m.update({"bank.c.weight": w, "bank.c.bias": b}, None, 0, 4)
+    assert torch.equal(w, w0)                                   # inf: the weights are fixed
+    assert torch.allclose(b, b0 - 0.2 * 2.0, atol=1e-12)       # the bias: the paper's step
+    assert w.grad is None and b.grad is None and m.owns("bank.c.bias")
+    # a finite strength shrinks the weights' step, never the bias's
+    f = AnchoredSGD(["c"], 3.0, learning_rate=0.2, decay=0.0, anchor_bias=False)
+    w, b = w0.clone(), b0.clone()
+    w.grad, b.grad = torch.tensor([0.5, 4.0], dtype=torch.float64), torch.tensor([2.0], dtype=torch.float64)
+    f.update({"bank.c.weight": w, "bank.c.bias": b}, None, 0, 4)
+    assert torch.all((w - w0).abs() < (0.2 * torch.tensor([0.5, 4.0], dtype=torch.float64)).abs())
+    assert torch.allclose(b, b0 - 0.4, atol=1e-12)
+    # the default anchors the bias too
+    d = AnchoredSGD(["c"], math.inf, learning_rate=0.2, decay=0.0)
+    b = b0.clone()
+    b.grad = torch.tensor([2.0], dtype=torch.float64)
+    d.update({"bank.c.bias": b}, None, 0, 4)
+    assert torch.equal(b, b0) and d.state_dict()["anchor_bias"] is True

@@ -280,20 +280,23 @@ def supervised_relations(run: CountingRun) -> list[str]:
 
 
 def train_counting(run: CountingRun, progress: bool = False, mstep: str = "sgd",
-                   learning_rate: float | None = None, anchor_relations: float | None = None) -> None:
+                   learning_rate: float | None = None, anchor_relations: float | None = None,
+                   anchor_bias: bool = True) -> None:
     """The EM passes of :func:`run_counting` on ``run.model`` (in place); ``mstep``: the
     M-steps (:func:`counting_msteps`); ``learning_rate``: the EM step size
     (None: :class:`~gal_ppl.learning.OnlineEM`'s default); ``anchor_relations``: None (the
     default, the paper's step for every classifier) or the strength ``λ`` of
     :class:`~gal_ppl.learning.anchored_mstep.AnchoredSGD` on the supervised start's relation
-    classifiers (:func:`supervised_relations`; ``inf`` keeps them fixed), an opt-in."""
+    classifiers (:func:`supervised_relations`; ``inf`` keeps them fixed), an opt-in;
+    ``anchor_bias=False``: anchor their weights only, the biases take the paper's step."""
     data, cfg = run.data, run.config
     msteps = counting_msteps(mstep)
     if anchor_relations is not None:
         from gal_ppl.learning.anchored_mstep import AnchoredSGD  # noqa: PLC0415
 
         lr = {} if learning_rate is None else {"learning_rate": learning_rate}
-        msteps = [AnchoredSGD(supervised_relations(run), anchor_relations, **lr)] + list(msteps or [])
+        msteps = [AnchoredSGD(supervised_relations(run), anchor_relations, anchor_bias=anchor_bias,
+                                 **lr)] + list(msteps or [])
     channels = {ch: 0 for ch in sorted(set(data.channels))}
     # new relations on the relation channel only (the size block is bigger's alone)
     channels.update({ch: cfg.new_relations for ch in data.pair_channels() if ch != SIZE_CHANNEL})

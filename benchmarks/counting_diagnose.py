@@ -409,6 +409,8 @@ def main() -> None:
     ap.add_argument("--free-bias", action="store_true",
                     help="with --anchor-relations: anchor the relations' weights only, their biases take "
                     "the paper's step")
+    ap.add_argument("--unsure-false", action="store_true",
+                    help="fit the supervised start's relations with the too-close-to-call pairs labelled 0")
     ap.add_argument("--save", metavar="DIR", help="write the trained model folder there")
     ap.add_argument("--load", metavar="DIR", help="a model folder written by --save on the same data and "
                     "arguments: no training")
@@ -422,7 +424,7 @@ def main() -> None:
     path = Path(args.data).expanduser().absolute()
     run = prepare_counting(path, passes=args.passes, seed=args.seed, untrained=args.untrained,
                            held_out_per_scene=args.held_out_per_scene, test_per_scene=args.test_per_scene,
-                           label_sizes=args.label_sizes)
+                           label_sizes=args.label_sizes, unsure_false=args.unsure_false)
     if args.load:
         run.model = JointModel.load(args.load)
     else:

@@ -77,10 +77,12 @@ def classifier_training_set(data: Dataset, examples: Sequence[Example], attribut
     return np.stack(xs), np.asarray(ys, dtype=np.float32)
 
 
-def relation_training_set(data: Dataset, examples: Sequence[Example], relation: str
-                          ) -> tuple[np.ndarray, np.ndarray]:
+def relation_training_set(data: Dataset, examples: Sequence[Example], relation: str,
+                          unsure_false: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Pair features (of the relation's channel) and 0/1 labels of every ordered pair of
-    distinct objects in the examples' scenes whose truth is known (not too close to call)."""
+    distinct objects in the examples' scenes whose truth is known (not too close to call);
+    ``unsure_false`` (an opt-in) labels the too-close-to-call pairs 0 too, the convention of the
+    generator's targets (which treat them as false), so the fit sees that margin."""
     channel = data.attributes[relation]
     xs, ys = [], []
     for sid in sorted({e.scene for e in examples}):
@@ -92,6 +94,8 @@ def relation_training_set(data: Dataset, examples: Sequence[Example], relation: 
         for i, a in enumerate(ids):
             for j, b in enumerate(ids):
                 t = None if i == j else scene.relation_truth(relation, a, b)
+                if t is None and unsure_false and i != j:
+                    t = False
                 if t is not None:
                     xs.append(np.asarray(pf[i, j], dtype=np.float32))
                     ys.append(1.0 if t else 0.0)
@@ -123,8 +127,9 @@ def unreached_examples(parser, examples: Sequence[Example], beam: int) -> list[E
 def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fast",
               examples: Sequence[Example] | None = None, parser_passes: int = 10,
               beam: int = 10, seed: int = 0, l2: float = 1e-2, progress: bool = False,
-              parser_kwargs: dict[str, Any] | None = None) -> JointModel:
-    """Train the initial :class:`JointModel` from labelled data (``data`` featurised)."""
+              parser_kwargs: dict[str, Any] | None = None, unsure_false: bool = False) -> JointModel:
+    """Train the initial :class:`JointModel` from labelled data (``data`` featurised);
+    ``unsure_false``: the relations' too-close-to-call pairs labelled 0 (:func:`relation_training_set`)."""
 
     unknown = [a for a in attributes if a not in data.attributes]
     if unknown:
@@ -152,7 +157,7 @@ def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fas
     labelled = {}
     for a in attributes:
         if is_pair_channel(data, data.attributes[a]):
-            labelled[a] = relation_training_set(data, sup, a)
+            labelled[a] = relation_training_set(data, sup, a, unsure_false=unsure_false)
         else:
             labelled[a] = classifier_training_set(data, sup, a)
         bank.add(a, data.attributes[a])
@@ -163,7 +168,8 @@ def bootstrap(data: Dataset, attributes: Sequence[str], *, extractor: str = "fas
                                             "unreached": len(unreached),
                                             "unreached_ids": [e.id for e in unreached[:20]],
                                             "parser_passes": parser_passes, "seed": seed, "l2": l2,
-                                            "extractor": extractor},
+                                            "extractor": extractor,
+                                            **({"unsure_false": True} if unsure_false else {})},
                               RECIPE_KEY: featurisation_recipe(data, extractor)})
     # the scenes it was trained on, unlabelled for any later word: a new colour's background
     keep_background(model, [data.scene(s) for s in sorted({e.scene for e in (data.examples if examples is None

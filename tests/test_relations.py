@@ -292,3 +292,8 @@ def test_bootstrap_trains_relation_classifiers_from_pair_truth(tmp_path):
     # 6 ordered pairs, (b, c) too close to call: 5 labelled, only (a, c) true
     assert x.shape == (5, 2) and y.tolist().count(1.0) == 1
     assert x[y == 1].tolist() == [[0.0, 2.0]]
+    # opt-in: the too-close-to-call pair labelled 0 (the generator's targets treat it as false)
+    xu, yu = relation_training_set(ds, ds.examples, "on", unsure_false=True)
+    assert xu.shape == (6, 2) and yu.tolist().count(1.0) == 1 and yu.tolist().count(0.0) == 5
+    added = [r for r in xu.tolist() if r not in x.tolist()]
+    assert added == [[1.0, 2.0]] and yu[xu.tolist().index(added[0])] == 0.0   # (b, c)

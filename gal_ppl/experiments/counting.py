@@ -207,9 +207,12 @@ class CountingRun:
 
 def prepare_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", test_fraction: float = 0.3,
                      progress: bool = False, untrained: Sequence[str] = (), held_out_per_scene: int = 3,
-                     test_per_scene: int = 0, label_sizes: bool = False, l2: float | None = None) -> CountingRun:
+                     test_per_scene: int = 0, label_sizes: bool = False, l2: float | None = None,
+                     unsure_false: bool = False) -> CountingRun:
     """Everything of :func:`run_counting` before its EM passes (arguments as there; ``l2``: the
-    supervised start's classifier regularisation, None: :func:`gal_ppl.bootstrap.bootstrap`'s default)."""
+    supervised start's classifier regularisation, None: :func:`gal_ppl.bootstrap.bootstrap`'s default;
+    ``unsure_false``: an opt-in, the supervised start's relations fitted with the too-close-to-call
+    pairs labelled 0, :func:`gal_ppl.bootstrap.relation_training_set`)."""
     raw = load_dataset(path)
     # the held-out wordings about every scene (drawn on its truth), featurised with the rest so
     # that their targets name the segments; only the test scenes' are used, never in training
@@ -247,7 +250,8 @@ def prepare_counting(path, passes: int = 3, seed: int = 0, inference: str = "aut
     test_extra = [e for e in extra_all if e.scene in test_scenes]
     test = list(test) + test_extra
     strategy = get_strategy(inference)
-    model = bootstrap(data, initial, examples=init, beam=cfg.beam, seed=seed, **({} if l2 is None else {"l2": l2}))
+    model = bootstrap(data, initial, examples=init, beam=cfg.beam, seed=seed, unsure_false=unsure_false,
+                      **({} if l2 is None else {"l2": l2}))
     add_closed_class(model.parser)
     size_block = {SIZE_RELATION: (SIZE_CHANNEL, size_block_width(data))} if SIZE_CHANNEL in data.channels else {}
     sized = add_closed_class_classifiers(model.bank, size_block)

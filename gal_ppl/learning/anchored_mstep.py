@@ -71,7 +71,8 @@ class AnchoredSGD(MStep):
                 p.grad = None
 
     def state_dict(self) -> dict[str, Any]:
-        return {"strength": self.strength, "anchor_bias": self.anchor_bias, "anchors": {k: v.tolist() for k, v in self.anchors.items()}}
+        return {"strength": self.strength, "anchor_bias": self.anchor_bias,
+                "anchors": {k: v.tolist() for k, v in self.anchors.items()}}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         self.anchors = {k: torch.tensor(v, dtype=torch.float64) for k, v in state.get("anchors", {}).items()}

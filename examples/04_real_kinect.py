@@ -71,7 +71,8 @@ from gal_ppl.bootstrap import bootstrap
 from gal_ppl.data.io import load_dataset
 from gal_ppl.inference import get_strategy
 from gal_ppl.joint import JointModel, scene_features
-from gal_ppl.perception import featurize_dataset, featurize_scene, scene_from_cloud
+from gal_ppl.perception import featurize_dataset, scene_from_cloud
+from gal_ppl.perception.recipe import RECIPE_KEY, featurise_like
 from gal_ppl.synth.benchmark import ensure_benchmark
 from gal_ppl.viz import draw_objects, save_png, show_picture
 
@@ -128,7 +129,8 @@ if found:
 
 # %%
 for path in found:
-    scene = featurize_scene(scene_from_cloud(path), model.extractor)   # keeps the RGB image and pixel masks
+    # featurised as the model's data was (its recorded recipe); keeps the RGB image and pixel masks
+    scene = featurise_like(scene_from_cloud(path), model.extractor, model.config.get(RECIPE_KEY), path)
     print(f"\n{path.name}: {len(scene.objects)} segments on the support plane")
     for o in scene.objects:
         i = o.info

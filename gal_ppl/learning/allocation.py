@@ -222,3 +222,94 @@ def split_merge(model: Any, data: Dataset, examples: Sequence[Example], new_cons
             done.append({"channel": ch, "keep": keep, "split": free, "from": worst, "overlap": round(score, 3),
                          "words": move, "unexplained": len(pos), "lexemes_reset": reset})
     return done
+
+
+#: how much more a constant's classifier must tell a word's targets from the other objects of
+#: its scenes than the word's own constant's classifier does (:func:`reassign_words`), and the
+#: least mean probability it must give the targets
+REASSIGN_MARGIN = 0.1
+REASSIGN_FLOOR = 0.5
+
+
+def _word_objects(data: Dataset, examples: Sequence[Example], channel: str,
+                  words: set[str]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per word of ``words``: the ``channel`` features of the target objects of the examples with
+    that word and of those examples' other objects, ``(targets, others)``."""
+    feats: dict[str, tuple[np.ndarray, list[str]]] = {}
+    rows: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {}
+    for e in examples:
+        toks = [t for t in dict.fromkeys(tokenize(e.sentence)) if t in words]
+        if not toks:
+            continue
+        if e.scene not in feats:
+            sc = data.scene(e.scene)
+            feats[e.scene] = (scene_features(sc, [channel])[channel].numpy(), [o.id for o in sc.objects])
+        f, ids = feats[e.scene]
+        inside = np.isin(np.asarray(ids, dtype=object), np.asarray(list(e.target), dtype=object))
+        for t in toks:
+            pos, neg = rows.setdefault(t, ([], []))
+            pos.append(f[inside])
+            neg.append(f[~inside])
+    return {t: (np.concatenate(p).astype(np.float64), np.concatenate(n).astype(np.float64))
+            for t, (p, n) in rows.items()}
+
+
+def reassign_words(model: Any, data: Dataset, examples: Sequence[Example], words: Sequence[str],
+                   new_constants: Sequence[str], margin: float = REASSIGN_MARGIN,
+                   floor: float = REASSIGN_FLOOR) -> list[dict]:
+    """Each of ``words`` (the learner's new words) to the constant of its channel whose classifier
+    best tells the word's targets from the other objects of its scenes: a hard E-step over the
+    word's meaning, read from the examples' words and targets ``G`` (never labels), on the
+    object channels of ``new_constants`` (the learner's new constants; a channel's known
+    constants are candidates too).
+
+    A word belongs to the constant of its strongest single-word lexeme. A classifier's
+    contrast on a word is its mean probability over the targets of the examples with the word
+    less its mean over those examples' other objects (a classifier that says yes to everything
+    explains every word's targets, and tells none of them apart). Where another constant ``c``
+    of that channel, with a lexeme ``((word,), (c,))`` already in the lexicon, has a contrast at
+    least ``margin`` above the word's own constant's and a mean probability over the targets of
+    at least ``floor``, the two lexemes' weights are exchanged (a permutation of the word's
+    weights: no lexeme added, no other word's touched). Online EM's SGD makes such moves too,
+    but slowly: on the paper protocol's validation splits a new word first taken by a known
+    constant (``bridge`` by ``brick``) or by a new constant that two colours share moves to
+    the new classifier that learned its objects over passes 3-10 (docs/experiments.md,
+    "refit6"). One record per move."""
+    if not 0 < floor <= 1 or not 0 <= margin < 1:
+        raise GalError(f"reassign_words needs 0 < floor <= 1 and 0 <= margin < 1, got {floor}, {margin}")
+    if not examples:
+        raise GalError("reassign_words needs training examples")
+    bank, parser = model.bank, model.parser
+    mine = {str(w).lower() for w in words}
+    best: dict[str, tuple[float, tuple[str, ...]]] = {}
+    for (ws, consts), v in parser.lexeme_weights().items():
+        if len(ws) == 1 and ws[0] in mine and (ws[0] not in best or v > best[ws[0]][0]):
+            best[ws[0]] = (v, consts)
+    owner = {t: cs[0] for t, (_, cs) in best.items() if len(cs) == 1 and cs[0] in bank}
+    channels = {bank.channel_of[c] for c in new_constants if c in bank} - {"relation"}
+    done: list[dict] = []
+    for ch in sorted(channels):
+        everyone = [c for c in bank.names if bank.channel_of[c] == ch]
+        lex = parser.lexeme_weights()
+        mine_here = {t for t, c in owner.items() if bank.channel_of[c] == ch}
+        for t, (pos, neg) in sorted(_word_objects(data, examples, ch, mine_here).items()):
+            own = owner[t]
+            cands = [c for c in everyone if c != own and ((t,), (c,)) in lex]
+            if not cands or not len(pos) or not len(neg):
+                continue
+            with torch.no_grad():
+                p_pos = bank.probs({ch: torch.as_tensor(pos)}, [own, *cands]).mean(0).numpy()
+                p_neg = bank.probs({ch: torch.as_tensor(neg)}, [own, *cands]).mean(0).numpy()
+            contrast = p_pos - p_neg
+            k = 1 + int(np.argmax(contrast[1:]))
+            if contrast[k] - contrast[0] < margin or p_pos[k] < floor:
+                continue
+            to = cands[k - 1]
+            w = parser.weights
+            i_own, i_to = parser.add_lexeme((t,), (own,)), parser.add_lexeme((t,), (to,))
+            with torch.no_grad():
+                a, b = float(w[i_own]), float(w[i_to])
+                w[i_own], w[i_to] = b, a
+            done.append({"channel": ch, "word": t, "from": own, "to": to,
+                         "contrast_from": round(float(contrast[0]), 3), "contrast_to": round(float(contrast[k]), 3)})
+    return done

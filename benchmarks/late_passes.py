@@ -1,0 +1,145 @@
+"""What the paper protocol's passes after pass ``--after`` add: each parameter group frozen in turn.
+
+Issue 23 wants the protocol's Joint F1 within 0.01 of its final after pass 2; under the cheap
+candidates the later passes still add 0.01-0.02. This script says which parameters' later steps
+(or the split-merge move after pass 3) that gain comes from. It plans the protocol as ``gal
+experiment paper`` does (``benchmarks/vision_schedule_curves.py``'s ``protocol_trains`` on the
+split of ``--seed``: the same supervised start, training tasks and learner seeds), and runs
+every joint run in this process under :class:`~gal_ppl.learning.refit_mstep.RefitSGD`
+(``--refit SPEC`` as there; ``--refit`` alone: ``--mstep refit``'s settings; ``0`` as the passes,
+e.g. ``0:1:5:0.25``: no refit, FreshSGD's step) once per ``--freeze`` setting: a comma-separated
+set of groups whose gradients are zeroed from pass ``--after + 1`` on (their values stay those of
+pass ``--after``):
+
+    newlex   θ's entries of the new words' lexemes and their template items (FreshSGD's ``S``)
+    oldlex   the rest of θ (the supervised lexicon's weights)
+    new      the new classifiers (the bank's ``NEW*`` rows)
+    known    the known classifiers
+    merge    not a group: the split-merge move after pass 3 left out (``split_merge`` off)
+    none     nothing frozen (the candidate itself)
+
+A group whose freezing takes the final down to pass ``--after``'s level is where the late gain
+is. Prints one JSON line per setting: the mean curve over the runs, its final, pass 2's
+shortfall and each run's pass 2 and final. Validation splits only (``--seed 1``, 2, 3).
+
+    .venv/bin/python benchmarks/late_passes.py --data DIR --seed 3 --runs 10 --refit --freeze none new known,new
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from vision_schedule_curves import protocol_parser, protocol_trains, refit
+
+from gal_ppl.experiments import tasks
+from gal_ppl.learning import OnlineEM
+from gal_ppl.learning.refit_mstep import RefitSGD
+from gal_ppl.params import PARSER_PARAM, channel_of_param
+
+GROUPS = ("newlex", "oldlex", "new", "known", "merge", "none")
+
+
+class FrozenLate(RefitSGD):
+    """RefitSGD whose gradients of the groups ``freeze`` are zeroed once ``after`` passes are done
+    (SGD without momentum or decay: a zero gradient leaves the parameter where it is)."""
+
+    def __init__(self, freeze: frozenset[str], after: int, **kwargs):
+        super().__init__(**kwargs)
+        self.freeze, self.after = freeze, after
+
+    def update(self, params, records, t, n):
+        if self.passes_done >= self.after and self.freeze:
+            with torch.no_grad():
+                for name, p in params.items():
+                    g = p.grad
+                    if g is None:
+                        continue
+                    if name == PARSER_PARAM:
+                        idx = self.lexeme_index()
+                        keep = torch.ones(g.shape[0], dtype=torch.bool)
+                        if idx.numel():
+                            keep[idx] = False
+                        if "newlex" in self.freeze:
+                            g[~keep] = 0.0
+                        if "oldlex" in self.freeze:
+                            g[keep] = 0.0
+                        continue
+                    stacked = channel_of_param(name)
+                    if stacked is None:
+                        raise RuntimeError(f"late_passes: a parameter handed on its own: {name}")
+                    new = self._fresh_rows(stacked[0])
+                    mask = torch.zeros(g.shape[0], dtype=torch.bool)
+                    mask[new] = True
+                    if "new" in self.freeze:
+                        g[mask] = 0.0
+                    if "known" in self.freeze:
+                        g[~mask] = 0.0
+        super().update(params, records, t, n)
+
+
+def _learner(kwargs: dict, freeze: frozenset[str], after: int):
+    def make(*args, msteps=None, **kw):
+        return OnlineEM(*args, msteps=[*(msteps or []), FrozenLate(freeze, after, **kwargs)], **kw)
+    return make
+
+
+def groups(text: str) -> frozenset[str]:
+    out = frozenset(g for g in text.split(",") if g)
+    if not out or not out <= set(GROUPS):
+        raise SystemExit(f"--freeze wants comma-separated groups of {', '.join(GROUPS)}, got {text!r}")
+    return out - {"none"}
+
+
+def main(data: str, seed: int, runs: int, passes: int, after: int, kwargs: dict,
+         settings: list[frozenset[str]], reassign: tuple[int, ...] = (), floor: float | None = None,
+         margin: float | None = None) -> None:
+    with tempfile.TemporaryDirectory(prefix="late-passes-") as d:
+        _, trains = protocol_trains(data, seed, runs, passes, Path(d))
+        original = tasks.OnlineEM
+        try:
+            for freeze in settings:
+                tasks.OnlineEM = _learner(kwargs, freeze - {"merge"}, after)
+                todo = [dict(t, split_merge=False) if "merge" in freeze else t for t in trains]
+                todo = [dict(t, reassign_passes=reassign, reassign_floor=floor, reassign_margin=margin)
+                        for t in todo]
+                t0 = time.process_time()
+                outs = [tasks.run_task(t) for t in todo]
+                cs = [[p["f1"] for p in o["curve"]] for o in outs]
+                mean = [statistics.mean(p) for p in zip(*cs, strict=True)]
+                print(json.dumps({"freeze": sorted(freeze) or ["none"], "after": after, "seed": seed,
+                                  "reassign": list(reassign), "floor": floor, "margin": margin,
+                                  "moves": [len(o.get("reassigned", [])) for o in outs],
+                                  "refit": {k: (list(v) if isinstance(v, tuple) else v) for k, v in kwargs.items()},
+                                  "mean": [round(m, 3) for m in mean], "final": round(mean[-1], 3),
+                                  "pass2_short": round(mean[-1] - mean[1], 3),
+                                  "cpu_seconds": round(time.process_time() - t0, 1),
+                                  "runs_pass2_final": [[round(c[1], 3), round(c[-1], 3)] for c in cs]}), flush=True)
+        finally:
+            tasks.OnlineEM = original
+
+
+if __name__ == "__main__":
+    p = protocol_parser(__doc__)
+    p.add_argument("--refit", type=refit, nargs="?", const={}, default={},
+                   metavar="PASSES[:SCALE[:LB:CB[...]]]",
+                   help="RefitSGD's settings (benchmarks/vision_schedule_curves.py --refit; "
+                        "default: --mstep refit's; passes 0: no refit)")
+    p.add_argument("--after", type=int, default=2, help="the pass after which the groups are frozen (default 2)")
+    p.add_argument("--reassign", type=lambda v: tuple(int(k) for k in v.split(",") if k), default=(),
+                   metavar="PASSES", help="the word move (allocation.reassign_words) at the end of these passes")
+    p.add_argument("--floor", type=float, default=None, help="the move's floor (default REASSIGN_FLOOR)")
+    p.add_argument("--margin", type=float, default=None, help="the move's margin (default REASSIGN_MARGIN)")
+    p.add_argument("--freeze", type=groups, nargs="+", default=[frozenset()], metavar="GROUPS",
+                   help=f"settings, each comma-separated groups of {', '.join(GROUPS)}")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    kw = dict(args.refit)
+    if kw.get("refit_passes") == (0,):
+        kw["refit_passes"] = ()
+    main(args.data, args.seed, args.runs, args.passes, args.after, kw, args.freeze, args.reassign,
+         args.floor, args.margin)

@@ -19,8 +19,12 @@ pass ``--after``):
     none     nothing frozen (the candidate itself)
 
 A group whose freezing takes the final down to pass ``--after``'s level is where the late gain
-is. Prints one JSON line per setting: the mean curve over the runs, its final, pass 2's
-shortfall and each run's pass 2 and final. Validation splits only (``--seed 1``, 2, 3).
+is. Two changes of θ_S's step can be tried beside it: ``--momentum μ`` (heavy-ball SGD on θ_S,
+``v ← μ v + g``, the step then FreshSGD's on ``v``) and ``--extrapolate ω`` (RefitSGD's
+``extrapolate``: at the end of pass 2, before its refit, θ_S moved ``ω`` times its pass-2 change
+further, over-relaxed EM; 0: not, the settings before ``REFIT_EXTRAPOLATE``). Prints one JSON
+line per setting: the mean curve over the runs, its final, pass 2's shortfall and each run's
+pass 2 and final. Validation splits only (``--seed 1``, 2, 3).
 
     .venv/bin/python benchmarks/late_passes.py --data DIR --seed 3 --runs 10 --refit --freeze none new known,new
 """
@@ -48,11 +52,29 @@ class FrozenLate(RefitSGD):
     """RefitSGD whose gradients of the groups ``freeze`` are zeroed once ``after`` passes are done
     (SGD without momentum or decay: a zero gradient leaves the parameter where it is)."""
 
-    def __init__(self, freeze: frozenset[str], after: int, **kwargs):
+    def __init__(self, freeze: frozenset[str], after: int, momentum: float = 0.0, **kwargs):
         super().__init__(**kwargs)
-        self.freeze, self.after = freeze, after
+        self.freeze, self.after, self.momentum = freeze, after, momentum
+        self._velocity: torch.Tensor | None = None
+
+    def _heavy_ball(self, params):
+        """With ``momentum = μ``: θ_S's gradient replaced by ``v ← μ v + g`` (heavy-ball SGD)."""
+        g = params.get(PARSER_PARAM)
+        if g is None or g.grad is None:
+            return
+        idx = self.lexeme_index()
+        if not idx.numel():
+            return
+        gi = g.grad[idx]
+        if self._velocity is None or self._velocity.shape != gi.shape:
+            self._velocity = torch.zeros_like(gi)
+        self._velocity.mul_(self.momentum).add_(gi)
+        g.grad[idx] = self._velocity
 
     def update(self, params, records, t, n):
+        if self.momentum:
+            with torch.no_grad():
+                self._heavy_ball(params)
         if self.passes_done >= self.after and self.freeze:
             with torch.no_grad():
                 for name, p in params.items():
@@ -82,9 +104,10 @@ class FrozenLate(RefitSGD):
         super().update(params, records, t, n)
 
 
-def _learner(kwargs: dict, freeze: frozenset[str], after: int):
+def _learner(kwargs: dict, freeze: frozenset[str], after: int, momentum: float = 0.0):
     def make(*args, msteps=None, **kw):
-        return OnlineEM(*args, msteps=[*(msteps or []), FrozenLate(freeze, after, **kwargs)], **kw)
+        late = FrozenLate(freeze, after, momentum, **kwargs)
+        return OnlineEM(*args, msteps=[*(msteps or []), late], **kw)
     return make
 
 
@@ -96,24 +119,20 @@ def groups(text: str) -> frozenset[str]:
 
 
 def main(data: str, seed: int, runs: int, passes: int, after: int, kwargs: dict,
-         settings: list[frozenset[str]], reassign: tuple[int, ...] = (), floor: float | None = None,
-         margin: float | None = None) -> None:
+         settings: list[frozenset[str]], momentum: float = 0.0) -> None:
     with tempfile.TemporaryDirectory(prefix="late-passes-") as d:
         _, trains = protocol_trains(data, seed, runs, passes, Path(d))
         original = tasks.OnlineEM
         try:
             for freeze in settings:
-                tasks.OnlineEM = _learner(kwargs, freeze - {"merge"}, after)
+                tasks.OnlineEM = _learner(kwargs, freeze - {"merge"}, after, momentum)
                 todo = [dict(t, split_merge=False) if "merge" in freeze else t for t in trains]
-                todo = [dict(t, reassign_passes=reassign, reassign_floor=floor, reassign_margin=margin)
-                        for t in todo]
                 t0 = time.process_time()
                 outs = [tasks.run_task(t) for t in todo]
                 cs = [[p["f1"] for p in o["curve"]] for o in outs]
                 mean = [statistics.mean(p) for p in zip(*cs, strict=True)]
                 print(json.dumps({"freeze": sorted(freeze) or ["none"], "after": after, "seed": seed,
-                                  "reassign": list(reassign), "floor": floor, "margin": margin,
-                                  "moves": [len(o.get("reassigned", [])) for o in outs],
+                                  "momentum": momentum,
                                   "refit": {k: (list(v) if isinstance(v, tuple) else v) for k, v in kwargs.items()},
                                   "mean": [round(m, 3) for m in mean], "final": round(mean[-1], 3),
                                   "pass2_short": round(mean[-1] - mean[1], 3),
@@ -130,10 +149,9 @@ if __name__ == "__main__":
                    help="RefitSGD's settings (benchmarks/vision_schedule_curves.py --refit; "
                         "default: --mstep refit's; passes 0: no refit)")
     p.add_argument("--after", type=int, default=2, help="the pass after which the groups are frozen (default 2)")
-    p.add_argument("--reassign", type=lambda v: tuple(int(k) for k in v.split(",") if k), default=(),
-                   metavar="PASSES", help="the word move (allocation.reassign_words) at the end of these passes")
-    p.add_argument("--floor", type=float, default=None, help="the move's floor (default REASSIGN_FLOOR)")
-    p.add_argument("--margin", type=float, default=None, help="the move's margin (default REASSIGN_MARGIN)")
+    p.add_argument("--momentum", type=float, default=0.0, help="heavy-ball momentum on θ_S (default 0)")
+    p.add_argument("--extrapolate", type=float, default=None, metavar="W",
+                   help="RefitSGD's extrapolate (default REFIT_EXTRAPOLATE; 0: none)")
     p.add_argument("--freeze", type=groups, nargs="+", default=[frozenset()], metavar="GROUPS",
                    help=f"settings, each comma-separated groups of {', '.join(GROUPS)}")
     args = p.parse_args()
@@ -141,5 +159,6 @@ if __name__ == "__main__":
     kw = dict(args.refit)
     if kw.get("refit_passes") == (0,):
         kw["refit_passes"] = ()
-    main(args.data, args.seed, args.runs, args.passes, args.after, kw, args.freeze, args.reassign,
-         args.floor, args.margin)
+    if args.extrapolate is not None:
+        kw["extrapolate"] = args.extrapolate or None
+    main(args.data, args.seed, args.runs, args.passes, args.after, kw, args.freeze, args.momentum)

@@ -27,6 +27,7 @@ from gal_ppl.learning.batched import BatchedProgram  # noqa: E402
 from gal_ppl.learning.fresh_mstep import FreshSGD, is_fresh_classifier  # noqa: E402
 from gal_ppl.learning.laplace import augment  # noqa: E402
 from gal_ppl.learning.refit_mstep import (  # noqa: E402
+    REFIT_EXTRAPOLATE,
     REFIT_ITERATIONS,
     REFIT_LEXEME_L2,
     REFIT_LEXEME_STEPS,
@@ -170,7 +171,35 @@ def test_mstep_refit_is_the_chosen_settings_at_the_learners_rate():
     assert m.newton_steps == REFIT_NEWTON_STEPS == 2 and m.tol is REFIT_TOL is None and REFIT_ITERATIONS == 4
     assert m.refit_every is None and m.lexeme_l2 is REFIT_LEXEME_L2 is None
     assert m.lexeme_steps == REFIT_LEXEME_STEPS == 5 and m.lexeme_passes is None
+    assert m.extrapolate == REFIT_EXTRAPOLATE == 1.0
     assert m.sgd.learning_rate == 0.2 and m.sgd.decay == 0.0
+
+
+def test_the_over_relaxed_step_moves_only_the_new_lexemes_along_pass_twos_change(lessons):
+    ds, train = lessons
+    kw = {"lexeme_boost": 2.0, "classifier_boost": 0.5, "refit_passes": (1, 2), "iterations": 0}
+    one, learner = _fit(ds, train, [RefitSGD(extrapolate=None, **kw)], passes=1)
+    two, _ = _fit(ds, train, [RefitSGD(extrapolate=None, **kw)], passes=2)
+    m = RefitSGD(extrapolate=0.5, **kw)
+    over, _ = _fit(ds, train, [m], passes=2)
+    idx = torch.as_tensor(two.parser.lexeme_feature_indices(learner.new_words_["unknown_words"]), dtype=torch.int64)
+    w1, w2, wo = (x.parser.weights.detach() for x in (one, two, over))
+    assert idx.numel() and not torch.equal(w1[idx], w2[idx])
+    assert torch.allclose(wo[idx], w2[idx] + 0.5 * (w2[idx] - w1[idx]), atol=1e-6)
+    rest = torch.ones(len(w2), dtype=torch.bool)
+    rest[idx] = False
+    assert torch.equal(wo[rest], w2[rest])
+    # without rounds the refit reads only the pass's own soft labels: the classifiers are as without the step
+    for x, y in zip(two.bank.parameters(), over.bank.parameters(), strict=True):
+        assert torch.equal(x.detach(), y.detach())
+    # a first refit pass has no pass before it to step along; nor has a refit pass after a plain one
+    alone, _ = _fit(ds, train, [RefitSGD(extrapolate=3.0, **kw)], passes=1)
+    assert torch.equal(alone.parser.weights.detach(), w1)
+    gap, _ = _fit(ds, train, [RefitSGD(extrapolate=3.0, **{**kw, "refit_passes": (2,)})], passes=2)
+    plain, _ = _fit(ds, train, [RefitSGD(extrapolate=None, **{**kw, "refit_passes": (2,)})], passes=2)
+    assert _same(gap, plain)
+    with pytest.raises(ValueError, match="extrapolate"):
+        RefitSGD(extrapolate=0.0)
 
 
 

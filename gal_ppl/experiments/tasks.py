@@ -35,7 +35,7 @@ from gal_ppl.experiments.vision_only import ThesaurusBaseline
 from gal_ppl.inference import get_strategy
 from gal_ppl.joint import JointModel
 from gal_ppl.learning import OnlineEM
-from gal_ppl.learning.allocation import reassign_words, split_merge
+from gal_ppl.learning.allocation import split_merge
 from gal_ppl.learning.mstep_choices import training_msteps
 from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE
 from gal_ppl.perception import featurize_dataset
@@ -177,18 +177,8 @@ def run_train(task: dict) -> dict:
     train = _examples(ds, task["train_ids"])
     curve: list[dict] = []
     last: dict[str, Any] = {}   # the curve's evaluation after the last pass done
-    # the word move (allocation.reassign_words) at the end of these passes, before their curve point
-    reassign = {int(k) for k in task.get("reassign_passes") or ()}
-    learners: list[Any] = []     # the learner whose pass ended (the newest: the restart running)
-    reassigned: list[dict] = []
 
     def callback(k, m, stats):
-        if k + 1 in reassign and learners:
-            nw = learners[-1].new_words_ or {}
-            for mv in reassign_words(m, ds, train, nw.get("unknown_words", []), nw.get("new_constants", []),
-                                     **{k: float(task[f"reassign_{k}"]) for k in ("floor", "margin")
-                                        if task.get(f"reassign_{k}") is not None}):
-                reassigned.append({"pass": k + 1, **mv})
         if task.get("curve"):
             scores, rows = evaluate_ids(m, ds, task["eval"][task["curve"]], task["inference"],
                                      task.get("presuppose", False))
@@ -200,14 +190,13 @@ def run_train(task: dict) -> dict:
         _tick(task["name"])
 
     def make_learner(seed, passes, cb):
-        learners.append(OnlineEM(inference=task["inference"], passes=passes, seed=seed,
+        return OnlineEM(inference=task["inference"], passes=passes, seed=seed,
                         new_classifiers=task["new_classifiers"], progress=False, callback=cb,
                         msteps=training_msteps(task.get("mstep") or "sgd"),
                         warmup_passes=int(task.get("warmup_passes") or 0),
                         warmup_batch_size=int(task.get("warmup_batch_size") or 1),
                         batch_size=(PROTOCOL_BATCH_SIZE if task.get("batch_size") is None
-                                    else int(task["batch_size"]))))
-        return learners[-1]
+                                    else int(task["batch_size"])))
 
     restarts, tried = int(task.get("restarts") or 1), []
     p0 = int(task.get("restart_passes") or 3)
@@ -233,8 +222,6 @@ def run_train(task: dict) -> dict:
         out["restarts"] = tried
     if split:
         out["split_merge"] = moves
-    if reassign:
-        out["reassigned"] = reassigned
     for name, ids in task["eval"].items():
         if name == task.get("curve") and last.get("passes") == task["passes"]:
             # the model has not changed since the last pass's curve point scored this set

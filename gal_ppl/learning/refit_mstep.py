@@ -93,6 +93,11 @@ REFIT_NEWTON_STEPS: int | None = 2
 #: 0.019 short at +37% protocol CPU: docs/experiments.md, "refit5")
 REFIT_LEXEME_L2: float | None = None
 REFIT_LEXEME_STEPS = 5
+#: at the end of a refit pass that follows a refit pass, before its refit, the new words'
+#: lexeme weights θ_S moved this many times their change over the pass further (over-relaxed
+#: EM, one step; None: not moved). 1.0 held issue 23's "within 2 passes" on the three
+#: validation splits (docs/experiments.md, "refit6")
+REFIT_EXTRAPOLATE: float | None = 1.0
 
 
 def soft_labels(logits: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:
@@ -130,7 +135,7 @@ class RefitSGD(FreshSGD):
                  iterations: int = REFIT_ITERATIONS, newton_steps: int | None = REFIT_NEWTON_STEPS,
                  refit_every: int | None = None, tol: float | None = REFIT_TOL,
                  lexeme_l2: float | None = REFIT_LEXEME_L2, lexeme_steps: int = REFIT_LEXEME_STEPS,
-                 lexeme_passes: Iterable[int] | None = None):
+                 lexeme_passes: Iterable[int] | None = None, extrapolate: float | None = REFIT_EXTRAPOLATE):
         super().__init__(learning_rate, decay, lexeme_boost=lexeme_boost, classifier_boost=classifier_boost)
         passes = tuple(sorted(set(refit_passes)))
         if any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in passes):
@@ -154,6 +159,10 @@ class RefitSGD(FreshSGD):
             _check_scale("lexeme_l2", lexeme_l2)
         if isinstance(lexeme_steps, bool) or not isinstance(lexeme_steps, int) or lexeme_steps < 1:
             raise ValueError(f"RefitSGD lexeme_steps must be an integer >= 1, got {lexeme_steps!r}")
+        if extrapolate is not None:
+            _check_scale("extrapolate", extrapolate)
+        self.extrapolate = None if extrapolate is None else float(extrapolate)
+        self._theta_s: torch.Tensor | None = None    # θ_S at the end of the last refit pass, before its refit
         self.lexeme_l2 = None if lexeme_l2 is None else float(lexeme_l2)
         self.lexeme_steps = lexeme_steps
         self.lexeme_passes = None if lexeme_passes is None else tuple(sorted(set(lexeme_passes)))
@@ -345,13 +354,34 @@ class RefitSGD(FreshSGD):
         self._stacked, self._beams = {}, None
 
     def end_pass(self, k: int) -> None:
-        """The end of pass ``k`` (0-based): refit the new classifiers when it is a refit pass."""
+        """The end of pass ``k`` (0-based): refit the new classifiers when it is a refit pass
+        (θ_S first over-relaxed, :meth:`_over_relax`, when the pass before was one too)."""
         if k + 1 in self.refit_passes:
+            self._over_relax(k)
             self._refit_rounds()
         self.passes_done = k + 1
         self._pass_seen = 0
         self._evidence, self._counts, self._lessons, self._priors, self._scene_no = {}, {}, {}, {}, {}
         self._scene_x, self._tables, self._renumbered, self._numbers, self._stacked = {}, {}, {}, 0, {}
+
+    def _over_relax(self, k: int) -> None:
+        """With ``extrapolate = ω``, at the end of refit pass ``k`` (0-based) after refit pass
+        ``k - 1``: ``θ_S ← θ_S + ω (θ_S − θ_S')``, ``θ_S'`` the new words' lexeme weights at the
+        end of pass ``k - 1`` (before its refit): one over-relaxed EM step (Salakhutdinov &
+        Roweis 2003) along the pass's change. Over passes 3-10 SGD moves the new lexemes and the
+        new classifiers together, a word from the constant that first took it to the one whose
+        classifier learned its objects (docs/experiments.md, "refit6"); the step takes pass 2
+        further along that way. θ_S is then kept for the next refit pass."""
+        if self.extrapolate is None or self.model is None:
+            return
+        idx = self.lexeme_index()
+        w = self.model.parser.weights
+        with torch.no_grad():
+            now = w[idx].detach().clone()
+            before = self._theta_s
+            if k in self.refit_passes and before is not None and before.shape == now.shape:
+                w[idx] = now + self.extrapolate * (now - before.to(now.dtype))
+            self._theta_s = now
 
     def _estep(self, kept: list, chunk: int = 128) -> None:
         """The E-step again on the pass's lessons that named a refitted classifier, at the
@@ -468,12 +498,16 @@ class RefitSGD(FreshSGD):
                 "iterations": self.iterations, "newton_steps": self.newton_steps, "refits": self.refits_,
                 "refit_every": self.refit_every, "tol": self.tol,
                 "lexeme_l2": self.lexeme_l2, "lexeme_steps": self.lexeme_steps,
-                "lexeme_passes": None if self.lexeme_passes is None else list(self.lexeme_passes)}
+                "lexeme_passes": None if self.lexeme_passes is None else list(self.lexeme_passes),
+                "extrapolate": self.extrapolate,
+                "theta_s": None if self._theta_s is None else self._theta_s.tolist()}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         super().load_state_dict(state)
         self.passes_done = int(state.get("passes_done", self.passes_done))
         self.refits_ = int(state.get("refits", self.refits_))
+        if state.get("theta_s") is not None:
+            self._theta_s = torch.as_tensor(state["theta_s"], dtype=torch.float64)
 
     def __repr__(self) -> str:
         return (f"RefitSGD(learning_rate={self.sgd.learning_rate}, decay={self.sgd.decay}, "
@@ -481,4 +515,5 @@ class RefitSGD(FreshSGD):
                 f"refit_passes={self.refit_passes}, prior_scale={self.prior_scale}, max_objects={self.max_objects}, "
                 f"known_scale={self.known_scale}, iterations={self.iterations}, newton_steps={self.newton_steps}, "
                 f"refit_every={self.refit_every}, tol={self.tol}, lexeme_l2={self.lexeme_l2}, "
-                f"lexeme_steps={self.lexeme_steps}, lexeme_passes={self.lexeme_passes})")
+                f"lexeme_steps={self.lexeme_steps}, lexeme_passes={self.lexeme_passes}, "
+                f"extrapolate={self.extrapolate})")

@@ -171,7 +171,7 @@ def test_mstep_refit_is_the_chosen_settings_at_the_learners_rate():
     assert m.newton_steps == REFIT_NEWTON_STEPS == 2 and m.tol is REFIT_TOL is None and REFIT_ITERATIONS == 4
     assert m.refit_every is None and m.lexeme_l2 is REFIT_LEXEME_L2 is None
     assert m.lexeme_steps == REFIT_LEXEME_STEPS == 5 and m.lexeme_passes is None
-    assert m.extrapolate == REFIT_EXTRAPOLATE == 1.0
+    assert m.extrapolate is REFIT_EXTRAPOLATE is None
     assert m.sgd.learning_rate == 0.2 and m.sgd.decay == 0.0
 
 

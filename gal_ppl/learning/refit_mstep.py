@@ -53,6 +53,11 @@ at the passes ``lexeme_passes`` when given); the
 lexicon and the new classifiers then move together, and the objective the rounds never lower
 is ``Σ log P(G)`` plus both log-priors.
 
+With ``extrapolate = ω`` the end of a refit pass that follows a refit pass first moves θ_S, the
+new words' lexeme weights, ``ω`` times its change over the pass further (:meth:`RefitSGD._over_relax`,
+one over-relaxed EM step), then refits. Off by default: on the validation splits it brought pass 2
+within 0.01 of the final, on one of them by a lower final, and not on the test split.
+
 ``--mstep refit`` (``gal train``, ``gal experiment paper``) is :data:`REFIT_PASSES`,
 :data:`REFIT_PRIOR_SCALE`, :data:`REFIT_ITERATIONS`, :data:`REFIT_NEWTON_STEPS`, :data:`REFIT_TOL`
 and FreshSGD's factors, chosen on the protocol's validation split (docs/experiments.md, "(40),
@@ -75,8 +80,8 @@ from gal_ppl.learning.fresh_mstep import FRESH_CLASSIFIER_BOOST, FRESH_LEXEME_BO
 from gal_ppl.learning.laplace import DT, GaussianPrior, channel_prior, fit_laplace, fit_map, scaled_prior
 from gal_ppl.params import channel_of_param
 
-__all__ = ["REFIT_ITERATIONS", "REFIT_LEXEME_L2", "REFIT_LEXEME_STEPS", "REFIT_NEWTON_STEPS", "REFIT_PASSES",
-           "REFIT_PRIOR_SCALE", "REFIT_TOL", "RefitSGD", "soft_labels"]
+__all__ = ["REFIT_EXTRAPOLATE", "REFIT_ITERATIONS", "REFIT_LEXEME_L2", "REFIT_LEXEME_STEPS", "REFIT_NEWTON_STEPS",
+           "REFIT_PASSES", "REFIT_PRIOR_SCALE", "REFIT_TOL", "RefitSGD", "soft_labels"]
 
 #: ``--mstep refit``'s passes, prior scale and rounds of batch EM (chosen on the validation split)
 REFIT_PASSES = (1, 2)
@@ -96,8 +101,9 @@ REFIT_LEXEME_STEPS = 5
 #: at the end of a refit pass that follows a refit pass, before its refit, the new words'
 #: lexeme weights θ_S moved this many times their change over the pass further (over-relaxed
 #: EM, one step; None: not moved). 1.0 held issue 23's "within 2 passes" on the three
-#: validation splits (docs/experiments.md, "refit6")
-REFIT_EXTRAPOLATE: float | None = 1.0
+#: validation splits, on one of them by a lower final, and left the test split's pass 2 0.022
+#: short (docs/experiments.md, "refit6"): an option, off
+REFIT_EXTRAPOLATE: float | None = None
 
 
 def soft_labels(logits: torch.Tensor, grad: torch.Tensor) -> torch.Tensor:

@@ -228,15 +228,16 @@ def test_the_em_rounds_move_only_the_new_classifiers_and_never_lower_the_map_obj
     assert moved > 0
 
 
-def test_a_resumed_run_equals_the_uninterrupted_one(lessons, tmp_path):
+@pytest.mark.parametrize("extrapolate", [None, 1.0])
+def test_a_resumed_run_equals_the_uninterrupted_one(lessons, tmp_path, extrapolate):
     from gal_ppl.bootstrap import bootstrap
     from gal_ppl.learning import OnlineEM
 
     ds, train = lessons
 
-    def learner(passes, checkpoint=None):
+    def learner(passes, checkpoint=None):   # with the step: θ_S after pass 1 comes back from the checkpoint
         return OnlineEM(progress=False, seed=1, passes=passes, batch_size=2, checkpoint=checkpoint,
-                        msteps=[RefitSGD(refit_passes=(1, 2), iterations=1)],
+                        msteps=[RefitSGD(refit_passes=(1, 2), iterations=1, extrapolate=extrapolate)],
                         new_classifiers={"color": 2, "shape": 1})
 
     whole = bootstrap(ds, ["yellow", "sphere"], parser_passes=3, seed=0)

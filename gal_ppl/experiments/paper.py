@@ -65,6 +65,7 @@ from gal_ppl.experiments import tasks as T
 from gal_ppl.experiments.executors import Executor, LocalExecutor
 from gal_ppl.experiments.splits import INITIAL, limit_init, paper_split
 from gal_ppl.experiments.synonyms import synonym_split
+from gal_ppl.learning.mstep_choices import MSTEP_CHOICES
 from gal_ppl.perception import featurize_dataset
 
 RESULTS_FORMAT = "gal-ppl-experiment"
@@ -174,8 +175,8 @@ def check_config(cfg: PaperConfig, ds) -> None:
     wb = cfg.warmup_batch_size
     if isinstance(wb, bool) or not isinstance(wb, int) or not 1 <= wb <= 4096:
         raise GalError(f"--warmup-batch-size must be an integer in 1..4096, got {wb!r}")
-    if cfg.mstep not in ("sgd", "laplace", "laplace-lexemes", "fresh", "refit"):
-        raise GalError(f"--mstep must be sgd, laplace, laplace-lexemes, fresh or refit, got {cfg.mstep!r}")
+    if cfg.mstep not in MSTEP_CHOICES:
+        raise GalError(f"--mstep must be one of {', '.join(MSTEP_CHOICES)}, got {cfg.mstep!r}")
     split = paper_split(ds, seed=cfg.seed, initial=cfg.initial)
     empty = [name for name, part in (("supervised (examples naming initial attributes only, with a logical "
                                       "form, in training scenes)", split.init),

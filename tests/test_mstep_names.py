@@ -33,3 +33,31 @@ def _mstep_choices(parser: argparse.ArgumentParser, *path: str) -> tuple[str, ..
 def test_cli_offers_the_learners_msteps(path, names):
     assert _mstep_choices(build_parser(), *path) == tuple(names)
 
+
+
+@pytest.mark.parametrize(("argv", "restarts", "restart_passes"),
+                         [([], 1, 3), (["--restarts", "2", "--restart-passes", "1"], 2, 1)])
+def test_experiment_paper_leaves_unset_options_to_paper_config(tmp_path, monkeypatch, argv, restarts,
+                                                               restart_passes):
+    """An option not given on the command line takes PaperConfig's default (one place says it)."""
+    from gal_ppl.cli import main
+    from gal_ppl.experiments import paper
+
+    seen = {}
+
+    def fake_run_paper(cfg, out, **kw):
+        seen["cfg"] = cfg
+        return {}
+
+    monkeypatch.setattr(paper, "run_paper", fake_run_paper)
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "dataset.json").write_text("{}")
+    assert main(["experiment", "paper", "--data", str(data), "--out", str(tmp_path / "out"), "--json",
+                 "--quiet", *argv]) == 0
+    cfg = seen["cfg"]
+    assert (cfg.restarts, cfg.restart_passes) == (restarts, restart_passes)
+    if not argv:
+        defaults = paper.PaperConfig(data="unused")
+        assert (cfg.restarts, cfg.restart_passes, cfg.mstep, cfg.batch_size) == (
+            defaults.restarts, defaults.restart_passes, defaults.mstep, defaults.batch_size)

@@ -47,10 +47,10 @@ def _common(p) -> None:
     p.add_argument("--new-per-channel", type=new_count, default=3, metavar="K|auto",
                    help="new classifiers per channel for online EM (default 3, the paper's); 'auto': one "
                         "per unknown word")
-    p.add_argument("--restarts", type=positive_int, default=1, metavar="K",
+    p.add_argument("--restarts", type=positive_int, default=None, metavar="K",
                    help="EM restarts per joint run, the best by training log-likelihood after "
                         "--restart-passes passes goes on (default 1: none)")
-    p.add_argument("--restart-passes", type=positive_int, default=3, metavar="P",
+    p.add_argument("--restart-passes", type=positive_int, default=None, metavar="P",
                    help="passes of each restart before the choice (default 3)")
     p.add_argument("--warmup-passes", type=int, default=None, metavar="N",
                    help="first passes per lesson (default 1)")
@@ -158,10 +158,10 @@ def run(args) -> int:
     cfg = PaperConfig(data=data, extractor=args.extractor, runs=args.runs, passes=args.passes,
                       inference=args.inference, presuppose=args.presuppose, seed=args.seed,
                       figure6_sizes=_sizes(args.figure6_sizes),
-                      synonym_runs=args.synonym_runs, parts=parts, new_per_channel=args.new_per_channel,
-                      restarts=getattr(args, "restarts", 1), restart_passes=getattr(args, "restart_passes", 3))
-    # given: replaces the default
-    for name in ("batch_size", "warmup_passes", "warmup_batch_size", "spelling", "mstep", "split_merge"):
+                      synonym_runs=args.synonym_runs, parts=parts, new_per_channel=args.new_per_channel)
+    # given: replaces the default (PaperConfig's, the one place it is said)
+    for name in ("restarts", "restart_passes", "batch_size", "warmup_passes", "warmup_batch_size", "spelling",
+                 "mstep", "split_merge"):
         if getattr(args, name, None) is not None:
             setattr(cfg, name, getattr(args, name))
     if args.initial is not None:

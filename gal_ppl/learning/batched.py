@@ -72,6 +72,21 @@ from gal_ppl.models.program import PARSER_PARAM, JointProgram, Lesson, StackedRo
 
 __all__ = ["BatchedLessons", "BatchedProgram", "FormTable"]
 
+_NUMPY = {torch.float64: np.float64, torch.float32: np.float32}   # θ's dtype in numpy
+
+
+def _padded_zeros(n: int, dtype: torch.dtype) -> torch.Tensor:
+    """``n`` zeros and a last ``-inf`` (the padding slot), made in numpy where it can (a
+    tensor's item assignment costs more than the rest of it)."""
+    np_dtype = _NUMPY.get(dtype)
+    if np_dtype is None:
+        base = torch.zeros(n + 1, dtype=dtype)
+        base[n] = -math.inf
+        return base
+    out = np.zeros(n + 1, dtype=np_dtype)
+    out[n] = -math.inf
+    return torch.from_numpy(out)
+
 
 @dataclass
 class BatchedLessons:
@@ -185,7 +200,18 @@ class FormTable:
 
 class BatchedProgram(JointProgram):
     """``model(lessons)`` for the default learner (see the module docstring); a single
-    :class:`Lesson` is a minibatch of one."""
+    :class:`Lesson` is a minibatch of one.
+
+    ``checks_itself``: the program makes the checks that Pyro's validation would make on its
+    one site, itself (a NaN or ``+inf`` ``log P(G|x,O)`` raises :class:`~gal_ppl.errors.GalError`
+    before ``pyro.factor``; an inconsistent lesson's ``-inf`` is masked out), and
+    :class:`~gal_ppl.learning.optim.OnlineSGD` skips a non-finite gradient and counts it; so
+    :class:`~gal_ppl.learning.mstep.EMSVI` steps it with Pyro's validation off (the
+    ``Unit`` distribution's argument check, the NaN and infinity warnings on the trace's
+    ``log_prob_sum`` and the gradient hooks they register: a fifth of a ``B = 4`` update, and
+    no number changes)."""
+
+    checks_itself = True
 
     def __init__(self, model: Any):
         super().__init__(model)
@@ -356,9 +382,7 @@ class BatchedProgram(JointProgram):
         if width == 1:      # one derivation a form: its score is its log-sum
             lse = torch.zeros(off, dtype=theta.dtype).index_add(0, torch.from_numpy(rows), theta[cols])
         else:               # the forms' derivations padded to one width with an -inf slot
-            base = torch.zeros(off + 1, dtype=theta.dtype)
-            base[off] = -math.inf
-            scores = base.index_add(0, torch.from_numpy(rows), theta[cols])
+            scores = _padded_zeros(off, theta.dtype).index_add(0, torch.from_numpy(rows), theta[cols])
             span = np.arange(width)
             idx = np.where(span[None, :] < counts[:, None], starts[:, None] + span[None, :], off)
             lse = scores[torch.from_numpy(idx)].logsumexp(1)

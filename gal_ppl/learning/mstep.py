@@ -83,6 +83,7 @@ the update's own clock is the ``t`` passed to ``update``).
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -203,6 +204,9 @@ class MStepOptim:
         self.t = int(start)
         self.rows = rows        # stacked leaf name -> its rows' classifiers (None: not stacked)
         self._owner: dict[str, int] = {}
+        # stacked leaf name -> (its rows' classifiers, their M-steps, the one owner of them all
+        # or None): asked again only when the rows change (the owners of a name never do)
+        self._row_owners: dict[str, tuple[tuple[str, ...], list[MStep], MStep | None]] = {}
 
     @property
     def wants_posterior(self) -> bool:
@@ -216,6 +220,19 @@ class MStepOptim:
                 raise ValueError(f"no M-step owns parameter {name!r} (the last one should own everything)")
             self._owner[name] = i
         return self.msteps[i]
+
+    def _owners_of(self, name: str, rows: Sequence[str]) -> tuple[list[MStep], MStep | None]:
+        """The M-steps of the rows ``rows`` of the stacked leaf ``name`` (``bank.<c>.weight``
+        or ``.bias`` each, :meth:`owner`), and the one that owns them all (None: several do),
+        worked out again only when the rows differ from the last update's."""
+        key = tuple(rows)
+        hit = self._row_owners.get(name)
+        if hit is None or hit[0] != key:
+            kind = name.rpartition(".")[2]
+            owners = [self.owner(f"bank.{c}.{kind}") for c in key]
+            one = owners[0] if owners and all(m is owners[0] for m in owners) else None
+            hit = self._row_owners[name] = (key, owners, one)
+        return hit[1], hit[2]
 
     def __call__(self, params, *args, **kwargs) -> None:
         """``pyro.optim``'s calling convention: the tensors, named through the param store."""
@@ -242,10 +259,9 @@ class MStepOptim:
             if rows is None:
                 groups.setdefault(id(self.owner(name)), {})[name] = p
                 continue
-            kind = name.rpartition(".")[2]
-            owners = [self.owner(f"bank.{c}.{kind}") for c in rows]
-            if all(m is owners[0] for m in owners):
-                groups.setdefault(id(owners[0]), {})[name] = p
+            owners, one = self._owners_of(name, rows)
+            if one is not None:
+                groups.setdefault(id(one), {})[name] = p
                 continue
             for k, (c, m) in enumerate(zip(rows, owners, strict=True)):
                 row = p.detach()[k]           # a view: an in-place step writes the leaf
@@ -295,7 +311,11 @@ class EMSVI(SVI):
             getattr(m, "observe", lambda program: None)(model)
 
     def step(self, *args: Any, **kwargs: Any) -> float:
-        with poutine.trace(param_only=True) as capture:
+        # a program that makes Pyro's checks itself (BatchedProgram.checks_itself) runs with
+        # Pyro's validation off; any other keeps the caller's setting
+        checked = (pyro.validation_enabled(False) if getattr(self.model, "checks_itself", False)
+                   else contextlib.nullcontext())
+        with checked, poutine.trace(param_only=True) as capture:
             loss = self.loss_and_grads(self.model, self.guide, *args, **kwargs)
         self.optim.step_named({name: site["value"].unconstrained()
                                for name, site in capture.trace.nodes.items() if site["value"] is not None})

@@ -105,3 +105,34 @@ def test_the_padding_slot_made_in_numpy_is_the_torch_one(dtype, n):
     want[n] = -float("inf")
     got = _padded_zeros(n, dtype)
     assert got.dtype == dtype and torch.equal(got, want)
+
+
+class _Recorder(MStep):
+    def __init__(self, names):
+        self.names, self.got = set(names), []
+
+    def owns(self, name):
+        return name in self.names
+
+    def update(self, params, records, t, n):
+        self.got.append({k: (v.detach().clone(), v.grad.clone()) for k, v in params.items()})
+
+
+class _Loss:
+    count_ = 1
+    records_ = None
+
+
+def test_the_rows_of_a_stacked_leaf_go_to_their_owners_as_before():
+    rows = {"bank[color].weight": ["red", "NEW0"]}
+    plugged, rest = _Recorder({"bank.NEW0.weight"}), _Recorder(set())
+    rest.owns = lambda name: True
+    optim = MStepOptim([plugged, rest], loss=_Loss(), rows=lambda name: rows.get(name))
+    for _ in range(2):   # the second update reads the owners worked out in the first
+        leaf = torch.arange(6.0).reshape(2, 3).requires_grad_()
+        leaf.grad = torch.ones(2, 3) * torch.tensor([[1.0], [2.0]])
+        optim.step_named({"bank[color].weight": leaf})
+    assert [list(g) for g in plugged.got] == [["bank.NEW0.weight"]] * 2
+    assert [list(g) for g in rest.got] == [["bank.red.weight"]] * 2
+    w, g = plugged.got[-1]["bank.NEW0.weight"]
+    assert torch.equal(w, torch.tensor([3.0, 4.0, 5.0])) and torch.equal(g, torch.full((3,), 2.0))

@@ -263,6 +263,7 @@ class MStepOptim:
             if one is not None:
                 groups.setdefault(id(one), {})[name] = p
                 continue
+            kind = name.rpartition(".")[2]
             for k, (c, m) in enumerate(zip(rows, owners, strict=True)):
                 row = p.detach()[k]           # a view: an in-place step writes the leaf
                 if p.grad is not None:

@@ -69,7 +69,9 @@ DEFAULT_BATCH_SIZE = 1   # OnlineEM's: the paper's per-example online EM (and ga
 PROTOCOL_BATCH_SIZE = 16
 # gal demo's (its protocol shortened to 3 passes): with B = 16 its Joint F1 fell to 0.86 +- 0.03
 # against 0.88 +- 0.01 at B = 4 (docs/experiments.md, "2026-12-22, learner"; remeasured in
-# section (23): 0.889 +- 0.018 at B = 16 against 0.902 +- 0.009), so it keeps 4
+# section (23): 0.889 +- 0.018 at B = 16 against 0.902 +- 0.009), so it keeps 4; B = 8 and 6 were
+# tried for speed on validation data (gal generate --seed 1 and 2, the demo's settings, 10 runs,
+# section (70)): seed 1 0.842 (8) and 0.846 (6) against 0.863 at 4, more than 0.01 short, so still 4
 DEMO_BATCH_SIZE = 4
 DEFAULT_NEW_CLASSIFIERS: Mapping[str, int] = MappingProxyType({"color": 3, "shape": 3})
 

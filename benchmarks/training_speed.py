@@ -17,6 +17,10 @@ torch, no autograd) on the same training examples: per example ``log P(G|x,O)``,
 classifiers, and the SGD step on them: the compute floor of an update, against which the
 learner's per-example cost (parse excluded) is reported as a ratio.
 
+Pyro's validation is turned off for the run unless ``--pyro-validation`` (Pyro's default is on,
+and so it is in ``gal demo`` and ``gal experiment``; the learner's own program is stepped with it
+off either way since docs/experiments.md section (70), so the flag matters for a tree before it).
+
 ``--save FILE`` writes the trained weights (parser and classifiers, float64) for ``--compare
 FILE``, which prints the largest difference to weights saved before. The last line of each run
 scales the per-update costs of passes 2+ to the updates of ``gal experiment paper``::
@@ -231,7 +235,9 @@ def main(args) -> None:
     torch.set_num_threads(1)
     import pyro
 
-    pyro.enable_validation(False)
+    # off by default, as before; --pyro-validation keeps Pyro's default (on, as in gal demo and
+    # gal experiment), under which the learner turns it off for its own program's steps
+    pyro.enable_validation(bool(args.pyro_validation))
     from gal_ppl.bootstrap import bootstrap
     from gal_ppl.data.io import load_dataset
     from gal_ppl.experiments.splits import INITIAL, paper_split
@@ -280,6 +286,8 @@ if __name__ == "__main__":
                     help="process CPU time (default: steadier on a shared machine) or wall time")
     ap.add_argument("--breakdown", action="store_true",
                     help="also time the parts of an update (wall clock, with a little overhead)")
+    ap.add_argument("--pyro-validation", action="store_true",
+                    help="leave Pyro's validation on (its default, and gal's) instead of turning it off")
     ap.add_argument("--save", metavar="FILE", help="write the trained weights here")
     ap.add_argument("--compare", metavar="FILE", help="compare the trained weights with these")
     main(ap.parse_args())

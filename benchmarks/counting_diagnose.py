@@ -411,6 +411,9 @@ def main() -> None:
                     "the paper's step")
     ap.add_argument("--unsure-false", action="store_true",
                     help="fit the supervised start's relations with the too-close-to-call pairs labelled 0")
+    ap.add_argument("--replay-relations", choices=("data", "laplace"),
+                    help="keep the supervised start's labelled pairs in its relations' M-steps (ReplaySGD); "
+                    "off by default")
     ap.add_argument("--save", metavar="DIR", help="write the trained model folder there")
     ap.add_argument("--load", metavar="DIR", help="a model folder written by --save on the same data and "
                     "arguments: no training")
@@ -429,7 +432,7 @@ def main() -> None:
         run.model = JointModel.load(args.load)
     else:
         train_counting(run, mstep=args.mstep, anchor_relations=args.anchor_relations,
-                       anchor_bias=not args.free_bias)
+                       anchor_bias=not args.free_bias, replay_relations=args.replay_relations)
     if args.save:
         run.model.save(args.save)
     raw = load_dataset(path)

@@ -207,3 +207,26 @@ def test_anchor_relations_inf_keeps_the_supervised_relations(tiny):
     assert any(not torch.equal(start[k], end[k]) for k in start if k not in rels)
     rels, start, end = ends[None]
     assert any(not torch.equal(start[r], end[r]) for r in rels)
+
+
+def test_replay_relations_runs_and_moves_the_relations(tiny):
+    """``replay_relations="data"``: the M-step gets the start's labelled pairs of every
+    supervised relation (as many as :func:`~gal_ppl.bootstrap.relation_training_set` gives),
+    the relations still move in EM (not frozen), and naming it with ``anchor_relations`` is
+    refused. (Its step is checked against brute force in tests/test_replay_mstep.py.)"""
+    from gal_ppl.bootstrap import relation_training_set, supervised_examples
+    from gal_ppl.experiments.counting import replay_mstep, supervised_relations
+
+    run = prepare_counting(tiny, passes=1, untrained=["between"], test_fraction=0.5)
+    rels = supervised_relations(run)
+    probe = replay_mstep(run)
+    assert probe.classifiers == tuple(rels)
+    sup = supervised_examples(run.data, run.model.config["bootstrap"]["attributes"], run.init)
+    for r in rels:
+        assert len(probe.raw[r][1]) == len(relation_training_set(run.data, sup, r)[1])
+    assert probe.share == pytest.approx(1.0 / (len(run.train) + len(run.init)))
+    start = {r: run.model.bank.weight[r].detach().clone() for r in rels}
+    train_counting(run, replay_relations="data")
+    assert any(not torch.equal(start[r], run.model.bank.weight[r].detach()) for r in rels)
+    with pytest.raises(ValueError):
+        train_counting(run, anchor_relations=1.0, replay_relations="data")

@@ -35,6 +35,10 @@ def add_arguments(p) -> None:
     p.add_argument("--mstep", choices=("sgd", "fresh"), default="sgd",
                    help="the learner's M-steps: sgd (the paper's step) or fresh (the new words' lexeme steps "
                         "x5, the new relations' x0.25, as gal train --mstep fresh; default sgd)")
+    p.add_argument("--replay-relations", choices=("data", "laplace"), default=None, metavar="MODE",
+                   help="keep the supervised start's labelled pairs in every M-step of its relation "
+                        "classifiers (semi-supervised EM, gal_ppl.learning.replay_mstep): data (the pairs' own "
+                        "objective) or laplace (its quadratic approximation at the start); off by default")
     add_protocol_arguments(p, passes=3, out="counting")
 
 
@@ -49,5 +53,6 @@ def run(args) -> int:
                              test_fraction=args.test_fraction, progress=not args.quiet, untrained=untrained,
                              held_out_per_scene=args.held_out_per_scene,
                              test_per_scene=args.test_per_scene, label_sizes=args.label_sizes,
-                             presuppose=args.presuppose, mstep=args.mstep, each_conjunct=args.each_conjunct),
+                             presuppose=args.presuppose, mstep=args.mstep, each_conjunct=args.each_conjunct,
+                             replay_relations=args.replay_relations),
         summary_table)

@@ -69,7 +69,7 @@ from gal_ppl.synth.counting import (
 from gal_ppl.synth.relations import SIZE_RELATION
 
 __all__ = ["COUNTING_MSTEPS", "SIZE_CONSTRUCTIONS", "CountingRun", "SizeStart", "counting_msteps",
-           "evaluate_by_construction", "exact_size_hits", "prepare_counting", "run_counting", "size_block_width",
+           "evaluate_by_construction", "exact_size_hits", "prepare_counting", "replay_mstep", "run_counting", "size_block_width",
            "size_examples", "size_start", "summary_table", "supervised_relations", "train_counting"]
 
 #: the constructions that read the learned ``bigger`` relation
@@ -283,18 +283,44 @@ def supervised_relations(run: CountingRun) -> list[str]:
             if data.channels.get(data.attributes.get(a, "")) == "pair"]
 
 
+def replay_mstep(run: CountingRun, mode: str = "data", learning_rate: float | None = None):
+    """:class:`~gal_ppl.learning.replay_mstep.ReplaySGD` on ``run``'s supervised relations
+    (:func:`supervised_relations`) with the labelled pairs their supervised start was fitted on
+    (:func:`gal_ppl.bootstrap.relation_training_set` of the start's examples, its ``l2`` and
+    ``unsure_false``), one share of them per pass of ``run.train + run.init``."""
+    from gal_ppl.bootstrap import relation_training_set, supervised_examples  # noqa: PLC0415
+    from gal_ppl.learning.replay_mstep import ReplaySGD  # noqa: PLC0415
+
+    boot = run.model.config["bootstrap"]
+    sup = supervised_examples(run.data, boot["attributes"], run.init)
+    labelled = {r: relation_training_set(run.data, sup, r, unsure_false=bool(boot.get("unsure_false", False)))
+                for r in supervised_relations(run)}
+    lessons = len(run.train) + len(run.init)
+    lr = {} if learning_rate is None else {"learning_rate": learning_rate}
+    return ReplaySGD(labelled, share=1.0 / max(lessons, 1), l2=float(boot.get("l2", 1e-2)), mode=mode, **lr)
+
+
 def train_counting(run: CountingRun, progress: bool = False, mstep: str = "sgd",
                    learning_rate: float | None = None, anchor_relations: float | None = None,
-                   anchor_bias: bool = True) -> None:
+                   anchor_bias: bool = True, replay_relations: str | None = None) -> None:
     """The EM passes of :func:`run_counting` on ``run.model`` (in place); ``mstep``: the
     M-steps (:func:`counting_msteps`); ``learning_rate``: the EM step size
     (None: :class:`~gal_ppl.learning.OnlineEM`'s default); ``anchor_relations``: None (the
     default, the paper's step for every classifier) or the strength ``λ`` of
     :class:`~gal_ppl.learning.anchored_mstep.AnchoredSGD` on the supervised start's relation
     classifiers (:func:`supervised_relations`; ``inf`` keeps them fixed), an opt-in;
-    ``anchor_bias=False``: anchor their weights only, the biases take the paper's step."""
+    ``anchor_bias=False``: anchor their weights only, the biases take the paper's step;
+    ``replay_relations``: None (the default) or a mode of
+    :class:`~gal_ppl.learning.replay_mstep.ReplaySGD` (``"data"``, ``"laplace"``), an opt-in:
+    the supervised start's relation classifiers keep their labelled pairs in every M-step
+    (semi-supervised EM; not with ``anchor_relations``)."""
     data, cfg = run.data, run.config
     msteps = counting_msteps(mstep)
+    if replay_relations is not None:
+        if anchor_relations is not None:
+            raise ValueError("replay_relations and anchor_relations are two M-steps of the same classifiers; "
+                             "choose one")
+        msteps = [replay_mstep(run, replay_relations, learning_rate)] + list(msteps or [])
     if anchor_relations is not None:
         from gal_ppl.learning.anchored_mstep import AnchoredSGD  # noqa: PLC0415
 
@@ -312,7 +338,8 @@ def train_counting(run: CountingRun, progress: bool = False, mstep: str = "sgd",
 def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", test_fraction: float = 0.3,
                  progress: bool = False, untrained: Sequence[str] = (), held_out_per_scene: int = 3,
                  test_per_scene: int = 0, label_sizes: bool = False, presuppose: bool = True,
-                 mstep: str = "sgd", each_conjunct: bool = True) -> dict[str, Any]:
+                 mstep: str = "sgd", each_conjunct: bool = True,
+                 replay_relations: str | None = None) -> dict[str, Any]:
     """The protocol of the module docstring on the dataset at ``path``; JSON-able result.
     ``presuppose``: every statement refers, so the prediction is ``argmax_{G ≠ ∅}``
     (:func:`gal_ppl.inference.presuppose.predict_nonempty`); each row also has the plain
@@ -321,7 +348,8 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     the pair truth of its scenes, as ``left_of`` is) instead of starting fresh: the bound on
     what learning it from pointing can give. ``mstep``: the learner's M-steps
     (:data:`COUNTING_MSTEPS`). ``each_conjunct`` (with ``presuppose``): a coordination reading
-    also presupposes each of its conjuncts (:mod:`gal_ppl.grounding.conjuncts`)."""
+    also presupposes each of its conjuncts (:mod:`gal_ppl.grounding.conjuncts`).
+    ``replay_relations``: :func:`train_counting`'s (an opt-in, off by default)."""
     counting_msteps(mstep)            # an unknown name fails before the featurisation
     t0 = time.perf_counter()
     run = prepare_counting(path, passes=passes, seed=seed, inference=inference, test_fraction=test_fraction,
@@ -330,7 +358,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     model, data, strategy, test = run.model, run.data, run.strategy, run.test
     rule = {"presuppose": presuppose, "each_conjunct": each_conjunct}
     language_only = evaluate_by_construction(model, data, strategy, test, **rule)
-    train_counting(run, progress=progress, mstep=mstep)
+    train_counting(run, progress=progress, mstep=mstep, replay_relations=replay_relations)
     joint = evaluate_by_construction(model, data, strategy, test, **rule)
     held = evaluate_by_construction(model, data, strategy, run.held_out, **rule) if run.held_out else {}
     plainish = ("plain", "relational", "negated")
@@ -342,7 +370,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
             "left_out_of_training": len(run.skipped),
             "joint": joint, "language_only": language_only, "held_out_phrasing": held,
             "held_out_sentences": [[e.sentence, e.logical_form, list(e.target)] for e in run.held_out],
-            "passes": passes, "mstep": mstep, "seed": seed, "seconds": time.perf_counter() - t0}
+            "passes": passes, "mstep": mstep, "seed": seed, "replay_relations": replay_relations, "seconds": time.perf_counter() - t0}
 
 
 def summary_table(res: dict[str, Any]) -> str:

@@ -69,8 +69,8 @@ from gal_ppl.synth.counting import (
 from gal_ppl.synth.relations import SIZE_RELATION
 
 __all__ = ["COUNTING_MSTEPS", "SIZE_CONSTRUCTIONS", "CountingRun", "SizeStart", "counting_msteps",
-           "evaluate_by_construction", "exact_size_hits", "prepare_counting", "replay_mstep", "run_counting", "size_block_width",
-           "size_examples", "size_start", "summary_table", "supervised_relations", "train_counting"]
+           "evaluate_by_construction", "exact_size_hits", "prepare_counting", "replay_mstep", "run_counting",
+           "size_block_width", "size_examples", "size_start", "summary_table", "supervised_relations", "train_counting"]
 
 #: the constructions that read the learned ``bigger`` relation
 SIZE_CONSTRUCTIONS = ("comparison", "size_superlative")
@@ -370,7 +370,8 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
             "left_out_of_training": len(run.skipped),
             "joint": joint, "language_only": language_only, "held_out_phrasing": held,
             "held_out_sentences": [[e.sentence, e.logical_form, list(e.target)] for e in run.held_out],
-            "passes": passes, "mstep": mstep, "seed": seed, "replay_relations": replay_relations, "seconds": time.perf_counter() - t0}
+            "passes": passes, "mstep": mstep, "seed": seed, "replay_relations": replay_relations,
+            "seconds": time.perf_counter() - t0}
 
 
 def summary_table(res: dict[str, Any]) -> str:

@@ -116,7 +116,7 @@ class ReplaySGD(MStep):
         z, y, l2n = self.z[c], self.y[c], self._l2n(c)
         eye = torch.eye(moved.shape[0], dtype=torch.float64)
         if self.mode == "laplace":
-            if c not in self.anchors:        # θ0: the classifier when first updated (the start)
+            if c not in self.anchors:        # θ0 (update() sets it before the first step)
                 self.anchors[c] = moved.clone()
             if c not in self.hessians:
                 self.hessians[c] = _objective(self.anchors[c], z, y, l2n)[2]
@@ -159,6 +159,8 @@ class ReplaySGD(MStep):
                     continue
                 w, b = parts["weight"], parts["bias"]
                 theta = torch.cat([w.detach().reshape(-1), b.detach().reshape(-1)]).to(torch.float64)
+                if self.mode == "laplace" and c not in self.anchors:
+                    self.anchors[c] = theta.clone()      # θ0: the classifier before its first step (the start)
                 grad = [w.grad, b.grad]
                 if all(g is not None and bool(torch.isfinite(g).all()) for g in grad):
                     theta = theta - lr * torch.cat([grad[0].reshape(-1), grad[1].reshape(-1)]).to(torch.float64)

@@ -230,3 +230,9 @@ def test_replay_relations_runs_and_moves_the_relations(tiny):
     assert any(not torch.equal(start[r], run.model.bank.weight[r].detach()) for r in rels)
     with pytest.raises(ValueError):
         train_counting(run, anchor_relations=1.0, replay_relations="data")
+    # a start fitted with the too-close-to-call pairs labelled 0 replays those pairs too
+    unsure = prepare_counting(tiny, passes=1, untrained=["between"], test_fraction=0.5, unsure_false=True)
+    more = replay_mstep(unsure)
+    for r in rels:
+        assert len(more.raw[r][1]) == len(relation_training_set(unsure.data, sup, r, unsure_false=True)[1])
+        assert len(more.raw[r][1]) >= len(probe.raw[r][1])

@@ -39,6 +39,9 @@ def add_arguments(p) -> None:
                    help="keep the supervised start's labelled pairs in every M-step of its relation "
                         "classifiers (semi-supervised EM, gal_ppl.learning.replay_mstep): data (the pairs' own "
                         "objective) or laplace (its quadratic approximation at the start); off by default")
+    p.add_argument("--unsure-false", action="store_true",
+                   help="fit the supervised start's relations with the too-close-to-call pairs labelled 0 (the "
+                        "generator's convention; with --replay-relations they stay in its M-steps); off by default")
     add_protocol_arguments(p, passes=3, out="counting")
 
 
@@ -54,5 +57,5 @@ def run(args) -> int:
                              held_out_per_scene=args.held_out_per_scene,
                              test_per_scene=args.test_per_scene, label_sizes=args.label_sizes,
                              presuppose=args.presuppose, mstep=args.mstep, each_conjunct=args.each_conjunct,
-                             replay_relations=args.replay_relations),
+                             replay_relations=args.replay_relations, unsure_false=args.unsure_false),
         summary_table)

@@ -339,7 +339,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
                  progress: bool = False, untrained: Sequence[str] = (), held_out_per_scene: int = 3,
                  test_per_scene: int = 0, label_sizes: bool = False, presuppose: bool = True,
                  mstep: str = "sgd", each_conjunct: bool = True,
-                 replay_relations: str | None = None) -> dict[str, Any]:
+                 replay_relations: str | None = None, unsure_false: bool = False) -> dict[str, Any]:
     """The protocol of the module docstring on the dataset at ``path``; JSON-able result.
     ``presuppose``: every statement refers, so the prediction is ``argmax_{G ≠ ∅}``
     (:func:`gal_ppl.inference.presuppose.predict_nonempty`); each row also has the plain
@@ -349,12 +349,13 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     what learning it from pointing can give. ``mstep``: the learner's M-steps
     (:data:`COUNTING_MSTEPS`). ``each_conjunct`` (with ``presuppose``): a coordination reading
     also presupposes each of its conjuncts (:mod:`gal_ppl.grounding.conjuncts`).
-    ``replay_relations``: :func:`train_counting`'s (an opt-in, off by default)."""
+    ``replay_relations``: :func:`train_counting`'s, ``unsure_false``: :func:`prepare_counting`'s
+    (opt-ins, off by default)."""
     counting_msteps(mstep)            # an unknown name fails before the featurisation
     t0 = time.perf_counter()
     run = prepare_counting(path, passes=passes, seed=seed, inference=inference, test_fraction=test_fraction,
                            progress=progress, untrained=untrained, held_out_per_scene=held_out_per_scene,
-                           test_per_scene=test_per_scene, label_sizes=label_sizes)
+                           test_per_scene=test_per_scene, label_sizes=label_sizes, unsure_false=unsure_false)
     model, data, strategy, test = run.model, run.data, run.strategy, run.test
     rule = {"presuppose": presuppose, "each_conjunct": each_conjunct}
     language_only = evaluate_by_construction(model, data, strategy, test, **rule)
@@ -371,6 +372,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
             "joint": joint, "language_only": language_only, "held_out_phrasing": held,
             "held_out_sentences": [[e.sentence, e.logical_form, list(e.target)] for e in run.held_out],
             "passes": passes, "mstep": mstep, "seed": seed, "replay_relations": replay_relations,
+            "unsure_false": bool(unsure_false),
             "seconds": time.perf_counter() - t0}
 
 

@@ -161,9 +161,10 @@ class ReplaySGD(MStep):
                 theta = torch.cat([w.detach().reshape(-1), b.detach().reshape(-1)]).to(torch.float64)
                 if self.mode == "laplace" and c not in self.anchors:
                     self.anchors[c] = theta.clone()      # θ0: the classifier before its first step (the start)
-                grad = [w.grad, b.grad]
-                if all(g is not None and bool(torch.isfinite(g).all()) for g in grad):
-                    theta = theta - lr * torch.cat([grad[0].reshape(-1), grad[1].reshape(-1)]).to(torch.float64)
+                gw, gb = w.grad, b.grad
+                if gw is not None and gb is not None and bool(torch.isfinite(gw).all()) \
+                        and bool(torch.isfinite(gb).all()):
+                    theta = theta - lr * torch.cat([gw.reshape(-1), gb.reshape(-1)]).to(torch.float64)
                 theta = self.prox(c, theta, lr, s)
                 w.copy_(theta[:-1].reshape(w.shape).to(w.dtype))
                 b.copy_(theta[-1].reshape(b.shape).to(b.dtype))

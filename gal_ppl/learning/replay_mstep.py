@@ -34,6 +34,11 @@ direction whose strength is what the labelled pairs say about it (the closed for
 ``(s H0 + I/α_t) θ = s H0 θ0 + θ'/α_t``). On near-separable labelled pairs ``H0`` is small
 where the data would still resist a move, so ``"data"`` is the default.
 
+Measured on the counting protocol's validation splits (docs/experiments.md, section (72)): it
+stops the drift of one seed and not of the other (at one copy of the labelled pairs per pass
+the pointing's pull on ``left_of`` outweighs them), so it is an opt-in
+(``gal experiment counting --replay-relations``), off by default.
+
 The labelled pairs are given raw (:func:`gal_ppl.bootstrap.relation_training_set`) and
 standardised with the bank's channel statistics in :meth:`bind`. Features are the pair
 channel's, not antisymmetric (the ``relation`` channel); the logit is ``w · z + b``.

@@ -154,6 +154,10 @@ class ReplaySGD(MStep):
         s = self.share * max(int(n), 1)
         by_class: dict[str, dict[str, torch.Tensor]] = {}
         for name, p in params.items():
+            if name not in self._names:    # a channel's stacked leaf: every row of it is ours
+                raise ValueError(f"ReplaySGD was handed {name!r}, a whole channel's leaf: it steps one "
+                                 "classifier's row at a time, so another M-step must own a classifier of "
+                                 "that channel (e.g. the learner's new ones)")
             c, part = self._names[name]
             by_class.setdefault(c, {})[part] = p
         with torch.no_grad():

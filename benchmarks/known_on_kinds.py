@@ -12,7 +12,8 @@ It plans the protocol as ``gal experiment paper`` does (``benchmarks/vision_sche
 ``protocol_trains`` on the split of ``--seed``: the same supervised start, training tasks and
 learner seeds), runs every joint run in this process for ``--passes`` passes (under ``--refit``,
 as ``benchmarks/late_passes.py``: ``--mstep refit``'s RefitSGD; without it the task's own
-M-step), and prints JSON lines:
+M-step; ``--anchor-known λ``: the supervised start's classifiers under AnchoredSGD, as there),
+and prints JSON lines:
 
 * ``start``: for the supervised start's classifiers of ``--channel``, each one's mean probability
   on the objects of each true kind (every object of the data set with that channel's features),
@@ -34,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from late_passes import known_classifiers
 from vision_schedule_curves import protocol_parser, protocol_trains, refit
 
 from gal_ppl.bootstrap import supervised_examples
@@ -41,6 +43,7 @@ from gal_ppl.experiments import tasks
 from gal_ppl.experiments.splits import INITIAL, paper_split
 from gal_ppl.joint import JointModel
 from gal_ppl.learning import OnlineEM
+from gal_ppl.learning.anchored_mstep import AnchoredSGD
 from gal_ppl.learning.fresh_mstep import is_fresh_classifier
 from gal_ppl.learning.refit_mstep import RefitSGD
 
@@ -99,7 +102,8 @@ def _mean_tables(ts: list[dict]) -> dict:
     return {n: {k: round(statistics.mean(t[n][k] for t in ts), 3) for k in ts[0][n]} for n in ts[0]}
 
 
-def main(data: str, seed: int, runs: int, passes: int, channel: str, refit_args: dict | None) -> None:
+def main(data: str, seed: int, runs: int, passes: int, channel: str, refit_args: dict | None,
+         anchor: float | None = None) -> None:
     with tempfile.TemporaryDirectory(prefix="known-on-kinds-") as d:
         ds, trains = protocol_trains(data, seed, runs, passes, Path(d))
         by_kind = kinds_of(ds, channel)
@@ -118,7 +122,8 @@ def main(data: str, seed: int, runs: int, passes: int, channel: str, refit_args:
                 per_pass.setdefault(i + 1, []).append(table(model, channel, by_kind))
                 if callback is not None:
                     callback(i, model, stats)
-            extra = [] if refit_args is None else [RefitSGD(**refit_args)]
+            extra = [] if anchor is None else [AnchoredSGD(known_classifiers(trains[0]["init_dir"], None), anchor)]
+            extra += [] if refit_args is None else [RefitSGD(**refit_args)]
             return OnlineEM(*args, msteps=[*(msteps or []), *extra], callback=cb, **kw)
         try:
             tasks.OnlineEM = learner
@@ -138,6 +143,8 @@ if __name__ == "__main__":
     p.add_argument("--channel", default="shape", help="the channel whose classifiers are measured (default shape)")
     p.add_argument("--refit", type=refit, nargs="?", const={}, default=None, metavar="PASSES[:SCALE[...]]",
                    help="run RefitSGD (late_passes.py --refit; alone: --mstep refit's settings)")
+    p.add_argument("--anchor-known", type=float, default=None, metavar="λ",
+                   help="the supervised start's classifiers under AnchoredSGD(λ) (late_passes.py --anchor-known)")
     args = p.parse_args()
     torch.set_num_threads(1)
-    main(args.data, args.seed, args.runs, args.passes, args.channel, args.refit)
+    main(args.data, args.seed, args.runs, args.passes, args.channel, args.refit, args.anchor_known)

@@ -22,7 +22,10 @@ A group whose freezing takes the final down to pass ``--after``'s level is where
 is. Two changes of θ_S's step can be tried beside it: ``--momentum μ`` (heavy-ball SGD on θ_S,
 ``v ← μ v + g``, the step then FreshSGD's on ``v``) and ``--extrapolate ω`` (RefitSGD's
 ``extrapolate``: at the end of pass 2, before its refit, θ_S moved ``ω`` times its pass-2 change
-further, over-relaxed EM; 0: not, the settings before ``REFIT_EXTRAPOLATE``). Prints one JSON
+further, over-relaxed EM; 0: not, the settings before ``REFIT_EXTRAPOLATE``), and ``--anchor-known
+λ`` puts the supervised start's classifiers (of ``--anchor-channels``, default every channel)
+under :class:`~gal_ppl.learning.anchored_mstep.AnchoredSGD` with strength ``λ`` from the first
+pass on (the paper's step pulled back toward the supervised fit; ``inf``: fixed). Prints one JSON
 line per setting: the mean curve over the runs, its final, pass 2's shortfall and each run's
 pass 2 and final. Validation splits only (``--seed 1``, 2, 3).
 
@@ -41,7 +44,10 @@ import torch
 from vision_schedule_curves import protocol_parser, protocol_trains, refit
 
 from gal_ppl.experiments import tasks
+from gal_ppl.joint import JointModel
 from gal_ppl.learning import OnlineEM
+from gal_ppl.learning.anchored_mstep import AnchoredSGD
+from gal_ppl.learning.fresh_mstep import is_fresh_classifier
 from gal_ppl.learning.refit_mstep import RefitSGD
 from gal_ppl.params import PARSER_PARAM, channel_of_param
 
@@ -104,11 +110,21 @@ class FrozenLate(RefitSGD):
         super().update(params, records, t, n)
 
 
-def _learner(kwargs: dict, freeze: frozenset[str], after: int, momentum: float = 0.0):
+def _learner(kwargs: dict, freeze: frozenset[str], after: int, momentum: float = 0.0,
+             anchor: tuple[list[str], float] | None = None):
+    """``anchor = (classifiers, λ)``: those under AnchoredSGD(λ), ahead of the late M-step."""
     def make(*args, msteps=None, **kw):
         late = FrozenLate(freeze, after, momentum, **kwargs)
-        return OnlineEM(*args, msteps=[*(msteps or []), late], **kw)
+        front = [] if anchor is None else [AnchoredSGD(anchor[0], anchor[1])]
+        return OnlineEM(*args, msteps=[*(msteps or []), *front, late], **kw)
     return make
+
+
+def known_classifiers(init_dir: str, channels: list[str] | None) -> list[str]:
+    """The supervised start's classifiers (of ``channels``; None: every channel)."""
+    bank = JointModel.load(init_dir).bank
+    return [n for n in bank.names if not is_fresh_classifier(n)
+            and (channels is None or bank.channel_of[n] in channels)]
 
 
 def groups(text: str) -> frozenset[str]:
@@ -119,13 +135,15 @@ def groups(text: str) -> frozenset[str]:
 
 
 def main(data: str, seed: int, runs: int, passes: int, after: int, kwargs: dict,
-         settings: list[frozenset[str]], momentum: float = 0.0) -> None:
+         settings: list[frozenset[str]], momentum: float = 0.0, anchor: float | None = None,
+         anchor_channels: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory(prefix="late-passes-") as d:
         _, trains = protocol_trains(data, seed, runs, passes, Path(d))
+        anchored = None if anchor is None else (known_classifiers(trains[0]["init_dir"], anchor_channels), anchor)
         original = tasks.OnlineEM
         try:
             for freeze in settings:
-                tasks.OnlineEM = _learner(kwargs, freeze - {"merge"}, after, momentum)
+                tasks.OnlineEM = _learner(kwargs, freeze - {"merge"}, after, momentum, anchored)
                 todo = [dict(t, split_merge=False) if "merge" in freeze else t for t in trains]
                 t0 = time.process_time()
                 outs = [tasks.run_task(t) for t in todo]
@@ -133,6 +151,8 @@ def main(data: str, seed: int, runs: int, passes: int, after: int, kwargs: dict,
                 mean = [statistics.mean(p) for p in zip(*cs, strict=True)]
                 print(json.dumps({"freeze": sorted(freeze) or ["none"], "after": after, "seed": seed,
                                   "momentum": momentum,
+                                  **({} if anchored is None else {"anchor": {"classifiers": anchored[0],
+                                                                             "strength": anchor}}),
                                   "refit": {k: (list(v) if isinstance(v, tuple) else v) for k, v in kwargs.items()},
                                   "mean": [round(m, 3) for m in mean], "final": round(mean[-1], 3),
                                   "pass2_short": round(mean[-1] - mean[1], 3),
@@ -152,6 +172,10 @@ if __name__ == "__main__":
     p.add_argument("--momentum", type=float, default=0.0, help="heavy-ball momentum on θ_S (default 0)")
     p.add_argument("--extrapolate", type=float, default=None, metavar="W",
                    help="RefitSGD's extrapolate (default REFIT_EXTRAPOLATE; 0: none)")
+    p.add_argument("--anchor-known", type=float, default=None, metavar="λ",
+                   help="the supervised start's classifiers under AnchoredSGD(λ) (default: not; inf: fixed)")
+    p.add_argument("--anchor-channels", default=None,
+                   help="with --anchor-known: only the classifiers of these comma-separated channels")
     p.add_argument("--freeze", type=groups, nargs="+", default=[frozenset()], metavar="GROUPS",
                    help=f"settings, each comma-separated groups of {', '.join(GROUPS)}")
     args = p.parse_args()
@@ -161,4 +185,5 @@ if __name__ == "__main__":
         kw["refit_passes"] = ()
     if args.extrapolate is not None:
         kw["extrapolate"] = args.extrapolate or None
-    main(args.data, args.seed, args.runs, args.passes, args.after, kw, args.freeze, args.momentum)
+    main(args.data, args.seed, args.runs, args.passes, args.after, kw, args.freeze, args.momentum,
+         args.anchor_known, None if args.anchor_channels is None else args.anchor_channels.split(","))

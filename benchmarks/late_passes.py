@@ -25,7 +25,9 @@ is. Two changes of θ_S's step can be tried beside it: ``--momentum μ`` (heavy-
 further, over-relaxed EM; 0: not, the settings before ``REFIT_EXTRAPOLATE``), and ``--anchor-known
 λ`` puts the supervised start's classifiers (of ``--anchor-channels``, default every channel)
 under :class:`~gal_ppl.learning.anchored_mstep.AnchoredSGD` with strength ``λ`` from the first
-pass on (the paper's step pulled back toward the supervised fit; ``inf``: fixed). Prints one JSON
+pass on (the paper's step pulled back toward the supervised fit; ``inf``: fixed); ``--replay ρ``
+puts them under :class:`~gal_ppl.learning.replay_mstep.ReplaySGD` instead, their supervised
+labels (the objects of the supervised start's scenes) counted ``ρ`` times per pass. Prints one JSON
 line per setting: the mean curve over the runs, its final, pass 2's shortfall and each run's
 pass 2 and final. Validation splits only (``--seed 1``, 2, 3).
 
@@ -43,12 +45,15 @@ from pathlib import Path
 import torch
 from vision_schedule_curves import protocol_parser, protocol_trains, refit
 
+from gal_ppl.bootstrap import classifier_training_set, supervised_examples
 from gal_ppl.experiments import tasks
+from gal_ppl.experiments.splits import INITIAL, paper_split
 from gal_ppl.joint import JointModel
 from gal_ppl.learning import OnlineEM
 from gal_ppl.learning.anchored_mstep import AnchoredSGD
 from gal_ppl.learning.fresh_mstep import is_fresh_classifier
 from gal_ppl.learning.refit_mstep import RefitSGD
+from gal_ppl.learning.replay_mstep import ReplaySGD
 from gal_ppl.params import PARSER_PARAM, channel_of_param
 
 GROUPS = ("newlex", "oldlex", "new", "known", "merge", "none")
@@ -111,11 +116,13 @@ class FrozenLate(RefitSGD):
 
 
 def _learner(kwargs: dict, freeze: frozenset[str], after: int, momentum: float = 0.0,
-             anchor: tuple[list[str], float] | None = None):
-    """``anchor = (classifiers, λ)``: those under AnchoredSGD(λ), ahead of the late M-step."""
+             anchor: tuple[list[str], float] | None = None, replay: tuple[dict, float] | None = None):
+    """``anchor = (classifiers, λ)``: those under AnchoredSGD(λ), ahead of the late M-step;
+    ``replay = (labelled, weight)``: ReplaySGD(labelled, weight) there instead."""
     def make(*args, msteps=None, **kw):
         late = FrozenLate(freeze, after, momentum, **kwargs)
         front = [] if anchor is None else [AnchoredSGD(anchor[0], anchor[1])]
+        front += [] if replay is None else [ReplaySGD(replay[0], replay[1])]
         return OnlineEM(*args, msteps=[*(msteps or []), *front, late], **kw)
     return make
 
@@ -127,6 +134,14 @@ def known_classifiers(init_dir: str, channels: list[str] | None) -> list[str]:
             and (channels is None or bank.channel_of[n] in channels)]
 
 
+def supervised_labels(ds, seed: int, names: list[str]) -> dict:
+    """The supervised start's labelled sets of ``names`` (not relations) on the split of ``seed``."""
+    by_id = {e.id: e for e in ds.examples}
+    init = [by_id[e.id] for e in paper_split(ds, seed=seed, initial=INITIAL).init]
+    sup = supervised_examples(ds, INITIAL, init)
+    return {n: classifier_training_set(ds, sup, n) for n in names if ds.channels.get(ds.attributes[n]) != "pair"}
+
+
 def groups(text: str) -> frozenset[str]:
     out = frozenset(g for g in text.split(",") if g)
     if not out or not out <= set(GROUPS):
@@ -136,14 +151,19 @@ def groups(text: str) -> frozenset[str]:
 
 def main(data: str, seed: int, runs: int, passes: int, after: int, kwargs: dict,
          settings: list[frozenset[str]], momentum: float = 0.0, anchor: float | None = None,
-         anchor_channels: list[str] | None = None) -> None:
+         anchor_channels: list[str] | None = None, replay: float | None = None) -> None:
     with tempfile.TemporaryDirectory(prefix="late-passes-") as d:
-        _, trains = protocol_trains(data, seed, runs, passes, Path(d))
+        ds, trains = protocol_trains(data, seed, runs, passes, Path(d))
         anchored = None if anchor is None else (known_classifiers(trains[0]["init_dir"], anchor_channels), anchor)
+        replayed = None
+        if replay is not None:
+            labelled = supervised_labels(ds, seed, known_classifiers(trains[0]["init_dir"], anchor_channels))
+            per_example = statistics.mean(len(y) for _, y in labelled.values()) / len(trains[0]["train_ids"])
+            replayed = (labelled, replay * per_example)
         original = tasks.OnlineEM
         try:
             for freeze in settings:
-                tasks.OnlineEM = _learner(kwargs, freeze - {"merge"}, after, momentum, anchored)
+                tasks.OnlineEM = _learner(kwargs, freeze - {"merge"}, after, momentum, anchored, replayed)
                 todo = [dict(t, split_merge=False) if "merge" in freeze else t for t in trains]
                 t0 = time.process_time()
                 outs = [tasks.run_task(t) for t in todo]
@@ -153,6 +173,9 @@ def main(data: str, seed: int, runs: int, passes: int, after: int, kwargs: dict,
                                   "momentum": momentum,
                                   **({} if anchored is None else {"anchor": {"classifiers": anchored[0],
                                                                              "strength": anchor}}),
+                                  **({} if replayed is None else {"replay": {"classifiers": sorted(replayed[0]),
+                                                                             "passes": replay,
+                                                                             "weight": round(replayed[1], 4)}}),
                                   "refit": {k: (list(v) if isinstance(v, tuple) else v) for k, v in kwargs.items()},
                                   "mean": [round(m, 3) for m in mean], "final": round(mean[-1], 3),
                                   "pass2_short": round(mean[-1] - mean[1], 3),
@@ -175,7 +198,9 @@ if __name__ == "__main__":
     p.add_argument("--anchor-known", type=float, default=None, metavar="λ",
                    help="the supervised start's classifiers under AnchoredSGD(λ) (default: not; inf: fixed)")
     p.add_argument("--anchor-channels", default=None,
-                   help="with --anchor-known: only the classifiers of these comma-separated channels")
+                   help="with --anchor-known or --replay: only the classifiers of these comma-separated channels")
+    p.add_argument("--replay", type=float, default=None, metavar="ρ",
+                   help="the supervised start's classifiers under ReplaySGD, their labels counted ρ times a pass")
     p.add_argument("--freeze", type=groups, nargs="+", default=[frozenset()], metavar="GROUPS",
                    help=f"settings, each comma-separated groups of {', '.join(GROUPS)}")
     args = p.parse_args()
@@ -186,4 +211,4 @@ if __name__ == "__main__":
     if args.extrapolate is not None:
         kw["extrapolate"] = args.extrapolate or None
     main(args.data, args.seed, args.runs, args.passes, args.after, kw, args.freeze, args.momentum,
-         args.anchor_known, None if args.anchor_channels is None else args.anchor_channels.split(","))
+         args.anchor_known, None if args.anchor_channels is None else args.anchor_channels.split(","), args.replay)

@@ -39,16 +39,16 @@ from gal_ppl.learning.refit_mstep import RefitSGD
 
 
 def _snapshotting(at: int, snaps: dict, root: Path, boost: tuple[float, float] | None = None,
-                  refit_args: dict | None = None):
+                  refit_args: dict | None = None, front=None):
     """``OnlineEM`` whose callback also saves the model after pass ``at`` and the last (folders
-    under ``root``; ``snaps[pass]`` their paths)."""
+    under ``root``; ``snaps[pass]`` their paths); ``front()``: M-steps put ahead of RefitSGD."""
 
     class Snap(OnlineEM):
         def __init__(self, *a, callback=None, **k):
             if boost is not None:      # --fresh: FreshSGD in place of the default M-step
                 k["msteps"] = [FreshSGD(lexeme_boost=boost[0], classifier_boost=boost[1])]
             if refit_args is not None:   # --refit: RefitSGD
-                k["msteps"] = [RefitSGD(**refit_args)]
+                k["msteps"] = [*(front() if front is not None else []), RefitSGD(**refit_args)]
             def cb(i, model, stats):
                 if i + 1 == at or i + 1 == snaps["passes"]:
                     snaps[i + 1] = root / f"pass{i + 1}"

@@ -5,7 +5,8 @@ Runs the protocol's joint runs of the split of ``--seed`` in this process (as
 ``benchmarks/curve_diagnose.py``: the protocol's own learner, seeds and curves) under
 :class:`~gal_ppl.learning.refit_mstep.RefitSGD` (``--refit SPEC`` as in
 ``benchmarks/vision_schedule_curves.py``; none: ``--mstep refit``'s settings; ``--extrapolate W``
-its ``extrapolate``, 0: none), keeping the model after pass ``--at`` and the last. Per run it
+its ``extrapolate``, 0: none; ``--anchor-known λ``: the supervised start's classifiers under
+AnchoredSGD, as ``benchmarks/late_passes.py``), keeping the model after pass ``--at`` and the last. Per run it
 prints the Joint F1 of both, the norm of the new words' lexeme weights θ_S in both, the F1 of
 pass ``--at``'s model with θ_S times each ``--scale`` (a sharper parse distribution over the same
 meanings), and ``moved``: each new word whose strongest single-word lexeme names another
@@ -24,10 +25,12 @@ from pathlib import Path
 
 import torch
 from curve_diagnose import _snapshotting
+from late_passes import known_classifiers
 from vision_schedule_curves import protocol_parser, protocol_trains, refit
 
 from gal_ppl.experiments import tasks
 from gal_ppl.joint import JointModel
+from gal_ppl.learning.anchored_mstep import AnchoredSGD
 
 
 def owners(model, words) -> dict[str, tuple[float, tuple[str, ...]]]:
@@ -39,15 +42,18 @@ def owners(model, words) -> dict[str, tuple[float, tuple[str, ...]]]:
     return best
 
 
-def main(data: str, seed: int, runs: int, passes: int, at: int, spec: dict, scales: list[float]) -> None:
+def main(data: str, seed: int, runs: int, passes: int, at: int, spec: dict, scales: list[float],
+         anchor: float | None = None) -> None:
     rows = []
     with tempfile.TemporaryDirectory(prefix="new-lexeme-moves-") as d:
         ds, trains = protocol_trains(data, seed, runs, passes, Path(d))
         original = tasks.OnlineEM
+        known = known_classifiers(trains[0]["init_dir"], None)
+        front = None if anchor is None else (lambda: [AnchoredSGD(known, anchor)])
         try:
             for t in trains:
                 snaps: dict = {"passes": passes}
-                tasks.OnlineEM = _snapshotting(at, snaps, Path(d) / t["name"], None, spec)
+                tasks.OnlineEM = _snapshotting(at, snaps, Path(d) / t["name"], None, spec, front)
                 words = set(tasks.run_task(t)["new_words"].get("unknown_words", []))
                 base, final = JointModel.load(snaps[at]), JointModel.load(snaps[passes])
 
@@ -84,6 +90,8 @@ if __name__ == "__main__":
     p.add_argument("--extrapolate", type=float, default=None, metavar="W",
                    help="RefitSGD's extrapolate (default REFIT_EXTRAPOLATE; 0: none)")
     p.add_argument("--scale", type=float, nargs="*", default=[1.5, 2.0, 3.0], help="θ_S's factors (default 1.5 2 3)")
+    p.add_argument("--anchor-known", type=float, default=None, metavar="λ",
+                   help="the supervised start's classifiers under AnchoredSGD(λ) (default: not; inf: fixed)")
     args = p.parse_args()
     if not 1 <= args.at < args.passes:
         raise SystemExit("--at must be a pass before the last")
@@ -91,4 +99,4 @@ if __name__ == "__main__":
     kw = dict(args.refit)
     if args.extrapolate is not None:
         kw["extrapolate"] = args.extrapolate or None
-    main(args.data, args.seed, args.runs, args.passes, args.at, kw, args.scale)
+    main(args.data, args.seed, args.runs, args.passes, args.at, kw, args.scale, args.anchor_known)

@@ -15,7 +15,9 @@ process (the protocol's own learner, curves and seeds), keeping a copy of the mo
 A group whose swap closes the gap to ``final`` is what pass ``--at`` still lacks. Prints one
 JSON line per run and the means. ``--fresh LB CB`` diagnoses
 :class:`~gal_ppl.learning.fresh_mstep.FreshSGD` instead of the default M-step, ``--refit
-PASSES[:SCALE[...]]`` (as there) :class:`~gal_ppl.learning.refit_mstep.RefitSGD`. Diagnose on a
+PASSES[:SCALE[...]]`` (as there) :class:`~gal_ppl.learning.refit_mstep.RefitSGD` (with
+``--anchor-known λ`` the supervised start's classifiers under AnchoredSGD ahead of it, as
+``benchmarks/late_passes.py``). Diagnose on a
 validation split (``--seed 1``).
 
     .venv/bin/python benchmarks/curve_diagnose.py --data DIR --seed 1 --runs 10 --at 2
@@ -75,15 +77,21 @@ def _hybrid(base: Path, final, group: str):
 
 
 def diagnose(data: str, seed: int, runs: int, passes: int, at: int,
-             boost: tuple[float, float] | None = None, refit_args: dict | None = None) -> dict:
+             boost: tuple[float, float] | None = None, refit_args: dict | None = None,
+             anchor: float | None = None) -> dict:
+    from late_passes import known_classifiers  # noqa: PLC0415  late_passes imports this script's neighbour
+
+    from gal_ppl.learning.anchored_mstep import AnchoredSGD  # noqa: PLC0415
     rows = []
     with tempfile.TemporaryDirectory(prefix="curve-diagnose-") as d:
         ds, trains = protocol_trains(data, seed, runs, passes, Path(d))
+        known = known_classifiers(trains[0]["init_dir"], None)
+        front = None if anchor is None else (lambda: [AnchoredSGD(known, anchor)])
         original = tasks.OnlineEM
         try:
             for t in trains:
                 snaps: dict = {"passes": passes}
-                tasks.OnlineEM = _snapshotting(at, snaps, Path(d) / t["name"], boost, refit_args)
+                tasks.OnlineEM = _snapshotting(at, snaps, Path(d) / t["name"], boost, refit_args, front)
                 tasks.run_task(t)
                 base, final = snaps[at], JointModel.load(snaps[passes])
 
@@ -112,9 +120,11 @@ if __name__ == "__main__":
     p.add_argument("--refit", type=refit, default=None,
                    metavar="PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS[:LEXPASSES]]]]]]]]]]",
                    help="run RefitSGD (benchmarks/vision_schedule_curves.py --refit) instead")
+    p.add_argument("--anchor-known", type=float, default=None, metavar="λ",
+                   help="with --refit: the supervised start's classifiers under AnchoredSGD(λ) (inf: fixed)")
     args = p.parse_args()
     if not 1 <= args.at < args.passes:
         raise SystemExit("--at must be a pass before the last")
     torch.set_num_threads(1)
     diagnose(args.data, args.seed, args.runs, args.passes, args.at, None if args.fresh is None else tuple(args.fresh),
-             args.refit)
+             args.refit, args.anchor_known)

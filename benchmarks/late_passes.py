@@ -26,7 +26,7 @@ further, over-relaxed EM; 0: not, the settings before ``REFIT_EXTRAPOLATE``), an
 λ`` puts the supervised start's classifiers (of ``--anchor-channels``, default every channel)
 under :class:`~gal_ppl.learning.anchored_mstep.AnchoredSGD` with strength ``λ`` from the first
 pass on (the paper's step pulled back toward the supervised fit; ``inf``: fixed); ``--replay ρ``
-puts them under :class:`~gal_ppl.learning.replay_mstep.ReplaySGD` instead, their supervised
+puts them under :class:`~gal_ppl.learning.label_gradient_mstep.LabelGradientSGD` instead, their supervised
 labels (the objects of the supervised start's scenes) counted ``ρ`` times per pass. Prints one JSON
 line per setting: the mean curve over the runs, its final, pass 2's shortfall and each run's
 pass 2 and final. Validation splits only (``--seed 1``, 2, 3).
@@ -52,8 +52,8 @@ from gal_ppl.joint import JointModel
 from gal_ppl.learning import OnlineEM
 from gal_ppl.learning.anchored_mstep import AnchoredSGD
 from gal_ppl.learning.fresh_mstep import is_fresh_classifier
+from gal_ppl.learning.label_gradient_mstep import LabelGradientSGD
 from gal_ppl.learning.refit_mstep import RefitSGD
-from gal_ppl.learning.replay_mstep import ReplaySGD
 from gal_ppl.params import PARSER_PARAM, channel_of_param
 
 GROUPS = ("newlex", "oldlex", "new", "known", "merge", "none")
@@ -118,11 +118,11 @@ class FrozenLate(RefitSGD):
 def _learner(kwargs: dict, freeze: frozenset[str], after: int, momentum: float = 0.0,
              anchor: tuple[list[str], float] | None = None, replay: tuple[dict, float] | None = None):
     """``anchor = (classifiers, λ)``: those under AnchoredSGD(λ), ahead of the late M-step;
-    ``replay = (labelled, weight)``: ReplaySGD(labelled, weight) there instead."""
+    ``replay = (labelled, weight)``: LabelGradientSGD(labelled, weight) there instead."""
     def make(*args, msteps=None, **kw):
         late = FrozenLate(freeze, after, momentum, **kwargs)
         front = [] if anchor is None else [AnchoredSGD(anchor[0], anchor[1])]
-        front += [] if replay is None else [ReplaySGD(replay[0], replay[1])]
+        front += [] if replay is None else [LabelGradientSGD(replay[0], replay[1])]
         return OnlineEM(*args, msteps=[*(msteps or []), *front, late], **kw)
     return make
 
@@ -200,7 +200,7 @@ if __name__ == "__main__":
     p.add_argument("--anchor-channels", default=None,
                    help="with --anchor-known or --replay: only the classifiers of these comma-separated channels")
     p.add_argument("--replay", type=float, default=None, metavar="ρ",
-                   help="the supervised start's classifiers under ReplaySGD, their labels counted ρ times a pass")
+                   help="the supervised start's classifiers under LabelGradientSGD, labels counted ρ times a pass")
     p.add_argument("--freeze", type=groups, nargs="+", default=[frozenset()], metavar="GROUPS",
                    help=f"settings, each comma-separated groups of {', '.join(GROUPS)}")
     args = p.parse_args()

@@ -9,7 +9,7 @@ first E-steps, teach it to accept arches, and the words stay on ``brick`` for pa
 
 The labels are data of the same model (each labelled object is an observed ``w[o, c]``), so
 MAP-EM over everything observed keeps their log-likelihood in the M-step's objective.
-:class:`ReplaySGD` owns the named classifiers and adds, to each update's gradient (a sum over
+:class:`LabelGradientSGD` owns the named classifiers and adds, to each update's gradient (a sum over
 its ``n`` examples, :class:`~gal_ppl.learning.mstep.ScheduledSGD`), the gradient of the
 labelled set's mean binary cross-entropy times ``weight · n``,
 
@@ -33,10 +33,10 @@ import torch
 from gal_ppl.learning.mstep import MStep
 from gal_ppl.learning.optim import OnlineSGD
 
-__all__ = ["ReplaySGD"]
+__all__ = ["LabelGradientSGD"]
 
 
-class ReplaySGD(MStep):
+class LabelGradientSGD(MStep):
     """The paper's SGD step on the classifiers of ``labelled`` (``{name: (X (L, D), y (L,))}``,
     :func:`~gal_ppl.bootstrap.classifier_training_set`'s sets) with their labels' gradient
     added (module docstring)."""
@@ -45,7 +45,7 @@ class ReplaySGD(MStep):
                  learning_rate: float = 0.1, decay: float = 1e-5):
         if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not math.isfinite(weight) \
                 or weight < 0:
-            raise ValueError(f"ReplaySGD weight must be a finite number >= 0, got {weight!r}")
+            raise ValueError(f"LabelGradientSGD weight must be a finite number >= 0, got {weight!r}")
         self.weight = float(weight)
         self.optim = OnlineSGD(learning_rate, decay)
         self.labelled = {n: (np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
@@ -65,7 +65,9 @@ class ReplaySGD(MStep):
         if c not in self._std:
             x, y = self.labelled[c]
             ch = self._bank.channel_of[c]
-            xs = self._bank._standardise_now(ch, torch.as_tensor(x, dtype=self._bank.dtype))
+            xs = torch.as_tensor(x, dtype=self._bank.dtype)
+            if ch in self._bank.mean_:   # as the bank standardises its channel's features
+                xs = (xs - self._bank.mean_[ch]) / self._bank.std_[ch]
             self._std[c] = (xs, torch.as_tensor(y, dtype=self._bank.dtype))
         return self._std[c]
 
@@ -99,4 +101,4 @@ class ReplaySGD(MStep):
         return {"weight": self.weight}
 
     def __repr__(self) -> str:
-        return f"ReplaySGD({sorted(self.labelled)}, weight={self.weight})"
+        return f"LabelGradientSGD({sorted(self.labelled)}, weight={self.weight})"

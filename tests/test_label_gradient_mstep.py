@@ -1,4 +1,4 @@
-"""ReplaySGD: the supervised labels' gradient added to the paper's step on the known classifiers."""
+"""LabelGradientSGD: the supervised labels' gradient added to the paper's step on the known classifiers."""
 
 from types import SimpleNamespace
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from gal_ppl.learning.replay_mstep import ReplaySGD
+from gal_ppl.learning.label_gradient_mstep import LabelGradientSGD
 from gal_ppl.perception import ClassifierBank
 
 
@@ -23,7 +23,7 @@ def _bank():
 
 def test_labels_gradient_is_autograd_of_the_mean_bce():
     bank, x, y = _bank()
-    m = ReplaySGD({"a": (x, y)}, weight=1.0)
+    m = LabelGradientSGD({"a": (x, y)}, weight=1.0)
     m.bind(SimpleNamespace(bank=bank))
     w = torch.randn(4, dtype=torch.float64, requires_grad=True)
     b = torch.tensor(0.3, dtype=torch.float64, requires_grad=True)
@@ -37,7 +37,7 @@ def test_labels_gradient_is_autograd_of_the_mean_bce():
 @pytest.mark.parametrize("weight", [0.0, 0.5])
 def test_update_is_sgd_plus_the_weighted_labels_gradient(weight):
     bank, x, y = _bank()
-    m = ReplaySGD({"a": (x, y)}, weight=weight, learning_rate=0.1, decay=0.0)
+    m = LabelGradientSGD({"a": (x, y)}, weight=weight, learning_rate=0.1, decay=0.0)
     m.bind(SimpleNamespace(bank=bank))
     assert m.owns("bank.a.weight") and m.owns("bank.a.bias") and not m.owns("bank.b.weight")
     w, b = bank.weight["a"], bank.bias["a"]
@@ -55,7 +55,7 @@ def test_replay_holds_a_classifier_against_contrary_credit():
     out = {}
     for weight in (0.0, 1.0):
         bank, x, y = _bank()
-        m = ReplaySGD({"a": (x, y)}, weight=weight, learning_rate=0.1, decay=0.0)
+        m = LabelGradientSGD({"a": (x, y)}, weight=weight, learning_rate=0.1, decay=0.0)
         m.bind(SimpleNamespace(bank=bank))
         for _ in range(50):
             w, b = bank.weight["a"], bank.bias["a"]
@@ -68,4 +68,4 @@ def test_replay_holds_a_classifier_against_contrary_credit():
 def test_weight_must_be_finite_and_non_negative():
     for bad in (-1.0, float("inf"), True):
         with pytest.raises(ValueError):
-            ReplaySGD({}, weight=bad)
+            LabelGradientSGD({}, weight=bad)

@@ -4,7 +4,8 @@
 choices out (importing the learner would put torch on ``gal --help``'s path), so this checks
 that each list is the table the learner builds from (:data:`MSTEP_CHOICES`,
 :data:`COUNTING_MSTEPS`): a name added to one and not the other fails here, not at a user's
-``--mstep``.
+``--mstep``. Likewise ``gal experiment paper``'s defaults: each one it states is
+:class:`~gal_ppl.experiments.paper.PaperConfig`'s, and each one it leaves unset is taken from it.
 """
 
 from __future__ import annotations
@@ -34,7 +35,6 @@ def test_cli_offers_the_learners_msteps(path, names):
     assert _mstep_choices(build_parser(), *path) == tuple(names)
 
 
-
 @pytest.mark.parametrize(("argv", "restarts", "restart_passes"),
                          [([], 1, 3), (["--restarts", "2", "--restart-passes", "1"], 2, 1)])
 def test_experiment_paper_leaves_unset_options_to_paper_config(tmp_path, monkeypatch, argv, restarts,
@@ -61,3 +61,19 @@ def test_experiment_paper_leaves_unset_options_to_paper_config(tmp_path, monkeyp
         defaults = paper.PaperConfig(data="unused")
         assert (cfg.restarts, cfg.restart_passes, cfg.mstep, cfg.batch_size) == (
             defaults.restarts, defaults.restart_passes, defaults.mstep, defaults.batch_size)
+
+
+def test_experiment_paper_cli_defaults_are_paper_configs():
+    """Where the command line states a default itself (its help says it), it is PaperConfig's."""
+    from gal_ppl.commands.experiment import _sizes
+    from gal_ppl.experiments.paper import PaperConfig
+
+    args = build_parser().parse_args(["experiment", "paper"])
+    cfg = PaperConfig(data="unused")
+    for name in ("runs", "passes", "inference", "seed", "extractor", "synonym_runs", "new_per_channel",
+                 "presuppose"):
+        assert getattr(args, name) == getattr(cfg, name), name
+    assert _sizes(args.figure6_sizes) == cfg.figure6_sizes
+    for name in ("restarts", "restart_passes", "batch_size", "warmup_passes", "warmup_batch_size", "spelling",
+                 "mstep", "split_merge"):
+        assert getattr(args, name) is None, name     # unset: PaperConfig's own (the test above)

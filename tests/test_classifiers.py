@@ -220,6 +220,26 @@ def test_standardised_features_are_kept_per_tensor_but_never_stale():
     assert torch.equal(bank.logits({"color": x}, ["red"]).detach(), _plain_logits(bank, {"color": x}, ["red"]))
 
 
+def test_standardise_is_what_the_logits_see_and_changes_nothing():
+    bank = _bank()
+    x = np.random.default_rng(2).normal(size=(3, 4))
+    z = bank.standardise("color", x)
+    oracle = (torch.as_tensor(x) - bank.mean["color"]) / bank.std["color"]   # by hand
+    assert z.dtype == torch.float64 and torch.equal(z, oracle)
+    w, b = bank.weight["red"].detach(), bank.bias["red"].detach()
+    assert torch.allclose(z @ w + b, bank.logits({"color": x}, ["red"]).detach()[:, 0], atol=1e-12)
+    assert bank.standardise("color", x, dtype=torch.float32).dtype == torch.float32
+    s = torch.as_tensor(x[:, :3])
+    assert torch.equal(bank.standardise("shape", s), s.to(torch.float64))   # no statistics yet: as given
+    before = (dict(bank.dims_), len(bank._standardised))
+    bank.standardise("texture", np.ones((2, 7)))                             # an unknown channel: as given,
+    assert (dict(bank.dims_), len(bank._standardised)) == before             # and nothing recorded
+    with pytest.raises(GalError, match="4-dimensional"):
+        bank.standardise("color", np.ones((2, 5)))
+    with pytest.raises(GalError, match="objects, dims"):
+        bank.standardise("color", np.ones(4))
+
+
 def test_constant_feature_gets_the_channel_floor_not_a_huge_scale(tmp_path):
     """A feature no training object varies on (an empty histogram bin) is standardised with
     STD_FLOOR times the channel's median spread, so a new object's value there stays on the

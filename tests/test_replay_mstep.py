@@ -11,18 +11,18 @@ import pytest
 import torch
 
 from gal_ppl.learning.replay_mstep import ReplaySGD, _objective
-
-
-class _Bank:
-    def __init__(self, d):
-        self.channel_of_ = {"r": "relation"}
-        self.mean_ = {"relation": torch.zeros(d, dtype=torch.float64)}
-        self.std_ = {"relation": torch.ones(d, dtype=torch.float64)}
+from gal_ppl.perception.classifiers import ClassifierBank
 
 
 class _Model:
+    """What the M-step reads of a model: its classifier bank (here relation ``r``, identity
+    standardisation, so the labelled features are the raw ones)."""
+
     def __init__(self, d):
-        self.bank = _Bank(d)
+        self.bank = ClassifierBank(dims={"relation": d})
+        self.bank.add("r", "relation")
+        self.bank.mean_["relation"] = torch.zeros(d, dtype=torch.float64)
+        self.bank.std_["relation"] = torch.ones(d, dtype=torch.float64)
 
 
 def _data(n=200, d=4, seed=0):

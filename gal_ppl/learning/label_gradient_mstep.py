@@ -65,9 +65,7 @@ class LabelGradientSGD(MStep):
         if c not in self._std:
             x, y = self.labelled[c]
             ch = self._bank.channel_of[c]
-            xs = torch.as_tensor(x, dtype=self._bank.dtype)
-            if ch in self._bank.mean_:   # as the bank standardises its channel's features
-                xs = (xs - self._bank.mean_[ch]) / self._bank.std_[ch]
+            xs = self._bank.standardise(ch, x)
             self._std[c] = (xs, torch.as_tensor(y, dtype=self._bank.dtype))
         return self._std[c]
 

@@ -108,9 +108,7 @@ class ReplaySGD(MStep):
         bank = model.bank
         for c, (x, y) in self.raw.items():
             ch = bank.channel_of_[c]
-            z = torch.as_tensor(x, dtype=torch.float64)
-            if ch in bank.mean_:
-                z = (z - bank.mean_[ch].to(torch.float64)) / bank.std_[ch].to(torch.float64)
+            z = bank.standardise(ch, x, dtype=torch.float64)
             self.z[c], self.y[c] = z, torch.as_tensor(y, dtype=torch.float64)
 
     def _l2n(self, c: str) -> float:

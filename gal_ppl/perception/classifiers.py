@@ -256,12 +256,33 @@ class ClassifierBank(Estimator):
         return out
 
     def _standardise_now(self, channel: str, x: Any) -> torch.Tensor:
-        x = torch.as_tensor(np.asarray(x) if not isinstance(x, torch.Tensor) else x).to(self.dtype)
+        x = self._as_features(channel, x, self.dtype)
+        self._set_dim(channel, int(x.shape[1]))
+        return self.standardise(channel, x)
+
+    def standardise(self, channel: str, x: Any, dtype: torch.dtype | None = None) -> torch.Tensor:
+        """Features ``x`` of ``channel`` (``(objects, dims)``) as this bank's classifiers see them:
+        ``(x - mean) / std`` with the channel's statistics from :meth:`fit`, ``x`` unchanged where
+        the channel has none yet. As ``dtype`` (the bank's by default).
+
+        For code that fits or scores a classifier on features outside :meth:`logits` (the
+        M-steps that keep a labelled set, e.g. ``ReplaySGD``): it keeps no cache and changes
+        nothing in the bank. A width other than the channel's known one is an error."""
+        dtype = self.dtype if dtype is None else dtype
+        x = self._as_features(channel, x, dtype)
+        known = self.dims_.get(channel)
+        if known is not None and known != x.shape[1]:
+            raise GalError(f"channel {channel!r} has {known}-dimensional features in this bank, "
+                           f"got {x.shape[1]}")
+        if channel in self.mean_:
+            x = (x - self.mean_[channel].to(dtype)) / self.std_[channel].to(dtype)
+        return x
+
+    @staticmethod
+    def _as_features(channel: str, x: Any, dtype: torch.dtype) -> torch.Tensor:
+        x = torch.as_tensor(np.asarray(x) if not isinstance(x, torch.Tensor) else x).to(dtype)
         if x.ndim != 2:
             raise GalError(f"{channel!r} features should be (objects, dims), got shape {tuple(x.shape)}")
-        self._set_dim(channel, int(x.shape[1]))
-        if channel in self.mean_:
-            x = (x - self.mean_[channel]) / self.std_[channel]
         return x
 
     def logits(self, features: Mapping[str, Any], names: Sequence[str]) -> torch.Tensor:

@@ -62,12 +62,21 @@ def test_run_counting_rejects_an_unknown_mstep_first(tmp_path):
         run_counting(tmp_path / "absent", mstep="laplace")
 
 
-def test_fresh_moves_the_training(tiny):
-    weights = {}
-    for m in ("sgd", "fresh"):
-        run = prepare_counting(tiny, passes=1, untrained=["between"], test_fraction=0.5)
-        train_counting(run, mstep=m)
-        weights[m] = {k: v.detach().clone() for k, v in run.model.bank.weight.items()}
+@pytest.fixture(scope="module")
+def trained_default(tiny):
+    """The bank's weights before and after one pass of the default training (``sgd``, relations
+    free, no replay): the reference the M-step options are compared with."""
+    run = prepare_counting(tiny, passes=1, untrained=["between"], test_fraction=0.5)
+    start = {k: v.detach().clone() for k, v in run.model.bank.weight.items()}
+    train_counting(run)
+    return run, start, {k: v.detach().clone() for k, v in run.model.bank.weight.items()}
+
+
+def test_fresh_moves_the_training(tiny, trained_default):
+    weights = {"sgd": trained_default[2]}
+    run = prepare_counting(tiny, passes=1, untrained=["between"], test_fraction=0.5)
+    train_counting(run, mstep="fresh")
+    weights["fresh"] = {k: v.detach().clone() for k, v in run.model.bank.weight.items()}
     assert weights["sgd"].keys() == weights["fresh"].keys()
     # the same data and seed: only the M-step differs, and it changes what is learned
     assert any(not torch.equal(weights["sgd"][k], weights["fresh"][k]) for k in weights["sgd"])
@@ -189,24 +198,23 @@ def test_size_pairs_of_a_forced_bigger_are_the_feature_sign(tiny):
     assert set(out["bins"]) <= {f">= {lo}" for lo in SIZE_BINS}
 
 
-def test_anchor_relations_inf_keeps_the_supervised_relations(tiny):
+def test_anchor_relations_inf_keeps_the_supervised_relations(tiny, trained_default):
     """``anchor_relations=inf``: the supervised start's relation classifiers end where they
     started while the rest of the bank moves; the default (None) moves them."""
     from gal_ppl.experiments.counting import supervised_relations
 
-    ends = {}
-    for anchor in (None, float("inf")):
-        run = prepare_counting(tiny, passes=1, untrained=["between"], test_fraction=0.5)
-        rels = supervised_relations(run)
-        assert rels and set(rels) <= {"left_of", "right_of", "in_front_of"}
-        start = {k: v.detach().clone() for k, v in run.model.bank.weight.items()}
-        train_counting(run, anchor_relations=anchor)
-        ends[anchor] = (rels, start, {k: v.detach().clone() for k, v in run.model.bank.weight.items()})
-    rels, start, end = ends[float("inf")]
+    run = prepare_counting(tiny, passes=1, untrained=["between"], test_fraction=0.5)
+    rels = supervised_relations(run)
+    assert rels and set(rels) <= {"left_of", "right_of", "in_front_of"}
+    start = {k: v.detach().clone() for k, v in run.model.bank.weight.items()}
+    train_counting(run, anchor_relations=float("inf"))
+    end = {k: v.detach().clone() for k, v in run.model.bank.weight.items()}
     assert all(torch.equal(start[r], end[r]) for r in rels)
     assert any(not torch.equal(start[k], end[k]) for k in start if k not in rels)
-    rels, start, end = ends[None]
-    assert any(not torch.equal(start[r], end[r]) for r in rels)
+    default_run, default_start, default_end = trained_default
+    assert supervised_relations(default_run) == rels
+    assert all(torch.equal(default_start[k], start[k]) for k in start)   # the same start
+    assert any(not torch.equal(default_start[r], default_end[r]) for r in rels)
 
 
 def test_replay_relations_runs_and_moves_the_relations(tiny):

@@ -225,6 +225,9 @@ def test_replay_relations_runs_and_moves_the_relations(tiny):
     for r in rels:
         assert len(probe.raw[r][1]) == len(relation_training_set(run.data, sup, r)[1])
     assert probe.share == pytest.approx(1.0 / (len(run.train) + len(run.init)))
+    assert probe.weight == 1.0 and replay_mstep(run, weight=3.0).weight == 3.0   # --replay-weight's λ
+    with pytest.raises(ValueError):                     # a weight names the replay's pairs: no replay, refused
+        train_counting(run, replay_weight=3.0)
     start = {r: run.model.bank.weight[r].detach().clone() for r in rels}
     train_counting(run, replay_relations="data")
     assert any(not torch.equal(start[r], run.model.bank.weight[r].detach()) for r in rels)
@@ -236,3 +239,29 @@ def test_replay_relations_runs_and_moves_the_relations(tiny):
     for r in rels:
         assert len(more.raw[r][1]) == len(relation_training_set(unsure.data, sup, r, unsure_false=True)[1])
         assert len(more.raw[r][1]) >= len(probe.raw[r][1])
+
+
+def test_cli_replay_weight_reaches_the_protocol(monkeypatch, tmp_path):
+    """``gal experiment counting --replay-weight λ`` hands ``λ`` to :func:`run_counting`
+    (default 1, one copy of the labelled pairs per pass); a negative ``λ`` is refused at parse time."""
+    from gal_ppl.cli import main
+    from gal_ppl.experiments import counting
+
+    seen = {}
+
+    def fake(path, **kw):
+        seen.update(kw)
+        raise SystemExit(0)
+
+    monkeypatch.setattr(counting, "run_counting", fake)
+    (tmp_path / "d").mkdir()
+    base = ["experiment", "counting", "--data", str(tmp_path / "d"), "--quiet", "--out", str(tmp_path / "o"),
+            "--replay-relations", "data"]
+    for extra, want in (([], 1.0), (["--replay-weight", "4"], 4.0)):
+        seen.clear()
+        with pytest.raises(SystemExit):
+            main(base + extra)
+        assert seen["replay_weight"] == want and seen["replay_relations"] == "data"
+    with pytest.raises(SystemExit) as bad:
+        main(base + ["--replay-weight", "-1"])
+    assert bad.value.code not in (0, None)

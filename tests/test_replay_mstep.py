@@ -2,7 +2,8 @@
 (gal_ppl.learning.replay_mstep): its proximal step is the minimiser of ``s·S + ||θ-θ'||²/2α``
 (checked against a brute-force LBFGS), the Laplace mode's Hessian is autograd's and its step
 the quadratic's minimiser, the supervised fit is a fixed point when the lessons push nothing,
-and the share moves the step between the paper's (share -> 0) and the labelled fit (large)."""
+the share moves the step between the paper's (share -> 0) and the labelled fit (large), and
+the weight ``λ`` is ``λ`` copies of the labelled objective (0: the paper's step exactly)."""
 
 from __future__ import annotations
 
@@ -32,9 +33,9 @@ def _data(n=200, d=4, seed=0):
     return x, y
 
 
-def _mstep(mode="data", share=0.05, seed=0):
+def _mstep(mode="data", share=0.05, seed=0, weight=1.0):
     x, y = _data(seed=seed)
-    m = ReplaySGD({"r": (x, y)}, share=share, l2=1e-2, mode=mode, decay=0.0)
+    m = ReplaySGD({"r": (x, y)}, share=share, l2=1e-2, mode=mode, decay=0.0, weight=weight)
     m.bind(_Model(x.shape[1]))
     return m
 
@@ -108,9 +109,38 @@ def test_the_supervised_fit_is_a_fixed_point_and_the_share_interpolates():
     assert 0 < float(start[1] - mid[1]) < 0.3
 
 
+@pytest.mark.parametrize("mode", ["data", "laplace"])
+def test_the_weight_is_copies_of_the_labelled_objective(mode):
+    """``weight=λ`` is the step of ``λ`` times the share (one update's ``s = λ n / N``), checked
+    against the brute-force minimiser of ``λ s S + ||θ - θ'||² / 2α`` in ``data`` mode; the
+    labelled fit is still a fixed point; ``λ = 0`` is the paper's step to the bit; a larger
+    ``λ`` keeps the classifier nearer the start."""
+    start = _fit(_mstep())
+    push = torch.tensor([0.0, 3.0, -2.0, 0.0, 1.0], dtype=torch.float64)
+    moves = {}
+    for lam in (0.0, 0.5, 1.0, 4.0, 20.0):
+        m = _mstep(mode, share=0.05, weight=lam)
+        got = _step(m, start, push, n=2)           # laplace: the first update anchors at ``start``
+        if lam == 0:
+            assert torch.allclose(got, start - 0.1 * push, atol=1e-12)
+        else:
+            assert torch.allclose(got, _step(_mstep(mode, share=0.05 * lam), start, push, n=2), atol=1e-9)
+        if mode == "data" and lam > 0:
+            assert torch.allclose(got, _brute(m, start - 0.1 * push, 0.1, 0.05 * 2 * lam), atol=1e-6)
+            assert torch.allclose(_step(_mstep(mode, weight=lam), start, torch.zeros(5, dtype=torch.float64)),
+                                  start, atol=1e-6)
+        moves[lam] = float((got - start).norm())
+    vals = [moves[k] for k in sorted(moves)]
+    assert all(a > b for a, b in zip(vals, vals[1:]))             # more labelled weight, a smaller move
+    assert "weight" in _mstep(weight=4.0).state_dict()
+
+
 def test_bad_settings_are_refused():
     x, y = _data()
     with pytest.raises(ValueError):
         ReplaySGD({"r": (x, y)}, share=0.1, mode="nope")
     with pytest.raises(ValueError):
         ReplaySGD({"r": (x, y)}, share=0.0)
+    for bad in (-1.0, float("inf"), float("nan")):
+        with pytest.raises(ValueError):
+            ReplaySGD({"r": (x, y)}, share=0.1, weight=bad)

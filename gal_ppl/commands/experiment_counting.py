@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from gal_ppl.commands._common import nonneg_int, positive_int
+from gal_ppl.commands._common import nonneg_float, nonneg_int, positive_int
 from gal_ppl.commands.experiment_relations import add_protocol_arguments, write_experiment
 
 HELP = ("counting, coordination, superlatives, 'other', 'between' learned with no labelled example: "
@@ -39,6 +39,9 @@ def add_arguments(p) -> None:
                    help="keep the supervised start's labelled pairs in every M-step of its relation "
                         "classifiers (semi-supervised EM, gal_ppl.learning.replay_mstep): data (the pairs' own "
                         "objective) or laplace (its quadratic approximation at the start); off by default")
+    p.add_argument("--replay-weight", type=nonneg_float, default=1.0, metavar="LAMBDA",
+                   help="with --replay-relations: the copies of the labelled pairs' objective per EM pass "
+                        "(Nigam et al.'s weight of the labelled data; 0 is the paper's step; default 1)")
     p.add_argument("--unsure-false", action="store_true",
                    help="fit the supervised start's relations with the too-close-to-call pairs labelled 0 (the "
                         "generator's convention; with --replay-relations they stay in its M-steps); off by default")
@@ -57,5 +60,6 @@ def run(args) -> int:
                              held_out_per_scene=args.held_out_per_scene,
                              test_per_scene=args.test_per_scene, label_sizes=args.label_sizes,
                              presuppose=args.presuppose, mstep=args.mstep, each_conjunct=args.each_conjunct,
-                             replay_relations=args.replay_relations, unsure_false=args.unsure_false),
+                             replay_relations=args.replay_relations, unsure_false=args.unsure_false,
+                             replay_weight=args.replay_weight),
         summary_table)

@@ -283,11 +283,11 @@ def supervised_relations(run: CountingRun) -> list[str]:
             if data.channels.get(data.attributes.get(a, "")) == "pair"]
 
 
-def replay_mstep(run: CountingRun, mode: str = "data", learning_rate: float | None = None):
+def replay_mstep(run: CountingRun, mode: str = "data", learning_rate: float | None = None, weight: float = 1.0):
     """:class:`~gal_ppl.learning.replay_mstep.ReplaySGD` on ``run``'s supervised relations
     (:func:`supervised_relations`) with the labelled pairs their supervised start was fitted on
     (:func:`gal_ppl.bootstrap.relation_training_set` of the start's examples, its ``l2`` and
-    ``unsure_false``), one share of them per pass of ``run.train + run.init``."""
+    ``unsure_false``), ``weight`` (``λ``) copies of them per pass of ``run.train + run.init``."""
     from gal_ppl.bootstrap import relation_training_set, supervised_examples  # noqa: PLC0415
     from gal_ppl.learning.replay_mstep import ReplaySGD  # noqa: PLC0415
 
@@ -297,12 +297,14 @@ def replay_mstep(run: CountingRun, mode: str = "data", learning_rate: float | No
                 for r in supervised_relations(run)}
     lessons = len(run.train) + len(run.init)
     lr = {} if learning_rate is None else {"learning_rate": learning_rate}
-    return ReplaySGD(labelled, share=1.0 / max(lessons, 1), l2=float(boot.get("l2", 1e-2)), mode=mode, **lr)
+    return ReplaySGD(labelled, share=1.0 / max(lessons, 1), l2=float(boot.get("l2", 1e-2)), mode=mode,
+                     weight=weight, **lr)
 
 
 def train_counting(run: CountingRun, progress: bool = False, mstep: str = "sgd",
                    learning_rate: float | None = None, anchor_relations: float | None = None,
-                   anchor_bias: bool = True, replay_relations: str | None = None) -> None:
+                   anchor_bias: bool = True, replay_relations: str | None = None,
+                   replay_weight: float = 1.0) -> None:
     """The EM passes of :func:`run_counting` on ``run.model`` (in place); ``mstep``: the
     M-steps (:func:`counting_msteps`); ``learning_rate``: the EM step size
     (None: :class:`~gal_ppl.learning.OnlineEM`'s default); ``anchor_relations``: None (the
@@ -313,14 +315,17 @@ def train_counting(run: CountingRun, progress: bool = False, mstep: str = "sgd",
     ``replay_relations``: None (the default) or a mode of
     :class:`~gal_ppl.learning.replay_mstep.ReplaySGD` (``"data"``, ``"laplace"``), an opt-in:
     the supervised start's relation classifiers keep their labelled pairs in every M-step
-    (semi-supervised EM; not with ``anchor_relations``)."""
+    (semi-supervised EM; not with ``anchor_relations``); ``replay_weight``: its ``λ``, the copies
+    of the labelled pairs' objective per pass (1, the default, is one)."""
     data, cfg = run.data, run.config
     msteps = counting_msteps(mstep)
+    if replay_relations is None and replay_weight != 1.0:
+        raise ValueError("replay_weight is the weight of replay_relations' labelled pairs; name a replay mode")
     if replay_relations is not None:
         if anchor_relations is not None:
             raise ValueError("replay_relations and anchor_relations are two M-steps of the same classifiers; "
                              "choose one")
-        msteps = [replay_mstep(run, replay_relations, learning_rate)] + list(msteps or [])
+        msteps = [replay_mstep(run, replay_relations, learning_rate, weight=replay_weight)] + list(msteps or [])
     if anchor_relations is not None:
         from gal_ppl.learning.anchored_mstep import AnchoredSGD  # noqa: PLC0415
 
@@ -339,7 +344,8 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
                  progress: bool = False, untrained: Sequence[str] = (), held_out_per_scene: int = 3,
                  test_per_scene: int = 0, label_sizes: bool = False, presuppose: bool = True,
                  mstep: str = "sgd", each_conjunct: bool = True,
-                 replay_relations: str | None = None, unsure_false: bool = False) -> dict[str, Any]:
+                 replay_relations: str | None = None, unsure_false: bool = False,
+                 replay_weight: float = 1.0) -> dict[str, Any]:
     """The protocol of the module docstring on the dataset at ``path``; JSON-able result.
     ``presuppose``: every statement refers, so the prediction is ``argmax_{G ≠ ∅}``
     (:func:`gal_ppl.inference.presuppose.predict_nonempty`); each row also has the plain
@@ -349,7 +355,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     what learning it from pointing can give. ``mstep``: the learner's M-steps
     (:data:`COUNTING_MSTEPS`). ``each_conjunct`` (with ``presuppose``): a coordination reading
     also presupposes each of its conjuncts (:mod:`gal_ppl.grounding.conjuncts`).
-    ``replay_relations``: :func:`train_counting`'s, ``unsure_false``: :func:`prepare_counting`'s
+    ``replay_relations``, ``replay_weight``: :func:`train_counting`'s, ``unsure_false``: :func:`prepare_counting`'s
     (opt-ins, off by default)."""
     counting_msteps(mstep)            # an unknown name fails before the featurisation
     t0 = time.perf_counter()
@@ -359,7 +365,8 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     model, data, strategy, test = run.model, run.data, run.strategy, run.test
     rule = {"presuppose": presuppose, "each_conjunct": each_conjunct}
     language_only = evaluate_by_construction(model, data, strategy, test, **rule)
-    train_counting(run, progress=progress, mstep=mstep, replay_relations=replay_relations)
+    train_counting(run, progress=progress, mstep=mstep, replay_relations=replay_relations,
+                   replay_weight=replay_weight)
     joint = evaluate_by_construction(model, data, strategy, test, **rule)
     held = evaluate_by_construction(model, data, strategy, run.held_out, **rule) if run.held_out else {}
     plainish = ("plain", "relational", "negated")
@@ -372,7 +379,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
             "joint": joint, "language_only": language_only, "held_out_phrasing": held,
             "held_out_sentences": [[e.sentence, e.logical_form, list(e.target)] for e in run.held_out],
             "passes": passes, "mstep": mstep, "seed": seed, "replay_relations": replay_relations,
-            "unsure_false": bool(unsure_false),
+            "replay_weight": float(replay_weight), "unsure_false": bool(unsure_false),
             "seconds": time.perf_counter() - t0}
 
 

@@ -18,9 +18,12 @@ leave free (section (69)).
 (``S`` is the supervised start's own objective, :meth:`~gal_ppl.perception.ClassifierBank.fit`,
 times its ``N_sup`` pairs, so the start is its minimiser): the classical semi-supervised EM of
 Nigam et al. (2000), where the labelled data stay in every M-step. An update over ``n`` of a
-pass's ``N`` lessons carries the share ``s = n / N`` of ``S`` (one ``S`` per pass), as the
-paper's step carries those lessons' sum. It takes the paper's step ``θ' = θ - α_t ∇θ`` on the
-lessons, then the proximal step of ``s · S``,
+pass's ``N`` lessons carries the share ``s = λ · n / N`` of ``S`` (``λ`` copies of ``S`` per
+pass, ``weight``; ``λ = 1``, one copy, is the default), as the paper's step carries those
+lessons' sum. ``λ`` is the weight of the labelled data against the unlabelled of Nigam et al.
+(there on the unlabelled side, ``λ_N``; here ``1/λ`` on the pointing): ``λ = 0`` is the paper's
+step, ``λ -> inf`` holds the relations at the labelled fit (the start). It takes the paper's
+step ``θ' = θ - α_t ∇θ`` on the lessons, then the proximal step of ``s · S``,
 
     θ ← argmin_θ  s · S(θ) + ||θ - θ'||² / (2 α_t),
 
@@ -37,7 +40,8 @@ where the data would still resist a move, so ``"data"`` is the default.
 Measured on the counting protocol's validation splits (docs/experiments.md, section (72)): it
 stops the drift of one seed and not of the other (at one copy of the labelled pairs per pass
 the pointing's pull on ``left_of`` outweighs them), so it is an opt-in
-(``gal experiment counting --replay-relations``), off by default.
+(``gal experiment counting --replay-relations``, ``--replay-weight`` for ``λ``), off by default;
+``λ`` other than 1 is measured in section (77).
 
 The labelled pairs are given raw (:func:`gal_ppl.bootstrap.relation_training_set`) and
 standardised with the bank's channel statistics in :meth:`bind`. Features are the pair
@@ -84,15 +88,17 @@ class ReplaySGD(MStep):
 
     def __init__(self, labelled: Mapping[str, tuple[Any, Any]], share: float, l2: float = 1e-2,
                  mode: str = "data", learning_rate: float = 0.1, decay: float = 1e-5,
-                 newton_steps: int = 8):
+                 newton_steps: int = 8, weight: float = 1.0):
         if mode not in REPLAY_MODES:
             raise ValueError(f"unknown ReplaySGD mode {mode!r}; choose one of {', '.join(REPLAY_MODES)}")
         if not share > 0:
             raise ValueError(f"ReplaySGD share must be > 0, got {share!r}")
+        if not (np.isfinite(weight) and weight >= 0):
+            raise ValueError(f"ReplaySGD weight must be finite and >= 0, got {weight!r}")
         self.raw = {c: (np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
                     for c, (x, y) in labelled.items()}
         self.classifiers = tuple(self.raw)
-        self.share, self.l2, self.mode = float(share), float(l2), mode
+        self.share, self.l2, self.mode, self.weight = float(share), float(l2), mode, float(weight)
         self.newton_steps = int(newton_steps)
         self.optim = OnlineSGD(learning_rate, decay)
         self._names = {f"bank.{c}.{p}": (c, p) for c in self.classifiers for p in ("weight", "bias")}
@@ -151,7 +157,7 @@ class ReplaySGD(MStep):
 
     def update(self, params: Mapping[str, torch.Tensor], records: Any, t: int, n: int) -> None:
         lr = self.optim.lr(int(t))
-        s = self.share * max(int(n), 1)
+        s = self.weight * self.share * max(int(n), 1)
         by_class: dict[str, dict[str, torch.Tensor]] = {}
         for name, p in params.items():
             if name not in self._names:    # a channel's stacked leaf: every row of it is ours
@@ -181,7 +187,7 @@ class ReplaySGD(MStep):
                 b.grad = None
 
     def state_dict(self) -> dict[str, Any]:
-        return {"mode": self.mode, "share": self.share, "l2": self.l2,
+        return {"mode": self.mode, "share": self.share, "l2": self.l2, "weight": self.weight,
                 "anchors": {k: v.tolist() for k, v in self.anchors.items()}}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -189,4 +195,5 @@ class ReplaySGD(MStep):
         self.hessians = {}
 
     def __repr__(self) -> str:
-        return f"ReplaySGD({list(self.classifiers)}, mode={self.mode!r}, share={self.share:.4g})"
+        return (f"ReplaySGD({list(self.classifiers)}, mode={self.mode!r}, share={self.share:.4g}, "
+                f"weight={self.weight:.4g})")

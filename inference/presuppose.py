@@ -15,8 +15,12 @@ scores the non-empty sets with the strategy's ``selection_log_probs``: all ``2^|
 them up to :data:`EXHAUSTIVE` objects (the exact maximum), otherwise hill climbing by single
 flips that never empty the set, from every singleton and from the nested sets of the objects
 ordered by their marginals (a local optimum, said in ``method``). Where the strategy's answer
-was sampled (MC-SAT) or its sets cannot be scored (``InferenceError``, ``UnsupportedProblem``)
-the object of the largest marginal is taken, with ``log_prob`` NaN (not computed).
+was sampled (MC-SAT) it is the best non-empty set of the sampler's own estimate of ``P(G | x, O)``
+(``diagnostics["best_nonempty"]`` of its prediction: the same draws, no set rescored). Only
+where no sampled world selects anything, or the sets cannot be scored (``InferenceError``,
+``UnsupportedProblem``), the object of the largest marginal is taken, with ``log_prob`` NaN
+(not computed). (Until 2026-12-23 a sampled answer always took that one object, so a
+presupposed "between" of two objects could never be right; docs/experiments.md, section (77).)
 """
 
 from __future__ import annotations
@@ -46,11 +50,16 @@ def predict_nonempty(strategy: Any, problem: GroundingProblem, pred: Prediction 
     if pred.selected or m == 0:
         return pred
     sampled = pred.diagnostics.get("strategy", getattr(strategy, "name", "")) == "mcsat"
+    best = pred.diagnostics.get("best_nonempty") if sampled else None
     try:
-        if sampled:             # scoring sets one by one by sampling: slow and unreliable
+        if sampled and best is None:   # scoring sets one by one by sampling: slow and unreliable
             raise _NotScored
         with torch.no_grad():
-            if m <= EXHAUSTIVE:
+            if best is not None:       # the sampler's own estimate, its best non-empty set
+                mask = torch.tensor(best["mask"], dtype=torch.bool)
+                score, scored = float(best["log_prob"]), int(pred.diagnostics.get("distinct_sets", 0))
+                how = "the sampled estimate's best non-empty set"
+            elif m <= EXHAUSTIVE:
                 masks = all_subsets(m, 1)
                 scores = strategy.selection_log_probs(problem, masks)
                 j = int(scores.argmax())
@@ -63,9 +72,12 @@ def predict_nonempty(strategy: Any, problem: GroundingProblem, pred: Prediction 
             pred.diagnostics["presupposition"] = {"empty_log_prob": pred.log_prob,
                                                   "kept": "∅ (no non-empty set possible)"}
             return pred
-        chosen = problem.with_target(mask)
-        z_only = getattr(strategy, "posterior_z", None)      # the exact strategy's, without w
-        z = (z_only(chosen) if callable(z_only) else strategy.posterior(chosen).z).detach()
+        if best is not None:
+            z = torch.tensor(best["z"], dtype=problem.log_prior.dtype)
+        else:
+            chosen = problem.with_target(mask)
+            z_only = getattr(strategy, "posterior_z", None)      # the exact strategy's, without w
+            z = (z_only(chosen) if callable(z_only) else strategy.posterior(chosen).z).detach()
     except (_NotScored, InferenceError, UnsupportedProblem) as exc:
         if pred.marginals is None:
             pred.diagnostics["presupposition"] = {"empty_log_prob": pred.log_prob,

@@ -105,6 +105,32 @@ def test_a_strategy_whose_sets_cannot_be_scored_gets_the_object_of_the_largest_m
     assert pred.selected == ["o1"] and math.isnan(pred.log_prob) and "largest marginal" in pred.method
 
 
+def test_a_sampled_empty_argmax_takes_the_best_non_empty_set_of_its_own_estimate():
+    """MC-SAT's argmax is ∅ but its estimate puts most of the rest on a set of two objects (a
+    reading that almost never selects, beside one that selects o0 and o1): the presupposed
+    answer is that pair, as the exact strategy's, with the sampler's log estimate, not the one
+    object of the largest marginal (which can never be a two-object target). Where no sampled
+    world selects anything the one-object fallback stays."""
+    prob = _problem(["λx.color(x,red)", "λx.shape(x,cube)"],
+                    [[0.95, 0.01], [0.95, 0.01], [0.01, 0.01]], prior=[0.6, 0.4])
+    exact = get_strategy("exact")
+    assert exact.predict(prob).selected == []
+    want = predict_nonempty(exact, prob)
+    assert want.selected == ["o0", "o1"]
+    mcsat = get_strategy("mcsat", seed=0)
+    plain = mcsat.predict(prob)
+    assert plain.selected == [] and plain.diagnostics["best_nonempty"]["mask"] == [True, True, False]
+    got = predict_nonempty(mcsat, prob, pred=plain)
+    assert got.selected == want.selected and "sampled estimate" in got.method
+    assert math.exp(got.log_prob) == pytest.approx(want.prob, abs=0.05)
+    assert got.z.shape == want.z.shape and float(got.z.sum()) == pytest.approx(1.0)
+    none = type(plain)(selected=[], mask=plain.mask, log_prob=0.0, z=plain.z,
+                       marginals=torch.tensor([0.0, 0.2, 0.1], dtype=torch.float64), method="samples",
+                       diagnostics={"strategy": "mcsat", "best_nonempty": None})
+    old = predict_nonempty(mcsat, prob, pred=none)
+    assert old.selected == ["o1"] and math.isnan(old.log_prob) and "largest marginal" in old.method
+
+
 def test_the_select_path_presupposes_only_when_asked():
     """``predict_selection`` (the step of ``JointModel.select``): the plain argmax without
     ``presuppose``, the best non-empty set with it, and a clear error for a strategy that cannot."""

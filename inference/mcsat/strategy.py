@@ -23,6 +23,9 @@ classifiers' atoms) and the relation atoms, with the pointing evidence ``G`` as 
   marginal of ``z`` (Rao-Blackwellised over ``z``). The prediction is the set with the highest
   estimate among the sets that occur (ties: the first in scene-order lexicographic order);
   ``marginals`` are ``P(o ∈ G)`` from the same sum, ``z`` the estimated ``P(z | x, O, G*)``.
+  ``diagnostics["best_nonempty"]``: the same estimate's best *non-empty* set (mask, log
+  estimate, ``z``; None when no sampled world selects anything), the answer under the existence
+  presupposition (:func:`gal_ppl.inference.presuppose.predict_nonempty`) from the same draws.
 - ``log_likelihood``: ``Σ_i P(z_i|x) P̂(G|z_i)`` with each ``P̂(G|z_i) ≤ 1`` by self-normalised
   importance sampling over the atoms the form shares (exact where it shares none;
   :mod:`gal_ppl.inference.mcsat.evidence`), so the estimate is never above 0; it raises
@@ -394,12 +397,18 @@ class MCSATStrategy(InferenceStrategy):
         mask = uniq[best]
         dtype = problem.log_prior.dtype
         zpost = contrib[best] / prob[best]
+        some = np.flatnonzero(uniq.any(axis=1))
+        nonempty = None
+        if len(some):                          # the best non-empty set of the same estimate
+            k = int(some[np.flatnonzero(prob[some] == prob[some].max())[0]])
+            nonempty = {"mask": uniq[k].astype(bool).tolist(), "log_prob": float(math.log(prob[k])),
+                        "z": (contrib[k] / prob[k]).tolist()}
         return Prediction(
             selected=[o for o, m in zip(problem.object_ids, mask) if m],
             mask=torch.as_tensor(mask, dtype=torch.bool), log_prob=float(math.log(prob[best])),
             z=torch.as_tensor(zpost, dtype=dtype),
             marginals=torch.as_tensor(prob @ uniq, dtype=dtype), method="samples",
-            diagnostics={"method": "mcsat", "distinct_sets": len(uniq),
+            diagnostics={"method": "mcsat", "distinct_sets": len(uniq), "best_nonempty": nonempty,
                          "samples_total": int(res.flat.shape[0]),
                          **{k: v for k, v in res.diagnostics.items() if k != "mcsat"},
                          "wall_time_s": time.perf_counter() - t0})

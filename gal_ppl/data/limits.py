@@ -39,15 +39,30 @@ class Limits:
 
 #: Environment variable of each ceiling.
 ENV = {f.name: "GAL_" + f.name.upper() for f in fields(Limits)}
+_FIELDS = fields(Limits)
 
 _override: Limits | None = None
+_read: tuple[tuple[str | None, ...], Limits] | None = None   # the environment's values last read, and their ceilings
 
 
 def _from_env() -> Limits:
+    """The ceilings the environment sets (defaults for those it does not). Remembered for the
+    values last read, so that the many small reads of a data set's loading (each scene's and
+    example's file checks its ceilings) build the :class:`Limits` once, while a changed variable
+    still counts at once."""
+    global _read  # noqa: PLW0603  one remembered reading a process
+    raw_values = tuple(os.environ.get(ENV[f.name]) for f in _FIELDS)
+    if _read is not None and _read[0] == raw_values:
+        return _read[1]
+    got = _parse_env(raw_values)
+    _read = (raw_values, got)
+    return got
+
+
+def _parse_env(raw_values: tuple[str | None, ...]) -> Limits:
     base = Limits()
     kw = {}
-    for f in fields(Limits):
-        raw = os.environ.get(ENV[f.name])
+    for f, raw in zip(_FIELDS, raw_values, strict=True):
         if raw is None or not raw.strip():
             continue
         try:

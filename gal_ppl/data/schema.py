@@ -18,6 +18,7 @@ The server's request schemas (``gal_ppl.serve.schemas``) are the same idea for H
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -71,8 +72,17 @@ def _kind(v: Any) -> str:
     return type(v).__name__
 
 
+#: the characters a name or text field may not hold: C0 controls, DEL and lone surrogates
+_CONTROL = re.compile("[\x00-\x1f\x7f\ud800-\udfff]")
+
+
 def _controls(s: str, allow: str = "") -> bool:
-    return any((ord(c) < 32 or ord(c) == 127 or 0xD800 <= ord(c) < 0xE000) and c not in allow for c in s)
+    """Whether ``s`` holds a control character (:data:`_CONTROL`) that ``allow`` does not list.
+    A regular expression, not a loop over the characters: a data set's every string is checked
+    as it loads (a sixth of loading the toys benchmark in the character loop)."""
+    if not allow:
+        return _CONTROL.search(s) is not None
+    return any(c not in allow for c in _CONTROL.findall(s))
 
 
 class Spec:

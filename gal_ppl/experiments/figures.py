@@ -134,6 +134,15 @@ def learning_curve(res: dict, path: Path) -> str:
 
 DRAW = {"figure4": figure4, "figure5": figure5, "learning_curve": learning_curve, "figure6": figure6}
 
+#: the parts of ``results.json`` that the figures read
+READS = ("figure4", "figure5", "figure6", "learning_curve", "paper")
+
+
+def drawn_from(res: dict) -> dict:
+    """The parts of ``res`` that the figures read (:data:`READS`; a few KB): what a drawing
+    process is sent instead of the whole results, which draw the same figures."""
+    return {k: res[k] for k in READS if k in res}
+
 
 def planned(res: dict) -> list[str]:
     """The figures the results allow, in the order :func:`write_all` draws them."""

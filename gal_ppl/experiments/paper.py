@@ -33,11 +33,12 @@ the pool serves both stages, and the vision-only baseline runs in this process w
 train (no worker is left alone with it at the end). With several supervised starts on a local
 pool the two stages are one map in which each training run (and the baseline) starts as soon
 as its own supervised start is in (:mod:`~gal_ppl.experiments.scheduling`), each stage's
-tasks on the most example-passes first (:func:`largest_first`). A drawing thread
-imports matplotlib while the runs train and draws Figure 5 (run 0's lexeme weights) as soon as
-run 0 is in, and Figure 4, the learning curve and Figure 6 as soon as the tasks each shows are,
-so that less waits at either end of the run (the same figures; the main thread draws what is
-left after it).
+tasks on the most example-passes first (:func:`largest_first`). The figures are drawn apart
+(:func:`figure_drawing`: beside a local pool, a process of their own, which imports matplotlib
+while this process reads the data set; a thread of this process otherwise): Figure 5 (run 0's
+lexeme weights) as soon as run 0 is in, and Figure 4, the learning curve and Figure 6 as soon
+as the tasks each shows are, so that less waits at either end of the run (the same figures;
+the main thread draws what is left after it).
 """
 
 from __future__ import annotations
@@ -62,6 +63,7 @@ from gal_ppl.errors import GalError
 from gal_ppl.experiments import figures, report
 from gal_ppl.experiments import results as R
 from gal_ppl.experiments import tasks as T
+from gal_ppl.experiments.drawing import FigureProcess, can_start
 from gal_ppl.experiments.executors import Executor, LocalExecutor
 from gal_ppl.experiments.splits import INITIAL, limit_init, paper_split
 from gal_ppl.experiments.synonyms import synonym_split
@@ -307,23 +309,37 @@ def early_figures(cfg: PaperConfig, stage1: list[dict], stage2: list[dict]) -> d
     return {part: needs for part, needs in out.items() if needs <= names}
 
 
-def draw_part(cfg: PaperConfig, info: dict, part: str, got: dict[str, dict], out: Path) -> dict[str, str]:
-    """Draw the figures of ``part`` (:data:`PART_FIGURES`) from the results ``got`` of the tasks
+def part_figures_data(cfg: PaperConfig, info: dict, part: str, got: dict[str, dict]) -> dict:
+    """What the figures of ``part`` (:data:`PART_FIGURES`) read
+    (:func:`~gal_ppl.experiments.figures.drawn_from`), from the results ``got`` of the tasks
     they show, assembled as :func:`~gal_ppl.experiments.results.assemble` assembles that part of
-    ``results.json`` (so the same figures as from the whole); ``{figure: file name}``."""
+    ``results.json`` (so the same figures as from the whole)."""
     res1 = {n: r for n, r in got.items() if r["kind"] == "bootstrap"}
     res2 = {n: r for n, r in got.items() if r["kind"] != "bootstrap"}
-    res = R.assemble(replace(cfg, parts=[part]), info, res1, res2, {}, {}, PAPER)
-    drawn = figures.write_all(res, out, made={"figure5": "(drawn apart)"}, only=PART_FIGURES[part])
-    return {k: v for k, v in drawn.items() if k in PART_FIGURES[part]}
+    return figures.drawn_from(R.assemble(replace(cfg, parts=[part]), info, res1, res2, {}, {}, PAPER))
 
 
-def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool = True,
-              executor: Executor | None = None) -> dict:
-    """Run the experiments of ``cfg.parts`` and write ``results.json``, ``report.md`` and the
-    figures into ``out``; returns the results. Tasks run on ``executor`` (default: a
-    :class:`LocalExecutor` of ``jobs`` processes); the results do not depend on it."""
+def figure_drawing(jobs: int, executor: Executor | None) -> FigureProcess | ThreadPoolExecutor:
+    """Where :func:`run_paper` draws its figures while the tasks run: a
+    :class:`~gal_ppl.experiments.drawing.FigureProcess` when a local pool of several workers runs
+    them (the parent's interpreter then schedules and runs the vision-only baseline, and
+    matplotlib's import goes on the core the parent's serial start leaves idle), else one
+    thread of this process (a run in this process, or on Ray, keeps its figures here)."""
+    ex_jobs = jobs if executor is None else (executor.jobs if isinstance(executor, LocalExecutor) else 1)
+    if ex_jobs > 1 and can_start():
+        return FigureProcess()
+    return ThreadPoolExecutor(max_workers=1, thread_name_prefix="figures")
 
+
+def _import_matplotlib(drawing: FigureProcess | ThreadPoolExecutor) -> None:
+    """Have a drawing thread import matplotlib now, while the tasks run (a
+    :class:`FigureProcess` imported it as it started)."""
+    if isinstance(drawing, ThreadPoolExecutor):
+        drawing.submit(figures.load_matplotlib)
+
+
+def _check_run(cfg: PaperConfig) -> None:
+    """Refuse, before anything is read, the parts, counts and batch size no run can have."""
     bad = [p for p in cfg.parts if p not in PARTS]
     if bad:
         raise GalError(f"unknown experiment part(s) {bad}; choose from {list(PARTS)}")
@@ -335,25 +351,40 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     if cfg.batch_size is not None and (isinstance(cfg.batch_size, bool) or not isinstance(cfg.batch_size, int)
                                        or not 1 <= cfg.batch_size <= 4096):
         raise GalError(f"--batch-size must be an integer in 1..4096, got {cfg.batch_size!r}")
+
+
+def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool = True,
+              executor: Executor | None = None) -> dict:
+    """Run the experiments of ``cfg.parts`` and write ``results.json``, ``report.md`` and the
+    figures into ``out``; returns the results. Tasks run on ``executor`` (default: a
+    :class:`LocalExecutor` of ``jobs`` processes); the results do not depend on it."""
+
+    _check_run(cfg)
     torch.set_num_threads(1)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    # examples whose target object perception lost stay, the lost object scored as missed
-    ds = featurize_dataset(load_dataset(cfg.data), extractor=cfg.extractor, progress=progress, keep_lost=True)
-    t_feat = time.perf_counter() - t0
-    check_config(cfg, ds)
-    stage1, stage2, info = plan(cfg, ds, out / "models")
+    # where the figures are drawn (figure_drawing): a process started now imports matplotlib
+    # while this one reads the data set; one thread here otherwise (started at its first job)
+    drawing = figure_drawing(jobs, executor)
+    try:
+        # examples whose target object perception lost stay, the lost object scored as missed
+        ds = featurize_dataset(load_dataset(cfg.data), extractor=cfg.extractor, progress=progress, keep_lost=True)
+        t_feat = time.perf_counter() - t0
+        check_config(cfg, ds)
+        stage1, stage2, info = plan(cfg, ds, out / "models")
+    except BaseException:
+        drawing.shutdown(wait=True)
+        raise
     info["perception"] = {k: v for k, v in ds.config.get("perception", {}).items()
                           if k not in ("extractor", "segmentation")}
     done_at: dict[str, float] = {}
 
-    # one drawing thread, off the end of the run: it imports matplotlib while the workers
-    # train, draws Figure 5 (run 0's lexeme weights, results["figure5"] as assembled) as soon
-    # as run 0 is in, and each other figure as soon as the tasks it shows are (from those
-    # tasks' results assembled as results.json's part is: the same figure, while the last
-    # training runs go on); the main thread draws what is left after the run
-    drawing = ThreadPoolExecutor(max_workers=1, thread_name_prefix="figures")
+    # the drawing (figure_drawing), off the end of the run: it draws Figure 5 (run 0's lexeme
+    # weights, results["figure5"] as assembled) as soon as run 0 is in, and each other figure as
+    # soon as the tasks it shows are (from those tasks' results assembled as results.json's
+    # part is: the same figure, while the last training runs go on); the main thread draws
+    # what is left after the run
     early: dict[str, Future] = {}
     got: dict[str, dict] = {}
     waiting = early_figures(cfg, stage1, stage2)
@@ -367,7 +398,8 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
         for part, needs in list(waiting.items()):
             if needs <= got.keys():
                 del waiting[part]
-                early[part] = drawing.submit(draw_part, cfg, info, part, dict(got), out)
+                early[part] = drawing.submit(figures.write_all, part_figures_data(cfg, info, part, got), out,
+                                             None, PART_FIGURES[part])
 
     data = {(cfg.data, cfg.extractor): ds}   # shipped once per worker where that means anything
     # the local pool (the caller's too: gal experiment's; it ends it) stays for both stages.
@@ -397,7 +429,7 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
             finally:
                 gc.enable()
             ex.start(warm=list(data), inherit=data)
-            drawing.submit(figures.load_matplotlib)
+            _import_matplotlib(drawing)
             # one map of both stages: each training run starts as soon as its own supervised
             # start is in, and the vision-only baseline runs here (in a thread) as soon as the
             # main start is, while the workers go on (`gal demo`: no worker waits at the end of
@@ -413,7 +445,7 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
                            data=data)
             if local:
                 ex.start(warm=list(data), inherit=data)   # before the drawing thread starts
-            drawing.submit(figures.load_matplotlib)
+            _import_matplotlib(drawing)
             # the vision-only baseline (one short task) runs here while the workers train, so that
             # no worker is left to run it alone at the end
             res2 = execute(stage2, progress=progress, desc="training runs", on_done=mark, executor=ex,

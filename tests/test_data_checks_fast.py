@@ -41,3 +41,24 @@ def test_the_ceilings_follow_the_environment_after_a_remembered_read(monkeypatch
             L.get_limits()
     monkeypatch.delenv("GAL_MAX_POINTS")
     assert L.get_limits().max_points == default
+
+
+def test_a_shared_logical_form_is_checked_once_and_a_bad_one_still_named_on_its_line(tmp_path, monkeypatch):
+    from gal_ppl.data import io
+    from gal_ppl.data.model import Example, Scene, SceneObject
+    from gal_ppl.errors import DataError
+
+    scene = Scene(id="s0", objects=[SceneObject(id="o0")])
+    good = "λx.color(x,red)"
+    numbered = [(i + 1, Example(id=f"e{i}", scene="s0", sentence="the red one", target=("o0",), logical_form=good))
+                for i in range(5)]
+    checked = []
+    real = io.check_logical_form
+    monkeypatch.setattr(io, "check_logical_form", lambda ex, *a: (checked.append(ex.id), real(ex, *a)))
+    out = io.validate_examples(numbered, {"s0": scene}, {"red": "color"}, tmp_path / "examples.jsonl")
+    assert [e.id for e in out] == ["e0", "e1", "e2", "e3", "e4"] and checked == ["e0"]
+    bad = numbered + [(6, Example(id="e5", scene="s0", sentence="the blue one", target=("o0",),
+                                  logical_form="λx.color(x,blue)"))]
+    with pytest.raises(DataError, match="unknown constant") as info:
+        io.validate_examples(bad, {"s0": scene}, {"red": "color"}, tmp_path / "examples.jsonl")
+    assert ":6" in str(info.value)

@@ -317,10 +317,15 @@ def load_dataset(root: str | Path, examples_file: str | Path | None = None,
 
 def validate_examples(numbered: list[tuple[int, Example]], scenes: dict[str, Scene],
                       attributes: dict[str, str], path: Path) -> list[Example]:
-    """Check that every example refers to a known scene, objects and attributes."""
+    """Check that every example refers to a known scene, objects and attributes. A logical form
+    is checked once however many examples share its text (the toys' 994 examples have 48)."""
     out = []
+    forms_ok: set[str] = set()
     for lineno, ex in numbered:
-        check_logical_form(ex, attributes, path, lineno)
+        if ex.logical_form not in forms_ok:
+            check_logical_form(ex, attributes, path, lineno)
+            if ex.logical_form is not None:
+                forms_ok.add(ex.logical_form)
         if ex.scene not in scenes:
             raise DataError(f"scene {ex.scene!r} is not in the dataset", path=path, line=lineno,
                             field="scene")

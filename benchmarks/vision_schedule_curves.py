@@ -21,7 +21,9 @@ M-step, default ``REFIT_NEWTON_STEPS``; ``EVERY``: a refit with its rounds also 
 ``EVERY`` examples of a refit pass; ``TOL``: the rounds stop once one raised the MAP-EM
 objective by less than ``TOL`` nats; ``LEX``: the new words' lexemes refitted in each round
 with the ridge ``LEX`` by at most ``LEXSTEPS`` L-BFGS iterations (``RefitSGD(lexeme_l2=...)``), at the
-comma-separated passes ``LEXPASSES`` only when given;
+comma-separated passes ``LEXPASSES`` only when given; ``PROX``: the whole lexicon (every θ entry
+the beams use) refitted there instead, a proximal ridge ``PROX`` toward θ at the refit's start
+(``RefitSGD(lexicon_prox=...)``, ``LEX`` then empty);
 without ``ITER``, RefitSGD's defaults for both, with
 ``ITER`` and no ``TOL``, ``ITER`` rounds exactly); ``--restarts K:P`` every run the best of
 ``K`` EM restarts after ``P`` passes (the protocol's ``--restarts`` and ``--restart-passes``,
@@ -73,8 +75,8 @@ def fresh(text: str) -> tuple[float, ...]:
 
 
 def refit(text: str) -> dict:
-    """``PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS[:LEXPASSES]]]]]]]]]]`` as RefitSGD's
-    keyword arguments (an argparse type)."""
+    """``PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS[:LEXPASSES[:PROX]]]]]]]]]]]`` as
+    RefitSGD's keyword arguments (an argparse type)."""
     parts = text.split(":")
     try:
         out: dict = {"refit_passes": tuple(int(k) for k in parts[0].split(","))}
@@ -97,13 +99,15 @@ def refit(text: str) -> dict:
             out["lexeme_l2"] = float(parts[9])
         if len(parts) >= 11 and parts[10]:
             out["lexeme_steps"] = int(parts[10])
-        if len(parts) == 12 and parts[11]:
+        if len(parts) >= 12 and parts[11]:
             out["lexeme_passes"] = tuple(int(k) for k in parts[11].split(","))
-        if len(parts) in (3,) or len(parts) > 12:
+        if len(parts) == 13 and parts[12]:
+            out["lexicon_prox"] = float(parts[12])
+        if len(parts) in (3,) or len(parts) > 13:
             raise ValueError
     except ValueError:
         raise SystemExit("--refit wants PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS"
-                         f"[:LEXPASSES]]]]]]]]]]] (e.g. 1,2:1), got {text!r}") from None
+                         f"[:LEXPASSES[:PROX]]]]]]]]]]]] (e.g. 1,2:1), got {text!r}") from None
     return out
 
 

@@ -3,7 +3,9 @@ kept beams' log-priors are the batched program's; the forms' posterior read from
 is the exact strategy's (the oracle: each lesson's own problem); the refit's optimum is that of
 the per-lesson lexeme refit (lexeme_mstep.refit_lexemes, built from fresh parses) on the same
 posterior; the rounds never lower log P(G) plus both log-priors and move only the new lexemes'
-weights of θ; bad settings are refused."""
+weights of θ; with ``lexicon_prox`` the whole lexicon's refit is the optimum of a brute-force
+per-lesson objective over all of θ (fresh parses, plain torch), and its rounds never lower the
+objective; bad settings are refused."""
 
 from __future__ import annotations
 
@@ -38,15 +40,16 @@ def lessons():
     return ds, [e for e in ds.examples if "red" in e.attributes]
 
 
-def _estep(ds, train, n=10):
+def _estep(ds, train, n=10, **refit):
     """A RefitSGD's first E-step of the rounds on ``n`` lessons at the learner's start, with the
-    lexemes refitted: ``(model, step, kept, lessons)``."""
+    lexemes refitted (``refit``: RefitSGD's settings of that, default ``lexeme_l2=1``):
+    ``(model, step, kept, lessons)``."""
     model = bootstrap(ds, ["yellow", "sphere"], parser_passes=3, seed=0)     # as test_fresh_mstep._start
     words = add_new_words(model, [e.sentence for e in train], {"color": 2, "shape": 1}, seed=1)["unknown_words"]
     chans = sorted(set(model.bank.channels))
     batch = [Lesson(e.sentence, ds.scene(e.scene), e.target, scene_features(ds.scene(e.scene), chans))
              for e in train[:n]]
-    m = RefitSGD(refit_passes=(1,), lexeme_l2=1.0)
+    m = RefitSGD(refit_passes=(1,), **(refit or {"lexeme_l2": 1.0}))
     m.bind(model)
     m.taught(words)
     kept: list = []
@@ -134,9 +137,69 @@ def test_the_rounds_never_lower_the_objective_and_move_only_the_new_lexemes(less
             assert torch.equal(pa[k].detach(), pb[k].detach()), k
 
 
+def _brute_q(model, kept, q, theta0, l2):
+    """``Q(θ) = Σ_l Σ_i q_l(i) log P(z_i | x_l; θ) − (l2 / 2) ‖θ − θ0‖²`` over all of θ, each
+    lesson's forms and derivations from a fresh parse (the oracle of the whole lexicon's refit)."""
+    parser, f0, parts = model.parser, 0, []
+    for entry in kept:
+        for r in entry[0]:
+            di = parser.parse(r[1].sentence, beam=model.beam).derivation_index()
+            k = len(di.groups)
+            parts.append((di.rows, di.cols, [len(g) for g in di.groups], q[f0:f0 + k]))
+            f0 += k
+    assert f0 == len(q)
+
+    def value(theta):
+        total = -0.5 * l2 * ((theta - theta0) ** 2).sum()
+        for rows, cols, counts, ql in parts:
+            scores = torch.zeros(int(sum(counts)), dtype=torch.float64).index_add(0, rows, theta[cols])
+            forms = torch.stack([torch.logsumexp(s, 0) for s in torch.split(scores, counts)])
+            total = total + (ql * (forms - torch.logsumexp(forms, 0))).sum()
+        return total
+    return value
+
+
+def test_the_whole_lexicons_refit_is_the_brute_force_optimum(lessons):
+    ds, train = lessons
+    model, m, kept, _ = _estep(ds, train, lexicon_prox=0.5)
+    beams = m._beams
+    assert beams is not None and beams.ok
+    s = set(m.lexeme_index().tolist())
+    used = set(beams.index.tolist())
+    assert used - s and used & s       # the supervised lexicon's entries and the new words' both variables
+    theta0 = model.parser.weights.detach().double().clone()
+    assert torch.equal(beams.mean, theta0[beams.index])
+    value = _brute_q(model, kept, beams.q, theta0, 0.5)
+    th = theta0.clone()
+    th[beams.index] = beams.theta
+    assert abs(float(value(th)) - float(beams.value(beams.theta, 0.5))) < 1e-8
+    start = float(value(th))
+    got = beams.fit(0.5, 500)
+    full = theta0.clone()
+    full[beams.index] = got
+    full.requires_grad_(True)
+    (g,) = torch.autograd.grad(value(full), full)
+    assert float(g.abs().max()) < 1e-5         # the brute-force objective's stationary point (concave: its optimum)
+    assert float(value(full.detach())) > start
+    assert not torch.equal(got, theta0[beams.index])
+
+
+def test_the_whole_lexicons_rounds_never_lower_the_objective(lessons):
+    ds, train = lessons
+    m = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=4, tol=None, lexicon_prox=1.0)
+    plain = RefitSGD(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1,), iterations=4, tol=None)
+    mb, _ = _fit(ds, train, [m], passes=1)
+    ma, _ = _fit(ds, train, [plain], passes=1)
+    obj = m.objective_
+    assert len(obj) == 4 and all(b >= a - 1e-6 * abs(a) for a, b in zip(obj, obj[1:])), obj
+    moved = set((ma.parser.weights.detach() != mb.parser.weights.detach()).nonzero().flatten().tolist())
+    assert moved - set(m.lexeme_index().tolist())      # the supervised lexicon moved too
+
+
 def test_bad_lexeme_settings_are_refused():
     for kw in ({"lexeme_l2": 0.0}, {"lexeme_l2": float("nan")}, {"lexeme_steps": 0}, {"lexeme_steps": True},
-               {"refit_passes": (1,), "lexeme_passes": (2,)}):
-        with pytest.raises(ValueError, match="lexeme"):
+               {"refit_passes": (1,), "lexeme_passes": (2,)}, {"lexicon_prox": 0.0},
+               {"lexicon_prox": 1.0, "lexeme_l2": 1.0}):
+        with pytest.raises(ValueError, match="lexeme|lexicon"):
             RefitSGD(**kw)
     assert BeamLexemes(torch.zeros(3, dtype=torch.float64), torch.tensor([1]), []).ok is False

@@ -29,6 +29,12 @@ entries and its ``S`` features, so a round recomputes every kept form's log-prio
 beams use are variables). The beams themselves (which forms the chart's pruning keeps) are
 those of the pass's θ: a form that the moved ``θ_S`` would bring into a beam is not scored
 until the next parse, the next pass's first update, which parses every lesson afresh.
+
+With RefitSGD's ``lexicon_prox = λ`` the variables are every entry of θ the beams use (the
+whole lexicon: the supervised words' lexemes, the template items, the new words'), and the
+penalty is ``(λ / 2) ‖θ − θ⁰‖²``, ``θ⁰`` the weights at the refit's start: a proximal EM step
+(the M-step of every group done to its optimum over the kept evidence, Neal & Hinton 1998,
+rather than one SGD step), the rest of the objective the same.
 """
 
 from __future__ import annotations
@@ -53,9 +59,12 @@ class BeamLexemes:
     counts, M, ProblemBatch, parses)``. :attr:`index` is the entries of ``S`` the beams use,
     :attr:`theta` their values (the variables), :attr:`q` the forms' posterior once set.
     ``ok`` is False when a minibatch's parses carry no derivation arrays (a parser without
-    ``parse_many``: nothing is refitted)."""
+    ``parse_many``: nothing is refitted). :attr:`mean` is the ridge's centre ``m`` (``Q``'s
+    penalty is ``(l2 / 2) ‖θ − m‖²``): 0, where a new lexeme starts; with ``prox`` the weights
+    as given (a proximal step, for ``index`` covering the supervised lexicon too, whose weights
+    a ridge toward 0 would erase)."""
 
-    def __init__(self, weights: torch.Tensor, index: torch.Tensor, kept: list):
+    def __init__(self, weights: torch.Tensor, index: torch.Tensor, kept: list, prox: bool = False):
         w = weights.detach().to(DT)
         in_s = torch.zeros(w.shape[0], dtype=torch.bool)
         in_s[index] = True
@@ -63,6 +72,7 @@ class BeamLexemes:
         self.n_forms = self.n_lessons = 0
         self.index = torch.zeros(0, dtype=torch.int64)
         self.theta = w[self.index]
+        self.mean = torch.zeros_like(self.theta)
         self.q: torch.Tensor | None = None
         if not self.ok:
             return
@@ -83,6 +93,7 @@ class BeamLexemes:
         s = in_s[c]
         self.index = torch.unique(c[s])
         self.theta = w[self.index].clone()
+        self.mean = self.theta.clone() if prox else torch.zeros_like(self.theta)
         var = torch.full((w.shape[0],), -1, dtype=torch.int64)
         var[self.index] = torch.arange(len(self.index))
         self.base = torch.zeros(d0, dtype=DT).index_add(0, r[~s], w[c[~s]])
@@ -116,7 +127,8 @@ class BeamLexemes:
         """``Q(θ_S)`` of the module docstring at ``θ_S = theta`` (differentiable)."""
         if self.q is None:
             raise RuntimeError("BeamLexemes.value before set_posterior")
-        return (self.q * self._flat(theta)).sum() - 0.5 * l2 * (theta @ theta)
+        d = theta - self.mean
+        return (self.q * self._flat(theta)).sum() - 0.5 * l2 * (d @ d)
 
     def fit(self, l2: float, max_iter: int) -> torch.Tensor:
         """:attr:`theta` moved by at most ``max_iter`` L-BFGS iterations up ``Q`` (and returned)."""
@@ -139,5 +151,6 @@ class BeamLexemes:
         return self.theta
 
     def penalty(self, l2: float) -> float:
-        """``(l2 / 2) ‖θ_S‖²`` at :attr:`theta` (the prior's part of the MAP-EM objective)."""
-        return 0.5 * l2 * float(self.theta @ self.theta)
+        """``(l2 / 2) ‖θ_S − m‖²`` at :attr:`theta` (the prior's part of the MAP-EM objective)."""
+        d = self.theta - self.mean
+        return 0.5 * l2 * float(d @ d)

@@ -141,7 +141,8 @@ class RefitSGD(FreshSGD):
                  iterations: int = REFIT_ITERATIONS, newton_steps: int | None = REFIT_NEWTON_STEPS,
                  refit_every: int | None = None, tol: float | None = REFIT_TOL,
                  lexeme_l2: float | None = REFIT_LEXEME_L2, lexeme_steps: int = REFIT_LEXEME_STEPS,
-                 lexeme_passes: Iterable[int] | None = None, extrapolate: float | None = REFIT_EXTRAPOLATE):
+                 lexeme_passes: Iterable[int] | None = None, extrapolate: float | None = REFIT_EXTRAPOLATE,
+                 lexicon_prox: float | None = None):
         super().__init__(learning_rate, decay, lexeme_boost=lexeme_boost, classifier_boost=classifier_boost)
         passes = tuple(sorted(set(refit_passes)))
         if any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in passes):
@@ -163,6 +164,10 @@ class RefitSGD(FreshSGD):
             _check_scale("tol", tol)
         if lexeme_l2 is not None:
             _check_scale("lexeme_l2", lexeme_l2)
+        if lexicon_prox is not None:
+            _check_scale("lexicon_prox", lexicon_prox)
+            if lexeme_l2 is not None:
+                raise ValueError("RefitSGD takes lexeme_l2 (θ_S alone) or lexicon_prox (all of θ), not both")
         if isinstance(lexeme_steps, bool) or not isinstance(lexeme_steps, int) or lexeme_steps < 1:
             raise ValueError(f"RefitSGD lexeme_steps must be an integer >= 1, got {lexeme_steps!r}")
         if extrapolate is not None:
@@ -170,6 +175,9 @@ class RefitSGD(FreshSGD):
         self.extrapolate = None if extrapolate is None else float(extrapolate)
         self._theta_s: torch.Tensor | None = None    # θ_S at the end of the last refit pass, before its refit
         self.lexeme_l2 = None if lexeme_l2 is None else float(lexeme_l2)
+        #: the whole lexicon (every θ entry the kept beams use) refitted in the rounds, a proximal
+        #: ridge of this strength toward θ at the refit's start (None: not; beam_lexemes' docstring)
+        self.lexicon_prox = None if lexicon_prox is None else float(lexicon_prox)
         self.lexeme_steps = lexeme_steps
         self.lexeme_passes = None if lexeme_passes is None else tuple(sorted(set(lexeme_passes)))
         if self.lexeme_passes is not None and not set(self.lexeme_passes) <= set(passes):
@@ -350,7 +358,7 @@ class RefitSGD(FreshSGD):
                 self._rescore(kept)
             self.refit()
             if self._beams is not None and self._beams.ok:   # the new lexemes, from the same E-step
-                theta = self._beams.fit(self.lexeme_l2 or 1.0, self.lexeme_steps)
+                theta = self._beams.fit(self._lexicon_l2(), self.lexeme_steps)
                 w = self.model.parser.weights
                 with torch.no_grad():
                     w.index_copy_(0, self._beams.index, theta.to(w.dtype))
@@ -401,8 +409,8 @@ class RefitSGD(FreshSGD):
         leaves = [p for name, p in store.named_parameters() if channel_of_param(name) is not None]
         total = 0.0
         self._program.kept_batches = kept
-        lexemes = self.lexeme_l2 is not None and (self.lexeme_passes is None
-                                                  or self.passes_done + 1 in self.lexeme_passes)
+        lexemes = ((self.lexeme_l2 is not None or self.lexicon_prox is not None)
+                   and (self.lexeme_passes is None or self.passes_done + 1 in self.lexeme_passes))
         try:
             for i in range(0, len(lessons), chunk):
                 out = self._program(lessons[i:i + chunk])
@@ -415,7 +423,10 @@ class RefitSGD(FreshSGD):
             for _, p in store.named_parameters():
                 p.grad = None
         if lexemes:    # the beams kept, the E-step read from them (θ's side too)
-            self._beams = BeamLexemes(self.model.parser.weights, self.lexeme_index(), kept)
+            w = self.model.parser.weights
+            whole = self.lexicon_prox is not None
+            index = torch.arange(w.shape[0]) if whole else self.lexeme_index()
+            self._beams = BeamLexemes(w, index, kept, prox=whole)
             self._rescore(kept)
             return
         self._objective(total)
@@ -461,8 +472,12 @@ class RefitSGD(FreshSGD):
             d = d - prior.mean
             total -= 0.5 * float(d @ prior.precision @ d)
         if self._beams is not None and self._beams.ok:
-            total -= self._beams.penalty(self.lexeme_l2 or 1.0)
+            total -= self._beams.penalty(self._lexicon_l2())
         self.objective_.append(total)
+
+    def _lexicon_l2(self) -> float:
+        """The rounds' ridge on θ: ``lexicon_prox`` (all of θ), else ``lexeme_l2`` (θ_S)."""
+        return self.lexicon_prox if self.lexicon_prox is not None else (self.lexeme_l2 or 1.0)
 
     def refit(self) -> None:
         """Every new classifier with evidence to the MAP on it (module docstring), in place."""
@@ -505,7 +520,7 @@ class RefitSGD(FreshSGD):
                 "refit_every": self.refit_every, "tol": self.tol,
                 "lexeme_l2": self.lexeme_l2, "lexeme_steps": self.lexeme_steps,
                 "lexeme_passes": None if self.lexeme_passes is None else list(self.lexeme_passes),
-                "extrapolate": self.extrapolate,
+                "extrapolate": self.extrapolate, "lexicon_prox": self.lexicon_prox,
                 "theta_s": None if self._theta_s is None else self._theta_s.tolist()}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -522,4 +537,4 @@ class RefitSGD(FreshSGD):
                 f"known_scale={self.known_scale}, iterations={self.iterations}, newton_steps={self.newton_steps}, "
                 f"refit_every={self.refit_every}, tol={self.tol}, lexeme_l2={self.lexeme_l2}, "
                 f"lexeme_steps={self.lexeme_steps}, lexeme_passes={self.lexeme_passes}, "
-                f"extrapolate={self.extrapolate})")
+                f"extrapolate={self.extrapolate}, lexicon_prox={self.lexicon_prox})")

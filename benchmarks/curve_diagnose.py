@@ -17,7 +17,8 @@ JSON line per run and the means. ``--fresh LB CB`` diagnoses
 :class:`~gal_ppl.learning.fresh_mstep.FreshSGD` instead of the default M-step, ``--refit
 PASSES[:SCALE[...]]`` (as there) :class:`~gal_ppl.learning.refit_mstep.RefitSGD` (with
 ``--anchor-known λ`` the supervised start's classifiers under AnchoredSGD ahead of it, as
-``benchmarks/late_passes.py``). Diagnose on a
+``benchmarks/late_passes.py``; ``--extrapolate ω`` RefitSGD's over-relaxed step; ``--only 4,7``
+those runs alone, numbered from 0 as late_passes.py's ``runs_pass2_final``). Diagnose on a
 validation split (``--seed 1``).
 
     .venv/bin/python benchmarks/curve_diagnose.py --data DIR --seed 1 --runs 10 --at 2
@@ -78,7 +79,7 @@ def _hybrid(base: Path, final, group: str):
 
 def diagnose(data: str, seed: int, runs: int, passes: int, at: int,
              boost: tuple[float, float] | None = None, refit_args: dict | None = None,
-             anchor: float | None = None) -> dict:
+             anchor: float | None = None, only: list[int] | None = None) -> dict:
     from late_passes import known_classifiers  # noqa: PLC0415  late_passes imports this script's neighbour
 
     from gal_ppl.learning.anchored_mstep import AnchoredSGD  # noqa: PLC0415
@@ -89,7 +90,7 @@ def diagnose(data: str, seed: int, runs: int, passes: int, at: int,
         front = None if anchor is None else (lambda: [AnchoredSGD(known, anchor)])
         original = tasks.OnlineEM
         try:
-            for t in trains:
+            for t in [t for i, t in enumerate(trains) if only is None or i in only]:
                 snaps: dict = {"passes": passes}
                 tasks.OnlineEM = _snapshotting(at, snaps, Path(d) / t["name"], boost, refit_args, front)
                 tasks.run_task(t)
@@ -118,13 +119,19 @@ if __name__ == "__main__":
     p.add_argument("--fresh", type=float, nargs=2, default=None, metavar=("LB", "CB"),
                    help="run FreshSGD (lexeme boost, new-classifier boost) instead of the default M-step")
     p.add_argument("--refit", type=refit, default=None,
-                   metavar="PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS[:LEXPASSES]]]]]]]]]]",
+                   metavar="PASSES[:SCALE[:LB:CB[:KNOWN[:ITER[:NEWTON[:EVERY[:TOL[:LEX[:LEXSTEPS[:LEXPASSES[:PROX]]]]]]]]]]]",
                    help="run RefitSGD (benchmarks/vision_schedule_curves.py --refit) instead")
     p.add_argument("--anchor-known", type=float, default=None, metavar="λ",
                    help="with --refit: the supervised start's classifiers under AnchoredSGD(λ) (inf: fixed)")
+    p.add_argument("--extrapolate", type=float, default=None, metavar="W", help="with --refit: RefitSGD's extrapolate")
+    p.add_argument("--only", default=None, help="comma-separated runs (from 0) to diagnose (default: all)")
     args = p.parse_args()
+    if args.extrapolate is not None:
+        if args.refit is None:
+            raise SystemExit("--extrapolate goes with --refit")
+        args.refit["extrapolate"] = args.extrapolate
     if not 1 <= args.at < args.passes:
         raise SystemExit("--at must be a pass before the last")
     torch.set_num_threads(1)
     diagnose(args.data, args.seed, args.runs, args.passes, args.at, None if args.fresh is None else tuple(args.fresh),
-             args.refit, args.anchor_known)
+             args.refit, args.anchor_known, None if args.only is None else [int(k) for k in args.only.split(",")])

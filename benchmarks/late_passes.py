@@ -27,7 +27,8 @@ further, over-relaxed EM; 0: not, the settings before ``REFIT_EXTRAPOLATE``), an
 under :class:`~gal_ppl.learning.anchored_mstep.AnchoredSGD` with strength ``λ`` from the first
 pass on (the paper's step pulled back toward the supervised fit; ``inf``: fixed); ``--replay ρ``
 puts them under :class:`~gal_ppl.learning.label_gradient_mstep.LabelGradientSGD` instead, their supervised
-labels (the objects of the supervised start's scenes) counted ``ρ`` times per pass. Prints one JSON
+labels (the objects of the supervised start's scenes) counted ``ρ`` times per pass; ``--carry``
+is RefitSGD's ``carry`` (pass 2's refits E-step pass 1's lessons not yet seen again too). Prints one JSON
 line per setting: the mean curve over the runs, its final, pass 2's shortfall and each run's
 pass 2 and final. Validation splits only (``--seed 1``, 2, 3).
 
@@ -201,6 +202,8 @@ if __name__ == "__main__":
                    help="with --anchor-known or --replay: only the classifiers of these comma-separated channels")
     p.add_argument("--replay", type=float, default=None, metavar="ρ",
                    help="the supervised start's classifiers under LabelGradientSGD, labels counted ρ times a pass")
+    p.add_argument("--carry", action="store_true",
+                   help="RefitSGD(carry=True): a refit pass's rounds also E-step the pass before's lessons")
     p.add_argument("--freeze", type=groups, nargs="+", default=[frozenset()], metavar="GROUPS",
                    help=f"settings, each comma-separated groups of {', '.join(GROUPS)}")
     args = p.parse_args()
@@ -210,5 +213,7 @@ if __name__ == "__main__":
         kw["refit_passes"] = ()
     if args.extrapolate is not None:
         kw["extrapolate"] = args.extrapolate or None
+    if args.carry:
+        kw["carry"] = True
     main(args.data, args.seed, args.runs, args.passes, args.after, kw, args.freeze, args.momentum,
          args.anchor_known, None if args.anchor_channels is None else args.anchor_channels.split(","), args.replay)

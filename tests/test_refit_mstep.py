@@ -429,3 +429,56 @@ def test_refits_every_k_examples_and_rounds_stopped_by_the_objective(lessons):
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="tol"):
             RefitSGD(tol=bad)
+
+
+def test_carried_lessons_are_the_examples_not_seen_again():
+    """``carry``: the rounds' lessons are this pass's so far and the pass before's whose example
+    (sentence, scene, target) this pass has not seen again, one dropped per repeat, a carried
+    lesson that an E-step put in the pass's own lessons counted once."""
+    from types import SimpleNamespace
+
+    def lesson(s, scene, target=(0,)):
+        return SimpleNamespace(sentence=s, scene=SimpleNamespace(id=scene), target=target)
+    m = RefitSGD(refit_passes=(1, 2), carry=True)
+    old = [lesson("a", "s1"), lesson("a", "s1"), lesson("b", "s1"), lesson("a", "s2"), lesson("a", "s1", (1,))]
+    m._carried = old
+    now = [lesson("a", "s1"), lesson("a", "s2")]
+    m._lessons = {id(x): x for x in now}
+    m._lessons[id(old[2])] = old[2]           # E-stepped at an earlier refit of this pass
+    got = m._pass_lessons()
+    assert [id(x) for x in got] == [id(now[0]), id(now[1]), id(old[1]), id(old[2]), id(old[4])]
+    m._carried = []
+    assert m._pass_lessons() == [*now, old[2]]
+    with pytest.raises(ValueError, match="carry"):
+        RefitSGD(carry=1)
+
+
+def test_a_carrying_pass_refits_on_the_pass_befores_lessons_too(lessons):
+    """Two refit passes with ``carry`` and a refit every 4 examples: pass 2's first refit
+    E-steps pass 1's lessons beside its first 4 (the pass-1 lessons that named a new
+    classifier), its rounds never lower the objective, and nothing is carried past the last
+    refit pass."""
+    ds, train = lessons
+    sizes: list[tuple[int, int, int]] = []
+
+    class Spy(RefitSGD):
+        def _estep(self, kept, chunk=128):
+            sizes.append((self.passes_done, len(self._pass_lessons()), len(self._carried)))
+            super()._estep(kept, chunk)
+
+    kw = dict(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1, 2), iterations=3, tol=None, refit_every=4)
+    step = Spy(**kw, carry=True)
+    _fit(ds, train, [step], passes=2)
+    first = [s for s in sizes if s[0] == 0]
+    second = [s for s in sizes if s[0] == 1]
+    assert first and second and all(c == 0 for _, _, c in first)
+    pass1 = first[-1][1]
+    assert second[0][2] == pass1 > 0 and second[0][1] >= pass1      # pass 1's lessons in pass 2's first E-step
+    assert not step._carried
+    obj = step.objective_[-3:]
+    assert all(b >= a - 1e-6 * abs(a) for a, b in zip(obj, obj[1:])), obj
+    plain: list[tuple[int, int, int]] = []
+    sizes, keep = plain, sizes
+    _fit(ds, train, [Spy(**kw)], passes=2)
+    assert [s[1] for s in plain if s[0] == 1][0] < second[0][1]      # without carry: pass 2's first 4 alone
+    sizes = keep

@@ -58,6 +58,14 @@ new words' lexeme weights, ``ω`` times its change over the pass further (:meth:
 one over-relaxed EM step), then refits. Off by default: on the validation splits it brought pass 2
 within 0.01 of the final, on one of them by a lower final, and not on the test split.
 
+With ``carry = True`` a refit pass that follows a refit pass keeps the pass before's lessons (those
+that named a new classifier): each refit's rounds E-step them beside this pass's lessons so far,
+a lesson of the pass before dropped once this pass has seen its example again (by sentence,
+scene and target), so every refit of the pass is batch EM over every example seen so far at the
+parameters now (incremental EM over the kept examples, Neal & Hinton 1998), not over this
+pass's first ``refit_every`` examples alone; the refit before the first round is then left out
+(its evidence would be this pass's lessons alone). Off by default.
+
 ``--mstep refit`` (``gal train``, ``gal experiment paper``) is :data:`REFIT_PASSES`,
 :data:`REFIT_PRIOR_SCALE`, :data:`REFIT_ITERATIONS`, :data:`REFIT_NEWTON_STEPS`, :data:`REFIT_TOL`
 and FreshSGD's factors, chosen on the protocol's validation split (docs/experiments.md, "(40),
@@ -126,6 +134,11 @@ def _merged(keys: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
     return first, total / n, n
 
 
+def _lesson_key(lesson: Any) -> tuple:
+    """What makes two lessons of different passes the same example: sentence, scene, target."""
+    return lesson.sentence, lesson.scene.id, repr(lesson.target)
+
+
 def _check_scale(name: str, v: Any) -> None:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
         raise ValueError(f"RefitSGD {name} must be a finite number > 0, got {v!r}")
@@ -142,7 +155,7 @@ class RefitSGD(FreshSGD):
                  refit_every: int | None = None, tol: float | None = REFIT_TOL,
                  lexeme_l2: float | None = REFIT_LEXEME_L2, lexeme_steps: int = REFIT_LEXEME_STEPS,
                  lexeme_passes: Iterable[int] | None = None, extrapolate: float | None = REFIT_EXTRAPOLATE,
-                 lexicon_prox: float | None = None):
+                 lexicon_prox: float | None = None, carry: bool = False):
         super().__init__(learning_rate, decay, lexeme_boost=lexeme_boost, classifier_boost=classifier_boost)
         passes = tuple(sorted(set(refit_passes)))
         if any(isinstance(k, bool) or not isinstance(k, int) or k < 1 for k in passes):
@@ -178,6 +191,11 @@ class RefitSGD(FreshSGD):
         #: the whole lexicon (every θ entry the kept beams use) refitted in the rounds, a proximal
         #: ridge of this strength toward θ at the refit's start (None: not; beam_lexemes' docstring)
         self.lexicon_prox = None if lexicon_prox is None else float(lexicon_prox)
+        if not isinstance(carry, bool):
+            raise ValueError(f"RefitSGD carry must be a bool, got {carry!r}")
+        #: the pass before's lessons kept for this pass's rounds (module docstring)
+        self.carry = carry
+        self._carried: list[Any] = []
         self.lexeme_steps = lexeme_steps
         self.lexeme_passes = None if lexeme_passes is None else tuple(sorted(set(lexeme_passes)))
         if self.lexeme_passes is not None and not set(self.lexeme_passes) <= set(passes):
@@ -344,9 +362,10 @@ class RefitSGD(FreshSGD):
     def _refit_rounds(self) -> None:
         """The refit, then ``iterations`` rounds of E-step and refit on the pass's lessons so
         far (fewer when ``tol`` is set and a round raised the objective by less than ``tol``
-        nats)."""
-        self.refit()
+        nats; with lessons carried from the pass before, no refit before the first round)."""
         rounds = self.iterations if self._program is not None else 0
+        if not (self._carried and rounds):
+            self.refit()
         kept: list = []
         self._stacked = {}
         start = len(self.objective_)
@@ -373,6 +392,7 @@ class RefitSGD(FreshSGD):
         if k + 1 in self.refit_passes:
             self._over_relax(k)
             self._refit_rounds()
+        self._carried = self._pass_lessons() if self.carry and k + 2 in self.refit_passes else []
         self.passes_done = k + 1
         self._pass_seen = 0
         self._evidence, self._counts, self._lessons, self._priors, self._scene_no = {}, {}, {}, {}, {}
@@ -404,7 +424,7 @@ class RefitSGD(FreshSGD):
         gradients it leaves are dropped). Each scored minibatch's problem structure (the
         parses' log-priors, the forms' literals, the targets: what θ fixes) is appended to
         ``kept`` for :meth:`_rescore`."""
-        lessons = list(self._lessons.values())
+        lessons = self._pass_lessons()
         store = pyro.get_param_store()
         leaves = [p for name, p in store.named_parameters() if channel_of_param(name) is not None]
         total = 0.0
@@ -430,6 +450,26 @@ class RefitSGD(FreshSGD):
             self._rescore(kept)
             return
         self._objective(total)
+
+    def _pass_lessons(self) -> list[Any]:
+        """This pass's lessons so far that named a new classifier, and the carried lessons of the
+        pass before whose example this pass has not seen again (``carry``; one carried lesson
+        dropped per lesson of this pass with the same sentence, scene and target)."""
+        if not self._carried:
+            return list(self._lessons.values())
+        carried = {id(lesson) for lesson in self._carried}    # a carried lesson E-stepped joins _lessons
+        lessons = [lesson for k, lesson in self._lessons.items() if k not in carried]
+        seen: dict[tuple, int] = {}
+        for lesson in lessons:
+            key = _lesson_key(lesson)
+            seen[key] = seen.get(key, 0) + 1
+        for lesson in self._carried:
+            key = _lesson_key(lesson)
+            if seen.get(key, 0):
+                seen[key] -= 1
+            else:
+                lessons.append(lesson)
+        return lessons
 
     def _rescore(self, kept: list) -> None:
         """:meth:`_estep` again on the minibatches ``kept`` by the round before (θ and the
@@ -520,7 +560,7 @@ class RefitSGD(FreshSGD):
                 "refit_every": self.refit_every, "tol": self.tol,
                 "lexeme_l2": self.lexeme_l2, "lexeme_steps": self.lexeme_steps,
                 "lexeme_passes": None if self.lexeme_passes is None else list(self.lexeme_passes),
-                "extrapolate": self.extrapolate, "lexicon_prox": self.lexicon_prox,
+                "extrapolate": self.extrapolate, "lexicon_prox": self.lexicon_prox, "carry": self.carry,
                 "theta_s": None if self._theta_s is None else self._theta_s.tolist()}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -537,4 +577,4 @@ class RefitSGD(FreshSGD):
                 f"known_scale={self.known_scale}, iterations={self.iterations}, newton_steps={self.newton_steps}, "
                 f"refit_every={self.refit_every}, tol={self.tol}, lexeme_l2={self.lexeme_l2}, "
                 f"lexeme_steps={self.lexeme_steps}, lexeme_passes={self.lexeme_passes}, "
-                f"extrapolate={self.extrapolate}, lexicon_prox={self.lexicon_prox})")
+                f"extrapolate={self.extrapolate}, lexicon_prox={self.lexicon_prox}, carry={self.carry})")

@@ -52,6 +52,11 @@ at most ``lexeme_steps`` L-BFGS iterations up ``Σ q log P(z | x; θ_S) − (λ 
 at the passes ``lexeme_passes`` when given); the
 lexicon and the new classifiers then move together, and the objective the rounds never lower
 is ``Σ log P(G)`` plus both log-priors.
+With ``lexicon_prox = λ`` instead, each round refits the whole lexicon the same way: every θ
+entry the kept beams use (the supervised words' lexemes and the template items too), the
+penalty ``(λ / 2) ‖θ − θ⁰‖²`` toward the weights ``θ⁰`` at the refit's start (a proximal EM
+step: a ridge toward 0 would erase the supervised lexicon). An option, off by default
+(docs/experiments.md, "refit7").
 
 With ``extrapolate = ω`` the end of a refit pass that follows a refit pass first moves θ_S, the
 new words' lexeme weights, ``ω`` times its change over the pass further (:meth:`RefitSGD._over_relax`,

@@ -28,7 +28,9 @@ under :class:`~gal_ppl.learning.anchored_mstep.AnchoredSGD` with strength ``λ``
 pass on (the paper's step pulled back toward the supervised fit; ``inf``: fixed); ``--replay ρ``
 puts them under :class:`~gal_ppl.learning.label_gradient_mstep.LabelGradientSGD` instead, their supervised
 labels (the objects of the supervised start's scenes) counted ``ρ`` times per pass; ``--carry``
-is RefitSGD's ``carry`` (pass 2's refits E-step pass 1's lessons not yet seen again too). Prints one JSON
+is RefitSGD's ``carry`` (pass 2's refits E-step pass 1's lessons not yet seen again too);
+``--relax-at 2`` takes ``--extrapolate``'s step at pass 2's end alone when the refits go on past it.
+Prints one JSON
 line per setting: the mean curve over the runs, its final, pass 2's shortfall and each run's
 pass 2 and final. Validation splits only (``--seed 1``, 2, 3).
 
@@ -64,10 +66,22 @@ class FrozenLate(RefitSGD):
     """RefitSGD whose gradients of the groups ``freeze`` are zeroed once ``after`` passes are done
     (SGD without momentum or decay: a zero gradient leaves the parameter where it is)."""
 
-    def __init__(self, freeze: frozenset[str], after: int, momentum: float = 0.0, **kwargs):
+    def __init__(self, freeze: frozenset[str], after: int, momentum: float = 0.0,
+                 relax_at: tuple[int, ...] | None = None, **kwargs):
         super().__init__(**kwargs)
-        self.freeze, self.after, self.momentum = freeze, after, momentum
+        self.freeze, self.after, self.momentum, self.relax_at = freeze, after, momentum, relax_at
         self._velocity: torch.Tensor | None = None
+
+    def _over_relax(self, k):
+        """With ``relax_at``: the over-relaxed step only at the ends of those passes (1-based);
+        at the other refit passes θ_S is only recorded (a step of 0)."""
+        if self.relax_at is None or k + 1 in self.relax_at or self.extrapolate is None:
+            return super()._over_relax(k)
+        omega, self.extrapolate = self.extrapolate, 0.0
+        try:
+            super()._over_relax(k)
+        finally:
+            self.extrapolate = omega
 
     def _heavy_ball(self, params):
         """With ``momentum = μ``: θ_S's gradient replaced by ``v ← μ v + g`` (heavy-ball SGD)."""
@@ -117,11 +131,12 @@ class FrozenLate(RefitSGD):
 
 
 def _learner(kwargs: dict, freeze: frozenset[str], after: int, momentum: float = 0.0,
-             anchor: tuple[list[str], float] | None = None, replay: tuple[dict, float] | None = None):
+             anchor: tuple[list[str], float] | None = None, replay: tuple[dict, float] | None = None,
+             relax_at: tuple[int, ...] | None = None):
     """``anchor = (classifiers, λ)``: those under AnchoredSGD(λ), ahead of the late M-step;
     ``replay = (labelled, weight)``: LabelGradientSGD(labelled, weight) there instead."""
     def make(*args, msteps=None, **kw):
-        late = FrozenLate(freeze, after, momentum, **kwargs)
+        late = FrozenLate(freeze, after, momentum, relax_at, **kwargs)
         front = [] if anchor is None else [AnchoredSGD(anchor[0], anchor[1])]
         front += [] if replay is None else [LabelGradientSGD(replay[0], replay[1])]
         return OnlineEM(*args, msteps=[*(msteps or []), *front, late], **kw)
@@ -152,7 +167,8 @@ def groups(text: str) -> frozenset[str]:
 
 def main(data: str, seed: int, runs: int, passes: int, after: int, kwargs: dict,
          settings: list[frozenset[str]], momentum: float = 0.0, anchor: float | None = None,
-         anchor_channels: list[str] | None = None, replay: float | None = None) -> None:
+         anchor_channels: list[str] | None = None, replay: float | None = None,
+         relax_at: tuple[int, ...] | None = None) -> None:
     with tempfile.TemporaryDirectory(prefix="late-passes-") as d:
         ds, trains = protocol_trains(data, seed, runs, passes, Path(d))
         anchored = None if anchor is None else (known_classifiers(trains[0]["init_dir"], anchor_channels), anchor)
@@ -164,7 +180,7 @@ def main(data: str, seed: int, runs: int, passes: int, after: int, kwargs: dict,
         original = tasks.OnlineEM
         try:
             for freeze in settings:
-                tasks.OnlineEM = _learner(kwargs, freeze - {"merge"}, after, momentum, anchored, replayed)
+                tasks.OnlineEM = _learner(kwargs, freeze - {"merge"}, after, momentum, anchored, replayed, relax_at)
                 todo = [dict(t, split_merge=False) if "merge" in freeze else t for t in trains]
                 t0 = time.process_time()
                 outs = [tasks.run_task(t) for t in todo]
@@ -202,6 +218,8 @@ if __name__ == "__main__":
                    help="with --anchor-known or --replay: only the classifiers of these comma-separated channels")
     p.add_argument("--replay", type=float, default=None, metavar="ρ",
                    help="the supervised start's classifiers under LabelGradientSGD, labels counted ρ times a pass")
+    p.add_argument("--relax-at", default=None, metavar="PASSES",
+                   help="with --extrapolate: the over-relaxed step only at these comma-separated passes' ends")
     p.add_argument("--carry", action="store_true",
                    help="RefitSGD(carry=True): a refit pass's rounds also E-step the pass before's lessons")
     p.add_argument("--freeze", type=groups, nargs="+", default=[frozenset()], metavar="GROUPS",
@@ -216,4 +234,5 @@ if __name__ == "__main__":
     if args.carry:
         kw["carry"] = True
     main(args.data, args.seed, args.runs, args.passes, args.after, kw, args.freeze, args.momentum,
-         args.anchor_known, None if args.anchor_channels is None else args.anchor_channels.split(","), args.replay)
+         args.anchor_known, None if args.anchor_channels is None else args.anchor_channels.split(","), args.replay,
+         None if args.relax_at is None else tuple(int(k) for k in args.relax_at.split(",")))

@@ -459,26 +459,27 @@ def test_a_carrying_pass_refits_on_the_pass_befores_lessons_too(lessons):
     classifier), its rounds never lower the objective, and nothing is carried past the last
     refit pass."""
     ds, train = lessons
-    sizes: list[tuple[int, int, int]] = []
 
     class Spy(RefitSGD):
+        def __init__(self, **kw):
+            super().__init__(**kw)
+            self.sizes: list[tuple[int, int, int]] = []
+
         def _estep(self, kept, chunk=128):
-            sizes.append((self.passes_done, len(self._pass_lessons()), len(self._carried)))
+            self.sizes.append((self.passes_done, len(self._pass_lessons()), len(self._carried)))
             super()._estep(kept, chunk)
 
     kw = dict(lexeme_boost=2.0, classifier_boost=0.5, refit_passes=(1, 2), iterations=3, tol=None, refit_every=4)
     step = Spy(**kw, carry=True)
     _fit(ds, train, [step], passes=2)
-    first = [s for s in sizes if s[0] == 0]
-    second = [s for s in sizes if s[0] == 1]
+    first = [s for s in step.sizes if s[0] == 0]
+    second = [s for s in step.sizes if s[0] == 1]
     assert first and second and all(c == 0 for _, _, c in first)
     pass1 = first[-1][1]
     assert second[0][2] == pass1 > 0 and second[0][1] >= pass1      # pass 1's lessons in pass 2's first E-step
     assert not step._carried
     obj = step.objective_[-3:]
     assert all(b >= a - 1e-6 * abs(a) for a, b in zip(obj, obj[1:])), obj
-    plain: list[tuple[int, int, int]] = []
-    sizes, keep = plain, sizes
-    _fit(ds, train, [Spy(**kw)], passes=2)
-    assert [s[1] for s in plain if s[0] == 1][0] < second[0][1]      # without carry: pass 2's first 4 alone
-    sizes = keep
+    plain = Spy(**kw)
+    _fit(ds, train, [plain], passes=2)
+    assert next(s[1] for s in plain.sizes if s[0] == 1) < second[0][1]     # without carry: pass 2's first 4 alone

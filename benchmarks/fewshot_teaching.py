@@ -120,8 +120,7 @@ def plain_lr(model, data, lessons, attribute, channel):
         for o in s.objects:
             xs.append(np.asarray(o.features[channel], dtype=np.float64))
             ys.append(1.0 if o.has(attribute) else 0.0)
-    mean, std = bank.mean[channel].double(), bank.std[channel].double()
-    x = (torch.tensor(np.stack(xs)) - mean) / std
+    x = bank.standardise(channel, np.stack(xs), dtype=torch.float64)
     y = torch.tensor(ys, dtype=torch.float64)
     w = torch.zeros(x.shape[1], dtype=torch.float64, requires_grad=True)
     b = torch.zeros((), dtype=torch.float64, requires_grad=True)
@@ -136,8 +135,8 @@ def plain_lr(model, data, lessons, attribute, channel):
     opt.step(closure)
 
     def predict(scene):
-        xq = (torch.tensor(np.stack([np.asarray(o.features[channel], dtype=np.float64) for o in scene.objects]))
-              - mean) / std
+        xq = bank.standardise(channel, np.stack([np.asarray(o.features[channel], dtype=np.float64)
+                                                 for o in scene.objects]), dtype=torch.float64)
         with torch.no_grad():
             p = torch.sigmoid(xq @ w + b)
         return frozenset(o.id for o, pi in zip(scene.objects, p) if pi > 0.5)

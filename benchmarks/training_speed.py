@@ -116,10 +116,7 @@ def bare_numpy_steps(model, data, examples, repeat: int = 3) -> tuple[float, int
         xs = []
         for c in problem.classifiers:
             ch = model.bank.channel_of[c]
-            x = feats[ch].to(torch.float64)
-            if ch in model.bank.mean:
-                x = (x - model.bank.mean[ch]) / model.bank.std[ch]
-            xs.append(x.numpy())
+            xs.append(model.bank.standardise(ch, feats[ch], dtype=torch.float64).numpy())
         prepared.append((problem.log_prior.detach().numpy().copy(), problem.logits.detach().numpy().copy(),
                          np.array(beam.sign_rows, dtype=np.float64).reshape(len(beam.sign_rows), -1),
                          problem.target.numpy(), jac.numpy(), xs,

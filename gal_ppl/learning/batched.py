@@ -238,10 +238,7 @@ class BatchedProgram(JointProgram):
         hit = self._std.get(key)
         if hit is not None and hit[0] is x and hit[1] is mean:
             return hit[2]
-        out = x.to(bank.dtype)
-        if mean is not None:
-            out = (out - mean) / bank.std[channel]
-        out = F.pad(out, (0, 0, 0, m - out.shape[0]))
+        out = F.pad(bank.standardise(channel, x), (0, 0, 0, m - x.shape[0]))
         self._std[key] = (x, mean, out)
         return out
 

@@ -89,9 +89,6 @@ def record_lesson(model: Any, scene: Any, sentence: str, target: Sequence[str],
 
 
 def standardised_features(bank: Any, channel: str, x: torch.Tensor) -> torch.Tensor:
-    """``x`` as the bank's classifiers of ``channel`` see it (float64, standardised by the
-    bank's feature mean and spread where it keeps them)."""
-    x = x.to(torch.float64)
-    if channel in bank.mean:
-        x = (x - bank.mean[channel].to(torch.float64)) / bank.std[channel].to(torch.float64)
-    return x
+    """``x`` as the bank's classifiers of ``channel`` see it, in float64
+    (:meth:`~gal_ppl.perception.classifiers.ClassifierBank.standardise`)."""
+    return bank.standardise(channel, x, dtype=torch.float64)

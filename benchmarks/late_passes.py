@@ -29,8 +29,11 @@ pass on (the paper's step pulled back toward the supervised fit; ``inf``: fixed)
 puts them under :class:`~gal_ppl.learning.label_gradient_mstep.LabelGradientSGD` instead, their supervised
 labels (the objects of the supervised start's scenes) counted ``ρ`` times per pass; ``--carry``
 is RefitSGD's ``carry`` (pass 2's refits E-step pass 1's lessons not yet seen again too);
-``--relax-at 2`` takes ``--extrapolate``'s step at pass 2's end alone when the refits go on past it.
-Prints one JSON
+``--relax-at 2`` takes ``--extrapolate``'s step at pass 2's end alone when the refits go on past it;
+``--rebind PASSES`` applies :func:`~gal_ppl.learning.allocation.rebind_words` (each channel's new
+words re-bound to its new constants by their targets) at those passes' ends, after the refit
+(θ_S as the move left it is then what ``--extrapolate``'s next step starts from); the moves are
+in the JSON line's ``rebind``. Prints one JSON
 line per setting: the mean curve over the runs, its final, pass 2's shortfall and each run's
 pass 2 and final. Validation splits only (``--seed 1``, 2, 3).
 
@@ -53,6 +56,7 @@ from gal_ppl.experiments import tasks
 from gal_ppl.experiments.splits import INITIAL, paper_split
 from gal_ppl.joint import JointModel
 from gal_ppl.learning import OnlineEM
+from gal_ppl.learning.allocation import rebind_words
 from gal_ppl.learning.anchored_mstep import AnchoredSGD
 from gal_ppl.learning.fresh_mstep import is_fresh_classifier
 from gal_ppl.learning.label_gradient_mstep import LabelGradientSGD
@@ -132,14 +136,28 @@ class FrozenLate(RefitSGD):
 
 def _learner(kwargs: dict, freeze: frozenset[str], after: int, momentum: float = 0.0,
              anchor: tuple[list[str], float] | None = None, replay: tuple[dict, float] | None = None,
-             relax_at: tuple[int, ...] | None = None):
+             relax_at: tuple[int, ...] | None = None, rebind: tuple | None = None):
     """``anchor = (classifiers, λ)``: those under AnchoredSGD(λ), ahead of the late M-step;
-    ``replay = (labelled, weight)``: LabelGradientSGD(labelled, weight) there instead."""
-    def make(*args, msteps=None, **kw):
+    ``replay = (labelled, weight)``: LabelGradientSGD(labelled, weight) there instead;
+    ``rebind = (passes, data, examples, moves)``: rebind_words at those passes' ends (before
+    the curve's evaluation), each pass's records appended to the list ``moves``."""
+    def make(*args, msteps=None, callback=None, **kw):
         late = FrozenLate(freeze, after, momentum, relax_at, **kwargs)
         front = [] if anchor is None else [AnchoredSGD(anchor[0], anchor[1])]
         front += [] if replay is None else [LabelGradientSGD(replay[0], replay[1])]
-        return OnlineEM(*args, msteps=[*(msteps or []), *front, late], **kw)
+        learner: OnlineEM | None = None
+
+        def cb(k, model, stats):
+            if rebind is not None and k + 1 in rebind[0]:
+                assert learner is not None
+                done = rebind_words(model, rebind[1], rebind[2], learner.new_words_.get("new_constants", []))
+                rebind[3].append({"pass": k + 1, "moves": done})
+                if done and late._theta_s is not None:     # the extrapolation starts after the move
+                    late._theta_s = model.parser.weights.detach()[late.lexeme_index()].clone()
+            if callback is not None:
+                callback(k, model, stats)
+        learner = OnlineEM(*args, msteps=[*(msteps or []), *front, late], callback=cb, **kw)
+        return learner
     return make
 
 
@@ -168,7 +186,7 @@ def groups(text: str) -> frozenset[str]:
 def main(data: str, seed: int, runs: int, passes: int, after: int, kwargs: dict,
          settings: list[frozenset[str]], momentum: float = 0.0, anchor: float | None = None,
          anchor_channels: list[str] | None = None, replay: float | None = None,
-         relax_at: tuple[int, ...] | None = None) -> None:
+         relax_at: tuple[int, ...] | None = None, rebind: tuple[int, ...] | None = None) -> None:
     with tempfile.TemporaryDirectory(prefix="late-passes-") as d:
         ds, trains = protocol_trains(data, seed, runs, passes, Path(d))
         anchored = None if anchor is None else (known_classifiers(trains[0]["init_dir"], anchor_channels), anchor)
@@ -180,10 +198,16 @@ def main(data: str, seed: int, runs: int, passes: int, after: int, kwargs: dict,
         original = tasks.OnlineEM
         try:
             for freeze in settings:
-                tasks.OnlineEM = _learner(kwargs, freeze - {"merge"}, after, momentum, anchored, replayed, relax_at)
                 todo = [dict(t, split_merge=False) if "merge" in freeze else t for t in trains]
                 t0 = time.process_time()
-                outs = [tasks.run_task(t) for t in todo]
+                outs, moves = [], []
+                for t in todo:
+                    ids = set(t["train_ids"])
+                    rb = None if rebind is None else (rebind, ds, [e for e in ds.examples if e.id in ids], [])
+                    tasks.OnlineEM = _learner(kwargs, freeze - {"merge"}, after, momentum, anchored, replayed,
+                                              relax_at, rb)
+                    outs.append(tasks.run_task(t))
+                    moves.append(None if rb is None else rb[3])
                 cs = [[p["f1"] for p in o["curve"]] for o in outs]
                 mean = [statistics.mean(p) for p in zip(*cs, strict=True)]
                 print(json.dumps({"freeze": sorted(freeze) or ["none"], "after": after, "seed": seed,
@@ -197,6 +221,7 @@ def main(data: str, seed: int, runs: int, passes: int, after: int, kwargs: dict,
                                   "mean": [round(m, 3) for m in mean], "final": round(mean[-1], 3),
                                   "pass2_short": round(mean[-1] - mean[1], 3),
                                   "cpu_seconds": round(time.process_time() - t0, 1),
+                                  **({} if rebind is None else {"rebind": moves}),
                                   "runs_pass2_final": [[round(c[1], 3), round(c[-1], 3)] for c in cs]}), flush=True)
         finally:
             tasks.OnlineEM = original
@@ -222,6 +247,8 @@ if __name__ == "__main__":
                    help="with --extrapolate: the over-relaxed step only at these comma-separated passes' ends")
     p.add_argument("--carry", action="store_true",
                    help="RefitSGD(carry=True): a refit pass's rounds also E-step the pass before's lessons")
+    p.add_argument("--rebind", default=None, metavar="PASSES",
+                   help="rebind_words at these comma-separated passes' ends (default: not)")
     p.add_argument("--freeze", type=groups, nargs="+", default=[frozenset()], metavar="GROUPS",
                    help=f"settings, each comma-separated groups of {', '.join(GROUPS)}")
     args = p.parse_args()
@@ -235,4 +262,5 @@ if __name__ == "__main__":
         kw["carry"] = True
     main(args.data, args.seed, args.runs, args.passes, args.after, kw, args.freeze, args.momentum,
          args.anchor_known, None if args.anchor_channels is None else args.anchor_channels.split(","), args.replay,
-         None if args.relax_at is None else tuple(int(k) for k in args.relax_at.split(",")))
+         None if args.relax_at is None else tuple(int(k) for k in args.relax_at.split(",")),
+         None if args.rebind is None else tuple(int(k) for k in args.rebind.split(",")))

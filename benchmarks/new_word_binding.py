@@ -85,15 +85,19 @@ def word_table(model, words: dict[str, tuple[str, int]]) -> dict[str, list]:
 
 
 def main(data: str, seed: int, runs: int, passes: int, at: list[int], kwargs: dict,
-         anchor: float | None) -> None:
+         anchor: float | None, only: list[int] | None = None, merge_at: int | None = None,
+         rebind: tuple[int, ...] | None = None) -> None:
     with tempfile.TemporaryDirectory(prefix="new-word-binding-") as d:
         ds, trains = protocol_trains(data, seed, runs, passes, Path(d))
         anchored = None if anchor is None else (known_classifiers(trains[0]["init_dir"], None), anchor)
-        base = _learner(kwargs, frozenset(), passes, 0.0, anchored)
         original = tasks.OnlineEM
         try:
-            for t in trains:
+            for task in (trains if only is None else [trains[i] for i in only]):
+                t = task if merge_at is None else dict(task, restart_passes=merge_at)
                 train = [e for e in ds.examples if e.id in set(t["train_ids"])]
+                moves: list = []
+                base = _learner(kwargs, frozenset(), passes, 0.0, anchored,
+                                rebind=None if rebind is None else (rebind, ds, train, moves))
                 scenes = sorted({e.scene for e in train})
                 attrs = {w: a for w, a in word_attributes(train).items() if a[0] in NEW}
                 seen: dict[int, dict] = {}
@@ -115,6 +119,7 @@ def main(data: str, seed: int, runs: int, passes: int, at: list[int], kwargs: di
                 out = tasks.run_task(t)
                 curve = [round(p["f1"], 3) for p in out["curve"]]
                 print(json.dumps({"run": t["name"], "curve": curve, "short": round(curve[-1] - curve[1], 3),
+                                  "split_merge": out.get("split_merge"), "rebind": moves,
                                   **{f"pass{k}": v for k, v in sorted(seen.items())}}), flush=True)
         finally:
             tasks.OnlineEM = original
@@ -128,9 +133,16 @@ if __name__ == "__main__":
     p.add_argument("--anchor-known", type=float, default=None, metavar="λ",
                    help="the supervised start's classifiers under AnchoredSGD(λ) (inf: fixed)")
     p.add_argument("--at", default="1,2", help="the passes read, comma-separated (default 1,2; the last always)")
+    p.add_argument("--only", default=None, help="only these runs (comma-separated indices)")
+    p.add_argument("--merge-at", type=int, default=None, metavar="P",
+                   help="the split-merge move after pass P (the protocol's --restart-passes; default 3)")
+    p.add_argument("--rebind", default=None, metavar="PASSES",
+                   help="late_passes.py's --rebind: rebind_words at these passes' ends")
     args = p.parse_args()
     torch.set_num_threads(1)
     kw = dict(args.refit)
     if args.extrapolate is not None:
         kw["extrapolate"] = args.extrapolate or None
-    main(args.data, args.seed, args.runs, args.passes, [int(k) for k in args.at.split(",")], kw, args.anchor_known)
+    main(args.data, args.seed, args.runs, args.passes, [int(k) for k in args.at.split(",")], kw, args.anchor_known,
+         None if args.only is None else [int(k) for k in args.only.split(",")], args.merge_at,
+         None if args.rebind is None else tuple(int(k) for k in args.rebind.split(",")))

@@ -222,3 +222,131 @@ def split_merge(model: Any, data: Dataset, examples: Sequence[Example], new_cons
             done.append({"channel": ch, "keep": keep, "split": free, "from": worst, "overlap": round(score, 3),
                          "words": move, "unexplained": len(pos), "lexemes_reset": reset})
     return done
+
+
+#: fewest target objects a word needs to take part in :func:`rebind_words` (fewer: its mean is noise)
+REBIND_MIN_TARGETS = 3
+
+
+def weighted_kmeans(x: np.ndarray, w: np.ndarray, k: int, iters: int = 100) -> np.ndarray:
+    """Labels ``(n,)`` in ``0..k-1`` of a local minimum of the weighted within-cluster sum of
+    squares ``Σ_i w_i ‖x_i − μ_{l_i}‖²`` (Lloyd's algorithm, deterministic): the centres start
+    farthest-first from the heaviest row (each next one the row farthest from the centres so
+    far, by weighted squared distance), and an emptied cluster keeps its last centre."""
+    n = len(x)
+    if not 1 <= k <= n:
+        raise GalError(f"weighted_kmeans needs 1 <= k <= rows, got k={k}, rows={n}")
+    centres = [x[int(np.argmax(w))]]
+    for _ in range(1, k):
+        d = np.min([((x - c) ** 2).sum(1) for c in centres], axis=0) * w
+        centres.append(x[int(np.argmax(d))])
+    mu = np.array(centres, dtype=np.float64)
+    labels = np.full(n, -1)
+    for _ in range(iters):
+        new = np.argmin(((x[:, None, :] - mu[None]) ** 2).sum(2), axis=1)
+        if np.array_equal(new, labels):
+            break
+        labels = new
+        for j in range(k):
+            m = labels == j
+            if m.any():
+                mu[j] = (w[m, None] * x[m]).sum(0) / w[m].sum()
+    return labels
+
+
+def within_ss(x: np.ndarray, w: np.ndarray, labels: np.ndarray) -> float:
+    """``Σ_i w_i ‖x_i − μ_{l_i}‖²``, ``μ_j`` the weighted mean of cluster ``j``."""
+    total = 0.0
+    for j in np.unique(labels):
+        m = labels == j
+        mu = (w[m, None] * x[m]).sum(0) / w[m].sum()
+        total += float((w[m] * ((x[m] - mu) ** 2).sum(1)).sum())
+    return total
+
+
+def _best_matching(overlap: np.ndarray) -> tuple[int, ...]:
+    """The permutation ``p`` (cluster ``j`` -> constant ``p[j]``) of largest ``Σ_j overlap[j, p[j]]``
+    (every permutation tried, the first best kept; ``k`` is a channel's few new constants)."""
+    import itertools  # noqa: PLC0415  only the move needs it
+
+    k = overlap.shape[0]
+    if k > 8:
+        raise GalError(f"rebind_words matches at most 8 new constants of a channel, got {k}")
+    return max(itertools.permutations(range(k)), key=lambda p: sum(overlap[j, p[j]] for j in range(k)))
+
+
+def rebind_words(model: Any, data: Dataset, examples: Sequence[Example], new_constants: Sequence[str],
+                 overlap: float = DUPLICATE_OVERLAP, min_targets: int = REBIND_MIN_TARGETS,
+                 min_unexplained: int = MIN_UNEXPLAINED) -> list[dict]:
+    """Each channel's new words re-bound to its new constants by what their targets look like:
+    a batch, hard re-allocation of the lexical choice, read from the words' lexemes and the
+    examples' targets ``G`` only (never labels). One record per channel moved.
+
+    Early in EM one new constant can take the words of two attributes (its classifier a blend
+    that fires on both, e.g. the cubes' and the arches' words on one shape constant) while
+    another is left with a few stray words or none; the lexemes keep the words there and the
+    later passes' steps undo it slowly (docs/experiments.md, "refit8"). Per channel with ``k``
+    new constants: the words bound to one of them (:func:`word_targets`) with at least
+    ``min_targets`` target objects are clustered into ``k`` groups by the mean of their
+    targets' standardised features (:func:`weighted_kmeans`, weights the target counts); the
+    groups are matched to the constants keeping the most targets where they are
+    (:func:`_best_matching`); each word whose group's constant is not its own moves there
+    (:func:`swap_lexemes`), and each constant whose words changed has its classifier refitted
+    (:func:`refit`) on its group's targets against the other groups'. Accepted only when
+    every group has at least ``min_unexplained`` targets and no two of the refitted
+    constants are then a duplicate (:func:`word_duplicate` at ``overlap``: the groups are
+    distinct attributes); otherwise the channel is left as it was."""
+    if not 0 < overlap <= 1 or min_targets < 1 or min_unexplained < 1:
+        raise GalError(f"rebind_words needs 0 < overlap <= 1, min_targets >= 1 and min_unexplained >= 1, "
+                       f"got {overlap}, {min_targets}, {min_unexplained}")
+    if not examples:
+        raise GalError("rebind_words needs training examples")
+    bank = model.bank
+    done: list[dict] = []
+    for ch in sorted({bank.channel_of[c] for c in new_constants if c in bank}):
+        new = [c for c in new_constants if c in bank and bank.channel_of[c] == ch]
+        if len(new) < 2:
+            continue
+        targets = word_targets(model, data, examples, ch, new)
+        words = sorted((t, c) for c in new for t, xt in targets[c].items() if len(xt) >= min_targets)
+        if len(words) < len(new):
+            continue
+        rows = {t: bank.standardise(ch, targets[c][t], dtype=torch.float64).numpy() for t, c in words}
+        x = np.array([rows[t].mean(0) for t, _ in words])
+        w = np.array([len(rows[t]) for t, _ in words], dtype=np.float64)
+        labels = weighted_kmeans(x, w, len(new))
+        gain = np.zeros((len(new), len(new)))
+        for (_, c), j, n in zip(words, labels, w, strict=True):
+            gain[j, new.index(c)] += n
+        match = _best_matching(gain)
+        group = {t: new[match[j]] for (t, _), j in zip(words, labels, strict=True)}
+        moved = {t: (c, group[t]) for t, c in words if group[t] != c}
+        sizes = {c: int(sum(n for (t, _), n in zip(words, w, strict=True) if group[t] == c)) for c in new}
+        if not moved or min(sizes.values()) < min_unexplained:
+            continue
+        lex = model.parser.lexeme_weights()
+        if any(((t,), (b,)) not in lex for t, (_, b) in moved.items()):
+            continue        # the move adds no lexeme
+        saved_theta = model.parser.weights.detach().clone()
+        changed = sorted({c for pair in moved.values() for c in pair})
+        saved = {c: (bank.weight[c].detach().clone(), bank.bias[c].detach().clone()) for c in changed}
+        for t, (a, b) in moved.items():
+            swap_lexemes(model.parser, [t], a, b)
+        raw = {c: [targets[o][t] for t, o in words if group[t] == c] for c in new}
+        for c in changed:
+            pos = np.concatenate(raw[c])
+            neg = np.concatenate([r for d in new if d != c for r in raw[d]])
+            xy = np.concatenate([pos, neg])
+            refit(model, c, xy, np.r_[np.ones(len(pos)), np.zeros(len(neg))])
+        after = word_targets(model, data, examples, ch, new)
+        dup = word_duplicate(model, ch, after, new, overlap)
+        if dup is not None:
+            with torch.no_grad():
+                model.parser.weights.copy_(saved_theta)
+                for c, (wc, bc) in saved.items():
+                    bank.weight[c].copy_(wc)
+                    bank.bias[c].copy_(bc)
+            continue
+        done.append({"channel": ch, "moved": {t: list(v) for t, v in sorted(moved.items())},
+                     "targets": sizes, "refitted": changed})
+    return done

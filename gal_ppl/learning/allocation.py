@@ -292,10 +292,14 @@ def rebind_words(model: Any, data: Dataset, examples: Sequence[Example], new_con
     groups are matched to the constants keeping the most targets where they are
     (:func:`_best_matching`); each word whose group's constant is not its own moves there
     (:func:`swap_lexemes`), and each constant whose words changed has its classifier refitted
-    (:func:`refit`) on its group's targets against the other groups'. Accepted only when
-    every group has at least ``min_unexplained`` targets and no two of the refitted
-    constants are then a duplicate (:func:`word_duplicate` at ``overlap``: the groups are
-    distinct attributes); otherwise the channel is left as it was."""
+    (:func:`refit`) on its group's targets against the other groups' and the known constants'
+    words' targets (as :func:`split_merge`'s refit). Accepted only when
+    every group has at least ``min_unexplained`` targets, each refitted classifier then
+    explains its own group's targets (mean probability at least ``overlap``) and no two of the
+    channel's new constants are a duplicate (:func:`word_duplicate` at ``overlap``): the
+    groups are distinct attributes, not one attribute's synonyms cut apart (their refits,
+    positives and negatives alike, would explain neither); otherwise the channel is left as
+    it was (lexemes and classifier weights restored)."""
     if not 0 < overlap <= 1 or min_targets < 1 or min_unexplained < 1:
         raise GalError(f"rebind_words needs 0 < overlap <= 1, min_targets >= 1 and min_unexplained >= 1, "
                        f"got {overlap}, {min_targets}, {min_unexplained}")
@@ -307,7 +311,8 @@ def rebind_words(model: Any, data: Dataset, examples: Sequence[Example], new_con
         new = [c for c in new_constants if c in bank and bank.channel_of[c] == ch]
         if len(new) < 2:
             continue
-        targets = word_targets(model, data, examples, ch, new)
+        everyone = [c for c in bank.names if bank.channel_of[c] == ch]
+        targets = word_targets(model, data, examples, ch, everyone)
         words = sorted((t, c) for c in new for t, xt in targets[c].items() if len(xt) >= min_targets)
         if len(words) < len(new):
             continue
@@ -329,23 +334,27 @@ def rebind_words(model: Any, data: Dataset, examples: Sequence[Example], new_con
             continue        # the move adds no lexeme
         saved_theta = model.parser.weights.detach().clone()
         changed = sorted({c for pair in moved.values() for c in pair})
-        saved = {c: (bank.weight[c].detach().clone(), bank.bias[c].detach().clone()) for c in changed}
+        saved = {c: (bank.weight[c].detach().clone(), bank.bias[c].detach().clone(), bank.exemplars_.get(c))
+                 for c in changed}
         for t, (a, b) in moved.items():
             swap_lexemes(model.parser, [t], a, b)
         raw = {c: [targets[o][t] for t, o in words if group[t] == c] for c in new}
         for c in changed:
             pos = np.concatenate(raw[c])
-            neg = np.concatenate([r for d in new if d != c for r in raw[d]])
+            neg = np.concatenate([r for d in new if d != c for r in raw[d]]
+                                 + [r for d in everyone if d not in new for r in targets[d].values()])
             xy = np.concatenate([pos, neg])
             refit(model, c, xy, np.r_[np.ones(len(pos)), np.zeros(len(neg))])
         after = word_targets(model, data, examples, ch, new)
-        dup = word_duplicate(model, ch, after, new, overlap)
-        if dup is not None:
+        own = min(mean_prob(model, ch, c, np.concatenate(raw[c])) for c in changed)
+        if own < overlap or word_duplicate(model, ch, after, new, overlap) is not None:
             with torch.no_grad():
                 model.parser.weights.copy_(saved_theta)
-                for c, (wc, bc) in saved.items():
+                for c, (wc, bc, ex) in saved.items():
                     bank.weight[c].copy_(wc)
                     bank.bias[c].copy_(bc)
+                    if ex is not None:
+                        bank.exemplars_[c] = ex
             continue
         done.append({"channel": ch, "moved": {t: list(v) for t, v in sorted(moved.items())},
                      "targets": sizes, "refitted": changed})

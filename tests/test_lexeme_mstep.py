@@ -177,7 +177,7 @@ def test_resume_restores_the_evidence_and_equals_the_uninterrupted_run(setup, tm
 def test_the_cli_names_of_the_msteps():
     from gal_ppl.learning.mstep_choices import MSTEP_CHOICES, training_msteps
 
-    assert MSTEP_CHOICES == ("sgd", "laplace", "laplace-lexemes", "fresh", "refit")
+    assert MSTEP_CHOICES == ("sgd", "laplace", "laplace-lexemes", "fresh", "refit", "rebind")
     assert training_msteps("sgd") is None
     (lap,) = training_msteps("laplace", window=7, refit_every=3)
     assert isinstance(lap, LaplaceMStep) and lap.max_lessons == 7 and lap.refit_every == 3

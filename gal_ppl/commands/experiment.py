@@ -58,8 +58,9 @@ def _common(p) -> None:
                    help="lessons per update in those first passes (default 4; 1: per lesson)")
     p.add_argument("--spelling", action=argparse.BooleanOptionalAction, default=None,
                    help="unseen words read one edit away (default on)")
-    p.add_argument("--mstep", choices=("sgd", "laplace", "laplace-lexemes", "fresh", "refit"), default=None,
-                   help="the learner's M-step, as gal train's (default sgd)")
+    p.add_argument("--mstep", choices=("sgd", "laplace", "laplace-lexemes", "fresh", "refit", "rebind"), default=None,
+                   help="the learner's M-step, as gal train's (default sgd; rebind: the refit with the known "
+                        "classifiers fixed and the new words re-bound after pass 1)")
     p.add_argument("--split-merge", action=argparse.BooleanOptionalAction, default=None,
                    help="after --restart-passes passes, repair two new constants of one meaning "
                         "(gal_ppl.learning.allocation; default on)")

@@ -35,8 +35,9 @@ from gal_ppl.experiments.vision_only import ThesaurusBaseline
 from gal_ppl.inference import get_strategy
 from gal_ppl.joint import JointModel
 from gal_ppl.learning import OnlineEM
-from gal_ppl.learning.allocation import split_merge
-from gal_ppl.learning.mstep_choices import training_msteps
+from gal_ppl.learning.allocation import rebind_words, split_merge
+from gal_ppl.learning.fresh_mstep import is_fresh_classifier
+from gal_ppl.learning.mstep_choices import REBIND_PASSES, training_msteps
 from gal_ppl.learning.online_em import PROTOCOL_BATCH_SIZE
 from gal_ppl.perception import featurize_dataset
 
@@ -169,6 +170,39 @@ def _best_restart(task, model, ds, train, make_learner, callback, curve: list, l
     return model, learner, tried
 
 
+def _learner_maker(task: dict, ds, train: list, model: JointModel, rebinds: list[dict]):
+    """``make_learner(seed, passes, callback)``: the joint run's OnlineEM. Under ``--mstep
+    rebind`` the supervised start's classifiers are held fixed and, after the passes
+    ``REBIND_PASSES`` (before their curve point), each channel's new words are re-bound to its
+    new constants (:func:`~gal_ppl.learning.allocation.rebind_words`, its records appended to
+    ``rebinds``); the refit's over-relaxed step of pass 2 then starts from the lexicon the move
+    left."""
+    mstep = task.get("mstep") or "sgd"
+    known = tuple(c for c in model.bank.names if not is_fresh_classifier(c))
+
+    def make_learner(seed, passes, cb):
+        msteps = training_msteps(mstep, known=known)
+        learner: OnlineEM | None = None
+
+        def rebinding(k, m, stats):
+            if mstep == "rebind" and k + 1 in REBIND_PASSES and learner is not None:
+                done = rebind_words(m, ds, train, learner.new_words_.get("new_constants", []))
+                rebinds.append({"pass": k + 1, "moves": done})
+                for s in msteps or []:
+                    if done and callable(getattr(s, "restart_extrapolation", None)):
+                        s.restart_extrapolation()
+            cb(k, m, stats)
+        learner = OnlineEM(inference=task["inference"], passes=passes, seed=seed,
+                           new_classifiers=task["new_classifiers"], progress=False, callback=rebinding,
+                           msteps=msteps,
+                           warmup_passes=int(task.get("warmup_passes") or 0),
+                           warmup_batch_size=int(task.get("warmup_batch_size") or 1),
+                           batch_size=(PROTOCOL_BATCH_SIZE if task.get("batch_size") is None
+                                       else int(task["batch_size"])))
+        return learner
+    return make_learner
+
+
 def run_train(task: dict) -> dict:
     t0 = time.perf_counter()
     torch.manual_seed(task["seed"])
@@ -189,14 +223,9 @@ def run_train(task: dict) -> dict:
                           "mean_log_likelihood": stats.mean_log_likelihood, "seconds": stats.seconds})
         _tick(task["name"])
 
-    def make_learner(seed, passes, cb):
-        return OnlineEM(inference=task["inference"], passes=passes, seed=seed,
-                        new_classifiers=task["new_classifiers"], progress=False, callback=cb,
-                        msteps=training_msteps(task.get("mstep") or "sgd"),
-                        warmup_passes=int(task.get("warmup_passes") or 0),
-                        warmup_batch_size=int(task.get("warmup_batch_size") or 1),
-                        batch_size=(PROTOCOL_BATCH_SIZE if task.get("batch_size") is None
-                                    else int(task["batch_size"])))
+    mstep = task.get("mstep") or "sgd"
+    rebinds: list[dict] = []
+    make_learner = _learner_maker(task, ds, train, model, rebinds)
 
     restarts, tried = int(task.get("restarts") or 1), []
     p0 = int(task.get("restart_passes") or 3)
@@ -222,6 +251,8 @@ def run_train(task: dict) -> dict:
         out["restarts"] = tried
     if split:
         out["split_merge"] = moves
+    if mstep == "rebind":
+        out["rebind"] = rebinds
     for name, ids in task["eval"].items():
         if name == task.get("curve") and last.get("passes") == task["passes"]:
             # the model has not changed since the last pass's curve point scored this set

@@ -422,6 +422,13 @@ class RefitSGD(FreshSGD):
                 w[idx] = now + self.extrapolate * (now - before.to(now.dtype))
             self._theta_s = now
 
+    def restart_extrapolation(self) -> None:
+        """θ_S as it is now becomes what the next over-relaxed step (``extrapolate``) measures the
+        pass's change from: after a move outside EM changed the lexicon at a pass's end
+        (:func:`~gal_ppl.learning.allocation.rebind_words`), the jump is not EM's direction."""
+        if self._theta_s is not None and self.model is not None:
+            self._theta_s = self.model.parser.weights.detach()[self.lexeme_index()].clone()
+
     def _estep(self, kept: list, chunk: int = 128) -> None:
         """The E-step again on the pass's lessons that named a refitted classifier, at the
         parameters now (the lexicon as the pass left it, the classifiers refitted): their soft

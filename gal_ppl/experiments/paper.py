@@ -127,7 +127,8 @@ class PaperConfig:
     #: the learner's M-steps (``gal_ppl.learning.mstep_choices.MSTEP_CHOICES``): ``sgd``, the
     #: paper's, for every parameter; ``laplace``, ``laplace-lexemes``: refits; ``fresh``: the
     #: paper's step, the new words' gradients scaled; ``refit``: and the new classifiers refitted at
-    #: the end of the first passes (docs/model.md)
+    #: the end of the first passes; ``rebind``: the known classifiers fixed, fuller refits and the
+    #: new words re-bound to their constants after pass 1, an opt-in (docs/model.md)
     mstep: str = "sgd"
     #: the split-merge move over each channel's new constants (:mod:`gal_ppl.learning.allocation`)
     #: after ``restart_passes`` passes (after the restarts' choice when there are restarts), when

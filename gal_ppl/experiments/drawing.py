@@ -5,8 +5,8 @@
 (matplotlib's import, 0.7-0.9 CPU s, and the four figures, about 2 CPU s, Figure 5's 238
 labels most of it) took the parent's interpreter from the scheduler and the vision-only
 baseline it runs there, on a machine whose cores the workers fill. :class:`FigureProcess`
-starts one process at the start of the run instead: it imports matplotlib while the parent
-reads the data set and imports the rest on the other core (which then idles), and draws what it
+starts one process at the start of the run instead: it reads the data set and imports matplotlib
+while the parent imports ``torch._dynamo`` on the other core (see ``first`` below), and draws what it
 is sent while the parent goes on. The figures are the same bytes: the same functions of the same
 data (:func:`~gal_ppl.experiments.figures.drawn_from`), with matplotlib's defaults in either
 process.

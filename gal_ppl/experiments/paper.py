@@ -23,19 +23,21 @@ starts, then training and the baseline), run on an executor
 (:mod:`~gal_ppl.experiments.executors`): by default ``jobs`` worker processes (one torch
 thread each) or this process when ``jobs == 1``; or Ray tasks on a cluster.
 Results are assembled by task name, so they depend neither on ``jobs`` nor on the executor.
-The dataset is featurised here first (local workers read the cache; Ray workers get it from
-the object store). With one supervised start (Figure 4's), it runs in this process first and
-the default local pool is then forked from it on Linux (its workers start with the imported library and the
-featurised data set, and import and read nothing); with several supervised starts it is forked
-before them, from this process before any training has run in it; off Linux it is spawned
-before them and its workers import and read the cache meanwhile;
+The dataset is featurised first, here or by the figure process beside a local pool (local
+workers read the cache; Ray workers get it from the object store). With one supervised start
+(Figure 4's), it runs in this process first and the default local pool is then forked from it on
+Linux (its workers start with the imported library and the featurised data set, and import and
+read nothing); with several supervised starts it is forked before them, from this process before
+any training has run in it; off Linux it is spawned before them and its workers import and read
+the cache meanwhile;
 the pool serves both stages, and the vision-only baseline runs in this process while the workers
 train (no worker is left alone with it at the end). With several supervised starts on a local
 pool the two stages are one map in which each training run (and the baseline) starts as soon
 as its own supervised start is in (:mod:`~gal_ppl.experiments.scheduling`), each stage's
 tasks on the most example-passes first (:func:`largest_first`). The figures are drawn apart
-(:func:`figure_drawing`: beside a local pool, a process of their own, which imports matplotlib
-while this process reads the data set; a thread of this process otherwise): Figure 5 (run 0's
+(:func:`figure_drawing`: beside a local pool, a process of their own, forked first, which reads
+the data set and hands it to this process, then imports matplotlib, while this process imports
+``torch._dynamo``; a thread of this process otherwise): Figure 5 (run 0's
 lexeme weights) as soon as run 0 is in, and Figure 4, the learning curve and Figure 6 as soon
 as the tasks each shows are, so that less waits at either end of the run (the same figures;
 the main thread draws what is left after it).

@@ -56,6 +56,7 @@ if LOG:
     TARGETS = {
         "gal_ppl.experiments.tasks": ["dataset", "run_bootstrap", "run_train", "run_vision", "evaluate_ids"],
         "gal_ppl.experiments.paper": ["run_paper", "execute"],
+        "gal_ppl.experiments.executors": ["LocalExecutor.start"],
         "gal_ppl.experiments.figures": ["write_all"],
         "gal_ppl.experiments.report": ["write_report"],
         "gal_ppl.experiments.analysis": ["constant_meanings", "classifier_accuracy", "figure5_table"],
@@ -107,7 +108,7 @@ if LOG:
 
 #: the long phases shown on the timeline (the per-pass evaluations are many and short: totals only)
 SHOWN = {"run_bootstrap", "run_train", "run_vision", "write_all", "write_report", "load_dataset",
-         "featurize_dataset"}
+         "featurize_dataset", "start"}   # start: LocalExecutor.start, the pool's fork (the serial start's end)
 
 
 def events(folder: str | Path) -> list[dict]:

@@ -23,21 +23,19 @@ starts, then training and the baseline), run on an executor
 (:mod:`~gal_ppl.experiments.executors`): by default ``jobs`` worker processes (one torch
 thread each) or this process when ``jobs == 1``; or Ray tasks on a cluster.
 Results are assembled by task name, so they depend neither on ``jobs`` nor on the executor.
-The dataset is featurised first, here or by the figure process beside a local pool (local
-workers read the cache; Ray workers get it from the object store). With one supervised start
-(Figure 4's), it runs in this process first and the default local pool is then forked from it on
-Linux (its workers start with the imported library and the featurised data set, and import and
-read nothing); with several supervised starts it is forked before them, from this process before
-any training has run in it; off Linux it is spawned before them and its workers import and read
-the cache meanwhile;
+The dataset is featurised here first (local workers read the cache; Ray workers get it from
+the object store). With one supervised start (Figure 4's), it runs in this process first and
+the default local pool is then forked from it on Linux (its workers start with the imported library and the
+featurised data set, and import and read nothing); with several supervised starts it is forked
+before them, from this process before any training has run in it; off Linux it is spawned
+before them and its workers import and read the cache meanwhile;
 the pool serves both stages, and the vision-only baseline runs in this process while the workers
 train (no worker is left alone with it at the end). With several supervised starts on a local
 pool the two stages are one map in which each training run (and the baseline) starts as soon
 as its own supervised start is in (:mod:`~gal_ppl.experiments.scheduling`), each stage's
 tasks on the most example-passes first (:func:`largest_first`). The figures are drawn apart
-(:func:`figure_drawing`: beside a local pool, a process of their own, forked first, which reads
-the data set and hands it to this process, then imports matplotlib, while this process imports
-``torch._dynamo``; a thread of this process otherwise): Figure 5 (run 0's
+(:func:`figure_drawing`: beside a local pool, a process of their own, which imports matplotlib
+while this process reads the data set; a thread of this process otherwise): Figure 5 (run 0's
 lexeme weights) as soon as run 0 is in, and Figure 4, the learning curve and Figure 6 as soon
 as the tasks each shows are, so that less waits at either end of the run (the same figures;
 the main thread draws what is left after it).
@@ -50,7 +48,6 @@ import gc
 import importlib
 import importlib.metadata as md
 import platform
-import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -322,64 +319,16 @@ def part_figures_data(cfg: PaperConfig, info: dict, part: str, got: dict[str, di
     return figures.drawn_from(R.assemble(replace(cfg, parts=[part]), info, res1, res2, {}, {}, PAPER))
 
 
-def load_featurised(data: str, extractor: str, progress: bool):
-    """The data set of a run, featurised (from its cache when it has one); examples whose
-    target object perception lost stay, the lost object scored as missed."""
-    return featurize_dataset(load_dataset(data), extractor=extractor, progress=progress, keep_lost=True)
-
-
-def figure_drawing(jobs: int, executor: Executor | None,
-                   load: tuple | None = None) -> FigureProcess | ThreadPoolExecutor:
+def figure_drawing(jobs: int, executor: Executor | None) -> FigureProcess | ThreadPoolExecutor:
     """Where :func:`run_paper` draws its figures while the tasks run: a
     :class:`~gal_ppl.experiments.drawing.FigureProcess` when a local pool of several workers runs
     them (the parent's interpreter then schedules and runs the vision-only baseline, and
     matplotlib's import goes on the core the parent's serial start leaves idle), else one
-    thread of this process (a run in this process, or on Ray, keeps its figures here).
-    ``load``: :func:`load_featurised`'s arguments, for a forked process to read the data set
-    first (:func:`reads_data`), while this process imports ``torch._dynamo``."""
+    thread of this process (a run in this process, or on Ray, keeps its figures here)."""
     ex_jobs = jobs if executor is None else (executor.jobs if isinstance(executor, LocalExecutor) else 1)
     if ex_jobs > 1 and can_start():
-        forked = sys.platform.startswith("linux")
-        return FigureProcess(first=(load_featurised, load) if load is not None and forked else None)
+        return FigureProcess()
     return ThreadPoolExecutor(max_workers=1, thread_name_prefix="figures")
-
-
-def reads_data(drawing: FigureProcess | ThreadPoolExecutor) -> bool:
-    """Whether ``drawing`` is a figure process that reads the run's data set as it starts."""
-    return isinstance(drawing, FigureProcess) and drawing.has_first
-
-
-def import_optimiser_machinery() -> None:
-    """Import ``torch._dynamo`` now (1.2-1.8 CPU s), which torch.optim's first optimiser
-    imports (``torch._disable_dynamo`` at ``Optimizer.add_param_group``): the supervised starts'
-    classifier fits (L-BFGS), the learner's M-step and the vision-only baseline construct one.
-    Done in the parent before a local pool is forked, so that its workers inherit it and import
-    nothing; with the collector off (its ~200,000 objects live as long as the process), then
-    frozen out of its care."""
-    gc.disable()
-    try:
-        importlib.import_module("torch._dynamo")
-        gc.freeze()
-    finally:
-        gc.enable()
-
-
-def _dataset(cfg: PaperConfig, drawing: FigureProcess | ThreadPoolExecutor, progress: bool):
-    """The run's featurised data set: read by the figure process (:func:`reads_data`) while
-    this process imports ``torch._dynamo`` (the parent's serial start: the figure process reads
-    it on the core that is otherwise idle then), or read here. Where the figure process could not
-    answer with it (any error: an unreadable data set, an error that cannot be pickled), it is
-    read here, so the error raised is the one a read here raises."""
-    if not reads_data(drawing):
-        return load_featurised(cfg.data, cfg.extractor, progress)
-    assert isinstance(drawing, FigureProcess)
-    import_optimiser_machinery()
-    try:
-        ds = drawing.first_result()
-    except Exception:  # noqa: BLE001  read again here: the error, if any, raised as this process's own
-        return load_featurised(cfg.data, cfg.extractor, progress)
-    gc.freeze()   # as the objects read here would be by the fork (LocalExecutor.start)
-    return ds
 
 
 def _import_matplotlib(drawing: FigureProcess | ThreadPoolExecutor) -> None:
@@ -415,23 +364,17 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    # the library and the data set live as long as the run: out of the collector's full passes
-    # (the supervised start's collections walked them: 0.4 of its 3.6 CPU s), unfrozen at the end
-    # unless the caller had frozen objects already (gal demo: its imports)
-    frozen = gc.get_freeze_count() == 0
-    # where the figures are drawn (figure_drawing): a process started now reads the data set
-    # and imports matplotlib while this one imports torch._dynamo; one thread here otherwise
-    # (started at its first job)
-    drawing = figure_drawing(jobs, executor, load=(cfg.data, cfg.extractor, progress))
+    # where the figures are drawn (figure_drawing): a process started now imports matplotlib
+    # while this one reads the data set; one thread here otherwise (started at its first job)
+    drawing = figure_drawing(jobs, executor)
     try:
-        ds = _dataset(cfg, drawing, progress)
+        # examples whose target object perception lost stay, the lost object scored as missed
+        ds = featurize_dataset(load_dataset(cfg.data), extractor=cfg.extractor, progress=progress, keep_lost=True)
         t_feat = time.perf_counter() - t0
         check_config(cfg, ds)
         stage1, stage2, info = plan(cfg, ds, out / "models")
     except BaseException:
         drawing.shutdown(wait=True)
-        if frozen:
-            gc.unfreeze()
         raise
     info["perception"] = {k: v for k, v in ds.config.get("perception", {}).items()
                           if k not in ("extractor", "segmentation")}
@@ -468,14 +411,23 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
     # read the cached features again: 2.5-3 core-s each, a sixth of `gal demo`'s CPU time).
     ex = executor or LocalExecutor(jobs)
     local = isinstance(ex, LocalExecutor)
+    # the library and the data set live as long as the run: out of the collector's full passes
+    # (the supervised start's collections walked them: 0.4 of its 3.6 CPU s), unfrozen at the end
+    frozen = gc.get_freeze_count() == 0
     if frozen:
         gc.freeze()
     try:
         if local and len(stage1) > 1 and ex.jobs > 1:
-            # torch._dynamo once here, before the fork, not once in every worker (done already
-            # where the figure process read the data set)
-            if "torch._dynamo" not in sys.modules:
-                import_optimiser_machinery()
+            # torch.optim's first optimiser imports torch._dynamo (1.2-1.7 CPU s): the supervised
+            # starts' classifier fits (L-BFGS) and this process's vision-only baseline construct
+            # one, so it is imported once here, before the fork, not once in every worker; with
+            # the collector off (its ~200,000 objects live as long as the process), then frozen
+            gc.disable()
+            try:
+                importlib.import_module("torch._dynamo")
+                gc.freeze()
+            finally:
+                gc.enable()
             ex.start(warm=list(data), inherit=data)
             _import_matplotlib(drawing)
             # one map of both stages: each training run starts as soon as its own supervised

@@ -273,3 +273,38 @@ def test_cli_replay_weight_reaches_the_protocol(monkeypatch, tmp_path):
     with pytest.raises(SystemExit) as bad:
         main(base + ["--replay-weight", "-1"])
     assert bad.value.code not in (0, None)
+
+
+def test_replay_objects_replays_the_start_objects(tiny):
+    """``replay_objects=True``: the M-step gets, for every supervised object classifier (the
+    colours and shapes), the labelled objects its supervised start was fitted on (the
+    bootstrap's :func:`~gal_ppl.bootstrap.classifier_training_set`, the same features and
+    labels), and no relation unless ``replay_relations`` names them; those classifiers still
+    move in EM (not frozen), and the start is a fixed point of the replayed objective (its
+    gradient there is the L-BFGS fit's, near zero)."""
+    from gal_ppl.bootstrap import classifier_training_set, supervised_examples
+    from gal_ppl.experiments.counting import replay_mstep, supervised_objects, supervised_relations
+    from gal_ppl.learning.replay_mstep import _objective
+
+    run = prepare_counting(tiny, passes=1, untrained=["between"], test_fraction=0.5)
+    objs, rels = supervised_objects(run), supervised_relations(run)
+    assert objs and not set(objs) & set(rels)
+    assert set(objs) | set(rels) == set(run.model.config["bootstrap"]["attributes"])
+    probe = replay_mstep(run, relations=False, objects=True)
+    assert probe.classifiers == tuple(objs)
+    both = replay_mstep(run, objects=True)
+    assert set(both.classifiers) == set(objs) | set(rels)
+    sup = supervised_examples(run.data, run.model.config["bootstrap"]["attributes"], run.init)
+    bank = run.model.bank
+    probe.bind(run.model)
+    for a in objs:
+        x, y = classifier_training_set(run.data, sup, a)
+        assert probe.raw[a][0].shape == x.shape and (probe.raw[a][1] == y).all()
+        theta = torch.cat([bank.weight[a].detach().reshape(-1), bank.bias[a].detach().reshape(-1)]).double()
+        grad = _objective(theta, probe.z[a], probe.y[a], probe._l2n(a))[1]
+        assert float(grad.abs().max()) < 1e-3 * len(y)       # the start minimises S (the bank's own fit)
+    with pytest.raises(ValueError):
+        replay_mstep(run, relations=False, objects=False)
+    start = {k: v.detach().clone() for k, v in bank.weight.items()}
+    train_counting(run, replay_objects=True)
+    assert any(not torch.equal(start[a], bank.weight[a].detach()) for a in objs)

@@ -144,3 +144,47 @@ def test_bad_settings_are_refused():
     for bad in (-1.0, float("inf"), float("nan")):
         with pytest.raises(ValueError):
             ReplaySGD({"r": (x, y)}, share=0.1, weight=bad)
+
+
+def test_a_stacked_leaf_steps_as_its_rows():
+    """Where one M-step owns a whole channel the learner hands the stacked leaf
+    ``bank[<ch>].weight`` (K, D) (gal_ppl.learning.mstep): each row then takes the step it takes
+    when handed alone (``bank.<c>.weight``), in place, and every gradient is consumed; a leaf
+    with a row that is not one of the M-step's classifiers is refused."""
+    x1, y1 = _data(seed=1)
+    x2, y2 = _data(seed=2)
+    d = x1.shape[1]
+
+    def fresh():
+        model = _Model(d)
+        model.bank.add("s", "relation")
+        m = ReplaySGD({"r": (x1, y1), "s": (x2, y2)}, share=0.05, l2=1e-2, decay=0.0)
+        m.bind(model)
+        return m, model
+
+    rng = np.random.default_rng(3)
+    w0 = torch.tensor(rng.normal(size=(2, d)), dtype=torch.float64)
+    b0 = torch.tensor(rng.normal(size=2), dtype=torch.float64)
+    gw = torch.tensor(rng.normal(size=(2, d)), dtype=torch.float64)
+    gb = torch.tensor(rng.normal(size=2), dtype=torch.float64)
+    m, _ = fresh()
+    rows = {}
+    for k, c in enumerate(("r", "s")):
+        w, b = w0[k].clone(), b0[k].clone()
+        w.grad, b.grad = gw[k].clone(), gb[k].clone()
+        rows[f"bank.{c}.weight"], rows[f"bank.{c}.bias"] = w, b
+    m.update(rows, None, 0, 4)
+    m2, _ = fresh()
+    lw, lb = w0.clone(), b0.clone()
+    lw.grad, lb.grad = gw.clone(), gb.clone()
+    m2.update({"bank[relation].weight": lw, "bank[relation].bias": lb}, None, 0, 4)
+    for k, c in enumerate(("r", "s")):
+        assert torch.allclose(lw[k], rows[f"bank.{c}.weight"], atol=1e-12)
+        assert torch.allclose(lb[k], rows[f"bank.{c}.bias"], atol=1e-12)
+    assert not torch.allclose(lw, w0)                   # it moved, in place
+    assert lw.grad is None and lb.grad is None and all(p.grad is None for p in rows.values())
+    m3 = ReplaySGD({"r": (x1, y1)}, share=0.05, l2=1e-2, decay=0.0)
+    m3.bind(fresh()[1])                                   # "s" is in the bank, not in the M-step
+    lw.grad = gw.clone()
+    with pytest.raises(ValueError):
+        m3.update({"bank[relation].weight": lw}, None, 0, 4)

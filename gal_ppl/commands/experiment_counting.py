@@ -39,9 +39,13 @@ def add_arguments(p) -> None:
                    help="keep the supervised start's labelled pairs in every M-step of its relation "
                         "classifiers (semi-supervised EM, gal_ppl.learning.replay_mstep): data (the pairs' own "
                         "objective) or laplace (its quadratic approximation at the start); off by default")
+    p.add_argument("--replay-objects", action="store_true",
+                   help="keep the supervised start's labelled objects in every M-step of its object classifiers "
+                        "(the colours and shapes; semi-supervised EM as --replay-relations, in its mode or data); "
+                        "off by default")
     p.add_argument("--replay-weight", type=nonneg_float, default=1.0, metavar="LAMBDA",
-                   help="with --replay-relations: the copies of the labelled pairs' objective per EM pass "
-                        "(Nigam et al.'s weight of the labelled data; 0 is the paper's step; default 1)")
+                   help="with --replay-relations or --replay-objects: the copies of the labelled data's objective "
+                        "per EM pass (Nigam et al.'s weight of the labelled data; 0 is the paper's step; default 1)")
     p.add_argument("--unsure-false", action="store_true",
                    help="fit the supervised start's relations with the too-close-to-call pairs labelled 0 (the "
                         "generator's convention; with --replay-relations they stay in its M-steps); off by default")
@@ -61,5 +65,5 @@ def run(args) -> int:
                              test_per_scene=args.test_per_scene, label_sizes=args.label_sizes,
                              presuppose=args.presuppose, mstep=args.mstep, each_conjunct=args.each_conjunct,
                              replay_relations=args.replay_relations, unsure_false=args.unsure_false,
-                             replay_weight=args.replay_weight),
+                             replay_weight=args.replay_weight, replay_objects=args.replay_objects),
         summary_table)

@@ -70,7 +70,8 @@ from gal_ppl.synth.relations import SIZE_RELATION
 
 __all__ = ["COUNTING_MSTEPS", "SIZE_CONSTRUCTIONS", "CountingRun", "SizeStart", "counting_msteps",
            "evaluate_by_construction", "exact_size_hits", "prepare_counting", "replay_mstep", "run_counting",
-           "size_block_width", "size_examples", "size_start", "summary_table", "supervised_relations", "train_counting"]
+           "size_block_width", "size_examples", "size_start", "summary_table", "supervised_objects",
+           "supervised_relations", "train_counting"]
 
 #: the constructions that read the learned ``bigger`` relation
 SIZE_CONSTRUCTIONS = ("comparison", "size_superlative")
@@ -283,18 +284,38 @@ def supervised_relations(run: CountingRun) -> list[str]:
             if data.channels.get(data.attributes.get(a, "")) == "pair"]
 
 
-def replay_mstep(run: CountingRun, mode: str = "data", learning_rate: float | None = None, weight: float = 1.0):
+def supervised_objects(run: CountingRun) -> list[str]:
+    """The object classifiers fitted in ``run``'s supervised start (its attributes on an object
+    channel: the colours and shapes of :data:`~gal_ppl.experiments.relations.DEFAULT_INITIAL`)."""
+    data = run.data
+    return [a for a in run.model.config["bootstrap"]["attributes"]
+            if data.channels.get(data.attributes.get(a, "")) != "pair"]
+
+
+def replay_mstep(run: CountingRun, mode: str = "data", learning_rate: float | None = None, weight: float = 1.0,
+                 relations: bool = True, objects: bool = False):
     """:class:`~gal_ppl.learning.replay_mstep.ReplaySGD` on ``run``'s supervised relations
-    (:func:`supervised_relations`) with the labelled pairs their supervised start was fitted on
-    (:func:`gal_ppl.bootstrap.relation_training_set` of the start's examples, its ``l2`` and
-    ``unsure_false``), ``weight`` (``λ``) copies of them per pass of ``run.train + run.init``."""
-    from gal_ppl.bootstrap import relation_training_set, supervised_examples  # noqa: PLC0415
+    (:func:`supervised_relations`, with ``relations``) with the labelled pairs their supervised
+    start was fitted on (:func:`gal_ppl.bootstrap.relation_training_set` of the start's
+    examples, its ``l2`` and ``unsure_false``), and with ``objects`` on its supervised object
+    classifiers (:func:`supervised_objects`) with the labelled objects theirs was fitted on
+    (:func:`gal_ppl.bootstrap.classifier_training_set`: every object of the start's scenes,
+    labelled by the truth); ``weight`` (``λ``) copies of them per pass of ``run.train + run.init``."""
+    from gal_ppl.bootstrap import (  # noqa: PLC0415
+        classifier_training_set,
+        relation_training_set,
+        supervised_examples,
+    )
     from gal_ppl.learning.replay_mstep import ReplaySGD  # noqa: PLC0415
 
+    if not (relations or objects):
+        raise ValueError("replay_mstep needs relations, objects or both to replay")
     boot = run.model.config["bootstrap"]
     sup = supervised_examples(run.data, boot["attributes"], run.init)
     labelled = {r: relation_training_set(run.data, sup, r, unsure_false=bool(boot.get("unsure_false", False)))
-                for r in supervised_relations(run)}
+                for r in (supervised_relations(run) if relations else [])}
+    labelled.update({a: classifier_training_set(run.data, sup, a) for a in (supervised_objects(run) if objects
+                                                                             else [])})
     lessons = len(run.train) + len(run.init)
     lr = {} if learning_rate is None else {"learning_rate": learning_rate}
     return ReplaySGD(labelled, share=1.0 / max(lessons, 1), l2=float(boot.get("l2", 1e-2)), mode=mode,
@@ -304,7 +325,7 @@ def replay_mstep(run: CountingRun, mode: str = "data", learning_rate: float | No
 def train_counting(run: CountingRun, progress: bool = False, mstep: str = "sgd",
                    learning_rate: float | None = None, anchor_relations: float | None = None,
                    anchor_bias: bool = True, replay_relations: str | None = None,
-                   replay_weight: float = 1.0) -> None:
+                   replay_weight: float = 1.0, replay_objects: bool = False) -> None:
     """The EM passes of :func:`run_counting` on ``run.model`` (in place); ``mstep``: the
     M-steps (:func:`counting_msteps`); ``learning_rate``: the EM step size
     (None: :class:`~gal_ppl.learning.OnlineEM`'s default); ``anchor_relations``: None (the
@@ -316,16 +337,20 @@ def train_counting(run: CountingRun, progress: bool = False, mstep: str = "sgd",
     :class:`~gal_ppl.learning.replay_mstep.ReplaySGD` (``"data"``, ``"laplace"``), an opt-in:
     the supervised start's relation classifiers keep their labelled pairs in every M-step
     (semi-supervised EM; not with ``anchor_relations``); ``replay_weight``: its ``λ``, the copies
-    of the labelled pairs' objective per pass (1, the default, is one)."""
+    of the labelled pairs' objective per pass (1, the default, is one); ``replay_objects`` (an
+    opt-in, off by default): the supervised start's object classifiers keep their labelled
+    objects in every M-step the same way (:func:`replay_mstep`'s ``objects``; in
+    ``replay_relations``' mode, ``"data"`` without it)."""
     data, cfg = run.data, run.config
     msteps = counting_msteps(mstep)
-    if replay_relations is None and replay_weight != 1.0:
+    if replay_relations is None and not replay_objects and replay_weight != 1.0:
         raise ValueError("replay_weight is the weight of replay_relations' labelled pairs; name a replay mode")
-    if replay_relations is not None:
-        if anchor_relations is not None:
-            raise ValueError("replay_relations and anchor_relations are two M-steps of the same classifiers; "
-                             "choose one")
-        msteps = [replay_mstep(run, replay_relations, learning_rate, weight=replay_weight)] + list(msteps or [])
+    if replay_relations is not None and anchor_relations is not None:
+        raise ValueError("replay_relations and anchor_relations are two M-steps of the same classifiers; "
+                         "choose one")
+    if replay_relations is not None or replay_objects:
+        msteps = [replay_mstep(run, replay_relations or "data", learning_rate, weight=replay_weight,
+                               relations=replay_relations is not None, objects=replay_objects)] + list(msteps or [])
     if anchor_relations is not None:
         from gal_ppl.learning.anchored_mstep import AnchoredSGD  # noqa: PLC0415
 
@@ -345,7 +370,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
                  test_per_scene: int = 0, label_sizes: bool = False, presuppose: bool = True,
                  mstep: str = "sgd", each_conjunct: bool = True,
                  replay_relations: str | None = None, unsure_false: bool = False,
-                 replay_weight: float = 1.0) -> dict[str, Any]:
+                 replay_weight: float = 1.0, replay_objects: bool = False) -> dict[str, Any]:
     """The protocol of the module docstring on the dataset at ``path``; JSON-able result.
     ``presuppose``: every statement refers, so the prediction is ``argmax_{G ≠ ∅}``
     (:func:`gal_ppl.inference.presuppose.predict_nonempty`); each row also has the plain
@@ -355,7 +380,8 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     what learning it from pointing can give. ``mstep``: the learner's M-steps
     (:data:`COUNTING_MSTEPS`). ``each_conjunct`` (with ``presuppose``): a coordination reading
     also presupposes each of its conjuncts (:mod:`gal_ppl.grounding.conjuncts`).
-    ``replay_relations``, ``replay_weight``: :func:`train_counting`'s, ``unsure_false``: :func:`prepare_counting`'s
+    ``replay_relations``, ``replay_weight``, ``replay_objects``: :func:`train_counting`'s,
+    ``unsure_false``: :func:`prepare_counting`'s
     (opt-ins, off by default)."""
     counting_msteps(mstep)            # an unknown name fails before the featurisation
     t0 = time.perf_counter()
@@ -366,7 +392,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     rule = {"presuppose": presuppose, "each_conjunct": each_conjunct}
     language_only = evaluate_by_construction(model, data, strategy, test, **rule)
     train_counting(run, progress=progress, mstep=mstep, replay_relations=replay_relations,
-                   replay_weight=replay_weight)
+                   replay_weight=replay_weight, replay_objects=replay_objects)
     joint = evaluate_by_construction(model, data, strategy, test, **rule)
     held = evaluate_by_construction(model, data, strategy, run.held_out, **rule) if run.held_out else {}
     plainish = ("plain", "relational", "negated")
@@ -380,6 +406,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
             "held_out_sentences": [[e.sentence, e.logical_form, list(e.target)] for e in run.held_out],
             "passes": passes, "mstep": mstep, "seed": seed, "replay_relations": replay_relations,
             "replay_weight": float(replay_weight), "unsure_false": bool(unsure_false),
+            "replay_objects": bool(replay_objects),
             "seconds": time.perf_counter() - t0}
 
 

@@ -45,7 +45,11 @@ the pointing's pull on ``left_of`` outweighs them), so it is an opt-in
 
 The labelled pairs are given raw (:func:`gal_ppl.bootstrap.relation_training_set`) and
 standardised with the bank's channel statistics in :meth:`bind`. Features are the pair
-channel's, not antisymmetric (the ``relation`` channel); the logit is ``w · z + b``.
+channel's, not antisymmetric (the ``relation`` channel); the logit is ``w · z + b``. The same
+step serves the start's object classifiers (the colours and shapes) with the labelled objects
+they were fitted on (:func:`gal_ppl.bootstrap.classifier_training_set`; the counting
+protocol's ``--replay-objects``, docs/experiments.md section (82)): any classifier of the bank
+whose start minimised ``S`` on the data given.
 """
 
 from __future__ import annotations
@@ -58,6 +62,7 @@ import torch
 
 from gal_ppl.learning.mstep import MStep
 from gal_ppl.learning.optim import OnlineSGD
+from gal_ppl.params import StackedRows
 
 __all__ = ["REPLAY_MODES", "ReplaySGD"]
 
@@ -106,12 +111,14 @@ class ReplaySGD(MStep):
         self.y: dict[str, torch.Tensor] = {}
         self.anchors: dict[str, torch.Tensor] = {}     # θ0 per classifier (laplace mode)
         self.hessians: dict[str, torch.Tensor] = {}
+        self._rows: StackedRows | None = None          # a stacked leaf's classifiers (bind)
 
     def owns(self, name: str) -> bool:
         return name in self._names
 
     def bind(self, model: Any) -> None:
         bank = model.bank
+        self._rows = StackedRows(model)
         for c, (x, y) in self.raw.items():
             ch = bank.channel_of_[c]
             z = bank.standardise(ch, x, dtype=torch.float64)
@@ -153,36 +160,50 @@ class ReplaySGD(MStep):
                 break
         return theta
 
+    def _by_class(self, params: Mapping[str, torch.Tensor]
+                  ) -> tuple[dict[str, dict[str, tuple[torch.Tensor, torch.Tensor | None]]], list[torch.Tensor]]:
+        """Classifier -> part -> (its tensor, its gradient), from one classifier's rows or from a
+        channel's stacked leaf whose every row is one of ours (the learner hands the leaf itself
+        when one M-step owns the whole channel, e.g. every object classifier where EM adds none);
+        and the tensors whose ``.grad`` to clear."""
+        by_class: dict[str, dict[str, tuple[torch.Tensor, torch.Tensor | None]]] = {}
+        consumed = []
+        for name, p in params.items():
+            consumed.append(p)
+            if name in self._names:
+                c, part = self._names[name]
+                by_class.setdefault(c, {})[part] = (p, p.grad)
+                continue
+            rows = self._rows(name) if self._rows is not None else None
+            if not rows or any(r not in self.classifiers for r in rows):
+                raise ValueError(f"ReplaySGD was handed {name!r}, a whole channel's leaf with a row that is not "
+                                 "one of its classifiers: it steps its own classifiers only, so another M-step "
+                                 "must own that channel's other classifiers (e.g. the learner's new ones)")
+            part = name.rpartition(".")[2]
+            for k, c in enumerate(rows):
+                by_class.setdefault(c, {})[part] = (p[k], None if p.grad is None else p.grad[k])
+        return by_class, consumed
+
     def update(self, params: Mapping[str, torch.Tensor], records: Any, t: int, n: int) -> None:
         lr = self.optim.lr(int(t))
         s = self.weight * self.share * max(int(n), 1)
-        by_class: dict[str, dict[str, torch.Tensor]] = {}
-        for name, p in params.items():
-            if name not in self._names:    # a channel's stacked leaf: every row of it is ours
-                raise ValueError(f"ReplaySGD was handed {name!r}, a whole channel's leaf: it steps one "
-                                 "classifier's row at a time, so another M-step must own a classifier of "
-                                 "that channel (e.g. the learner's new ones)")
-            c, part = self._names[name]
-            by_class.setdefault(c, {})[part] = p
+        by_class, consumed = self._by_class(params)
         with torch.no_grad():
             for c, parts in by_class.items():
                 if set(parts) != {"weight", "bias"}:     # both or neither (a classifier is one row)
-                    for p in parts.values():
-                        p.grad = None
                     continue
-                w, b = parts["weight"], parts["bias"]
+                (w, gw), (b, gb) = parts["weight"], parts["bias"]
                 theta = torch.cat([w.detach().reshape(-1), b.detach().reshape(-1)]).to(torch.float64)
                 if self.mode == "laplace" and c not in self.anchors:
                     self.anchors[c] = theta.clone()      # θ0: the classifier before its first step (the start)
-                gw, gb = w.grad, b.grad
                 if gw is not None and gb is not None and bool(torch.isfinite(gw).all()) \
                         and bool(torch.isfinite(gb).all()):
                     theta = theta - lr * torch.cat([gw.reshape(-1), gb.reshape(-1)]).to(torch.float64)
                 theta = self.prox(c, theta, lr, s)
                 w.copy_(theta[:-1].reshape(w.shape).to(w.dtype))
                 b.copy_(theta[-1].reshape(b.shape).to(b.dtype))
-                w.grad = None
-                b.grad = None
+            for p in consumed:
+                p.grad = None
 
     def state_dict(self) -> dict[str, Any]:
         return {"mode": self.mode, "share": self.share, "l2": self.l2, "weight": self.weight,

@@ -414,8 +414,12 @@ def main() -> None:
     ap.add_argument("--replay-relations", choices=("data", "laplace"),
                     help="keep the supervised start's labelled pairs in its relations' M-steps (ReplaySGD); "
                     "off by default")
+    ap.add_argument("--replay-objects", action="store_true",
+                    help="keep the supervised start's labelled objects in its object classifiers' M-steps "
+                    "(ReplaySGD, gal experiment counting --replay-objects); off by default")
     ap.add_argument("--replay-weight", type=float, default=1.0, metavar="LAMBDA",
-                    help="with --replay-relations: copies of the labelled pairs' objective per pass (default 1)")
+                    help="with --replay-relations or --replay-objects: copies of the labelled data's objective "
+                    "per pass (default 1)")
     ap.add_argument("--save", metavar="DIR", help="write the trained model folder there")
     ap.add_argument("--load", metavar="DIR", help="a model folder written by --save on the same data and "
                     "arguments: no training")
@@ -435,7 +439,7 @@ def main() -> None:
     else:
         train_counting(run, mstep=args.mstep, anchor_relations=args.anchor_relations,
                        anchor_bias=not args.free_bias, replay_relations=args.replay_relations,
-                       replay_weight=args.replay_weight)
+                       replay_weight=args.replay_weight, replay_objects=args.replay_objects)
     if args.save:
         run.model.save(args.save)
     raw = load_dataset(path)

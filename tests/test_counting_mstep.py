@@ -251,7 +251,8 @@ def test_replay_relations_runs_and_moves_the_relations(tiny):
 
 def test_cli_replay_weight_reaches_the_protocol(monkeypatch, tmp_path):
     """``gal experiment counting --replay-weight λ`` hands ``λ`` to :func:`run_counting`
-    (default 1, one copy of the labelled pairs per pass); a negative ``λ`` is refused at parse time."""
+    (default 1, one copy of the labelled pairs per pass), ``--replay-objects`` its flag (off by
+    default, and without ``--replay-relations``); a negative ``λ`` is refused at parse time."""
     from gal_ppl.cli import main
     from gal_ppl.experiments import counting
 
@@ -270,6 +271,11 @@ def test_cli_replay_weight_reaches_the_protocol(monkeypatch, tmp_path):
         with pytest.raises(SystemExit):
             main(base + extra)
         assert seen["replay_weight"] == want and seen["replay_relations"] == "data"
+        assert seen["replay_objects"] is False                    # --replay-objects is off by default
+    seen.clear()
+    with pytest.raises(SystemExit):
+        main(base[:-2] + ["--replay-objects"])
+    assert seen["replay_objects"] is True and seen["replay_relations"] is None
     with pytest.raises(SystemExit) as bad:
         main(base + ["--replay-weight", "-1"])
     assert bad.value.code not in (0, None)

@@ -286,7 +286,7 @@ def supervised_relations(run: CountingRun) -> list[str]:
 
 def supervised_objects(run: CountingRun) -> list[str]:
     """The object classifiers fitted in ``run``'s supervised start (its attributes on an object
-    channel: the colours and shapes of :data:`~gal_ppl.experiments.relations.DEFAULT_INITIAL`)."""
+    channel: the colours and shapes of ``gal_ppl.experiments.relations.DEFAULT_INITIAL``)."""
     data = run.data
     return [a for a in run.model.config["bootstrap"]["attributes"]
             if data.channels.get(data.attributes.get(a, "")) != "pair"]

@@ -252,7 +252,7 @@ def test_replay_relations_runs_and_moves_the_relations(tiny):
 def test_cli_replay_weight_reaches_the_protocol(monkeypatch, tmp_path):
     """``gal experiment counting --replay-weight λ`` hands ``λ`` to :func:`run_counting`
     (default 1, one copy of the labelled pairs per pass), ``--replay-objects`` its flag (off by
-    default, and without ``--replay-relations``); a negative ``λ`` is refused at parse time."""
+    default, and without ``--replay-relations``; with it, both replayed under one ``λ``); a negative ``λ`` is refused at parse time."""
     from gal_ppl.cli import main
     from gal_ppl.experiments import counting
 
@@ -276,6 +276,10 @@ def test_cli_replay_weight_reaches_the_protocol(monkeypatch, tmp_path):
     with pytest.raises(SystemExit):
         main(base[:-2] + ["--replay-objects"])
     assert seen["replay_objects"] is True and seen["replay_relations"] is None
+    seen.clear()                                  # both together (section (83)'s candidate), one λ for both
+    with pytest.raises(SystemExit):
+        main(base + ["--replay-objects", "--replay-weight", "2"])
+    assert seen["replay_objects"] is True and seen["replay_relations"] == "data" and seen["replay_weight"] == 2.0
     with pytest.raises(SystemExit) as bad:
         main(base + ["--replay-weight", "-1"])
     assert bad.value.code not in (0, None)

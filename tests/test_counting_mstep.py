@@ -252,7 +252,8 @@ def test_replay_relations_runs_and_moves_the_relations(tiny):
 def test_cli_replay_weight_reaches_the_protocol(monkeypatch, tmp_path):
     """``gal experiment counting --replay-weight λ`` hands ``λ`` to :func:`run_counting`
     (default 1, one copy of the labelled pairs per pass), ``--replay-objects`` its flag (off by
-    default, and without ``--replay-relations``; with it, both replayed under one ``λ``); a negative ``λ`` is refused at parse time."""
+    default, and without ``--replay-relations``; with it, both replayed under one ``λ``); a
+    negative ``λ`` is refused at parse time."""
     from gal_ppl.cli import main
     from gal_ppl.experiments import counting
 

@@ -2,10 +2,11 @@
 
 ``gal train``, ``gal experiment paper`` and ``gal experiment counting`` spell their ``--mstep``
 choices out (importing the learner would put torch on ``gal --help``'s path), so this checks
-that each list is the table the learner builds from (:data:`MSTEP_CHOICES`,
-:data:`COUNTING_MSTEPS`): a name added to one and not the other fails here, not at a user's
-``--mstep``. Likewise ``gal experiment paper``'s defaults: each one it states is
-:class:`~gal_ppl.experiments.paper.PaperConfig`'s, and each one it leaves unset is taken from it.
+that each list is the table the learner builds from (:data:`MSTEP_CHOICES`, ``gal train``'s
+:data:`TRAIN_MSTEP_CHOICES` without the protocol's own moves, :data:`COUNTING_MSTEPS`): a name
+added to one and not the other fails here, not at a user's ``--mstep``. Likewise ``gal experiment
+paper``'s defaults: each one it states is :class:`~gal_ppl.experiments.paper.PaperConfig`'s, and
+each one it leaves unset is taken from it.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import pytest
 
 from gal_ppl.cli import build_parser
 from gal_ppl.experiments.counting import COUNTING_MSTEPS
-from gal_ppl.learning.mstep_choices import MSTEP_CHOICES
+from gal_ppl.learning.mstep_choices import MSTEP_CHOICES, PROTOCOL_MSTEPS, TRAIN_MSTEP_CHOICES
 
 
 def _mstep_choices(parser: argparse.ArgumentParser, *path: str) -> tuple[str, ...]:
@@ -27,12 +28,17 @@ def _mstep_choices(parser: argparse.ArgumentParser, *path: str) -> tuple[str, ..
     return tuple(action.choices)
 
 
-@pytest.mark.parametrize(("path", "names"), [(("train",), MSTEP_CHOICES),
+@pytest.mark.parametrize(("path", "names"), [(("train",), TRAIN_MSTEP_CHOICES),
                                               (("experiment", "paper"), MSTEP_CHOICES),
                                               (("experiment", "figure6"), MSTEP_CHOICES),
                                               (("experiment", "counting"), COUNTING_MSTEPS)])
 def test_cli_offers_the_learners_msteps(path, names):
     assert _mstep_choices(build_parser(), *path) == tuple(names)
+
+
+def test_gal_train_leaves_out_only_the_protocols_moves():
+    assert set(TRAIN_MSTEP_CHOICES) | set(PROTOCOL_MSTEPS) == set(MSTEP_CHOICES)
+    assert not set(TRAIN_MSTEP_CHOICES) & set(PROTOCOL_MSTEPS) and "rebind" in PROTOCOL_MSTEPS
 
 
 @pytest.mark.parametrize(("argv", "restarts", "restart_passes"),

@@ -14,7 +14,8 @@ from typing import Any
 from gal_ppl.learning.lexeme_mstep import LexemeMStep
 from gal_ppl.learning.mstep import MStep
 
-__all__ = ["MSTEP_CHOICES", "REBIND_PASSES", "REBIND_REFIT", "training_msteps"]
+__all__ = ["MSTEP_CHOICES", "PROTOCOL_MSTEPS", "REBIND_PASSES", "REBIND_REFIT", "TRAIN_MSTEP_CHOICES",
+           "training_msteps"]
 
 #: the M-steps ``gal train --mstep`` and ``gal experiment paper --mstep`` name: ``sgd`` (the
 #: paper's step for everything), ``laplace`` (every classifier refitted,
@@ -28,6 +29,12 @@ __all__ = ["MSTEP_CHOICES", "REBIND_PASSES", "REBIND_REFIT", "training_msteps"]
 #: fuller refits, and after pass 1 each channel's new words re-bound to its new constants by
 #: their targets, :func:`~gal_ppl.learning.allocation.rebind_words`; docs/experiments.md "refit8")
 MSTEP_CHOICES = ("sgd", "laplace", "laplace-lexemes", "fresh", "refit", "rebind")
+
+#: the M-steps that are the paper protocol's alone (a move between its passes that reads the data
+#: set's examples: ``rebind``); ``gal train --mstep`` offers the others, :data:`TRAIN_MSTEP_CHOICES`
+PROTOCOL_MSTEPS = ("rebind",)
+#: ``gal train --mstep``'s names: :data:`MSTEP_CHOICES` less :data:`PROTOCOL_MSTEPS`
+TRAIN_MSTEP_CHOICES = tuple(n for n in MSTEP_CHOICES if n not in PROTOCOL_MSTEPS)
 
 #: ``--mstep rebind``'s RefitSGD settings (docs/experiments.md sections (73), (76), (81)): the new
 #: classifiers' prior 4x wider, 8 rounds of batch EM with 20 Newton steps a refit, a refit also

@@ -18,7 +18,7 @@ import torch
 from gal_ppl.ccg.parser import Parser
 from gal_ppl.data.model import Example, Scene, SceneObject
 from gal_ppl.errors import GalError
-from gal_ppl.learning.allocation import jaccard, split_merge, word_targets
+from gal_ppl.learning.allocation import jaccard, rebind_words, split_merge, word_targets
 from gal_ppl.perception.classifiers import ClassifierBank
 
 CENTRES = np.array([[0.0, 0.0], [4.0, 0.0], [0.0, 4.0], [4.0, 4.0]])
@@ -96,12 +96,14 @@ def test_a_duplicate_is_merged_and_the_freed_constant_takes_the_words_explained_
     assert split_merge(model, data, exs, NEW) == []
 
 
-def test_a_distinct_allocation_is_left_alone():
+@pytest.mark.parametrize("move", [split_merge, rebind_words], ids=["split_merge", "rebind_words"])
+def test_a_distinct_allocation_is_left_alone(move):
+    # each new constant already holds one cluster's words: neither move touches anything
     data, exs, x, label = _data()
     model = _model({"kn": 0, "NEW0": 1, "NEW1": 2, "NEW2": 3}, GOOD_OWNER, x, label)
     before = {n: model.bank.weight[n].detach().clone() for n in NEW}
     lex = model.parser.lexeme_weights()
-    assert split_merge(model, data, exs, NEW) == []
+    assert move(model, data, exs, NEW) == []
     assert all(torch.equal(model.bank.weight[n], before[n]) for n in NEW)
     assert model.parser.lexeme_weights() == lex
 

@@ -48,16 +48,6 @@ def test_a_blended_constant_gives_one_attributes_words_to_the_free_one():
     assert rebind_words(model, data, exs, NEW) == []        # nothing left to move
 
 
-def test_a_distinct_allocation_is_left_alone():
-    data, exs, x, label = _data()
-    model = _model({"kn": 0, "NEW0": 1, "NEW1": 2, "NEW2": 3}, GOOD_OWNER, x, label)
-    before = {n: model.bank.weight[n].detach().clone() for n in NEW}
-    lex = model.parser.lexeme_weights()
-    assert rebind_words(model, data, exs, NEW) == []
-    assert all(torch.equal(model.bank.weight[n], before[n]) for n in NEW)
-    assert model.parser.lexeme_weights() == lex
-
-
 def test_one_attributes_synonyms_are_not_cut_apart():
     # every word on NEW0 means cluster 1: the three groups' refits would explain none of their
     # own targets (their negatives are the same cluster), so the move is refused and undone

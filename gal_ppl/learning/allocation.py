@@ -172,6 +172,16 @@ def swap_lexemes(parser: Any, words: Sequence[str], old: str, new: str) -> None:
             w[parser.add_lexeme((t,), (old,))] = 0.0
 
 
+def _by_channel(bank: Any, new_constants: Sequence[str]) -> list[tuple[str, list[str], list[str]]]:
+    """``(channel, its new constants, all its constants)`` for each channel (sorted) holding one
+    of ``new_constants`` in ``bank``: the per-channel scope of both moves."""
+    out = []
+    for ch in sorted({bank.channel_of[c] for c in new_constants if c in bank}):
+        out.append((ch, [c for c in new_constants if c in bank and bank.channel_of[c] == ch],
+                    [c for c in bank.names if bank.channel_of[c] == ch]))
+    return out
+
+
 def split_merge(model: Any, data: Dataset, examples: Sequence[Example], new_constants: Sequence[str],
                 overlap: float = DUPLICATE_OVERLAP, min_unexplained: int = MIN_UNEXPLAINED) -> list[dict]:
     """The move on every channel of ``new_constants``, read from the examples (their words'
@@ -191,9 +201,7 @@ def split_merge(model: Any, data: Dataset, examples: Sequence[Example], new_cons
         raise GalError("the split-merge move needs training examples")
     bank = model.bank
     done: list[dict] = []
-    for ch in sorted({bank.channel_of[c] for c in new_constants if c in bank}):
-        new = [c for c in new_constants if c in bank and bank.channel_of[c] == ch]
-        everyone = [c for c in bank.names if bank.channel_of[c] == ch]
+    for ch, new, everyone in _by_channel(bank, new_constants):
         freed: set[str] = set()
         for _ in range(len(new) - 1):
             targets = word_targets(model, data, examples, ch, everyone)
@@ -307,11 +315,9 @@ def rebind_words(model: Any, data: Dataset, examples: Sequence[Example], new_con
         raise GalError("rebind_words needs training examples")
     bank = model.bank
     done: list[dict] = []
-    for ch in sorted({bank.channel_of[c] for c in new_constants if c in bank}):
-        new = [c for c in new_constants if c in bank and bank.channel_of[c] == ch]
+    for ch, new, everyone in _by_channel(bank, new_constants):
         if len(new) < 2:
             continue
-        everyone = [c for c in bank.names if bank.channel_of[c] == ch]
         targets = word_targets(model, data, examples, ch, everyone)
         words = sorted((t, c) for c in new for t, xt in targets[c].items() if len(xt) >= min_targets)
         if len(words) < len(new):

@@ -31,7 +31,7 @@ import hashlib, json, sys, tempfile, time
 from pathlib import Path
 import torch
 torch.set_num_threads(1)
-import torch._dynamo  # noqa: F401  (imported before any timing, as gal experiment does before its workers)
+import torch._dynamo  # noqa: F401  (before any timing: older trees import it with their first optimiser)
 from gal_ppl.bootstrap import bootstrap
 from gal_ppl.data.io import load_dataset
 from gal_ppl.experiments.splits import INITIAL, paper_split

@@ -27,7 +27,7 @@ from _common import add_data, cli_parser, dataset, load, one_thread
 
 def main(args) -> None:
     one_thread()
-    import torch._dynamo  # noqa: F401, PLC0415  as the demo's parent imports it before forking its workers
+    import torch._dynamo  # noqa: F401, PLC0415  before timing: older trees import it with their optimiser
 
     from gal_ppl.ccg import learn  # noqa: PLC0415  off --help's path
     from gal_ppl.experiments import tasks as T  # noqa: PLC0415

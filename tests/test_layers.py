@@ -21,7 +21,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 # module prefix -> layer rank; the longest matching prefix wins
 LAYERS: dict[str, int] = {
-    "gal_ppl": 0, "gal_ppl.errors": 0, "gal_ppl.data": 0, "gal_ppl.logic": 0,
+    "gal_ppl": 0, "gal_ppl.errors": 0, "gal_ppl.eager_optim": 0, "gal_ppl.data": 0, "gal_ppl.logic": 0,
     "gal_ppl.perception": 1, "gal_ppl.perception.features": 1, "gal_ppl.ccg": 1, "gal_ppl.synth": 1,
     "gal_ppl.grounding": 2, "gal_ppl.joint": 2, "gal_ppl.model_files": 2, "gal_ppl.params": 2,
     "gal_ppl.protocols": 2, "gal_ppl.bootstrap": 2,

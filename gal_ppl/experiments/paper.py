@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import contextlib
 import gc
-import importlib
 import importlib.metadata as md
 import platform
 import time
@@ -419,16 +418,6 @@ def run_paper(cfg: PaperConfig, out: str | Path, jobs: int = 1, progress: bool =
         gc.freeze()
     try:
         if local and len(stage1) > 1 and ex.jobs > 1:
-            # torch.optim's first optimiser imports torch._dynamo (1.2-1.7 CPU s): the supervised
-            # starts' classifier fits (L-BFGS) and this process's vision-only baseline construct
-            # one, so it is imported once here, before the fork, not once in every worker; with
-            # the collector off (its ~200,000 objects live as long as the process), then frozen
-            gc.disable()
-            try:
-                importlib.import_module("torch._dynamo")
-                gc.freeze()
-            finally:
-                gc.enable()
             ex.start(warm=list(data), inherit=data)
             _import_matplotlib(drawing)
             # one map of both stages: each training run starts as soon as its own supervised

@@ -7,7 +7,7 @@
   parameters; :class:`ScheduledSGD`, the default) and :class:`EMSVI`, the ``SVI`` that
   hands each parameter to its M-step.
 - :mod:`~gal_ppl.learning.optim`: :class:`OnlineSGD`, a ``pyro.optim`` wrapper of
-  ``torch.optim.SGD`` with the paper's schedule ``α_t = α_0 / (1 + c·t)``.
+  a ``torch.optim`` SGD (:class:`gal_ppl.eager_optim.SGD`) with the paper's schedule ``α_t = α_0 / (1 + c·t)``.
 - :mod:`~gal_ppl.learning.online_em`: :class:`OnlineEM`, the loop (one ``SVI.step`` per
   minibatch of ``batch_size`` lessons).
 - :mod:`~gal_ppl.learning.batched`: :class:`BatchedProgram`, the default learner's model of a

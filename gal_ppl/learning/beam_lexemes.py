@@ -18,8 +18,8 @@ hand-derived gradient, autograd's backward pass). ``P(z_i | x; θ)`` is the log-
 distribution over the beam's derivations (Kwiatkowski et al. 2011, eq. 1), so ``Q`` is concave
 when every form of a beam has one derivation (smooth otherwise); the prior mean 0 is where a
 new lexeme starts, and the rest of θ is fixed. Maximised by L-BFGS with a strong-Wolfe line
-search (``torch.optim.LBFGS``, float64), at most ``max_iter`` iterations from the current
-``θ_S``: each iteration raises ``Q`` (generalised EM).
+search (``torch.optim.LBFGS``, :mod:`gal_ppl.eager_optim`'s, float64), at most ``max_iter``
+iterations from the current ``θ_S``: each iteration raises ``Q`` (generalised EM).
 
 What is rescored, and when the beam is rebuilt: the rounds' first E-step parses the pass's
 lessons at the pass's θ (``BatchedProgram.kept_batches`` keeps each minibatch's parse arrays);
@@ -45,6 +45,7 @@ import numpy as np
 import torch
 
 from gal_ppl.ccg.parse_batch import ParseBatch
+from gal_ppl.eager_optim import LBFGS
 from gal_ppl.learning.laplace import DT
 from gal_ppl.learning.lexeme_mstep import segment_logsumexp
 
@@ -135,7 +136,7 @@ class BeamLexemes:
         if not len(self.index):
             return self.theta
         theta = self.theta.clone().requires_grad_(True)
-        opt = torch.optim.LBFGS([theta], lr=1.0, max_iter=int(max_iter), tolerance_grad=1e-9,
+        opt = LBFGS([theta], lr=1.0, max_iter=int(max_iter), tolerance_grad=1e-9,
                                 tolerance_change=1e-12, history_size=10, line_search_fn="strong_wolfe")
 
         def closure() -> torch.Tensor:

@@ -19,7 +19,8 @@ owns the parser's weight vector ``parser.weights`` and updates it in two parts:
   (the update's record, ``posterior.z``), ``P(z | x_l)`` the log-linear parse distribution over
   that beam's derivations (:meth:`~gal_ppl.ccg.result.ParseResult.log_probs`) with the rest of
   the weights at their current values; the prior mean 0 is the value a new lexeme starts from.
-  Solved by L-BFGS with a strong-Wolfe line search (``torch.optim.LBFGS``, float64), warm-started
+  Solved by L-BFGS with a strong-Wolfe line search (``torch.optim.LBFGS``,
+  :mod:`gal_ppl.eager_optim`'s, float64), warm-started
   at the current ``θ_S``. ``F`` is concave when every logical form of a beam has one
   derivation; otherwise the optimum found is the local one nearest the warm start.
 - every other weight takes the paper's step (:class:`~gal_ppl.learning.mstep.ScheduledSGD`
@@ -44,6 +45,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from gal_ppl.eager_optim import LBFGS
 from gal_ppl.learning.mstep import MStep, ScheduledSGD
 from gal_ppl.params import PARSER_PARAM
 
@@ -162,7 +164,7 @@ def refit_lexemes(evidence: Sequence[LexemeEvidence], weights: torch.Tensor, ind
         return theta, {"value": 0.0, "grad_max": 0.0, "iterations": 0}
     packed = _Packed(evidence, weights, idx, labels)
     theta.requires_grad_(True)
-    opt = torch.optim.LBFGS([theta], lr=1.0, max_iter=int(max_iter), tolerance_grad=float(tol),
+    opt = LBFGS([theta], lr=1.0, max_iter=int(max_iter), tolerance_grad=float(tol),
                             tolerance_change=1e-15, history_size=20, line_search_fn="strong_wolfe")
 
     def closure() -> torch.Tensor:

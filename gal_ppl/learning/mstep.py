@@ -143,7 +143,8 @@ class ScheduledSGD(MStep):
     ``α_t = α_0 / (1 + c·t)`` and ``t`` the examples stepped on before the update.
 
     The step is :class:`~gal_ppl.learning.optim.OnlineSGD`, a ``pyro.optim`` wrapper of
-    ``torch.optim.SGD`` (no momentum, no weight decay: exactly ``p.add_(grad, alpha=-α_t)``).
+    :class:`gal_ppl.eager_optim.SGD` (``torch.optim.SGD``'s step without momentum or weight
+    decay, exactly ``p.add_(grad, alpha=-α_t)``).
     The minibatch gradient is the **sum** over its ``n`` examples, not the mean: a minibatch
     is ``n`` per-example steps taken at the parameters of its start (Liang & Klein 2009's
     stepwise EM with the batch's statistics summed), so the step size per example and the

@@ -9,7 +9,7 @@ minibatch, one lesson included), the guide :class:`~.guide.EMGuide` (the
 **E-step**: any inference strategy's posterior over ``(z, w)`` given ``G``), the loss
 :class:`~.guide.EMLoss` (a ``pyro.infer.ELBO``: the **M-step** objective
 ``-Σ_b E_q[log P(z|x_b) + log P(w|O_b)]``) and the M-steps (:mod:`~.mstep`; by default
-:class:`~.mstep.ScheduledSGD`, ``pyro.optim`` over ``torch.optim.SGD`` with the paper's
+:class:`~.mstep.ScheduledSGD`, ``pyro.optim`` over a ``torch.optim`` SGD with the paper's
 schedule). Minibatching is stepwise EM (Liang & Klein 2009): the gradient is the sum over the
 minibatch at the parameters of its start (docs/model.md, "Minibatches"). For an
 exact E-step the step direction is the gradient of ``log P(G | x, O)``, which by Fisher's

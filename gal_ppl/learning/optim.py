@@ -1,22 +1,23 @@
-"""``OnlineSGD``: a ``pyro.optim`` wrapper of ``torch.optim.SGD`` with the paper's schedule.
+"""``OnlineSGD``: a ``pyro.optim`` wrapper of a ``torch.optim`` SGD with the paper's schedule.
 
 Update ``t`` (``t`` = examples stepped on before it, over all passes) uses
 ``α_t = α_0 / (1 + c·t)``, with ``α_0 = 0.1`` and ``c = 1e-5`` in the paper (the decay of the
 UBL/SPF learners it builds on).
 
-It is a :class:`pyro.optim.PyroOptim` over ``torch.optim.SGD`` (no momentum, no weight decay,
-``foreach=True``: torch's own multi-tensor form of the same ``p.add_(grad, alpha=-α_t)``,
-one kernel launch for all the update's tensors). Pyro keeps one ``torch``
+It is a :class:`pyro.optim.PyroOptim` over :class:`gal_ppl.eager_optim.SGD`, a
+``torch.optim.Optimizer`` whose step is ``torch.optim.SGD``'s without momentum or weight decay,
+``p.add_(grad, alpha=-α_t)``, to the bit, and whose bookkeeping does not import torch's
+compiler (1.2-1.4 CPU s a process, :mod:`gal_ppl.eager_optim`). Pyro keeps one ``torch``
 optimiser per parameter, for optimisers with per-parameter state (Adam's moments); plain SGD
-has none, and one ``SGD.step`` per parameter cost more than the update's backward pass at
-``B = 1``, so one ``torch.optim.SGD`` steps all the parameters of an update together (they
+has none, and one step call per parameter cost more than the update's backward pass at
+``B = 1``, so one optimiser steps all the parameters of an update together (they
 are its param group for the step). Why not :class:`pyro.optim.LambdaLR`: it keeps one scheduler per
 parameter, each counting its own steps from the moment the parameter is first seen, and steps
 all of them on ``scheduler.step()``; in online EM most parameters (the classifiers a lesson
 does not mention) are untouched by most updates, and a classifier first touched at update
 ``t`` must get ``α_t``, not ``α_0``. So the schedule is one global clock ``t`` (set by the
 learner, or advanced by :meth:`OnlineSGD.tick`), and before each step the learning rate of
-the ``torch.optim.SGD`` is set to ``α_t`` through its ``param_groups`` (the documented way to
+the optimiser is set to ``α_t`` through its ``param_groups`` (the documented way to
 schedule a torch optimiser by hand).
 
 A parameter whose gradient is not finite is not stepped, and ``skipped_nonfinite_`` counts
@@ -34,11 +35,13 @@ from collections.abc import Iterable, Mapping
 import torch
 from pyro.optim import PyroOptim
 
+from gal_ppl.eager_optim import SGD
+
 __all__ = ["OnlineSGD"]
 
 
 class OnlineSGD(PyroOptim):
-    """``torch.optim.SGD`` per parameter with ``lr_t = learning_rate / (1 + decay · t)``.
+    """Plain SGD (:class:`gal_ppl.eager_optim.SGD`) with ``lr_t = learning_rate / (1 + decay · t)``.
 
     ``t`` starts at ``start`` (a resumed run continues the schedule where it stopped).
     """
@@ -55,8 +58,8 @@ class OnlineSGD(PyroOptim):
         self.decay = float(decay)
         self.t = int(start)
         self.skipped_nonfinite_ = 0
-        self._sgd: torch.optim.SGD | None = None
-        super().__init__(torch.optim.SGD, {"lr": self.learning_rate, "foreach": True})
+        self._sgd: SGD | None = None
+        super().__init__(SGD, {"lr": self.learning_rate})
 
     def lr(self, t: int | None = None) -> float:
         """``α_t`` (the current one when ``t`` is None)."""
@@ -68,7 +71,7 @@ class OnlineSGD(PyroOptim):
         self.step_named({str(i): p for i, p in enumerate(params)})
 
     def step_named(self, params: Mapping[str, torch.Tensor]) -> None:
-        """Step ``{name: tensor}`` by ``α_t`` (one ``torch.optim.SGD.step`` for all of them)."""
+        """Step ``{name: tensor}`` by ``α_t`` (one ``SGD.step`` for all of them)."""
         ps, names = [], []
         grads = []
         for name, p in params.items():
@@ -107,13 +110,12 @@ class OnlineSGD(PyroOptim):
             p.grad = None
 
     @property
-    def sgd(self) -> torch.optim.SGD:
-        """The one ``torch.optim.SGD`` (no momentum, no weight decay, ``foreach=True``) that
+    def sgd(self) -> SGD:
+        """The one SGD (:class:`gal_ppl.eager_optim.SGD`: no momentum, no weight decay) that
         steps every parameter: plain SGD keeps no per-parameter state, so the update's
         parameters are put in its one param group for the step and taken out after it."""
         if self._sgd is None:
-            self._sgd = torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=self.learning_rate,
-                                        foreach=True)
+            self._sgd = SGD([torch.zeros(1, requires_grad=True)], lr=self.learning_rate)
         return self._sgd
 
     def tick(self, n: int = 1) -> None:

@@ -42,6 +42,7 @@ import numpy as np
 import torch
 from torch.autograd.function import once_differentiable
 
+from gal_ppl.eager_optim import LBFGS
 from gal_ppl.errors import GalError
 from gal_ppl.estimator import Estimator, learned_alias
 from gal_ppl.perception.bank_io import load_bank, save_bank
@@ -405,7 +406,7 @@ class ClassifierBank(Estimator):
     def _fit_one(self, name: str, x: torch.Tensor, y: torch.Tensor, l2: float, max_iter: int) -> None:
         w = torch.zeros(x.shape[1], dtype=self.dtype, requires_grad=True)
         b = torch.zeros((), dtype=self.dtype, requires_grad=True)
-        opt = torch.optim.LBFGS([w, b], lr=1.0, max_iter=max_iter, tolerance_grad=1e-9,
+        opt = LBFGS([w, b], lr=1.0, max_iter=max_iter, tolerance_grad=1e-9,
                                 tolerance_change=1e-12, history_size=20, line_search_fn="strong_wolfe")
 
         def closure():

@@ -29,7 +29,8 @@ parameters that differ from its defaults (:func:`dataset_extractor`; ``kinect-ha
 ``toys-counting`` record ``{"fast": {"bins": true}}``, ``toys`` and ``toys-relations`` none).
 A dataset with the ``size`` pair block may choose how each object's size is measured,
 ``config["size_measurement"]`` (:func:`dataset_size_measurement`: ``"table-box"`` by default,
-``"completed-obb"`` the opt-in); the cache is keyed by it and ``config["perception"]`` records it.
+``"completed-obb"`` and ``"table-box-shape"``, which needs the ``fast`` extractor's shape
+vector, the opt-ins); the cache is keyed by it and ``config["perception"]`` records it.
 
 Every featurised scene also carries the *pair features* of every ordered pair of its segments
 (``scene.pair_features["relation"]``, ``(|O|, |O|, D)``, see
@@ -61,12 +62,14 @@ from gal_ppl.data.schema import check_dataset_meta
 from gal_ppl.errors import DataError, GalError
 from gal_ppl.perception.cloud_io import Cloud, cloud_from_frame, read_cloud
 from gal_ppl.perception.features import FeatureExtractor, SegmentData, get_extractor
+from gal_ppl.perception.features.fast import SIZE_SHAPE_COLUMNS, FastExtractor
 from gal_ppl.perception.matching import majority_label
 from gal_ppl.perception.relations import (
     DEFAULT_SIZE_MEASUREMENT,
     PAIR_FEATURES,
     SIZE_CHANNEL,
     SIZE_MEASUREMENTS,
+    SHAPE_SIZE_FEATURES,
     pair_blocks_from_points,
     size_pair_feature_names,
 )
@@ -247,9 +250,24 @@ def featurize_scene(scene: Scene, extractor: str | FeatureExtractor = DEFAULT_EX
     if keep_rgb and cloud.organized and cloud.colors is not None:
         info["_rgb"] = cloud.colors
     flat = cloud.flat_points()
+    descriptors = None
+    if sizes and size_measurement == "table-box-shape":
+        descriptors = size_shape_descriptors(ext, objects)
     pairs = pair_blocks_from_points([flat[s.indices] for s in seg.segments], seg.plane, sizes=sizes,
-                                    size_measurement=size_measurement)
+                                    size_measurement=size_measurement, shape_descriptors=descriptors)
     return _remap_relations(replace(scene, objects=objects, info=info, pair_features=pairs), scene)
+
+
+def size_shape_descriptors(ext: FeatureExtractor, objects: list[SceneObject]) -> np.ndarray:
+    """``(|O|, len(SHAPE_SIZE_FEATURES))``: each object's shape descriptor for the
+    ``"table-box-shape"`` size block, the columns
+    :data:`~gal_ppl.perception.features.fast.SIZE_SHAPE_COLUMNS` of its ``fast`` shape vector; a
+    :class:`GalError` for another extractor (its shape vector has another layout)."""
+    if not isinstance(ext, FastExtractor):
+        raise GalError(f"the 'table-box-shape' size measurement needs the fast extractor's shape features, "
+                       f"not {ext.name!r}'s")
+    out = np.array([np.asarray(o.features["shape"], dtype=np.float64)[SIZE_SHAPE_COLUMNS] for o in objects])
+    return out.reshape(len(objects), len(SHAPE_SIZE_FEATURES))
 
 
 def _remap_relations(new: Scene, old: Scene) -> Scene:

@@ -60,6 +60,17 @@ volumes, what the truth compares). It orders more of the pairs the truth decides
 validation, but the one held-out run was worse overall (docs/experiments.md
 "2026-12-23 (66)"), so it is an opt-in.
 
+The option ``"table-box-shape"`` keeps the table-axis box's four columns and adds the
+differences of a per-object *shape descriptor*, ``f(a) - f(b)`` (:data:`SHAPE_SIZE_FEATURES`:
+the shape channel's 3-D PCA eigenvalue ratios, the convex fill ratios of the top and side
+views and the histogram of the normals' elevation, 13 values of the ``fast`` extractor's shape
+vector, :data:`gal_ppl.perception.features.fast.SIZE_SHAPE_COLUMNS`). A bias-free logistic on
+the block is ``w . psi(a, b) = s(a) - s(b)`` with ``s(o) = w_size . log size(o) + w_shape . f(o)``:
+a learned per-object log size whose shape term can correct what the visible box gets wrong for
+one kind of object (a sphere's visible half, a triangle's sloped face read 0.6 too small in
+log volume, docs/experiments.md "2026-12-23 (66)"), still antisymmetric
+(:func:`shape_size_pair_features`). An opt-in (docs/experiments.md "2026-12-23 (85)").
+
 A relation classifier on it
 (``bigger``) sees sizes only, so a few pointing examples cannot teach it a position instead.
 The block is antisymmetric (:data:`ANTISYMMETRIC_PAIR_CHANNELS`), and so is a classifier on it:
@@ -93,6 +104,12 @@ SIZE_MEASUREMENTS: dict[str, tuple[str, ...]] = {
     "table-box": ("log_area_ratio", "log_height_ratio", "log_volume_ratio", "log_top_sqrt_width_ratio"),
     "completed-obb": ("log_area_ratio", "log_height_ratio", "log_volume_ratio"),
 }
+#: The per-object shape descriptor of ``"table-box-shape"``, in column order: 3-D PCA eigenvalue
+#: ratios, top- and side-view convex fill, the normals' elevation histogram (8 bins).
+SHAPE_SIZE_FEATURES: tuple[str, ...] = ("linearity", "planarity", "sphericity", "top_fill", "side_fill",
+                                        *(f"normal_elevation_{k}" for k in range(8)))
+SIZE_MEASUREMENTS["table-box-shape"] = (*SIZE_MEASUREMENTS["table-box"],
+                                        *(f"d_{n}" for n in SHAPE_SIZE_FEATURES))
 #: The size measurement of a data set that names none.
 DEFAULT_SIZE_MEASUREMENT = "table-box"
 #: Names of the size pair features, in column order (of the default measurement).
@@ -116,6 +133,7 @@ __all__ = [
     "SIZE_CHANNEL",
     "SIZE_MEASUREMENTS",
     "SIZE_PAIR_FEATURES",
+    "SHAPE_SIZE_FEATURES",
     "ObjectSize",
     "SegmentBox",
     "TableFrame",
@@ -125,6 +143,7 @@ __all__ = [
     "pair_features",
     "pair_features_from_points",
     "segment_box",
+    "shape_size_pair_features",
     "size_pair_feature_names",
     "size_pair_features",
     "table_frame",
@@ -311,20 +330,39 @@ def completed_size_pair_features(sizes: Sequence[ObjectSize]) -> np.ndarray:
     return np.stack([da, dh, da + dh], axis=-1)
 
 
+def shape_size_pair_features(boxes: Sequence[SegmentBox], descriptors: np.ndarray) -> np.ndarray:
+    """``(|O|, |O|, 4 + len(SHAPE_SIZE_FEATURES))`` float64 array of the ``"table-box-shape"``
+    size block: :func:`size_pair_features` of the boxes, then ``descriptors[a] -
+    descriptors[b]`` (``descriptors``: ``(|O|, len(SHAPE_SIZE_FEATURES))``, each object's shape
+    descriptor). Antisymmetric, the diagonal zero."""
+    f = np.asarray(descriptors, dtype=np.float64)
+    if f.shape != (len(boxes), len(SHAPE_SIZE_FEATURES)):
+        raise GalError(f"shape descriptors should be ({len(boxes)}, {len(SHAPE_SIZE_FEATURES)}), got {f.shape}")
+    if len(boxes) == 0:
+        return np.zeros((0, 0, len(SIZE_MEASUREMENTS["table-box-shape"])))
+    return np.concatenate([size_pair_features(boxes), f[:, None, :] - f[None, :, :]], axis=-1)
+
+
 def pair_blocks_from_points(segments_points: Sequence[np.ndarray], plane: Sequence[float],
                             sizes: bool = False,
-                            size_measurement: str = DEFAULT_SIZE_MEASUREMENT) -> dict[str, np.ndarray]:
+                            size_measurement: str = DEFAULT_SIZE_MEASUREMENT,
+                            shape_descriptors: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """``{"relation": pair_features}`` of segments given by their points (camera frame) and the
     plane, with ``sizes`` also ``{"size": ...}`` measured as ``size_measurement`` says
-    (:func:`size_pair_features` of the boxes, made once, or :func:`completed_size_pair_features`
-    of their :func:`object_size`)."""
+    (:func:`size_pair_features` of the boxes, made once, :func:`completed_size_pair_features`
+    of their :func:`object_size`, or :func:`shape_size_pair_features` of the boxes and
+    ``shape_descriptors``, which ``"table-box-shape"`` needs)."""
     size_pair_feature_names(size_measurement)   # an unknown measurement fails before any work
+    if sizes and size_measurement == "table-box-shape" and shape_descriptors is None:
+        raise GalError("the 'table-box-shape' size measurement needs each segment's shape descriptor")
     frame = table_frame(plane)
     boxes = [segment_box(p, frame) for p in segments_points]
     out = {RELATION_CHANNEL: pair_features(boxes)}
     if sizes:
         if size_measurement == "completed-obb":
             out[SIZE_CHANNEL] = completed_size_pair_features([object_size(p, frame) for p in segments_points])
+        elif size_measurement == "table-box-shape":
+            out[SIZE_CHANNEL] = shape_size_pair_features(boxes, np.asarray(shape_descriptors))
         else:
             out[SIZE_CHANNEL] = size_pair_features(boxes)
     return out

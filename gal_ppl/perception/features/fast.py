@@ -43,6 +43,10 @@ from gal_ppl.perception.segment import convex_hull_2d, extreme_points_2d
 
 COLOR_DIM = 6 + 36 + 12 + 4 + 6
 SHAPE_DIM = 3 + 3 + 3 + 2 + 8 + 8 + 33 + 2 + 8 + 32
+#: the shape vector's columns of the ``"table-box-shape"`` size block's per-object descriptor
+#: (:data:`gal_ppl.perception.relations.SHAPE_SIZE_FEATURES`): the eigenvalue ratios, the two
+#: fill ratios and the normals' elevation histogram
+SIZE_SHAPE_COLUMNS = slice(6, 19)
 #: the binned extents and ratios of ``bins=True``: (minor / major, height / major, height /
 #: minor) as logarithms, height, major extent; 8 bins each
 BIN_DIM = 5 * 8

@@ -236,8 +236,9 @@ def _set_measurement(root, value):
 def test_the_dataset_chooses_the_size_measurement_and_keys_the_cache(counting2, tmp_path, monkeypatch):
     """``gal generate`` records no measurement, so the default block (4 columns) and the cache
     key as before; ``config.size_measurement = "completed-obb"`` gives the 3-column block, is
-    recorded in ``config["perception"]`` and recomputes the cache (then reads it back); switching
-    back recomputes again. ``bigger``'s width follows the data."""
+    recorded in ``config["perception"]`` and recomputes the cache (then reads it back);
+    ``"table-box-shape"`` the 17-column block, antisymmetric, its first 4 columns the default's;
+    switching back recomputes again. ``bigger``'s width follows the data."""
     import shutil
 
     from gal_ppl.experiments.counting import size_block_width
@@ -267,9 +268,18 @@ def test_the_dataset_chooses_the_size_measurement_and_keys_the_cache(counting2, 
     assert {data.scene(s).pair_features[SIZE_CHANNEL].shape[-1] for s in data.scenes} == {3}
     assert data.config["perception"]["size_measurement"] == "completed-obb" and size_block_width(data) == 3
     featurise([])                                               # the same key: read from the cache
+    _set_measurement(root, "table-box-shape")                   # the box's 4 columns and 13 differences
+    data, key = featurise(["table-box-shape"] * 2)
+    assert key["size_measurement"] == "table-box-shape" and size_block_width(data) == 17
+    for s in data.scenes:
+        shape_block = np.asarray(data.scene(s).pair_features[SIZE_CHANNEL])
+        assert shape_block.shape[-1] == 17 and np.allclose(shape_block, -shape_block.transpose(1, 0, 2))
+    shaped = {s: np.asarray(data.scene(s).pair_features[SIZE_CHANNEL]) for s in data.scenes}
     _set_measurement(root, "table-box")
     data, _ = featurise(["table-box"] * 2)
     assert size_block_width(data) == 4
+    for s in data.scenes:                                       # its first 4 columns are the default block
+        assert np.array_equal(shaped[s][..., :4], np.asarray(data.scene(s).pair_features[SIZE_CHANNEL]))
 
 
 @pytest.mark.parametrize("value", ["obb", 3, ["completed-obb"]])
@@ -315,3 +325,120 @@ def test_a_classifier_on_the_size_block_is_antisymmetric_and_its_bias_cancels():
     assert torch.allclose(bank.weight_["bigger"].grad, x[0, 1])     # (x[0,1] - x[1,0]) / 2
     plain = bank.relation_logits(x, ["wider"], channel=RELATION_CHANNEL)[:, :, 0]
     assert torch.allclose(plain, torch.einsum("abd,d->ab", x, w) + b)
+
+
+def test_the_shape_aware_block_is_the_box_columns_and_the_descriptors_differences():
+    """``"table-box-shape"``: the table-axis box's four columns, then ``f(a) - f(b)`` of the
+    objects' shape descriptors, each entry as a per-pair computation by hand gives it;
+    antisymmetric, the diagonal zero; the descriptor is the ``fast`` shape vector's
+    ``SIZE_SHAPE_COLUMNS``, and a block without descriptors (or of the wrong shape) fails."""
+    from gal_ppl.data.model import SceneObject
+    from gal_ppl.errors import GalError
+    from gal_ppl.perception.features import FeatureExtractor, get_extractor
+    from gal_ppl.perception.features.fast import SHAPE_DIM, SIZE_SHAPE_COLUMNS
+    from gal_ppl.perception.pipeline import size_shape_descriptors
+    from gal_ppl.perception.relations import (
+        SHAPE_SIZE_FEATURES,
+        pair_blocks_from_points,
+        segment_box,
+        shape_size_pair_features,
+        size_pair_feature_names,
+        table_frame,
+    )
+
+    names = size_pair_feature_names("table-box-shape")
+    assert names[:4] == SIZE_PAIR_FEATURES and names[4:] == tuple(f"d_{n}" for n in SHAPE_SIZE_FEATURES)
+    assert len(SHAPE_SIZE_FEATURES) == 13
+    rng = np.random.default_rng(2)
+    pts = [rng.normal([0.1 * k, 0, 1.0], 0.01 + 0.01 * k, (60, 3)) for k in range(4)]
+    plane = [0.0, -1.0, 0.0, 0.2]
+    frame = table_frame(plane)
+    boxes = [segment_box(p, frame) for p in pts]
+    f = rng.normal(size=(4, len(SHAPE_SIZE_FEATURES)))
+    block = shape_size_pair_features(boxes, f)
+    assert block.shape == (4, 4, len(names))
+    for a in range(4):
+        for b in range(4):
+            ba, bb = boxes[a], boxes[b]
+            wa, wb = float(ba.hi[0] - ba.lo[0]), float(bb.hi[0] - bb.lo[0])
+            by_hand = [np.log(ba.area / bb.area), np.log(ba.top / bb.top), np.log(ba.area * ba.top / (bb.area * bb.top)),
+                       np.log(ba.top * np.sqrt(wa) / (bb.top * np.sqrt(wb))), *(f[a] - f[b])]
+            assert np.allclose(block[a, b], by_hand)
+    assert np.allclose(block, -block.transpose(1, 0, 2)) and np.allclose(block[np.arange(4), np.arange(4)], 0)
+    blocks = pair_blocks_from_points(pts, plane, sizes=True, size_measurement="table-box-shape", shape_descriptors=f)
+    default = pair_blocks_from_points(pts, plane, sizes=True)
+    assert np.array_equal(blocks[SIZE_CHANNEL], block) and np.array_equal(blocks[SIZE_CHANNEL][..., :4], default[SIZE_CHANNEL])
+    assert np.array_equal(blocks["relation"], default["relation"])
+    with pytest.raises(GalError, match="shape descriptor"):
+        pair_blocks_from_points(pts, plane, sizes=True, size_measurement="table-box-shape")
+    with pytest.raises(GalError, match="should be"):
+        shape_size_pair_features(boxes, f[:, :5])
+    shape = np.arange(SHAPE_DIM + 40, dtype=np.float64)
+    objs = [SceneObject(id=f"s{k}", features={"shape": shape + k}) for k in range(2)]
+    got = size_shape_descriptors(get_extractor("fast"), objs)
+    assert np.array_equal(got, np.stack([shape[SIZE_SHAPE_COLUMNS], shape[SIZE_SHAPE_COLUMNS] + 1]))
+
+    class Other(FeatureExtractor):
+        name = "other"
+
+        def dims(self):
+            return {"shape": 1}
+
+        def extract(self, seg):
+            return {"shape": np.zeros(1)}
+
+    with pytest.raises(GalError, match="fast extractor"):
+        size_shape_descriptors(Other(), objs)
+
+
+def test_a_logistic_on_the_shape_aware_block_orders_a_sphere_the_box_cannot():
+    """The constructed case of docs/experiments.md "2026-12-23 (85)": a sphere's visible half
+    measures a box about 0.4 too small in log volume, so a box ``B`` whose own box is the one
+    the sphere ``S`` measures is truly 1.5x smaller, yet the table-axis block's columns of
+    ``(S, B)`` are all 0: every (bias-free, antisymmetric) logistic on them says 1/2. On the
+    shape-aware block (the shape descriptors of the simulated visible surfaces, measured by the
+    ``fast`` extractor's own statistics) a bias-free logistic fitted on the decided pairs of
+    other spheres and boxes orders ``(S, B)`` right."""
+    from dataclasses import replace as copy
+
+    from gal_ppl.perception.features.fast import SIZE_SHAPE_COLUMNS, shape_statistics
+    from gal_ppl.perception.relations import segment_box, shape_size_pair_features
+
+    rng = np.random.default_rng(5)
+    frame, plane = _table(), np.array([0.0, 0.0, 1.0, 0.0])
+
+    def descriptor(p):
+        return shape_statistics(p, plane, 0.005, 16, 0.025, np.random.default_rng(0), 1500)[SIZE_SHAPE_COLUMNS]
+
+    objs = [(_visible_sphere(r, rng), (2 * r) ** 3) for r in (0.02, 0.025, 0.03, 0.035, 0.045)]
+    objs += [(_visible_box(length, width, height, yaw, rng), length * width * height)
+             for length, width, height, yaw in ((0.04, 0.04, 0.04, 0), (0.06, 0.03, 0.03, 10), (0.08, 0.04, 0.03, 0),
+                                                (0.05, 0.05, 0.05, 5), (0.07, 0.035, 0.035, 0), (0.09, 0.045, 0.04, 15),
+                                                (0.035, 0.035, 0.035, 0), (0.1, 0.05, 0.05, 0))]
+    r = 0.032
+    sphere = _visible_sphere(r, rng)
+    measured = segment_box(sphere, frame)
+    side = measured.hi - measured.lo
+    objs += [(sphere, (2 * r) ** 3), (_visible_box(side[0], side[1], measured.top, 0.0, rng), float(np.prod(side)) * measured.top)]
+    boxes = [segment_box(p, frame) for p, _ in objs[:-1]] + [copy(measured)]
+    x = shape_size_pair_features(boxes, np.array([descriptor(p) for p, _ in objs]))
+    logv = np.log([v for _, v in objs])
+    s, b = len(objs) - 2, len(objs) - 1
+    assert logv[s] - logv[b] > np.log(1.5)                       # the sphere is truly bigger, decided
+    assert np.array_equal(x[s, b, :4], np.zeros(4))              # the table-axis block cannot tell them apart
+    pairs = [(i, j) for i in range(s) for j in range(s) if i != j and abs(logv[i] - logv[j]) > np.log(1.5)]
+    feats = torch.as_tensor(np.array([x[i, j] for i, j in pairs]))
+    truth = torch.as_tensor([float(logv[i] > logv[j]) for i, j in pairs], dtype=torch.float64)
+    w = torch.zeros(x.shape[-1], dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.LBFGS([w], max_iter=500)
+
+    def closure():
+        opt.zero_grad()
+        loss = torch.nn.functional.binary_cross_entropy_with_logits(feats @ w, truth) + 1e-3 * (w @ w)
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    with torch.no_grad():
+        assert float(torch.as_tensor(x[s, b]) @ w) > 0.5         # S bigger than B, P > 0.62
+        assert float(torch.as_tensor(x[s, b, :4]) @ w[:4]) == 0.0

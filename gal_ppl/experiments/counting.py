@@ -88,7 +88,8 @@ def size_examples(raw, per_scene: int = 3) -> list:
 def size_block_width(data) -> int:
     """The width of the featurised ``data``'s ``size`` pair block, which a new ``bigger``'s
     weights must match: as its scenes have it (4 columns of the default ``"table-box"``
-    measurement, 3 of the opt-in ``"completed-obb"``, docs/relations.md "Size"), else as
+    measurement, 3 of the opt-in ``"completed-obb"``, 17 of ``"table-box-shape"``,
+    docs/relations.md "Size"), else as
     ``config["perception"]`` records the measurement (the default where it records none)."""
     for sid in sorted(data.scenes):
         block = data.scene(sid).pair_features.get(SIZE_CHANNEL)

@@ -361,13 +361,15 @@ def test_the_shape_aware_block_is_the_box_columns_and_the_descriptors_difference
         for b in range(4):
             ba, bb = boxes[a], boxes[b]
             wa, wb = float(ba.hi[0] - ba.lo[0]), float(bb.hi[0] - bb.lo[0])
-            by_hand = [np.log(ba.area / bb.area), np.log(ba.top / bb.top), np.log(ba.area * ba.top / (bb.area * bb.top)),
+            by_hand = [np.log(ba.area / bb.area), np.log(ba.top / bb.top),
+                       np.log(ba.area * ba.top / (bb.area * bb.top)),
                        np.log(ba.top * np.sqrt(wa) / (bb.top * np.sqrt(wb))), *(f[a] - f[b])]
             assert np.allclose(block[a, b], by_hand)
     assert np.allclose(block, -block.transpose(1, 0, 2)) and np.allclose(block[np.arange(4), np.arange(4)], 0)
     blocks = pair_blocks_from_points(pts, plane, sizes=True, size_measurement="table-box-shape", shape_descriptors=f)
     default = pair_blocks_from_points(pts, plane, sizes=True)
-    assert np.array_equal(blocks[SIZE_CHANNEL], block) and np.array_equal(blocks[SIZE_CHANNEL][..., :4], default[SIZE_CHANNEL])
+    assert np.array_equal(blocks[SIZE_CHANNEL], block)
+    assert np.array_equal(blocks[SIZE_CHANNEL][..., :4], default[SIZE_CHANNEL])
     assert np.array_equal(blocks["relation"], default["relation"])
     with pytest.raises(GalError, match="shape descriptor"):
         pair_blocks_from_points(pts, plane, sizes=True, size_measurement="table-box-shape")
@@ -419,7 +421,8 @@ def test_a_logistic_on_the_shape_aware_block_orders_a_sphere_the_box_cannot():
     sphere = _visible_sphere(r, rng)
     measured = segment_box(sphere, frame)
     side = measured.hi - measured.lo
-    objs += [(sphere, (2 * r) ** 3), (_visible_box(side[0], side[1], measured.top, 0.0, rng), float(np.prod(side)) * measured.top)]
+    twin = _visible_box(side[0], side[1], measured.top, 0.0, rng)     # a box whose own box is what S measures
+    objs += [(sphere, (2 * r) ** 3), (twin, float(np.prod(side)) * measured.top)]
     boxes = [segment_box(p, frame) for p, _ in objs[:-1]] + [copy(measured)]
     x = shape_size_pair_features(boxes, np.array([descriptor(p) for p, _ in objs]))
     logv = np.log([v for _, v in objs])

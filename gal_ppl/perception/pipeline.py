@@ -67,9 +67,9 @@ from gal_ppl.perception.matching import majority_label
 from gal_ppl.perception.relations import (
     DEFAULT_SIZE_MEASUREMENT,
     PAIR_FEATURES,
+    SHAPE_SIZE_FEATURES,
     SIZE_CHANNEL,
     SIZE_MEASUREMENTS,
-    SHAPE_SIZE_FEATURES,
     pair_blocks_from_points,
     size_pair_feature_names,
 )

@@ -329,7 +329,7 @@ def test_a_classifier_on_the_size_block_is_antisymmetric_and_its_bias_cancels():
 
 def test_the_shape_aware_block_is_the_box_columns_and_the_descriptors_differences():
     """``"table-box-shape"``: the table-axis box's four columns, then ``f(a) - f(b)`` of the
-    objects' shape descriptors over their fixed scales, each entry as a per-pair computation by hand gives it;
+    objects' shape descriptors, each entry as a per-pair computation by hand gives it;
     antisymmetric, the diagonal zero; the descriptor is the ``fast`` shape vector's
     ``SIZE_SHAPE_COLUMNS``, and a block without descriptors (or of the wrong shape) fails."""
     from gal_ppl.data.model import SceneObject
@@ -339,7 +339,6 @@ def test_the_shape_aware_block_is_the_box_columns_and_the_descriptors_difference
     from gal_ppl.perception.pipeline import size_shape_descriptors
     from gal_ppl.perception.relations import (
         SHAPE_SIZE_FEATURES,
-        SHAPE_SIZE_SCALES,
         pair_blocks_from_points,
         segment_box,
         shape_size_pair_features,
@@ -349,7 +348,7 @@ def test_the_shape_aware_block_is_the_box_columns_and_the_descriptors_difference
 
     names = size_pair_feature_names("table-box-shape")
     assert names[:4] == SIZE_PAIR_FEATURES and names[4:] == tuple(f"d_{n}" for n in SHAPE_SIZE_FEATURES)
-    assert len(SHAPE_SIZE_FEATURES) == len(SHAPE_SIZE_SCALES) == 13 and min(SHAPE_SIZE_SCALES) > 0
+    assert len(SHAPE_SIZE_FEATURES) == 13
     rng = np.random.default_rng(2)
     pts = [rng.normal([0.1 * k, 0, 1.0], 0.01 + 0.01 * k, (60, 3)) for k in range(4)]
     plane = [0.0, -1.0, 0.0, 0.2]
@@ -364,8 +363,7 @@ def test_the_shape_aware_block_is_the_box_columns_and_the_descriptors_difference
             wa, wb = float(ba.hi[0] - ba.lo[0]), float(bb.hi[0] - bb.lo[0])
             by_hand = [np.log(ba.area / bb.area), np.log(ba.top / bb.top),
                        np.log(ba.area * ba.top / (bb.area * bb.top)),
-                       np.log(ba.top * np.sqrt(wa) / (bb.top * np.sqrt(wb))),
-                       *((f[a] - f[b]) / np.array(SHAPE_SIZE_SCALES))]
+                       np.log(ba.top * np.sqrt(wa) / (bb.top * np.sqrt(wb))), *(f[a] - f[b])]
             assert np.allclose(block[a, b], by_hand)
     assert np.allclose(block, -block.transpose(1, 0, 2)) and np.allclose(block[np.arange(4), np.arange(4)], 0)
     blocks = pair_blocks_from_points(pts, plane, sizes=True, size_measurement="table-box-shape", shape_descriptors=f)

@@ -64,8 +64,7 @@ The option ``"table-box-shape"`` keeps the table-axis box's four columns and add
 differences of a per-object *shape descriptor*, ``f(a) - f(b)`` (:data:`SHAPE_SIZE_FEATURES`:
 the shape channel's 3-D PCA eigenvalue ratios, the convex fill ratios of the top and side
 views and the histogram of the normals' elevation, 13 values of the ``fast`` extractor's shape
-vector, :data:`gal_ppl.perception.features.fast.SIZE_SHAPE_COLUMNS`), each divided by a fixed
-scale (:data:`SHAPE_SIZE_SCALES`, its spread on validation). A bias-free logistic on
+vector, :data:`gal_ppl.perception.features.fast.SIZE_SHAPE_COLUMNS`). A bias-free logistic on
 the block is ``w . psi(a, b) = s(a) - s(b)`` with ``s(o) = w_size . log size(o) + w_shape . f(o)``:
 a learned per-object log size whose shape term can correct what the visible box gets wrong for
 one kind of object (a sphere's visible half, a triangle's sloped face read 0.6 too small in
@@ -109,13 +108,6 @@ SIZE_MEASUREMENTS: dict[str, tuple[str, ...]] = {
 #: ratios, top- and side-view convex fill, the normals' elevation histogram (8 bins).
 SHAPE_SIZE_FEATURES: tuple[str, ...] = ("linearity", "planarity", "sphericity", "top_fill", "side_fill",
                                         *(f"normal_elevation_{k}" for k in range(8)))
-#: The spread of each descriptor's difference over the ordered pairs of a 30-scene validation
-#: split (``tcv3``, docs/experiments.md "2026-12-23 (85)"), which ``"table-box-shape"``'s columns
-#: are divided by: the ``size`` channel is not standardised (no supervised classifier fits it),
-#: and SGD from zero weights moves a column's term by about its squared spread, so unscaled
-#: (0.04-0.4 against the box columns' 0.3-1.2) the shape terms stayed near 0.
-SHAPE_SIZE_SCALES: tuple[float, ...] = (0.39, 0.34, 0.14, 0.20, 0.16, 0.23, 0.041, 0.043, 0.20, 0.24, 0.059,
-                                        0.066, 0.30)
 SIZE_MEASUREMENTS["table-box-shape"] = (*SIZE_MEASUREMENTS["table-box"],
                                         *(f"d_{n}" for n in SHAPE_SIZE_FEATURES))
 #: The size measurement of a data set that names none.
@@ -139,7 +131,6 @@ __all__ = [
     "RELATIONS",
     "RELATION_CHANNEL",
     "SHAPE_SIZE_FEATURES",
-    "SHAPE_SIZE_SCALES",
     "SIZE_CHANNEL",
     "SIZE_MEASUREMENTS",
     "SIZE_PAIR_FEATURES",
@@ -341,15 +332,14 @@ def completed_size_pair_features(sizes: Sequence[ObjectSize]) -> np.ndarray:
 
 def shape_size_pair_features(boxes: Sequence[SegmentBox], descriptors: np.ndarray) -> np.ndarray:
     """``(|O|, |O|, 4 + len(SHAPE_SIZE_FEATURES))`` float64 array of the ``"table-box-shape"``
-    size block: :func:`size_pair_features` of the boxes, then ``(descriptors[a] -
-    descriptors[b]) / SHAPE_SIZE_SCALES`` (``descriptors``: ``(|O|, len(SHAPE_SIZE_FEATURES))``,
-    each object's shape descriptor). Antisymmetric, the diagonal zero."""
+    size block: :func:`size_pair_features` of the boxes, then ``descriptors[a] -
+    descriptors[b]`` (``descriptors``: ``(|O|, len(SHAPE_SIZE_FEATURES))``, each object's shape
+    descriptor). Antisymmetric, the diagonal zero."""
     f = np.asarray(descriptors, dtype=np.float64)
     if f.shape != (len(boxes), len(SHAPE_SIZE_FEATURES)):
         raise GalError(f"shape descriptors should be ({len(boxes)}, {len(SHAPE_SIZE_FEATURES)}), got {f.shape}")
     if len(boxes) == 0:
         return np.zeros((0, 0, len(SIZE_MEASUREMENTS["table-box-shape"])))
-    f = f / np.asarray(SHAPE_SIZE_SCALES)
     return np.concatenate([size_pair_features(boxes), f[:, None, :] - f[None, :, :]], axis=-1)
 
 

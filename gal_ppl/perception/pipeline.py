@@ -261,7 +261,7 @@ def featurize_scene(scene: Scene, extractor: str | FeatureExtractor = DEFAULT_EX
 def size_shape_descriptors(ext: FeatureExtractor, objects: list[SceneObject]) -> np.ndarray:
     """``(|O|, len(SHAPE_SIZE_FEATURES))``: each object's shape descriptor for the
     ``"table-box-shape"`` size block, the columns
-    :data:`~gal_ppl.perception.features.fast.SIZE_SHAPE_COLUMNS` of its ``fast`` shape vector; a
+    ``SIZE_SHAPE_COLUMNS`` (``gal_ppl.perception.features.fast``) of its ``fast`` shape vector; a
     :class:`GalError` for another extractor (its shape vector has another layout)."""
     if not isinstance(ext, FastExtractor):
         raise GalError(f"the 'table-box-shape' size measurement needs the fast extractor's shape features, "

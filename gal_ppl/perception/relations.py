@@ -64,7 +64,7 @@ The option ``"table-box-shape"`` keeps the table-axis box's four columns and add
 differences of a per-object *shape descriptor*, ``f(a) - f(b)`` (:data:`SHAPE_SIZE_FEATURES`:
 the shape channel's 3-D PCA eigenvalue ratios, the convex fill ratios of the top and side
 views and the histogram of the normals' elevation, 13 values of the ``fast`` extractor's shape
-vector, :data:`gal_ppl.perception.features.fast.SIZE_SHAPE_COLUMNS`). A bias-free logistic on
+vector, ``gal_ppl.perception.features.fast.SIZE_SHAPE_COLUMNS``). A bias-free logistic on
 the block is ``w . psi(a, b) = s(a) - s(b)`` with ``s(o) = w_size . log size(o) + w_shape . f(o)``:
 a learned per-object log size whose shape term can correct what the visible box gets wrong for
 one kind of object (a sphere's visible half, a triangle's sloped face read 0.6 too small in

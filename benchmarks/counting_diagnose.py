@@ -41,6 +41,7 @@ orders wrongly.
 
 from __future__ import annotations
 
+import argparse
 import math
 from collections import Counter, defaultdict
 from pathlib import Path
@@ -57,7 +58,7 @@ from gal_ppl.inference.base import UnsupportedProblem
 from gal_ppl.inference.presuppose import predict_nonempty
 from gal_ppl.joint import JointModel, UnknownClassifierError, scene_features
 from gal_ppl.logic import LogicError, canonical, constants, parse_lf
-from gal_ppl.perception.relations import SIZE_PAIR_FEATURES
+from gal_ppl.perception.relations import DEFAULT_SIZE_MEASUREMENT, size_pair_feature_names
 from gal_ppl.synth.counting import construction_of
 from gal_ppl.synth.relational import target_of
 from gal_ppl.synth.relations import SIZE_RELATION
@@ -353,7 +354,9 @@ def size_pairs(run, raw) -> dict:
     if SIZE_RELATION not in model.bank.channel_of:
         return {}
     ch = model.bank.channel_of[SIZE_RELATION]
-    col = SIZE_PAIR_FEATURES.index("log_volume_ratio")
+    done = (data.config or {}).get("perception")
+    measured = done.get("size_measurement") if isinstance(done, dict) else None
+    col = size_pair_feature_names(measured or DEFAULT_SIZE_MEASUREMENT).index("log_volume_ratio")
     by_shape: dict = defaultdict(lambda: [0, 0])
     by_bin: dict = defaultdict(lambda: [0, 0])
     feature_wrong = [0, 0]
@@ -414,9 +417,9 @@ def main() -> None:
     ap.add_argument("--replay-relations", choices=("data", "laplace"),
                     help="keep the supervised start's labelled pairs in its relations' M-steps (ReplaySGD); "
                     "off by default")
-    ap.add_argument("--replay-objects", action="store_true",
+    ap.add_argument("--replay-objects", action=argparse.BooleanOptionalAction, default=True,
                     help="keep the supervised start's labelled objects in its object classifiers' M-steps "
-                    "(ReplaySGD, gal experiment counting --replay-objects); off by default")
+                    "(ReplaySGD, as gal experiment counting; on by default, --no-replay-objects: the paper's step)")
     ap.add_argument("--replay-weight", type=float, default=1.0, metavar="LAMBDA",
                     help="with --replay-relations or --replay-objects: copies of the labelled data's objective "
                     "per pass (default 1)")

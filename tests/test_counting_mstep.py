@@ -65,7 +65,8 @@ def test_run_counting_rejects_an_unknown_mstep_first(tmp_path):
 @pytest.fixture(scope="module")
 def trained_default(tiny):
     """The bank's weights before and after one pass of the default training (``sgd``, relations
-    free, no replay): the reference the M-step options are compared with."""
+    free, the start's labelled objects replayed): the reference the M-step options are compared
+    with."""
     run = prepare_counting(tiny, passes=1, untrained=["between"], test_fraction=0.5)
     start = {k: v.detach().clone() for k, v in run.model.bank.weight.items()}
     train_counting(run)
@@ -235,7 +236,7 @@ def test_replay_relations_runs_and_moves_the_relations(tiny):
     assert probe.share == pytest.approx(1.0 / (len(run.train) + len(run.init)))
     assert probe.weight == 1.0 and replay_mstep(run, weight=3.0).weight == 3.0   # --replay-weight's λ
     with pytest.raises(ValueError):                     # a weight names the replay's pairs: no replay, refused
-        train_counting(run, replay_weight=3.0)
+        train_counting(run, replay_weight=3.0, replay_objects=False)
     start = {r: run.model.bank.weight[r].detach().clone() for r in rels}
     train_counting(run, replay_relations="data")
     assert any(not torch.equal(start[r], run.model.bank.weight[r].detach()) for r in rels)
@@ -251,9 +252,10 @@ def test_replay_relations_runs_and_moves_the_relations(tiny):
 
 def test_cli_replay_weight_reaches_the_protocol(monkeypatch, tmp_path):
     """``gal experiment counting --replay-weight λ`` hands ``λ`` to :func:`run_counting`
-    (default 1, one copy of the labelled pairs per pass), ``--replay-objects`` its flag (off by
-    default, and without ``--replay-relations``; with it, both replayed under one ``λ``); a
-    negative ``λ`` is refused at parse time."""
+    (default 1, one copy of the labelled pairs per pass), ``--replay-objects`` its flag (on by
+    default, with or without ``--replay-relations``, both then replayed under one ``λ``;
+    ``--no-replay-objects`` the protocol before section (87)); a negative ``λ`` is refused at
+    parse time."""
     from gal_ppl.cli import main
     from gal_ppl.experiments import counting
 
@@ -272,11 +274,16 @@ def test_cli_replay_weight_reaches_the_protocol(monkeypatch, tmp_path):
         with pytest.raises(SystemExit):
             main(base + extra)
         assert seen["replay_weight"] == want and seen["replay_relations"] == "data"
-        assert seen["replay_objects"] is False                    # --replay-objects is off by default
+        assert seen["replay_objects"] is True                     # --replay-objects is on by default
+    for flag, want in ((["--replay-objects"], True), (["--no-replay-objects"], False), ([], True)):
+        seen.clear()
+        with pytest.raises(SystemExit):
+            main(base[:-2] + flag)
+        assert seen["replay_objects"] is want and seen["replay_relations"] is None
     seen.clear()
     with pytest.raises(SystemExit):
-        main(base[:-2] + ["--replay-objects"])
-    assert seen["replay_objects"] is True and seen["replay_relations"] is None
+        main(base + ["--no-replay-objects"])
+    assert seen["replay_objects"] is False and seen["replay_relations"] == "data"
     seen.clear()                                  # both together (section (83)'s candidate), one λ for both
     with pytest.raises(SystemExit):
         main(base + ["--replay-objects", "--replay-weight", "2"])
@@ -286,13 +293,14 @@ def test_cli_replay_weight_reaches_the_protocol(monkeypatch, tmp_path):
     assert bad.value.code not in (0, None)
 
 
-def test_replay_objects_replays_the_start_objects(tiny):
+def test_replay_objects_replays_the_start_objects(tiny, trained_default):
     """``replay_objects=True``: the M-step gets, for every supervised object classifier (the
     colours and shapes), the labelled objects its supervised start was fitted on (the
     bootstrap's :func:`~gal_ppl.bootstrap.classifier_training_set`, the same features and
     labels), and no relation unless ``replay_relations`` names them; those classifiers still
     move in EM (not frozen), and the start is a fixed point of the replayed objective (its
-    gradient there is the L-BFGS fit's, near zero)."""
+    gradient there is the L-BFGS fit's, near zero). It is the default: the same start trained
+    with it ends where the default training ends, and without it elsewhere."""
     from gal_ppl.bootstrap import classifier_training_set, supervised_examples
     from gal_ppl.experiments.counting import replay_mstep, supervised_objects, supervised_relations
     from gal_ppl.learning.replay_mstep import _objective
@@ -317,5 +325,11 @@ def test_replay_objects_replays_the_start_objects(tiny):
     with pytest.raises(ValueError):
         replay_mstep(run, relations=False, objects=False)
     start = {k: v.detach().clone() for k, v in bank.weight.items()}
+    _, default_start, default_end = trained_default
+    assert all(torch.equal(default_start[k], start[k]) for k in start)   # the same start
     train_counting(run, replay_objects=True)
     assert any(not torch.equal(start[a], bank.weight[a].detach()) for a in objs)
+    assert all(torch.equal(default_end[k], bank.weight[k].detach()) for k in default_end)
+    paper = prepare_counting(tiny, passes=1, untrained=["between"], test_fraction=0.5)
+    train_counting(paper, replay_objects=False)                 # the paper's step: another end
+    assert any(not torch.equal(default_end[a], paper.model.bank.weight[a].detach()) for a in objs)

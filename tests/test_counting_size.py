@@ -17,8 +17,8 @@ from gal_ppl.data.io import load_dataset
 from gal_ppl.experiments.counting import exact_size_hits, size_examples, size_start
 from gal_ppl.learning import OnlineEM
 from gal_ppl.perception import featurize_dataset
-from gal_ppl.perception.relations import SIZE_CHANNEL, SIZE_PAIR_FEATURES
-from gal_ppl.synth.benchmark import generate_benchmark
+from gal_ppl.perception.relations import SIZE_CHANNEL, SIZE_PAIR_FEATURES, size_pair_feature_names
+from gal_ppl.synth.benchmark import COUNTING_SIZE_MEASUREMENT, generate_benchmark
 
 torch.set_num_threads(1)
 
@@ -32,7 +32,8 @@ def trained(tmp_path_factory):
     test_scenes = set(sorted(data.scenes)[-2:])
     start = size_start(data, test_scenes)
     assert start.added == ["bigger"]
-    assert start.model.bank.weight_["bigger"].shape[-1] == len(SIZE_PAIR_FEATURES)
+    # the block toys-counting records (the completed box's 3 columns)
+    assert start.model.bank.weight_["bigger"].shape[-1] == len(size_pair_feature_names(COUNTING_SIZE_MEASUREMENT)) == 3
     before = exact_size_hits(start, data)
     OnlineEM(inference=start.strategy, passes=3, seed=0, new_classifiers={}, progress=False).fit(
         start.model, data, [e for e in start.sized if e.scene not in test_scenes])
@@ -228,13 +229,18 @@ def counting2(tmp_path_factory):
 
 
 def _set_measurement(root, value):
+    """``config.size_measurement`` of the folder's ``dataset.json`` set to ``value`` (None: no
+    record, as a folder written before ``gal generate`` recorded one, or a user's)."""
     meta = json.loads((root / "dataset.json").read_text())
-    meta["config"]["size_measurement"] = value
+    meta["config"].pop("size_measurement", None)
+    if value is not None:
+        meta["config"]["size_measurement"] = value
     (root / "dataset.json").write_text(json.dumps(meta))
 
 
 def test_the_dataset_chooses_the_size_measurement_and_keys_the_cache(counting2, tmp_path, monkeypatch):
-    """``gal generate`` records no measurement, so the default block (4 columns) and the cache
+    """``gal generate`` records ``"completed-obb"`` for ``toys-counting``; a folder without the
+    record (one written before, or a user's) gets the default block (4 columns) and the cache
     key as before; ``config.size_measurement = "completed-obb"`` gives the 3-column block, is
     recorded in ``config["perception"]`` and recomputes the cache (then reads it back);
     ``"table-box-shape"`` the 17-column block, antisymmetric, its first 4 columns the default's;
@@ -246,7 +252,9 @@ def test_the_dataset_chooses_the_size_measurement_and_keys_the_cache(counting2, 
 
     root = tmp_path / "c"
     shutil.copytree(counting2, root, ignore=shutil.ignore_patterns("features"))
-    assert "size_measurement" not in json.loads((root / "dataset.json").read_text())["config"]
+    assert COUNTING_SIZE_MEASUREMENT == "completed-obb"
+    assert json.loads((root / "dataset.json").read_text())["config"]["size_measurement"] == COUNTING_SIZE_MEASUREMENT
+    _set_measurement(root, None)
     calls = []
     plain = pipeline.featurize_scene
     monkeypatch.setattr(pipeline, "featurize_scene", lambda *a, **k: calls.append(k.get("size_measurement")) or

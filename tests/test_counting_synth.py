@@ -76,7 +76,8 @@ def test_registered_and_toys_relations_config_unchanged():
     cnt = generator_config(3, 5, 6, "toys-counting")
     assert cnt["counting"]["p_construction"] == counting.P_CONSTRUCTION
     assert cnt["features"] == {"fast": {"bins": True}} and "features" not in rel   # the binned shape extents
-    assert {k: v for k, v in cnt.items() if k not in ("counting", "features")} == rel
+    assert cnt["size_measurement"] == "completed-obb" and "size_measurement" not in rel   # the completed box
+    assert {k: v for k, v in cnt.items() if k not in ("counting", "features", "size_measurement")} == rel
 
 
 def test_constructions_have_true_targets(bench):

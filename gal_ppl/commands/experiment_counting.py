@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from gal_ppl.commands._common import nonneg_float, nonneg_int, positive_int
@@ -39,10 +40,11 @@ def add_arguments(p) -> None:
                    help="keep the supervised start's labelled pairs in every M-step of its relation "
                         "classifiers (semi-supervised EM, gal_ppl.learning.replay_mstep): data (the pairs' own "
                         "objective) or laplace (its quadratic approximation at the start); off by default")
-    p.add_argument("--replay-objects", action="store_true",
+    p.add_argument("--replay-objects", action=argparse.BooleanOptionalAction, default=True,
                    help="keep the supervised start's labelled objects in every M-step of its object classifiers "
                         "(the colours and shapes; semi-supervised EM as --replay-relations, in its mode or data); "
-                        "off by default")
+                        "on by default (--no-replay-objects: the paper's step, the protocol before "
+                        "2026-12-24)")
     p.add_argument("--replay-weight", type=nonneg_float, default=1.0, metavar="LAMBDA",
                    help="with --replay-relations or --replay-objects: the copies of the labelled data's objective "
                         "per EM pass (Nigam et al.'s weight of the labelled data; 0 is the paper's step; default 1)")

@@ -12,7 +12,12 @@ As :mod:`gal_ppl.experiments.relations` (supervised start on the training exampl
   trains it, online EM learns it from the comparisons' pointing alone;
 - constructions named in ``untrained`` are left out of the EM passes (they are still tested):
   for "between", whose E-step goes to MC-SAT (the exact planner's cost for its two coupled
-  existentials is beyond ``max_cost`` past 4 objects), at tens of seconds a statement.
+  existentials is beyond ``max_cost`` past 4 objects), at tens of seconds a statement;
+- the object classifiers of the supervised start (the colours and shapes) keep its labelled
+  objects in every M-step (semi-supervised EM, :func:`replay_mstep`; ``replay_objects=False``
+  is the paper's step, the protocol until docs/experiments.md section "(87)"): EM from
+  pointing alone added object errors to the start's, which the counts, the coordinations
+  and the comparisons pay for.
 
 Besides the benchmark's own test statements (``joint``), every test scene is described again
 in the held-out wordings (:func:`gal_ppl.synth.counting.held_out_examples`, written apart from
@@ -88,8 +93,8 @@ def size_examples(raw, per_scene: int = 3) -> list:
 def size_block_width(data) -> int:
     """The width of the featurised ``data``'s ``size`` pair block, which a new ``bigger``'s
     weights must match: as its scenes have it (4 columns of the default ``"table-box"``
-    measurement, 3 of the opt-in ``"completed-obb"``, 17 of ``"table-box-shape"``,
-    docs/relations.md "Size"), else as
+    measurement, 3 of ``"completed-obb"``, which ``gal generate`` records for ``toys-counting``,
+    17 of ``"table-box-shape"``, docs/relations.md "Size"), else as
     ``config["perception"]`` records the measurement (the default where it records none)."""
     for sid in sorted(data.scenes):
         block = data.scene(sid).pair_features.get(SIZE_CHANNEL)
@@ -326,7 +331,7 @@ def replay_mstep(run: CountingRun, mode: str = "data", learning_rate: float | No
 def train_counting(run: CountingRun, progress: bool = False, mstep: str = "sgd",
                    learning_rate: float | None = None, anchor_relations: float | None = None,
                    anchor_bias: bool = True, replay_relations: str | None = None,
-                   replay_weight: float = 1.0, replay_objects: bool = False) -> None:
+                   replay_weight: float = 1.0, replay_objects: bool = True) -> None:
     """The EM passes of :func:`run_counting` on ``run.model`` (in place); ``mstep``: the
     M-steps (:func:`counting_msteps`); ``learning_rate``: the EM step size
     (None: :class:`~gal_ppl.learning.OnlineEM`'s default); ``anchor_relations``: None (the
@@ -338,10 +343,11 @@ def train_counting(run: CountingRun, progress: bool = False, mstep: str = "sgd",
     :class:`~gal_ppl.learning.replay_mstep.ReplaySGD` (``"data"``, ``"laplace"``), an opt-in:
     the supervised start's relation classifiers keep their labelled pairs in every M-step
     (semi-supervised EM; not with ``anchor_relations``); ``replay_weight``: its ``λ``, the copies
-    of the labelled pairs' objective per pass (1, the default, is one); ``replay_objects`` (an
-    opt-in, off by default): the supervised start's object classifiers keep their labelled
-    objects in every M-step the same way (:func:`replay_mstep`'s ``objects``; in
-    ``replay_relations``' mode, ``"data"`` without it)."""
+    of the labelled pairs' objective per pass (1, the default, is one); ``replay_objects`` (on by
+    default since docs/experiments.md section "(87)"; ``False`` is the paper's step for them, the
+    protocol before it): the supervised start's object classifiers keep their labelled objects in
+    every M-step the same way (:func:`replay_mstep`'s ``objects``; in ``replay_relations``' mode,
+    ``"data"`` without it)."""
     data, cfg = run.data, run.config
     msteps = counting_msteps(mstep)
     if replay_relations is None and not replay_objects and replay_weight != 1.0:
@@ -371,7 +377,7 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
                  test_per_scene: int = 0, label_sizes: bool = False, presuppose: bool = True,
                  mstep: str = "sgd", each_conjunct: bool = True,
                  replay_relations: str | None = None, unsure_false: bool = False,
-                 replay_weight: float = 1.0, replay_objects: bool = False) -> dict[str, Any]:
+                 replay_weight: float = 1.0, replay_objects: bool = True) -> dict[str, Any]:
     """The protocol of the module docstring on the dataset at ``path``; JSON-able result.
     ``presuppose``: every statement refers, so the prediction is ``argmax_{G ≠ ∅}``
     (:func:`gal_ppl.inference.presuppose.predict_nonempty`); each row also has the plain
@@ -382,8 +388,8 @@ def run_counting(path, passes: int = 3, seed: int = 0, inference: str = "auto", 
     (:data:`COUNTING_MSTEPS`). ``each_conjunct`` (with ``presuppose``): a coordination reading
     also presupposes each of its conjuncts (:mod:`gal_ppl.grounding.conjuncts`).
     ``replay_relations``, ``replay_weight``, ``replay_objects``: :func:`train_counting`'s,
-    ``unsure_false``: :func:`prepare_counting`'s
-    (opt-ins, off by default)."""
+    ``unsure_false``: :func:`prepare_counting`'s (all opt-ins, off by default, but
+    ``replay_objects``, on)."""
     counting_msteps(mstep)            # an unknown name fails before the featurisation
     t0 = time.perf_counter()
     run = prepare_counting(path, passes=passes, seed=seed, inference=inference, test_fraction=test_fraction,

@@ -56,9 +56,12 @@ through that centre is added; the footprint is then the smallest rectangle of an
 the top the 99th percentile of the point heights. Its three columns
 (:func:`size_pair_feature_names`) are ``log_area_ratio`` (the completed footprints),
 ``log_height_ratio`` (the tops) and their sum ``log_volume_ratio`` (the completed boxes'
-volumes, what the truth compares). It orders more of the pairs the truth decides on
-validation, but the one held-out run was worse overall (docs/experiments.md
-"2026-12-23 (66)"), so it is an opt-in.
+volumes, what the truth compares). It orders 0.99 of the pairs the truth decides on the
+validation scenes, where the table-axis box orders 0.80 (docs/experiments.md "2026-12-23
+(66)"). ``gal generate`` records it for ``toys-counting`` (with the counting protocol's replay
+of the labelled objects it was better on every validation run and on the held-out scenes,
+docs/experiments.md "2026-12-24 (87)"); a data set that names no measurement, a user's or an
+older ``toys-counting`` folder, keeps the table-axis box.
 
 The option ``"table-box-shape"`` keeps the table-axis box's four columns and adds the
 differences of a per-object *shape descriptor*, ``f(a) - f(b)`` (:data:`SHAPE_SIZE_FEATURES`:

@@ -67,6 +67,13 @@ BENCHMARKS = ("toys", "toys-relations", "kinect-hard", "toys-counting")
 #: count's or a coordination's set; docs/experiments.md, "the binned shape extents on
 #: toys-counting"). ``toys-relations`` records none.
 COUNTING_FEATURES = {"fast": {"bins": True}}
+#: ``toys-counting``'s size measurement (``config["size_measurement"]``, the ``size`` block that
+#: ``bigger`` reads): each object's box completed by symmetry about its top's centre, which orders
+#: 0.99 of the pairs the truth decides where the table-axis box of the visible points orders 0.80
+#: (a sphere's or a triangle's visible half) and, with the counting protocol's replay of the
+#: labelled objects, was better on every validation run (docs/experiments.md, section "(87)").
+#: A data set that names none, a user's or one generated before, keeps ``"table-box"``.
+COUNTING_SIZE_MEASUREMENT = "completed-obb"
 
 
 def generator_config(scenes: int, seed: int, examples_per_scene: int, benchmark: str = "toys") -> dict:
@@ -81,7 +88,8 @@ def generator_config(scenes: int, seed: int, examples_per_scene: int, benchmark:
         from gal_ppl.synth import counting  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
 
         return {**generator_config(scenes, seed, examples_per_scene, "toys-relations"),
-                "counting": counting.config(), "features": {k: dict(v) for k, v in COUNTING_FEATURES.items()}}
+                "counting": counting.config(), "features": {k: dict(v) for k, v in COUNTING_FEATURES.items()},
+                "size_measurement": COUNTING_SIZE_MEASUREMENT}
     if benchmark != "toys":
         from gal_ppl.synth import relational  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it
         from gal_ppl.synth.relations import RelationConfig  # noqa: PLC0415  loads torch (gal_ppl.perception's __init__): only the relational benchmarks pay for it

@@ -154,6 +154,11 @@ def dataset_extractor(extractor: str | FeatureExtractor, config: dict | None,
                             path=path, field=f"{where}.{k}")
         if type(v) is not type(known[k]) and not (isinstance(known[k], float) and type(v) is int):
             raise DataError(f"expected {type(known[k]).__name__}, got {v!r}", path=path, field=f"{where}.{k}")
+    for k, v in params.items():             # a value the extractor refuses (an unknown colour channel)
+        try:
+            type(ext)(**{**known, k: v})
+        except ValueError as e:
+            raise DataError(str(e), path=path, field=f"{where}.{k}") from None
     return type(ext)(**{**known, **params})
 
 

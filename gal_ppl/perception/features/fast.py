@@ -24,6 +24,13 @@ it can only say "the taller the more likely"; an arch (height / width 0.55-0.75)
 *between* a brick (about 0.5) and a cube (about 1), a band that only the bins let one
 classifier select. Measured on ``kinect-hard`` (docs/experiments.md, 2026-12-22, kinect):
 supervised arch balanced accuracy 70% -> 91%, top-1 shape accuracy 88% -> 93%.
+
+With ``colour="chromatic"`` (off by default: ``"lab"``, the 64 dims above) the colour channel
+is :func:`chromatic_histograms`, ``CHROMATIC_DIM`` = 44 dims without the values that move with
+brightness (the L histogram, the L mean and spread, the joint a*-b* histogram), with an HSV hue
+and a saturation histogram and the rg chromaticity beside the CIELab hue and chroma. Neither
+channel corrects a coloured light: a warm white balance turns a yellow's hue towards orange in
+both (docs/experiments.md, "2026-12-24 (88)").
 """
 
 from __future__ import annotations
@@ -42,6 +49,12 @@ from gal_ppl.perception.features.base import (
 from gal_ppl.perception.segment import convex_hull_2d, extreme_points_2d
 
 COLOR_DIM = 6 + 36 + 12 + 4 + 6
+#: the colour channel of ``colour="chromatic"`` (:func:`chromatic_histograms`): the CIELab hue
+#: and chroma histograms and the a*, b* means and spreads, then the HSV hue (18 bins) and
+#: saturation (4) histograms and the mean rg chromaticity
+CHROMATIC_DIM = 12 + 4 + 4 + 18 + 4 + 2
+#: the colour channels a ``fast`` extractor may compute (its ``colour`` parameter)
+COLOUR_CHANNELS = ("lab", "chromatic")
 SHAPE_DIM = 3 + 3 + 3 + 2 + 8 + 8 + 33 + 2 + 8 + 32
 #: the shape vector's columns of the ``"table-box-shape"`` size block's per-object descriptor
 #: (:data:`gal_ppl.perception.relations.SHAPE_SIZE_FEATURES`): the eigenvalue ratios, the two
@@ -78,6 +91,50 @@ def color_histograms(colors: np.ndarray) -> np.ndarray:
         soft_histogram(chroma, 0, 100, 4),
         lab.mean(axis=0) / np.array([100.0, 100.0, 100.0]),
         lab.std(axis=0) / np.array([50.0, 50.0, 50.0]),
+    ])
+
+
+def rgb_to_hsv(rgb: np.ndarray) -> np.ndarray:
+    """``(n, 3)`` uint8 sRGB -> ``(n, 3)`` HSV: hue in degrees [0, 360), saturation and value in
+    [0, 1] (a grey pixel's hue is 0, its saturation 0)."""
+    x = np.asarray(rgb, dtype=np.float64).reshape(-1, 3) / 255.0
+    mx, mn = x.max(axis=1), x.min(axis=1)
+    d = mx - mn
+    r, g, b = x[:, 0], x[:, 1], x[:, 2]
+    safe = np.where(d > 0, d, 1.0)
+    h = np.where(mx == r, ((g - b) / safe) % 6.0, np.where(mx == g, (b - r) / safe + 2.0, (r - g) / safe + 4.0))
+    h = np.where(d > 0, h * 60.0, 0.0)
+    sat = np.where(mx > 0, d / np.where(mx > 0, mx, 1.0), 0.0)
+    return np.stack([h, sat, mx], axis=1)
+
+
+def chromatic_histograms(colors: np.ndarray) -> np.ndarray:
+    """The colour channel without brightness (``colour="chromatic"``, ``CHROMATIC_DIM`` values).
+
+    Shading, a shadow or the exposure scale a surface's RGB together. That leaves its hue, its
+    saturation and its rg chromaticity, and roughly its CIELab hue, but it moves its L. The
+    default channel's L histogram, L mean and spread and joint a*-b* histogram move with it. A
+    linear classifier fitted on a few examples can then read a block brighter than any it was
+    shown as another colour (a bright yellow at ``P(green)`` 0.93; docs/experiments.md
+    "2026-12-24 (89)"). This channel keeps the default's CIELab hue histogram (12 bins, weighted
+    by chroma), chroma histogram (4) and a*, b* means and spreads (4). It drops the rest and adds
+    an HSV hue histogram (18 bins, circular, weighted by saturation), a saturation histogram (4)
+    and the mean rg chromaticity ``(r, g) / (r + g + b)`` (2). It does not correct a coloured
+    light (see :mod:`gal_ppl.perception.features.fast`'s docstring)."""
+    lab = rgb_to_lab(colors)
+    a, b = lab[:, 1], lab[:, 2]
+    chroma = np.hypot(a, b)
+    hsv = rgb_to_hsv(colors)
+    rgb = np.asarray(colors, dtype=np.float64).reshape(-1, 3) + 1.0
+    chromaticity = rgb / rgb.sum(axis=1, keepdims=True)
+    return np.concatenate([
+        soft_histogram(np.arctan2(b, a), -np.pi, np.pi, 12, weights=chroma, circular=True),
+        soft_histogram(chroma, 0, 100, 4),
+        lab[:, 1:].mean(axis=0) / 100.0,
+        lab[:, 1:].std(axis=0) / 50.0,
+        soft_histogram(hsv[:, 0], 0.0, 360.0, 18, weights=hsv[:, 1], circular=True),
+        soft_histogram(hsv[:, 1], 0.0, 1.0, 4),
+        chromaticity.mean(axis=0)[:2] if len(rgb) else np.zeros(2),
     ])
 
 
@@ -159,24 +216,31 @@ class FastExtractor(FeatureExtractor):
     version = 3
 
     def __init__(self, voxel: float = 0.005, knn: int = 16, fpfh_radius: float = 0.025,
-                 max_points: int = 1500, seed: int = 0, bins: bool = False):
+                 max_points: int = 1500, seed: int = 0, bins: bool = False, colour: str = "lab"):
+        if colour not in COLOUR_CHANNELS:
+            raise ValueError(f"unknown colour channel {colour!r} (known: {', '.join(COLOUR_CHANNELS)})")
         self.voxel = voxel
         self.knn = knn
         self.fpfh_radius = fpfh_radius
         self.max_points = max_points
         self.seed = seed
         self.bins = bins
+        self.colour = colour
 
     def config(self) -> dict:
-        """As :meth:`FeatureExtractor.config`, without ``bins`` when it is off: the features are
-        then those of the extractor before ``bins`` existed, and so are their caches' keys."""
+        """As :meth:`FeatureExtractor.config`, without ``bins`` when it is off and without
+        ``colour`` when it is the default ``"lab"``: the features are then those of the
+        extractor before either existed, and so are their caches' keys."""
         out = super().config()
         if not self.bins:
             out.pop("bins")
+        if self.colour == "lab":
+            out.pop("colour")
         return out
 
     def dims(self) -> dict[str, int]:
-        return {"color": COLOR_DIM, "shape": SHAPE_DIM + (BIN_DIM if self.bins else 0)}
+        return {"color": CHROMATIC_DIM if self.colour == "chromatic" else COLOR_DIM,
+                "shape": SHAPE_DIM + (BIN_DIM if self.bins else 0)}
 
     def extract(self, seg: SegmentData) -> dict[str, np.ndarray]:
         rng = np.random.default_rng(self.seed)
@@ -184,7 +248,8 @@ class FastExtractor(FeatureExtractor):
         shape = shape_statistics(pts, seg.plane, self.voxel, self.knn, self.fpfh_radius, rng, self.max_points)
         if self.bins:
             shape = np.concatenate([shape, binned_extents(shape)])
-        return {"color": color_histograms(seg.colors), "shape": shape}
+        colour = chromatic_histograms(seg.colors) if self.colour == "chromatic" else color_histograms(seg.colors)
+        return {"color": colour, "shape": shape}
 
 
 class FastBinsExtractor(FastExtractor):
@@ -197,8 +262,8 @@ class FastBinsExtractor(FastExtractor):
     name = "fast-bins"
 
     def __init__(self, voxel: float = 0.005, knn: int = 16, fpfh_radius: float = 0.025,
-                 max_points: int = 1500, seed: int = 0, bins: bool = True):
-        super().__init__(voxel, knn, fpfh_radius, max_points, seed, bins)
+                 max_points: int = 1500, seed: int = 0, bins: bool = True, colour: str = "lab"):
+        super().__init__(voxel, knn, fpfh_radius, max_points, seed, bins, colour)
 
 
 register_extractor("fast", FastExtractor)

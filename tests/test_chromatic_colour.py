@@ -93,20 +93,24 @@ def counting2(tmp_path_factory):
 
 
 def test_a_dataset_chooses_the_chromatic_channel(counting2, tmp_path):
-    """``config.features.fast.colour = "chromatic"``: 44-dim colour vectors, the shape channel
-    as without it, recorded in the featurised data and the cache key; a bad value is a
-    ``DataError`` naming the field."""
+    """``gal generate`` records ``config.features.fast.colour = "chromatic"`` for
+    ``toys-counting``: 44-dim colour vectors, the shape channel as without it (a folder without
+    the record gets the 64-dim default), recorded in the featurised data and the cache key; a bad
+    value is a ``DataError`` naming the field."""
     from gal_ppl.errors import DataError
 
     root = tmp_path / "c"
     shutil.copytree(counting2, root, ignore=shutil.ignore_patterns("features"))
-    base = featurize_dataset(load_dataset(root))
     meta = json.loads((root / "dataset.json").read_text())
-    meta["config"]["features"]["fast"]["colour"] = "chromatic"
-    (root / "dataset.json").write_text(json.dumps(meta))
+    assert meta["config"]["features"]["fast"]["colour"] == "chromatic"     # gal generate records it
     out = featurize_dataset(load_dataset(root))
     assert out.config["perception"]["extractor"]["colour"] == "chromatic"
     assert json.loads((root / "features" / "fast.json").read_text())["key"]["extractor"]["colour"] == "chromatic"
+    del meta["config"]["features"]["fast"]["colour"]                     # a folder from before the record
+    (root / "dataset.json").write_text(json.dumps(meta))
+    base = featurize_dataset(load_dataset(root))                        # another key: featurised again
+    assert "colour" not in base.config["perception"]["extractor"]
+    assert "colour" not in json.loads((root / "features" / "fast.json").read_text())["key"]["extractor"]
     for sid, scene in out.scenes.items():
         for o, b in zip(scene.objects, base.scenes[sid].objects, strict=True):
             assert o.features["color"].shape == (CHROMATIC_DIM,) and b.features["color"].shape == (COLOR_DIM,)

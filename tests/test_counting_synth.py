@@ -75,7 +75,8 @@ def test_registered_and_toys_relations_config_unchanged():
     assert "counting" not in rel and rel["relational"] == relational.config()
     cnt = generator_config(3, 5, 6, "toys-counting")
     assert cnt["counting"]["p_construction"] == counting.P_CONSTRUCTION
-    assert cnt["features"] == {"fast": {"bins": True}} and "features" not in rel   # the binned shape extents
+    # the binned shape extents and the colour channel without brightness
+    assert cnt["features"] == {"fast": {"bins": True, "colour": "chromatic"}} and "features" not in rel
     assert cnt["size_measurement"] == "completed-obb" and "size_measurement" not in rel   # the completed box
     assert {k: v for k, v in cnt.items() if k not in ("counting", "features", "size_measurement")} == rel
 

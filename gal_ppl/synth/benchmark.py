@@ -65,8 +65,10 @@ BENCHMARKS = ("toys", "toys-relations", "kinect-hard", "toys-counting")
 #: extents and ratios binned, as ``kinect-hard``'s, so that a linear classifier can pick the
 #: arch's band of height / width between the brick's and the cube's (one wrong object breaks a
 #: count's or a coordination's set; docs/experiments.md, "the binned shape extents on
-#: toys-counting"). ``toys-relations`` records none.
-COUNTING_FEATURES = {"fast": {"bins": True}}
+#: toys-counting"); and the colour channel without brightness (``colour="chromatic"``), so that
+#: a start fitted on a few blocks of a colour does not read a brighter one as another colour
+#: (docs/experiments.md, "2026-12-24 (89)"). ``toys-relations`` records none.
+COUNTING_FEATURES = {"fast": {"bins": True, "colour": "chromatic"}}
 #: ``toys-counting``'s size measurement (``config["size_measurement"]``, the ``size`` block that
 #: ``bigger`` reads): each object's box completed by symmetry about its top's centre, which orders
 #: 0.99 of the pairs the truth decides where the table-axis box of the visible points orders 0.80

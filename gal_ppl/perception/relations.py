@@ -59,9 +59,9 @@ the top the 99th percentile of the point heights. Its three columns
 volumes, what the truth compares). It orders 0.99 of the pairs the truth decides on the
 validation scenes, where the table-axis box orders 0.80 (docs/experiments.md "2026-12-23
 (66)"). ``gal generate`` records it for ``toys-counting`` (with the counting protocol's replay
-of the labelled objects it was better on every validation run and on the held-out scenes,
-docs/experiments.md "2026-12-24 (87)"); a data set that names no measurement, a user's or an
-older ``toys-counting`` folder, keeps the table-axis box.
+of the labelled objects it was at or above the protocol before on every validation run and
+above it on the held-out scenes, docs/experiments.md "2026-12-24 (87)"); a data set that names
+no measurement, a user's or an older ``toys-counting`` folder, keeps the table-axis box.
 
 The option ``"table-box-shape"`` keeps the table-axis box's four columns and adds the
 differences of a per-object *shape descriptor*, ``f(a) - f(b)`` (:data:`SHAPE_SIZE_FEATURES`:

@@ -73,7 +73,8 @@ COUNTING_FEATURES = {"fast": {"bins": True, "colour": "chromatic"}}
 #: ``bigger`` reads): each object's box completed by symmetry about its top's centre, which orders
 #: 0.99 of the pairs the truth decides where the table-axis box of the visible points orders 0.80
 #: (a sphere's or a triangle's visible half) and, with the counting protocol's replay of the
-#: labelled objects, was better on every validation run (docs/experiments.md, section "(87)").
+#: labelled objects, was at or above the protocol before on every validation run
+#: (docs/experiments.md, section "(87)").
 #: A data set that names none, a user's or one generated before, keeps ``"table-box"``.
 COUNTING_SIZE_MEASUREMENT = "completed-obb"
 

@@ -53,19 +53,18 @@ from _common import cli_parser, one_thread
 from gal_ppl.synth.attributes import COLORS
 
 VERSIONS = ("as seen", "true white balance", "grey world (background)")
-CHANNELS = ("lab", "chromatic")
+CHANNELS = ("lab", "chromatic")   # the keys of gal_ppl.perception.features.fast.COLOUR_CHANNELS
 
 
-def segments(path: Path) -> list[dict]:
-    """Every segment of every scene of the data folder ``path``: ``scene``, ``truth`` (the
+def segments(raw, path: Path) -> list[dict]:
+    """Every segment of every scene of ``raw`` (the data folder ``path``, named in errors): ``scene``, ``truth`` (the
     object's colour, None for a segment on no object), ``colors`` (uint8 RGB of its points),
     ``gain`` (the scene's true white balance) and ``background`` (the mean RGB of the scene's
     valid points in no segment)."""
-    from gal_ppl.data.io import load_dataset
-    from gal_ppl.perception import SegmentParams, segment_cloud
-    from gal_ppl.perception.pipeline import _load_cloud, majority_label, segment_data
+    from gal_ppl.data.rgbd import load_frame
+    from gal_ppl.perception import SegmentParams, cloud_from_frame, segment_cloud
+    from gal_ppl.perception.pipeline import majority_label, segment_data
 
-    raw = load_dataset(path)
     params = SegmentParams.from_config(raw.config)
     out = []
     for sid in sorted(raw.scenes):
@@ -74,7 +73,8 @@ def segments(path: Path) -> list[dict]:
         if not isinstance(light, dict) or "white_balance" not in light:
             raise SystemExit(f"{path}: scene {sid} records no light (info.light.white_balance): "
                              "a synthetic benchmark folder is needed")
-        cloud, labels = _load_cloud(scene)
+        frame = load_frame(scene)
+        cloud, labels = cloud_from_frame(frame), frame["labels"]
         seg = segment_cloud(cloud, params)
         rgb = cloud.flat_colors().astype(np.float64)
         in_segment = np.zeros(len(rgb), bool)
@@ -103,14 +103,7 @@ def corrected(seg: dict, version: str) -> np.ndarray:
     return np.clip(np.rint(x), 0, 255).astype(np.uint8)
 
 
-def channel(colors: np.ndarray, name: str) -> np.ndarray:
-    """The ``fast`` extractor's colour channel ``name`` (:data:`CHANNELS`) of ``colors``."""
-    from gal_ppl.perception.features.fast import chromatic_histograms, color_histograms
-
-    return chromatic_histograms(colors) if name == "chromatic" else color_histograms(colors)
-
-
-def splits(segs: list[dict], path: Path, folds: int, seeds: list[int] | None) -> list[np.ndarray]:
+def splits(segs: list[dict], raw, path: Path, folds: int, seeds: list[int] | None) -> list[np.ndarray]:
     """The test masks: ``folds`` scene-grouped folds, or the counting protocol's test scenes of
     each of ``seeds``."""
     scenes = sorted({s["scene"] for s in segs})
@@ -118,10 +111,8 @@ def splits(segs: list[dict], path: Path, folds: int, seeds: list[int] | None) ->
     if not seeds:
         fold = np.array([scenes.index(x) % folds for x in of])
         return [fold == k for k in range(folds)]
-    from gal_ppl.data.io import load_dataset
     from gal_ppl.experiments.relations import RelationsConfig, scene_folds
 
-    raw = load_dataset(path)
     return [np.isin(of, sorted(scene_folds(raw, RelationsConfig(data=str(path), seed=sd, test_fraction=0.3))[0][0]))
             for sd in seeds]
 
@@ -129,8 +120,9 @@ def splits(segs: list[dict], path: Path, folds: int, seeds: list[int] | None) ->
 def wrong_decisions(segs: list[dict], version: str, name: str, tests: list[np.ndarray], l2: float) -> Counter:
     """Wrong decisions at 0.5 per colour over the test masks ``tests`` (each fitted on the rest)."""
     from gal_ppl.perception import ClassifierBank
+    from gal_ppl.perception.features.fast import COLOUR_CHANNELS
 
-    x = np.stack([channel(corrected(s, version), name) for s in segs])
+    x = np.stack([COLOUR_CHANNELS[name](corrected(s, version)) for s in segs])
     truth = np.array([str(s["truth"]) for s in segs])
     wrong: Counter = Counter()
     for test in tests:
@@ -157,14 +149,17 @@ def main() -> None:
     ap.add_argument("--l2", type=float, default=1e-2, help="the classifiers' regularisation (the bootstrap's)")
     args = ap.parse_args()
     one_thread()
+    from gal_ppl.data.io import load_dataset
+
     combos = [(c, v) for c in args.channels for v in args.versions]
     pooled = {k: Counter() for k in combos}
     decisions = 0
     split = f"protocol seeds {args.protocol_seeds}" if args.protocol_seeds else f"{args.folds} folds"
     for d in args.data:
         path = Path(d).expanduser().absolute()
-        segs = segments(path)
-        tests = splits(segs, path, args.folds, args.protocol_seeds)
+        raw = load_dataset(path)
+        segs = segments(raw, path)
+        tests = splits(segs, raw, path, args.folds, args.protocol_seeds)
         n = sum(int(t.sum()) for t in tests) * len(COLORS)
         decisions += n
         for c, v in combos:

@@ -53,8 +53,6 @@ COLOR_DIM = 6 + 36 + 12 + 4 + 6
 #: and chroma histograms and the a*, b* means and spreads, then the HSV hue (18 bins) and
 #: saturation (4) histograms and the mean rg chromaticity
 CHROMATIC_DIM = 12 + 4 + 4 + 18 + 4 + 2
-#: the colour channels a ``fast`` extractor may compute (its ``colour`` parameter)
-COLOUR_CHANNELS = ("lab", "chromatic")
 SHAPE_DIM = 3 + 3 + 3 + 2 + 8 + 8 + 33 + 2 + 8 + 32
 #: the shape vector's columns of the ``"table-box-shape"`` size block's per-object descriptor
 #: (:data:`gal_ppl.perception.relations.SHAPE_SIZE_FEATURES`): the eigenvalue ratios, the two
@@ -136,6 +134,11 @@ def chromatic_histograms(colors: np.ndarray) -> np.ndarray:
         soft_histogram(hsv[:, 1], 0.0, 1.0, 4),
         chromaticity.mean(axis=0)[:2] if len(rgb) else np.zeros(2),
     ])
+
+
+#: the colour channels a ``fast`` extractor may compute (its ``colour`` parameter): name -> the
+#: function of a segment's uint8 RGB colours that gives the channel's vector
+COLOUR_CHANNELS = {"lab": color_histograms, "chromatic": chromatic_histograms}
 
 
 def shape_statistics(points: np.ndarray, plane: np.ndarray, voxel: float, knn: int,
@@ -248,8 +251,7 @@ class FastExtractor(FeatureExtractor):
         shape = shape_statistics(pts, seg.plane, self.voxel, self.knn, self.fpfh_radius, rng, self.max_points)
         if self.bins:
             shape = np.concatenate([shape, binned_extents(shape)])
-        colour = chromatic_histograms(seg.colors) if self.colour == "chromatic" else color_histograms(seg.colors)
-        return {"color": colour, "shape": shape}
+        return {"color": COLOUR_CHANNELS[self.colour](seg.colors), "shape": shape}
 
 
 class FastBinsExtractor(FastExtractor):
